@@ -1,0 +1,105 @@
+r"""The controllers of Sections 3-6 as one state-space law per mode, ready for code generation.
+
+A law maps (controller state :math:`s`, measurement :math:`y`, gains, plant parameters) to the
+motor current :math:`u` and the state rate :math:`\dot s`:
+
+* ``s = (x_1, phi_int, ghat, Gammahat, xhat_theta, theta1hat_theta, epsilonhat_theta,
+  xhat_phi, theta1hat_phi, epsilonhat_phi)`` (10 entries),
+* ``y = (theta, phi, theta_d, phi_d)``: measured angles and, in state feedback, measured rates,
+* ``gains = (c_1, c_2, lambda_1, gamma_2, gamma_3, q_1, q_2, q_3, k, gamma, K_1, K_2, K_3, K_4)``.
+
+Modes: ``bs_sf`` (adaptive backstepping + wheel term, measured rates), ``bs_est`` (the same with
+the rates replaced by the differentiator estimates of Section 5) and ``lq_est`` (Section 6.3's
+LQ law on the estimates). The sampled-data controller advances :math:`s` by one forward-Euler
+step :math:`s_{k+1} = s_k + \Delta t\,\dot s_k` with :math:`u_k` computed from :math:`s_k`
+(zero-order hold): the same rule in the Python simulator, CasADi and C.
+"""
+from dataclasses import dataclass
+
+import sympy as sp
+
+from . import backstepping as bs
+from . import differentiator as df
+from .symbols import phi, phi_d, theta, theta_d
+
+__all__ = ["MODES", "CONTROLLER_STATE", "MEASUREMENT", "GAINS", "ControllerLaw"]
+
+MODES = ("bs_sf", "bs_est", "lq_est")
+
+
+def _estimator_state(tag):
+    return tuple(sp.Symbol(f"{name}_{tag}", real=True) for name in ("xhat", "theta1hat", "epsilonhat"))
+
+
+XHAT_THETA = _estimator_state("theta")
+XHAT_PHI = _estimator_state("phi")
+
+CONTROLLER_STATE = (bs.x_1, bs.phi_int, bs.g_hat, bs.Gamma_hat) + XHAT_THETA + XHAT_PHI
+MEASUREMENT = (theta, phi, theta_d, phi_d)
+GAINS = (bs.c_1, bs.c_2, bs.lambda_1, bs.gamma_2, bs.gamma_3, bs.q_1, bs.q_2, bs.q_3,
+         df.k, df.gamma, bs.K_1, bs.K_2, bs.K_3, bs.K_4)
+
+
+def _differentiator_rates(state, measured):
+    """(14)-(15) for one signal, with the generic symbols replaced by this signal's."""
+    d = df.Differentiator()
+    subs = {df.x_hat: state[0], df.theta1_hat: state[1], df.eps_hat: state[2], df.x_meas: measured}
+    return [r.subs(subs, simultaneous=True) for r in d.rhs]
+
+
+@dataclass(frozen=True)
+class ControllerLaw:
+    """u and s_dot of one mode, in the symbols above (theta_ref = 0 as in the paper)."""
+
+    mode: str
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"unknown controller mode {self.mode!r}; known: {', '.join(MODES)}")
+
+    @property
+    def uses_estimates(self):
+        return self.mode != "bs_sf"
+
+    def _rates_used(self):
+        """(omega, phi') used by the law: measured, or the differentiator estimates theta1hat."""
+        if self.uses_estimates:
+            return XHAT_THETA[1], XHAT_PHI[1]
+        return theta_d, phi_d
+
+    def _reference_free(self, expr):
+        return expr.subs({bs.theta_ref: 0, bs.theta_ref_d: 0, bs.theta_ref_dd: 0})
+
+    @property
+    def signals(self):
+        """Named intermediate signals (e1, e2, xi) with theta_ref = 0 and the rates used."""
+        omega_used, _ = self._rates_used()
+        base = bs.Backstepping()
+        return {name: self._reference_free(expr).subs(theta_d, omega_used)
+                for name, expr in (("e1", base.e1), ("e2", base.e2), ("xi", base.xi))}
+
+    @property
+    def u(self):
+        omega_used, phi_d_used = self._rates_used()
+        if self.mode == "lq_est":
+            return bs.LQLaw().u.subs({theta_d: omega_used, phi_d: phi_d_used}, simultaneous=True)
+        u_a = self._reference_free(bs.AdaptiveBackstepping().u_a)
+        u_w = bs.WheelTerm().u_w
+        return (u_a + u_w).subs({theta_d: omega_used, phi_d: phi_d_used}, simultaneous=True)
+
+    @property
+    def state_rate(self):
+        omega_used, _ = self._rates_used()
+        adaptive = bs.AdaptiveBackstepping()
+        if self.mode == "lq_est":
+            x1_rate = phi_int_rate = g_hat_rate = Gamma_hat_rate = sp.Integer(0)
+        else:
+            x1_rate = self._reference_free(bs.Backstepping().e1)
+            phi_int_rate = phi
+            g_hat_rate = self._reference_free(adaptive.g_hat_rate).subs(theta_d, omega_used)
+            Gamma_hat_rate = self._reference_free(adaptive.Gamma_hat_rate).subs(theta_d, omega_used)
+        if self.uses_estimates:
+            est = _differentiator_rates(XHAT_THETA, theta) + _differentiator_rates(XHAT_PHI, phi)
+        else:
+            est = [sp.Integer(0)] * 6
+        return sp.Matrix([x1_rate, phi_int_rate, g_hat_rate, Gamma_hat_rate] + est)

@@ -1,0 +1,59 @@
+"""The paper's symbols, named as printed, and the plain Symbols the frozen model is written in."""
+import sympy as sp
+from sympy.physics.mechanics import dynamicsymbols
+
+__all__ = [
+    "t", "m", "M", "J_p", "J_t", "J_m", "l", "r_t", "c", "i", "a", "g",
+    "PLANT_PARAMETERS", "theta_t", "phi_t",
+    "theta", "theta_d", "theta_dd", "phi", "phi_d", "phi_dd", "u", "u_0",
+    "STATE", "to_plain",
+]
+
+t = dynamicsymbols._t  # the time symbol dynamicsymbols are functions of
+
+# Plant parameters of Section 2 (plus gravity g, which the paper uses in M4 but does not list).
+m = sp.Symbol("m", positive=True)        # mass of the body [kg]
+M = sp.Symbol("M", positive=True)        # mass of the cart/wheel [kg]
+J_p = sp.Symbol("J_p", positive=True)    # body inertia about its centre of gravity [kg m^2]
+J_t = sp.Symbol("J_t", positive=True)    # wheel inertia about the axle [kg m^2]
+J_m = sp.Symbol("J_m", positive=True)    # motor rotor inertia [kg m^2]
+l = sp.Symbol("l", positive=True)        # axle to body centre of gravity [m]
+r_t = sp.Symbol("r_t", positive=True)    # wheel radius [m]
+c = sp.Symbol("c", nonnegative=True)     # axle friction [N m s/rad]
+i = sp.Symbol("i", positive=True)        # gear reduction ratio [-]
+a = sp.Symbol("a", positive=True)        # torque gain referred to the wheel [N m/A]
+g = sp.Symbol("g", positive=True)        # gravity [m/s^2]
+
+#: The order of the plant parameter vector ``p`` everywhere (CasADi inputs, C arrays).
+PLANT_PARAMETERS = (m, M, J_p, J_t, J_m, l, r_t, c, i, a, g)
+
+# Generalised coordinates as functions of time (for the derivation only).
+theta_t = dynamicsymbols("theta")   # body angle from the vertical [rad]
+phi_t = dynamicsymbols("phi")       # wheel angle relative to the body [rad]
+
+# Plain symbols at the model boundary (lambdify/cse cannot take Derivative arguments).
+theta = sp.Symbol("theta", real=True)
+theta_d = sp.Symbol("theta_d", real=True)
+theta_dd = sp.Symbol("theta_dd", real=True)
+phi = sp.Symbol("phi", real=True)
+phi_d = sp.Symbol("phi_d", real=True)
+phi_dd = sp.Symbol("phi_dd", real=True)
+u = sp.Symbol("u", real=True)        # motor current [A]
+u_0 = sp.Symbol("u_0", real=True)    # input after the friction-cancelling change of Section 2
+
+#: State ordering of the plant ODE and of the linearisation: x = (theta, theta', phi, phi').
+STATE = (theta, theta_d, phi, phi_d)
+
+
+def to_plain(expr):
+    """Replace theta(t), phi(t) and their first two derivatives by plain Symbols."""
+    subs = {
+        theta_t.diff(t, 2): theta_dd, phi_t.diff(t, 2): phi_dd,
+        theta_t.diff(t): theta_d, phi_t.diff(t): phi_d,
+        theta_t: theta, phi_t: phi,
+    }
+    # Highest derivatives first, so theta(t) inside a Derivative is not replaced early.
+    out = expr
+    for old in (theta_t.diff(t, 2), phi_t.diff(t, 2), theta_t.diff(t), phi_t.diff(t), theta_t, phi_t):
+        out = out.subs(old, subs[old])
+    return out

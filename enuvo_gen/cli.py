@@ -1,0 +1,94 @@
+"""The `enuvo-gen` command line: parses arguments and dispatches to one module per command."""
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .errors import EnuvoError
+
+__all__ = ["main", "build_parser"]
+
+# command -> "module:function"; each function takes the parsed args and returns an exit code.
+_COMMANDS = {
+    "derive": "enuvo_gen.derive_cmd:run_derive",
+    "verify": "enuvo_gen.derive_cmd:run_verify",
+    "report": "enuvo_gen.derive_cmd:run_report",
+    "generate": "enuvo_gen.codegen.generate:run_generate",
+    "check": "enuvo_gen.codegen.generate:run_check",
+    "simulate": "enuvo_gen.sim.cli:run_simulate",
+    "sweep": "enuvo_gen.sim.cli:run_sweep",
+    "export-c": "enuvo_gen.export:run_export",
+}
+
+
+def _add_params(p):
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="parameter file (TOML); default: the paper's values shipped with enuvo-gen")
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="enuvo-gen", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"enuvo-gen {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("derive", help="numbers of the derived model at the given parameters")
+    _add_params(p)
+    p.add_argument("--json", action="store_true", help="print JSON (keys documented in the README)")
+
+    p = sub.add_parser("verify", help="verdict on every equation the paper prints (Sections 2-5)")
+    _add_params(p)
+    p.add_argument("--json", action="store_true", help="print a JSON list of verdicts")
+
+    p = sub.add_parser("report", help="write the derivation report (Markdown with LaTeX)")
+    _add_params(p)
+    p.add_argument("--out", metavar="FILE", default=None,
+                   help="output file (default: generated/derivation_report.md)")
+
+    p = sub.add_parser("generate", help="write CasADi functions, C sources and the report into generated/")
+    _add_params(p)
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: generated/)")
+    p.add_argument("--templates", metavar="DIR", default=None,
+                   help="folder whose templates override the shipped ones by name")
+
+    p = sub.add_parser("check", help="exit 1 naming each generated file that is stale")
+    _add_params(p)
+    p.add_argument("--out", metavar="DIR", default=None, help="folder to check (default: generated/)")
+    p.add_argument("--templates", metavar="DIR", default=None)
+
+    p = sub.add_parser("simulate", help="run one of the paper's Section 6 scenarios")
+    _add_params(p)
+    p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
+    p.add_argument("--model", metavar="DIR", default=None, help="generated model folder (default: generated/)")
+    p.add_argument("--duration", type=float, default=None, metavar="S")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    p.add_argument("--continuous", action="store_true", help="continuous-time controller")
+    p.add_argument("--plot", metavar="FILE.png", default=None)
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("sweep", help="region of attraction and robustness to parameter errors")
+    _add_params(p)
+    p.add_argument("--model", metavar="DIR", default=None)
+    p.add_argument("--plot", metavar="FILE.png", default=None)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--samples", type=int, default=200, help="Monte-Carlo samples for robustness")
+    p.add_argument("--seed", type=int, default=1)
+
+    p = sub.add_parser("export-c", help="write a drop-in C controller package")
+    _add_params(p)
+    p.add_argument("--out", metavar="DIR", required=True)
+    p.add_argument("--precision", choices=("float", "double"), default="float")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default="bs_est")
+    p.add_argument("--saturation", type=float, default=None, metavar="AMPS")
+    return parser
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    module_name, func_name = _COMMANDS[args.command].split(":")
+    try:
+        func = getattr(importlib.import_module(module_name), func_name)
+        return int(func(args) or 0)
+    except EnuvoError as exc:
+        print(f"enuvo-gen {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code

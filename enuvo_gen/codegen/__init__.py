@@ -1,0 +1,1 @@
+"""Emit stage: SymPy model -> CasADi functions and C sources in generated/."""

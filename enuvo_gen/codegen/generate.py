@@ -1,0 +1,125 @@
+"""generate_all(out_dir): every artefact of generated/, written atomically; check = generate and diff."""
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from .. import REPO_ROOT, __version__
+from ..errors import StaleError
+from ..params import load_parameters
+
+__all__ = ["GenerateConfig", "render_all", "generate_all", "check", "run_generate", "run_check",
+           "DEFAULT_OUT"]
+
+DEFAULT_OUT = REPO_ROOT / "generated"
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What to generate from: the parameter file and an optional template override folder."""
+
+    params_path: str | None = None
+    templates_dir: str | None = None
+
+
+def _sha256(blob):
+    return hashlib.sha256(blob).hexdigest()
+
+
+def render_all(config=GenerateConfig()):
+    """Return {relative path: bytes} of every generated file (nothing is written)."""
+    import casadi  # noqa: F401  (fail early with a clear import error)
+    from derive.model import build_model
+
+    from .casadi_functions import casadi_file_name, casadi_function
+    from .specs import build_specs
+
+    params = load_parameters(config.params_path)
+    model = build_model()
+    files = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for spec in build_specs(model):
+            path = Path(tmp) / casadi_file_name(spec)
+            casadi_function(spec).save(str(path))
+            files[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
+    files["manifest.json"] = _manifest(files, params)
+    return files
+
+
+def _manifest(files, params):
+    manifest = {
+        "generator": "enuvo-gen",
+        "version": __version__,
+        "parameter_file_sha256": params.sha256,
+        "regenerate": "enuvo-gen generate",
+        "files": {name: _sha256(files[name]) for name in sorted(files)},
+    }
+    return (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode()
+
+
+def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+    """Render everything, then replace ``out_dir`` in one swap: a failure leaves it untouched."""
+    files = render_all(config)  # raises before anything is written
+    out_dir = Path(out_dir).resolve()
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".generated-", dir=out_dir.parent))
+    try:
+        for name in sorted(files):
+            target = staging / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(files[name])
+        backup = None
+        if out_dir.exists():
+            backup = out_dir.with_name(out_dir.name + ".old-" + staging.name[-8:])
+            os.replace(out_dir, backup)
+        os.replace(staging, out_dir)
+        if backup is not None:
+            shutil.rmtree(backup)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return sorted(files)
+
+
+def check(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+    """Names of files that differ from a fresh generation (missing, changed or extra)."""
+    files = render_all(config)
+    out_dir = Path(out_dir)
+    stale = []
+    for name in sorted(files):
+        path = out_dir / name
+        if not path.is_file() or path.read_bytes() != files[name]:
+            stale.append(name)
+    if out_dir.is_dir():
+        for path in sorted(out_dir.rglob("*")):
+            rel = path.relative_to(out_dir).as_posix()
+            if path.is_file() and rel not in files:
+                stale.append(rel)
+    return stale
+
+
+def _config(args):
+    return GenerateConfig(params_path=args.params, templates_dir=getattr(args, "templates", None))
+
+
+def run_generate(args):
+    out = Path(args.out) if args.out else DEFAULT_OUT
+    names = generate_all(out, _config(args))
+    print(f"wrote {len(names)} files to {out}")
+    return 0
+
+
+def run_check(args):
+    out = Path(args.out) if args.out else DEFAULT_OUT
+    stale = check(out, _config(args))
+    if stale:
+        for name in stale:
+            print(f"stale: {name}", file=sys.stderr)
+        raise StaleError(f"{len(stale)} file(s) in {out} differ from a fresh generation; "
+                         f"run 'enuvo-gen generate' to update")
+    print(f"{out}: up to date")
+    return 0

@@ -1,0 +1,1 @@
+"""Runtime half: simulator and controllers built on generated/ (no SymPy)."""
