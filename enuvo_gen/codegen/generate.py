@@ -36,6 +36,7 @@ def render_all(config=GenerateConfig()):
     from derive.model import build_model
 
     from .casadi_functions import casadi_file_name, casadi_function
+    from .controller_config import controller_config_json
     from .specs import build_specs
 
     params = load_parameters(config.params_path)
@@ -46,6 +47,8 @@ def render_all(config=GenerateConfig()):
             path = Path(tmp) / casadi_file_name(spec)
             casadi_function(spec).save(str(path))
             files[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
+    files["controller_config.json"] = controller_config_json(model, params)
+    # (lead) derivation_report.md is added here by enuvo_gen.report.
     files["manifest.json"] = _manifest(files, params)
     return files
 
