@@ -35,7 +35,7 @@ omega = theta_d                               # (3): omega = theta'
 omega_d = sp.Symbol("omega_d", real=True)
 
 # Abstract g, h, Gamma as the design of Section 3 treats them (values, not functions of theta).
-g_s = sp.Symbol("g", real=True, nonzero=True)
+g_s = sp.Symbol("g_theta", real=True, nonzero=True)  # g(theta); "g" is gravity
 h_s = sp.Symbol("h", real=True)
 g_s_d, Gamma_s, Gamma_s_d = sp.symbols("gdot Gamma Gammadot", real=True)
 g_hat_d, Gamma_hat_d = sp.symbols("ghatdot Gammahatdot", real=True)

@@ -1,0 +1,74 @@
+"""The `derive`, `verify` and `report` commands."""
+import json
+import sys
+from pathlib import Path
+
+from . import REPO_ROOT
+from .numbers import load_checked, model_numbers
+
+__all__ = ["run_derive", "run_verify", "run_report", "verification", "REPORT_PATH"]
+
+REPORT_PATH = REPO_ROOT / "generated" / "derivation_report.md"
+
+
+def verification(model, params):
+    """(verdicts, self-checks) at the file's plant parameters."""
+    from derive.verify import self_checks, verify_all
+
+    values = dict(zip(model.parameters, params.plant_vector()))
+    return verify_all(values), self_checks(values)
+
+
+def run_derive(args):
+    model, params = load_checked(args.params)
+    numbers = model_numbers(model, params)
+    if args.json:
+        print(json.dumps(numbers, indent=2))
+        return 0
+    for key, value in numbers.items():
+        print(f"{key:28s} {value}")
+    return 0
+
+
+def _table(verdicts):
+    rows = [("id", "where", "verdict", "corrected form / note")]
+    for v in verdicts:
+        rows.append((v.id, v.where, v.verdict, v.derived if v.verdict == "erratum" else v.note))
+    widths = [max(len(r[k]) for r in rows) for k in range(3)]
+    lines = []
+    for r in rows:
+        lines.append("  ".join(r[k].ljust(widths[k]) for k in range(3)) + "  " + r[3])
+    return "\n".join(lines)
+
+
+def run_verify(args):
+    model, params = load_checked(args.params)
+    verdicts, checks = verification(model, params)
+    if args.json:
+        print(json.dumps([v.as_dict() for v in verdicts], indent=2))
+    else:
+        print(_table(verdicts))
+        errata = sum(v.verdict == "erratum" for v in verdicts)
+        print(f"\n{len(verdicts)} printed equations: {len(verdicts) - errata} hold, {errata} errata")
+        for name, ok, detail in checks:
+            print(f"self-check {'ok  ' if ok else 'FAIL'} {name} {detail}".rstrip())
+    failed = [name for name, ok, _ in checks if not ok]
+    if failed:
+        print(f"derivation identities failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run_report(args):
+    from .report import render_report
+
+    model, params = load_checked(args.params)
+    verdicts, checks = verification(model, params)
+    text = render_report(model, params, verdicts, checks, model_numbers(model, params))
+    out = Path(args.out) if args.out else REPORT_PATH
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(out)
+    print(f"wrote {out}")
+    return 0
