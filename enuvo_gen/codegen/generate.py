@@ -12,7 +12,7 @@ from .. import REPO_ROOT, __version__
 from ..errors import StaleError
 from ..params import load_parameters
 
-__all__ = ["GenerateConfig", "render_all", "generate_all", "check", "run_generate", "run_check",
+__all__ = ["GenerateConfig", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
            "DEFAULT_OUT"]
 
 DEFAULT_OUT = REPO_ROOT / "generated"
@@ -35,31 +35,47 @@ def render_all(config=GenerateConfig()):
     import casadi  # noqa: F401  (fail early with a clear import error)
     from derive.model import build_model
 
+    from .c_sources import render_c_sources
     from .casadi_functions import casadi_file_name, casadi_function
-    from .controller_config import controller_config_json
+    from .controller_config import controller_config, controller_config_json
     from .specs import build_specs
 
     params = load_parameters(config.params_path)
     model = build_model()
+    specs = build_specs(model)
     files = {}
+    # C sources first: a broken template fails before any other work.
+    c_files, templates_used = render_c_sources(specs, model, params, controller_config(model, params),
+                                               config.templates_dir)
+    files.update(c_files)
     with tempfile.TemporaryDirectory() as tmp:
-        for spec in build_specs(model):
+        for spec in specs:
             path = Path(tmp) / casadi_file_name(spec)
             casadi_function(spec).save(str(path))
             files[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
     files["controller_config.json"] = controller_config_json(model, params)
     # (lead) derivation_report.md is added here by enuvo_gen.report.
-    files["manifest.json"] = _manifest(files, params)
+    files["manifest.json"] = _manifest(files, params, templates_used)
     return files
 
 
-def _manifest(files, params):
+def _manifest(files, params, templates_used):
+    """Provenance: hash of every file, the tool version, the parameter file and each template.
+
+    ``file_templates`` says which templates rendered which file, so ``check`` can tell a hand
+    edit from a changed parameter file or template.
+    """
+    templates = {}
+    for used in templates_used.values():
+        templates.update(used)
     manifest = {
         "generator": "enuvo-gen",
         "version": __version__,
         "parameter_file_sha256": params.sha256,
         "regenerate": "enuvo-gen generate",
         "files": {name: _sha256(files[name]) for name in sorted(files)},
+        "templates": {name: templates[name] for name in sorted(templates)},
+        "file_templates": {name: sorted(templates_used[name]) for name in sorted(templates_used)},
     }
     return (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode()
 
@@ -90,19 +106,56 @@ def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
 
 def check(out_dir=DEFAULT_OUT, config=GenerateConfig()):
     """Names of files that differ from a fresh generation (missing, changed or extra)."""
+    return [name for name, _ in stale_report(out_dir, config)]
+
+
+def _read_manifest(out_dir):
+    try:
+        return json.loads((Path(out_dir) / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def _stale_reason(name, blob, old, fresh):
+    """Why the file ``name`` (bytes ``blob`` on disk) differs from a fresh generation."""
+    recorded = old.get("files", {}).get(name)
+    if recorded is None:
+        return "not in the recorded manifest"
+    if _sha256(blob) != recorded:
+        return "hand edit (differs from the hash its manifest records)"
+    reasons = []
+    if old.get("parameter_file_sha256") != fresh.get("parameter_file_sha256"):
+        reasons.append("parameter file changed")
+    for template in fresh.get("file_templates", {}).get(name, []):
+        if old.get("templates", {}).get(template) != fresh["templates"][template]:
+            reasons.append(f"template {template} changed")
+    if old.get("version") != fresh.get("version"):
+        reasons.append(f"tool version {old.get('version')} -> {fresh.get('version')}")
+    return ", ".join(reasons) or "generator output changed"
+
+
+def stale_report(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+    """[(name, reason)] for every file that differs from a fresh generation, sorted by name."""
     files = render_all(config)
     out_dir = Path(out_dir)
+    old = _read_manifest(out_dir)
+    fresh = json.loads(files["manifest.json"])
     stale = []
     for name in sorted(files):
         path = out_dir / name
-        if not path.is_file() or path.read_bytes() != files[name]:
-            stale.append(name)
+        if not path.is_file():
+            stale.append((name, "missing"))
+            continue
+        blob = path.read_bytes()
+        if blob != files[name]:
+            reason = "differs" if name == "manifest.json" else _stale_reason(name, blob, old, fresh)
+            stale.append((name, reason))
     if out_dir.is_dir():
         for path in sorted(out_dir.rglob("*")):
             rel = path.relative_to(out_dir).as_posix()
             if path.is_file() and rel not in files:
-                stale.append(rel)
-    return stale
+                stale.append((rel, "not generated (extra file)"))
+    return sorted(stale)
 
 
 def _config(args):
@@ -118,10 +171,10 @@ def run_generate(args):
 
 def run_check(args):
     out = Path(args.out) if args.out else DEFAULT_OUT
-    stale = check(out, _config(args))
+    stale = stale_report(out, _config(args))
     if stale:
-        for name in stale:
-            print(f"stale: {name}", file=sys.stderr)
+        for name, reason in stale:
+            print(f"stale: {name} ({reason})", file=sys.stderr)
         raise StaleError(f"{len(stale)} file(s) in {out} differ from a fresh generation; "
                          f"run 'enuvo-gen generate' to update")
     print(f"{out}: up to date")

@@ -153,10 +153,19 @@ def build_specs(model):
     for mode in sorted(model.controller_u):
         specs.append(FunctionSpec(
             f"controller_{mode}", (s, y, gains, p),
-            (Port("u", _matrix([model.controller_u[mode]])), Port("sdot", model.controller_rate[mode])),
+            (Port("u", _matrix([model.controller_u[mode]]), "motor current [A]"),
+             Port("sdot", model.controller_rate[mode], "controller state rate, order of s")),
             f"Controller {mode}: current u and controller-state rate s' (forward Euler: s+ = s + dt s')",
-            "(6)-(9), Section 3.2, Section 4, (14)-(15)"))
+            _CONTROLLER_EQUATIONS[mode]))
     return tuple(specs)
+
+
+# The paper's equations each controller mode implements (comments of the generated C).
+_CONTROLLER_EQUATIONS = {
+    "bs_sf": "(6)-(9), Section 3.2 update laws, Section 4 wheel term",
+    "bs_est": "(6)-(9), Section 3.2 update laws, Section 4 wheel term, differentiator (14)-(15)",
+    "lq_est": "Section 6.3 LQ law, differentiator (14)-(15)",
+}
 
 
 def _known_model_u0(model):

@@ -1,0 +1,56 @@
+"""Render the C sources of both precisions: one table says which template renders which file.
+
+Layout under ``generated/``: ``c/`` holds the ``double`` build, ``c_float/`` the ``float`` build.
+Both folders define the same C names (``enuvo_plant_ode``, ``enuvo_controller_step``, ...), so
+firmware compiles exactly one of them; the type differs, the API does not.
+"""
+from dataclasses import dataclass
+
+from .. import __version__
+from ..params import PLANT_KEYS
+from .c_context import as_mapping, banner, controller_context, model_context
+from .c_printer import PRECISIONS
+from .jinja_env import render_template, template_sha256
+
+__all__ = ["CFile", "C_FILES", "render_c_sources"]
+
+
+@dataclass(frozen=True)
+class CFile:
+    """``template`` renders ``file_name`` from the context called ``context``."""
+
+    file_name: str
+    template: str
+    context: str   # "model" or "controller"
+
+
+#: Which template renders which file (in every precision folder).
+C_FILES = (
+    CFile("enuvo_model.h", "model.h.jinja", "model"),
+    CFile("enuvo_model.c", "model.c.jinja", "model"),
+    CFile("enuvo_controller.h", "controller.h.jinja", "controller"),
+    CFile("enuvo_controller.c", "controller.c.jinja", "controller"),
+)
+
+
+def render_c_sources(specs, model, params, config_dict, templates_dir=None, cse=True):
+    """Return ``(files, templates_used)``.
+
+    ``files``: {relative path: bytes}; ``templates_used``: {relative path: {template: sha256}},
+    the provenance the manifest and the banners record.
+    """
+    units = {key: unit for key, unit, _ in PLANT_KEYS}
+    files, used = {}, {}
+    for precision in PRECISIONS:
+        contexts = {
+            "model": model_context(specs, model, params, precision, units, cse=cse),
+            "controller": controller_context(specs, model, params, config_dict, precision, units, cse=cse),
+        }
+        for entry in C_FILES:
+            rel = f"{precision.folder}/{entry.file_name}"
+            templates = {entry.template: template_sha256(entry.template, templates_dir)}
+            text = render_template(entry.template, as_mapping(contexts[entry.context]), templates_dir)
+            head = banner(entry.file_name, __version__, params.sha256, templates, precision.name)
+            files[rel] = (head + "\n" + text).encode("utf-8")
+            used[rel] = templates
+    return files, used
