@@ -57,9 +57,12 @@ def _fail(path, key, problem):
 
 
 def _suggest(key, known):
-    lowered = {k.lower(): k for k in known}
-    close = difflib.get_close_matches(key.lower(), list(lowered), n=1, cutoff=0.3)
-    return f" (did you mean '{lowered[close[0]]}'?)" if close else ""
+    """The closest known key, exact case first (m and M are different parameters)."""
+    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.3)
+    if not close:
+        lowered = {k.lower(): k for k in reversed(list(known))}
+        close = [lowered[k] for k in difflib.get_close_matches(key.lower(), list(lowered), n=1, cutoff=0.3)]
+    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 def _number(path, key, raw, unit):

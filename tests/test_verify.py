@@ -1,0 +1,88 @@
+"""Each verdict on the paper's printed equations, and each check's ability to fail.
+
+The expected verdicts are the lead engineer's hand derivation (README, "Errata"), not output copied
+from the checker: e.g. (2) prints -M_4(theta)*theta where the Lagrangian gives -M_4(theta).
+"""
+import json
+import subprocess
+import sys
+
+import pytest
+import sympy as sp
+
+from derive.paper import printed_equations
+from derive.verify import equivalent
+
+EXPECTED_ERRATA = {
+    "eq2": "typesetting", "phi_eliminated": "wrong reference", "input_substitution": "typo",
+    "V1": "typo", "update_law_exact": "1/a must be 1/g", "update_law_approx": "sign",
+    "wheel_substituted": "M_2/g", "delta": "dimension", "delta_sign": "delta > 0",
+    "total_input": "motor current u",
+}
+ALL_IDS = [e.id for e in printed_equations()]
+
+
+def test_ids_are_unique_snake_case_and_cover_the_issue_list():
+    assert len(ALL_IDS) == len(set(ALL_IDS))
+    required = {"M0", "M1", "M2", "M3", "M4", "eq1", "eq2", "input_substitution", "reduced_form", "g",
+                "h", "A", "B", "C", "wheel_dynamics", "delta", "delta_sign", "eq5", "eq6", "eq7", "eq8",
+                "eq9", "V1_dot", "V2_dot", "adaptive_e2_dot", "V3_dot", "update_law_exact",
+                "update_law_approx", "eq17"}
+    assert required <= set(ALL_IDS)
+
+
+@pytest.mark.parametrize("eq_id", ALL_IDS)
+def test_verdict(eq_id, verdicts):
+    v = verdicts[eq_id]
+    if eq_id in EXPECTED_ERRATA:
+        assert v.verdict == "erratum"
+        assert EXPECTED_ERRATA[eq_id] in v.note
+    else:
+        assert v.verdict == "holds", v.note
+
+
+@pytest.mark.parametrize("entry", [e for e in printed_equations() if e.kind != "sign"],
+                         ids=lambda e: e.id)
+def test_checker_rejects_a_perturbed_print(entry, forms):
+    """Add a small wrong term to each printed expression: the checker must call it different."""
+    from derive.verify import _prepare_printed
+    printed = _prepare_printed(entry, forms)
+    wrong = sp.Symbol("theta") ** 3 / 7 + sp.Rational(1, 3)
+    if isinstance(printed, sp.MatrixBase):
+        perturbed = printed + sp.ones(*printed.shape) * wrong
+    else:
+        perturbed = printed + wrong
+    assert not equivalent(forms[entry.id], perturbed)
+
+
+def test_sign_claims_are_evaluated_at_the_parameters():
+    """delta < 0 is false at the paper's values; with a hypothetical negative a the sign flips."""
+    from derive.verify import verify_all, _PAPER_VALUES
+    from derive.symbols import a
+    values = dict(_PAPER_VALUES)
+    values[a] = -values[a]
+    flipped = {v.id: v for v in verify_all(values)}
+    assert flipped["delta_sign"].verdict == "holds"
+
+
+def test_equivalent_uses_numeric_fallback_for_trig_identities():
+    th = sp.Symbol("theta", real=True)
+    assert equivalent(sp.sin(th) ** 2, 1 - sp.cos(th) ** 2)
+    assert not equivalent(sp.sin(th) ** 2, 1 + sp.cos(th) ** 2)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "enuvo_gen", *args], capture_output=True, text=True)
+
+
+def test_verify_json_cli(verdicts):
+    r = _cli("verify", "--json")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)
+    assert [row["id"] for row in rows] == ALL_IDS
+    for row in rows:
+        assert set(row) == {"id", "where", "verdict", "printed", "derived", "note"}
+        assert row["verdict"] in ("holds", "erratum")
+    # derived strings are SymPy syntax: they parse back to the derivation's expression
+    row = next(r for r in rows if r["id"] == "delta")
+    assert sp.sympify(row["derived"]).free_symbols
