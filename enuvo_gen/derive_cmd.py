@@ -1,4 +1,5 @@
 """The `derive`, `verify` and `report` commands."""
+import functools
 import json
 import sys
 from pathlib import Path
@@ -6,7 +7,7 @@ from pathlib import Path
 from . import REPO_ROOT
 from .numbers import load_checked, model_numbers
 
-__all__ = ["run_derive", "run_verify", "run_report", "verification", "REPORT_PATH"]
+__all__ = ["run_derive", "run_verify", "run_report", "verification", "report_text", "REPORT_PATH"]
 
 REPORT_PATH = REPO_ROOT / "generated" / "derivation_report.md"
 
@@ -17,6 +18,22 @@ def verification(model, params):
 
     values = dict(zip(model.parameters, params.plant_vector()))
     return verify_all(values), self_checks(values)
+
+
+@functools.lru_cache(maxsize=4)
+def _report_text(params_path, params_sha256):
+    from .report import render_report
+
+    model, params = load_checked(params_path)
+    verdicts, checks = verification(model, params)
+    return render_report(model, params, verdicts, checks, model_numbers(model, params))
+
+
+def report_text(params_path=None):
+    """The derivation report for a parameter file (cached per file content within a process)."""
+    from .params import load_parameters
+
+    return _report_text(params_path, load_parameters(params_path).sha256)
 
 
 def run_derive(args):
@@ -60,11 +77,7 @@ def run_verify(args):
 
 
 def run_report(args):
-    from .report import render_report
-
-    model, params = load_checked(args.params)
-    verdicts, checks = verification(model, params)
-    text = render_report(model, params, verdicts, checks, model_numbers(model, params))
+    text = report_text(args.params)
     out = Path(args.out) if args.out else REPORT_PATH
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")

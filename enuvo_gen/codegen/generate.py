@@ -33,15 +33,16 @@ def _sha256(blob):
 def render_all(config=GenerateConfig()):
     """Return {relative path: bytes} of every generated file (nothing is written)."""
     import casadi  # noqa: F401  (fail early with a clear import error)
-    from derive.model import build_model
 
     from .c_sources import render_c_sources
     from .casadi_functions import casadi_file_name, casadi_function
     from .controller_config import controller_config, controller_config_json
     from .specs import build_specs
 
-    params = load_parameters(config.params_path)
-    model = build_model()
+    from ..derive_cmd import report_text
+    from ..numbers import load_checked
+
+    model, params = load_checked(config.params_path)
     specs = build_specs(model)
     files = {}
     # C sources first: a broken template fails before any other work.
@@ -54,7 +55,7 @@ def render_all(config=GenerateConfig()):
             casadi_function(spec).save(str(path))
             files[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
     files["controller_config.json"] = controller_config_json(model, params)
-    # (lead) derivation_report.md is added here by enuvo_gen.report.
+    files["derivation_report.md"] = report_text(config.params_path).encode("utf-8")
     files["manifest.json"] = _manifest(files, params, templates_used)
     return files
 
