@@ -1,0 +1,231 @@
+r"""The controllers of Sections 3-6 on the emitted CasADi laws: continuous-time and sampled-data.
+
+Every controller is one generated law ``controller_<mode>(s[10], y[4], gains[14], p[11]) -> (u, sdot)``
+(``derive/controller.py``) with a gain vector and the controller's *nominal* plant parameters.
+
+Decisions (taken from the derivation, documented in ``docs/simulation.md``):
+
+* ``gamma_3`` carries the sign of :math:`g(0)`: the update law is :math:`\dot{\hat g} = \gamma_3 e_2
+  (\xi + \hat\Gamma)` with :math:`\gamma_3 = \gamma_1/g` (Section 3.2, :math:`\dot V_3`), and
+  :math:`g(0) = -0.0265 < 0` at the paper's parameters, so the paper's "6" is used as -6.
+* initial estimates: :math:`\hat g(0) = g(0)` and :math:`\hat\Gamma(0) = \Gamma(0, 0) = 0` of the
+  nominal model; the differentiators start at the first measurement with zero rate and zero bound.
+* the LQ law is :math:`u = +Kz`, :math:`z = (\theta, \phi, \dot\theta, \dot\phi)`: the only order
+  and sign under which the printed K stabilises the derived linearisation.
+* sampled data (identical to the generated C): :math:`u_k = \mathrm{law}(s_k, y_k).u`,
+  :math:`s_{k+1} = s_k + \Delta t\,\dot s_k` (forward Euler), :math:`u_k` held over the interval
+  (ZOH), optionally clamped to :math:`\pm u_\max` after the law.
+
+Beyond the paper (clearly labelled, never used in the paper's scenarios): the LQ law with a K from
+the Riccati equation of the derived linearisation, and backstepping without the wheel term.
+"""
+import math
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from .errors import SimulationError
+from .plant import measurement, rk4
+
+__all__ = ["ControllerSpec", "paper_controller", "riccati_gain", "lqr_controller",
+           "without_wheel_term", "controller", "CONTROLLER_NAMES", "PAPER_CONTROLLERS",
+           "RICCATI_Q", "RICCATI_R", "step_function", "joint_rhs", "continuous_step_function"]
+
+PAPER_CONTROLLERS = ("bs_sf", "bs_est", "lq_est")
+#: Every controller the simulator knows; the last three are beyond the paper.
+CONTROLLER_NAMES = PAPER_CONTROLLERS + ("lq_est_riccati", "bs_sf_nowheel", "bs_est_nowheel")
+
+#: LQR weights for the Riccati variant, on z = (theta, phi, theta', phi') [rad, rad/s] and u [A].
+#: Bryson-style: 5 deg of body angle, 1 rad of wheel angle and 1 A of current cost the same.
+RICCATI_Q = (1.0 / math.radians(5.0) ** 2, 1.0, 0.0, 0.0)
+RICCATI_R = 1.0
+
+_LABELS = {
+    "bs_sf": "backstepping, state feedback (paper)",
+    "bs_est": "backstepping + velocity estimators (paper)",
+    "lq_est": "LQ (paper K) + velocity estimators (paper)",
+    "lq_est_riccati": "LQ (Riccati K) + velocity estimators [beyond the paper]",
+    "bs_sf_nowheel": "backstepping, state feedback, no wheel term [beyond the paper]",
+    "bs_est_nowheel": "backstepping + estimators, no wheel term [beyond the paper]",
+}
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One controller: generated law ``mode``, its gains (config order) and nominal plant vector."""
+
+    name: str
+    mode: str
+    gains: tuple
+    nominal: tuple
+    label: str = ""
+
+    def law(self, model):
+        return model[f"controller_{self.mode}"]
+
+    def g0(self, model):
+        return model.g0(self.nominal)
+
+    def initial_state(self, model, x0):
+        """s(0) by the rule of ``controller_config.json``: ghat = g(0) of the nominal model,
+        Gammahat = 0, xhat = the first measured angles, all other states 0."""
+        rule = model.config["initial_state"]
+        angles = {"theta(0)": float(x0[0]), "phi(0)": float(x0[2])}
+        s = []
+        for name in model.state_names:
+            value = rule[name]
+            if name == "ghat":
+                s.append(self.g0(model))
+            elif isinstance(value, str):
+                if value not in angles:
+                    raise SimulationError(f"initial_state.{name}: unknown rule {value!r}")
+                s.append(angles[value])
+            else:
+                s.append(float(value))
+        return np.array(s)
+
+    def evaluate(self, model, s, y):
+        """(u, sdot) of the continuous-time law at controller state ``s`` and measurement ``y``."""
+        u, sdot = self.law(model)(s, y, list(self.gains), list(self.nominal))
+        return float(u), np.asarray(sdot, dtype=float).ravel()
+
+
+def _gamma3_signed(model, gains, nominal):
+    gains = list(gains)
+    j = model.gain_names.index("gamma_3")
+    gains[j] = math.copysign(abs(gains[j]), model.g0(nominal))
+    return tuple(gains)
+
+
+def paper_controller(model, mode, params=None):
+    """The paper's controller ``mode`` with the paper's gains.
+
+    Without ``params`` the gains and nominal plant come from ``controller_config.json``; with a
+    :class:`enuvo_gen.params.Parameters` they come from that file (gamma_3 signed by its g(0)).
+    """
+    if mode not in PAPER_CONTROLLERS:
+        raise SimulationError(f"unknown controller mode {mode!r}; known: {', '.join(PAPER_CONTROLLERS)}")
+    if params is None:
+        gains, nominal = model.gains(mode), model.plant_parameters
+    else:
+        nominal = tuple(params.plant_vector())
+        gains = _gamma3_signed(model, params.gain_vector(model.gain_set(mode)), nominal)
+    return ControllerSpec(mode, mode, tuple(float(v) for v in gains), tuple(float(v) for v in nominal),
+                          _LABELS[mode])
+
+
+def riccati_gain(model, p, Q=RICCATI_Q, R=RICCATI_R):
+    r"""K (order z = (theta, phi, theta', phi'), law u = +K z) from the continuous Riccati equation.
+
+    Solves :math:`A^TP + PA - PBR^{-1}B^TP + Q = 0` on the derived linearisation at ``p``
+    (state order (theta, theta', phi, phi')) and returns :math:`K = -R^{-1}B^TP` reordered to z.
+    """
+    from scipy.linalg import solve_continuous_are
+
+    A, B = model.linearization(p)
+    order = [0, 2, 1, 3]                      # z index -> x index
+    Qx = np.zeros((4, 4))
+    Qx[order, order] = Q
+    P = solve_continuous_are(A, B, Qx, np.array([[R]]))
+    Kx = -(B.T @ P) / R
+    return tuple(float(v) for v in Kx.ravel()[order])
+
+
+def lqr_controller(model, params=None):
+    """[beyond the paper] lq_est with K from :func:`riccati_gain` at the nominal model."""
+    base = paper_controller(model, "lq_est", params)
+    gains = list(base.gains)
+    gains[10:14] = riccati_gain(model, base.nominal)
+    return replace(base, name="lq_est_riccati", gains=tuple(gains), label=_LABELS["lq_est_riccati"])
+
+
+def without_wheel_term(spec):
+    """[beyond the paper] the backstepping law with q_1 = q_2 = q_3 = 0 (friction compensation kept)."""
+    gains = list(spec.gains)
+    gains[5:8] = (0.0, 0.0, 0.0)
+    name = f"{spec.name}_nowheel"
+    return replace(spec, name=name, gains=tuple(gains), label=_LABELS.get(name, name))
+
+
+def controller(model, name, params=None):
+    """Any controller of :data:`CONTROLLER_NAMES` by name."""
+    if name in PAPER_CONTROLLERS:
+        return paper_controller(model, name, params)
+    if name == "lq_est_riccati":
+        return lqr_controller(model, params)
+    if name in ("bs_sf_nowheel", "bs_est_nowheel"):
+        return without_wheel_term(paper_controller(model, name[: -len("_nowheel")], params))
+    raise SimulationError(f"unknown controller {name!r}; known: {', '.join(CONTROLLER_NAMES)}")
+
+
+def step_function(model, mode, substeps):
+    r"""One sampling interval as a CasADi SX function (the sampled-data rule of the generated C).
+
+    ``step(w[14], gains[14], p_nom[11], p_plant[11], dt, u_max) -> (w_next[14], u)`` with
+    :math:`w = (s, x)`: :math:`u_k = \mathrm{sat}_{u_\max}(\mathrm{law}(s_k, y_k).u)`,
+    :math:`s_{k+1} = s_k + \Delta t\,\dot s_k`, and :math:`x_{k+1}` from ``substeps`` RK4 steps of
+    the plant over :math:`\Delta t` with :math:`u_k` held. ``u_max = inf`` means no saturation.
+    """
+    w = ca.SX.sym("w", 14)
+    gains = ca.SX.sym("gains", 14)
+    p_nom = ca.SX.sym("p_nom", 11)
+    p_plant = ca.SX.sym("p_plant", 11)
+    dt = ca.SX.sym("dt")
+    u_max = ca.SX.sym("u_max")
+    s, x = w[:10], w[10:]
+    u_law, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
+    u = ca.fmin(ca.fmax(u_law, -u_max), u_max)
+    x_next = rk4(model["plant_ode"], x, u, p_plant, dt / substeps, substeps)
+    return ca.Function(f"step_{mode}_{substeps}", [w, gains, p_nom, p_plant, dt, u_max],
+                       [ca.vertcat(s + dt * sdot, x_next), u],
+                       ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"])
+
+
+def joint_rhs(model, mode):
+    r"""Continuous-time closed loop :math:`\dot w = (\dot s, f(x, u))` as an SX function with Jacobian.
+
+    ``rhs(w[14], gains, p_nom, p_plant) -> (wdot[14], u)``, ``jac(w, gains, p_nom, p_plant) -> J``.
+    """
+    w = ca.SX.sym("w", 14)
+    gains = ca.SX.sym("gains", 14)
+    p_nom = ca.SX.sym("p_nom", 11)
+    p_plant = ca.SX.sym("p_plant", 11)
+    s, x = w[:10], w[10:]
+    u, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
+    wdot = ca.vertcat(sdot, model["plant_ode"](x, u, p_plant))
+    rhs = ca.Function(f"joint_{mode}", [w, gains, p_nom, p_plant], [wdot, u])
+    jac = ca.Function(f"joint_jac_{mode}", [w, gains, p_nom, p_plant], [ca.jacobian(wdot, w)])
+    return rhs, jac
+
+
+def continuous_step_function(model, mode, h, n_inner):
+    r"""``n_inner`` RK4 steps of size ``h`` of the joint continuous-time closed loop.
+
+    ``macro(w[14], gains, p_nom, p_plant) -> (w_next[14], u)``, ``u`` the law at ``w``. The law is
+    re-evaluated at every RK4 stage (no hold): the continuous-time controller.
+    """
+    rhs, _ = joint_rhs(model, mode)
+    w = ca.SX.sym("w", 14)
+    gains = ca.SX.sym("gains", 14)
+    p_nom = ca.SX.sym("p_nom", 11)
+    p_plant = ca.SX.sym("p_plant", 11)
+
+    def f(v):
+        return rhs(v, gains, p_nom, p_plant)[0]
+
+    k1 = f(w)
+    k2 = f(w + h / 2 * k1)
+    k3 = f(w + h / 2 * k2)
+    k4 = f(w + h * k3)
+    one = ca.Function("rk4_joint", [w, gains, p_nom, p_plant], [w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    inner = one.mapaccum("rk4_inner", n_inner)
+    W = ca.MX.sym("w", 14)
+    G = ca.MX.sym("gains", 14)
+    PN = ca.MX.sym("p_nom", 11)
+    PP = ca.MX.sym("p_plant", 11)
+    w_all = inner(W, G, PN, PP)
+    u0 = rhs(W, G, PN, PP)[1]
+    tag = f"{h:.3e}".replace(".", "p").replace("-", "m").replace("+", "")
+    return ca.Function(f"cont_{mode}_{tag}_{n_inner}", [W, G, PN, PP], [w_all[:, -1], u0],
+                       ["w", "gains", "p_nom", "p_plant"], ["w_next", "u"])

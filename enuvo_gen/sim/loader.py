@@ -1,0 +1,117 @@
+"""Load the emitted model (CasADi functions + controller_config.json) from a generated/ folder."""
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+from enuvo_gen import REPO_ROOT
+
+from .errors import SimulationError
+
+__all__ = ["FUNCTION_NAMES", "MODES", "Model", "load_model", "default_model_dir"]
+
+#: The CasADi functions the runtime uses, by file stem (``<dir>/casadi/<name>.casadi``).
+FUNCTION_NAMES = (
+    "plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization", "backstepping_u0",
+    "wheel_term", "controller_bs_sf", "controller_bs_est", "controller_lq_est",
+)
+MODES = ("bs_sf", "bs_est", "lq_est")
+
+
+def default_model_dir():
+    return REPO_ROOT / "generated"
+
+
+@dataclass(frozen=True)
+class Model:
+    """The emitted model: CasADi functions by name and the parsed controller configuration.
+
+    ``config`` is ``controller_config.json`` as written by ``enuvo-gen generate``: plant parameter
+    names/values, ``g0``, ``gain_names``, ``controller_state_names``, ``initial_state``,
+    ``modes[mode] = {gain_set, gains}`` (gamma_3 already signed by g(0)) and ``update_rule``.
+    """
+
+    directory: Path
+    functions: dict
+    config: dict
+
+    def __getitem__(self, name):
+        return self.functions[name]
+
+    @property
+    def plant_parameters(self):
+        return tuple(float(v) for v in self.config["plant_parameters"])
+
+    @property
+    def gain_names(self):
+        return tuple(self.config["gain_names"])
+
+    @property
+    def state_names(self):
+        return tuple(self.config["controller_state_names"])
+
+    def gains(self, mode):
+        return tuple(float(v) for v in self.config["modes"][mode]["gains"])
+
+    def gain_set(self, mode):
+        return self.config["modes"][mode]["gain_set"]
+
+    def g0(self, p):
+        """g(theta=0) of the reduced form (Section 2) at plant vector ``p``."""
+        return float(self.functions["reduced"](0.0, 0.0, list(p))[0])
+
+    def linearization(self, p):
+        """(A, B) of the derived linearisation at x = 0, x = (theta, theta', phi, phi')."""
+        import numpy as np
+
+        A, B = self.functions["linearization"](list(p))
+        return np.array(A, dtype=float), np.array(B, dtype=float).reshape(4, 1)
+
+
+def _load_function(path):
+    try:
+        return ca.Function.load(str(path))
+    except RuntimeError as exc:
+        raise SimulationError(f"{path}: cannot load CasADi function: {str(exc).splitlines()[0]}") from None
+
+
+def _check_config(path, config):
+    required = ("plant_parameters", "g0", "gain_names", "controller_state_names", "initial_state",
+                "modes", "update_rule")
+    missing = [k for k in required if k not in config]
+    if missing:
+        raise SimulationError(f"{path}: missing key(s) {', '.join(missing)}")
+    for mode in MODES:
+        if mode not in config["modes"]:
+            raise SimulationError(f"{path}: modes: no entry for controller mode {mode!r}")
+        if len(config["modes"][mode]["gains"]) != len(config["gain_names"]):
+            raise SimulationError(f"{path}: modes.{mode}.gains: expected {len(config['gain_names'])} values")
+    if not all(math.isfinite(float(v)) for v in config["plant_parameters"]):
+        raise SimulationError(f"{path}: plant_parameters: non-finite value")
+
+
+def load_model(model_dir=None):
+    """Load the functions and configuration from ``model_dir`` (default: ``REPO_ROOT/generated``).
+
+    Raises :class:`SimulationError` naming the missing or unreadable file.
+    """
+    directory = Path(model_dir) if model_dir is not None else default_model_dir()
+    if not directory.is_dir():
+        raise SimulationError(f"{directory}: model folder does not exist (run `enuvo-gen generate`)")
+    functions = {}
+    for name in FUNCTION_NAMES:
+        path = directory / "casadi" / f"{name}.casadi"
+        if not path.is_file():
+            raise SimulationError(f"{path}: missing (run `enuvo-gen generate --out {directory}`)")
+        functions[name] = _load_function(path)
+    cfg_path = directory / "controller_config.json"
+    try:
+        config = json.loads(cfg_path.read_text())
+    except OSError as exc:
+        raise SimulationError(f"{cfg_path}: cannot read: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise SimulationError(f"{cfg_path}: not valid JSON: {exc}") from None
+    _check_config(cfg_path, config)
+    return Model(directory=directory, functions=functions, config=config)

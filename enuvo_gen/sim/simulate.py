@@ -1,0 +1,258 @@
+r"""Run one closed loop: sampled-data (the generated C's rule) or continuous-time, ending at a fall.
+
+Sampled data: one CasADi step function per (mode, RK4 substeps) — controller law, forward-Euler
+controller update, ZOH plant integration by fixed-step RK4 — compiled once to C (cached under
+``build/sim-cache``, CasADi's VM if no compiler) and rolled over the horizon with
+``Function.mapaccum``; falls are found on the returned trajectory. Continuous time: the joint
+plant + controller ODE by fixed-step RK4 (default 10 us), compiled the same way.
+"""
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .compile import compiled, find_compiler
+from .controllers import continuous_step_function, step_function
+from .errors import SimulationError
+from .plant import FALL_ANGLE
+
+__all__ = ["SimOptions", "Run", "Simulator", "CHUNK"]
+
+#: Sampling intervals per compiled call; the horizon is rounded up to whole chunks and trimmed.
+CHUNK = 250
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How to simulate.
+
+    rate: controller sampling rate [Hz]; continuous: use the continuous-time law instead;
+    max_substep: largest RK4 step of the plant inside one hold interval [s];
+    u_max: saturation of the applied current [A] (None: none); backend: "compiled", "vm" or
+    "auto" (compiled when a C compiler is found); output_rate: sample rate of the continuous-time
+    output [Hz]; continuous_step: RK4 step of the continuous-time closed loop [s].
+    """
+
+    rate: float = 1000.0
+    continuous: bool = False
+    max_substep: float = 1e-3
+    u_max: float | None = None
+    backend: str = "auto"
+    cache_dir: str | None = None
+    output_rate: float = 1000.0
+    continuous_step: float = 1e-5
+
+    def __post_init__(self):
+        if not (self.rate > 0 and math.isfinite(self.rate)):
+            raise SimulationError(f"rate must be a positive number of Hz, got {self.rate!r}")
+        if self.u_max is not None and not self.u_max > 0:
+            raise SimulationError(f"u_max must be positive, got {self.u_max!r}")
+        if self.backend not in ("auto", "compiled", "vm"):
+            raise SimulationError(f"backend must be auto, compiled or vm, got {self.backend!r}")
+
+    @property
+    def dt(self):
+        return 1.0 / self.rate
+
+    @property
+    def substeps(self):
+        return max(1, math.ceil(self.dt / self.max_substep - 1e-9))
+
+
+@dataclass(frozen=True)
+class Run:
+    """One simulated run. ``t`` (n), ``x`` (n x 4: theta, theta', phi, phi'), ``s`` (n x 10),
+    ``u`` (n: the current applied from t[k] on). A fall truncates the arrays at the first sample
+    with |theta| >= 90 deg (``reason`` "fell") or a non-finite state (``reason`` "diverged")."""
+
+    controller: str
+    label: str
+    theta0: float
+    t: np.ndarray
+    x: np.ndarray
+    s: np.ndarray
+    u: np.ndarray
+    fell: bool
+    reason: str
+    duration: float
+    p_plant: tuple
+    continuous: bool
+    rate: float | None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def t_end(self):
+        return float(self.t[-1])
+
+
+def _truncate(t, x, s, u):
+    """Cut the trajectory at the first fall or non-finite state; (t, x, s, u, fell, reason)."""
+    bad_theta = np.abs(x[:, 0]) >= FALL_ANGLE
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(s).all(axis=1)
+    bad = bad_theta | ~finite
+    if not bad.any():
+        return t, x, s, u, False, "none"
+    k = int(np.argmax(bad))
+    if not finite[k]:
+        k = max(k - 1, 0)
+        reason = "diverged"
+    else:
+        reason = "fell"
+    return t[: k + 1], x[: k + 1], s[: k + 1], u[: k + 1], True, reason
+
+
+class Simulator:
+    """Simulates controllers (:class:`~enuvo_gen.sim.controllers.ControllerSpec`) on the model."""
+
+    def __init__(self, model, options=SimOptions()):
+        self.model = model
+        self.options = options
+        self._steps = {}
+        self._rolls = {}
+        self._joint = {}
+        backend = options.backend
+        if backend == "auto":
+            backend = "compiled" if find_compiler() else "vm"
+        self.backend = backend
+
+    # -- sampled data ---------------------------------------------------------------------
+    def step(self, mode):
+        """The step function of ``mode`` at this rate's substep count (uncompiled SX)."""
+        key = (mode, self.options.substeps)
+        if key not in self._steps:
+            self._steps[key] = step_function(self.model, mode, self.options.substeps)
+        return self._steps[key]
+
+    def chunk(self, mode):
+        """``CHUNK`` steps in one (compiled) call: ``(w0, ...) -> (w_last, W[14 x CHUNK], U[1 x CHUNK])``."""
+        key = (mode, self.options.substeps, "chunk")
+        if key not in self._steps:
+            step = self.step(mode)
+            inner = step.mapaccum(f"acc_{mode}", CHUNK)
+            args = [ca.MX.sym(n, *step.size_in(j)) for j, n in enumerate(step.name_in())]
+            W, U = inner(*args)
+            f = ca.Function(f"chunk_{mode}_{self.options.substeps}_{CHUNK}", args, [W[:, -1], W, U])
+            if self.backend == "compiled":
+                f = compiled(f, self.options.cache_dir)
+            self._steps[key] = f
+        return self._steps[key]
+
+    def _horizon(self, duration):
+        if not (duration > 0 and math.isfinite(duration)):
+            raise SimulationError(f"duration must be a positive number of seconds, got {duration!r}")
+        n = int(round(duration * self.options.rate))
+        if n < 1:
+            raise SimulationError(f"duration {duration} s is shorter than one sample at {self.options.rate} Hz")
+        if n > 20_000_000:
+            raise SimulationError(f"{n} samples is too many (duration x rate > 2e7)")
+        return n
+
+    def _rollout(self, spec, w0, p_plant, n):
+        """n steps from w0 by repeated chunk calls through NumPy buffers; stops after a fall."""
+        f = self.chunk(spec.mode)
+        m = -(-n // CHUNK)
+        W = np.empty((m * CHUNK, 14))
+        U = np.empty(m * CHUNK)
+        u_max = self.options.u_max if self.options.u_max is not None else np.inf
+        args = [np.array(w0, dtype=float), np.asarray(spec.gains, dtype=float),
+                np.asarray(spec.nominal, dtype=float), np.asarray(p_plant, dtype=float),
+                np.array([self.options.dt]), np.array([u_max])]
+        last = np.empty(14)
+        buf, run = f.buffer()
+        for j, a in enumerate(args):
+            buf.set_arg(j, memoryview(a))
+        buf.set_res(0, memoryview(last))
+        done = 0
+        for c in range(m):
+            wc = W[c * CHUNK:(c + 1) * CHUNK]
+            uc = U[c * CHUNK:(c + 1) * CHUNK]
+            buf.set_res(1, memoryview(wc.reshape(-1)))
+            buf.set_res(2, memoryview(uc))
+            run()
+            args[0][:] = last
+            done = (c + 1) * CHUNK
+            th = wc[:, 10]
+            if not np.all(np.abs(th) < FALL_ANGLE):     # fell or non-finite: the run ends here
+                break
+        return W[:min(done, n)], U[:min(done, n)]
+
+    def sampled_batch(self, spec, x0s, duration, p_plants=None):
+        """Sampled-data runs of ``spec`` from each initial plant state in ``x0s``.
+
+        ``p_plants``: one plant vector per run (default: the controller's nominal model).
+        """
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        if p_plants is None:
+            p_plants = [spec.nominal] * len(x0s)
+        if len(p_plants) != len(x0s):
+            raise SimulationError("need one plant parameter vector per initial state")
+        n = self._horizon(duration)
+        dt = self.options.dt
+        runs = []
+        for x0, pp in zip(x0s, p_plants):
+            w0 = np.concatenate([spec.initial_state(self.model, x0), x0])
+            with np.errstate(all="ignore"):
+                W, U = self._rollout(spec, w0, pp, n)
+            traj = np.vstack([w0, W])
+            u = np.append(U, U[-1])
+            t = np.arange(len(traj)) * dt
+            tt, x, s, uu, fell, reason = _truncate(t, traj[:, 10:], traj[:, :10], u)
+            runs.append(Run(spec.name, spec.label, float(x0[0]), tt, x, s, uu, fell, reason,
+                            duration, tuple(pp), False, self.options.rate))
+        return runs
+
+    # -- continuous time ------------------------------------------------------------------
+    def _macro(self, mode):
+        opts = self.options
+        n_inner = max(1, int(round(1.0 / (opts.output_rate * opts.continuous_step))))
+        key = (mode, opts.continuous_step, n_inner)
+        if key not in self._joint:
+            f = continuous_step_function(self.model, mode, 1.0 / (opts.output_rate * n_inner), n_inner)
+            if self.backend == "compiled":
+                f = compiled(f, opts.cache_dir)
+            self._joint[key] = f
+        return self._joint[key]
+
+    def continuous_batch(self, spec, x0s, duration, p_plants=None):
+        """Continuous-time runs: the joint plant + controller ODE by fixed-step RK4 (step
+        ``continuous_step``), the law re-evaluated at every stage, output at ``output_rate``.
+
+        The differentiator's sgn term makes this ODE discontinuous (a Filippov system in sliding
+        mode); adaptive-step solvers stall there, so a small fixed step is used and checked against
+        scipy ``solve_ivp`` on the smooth state-feedback law in the tests.
+        """
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        if p_plants is None:
+            p_plants = [spec.nominal] * len(x0s)
+        if not (duration > 0 and math.isfinite(duration)):
+            raise SimulationError(f"duration must be a positive number of seconds, got {duration!r}")
+        n = max(1, int(round(duration * self.options.output_rate)))
+        batch = len(x0s)
+        roll = self._macro(spec.mode).mapaccum(f"croll_{spec.mode}", n)
+        if batch > 1:
+            roll = roll.map(batch, "serial")
+        w0 = np.column_stack([np.concatenate([spec.initial_state(self.model, x0), x0]) for x0 in x0s])
+        pp = np.column_stack([np.asarray(p, dtype=float) for p in p_plants])
+        with np.errstate(all="ignore"):
+            W, U = roll(w0, list(spec.gains), list(spec.nominal), pp)
+        W = np.asarray(W, dtype=float).reshape(14, batch, n)
+        U = np.asarray(U, dtype=float).reshape(batch, n)
+        t = np.arange(n + 1) / self.options.output_rate
+        runs = []
+        for j in range(batch):
+            traj = np.concatenate([w0[:, j:j + 1], W[:, j, :]], axis=1).T
+            u = np.append(U[j], U[j, -1])
+            tt, x, s, uu, fell, reason = _truncate(t, traj[:, 10:], traj[:, :10], u)
+            runs.append(Run(spec.name, spec.label, float(x0s[j][0]), tt, x, s, uu, fell, reason,
+                            duration, tuple(p_plants[j]), True, None))
+        return runs
+
+    def continuous(self, spec, x0, duration, p_plant=None):
+        return self.continuous_batch(spec, [x0], duration, None if p_plant is None else [p_plant])[0]
+
+    def run(self, spec, x0, duration, p_plant=None):
+        """One run, sampled-data or continuous-time per the options."""
+        if self.options.continuous:
+            return self.continuous(spec, x0, duration, p_plant)
+        return self.sampled_batch(spec, [x0], duration, None if p_plant is None else [p_plant])[0]
