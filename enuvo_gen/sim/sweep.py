@@ -1,0 +1,83 @@
+"""Beyond the paper: region of attraction along theta(0), and robustness to plant-parameter errors."""
+import math
+import sys
+
+import numpy as np
+
+from .controllers import CONTROLLER_NAMES, controller
+from .metrics import settling_time
+from .scenarios import initial_state
+
+__all__ = ["ROA_ANGLES", "ROBUST_KEYS", "recovered", "region_of_attraction", "robustness", "sweep"]
+
+#: theta(0) grid of the region of attraction [deg]: 1 deg resolution up to 89 deg.
+ROA_ANGLES = tuple(float(d) for d in range(1, 90))
+#: Plant parameters perturbed in the robustness study (names in the plant vector).
+ROBUST_KEYS = ("m", "l", "J_p")
+
+
+def recovered(run):
+    """Recovered = did not fall and |theta| settled within 0.5 deg before the end."""
+    return (not run.fell) and settling_time(run.t, run.x[:, 0]) is not None
+
+
+def _progress(total, desc, enabled):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, file=sys.stderr, disable=not enabled, leave=False)
+
+
+def region_of_attraction(sim, specs, duration=10.0, progress=True):
+    """Per controller: recovered flag per theta(0) in :data:`ROA_ANGLES`; ``largest_deg`` is the
+    largest angle up to which every angle from 1 deg is recovered (0 if 1 deg is not)."""
+    out = {}
+    with _progress(len(specs) * len(ROA_ANGLES), "region of attraction", progress) as bar:
+        for spec in specs:
+            flags = []
+            for deg in ROA_ANGLES:
+                flags.append(recovered(sim.run(spec, initial_state(deg), duration)))
+                bar.update(1)
+            largest = 0
+            for deg, ok in zip(ROA_ANGLES, flags):
+                if not ok:
+                    break
+                largest = int(deg)
+            out[spec.name] = {"label": spec.label, "theta0_deg": list(ROA_ANGLES), "recovered": flags,
+                              "largest_deg": largest,
+                              "any_recovered_deg": [int(d) for d, ok in zip(ROA_ANGLES, flags) if ok]}
+    return out
+
+
+def robustness(sim, model, specs, samples=200, seed=1, spread=0.2, theta0_deg=5.0, duration=10.0,
+               progress=True):
+    """Monte-Carlo: m, l, J_p of the plant each scaled by U(1 - spread, 1 + spread) (seeded),
+    against every controller's unchanged nominal model. Fraction recovered, worst settling time."""
+    names = model.config["plant_parameter_names"]
+    idx = [names.index(k) for k in ROBUST_KEYS]
+    rng = np.random.default_rng(seed)
+    factors = rng.uniform(1 - spread, 1 + spread, size=(samples, len(idx)))
+    result = {"samples": samples, "seed": seed, "spread": spread, "theta0_deg": theta0_deg,
+              "perturbed": list(ROBUST_KEYS), "duration_s": duration, "controllers": {}}
+    with _progress(len(specs) * samples, "robustness", progress) as bar:
+        for spec in specs:
+            n_ok, worst = 0, None
+            for f in factors:
+                p = np.array(spec.nominal, dtype=float)
+                p[idx] *= f
+                run = sim.run(spec, initial_state(theta0_deg), duration, p_plant=tuple(p))
+                if recovered(run):
+                    n_ok += 1
+                    ts = settling_time(run.t, run.x[:, 0])
+                    worst = ts if worst is None else max(worst, ts)
+                bar.update(1)
+            result["controllers"][spec.name] = {"label": spec.label, "fraction_recovered": n_ok / samples,
+                                                "worst_settling_s": worst}
+    return result
+
+
+def sweep(sim, model, params=None, names=CONTROLLER_NAMES, samples=200, seed=1, progress=True):
+    """Both studies for the controllers ``names`` (paper's and labelled variants)."""
+    specs = [controller(model, n, params) for n in names]
+    return {"rate_hz": sim.options.rate,
+            "roa": region_of_attraction(sim, specs, progress=progress),
+            "robustness": robustness(sim, model, specs, samples=samples, seed=seed, progress=progress)}
