@@ -1,0 +1,134 @@
+"""The Python controllers against their equations (the reference comes from derive/, SymPy)."""
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from enuvo_gen.sim.controllers import (controller, lqr_controller, paper_controller, riccati_gain,
+                                       step_function)
+from enuvo_gen.sim.errors import SimulationError
+from enuvo_gen.sim.loader import load_model
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def derived():
+    from derive.model import build_model
+
+    return build_model()
+
+
+def _reference_u(derived, spec, theta_v, omega_used, phi_v, phid_used, x1, phi_int, ghat, Gammahat):
+    """(9) with g, Gamma replaced by the estimates + the wheel term of Section 4, from derive/."""
+    from derive import backstepping as bs
+    from derive.symbols import a, c, phi, phi_d, theta, theta_d
+
+    base = bs.Backstepping()
+    u_a = base.u0(g=bs.g_hat, Gamma=bs.Gamma_hat)
+    u = (u_a + bs.WheelTerm().u_w).subs({bs.theta_ref: 0, bs.theta_ref_d: 0, bs.theta_ref_dd: 0})
+    gains = dict(zip(derived.gains, spec.gains))
+    plant = dict(zip(derived.parameters, spec.nominal))
+    values = {**gains, **plant, theta: theta_v, theta_d: omega_used, phi: phi_v, phi_d: phid_used,
+              bs.x_1: x1, bs.phi_int: phi_int, bs.g_hat: ghat, bs.Gamma_hat: Gammahat}
+    return float(u.subs(values))
+
+
+@pytest.mark.parametrize("mode", ["bs_sf", "bs_est"])
+def test_u_equals_eq9_plus_wheel_term(model, derived, mode):
+    """At a random state with ghat = g(theta), Gammahat = Gamma(theta, theta') (the true values)
+    the law is (9) + q1 phi + q2' phi' + q3 int phi; with estimates, the rates are theta1hat."""
+    rng = np.random.default_rng(4)
+    spec = paper_controller(model, mode)
+    for _ in range(5):
+        th, thd, ph, phd = rng.uniform(-0.8, 0.8), rng.uniform(-2, 2), rng.uniform(-3, 3), rng.uniform(-5, 5)
+        g_true, _, Gamma_true = (float(v) for v in model["reduced"](th, thd, list(spec.nominal)))
+        s = np.zeros(10)
+        s[0], s[1], s[2], s[3] = rng.uniform(-0.1, 0.1), rng.uniform(-0.5, 0.5), g_true, Gamma_true
+        s[4:] = rng.uniform(-1, 1, 6)
+        u, _ = spec.evaluate(model, s, [th, ph, thd, phd])
+        omega, phid = (thd, phd) if mode == "bs_sf" else (s[5], s[8])
+        ref = _reference_u(derived, spec, th, omega, ph, phid, s[0], s[1], g_true, Gamma_true)
+        assert u == pytest.approx(ref, rel=1e-12, abs=1e-12)
+        if mode == "bs_sf":
+            u0 = float(model["backstepping_u0"](th, thd, s[0], list(spec.gains), list(spec.nominal)))
+            wheel = float(model["wheel_term"](ph, phd, s[1], list(spec.gains[5:8]), spec.nominal[7],
+                                              spec.nominal[9]))
+            assert u == pytest.approx(u0 + wheel, rel=1e-12)
+
+
+def test_lq_law_is_plus_K_z(model):
+    spec = paper_controller(model, "lq_est")
+    s = np.zeros(10)
+    s[5], s[8] = 0.3, -1.2                     # theta1hat of theta and of phi: the rates used
+    u, _ = spec.evaluate(model, s, [0.1, 0.4, 99.0, 99.0])
+    K = spec.gains[10:]
+    assert u == pytest.approx(K[0] * 0.1 + K[1] * 0.4 + K[2] * 0.3 + K[3] * -1.2, rel=1e-13)
+
+
+def test_gamma3_carries_sign_of_g0(model):
+    spec = paper_controller(model, "bs_sf")
+    g0 = spec.g0(model)
+    assert g0 < 0
+    assert spec.gains[model.gain_names.index("gamma_3")] == -6.0
+
+
+def test_gamma3_signed_from_parameter_file(model):
+    from enuvo_gen.params import load_parameters
+
+    spec = paper_controller(model, "bs_est", load_parameters())
+    assert spec.gains == model.gains("bs_est")
+
+
+def test_initial_state_rule(model):
+    spec = paper_controller(model, "bs_est")
+    s0 = spec.initial_state(model, [0.2, 0.0, 0.5, 0.0])
+    names = model.state_names
+    assert s0[names.index("ghat")] == pytest.approx(model.config["g0"])
+    assert s0[names.index("xhat_theta")] == 0.2 and s0[names.index("xhat_phi")] == 0.5
+    assert s0[names.index("Gammahat")] == 0.0
+
+
+@pytest.mark.parametrize("mode", ["bs_sf", "bs_est", "lq_est"])
+def test_step_is_forward_euler_with_zoh(model, mode):
+    """One sampled-data step: u_k = law(s_k, y_k), s_{k+1} = s_k + dt sdot_k, u clamped after."""
+    spec = paper_controller(model, mode)
+    rng = np.random.default_rng(7)
+    x = np.array([0.1, 0.2, -0.3, 0.4])
+    s = spec.initial_state(model, x) + rng.uniform(-0.01, 0.01, 10)
+    dt = 1e-3
+    step = step_function(model, mode, 1)
+    w_next, u = step(np.concatenate([s, x]), list(spec.gains), list(spec.nominal), list(spec.nominal), dt, np.inf)
+    u_law, sdot = spec.evaluate(model, s, [x[0], x[2], x[1], x[3]])
+    assert float(u) == u_law
+    np.testing.assert_array_equal(np.asarray(w_next).ravel()[:10], s + dt * sdot)
+    _, u_sat = step(np.concatenate([s, x]), list(spec.gains), list(spec.nominal), list(spec.nominal), dt,
+                    abs(u_law) / 2)
+    assert float(u_sat) == math.copysign(abs(u_law) / 2, u_law)
+
+
+def test_riccati_gain_stabilises_and_solves_care(model):
+    """[beyond the paper] K from the Riccati equation: u = +K z places the eigenvalues in the LHP."""
+    p = model.plant_parameters
+    K = np.array(riccati_gain(model, p))
+    A, B = model.linearization(p)
+    Kx = K[[0, 2, 1, 3]]
+    assert max(np.linalg.eigvals(A + B @ Kx[None, :]).real) < 0
+    assert lqr_controller(model).gains[10:] == tuple(K)
+
+
+def test_paper_K_stabilises_only_as_plus_Kz(model):
+    p = model.plant_parameters
+    A, B = model.linearization(p)
+    Kx = np.array(model.gains("lq_est")[10:])[[0, 2, 1, 3]]
+    assert max(np.linalg.eigvals(A + B @ Kx[None, :]).real) < 0
+    assert max(np.linalg.eigvals(A - B @ Kx[None, :]).real) > 0
+
+
+def test_unknown_controller_raises(model):
+    with pytest.raises(SimulationError, match="unknown controller"):
+        controller(model, "pid")

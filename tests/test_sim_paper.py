@@ -1,0 +1,116 @@
+"""Section 6's qualitative claims, asserted as what DOES happen on the derived model.
+
+Each test names the paper's claim and the observed outcome. Where they differ, the test asserts
+the observed behaviour (a finding, documented in docs/simulation.md), never a tuned gain.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from enuvo_gen.sim.cli import simulate_scenario
+from enuvo_gen.sim.controllers import controller, joint_rhs
+from enuvo_gen.sim.loader import load_model
+from enuvo_gen.sim.metrics import metrics
+from enuvo_gen.sim.scenarios import initial_state
+from enuvo_gen.sim.simulate import SimOptions, Simulator
+from enuvo_gen.sim.sweep import recovered
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def sampled(model):
+    return {name: [metrics(r) for r in simulate_scenario(model, name)[1]] for name in
+            ("fig3", "fig4", "fig5", "fig6")}
+
+
+@pytest.fixture(scope="module")
+def continuous(model):
+    opts = SimOptions(continuous=True)
+    return {name: simulate_scenario(model, name, opts, duration=3.0)[1] for name in ("fig3", "fig4")}
+
+
+def _closed_loop_eigenvalues(model, spec):
+    rhs, jac = joint_rhs(model, spec.mode)
+    w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
+    J = np.asarray(jac(w0, list(spec.gains), list(spec.nominal), list(spec.nominal)), dtype=float)
+    return np.linalg.eigvals(J)
+
+
+def test_fig3_sampled_bs_sf_falls_paper_claims_convergence(sampled):
+    """Paper 6.1: theta -> 0 from 5 and 60 deg. Observed at 1 kHz: both fall within 10 ms —
+    the wheel loop q_2 delta ~ 46000 rad/s cannot be sampled at 1 kHz (dt q_2 delta >> 2)."""
+    assert [r["fell"] for r in sampled["fig3"]] == [True, True]
+    assert all(r["t_end_s"] < 0.01 for r in sampled["fig3"])
+
+
+def test_fig3_linearisation_has_wheel_mode_of_46000_per_second(model):
+    """Lead's finding confirmed: at ghat = g(0) the bs_sf loop has an eigenvalue ~ +q_2 delta."""
+    ev = _closed_loop_eigenvalues(model, controller(model, "bs_sf"))
+    assert max(ev.real) == pytest.approx(46400, rel=0.01)
+
+
+def test_fig3_continuous_small_angle_converges_with_ghat_far_from_g(continuous, model):
+    """Paper 6.1 (continuous law): theta -> 0; estimates go near the true values for 5 deg.
+    Observed: from 5 deg theta does converge (the adaptation drives ghat from g(0) = -0.026 to about
+    -200 within milliseconds, which changes the loop), but ghat ends four orders of magnitude away
+    from g; from 60 deg the state diverges."""
+    small, large = continuous["fig3"]
+    assert not small.fell and recovered(small)
+    assert small.s[-1, 2] < -100 * abs(model.config["g0"])
+    assert large.fell
+
+
+def test_fig4_bs_est_falls_paper_claims_convergence(sampled, continuous):
+    """Paper 6.2: converges, poorer from 60 deg. Observed: falls from 5 and 60 deg, sampled and
+    continuous (the wheel loop q_1 delta makes phi'' = +46000 phi: eigenvalue +215 rad/s)."""
+    assert [r["fell"] for r in sampled["fig4"]] == [True, True]
+    assert all(r.fell for r in continuous["fig4"])
+
+
+def test_fig4_linearisation_unstable_for_either_sign_of_q(model):
+    """With q as printed: +215 rad/s (wheel); with q negated: +6.96 rad/s (the locked-wheel body)."""
+    spec = controller(model, "bs_est")
+    assert max(_closed_loop_eigenvalues(model, spec).real) == pytest.approx(215.4, rel=0.01)
+    g = list(spec.gains)
+    g[5:8] = [-v for v in g[5:8]]
+    flipped = spec.__class__(spec.name, spec.mode, tuple(g), spec.nominal)
+    assert max(_closed_loop_eigenvalues(model, flipped).real) == pytest.approx(6.96, rel=0.01)
+
+
+def test_fig5_lq_bounded_backstepping_falls(sampled):
+    """Paper 6.3 (5 deg): both converge, LQ better. Observed: LQ stays bounded (|theta| < 6 deg)
+    but oscillates without settling within 0.5 deg in 10 s; backstepping falls."""
+    bs, lq = sampled["fig5"]
+    assert bs["controller"] == "bs_est" and bs["fell"]
+    assert lq["controller"] == "lq_est" and not lq["fell"]
+    assert lq["max_abs_theta_deg"] < 6.0
+    assert lq["settling_time_s"] is None
+
+
+def test_fig6_reversed_backstepping_falls_lq_bounded(sampled):
+    """Paper 6.3 (35 deg): backstepping bounded, LQ unstable. Observed: the reverse — backstepping
+    falls in 30 ms, LQ stays bounded (max |theta| ~ 42 deg) over 10 s."""
+    bs, lq = sampled["fig6"]
+    assert bs["fell"] and bs["t_end_s"] < 0.1
+    assert not lq["fell"] and lq["max_abs_theta_deg"] < 60
+
+
+def test_lq_with_estimators_is_weakly_unstable_at_linear_order(model):
+    """The paper's differentiator (k = 100, gamma = 1) has a 100-s pole, so the rate estimates lag:
+    the linearised lq_est loop has a slowly growing oscillation (Re ~ +0.017, ~1.85 rad/s)."""
+    ev = _closed_loop_eigenvalues(model, controller(model, "lq_est"))
+    top = ev[np.argmax(ev.real)]
+    assert 0 < top.real < 0.05 and abs(top.imag) == pytest.approx(1.85, rel=0.02)
+
+
+def test_beyond_paper_backstepping_without_wheel_term_recovers(model):
+    """[beyond the paper] bs_sf with q = 0 at 1 kHz: theta settles from 5 deg; phi drifts (no wheel loop)."""
+    sim = Simulator(model)
+    run = sim.run(controller(model, "bs_sf_nowheel"), initial_state(5.0), 10.0)
+    assert recovered(run)
+    assert abs(run.x[-1, 2]) > 1.0
