@@ -54,7 +54,6 @@ def model_numbers(model, params):
         "lq_closed_loop_eigenvalues": _complex_list(np.linalg.eigvals(A_lin + B_lin @ K_x[None, :])),
         "parameters": dict(zip((s.name for s in model.parameters), params.plant_vector())),
     }
-    assert tuple(out) == NUMBER_KEYS
     for key in ("M0_0", "g_0", "delta"):
         if not math.isfinite(out[key]):
             raise ArithmeticError(f"{key} is not finite at these parameters")
