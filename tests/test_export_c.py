@@ -1,0 +1,363 @@
+"""export-c: the exported folder builds cleanly, runs, and computes what the CasADi sampled-data reference does."""
+import ctypes
+import json
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from enuvo_gen import REPO_ROOT
+from enuvo_gen.errors import EnuvoError, ParameterError
+from enuvo_gen.export import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, export_c
+
+GENERATED = REPO_ROOT / "generated"
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion"]
+DOUBLE_BOUND_RAD = 1e-9
+MODES = ("bs_est", "bs_sf", "lq_est")
+STATUS = {"OK": 0, "NULL_POINTER": 1, "NOT_INITIALISED": 2, "BAD_DT": 3, "BAD_MEASUREMENT": 4,
+          "BAD_CONFIG": 5, "NONFINITE_RESULT": 6}
+MODE_ENUM = {"bs_est": 0, "bs_sf": 1, "lq_est": 2}
+
+
+def _need(*tools):
+    missing = [t for t in tools if shutil.which(t) is None]
+    if missing:
+        pytest.skip(f"not installed: {', '.join(missing)} (scripts/setup.sh installs them)")
+
+
+def _run(cmd, cwd, **kw):
+    done = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, **kw)
+    assert done.returncode == 0, f"{' '.join(map(str, cmd))} failed:\n{done.stdout}\n{done.stderr}"
+    return done
+
+
+@pytest.fixture(scope="module")
+def exports(tmp_path_factory):
+    """(precision, mode) -> exported folder (built lazily, once)."""
+    root = tmp_path_factory.mktemp("export")
+    cache = {}
+
+    def get(precision, mode="lq_est"):
+        key = (precision, mode)
+        if key not in cache:
+            cache[key] = export_c(root / f"{precision}_{mode}", precision=precision, mode=mode)
+        return cache[key]
+    return get
+
+
+def _read_csv(text):
+    lines = text.strip().splitlines()
+    assert lines[0] == "t,theta,theta_d,phi,phi_d,u,status"
+    return np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+
+
+def _make_example(folder, build, cc="gcc", cflags="-std=c99 -O2"):
+    shutil.copytree(folder, build)
+    _run(["make", "-s", f"CC={cc}", f"CFLAGS={cflags}"], cwd=build)
+    assert (build / "libenuvo_controller.a").is_file()
+    return build / "enuvo_example"
+
+
+# ---------------------------------------------------------------- CasADi sampled-data reference
+
+def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, theta0_deg=THETA0_DEG):
+    """Rows (t, theta, theta', phi, phi', u) of the same rule as main.c, from generated/casadi.
+
+    u_k, sdot_k = controller(s_k, y_k); plant over [t_k, t_k+dt] by ``substeps`` RK4 steps with u_k held;
+    s_{k+1} = s_k + dt sdot_k. Rows stop before the first sample with |theta| >= 90 deg or non-finite.
+    """
+    import casadi as ca
+    cfg = json.loads((GENERATED / "controller_config.json").read_text())
+    ctrl = ca.Function.load(str(GENERATED / "casadi" / f"controller_{mode}.casadi"))
+    ode = ca.Function.load(str(GENERATED / "casadi" / "plant_ode.casadi"))
+    gains, p = ca.DM(cfg["modes"][mode]["gains"]), ca.DM(cfg["plant_parameters"])
+    dt = 1.0 / rate
+    h = dt / substeps
+    x, s = ca.SX.sym("x", 4), ca.SX.sym("s", 10)
+    u, sdot = ctrl(s, ca.vertcat(x[0], x[2], x[1], x[3]), gains, p)
+    xn = x
+    for _ in range(substeps):
+        k1 = ode(xn, u, p)
+        k2 = ode(xn + 0.5 * h * k1, u, p)
+        k3 = ode(xn + 0.5 * h * k2, u, p)
+        k4 = ode(xn + h * k3, u, p)
+        xn = xn + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    step = ca.Function("step", [ca.vertcat(x, s)], [ca.vertcat(xn, s + dt * sdot), u])
+    x0 = [math.radians(theta0_deg), 0.0, 0.0, 0.0]
+    init = cfg["initial_state"]
+    s0 = [x0[0] if init[k] == "theta(0)" else x0[2] if init[k] == "phi(0)" else init[k]
+          for k in cfg["controller_state_names"]]
+    w, us = step.mapaccum(n)(ca.DM(x0 + s0))
+    w = np.hstack([np.array(x0 + s0)[:, None], np.array(w)[:, :-1]]).T
+    rows = np.column_stack([np.arange(n) * dt, w[:, :4], np.array(us).ravel()])
+    ok = np.isfinite(rows).all(axis=1) & (np.abs(rows[:, 1]) < math.pi / 2)
+    return rows if ok.all() else rows[: int(np.argmin(ok))]
+
+
+# ---------------------------------------------------------------- the folder
+
+def test_export_writes_the_documented_files(exports):
+    folder = exports("double")
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == sorted(["CMakeLists.txt", "Makefile", "README.md", "main.c", EXPORT_MARKER, "enuvo_controller.c",
+                            "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h"])
+    for name in ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h"):
+        assert (folder / name).read_bytes() == (GENERATED / "c" / name).read_bytes()
+    assert (exports("float") / "enuvo_controller.c").read_bytes() == \
+        (GENERATED / "c_float" / "enuvo_controller.c").read_bytes()
+    readme = (folder / "README.md").read_text()
+    for needle in ("## API", "## Units and sign conventions", "## Sample-time assumptions", "## Bad input",
+                   "## Memory and stack", "enuvo-gen export-c --out DIR --precision double"):
+        assert needle in readme
+
+
+def test_export_is_deterministic(tmp_path):
+    a = export_c(tmp_path / "a", precision="float", mode="bs_sf", rate=500.0, saturation=2.5)
+    b = export_c(tmp_path / "b", precision="float", mode="bs_sf", rate=500.0, saturation=2.5)
+    for f in a.iterdir():
+        assert f.read_bytes() == (b / f.name).read_bytes(), f.name
+    assert "config.u_max = 2.5f;" in (a / "main.c").read_text()
+    assert "#define EXAMPLE_N_STEPS 5000L" in (a / "main.c").read_text()
+
+
+def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
+    out = tmp_path / "project"
+    out.mkdir()
+    (out / "keep.c").write_text("int keep;\n")
+    with pytest.raises(EnuvoError, match="not an enuvo-gen export"):
+        export_c(out)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.c"]
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(EnuvoError, match="not a folder"):
+        export_c(tmp_path / "file")
+
+
+def test_export_replaces_a_previous_export(tmp_path):
+    out = export_c(tmp_path / "pkg", precision="double", mode="bs_est")
+    (out / "stale.o").write_text("old build output")
+    export_c(out, precision="float", mode="lq_est")
+    assert not (out / "stale.o").exists()
+    assert json.loads((out / EXPORT_MARKER).read_text())["precision"] == "float"
+    assert [p.name for p in tmp_path.iterdir()] == ["pkg"]  # no temporary folder left behind
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"rate": 0.0}, "--rate"), ({"rate": float("nan")}, "--rate"), ({"rate": 3.33}, "whole number"),
+    ({"saturation": -1.0}, "--saturation"), ({"saturation": float("inf")}, "--saturation"),
+    ({"mode": "pid"}, "mode"), ({"precision": "half"}, "precision"),
+])
+def test_export_rejects_bad_options(tmp_path, kwargs, match):
+    with pytest.raises(ParameterError, match=match):
+        export_c(tmp_path / "x", **kwargs)
+    assert not (tmp_path / "x").exists()
+
+
+def test_export_with_params_renders_that_file(tmp_path):
+    """--params goes through render_all; the shipped parameter file gives exactly generated/'s sources."""
+    out = export_c(tmp_path / "p", params_path=str(REPO_ROOT / "enuvo_gen" / "data" / "paper.toml"),
+                   precision="double")
+    assert (out / "enuvo_controller.c").read_bytes() == (GENERATED / "c" / "enuvo_controller.c").read_bytes()
+    assert "--params paper.toml" in (out / "README.md").read_text()
+
+
+def test_cli_export(tmp_path):
+    from enuvo_gen.cli import main
+    assert main(["export-c", "--out", str(tmp_path / "cli"), "--precision", "double", "--mode", "bs_sf"]) == 0
+    assert "ENUVO_MODE_BS_SF" in (tmp_path / "cli" / "main.c").read_text()
+
+
+# ---------------------------------------------------------------- builds
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_make_builds_and_runs(exports, tmp_path, precision):
+    _need("make", "gcc")
+    exe = _make_example(exports(precision), tmp_path / "b")
+    rows = _read_csv(_run([str(exe)], cwd=tmp_path).stdout)
+    assert rows.shape == (int(DURATION_S * 1000), 7)
+    assert np.isfinite(rows).all()
+    assert (rows[:, 6] == 0).all()
+    assert rows[0, 1] == pytest.approx(math.radians(THETA0_DEG), rel=1e-7)
+
+
+def test_cmake_builds_and_runs(exports, tmp_path):
+    _need("cmake", "gcc")
+    src = exports("float")
+    _run(["cmake", "-S", str(src), "-B", str(tmp_path / "build"), "-DCMAKE_C_COMPILER=gcc"], cwd=tmp_path)
+    _run(["cmake", "--build", str(tmp_path / "build")], cwd=tmp_path)
+    assert (tmp_path / "build" / "libenuvo_controller.a").is_file()
+    rows = _read_csv(_run([str(tmp_path / "build" / "enuvo_example")], cwd=tmp_path).stdout)
+    assert rows.shape[0] == int(DURATION_S * 1000) and np.isfinite(rows).all()
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_warning_clean(exports, tmp_path, cc, precision):
+    _need(cc)
+    folder = exports(precision, "bs_est")
+    extra = ["-Wdouble-promotion"] if precision == "float" else []
+    for opt in ("-O2", "-Os"):
+        for src in ("enuvo_controller.c", "enuvo_model.c", "main.c"):
+            _run([cc, *STRICT, *extra, opt, "-c", str(folder / src), "-o", str(tmp_path / "x.o")], cwd=tmp_path)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_sanitizers_clean_in_closed_loop(exports, tmp_path, mode):
+    """ASan/UBSan on the example; bs_* fall over (see report) so they also run the bad-input paths."""
+    _need("make", "gcc")
+    exe = _make_example(exports("double", mode), tmp_path / "b",
+                        cflags="-std=c99 -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all")
+    done = subprocess.run([str(exe)], cwd=tmp_path, capture_output=True, text=True)
+    assert "runtime error" not in done.stderr and "AddressSanitizer" not in done.stderr, done.stderr
+    assert done.returncode in (0, 2), done.stderr
+    rows = _read_csv(done.stdout)
+    assert np.isfinite(rows).all()
+
+
+def test_cppcheck_clean(exports):
+    _need("cppcheck")
+    for precision in ("double", "float"):
+        folder = exports(precision, "bs_sf")
+        done = subprocess.run(["cppcheck", "--error-exitcode=1", "--enable=warning,portability,performance",
+                               "--std=c99", "--quiet", "."], cwd=folder, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+
+
+# ---------------------------------------------------------------- software in the loop
+
+def _example_rows(exports, tmp_path, precision, mode):
+    exe = _make_example(exports(precision, mode), tmp_path / f"b_{precision}_{mode}")
+    done = subprocess.run([str(exe)], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode in (0, 2), done.stderr
+    return _read_csv(done.stdout), done.returncode
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_example_csv_matches_casadi_reference_double(exports, tmp_path, mode):
+    _need("make", "gcc")
+    rows, rc = _example_rows(exports, tmp_path, "double", mode)
+    ref = _reference(mode)
+    assert rows.shape[0] == ref.shape[0]  # same length: both stop at the same fall, or run the full 10 s
+    assert rc == (0 if ref.shape[0] == int(DURATION_S * 1000) else 2)
+    np.testing.assert_allclose(rows[:, 0], ref[:, 0], rtol=0, atol=1e-12)
+    for col in (1, 3):  # theta, phi [rad]
+        assert np.max(np.abs(rows[:, col] - ref[:, col])) <= DOUBLE_BOUND_RAD
+
+
+def test_example_csv_float_within_documented_bound(exports, tmp_path):
+    _need("make", "gcc")
+    rows, rc = _example_rows(exports, tmp_path, "float", "lq_est")
+    ref = _reference("lq_est")
+    assert rc == 0 and rows.shape[0] == ref.shape[0]
+    err = np.max(np.abs(rows[:, 1] - ref[:, 1]))
+    assert err <= FLOAT_BOUND_RAD
+    assert err > 0.0  # it really is single precision
+
+
+def _load_controller(exports, tmp_path, precision, mode="bs_sf"):
+    folder = exports(precision, mode)
+    lib = tmp_path / f"libctrl_{precision}.so"
+    _run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", str(folder / "enuvo_controller.c"), "-o", str(lib),
+          "-lm"], cwd=tmp_path)
+    real = ctypes.c_double if precision == "double" else ctypes.c_float
+
+    class State(ctypes.Structure):
+        _fields_ = [("magic", ctypes.c_uint32), ("s", real * 10), ("u_last", real)]
+
+    class Config(ctypes.Structure):
+        _fields_ = [("mode", ctypes.c_int), ("gains", real * 14), ("saturate", ctypes.c_int), ("u_max", real)]
+
+    dll = ctypes.CDLL(str(lib))
+    dll.enuvo_controller_default_config.restype = Config
+    dll.enuvo_controller_default_config.argtypes = [ctypes.c_int]
+    dll.enuvo_controller_init.restype = ctypes.c_int
+    dll.enuvo_controller_init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
+    dll.enuvo_controller_step.restype = ctypes.c_int
+    dll.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 + \
+        [ctypes.POINTER(real)]
+    return dll, State, Config, real
+
+
+def test_sil_ctypes_controller_around_python_plant_double(exports, tmp_path):
+    """The exported step, called from Python every period, around the CasADi plant: = the reference."""
+    import casadi as ca
+    _need("gcc")
+    dll, State, Config, real = _load_controller(exports, tmp_path, "double", "lq_est")
+    cfg_json = json.loads((GENERATED / "controller_config.json").read_text())
+    ode = ca.Function.load(str(GENERATED / "casadi" / "plant_ode.casadi"))
+    p = ca.DM(cfg_json["plant_parameters"])
+    dt, h = 1e-3, 1e-3 / SUBSTEPS
+    x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
+    xn = x
+    for _ in range(SUBSTEPS):
+        k1 = ode(xn, u, p)
+        k2 = ode(xn + 0.5 * h * k1, u, p)
+        k3 = ode(xn + 0.5 * h * k2, u, p)
+        k4 = ode(xn + h * k3, u, p)
+        xn = xn + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    period = ca.Function("period", [x, u], [xn])
+    ref = _reference("lq_est", n=3000)
+    cfg = dll.enuvo_controller_default_config(MODE_ENUM["lq_est"])
+    st = State()
+    xk = np.array([math.radians(THETA0_DEG), 0.0, 0.0, 0.0])
+    assert dll.enuvo_controller_init(ctypes.byref(st), ctypes.byref(cfg), xk[0], xk[2]) == 0
+    uk = real()
+    theta = np.empty(ref.shape[0])
+    for k in range(ref.shape[0]):
+        theta[k] = xk[0]
+        assert dll.enuvo_controller_step(ctypes.byref(st), ctypes.byref(cfg), xk[0], xk[2], xk[1], xk[3], dt,
+                                         ctypes.byref(uk)) == 0
+        xk = np.array(period(xk, uk.value)).ravel()
+    assert np.max(np.abs(theta - ref[:, 1])) <= DOUBLE_BOUND_RAD
+
+
+# ---------------------------------------------------------------- bad input
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_bad_input_gives_zero_current_and_a_status(exports, tmp_path, precision):
+    _need("gcc")
+    dll, State, Config, real = _load_controller(exports, tmp_path, precision, "bs_sf")
+    cfg = dll.enuvo_controller_default_config(MODE_ENUM["bs_sf"])
+    u = real(123.0)
+    nan, inf = float("nan"), float("inf")
+
+    def step(st, theta=0.01, phi=0.0, theta_d=0.0, phi_d=0.0, dt=1e-3, config=cfg):
+        u.value = 123.0
+        status = dll.enuvo_controller_step(ctypes.byref(st), ctypes.byref(config), theta, phi, theta_d, phi_d, dt,
+                                           ctypes.byref(u))
+        assert math.isfinite(u.value)
+        return status, u.value
+
+    never = State()  # zeroed, never initialised
+    assert step(never) == (STATUS["NOT_INITIALISED"], 0.0)
+    st = State()
+    assert dll.enuvo_controller_init(ctypes.byref(st), ctypes.byref(cfg), 0.01, 0.0) == 0
+    assert dll.enuvo_controller_init(ctypes.byref(State()), ctypes.byref(cfg), nan, 0.0) == \
+        STATUS["BAD_MEASUREMENT"]
+    status, u_good = step(st)
+    assert status == STATUS["OK"] and u_good != 0.0
+    before = bytes(st)
+    for kwargs, expected in [
+        ({"theta": nan}, "BAD_MEASUREMENT"), ({"phi": inf}, "BAD_MEASUREMENT"),
+        ({"theta_d": -inf}, "BAD_MEASUREMENT"), ({"phi_d": nan}, "BAD_MEASUREMENT"),
+        ({"dt": 0.0}, "BAD_DT"), ({"dt": -1e-3}, "BAD_DT"), ({"dt": nan}, "BAD_DT"), ({"dt": inf}, "BAD_DT"),
+    ]:
+        assert step(st, **kwargs) == (STATUS[expected], 0.0), kwargs
+        assert bytes(st) == before, kwargs  # state untouched
+    assert st.u_last == pytest.approx(u_good)  # last good current kept for a caller that holds it
+    bad_cfg = dll.enuvo_controller_default_config(MODE_ENUM["bs_sf"])
+    bad_cfg.saturate, bad_cfg.u_max = 1, nan
+    assert step(st, config=bad_cfg) == (STATUS["BAD_CONFIG"], 0.0)
+    status, u_huge = step(st, theta=1e30, phi=1e30, theta_d=1e30, phi_d=1e30)  # overflow inside the law
+    assert status in (STATUS["OK"], STATUS["NONFINITE_RESULT"])
+    assert status == STATUS["OK"] or u_huge == 0.0
+
+
+def test_saturation_clamps_the_example_current(tmp_path):
+    _need("make", "gcc")
+    folder = export_c(tmp_path / "sat", precision="double", mode="lq_est", saturation=0.5)
+    exe = _make_example(folder, tmp_path / "b")
+    rows = _read_csv(_run([str(exe)], cwd=tmp_path).stdout)
+    assert np.max(np.abs(rows[:, 5])) <= 0.5
+    assert np.max(np.abs(rows[:, 5])) == 0.5  # the limit is reached from 5 deg, so the clamp acted
