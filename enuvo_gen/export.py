@@ -37,6 +37,8 @@ _TEMPLATES = {
     "export/Makefile.jinja": "Makefile",
     "export/CMakeLists.txt.jinja": "CMakeLists.txt",
     "export/README.md.jinja": "README.md",
+    "export/startup_mps2.c.jinja": "qemu/startup_mps2.c",
+    "export/mps2_an386.ld.jinja": "qemu/mps2_an386.ld",
 }
 _FILE_DESCRIPTIONS = {
     "enuvo_controller.c": "the controller (generated; the only file a firmware needs, with its header)",
@@ -47,6 +49,8 @@ _FILE_DESCRIPTIONS = {
     "Makefile": "builds libenuvo_controller.a and enuvo_example",
     "CMakeLists.txt": "the same with CMake (target enuvo_controller)",
     "README.md": "this file",
+    "qemu/startup_mps2.c": "Cortex-M4F start-up for the example under qemu mps2-an386 (semihosting)",
+    "qemu/mps2_an386.ld": "linker script for the example under qemu mps2-an386",
     EXPORT_MARKER: "what was exported and how (lets export-c replace this folder)",
 }
 _ARM_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
@@ -167,6 +171,8 @@ def export_context(config):
         "example_objects": ["main.o", "enuvo_model.o"],
         "files": sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER]),
         "sizes": [],
+        "exception_slots": list(range(14)),
+        "arm_flags": " ".join(_ARM_FLAGS),
         "file_descriptions": dict(_FILE_DESCRIPTIONS),
     }
 
@@ -203,6 +209,7 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs
             (tmp / name).write_bytes(sources[name])
         context = export_context(config)
         context["sizes"] = _measure(tmp, config)
+        (tmp / "qemu").mkdir()
         for template, name in sorted(_TEMPLATES.items()):
             (tmp / name).write_text(render_template(template, context), encoding="utf-8")
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,

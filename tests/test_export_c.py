@@ -102,7 +102,8 @@ def test_export_writes_the_documented_files(exports):
     folder = exports("double")
     names = sorted(p.name for p in folder.iterdir())
     assert names == sorted(["CMakeLists.txt", "Makefile", "README.md", "main.c", EXPORT_MARKER, "enuvo_controller.c",
-                            "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h"])
+                            "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h", "qemu"])
+    assert sorted(p.name for p in (folder / "qemu").iterdir()) == ["mps2_an386.ld", "startup_mps2.c"]
     for name in ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h"):
         assert (folder / name).read_bytes() == (GENERATED / "c" / name).read_bytes()
     assert (exports("float") / "enuvo_controller.c").read_bytes() == \
@@ -116,8 +117,10 @@ def test_export_writes_the_documented_files(exports):
 def test_export_is_deterministic(tmp_path):
     a = export_c(tmp_path / "a", precision="float", mode="bs_sf", rate=500.0, saturation=2.5)
     b = export_c(tmp_path / "b", precision="float", mode="bs_sf", rate=500.0, saturation=2.5)
-    for f in a.iterdir():
-        assert f.read_bytes() == (b / f.name).read_bytes(), f.name
+    files = sorted(f.relative_to(a) for f in a.rglob("*") if f.is_file())
+    assert files == sorted(f.relative_to(b) for f in b.rglob("*") if f.is_file())
+    for f in files:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
     assert "config.u_max = 2.5f;" in (a / "main.c").read_text()
     assert "#define EXAMPLE_N_STEPS 5000L" in (a / "main.c").read_text()
 
@@ -361,3 +364,34 @@ def test_saturation_clamps_the_example_current(tmp_path):
     rows = _read_csv(_run([str(exe)], cwd=tmp_path).stdout)
     assert np.max(np.abs(rows[:, 5])) <= 0.5
     assert np.max(np.abs(rows[:, 5])) == 0.5  # the limit is reached from 5 deg, so the clamp acted
+
+
+# ---------------------------------------------------------------- on a target (emulated Cortex-M4F)
+
+ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+
+
+def test_cortex_m4f_build_runs_under_qemu_and_matches_host_float(exports, tmp_path):
+    """make run-qemu: the float example on mps2-an386 (semihosting), vs the host float build and the reference."""
+    _need("make", "gcc", "arm-none-eabi-gcc", "qemu-system-arm", "timeout")
+    folder = exports("float", "lq_est")
+    build = tmp_path / "m4"
+    shutil.copytree(folder, build)
+    for src in ("enuvo_controller.c", "enuvo_model.c", "main.c", "qemu/startup_mps2.c"):
+        _run(["arm-none-eabi-gcc", *STRICT, "-Wdouble-promotion", "-O2", *ARM_FLAGS, "-c", src, "-o", "x.o"],
+             cwd=build)
+    _run(["make", "-s", "run-qemu"], cwd=build, timeout=400)
+    target = _read_csv((build / "closed_loop_qemu.csv").read_text())
+    host, rc = _example_rows(exports, tmp_path, "float", "lq_est")
+    assert rc == 0 and target.shape == host.shape == (int(DURATION_S * 1000), 7)
+    assert np.isfinite(target).all() and (target[:, 6] == 0).all()
+    assert np.max(np.abs(target[:, 1] - host[:, 1])) <= FLOAT_BOUND_RAD
+    assert np.max(np.abs(target[:, 1] - _reference("lq_est")[:, 1])) <= FLOAT_BOUND_RAD
+
+
+def test_readme_reports_cortex_m4f_sizes_and_stack(exports):
+    _need("arm-none-eabi-gcc", "arm-none-eabi-size")
+    readme = (exports("float", "lq_est") / "README.md").read_text()
+    line = next(l for l in readme.splitlines() if l.startswith("| Cortex-M4F |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert int(cells[2]) > 0 and cells[3].isdigit() and "static" in cells[5], line
