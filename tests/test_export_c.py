@@ -395,3 +395,30 @@ def test_readme_reports_cortex_m4f_sizes_and_stack(exports):
     line = next(l for l in readme.splitlines() if l.startswith("| Cortex-M4F |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert int(cells[2]) > 0 and cells[3].isdigit() and "static" in cells[5], line
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_controller_has_no_heap_and_no_recursion(exports, tmp_path, precision):
+    """The controller object imports only libm; its call graph (gcc -fcallgraph-info at -O0) has no cycle."""
+    _need("gcc", "nm")
+    src = exports(precision, "bs_est") / "enuvo_controller.c"
+    obj = tmp_path / "c.o"
+    _run(["gcc", "-std=c99", "-O0", "-fcallgraph-info", "-c", str(src), "-o", str(obj)], cwd=tmp_path)
+    undefined = set(_run(["nm", "-u", str(obj)], cwd=tmp_path).stdout.split()) - {"U"}
+    libm = {"sqrt", "sin", "cos", "tan", "atan2", "exp", "log", "pow", "fabs", "copysign"}
+    libm |= {f + "f" for f in libm}
+    assert undefined <= libm, undefined - libm
+    edges = {}
+    for line in (tmp_path / "c.ci").read_text().splitlines():
+        if line.startswith("edge:"):
+            source = line.split('sourcename: "')[1].split('"')[0]
+            target = line.split('targetname: "')[1].split('"')[0]
+            edges.setdefault(source, set()).add(target)
+    assert edges, "no call edges parsed"
+
+    def reaches(start, goal, seen):
+        for nxt in edges.get(start, ()):
+            if nxt == goal or (nxt not in seen and reaches(nxt, goal, seen | {nxt})):
+                return True
+        return False
+    assert not [f for f in edges if reaches(f, f, {f})]
