@@ -18,7 +18,10 @@ from .lagrangian import MotionEquations
 from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, r_t, theta, theta_d,
                       theta_dd, u, u_0)
 
-__all__ = ["PrintedEquation", "printed_equations"]
+__all__ = ["PrintedEquation", "printed_equations", "PRINTED_K"]
+
+#: Section 6.3's LQ gain as printed (order and sign convention not printed).
+PRINTED_K = (19.0876, 0.1732, 2.25220, 0.1991)
 
 
 @dataclass(frozen=True)
@@ -200,8 +203,9 @@ def printed_equations():
                         note="with W = e^2/2 + (theta1hat-theta_10)^2/(2 gamma) + (epsilonhat-epsilon_0)^2/2, "
                              "W' = -k e^2 - epsilon e - epsilon_0 |e| <= -k e^2 when |epsilon| <= epsilon_0 "
                              "and theta_10 is constant"),
-        PrintedEquation("lq_gain", "Section 6.3", r"K = [19.0876\ 0.1732\ 2.25220\ 0.1991]",
-                        sp.Matrix([[19.0876, 0.1732, 2.25220, 0.1991]]), "sign",
+        PrintedEquation("lq_gain", "Section 6.3",
+                        r"K = [19.0876\ 0.1732\ 2.25220\ 0.1991] (claimed: the LQ controller stabilises)",
+                        sp.Integer(1), "sign",
                         note="neither the sign convention nor the state order is printed; only u = +K z "
                              "with z = (theta, phi, theta', phi') stabilises the derived linearisation"),
     ]

@@ -14,7 +14,7 @@ from . import backstepping as bs
 from . import differentiator as df
 from .lagrangian import MotionEquations
 from .linearization import Linearization, PlantODE
-from .paper import printed_equations
+from .paper import PRINTED_K, printed_equations
 from .reduced import ReducedForm, WheelGain
 from .symbols import PLANT_PARAMETERS, a, phi_d, phi_dd, theta, theta_d, theta_dd, to_plain, u, u_0
 
@@ -117,11 +117,10 @@ def derived_forms(values):
     R = V3_rate + bs.c_1 * e1**2 + bs.c_2 * e2**2
     exact_gtd = _solve_for(sp.simplify(-sp.diff(R, bs.g_hat)), gtd)
     exact_Gtd = _solve_for(sp.simplify(sp.diff(R, bs.Gamma_s)), Gtd)
-    A_lin = Linearization(PlantODE(me)).A_lin.subs(values)
-    B_lin = Linearization(PlantODE(me)).B_lin.subs(values)
-    K = sp.Matrix([[19.0876, 0.1732, 2.25220, 0.1991]])
-    order = [0, 2, 1, 3]  # z = (theta, phi, theta', phi') -> x = (theta, theta', phi, phi')
-    K_x = sp.Matrix([[K[0, order.index(j)] for j in range(4)]])
+    lin = Linearization(PlantODE(me))
+    A_lin, B_lin = lin.A_lin.subs(values), lin.B_lin.subs(values)
+    # u = +K z with z = (theta, phi, theta', phi'), reordered to x = (theta, theta', phi, phi').
+    K_x = sp.Matrix([[PRINTED_K[0], PRINTED_K[2], PRINTED_K[1], PRINTED_K[3]]])
     closed = (A_lin + B_lin * K_x).evalf()
     lq_stable = max(sp.re(ev) for ev in closed.eigenvals(multiple=True)) < 0
 
@@ -193,8 +192,7 @@ def verify_all(values=None):
         derived = forms[entry.id]
         printed = _prepare_printed(entry, forms)
         if entry.kind == "sign":
-            claimed = 1 if isinstance(printed, sp.MatrixBase) else sp.sign(printed)
-            holds = claimed == sp.sign(derived)
+            holds = sp.sign(printed) == sp.sign(derived)   # entry.expr is the claimed sign
         else:
             holds = equivalent(derived, printed)
         if holds and entry.text_erratum:

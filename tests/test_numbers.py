@@ -85,3 +85,15 @@ def test_paper_lq_gain_stabilises_with_documented_convention(numbers):
     A, B = np.array(numbers["A_lin"]), np.array(numbers["B_lin"])[:, None]
     K = np.array([19.0876, 0.1732, 2.25220, 0.1991])
     assert max(np.linalg.eigvals(A - B @ K[[0, 2, 1, 3]][None, :]).real) > 0   # u = -Kz fails
+
+
+def test_json_keys_are_the_documented_ones(numbers):
+    """Every key derive --json prints is in NUMBER_KEYS and in the README's key table."""
+    from pathlib import Path
+
+    from enuvo_gen.numbers import NUMBER_KEYS
+    assert tuple(numbers) == NUMBER_KEYS
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    table = readme.split("### `derive --json` keys", 1)[1].split("###", 1)[0]
+    for key in NUMBER_KEYS:
+        assert f"`{key}`" in table, f"{key} is not documented in the README"

@@ -10,7 +10,6 @@ from pathlib import Path
 
 from .. import REPO_ROOT, __version__
 from ..errors import StaleError
-from ..params import load_parameters
 
 __all__ = ["GenerateConfig", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
            "DEFAULT_OUT"]
