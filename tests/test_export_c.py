@@ -11,6 +11,11 @@ import pytest
 from enuvo_gen import REPO_ROOT
 from enuvo_gen.errors import EnuvoError, ParameterError
 from enuvo_gen.export import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, export_c
+from enuvo_gen.sim.controllers import paper_controller
+from enuvo_gen.sim.loader import load_model
+from enuvo_gen.sim.plant import FALL_ANGLE, measurement, rk4
+from enuvo_gen.sim.scenarios import SCENARIOS, initial_state
+from enuvo_gen.sim.simulate import SimOptions, Simulator
 
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion"]
@@ -260,7 +265,7 @@ def test_example_csv_float_within_documented_bound(exports, tmp_path):
 
 def _load_controller(exports, tmp_path, precision, mode="bs_sf"):
     folder = exports(precision, mode)
-    lib = tmp_path / f"libctrl_{precision}.so"
+    lib = tmp_path / f"libctrl_{precision}_{mode}.so"
     _run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", str(folder / "enuvo_controller.c"), "-o", str(lib),
           "-lm"], cwd=tmp_path)
     real = ctypes.c_double if precision == "double" else ctypes.c_float
@@ -282,37 +287,82 @@ def _load_controller(exports, tmp_path, precision, mode="bs_sf"):
     return dll, State, Config, real
 
 
-def test_sil_ctypes_controller_around_python_plant_double(exports, tmp_path):
-    """The exported step, called from Python every period, around the CasADi plant: = the reference."""
+# The paper's runs (fig3-fig6): every distinct (controller, theta(0) [deg]) pair of the scenarios.
+SIL_RUNS = sorted({(c, th) for sc in SCENARIOS.values() for c in sc.controllers for th in sc.theta0_deg})
+
+
+@pytest.fixture(scope="module")
+def simulator():
+    """The Python sampled-data simulator at the export's default rate (1 kHz), and its plant over one period."""
     import casadi as ca
-    _need("gcc")
-    dll, State, Config, real = _load_controller(exports, tmp_path, "double", "lq_est")
-    cfg_json = json.loads((GENERATED / "controller_config.json").read_text())
-    ode = ca.Function.load(str(GENERATED / "casadi" / "plant_ode.casadi"))
-    p = ca.DM(cfg_json["plant_parameters"])
-    dt, h = 1e-3, 1e-3 / SUBSTEPS
+    model = load_model()
+    sim = Simulator(model, SimOptions(rate=1000.0))
+    opts = sim.options
     x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
-    xn = x
-    for _ in range(SUBSTEPS):
-        k1 = ode(xn, u, p)
-        k2 = ode(xn + 0.5 * h * k1, u, p)
-        k3 = ode(xn + 0.5 * h * k2, u, p)
-        k4 = ode(xn + h * k3, u, p)
-        xn = xn + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    period = ca.Function("period", [x, u], [xn])
-    ref = _reference("lq_est", n=3000)
-    cfg = dll.enuvo_controller_default_config(MODE_ENUM["lq_est"])
+    # The simulator has no public per-period plant function; build it from the same pieces its step uses.
+    period = ca.Function("period", [x, u], [rk4(model["plant_ode"], x, u, list(model.plant_parameters),
+                                                 opts.dt / opts.substeps, opts.substeps)])
+    return model, sim, period
+
+
+def _sil_run(dll, State, real, cfg, period, x0, n, dt):
+    """The exported step from Python, every period, around the Python plant; theta, phi until the fall.
+
+    Rows (theta, phi) of x_0..x_n, cut after the first sample with |theta| >= 90 deg or a non-finite state
+    (the simulator's rule); statuses of every step taken.
+    """
     st = State()
-    xk = np.array([math.radians(THETA0_DEG), 0.0, 0.0, 0.0])
-    assert dll.enuvo_controller_init(ctypes.byref(st), ctypes.byref(cfg), xk[0], xk[2]) == 0
+    assert dll.enuvo_controller_init(ctypes.byref(st), ctypes.byref(cfg), x0[0], x0[2]) == 0
     uk = real()
-    theta = np.empty(ref.shape[0])
-    for k in range(ref.shape[0]):
-        theta[k] = xk[0]
-        assert dll.enuvo_controller_step(ctypes.byref(st), ctypes.byref(cfg), xk[0], xk[2], xk[1], xk[3], dt,
-                                         ctypes.byref(uk)) == 0
+    xk = np.array(x0, dtype=float)
+    rows, statuses = [], []
+    for k in range(n + 1):
+        rows.append((xk[0], xk[2]))
+        if k == n or not (np.isfinite(xk).all() and abs(xk[0]) < FALL_ANGLE):
+            break
+        theta, phi, theta_d, phi_d = measurement(xk)
+        statuses.append(dll.enuvo_controller_step(ctypes.byref(st), ctypes.byref(cfg), theta, phi, theta_d, phi_d,
+                                                  dt, ctypes.byref(uk)))
         xk = np.array(period(xk, uk.value)).ravel()
-    assert np.max(np.abs(theta - ref[:, 1])) <= DOUBLE_BOUND_RAD
+    return np.array(rows), statuses
+
+
+@pytest.mark.parametrize("mode, theta0_deg", SIL_RUNS)
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_sil_ctypes_controller_around_python_plant(exports, tmp_path, simulator, precision, mode, theta0_deg):
+    """The exported step, called from Python every period around the Python plant, = the Python sampled-data
+    simulator (enuvo_gen.sim) at 1 kHz: to 1e-9 rad in double, FLOAT_BOUND_RAD in float, sample by sample up
+    to the fall; both fall at the same step (the backstepping modes fall within ms, docs/simulation.md)."""
+    _need("gcc")
+    model, sim, period = simulator
+    dll, State, Config, real = _load_controller(exports, tmp_path, precision, mode)
+    x0 = np.array(initial_state(theta0_deg))
+    ref = sim.run(paper_controller(model, mode), x0, DURATION_S)
+    n = int(round(DURATION_S * sim.options.rate))
+    cfg = dll.enuvo_controller_default_config(MODE_ENUM[mode])
+    rows, statuses = _sil_run(dll, State, real, cfg, period, x0, n, sim.options.dt)
+    assert all(s == STATUS["OK"] for s in statuses)
+    fell = abs(rows[-1, 0]) >= FALL_ANGLE or not np.isfinite(rows[-1]).all()
+    assert (fell, rows.shape[0]) == (ref.fell, ref.t.size)  # the same fall at the same step, or both run 10 s
+    assert ref.fell == mode.startswith("bs_")  # the documented finding: backstepping falls, LQ does not
+    bound = DOUBLE_BOUND_RAD if precision == "double" else FLOAT_BOUND_RAD
+    err = np.max(np.abs(rows - ref.x[:, [0, 2]]))
+    assert err <= bound
+    if precision == "float":
+        assert err > 0.0  # it really is single precision
+
+
+def test_sil_comparison_detects_a_changed_gain(exports, tmp_path, simulator):
+    """The SIL comparison can fail: a relative change of 1e-6 in one LQ gain breaks the 1e-9 rad bound."""
+    _need("gcc")
+    model, sim, period = simulator
+    dll, State, Config, real = _load_controller(exports, tmp_path, "double", "lq_est")
+    x0 = np.array(initial_state(THETA0_DEG))
+    ref = sim.run(paper_controller(model, "lq_est"), x0, 1.0)
+    cfg = dll.enuvo_controller_default_config(MODE_ENUM["lq_est"])
+    cfg.gains[10] *= 1.0 + 1e-6
+    rows, _ = _sil_run(dll, State, real, cfg, period, x0, ref.t.size - 1, sim.options.dt)
+    assert np.max(np.abs(rows - ref.x[:, [0, 2]])) > DOUBLE_BOUND_RAD
 
 
 # ---------------------------------------------------------------- bad input
