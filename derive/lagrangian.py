@@ -20,7 +20,7 @@ from functools import cached_property
 
 import sympy as sp
 
-from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, phi_t, r_t, t,
+from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_dd, phi_t, r_t, t,
                       theta, theta_d, theta_dd, theta_t, to_plain, u)
 
 __all__ = ["Energies", "EulerLagrange", "MotionEquations"]

@@ -24,16 +24,41 @@ class PlantODE:
 
 @dataclass(frozen=True)
 class Linearization:
-    r""":math:`\dot x \approx A_\mathrm{lin} x + B_\mathrm{lin} u` at :math:`x = 0, u = 0` (4x4 and 4x1)."""
+    r""":math:`\dot x \approx A_\mathrm{lin} x + B_\mathrm{lin} u` at :math:`x = 0, u = 0` (4x4 and 4x1).
+
+    With :math:`\ddot q = \mathcal M(\theta)^{-1} f(x, u)` and :math:`f(0, 0) = 0`, the derivative of
+    :math:`\mathcal M^{-1}` multiplies :math:`f = 0` at the upright, so
+
+    .. math::
+        \frac{\partial \ddot q}{\partial (x, u)}\Big|_0 = \mathcal M(0)^{-1}
+        \frac{\partial f}{\partial (x, u)}\Big|_0 ,
+
+    which is exact and far smaller to simplify than the Jacobian of :math:`\mathcal M^{-1}f`.
+    (Tests compare it with a numeric Jacobian of the nonlinear ODE.)
+    """
 
     ode: PlantODE = PlantODE()
 
+    def _acceleration_jacobian(self, variables):
+        at0 = {s: 0 for s in STATE} | {u: 0}
+        motion = self.ode.motion
+        f_jac = motion.forcing.jacobian(sp.Matrix(variables)).subs(at0)
+        return (motion.mass_matrix.subs(at0).inv() * f_jac).applyfunc(sp.factor)
+
+    def _state_space(self, variables):
+        acc = self._acceleration_jacobian(variables)
+        rows = []
+        for k in range(4):
+            if k % 2 == 0:   # theta' and phi' rows: the derivative of the position is the rate
+                rows.append([1 if v == STATE[k + 1] else 0 for v in variables])
+            else:
+                rows.append(list(acc.row(k // 2)))
+        return sp.Matrix(rows)
+
     @cached_property
     def A_lin(self):
-        at0 = {s: 0 for s in STATE} | {u: 0}
-        return sp.simplify(self.ode.rhs.jacobian(sp.Matrix(STATE)).subs(at0))
+        return self._state_space(STATE)
 
     @cached_property
     def B_lin(self):
-        at0 = {s: 0 for s in STATE} | {u: 0}
-        return sp.simplify(self.ode.rhs.jacobian(sp.Matrix([u])).subs(at0))
+        return self._state_space((u,))

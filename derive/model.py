@@ -4,14 +4,13 @@ from functools import lru_cache
 
 import sympy as sp
 
-from .backstepping import AdaptiveBackstepping, Backstepping, WheelTerm
 from .controller import CONTROLLER_STATE, GAINS, MEASUREMENT, MODES, ControllerLaw
 from .lagrangian import MotionEquations
 from .linearization import Linearization, PlantODE
 from .reduced import ReducedForm, WheelGain
 from .symbols import PLANT_PARAMETERS, STATE, u
 
-__all__ = ["Model", "build_model", "parameter_names"]
+__all__ = ["Model", "Derivation", "derivation", "build_model", "parameter_names"]
 
 
 def parameter_names():
@@ -50,13 +49,31 @@ class Model:
     controller_rate: dict    # mode -> ImmutableMatrix (10x1)
 
 
+@dataclass(frozen=True)
+class Derivation:
+    """The derivation's steps, each caching what it computes; shared by the model and the checks."""
+
+    motion: MotionEquations
+    reduced: ReducedForm
+    wheel: WheelGain
+    ode: PlantODE
+    lin: Linearization
+
+
 @lru_cache(maxsize=1)
-def build_model():
-    """Derive everything once (a few seconds) and freeze it."""
+def derivation():
+    """One set of derivation steps per process, so verify and codegen do not derive twice."""
     motion = MotionEquations()
     reduced = ReducedForm(motion)
     ode = PlantODE(motion)
-    lin = Linearization(ode)
+    return Derivation(motion, reduced, WheelGain(reduced), ode, Linearization(ode))
+
+
+@lru_cache(maxsize=1)
+def build_model():
+    """Derive everything once (a few seconds) and freeze it."""
+    steps = derivation()
+    motion, reduced, ode, lin = steps.motion, steps.reduced, steps.ode, steps.lin
     laws = {mode: ControllerLaw(mode) for mode in MODES}
     return Model(
         parameters=PLANT_PARAMETERS, state=STATE, input=u,
@@ -65,7 +82,7 @@ def build_model():
         forcing=sp.ImmutableMatrix(motion.forcing),
         xdot=sp.ImmutableMatrix(ode.rhs),
         A=reduced.A, B=reduced.B, C=reduced.C, g=reduced.g, h=reduced.h, Gamma=reduced.Gamma,
-        delta=WheelGain(reduced).delta,
+        delta=steps.wheel.delta,
         A_lin=sp.ImmutableMatrix(lin.A_lin), B_lin=sp.ImmutableMatrix(lin.B_lin),
         controller_state=CONTROLLER_STATE, measurement=MEASUREMENT, gains=GAINS,
         controller_u={mode: law.u for mode, law in laws.items()},

@@ -14,7 +14,6 @@ import sympy as sp
 
 from . import backstepping as bs
 from . import differentiator as df
-from .lagrangian import MotionEquations
 from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, r_t, theta, theta_d,
                       theta_dd, u, u_0)
 
@@ -40,7 +39,9 @@ class PrintedEquation:
 
 def printed_equations():
     """All entries in the paper's order."""
-    me = MotionEquations()
+    from .model import derivation
+
+    me = derivation().motion
     M0, M1, M2, M3, M4 = me.M0, me.M1, me.M2, me.M3, me.M4
     cos, sin = sp.cos, sp.sin
     A_p = M0 - M1 * M2 / M0

@@ -12,13 +12,11 @@ import sympy as sp
 
 from . import backstepping as bs
 from . import differentiator as df
-from .lagrangian import MotionEquations
-from .linearization import Linearization, PlantODE
+from .model import derivation
 from .paper import PRINTED_K, printed_equations
-from .reduced import ReducedForm, WheelGain
 from .symbols import PLANT_PARAMETERS, a, phi_d, phi_dd, theta, theta_d, theta_dd, to_plain, u, u_0
 
-__all__ = ["Verdict", "equivalent", "derived_forms", "verify_all", "self_checks"]
+__all__ = ["Verdict", "compare", "equivalent", "derived_forms", "verify_all", "self_checks"]
 
 _PAPER_VALUES = dict(zip(PLANT_PARAMETERS, (0.5392, 0.071, 2.16e-3, 8.632e-5, 1.30e-7, 0.1073,
                                             0.02485, 1.0e-4, 30.0, 0.0627, 9.81)))
@@ -32,6 +30,7 @@ class Verdict:
     printed: str
     derived: str
     note: str
+    method: str = ""    # how it was decided: "exact", "numeric" (30-digit sampling), "sign", or ""
 
     def as_dict(self):
         return {"id": self.id, "where": self.where, "verdict": self.verdict,
@@ -44,34 +43,45 @@ def _flat(expr):
     return [sp.sympify(expr)]
 
 
-def equivalent(derived, printed, points=12, seed=20261213):
-    """True when the two expressions (or matrices) are identical as functions.
+def compare(derived, printed, points=12, seed=20261213):
+    """``None`` when the two expressions (or matrices) differ, else how equality was shown.
 
-    Cheap exact test first (common denominator, expand: sin and cos act as independent
-    symbols), then seeded numeric evaluation at 30 digits. A difference the numeric test calls
-    zero but the cheap test cannot is confirmed with ``simplify``; if even simplify cannot
-    decide, the numeric verdict stands (documented fallback).
+    A seeded numeric evaluation at 30 digits (relative tolerance 1e-20) rejects differences
+    cheaply. What it calls equal is then tried exactly (common denominator and expansion, with
+    sin and cos as independent symbols): ``"exact"`` if that gives 0, ``"numeric"`` where it
+    cannot decide (trigonometric identities such as sin^2 + cos^2 = 1). Full ``simplify`` per entry
+    was the first design; it took over a minute for the paper and never changed a verdict.
     """
     d, p = _flat(derived), _flat(printed)
     if len(d) != len(p):
-        return False
-    for de, pe in zip(d, p):
-        diff = sp.sympify(de) - sp.sympify(pe)
-        if sp.expand(sp.cancel(sp.together(diff))) == 0:
-            continue
-        if not _numerically_zero(de, pe, points, seed):
-            return False
-    return True
+        return None
+    if not all(_numerically_zero(de, pe, points, seed) for de, pe in zip(d, p)):
+        return None
+    exact = all(sp.expand(sp.cancel(sp.together(sp.sympify(de) - sp.sympify(pe)))) == 0
+                for de, pe in zip(d, p))
+    return "exact" if exact else "numeric"
+
+
+def equivalent(derived, printed, points=12, seed=20261213):
+    """True when the two expressions (or matrices) are identical as functions (see :func:`compare`)."""
+    return compare(derived, printed, points, seed) is not None
 
 
 def _numerically_zero(de, pe, points, seed):
+    """Both sides agree at seeded random points, to 30-digit working precision.
+
+    The difference is compared with the size of the terms it is made of (the top-level terms of
+    both sides), not with the sides' values: that also decides a side that is exactly 0, such as
+    ``sin^2 + cos^2 - 1`` against 0, where only rounding noise of the terms remains.
+    """
     import mpmath
 
     rng = random.Random(seed)
     de, pe = sp.sympify(de), sp.sympify(pe)
+    terms_d, terms_p = sp.Add.make_args(de), sp.Add.make_args(pe)
     free = sorted((de.free_symbols | pe.free_symbols), key=lambda s: s.name)
-    fd = sp.lambdify(free, de, modules="mpmath", dummify=True)
-    fp = sp.lambdify(free, pe, modules="mpmath", dummify=True)
+    f = sp.lambdify(free, list(terms_d) + list(terms_p), modules="mpmath", dummify=True)
+    n_d = len(terms_d)
     with mpmath.workdps(30):
         for _ in range(points):
             args = []
@@ -82,8 +92,10 @@ def _numerically_zero(de, pe, points, seed):
                     args.append(mpmath.mpf(rng.uniform(0.1, 2.0)))
                 else:
                     args.append(mpmath.mpf(rng.uniform(-1.0, 1.0)))
-            vd, vp = fd(*args), fp(*args)
-            if abs(vd - vp) > mpmath.mpf("1e-20") * (abs(vd) + abs(vp) + mpmath.mpf("1e-40")):
+            values = f(*args)
+            difference = mpmath.fsum(values[:n_d]) - mpmath.fsum(values[n_d:])
+            size = mpmath.fsum(abs(v) for v in values)
+            if abs(difference) > mpmath.mpf("1e-20") * size:
                 return False
     return True
 
@@ -97,13 +109,12 @@ def _solve_for(eq, var):
 
 def derived_forms(values):
     """The derivation's form of each entry, keyed by id (numbers for sign entries)."""
-    me = MotionEquations()
-    red = ReducedForm(me)
-    wheel = WheelGain(red)
+    steps = derivation()
+    me, red, wheel = steps.motion, steps.reduced, steps.wheel
     res = me.euler_lagrange.residuals
     base = bs.Backstepping()
     adaptive = bs.AdaptiveBackstepping(base)
-    e1, e2, xi = base.e1, base.e2, base.xi
+    e1, e2 = base.e1, base.e2
     gtd, Gtd = sp.symbols("gtildedot Gammatildedot", real=True)
 
     # Lyapunov and error-rate claims, by differentiation along the loop.
@@ -117,7 +128,7 @@ def derived_forms(values):
     R = V3_rate + bs.c_1 * e1**2 + bs.c_2 * e2**2
     exact_gtd = _solve_for(sp.simplify(-sp.diff(R, bs.g_hat)), gtd)
     exact_Gtd = _solve_for(sp.simplify(sp.diff(R, bs.Gamma_s)), Gtd)
-    lin = Linearization(PlantODE(me))
+    lin = steps.lin
     A_lin, B_lin = lin.A_lin.subs(values), lin.B_lin.subs(values)
     # u = +K z with z = (theta, phi, theta', phi'), reordered to x = (theta, theta', phi, phi').
     K_x = sp.Matrix([[PRINTED_K[0], PRINTED_K[2], PRINTED_K[1], PRINTED_K[3]]])
@@ -193,8 +204,10 @@ def verify_all(values=None):
         printed = _prepare_printed(entry, forms)
         if entry.kind == "sign":
             holds = sp.sign(printed) == sp.sign(derived)   # entry.expr is the claimed sign
+            method = "sign"
         else:
-            holds = equivalent(derived, printed)
+            method = compare(derived, printed)
+            holds = method is not None
         if holds and entry.text_erratum:
             verdict, note = "erratum", f"the equation holds, but {entry.text_erratum}"
         elif holds:
@@ -203,24 +216,22 @@ def verify_all(values=None):
             reason = entry.erratum_reason or "differs from the derivation (no explanation recorded)"
             verdict, note = "erratum", reason + (f"; {entry.note}" if entry.note else "")
         verdicts.append(Verdict(entry.id, entry.where, verdict, sp.sstr(entry.expr),
-                                sp.sstr(derived), note))
+                                sp.sstr(derived), note, method or "numeric"))
     return verdicts
 
 
 def self_checks(values=None):
     """The derivation's own identities: (name, passed, detail). verify exits 1 if one fails."""
     values = dict(_PAPER_VALUES if values is None else values)
-    me = MotionEquations()
-    red = ReducedForm(me)
-    ode = PlantODE(me)
-    lin = Linearization(ode)
+    steps = derivation()
+    me, red, ode, lin = steps.motion, steps.reduced, steps.ode, steps.lin
     checks = []
     # 1. The reduced form is an exact consequence of (1)-(2) under u = u0 + (c/a) phi'.
     acc = ode.rhs.subs(u, red.input_substitution)
     residual = red.residual.subs(theta_dd, acc[1])
     checks.append(("reduced form follows from (1)-(2)", equivalent(residual, 0), "g*theta''(x, u) - (u0 - h) == 0"))
     # 2. delta is the phi'' row of B_lin (at the upright u and u0 differ only by (c/a) phi' = 0).
-    checks.append(("delta equals B_lin[3]", equivalent(WheelGain(red).delta, lin.B_lin[3]), "d phi''/du at 0"))
+    checks.append(("delta equals B_lin[3]", equivalent(steps.wheel.delta, lin.B_lin[3]), "d phi''/du at 0"))
     # 3. The corrected update law makes V3_dot = -c1 e1^2 - c2 e2^2.
     adaptive = bs.AdaptiveBackstepping()
     V3_rate = adaptive.closed_loop(adaptive.g_tilde_rate_exact, adaptive.Gamma_tilde_rate_exact)(adaptive.V3)

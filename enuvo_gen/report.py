@@ -25,11 +25,12 @@ def _cell(text):
 
 def render_report(model, params, verdicts, checks, numbers):
     """The report as one string; deterministic for the same inputs."""
-    from derive.lagrangian import Energies, MotionEquations
+    from derive.lagrangian import Energies
+    from derive.model import derivation
     from derive.symbols import to_plain
 
     energies = Energies()
-    me = MotionEquations()
+    me = derivation().motion
     errata = [v for v in verdicts if v.verdict == "erratum"]
     out = []
     w = out.append
@@ -79,10 +80,13 @@ def render_report(model, params, verdicts, checks, numbers):
     w(f"The paper's LQ gain as $u = +Kz$, $z = (\\theta, \\phi, \\dot\\theta, \\dot\\phi)$, "
       f"places the closed-loop eigenvalues at {lq}.\n")
     w("## 7. Verdicts on the printed equations\n\n")
-    w("| id | where | verdict | note |\n|---|---|---|---|\n")
+    w("Decided by: *exact* = common denominator and expansion give 0; *numeric* = 30-digit evaluation "
+      "at 12 seeded random points (an equality exact algebra did not show, or a difference); *sign* = "
+      "evaluated at the parameters.\n\n")
+    w("| id | where | verdict | decided by | note |\n|---|---|---|---|---|\n")
     for v in verdicts:
         w(f"| `{v.id}` | {_cell(v.where)} | {'**erratum**' if v.verdict == 'erratum' else 'holds'} | "
-          f"{_cell(v.note)} |\n")
+          f"{v.method} | {_cell(v.note)} |\n")
     w("\n### Corrected forms\n")
     for v in errata:
         w(f"- `{v.id}` ({v.where}): derived `{v.derived}`; printed `{v.printed}`.\n")

@@ -66,9 +66,18 @@ def test_sign_claims_are_evaluated_at_the_parameters():
 
 
 def test_equivalent_uses_numeric_fallback_for_trig_identities():
+    from derive.verify import compare
     th = sp.Symbol("theta", real=True)
-    assert equivalent(sp.sin(th) ** 2, 1 - sp.cos(th) ** 2)
+    assert compare(sp.sin(th) ** 2, 1 - sp.cos(th) ** 2) == "numeric"
+    assert compare((th + 1) ** 2, th**2 + 2 * th + 1) == "exact"
     assert not equivalent(sp.sin(th) ** 2, 1 + sp.cos(th) ** 2)
+
+
+def test_equivalent_decides_against_an_exact_zero():
+    """Only rounding noise of the terms is left: still an identity. A small real term is not."""
+    th = sp.Symbol("theta", real=True)
+    assert equivalent(sp.sin(th) ** 2 + sp.cos(th) ** 2 - 1, 0)
+    assert not equivalent(sp.Rational(1, 10**12) * th, 0)
 
 
 def _cli(*args):
