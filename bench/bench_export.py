@@ -1,6 +1,6 @@
 """ns per enuvo_controller_step of the exported controller on this machine, instructions per step on an emulated Cortex-M4F.
 
-For each (precision, mode) in {double, float} x {bs_est, lq_est} the controller is exported with
+For each (precision, mode) in {double, float} x {bs_est, bs_sf, lq_est} the controller is exported with
 ``export_c`` into a temporary folder and one C harness is compiled against it:
 
 * host: gcc -O2, 1e6 calls of ``enuvo_controller_step`` (dt = 1 ms) with the measurements cycling
@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 N_HOST = 1_000_000
 N_TARGET = 10_000
 REPEATS = 3
-CASES = [("double", "bs_est"), ("double", "lq_est"), ("float", "bs_est"), ("float", "lq_est")]
+CASES = [(precision, mode) for precision in ("double", "float") for mode in ("bs_est", "bs_sf", "lq_est")]
 ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 #: SysTick ticks per instruction under -icount shift=0: 1 ns per instruction, 25 MHz SysTick clock.
 INSNS_PER_TICK = 40
@@ -170,7 +170,7 @@ int main(void)
 #endif
 """
 
-_MODE_ENUM = {"bs_est": "ENUVO_MODE_BS_EST", "lq_est": "ENUVO_MODE_LQ_EST"}
+_MODE_ENUM = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
 
 
 def _fields(line):

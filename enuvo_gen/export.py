@@ -13,7 +13,8 @@ from .codegen.jinja_env import render_template
 from .errors import CompileError, EnuvoError, ParameterError
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
-           "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES"]
+           "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "STEP_TIMING",
+           "STEP_TIMING_SOURCE"]
 
 #: File that marks a folder as an export (only such a folder may be replaced by a new export).
 EXPORT_MARKER = "enuvo_export.json"
@@ -25,9 +26,22 @@ DURATION_S = 10.0
 THETA0_DEG = 5.0
 #: The example stops when |theta| reaches this angle [deg] (the pendulum fell).
 FALL_DEG = 90.0
-#: Documented bound on |theta_float - theta_double| of the example's 10 s lq_est run at 1 kHz [rad]
-#: (measured 2.0e-6 rad with gcc 12 on x86-64; tested).
+#: Documented bound on |theta_float - theta_double| [rad] at 1 kHz: the example's 10 s lq_est run (measured
+#: 2.0e-6 rad with gcc 12 on x86-64, also on the emulated Cortex-M4F) and the ctypes SIL runs of fig3-fig6 up to
+#: the fall, theta and phi (largest measured 3.9e-6 rad, bs_sf from 60 deg); tested.
 FLOAT_BOUND_RAD = 1e-4
+#: Cost of one ``enuvo_controller_step`` as measured by ``bench/bench_export.py`` with the paper's parameters:
+#: (precision, mode) -> (ns per step on the host, instructions per step on the emulated Cortex-M4F).
+#: Host: gcc 12 -O2, x86-64, 1e6 calls, best of 3, shared 2-core machine (an upper bound, +-20 % noise).
+#: Cortex-M4F: arm-none-eabi-gcc 12.2.1 -O2 -mfpu=fpv4-sp-d16 -mfloat-abi=hard, qemu 7.2 mps2-an386 with
+#: ``-icount shift=0`` and SysTick, loop overhead subtracted (deterministic; double is soft-float there).
+#: Not measured per export (host timing is not reproducible); a test checks the M4F float figure is current.
+STEP_TIMING = {
+    ("double", "bs_est"): (21.6, 5450.5), ("double", "bs_sf"): (17.9, 4454.1), ("double", "lq_est"): (20.8, 3421.2),
+    ("float", "bs_est"): (25.9, 308.0), ("float", "bs_sf"): (20.9, 284.0), ("float", "lq_est"): (23.3, 273.0),
+}
+#: Where STEP_TIMING comes from (printed in the exported README).
+STEP_TIMING_SOURCE = "enuvo-gen's `bench/bench_export.py` (results in its `bench/README.md`, section Export)"
 #: Generated sources copied into the export (from generated/c or generated/c_float).
 SOURCE_FILES = ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h")
 _MODES = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
@@ -171,6 +185,10 @@ def export_context(config):
         "example_objects": ["main.o", "enuvo_model.o"],
         "files": sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER]),
         "sizes": [],
+        "host_ns": f"{STEP_TIMING[(real, config.mode)][0]:.1f}",
+        "m4_insns": f"{STEP_TIMING[(real, config.mode)][1]:.0f}",
+        "m4_soft_float": real == "double",
+        "timing_source": STEP_TIMING_SOURCE,
         "exception_slots": list(range(14)),
         "arm_flags": " ".join(_ARM_FLAGS),
         "file_descriptions": dict(_FILE_DESCRIPTIONS),

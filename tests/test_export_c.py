@@ -10,7 +10,7 @@ import pytest
 
 from enuvo_gen import REPO_ROOT
 from enuvo_gen.errors import EnuvoError, ParameterError
-from enuvo_gen.export import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, export_c
+from enuvo_gen.export import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, STEP_TIMING, SUBSTEPS, THETA0_DEG, export_c
 from enuvo_gen.sim.controllers import paper_controller
 from enuvo_gen.sim.loader import load_model
 from enuvo_gen.sim.plant import FALL_ANGLE, measurement, rk4
@@ -445,6 +445,32 @@ def test_readme_reports_cortex_m4f_sizes_and_stack(exports):
     line = next(l for l in readme.splitlines() if l.startswith("| Cortex-M4F |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert int(cells[2]) > 0 and cells[3].isdigit() and "static" in cells[5], line
+
+
+@pytest.mark.parametrize("precision, mode", [("double", "bs_sf"), ("float", "lq_est")])
+def test_readme_reports_step_timing(exports, precision, mode):
+    readme = (exports(precision, mode) / "README.md").read_text()
+    timing = readme.split("## Timing per step")[1].split("\n## ")[0]
+    ns, insns = STEP_TIMING[(precision, mode)]
+    assert f"| {ns:.1f} ns " in timing and f"| {insns:.0f} instructions" in timing, timing
+    assert "bench/bench_export.py" in timing
+    assert ("soft-float" in timing) == (precision == "double")
+
+
+def test_readme_cortex_m4f_instruction_count_is_current(exports, tmp_path):
+    """The M4F figure in STEP_TIMING (float lq_est) agrees within 2 % with a fresh count by the bench's harness."""
+    _need("arm-none-eabi-gcc", "qemu-system-arm", "timeout")
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("bench_export", REPO_ROOT / "bench" / "bench_export.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    folder = tmp_path / "m4"
+    shutil.copytree(exports("float", "lq_est"), folder)
+    (folder / "bench.c").write_text(bench.HARNESS)
+    measured = bench._target(folder, "float", "lq_est")  # raises if the SysTick self-check fails
+    assert measured["non_ok"] == 0
+    assert measured["net"] == pytest.approx(STEP_TIMING[("float", "lq_est")][1], rel=0.02)
+    assert measured["dwt"] == 0  # qemu 7.2 has no DWT cycle counter (README says so); icount is the route
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
