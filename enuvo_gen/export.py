@@ -28,7 +28,7 @@ THETA0_DEG = 5.0
 FALL_DEG = 90.0
 #: Documented bound on |theta_float - theta_double| [rad] at 1 kHz: the example's 10 s lq_est run (measured
 #: 2.0e-6 rad with gcc 12 on x86-64, also on the emulated Cortex-M4F) and the ctypes SIL runs of fig3-fig6 up to
-#: the fall, theta and phi (largest measured 3.9e-6 rad, bs_sf from 60 deg); tested.
+#: the fall, theta and phi (largest measured 3.8e-5 rad: phi of bs_sf from 60 deg just before it falls); tested.
 FLOAT_BOUND_RAD = 1e-4
 #: Cost of one ``enuvo_controller_step`` as measured by ``bench/bench_export.py`` with the paper's parameters:
 #: (precision, mode) -> (ns per step on the host, instructions per step on the emulated Cortex-M4F).
@@ -37,8 +37,8 @@ FLOAT_BOUND_RAD = 1e-4
 #: ``-icount shift=0`` and SysTick, loop overhead subtracted (deterministic; double is soft-float there).
 #: Not measured per export (host timing is not reproducible); a test checks the M4F float figure is current.
 STEP_TIMING = {
-    ("double", "bs_est"): (21.6, 5450.5), ("double", "bs_sf"): (17.9, 4454.1), ("double", "lq_est"): (20.8, 3421.2),
-    ("float", "bs_est"): (25.9, 308.0), ("float", "bs_sf"): (20.9, 284.0), ("float", "lq_est"): (23.3, 273.0),
+    ("double", "bs_est"): (21.1, 5450.5), ("double", "bs_sf"): (18.2, 4454.1), ("double", "lq_est"): (23.8, 3421.2),
+    ("float", "bs_est"): (26.1, 308.0), ("float", "bs_sf"): (23.5, 284.0), ("float", "lq_est"): (22.0, 273.0),
 }
 #: Where STEP_TIMING comes from (printed in the exported README).
 STEP_TIMING_SOURCE = "enuvo-gen's `bench/bench_export.py` (results in its `bench/README.md`, section Export)"
