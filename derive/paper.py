@@ -17,7 +17,35 @@ from . import differentiator as df
 from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, r_t, theta, theta_d,
                       theta_dd, u, u_0)
 
-__all__ = ["PrintedEquation", "printed_equations", "PRINTED_K"]
+__all__ = ["PrintedEquation", "printed_equations", "PRINTED_K", "concrete", "latex_names"]
+
+# Display symbols for corrected forms, written the way the paper writes them; CONCRETE maps them
+# to the derivation so every corrected form is checked, not just typed.
+M_0, M_1, M_2, M_3, M_4 = (sp.Symbol(f"M_{k}") for k in range(5))
+M_00, M_20 = sp.Symbol("M_0(0)"), sp.Symbol("M_2(0)")
+e_1, e_2, xi_s, delta_s, V_1 = sp.symbols("e_1 e_2 xi delta V_1")
+gtilde_d, Gammatilde_d = sp.symbols("gtildedot Gammatildedot", real=True)
+g_tilde_s, Gamma_tilde_s = sp.symbols("gtilde Gammatilde")
+
+
+def latex_names():
+    """How the plain boundary Symbols are written in the paper (for sympy.latex(symbol_names=...))."""
+    return {theta_d: r"\dot\theta", theta_dd: r"\ddot\theta", phi_d: r"\dot\phi", phi_dd: r"\ddot\phi",
+            gtilde_d: r"\dot{\tilde g}", Gammatilde_d: r"\dot{\tilde\Gamma}", bs.g_s: r"g(\theta)",
+            bs.g_hat: r"\hat g", bs.Gamma_hat: r"\hat\Gamma", bs.phi_int: r"\int\phi", xi_s: r"\xi",
+            M_00: r"M_0(0)", M_20: r"M_2(0)"}
+
+
+def concrete():
+    """Display symbol -> derived expression (used to check corrected forms)."""
+    from .model import derivation
+
+    me = derivation().motion
+    base = bs.Backstepping()
+    return {M_0: me.M0, M_1: me.M1, M_2: me.M2, M_3: me.M3, M_4: me.M4,
+            M_00: me.M0.subs(theta, 0), M_20: me.M2.subs(theta, 0),
+            e_1: base.e1, e_2: base.e2, xi_s: base.xi}
+
 
 #: Section 6.3's LQ gain as printed (order and sign convention not printed).
 PRINTED_K = (19.0876, 0.1732, 2.25220, 0.1991)
@@ -34,6 +62,7 @@ class PrintedEquation:
     kind: str = "expression"   # "expression", "equation" or "sign"
     erratum_reason: str = ""   # why the print differs, if the check finds that it does
     text_erratum: str = ""     # an error in the surrounding text (e.g. a wrong reference)
+    corrected: tuple = ()      # corrected form: sp.Eq(s) in display symbols (checked by verify)
     note: str = ""             # remarks that hold either way (ambiguity, assumptions)
 
 
@@ -66,6 +95,7 @@ def printed_equations():
                         M0 * theta_dd - M3 * theta_d**2 + M1 * phi_dd + c * phi_d - a * u, "equation"),
         PrintedEquation("eq2", "(2)", r"M_2\ddot\theta - M_3\dot\theta^2 - M_4(\theta)\theta + M_0\ddot\phi = 0",
                         M2 * theta_dd - M3 * theta_d**2 - M4 * theta + M0 * phi_dd, "equation",
+                        corrected=(sp.Eq(M_2 * theta_dd - M_3 * theta_d**2 - M_4 + M_0 * phi_dd, 0),),
                         erratum_reason="typesetting: the gravity term is -M_4(theta), not -M_4(theta)*theta "
                                        "(M_4 = mgl sin(theta) is already the gravity torque)"),
         PrintedEquation("phi_eliminated", "Section 2, after (2)",
@@ -77,6 +107,7 @@ def printed_equations():
                                      "(2) solved for phi'' substituted into (1)"),
         PrintedEquation("input_substitution", "Section 2", r"u = u_0 + (c/a)\phi",
                         u - (u_0 + (c / a) * phi), "equation",
+                        corrected=(sp.Eq(u, u_0 + (c / a) * phi_d),),
                         erratum_reason="typo: the friction term of (1) is c*phi', so the input change that "
                                        "cancels it is u = u0 + (c/a)*phi' (with phi it does not cancel)"),
         PrintedEquation("reduced_form", "Section 2", r"g(\theta)\ddot\theta = u_0 - h(\theta)",
@@ -100,6 +131,7 @@ def printed_equations():
                         sp.Symbol("x1_dd") + bs.c_1 * sp.Symbol("x1_d") + bs.lambda_1 * x1, "equation"),
         PrintedEquation("V1", "Section 3.1, step 1", r"V_1 = \frac{\dot\lambda_1}{2}x_1^2 + \frac12e_1^2",
                         sp.Symbol("lambda_1_dot") / 2 * x1**2 + e1**2 / 2,
+                        corrected=(sp.Eq(V_1, bs.lambda_1 / 2 * x1**2 + e_1**2 / 2),),
                         erratum_reason="typo: the weight of x_1^2 is lambda_1/2, not the time derivative "
                                        "of lambda_1 (a constant); only lambda_1/2 gives the printed V1_dot"),
         PrintedEquation("V1_dot", "Section 3.1, step 1/2",
@@ -139,11 +171,14 @@ def printed_equations():
         PrintedEquation("update_law_exact", "Section 3.2",
                         r"\dot{\tilde g} = -\gamma_1\frac1a(\xi + \hat\Gamma)e_2, \dot{\tilde\Gamma} = -\gamma_2e_2",
                         sp.Matrix([-bs.gamma_1 / a * (xi + bs.Gamma_hat) * e2, -bs.gamma_2 * e2]),
+                        corrected=(sp.Eq(gtilde_d, -bs.gamma_1 / g_ * (xi_s + bs.Gamma_hat) * e_2),
+                                   sp.Eq(Gammatilde_d, -bs.gamma_2 * e_2)),
                         erratum_reason="typo: 1/a must be 1/g; only with 1/g does the g-tilde bracket of "
                                        "V3_dot vanish (with 1/a it leaves g~ e2 (xi+Gammahat)(1/g - 1/a))"),
         PrintedEquation("update_law_approx", "Section 3.2",
                         r"\dot{\hat g} \approx \gamma_3e_2(\xi+\hat\Gamma), \dot{\hat\Gamma} \approx \gamma_2e_2, "
                         r"\gamma_2, \gamma_3 positive", sp.Integer(1), "sign",
+                        corrected=(sp.Eq(bs.gamma_3, bs.gamma_1 / g_),),
                         erratum_reason="sign: with g~' = -ghat' the exact law gives ghat' = (gamma_1/g) e2 "
                                        "(xi+Gammahat), so gamma_3 = gamma_1/g has the sign of g, which is "
                                        "negative at the paper's parameters; a positive gamma_3 makes the "
@@ -159,6 +194,7 @@ def printed_equations():
                         r"Substituting (3): M_0\ddot\phi = -\frac{M_2(\theta)}{a(\theta)}(u_0 - h) + M_3\dot\theta^2 + M_4",
                         M0 * phi_dd - (-M2 / sp.Function("a")(theta) * (u_0 - h_) + M3 * theta_d**2 + M4),
                         "equation",
+                        corrected=(sp.Eq(M_0 * phi_dd, -M_2 / g_ * (u_0 - h_) + M_3 * theta_d**2 + M_4),),
                         erratum_reason="typo and wrong reference: theta'' = (u0 - h)/g from (4), so the "
                                        "factor is M_2/g(theta), not M_2/a(theta); the substitution is of (4), "
                                        "not (3)"),
@@ -167,10 +203,12 @@ def printed_equations():
                         note="(10) keeps only the u0 term at the upright; the linearisation also has a "
                              "theta term (see derive --json: A_lin[3][0]), which (10) drops"),
         PrintedEquation("delta", "(10)", r"\delta = \frac{aM_2(0)}{M_0(0) - M_1(0)M_2(0)}", delta_printed,
+                        corrected=(sp.Eq(delta_s, -a * M_20 / (M_00**2 - M_1 * M_20)),),
                         erratum_reason="dimension and sign: M_0 is an inertia and M_1 M_2 an inertia squared; "
                                        "the derivation gives delta = -a M_2(0)/(M_0(0)^2 - M_1 M_2(0)) "
                                        "= a M_2(0)/(M_1 M_2(0) - M_0(0)^2)"),
         PrintedEquation("delta_sign", "(10)", r"\delta = \ldots < 0", sp.Integer(-1), "sign",
+                        corrected=(sp.StrictGreaterThan(delta_s, 0),),
                         erratum_reason="sign: delta > 0 for every physical parameter set (its denominator "
                                        "M_1 M_2(0) - M_0(0)^2 is the mass-matrix determinant); the printed "
                                        "formula is positive at the paper's values as well"),
@@ -179,6 +217,8 @@ def printed_equations():
                         r"= \hat g(\xi+\hat\Gamma) + q_1\phi + q_2'\dot\phi + q_3\int\phi",
                         u_0 - (bs.g_hat * (xi + bs.Gamma_hat) + (c / a) * phi_d + bs.q_1 * phi
                                + bs.q_2 * phi_d + bs.q_3 * bs.phi_int), "equation",
+                        corrected=(sp.Eq(u, bs.g_hat * (xi_s + bs.Gamma_hat) + (c / a) * phi_d + bs.q_1 * phi + bs.q_2 * phi_d
+                                         + bs.q_3 * bs.phi_int),),
                         erratum_reason="notation: the left side is the motor current u (the sum includes the "
                                        "friction compensation (c/a)phi' of u = u0 + (c/a)phi'), not u0; "
                                        "q_2' = q_2 + c/a",

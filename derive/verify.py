@@ -13,7 +13,7 @@ import sympy as sp
 from . import backstepping as bs
 from . import differentiator as df
 from .model import derivation
-from .paper import PRINTED_K, printed_equations
+from .paper import PRINTED_K, concrete, latex_names, printed_equations
 from .symbols import PLANT_PARAMETERS, a, phi_d, phi_dd, theta, theta_d, theta_dd, to_plain, u, u_0
 
 __all__ = ["Verdict", "compare", "equivalent", "derived_forms", "verify_all", "self_checks"]
@@ -31,10 +31,14 @@ class Verdict:
     derived: str
     note: str
     method: str = ""    # how it was decided: "exact", "numeric" (30-digit sampling), "sign", or ""
+    corrected: str = ""          # corrected form in the paper's symbols (SymPy syntax), errata only
+    corrected_latex: str = ""
+    corrected_checked: object = None   # True/False: the corrected form equals the derivation; None: n/a
 
     def as_dict(self):
         return {"id": self.id, "where": self.where, "verdict": self.verdict,
-                "printed": self.printed, "derived": self.derived, "note": self.note}
+                "printed": self.printed, "derived": self.derived, "note": self.note,
+                "corrected": self.corrected}
 
 
 def _flat(expr):
@@ -198,6 +202,7 @@ def verify_all(values=None):
     """One :class:`Verdict` per printed entry, in the paper's order."""
     values = dict(_PAPER_VALUES if values is None else values)
     forms = derived_forms(values)
+    substitutions = concrete()
     verdicts = []
     for entry in printed_equations():
         derived = forms[entry.id]
@@ -215,9 +220,33 @@ def verify_all(values=None):
         else:
             reason = entry.erratum_reason or "differs from the derivation (no explanation recorded)"
             verdict, note = "erratum", reason + (f"; {entry.note}" if entry.note else "")
+        corrected, latex, checked = _corrected(entry, derived, substitutions)
         verdicts.append(Verdict(entry.id, entry.where, verdict, sp.sstr(entry.expr),
-                                sp.sstr(derived), note, method or "numeric"))
+                                sp.sstr(derived), note, method or "numeric", corrected, latex, checked))
     return verdicts
+
+
+def _corrected(entry, derived, substitutions):
+    """(SymPy text, LaTeX, checked) of an entry's corrected form; checked against the derivation.
+
+    For an equation entry the check compares lhs - rhs with the derived residual, otherwise the
+    right-hand sides with the derived expression(s). Sign entries are shown, not checked here:
+    their verdict already is the check.
+    """
+    if not entry.corrected:
+        return "", "", None
+    text = ", ".join(sp.sstr(c) for c in entry.corrected)
+    names = latex_names()
+    latex = r",\quad ".join(sp.latex(c, symbol_names=names) for c in entry.corrected)
+    if entry.kind == "sign":
+        return text, latex, None
+    if entry.kind == "equation":
+        sides = [c.lhs - c.rhs for c in entry.corrected]
+    else:
+        sides = [c.rhs for c in entry.corrected]
+    concrete_sides = sp.Matrix([sp.sympify(e).subs(substitutions) for e in sides])
+    target = derived if isinstance(derived, sp.MatrixBase) else sp.Matrix([derived])
+    return text, latex, equivalent(target, concrete_sides)
 
 
 def self_checks(values=None):

@@ -50,7 +50,7 @@ def run_derive(args):
 def _table(verdicts):
     rows = [("id", "where", "verdict", "corrected form / note")]
     for v in verdicts:
-        rows.append((v.id, v.where, v.verdict, v.derived if v.verdict == "erratum" else v.note))
+        rows.append((v.id, v.where, v.verdict, v.corrected if v.corrected else v.note))
     widths = [max(len(r[k]) for r in rows) for k in range(3)]
     lines = []
     for r in rows:
@@ -70,6 +70,7 @@ def run_verify(args):
         for name, ok, detail in checks:
             print(f"self-check {'ok  ' if ok else 'FAIL'} {name} {detail}".rstrip())
     failed = [name for name, ok, _ in checks if not ok]
+    failed += [f"corrected form of {v.id}" for v in verdicts if v.corrected_checked is False]
     if failed:
         print(f"derivation identities failed: {', '.join(failed)}", file=sys.stderr)
         return 1

@@ -90,8 +90,29 @@ def test_verify_json_cli(verdicts):
     rows = json.loads(r.stdout)
     assert [row["id"] for row in rows] == ALL_IDS
     for row in rows:
-        assert set(row) == {"id", "where", "verdict", "printed", "derived", "note"}
+        assert set(row) == {"id", "where", "verdict", "printed", "derived", "note", "corrected"}
         assert row["verdict"] in ("holds", "erratum")
     # derived strings are SymPy syntax: they parse back to the derivation's expression
     row = next(r for r in rows if r["id"] == "delta")
     assert sp.sympify(row["derived"]).free_symbols
+
+
+def test_every_corrected_form_matches_the_derivation(verdicts):
+    checked = [v for v in verdicts.values() if v.corrected_checked is not None]
+    assert len(checked) >= 7
+    assert all(v.corrected_checked for v in checked)
+    assert all(v.corrected for v in verdicts.values() if v.verdict == "erratum" and v.id != "phi_eliminated")
+
+
+def test_a_wrong_corrected_form_is_caught(forms):
+    """Drop the 1/g in the corrected wheel equation: the check must say it does not match."""
+    import dataclasses
+
+    from derive.paper import M_0, M_2, M_3, M_4, concrete
+    from derive.symbols import phi_dd, theta_d, u_0
+    from derive.backstepping import h_s
+    from derive.verify import _corrected
+    entry = next(e for e in printed_equations() if e.id == "wheel_substituted")
+    wrong = dataclasses.replace(entry, corrected=(sp.Eq(M_0 * phi_dd, -M_2 * (u_0 - h_s) + M_3 * theta_d**2 + M_4),))
+    assert _corrected(entry, forms[entry.id], concrete())[2] is True
+    assert _corrected(wrong, forms[entry.id], concrete())[2] is False
