@@ -62,6 +62,8 @@ def build_parser():
     p.add_argument("--duration", type=float, default=None, metavar="S")
     p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
     p.add_argument("--continuous", action="store_true", help="continuous-time controller")
+    p.add_argument("--saturation", type=float, default=None, metavar="AMPS",
+                   help="clamp the applied current to +-AMPS (sampled-data runs only)")
     p.add_argument("--plot", metavar="FILE.png", default=None)
     p.add_argument("--json", action="store_true")
 

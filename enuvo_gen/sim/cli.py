@@ -57,7 +57,11 @@ def run_simulate(args):
     model = load_model(args.model)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise SimulationError(f"--duration must be a positive number of seconds, got {args.duration}")
-    options = SimOptions(rate=args.rate, continuous=args.continuous)
+    if args.saturation is not None and not (args.saturation > 0 and math.isfinite(args.saturation)):
+        raise SimulationError(f"--saturation must be a positive number of amperes, got {args.saturation}")
+    if args.saturation is not None and args.continuous:
+        raise SimulationError("--saturation applies to sampled-data runs; drop --continuous")
+    options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation)
     sc, runs = simulate_scenario(model, args.scenario, options, args.duration, _params(args))
     rows = [metrics(r) for r in runs]
     if args.plot:
