@@ -22,9 +22,13 @@ from . import backstepping as bs
 from . import differentiator as df
 from .symbols import phi, phi_d, theta, theta_d
 
-__all__ = ["MODES", "CONTROLLER_STATE", "MEASUREMENT", "GAINS", "ControllerLaw"]
+__all__ = ["MODES", "MODE_ENUM", "CONTROLLER_STATE", "MEASUREMENT", "LQ_STATE", "GAINS", "GAIN_GROUPS",
+           "GAINS_SIGNED_BY_G", "ControllerLaw"]
 
+#: The controller modes in the paper's order (Section 6: fig3 bs_sf, fig4 bs_est, fig5/6 lq_est).
 MODES = ("bs_sf", "bs_est", "lq_est")
+#: The same modes in the order of their C enum values 0, 1, 2 and of the generated functions.
+MODE_ENUM = tuple(sorted(MODES))
 
 
 def _estimator_state(tag):
@@ -36,8 +40,24 @@ XHAT_PHI = _estimator_state("phi")
 
 CONTROLLER_STATE = (bs.x_1, bs.phi_int, bs.g_hat, bs.Gamma_hat) + XHAT_THETA + XHAT_PHI
 MEASUREMENT = (theta, phi, theta_d, phi_d)
-GAINS = (bs.c_1, bs.c_2, bs.lambda_1, bs.gamma_2, bs.gamma_3, bs.q_1, bs.q_2, bs.q_3,
-         df.k, df.gamma, bs.K_1, bs.K_2, bs.K_3, bs.K_4)
+#: The LQ law's state z = (theta, phi, theta', phi') (Section 6.3; u = +K z is the only convention
+#: under which the printed K stabilises the derived linearisation).
+LQ_STATE = (theta, phi, theta_d, phi_d)
+
+#: The gain vector by group, in vector order: the backstepping law (Section 3), the wheel term
+#: (Section 4), the differentiator (Section 5) and the LQ gain (Section 6.3).
+GAIN_GROUPS = {
+    "backstepping": (bs.c_1, bs.c_2, bs.lambda_1, bs.gamma_2, bs.gamma_3),
+    "wheel": (bs.q_1, bs.q_2, bs.q_3),
+    "differentiator": (df.k, df.gamma),
+    "lq": (bs.K_1, bs.K_2, bs.K_3, bs.K_4),
+}
+GAINS = tuple(s for group in GAIN_GROUPS.values() for s in group)
+
+#: Gains the controller uses with the sign of g(0): the update law needs gamma_3 = gamma_1/g
+#: (Section 3.2, V3_dot; verify id ``update_law_approx``), so the parameter file's gamma_3 gives
+#: the magnitude and g(0) of the nominal model the sign (negative at the paper's values).
+GAINS_SIGNED_BY_G = (bs.gamma_3,)
 
 
 def _differentiator_rates(state, measured):

@@ -14,10 +14,10 @@ import sympy as sp
 
 from . import backstepping as bs
 from . import differentiator as df
-from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, r_t, theta, theta_d,
+from .symbols import (PLANT_PARAMETERS, J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, r_t, theta, theta_d,
                       theta_dd, u, u_0)
 
-__all__ = ["PrintedEquation", "printed_equations", "PRINTED_K", "concrete", "latex_names"]
+__all__ = ["PrintedEquation", "printed_equations", "PRINTED_K", "PRINTED_PLANT", "concrete", "latex_names"]
 
 # Display symbols for corrected forms, written the way the paper writes them; CONCRETE maps them
 # to the derivation so every corrected form is checked, not just typed.
@@ -46,6 +46,13 @@ def concrete():
             M_00: me.M0.subs(theta, 0), M_20: me.M2.subs(theta, 0),
             e_1: base.e1, e_2: base.e2, xi_s: base.xi}
 
+
+#: Section 6's plant parameters as printed, plus gravity (the paper uses g in M4 without a value).
+#: The same numbers as enuvo_gen/data/paper.toml (a test checks that they agree); derive/ cannot
+#: read that file (it never imports enuvo_gen), and the checks sample parameters around these.
+PRINTED_PLANT = dict(zip(PLANT_PARAMETERS,
+                         (0.5392, 0.071, 2.16e-3, 8.632e-5, 1.30e-7, 0.1073, 0.02485, 1.0e-4, 30.0, 0.0627,
+                          9.81)))
 
 #: Section 6.3's LQ gain as printed (order and sign convention not printed).
 PRINTED_K = (19.0876, 0.1732, 2.25220, 0.1991)

@@ -13,13 +13,12 @@ import sympy as sp
 from . import backstepping as bs
 from . import differentiator as df
 from .model import derivation
-from .paper import PRINTED_K, concrete, latex_names, printed_equations
-from .symbols import PLANT_PARAMETERS, a, phi_d, phi_dd, theta, theta_d, theta_dd, to_plain, u, u_0
+from .paper import PRINTED_K, PRINTED_PLANT, PrintedEquation, concrete, latex_names, printed_equations
+from .symbols import a, phi_d, phi_dd, theta, theta_d, theta_dd, to_plain, u, u_0
 
-__all__ = ["Verdict", "compare", "equivalent", "derived_forms", "verify_all", "self_checks"]
+__all__ = ["Verdict", "compare", "equivalent", "derived_forms", "prepared_print", "corrected_form",
+           "verify_all", "self_checks"]
 
-_PAPER_VALUES = dict(zip(PLANT_PARAMETERS, (0.5392, 0.071, 2.16e-3, 8.632e-5, 1.30e-7, 0.1073,
-                                            0.02485, 1.0e-4, 30.0, 0.0627, 9.81)))
 
 
 @dataclass(frozen=True)
@@ -90,8 +89,8 @@ def _numerically_zero(de, pe, points, seed):
         for _ in range(points):
             args = []
             for s in free:
-                if s in _PAPER_VALUES:
-                    args.append(mpmath.mpf(_PAPER_VALUES[s] * rng.uniform(0.5, 1.5)))
+                if s in PRINTED_PLANT:
+                    args.append(mpmath.mpf(PRINTED_PLANT[s] * rng.uniform(0.5, 1.5)))
                 elif s.is_positive:
                     args.append(mpmath.mpf(rng.uniform(0.1, 2.0)))
                 else:
@@ -182,7 +181,7 @@ def derived_forms(values):
     }
 
 
-def _prepare_printed(entry, forms):
+def prepared_print(entry: PrintedEquation, forms: dict) -> sp.Expr:
     """Printed expression with the substitutions its comparison needs."""
     expr = entry.expr
     base = bs.Backstepping()
@@ -200,13 +199,13 @@ def _prepare_printed(entry, forms):
 
 def verify_all(values=None):
     """One :class:`Verdict` per printed entry, in the paper's order."""
-    values = dict(_PAPER_VALUES if values is None else values)
+    values = dict(PRINTED_PLANT if values is None else values)
     forms = derived_forms(values)
     substitutions = concrete()
     verdicts = []
     for entry in printed_equations():
         derived = forms[entry.id]
-        printed = _prepare_printed(entry, forms)
+        printed = prepared_print(entry, forms)
         if entry.kind == "sign":
             holds = sp.sign(printed) == sp.sign(derived)   # entry.expr is the claimed sign
             method = "sign"
@@ -220,13 +219,13 @@ def verify_all(values=None):
         else:
             reason = entry.erratum_reason or "differs from the derivation (no explanation recorded)"
             verdict, note = "erratum", reason + (f"; {entry.note}" if entry.note else "")
-        corrected, latex, checked = _corrected(entry, derived, substitutions)
+        corrected, latex, checked = corrected_form(entry, derived, substitutions)
         verdicts.append(Verdict(entry.id, entry.where, verdict, sp.sstr(entry.expr),
                                 sp.sstr(derived), note, method or "numeric", corrected, latex, checked))
     return verdicts
 
 
-def _corrected(entry, derived, substitutions):
+def corrected_form(entry: PrintedEquation, derived: object, substitutions: dict) -> tuple[str, str, bool | None]:
     """(SymPy text, LaTeX, checked) of an entry's corrected form; checked against the derivation.
 
     For an equation entry the check compares lhs - rhs with the derived residual, otherwise the
@@ -251,7 +250,7 @@ def _corrected(entry, derived, substitutions):
 
 def self_checks(values=None):
     """The derivation's own identities: (name, passed, detail). verify exits 1 if one fails."""
-    values = dict(_PAPER_VALUES if values is None else values)
+    values = dict(PRINTED_PLANT if values is None else values)
     steps = derivation()
     me, red, ode, lin = steps.motion, steps.reduced, steps.ode, steps.lin
     checks = []

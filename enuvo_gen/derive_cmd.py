@@ -1,42 +1,25 @@
-"""The `derive`, `verify` and `report` commands."""
-import functools
+"""The `derive`, `verify` and `report` commands (the report itself is built in :mod:`enuvo_gen.report`)."""
+from __future__ import annotations
+
+import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Sequence
+
+from derive.verify import Verdict
 
 from . import REPO_ROOT
 from .numbers import load_checked, model_numbers
+from .report import report_text, verification
 
+# verification and report_text are re-exported for callers of the earlier location.
 __all__ = ["run_derive", "run_verify", "run_report", "verification", "report_text", "REPORT_PATH"]
 
 REPORT_PATH = REPO_ROOT / "generated" / "derivation_report.md"
 
 
-def verification(model, params):
-    """(verdicts, self-checks) at the file's plant parameters."""
-    from derive.verify import self_checks, verify_all
-
-    values = dict(zip(model.parameters, params.plant_vector()))
-    return verify_all(values), self_checks(values)
-
-
-@functools.lru_cache(maxsize=4)
-def _report_text(params_path, params_sha256):
-    from .report import render_report
-
-    model, params = load_checked(params_path)
-    verdicts, checks = verification(model, params)
-    return render_report(model, params, verdicts, checks, model_numbers(model, params))
-
-
-def report_text(params_path=None):
-    """The derivation report for a parameter file (cached per file content within a process)."""
-    from .params import load_parameters
-
-    return _report_text(params_path, load_parameters(params_path).sha256)
-
-
-def run_derive(args):
+def run_derive(args: argparse.Namespace) -> int:
     model, params = load_checked(args.params)
     numbers = model_numbers(model, params)
     if args.json:
@@ -47,7 +30,7 @@ def run_derive(args):
     return 0
 
 
-def _table(verdicts):
+def _table(verdicts: Sequence[Verdict]) -> str:
     rows = [("id", "where", "verdict", "corrected form / note")]
     for v in verdicts:
         rows.append((v.id, v.where, v.verdict, v.corrected if v.corrected else v.note))
@@ -58,7 +41,7 @@ def _table(verdicts):
     return "\n".join(lines)
 
 
-def run_verify(args):
+def run_verify(args: argparse.Namespace) -> int:
     model, params = load_checked(args.params)
     verdicts, checks = verification(model, params)
     if args.json:
@@ -77,7 +60,7 @@ def run_verify(args):
     return 0
 
 
-def run_report(args):
+def run_report(args: argparse.Namespace) -> int:
     text = report_text(args.params)
     out = Path(args.out) if args.out else REPORT_PATH
     out.parent.mkdir(parents=True, exist_ok=True)

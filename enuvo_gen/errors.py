@@ -1,12 +1,23 @@
-"""Domain exceptions of enuvo-gen, each a subclass of the built-in it refines."""
+"""Domain exceptions of enuvo-gen: all under :class:`EnuvoError`, each also the built-in it refines.
 
-__all__ = ["EnuvoError", "ParameterError", "TemplateError", "CompileError", "StaleError"]
+The command line turns every :class:`EnuvoError` into one line ``enuvo-gen CMD: error: ...`` and
+exits with its ``exit_code`` (2: bad input from the user, 1: everything else), never a traceback.
+"""
+
+__all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
+           "SpecError", "CPrintError", "UntranslatableError"]
 
 
 class EnuvoError(Exception):
     """Base of enuvo-gen's own errors; the CLI turns these into one-line messages."""
 
     exit_code = 1
+
+
+class UsageError(EnuvoError, ValueError):
+    """A command-line option that cannot be used: names the option and the problem (exit 2)."""
+
+    exit_code = 2
 
 
 class ParameterError(EnuvoError, ValueError):
@@ -24,10 +35,22 @@ class TemplateError(EnuvoError, RuntimeError):
 class CompileError(EnuvoError, RuntimeError):
     """A C compiler run that failed; carries the compiler's stderr."""
 
-    def __init__(self, message, stderr=""):
+    def __init__(self, message: str, stderr: str = "") -> None:
         super().__init__(message if not stderr else f"{message}\n{stderr}")
         self.stderr = stderr
 
 
 class StaleError(EnuvoError, RuntimeError):
     """generated/ differs from what the committed inputs generate."""
+
+
+class SpecError(EnuvoError, ValueError):
+    """A function spec that cannot be emitted (bad name, unbound symbol, duplicate input)."""
+
+
+class CPrintError(EnuvoError, TypeError):
+    """An expression node, symbol, name or port the C printer cannot print."""
+
+
+class UntranslatableError(EnuvoError, TypeError):
+    """A SymPy node or symbol the CasADi translator has no counterpart for."""

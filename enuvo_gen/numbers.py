@@ -1,8 +1,16 @@
 """Numbers of the derived model at a parameter file (the `derive --json` payload)."""
+from __future__ import annotations
+
 import math
+from typing import Any, Iterable
 
 import numpy as np
 import sympy as sp
+
+from derive.model import Model, build_model
+
+from .errors import ParameterError
+from .params import GAIN_KEYS, PLANT_KEYS, Parameters, check_mass_matrix, load_parameters
 
 __all__ = ["load_checked", "model_numbers", "NUMBER_KEYS"]
 
@@ -11,38 +19,47 @@ NUMBER_KEYS = ("M0_0", "M1", "M2_0", "A_0", "B_0", "C_theta_0", "g_0", "delta", 
                "eigenvalues", "controllable", "lq_closed_loop_eigenvalues", "parameters")
 
 
-def load_checked(params_path):
+def _check_orders_agree(model: Model) -> None:
+    """The parameter file's key order is the model's vector order (params.py vs derive/symbols.py)."""
+    file_plant = [k for k, _, _ in PLANT_KEYS]
+    if file_plant != [s.name for s in model.parameters]:
+        raise AssertionError(f"params.PLANT_KEYS {file_plant} and the model's parameters disagree")
+    file_gains = [k for k, _, _ in GAIN_KEYS] + [s.name for s in model.gain_groups["lq"]]
+    if file_gains != [s.name for s in model.gains]:
+        raise AssertionError(f"params.GAIN_KEYS + K {file_gains} and the model's gains disagree")
+
+
+def load_checked(params_path: str | None) -> tuple[Model, Parameters]:
     """Validated parameters plus the derived model; also checks the mass matrix (ParameterError)."""
-    from derive.model import build_model
-    from derive.symbols import theta
-
-    from .params import check_mass_matrix, load_parameters
-
     params = load_parameters(params_path)
     model = build_model()
-    mass = sp.lambdify([theta, list(model.parameters)], model.mass_matrix, modules="numpy")
+    _check_orders_agree(model)
+    mass = sp.lambdify([model.state[0], list(model.parameters)], model.mass_matrix, modules="numpy")
     check_mass_matrix(params, lambda th, p: mass(th, list(p)))
     return model, params
 
 
-def _complex_list(values):
+def _complex_list(values: Iterable[complex]) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in sorted(values, key=lambda z: (z.real, z.imag))]
 
 
-def model_numbers(model, params):
-    from derive.symbols import theta, theta_d
+def model_numbers(model: Model, params: Parameters) -> dict[str, Any]:
+    """The ``derive --json`` payload (keys :data:`NUMBER_KEYS`) at the file's plant parameters.
 
+    Raises :class:`ParameterError` when M0(0), g(0) or delta is not finite at these parameters.
+    """
+    theta, theta_d = model.state[0], model.state[1]
     values = dict(zip(model.parameters, params.plant_vector()))
     at0 = {theta: 0, theta_d: 0}
 
-    def num(expr):
+    def num(expr: sp.Expr) -> float:
         return float(sp.sympify(expr).subs(at0).subs(values))
 
     A_lin = np.array(model.A_lin.subs(values), dtype=float)
     B_lin = np.array(model.B_lin.subs(values), dtype=float)
-    ctrb = np.hstack([np.linalg.matrix_power(A_lin, k) @ B_lin for k in range(4)])
+    ctrb = np.hstack([np.linalg.matrix_power(A_lin, k) @ B_lin for k in range(A_lin.shape[0])])
     K = np.array(params.K)
-    K_x = K[[0, 2, 1, 3]]  # z = (theta, phi, theta', phi') -> x = (theta, theta', phi, phi')
+    K_x = K[[model.lq_state.index(s) for s in model.state]]   # the paper's K is in z order
     C_slope = float(sp.diff(model.C, theta).subs(at0).subs(values))
     out = {
         "M0_0": num(model.M0), "M1": num(model.M1), "M2_0": num(model.M2),
@@ -50,11 +67,11 @@ def model_numbers(model, params):
         "g_0": num(model.g), "delta": num(model.delta),
         "A_lin": A_lin.tolist(), "B_lin": B_lin[:, 0].tolist(),
         "eigenvalues": _complex_list(np.linalg.eigvals(A_lin)),
-        "controllable": bool(np.linalg.matrix_rank(ctrb, tol=1e-9 * np.abs(ctrb).max()) == 4),
+        "controllable": bool(np.linalg.matrix_rank(ctrb, tol=1e-9 * np.abs(ctrb).max()) == A_lin.shape[0]),
         "lq_closed_loop_eigenvalues": _complex_list(np.linalg.eigvals(A_lin + B_lin @ K_x[None, :])),
         "parameters": dict(zip((s.name for s in model.parameters), params.plant_vector())),
     }
     for key in ("M0_0", "g_0", "delta"):
         if not math.isfinite(out[key]):
-            raise ArithmeticError(f"{key} is not finite at these parameters")
+            raise ParameterError(f"{params.path}: plant: {key} is not finite at these parameters")
     return out

@@ -1,39 +1,68 @@
-"""Render the derivation report (Markdown with LaTeX from SymPy's printer) from finished results."""
+"""The derivation report (Markdown with LaTeX from SymPy's printer): its inputs and its text.
+
+The report reads the :class:`~derive.model.Model` (equations), the verdicts and self-checks of
+:mod:`derive.verify` and the numbers of :mod:`enuvo_gen.numbers`; ``report`` and ``generate`` both
+call :func:`report_text`.
+"""
+from __future__ import annotations
+
+import functools
+from typing import Any, Sequence
+
 import sympy as sp
 
+from derive.model import Model
+from derive.paper import latex_names, printed_equations
+from derive.verify import Verdict, self_checks, verify_all
+
 from . import __version__
+from .numbers import load_checked, model_numbers
+from .params import Parameters, load_parameters
 
-__all__ = ["render_report"]
+__all__ = ["verification", "render_report", "report_text", "Check"]
+
+#: One self-check of the derivation: (name, passed, detail).
+Check = tuple[str, bool, str]
 
 
-def _eq(lhs, rhs):
-    from derive.paper import latex_names
+def verification(model: Model, params: Parameters) -> tuple[list[Verdict], list[Check]]:
+    """(verdicts, self-checks) at the file's plant parameters."""
+    values = dict(zip(model.parameters, params.plant_vector()))
+    return verify_all(values), self_checks(values)
 
+
+@functools.lru_cache(maxsize=4)
+def _report_text(params_path: str | None, params_sha256: str) -> str:
+    model, params = load_checked(params_path)
+    verdicts, checks = verification(model, params)
+    return render_report(model, params, verdicts, checks, model_numbers(model, params))
+
+
+def report_text(params_path: str | None = None) -> str:
+    """The derivation report for a parameter file (cached per file content within a process)."""
+    return _report_text(params_path, load_parameters(params_path).sha256)
+
+
+def _eq(lhs: str, rhs: Any) -> str:
     return f"$$\n{lhs} = {sp.latex(rhs, symbol_names=latex_names())}\n$$\n"
 
 
-def _fmt(x):
+def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
-def _matrix(rows):
+def _matrix(rows: Sequence[Sequence[float]]) -> str:
     body = r" \\ ".join(" & ".join(_fmt(v) for v in row) for row in rows)
     return r"\begin{bmatrix}" + body + r"\end{bmatrix}"
 
 
-def _cell(text):
+def _cell(text: str) -> str:
     return text.replace("|", r"\|").replace("\n", " ")
 
 
-def render_report(model, params, verdicts, checks, numbers):
+def render_report(model: Model, params: Parameters, verdicts: Sequence[Verdict], checks: Sequence[Check],
+                  numbers: dict[str, Any]) -> str:
     """The report as one string; deterministic for the same inputs."""
-    from derive.lagrangian import Energies
-    from derive.model import derivation
-    from derive.paper import printed_equations
-    from derive.symbols import to_plain
-
-    energies = Energies()
-    me = derivation().motion
     errata = [v for v in verdicts if v.verdict == "erratum"]
     out = []
     w = out.append
@@ -51,14 +80,14 @@ def render_report(model, params, verdicts, checks, numbers):
       r"friction is $c\dot\phi$. Both act on $\phi$ only: $Q = (0,\ a u - c\dot\phi)$." "\n\n")
     w("- Gravity $g$ = " + _fmt(params.plant["g"]) + " m/s² (the paper uses $g$ in $M_4$ without a value).\n\n")
     w("## 2. Energies\n\n")
-    w(_eq(r"T_\mathrm{wheel}", sp.simplify(to_plain(energies.wheel_kinetic))))
-    w(_eq(r"T_\mathrm{body}", sp.simplify(to_plain(energies.body_kinetic))))
-    w(_eq(r"T_\mathrm{rotor}", to_plain(energies.rotor_kinetic)))
-    w(_eq("V", to_plain(energies.potential)))
+    w(_eq(r"T_\mathrm{wheel}", sp.simplify(model.kinetic_wheel)))
+    w(_eq(r"T_\mathrm{body}", sp.simplify(model.kinetic_body)))
+    w(_eq(r"T_\mathrm{rotor}", model.kinetic_rotor))
+    w(_eq("V", model.potential))
     w("## 3. Euler–Lagrange equations (1), (2)\n\n")
     w(r"With $\mathcal M(\theta)\ddot q = f$, $q = (\theta, \phi)$:" "\n\n")
-    w(_eq(r"\mathcal M(\theta)", me.mass_matrix))
-    w(_eq("f", me.forcing))
+    w(_eq(r"\mathcal M(\theta)", model.mass_matrix))
+    w(_eq("f", model.forcing))
     w("which identifies the paper's coefficients\n\n")
     for name in ("M0", "M1", "M2", "M3", "M4"):
         w(_eq(f"M_{name[1]}", getattr(model, name)))

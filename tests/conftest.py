@@ -1,9 +1,13 @@
-"""Shared fixtures: the derived model and the paper's parameters are built once per session."""
+"""Shared fixtures: the derived (SymPy) model, the paper's parameters and the verdicts, built once.
+
+Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy);
+the simulator tests' ``model`` fixtures are the runtime model loaded from generated/.
+"""
 import pytest
 
 
 @pytest.fixture(scope="session")
-def model():
+def derived_model():
     from derive.model import build_model
     return build_model()
 
@@ -15,12 +19,18 @@ def paper_params():
 
 
 @pytest.fixture(scope="session")
+def paper_values(derived_model, paper_params):
+    """Plant parameter Symbol -> value of the shipped paper.toml."""
+    return dict(zip(derived_model.parameters, paper_params.plant_vector()))
+
+
+@pytest.fixture(scope="session")
 def verdicts():
     from derive.verify import verify_all
     return {v.id: v for v in verify_all()}
 
 
 @pytest.fixture(scope="session")
-def forms():
-    from derive.verify import _PAPER_VALUES, derived_forms
-    return derived_forms(_PAPER_VALUES)
+def forms(paper_values):
+    from derive.verify import derived_forms
+    return derived_forms(paper_values)

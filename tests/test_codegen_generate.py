@@ -66,7 +66,8 @@ def test_manifest_records_every_file_tool_version_parameter_file_and_templates()
     assert set(manifest["files"]) == set(files) - {"manifest.json"}
     assert manifest["version"] and manifest["parameter_file_sha256"] == load_parameters().sha256
     assert set(manifest["templates"]) == {p.name for p in TEMPLATES_DIR.glob("*.jinja")}
-    assert manifest["file_templates"]["c_float/enuvo_controller.c"] == ["controller.c.jinja"]
+    assert manifest["file_templates"]["c_float/enuvo_controller.c"] == ["controller.c.jinja", "macros.c.jinja"]
+    assert manifest["file_templates"]["c_float/enuvo_controller.h"] == ["controller.h.jinja"]
 
 
 def test_banner_names_inputs_and_has_no_time_or_absolute_path():
@@ -76,8 +77,8 @@ def test_banner_names_inputs_and_has_no_time_or_absolute_path():
         head = files[name].decode().split("*/", 1)[0]
         assert "DO NOT EDIT" in head and "enuvo-gen generate" in head
         assert manifest["parameter_file_sha256"] in head
-        (template,) = manifest["file_templates"][name]
-        assert manifest["templates"][template] in head
+        for template in manifest["file_templates"][name]:
+            assert f"template {template}  {manifest['templates'][template]}" in head
         assert str(REPO_ROOT) not in files[name].decode()
         assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", head)
 
@@ -124,6 +125,18 @@ def test_check_names_files_of_a_changed_template(out, tmp_path):
     report = dict(stale_report(out, GenerateConfig(templates_dir=str(override))))
     assert set(report) == {"c/enuvo_controller.h", "c_float/enuvo_controller.h", "manifest.json"}
     assert report["c/enuvo_controller.h"] == "template controller.h.jinja changed"
+
+
+def test_check_names_every_file_of_a_changed_macro_template(out, tmp_path):
+    """macros.c.jinja is imported by model.c.jinja and controller.c.jinja: both sets of files go stale."""
+    override = tmp_path / "templates"
+    override.mkdir()
+    text = (TEMPLATES_DIR / "macros.c.jinja").read_text()
+    (override / "macros.c.jinja").write_text(text.replace("SymPy's sign", "SymPy sign"))
+    report = dict(stale_report(out, GenerateConfig(templates_dir=str(override))))
+    c_files = {f"{folder}/enuvo_{stem}.c" for folder in ("c", "c_float") for stem in ("model", "controller")}
+    assert set(report) == c_files | {"manifest.json"}
+    assert report["c/enuvo_model.c"] == "template macros.c.jinja changed"
 
 
 def test_check_names_files_of_a_changed_parameter_file(out, tmp_path):
@@ -180,6 +193,7 @@ def test_template_override_replaces_only_that_template(tmp_path):
 
 # --- determinism ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_generation_is_identical_under_different_hash_seeds(tmp_path):
     trees = []
     for seed in ("0", "4242"):

@@ -24,13 +24,8 @@ STATUS = {name: value for name, value, _ in STATUS_CODES}
 
 
 @pytest.fixture(scope="session")
-def model():
-    return build_model()
-
-
-@pytest.fixture(scope="session")
-def specs(model):
-    return {s.name: s for s in build_specs(model)}
+def specs(derived_model):
+    return {s.name: s for s in build_specs(derived_model)}
 
 
 @lru_cache(maxsize=1)
@@ -108,8 +103,19 @@ def test_three_way_agreement_c_casadi_sympy(name, specs, lib, precision, config_
     assert worst <= RTOL[precision], f"{name} ({precision}): worst relative error {worst:.3g}"
 
 
-@pytest.mark.parametrize("name", [n for n in (
-    "backstepping_u0", "adaptive_update", "wheel_term", "differentiator_rhs", "lq_law")])
+#: The CasADi functions without a C counterpart (the runtime loads them; no C file has them).
+CASADI_ONLY = tuple(s.name for s in build_specs(build_model()) if s.name not in MODEL_FUNCTIONS + CONTROLLERS)
+
+
+def test_every_emitted_casadi_function_is_loaded_by_the_runtime(files):
+    """No dead .casadi file: what generate emits is what the simulator loads (docs/architecture.md)."""
+    from enuvo_gen.sim.loader import FUNCTION_NAMES
+
+    emitted = {name[len("casadi/"):-len(".casadi")] for name in files if name.startswith("casadi/")}
+    assert emitted == set(FUNCTION_NAMES)
+
+
+@pytest.mark.parametrize("name", CASADI_ONLY)
 def test_casadi_only_functions_agree_with_sympy(name, specs, config_json):
     spec = specs[name]
     rng = np.random.default_rng(7)
@@ -134,7 +140,7 @@ def _no_cse_library():
 
 
 @pytest.mark.parametrize("name", MODEL_FUNCTIONS + CONTROLLERS)
-def test_cse_and_no_cse_agree(name, model, specs, config_json):
+def test_cse_and_no_cse_agree(name, specs, config_json):
     """The same spec printed without CSE compiles and gives the same numbers as with CSE."""
     lib_plain = _no_cse_library()
     lib_cse = library(_rendered(), "double")

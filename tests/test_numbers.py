@@ -2,12 +2,15 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-P = dict(m=0.5392, M=0.071, J_p=2.16e-3, J_t=8.632e-5, J_m=1.30e-7, l=0.1073, r_t=0.02485,
-         c=1e-4, i=30.0, a=0.0627, g=9.81)
+from enuvo_gen.params import PLANT_KEYS, load_parameters
+
+#: The shipped paper.toml's plant parameters by name (the numerics below use nothing else of it).
+P = load_parameters().plant
 
 
 @pytest.fixture(scope="module")
@@ -80,17 +83,28 @@ def test_eigenvalues_and_controllability(numbers):
     assert numbers["controllable"] is True
 
 
-def test_paper_lq_gain_stabilises_with_documented_convention(numbers):
+def test_paper_lq_gain_stabilises_with_documented_convention(numbers, paper_params):
     assert max(re for re, _ in numbers["lq_closed_loop_eigenvalues"]) < 0
     A, B = np.array(numbers["A_lin"]), np.array(numbers["B_lin"])[:, None]
-    K = np.array([19.0876, 0.1732, 2.25220, 0.1991])
-    assert max(np.linalg.eigvals(A - B @ K[[0, 2, 1, 3]][None, :]).real) > 0   # u = -Kz fails
+    config = json.loads((Path(__file__).resolve().parent.parent / "generated" / "controller_config.json").read_text())
+    z_to_x = [config["lq_state_names"].index(n) for n in config["plant_state_names"]]
+    K_x = np.array(paper_params.K)[z_to_x][None, :]
+    assert max(np.linalg.eigvals(A + B @ K_x).real) < 0   # u = +Kz stabilises (independent of derive)
+    assert max(np.linalg.eigvals(A - B @ K_x).real) > 0   # u = -Kz fails
+
+
+def test_paper_toml_is_the_print_and_orders_agree(derived_model):
+    """paper.toml holds the numbers derive/paper.py quotes, and its key order is the model's p."""
+    from derive.paper import PRINTED_K, PRINTED_PLANT
+
+    params = load_parameters()
+    assert [k for k, _, _ in PLANT_KEYS] == [s.name for s in derived_model.parameters]
+    assert {s.name: v for s, v in PRINTED_PLANT.items()} == params.plant
+    assert tuple(PRINTED_K) == params.K
 
 
 def test_json_keys_are_the_documented_ones(numbers):
     """Every key derive --json prints is in NUMBER_KEYS and in the README's key table."""
-    from pathlib import Path
-
     from enuvo_gen.numbers import NUMBER_KEYS
     assert tuple(numbers) == NUMBER_KEYS
     readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()

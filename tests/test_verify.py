@@ -11,7 +11,7 @@ import pytest
 import sympy as sp
 
 from derive.paper import printed_equations
-from derive.verify import equivalent
+from derive.verify import corrected_form, equivalent, prepared_print
 
 EXPECTED_ERRATA = {
     "eq2": "typesetting", "phi_eliminated": "wrong reference", "input_substitution": "typo",
@@ -45,8 +45,7 @@ def test_verdict(eq_id, verdicts):
                          ids=lambda e: e.id)
 def test_checker_rejects_a_perturbed_print(entry, forms):
     """Add a small wrong term to each printed expression: the checker must call it different."""
-    from derive.verify import _prepare_printed
-    printed = _prepare_printed(entry, forms)
+    printed = prepared_print(entry, forms)
     wrong = sp.Symbol("theta") ** 3 / 7 + sp.Rational(1, 3)
     if isinstance(printed, sp.MatrixBase):
         perturbed = printed + sp.ones(*printed.shape) * wrong
@@ -55,11 +54,11 @@ def test_checker_rejects_a_perturbed_print(entry, forms):
     assert not equivalent(forms[entry.id], perturbed)
 
 
-def test_sign_claims_are_evaluated_at_the_parameters():
+def test_sign_claims_are_evaluated_at_the_parameters(paper_values):
     """delta < 0 is false at the paper's values; with a hypothetical negative a the sign flips."""
-    from derive.verify import verify_all, _PAPER_VALUES
+    from derive.verify import verify_all
     from derive.symbols import a
-    values = dict(_PAPER_VALUES)
+    values = dict(paper_values)
     values[a] = -values[a]
     flipped = {v.id: v for v in verify_all(values)}
     assert flipped["delta_sign"].verdict == "holds"
@@ -84,7 +83,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "enuvo_gen", *args], capture_output=True, text=True)
 
 
-def test_verify_json_cli(verdicts):
+def test_verify_json_cli(verdicts, forms):
     r = _cli("verify", "--json")
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)
@@ -94,7 +93,10 @@ def test_verify_json_cli(verdicts):
         assert row["verdict"] in ("holds", "erratum")
     # derived strings are SymPy syntax: they parse back to the derivation's expression
     row = next(r for r in rows if r["id"] == "delta")
-    assert sp.sympify(row["derived"]).free_symbols
+    names = {s.name: s for s in forms["delta"].free_symbols}
+    parsed = sp.parse_expr(row["derived"], local_dict=names)
+    assert equivalent(parsed, forms["delta"])
+    assert not equivalent(parsed, -forms["delta"])
 
 
 def test_every_corrected_form_matches_the_derivation(verdicts):
@@ -111,8 +113,7 @@ def test_a_wrong_corrected_form_is_caught(forms):
     from derive.paper import M_0, M_2, M_3, M_4, concrete
     from derive.symbols import phi_dd, theta_d, u_0
     from derive.backstepping import h_s
-    from derive.verify import _corrected
     entry = next(e for e in printed_equations() if e.id == "wheel_substituted")
     wrong = dataclasses.replace(entry, corrected=(sp.Eq(M_0 * phi_dd, -M_2 * (u_0 - h_s) + M_3 * theta_d**2 + M_4),))
-    assert _corrected(entry, forms[entry.id], concrete())[2] is True
-    assert _corrected(wrong, forms[entry.id], concrete())[2] is False
+    assert corrected_form(entry, forms[entry.id], concrete())[2] is True
+    assert corrected_form(wrong, forms[entry.id], concrete())[2] is False

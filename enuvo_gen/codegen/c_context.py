@@ -4,12 +4,19 @@ Templates receive frozen dataclasses holding finished C text (expressions, signa
 names, sizes) and booleans; they loop and lay out, nothing else. The names of every generated C
 symbol come from :func:`c_name`.
 """
+from __future__ import annotations
+
 import re
 from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
 
 import sympy as sp
 
-from .c_printer import SIGN_HELPER, CPrintError, c_literal, print_body
+from derive.model import Model
+
+from ..params import Parameters
+from .c_printer import SIGN_HELPER, CPrintError, Precision, c_literal, print_body
+from .specs import FunctionSpec
 
 __all__ = ["c_name", "banner", "CFunction", "IndexName", "ModelContext", "ModeContext",
            "StatusCode", "ControllerContext", "MODEL_FUNCTIONS", "model_context",
@@ -33,7 +40,7 @@ STATUS_CODES = (
 )
 
 
-def c_name(kind, *parts):
+def c_name(kind: str, *parts: str) -> str:
     """The C name of a generated symbol; the only place such names are made.
 
     ``kind``: ``"function"`` -> ``enuvo_a_b``, ``"type"`` -> ``enuvo_a_b_t``, ``"constant"`` ->
@@ -59,7 +66,8 @@ def c_name(kind, *parts):
     raise ValueError(f"unknown kind of C name {kind!r}")
 
 
-def banner(file_name, version, params_sha256, templates, precision_name):
+def banner(file_name: str, version: str, params_sha256: str, templates: Mapping[str, str],
+           precision_name: str) -> str:
     """The comment every C file opens with. Deterministic: no time, no path, sorted inputs.
 
     ``templates`` maps template name -> sha256 of the text that rendered the file.
@@ -83,7 +91,7 @@ class IndexName:
     doc: str
 
 
-def _indices(group, names, docs=None):
+def _indices(group: str, names: Sequence[str], docs: Mapping[str, str] | None = None) -> tuple[IndexName, ...]:
     out = tuple(IndexName(c_name("index", group, n), j, (docs or {}).get(n, n))
                 for j, n in enumerate(names))
     if len({i.name for i in out}) != len(out):
@@ -104,12 +112,12 @@ class CFunction:
     body_name: str
     doc: str
     equations: str
-    port_docs: tuple          # ("in  x[4]: ...", ...)
+    port_docs: tuple[str, ...]  # ("in  x[4]: ...", ...)
     params: str               # finished parameter list with p
     call_args: str            # the same names, comma separated (to call the body)
-    temporaries: tuple        # (name, C expression)
-    assignments: tuple        # (lvalue, C expression)
-    unused_inputs: tuple      # input names no output reads (cast to void: -Wunused-parameter)
+    temporaries: tuple[tuple[str, str], ...]   # (name, C expression)
+    assignments: tuple[tuple[str, str], ...]   # (lvalue, C expression)
+    unused_inputs: tuple[str, ...]             # input names no output reads (cast to void: -Wunused-parameter)
     has_baked: bool
     baked_name: str
     baked_params: str
@@ -117,18 +125,23 @@ class CFunction:
     operation_count: int
 
 
-def _comment_safe(text):
+def _comment_safe(text: str) -> str:
     if "*/" in text or "/*" in text:
         raise CPrintError(f"text {text!r} cannot go into a C comment")
     return text
 
 
-def c_function(spec, precision, parameter_symbols, constants_name, cse=True, prefix=()):
-    """Context of one spec. Scalars in by value, vectors and every output as arrays."""
+def c_function(spec: FunctionSpec, precision: Precision, parameter_symbols: Sequence[sp.Symbol],
+               constants_name: str, cse: bool = True, prefix: Sequence[str] = ()) -> tuple[CFunction, bool]:
+    """Context of one spec and whether it uses the sign helper. Scalars in by value, vectors and
+    every output as arrays."""
     real = precision.c_type
     body = print_body(spec, precision, cse=cse)
-    decls, names, docs = [], [], []
-    baked_decls, baked_names = [], []
+    decls: list[str] = []
+    names: list[str] = []
+    docs: list[str] = []
+    baked_decls: list[str] = []
+    baked_names: list[str] = []
     for port in spec.inputs:
         decl = f"{real} {port.name}" if port.size == 1 else f"const {real} {port.name}[{port.size}]"
         decls.append(decl)
@@ -188,12 +201,13 @@ class ModelContext:
     parameters_name: str
     parameter_count_name: str
     parameter_count: int
-    parameter_indices: tuple
-    parameters: tuple
-    functions: tuple
+    parameter_indices: tuple[IndexName, ...]
+    parameters: tuple[ParameterConstant, ...]
+    functions: tuple[CFunction, ...]
 
 
-def _parameter_constants(names, values, units, precision):
+def _parameter_constants(names: Sequence[str], values: Sequence[float], units: Mapping[str, str],
+                         precision: Precision) -> tuple[ParameterConstant, ...]:
     out = []
     for j, (n, v) in enumerate(zip(names, values)):
         unit = units.get(n, "")
@@ -202,7 +216,8 @@ def _parameter_constants(names, values, units, precision):
     return tuple(out)
 
 
-def model_context(specs, model, params, precision, units, cse=True):
+def model_context(specs: Sequence[FunctionSpec], model: Model, params: Parameters, precision: Precision,
+                  units: Mapping[str, str], cse: bool = True) -> ModelContext:
     """Context of the model files: the :data:`MODEL_FUNCTIONS` with ``p`` and baked."""
     by_name = {s.name: s for s in specs}
     missing = [n for n in MODEL_FUNCTIONS if n not in by_name]
@@ -210,7 +225,8 @@ def model_context(specs, model, params, precision, units, cse=True):
         raise CPrintError(f"specs missing for the C model: {missing}")
     names = [s.name for s in model.parameters]
     constants_name = c_name("function", "model", "parameters")
-    functions, uses_sign = [], False
+    functions: list[CFunction] = []
+    uses_sign = False
     for n in MODEL_FUNCTIONS:
         fn, sign = c_function(by_name[n], precision, model.parameters, constants_name, cse=cse)
         functions.append(fn)
@@ -242,7 +258,7 @@ class ModeContext:
     value: int
     function: CFunction
     gain_set: str
-    default_gains: tuple      # ParameterConstant per gain
+    default_gains: tuple[ParameterConstant, ...]  # ParameterConstant per gain
     finite_check: str         # C condition: every measurement the law reads is finite
     uses_measured_rates: bool
     reads: str                # human list of the measurements read
@@ -273,28 +289,28 @@ class ControllerContext:
     config_type: str
     mode_type: str
     status_type: str
-    status_codes: tuple
+    status_codes: tuple[StatusCode, ...]
     status_ok: str
-    status: dict              # suffix -> C name, for the template's returns
+    status: dict[str, str]    # suffix -> C name, for the template's returns
     n_state_name: str
     n_state: int
     n_gain_name: str
     n_gain: int
     n_meas: int
     n_param: int
-    state_indices: tuple
-    gain_indices: tuple
-    measurement_indices: tuple
-    measurement_args: tuple   # (index, argument name) in measurement order
+    state_indices: tuple[IndexName, ...]
+    gain_indices: tuple[IndexName, ...]
+    measurement_indices: tuple[IndexName, ...]
+    measurement_args: tuple[tuple[int, str], ...]  # (index, argument name) in measurement order
     step_params: str
     init_params: str
     init_checks: str          # C condition: the init arguments are finite
-    initial_values: tuple
-    modes: tuple
+    initial_values: tuple[InitialValue, ...]
+    modes: tuple[ModeContext, ...]
     mode_invalid: str
     mode_known_name: str
     parameters_name: str
-    parameters: tuple
+    parameters: tuple[ParameterConstant, ...]
     default_config_name: str
     init_name: str
     step_name: str
@@ -305,10 +321,15 @@ class ControllerContext:
 _LOCALS = {"state", "config", "dt", "u_out", "y", "u", "sdot", "s_next", "i", "mode", "cfg"}
 
 
-def controller_context(specs, model, params, config_dict, precision, units, cse=True):
+def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Parameters,
+                       config_dict: Mapping[str, Any], precision: Precision, units: Mapping[str, str],
+                       cse: bool = True) -> ControllerContext:
     """Context of the controller files from the controller_<mode> specs and the shared config."""
     real = precision.c_type
-    lit = lambda v: c_literal(v, precision)  # noqa: E731
+
+    def lit(v: float) -> str:
+        return c_literal(v, precision)
+
     state_names = list(config_dict["controller_state_names"])
     gain_names = list(config_dict["gain_names"])
     meas_names = list(config_dict["measurement_names"])
@@ -319,9 +340,10 @@ def controller_context(specs, model, params, config_dict, precision, units, cse=
             raise CPrintError(f"measurement name {n!r} cannot be a step() argument")
     constants_name = c_name("function", "controller", "parameters")
     by_name = {s.name: s for s in specs}
-    modes, uses_sign = [], False
+    modes: list[ModeContext] = []
+    uses_sign = False
     y_port_syms = None
-    for value, mode in enumerate(sorted(config_dict["modes"])):
+    for value, mode in enumerate(config_dict["mode_enum"]):
         spec = by_name[f"controller_{mode}"]
         fn, sign = c_function(spec, precision, model.parameters, constants_name, cse=cse)
         uses_sign = uses_sign or sign
@@ -339,7 +361,8 @@ def controller_context(specs, model, params, config_dict, precision, units, cse=
     if y_port_syms is None or y_port_syms.name != "y":
         raise CPrintError("controller specs must read the measurement through a port named y")
     # Initial state: numbers, or "<measurement>(0)" -> the init argument <measurement>0.
-    init_args, initial = [], []
+    init_args: list[str] = []
+    initial: list[InitialValue] = []
     for j, n in enumerate(state_names):
         v = config_dict["initial_state"][n]
         if isinstance(v, str):
@@ -390,6 +413,6 @@ def controller_context(specs, model, params, config_dict, precision, units, cse=
     )
 
 
-def as_mapping(context):
+def as_mapping(context: Any) -> dict[str, Any]:
     """The context's fields as the top-level mapping a template renders with."""
     return {name: getattr(context, name) for name in context.__dataclass_fields__}

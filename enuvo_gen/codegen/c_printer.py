@@ -11,13 +11,21 @@ Two precisions, one code path (:data:`PRECISIONS`): ``double``, and ``float`` wh
 carries the ``f`` suffix and every libm call is the ``f`` variant (``sinf``, ``fabsf``), so the
 output compiles with ``-Wdouble-promotion -Wconversion -Werror``.
 """
+from __future__ import annotations
+
 import re
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING, Any, Mapping
 
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import precedence
+
+from ..errors import CPrintError
+
+if TYPE_CHECKING:
+    from .specs import FunctionSpec
 
 __all__ = ["CPrintError", "Precision", "PRECISIONS", "DOUBLE", "FLOAT", "SIGN_HELPER",
            "EnuvoCPrinter", "PrintedBody", "input_accessors", "print_body", "c_literal"]
@@ -25,10 +33,6 @@ __all__ = ["CPrintError", "Precision", "PRECISIONS", "DOUBLE", "FLOAT", "SIGN_HE
 #: Name of the static inline sign helper every generated .c that needs it defines.
 SIGN_HELPER = "enuvo_sign"
 _TEMPORARY = re.compile(r"^t[0-9]+$")
-
-
-class CPrintError(TypeError):
-    """An expression node, symbol or port the C printer cannot print."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +60,7 @@ class Precision:
     repr_digits: int
 
     @property
-    def c_type(self):
+    def c_type(self) -> str:
         return self.name
 
 
@@ -65,7 +69,7 @@ FLOAT = Precision("float", "f", "f", "c_float", 9)
 PRECISIONS = (DOUBLE, FLOAT)
 
 
-def c_literal(value, precision):
+def c_literal(value: float, precision: Precision) -> str:
     """A C floating literal that rounds to ``value`` in ``precision`` (finite values only)."""
     value = float(value)
     if value != value or value in (float("inf"), float("-inf")):
@@ -104,7 +108,7 @@ class EnuvoCPrinter(C99CodePrinter):
 
     printmethod = "_enuvo_ccode"
 
-    def __init__(self, symbols, precision):
+    def __init__(self, symbols: Mapping[sp.Symbol, str], precision: Precision) -> None:
         super().__init__({"strict": True})
         self._symbols = dict(symbols)
         self._precision = precision
@@ -193,15 +197,15 @@ class PrintedBody:
         ``sympy.count_ops`` of the printed expressions (after CSE when it was applied).
     """
 
-    temporaries: tuple
-    assignments: tuple
+    temporaries: tuple[tuple[str, str], ...]
+    assignments: tuple[tuple[str, str], ...]
     uses_sign: bool
     operation_count: int
 
 
-def input_accessors(spec, scalar_by_value=True):
+def input_accessors(spec: FunctionSpec, scalar_by_value: bool = True) -> dict[Any, str]:
     """Symbol -> C text for the spec's inputs: ``port[j]``, or ``port`` for a by-value scalar."""
-    table = {}
+    table: dict[Any, str] = {}
     for port in spec.inputs:
         if _TEMPORARY.match(port.name) or port.name == SIGN_HELPER:
             raise CPrintError(f"{spec.name}: input name {port.name!r} collides with a C temporary")
@@ -221,7 +225,8 @@ def _cse(exprs):
     return sp.cse(list(exprs), symbols=sp.numbered_symbols("t", cls=sp.Dummy), order="canonical")
 
 
-def print_body(spec, precision, cse=True, scalar_by_value=True):
+def print_body(spec: FunctionSpec, precision: Precision, cse: bool = True,
+               scalar_by_value: bool = True) -> PrintedBody:
     """Print every output of ``spec`` after one CSE over all of them (deterministic order).
 
     ``sympy.cse`` with ``order="canonical"`` sorts by SymPy's default sort key, which does not

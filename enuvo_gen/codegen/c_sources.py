@@ -4,13 +4,19 @@ Layout under ``generated/``: ``c/`` holds the ``double`` build, ``c_float/`` the
 Both folders define the same C names (``enuvo_plant_ode``, ``enuvo_controller_step``, ...), so
 firmware compiles exactly one of them; the type differs, the API does not.
 """
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+from derive.model import Model
 
 from .. import __version__
-from ..params import PLANT_KEYS
+from ..params import PLANT_KEYS, Parameters
 from .c_context import as_mapping, banner, controller_context, model_context
 from .c_printer import PRECISIONS
-from .jinja_env import render_template, template_sha256
+from .jinja_env import render_template, template_inputs
+from .specs import FunctionSpec
 
 __all__ = ["CFile", "C_FILES", "render_c_sources"]
 
@@ -33,14 +39,17 @@ C_FILES = (
 )
 
 
-def render_c_sources(specs, model, params, config_dict, templates_dir=None, cse=True):
+def render_c_sources(specs: Sequence[FunctionSpec], model: Model, params: Parameters,
+                     config_dict: Mapping[str, Any], templates_dir: str | None = None,
+                     cse: bool = True) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
     """Return ``(files, templates_used)``.
 
     ``files``: {relative path: bytes}; ``templates_used``: {relative path: {template: sha256}},
     the provenance the manifest and the banners record.
     """
     units = {key: unit for key, unit, _ in PLANT_KEYS}
-    files, used = {}, {}
+    files: dict[str, bytes] = {}
+    used: dict[str, dict[str, str]] = {}
     for precision in PRECISIONS:
         contexts = {
             "model": model_context(specs, model, params, precision, units, cse=cse),
@@ -48,7 +57,7 @@ def render_c_sources(specs, model, params, config_dict, templates_dir=None, cse=
         }
         for entry in C_FILES:
             rel = f"{precision.folder}/{entry.file_name}"
-            templates = {entry.template: template_sha256(entry.template, templates_dir)}
+            templates = template_inputs(entry.template, templates_dir)
             text = render_template(entry.template, as_mapping(contexts[entry.context]), templates_dir)
             head = banner(entry.file_name, __version__, params.sha256, templates, precision.name)
             files[rel] = (head + "\n" + text).encode("utf-8")

@@ -1,19 +1,23 @@
 """Build CasADi SX Functions from function specs and save them as .casadi files."""
+from __future__ import annotations
+
 import casadi as ca
 
 from .casadi_translate import to_casadi
+from .specs import FunctionSpec
 
 __all__ = ["casadi_function", "casadi_file_name"]
 
 
-def casadi_file_name(spec):
+def casadi_file_name(spec: FunctionSpec) -> str:
+    """``<name>.casadi``: the file a spec is saved to under ``casadi/``."""
     return f"{spec.name}.casadi"
 
 
-def casadi_function(spec):
+def casadi_function(spec: FunctionSpec) -> ca.Function:
     """An SX Function with the spec's named inputs and outputs (matrices keep their shape)."""
     sx_inputs = [ca.SX.sym(port.name, *port.shape) for port in spec.inputs]
-    table = {}
+    table: dict[object, object] = {}
     for port, sx in zip(spec.inputs, sx_inputs):
         for j, sym in enumerate(port.flat()):
             table[sym] = sx[j]

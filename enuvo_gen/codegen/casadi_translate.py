@@ -1,12 +1,14 @@
 """Translate SymPy expressions to CasADi SX by walking the expression tree (no string round trip)."""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
 import casadi as ca
 import sympy as sp
 
+from ..errors import UntranslatableError
+
 __all__ = ["UntranslatableError", "to_casadi"]
-
-
-class UntranslatableError(TypeError):
-    """A SymPy node the translator has no CasADi counterpart for."""
 
 
 _FUNCTIONS = {
@@ -15,12 +17,12 @@ _FUNCTIONS = {
 }
 
 
-def to_casadi(expr, symbols):
+def to_casadi(expr: Any, symbols: Mapping[Any, Any]) -> Any:
     """Return the CasADi SX for ``expr``; ``symbols`` maps every free SymPy Symbol to an SX.
 
     Raises :class:`UntranslatableError` naming the node or the symbol that cannot be translated.
     """
-    cache = {}
+    cache: dict[Any, Any] = {}
 
     def walk(e):
         if e in cache:

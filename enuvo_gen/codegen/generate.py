@@ -38,7 +38,7 @@ def render_all(config=GenerateConfig()):
     from .controller_config import controller_config, controller_config_json
     from .specs import build_specs
 
-    from ..derive_cmd import report_text
+    from ..report import report_text
     from ..numbers import load_checked
 
     model, params = load_checked(config.params_path)

@@ -1,21 +1,25 @@
 """The one strict Jinja environment: shipped templates, optionally overridden by name from a folder."""
+from __future__ import annotations
+
 import hashlib
 from functools import lru_cache
 from pathlib import Path
+from typing import Any, Mapping
 
 import jinja2
+import jinja2.meta
 
 from .. import REPO_ROOT
 from ..errors import TemplateError
 
-__all__ = ["TEMPLATES_DIR", "environment", "render_template", "template_sha256"]
+__all__ = ["TEMPLATES_DIR", "environment", "render_template", "template_sha256", "template_inputs"]
 
 #: The shipped templates (``<thing>.<ext>.jinja``).
 TEMPLATES_DIR = REPO_ROOT / "templates"
 
 
 @lru_cache(maxsize=8)
-def _environment(override):
+def _environment(override: str | None) -> jinja2.Environment:
     search = [str(Path(override))] if override is not None else []
     search.append(str(TEMPLATES_DIR))
     return jinja2.Environment(
@@ -29,14 +33,15 @@ def _environment(override):
     )
 
 
-def environment(templates_dir=None):
+def environment(templates_dir: str | None = None) -> jinja2.Environment:
     """The cached environment; ``templates_dir`` overrides shipped templates of the same name."""
     if templates_dir is not None and not Path(templates_dir).is_dir():
         raise TemplateError(f"template folder {templates_dir} does not exist")
     return _environment(None if templates_dir is None else str(Path(templates_dir).resolve()))
 
 
-def _source(env, name):
+def _source(env: jinja2.Environment, name: str) -> str:
+    assert env.loader is not None
     try:
         source, _, _ = env.loader.get_source(env, name)
     except jinja2.TemplateNotFound:
@@ -44,12 +49,35 @@ def _source(env, name):
     return source
 
 
-def template_sha256(name, templates_dir=None):
+def template_sha256(name: str, templates_dir: str | None = None) -> str:
     """sha256 of the template text that renders with ``templates_dir`` (override or shipped)."""
     return hashlib.sha256(_source(environment(templates_dir), name).encode("utf-8")).hexdigest()
 
 
-def render_template(name, context, templates_dir=None):
+def template_inputs(name: str, templates_dir: str | None = None) -> dict[str, str]:
+    """{template: sha256} of ``name`` and of every template it imports or includes, recursively.
+
+    This is the provenance of a rendered file (banner, manifest): a change to a shared macro
+    template shows as a change of every file that uses it.
+    """
+    env = environment(templates_dir)
+    found: dict[str, str] = {}
+    todo = [name]
+    while todo:
+        current = todo.pop()
+        if current in found:
+            continue
+        source = _source(env, current)
+        found[current] = hashlib.sha256(source.encode("utf-8")).hexdigest()
+        try:
+            referenced = jinja2.meta.find_referenced_templates(env.parse(source))
+        except jinja2.TemplateSyntaxError as exc:
+            raise TemplateError(f"template {current}: line {exc.lineno}: {exc.message}") from None
+        todo.extend(sorted(r for r in referenced if r is not None))
+    return found
+
+
+def render_template(name: str, context: Mapping[str, Any], templates_dir: str | None = None) -> str:
     """Render template ``name`` with the mapping ``context``; any Jinja failure is a TemplateError."""
     env = environment(templates_dir)
     try:

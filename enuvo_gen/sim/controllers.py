@@ -92,9 +92,12 @@ class ControllerSpec:
 
 
 def _gamma3_signed(model, gains, nominal):
+    """The gains ``controller_config.json`` lists in ``gains_signed_by_g0`` (derive's decision:
+    gamma_3) take the sign of g(0) of ``nominal``."""
     gains = list(gains)
-    j = model.gain_names.index("gamma_3")
-    gains[j] = math.copysign(abs(gains[j]), model.g0(nominal))
+    for name in model.config["gains_signed_by_g0"]:
+        j = model.gain_names.index(name)
+        gains[j] = math.copysign(abs(gains[j]), model.g0(nominal))
     return tuple(gains)
 
 

@@ -3,7 +3,8 @@
  * Regenerate with: enuvo-gen generate [--params FILE] [--templates DIR]
  * Inputs (sha256):
  *   parameter file  9437978c71baaeaa6d07aaa06cbb2d2bceb3f2854aafb9d08fc2e65cf2df6579
- *   template model.c.jinja  74f51fdb1726f0403012b01406eec5f8dca7c360633c1a45ba77b5eb3798ed9b
+ *   template macros.c.jinja  bea3a5a0e7fea77ee79c6f31eaa52f33ff02f7e1a178dfec630545dea93b73b8
+ *   template model.c.jinja  57cafffb4a63528ffd88ea54c5f6374a490f6a792c88468b66e822dd910f6ecf
  */
 
 #include "enuvo_model.h"

@@ -3,7 +3,8 @@
  * Regenerate with: enuvo-gen generate [--params FILE] [--templates DIR]
  * Inputs (sha256):
  *   parameter file  9437978c71baaeaa6d07aaa06cbb2d2bceb3f2854aafb9d08fc2e65cf2df6579
- *   template controller.c.jinja  e25bba070bae0693e16d26681544995d668a7edc5a80db908da95769c604c491
+ *   template controller.c.jinja  dcc7329e89342f76062b66f80a8f72faf691dda6b3a027fe37944d25e972c2a8
+ *   template macros.c.jinja  bea3a5a0e7fea77ee79c6f31eaa52f33ff02f7e1a178dfec630545dea93b73b8
  */
 
 #include "enuvo_controller.h"
