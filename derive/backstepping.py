@@ -6,6 +6,8 @@ checked by differentiating, not by restating it.
 """
 from dataclasses import dataclass, field
 
+from typing import Any
+
 import sympy as sp
 
 from .symbols import a, c, phi, phi_d, theta, theta_d
@@ -47,7 +49,7 @@ class TimeDerivative:
 
     rates: dict = field(default_factory=dict)
 
-    def __call__(self, expr):
+    def __call__(self, expr: Any) -> sp.Expr:
         expr = sp.sympify(expr)
         return sp.expand(sum((sp.diff(expr, v) * r for v, r in self.rates.items()), sp.Integer(0)))
 
@@ -64,35 +66,35 @@ class Backstepping:
     """
 
     @property
-    def e1(self):
+    def e1(self) -> sp.Expr:
         return theta_ref - theta
 
     @property
-    def alpha(self):
+    def alpha(self) -> sp.Expr:
         return c_1 * self.e1 + theta_ref_d + lambda_1 * x_1
 
     @property
-    def e2(self):
+    def e2(self) -> sp.Expr:
         return self.alpha - omega
 
     @property
-    def xi(self):
+    def xi(self) -> sp.Expr:
         return ((1 - c_1**2 + lambda_1) * self.e1 + (c_1 + c_2) * self.e2
                 - c_1 * lambda_1 * x_1 + theta_ref_dd)
 
-    def u0(self, g=g_s, Gamma=Gamma_s):
+    def u0(self, g: sp.Expr = g_s, Gamma: sp.Expr = Gamma_s) -> sp.Expr:
         """(9) with the true g and Gamma (abstract symbols unless given)."""
         return g * (self.xi + Gamma)
 
     @property
-    def V1(self):
+    def V1(self) -> sp.Expr:
         return lambda_1 / 2 * x_1**2 + self.e1**2 / 2
 
     @property
-    def V2(self):
+    def V2(self) -> sp.Expr:
         return self.V1 + self.e2**2 / 2
 
-    def closed_loop(self, u_0):
+    def closed_loop(self, u_0: sp.Expr) -> TimeDerivative:
         r"""Rates along (3)-(4) driven by the input ``u_0``: :math:`\dot\omega = (u_0 - h)/g`."""
         return TimeDerivative({
             theta: omega, omega: (u_0 - h_s) / g_s, x_1: self.e1,
@@ -100,7 +102,7 @@ class Backstepping:
         })
 
     @property
-    def open_loop(self):
+    def open_loop(self) -> TimeDerivative:
         """Rates with the acceleration left as the free symbol omega_d."""
         return TimeDerivative({
             theta: omega, omega: omega_d, x_1: self.e1,
@@ -124,41 +126,41 @@ class AdaptiveBackstepping:
     base: Backstepping = Backstepping()
 
     @property
-    def u_a(self):
+    def u_a(self) -> sp.Expr:
         return g_hat * (self.base.xi + Gamma_hat)
 
     @property
-    def g_tilde(self):
+    def g_tilde(self) -> sp.Expr:
         return g_s - g_hat
 
     @property
-    def Gamma_tilde(self):
+    def Gamma_tilde(self) -> sp.Expr:
         return Gamma_s - Gamma_hat
 
     @property
-    def V3(self):
+    def V3(self) -> sp.Expr:
         return self.base.V2 + self.g_tilde**2 / (2 * gamma_1) + self.Gamma_tilde**2 / (2 * gamma_2)
 
     @property
-    def g_hat_rate(self):
+    def g_hat_rate(self) -> sp.Expr:
         r""":math:`\dot{\hat g} = \gamma_3 e_2(\xi + \hat\Gamma)` (the approximate law, Section 3.2)."""
         return gamma_3 * self.base.e2 * (self.base.xi + Gamma_hat)
 
     @property
-    def Gamma_hat_rate(self):
+    def Gamma_hat_rate(self) -> sp.Expr:
         r""":math:`\dot{\hat\Gamma} = \gamma_2 e_2`."""
         return gamma_2 * self.base.e2
 
     @property
-    def g_tilde_rate_exact(self):
+    def g_tilde_rate_exact(self) -> sp.Expr:
         r"""The exact law that cancels the :math:`\tilde g` cross term: :math:`-(\gamma_1/g)(\xi+\hat\Gamma)e_2`."""
         return -gamma_1 / g_s * (self.base.xi + Gamma_hat) * self.base.e2
 
     @property
-    def Gamma_tilde_rate_exact(self):
+    def Gamma_tilde_rate_exact(self) -> sp.Expr:
         return -gamma_2 * self.base.e2
 
-    def closed_loop(self, g_tilde_rate, Gamma_tilde_rate):
+    def closed_loop(self, g_tilde_rate: sp.Expr, Gamma_tilde_rate: sp.Expr) -> TimeDerivative:
         r"""Rates along (3)-(4) under :math:`u_a`, with :math:`h = g\Gamma` and given error rates."""
         return TimeDerivative({
             theta: omega, omega: (self.u_a - g_s * Gamma_s) / g_s, x_1: self.base.e1,
@@ -178,15 +180,15 @@ class WheelTerm:
     """
 
     @property
-    def friction_compensation(self):
+    def friction_compensation(self) -> sp.Expr:
         return (c / a) * phi_d
 
     @property
-    def pid(self):
+    def pid(self) -> sp.Expr:
         return q_1 * phi + q_2 * phi_d + q_3 * phi_int
 
     @property
-    def u_w(self):
+    def u_w(self) -> sp.Expr:
         return self.friction_compensation + self.pid
 
 
@@ -200,5 +202,5 @@ class LQLaw:
     """
 
     @property
-    def u(self):
+    def u(self) -> sp.Expr:
         return K_1 * theta + K_2 * phi + K_3 * theta_d + K_4 * phi_d

@@ -16,6 +16,8 @@ step :math:`s_{k+1} = s_k + \Delta t\,\dot s_k` with :math:`u_k` computed from :
 """
 from dataclasses import dataclass
 
+from typing import Sequence
+
 import sympy as sp
 
 from . import backstepping as bs
@@ -31,7 +33,7 @@ MODES = ("bs_sf", "bs_est", "lq_est")
 MODE_ENUM = tuple(sorted(MODES))
 
 
-def _estimator_state(tag):
+def _estimator_state(tag: str) -> tuple[sp.Symbol, ...]:
     return tuple(sp.Symbol(f"{name}_{tag}", real=True) for name in ("xhat", "theta1hat", "epsilonhat"))
 
 
@@ -60,7 +62,7 @@ GAINS = tuple(s for group in GAIN_GROUPS.values() for s in group)
 GAINS_SIGNED_BY_G = (bs.gamma_3,)
 
 
-def _differentiator_rates(state, measured):
+def _differentiator_rates(state: Sequence[sp.Symbol], measured: sp.Symbol) -> list[sp.Expr]:
     """(14)-(15) for one signal, with the generic symbols replaced by this signal's."""
     d = df.Differentiator()
     subs = {df.x_hat: state[0], df.theta1_hat: state[1], df.eps_hat: state[2], df.x_meas: measured}
@@ -73,25 +75,25 @@ class ControllerLaw:
 
     mode: str
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"unknown controller mode {self.mode!r}; known: {', '.join(MODES)}")
 
     @property
-    def uses_estimates(self):
+    def uses_estimates(self) -> bool:
         return self.mode != "bs_sf"
 
-    def _rates_used(self):
+    def _rates_used(self) -> tuple[sp.Symbol, sp.Symbol]:
         """(omega, phi') used by the law: measured, or the differentiator estimates theta1hat."""
         if self.uses_estimates:
             return XHAT_THETA[1], XHAT_PHI[1]
         return theta_d, phi_d
 
-    def _reference_free(self, expr):
+    def _reference_free(self, expr: sp.Expr) -> sp.Expr:
         return expr.subs({bs.theta_ref: 0, bs.theta_ref_d: 0, bs.theta_ref_dd: 0})
 
     @property
-    def signals(self):
+    def signals(self) -> dict[str, sp.Expr]:
         """Named intermediate signals (e1, e2, xi) with theta_ref = 0 and the rates used."""
         omega_used, _ = self._rates_used()
         base = bs.Backstepping()
@@ -99,7 +101,7 @@ class ControllerLaw:
                 for name, expr in (("e1", base.e1), ("e2", base.e2), ("xi", base.xi))}
 
     @property
-    def u(self):
+    def u(self) -> sp.Expr:
         omega_used, phi_d_used = self._rates_used()
         if self.mode == "lq_est":
             return bs.LQLaw().u.subs({theta_d: omega_used, phi_d: phi_d_used}, simultaneous=True)
@@ -108,7 +110,7 @@ class ControllerLaw:
         return (u_a + u_w).subs({theta_d: omega_used, phi_d: phi_d_used}, simultaneous=True)
 
     @property
-    def state_rate(self):
+    def state_rate(self) -> sp.Matrix:
         omega_used, _ = self._rates_used()
         adaptive = bs.AdaptiveBackstepping()
         if self.mode == "lq_est":

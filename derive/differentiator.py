@@ -28,31 +28,31 @@ class Differentiator:
     """Right-hand sides of the observer and update laws, and the error system."""
 
     @property
-    def error(self):
+    def error(self) -> sp.Expr:
         return x_hat - x_meas
 
     @property
-    def x_hat_rate(self):
+    def x_hat_rate(self) -> sp.Expr:
         e = self.error
         return -k * e + theta1_hat - eps_hat * sp.sign(e)
 
     @property
-    def theta1_hat_rate(self):
+    def theta1_hat_rate(self) -> sp.Expr:
         return -gamma * self.error
 
     @property
-    def eps_hat_rate(self):
+    def eps_hat_rate(self) -> sp.Expr:
         return sp.Abs(self.error)
 
     @property
-    def rhs(self):
+    def rhs(self) -> sp.Matrix:
         return sp.Matrix([self.x_hat_rate, self.theta1_hat_rate, self.eps_hat_rate])
 
-    def error_rate(self):
+    def error_rate(self) -> sp.Expr:
         r""":math:`\dot e = \dot{\hat x} - \dot x` with :math:`\dot x = \theta_{10} + \epsilon` (11)-(12)."""
         return self.x_hat_rate - (theta_10 + epsilon)
 
-    def lyapunov(self):
+    def lyapunov(self) -> sp.Expr:
         r""":math:`W = e^2/2 + \tilde\theta_1^2/(2\gamma) + (\hat\epsilon - \epsilon_0)^2/2`."""
         e = self.error
         return e**2 / 2 + (theta1_hat - theta_10)**2 / (2 * gamma) + (eps_hat - epsilon_0)**2 / 2

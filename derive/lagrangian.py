@@ -40,16 +40,16 @@ class Energies:
     """
 
     @property
-    def axle_position(self):
+    def axle_position(self) -> sp.Expr:
         return r_t * (theta_t + phi_t)
 
     @property
-    def wheel_kinetic(self):
+    def wheel_kinetic(self) -> sp.Expr:
         x_d = self.axle_position.diff(t)
         return M * x_d**2 / 2 + J_t * (theta_t.diff(t) + phi_t.diff(t)) ** 2 / 2
 
     @property
-    def body_kinetic(self):
+    def body_kinetic(self) -> sp.Expr:
         x_d = self.axle_position.diff(t)
         th_d = theta_t.diff(t)
         vx = x_d + l * sp.cos(theta_t) * th_d
@@ -57,19 +57,19 @@ class Energies:
         return m * (vx**2 + vy**2) / 2 + J_p * th_d**2 / 2
 
     @property
-    def rotor_kinetic(self):
+    def rotor_kinetic(self) -> sp.Expr:
         return J_m * (theta_t.diff(t) + i * phi_t.diff(t)) ** 2 / 2
 
     @property
-    def kinetic(self):
+    def kinetic(self) -> sp.Expr:
         return self.wheel_kinetic + self.body_kinetic + self.rotor_kinetic
 
     @property
-    def potential(self):
+    def potential(self) -> sp.Expr:
         return m * g * l * sp.cos(theta_t)
 
     @property
-    def lagrangian(self):
+    def lagrangian(self) -> sp.Expr:
         """:math:`L = T - V`."""
         return self.kinetic - self.potential
 
@@ -86,12 +86,12 @@ class EulerLagrange:
     energies: Energies = Energies()
 
     @property
-    def generalized_forces(self):
+    def generalized_forces(self) -> sp.Matrix:
         r""":math:`Q = (0,\; a u - c\dot\phi)`: motor torque and axle friction act on :math:`\phi` only."""
         return sp.Matrix([0, a * u - c * phi_t.diff(t)])
 
     @cached_property
-    def residuals(self):
+    def residuals(self) -> sp.Matrix:
         L = self.energies.lagrangian
         Q = self.generalized_forces
         rows = []
@@ -119,61 +119,61 @@ class MotionEquations:
     euler_lagrange: EulerLagrange = EulerLagrange()
 
     @cached_property
-    def mass_matrix(self):
+    def mass_matrix(self) -> sp.Matrix:
         """2x2 :math:`\\mathcal M(\\theta)`, rows/columns (theta, phi)."""
         res = self.euler_lagrange.residuals
         return sp.Matrix(2, 2, lambda r, k: sp.simplify(res[r].diff((theta_dd, phi_dd)[k])))
 
     @cached_property
-    def bias(self):
+    def bias(self) -> sp.Matrix:
         r"""2-vector :math:`b` with :math:`\mathcal M\ddot q + b = 0` (all terms without accelerations)."""
         res = self.euler_lagrange.residuals
         return sp.simplify(res.subs({theta_dd: 0, phi_dd: 0}))
 
     @cached_property
-    def gravity(self):
+    def gravity(self) -> sp.Matrix:
         r"""Gravity torque :math:`-\partial V/\partial q` (theta, phi) in plain symbols."""
         V = to_plain(self.euler_lagrange.energies.potential)
         return sp.Matrix([-V.diff(theta), -V.diff(phi)])
 
     @cached_property
-    def coriolis(self):
+    def coriolis(self) -> sp.Matrix:
         r"""Velocity-product terms :math:`C(q,\dot q)` of the bias (gravity, forces removed)."""
         b = self.bias.subs({u: 0, c: 0}) + self.gravity
         return sp.simplify(b)
 
     @property
-    def M0(self):
+    def M0(self) -> sp.Expr:
         """Coupling inertia, the off-diagonal of the mass matrix."""
         return self.mass_matrix[0, 1]
 
     @property
-    def M1(self):
+    def M1(self) -> sp.Expr:
         """Wheel-side inertia, the (phi, phi) entry (constant)."""
         return self.mass_matrix[1, 1]
 
     @property
-    def M2(self):
+    def M2(self) -> sp.Expr:
         """Body-side inertia, the (theta, theta) entry."""
         return self.mass_matrix[0, 0]
 
     @cached_property
-    def M3(self):
+    def M3(self) -> sp.Expr:
         r"""Coefficient with :math:`C = -M_3\dot\theta^2 (1, 1)^T`; the same in both rows."""
         return sp.simplify(-self.coriolis[1] / theta_d**2)
 
     @property
-    def M4(self):
+    def M4(self) -> sp.Expr:
         """Gravity torque on the body, :math:`-\\partial V/\\partial\\theta`."""
         return self.gravity[0]
 
     @cached_property
-    def forcing(self):
+    def forcing(self) -> sp.Matrix:
         r"""Right-hand side :math:`f = -b` with :math:`\mathcal M\ddot q = f`."""
         return -self.bias
 
     @cached_property
-    def accelerations(self):
+    def accelerations(self) -> sp.Matrix:
         r""":math:`(\ddot\theta, \ddot\phi) = \mathcal M^{-1} f` by Cramer's rule (2x2)."""
         Mq = self.mass_matrix
         det = Mq.det()

@@ -2,6 +2,8 @@ r"""The plant ODE :math:`\dot x = f(x, u)` with :math:`x = (\theta, \dot\theta, 
 from dataclasses import dataclass
 from functools import cached_property
 
+from typing import Sequence
+
 import sympy as sp
 
 from .lagrangian import MotionEquations
@@ -17,7 +19,7 @@ class PlantODE:
     motion: MotionEquations = MotionEquations()
 
     @cached_property
-    def rhs(self):
+    def rhs(self) -> sp.Matrix:
         acc = self.motion.accelerations
         return sp.Matrix([theta_d, acc[0], phi_d, acc[1]])
 
@@ -39,13 +41,13 @@ class Linearization:
 
     ode: PlantODE = PlantODE()
 
-    def _acceleration_jacobian(self, variables):
+    def _acceleration_jacobian(self, variables: Sequence[sp.Symbol]) -> sp.Matrix:
         at0 = {s: 0 for s in STATE} | {u: 0}
         motion = self.ode.motion
         f_jac = motion.forcing.jacobian(sp.Matrix(variables)).subs(at0)
         return (motion.mass_matrix.subs(at0).inv() * f_jac).applyfunc(sp.factor)
 
-    def _state_space(self, variables):
+    def _state_space(self, variables: Sequence[sp.Symbol]) -> sp.Matrix:
         acc = self._acceleration_jacobian(variables)
         rows = []
         for k in range(4):
@@ -56,9 +58,9 @@ class Linearization:
         return sp.Matrix(rows)
 
     @cached_property
-    def A_lin(self):
+    def A_lin(self) -> sp.Matrix:
         return self._state_space(STATE)
 
     @cached_property
-    def B_lin(self):
+    def B_lin(self) -> sp.Matrix:
         return self._state_space((u,))

@@ -9,6 +9,7 @@ Printed equations that refer to :math:`M_0 \ldots M_4` are written with the *der
 coefficient's erratum.
 """
 from dataclasses import dataclass
+from typing import Any
 
 import sympy as sp
 
@@ -28,7 +29,7 @@ gtilde_d, Gammatilde_d = sp.symbols("gtildedot Gammatildedot", real=True)
 g_tilde_s, Gamma_tilde_s = sp.symbols("gtilde Gammatilde")
 
 
-def latex_names():
+def latex_names() -> dict[sp.Symbol, str]:
     """How the plain boundary Symbols are written in the paper (for sympy.latex(symbol_names=...))."""
     return {theta_d: r"\dot\theta", theta_dd: r"\ddot\theta", phi_d: r"\dot\phi", phi_dd: r"\ddot\phi",
             gtilde_d: r"\dot{\tilde g}", Gammatilde_d: r"\dot{\tilde\Gamma}", bs.g_s: r"g(\theta)",
@@ -36,7 +37,7 @@ def latex_names():
             M_00: r"M_0(0)", M_20: r"M_2(0)"}
 
 
-def concrete():
+def concrete() -> dict[sp.Symbol, sp.Expr]:
     """Display symbol -> derived expression (used to check corrected forms)."""
     from .model import derivation
 
@@ -65,7 +66,7 @@ class PrintedEquation:
     id: str
     where: str
     quote: str
-    expr: object
+    expr: Any                  # a SymPy expression, matrix or number
     kind: str = "expression"   # "expression", "equation" or "sign"
     erratum_reason: str = ""   # why the print differs, if the check finds that it does
     text_erratum: str = ""     # an error in the surrounding text (e.g. a wrong reference)
@@ -73,7 +74,7 @@ class PrintedEquation:
     note: str = ""             # remarks that hold either way (ambiguity, assumptions)
 
 
-def printed_equations():
+def printed_equations() -> list[PrintedEquation]:
     """All entries in the paper's order."""
     from .model import derivation
 

@@ -27,55 +27,55 @@ class ReducedForm:
     motion: MotionEquations = MotionEquations()
 
     @property
-    def input_substitution(self):
+    def input_substitution(self) -> sp.Expr:
         r"""The input change :math:`u = u_0 + (c/a)\dot\phi` (cancels the friction in (1))."""
         return u_0 + (c / a) * phi_d
 
     @cached_property
-    def phi_dd_from_eq2(self):
+    def phi_dd_from_eq2(self) -> sp.Expr:
         r"""(2) solved for the wheel acceleration: :math:`\ddot\phi = (-M_2\ddot\theta + M_3\dot\theta^2 + M_4)/M_0`."""
         me = self.motion
         return (-me.M2 * theta_dd + me.M3 * theta_d**2 + me.M4) / me.M0
 
     @cached_property
-    def eq1_with_phi_dd_eliminated(self):
+    def eq1_with_phi_dd_eliminated(self) -> sp.Expr:
         """Left minus right side of (1) with (2) substituted for phi_dd (still with u and c*phi_d)."""
         me = self.motion
         eq1 = me.M0 * theta_dd - me.M3 * theta_d**2 + me.M1 * phi_dd + c * phi_d - a * u
         return eq1.subs(phi_dd, self.phi_dd_from_eq2)
 
     @property
-    def A(self):
+    def A(self) -> sp.Expr:
         me = self.motion
         return me.M0 - me.M1 * me.M2 / me.M0
 
     @property
-    def B(self):
+    def B(self) -> sp.Expr:
         me = self.motion
         return me.M3 * (me.M1 / me.M0 - 1)
 
     @property
-    def C(self):
+    def C(self) -> sp.Expr:
         me = self.motion
         return me.M1 * me.M4 / me.M0
 
     @property
-    def g(self):
+    def g(self) -> sp.Expr:
         r""":math:`g(\theta) = A(\theta)/a` [A s^2/rad]: negative near the upright at the paper's values."""
         return self.A / a
 
     @property
-    def h(self):
+    def h(self) -> sp.Expr:
         r""":math:`h(\theta,\dot\theta) = (B\dot\theta^2 + C)/a` [A]: it depends on :math:`\dot\theta` too."""
         return (self.B * theta_d**2 + self.C) / a
 
     @property
-    def Gamma(self):
+    def Gamma(self) -> sp.Expr:
         r""":math:`\Gamma = h/g = (B\dot\theta^2 + C)/A` [rad/s^2]."""
         return (self.B * theta_d**2 + self.C) / self.A
 
     @property
-    def residual(self):
+    def residual(self) -> sp.Expr:
         r""":math:`g\ddot\theta - (u_0 - h)`, zero along a motion of (1)-(2) under the input change."""
         return self.g * theta_dd - (u_0 - self.h)
 
@@ -104,13 +104,13 @@ class WheelGain:
     reduced: ReducedForm = ReducedForm()
 
     @cached_property
-    def phi_dd(self):
+    def phi_dd(self) -> sp.Expr:
         """Wheel acceleration as a function of (theta, theta_d, u_0)."""
         me = self.reduced.motion
         theta_dd_reduced = (u_0 - self.reduced.h) / self.reduced.g
         return (-me.M2 * theta_dd_reduced + me.M3 * theta_d**2 + me.M4) / me.M0
 
     @cached_property
-    def delta(self):
+    def delta(self) -> sp.Expr:
         at_upright = {theta: 0, theta_d: 0}
         return sp.simplify(sp.diff(self.phi_dd, u_0).subs(at_upright))

@@ -1,4 +1,6 @@
 """The paper's symbols, named as printed, and the plain Symbols the frozen model is written in."""
+from typing import Any
+
 import sympy as sp
 from sympy.physics.mechanics import dynamicsymbols
 
@@ -45,7 +47,7 @@ u_0 = sp.Symbol("u_0", real=True)    # input after the friction-cancelling chang
 STATE = (theta, theta_d, phi, phi_d)
 
 
-def to_plain(expr):
+def to_plain(expr: Any) -> Any:
     """Replace theta(t), phi(t) and their first two derivatives by plain Symbols."""
     subs = {
         theta_t.diff(t, 2): theta_dd, phi_t.diff(t, 2): phi_dd,

@@ -8,6 +8,8 @@ evaluated at seeded random points (parameters near the paper's values, other sym
 import random
 from dataclasses import dataclass
 
+from typing import Any, Mapping
+
 import sympy as sp
 
 from . import backstepping as bs
@@ -32,21 +34,21 @@ class Verdict:
     method: str = ""    # how it was decided: "exact", "numeric" (30-digit sampling), "sign", or ""
     corrected: str = ""          # corrected form in the paper's symbols (SymPy syntax), errata only
     corrected_latex: str = ""
-    corrected_checked: object = None   # True/False: the corrected form equals the derivation; None: n/a
+    corrected_checked: bool | None = None   # True/False: the corrected form equals the derivation; None: n/a
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, str]:
         return {"id": self.id, "where": self.where, "verdict": self.verdict,
                 "printed": self.printed, "derived": self.derived, "note": self.note,
                 "corrected": self.corrected}
 
 
-def _flat(expr):
+def _flat(expr: Any) -> list[Any]:
     if isinstance(expr, sp.MatrixBase):
         return list(expr)
     return [sp.sympify(expr)]
 
 
-def compare(derived, printed, points=12, seed=20261213):
+def compare(derived: Any, printed: Any, points: int = 12, seed: int = 20261213) -> str | None:
     """``None`` when the two expressions (or matrices) differ, else how equality was shown.
 
     A seeded numeric evaluation at 30 digits (relative tolerance 1e-20) rejects differences
@@ -65,12 +67,12 @@ def compare(derived, printed, points=12, seed=20261213):
     return "exact" if exact else "numeric"
 
 
-def equivalent(derived, printed, points=12, seed=20261213):
+def equivalent(derived: Any, printed: Any, points: int = 12, seed: int = 20261213) -> bool:
     """True when the two expressions (or matrices) are identical as functions (see :func:`compare`)."""
     return compare(derived, printed, points, seed) is not None
 
 
-def _numerically_zero(de, pe, points, seed):
+def _numerically_zero(de: Any, pe: Any, points: int, seed: int) -> bool:
     """Both sides agree at seeded random points, to 30-digit working precision.
 
     The difference is compared with the size of the terms it is made of (the top-level terms of
@@ -103,14 +105,14 @@ def _numerically_zero(de, pe, points, seed):
     return True
 
 
-def _solve_for(eq, var):
+def _solve_for(eq: sp.Expr, var: sp.Symbol) -> sp.Expr:
     sols = sp.solve(sp.Eq(eq, 0), var)
     if len(sols) != 1:
         raise ArithmeticError(f"expected one solution for {var}, got {sols}")
     return sols[0]
 
 
-def derived_forms(values):
+def derived_forms(values: Mapping[sp.Symbol, float]) -> dict[str, Any]:
     """The derivation's form of each entry, keyed by id (numbers for sign entries)."""
     steps = derivation()
     me, red, wheel = steps.motion, steps.reduced, steps.wheel
@@ -197,7 +199,7 @@ def prepared_print(entry: PrintedEquation, forms: dict) -> sp.Expr:
     return expr
 
 
-def verify_all(values=None):
+def verify_all(values: Mapping[sp.Symbol, float] | None = None) -> list[Verdict]:
     """One :class:`Verdict` per printed entry, in the paper's order."""
     values = dict(PRINTED_PLANT if values is None else values)
     forms = derived_forms(values)
@@ -206,6 +208,7 @@ def verify_all(values=None):
     for entry in printed_equations():
         derived = forms[entry.id]
         printed = prepared_print(entry, forms)
+        method: str | None
         if entry.kind == "sign":
             holds = sp.sign(printed) == sp.sign(derived)   # entry.expr is the claimed sign
             method = "sign"
@@ -248,7 +251,7 @@ def corrected_form(entry: PrintedEquation, derived: object, substitutions: dict)
     return text, latex, equivalent(target, concrete_sides)
 
 
-def self_checks(values=None):
+def self_checks(values: Mapping[sp.Symbol, float] | None = None) -> list[tuple[str, bool, str]]:
     """The derivation's own identities: (name, passed, detail). verify exits 1 if one fails."""
     values = dict(PRINTED_PLANT if values is None else values)
     steps = derivation()

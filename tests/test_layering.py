@@ -1,4 +1,13 @@
-"""Data flows one way: the runtime half never imports SymPy or derive/, derive/ never imports enuvo_gen."""
+"""Data flows one way (docs/architecture.md), checked on the imports.
+
+* derive/ never imports enuvo_gen;
+* the runtime half (enuvo_gen.sim, enuvo_gen.export, the command line itself) imports neither SymPy
+  nor derive, so `simulate` and `export-c` start without SymPy;
+* the derive-side consumers import derive at module top, and only through the doors they are
+  allowed: code generation and the numbers only through the frozen Model (derive.model), the report
+  also the print and the verdicts (derive.paper, derive.verify).
+"""
+import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -6,8 +15,17 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (ROOT / "enuvo_gen" / "sim").glob("*.py")
-                     if p.stem != "__init__")
+PACKAGE = ROOT / "enuvo_gen"
+SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (PACKAGE / "sim").glob("*.py") if p.stem != "__init__")
+RUNTIME_MODULES = SIM_MODULES + ["enuvo_gen.export", "enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors"]
+
+#: module file (relative to enuvo_gen/) -> the derive modules it may import. Every other module of
+#: enuvo_gen imports no derive module at all.
+DERIVE_DOORS = {
+    "numbers.py": {"derive.model"},
+    "report.py": {"derive.model", "derive.paper", "derive.verify"},
+    "derive_cmd.py": {"derive.verify"},
+} | {f"codegen/{p.name}": {"derive.model"} for p in (PACKAGE / "codegen").glob("*.py")}
 
 
 def _loaded_after(imports):
@@ -18,7 +36,23 @@ def _loaded_after(imports):
     return set(r.stdout.strip().split(","))
 
 
-@pytest.mark.parametrize("module", SIM_MODULES)
+def _derive_imports(path):
+    """[(module, at module top?)] of every import of a derive module in the file."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    top = {id(node) for node in tree.body}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        else:
+            continue
+        found += [(n, id(node) in top) for n in names if n.split(".")[0] == "derive"]
+    return found
+
+
+@pytest.mark.parametrize("module", RUNTIME_MODULES)
 def test_runtime_module_imports_no_sympy_or_derive(module):
     loaded = _loaded_after([module])
     assert module in loaded
@@ -30,3 +64,18 @@ def test_derive_never_imports_enuvo_gen():
     loaded = _loaded_after(modules)
     assert "derive.model" in loaded
     assert not {m for m in loaded if m.startswith("enuvo_gen")}
+
+
+@pytest.mark.parametrize("rel", sorted(str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")))
+def test_enuvo_gen_reaches_derive_only_through_its_doors_at_module_top(rel):
+    imports = _derive_imports(PACKAGE / rel)
+    allowed = DERIVE_DOORS.get(rel, set())
+    assert {name for name, _ in imports} <= allowed, f"{rel} may import only {sorted(allowed) or 'no derive module'}"
+    assert all(at_top for _, at_top in imports), f"{rel}: derive imports belong at module top"
+
+
+def test_the_door_check_can_fail(tmp_path):
+    """The static check sees a hidden import inside a function."""
+    path = tmp_path / "m.py"
+    path.write_text("def f():\n    from derive.backstepping import x_1\n    return x_1\n")
+    assert _derive_imports(path) == [("derive.backstepping", False)]

@@ -114,16 +114,16 @@ class EnuvoCPrinter(C99CodePrinter):
         self._precision = precision
 
     # -- dispatch: whitelist first --------------------------------------------------------------
-    def _print(self, expr, **kwargs):
+    def _print(self, expr: Any, **kwargs: Any) -> str:
         if isinstance(expr, sp.Basic) and not isinstance(expr, _ALLOWED):
             raise CPrintError(f"the C printer has no rule for {type(expr).__name__}: {expr}")
         return super()._print(expr, **kwargs)
 
-    def emptyPrinter(self, expr):  # noqa: N802 (SymPy's name)
+    def emptyPrinter(self, expr: Any) -> str:  # noqa: N802 (SymPy's name)
         raise CPrintError(f"the C printer cannot print {type(expr).__name__}: {expr!r}")
 
     # -- leaves ---------------------------------------------------------------------------------
-    def _print_Symbol(self, expr):
+    def _print_Symbol(self, expr: Any) -> str:
         try:
             return self._symbols[expr]
         except KeyError:
@@ -131,26 +131,26 @@ class EnuvoCPrinter(C99CodePrinter):
 
     _print_Dummy = _print_Symbol
 
-    def _print_Integer(self, expr):
+    def _print_Integer(self, expr: Any) -> str:
         return c_literal(int(expr), self._precision)
 
     _print_Zero = _print_One = _print_NegativeOne = _print_Integer
 
-    def _print_Rational(self, expr):
+    def _print_Rational(self, expr: Any) -> str:
         num = c_literal(int(expr.p), self._precision)
         den = c_literal(int(expr.q), self._precision)
         return f"({num}/{den})"
 
     _print_Half = _print_Rational
 
-    def _print_Float(self, expr):
+    def _print_Float(self, expr: Any) -> str:
         return c_literal(float(expr), self._precision)
 
     # -- operators and functions ----------------------------------------------------------------
-    def _func(self, name):
+    def _func(self, name: str) -> str:
         return name + self._precision.func_suffix
 
-    def _print_Pow(self, expr):
+    def _print_Pow(self, expr: Any) -> str:
         base, exponent = expr.args
         b = self.parenthesize(base, precedence(expr))
         one = c_literal(1, self._precision)
@@ -165,13 +165,13 @@ class EnuvoCPrinter(C99CodePrinter):
             return f"({one}/{self._func('sqrt')}({self._print(base)}))"
         return f"{self._func('pow')}({self._print(base)}, {self._print(exponent)})"
 
-    def _print_Abs(self, expr):
+    def _print_Abs(self, expr: Any) -> str:
         return f"{self._func('fabs')}({self._print(expr.args[0])})"
 
-    def _print_sign(self, expr):
+    def _print_sign(self, expr: Any) -> str:
         return f"{SIGN_HELPER}({self._print(expr.args[0])})"
 
-    def _print_Function(self, expr):
+    def _print_Function(self, expr: Any) -> str:
         name = _FUNCTIONS.get(expr.func)
         if name is None:
             raise CPrintError(f"the C printer has no rule for the function {expr.func.__name__}")
@@ -219,7 +219,7 @@ def input_accessors(spec: FunctionSpec, scalar_by_value: bool = True) -> dict[An
 
 
 @lru_cache(maxsize=64)
-def _cse(exprs):
+def _cse(exprs: tuple[Any, ...]) -> Any:
     """One CSE over all expressions (cached: both precisions print the same CSE)."""
     # Dummies: no user symbol can collide with a temporary, whatever its name.
     return sp.cse(list(exprs), symbols=sp.numbered_symbols("t", cls=sp.Dummy), order="canonical")

@@ -24,7 +24,7 @@ def to_casadi(expr: Any, symbols: Mapping[Any, Any]) -> Any:
     """
     cache: dict[Any, Any] = {}
 
-    def walk(e):
+    def walk(e: Any) -> Any:
         if e in cache:
             return cache[e]
         if isinstance(e, sp.Symbol):
