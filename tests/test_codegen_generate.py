@@ -117,23 +117,25 @@ def test_check_names_a_one_character_hand_edit(out, capsys):
     assert "stale: c/enuvo_model.c (hand edit" in err and "enuvo-gen generate" in err
 
 
-def test_check_names_files_of_a_changed_template(out, tmp_path):
+def _stale_with_edited_template(out, tmp_path, template, old, new):
+    """stale_report of ``out`` against an override folder holding ``template`` with ``old`` -> ``new``."""
     override = tmp_path / "templates"
     override.mkdir()
-    text = (TEMPLATES_DIR / "controller.h.jinja").read_text()
-    (override / "controller.h.jinja").write_text(text.replace("No anti-windup", "No anti windup"))
-    report = dict(stale_report(out, GenerateConfig(templates_dir=str(override))))
+    text = (TEMPLATES_DIR / template).read_text()
+    assert old in text
+    (override / template).write_text(text.replace(old, new))
+    return dict(stale_report(out, GenerateConfig(templates_dir=str(override))))
+
+
+def test_check_names_files_of_a_changed_template(out, tmp_path):
+    report = _stale_with_edited_template(out, tmp_path, "controller.h.jinja", "No anti-windup", "No anti windup")
     assert set(report) == {"c/enuvo_controller.h", "c_float/enuvo_controller.h", "manifest.json"}
     assert report["c/enuvo_controller.h"] == "template controller.h.jinja changed"
 
 
 def test_check_names_every_file_of_a_changed_macro_template(out, tmp_path):
     """macros.c.jinja is imported by model.c.jinja and controller.c.jinja: both sets of files go stale."""
-    override = tmp_path / "templates"
-    override.mkdir()
-    text = (TEMPLATES_DIR / "macros.c.jinja").read_text()
-    (override / "macros.c.jinja").write_text(text.replace("SymPy's sign", "SymPy sign"))
-    report = dict(stale_report(out, GenerateConfig(templates_dir=str(override))))
+    report = _stale_with_edited_template(out, tmp_path, "macros.c.jinja", "SymPy's sign", "SymPy sign")
     c_files = {f"{folder}/enuvo_{stem}.c" for folder in ("c", "c_float") for stem in ("model", "controller")}
     assert set(report) == c_files | {"manifest.json"}
     assert report["c/enuvo_model.c"] == "template macros.c.jinja changed"

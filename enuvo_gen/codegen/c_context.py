@@ -18,7 +18,7 @@ from ..params import Parameters
 from .c_printer import SIGN_HELPER, CPrintError, Precision, c_literal, print_body
 from .specs import FunctionSpec
 
-__all__ = ["c_name", "banner", "CFunction", "IndexName", "ModelContext", "ModeContext",
+__all__ = ["c_name", "banner", "CFunction", "IndexName", "SourceContext", "ModelContext", "ModeContext",
            "StatusCode", "ControllerContext", "MODEL_FUNCTIONS", "model_context",
            "controller_context", "c_function", "STATUS_CODES", "as_mapping", "ParameterConstant",
            "InitialValue"]
@@ -187,8 +187,9 @@ class ParameterConstant:
 
 
 @dataclass(frozen=True)
-class ModelContext:
-    """Context of model.h.jinja and model.c.jinja."""
+class SourceContext:
+    """What every C source context has: header name, include guard, the real type, the sign helper
+    (and whether a body calls it), and the literals 0 and 1."""
 
     header: str
     guard: str
@@ -198,6 +199,19 @@ class ModelContext:
     sign_helper: str
     zero: str
     one: str
+
+
+def _source_fields(stem: str, precision: Precision, uses_sign: bool) -> dict[str, Any]:
+    """The :class:`SourceContext` fields of ``enuvo_<stem>.h/.c``."""
+    return dict(header=c_name("file", stem, "h"), guard=c_name("guard", stem), real=precision.c_type,
+                precision=precision.name, uses_sign=uses_sign, sign_helper=SIGN_HELPER,
+                zero=c_literal(0, precision), one=c_literal(1, precision))
+
+
+@dataclass(frozen=True)
+class ModelContext(SourceContext):
+    """Context of model.h.jinja and model.c.jinja."""
+
     parameters_name: str
     parameter_count_name: str
     parameter_count: int
@@ -232,9 +246,7 @@ def model_context(specs: Sequence[FunctionSpec], model: Model, params: Parameter
         functions.append(fn)
         uses_sign = uses_sign or sign
     return ModelContext(
-        header=c_name("file", "model", "h"), guard=c_name("guard", "model"),
-        real=precision.c_type, precision=precision.name, uses_sign=uses_sign,
-        sign_helper=SIGN_HELPER, zero=c_literal(0, precision), one=c_literal(1, precision),
+        **_source_fields("model", precision, uses_sign),
         parameters_name=constants_name, parameter_count_name=c_name("constant", "n", "parameters"), parameter_count=len(names),
         parameter_indices=_indices("param", names, {n: f"{n} [{units.get(n, '')}]" for n in names}),
         parameters=_parameter_constants(names, params.plant_vector(), units, precision),
@@ -272,17 +284,9 @@ class InitialValue:
 
 
 @dataclass(frozen=True)
-class ControllerContext:
+class ControllerContext(SourceContext):
     """Context of controller.h.jinja and controller.c.jinja."""
 
-    header: str
-    guard: str
-    real: str
-    precision: str
-    uses_sign: bool
-    sign_helper: str
-    zero: str
-    one: str
     magic_name: str
     magic: str
     state_type: str
@@ -381,9 +385,8 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
     config_type = c_name("type", "controller", "config")
     status = {suffix: c_name("constant", "status", suffix) for suffix, _, _ in STATUS_CODES}
     return ControllerContext(
-        header=c_name("file", "controller", "h"), guard=c_name("guard", "controller"),
-        real=real, precision=precision.name, uses_sign=uses_sign, sign_helper=SIGN_HELPER,
-        zero=lit(0.0), one=lit(1.0), magic_name=c_name("constant", "controller", "magic"), magic="0x454E5657u",
+        **_source_fields("controller", precision, uses_sign),
+        magic_name=c_name("constant", "controller", "magic"), magic="0x454E5657u",
         state_type=state_type, config_type=config_type,
         mode_type=c_name("type", "controller", "mode"), status_type=c_name("type", "status"),
         status_codes=tuple(StatusCode(status[s], v, d) for s, v, d in STATUS_CODES),
