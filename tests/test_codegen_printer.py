@@ -251,3 +251,30 @@ def test_missing_template_and_missing_folder_raise_template_error(tmp_path):
         render_template("nothing.jinja", {})
     with pytest.raises(TemplateError, match="does not exist"):
         environment(str(tmp_path / "nope"))
+
+
+# --- errors at the command line --------------------------------------------------------------
+
+@pytest.mark.parametrize("error,code", [
+    ("SpecError", 1), ("CPrintError", 1), ("UntranslatableError", 1), ("UsageError", 2), ("ParameterError", 2),
+])
+def test_every_domain_error_is_one_line_at_the_command_line(error, code, monkeypatch, capsys):
+    """Raised inside a command, each error becomes `enuvo-gen CMD: error: ...` and its exit code."""
+    import types
+
+    import enuvo_gen.cli as cli
+    import enuvo_gen.errors as errors
+
+    exc_type = getattr(errors, error)
+    assert issubclass(exc_type, errors.EnuvoError)
+
+    def failing(args):
+        raise exc_type("something named is wrong")
+
+    fake = types.ModuleType("fake_command")
+    fake.run = failing
+    monkeypatch.setitem(sys.modules, "fake_command", fake)
+    monkeypatch.setitem(cli._COMMANDS, "derive", "fake_command:run")
+    assert cli.main(["derive"]) == code
+    err = capsys.readouterr().err
+    assert err == "enuvo-gen derive: error: something named is wrong\n"

@@ -79,3 +79,30 @@ def test_the_door_check_can_fail(tmp_path):
     path = tmp_path / "m.py"
     path.write_text("def f():\n    from derive.backstepping import x_1\n    return x_1\n")
     assert _derive_imports(path) == [("derive.backstepping", False)]
+
+
+def _architecture_doc():
+    return (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+
+
+def test_equation_index_points_at_code_that_exists():
+    """Every `derive/<file>.py:<name>` of docs/architecture.md names an attribute of that module."""
+    import importlib
+    import re
+
+    refs = re.findall(r"`(derive/\w+\.py):([A-Za-z_][\w.]*)", _architecture_doc())
+    assert len(refs) >= 20
+    for path, dotted in refs:
+        obj = importlib.import_module(path[:-3].replace("/", "."))
+        for part in dotted.split("."):
+            fields = getattr(obj, "__dataclass_fields__", {})
+            assert hasattr(obj, part) or part in fields, f"{path}:{dotted} does not exist"
+            obj = getattr(obj, part, None)
+
+
+def test_equation_index_names_every_verify_id():
+    from derive.paper import printed_equations
+
+    doc = _architecture_doc()
+    missing = [e.id for e in printed_equations() if f"`{e.id}`" not in doc]
+    assert not missing, f"docs/architecture.md does not say where these are: {missing}"
