@@ -13,14 +13,19 @@ from codegen_helpers import (CTypesFunction, ControllerConfig, ControllerState, 
                              lambdified, library, rel_err)
 from derive.model import build_model
 from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS, STATUS_CODES, c_name
-from enuvo_gen.codegen.generate import render_all
+from enuvo_gen.codegen.generate import DEFAULT_OUT, render_all
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.params import load_parameters
 
 RTOL = {"double": 1e-12, "float": 1e-5}
 PRECISIONS = ("double", "float")
-CONTROLLERS = ("controller_bs_est", "controller_bs_sf", "controller_lq_est")
 STATUS = {name: value for name, value, _ in STATUS_CODES}
+#: The conventions as the committed generated/ records them (the golden test keeps it fresh).
+CONVENTIONS = json.loads((DEFAULT_OUT / "controller_config.json").read_text())
+#: mode -> C enum value, in the order derive decides (derive/controller.py:MODE_ENUM).
+MODES = {mode: value for value, mode in enumerate(CONVENTIONS["mode_enum"])}
+CONTROLLERS = tuple(f"controller_{mode}" for mode in MODES)
+SIZES = CONVENTIONS["sizes"]
 
 
 @pytest.fixture(scope="session")
@@ -68,10 +73,10 @@ def _sample(port, rng, config_json):
         return np.array([rng.uniform(-1.4, 1.4), rng.uniform(-8, 8), rng.uniform(-50, 50), rng.uniform(-40, 40)])
     if port.name == "y" and n == 4:
         return np.array([rng.uniform(-1.4, 1.4), rng.uniform(-50, 50), rng.uniform(-8, 8), rng.uniform(-40, 40)])
-    if port.name == "gains" and n == 14:
+    if port.name == "gains" and n == SIZES["gains"]:
         g = np.array(config_json["modes"]["bs_est"]["gains"]) * rng.uniform(0.5, 2.0, n)
         return g * np.where(rng.uniform(size=n) < 0.2, -1.0, 1.0)
-    if port.name == "s" and n == 10:
+    if port.name == "s" and n == SIZES["controller_state"]:
         return rng.uniform(-1, 1, n) * np.array([1, 5, 0.1, 1, 1.4, 8, 1, 50, 40, 1])
     if port.name == "theta":
         return rng.uniform(-1.4, 1.4, n)
@@ -194,7 +199,8 @@ def test_baked_functions_equal_p_version_at_file_parameters(name, specs, lib, pr
 # --- the controller: step = law at the current state, then forward Euler ----------------------
 
 def _controller(lib, precision):
-    State, Config = ControllerState(precision), ControllerConfig(precision)
+    State = ControllerState(precision, SIZES["controller_state"], SIZES["gains"])
+    Config = ControllerConfig(precision, SIZES["controller_state"], SIZES["gains"])
     real = ctypes.c_double if precision == "double" else ctypes.c_float
     lib.enuvo_controller_default_config.restype = Config
     lib.enuvo_controller_default_config.argtypes = [ctypes.c_int]
@@ -204,9 +210,6 @@ def _controller(lib, precision):
     lib.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 \
         + [ctypes.POINTER(real)]
     return State, Config, real
-
-
-MODES = {"bs_est": 0, "bs_sf": 1, "lq_est": 2}   # sorted order = the generated enum
 
 
 def test_mode_enum_order_matches_header(files):
