@@ -39,13 +39,13 @@ def _rendered():
 
 
 @pytest.fixture(scope="session")
-def files():
+def rendered_sources():
     return _rendered()
 
 
 @pytest.fixture(scope="session")
-def config_json(files):
-    return json.loads(files["controller_config.json"])
+def config_json(rendered_sources):
+    return json.loads(rendered_sources["controller_config.json"])
 
 
 @pytest.fixture(scope="session", params=PRECISIONS)
@@ -54,10 +54,10 @@ def precision(request):
 
 
 @pytest.fixture(scope="session")
-def lib(files, precision):
+def c_library(rendered_sources, precision):
     """The rendered C of one precision, compiled with -Werror (float: also -Wdouble-promotion
     -Wconversion) into a shared library."""
-    return library(files, precision)
+    return library(rendered_sources, precision)
 
 
 def _nominal_p():
@@ -89,10 +89,10 @@ def _c_name(spec):
 
 
 @pytest.mark.parametrize("name", MODEL_FUNCTIONS + CONTROLLERS)
-def test_three_way_agreement_c_casadi_sympy(name, specs, lib, precision, config_json):
+def test_three_way_agreement_c_casadi_sympy(name, specs, c_library, precision, config_json):
     """C (ctypes) vs CasADi vs lambdify at 300 seeded random inputs and parameter sets."""
     spec = specs[name]
-    c_fn = CTypesFunction(lib, _c_name(spec), spec, precision)
+    c_fn = CTypesFunction(c_library, _c_name(spec), spec, precision)
     ref = lambdified(spec)
     rng = np.random.default_rng(20240611)
     worst = 0.0
@@ -112,11 +112,11 @@ def test_three_way_agreement_c_casadi_sympy(name, specs, lib, precision, config_
 CASADI_ONLY = tuple(s.name for s in build_specs(build_model()) if s.name not in MODEL_FUNCTIONS + CONTROLLERS)
 
 
-def test_every_emitted_casadi_function_is_loaded_by_the_runtime(files):
+def test_every_emitted_casadi_function_is_loaded_by_the_runtime(rendered_sources):
     """No dead .casadi file: what generate emits is what the simulator loads (docs/architecture.md)."""
     from enuvo_gen.sim.loader import FUNCTION_NAMES
 
-    emitted = {name[len("casadi/"):-len(".casadi")] for name in files if name.startswith("casadi/")}
+    emitted = {name[len("casadi/"):-len(".casadi")] for name in rendered_sources if name.startswith("casadi/")}
     assert emitted == set(FUNCTION_NAMES)
 
 
@@ -178,10 +178,10 @@ def test_plant_ode_property_c_matches_sympy(theta, theta_d, phi_d, u, scale):
 
 
 @pytest.mark.parametrize("name", MODEL_FUNCTIONS)
-def test_baked_functions_equal_p_version_at_file_parameters(name, specs, lib, precision, config_json):
+def test_baked_functions_equal_p_version_at_file_parameters(name, specs, c_library, precision, config_json):
     spec = specs[name]
-    c_p = CTypesFunction(lib, _c_name(spec), spec, precision)
-    baked = CTypesFunction(lib, c_name("function", spec.name), spec, precision, skip_inputs=("p",))
+    c_p = CTypesFunction(c_library, _c_name(spec), spec, precision)
+    baked = CTypesFunction(c_library, c_name("function", spec.name), spec, precision, skip_inputs=("p",))
     rng = np.random.default_rng(11)
     p = _nominal_p()
     for _ in range(50):
@@ -192,42 +192,42 @@ def test_baked_functions_equal_p_version_at_file_parameters(name, specs, lib, pr
             np.testing.assert_array_equal(a, b)
     n = len(p)
     real = ctypes.c_double if precision == "double" else ctypes.c_float
-    baked_values = np.array((real * n).in_dll(lib, "enuvo_model_parameters")[:])
+    baked_values = np.array((real * n).in_dll(c_library, "enuvo_model_parameters")[:])
     np.testing.assert_array_equal(baked_values, p.astype(np.float32) if precision == "float" else p)
 
 
 # --- the controller: step = law at the current state, then forward Euler ----------------------
 
-def _controller(lib, precision):
+def _controller(c_library, precision):
     State = ControllerState(precision, SIZES["controller_state"], SIZES["gains"])
     Config = ControllerConfig(precision, SIZES["controller_state"], SIZES["gains"])
     real = ctypes.c_double if precision == "double" else ctypes.c_float
-    lib.enuvo_controller_default_config.restype = Config
-    lib.enuvo_controller_default_config.argtypes = [ctypes.c_int]
-    lib.enuvo_controller_init.restype = ctypes.c_int
-    lib.enuvo_controller_init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
-    lib.enuvo_controller_step.restype = ctypes.c_int
-    lib.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 \
+    c_library.enuvo_controller_default_config.restype = Config
+    c_library.enuvo_controller_default_config.argtypes = [ctypes.c_int]
+    c_library.enuvo_controller_init.restype = ctypes.c_int
+    c_library.enuvo_controller_init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
+    c_library.enuvo_controller_step.restype = ctypes.c_int
+    c_library.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 \
         + [ctypes.POINTER(real)]
     return State, Config, real
 
 
-def test_mode_enum_order_matches_header(files):
-    header = files["c/enuvo_controller.h"].decode()
+def test_mode_enum_order_matches_header(rendered_sources):
+    header = rendered_sources["c/enuvo_controller.h"].decode()
     for mode, value in MODES.items():
         assert f"ENUVO_MODE_{mode.upper()} = {value}," in header
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
-def test_default_config_is_controller_config_json(lib, precision, config_json, mode):
-    _, _, _ = _controller(lib, precision)
-    cfg = lib.enuvo_controller_default_config(MODES[mode])
+def test_default_config_is_controller_config_json(c_library, precision, config_json, mode):
+    _, _, _ = _controller(c_library, precision)
+    cfg = c_library.enuvo_controller_default_config(MODES[mode])
     assert cfg.mode == MODES[mode] and cfg.saturate == 0
     expected = np.array(config_json["modes"][mode]["gains"], dtype=np.float64)
     if precision == "float":
         expected = expected.astype(np.float32).astype(np.float64)
     np.testing.assert_array_equal(np.array(cfg.gains[:]), expected)
-    assert lib.enuvo_controller_default_config(7).mode == -1
+    assert c_library.enuvo_controller_default_config(7).mode == -1
 
 
 def _measurements(k, dt):
@@ -238,14 +238,14 @@ def _measurements(k, dt):
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
-def test_step_matches_casadi_law_plus_forward_euler(lib, precision, specs, config_json, mode):
+def test_step_matches_casadi_law_plus_forward_euler(c_library, precision, specs, config_json, mode):
     """400 steps of the C controller against CasADi controller_<mode> and s = s + dt*sdot."""
-    State, Config, real = _controller(lib, precision)
-    cfg = lib.enuvo_controller_default_config(MODES[mode])
+    State, Config, real = _controller(c_library, precision)
+    cfg = c_library.enuvo_controller_default_config(MODES[mode])
     state = State()
     dt = 1e-3
     theta0, phi0, _, _ = _measurements(0, dt)
-    assert lib.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), theta0, phi0) == 0
+    assert c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), theta0, phi0) == 0
     init = config_json["initial_state"]
     s = np.array([{"theta(0)": theta0, "phi(0)": phi0}.get(init[n], init[n]) if isinstance(init[n], str)
                   else init[n] for n in config_json["controller_state_names"]], dtype=np.float64)
@@ -258,7 +258,7 @@ def test_step_matches_casadi_law_plus_forward_euler(lib, precision, specs, confi
     for k in range(400):
         y = np.array(_measurements(k, dt))
         u_ref, sdot = casadi_eval(spec, s, y, gains, p)
-        status = lib.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), *y, dt, ctypes.byref(u_c))
+        status = c_library.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), *y, dt, ctypes.byref(u_c))
         assert status == 0
         s = s + dt * sdot
         worst_u = max(worst_u, abs(u_c.value - u_ref[0]) / max(abs(u_ref[0]), 1e-3))
@@ -275,15 +275,15 @@ def _raw(state):
 @pytest.mark.parametrize("case", ["nan_theta", "inf_phi", "nan_rate_sf", "dt_zero", "dt_negative",
                                   "dt_nan", "dt_inf", "not_initialised", "bad_mode",
                                   "bad_saturation", "nonfinite_result"])
-def test_step_bad_input_changes_nothing_and_outputs_zero(lib, precision, case):
-    State, Config, real = _controller(lib, precision)
+def test_step_bad_input_changes_nothing_and_outputs_zero(c_library, precision, case):
+    State, Config, real = _controller(c_library, precision)
     mode = "bs_sf" if case == "nan_rate_sf" else "bs_est"
-    cfg = lib.enuvo_controller_default_config(MODES[mode])
+    cfg = c_library.enuvo_controller_default_config(MODES[mode])
     state = State()
-    assert lib.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.05, 0.1) == 0
+    assert c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.05, 0.1) == 0
     u = real(0.0)
     for k in range(5):  # a few good steps first: the state and u_last are non-trivial
-        assert lib.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg),
+        assert c_library.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg),
                                          0.05 + 0.01 * k, 0.1, 0.2, 0.3, 1e-3, ctypes.byref(u)) == 0
     assert u.value != 0.0
     args = dict(theta=0.06, phi=0.1, theta_d=0.2, phi_d=0.3, dt=1e-3)
@@ -310,52 +310,52 @@ def test_step_bad_input_changes_nothing_and_outputs_zero(lib, precision, case):
         cfg.gains[0] = math.inf
     before = _raw(state)
     u.value = 123.0
-    status = lib.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), args["theta"], args["phi"],
+    status = c_library.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), args["theta"], args["phi"],
                                        args["theta_d"], args["phi_d"], args["dt"], ctypes.byref(u))
     assert status == STATUS[expected]
     assert u.value == 0.0
     assert _raw(state) == before
 
 
-def test_estimator_modes_ignore_unused_rate_measurements(lib, precision):
+def test_estimator_modes_ignore_unused_rate_measurements(c_library, precision):
     """bs_est/lq_est read no measured rate: NaN there is not an error and changes nothing."""
-    State, Config, real = _controller(lib, precision)
+    State, Config, real = _controller(c_library, precision)
     results = []
     for rate in (0.0, math.nan):
-        cfg = lib.enuvo_controller_default_config(MODES["bs_est"])
+        cfg = c_library.enuvo_controller_default_config(MODES["bs_est"])
         state, u = State(), real()
-        lib.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.05, 0.1)
-        assert lib.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), 0.05, 0.1, rate, rate,
+        c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.05, 0.1)
+        assert c_library.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), 0.05, 0.1, rate, rate,
                                          1e-3, ctypes.byref(u)) == 0
         results.append((u.value, _raw(state)))
     assert results[0] == results[1]
 
 
-def test_init_rejects_bad_input(lib, precision):
-    State, Config, real = _controller(lib, precision)
-    cfg = lib.enuvo_controller_default_config(MODES["bs_est"])
+def test_init_rejects_bad_input(c_library, precision):
+    State, Config, real = _controller(c_library, precision)
+    cfg = c_library.enuvo_controller_default_config(MODES["bs_est"])
     state = State()
     before = _raw(state)
-    assert lib.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), math.nan, 0.0) == STATUS["BAD_MEASUREMENT"]
+    assert c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), math.nan, 0.0) == STATUS["BAD_MEASUREMENT"]
     cfg.mode = 5
-    assert lib.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.0, 0.0) == STATUS["BAD_CONFIG"]
+    assert c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.0, 0.0) == STATUS["BAD_CONFIG"]
     assert _raw(state) == before
     u = real()
-    assert lib.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), 0.0, 0.0, 0.0, 0.0, 1e-3,
+    assert c_library.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), 0.0, 0.0, 0.0, 0.0, 1e-3,
                                      ctypes.byref(u)) == STATUS["NOT_INITIALISED"]
-    assert lib.enuvo_controller_step(None, ctypes.byref(cfg), 0.0, 0.0, 0.0, 0.0, 1e-3,
+    assert c_library.enuvo_controller_step(None, ctypes.byref(cfg), 0.0, 0.0, 0.0, 0.0, 1e-3,
                                      ctypes.byref(u)) == STATUS["NULL_POINTER"]
 
 
-def test_saturation_clamps_output_but_not_the_integrators(lib, precision):
-    State, Config, real = _controller(lib, precision)
+def test_saturation_clamps_output_but_not_the_integrators(c_library, precision):
+    State, Config, real = _controller(c_library, precision)
     results = {}
     for saturate in (0, 1):
-        cfg = lib.enuvo_controller_default_config(MODES["bs_sf"])
+        cfg = c_library.enuvo_controller_default_config(MODES["bs_sf"])
         cfg.saturate, cfg.u_max = saturate, 0.5
         state, u = State(), real()
-        lib.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.3, 0.0)
-        assert lib.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), 0.3, 2.0, 1.0, 5.0,
+        c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.3, 0.0)
+        assert c_library.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), 0.3, 2.0, 1.0, 5.0,
                                          1e-3, ctypes.byref(u)) == 0
         results[saturate] = (u.value, np.array(state.s[:]))
     assert abs(results[0][0]) > 0.5
