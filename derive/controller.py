@@ -25,7 +25,7 @@ from . import differentiator as df
 from .symbols import phi, phi_d, theta, theta_d
 
 __all__ = ["MODES", "MODE_ENUM", "CONTROLLER_STATE", "MEASUREMENT", "LQ_STATE", "GAINS", "GAIN_GROUPS",
-           "GAINS_SIGNED_BY_G", "ControllerLaw"]
+           "GAINS_SIGNED_BY_G", "INITIAL_STATE", "ControllerLaw"]
 
 #: The controller modes in the paper's order (Section 6: fig3 bs_sf, fig4 bs_est, fig5/6 lq_est).
 MODES = ("bs_sf", "bs_est", "lq_est")
@@ -41,6 +41,16 @@ XHAT_THETA = _estimator_state("theta")
 XHAT_PHI = _estimator_state("phi")
 
 CONTROLLER_STATE = (bs.x_1, bs.phi_int, bs.g_hat, bs.Gamma_hat) + XHAT_THETA + XHAT_PHI
+
+#: s(0) per controller state: a number, ``"g(0)"`` (g at the upright of the nominal model) or
+#: ``"<measurement>(0)"`` (the first measurement). ghat(0) = g(0) and Gammahat(0) = Gamma(0, 0) = 0
+#: start the estimates at the nominal model; theta1hat(0) = 0 is what (16) assumes; the observers
+#: start at the first measured angle with a zero bound estimate.
+INITIAL_STATE: dict[sp.Symbol, float | str] = {
+    bs.x_1: 0.0, bs.phi_int: 0.0, bs.g_hat: "g(0)", bs.Gamma_hat: 0.0,
+    XHAT_THETA[0]: "theta(0)", XHAT_THETA[1]: 0.0, XHAT_THETA[2]: 0.0,
+    XHAT_PHI[0]: "phi(0)", XHAT_PHI[1]: 0.0, XHAT_PHI[2]: 0.0,
+}
 MEASUREMENT = (theta, phi, theta_d, phi_d)
 #: The LQ law's state z = (theta, phi, theta', phi') (Section 6.3; u = +K z is the only convention
 #: under which the printed K stabilises the derived linearisation).

@@ -14,8 +14,8 @@ from typing import Mapping
 import sympy as sp
 
 from . import backstepping as bs
-from .controller import (CONTROLLER_STATE, GAIN_GROUPS, GAINS, GAINS_SIGNED_BY_G, LQ_STATE, MEASUREMENT,
-                         MODE_ENUM, MODES, ControllerLaw)
+from .controller import (CONTROLLER_STATE, GAIN_GROUPS, GAINS, GAINS_SIGNED_BY_G, INITIAL_STATE, LQ_STATE,
+                         MEASUREMENT, MODE_ENUM, MODES, ControllerLaw)
 from .lagrangian import Energies, MotionEquations
 from .linearization import Linearization, PlantODE
 from .reduced import ReducedForm, WheelGain
@@ -76,6 +76,7 @@ class Model:
     gains: tuple[sp.Symbol, ...]
     gain_groups: Mapping[str, tuple[sp.Symbol, ...]]
     gains_signed_by_g: tuple[sp.Symbol, ...]   # gains the controller uses with the sign of g(0)
+    initial_state: Mapping[sp.Symbol, float | str]  # s(0): number, "g(0)" or "<measurement>(0)"
     modes: tuple[str, ...]
     mode_enum: tuple[str, ...]
     controller_u: Mapping[str, sp.Expr]                # mode -> u
@@ -143,7 +144,7 @@ def build_model() -> Model:
         ghat_rate=_reference_free(adaptive.g_hat_rate), Gammahat_rate=_reference_free(adaptive.Gamma_hat_rate),
         u_lq=bs.LQLaw().u, lq_state=LQ_STATE,
         controller_state=CONTROLLER_STATE, measurement=MEASUREMENT, gains=GAINS,
-        gain_groups=GAIN_GROUPS, gains_signed_by_g=GAINS_SIGNED_BY_G,
+        gain_groups=GAIN_GROUPS, gains_signed_by_g=GAINS_SIGNED_BY_G, initial_state=INITIAL_STATE,
         modes=MODES, mode_enum=MODE_ENUM,
         controller_u={mode: law.u for mode, law in laws.items()},
         controller_rate={mode: sp.ImmutableMatrix(law.state_rate) for mode, law in laws.items()},

@@ -9,8 +9,9 @@ Decisions applied here, once (README, "Decisions"):
 * gains signed by g(0): the update law needs gamma_3 = gamma_1/g (Section 3.2, V3_dot), so the file
   gives gamma_3's magnitude and the controller uses copysign(|gamma_3|, g(0))
   (``gains_signed_by_g0``; :func:`signed_gains` is the rule, also for a simulator given a file).
-* initial estimates: ghat(0) = g(0) of the nominal model, Gammahat(0) = Gamma(0, 0) = 0.
-* differentiators start at the first measurement with zero rate and zero bound estimate.
+* initial state (``derive/controller.py:INITIAL_STATE``): ghat(0) = g(0) of the nominal model,
+  Gammahat(0) = Gamma(0, 0) = 0; the differentiators start at the first measurement with zero rate
+  and zero bound estimate. The file gives ghat(0) as the number g(0).
 """
 from __future__ import annotations
 
@@ -58,11 +59,7 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
         "gain_groups": {group: [s.name for s in syms] for group, syms in model.gain_groups.items()},
         "gains_signed_by_g0": signed_by_g0,
         "controller_state_names": [s.name for s in model.controller_state],
-        "initial_state": {
-            "x_1": 0.0, "phi_int": 0.0, "ghat": g0, "Gammahat": 0.0,
-            "xhat_theta": "theta(0)", "theta1hat_theta": 0.0, "epsilonhat_theta": 0.0,
-            "xhat_phi": "phi(0)", "theta1hat_phi": 0.0, "epsilonhat_phi": 0.0,
-        },
+        "initial_state": {s.name: (g0 if rule == "g(0)" else rule) for s, rule in model.initial_state.items()},
         "measurement_names": [s.name for s in model.measurement],
         "lq_state_names": [s.name for s in model.lq_state],
         "mode_enum": list(model.mode_enum),
