@@ -336,9 +336,10 @@ def test_init_rejects_bad_input(c_library, precision):
     cfg = c_library.enuvo_controller_default_config(MODES["bs_est"])
     state = State()
     before = _raw(state)
-    assert c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), math.nan, 0.0) == STATUS["BAD_MEASUREMENT"]
+    init = c_library.enuvo_controller_init
+    assert init(ctypes.byref(state), ctypes.byref(cfg), math.nan, 0.0) == STATUS["BAD_MEASUREMENT"]
     cfg.mode = 5
-    assert c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), 0.0, 0.0) == STATUS["BAD_CONFIG"]
+    assert init(ctypes.byref(state), ctypes.byref(cfg), 0.0, 0.0) == STATUS["BAD_CONFIG"]
     assert _raw(state) == before
     u = real()
     assert c_library.enuvo_controller_step(ctypes.byref(state), ctypes.byref(cfg), 0.0, 0.0, 0.0, 0.0, 1e-3,
