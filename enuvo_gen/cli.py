@@ -64,6 +64,13 @@ def build_parser():
     p.add_argument("--continuous", action="store_true", help="continuous-time controller")
     p.add_argument("--saturation", type=float, default=None, metavar="AMPS",
                    help="clamp the applied current to +-AMPS (sampled-data runs only)")
+    p.add_argument("--rtol", type=float, default=None, metavar="R",
+                   help="relative tolerance of the continuous-time integrator (default 1e-6)")
+    p.add_argument("--atol", type=float, default=None, metavar="A",
+                   help="absolute tolerance of the continuous-time integrator (default 1e-9)")
+    p.add_argument("--sgn-width", dest="sgn_width", type=float, default=None, metavar="W",
+                   help="width of tanh(e/W) replacing the differentiator's sgn(e) in continuous time "
+                        "(default 1e-6 rad)")
     p.add_argument("--plot", metavar="FILE.png", default=None)
     p.add_argument("--json", action="store_true")
 

@@ -3,13 +3,27 @@ import json
 import math
 
 from .controllers import controller
+from .convergence import checked_batch, summary
 from .errors import SimulationError
 from .loader import load_model
 from .metrics import metrics
 from .scenarios import initial_state, scenario
 from .simulate import SimOptions, Simulator
 
-__all__ = ["run_simulate", "run_sweep", "simulate_scenario", "format_table"]
+__all__ = ["run_simulate", "run_sweep", "simulate_scenario", "simulate_scenario_checked", "format_table",
+           "CONVERGENCE_KEYS"]
+
+#: Per-run JSON keys of ``simulate --json`` beyond the metrics (documented in docs/simulation.md).
+CONVERGENCE_KEYS = {
+    "integrator": "radau / lsoda (continuous time) or rk4-zoh (sampled data: RK4 inside each hold)",
+    "rtol": "relative tolerance (continuous time)",
+    "atol": "absolute tolerance (continuous time)",
+    "sgn_width": "width w of tanh(e/w) replacing sgn(e) of the differentiator (continuous time) [rad]",
+    "substep_s": "RK4 step of the plant inside one hold interval (sampled data) [s]",
+    "converged": "the verdict survived every repetition in 'convergence' (see REL_TOL = 1 %)",
+    "convergence": "list of repetitions: against, how it was integrated, its numbers, relative "
+                   "differences and agree",
+}
 
 
 def _params(args):
@@ -33,6 +47,28 @@ def simulate_scenario(model, name, options=SimOptions(), duration=None, params=N
     return sc, runs
 
 
+def simulate_scenario_checked(model, name, options=SimOptions(), duration=None, params=None):
+    """(Scenario, [(Run, convergence record)]): every run of the scenario with its repetitions."""
+    sc = scenario(name)
+    duration = sc.duration if duration is None else duration
+    sim = Simulator(model, options)
+    out = []
+    for cname in sc.controllers:
+        spec = controller(model, cname, params)
+        out.extend(checked_batch(sim, spec, [initial_state(d) for d in sc.theta0_deg], duration))
+    return sc, out
+
+
+def _row(run, record):
+    row = metrics(run)
+    for key in ("integrator", "rtol", "atol", "sgn_width", "substep_s"):
+        row[key] = record.get(key)
+    row["converged"] = record["converged"]
+    row["convergence"] = record["comparisons"]
+    row["_summary"] = summary(record)
+    return row
+
+
 def _fmt(v, spec):
     if v is None:
         return "-"
@@ -43,13 +79,14 @@ def _fmt(v, spec):
 
 def format_table(rows):
     head = ("controller", "theta0", "fell", "t_end[s]", "max|th|[deg]", "final|th|[deg]", "settle[s]",
-            "final phi[rad]", "max|u|[A]")
+            "final phi[rad]", "max|u|[A]", "converged")
     lines = [" | ".join(head)]
     for r in rows:
         lines.append(" | ".join([
             r["controller"], _fmt(r["theta0_deg"], "g"), ("%s (%s)" % ("yes", r["reason"])) if r["fell"] else "no",
             _fmt(r["t_end_s"], ".3f"), _fmt(r["max_abs_theta_deg"], ".3g"), _fmt(r["final_abs_theta_deg"], ".3g"),
-            _fmt(r["settling_time_s"], ".3f"), _fmt(r["final_phi_rad"], ".3g"), _fmt(r["max_abs_u_A"], ".3g")]))
+            _fmt(r["settling_time_s"], ".3f"), _fmt(r["final_phi_rad"], ".3g"), _fmt(r["max_abs_u_A"], ".3g"),
+            r.get("_summary", "-")]))
     return "\n".join(lines)
 
 
@@ -61,19 +98,37 @@ def run_simulate(args):
         raise SimulationError(f"--saturation must be a positive number of amperes, got {args.saturation}")
     if args.saturation is not None and args.continuous:
         raise SimulationError("--saturation applies to sampled-data runs; drop --continuous")
-    options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation)
-    sc, runs = simulate_scenario(model, args.scenario, options, args.duration, _params(args))
-    rows = [metrics(r) for r in runs]
+    for name in ("rtol", "atol", "sgn_width"):
+        v = getattr(args, name, None)
+        if v is not None and not (v > 0 and math.isfinite(v)):
+            raise SimulationError(f"--{name.replace('_', '-')} must be a positive number, got {v}")
+        if v is not None and not args.continuous:
+            raise SimulationError(f"--{name.replace('_', '-')} applies to continuous-time runs; add --continuous")
+    tol = {k: getattr(args, k) for k in ("rtol", "atol", "sgn_width") if getattr(args, k, None) is not None}
+    options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation, **tol)
+    sc, checked = simulate_scenario_checked(model, args.scenario, options, args.duration, _params(args))
+    runs = [r for r, _ in checked]
+    rows = [_row(r, rec) for r, rec in checked]
     if args.plot:
         from .plots import plot_scenario
 
         mode = "continuous time" if args.continuous else f"sampled data at {args.rate:g} Hz"
-        plot_scenario(model, sc, runs, args.plot, subtitle=f" ({mode})")
+        plot_scenario(model, sc, runs, args.plot, subtitle=f" ({mode})",
+                      converged=[rec["converged"] for _, rec in checked])
     if args.json:
-        print(json.dumps({"scenario": sc.name, "paper_claim": sc.paper_claim, "runs": rows}, indent=2))
+        clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
+        print(json.dumps({"scenario": sc.name, "paper_claim": sc.paper_claim, "runs": clean}, indent=2))
     else:
         print(f"{sc.title} — paper: {sc.paper_claim}")
+        how = (f"continuous time, {options.integrator} rtol {options.rtol:g} atol {options.atol:g}, "
+               f"sgn(e) ~ tanh(e/{options.sgn_width:g})" if args.continuous else
+               f"sampled data at {args.rate:g} Hz, plant RK4 substep {options.substep:g} s")
+        print(f"({how}; converged = same verdict, settling time, max|u| and fall time within 1 % when "
+              "repeated " + ("at tol/100, with lsoda and at sgn width/10)" if args.continuous else
+                             "with the substep halved)"))
         print(format_table(rows))
+        if not all(rec["converged"] for _, rec in checked):
+            print("A run that did not converge is not a finding: its numbers depend on the integration.")
     return 0
 
 

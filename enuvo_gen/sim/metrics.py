@@ -3,10 +3,14 @@ import math
 
 import numpy as np
 
-__all__ = ["SETTLE_BAND", "settling_time", "metrics", "METRIC_KEYS"]
+__all__ = ["SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
+           "METRIC_KEYS"]
 
 #: Band of the settling time of theta [rad] (0.5 deg).
 SETTLE_BAND = math.radians(0.5)
+#: A recovered run stays in the band at least this long before the end of its horizon [s], so a
+#: slow oscillation that merely passes through the band at the end does not count.
+SETTLE_DWELL = 2.0
 
 #: JSON keys of :func:`metrics`, with units (documented in docs/simulation.md).
 METRIC_KEYS = {
@@ -18,24 +22,52 @@ METRIC_KEYS = {
     "duration_s": "requested duration [s]",
     "t_end_s": "time the run ended [s] (< duration when it fell)",
     "fell": "true when |theta| reached 90 deg or the state diverged",
-    "reason": "'none', 'fell' (|theta| >= 90 deg) or 'diverged' (non-finite state)",
+    "reason": "'none', 'fell' (|theta| >= 90 deg), 'diverged' (non-finite state) or 'failed' "
+              "(the continuous-time integrator gave up; never a verdict)",
     "max_abs_theta_deg": "max |theta| over the run [deg]",
     "final_abs_theta_deg": "|theta| at the end of the run [deg]",
-    "settling_time_s": "first time after which |theta| <= 0.5 deg to the end (null: never)",
+    "settling_time_s": "time of the last entry of |theta| into the 0.5 deg band, linearly interpolated "
+                       "between output samples (null: never, or fell)",
+    "recovered": "did not fall, ran to the end of the horizon and settled at least 2 s before it",
     "final_phi_rad": "wheel angle at the end [rad]",
-    "max_abs_u_A": "max |u| of the applied current [A]",
+    "max_abs_u_A": "max |u| of the current applied while the robot was up [A] (continuous time: "
+                   "also over every accepted solver step)",
 }
 
 
 def settling_time(t, theta, band=SETTLE_BAND):
-    """First time after which |theta| stays within ``band`` to the end; None if it never does."""
-    outside = np.nonzero(~(np.abs(theta) <= band))[0]
+    """Time after which |theta| stays within ``band`` to the end, None if it is outside at the end.
+
+    The last entry into the band is linearly interpolated between the samples around it, so the
+    number does not move with the output grid (needed to compare integrations within 1 %).
+    """
+    a = np.abs(theta)
+    outside = np.nonzero(~(a <= band))[0]
     if len(outside) == 0:
         return float(t[0])
     k = outside[-1]
     if k == len(t) - 1:
         return None
-    return float(t[k + 1])
+    frac = (a[k] - band) / (a[k] - a[k + 1]) if math.isfinite(a[k]) and a[k] > a[k + 1] else 1.0
+    return float(t[k] + frac * (t[k + 1] - t[k]))
+
+
+def recovered(run, dwell=SETTLE_DWELL):
+    """Did not fall, reached the end of its horizon, and settled at least ``dwell`` before it."""
+    if run.fell or run.reason == "failed" or run.t_end < run.duration - 1e-9:
+        return False
+    ts = settling_time(run.t, run.x[:, 0])
+    return ts is not None and ts <= run.duration - dwell
+
+
+def max_abs_u(run):
+    """max |u| of the current applied while the robot was up: over the output samples (sampled
+    data: without the sample at which the fall was detected, whose current is never applied to a
+    standing robot), and for continuous time also over every accepted solver step."""
+    u = run.u[:-1] if (run.fell and not run.continuous and len(run.u) > 1) else run.u
+    m = float(np.max(np.abs(u)))
+    extra = run.extra.get("max_abs_u") if run.extra else None
+    return m if extra is None or not math.isfinite(extra) else max(m, float(extra))
 
 
 def _f(v):
@@ -60,6 +92,7 @@ def metrics(run):
         "max_abs_theta_deg": _f(np.degrees(np.max(np.abs(theta)))),
         "final_abs_theta_deg": _f(np.degrees(abs(theta[-1]))),
         "settling_time_s": settle,
+        "recovered": recovered(run),
         "final_phi_rad": _f(run.x[-1, 2]),
-        "max_abs_u_A": _f(np.max(np.abs(run.u))),
+        "max_abs_u_A": _f(max_abs_u(run)),
     }

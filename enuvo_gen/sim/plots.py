@@ -36,7 +36,7 @@ def _run_label(run, by_controller):
     return head
 
 
-def plot_scenario(model, scenario, runs, path, subtitle=""):
+def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
     """Write the scenario's figure: one panel per state, plus g/ghat and Gamma/Gammahat for fig3/4."""
     plt = _pyplot()
     panels = scenario.panels

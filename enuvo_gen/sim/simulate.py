@@ -4,7 +4,9 @@ Sampled data: one CasADi step function per (mode, RK4 substeps) — controller l
 controller update, ZOH plant integration by fixed-step RK4 — compiled once to C (cached under
 ``build/sim-cache``, CasADi's VM if no compiler) and rolled over the horizon with
 ``Function.mapaccum``; falls are found on the returned trajectory. Continuous time: the joint
-plant + controller ODE by fixed-step RK4 (default 10 us), compiled the same way.
+plant + controller ODE with local error control (Radau, or LSODA as the independent second
+integrator; ``continuous.py`` says why), ending at the fall event. Whether a verdict depends on
+the integration is checked in ``convergence.py``.
 """
 import math
 from dataclasses import dataclass, field
@@ -13,6 +15,8 @@ import casadi as ca
 import numpy as np
 
 from .compile import compiled, find_compiler
+from .continuous import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SGN_WIDTH, INTEGRATORS, integrate,
+                         regularised_rhs)
 from .controllers import continuous_step_function, step_function
 from .errors import SimulationError
 from .plant import FALL_ANGLE
@@ -31,7 +35,10 @@ class SimOptions:
     max_substep: largest RK4 step of the plant inside one hold interval [s];
     u_max: saturation of the applied current [A] (None: none); backend: "compiled", "vm" or
     "auto" (compiled when a C compiler is found); output_rate: sample rate of the continuous-time
-    output [Hz]; continuous_step: RK4 step of the continuous-time closed loop [s].
+    output [Hz]; integrator: "radau" (default), "lsoda" (the independent second integrator) or
+    "rk4" (the former fixed step ``continuous_step`` [s]; it shows the artefact, never a verdict);
+    rtol, atol: local error tolerances of radau/lsoda; sgn_width: width w of the regularised
+    sgn(e) ~ tanh(e/w) of the differentiator in continuous time [rad].
     """
 
     rate: float = 1000.0
@@ -42,6 +49,10 @@ class SimOptions:
     cache_dir: str | None = None
     output_rate: float = 1000.0
     continuous_step: float = 1e-5
+    integrator: str = "radau"
+    rtol: float = DEFAULT_RTOL
+    atol: float = DEFAULT_ATOL
+    sgn_width: float = DEFAULT_SGN_WIDTH
 
     def __post_init__(self):
         if not (self.rate > 0 and math.isfinite(self.rate)):
@@ -50,6 +61,12 @@ class SimOptions:
             raise SimulationError(f"u_max must be positive, got {self.u_max!r}")
         if self.backend not in ("auto", "compiled", "vm"):
             raise SimulationError(f"backend must be auto, compiled or vm, got {self.backend!r}")
+        if self.integrator not in INTEGRATORS:
+            raise SimulationError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
+        for name in ("rtol", "atol", "sgn_width", "max_substep", "continuous_step"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise SimulationError(f"{name} must be a positive number, got {v!r}")
 
     @property
     def dt(self):
@@ -59,12 +76,20 @@ class SimOptions:
     def substeps(self):
         return max(1, math.ceil(self.dt / self.max_substep - 1e-9))
 
+    @property
+    def substep(self):
+        """The RK4 step of the plant inside one hold interval [s] (dt / substeps)."""
+        return self.dt / self.substeps
+
 
 @dataclass(frozen=True)
 class Run:
     """One simulated run. ``t`` (n), ``x`` (n x 4: theta, theta', phi, phi'), ``s`` (n x 10),
     ``u`` (n: the current applied from t[k] on). A fall truncates the arrays at the first sample
-    with |theta| >= 90 deg (``reason`` "fell") or a non-finite state (``reason`` "diverged")."""
+    with |theta| >= 90 deg (``reason`` "fell") or a non-finite state (``reason`` "diverged"); a
+    continuous-time integration that fails ends with ``reason`` "failed" (never a verdict).
+    ``extra``: how it was integrated (integrator, rtol, atol, sgn_width or substep_s, and for
+    continuous time max_abs_u over every accepted solver step)."""
 
     controller: str
     label: str
@@ -115,6 +140,12 @@ class Simulator:
         if backend == "auto":
             backend = "compiled" if find_compiler() else "vm"
         self.backend = backend
+
+    def with_options(self, options):
+        """A simulator with other options that shares this one's compiled functions."""
+        other = Simulator(self.model, options)
+        other._steps, other._rolls, other._joint = self._steps, self._rolls, self._joint
+        return other
 
     # -- sampled data ---------------------------------------------------------------------
     def step(self, mode):
@@ -199,7 +230,8 @@ class Simulator:
             t = np.arange(len(traj)) * dt
             tt, x, s, uu, fell, reason = _truncate(t, traj[:, 10:], traj[:, :10], u)
             runs.append(Run(spec.name, spec.label, float(x0[0]), tt, x, s, uu, fell, reason,
-                            duration, tuple(pp), False, self.options.rate))
+                            duration, tuple(pp), False, self.options.rate,
+                            {"integrator": "rk4-zoh", "substep_s": self.options.substep}))
         return runs
 
     # -- continuous time ------------------------------------------------------------------
@@ -215,13 +247,43 @@ class Simulator:
         return self._joint[key]
 
     def continuous_batch(self, spec, x0s, duration, p_plants=None):
-        """Continuous-time runs: the joint plant + controller ODE by fixed-step RK4 (step
-        ``continuous_step``), the law re-evaluated at every stage, output at ``output_rate``.
+        """Continuous-time runs, one per initial plant state, by ``options.integrator``."""
+        if self.options.integrator == "rk4":
+            return self._rk4_batch(spec, x0s, duration, p_plants)
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        if p_plants is None:
+            p_plants = [spec.nominal] * len(x0s)
+        if len(p_plants) != len(x0s):
+            raise SimulationError("need one plant parameter vector per initial state")
+        if not (duration > 0 and math.isfinite(duration)):
+            raise SimulationError(f"duration must be a positive number of seconds, got {duration!r}")
+        opts = self.options
+        key = ("regularised", spec.mode)
+        if key not in self._joint:
+            rhs, jac = regularised_rhs(self.model, spec.mode)
+            if self.backend == "compiled":
+                rhs, jac = compiled(rhs, opts.cache_dir), compiled(jac, opts.cache_dir)
+            self._joint[key] = (rhs, jac)
+        runs = []
+        for x0, pp in zip(x0s, p_plants):
+            w0 = np.concatenate([spec.initial_state(self.model, x0), x0])
+            res = integrate(self._joint[key], w0, (spec.gains, spec.nominal, pp, [opts.sgn_width]),
+                            duration, opts.output_rate, opts.integrator, opts.rtol, opts.atol)
+            tt, x, s, uu, fell, reason = _truncate(res.t, res.w[:, 10:], res.w[:, :10], res.u)
+            if res.status == "fell":            # the event stops at |theta| = 90 deg to root tolerance
+                fell, reason = True, "fell"
+            elif res.status == "failed" and not fell:
+                reason = "failed"
+            extra = {"integrator": opts.integrator, "rtol": opts.rtol, "atol": opts.atol,
+                     "sgn_width": opts.sgn_width, "max_abs_u": res.max_abs_u, "nfev": res.nfev,
+                     "message": res.message}
+            runs.append(Run(spec.name, spec.label, float(x0[0]), tt, x, s, uu, fell, reason,
+                            duration, tuple(pp), True, None, extra))
+        return runs
 
-        The differentiator's sgn term makes this ODE discontinuous (a Filippov system in sliding
-        mode); adaptive-step solvers stall there, so a small fixed step is used and checked against
-        scipy ``solve_ivp`` on the smooth state-feedback law in the tests.
-        """
+    def _rk4_batch(self, spec, x0s, duration, p_plants=None):
+        """The former continuous-time scheme: fixed-step RK4 (step ``continuous_step``), no error
+        control. Kept to show that its verdicts flip with the step (tests); never used for a finding."""
         x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
@@ -245,7 +307,8 @@ class Simulator:
             u = np.append(U[j], U[j, -1])
             tt, x, s, uu, fell, reason = _truncate(t, traj[:, 10:], traj[:, :10], u)
             runs.append(Run(spec.name, spec.label, float(x0s[j][0]), tt, x, s, uu, fell, reason,
-                            duration, tuple(p_plants[j]), True, None))
+                            duration, tuple(p_plants[j]), True, None,
+                            {"integrator": "rk4", "step_s": self.options.continuous_step}))
         return runs
 
     def continuous(self, spec, x0, duration, p_plant=None):

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 
 from .controllers import CONTROLLER_NAMES, controller
-from .metrics import settling_time
+from .metrics import recovered, settling_time
 from .scenarios import initial_state
 
 __all__ = ["ROA_ANGLES", "ROBUST_KEYS", "recovered", "region_of_attraction", "robustness", "sweep"]
@@ -14,11 +14,6 @@ __all__ = ["ROA_ANGLES", "ROBUST_KEYS", "recovered", "region_of_attraction", "ro
 ROA_ANGLES = tuple(float(d) for d in range(1, 90))
 #: Plant parameters perturbed in the robustness study (names in the plant vector).
 ROBUST_KEYS = ("m", "l", "J_p")
-
-
-def recovered(run):
-    """Recovered = did not fall and |theta| settled within 0.5 deg before the end."""
-    return (not run.fell) and settling_time(run.t, run.x[:, 0]) is not None
 
 
 def _progress(total, desc, enabled):

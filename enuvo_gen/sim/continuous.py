@@ -1,0 +1,193 @@
+r"""Continuous-time closed loop with local error control: Radau (primary) or LSODA, ending at a fall.
+
+Why these integrators. The joint plant + controller ODE is stiff: the adaptation drives
+:math:`\hat g` from :math:`g(0) = -0.026` to hundreds within milliseconds, and the loop's fastest
+mode moves with it (the bs_sf wheel loop alone is :math:`q_2\delta \approx 4.6\cdot10^4` rad/s).
+A fixed explicit step without error control cannot follow that (the former fixed-step RK4 at
+10 us published a fall from 60 deg that vanished at 5 us). Both integrators here have local error
+control with step rejection and cope with stiffness:
+
+* **Radau** (primary): scipy ``solve_ivp(method="Radau")``, 3-stage Radau IIA (order 5,
+  L-stable, implicit), with the exact Jacobian of the compiled CasADi right-hand side.
+* **LSODA** (second, independent): ODEPACK's Fortran LSODA through ``solve_ivp``: variable-order
+  Adams/BDF multistep with automatic stiffness switching — a different method, error estimator
+  and implementation, with the same Jacobian and the same terminal event. CasADi's CVODES would
+  be a third candidate; LSODA was chosen because it shares ``solve_ivp``'s event location for the
+  fall (|theta| = 90 deg, terminal), so a fall is located, not integrated into a blow-up.
+
+The switching term. The differentiator (14) has :math:`-\hat\epsilon\,\mathrm{sgn}(\hat x - x)`,
+which makes the right-hand side discontinuous on :math:`e = \hat x - x = 0`, where the observer
+slides (Filippov) and an event locator would chatter (Zeno). It is regularised:
+:math:`\mathrm{sgn}(e) \approx \tanh(e/w)` with width ``w`` (default
+:data:`DEFAULT_SGN_WIDTH` = 1e-6 rad, far below any encoder's resolution). The emitted law is not
+changed: the runtime adds :math:`\hat\epsilon\,(\mathrm{sgn}(e) - \tanh(e/w))` to the two
+:math:`\dot{\hat x}` rates of the emitted ``controller_<mode>`` (only in laws whose
+:math:`\dot{\hat x}` depends on :math:`\hat\epsilon`, i.e. the estimator modes). The sampled-data
+law and the generated C keep the exact sgn. That the width does not decide a verdict is checked
+on every run (``convergence.py``: ``w`` and ``w/10`` must agree).
+"""
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .errors import SimulationError
+from .plant import FALL_ANGLE, measurement
+
+__all__ = ["INTEGRATORS", "DEFAULT_RTOL", "DEFAULT_ATOL", "DEFAULT_SGN_WIDTH", "MAX_RHS_CALLS",
+           "regularised_rhs", "uses_switching", "ContinuousResult", "integrate"]
+
+#: Continuous-time integrators (``SimOptions.integrator``); "rk4" is the former fixed-step scheme,
+#: kept only to show its artefact (never used by the CLI).
+INTEGRATORS = ("radau", "lsoda", "rk4")
+#: Default relative / absolute local error tolerance (states are O(1) rad, rad/s, A s^2/rad).
+DEFAULT_RTOL = 1e-6
+DEFAULT_ATOL = 1e-9
+#: Width w of tanh(e/w), the regularised sgn(e) of the differentiator (14) [rad].
+DEFAULT_SGN_WIDTH = 1e-6
+#: A run that needs more right-hand-side calls than this is stopped and reported as failed.
+MAX_RHS_CALLS = 2_000_000
+
+
+def _index(names, name):
+    return list(names).index(name)
+
+
+def uses_switching(model, mode):
+    """True if the emitted law's xhat rates contain the differentiator's eps_hat sgn(e) term."""
+    s = ca.SX.sym("s", 10)
+    y = ca.SX.sym("y", 4)
+    g = ca.SX.sym("g", 14)
+    p = ca.SX.sym("p", 11)
+    _, sdot = model[f"controller_{mode}"](s, y, g, p)
+    names = model.state_names
+    return bool(ca.depends_on(sdot[_index(names, "xhat_theta")], s[_index(names, "epsilonhat_theta")]))
+
+
+def regularised_rhs(model, mode):
+    r"""``f(w[14], gains, p_nom, p_plant, width) -> (wdot[14], u)`` and its Jacobian in w.
+
+    :math:`w = (s, x)`; the law is the emitted ``controller_<mode>`` evaluated continuously, with
+    sgn(e) of each differentiator replaced by tanh(e/width) (see the module docstring).
+    """
+    w = ca.SX.sym("w", 14)
+    gains = ca.SX.sym("gains", 14)
+    p_nom = ca.SX.sym("p_nom", 11)
+    p_plant = ca.SX.sym("p_plant", 11)
+    width = ca.SX.sym("width")
+    s, x = w[:10], w[10:]
+    y = ca.vertcat(*measurement(x))
+    u, sdot = model[f"controller_{mode}"](s, y, gains, p_nom)
+    if uses_switching(model, mode):
+        names, meas = model.state_names, list(model.config["measurement_names"])
+        rows = []
+        for j in range(10):
+            rows.append(sdot[j])
+        for sig in ("theta", "phi"):
+            i_x, i_e = _index(names, f"xhat_{sig}"), _index(names, f"epsilonhat_{sig}")
+            e = s[i_x] - y[_index(meas, sig)]
+            rows[i_x] = sdot[i_x] + s[i_e] * (ca.sign(e) - ca.tanh(e / width))
+        sdot = ca.vertcat(*rows)
+    wdot = ca.vertcat(sdot, model["plant_ode"](x, u, p_plant))
+    args = [w, gains, p_nom, p_plant, width]
+    names_in = ["w", "gains", "p_nom", "p_plant", "width"]
+    rhs = ca.Function(f"creg_{mode}", args, [wdot, u], names_in, ["wdot", "u"])
+    jac = ca.Function(f"creg_jac_{mode}", args, [ca.densify(ca.jacobian(wdot, w))], names_in, ["J"])
+    return rhs, jac
+
+
+class _Fast:
+    """A CasADi function called through its buffer: set the parameters once, then x -> outputs."""
+
+    def __init__(self, f, params):
+        self.buf, self.run = f.buffer()
+        self.w = np.zeros(14)
+        self.params = [np.asarray(p, dtype=float).ravel().copy() for p in params]
+        self.buf.set_arg(0, memoryview(self.w))
+        for j, p in enumerate(self.params):
+            self.buf.set_arg(j + 1, memoryview(p))
+        self.outs = [np.zeros(f.nnz_out(j)) for j in range(f.n_out())]
+        for j, o in enumerate(self.outs):
+            self.buf.set_res(j, memoryview(o))
+
+    def __call__(self, w):
+        self.w[:] = w
+        self.run()
+        return self.outs
+
+
+@dataclass(frozen=True)
+class ContinuousResult:
+    """``t`` output times (and the fall time last, if it fell), ``w`` (n x 14), ``u`` (n), max |u|
+    over output times and accepted solver steps, ``status`` ("done", "fell", "failed"), ``nfev``."""
+
+    t: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    max_abs_u: float
+    status: str
+    message: str
+    nfev: int
+
+
+class _TooManyCalls(Exception):
+    pass
+
+
+def _fall_event(_t, w):
+    return abs(w[10]) - FALL_ANGLE
+
+
+_fall_event.terminal = True
+
+
+def integrate(functions, w0, params, duration, output_rate, integrator="radau", rtol=DEFAULT_RTOL,
+              atol=DEFAULT_ATOL):
+    """Integrate the joint closed loop from ``w0`` for ``duration`` with ``solve_ivp``.
+
+    ``functions`` = (rhs, jac) from :func:`regularised_rhs` (compiled or not); ``params`` = (gains, p_nom, p_plant,
+    width). Stops at |theta| = 90 deg (terminal event).
+    """
+    from scipy.integrate import solve_ivp
+
+    if integrator not in ("radau", "lsoda"):
+        raise SimulationError(f"integrator must be radau or lsoda here, got {integrator!r}")
+    if not (rtol > 0 and atol > 0 and math.isfinite(rtol) and math.isfinite(atol)):
+        raise SimulationError(f"rtol and atol must be positive numbers, got {rtol!r}, {atol!r}")
+    rhs_f, jac_f = functions
+    rhs, jac = _Fast(rhs_f, params), _Fast(jac_f, params)
+    calls = [0]
+
+    def f(_t, w):
+        calls[0] += 1
+        if calls[0] > MAX_RHS_CALLS:
+            raise _TooManyCalls
+        return rhs(w)[0].copy()
+
+    def jf(_t, w):
+        return jac(w)[0].reshape(14, 14, order="F").copy()
+
+    n = max(1, int(round(duration * output_rate)))
+    t_out = np.arange(n + 1) / output_rate
+    try:
+        with np.errstate(all="ignore"):
+            sol = solve_ivp(f, (0.0, t_out[-1]), np.asarray(w0, dtype=float), method=integrator.upper()
+                            if integrator == "lsoda" else "Radau", jac=jf, rtol=rtol, atol=atol,
+                            events=_fall_event, dense_output=True)
+    except _TooManyCalls:
+        return ContinuousResult(np.array([0.0]), np.asarray(w0, dtype=float)[None, :], np.array([rhs(w0)[1][0]]),
+                                math.nan, "failed", f"more than {MAX_RHS_CALLS} right-hand-side calls",
+                                calls[0])
+    t_stop = float(sol.t[-1])
+    fell = sol.status == 1 and len(sol.t_events[0]) > 0
+    keep = t_out[t_out <= t_stop]
+    W = sol.sol(keep).T if len(keep) > 1 else np.asarray(w0, dtype=float)[None, :]
+    if fell or (len(keep) and keep[-1] < t_stop - 1e-12 and sol.status != 0):
+        W = np.vstack([W, sol.y[:, -1]])
+        keep = np.append(keep, t_stop)
+    u = np.array([rhs(wk)[1][0] for wk in W])
+    u_steps = np.array([rhs(wk)[1][0] for wk in sol.y.T])
+    max_u = float(max(np.max(np.abs(u)), np.max(np.abs(u_steps))))
+    status = "fell" if fell else ("done" if sol.status == 0 else "failed")
+    return ContinuousResult(keep, W, u, max_u, status, sol.message, calls[0])

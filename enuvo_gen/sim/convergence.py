@@ -1,0 +1,107 @@
+r"""Every verdict proves it has converged: the same run repeated with a tighter integration.
+
+A run's verdict (fell / recovered, settling time, max |u|, fall time) counts only if it survives
+
+* continuous time: the tolerances 100x tighter (rtol/100, atol/100), the independent second
+  integrator (LSODA instead of Radau), and — for laws with the differentiator's sgn term — the
+  regularisation width w/10;
+* sampled data: the RK4 substep of the plant inside each hold interval halved (the controller's
+  own forward-Euler update at dt is the law being simulated, not an integration error, so it
+  is not refined).
+
+Agreement (:func:`compare`): fell and recovered equal, and settling time, max |u| and — when it
+fell — the fall time each within :data:`REL_TOL` (1 %). A run that fails this is *unconverged*:
+reported as such, never as a finding.
+"""
+import math
+from dataclasses import replace
+
+from .continuous import uses_switching
+from .metrics import max_abs_u, recovered, settling_time
+
+__all__ = ["REL_TOL", "TIGHTEN", "refinements", "compare", "check", "checked_batch", "summary"]
+
+#: Relative agreement required of settling time, max |u| and fall time.
+REL_TOL = 0.01
+#: Factor by which the continuous-time tolerances are tightened for the check.
+TIGHTEN = 100.0
+
+
+def refinements(model, spec, options):
+    """(label, SimOptions) of each repetition a run of ``spec`` under ``options`` must survive."""
+    if options.continuous:
+        if options.integrator == "rk4":
+            out = [("step/2", replace(options, continuous_step=options.continuous_step / 2))]
+        else:
+            second = "lsoda" if options.integrator == "radau" else "radau"
+            out = [("tol/100", replace(options, rtol=options.rtol / TIGHTEN, atol=options.atol / TIGHTEN)),
+                   (second, replace(options, integrator=second))]
+            if uses_switching(model, spec.mode):
+                out.append(("sgn_width/10", replace(options, sgn_width=options.sgn_width / 10)))
+        return out
+    return [("substep/2", replace(options, max_substep=options.substep / 2))]
+
+
+def _rel(a, b):
+    if a is None or b is None:
+        return None if a is None and b is None else math.inf
+    scale = max(abs(a), abs(b))
+    return 0.0 if scale == 0 else abs(a - b) / scale
+
+
+def _numbers(run):
+    ts = None if run.fell else settling_time(run.t, run.x[:, 0])
+    return {"fell": bool(run.fell), "reason": run.reason, "recovered": recovered(run),
+            "t_end_s": run.t_end, "settling_time_s": ts, "max_abs_u_A": max_abs_u(run)}
+
+
+def compare(ref, other):
+    """Agreement of two runs of the same case: the numbers of ``other`` and the relative
+    differences to ``ref``; ``agree`` is the criterion of the module docstring."""
+    a, b = _numbers(ref), _numbers(other)
+    d_settle = _rel(a["settling_time_s"], b["settling_time_s"])
+    d_u = _rel(a["max_abs_u_A"], b["max_abs_u_A"])
+    d_fall = _rel(a["t_end_s"], b["t_end_s"]) if (a["fell"] or b["fell"]) else None
+    failed = "failed" in (ref.reason, other.reason)
+    agree = (not failed and a["fell"] == b["fell"] and a["recovered"] == b["recovered"]
+             and (d_settle is None or d_settle <= REL_TOL) and d_u is not None and d_u <= REL_TOL
+             and (d_fall is None or d_fall <= REL_TOL))
+    return {**b, "settling_rel_diff": d_settle, "max_abs_u_rel_diff": d_u, "fall_time_rel_diff": d_fall,
+            "agree": bool(agree)}
+
+
+def _how(run):
+    e = dict(run.extra or {})
+    keys = ("integrator", "rtol", "atol", "sgn_width", "substep_s", "step_s")
+    return {k: e[k] for k in keys if k in e}
+
+
+def check(ref, repeats):
+    """The convergence record of ``ref`` against ``repeats`` = [(label, Run)]."""
+    comparisons = []
+    for label, run in repeats:
+        comparisons.append({"against": label, **_how(run), **compare(ref, run)})
+    converged = ref.reason != "failed" and all(c["agree"] for c in comparisons)
+    return {**_how(ref), "converged": bool(converged), "comparisons": comparisons}
+
+
+def checked_batch(sim, spec, x0s, duration, p_plants=None):
+    """[(Run, check record)] for each initial state: the run under ``sim``'s options and its check."""
+    runs = _batch(sim, spec, x0s, duration, p_plants)
+    others = [(label, _batch(sim.with_options(opts), spec, x0s, duration, p_plants))
+              for label, opts in refinements(sim.model, spec, sim.options)]
+    return [(run, check(run, [(label, rs[j]) for label, rs in others])) for j, run in enumerate(runs)]
+
+
+def _batch(sim, spec, x0s, duration, p_plants):
+    if sim.options.continuous:
+        return sim.continuous_batch(spec, x0s, duration, p_plants)
+    return sim.sampled_batch(spec, x0s, duration, p_plants)
+
+
+def summary(record):
+    """One short line: 'yes' or what disagreed."""
+    if record["converged"]:
+        return "yes"
+    bad = [c["against"] for c in record["comparisons"] if not c["agree"]]
+    return "NO (" + ", ".join(bad) + ")" if bad else "NO (failed)"
