@@ -17,6 +17,7 @@ _COMMANDS = {
     "check": "enuvo_gen.codegen.generate:run_check",
     "simulate": "enuvo_gen.sim.cli:run_simulate",
     "sweep": "enuvo_gen.sim.cli:run_sweep",
+    "rates": "enuvo_gen.sim.cli:run_rates",
     "export-c": "enuvo_gen.export:run_export",
 }
 
@@ -81,6 +82,13 @@ def build_parser():
     p.add_argument("--json", action="store_true")
     p.add_argument("--samples", type=int, default=200, help="Monte-Carlo samples for robustness")
     p.add_argument("--seed", type=int, default=1)
+
+    p = sub.add_parser("rates", help="lowest control rate at which each controller recovers (5, 60 deg)")
+    _add_params(p)
+    p.add_argument("--model", metavar="DIR", default=None, help="generated model folder (default: generated/)")
+    p.add_argument("--max-rate", dest="max_rate", type=float, default=100_000.0, metavar="HZ",
+                   help="top of the searched rate bracket (default 100000; bottom 50 Hz)")
+    p.add_argument("--json", action="store_true", help="print JSON (keys in docs/simulation.md)")
 
     p = sub.add_parser("export-c", help="write a drop-in C controller package")
     _add_params(p)

@@ -10,7 +10,7 @@ from .metrics import metrics
 from .scenarios import initial_state, scenario
 from .simulate import SimOptions, Simulator
 
-__all__ = ["run_simulate", "run_sweep", "simulate_scenario", "simulate_scenario_checked", "format_table",
+__all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "simulate_scenario", "simulate_scenario_checked", "format_table",
            "CONVERGENCE_KEYS"]
 
 #: Per-run JSON keys of ``simulate --json`` beyond the metrics (documented in docs/simulation.md).
@@ -158,6 +158,68 @@ def run_sweep(args):
         ws = r["worst_settling_s"]
         print(f"  {name:16s} recovered {100 * r['fraction_recovered']:5.1f} %   worst settling "
               f"{'-' if ws is None else f'{ws:.2f} s'}")
+    return 0
+
+
+def _rate_cell(a):
+    if a["status"] == "found":
+        return f"{a['rate_hz']:.4g} Hz"
+    if a["status"] == "below":
+        return f"<= {a['rate_hz']:.4g} Hz"
+    if a["status"] == "none":
+        return f"none up to {a['bracket_hz'][1]:.4g} Hz"
+    return "unconverged" + (f" (near {a['rate_hz']:.4g} Hz)" if a.get("rate_hz") else
+                            f" at {a['bracket_hz'][1]:.4g} Hz")
+
+
+def format_rates(result):
+    """The table `enuvo-gen rates` prints."""
+    angles = [f"{d:g}" for d in result["angles_deg"]]
+    head = ["controller"] + [f"from {a} deg" for a in angles] + ["spectral radius (linearised)"]
+    lines = [" | ".join(head)]
+    for name, entry in result["controllers"].items():
+        cells = [name] + [_rate_cell(entry["angles"][a]) for a in angles]
+        rho = entry.get("spectral_radius")
+        cells.append("-" if rho is None else ", ".join(f"{v:.7f} at {float(r):.4g} Hz" for r, v in rho.items()))
+        lines.append(" | ".join(cells))
+    return "\n".join(lines)
+
+
+def run_rates(args):
+    from .rates import rates
+
+    from .rates import RATE_BRACKET
+
+    if not (args.max_rate > RATE_BRACKET[0] and math.isfinite(args.max_rate)):
+        raise SimulationError(f"--max-rate must be a number of Hz above {RATE_BRACKET[0]:g}, got {args.max_rate}")
+    model = load_model(args.model)
+    result = rates(model, _params(args), progress=not args.json, bracket=(RATE_BRACKET[0], args.max_rate))
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    lo, hi = result["bracket_hz"]
+    print(f"Lowest control rate at which the sampled-data loop recovers (does not fall, |theta| <= 0.5 deg "
+          f"from at least 2 s before the end of {result['horizon_s']:g} s; bisection on the rate in "
+          f"{lo:g}-{hi:g} Hz to {100 * (result['resolution'] - 1):.0f} %, verdict checked with the plant "
+          "substep halved):")
+    print(format_rates(result))
+    notes = []
+    for name, entry in result["controllers"].items():
+        for a, r in entry["angles"].items():
+            if r["status"] == "unconverged" and "at_top" in r:
+                top = r["at_top"]
+                notes.append(f"  {name} from {a} deg: at {r['bracket_hz'][1]:g} Hz "
+                             + (f"falls at {top['t_end_s']:.3g} s" if top["fell"] else "does not settle")
+                             + ", but the run's numbers change with the substep halved (not a verdict)")
+            bad = [f"{rate:.4g} Hz" for rate, ok in r.get("recovers_above", []) if not ok]
+            if bad:
+                notes.append(f"  {name} from {a} deg: does NOT recover at {', '.join(bad)} above the found rate "
+                             "(recovery is not monotone in the rate)")
+    if notes:
+        print("Notes:")
+        print("\n".join(notes))
+    print("Spectral radius: exact ZOH of the derived linearisation + the controller's forward-Euler states "
+          "(differentiators linearised at e = 0: the epsilonhat sgn(e) term drops); < 1 is stable.")
     return 0
 
 

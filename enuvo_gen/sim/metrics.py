@@ -53,11 +53,11 @@ def settling_time(t, theta, band=SETTLE_BAND):
 
 
 def recovered(run, dwell=SETTLE_DWELL):
-    """Did not fall, reached the end of its horizon, and settled at least ``dwell`` before it."""
-    if run.fell or run.reason == "failed" or run.t_end < run.duration - 1e-9:
+    """Did not fall (ran to the end of its horizon) and settled at least ``dwell`` before the end."""
+    if run.fell or run.reason == "failed":
         return False
     ts = settling_time(run.t, run.x[:, 0])
-    return ts is not None and ts <= run.duration - dwell
+    return ts is not None and ts <= run.t_end - dwell
 
 
 def max_abs_u(run):

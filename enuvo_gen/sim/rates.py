@@ -1,0 +1,172 @@
+r"""`enuvo-gen rates`: the lowest control rate at which each controller's sampled-data loop recovers.
+
+For every controller (the paper's three and the labelled variants) and each initial angle in
+:data:`RATE_ANGLES`: the lowest sampling rate at which the nonlinear sampled-data loop (the
+generated C's rule: forward Euler at dt, ZOH, plant by RK4 inside the hold) *recovers* — does
+not fall and settles, :func:`~enuvo_gen.sim.metrics.recovered` (|theta| <= 0.5 deg from at least
+2 s before the end of a 10 s horizon). Method: the bracket :data:`RATE_BRACKET` is checked first
+(no recovery at its top: "none up to" it; recovery at its bottom: "at or below" it), then bisection
+on log(rate) down to :data:`RATE_RESOLUTION`. Recovery need not be monotone in the rate; the
+bisection finds a boundary (the verdict just below and just above it is reported), and the rates
+2x, 4x, ... above it up to the bracket's top are re-checked to say whether it recovers there too.
+The run at the found rate must pass the halved-substep check (``convergence.py``: verdict,
+settling time, max |u| within 1 %), and the verdict (not recovered) just below it must survive the
+same halving; otherwise the rate is reported as unconverged.
+
+For the linear controllers (lq_est, lq_est_riccati) also the spectral radius of the linearised
+sampled-data closed loop: exact ZOH discretisation of the derived linearisation
+(:math:`\exp` of :math:`[[A, B], [0, 0]]\,\Delta t`) joined with the controller's own
+forward-Euler update :math:`s_{k+1} = s_k + \Delta t\,(A_s s_k + A_y y_k)`,
+:math:`u_k = K_s s_k + K_y y_k`, from the Jacobians of the emitted law at the upright with
+:math:`e = \hat x - x = 0` and :math:`\hat\epsilon = 0`. There the switching term
+:math:`\hat\epsilon\,\mathrm{sgn}(e)` has zero derivative (sgn' = 0, sgn(0) = 0) and
+:math:`\dot{\hat\epsilon} = |e|` is of second order: the linearisation drops them, so the
+:math:`\hat\epsilon` states (and the states the LQ law neither reads nor moves) are left out.
+"""
+import math
+import sys
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+
+from .controllers import CONTROLLER_NAMES, controller
+from .convergence import checked_batch
+from .metrics import max_abs_u, recovered, settling_time
+from .plant import measurement
+from .scenarios import initial_state
+from .simulate import SimOptions, Simulator
+
+__all__ = ["RATE_ANGLES", "RATE_BRACKET", "RATE_RESOLUTION", "RATE_HORIZON", "LINEAR_CONTROLLERS",
+           "sampled_linear_loop", "spectral_radius", "lowest_rate", "rates"]
+
+#: Initial body angles [deg] at which each controller must recover.
+RATE_ANGLES = (5.0, 60.0)
+#: Search bracket of the control rate [Hz].
+RATE_BRACKET = (50.0, 100_000.0)
+#: Bisection stops when the upper and lower rate differ by less than this factor.
+RATE_RESOLUTION = 1.01
+#: Horizon of each run [s].
+RATE_HORIZON = 10.0
+#: Controllers whose law is linear in (y, s) at the upright: they get the spectral radius.
+LINEAR_CONTROLLERS = ("lq_est", "lq_est_riccati")
+
+
+def sampled_linear_loop(model, spec, rate):
+    """(Phi_cl, kept controller state names): the linearised sampled-data closed loop at ``rate``.
+
+    State (x, s_kept), x = (theta, theta', phi, phi'); see the module docstring for the rule.
+    """
+    from scipy.linalg import expm
+
+    dt = 1.0 / rate
+    A, B = model.linearization(spec.nominal)
+    M = np.zeros((5, 5))
+    M[:4, :4], M[:4, 4:] = A, B
+    E = expm(M * dt)
+    Phi, Gam = E[:4, :4], E[:4, 4:]
+    s = ca.SX.sym("s", 10)
+    y = ca.SX.sym("y", 4)
+    u, sdot = spec.law(model)(s, y, list(spec.gains), list(spec.nominal))
+    jac = ca.Function("lin", [s, y], [ca.jacobian(u, s), ca.jacobian(u, y), ca.jacobian(sdot, s),
+                                      ca.jacobian(sdot, y)])
+    s0 = spec.initial_state(model, np.zeros(4))          # xhat = measured angle (0): e = 0, epsilonhat = 0
+    Ks, Ky, As, Ay = (np.asarray(v, dtype=float) for v in jac(s0, np.zeros(4)))
+    keep = [j for j in range(10) if np.any(As[j] != 0) or np.any(As[:, j] != 0) or np.any(Ks[:, j] != 0)
+            or np.any(Ay[j] != 0)]
+    Ks, As, Ay = Ks[:, keep], As[np.ix_(keep, keep)], Ay[keep]
+    C = np.zeros((4, 4))
+    for row, col in enumerate([0, 2, 1, 3]):              # y = (theta, phi, theta', phi')
+        C[row, col] = 1.0
+    n = len(keep)
+    top = np.hstack([Phi + Gam @ Ky @ C, Gam @ Ks])
+    bottom = np.hstack([dt * Ay @ C, np.eye(n) + dt * As])
+    return np.vstack([top, bottom]), [model.state_names[j] for j in keep]
+
+
+def spectral_radius(model, spec, rate):
+    """max |eigenvalue| of :func:`sampled_linear_loop` (< 1: the linearised loop is stable)."""
+    Phi, _ = sampled_linear_loop(model, spec, rate)
+    return float(max(abs(np.linalg.eigvals(Phi))))
+
+
+def _verdict(sim, spec, deg, rate, duration, check=False):
+    s = sim.with_options(replace(sim.options, rate=rate))
+    x0 = initial_state(deg)
+    if not check:
+        run = s.sampled_batch(spec, [x0], duration)[0]
+        return recovered(run), None, run
+    run, record = checked_batch(s, spec, [x0], duration)[0]
+    return recovered(run), record, run
+
+
+def _describe(run):
+    ts = None if run.fell else settling_time(run.t, run.x[:, 0])
+    return {"fell": bool(run.fell), "t_end_s": run.t_end, "settling_time_s": ts,
+            "max_abs_u_A": max_abs_u(run), "recovered": recovered(run)}
+
+
+def lowest_rate(sim, spec, deg, bracket=RATE_BRACKET, resolution=RATE_RESOLUTION, duration=RATE_HORIZON):
+    """The lowest rate [Hz] in ``bracket`` at which ``spec`` recovers from ``deg`` (see module doc).
+
+    Returns a dict: ``status`` ("found", "none" — no recovery at the top, "below" — recovers at
+    the bottom, "unconverged"), ``rate_hz`` (found: the lowest rate that recovered), ``below_hz``
+    (the highest rate that did not), ``converged``, the runs' numbers at both, and
+    ``recovers_above`` (the re-checked rates above it and whether each recovered).
+    """
+    lo, hi = float(bracket[0]), float(bracket[1])
+    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True)
+    out = {"theta0_deg": deg, "bracket_hz": [lo, hi]}
+    if not ok_hi:
+        return {**out, "status": "none" if rec_hi["converged"] else "unconverged", "rate_hz": None,
+                "below_hz": hi, "converged": rec_hi["converged"], "at_top": _describe(run_hi)}
+    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True)
+    if ok_lo:
+        return {**out, "status": "below" if rec_lo["converged"] else "unconverged", "rate_hz": lo,
+                "below_hz": None, "converged": rec_lo["converged"], "at_rate": _describe(run_lo)}
+    while hi / lo > resolution:
+        mid = math.sqrt(lo * hi)
+        ok, _, _ = _verdict(sim, spec, deg, mid, duration)
+        if ok:
+            hi = mid
+        else:
+            lo = mid
+    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True)
+    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True)
+    converged = bool(rec_hi["converged"] and ok_hi and not ok_lo)
+    # below the rate only the verdict (fell / not recovered) must survive: the numbers of a run
+    # that blows up (u ~ 1e5 A and more) need not converge and are not published.
+    below_agrees = all(c["fell"] == run_lo.fell and c["recovered"] == ok_lo for c in rec_lo["comparisons"])
+    above = []
+    r = 2 * hi
+    while r < bracket[1]:
+        above.append([r, bool(_verdict(sim, spec, deg, r, duration)[0])])
+        r *= 2
+    return {**out, "status": "found" if converged and below_agrees else "unconverged", "rate_hz": hi,
+            "below_hz": lo, "converged": converged, "below_verdict_converged": bool(below_agrees),
+            "at_rate": _describe(run_hi), "below_rate": _describe(run_lo), "recovers_above": above}
+
+
+def rates(model, params=None, names=CONTROLLER_NAMES, angles=RATE_ANGLES, bracket=RATE_BRACKET,
+          progress=True, options=SimOptions()):
+    """Per controller: the lowest rate for each angle, and the spectral radius for linear ones."""
+    from tqdm import tqdm
+
+    sim = Simulator(model, options)
+    out = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
+           "angles_deg": list(angles), "controllers": {}}
+    with tqdm(total=len(names) * len(angles), desc="rates", file=sys.stderr, disable=not progress,
+              leave=False) as bar:
+        for name in names:
+            spec = controller(model, name, params)
+            entry = {"label": spec.label, "angles": {}}
+            for deg in angles:
+                entry["angles"][f"{deg:g}"] = lowest_rate(sim, spec, deg, bracket)
+                bar.update(1)
+            if name in LINEAR_CONTROLLERS:
+                found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})
+                at = [1000.0] + (found or [float(bracket[1])])      # none found: at the bracket's top
+                entry["spectral_radius"] = {f"{r:.6g}": spectral_radius(model, spec, r) for r in at}
+                entry["linear_states"] = sampled_linear_loop(model, spec, 1000.0)[1]
+            out["controllers"][name] = entry
+    return out
