@@ -113,6 +113,8 @@ def run_simulate(args):
         from .plots import plot_scenario
 
         mode = "continuous time" if args.continuous else f"sampled data at {args.rate:g} Hz"
+        mode += ("; every run converged" if all(rec["converged"] for _, rec in checked)
+                 else "; UNCONVERGED runs marked")
         plot_scenario(model, sc, runs, args.plot, subtitle=f" ({mode})",
                       converged=[rec["converged"] for _, rec in checked])
     if args.json:

@@ -82,7 +82,7 @@ def metrics(run):
     return {
         "controller": run.controller,
         "label": run.label,
-        "theta0_deg": _f(math.degrees(run.theta0)),
+        "theta0_deg": _f(round(math.degrees(run.theta0), 9)),
         "mode": "continuous" if run.continuous else "sampled",
         "rate_hz": None if run.continuous else run.rate,
         "duration_s": run.duration,

@@ -29,41 +29,116 @@ def _true_g_Gamma(model, run):
     return np.asarray(g, dtype=float).ravel(), np.asarray(Gamma, dtype=float).ravel()
 
 
-def _run_label(run, by_controller):
+def _run_label(run, by_controller, converged=True):
     head = run.controller if by_controller else f"$\\theta(0)$ = {math.degrees(run.theta0):g} deg"
     if run.fell:
         head += f" ({run.reason} at {run.t_end:.3g} s)"
+    if not converged:
+        head += " [UNCONVERGED: not a finding]"
     return head
 
 
+def _upright(run):
+    """Samples while the robot was up: a sampled run's last sample lies past the fall."""
+    n = len(run.t) - 1 if (run.fell and not run.continuous and len(run.t) > 1) else len(run.t)
+    return slice(0, n)
+
+
+def _curves(model, run, name):
+    """[(values, style)] of panel ``name`` for one run, on the samples while it was up."""
+    k = _upright(run)
+    if name in _PANELS:
+        return [(_PANELS[name][1](run, None)[k], {"lw": 1.2})]
+    g, Gamma = _true_g_Gamma(model, run)
+    if name == "g":
+        return [(g[k], {"lw": 1.0}), (run.s[k, 2], {"lw": 1.6, "ls": "--"})]
+    return [(Gamma[k], {"lw": 1.0}), (run.s[k, 3], {"lw": 1.6, "ls": "--"})]
+
+
+def _symlog_threshold(peaks):
+    """Symlog when one curve's peak exceeds the tamest by more than 30x: linear up to the tamest
+    peak (but at least 1/1000 of the largest, so the axis spans at most three decades per sign)."""
+    peaks = [p for p in peaks if p > 0 and math.isfinite(p)]
+    if len(peaks) < 2 or max(peaks) / min(peaks) <= 30:
+        return None
+    return max(min(peaks), max(peaks) / 1e3)
+
+
+_UNITS = {"g": r"g, $\hat g$ [A s$^2$/rad]", "Gamma": r"$\Gamma$, $\hat\Gamma$ [rad/s$^2$]"}
+
+
 def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
-    """Write the scenario's figure: one panel per state, plus g/ghat and Gamma/Gammahat for fig3/4."""
+    """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4).
+
+    A run that falls early gets a zoomed right-hand column over its first milliseconds, and the
+    full-horizon column's linear axes are clipped to the runs still up (said in its title); a
+    panel in which one trace exceeds another by more than 30x is drawn on a symmetric-log axis
+    (linear up to the tamest trace's peak), said in its y label. Traces end when the robot falls.
+    """
+    import textwrap
+
     plt = _pyplot()
     panels = scenario.panels
-    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.9 * len(panels) + 0.8), sharex=True)
+    converged = [True] * len(runs) if converged is None else list(converged)
+    horizon = max(r.duration for r in runs)
+    early = [r.t_end for r in runs if r.fell and r.t_end < 0.2 * horizon]
+    zoom = 1.15 * max(early) if early else None
+    if zoom and len(early) == len(runs):      # every run fell early: the zoom is the whole story
+        horizon, zoom = zoom, None
+    ncol = 2 if zoom else 1
+    fig, axes = plt.subplots(len(panels), ncol, figsize=(11 if zoom else 8, 1.75 * len(panels) + 1.4),
+                             sharex="col", squeeze=False, gridspec_kw={"width_ratios": [3, 2][:ncol]})
     by_controller = len(scenario.controllers) > 1
-    for j, run in enumerate(runs):
-        color = _COLORS[j % len(_COLORS)]
-        label = _run_label(run, by_controller)
-        gG = _true_g_Gamma(model, run) if ("g" in panels) else None
-        for ax, name in zip(axes, panels):
-            if name in _PANELS:
-                ax.plot(run.t, _PANELS[name][1](run, gG), color=color, lw=1.2, label=label)
-            elif name == "g":
-                ax.plot(run.t, gG[0], color=color, lw=1.0, label=f"g, {label}")
-                ax.plot(run.t, run.s[:, 2], color=color, lw=1.6, ls="--", label=rf"$\hat g$, {label}")
-            elif name == "Gamma":
-                ax.plot(run.t, gG[1], color=color, lw=1.0, label=rf"$\Gamma$, {label}")
-                ax.plot(run.t, run.s[:, 3], color=color, lw=1.6, ls="--", label=rf"$\hat\Gamma$, {label}")
-    units = {"g": r"g, $\hat g$ [kg m/A]", "Gamma": r"$\Gamma$, $\hat\Gamma$ [rad/s$^2$]"}
-    for ax, name in zip(axes, panels):
-        ax.set_ylabel(_PANELS[name][0] if name in _PANELS else units[name])
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
-    axes[-1].set_xlabel("t [s]")
-    axes[-1].set_xlim(0, max(r.duration for r in runs))
-    fig.suptitle(f"{scenario.title}{subtitle}\npaper: {scenario.paper_claim}", fontsize=9)
-    fig.tight_layout()
+    handles = []
+    for i, name in enumerate(panels):
+        curves = [(j, c) for j, run in enumerate(runs) for c in _curves(model, run, name)]
+        thresh = _symlog_threshold([float(np.nanmax(np.abs(v))) if len(v) else 0.0 for _, (v, _) in curves])
+        for col in range(ncol):
+            ax = axes[i, col]
+            for j, (v, style) in curves:
+                run = runs[j]
+                line, = ax.plot(run.t[_upright(run)], v, color=_COLORS[j % len(_COLORS)],
+                                label=_run_label(run, by_controller, converged[j]), **style)
+                if i == 0 and col == 0 and style.get("ls") is None:
+                    handles.append(line)
+            if thresh is not None:
+                ax.set_yscale("symlog", linthresh=thresh)
+            elif col == 0 and zoom:                # clip the full-horizon panel to the runs still up
+                kept = [v for j, (v, _) in curves if not (runs[j].fell and runs[j].t_end < 0.2 * horizon)]
+                lo = min(float(np.nanmin(v)) for v in kept)
+                hi = max(float(np.nanmax(v)) for v in kept)
+                pad = 0.08 * (hi - lo) if hi > lo else 1.0
+                ax.set_ylim(lo - pad, hi + pad)
+            ax.grid(True, alpha=0.3)
+            if col == 1:
+                ax.set_xlim(0, zoom)
+        label = _PANELS[name][0] if name in _PANELS else _UNITS[name]
+        axes[i, 0].set_ylabel(label + ("\n(symlog)" if thresh is not None else ""), fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 0].set_xlim(0, horizon)
+    if zoom:
+        axes[0, 1].set_title(f"first {1e3 * zoom:.3g} ms (zoom)", fontsize=8)
+        axes[0, 0].set_title(f"0-{horizon:g} s (linear axes clipped to the runs that did not fall early)",
+                             fontsize=8)
+        axes[-1, 1].set_xlabel("t [s]")
+    elif horizon < max(r.duration for r in runs):
+        axes[0, 0].set_title(f"every run fell: the first {1e3 * horizon:.3g} ms of the "
+                             f"{max(r.duration for r in runs):g} s horizon", fontsize=8)
+    if "g" in panels:
+        from matplotlib.lines import Line2D
+
+        handles += [Line2D([], [], color="gray", lw=1.0), Line2D([], [], color="gray", lw=1.6, ls="--")]
+        labels_extra = ["solid: true g, $\\Gamma$ of the plant", "dashed: estimates $\\hat g$, $\\hat\\Gamma$"]
+    else:
+        labels_extra = []
+    title = textwrap.fill(f"{scenario.title}{subtitle}", 90) + "\n" + textwrap.fill(
+        f"paper: {scenario.paper_claim}", 110)
+    n_title = title.count("\n") + 1
+    fig.text(0.5, 1 - 0.08 / fig.get_figheight(), title, ha="center", va="top", fontsize=9)
+    labels = [h.get_label() for h in handles[:len(handles) - len(labels_extra)]] + labels_extra
+    fig.legend(handles=handles, labels=labels, loc="upper center",
+               bbox_to_anchor=(0.5, 1 - (0.12 + 0.16 * n_title) / fig.get_figheight()), ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - (0.17 + 0.16 * n_title + 0.19 * math.ceil(len(handles) / 2)) / fig.get_figheight()))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
