@@ -10,8 +10,11 @@ A run's verdict (fell / recovered, settling time, max |u|, fall time) counts onl
   is not refined).
 
 Agreement (:func:`compare`): fell and recovered equal, and settling time, max |u| and — when it
-fell — the fall time each within :data:`REL_TOL` (1 %). A run that fails this is *unconverged*:
-reported as such, never as a finding.
+fell — the fall time each within :data:`REL_TOL` (1 %) (``FULL``, used by ``simulate`` and for the
+run at the rate ``rates`` reports). Studies that publish only the verdict and the settling time
+(``sweep``) use ``VERDICT``: fell / recovered equal and settling time within 1 %; the max |u| of a
+run that blows up while falling (1e5 A and more) need not converge and is not published there.
+A run that fails its criterion is *unconverged*: reported as such, never as a finding.
 """
 import math
 from dataclasses import replace
@@ -19,12 +22,16 @@ from dataclasses import replace
 from .continuous import uses_switching
 from .metrics import max_abs_u, recovered, settling_time
 
-__all__ = ["REL_TOL", "TIGHTEN", "refinements", "compare", "check", "checked_batch", "summary"]
+__all__ = ["REL_TOL", "TIGHTEN", "FULL", "VERDICT", "refinements", "compare", "check", "checked_batch",
+           "summary"]
 
 #: Relative agreement required of settling time, max |u| and fall time.
 REL_TOL = 0.01
 #: Factor by which the continuous-time tolerances are tightened for the check.
 TIGHTEN = 100.0
+#: Criteria: which numbers besides fell / recovered must agree within REL_TOL.
+FULL = ("settling_time", "max_abs_u", "fall_time")
+VERDICT = ("settling_time",)
 
 
 def refinements(model, spec, options):
@@ -55,17 +62,21 @@ def _numbers(run):
             "t_end_s": run.t_end, "settling_time_s": ts, "max_abs_u_A": max_abs_u(run)}
 
 
-def compare(ref, other):
+def compare(ref, other, criterion=FULL):
     """Agreement of two runs of the same case: the numbers of ``other`` and the relative
-    differences to ``ref``; ``agree`` is the criterion of the module docstring."""
+    differences to ``ref``; ``agree`` applies ``criterion`` (:data:`FULL` or :data:`VERDICT`)."""
     a, b = _numbers(ref), _numbers(other)
     d_settle = _rel(a["settling_time_s"], b["settling_time_s"])
     d_u = _rel(a["max_abs_u_A"], b["max_abs_u_A"])
     d_fall = _rel(a["t_end_s"], b["t_end_s"]) if (a["fell"] or b["fell"]) else None
     failed = "failed" in (ref.reason, other.reason)
-    agree = (not failed and a["fell"] == b["fell"] and a["recovered"] == b["recovered"]
-             and (d_settle is None or d_settle <= REL_TOL) and d_u is not None and d_u <= REL_TOL
-             and (d_fall is None or d_fall <= REL_TOL))
+    agree = not failed and a["fell"] == b["fell"] and a["recovered"] == b["recovered"]
+    if "settling_time" in criterion:
+        agree = agree and (d_settle is None or d_settle <= REL_TOL)
+    if "max_abs_u" in criterion:
+        agree = agree and d_u is not None and d_u <= REL_TOL
+    if "fall_time" in criterion:
+        agree = agree and (d_fall is None or d_fall <= REL_TOL)
     return {**b, "settling_rel_diff": d_settle, "max_abs_u_rel_diff": d_u, "fall_time_rel_diff": d_fall,
             "agree": bool(agree)}
 
@@ -76,21 +87,22 @@ def _how(run):
     return {k: e[k] for k in keys if k in e}
 
 
-def check(ref, repeats):
+def check(ref, repeats, criterion=FULL):
     """The convergence record of ``ref`` against ``repeats`` = [(label, Run)]."""
     comparisons = []
     for label, run in repeats:
-        comparisons.append({"against": label, **_how(run), **compare(ref, run)})
+        comparisons.append({"against": label, **_how(run), **compare(ref, run, criterion)})
     converged = ref.reason != "failed" and all(c["agree"] for c in comparisons)
-    return {**_how(ref), "converged": bool(converged), "comparisons": comparisons}
+    return {**_how(ref), "criterion": list(criterion), "converged": bool(converged), "comparisons": comparisons}
 
 
-def checked_batch(sim, spec, x0s, duration, p_plants=None):
+def checked_batch(sim, spec, x0s, duration, p_plants=None, criterion=FULL):
     """[(Run, check record)] for each initial state: the run under ``sim``'s options and its check."""
     runs = _batch(sim, spec, x0s, duration, p_plants)
     others = [(label, _batch(sim.with_options(opts), spec, x0s, duration, p_plants))
               for label, opts in refinements(sim.model, spec, sim.options)]
-    return [(run, check(run, [(label, rs[j]) for label, rs in others])) for j, run in enumerate(runs)]
+    return [(run, check(run, [(label, rs[j]) for label, rs in others], criterion))
+            for j, run in enumerate(runs)]
 
 
 def _batch(sim, spec, x0s, duration, p_plants):

@@ -143,31 +143,57 @@ def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
     plt.close(fig)
 
 
+def _ranges_text(values):
+    out, start, prev = [], None, None
+    for v in list(values) + [None]:
+        if start is not None and (v is None or v != prev + 1):
+            out.append(f"{start}-{prev}" if start != prev else f"{start}")
+            start = None
+        if v is not None and start is None:
+            start = v
+        prev = v
+    return ", ".join(out) or "none"
+
+
 def plot_sweep(result, path):
-    """Left: recovered (1) / not (0) per theta(0) and controller; right: robustness fractions."""
+    """Left: per controller (rows) and theta(0) (columns): recovered / not / unconverged;
+    right: robustness fractions."""
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
     plt = _pyplot()
     roa, rob = result["roa"], result["robustness"]
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [3, 2]})
     names = list(roa)
-    for j, name in enumerate(names):
-        ok = np.array(roa[name]["recovered"], dtype=float)
-        a1.plot(roa[name]["theta0_deg"], ok * (1 - 0.06 * j) , drawstyle="steps-mid",
-                label=f"{name}: ROA {roa[name]['largest_deg']} deg")
+    angles = roa[names[0]]["theta0_deg"]
+    grid = np.array([[2 if not c else (1 if ok else 0) for ok, c in zip(roa[n]["recovered"], roa[n]["converged"])]
+                     for n in names])
+    colors = ("#f2c4c4", "tab:green", "0.6")
+    a1.imshow(grid, aspect="auto", interpolation="nearest", cmap=ListedColormap(colors), vmin=0, vmax=2,
+              extent=(angles[0] - 0.5, angles[-1] + 0.5, len(names) - 0.5, -0.5))
+    a1.set_yticks(range(len(names)))
+    a1.set_yticklabels([f"{n}\nrecovers at: " + (f"{_ranges_text(roa[n]['any_recovered_deg'])} deg"
+                                                  if roa[n]["any_recovered_deg"] else "no angle") for n in names],
+                       fontsize=7)
     a1.set_xlabel(r"$\theta(0)$ [deg]")
-    a1.set_ylabel("recovered (1) / not (0)")
-    a1.set_title("Region of attraction along theta(0) (sampled data)")
-    a1.legend(fontsize=7)
-    a1.grid(True, alpha=0.3)
+    a1.set_title(f"Recovered from $\\theta(0)$ (sampled data, {result['rate_hz']:g} Hz, 10 s; "
+                 "verdicts checked at half the plant substep)", fontsize=8)
+    a1.legend(handles=[Patch(color=colors[1], label="recovered"), Patch(color=colors[0], label="not recovered"),
+                       Patch(color=colors[2], label="unconverged")], fontsize=7, loc="upper right",
+              bbox_to_anchor=(1.0, -0.13), ncol=3, frameon=False)
     rnames = list(rob["controllers"])
     frac = [rob["controllers"][n]["fraction_recovered"] for n in rnames]
     a2.barh(rnames, frac, color="tab:blue")
     a2.set_xlim(0, 1)
+    a2.invert_yaxis()                     # same order as the left panel
     a2.set_xlabel("fraction of plants recovered")
     a2.set_title(f"Robustness: m, l, J_p x U({1 - rob['spread']:g}, {1 + rob['spread']:g}), "
-                 f"{rob['samples']} plants, theta(0) = {rob['theta0_deg']:g} deg", fontsize=9)
+                 f"{rob['samples']} plants, $\\theta(0)$ = {rob['theta0_deg']:g} deg", fontsize=8)
     for k, n in enumerate(rnames):
         ws = rob["controllers"][n]["worst_settling_s"]
-        a2.text(0.02, k, f"worst settling: {'-' if ws is None else f'{ws:.2f} s'}", va="center", fontsize=7,
+        nb = rob["controllers"][n].get("unconverged", 0)
+        a2.text(0.02, k, f"{100 * frac[k]:.0f} %, worst settling: {'-' if ws is None else f'{ws:.2f} s'}"
+                + (f", {nb} unconverged" if nb else ""), va="center", fontsize=7,
                 color="white" if frac[k] > 0.3 else "black")
     a2.grid(True, axis="x", alpha=0.3)
     fig.tight_layout()

@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 from .controllers import CONTROLLER_NAMES, controller
-from .convergence import checked_batch
+from .convergence import VERDICT, checked_batch
 from .metrics import max_abs_u, recovered, settling_time
 from .plant import measurement
 from .scenarios import initial_state
@@ -90,13 +90,14 @@ def spectral_radius(model, spec, rate):
     return float(max(abs(np.linalg.eigvals(Phi))))
 
 
-def _verdict(sim, spec, deg, rate, duration, check=False):
+def _verdict(sim, spec, deg, rate, duration, check=False, criterion=None):
     s = sim.with_options(replace(sim.options, rate=rate))
     x0 = initial_state(deg)
     if not check:
         run = s.sampled_batch(spec, [x0], duration)[0]
         return recovered(run), None, run
-    run, record = checked_batch(s, spec, [x0], duration)[0]
+    run, record = checked_batch(s, spec, [x0], duration, **({} if criterion is None else
+                                                            {"criterion": criterion}))[0]
     return recovered(run), record, run
 
 
@@ -132,11 +133,11 @@ def lowest_rate(sim, spec, deg, bracket=RATE_BRACKET, resolution=RATE_RESOLUTION
         else:
             lo = mid
     ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True)
-    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True)
+    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True, criterion=VERDICT)
     converged = bool(rec_hi["converged"] and ok_hi and not ok_lo)
     # below the rate only the verdict (fell / not recovered) must survive: the numbers of a run
     # that blows up (u ~ 1e5 A and more) need not converge and are not published.
-    below_agrees = all(c["fell"] == run_lo.fell and c["recovered"] == ok_lo for c in rec_lo["comparisons"])
+    below_agrees = rec_lo["converged"]
     above = []
     r = 2 * hi
     while r < bracket[1]:

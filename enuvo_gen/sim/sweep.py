@@ -5,6 +5,7 @@ import sys
 import numpy as np
 
 from .controllers import CONTROLLER_NAMES, controller
+from .convergence import VERDICT, checked_batch
 from .metrics import recovered, settling_time
 from .scenarios import initial_state
 
@@ -23,30 +24,36 @@ def _progress(total, desc, enabled):
 
 
 def region_of_attraction(sim, specs, duration=10.0, progress=True):
-    """Per controller: recovered flag per theta(0) in :data:`ROA_ANGLES`; ``largest_deg`` is the
-    largest angle up to which every angle from 1 deg is recovered (0 if 1 deg is not)."""
+    """Per controller: recovered and converged flags per theta(0) in :data:`ROA_ANGLES` (each run
+    repeated with the plant substep halved: verdict and settling time, ``convergence.VERDICT``); ``largest_deg`` is the largest
+    angle up to which every angle from 1 deg is recovered and converged (0 if 1 deg is not);
+    ``any_recovered_deg`` lists every angle recovered with a converged verdict."""
     out = {}
     with _progress(len(specs) * len(ROA_ANGLES), "region of attraction", progress) as bar:
         for spec in specs:
-            flags = []
-            for deg in ROA_ANGLES:
-                flags.append(recovered(sim.run(spec, initial_state(deg), duration)))
+            flags, conv = [], []
+            for run, record in checked_batch(sim, spec, [initial_state(d) for d in ROA_ANGLES], duration,
+                                             criterion=VERDICT):
+                flags.append(recovered(run))
+                conv.append(record["converged"])
                 bar.update(1)
             largest = 0
-            for deg, ok in zip(ROA_ANGLES, flags):
-                if not ok:
+            for deg, ok, c in zip(ROA_ANGLES, flags, conv):
+                if not (ok and c):
                     break
                 largest = int(deg)
             out[spec.name] = {"label": spec.label, "theta0_deg": list(ROA_ANGLES), "recovered": flags,
-                              "largest_deg": largest,
-                              "any_recovered_deg": [int(d) for d, ok in zip(ROA_ANGLES, flags) if ok]}
+                              "converged": conv, "largest_deg": largest,
+                              "any_recovered_deg": [int(d) for d, ok, c in zip(ROA_ANGLES, flags, conv) if ok and c],
+                              "unconverged_deg": [int(d) for d, c in zip(ROA_ANGLES, conv) if not c]}
     return out
 
 
 def robustness(sim, model, specs, samples=200, seed=1, spread=0.2, theta0_deg=5.0, duration=10.0,
                progress=True):
     """Monte-Carlo: m, l, J_p of the plant each scaled by U(1 - spread, 1 + spread) (seeded),
-    against every controller's unchanged nominal model. Fraction recovered, worst settling time."""
+    against every controller's unchanged nominal model. Fraction recovered (with a converged verdict:
+    the run repeated with the plant substep halved agrees), number unconverged, worst settling time."""
     names = model.config["plant_parameter_names"]
     idx = [names.index(k) for k in ROBUST_KEYS]
     rng = np.random.default_rng(seed)
@@ -55,18 +62,23 @@ def robustness(sim, model, specs, samples=200, seed=1, spread=0.2, theta0_deg=5.
               "perturbed": list(ROBUST_KEYS), "duration_s": duration, "controllers": {}}
     with _progress(len(specs) * samples, "robustness", progress) as bar:
         for spec in specs:
-            n_ok, worst = 0, None
+            n_ok, n_bad, worst = 0, 0, None
+            plants = []
             for f in factors:
                 p = np.array(spec.nominal, dtype=float)
                 p[idx] *= f
-                run = sim.run(spec, initial_state(theta0_deg), duration, p_plant=tuple(p))
-                if recovered(run):
+                plants.append(tuple(p))
+            x0s = [initial_state(theta0_deg)] * samples
+            for run, record in checked_batch(sim, spec, x0s, duration, plants, criterion=VERDICT):
+                if not record["converged"]:
+                    n_bad += 1
+                elif recovered(run):
                     n_ok += 1
                     ts = settling_time(run.t, run.x[:, 0])
                     worst = ts if worst is None else max(worst, ts)
                 bar.update(1)
             result["controllers"][spec.name] = {"label": spec.label, "fraction_recovered": n_ok / samples,
-                                                "worst_settling_s": worst}
+                                                "unconverged": n_bad, "worst_settling_s": worst}
     return result
 
 
