@@ -6,11 +6,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from dataclasses import replace
+
 from enuvo_gen.cli import main
+from enuvo_gen.sim.cli import CONVERGENCE_KEYS
+from enuvo_gen.sim.continuous import regularised_rhs, uses_switching
 from enuvo_gen.sim.controllers import controller, joint_rhs
+from enuvo_gen.sim.convergence import REL_TOL, VERDICT, checked_batch, compare
 from enuvo_gen.sim.errors import SimulationError
 from enuvo_gen.sim.loader import load_model
-from enuvo_gen.sim.metrics import METRIC_KEYS, settling_time
+from enuvo_gen.sim.metrics import METRIC_KEYS, recovered, settling_time
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 
@@ -36,17 +41,86 @@ def test_sampled_approaches_continuous_as_rate_rises(model, name):
     assert errs[2] < 0.5 * errs[1]
 
 
-def test_continuous_rk4_matches_solve_ivp(model):
-    """The fixed-step continuous-time closed loop vs Radau at 1e-10 on the smooth bs_sf_nowheel law."""
+def test_continuous_radau_matches_an_independent_reference(model):
+    """The continuous-time closed loop (Radau, default tolerances) vs DOP853 at 1e-11 on the smooth
+    bs_sf_nowheel law, through the same emitted rhs but a different method (explicit, no Jacobian)."""
     spec = controller(model, "bs_sf_nowheel")
     x0 = np.array(initial_state(10.0))
     run = Simulator(model, SimOptions(continuous=True)).run(spec, x0, 0.5)
-    rhs, jac = joint_rhs(model, spec.mode)
+    assert run.extra["integrator"] == "radau" and not run.fell
+    rhs, _ = joint_rhs(model, spec.mode)
     args = (list(spec.gains), list(spec.nominal), list(spec.nominal))
     w0 = np.concatenate([spec.initial_state(model, x0), x0])
-    ref = solve_ivp(lambda t, w: np.asarray(rhs(w, *args)[0]).ravel(), (0, 0.5), w0, method="Radau",
-                    jac=lambda t, w: np.asarray(jac(w, *args)), rtol=1e-10, atol=1e-12, t_eval=run.t)
-    np.testing.assert_allclose(run.x, ref.y.T[:, 10:], atol=1e-7)
+    ref = solve_ivp(lambda t, w: np.asarray(rhs(w, *args)[0]).ravel(), (0, 0.5), w0, method="DOP853",
+                    rtol=1e-11, atol=1e-13, t_eval=run.t)
+    np.testing.assert_allclose(run.x, ref.y.T[:, 10:], atol=1e-5)
+
+
+def test_former_fixed_step_rk4_verdict_is_an_artefact_and_the_check_says_so(model):
+    """The issue's observation, kept as a test of the checker: bs_sf from 60 deg by fixed-step RK4
+    at 10 us "diverges" near 0.58 s, at 5 us it does not; the convergence check flags it."""
+    sim = Simulator(model, SimOptions(continuous=True, integrator="rk4"))
+    run, record = checked_batch(sim, controller(model, "bs_sf"), [initial_state(60.0)], 1.0)[0]
+    assert run.fell and 0.5 < run.t_end < 0.7
+    assert not record["comparisons"][0]["fell"]
+    assert not record["converged"]
+
+
+def test_every_continuous_fig3_verdict_survives_tolerance_and_second_integrator(model):
+    """Radau at 1e-6, Radau at 1e-8 and LSODA agree on bs_sf from 5 and 60 deg: both recover."""
+    sim = Simulator(model, SimOptions(continuous=True))
+    for run, record in checked_batch(sim, controller(model, "bs_sf"), [initial_state(5.0), initial_state(60.0)],
+                                     10.0):
+        assert record["converged"], record
+        assert [c["against"] for c in record["comparisons"]] == ["tol/100", "lsoda"]
+        assert recovered(run)
+        for c in record["comparisons"]:
+            assert c["settling_rel_diff"] <= REL_TOL and c["max_abs_u_rel_diff"] <= REL_TOL
+
+
+def test_sgn_regularisation_width_does_not_decide_the_verdict(model):
+    """lq_est (sgn term active, sliding observer) in continuous time: widths w and w/10 give the
+    same run to well within 1 %, and the regularised rhs equals the emitted law away from e = 0."""
+    spec = controller(model, "lq_est")
+    sim = Simulator(model, SimOptions(continuous=True))
+    run, record = checked_batch(sim, spec, [initial_state(5.0)], 2.0)[0]
+    narrow = next(c for c in record["comparisons"] if c["against"] == "sgn_width/10")
+    assert narrow["sgn_width"] == pytest.approx(run.extra["sgn_width"] / 10)
+    assert narrow["agree"] and narrow["max_abs_u_rel_diff"] < 1e-3
+    rhs, _ = regularised_rhs(model, spec.mode)
+    s = spec.initial_state(model, np.zeros(4))
+    s[4], s[6] = 1e-3, 0.2                                  # e = 1e-3 rad >> w, epsilonhat = 0.2
+    w = np.concatenate([s, np.zeros(4)])
+    wdot, _ = rhs(w, list(spec.gains), list(spec.nominal), list(spec.nominal), 1e-6)
+    _, sdot = spec.evaluate(model, s, [0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(np.asarray(wdot).ravel()[:10], sdot, rtol=0, atol=1e-12)
+    wdot_in, _ = rhs(w, list(spec.gains), list(spec.nominal), list(spec.nominal), 1e-2)   # e < w: smoothed
+    assert abs(float(wdot_in[4]) - sdot[4]) > 0.01
+
+
+def test_state_feedback_law_has_no_switching_term(model):
+    assert not uses_switching(model, "bs_sf")
+    assert uses_switching(model, "bs_est") and uses_switching(model, "lq_est")
+
+
+def test_sampled_verdicts_survive_a_halved_substep(model):
+    """fig4 at 1 kHz: the plant substep halved (two RK4 steps per hold) changes nothing that counts."""
+    sim = Simulator(model)
+    for run, record in checked_batch(sim, controller(model, "bs_est"), [initial_state(5.0), initial_state(60.0)],
+                                     10.0):
+        assert record["converged"] and record["substep_s"] == pytest.approx(1e-3)
+        assert record["comparisons"][0]["substep_s"] == pytest.approx(5e-4)
+
+
+def test_compare_flags_a_changed_verdict_and_a_1_percent_difference(model):
+    sim = Simulator(model)
+    spec = controller(model, "bs_sf_nowheel")
+    a = sim.run(spec, initial_state(5.0), 10.0)
+    b = replace(a, u=a.u * 1.02)
+    assert compare(a, a)["agree"]
+    assert not compare(a, b)["agree"] and compare(a, b, VERDICT)["agree"]
+    fallen = sim.run(controller(model, "bs_est"), initial_state(5.0), 10.0)
+    assert not compare(a, fallen, VERDICT)["agree"]
 
 
 def test_vm_backend_equals_compiled(model):
@@ -65,12 +139,13 @@ def test_fall_ends_run_without_exception(model):
 def test_settling_time():
     t = np.linspace(0, 1, 11)
     th = np.radians([5, 4, 3, 2, 1, 0.4, 0.3, 0.6, 0.2, 0.1, 0.0])
-    assert settling_time(t, th) == pytest.approx(0.8)
+    assert settling_time(t, th) == pytest.approx(0.7 + 0.1 * (0.6 - 0.5) / (0.6 - 0.2))   # last entry, interpolated
     assert settling_time(t, np.radians(np.full(11, 1.0))) is None
 
 
 @pytest.mark.parametrize("kwargs, match", [({"rate": 0.0}, "rate"), ({"u_max": -1.0}, "u_max"),
-                                           ({"backend": "gpu"}, "backend")])
+                                           ({"backend": "gpu"}, "backend"), ({"integrator": "euler"}, "integrator"),
+                                           ({"rtol": 0.0}, "rtol"), ({"sgn_width": -1.0}, "sgn_width")])
 def test_bad_options_raise(kwargs, match):
     with pytest.raises(SimulationError, match=match):
         SimOptions(**kwargs)
@@ -90,7 +165,26 @@ def test_cli_simulate_json(capsys):
     assert main(["simulate", "fig5", "--duration", "1", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["scenario"] == "fig5" and len(out["runs"]) == 2
-    assert set(out["runs"][0]) == set(METRIC_KEYS)
+    assert set(out["runs"][0]) == set(METRIC_KEYS) | set(CONVERGENCE_KEYS)
+    assert all(r["converged"] for r in out["runs"])
+    assert out["runs"][0]["integrator"] == "rk4-zoh" and out["runs"][0]["substep_s"] == pytest.approx(1e-3)
+
+
+def test_cli_simulate_continuous_json_carries_tolerances(capsys):
+    assert main(["simulate", "fig3", "--continuous", "--duration", "0.5", "--rtol", "1e-7", "--atol", "1e-10",
+                 "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)["runs"][0]
+    assert (run["integrator"], run["rtol"], run["atol"]) == ("radau", 1e-7, 1e-10)
+    against = {c["against"]: c for c in run["convergence"]}
+    assert against["tol/100"]["rtol"] == pytest.approx(1e-9) and against["lsoda"]["integrator"] == "lsoda"
+    assert isinstance(run["converged"], bool)
+
+
+@pytest.mark.parametrize("extra, message", [(["--rtol", "0"], "--rtol must be a positive number"),
+                                            (["--atol", "1e-9"], "--atol applies to continuous-time runs")])
+def test_cli_bad_tolerance_exit_2(capsys, extra, message):
+    assert main(["simulate", "fig3", *extra] + (["--continuous"] if "0" in extra else [])) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_cli_simulate_plot_and_table(tmp_path, capsys):

@@ -1,20 +1,22 @@
 """Section 6's qualitative claims, asserted as what DOES happen on the derived model.
 
 Each test names the paper's claim and the observed outcome. Where they differ, the test asserts
-the observed behaviour (a finding, documented in docs/simulation.md), never a tuned gain.
+the observed behaviour (a finding, documented in docs/simulation.md), never a tuned gain. Every
+simulated verdict asserted here is first required to have converged (sampled data: plant substep
+halved; continuous time: tolerances / 100, LSODA as the second integrator, sgn width / 10).
 """
 import math
 
 import numpy as np
 import pytest
 
-from enuvo_gen.sim.cli import simulate_scenario
+from enuvo_gen.sim.cli import simulate_scenario_checked
 from enuvo_gen.sim.controllers import controller, joint_rhs
 from enuvo_gen.sim.loader import load_model
 from enuvo_gen.sim.metrics import metrics
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
-from enuvo_gen.sim.sweep import recovered
+from enuvo_gen.sim.metrics import recovered
 
 
 @pytest.fixture(scope="module")
@@ -22,16 +24,23 @@ def model():
     return load_model()
 
 
+def _converged_runs(model, name, options=SimOptions(), duration=None):
+    runs = []
+    for run, record in simulate_scenario_checked(model, name, options, duration)[1]:
+        assert record["converged"], (name, run.controller, run.theta0, record)
+        runs.append(run)
+    return runs
+
+
 @pytest.fixture(scope="module")
 def sampled(model):
-    return {name: [metrics(r) for r in simulate_scenario(model, name)[1]] for name in
-            ("fig3", "fig4", "fig5", "fig6")}
+    return {name: [metrics(r) for r in _converged_runs(model, name)] for name in ("fig3", "fig4", "fig5", "fig6")}
 
 
 @pytest.fixture(scope="module")
 def continuous(model):
     opts = SimOptions(continuous=True)
-    return {name: simulate_scenario(model, name, opts, duration=3.0)[1] for name in ("fig3", "fig4")}
+    return {name: _converged_runs(model, name, opts) for name in ("fig3", "fig4")}
 
 
 def _closed_loop_eigenvalues(model, spec):
@@ -54,15 +63,19 @@ def test_fig3_linearisation_has_wheel_mode_of_46000_per_second(model):
     assert max(ev.real) == pytest.approx(46400, rel=0.01)
 
 
-def test_fig3_continuous_small_angle_converges_with_ghat_far_from_g(continuous, model):
-    """Paper 6.1 (continuous law): theta -> 0; estimates go near the true values for 5 deg.
-    Observed: from 5 deg theta does converge (the adaptation drives ghat from g(0) = -0.026 to about
-    -200 within milliseconds, which changes the loop), but ghat ends four orders of magnitude away
-    from g; from 60 deg the state diverges."""
+def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuous, model):
+    """Paper 6.1 (continuous law): theta -> 0 from 5 and 60 deg; estimates near the true values for
+    5 deg. Observed (converged: Radau 1e-6 and 1e-8, LSODA): theta does recover from both angles
+    (settling 1.86 s and 4.23 s), because the adaptation drives ghat from g(0) = -0.026 to about
+    -216 (5 deg) and -950 (60 deg) within the first second — ghat ends four orders of magnitude
+    away from g. The peak current of the continuous law is above 1e5 A. (The former fixed-step RK4
+    reported a divergence from 60 deg at 0.58 s: an integrator artefact, see test_sim_convergence.)"""
     small, large = continuous["fig3"]
-    assert not small.fell and recovered(small)
-    assert small.s[-1, 2] < -100 * abs(model.config["g0"])
-    assert large.fell
+    assert recovered(small) and recovered(large)
+    for run in (small, large):
+        assert run.s[-1, 2] < -100 * abs(model.config["g0"])
+        assert metrics(run)["max_abs_u_A"] > 1e5
+    assert metrics(small)["settling_time_s"] < metrics(large)["settling_time_s"]
 
 
 def test_fig4_bs_est_falls_paper_claims_convergence(sampled, continuous):
@@ -89,7 +102,7 @@ def test_fig5_lq_bounded_backstepping_falls(sampled):
     assert bs["controller"] == "bs_est" and bs["fell"]
     assert lq["controller"] == "lq_est" and not lq["fell"]
     assert lq["max_abs_theta_deg"] < 6.0
-    assert lq["settling_time_s"] is None
+    assert lq["settling_time_s"] is None and not lq["recovered"]
 
 
 def test_fig6_reversed_backstepping_falls_lq_bounded(sampled):
