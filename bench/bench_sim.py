@@ -1,4 +1,9 @@
-"""Wall time of each Section 6 scenario and of the sweep: in-process and whole-process.
+"""Wall time of each Section 6 scenario, the sweep and `rates`: in-process and whole-process.
+
+Every `simulate` / `sweep` row includes the convergence check (each run repeated: sampled data at
+half the plant substep; continuous time at tolerances / 100, with Radau and at sgn width / 10).
+The continuous-time fig3 (both angles) whole process is paired with a floor measured in the same
+run: `python -c "import casadi, scipy"` (interpreter start-up and the two heavy imports).
 
 Usage: .venv/bin/python bench/bench_sim.py [--write]   (--write updates "## Simulation" in bench/README.md)
 """
@@ -11,7 +16,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from enuvo_gen.sim.cli import simulate_scenario  # noqa: E402
+from enuvo_gen.sim.cli import simulate_scenario_checked  # noqa: E402
 from enuvo_gen.sim.controllers import CONTROLLER_NAMES, controller  # noqa: E402
 from enuvo_gen.sim.loader import load_model  # noqa: E402
 from enuvo_gen.sim.scenarios import SCENARIOS, initial_state  # noqa: E402
@@ -36,17 +41,36 @@ def whole_process(args):
     return time.perf_counter() - t
 
 
+def floor():
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import casadi, scipy.integrate"], check=True, capture_output=True)
+    return time.perf_counter() - t
+
+
+def fig3_continuous_pair(repeat=3):
+    """(best whole-process seconds of `simulate fig3 --continuous --json`, best floor seconds)."""
+    whole_process(["simulate", "fig3", "--continuous", "--json"])          # warm the compile cache
+    sims = [whole_process(["simulate", "fig3", "--continuous", "--json"]) for _ in range(repeat)]
+    floors = [floor() for _ in range(repeat)]
+    return min(sims), min(floors)
+
+
 def main():
     model = load_model()
-    lines = ["| case | simulated [s] | in-process [ms] | per simulated second [ms/s] | whole process [s] |",
+    sim_s, floor_s = fig3_continuous_pair()
+    head = (f"fig3 continuous time, both angles, convergence check included (LSODA, LSODA at tol/100, Radau per "
+            f"angle): whole process {sim_s:.2f} s (target <= 2 s: {'met' if sim_s <= 2 else 'NOT met'}); "
+            f"floor `python -c \"import casadi, scipy.integrate\"` {floor_s:.2f} s; difference {sim_s - floor_s:.2f} s")
+    print(head)
+    lines = ["| case (with convergence check) | simulated [s] | in-process [ms] | per simulated second [ms/s] | "
+             "whole process [s] |",
              "|---|---|---|---|---|"]
     for mode, continuous in (("sampled 1 kHz", False), ("continuous", True)):
         opts = SimOptions(continuous=continuous)
         for name, sc in SCENARIOS.items():
-            simulate_scenario(model, name, opts)                    # warm: compile cache
-            _, runs = simulate_scenario(model, name, opts)
-            simulated = sum(r.t_end for r in runs)
-            wall = best(lambda: simulate_scenario(model, name, opts), 3 if continuous else 5)
+            _, checked = simulate_scenario_checked(model, name, opts)          # also warms the compile cache
+            simulated = sum(r.t_end for r, _ in checked)
+            wall = best(lambda: simulate_scenario_checked(model, name, opts), 1 if continuous else 5)
             proc = whole_process(["simulate", name, "--json"] + (["--continuous"] if continuous else []))
             lines.append(f"| {name} ({mode}) | {simulated:.3f} | {1e3 * wall:.1f} | "
                          f"{1e3 * wall / max(simulated, 1e-9):.2f} | {proc:.2f} |")
@@ -71,10 +95,14 @@ def main():
     lines.append(f"| ROA sweep (6 controllers x 89 angles, 10 s each) | - | {1e3 * wall_roa:.0f} | - | - |")
     lines.append(f"| robustness (6 controllers x 200 plants) | - | {1e3 * wall_rob:.0f} | - | - |")
     lines.append(f"| `enuvo-gen sweep` (ROA + robustness) | - | - | - | {proc:.2f} |")
+    t = time.perf_counter()
+    subprocess.run(ENUVO + ["rates", "--json"], check=True, capture_output=True)
+    lines.append(f"| `enuvo-gen rates` (6 controllers x 2 angles, bisection, 50 Hz-100 kHz) | - | - | - | "
+                 f"{time.perf_counter() - t:.2f} |")
     table = "\n".join(lines)
     print(table)
     if "--write" in sys.argv:
-        write(table)
+        write(head + "\n\n" + table)
 
 
 def write(table):
@@ -87,7 +115,10 @@ def write(table):
                f"Python {platform.python_version()}, compiled step functions cached (first run compiles, "
                "~0.3 s per mode). In-process: best of several runs; \"per simulated second\" divides by "
                "the simulated time until the run ended (a fall ends it early). Whole process: "
-               "`enuvo-gen simulate ... --json` / `enuvo-gen sweep --json` including interpreter start-up.\n\n"
+               "`enuvo-gen simulate ... --json` / `enuvo-gen sweep --json` including interpreter start-up. "
+               "Every simulate/sweep row includes the convergence check (sampled: the run again at half "
+               "the plant substep; continuous: again at tolerances / 100, with Radau, and for the "
+               "estimator laws at sgn width / 10).\n\n"
                + table + "\n")
     pattern = re.compile(r"## Simulation\n.*?(?=\n## |\Z)", re.S)
     text = pattern.sub(section, text) if pattern.search(text) else text.rstrip("\n") + "\n\n" + section

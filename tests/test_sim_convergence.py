@@ -41,13 +41,13 @@ def test_sampled_approaches_continuous_as_rate_rises(model, name):
     assert errs[2] < 0.5 * errs[1]
 
 
-def test_continuous_radau_matches_an_independent_reference(model):
-    """The continuous-time closed loop (Radau, default tolerances) vs DOP853 at 1e-11 on the smooth
+def test_continuous_lsoda_matches_an_independent_reference(model):
+    """The continuous-time closed loop (LSODA, default tolerances) vs DOP853 at 1e-11 on the smooth
     bs_sf_nowheel law, through the same emitted rhs but a different method (explicit, no Jacobian)."""
     spec = controller(model, "bs_sf_nowheel")
     x0 = np.array(initial_state(10.0))
     run = Simulator(model, SimOptions(continuous=True)).run(spec, x0, 0.5)
-    assert run.extra["integrator"] == "radau" and not run.fell
+    assert run.extra["integrator"] == "lsoda" and not run.fell
     rhs, _ = joint_rhs(model, spec.mode)
     args = (list(spec.gains), list(spec.nominal), list(spec.nominal))
     w0 = np.concatenate([spec.initial_state(model, x0), x0])
@@ -67,12 +67,12 @@ def test_former_fixed_step_rk4_verdict_is_an_artefact_and_the_check_says_so(mode
 
 
 def test_every_continuous_fig3_verdict_survives_tolerance_and_second_integrator(model):
-    """Radau at 1e-6, Radau at 1e-8 and LSODA agree on bs_sf from 5 and 60 deg: both recover."""
+    """LSODA at 1e-6, LSODA at 1e-8 and Radau agree on bs_sf from 5 and 60 deg: both recover."""
     sim = Simulator(model, SimOptions(continuous=True))
     for run, record in checked_batch(sim, controller(model, "bs_sf"), [initial_state(5.0), initial_state(60.0)],
                                      10.0):
         assert record["converged"], record
-        assert [c["against"] for c in record["comparisons"]] == ["tol/100", "lsoda"]
+        assert [c["against"] for c in record["comparisons"]] == ["tol/100", "radau"]
         assert recovered(run)
         for c in record["comparisons"]:
             assert c["settling_rel_diff"] <= REL_TOL and c["max_abs_u_rel_diff"] <= REL_TOL
@@ -174,9 +174,9 @@ def test_cli_simulate_continuous_json_carries_tolerances(capsys):
     assert main(["simulate", "fig3", "--continuous", "--duration", "0.5", "--rtol", "1e-7", "--atol", "1e-10",
                  "--json"]) == 0
     run = json.loads(capsys.readouterr().out)["runs"][0]
-    assert (run["integrator"], run["rtol"], run["atol"]) == ("radau", 1e-7, 1e-10)
+    assert (run["integrator"], run["rtol"], run["atol"]) == ("lsoda", 1e-7, 1e-10)
     against = {c["against"]: c for c in run["convergence"]}
-    assert against["tol/100"]["rtol"] == pytest.approx(1e-9) and against["lsoda"]["integrator"] == "lsoda"
+    assert against["tol/100"]["rtol"] == pytest.approx(1e-9) and against["radau"]["integrator"] == "radau"
     assert isinstance(run["converged"], bool)
 
 

@@ -3,7 +3,7 @@
 Each test names the paper's claim and the observed outcome. Where they differ, the test asserts
 the observed behaviour (a finding, documented in docs/simulation.md), never a tuned gain. Every
 simulated verdict asserted here is first required to have converged (sampled data: plant substep
-halved; continuous time: tolerances / 100, LSODA as the second integrator, sgn width / 10).
+halved; continuous time: tolerances / 100, Radau as the second integrator, sgn width / 10).
 """
 import math
 
@@ -65,7 +65,7 @@ def test_fig3_linearisation_has_wheel_mode_of_46000_per_second(model):
 
 def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuous, model):
     """Paper 6.1 (continuous law): theta -> 0 from 5 and 60 deg; estimates near the true values for
-    5 deg. Observed (converged: Radau 1e-6 and 1e-8, LSODA): theta does recover from both angles
+    5 deg. Observed (converged: LSODA 1e-6 and 1e-8, Radau): theta does recover from both angles
     (settling 1.86 s and 4.23 s), because the adaptation drives ghat from g(0) = -0.026 to about
     -216 (5 deg) and -950 (60 deg) within the first second — ghat ends four orders of magnitude
     away from g. The peak current of the continuous law is above 1e5 A. (The former fixed-step RK4

@@ -15,7 +15,7 @@ __all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "simulate_s
 
 #: Per-run JSON keys of ``simulate --json`` beyond the metrics (documented in docs/simulation.md).
 CONVERGENCE_KEYS = {
-    "integrator": "radau / lsoda (continuous time) or rk4-zoh (sampled data: RK4 inside each hold)",
+    "integrator": "lsoda / radau (continuous time) or rk4-zoh (sampled data: RK4 inside each hold)",
     "rtol": "relative tolerance (continuous time)",
     "atol": "absolute tolerance (continuous time)",
     "sgn_width": "width w of tanh(e/w) replacing sgn(e) of the differentiator (continuous time) [rad]",
@@ -126,7 +126,7 @@ def run_simulate(args):
                f"sgn(e) ~ tanh(e/{options.sgn_width:g})" if args.continuous else
                f"sampled data at {args.rate:g} Hz, plant RK4 substep {options.substep:g} s")
         print(f"({how}; converged = same verdict, settling time, max|u| and fall time within 1 % when "
-              "repeated " + ("at tol/100, with lsoda and at sgn width/10)" if args.continuous else
+              "repeated " + ("at tol/100, with radau and at sgn width/10)" if args.continuous else
                              "with the substep halved)"))
         print(format_table(rows))
         if not all(rec["converged"] for _, rec in checked):

@@ -1,4 +1,4 @@
-r"""Continuous-time closed loop with local error control: Radau (primary) or LSODA, ending at a fall.
+r"""Continuous-time closed loop with local error control: LSODA (primary) or Radau, ending at a fall.
 
 Why these integrators. The joint plant + controller ODE is stiff: the adaptation drives
 :math:`\hat g` from :math:`g(0) = -0.026` to hundreds within milliseconds, and the loop's fastest
@@ -7,13 +7,16 @@ A fixed explicit step without error control cannot follow that (the former fixed
 10 us published a fall from 60 deg that vanished at 5 us). Both integrators here have local error
 control with step rejection and cope with stiffness:
 
-* **Radau** (primary): scipy ``solve_ivp(method="Radau")``, 3-stage Radau IIA (order 5,
-  L-stable, implicit), with the exact Jacobian of the compiled CasADi right-hand side.
-* **LSODA** (second, independent): ODEPACK's Fortran LSODA through ``solve_ivp``: variable-order
-  Adams/BDF multistep with automatic stiffness switching — a different method, error estimator
-  and implementation, with the same Jacobian and the same terminal event. CasADi's CVODES would
-  be a third candidate; LSODA was chosen because it shares ``solve_ivp``'s event location for the
-  fall (|theta| = 90 deg, terminal), so a fall is located, not integrated into a blow-up.
+* **LSODA** (primary): ODEPACK's Fortran LSODA through scipy ``solve_ivp``: variable-order
+  Adams (non-stiff) / BDF (stiff) multistep with automatic stiffness detection, Newton on the
+  exact Jacobian of the compiled CasADi right-hand side. Chosen as the primary because its
+  stepping runs in Fortran: 5-10x faster here than scipy's Python Radau at the same tolerance,
+  which keeps a checked fig3 (six integrations) within the 2 s budget.
+* **Radau** (second, independent): ``solve_ivp(method="Radau")``, 3-stage Radau IIA (order 5,
+  L-stable, one-step implicit), same Jacobian — a different method family, error estimator and
+  implementation. Both share ``solve_ivp``'s event location, so the fall (|theta| = 90 deg,
+  terminal event) is located, not integrated into a blow-up; CasADi's CVODES (BDF like LSODA's
+  stiff branch, so less independent) has no such terminal event in a simple form.
 
 The switching term. The differentiator (14) has :math:`-\hat\epsilon\,\mathrm{sgn}(\hat x - x)`,
 which makes the right-hand side discontinuous on :math:`e = \hat x - x = 0`, where the observer
@@ -40,7 +43,7 @@ __all__ = ["INTEGRATORS", "DEFAULT_RTOL", "DEFAULT_ATOL", "DEFAULT_SGN_WIDTH", "
 
 #: Continuous-time integrators (``SimOptions.integrator``); "rk4" is the former fixed-step scheme,
 #: kept only to show its artefact (never used by the CLI).
-INTEGRATORS = ("radau", "lsoda", "rk4")
+INTEGRATORS = ("lsoda", "radau", "rk4")
 #: Default relative / absolute local error tolerance (states are O(1) rad, rad/s, A s^2/rad).
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-9
@@ -142,7 +145,7 @@ def _fall_event(_t, w):
 _fall_event.terminal = True
 
 
-def integrate(functions, w0, params, duration, output_rate, integrator="radau", rtol=DEFAULT_RTOL,
+def integrate(functions, w0, params, duration, output_rate, integrator="lsoda", rtol=DEFAULT_RTOL,
               atol=DEFAULT_ATOL):
     """Integrate the joint closed loop from ``w0`` for ``duration`` with ``solve_ivp``.
 

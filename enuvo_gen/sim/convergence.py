@@ -3,7 +3,7 @@ r"""Every verdict proves it has converged: the same run repeated with a tighter 
 A run's verdict (fell / recovered, settling time, max |u|, fall time) counts only if it survives
 
 * continuous time: the tolerances 100x tighter (rtol/100, atol/100), the independent second
-  integrator (LSODA instead of Radau), and — for laws with the differentiator's sgn term — the
+  integrator (Radau instead of LSODA), and — for laws with the differentiator's sgn term — the
   regularisation width w/10;
 * sampled data: the RK4 substep of the plant inside each hold interval halved (the controller's
   own forward-Euler update at dt is the law being simulated, not an integration error, so it
@@ -40,7 +40,7 @@ def refinements(model, spec, options):
         if options.integrator == "rk4":
             out = [("step/2", replace(options, continuous_step=options.continuous_step / 2))]
         else:
-            second = "lsoda" if options.integrator == "radau" else "radau"
+            second = "radau" if options.integrator == "lsoda" else "lsoda"
             out = [("tol/100", replace(options, rtol=options.rtol / TIGHTEN, atol=options.atol / TIGHTEN)),
                    (second, replace(options, integrator=second))]
             if uses_switching(model, spec.mode):

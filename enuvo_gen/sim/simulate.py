@@ -4,7 +4,7 @@ Sampled data: one CasADi step function per (mode, RK4 substeps) — controller l
 controller update, ZOH plant integration by fixed-step RK4 — compiled once to C (cached under
 ``build/sim-cache``, CasADi's VM if no compiler) and rolled over the horizon with
 ``Function.mapaccum``; falls are found on the returned trajectory. Continuous time: the joint
-plant + controller ODE with local error control (Radau, or LSODA as the independent second
+plant + controller ODE with local error control (LSODA, or Radau as the independent second
 integrator; ``continuous.py`` says why), ending at the fall event. Whether a verdict depends on
 the integration is checked in ``convergence.py``.
 """
@@ -35,7 +35,7 @@ class SimOptions:
     max_substep: largest RK4 step of the plant inside one hold interval [s];
     u_max: saturation of the applied current [A] (None: none); backend: "compiled", "vm" or
     "auto" (compiled when a C compiler is found); output_rate: sample rate of the continuous-time
-    output [Hz]; integrator: "radau" (default), "lsoda" (the independent second integrator) or
+    output [Hz]; integrator: "lsoda" (default), "radau" (the independent second integrator) or
     "rk4" (the former fixed step ``continuous_step`` [s]; it shows the artefact, never a verdict);
     rtol, atol: local error tolerances of radau/lsoda; sgn_width: width w of the regularised
     sgn(e) ~ tanh(e/w) of the differentiator in continuous time [rad].
@@ -49,7 +49,7 @@ class SimOptions:
     cache_dir: str | None = None
     output_rate: float = 1000.0
     continuous_step: float = 1e-5
-    integrator: str = "radau"
+    integrator: str = "lsoda"
     rtol: float = DEFAULT_RTOL
     atol: float = DEFAULT_ATOL
     sgn_width: float = DEFAULT_SGN_WIDTH
