@@ -11,7 +11,9 @@ bisection finds a boundary (the verdict just below and just above it is reported
 2x, 4x, ... above it up to the bracket's top are re-checked to say whether it recovers there too.
 The run at the found rate must pass the halved-substep check (``convergence.py``: verdict,
 settling time, max |u| within 1 %), and the verdict (not recovered) just below it must survive the
-same halving; otherwise the rate is reported as unconverged.
+same halving (verdict and settling time: ``convergence.VERDICT``; the numbers of a run that blows
+up while falling need not converge); otherwise the rate is reported as unconverged. "None up to"
+the bracket's top likewise needs a converged verdict there.
 
 For the linear controllers (lq_est, lq_est_riccati) also the spectral radius of the linearised
 sampled-data closed loop: exact ZOH discretisation of the derived linearisation
@@ -116,7 +118,9 @@ def lowest_rate(sim, spec, deg, bracket=RATE_BRACKET, resolution=RATE_RESOLUTION
     ``recovers_above`` (the re-checked rates above it and whether each recovered).
     """
     lo, hi = float(bracket[0]), float(bracket[1])
-    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True)
+    # a verdict "does not recover" is judged on fell / recovered / settling (VERDICT); the run at
+    # the rate that is reported as found must pass the FULL check (below).
+    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True, criterion=VERDICT)
     out = {"theta0_deg": deg, "bracket_hz": [lo, hi]}
     if not ok_hi:
         return {**out, "status": "none" if rec_hi["converged"] else "unconverged", "rate_hz": None,
