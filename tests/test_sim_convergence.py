@@ -205,3 +205,13 @@ def test_cli_sweep_json(capsys, tmp_path):
     assert out["roa"]["bs_sf_nowheel"]["largest_deg"] >= 40
     assert out["roa"]["bs_sf"]["largest_deg"] == 0
     assert out["robustness"]["samples"] == 3
+
+
+def test_every_simulate_json_key_is_documented():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "simulation.md").read_text()
+    for key in list(METRIC_KEYS) + list(CONVERGENCE_KEYS) + ["settling_rel_diff", "max_abs_u_rel_diff",
+                                                             "fall_time_rel_diff", "below_verdict_converged",
+                                                             "recovers_above", "spectral_radius"]:
+        assert f"`{key}`" in doc, key
