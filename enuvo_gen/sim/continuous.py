@@ -134,6 +134,14 @@ class ContinuousResult:
     nfev: int
 
 
+def _u_along(rhs_f, W, params):
+    """The law's u at every row of W, in one mapped call (parameters broadcast)."""
+    if len(W) == 0:
+        return np.zeros(0)
+    _, U = rhs_f.map(len(W))(np.asarray(W, dtype=float).T, *[np.asarray(p, dtype=float) for p in params])
+    return np.asarray(U, dtype=float).ravel()
+
+
 class _TooManyCalls(Exception):
     pass
 
@@ -189,8 +197,8 @@ def integrate(functions, w0, params, duration, output_rate, integrator="lsoda", 
     if fell or (len(keep) and keep[-1] < t_stop - 1e-12 and sol.status != 0):
         W = np.vstack([W, sol.y[:, -1]])
         keep = np.append(keep, t_stop)
-    u = np.array([rhs(wk)[1][0] for wk in W])
-    u_steps = np.array([rhs(wk)[1][0] for wk in sol.y.T])
+    u = _u_along(rhs_f, W, params)
+    u_steps = _u_along(rhs_f, sol.y.T, params)
     max_u = float(max(np.max(np.abs(u)), np.max(np.abs(u_steps))))
     status = "fell" if fell else ("done" if sol.status == 0 else "failed")
     return ContinuousResult(keep, W, u, max_u, status, sol.message, calls[0])
