@@ -5,12 +5,13 @@ import math
 from .controllers import controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
-from .loader import load_model
+from .loader import Model, load_model
 from .metrics import metrics
 from .scenarios import initial_state, scenario
 from .simulate import SimOptions, Simulator
 
-__all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "simulate_scenario", "simulate_scenario_checked", "format_table",
+__all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "simulate_scenario",
+           "simulate_scenario_checked", "format_table",
            "CONVERGENCE_KEYS"]
 
 #: Per-run JSON keys of ``simulate --json`` beyond the metrics (documented in docs/simulation.md).
@@ -47,7 +48,8 @@ def simulate_scenario(model, name, options=SimOptions(), duration=None, params=N
     return sc, runs
 
 
-def simulate_scenario_checked(model, name, options=SimOptions(), duration=None, params=None):
+def simulate_scenario_checked(model: Model, name: str, options: SimOptions = SimOptions(),
+                              duration: float | None = None, params=None) -> tuple:
     """(Scenario, [(Run, convergence record)]): every run of the scenario with its repetitions."""
     sc = scenario(name)
     duration = sc.duration if duration is None else duration
@@ -174,7 +176,7 @@ def _rate_cell(a):
                             f" at {a['bracket_hz'][1]:.4g} Hz")
 
 
-def format_rates(result):
+def format_rates(result: dict) -> str:
     """The table `enuvo-gen rates` prints."""
     angles = [f"{d:g}" for d in result["angles_deg"]]
     head = ["controller"] + [f"from {a} deg" for a in angles] + ["spectral radius (linearised)"]
@@ -187,7 +189,7 @@ def format_rates(result):
     return "\n".join(lines)
 
 
-def run_rates(args):
+def run_rates(args) -> int:
     from .rates import rates
 
     from .rates import RATE_BRACKET

@@ -31,12 +31,16 @@ on every run (``convergence.py``: ``w`` and ``w/10`` must agree).
 """
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from .errors import SimulationError
 from .plant import FALL_ANGLE, measurement
+
+if TYPE_CHECKING:
+    from .loader import Model
 
 __all__ = ["INTEGRATORS", "DEFAULT_RTOL", "DEFAULT_ATOL", "DEFAULT_SGN_WIDTH", "MAX_RHS_CALLS",
            "regularised_rhs", "uses_switching", "ContinuousResult", "integrate"]
@@ -57,7 +61,7 @@ def _index(names, name):
     return list(names).index(name)
 
 
-def uses_switching(model, mode):
+def uses_switching(model: "Model", mode: str) -> bool:
     """True if the emitted law's xhat rates contain the differentiator's eps_hat sgn(e) term."""
     s = ca.SX.sym("s", 10)
     y = ca.SX.sym("y", 4)
@@ -68,7 +72,7 @@ def uses_switching(model, mode):
     return bool(ca.depends_on(sdot[_index(names, "xhat_theta")], s[_index(names, "epsilonhat_theta")]))
 
 
-def regularised_rhs(model, mode):
+def regularised_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function]:
     r"""``f(w[14], gains, p_nom, p_plant, width) -> (wdot[14], u)`` and its Jacobian in w.
 
     :math:`w = (s, x)`; the law is the emitted ``controller_<mode>`` evaluated continuously, with
@@ -153,8 +157,9 @@ def _fall_event(_t, w):
 _fall_event.terminal = True
 
 
-def integrate(functions, w0, params, duration, output_rate, integrator="lsoda", rtol=DEFAULT_RTOL,
-              atol=DEFAULT_ATOL):
+def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params: tuple, duration: float,
+              output_rate: float, integrator: str = "lsoda", rtol: float = DEFAULT_RTOL,
+              atol: float = DEFAULT_ATOL) -> "ContinuousResult":
     """Integrate the joint closed loop from ``w0`` for ``duration`` with ``solve_ivp``.
 
     ``functions`` = (rhs, jac) from :func:`regularised_rhs` (compiled or not); ``params`` = (gains, p_nom, p_plant,

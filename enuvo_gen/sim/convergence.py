@@ -18,9 +18,15 @@ A run that fails its criterion is *unconverged*: reported as such, never as a fi
 """
 import math
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from .continuous import uses_switching
 from .metrics import max_abs_u, recovered, settling_time
+
+if TYPE_CHECKING:
+    from .controllers import ControllerSpec
+    from .loader import Model
+    from .simulate import Run, SimOptions, Simulator
 
 __all__ = ["REL_TOL", "TIGHTEN", "FULL", "VERDICT", "refinements", "compare", "check", "checked_batch",
            "summary"]
@@ -34,7 +40,7 @@ FULL = ("settling_time", "max_abs_u", "fall_time")
 VERDICT = ("settling_time",)
 
 
-def refinements(model, spec, options):
+def refinements(model: "Model", spec: "ControllerSpec", options: "SimOptions") -> list[tuple[str, "SimOptions"]]:
     """(label, SimOptions) of each repetition a run of ``spec`` under ``options`` must survive."""
     if options.continuous:
         if options.integrator == "rk4":
@@ -62,7 +68,7 @@ def _numbers(run):
             "t_end_s": run.t_end, "settling_time_s": ts, "max_abs_u_A": max_abs_u(run)}
 
 
-def compare(ref, other, criterion=FULL):
+def compare(ref: "Run", other: "Run", criterion: tuple[str, ...] = FULL) -> dict:
     """Agreement of two runs of the same case: the numbers of ``other`` and the relative
     differences to ``ref``; ``agree`` applies ``criterion`` (:data:`FULL` or :data:`VERDICT`)."""
     a, b = _numbers(ref), _numbers(other)
@@ -87,7 +93,7 @@ def _how(run):
     return {k: e[k] for k in keys if k in e}
 
 
-def check(ref, repeats, criterion=FULL):
+def check(ref: "Run", repeats: list[tuple[str, "Run"]], criterion: tuple[str, ...] = FULL) -> dict:
     """The convergence record of ``ref`` against ``repeats`` = [(label, Run)]."""
     comparisons = []
     for label, run in repeats:
@@ -96,7 +102,8 @@ def check(ref, repeats, criterion=FULL):
     return {**_how(ref), "criterion": list(criterion), "converged": bool(converged), "comparisons": comparisons}
 
 
-def checked_batch(sim, spec, x0s, duration, p_plants=None, criterion=FULL):
+def checked_batch(sim: "Simulator", spec: "ControllerSpec", x0s: list, duration: float, p_plants: list | None = None,
+                  criterion: tuple[str, ...] = FULL) -> list[tuple["Run", dict]]:
     """[(Run, check record)] for each initial state: the run under ``sim``'s options and its check."""
     runs = _batch(sim, spec, x0s, duration, p_plants)
     others = [(label, _batch(sim.with_options(opts), spec, x0s, duration, p_plants))
@@ -111,7 +118,7 @@ def _batch(sim, spec, x0s, duration, p_plants):
     return sim.sampled_batch(spec, x0s, duration, p_plants)
 
 
-def summary(record):
+def summary(record: dict) -> str:
     """One short line: 'yes' or what disagreed."""
     if record["converged"]:
         return "yes"

@@ -1,7 +1,11 @@
 """Metrics of one run: the table ``simulate`` prints and ``--json`` emits."""
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .simulate import Run
 
 __all__ = ["SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
            "METRIC_KEYS"]
@@ -52,7 +56,7 @@ def settling_time(t, theta, band=SETTLE_BAND):
     return float(t[k] + frac * (t[k + 1] - t[k]))
 
 
-def recovered(run, dwell=SETTLE_DWELL):
+def recovered(run: "Run", dwell: float = SETTLE_DWELL) -> bool:
     """Did not fall (ran to the end of its horizon) and settled at least ``dwell`` before the end."""
     if run.fell or run.reason == "failed":
         return False
@@ -60,7 +64,7 @@ def recovered(run, dwell=SETTLE_DWELL):
     return ts is not None and ts <= run.t_end - dwell
 
 
-def max_abs_u(run):
+def max_abs_u(run: "Run") -> float:
     """max |u| of the current applied while the robot was up: over the output samples (sampled
     data: without the sample at which the fall was detected, whose current is never applied to a
     standing robot), and for continuous time also over every accepted solver step."""

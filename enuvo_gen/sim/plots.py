@@ -137,8 +137,10 @@ def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
     fig.text(0.5, 1 - 0.08 / fig.get_figheight(), title, ha="center", va="top", fontsize=9)
     labels = [h.get_label() for h in handles[:len(handles) - len(labels_extra)]] + labels_extra
     fig.legend(handles=handles, labels=labels, loc="upper center",
-               bbox_to_anchor=(0.5, 1 - (0.12 + 0.16 * n_title) / fig.get_figheight()), ncol=2, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 1 - (0.17 + 0.16 * n_title + 0.19 * math.ceil(len(handles) / 2)) / fig.get_figheight()))
+               bbox_to_anchor=(0.5, 1 - (0.12 + 0.16 * n_title) / fig.get_figheight()), ncol=2, fontsize=8,
+               frameon=False)
+    header = 0.17 + 0.16 * n_title + 0.19 * math.ceil(len(handles) / 2)      # inches: title + legend
+    fig.tight_layout(rect=(0, 0, 1, 1 - header / fig.get_figheight()))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -28,16 +28,22 @@ forward-Euler update :math:`s_{k+1} = s_k + \Delta t\,(A_s s_k + A_y y_k)`,
 import math
 import sys
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
-from .controllers import CONTROLLER_NAMES, controller
+from .controllers import CONTROLLER_NAMES, ControllerSpec, controller
 from .convergence import VERDICT, checked_batch
 from .metrics import max_abs_u, recovered, settling_time
 from .plant import measurement
 from .scenarios import initial_state
 from .simulate import SimOptions, Simulator
+
+if TYPE_CHECKING:
+    from enuvo_gen.params import Parameters
+
+    from .loader import Model
 
 __all__ = ["RATE_ANGLES", "RATE_BRACKET", "RATE_RESOLUTION", "RATE_HORIZON", "LINEAR_CONTROLLERS",
            "sampled_linear_loop", "spectral_radius", "lowest_rate", "rates"]
@@ -54,7 +60,7 @@ RATE_HORIZON = 10.0
 LINEAR_CONTROLLERS = ("lq_est", "lq_est_riccati")
 
 
-def sampled_linear_loop(model, spec, rate):
+def sampled_linear_loop(model: "Model", spec: ControllerSpec, rate: float) -> tuple[np.ndarray, list[str]]:
     """(Phi_cl, kept controller state names): the linearised sampled-data closed loop at ``rate``.
 
     State (x, s_kept), x = (theta, theta', phi, phi'); see the module docstring for the rule.
@@ -86,7 +92,7 @@ def sampled_linear_loop(model, spec, rate):
     return np.vstack([top, bottom]), [model.state_names[j] for j in keep]
 
 
-def spectral_radius(model, spec, rate):
+def spectral_radius(model: "Model", spec: ControllerSpec, rate: float) -> float:
     """max |eigenvalue| of :func:`sampled_linear_loop` (< 1: the linearised loop is stable)."""
     Phi, _ = sampled_linear_loop(model, spec, rate)
     return float(max(abs(np.linalg.eigvals(Phi))))
@@ -109,7 +115,8 @@ def _describe(run):
             "max_abs_u_A": max_abs_u(run), "recovered": recovered(run)}
 
 
-def lowest_rate(sim, spec, deg, bracket=RATE_BRACKET, resolution=RATE_RESOLUTION, duration=RATE_HORIZON):
+def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple[float, float] = RATE_BRACKET,
+                resolution: float = RATE_RESOLUTION, duration: float = RATE_HORIZON) -> dict:
     """The lowest rate [Hz] in ``bracket`` at which ``spec`` recovers from ``deg`` (see module doc).
 
     Returns a dict: ``status`` ("found", "none" — no recovery at the top, "below" — recovers at
@@ -152,8 +159,9 @@ def lowest_rate(sim, spec, deg, bracket=RATE_BRACKET, resolution=RATE_RESOLUTION
             "at_rate": _describe(run_hi), "below_rate": _describe(run_lo), "recovers_above": above}
 
 
-def rates(model, params=None, names=CONTROLLER_NAMES, angles=RATE_ANGLES, bracket=RATE_BRACKET,
-          progress=True, options=SimOptions()):
+def rates(model: "Model", params: "Parameters | None" = None, names: tuple[str, ...] = CONTROLLER_NAMES,
+          angles: tuple[float, ...] = RATE_ANGLES, bracket: tuple[float, float] = RATE_BRACKET,
+          progress: bool = True, options: SimOptions = SimOptions()) -> dict:
     """Per controller: the lowest rate for each angle, and the spectral radius for linear ones."""
     from tqdm import tqdm
 

@@ -25,8 +25,9 @@ def _progress(total, desc, enabled):
 
 def region_of_attraction(sim, specs, duration=10.0, progress=True):
     """Per controller: recovered and converged flags per theta(0) in :data:`ROA_ANGLES` (each run
-    repeated with the plant substep halved: verdict and settling time, ``convergence.VERDICT``); ``largest_deg`` is the largest
-    angle up to which every angle from 1 deg is recovered and converged (0 if 1 deg is not);
+    repeated with the plant substep halved: verdict and settling time, ``convergence.VERDICT``);
+    ``largest_deg`` is the largest angle up to which every angle from 1 deg is recovered and
+    converged (0 if 1 deg is not);
     ``any_recovered_deg`` lists every angle recovered with a converged verdict."""
     out = {}
     with _progress(len(specs) * len(ROA_ANGLES), "region of attraction", progress) as bar:
