@@ -1,6 +1,7 @@
 """The `enuvo-gen` command line: parses arguments and dispatches to one module per command."""
 import argparse
 import importlib
+import math
 import sys
 
 from . import __version__
@@ -22,13 +23,48 @@ _COMMANDS = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``enuvo-gen CMD: error: ...`` (exit 2), no usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
+
+
+def _finite_positive(text):
+    """A finite positive float for --rate, --duration, --saturation (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite positive number, not {text!r}")
+    return value
+
+
+def _nonnegative_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0 or value >= 2 ** 63:
+        raise argparse.ArgumentTypeError(f"must be a whole number from 0 to 2^63 - 1, not {text!r}")
+    return value
+
+
+def _positive_int(text):
+    value = _nonnegative_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {text!r}")
+    return value
+
+
 def _add_params(p):
     p.add_argument("--params", metavar="FILE", default=None,
                    help="parameter file (TOML); default: the paper's values shipped with enuvo-gen")
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog="enuvo-gen", description=__doc__)
+    parser = _Parser(prog="enuvo-gen", description=__doc__)
     parser.add_argument("--version", action="version", version=f"enuvo-gen {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -60,10 +96,10 @@ def build_parser():
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help="generated model folder (default: generated/)")
-    p.add_argument("--duration", type=float, default=None, metavar="S")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    p.add_argument("--duration", type=_finite_positive, default=None, metavar="S")
+    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ")
     p.add_argument("--continuous", action="store_true", help="continuous-time controller")
-    p.add_argument("--saturation", type=float, default=None, metavar="AMPS",
+    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
                    help="clamp the applied current to +-AMPS (sampled-data runs only)")
     p.add_argument("--rtol", type=float, default=None, metavar="R",
                    help="relative tolerance of the continuous-time integrator (default 1e-6)")
@@ -80,8 +116,8 @@ def build_parser():
     p.add_argument("--model", metavar="DIR", default=None)
     p.add_argument("--plot", metavar="FILE.png", default=None)
     p.add_argument("--json", action="store_true")
-    p.add_argument("--samples", type=int, default=200, help="Monte-Carlo samples for robustness")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--samples", type=_positive_int, default=200, help="Monte-Carlo samples for robustness")
+    p.add_argument("--seed", type=_nonnegative_int, default=1)
 
     p = sub.add_parser("rates", help="lowest control rate at which each controller recovers (5, 60 deg)")
     _add_params(p)
@@ -94,13 +130,14 @@ def build_parser():
     _add_params(p)
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--precision", choices=("float", "double"), default="float")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ")
     p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default="bs_est")
-    p.add_argument("--saturation", type=float, default=None, metavar="AMPS")
+    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS")
     return parser
 
 
 def main(argv=None):
+    """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr."""
     args = build_parser().parse_args(argv)
     module_name, func_name = _COMMANDS[args.command].split(":")
     try:
@@ -109,3 +146,9 @@ def main(argv=None):
     except EnuvoError as exc:
         print(f"enuvo-gen {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:
+        raise
+    except OSError as exc:  # a file-system failure no command anticipated: the path and the reason
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"enuvo-gen {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2

@@ -5,7 +5,7 @@ exits with its ``exit_code`` (2: bad input from the user, 1: everything else), n
 """
 
 __all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
-           "SpecError", "CPrintError", "UntranslatableError"]
+           "SpecError", "CPrintError", "UntranslatableError", "OutputError"]
 
 
 class EnuvoError(Exception):
@@ -54,3 +54,10 @@ class CPrintError(EnuvoError, TypeError):
 
 class UntranslatableError(EnuvoError, TypeError):
     """A SymPy node or symbol the CasADi translator has no counterpart for."""
+
+
+class OutputError(EnuvoError, ValueError):
+    """An output path that cannot be used: a file where a folder is wanted, a folder or file enuvo-gen did
+    not write, a missing parent folder, a wrong extension, an unwritable location (exit 2)."""
+
+    exit_code = 2

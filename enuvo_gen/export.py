@@ -10,7 +10,7 @@ from pathlib import Path
 
 from . import REPO_ROOT, __version__
 from .codegen.jinja_env import render_template
-from .errors import CompileError, EnuvoError, ParameterError
+from .errors import CompileError, ParameterError
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "STEP_TIMING",
@@ -88,6 +88,8 @@ class ExportConfig:
         if not (math.isfinite(self.rate) and self.rate > 0.0):
             raise ParameterError(f"--rate must be a finite positive number of Hz, not {self.rate!r}")
         steps = DURATION_S * self.rate
+        if steps > 1e8:
+            raise ParameterError(f"--rate {self.rate!r}: the {DURATION_S} s example would take more than 1e8 periods")
         if abs(steps - round(steps)) > 1e-9 * steps or round(steps) < 1:
             raise ParameterError(f"--rate {self.rate!r}: {DURATION_S} s is not a whole number of periods")
         if self.saturation is not None and not (math.isfinite(self.saturation) and self.saturation > 0.0):
@@ -206,48 +208,36 @@ def _regenerate_command(config):
 
 
 def _check_out(out):
-    if out.exists() and not out.is_dir():
-        raise EnuvoError(f"--out {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / EXPORT_MARKER).is_file():
-        raise EnuvoError(f"--out {out} is a non-empty folder that is not an enuvo-gen export "
-                         f"(no {EXPORT_MARKER}); choose an empty or new folder")
+    from .atomic import check_folder
+
+    check_folder(out, EXPORT_MARKER, "an enuvo-gen export")
 
 
 def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs_est", saturation=None):
-    """Write the export folder ``out_dir`` atomically (temporary sibling, then rename); return its Path."""
+    """Write the export folder ``out_dir`` atomically (:func:`enuvo_gen.atomic.replace_folder`); return its Path."""
+    from .atomic import clean_debris, replace_folder
+
     config = ExportConfig(precision=precision, rate=float(rate), mode=mode,
                           saturation=None if saturation is None else float(saturation), params_path=params_path)
-    out = Path(out_dir).resolve()
+    out = Path(os.path.abspath(out_dir))
+    clean_debris(out, EXPORT_MARKER)
     _check_out(out)
     sources = _sources(config)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+
+    def fill(writer):
         for name in sorted(sources):
-            (tmp / name).write_bytes(sources[name])
+            writer.write(name, sources[name])
         context = export_context(config)
-        context["sizes"] = _measure(tmp, config)
-        (tmp / "qemu").mkdir()
+        context["sizes"] = _measure(writer.root, config)
         for template, name in sorted(_TEMPLATES.items()):
-            (tmp / name).write_text(render_template(template, context), encoding="utf-8")
+            writer.write(name, render_template(template, context).encode("utf-8"))
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": config.mode, "saturation_a": config.saturation,
                   "substeps": SUBSTEPS, "duration_s": DURATION_S, "theta0_deg": THETA0_DEG,
                   "regenerate": context["regenerate"]}
-        (tmp / EXPORT_MARKER).write_text(json.dumps(marker, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-        os.chmod(tmp, 0o755)
-        _check_out(out)  # again: the folder may have changed while we rendered
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            os.replace(out, old / "x")
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+        writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
+
+    return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export")
 
 
 def run_export(args):

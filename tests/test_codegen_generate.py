@@ -16,6 +16,7 @@ from codegen_helpers import CTypesFunction, compile_c, lambdified
 from derive.model import build_model
 from enuvo_gen import REPO_ROOT
 from enuvo_gen.cli import main
+from enuvo_gen.atomic import debris
 from enuvo_gen.codegen.generate import (DEFAULT_OUT, GenerateConfig, check, generate_all, render_all,
                                         stale_report)
 from enuvo_gen.codegen.jinja_env import TEMPLATES_DIR
@@ -181,7 +182,7 @@ def test_broken_template_leaves_out_dir_unchanged(out, tmp_path, broken, match):
     with pytest.raises(TemplateError, match=match):
         generate_all(out, GenerateConfig(templates_dir=str(override)))
     assert _tree(out) == before
-    assert not [p.name for p in out.parent.iterdir() if p.name.startswith(".generated-")]  # no staging left
+    assert debris(out) == []  # no staging left
 
 
 def test_template_override_replaces_only_that_template(tmp_path):

@@ -2,7 +2,6 @@
 import hashlib
 import json
 import os
-import shutil
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -12,7 +11,7 @@ from .. import REPO_ROOT, __version__
 from ..errors import StaleError
 
 __all__ = ["GenerateConfig", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
-           "DEFAULT_OUT"]
+           "DEFAULT_OUT", "MANIFEST"]
 
 DEFAULT_OUT = REPO_ROOT / "generated"
 
@@ -80,27 +79,40 @@ def _manifest(files, params, templates_used):
     return (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode()
 
 
+#: The file that marks a folder as a generation of enuvo-gen (only such a folder is ever replaced).
+MANIFEST = "manifest.json"
+
+
+def _check_templates(config):
+    """A --templates folder that does not exist is an error before any derivation work."""
+    if config.templates_dir is not None:
+        from .jinja_env import environment
+
+        environment(config.templates_dir)
+
+
 def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
-    """Render everything, then replace ``out_dir`` in one swap: a failure leaves it untouched."""
+    """Render everything, then swap it into ``out_dir`` in one step (:mod:`enuvo_gen.atomic`).
+
+    ``out_dir`` must be new, empty or a previous generation (its manifest.json, every file listed there);
+    anything else is refused with :class:`~enuvo_gen.errors.OutputError` before any work. A failure leaves
+    ``out_dir`` untouched.
+    """
+    from ..atomic import check_folder, clean_debris, replace_folder
+
+    out_dir = Path(os.path.abspath(out_dir))
+    clean_debris(out_dir, MANIFEST)
+    check_folder(out_dir, MANIFEST, "a previous generation of enuvo-gen")
+    _check_templates(config)
     files = render_all(config)  # raises before anything is written
-    out_dir = Path(out_dir).resolve()
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".generated-", dir=out_dir.parent))
-    try:
+
+    def fill(writer):
         for name in sorted(files):
-            target = staging / name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(files[name])
-        backup = None
-        if out_dir.exists():
-            backup = out_dir.with_name(out_dir.name + ".old-" + staging.name[-8:])
-            os.replace(out_dir, backup)
-        os.replace(staging, out_dir)
-        if backup is not None:
-            shutil.rmtree(backup)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+            if name != MANIFEST:
+                writer.write(name, files[name])
+        writer.write(MANIFEST, files[MANIFEST])  # last: a folder with a manifest is complete
+
+    replace_folder(out_dir, MANIFEST, fill, "a previous generation of enuvo-gen")
     return sorted(files)
 
 
@@ -136,6 +148,7 @@ def _stale_reason(name, blob, old, fresh):
 
 def stale_report(out_dir=DEFAULT_OUT, config=GenerateConfig()):
     """[(name, reason)] for every file that differs from a fresh generation, sorted by name."""
+    _check_templates(config)
     files = render_all(config)
     out_dir = Path(out_dir)
     old = _read_manifest(out_dir)

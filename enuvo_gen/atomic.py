@@ -1,0 +1,416 @@
+"""Replace an output folder or file so that it always holds the old or the new content, never a user's lost files.
+
+A folder is written into a staging sibling ``.<name>.enuvo-staging-XXXXXXXX`` and swapped with the target in one
+step (Linux ``renameat2(RENAME_EXCHANGE)``); where the file system cannot exchange, the target is renamed to
+``.<name>.enuvo-old-XXXXXXXX`` and the staging folder into its place (a short window in which the target is
+missing, which the next run repairs). Only a folder that enuvo-gen wrote (its marker file says
+``"generator": "enuvo-gen"``) or an empty one is ever replaced, and the folder's mode is kept. Every run first
+completes or removes the debris of an interrupted earlier run, and only debris that carries our marker or our
+staging sentinel (never a user's file).
+"""
+import ctypes
+import errno
+import json
+import os
+import platform
+import stat
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from .errors import OutputError
+
+__all__ = ["fault_hook", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
+           "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
+           "exchange_supported"]
+
+#: Test-only fault injection: when set, called with the name of every point of a replace
+#: ("wrote <file>", "staged", "exchanged", "renamed old", "swapped", "removed <entry>"). None in normal use.
+fault_hook: Callable[[str], None] | None = None
+
+#: Name parts of the siblings a replace creates next to the target ``.<name><tag>XXXXXXXX``.
+STAGING_TAG = ".enuvo-staging-"
+OLD_TAG = ".enuvo-old-"
+#: File inside a staging folder until it is complete, and inside a folder being deleted (marks it as ours).
+SENTINEL = ".enuvo-partial"
+_SENTINEL_TEXT = b'{"generator": "enuvo-gen", "state": "partial"}\n'
+_MARKER_MAX_BYTES = 1 << 20
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+_SYS_RENAMEAT2 = {"x86_64": 316, "aarch64": 276, "arm64": 276}
+_NO_EXCHANGE = {errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EXDEV}
+_renameat2 = None  # resolved lazily: a callable (src, dst, flags) -> (rc, errno), or False if unavailable
+
+
+def _point(name: str) -> None:
+    if fault_hook is not None:
+        fault_hook(name)
+
+
+def _resolve_renameat2():
+    global _renameat2
+    if _renameat2 is not None:
+        return _renameat2
+    _renameat2 = False
+    if platform.system() != "Linux":
+        return _renameat2
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return _renameat2
+    func = getattr(libc, "renameat2", None)
+    if func is not None:
+        func.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+        func.restype = ctypes.c_int
+
+        def call(src, dst, flags):
+            rc = func(_AT_FDCWD, os.fsencode(src), _AT_FDCWD, os.fsencode(dst), flags)
+            return rc, ctypes.get_errno()
+    else:
+        number = _SYS_RENAMEAT2.get(platform.machine())
+        syscall = getattr(libc, "syscall", None)
+        if number is None or syscall is None:
+            return _renameat2
+        syscall.restype = ctypes.c_long
+
+        def call(src, dst, flags):
+            rc = syscall(ctypes.c_long(number), ctypes.c_int(_AT_FDCWD), ctypes.c_char_p(os.fsencode(src)),
+                         ctypes.c_int(_AT_FDCWD), ctypes.c_char_p(os.fsencode(dst)), ctypes.c_uint(flags))
+            return rc, ctypes.get_errno()
+    _renameat2 = call
+    return _renameat2
+
+
+def exchange_supported() -> bool:
+    """True when this platform offers renameat2 (the file system may still refuse RENAME_EXCHANGE)."""
+    return bool(_resolve_renameat2())
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the paths ``a`` and ``b`` in one step; False when the platform or file system cannot."""
+    call = _resolve_renameat2()
+    if not call:
+        return False
+    rc, err = call(a, b, _RENAME_EXCHANGE)
+    if rc == 0:
+        return True
+    if err in _NO_EXCHANGE:
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _umask() -> int:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _read_marker(path: Path) -> dict | None:
+    try:
+        if not path.is_file() or path.is_symlink() or path.stat().st_size > _MARKER_MAX_BYTES:
+            return None
+        data = json.loads(path.read_bytes())
+    except (OSError, ValueError, RecursionError):
+        return None
+    return data if isinstance(data, dict) and data.get("generator") == "enuvo-gen" else None
+
+
+def is_ours(folder: Path, marker: str) -> bool:
+    """True when ``folder/marker`` is a JSON object with ``"generator": "enuvo-gen"``."""
+    return _read_marker(Path(folder) / marker) is not None
+
+
+def _unlisted_file(folder: Path, marker: str, listed) -> str | None:
+    """The first file under ``folder`` the marker's file list does not name (a file enuvo-gen did not write)."""
+    for path in sorted(folder.rglob("*")):
+        rel = path.relative_to(folder).as_posix()
+        if rel == marker or (path.is_dir() and not path.is_symlink()):
+            continue
+        if rel not in listed:
+            return rel
+    return None
+
+
+def check_folder(out: Path, marker: str, what: str, option: str = "--out") -> None:
+    """Refuse an ``out`` that is a file, or a non-empty folder enuvo-gen did not write (OutputError, exit 2).
+
+    A folder is ours when ``out/marker`` says ``"generator": "enuvo-gen"``; when the marker lists its
+    ``files``, every file in the folder must be listed (so a user's file put into it is never deleted).
+    """
+    out = Path(out)
+    if out.is_symlink() and not out.exists():
+        raise OutputError(f"{option} {out}: is a dangling symbolic link")
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{option} {out}: exists and is not a folder")
+    if out.parent == out:
+        raise OutputError(f"{option} {out}: cannot replace the root folder")
+    try:
+        cwd = Path.cwd().resolve()
+    except OSError:
+        cwd = None
+    if cwd is not None and (cwd == out.resolve() or out.resolve() in cwd.parents):
+        raise OutputError(f"{option} {out}: is the current folder or contains it; run from outside it")
+    if not out.is_dir():
+        return
+    try:
+        empty = not any(out.iterdir())
+    except OSError as exc:
+        raise OutputError(f"{option} {out}: cannot read: {exc.strerror}") from None
+    if empty:
+        return
+    manifest = _read_marker(out / marker)
+    if manifest is None:
+        raise OutputError(f"{option} {out}: is a non-empty folder that is not {what} (no {marker} written by "
+                          f"enuvo-gen); choose an empty or new folder")
+    listed = manifest.get("files")
+    if isinstance(listed, (dict, list)):
+        extra = _unlisted_file(out, marker, listed)
+        if extra is not None:
+            raise OutputError(f"{option} {out}: holds {extra}, which enuvo-gen did not write; move it away "
+                              f"or choose another folder")
+
+
+def check_file_destination(path: Path, option: str, suffixes: tuple[str, ...] = (),
+                           ours: Callable[[bytes], bool] | None = None) -> Path:
+    """Validate a file to be written, before any work: an existing parent folder (writable), not a folder,
+    one of ``suffixes`` (lower case, with the dot), and, with ``ours``, an existing file only if it is ours."""
+    path = Path(path)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise OutputError(f"{option} {path}: must end in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise OutputError(f"{option} {path}: is a folder; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(f"{option} {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"{option} {path}: folder {parent} is not writable")
+    if ours is not None and path.exists():
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(4096)
+        except OSError as exc:
+            raise OutputError(f"{option} {path}: cannot read: {exc.strerror}") from None
+        if not path.is_file() or not ours(head):
+            raise OutputError(f"{option} {path}: exists and was not written by enuvo-gen; "
+                              f"choose another file name")
+    return path
+
+
+def debris(out: Path) -> list[Path]:
+    """The siblings of ``out`` left by interrupted replaces (ours or not), sorted."""
+    out = Path(out)
+    prefixes = (f".{out.name}{STAGING_TAG}", f".{out.name}{OLD_TAG}")
+    try:
+        return sorted(p for p in out.parent.iterdir() if p.name.startswith(prefixes))
+    except OSError:
+        return []
+
+
+def _complete(folder: Path, marker: str) -> bool:
+    return folder.is_dir() and not folder.is_symlink() and not (folder / SENTINEL).exists() \
+        and is_ours(folder, marker)
+
+
+def _removable(path: Path, marker: str) -> bool:
+    if path.is_symlink() or not path.is_dir():
+        return False
+    return (path / SENTINEL).exists() or is_ours(path, marker) or not any(path.iterdir())
+
+
+def _remove_ours(folder: Path, announce: bool = False) -> None:
+    """Delete a folder of ours so that, if interrupted, what is left still carries the sentinel."""
+    sentinel = folder / SENTINEL
+    if not sentinel.exists() and any(folder.iterdir()):
+        sentinel.write_bytes(_SENTINEL_TEXT)
+    for entry in sorted(folder.iterdir()):
+        if entry.name == SENTINEL:
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            _remove_tree(entry)
+        else:
+            entry.unlink()
+        if announce:
+            _point(f"removed {entry.name}")
+    if sentinel.exists():
+        sentinel.unlink()
+    folder.rmdir()
+
+
+def _remove_tree(folder: Path) -> None:
+    for entry in folder.iterdir():
+        if entry.is_dir() and not entry.is_symlink():
+            _remove_tree(entry)
+        else:
+            entry.unlink()
+    folder.rmdir()
+
+
+def clean_debris(out: Path, marker: str) -> None:
+    """Complete or undo a replace of ``out`` that was interrupted, then remove our debris next to it.
+
+    If ``out`` is missing (killed between the two renames of the fallback), a complete staging folder
+    takes its place (the new content), else the old folder goes back. Siblings that carry neither our
+    marker nor our sentinel and are not empty are left alone.
+    """
+    out = Path(out)
+    found = debris(out)
+    if not found:
+        return
+    try:
+        if not os.path.lexists(out):
+            staged = [p for p in found if STAGING_TAG in p.name and _complete(p, marker)]
+            old = [p for p in found if OLD_TAG in p.name and _complete(p, marker)]
+            for candidate in staged[:1] or old[:1]:
+                os.rename(candidate, out)
+                found.remove(candidate)
+        for path in found:
+            if _removable(path, marker):
+                _remove_ours(path)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot clean up an interrupted earlier run: "
+                          f"{exc.strerror} ({exc.filename})") from None
+
+
+class FolderWriter:
+    """Writes files into a staging folder; each write is a fault-injection point ``wrote <name>``."""
+
+    def __init__(self, root: Path):
+        self.root = root
+
+    def write(self, name: str, data: bytes) -> Path:
+        path = self.root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        _point(f"wrote {name}")
+        return path
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _os_error(option: str, out: Path, exc: OSError) -> OutputError:
+    where = exc.filename or out
+    return OutputError(f"{option} {out}: cannot write {where}: {exc.strerror or exc}")
+
+
+def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None], what: str,
+                   option: str = "--out") -> Path:
+    """Write the folder ``out`` with ``fill(writer)`` (which must write ``marker``) and swap it in.
+
+    Raises :class:`OutputError` (exit 2) for a target that is not ours, or one that cannot be written;
+    whatever happens, ``out`` keeps its old content or has the new one, and no staging folder remains.
+    """
+    out = Path(os.path.abspath(out))
+    if out.is_symlink() and out.is_dir():
+        out = out.resolve()
+    try:
+        clean_debris(out, marker)
+        check_folder(out, marker, what, option)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        mode = stat.S_IMODE(out.stat().st_mode) if out.is_dir() else 0o777 & ~_umask()
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.name}{STAGING_TAG}", dir=out.parent))
+    except OSError as exc:
+        raise _os_error(option, out, exc) from None
+    try:
+        (staging / SENTINEL).write_bytes(_SENTINEL_TEXT)
+        fill(FolderWriter(staging))
+        if not is_ours(staging, marker):
+            raise RuntimeError(f"internal error: the writer of {out} did not write {marker}")
+        os.chmod(staging, mode)
+        (staging / SENTINEL).unlink()
+        _fsync_dir(staging)
+        check_folder(out, marker, what, option)  # again: the folder may have changed while we rendered
+        _point("staged")
+        if out.is_dir() and _exchange(staging, out):
+            _point("exchanged")
+            _fsync_dir(out.parent)
+            _point("swapped")
+            _remove_ours(staging, announce=True)
+        elif out.is_dir():
+            old = out.with_name(f".{out.name}{OLD_TAG}{staging.name.rsplit('-', 1)[-1]}")
+            os.rename(out, old)
+            _point("renamed old")
+            os.rename(staging, out)
+            _fsync_dir(out.parent)
+            _point("swapped")
+            _remove_ours(old, announce=True)
+        else:
+            os.rename(staging, out)
+            _fsync_dir(out.parent)
+            _point("swapped")
+    except OSError as exc:
+        _discard(staging)
+        raise _os_error(option, out, exc) from None
+    except BaseException:
+        _discard(staging)
+        raise
+    return out
+
+
+def _discard(staging: Path) -> None:
+    try:
+        if staging.is_dir() and not (staging / SENTINEL).exists() and not any(staging.iterdir()):
+            staging.rmdir()
+        elif staging.is_dir():
+            _remove_ours(staging)
+    except OSError:
+        pass
+
+
+def replace_file(out: Path, data: bytes, ours: Callable[[bytes], bool], option: str = "--out") -> Path:
+    """Write the file ``out`` atomically (temporary sibling, fsync, rename), keeping an existing file's mode.
+
+    An existing ``out`` must satisfy ``ours(first bytes)``; leftovers ``.<name>.enuvo-staging-*`` of an
+    interrupted earlier run are removed when they are ours too.
+    """
+    out = Path(os.path.abspath(out))
+    check_file_destination(out, option, ours=ours)
+    prefix = f".{out.name}{STAGING_TAG}"
+    try:
+        for stale in out.parent.iterdir():
+            if stale.name.startswith(prefix) and stale.is_file() and not stale.is_symlink():
+                with open(stale, "rb") as fh:
+                    head = fh.read(4096)
+                if not head or ours(head):
+                    stale.unlink()
+        mode = stat.S_IMODE(out.stat().st_mode) if out.exists() else 0o666 & ~_umask()
+        fd, tmp_name = tempfile.mkstemp(prefix=prefix, dir=out.parent)
+    except OSError as exc:
+        raise _os_error(option, out, exc) from None
+    tmp = Path(tmp_name)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fchmod(fh.fileno(), mode)
+            os.fsync(fh.fileno())
+        _point(f"wrote {out.name}")
+        os.replace(tmp, out)
+        _fsync_dir(out.parent)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _os_error(option, out, exc) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
