@@ -289,10 +289,31 @@ class FolderWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(path, "wb") as fh:
             fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
         _point(f"wrote {name}")
         return path
+
+
+def _sync_tree(folder: Path) -> None:
+    """Flush the staged files to disk before the swap (one syncfs on Linux, else an fsync per file)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        syncfs = getattr(libc, "syncfs", None)
+    except OSError:
+        syncfs = None
+    if syncfs is not None:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            if syncfs(fd) == 0:
+                return
+        finally:
+            os.close(fd)
+    for path in folder.rglob("*"):
+        if path.is_file() and not path.is_symlink():
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
 
 
 def _fsync_dir(path: Path) -> None:
@@ -338,7 +359,7 @@ def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None],
             raise RuntimeError(f"internal error: the writer of {out} did not write {marker}")
         os.chmod(staging, mode)
         (staging / SENTINEL).unlink()
-        _fsync_dir(staging)
+        _sync_tree(staging)
         check_folder(out, marker, what, option)  # again: the folder may have changed while we rendered
         _point("staged")
         if out.is_dir() and _exchange(staging, out):

@@ -6,6 +6,10 @@ the simulator tests' ``model`` fixtures are the runtime model loaded from genera
 import pytest
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: takes more than ~5 s (still runs in CI)")
+
+
 @pytest.fixture(scope="session")
 def derived_model():
     from derive.model import build_model
