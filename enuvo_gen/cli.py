@@ -31,7 +31,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _finite_positive(text):
-    """A finite positive float for --rate, --duration, --saturation (argparse type)."""
+    """A finite positive float (argparse type of export-c's --rate and --saturation)."""
     try:
         value = float(text)
     except ValueError:
@@ -96,10 +96,10 @@ def build_parser():
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help="generated model folder (default: generated/)")
-    p.add_argument("--duration", type=_finite_positive, default=None, metavar="S")
-    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ")
+    p.add_argument("--duration", type=float, default=None, metavar="S")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
     p.add_argument("--continuous", action="store_true", help="continuous-time controller")
-    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
+    p.add_argument("--saturation", type=float, default=None, metavar="AMPS",
                    help="clamp the applied current to +-AMPS (sampled-data runs only)")
     p.add_argument("--rtol", type=float, default=None, metavar="R",
                    help="relative tolerance of the continuous-time integrator (default 1e-6)")

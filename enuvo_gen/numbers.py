@@ -10,9 +10,9 @@ import sympy as sp
 from derive.model import Model, build_model
 
 from .errors import ParameterError
-from .params import GAIN_KEYS, PLANT_KEYS, Parameters, check_mass_matrix, load_parameters
+from .params import GAIN_KEYS, PLANT_KEYS, DerivedFunctions, Parameters, check_derived, load_parameters
 
-__all__ = ["load_checked", "model_numbers", "NUMBER_KEYS"]
+__all__ = ["load_checked", "derived_functions", "model_numbers", "NUMBER_KEYS"]
 
 #: Documented keys of `enuvo-gen derive --json` (README, "derive --json").
 NUMBER_KEYS = ("M0_0", "M1", "M2_0", "A_0", "B_0", "C_theta_0", "g_0", "delta", "A_lin", "B_lin",
@@ -30,13 +30,33 @@ def _check_orders_agree(model: Model) -> None:
 
 
 def load_checked(params_path: str | None) -> tuple[Model, Parameters]:
-    """Validated parameters plus the derived model; also checks the mass matrix (ParameterError)."""
+    """Validated parameters plus the derived model; also checks the derived numbers (ParameterError).
+
+    The file's own checks (:func:`~enuvo_gen.params.load_parameters`) run before the derivation is built.
+    """
     params = load_parameters(params_path)
     model = build_model()
     _check_orders_agree(model)
-    mass = sp.lambdify([model.state[0], list(model.parameters)], model.mass_matrix, modules="numpy")
-    check_mass_matrix(params, lambda th, p: mass(th, list(p)))
+    check_derived(params, derived_functions(model))
     return model, params
+
+
+_FUNCTIONS: dict[int, tuple[Model, DerivedFunctions]] = {}
+
+
+def derived_functions(model: Model) -> DerivedFunctions:
+    """The model's mass matrix, g, delta and linearisation as NumPy functions (cached per model)."""
+    key = id(model)
+    if key not in _FUNCTIONS:
+        theta, p = model.state[0], list(model.parameters)
+        mass = sp.lambdify([theta, p], model.mass_matrix, modules="numpy")
+        g = sp.lambdify([theta, p], model.g, modules="numpy")
+        delta = sp.lambdify([p], model.delta, modules="numpy")
+        lin = sp.lambdify([p], [model.A_lin, model.B_lin], modules="numpy")
+        _FUNCTIONS[key] = (model, DerivedFunctions(
+            mass_matrix=lambda th, q: mass(th, list(q)), g=lambda th, q: g(th, list(q)),
+            delta=lambda q: delta(list(q)), linearization=lambda q: lin(list(q))))
+    return _FUNCTIONS[key][1]
 
 
 def _complex_list(values: Iterable[complex]) -> list[list[float]]:

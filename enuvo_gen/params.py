@@ -3,13 +3,15 @@ import difflib
 import hashlib
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import ParameterError
 
-__all__ = ["PLANT_KEYS", "GAIN_KEYS", "GAIN_SETS", "Parameters", "load_parameters",
-           "default_parameter_file", "check_mass_matrix"]
+__all__ = ["PLANT_KEYS", "GAIN_KEYS", "GAIN_SETS", "K_UNIT", "FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES",
+           "Parameters", "DerivedFunctions", "load_parameters", "default_parameter_file", "check_mass_matrix",
+           "check_derived", "check_float_build"]
 
 # (key, unit, rule): rule "positive" or "nonnegative". Order = the plant vector p everywhere.
 PLANT_KEYS = (
@@ -26,7 +28,15 @@ GAIN_KEYS = (
     ("gamma", "1/s^2", "positive"),
 )
 GAIN_SETS = ("state_feedback", "output_feedback")
+#: Unit of [lq].K, z = (theta, phi, theta', phi').
+K_UNIT = "A/rad, A/rad, A s/rad, A s/rad"
 _SECTIONS = {"plant", "controller", "lq"}
+#: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
+#: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
+FLOAT32_MAX = 3.4028234663852886e38
+FLOAT32_MIN = 1.1754943508222875e-38
+#: A parameter file is a few kB; anything larger than this is refused before it is parsed.
+MAX_FILE_BYTES = 1 << 20
 
 
 def default_parameter_file():
@@ -53,7 +63,39 @@ class Parameters:
 
 
 def _fail(path, key, problem):
-    raise ParameterError(f"{path}: {key}: {problem}")
+    raise ParameterError(f"{path}: {_show(key)}: {problem}")
+
+
+def _show(text, limit=60):
+    """``text`` on one line and short: control characters escaped, long names cut."""
+    text = str(text)
+    if text.isprintable() and len(text) <= limit:
+        return text
+    escaped = repr(text)[1:-1]
+    return escaped if len(escaped) <= limit else escaped[:limit] + "..."
+
+
+def _describe(raw):
+    """A short description of a value that is not a number (never the whole of a huge or deep value)."""
+    if isinstance(raw, str):
+        return repr(_show(raw, 40)) if raw.isprintable() and len(raw) <= 40 else f"'{_show(raw, 40)}'"
+    if isinstance(raw, list):
+        return f"an array of {len(raw)} item(s)"
+    if isinstance(raw, dict):
+        return "a table"
+    if isinstance(raw, bool):
+        return repr(raw).lower()
+    return f"a {type(raw).__name__} ({_show(str(raw), 40)})"
+
+
+def _float32_problem(value):
+    """Why ``value`` cannot go into the generated float C, or None."""
+    if abs(value) > FLOAT32_MAX:
+        return f"{value!r} overflows float32 (largest {FLOAT32_MAX:.4g}); the generated float C would hold inf"
+    if value != 0.0 and abs(value) < FLOAT32_MIN:
+        return (f"{value!r} is below float32's smallest normal number ({FLOAT32_MIN:.4g}); the generated float C "
+                f"would flush it to 0")
+    return None
 
 
 def _suggest(key, known):
@@ -68,22 +110,36 @@ def _suggest(key, known):
 def _number(path, key, raw, unit):
     """A finite float from a number or from {value = number, unit = ..., source = ...}."""
     if isinstance(raw, dict):
-        extra = set(raw) - {"value", "unit", "source"}
-        if extra:
-            _fail(path, key, f"unknown field(s) {sorted(extra)}; allowed: value, unit, source")
-        if "value" not in raw:
-            _fail(path, key, "table has no 'value'")
-        if "unit" in raw and unit is not None and raw["unit"] != unit:
-            _fail(path, key, f"unit is '{raw['unit']}' but enuvo-gen expects '{unit}'")
-        raw = raw["value"]
+        raw = _entry_value(path, key, raw, unit)
     if isinstance(raw, bool) or not isinstance(raw, (int, float)):
-        _fail(path, key, f"not a number: {raw!r}")
-    value = float(raw)
+        _fail(path, key, f"not a number: {_describe(raw)}")
+    try:
+        value = float(raw)
+    except OverflowError:
+        _fail(path, key, f"integer of {len(str(abs(raw)))} digits is too large for a float")
     if math.isnan(value):
         _fail(path, key, "is NaN")
     if math.isinf(value):
         _fail(path, key, "is infinite")
+    problem = _float32_problem(value)
+    if problem:
+        _fail(path, key, problem)
     return value
+
+
+def _entry_value(path, key, raw, unit):
+    """The value of an entry table {value = ..., unit = ..., source = ...}; checks fields and unit."""
+    extra = set(raw) - {"value", "unit", "source"}
+    if extra:
+        shown = ", ".join(repr(_show(k, 30)) for k in sorted(extra)[:3]) + (", ..." if len(extra) > 3 else "")
+        _fail(path, key, f"unknown field(s) {shown}; allowed: value, unit, source")
+    if "value" not in raw:
+        _fail(path, key, "table has no 'value'")
+    if "unit" in raw and unit is not None and raw["unit"] != unit:
+        _fail(path, key, f"unit is {_describe(raw['unit'])} but enuvo-gen expects '{unit}'")
+    if "source" in raw and not isinstance(raw["source"], str):
+        _fail(path, key, f"source must be text, not {_describe(raw['source'])}")
+    return raw["value"]
 
 
 def _check_rule(path, key, value, rule):
@@ -97,7 +153,7 @@ def _table(path, data, name):
     if name not in data:
         _fail(path, name, "missing section")
     if not isinstance(data[name], dict):
-        _fail(path, name, "must be a table")
+        _fail(path, name, f"must be a table, not {_describe(data[name])}")
     return data[name]
 
 
@@ -117,16 +173,32 @@ def _read_keys(path, table, prefix, spec):
 
 
 def load_parameters(path=None):
-    """Parse and validate ``path`` (default: the paper's file). Raises :class:`ParameterError`."""
+    """Parse and validate ``path`` (default: the paper's file). Raises :class:`ParameterError`.
+
+    Cheap (no derivation): every check on the file itself happens here, so a bad file is refused before
+    any command starts its work. :func:`check_derived` checks what the derived model makes of the values.
+    """
     path = Path(path) if path is not None else default_parameter_file()
     try:
+        if path.is_dir():
+            raise ParameterError(f"{path}: is a folder, not a parameter file")
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ParameterError(f"{path}: {size} bytes; a parameter file is at most {MAX_FILE_BYTES} bytes")
         blob = path.read_bytes()
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read: {exc.strerror}") from None
     try:
         data = tomllib.loads(blob.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML: {_show(exc, 120)}") from None
+    except RecursionError:
+        raise ParameterError(f"{path}: not valid TOML: arrays or tables nested too deeply") from None
+    except (ValueError, OverflowError, MemoryError) as exc:  # e.g. an integer beyond Python's digit limit
+        problem = "an integer of more than 4300 digits" if "digits" in str(exc) else _show(exc, 120)
+        raise ParameterError(f"{path}: not valid TOML: {problem}") from None
     for key in data:
         if key not in _SECTIONS:
             _fail(path, key, "unknown section" + _suggest(key, sorted(_SECTIONS)))
@@ -137,19 +209,18 @@ def load_parameters(path=None):
             _fail(path, f"controller.{key}", "unknown gain set" + _suggest(key, GAIN_SETS))
     gains = {}
     for name in GAIN_SETS:
-        table = controller.get(name)
-        if not isinstance(table, dict):
+        if name not in controller:
             _fail(path, f"controller.{name}", "missing section")
-        gains[name] = _read_keys(path, table, f"controller.{name}", GAIN_KEYS)
+        gains[name] = _read_keys(path, _table(path, controller, name), f"controller.{name}", GAIN_KEYS)
     lq = _table(path, data, "lq")
     for key in lq:
         if key != "K":
             _fail(path, f"lq.{key}", "unknown key" + _suggest(key, ["K"]))
     if "K" not in lq:
         _fail(path, "lq.K", "missing key")
-    raw_K = lq["K"]["value"] if isinstance(lq["K"], dict) and "value" in lq["K"] else lq["K"]
+    raw_K = _entry_value(path, "lq.K", lq["K"], K_UNIT) if isinstance(lq["K"], dict) else lq["K"]
     if not isinstance(raw_K, list) or len(raw_K) != 4:
-        _fail(path, "lq.K", f"must be a list of 4 numbers (theta, phi, theta', phi'), got {raw_K!r}")
+        _fail(path, "lq.K", f"must be a list of 4 numbers (theta, phi, theta', phi'), got {_describe(raw_K)}")
     K = tuple(_number(path, f"lq.K[{j}]", v, None) for j, v in enumerate(raw_K))
     return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(),
                       plant=plant, gains=gains, K=K)
@@ -171,3 +242,87 @@ def check_mass_matrix(params, mass_matrix, samples=181):
             _fail(params.path, "plant",
                   f"mass matrix is not positive definite at theta = {math.degrees(theta):.1f} deg "
                   f"(eigenvalues {eig[0]:.3g}, {eig[-1]:.3g})")
+
+
+@dataclass(frozen=True)
+class DerivedFunctions:
+    """Numeric functions of the derived model that :func:`check_derived` evaluates.
+
+    Built from the SymPy model (derive, verify, report, generate, check, export-c) or from the CasADi
+    functions in generated/ (simulate, sweep), so every command runs the same checks.
+    """
+
+    mass_matrix: Callable   # (theta, p) -> 2x2 mass matrix of (1), (2)
+    g: Callable             # (theta, p) -> g(theta) of the reduced form (Section 2)
+    delta: Callable         # (p) -> wheel gain delta of (10)
+    linearization: Callable  # (p) -> (A 4x4, B 4x1) at the upright, x = (theta, theta', phi, phi')
+
+
+def check_derived(params, functions):
+    """Require the derived numbers to be finite and well-conditioned at ``params`` (ParameterError, exit 2).
+
+    The mass matrix must be positive definite for |theta| < 90 deg (:func:`check_mass_matrix`); g(0), delta,
+    the linearisation A, B and the LQ closed loop A + B K must be finite, and every non-zero one of the first
+    four a normal float32 (what the generated float C computes at the upright must not overflow or flush to 0).
+    """
+    import numpy as np
+
+    p = params.plant_vector()
+    check_mass_matrix(params, functions.mass_matrix)
+
+    def require(name, values):
+        values = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+        for v in values:
+            if not math.isfinite(v):
+                _fail(params.path, "plant", f"derived {name} is not finite ({v!r})")
+            problem = _float32_problem(float(v))
+            if problem:
+                _fail(params.path, "plant", f"derived {name}: {problem}")
+
+    with np.errstate(all="ignore"):
+        require("mass matrix M(0)", functions.mass_matrix(0.0, p))
+        g0 = float(np.asarray(functions.g(0.0, p), dtype=float).ravel()[0])
+        require("g(0)", g0)
+        if g0 == 0.0:
+            _fail(params.path, "plant", "derived g(0) is 0: the reduced form (Section 2) cannot be inverted")
+        require("wheel gain delta", functions.delta(p))
+        A, B = functions.linearization(p)
+        A = np.asarray(A, dtype=float).reshape(4, 4)
+        B = np.asarray(B, dtype=float).reshape(4, 1)
+        require("linearisation A", A)
+        require("linearisation B", B)
+        K_x = np.asarray(params.K, dtype=float)[[0, 2, 1, 3]]  # z = (theta, phi, theta', phi') -> x order
+        closed = A + B @ K_x[None, :]
+        if not np.all(np.isfinite(closed)):
+            _fail(params.path, "lq.K", "the LQ closed loop A + B K is not finite")
+
+
+def check_float_build(params, functions, rtol=1e-3):
+    """Require the derived numbers at the upright to survive float32 arithmetic (for the generated float C).
+
+    Evaluates M(0), g(0), delta and the linearisation with float32 inputs and arithmetic and compares
+    them with double: a non-zero double value whose float32 value is not finite, flushed to 0 or off by
+    more than ``rtol`` (relative) means the float build would compute something else (ParameterError).
+    """
+    import numpy as np
+
+    p64 = params.plant_vector()
+    p32 = [np.float32(v) for v in p64]
+    zero = np.float32(0.0)
+    quantities = (
+        ("mass matrix M(0)", lambda p, th: functions.mass_matrix(th, p), False),
+        ("g(0)", lambda p, th: functions.g(th, p), False),
+        ("wheel gain delta", lambda p, th: functions.delta(p), False),
+        ("linearisation A", lambda p, th: functions.linearization(p)[0], True),
+        ("linearisation B", lambda p, th: functions.linearization(p)[1], True),
+    )
+    with np.errstate(all="ignore"):
+        for name, f, indexed in quantities:
+            double = np.atleast_1d(np.asarray(f(p64, 0.0), dtype=float))
+            single = np.atleast_1d(np.asarray(f(p32, zero), dtype=float))
+            for index in np.ndindex(double.shape):
+                d, s32 = float(double[index]), float(single[index])
+                if d != 0.0 and not (math.isfinite(s32) and abs(s32 - d) <= rtol * abs(d)):
+                    where = f"{name}{''.join(f'[{j}]' for j in index)}" if indexed or double.size > 1 else name
+                    _fail(params.path, "plant", f"the float build loses derived {where}: {d:.6g} in double, "
+                                                f"{s32:.6g} in float32 arithmetic")

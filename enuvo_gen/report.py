@@ -17,6 +17,7 @@ from derive.verify import Verdict, self_checks, verify_all
 
 from . import __version__
 from .numbers import load_checked, model_numbers
+from .errors import ParameterError
 from .params import Parameters, load_parameters
 
 __all__ = ["verification", "render_report", "report_text", "Check"]
@@ -28,7 +29,11 @@ Check = tuple[str, bool, str]
 def verification(model: Model, params: Parameters) -> tuple[list[Verdict], list[Check]]:
     """(verdicts, self-checks) at the file's plant parameters."""
     values = dict(zip(model.parameters, params.plant_vector()))
-    return verify_all(values), self_checks(values)
+    try:
+        return verify_all(values), self_checks(values)
+    except (ArithmeticError, ValueError) as exc:  # e.g. mpmath's PrecisionExhausted at extreme magnitudes
+        raise ParameterError(f"{params.path}: plant: the verification cannot evaluate the derivation at these "
+                             f"values ({type(exc).__name__}); they are too extreme for it") from None
 
 
 @functools.lru_cache(maxsize=4)

@@ -78,6 +78,9 @@ def c_literal(value: float, precision: Precision) -> str:
         text = repr(value)
     else:
         import numpy as np
+        single = float(np.float32(value)) if abs(value) <= 3.4028234663852886e38 else float("inf")
+        if single in (float("inf"), float("-inf")) or (value != 0.0 and abs(single) < 1.1754943508222875e-38):
+            raise CPrintError(f"the constant {value!r} does not survive float32 (it becomes {single!r})")
         text = np.format_float_positional(np.float32(value), unique=True, trim="0") \
             if 1e-4 <= abs(value) < 1e7 or value == 0.0 else \
             np.format_float_scientific(np.float32(value), unique=True, trim="0")

@@ -40,7 +40,11 @@ def render_all(config=GenerateConfig()):
     from ..report import report_text
     from ..numbers import load_checked
 
+    from ..numbers import derived_functions
+    from ..params import check_float_build
+
     model, params = load_checked(config.params_path)
+    check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
     specs = build_specs(model)
     files = {}
     # C sources first: a broken template fails before any other work.
@@ -184,6 +188,10 @@ def run_generate(args):
 
 def run_check(args):
     out = Path(args.out) if args.out else DEFAULT_OUT
+    if out.exists() and not out.is_dir():
+        from ..errors import OutputError
+
+        raise OutputError(f"--out {out}: exists and is not a folder")
     stale = stale_report(out, _config(args))
     if stale:
         for name, reason in stale:

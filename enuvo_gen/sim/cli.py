@@ -27,12 +27,41 @@ CONVERGENCE_KEYS = {
 }
 
 
+#: Figure formats --plot accepts (by file name suffix).
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _check_plot(args):
+    """--plot must name a new or existing image file in an existing, writable folder (checked before the run)."""
+    if getattr(args, "plot", None):
+        from enuvo_gen.atomic import check_file_destination
+
+        check_file_destination(args.plot, "--plot", PLOT_SUFFIXES)
+
+
 def _params(args):
+    """The --params file, validated the way every command validates it (file checks first, cheap)."""
     if getattr(args, "params", None) is None:
         return None
     from enuvo_gen.params import load_parameters
 
     return load_parameters(args.params)
+
+
+def _check_derived(model, params):
+    """The derived-number checks of generate, evaluated with the CasADi functions of generated/."""
+    if params is None:
+        return
+    import numpy as np
+
+    from enuvo_gen.params import DerivedFunctions, check_derived
+
+    f = model.functions
+    check_derived(params, DerivedFunctions(
+        mass_matrix=lambda th, p: np.array(f["mass_matrix"]([th, 0.0, 0.0, 0.0], list(p)), dtype=float),
+        g=lambda th, p: float(f["reduced"](th, 0.0, list(p))[0]),
+        delta=lambda p: float(f["wheel_gain"](list(p))),
+        linearization=lambda p: model.linearization(p)))
 
 
 def simulate_scenario(model, name, options=SimOptions(), duration=None, params=None):
@@ -93,7 +122,11 @@ def format_table(rows):
 
 
 def run_simulate(args):
+    scenario(args.scenario)  # an unknown name is refused before anything is loaded
+    _check_plot(args)
+    params = _params(args)
     model = load_model(args.model)
+    _check_derived(model, params)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise SimulationError(f"--duration must be a positive number of seconds, got {args.duration}")
     if args.saturation is not None and not (args.saturation > 0 and math.isfinite(args.saturation)):
@@ -108,7 +141,7 @@ def run_simulate(args):
             raise SimulationError(f"--{name.replace('_', '-')} applies to continuous-time runs; add --continuous")
     tol = {k: getattr(args, k) for k in ("rtol", "atol", "sgn_width") if getattr(args, k, None) is not None}
     options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation, **tol)
-    sc, checked = simulate_scenario_checked(model, args.scenario, options, args.duration, _params(args))
+    sc, checked = simulate_scenario_checked(model, args.scenario, options, args.duration, params)
     runs = [r for r, _ in checked]
     rows = [_row(r, rec) for r, rec in checked]
     if args.plot:
@@ -141,9 +174,12 @@ def run_sweep(args):
 
     if args.samples < 1:
         raise SimulationError(f"--samples must be at least 1, got {args.samples}")
+    _check_plot(args)
+    params = _params(args)
     model = load_model(args.model)
+    _check_derived(model, params)
     sim = Simulator(model, SimOptions())
-    result = sweep(sim, model, _params(args), samples=args.samples, seed=args.seed)
+    result = sweep(sim, model, params, samples=args.samples, seed=args.seed)
     if args.plot:
         from .plots import plot_sweep
 
@@ -196,8 +232,10 @@ def run_rates(args) -> int:
 
     if not (args.max_rate > RATE_BRACKET[0] and math.isfinite(args.max_rate)):
         raise SimulationError(f"--max-rate must be a number of Hz above {RATE_BRACKET[0]:g}, got {args.max_rate}")
+    params = _params(args)
     model = load_model(args.model)
-    result = rates(model, _params(args), progress=not args.json, bracket=(RATE_BRACKET[0], args.max_rate))
+    _check_derived(model, params)
+    result = rates(model, params, progress=not args.json, bracket=(RATE_BRACKET[0], args.max_rate))
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
