@@ -157,6 +157,13 @@ def check_folder(out: Path, marker: str, what: str, option: str = "--out") -> No
         cwd = None
     if cwd is not None and (cwd == out.resolve() or out.resolve() in cwd.parents):
         raise OutputError(f"{option} {out}: is the current folder or contains it; run from outside it")
+    existing = out.parent
+    while not existing.exists() and existing.parent != existing:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputError(f"{option} {out}: {existing} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputError(f"{option} {out}: cannot write into {existing} (read-only or no permission)")
     if not out.is_dir():
         return
     try:
@@ -190,7 +197,7 @@ def check_file_destination(path: Path, option: str, suffixes: tuple[str, ...] = 
     if not parent.is_dir():
         raise OutputError(f"{option} {path}: folder {parent} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"{option} {path}: folder {parent} is not writable")
+        raise OutputError(f"{option} {path}: cannot write into {parent} (read-only or no permission)")
     if ours is not None and path.exists():
         try:
             with open(path, "rb") as fh:

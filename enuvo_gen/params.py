@@ -85,7 +85,11 @@ def _describe(raw):
         return "a table"
     if isinstance(raw, bool):
         return repr(raw).lower()
-    return f"a {type(raw).__name__} ({_show(str(raw), 40)})"
+    if isinstance(raw, int):
+        return f"the integer {_show(str(raw), 40)}"
+    if isinstance(raw, float):
+        return f"the number {raw!r}"
+    return f"a date/time ({_show(str(raw), 40)})"
 
 
 def _float32_problem(value):
@@ -149,11 +153,12 @@ def _check_rule(path, key, value, rule):
         _fail(path, key, f"must be zero or positive, got {value!r}")
 
 
-def _table(path, data, name):
+def _table(path, data, name, shown=None):
+    shown = shown or name
     if name not in data:
-        _fail(path, name, "missing section")
+        _fail(path, shown, "missing section")
     if not isinstance(data[name], dict):
-        _fail(path, name, f"must be a table, not {_describe(data[name])}")
+        _fail(path, shown, f"must be a table, not {_describe(data[name])}")
     return data[name]
 
 
@@ -211,7 +216,8 @@ def load_parameters(path=None):
     for name in GAIN_SETS:
         if name not in controller:
             _fail(path, f"controller.{name}", "missing section")
-        gains[name] = _read_keys(path, _table(path, controller, name), f"controller.{name}", GAIN_KEYS)
+        gains[name] = _read_keys(path, _table(path, controller, name, f"controller.{name}"), f"controller.{name}",
+                                 GAIN_KEYS)
     lq = _table(path, data, "lq")
     for key in lq:
         if key != "K":
@@ -271,13 +277,15 @@ def check_derived(params, functions):
     check_mass_matrix(params, functions.mass_matrix)
 
     def require(name, values):
-        values = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
-        for v in values:
+        values = np.atleast_1d(np.asarray(values, dtype=float))
+        for index in np.ndindex(values.shape):
+            v = float(values[index])
+            where = name + ("".join(f"[{j}]" for j in index) if values.size > 1 else "")
             if not math.isfinite(v):
-                _fail(params.path, "plant", f"derived {name} is not finite ({v!r})")
-            problem = _float32_problem(float(v))
+                _fail(params.path, "plant", f"derived {where} is not finite ({v!r})")
+            problem = _float32_problem(v)
             if problem:
-                _fail(params.path, "plant", f"derived {name}: {problem}")
+                _fail(params.path, "plant", f"derived {where}: {problem}")
 
     with np.errstate(all="ignore"):
         require("mass matrix M(0)", functions.mass_matrix(0.0, p))
