@@ -35,7 +35,7 @@ STATUS_CODES = (
     ("NOT_INITIALISED", 2, "the state was not initialised by init (magic missing)"),
     ("BAD_DT", 3, "dt is not finite or not positive"),
     ("BAD_MEASUREMENT", 4, "a measurement the mode uses is NaN or infinite"),
-    ("BAD_CONFIG", 5, "unknown mode, or saturation enabled with a limit that is not finite and positive"),
+    ("BAD_CONFIG", 5, "unknown mode, or u_max not a finite number >= 0 (> 0 when saturate is set)"),
     ("NONFINITE_RESULT", 6, "u or the next state would not be finite (state kept)"),
 )
 
@@ -320,6 +320,9 @@ class ControllerContext(SourceContext):
     step_name: str
     update_rule: str
     equations_saturation: str
+    finite_name: str          # static helper: finite test on the bit pattern (exact under -ffast-math)
+    bits_type: str            # unsigned integer type of the real's width
+    exponent_mask: str        # all exponent bits set: inf or NaN
 
 
 _LOCALS = {"state", "config", "dt", "u_out", "y", "u", "sdot", "s_next", "i", "mode", "cfg"}
@@ -343,6 +346,7 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
         if not _IDENT.match(n) or n in _LOCALS or n.endswith("0"):
             raise CPrintError(f"measurement name {n!r} cannot be a step() argument")
     constants_name = c_name("function", "controller", "parameters")
+    finite = c_name("function", "is", "finite")
     by_name = {s.name: s for s in specs}
     modes: list[ModeContext] = []
     uses_sign = False
@@ -360,7 +364,7 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
             mode=mode, enum_name=c_name("constant", "mode", mode), value=value, function=fn,
             gain_set=config_dict["modes"][mode]["gain_set"],
             default_gains=_parameter_constants(gain_names, config_dict["modes"][mode]["gains"], {}, precision),
-            finite_check=" && ".join(f"isfinite({y_port.name}[{j}])" for j in used) or "1",
+            finite_check=" && ".join(f"{finite}({y_port.name}[{j}])" for j in used) or "1",
             uses_measured_rates=bool(rates), reads=", ".join(meas_names[j] for j in used) or "nothing"))
     if y_port_syms is None or y_port_syms.name != "y":
         raise CPrintError("controller specs must read the measurement through a port named y")
@@ -401,7 +405,7 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
                               + [f"{real} {n}" for n in meas_names] + [f"{real} dt", f"{real} *u_out"]),
         init_params=", ".join([f"{state_type} *state", f"const {config_type} *config"]
                               + [f"{real} {a}" for a in init_args]),
-        init_checks=" && ".join(f"isfinite({a})" for a in init_args) or "1",
+        init_checks=" && ".join(f"{finite}({a})" for a in init_args) or "1",
         initial_values=tuple(initial), modes=tuple(modes),
         mode_invalid=c_name("constant", "mode", "invalid"),
         mode_known_name=c_name("function", "controller", "mode", "is", "known"),
@@ -413,6 +417,9 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
         step_name=c_name("function", "controller", "step"),
         update_rule=_comment_safe(config_dict["update_rule"]),
         equations_saturation="not in the paper: optional clamp of the output, no anti-windup",
+        finite_name=finite,
+        bits_type="uint32_t" if precision.name == "float" else "uint64_t",
+        exponent_mask="UINT32_C(0x7f800000)" if precision.name == "float" else "UINT64_C(0x7ff0000000000000)",
     )
 
 

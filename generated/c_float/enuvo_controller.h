@@ -3,7 +3,7 @@
  * Regenerate with: enuvo-gen generate [--params FILE] [--templates DIR]
  * Inputs (sha256):
  *   parameter file  9437978c71baaeaa6d07aaa06cbb2d2bceb3f2854aafb9d08fc2e65cf2df6579
- *   template controller.h.jinja  aeb02f9bef605f89a2d7d5406a150e740ba3bd5af94cf11d760f43c65dcf9b56
+ *   template controller.h.jinja  706dea5f085afba8ac20afc0d918bd0f12b415d5a0b3c8af234b6309f2c9eaf7
  */
 
 #ifndef ENUVO_CONTROLLER_H
@@ -35,7 +35,7 @@ typedef enum {
     ENUVO_STATUS_NOT_INITIALISED = 2, /* the state was not initialised by init (magic missing) */
     ENUVO_STATUS_BAD_DT = 3, /* dt is not finite or not positive */
     ENUVO_STATUS_BAD_MEASUREMENT = 4, /* a measurement the mode uses is NaN or infinite */
-    ENUVO_STATUS_BAD_CONFIG = 5, /* unknown mode, or saturation enabled with a limit that is not finite and positive */
+    ENUVO_STATUS_BAD_CONFIG = 5, /* unknown mode, or u_max not a finite number >= 0 (> 0 when saturate is set) */
     ENUVO_STATUS_NONFINITE_RESULT = 6 /* u or the next state would not be finite (state kept) */
 } enuvo_status_t;
 
@@ -101,7 +101,7 @@ typedef struct {
     enuvo_controller_mode_t mode;
     float gains[14];     /* see the index enum */
     int saturate;         /* nonzero: clamp the output current to [-u_max, u_max] */
-    float u_max;         /* [A], finite and positive when saturate is set */
+    float u_max;         /* [A], finite and >= 0 always, > 0 when saturate is set */
 } enuvo_controller_config_t;
 
 /* The parameter file's gains for mode (saturation off). An unknown mode gives zero gains and

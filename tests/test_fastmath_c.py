@@ -1,0 +1,130 @@
+"""The generated controller's bad-input checks hold under -Ofast / -ffast-math (bit-pattern finite tests).
+
+The controller is compiled with the flags under test; a small driver compiled at -O0 (so its NaN and inf
+arguments are real) calls init and step with NaN theta0, NaN/inf dt, NaN/inf measurements, NaN/negative u_max
+and huge measurements, and prints each status and current. A good step must agree with the -O2 build.
+"""
+import shutil
+import subprocess
+
+import pytest
+
+from enuvo_gen import REPO_ROOT
+
+DRIVER = r"""
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+#include "enuvo_controller.h"
+
+typedef REAL real;
+
+static real from_bits(const char *what)
+{
+    /* NaN and inf made from bit patterns: no floating-point operation the compiler could fold */
+    real v;
+    if (sizeof(real) == 4) {
+        uint32_t b = strcmp(what, "nan") == 0 ? 0x7fc00000u : strcmp(what, "inf") == 0 ? 0x7f800000u : 0xff800000u;
+        memcpy(&v, &b, sizeof v);
+    } else {
+        uint64_t b = strcmp(what, "nan") == 0 ? 0x7ff8000000000000ull :
+                     strcmp(what, "inf") == 0 ? 0x7ff0000000000000ull : 0xfff0000000000000ull;
+        memcpy(&v, &b, sizeof v);
+    }
+    return v;
+}
+
+static void step(const char *name, enuvo_controller_state_t *st, const enuvo_controller_config_t *cfg,
+                 real theta, real phi, real theta_d, real phi_d, real dt)
+{
+    enuvo_controller_state_t before = *st;
+    real u = (real)123;
+    int status = (int)enuvo_controller_step(st, cfg, theta, phi, theta_d, phi_d, dt, &u);
+    int kept = memcmp(&before, st, sizeof before) == 0;
+    printf("%s %d %.9g %d\n", name, status, (double)u, kept);
+}
+
+int main(void)
+{
+    real nan = from_bits("nan"), inf = from_bits("inf"), ninf = from_bits("-inf");
+    enuvo_controller_config_t cfg = enuvo_controller_default_config(MODE);
+    enuvo_controller_config_t bad;
+    enuvo_controller_state_t st, other;
+    int i;
+    printf("init_nan_theta0 %d\n", (int)enuvo_controller_init(&other, &cfg, nan, (real)0));
+    printf("init_inf_phi0 %d\n", (int)enuvo_controller_init(&other, &cfg, (real)0, inf));
+    printf("init_ok %d\n", (int)enuvo_controller_init(&st, &cfg, (real)0.01, (real)0));
+    step("good", &st, &cfg, (real)0.01, (real)0, (real)0, (real)0, (real)1e-3);
+    step("nan_theta", &st, &cfg, nan, (real)0, (real)0, (real)0, (real)1e-3);
+    step("inf_phi", &st, &cfg, (real)0.01, inf, (real)0, (real)0, (real)1e-3);
+    step("nan_dt", &st, &cfg, (real)0.01, (real)0, (real)0, (real)0, nan);
+    step("inf_dt", &st, &cfg, (real)0.01, (real)0, (real)0, (real)0, inf);
+    step("ninf_dt", &st, &cfg, (real)0.01, (real)0, (real)0, (real)0, ninf);
+    step("zero_dt", &st, &cfg, (real)0.01, (real)0, (real)0, (real)0, (real)0);
+    bad = cfg; bad.saturate = 1; bad.u_max = nan;
+    step("nan_u_max_saturating", &st, &bad, (real)0.01, (real)0, (real)0, (real)0, (real)1e-3);
+    bad = cfg; bad.saturate = 0; bad.u_max = nan;
+    step("nan_u_max_not_saturating", &st, &bad, (real)0.01, (real)0, (real)0, (real)0, (real)1e-3);
+    bad = cfg; bad.saturate = 1; bad.u_max = inf;
+    step("inf_u_max", &st, &bad, (real)0.01, (real)0, (real)0, (real)0, (real)1e-3);
+    bad = cfg; bad.saturate = 0; bad.u_max = (real)-1;
+    step("negative_u_max", &st, &bad, (real)0.01, (real)0, (real)0, (real)0, (real)1e-3);
+    bad = cfg;
+    for (i = 0; i < ENUVO_CONTROLLER_N_GAINS; ++i) {
+        bad.gains[i] = nan;
+    }
+    step("nan_gains", &st, &bad, (real)0.01, (real)0, (real)0, (real)0, (real)1e-3);
+    step("huge", &st, &cfg, (real)1e30, (real)1e30, (real)1e30, (real)1e30, (real)1e-3);
+    step("good_again", &st, &cfg, (real)0.02, (real)0.001, (real)0, (real)0, (real)1e-3);
+    return 0;
+}
+"""
+
+EXPECTED = {  # name -> status (NULL_POINTER 1, NOT_INITIALISED 2, BAD_DT 3, BAD_MEASUREMENT 4, BAD_CONFIG 5,
+    # NONFINITE_RESULT 6); every non-OK status must give u = 0 and leave the state unchanged
+    "init_nan_theta0": 4, "init_inf_phi0": 4, "init_ok": 0, "good": 0, "nan_theta": 4, "inf_phi": 4,
+    "nan_dt": 3, "inf_dt": 3, "ninf_dt": 3, "zero_dt": 3, "nan_u_max_saturating": 5,
+    "nan_u_max_not_saturating": 5, "inf_u_max": 5, "negative_u_max": 5, "nan_gains": 6, "good_again": 0,
+}
+MODES = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
+
+
+def _run(tmp_path, cc, precision, mode, flags):
+    folder = REPO_ROOT / "generated" / ("c_float" if precision == "float" else "c")
+    tag = f"{cc}_{precision}_{mode}_{'_'.join(f.strip('-') for f in flags)}"
+    work = tmp_path / tag
+    work.mkdir()
+    (work / "driver.c").write_text(DRIVER)
+    real = "float" if precision == "float" else "double"
+    subprocess.run([cc, "-std=c99", *flags, "-c", str(folder / "enuvo_controller.c"), "-o", str(work / "ctl.o")],
+                   check=True, capture_output=True, text=True)
+    subprocess.run([cc, "-std=c99", "-O0", f"-DREAL={real}", f"-DMODE={MODES[mode]}", f"-I{folder}", "-c",
+                    str(work / "driver.c"), "-o", str(work / "driver.o")], check=True, capture_output=True, text=True)
+    subprocess.run([cc, *flags, str(work / "driver.o"), str(work / "ctl.o"), "-lm", "-o", str(work / "driver")],
+                   check=True, capture_output=True, text=True)
+    out = subprocess.run([str(work / "driver")], check=True, capture_output=True, text=True).stdout
+    rows = {}
+    for line in out.splitlines():
+        name, *rest = line.split()
+        rows[name] = tuple(int(v) if v.lstrip("-").isdigit() else float(v) for v in rest)
+    return rows
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("mode", ["bs_sf", "lq_est"])
+def test_bad_input_checks_hold_under_fast_math(tmp_path, cc, precision, mode):
+    if shutil.which(cc) is None:
+        pytest.skip(f"{cc} not found")
+    fast = _run(tmp_path, cc, precision, mode, ["-Ofast"])
+    plain = _run(tmp_path, cc, precision, mode, ["-O2"])
+    for name, status in EXPECTED.items():
+        row = fast[name]
+        assert row[0] == status, (name, row)
+        if len(row) > 1 and status != 0:
+            assert row[1] == 0.0 and row[2] == 1, (name, row)   # zero current, state unchanged
+        assert plain[name][0] == status, (name, plain[name])
+    assert fast["huge"][0] in (0, 6) and (fast["huge"][0] == 0 or fast["huge"][1] == 0.0)
+    for name in ("good", "good_again"):
+        u_fast, u_plain = fast[name][1], plain[name][1]
+        assert u_fast != 0.0 and abs(u_fast - u_plain) <= 1e-4 * abs(u_plain), (name, u_fast, u_plain)
