@@ -133,9 +133,18 @@ def _unlisted_file(folder: Path, marker: str, listed) -> str | None:
         rel = path.relative_to(folder).as_posix()
         if rel == marker or (path.is_dir() and not path.is_symlink()):
             continue
-        if rel not in listed:
+        if rel not in listed and not _our_temporary(rel, listed):
             return rel
     return None
+
+
+def _our_temporary(rel: str, listed) -> bool:
+    """``.name.enuvo-staging-XXXX`` beside a listed ``name``: the temporary of an interrupted replace_file."""
+    folder, _, base = rel.rpartition("/")
+    if not base.startswith(".") or STAGING_TAG not in base:
+        return False
+    name = base[1:base.index(STAGING_TAG)]
+    return (f"{folder}/{name}" if folder else name) in listed
 
 
 def check_folder(out: Path, marker: str, what: str, option: str = "--out") -> None:

@@ -144,7 +144,8 @@ def main(argv=None):
         func = getattr(importlib.import_module(module_name), func_name)
         return int(func(args) or 0)
     except EnuvoError as exc:
-        print(f"enuvo-gen {args.command}: error: {exc}", file=sys.stderr)
+        text = str(exc) if exc.exit_code != 2 else "\\n".join(str(exc).splitlines())  # bad input: one line
+        print(f"enuvo-gen {args.command}: error: {text}", file=sys.stderr)
         return exc.exit_code
     except BrokenPipeError:
         raise

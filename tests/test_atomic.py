@@ -203,3 +203,10 @@ def test_report_out_is_checked_before_the_work(tmp_path, capsys, make, match):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and match in err[0]
     assert sorted(os.listdir(tmp_path)) == before
+
+
+def test_an_interrupted_report_temporary_does_not_block_the_next_generation(tmp_path, swap_mode):
+    out = replace_folder(tmp_path / "out", MARKER, _fill({"r.md": b"<!-- r -->"}), "a test folder")
+    (out / f".r.md{STAGING_TAG}abcd1234").write_bytes(b"<!-- r, half")   # killed report --out
+    replace_folder(out, MARKER, _fill(NEW), "a test folder")
+    assert set(_tree(out)) == {"a.txt", "sub/b.txt", MARKER}
