@@ -16,8 +16,8 @@ from derive.paper import latex_names, printed_equations
 from derive.verify import Verdict, self_checks, verify_all
 
 from . import __version__
-from .numbers import load_checked, model_numbers
 from .errors import ParameterError
+from .numbers import load_checked, model_numbers
 from .params import Parameters, load_parameters
 
 __all__ = ["verification", "render_report", "report_text", "Check"]

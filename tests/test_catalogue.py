@@ -131,9 +131,14 @@ def no_work(monkeypatch):
         if stage == "file":
             targets.append((enuvo_gen.sim.cli, "load_model"))
         for module, name in targets:
+            original = getattr(module, name)
+
             def forbidden(*args, what=f"{module.__name__}.{name}", **kwargs):
                 raise AssertionError(f"a bad input reached {what}")
-            monkeypatch.setattr(module, name, forbidden)
+            # also where it was imported by name (from derive.model import build_model)
+            for mod in [module] + [m for n, m in list(sys.modules.items()) if n.startswith("enuvo_gen")]:
+                if getattr(mod, name, None) is original:
+                    monkeypatch.setattr(mod, name, forbidden)
     return install
 
 

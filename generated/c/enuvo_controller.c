@@ -3,7 +3,7 @@
  * Regenerate with: enuvo-gen generate [--params FILE] [--templates DIR]
  * Inputs (sha256):
  *   parameter file  9437978c71baaeaa6d07aaa06cbb2d2bceb3f2854aafb9d08fc2e65cf2df6579
- *   template controller.c.jinja  dcc7329e89342f76062b66f80a8f72faf691dda6b3a027fe37944d25e972c2a8
+ *   template controller.c.jinja  6ea7ef4ab53f04782c91b4b482c1d7a808eeea9dc9ccfdb18ba772b89420187b
  *   template macros.c.jinja  bea3a5a0e7fea77ee79c6f31eaa52f33ff02f7e1a178dfec630545dea93b73b8
  */
 
@@ -11,6 +11,17 @@
 
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+/* v is neither NaN nor infinite: all exponent bits set means inf or NaN. Tested on the bit pattern, not
+ * with isfinite()/isnan(), which -ffast-math and -Ofast may fold to "always finite". */
+static inline int enuvo_is_finite(double v)
+{
+    uint64_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    return (bits & UINT64_C(0x7ff0000000000000)) != UINT64_C(0x7ff0000000000000);
+}
 
 /* Plant parameters of the parameter file (the laws read c and a, the wheel term). */
 static const double enuvo_controller_parameters[11] = {
@@ -215,7 +226,7 @@ enuvo_status_t enuvo_controller_init(enuvo_controller_state_t *state, const enuv
     if (!enuvo_controller_mode_is_known(config->mode)) {
         return ENUVO_STATUS_BAD_CONFIG;
     }
-    if (!(isfinite(theta0) && isfinite(phi0))) {
+    if (!(enuvo_is_finite(theta0) && enuvo_is_finite(phi0))) {
         return ENUVO_STATUS_BAD_MEASUREMENT;
     }
     state->s[ENUVO_STATE_x_1] = 0.0; /* x_1 = 0.0 */
@@ -251,10 +262,12 @@ enuvo_status_t enuvo_controller_step(enuvo_controller_state_t *state, const enuv
     if (state->magic != ENUVO_CONTROLLER_MAGIC) {
         return ENUVO_STATUS_NOT_INITIALISED;
     }
-    if (!(isfinite(dt) && dt > 0.0)) {
+    if (!(enuvo_is_finite(dt) && dt > 0.0)) {
         return ENUVO_STATUS_BAD_DT;
     }
-    if (config->saturate && !(isfinite(config->u_max) && config->u_max > 0.0)) {
+    /* u_max must be a number in every build (>= 0, and > 0 when saturating) */
+    if (!enuvo_is_finite(config->u_max) || config->u_max < 0.0
+        || (config->saturate && !(config->u_max > 0.0))) {
         return ENUVO_STATUS_BAD_CONFIG;
     }
     y[0] = theta;
@@ -266,21 +279,21 @@ enuvo_status_t enuvo_controller_step(enuvo_controller_state_t *state, const enuv
     switch (config->mode) {
     case ENUVO_MODE_BS_EST:
         /* Paper: (6)-(9), Section 3.2 update laws, Section 4 wheel term, differentiator (14)-(15) (reads theta, phi) */
-        if (!(isfinite(y[0]) && isfinite(y[1]))) {
+        if (!(enuvo_is_finite(y[0]) && enuvo_is_finite(y[1]))) {
             return ENUVO_STATUS_BAD_MEASUREMENT;
         }
         enuvo_controller_bs_est_body(state->s, y, config->gains, enuvo_controller_parameters, u, sdot);
         break;
     case ENUVO_MODE_BS_SF:
         /* Paper: (6)-(9), Section 3.2 update laws, Section 4 wheel term (reads theta, phi, theta_d, phi_d) */
-        if (!(isfinite(y[0]) && isfinite(y[1]) && isfinite(y[2]) && isfinite(y[3]))) {
+        if (!(enuvo_is_finite(y[0]) && enuvo_is_finite(y[1]) && enuvo_is_finite(y[2]) && enuvo_is_finite(y[3]))) {
             return ENUVO_STATUS_BAD_MEASUREMENT;
         }
         enuvo_controller_bs_sf_body(state->s, y, config->gains, enuvo_controller_parameters, u, sdot);
         break;
     case ENUVO_MODE_LQ_EST:
         /* Paper: Section 6.3 LQ law, differentiator (14)-(15) (reads theta, phi) */
-        if (!(isfinite(y[0]) && isfinite(y[1]))) {
+        if (!(enuvo_is_finite(y[0]) && enuvo_is_finite(y[1]))) {
             return ENUVO_STATUS_BAD_MEASUREMENT;
         }
         enuvo_controller_lq_est_body(state->s, y, config->gains, enuvo_controller_parameters, u, sdot);
@@ -293,11 +306,11 @@ enuvo_status_t enuvo_controller_step(enuvo_controller_state_t *state, const enuv
     for (i = 0; i < ENUVO_CONTROLLER_N_STATE; ++i) {
         s_next[i] = state->s[i] + dt * sdot[i];
     }
-    if (!isfinite(u[0])) {
+    if (!enuvo_is_finite(u[0])) {
         return ENUVO_STATUS_NONFINITE_RESULT;
     }
     for (i = 0; i < ENUVO_CONTROLLER_N_STATE; ++i) {
-        if (!isfinite(s_next[i])) {
+        if (!enuvo_is_finite(s_next[i])) {
             return ENUVO_STATUS_NONFINITE_RESULT;
         }
     }
