@@ -38,9 +38,7 @@ def render_all(config=GenerateConfig()):
     from .specs import build_specs
 
     from ..report import report_text
-    from ..numbers import load_checked
-
-    from ..numbers import derived_functions
+    from ..numbers import derived_functions, load_checked
     from ..params import check_float_build
 
     model, params = load_checked(config.params_path)
