@@ -216,8 +216,8 @@ def test_controller_context_from_model_and_config():
     ctx = controller_context(build_specs(model), model, params, cfg, FLOAT, {})
     modes = {m.mode: m for m in ctx.modes}
     assert modes["bs_sf"].uses_measured_rates and not modes["bs_est"].uses_measured_rates
-    assert modes["bs_est"].finite_check == "isfinite(y[0]) && isfinite(y[1])"
-    assert "isfinite(y[2])" in modes["bs_sf"].finite_check
+    assert modes["bs_est"].finite_check == "enuvo_is_finite(y[0]) && enuvo_is_finite(y[1])"
+    assert "enuvo_is_finite(y[2])" in modes["bs_sf"].finite_check
     assert ctx.init_params.endswith("float theta0, float phi0")
     values = {v.index_name: v.expr for v in ctx.initial_values}
     assert values["ENUVO_STATE_xhat_theta"] == "theta0" and values["ENUVO_STATE_ghat"] == c_literal(cfg["g0"], FLOAT)
