@@ -5,7 +5,9 @@ every output folder and file byte-identical and no debris; a bad parameter file 
 derivation work (file-level probes) or before any verification or code generation (derived probes).
 Runs in-process through ``enuvo_gen.cli.main``; a few run through the real entry point as subprocesses.
 """
+import importlib
 import os
+import pkgutil
 import re
 import shutil
 import subprocess
@@ -21,7 +23,7 @@ from enuvo_gen.params import default_parameter_file
 
 DATA = Path(__file__).with_name("data") / "bad_inputs"
 PAPER = default_parameter_file().read_text()
-COMMANDS = ("derive", "verify", "report", "generate", "check", "simulate", "sweep", "export-c")
+COMMANDS = ("derive", "verify", "report", "generate", "check", "simulate", "sweep", "rates", "export-c")
 
 
 def _header(path):
@@ -112,6 +114,7 @@ def _argv(command, params, places):
         "check": ["check", *p, "--out", str(places["gen"])],
         "simulate": ["simulate", "fig5", *p, "--duration", "0.1", "--plot", str(places["scratch"] / "fig5.png")],
         "sweep": ["sweep", *p, "--samples", "1", "--plot", str(places["scratch"] / "sweep.png")],
+        "rates": ["rates", *p, "--json"],
         "export-c": ["export-c", *p, "--out", str(places["export"])],
     }[command]
 
@@ -120,12 +123,19 @@ def _argv(command, params, places):
 def no_work(monkeypatch):
     """Make the expensive stages fail loudly if a probe reaches them."""
     def install(stage):
+        # import every module first: one imported while a stage is patched would keep the patch for good
+        import enuvo_gen
+        for info in pkgutil.walk_packages(enuvo_gen.__path__, "enuvo_gen."):
+            if not info.name.endswith("__main__"):
+                importlib.import_module(info.name)
         import derive.model
         import derive.verify
         import enuvo_gen.codegen.specs
         import enuvo_gen.sim.cli
+        import enuvo_gen.sim.rates
         targets = [(derive.verify, "verify_all"), (enuvo_gen.codegen.specs, "build_specs"),
-                   (enuvo_gen.sim.cli, "Simulator"), (enuvo_gen.sim.cli, "simulate_scenario")]
+                   (enuvo_gen.sim.cli, "Simulator"), (enuvo_gen.sim.cli, "simulate_scenario"),
+                   (enuvo_gen.sim.cli, "simulate_scenario_checked"), (enuvo_gen.sim.rates, "rates")]
         if stage in ("file", "cli"):
             targets.append((derive.model, "build_model"))
         if stage == "file":
