@@ -9,7 +9,8 @@ still a generation of ours). The driver writes the old content into DIR (mode 07
 points of a ``new`` run into DIR/NAME/work/out, and for each selected point forks a child that installs
 ``enuvo_gen.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
 the old or the new content byte for byte, then runs ``new`` normally in-process and records what is left.
-The export's size measurement (a compiler run on the same sources) is computed once and reused, for speed.
+The export's size measurement (a compiler run on the same sources) is computed once and reused, and the
+flush to disk before the swap is skipped, for speed.
 """
 import json
 import os
@@ -51,6 +52,9 @@ def main_driver(spec_path, result_path):
         return sizes[config]
     export._measure = measured
     exchange = atomic._exchange
+    # The flush to disk before the swap (syncfs) guards against power loss, not process kills, and waits for
+    # every other writer on a shared machine: skipped here for speed, it has no kill point of its own.
+    atomic._sync_tree = lambda folder: None
     results = {}
     for name, job in spec["jobs"].items():
         root = Path(spec["root"]) / name

@@ -1,5 +1,10 @@
-"""SIGKILL generate and export-c at every write point: the folder holds the old or the new content, never
-missing, and the next normal run leaves no debris (fault injection through enuvo_gen.atomic.fault_hook)."""
+"""SIGKILL generate and export-c at their write and swap points: the folder holds the old or the new content,
+never missing, and the next normal run leaves no debris (fault injection through enuvo_gen.atomic.fault_hook).
+
+export-c is killed at every point, with renameat2 and with the two-rename fallback. generate shares the
+writer, so it is killed at every swap and removal point and at a few of its 20-odd file writes (first, a
+CasADi file, the manifest: the rest are the same code path), in both modes.
+"""
 import json
 import subprocess
 import sys
@@ -13,11 +18,11 @@ DRIVER = Path(__file__).with_name("kill_driver.py")
 SWAP_POINTS = ["staged", "exchanged", "renamed old", "swapped", "removed"]
 
 
+GENERATE_POINTS = ["wrote c/enuvo_controller.c", "wrote casadi/plant_ode.casadi", "wrote manifest.json",
+                   *SWAP_POINTS]
 JOBS = {
-    # every point with renameat2; the swap points (and two writes) with the two-rename fallback
     "generate": {"new": ["generate"], "old": None,
-                 "modes": {"exchange": "all",
-                           "two renames": ["wrote c/enuvo_model.c", "wrote manifest.json", *SWAP_POINTS]}},
+                 "modes": {"exchange": GENERATE_POINTS, "two renames": GENERATE_POINTS}},
     "export-c": {"new": ["export-c"], "old": ["export-c", "--precision", "double", "--mode", "lq_est"],
                  "modes": {"exchange": "all", "two renames": "all"}},
 }
@@ -67,6 +72,8 @@ def test_kill_at_every_point(killed, job, mode):
     if mode not in killed[job]:
         pytest.skip("renameat2 is not available here")
     r = killed[job][mode]
-    if r is not None and JOBS[job]["modes"][mode] == "all":
+    if JOBS[job]["modes"][mode] == "all":
         assert len(r["cases"]) == len(r["points"]) > 15
+    else:
+        assert {c["point"] for c in r["cases"]} >= {"wrote c/enuvo_controller.c", "wrote manifest.json"}
     _assert_safe(r, mode)
