@@ -40,7 +40,8 @@ _AT_FDCWD = -100
 _RENAME_EXCHANGE = 2
 _SYS_RENAMEAT2 = {"x86_64": 316, "aarch64": 276, "arm64": 276}
 _NO_EXCHANGE = {errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EXDEV}
-_renameat2 = None  # resolved lazily: a callable (src, dst, flags) -> (rc, errno), or False if unavailable
+#: renameat2, resolved lazily: a callable (src, dst, flags) -> (rc, errno), False if unavailable, None not yet.
+_renameat2: Callable[[Path, Path, int], tuple[int, int]] | bool | None = None
 
 
 def _point(name: str) -> None:
