@@ -148,7 +148,7 @@ def _our_temporary(rel: str, listed) -> bool:
     return (f"{folder}/{name}" if folder else name) in listed
 
 
-def check_folder(out: Path, marker: str, what: str, option: str = "--out") -> None:
+def check_folder(out: Path, marker: str, what: str, option: str = "--out", hint: str = "") -> None:
     """Refuse an ``out`` that is a file, or a non-empty folder enuvo-gen did not write (OutputError, exit 2).
 
     A folder is ours when ``out/marker`` says ``"generator": "enuvo-gen"``; when the marker lists its
@@ -190,7 +190,7 @@ def check_folder(out: Path, marker: str, what: str, option: str = "--out") -> No
     if isinstance(listed, (dict, list)):
         extra = _unlisted_file(out, marker, listed)
         if extra is not None:
-            raise OutputError(f"{option} {out}: holds {extra}, which enuvo-gen did not write; move it away "
+            raise OutputError(f"{option} {out}: holds {extra}, which enuvo-gen did not write; move it away{hint} "
                               f"or choose another folder")
 
 
@@ -300,9 +300,11 @@ class FolderWriter:
 
     def __init__(self, root: Path):
         self.root = root
+        self.names: list[str] = []   # what was written, relative to root (for a marker's file list)
 
     def write(self, name: str, data: bytes) -> Path:
         path = self.root / name
+        self.names.append(name)
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(path, "wb") as fh:
             fh.write(data)
@@ -352,7 +354,7 @@ def _os_error(option: str, out: Path, exc: OSError) -> OutputError:
 
 
 def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None], what: str,
-                   option: str = "--out") -> Path:
+                   option: str = "--out", hint: str = "") -> Path:
     """Write the folder ``out`` with ``fill(writer)`` (which must write ``marker``) and swap it in.
 
     Raises :class:`OutputError` (exit 2) for a target that is not ours, or one that cannot be written;
@@ -363,7 +365,7 @@ def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None],
         out = out.resolve()
     try:
         clean_debris(out, marker)
-        check_folder(out, marker, what, option)
+        check_folder(out, marker, what, option, hint)
         out.parent.mkdir(parents=True, exist_ok=True)
         mode = stat.S_IMODE(out.stat().st_mode) if out.is_dir() else 0o777 & ~_umask()
         staging = Path(tempfile.mkdtemp(prefix=f".{out.name}{STAGING_TAG}", dir=out.parent))
@@ -377,7 +379,7 @@ def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None],
         os.chmod(staging, mode)
         (staging / SENTINEL).unlink()
         _sync_tree(staging)
-        check_folder(out, marker, what, option)  # again: the folder may have changed while we rendered
+        check_folder(out, marker, what, option, hint)  # again: the folder may have changed while we rendered
         _point("staged")
         if out.is_dir() and _exchange(staging, out):
             _point("exchanged")

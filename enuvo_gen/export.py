@@ -207,10 +207,14 @@ def _regenerate_command(config):
     return " ".join(parts)
 
 
+#: Said when a previous export holds files export-c did not write (build products, a user's file).
+_CLEAN_HINT = " (`make clean` removes what make built)"
+
+
 def _check_out(out):
     from .atomic import check_folder
 
-    check_folder(out, EXPORT_MARKER, "an enuvo-gen export")
+    check_folder(out, EXPORT_MARKER, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
 def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs_est", saturation=None):
@@ -234,10 +238,10 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": config.mode, "saturation_a": config.saturation,
                   "substeps": SUBSTEPS, "duration_s": DURATION_S, "theta0_deg": THETA0_DEG,
-                  "regenerate": context["regenerate"]}
+                  "regenerate": context["regenerate"], "files": sorted(writer.names)}
         writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
 
-    return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export")
+    return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
 def run_export(args):

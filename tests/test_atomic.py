@@ -210,3 +210,20 @@ def test_an_interrupted_report_temporary_does_not_block_the_next_generation(tmp_
     (out / f".r.md{STAGING_TAG}abcd1234").write_bytes(b"<!-- r, half")   # killed report --out
     replace_folder(out, MARKER, _fill(NEW), "a test folder")
     assert set(_tree(out)) == {"a.txt", "sub/b.txt", MARKER}
+
+
+def test_export_refuses_a_previous_export_holding_build_products(tmp_path, capsys):
+    from enuvo_gen.export import EXPORT_MARKER, export_c
+
+    out = export_c(tmp_path / "pkg", precision="double", mode="lq_est")
+    listed = json.loads((out / EXPORT_MARKER).read_text())["files"]
+    assert sorted(listed) == sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
+                                    if p.is_file() and p.name != EXPORT_MARKER)
+    (out / "enuvo_controller.o").write_bytes(b"\x7fELF")
+    before = _tree(out)
+    assert main(["export-c", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds enuvo_controller.o, which enuvo-gen did not write" in err[0]
+    assert "make clean" in err[0] and _tree(out) == before
+    (out / "enuvo_controller.o").unlink()
+    assert main(["export-c", "--out", str(out)]) == 0

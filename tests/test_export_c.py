@@ -145,8 +145,10 @@ def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
 def test_export_replaces_a_previous_export(tmp_path):
     out = export_c(tmp_path / "pkg", precision="double", mode="bs_est")
     (out / "stale.o").write_text("old build output")
+    with pytest.raises(EnuvoError, match=r"holds stale\.o, which enuvo-gen did not write.*make clean"):
+        export_c(out, precision="float", mode="lq_est")   # never deletes a file it did not write
+    (out / "stale.o").unlink()
     export_c(out, precision="float", mode="lq_est")
-    assert not (out / "stale.o").exists()
     assert json.loads((out / EXPORT_MARKER).read_text())["precision"] == "float"
     assert [p.name for p in tmp_path.iterdir()] == ["pkg"]  # no temporary folder left behind
 
