@@ -58,7 +58,7 @@ def _resolve_renameat2():
         return _renameat2
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-    except OSError:
+    except (OSError, TypeError):
         return _renameat2
     func = getattr(libc, "renameat2", None)
     if func is not None:
@@ -315,9 +315,8 @@ class FolderWriter:
 def _sync_tree(folder: Path) -> None:
     """Flush the staged files to disk before the swap (one syncfs on Linux, else an fsync per file)."""
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        syncfs = getattr(libc, "syncfs", None)
-    except OSError:
+        syncfs = getattr(ctypes.CDLL(None, use_errno=True), "syncfs", None) if platform.system() == "Linux" else None
+    except (OSError, TypeError):
         syncfs = None
     if syncfs is not None:
         fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
@@ -337,7 +336,7 @@ def _sync_tree(folder: Path) -> None:
 
 def _fsync_dir(path: Path) -> None:
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
     except OSError:
         return
     try:
