@@ -20,6 +20,7 @@ _COMMANDS = {
     "sweep": "enuvo_gen.sim.cli:run_sweep",
     "rates": "enuvo_gen.sim.cli:run_rates",
     "export-c": "enuvo_gen.export:run_export",
+    "design": "enuvo_gen.design:run_design",
 }
 
 
@@ -130,9 +131,26 @@ def build_parser():
     _add_params(p)
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--precision", choices=("float", "double"), default="float")
-    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ")
-    p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default="bs_est")
-    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default=None,
+                   help="controller mode (default lq_est, the designed mode; docs/design.md)")
+    p.add_argument("--saturation", type=float, default=None, metavar="AMPS")
+    p.add_argument("--gains", choices=("design", "file"), default="design",
+                   help="design: run `enuvo-gen design` at --rate (default); file: the gains in --params as "
+                        "written (the paper's Section 6 gains by default: the paper variants)")
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="export even when the controller does not balance the nominal plant (said in the README)")
+
+    p = sub.add_parser("design", help="gains for the firmware rate: discrete LQR + placed velocity estimator")
+    _add_params(p)
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="controller rate (default 1000)")
+    p.add_argument("--u-max", type=float, default=1.0, metavar="A",
+                   help="current limit for Bryson's rule (default 1 A, assumed: the paper gives none)")
+    p.add_argument("--theta-max", type=float, default=5.0, metavar="DEG",
+                   help="tilt limit for Bryson's rule (default 5 deg)")
+    p.add_argument("--out", metavar="FILE.toml", default=None,
+                   help="write the parameter file with the designed gains (default: print it)")
+    p.add_argument("--json", action="store_true", help="print the design and its provenance as JSON")
     return parser
 
 

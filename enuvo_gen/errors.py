@@ -1,11 +1,12 @@
 """Domain exceptions of enuvo-gen: all under :class:`EnuvoError`, each also the built-in it refines.
 
 The command line turns every :class:`EnuvoError` into one line ``enuvo-gen CMD: error: ...`` and
-exits with its ``exit_code`` (2: bad input from the user, 1: everything else), never a traceback.
+exits with its ``exit_code`` (2: bad input from the user, 3: a controller that does not balance,
+1: everything else), never a traceback.
 """
 
 __all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
-           "SpecError", "CPrintError", "UntranslatableError", "OutputError"]
+           "SpecError", "CPrintError", "UntranslatableError", "UnstableError"]
 
 
 class EnuvoError(Exception):
@@ -56,8 +57,7 @@ class UntranslatableError(EnuvoError, TypeError):
     """A SymPy node or symbol the CasADi translator has no counterpart for."""
 
 
-class OutputError(EnuvoError, ValueError):
-    """An output path that cannot be used: a file where a folder is wanted, a folder or file enuvo-gen did
-    not write, a missing parent folder, a wrong extension, an unwritable location (exit 2)."""
+class UnstableError(EnuvoError, RuntimeError):
+    """A controller that does not balance the nominal plant in the sampled-data loop (exit 3)."""
 
-    exit_code = 2
+    exit_code = 3

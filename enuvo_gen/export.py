@@ -1,4 +1,5 @@
 """export-c: write the generated C controller as a self-contained, drop-in firmware folder."""
+import hashlib
 import json
 import math
 import os
@@ -10,11 +11,13 @@ from pathlib import Path
 
 from . import REPO_ROOT, __version__
 from .codegen.jinja_env import render_template
-from .errors import CompileError, ParameterError
+from .design import DesignLimits, design, design_json, design_toml
+from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
+from .errors import CompileError, EnuvoError, ParameterError, UnstableError
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "STEP_TIMING",
-           "STEP_TIMING_SOURCE"]
+           "STEP_TIMING_SOURCE", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE", "gate", "GateResult"]
 
 #: File that marks a folder as an export (only such a folder may be replaced by a new export).
 EXPORT_MARKER = "enuvo_export.json"
@@ -42,6 +45,13 @@ STEP_TIMING = {
 }
 #: Where STEP_TIMING comes from (printed in the exported README).
 STEP_TIMING_SOURCE = "enuvo-gen's `bench/bench_export.py` (results in its `bench/README.md`, section Export)"
+#: Initial angles [deg] from which export-c runs the controller it is about to write (the gate), nominal plant.
+GATE_ANGLES_DEG = (-10.0, -5.0, 5.0, 10.0)
+#: Where the exported gains come from: ``design`` (enuvo-gen design at the export's rate, the default) or
+#: ``file`` (as written in --params; with the shipped file these are the paper's Section 6 gains).
+GAIN_SOURCES = ("design", "file")
+#: Mode of a designed export: the LQ law on the differentiator's rate estimates (docs/design.md says why).
+DEFAULT_MODE = "lq_est"
 #: Generated sources copied into the export (from generated/c or generated/c_float).
 SOURCE_FILES = ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h")
 _MODES = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
@@ -76,9 +86,11 @@ class ExportConfig:
 
     precision: str = "float"
     rate: float = 1000.0
-    mode: str = "bs_est"
+    mode: str = DEFAULT_MODE
     saturation: float | None = None
     params_path: str | None = None
+    gains: str = "design"
+    allow_unstable: bool = False
 
     def __post_init__(self):
         if self.precision not in ("float", "double"):
@@ -94,6 +106,8 @@ class ExportConfig:
             raise ParameterError(f"--rate {self.rate!r}: {DURATION_S} s is not a whole number of periods")
         if self.saturation is not None and not (math.isfinite(self.saturation) and self.saturation > 0.0):
             raise ParameterError(f"--saturation must be a finite positive current in A, not {self.saturation!r}")
+        if self.gains not in GAIN_SOURCES:
+            raise ParameterError(f"--gains must be one of {', '.join(GAIN_SOURCES)}, not {self.gains!r}")
 
 
 def _literal(value, precision):
@@ -104,15 +118,131 @@ def _literal(value, precision):
     return text + ("f" if precision == "float" else "")
 
 
-def _sources(config):
-    """{file name: bytes} of the generated C of the chosen precision for the parameter file."""
+_RENDERED = {}
+
+
+def _render_c(path, blob):
+    """{relative path: bytes} of generated/c and generated/c_float for the parameter file ``path`` whose
+    content is ``blob`` (cached per content for the process: a test session renders each file once)."""
+    from .codegen.c_sources import render_c_sources
+    from .codegen.controller_config import controller_config
+    from .codegen.specs import build_specs
+    from .numbers import load_checked
+
+    key = hashlib.sha256(blob).hexdigest()
+    if key not in _RENDERED:
+        model, params = load_checked(str(path))
+        _RENDERED[key] = render_c_sources(build_specs(model), model, params, controller_config(model, params))[0]
+    return _RENDERED[key]
+
+
+def _sources(config, design_text=None):
+    """{file name: bytes} of the generated C of the chosen precision for the parameter file (or the design)."""
     sub = "c" if config.precision == "double" else "c_float"
-    if config.params_path is None:
+    if design_text is not None:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "design.toml"
+            path.write_text(design_text, encoding="utf-8")
+            files = _render_c(path, path.read_bytes())
+    elif config.params_path is None:
         folder = REPO_ROOT / "generated" / sub
         return {name: (folder / name).read_bytes() for name in SOURCE_FILES}
-    from .codegen.generate import GenerateConfig, render_all
-    files = render_all(GenerateConfig(params_path=str(config.params_path)))
+    else:
+        from .params import load_parameters
+        files = _render_c(config.params_path, (load_parameters(config.params_path), Path(config.params_path).read_bytes())[1])
     return {name: files[f"{sub}/{name}"] for name in SOURCE_FILES}
+
+
+@dataclass(frozen=True)
+class GateResult:
+    """The gate's runs: (theta0 [deg], substeps, exit status, time of the fall or None, peak |u|) per run."""
+
+    how: str
+    runs: tuple
+    passed: bool
+    failure: str
+
+    def worst(self):
+        return next((r for r in self.runs if r[2] != 0), None)
+
+
+def _gate_runs_c(folder, config):
+    """Build the package's own example with the host cc and run it from each gate angle, twice
+    (SUBSTEPS and 2*SUBSTEPS RK4 plant substeps per period); rows as in :class:`GateResult`."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    exe = folder / "gate_example"
+    sources = [str(folder / n) for n in ("main.c", "enuvo_controller.c", "enuvo_model.c")]
+    done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *sources, "-lm"], capture_output=True,
+                          text=True, cwd=folder)
+    if done.returncode != 0:
+        raise CompileError(f"{cc} failed on the export's example", done.stderr)
+    runs = []
+    for angle in GATE_ANGLES_DEG:
+        for substeps in (SUBSTEPS, 2 * SUBSTEPS):
+            r = subprocess.run([str(exe), repr(angle), str(substeps)], capture_output=True, text=True, cwd=folder)
+            rows = [line.split(",") for line in r.stdout.splitlines()[1:]]
+            u = [abs(float(row[5])) for row in rows] or [0.0]
+            fell = float(rows[-1][0]) + 1.0 / config.rate if r.returncode == 2 and rows else None
+            runs.append((angle, substeps, r.returncode, fell, max(u)))
+    return runs
+
+
+def _gate_runs_python(config, design_text):
+    """No C compiler: the same runs on enuvo-gen's Python sampled-data simulator (double)."""
+    from .design_check import balanced
+    from .sim.simulate import SimOptions, Simulator
+
+    model, spec = _python_controller(config, design_text)
+    runs = []
+    for substeps in (SUBSTEPS, 2 * SUBSTEPS):
+        sim = Simulator(model, SimOptions(rate=config.rate, max_substep=1.0 / (config.rate * substeps) * (1 + 1e-9),
+                                          u_max=config.saturation))
+        x0s = [[math.radians(a), 0.0, 0.0, 0.0] for a in GATE_ANGLES_DEG]
+        for angle, run in zip(GATE_ANGLES_DEG, sim.sampled_batch(spec, x0s, DURATION_S)):
+            status = 2 if run.fell else (0 if balanced(run) else 3)
+            runs.append((angle, substeps, status, run.t_end if run.fell else None, float(max(abs(run.u)))))
+    return sorted(runs)
+
+
+def _python_controller(config, design_text):
+    """(model, ControllerSpec) of what is exported, for enuvo-gen's Python simulator."""
+    from .params import load_parameters
+    from .sim.controllers import paper_controller
+    from .sim.loader import load_model
+
+    model = load_model()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "params.toml"
+        if design_text is not None:
+            path.write_text(design_text, encoding="utf-8")
+        else:
+            path.write_bytes(Path(config.params_path).read_bytes() if config.params_path else
+                             (REPO_ROOT / "enuvo_gen" / "data" / "paper.toml").read_bytes())
+        params = load_parameters(path)
+    return model, paper_controller(model, config.mode, params)
+
+
+def gate(folder, config, design_text=None):
+    """Run the controller about to be exported in closed loop with the nominal plant (docs/export.md).
+
+    With a C compiler: the package's own example (the exported controller and plant C, in the export's
+    precision) from every angle of GATE_ANGLES_DEG at SUBSTEPS and 2*SUBSTEPS plant substeps; without one,
+    enuvo-gen's Python sampled-data simulator (double). Passes when every run balances (example exit 0:
+    no fall, |theta| <= 0.1 deg and |phi'| <= 0.1 rad/s over the last second).
+    """
+    if shutil.which("cc") or shutil.which("gcc"):
+        how = f"the exported {config.precision} C example, host cc"
+        runs = _gate_runs_c(folder, config)
+    else:
+        how = "enuvo-gen's Python sampled-data simulator (double; no C compiler found)"
+        runs = _gate_runs_python(config, design_text)
+    bad = next((r for r in runs if r[2] != 0), None)
+    if bad is None:
+        return GateResult(how, tuple(runs), True, "")
+    angle, substeps, status, fell, _ = bad
+    what = (f"falls at t = {fell:.3f} s" if status == 2 else
+            "does not settle within 10 s" if status == 3 else f"returns a bad status (example exit {status})")
+    return GateResult(how, tuple(runs), False, f"from {angle:g} deg {what}")
 
 
 def _measure(folder, config):
@@ -181,6 +311,19 @@ def export_context(config):
         "params_text": "the paper's values shipped with enuvo-gen" if config.params_path is None
         else f"`{Path(config.params_path).name}`",
         "regenerate": _regenerate_command(config),
+        "gains_source": config.gains,
+        "allow_unstable": config.allow_unstable,
+        "gate_angles": ", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
+        "settle_theta_deg": repr(SETTLE_THETA_DEG),
+        "settle_phi_d": repr(SETTLE_PHI_D),
+        "settle_theta": _literal(math.radians(SETTLE_THETA_DEG), real),
+        "settle_phi_d_lit": _literal(SETTLE_PHI_D, real),
+        "settle_from_step": str(n_steps - int(round(SETTLE_WINDOW_S * config.rate))),
+        "deg_to_rad": repr(math.pi / 180.0),
+        "gate": None,
+        "design": None,
+        "evidence": None,
+        "gain_rows": [],
         "library_sources": ["enuvo_controller.c"],
         "example_sources": ["main.c", "enuvo_model.c"],
         "library_objects": ["enuvo_controller.o"],
@@ -201,9 +344,12 @@ def _regenerate_command(config):
     parts = ["enuvo-gen export-c --out DIR"]
     if config.params_path is not None:
         parts.append(f"--params {Path(config.params_path).name}")
-    parts += [f"--precision {config.precision}", f"--rate {config.rate!r}", f"--mode {config.mode}"]
+    parts += [f"--precision {config.precision}", f"--rate {config.rate!r}", f"--mode {config.mode}",
+              f"--gains {config.gains}"]
     if config.saturation is not None:
         parts.append(f"--saturation {config.saturation!r}")
+    if config.allow_unstable:
+        parts.append("--allow-unstable")
     return " ".join(parts)
 
 
@@ -217,36 +363,108 @@ def _check_out(out):
     check_folder(out, EXPORT_MARKER, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs_est", saturation=None):
-    """Write the export folder ``out_dir`` atomically (:func:`enuvo_gen.atomic.replace_folder`); return its Path."""
-    from .atomic import clean_debris, replace_folder
+_BS_GAINS = ("c_1", "c_2", "lambda_1", "gamma_2", "gamma_3", "q_1", "q_2", "q_3")
+#: Gains each mode's law reads (README table).
+_USED_GAINS = {"lq_est": ("k", "gamma", "K_1", "K_2", "K_3", "K_4"), "bs_est": _BS_GAINS + ("k", "gamma"),
+               "bs_sf": _BS_GAINS}
 
-    config = ExportConfig(precision=precision, rate=float(rate), mode=mode,
-                          saturation=None if saturation is None else float(saturation), params_path=params_path)
-    out = Path(os.path.abspath(out_dir))
-    clean_debris(out, EXPORT_MARKER)
+
+def _evidence(config, design_text, u_limit):
+    """design_check.summary of what is exported (Python sampled-data simulator, converged in the substep)."""
+    from .design_check import summary
+
+    model, spec = _python_controller(config, design_text)
+    used = _USED_GAINS[config.mode]
+    rows = [(name, repr(value)) for name, value in zip(model.gain_names, spec.gains) if name in used]
+    return summary(model, spec, config.rate, u_limit), rows
+
+
+def _refusal(config, result):
+    """The one line export-c prints when the gate fails."""
+    fix = (f"run `enuvo-gen design{' --params ' + str(config.params_path) if config.params_path else ''} "
+           f"--rate {config.rate:g} --out design.toml` and export it with `--params design.toml --gains file`")
+    if config.gains == "design" or config.mode != DEFAULT_MODE:
+        fix = (f"export the designed controller (`--mode {DEFAULT_MODE} --gains design`, see "
+               f"`enuvo-gen design --rate {config.rate:g}`)")
+    return (f"not exported: mode {config.mode} at {config.rate:g} Hz ({config.precision}, gains {config.gains}) "
+            f"{result.failure} on the nominal plant; {fix}, or pass --allow-unstable")
+
+
+def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=None, saturation=None,
+             gains="design", allow_unstable=False):
+    """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
+
+    Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
+    the nominal plant from every gate angle, unless ``allow_unstable``.
+    """
+    config = ExportConfig(precision=precision, rate=float(rate), mode=DEFAULT_MODE if mode is None else mode,
+                          saturation=None if saturation is None else float(saturation), params_path=params_path,
+                          gains=gains, allow_unstable=bool(allow_unstable))
+    out = Path(out_dir).resolve()
     _check_out(out)
-    sources = _sources(config)
-
-    def fill(writer):
+    design_text, design_info, u_limit = None, None, DesignLimits().u_max
+    if config.gains == "design":
+        if config.mode != DEFAULT_MODE:
+            raise ParameterError(f"--mode {config.mode}: enuvo-gen design designs {DEFAULT_MODE} only (backstepping "
+                                 f"is not designed, see docs/design.md); use --gains file for the paper's gains")
+        d = design(params_path, rate=config.rate)
+        design_text, design_info, u_limit = design_toml(d), design_json(d), d.limits.u_max
+    if config.saturation is not None:
+        u_limit = config.saturation
+    sources = _sources(config, design_text)
+    context = export_context(config)
+    # The gate: run what is about to be written, before anything is written.
+    with tempfile.TemporaryDirectory() as work:
+        work = Path(work)
         for name in sorted(sources):
-            writer.write(name, sources[name])
-        context = export_context(config)
-        context["sizes"] = _measure(writer.root, config)
+            (work / name).write_bytes(sources[name])
+        (work / "main.c").write_text(render_template("export/main.c.jinja", context), encoding="utf-8")
+        result = gate(work, config, design_text)
+        context["sizes"] = _measure(work, config)
+    if not result.passed and not config.allow_unstable:
+        raise UnstableError(_refusal(config, result))
+    context["gate"] = {"how": result.how, "passed": result.passed, "failure": result.failure,
+                       "peak": f"{max(r[4] for r in result.runs):.3g}"}
+    context["design"] = design_info
+    context["evidence"], context["gain_rows"] = _evidence(config, design_text, u_limit)
+    if design_text is not None:
+        context["files"] = sorted(context["files"] + ["design.toml"])
+        context["file_descriptions"]["design.toml"] = ("the designed gains (enuvo-gen design, a parameter file: "
+                                                       "`--params design.toml` reproduces this export)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        for name in sorted(sources):
+            (tmp / name).write_bytes(sources[name])
+        if design_text is not None:
+            (tmp / "design.toml").write_text(design_text, encoding="utf-8")
+        (tmp / "qemu").mkdir()
         for template, name in sorted(_TEMPLATES.items()):
             writer.write(name, render_template(template, context).encode("utf-8"))
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": config.mode, "saturation_a": config.saturation,
                   "substeps": SUBSTEPS, "duration_s": DURATION_S, "theta0_deg": THETA0_DEG,
-                  "regenerate": context["regenerate"], "files": sorted(writer.names)}
-        writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
-
-    return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
+                  "gains": config.gains, "gate_passed": result.passed, "allow_unstable": config.allow_unstable,
+                  "regenerate": context["regenerate"]}
+        (tmp / EXPORT_MARKER).write_text(json.dumps(marker, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        os.chmod(tmp, 0o755)
+        _check_out(out)  # again: the folder may have changed while we rendered
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+            os.replace(out, old / "x")
+            os.replace(tmp, out)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
 
 
 def run_export(args):
     """CLI entry point of ``enuvo-gen export-c``."""
     out = export_c(args.out, params_path=args.params, precision=args.precision, rate=args.rate, mode=args.mode,
-                   saturation=args.saturation)
+                   saturation=args.saturation, gains=args.gains, allow_unstable=args.allow_unstable)
     print(f"wrote {out}")
     return 0

@@ -28,15 +28,7 @@ GAIN_KEYS = (
     ("gamma", "1/s^2", "positive"),
 )
 GAIN_SETS = ("state_feedback", "output_feedback")
-#: Unit of [lq].K, z = (theta, phi, theta', phi').
-K_UNIT = "A/rad, A/rad, A s/rad, A s/rad"
-_SECTIONS = {"plant", "controller", "lq"}
-#: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
-#: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
-FLOAT32_MAX = 3.4028234663852886e38
-FLOAT32_MIN = 1.1754943508222875e-38
-#: A parameter file is a few kB; anything larger than this is refused before it is parsed.
-MAX_FILE_BYTES = 1 << 20
+_SECTIONS = {"plant", "controller", "lq", "design"}
 
 
 def default_parameter_file():
@@ -53,6 +45,7 @@ class Parameters:
     plant: dict
     gains: dict          # gain set name -> {key: value}
     K: tuple
+    design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
 
     def plant_vector(self):
         return tuple(self.plant[k] for k, _, _ in PLANT_KEYS)
@@ -228,8 +221,11 @@ def load_parameters(path=None):
     if not isinstance(raw_K, list) or len(raw_K) != 4:
         _fail(path, "lq.K", f"must be a list of 4 numbers (theta, phi, theta', phi'), got {_describe(raw_K)}")
     K = tuple(_number(path, f"lq.K[{j}]", v, None) for j, v in enumerate(raw_K))
+    design = data.get("design")
+    if design is not None and not isinstance(design, dict):
+        _fail(path, "design", "must be a table")
     return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(),
-                      plant=plant, gains=gains, K=K)
+                      plant=plant, gains=gains, K=K, design=design)
 
 
 def check_mass_matrix(params, mass_matrix, samples=181):

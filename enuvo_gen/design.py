@@ -1,0 +1,346 @@
+r"""design: controller gains for the firmware rate from the derived linearisation (discrete LQR + estimator).
+
+Beyond the paper (the paper tunes its gains by hand for continuous time). The rule, documented in
+``docs/design.md``:
+
+* **LQ** (mode ``lq_est``, law :math:`u = +K z`, :math:`z = (\theta, \phi, \dot\theta, \dot\phi)`):
+  exact zero-order-hold discretisation :math:`A_d = e^{A\Delta t}`, :math:`B_d = \int_0^{\Delta t}
+  e^{A\tau}d\tau\,B` of the derived linearisation (``Model.linearization``) at the rate, then the
+  discrete-time Riccati equation (``scipy.linalg.solve_discrete_are``) with Bryson's rule
+  :math:`Q = \mathrm{diag}(1/\theta_\max^2, 1/\dot\theta_\max^2, 1/\phi_\max^2, 1/\dot\phi_\max^2)`,
+  :math:`R = 1/u_\max^2` (an unstated limit, ``None``, gives weight 0) and
+  :math:`K_x = -(R + B_d^TPB_d)^{-1}B_d^TPA_d`.
+* **Velocity estimation**: the paper's differentiator (14)-(15), whose error poles (the sgn term
+  dropped near :math:`e = 0`) are the roots of :math:`s^2 + ks + \gamma`. Placed at
+  :math:`\omega_e` with damping :math:`\zeta`: :math:`k = 2\zeta\omega_e`, :math:`\gamma = \omega_e^2`,
+  :math:`\omega_e` = ``ESTIMATOR_MULTIPLE`` times the closed-loop bandwidth (largest
+  :math:`|\ln z_i|/\Delta t` of :math:`A_d + B_dK_x`), capped at ``ESTIMATOR_CAP``:math:`/\Delta t`
+  so that the forward-Euler poles :math:`1 + s\Delta t` stay well inside the unit disc and far
+  below Nyquist (:math:`\pi/\Delta t`).
+* **Proof on the linear loop**: the spectral radius of the *full* linearised sampled-data loop
+  (:func:`loop_matrix`: plant ZOH + the controller's own forward-Euler states), which must be < 1.
+
+Backstepping is not designed here; ``docs/design.md`` shows why (the wheel term's structure).
+"""
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import ParameterError, UnstableError
+
+__all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
+           "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
+           "design_controller", "design_toml", "design_json", "design_command", "run_design"]
+
+DEFAULT_RATE = 1000.0
+#: Estimator bandwidth as a multiple of the closed-loop bandwidth (a rate estimate 5x faster than the loop).
+ESTIMATOR_MULTIPLE = 5.0
+#: Damping of the differentiator's error poles (1: critically damped, no overshoot of the rate estimate).
+ESTIMATOR_ZETA = 1.0
+#: Largest omega_e * dt: forward-Euler poles at z = 1 - omega_e dt >= 0.5 (Nyquist is omega dt = pi).
+ESTIMATOR_CAP = 0.5
+_RULE = ("discrete LQR (scipy.linalg.solve_discrete_are) on the exact ZOH discretisation of the derived "
+         "linearisation, Q and R by Bryson's rule on the limits; differentiator (14)-(15) with error poles "
+         "s^2 + k s + gamma placed at omega_e = min(ESTIMATOR_MULTIPLE * closed-loop bandwidth, "
+         "ESTIMATOR_CAP / dt), damping zeta")
+
+
+@dataclass(frozen=True)
+class DesignLimits:
+    """Bryson's-rule limits. ``None`` leaves a state unweighted.
+
+    Defaults: 5 deg of tilt; the tilt rate unweighted (it is the estimator's, and Bryson's rule on it
+    only moves the fast pole); one wheel turn (2 pi rad); 10 rad/s of wheel rate (0.25 m/s with the
+    paper's 2.485 cm wheel); 1 A of current (an assumed limit: the paper states none; set your driver's).
+    """
+
+    theta_max_deg: float = 5.0
+    theta_d_max: float | None = None
+    phi_max: float | None = 2.0 * math.pi
+    phi_d_max: float | None = 10.0
+    u_max: float = 1.0
+
+    def __post_init__(self):
+        for name in ("theta_max_deg", "theta_d_max", "phi_max", "phi_d_max", "u_max"):
+            value = getattr(self, name)
+            if value is None and name not in ("theta_max_deg", "u_max"):
+                continue
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                flag = {"theta_max_deg": "--theta-max", "u_max": "--u-max"}.get(name, name)
+                raise ParameterError(f"{flag} must be a finite positive number, not {value!r}")
+
+    def weights(self):
+        """(Q diagonal in x order (theta, theta', phi, phi'), R)."""
+        limits = (math.radians(self.theta_max_deg), self.theta_d_max, self.phi_max, self.phi_d_max)
+        return tuple(0.0 if v is None else 1.0 / v**2 for v in limits), 1.0 / self.u_max**2
+
+
+def zoh(A, B, dt):
+    r"""Exact zero-order-hold discretisation :math:`(e^{A\Delta t}, \int_0^{\Delta t} e^{A\tau}d\tau B)`."""
+    from scipy.linalg import expm
+
+    n, m = A.shape[0], B.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = expm(M * dt)
+    return E[:n, :n], E[:n, n:]
+
+
+def dlqr(Ad, Bd, Q, R):
+    """Discrete LQR: K (law u = +K x) and the Riccati solution P."""
+    from scipy.linalg import solve_discrete_are
+
+    P = solve_discrete_are(Ad, Bd, Q, R)
+    K = -np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+    return K, P
+
+
+def place_differentiator(omega, zeta=ESTIMATOR_ZETA):
+    r"""(k, gamma) with the error poles (roots of :math:`s^2 + ks + \gamma`) at natural frequency omega."""
+    return 2.0 * zeta * omega, omega**2
+
+
+def spectral_radius(F):
+    return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
+
+
+def loop_matrix(model, spec, rate, p_plant=None):
+    r"""The full linearised sampled-data loop of ``spec`` at the upright, one period per step.
+
+    State :math:`w = (x, s)`: :math:`x_{k+1} = A_dx_k + B_du_k` (exact ZOH of the derived
+    linearisation at ``p_plant``, default the controller's nominal plant), :math:`u_k = D_{uy}Cx_k +
+    D_{us}s_k`, :math:`s_{k+1} = s_k + \Delta t(D_{sy}Cx_k + D_{ss}s_k)`: the controller's Jacobians at
+    its initial state for x = 0 (ghat = g(0)), :math:`y = Cx = (\theta, \phi, \dot\theta, \dot\phi)`.
+    The differentiator's :math:`\hat\epsilon\,\mathrm{sgn}(e)` and :math:`|e|` have zero derivative at
+    e = 0, so they drop out. Controller states whose linearised rate is identically zero (ghat, the
+    bound estimates, states a mode does not use) hold their value: each only adds the eigenvalue 1
+    (its row is a unit row), so they are removed. Returns (matrix, names of the kept states).
+    """
+    import casadi as ca
+
+    dt = 1.0 / rate
+    p_plant = spec.nominal if p_plant is None else p_plant
+    A, B = model.linearization(p_plant)
+    Ad, Bd = zoh(A, B, dt)
+    law = spec.law(model)
+    s = ca.SX.sym("s", 10)
+    y = ca.SX.sym("y", 4)
+    u, sdot = law(s, y, list(spec.gains), list(spec.nominal))
+    jac = ca.Function("loop_jacobians", [s, y], [ca.jacobian(u, s), ca.jacobian(u, y), ca.jacobian(sdot, s),
+                                      ca.jacobian(sdot, y)])
+    s0 = spec.initial_state(model, np.zeros(4))
+    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(4)))
+    C = np.zeros((4, 4))
+    C[0, 0], C[1, 2], C[2, 1], C[3, 3] = 1.0, 1.0, 1.0, 1.0      # y = (theta, phi, theta', phi') of x
+    F = np.block([[Ad + Bd @ Duy @ C, Bd @ Dus],
+                  [dt * Dsy @ C, np.eye(10) + dt * Dss]])
+    keep = [j for j in range(14) if j < 4 or np.any(Dss[j - 4] != 0.0) or np.any(Dsy[j - 4] != 0.0)]
+    names = ["theta", "theta_d", "phi", "phi_d"] + list(model.state_names)
+    return F[np.ix_(keep, keep)], [names[j] for j in keep]
+
+
+def _pairs(values):
+    return [[float(np.real(v)), float(np.imag(v))] for v in sorted(values, key=lambda z: (z.real, z.imag))]
+
+
+@dataclass(frozen=True)
+class Design:
+    """The result of :func:`design` (everything the TOML and ``--json`` record)."""
+
+    rate: float
+    limits: DesignLimits
+    Q: tuple
+    R: float
+    K: tuple                      # z order (theta, phi, theta', phi'), law u = +K z
+    k: float
+    gamma: float
+    bandwidth: float              # closed-loop bandwidth of the LQ state feedback [rad/s]
+    omega_e: float                # estimator bandwidth [rad/s]
+    capped: bool
+    lq_eigenvalues_z: list
+    lq_eigenvalues_s: list
+    loop_eigenvalues: list
+    loop_spectral_radius: float
+    loop_states: list
+    params_path: str | None
+    params: object = field(repr=False)
+
+    @property
+    def settling_rate(self):
+        """-ln(rho) / dt [1/s]: the slowest decay rate of the full linear loop."""
+        return -math.log(self.loop_spectral_radius) * self.rate
+
+
+def design_controller(model, params, gains=None, nominal=None, name="lq_est_design"):
+    """A :class:`~enuvo_gen.sim.controllers.ControllerSpec` of lq_est with the given gain vector."""
+    from .sim.controllers import paper_controller
+
+    base = paper_controller(model, "lq_est", params)
+    return replace(base, name=name, gains=tuple(gains if gains is not None else base.gains),
+                   nominal=tuple(nominal if nominal is not None else base.nominal),
+                   label="LQ (designed: discrete LQR + placed differentiator) [beyond the paper]")
+
+
+def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=None):
+    """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
+    from .params import load_parameters
+    from .sim.loader import load_model
+
+    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+        raise ParameterError(f"--rate must be a finite positive number of Hz, not {rate!r}")
+    params = load_parameters(params_path)
+    model = load_model() if model is None else model
+    p = params.plant_vector()
+    dt = 1.0 / rate
+    A, B = model.linearization(p)
+    Ad, Bd = zoh(A, B, dt)
+    q, r = limits.weights()
+    Kx, _ = dlqr(Ad, Bd, np.diag(q), np.array([[r]]))
+    z = np.linalg.eigvals(Ad + Bd @ Kx)
+    s_eq = np.log(z.astype(complex)) * rate
+    bandwidth = float(np.max(np.abs(s_eq)))
+    omega_e = ESTIMATOR_MULTIPLE * bandwidth
+    capped = omega_e * dt > ESTIMATOR_CAP
+    omega_e = min(omega_e, ESTIMATOR_CAP * rate)
+    k, gamma = place_differentiator(omega_e)
+    K = tuple(float(v) for v in Kx.ravel()[[0, 2, 1, 3]])
+    gains = list(design_controller(model, params).gains)
+    gains[model.gain_names.index("k")] = k
+    gains[model.gain_names.index("gamma")] = gamma
+    gains[10:14] = K
+    spec = design_controller(model, params, gains)
+    F, names = loop_matrix(model, spec, rate)
+    eig = np.linalg.eigvals(F)
+    rho = spectral_radius(F)
+    result = Design(rate=float(rate), limits=limits, Q=tuple(q), R=r, K=K, k=k, gamma=gamma,
+                    bandwidth=bandwidth, omega_e=omega_e, capped=capped, lq_eigenvalues_z=_pairs(z),
+                    lq_eigenvalues_s=_pairs(s_eq), loop_eigenvalues=_pairs(eig), loop_spectral_radius=rho,
+                    loop_states=names, params_path=None if params_path is None else str(params_path),
+                    params=params)
+    if not rho < 1.0:
+        raise UnstableError(f"design at {rate:g} Hz: the linearised sampled-data loop has spectral radius "
+                            f"{rho:.6f} >= 1 (unstable); try a higher --rate or a larger --u-max")
+    return result
+
+
+def design_command(params_path=None, rate=DEFAULT_RATE, out="design.toml"):
+    """The ``enuvo-gen design`` command line that reproduces a design (for messages and READMEs)."""
+    parts = ["enuvo-gen design"]
+    if params_path is not None:
+        parts.append(f"--params {params_path}")
+    parts += [f"--rate {rate:g}", f"--out {out}"]
+    return " ".join(parts)
+
+
+# ------------------------------------------------------------------------------- output
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v)           # a JSON string (ASCII, escaped) is a TOML basic string
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _entry(value, unit, source):
+    return "{ " + f"value = {_toml_value(value)}, unit = {_toml_value(unit)}, source = {_toml_value(source)}" + " }"
+
+
+def design_json(d):
+    """The design as a JSON-ready dict (``enuvo-gen design --json``; also the TOML's [design] table)."""
+    lim = d.limits
+    return {
+        "generator": f"enuvo-gen {__version__} design",
+        "mode": "lq_est",
+        "rate_hz": d.rate,
+        "rule": _RULE,
+        "limits": {"theta_max_deg": lim.theta_max_deg, "theta_d_max_rad_s": lim.theta_d_max,
+                   "phi_max_rad": lim.phi_max, "phi_d_max_rad_s": lim.phi_d_max, "u_max_a": lim.u_max},
+        "Q_diagonal_x": list(d.Q),
+        "R": d.R,
+        "K": list(d.K),
+        "k": d.k,
+        "gamma": d.gamma,
+        "closed_loop_bandwidth_rad_s": d.bandwidth,
+        "estimator_bandwidth_rad_s": d.omega_e,
+        "estimator_multiple": ESTIMATOR_MULTIPLE,
+        "estimator_zeta": ESTIMATOR_ZETA,
+        "estimator_capped": d.capped,
+        "lq_closed_loop_eigenvalues_z": d.lq_eigenvalues_z,
+        "lq_closed_loop_eigenvalues_s": d.lq_eigenvalues_s,
+        "loop_states": list(d.loop_states),
+        "loop_eigenvalues_z": d.loop_eigenvalues,
+        "loop_spectral_radius": d.loop_spectral_radius,
+        "loop_decay_rate_per_s": d.settling_rate,
+        "source_parameter_file": d.params_path or "enuvo-gen's paper.toml",
+        "source_parameter_sha256": d.params.sha256,
+    }
+
+
+def design_toml(d):
+    """A parameter file (the schema every ``--params`` command reads) with the designed gains and provenance."""
+    from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
+
+    params = d.params
+    src = Path(d.params_path).name if d.params_path else "enuvo-gen's paper.toml"
+    info = design_json(d)
+    lines = [f"# Written by enuvo-gen {__version__} design at {d.rate:g} Hz (beyond the paper; docs/design.md).",
+             f"# Reproduce with: {design_command(d.params_path, d.rate)}",
+             "# Mode lq_est uses [lq] K and k, gamma of [controller.output_feedback]; the backstepping gains",
+             f"# are those of {src}, not designed (docs/design.md says why).", "", "[plant]"]
+    for key, unit, _ in PLANT_KEYS:
+        lines.append(f"{key} = {_entry(params.plant[key], unit, f'from {src}')}")
+    for gain_set in GAIN_SETS:
+        lines += ["", f"[controller.{gain_set}]"]
+        for key, unit, _ in GAIN_KEYS:
+            if key in ("k", "gamma"):
+                value = d.k if key == "k" else d.gamma
+                how = (f"enuvo-gen design: error poles s^2 + k s + gamma at omega_e = {d.omega_e:.6g} rad/s, "
+                       f"zeta = {ESTIMATOR_ZETA:g}")
+            else:
+                value, how = params.gains[gain_set][key], f"from {src} (not designed)"
+            lines.append(f"{key} = {_entry(value, unit, how)}")
+    lines += ["", "[lq]",
+              f"K = {_entry(list(d.K), 'A/rad, A/rad, A s/rad, A s/rad', 'enuvo-gen design: discrete LQR, u = +K z, z = (theta, phi, theta_d, phi_d)')}",
+              "", "[design]"]
+    nested = {}
+    for key, value in info.items():
+        if isinstance(value, dict):
+            nested[key] = value
+        elif value is not None:
+            lines.append(f"{key} = {_toml_value(value)}")
+    for key, table in nested.items():
+        lines += ["", f"[design.{key}]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None]
+    return "\n".join(lines) + "\n"
+
+
+def run_design(args):
+    """CLI entry point of ``enuvo-gen design``."""
+    limits = DesignLimits(theta_max_deg=args.theta_max, u_max=args.u_max)
+    d = design(args.params, rate=args.rate, limits=limits)
+    text = design_toml(d)
+    if args.out:
+        out = Path(args.out)
+        if out.exists() and out.is_dir():
+            raise ParameterError(f"--out {out} is a folder; give a file name such as design.toml")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(out)
+    if args.json:
+        print(json.dumps(design_json(d), indent=2, sort_keys=True))
+    elif not args.out:
+        print(text, end="")
+    else:
+        print(f"wrote {args.out}: lq_est at {d.rate:g} Hz, K = {', '.join(f'{v:.6g}' for v in d.K)}, "
+              f"k = {d.k:.6g}, gamma = {d.gamma:.6g}, loop spectral radius {d.loop_spectral_radius:.6f}")
+    return 0

@@ -1,0 +1,147 @@
+r"""Closed-loop evidence for a controller at a rate: settles or falls, region of attraction, peak current, robustness.
+
+Every verdict is taken twice, with the plant integrated by ``SUBSTEPS`` and by ``2 * SUBSTEPS`` RK4 steps
+per period (the sampled-data rule of the generated C: u_k from s_k held, s_{k+1} = s_k + dt sdot_k), and
+counts only where the two agree (:func:`converged_runs`); an angle where they disagree ends the region.
+
+*Balanced* (:func:`balanced`): no fall (|theta| < 90 deg, finite) and, over the last ``SETTLE_WINDOW_S``
+of the run, |theta| <= ``SETTLE_THETA_DEG`` and |phi'| <= ``SETTLE_PHI_D``. By the model's symmetry
+(theta, phi, u) -> (-theta, -phi, -u), positive initial angles suffice for the region of attraction.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_WINDOW_S", "ROA_GRID_DEG",
+           "ROBUST_FACTORS", "Verdict", "balanced", "settling_time", "converged_runs", "region_of_attraction",
+           "robustness", "summary"]
+
+SUBSTEPS = 10
+DURATION_S = 10.0
+SETTLE_THETA_DEG = 0.1
+SETTLE_PHI_D = 0.1
+SETTLE_WINDOW_S = 1.0
+#: Region of attraction: coarse grid of initial angles [deg], refined in 1 deg steps below the first failure.
+ROA_GRID_DEG = tuple(float(a) for a in range(5, 90, 5))
+#: Plant parameters perturbed for robustness and by how much (every sign combination, 8 plants).
+ROBUST_FACTORS = {"m": 0.2, "l": 0.2, "J_p": 0.2}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One converged run: ``balanced`` or not, the time of a fall (None), settling time, peak |u|."""
+
+    theta0_deg: float
+    balanced: bool
+    fell_at: float | None
+    settling_time: float | None
+    peak_current: float
+    converged: bool
+
+
+def balanced(run):
+    if run.fell or run.t_end < run.duration - 1e-9:
+        return False
+    tail = run.t >= run.duration - SETTLE_WINDOW_S
+    return bool(np.all(np.abs(run.x[tail, 0]) <= math.radians(SETTLE_THETA_DEG))
+                and np.all(np.abs(run.x[tail, 3]) <= SETTLE_PHI_D))
+
+
+def settling_time(run, band=0.02):
+    """First time after which |theta| stays within ``band`` of |theta(0)| (None if never)."""
+    th = np.abs(run.x[:, 0])
+    outside = np.nonzero(th > band * abs(run.theta0))[0]
+    if run.fell or (len(outside) and outside[-1] == len(th) - 1):
+        return None
+    return float(run.t[outside[-1] + 1]) if len(outside) else 0.0
+
+
+_SIMULATORS = {}
+
+
+def _simulator(model, rate, substeps, u_max):
+    """One Simulator per (model, rate, substeps, u_max) per process: its compiled step functions are reused."""
+    from .sim.simulate import SimOptions, Simulator
+
+    key = (id(model), float(rate), substeps, u_max)
+    if key not in _SIMULATORS or _SIMULATORS[key][0] is not model:
+        options = SimOptions(rate=rate, max_substep=1.0 / (rate * substeps) * (1 + 1e-9), u_max=u_max)
+        _SIMULATORS[key] = (model, Simulator(model, options))
+    return _SIMULATORS[key][1]
+
+
+def converged_runs(model, spec, rate, angles_deg, u_max=None, p_plants=None, duration=DURATION_S):
+    """[Verdict] per initial angle, from runs at SUBSTEPS and 2*SUBSTEPS (converged = same verdict)."""
+    x0s = [[math.radians(a), 0.0, 0.0, 0.0] for a in angles_deg]
+    coarse = _simulator(model, rate, SUBSTEPS, u_max).sampled_batch(spec, x0s, duration, p_plants)
+    fine = _simulator(model, rate, 2 * SUBSTEPS, u_max).sampled_batch(spec, x0s, duration, p_plants)
+    out = []
+    for a, r1, r2 in zip(angles_deg, coarse, fine):
+        b1, b2 = balanced(r1), balanced(r2)
+        out.append(Verdict(theta0_deg=float(a), balanced=b1 and b2, fell_at=r1.t_end if r1.fell else None,
+                           settling_time=settling_time(r1), peak_current=float(np.max(np.abs(r1.u))),
+                           converged=b1 == b2))
+    return out
+
+
+def region_of_attraction(model, spec, rate, u_max=None, grid=ROA_GRID_DEG):
+    """Largest whole-degree angle A such that the starts tried up to A balance (converged); 0 if none.
+
+    Tries the coarse ``grid`` in order up to its first failure, then every whole degree between the
+    last coarse success and that failure (starts between coarse points that pass are assumed to pass).
+    """
+    last_ok, first_bad = 0.0, None
+    for a in grid:
+        v = converged_runs(model, spec, rate, [a], u_max)[0]
+        if not (v.balanced and v.converged):
+            first_bad = a
+            break
+        last_ok = a
+    if first_bad is None:
+        return last_ok
+    for a in np.arange(last_ok + 1.0, first_bad):
+        v = converged_runs(model, spec, rate, [float(a)], u_max)[0]
+        if not (v.balanced and v.converged):
+            break
+        last_ok = float(a)
+    return last_ok
+
+
+def robustness(model, spec, rate, theta0_deg=5.0, factors=ROBUST_FACTORS):
+    """(balanced count, total, worst description) over every +-factor combination of the named parameters."""
+    names = list(model.config["plant_parameter_names"])
+    plants, labels = [], []
+    for mask in range(2 ** len(factors)):
+        p = list(spec.nominal)
+        label = []
+        for j, (key, f) in enumerate(sorted(factors.items())):
+            sign = 1.0 if mask >> j & 1 else -1.0
+            p[names.index(key)] *= 1.0 + sign * f
+            label.append(f"{key} {'+' if sign > 0 else '-'}{f:.0%}")
+        plants.append(tuple(p))
+        labels.append(", ".join(label))
+    verdicts = converged_runs(model, spec, rate, [theta0_deg] * len(plants), p_plants=plants)
+    ok = [v.balanced and v.converged for v in verdicts]
+    failed = [lab for lab, good in zip(labels, ok) if not good]
+    return sum(ok), len(ok), failed
+
+
+def summary(model, spec, rate, u_limit):
+    """The numbers an exported README and docs/design.md state for ``spec`` at ``rate``."""
+    five = converged_runs(model, spec, rate, [5.0])[0]
+    five_sat = converged_runs(model, spec, rate, [5.0], u_max=u_limit)[0]
+    n_ok, n_all, failed = robustness(model, spec, rate)
+    return {
+        "balanced_from_5deg": five.balanced,
+        "fell_at_s": five.fell_at,
+        "settling_time_5deg_s": five.settling_time,
+        "peak_current_5deg_a": five.peak_current,
+        "peak_current_5deg_saturated_a": five_sat.peak_current,
+        "roa_deg": region_of_attraction(model, spec, rate),
+        "roa_saturated_deg": region_of_attraction(model, spec, rate, u_max=u_limit),
+        "u_limit_a": u_limit,
+        "robust_balanced": n_ok,
+        "robust_total": n_all,
+        "robust_failed": failed,
+    }
