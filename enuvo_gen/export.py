@@ -429,8 +429,8 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
     context["evidence"], context["gain_rows"] = _evidence(config, design_text, u_limit)
     if design_text is not None:
         context["files"] = sorted(context["files"] + ["design.toml"])
-        context["file_descriptions"]["design.toml"] = ("the designed gains (enuvo-gen design, a parameter file: "
-                                                       "`--params design.toml` reproduces this export)")
+        context["file_descriptions"]["design.toml"] = ("the designed gains (enuvo-gen design; a parameter file: "
+                                                       "`--params design.toml --gains file` exports them again)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:

@@ -45,10 +45,25 @@ def exports(tmp_path_factory):
     cache = {}
 
     def get(precision, mode="lq_est"):
+        """The paper's gains (``--gains file``): the backstepping modes fall, so the gate is overridden."""
         key = (precision, mode)
         if key not in cache:
-            cache[key] = export_c(root / f"{precision}_{mode}", precision=precision, mode=mode)
+            cache[key] = export_c(root / f"{precision}_{mode}", precision=precision, mode=mode, gains="file",
+                                  allow_unstable=True)
         return cache[key]
+    return get
+
+
+@pytest.fixture(scope="module")
+def designed(tmp_path_factory):
+    """precision -> the default export (designed lq_est at 1 kHz), built once."""
+    root = tmp_path_factory.mktemp("designed")
+    cache = {}
+
+    def get(precision="float"):
+        if precision not in cache:
+            cache[precision] = export_c(root / precision, precision=precision)
+        return cache[precision]
     return get
 
 
@@ -120,8 +135,8 @@ def test_export_writes_the_documented_files(exports):
 
 
 def test_export_is_deterministic(tmp_path):
-    a = export_c(tmp_path / "a", precision="float", mode="bs_sf", rate=500.0, saturation=2.5)
-    b = export_c(tmp_path / "b", precision="float", mode="bs_sf", rate=500.0, saturation=2.5)
+    a = export_c(tmp_path / "a", precision="float", rate=500.0, saturation=2.5)
+    b = export_c(tmp_path / "b", precision="float", rate=500.0, saturation=2.5)
     files = sorted(f.relative_to(a) for f in a.rglob("*") if f.is_file())
     assert files == sorted(f.relative_to(b) for f in b.rglob("*") if f.is_file())
     for f in files:
@@ -143,7 +158,7 @@ def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
 
 
 def test_export_replaces_a_previous_export(tmp_path):
-    out = export_c(tmp_path / "pkg", precision="double", mode="bs_est")
+    out = export_c(tmp_path / "pkg", precision="double", mode="bs_est", gains="file", allow_unstable=True)
     (out / "stale.o").write_text("old build output")
     with pytest.raises(EnuvoError, match=r"holds stale\.o, which enuvo-gen did not write.*make clean"):
         export_c(out, precision="float", mode="lq_est")   # never deletes a file it did not write
@@ -167,23 +182,24 @@ def test_export_rejects_bad_options(tmp_path, kwargs, match):
 def test_export_with_params_renders_that_file(tmp_path):
     """--params goes through render_all; the shipped parameter file gives exactly generated/'s sources."""
     out = export_c(tmp_path / "p", params_path=str(REPO_ROOT / "enuvo_gen" / "data" / "paper.toml"),
-                   precision="double")
+                   precision="double", gains="file", allow_unstable=True)
     assert (out / "enuvo_controller.c").read_bytes() == (GENERATED / "c" / "enuvo_controller.c").read_bytes()
     assert "--params paper.toml" in (out / "README.md").read_text()
 
 
 def test_cli_export(tmp_path):
     from enuvo_gen.cli import main
-    assert main(["export-c", "--out", str(tmp_path / "cli"), "--precision", "double", "--mode", "bs_sf"]) == 0
+    assert main(["export-c", "--out", str(tmp_path / "cli"), "--precision", "double", "--mode", "bs_sf",
+                 "--gains", "file", "--allow-unstable"]) == 0
     assert "ENUVO_MODE_BS_SF" in (tmp_path / "cli" / "main.c").read_text()
 
 
 # ---------------------------------------------------------------- builds
 
 @pytest.mark.parametrize("precision", ["double", "float"])
-def test_make_builds_and_runs(exports, tmp_path, precision):
+def test_make_builds_and_runs(designed, tmp_path, precision):
     _need("make", "gcc")
-    exe = _make_example(exports(precision), tmp_path / "b")
+    exe = _make_example(designed(precision), tmp_path / "b")
     rows = _read_csv(_run([str(exe)], cwd=tmp_path).stdout)
     assert rows.shape == (int(DURATION_S * 1000), 7)
     assert np.isfinite(rows).all()
@@ -191,9 +207,9 @@ def test_make_builds_and_runs(exports, tmp_path, precision):
     assert rows[0, 1] == pytest.approx(math.radians(THETA0_DEG), rel=1e-7)
 
 
-def test_cmake_builds_and_runs(exports, tmp_path):
+def test_cmake_builds_and_runs(designed, tmp_path):
     _need("cmake", "gcc")
-    src = exports("float")
+    src = designed("float")
     _run(["cmake", "-S", str(src), "-B", str(tmp_path / "build"), "-DCMAKE_C_COMPILER=gcc"], cwd=tmp_path)
     _run(["cmake", "--build", str(tmp_path / "build")], cwd=tmp_path)
     assert (tmp_path / "build" / "libenuvo_controller.a").is_file()
@@ -220,7 +236,7 @@ def test_sanitizers_clean_in_closed_loop(exports, tmp_path, mode):
                         cflags="-std=c99 -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all")
     done = subprocess.run([str(exe)], cwd=tmp_path, capture_output=True, text=True)
     assert "runtime error" not in done.stderr and "AddressSanitizer" not in done.stderr, done.stderr
-    assert done.returncode in (0, 2), done.stderr
+    assert done.returncode in (0, 2, 3), done.stderr
     rows = _read_csv(done.stdout)
     assert np.isfinite(rows).all()
 
@@ -239,7 +255,7 @@ def test_cppcheck_clean(exports):
 def _example_rows(exports, tmp_path, precision, mode):
     exe = _make_example(exports(precision, mode), tmp_path / f"b_{precision}_{mode}")
     done = subprocess.run([str(exe)], cwd=tmp_path, capture_output=True, text=True)
-    assert done.returncode in (0, 2), done.stderr
+    assert done.returncode in (0, 2, 3), done.stderr
     return _read_csv(done.stdout), done.returncode
 
 
@@ -249,7 +265,7 @@ def test_example_csv_matches_casadi_reference_double(exports, tmp_path, mode):
     rows, rc = _example_rows(exports, tmp_path, "double", mode)
     ref = _reference(mode)
     assert rows.shape[0] == ref.shape[0]  # same length: both stop at the same fall, or run the full 10 s
-    assert rc == (0 if ref.shape[0] == int(DURATION_S * 1000) else 2)
+    assert rc == (3 if ref.shape[0] == int(DURATION_S * 1000) else 2)  # the paper's gains never settle
     np.testing.assert_allclose(rows[:, 0], ref[:, 0], rtol=0, atol=1e-12)
     for col in (1, 3):  # theta, phi [rad]
         assert np.max(np.abs(rows[:, col] - ref[:, col])) <= DOUBLE_BOUND_RAD
@@ -259,7 +275,7 @@ def test_example_csv_float_within_documented_bound(exports, tmp_path):
     _need("make", "gcc")
     rows, rc = _example_rows(exports, tmp_path, "float", "lq_est")
     ref = _reference("lq_est")
-    assert rc == 0 and rows.shape[0] == ref.shape[0]
+    assert rc == 3 and rows.shape[0] == ref.shape[0]  # bounded, but the paper's lq_est does not settle
     err = np.max(np.abs(rows[:, 1] - ref[:, 1]))
     assert err <= FLOAT_BOUND_RAD
     assert err > 0.0  # it really is single precision
@@ -411,9 +427,10 @@ def test_bad_input_gives_zero_current_and_a_status(exports, tmp_path, precision)
 
 def test_saturation_clamps_the_example_current(tmp_path):
     _need("make", "gcc")
-    folder = export_c(tmp_path / "sat", precision="double", mode="lq_est", saturation=0.5)
+    folder = export_c(tmp_path / "sat", precision="double", mode="lq_est", saturation=0.5, gains="file",
+                      allow_unstable=True)
     exe = _make_example(folder, tmp_path / "b")
-    rows = _read_csv(_run([str(exe)], cwd=tmp_path).stdout)
+    rows = _read_csv(subprocess.run([str(exe)], cwd=tmp_path, capture_output=True, text=True).stdout)
     assert np.max(np.abs(rows[:, 5])) <= 0.5
     assert np.max(np.abs(rows[:, 5])) == 0.5  # the limit is reached from 5 deg, so the clamp acted
 
@@ -423,10 +440,11 @@ def test_saturation_clamps_the_example_current(tmp_path):
 ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 
 
-def test_cortex_m4f_build_runs_under_qemu_and_matches_host_float(exports, tmp_path):
-    """make run-qemu: the float example on mps2-an386 (semihosting), vs the host float build and the reference."""
+def test_cortex_m4f_build_runs_under_qemu_and_matches_host_float(designed, tmp_path):
+    """make run-qemu on the default (designed) export: the float example balances on mps2-an386 (semihosting,
+    exit 0) and stays within FLOAT_BOUND_RAD of the host float build."""
     _need("make", "gcc", "arm-none-eabi-gcc", "qemu-system-arm", "timeout")
-    folder = exports("float", "lq_est")
+    folder = designed("float")
     build = tmp_path / "m4"
     shutil.copytree(folder, build)
     for src in ("enuvo_controller.c", "enuvo_model.c", "main.c", "qemu/startup_mps2.c"):
@@ -434,11 +452,12 @@ def test_cortex_m4f_build_runs_under_qemu_and_matches_host_float(exports, tmp_pa
              cwd=build)
     _run(["make", "-s", "run-qemu"], cwd=build, timeout=400)
     target = _read_csv((build / "closed_loop_qemu.csv").read_text())
-    host, rc = _example_rows(exports, tmp_path, "float", "lq_est")
-    assert rc == 0 and target.shape == host.shape == (int(DURATION_S * 1000), 7)
+    exe = _make_example(folder, tmp_path / "host")
+    host = _read_csv(_run([str(exe)], cwd=tmp_path).stdout)
+    assert target.shape == host.shape == (int(DURATION_S * 1000), 7)
     assert np.isfinite(target).all() and (target[:, 6] == 0).all()
     assert np.max(np.abs(target[:, 1] - host[:, 1])) <= FLOAT_BOUND_RAD
-    assert np.max(np.abs(target[:, 1] - _reference("lq_est")[:, 1])) <= FLOAT_BOUND_RAD
+    assert abs(target[-1, 1]) < math.radians(0.1)  # balanced at the end
 
 
 def test_readme_reports_cortex_m4f_sizes_and_stack(exports):
