@@ -519,3 +519,108 @@ def test_controller_has_no_heap_and_no_recursion(exports, tmp_path, precision):
                 return True
         return False
     assert not [f for f in edges if reaches(f, f, {f})]
+
+
+# ---------------------------------------------------------------- the default export: designed, proved, balanced
+
+def test_default_export_balances_with_make_run_and_states_the_evidence(designed, tmp_path):
+    """A newcomer's `export-c --out DIR`: designed lq_est, make run exits 0 with the robot balanced."""
+    _need("make", "gcc")
+    folder = designed("float")
+    marker = json.loads((folder / EXPORT_MARKER).read_text())
+    assert (marker["mode"], marker["gains"], marker["gate_passed"]) == ("lq_est", "design", True)
+    build = tmp_path / "b"
+    shutil.copytree(folder, build)
+    _run(["make", "-s", "run"], cwd=build)
+    rows = _read_csv((build / "closed_loop.csv").read_text())
+    assert np.max(np.abs(rows[-1000:, 1])) <= math.radians(0.1)
+    readme = (folder / "README.md").read_text()
+    for needle in ("Proved before written", "region of attraction at 1000.0 Hz", "peak current from 5 deg",
+                   "clamped at ±1 A", "±20 % in m, l and J_p (all 8 combinations), from 5 deg | 8 of 8 balance",
+                   "| `K_1` |", "reads theta and phi only"):
+        assert needle in readme, needle
+    from enuvo_gen.params import load_parameters
+    assert load_parameters(folder / "design.toml").design["mode"] == "lq_est"
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_gate_refuses_the_paper_gains(tmp_path, mode):
+    """The paper's gains do not balance at 1 kHz (bs_* fall, lq_est never settles): exit 3, nothing written."""
+    with pytest.raises(EnuvoError) as info:
+        export_c(tmp_path / "x", mode=mode, gains="file")
+    assert info.value.exit_code == 3
+    text = str(info.value)
+    assert "\n" not in text and f"mode {mode} at 1000 Hz" in text and "enuvo-gen design" in text
+    assert ("falls at t = " in text) == (mode != "lq_est") and " deg " in text
+    assert ("does not settle" in text) == (mode == "lq_est")
+    assert not (tmp_path / "x").exists() and list(tmp_path.iterdir()) == []
+
+
+def test_gate_exit_code_and_allow_unstable_from_the_cli(tmp_path, capsys):
+    from enuvo_gen.cli import main
+    assert main(["export-c", "--out", str(tmp_path / "a"), "--mode", "bs_est", "--gains", "file"]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "mode bs_est at 1000 Hz" in err and "deg falls at t = 0.0" in err
+    assert main(["export-c", "--out", str(tmp_path / "a"), "--mode", "bs_est", "--gains", "file",
+                 "--allow-unstable"]) == 0
+    readme = (tmp_path / "a" / "README.md").read_text()
+    assert "WARNING: this controller does not balance the robot" in readme and "--allow-unstable" in readme
+    assert main(["export-c", "--out", str(tmp_path / "b"), "--mode", "bs_sf"]) == 2  # design designs lq_est only
+
+
+@pytest.mark.parametrize("precision, theta0_deg", [("double", 5.0), ("double", 10.0), ("double", 30.0),
+                                                   ("float", 5.0), ("float", 10.0)])
+def test_sil_designed_controller_around_python_plant(designed, tmp_path, simulator, precision, theta0_deg):
+    """The designed export's step from Python around the Python plant = the Python sampled-data simulator
+    of the designed gains: 1e-9 rad in double, FLOAT_BOUND_RAD in float, sample by sample over 10 s."""
+    _need("gcc")
+    from enuvo_gen.design import design, design_controller
+    model, sim, period = simulator
+    folder = designed(precision)
+    lib = tmp_path / "libd.so"
+    _run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", str(folder / "enuvo_controller.c"), "-o", str(lib), "-lm"],
+         cwd=tmp_path)
+    real = ctypes.c_double if precision == "double" else ctypes.c_float
+
+    class State(ctypes.Structure):
+        _fields_ = [("magic", ctypes.c_uint32), ("s", real * 10), ("u_last", real)]
+
+    class Config(ctypes.Structure):
+        _fields_ = [("mode", ctypes.c_int), ("gains", real * 14), ("saturate", ctypes.c_int), ("u_max", real)]
+
+    dll = ctypes.CDLL(str(lib))
+    dll.enuvo_controller_default_config.restype = Config
+    dll.enuvo_controller_default_config.argtypes = [ctypes.c_int]
+    dll.enuvo_controller_init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
+    dll.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 + \
+        [ctypes.POINTER(real)]
+    cfg = dll.enuvo_controller_default_config(MODE_ENUM["lq_est"])
+    d = design(model=model)
+    gains = list(design_controller(model, d.params).gains)
+    gains[8:14] = [d.k, d.gamma, *d.K]
+    spec = design_controller(model, d.params, gains)
+    np.testing.assert_allclose(list(cfg.gains), spec.gains, rtol=1e-7 if precision == "float" else 1e-15)
+    x0 = np.array(initial_state(theta0_deg))
+    ref = sim.run(spec, x0, DURATION_S)
+    assert not ref.fell
+    rows, statuses = _sil_run(dll, State, real, cfg, period, x0, ref.t.size - 1, sim.options.dt)
+    assert set(statuses) == {0} and rows.shape[0] == ref.t.size
+    err = np.max(np.abs(rows - ref.x[:, [0, 2]]), axis=0)
+    if precision == "double":
+        assert max(err) <= DOUBLE_BOUND_RAD, err
+    else:
+        # theta within the bound from every start; phi (wheel angle, up to 7 rad from 30 deg) carries float
+        # rounding amplified by the estimator's gamma (e = xhat - phi cancels): 1e-4 rad from 5 deg, and
+        # 1e-4 of its own size from larger starts (measured 1.4e-6 / 1.5e-4 rad at 5 / 10 deg;
+        # 7.8e-4 rad at 30 deg, where phi reaches 7.1 rad).
+        phi_scale = max(1.0, np.max(np.abs(ref.x[:, 2]))) if theta0_deg > 5.0 else 1.0
+        assert err[0] <= FLOAT_BOUND_RAD and err[1] <= FLOAT_BOUND_RAD * phi_scale, err
+
+
+def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
+    out = export_c(tmp_path / "k2", precision="double", rate=2000.0)
+    from enuvo_gen.params import load_parameters
+    d2 = load_parameters(out / "design.toml")
+    assert d2.design["rate_hz"] == 2000.0 and d2.design["loop_spectral_radius"] < 1.0
+    assert "#define EXAMPLE_N_STEPS 20000L" in (out / "main.c").read_text()
+    assert json.loads((out / EXPORT_MARKER).read_text())["gate_passed"] is True
