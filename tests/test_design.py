@@ -1,0 +1,185 @@
+"""enuvo-gen design: discrete LQR + placed differentiator, the full sampled-loop analysis, TOML, regeneration."""
+import json
+import math
+import tomllib
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from enuvo_gen.design import (DesignLimits, design, design_controller, design_json, design_toml, dlqr,
+                              loop_matrix, place_differentiator, spectral_radius, zoh)
+from enuvo_gen.design_check import converged_runs
+from enuvo_gen.errors import ParameterError, UnstableError
+from enuvo_gen.params import load_parameters
+from enuvo_gen.sim.controllers import joint_rhs, paper_controller, step_function
+from enuvo_gen.sim.loader import load_model
+
+PAPER_TOML = load_parameters().path
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def d1k(model):
+    return design(model=model)
+
+
+def _spec(model, d):
+    gains = list(design_controller(model, d.params).gains)
+    gains[8:14] = [d.k, d.gamma, *d.K]
+    return design_controller(model, d.params, gains)
+
+
+def test_zoh_matches_fine_euler_integration(model):
+    A, B = model.linearization(model.plant_parameters)
+    Ad, Bd = zoh(A, B, 1e-3)
+    n = 20000
+    h = 1e-3 / n
+    Phi, Gam = np.eye(4), np.zeros((4, 1))
+    step = np.eye(4) + h * A + (h * A) @ (h * A) / 2
+    for _ in range(n):
+        Gam = step @ Gam + h * B
+        Phi = step @ Phi
+    np.testing.assert_allclose(Ad, Phi, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(Bd, Gam, rtol=1e-3, atol=1e-9)
+
+
+def test_dlqr_gain_is_optimal_against_perturbations(model):
+    """K of the Riccati solution: the closed loop is stable and the cost x0' P x0 is below nearby gains'."""
+    A, B = model.linearization(model.plant_parameters)
+    Ad, Bd = zoh(A, B, 1e-3)
+    Q, R = np.diag([100.0, 0.0, 0.03, 0.01]), np.array([[1.0]])
+    K, P = dlqr(Ad, Bd, Q, R)
+    assert spectral_radius(Ad + Bd @ K) < 1.0
+
+    def cost(Kt, x0, n=20000):
+        x, J = x0.copy(), 0.0
+        for _ in range(n):
+            u = Kt @ x
+            J += x @ Q @ x + u @ R @ u
+            x = Ad @ x + Bd @ u
+        return J
+    x0 = np.array([0.05, 0.0, 0.0, 0.0])
+    base = cost(K, x0)
+    assert base == pytest.approx(x0 @ P @ x0, rel=1e-3)
+    for j in range(4):
+        bumped = K.copy()
+        bumped[0, j] *= 1.05
+        assert cost(bumped, x0) > base
+
+
+def test_differentiator_poles_are_placed():
+    k, gamma = place_differentiator(100.0, 0.7)
+    roots = np.roots([1.0, k, gamma])
+    assert np.allclose(np.abs(roots), 100.0) and np.allclose(-roots.real / 100.0, 0.7)
+    k, gamma = place_differentiator(50.0, 1.0)
+    assert np.allclose(np.roots([1.0, k, gamma]), [-50.0, -50.0], atol=1e-5)
+
+
+def test_loop_matrix_equals_the_simulators_step_linearised(model, d1k):
+    """The analytic loop (plant ZOH + controller Euler) = a central-difference Jacobian of the simulator's
+    own sampled-data step (RK4 plant), restricted to the kept states."""
+    spec = _spec(model, d1k)
+    F, names = loop_matrix(model, spec, 1000.0)
+    step = step_function(model, spec.mode, 50)
+    order = list(model.state_names)
+    w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
+    index = {n: 10 + j for j, n in enumerate(["theta", "theta_d", "phi", "phi_d"])}
+    index.update({n: order.index(n) for n in order})
+    cols = [index[n] for n in names]
+    J = np.zeros((len(cols), len(cols)))
+    h = 1e-7
+    for a, c in enumerate(cols):
+        dw = np.zeros(14)
+        dw[c] = h
+        plus = np.array(step(w0 + dw, spec.gains, spec.nominal, spec.nominal, 1e-3, np.inf)[0]).ravel()
+        minus = np.array(step(w0 - dw, spec.gains, spec.nominal, spec.nominal, 1e-3, np.inf)[0]).ravel()
+        J[:, a] = (plus - minus)[cols] / (2 * h)
+    np.testing.assert_allclose(F, J, rtol=1e-5, atol=1e-6)
+
+
+def test_design_is_stable_and_the_paper_loops_are_not(model, d1k):
+    assert d1k.loop_spectral_radius < 1.0
+    assert d1k.loop_states == ["theta", "theta_d", "phi", "phi_d", "xhat_theta", "theta1hat_theta", "xhat_phi",
+                               "theta1hat_phi"]
+    assert 1 - d1k.omega_e * 1e-3 > 0.5                                    # well inside the Euler disc
+    for mode in ("bs_sf", "bs_est", "lq_est"):
+        F, _ = loop_matrix(model, paper_controller(model, mode), 1000.0)
+        assert spectral_radius(F) > 1.0, mode
+
+
+def test_backstepping_structure_has_a_double_zero_for_any_gains(model):
+    """Why backstepping is not designed: for every gain set with lambda_1 > 0 the continuous linearised loop
+    has two eigenvalues at 0 (docs/design.md): the equilibria and the conserved momentum of eq. (2)."""
+    rng = np.random.default_rng(3)
+    base = paper_controller(model, "bs_sf")
+    _, jac = joint_rhs(model, "bs_sf")
+    for _ in range(5):
+        gains = list(base.gains)
+        gains[0:4] = np.exp(rng.uniform(-1, 4, 4))
+        gains[5:8] = rng.normal(0, 3, 3)
+        spec = replace(base, gains=tuple(gains))
+        w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
+        J = np.array(jac(w0, spec.gains, spec.nominal, spec.nominal))
+        keep = [j for j in range(14) if np.any(J[j] != 0.0)]
+        J = J[np.ix_(keep, keep)]
+        # A zero eigenvalue that is not simple: J is singular and its left and right null vectors are
+        # orthogonal (for a simple eigenvalue they never are). Its eigenvalues then split to ~sqrt(eps).
+        U, S, Vt = np.linalg.svd(J)
+        assert S[-1] < 1e-12 * S[0] and S[-2] > 1e-6 * S[0]
+        assert abs(U[:, -1] @ Vt[-1]) < 1e-9
+
+
+def test_design_toml_is_a_parameter_file_and_records_its_provenance(tmp_path, d1k):
+    path = tmp_path / "design.toml"
+    path.write_text(design_toml(d1k))
+    p = load_parameters(path)
+    assert p.K == pytest.approx(d1k.K) and p.gains["output_feedback"]["k"] == d1k.k
+    assert p.plant == load_parameters().plant
+    raw = tomllib.loads(path.read_text())["design"]
+    info = json.loads(json.dumps(design_json(d1k)))
+    assert raw["rate_hz"] == 1000.0 and raw["loop_spectral_radius"] == info["loop_spectral_radius"] < 1
+    assert raw["limits"]["u_max_a"] == 1.0 and "solve_discrete_are" in raw["rule"]
+
+
+def test_cli_design(tmp_path, capsys):
+    from enuvo_gen.cli import main
+    assert main(["design", "--rate", "500", "--u-max", "2", "--out", str(tmp_path / "d.toml")]) == 0
+    assert "spectral radius" in capsys.readouterr().out
+    assert load_parameters(tmp_path / "d.toml").design["limits"]["u_max_a"] == 2.0
+    assert main(["design", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["mode"] == "lq_est"
+    for bad in (["--rate", "0"], ["--rate", "nan"], ["--u-max", "-1"], ["--theta-max", "inf"]):
+        assert main(["design", *bad]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "must be" in err
+
+
+def test_design_refuses_a_rate_it_cannot_stabilise(model):
+    with pytest.raises(UnstableError, match="spectral radius"):
+        design(rate=10.0, model=model)
+    with pytest.raises(ParameterError):
+        DesignLimits(u_max=0.0)
+
+
+@pytest.mark.parametrize("case", ["heavier_body", "2khz"])
+def test_regenerated_design_balances(model, tmp_path, d1k, case):
+    """Another plant (m +20 %) or another rate (2 kHz): design again, and the new gains balance from 5 and 10 deg
+    (converged in the plant substep) where they differ from the 1 kHz paper-plant design."""
+    params, rate = None, 1000.0
+    if case == "heavier_body":
+        text = open(PAPER_TOML).read().replace("value = 0.5392,", f"value = {0.5392 * 1.2!r},")
+        params = tmp_path / "heavy.toml"
+        params.write_text(text)
+        assert load_parameters(params).plant["m"] == pytest.approx(0.5392 * 1.2)
+    else:
+        rate = 2000.0
+    d = design(params, rate=rate, model=model)
+    assert d.loop_spectral_radius < 1.0
+    assert not np.allclose(d.K, d1k.K, rtol=1e-3)
+    verdicts = converged_runs(model, _spec(model, d), rate, [5.0, 10.0])
+    assert all(v.balanced and v.converged for v in verdicts), verdicts
