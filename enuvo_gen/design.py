@@ -223,7 +223,7 @@ def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=Non
                     params=params)
     if not rho < 1.0:
         raise UnstableError(f"design at {rate:g} Hz: the linearised sampled-data loop has spectral radius "
-                            f"{rho:.6f} >= 1 (unstable); try a higher --rate or a larger --u-max")
+                            f"{rho:.6f} >= 1 (unstable); try a higher --rate, or a smaller --u-max (a slower loop)")
     return result
 
 

@@ -1,0 +1,153 @@
+"""The evidence of docs/design.md: paper vs designed gains per mode at a rate (table), the figure, the bs search.
+
+Run ``python -m enuvo_gen.design_report [--plot docs/design.png] [--search]`` from the checkout; it prints the
+Markdown table (and, with ``--search``, the backstepping gain search) that docs/design.md quotes.
+"""
+import argparse
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from .design import design, design_controller, loop_matrix, spectral_radius
+from .design_check import converged_runs, summary
+from .sim.controllers import paper_controller
+from .sim.loader import load_model
+
+__all__ = ["controllers", "comparison_rows", "markdown_table", "plot_design", "backstepping_search", "main"]
+
+
+def controllers(model, rate=1000.0):
+    """[(row label, ControllerSpec)]: the paper's three modes and the designed lq_est at ``rate``."""
+    d = design(rate=rate, model=model)
+    gains = list(design_controller(model, d.params).gains)
+    gains[8:14] = [d.k, d.gamma, *d.K]
+    return [(f"{m} (paper gains)", paper_controller(model, m)) for m in ("bs_sf", "bs_est", "lq_est")] + \
+        [("lq_est (designed)", design_controller(model, d.params, gains))], d
+
+
+def comparison_rows(model, rate=1000.0, u_limit=1.0):
+    """One dict per controller: summary() plus the loop's spectral radius."""
+    rows = []
+    specs, _ = controllers(model, rate)
+    for label, spec in specs:
+        F, _ = loop_matrix(model, spec, rate)
+        rows.append({"label": label, "rho": spectral_radius(F), **summary(model, spec, rate, u_limit)})
+    return rows
+
+
+def _fmt(v, unit="", fmt="{:.3g}"):
+    return "—" if v is None else fmt.format(v) + unit
+
+
+def markdown_table(rows, rate=1000.0):
+    head = (f"| controller at {rate:g} Hz | ρ (linear loop) | from 5°: | settling time | peak current | "
+            f"ROA, no saturation | ROA at ±{rows[0]['u_limit_a']:g} A | ±20 % m, l, J_p (5°) |\n"
+            "|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        verdict = "balances" if r["balanced_from_5deg"] else (
+            f"falls at {r['fell_at_s']:.3f} s" if r["fell_at_s"] is not None else "does not settle")
+        lines.append(f"| {r['label']} | {r['rho']:.6g} | {verdict} | {_fmt(r['settling_time_5deg_s'], ' s')} | "
+                     f"{_fmt(r['peak_current_5deg_a'], ' A')} | {_fmt(r['roa_deg'] or None, '°', '{:g}')} | "
+                     f"{_fmt(r['roa_saturated_deg'] or None, '°', '{:g}')} | "
+                     f"{r['robust_balanced']}/{r['robust_total']} |")
+    return "\n".join(lines)
+
+
+def plot_design(model, path, rate=1000.0):
+    """theta, phi' and u from 5 deg: the paper's lq_est and bs_est vs the designed lq_est (with and without
+    the 1 A clamp) at ``rate``; one run per controller, 10 plant substeps per period."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .design_check import _simulator
+
+    specs, _ = controllers(model, rate)
+    by_label = dict(specs)
+    x0 = [math.radians(5.0), 0.0, 0.0, 0.0]
+    cases = [("lq_est, paper gains", by_label["lq_est (paper gains)"], None, "tab:red"),
+             ("bs_est, paper gains", by_label["bs_est (paper gains)"], None, "tab:orange"),
+             ("lq_est, designed", by_label["lq_est (designed)"], None, "tab:blue"),
+             ("lq_est, designed, |u| <= 1 A", by_label["lq_est (designed)"], 1.0, "tab:cyan")]
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    for label, spec, u_max, color in cases:
+        run = _simulator(model, rate, 10, u_max).sampled_batch(spec, [x0], 4.0)[0]
+        if run.fell:
+            label += f" (falls at {run.t_end:.3f} s)"
+        style = "--" if u_max else "-"
+        axes[0].plot(run.t, np.degrees(run.x[:, 0]), style, color=color, label=label)
+        axes[1].plot(run.t, run.x[:, 3], style, color=color)
+        axes[2].plot(run.t, run.u, style, color=color)
+    axes[0].set_ylabel(r"body angle $\theta$ [deg]")
+    axes[0].set_ylim(-8, 8)
+    axes[1].set_ylabel(r"wheel rate $\dot\phi$ [rad/s]")
+    axes[1].set_ylim(-20, 20)
+    axes[2].set_ylabel("current u [A]")
+    axes[2].set_ylim(-3, 3)
+    axes[2].set_xlabel("time t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=2, fontsize=8,
+               bbox_to_anchor=(0.5, 0.955))
+    fig.suptitle(f"From 5 deg at {rate:g} Hz (sampled data, derived model): paper gains vs enuvo-gen design",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.91))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def backstepping_search(model, rate=1000.0, starts=12, seed=0):
+    """Minimise, over (c1, c2, lambda1, gamma2 > 0; q1, q2, q3 any sign), the largest eigenvalue modulus of the
+    linearised sampled loop of bs_sf other than the one at z = 1 (Nelder-Mead from ``starts`` random points).
+    Returns (best value, best gains dict)."""
+    from scipy.optimize import minimize
+
+    base = paper_controller(model, "bs_sf")
+    names = model.gain_names
+
+    def spec_of(v):
+        gains = list(base.gains)
+        for name, value in zip(("c_1", "c_2", "lambda_1", "gamma_2"), np.exp(v[:4])):
+            gains[names.index(name)] = value
+        for name, value in zip(("q_1", "q_2", "q_3"), v[4:]):
+            gains[names.index(name)] = value
+        return replace(base, gains=tuple(gains))
+
+    def rest(v):
+        ev = np.linalg.eigvals(loop_matrix(model, spec_of(v), rate)[0])
+        return float(np.max(np.delete(np.abs(ev), np.argmin(np.abs(ev - 1.0)))))
+
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(starts):
+        v0 = np.concatenate([rng.uniform(0, 4, 4), rng.normal(0, 1, 3)])
+        r = minimize(rest, v0, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-7, "fatol": 1e-10})
+        if best is None or r.fun < best.fun:
+            best = r
+    gains = dict(zip(("c_1", "c_2", "lambda_1", "gamma_2"), np.exp(best.x[:4])))
+    gains.update(zip(("q_1", "q_2", "q_3"), best.x[4:]))
+    return float(best.fun), gains
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design_report", description=__doc__)
+    parser.add_argument("--rate", type=float, default=1000.0)
+    parser.add_argument("--plot", default=None)
+    parser.add_argument("--search", action="store_true")
+    args = parser.parse_args(argv)
+    model = load_model()
+    print(markdown_table(comparison_rows(model, args.rate), args.rate))
+    if args.plot:
+        plot_design(model, args.plot, args.rate)
+    if args.search:
+        value, gains = backstepping_search(model, args.rate)
+        print(f"backstepping search: smallest |z| other than z = 1: {value:.7f} at "
+              + ", ".join(f"{k} = {v:.4g}" for k, v in gains.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
