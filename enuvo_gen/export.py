@@ -369,8 +369,20 @@ _USED_GAINS = {"lq_est": ("k", "gamma", "K_1", "K_2", "K_3", "K_4"), "bs_est": _
                "bs_sf": _BS_GAINS}
 
 
+_EVIDENCE = {}
+
+
 def _evidence(config, design_text, u_limit):
-    """design_check.summary of what is exported (Python sampled-data simulator, converged in the substep)."""
+    """design_check.summary of what is exported (Python sampled-data simulator, converged in the substep);
+    cached per process for the same controller, rate and limit (it does not depend on the precision)."""
+    blob = Path(config.params_path).read_bytes() if config.params_path else b""
+    key = (config.mode, config.rate, config.gains, blob, design_text, u_limit)
+    if key not in _EVIDENCE:
+        _EVIDENCE[key] = _evidence_uncached(config, design_text, u_limit)
+    return _EVIDENCE[key]
+
+
+def _evidence_uncached(config, design_text, u_limit):
     from .design_check import summary
 
     model, spec = _python_controller(config, design_text)
