@@ -149,7 +149,8 @@ def _sources(config, design_text=None):
         return {name: (folder / name).read_bytes() for name in SOURCE_FILES}
     else:
         from .params import load_parameters
-        files = _render_c(config.params_path, (load_parameters(config.params_path), Path(config.params_path).read_bytes())[1])
+        load_parameters(config.params_path)          # bad input: one line naming the file and key
+        files = _render_c(config.params_path, Path(config.params_path).read_bytes())
     return {name: files[f"{sub}/{name}"] for name in SOURCE_FILES}
 
 
@@ -161,9 +162,6 @@ class GateResult:
     runs: tuple
     passed: bool
     failure: str
-
-    def worst(self):
-        return next((r for r in self.runs if r[2] != 0), None)
 
 
 def _gate_runs_c(folder, config):
@@ -392,12 +390,14 @@ def _evidence_uncached(config, design_text, u_limit):
 
 
 def _refusal(config, result):
-    """The one line export-c prints when the gate fails."""
-    fix = (f"run `enuvo-gen design{' --params ' + str(config.params_path) if config.params_path else ''} "
-           f"--rate {config.rate:g} --out design.toml` and export it with `--params design.toml --gains file`")
-    if config.gains == "design" or config.mode != DEFAULT_MODE:
-        fix = (f"export the designed controller (`--mode {DEFAULT_MODE} --gains design`, see "
-               f"`enuvo-gen design --rate {config.rate:g}`)")
+    """The one line export-c prints when the gate fails: what failed, where, and the design command to run."""
+    params = f" --params {config.params_path}" if config.params_path else ""
+    if config.gains == "design":
+        fix = (f"inspect the design with `enuvo-gen design{params} --rate {config.rate:g} --json` and try a smaller "
+               f"--u-max or a higher --rate (then export with --params FILE --gains file)")
+    else:
+        fix = (f"run `enuvo-gen design{params} --rate {config.rate:g} --out design.toml` and export it with "
+               f"`--params design.toml --gains file --mode {DEFAULT_MODE}`")
     return (f"not exported: mode {config.mode} at {config.rate:g} Hz ({config.precision}, gains {config.gains}) "
             f"{result.failure} on the nominal plant; {fix}, or pass --allow-unstable")
 
