@@ -108,6 +108,24 @@ def spectral_radius(F):
     return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
 
 
+_JACOBIANS = {}
+
+
+def _law_jacobians(model, mode):
+    """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once."""
+    import casadi as ca
+
+    key = (id(model), mode)
+    if key not in _JACOBIANS or _JACOBIANS[key][0] is not model:
+        s, y = ca.SX.sym("s", 10), ca.SX.sym("y", 4)
+        gains, p = ca.SX.sym("gains", 14), ca.SX.sym("p", 11)
+        u, sdot = model[f"controller_{mode}"](s, y, gains, p)
+        f = ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
+                                                               ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
+        _JACOBIANS[key] = (model, f)
+    return _JACOBIANS[key][1]
+
+
 def loop_matrix(model, spec, rate, p_plant=None):
     r"""The full linearised sampled-data loop of ``spec`` at the upright, one period per step.
 
@@ -120,20 +138,14 @@ def loop_matrix(model, spec, rate, p_plant=None):
     bound estimates, states a mode does not use) hold their value: each only adds the eigenvalue 1
     (its row is a unit row), so they are removed. Returns (matrix, names of the kept states).
     """
-    import casadi as ca
-
     dt = 1.0 / rate
     p_plant = spec.nominal if p_plant is None else p_plant
     A, B = model.linearization(p_plant)
     Ad, Bd = zoh(A, B, dt)
-    law = spec.law(model)
-    s = ca.SX.sym("s", 10)
-    y = ca.SX.sym("y", 4)
-    u, sdot = law(s, y, list(spec.gains), list(spec.nominal))
-    jac = ca.Function("loop_jacobians", [s, y], [ca.jacobian(u, s), ca.jacobian(u, y), ca.jacobian(sdot, s),
-                                      ca.jacobian(sdot, y)])
+    jac = _law_jacobians(model, spec.mode)
     s0 = spec.initial_state(model, np.zeros(4))
-    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(4)))
+    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(4), list(spec.gains),
+                                                                 list(spec.nominal)))
     C = np.zeros((4, 4))
     C[0, 0], C[1, 2], C[2, 1], C[3, 3] = 1.0, 1.0, 1.0, 1.0      # y = (theta, phi, theta', phi') of x
     F = np.block([[Ad + Bd @ Duy @ C, Bd @ Dus],

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from .design import design, design_controller, loop_matrix, spectral_radius
-from .design_check import converged_runs, summary
+from .design_check import summary
 from .sim.controllers import paper_controller
 from .sim.loader import load_model
 

@@ -1,6 +1,5 @@
 """enuvo-gen design: discrete LQR + placed differentiator, the full sampled-loop analysis, TOML, regeneration."""
 import json
-import math
 import tomllib
 from dataclasses import replace
 
@@ -183,3 +182,14 @@ def test_regenerated_design_balances(model, tmp_path, d1k, case):
     assert not np.allclose(d.K, d1k.K, rtol=1e-3)
     verdicts = converged_runs(model, _spec(model, d), rate, [5.0, 10.0])
     assert all(v.balanced and v.converged for v in verdicts), verdicts
+
+
+def test_design_is_runtime_side_no_sympy():
+    """design uses generated/ through the loader (and scipy): no SymPy, no derive/ (the one-way data flow)."""
+    import subprocess
+    import sys
+    code = ("import sys\nfrom enuvo_gen.design import design, design_toml\nfrom enuvo_gen import design_check\n"
+            "design_toml(design())\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sympy', 'derive')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
