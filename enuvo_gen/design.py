@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import ParameterError, UnstableError
+from .errors import UnstableError, UsageError
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
@@ -71,7 +71,7 @@ class DesignLimits:
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 flag = {"theta_max_deg": "--theta-max", "u_max": "--u-max"}.get(name, name)
-                raise ParameterError(f"{flag} must be a finite positive number, not {value!r}")
+                raise UsageError(f"{flag} must be a finite positive number, not {value!r}")
 
     def weights(self):
         """(Q diagonal in x order (theta, theta', phi, phi'), R)."""
@@ -203,7 +203,7 @@ def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=Non
     from .sim.loader import load_model
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
-        raise ParameterError(f"--rate must be a finite positive number of Hz, not {rate!r}")
+        raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
     params = load_parameters(params_path)
     model = load_model() if model is None else model
     p = params.plant_vector()
@@ -335,6 +335,15 @@ def design_toml(d):
     return "\n".join(lines) + "\n"
 
 
+def _written_by_design(path):
+    """True if ``path`` starts with the header design_toml writes (only such a file may be replaced)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(40).startswith(b"# Written by enuvo-gen ") and b"[design]" in path.read_bytes()
+    except OSError:
+        return False
+
+
 def run_design(args):
     """CLI entry point of ``enuvo-gen design``."""
     limits = DesignLimits(theta_max_deg=args.theta_max, u_max=args.u_max)
@@ -343,7 +352,9 @@ def run_design(args):
     if args.out:
         out = Path(args.out)
         if out.exists() and out.is_dir():
-            raise ParameterError(f"--out {out} is a folder; give a file name such as design.toml")
+            raise UsageError(f"--out {out} is a folder; give a file name such as design.toml")
+        if out.exists() and not _written_by_design(out):
+            raise UsageError(f"--out {out} exists and was not written by enuvo-gen design; choose a new file name")
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(f".{out.name}.tmp")
         tmp.write_text(text, encoding="utf-8")

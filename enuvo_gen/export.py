@@ -13,7 +13,7 @@ from . import REPO_ROOT, __version__
 from .codegen.jinja_env import render_template
 from .design import DesignLimits, design, design_json, design_toml
 from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
-from .errors import CompileError, EnuvoError, ParameterError, UnstableError
+from .errors import CompileError, EnuvoError, ParameterError, UnstableError, UsageError
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "STEP_TIMING",
@@ -417,7 +417,7 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
     design_text, design_info, u_limit = None, None, DesignLimits().u_max
     if config.gains == "design":
         if config.mode != DEFAULT_MODE:
-            raise ParameterError(f"--mode {config.mode}: enuvo-gen design designs {DEFAULT_MODE} only (backstepping "
+            raise UsageError(f"--mode {config.mode}: enuvo-gen design designs {DEFAULT_MODE} only (backstepping "
                                  f"is not designed, see docs/design.md); use --gains file for the paper's gains")
         d = design(params_path, rate=config.rate)
         design_text, design_info, u_limit = design_toml(d), design_json(d), d.limits.u_max

@@ -9,7 +9,7 @@ import pytest
 from enuvo_gen.design import (DesignLimits, design, design_controller, design_json, design_toml, dlqr,
                               loop_matrix, place_differentiator, spectral_radius, zoh)
 from enuvo_gen.design_check import converged_runs
-from enuvo_gen.errors import ParameterError, UnstableError
+from enuvo_gen.errors import UnstableError, UsageError
 from enuvo_gen.params import load_parameters
 from enuvo_gen.sim.controllers import joint_rhs, paper_controller, step_function
 from enuvo_gen.sim.loader import load_model
@@ -152,6 +152,13 @@ def test_cli_design(tmp_path, capsys):
     assert load_parameters(tmp_path / "d.toml").design["limits"]["u_max_a"] == 2.0
     assert main(["design", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["mode"] == "lq_est"
+    foreign = tmp_path / "mine.toml"
+    foreign.write_text("[plant]\n")
+    assert main(["design", "--out", str(foreign)]) == 2             # never overwrite a file design did not write
+    assert foreign.read_text() == "[plant]\n" and "not written by enuvo-gen design" in capsys.readouterr().err
+    assert main(["design", "--rate", "2000", "--out", str(tmp_path / "d.toml")]) == 0   # its own file: replaced
+    assert load_parameters(tmp_path / "d.toml").design["rate_hz"] == 2000.0
+    capsys.readouterr()
     for bad in (["--rate", "0"], ["--rate", "nan"], ["--u-max", "-1"], ["--theta-max", "inf"]):
         assert main(["design", *bad]) == 2
         err = capsys.readouterr().err
@@ -161,7 +168,7 @@ def test_cli_design(tmp_path, capsys):
 def test_design_refuses_a_rate_it_cannot_stabilise(model):
     with pytest.raises(UnstableError, match="spectral radius"):
         design(rate=10.0, model=model)
-    with pytest.raises(ParameterError):
+    with pytest.raises(UsageError):
         DesignLimits(u_max=0.0)
 
 
