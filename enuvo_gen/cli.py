@@ -131,10 +131,10 @@ def build_parser():
     _add_params(p)
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--precision", choices=("float", "double"), default="float")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ")
     p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default=None,
                    help="controller mode (default lq_est, the designed mode; docs/design.md)")
-    p.add_argument("--saturation", type=float, default=None, metavar="AMPS")
+    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS")
     p.add_argument("--gains", choices=("design", "file"), default="design",
                    help="design: run `enuvo-gen design` at --rate (default); file: the gains in --params as "
                         "written (the paper's Section 6 gains by default: the paper variants)")

@@ -199,19 +199,32 @@ def design_controller(model, params, gains=None, nominal=None, name="lq_est_desi
 
 def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=None):
     """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
-    from .params import load_parameters
+    from .params import DerivedFunctions, check_derived, check_float_build, load_parameters
     from .sim.loader import load_model
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
     params = load_parameters(params_path)
     model = load_model() if model is None else model
+    # The derived-number checks every --params command makes (ParameterError, exit 2), on generated/'s functions.
+    f = model.functions
+    functions = DerivedFunctions(
+        mass_matrix=lambda th, q: np.array(f["mass_matrix"]([th, 0.0, 0.0, 0.0], list(q)), dtype=float),
+        g=lambda th, q: float(f["reduced"](th, 0.0, list(q))[0]),
+        delta=lambda q: float(f["wheel_gain"](list(q))),
+        linearization=lambda q: model.linearization(q))
+    check_derived(params, functions)
+    check_float_build(params, functions)
     p = params.plant_vector()
     dt = 1.0 / rate
     A, B = model.linearization(p)
     Ad, Bd = zoh(A, B, dt)
     q, r = limits.weights()
-    Kx, _ = dlqr(Ad, Bd, np.diag(q), np.array([[r]]))
+    try:
+        Kx, _ = dlqr(Ad, Bd, np.diag(q), np.array([[r]]))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise UnstableError(f"design at {rate:g} Hz: the discrete Riccati equation has no stabilising solution "
+                            f"({exc})") from None
     z = np.linalg.eigvals(Ad + Bd @ Kx)
     s_eq = np.log(z.astype(complex)) * rate
     bandwidth = float(np.max(np.abs(s_eq)))

@@ -6,7 +6,7 @@ exits with its ``exit_code`` (2: bad input from the user, 3: a controller that d
 """
 
 __all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
-           "SpecError", "CPrintError", "UntranslatableError", "UnstableError"]
+           "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError"]
 
 
 class EnuvoError(Exception):
@@ -55,6 +55,13 @@ class CPrintError(EnuvoError, TypeError):
 
 class UntranslatableError(EnuvoError, TypeError):
     """A SymPy node or symbol the CasADi translator has no counterpart for."""
+
+
+class OutputError(EnuvoError, ValueError):
+    """An output path that cannot be used: a file where a folder is wanted, a folder or file enuvo-gen did
+    not write, a missing parent folder, a wrong extension, an unwritable location (exit 2)."""
+
+    exit_code = 2
 
 
 class UnstableError(EnuvoError, RuntimeError):

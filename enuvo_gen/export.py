@@ -13,7 +13,7 @@ from . import REPO_ROOT, __version__
 from .codegen.jinja_env import render_template
 from .design import DesignLimits, design, design_json, design_toml
 from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
-from .errors import CompileError, EnuvoError, ParameterError, UnstableError, UsageError
+from .errors import CompileError, ParameterError, UnstableError, UsageError
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "STEP_TIMING",
@@ -412,9 +412,17 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
     config = ExportConfig(precision=precision, rate=float(rate), mode=DEFAULT_MODE if mode is None else mode,
                           saturation=None if saturation is None else float(saturation), params_path=params_path,
                           gains=gains, allow_unstable=bool(allow_unstable))
-    out = Path(out_dir).resolve()
+    from .atomic import clean_debris, replace_folder
+
+    out = Path(os.path.abspath(out_dir))
+    clean_debris(out, EXPORT_MARKER)
     _check_out(out)
     design_text, design_info, u_limit = None, None, DesignLimits().u_max
+    if config.params_path is not None:       # every check generate makes on the file, before any design
+        from .numbers import derived_functions, load_checked
+        from .params import check_float_build
+        model, params = load_checked(config.params_path)
+        check_float_build(params, derived_functions(model))
     if config.gains == "design":
         if config.mode != DEFAULT_MODE:
             raise UsageError(f"--mode {config.mode}: enuvo-gen design designs {DEFAULT_MODE} only (backstepping "
@@ -443,35 +451,22 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
         context["files"] = sorted(context["files"] + ["design.toml"])
         context["file_descriptions"]["design.toml"] = ("the designed gains (enuvo-gen design; a parameter file: "
                                                        "`--params design.toml --gains file` exports them again)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+
+    def fill(writer):
         for name in sorted(sources):
-            (tmp / name).write_bytes(sources[name])
+            writer.write(name, sources[name])
         if design_text is not None:
-            (tmp / "design.toml").write_text(design_text, encoding="utf-8")
-        (tmp / "qemu").mkdir()
+            writer.write("design.toml", design_text.encode("utf-8"))
         for template, name in sorted(_TEMPLATES.items()):
             writer.write(name, render_template(template, context).encode("utf-8"))
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": config.mode, "saturation_a": config.saturation,
                   "substeps": SUBSTEPS, "duration_s": DURATION_S, "theta0_deg": THETA0_DEG,
                   "gains": config.gains, "gate_passed": result.passed, "allow_unstable": config.allow_unstable,
-                  "regenerate": context["regenerate"]}
-        (tmp / EXPORT_MARKER).write_text(json.dumps(marker, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-        os.chmod(tmp, 0o755)
-        _check_out(out)  # again: the folder may have changed while we rendered
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            os.replace(out, old / "x")
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+                  "regenerate": context["regenerate"], "files": sorted(writer.names)}
+        writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
+
+    return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
 def run_export(args):

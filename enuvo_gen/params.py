@@ -28,7 +28,15 @@ GAIN_KEYS = (
     ("gamma", "1/s^2", "positive"),
 )
 GAIN_SETS = ("state_feedback", "output_feedback")
+#: Unit of [lq].K, z = (theta, phi, theta', phi').
+K_UNIT = "A/rad, A/rad, A s/rad, A s/rad"
 _SECTIONS = {"plant", "controller", "lq", "design"}
+#: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
+#: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
+FLOAT32_MAX = 3.4028234663852886e38
+FLOAT32_MIN = 1.1754943508222875e-38
+#: A parameter file is a few kB; anything larger than this is refused before it is parsed.
+MAX_FILE_BYTES = 1 << 20
 
 
 def default_parameter_file():
