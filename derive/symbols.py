@@ -2,7 +2,6 @@
 from typing import Any
 
 import sympy as sp
-from sympy.physics.mechanics import dynamicsymbols
 
 __all__ = [
     "t", "m", "M", "J_p", "J_t", "J_m", "l", "r_t", "c", "i", "a", "g",
@@ -11,7 +10,10 @@ __all__ = [
     "STATE", "to_plain",
 ]
 
-t = dynamicsymbols._t  # the time symbol dynamicsymbols are functions of
+# The time symbol and the coordinates are exactly sympy.physics.mechanics' dynamicsymbols._t and
+# dynamicsymbols("theta") (tests/test_derive_lagrange.py checks it), written out so that importing
+# the model does not import sympy.physics (a quarter of a second per command).
+t = sp.Symbol("t")
 
 # Plant parameters of Section 2 (plus gravity g, which the paper uses in M4 but does not list).
 m = sp.Symbol("m", positive=True)        # mass of the body [kg]
@@ -30,8 +32,8 @@ g = sp.Symbol("g", positive=True)        # gravity [m/s^2]
 PLANT_PARAMETERS = (m, M, J_p, J_t, J_m, l, r_t, c, i, a, g)
 
 # Generalised coordinates as functions of time (for the derivation only).
-theta_t = dynamicsymbols("theta")   # body angle from the vertical [rad]
-phi_t = dynamicsymbols("phi")       # wheel angle relative to the body [rad]
+theta_t = sp.Function("theta")(t)   # body angle from the vertical [rad]
+phi_t = sp.Function("phi")(t)       # wheel angle relative to the body [rad]
 
 # Plain symbols at the model boundary (lambdify/cse cannot take Derivative arguments).
 theta = sp.Symbol("theta", real=True)

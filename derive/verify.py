@@ -18,8 +18,12 @@ from .model import derivation
 from .paper import PRINTED_K, PRINTED_PLANT, PrintedEquation, concrete, latex_names, printed_equations
 from .symbols import a, phi_d, phi_dd, theta, theta_d, theta_dd, to_plain, u, u_0
 
-__all__ = ["Verdict", "compare", "equivalent", "derived_forms", "prepared_print", "corrected_form",
-           "verify_all", "self_checks"]
+__all__ = ["Verdict", "compare", "equivalent", "derived_forms", "symbolic_forms", "sign_forms", "prepared_print",
+           "corrected_form", "verify_symbolic", "verify_all", "self_checks_symbolic", "self_checks", "SIGN_IDS"]
+
+#: Entries whose verdict depends on the parameter values (sign claims evaluated at them); every other
+#: verdict is a property of the symbolic derivation alone (the numeric test samples near PRINTED_PLANT).
+SIGN_IDS = ("update_law_approx", "delta_sign", "lq_gain")
 
 
 
@@ -114,6 +118,37 @@ def _solve_for(eq: sp.Expr, var: sp.Symbol) -> sp.Expr:
 
 def derived_forms(values: Mapping[sp.Symbol, float]) -> dict[str, Any]:
     """The derivation's form of each entry, keyed by id (numbers for sign entries)."""
+    return {**symbolic_forms(), **sign_forms(values)}
+
+
+def sign_forms(values: Mapping[sp.Symbol, float], model: Any = None) -> dict[str, sp.Integer]:
+    """The sign entries (``SIGN_IDS``) at the parameter ``values``: +1 or -1 each.
+
+    Uses only g, delta and the linearisation of ``model`` (default: the derived :class:`Model`), so it
+    is cheap with a model from a cache.
+    """
+    if model is None:
+        from .model import build_model
+
+        model = build_model()
+    # Only signs are needed: substitute 15-digit Floats (xreplace, ten times faster than subs).
+    floats = {s: sp.Float(v) for s, v in values.items()}
+    A_lin, B_lin = model.A_lin.xreplace(floats), model.B_lin.xreplace(floats)
+    # u = +K z with z = (theta, phi, theta', phi'), reordered to x = (theta, theta', phi, phi').
+    K_x = sp.Matrix([[PRINTED_K[0], PRINTED_K[2], PRINTED_K[1], PRINTED_K[3]]])
+    poles = (A_lin + B_lin * K_x).charpoly().nroots()
+    lq_stable = max(sp.re(p) for p in poles) < 0
+    g0 = float(model.g.xreplace({theta: sp.Integer(0), theta_d: sp.Integer(0)}).xreplace(floats))
+    delta_value = float(model.delta.xreplace(floats))
+    return {
+        "update_law_approx": sp.Integer(1 if g0 > 0 else -1),
+        "delta_sign": sp.Integer(1 if delta_value > 0 else -1),
+        "lq_gain": sp.Integer(1 if lq_stable else -1),
+    }
+
+
+def symbolic_forms() -> dict[str, Any]:
+    """The derivation's form of every entry except the sign entries; independent of parameter values."""
     steps = derivation()
     me, red, wheel = steps.motion, steps.reduced, steps.wheel
     res = me.euler_lagrange.residuals
@@ -133,15 +168,6 @@ def derived_forms(values: Mapping[sp.Symbol, float]) -> dict[str, Any]:
     R = V3_rate + bs.c_1 * e1**2 + bs.c_2 * e2**2
     exact_gtd = _solve_for(sp.simplify(-sp.diff(R, bs.g_hat)), gtd)
     exact_Gtd = _solve_for(sp.simplify(sp.diff(R, bs.Gamma_s)), Gtd)
-    lin = steps.lin
-    A_lin, B_lin = lin.A_lin.subs(values), lin.B_lin.subs(values)
-    # u = +K z with z = (theta, phi, theta', phi'), reordered to x = (theta, theta', phi, phi').
-    K_x = sp.Matrix([[PRINTED_K[0], PRINTED_K[2], PRINTED_K[1], PRINTED_K[3]]])
-    closed = (A_lin + B_lin * K_x).evalf()
-    lq_stable = max(sp.re(ev) for ev in closed.eigenvals(multiple=True)) < 0
-
-    g0 = float(red.g.subs({theta: 0, theta_d: 0}).subs(values))
-    delta_value = float(wheel.delta.subs(values))
     W = df.Differentiator().lyapunov()
     W_rate = bs.TimeDerivative({
         df.x_hat: df.Differentiator().x_hat_rate, df.x_meas: df.theta_10 + df.epsilon,
@@ -167,19 +193,16 @@ def derived_forms(values: Mapping[sp.Symbol, float]) -> dict[str, Any]:
         "adaptive_e2_dot": adaptive.closed_loop(gtd, Gtd)(e2),
         "V3_dot": V3_rate,
         "update_law_exact": sp.Matrix([exact_gtd, exact_Gtd]),
-        "update_law_approx": sp.Integer(1 if g0 > 0 else -1),
         "wheel_dynamics": res[0],
         "wheel_substituted": me.M0 * phi_dd - (-me.M2 / bs.g_s * (u_0 - bs.h_s) + me.M3 * theta_d**2 + me.M4),
         "eq10": wheel.phi_dd.subs({theta: 0, theta_d: 0}),
         "delta": wheel.delta,
-        "delta_sign": sp.Integer(1 if delta_value > 0 else -1),
         "total_input": u - (adaptive.u_a + bs.WheelTerm().u_w),
         "eq14": df.Differentiator().x_hat_rate,
         "eq15": sp.Matrix([df.Differentiator().theta1_hat_rate, df.Differentiator().eps_hat_rate]),
         "eq16": df.Differentiator().theta1_hat_rate,
         "eq17": df.Differentiator().error_rate(),
         "eq17_stability": W_rate,
-        "lq_gain": sp.Integer(1 if lq_stable else -1),
     }
 
 
@@ -199,33 +222,52 @@ def prepared_print(entry: PrintedEquation, forms: dict) -> sp.Expr:
     return expr
 
 
-def verify_all(values: Mapping[sp.Symbol, float] | None = None) -> list[Verdict]:
-    """One :class:`Verdict` per printed entry, in the paper's order."""
-    values = dict(PRINTED_PLANT if values is None else values)
-    forms = derived_forms(values)
+def _verdict(entry: PrintedEquation, forms: dict, substitutions: dict | None) -> Verdict:
+    derived = forms[entry.id]
+    printed = prepared_print(entry, forms)
+    method: str | None
+    if entry.kind == "sign":
+        holds = sp.sign(printed) == sp.sign(derived)   # entry.expr is the claimed sign
+        method = "sign"
+    else:
+        method = compare(derived, printed)
+        holds = method is not None
+    if holds and entry.text_erratum:
+        verdict, note = "erratum", f"the equation holds, but {entry.text_erratum}"
+    elif holds:
+        verdict, note = "holds", entry.note
+    else:
+        reason = entry.erratum_reason or "differs from the derivation (no explanation recorded)"
+        verdict, note = "erratum", reason + (f"; {entry.note}" if entry.note else "")
+    corrected, latex, checked = corrected_form(entry, derived, substitutions or {})
+    return Verdict(entry.id, entry.where, verdict, sp.sstr(entry.expr),
+                   sp.sstr(derived), note, method or "numeric", corrected, latex, checked)
+
+
+def verify_symbolic() -> dict[str, Any]:
+    """Every entry in the paper's order, id -> its :class:`Verdict`, independent of the parameter values;
+    a sign entry (``SIGN_IDS``) maps to its printed entry instead, to be evaluated at the parameters.
+
+    This is the expensive part of :func:`verify_all` (seconds); callers may cache it (it pickles).
+    """
+    forms = symbolic_forms()
     substitutions = concrete()
-    verdicts = []
-    for entry in printed_equations():
-        derived = forms[entry.id]
-        printed = prepared_print(entry, forms)
-        method: str | None
-        if entry.kind == "sign":
-            holds = sp.sign(printed) == sp.sign(derived)   # entry.expr is the claimed sign
-            method = "sign"
-        else:
-            method = compare(derived, printed)
-            holds = method is not None
-        if holds and entry.text_erratum:
-            verdict, note = "erratum", f"the equation holds, but {entry.text_erratum}"
-        elif holds:
-            verdict, note = "holds", entry.note
-        else:
-            reason = entry.erratum_reason or "differs from the derivation (no explanation recorded)"
-            verdict, note = "erratum", reason + (f"; {entry.note}" if entry.note else "")
-        corrected, latex, checked = corrected_form(entry, derived, substitutions)
-        verdicts.append(Verdict(entry.id, entry.where, verdict, sp.sstr(entry.expr),
-                                sp.sstr(derived), note, method or "numeric", corrected, latex, checked))
-    return verdicts
+    return {entry.id: entry if entry.id in SIGN_IDS else _verdict(entry, forms, substitutions)
+            for entry in printed_equations()}
+
+
+def verify_all(values: Mapping[sp.Symbol, float] | None = None, symbolic: dict[str, Any] | None = None,
+               model: Any = None) -> list[Verdict]:
+    """One :class:`Verdict` per printed entry, in the paper's order.
+
+    ``symbolic``: a result of :func:`verify_symbolic` to reuse; ``model``: the :class:`Model` the sign
+    entries are evaluated on (default: derived here). Sign entries are always evaluated at ``values``.
+    """
+    values = dict(PRINTED_PLANT if values is None else values)
+    symbolic = verify_symbolic() if symbolic is None else symbolic
+    signs = sign_forms(values, model)
+    return [_verdict(entry, signs, None) if entry_id in SIGN_IDS else entry
+            for entry_id, entry in symbolic.items()]
 
 
 def corrected_form(entry: PrintedEquation, derived: object, substitutions: dict) -> tuple[str, str, bool | None]:
@@ -251,9 +293,30 @@ def corrected_form(entry: PrintedEquation, derived: object, substitutions: dict)
     return text, latex, equivalent(target, concrete_sides)
 
 
-def self_checks(values: Mapping[sp.Symbol, float] | None = None) -> list[tuple[str, bool, str]]:
-    """The derivation's own identities: (name, passed, detail). verify exits 1 if one fails."""
+def self_checks(values: Mapping[sp.Symbol, float] | None = None, symbolic: list | None = None,
+                model: Any = None) -> list[tuple[str, bool, str]]:
+    """The derivation's own identities: (name, passed, detail). verify exits 1 if one fails.
+
+    ``symbolic``: a result of :func:`self_checks_symbolic` to reuse; the mass-matrix check is always
+    evaluated at ``values`` on ``model`` (default: derived here).
+    """
     values = dict(PRINTED_PLANT if values is None else values)
+    symbolic = self_checks_symbolic() if symbolic is None else symbolic
+    if model is None:
+        from .model import build_model
+
+        model = build_model()
+    # 4. The mass matrix is symmetric, with determinant M1 M2 - M0^2 > 0 at the parameters.
+    Mq = model.mass_matrix
+    floats = {s: sp.Float(v) for s, v in values.items()}   # xreplace: ten times faster than subs
+    det0 = float(Mq.det().xreplace({theta: sp.Integer(0)}).xreplace(floats))
+    mass = ("mass matrix symmetric and positive definite at theta = 0",
+            Mq == Mq.T and det0 > 0 and float(Mq[1, 1].xreplace(floats)) > 0, f"det = {det0:.4g}")
+    return [*symbolic[:3], mass, *symbolic[3:]]
+
+
+def self_checks_symbolic() -> list[tuple[str, bool, str]]:
+    """The identities of :func:`self_checks` that hold or fail independently of parameter values."""
     steps = derivation()
     me, red, ode, lin = steps.motion, steps.reduced, steps.ode, steps.lin
     checks = []
@@ -269,13 +332,8 @@ def self_checks(values: Mapping[sp.Symbol, float] | None = None) -> list[tuple[s
     base = adaptive.base
     checks.append(("corrected update law gives V3_dot = -c1 e1^2 - c2 e2^2",
                    equivalent(V3_rate, -bs.c_1 * base.e1**2 - bs.c_2 * base.e2**2), ""))
-    # 4. The mass matrix is symmetric, with determinant M1 M2 - M0^2 > 0 at the parameters.
-    Mq = me.mass_matrix
-    det0 = float(Mq.det().subs(theta, 0).subs(values))
-    checks.append(("mass matrix symmetric and positive definite at theta = 0",
-                   Mq == Mq.T and det0 > 0 and float(Mq[1, 1].subs(values)) > 0, f"det = {det0:.4g}"))
-    # 5. Kinetic energy = 1/2 qdot^T Mq qdot.
+    # 5. (4 is the mass-matrix check of self_checks, evaluated at the parameters.) Kinetic energy = 1/2 qdot^T Mq qdot.
     qd = sp.Matrix([theta_d, phi_d])
     T = to_plain(me.euler_lagrange.energies.kinetic)
-    checks.append(("T = 1/2 qdot^T M(theta) qdot", equivalent(T, (qd.T * Mq * qd)[0] / 2), ""))
+    checks.append(("T = 1/2 qdot^T M(theta) qdot", equivalent(T, (qd.T * me.mass_matrix * qd)[0] / 2), ""))
     return checks

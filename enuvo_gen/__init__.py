@@ -1,8 +1,7 @@
 """enuvo-gen: verified models and firmware from the e-nuvo-wheel adaptive backstepping paper."""
-from pathlib import Path
 
 __version__ = "0.1.0"
-__all__ = ["__version__", "REPO_ROOT"]
+__all__ = ["__version__"]
 
-#: The checkout this package runs from (editable install): templates/ and generated/ live here.
-REPO_ROOT = Path(__file__).resolve().parent.parent
+# Shipped data (templates, the paper's parameter file, the default generated model) is found through
+# importlib (enuvo_gen.resources), never relative to a source checkout.

@@ -2,15 +2,18 @@
 import argparse
 import importlib
 import math
+import os
 import sys
 
 from . import __version__
 from .errors import EnuvoError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "EXIT_BROKEN_PIPE"]
 
 # command -> "module:function"; each function takes the parsed args and returns an exit code.
+# Modules are imported only for the command that runs (`enuvo-gen params` never imports SymPy).
 _COMMANDS = {
+    "params": "enuvo_gen.params_cmd:run_params",
     "derive": "enuvo_gen.derive_cmd:run_derive",
     "verify": "enuvo_gen.derive_cmd:run_verify",
     "report": "enuvo_gen.derive_cmd:run_report",
@@ -21,6 +24,14 @@ _COMMANDS = {
     "rates": "enuvo_gen.sim.cli:run_rates",
     "export-c": "enuvo_gen.export:run_export",
 }
+
+
+#: Exit status after stdout was closed early (``enuvo-gen verify | head``): 128 + SIGPIPE, what a
+#: process killed by SIGPIPE reports in a shell.
+EXIT_BROKEN_PIPE = 141
+
+_EPILOG = ("exit codes: 0 ok, 1 check or verify failed, 2 bad input (one line naming the file, key or "
+           "option), 3 export refused by its gate, 141 output pipe closed early")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -60,96 +71,183 @@ def _positive_int(text):
 
 def _add_params(p):
     p.add_argument("--params", metavar="FILE", default=None,
-                   help="parameter file (TOML); default: the paper's values shipped with enuvo-gen")
+                   help="parameter file (TOML, SI units; template: enuvo-gen params --template) "
+                        "(default: the paper's values shipped with enuvo-gen)")
+
+
+def _add_cache(p):
+    p.add_argument("--no-cache", action="store_true",
+                   help="derive and verify from scratch, neither reading nor writing the cache (default: use it)")
+    p.add_argument("--cache-dir", metavar="DIR", default=None,
+                   help="folder of the cache of parameter-independent symbolic results "
+                        "(default: $XDG_CACHE_HOME/enuvo-gen, else ~/.cache/enuvo-gen)")
+    p.add_argument("--verbose", action="store_true",
+                   help="print to stderr where the cache is and what it served (default: off)")
+
+
+_MODEL_HELP = ("generated model folder (default: the model shipped with enuvo-gen; its functions take the "
+               "plant parameters as input, so --params works with it)")
 
 
 def build_parser():
-    parser = _Parser(prog="enuvo-gen", description=__doc__)
+    parser = _Parser(prog="enuvo-gen", description=__doc__, epilog=_EPILOG)
     parser.add_argument("--version", action="version", version=f"enuvo-gen {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("derive", help="numbers of the derived model at the given parameters")
+    p = sub.add_parser("params", help="print a commented parameter-file template, or check a parameter file",
+                       epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--json", action="store_true", help="print JSON (keys documented in the README)")
+    p.add_argument("--template", action="store_true",
+                   help="print a parameter file with the paper's values, each entry commented with unit, "
+                        "range and source (default: check --params and list its values)")
 
-    p = sub.add_parser("verify", help="verdict on every equation the paper prints (Sections 2-5)")
+    p = sub.add_parser("derive", help="numbers of the derived model at the given parameters", epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--json", action="store_true", help="print a JSON list of verdicts")
+    p.add_argument("--json", action="store_true",
+                   help="print JSON (keys documented in the README) (default: a table)")
+    _add_cache(p)
 
-    p = sub.add_parser("report", help="write the derivation report (Markdown with LaTeX)")
+    p = sub.add_parser("verify", help="verdict on every equation the paper prints (Sections 2-5)", epilog=_EPILOG)
+    _add_params(p)
+    p.add_argument("--json", action="store_true", help="print a JSON list of verdicts (default: a table)")
+    _add_cache(p)
+
+    p = sub.add_parser("report", help="write the derivation report (Markdown with LaTeX)", epilog=_EPILOG)
     _add_params(p)
     p.add_argument("--out", metavar="FILE", default=None,
-                   help="output file (default: generated/derivation_report.md)")
+                   help="output file (default: generated/derivation_report.md in the current folder)")
+    _add_cache(p)
 
-    p = sub.add_parser("generate", help="write CasADi functions, C sources and the report into generated/")
+    p = sub.add_parser("generate", help="write CasADi functions, C sources and the report into a folder",
+                       epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default: generated/)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder, replaced as a whole (default: generated/ in the current folder)")
     p.add_argument("--templates", metavar="DIR", default=None,
-                   help="folder whose templates override the shipped ones by name")
+                   help="folder whose templates override the shipped ones by name (default: none)")
+    _add_cache(p)
 
-    p = sub.add_parser("check", help="exit 1 naming each generated file that is stale")
+    p = sub.add_parser("check", help="exit 1 naming each generated file that is stale", epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--out", metavar="DIR", default=None, help="folder to check (default: generated/)")
-    p.add_argument("--templates", metavar="DIR", default=None)
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="folder to check (default: generated/ in the current folder)")
+    p.add_argument("--templates", metavar="DIR", default=None,
+                   help="template override folder it was generated with (default: none)")
+    _add_cache(p)
 
-    p = sub.add_parser("simulate", help="run one of the paper's Section 6 scenarios")
+    p = sub.add_parser("simulate", help="run one of the paper's Section 6 scenarios", epilog=_EPILOG)
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
-    p.add_argument("--model", metavar="DIR", default=None, help="generated model folder (default: generated/)")
-    p.add_argument("--duration", type=float, default=None, metavar="S")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
-    p.add_argument("--continuous", action="store_true", help="continuous-time controller")
+    p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated time [s] (default: the scenario's, as in the paper)")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+                   help="controller sampling rate [Hz] (default: 1000)")
+    p.add_argument("--continuous", action="store_true",
+                   help="continuous-time controller (default: sampled data at --rate)")
     p.add_argument("--saturation", type=float, default=None, metavar="AMPS",
-                   help="clamp the applied current to +-AMPS (sampled-data runs only)")
+                   help="clamp the applied current to +-AMPS [A] (sampled-data runs only) (default: no limit)")
     p.add_argument("--rtol", type=float, default=None, metavar="R",
-                   help="relative tolerance of the continuous-time integrator (default 1e-6)")
+                   help="relative tolerance of the continuous-time integrator [1] (default: 1e-6)")
     p.add_argument("--atol", type=float, default=None, metavar="A",
-                   help="absolute tolerance of the continuous-time integrator (default 1e-9)")
+                   help="absolute tolerance of the continuous-time integrator [state units] (default: 1e-9)")
     p.add_argument("--sgn-width", dest="sgn_width", type=float, default=None, metavar="W",
-                   help="width of tanh(e/W) replacing the differentiator's sgn(e) in continuous time "
-                        "(default 1e-6 rad)")
-    p.add_argument("--plot", metavar="FILE.png", default=None)
-    p.add_argument("--json", action="store_true")
+                   help="width of tanh(e/W) replacing the differentiator's sgn(e) in continuous time [rad] "
+                        "(default: 1e-6)")
+    p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
+    p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
 
-    p = sub.add_parser("sweep", help="region of attraction and robustness to parameter errors")
+    p = sub.add_parser("sweep", help="region of attraction and robustness to parameter errors", epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--model", metavar="DIR", default=None)
-    p.add_argument("--plot", metavar="FILE.png", default=None)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--samples", type=_positive_int, default=200, help="Monte-Carlo samples for robustness")
-    p.add_argument("--seed", type=_nonnegative_int, default=1)
+    p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
+    p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
+    p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
+    p.add_argument("--samples", type=_positive_int, default=200,
+                   help="Monte-Carlo samples for robustness [plants] (default: 200)")
+    p.add_argument("--seed", type=_nonnegative_int, default=1,
+                   help="random seed of the Monte-Carlo samples (default: 1)")
 
-    p = sub.add_parser("rates", help="lowest control rate at which each controller recovers (5, 60 deg)")
+    p = sub.add_parser("rates", help="lowest control rate at which each controller recovers (5, 60 deg)",
+                       epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--model", metavar="DIR", default=None, help="generated model folder (default: generated/)")
+    p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--max-rate", dest="max_rate", type=float, default=100_000.0, metavar="HZ",
-                   help="top of the searched rate bracket (default 100000; bottom 50 Hz)")
-    p.add_argument("--json", action="store_true", help="print JSON (keys in docs/simulation.md)")
+                   help="top of the searched rate bracket [Hz] (default: 100000; the bottom is 50 Hz)")
+    p.add_argument("--json", action="store_true", help="print JSON (keys in docs/simulation.md) (default: a table)")
 
-    p = sub.add_parser("export-c", help="write a drop-in C controller package")
+    p = sub.add_parser("export-c", help="write a drop-in C controller package", epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--out", metavar="DIR", required=True)
-    p.add_argument("--precision", choices=("float", "double"), default="float")
-    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ")
-    p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default="bs_est")
-    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="output folder (required; an existing one must be an earlier export)")
+    p.add_argument("--precision", choices=("float", "double"), default="float",
+                   help="C floating-point type (default: float)")
+    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ",
+                   help="control rate the controller is stepped at [Hz] (default: 1000)")
+    p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default="bs_est",
+                   help="controller mode the example runs (default: bs_est)")
+    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
+                   help="clamp the current to +-AMPS [A] (default: no limit)")
+    _add_cache(p)
     return parser
 
 
-def main(argv=None):
-    """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr."""
-    args = build_parser().parse_args(argv)
+def _resolve_cache(args):
+    """Fill in the default cache folder (the environment is read here, never in library code)."""
+    if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
+        from .cache import user_cache_dir
+
+        args.cache_dir = str(user_cache_dir())
+
+
+def _report_cache(args):
+    """``--verbose``: where the cache is and what it served, on stderr."""
+    if not getattr(args, "verbose", False):
+        return
+    if args.no_cache:
+        print("cache: off (--no-cache)", file=sys.stderr)
+        return
+    cache = getattr(args, "symbolic_cache", None)
+    if cache is None:
+        print(f"cache: {args.cache_dir} (not used by this command)", file=sys.stderr)
+        return
+    print(f"cache: {cache.directory} (key {cache.key[:16]})", file=sys.stderr)
+    for name, event in cache.events:
+        print(f"cache: {name}: {event} ({cache.path(name)})", file=sys.stderr)
+
+
+def _run(args):
     module_name, func_name = _COMMANDS[args.command].split(":")
     try:
         func = getattr(importlib.import_module(module_name), func_name)
-        return int(func(args) or 0)
+        status = int(func(args) or 0)
     except EnuvoError as exc:
         text = str(exc) if exc.exit_code != 2 else "\\n".join(str(exc).splitlines())  # bad input: one line
         print(f"enuvo-gen {args.command}: error: {text}", file=sys.stderr)
-        return exc.exit_code
+        status = exc.exit_code
     except BrokenPipeError:
         raise
     except OSError as exc:  # a file-system failure no command anticipated: the path and the reason
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"enuvo-gen {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return 2
+        status = 2
+    _report_cache(args)
+    return status
+
+
+def main(argv=None):
+    """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr.
+
+    Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.
+    """
+    args = build_parser().parse_args(argv)
+    _resolve_cache(args)
+    try:
+        status = _run(args)
+        sys.stdout.flush()   # a closed pipe shows up here, inside the handler
+        return status
+    except BrokenPipeError:
+        # The reader (e.g. `head`) closed the pipe: stop quietly. Point stdout at devnull so the
+        # interpreter's own flush at exit does not raise again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE

@@ -9,18 +9,32 @@ from typing import Sequence
 
 from derive.verify import Verdict
 
-from . import REPO_ROOT
+from .cache import SymbolicCache
 from .numbers import load_checked, model_numbers
 from .report import report_text, verification
 
 # verification and report_text are re-exported for callers of the earlier location.
-__all__ = ["run_derive", "run_verify", "run_report", "verification", "report_text", "REPORT_PATH"]
+__all__ = ["run_derive", "run_verify", "run_report", "verification", "report_text", "REPORT_PATH",
+           "command_cache"]
 
-REPORT_PATH = REPO_ROOT / "generated" / "derivation_report.md"
+#: Default of ``report --out``, relative to the current folder (where ``generate`` writes by default).
+REPORT_PATH = Path("generated") / "derivation_report.md"
+
+
+def command_cache(args: argparse.Namespace) -> SymbolicCache | None:
+    """The :class:`SymbolicCache` a command's ``--cache-dir``/``--no-cache`` ask for, or None.
+
+    One object per parsed command line (kept on ``args``), so ``--verbose`` can report its events.
+    """
+    if getattr(args, "no_cache", False) or getattr(args, "cache_dir", None) is None:
+        return None
+    if getattr(args, "symbolic_cache", None) is None:
+        args.symbolic_cache = SymbolicCache(args.cache_dir)
+    return args.symbolic_cache
 
 
 def run_derive(args: argparse.Namespace) -> int:
-    model, params = load_checked(args.params)
+    model, params = load_checked(args.params, command_cache(args))
     numbers = model_numbers(model, params)
     if args.json:
         print(json.dumps(numbers, indent=2))
@@ -42,8 +56,9 @@ def _table(verdicts: Sequence[Verdict]) -> str:
 
 
 def run_verify(args: argparse.Namespace) -> int:
-    model, params = load_checked(args.params)
-    verdicts, checks = verification(model, params)
+    cache = command_cache(args)
+    model, params = load_checked(args.params, cache)
+    verdicts, checks = verification(model, params, cache)
     if args.json:
         print(json.dumps([v.as_dict() for v in verdicts], indent=2))
     else:
@@ -73,7 +88,7 @@ def run_report(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else REPORT_PATH
     check_file_destination(out, "--out", ours=_is_report)  # before the (slow) verification
-    text = report_text(args.params)
+    text = report_text(args.params, command_cache(args))
     replace_file(out, text.encode("utf-8"), ours=_is_report)
     print(f"wrote {out}")
     return 0

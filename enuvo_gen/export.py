@@ -8,7 +8,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import REPO_ROOT, __version__
+from . import __version__
 from .codegen.jinja_env import render_template
 from .errors import CompileError, ParameterError
 
@@ -104,14 +104,15 @@ def _literal(value, precision):
     return text + ("f" if precision == "float" else "")
 
 
-def _sources(config):
+def _sources(config, cache=None):
     """{file name: bytes} of the generated C of the chosen precision for the parameter file."""
     sub = "c" if config.precision == "double" else "c_float"
     if config.params_path is None:
-        folder = REPO_ROOT / "generated" / sub
+        from .resources import packaged_model_dir
+        folder = packaged_model_dir() / sub
         return {name: (folder / name).read_bytes() for name in SOURCE_FILES}
     from .codegen.generate import GenerateConfig, render_all
-    files = render_all(GenerateConfig(params_path=str(config.params_path)))
+    files = render_all(GenerateConfig(params_path=str(config.params_path), cache=cache))
     return {name: files[f"{sub}/{name}"] for name in SOURCE_FILES}
 
 
@@ -217,8 +218,12 @@ def _check_out(out):
     check_folder(out, EXPORT_MARKER, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs_est", saturation=None):
-    """Write the export folder ``out_dir`` atomically (:func:`enuvo_gen.atomic.replace_folder`); return its Path."""
+def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs_est", saturation=None,
+             cache=None):
+    """Write the export folder ``out_dir`` atomically (:func:`enuvo_gen.atomic.replace_folder`); return its Path.
+
+    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` used when ``params_path`` needs a fresh generation.
+    """
     from .atomic import clean_debris, replace_folder
 
     config = ExportConfig(precision=precision, rate=float(rate), mode=mode,
@@ -226,7 +231,7 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs
     out = Path(os.path.abspath(out_dir))
     clean_debris(out, EXPORT_MARKER)
     _check_out(out)
-    sources = _sources(config)
+    sources = _sources(config, cache)
 
     def fill(writer):
         for name in sorted(sources):
@@ -246,7 +251,9 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode="bs
 
 def run_export(args):
     """CLI entry point of ``enuvo-gen export-c``."""
+    from .derive_cmd import command_cache
+
     out = export_c(args.out, params_path=args.params, precision=args.precision, rate=args.rate, mode=args.mode,
-                   saturation=args.saturation)
+                   saturation=args.saturation, cache=command_cache(args))
     print(f"wrote {out}")
     return 0

@@ -13,39 +13,55 @@ import sympy as sp
 
 from derive.model import Model
 from derive.paper import latex_names, printed_equations
-from derive.verify import Verdict, self_checks, verify_all
+from derive.verify import Verdict, self_checks, self_checks_symbolic, verify_all, verify_symbolic
 
 from . import __version__
 from .errors import ParameterError
+from .cache import SymbolicCache, cached
 from .numbers import load_checked, model_numbers
 from .params import Parameters, load_parameters
 
-__all__ = ["verification", "render_report", "report_text", "Check"]
+__all__ = ["verification", "render_report", "report_text", "symbolic_sections", "Check"]
 
 #: One self-check of the derivation: (name, passed, detail).
 Check = tuple[str, bool, str]
 
 
-def verification(model: Model, params: Parameters) -> tuple[list[Verdict], list[Check]]:
-    """(verdicts, self-checks) at the file's plant parameters."""
+def _symbolic_verification() -> tuple[dict[str, Any], list[Check]]:
+    return verify_symbolic(), self_checks_symbolic()
+
+
+def verification(model: Model, params: Parameters,
+                 cache: SymbolicCache | None = None) -> tuple[list[Verdict], list[Check]]:
+    """(verdicts, self-checks) at the file's plant parameters.
+
+    The parameter-independent verdicts and checks come from ``cache`` when given; the sign claims and
+    the mass-matrix check are evaluated at the parameters every time.
+    """
+    symbolic_verdicts, symbolic_checks = cached(cache, "verification", _symbolic_verification)
     values = dict(zip(model.parameters, params.plant_vector()))
     try:
-        return verify_all(values), self_checks(values)
+        return (verify_all(values, symbolic=symbolic_verdicts, model=model),
+                self_checks(values, symbolic=symbolic_checks, model=model))
     except (ArithmeticError, ValueError) as exc:  # e.g. mpmath's PrecisionExhausted at extreme magnitudes
         raise ParameterError(f"{params.path}: plant: the verification cannot evaluate the derivation at these "
                              f"values ({type(exc).__name__}); they are too extreme for it") from None
 
 
 @functools.lru_cache(maxsize=4)
-def _report_text(params_path: str | None, params_sha256: str) -> str:
-    model, params = load_checked(params_path)
-    verdicts, checks = verification(model, params)
-    return render_report(model, params, verdicts, checks, model_numbers(model, params))
+def _report_text(params_path: str | None, params_sha256: str, cache: SymbolicCache | None) -> str:
+    model, params = load_checked(params_path, cache)
+    verdicts, checks = verification(model, params, cache)
+    sections = cached(cache, "report-sections", lambda: symbolic_sections(model))
+    return render_report(model, params, verdicts, checks, model_numbers(model, params), sections)
 
 
-def report_text(params_path: str | None = None) -> str:
-    """The derivation report for a parameter file (cached per file content within a process)."""
-    return _report_text(params_path, load_parameters(params_path).sha256)
+def report_text(params_path: str | None = None, cache: SymbolicCache | None = None) -> str:
+    """The derivation report for a parameter file (cached per file content within a process).
+
+    ``cache``: a :class:`SymbolicCache` for the parameter-independent parts (default: none).
+    """
+    return _report_text(params_path, load_parameters(params_path).sha256, cache)
 
 
 def _eq(lhs: str, rhs: Any) -> str:
@@ -65,9 +81,30 @@ def _cell(text: str) -> str:
     return text.replace("|", r"\|").replace("\n", " ")
 
 
+def symbolic_sections(model: Model) -> dict[str, Any]:
+    """The report's LaTeX blocks and quotes that depend on the derivation only (cacheable)."""
+    out: dict[str, Any] = {
+        "T_wheel": _eq(r"T_\mathrm{wheel}", sp.simplify(model.kinetic_wheel)),
+        "T_body": _eq(r"T_\mathrm{body}", sp.simplify(model.kinetic_body)),
+        "T_rotor": _eq(r"T_\mathrm{rotor}", model.kinetic_rotor),
+        "V": _eq("V", model.potential),
+        "mass_matrix": _eq(r"\mathcal M(\theta)", model.mass_matrix),
+        "forcing": _eq("f", model.forcing),
+        "delta": _eq(r"\delta", model.delta),
+        "quotes": {e.id: e.quote for e in printed_equations()},
+    }
+    for name in ("M0", "M1", "M2", "M3", "M4"):
+        out[name] = _eq(f"M_{name[1]}", getattr(model, name))
+    return out
+
+
 def render_report(model: Model, params: Parameters, verdicts: Sequence[Verdict], checks: Sequence[Check],
-                  numbers: dict[str, Any]) -> str:
-    """The report as one string; deterministic for the same inputs."""
+                  numbers: dict[str, Any], sections: dict[str, Any] | None = None) -> str:
+    """The report as one string; deterministic for the same inputs.
+
+    ``sections``: a result of :func:`symbolic_sections` to reuse (default: computed here).
+    """
+    sec = symbolic_sections(model) if sections is None else sections
     errata = [v for v in verdicts if v.verdict == "erratum"]
     out: list[str] = []
     w = out.append
@@ -85,17 +122,15 @@ def render_report(model: Model, params: Parameters, verdicts: Sequence[Verdict],
       r"friction is $c\dot\phi$. Both act on $\phi$ only: $Q = (0,\ a u - c\dot\phi)$." "\n\n")
     w("- Gravity $g$ = " + _fmt(params.plant["g"]) + " m/s² (the paper uses $g$ in $M_4$ without a value).\n\n")
     w("## 2. Energies\n\n")
-    w(_eq(r"T_\mathrm{wheel}", sp.simplify(model.kinetic_wheel)))
-    w(_eq(r"T_\mathrm{body}", sp.simplify(model.kinetic_body)))
-    w(_eq(r"T_\mathrm{rotor}", model.kinetic_rotor))
-    w(_eq("V", model.potential))
+    for name in ("T_wheel", "T_body", "T_rotor", "V"):
+        w(sec[name])
     w("## 3. Euler–Lagrange equations (1), (2)\n\n")
     w(r"With $\mathcal M(\theta)\ddot q = f$, $q = (\theta, \phi)$:" "\n\n")
-    w(_eq(r"\mathcal M(\theta)", model.mass_matrix))
-    w(_eq("f", model.forcing))
+    w(sec["mass_matrix"])
+    w(sec["forcing"])
     w("which identifies the paper's coefficients\n\n")
     for name in ("M0", "M1", "M2", "M3", "M4"):
-        w(_eq(f"M_{name[1]}", getattr(model, name)))
+        w(sec[name])
     w("## 4. Reduced form\n\n")
     w(r"Eliminating $\ddot\phi$ with (2) and changing the input to $u = u_0 + (c/a)\dot\phi$ gives "
       r"$g(\theta)\ddot\theta = u_0 - h(\theta,\dot\theta)$ with" "\n\n")
@@ -105,7 +140,7 @@ def render_report(model: Model, params: Parameters, verdicts: Sequence[Verdict],
     w(f"At the upright $g(0)$ = {_fmt(numbers['g_0'])} A s²/rad: **negative**, since "
       r"$M_1M_2(0) > M_0(0)^2$ (the mass matrix is positive definite)." "\n\n")
     w("## 5. Wheel gain (10)\n\n")
-    w(_eq(r"\delta", model.delta))
+    w(sec["delta"])
     w(f"$\\delta$ = {_fmt(numbers['delta'])} rad/(s² A) > 0 (the paper prints $\\delta < 0$).\n\n")
     w("## 6. Linearisation at the upright\n\n")
     w(r"State $x = (\theta, \dot\theta, \phi, \dot\phi)$, input $u$:" "\n\n")
@@ -127,7 +162,7 @@ def render_report(model: Model, params: Parameters, verdicts: Sequence[Verdict],
     w("\n### Corrected forms\n\n")
     w("Each corrected form below is written in the paper's symbols and checked against the derivation "
       "(✔); sign claims are evaluated at the parameters. The print is quoted as extracted.\n\n")
-    quotes = {e.id: e.quote for e in printed_equations()}
+    quotes = sec["quotes"]
     for v in errata:
         mark = {True: " ✔", False: " ✘ does not match the derivation", None: ""}[v.corrected_checked]
         w(f"- **`{v.id}`** ({v.where}). Printed: `{quotes[v.id]}`\n")

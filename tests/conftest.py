@@ -3,11 +3,29 @@
 Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy);
 the simulator tests' ``model`` fixtures are the runtime model loaded from generated/.
 """
+import os
+
 import pytest
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes more than ~5 s (still runs in CI)")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_user_cache(tmp_path_factory):
+    """CLI runs in tests use a session-private cache folder, never the user's ~/.cache/enuvo-gen.
+
+    The command line reads XDG_CACHE_HOME for its default --cache-dir (library code takes folders
+    explicitly); the compiled-simulator cache follows it too.
+    """
+    old = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg-cache"))
+    yield
+    if old is None:
+        os.environ.pop("XDG_CACHE_HOME", None)
+    else:
+        os.environ["XDG_CACHE_HOME"] = old
 
 
 @pytest.fixture(scope="session")

@@ -17,9 +17,10 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen import REPO_ROOT
 from enuvo_gen.cli import main
 from enuvo_gen.params import default_parameter_file
+
+REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run from it)
 
 DATA = Path(__file__).with_name("data") / "bad_inputs"
 PAPER = default_parameter_file().read_text()

@@ -14,15 +14,17 @@ import pytest
 
 from codegen_helpers import CTypesFunction, compile_c, lambdified
 from derive.model import build_model
-from enuvo_gen import REPO_ROOT
 from enuvo_gen.cli import main
 from enuvo_gen.atomic import debris
-from enuvo_gen.codegen.generate import (DEFAULT_OUT, GenerateConfig, check, generate_all, render_all,
-                                        stale_report)
+from enuvo_gen.codegen.generate import GenerateConfig, check, generate_all, render_all, stale_report
 from enuvo_gen.codegen.jinja_env import TEMPLATES_DIR
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.errors import ParameterError, TemplateError
 from enuvo_gen.params import default_parameter_file, load_parameters
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+#: The committed generated/ of this checkout (the golden files).
+DEFAULT_OUT = REPO_ROOT / "generated"
 
 
 @lru_cache(maxsize=1)

@@ -53,3 +53,12 @@ def test_independent_route_can_disagree():
     ours = MotionEquations().mass_matrix
     wrong = to_plain(lm.mass_matrix).subs(J_m, 2 * J_m)
     assert sp.simplify(ours - wrong) != sp.zeros(2, 2)
+
+
+def test_coordinates_are_mechanics_dynamicsymbols():
+    """derive.symbols writes t, theta(t), phi(t) out (no sympy.physics import); they are the same objects."""
+    from sympy.physics.mechanics import dynamicsymbols
+
+    assert t == dynamicsymbols._t
+    assert theta_t == dynamicsymbols("theta") and phi_t == dynamicsymbols("phi")
+    assert theta_t.diff(t) == dynamicsymbols("theta", 1)

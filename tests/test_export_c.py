@@ -5,10 +5,11 @@ import math
 import shutil
 import subprocess
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from enuvo_gen import REPO_ROOT
 from enuvo_gen.errors import EnuvoError, ParameterError
 from enuvo_gen.export import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, STEP_TIMING, SUBSTEPS, THETA0_DEG, export_c
 from enuvo_gen.sim.controllers import paper_controller
@@ -17,6 +18,7 @@ from enuvo_gen.sim.plant import FALL_ANGLE, measurement, rk4
 from enuvo_gen.sim.scenarios import SCENARIOS, initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 
+REPO_ROOT = Path(__file__).resolve().parent.parent
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion"]
 DOUBLE_BOUND_RAD = 1e-9

@@ -6,10 +6,11 @@ and huge measurements, and prints each status and current. A good step must agre
 """
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 
-from enuvo_gen import REPO_ROOT
+REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run from it)
 
 DRIVER = r"""
 #include <stdint.h>

@@ -1,11 +1,13 @@
 """Every constant of the float C survives float32: the printer refuses what would overflow or flush to 0."""
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from enuvo_gen import REPO_ROOT
 from enuvo_gen.codegen.c_printer import DOUBLE, FLOAT, CPrintError, c_literal
+
+REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run from it)
 
 FLOAT32_MIN = float(np.finfo(np.float32).tiny)
 

@@ -14,9 +14,10 @@ output compiles with ``-Wdouble-promotion -Wconversion -Werror``.
 from __future__ import annotations
 
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, Iterator, Mapping
 
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
     from .specs import FunctionSpec
 
 __all__ = ["CPrintError", "Precision", "PRECISIONS", "DOUBLE", "FLOAT", "SIGN_HELPER",
-           "EnuvoCPrinter", "PrintedBody", "input_accessors", "print_body", "c_literal"]
+           "EnuvoCPrinter", "PrintedBody", "input_accessors", "print_body", "c_literal", "reusing_bodies"]
 
 #: Name of the static inline sign helper every generated .c that needs it defines.
 SIGN_HELPER = "enuvo_sign"
@@ -228,6 +229,27 @@ def _cse(exprs: tuple[Any, ...]) -> Any:
     return sp.cse(list(exprs), symbols=sp.numbered_symbols("t", cls=sp.Dummy), order="canonical")
 
 
+#: Bodies served and recorded by print_body inside :func:`reusing_bodies` (None outside).
+_BODY_MEMO: dict[tuple[str, str, bool, bool], PrintedBody] | None = None
+
+
+@contextmanager
+def reusing_bodies(bodies: Mapping[tuple[str, str, bool, bool], PrintedBody]) -> Iterator[dict]:
+    """Within the block, :func:`print_body` serves and records bodies by (spec name, precision, cse,
+    scalar_by_value); yields the dict of every body served or printed.
+
+    Only for one fixed set of specs whose names identify them: ``render_all`` uses it for the specs of
+    the derived model, with the bodies of a :class:`enuvo_gen.cache.SymbolicCache` entry (whose key
+    covers derive/, specs.py and this module). Not thread-safe.
+    """
+    global _BODY_MEMO
+    previous, _BODY_MEMO = _BODY_MEMO, dict(bodies)
+    try:
+        yield _BODY_MEMO
+    finally:
+        _BODY_MEMO = previous
+
+
 def print_body(spec: FunctionSpec, precision: Precision, cse: bool = True,
                scalar_by_value: bool = True) -> PrintedBody:
     """Print every output of ``spec`` after one CSE over all of them (deterministic order).
@@ -235,6 +257,16 @@ def print_body(spec: FunctionSpec, precision: Precision, cse: bool = True,
     ``sympy.cse`` with ``order="canonical"`` sorts by SymPy's default sort key, which does not
     depend on hashing, so the body is identical under any ``PYTHONHASHSEED`` (tested).
     """
+    key = (spec.name, precision.name, cse, scalar_by_value)
+    if _BODY_MEMO is not None and key in _BODY_MEMO:
+        return _BODY_MEMO[key]
+    body = _print_body(spec, precision, cse, scalar_by_value)
+    if _BODY_MEMO is not None:
+        _BODY_MEMO[key] = body
+    return body
+
+
+def _print_body(spec: FunctionSpec, precision: Precision, cse: bool, scalar_by_value: bool) -> PrintedBody:
     table = input_accessors(spec, scalar_by_value)
     exprs = [sp.sympify(e) for port in spec.outputs for e in port.flat()]
     lvalues = [f"{port.name}[{j}]" for port in spec.outputs for j in range(port.size)]

@@ -7,21 +7,24 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from .. import REPO_ROOT, __version__
+from .. import __version__
 from ..errors import StaleError
 
 __all__ = ["GenerateConfig", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
-           "DEFAULT_OUT", "MANIFEST"]
+           "DEFAULT_OUT", "MANIFEST", "regenerate_command"]
 
-DEFAULT_OUT = REPO_ROOT / "generated"
+#: Default output folder: ``generated`` in the current folder (in the checkout: the committed generated/).
+DEFAULT_OUT = Path("generated")
 
 
 @dataclass(frozen=True)
 class GenerateConfig:
-    """What to generate from: the parameter file and an optional template override folder."""
+    """What to generate from: the parameter file, an optional template override folder, and an optional
+    :class:`enuvo_gen.cache.SymbolicCache` for the parameter-independent symbolic work (None: none)."""
 
     params_path: str | None = None
     templates_dir: str | None = None
+    cache: object = None
 
 
 def _sha256(blob):
@@ -32,7 +35,6 @@ def render_all(config=GenerateConfig()):
     """Return {relative path: bytes} of every generated file (nothing is written)."""
     import casadi  # noqa: F401  (fail early with a clear import error)
 
-    from .c_sources import render_c_sources
     from .casadi_functions import casadi_file_name, casadi_function
     from .controller_config import controller_config, controller_config_json
     from .specs import build_specs
@@ -41,13 +43,12 @@ def render_all(config=GenerateConfig()):
     from ..numbers import derived_functions, load_checked
     from ..params import check_float_build
 
-    model, params = load_checked(config.params_path)
+    model, params = load_checked(config.params_path, config.cache)
     check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
     specs = build_specs(model)
     files = {}
     # C sources first: a broken template fails before any other work.
-    c_files, templates_used = render_c_sources(specs, model, params, controller_config(model, params),
-                                               config.templates_dir)
+    c_files, templates_used = _render_c(specs, model, params, controller_config(model, params), config)
     files.update(c_files)
     with tempfile.TemporaryDirectory() as tmp:
         for spec in specs:
@@ -55,9 +56,26 @@ def render_all(config=GenerateConfig()):
             casadi_function(spec).save(str(path))
             files[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
     files["controller_config.json"] = controller_config_json(model, params)
-    files["derivation_report.md"] = report_text(config.params_path).encode("utf-8")
+    files["derivation_report.md"] = report_text(config.params_path, config.cache).encode("utf-8")
     files["manifest.json"] = _manifest(files, params, templates_used)
     return files
+
+
+def _render_c(specs, model, params, config_dict, config):
+    """render_c_sources; with a cache, the printed C bodies (they depend on the derivation only, not on
+    the numbers or the templates) are served from its ``c-bodies`` entry and stored there when new."""
+    from .c_printer import reusing_bodies
+    from .c_sources import render_c_sources
+
+    if config.cache is None:
+        return render_c_sources(specs, model, params, config_dict, config.templates_dir)
+    found, stored = config.cache.lookup("c-bodies")
+    stored = stored if found else {}
+    with reusing_bodies(stored) as bodies:
+        result = render_c_sources(specs, model, params, config_dict, config.templates_dir)
+    if bodies.keys() != stored.keys():
+        config.cache.put("c-bodies", dict(bodies))
+    return result
 
 
 def _manifest(files, params, templates_used):
@@ -174,13 +192,28 @@ def stale_report(out_dir=DEFAULT_OUT, config=GenerateConfig()):
 
 
 def _config(args):
-    return GenerateConfig(params_path=args.params, templates_dir=getattr(args, "templates", None))
+    from ..derive_cmd import command_cache
+
+    return GenerateConfig(params_path=args.params, templates_dir=getattr(args, "templates", None),
+                          cache=command_cache(args))
+
+
+def regenerate_command(args, out):
+    """The exact ``enuvo-gen generate`` command line that regenerates ``out`` with the same inputs."""
+    import shlex
+
+    parts = ["enuvo-gen", "generate", "--out", str(out)]
+    if args.params:
+        parts += ["--params", str(args.params)]
+    if getattr(args, "templates", None):
+        parts += ["--templates", str(args.templates)]
+    return shlex.join(parts)
 
 
 def run_generate(args):
     out = Path(args.out) if args.out else DEFAULT_OUT
     names = generate_all(out, _config(args))
-    print(f"wrote {len(names)} files to {out}")
+    print(f"wrote {out}{os.sep} ({len(names)} files)")
     return 0
 
 
@@ -190,11 +223,13 @@ def run_check(args):
         from ..errors import OutputError
 
         raise OutputError(f"--out {out}: exists and is not a folder")
+    if not out.is_dir():
+        raise StaleError(f"{out}: folder does not exist; run '{regenerate_command(args, out)}'")
     stale = stale_report(out, _config(args))
     if stale:
         for name, reason in stale:
             print(f"stale: {name} ({reason})", file=sys.stderr)
         raise StaleError(f"{len(stale)} file(s) in {out} differ from a fresh generation; "
-                         f"run 'enuvo-gen generate' to update")
+                         f"run '{regenerate_command(args, out)}'")
     print(f"{out}: up to date")
     return 0

@@ -9,13 +9,13 @@ from typing import Any, Mapping
 import jinja2
 import jinja2.meta
 
-from .. import REPO_ROOT
 from ..errors import TemplateError
+from ..resources import templates_dir
 
 __all__ = ["TEMPLATES_DIR", "environment", "render_template", "template_sha256", "template_inputs"]
 
-#: The shipped templates (``<thing>.<ext>.jinja``).
-TEMPLATES_DIR = REPO_ROOT / "templates"
+#: The shipped templates (``<thing>.<ext>.jinja``), package data ``enuvo_gen.templates``.
+TEMPLATES_DIR = templates_dir()
 
 
 @lru_cache(maxsize=8)

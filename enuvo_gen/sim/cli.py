@@ -1,6 +1,7 @@
 """`enuvo-gen simulate` and `enuvo-gen sweep`: run, print a metrics table or JSON, write a PNG."""
 import json
 import math
+import sys
 
 from .controllers import controller
 from .convergence import checked_batch, summary
@@ -152,6 +153,7 @@ def run_simulate(args):
                  else "; UNCONVERGED runs marked")
         plot_scenario(model, sc, runs, args.plot, subtitle=f" ({mode})",
                       converged=[rec["converged"] for _, rec in checked])
+        _wrote(args.plot, args.json)
     if args.json:
         clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
         print(json.dumps({"scenario": sc.name, "paper_claim": sc.paper_claim, "runs": clean}, indent=2))
@@ -184,6 +186,7 @@ def run_sweep(args):
         from .plots import plot_sweep
 
         plot_sweep(result, args.plot)
+        _wrote(args.plot, args.json)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -263,6 +266,11 @@ def run_rates(args) -> int:
     print("Spectral radius: exact ZOH of the derived linearisation + the controller's forward-Euler states "
           "(differentiators linearised at e = 0: the epsilonhat sgn(e) term drops); < 1 is stable.")
     return 0
+
+
+def _wrote(path, json_on_stdout):
+    """Say what was written; on stderr when stdout carries JSON (so it stays parseable)."""
+    print(f"wrote {path}", file=sys.stderr if json_on_stdout else sys.stdout)
 
 
 def _ranges(values):

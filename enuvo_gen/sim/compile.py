@@ -8,14 +8,16 @@ from pathlib import Path
 
 import casadi as ca
 
-from enuvo_gen import REPO_ROOT
 from enuvo_gen.errors import CompileError
 
 __all__ = ["default_cache_dir", "find_compiler", "compiled"]
 
 
 def default_cache_dir():
-    return REPO_ROOT / "build" / "sim-cache"
+    """Compiled simulator libraries live in the user cache folder (``~/.cache/enuvo-gen/sim``)."""
+    from enuvo_gen.cache import user_cache_dir
+
+    return user_cache_dir() / "sim"
 
 
 def find_compiler():

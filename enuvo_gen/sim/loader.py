@@ -6,7 +6,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from enuvo_gen import REPO_ROOT
+from enuvo_gen.resources import packaged_model_dir
 
 from .errors import SimulationError
 
@@ -21,7 +21,8 @@ MODES = ("bs_sf", "bs_est", "lq_est")
 
 
 def default_model_dir():
-    return REPO_ROOT / "generated"
+    """The model shipped with enuvo-gen, generated from the paper's parameters (package data)."""
+    return packaged_model_dir()
 
 
 @dataclass(frozen=True)
@@ -93,13 +94,14 @@ def _check_config(path, config):
 
 
 def load_model(model_dir=None):
-    """Load the functions and configuration from ``model_dir`` (default: ``REPO_ROOT/generated``).
+    """Load the functions and configuration from ``model_dir`` (default: the shipped model, :func:`default_model_dir`).
 
     Raises :class:`SimulationError` naming the missing or unreadable file.
     """
     directory = Path(model_dir) if model_dir is not None else default_model_dir()
     if not directory.is_dir():
-        raise SimulationError(f"{directory}: model folder does not exist (run `enuvo-gen generate`)")
+        raise SimulationError(f"{directory}: model folder does not exist "
+                              f"(run `enuvo-gen generate --out {directory}`)")
     functions = {}
     for name in FUNCTION_NAMES:
         path = directory / "casadi" / f"{name}.casadi"

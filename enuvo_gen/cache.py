@@ -1,0 +1,174 @@
+"""On-disk cache of the parameter-independent symbolic results (derived model, verdicts, report LaTeX).
+
+The derivation and the verdicts on the printed equations do not depend on the parameter values (the
+only exceptions, the sign claims and the mass-matrix check, are evaluated fresh at every run). They
+depend on ``derive/``'s sources, on SymPy, on the Python version and on the few enuvo-gen modules that
+build cached content; the cache key is a SHA-256 of all of these, so a change to any of them is a miss.
+
+An entry is one file ``<name>-<key>.pickle``: a header line, the SHA-256 of the payload, the payload
+(a pickle of ``{"key": ..., "value": ...}``). It is written to a temporary file in the same folder and
+moved into place with ``os.replace``, so a reader sees a whole entry or none, and two processes filling
+the same entry at once each write their own temporary file (the last rename wins; both are equal). Any
+problem reading an entry (missing, truncated, wrong header or checksum, unpickling error, other key) is a
+miss: the value is rebuilt and the entry rewritten. Only files this cache wrote are ever unpickled, and
+only from the folder the caller names.
+
+The library never picks a folder on its own: callers pass ``directory`` (the command line passes
+``--cache-dir``, default :func:`user_cache_dir`).
+"""
+import hashlib
+import os
+import pickle
+import sys
+import tempfile
+from importlib.resources import files
+from pathlib import Path
+
+from . import __version__
+
+__all__ = ["CACHE_FORMAT", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
+
+#: Bumped when the layout of the cached values changes.
+CACHE_FORMAT = 1
+_MAGIC = b"enuvo-gen symbolic cache %d\n" % CACHE_FORMAT
+#: enuvo-gen modules whose code shapes cached values (besides all of derive/).
+_BUILDER_MODULES = ("cache.py", "report.py", "derive_cmd.py", "numbers.py", "codegen/specs.py",
+                    "codegen/c_printer.py")
+
+
+def user_cache_dir() -> Path:
+    """The per-user cache folder: ``$XDG_CACHE_HOME/enuvo-gen``, else ``~/.cache/enuvo-gen``."""
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base or not os.path.isabs(base):   # the XDG spec: a relative value is invalid, ignore it
+        base = os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "enuvo-gen"
+
+
+def _builder_sources():
+    """{name: bytes} of derive/'s sources and of the enuvo-gen modules that build cached values."""
+    from .resources import derive_sources
+
+    out = {f"derive/{name}": blob for name, blob in derive_sources().items()}
+    pkg = files("enuvo_gen")
+    for name in _BUILDER_MODULES:
+        out[f"enuvo_gen/{name}"] = pkg.joinpath(*name.split("/")).read_bytes()
+    return out
+
+
+def cache_key(sources=None, sympy_version=None, python_version=None) -> str:
+    """SHA-256 (hex) over the builder sources, the SymPy and Python versions and enuvo-gen's version.
+
+    Defaults: the installed sources (read through importlib.resources, so it works from a wheel), the
+    imported SymPy's version and the running interpreter's version.
+    """
+    if sources is None:
+        sources = _builder_sources()
+    if sympy_version is None:
+        import sympy
+
+        sympy_version = sympy.__version__
+    if python_version is None:
+        python_version = f"{sys.implementation.name}-{sys.version_info[0]}.{sys.version_info[1]}." \
+                         f"{sys.version_info[2]}-pickle{pickle.HIGHEST_PROTOCOL}"
+    h = hashlib.sha256()
+    for part in (f"format {CACHE_FORMAT}", f"enuvo-gen {__version__}", f"sympy {sympy_version}",
+                 f"python {python_version}"):
+        h.update(part.encode() + b"\0")
+    for name in sorted(sources):
+        h.update(name.encode() + b"\0" + hashlib.sha256(sources[name]).digest())
+    return h.hexdigest()
+
+
+class SymbolicCache:
+    """Entries by name in ``directory``, valid for one :func:`cache_key`.
+
+    ``events`` records what happened to each entry this process asked for (hit, miss, or why an entry
+    was rejected), for ``--verbose``.
+    """
+
+    def __init__(self, directory, key=None):
+        self.directory = Path(directory)
+        self.key = cache_key() if key is None else key
+        self.events = []
+        self._values = {}   # name -> value already served in this process
+
+    def path(self, name: str) -> Path:
+        return self.directory / f"{name}-{self.key[:32]}.pickle"
+
+    def load(self, name: str):
+        """``(True, value)`` for a valid entry, else ``(False, reason)``."""
+        path = self.path(name)
+        try:
+            blob = path.read_bytes()
+        except FileNotFoundError:
+            return False, "miss"
+        except OSError as exc:
+            return False, f"unreadable ({exc.strerror})"
+        head = len(_MAGIC)
+        if not blob.startswith(_MAGIC) or len(blob) < head + 65 or blob[head + 64:head + 65] != b"\n":
+            return False, "bad header"
+        payload = blob[head + 65:]
+        if hashlib.sha256(payload).hexdigest().encode() != blob[head:head + 64]:
+            return False, "checksum mismatch (truncated or corrupted)"
+        try:
+            record = pickle.loads(payload)
+        except Exception as exc:  # noqa: BLE001 - any unpickling failure is a miss, never a crash
+            return False, f"unpickling failed ({type(exc).__name__})"
+        if not isinstance(record, dict) or record.get("key") != self.key:
+            return False, "written for another key"
+        return True, record["value"]
+
+    def store(self, name: str, value) -> Path:
+        """Write the entry atomically (temporary file + ``os.replace``); returns its path."""
+        payload = pickle.dumps({"key": self.key, "value": value}, protocol=pickle.HIGHEST_PROTOCOL)
+        blob = _MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+        self.directory.mkdir(parents=True, exist_ok=True)
+        target = self.path(name)
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".tmp", dir=self.directory)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(blob)
+            # No fsync: after a crash a torn entry fails its checksum and is rebuilt, which costs
+            # one slow run; an fsync per entry would cost every cold run.
+            os.replace(tmp, target)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+        return target
+
+    def lookup(self, name: str):
+        """``(True, value)`` for a valid entry (memoised per process), else ``(False, None)``; recorded in events."""
+        if name in self._values:
+            return True, self._values[name]
+        ok, value = self.load(name)
+        if ok:
+            self.events.append((name, "hit"))
+            self._values[name] = value
+            return True, value
+        self.events.append((name, value if value == "miss" else f"rebuilt: {value}"))
+        return False, None
+
+    def put(self, name: str, value) -> None:
+        """Store ``value`` (see :meth:`store`); a folder that cannot be written only costs the next run time."""
+        self._values[name] = value
+        try:
+            self.store(name, value)
+        except OSError as exc:
+            self.events.append((name, f"not stored ({exc.strerror})"))
+
+    def get(self, name: str, build):
+        """The cached value of ``name``, or ``build()`` stored for next time (memoised per process)."""
+        ok, value = self.lookup(name)
+        if ok:
+            return value
+        value = build()
+        self.put(name, value)
+        return value
+
+
+def cached(cache, name: str, build):
+    """``cache.get(name, build)``, or just ``build()`` when ``cache`` is None (no disk cache)."""
+    return build() if cache is None else cache.get(name, build)

@@ -1,0 +1,96 @@
+"""The `params` command: print a commented parameter-file template, or check and list a parameter file."""
+import tomllib
+
+from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS, default_parameter_file, load_parameters
+
+__all__ = ["parameter_template", "run_params"]
+
+_RULES = {"positive": "> 0", "nonnegative": ">= 0"}
+_SECTION_NOTES = {
+    "plant": "Plant (Section 2 symbols). theta: body angle from the vertical; phi: wheel angle relative to the body.",
+    "controller.state_feedback": "Gains of the state-feedback backstepping controller (Section 6, fig3).",
+    "controller.output_feedback": "Gains of the controllers with the differentiator as velocity estimator "
+                                  "(Section 6, fig4-fig6).",
+}
+
+
+def _number(value):
+    """TOML text of a float that reads back as the same float."""
+    text = repr(float(value))
+    return text if any(ch in text for ch in ".einf") else text + ".0"
+
+
+def _string(text):
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _sources(path):
+    """{dotted key: source text} of the shipped file (its ``source`` fields)."""
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    out = {}
+    for name in ("plant", "lq"):
+        for key, raw in data.get(name, {}).items():
+            if isinstance(raw, dict) and "source" in raw:
+                out[f"{name}.{key}"] = raw["source"]
+    for gain_set, table in data.get("controller", {}).items():
+        for key, raw in table.items():
+            if isinstance(raw, dict) and "source" in raw:
+                out[f"controller.{gain_set}.{key}"] = raw["source"]
+    return out
+
+
+def parameter_template() -> str:
+    """A parameter file with the paper's values; every entry commented with its unit, rule and source.
+
+    Loading it with :func:`enuvo_gen.params.load_parameters` gives exactly the paper's values (tested).
+    """
+    path = default_parameter_file()
+    params = load_parameters(path)
+    sources = _sources(path)
+    lines = [
+        "# enuvo-gen parameter file. Template with the paper's values (enuvo-gen params --template).",
+        "# Edit the values for your robot; keep every key. Each entry is { value = number, unit = \"...\" }:",
+        "# the unit must stay the SI unit shown (enuvo-gen checks it); a plain number (m = 0.5) works too.",
+        "# The comment after an entry gives the allowed range and where the paper's value comes from.",
+        "# Check the file with: enuvo-gen params --params FILE",
+        "",
+    ]
+
+    def section(name, keys, values):
+        lines.append(f"# {_SECTION_NOTES[name]}")
+        lines.append(f"[{name}]")
+        width = max(len(k) for k, _, _ in keys)
+        for key, unit, rule in keys:
+            entry = f"{key:<{width}} = {{ value = {_number(values[key])}, unit = {_string(unit)} }}"
+            source = sources.get(f"{name}.{key}", "")
+            lines.append(f"{entry:<58} # [{unit}] {_RULES[rule]}" + (f"; source: {source}" if source else ""))
+        lines.append("")
+
+    section("plant", PLANT_KEYS, params.plant)
+    for gain_set in GAIN_SETS:
+        section(f"controller.{gain_set}", GAIN_KEYS, params.gains[gain_set])
+    lines.append("# LQ baseline (Section 6.3): u = K z with z = (theta, phi, theta', phi') "
+                 "[A/rad, A/rad, A s/rad, A s/rad].")
+    lines.append("# The paper prints neither order nor sign; this is the one under which its K stabilises.")
+    lines.append("[lq]")
+    source = sources.get("lq.K", "")
+    lines.append(f"K = [{', '.join(_number(v) for v in params.K)}]" + (f"   # source: {source}" if source else ""))
+    return "\n".join(lines) + "\n"
+
+
+def run_params(args):
+    """``params --template``: print the template; otherwise check ``--params`` and list its values."""
+    if args.template:
+        print(parameter_template(), end="")
+        return 0
+    params = load_parameters(args.params)
+    units = {key: unit for key, unit, _ in PLANT_KEYS}
+    units.update({key: unit for key, unit, _ in GAIN_KEYS})
+    print(f"{params.path}: valid (sha256 {params.sha256[:16]})")
+    for key, value in params.plant.items():
+        print(f"  plant.{key:<10} {value:<12.6g} {units[key]}")
+    for gain_set, gains in params.gains.items():
+        for key, value in gains.items():
+            print(f"  controller.{gain_set}.{key:<10} {value:<12.6g} {units[key]}")
+    print(f"  lq.K{'':<8} [{', '.join(f'{v:g}' for v in params.K)}]")
+    return 0

@@ -1,0 +1,208 @@
+"""The symbolic cache never serves a stale or broken entry, and a warm run writes what a cold one does."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from enuvo_gen.cache import SymbolicCache, _builder_sources, cache_key, user_cache_dir
+from enuvo_gen.cli import main
+from enuvo_gen.codegen.generate import GenerateConfig, render_all
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+# --- the key ----------------------------------------------------------------------------------------
+
+def test_key_reads_the_installed_derive_sources():
+    """The real key computation hashes exactly the files of derive/ (as installed) and the builder modules."""
+    sources = _builder_sources()
+    on_disk = {f"derive/{p.name}": p.read_bytes() for p in (ROOT / "derive").glob("*.py")}
+    assert {k: v for k, v in sources.items() if k.startswith("derive/")} == on_disk
+    assert {"enuvo_gen/cache.py", "enuvo_gen/report.py", "enuvo_gen/codegen/c_printer.py"} <= set(sources)
+    assert cache_key() == cache_key(sources=sources)
+
+
+def test_editing_a_derive_source_changes_the_key():
+    sources = _builder_sources()
+    edited = dict(sources)
+    edited["derive/reduced.py"] = sources["derive/reduced.py"] + b"\n# an edit\n"
+    added = {**sources, "derive/new_step.py": b"x = 1\n"}
+    keys = {cache_key(sources=s) for s in (sources, edited, added)}
+    assert len(keys) == 3
+
+
+def test_other_sympy_or_python_version_changes_the_key():
+    base = cache_key()
+    assert cache_key(sympy_version="0.0.0") != base
+    assert cache_key(python_version="cpython-3.99.0") != base
+
+
+def test_entry_written_for_another_key_is_a_miss(tmp_path):
+    SymbolicCache(tmp_path).store("model", "real")
+    other = SymbolicCache(tmp_path, key=cache_key(sympy_version="0.0.0"))
+    assert other.load("model") == (False, "miss")          # different file name
+    # even a file renamed by hand to the other key's name is refused: the key is inside the payload
+    shutil.copy(SymbolicCache(tmp_path).path("model"), other.path("model"))
+    assert other.load("model") == (False, "written for another key")
+    assert other.get("model", lambda: "rebuilt") == "rebuilt"
+    assert other.load("model") == (True, "rebuilt")
+
+
+def test_edited_derive_tree_misses_end_to_end(tmp_path):
+    """A process whose `derive` is an edited copy (first on sys.path) does not get the original's entries."""
+    cache = tmp_path / "cache"
+    copy = tmp_path / "edited"
+    shutil.copytree(ROOT / "derive", copy / "derive")
+    with open(copy / "derive" / "reduced.py", "a", encoding="utf-8") as fh:
+        fh.write("\n# an edit that changes nothing but the source\n")
+    probe = textwrap.dedent("""
+        import json, sys
+        from enuvo_gen.cache import SymbolicCache
+        import derive
+        c = SymbolicCache(sys.argv[1])
+        value = c.get("probe", lambda: derive.__file__)
+        print(json.dumps({"events": c.events, "value": value, "derive": derive.__file__}))
+    """)
+
+    def run(pythonpath=None):
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+        if pythonpath:
+            env["PYTHONPATH"] = str(pythonpath)
+        out = subprocess.run([sys.executable, "-c", probe, str(cache)], env=env, cwd=tmp_path,
+                             capture_output=True, text=True, check=True).stdout
+        return json.loads(out)
+
+    first, again, edited = run(), run(), run(copy)
+    assert first["events"] == [["probe", "miss"]] and again["events"] == [["probe", "hit"]]
+    assert edited["derive"].startswith(str(copy))
+    assert edited["events"] == [["probe", "miss"]] and edited["value"] == edited["derive"]
+
+
+# --- broken entries -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "header", "garbage-pickle", "empty"])
+def test_damaged_entry_is_ignored_and_rebuilt(tmp_path, damage):
+    cache = SymbolicCache(tmp_path)
+    path = cache.store("entry", {"value": list(range(1000))})
+    blob = path.read_bytes()
+    if damage == "truncate":
+        path.write_bytes(blob[: len(blob) // 2])
+    elif damage == "flip":
+        path.write_bytes(blob[:-10] + bytes([blob[-10] ^ 0xFF]) + blob[-9:])
+    elif damage == "header":
+        path.write_bytes(b"X" + blob[1:])
+    elif damage == "garbage-pickle":   # a valid checksum over a payload that does not unpickle
+        import hashlib
+
+        from enuvo_gen.cache import _MAGIC
+        payload = b"\x80\x05not a pickle"
+        path.write_bytes(_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+    else:
+        path.write_bytes(b"")
+    ok, reason = SymbolicCache(tmp_path).load("entry")
+    assert not ok and reason != "miss"
+    fresh = SymbolicCache(tmp_path)
+    assert fresh.get("entry", lambda: "rebuilt") == "rebuilt"
+    assert fresh.events[0][1].startswith("rebuilt:")
+    assert SymbolicCache(tmp_path).load("entry") == (True, "rebuilt")
+
+
+def test_unwritable_cache_folder_still_builds(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    cache = SymbolicCache(blocker / "cache")
+    assert cache.get("entry", lambda: 42) == 42
+    assert any(event.startswith("not stored") for _, event in cache.events)
+
+
+_WRITER = textwrap.dedent("""
+    import hashlib, sys
+    from enuvo_gen.cache import SymbolicCache
+    folder, tag = sys.argv[1], sys.argv[2]
+    for n in range(25):
+        body = (tag * 200_000 + str(n)).encode()
+        c = SymbolicCache(folder)
+        c.store("shared", (hashlib.sha256(body).hexdigest(), body))
+        ok, value = SymbolicCache(folder).load("shared")
+        assert ok, value
+        digest, data = value
+        assert hashlib.sha256(data).hexdigest() == digest
+    print("ok")
+""")
+
+
+def test_two_processes_filling_at_once_are_safe(tmp_path):
+    """Both write the same entry 25 times while reading it back: every read is whole and consistent."""
+    procs = [subprocess.Popen([sys.executable, "-c", _WRITER, str(tmp_path), tag], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for tag in ("a", "b")]
+    for p in procs:
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+        assert out.strip() == "ok"
+    ok, (digest, data) = SymbolicCache(tmp_path).load("shared")
+    assert ok and data[:1] in (b"a", b"b")
+    assert [p.name for p in tmp_path.iterdir()] == [SymbolicCache(tmp_path).path("shared").name]
+
+
+# --- what it serves ---------------------------------------------------------------------------------
+
+def test_warm_render_equals_cold_and_committed(tmp_path):
+    """render_all from cached entries (a new process would load the same files) is byte-identical."""
+    cold = SymbolicCache(tmp_path)
+    cold_files = render_all(GenerateConfig(cache=cold))
+    assert {name for name, _ in cold.events} == {"model", "verification", "report-sections", "c-bodies"}
+    warm = SymbolicCache(tmp_path)
+    warm_files = render_all(GenerateConfig(cache=warm))
+    assert {event for _, event in warm.events} == {"hit"}
+    assert warm_files == cold_files == render_all()
+    for name, blob in warm_files.items():
+        assert (ROOT / "generated" / name).read_bytes() == blob, name
+
+
+def test_sign_verdicts_are_evaluated_at_the_parameters(tmp_path):
+    """A cached verification evaluates the sign claims at each parameter set: at a much longer body the
+    paper's K no longer stabilises, and the cached verdicts equal an uncached evaluation there."""
+    from derive.verify import verify_all
+    from enuvo_gen.derive_cmd import verification
+    from enuvo_gen.numbers import load_checked
+
+    cache = SymbolicCache(tmp_path)
+    model, params = load_checked(None, cache)
+    paper = {v.id: v for v in verification(model, params, cache)[0]}
+    # Same cache, other numbers: the sign entries must agree with an uncached evaluation at those numbers.
+    values = dict(zip(model.parameters, params.plant_vector()))
+    values[model.parameters[5]] = 0.5          # l: a much longer body changes A_lin's entries
+    cached_verdicts = verify_all(values, symbolic=cache.get("verification", None)[0], model=model)
+    fresh = {v.id: v for v in verify_all(values)}
+    for v in cached_verdicts:
+        assert v == fresh[v.id], v.id
+    assert set(paper) == set(fresh)
+    assert paper["lq_gain"].verdict == "holds" and fresh["lq_gain"].verdict == "erratum"
+
+
+# --- command line -------------------------------------------------------------------------------------
+
+def test_no_cache_writes_nothing_and_verbose_says_where(tmp_path, capsys):
+    cache = tmp_path / "c"
+    assert main(["derive", "--json", "--no-cache", "--cache-dir", str(cache), "--verbose"]) == 0
+    assert not cache.exists()
+    assert "cache: off (--no-cache)" in capsys.readouterr().err
+    assert main(["derive", "--json", "--cache-dir", str(cache), "--verbose"]) == 0
+    err = capsys.readouterr().err
+    assert f"cache: {cache}" in err and "model: " in err
+    assert any(cache.glob("model-*.pickle"))
+
+
+def test_user_cache_dir_follows_xdg(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert user_cache_dir() == tmp_path / "enuvo-gen"
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/ignored")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert user_cache_dir() == tmp_path / "home" / ".cache" / "enuvo-gen"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert user_cache_dir() == tmp_path / "home" / ".cache" / "enuvo-gen"

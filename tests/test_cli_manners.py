@@ -1,0 +1,131 @@
+"""Command-line manners: help texts give defaults and units, one-line errors, quiet broken pipes, templates."""
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from enuvo_gen.cli import EXIT_BROKEN_PIPE, build_parser, main
+from enuvo_gen.params import GAIN_KEYS, PLANT_KEYS, load_parameters
+from enuvo_gen.params_cmd import parameter_template
+
+ROOT = Path(__file__).resolve().parent.parent
+#: How many files a generation writes (those of the committed generated/).
+GENERATED_FILES = sum(p.is_file() for p in (ROOT / "generated").rglob("*"))
+_UNIT_METAVARS = {"S": "[s]", "HZ": "[Hz]", "AMPS": "[A]"}
+
+
+def _subcommands():
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices
+
+
+@pytest.mark.parametrize("command", sorted(_subcommands()))
+def test_every_option_help_gives_its_default_and_unit(command):
+    for action in _subcommands()[command]._actions:
+        if not action.option_strings or isinstance(action, argparse._HelpAction):
+            continue
+        text = action.help or ""
+        assert "default" in text or action.required, f"{command} {action.option_strings[0]}: no default in help"
+        if action.required:
+            assert "required" in text
+        unit = _UNIT_METAVARS.get(action.metavar)
+        if unit:
+            assert unit in text, f"{command} {action.option_strings[0]}: help has no unit {unit}"
+
+
+def test_readme_command_table_lists_every_command_and_every_exit_code():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    for command in _subcommands():
+        assert re.search(rf"^\| `enuvo-gen {re.escape(command)}\b", readme, re.M), command
+    table = readme.split("### Exit codes", 1)[1].split("\n\n", 2)[1]
+    codes = {int(m) for m in re.findall(r"^\| (\d+) \|", table, re.M)}
+    assert codes == {0, 1, 2, 3, EXIT_BROKEN_PIPE}
+
+
+def test_parameter_template_loads_back_to_the_paper_values(tmp_path):
+    text = parameter_template()
+    path = tmp_path / "robot.toml"
+    path.write_text(text, encoding="utf-8")
+    got, paper = load_parameters(path), load_parameters()
+    assert (got.plant, got.gains, got.K) == (paper.plant, paper.gains, paper.K)
+    # every entry line carries its unit twice: checked in the table, readable in the comment
+    units = {key: unit for key, unit, _ in PLANT_KEYS + GAIN_KEYS}
+    entries = [line for line in text.splitlines() if re.match(r"^\w+\s*= \{", line)]
+    assert len(entries) == len(PLANT_KEYS) + 2 * len(GAIN_KEYS)
+    for line in entries:
+        key = line.split("=")[0].strip()
+        assert f'unit = "{units[key]}"' in line and f"# [{units[key]}]" in line and "source: " in line
+    assert tomllib.loads(text)["plant"]["m"]["unit"] == "kg"
+
+
+def test_params_command_prints_the_template_and_checks_a_file(tmp_path, capsys):
+    assert main(["params", "--template"]) == 0
+    assert capsys.readouterr().out == parameter_template()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(parameter_template().replace("m   = { value = 0.5392", "m   = { value = -1"), encoding="utf-8")
+    assert main(["params", "--params", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "plant.m" in err[0] and "positive" in err[0]
+
+
+def test_check_missing_folder_is_one_line_naming_the_command(tmp_path, capsys):
+    missing = tmp_path / "robot_gen"
+    robot = tmp_path / "robot.toml"
+    robot.write_text(parameter_template(), encoding="utf-8")
+    assert main(["check", "--out", str(missing), "--params", str(robot), "--no-cache"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert f"enuvo-gen generate --out {missing} --params {robot}" in err[0]
+
+
+def test_check_stale_folder_names_the_command_for_that_folder(tmp_path, capsys):
+    out = tmp_path / "gen"
+    assert main(["generate", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {out}{os.sep} ({GENERATED_FILES} files)"
+    (out / "c" / "enuvo_model.h").write_text("edited")
+    assert main(["check", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "stale: c/enuvo_model.h (hand edit" in err
+    assert f"run 'enuvo-gen generate --out {out}'" in err.splitlines()[-1]
+
+
+@pytest.mark.parametrize("argv", [["params", "--template"], ["verify"]])
+def test_closed_stdout_ends_quietly(argv, tmp_path):
+    """The reader closed the pipe before enuvo-gen wrote (as `| head` does): no traceback, exit 141."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path)}
+    proc = subprocess.run([sys.executable, "-m", "enuvo_gen", *argv], stdout=write_end, stderr=subprocess.PIPE,
+                          text=True, env=env, cwd=tmp_path)
+    os.close(write_end)
+    assert proc.stderr == ""
+    assert proc.returncode == EXIT_BROKEN_PIPE
+
+
+def test_head_reads_the_first_lines_quietly(tmp_path):
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path)}
+    proc = subprocess.run(f"'{sys.executable}' -m enuvo_gen params --template | head -n 2", shell=True,
+                          capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stderr == ""
+    assert proc.stdout.splitlines() == parameter_template().splitlines()[:2]
+
+
+@pytest.mark.parametrize("argv, heavy", [
+    (["params", "--template"], ("sympy", "casadi", "numpy", "jinja2", "derive")),
+    (["--version"], ("sympy", "casadi", "numpy", "jinja2", "derive")),
+])
+def test_commands_import_only_what_they_need(argv, heavy, tmp_path):
+    code = ("import sys, contextlib, io\nfrom enuvo_gen.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    try:\n        main(sys.argv[1:])\n    except SystemExit:\n        pass\n"
+            "print(','.join(sorted({m.split('.')[0] for m in sys.modules})))")
+    out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, check=True,
+                         cwd=tmp_path).stdout
+    loaded = set(out.strip().split(","))
+    assert not loaded & set(heavy), loaded & set(heavy)
