@@ -9,7 +9,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import REPO_ROOT, __version__
+from . import __version__
 from .codegen.jinja_env import render_template
 from .design import DesignLimits, design, design_json, design_toml
 from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
@@ -118,39 +118,34 @@ def _literal(value, precision):
     return text + ("f" if precision == "float" else "")
 
 
-_RENDERED = {}
+_RENDERED: dict = {}
 
 
-def _render_c(path, blob):
-    """{relative path: bytes} of generated/c and generated/c_float for the parameter file ``path`` whose
-    content is ``blob`` (cached per content for the process: a test session renders each file once)."""
-    from .codegen.c_sources import render_c_sources
-    from .codegen.controller_config import controller_config
-    from .codegen.specs import build_specs
-    from .numbers import load_checked
+def _render_c(path, cache=None):
+    """{relative path: bytes} of a generation for the parameter file ``path`` (cached per file content for
+    the process: a test session renders each file once)."""
+    from .codegen.generate import GenerateConfig, render_all
 
-    key = hashlib.sha256(blob).hexdigest()
+    key = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     if key not in _RENDERED:
-        model, params = load_checked(str(path))
-        _RENDERED[key] = render_c_sources(build_specs(model), model, params, controller_config(model, params))[0]
+        _RENDERED[key] = render_all(GenerateConfig(params_path=str(path), cache=cache))
     return _RENDERED[key]
 
 
-def _sources(config, design_text=None):
+def _sources(config, design_text=None, cache=None):
     """{file name: bytes} of the generated C of the chosen precision for the parameter file (or the design)."""
     sub = "c" if config.precision == "double" else "c_float"
     if design_text is not None:
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "design.toml"
             path.write_text(design_text, encoding="utf-8")
-            files = _render_c(path, path.read_bytes())
+            files = _render_c(path, cache)
     elif config.params_path is None:
-        folder = REPO_ROOT / "generated" / sub
+        from .resources import packaged_model_dir
+        folder = packaged_model_dir() / sub
         return {name: (folder / name).read_bytes() for name in SOURCE_FILES}
     else:
-        from .params import load_parameters
-        load_parameters(config.params_path)          # bad input: one line naming the file and key
-        files = _render_c(config.params_path, Path(config.params_path).read_bytes())
+        files = _render_c(config.params_path, cache)
     return {name: files[f"{sub}/{name}"] for name in SOURCE_FILES}
 
 
@@ -209,14 +204,13 @@ def _python_controller(config, design_text):
     from .sim.loader import load_model
 
     model = load_model()
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "params.toml"
-        if design_text is not None:
+    if design_text is None:
+        params = load_parameters(config.params_path)     # None: the paper's values shipped with enuvo-gen
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "params.toml"
             path.write_text(design_text, encoding="utf-8")
-        else:
-            path.write_bytes(Path(config.params_path).read_bytes() if config.params_path else
-                             (REPO_ROOT / "enuvo_gen" / "data" / "paper.toml").read_bytes())
-        params = load_parameters(path)
+            params = load_parameters(path)
     return model, paper_controller(model, config.mode, params)
 
 
@@ -403,11 +397,12 @@ def _refusal(config, result):
 
 
 def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=None, saturation=None,
-             gains="design", allow_unstable=False):
+             gains="design", allow_unstable=False, cache=None):
     """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
 
     Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
-    the nominal plant from every gate angle, unless ``allow_unstable``.
+    the nominal plant from every gate angle, unless ``allow_unstable``. ``cache``: a
+    :class:`enuvo_gen.cache.SymbolicCache` used when the C sources need a fresh generation.
     """
     config = ExportConfig(precision=precision, rate=float(rate), mode=DEFAULT_MODE if mode is None else mode,
                           saturation=None if saturation is None else float(saturation), params_path=params_path,
@@ -421,7 +416,7 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
     if config.params_path is not None:       # every check generate makes on the file, before any design
         from .numbers import derived_functions, load_checked
         from .params import check_float_build
-        model, params = load_checked(config.params_path)
+        model, params = load_checked(config.params_path, cache)
         check_float_build(params, derived_functions(model))
     if config.gains == "design":
         if config.mode != DEFAULT_MODE:
@@ -431,7 +426,7 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
         design_text, design_info, u_limit = design_toml(d), design_json(d), d.limits.u_max
     if config.saturation is not None:
         u_limit = config.saturation
-    sources = _sources(config, design_text)
+    sources = _sources(config, design_text, cache)
     context = export_context(config)
     # The gate: run what is about to be written, before anything is written.
     with tempfile.TemporaryDirectory() as work:
@@ -471,7 +466,10 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
 
 def run_export(args):
     """CLI entry point of ``enuvo-gen export-c``."""
+    from .derive_cmd import command_cache
+
     out = export_c(args.out, params_path=args.params, precision=args.precision, rate=args.rate, mode=args.mode,
-                   saturation=args.saturation, gains=args.gains, allow_unstable=args.allow_unstable)
+                   saturation=args.saturation, gains=args.gains, allow_unstable=args.allow_unstable,
+                   cache=command_cache(args))
     print(f"wrote {out}")
     return 0
