@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 import sysconfig
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -95,10 +96,11 @@ def test_your_own_robot_workflow(installed, tmp_path):
 
     exp = _run([tool, "export-c", "--params", "robot.toml", "--out", "firmware/"], cwd=work, env=env)
     assert exp.stdout.strip().startswith("wrote ")
-    assert (work / "firmware" / "enuvo_controller.c").read_bytes() == \
-        (work / "robot_gen" / "c_float" / "enuvo_controller.c").read_bytes()
+    # the default export designs gains for this robot (docs/design.md); its plant is the file's
+    designed = tomllib.loads((work / "firmware" / "design.toml").read_text())
+    assert "design" in designed and designed["plant"]["m"]["value"] == 0.61
     if shutil.which("make") and shutil.which("gcc"):
-        _run(["make", "-s", "enuvo_example"], cwd=work / "firmware", env=env)
+        _run(["make", "-s", "run"], cwd=work / "firmware", env=env)      # exits 0 only when balanced
 
 
 def test_defaults_work_outside_the_checkout(installed, tmp_path):
@@ -115,7 +117,8 @@ def test_defaults_work_outside_the_checkout(installed, tmp_path):
     sim = _run([tool, "simulate", "fig3", "--duration", "0.05", "--json"], cwd=tmp_path, env=env)
     assert json.loads(sim.stdout)["scenario"] == "fig3"
     _run([tool, "export-c", "--out", "pk"], cwd=tmp_path, env=env)
-    assert (tmp_path / "pk" / "enuvo_controller.c").read_bytes() == \
-        (ROOT / "generated" / "c_float" / "enuvo_controller.c").read_bytes()
+    # the default export is a designed controller for the paper's plant: same plant model as the shipped one
+    assert (tmp_path / "pk" / "enuvo_model.c").read_bytes().split(b"*/", 1)[1] == \
+        (ROOT / "generated" / "c_float" / "enuvo_model.c").read_bytes().split(b"*/", 1)[1]
     verbose = _run([tool, "verify", "--verbose"], cwd=tmp_path, env=env)
     assert f"cache: {env['XDG_CACHE_HOME']}{os.sep}enuvo-gen" in verbose.stderr
