@@ -1,12 +1,24 @@
 #!/usr/bin/env bash
-# Set up, then run the main job on the paper's parameters: verify, generate, simulate Section 6.
+# Set up, then run the main job on the paper's parameters: verify the print, generate the model, simulate
+# Section 6, find the control rates the paper's gains need, and export a designed C controller that is
+# proved in the loop (its example must balance the robot, on the host and on an emulated Cortex-M4F).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-.venv/bin/enuvo-gen verify
-.venv/bin/enuvo-gen generate
+enuvo=.venv/bin/enuvo-gen
+$enuvo verify
+$enuvo generate
 mkdir -p out
 for fig in fig3 fig4 fig5 fig6; do
-  .venv/bin/enuvo-gen simulate "$fig" --plot "out/$fig.png"
+  $enuvo simulate "$fig" --plot "out/$fig.png"
 done
-echo "plots in out/; generated sources in generated/; report in generated/derivation_report.md"
+$enuvo rates
+$enuvo design --out out/design.toml
+# export-c refuses to replace a folder holding files it did not write (make's build products): clean first
+[ -f out/firmware/Makefile ] && make -s -C out/firmware clean
+$enuvo export-c --out out/firmware
+make -s -C out/firmware run
+if command -v qemu-system-arm >/dev/null && command -v arm-none-eabi-gcc >/dev/null; then
+  make -s -C out/firmware run-qemu
+fi
+echo "plots, design and firmware in out/; generated sources in generated/; report in generated/derivation_report.md"
