@@ -31,10 +31,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from enuvo_gen.c_names import mode_constant  # noqa: E402
+from enuvo_gen.conventions import packaged_conventions  # noqa: E402
+
 N_HOST = 1_000_000
 N_TARGET = 10_000
 REPEATS = 3
-CASES = [(precision, mode) for precision in ("double", "float") for mode in ("bs_est", "bs_sf", "lq_est")]
+CASES = [(precision, mode) for precision in ("double", "float") for mode in packaged_conventions().mode_enum]
 ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 #: SysTick ticks per instruction under -icount shift=0: 1 ns per instruction, 25 MHz SysTick clock.
 INSNS_PER_TICK = 40
@@ -170,7 +173,6 @@ int main(void)
 #endif
 """
 
-_MODE_ENUM = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
 
 
 def _fields(line):
@@ -181,7 +183,7 @@ def _fields(line):
 def _host(folder, precision, mode):
     exe = folder / "bench_host"
     cmd = ["gcc", "-std=c99", "-O2", "-D_POSIX_C_SOURCE=199309L", f"-DREAL={precision}",
-           f"-DMODE={_MODE_ENUM[mode]}", f"-DNCALLS={N_HOST}L", "-I.", "-o", str(exe), "bench.c",
+           f"-DMODE={mode_constant(mode)}", f"-DNCALLS={N_HOST}L", "-I.", "-o", str(exe), "bench.c",
            "enuvo_controller.c", "-lm"]
     subprocess.run(cmd, cwd=folder, check=True)
     runs = [_fields(subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout)
@@ -195,7 +197,7 @@ def _target(folder, precision, mode):
         return None
     elf = folder / "bench.elf"
     cmd = ["arm-none-eabi-gcc", "-std=c99", "-O2", *ARM_FLAGS, "-DON_TARGET", f"-DREAL={precision}",
-           f"-DMODE={_MODE_ENUM[mode]}", f"-DNCALLS={N_TARGET}L", "--specs=rdimon.specs", "-nostartfiles",
+           f"-DMODE={mode_constant(mode)}", f"-DNCALLS={N_TARGET}L", "--specs=rdimon.specs", "-nostartfiles",
            "-T", "qemu/mps2_an386.ld", "-I.", "-o", str(elf), "bench.c", "enuvo_controller.c",
            "qemu/startup_mps2.c", "-lm"]
     subprocess.run(cmd, cwd=folder, check=True)

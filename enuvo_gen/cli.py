@@ -6,6 +6,7 @@ import os
 import sys
 
 from . import __version__
+from .conventions import packaged_conventions
 from .errors import EnuvoError
 
 __all__ = ["main", "build_parser", "EXIT_BROKEN_PIPE"]
@@ -184,7 +185,7 @@ def build_parser():
                    help="C floating-point type (default: float)")
     p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ",
                    help="control rate the controller is stepped at [Hz] (default: 1000)")
-    p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default=None,
+    p.add_argument("--mode", choices=packaged_conventions().modes, default=None,
                    help="controller mode (default: lq_est, the designed mode; docs/design.md)")
     p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
                    help="clamp the current to +-AMPS [A] (default: no limit)")

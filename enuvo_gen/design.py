@@ -117,8 +117,9 @@ def _law_jacobians(model, mode):
 
     key = (id(model), mode)
     if key not in _JACOBIANS or _JACOBIANS[key][0] is not model:
-        s, y = ca.SX.sym("s", 10), ca.SX.sym("y", 4)
-        gains, p = ca.SX.sym("gains", 14), ca.SX.sym("p", 11)
+        n = model.conventions.sizes
+        s, y = ca.SX.sym("s", n["controller_state"]), ca.SX.sym("y", n["measurement"])
+        gains, p = ca.SX.sym("gains", n["gains"]), ca.SX.sym("p", n["plant_parameters"])
         u, sdot = model[f"controller_{mode}"](s, y, gains, p)
         f = ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
                                                                ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
@@ -143,15 +144,17 @@ def loop_matrix(model, spec, rate, p_plant=None):
     A, B = model.linearization(p_plant)
     Ad, Bd = zoh(A, B, dt)
     jac = _law_jacobians(model, spec.mode)
-    s0 = spec.initial_state(model, np.zeros(4))
-    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(4), list(spec.gains),
+    conv = model.conventions
+    nx, ny, ns = conv.sizes["plant_state"], conv.sizes["measurement"], conv.sizes["controller_state"]
+    s0 = spec.initial_state(model, np.zeros(nx))
+    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(ny), list(spec.gains),
                                                                  list(spec.nominal)))
-    C = np.zeros((4, 4))
-    C[0, 0], C[1, 2], C[2, 1], C[3, 3] = 1.0, 1.0, 1.0, 1.0      # y = (theta, phi, theta', phi') of x
+    C = np.zeros((ny, nx))
+    C[range(ny), conv.y_in_x()] = 1.0                             # y = C x (measurement_names of x)
     F = np.block([[Ad + Bd @ Duy @ C, Bd @ Dus],
-                  [dt * Dsy @ C, np.eye(10) + dt * Dss]])
-    keep = [j for j in range(14) if j < 4 or np.any(Dss[j - 4] != 0.0) or np.any(Dsy[j - 4] != 0.0)]
-    names = ["theta", "theta_d", "phi", "phi_d"] + list(model.state_names)
+                  [dt * Dsy @ C, np.eye(ns) + dt * Dss]])
+    keep = [j for j in range(nx + ns) if j < nx or np.any(Dss[j - nx] != 0.0) or np.any(Dsy[j - nx] != 0.0)]
+    names = list(conv.plant_state_names) + list(model.state_names)
     return F[np.ix_(keep, keep)], [names[j] for j in keep]
 
 
@@ -232,11 +235,12 @@ def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=Non
     capped = omega_e * dt > ESTIMATOR_CAP
     omega_e = min(omega_e, ESTIMATOR_CAP * rate)
     k, gamma = place_differentiator(omega_e)
-    K = tuple(float(v) for v in Kx.ravel()[[0, 2, 1, 3]])
+    K = tuple(float(v) for v in Kx.ravel()[model.conventions.z_in_x()])
     gains = list(design_controller(model, params).gains)
     gains[model.gain_names.index("k")] = k
     gains[model.gain_names.index("gamma")] = gamma
-    gains[10:14] = K
+    for j, value in zip(model.conventions.group_indices("lq"), K):
+        gains[j] = value
     spec = design_controller(model, params, gains)
     F, names = loop_matrix(model, spec, rate)
     eig = np.linalg.eigvals(F)

@@ -44,13 +44,13 @@ def balanced(run):
     if run.fell or run.t_end < run.duration - 1e-9:
         return False
     tail = run.t >= run.duration - SETTLE_WINDOW_S
-    return bool(np.all(np.abs(run.x[tail, 0]) <= math.radians(SETTLE_THETA_DEG))
-                and np.all(np.abs(run.x[tail, 3]) <= SETTLE_PHI_D))
+    return bool(np.all(np.abs(run.plant("theta")[tail]) <= math.radians(SETTLE_THETA_DEG))
+                and np.all(np.abs(run.plant("phi_d")[tail]) <= SETTLE_PHI_D))
 
 
 def settling_time(run, band=0.02):
     """First time after which |theta| stays within ``band`` of |theta(0)| (None if never)."""
-    th = np.abs(run.x[:, 0])
+    th = np.abs(run.plant("theta"))
     outside = np.nonzero(th > band * abs(run.theta0))[0]
     if run.fell or (len(outside) and outside[-1] == len(th) - 1):
         return None

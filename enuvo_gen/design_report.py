@@ -78,8 +78,8 @@ def plot_design(model, path, rate=1000.0):
         if run.fell:
             label += f" (falls at {run.t_end:.3f} s)"
         style = "--" if u_max else "-"
-        axes[0].plot(run.t, np.degrees(run.x[:, 0]), style, color=color, label=label)
-        axes[1].plot(run.t, run.x[:, 3], style, color=color)
+        axes[0].plot(run.t, np.degrees(run.plant("theta")), style, color=color, label=label)
+        axes[1].plot(run.t, run.plant("phi_d"), style, color=color)
         axes[2].plot(run.t, run.u, style, color=color)
     axes[0].set_ylabel(r"body angle $\theta$ [deg]")
     axes[0].set_ylim(-8, 8)

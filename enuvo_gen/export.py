@@ -10,7 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__
+from .c_names import mode_constant
 from .codegen.jinja_env import render_template
+from .conventions import packaged_conventions
 from .design import DesignLimits, design, design_json, design_toml
 from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .errors import CompileError, ParameterError, UnstableError, UsageError
@@ -54,7 +56,10 @@ GAIN_SOURCES = ("design", "file")
 DEFAULT_MODE = "lq_est"
 #: Generated sources copied into the export (from generated/c or generated/c_float).
 SOURCE_FILES = ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h")
-_MODES = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
+#: Cortex-M vector table entries after the initial stack pointer and the reset handler (16 - 2).
+_EXCEPTION_SLOTS = 14
+#: The controller modes (derive's decision, read from the shipped controller_config.json).
+_CONVENTIONS = packaged_conventions()
 #: template -> file it renders to.
 _TEMPLATES = {
     "export/main.c.jinja": "main.c",
@@ -95,8 +100,8 @@ class ExportConfig:
     def __post_init__(self):
         if self.precision not in ("float", "double"):
             raise ParameterError(f"precision must be float or double, not {self.precision!r}")
-        if self.mode not in _MODES:
-            raise ParameterError(f"mode must be one of {', '.join(sorted(_MODES))}, not {self.mode!r}")
+        if self.mode not in _CONVENTIONS.modes:
+            raise ParameterError(f"mode must be one of {', '.join(_CONVENTIONS.mode_enum)}, not {self.mode!r}")
         if not (math.isfinite(self.rate) and self.rate > 0.0):
             raise ParameterError(f"--rate must be a finite positive number of Hz, not {self.rate!r}")
         steps = DURATION_S * self.rate
@@ -281,7 +286,7 @@ def export_context(config):
         "is_float": real == "float",
         "csv_format": "%.9g" if real == "float" else "%.17g",
         "mode": config.mode,
-        "mode_enum": _MODES[config.mode],
+        "mode_enum": mode_constant(config.mode),
         "rate": repr(float(config.rate)),
         "dt": _literal(1.0 / config.rate, real),
         "dt_text": repr(1.0 / config.rate),
@@ -326,7 +331,7 @@ def export_context(config):
         "m4_insns": f"{STEP_TIMING[(real, config.mode)][1]:.0f}",
         "m4_soft_float": real == "double",
         "timing_source": STEP_TIMING_SOURCE,
-        "exception_slots": list(range(14)),
+        "exception_slots": list(range(_EXCEPTION_SLOTS)),
         "arm_flags": " ".join(_ARM_FLAGS),
         "file_descriptions": dict(_FILE_DESCRIPTIONS),
     }
@@ -355,12 +360,6 @@ def _check_out(out):
     check_folder(out, EXPORT_MARKER, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-_BS_GAINS = ("c_1", "c_2", "lambda_1", "gamma_2", "gamma_3", "q_1", "q_2", "q_3")
-#: Gains each mode's law reads (README table).
-_USED_GAINS = {"lq_est": ("k", "gamma", "K_1", "K_2", "K_3", "K_4"), "bs_est": _BS_GAINS + ("k", "gamma"),
-               "bs_sf": _BS_GAINS}
-
-
 _EVIDENCE = {}
 
 
@@ -378,7 +377,7 @@ def _evidence_uncached(config, design_text, u_limit):
     from .design_check import summary
 
     model, spec = _python_controller(config, design_text)
-    used = _USED_GAINS[config.mode]
+    used = model.conventions.gains_used[config.mode]          # README table: the gains the law reads
     rows = [(name, repr(value)) for name, value in zip(model.gain_names, spec.gains) if name in used]
     return summary(model, spec, config.rate, u_limit), rows
 

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from .conventions import packaged_conventions
 from .errors import ParameterError
 
 __all__ = ["PLANT_KEYS", "GAIN_KEYS", "GAIN_SETS", "K_UNIT", "FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES",
@@ -299,11 +300,13 @@ def check_derived(params, functions):
             _fail(params.path, "plant", "derived g(0) is 0: the reduced form (Section 2) cannot be inverted")
         require("wheel gain delta", functions.delta(p))
         A, B = functions.linearization(p)
-        A = np.asarray(A, dtype=float).reshape(4, 4)
-        B = np.asarray(B, dtype=float).reshape(4, 1)
+        nx = packaged_conventions().sizes["plant_state"]
+        A = np.asarray(A, dtype=float).reshape(nx, nx)
+        B = np.asarray(B, dtype=float).reshape(nx, 1)
         require("linearisation A", A)
         require("linearisation B", B)
-        K_x = np.asarray(params.K, dtype=float)[[0, 2, 1, 3]]  # z = (theta, phi, theta', phi') -> x order
+        K_x = np.zeros(len(params.K))                             # K is in z order, A and B in x order
+        K_x[packaged_conventions().z_in_x()] = params.K
         closed = A + B @ K_x[None, :]
         if not np.all(np.isfinite(closed)):
             _fail(params.path, "lq.K", "the LQ closed loop A + B K is not finite")

@@ -14,6 +14,7 @@ import sympy as sp
 
 from derive.model import Model
 
+from ..c_names import STATUS_CODES, c_name
 from ..params import Parameters
 from .c_printer import SIGN_HELPER, CPrintError, Precision, c_literal, print_body
 from .specs import FunctionSpec
@@ -23,47 +24,10 @@ __all__ = ["c_name", "banner", "CFunction", "IndexName", "SourceContext", "Model
            "controller_context", "c_function", "STATUS_CODES", "as_mapping", "ParameterConstant",
            "InitialValue"]
 
-_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-
 #: The specs that go into enuvo_model.c, in this order.
 MODEL_FUNCTIONS = ("plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization")
 
-#: (suffix, value, meaning) of the controller's status codes; 0 is success.
-STATUS_CODES = (
-    ("OK", 0, "u_out holds the new current; the state advanced by one step"),
-    ("NULL_POINTER", 1, "a pointer argument is NULL"),
-    ("NOT_INITIALISED", 2, "the state was not initialised by init (magic missing)"),
-    ("BAD_DT", 3, "dt is not finite or not positive"),
-    ("BAD_MEASUREMENT", 4, "a measurement the mode uses is NaN or infinite"),
-    ("BAD_CONFIG", 5, "unknown mode, or u_max not a finite number >= 0 (> 0 when saturate is set)"),
-    ("NONFINITE_RESULT", 6, "u or the next state would not be finite (state kept)"),
-)
-
-
-def c_name(kind: str, *parts: str) -> str:
-    """The C name of a generated symbol; the only place such names are made.
-
-    ``kind``: ``"function"`` -> ``enuvo_a_b``, ``"type"`` -> ``enuvo_a_b_t``, ``"constant"`` ->
-    ``ENUVO_A_B``, ``"index"`` -> ``ENUVO_A_b`` (the last part keeps its case: ``m`` and ``M``
-    are different parameters), ``"file"`` -> ``enuvo_a.b``, ``"guard"`` -> ``ENUVO_A_B_H``.
-    """
-    for part in parts:
-        if not _IDENT.match(part):
-            raise CPrintError(f"{part!r} cannot be part of a C name")
-    if kind == "function":
-        return "enuvo_" + "_".join(parts)
-    if kind == "type":
-        return "enuvo_" + "_".join(parts) + "_t"
-    if kind == "constant":
-        return "ENUVO_" + "_".join(parts).upper()
-    if kind == "index":
-        return "ENUVO_" + "_".join(p.upper() for p in parts[:-1]) + "_" + parts[-1]
-    if kind == "file":
-        stem, ext = parts
-        return f"enuvo_{stem}.{ext}"
-    if kind == "guard":
-        return "ENUVO_" + "_".join(parts).upper() + "_H"
-    raise ValueError(f"unknown kind of C name {kind!r}")
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 def banner(file_name: str, version: str, params_sha256: str, templates: Mapping[str, str],

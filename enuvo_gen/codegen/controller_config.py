@@ -49,7 +49,9 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
     for mode in model.mode_enum:
         gain_set = MODE_GAIN_SET[mode]
         gains = signed_gains(gain_names, params.gain_vector(gain_set), g0, signed_by_g0)
-        modes[mode] = {"gain_set": gain_set, "gains": gains}
+        law = model.controller_u[mode].free_symbols | model.controller_rate[mode].free_symbols
+        modes[mode] = {"gain_set": gain_set, "gains": gains,
+                       "gains_used": [s.name for s in model.gains if s in law]}
     return {
         "plant_parameter_names": [s.name for s in model.parameters],
         "plant_parameters": list(params.plant_vector()),
@@ -63,6 +65,7 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
         "measurement_names": [s.name for s in model.measurement],
         "lq_state_names": [s.name for s in model.lq_state],
         "mode_enum": list(model.mode_enum),
+        "mode_order": list(model.modes),
         "modes": modes,
         "sizes": {"plant_state": len(model.state), "input": 1, "plant_parameters": len(model.parameters),
                   "controller_state": len(model.controller_state), "measurement": len(model.measurement),

@@ -36,6 +36,9 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from enuvo_gen.conventions import packaged_conventions
+
+from .controllers import loop_symbols, split_loop_state
 from .errors import SimulationError
 from .plant import FALL_ANGLE, measurement
 
@@ -63,10 +66,11 @@ def _index(names, name):
 
 def uses_switching(model: "Model", mode: str) -> bool:
     """True if the emitted law's xhat rates contain the differentiator's eps_hat sgn(e) term."""
-    s = ca.SX.sym("s", 10)
-    y = ca.SX.sym("y", 4)
-    g = ca.SX.sym("g", 14)
-    p = ca.SX.sym("p", 11)
+    n = model.conventions.sizes
+    s = ca.SX.sym("s", n["controller_state"])
+    y = ca.SX.sym("y", n["measurement"])
+    g = ca.SX.sym("g", n["gains"])
+    p = ca.SX.sym("p", n["plant_parameters"])
     _, sdot = model[f"controller_{mode}"](s, y, g, p)
     names = model.state_names
     return bool(ca.depends_on(sdot[_index(names, "xhat_theta")], s[_index(names, "epsilonhat_theta")]))
@@ -78,18 +82,15 @@ def regularised_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function
     :math:`w = (s, x)`; the law is the emitted ``controller_<mode>`` evaluated continuously, with
     sgn(e) of each differentiator replaced by tanh(e/width) (see the module docstring).
     """
-    w = ca.SX.sym("w", 14)
-    gains = ca.SX.sym("gains", 14)
-    p_nom = ca.SX.sym("p_nom", 11)
-    p_plant = ca.SX.sym("p_plant", 11)
+    w, gains, p_nom, p_plant = loop_symbols(model)
     width = ca.SX.sym("width")
-    s, x = w[:10], w[10:]
+    s, x = split_loop_state(model, w)
     y = ca.vertcat(*measurement(x))
     u, sdot = model[f"controller_{mode}"](s, y, gains, p_nom)
     if uses_switching(model, mode):
         names, meas = model.state_names, list(model.config["measurement_names"])
         rows = []
-        for j in range(10):
+        for j in range(s.shape[0]):
             rows.append(sdot[j])
         for sig in ("theta", "phi"):
             i_x, i_e = _index(names, f"xhat_{sig}"), _index(names, f"epsilonhat_{sig}")
@@ -109,7 +110,7 @@ class _Fast:
 
     def __init__(self, f, params):
         self.buf, self.run = f.buffer()
-        self.w = np.zeros(14)
+        self.w = np.zeros(f.nnz_in(0))
         self.params = [np.asarray(p, dtype=float).ravel().copy() for p in params]
         self.buf.set_arg(0, memoryview(self.w))
         for j, p in enumerate(self.params):
@@ -150,8 +151,13 @@ class _TooManyCalls(Exception):
     pass
 
 
-def _fall_event(_t, w):
-    return abs(w[10]) - FALL_ANGLE
+#: Index of theta in the closed-loop state w = (s, x).
+_THETA_IN_W = (packaged_conventions().sizes["controller_state"]
+               + packaged_conventions().plant_state_names.index("theta"))
+
+
+def _fall_event(_t: float, w: np.ndarray) -> float:
+    return float(abs(w[_THETA_IN_W]) - FALL_ANGLE)
 
 
 _fall_event.terminal = True
@@ -182,7 +188,7 @@ def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params
         return rhs(w)[0].copy()
 
     def jf(_t, w):
-        return jac(w)[0].reshape(14, 14, order="F").copy()
+        return jac(w)[0].reshape(len(w), len(w), order="F").copy()
 
     n = max(1, int(round(duration * output_rate)))
     t_out = np.arange(n + 1) / output_rate

@@ -21,18 +21,28 @@ the Riccati equation of the derived linearisation, and backstepping without the 
 """
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any, Sequence
 
 import casadi as ca
 import numpy as np
 
+from enuvo_gen.conventions import packaged_conventions
+
 from .errors import SimulationError
-from .plant import measurement, rk4
+from .plant import measurement, rk4, rk4_step
+
+if TYPE_CHECKING:
+    from enuvo_gen.params import Parameters
+
+    from .loader import Model
 
 __all__ = ["ControllerSpec", "paper_controller", "riccati_gain", "lqr_controller",
            "without_wheel_term", "controller", "CONTROLLER_NAMES", "PAPER_CONTROLLERS",
-           "RICCATI_Q", "RICCATI_R", "step_function", "joint_rhs", "continuous_step_function"]
+           "RICCATI_Q", "RICCATI_R", "loop_symbols", "split_loop_state", "step_function", "joint_rhs",
+           "continuous_step_function"]
 
-PAPER_CONTROLLERS = ("bs_sf", "bs_est", "lq_est")
+#: The paper's controllers: one per generated mode, in the paper's order (controller_config.json).
+PAPER_CONTROLLERS = packaged_conventions().modes
 #: Every controller the simulator knows; the last three are beyond the paper.
 CONTROLLER_NAMES = PAPER_CONTROLLERS + ("lq_est_riccati", "bs_sf_nowheel", "bs_est_nowheel")
 
@@ -57,21 +67,22 @@ class ControllerSpec:
 
     name: str
     mode: str
-    gains: tuple
-    nominal: tuple
+    gains: tuple[float, ...]
+    nominal: tuple[float, ...]
     label: str = ""
 
-    def law(self, model):
+    def law(self, model: "Model") -> ca.Function:
         return model[f"controller_{self.mode}"]
 
-    def g0(self, model):
+    def g0(self, model: "Model") -> float:
         return model.g0(self.nominal)
 
-    def initial_state(self, model, x0):
+    def initial_state(self, model: "Model", x0: Sequence[float]) -> np.ndarray:
         """s(0) by the rule of ``controller_config.json``: ghat = g(0) of the nominal model,
         Gammahat = 0, xhat = the first measured angles, all other states 0."""
         rule = model.config["initial_state"]
-        angles = {"theta(0)": float(x0[0]), "phi(0)": float(x0[2])}
+        x_names = model.conventions.plant_state_names
+        angles = {f"{name}(0)": float(x0[x_names.index(name)]) for name in ("theta", "phi")}
         s = []
         for name in model.state_names:
             value = rule[name]
@@ -85,13 +96,13 @@ class ControllerSpec:
                 s.append(float(value))
         return np.array(s)
 
-    def evaluate(self, model, s, y):
+    def evaluate(self, model: "Model", s: Sequence[float], y: Sequence[float]) -> tuple[float, np.ndarray]:
         """(u, sdot) of the continuous-time law at controller state ``s`` and measurement ``y``."""
         u, sdot = self.law(model)(s, y, list(self.gains), list(self.nominal))
         return float(u), np.asarray(sdot, dtype=float).ravel()
 
 
-def _gamma3_signed(model, gains, nominal):
+def _gamma3_signed(model: "Model", gains: Sequence[float], nominal: Sequence[float]) -> tuple[float, ...]:
     """The gains ``controller_config.json`` lists in ``gains_signed_by_g0`` (derive's decision:
     gamma_3) take the sign of g(0) of ``nominal``."""
     gains = list(gains)
@@ -101,7 +112,7 @@ def _gamma3_signed(model, gains, nominal):
     return tuple(gains)
 
 
-def paper_controller(model, mode, params=None):
+def paper_controller(model: "Model", mode: str, params: "Parameters | None" = None) -> ControllerSpec:
     """The paper's controller ``mode`` with the paper's gains.
 
     Without ``params`` the gains and nominal plant come from ``controller_config.json``; with a
@@ -118,7 +129,8 @@ def paper_controller(model, mode, params=None):
                           _LABELS[mode])
 
 
-def riccati_gain(model, p, Q=RICCATI_Q, R=RICCATI_R):
+def riccati_gain(model: "Model", p: Sequence[float], Q: Sequence[float] = RICCATI_Q,
+                 R: float = RICCATI_R) -> tuple[float, ...]:
     r"""K (order z = (theta, phi, theta', phi'), law u = +K z) from the continuous Riccati equation.
 
     Solves :math:`A^TP + PA - PBR^{-1}B^TP + Q = 0` on the derived linearisation at ``p``
@@ -127,31 +139,34 @@ def riccati_gain(model, p, Q=RICCATI_Q, R=RICCATI_R):
     from scipy.linalg import solve_continuous_are
 
     A, B = model.linearization(p)
-    order = [0, 2, 1, 3]                      # z index -> x index
-    Qx = np.zeros((4, 4))
+    order = model.conventions.z_in_x()        # z index -> x index (lq_state_names in plant_state_names)
+    n = len(order)
+    Qx = np.zeros((n, n))
     Qx[order, order] = Q
     P = solve_continuous_are(A, B, Qx, np.array([[R]]))
     Kx = -(B.T @ P) / R
     return tuple(float(v) for v in Kx.ravel()[order])
 
 
-def lqr_controller(model, params=None):
+def lqr_controller(model: "Model", params: "Parameters | None" = None) -> ControllerSpec:
     """[beyond the paper] lq_est with K from :func:`riccati_gain` at the nominal model."""
     base = paper_controller(model, "lq_est", params)
     gains = list(base.gains)
-    gains[10:14] = riccati_gain(model, base.nominal)
+    for j, value in zip(model.conventions.group_indices("lq"), riccati_gain(model, base.nominal)):
+        gains[j] = value
     return replace(base, name="lq_est_riccati", gains=tuple(gains), label=_LABELS["lq_est_riccati"])
 
 
-def without_wheel_term(spec):
+def without_wheel_term(spec: ControllerSpec) -> ControllerSpec:
     """[beyond the paper] the backstepping law with q_1 = q_2 = q_3 = 0 (friction compensation kept)."""
     gains = list(spec.gains)
-    gains[5:8] = (0.0, 0.0, 0.0)
+    for j in packaged_conventions().group_indices("wheel"):
+        gains[j] = 0.0
     name = f"{spec.name}_nowheel"
     return replace(spec, name=name, gains=tuple(gains), label=_LABELS.get(name, name))
 
 
-def controller(model, name, params=None):
+def controller(model: "Model", name: str, params: "Parameters | None" = None) -> ControllerSpec:
     """Any controller of :data:`CONTROLLER_NAMES` by name."""
     if name in PAPER_CONTROLLERS:
         return paper_controller(model, name, params)
@@ -162,7 +177,20 @@ def controller(model, name, params=None):
     raise SimulationError(f"unknown controller {name!r}; known: {', '.join(CONTROLLER_NAMES)}")
 
 
-def step_function(model, mode, substeps):
+def loop_symbols(model: "Model", kind: Any = ca.SX) -> tuple[Any, Any, Any, Any]:
+    """Symbols ``w`` (closed-loop state (s, x)), ``gains``, ``p_nom``, ``p_plant`` sized by the model's conventions."""
+    n = model.conventions.sizes
+    return (kind.sym("w", model.conventions.loop_state_size), kind.sym("gains", n["gains"]),
+            kind.sym("p_nom", n["plant_parameters"]), kind.sym("p_plant", n["plant_parameters"]))
+
+
+def split_loop_state(model: "Model", w: Any) -> tuple[Any, Any]:
+    """(s, x) of the closed-loop state w = (s, x)."""
+    n_s = model.conventions.sizes["controller_state"]
+    return w[:n_s], w[n_s:]
+
+
+def step_function(model: "Model", mode: str, substeps: int) -> ca.Function:
     r"""One sampling interval as a CasADi SX function (the sampled-data rule of the generated C).
 
     ``step(w[14], gains[14], p_nom[11], p_plant[11], dt, u_max) -> (w_next[14], u)`` with
@@ -170,13 +198,10 @@ def step_function(model, mode, substeps):
     :math:`s_{k+1} = s_k + \Delta t\,\dot s_k`, and :math:`x_{k+1}` from ``substeps`` RK4 steps of
     the plant over :math:`\Delta t` with :math:`u_k` held. ``u_max = inf`` means no saturation.
     """
-    w = ca.SX.sym("w", 14)
-    gains = ca.SX.sym("gains", 14)
-    p_nom = ca.SX.sym("p_nom", 11)
-    p_plant = ca.SX.sym("p_plant", 11)
+    w, gains, p_nom, p_plant = loop_symbols(model)
     dt = ca.SX.sym("dt")
     u_max = ca.SX.sym("u_max")
-    s, x = w[:10], w[10:]
+    s, x = split_loop_state(model, w)
     u_law, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
     u = ca.fmin(ca.fmax(u_law, -u_max), u_max)
     x_next = rk4(model["plant_ode"], x, u, p_plant, dt / substeps, substeps)
@@ -185,16 +210,13 @@ def step_function(model, mode, substeps):
                        ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"])
 
 
-def joint_rhs(model, mode):
+def joint_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function]:
     r"""Continuous-time closed loop :math:`\dot w = (\dot s, f(x, u))` as an SX function with Jacobian.
 
     ``rhs(w[14], gains, p_nom, p_plant) -> (wdot[14], u)``, ``jac(w, gains, p_nom, p_plant) -> J``.
     """
-    w = ca.SX.sym("w", 14)
-    gains = ca.SX.sym("gains", 14)
-    p_nom = ca.SX.sym("p_nom", 11)
-    p_plant = ca.SX.sym("p_plant", 11)
-    s, x = w[:10], w[10:]
+    w, gains, p_nom, p_plant = loop_symbols(model)
+    s, x = split_loop_state(model, w)
     u, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
     wdot = ca.vertcat(sdot, model["plant_ode"](x, u, p_plant))
     rhs = ca.Function(f"joint_{mode}", [w, gains, p_nom, p_plant], [wdot, u])
@@ -202,31 +224,21 @@ def joint_rhs(model, mode):
     return rhs, jac
 
 
-def continuous_step_function(model, mode, h, n_inner):
+def continuous_step_function(model: "Model", mode: str, h: float, n_inner: int) -> ca.Function:
     r"""``n_inner`` RK4 steps of size ``h`` of the joint continuous-time closed loop.
 
     ``macro(w[14], gains, p_nom, p_plant) -> (w_next[14], u)``, ``u`` the law at ``w``. The law is
     re-evaluated at every RK4 stage (no hold): the continuous-time controller.
     """
     rhs, _ = joint_rhs(model, mode)
-    w = ca.SX.sym("w", 14)
-    gains = ca.SX.sym("gains", 14)
-    p_nom = ca.SX.sym("p_nom", 11)
-    p_plant = ca.SX.sym("p_plant", 11)
+    w, gains, p_nom, p_plant = loop_symbols(model)
 
-    def f(v):
+    def f(v: Any) -> Any:
         return rhs(v, gains, p_nom, p_plant)[0]
 
-    k1 = f(w)
-    k2 = f(w + h / 2 * k1)
-    k3 = f(w + h / 2 * k2)
-    k4 = f(w + h * k3)
-    one = ca.Function("rk4_joint", [w, gains, p_nom, p_plant], [w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    one = ca.Function("rk4_joint", [w, gains, p_nom, p_plant], [rk4_step(f, w, h)])
     inner = one.mapaccum("rk4_inner", n_inner)
-    W = ca.MX.sym("w", 14)
-    G = ca.MX.sym("gains", 14)
-    PN = ca.MX.sym("p_nom", 11)
-    PP = ca.MX.sym("p_plant", 11)
+    W, G, PN, PP = loop_symbols(model, ca.MX)
     w_all = inner(W, G, PN, PP)
     u0 = rhs(W, G, PN, PP)[1]
     tag = f"{h:.3e}".replace(".", "p").replace("-", "m").replace("+", "")

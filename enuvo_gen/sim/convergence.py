@@ -63,7 +63,7 @@ def _rel(a, b):
 
 
 def _numbers(run):
-    ts = None if run.fell else settling_time(run.t, run.x[:, 0])
+    ts = None if run.fell else settling_time(run.t, run.plant("theta"))
     return {"fell": bool(run.fell), "reason": run.reason, "recovered": recovered(run),
             "t_end_s": run.t_end, "settling_time_s": ts, "max_abs_u_A": max_abs_u(run)}
 

@@ -2,10 +2,14 @@
 import json
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
+from typing import Any, Sequence
 
 import casadi as ca
+import numpy as np
 
+from enuvo_gen.conventions import Conventions, packaged_conventions
 from enuvo_gen.resources import packaged_model_dir
 
 from .errors import SimulationError
@@ -17,10 +21,11 @@ FUNCTION_NAMES = (
     "plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization", "backstepping_u0",
     "wheel_term", "controller_bs_sf", "controller_bs_est", "controller_lq_est",
 )
-MODES = ("bs_sf", "bs_est", "lq_est")
+#: The controller modes in the paper's order (``controller_config.json``: ``mode_order``).
+MODES = packaged_conventions().modes
 
 
-def default_model_dir():
+def default_model_dir() -> Path:
     """The model shipped with enuvo-gen, generated from the paper's parameters (package data)."""
     return packaged_model_dir()
 
@@ -35,56 +40,65 @@ class Model:
     """
 
     directory: Path
-    functions: dict
-    config: dict
+    functions: dict[str, ca.Function]
+    config: dict[str, Any]
 
-    def __getitem__(self, name):
+    def __getitem__(self, name: str) -> ca.Function:
         return self.functions[name]
 
+    @cached_property
+    def conventions(self) -> Conventions:
+        """Orders, sizes, gain layout and modes of this model (derive's decisions)."""
+        return Conventions.from_config(self.config)
+
     @property
-    def plant_parameters(self):
+    def sizes(self) -> dict[str, int]:
+        return dict(self.conventions.sizes)
+
+    @property
+    def plant_parameters(self) -> tuple[float, ...]:
         return tuple(float(v) for v in self.config["plant_parameters"])
 
     @property
-    def gain_names(self):
+    def gain_names(self) -> tuple[str, ...]:
         return tuple(self.config["gain_names"])
 
     @property
-    def state_names(self):
+    def state_names(self) -> tuple[str, ...]:
         return tuple(self.config["controller_state_names"])
 
-    def gains(self, mode):
+    def gains(self, mode: str) -> tuple[float, ...]:
         return tuple(float(v) for v in self.config["modes"][mode]["gains"])
 
-    def gain_set(self, mode):
-        return self.config["modes"][mode]["gain_set"]
+    def gain_set(self, mode: str) -> str:
+        return str(self.config["modes"][mode]["gain_set"])
 
-    def g0(self, p):
+    def g0(self, p: Sequence[float]) -> float:
         """g(theta=0) of the reduced form (Section 2) at plant vector ``p``."""
         return float(self.functions["reduced"](0.0, 0.0, list(p))[0])
 
-    def linearization(self, p):
-        """(A, B) of the derived linearisation at x = 0, x = (theta, theta', phi, phi')."""
-        import numpy as np
-
+    def linearization(self, p: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) of the derived linearisation at x = 0, x in ``plant_state_names`` order."""
         A, B = self.functions["linearization"](list(p))
-        return np.array(A, dtype=float), np.array(B, dtype=float).reshape(4, 1)
+        n = self.conventions.sizes["plant_state"]
+        return np.array(A, dtype=float), np.array(B, dtype=float).reshape(n, 1)
 
 
-def _load_function(path):
+def _load_function(path: Path) -> ca.Function:
     try:
         return ca.Function.load(str(path))
     except RuntimeError as exc:
         raise SimulationError(f"{path}: cannot load CasADi function: {str(exc).splitlines()[0]}") from None
 
 
-def _check_config(path, config):
+def _check_config(path: Path, config: dict[str, Any]) -> None:
     required = ("plant_parameters", "g0", "gain_names", "controller_state_names", "initial_state",
-                "modes", "update_rule")
+                "modes", "update_rule", "mode_enum", "plant_parameter_names", "plant_state_names",
+                "lq_state_names", "measurement_names", "gain_groups", "gains_signed_by_g0", "sizes")
     missing = [k for k in required if k not in config]
     if missing:
         raise SimulationError(f"{path}: missing key(s) {', '.join(missing)}")
-    for mode in MODES:
+    for mode in config.get("mode_order", config["mode_enum"]):
         if mode not in config["modes"]:
             raise SimulationError(f"{path}: modes: no entry for controller mode {mode!r}")
         if len(config["modes"][mode]["gains"]) != len(config["gain_names"]):
@@ -93,7 +107,7 @@ def _check_config(path, config):
         raise SimulationError(f"{path}: plant_parameters: non-finite value")
 
 
-def load_model(model_dir=None):
+def load_model(model_dir: str | Path | None = None) -> Model:
     """Load the functions and configuration from ``model_dir`` (default: the shipped model, :func:`default_model_dir`).
 
     Raises :class:`SimulationError` naming the missing or unreadable file.
@@ -102,7 +116,7 @@ def load_model(model_dir=None):
     if not directory.is_dir():
         raise SimulationError(f"{directory}: model folder does not exist "
                               f"(run `enuvo-gen generate --out {directory}`)")
-    functions = {}
+    functions: dict[str, ca.Function] = {}
     for name in FUNCTION_NAMES:
         path = directory / "casadi" / f"{name}.casadi"
         if not path.is_file():

@@ -60,7 +60,7 @@ def recovered(run: "Run", dwell: float = SETTLE_DWELL) -> bool:
     """Did not fall (ran to the end of its horizon) and settled at least ``dwell`` before the end."""
     if run.fell or run.reason == "failed":
         return False
-    ts = settling_time(run.t, run.x[:, 0])
+    ts = settling_time(run.t, run.plant("theta"))
     return ts is not None and ts <= run.t_end - dwell
 
 
@@ -81,7 +81,7 @@ def _f(v):
 
 def metrics(run):
     """Dict with the keys of :data:`METRIC_KEYS` (JSON-ready: non-finite numbers become null)."""
-    theta = run.x[:, 0]
+    theta = run.plant("theta")
     settle = None if run.fell else settling_time(run.t, theta)
     return {
         "controller": run.controller,
@@ -97,6 +97,6 @@ def metrics(run):
         "final_abs_theta_deg": _f(np.degrees(abs(theta[-1]))),
         "settling_time_s": settle,
         "recovered": recovered(run),
-        "final_phi_rad": _f(run.x[-1, 2]),
+        "final_phi_rad": _f(run.plant("phi")[-1]),
         "max_abs_u_A": _f(max_abs_u(run)),
     }

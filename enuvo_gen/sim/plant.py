@@ -5,34 +5,55 @@ parameters :math:`p` in the order of ``controller_config.json`` (``plant_paramet
 The plant parameters are an argument everywhere, so the simulated plant can differ from the
 controller's nominal model.
 """
+from typing import TYPE_CHECKING, Any, Callable, Sequence, TypeVar
+
 import numpy as np
 
-__all__ = ["rk4", "measurement", "open_loop", "FALL_ANGLE"]
+from enuvo_gen.conventions import packaged_conventions
+
+if TYPE_CHECKING:
+    from .loader import Model
+
+__all__ = ["rk4_step", "rk4", "measurement", "open_loop", "FALL_ANGLE"]
 
 #: |theta| at or beyond which the robot has fallen (the run ends there).
 FALL_ANGLE = np.pi / 2
 
+#: For each entry of the measurement y, its index in the plant state x (controller_config.json).
+_Y_IN_X = packaged_conventions().y_in_x()
 
-def rk4(f, x, u, p, h, n):
-    r"""``n`` classical RK4 steps of size ``h`` of :math:`\dot x = f(x, u, p)` with ``u`` held.
+V = TypeVar("V")
 
-    Works on CasADi SX/MX and on NumPy arrays alike (``f`` is the CasADi ``plant_ode``).
+
+def rk4_step(f: Callable[[Any], Any], x: V, h: Any) -> V:
+    r"""One classical RK4 step of size ``h`` of :math:`\dot x = f(x)`: the only RK4 in the Python code.
+
+    Works on CasADi SX/MX and on NumPy arrays alike.
+    """
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)  # type: ignore[operator, no-any-return]
+
+
+def rk4(f: Callable[[Any, Any, Any], Any], x: V, u: Any, p: Any, h: Any, n: int) -> V:
+    r"""``n`` RK4 steps (:func:`rk4_step`) of size ``h`` of :math:`\dot x = f(x, u, p)` with ``u`` held.
+
+    ``f`` is the CasADi ``plant_ode`` (or any function of the same signature).
     """
     for _ in range(n):
-        k1 = f(x, u, p)
-        k2 = f(x + h / 2 * k1, u, p)
-        k3 = f(x + h / 2 * k2, u, p)
-        k4 = f(x + h * k3, u, p)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(lambda v: f(v, u, p), x, h)
     return x
 
 
-def measurement(x):
+def measurement(x: Sequence[Any]) -> list[Any]:
     r"""The controller's measurement :math:`y = (\theta, \phi, \dot\theta, \dot\phi)` from the plant state."""
-    return [x[0], x[2], x[1], x[3]]
+    return [x[j] for j in _Y_IN_X]
 
 
-def open_loop(model, x0, duration, p, u=0.0, rtol=1e-10, atol=1e-12, t_eval=None):
+def open_loop(model: "Model", x0: Sequence[float], duration: float, p: Sequence[float], u: float = 0.0,
+              rtol: float = 1e-10, atol: float = 1e-12, t_eval: Sequence[float] | None = None) -> Any:
     """Integrate the plant alone with constant input ``u`` by scipy ``solve_ivp`` (DOP853).
 
     Returns the ``OdeResult``; used as the reference the fixed-step integration is checked against.
@@ -42,7 +63,7 @@ def open_loop(model, x0, duration, p, u=0.0, rtol=1e-10, atol=1e-12, t_eval=None
     f = model["plant_ode"]
     p = list(p)
 
-    def rhs(_t, x):
+    def rhs(_t: float, x: np.ndarray) -> np.ndarray:
         return np.asarray(f(x, u, p), dtype=float).ravel()
 
     return solve_ivp(rhs, (0.0, duration), np.asarray(x0, dtype=float), method="DOP853",

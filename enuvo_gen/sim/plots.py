@@ -6,10 +6,10 @@ import numpy as np
 __all__ = ["plot_scenario", "plot_sweep"]
 
 _PANELS = {
-    "theta": (r"$\theta$ [deg]", lambda r, gG: np.degrees(r.x[:, 0])),
-    "theta_d": (r"$\dot\theta$ [deg/s]", lambda r, gG: np.degrees(r.x[:, 1])),
-    "phi": (r"$\phi$ [rad]", lambda r, gG: r.x[:, 2]),
-    "phi_d": (r"$\dot\phi$ [rad/s]", lambda r, gG: r.x[:, 3]),
+    "theta": (r"$\theta$ [deg]", lambda r, gG: np.degrees(r.plant("theta"))),
+    "theta_d": (r"$\dot\theta$ [deg/s]", lambda r, gG: np.degrees(r.plant("theta_d"))),
+    "phi": (r"$\phi$ [rad]", lambda r, gG: r.plant("phi")),
+    "phi_d": (r"$\dot\phi$ [rad/s]", lambda r, gG: r.plant("phi_d")),
 }
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
@@ -25,7 +25,7 @@ def _pyplot():
 
 def _true_g_Gamma(model, run):
     f = model["reduced"]
-    g, _, Gamma = f.map(len(run.t))(run.x[:, 0], run.x[:, 1], list(run.p_plant))
+    g, _, Gamma = f.map(len(run.t))(run.plant("theta"), run.plant("theta_d"), list(run.p_plant))
     return np.asarray(g, dtype=float).ravel(), np.asarray(Gamma, dtype=float).ravel()
 
 
@@ -51,8 +51,8 @@ def _curves(model, run, name):
         return [(_PANELS[name][1](run, None)[k], {"lw": 1.2})]
     g, Gamma = _true_g_Gamma(model, run)
     if name == "g":
-        return [(g[k], {"lw": 1.0}), (run.s[k, 2], {"lw": 1.6, "ls": "--"})]
-    return [(Gamma[k], {"lw": 1.0}), (run.s[k, 3], {"lw": 1.6, "ls": "--"})]
+        return [(g[k], {"lw": 1.0}), (run.controller_state("ghat")[k], {"lw": 1.6, "ls": "--"})]
+    return [(Gamma[k], {"lw": 1.0}), (run.controller_state("Gammahat")[k], {"lw": 1.6, "ls": "--"})]
 
 
 def _symlog_threshold(peaks):

@@ -69,22 +69,24 @@ def sampled_linear_loop(model: "Model", spec: ControllerSpec, rate: float) -> tu
 
     dt = 1.0 / rate
     A, B = model.linearization(spec.nominal)
-    M = np.zeros((5, 5))
-    M[:4, :4], M[:4, 4:] = A, B
+    nx = A.shape[0]
+    M = np.zeros((nx + 1, nx + 1))
+    M[:nx, :nx], M[:nx, nx:] = A, B
     E = expm(M * dt)
-    Phi, Gam = E[:4, :4], E[:4, 4:]
-    s = ca.SX.sym("s", 10)
-    y = ca.SX.sym("y", 4)
+    Phi, Gam = E[:nx, :nx], E[:nx, nx:]
+    n = model.conventions.sizes
+    s = ca.SX.sym("s", n["controller_state"])
+    y = ca.SX.sym("y", n["measurement"])
     u, sdot = spec.law(model)(s, y, list(spec.gains), list(spec.nominal))
     jac = ca.Function("lin", [s, y], [ca.jacobian(u, s), ca.jacobian(u, y), ca.jacobian(sdot, s),
                                       ca.jacobian(sdot, y)])
-    s0 = spec.initial_state(model, np.zeros(4))          # xhat = measured angle (0): e = 0, epsilonhat = 0
-    Ks, Ky, As, Ay = (np.asarray(v, dtype=float) for v in jac(s0, np.zeros(4)))
-    keep = [j for j in range(10) if np.any(As[j] != 0) or np.any(As[:, j] != 0) or np.any(Ks[:, j] != 0)
+    s0 = spec.initial_state(model, np.zeros(n["plant_state"]))  # xhat = measured angle (0): e = 0, epsilonhat = 0
+    Ks, Ky, As, Ay = (np.asarray(v, dtype=float) for v in jac(s0, np.zeros(n["measurement"])))
+    keep = [j for j in range(n["controller_state"]) if np.any(As[j] != 0) or np.any(As[:, j] != 0) or np.any(Ks[:, j] != 0)
             or np.any(Ay[j] != 0)]
     Ks, As, Ay = Ks[:, keep], As[np.ix_(keep, keep)], Ay[keep]
-    C = np.zeros((4, 4))
-    for row, col in enumerate([0, 2, 1, 3]):              # y = (theta, phi, theta', phi')
+    C = np.zeros((n["measurement"], n["plant_state"]))
+    for row, col in enumerate(model.conventions.y_in_x()):   # y = C x (measurement_names of x)
         C[row, col] = 1.0
     n = len(keep)
     top = np.hstack([Phi + Gam @ Ky @ C, Gam @ Ks])
@@ -110,7 +112,7 @@ def _verdict(sim, spec, deg, rate, duration, check=False, criterion=None):
 
 
 def _describe(run):
-    ts = None if run.fell else settling_time(run.t, run.x[:, 0])
+    ts = None if run.fell else settling_time(run.t, run.plant("theta"))
     return {"fell": bool(run.fell), "t_end_s": run.t_end, "settling_time_s": ts,
             "max_abs_u_A": max_abs_u(run), "recovered": recovered(run)}
 

@@ -18,8 +18,13 @@ from .compile import compiled, find_compiler
 from .continuous import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SGN_WIDTH, INTEGRATORS, integrate,
                          regularised_rhs)
 from .controllers import continuous_step_function, step_function
+from enuvo_gen.conventions import packaged_conventions
+
 from .errors import SimulationError
 from .plant import FALL_ANGLE
+
+_CONVENTIONS = packaged_conventions()
+_THETA = _CONVENTIONS.plant_state_names.index("theta")
 
 __all__ = ["SimOptions", "Run", "Simulator", "CHUNK"]
 
@@ -107,13 +112,21 @@ class Run:
     extra: dict = field(default_factory=dict)
 
     @property
-    def t_end(self):
+    def t_end(self) -> float:
         return float(self.t[-1])
+
+    def plant(self, name: str) -> np.ndarray:
+        """The plant state ``name`` (of ``plant_state_names``: theta, theta_d, phi, phi_d) over time."""
+        return self.x[:, _CONVENTIONS.plant_state_names.index(name)]
+
+    def controller_state(self, name: str) -> np.ndarray:
+        """The controller state ``name`` (of ``controller_state_names``, e.g. ghat) over time."""
+        return self.s[:, _CONVENTIONS.controller_state_names.index(name)]
 
 
 def _truncate(t, x, s, u):
     """Cut the trajectory at the first fall or non-finite state; (t, x, s, u, fell, reason)."""
-    bad_theta = np.abs(x[:, 0]) >= FALL_ANGLE
+    bad_theta = np.abs(x[:, _THETA]) >= FALL_ANGLE
     finite = np.isfinite(x).all(axis=1) & np.isfinite(s).all(axis=1)
     bad = bad_theta | ~finite
     if not bad.any():
@@ -183,13 +196,13 @@ class Simulator:
         """n steps from w0 by repeated chunk calls through NumPy buffers; stops after a fall."""
         f = self.chunk(spec.mode)
         m = -(-n // CHUNK)
-        W = np.empty((m * CHUNK, 14))
+        W = np.empty((m * CHUNK, _CONVENTIONS.loop_state_size))
         U = np.empty(m * CHUNK)
         u_max = self.options.u_max if self.options.u_max is not None else np.inf
         args = [np.array(w0, dtype=float), np.asarray(spec.gains, dtype=float),
                 np.asarray(spec.nominal, dtype=float), np.asarray(p_plant, dtype=float),
                 np.array([self.options.dt]), np.array([u_max])]
-        last = np.empty(14)
+        last = np.empty(_CONVENTIONS.loop_state_size)
         buf, run = f.buffer()
         for j, a in enumerate(args):
             buf.set_arg(j, memoryview(a))

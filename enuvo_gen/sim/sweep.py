@@ -75,7 +75,7 @@ def robustness(sim, model, specs, samples=200, seed=1, spread=0.2, theta0_deg=5.
                     n_bad += 1
                 elif recovered(run):
                     n_ok += 1
-                    ts = settling_time(run.t, run.x[:, 0])
+                    ts = settling_time(run.t, run.plant("theta"))
                     worst = ts if worst is None else max(worst, ts)
                 bar.update(1)
             result["controllers"][spec.name] = {"label": spec.label, "fraction_recovered": n_ok / samples,

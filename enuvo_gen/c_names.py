@@ -1,0 +1,94 @@
+"""The C names of the generated and exported code (one table): symbol names, status codes, mode enum.
+
+Plain Python (no SymPy, no NumPy): code generation (``codegen/c_context.py``), the export
+(``export.py``, whose templates receive these names in their context), the benchmarks and the tests
+all take the names from here instead of spelling ``enuvo_*``/``ENUVO_*`` themselves.
+"""
+from __future__ import annotations
+
+import re
+from typing import Sequence
+
+from .errors import CPrintError
+
+__all__ = ["c_name", "STATUS_CODES", "mode_constant", "status_constant", "status_values", "export_names"]
+
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+#: (suffix, value, meaning) of the controller's status codes; 0 is success.
+STATUS_CODES = (
+    ("OK", 0, "u_out holds the new current; the state advanced by one step"),
+    ("NULL_POINTER", 1, "a pointer argument is NULL"),
+    ("NOT_INITIALISED", 2, "the state was not initialised by init (magic missing)"),
+    ("BAD_DT", 3, "dt is not finite or not positive"),
+    ("BAD_MEASUREMENT", 4, "a measurement the mode uses is NaN or infinite"),
+    ("BAD_CONFIG", 5, "unknown mode, or u_max not a finite number >= 0 (> 0 when saturate is set)"),
+    ("NONFINITE_RESULT", 6, "u or the next state would not be finite (state kept)"),
+)
+
+
+def c_name(kind: str, *parts: str) -> str:
+    """The C name of a generated symbol; the only place such names are made.
+
+    ``kind``: ``"function"`` -> ``enuvo_a_b``, ``"type"`` -> ``enuvo_a_b_t``, ``"constant"`` ->
+    ``ENUVO_A_B``, ``"index"`` -> ``ENUVO_A_b`` (the last part keeps its case: ``m`` and ``M``
+    are different parameters), ``"file"`` -> ``enuvo_a.b``, ``"guard"`` -> ``ENUVO_A_B_H``,
+    ``"library"`` -> ``libenuvo_a.a``.
+    """
+    for part in parts:
+        if not _IDENT.match(part):
+            raise CPrintError(f"{part!r} cannot be part of a C name")
+    if kind == "function":
+        return "enuvo_" + "_".join(parts)
+    if kind == "type":
+        return "enuvo_" + "_".join(parts) + "_t"
+    if kind == "constant":
+        return "ENUVO_" + "_".join(parts).upper()
+    if kind == "index":
+        return "ENUVO_" + "_".join(p.upper() for p in parts[:-1]) + "_" + parts[-1]
+    if kind == "file":
+        stem, ext = parts
+        return f"enuvo_{stem}.{ext}"
+    if kind == "guard":
+        return "ENUVO_" + "_".join(parts).upper() + "_H"
+    if kind == "library":
+        return "libenuvo_" + "_".join(parts) + ".a"
+    raise ValueError(f"unknown kind of C name {kind!r}")
+
+
+def mode_constant(mode: str) -> str:
+    """The C enum constant of controller mode ``mode`` (``ENUVO_MODE_BS_EST``)."""
+    return c_name("constant", "mode", mode)
+
+
+def status_constant(suffix: str) -> str:
+    """The C constant of status code ``suffix`` of :data:`STATUS_CODES` (``ENUVO_STATUS_OK``)."""
+    return c_name("constant", "status", suffix)
+
+
+def status_values() -> dict[str, int]:
+    """{C constant: value} of the controller's status codes."""
+    return {status_constant(suffix): value for suffix, value, _ in STATUS_CODES}
+
+
+def export_names(modes: Sequence[str]) -> dict[str, str]:
+    """The C names the export's templates print, by role (the templates spell none themselves)."""
+    names = {
+        "controller_c": c_name("file", "controller", "c"),
+        "controller_h": c_name("file", "controller", "h"),
+        "model_c": c_name("file", "model", "c"),
+        "model_h": c_name("file", "model", "h"),
+        "library": c_name("library", "controller"),
+        "target": "enuvo_controller",
+        "example": "enuvo_example",
+        "state_t": c_name("type", "controller", "state"),
+        "config_t": c_name("type", "controller", "config"),
+        "status_t": c_name("type", "status"),
+        "init": c_name("function", "controller", "init"),
+        "step": c_name("function", "controller", "step"),
+        "default_config": c_name("function", "controller", "default_config"),
+        "status_ok": status_constant("OK"),
+        "plant_ode": c_name("function", "plant_ode"),
+    }
+    names.update({f"mode_{mode}": mode_constant(mode) for mode in modes})
+    return names
