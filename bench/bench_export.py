@@ -22,6 +22,7 @@ For each (precision, mode) in {double, float} x {bs_est, bs_sf, lq_est} the cont
 
 Run: .venv/bin/python bench/bench_export.py
 """
+import json
 import shutil
 import subprocess
 import sys
@@ -192,7 +193,7 @@ def _host(folder, precision, mode):
     return float(best["ns_per_step"]), int(best["non_ok"])
 
 
-def _target(folder, precision, mode):
+def m4_instructions(folder, precision, mode):
     if shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None:
         return None
     elf = folder / "bench.elf"
@@ -215,6 +216,24 @@ def _target(folder, precision, mode):
             "non_ok": int(r["non_ok"]), "dwt": int(r["dwt_cyccnt_delta"])}
 
 
+#: The result file the exported README quotes (package data: the README is rendered from a wheel too).
+RESULTS = ROOT / "enuvo_gen" / "data" / "step_timing.json"
+
+
+def _write_results(rows, gcc, arm):
+    doc = {
+        "what": "cost of one enuvo_controller_step, paper's parameters, written by bench/bench_export.py",
+        "host": f"gcc {gcc} -O2, x86-64, {N_HOST:.0e} calls, best of {REPEATS}, shared 2-core machine "
+                "(an upper bound, +-20 % noise)",
+        "cortex_m4f": f"arm-none-eabi-gcc {arm} -O2 -mfpu=fpv4-sp-d16 -mfloat-abi=hard, qemu mps2-an386 -icount "
+                      "shift=0, SysTick, loop overhead subtracted (deterministic; double is soft-float there)",
+        "rows": [{"precision": precision, "mode": mode, "host_ns_per_step": round(ns, 1),
+                  "m4_instructions_per_step": round(tgt["net"], 1)} for precision, mode, ns, _, tgt in rows],
+    }
+    RESULTS.write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"wrote {RESULTS.relative_to(ROOT)}")
+
+
 def main():
     from enuvo_gen.export import export_c
 
@@ -224,7 +243,7 @@ def main():
             folder = export_c(Path(tmp) / f"{precision}_{mode}", precision=precision, mode=mode)
             (folder / "bench.c").write_text(HARNESS)
             ns, bad = _host(folder, precision, mode)
-            rows.append((precision, mode, ns, bad, _target(folder, precision, mode)))
+            rows.append((precision, mode, ns, bad, m4_instructions(folder, precision, mode)))
         gcc = subprocess.run(["gcc", "-dumpversion"], capture_output=True, text=True).stdout.strip()
         arm = subprocess.run(["arm-none-eabi-gcc", "-dumpversion"], capture_output=True, text=True).stdout.strip() \
             if shutil.which("arm-none-eabi-gcc") else "-"
@@ -240,6 +259,10 @@ def main():
             m4 = f"{tgt['net']:13.1f} {tgt['gross']:12.1f} {tgt['non_ok']:9d}"
             dwt.add(tgt["dwt"])
         print(f"{precision:<9} {mode:<7} {ns:12.1f} {bad:11d} {m4}")
+    if all(tgt is not None for *_, tgt in rows):
+        _write_results(rows, gcc, arm)
+    else:
+        print(f"no Cortex-M4F toolchain or qemu: {RESULTS} not updated")
     if dwt:
         print(f"SysTick self-check: 4000 nops = 100 ticks = 4000 instructions (ok); DWT CYCCNT over the same block: "
               f"{', '.join(map(str, sorted(dwt)))} (0: not implemented by qemu)")

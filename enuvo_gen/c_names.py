@@ -1,4 +1,4 @@
-"""The C names of the generated and exported code (one table): symbol names, status codes, mode enum.
+"""The C text of the generated and exported code: names (one table), status codes and the literal printer.
 
 Plain Python (no SymPy, no NumPy): code generation (``codegen/c_context.py``), the export
 (``export.py``, whose templates receive these names in their context), the benchmarks and the tests
@@ -11,7 +11,7 @@ from typing import Sequence
 
 from .errors import CPrintError
 
-__all__ = ["c_name", "STATUS_CODES", "mode_constant", "status_constant", "status_values", "export_names"]
+__all__ = ["c_name", "c_literal_text", "STATUS_CODES", "mode_constant", "status_constant", "status_values", "export_names"]
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -71,24 +71,69 @@ def status_values() -> dict[str, int]:
     return {status_constant(suffix): value for suffix, value, _ in STATUS_CODES}
 
 
-def export_names(modes: Sequence[str]) -> dict[str, str]:
-    """The C names the export's templates print, by role (the templates spell none themselves)."""
+def export_names() -> dict[str, str]:
+    """The C and build names the export's templates print, by role: the templates spell none themselves
+    (they print ``{{ c.<role> }}``)."""
     names = {
+        # sources, objects and build products
         "controller_c": c_name("file", "controller", "c"),
         "controller_h": c_name("file", "controller", "h"),
+        "controller_o": c_name("file", "controller", "o"),
         "model_c": c_name("file", "model", "c"),
         "model_h": c_name("file", "model", "h"),
         "library": c_name("library", "controller"),
-        "target": "enuvo_controller",
-        "example": "enuvo_example",
+        "target": c_name("function", "controller"),          # CMake project/target and library stem
+        "example": c_name("function", "example"),
+        "example_elf": c_name("file", "example", "elf"),
+        "math_library": c_name("constant", "math", "library"),
+        # the controller's API (generated/c*/enuvo_controller.h)
         "state_t": c_name("type", "controller", "state"),
         "config_t": c_name("type", "controller", "config"),
         "status_t": c_name("type", "status"),
         "init": c_name("function", "controller", "init"),
         "step": c_name("function", "controller", "step"),
         "default_config": c_name("function", "controller", "default_config"),
-        "status_ok": status_constant("OK"),
         "plant_ode": c_name("function", "plant_ode"),
+        # the qemu start-up file's own symbols
+        "reset_handler": c_name("function", "reset_handler"),
+        "default_handler": c_name("function", "default_handler"),
+        "vectors": c_name("function", "vectors"),
+        "semihost_exit": c_name("function", "semihost_exit"),
+        "cpacr": c_name("constant", "cpacr"),
+        "sys_exit": c_name("constant", "sys", "exit"),
+        "adp_application_exit": c_name("constant", "adp", "stopped", "application", "exit"),
+        "adp_runtime_error": c_name("constant", "adp", "stopped", "runtime", "error"),
     }
-    names.update({f"mode_{mode}": mode_constant(mode) for mode in modes})
+    names.update({f"status_{suffix.lower()}": status_constant(suffix) for suffix, _, _ in STATUS_CODES})
+    names.update({f"status_{suffix.lower()}_value": str(value) for suffix, value, _ in STATUS_CODES})
     return names
+
+
+def c_literal_text(value: float, precision: str) -> str:
+    """A C floating literal that rounds to ``value`` in ``precision`` (``"double"`` or ``"float"``).
+
+    The only literal printer (``codegen.c_printer.c_literal`` and the export call it): double prints
+    ``repr`` (round-trips), float the shortest text that round-trips float32 with an ``f`` suffix.
+    Raises :class:`CPrintError` for a non-finite value or one float32 cannot hold.
+    """
+    value = float(value)
+    if value != value or value in (float("inf"), float("-inf")):
+        raise CPrintError(f"cannot print the non-finite constant {value!r}")
+    if precision == "double":
+        text = repr(value)
+    elif precision == "float":
+        import numpy as np
+        single = float(np.float32(value)) if abs(value) <= 3.4028234663852886e38 else float("inf")
+        if single in (float("inf"), float("-inf")) or (value != 0.0 and abs(single) < 1.1754943508222875e-38):
+            raise CPrintError(f"the constant {value!r} does not survive float32 (it becomes {single!r})")
+        text = np.format_float_positional(np.float32(value), unique=True, trim="0") \
+            if 1e-4 <= abs(value) < 1e7 or value == 0.0 else \
+            np.format_float_scientific(np.float32(value), unique=True, trim="0")
+    else:
+        raise ValueError(f"unknown precision {precision!r}")
+    if "e" not in text and "." not in text and "inf" not in text:
+        text += ".0"
+    if text.endswith("."):
+        text += "0"
+    text = text.replace(".e", ".0e")
+    return text + ("f" if precision == "float" else "")

@@ -10,16 +10,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__
-from .c_names import mode_constant
+from .c_names import c_literal_text, export_names, mode_constant
 from .codegen.jinja_env import render_template
 from .conventions import packaged_conventions
 from .design import DesignLimits, design, design_json, design_toml
 from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
-from .errors import CompileError, ParameterError, UnstableError, UsageError
+from .errors import CompileError, UnstableError, UsageError
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
-           "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "STEP_TIMING",
-           "STEP_TIMING_SOURCE", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE", "gate", "GateResult"]
+           "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "step_timing",
+           "STEP_TIMING_FILE", "STEP_TIMING_SOURCE", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE", "gate", "GateResult"]
 
 #: File that marks a folder as an export (only such a folder may be replaced by a new export).
 EXPORT_MARKER = "enuvo_export.json"
@@ -35,17 +35,22 @@ FALL_DEG = 90.0
 #: 2.0e-6 rad with gcc 12 on x86-64, also on the emulated Cortex-M4F) and the ctypes SIL runs of fig3-fig6 up to
 #: the fall, theta and phi (largest measured 3.8e-5 rad: phi of bs_sf from 60 deg just before it falls); tested.
 FLOAT_BOUND_RAD = 1e-4
-#: Cost of one ``enuvo_controller_step`` as measured by ``bench/bench_export.py`` with the paper's parameters:
-#: (precision, mode) -> (ns per step on the host, instructions per step on the emulated Cortex-M4F).
-#: Host: gcc 12 -O2, x86-64, 1e6 calls, best of 3, shared 2-core machine (an upper bound, +-20 % noise).
-#: Cortex-M4F: arm-none-eabi-gcc 12.2.1 -O2 -mfpu=fpv4-sp-d16 -mfloat-abi=hard, qemu 7.2 mps2-an386 with
-#: ``-icount shift=0`` and SysTick, loop overhead subtracted (deterministic; double is soft-float there).
-#: Not measured per export (host timing is not reproducible); a test checks the M4F float figure is current.
-STEP_TIMING = {
-    ("double", "bs_est"): (21.1, 5450.5), ("double", "bs_sf"): (18.2, 4454.1), ("double", "lq_est"): (23.8, 3421.2),
-    ("float", "bs_est"): (26.1, 308.0), ("float", "bs_sf"): (23.5, 284.0), ("float", "lq_est"): (22.0, 273.0),
-}
-#: Where STEP_TIMING comes from (printed in the exported README).
+#: The measured cost of one step, (precision, mode) -> (host ns, Cortex-M4F instructions): a bench result
+#: (``enuvo_gen/data/step_timing.json``, written by ``bench/bench_export.py``; bench/README.md, Export), not
+#: measured per export (host timing is not reproducible); a test checks the M4F float figure is current.
+STEP_TIMING_FILE = "step_timing.json"
+
+
+def step_timing() -> dict[tuple[str, str], tuple[float, float]]:
+    """(precision, mode) -> (ns per step on the host, instructions per step on the emulated Cortex-M4F)."""
+    from importlib.resources import files
+
+    doc = json.loads(files("enuvo_gen.data").joinpath(STEP_TIMING_FILE).read_text())
+    return {(r["precision"], r["mode"]): (float(r["host_ns_per_step"]), float(r["m4_instructions_per_step"]))
+            for r in doc["rows"]}
+
+
+#: Where :func:`step_timing` comes from (printed in the exported README).
 STEP_TIMING_SOURCE = "enuvo-gen's `bench/bench_export.py` (results in its `bench/README.md`, section Export)"
 #: Initial angles [deg] from which export-c runs the controller it is about to write (the gate), nominal plant.
 GATE_ANGLES_DEG = (-10.0, -5.0, 5.0, 10.0)
@@ -54,8 +59,10 @@ GATE_ANGLES_DEG = (-10.0, -5.0, 5.0, 10.0)
 GAIN_SOURCES = ("design", "file")
 #: Mode of a designed export: the LQ law on the differentiator's rate estimates (docs/design.md says why).
 DEFAULT_MODE = "lq_est"
+#: The C and build names the templates print (one table: ``enuvo_gen/c_names.py``).
+_C_NAMES = export_names()
 #: Generated sources copied into the export (from generated/c or generated/c_float).
-SOURCE_FILES = ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h")
+SOURCE_FILES = tuple(_C_NAMES[role] for role in ("controller_c", "controller_h", "model_c", "model_h"))
 #: Cortex-M vector table entries after the initial stack pointer and the reset handler (16 - 2).
 _EXCEPTION_SLOTS = 14
 #: The controller modes (derive's decision, read from the shipped controller_config.json).
@@ -70,13 +77,13 @@ _TEMPLATES = {
     "export/mps2_an386.ld.jinja": "qemu/mps2_an386.ld",
 }
 _FILE_DESCRIPTIONS = {
-    "enuvo_controller.c": "the controller (generated; the only file a firmware needs, with its header)",
-    "enuvo_controller.h": "controller API: modes, status codes, state and config structs",
-    "enuvo_model.c": "the plant model (generated; for host tests and the example)",
-    "enuvo_model.h": "plant model API",
+    _C_NAMES["controller_c"]: "the controller (generated; the only file a firmware needs, with its header)",
+    _C_NAMES["controller_h"]: "controller API: modes, status codes, state and config structs",
+    _C_NAMES["model_c"]: "the plant model (generated; for host tests and the example)",
+    _C_NAMES["model_h"]: "plant model API",
     "main.c": "closed-loop example printing CSV",
-    "Makefile": "builds libenuvo_controller.a and enuvo_example",
-    "CMakeLists.txt": "the same with CMake (target enuvo_controller)",
+    "Makefile": f"builds {_C_NAMES['library']} and {_C_NAMES['example']}",
+    "CMakeLists.txt": f"the same with CMake (target {_C_NAMES['target']})",
     "README.md": "this file",
     "qemu/startup_mps2.c": "Cortex-M4F start-up for the example under qemu mps2-an386 (semihosting)",
     "qemu/mps2_an386.ld": "linker script for the example under qemu mps2-an386",
@@ -99,28 +106,20 @@ class ExportConfig:
 
     def __post_init__(self):
         if self.precision not in ("float", "double"):
-            raise ParameterError(f"precision must be float or double, not {self.precision!r}")
+            raise UsageError(f"precision must be float or double, not {self.precision!r}")
         if self.mode not in _CONVENTIONS.modes:
-            raise ParameterError(f"mode must be one of {', '.join(_CONVENTIONS.mode_enum)}, not {self.mode!r}")
+            raise UsageError(f"mode must be one of {', '.join(_CONVENTIONS.mode_enum)}, not {self.mode!r}")
         if not (math.isfinite(self.rate) and self.rate > 0.0):
-            raise ParameterError(f"--rate must be a finite positive number of Hz, not {self.rate!r}")
+            raise UsageError(f"--rate must be a finite positive number of Hz, not {self.rate!r}")
         steps = DURATION_S * self.rate
         if steps > 1e8:
-            raise ParameterError(f"--rate {self.rate!r}: the {DURATION_S} s example would take more than 1e8 periods")
+            raise UsageError(f"--rate {self.rate!r}: the {DURATION_S} s example would take more than 1e8 periods")
         if abs(steps - round(steps)) > 1e-9 * steps or round(steps) < 1:
-            raise ParameterError(f"--rate {self.rate!r}: {DURATION_S} s is not a whole number of periods")
+            raise UsageError(f"--rate {self.rate!r}: {DURATION_S} s is not a whole number of periods")
         if self.saturation is not None and not (math.isfinite(self.saturation) and self.saturation > 0.0):
-            raise ParameterError(f"--saturation must be a finite positive current in A, not {self.saturation!r}")
+            raise UsageError(f"--saturation must be a finite positive current in A, not {self.saturation!r}")
         if self.gains not in GAIN_SOURCES:
-            raise ParameterError(f"--gains must be one of {', '.join(GAIN_SOURCES)}, not {self.gains!r}")
-
-
-def _literal(value, precision):
-    """A C literal of ``value`` that round-trips in double (``f`` suffix in float)."""
-    text = repr(float(value))
-    if "e" not in text and "." not in text:
-        text += ".0"
-    return text + ("f" if precision == "float" else "")
+            raise UsageError(f"--gains must be one of {', '.join(GAIN_SOURCES)}, not {self.gains!r}")
 
 
 _RENDERED: dict = {}
@@ -169,7 +168,7 @@ def _gate_runs_c(folder, config):
     (SUBSTEPS and 2*SUBSTEPS RK4 plant substeps per period); rows as in :class:`GateResult`."""
     cc = shutil.which("cc") or shutil.which("gcc")
     exe = folder / "gate_example"
-    sources = [str(folder / n) for n in ("main.c", "enuvo_controller.c", "enuvo_model.c")]
+    sources = [str(folder / n) for n in ("main.c", _C_NAMES["controller_c"], _C_NAMES["model_c"])]
     done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *sources, "-lm"], capture_output=True,
                           text=True, cwd=folder)
     if done.returncode != 0:
@@ -257,8 +256,8 @@ def _measure(folder, config):
             continue
         size_tool = "size" if cc == "gcc" else "arm-none-eabi-size"
         with tempfile.TemporaryDirectory() as tmp:
-            obj = Path(tmp) / "enuvo_controller.o"
-            cmd = [cc, "-std=c99", "-O2", *flags, "-fstack-usage", "-c", str(folder / "enuvo_controller.c"),
+            obj = Path(tmp) / _C_NAMES["controller_o"]
+            cmd = [cc, "-std=c99", "-O2", *flags, "-fstack-usage", "-c", str(folder / _C_NAMES["controller_c"]),
                    "-o", str(obj)]
             done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
             if done.returncode != 0:
@@ -267,8 +266,8 @@ def _measure(folder, config):
             size = subprocess.run([size_tool, str(obj)], capture_output=True, text=True, check=True).stdout
             text, data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
             stack = "not reported"
-            for line in (Path(tmp) / "enuvo_controller.su").read_text().splitlines():
-                if ":enuvo_controller_step\t" in line:
+            for line in obj.with_suffix(".su").read_text().splitlines():
+                if f":{_C_NAMES['step']}\t" in line:
                     stack = " ".join(line.split("\t")[1:])
         rows.append({"target": target, "compiler": f"{cc} {version}", "text": text, "data": data, "bss": bss,
                      "stack": stack})
@@ -287,24 +286,25 @@ def export_context(config):
         "csv_format": "%.9g" if real == "float" else "%.17g",
         "mode": config.mode,
         "mode_enum": mode_constant(config.mode),
+        "c": _C_NAMES,
         "rate": repr(float(config.rate)),
-        "dt": _literal(1.0 / config.rate, real),
+        "dt": c_literal_text(1.0 / config.rate, real),
         "dt_text": repr(1.0 / config.rate),
         "n_steps": str(n_steps),
         "substeps": str(SUBSTEPS),
         "duration": repr(DURATION_S),
         "theta0_deg": repr(THETA0_DEG),
-        "theta0": _literal(math.radians(THETA0_DEG), real),
+        "theta0": c_literal_text(math.radians(THETA0_DEG), real),
         "saturate": config.saturation is not None,
-        "u_max": _literal(config.saturation if config.saturation is not None else 0.0, real),
+        "u_max": c_literal_text(config.saturation if config.saturation is not None else 0.0, real),
         "u_max_text": repr(config.saturation) if config.saturation is not None else "",
         "fall_deg": repr(FALL_DEG),
         "float_bound": f"{FLOAT_BOUND_RAD:g}",
-        "fall_angle": _literal(math.radians(FALL_DEG), real),
-        "zero": _literal(0.0, real),
-        "half": _literal(0.5, real),
-        "two": _literal(2.0, real),
-        "six": _literal(6.0, real),
+        "fall_angle": c_literal_text(math.radians(FALL_DEG), real),
+        "zero": c_literal_text(0.0, real),
+        "half": c_literal_text(0.5, real),
+        "two": c_literal_text(2.0, real),
+        "six": c_literal_text(6.0, real),
         "params_text": "the paper's values shipped with enuvo-gen" if config.params_path is None
         else f"`{Path(config.params_path).name}`",
         "regenerate": _regenerate_command(config),
@@ -313,22 +313,22 @@ def export_context(config):
         "gate_angles": ", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
         "settle_theta_deg": repr(SETTLE_THETA_DEG),
         "settle_phi_d": repr(SETTLE_PHI_D),
-        "settle_theta": _literal(math.radians(SETTLE_THETA_DEG), real),
-        "settle_phi_d_lit": _literal(SETTLE_PHI_D, real),
+        "settle_theta": c_literal_text(math.radians(SETTLE_THETA_DEG), real),
+        "settle_phi_d_lit": c_literal_text(SETTLE_PHI_D, real),
         "settle_from_step": str(n_steps - int(round(SETTLE_WINDOW_S * config.rate))),
         "deg_to_rad": repr(math.pi / 180.0),
         "gate": None,
         "design": None,
         "evidence": None,
         "gain_rows": [],
-        "library_sources": ["enuvo_controller.c"],
-        "example_sources": ["main.c", "enuvo_model.c"],
-        "library_objects": ["enuvo_controller.o"],
-        "example_objects": ["main.o", "enuvo_model.o"],
+        "library_sources": [_C_NAMES["controller_c"]],
+        "example_sources": ["main.c", _C_NAMES["model_c"]],
+        "library_objects": [_C_NAMES["controller_o"]],
+        "example_objects": ["main.o", str(Path(_C_NAMES["model_c"]).with_suffix(".o"))],
         "files": sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER]),
         "sizes": [],
-        "host_ns": f"{STEP_TIMING[(real, config.mode)][0]:.1f}",
-        "m4_insns": f"{STEP_TIMING[(real, config.mode)][1]:.0f}",
+        "host_ns": f"{step_timing()[(real, config.mode)][0]:.1f}",
+        "m4_insns": f"{step_timing()[(real, config.mode)][1]:.0f}",
         "m4_soft_float": real == "double",
         "timing_source": STEP_TIMING_SOURCE,
         "exception_slots": list(range(_EXCEPTION_SLOTS)),

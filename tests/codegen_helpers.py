@@ -15,10 +15,16 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
+from enuvo_gen.c_names import c_name
+from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import CompileError
 
 __all__ = ["GCC_FLAGS", "FLOAT_FLAGS", "compile_c", "library", "CTypesFunction", "lambdified",
-           "casadi_eval", "np_type", "ControllerState", "ControllerConfig", "rel_err"]
+           "casadi_eval", "np_type", "ControllerState", "ControllerConfig", "rel_err", "bind_controller"]
+
+#: Sizes of the controller's state and gain arrays (controller_config.json), the C structs' array lengths.
+_N_STATE = packaged_conventions().sizes["controller_state"]
+_N_GAIN = packaged_conventions().sizes["gains"]
 
 GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-fPIC", "-shared"]
 FLOAT_FLAGS = ["-Wdouble-promotion", "-Wconversion"]
@@ -150,9 +156,26 @@ def _structs(precision, n_state, n_gain):
     return State, Config
 
 
-def ControllerState(precision, n_state=10, n_gain=14):  # noqa: N802 (a struct factory)
+def ControllerState(precision, n_state=_N_STATE, n_gain=_N_GAIN):  # noqa: N802 (a struct factory)
     return _structs(precision, n_state, n_gain)[0]
 
 
-def ControllerConfig(precision, n_state=10, n_gain=14):  # noqa: N802
+def ControllerConfig(precision, n_state=_N_STATE, n_gain=_N_GAIN):  # noqa: N802
     return _structs(precision, n_state, n_gain)[1]
+
+
+def bind_controller(lib_path, precision):
+    """(dll, State, Config, real) of a compiled controller library: default_config, init and step bound
+    with their C signatures (enuvo_controller.h), names from ``enuvo_gen.c_names``."""
+    real = c_type(precision)
+    State, Config = _structs(precision, _N_STATE, _N_GAIN)
+    dll = ctypes.CDLL(str(lib_path))
+    default_config = getattr(dll, c_name("function", "controller", "default_config"))
+    default_config.restype, default_config.argtypes = Config, [ctypes.c_int]
+    init = getattr(dll, c_name("function", "controller", "init"))
+    init.restype = ctypes.c_int
+    init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
+    step = getattr(dll, c_name("function", "controller", "step"))
+    step.restype = ctypes.c_int
+    step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 + [ctypes.POINTER(real)]
+    return dll, State, Config, real

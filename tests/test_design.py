@@ -87,13 +87,14 @@ def test_loop_matrix_equals_the_simulators_step_linearised(model, d1k):
     step = step_function(model, spec.mode, 50)
     order = list(model.state_names)
     w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
-    index = {n: 10 + j for j, n in enumerate(["theta", "theta_d", "phi", "phi_d"])}
+    conv = model.conventions
+    index = {n: conv.sizes["controller_state"] + j for j, n in enumerate(conv.plant_state_names)}
     index.update({n: order.index(n) for n in order})
     cols = [index[n] for n in names]
     J = np.zeros((len(cols), len(cols)))
     h = 1e-7
     for a, c in enumerate(cols):
-        dw = np.zeros(14)
+        dw = np.zeros(conv.loop_state_size)
         dw[c] = h
         plus = np.array(step(w0 + dw, spec.gains, spec.nominal, spec.nominal, 1e-3, np.inf)[0]).ravel()
         minus = np.array(step(w0 - dw, spec.gains, spec.nominal, spec.nominal, 1e-3, np.inf)[0]).ravel()
@@ -119,12 +120,14 @@ def test_backstepping_structure_has_a_double_zero_for_any_gains(model):
     _, jac = joint_rhs(model, "bs_sf")
     for _ in range(5):
         gains = list(base.gains)
-        gains[0:4] = np.exp(rng.uniform(-1, 4, 4))
-        gains[5:8] = rng.normal(0, 3, 3)
+        for name, value in zip(("c_1", "c_2", "lambda_1", "gamma_2"), np.exp(rng.uniform(-1, 4, 4))):
+            gains[model.conventions.gain_index(name)] = value
+        for j, value in zip(model.conventions.group_indices("wheel"), rng.normal(0, 3, 3)):
+            gains[j] = value
         spec = replace(base, gains=tuple(gains))
         w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
         J = np.array(jac(w0, spec.gains, spec.nominal, spec.nominal))
-        keep = [j for j in range(14) if np.any(J[j] != 0.0)]
+        keep = [j for j in range(J.shape[0]) if np.any(J[j] != 0.0)]
         J = J[np.ix_(keep, keep)]
         # A zero eigenvalue that is not simple: J is singular and its left and right null vectors are
         # orthogonal (for a simple eigenvalue they never are). Its eigenvalues then split to ~sqrt(eps).

@@ -10,8 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from enuvo_gen.errors import EnuvoError, ParameterError
-from enuvo_gen.export import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, STEP_TIMING, SUBSTEPS, THETA0_DEG, export_c
+from codegen_helpers import bind_controller
+from enuvo_gen.c_names import STATUS_CODES, mode_constant
+from enuvo_gen.conventions import packaged_conventions
+from enuvo_gen.errors import EnuvoError, ParameterError, UsageError
+from enuvo_gen.export import (DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, export_c,
+                              step_timing)
 from enuvo_gen.sim.controllers import paper_controller
 from enuvo_gen.sim.loader import load_model
 from enuvo_gen.sim.plant import FALL_ANGLE, measurement, rk4
@@ -22,10 +26,10 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion"]
 DOUBLE_BOUND_RAD = 1e-9
-MODES = ("bs_est", "bs_sf", "lq_est")
-STATUS = {"OK": 0, "NULL_POINTER": 1, "NOT_INITIALISED": 2, "BAD_DT": 3, "BAD_MEASUREMENT": 4,
-          "BAD_CONFIG": 5, "NONFINITE_RESULT": 6}
-MODE_ENUM = {"bs_est": 0, "bs_sf": 1, "lq_est": 2}
+CONVENTIONS = packaged_conventions()
+MODES = CONVENTIONS.mode_enum
+STATUS = {suffix: value for suffix, value, _ in STATUS_CODES}
+MODE_ENUM = {mode: CONVENTIONS.mode_value(mode) for mode in MODES}
 
 
 def _need(*tools):
@@ -97,15 +101,10 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
     gains, p = ca.DM(cfg["modes"][mode]["gains"]), ca.DM(cfg["plant_parameters"])
     dt = 1.0 / rate
     h = dt / substeps
-    x, s = ca.SX.sym("x", 4), ca.SX.sym("s", 10)
-    u, sdot = ctrl(s, ca.vertcat(x[0], x[2], x[1], x[3]), gains, p)
-    xn = x
-    for _ in range(substeps):
-        k1 = ode(xn, u, p)
-        k2 = ode(xn + 0.5 * h * k1, u, p)
-        k3 = ode(xn + 0.5 * h * k2, u, p)
-        k4 = ode(xn + h * k3, u, p)
-        xn = xn + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    n_x, n_s = CONVENTIONS.sizes["plant_state"], CONVENTIONS.sizes["controller_state"]
+    x, s = ca.SX.sym("x", n_x), ca.SX.sym("s", n_s)
+    u, sdot = ctrl(s, ca.vertcat(*measurement(x)), gains, p)
+    xn = rk4(ode, x, u, p, h, substeps)
     step = ca.Function("step", [ca.vertcat(x, s)], [ca.vertcat(xn, s + dt * sdot), u])
     x0 = [math.radians(theta0_deg), 0.0, 0.0, 0.0]
     init = cfg["initial_state"]
@@ -113,7 +112,7 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
           for k in cfg["controller_state_names"]]
     w, us = step.mapaccum(n)(ca.DM(x0 + s0))
     w = np.hstack([np.array(x0 + s0)[:, None], np.array(w)[:, :-1]]).T
-    rows = np.column_stack([np.arange(n) * dt, w[:, :4], np.array(us).ravel()])
+    rows = np.column_stack([np.arange(n) * dt, w[:, :n_x], np.array(us).ravel()])
     ok = np.isfinite(rows).all(axis=1) & (np.abs(rows[:, 1]) < math.pi / 2)
     return rows if ok.all() else rows[: int(np.argmin(ok))]
 
@@ -176,7 +175,7 @@ def test_export_replaces_a_previous_export(tmp_path):
     ({"mode": "pid"}, "mode"), ({"precision": "half"}, "precision"),
 ])
 def test_export_rejects_bad_options(tmp_path, kwargs, match):
-    with pytest.raises(ParameterError, match=match):
+    with pytest.raises(UsageError, match=match):
         export_c(tmp_path / "x", **kwargs)
     assert not (tmp_path / "x").exists()
 
@@ -193,7 +192,7 @@ def test_cli_export(tmp_path):
     from enuvo_gen.cli import main
     assert main(["export-c", "--out", str(tmp_path / "cli"), "--precision", "double", "--mode", "bs_sf",
                  "--gains", "file", "--allow-unstable"]) == 0
-    assert "ENUVO_MODE_BS_SF" in (tmp_path / "cli" / "main.c").read_text()
+    assert mode_constant("bs_sf") in (tmp_path / "cli" / "main.c").read_text()
 
 
 # ---------------------------------------------------------------- builds
@@ -288,23 +287,7 @@ def _load_controller(exports, tmp_path, precision, mode="bs_sf"):
     lib = tmp_path / f"libctrl_{precision}_{mode}.so"
     _run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", str(folder / "enuvo_controller.c"), "-o", str(lib),
           "-lm"], cwd=tmp_path)
-    real = ctypes.c_double if precision == "double" else ctypes.c_float
-
-    class State(ctypes.Structure):
-        _fields_ = [("magic", ctypes.c_uint32), ("s", real * 10), ("u_last", real)]
-
-    class Config(ctypes.Structure):
-        _fields_ = [("mode", ctypes.c_int), ("gains", real * 14), ("saturate", ctypes.c_int), ("u_max", real)]
-
-    dll = ctypes.CDLL(str(lib))
-    dll.enuvo_controller_default_config.restype = Config
-    dll.enuvo_controller_default_config.argtypes = [ctypes.c_int]
-    dll.enuvo_controller_init.restype = ctypes.c_int
-    dll.enuvo_controller_init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
-    dll.enuvo_controller_step.restype = ctypes.c_int
-    dll.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 + \
-        [ctypes.POINTER(real)]
-    return dll, State, Config, real
+    return bind_controller(lib, precision)
 
 
 # The paper's runs (fig3-fig6): every distinct (controller, theta(0) [deg]) pair of the scenarios.
@@ -470,18 +453,19 @@ def test_readme_reports_cortex_m4f_sizes_and_stack(exports):
     assert int(cells[2]) > 0 and cells[3].isdigit() and "static" in cells[5], line
 
 
-@pytest.mark.parametrize("precision, mode", [("double", "bs_sf"), ("float", "lq_est")])
-def test_readme_reports_step_timing(exports, precision, mode):
-    readme = (exports(precision, mode) / "README.md").read_text()
-    timing = readme.split("## Timing per step")[1].split("\n## ")[0]
-    ns, insns = STEP_TIMING[(precision, mode)]
-    assert f"| {ns:.1f} ns " in timing and f"| {insns:.0f} instructions" in timing, timing
-    assert "bench/bench_export.py" in timing
-    assert ("soft-float" in timing) == (precision == "double")
+def test_step_timing_covers_every_export_and_the_readme_names_its_source(exports):
+    """The bench result the README quotes has one row per exportable (precision, mode), and no other: a mode
+    added without re-running bench/bench_export.py fails here."""
+    timing = step_timing()
+    assert set(timing) == {(p, m) for p in ("double", "float") for m in CONVENTIONS.mode_enum}
+    assert all(ns > 0 and insns > 0 for ns, insns in timing.values())
+    readme = (exports("double", "bs_sf") / "README.md").read_text()
+    section = readme.split("## Timing per step")[1].split("\n## ")[0]
+    assert "bench/bench_export.py" in section and "soft-float" in section
 
 
 def test_readme_cortex_m4f_instruction_count_is_current(exports, tmp_path):
-    """The M4F figure in STEP_TIMING (float lq_est) agrees within 2 % with a fresh count by the bench's harness."""
+    """The M4F figure of the bench result (float lq_est) agrees within 2 % with a fresh count by the bench's harness."""
     _need("arm-none-eabi-gcc", "qemu-system-arm", "timeout")
     import importlib.util
     spec = importlib.util.spec_from_file_location("bench_export", REPO_ROOT / "bench" / "bench_export.py")
@@ -490,9 +474,9 @@ def test_readme_cortex_m4f_instruction_count_is_current(exports, tmp_path):
     folder = tmp_path / "m4"
     shutil.copytree(exports("float", "lq_est"), folder)
     (folder / "bench.c").write_text(bench.HARNESS)
-    measured = bench._target(folder, "float", "lq_est")  # raises if the SysTick self-check fails
+    measured = bench.m4_instructions(folder, "float", "lq_est")  # raises if the SysTick self-check fails
     assert measured["non_ok"] == 0
-    assert measured["net"] == pytest.approx(STEP_TIMING[("float", "lq_est")][1], rel=0.02)
+    assert measured["net"] == pytest.approx(step_timing()[("float", "lq_est")][1], rel=0.02)
     assert measured["dwt"] == 0  # qemu 7.2 has no DWT cycle counter (README says so); icount is the route
 
 
@@ -582,24 +566,13 @@ def test_sil_designed_controller_around_python_plant(designed, tmp_path, simulat
     lib = tmp_path / "libd.so"
     _run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", str(folder / "enuvo_controller.c"), "-o", str(lib), "-lm"],
          cwd=tmp_path)
-    real = ctypes.c_double if precision == "double" else ctypes.c_float
-
-    class State(ctypes.Structure):
-        _fields_ = [("magic", ctypes.c_uint32), ("s", real * 10), ("u_last", real)]
-
-    class Config(ctypes.Structure):
-        _fields_ = [("mode", ctypes.c_int), ("gains", real * 14), ("saturate", ctypes.c_int), ("u_max", real)]
-
-    dll = ctypes.CDLL(str(lib))
-    dll.enuvo_controller_default_config.restype = Config
-    dll.enuvo_controller_default_config.argtypes = [ctypes.c_int]
-    dll.enuvo_controller_init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
-    dll.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 + \
-        [ctypes.POINTER(real)]
+    dll, State, Config, real = bind_controller(lib, precision)
     cfg = dll.enuvo_controller_default_config(MODE_ENUM["lq_est"])
     d = design(model=model)
     gains = list(design_controller(model, d.params).gains)
-    gains[8:14] = [d.k, d.gamma, *d.K]
+    for name, value in zip(CONVENTIONS.gain_groups["differentiator"] + CONVENTIONS.gain_groups["lq"],
+                           [d.k, d.gamma, *d.K]):
+        gains[CONVENTIONS.gain_index(name)] = value
     spec = design_controller(model, d.params, gains)
     np.testing.assert_allclose(list(cfg.gains), spec.gains, rtol=1e-7 if precision == "float" else 1e-15)
     x0 = np.array(initial_state(theta0_deg))

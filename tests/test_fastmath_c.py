@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from enuvo_gen.c_names import mode_constant
+from enuvo_gen.conventions import packaged_conventions
+
 REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run from it)
 
 DRIVER = r"""
@@ -87,7 +90,7 @@ EXPECTED = {  # name -> status (NULL_POINTER 1, NOT_INITIALISED 2, BAD_DT 3, BAD
     "nan_dt": 3, "inf_dt": 3, "ninf_dt": 3, "zero_dt": 3, "nan_u_max_saturating": 5,
     "nan_u_max_not_saturating": 5, "inf_u_max": 5, "negative_u_max": 5, "nan_gains": 6, "good_again": 0,
 }
-MODES = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
+MODES = {mode: mode_constant(mode) for mode in packaged_conventions().mode_enum}
 
 
 def _run(tmp_path, cc, precision, mode, flags):

@@ -5,10 +5,26 @@ import numpy as np
 import pytest
 import sympy as sp
 
+from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.controllers import (controller, lqr_controller, paper_controller, riccati_gain,
                                        step_function)
 from enuvo_gen.sim.errors import SimulationError
 from enuvo_gen.sim.loader import load_model
+
+
+C = packaged_conventions()
+
+
+def _group(gains, group):
+    """The gains of ``group`` (controller_config.json's gain_groups) from a gain vector."""
+    return [gains[j] for j in C.group_indices(group)]
+
+
+def _in_x(K):
+    """A gain row in LQ state (z) order moved to the plant state (x) order."""
+    Kx = np.zeros(len(K))
+    Kx[C.z_in_x()] = K
+    return Kx
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +72,8 @@ def test_u_equals_eq9_plus_wheel_term(model, derived, mode):
         assert u == pytest.approx(ref, rel=1e-12, abs=1e-12)
         if mode == "bs_sf":
             u0 = float(model["backstepping_u0"](th, thd, s[0], list(spec.gains), list(spec.nominal)))
-            wheel = float(model["wheel_term"](ph, phd, s[1], list(spec.gains[5:8]), spec.nominal[7],
-                                              spec.nominal[9]))
+            p = dict(zip(C.plant_parameter_names, spec.nominal))
+            wheel = float(model["wheel_term"](ph, phd, s[1], _group(spec.gains, "wheel"), p["c"], p["a"]))
             assert u == pytest.approx(u0 + wheel, rel=1e-12)
 
 
@@ -66,7 +82,7 @@ def test_lq_law_is_plus_K_z(model):
     s = np.zeros(10)
     s[5], s[8] = 0.3, -1.2                     # theta1hat of theta and of phi: the rates used
     u, _ = spec.evaluate(model, s, [0.1, 0.4, 99.0, 99.0])
-    K = spec.gains[10:]
+    K = _group(spec.gains, "lq")
     assert u == pytest.approx(K[0] * 0.1 + K[1] * 0.4 + K[2] * 0.3 + K[3] * -1.2, rel=1e-13)
 
 
@@ -116,15 +132,15 @@ def test_riccati_gain_stabilises_and_solves_care(model):
     p = model.plant_parameters
     K = np.array(riccati_gain(model, p))
     A, B = model.linearization(p)
-    Kx = K[[0, 2, 1, 3]]
+    Kx = _in_x(K)
     assert max(np.linalg.eigvals(A + B @ Kx[None, :]).real) < 0
-    assert lqr_controller(model).gains[10:] == tuple(K)
+    assert _group(lqr_controller(model).gains, "lq") == list(K)
 
 
 def test_paper_K_stabilises_only_as_plus_Kz(model):
     p = model.plant_parameters
     A, B = model.linearization(p)
-    Kx = np.array(model.gains("lq_est")[10:])[[0, 2, 1, 3]]
+    Kx = _in_x(_group(model.gains("lq_est"), "lq"))
     assert max(np.linalg.eigvals(A + B @ Kx[None, :]).real) < 0
     assert max(np.linalg.eigvals(A - B @ Kx[None, :]).real) > 0
 

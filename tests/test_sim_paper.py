@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.cli import simulate_scenario_checked
 from enuvo_gen.sim.controllers import controller, joint_rhs
 from enuvo_gen.sim.loader import load_model
@@ -90,7 +91,8 @@ def test_fig4_linearisation_unstable_for_either_sign_of_q(model):
     spec = controller(model, "bs_est")
     assert max(_closed_loop_eigenvalues(model, spec).real) == pytest.approx(215.4, rel=0.01)
     g = list(spec.gains)
-    g[5:8] = [-v for v in g[5:8]]
+    for j in packaged_conventions().group_indices("wheel"):
+        g[j] = -g[j]
     flipped = spec.__class__(spec.name, spec.mode, tuple(g), spec.nominal)
     assert max(_closed_loop_eigenvalues(model, flipped).real) == pytest.approx(6.96, rel=0.01)
 

@@ -3,10 +3,12 @@ import json
 
 import numpy as np
 import pytest
+
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
 
 from enuvo_gen.cli import main
+from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.cli import format_rates
 from enuvo_gen.sim.controllers import controller, joint_rhs
 from enuvo_gen.sim.loader import load_model
@@ -45,7 +47,7 @@ def test_zoh_block_is_the_exact_discretisation(model):
     Phi, kept = sampled_linear_loop(model, spec, 500.0)
     assert kept == ["xhat_theta", "theta1hat_theta", "xhat_phi", "theta1hat_phi"]   # epsilonhat dropped
     A, B = model.linearization(spec.nominal)
-    K = np.array(spec.gains[10:])                        # u = K (theta, phi, theta1hat_theta, theta1hat_phi)
+    K = np.array([spec.gains[j] for j in packaged_conventions().group_indices("lq")])                        # u = K (theta, phi, theta1hat_theta, theta1hat_phi)
     dt = 1 / 500.0
     Ad = expm(A * dt)
     Bd = quad_vec(lambda t: expm(A * t) @ B, 0.0, dt, epsabs=1e-14)[0]   # integral of e^{At} B over the hold

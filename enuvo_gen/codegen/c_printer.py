@@ -23,6 +23,7 @@ import sympy as sp
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import precedence
 
+from ..c_names import c_literal_text
 from ..errors import CPrintError
 
 if TYPE_CHECKING:
@@ -72,25 +73,7 @@ PRECISIONS = (DOUBLE, FLOAT)
 
 def c_literal(value: float, precision: Precision) -> str:
     """A C floating literal that rounds to ``value`` in ``precision`` (finite values only)."""
-    value = float(value)
-    if value != value or value in (float("inf"), float("-inf")):
-        raise CPrintError(f"cannot print the non-finite constant {value!r}")
-    if precision.name == "double":
-        text = repr(value)
-    else:
-        import numpy as np
-        single = float(np.float32(value)) if abs(value) <= 3.4028234663852886e38 else float("inf")
-        if single in (float("inf"), float("-inf")) or (value != 0.0 and abs(single) < 1.1754943508222875e-38):
-            raise CPrintError(f"the constant {value!r} does not survive float32 (it becomes {single!r})")
-        text = np.format_float_positional(np.float32(value), unique=True, trim="0") \
-            if 1e-4 <= abs(value) < 1e7 or value == 0.0 else \
-            np.format_float_scientific(np.float32(value), unique=True, trim="0")
-    if "e" not in text and "." not in text and "inf" not in text:
-        text += ".0"
-    if text.endswith("."):
-        text += "0"
-    text = text.replace(".e", ".0e")
-    return text + precision.literal_suffix
+    return c_literal_text(value, precision.name)
 
 
 # Nodes the printer accepts; everything else raises. (Integer/Rational/Float cover the singletons.)
