@@ -26,14 +26,15 @@ from pathlib import Path
 
 from . import __version__
 
-__all__ = ["CACHE_FORMAT", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
+__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "builder_sources", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
 
 #: Bumped when the layout of the cached values changes.
 CACHE_FORMAT = 1
-_MAGIC = b"enuvo-gen symbolic cache %d\n" % CACHE_FORMAT
+#: The first line of every cache file (then the payload's sha256).
+CACHE_MAGIC = b"enuvo-gen symbolic cache %d\n" % CACHE_FORMAT
 #: enuvo-gen modules whose code shapes cached values (besides all of derive/).
 _BUILDER_MODULES = ("cache.py", "report.py", "derive_cmd.py", "numbers.py", "codegen/specs.py",
-                    "codegen/c_printer.py")
+                    "codegen/c_printer.py", "c_names.py")
 
 
 def user_cache_dir() -> Path:
@@ -44,7 +45,7 @@ def user_cache_dir() -> Path:
     return Path(base) / "enuvo-gen"
 
 
-def _builder_sources():
+def builder_sources():
     """{name: bytes} of derive/'s sources and of the enuvo-gen modules that build cached values."""
     from .resources import derive_sources
 
@@ -62,7 +63,7 @@ def cache_key(sources=None, sympy_version=None, python_version=None) -> str:
     imported SymPy's version and the running interpreter's version.
     """
     if sources is None:
-        sources = _builder_sources()
+        sources = builder_sources()
     if sympy_version is None:
         import sympy
 
@@ -104,8 +105,8 @@ class SymbolicCache:
             return False, "miss"
         except OSError as exc:
             return False, f"unreadable ({exc.strerror})"
-        head = len(_MAGIC)
-        if not blob.startswith(_MAGIC) or len(blob) < head + 65 or blob[head + 64:head + 65] != b"\n":
+        head = len(CACHE_MAGIC)
+        if not blob.startswith(CACHE_MAGIC) or len(blob) < head + 65 or blob[head + 64:head + 65] != b"\n":
             return False, "bad header"
         payload = blob[head + 65:]
         if hashlib.sha256(payload).hexdigest().encode() != blob[head:head + 64]:
@@ -121,7 +122,7 @@ class SymbolicCache:
     def store(self, name: str, value) -> Path:
         """Write the entry atomically (temporary file + ``os.replace``); returns its path."""
         payload = pickle.dumps({"key": self.key, "value": value}, protocol=pickle.HIGHEST_PROTOCOL)
-        blob = _MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+        blob = CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
         self.directory.mkdir(parents=True, exist_ok=True)
         target = self.path(name)
         fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".tmp", dir=self.directory)

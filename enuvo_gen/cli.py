@@ -9,11 +9,11 @@ from . import __version__
 from .conventions import packaged_conventions
 from .errors import EnuvoError
 
-__all__ = ["main", "build_parser", "EXIT_BROKEN_PIPE"]
+__all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE"]
 
-# command -> "module:function"; each function takes the parsed args and returns an exit code.
+#: command -> "module:function"; each function takes the parsed args and returns an exit code.
 # Modules are imported only for the command that runs (`enuvo-gen params` never imports SymPy).
-_COMMANDS = {
+COMMANDS = {
     "params": "enuvo_gen.params_cmd:run_params",
     "derive": "enuvo_gen.derive_cmd:run_derive",
     "verify": "enuvo_gen.derive_cmd:run_verify",
@@ -238,7 +238,7 @@ def _report_cache(args):
 
 
 def _run(args):
-    module_name, func_name = _COMMANDS[args.command].split(":")
+    module_name, func_name = COMMANDS[args.command].split(":")
     try:
         func = getattr(importlib.import_module(module_name), func_name)
         status = int(func(args) or 0)

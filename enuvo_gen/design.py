@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from typing import Any
 
 from . import __version__
 from .errors import UnstableError, UsageError
@@ -108,7 +109,7 @@ def spectral_radius(F):
     return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
 
 
-_JACOBIANS = {}
+_JACOBIANS: dict[Any, Any] = {}
 
 
 def _law_jacobians(model, mode):

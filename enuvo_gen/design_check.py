@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from typing import Any
 
 __all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_WINDOW_S", "ROA_GRID_DEG",
            "ROBUST_FACTORS", "Verdict", "balanced", "settling_time", "converged_runs", "region_of_attraction",
@@ -57,7 +58,7 @@ def settling_time(run, band=0.02):
     return float(run.t[outside[-1] + 1]) if len(outside) else 0.0
 
 
-_SIMULATORS = {}
+_SIMULATORS: dict[Any, Any] = {}
 
 
 def _simulator(model, rate, substeps, u_max):

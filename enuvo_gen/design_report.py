@@ -6,6 +6,7 @@ Markdown table (and, with ``--search``, the backstepping gain search) that docs/
 import argparse
 import math
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -121,7 +122,7 @@ def backstepping_search(model, rate=1000.0, starts=12, seed=0):
         return float(np.max(np.delete(np.abs(ev), np.argmin(np.abs(ev - 1.0)))))
 
     rng = np.random.default_rng(seed)
-    best = None
+    best: Any = None
     for _ in range(starts):
         v0 = np.concatenate([rng.uniform(0, 4, 4), rng.normal(0, 1, 3)])
         r = minimize(rest, v0, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-7, "fatol": 1e-10})

@@ -8,6 +8,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from . import __version__
 from .c_names import c_literal_text, export_names, mode_constant
@@ -167,6 +168,8 @@ def _gate_runs_c(folder, config):
     """Build the package's own example with the host cc and run it from each gate angle, twice
     (SUBSTEPS and 2*SUBSTEPS RK4 plant substeps per period); rows as in :class:`GateResult`."""
     cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
     exe = folder / "gate_example"
     sources = [str(folder / n) for n in ("main.c", _C_NAMES["controller_c"], _C_NAMES["model_c"])]
     done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *sources, "-lm"], capture_output=True,
@@ -247,10 +250,10 @@ def _measure(folder, config):
     Returns a list of dicts (target, compiler, text, data, bss, stack) for every compiler present;
     the figures depend only on the sources and the compiler version (deterministic).
     """
-    targets = [("host (x86-64)", "gcc", ())]
+    targets: list[tuple[str, str, tuple[str, ...]]] = [("host (x86-64)", "gcc", ())]
     if config.precision == "float":
         targets.append(("Cortex-M4F", "arm-none-eabi-gcc", _ARM_FLAGS))
-    rows = []
+    rows: list[dict[str, Any]] = []
     for target, cc, flags in targets:
         if shutil.which(cc) is None or shutil.which("size" if cc == "gcc" else "arm-none-eabi-size") is None:
             continue
@@ -360,7 +363,7 @@ def _check_out(out):
     check_folder(out, EXPORT_MARKER, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-_EVIDENCE = {}
+_EVIDENCE: dict[Any, Any] = {}
 
 
 def _evidence(config, design_text, u_limit):
@@ -428,8 +431,8 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
     sources = _sources(config, design_text, cache)
     context = export_context(config)
     # The gate: run what is about to be written, before anything is written.
-    with tempfile.TemporaryDirectory() as work:
-        work = Path(work)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
         for name in sorted(sources):
             (work / name).write_bytes(sources[name])
         (work / "main.c").write_text(render_template("export/main.c.jinja", context), encoding="utf-8")

@@ -4,12 +4,24 @@ Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Mo
 the simulator tests' ``model`` fixtures are the runtime model loaded from generated/.
 """
 import os
+import shutil
 
 import pytest
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes more than ~5 s (still runs in CI)")
+    config.addinivalue_line("markers", "needs_cc: compiles C with the host compiler; skipped when there is none")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``needs_cc`` are skipped, with the reason, on a machine without gcc or cc."""
+    if shutil.which("gcc") or shutil.which("cc"):
+        return
+    skip = pytest.mark.skip(reason="no C compiler (gcc or cc) on PATH; scripts/setup.sh installs one")
+    for item in items:
+        if "needs_cc" in item.keywords:
+            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.cache import SymbolicCache, _builder_sources, cache_key, user_cache_dir
+from enuvo_gen.cache import SymbolicCache, builder_sources, cache_key, user_cache_dir
 from enuvo_gen.cli import main
 from enuvo_gen.codegen.generate import GenerateConfig, render_all
 
@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_key_reads_the_installed_derive_sources():
     """The real key computation hashes exactly the files of derive/ (as installed) and the builder modules."""
-    sources = _builder_sources()
+    sources = builder_sources()
     on_disk = {f"derive/{p.name}": p.read_bytes() for p in (ROOT / "derive").glob("*.py")}
     assert {k: v for k, v in sources.items() if k.startswith("derive/")} == on_disk
     assert {"enuvo_gen/cache.py", "enuvo_gen/report.py", "enuvo_gen/codegen/c_printer.py"} <= set(sources)
@@ -28,7 +28,7 @@ def test_key_reads_the_installed_derive_sources():
 
 
 def test_editing_a_derive_source_changes_the_key():
-    sources = _builder_sources()
+    sources = builder_sources()
     edited = dict(sources)
     edited["derive/reduced.py"] = sources["derive/reduced.py"] + b"\n# an edit\n"
     added = {**sources, "derive/new_step.py": b"x = 1\n"}
@@ -99,9 +99,9 @@ def test_damaged_entry_is_ignored_and_rebuilt(tmp_path, damage):
     elif damage == "garbage-pickle":   # a valid checksum over a payload that does not unpickle
         import hashlib
 
-        from enuvo_gen.cache import _MAGIC
+        from enuvo_gen.cache import CACHE_MAGIC
         payload = b"\x80\x05not a pickle"
-        path.write_bytes(_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+        path.write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
     else:
         path.write_bytes(b"")
     ok, reason = SymbolicCache(tmp_path).load("entry")

@@ -20,6 +20,9 @@ import pytest
 from enuvo_gen.cli import main
 from enuvo_gen.params import default_parameter_file
 
+#: The probed folders include an export (export_c compiles and runs its example).
+pytestmark = pytest.mark.needs_cc
+
 REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run from it)
 
 DATA = Path(__file__).with_name("data") / "bad_inputs"

@@ -213,6 +213,7 @@ def test_generation_is_identical_under_different_hash_seeds(tmp_path):
 
 # --- a parameter change ---------------------------------------------------------------------
 
+@pytest.mark.needs_cc
 def test_parameter_change_changes_constants_and_baked_functions_follow_derivation(tmp_path):
     """A heavier body and a longer pendulum: new constants, and the baked C equals the derivation
     evaluated at the new parameters."""

@@ -17,6 +17,9 @@ from enuvo_gen.codegen.generate import DEFAULT_OUT, render_all
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.params import load_parameters
 
+#: Every test here compiles C (the generated or exported controller) with the host compiler.
+pytestmark = pytest.mark.needs_cc
+
 RTOL = {"double": 1e-12, "float": 1e-5}
 PRECISIONS = ("double", "float")
 STATUS = {name: value for name, value, _ in STATUS_CODES}

@@ -101,6 +101,7 @@ def _spec_with_hostile_names():
     return FunctionSpec("hostile", (Port("v", (sym_if, sym_I, sym_t0)),), (Port("w", out),), "test")
 
 
+@pytest.mark.needs_cc
 @pytest.mark.parametrize("precision", [DOUBLE, FLOAT], ids=lambda p: p.name)
 def test_user_symbol_names_never_reach_c_and_it_compiles_and_runs(precision, tmp_path):
     spec = _spec_with_hostile_names()
@@ -274,7 +275,7 @@ def test_every_domain_error_is_one_line_at_the_command_line(error, code, monkeyp
     fake = types.ModuleType("fake_command")
     fake.run = failing
     monkeypatch.setitem(sys.modules, "fake_command", fake)
-    monkeypatch.setitem(cli._COMMANDS, "derive", "fake_command:run")
+    monkeypatch.setitem(cli.COMMANDS, "derive", "fake_command:run")
     assert cli.main(["derive"]) == code
     err = capsys.readouterr().err
     assert err == "enuvo-gen derive: error: something named is wrong\n"

@@ -22,6 +22,9 @@ from enuvo_gen.sim.plant import FALL_ANGLE, measurement, rk4
 from enuvo_gen.sim.scenarios import SCENARIOS, initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 
+#: Every test here compiles C (the generated or exported controller) with the host compiler.
+pytestmark = pytest.mark.needs_cc
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion"]

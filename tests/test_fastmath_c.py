@@ -13,6 +13,9 @@ import pytest
 from enuvo_gen.c_names import mode_constant
 from enuvo_gen.conventions import packaged_conventions
 
+#: Every test here compiles C (the generated or exported controller) with the host compiler.
+pytestmark = pytest.mark.needs_cc
+
 REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run from it)
 
 DRIVER = r"""

@@ -14,6 +14,9 @@ import pytest
 
 from enuvo_gen import atomic
 
+#: Every test here compiles C (the generated or exported controller) with the host compiler.
+pytestmark = pytest.mark.needs_cc
+
 DRIVER = Path(__file__).with_name("kill_driver.py")
 SWAP_POINTS = ["staged", "exchanged", "renamed old", "swapped", "removed"]
 

@@ -19,7 +19,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 #: How many files a generation writes (those of the committed generated/).
 GENERATED_FILES = sum(p.is_file() for p in (ROOT / "generated").rglob("*"))
-pytestmark = pytest.mark.slow   # ~30 s: builds a wheel and a venv; runs in CI (the whole suite does)
+# ~30 s: builds a wheel and a venv; runs in CI (the whole suite does); make run compiles the export.
+pytestmark = [pytest.mark.slow, pytest.mark.needs_cc]
 
 
 def _run(cmd, cwd, env, check=True, **kwargs):

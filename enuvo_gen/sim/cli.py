@@ -7,7 +7,7 @@ from .controllers import controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
 from .loader import Model, load_model
-from .metrics import metrics
+from .metrics import metrics, ranges_text
 from .scenarios import initial_state, scenario
 from .simulate import SimOptions, Simulator
 
@@ -193,7 +193,7 @@ def run_sweep(args):
     print(f"Region of attraction along theta(0) (sampled data, {result['rate_hz']:g} Hz, 10 s runs):")
     for name, r in result["roa"].items():
         print(f"  {name:16s} largest {r['largest_deg']:2d} deg   recovered at: "
-              f"{_ranges(r['any_recovered_deg']) or 'none'}")
+              f"{ranges_text(r['any_recovered_deg'])}")
     rob = result["robustness"]
     print(f"Robustness: {rob['samples']} plants, {', '.join(rob['perturbed'])} x U({1 - rob['spread']:g}, "
           f"{1 + rob['spread']:g}), theta(0) = {rob['theta0_deg']:g} deg, seed {rob['seed']}:")
@@ -271,18 +271,3 @@ def run_rates(args) -> int:
 def _wrote(path, json_on_stdout):
     """Say what was written; on stderr when stdout carries JSON (so it stays parseable)."""
     print(f"wrote {path}", file=sys.stderr if json_on_stdout else sys.stdout)
-
-
-def _ranges(values):
-    out, start, prev = [], None, None
-    for v in values:
-        if start is None:
-            start = prev = v
-        elif v == prev + 1:
-            prev = v
-        else:
-            out.append(f"{start}-{prev}" if start != prev else f"{start}")
-            start = prev = v
-    if start is not None:
-        out.append(f"{start}-{prev}" if start != prev else f"{start}")
-    return ", ".join(out)

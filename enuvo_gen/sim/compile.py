@@ -7,6 +7,7 @@ import tempfile
 from pathlib import Path
 
 import casadi as ca
+from typing import Any
 
 from enuvo_gen.errors import CompileError
 
@@ -29,7 +30,7 @@ def find_compiler():
     return None
 
 
-_LOADED = {}
+_LOADED: dict[Any, Any] = {}
 
 
 def compiled(function, cache_dir=None, compiler=None):

@@ -112,12 +112,12 @@ class _Fast:
         self.buf, self.run = f.buffer()
         self.w = np.zeros(f.nnz_in(0))
         self.params = [np.asarray(p, dtype=float).ravel().copy() for p in params]
-        self.buf.set_arg(0, memoryview(self.w))
+        self.buf.set_arg(0, self.w.data)
         for j, p in enumerate(self.params):
-            self.buf.set_arg(j + 1, memoryview(p))
+            self.buf.set_arg(j + 1, p.data)
         self.outs = [np.zeros(f.nnz_out(j)) for j in range(f.n_out())]
         for j, o in enumerate(self.outs):
-            self.buf.set_res(j, memoryview(o))
+            self.buf.set_res(j, o.data)
 
     def __call__(self, w):
         self.w[:] = w
@@ -160,7 +160,7 @@ def _fall_event(_t: float, w: np.ndarray) -> float:
     return float(abs(w[_THETA_IN_W]) - FALL_ANGLE)
 
 
-_fall_event.terminal = True
+setattr(_fall_event, "terminal", True)        # solve_ivp: stop at the fall
 
 
 def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params: tuple, duration: float,

@@ -77,7 +77,7 @@ class ControllerSpec:
     def g0(self, model: "Model") -> float:
         return model.g0(self.nominal)
 
-    def initial_state(self, model: "Model", x0: Sequence[float]) -> np.ndarray:
+    def initial_state(self, model: "Model", x0: "Sequence[float] | np.ndarray") -> np.ndarray:
         """s(0) by the rule of ``controller_config.json``: ghat = g(0) of the nominal model,
         Gammahat = 0, xhat = the first measured angles, all other states 0."""
         rule = model.config["initial_state"]

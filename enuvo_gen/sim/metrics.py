@@ -7,7 +7,7 @@ import numpy as np
 if TYPE_CHECKING:
     from .simulate import Run
 
-__all__ = ["SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
+__all__ = ["ranges_text", "SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
            "METRIC_KEYS"]
 
 #: Band of the settling time of theta [rad] (0.5 deg).
@@ -100,3 +100,20 @@ def metrics(run):
         "final_phi_rad": _f(run.plant("phi")[-1]),
         "max_abs_u_A": _f(max_abs_u(run)),
     }
+
+
+def ranges_text(values: "list[int] | tuple[int, ...]") -> str:
+    """Consecutive integers as ranges: [1, 2, 3, 5] -> "1-3, 5"; "none" if there are none."""
+    out: list[str] = []
+    start: int | None = None
+    prev: int | None = None
+    for v in values:
+        if start is not None and prev is not None and v == prev + 1:
+            prev = v
+            continue
+        if start is not None:
+            out.append(f"{start}-{prev}" if start != prev else f"{start}")
+        start = prev = v
+    if start is not None:
+        out.append(f"{start}-{prev}" if start != prev else f"{start}")
+    return ", ".join(out) or "none"

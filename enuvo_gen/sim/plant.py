@@ -34,7 +34,7 @@ def rk4_step(f: Callable[[Any], Any], x: V, h: Any) -> V:
     k2 = f(x + h / 2 * k1)
     k3 = f(x + h / 2 * k2)
     k4 = f(x + h * k3)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)  # type: ignore[operator, no-any-return]
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def rk4(f: Callable[[Any, Any, Any], Any], x: V, u: Any, p: Any, h: Any, n: int) -> V:

@@ -3,6 +3,8 @@ import math
 
 import numpy as np
 
+from .metrics import ranges_text
+
 __all__ = ["plot_scenario", "plot_sweep"]
 
 _PANELS = {
@@ -145,18 +147,6 @@ def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
     plt.close(fig)
 
 
-def _ranges_text(values):
-    out, start, prev = [], None, None
-    for v in list(values) + [None]:
-        if start is not None and (v is None or v != prev + 1):
-            out.append(f"{start}-{prev}" if start != prev else f"{start}")
-            start = None
-        if v is not None and start is None:
-            start = v
-        prev = v
-    return ", ".join(out) or "none"
-
-
 def plot_sweep(result, path):
     """Left: per controller (rows) and theta(0) (columns): recovered / not / unconverged;
     right: robustness fractions."""
@@ -174,7 +164,7 @@ def plot_sweep(result, path):
     a1.imshow(grid, aspect="auto", interpolation="nearest", cmap=ListedColormap(colors), vmin=0, vmax=2,
               extent=(angles[0] - 0.5, angles[-1] + 0.5, len(names) - 0.5, -0.5))
     a1.set_yticks(range(len(names)))
-    a1.set_yticklabels([f"{n}\nrecovers at: " + (f"{_ranges_text(roa[n]['any_recovered_deg'])} deg"
+    a1.set_yticklabels([f"{n}\nrecovers at: " + (f"{ranges_text(roa[n]['any_recovered_deg'])} deg"
                                                   if roa[n]["any_recovered_deg"] else "no angle") for n in names],
                        fontsize=7)
     a1.set_xlabel(r"$\theta(0)$ [deg]")

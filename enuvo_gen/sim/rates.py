@@ -28,7 +28,7 @@ forward-Euler update :math:`s_{k+1} = s_k + \Delta t\,(A_s s_k + A_y y_k)`,
 import math
 import sys
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -88,9 +88,8 @@ def sampled_linear_loop(model: "Model", spec: ControllerSpec, rate: float) -> tu
     C = np.zeros((n["measurement"], n["plant_state"]))
     for row, col in enumerate(model.conventions.y_in_x()):   # y = C x (measurement_names of x)
         C[row, col] = 1.0
-    n = len(keep)
     top = np.hstack([Phi + Gam @ Ky @ C, Gam @ Ks])
-    bottom = np.hstack([dt * Ay @ C, np.eye(n) + dt * As])
+    bottom = np.hstack([dt * Ay @ C, np.eye(len(keep)) + dt * As])
     return np.vstack([top, bottom]), [model.state_names[j] for j in keep]
 
 
@@ -168,13 +167,13 @@ def rates(model: "Model", params: "Parameters | None" = None, names: tuple[str, 
     from tqdm import tqdm
 
     sim = Simulator(model, options)
-    out = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
+    out: dict[str, Any] = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
            "angles_deg": list(angles), "controllers": {}}
     with tqdm(total=len(names) * len(angles), desc="rates", file=sys.stderr, disable=not progress,
               leave=False) as bar:
         for name in names:
             spec = controller(model, name, params)
-            entry = {"label": spec.label, "angles": {}}
+            entry: dict[str, Any] = {"label": spec.label, "angles": {}}
             for deg in angles:
                 entry["angles"][f"{deg:g}"] = lowest_rate(sim, spec, deg, bracket)
                 bar.update(1)

@@ -205,14 +205,14 @@ class Simulator:
         last = np.empty(_CONVENTIONS.loop_state_size)
         buf, run = f.buffer()
         for j, a in enumerate(args):
-            buf.set_arg(j, memoryview(a))
-        buf.set_res(0, memoryview(last))
+            buf.set_arg(j, a.data)
+        buf.set_res(0, last.data)
         done = 0
         for c in range(m):
             wc = W[c * CHUNK:(c + 1) * CHUNK]
             uc = U[c * CHUNK:(c + 1) * CHUNK]
-            buf.set_res(1, memoryview(wc.reshape(-1)))
-            buf.set_res(2, memoryview(uc))
+            buf.set_res(1, wc.reshape(-1).data)
+            buf.set_res(2, uc.data)
             run()
             args[0][:] = last
             done = (c + 1) * CHUNK
