@@ -14,12 +14,8 @@ __all__ = ["k", "gamma", "x_meas", "x_hat", "theta1_hat", "eps_hat", "theta_10",
            "epsilon_0", "Differentiator"]
 
 k, gamma = sp.symbols("k gamma", positive=True)
-x_meas = sp.Symbol("x", real=True)
-x_hat = sp.Symbol("xhat", real=True)
-theta1_hat = sp.Symbol("theta1hat", real=True)
-eps_hat = sp.Symbol("epsilonhat", real=True)
-theta_10 = sp.Symbol("theta_10", real=True)
-epsilon = sp.Symbol("epsilon", real=True)
+x_meas, x_hat, theta1_hat, eps_hat, theta_10, epsilon = sp.symbols("x xhat theta1hat epsilonhat theta_10 epsilon",
+                                                                    real=True)
 epsilon_0 = sp.Symbol("epsilon_0", positive=True)
 
 

@@ -36,12 +36,7 @@ theta_t = sp.Function("theta")(t)   # body angle from the vertical [rad]
 phi_t = sp.Function("phi")(t)       # wheel angle relative to the body [rad]
 
 # Plain symbols at the model boundary (lambdify/cse cannot take Derivative arguments).
-theta = sp.Symbol("theta", real=True)
-theta_d = sp.Symbol("theta_d", real=True)
-theta_dd = sp.Symbol("theta_dd", real=True)
-phi = sp.Symbol("phi", real=True)
-phi_d = sp.Symbol("phi_d", real=True)
-phi_dd = sp.Symbol("phi_dd", real=True)
+theta, theta_d, theta_dd, phi, phi_d, phi_dd = sp.symbols("theta theta_d theta_dd phi phi_d phi_dd", real=True)
 u = sp.Symbol("u", real=True)        # motor current [A]
 u_0 = sp.Symbol("u_0", real=True)    # input after the friction-cancelling change of Section 2
 

@@ -120,22 +120,18 @@ def build_parser():
                    help="output file (default: generated/derivation_report.md in the current folder)")
     _add_cache(p)
 
-    p = sub.add_parser("generate", help="write CasADi functions, C sources and the report into a folder",
-                       epilog=_EPILOG)
-    _add_params(p)
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="output folder, replaced as a whole (default: generated/ in the current folder)")
-    p.add_argument("--templates", metavar="DIR", default=None,
-                   help="folder whose templates override the shipped ones by name (default: none)")
-    _add_cache(p)
-
-    p = sub.add_parser("check", help="exit 1 naming each generated file that is stale", epilog=_EPILOG)
-    _add_params(p)
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="folder to check (default: generated/ in the current folder)")
-    p.add_argument("--templates", metavar="DIR", default=None,
-                   help="template override folder it was generated with (default: none)")
-    _add_cache(p)
+    for name, help_text, out_help, templates_help in (
+            ("generate", "write CasADi functions, C sources and the report into a folder",
+             "output folder, replaced as a whole (default: generated/ in the current folder)",
+             "folder whose templates override the shipped ones by name (default: none)"),
+            ("check", "exit 1 naming each generated file that is stale",
+             "folder to check (default: generated/ in the current folder)",
+             "template override folder it was generated with (default: none)")):
+        p = sub.add_parser(name, help=help_text, epilog=_EPILOG)
+        _add_params(p)
+        p.add_argument("--out", metavar="DIR", default=None, help=out_help)
+        p.add_argument("--templates", metavar="DIR", default=None, help=templates_help)
+        _add_cache(p)
 
     p = sub.add_parser("simulate", help="run one of the paper's Section 6 scenarios", epilog=_EPILOG)
     _add_params(p)

@@ -1,7 +1,7 @@
 """Shared fixtures: the derived (SymPy) model, the paper's parameters and the verdicts, built once.
 
-Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy);
-the simulator tests' ``model`` fixtures are the runtime model loaded from generated/.
+Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy),
+``runtime_model`` the :class:`enuvo_gen.sim.loader.Model` loaded from the shipped generated/ (CasADi).
 """
 import os
 import shutil
@@ -38,6 +38,12 @@ def _private_user_cache(tmp_path_factory):
         os.environ.pop("XDG_CACHE_HOME", None)
     else:
         os.environ["XDG_CACHE_HOME"] = old
+
+
+@pytest.fixture(scope="session")
+def runtime_model():
+    from enuvo_gen.sim.loader import load_model
+    return load_model()
 
 
 @pytest.fixture(scope="session")

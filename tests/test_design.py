@@ -12,29 +12,23 @@ from enuvo_gen.design_check import converged_runs
 from enuvo_gen.errors import UnstableError, UsageError
 from enuvo_gen.params import load_parameters
 from enuvo_gen.sim.controllers import joint_rhs, paper_controller, step_function
-from enuvo_gen.sim.loader import load_model
 
 PAPER_TOML = load_parameters().path
 
 
 @pytest.fixture(scope="module")
-def model():
-    return load_model()
+def d1k(runtime_model):
+    return design(model=runtime_model)
 
 
-@pytest.fixture(scope="module")
-def d1k(model):
-    return design(model=model)
-
-
-def _spec(model, d):
-    gains = list(design_controller(model, d.params).gains)
+def _spec(runtime_model, d):
+    gains = list(design_controller(runtime_model, d.params).gains)
     gains[8:14] = [d.k, d.gamma, *d.K]
-    return design_controller(model, d.params, gains)
+    return design_controller(runtime_model, d.params, gains)
 
 
-def test_zoh_matches_fine_euler_integration(model):
-    A, B = model.linearization(model.plant_parameters)
+def test_zoh_matches_fine_euler_integration(runtime_model):
+    A, B = runtime_model.linearization(runtime_model.plant_parameters)
     Ad, Bd = zoh(A, B, 1e-3)
     n = 20000
     h = 1e-3 / n
@@ -47,9 +41,9 @@ def test_zoh_matches_fine_euler_integration(model):
     np.testing.assert_allclose(Bd, Gam, rtol=1e-3, atol=1e-9)
 
 
-def test_dlqr_gain_is_optimal_against_perturbations(model):
+def test_dlqr_gain_is_optimal_against_perturbations(runtime_model):
     """K of the Riccati solution: the closed loop is stable and the cost x0' P x0 is below nearby gains'."""
-    A, B = model.linearization(model.plant_parameters)
+    A, B = runtime_model.linearization(runtime_model.plant_parameters)
     Ad, Bd = zoh(A, B, 1e-3)
     Q, R = np.diag([100.0, 0.0, 0.03, 0.01]), np.array([[1.0]])
     K, P = dlqr(Ad, Bd, Q, R)
@@ -79,15 +73,15 @@ def test_differentiator_poles_are_placed():
     assert np.allclose(np.roots([1.0, k, gamma]), [-50.0, -50.0], atol=1e-5)
 
 
-def test_loop_matrix_equals_the_simulators_step_linearised(model, d1k):
+def test_loop_matrix_equals_the_simulators_step_linearised(runtime_model, d1k):
     """The analytic loop (plant ZOH + controller Euler) = a central-difference Jacobian of the simulator's
     own sampled-data step (RK4 plant), restricted to the kept states."""
-    spec = _spec(model, d1k)
-    F, names = loop_matrix(model, spec, 1000.0)
-    step = step_function(model, spec.mode, 50)
-    order = list(model.state_names)
-    w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
-    conv = model.conventions
+    spec = _spec(runtime_model, d1k)
+    F, names = loop_matrix(runtime_model, spec, 1000.0)
+    step = step_function(runtime_model, spec.mode, 50)
+    order = list(runtime_model.state_names)
+    w0 = np.concatenate([spec.initial_state(runtime_model, np.zeros(4)), np.zeros(4)])
+    conv = runtime_model.conventions
     index = {n: conv.sizes["controller_state"] + j for j, n in enumerate(conv.plant_state_names)}
     index.update({n: order.index(n) for n in order})
     cols = [index[n] for n in names]
@@ -102,30 +96,30 @@ def test_loop_matrix_equals_the_simulators_step_linearised(model, d1k):
     np.testing.assert_allclose(F, J, rtol=1e-5, atol=1e-6)
 
 
-def test_design_is_stable_and_the_paper_loops_are_not(model, d1k):
+def test_design_is_stable_and_the_paper_loops_are_not(runtime_model, d1k):
     assert d1k.loop_spectral_radius < 1.0
     assert d1k.loop_states == ["theta", "theta_d", "phi", "phi_d", "xhat_theta", "theta1hat_theta", "xhat_phi",
                                "theta1hat_phi"]
     assert 1 - d1k.omega_e * 1e-3 > 0.5                                    # well inside the Euler disc
     for mode in ("bs_sf", "bs_est", "lq_est"):
-        F, _ = loop_matrix(model, paper_controller(model, mode), 1000.0)
+        F, _ = loop_matrix(runtime_model, paper_controller(runtime_model, mode), 1000.0)
         assert spectral_radius(F) > 1.0, mode
 
 
-def test_backstepping_structure_has_a_double_zero_for_any_gains(model):
+def test_backstepping_structure_has_a_double_zero_for_any_gains(runtime_model):
     """Why backstepping is not designed: for every gain set with lambda_1 > 0 the continuous linearised loop
     has two eigenvalues at 0 (docs/design.md): the equilibria and the conserved momentum of eq. (2)."""
     rng = np.random.default_rng(3)
-    base = paper_controller(model, "bs_sf")
-    _, jac = joint_rhs(model, "bs_sf")
+    base = paper_controller(runtime_model, "bs_sf")
+    _, jac = joint_rhs(runtime_model, "bs_sf")
     for _ in range(5):
         gains = list(base.gains)
         for name, value in zip(("c_1", "c_2", "lambda_1", "gamma_2"), np.exp(rng.uniform(-1, 4, 4))):
-            gains[model.conventions.gain_index(name)] = value
-        for j, value in zip(model.conventions.group_indices("wheel"), rng.normal(0, 3, 3)):
+            gains[runtime_model.conventions.gain_index(name)] = value
+        for j, value in zip(runtime_model.conventions.group_indices("wheel"), rng.normal(0, 3, 3)):
             gains[j] = value
         spec = replace(base, gains=tuple(gains))
-        w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
+        w0 = np.concatenate([spec.initial_state(runtime_model, np.zeros(4)), np.zeros(4)])
         J = np.array(jac(w0, spec.gains, spec.nominal, spec.nominal))
         keep = [j for j in range(J.shape[0]) if np.any(J[j] != 0.0)]
         J = J[np.ix_(keep, keep)]
@@ -168,15 +162,15 @@ def test_cli_design(tmp_path, capsys):
         assert err.count("\n") == 1 and "must be" in err
 
 
-def test_design_refuses_a_rate_it_cannot_stabilise(model):
+def test_design_refuses_a_rate_it_cannot_stabilise(runtime_model):
     with pytest.raises(UnstableError, match="spectral radius"):
-        design(rate=10.0, model=model)
+        design(rate=10.0, model=runtime_model)
     with pytest.raises(UsageError):
         DesignLimits(u_max=0.0)
 
 
 @pytest.mark.parametrize("case", ["heavier_body", "2khz"])
-def test_regenerated_design_balances(model, tmp_path, d1k, case):
+def test_regenerated_design_balances(runtime_model, tmp_path, d1k, case):
     """Another plant (m +20 %) or another rate (2 kHz): design again, and the new gains balance from 5 and 10 deg
     (converged in the plant substep) where they differ from the 1 kHz paper-plant design."""
     params, rate = None, 1000.0
@@ -187,10 +181,10 @@ def test_regenerated_design_balances(model, tmp_path, d1k, case):
         assert load_parameters(params).plant["m"] == pytest.approx(0.5392 * 1.2)
     else:
         rate = 2000.0
-    d = design(params, rate=rate, model=model)
+    d = design(params, rate=rate, model=runtime_model)
     assert d.loop_spectral_radius < 1.0
     assert not np.allclose(d.K, d1k.K, rtol=1e-3)
-    verdicts = converged_runs(model, _spec(model, d), rate, [5.0, 10.0])
+    verdicts = converged_runs(runtime_model, _spec(runtime_model, d), rate, [5.0, 10.0])
     assert all(v.balanced and v.converged for v in verdicts), verdicts
 
 

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "enuvo_gen"
 SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (PACKAGE / "sim").glob("*.py") if p.stem != "__init__")
 RUNTIME_MODULES = SIM_MODULES + ["enuvo_gen.export", "enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
+                                  "enuvo_gen.conventions", "enuvo_gen.c_names",
                                   "enuvo_gen.design", "enuvo_gen.design_check", "enuvo_gen.design_report"]
 
 #: module file (relative to enuvo_gen/) -> the derive modules it may import. Every other module of
@@ -107,3 +108,11 @@ def test_equation_index_names_every_verify_id():
     doc = _architecture_doc()
     missing = [e.id for e in printed_equations() if f"`{e.id}`" not in doc]
     assert not missing, f"docs/architecture.md does not say where these are: {missing}"
+
+
+@pytest.mark.parametrize("module", ["enuvo_gen.conventions", "enuvo_gen.c_names"])
+def test_convention_and_c_name_tables_load_neither_numpy_nor_casadi(module):
+    """The command line builds its choices from them before any command runs."""
+    code = f"import sys, {module}; print(sorted(m for m in ('numpy', 'casadi', 'sympy') if m in sys.modules))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr

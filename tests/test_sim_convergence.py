@@ -20,19 +20,14 @@ from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 
 
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
-
-
 @pytest.mark.parametrize("name", ["bs_sf_nowheel", "lq_est"])
-def test_sampled_approaches_continuous_as_rate_rises(model, name):
-    spec = controller(model, name)
+def test_sampled_approaches_continuous_as_rate_rises(runtime_model, name):
+    spec = controller(runtime_model, name)
     x0 = initial_state(5.0)
-    cont = Simulator(model, SimOptions(continuous=True)).run(spec, x0, 1.0)
+    cont = Simulator(runtime_model, SimOptions(continuous=True)).run(spec, x0, 1.0)
     errs = []
     for rate in (1000.0, 4000.0, 16000.0):
-        run = Simulator(model, SimOptions(rate=rate)).run(spec, x0, 1.0)
+        run = Simulator(runtime_model, SimOptions(rate=rate)).run(spec, x0, 1.0)
         stride = int(rate / 1000)
         theta = run.x[::stride, 0]
         n = min(len(theta), len(cont.t))
@@ -41,35 +36,35 @@ def test_sampled_approaches_continuous_as_rate_rises(model, name):
     assert errs[2] < 0.5 * errs[1]
 
 
-def test_continuous_lsoda_matches_an_independent_reference(model):
+def test_continuous_lsoda_matches_an_independent_reference(runtime_model):
     """The continuous-time closed loop (LSODA, default tolerances) vs DOP853 at 1e-11 on the smooth
     bs_sf_nowheel law, through the same emitted rhs but a different method (explicit, no Jacobian)."""
-    spec = controller(model, "bs_sf_nowheel")
+    spec = controller(runtime_model, "bs_sf_nowheel")
     x0 = np.array(initial_state(10.0))
-    run = Simulator(model, SimOptions(continuous=True)).run(spec, x0, 0.5)
+    run = Simulator(runtime_model, SimOptions(continuous=True)).run(spec, x0, 0.5)
     assert run.extra["integrator"] == "lsoda" and not run.fell
-    rhs, _ = joint_rhs(model, spec.mode)
+    rhs, _ = joint_rhs(runtime_model, spec.mode)
     args = (list(spec.gains), list(spec.nominal), list(spec.nominal))
-    w0 = np.concatenate([spec.initial_state(model, x0), x0])
+    w0 = np.concatenate([spec.initial_state(runtime_model, x0), x0])
     ref = solve_ivp(lambda t, w: np.asarray(rhs(w, *args)[0]).ravel(), (0, 0.5), w0, method="DOP853",
                     rtol=1e-11, atol=1e-13, t_eval=run.t)
     np.testing.assert_allclose(run.x, ref.y.T[:, 10:], atol=1e-5)
 
 
-def test_former_fixed_step_rk4_verdict_is_an_artefact_and_the_check_says_so(model):
+def test_former_fixed_step_rk4_verdict_is_an_artefact_and_the_check_says_so(runtime_model):
     """The issue's observation, kept as a test of the checker: bs_sf from 60 deg by fixed-step RK4
     at 10 us "diverges" near 0.58 s, at 5 us it does not; the convergence check flags it."""
-    sim = Simulator(model, SimOptions(continuous=True, integrator="rk4"))
-    run, record = checked_batch(sim, controller(model, "bs_sf"), [initial_state(60.0)], 1.0)[0]
+    sim = Simulator(runtime_model, SimOptions(continuous=True, integrator="rk4"))
+    run, record = checked_batch(sim, controller(runtime_model, "bs_sf"), [initial_state(60.0)], 1.0)[0]
     assert run.fell and 0.5 < run.t_end < 0.7
     assert not record["comparisons"][0]["fell"]
     assert not record["converged"]
 
 
-def test_every_continuous_fig3_verdict_survives_tolerance_and_second_integrator(model):
+def test_every_continuous_fig3_verdict_survives_tolerance_and_second_integrator(runtime_model):
     """LSODA at 1e-6, LSODA at 1e-8 and Radau agree on bs_sf from 5 and 60 deg: both recover."""
-    sim = Simulator(model, SimOptions(continuous=True))
-    for run, record in checked_batch(sim, controller(model, "bs_sf"), [initial_state(5.0), initial_state(60.0)],
+    sim = Simulator(runtime_model, SimOptions(continuous=True))
+    for run, record in checked_batch(sim, controller(runtime_model, "bs_sf"), [initial_state(5.0), initial_state(60.0)],
                                      10.0):
         assert record["converged"], record
         assert [c["against"] for c in record["comparisons"]] == ["tol/100", "radau"]
@@ -78,60 +73,60 @@ def test_every_continuous_fig3_verdict_survives_tolerance_and_second_integrator(
             assert c["settling_rel_diff"] <= REL_TOL and c["max_abs_u_rel_diff"] <= REL_TOL
 
 
-def test_sgn_regularisation_width_does_not_decide_the_verdict(model):
+def test_sgn_regularisation_width_does_not_decide_the_verdict(runtime_model):
     """lq_est (sgn term active, sliding observer) in continuous time: widths w and w/10 give the
     same run to well within 1 %, and the regularised rhs equals the emitted law away from e = 0."""
-    spec = controller(model, "lq_est")
-    sim = Simulator(model, SimOptions(continuous=True))
+    spec = controller(runtime_model, "lq_est")
+    sim = Simulator(runtime_model, SimOptions(continuous=True))
     run, record = checked_batch(sim, spec, [initial_state(5.0)], 2.0)[0]
     narrow = next(c for c in record["comparisons"] if c["against"] == "sgn_width/10")
     assert narrow["sgn_width"] == pytest.approx(run.extra["sgn_width"] / 10)
     assert narrow["agree"] and narrow["max_abs_u_rel_diff"] < 1e-3
-    rhs, _ = regularised_rhs(model, spec.mode)
-    s = spec.initial_state(model, np.zeros(4))
+    rhs, _ = regularised_rhs(runtime_model, spec.mode)
+    s = spec.initial_state(runtime_model, np.zeros(4))
     s[4], s[6] = 1e-3, 0.2                                  # e = 1e-3 rad >> w, epsilonhat = 0.2
     w = np.concatenate([s, np.zeros(4)])
     wdot, _ = rhs(w, list(spec.gains), list(spec.nominal), list(spec.nominal), 1e-6)
-    _, sdot = spec.evaluate(model, s, [0.0, 0.0, 0.0, 0.0])
+    _, sdot = spec.evaluate(runtime_model, s, [0.0, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(np.asarray(wdot).ravel()[:10], sdot, rtol=0, atol=1e-12)
     wdot_in, _ = rhs(w, list(spec.gains), list(spec.nominal), list(spec.nominal), 1e-2)   # e < w: smoothed
     assert abs(float(wdot_in[4]) - sdot[4]) > 0.01
 
 
-def test_state_feedback_law_has_no_switching_term(model):
-    assert not uses_switching(model, "bs_sf")
-    assert uses_switching(model, "bs_est") and uses_switching(model, "lq_est")
+def test_state_feedback_law_has_no_switching_term(runtime_model):
+    assert not uses_switching(runtime_model, "bs_sf")
+    assert uses_switching(runtime_model, "bs_est") and uses_switching(runtime_model, "lq_est")
 
 
-def test_sampled_verdicts_survive_a_halved_substep(model):
+def test_sampled_verdicts_survive_a_halved_substep(runtime_model):
     """fig4 at 1 kHz: the plant substep halved (two RK4 steps per hold) changes nothing that counts."""
-    sim = Simulator(model)
-    for run, record in checked_batch(sim, controller(model, "bs_est"), [initial_state(5.0), initial_state(60.0)],
+    sim = Simulator(runtime_model)
+    for run, record in checked_batch(sim, controller(runtime_model, "bs_est"), [initial_state(5.0), initial_state(60.0)],
                                      10.0):
         assert record["converged"] and record["substep_s"] == pytest.approx(1e-3)
         assert record["comparisons"][0]["substep_s"] == pytest.approx(5e-4)
 
 
-def test_compare_flags_a_changed_verdict_and_a_1_percent_difference(model):
-    sim = Simulator(model)
-    spec = controller(model, "bs_sf_nowheel")
+def test_compare_flags_a_changed_verdict_and_a_1_percent_difference(runtime_model):
+    sim = Simulator(runtime_model)
+    spec = controller(runtime_model, "bs_sf_nowheel")
     a = sim.run(spec, initial_state(5.0), 10.0)
     b = replace(a, u=a.u * 1.02)
     assert compare(a, a)["agree"]
     assert not compare(a, b)["agree"] and compare(a, b, VERDICT)["agree"]
-    fallen = sim.run(controller(model, "bs_est"), initial_state(5.0), 10.0)
+    fallen = sim.run(controller(runtime_model, "bs_est"), initial_state(5.0), 10.0)
     assert not compare(a, fallen, VERDICT)["agree"]
 
 
-def test_vm_backend_equals_compiled(model):
-    spec = controller(model, "bs_est")
-    a = Simulator(model, SimOptions(backend="vm")).run(spec, initial_state(5.0), 0.04)
-    b = Simulator(model, SimOptions(backend="compiled")).run(spec, initial_state(5.0), 0.04)
+def test_vm_backend_equals_compiled(runtime_model):
+    spec = controller(runtime_model, "bs_est")
+    a = Simulator(runtime_model, SimOptions(backend="vm")).run(spec, initial_state(5.0), 0.04)
+    b = Simulator(runtime_model, SimOptions(backend="compiled")).run(spec, initial_state(5.0), 0.04)
     np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-12)
 
 
-def test_fall_ends_run_without_exception(model):
-    run = Simulator(model).run(controller(model, "bs_est"), initial_state(60.0), 10.0)
+def test_fall_ends_run_without_exception(runtime_model):
+    run = Simulator(runtime_model).run(controller(runtime_model, "bs_est"), initial_state(60.0), 10.0)
     assert run.fell and run.reason in ("fell", "diverged") and run.t_end < 1.0
     assert np.all(np.isfinite(run.x))
 
@@ -151,9 +146,9 @@ def test_bad_options_raise(kwargs, match):
         SimOptions(**kwargs)
 
 
-def test_bad_duration_raises(model):
+def test_bad_duration_raises(runtime_model):
     with pytest.raises(SimulationError, match="duration"):
-        Simulator(model).run(controller(model, "lq_est"), initial_state(5.0), -1.0)
+        Simulator(runtime_model).run(controller(runtime_model, "lq_est"), initial_state(5.0), -1.0)
 
 
 def test_missing_model_dir_raises(tmp_path):

@@ -13,40 +13,34 @@ import pytest
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.cli import simulate_scenario_checked
 from enuvo_gen.sim.controllers import controller, joint_rhs
-from enuvo_gen.sim.loader import load_model
 from enuvo_gen.sim.metrics import metrics
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 from enuvo_gen.sim.metrics import recovered
 
 
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
-
-
-def _converged_runs(model, name, options=SimOptions(), duration=None):
+def _converged_runs(runtime_model, name, options=SimOptions(), duration=None):
     runs = []
-    for run, record in simulate_scenario_checked(model, name, options, duration)[1]:
+    for run, record in simulate_scenario_checked(runtime_model, name, options, duration)[1]:
         assert record["converged"], (name, run.controller, run.theta0, record)
         runs.append(run)
     return runs
 
 
 @pytest.fixture(scope="module")
-def sampled(model):
-    return {name: [metrics(r) for r in _converged_runs(model, name)] for name in ("fig3", "fig4", "fig5", "fig6")}
+def sampled(runtime_model):
+    return {name: [metrics(r) for r in _converged_runs(runtime_model, name)] for name in ("fig3", "fig4", "fig5", "fig6")}
 
 
 @pytest.fixture(scope="module")
-def continuous(model):
+def continuous(runtime_model):
     opts = SimOptions(continuous=True)
-    return {name: _converged_runs(model, name, opts) for name in ("fig3", "fig4")}
+    return {name: _converged_runs(runtime_model, name, opts) for name in ("fig3", "fig4")}
 
 
-def _closed_loop_eigenvalues(model, spec):
-    rhs, jac = joint_rhs(model, spec.mode)
-    w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
+def _closed_loop_eigenvalues(runtime_model, spec):
+    rhs, jac = joint_rhs(runtime_model, spec.mode)
+    w0 = np.concatenate([spec.initial_state(runtime_model, np.zeros(4)), np.zeros(4)])
     J = np.asarray(jac(w0, list(spec.gains), list(spec.nominal), list(spec.nominal)), dtype=float)
     return np.linalg.eigvals(J)
 
@@ -58,13 +52,13 @@ def test_fig3_sampled_bs_sf_falls_paper_claims_convergence(sampled):
     assert all(r["t_end_s"] < 0.01 for r in sampled["fig3"])
 
 
-def test_fig3_linearisation_has_wheel_mode_of_46000_per_second(model):
+def test_fig3_linearisation_has_wheel_mode_of_46000_per_second(runtime_model):
     """Lead's finding confirmed: at ghat = g(0) the bs_sf loop has an eigenvalue ~ +q_2 delta."""
-    ev = _closed_loop_eigenvalues(model, controller(model, "bs_sf"))
+    ev = _closed_loop_eigenvalues(runtime_model, controller(runtime_model, "bs_sf"))
     assert max(ev.real) == pytest.approx(46400, rel=0.01)
 
 
-def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuous, model):
+def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuous, runtime_model):
     """Paper 6.1 (continuous law): theta -> 0 from 5 and 60 deg; estimates near the true values for
     5 deg. Observed (converged: LSODA 1e-6 and 1e-8, Radau): theta does recover from both angles
     (settling 1.86 s and 4.23 s), because the adaptation drives ghat from g(0) = -0.026 to about
@@ -74,7 +68,7 @@ def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuo
     small, large = continuous["fig3"]
     assert recovered(small) and recovered(large)
     for run in (small, large):
-        assert run.s[-1, 2] < -100 * abs(model.config["g0"])
+        assert run.s[-1, 2] < -100 * abs(runtime_model.config["g0"])
         assert metrics(run)["max_abs_u_A"] > 1e5
     assert metrics(small)["settling_time_s"] < metrics(large)["settling_time_s"]
 
@@ -86,15 +80,15 @@ def test_fig4_bs_est_falls_paper_claims_convergence(sampled, continuous):
     assert all(r.fell for r in continuous["fig4"])
 
 
-def test_fig4_linearisation_unstable_for_either_sign_of_q(model):
+def test_fig4_linearisation_unstable_for_either_sign_of_q(runtime_model):
     """With q as printed: +215 rad/s (wheel); with q negated: +6.96 rad/s (the locked-wheel body)."""
-    spec = controller(model, "bs_est")
-    assert max(_closed_loop_eigenvalues(model, spec).real) == pytest.approx(215.4, rel=0.01)
+    spec = controller(runtime_model, "bs_est")
+    assert max(_closed_loop_eigenvalues(runtime_model, spec).real) == pytest.approx(215.4, rel=0.01)
     g = list(spec.gains)
     for j in packaged_conventions().group_indices("wheel"):
         g[j] = -g[j]
     flipped = spec.__class__(spec.name, spec.mode, tuple(g), spec.nominal)
-    assert max(_closed_loop_eigenvalues(model, flipped).real) == pytest.approx(6.96, rel=0.01)
+    assert max(_closed_loop_eigenvalues(runtime_model, flipped).real) == pytest.approx(6.96, rel=0.01)
 
 
 def test_fig5_lq_bounded_backstepping_falls(sampled):
@@ -115,17 +109,17 @@ def test_fig6_reversed_backstepping_falls_lq_bounded(sampled):
     assert not lq["fell"] and lq["max_abs_theta_deg"] < 60
 
 
-def test_lq_with_estimators_is_weakly_unstable_at_linear_order(model):
+def test_lq_with_estimators_is_weakly_unstable_at_linear_order(runtime_model):
     """The paper's differentiator (k = 100, gamma = 1) has a 100-s pole, so the rate estimates lag:
     the linearised lq_est loop has a slowly growing oscillation (Re ~ +0.017, ~1.85 rad/s)."""
-    ev = _closed_loop_eigenvalues(model, controller(model, "lq_est"))
+    ev = _closed_loop_eigenvalues(runtime_model, controller(runtime_model, "lq_est"))
     top = ev[np.argmax(ev.real)]
     assert 0 < top.real < 0.05 and abs(top.imag) == pytest.approx(1.85, rel=0.02)
 
 
-def test_beyond_paper_backstepping_without_wheel_term_recovers(model):
+def test_beyond_paper_backstepping_without_wheel_term_recovers(runtime_model):
     """[beyond the paper] bs_sf with q = 0 at 1 kHz: theta settles from 5 deg; phi drifts (no wheel loop)."""
-    sim = Simulator(model)
-    run = sim.run(controller(model, "bs_sf_nowheel"), initial_state(5.0), 10.0)
+    sim = Simulator(runtime_model)
+    run = sim.run(controller(runtime_model, "bs_sf_nowheel"), initial_state(5.0), 10.0)
     assert recovered(run)
     assert abs(run.x[-1, 2]) > 1.0

@@ -11,42 +11,36 @@ from enuvo_gen.cli import main
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.cli import format_rates
 from enuvo_gen.sim.controllers import controller, joint_rhs
-from enuvo_gen.sim.loader import load_model
 from enuvo_gen.sim.metrics import recovered
 from enuvo_gen.sim.rates import lowest_rate, sampled_linear_loop, spectral_radius
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 
 
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
-
-
-def test_lowest_rate_is_a_boundary_between_recovering_and_falling(model):
+def test_lowest_rate_is_a_boundary_between_recovering_and_falling(runtime_model):
     """[beyond the paper] bs_sf_nowheel from 5 deg: the found rate recovers, 1 % below it does not,
     both verdicts converged at half the substep."""
-    sim = Simulator(model)
-    spec = controller(model, "bs_sf_nowheel")
+    sim = Simulator(runtime_model)
+    spec = controller(runtime_model, "bs_sf_nowheel")
     r = lowest_rate(sim, spec, 5.0, bracket=(60.0, 400.0))
     assert r["status"] == "found" and r["converged"] and r["below_verdict_converged"]
     assert r["rate_hz"] / r["below_hz"] <= 1.01
-    up = Simulator(model, SimOptions(rate=r["rate_hz"])).run(spec, initial_state(5.0), 10.0)
-    down = Simulator(model, SimOptions(rate=r["below_hz"])).run(spec, initial_state(5.0), 10.0)
+    up = Simulator(runtime_model, SimOptions(rate=r["rate_hz"])).run(spec, initial_state(5.0), 10.0)
+    down = Simulator(runtime_model, SimOptions(rate=r["below_hz"])).run(spec, initial_state(5.0), 10.0)
     assert recovered(up) and not recovered(down)
 
 
-def test_no_recovery_at_the_top_of_the_bracket_is_reported_as_none(model):
+def test_no_recovery_at_the_top_of_the_bracket_is_reported_as_none(runtime_model):
     """The paper's bs_est falls at every rate up to 100 kHz from 5 deg (converged)."""
-    r = lowest_rate(Simulator(model), controller(model, "bs_est"), 5.0)
+    r = lowest_rate(Simulator(runtime_model), controller(runtime_model, "bs_est"), 5.0)
     assert r["status"] == "none" and r["rate_hz"] is None and r["at_top"]["fell"]
 
 
-def test_zoh_block_is_the_exact_discretisation(model):
-    spec = controller(model, "lq_est")
-    Phi, kept = sampled_linear_loop(model, spec, 500.0)
+def test_zoh_block_is_the_exact_discretisation(runtime_model):
+    spec = controller(runtime_model, "lq_est")
+    Phi, kept = sampled_linear_loop(runtime_model, spec, 500.0)
     assert kept == ["xhat_theta", "theta1hat_theta", "xhat_phi", "theta1hat_phi"]   # epsilonhat dropped
-    A, B = model.linearization(spec.nominal)
+    A, B = runtime_model.linearization(spec.nominal)
     K = np.array([spec.gains[j] for j in packaged_conventions().group_indices("lq")])                        # u = K (theta, phi, theta1hat_theta, theta1hat_phi)
     dt = 1 / 500.0
     Ad = expm(A * dt)
@@ -56,18 +50,18 @@ def test_zoh_block_is_the_exact_discretisation(model):
 
 
 @pytest.mark.parametrize("name", ["lq_est", "lq_est_riccati"])
-def test_spectral_radius_approaches_the_continuous_growth_rate(model, name):
+def test_spectral_radius_approaches_the_continuous_growth_rate(runtime_model, name):
     """At high rates rho - 1 -> dt * max Re(lambda) of the continuous-time closed-loop Jacobian
     (from joint_rhs, a separate computation): both LQ loops with the paper's differentiator
     (k = 100, gamma = 1) are weakly unstable at linear order, at every rate."""
-    spec = controller(model, name)
-    rhs, jac = joint_rhs(model, spec.mode)
-    w0 = np.concatenate([spec.initial_state(model, np.zeros(4)), np.zeros(4)])
+    spec = controller(runtime_model, name)
+    rhs, jac = joint_rhs(runtime_model, spec.mode)
+    w0 = np.concatenate([spec.initial_state(runtime_model, np.zeros(4)), np.zeros(4)])
     lam = max(np.linalg.eigvals(np.asarray(jac(w0, list(spec.gains), list(spec.nominal),
                                                  list(spec.nominal)), dtype=float)).real)
     assert lam > 0
     for rate in (1e4, 1e5):
-        rho = spectral_radius(model, spec, rate)
+        rho = spectral_radius(runtime_model, spec, rate)
         assert (rho - 1) * rate == pytest.approx(lam, rel=0.02)
 
 

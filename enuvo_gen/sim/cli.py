@@ -1,15 +1,20 @@
 """`enuvo-gen simulate` and `enuvo-gen sweep`: run, print a metrics table or JSON, write a PNG."""
+import argparse
 import json
 import math
 import sys
+from typing import TYPE_CHECKING, Any, Sequence
 
-from .controllers import controller
+from .controllers import ControllerSpec, controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
 from .loader import Model, load_model
 from .metrics import metrics, ranges_text
-from .scenarios import initial_state, scenario
-from .simulate import SimOptions, Simulator
+from .scenarios import Scenario, initial_state, scenario
+from .simulate import Run, SimOptions, Simulator
+
+if TYPE_CHECKING:
+    from enuvo_gen.params import Parameters
 
 __all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "simulate_scenario",
            "simulate_scenario_checked", "format_table",
@@ -65,30 +70,28 @@ def _check_derived(model, params):
         linearization=lambda p: model.linearization(p)))
 
 
-def simulate_scenario(model, name, options=SimOptions(), duration=None, params=None):
-    """(Scenario, [Run]) for a scenario name; every (controller, theta(0)) pair of it."""
+def _scenario_batches(model: Model, name: str, options: SimOptions, duration: float | None,
+                      params: "Parameters | None"
+                      ) -> tuple[Scenario, Simulator, list[tuple[ControllerSpec, list]], float]:
+    """The scenario, a simulator, (controller, initial states) per controller of it, and the duration."""
     sc = scenario(name)
-    duration = sc.duration if duration is None else duration
-    sim = Simulator(model, options)
-    runs = []
-    for cname in sc.controllers:
-        spec = controller(model, cname, params)
-        for deg in sc.theta0_deg:
-            runs.append(sim.run(spec, initial_state(deg), duration))
-    return sc, runs
+    batches = [(controller(model, cname, params), [initial_state(deg) for deg in sc.theta0_deg])
+               for cname in sc.controllers]
+    return sc, Simulator(model, options), batches, sc.duration if duration is None else duration
+
+
+def simulate_scenario(model: Model, name: str, options: SimOptions = SimOptions(), duration: float | None = None,
+                      params: "Parameters | None" = None) -> tuple[Scenario, list[Run]]:
+    """(Scenario, [Run]) for a scenario name; every (controller, theta(0)) pair of it."""
+    sc, sim, batches, duration = _scenario_batches(model, name, options, duration, params)
+    return sc, [sim.run(spec, x0, duration) for spec, x0s in batches for x0 in x0s]
 
 
 def simulate_scenario_checked(model: Model, name: str, options: SimOptions = SimOptions(),
-                              duration: float | None = None, params=None) -> tuple:
+                              duration: float | None = None, params: "Parameters | None" = None) -> tuple:
     """(Scenario, [(Run, convergence record)]): every run of the scenario with its repetitions."""
-    sc = scenario(name)
-    duration = sc.duration if duration is None else duration
-    sim = Simulator(model, options)
-    out = []
-    for cname in sc.controllers:
-        spec = controller(model, cname, params)
-        out.extend(checked_batch(sim, spec, [initial_state(d) for d in sc.theta0_deg], duration))
-    return sc, out
+    sc, sim, batches, duration = _scenario_batches(model, name, options, duration, params)
+    return sc, [row for spec, x0s in batches for row in checked_batch(sim, spec, x0s, duration)]
 
 
 def _row(run, record):
@@ -109,7 +112,7 @@ def _fmt(v, spec):
     return format(v, spec)
 
 
-def format_table(rows):
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
     head = ("controller", "theta0", "fell", "t_end[s]", "max|th|[deg]", "final|th|[deg]", "settle[s]",
             "final phi[rad]", "max|u|[A]", "converged")
     lines = [" | ".join(head)]
@@ -122,7 +125,7 @@ def format_table(rows):
     return "\n".join(lines)
 
 
-def run_simulate(args):
+def run_simulate(args: argparse.Namespace) -> int:
     scenario(args.scenario)  # an unknown name is refused before anything is loaded
     _check_plot(args)
     params = _params(args)
@@ -171,7 +174,7 @@ def run_simulate(args):
     return 0
 
 
-def run_sweep(args):
+def run_sweep(args: argparse.Namespace) -> int:
     from .sweep import sweep
 
     if args.samples < 1:
@@ -228,7 +231,7 @@ def format_rates(result: dict) -> str:
     return "\n".join(lines)
 
 
-def run_rates(args) -> int:
+def run_rates(args: argparse.Namespace) -> int:
     from .rates import rates
 
     from .rates import RATE_BRACKET

@@ -14,14 +14,14 @@ from enuvo_gen.errors import CompileError
 __all__ = ["default_cache_dir", "find_compiler", "compiled"]
 
 
-def default_cache_dir():
+def default_cache_dir() -> Path:
     """Compiled simulator libraries live in the user cache folder (``~/.cache/enuvo-gen/sim``)."""
     from enuvo_gen.cache import user_cache_dir
 
     return user_cache_dir() / "sim"
 
 
-def find_compiler():
+def find_compiler() -> str | None:
     """The first of cc, gcc, clang on PATH, or None (then the simulator uses CasADi's VM)."""
     for name in ("cc", "gcc", "clang"):
         path = shutil.which(name)
@@ -33,7 +33,7 @@ def find_compiler():
 _LOADED: dict[Any, Any] = {}
 
 
-def compiled(function, cache_dir=None, compiler=None):
+def compiled(function: ca.Function, cache_dir: str | Path | None = None, compiler: str | None = None) -> ca.Function:
     """``function`` as a CasADi external from a cached ``-O2`` shared library.
 
     The cache key is the SHA-256 of the function's serialisation, so a changed model recompiles.

@@ -31,7 +31,7 @@ on every run (``convergence.py``: ``w`` and ``w/10`` must agree).
 """
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Sequence
 
 import casadi as ca
 import numpy as np
@@ -108,7 +108,7 @@ def regularised_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function
 class _Fast:
     """A CasADi function called through its buffer: set the parameters once, then x -> outputs."""
 
-    def __init__(self, f, params):
+    def __init__(self, f: Any, params: Sequence[Any]) -> None:
         self.buf, self.run = f.buffer()
         self.w = np.zeros(f.nnz_in(0))
         self.params = [np.asarray(p, dtype=float).ravel().copy() for p in params]
@@ -119,7 +119,7 @@ class _Fast:
         for j, o in enumerate(self.outs):
             self.buf.set_res(j, o.data)
 
-    def __call__(self, w):
+    def __call__(self, w: np.ndarray) -> list[np.ndarray]:
         self.w[:] = w
         self.run()
         return self.outs
@@ -181,13 +181,13 @@ def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params
     rhs, jac = _Fast(rhs_f, params), _Fast(jac_f, params)
     calls = [0]
 
-    def f(_t, w):
+    def f(_t: float, w: np.ndarray) -> np.ndarray:
         calls[0] += 1
         if calls[0] > MAX_RHS_CALLS:
             raise _TooManyCalls
         return rhs(w)[0].copy()
 
-    def jf(_t, w):
+    def jf(_t: float, w: np.ndarray) -> np.ndarray:
         return jac(w)[0].reshape(len(w), len(w), order="F").copy()
 
     n = max(1, int(round(duration * output_rate)))

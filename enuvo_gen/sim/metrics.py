@@ -1,6 +1,6 @@
 """Metrics of one run: the table ``simulate`` prints and ``--json`` emits."""
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -39,7 +39,7 @@ METRIC_KEYS = {
 }
 
 
-def settling_time(t, theta, band=SETTLE_BAND):
+def settling_time(t: np.ndarray, theta: np.ndarray, band: float = SETTLE_BAND) -> float | None:
     """Time after which |theta| stays within ``band`` to the end, None if it is outside at the end.
 
     The last entry into the band is linearly interpolated between the samples around it, so the
@@ -79,7 +79,7 @@ def _f(v):
     return v if math.isfinite(v) else None
 
 
-def metrics(run):
+def metrics(run: "Run") -> dict[str, Any]:
     """Dict with the keys of :data:`METRIC_KEYS` (JSON-ready: non-finite numbers become null)."""
     theta = run.plant("theta")
     settle = None if run.fell else settling_time(run.t, theta)

@@ -4,6 +4,15 @@ import math
 import numpy as np
 
 from .metrics import ranges_text
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from pathlib import Path
+
+    from .loader import Model
+    from .scenarios import Scenario
+    from .simulate import Run
 
 __all__ = ["plot_scenario", "plot_sweep"]
 
@@ -69,7 +78,8 @@ def _symlog_threshold(peaks):
 _UNITS = {"g": r"g, $\hat g$ [A s$^2$/rad]", "Gamma": r"$\Gamma$, $\hat\Gamma$ [rad/s$^2$]"}
 
 
-def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
+def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", path: "str | Path", subtitle: str = "",
+                  converged: "Sequence[bool] | None" = None) -> None:
     """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4).
 
     A run that falls early gets a zoomed right-hand column over its first milliseconds, and the
@@ -147,7 +157,7 @@ def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
     plt.close(fig)
 
 
-def plot_sweep(result, path):
+def plot_sweep(result: dict[str, Any], path: "str | Path") -> None:
     """Left: per controller (rows) and theta(0) (columns): recovered / not / unconverged;
     right: robustness fractions."""
     from matplotlib.colors import ListedColormap

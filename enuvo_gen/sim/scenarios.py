@@ -2,6 +2,8 @@
 import math
 from dataclasses import dataclass
 
+from enuvo_gen.conventions import packaged_conventions
+
 from .errors import SimulationError
 
 __all__ = ["Scenario", "SCENARIOS", "scenario", "initial_state"]
@@ -38,12 +40,13 @@ SCENARIOS = {
 }
 
 
-def scenario(name):
+def scenario(name: str) -> Scenario:
     if name not in SCENARIOS:
         raise SimulationError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     return SCENARIOS[name]
 
 
-def initial_state(theta0_deg):
-    """Plant state (theta, theta', phi, phi') with theta(0) in degrees, all else zero."""
-    return (math.radians(theta0_deg), 0.0, 0.0, 0.0)
+def initial_state(theta0_deg: float) -> tuple[float, ...]:
+    """Plant state (``plant_state_names``) with theta(0) in degrees, all else zero."""
+    names = packaged_conventions().plant_state_names
+    return tuple(math.radians(theta0_deg) if name == "theta" else 0.0 for name in names)

@@ -22,6 +22,11 @@ from enuvo_gen.conventions import packaged_conventions
 
 from .errors import SimulationError
 from .plant import FALL_ANGLE
+from typing import TYPE_CHECKING, Any, Sequence
+
+if TYPE_CHECKING:
+    from .controllers import ControllerSpec
+    from .loader import Model
 
 _CONVENTIONS = packaged_conventions()
 _THETA = _CONVENTIONS.plant_state_names.index("theta")
@@ -59,7 +64,7 @@ class SimOptions:
     atol: float = DEFAULT_ATOL
     sgn_width: float = DEFAULT_SGN_WIDTH
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not (self.rate > 0 and math.isfinite(self.rate)):
             raise SimulationError(f"rate must be a positive number of Hz, got {self.rate!r}")
         if self.u_max is not None and not self.u_max > 0:
@@ -74,15 +79,15 @@ class SimOptions:
                 raise SimulationError(f"{name} must be a positive number, got {v!r}")
 
     @property
-    def dt(self):
+    def dt(self) -> float:
         return 1.0 / self.rate
 
     @property
-    def substeps(self):
+    def substeps(self) -> int:
         return max(1, math.ceil(self.dt / self.max_substep - 1e-9))
 
     @property
-    def substep(self):
+    def substep(self) -> float:
         """The RK4 step of the plant inside one hold interval [s] (dt / substeps)."""
         return self.dt / self.substeps
 
@@ -143,32 +148,32 @@ def _truncate(t, x, s, u):
 class Simulator:
     """Simulates controllers (:class:`~enuvo_gen.sim.controllers.ControllerSpec`) on the model."""
 
-    def __init__(self, model, options=SimOptions()):
+    def __init__(self, model: "Model", options: SimOptions = SimOptions()) -> None:
         self.model = model
         self.options = options
-        self._steps = {}
-        self._rolls = {}
-        self._joint = {}
+        self._steps: dict[Any, Any] = {}
+        self._rolls: dict[Any, Any] = {}
+        self._joint: dict[Any, Any] = {}
         backend = options.backend
         if backend == "auto":
             backend = "compiled" if find_compiler() else "vm"
         self.backend = backend
 
-    def with_options(self, options):
+    def with_options(self, options: SimOptions) -> "Simulator":
         """A simulator with other options that shares this one's compiled functions."""
         other = Simulator(self.model, options)
         other._steps, other._rolls, other._joint = self._steps, self._rolls, self._joint
         return other
 
     # -- sampled data ---------------------------------------------------------------------
-    def step(self, mode):
+    def step(self, mode: str) -> ca.Function:
         """The step function of ``mode`` at this rate's substep count (uncompiled SX)."""
         key = (mode, self.options.substeps)
         if key not in self._steps:
             self._steps[key] = step_function(self.model, mode, self.options.substeps)
         return self._steps[key]
 
-    def chunk(self, mode):
+    def chunk(self, mode: str) -> ca.Function:
         """``CHUNK`` steps in one (compiled) call: ``(w0, ...) -> (w_last, W[14 x CHUNK], U[1 x CHUNK])``."""
         key = (mode, self.options.substeps, "chunk")
         if key not in self._steps:
@@ -203,7 +208,8 @@ class Simulator:
                 np.asarray(spec.nominal, dtype=float), np.asarray(p_plant, dtype=float),
                 np.array([self.options.dt]), np.array([u_max])]
         last = np.empty(_CONVENTIONS.loop_state_size)
-        buf, run = f.buffer()
+        buffer: Any = f.buffer()
+        buf, run = buffer
         for j, a in enumerate(args):
             buf.set_arg(j, a.data)
         buf.set_res(0, last.data)
@@ -221,12 +227,13 @@ class Simulator:
                 break
         return W[:min(done, n)], U[:min(done, n)]
 
-    def sampled_batch(self, spec, x0s, duration, p_plants=None):
+    def sampled_batch(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                      p_plants: Sequence[Sequence[float]] | None = None) -> list[Run]:
         """Sampled-data runs of ``spec`` from each initial plant state in ``x0s``.
 
         ``p_plants``: one plant vector per run (default: the controller's nominal model).
         """
-        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]  # type: ignore[misc]
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
         if len(p_plants) != len(x0s):
@@ -259,11 +266,12 @@ class Simulator:
             self._joint[key] = f
         return self._joint[key]
 
-    def continuous_batch(self, spec, x0s, duration, p_plants=None):
+    def continuous_batch(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                         p_plants: Sequence[Sequence[float]] | None = None) -> list[Run]:
         """Continuous-time runs, one per initial plant state, by ``options.integrator``."""
         if self.options.integrator == "rk4":
             return self._rk4_batch(spec, x0s, duration, p_plants)
-        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]  # type: ignore[misc]
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
         if len(p_plants) != len(x0s):
@@ -324,10 +332,12 @@ class Simulator:
                             {"integrator": "rk4", "step_s": self.options.continuous_step}))
         return runs
 
-    def continuous(self, spec, x0, duration, p_plant=None):
+    def continuous(self, spec: "ControllerSpec", x0: Sequence[float], duration: float,
+                   p_plant: Sequence[float] | None = None) -> Run:
         return self.continuous_batch(spec, [x0], duration, None if p_plant is None else [p_plant])[0]
 
-    def run(self, spec, x0, duration, p_plant=None):
+    def run(self, spec: "ControllerSpec", x0: Sequence[float], duration: float,
+            p_plant: Sequence[float] | None = None) -> Run:
         """One run, sampled-data or continuous-time per the options."""
         if self.options.continuous:
             return self.continuous(spec, x0, duration, p_plant)

@@ -8,6 +8,16 @@ from .controllers import CONTROLLER_NAMES, controller
 from .convergence import VERDICT, checked_batch
 from .metrics import recovered, settling_time
 from .scenarios import initial_state
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from enuvo_gen.params import Parameters
+
+    from .controllers import ControllerSpec
+    from .loader import Model
+    from .simulate import Simulator
 
 __all__ = ["ROA_ANGLES", "ROBUST_KEYS", "recovered", "region_of_attraction", "robustness", "sweep"]
 
@@ -23,7 +33,8 @@ def _progress(total, desc, enabled):
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=not enabled, leave=False)
 
 
-def region_of_attraction(sim, specs, duration=10.0, progress=True):
+def region_of_attraction(sim: "Simulator", specs: "Sequence[ControllerSpec]", duration: float = 10.0,
+                         progress: bool = True) -> dict[str, Any]:
     """Per controller: recovered and converged flags per theta(0) in :data:`ROA_ANGLES` (each run
     repeated with the plant substep halved: verdict and settling time, ``convergence.VERDICT``);
     ``largest_deg`` is the largest angle up to which every angle from 1 deg is recovered and
@@ -50,7 +61,7 @@ def region_of_attraction(sim, specs, duration=10.0, progress=True):
     return out
 
 
-def robustness(sim, model, specs, samples=200, seed=1, spread=0.2, theta0_deg=5.0, duration=10.0,
+def robustness(sim: "Simulator", model: "Model", specs: "Sequence[ControllerSpec]", samples: int = 200, seed=1, spread=0.2, theta0_deg=5.0, duration=10.0,
                progress=True):
     """Monte-Carlo: m, l, J_p of the plant each scaled by U(1 - spread, 1 + spread) (seeded),
     against every controller's unchanged nominal model. Fraction recovered (with a converged verdict:
@@ -76,14 +87,16 @@ def robustness(sim, model, specs, samples=200, seed=1, spread=0.2, theta0_deg=5.
                 elif recovered(run):
                     n_ok += 1
                     ts = settling_time(run.t, run.plant("theta"))
-                    worst = ts if worst is None else max(worst, ts)
+                    worst = ts if worst is None or ts is None else max(worst, ts)
                 bar.update(1)
             result["controllers"][spec.name] = {"label": spec.label, "fraction_recovered": n_ok / samples,
                                                 "unconverged": n_bad, "worst_settling_s": worst}
     return result
 
 
-def sweep(sim, model, params=None, names=CONTROLLER_NAMES, samples=200, seed=1, progress=True):
+def sweep(sim: "Simulator", model: "Model", params: "Parameters | None" = None,
+          names: "Sequence[str]" = CONTROLLER_NAMES, samples: int = 200, seed: int = 1,
+          progress: bool = True) -> dict[str, Any]:
     """Both studies for the controllers ``names`` (paper's and labelled variants)."""
     specs = [controller(model, n, params) for n in names]
     return {"rate_hz": sim.options.rate,
