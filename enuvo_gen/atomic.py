@@ -15,7 +15,8 @@ import os
 import platform
 import stat
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Collection
+from typing import Any
 from pathlib import Path
 
 from .errors import OutputError
@@ -49,7 +50,7 @@ def _point(name: str) -> None:
         fault_hook(name)
 
 
-def _resolve_renameat2():
+def _resolve_renameat2() -> Any:
     global _renameat2
     if _renameat2 is not None:
         return _renameat2
@@ -65,7 +66,7 @@ def _resolve_renameat2():
         func.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
         func.restype = ctypes.c_int
 
-        def call(src, dst, flags):
+        def call(src: "str | Path", dst: "str | Path", flags: int) -> tuple[int, int]:
             rc = func(_AT_FDCWD, os.fsencode(src), _AT_FDCWD, os.fsencode(dst), flags)
             return rc, ctypes.get_errno()
     else:
@@ -75,7 +76,7 @@ def _resolve_renameat2():
             return _renameat2
         syscall.restype = ctypes.c_long
 
-        def call(src, dst, flags):
+        def call(src: "str | Path", dst: "str | Path", flags: int) -> tuple[int, int]:
             rc = syscall(ctypes.c_long(number), ctypes.c_int(_AT_FDCWD), ctypes.c_char_p(os.fsencode(src)),
                          ctypes.c_int(_AT_FDCWD), ctypes.c_char_p(os.fsencode(dst)), ctypes.c_uint(flags))
             return rc, ctypes.get_errno()
@@ -128,7 +129,7 @@ def is_ours(folder: Path, marker: str) -> bool:
     return _read_marker(Path(folder) / marker) is not None
 
 
-def _unlisted_file(folder: Path, marker: str, listed) -> str | None:
+def _unlisted_file(folder: Path, marker: str, listed: Collection[str]) -> str | None:
     """The first file under ``folder`` the marker's file list does not name (a file enuvo-gen did not write)."""
     for path in sorted(folder.rglob("*")):
         rel = path.relative_to(folder).as_posix()
@@ -139,7 +140,7 @@ def _unlisted_file(folder: Path, marker: str, listed) -> str | None:
     return None
 
 
-def _our_temporary(rel: str, listed) -> bool:
+def _our_temporary(rel: str, listed: Collection[str]) -> bool:
     """``.name.enuvo-staging-XXXX`` beside a listed ``name``: the temporary of an interrupted replace_file."""
     folder, _, base = rel.rpartition("/")
     if not base.startswith(".") or STAGING_TAG not in base:
@@ -298,7 +299,7 @@ def clean_debris(out: Path, marker: str) -> None:
 class FolderWriter:
     """Writes files into a staging folder; each write is a fault-injection point ``wrote <name>``."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path) -> None:
         self.root = root
         self.names: list[str] = []   # what was written, relative to root (for a marker's file list)
 

@@ -23,8 +23,11 @@ import sys
 import tempfile
 from importlib.resources import files
 from pathlib import Path
+from typing import Any, Callable, TypeVar
 
 from . import __version__
+
+T = TypeVar("T")
 
 __all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "builder_sources", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
 
@@ -45,7 +48,7 @@ def user_cache_dir() -> Path:
     return Path(base) / "enuvo-gen"
 
 
-def builder_sources():
+def builder_sources() -> dict[str, bytes]:
     """{name: bytes} of derive/'s sources and of the enuvo-gen modules that build cached values."""
     from .resources import derive_sources
 
@@ -56,7 +59,8 @@ def builder_sources():
     return out
 
 
-def cache_key(sources=None, sympy_version=None, python_version=None) -> str:
+def cache_key(sources: dict[str, bytes] | None = None, sympy_version: str | None = None,
+              python_version: str | None = None) -> str:
     """SHA-256 (hex) over the builder sources, the SymPy and Python versions and enuvo-gen's version.
 
     Defaults: the installed sources (read through importlib.resources, so it works from a wheel), the
@@ -87,16 +91,16 @@ class SymbolicCache:
     was rejected), for ``--verbose``.
     """
 
-    def __init__(self, directory, key=None):
+    def __init__(self, directory: "str | Path", key: str | None = None) -> None:
         self.directory = Path(directory)
         self.key = cache_key() if key is None else key
-        self.events = []
-        self._values = {}   # name -> value already served in this process
+        self.events: list[tuple[str, str]] = []
+        self._values: dict[str, Any] = {}   # name -> value already served in this process
 
     def path(self, name: str) -> Path:
         return self.directory / f"{name}-{self.key[:32]}.pickle"
 
-    def load(self, name: str):
+    def load(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry, else ``(False, reason)``."""
         path = self.path(name)
         try:
@@ -119,7 +123,7 @@ class SymbolicCache:
             return False, "written for another key"
         return True, record["value"]
 
-    def store(self, name: str, value) -> Path:
+    def store(self, name: str, value: Any) -> Path:
         """Write the entry atomically (temporary file + ``os.replace``); returns its path."""
         payload = pickle.dumps({"key": self.key, "value": value}, protocol=pickle.HIGHEST_PROTOCOL)
         blob = CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
@@ -140,7 +144,7 @@ class SymbolicCache:
             raise
         return target
 
-    def lookup(self, name: str):
+    def lookup(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry (memoised per process), else ``(False, None)``; recorded in events."""
         if name in self._values:
             return True, self._values[name]
@@ -152,7 +156,7 @@ class SymbolicCache:
         self.events.append((name, value if value == "miss" else f"rebuilt: {value}"))
         return False, None
 
-    def put(self, name: str, value) -> None:
+    def put(self, name: str, value: Any) -> None:
         """Store ``value`` (see :meth:`store`); a folder that cannot be written only costs the next run time."""
         self._values[name] = value
         try:
@@ -160,7 +164,7 @@ class SymbolicCache:
         except OSError as exc:
             self.events.append((name, f"not stored ({exc.strerror})"))
 
-    def get(self, name: str, build):
+    def get(self, name: str, build: Callable[[], T]) -> T:
         """The cached value of ``name``, or ``build()`` stored for next time (memoised per process)."""
         ok, value = self.lookup(name)
         if ok:
@@ -170,6 +174,6 @@ class SymbolicCache:
         return value
 
 
-def cached(cache, name: str, build):
+def cached(cache: "SymbolicCache | None", name: str, build: Callable[[], T]) -> T:
     """``cache.get(name, build)``, or just ``build()`` when ``cache`` is None (no disk cache)."""
     return build() if cache is None else cache.get(name, build)

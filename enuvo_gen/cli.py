@@ -4,6 +4,8 @@ import importlib
 import math
 import os
 import sys
+from collections.abc import Sequence
+from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
@@ -39,7 +41,7 @@ _EPILOG = ("exit codes: 0 ok, 1 check or verify failed, 2 bad input (one line na
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors: ``enuvo-gen CMD: error: ...`` (exit 2), no usage block."""
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
 
 
@@ -91,7 +93,7 @@ _MODEL_HELP = ("generated model folder (default: the model shipped with enuvo-ge
                "plant parameters as input, so --params works with it)")
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="enuvo-gen", description=__doc__, epilog=_EPILOG)
     parser.add_argument("--version", action="version", version=f"enuvo-gen {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -252,7 +254,7 @@ def _run(args):
     return status
 
 
-def main(argv=None):
+def main(argv: "Sequence[str] | None" = None) -> int:
     """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr.
 
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.

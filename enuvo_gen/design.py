@@ -26,12 +26,19 @@ import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from typing import Any
 
 from . import __version__
 from .errors import UnstableError, UsageError
+
+if TYPE_CHECKING:
+    import argparse
+
+    from .params import Parameters
+    from .sim.controllers import ControllerSpec
+    from .sim.loader import Model
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
@@ -65,7 +72,7 @@ class DesignLimits:
     phi_d_max: float | None = 10.0
     u_max: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("theta_max_deg", "theta_d_max", "phi_max", "phi_d_max", "u_max"):
             value = getattr(self, name)
             if value is None and name not in ("theta_max_deg", "u_max"):
@@ -74,13 +81,13 @@ class DesignLimits:
                 flag = {"theta_max_deg": "--theta-max", "u_max": "--u-max"}.get(name, name)
                 raise UsageError(f"{flag} must be a finite positive number, not {value!r}")
 
-    def weights(self):
+    def weights(self) -> tuple[tuple[float, ...], float]:
         """(Q diagonal in x order (theta, theta', phi, phi'), R)."""
         limits = (math.radians(self.theta_max_deg), self.theta_d_max, self.phi_max, self.phi_d_max)
         return tuple(0.0 if v is None else 1.0 / v**2 for v in limits), 1.0 / self.u_max**2
 
 
-def zoh(A, B, dt):
+def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     r"""Exact zero-order-hold discretisation :math:`(e^{A\Delta t}, \int_0^{\Delta t} e^{A\tau}d\tau B)`."""
     from scipy.linalg import expm
 
@@ -91,7 +98,7 @@ def zoh(A, B, dt):
     return E[:n, :n], E[:n, n:]
 
 
-def dlqr(Ad, Bd, Q, R):
+def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Discrete LQR: K (law u = +K x) and the Riccati solution P."""
     from scipy.linalg import solve_discrete_are
 
@@ -100,12 +107,12 @@ def dlqr(Ad, Bd, Q, R):
     return K, P
 
 
-def place_differentiator(omega, zeta=ESTIMATOR_ZETA):
+def place_differentiator(omega: float, zeta: float = ESTIMATOR_ZETA) -> tuple[float, float]:
     r"""(k, gamma) with the error poles (roots of :math:`s^2 + ks + \gamma`) at natural frequency omega."""
     return 2.0 * zeta * omega, omega**2
 
 
-def spectral_radius(F):
+def spectral_radius(F: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
 
 
@@ -128,7 +135,8 @@ def _law_jacobians(model, mode):
     return _JACOBIANS[key][1]
 
 
-def loop_matrix(model, spec, rate, p_plant=None):
+def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
+                p_plant: "tuple[float, ...] | None" = None) -> tuple[np.ndarray, list[str]]:
     r"""The full linearised sampled-data loop of ``spec`` at the upright, one period per step.
 
     State :math:`w = (x, s)`: :math:`x_{k+1} = A_dx_k + B_du_k` (exact ZOH of the derived
@@ -183,15 +191,16 @@ class Design:
     loop_spectral_radius: float
     loop_states: list
     params_path: str | None
-    params: object = field(repr=False)
+    params: "Parameters" = field(repr=False)
 
     @property
-    def settling_rate(self):
+    def settling_rate(self) -> float:
         """-ln(rho) / dt [1/s]: the slowest decay rate of the full linear loop."""
         return -math.log(self.loop_spectral_radius) * self.rate
 
 
-def design_controller(model, params, gains=None, nominal=None, name="lq_est_design"):
+def design_controller(model: "Model", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
+                      nominal: "tuple[float, ...] | None" = None, name: str = "lq_est_design") -> "ControllerSpec":
     """A :class:`~enuvo_gen.sim.controllers.ControllerSpec` of lq_est with the given gain vector."""
     from .sim.controllers import paper_controller
 
@@ -201,7 +210,8 @@ def design_controller(model, params, gains=None, nominal=None, name="lq_est_desi
                    label="LQ (designed: discrete LQR + placed differentiator) [beyond the paper]")
 
 
-def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=None):
+def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, limits: DesignLimits = DesignLimits(),
+           model: "Model | None" = None) -> "Design":
     """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
     from .params import DerivedFunctions, check_derived, check_float_build, load_parameters
     from .sim.loader import load_model
@@ -257,7 +267,8 @@ def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=Non
     return result
 
 
-def design_command(params_path=None, rate=DEFAULT_RATE, out="design.toml"):
+def design_command(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE,
+                   out: "str | Path" = "design.toml") -> str:
     """The ``enuvo-gen design`` command line that reproduces a design (for messages and READMEs)."""
     parts = ["enuvo-gen design"]
     if params_path is not None:
@@ -284,7 +295,7 @@ def _entry(value, unit, source):
     return "{ " + f"value = {_toml_value(value)}, unit = {_toml_value(unit)}, source = {_toml_value(source)}" + " }"
 
 
-def design_json(d):
+def design_json(d: "Design") -> dict[str, Any]:
     """The design as a JSON-ready dict (``enuvo-gen design --json``; also the TOML's [design] table)."""
     lim = d.limits
     return {
@@ -315,7 +326,7 @@ def design_json(d):
     }
 
 
-def design_toml(d):
+def design_toml(d: "Design") -> str:
     """A parameter file (the schema every ``--params`` command reads) with the designed gains and provenance."""
     from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
 
@@ -362,7 +373,7 @@ def _written_by_design(path):
         return False
 
 
-def run_design(args):
+def run_design(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen design``."""
     limits = DesignLimits(theta_max_deg=args.theta_max, u_max=args.u_max)
     d = design(args.params, rate=args.rate, limits=limits)

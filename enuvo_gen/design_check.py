@@ -10,9 +10,16 @@ of the run, |theta| <= ``SETTLE_THETA_DEG`` and |phi'| <= ``SETTLE_PHI_D``. By t
 """
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from typing import Any
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping, Sequence
+
+    from .sim.controllers import ControllerSpec
+    from .sim.loader import Model
+    from .sim.simulate import Run, Simulator
 
 __all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_WINDOW_S", "ROA_GRID_DEG",
            "ROBUST_FACTORS", "Verdict", "balanced", "settling_time", "converged_runs", "region_of_attraction",
@@ -41,7 +48,7 @@ class Verdict:
     converged: bool
 
 
-def balanced(run):
+def balanced(run: "Run") -> bool:
     if run.fell or run.t_end < run.duration - 1e-9:
         return False
     tail = run.t >= run.duration - SETTLE_WINDOW_S
@@ -49,7 +56,7 @@ def balanced(run):
                 and np.all(np.abs(run.plant("phi_d")[tail]) <= SETTLE_PHI_D))
 
 
-def settling_time(run, band=0.02):
+def settling_time(run: "Run", band: float = 0.02) -> float | None:
     """First time after which |theta| stays within ``band`` of |theta(0)| (None if never)."""
     th = np.abs(run.plant("theta"))
     outside = np.nonzero(th > band * abs(run.theta0))[0]
@@ -61,7 +68,7 @@ def settling_time(run, band=0.02):
 _SIMULATORS: dict[Any, Any] = {}
 
 
-def _simulator(model, rate, substeps, u_max):
+def _simulator(model: "Model", rate: float, substeps: int, u_max: float | None) -> "Simulator":
     """One Simulator per (model, rate, substeps, u_max) per process: its compiled step functions are reused."""
     from .sim.simulate import SimOptions, Simulator
 
@@ -72,7 +79,9 @@ def _simulator(model, rate, substeps, u_max):
     return _SIMULATORS[key][1]
 
 
-def converged_runs(model, spec, rate, angles_deg, u_max=None, p_plants=None, duration=DURATION_S):
+def converged_runs(model: "Model", spec: "ControllerSpec", rate: float, angles_deg: "Sequence[float]",
+                   u_max: float | None = None, p_plants: "Sequence[Sequence[float]] | None" = None,
+                   duration: float = DURATION_S) -> list[Any]:
     """[Verdict] per initial angle, from runs at SUBSTEPS and 2*SUBSTEPS (converged = same verdict)."""
     x0s = [[math.radians(a), 0.0, 0.0, 0.0] for a in angles_deg]
     coarse = _simulator(model, rate, SUBSTEPS, u_max).sampled_batch(spec, x0s, duration, p_plants)
@@ -86,7 +95,8 @@ def converged_runs(model, spec, rate, angles_deg, u_max=None, p_plants=None, dur
     return out
 
 
-def region_of_attraction(model, spec, rate, u_max=None, grid=ROA_GRID_DEG):
+def region_of_attraction(model: "Model", spec: "ControllerSpec", rate: float, u_max: float | None = None,
+                         grid: "Sequence[float]" = ROA_GRID_DEG) -> float:
     """Largest whole-degree angle A such that the starts tried up to A balance (converged); 0 if none.
 
     Tries the coarse ``grid`` in order up to its first failure, then every whole degree between the
@@ -109,7 +119,8 @@ def region_of_attraction(model, spec, rate, u_max=None, grid=ROA_GRID_DEG):
     return last_ok
 
 
-def robustness(model, spec, rate, theta0_deg=5.0, factors=ROBUST_FACTORS):
+def robustness(model: "Model", spec: "ControllerSpec", rate: float, theta0_deg: float = 5.0,
+               factors: "Mapping[str, float]" = ROBUST_FACTORS) -> tuple[int, int, list[Any]]:
     """(balanced count, total, worst description) over every +-factor combination of the named parameters."""
     names = list(model.config["plant_parameter_names"])
     plants, labels = [], []
@@ -128,7 +139,7 @@ def robustness(model, spec, rate, theta0_deg=5.0, factors=ROBUST_FACTORS):
     return sum(ok), len(ok), failed
 
 
-def summary(model, spec, rate, u_limit):
+def summary(model: "Model", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:
     """The numbers an exported README and docs/design.md state for ``spec`` at ``rate``."""
     five = converged_runs(model, spec, rate, [5.0])[0]
     five_sat = converged_runs(model, spec, rate, [5.0], u_max=u_limit)[0]

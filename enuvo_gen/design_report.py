@@ -6,7 +6,7 @@ Markdown table (and, with ``--search``, the backstepping gain search) that docs/
 import argparse
 import math
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,19 +15,29 @@ from .design_check import summary
 from .sim.controllers import paper_controller
 from .sim.loader import load_model
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from pathlib import Path
+
+    from .design import Design
+    from .sim.controllers import ControllerSpec
+    from .sim.loader import Model
+
 __all__ = ["controllers", "comparison_rows", "markdown_table", "plot_design", "backstepping_search", "main"]
 
 
-def controllers(model, rate=1000.0):
+def controllers(model: "Model", rate: float = 1000.0) -> tuple[list[tuple[str, "ControllerSpec"]], "Design"]:
     """[(row label, ControllerSpec)]: the paper's three modes and the designed lq_est at ``rate``."""
     d = design(rate=rate, model=model)
     gains = list(design_controller(model, d.params).gains)
-    gains[8:14] = [d.k, d.gamma, *d.K]
-    return [(f"{m} (paper gains)", paper_controller(model, m)) for m in ("bs_sf", "bs_est", "lq_est")] + \
+    conv = model.conventions
+    for name, value in zip(conv.gain_groups["differentiator"] + conv.gain_groups["lq"], [d.k, d.gamma, *d.K]):
+        gains[conv.gain_index(name)] = value
+    return [(f"{m} (paper gains)", paper_controller(model, m)) for m in conv.modes] + \
         [("lq_est (designed)", design_controller(model, d.params, gains))], d
 
 
-def comparison_rows(model, rate=1000.0, u_limit=1.0):
+def comparison_rows(model: "Model", rate: float = 1000.0, u_limit: float = 1.0) -> list[Any]:
     """One dict per controller: summary() plus the loop's spectral radius."""
     rows = []
     specs, _ = controllers(model, rate)
@@ -37,11 +47,11 @@ def comparison_rows(model, rate=1000.0, u_limit=1.0):
     return rows
 
 
-def _fmt(v, unit="", fmt="{:.3g}"):
+def _fmt(v: float | None, unit: str = "", fmt: str = "{:.3g}") -> str:
     return "—" if v is None else fmt.format(v) + unit
 
 
-def markdown_table(rows, rate=1000.0):
+def markdown_table(rows: list[Any], rate: float = 1000.0) -> str:
     head = (f"| controller at {rate:g} Hz | ρ (linear loop) | from 5°: | settling time | peak current | "
             f"ROA, no saturation | ROA at ±{rows[0]['u_limit_a']:g} A | ±20 % m, l, J_p (5°) |\n"
             "|---|---|---|---|---|---|---|---|")
@@ -56,7 +66,7 @@ def markdown_table(rows, rate=1000.0):
     return "\n".join(lines)
 
 
-def plot_design(model, path, rate=1000.0):
+def plot_design(model: "Model", path: "str | Path", rate: float = 1000.0) -> None:
     """theta, phi' and u from 5 deg: the paper's lq_est and bs_est vs the designed lq_est (with and without
     the 1 A clamp) at ``rate``; one run per controller, 10 plant substeps per period."""
     import matplotlib
@@ -100,7 +110,8 @@ def plot_design(model, path, rate=1000.0):
     plt.close(fig)
 
 
-def backstepping_search(model, rate=1000.0, starts=12, seed=0):
+def backstepping_search(model: "Model", rate: float = 1000.0, starts: int = 12,
+                        seed: int = 0) -> tuple[float, dict[str, float]]:
     """Minimise, over (c1, c2, lambda1, gamma2 > 0; q1, q2, q3 any sign), the largest eigenvalue modulus of the
     linearised sampled loop of bs_sf other than the one at z = 1 (Nelder-Mead from ``starts`` random points).
     Returns (best value, best gains dict)."""
@@ -109,7 +120,7 @@ def backstepping_search(model, rate=1000.0, starts=12, seed=0):
     base = paper_controller(model, "bs_sf")
     names = model.gain_names
 
-    def spec_of(v):
+    def spec_of(v: np.ndarray) -> "ControllerSpec":
         gains = list(base.gains)
         for name, value in zip(("c_1", "c_2", "lambda_1", "gamma_2"), np.exp(v[:4])):
             gains[names.index(name)] = value
@@ -117,7 +128,7 @@ def backstepping_search(model, rate=1000.0, starts=12, seed=0):
             gains[names.index(name)] = value
         return replace(base, gains=tuple(gains))
 
-    def rest(v):
+    def rest(v: np.ndarray) -> float:
         ev = np.linalg.eigvals(loop_matrix(model, spec_of(v), rate)[0])
         return float(np.max(np.delete(np.abs(ev), np.argmin(np.abs(ev - 1.0)))))
 
@@ -133,7 +144,7 @@ def backstepping_search(model, rate=1000.0, starts=12, seed=0):
     return float(best.fun), gains
 
 
-def main(argv=None):
+def main(argv: "Sequence[str] | None" = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design_report", description=__doc__)
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--plot", default=None)

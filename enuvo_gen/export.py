@@ -8,7 +8,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from . import __version__
 from .c_names import c_literal_text, export_names, mode_constant
@@ -17,6 +17,12 @@ from .conventions import packaged_conventions
 from .design import DesignLimits, design, design_json, design_toml
 from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .errors import CompileError, UnstableError, UsageError
+
+if TYPE_CHECKING:
+    import argparse
+
+    from .atomic import FolderWriter
+    from .cache import SymbolicCache
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "step_timing",
@@ -101,11 +107,11 @@ class ExportConfig:
     rate: float = 1000.0
     mode: str = DEFAULT_MODE
     saturation: float | None = None
-    params_path: str | None = None
+    params_path: str | Path | None = None
     gains: str = "design"
     allow_unstable: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.precision not in ("float", "double"):
             raise UsageError(f"precision must be float or double, not {self.precision!r}")
         if self.mode not in _CONVENTIONS.modes:
@@ -221,7 +227,7 @@ def _python_controller(config, design_text):
     return model, paper_controller(model, config.mode, params)
 
 
-def gate(folder, config, design_text=None):
+def gate(folder: Path, config: ExportConfig, design_text: str | None = None) -> "GateResult":
     """Run the controller about to be exported in closed loop with the nominal plant (docs/export.md).
 
     With a C compiler: the package's own example (the exported controller and plant C, in the export's
@@ -277,7 +283,7 @@ def _measure(folder, config):
     return rows
 
 
-def export_context(config):
+def export_context(config: ExportConfig) -> dict[str, Any]:
     """The template context of an export (every value the templates print)."""
     n_steps = int(round(DURATION_S * config.rate))
     real = config.precision
@@ -398,8 +404,9 @@ def _refusal(config, result):
             f"{result.failure} on the nominal plant; {fix}, or pass --allow-unstable")
 
 
-def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=None, saturation=None,
-             gains="design", allow_unstable=False, cache=None):
+def export_c(out_dir: str | Path, params_path: str | Path | None = None, precision: str = "float",
+             rate: float = 1000.0, mode: str | None = None, saturation: float | None = None, gains: str = "design",
+             allow_unstable: bool = False, cache: "SymbolicCache | None" = None) -> Path:
     """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
 
     Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
@@ -449,7 +456,7 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
         context["file_descriptions"]["design.toml"] = ("the designed gains (enuvo-gen design; a parameter file: "
                                                        "`--params design.toml --gains file` exports them again)")
 
-    def fill(writer):
+    def fill(writer: "FolderWriter") -> None:
         for name in sorted(sources):
             writer.write(name, sources[name])
         if design_text is not None:
@@ -466,7 +473,7 @@ def export_c(out_dir, params_path=None, precision="float", rate=1000.0, mode=Non
     return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-def run_export(args):
+def run_export(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen export-c``."""
     from .derive_cmd import command_cache
 

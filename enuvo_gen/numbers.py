@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
@@ -32,7 +33,8 @@ def _check_orders_agree(model: Model) -> None:
         raise AssertionError(f"params.GAIN_KEYS + K {file_gains} and the model's gains disagree")
 
 
-def load_checked(params_path: str | None, cache: SymbolicCache | None = None) -> tuple[Model, Parameters]:
+def load_checked(params_path: "str | Path | None",
+                 cache: SymbolicCache | None = None) -> tuple[Model, Parameters]:
     """Validated parameters plus the derived model; also checks the derived numbers (ParameterError).
 
     The file's own checks (:func:`~enuvo_gen.params.load_parameters`) run before the derivation is built.

@@ -5,6 +5,7 @@ import math
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 from pathlib import Path
 
 from .conventions import packaged_conventions
@@ -40,7 +41,7 @@ FLOAT32_MIN = 1.1754943508222875e-38
 MAX_FILE_BYTES = 1 << 20
 
 
-def default_parameter_file():
+def default_parameter_file() -> Path:
     """The paper's parameters, shipped with the package."""
     return Path(__file__).with_name("data") / "paper.toml"
 
@@ -56,10 +57,10 @@ class Parameters:
     K: tuple
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
 
-    def plant_vector(self):
+    def plant_vector(self) -> tuple[float, ...]:
         return tuple(self.plant[k] for k, _, _ in PLANT_KEYS)
 
-    def gain_vector(self, gain_set):
+    def gain_vector(self, gain_set: str) -> tuple[float, ...]:
         """Gains in controller order, followed by K_1..K_4."""
         return tuple(self.gains[gain_set][k] for k, _, _ in GAIN_KEYS) + tuple(self.K)
 
@@ -179,7 +180,7 @@ def _read_keys(path, table, prefix, spec):
     return out
 
 
-def load_parameters(path=None):
+def load_parameters(path: "str | Path | None" = None) -> Parameters:
     """Parse and validate ``path`` (default: the paper's file). Raises :class:`ParameterError`.
 
     Cheap (no derivation): every check on the file itself happens here, so a bad file is refused before
@@ -237,7 +238,7 @@ def load_parameters(path=None):
                       plant=plant, gains=gains, K=K, design=design)
 
 
-def check_mass_matrix(params, mass_matrix, samples=181):
+def check_mass_matrix(params: Parameters, mass_matrix: Callable[..., Any], samples: int = 181) -> None:
     """Require the mass matrix to be positive definite for |theta| < 90 deg.
 
     ``mass_matrix(theta, p)`` returns the 2x2 matrix (from the derived model). With positive
@@ -269,7 +270,7 @@ class DerivedFunctions:
     linearization: Callable  # (p) -> (A 4x4, B 4x1) at the upright, x = (theta, theta', phi, phi')
 
 
-def check_derived(params, functions):
+def check_derived(params: Parameters, functions: "DerivedFunctions") -> None:
     """Require the derived numbers to be finite and well-conditioned at ``params`` (ParameterError, exit 2).
 
     The mass matrix must be positive definite for |theta| < 90 deg (:func:`check_mass_matrix`); g(0), delta,
@@ -281,7 +282,7 @@ def check_derived(params, functions):
     p = params.plant_vector()
     check_mass_matrix(params, functions.mass_matrix)
 
-    def require(name, values):
+    def require(name: str, values: Any) -> None:
         values = np.atleast_1d(np.asarray(values, dtype=float))
         for index in np.ndindex(values.shape):
             v = float(values[index])
@@ -312,7 +313,7 @@ def check_derived(params, functions):
             _fail(params.path, "lq.K", "the LQ closed loop A + B K is not finite")
 
 
-def check_float_build(params, functions, rtol=1e-3):
+def check_float_build(params: Parameters, functions: "DerivedFunctions", rtol: float = 1e-3) -> None:
     """Require the derived numbers at the upright to survive float32 arithmetic (for the generated float C).
 
     Evaluates M(0), g(0), delta and the linearisation with float32 inputs and arithmetic and compares

@@ -1,5 +1,8 @@
 """The `params` command: print a commented parameter-file template, or check and list a parameter file."""
+import argparse
 import tomllib
+from pathlib import Path
+from collections.abc import Mapping, Sequence
 
 from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS, default_parameter_file, load_parameters
 
@@ -14,20 +17,20 @@ _SECTION_NOTES = {
 }
 
 
-def _number(value):
+def _number(value: float) -> str:
     """TOML text of a float that reads back as the same float."""
     text = repr(float(value))
     return text if any(ch in text for ch in ".einf") else text + ".0"
 
 
-def _string(text):
+def _string(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def _sources(path):
+def _sources(path: "Path") -> dict[str, str]:
     """{dotted key: source text} of the shipped file (its ``source`` fields)."""
     data = tomllib.loads(path.read_text(encoding="utf-8"))
-    out = {}
+    out: dict[str, str] = {}
     for name in ("plant", "lq"):
         for key, raw in data.get(name, {}).items():
             if isinstance(raw, dict) and "source" in raw:
@@ -56,7 +59,7 @@ def parameter_template() -> str:
         "",
     ]
 
-    def section(name, keys, values):
+    def section(name: str, keys: Sequence[tuple[str, str, str]], values: Mapping[str, float]) -> None:
         lines.append(f"# {_SECTION_NOTES[name]}")
         lines.append(f"[{name}]")
         width = max(len(k) for k, _, _ in keys)
@@ -78,7 +81,7 @@ def parameter_template() -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_params(args):
+def run_params(args: argparse.Namespace) -> int:
     """``params --template``: print the template; otherwise check ``--params`` and list its values."""
     if args.template:
         print(parameter_template(), end="")

@@ -164,12 +164,12 @@ def ControllerConfig(precision, n_state=_N_STATE, n_gain=_N_GAIN):  # noqa: N802
     return _structs(precision, n_state, n_gain)[1]
 
 
-def bind_controller(lib_path, precision):
-    """(dll, State, Config, real) of a compiled controller library: default_config, init and step bound
-    with their C signatures (enuvo_controller.h), names from ``enuvo_gen.c_names``."""
+def bind_controller(lib, precision):
+    """(dll, State, Config, real) of a compiled controller library (a path or a loaded CDLL): default_config,
+    init and step bound with their C signatures (enuvo_controller.h), names from ``enuvo_gen.c_names``."""
     real = c_type(precision)
     State, Config = _structs(precision, _N_STATE, _N_GAIN)
-    dll = ctypes.CDLL(str(lib_path))
+    dll = lib if isinstance(lib, ctypes.CDLL) else ctypes.CDLL(str(lib))
     default_config = getattr(dll, c_name("function", "controller", "default_config"))
     default_config.restype, default_config.argtypes = Config, [ctypes.c_int]
     init = getattr(dll, c_name("function", "controller", "init"))

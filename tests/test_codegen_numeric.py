@@ -9,10 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen_helpers import (CTypesFunction, ControllerConfig, ControllerState, casadi_eval,
+from codegen_helpers import (CTypesFunction, bind_controller, casadi_eval,
                              lambdified, library, rel_err)
 from derive.model import build_model
-from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS, STATUS_CODES, c_name
+from enuvo_gen.c_names import STATUS_CODES, c_name, mode_constant
+from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS
 from enuvo_gen.codegen.generate import DEFAULT_OUT, render_all
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.params import load_parameters
@@ -202,23 +203,14 @@ def test_baked_functions_equal_p_version_at_file_parameters(name, specs, c_libra
 # --- the controller: step = law at the current state, then forward Euler ----------------------
 
 def _controller(c_library, precision):
-    State = ControllerState(precision, SIZES["controller_state"], SIZES["gains"])
-    Config = ControllerConfig(precision, SIZES["controller_state"], SIZES["gains"])
-    real = ctypes.c_double if precision == "double" else ctypes.c_float
-    c_library.enuvo_controller_default_config.restype = Config
-    c_library.enuvo_controller_default_config.argtypes = [ctypes.c_int]
-    c_library.enuvo_controller_init.restype = ctypes.c_int
-    c_library.enuvo_controller_init.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config), real, real]
-    c_library.enuvo_controller_step.restype = ctypes.c_int
-    c_library.enuvo_controller_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(Config)] + [real] * 5 \
-        + [ctypes.POINTER(real)]
+    _, State, Config, real = bind_controller(c_library, precision)
     return State, Config, real
 
 
 def test_mode_enum_order_matches_header(rendered_sources):
     header = rendered_sources["c/enuvo_controller.h"].decode()
     for mode, value in MODES.items():
-        assert f"ENUVO_MODE_{mode.upper()} = {value}," in header
+        assert f"{mode_constant(mode)} = {value}," in header
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))

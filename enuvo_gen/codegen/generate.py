@@ -1,4 +1,5 @@
 """generate_all(out_dir): every artefact of generated/, written atomically; check = generate and diff."""
+import argparse
 import hashlib
 import json
 import os
@@ -6,9 +7,14 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .. import __version__
 from ..errors import StaleError
+
+if TYPE_CHECKING:
+    from ..atomic import FolderWriter
+    from ..cache import SymbolicCache
 
 __all__ = ["GenerateConfig", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
            "DEFAULT_OUT", "MANIFEST", "regenerate_command"]
@@ -24,14 +30,14 @@ class GenerateConfig:
 
     params_path: str | None = None
     templates_dir: str | None = None
-    cache: object = None
+    cache: "SymbolicCache | None" = None
 
 
 def _sha256(blob):
     return hashlib.sha256(blob).hexdigest()
 
 
-def render_all(config=GenerateConfig()):
+def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     """Return {relative path: bytes} of every generated file (nothing is written)."""
     import casadi  # noqa: F401  (fail early with a clear import error)
 
@@ -111,7 +117,7 @@ def _check_templates(config):
         environment(config.templates_dir)
 
 
-def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+def generate_all(out_dir: "str | Path" = DEFAULT_OUT, config: GenerateConfig = GenerateConfig()) -> list[str]:
     """Render everything, then swap it into ``out_dir`` in one step (:mod:`enuvo_gen.atomic`).
 
     ``out_dir`` must be new, empty or a previous generation (its manifest.json, every file listed there);
@@ -126,7 +132,7 @@ def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
     _check_templates(config)
     files = render_all(config)  # raises before anything is written
 
-    def fill(writer):
+    def fill(writer: "FolderWriter") -> None:
         for name in sorted(files):
             if name != MANIFEST:
                 writer.write(name, files[name])
@@ -136,7 +142,7 @@ def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
     return sorted(files)
 
 
-def check(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+def check(out_dir: "str | Path" = DEFAULT_OUT, config: GenerateConfig = GenerateConfig()) -> list[str]:
     """Names of files that differ from a fresh generation (missing, changed or extra)."""
     return [name for name, _ in stale_report(out_dir, config)]
 
@@ -166,7 +172,8 @@ def _stale_reason(name, blob, old, fresh):
     return ", ".join(reasons) or "generator output changed"
 
 
-def stale_report(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+def stale_report(out_dir: "str | Path" = DEFAULT_OUT,
+                 config: GenerateConfig = GenerateConfig()) -> list[tuple[str, str]]:
     """[(name, reason)] for every file that differs from a fresh generation, sorted by name."""
     _check_templates(config)
     files = render_all(config)
@@ -198,7 +205,7 @@ def _config(args):
                           cache=command_cache(args))
 
 
-def regenerate_command(args, out):
+def regenerate_command(args: argparse.Namespace, out: "str | Path") -> str:
     """The exact ``enuvo-gen generate`` command line that regenerates ``out`` with the same inputs."""
     import shlex
 
@@ -210,14 +217,14 @@ def regenerate_command(args, out):
     return shlex.join(parts)
 
 
-def run_generate(args):
+def run_generate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else DEFAULT_OUT
     names = generate_all(out, _config(args))
     print(f"wrote {out}{os.sep} ({len(names)} files)")
     return 0
 
 
-def run_check(args):
+def run_check(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else DEFAULT_OUT
     if out.exists() and not out.is_dir():
         from ..errors import OutputError

@@ -60,7 +60,7 @@ DEFAULT_SGN_WIDTH = 1e-6
 MAX_RHS_CALLS = 2_000_000
 
 
-def _index(names, name):
+def _index(names: Sequence[str], name: str) -> int:
     return list(names).index(name)
 
 
@@ -139,7 +139,7 @@ class ContinuousResult:
     nfev: int
 
 
-def _u_along(rhs_f, W, params):
+def _u_along(rhs_f: ca.Function, W: np.ndarray, params: Sequence[Any]) -> np.ndarray:
     """The law's u at every row of W, in one mapped call (parameters broadcast)."""
     if len(W) == 0:
         return np.zeros(0)

@@ -74,7 +74,7 @@ def max_abs_u(run: "Run") -> float:
     return m if extra is None or not math.isfinite(extra) else max(m, float(extra))
 
 
-def _f(v):
+def _f(v: float) -> float | None:
     v = float(v)
     return v if math.isfinite(v) else None
 

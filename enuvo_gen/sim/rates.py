@@ -99,18 +99,19 @@ def spectral_radius(model: "Model", spec: ControllerSpec, rate: float) -> float:
     return float(max(abs(np.linalg.eigvals(Phi))))
 
 
-def _verdict(sim, spec, deg, rate, duration, check=False, criterion=None):
+def _verdict(sim: Simulator, spec: ControllerSpec, deg: float, rate: float, duration: float, check: bool = False,
+             criterion: tuple[str, ...] | None = None) -> tuple[bool, Any, Any]:
     s = sim.with_options(replace(sim.options, rate=rate))
     x0 = initial_state(deg)
     if not check:
         run = s.sampled_batch(spec, [x0], duration)[0]
         return recovered(run), None, run
-    run, record = checked_batch(s, spec, [x0], duration, **({} if criterion is None else
-                                                            {"criterion": criterion}))[0]
+    options: dict[str, Any] = {} if criterion is None else {"criterion": criterion}
+    run, record = checked_batch(s, spec, [x0], duration, **options)[0]
     return recovered(run), record, run
 
 
-def _describe(run):
+def _describe(run: Any) -> dict[str, Any]:
     ts = None if run.fell else settling_time(run.t, run.plant("theta"))
     return {"fell": bool(run.fell), "t_end_s": run.t_end, "settling_time_s": ts,
             "max_abs_u_A": max_abs_u(run), "recovered": recovered(run)}

@@ -27,7 +27,7 @@ ROA_ANGLES = tuple(float(d) for d in range(1, 90))
 ROBUST_KEYS = ("m", "l", "J_p")
 
 
-def _progress(total, desc, enabled):
+def _progress(total: int, desc: str, enabled: bool) -> Any:
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=not enabled, leave=False)
@@ -61,8 +61,9 @@ def region_of_attraction(sim: "Simulator", specs: "Sequence[ControllerSpec]", du
     return out
 
 
-def robustness(sim: "Simulator", model: "Model", specs: "Sequence[ControllerSpec]", samples: int = 200, seed=1, spread=0.2, theta0_deg=5.0, duration=10.0,
-               progress=True):
+def robustness(sim: "Simulator", model: "Model", specs: "Sequence[ControllerSpec]", samples: int = 200,
+               seed: int = 1, spread: float = 0.2, theta0_deg: float = 5.0, duration: float = 10.0,
+               progress: bool = True) -> dict[str, Any]:
     """Monte-Carlo: m, l, J_p of the plant each scaled by U(1 - spread, 1 + spread) (seeded),
     against every controller's unchanged nominal model. Fraction recovered (with a converged verdict:
     the run repeated with the plant substep halved agrees), number unconverged, worst settling time."""
@@ -70,7 +71,7 @@ def robustness(sim: "Simulator", model: "Model", specs: "Sequence[ControllerSpec
     idx = [names.index(k) for k in ROBUST_KEYS]
     rng = np.random.default_rng(seed)
     factors = rng.uniform(1 - spread, 1 + spread, size=(samples, len(idx)))
-    result = {"samples": samples, "seed": seed, "spread": spread, "theta0_deg": theta0_deg,
+    result: dict[str, Any] = {"samples": samples, "seed": seed, "spread": spread, "theta0_deg": theta0_deg,
               "perturbed": list(ROBUST_KEYS), "duration_s": duration, "controllers": {}}
     with _progress(len(specs) * samples, "robustness", progress) as bar:
         for spec in specs:
