@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.c_names import mode_constant
+from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
 
 #: Every test here compiles C (the generated or exported controller) with the host compiler.
@@ -87,12 +87,16 @@ int main(void)
 }
 """
 
-EXPECTED = {  # name -> status (NULL_POINTER 1, NOT_INITIALISED 2, BAD_DT 3, BAD_MEASUREMENT 4, BAD_CONFIG 5,
-    # NONFINITE_RESULT 6); every non-OK status must give u = 0 and leave the state unchanged
-    "init_nan_theta0": 4, "init_inf_phi0": 4, "init_ok": 0, "good": 0, "nan_theta": 4, "inf_phi": 4,
-    "nan_dt": 3, "inf_dt": 3, "ninf_dt": 3, "zero_dt": 3, "nan_u_max_saturating": 5,
-    "nan_u_max_not_saturating": 5, "inf_u_max": 5, "negative_u_max": 5, "nan_gains": 6, "good_again": 0,
-}
+_STATUS = {suffix: value for suffix, value, _ in STATUS_CODES}
+#: probe -> expected status (enuvo_gen.c_names.STATUS_CODES); every non-OK status must give u = 0 and leave the
+#: state unchanged.
+EXPECTED = {name: _STATUS[suffix] for suffix, names in {
+    "OK": ("init_ok", "good", "good_again"),
+    "BAD_MEASUREMENT": ("init_nan_theta0", "init_inf_phi0", "nan_theta", "inf_phi"),
+    "BAD_DT": ("nan_dt", "inf_dt", "ninf_dt", "zero_dt"),
+    "BAD_CONFIG": ("nan_u_max_saturating", "nan_u_max_not_saturating", "inf_u_max", "negative_u_max"),
+    "NONFINITE_RESULT": ("nan_gains",),
+}.items() for name in names}
 MODES = {mode: mode_constant(mode) for mode in packaged_conventions().mode_enum}
 
 
