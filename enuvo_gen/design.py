@@ -119,7 +119,7 @@ def spectral_radius(F: np.ndarray) -> float:
 _JACOBIANS: dict[Any, Any] = {}
 
 
-def _law_jacobians(model, mode):
+def _law_jacobians(model: "Model", mode: str) -> Any:
     """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once."""
     import casadi as ca
 
@@ -167,7 +167,7 @@ def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
     return F[np.ix_(keep, keep)], [names[j] for j in keep]
 
 
-def _pairs(values):
+def _pairs(values: np.ndarray) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in sorted(values, key=lambda z: (z.real, z.imag))]
 
 
@@ -279,7 +279,7 @@ def design_command(params_path: "str | Path | None" = None, rate: float = DEFAUL
 
 # ------------------------------------------------------------------------------- output
 
-def _toml_value(v):
+def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
@@ -291,7 +291,7 @@ def _toml_value(v):
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
-def _entry(value, unit, source):
+def _entry(value: Any, unit: str, source: str) -> str:
     return "{ " + f"value = {_toml_value(value)}, unit = {_toml_value(unit)}, source = {_toml_value(source)}" + " }"
 
 
@@ -364,7 +364,7 @@ def design_toml(d: "Design") -> str:
     return "\n".join(lines) + "\n"
 
 
-def _written_by_design(path):
+def _written_by_design(path: Path) -> bool:
     """True if ``path`` starts with the header design_toml writes (only such a file may be replaced)."""
     try:
         with open(path, "rb") as f:

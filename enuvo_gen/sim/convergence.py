@@ -18,7 +18,7 @@ A run that fails its criterion is *unconverged*: reported as such, never as a fi
 """
 import math
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .continuous import uses_switching
 from .metrics import max_abs_u, recovered, settling_time
@@ -55,14 +55,14 @@ def refinements(model: "Model", spec: "ControllerSpec", options: "SimOptions") -
     return [("substep/2", replace(options, max_substep=options.substep / 2))]
 
 
-def _rel(a, b):
+def _rel(a: float | None, b: float | None) -> float | None:
     if a is None or b is None:
         return None if a is None and b is None else math.inf
     scale = max(abs(a), abs(b))
     return 0.0 if scale == 0 else abs(a - b) / scale
 
 
-def _numbers(run):
+def _numbers(run: "Run") -> dict[str, Any]:
     ts = None if run.fell else settling_time(run.t, run.plant("theta"))
     return {"fell": bool(run.fell), "reason": run.reason, "recovered": recovered(run),
             "t_end_s": run.t_end, "settling_time_s": ts, "max_abs_u_A": max_abs_u(run)}
@@ -87,7 +87,7 @@ def compare(ref: "Run", other: "Run", criterion: tuple[str, ...] = FULL) -> dict
             "agree": bool(agree)}
 
 
-def _how(run):
+def _how(run: "Run") -> dict[str, Any]:
     e = dict(run.extra or {})
     keys = ("integrator", "rtol", "atol", "sgn_width", "substep_s", "step_s")
     return {k: e[k] for k in keys if k in e}
@@ -112,7 +112,8 @@ def checked_batch(sim: "Simulator", spec: "ControllerSpec", x0s: list, duration:
             for j, run in enumerate(runs)]
 
 
-def _batch(sim, spec, x0s, duration, p_plants):
+def _batch(sim: "Simulator", spec: "ControllerSpec", x0s: list, duration: float,
+           p_plants: list | None) -> list["Run"]:
     if sim.options.continuous:
         return sim.continuous_batch(spec, x0s, duration, p_plants)
     return sim.sampled_batch(spec, x0s, duration, p_plants)

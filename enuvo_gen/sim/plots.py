@@ -25,7 +25,7 @@ _PANELS = {
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
 
-def _pyplot():
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -34,13 +34,13 @@ def _pyplot():
     return plt
 
 
-def _true_g_Gamma(model, run):
+def _true_g_Gamma(model: "Model", run: "Run") -> tuple[np.ndarray, np.ndarray]:
     f = model["reduced"]
     g, _, Gamma = f.map(len(run.t))(run.plant("theta"), run.plant("theta_d"), list(run.p_plant))
     return np.asarray(g, dtype=float).ravel(), np.asarray(Gamma, dtype=float).ravel()
 
 
-def _run_label(run, by_controller, converged=True):
+def _run_label(run: "Run", by_controller: bool, converged: bool = True) -> str:
     head = run.controller if by_controller else f"$\\theta(0)$ = {math.degrees(run.theta0):g} deg"
     if run.fell:
         head += f" ({run.reason} at {run.t_end:.3g} s)"
@@ -49,13 +49,13 @@ def _run_label(run, by_controller, converged=True):
     return head
 
 
-def _upright(run):
+def _upright(run: "Run") -> slice:
     """Samples while the robot was up: a sampled run's last sample lies past the fall."""
     n = len(run.t) - 1 if (run.fell and not run.continuous and len(run.t) > 1) else len(run.t)
     return slice(0, n)
 
 
-def _curves(model, run, name):
+def _curves(model: "Model", run: "Run", name: str) -> list[tuple[np.ndarray, dict[str, Any]]]:
     """[(values, style)] of panel ``name`` for one run, on the samples while it was up."""
     k = _upright(run)
     if name in _PANELS:
@@ -66,7 +66,7 @@ def _curves(model, run, name):
     return [(Gamma[k], {"lw": 1.0}), (run.controller_state("Gammahat")[k], {"lw": 1.6, "ls": "--"})]
 
 
-def _symlog_threshold(peaks):
+def _symlog_threshold(peaks: "Sequence[float]") -> float | None:
     """Symlog when one curve's peak exceeds the tamest by more than 30x: linear up to the tamest
     peak (but at least 1/1000 of the largest, so the axis spans at most three decades per sign)."""
     peaks = [p for p in peaks if p > 0 and math.isfinite(p)]

@@ -129,7 +129,8 @@ class Run:
         return self.s[:, _CONVENTIONS.controller_state_names.index(name)]
 
 
-def _truncate(t, x, s, u):
+def _truncate(t: np.ndarray, x: np.ndarray, s: np.ndarray, u: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, str]:
     """Cut the trajectory at the first fall or non-finite state; (t, x, s, u, fell, reason)."""
     bad_theta = np.abs(x[:, _THETA]) >= FALL_ANGLE
     finite = np.isfinite(x).all(axis=1) & np.isfinite(s).all(axis=1)
@@ -187,7 +188,7 @@ class Simulator:
             self._steps[key] = f
         return self._steps[key]
 
-    def _horizon(self, duration):
+    def _horizon(self, duration: float) -> int:
         if not (duration > 0 and math.isfinite(duration)):
             raise SimulationError(f"duration must be a positive number of seconds, got {duration!r}")
         n = int(round(duration * self.options.rate))
@@ -197,7 +198,8 @@ class Simulator:
             raise SimulationError(f"{n} samples is too many (duration x rate > 2e7)")
         return n
 
-    def _rollout(self, spec, w0, p_plant, n):
+    def _rollout(self, spec: "ControllerSpec", w0: np.ndarray, p_plant: Sequence[float],
+                 n: int) -> tuple[np.ndarray, np.ndarray]:
         """n steps from w0 by repeated chunk calls through NumPy buffers; stops after a fall."""
         f = self.chunk(spec.mode)
         m = -(-n // CHUNK)
@@ -255,7 +257,7 @@ class Simulator:
         return runs
 
     # -- continuous time ------------------------------------------------------------------
-    def _macro(self, mode):
+    def _macro(self, mode: str) -> Any:
         opts = self.options
         n_inner = max(1, int(round(1.0 / (opts.output_rate * opts.continuous_step))))
         key = (mode, opts.continuous_step, n_inner)
@@ -302,10 +304,11 @@ class Simulator:
                             duration, tuple(pp), True, None, extra))
         return runs
 
-    def _rk4_batch(self, spec, x0s, duration, p_plants=None):
+    def _rk4_batch(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                   p_plants: Sequence[Sequence[float]] | None = None) -> list[Run]:
         """The former continuous-time scheme: fixed-step RK4 (step ``continuous_step``), no error
         control. Kept to show that its verdicts flip with the step (tests); never used for a finding."""
-        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]  # type: ignore[misc]
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
         if not (duration > 0 and math.isfinite(duration)):
