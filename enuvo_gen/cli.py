@@ -45,7 +45,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
 
 
-def _finite_positive(text):
+def _finite_positive(text: str) -> float:
     """A finite positive float (argparse type of export-c's --rate and --saturation)."""
     try:
         value = float(text)
@@ -56,7 +56,7 @@ def _finite_positive(text):
     return value
 
 
-def _nonnegative_int(text):
+def _nonnegative_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -66,20 +66,20 @@ def _nonnegative_int(text):
     return value
 
 
-def _positive_int(text):
+def _positive_int(text: str) -> int:
     value = _nonnegative_int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, not {text!r}")
     return value
 
 
-def _add_params(p):
+def _add_params(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="FILE", default=None,
                    help="parameter file (TOML, SI units; template: enuvo-gen params --template) "
                         "(default: the paper's values shipped with enuvo-gen)")
 
 
-def _add_cache(p):
+def _add_cache(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-cache", action="store_true",
                    help="derive and verify from scratch, neither reading nor writing the cache (default: use it)")
     p.add_argument("--cache-dir", metavar="DIR", default=None,
@@ -211,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _resolve_cache(args):
+def _resolve_cache(args: argparse.Namespace) -> None:
     """Fill in the default cache folder (the environment is read here, never in library code)."""
     if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
         from .cache import user_cache_dir
@@ -219,7 +219,7 @@ def _resolve_cache(args):
         args.cache_dir = str(user_cache_dir())
 
 
-def _report_cache(args):
+def _report_cache(args: argparse.Namespace) -> None:
     """``--verbose``: where the cache is and what it served, on stderr."""
     if not getattr(args, "verbose", False):
         return
@@ -235,7 +235,7 @@ def _report_cache(args):
         print(f"cache: {name}: {event} ({cache.path(name)})", file=sys.stderr)
 
 
-def _run(args):
+def _run(args: argparse.Namespace) -> int:
     module_name, func_name = COMMANDS[args.command].split(":")
     try:
         func = getattr(importlib.import_module(module_name), func_name)

@@ -132,7 +132,7 @@ class ExportConfig:
 _RENDERED: dict = {}
 
 
-def _render_c(path, cache=None):
+def _render_c(path: Any, cache: "SymbolicCache | None" = None) -> dict[str, bytes]:
     """{relative path: bytes} of a generation for the parameter file ``path`` (cached per file content for
     the process: a test session renders each file once)."""
     from .codegen.generate import GenerateConfig, render_all
@@ -143,7 +143,8 @@ def _render_c(path, cache=None):
     return _RENDERED[key]
 
 
-def _sources(config, design_text=None, cache=None):
+def _sources(config: ExportConfig, design_text: str | None = None,
+             cache: "SymbolicCache | None" = None) -> dict[str, bytes]:
     """{file name: bytes} of the generated C of the chosen precision for the parameter file (or the design)."""
     sub = "c" if config.precision == "double" else "c_float"
     if design_text is not None:
@@ -170,7 +171,7 @@ class GateResult:
     failure: str
 
 
-def _gate_runs_c(folder, config):
+def _gate_runs_c(folder: Path, config: ExportConfig) -> list[Any]:
     """Build the package's own example with the host cc and run it from each gate angle, twice
     (SUBSTEPS and 2*SUBSTEPS RK4 plant substeps per period); rows as in :class:`GateResult`."""
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -193,7 +194,7 @@ def _gate_runs_c(folder, config):
     return runs
 
 
-def _gate_runs_python(config, design_text):
+def _gate_runs_python(config: ExportConfig, design_text: str | None) -> list[Any]:
     """No C compiler: the same runs on enuvo-gen's Python sampled-data simulator (double)."""
     from .design_check import balanced
     from .sim.simulate import SimOptions, Simulator
@@ -210,7 +211,7 @@ def _gate_runs_python(config, design_text):
     return sorted(runs)
 
 
-def _python_controller(config, design_text):
+def _python_controller(config: ExportConfig, design_text: str | None) -> tuple[Any, Any]:
     """(model, ControllerSpec) of what is exported, for enuvo-gen's Python simulator."""
     from .params import load_parameters
     from .sim.controllers import paper_controller
@@ -250,7 +251,7 @@ def gate(folder: Path, config: ExportConfig, design_text: str | None = None) -> 
     return GateResult(how, tuple(runs), False, f"from {angle:g} deg {what}")
 
 
-def _measure(folder, config):
+def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     """Object sizes and the step function's stack use, host gcc -O2 and (float) Cortex-M4F -O2.
 
     Returns a list of dicts (target, compiler, text, data, bss, stack) for every compiler present;
@@ -346,7 +347,7 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
     }
 
 
-def _regenerate_command(config):
+def _regenerate_command(config: ExportConfig) -> str:
     parts = ["enuvo-gen export-c --out DIR"]
     if config.params_path is not None:
         parts.append(f"--params {Path(config.params_path).name}")
@@ -363,7 +364,7 @@ def _regenerate_command(config):
 _CLEAN_HINT = " (`make clean` removes what make built)"
 
 
-def _check_out(out):
+def _check_out(out: Path) -> None:
     from .atomic import check_folder
 
     check_folder(out, EXPORT_MARKER, "an enuvo-gen export", hint=_CLEAN_HINT)
@@ -372,7 +373,7 @@ def _check_out(out):
 _EVIDENCE: dict[Any, Any] = {}
 
 
-def _evidence(config, design_text, u_limit):
+def _evidence(config: ExportConfig, design_text: str | None, u_limit: float | None) -> Any:
     """design_check.summary of what is exported (Python sampled-data simulator, converged in the substep);
     cached per process for the same controller, rate and limit (it does not depend on the precision)."""
     blob = Path(config.params_path).read_bytes() if config.params_path else b""
@@ -382,7 +383,7 @@ def _evidence(config, design_text, u_limit):
     return _EVIDENCE[key]
 
 
-def _evidence_uncached(config, design_text, u_limit):
+def _evidence_uncached(config: ExportConfig, design_text: str | None, u_limit: float | None) -> Any:
     from .design_check import summary
 
     model, spec = _python_controller(config, design_text)
@@ -391,7 +392,7 @@ def _evidence_uncached(config, design_text, u_limit):
     return summary(model, spec, config.rate, u_limit), rows
 
 
-def _refusal(config, result):
+def _refusal(config: ExportConfig, result: "GateResult") -> str:
     """The one line export-c prints when the gate fails: what failed, where, and the design command to run."""
     params = f" --params {config.params_path}" if config.params_path else ""
     if config.gains == "design":

@@ -3,9 +3,9 @@ import difflib
 import hashlib
 import math
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 from pathlib import Path
 
 from .conventions import packaged_conventions
@@ -65,11 +65,11 @@ class Parameters:
         return tuple(self.gains[gain_set][k] for k, _, _ in GAIN_KEYS) + tuple(self.K)
 
 
-def _fail(path, key, problem):
+def _fail(path: Any, key: str, problem: str) -> NoReturn:
     raise ParameterError(f"{path}: {_show(key)}: {problem}")
 
 
-def _show(text, limit=60):
+def _show(text: object, limit: int = 60) -> str:
     """``text`` on one line and short: control characters escaped, long names cut."""
     text = str(text)
     if text.isprintable() and len(text) <= limit:
@@ -78,7 +78,7 @@ def _show(text, limit=60):
     return escaped if len(escaped) <= limit else escaped[:limit] + "..."
 
 
-def _describe(raw):
+def _describe(raw: Any) -> str:
     """A short description of a value that is not a number (never the whole of a huge or deep value)."""
     if isinstance(raw, str):
         return repr(_show(raw, 40)) if raw.isprintable() and len(raw) <= 40 else f"'{_show(raw, 40)}'"
@@ -95,7 +95,7 @@ def _describe(raw):
     return f"a date/time ({_show(str(raw), 40)})"
 
 
-def _float32_problem(value):
+def _float32_problem(value: float) -> str | None:
     """Why ``value`` cannot go into the generated float C, or None."""
     if abs(value) > FLOAT32_MAX:
         return f"{value!r} overflows float32 (largest {FLOAT32_MAX:.4g}); the generated float C would hold inf"
@@ -105,7 +105,7 @@ def _float32_problem(value):
     return None
 
 
-def _suggest(key, known):
+def _suggest(key: str, known: Sequence[str]) -> str:
     """The closest known key, exact case first (m and M are different parameters)."""
     close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.3)
     if not close:
@@ -114,7 +114,7 @@ def _suggest(key, known):
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def _number(path, key, raw, unit):
+def _number(path: Any, key: str, raw: Any, unit: str | None) -> float:
     """A finite float from a number or from {value = number, unit = ..., source = ...}."""
     if isinstance(raw, dict):
         raw = _entry_value(path, key, raw, unit)
@@ -134,7 +134,7 @@ def _number(path, key, raw, unit):
     return value
 
 
-def _entry_value(path, key, raw, unit):
+def _entry_value(path: Any, key: str, raw: Any, unit: str | None) -> Any:
     """The value of an entry table {value = ..., unit = ..., source = ...}; checks fields and unit."""
     extra = set(raw) - {"value", "unit", "source"}
     if extra:
@@ -149,14 +149,14 @@ def _entry_value(path, key, raw, unit):
     return raw["value"]
 
 
-def _check_rule(path, key, value, rule):
+def _check_rule(path: Any, key: str, value: float, rule: str) -> None:
     if rule == "positive" and value <= 0:
         _fail(path, key, f"must be positive, got {value!r}")
     if rule == "nonnegative" and value < 0:
         _fail(path, key, f"must be zero or positive, got {value!r}")
 
 
-def _table(path, data, name, shown=None):
+def _table(path: Any, data: dict[str, Any], name: str, shown: str | None = None) -> Any:
     shown = shown or name
     if name not in data:
         _fail(path, shown, "missing section")
@@ -165,7 +165,7 @@ def _table(path, data, name, shown=None):
     return data[name]
 
 
-def _read_keys(path, table, prefix, spec):
+def _read_keys(path: Any, table: Any, prefix: str, spec: Sequence[tuple[str, str, str]]) -> dict[str, float]:
     known = [k for k, _, _ in spec]
     for key in table:
         if key not in known:

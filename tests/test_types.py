@@ -22,7 +22,7 @@ def test_mypy_config_lists_modules_that_exist():
     config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mypy"]
     for path in config["files"]:
         assert (ROOT / path).exists(), path
-    for override in config["overrides"]:
+    for override in config.get("overrides", []):
         for module in override["module"]:
             rel = module.removesuffix(".*").replace(".", "/")
             assert (ROOT / rel).is_dir() or (ROOT / f"{rel}.py").is_file(), module

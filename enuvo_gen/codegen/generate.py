@@ -7,7 +7,7 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .. import __version__
 from ..errors import StaleError
@@ -33,7 +33,7 @@ class GenerateConfig:
     cache: "SymbolicCache | None" = None
 
 
-def _sha256(blob):
+def _sha256(blob: bytes) -> str:
     return hashlib.sha256(blob).hexdigest()
 
 
@@ -52,7 +52,7 @@ def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     model, params = load_checked(config.params_path, config.cache)
     check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
     specs = build_specs(model)
-    files = {}
+    files: dict[str, bytes] = {}
     # C sources first: a broken template fails before any other work.
     c_files, templates_used = _render_c(specs, model, params, controller_config(model, params), config)
     files.update(c_files)
@@ -67,7 +67,8 @@ def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     return files
 
 
-def _render_c(specs, model, params, config_dict, config):
+def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
+              config: GenerateConfig) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
     """render_c_sources; with a cache, the printed C bodies (they depend on the derivation only, not on
     the numbers or the templates) are served from its ``c-bodies`` entry and stored there when new."""
     from .c_printer import reusing_bodies
@@ -84,7 +85,7 @@ def _render_c(specs, model, params, config_dict, config):
     return result
 
 
-def _manifest(files, params, templates_used):
+def _manifest(files: dict[str, bytes], params: Any, templates_used: Any) -> bytes:
     """Provenance: hash of every file, the tool version, the parameter file and each template.
 
     ``file_templates`` says which templates rendered which file, so ``check`` can tell a hand
@@ -109,7 +110,7 @@ def _manifest(files, params, templates_used):
 MANIFEST = "manifest.json"
 
 
-def _check_templates(config):
+def _check_templates(config: GenerateConfig) -> None:
     """A --templates folder that does not exist is an error before any derivation work."""
     if config.templates_dir is not None:
         from .jinja_env import environment
@@ -147,14 +148,14 @@ def check(out_dir: "str | Path" = DEFAULT_OUT, config: GenerateConfig = Generate
     return [name for name, _ in stale_report(out_dir, config)]
 
 
-def _read_manifest(out_dir):
+def _read_manifest(out_dir: "str | Path") -> dict[str, Any]:
     try:
         return json.loads((Path(out_dir) / "manifest.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return {}
 
 
-def _stale_reason(name, blob, old, fresh):
+def _stale_reason(name: str, blob: bytes, old: dict[str, Any], fresh: dict[str, Any]) -> str:
     """Why the file ``name`` (bytes ``blob`` on disk) differs from a fresh generation."""
     recorded = old.get("files", {}).get(name)
     if recorded is None:
@@ -198,7 +199,7 @@ def stale_report(out_dir: "str | Path" = DEFAULT_OUT,
     return sorted(stale)
 
 
-def _config(args):
+def _config(args: argparse.Namespace) -> GenerateConfig:
     from ..derive_cmd import command_cache
 
     return GenerateConfig(params_path=args.params, templates_dir=getattr(args, "templates", None),

@@ -37,7 +37,7 @@ CONVERGENCE_KEYS = {
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
-def _check_plot(args):
+def _check_plot(args: argparse.Namespace) -> None:
     """--plot must name a new or existing image file in an existing, writable folder (checked before the run)."""
     if getattr(args, "plot", None):
         from enuvo_gen.atomic import check_file_destination
@@ -45,7 +45,7 @@ def _check_plot(args):
         check_file_destination(args.plot, "--plot", PLOT_SUFFIXES)
 
 
-def _params(args):
+def _params(args: argparse.Namespace) -> "Parameters | None":
     """The --params file, validated the way every command validates it (file checks first, cheap)."""
     if getattr(args, "params", None) is None:
         return None
@@ -54,7 +54,7 @@ def _params(args):
     return load_parameters(args.params)
 
 
-def _check_derived(model, params):
+def _check_derived(model: Model, params: "Parameters | None") -> None:
     """The derived-number checks of generate, evaluated with the CasADi functions of generated/."""
     if params is None:
         return
@@ -94,7 +94,7 @@ def simulate_scenario_checked(model: Model, name: str, options: SimOptions = Sim
     return sc, [row for spec, x0s in batches for row in checked_batch(sim, spec, x0s, duration)]
 
 
-def _row(run, record):
+def _row(run: Run, record: dict[str, Any]) -> dict[str, Any]:
     row = metrics(run)
     for key in ("integrator", "rtol", "atol", "sgn_width", "substep_s"):
         row[key] = record.get(key)
@@ -104,7 +104,7 @@ def _row(run, record):
     return row
 
 
-def _fmt(v, spec):
+def _fmt(v: Any, spec: str) -> str:
     if v is None:
         return "-"
     if isinstance(v, bool):
@@ -207,7 +207,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _rate_cell(a):
+def _rate_cell(a: dict[str, Any]) -> str:
     if a["status"] == "found":
         return f"{a['rate_hz']:.4g} Hz"
     if a["status"] == "below":
@@ -271,6 +271,6 @@ def run_rates(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wrote(path, json_on_stdout):
+def _wrote(path: Any, json_on_stdout: bool) -> None:
     """Say what was written; on stderr when stdout carries JSON (so it stays parseable)."""
     print(f"wrote {path}", file=sys.stderr if json_on_stdout else sys.stdout)
