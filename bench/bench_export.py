@@ -22,6 +22,7 @@ For each (precision, mode) in {double, float} x {bs_est, bs_sf, lq_est} the cont
 
 Run: .venv/bin/python bench/bench_export.py
 """
+import json
 import shutil
 import subprocess
 import sys
@@ -31,10 +32,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from enuvo_gen.c_names import mode_constant  # noqa: E402
+from enuvo_gen.conventions import packaged_conventions  # noqa: E402
+
 N_HOST = 1_000_000
 N_TARGET = 10_000
 REPEATS = 3
-CASES = [(precision, mode) for precision in ("double", "float") for mode in ("bs_est", "bs_sf", "lq_est")]
+CASES = [(precision, mode) for precision in ("double", "float") for mode in packaged_conventions().mode_enum]
 ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 #: SysTick ticks per instruction under -icount shift=0: 1 ns per instruction, 25 MHz SysTick clock.
 INSNS_PER_TICK = 40
@@ -170,7 +174,6 @@ int main(void)
 #endif
 """
 
-_MODE_ENUM = {"bs_est": "ENUVO_MODE_BS_EST", "bs_sf": "ENUVO_MODE_BS_SF", "lq_est": "ENUVO_MODE_LQ_EST"}
 
 
 def _fields(line):
@@ -181,7 +184,7 @@ def _fields(line):
 def _host(folder, precision, mode):
     exe = folder / "bench_host"
     cmd = ["gcc", "-std=c99", "-O2", "-D_POSIX_C_SOURCE=199309L", f"-DREAL={precision}",
-           f"-DMODE={_MODE_ENUM[mode]}", f"-DNCALLS={N_HOST}L", "-I.", "-o", str(exe), "bench.c",
+           f"-DMODE={mode_constant(mode)}", f"-DNCALLS={N_HOST}L", "-I.", "-o", str(exe), "bench.c",
            "enuvo_controller.c", "-lm"]
     subprocess.run(cmd, cwd=folder, check=True)
     runs = [_fields(subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout)
@@ -190,12 +193,12 @@ def _host(folder, precision, mode):
     return float(best["ns_per_step"]), int(best["non_ok"])
 
 
-def _target(folder, precision, mode):
+def m4_instructions(folder, precision, mode):
     if shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None:
         return None
     elf = folder / "bench.elf"
     cmd = ["arm-none-eabi-gcc", "-std=c99", "-O2", *ARM_FLAGS, "-DON_TARGET", f"-DREAL={precision}",
-           f"-DMODE={_MODE_ENUM[mode]}", f"-DNCALLS={N_TARGET}L", "--specs=rdimon.specs", "-nostartfiles",
+           f"-DMODE={mode_constant(mode)}", f"-DNCALLS={N_TARGET}L", "--specs=rdimon.specs", "-nostartfiles",
            "-T", "qemu/mps2_an386.ld", "-I.", "-o", str(elf), "bench.c", "enuvo_controller.c",
            "qemu/startup_mps2.c", "-lm"]
     subprocess.run(cmd, cwd=folder, check=True)
@@ -213,6 +216,24 @@ def _target(folder, precision, mode):
             "non_ok": int(r["non_ok"]), "dwt": int(r["dwt_cyccnt_delta"])}
 
 
+#: The result file the exported README quotes (package data: the README is rendered from a wheel too).
+RESULTS = ROOT / "enuvo_gen" / "data" / "step_timing.json"
+
+
+def _write_results(rows, gcc, arm):
+    doc = {
+        "what": "cost of one enuvo_controller_step, paper's parameters, written by bench/bench_export.py",
+        "host": f"gcc {gcc} -O2, x86-64, {N_HOST:.0e} calls, best of {REPEATS}, shared 2-core machine "
+                "(an upper bound, +-20 % noise)",
+        "cortex_m4f": f"arm-none-eabi-gcc {arm} -O2 -mfpu=fpv4-sp-d16 -mfloat-abi=hard, qemu mps2-an386 -icount "
+                      "shift=0, SysTick, loop overhead subtracted (deterministic; double is soft-float there)",
+        "rows": [{"precision": precision, "mode": mode, "host_ns_per_step": round(ns, 1),
+                  "m4_instructions_per_step": round(tgt["net"], 1)} for precision, mode, ns, _, tgt in rows],
+    }
+    RESULTS.write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"wrote {RESULTS.relative_to(ROOT)}")
+
+
 def main():
     from enuvo_gen.export import export_c
 
@@ -222,7 +243,7 @@ def main():
             folder = export_c(Path(tmp) / f"{precision}_{mode}", precision=precision, mode=mode)
             (folder / "bench.c").write_text(HARNESS)
             ns, bad = _host(folder, precision, mode)
-            rows.append((precision, mode, ns, bad, _target(folder, precision, mode)))
+            rows.append((precision, mode, ns, bad, m4_instructions(folder, precision, mode)))
         gcc = subprocess.run(["gcc", "-dumpversion"], capture_output=True, text=True).stdout.strip()
         arm = subprocess.run(["arm-none-eabi-gcc", "-dumpversion"], capture_output=True, text=True).stdout.strip() \
             if shutil.which("arm-none-eabi-gcc") else "-"
@@ -238,6 +259,10 @@ def main():
             m4 = f"{tgt['net']:13.1f} {tgt['gross']:12.1f} {tgt['non_ok']:9d}"
             dwt.add(tgt["dwt"])
         print(f"{precision:<9} {mode:<7} {ns:12.1f} {bad:11d} {m4}")
+    if all(tgt is not None for *_, tgt in rows):
+        _write_results(rows, gcc, arm)
+    else:
+        print(f"no Cortex-M4F toolchain or qemu: {RESULTS} not updated")
     if dwt:
         print(f"SysTick self-check: 4000 nops = 100 ticks = 4000 instructions (ok); DWT CYCCNT over the same block: "
               f"{', '.join(map(str, sorted(dwt)))} (0: not implemented by qemu)")

@@ -23,17 +23,21 @@ import sys
 import tempfile
 from importlib.resources import files
 from pathlib import Path
+from typing import Any, Callable, TypeVar
 
 from . import __version__
 
-__all__ = ["CACHE_FORMAT", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
+T = TypeVar("T")
+
+__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "builder_sources", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
 
 #: Bumped when the layout of the cached values changes.
 CACHE_FORMAT = 1
-_MAGIC = b"enuvo-gen symbolic cache %d\n" % CACHE_FORMAT
+#: The first line of every cache file (then the payload's sha256).
+CACHE_MAGIC = b"enuvo-gen symbolic cache %d\n" % CACHE_FORMAT
 #: enuvo-gen modules whose code shapes cached values (besides all of derive/).
 _BUILDER_MODULES = ("cache.py", "report.py", "derive_cmd.py", "numbers.py", "codegen/specs.py",
-                    "codegen/c_printer.py")
+                    "codegen/c_printer.py", "c_names.py")
 
 
 def user_cache_dir() -> Path:
@@ -44,7 +48,7 @@ def user_cache_dir() -> Path:
     return Path(base) / "enuvo-gen"
 
 
-def _builder_sources():
+def builder_sources() -> dict[str, bytes]:
     """{name: bytes} of derive/'s sources and of the enuvo-gen modules that build cached values."""
     from .resources import derive_sources
 
@@ -55,14 +59,15 @@ def _builder_sources():
     return out
 
 
-def cache_key(sources=None, sympy_version=None, python_version=None) -> str:
+def cache_key(sources: dict[str, bytes] | None = None, sympy_version: str | None = None,
+              python_version: str | None = None) -> str:
     """SHA-256 (hex) over the builder sources, the SymPy and Python versions and enuvo-gen's version.
 
     Defaults: the installed sources (read through importlib.resources, so it works from a wheel), the
     imported SymPy's version and the running interpreter's version.
     """
     if sources is None:
-        sources = _builder_sources()
+        sources = builder_sources()
     if sympy_version is None:
         import sympy
 
@@ -86,16 +91,16 @@ class SymbolicCache:
     was rejected), for ``--verbose``.
     """
 
-    def __init__(self, directory, key=None):
+    def __init__(self, directory: "str | Path", key: str | None = None) -> None:
         self.directory = Path(directory)
         self.key = cache_key() if key is None else key
-        self.events = []
-        self._values = {}   # name -> value already served in this process
+        self.events: list[tuple[str, str]] = []
+        self._values: dict[str, Any] = {}   # name -> value already served in this process
 
     def path(self, name: str) -> Path:
         return self.directory / f"{name}-{self.key[:32]}.pickle"
 
-    def load(self, name: str):
+    def load(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry, else ``(False, reason)``."""
         path = self.path(name)
         try:
@@ -104,8 +109,8 @@ class SymbolicCache:
             return False, "miss"
         except OSError as exc:
             return False, f"unreadable ({exc.strerror})"
-        head = len(_MAGIC)
-        if not blob.startswith(_MAGIC) or len(blob) < head + 65 or blob[head + 64:head + 65] != b"\n":
+        head = len(CACHE_MAGIC)
+        if not blob.startswith(CACHE_MAGIC) or len(blob) < head + 65 or blob[head + 64:head + 65] != b"\n":
             return False, "bad header"
         payload = blob[head + 65:]
         if hashlib.sha256(payload).hexdigest().encode() != blob[head:head + 64]:
@@ -118,10 +123,10 @@ class SymbolicCache:
             return False, "written for another key"
         return True, record["value"]
 
-    def store(self, name: str, value) -> Path:
+    def store(self, name: str, value: Any) -> Path:
         """Write the entry atomically (temporary file + ``os.replace``); returns its path."""
         payload = pickle.dumps({"key": self.key, "value": value}, protocol=pickle.HIGHEST_PROTOCOL)
-        blob = _MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+        blob = CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
         self.directory.mkdir(parents=True, exist_ok=True)
         target = self.path(name)
         fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".tmp", dir=self.directory)
@@ -139,7 +144,7 @@ class SymbolicCache:
             raise
         return target
 
-    def lookup(self, name: str):
+    def lookup(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry (memoised per process), else ``(False, None)``; recorded in events."""
         if name in self._values:
             return True, self._values[name]
@@ -151,7 +156,7 @@ class SymbolicCache:
         self.events.append((name, value if value == "miss" else f"rebuilt: {value}"))
         return False, None
 
-    def put(self, name: str, value) -> None:
+    def put(self, name: str, value: Any) -> None:
         """Store ``value`` (see :meth:`store`); a folder that cannot be written only costs the next run time."""
         self._values[name] = value
         try:
@@ -159,7 +164,7 @@ class SymbolicCache:
         except OSError as exc:
             self.events.append((name, f"not stored ({exc.strerror})"))
 
-    def get(self, name: str, build):
+    def get(self, name: str, build: Callable[[], T]) -> T:
         """The cached value of ``name``, or ``build()`` stored for next time (memoised per process)."""
         ok, value = self.lookup(name)
         if ok:
@@ -169,6 +174,6 @@ class SymbolicCache:
         return value
 
 
-def cached(cache, name: str, build):
+def cached(cache: "SymbolicCache | None", name: str, build: Callable[[], T]) -> T:
     """``cache.get(name, build)``, or just ``build()`` when ``cache`` is None (no disk cache)."""
     return build() if cache is None else cache.get(name, build)

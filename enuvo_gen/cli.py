@@ -4,15 +4,18 @@ import importlib
 import math
 import os
 import sys
+from collections.abc import Sequence
+from typing import NoReturn
 
 from . import __version__
+from .conventions import packaged_conventions
 from .errors import EnuvoError
 
-__all__ = ["main", "build_parser", "EXIT_BROKEN_PIPE"]
+__all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE"]
 
-# command -> "module:function"; each function takes the parsed args and returns an exit code.
+#: command -> "module:function"; each function takes the parsed args and returns an exit code.
 # Modules are imported only for the command that runs (`enuvo-gen params` never imports SymPy).
-_COMMANDS = {
+COMMANDS = {
     "params": "enuvo_gen.params_cmd:run_params",
     "derive": "enuvo_gen.derive_cmd:run_derive",
     "verify": "enuvo_gen.derive_cmd:run_verify",
@@ -38,11 +41,11 @@ _EPILOG = ("exit codes: 0 ok, 1 check or verify failed, 2 bad input (one line na
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors: ``enuvo-gen CMD: error: ...`` (exit 2), no usage block."""
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
 
 
-def _finite_positive(text):
+def _finite_positive(text: str) -> float:
     """A finite positive float (argparse type of export-c's --rate and --saturation)."""
     try:
         value = float(text)
@@ -53,7 +56,7 @@ def _finite_positive(text):
     return value
 
 
-def _nonnegative_int(text):
+def _nonnegative_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -63,20 +66,20 @@ def _nonnegative_int(text):
     return value
 
 
-def _positive_int(text):
+def _positive_int(text: str) -> int:
     value = _nonnegative_int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, not {text!r}")
     return value
 
 
-def _add_params(p):
+def _add_params(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="FILE", default=None,
                    help="parameter file (TOML, SI units; template: enuvo-gen params --template) "
                         "(default: the paper's values shipped with enuvo-gen)")
 
 
-def _add_cache(p):
+def _add_cache(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-cache", action="store_true",
                    help="derive and verify from scratch, neither reading nor writing the cache (default: use it)")
     p.add_argument("--cache-dir", metavar="DIR", default=None,
@@ -90,7 +93,7 @@ _MODEL_HELP = ("generated model folder (default: the model shipped with enuvo-ge
                "plant parameters as input, so --params works with it)")
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="enuvo-gen", description=__doc__, epilog=_EPILOG)
     parser.add_argument("--version", action="version", version=f"enuvo-gen {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -119,22 +122,18 @@ def build_parser():
                    help="output file (default: generated/derivation_report.md in the current folder)")
     _add_cache(p)
 
-    p = sub.add_parser("generate", help="write CasADi functions, C sources and the report into a folder",
-                       epilog=_EPILOG)
-    _add_params(p)
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="output folder, replaced as a whole (default: generated/ in the current folder)")
-    p.add_argument("--templates", metavar="DIR", default=None,
-                   help="folder whose templates override the shipped ones by name (default: none)")
-    _add_cache(p)
-
-    p = sub.add_parser("check", help="exit 1 naming each generated file that is stale", epilog=_EPILOG)
-    _add_params(p)
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="folder to check (default: generated/ in the current folder)")
-    p.add_argument("--templates", metavar="DIR", default=None,
-                   help="template override folder it was generated with (default: none)")
-    _add_cache(p)
+    for name, help_text, out_help, templates_help in (
+            ("generate", "write CasADi functions, C sources and the report into a folder",
+             "output folder, replaced as a whole (default: generated/ in the current folder)",
+             "folder whose templates override the shipped ones by name (default: none)"),
+            ("check", "exit 1 naming each generated file that is stale",
+             "folder to check (default: generated/ in the current folder)",
+             "template override folder it was generated with (default: none)")):
+        p = sub.add_parser(name, help=help_text, epilog=_EPILOG)
+        _add_params(p)
+        p.add_argument("--out", metavar="DIR", default=None, help=out_help)
+        p.add_argument("--templates", metavar="DIR", default=None, help=templates_help)
+        _add_cache(p)
 
     p = sub.add_parser("simulate", help="run one of the paper's Section 6 scenarios", epilog=_EPILOG)
     _add_params(p)
@@ -184,7 +183,7 @@ def build_parser():
                    help="C floating-point type (default: float)")
     p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ",
                    help="control rate the controller is stepped at [Hz] (default: 1000)")
-    p.add_argument("--mode", choices=("bs_sf", "bs_est", "lq_est"), default=None,
+    p.add_argument("--mode", choices=packaged_conventions().modes, default=None,
                    help="controller mode (default: lq_est, the designed mode; docs/design.md)")
     p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
                    help="clamp the current to +-AMPS [A] (default: no limit)")
@@ -212,7 +211,7 @@ def build_parser():
     return parser
 
 
-def _resolve_cache(args):
+def _resolve_cache(args: argparse.Namespace) -> None:
     """Fill in the default cache folder (the environment is read here, never in library code)."""
     if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
         from .cache import user_cache_dir
@@ -220,7 +219,7 @@ def _resolve_cache(args):
         args.cache_dir = str(user_cache_dir())
 
 
-def _report_cache(args):
+def _report_cache(args: argparse.Namespace) -> None:
     """``--verbose``: where the cache is and what it served, on stderr."""
     if not getattr(args, "verbose", False):
         return
@@ -236,8 +235,8 @@ def _report_cache(args):
         print(f"cache: {name}: {event} ({cache.path(name)})", file=sys.stderr)
 
 
-def _run(args):
-    module_name, func_name = _COMMANDS[args.command].split(":")
+def _run(args: argparse.Namespace) -> int:
+    module_name, func_name = COMMANDS[args.command].split(":")
     try:
         func = getattr(importlib.import_module(module_name), func_name)
         status = int(func(args) or 0)
@@ -255,7 +254,7 @@ def _run(args):
     return status
 
 
-def main(argv=None):
+def main(argv: "Sequence[str] | None" = None) -> int:
     """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr.
 
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.

@@ -26,11 +26,19 @@ import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import __version__
 from .errors import UnstableError, UsageError
+
+if TYPE_CHECKING:
+    import argparse
+
+    from .params import Parameters
+    from .sim.controllers import ControllerSpec
+    from .sim.loader import Model
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
@@ -64,7 +72,7 @@ class DesignLimits:
     phi_d_max: float | None = 10.0
     u_max: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("theta_max_deg", "theta_d_max", "phi_max", "phi_d_max", "u_max"):
             value = getattr(self, name)
             if value is None and name not in ("theta_max_deg", "u_max"):
@@ -73,13 +81,13 @@ class DesignLimits:
                 flag = {"theta_max_deg": "--theta-max", "u_max": "--u-max"}.get(name, name)
                 raise UsageError(f"{flag} must be a finite positive number, not {value!r}")
 
-    def weights(self):
+    def weights(self) -> tuple[tuple[float, ...], float]:
         """(Q diagonal in x order (theta, theta', phi, phi'), R)."""
         limits = (math.radians(self.theta_max_deg), self.theta_d_max, self.phi_max, self.phi_d_max)
         return tuple(0.0 if v is None else 1.0 / v**2 for v in limits), 1.0 / self.u_max**2
 
 
-def zoh(A, B, dt):
+def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     r"""Exact zero-order-hold discretisation :math:`(e^{A\Delta t}, \int_0^{\Delta t} e^{A\tau}d\tau B)`."""
     from scipy.linalg import expm
 
@@ -90,7 +98,7 @@ def zoh(A, B, dt):
     return E[:n, :n], E[:n, n:]
 
 
-def dlqr(Ad, Bd, Q, R):
+def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Discrete LQR: K (law u = +K x) and the Riccati solution P."""
     from scipy.linalg import solve_discrete_are
 
@@ -99,26 +107,27 @@ def dlqr(Ad, Bd, Q, R):
     return K, P
 
 
-def place_differentiator(omega, zeta=ESTIMATOR_ZETA):
+def place_differentiator(omega: float, zeta: float = ESTIMATOR_ZETA) -> tuple[float, float]:
     r"""(k, gamma) with the error poles (roots of :math:`s^2 + ks + \gamma`) at natural frequency omega."""
     return 2.0 * zeta * omega, omega**2
 
 
-def spectral_radius(F):
+def spectral_radius(F: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
 
 
-_JACOBIANS = {}
+_JACOBIANS: dict[Any, Any] = {}
 
 
-def _law_jacobians(model, mode):
+def _law_jacobians(model: "Model", mode: str) -> Any:
     """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once."""
     import casadi as ca
 
     key = (id(model), mode)
     if key not in _JACOBIANS or _JACOBIANS[key][0] is not model:
-        s, y = ca.SX.sym("s", 10), ca.SX.sym("y", 4)
-        gains, p = ca.SX.sym("gains", 14), ca.SX.sym("p", 11)
+        n = model.conventions.sizes
+        s, y = ca.SX.sym("s", n["controller_state"]), ca.SX.sym("y", n["measurement"])
+        gains, p = ca.SX.sym("gains", n["gains"]), ca.SX.sym("p", n["plant_parameters"])
         u, sdot = model[f"controller_{mode}"](s, y, gains, p)
         f = ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
                                                                ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
@@ -126,7 +135,8 @@ def _law_jacobians(model, mode):
     return _JACOBIANS[key][1]
 
 
-def loop_matrix(model, spec, rate, p_plant=None):
+def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
+                p_plant: "tuple[float, ...] | None" = None) -> tuple[np.ndarray, list[str]]:
     r"""The full linearised sampled-data loop of ``spec`` at the upright, one period per step.
 
     State :math:`w = (x, s)`: :math:`x_{k+1} = A_dx_k + B_du_k` (exact ZOH of the derived
@@ -143,19 +153,21 @@ def loop_matrix(model, spec, rate, p_plant=None):
     A, B = model.linearization(p_plant)
     Ad, Bd = zoh(A, B, dt)
     jac = _law_jacobians(model, spec.mode)
-    s0 = spec.initial_state(model, np.zeros(4))
-    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(4), list(spec.gains),
+    conv = model.conventions
+    nx, ny, ns = conv.sizes["plant_state"], conv.sizes["measurement"], conv.sizes["controller_state"]
+    s0 = spec.initial_state(model, np.zeros(nx))
+    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(ny), list(spec.gains),
                                                                  list(spec.nominal)))
-    C = np.zeros((4, 4))
-    C[0, 0], C[1, 2], C[2, 1], C[3, 3] = 1.0, 1.0, 1.0, 1.0      # y = (theta, phi, theta', phi') of x
+    C = np.zeros((ny, nx))
+    C[range(ny), conv.y_in_x()] = 1.0                             # y = C x (measurement_names of x)
     F = np.block([[Ad + Bd @ Duy @ C, Bd @ Dus],
-                  [dt * Dsy @ C, np.eye(10) + dt * Dss]])
-    keep = [j for j in range(14) if j < 4 or np.any(Dss[j - 4] != 0.0) or np.any(Dsy[j - 4] != 0.0)]
-    names = ["theta", "theta_d", "phi", "phi_d"] + list(model.state_names)
+                  [dt * Dsy @ C, np.eye(ns) + dt * Dss]])
+    keep = [j for j in range(nx + ns) if j < nx or np.any(Dss[j - nx] != 0.0) or np.any(Dsy[j - nx] != 0.0)]
+    names = list(conv.plant_state_names) + list(model.state_names)
     return F[np.ix_(keep, keep)], [names[j] for j in keep]
 
 
-def _pairs(values):
+def _pairs(values: np.ndarray) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in sorted(values, key=lambda z: (z.real, z.imag))]
 
 
@@ -179,15 +191,16 @@ class Design:
     loop_spectral_radius: float
     loop_states: list
     params_path: str | None
-    params: object = field(repr=False)
+    params: "Parameters" = field(repr=False)
 
     @property
-    def settling_rate(self):
+    def settling_rate(self) -> float:
         """-ln(rho) / dt [1/s]: the slowest decay rate of the full linear loop."""
         return -math.log(self.loop_spectral_radius) * self.rate
 
 
-def design_controller(model, params, gains=None, nominal=None, name="lq_est_design"):
+def design_controller(model: "Model", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
+                      nominal: "tuple[float, ...] | None" = None, name: str = "lq_est_design") -> "ControllerSpec":
     """A :class:`~enuvo_gen.sim.controllers.ControllerSpec` of lq_est with the given gain vector."""
     from .sim.controllers import paper_controller
 
@@ -197,7 +210,8 @@ def design_controller(model, params, gains=None, nominal=None, name="lq_est_desi
                    label="LQ (designed: discrete LQR + placed differentiator) [beyond the paper]")
 
 
-def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=None):
+def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, limits: DesignLimits = DesignLimits(),
+           model: "Model | None" = None) -> "Design":
     """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
     from .params import DerivedFunctions, check_derived, check_float_build, load_parameters
     from .sim.loader import load_model
@@ -232,11 +246,12 @@ def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=Non
     capped = omega_e * dt > ESTIMATOR_CAP
     omega_e = min(omega_e, ESTIMATOR_CAP * rate)
     k, gamma = place_differentiator(omega_e)
-    K = tuple(float(v) for v in Kx.ravel()[[0, 2, 1, 3]])
+    K = tuple(float(v) for v in Kx.ravel()[model.conventions.z_in_x()])
     gains = list(design_controller(model, params).gains)
     gains[model.gain_names.index("k")] = k
     gains[model.gain_names.index("gamma")] = gamma
-    gains[10:14] = K
+    for j, value in zip(model.conventions.group_indices("lq"), K):
+        gains[j] = value
     spec = design_controller(model, params, gains)
     F, names = loop_matrix(model, spec, rate)
     eig = np.linalg.eigvals(F)
@@ -252,7 +267,8 @@ def design(params_path=None, rate=DEFAULT_RATE, limits=DesignLimits(), model=Non
     return result
 
 
-def design_command(params_path=None, rate=DEFAULT_RATE, out="design.toml"):
+def design_command(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE,
+                   out: "str | Path" = "design.toml") -> str:
     """The ``enuvo-gen design`` command line that reproduces a design (for messages and READMEs)."""
     parts = ["enuvo-gen design"]
     if params_path is not None:
@@ -263,7 +279,7 @@ def design_command(params_path=None, rate=DEFAULT_RATE, out="design.toml"):
 
 # ------------------------------------------------------------------------------- output
 
-def _toml_value(v):
+def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
@@ -275,11 +291,11 @@ def _toml_value(v):
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
-def _entry(value, unit, source):
+def _entry(value: Any, unit: str, source: str) -> str:
     return "{ " + f"value = {_toml_value(value)}, unit = {_toml_value(unit)}, source = {_toml_value(source)}" + " }"
 
 
-def design_json(d):
+def design_json(d: "Design") -> dict[str, Any]:
     """The design as a JSON-ready dict (``enuvo-gen design --json``; also the TOML's [design] table)."""
     lim = d.limits
     return {
@@ -310,7 +326,7 @@ def design_json(d):
     }
 
 
-def design_toml(d):
+def design_toml(d: "Design") -> str:
     """A parameter file (the schema every ``--params`` command reads) with the designed gains and provenance."""
     from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
 
@@ -348,7 +364,7 @@ def design_toml(d):
     return "\n".join(lines) + "\n"
 
 
-def _written_by_design(path):
+def _written_by_design(path: Path) -> bool:
     """True if ``path`` starts with the header design_toml writes (only such a file may be replaced)."""
     try:
         with open(path, "rb") as f:
@@ -357,7 +373,7 @@ def _written_by_design(path):
         return False
 
 
-def run_design(args):
+def run_design(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen design``."""
     limits = DesignLimits(theta_max_deg=args.theta_max, u_max=args.u_max)
     d = design(args.params, rate=args.rate, limits=limits)

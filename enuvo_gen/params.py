@@ -3,10 +3,12 @@ import difflib
 import hashlib
 import math
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, NoReturn
 from pathlib import Path
 
+from .conventions import packaged_conventions
 from .errors import ParameterError
 
 __all__ = ["PLANT_KEYS", "GAIN_KEYS", "GAIN_SETS", "K_UNIT", "FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES",
@@ -39,7 +41,7 @@ FLOAT32_MIN = 1.1754943508222875e-38
 MAX_FILE_BYTES = 1 << 20
 
 
-def default_parameter_file():
+def default_parameter_file() -> Path:
     """The paper's parameters, shipped with the package."""
     return Path(__file__).with_name("data") / "paper.toml"
 
@@ -55,19 +57,19 @@ class Parameters:
     K: tuple
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
 
-    def plant_vector(self):
+    def plant_vector(self) -> tuple[float, ...]:
         return tuple(self.plant[k] for k, _, _ in PLANT_KEYS)
 
-    def gain_vector(self, gain_set):
+    def gain_vector(self, gain_set: str) -> tuple[float, ...]:
         """Gains in controller order, followed by K_1..K_4."""
         return tuple(self.gains[gain_set][k] for k, _, _ in GAIN_KEYS) + tuple(self.K)
 
 
-def _fail(path, key, problem):
+def _fail(path: Any, key: str, problem: str) -> NoReturn:
     raise ParameterError(f"{path}: {_show(key)}: {problem}")
 
 
-def _show(text, limit=60):
+def _show(text: object, limit: int = 60) -> str:
     """``text`` on one line and short: control characters escaped, long names cut."""
     text = str(text)
     if text.isprintable() and len(text) <= limit:
@@ -76,7 +78,7 @@ def _show(text, limit=60):
     return escaped if len(escaped) <= limit else escaped[:limit] + "..."
 
 
-def _describe(raw):
+def _describe(raw: Any) -> str:
     """A short description of a value that is not a number (never the whole of a huge or deep value)."""
     if isinstance(raw, str):
         return repr(_show(raw, 40)) if raw.isprintable() and len(raw) <= 40 else f"'{_show(raw, 40)}'"
@@ -93,7 +95,7 @@ def _describe(raw):
     return f"a date/time ({_show(str(raw), 40)})"
 
 
-def _float32_problem(value):
+def _float32_problem(value: float) -> str | None:
     """Why ``value`` cannot go into the generated float C, or None."""
     if abs(value) > FLOAT32_MAX:
         return f"{value!r} overflows float32 (largest {FLOAT32_MAX:.4g}); the generated float C would hold inf"
@@ -103,7 +105,7 @@ def _float32_problem(value):
     return None
 
 
-def _suggest(key, known):
+def _suggest(key: str, known: Sequence[str]) -> str:
     """The closest known key, exact case first (m and M are different parameters)."""
     close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.3)
     if not close:
@@ -112,7 +114,7 @@ def _suggest(key, known):
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def _number(path, key, raw, unit):
+def _number(path: Any, key: str, raw: Any, unit: str | None) -> float:
     """A finite float from a number or from {value = number, unit = ..., source = ...}."""
     if isinstance(raw, dict):
         raw = _entry_value(path, key, raw, unit)
@@ -132,7 +134,7 @@ def _number(path, key, raw, unit):
     return value
 
 
-def _entry_value(path, key, raw, unit):
+def _entry_value(path: Any, key: str, raw: Any, unit: str | None) -> Any:
     """The value of an entry table {value = ..., unit = ..., source = ...}; checks fields and unit."""
     extra = set(raw) - {"value", "unit", "source"}
     if extra:
@@ -147,14 +149,14 @@ def _entry_value(path, key, raw, unit):
     return raw["value"]
 
 
-def _check_rule(path, key, value, rule):
+def _check_rule(path: Any, key: str, value: float, rule: str) -> None:
     if rule == "positive" and value <= 0:
         _fail(path, key, f"must be positive, got {value!r}")
     if rule == "nonnegative" and value < 0:
         _fail(path, key, f"must be zero or positive, got {value!r}")
 
 
-def _table(path, data, name, shown=None):
+def _table(path: Any, data: dict[str, Any], name: str, shown: str | None = None) -> Any:
     shown = shown or name
     if name not in data:
         _fail(path, shown, "missing section")
@@ -163,7 +165,7 @@ def _table(path, data, name, shown=None):
     return data[name]
 
 
-def _read_keys(path, table, prefix, spec):
+def _read_keys(path: Any, table: Any, prefix: str, spec: Sequence[tuple[str, str, str]]) -> dict[str, float]:
     known = [k for k, _, _ in spec]
     for key in table:
         if key not in known:
@@ -178,7 +180,7 @@ def _read_keys(path, table, prefix, spec):
     return out
 
 
-def load_parameters(path=None):
+def load_parameters(path: "str | Path | None" = None) -> Parameters:
     """Parse and validate ``path`` (default: the paper's file). Raises :class:`ParameterError`.
 
     Cheap (no derivation): every check on the file itself happens here, so a bad file is refused before
@@ -236,7 +238,7 @@ def load_parameters(path=None):
                       plant=plant, gains=gains, K=K, design=design)
 
 
-def check_mass_matrix(params, mass_matrix, samples=181):
+def check_mass_matrix(params: Parameters, mass_matrix: Callable[..., Any], samples: int = 181) -> None:
     """Require the mass matrix to be positive definite for |theta| < 90 deg.
 
     ``mass_matrix(theta, p)`` returns the 2x2 matrix (from the derived model). With positive
@@ -268,7 +270,7 @@ class DerivedFunctions:
     linearization: Callable  # (p) -> (A 4x4, B 4x1) at the upright, x = (theta, theta', phi, phi')
 
 
-def check_derived(params, functions):
+def check_derived(params: Parameters, functions: "DerivedFunctions") -> None:
     """Require the derived numbers to be finite and well-conditioned at ``params`` (ParameterError, exit 2).
 
     The mass matrix must be positive definite for |theta| < 90 deg (:func:`check_mass_matrix`); g(0), delta,
@@ -280,7 +282,7 @@ def check_derived(params, functions):
     p = params.plant_vector()
     check_mass_matrix(params, functions.mass_matrix)
 
-    def require(name, values):
+    def require(name: str, values: Any) -> None:
         values = np.atleast_1d(np.asarray(values, dtype=float))
         for index in np.ndindex(values.shape):
             v = float(values[index])
@@ -299,17 +301,19 @@ def check_derived(params, functions):
             _fail(params.path, "plant", "derived g(0) is 0: the reduced form (Section 2) cannot be inverted")
         require("wheel gain delta", functions.delta(p))
         A, B = functions.linearization(p)
-        A = np.asarray(A, dtype=float).reshape(4, 4)
-        B = np.asarray(B, dtype=float).reshape(4, 1)
+        nx = packaged_conventions().sizes["plant_state"]
+        A = np.asarray(A, dtype=float).reshape(nx, nx)
+        B = np.asarray(B, dtype=float).reshape(nx, 1)
         require("linearisation A", A)
         require("linearisation B", B)
-        K_x = np.asarray(params.K, dtype=float)[[0, 2, 1, 3]]  # z = (theta, phi, theta', phi') -> x order
+        K_x = np.zeros(len(params.K))                             # K is in z order, A and B in x order
+        K_x[packaged_conventions().z_in_x()] = params.K
         closed = A + B @ K_x[None, :]
         if not np.all(np.isfinite(closed)):
             _fail(params.path, "lq.K", "the LQ closed loop A + B K is not finite")
 
 
-def check_float_build(params, functions, rtol=1e-3):
+def check_float_build(params: Parameters, functions: "DerivedFunctions", rtol: float = 1e-3) -> None:
     """Require the derived numbers at the upright to survive float32 arithmetic (for the generated float C).
 
     Evaluates M(0), g(0), delta and the linearisation with float32 inputs and arithmetic and compares

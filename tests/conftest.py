@@ -1,15 +1,27 @@
 """Shared fixtures: the derived (SymPy) model, the paper's parameters and the verdicts, built once.
 
-Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy);
-the simulator tests' ``model`` fixtures are the runtime model loaded from generated/.
+Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy),
+``runtime_model`` the :class:`enuvo_gen.sim.loader.Model` loaded from the shipped generated/ (CasADi).
 """
 import os
+import shutil
 
 import pytest
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes more than ~5 s (still runs in CI)")
+    config.addinivalue_line("markers", "needs_cc: compiles C with the host compiler; skipped when there is none")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``needs_cc`` are skipped, with the reason, on a machine without gcc or cc."""
+    if shutil.which("gcc") or shutil.which("cc"):
+        return
+    skip = pytest.mark.skip(reason="no C compiler (gcc or cc) on PATH; scripts/setup.sh installs one")
+    for item in items:
+        if "needs_cc" in item.keywords:
+            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -26,6 +38,12 @@ def _private_user_cache(tmp_path_factory):
         os.environ.pop("XDG_CACHE_HOME", None)
     else:
         os.environ["XDG_CACHE_HOME"] = old
+
+
+@pytest.fixture(scope="session")
+def runtime_model():
+    from enuvo_gen.sim.loader import load_model
+    return load_model()
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,5 @@
 """generate_all(out_dir): every artefact of generated/, written atomically; check = generate and diff."""
+import argparse
 import hashlib
 import json
 import os
@@ -6,9 +7,14 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from .. import __version__
 from ..errors import StaleError
+
+if TYPE_CHECKING:
+    from ..atomic import FolderWriter
+    from ..cache import SymbolicCache
 
 __all__ = ["GenerateConfig", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
            "DEFAULT_OUT", "MANIFEST", "regenerate_command"]
@@ -24,14 +30,14 @@ class GenerateConfig:
 
     params_path: str | None = None
     templates_dir: str | None = None
-    cache: object = None
+    cache: "SymbolicCache | None" = None
 
 
-def _sha256(blob):
+def _sha256(blob: bytes) -> str:
     return hashlib.sha256(blob).hexdigest()
 
 
-def render_all(config=GenerateConfig()):
+def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     """Return {relative path: bytes} of every generated file (nothing is written)."""
     import casadi  # noqa: F401  (fail early with a clear import error)
 
@@ -46,7 +52,7 @@ def render_all(config=GenerateConfig()):
     model, params = load_checked(config.params_path, config.cache)
     check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
     specs = build_specs(model)
-    files = {}
+    files: dict[str, bytes] = {}
     # C sources first: a broken template fails before any other work.
     c_files, templates_used = _render_c(specs, model, params, controller_config(model, params), config)
     files.update(c_files)
@@ -61,7 +67,8 @@ def render_all(config=GenerateConfig()):
     return files
 
 
-def _render_c(specs, model, params, config_dict, config):
+def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
+              config: GenerateConfig) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
     """render_c_sources; with a cache, the printed C bodies (they depend on the derivation only, not on
     the numbers or the templates) are served from its ``c-bodies`` entry and stored there when new."""
     from .c_printer import reusing_bodies
@@ -78,7 +85,7 @@ def _render_c(specs, model, params, config_dict, config):
     return result
 
 
-def _manifest(files, params, templates_used):
+def _manifest(files: dict[str, bytes], params: Any, templates_used: Any) -> bytes:
     """Provenance: hash of every file, the tool version, the parameter file and each template.
 
     ``file_templates`` says which templates rendered which file, so ``check`` can tell a hand
@@ -103,7 +110,7 @@ def _manifest(files, params, templates_used):
 MANIFEST = "manifest.json"
 
 
-def _check_templates(config):
+def _check_templates(config: GenerateConfig) -> None:
     """A --templates folder that does not exist is an error before any derivation work."""
     if config.templates_dir is not None:
         from .jinja_env import environment
@@ -111,7 +118,7 @@ def _check_templates(config):
         environment(config.templates_dir)
 
 
-def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+def generate_all(out_dir: "str | Path" = DEFAULT_OUT, config: GenerateConfig = GenerateConfig()) -> list[str]:
     """Render everything, then swap it into ``out_dir`` in one step (:mod:`enuvo_gen.atomic`).
 
     ``out_dir`` must be new, empty or a previous generation (its manifest.json, every file listed there);
@@ -126,7 +133,7 @@ def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
     _check_templates(config)
     files = render_all(config)  # raises before anything is written
 
-    def fill(writer):
+    def fill(writer: "FolderWriter") -> None:
         for name in sorted(files):
             if name != MANIFEST:
                 writer.write(name, files[name])
@@ -136,19 +143,19 @@ def generate_all(out_dir=DEFAULT_OUT, config=GenerateConfig()):
     return sorted(files)
 
 
-def check(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+def check(out_dir: "str | Path" = DEFAULT_OUT, config: GenerateConfig = GenerateConfig()) -> list[str]:
     """Names of files that differ from a fresh generation (missing, changed or extra)."""
     return [name for name, _ in stale_report(out_dir, config)]
 
 
-def _read_manifest(out_dir):
+def _read_manifest(out_dir: "str | Path") -> dict[str, Any]:
     try:
         return json.loads((Path(out_dir) / "manifest.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return {}
 
 
-def _stale_reason(name, blob, old, fresh):
+def _stale_reason(name: str, blob: bytes, old: dict[str, Any], fresh: dict[str, Any]) -> str:
     """Why the file ``name`` (bytes ``blob`` on disk) differs from a fresh generation."""
     recorded = old.get("files", {}).get(name)
     if recorded is None:
@@ -166,7 +173,8 @@ def _stale_reason(name, blob, old, fresh):
     return ", ".join(reasons) or "generator output changed"
 
 
-def stale_report(out_dir=DEFAULT_OUT, config=GenerateConfig()):
+def stale_report(out_dir: "str | Path" = DEFAULT_OUT,
+                 config: GenerateConfig = GenerateConfig()) -> list[tuple[str, str]]:
     """[(name, reason)] for every file that differs from a fresh generation, sorted by name."""
     _check_templates(config)
     files = render_all(config)
@@ -191,14 +199,14 @@ def stale_report(out_dir=DEFAULT_OUT, config=GenerateConfig()):
     return sorted(stale)
 
 
-def _config(args):
+def _config(args: argparse.Namespace) -> GenerateConfig:
     from ..derive_cmd import command_cache
 
     return GenerateConfig(params_path=args.params, templates_dir=getattr(args, "templates", None),
                           cache=command_cache(args))
 
 
-def regenerate_command(args, out):
+def regenerate_command(args: argparse.Namespace, out: "str | Path") -> str:
     """The exact ``enuvo-gen generate`` command line that regenerates ``out`` with the same inputs."""
     import shlex
 
@@ -210,14 +218,14 @@ def regenerate_command(args, out):
     return shlex.join(parts)
 
 
-def run_generate(args):
+def run_generate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else DEFAULT_OUT
     names = generate_all(out, _config(args))
     print(f"wrote {out}{os.sep} ({len(names)} files)")
     return 0
 
 
-def run_check(args):
+def run_check(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else DEFAULT_OUT
     if out.exists() and not out.is_dir():
         from ..errors import OutputError

@@ -1,15 +1,20 @@
 """`enuvo-gen simulate` and `enuvo-gen sweep`: run, print a metrics table or JSON, write a PNG."""
+import argparse
 import json
 import math
 import sys
+from typing import TYPE_CHECKING, Any, Sequence
 
-from .controllers import controller
+from .controllers import ControllerSpec, controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
 from .loader import Model, load_model
-from .metrics import metrics
-from .scenarios import initial_state, scenario
-from .simulate import SimOptions, Simulator
+from .metrics import metrics, ranges_text
+from .scenarios import Scenario, initial_state, scenario
+from .simulate import Run, SimOptions, Simulator
+
+if TYPE_CHECKING:
+    from enuvo_gen.params import Parameters
 
 __all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "simulate_scenario",
            "simulate_scenario_checked", "format_table",
@@ -32,7 +37,7 @@ CONVERGENCE_KEYS = {
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
-def _check_plot(args):
+def _check_plot(args: argparse.Namespace) -> None:
     """--plot must name a new or existing image file in an existing, writable folder (checked before the run)."""
     if getattr(args, "plot", None):
         from enuvo_gen.atomic import check_file_destination
@@ -40,7 +45,7 @@ def _check_plot(args):
         check_file_destination(args.plot, "--plot", PLOT_SUFFIXES)
 
 
-def _params(args):
+def _params(args: argparse.Namespace) -> "Parameters | None":
     """The --params file, validated the way every command validates it (file checks first, cheap)."""
     if getattr(args, "params", None) is None:
         return None
@@ -49,7 +54,7 @@ def _params(args):
     return load_parameters(args.params)
 
 
-def _check_derived(model, params):
+def _check_derived(model: Model, params: "Parameters | None") -> None:
     """The derived-number checks of generate, evaluated with the CasADi functions of generated/."""
     if params is None:
         return
@@ -65,33 +70,31 @@ def _check_derived(model, params):
         linearization=lambda p: model.linearization(p)))
 
 
-def simulate_scenario(model, name, options=SimOptions(), duration=None, params=None):
-    """(Scenario, [Run]) for a scenario name; every (controller, theta(0)) pair of it."""
+def _scenario_batches(model: Model, name: str, options: SimOptions, duration: float | None,
+                      params: "Parameters | None"
+                      ) -> tuple[Scenario, Simulator, list[tuple[ControllerSpec, list]], float]:
+    """The scenario, a simulator, (controller, initial states) per controller of it, and the duration."""
     sc = scenario(name)
-    duration = sc.duration if duration is None else duration
-    sim = Simulator(model, options)
-    runs = []
-    for cname in sc.controllers:
-        spec = controller(model, cname, params)
-        for deg in sc.theta0_deg:
-            runs.append(sim.run(spec, initial_state(deg), duration))
-    return sc, runs
+    batches = [(controller(model, cname, params), [initial_state(deg) for deg in sc.theta0_deg])
+               for cname in sc.controllers]
+    return sc, Simulator(model, options), batches, sc.duration if duration is None else duration
+
+
+def simulate_scenario(model: Model, name: str, options: SimOptions = SimOptions(), duration: float | None = None,
+                      params: "Parameters | None" = None) -> tuple[Scenario, list[Run]]:
+    """(Scenario, [Run]) for a scenario name; every (controller, theta(0)) pair of it."""
+    sc, sim, batches, duration = _scenario_batches(model, name, options, duration, params)
+    return sc, [sim.run(spec, x0, duration) for spec, x0s in batches for x0 in x0s]
 
 
 def simulate_scenario_checked(model: Model, name: str, options: SimOptions = SimOptions(),
-                              duration: float | None = None, params=None) -> tuple:
+                              duration: float | None = None, params: "Parameters | None" = None) -> tuple:
     """(Scenario, [(Run, convergence record)]): every run of the scenario with its repetitions."""
-    sc = scenario(name)
-    duration = sc.duration if duration is None else duration
-    sim = Simulator(model, options)
-    out = []
-    for cname in sc.controllers:
-        spec = controller(model, cname, params)
-        out.extend(checked_batch(sim, spec, [initial_state(d) for d in sc.theta0_deg], duration))
-    return sc, out
+    sc, sim, batches, duration = _scenario_batches(model, name, options, duration, params)
+    return sc, [row for spec, x0s in batches for row in checked_batch(sim, spec, x0s, duration)]
 
 
-def _row(run, record):
+def _row(run: Run, record: dict[str, Any]) -> dict[str, Any]:
     row = metrics(run)
     for key in ("integrator", "rtol", "atol", "sgn_width", "substep_s"):
         row[key] = record.get(key)
@@ -101,7 +104,7 @@ def _row(run, record):
     return row
 
 
-def _fmt(v, spec):
+def _fmt(v: Any, spec: str) -> str:
     if v is None:
         return "-"
     if isinstance(v, bool):
@@ -109,7 +112,7 @@ def _fmt(v, spec):
     return format(v, spec)
 
 
-def format_table(rows):
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
     head = ("controller", "theta0", "fell", "t_end[s]", "max|th|[deg]", "final|th|[deg]", "settle[s]",
             "final phi[rad]", "max|u|[A]", "converged")
     lines = [" | ".join(head)]
@@ -122,7 +125,7 @@ def format_table(rows):
     return "\n".join(lines)
 
 
-def run_simulate(args):
+def run_simulate(args: argparse.Namespace) -> int:
     scenario(args.scenario)  # an unknown name is refused before anything is loaded
     _check_plot(args)
     params = _params(args)
@@ -171,7 +174,7 @@ def run_simulate(args):
     return 0
 
 
-def run_sweep(args):
+def run_sweep(args: argparse.Namespace) -> int:
     from .sweep import sweep
 
     if args.samples < 1:
@@ -193,7 +196,7 @@ def run_sweep(args):
     print(f"Region of attraction along theta(0) (sampled data, {result['rate_hz']:g} Hz, 10 s runs):")
     for name, r in result["roa"].items():
         print(f"  {name:16s} largest {r['largest_deg']:2d} deg   recovered at: "
-              f"{_ranges(r['any_recovered_deg']) or 'none'}")
+              f"{ranges_text(r['any_recovered_deg'])}")
     rob = result["robustness"]
     print(f"Robustness: {rob['samples']} plants, {', '.join(rob['perturbed'])} x U({1 - rob['spread']:g}, "
           f"{1 + rob['spread']:g}), theta(0) = {rob['theta0_deg']:g} deg, seed {rob['seed']}:")
@@ -204,7 +207,7 @@ def run_sweep(args):
     return 0
 
 
-def _rate_cell(a):
+def _rate_cell(a: dict[str, Any]) -> str:
     if a["status"] == "found":
         return f"{a['rate_hz']:.4g} Hz"
     if a["status"] == "below":
@@ -228,7 +231,7 @@ def format_rates(result: dict) -> str:
     return "\n".join(lines)
 
 
-def run_rates(args) -> int:
+def run_rates(args: argparse.Namespace) -> int:
     from .rates import rates
 
     from .rates import RATE_BRACKET
@@ -268,21 +271,6 @@ def run_rates(args) -> int:
     return 0
 
 
-def _wrote(path, json_on_stdout):
+def _wrote(path: Any, json_on_stdout: bool) -> None:
     """Say what was written; on stderr when stdout carries JSON (so it stays parseable)."""
     print(f"wrote {path}", file=sys.stderr if json_on_stdout else sys.stdout)
-
-
-def _ranges(values):
-    out, start, prev = [], None, None
-    for v in values:
-        if start is None:
-            start = prev = v
-        elif v == prev + 1:
-            prev = v
-        else:
-            out.append(f"{start}-{prev}" if start != prev else f"{start}")
-            start = prev = v
-    if start is not None:
-        out.append(f"{start}-{prev}" if start != prev else f"{start}")
-    return ", ".join(out)

@@ -31,11 +31,14 @@ on every run (``convergence.py``: ``w`` and ``w/10`` must agree).
 """
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Sequence
 
 import casadi as ca
 import numpy as np
 
+from enuvo_gen.conventions import packaged_conventions
+
+from .controllers import loop_symbols, split_loop_state
 from .errors import SimulationError
 from .plant import FALL_ANGLE, measurement
 
@@ -57,16 +60,17 @@ DEFAULT_SGN_WIDTH = 1e-6
 MAX_RHS_CALLS = 2_000_000
 
 
-def _index(names, name):
+def _index(names: Sequence[str], name: str) -> int:
     return list(names).index(name)
 
 
 def uses_switching(model: "Model", mode: str) -> bool:
     """True if the emitted law's xhat rates contain the differentiator's eps_hat sgn(e) term."""
-    s = ca.SX.sym("s", 10)
-    y = ca.SX.sym("y", 4)
-    g = ca.SX.sym("g", 14)
-    p = ca.SX.sym("p", 11)
+    n = model.conventions.sizes
+    s = ca.SX.sym("s", n["controller_state"])
+    y = ca.SX.sym("y", n["measurement"])
+    g = ca.SX.sym("g", n["gains"])
+    p = ca.SX.sym("p", n["plant_parameters"])
     _, sdot = model[f"controller_{mode}"](s, y, g, p)
     names = model.state_names
     return bool(ca.depends_on(sdot[_index(names, "xhat_theta")], s[_index(names, "epsilonhat_theta")]))
@@ -78,18 +82,15 @@ def regularised_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function
     :math:`w = (s, x)`; the law is the emitted ``controller_<mode>`` evaluated continuously, with
     sgn(e) of each differentiator replaced by tanh(e/width) (see the module docstring).
     """
-    w = ca.SX.sym("w", 14)
-    gains = ca.SX.sym("gains", 14)
-    p_nom = ca.SX.sym("p_nom", 11)
-    p_plant = ca.SX.sym("p_plant", 11)
+    w, gains, p_nom, p_plant = loop_symbols(model)
     width = ca.SX.sym("width")
-    s, x = w[:10], w[10:]
+    s, x = split_loop_state(model, w)
     y = ca.vertcat(*measurement(x))
     u, sdot = model[f"controller_{mode}"](s, y, gains, p_nom)
     if uses_switching(model, mode):
         names, meas = model.state_names, list(model.config["measurement_names"])
         rows = []
-        for j in range(10):
+        for j in range(s.shape[0]):
             rows.append(sdot[j])
         for sig in ("theta", "phi"):
             i_x, i_e = _index(names, f"xhat_{sig}"), _index(names, f"epsilonhat_{sig}")
@@ -107,18 +108,18 @@ def regularised_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function
 class _Fast:
     """A CasADi function called through its buffer: set the parameters once, then x -> outputs."""
 
-    def __init__(self, f, params):
+    def __init__(self, f: Any, params: Sequence[Any]) -> None:
         self.buf, self.run = f.buffer()
-        self.w = np.zeros(14)
+        self.w = np.zeros(f.nnz_in(0))
         self.params = [np.asarray(p, dtype=float).ravel().copy() for p in params]
-        self.buf.set_arg(0, memoryview(self.w))
+        self.buf.set_arg(0, self.w.data)
         for j, p in enumerate(self.params):
-            self.buf.set_arg(j + 1, memoryview(p))
+            self.buf.set_arg(j + 1, p.data)
         self.outs = [np.zeros(f.nnz_out(j)) for j in range(f.n_out())]
         for j, o in enumerate(self.outs):
-            self.buf.set_res(j, memoryview(o))
+            self.buf.set_res(j, o.data)
 
-    def __call__(self, w):
+    def __call__(self, w: np.ndarray) -> list[np.ndarray]:
         self.w[:] = w
         self.run()
         return self.outs
@@ -138,7 +139,7 @@ class ContinuousResult:
     nfev: int
 
 
-def _u_along(rhs_f, W, params):
+def _u_along(rhs_f: ca.Function, W: np.ndarray, params: Sequence[Any]) -> np.ndarray:
     """The law's u at every row of W, in one mapped call (parameters broadcast)."""
     if len(W) == 0:
         return np.zeros(0)
@@ -150,11 +151,16 @@ class _TooManyCalls(Exception):
     pass
 
 
-def _fall_event(_t, w):
-    return abs(w[10]) - FALL_ANGLE
+#: Index of theta in the closed-loop state w = (s, x).
+_THETA_IN_W = (packaged_conventions().sizes["controller_state"]
+               + packaged_conventions().plant_state_names.index("theta"))
 
 
-_fall_event.terminal = True
+def _fall_event(_t: float, w: np.ndarray) -> float:
+    return float(abs(w[_THETA_IN_W]) - FALL_ANGLE)
+
+
+setattr(_fall_event, "terminal", True)        # solve_ivp: stop at the fall
 
 
 def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params: tuple, duration: float,
@@ -175,14 +181,14 @@ def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params
     rhs, jac = _Fast(rhs_f, params), _Fast(jac_f, params)
     calls = [0]
 
-    def f(_t, w):
+    def f(_t: float, w: np.ndarray) -> np.ndarray:
         calls[0] += 1
         if calls[0] > MAX_RHS_CALLS:
             raise _TooManyCalls
         return rhs(w)[0].copy()
 
-    def jf(_t, w):
-        return jac(w)[0].reshape(14, 14, order="F").copy()
+    def jf(_t: float, w: np.ndarray) -> np.ndarray:
+        return jac(w)[0].reshape(len(w), len(w), order="F").copy()
 
     n = max(1, int(round(duration * output_rate)))
     t_out = np.arange(n + 1) / output_rate

@@ -1,13 +1,13 @@
 """Metrics of one run: the table ``simulate`` prints and ``--json`` emits."""
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if TYPE_CHECKING:
     from .simulate import Run
 
-__all__ = ["SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
+__all__ = ["ranges_text", "SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
            "METRIC_KEYS"]
 
 #: Band of the settling time of theta [rad] (0.5 deg).
@@ -39,7 +39,7 @@ METRIC_KEYS = {
 }
 
 
-def settling_time(t, theta, band=SETTLE_BAND):
+def settling_time(t: np.ndarray, theta: np.ndarray, band: float = SETTLE_BAND) -> float | None:
     """Time after which |theta| stays within ``band`` to the end, None if it is outside at the end.
 
     The last entry into the band is linearly interpolated between the samples around it, so the
@@ -60,7 +60,7 @@ def recovered(run: "Run", dwell: float = SETTLE_DWELL) -> bool:
     """Did not fall (ran to the end of its horizon) and settled at least ``dwell`` before the end."""
     if run.fell or run.reason == "failed":
         return False
-    ts = settling_time(run.t, run.x[:, 0])
+    ts = settling_time(run.t, run.plant("theta"))
     return ts is not None and ts <= run.t_end - dwell
 
 
@@ -74,14 +74,14 @@ def max_abs_u(run: "Run") -> float:
     return m if extra is None or not math.isfinite(extra) else max(m, float(extra))
 
 
-def _f(v):
+def _f(v: float) -> float | None:
     v = float(v)
     return v if math.isfinite(v) else None
 
 
-def metrics(run):
+def metrics(run: "Run") -> dict[str, Any]:
     """Dict with the keys of :data:`METRIC_KEYS` (JSON-ready: non-finite numbers become null)."""
-    theta = run.x[:, 0]
+    theta = run.plant("theta")
     settle = None if run.fell else settling_time(run.t, theta)
     return {
         "controller": run.controller,
@@ -97,6 +97,23 @@ def metrics(run):
         "final_abs_theta_deg": _f(np.degrees(abs(theta[-1]))),
         "settling_time_s": settle,
         "recovered": recovered(run),
-        "final_phi_rad": _f(run.x[-1, 2]),
+        "final_phi_rad": _f(run.plant("phi")[-1]),
         "max_abs_u_A": _f(max_abs_u(run)),
     }
+
+
+def ranges_text(values: "list[int] | tuple[int, ...]") -> str:
+    """Consecutive integers as ranges: [1, 2, 3, 5] -> "1-3, 5"; "none" if there are none."""
+    out: list[str] = []
+    start: int | None = None
+    prev: int | None = None
+    for v in values:
+        if start is not None and prev is not None and v == prev + 1:
+            prev = v
+            continue
+        if start is not None:
+            out.append(f"{start}-{prev}" if start != prev else f"{start}")
+        start = prev = v
+    if start is not None:
+        out.append(f"{start}-{prev}" if start != prev else f"{start}")
+    return ", ".join(out) or "none"

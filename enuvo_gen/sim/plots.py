@@ -3,18 +3,29 @@ import math
 
 import numpy as np
 
+from .metrics import ranges_text
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from pathlib import Path
+
+    from .loader import Model
+    from .scenarios import Scenario
+    from .simulate import Run
+
 __all__ = ["plot_scenario", "plot_sweep"]
 
 _PANELS = {
-    "theta": (r"$\theta$ [deg]", lambda r, gG: np.degrees(r.x[:, 0])),
-    "theta_d": (r"$\dot\theta$ [deg/s]", lambda r, gG: np.degrees(r.x[:, 1])),
-    "phi": (r"$\phi$ [rad]", lambda r, gG: r.x[:, 2]),
-    "phi_d": (r"$\dot\phi$ [rad/s]", lambda r, gG: r.x[:, 3]),
+    "theta": (r"$\theta$ [deg]", lambda r, gG: np.degrees(r.plant("theta"))),
+    "theta_d": (r"$\dot\theta$ [deg/s]", lambda r, gG: np.degrees(r.plant("theta_d"))),
+    "phi": (r"$\phi$ [rad]", lambda r, gG: r.plant("phi")),
+    "phi_d": (r"$\dot\phi$ [rad/s]", lambda r, gG: r.plant("phi_d")),
 }
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
 
-def _pyplot():
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -23,13 +34,13 @@ def _pyplot():
     return plt
 
 
-def _true_g_Gamma(model, run):
+def _true_g_Gamma(model: "Model", run: "Run") -> tuple[np.ndarray, np.ndarray]:
     f = model["reduced"]
-    g, _, Gamma = f.map(len(run.t))(run.x[:, 0], run.x[:, 1], list(run.p_plant))
+    g, _, Gamma = f.map(len(run.t))(run.plant("theta"), run.plant("theta_d"), list(run.p_plant))
     return np.asarray(g, dtype=float).ravel(), np.asarray(Gamma, dtype=float).ravel()
 
 
-def _run_label(run, by_controller, converged=True):
+def _run_label(run: "Run", by_controller: bool, converged: bool = True) -> str:
     head = run.controller if by_controller else f"$\\theta(0)$ = {math.degrees(run.theta0):g} deg"
     if run.fell:
         head += f" ({run.reason} at {run.t_end:.3g} s)"
@@ -38,24 +49,24 @@ def _run_label(run, by_controller, converged=True):
     return head
 
 
-def _upright(run):
+def _upright(run: "Run") -> slice:
     """Samples while the robot was up: a sampled run's last sample lies past the fall."""
     n = len(run.t) - 1 if (run.fell and not run.continuous and len(run.t) > 1) else len(run.t)
     return slice(0, n)
 
 
-def _curves(model, run, name):
+def _curves(model: "Model", run: "Run", name: str) -> list[tuple[np.ndarray, dict[str, Any]]]:
     """[(values, style)] of panel ``name`` for one run, on the samples while it was up."""
     k = _upright(run)
     if name in _PANELS:
         return [(_PANELS[name][1](run, None)[k], {"lw": 1.2})]
     g, Gamma = _true_g_Gamma(model, run)
     if name == "g":
-        return [(g[k], {"lw": 1.0}), (run.s[k, 2], {"lw": 1.6, "ls": "--"})]
-    return [(Gamma[k], {"lw": 1.0}), (run.s[k, 3], {"lw": 1.6, "ls": "--"})]
+        return [(g[k], {"lw": 1.0}), (run.controller_state("ghat")[k], {"lw": 1.6, "ls": "--"})]
+    return [(Gamma[k], {"lw": 1.0}), (run.controller_state("Gammahat")[k], {"lw": 1.6, "ls": "--"})]
 
 
-def _symlog_threshold(peaks):
+def _symlog_threshold(peaks: "Sequence[float]") -> float | None:
     """Symlog when one curve's peak exceeds the tamest by more than 30x: linear up to the tamest
     peak (but at least 1/1000 of the largest, so the axis spans at most three decades per sign)."""
     peaks = [p for p in peaks if p > 0 and math.isfinite(p)]
@@ -67,7 +78,8 @@ def _symlog_threshold(peaks):
 _UNITS = {"g": r"g, $\hat g$ [A s$^2$/rad]", "Gamma": r"$\Gamma$, $\hat\Gamma$ [rad/s$^2$]"}
 
 
-def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
+def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", path: "str | Path", subtitle: str = "",
+                  converged: "Sequence[bool] | None" = None) -> None:
     """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4).
 
     A run that falls early gets a zoomed right-hand column over its first milliseconds, and the
@@ -145,19 +157,7 @@ def plot_scenario(model, scenario, runs, path, subtitle="", converged=None):
     plt.close(fig)
 
 
-def _ranges_text(values):
-    out, start, prev = [], None, None
-    for v in list(values) + [None]:
-        if start is not None and (v is None or v != prev + 1):
-            out.append(f"{start}-{prev}" if start != prev else f"{start}")
-            start = None
-        if v is not None and start is None:
-            start = v
-        prev = v
-    return ", ".join(out) or "none"
-
-
-def plot_sweep(result, path):
+def plot_sweep(result: dict[str, Any], path: "str | Path") -> None:
     """Left: per controller (rows) and theta(0) (columns): recovered / not / unconverged;
     right: robustness fractions."""
     from matplotlib.colors import ListedColormap
@@ -174,7 +174,7 @@ def plot_sweep(result, path):
     a1.imshow(grid, aspect="auto", interpolation="nearest", cmap=ListedColormap(colors), vmin=0, vmax=2,
               extent=(angles[0] - 0.5, angles[-1] + 0.5, len(names) - 0.5, -0.5))
     a1.set_yticks(range(len(names)))
-    a1.set_yticklabels([f"{n}\nrecovers at: " + (f"{_ranges_text(roa[n]['any_recovered_deg'])} deg"
+    a1.set_yticklabels([f"{n}\nrecovers at: " + (f"{ranges_text(roa[n]['any_recovered_deg'])} deg"
                                                   if roa[n]["any_recovered_deg"] else "no angle") for n in names],
                        fontsize=7)
     a1.set_xlabel(r"$\theta(0)$ [deg]")

@@ -28,7 +28,7 @@ forward-Euler update :math:`s_{k+1} = s_k + \Delta t\,(A_s s_k + A_y y_k)`,
 import math
 import sys
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -69,26 +69,27 @@ def sampled_linear_loop(model: "Model", spec: ControllerSpec, rate: float) -> tu
 
     dt = 1.0 / rate
     A, B = model.linearization(spec.nominal)
-    M = np.zeros((5, 5))
-    M[:4, :4], M[:4, 4:] = A, B
+    nx = A.shape[0]
+    M = np.zeros((nx + 1, nx + 1))
+    M[:nx, :nx], M[:nx, nx:] = A, B
     E = expm(M * dt)
-    Phi, Gam = E[:4, :4], E[:4, 4:]
-    s = ca.SX.sym("s", 10)
-    y = ca.SX.sym("y", 4)
+    Phi, Gam = E[:nx, :nx], E[:nx, nx:]
+    n = model.conventions.sizes
+    s = ca.SX.sym("s", n["controller_state"])
+    y = ca.SX.sym("y", n["measurement"])
     u, sdot = spec.law(model)(s, y, list(spec.gains), list(spec.nominal))
     jac = ca.Function("lin", [s, y], [ca.jacobian(u, s), ca.jacobian(u, y), ca.jacobian(sdot, s),
                                       ca.jacobian(sdot, y)])
-    s0 = spec.initial_state(model, np.zeros(4))          # xhat = measured angle (0): e = 0, epsilonhat = 0
-    Ks, Ky, As, Ay = (np.asarray(v, dtype=float) for v in jac(s0, np.zeros(4)))
-    keep = [j for j in range(10) if np.any(As[j] != 0) or np.any(As[:, j] != 0) or np.any(Ks[:, j] != 0)
+    s0 = spec.initial_state(model, np.zeros(n["plant_state"]))  # xhat = measured angle (0): e = 0, epsilonhat = 0
+    Ks, Ky, As, Ay = (np.asarray(v, dtype=float) for v in jac(s0, np.zeros(n["measurement"])))
+    keep = [j for j in range(n["controller_state"]) if np.any(As[j] != 0) or np.any(As[:, j] != 0) or np.any(Ks[:, j] != 0)
             or np.any(Ay[j] != 0)]
     Ks, As, Ay = Ks[:, keep], As[np.ix_(keep, keep)], Ay[keep]
-    C = np.zeros((4, 4))
-    for row, col in enumerate([0, 2, 1, 3]):              # y = (theta, phi, theta', phi')
+    C = np.zeros((n["measurement"], n["plant_state"]))
+    for row, col in enumerate(model.conventions.y_in_x()):   # y = C x (measurement_names of x)
         C[row, col] = 1.0
-    n = len(keep)
     top = np.hstack([Phi + Gam @ Ky @ C, Gam @ Ks])
-    bottom = np.hstack([dt * Ay @ C, np.eye(n) + dt * As])
+    bottom = np.hstack([dt * Ay @ C, np.eye(len(keep)) + dt * As])
     return np.vstack([top, bottom]), [model.state_names[j] for j in keep]
 
 
@@ -98,19 +99,20 @@ def spectral_radius(model: "Model", spec: ControllerSpec, rate: float) -> float:
     return float(max(abs(np.linalg.eigvals(Phi))))
 
 
-def _verdict(sim, spec, deg, rate, duration, check=False, criterion=None):
+def _verdict(sim: Simulator, spec: ControllerSpec, deg: float, rate: float, duration: float, check: bool = False,
+             criterion: tuple[str, ...] | None = None) -> tuple[bool, Any, Any]:
     s = sim.with_options(replace(sim.options, rate=rate))
     x0 = initial_state(deg)
     if not check:
         run = s.sampled_batch(spec, [x0], duration)[0]
         return recovered(run), None, run
-    run, record = checked_batch(s, spec, [x0], duration, **({} if criterion is None else
-                                                            {"criterion": criterion}))[0]
+    options: dict[str, Any] = {} if criterion is None else {"criterion": criterion}
+    run, record = checked_batch(s, spec, [x0], duration, **options)[0]
     return recovered(run), record, run
 
 
-def _describe(run):
-    ts = None if run.fell else settling_time(run.t, run.x[:, 0])
+def _describe(run: Any) -> dict[str, Any]:
+    ts = None if run.fell else settling_time(run.t, run.plant("theta"))
     return {"fell": bool(run.fell), "t_end_s": run.t_end, "settling_time_s": ts,
             "max_abs_u_A": max_abs_u(run), "recovered": recovered(run)}
 
@@ -166,13 +168,13 @@ def rates(model: "Model", params: "Parameters | None" = None, names: tuple[str, 
     from tqdm import tqdm
 
     sim = Simulator(model, options)
-    out = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
+    out: dict[str, Any] = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
            "angles_deg": list(angles), "controllers": {}}
     with tqdm(total=len(names) * len(angles), desc="rates", file=sys.stderr, disable=not progress,
               leave=False) as bar:
         for name in names:
             spec = controller(model, name, params)
-            entry = {"label": spec.label, "angles": {}}
+            entry: dict[str, Any] = {"label": spec.label, "angles": {}}
             for deg in angles:
                 entry["angles"][f"{deg:g}"] = lowest_rate(sim, spec, deg, bracket)
                 bar.update(1)

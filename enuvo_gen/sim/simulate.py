@@ -18,8 +18,18 @@ from .compile import compiled, find_compiler
 from .continuous import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SGN_WIDTH, INTEGRATORS, integrate,
                          regularised_rhs)
 from .controllers import continuous_step_function, step_function
+from enuvo_gen.conventions import packaged_conventions
+
 from .errors import SimulationError
 from .plant import FALL_ANGLE
+from typing import TYPE_CHECKING, Any, Sequence
+
+if TYPE_CHECKING:
+    from .controllers import ControllerSpec
+    from .loader import Model
+
+_CONVENTIONS = packaged_conventions()
+_THETA = _CONVENTIONS.plant_state_names.index("theta")
 
 __all__ = ["SimOptions", "Run", "Simulator", "CHUNK"]
 
@@ -54,7 +64,7 @@ class SimOptions:
     atol: float = DEFAULT_ATOL
     sgn_width: float = DEFAULT_SGN_WIDTH
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not (self.rate > 0 and math.isfinite(self.rate)):
             raise SimulationError(f"rate must be a positive number of Hz, got {self.rate!r}")
         if self.u_max is not None and not self.u_max > 0:
@@ -69,15 +79,15 @@ class SimOptions:
                 raise SimulationError(f"{name} must be a positive number, got {v!r}")
 
     @property
-    def dt(self):
+    def dt(self) -> float:
         return 1.0 / self.rate
 
     @property
-    def substeps(self):
+    def substeps(self) -> int:
         return max(1, math.ceil(self.dt / self.max_substep - 1e-9))
 
     @property
-    def substep(self):
+    def substep(self) -> float:
         """The RK4 step of the plant inside one hold interval [s] (dt / substeps)."""
         return self.dt / self.substeps
 
@@ -107,13 +117,22 @@ class Run:
     extra: dict = field(default_factory=dict)
 
     @property
-    def t_end(self):
+    def t_end(self) -> float:
         return float(self.t[-1])
 
+    def plant(self, name: str) -> np.ndarray:
+        """The plant state ``name`` (of ``plant_state_names``: theta, theta_d, phi, phi_d) over time."""
+        return self.x[:, _CONVENTIONS.plant_state_names.index(name)]
 
-def _truncate(t, x, s, u):
+    def controller_state(self, name: str) -> np.ndarray:
+        """The controller state ``name`` (of ``controller_state_names``, e.g. ghat) over time."""
+        return self.s[:, _CONVENTIONS.controller_state_names.index(name)]
+
+
+def _truncate(t: np.ndarray, x: np.ndarray, s: np.ndarray, u: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, str]:
     """Cut the trajectory at the first fall or non-finite state; (t, x, s, u, fell, reason)."""
-    bad_theta = np.abs(x[:, 0]) >= FALL_ANGLE
+    bad_theta = np.abs(x[:, _THETA]) >= FALL_ANGLE
     finite = np.isfinite(x).all(axis=1) & np.isfinite(s).all(axis=1)
     bad = bad_theta | ~finite
     if not bad.any():
@@ -130,32 +149,32 @@ def _truncate(t, x, s, u):
 class Simulator:
     """Simulates controllers (:class:`~enuvo_gen.sim.controllers.ControllerSpec`) on the model."""
 
-    def __init__(self, model, options=SimOptions()):
+    def __init__(self, model: "Model", options: SimOptions = SimOptions()) -> None:
         self.model = model
         self.options = options
-        self._steps = {}
-        self._rolls = {}
-        self._joint = {}
+        self._steps: dict[Any, Any] = {}
+        self._rolls: dict[Any, Any] = {}
+        self._joint: dict[Any, Any] = {}
         backend = options.backend
         if backend == "auto":
             backend = "compiled" if find_compiler() else "vm"
         self.backend = backend
 
-    def with_options(self, options):
+    def with_options(self, options: SimOptions) -> "Simulator":
         """A simulator with other options that shares this one's compiled functions."""
         other = Simulator(self.model, options)
         other._steps, other._rolls, other._joint = self._steps, self._rolls, self._joint
         return other
 
     # -- sampled data ---------------------------------------------------------------------
-    def step(self, mode):
+    def step(self, mode: str) -> ca.Function:
         """The step function of ``mode`` at this rate's substep count (uncompiled SX)."""
         key = (mode, self.options.substeps)
         if key not in self._steps:
             self._steps[key] = step_function(self.model, mode, self.options.substeps)
         return self._steps[key]
 
-    def chunk(self, mode):
+    def chunk(self, mode: str) -> ca.Function:
         """``CHUNK`` steps in one (compiled) call: ``(w0, ...) -> (w_last, W[14 x CHUNK], U[1 x CHUNK])``."""
         key = (mode, self.options.substeps, "chunk")
         if key not in self._steps:
@@ -169,7 +188,7 @@ class Simulator:
             self._steps[key] = f
         return self._steps[key]
 
-    def _horizon(self, duration):
+    def _horizon(self, duration: float) -> int:
         if not (duration > 0 and math.isfinite(duration)):
             raise SimulationError(f"duration must be a positive number of seconds, got {duration!r}")
         n = int(round(duration * self.options.rate))
@@ -179,27 +198,29 @@ class Simulator:
             raise SimulationError(f"{n} samples is too many (duration x rate > 2e7)")
         return n
 
-    def _rollout(self, spec, w0, p_plant, n):
+    def _rollout(self, spec: "ControllerSpec", w0: np.ndarray, p_plant: Sequence[float],
+                 n: int) -> tuple[np.ndarray, np.ndarray]:
         """n steps from w0 by repeated chunk calls through NumPy buffers; stops after a fall."""
         f = self.chunk(spec.mode)
         m = -(-n // CHUNK)
-        W = np.empty((m * CHUNK, 14))
+        W = np.empty((m * CHUNK, _CONVENTIONS.loop_state_size))
         U = np.empty(m * CHUNK)
         u_max = self.options.u_max if self.options.u_max is not None else np.inf
         args = [np.array(w0, dtype=float), np.asarray(spec.gains, dtype=float),
                 np.asarray(spec.nominal, dtype=float), np.asarray(p_plant, dtype=float),
                 np.array([self.options.dt]), np.array([u_max])]
-        last = np.empty(14)
-        buf, run = f.buffer()
+        last = np.empty(_CONVENTIONS.loop_state_size)
+        buffer: Any = f.buffer()
+        buf, run = buffer
         for j, a in enumerate(args):
-            buf.set_arg(j, memoryview(a))
-        buf.set_res(0, memoryview(last))
+            buf.set_arg(j, a.data)
+        buf.set_res(0, last.data)
         done = 0
         for c in range(m):
             wc = W[c * CHUNK:(c + 1) * CHUNK]
             uc = U[c * CHUNK:(c + 1) * CHUNK]
-            buf.set_res(1, memoryview(wc.reshape(-1)))
-            buf.set_res(2, memoryview(uc))
+            buf.set_res(1, wc.reshape(-1).data)
+            buf.set_res(2, uc.data)
             run()
             args[0][:] = last
             done = (c + 1) * CHUNK
@@ -208,12 +229,13 @@ class Simulator:
                 break
         return W[:min(done, n)], U[:min(done, n)]
 
-    def sampled_batch(self, spec, x0s, duration, p_plants=None):
+    def sampled_batch(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                      p_plants: Sequence[Sequence[float]] | None = None) -> list[Run]:
         """Sampled-data runs of ``spec`` from each initial plant state in ``x0s``.
 
         ``p_plants``: one plant vector per run (default: the controller's nominal model).
         """
-        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]  # type: ignore[misc]
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
         if len(p_plants) != len(x0s):
@@ -235,7 +257,7 @@ class Simulator:
         return runs
 
     # -- continuous time ------------------------------------------------------------------
-    def _macro(self, mode):
+    def _macro(self, mode: str) -> Any:
         opts = self.options
         n_inner = max(1, int(round(1.0 / (opts.output_rate * opts.continuous_step))))
         key = (mode, opts.continuous_step, n_inner)
@@ -246,11 +268,12 @@ class Simulator:
             self._joint[key] = f
         return self._joint[key]
 
-    def continuous_batch(self, spec, x0s, duration, p_plants=None):
+    def continuous_batch(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                         p_plants: Sequence[Sequence[float]] | None = None) -> list[Run]:
         """Continuous-time runs, one per initial plant state, by ``options.integrator``."""
         if self.options.integrator == "rk4":
             return self._rk4_batch(spec, x0s, duration, p_plants)
-        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]  # type: ignore[misc]
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
         if len(p_plants) != len(x0s):
@@ -281,10 +304,11 @@ class Simulator:
                             duration, tuple(pp), True, None, extra))
         return runs
 
-    def _rk4_batch(self, spec, x0s, duration, p_plants=None):
+    def _rk4_batch(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                   p_plants: Sequence[Sequence[float]] | None = None) -> list[Run]:
         """The former continuous-time scheme: fixed-step RK4 (step ``continuous_step``), no error
         control. Kept to show that its verdicts flip with the step (tests); never used for a finding."""
-        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]
+        x0s = [np.asarray(x0, dtype=float) for x0 in x0s]  # type: ignore[misc]
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
         if not (duration > 0 and math.isfinite(duration)):
@@ -311,10 +335,12 @@ class Simulator:
                             {"integrator": "rk4", "step_s": self.options.continuous_step}))
         return runs
 
-    def continuous(self, spec, x0, duration, p_plant=None):
+    def continuous(self, spec: "ControllerSpec", x0: Sequence[float], duration: float,
+                   p_plant: Sequence[float] | None = None) -> Run:
         return self.continuous_batch(spec, [x0], duration, None if p_plant is None else [p_plant])[0]
 
-    def run(self, spec, x0, duration, p_plant=None):
+    def run(self, spec: "ControllerSpec", x0: Sequence[float], duration: float,
+            p_plant: Sequence[float] | None = None) -> Run:
         """One run, sampled-data or continuous-time per the options."""
         if self.options.continuous:
             return self.continuous(spec, x0, duration, p_plant)
