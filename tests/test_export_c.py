@@ -602,3 +602,18 @@ def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
     assert d2.design["rate_hz"] == 2000.0 and d2.design["loop_spectral_radius"] < 1.0
     assert "#define EXAMPLE_N_STEPS 20000L" in (out / "main.c").read_text()
     assert json.loads((out / EXPORT_MARKER).read_text())["gate_passed"] is True
+
+
+def test_default_export_at_a_rate_the_design_cannot_stabilise_names_the_route_that_works(tmp_path, capsys):
+    """100 Hz: the default design is unstable (spectral radius > 1); export-c refuses with exit 3, writes
+    nothing, and the commands it names (a slower design, exported with --gains file) do balance."""
+    from enuvo_gen.cli import main
+
+    assert main(["export-c", "--out", str(tmp_path / "pk"), "--rate", "100"]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "spectral radius" in err and "--u-max A" in err and "--gains file" in err
+    assert not (tmp_path / "pk").exists()
+    assert main(["design", "--rate", "100", "--u-max", "0.5", "--out", str(tmp_path / "design.toml")]) == 0
+    assert main(["export-c", "--out", str(tmp_path / "pk"), "--rate", "100", "--params",
+                 str(tmp_path / "design.toml"), "--gains", "file"]) == 0
+    assert json.loads((tmp_path / "pk" / EXPORT_MARKER).read_text())["gate_passed"] is True
