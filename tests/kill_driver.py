@@ -9,7 +9,8 @@ still a generation of ours). The driver writes the old content into DIR (mode 07
 points of a ``new`` run into DIR/NAME/work/out, and for each selected point forks a child that installs
 ``enuvo_gen.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
 the old or the new content byte for byte, then runs ``new`` normally in-process and records what is left.
-The export's size measurement (a compiler run on the same sources) is computed once and reused, and the
+The export's size measurement and its gate (compiler runs on the same sources) are computed once and reused,
+and the
 flush to disk before the swap is skipped, for speed.
 """
 import json
@@ -51,6 +52,16 @@ def main_driver(spec_path, result_path):
             sizes[config] = measure(folder, config)
         return sizes[config]
     export._measure = measured
+    # The gate (building and running the example from every gate angle) is a pure function of what is exported;
+    # its verdict is tested in test_export_c. Computed once per export here, it has no kill point of its own.
+    run_gate, verdicts = export.gate, {}
+
+    def gate(folder, config, design_text=None):
+        key = (config, design_text)
+        if key not in verdicts:
+            verdicts[key] = run_gate(folder, config, design_text)
+        return verdicts[key]
+    export.gate = gate
     exchange = atomic._exchange
     # The flush to disk before the swap (syncfs) guards against power loss, not process kills, and waits for
     # every other writer on a shared machine: skipped here for speed, it has no kill point of its own.
