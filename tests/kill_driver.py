@@ -10,8 +10,7 @@ points of a ``new`` run into DIR/NAME/work/out, and for each selected point fork
 ``enuvo_gen.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
 the old or the new content byte for byte, then runs ``new`` normally in-process and records what is left.
 The export's size measurement and its gate (compiler runs on the same sources) are computed once and reused,
-and the
-flush to disk before the swap is skipped, for speed.
+and the flush to disk before the swap is skipped, for speed.
 """
 import json
 import os
