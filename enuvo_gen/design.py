@@ -32,6 +32,7 @@ import numpy as np
 
 from . import __version__
 from .errors import UnstableError, UsageError
+from .sim.linear import loop_matrix, spectral_radius, zoh
 
 if TYPE_CHECKING:
     import argparse
@@ -87,17 +88,6 @@ class DesignLimits:
         return tuple(0.0 if v is None else 1.0 / v**2 for v in limits), 1.0 / self.u_max**2
 
 
-def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    r"""Exact zero-order-hold discretisation :math:`(e^{A\Delta t}, \int_0^{\Delta t} e^{A\tau}d\tau B)`."""
-    from scipy.linalg import expm
-
-    n, m = A.shape[0], B.shape[1]
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = expm(M * dt)
-    return E[:n, :n], E[:n, n:]
-
-
 def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Discrete LQR: K (law u = +K x) and the Riccati solution P."""
     from scipy.linalg import solve_discrete_are
@@ -110,61 +100,6 @@ def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[
 def place_differentiator(omega: float, zeta: float = ESTIMATOR_ZETA) -> tuple[float, float]:
     r"""(k, gamma) with the error poles (roots of :math:`s^2 + ks + \gamma`) at natural frequency omega."""
     return 2.0 * zeta * omega, omega**2
-
-
-def spectral_radius(F: np.ndarray) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(F)))) if F.size else 0.0
-
-
-_JACOBIANS: dict[Any, Any] = {}
-
-
-def _law_jacobians(model: "Model", mode: str) -> Any:
-    """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once."""
-    import casadi as ca
-
-    key = (id(model), mode)
-    if key not in _JACOBIANS or _JACOBIANS[key][0] is not model:
-        n = model.conventions.sizes
-        s, y = ca.SX.sym("s", n["controller_state"]), ca.SX.sym("y", n["measurement"])
-        gains, p = ca.SX.sym("gains", n["gains"]), ca.SX.sym("p", n["plant_parameters"])
-        u, sdot = model[f"controller_{mode}"](s, y, gains, p)
-        f = ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
-                                                               ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
-        _JACOBIANS[key] = (model, f)
-    return _JACOBIANS[key][1]
-
-
-def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
-                p_plant: "tuple[float, ...] | None" = None) -> tuple[np.ndarray, list[str]]:
-    r"""The full linearised sampled-data loop of ``spec`` at the upright, one period per step.
-
-    State :math:`w = (x, s)`: :math:`x_{k+1} = A_dx_k + B_du_k` (exact ZOH of the derived
-    linearisation at ``p_plant``, default the controller's nominal plant), :math:`u_k = D_{uy}Cx_k +
-    D_{us}s_k`, :math:`s_{k+1} = s_k + \Delta t(D_{sy}Cx_k + D_{ss}s_k)`: the controller's Jacobians at
-    its initial state for x = 0 (ghat = g(0)), :math:`y = Cx = (\theta, \phi, \dot\theta, \dot\phi)`.
-    The differentiator's :math:`\hat\epsilon\,\mathrm{sgn}(e)` and :math:`|e|` have zero derivative at
-    e = 0, so they drop out. Controller states whose linearised rate is identically zero (ghat, the
-    bound estimates, states a mode does not use) hold their value: each only adds the eigenvalue 1
-    (its row is a unit row), so they are removed. Returns (matrix, names of the kept states).
-    """
-    dt = 1.0 / rate
-    p_plant = spec.nominal if p_plant is None else p_plant
-    A, B = model.linearization(p_plant)
-    Ad, Bd = zoh(A, B, dt)
-    jac = _law_jacobians(model, spec.mode)
-    conv = model.conventions
-    nx, ny, ns = conv.sizes["plant_state"], conv.sizes["measurement"], conv.sizes["controller_state"]
-    s0 = spec.initial_state(model, np.zeros(nx))
-    Dus, Duy, Dss, Dsy = (np.array(v, dtype=float) for v in jac(s0, np.zeros(ny), list(spec.gains),
-                                                                 list(spec.nominal)))
-    C = np.zeros((ny, nx))
-    C[range(ny), conv.y_in_x()] = 1.0                             # y = C x (measurement_names of x)
-    F = np.block([[Ad + Bd @ Duy @ C, Bd @ Dus],
-                  [dt * Dsy @ C, np.eye(ns) + dt * Dss]])
-    keep = [j for j in range(nx + ns) if j < nx or np.any(Dss[j - nx] != 0.0) or np.any(Dsy[j - nx] != 0.0)]
-    names = list(conv.plant_state_names) + list(model.state_names)
-    return F[np.ix_(keep, keep)], [names[j] for j in keep]
 
 
 def _pairs(values: np.ndarray) -> list[list[float]]:

@@ -12,7 +12,8 @@ from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.cli import format_rates
 from enuvo_gen.sim.controllers import controller, joint_rhs
 from enuvo_gen.sim.metrics import recovered
-from enuvo_gen.sim.rates import lowest_rate, sampled_linear_loop, spectral_radius
+from enuvo_gen.sim.linear import loop_matrix
+from enuvo_gen.sim.rates import lowest_rate, spectral_radius
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 
@@ -38,8 +39,8 @@ def test_no_recovery_at_the_top_of_the_bracket_is_reported_as_none(runtime_model
 
 def test_zoh_block_is_the_exact_discretisation(runtime_model):
     spec = controller(runtime_model, "lq_est")
-    Phi, kept = sampled_linear_loop(runtime_model, spec, 500.0)
-    assert kept == ["xhat_theta", "theta1hat_theta", "xhat_phi", "theta1hat_phi"]   # epsilonhat dropped
+    Phi, kept = loop_matrix(runtime_model, spec, 500.0)
+    assert kept[4:] == ["xhat_theta", "theta1hat_theta", "xhat_phi", "theta1hat_phi"]   # epsilonhat dropped
     A, B = runtime_model.linearization(spec.nominal)
     K = np.array([spec.gains[j] for j in packaged_conventions().group_indices("lq")])                        # u = K (theta, phi, theta1hat_theta, theta1hat_phi)
     dt = 1 / 500.0

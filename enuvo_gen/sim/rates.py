@@ -30,13 +30,11 @@ import sys
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
-import casadi as ca
-import numpy as np
-
+from . import linear
 from .controllers import CONTROLLER_NAMES, ControllerSpec, controller
 from .convergence import VERDICT, checked_batch
+from .linear import loop_matrix
 from .metrics import max_abs_u, recovered, settling_time
-from .plant import measurement
 from .scenarios import initial_state
 from .simulate import SimOptions, Simulator
 
@@ -46,7 +44,7 @@ if TYPE_CHECKING:
     from .loader import Model
 
 __all__ = ["RATE_ANGLES", "RATE_BRACKET", "RATE_RESOLUTION", "RATE_HORIZON", "LINEAR_CONTROLLERS",
-           "sampled_linear_loop", "spectral_radius", "lowest_rate", "rates"]
+           "spectral_radius", "lowest_rate", "rates"]
 
 #: Initial body angles [deg] at which each controller must recover.
 RATE_ANGLES = (5.0, 60.0)
@@ -60,43 +58,9 @@ RATE_HORIZON = 10.0
 LINEAR_CONTROLLERS = ("lq_est", "lq_est_riccati")
 
 
-def sampled_linear_loop(model: "Model", spec: ControllerSpec, rate: float) -> tuple[np.ndarray, list[str]]:
-    """(Phi_cl, kept controller state names): the linearised sampled-data closed loop at ``rate``.
-
-    State (x, s_kept), x = (theta, theta', phi, phi'); see the module docstring for the rule.
-    """
-    from scipy.linalg import expm
-
-    dt = 1.0 / rate
-    A, B = model.linearization(spec.nominal)
-    nx = A.shape[0]
-    M = np.zeros((nx + 1, nx + 1))
-    M[:nx, :nx], M[:nx, nx:] = A, B
-    E = expm(M * dt)
-    Phi, Gam = E[:nx, :nx], E[:nx, nx:]
-    n = model.conventions.sizes
-    s = ca.SX.sym("s", n["controller_state"])
-    y = ca.SX.sym("y", n["measurement"])
-    u, sdot = spec.law(model)(s, y, list(spec.gains), list(spec.nominal))
-    jac = ca.Function("lin", [s, y], [ca.jacobian(u, s), ca.jacobian(u, y), ca.jacobian(sdot, s),
-                                      ca.jacobian(sdot, y)])
-    s0 = spec.initial_state(model, np.zeros(n["plant_state"]))  # xhat = measured angle (0): e = 0, epsilonhat = 0
-    Ks, Ky, As, Ay = (np.asarray(v, dtype=float) for v in jac(s0, np.zeros(n["measurement"])))
-    keep = [j for j in range(n["controller_state"]) if np.any(As[j] != 0) or np.any(As[:, j] != 0) or np.any(Ks[:, j] != 0)
-            or np.any(Ay[j] != 0)]
-    Ks, As, Ay = Ks[:, keep], As[np.ix_(keep, keep)], Ay[keep]
-    C = np.zeros((n["measurement"], n["plant_state"]))
-    for row, col in enumerate(model.conventions.y_in_x()):   # y = C x (measurement_names of x)
-        C[row, col] = 1.0
-    top = np.hstack([Phi + Gam @ Ky @ C, Gam @ Ks])
-    bottom = np.hstack([dt * Ay @ C, np.eye(len(keep)) + dt * As])
-    return np.vstack([top, bottom]), [model.state_names[j] for j in keep]
-
-
 def spectral_radius(model: "Model", spec: ControllerSpec, rate: float) -> float:
-    """max |eigenvalue| of :func:`sampled_linear_loop` (< 1: the linearised loop is stable)."""
-    Phi, _ = sampled_linear_loop(model, spec, rate)
-    return float(max(abs(np.linalg.eigvals(Phi))))
+    """max |eigenvalue| of the linearised sampled-data loop (:func:`~enuvo_gen.sim.linear.loop_matrix`)."""
+    return linear.spectral_radius(loop_matrix(model, spec, rate)[0])
 
 
 def _verdict(sim: Simulator, spec: ControllerSpec, deg: float, rate: float, duration: float, check: bool = False,
@@ -182,6 +146,7 @@ def rates(model: "Model", params: "Parameters | None" = None, names: tuple[str, 
                 found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})
                 at = [1000.0] + (found or [float(bracket[1])])      # none found: at the bracket's top
                 entry["spectral_radius"] = {f"{r:.6g}": spectral_radius(model, spec, r) for r in at}
-                entry["linear_states"] = sampled_linear_loop(model, spec, 1000.0)[1]
+                kept = loop_matrix(model, spec, 1000.0)[1]
+                entry["linear_states"] = [n for n in kept if n not in model.conventions.plant_state_names]
             out["controllers"][name] = entry
     return out
