@@ -188,11 +188,12 @@ def check_folder(out: Path, marker: str, what: str, option: str = "--out", hint:
         raise OutputError(f"{option} {out}: is a non-empty folder that is not {what} (no {marker} written by "
                           f"enuvo-gen); choose an empty or new folder")
     listed = manifest.get("files")
-    if isinstance(listed, (dict, list)):
-        extra = _unlisted_file(out, marker, listed)
-        if extra is not None:
-            raise OutputError(f"{option} {out}: holds {extra}, which enuvo-gen did not write; move it away{hint} "
-                              f"or choose another folder")
+    # A marker without its file list (an export written before enuvo-gen listed its files) vouches for
+    # nothing but itself: every other file in the folder counts as the user's.
+    extra = _unlisted_file(out, marker, listed if isinstance(listed, (dict, list)) else ())
+    if extra is not None:
+        raise OutputError(f"{option} {out}: holds {extra}, which enuvo-gen did not write (or did not list); move "
+                          f"it away{hint} or choose another folder")
 
 
 def check_file_destination(path: Path, option: str, suffixes: tuple[str, ...] = (),
@@ -371,6 +372,7 @@ def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None],
         staging = Path(tempfile.mkdtemp(prefix=f".{out.name}{STAGING_TAG}", dir=out.parent))
     except OSError as exc:
         raise _os_error(option, out, exc) from None
+    old: Path | None = None
     try:
         (staging / SENTINEL).write_bytes(_SENTINEL_TEXT)
         fill(FolderWriter(staging))
@@ -399,12 +401,20 @@ def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None],
             _fsync_dir(out.parent)
             _point("swapped")
     except OSError as exc:
+        _restore(out, old)
         _discard(staging)
         raise _os_error(option, out, exc) from None
     except BaseException:
+        _restore(out, old)
         _discard(staging)
         raise
     return out
+
+
+def _restore(out: Path, old: "Path | None") -> None:
+    """After a failed second rename of the fallback: put the old content back, so ``out`` is never missing."""
+    if old is not None and not os.path.lexists(out) and old.is_dir():
+        os.rename(old, out)
 
 
 def _discard(staging: Path) -> None:

@@ -76,6 +76,7 @@ def test_an_empty_folder_is_replaced(tmp_path, swap_mode):
     {"thesis.tex": b"\\chapter{1}"},                                         # a user's folder
     {MARKER: b'{"generator": "someone-else"}', "x": b"1"},                   # a foreign marker
     {MARKER: b'{"generator": "enuvo-gen", "files": ["a.txt"]}', "a.txt": b"1", "notes.txt": b"mine"},
+    {MARKER: b'{"generator": "enuvo-gen"}', "my_firmware.c": b"mine"},      # an old marker without a file list
 ])
 def test_a_folder_enuvo_gen_did_not_write_is_refused_and_untouched(tmp_path, content):
     out = tmp_path / "out"
@@ -112,6 +113,24 @@ def test_a_failing_writer_leaves_the_old_folder_and_no_staging(tmp_path, swap_mo
         raise RuntimeError("boom")
     with pytest.raises(RuntimeError):
         replace_folder(out, MARKER, fill, "a test folder")
+    assert _tree(out) == before and debris(out) == []
+
+
+def test_a_failing_second_rename_puts_the_old_folder_back(tmp_path, monkeypatch):
+    """Fallback swap: out -> old succeeded, staging -> out failed: out holds the old content, no debris."""
+    out = replace_folder(tmp_path / "out", MARKER, _fill({"old.txt": b"old"}), "a test folder")
+    before = _tree(out)
+    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)
+    rename = os.rename
+
+    def second_rename_fails(src, dst):
+        if STAGING_TAG in os.path.basename(src):
+            raise OSError(28, "No space left on device")
+        rename(src, dst)
+    monkeypatch.setattr(atomic.os, "rename", second_rename_fails)
+    with pytest.raises(OutputError, match="No space left"):
+        replace_folder(out, MARKER, _fill(NEW), "a test folder")
+    monkeypatch.setattr(atomic.os, "rename", rename)
     assert _tree(out) == before and debris(out) == []
 
 
