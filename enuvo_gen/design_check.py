@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .sim.metrics import max_abs_u
+
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
 
@@ -90,7 +92,7 @@ def converged_runs(model: "Model", spec: "ControllerSpec", rate: float, angles_d
     for a, r1, r2 in zip(angles_deg, coarse, fine):
         b1, b2 = balanced(r1), balanced(r2)
         out.append(Verdict(theta0_deg=float(a), balanced=b1 and b2, fell_at=r1.t_end if r1.fell else None,
-                           settling_time=settling_time(r1), peak_current=float(np.max(np.abs(r1.u))),
+                           settling_time=settling_time(r1), peak_current=max_abs_u(r1),
                            converged=b1 == b2))
     return out
 
