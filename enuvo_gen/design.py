@@ -148,7 +148,7 @@ def design_controller(model: "Model", params: "Parameters", gains: "list[float] 
 def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, limits: DesignLimits = DesignLimits(),
            model: "Model | None" = None) -> "Design":
     """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
-    from .params import DerivedFunctions, check_derived, check_float_build, load_parameters
+    from .params import check_derived, check_float_build, load_parameters
     from .sim.loader import load_model
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
@@ -156,12 +156,7 @@ def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, 
     params = load_parameters(params_path)
     model = load_model() if model is None else model
     # The derived-number checks every --params command makes (ParameterError, exit 2), on generated/'s functions.
-    f = model.functions
-    functions = DerivedFunctions(
-        mass_matrix=lambda th, q: np.array(f["mass_matrix"]([th, 0.0, 0.0, 0.0], list(q)), dtype=float),
-        g=lambda th, q: float(f["reduced"](th, 0.0, list(q))[0]),
-        delta=lambda q: float(f["wheel_gain"](list(q))),
-        linearization=lambda q: model.linearization(q))
+    functions = model.derived_functions()
     check_derived(params, functions)
     check_float_build(params, functions)
     p = params.plant_vector()

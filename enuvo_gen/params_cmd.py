@@ -87,6 +87,14 @@ def run_params(args: argparse.Namespace) -> int:
         print(parameter_template(), end="")
         return 0
     params = load_parameters(args.params)
+    # The same derived-number checks every other command makes (on the shipped model's CasADi functions):
+    # "valid" here means generate, simulate, design and export-c accept the file too.
+    from .params import check_derived, check_float_build
+    from .sim.loader import load_model
+
+    functions = load_model().derived_functions()
+    check_derived(params, functions)
+    check_float_build(params, functions)
     units = {key: unit for key, unit, _ in PLANT_KEYS}
     units.update({key: unit for key, unit, _ in GAIN_KEYS})
     print(f"{params.path}: valid (sha256 {params.sha256[:16]})")

@@ -27,7 +27,8 @@ REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run f
 
 DATA = Path(__file__).with_name("data") / "bad_inputs"
 PAPER = default_parameter_file().read_text()
-COMMANDS = ("derive", "verify", "report", "generate", "check", "simulate", "sweep", "rates", "export-c")
+COMMANDS = ("params", "derive", "verify", "report", "generate", "check", "simulate", "sweep", "rates", "design",
+            "export-c")
 
 
 def _header(path):
@@ -119,6 +120,8 @@ def _argv(command, params, places):
         "simulate": ["simulate", "fig5", *p, "--duration", "0.1", "--plot", str(places["scratch"] / "fig5.png")],
         "sweep": ["sweep", *p, "--samples", "1", "--plot", str(places["scratch"] / "sweep.png")],
         "rates": ["rates", *p, "--json"],
+        "design": ["design", *p, "--out", str(places["scratch"] / "design.toml")],
+        "params": ["params", *p],
         "export-c": ["export-c", *p, "--out", str(places["export"])],
     }[command]
 

@@ -58,16 +58,9 @@ def _check_derived(model: Model, params: "Parameters | None") -> None:
     """The derived-number checks of generate, evaluated with the CasADi functions of generated/."""
     if params is None:
         return
-    import numpy as np
+    from enuvo_gen.params import check_derived
 
-    from enuvo_gen.params import DerivedFunctions, check_derived
-
-    f = model.functions
-    check_derived(params, DerivedFunctions(
-        mass_matrix=lambda th, p: np.array(f["mass_matrix"]([th, 0.0, 0.0, 0.0], list(p)), dtype=float),
-        g=lambda th, p: float(f["reduced"](th, 0.0, list(p))[0]),
-        delta=lambda p: float(f["wheel_gain"](list(p))),
-        linearization=lambda p: model.linearization(p)))
+    check_derived(params, model.derived_functions())
 
 
 def _scenario_batches(model: Model, name: str, options: SimOptions, duration: float | None,

@@ -4,7 +4,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import casadi as ca
 import numpy as np
@@ -13,6 +13,9 @@ from enuvo_gen.conventions import Conventions, packaged_conventions
 from enuvo_gen.resources import packaged_model_dir
 
 from .errors import SimulationError
+
+if TYPE_CHECKING:
+    from enuvo_gen.params import DerivedFunctions
 
 __all__ = ["FUNCTION_NAMES", "MODES", "Model", "load_model", "default_model_dir"]
 
@@ -82,6 +85,18 @@ class Model:
         A, B = self.functions["linearization"](list(p))
         n = self.conventions.sizes["plant_state"]
         return np.array(A, dtype=float), np.array(B, dtype=float).reshape(n, 1)
+
+    def derived_functions(self) -> "DerivedFunctions":
+        """The numbers :func:`enuvo_gen.params.check_derived` checks, from these CasADi functions: the runtime
+        commands (simulate, sweep, rates, design, params) run the checks generate runs on the SymPy model."""
+        from enuvo_gen.params import DerivedFunctions
+
+        f = self.functions
+        return DerivedFunctions(
+            mass_matrix=lambda th, p: np.array(f["mass_matrix"]([th, 0.0, 0.0, 0.0], list(p)), dtype=float),
+            g=lambda th, p: float(f["reduced"](th, 0.0, list(p))[0]),
+            delta=lambda p: float(f["wheel_gain"](list(p))),
+            linearization=lambda p: self.linearization(p))
 
 
 def _load_function(path: Path) -> ca.Function:
