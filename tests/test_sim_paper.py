@@ -13,10 +13,10 @@ import pytest
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.cli import simulate_scenario_checked
 from enuvo_gen.sim.controllers import controller, joint_rhs
-from enuvo_gen.sim.metrics import metrics
+from enuvo_gen.sim.convergence import checked_batch
+from enuvo_gen.sim.metrics import metrics, recovered
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
-from enuvo_gen.sim.metrics import recovered
 
 
 def _converged_runs(runtime_model, name, options=SimOptions(), duration=None):
@@ -120,6 +120,7 @@ def test_lq_with_estimators_is_weakly_unstable_at_linear_order(runtime_model):
 def test_beyond_paper_backstepping_without_wheel_term_recovers(runtime_model):
     """[beyond the paper] bs_sf with q = 0 at 1 kHz: theta settles from 5 deg; phi drifts (no wheel loop)."""
     sim = Simulator(runtime_model)
-    run = sim.run(controller(runtime_model, "bs_sf_nowheel"), initial_state(5.0), 10.0)
+    [(run, record)] = checked_batch(sim, controller(runtime_model, "bs_sf_nowheel"), [initial_state(5.0)], 10.0)
+    assert record["converged"], record                     # the same at half the plant substep
     assert recovered(run)
     assert abs(run.x[-1, 2]) > 1.0
