@@ -81,14 +81,22 @@ def test_fig4_bs_est_falls_paper_claims_convergence(sampled, continuous):
 
 
 def test_fig4_linearisation_unstable_for_either_sign_of_q(runtime_model):
-    """With q as printed: +215 rad/s (wheel); with q negated: +6.96 rad/s (the locked-wheel body)."""
+    """With q as printed: +sqrt(delta q_1) = +215 rad/s (phi'' = delta q_1 phi, (10) with the wheel term);
+    with q negated: +sqrt(m g l / M_2(0)) = +6.96 rad/s (the body as a pendulum about the locked wheel)."""
     spec = controller(runtime_model, "bs_est")
-    assert max(_closed_loop_eigenvalues(runtime_model, spec).real) == pytest.approx(215.4, rel=0.01)
+    names = runtime_model.gain_names
+    delta = float(runtime_model["wheel_gain"](list(spec.nominal)))
+    wheel = math.sqrt(delta * spec.gains[names.index("q_1")])
+    assert max(_closed_loop_eigenvalues(runtime_model, spec).real) == pytest.approx(wheel, rel=0.01)
+    p = dict(zip(runtime_model.config["plant_parameter_names"], spec.nominal))
+    M2_0 = (p["M"] + p["m"]) * p["r_t"] ** 2 + 2 * p["m"] * p["l"] * p["r_t"] + p["m"] * p["l"] ** 2 \
+        + p["J_p"] + p["J_t"] + p["J_m"]                                           # M_2(0) of Section 2
+    pendulum = math.sqrt(p["m"] * p["g"] * p["l"] / M2_0)
     g = list(spec.gains)
     for j in packaged_conventions().group_indices("wheel"):
         g[j] = -g[j]
     flipped = spec.__class__(spec.name, spec.mode, tuple(g), spec.nominal)
-    assert max(_closed_loop_eigenvalues(runtime_model, flipped).real) == pytest.approx(6.96, rel=0.01)
+    assert max(_closed_loop_eigenvalues(runtime_model, flipped).real) == pytest.approx(pendulum, rel=0.01)
 
 
 def test_fig5_lq_bounded_backstepping_falls(sampled):
