@@ -193,7 +193,7 @@ def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, 
                     params=params)
     if not rho < 1.0:
         raise UnstableError(f"design at {rate:g} Hz: the linearised sampled-data loop has spectral radius "
-                            f"{rho:.6f} >= 1 (unstable); try a higher --rate, or a smaller --u-max (a slower loop)")
+                            f"{rho:.6f} >= 1 (unstable)", "try a higher --rate, or a smaller --u-max (a slower loop)")
     return result
 
 

@@ -65,6 +65,15 @@ class OutputError(EnuvoError, ValueError):
 
 
 class UnstableError(EnuvoError, RuntimeError):
-    """A controller that does not balance the nominal plant in the sampled-data loop (exit 3)."""
+    """A controller that does not balance the nominal plant in the sampled-data loop (exit 3).
+
+    ``finding`` says what fails, ``remedy`` what to run instead; the message is both. A caller whose user
+    has other options (export-c has no --u-max) keeps the finding and gives its own remedy.
+    """
 
     exit_code = 3
+
+    def __init__(self, finding: str, remedy: str = "") -> None:
+        super().__init__(f"{finding}; {remedy}" if remedy else finding)
+        self.finding = finding
+        self.remedy = remedy

@@ -438,7 +438,7 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
             # export-c has no --u-max: name the two commands that give a slower design to export.
             flag = f" --params {config.params_path}" if config.params_path else ""
             raise UnstableError(
-                f"not exported: {str(exc).split('; try')[0]}; export at a higher --rate, or design a slower loop "
+                f"not exported: {exc.finding}; export at a higher --rate, or design a slower loop "
                 f"with `enuvo-gen design{flag} --rate {config.rate:g} --u-max A --out design.toml` (A below the "
                 f"default 1) and export it with `--params design.toml --gains file`") from None
         design_text, design_info, u_limit = design_toml(d), design_json(d), d.limits.u_max
