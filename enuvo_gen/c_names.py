@@ -11,7 +11,7 @@ from typing import Sequence
 
 from .errors import CPrintError
 
-__all__ = ["c_name", "c_literal_text", "STATUS_CODES", "mode_constant", "status_constant", "status_values", "export_names"]
+__all__ = ["c_name", "c_literal_text", "STATUS_CODES", "mode_constant", "status_constant", "export_names"]
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -64,11 +64,6 @@ def mode_constant(mode: str) -> str:
 def status_constant(suffix: str) -> str:
     """The C constant of status code ``suffix`` of :data:`STATUS_CODES` (``ENUVO_STATUS_OK``)."""
     return c_name("constant", "status", suffix)
-
-
-def status_values() -> dict[str, int]:
-    """{C constant: value} of the controller's status codes."""
-    return {status_constant(suffix): value for suffix, value, _ in STATUS_CODES}
 
 
 def export_names() -> dict[str, str]:

@@ -9,7 +9,7 @@ import importlib.util
 from importlib.resources import files
 from pathlib import Path
 
-__all__ = ["package_folder", "templates_dir", "packaged_model_dir", "paper_parameter_file", "derive_sources"]
+__all__ = ["package_folder", "templates_dir", "packaged_model_dir", "derive_sources"]
 
 
 def package_folder(package: str) -> Path:
@@ -34,11 +34,6 @@ def templates_dir() -> Path:
 def packaged_model_dir() -> Path:
     """The model generated from the paper's parameters (``generated/`` of the checkout)."""
     return package_folder("enuvo_gen.generated")
-
-
-def paper_parameter_file() -> Path:
-    """The paper's parameter file (``enuvo_gen/data/paper.toml``)."""
-    return Path(str(files("enuvo_gen.data").joinpath("paper.toml")))
 
 
 def derive_sources() -> dict:
