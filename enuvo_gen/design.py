@@ -294,30 +294,23 @@ def design_toml(d: "Design") -> str:
     return "\n".join(lines) + "\n"
 
 
-def _written_by_design(path: Path) -> bool:
-    """True if ``path`` starts with the header design_toml writes (only such a file may be replaced)."""
-    try:
-        with open(path, "rb") as f:
-            return f.read(40).startswith(b"# Written by enuvo-gen ") and b"[design]" in path.read_bytes()
-    except OSError:
-        return False
+def _written_by_design(head: bytes) -> bool:
+    """True for the first bytes of a file design_toml wrote (only such a file may be replaced)."""
+    first = head.split(b"\n", 1)[0]
+    return first.startswith(b"# Written by enuvo-gen ") and b" design at " in first
 
 
 def run_design(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen design``."""
+    from .atomic import check_file_destination, replace_file
+
     limits = DesignLimits(theta_max_deg=args.theta_max, u_max=args.u_max)
+    if args.out:
+        check_file_destination(Path(args.out), "--out", ours=_written_by_design)   # before the work
     d = design(args.params, rate=args.rate, limits=limits)
     text = design_toml(d)
     if args.out:
-        out = Path(args.out)
-        if out.exists() and out.is_dir():
-            raise UsageError(f"--out {out} is a folder; give a file name such as design.toml")
-        if out.exists() and not _written_by_design(out):
-            raise UsageError(f"--out {out} exists and was not written by enuvo-gen design; choose a new file name")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(out)
+        replace_file(Path(args.out), text.encode("utf-8"), ours=_written_by_design)
     if args.json:
         print(json.dumps(design_json(d), indent=2, sort_keys=True))
     elif not args.out:

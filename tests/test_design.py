@@ -152,7 +152,7 @@ def test_cli_design(tmp_path, capsys):
     foreign = tmp_path / "mine.toml"
     foreign.write_text("[plant]\n")
     assert main(["design", "--out", str(foreign)]) == 2             # never overwrite a file design did not write
-    assert foreign.read_text() == "[plant]\n" and "not written by enuvo-gen design" in capsys.readouterr().err
+    assert foreign.read_text() == "[plant]\n" and "not written by enuvo-gen" in capsys.readouterr().err
     assert main(["design", "--rate", "2000", "--out", str(tmp_path / "d.toml")]) == 0   # its own file: replaced
     assert load_parameters(tmp_path / "d.toml").design["rate_hz"] == 2000.0
     capsys.readouterr()
