@@ -30,6 +30,8 @@ if TYPE_CHECKING:
 
 _CONVENTIONS = packaged_conventions()
 _THETA = _CONVENTIONS.plant_state_names.index("theta")
+#: Loop state w = (s, x): the controller states first, then the plant states.
+_NS = _CONVENTIONS.sizes["controller_state"]
 
 __all__ = ["SimOptions", "Run", "Simulator", "CHUNK"]
 
@@ -175,7 +177,7 @@ class Simulator:
         return self._steps[key]
 
     def chunk(self, mode: str) -> ca.Function:
-        """``CHUNK`` steps in one (compiled) call: ``(w0, ...) -> (w_last, W[14 x CHUNK], U[1 x CHUNK])``."""
+        """``CHUNK`` steps in one (compiled) call: ``(w0, ...) -> (w_last, W[loop state x CHUNK], U[1 x CHUNK])``."""
         key = (mode, self.options.substeps, "chunk")
         if key not in self._steps:
             step = self.step(mode)
@@ -224,7 +226,7 @@ class Simulator:
             run()
             args[0][:] = last
             done = (c + 1) * CHUNK
-            th = wc[:, 10]
+            th = wc[:, _NS + _THETA]
             if not np.all(np.abs(th) < FALL_ANGLE):     # fell or non-finite: the run ends here
                 break
         return W[:min(done, n)], U[:min(done, n)]
@@ -250,7 +252,7 @@ class Simulator:
             traj = np.vstack([w0, W])
             u = np.append(U, U[-1])
             t = np.arange(len(traj)) * dt
-            tt, x, s, uu, fell, reason = _truncate(t, traj[:, 10:], traj[:, :10], u)
+            tt, x, s, uu, fell, reason = _truncate(t, traj[:, _NS:], traj[:, :_NS], u)
             runs.append(Run(spec.name, spec.label, float(x0[0]), tt, x, s, uu, fell, reason,
                             duration, tuple(pp), False, self.options.rate,
                             {"integrator": "rk4-zoh", "substep_s": self.options.substep}))
@@ -292,7 +294,7 @@ class Simulator:
             w0 = np.concatenate([spec.initial_state(self.model, x0), x0])
             res = integrate(self._joint[key], w0, (spec.gains, spec.nominal, pp, [opts.sgn_width]),
                             duration, opts.output_rate, opts.integrator, opts.rtol, opts.atol)
-            tt, x, s, uu, fell, reason = _truncate(res.t, res.w[:, 10:], res.w[:, :10], res.u)
+            tt, x, s, uu, fell, reason = _truncate(res.t, res.w[:, _NS:], res.w[:, :_NS], res.u)
             if res.status == "fell":            # the event stops at |theta| = 90 deg to root tolerance
                 fell, reason = True, "fell"
             elif res.status == "failed" and not fell:
@@ -322,14 +324,14 @@ class Simulator:
         pp = np.column_stack([np.asarray(p, dtype=float) for p in p_plants])
         with np.errstate(all="ignore"):
             W, U = roll(w0, list(spec.gains), list(spec.nominal), pp)
-        W = np.asarray(W, dtype=float).reshape(14, batch, n)
+        W = np.asarray(W, dtype=float).reshape(_CONVENTIONS.loop_state_size, batch, n)
         U = np.asarray(U, dtype=float).reshape(batch, n)
         t = np.arange(n + 1) / self.options.output_rate
         runs = []
         for j in range(batch):
             traj = np.concatenate([w0[:, j:j + 1], W[:, j, :]], axis=1).T
             u = np.append(U[j], U[j, -1])
-            tt, x, s, uu, fell, reason = _truncate(t, traj[:, 10:], traj[:, :10], u)
+            tt, x, s, uu, fell, reason = _truncate(t, traj[:, _NS:], traj[:, :_NS], u)
             runs.append(Run(spec.name, spec.label, float(x0s[j][0]), tt, x, s, uu, fell, reason,
                             duration, tuple(p_plants[j]), True, None,
                             {"integrator": "rk4", "step_s": self.options.continuous_step}))
