@@ -133,13 +133,14 @@ _RENDERED: dict = {}
 
 
 def _render_c(path: Any, cache: "SymbolicCache | None" = None) -> dict[str, bytes]:
-    """{relative path: bytes} of a generation for the parameter file ``path`` (cached per file content for
-    the process: a test session renders each file once)."""
-    from .codegen.generate import GenerateConfig, render_all
+    """{relative path: bytes} of the C sources generated for the parameter file ``path`` (only those: not the
+    CasADi functions and the report; cached per file content for the process: a test session renders each
+    file once)."""
+    from .codegen.generate import GenerateConfig, render_c
 
     key = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     if key not in _RENDERED:
-        _RENDERED[key] = render_all(GenerateConfig(params_path=str(path), cache=cache))
+        _RENDERED[key] = render_c(GenerateConfig(params_path=str(path), cache=cache))
     return _RENDERED[key]
 
 

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from ..atomic import FolderWriter
     from ..cache import SymbolicCache
 
-__all__ = ["GenerateConfig", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
+__all__ = ["GenerateConfig", "render_c", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
            "DEFAULT_OUT", "MANIFEST", "regenerate_command"]
 
 #: Default output folder: ``generated`` in the current folder (in the checkout: the committed generated/).
@@ -37,21 +37,37 @@ def _sha256(blob: bytes) -> str:
     return hashlib.sha256(blob).hexdigest()
 
 
+def _prepared(config: GenerateConfig) -> tuple[Any, Any, Any]:
+    """(model, params, specs): the checked derivation at the parameter file, ready to print."""
+    from .specs import build_specs
+
+    from ..numbers import derived_functions, load_checked
+    from ..params import check_float_build
+
+    model, params = load_checked(config.params_path, config.cache)
+    check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
+    return model, params, build_specs(model)
+
+
+def render_c(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
+    """Only the C sources of a generation ({"c/...", "c_float/...": bytes}): what export-c ships, without
+    the CasADi functions and the derivation report (the whole verification) that render_all adds."""
+    from .controller_config import controller_config
+
+    model, params, specs = _prepared(config)
+    return _render_c(specs, model, params, controller_config(model, params), config)[0]
+
+
 def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     """Return {relative path: bytes} of every generated file (nothing is written)."""
     import casadi  # noqa: F401  (fail early with a clear import error)
 
     from .casadi_functions import casadi_file_name, casadi_function
     from .controller_config import controller_config, controller_config_json
-    from .specs import build_specs
 
     from ..report import report_text
-    from ..numbers import derived_functions, load_checked
-    from ..params import check_float_build
 
-    model, params = load_checked(config.params_path, config.cache)
-    check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
-    specs = build_specs(model)
+    model, params, specs = _prepared(config)
     files: dict[str, bytes] = {}
     # C sources first: a broken template fails before any other work.
     c_files, templates_used = _render_c(specs, model, params, controller_config(model, params), config)
