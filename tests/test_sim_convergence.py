@@ -116,6 +116,10 @@ def test_compare_flags_a_changed_verdict_and_a_1_percent_difference(runtime_mode
     assert not compare(a, b)["agree"] and compare(a, b, VERDICT)["agree"]
     fallen = sim.run(controller(runtime_model, "bs_est"), initial_state(5.0), 10.0)
     assert not compare(a, fallen, VERDICT)["agree"]
+    # a sampled fall one sample later is the same fall (the grid), two samples later is not
+    for shift, agree in ((1, True), (2, False)):
+        later = replace(fallen, t=fallen.t + shift * 1e-3)
+        assert compare(fallen, later, ("fall_time",))["agree"] is agree
 
 
 def test_vm_backend_equals_compiled(runtime_model):

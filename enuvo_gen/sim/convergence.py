@@ -82,7 +82,11 @@ def compare(ref: "Run", other: "Run", criterion: tuple[str, ...] = FULL) -> dict
     if "max_abs_u" in criterion:
         agree = agree and d_u is not None and d_u <= REL_TOL
     if "fall_time" in criterion:
-        agree = agree and (d_fall is None or d_fall <= REL_TOL)
+        # A sampled run's fall is detected on the sample grid: one sample apart is the same fall, however
+        # early it comes (1 % of a 5 ms fall is a fifth of a 1 kHz sample).
+        one_sample = 1.0 / ref.rate if (not ref.continuous and ref.rate) else 0.0
+        same_fall = a["fell"] and b["fell"] and abs(a["t_end_s"] - b["t_end_s"]) <= one_sample * (1 + 1e-9)
+        agree = agree and (d_fall is None or d_fall <= REL_TOL or same_fall)
     return {**b, "settling_rel_diff": d_settle, "max_abs_u_rel_diff": d_u, "fall_time_rel_diff": d_fall,
             "agree": bool(agree)}
 
