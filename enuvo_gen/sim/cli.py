@@ -158,9 +158,9 @@ def run_simulate(args: argparse.Namespace) -> int:
         how = (f"continuous time, {options.integrator} rtol {options.rtol:g} atol {options.atol:g}, "
                f"sgn(e) ~ tanh(e/{options.sgn_width:g})" if args.continuous else
                f"sampled data at {args.rate:g} Hz, plant RK4 substep {options.substep:g} s")
+        repeats = list(dict.fromkeys(c["against"] for _, rec in checked for c in rec["comparisons"]))
         print(f"({how}; converged = same verdict, settling time, max|u| and fall time within 1 % when "
-              "repeated " + ("at tol/100, with radau and at sgn width/10)" if args.continuous else
-                             "with the substep halved)"))
+              f"repeated: {', '.join(repeats)})")
         print(format_table(rows))
         if not all(rec["converged"] for _, rec in checked):
             print("A run that did not converge is not a finding: its numbers depend on the integration.")
