@@ -8,7 +8,7 @@ Beyond the paper (the paper tunes its gains by hand for continuous time). The ru
   e^{A\tau}d\tau\,B` of the derived linearisation (``Model.linearization``) at the rate, then the
   discrete-time Riccati equation (``scipy.linalg.solve_discrete_are``) with Bryson's rule
   :math:`Q = \mathrm{diag}(1/\theta_\max^2, 1/\dot\theta_\max^2, 1/\phi_\max^2, 1/\dot\phi_\max^2)`,
-  :math:`R = 1/u_\max^2` (an unstated limit, ``None``, gives weight 0) and
+  :math:`R = 1/u_\max^2` (a state limit left unstated, ``None``, gives that state weight 0; the tilt and current limits are required) and
   :math:`K_x = -(R + B_d^TPB_d)^{-1}B_d^TPA_d`.
 * **Velocity estimation**: the paper's differentiator (14)-(15), whose error poles (the sgn term
   dropped near :math:`e = 0`) are the roots of :math:`s^2 + ks + \gamma`. Placed at
