@@ -36,7 +36,7 @@ def breakdown():
     code = r"""
 import json, time
 t0 = time.perf_counter()
-from enuvo_gen.design import design, design_toml
+from enuvo_gen.design.lqr import design, design_toml
 from enuvo_gen.sim.loader import load_model
 t1 = time.perf_counter()
 m = load_model()

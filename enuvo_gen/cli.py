@@ -26,7 +26,7 @@ COMMANDS = {
     "sweep": "enuvo_gen.sim.cli:run_sweep",
     "rates": "enuvo_gen.sim.cli:run_rates",
     "export-c": "enuvo_gen.export:run_export",
-    "design": "enuvo_gen.design:run_design",
+    "design": "enuvo_gen.design.lqr:run_design",
 }
 
 

@@ -14,8 +14,8 @@ from . import __version__
 from .c_names import c_literal_text, export_names, mode_constant
 from .codegen.jinja_env import render_template
 from .conventions import packaged_conventions
-from .design import DesignLimits, design, design_json, design_toml
-from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
+from .design.lqr import DesignLimits, design, design_json, design_toml
+from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .errors import CompileError, UnstableError, UsageError
 
 if TYPE_CHECKING:
@@ -197,7 +197,7 @@ def _gate_runs_c(folder: Path, config: ExportConfig) -> list[Any]:
 
 def _gate_runs_python(config: ExportConfig, design_text: str | None) -> list[Any]:
     """No C compiler: the same runs on enuvo-gen's Python sampled-data simulator (double)."""
-    from .design_check import balanced
+    from .design.verdict import balanced
     from .sim.simulate import SimOptions, Simulator
 
     model, spec = _python_controller(config, design_text)
@@ -375,7 +375,7 @@ _EVIDENCE: dict[Any, Any] = {}
 
 
 def _evidence(config: ExportConfig, design_text: str | None, u_limit: float | None) -> Any:
-    """design_check.summary of what is exported (Python sampled-data simulator, converged in the substep);
+    """design.verdict.summary of what is exported (Python sampled-data simulator, converged in the substep);
     cached per process for the same controller, rate and limit (it does not depend on the precision)."""
     blob = Path(config.params_path).read_bytes() if config.params_path else b""
     key = (config.mode, config.rate, config.gains, blob, design_text, u_limit)
@@ -385,7 +385,7 @@ def _evidence(config: ExportConfig, design_text: str | None, u_limit: float | No
 
 
 def _evidence_uncached(config: ExportConfig, design_text: str | None, u_limit: float | None) -> Any:
-    from .design_check import summary
+    from .design.verdict import summary
 
     model, spec = _python_controller(config, design_text)
     used = model.conventions.gains_used[config.mode]          # README table: the gains the law reads

@@ -6,9 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from enuvo_gen.design import (DesignLimits, design, design_controller, design_json, design_toml, dlqr,
+from enuvo_gen.design.lqr import (DesignLimits, design, design_controller, design_json, design_toml, dlqr,
                               loop_matrix, place_differentiator, spectral_radius, zoh)
-from enuvo_gen.design_check import converged_runs
+from enuvo_gen.design.verdict import converged_runs
 from enuvo_gen.errors import UnstableError, UsageError
 from enuvo_gen.params import load_parameters
 from enuvo_gen.sim.controllers import joint_rhs, paper_controller, step_function
@@ -192,7 +192,7 @@ def test_design_is_runtime_side_no_sympy():
     """design uses generated/ through the loader (and scipy): no SymPy, no derive/ (the one-way data flow)."""
     import subprocess
     import sys
-    code = ("import sys\nfrom enuvo_gen.design import design, design_toml\nfrom enuvo_gen import design_check\n"
+    code = ("import sys\nfrom enuvo_gen.design.lqr import design, design_toml\nfrom enuvo_gen.design import verdict as design_check\n"
             "design_toml(design())\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sympy', 'derive')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

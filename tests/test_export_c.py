@@ -563,7 +563,7 @@ def test_sil_designed_controller_around_python_plant(designed, tmp_path, simulat
     """The designed export's step from Python around the Python plant = the Python sampled-data simulator
     of the designed gains: 1e-9 rad in double, FLOAT_BOUND_RAD in float, sample by sample over 10 s."""
     _need("gcc")
-    from enuvo_gen.design import design, design_controller
+    from enuvo_gen.design.lqr import design, design_controller
     model, sim, period = simulator
     folder = designed(precision)
     lib = tmp_path / "libd.so"

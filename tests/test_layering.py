@@ -19,7 +19,7 @@ PACKAGE = ROOT / "enuvo_gen"
 SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (PACKAGE / "sim").glob("*.py") if p.stem != "__init__")
 RUNTIME_MODULES = SIM_MODULES + ["enuvo_gen.export", "enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
                                   "enuvo_gen.conventions", "enuvo_gen.c_names",
-                                  "enuvo_gen.design", "enuvo_gen.design_check", "enuvo_gen.design_report"]
+                                  "enuvo_gen.design.lqr", "enuvo_gen.design.verdict", "enuvo_gen.design.report"]
 
 #: module file (relative to enuvo_gen/) -> the derive modules it may import. Every other module of
 #: enuvo_gen imports no derive module at all.

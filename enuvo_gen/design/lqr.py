@@ -30,16 +30,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import __version__
-from .errors import UnstableError, UsageError
-from .sim.linear import loop_matrix, spectral_radius, zoh
+from .. import __version__
+from ..errors import UnstableError, UsageError
+from ..sim.linear import loop_matrix, spectral_radius, zoh
 
 if TYPE_CHECKING:
     import argparse
 
-    from .params import Parameters
-    from .sim.controllers import ControllerSpec
-    from .sim.loader import Model
+    from ..params import Parameters
+    from ..sim.controllers import ControllerSpec
+    from ..sim.loader import Model
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
@@ -137,7 +137,7 @@ class Design:
 def design_controller(model: "Model", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
                       nominal: "tuple[float, ...] | None" = None, name: str = "lq_est_design") -> "ControllerSpec":
     """A :class:`~enuvo_gen.sim.controllers.ControllerSpec` of lq_est with the given gain vector."""
-    from .sim.controllers import paper_controller
+    from ..sim.controllers import paper_controller
 
     base = paper_controller(model, "lq_est", params)
     return replace(base, name=name, gains=tuple(gains if gains is not None else base.gains),
@@ -148,8 +148,8 @@ def design_controller(model: "Model", params: "Parameters", gains: "list[float] 
 def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, limits: DesignLimits = DesignLimits(),
            model: "Model | None" = None) -> "Design":
     """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
-    from .params import check_derived, check_float_build, load_parameters
-    from .sim.loader import load_model
+    from ..params import check_derived, check_float_build, load_parameters
+    from ..sim.loader import load_model
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
@@ -258,7 +258,7 @@ def design_json(d: "Design") -> dict[str, Any]:
 
 def design_toml(d: "Design") -> str:
     """A parameter file (the schema every ``--params`` command reads) with the designed gains and provenance."""
-    from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
+    from ..params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
 
     params = d.params
     src = Path(d.params_path).name if d.params_path else "enuvo-gen's paper.toml"
@@ -302,7 +302,7 @@ def _written_by_design(head: bytes) -> bool:
 
 def run_design(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen design``."""
-    from .atomic import check_file_destination, replace_file
+    from ..atomic import check_file_destination, replace_file
 
     limits = DesignLimits(theta_max_deg=args.theta_max, u_max=args.u_max)
     if args.out:

@@ -14,14 +14,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .sim.metrics import max_abs_u
+from ..sim.metrics import max_abs_u
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
 
-    from .sim.controllers import ControllerSpec
-    from .sim.loader import Model
-    from .sim.simulate import Run, Simulator
+    from ..sim.controllers import ControllerSpec
+    from ..sim.loader import Model
+    from ..sim.simulate import Run, Simulator
 
 __all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_WINDOW_S", "ROA_GRID_DEG",
            "ROBUST_FACTORS", "Verdict", "balanced", "settling_time", "converged_runs", "region_of_attraction",
@@ -72,7 +72,7 @@ _SIMULATORS: dict[Any, Any] = {}
 
 def _simulator(model: "Model", rate: float, substeps: int, u_max: float | None) -> "Simulator":
     """One Simulator per (model, rate, substeps, u_max) per process: its compiled step functions are reused."""
-    from .sim.simulate import SimOptions, Simulator
+    from ..sim.simulate import SimOptions, Simulator
 
     key = (id(model), float(rate), substeps, u_max)
     if key not in _SIMULATORS or _SIMULATORS[key][0] is not model:

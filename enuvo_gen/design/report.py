@@ -1,6 +1,6 @@
 """The evidence of docs/design.md: paper vs designed gains per mode at a rate (table), the figure, the bs search.
 
-Run ``python -m enuvo_gen.design_report [--plot docs/design.png] [--search]`` from the checkout; it prints the
+Run ``python -m enuvo_gen.design.report [--plot docs/design.png] [--search]`` from the checkout; it prints the
 Markdown table (and, with ``--search``, the backstepping gain search) that docs/design.md quotes.
 """
 import argparse
@@ -10,18 +10,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .design import design, design_controller, loop_matrix, spectral_radius
-from .design_check import summary
-from .sim.controllers import paper_controller
-from .sim.loader import load_model
+from .lqr import design, design_controller, loop_matrix, spectral_radius
+from .verdict import summary
+from ..sim.controllers import paper_controller
+from ..sim.loader import load_model
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
     from pathlib import Path
 
-    from .design import Design
-    from .sim.controllers import ControllerSpec
-    from .sim.loader import Model
+    from .lqr import Design
+    from ..sim.controllers import ControllerSpec
+    from ..sim.loader import Model
 
 __all__ = ["controllers", "comparison_rows", "markdown_table", "plot_design", "backstepping_search", "main"]
 
@@ -74,7 +74,7 @@ def plot_design(model: "Model", path: "str | Path", rate: float = 1000.0) -> Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .design_check import _simulator
+    from .verdict import _simulator
 
     specs, _ = controllers(model, rate)
     by_label = dict(specs)
@@ -145,7 +145,7 @@ def backstepping_search(model: "Model", rate: float = 1000.0, starts: int = 12,
 
 
 def main(argv: "Sequence[str] | None" = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design_report", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design.report", description=__doc__)
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--plot", default=None)
     parser.add_argument("--search", action="store_true")
