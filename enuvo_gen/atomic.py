@@ -7,15 +7,25 @@ missing, which the next run repairs). Only a folder that enuvo-gen wrote (its ma
 ``"generator": "enuvo-gen"``) or an empty one is ever replaced, and the folder's mode is kept. Every run first
 completes or removes the debris of an interrupted earlier run, and only debris that carries our marker or our
 staging sentinel (never a user's file).
+
+Concurrent runs into one target serialise on an advisory lock (``fcntl.flock``) of the sibling
+``.<name>.enuvo-lock``: a writer holds it from before its debris clean-up until its swap is done, a second
+writer waits for it (at most :data:`LOCK_WAIT_S`, then refuses with one line, exit 2). Debris is removed only
+under the lock, so only staging of a dead run (one that no longer holds the lock) is ever removed; a clean-up
+that finds the lock held by a live run leaves everything to that run. The lock file is removed by the holder
+when it is done (after a crash the next run's lock reuses it).
 """
+import contextlib
 import ctypes
 import errno
+import fcntl
 import json
 import os
 import platform
 import stat
 import tempfile
-from collections.abc import Callable, Collection
+import time
+from collections.abc import Callable, Collection, Iterator
 from typing import Any
 from pathlib import Path
 
@@ -23,7 +33,7 @@ from .errors import OutputError
 
 __all__ = ["fault_hook", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
-           "exchange_supported"]
+           "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path"]
 
 #: Test-only fault injection: when set, called with the name of every point of a replace
 #: ("wrote <file>", "staged", "exchanged", "renamed old", "swapped", "removed <entry>"). None in normal use.
@@ -36,6 +46,14 @@ OLD_TAG = ".enuvo-old-"
 SENTINEL = ".enuvo-partial"
 _SENTINEL_TEXT = b'{"generator": "enuvo-gen", "state": "partial"}\n'
 _MARKER_MAX_BYTES = 1 << 20
+#: How much of an existing output file is read to decide whether enuvo-gen wrote it.
+_OURS_MAX_BYTES = 32 << 20
+#: Name part of the lock file beside a target: ``.<name>.enuvo-lock``.
+LOCK_TAG = ".enuvo-lock"
+#: How long a run waits for another run writing the same target before it refuses [s].
+LOCK_WAIT_S = 300.0
+#: Locks this process holds: lock path -> (fd, depth); a nested acquire of the same path is re-entrant.
+_HELD: dict[str, list[int]] = {}
 
 _AT_FDCWD = -100
 _RENAME_EXCHANGE = 2
@@ -100,6 +118,82 @@ def _exchange(a: Path, b: Path) -> bool:
     if err in _NO_EXCHANGE:
         return False
     raise OSError(err, os.strerror(err), str(b))
+
+
+def lock_path(out: Path) -> Path:
+    """The lock file of the target ``out``: ``.<name>.enuvo-lock`` beside it."""
+    out = Path(os.path.abspath(out))
+    return out.parent / f".{out.name}{LOCK_TAG}"
+
+
+def _try_lock(path: Path) -> int | None:
+    """An fd holding ``flock(LOCK_EX)`` on the lock file ``path``, or None when another run holds it.
+
+    The lock is on the file that is at ``path`` once it is held (a holder that finished may have removed
+    the file it locked, so a lock on an unlinked file is retried on the new one).
+    """
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path, follow_symlinks=False))
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def output_lock(out: Path, option: str = "--out", wait: float | None = None) -> Iterator[bool]:
+    """Hold the lock of the target ``out`` (re-entrant in one process); yields True.
+
+    Waits up to ``wait`` seconds (default :data:`LOCK_WAIT_S`) for another run that holds it, then raises
+    :class:`OutputError`. With ``wait=0`` it yields False at once instead when the lock is held elsewhere.
+    """
+    path = lock_path(out)
+    key = str(path)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield True
+        finally:
+            _HELD[key][1] -= 1
+        return
+    limit = LOCK_WAIT_S if wait is None else wait
+    deadline = time.monotonic() + limit
+    pause = 0.01
+    try:
+        fd = _try_lock(path)
+        while fd is None and limit > 0:
+            if time.monotonic() >= deadline:
+                raise OutputError(f"{option} {out}: another enuvo-gen run is writing it (lock {path.name} held "
+                                  f"for more than {limit:g} s); try again when it has finished")
+            time.sleep(pause)
+            pause = min(2 * pause, 0.2)
+            fd = _try_lock(path)
+    except OSError as exc:
+        raise OutputError(f"{option} {out}: cannot lock {path}: {exc.strerror or exc}") from None
+    if fd is None:
+        yield False
+        return
+    _HELD[key] = [fd, 1]
+    try:
+        yield True
+    finally:
+        del _HELD[key]
+        try:
+            os.unlink(path)   # while still holding it: a waiter then retries on a fresh file
+        except OSError:
+            pass
+        os.close(fd)
 
 
 def _umask() -> int:
@@ -212,14 +306,23 @@ def check_file_destination(path: Path, option: str, suffixes: tuple[str, ...] = 
         raise OutputError(f"{option} {path}: cannot write into {parent} (read-only or no permission)")
     if ours is not None and path.exists():
         try:
-            with open(path, "rb") as fh:
-                head = fh.read(4096)
+            head = _head(path)
         except OSError as exc:
             raise OutputError(f"{option} {path}: cannot read: {exc.strerror}") from None
         if not path.is_file() or not ours(head):
             raise OutputError(f"{option} {path}: exists and was not written by enuvo-gen; "
                               f"choose another file name")
     return path
+
+
+def _head(path: Path) -> bytes:
+    """What ``ours`` sees of an existing file: its first :data:`_OURS_MAX_BYTES` bytes (a PDF's metadata
+    is at its end, so a whole plot is read); a FIFO or device gives b"" (never ours, never blocks)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+            return b""
+        return fh.read(_OURS_MAX_BYTES)
 
 
 def debris(out: Path) -> list[Path]:
@@ -279,9 +382,15 @@ def clean_debris(out: Path, marker: str) -> None:
     marker nor our sentinel and are not empty are left alone.
     """
     out = Path(out)
-    found = debris(out)
-    if not found:
+    if not debris(out):
         return
+    with output_lock(out, wait=0) as held:
+        if held:   # a run that holds the lock is alive and owns what it staged: leave it to that run
+            _clean_debris_locked(out, marker)
+
+
+def _clean_debris_locked(out: Path, marker: str) -> None:
+    found = debris(out)
     try:
         if not os.path.lexists(out):
             staged = [p for p in found if STAGING_TAG in p.name and _complete(p, marker)]
@@ -364,10 +473,20 @@ def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None],
     out = Path(os.path.abspath(out))
     if out.is_symlink() and out.is_dir():
         out = out.resolve()
+    check_folder(out, marker, what, option, hint)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _os_error(option, out, exc) from None
+    with output_lock(out, option):
+        return _replace_folder_locked(out, marker, fill, what, option, hint)
+
+
+def _replace_folder_locked(out: Path, marker: str, fill: Callable[[FolderWriter], None], what: str,
+                           option: str, hint: str) -> Path:
     try:
         clean_debris(out, marker)
         check_folder(out, marker, what, option, hint)
-        out.parent.mkdir(parents=True, exist_ok=True)
         mode = stat.S_IMODE(out.stat().st_mode) if out.is_dir() else 0o777 & ~_umask()
         staging = Path(tempfile.mkdtemp(prefix=f".{out.name}{STAGING_TAG}", dir=out.parent))
     except OSError as exc:
@@ -435,12 +554,17 @@ def replace_file(out: Path, data: bytes, ours: Callable[[bytes], bool], option: 
     """
     out = Path(os.path.abspath(out))
     check_file_destination(out, option, ours=ours)
+    with output_lock(out, option):
+        return _replace_file_locked(out, data, ours, option)
+
+
+def _replace_file_locked(out: Path, data: bytes, ours: Callable[[bytes], bool], option: str) -> Path:
+    check_file_destination(out, option, ours=ours)   # again, under the lock: another run may have written it
     prefix = f".{out.name}{STAGING_TAG}"
     try:
         for stale in out.parent.iterdir():
             if stale.name.startswith(prefix) and stale.is_file() and not stale.is_symlink():
-                with open(stale, "rb") as fh:
-                    head = fh.read(4096)
+                head = _head(stale)
                 if not head or ours(head):
                     stale.unlink()
         mode = stat.S_IMODE(out.stat().st_mode) if out.exists() else 0o666 & ~_umask()
