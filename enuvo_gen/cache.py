@@ -11,7 +11,10 @@ moved into place with ``os.replace``, so a reader sees a whole entry or none, an
 the same entry at once each write their own temporary file (the last rename wins; both are equal). Any
 problem reading an entry (missing, truncated, wrong header or checksum, unpickling error, other key) is a
 miss: the value is rebuilt and the entry rewritten. Only files this cache wrote are ever unpickled, and
-only from the folder the caller names.
+only from the folder the caller names, and only when that folder is private to the user (owned by the user,
+writable by no one else, as ssh treats its keys; :mod:`enuvo_gen.trusted`) and the entry is a regular file owned
+by the user that no one else can write: otherwise the cache is not used (every lookup is a miss, nothing is
+stored) and :attr:`SymbolicCache.untrusted` says why. The folder is created mode 0700 whatever the umask.
 
 The library never picks a folder on its own: callers pass ``directory`` (the command line passes
 ``--cache-dir``, default :func:`user_cache_dir`).
@@ -26,6 +29,7 @@ from pathlib import Path
 from typing import Any, Callable, TypeVar
 
 from . import __version__
+from .trusted import UnreadableInput, make_private_dir, private_dir_problem, private_file_problem, read_bounded
 
 T = TypeVar("T")
 
@@ -35,6 +39,8 @@ __all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "builder_sources", "SymbolicCache", "c
 CACHE_FORMAT = 1
 #: The first line of every cache file (then the payload's sha256).
 CACHE_MAGIC = b"enuvo-gen symbolic cache %d\n" % CACHE_FORMAT
+#: Largest entry read (the largest real one is tens of kB).
+MAX_ENTRY_BYTES = 64 << 20
 #: enuvo-gen modules whose code shapes cached values (besides all of derive/).
 _BUILDER_MODULES = ("cache.py", "report.py", "derive_cmd.py", "numbers.py", "codegen/specs.py",
                     "codegen/c_printer.py", "c_names.py")
@@ -96,6 +102,15 @@ class SymbolicCache:
         self.key = cache_key() if key is None else key
         self.events: list[tuple[str, str]] = []
         self._values: dict[str, Any] = {}   # name -> value already served in this process
+        self._trust: str | None | bool = False   # False: not checked yet; None: private; str: why not
+
+    @property
+    def untrusted(self) -> str | None:
+        """Why the folder must not be used (another owner, writable by others, ...), or None (checked once;
+        a folder that does not exist yet is fine: :meth:`store` creates it private)."""
+        if self._trust is False:
+            self._trust = private_dir_problem(self.directory) if os.path.lexists(self.directory) else None
+        return self._trust if isinstance(self._trust, str) else None
 
     def path(self, name: str) -> Path:
         return self.directory / f"{name}-{self.key[:32]}.pickle"
@@ -103,10 +118,19 @@ class SymbolicCache:
     def load(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry, else ``(False, reason)``."""
         path = self.path(name)
+        if self.untrusted is not None:
+            return False, f"cache folder not used: {self.untrusted}"
+        problem = private_file_problem(path)
+        if problem == "missing":
+            return False, "miss"
+        if problem is not None:
+            return False, f"entry not used: {problem}"
         try:
-            blob = path.read_bytes()
+            blob = read_bounded(path, MAX_ENTRY_BYTES)
         except FileNotFoundError:
             return False, "miss"
+        except UnreadableInput as exc:
+            return False, f"entry not used: {exc}"
         except OSError as exc:
             return False, f"unreadable ({exc.strerror})"
         head = len(CACHE_MAGIC)
@@ -121,13 +145,18 @@ class SymbolicCache:
             return False, f"unpickling failed ({type(exc).__name__})"
         if not isinstance(record, dict) or record.get("key") != self.key:
             return False, "written for another key"
+        if record.get("value") is None:
+            return False, "holds no value"
         return True, record["value"]
 
     def store(self, name: str, value: Any) -> Path:
         """Write the entry atomically (temporary file + ``os.replace``); returns its path."""
         payload = pickle.dumps({"key": self.key, "value": value}, protocol=pickle.HIGHEST_PROTOCOL)
         blob = CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
-        self.directory.mkdir(parents=True, exist_ok=True)
+        problem = make_private_dir(self.directory)
+        if problem is not None:
+            self._trust = problem
+            raise PermissionError(1, f"cache folder not used: {problem}", str(self.directory))
         target = self.path(name)
         fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".tmp", dir=self.directory)
         try:

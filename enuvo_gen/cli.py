@@ -3,15 +3,20 @@ import argparse
 import importlib
 import math
 import os
+import signal
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from types import FrameType
 from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
 from .errors import EnuvoError
 
-__all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE"]
+__all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
+           "Terminated"]
 
 #: command -> "module:function"; each function takes the parsed args and returns an exit code.
 # Modules are imported only for the command that runs (`enuvo-gen params` never imports SymPy).
@@ -33,9 +38,35 @@ COMMANDS = {
 #: Exit status after stdout was closed early (``enuvo-gen verify | head``): 128 + SIGPIPE, what a
 #: process killed by SIGPIPE reports in a shell.
 EXIT_BROKEN_PIPE = 141
+#: Exit status after Ctrl-C (128 + SIGINT) and after SIGTERM (128 + SIGTERM), as a shell reports them.
+EXIT_INTERRUPTED = 128 + signal.SIGINT
+EXIT_TERMINATED = 128 + signal.SIGTERM
 
 _EPILOG = ("exit codes: 0 ok, 1 check or verify failed, 2 bad input (one line naming the file, key or "
-           "option), 3 export refused by its gate, 141 output pipe closed early")
+           "option), 3 export refused by its gate, 130 interrupted (Ctrl-C), 141 output pipe closed early, "
+           "143 terminated (SIGTERM); an interrupted run leaves every output as it was")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt, so every clean-up runs."""
+
+
+def _raise_terminated(signum: int, frame: "FrameType | None") -> None:
+    raise Terminated()
+
+
+@contextmanager
+def _signals_end_cleanly() -> Iterator[None]:
+    """SIGTERM unwinds like Ctrl-C (staging removed, temporary folders deleted) while a command runs."""
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:   # not the main thread (an embedding program): leave its handlers alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -212,11 +243,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _resolve_cache(args: argparse.Namespace) -> None:
-    """Fill in the default cache folder (the environment is read here, never in library code)."""
+    """Fill in the default cache folder (the environment is read here, never in library code); a cache
+    folder that is not private to the user (:mod:`enuvo_gen.trusted`) is not used, with one warning line."""
     if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
         from .cache import user_cache_dir
 
         args.cache_dir = str(user_cache_dir())
+    if getattr(args, "cache_dir", None) is not None and not args.no_cache and os.path.lexists(args.cache_dir):
+        from .trusted import private_dir_problem
+
+        problem = private_dir_problem(args.cache_dir)
+        if problem is not None:   # its pickles could run anyone's code: as ssh does with keys, do not use it
+            print(f"enuvo-gen {args.command}: warning: cache {args.cache_dir} {problem}; running without the "
+                  "cache", file=sys.stderr)
+            args.no_cache = True
 
 
 def _report_cache(args: argparse.Namespace) -> None:
@@ -259,12 +299,28 @@ def main(argv: "Sequence[str] | None" = None) -> int:
 
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.
     """
-    args = build_parser().parse_args(argv)
-    _resolve_cache(args)
     try:
-        status = _run(args)
-        sys.stdout.flush()   # a closed pipe shows up here, inside the handler
+        with _signals_end_cleanly(), warnings.catch_warnings():
+            # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
+            # that says what is wrong; the results they concern are checked and reported.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            args = build_parser().parse_args(argv)
+            _resolve_cache(args)
+            status = _run(args)
+            sys.stdout.flush()   # a closed pipe shows up here, inside the handler
         return status
+    except KeyboardInterrupt as exc:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not interrupt the message
+        terminated = isinstance(exc, Terminated)
+        command = next((a for a in (argv if argv is not None else sys.argv[1:]) if a in COMMANDS), "")
+        what = "terminated (SIGTERM)" if terminated else "interrupted (Ctrl-C)"
+        try:
+            print(f"enuvo-gen{' ' + command if command else ''}: {what}; no output is left half-written",
+                  file=sys.stderr)
+        except OSError:
+            pass
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except BrokenPipeError:
         # The reader (e.g. `head`) closed the pipe: stop quietly. Point stdout at devnull so the
         # interpreter's own flush at exit does not raise again.

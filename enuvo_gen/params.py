@@ -187,13 +187,18 @@ def load_parameters(path: "str | Path | None" = None) -> Parameters:
     any command starts its work. :func:`check_derived` checks what the derived model makes of the values.
     """
     path = Path(path) if path is not None else default_parameter_file()
+    from .trusted import UnreadableInput, read_bounded
+
     try:
         if path.is_dir():
             raise ParameterError(f"{path}: is a folder, not a parameter file")
         size = path.stat().st_size
         if size > MAX_FILE_BYTES:
             raise ParameterError(f"{path}: {size} bytes; a parameter file is at most {MAX_FILE_BYTES} bytes")
-        blob = path.read_bytes()
+        blob = read_bounded(path, MAX_FILE_BYTES)   # a FIFO or device is refused; the limit holds while reading
+    except UnreadableInput as exc:
+        raise ParameterError(f"{path}: {exc}; a parameter file is a regular file of at most {MAX_FILE_BYTES} "
+                             "bytes") from None
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read: {exc.strerror}") from None
     try:

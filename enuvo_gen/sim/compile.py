@@ -1,17 +1,41 @@
-"""Compile a CasADi function to C once and reuse the shared library, cached by content hash."""
+"""Compile a CasADi function to C once and reuse the shared library, cached by content hash.
+
+A library is loaded (its constructors run) only from a folder private to the user (:mod:`enuvo_gen.trusted`:
+owned by the user, writable by no one else; created mode 0700 whatever the umask), only when it is a regular
+file of the user's that no one else can write, and only when its size and SHA-256 match the record written
+beside it at build time (``<lib>.so.sha256``): a truncated, replaced or foreign library is rebuilt, never
+loaded. When the folder is not private, the library is built in a private temporary folder for this run
+only, with one warning line. Each build happens in its own folder ``.build-XXXXXXXX`` under the cache,
+locked (flock) while it lives, with the compiler's TMPDIR pointed into it; the next run removes the build
+folders whose lock nobody holds (left by a killed run).
+"""
+import atexit
+import fcntl
 import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import casadi as ca
 from typing import Any
 
 from enuvo_gen.errors import CompileError
+from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
-__all__ = ["default_cache_dir", "find_compiler", "compiled"]
+__all__ = ["default_cache_dir", "find_compiler", "compiled", "library_problem", "BUILD_PREFIX", "RECORD_SUFFIX"]
+
+#: Name prefix of the per-build folders under the cache.
+BUILD_PREFIX = ".build-"
+#: Suffix of the record "<size> <sha256>" written beside each library at build time.
+RECORD_SUFFIX = ".sha256"
+#: Largest library loaded (the real ones are tens of kB).
+MAX_LIBRARY_BYTES = 64 << 20
+#: A build folder without its lock file (killed before it took it) older than this is dead [s].
+_UNLOCKED_BUILD_AGE_S = 600.0
 
 
 def default_cache_dir() -> Path:
@@ -31,6 +55,96 @@ def find_compiler() -> str | None:
 
 
 _LOADED: dict[Any, Any] = {}
+_WARNED: set[str] = set()
+_SCRATCH: list[Path] = []
+
+
+def library_problem(lib: Path) -> str | None:
+    """Why the library ``lib`` must not be loaded (see the module doc), or None when it may be."""
+    for path in (lib, lib.with_name(lib.name + RECORD_SUFFIX)):
+        problem = private_file_problem(path)
+        if problem is not None:
+            return f"{path.name} {problem}"
+    try:
+        record = read_bounded(lib.with_name(lib.name + RECORD_SUFFIX), 200).decode("ascii").split()
+        size, digest = sha256_file(lib, MAX_LIBRARY_BYTES)
+    except (OSError, UnreadableInput, UnicodeDecodeError) as exc:
+        return f"{lib.name} cannot be checked ({exc})"
+    if record != [str(size), digest]:
+        return f"{lib.name} differs from what was built (size or checksum)"
+    return None
+
+
+def _lock_fd(path: Path, blocking: bool) -> int | None:
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _remove_dead_builds(cache: Path) -> None:
+    """Remove the build folders of killed runs: those whose lock nobody holds (never a live build's)."""
+    try:
+        entries = [p for p in cache.iterdir() if p.name.startswith(BUILD_PREFIX) and p.is_dir()
+                   and not p.is_symlink()]
+    except OSError:
+        return
+    for build in entries:
+        lock = build / "lock"
+        try:
+            if not lock.exists():
+                if time.time() - build.stat().st_mtime > _UNLOCKED_BUILD_AGE_S:
+                    shutil.rmtree(build, ignore_errors=True)
+                continue
+            fd = _lock_fd(lock, blocking=False)
+        except OSError:
+            continue
+        if fd is not None:
+            shutil.rmtree(build, ignore_errors=True)
+            os.close(fd)
+
+
+def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
+    """Compile ``function`` into ``lib`` (and its record) through a locked build folder beside it."""
+    compiler = compiler or find_compiler()
+    if compiler is None:
+        raise CompileError("no C compiler found (cc, gcc or clang)")
+    name = function.name()
+    build = Path(tempfile.mkdtemp(prefix=BUILD_PREFIX, dir=lib.parent))
+    fd = _lock_fd(build / "lock", blocking=True)
+    try:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        gen.add(function)
+        gen.generate(str(build) + os.sep)
+        out = build / lib.name
+        # The compiler's own temporaries (cc*.s, ...) go into the build folder too, removed with it.
+        env = dict(os.environ, TMPDIR=str(build))
+        proc = subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(out), f"{name}.c", "-lm"],
+                              cwd=build, env=env, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CompileError(f"compiling {name} failed", proc.stderr)
+        os.chmod(out, 0o700)
+        blob = out.read_bytes()
+        record = build / "record"
+        record.write_text(f"{len(blob)} {hashlib.sha256(blob).hexdigest()}\n", encoding="ascii")
+        os.chmod(record, 0o600)
+        os.replace(out, lib)
+        os.replace(record, lib.with_name(lib.name + RECORD_SUFFIX))
+    finally:
+        shutil.rmtree(build, ignore_errors=True)
+        if fd is not None:
+            os.close(fd)
+
+
+def _scratch_dir() -> Path:
+    """A private folder for this process's libraries, removed at exit (used when the cache is not private)."""
+    if not _SCRATCH:
+        _SCRATCH.append(Path(tempfile.mkdtemp(prefix="enuvo-gen-sim-")))
+        atexit.register(shutil.rmtree, _SCRATCH[0], True)
+    return _SCRATCH[0]
 
 
 def compiled(function: ca.Function, cache_dir: str | Path | None = None, compiler: str | None = None) -> ca.Function:
@@ -43,24 +157,19 @@ def compiled(function: ca.Function, cache_dir: str | Path | None = None, compile
     name = function.name()
     if (name, key) in _LOADED:
         return _LOADED[(name, key)]
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    cache = Path(os.path.abspath(cache_dir if cache_dir is not None else default_cache_dir()))
+    problem = make_private_dir(cache)
+    if problem is not None:
+        if str(cache) not in _WARNED:
+            _WARNED.add(str(cache))
+            print(f"enuvo-gen: warning: simulator cache {cache} {problem}; compiling into a private temporary "
+                  "folder for this run", file=sys.stderr)
+        cache = _scratch_dir()
+    else:
+        _remove_dead_builds(cache)
     lib = cache / f"{name}_{key}.so"
-    if not lib.is_file():
-        compiler = compiler or find_compiler()
-        if compiler is None:
-            raise CompileError("no C compiler found (cc, gcc or clang)")
-        cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            src = f"{name}.c"
-            gen = ca.CodeGenerator(src, {"with_header": False})
-            gen.add(function)
-            gen.generate(tmp + os.sep)
-            out = Path(tmp) / lib.name
-            proc = subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(out), src, "-lm"],
-                                  cwd=tmp, capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise CompileError(f"compiling {name} failed", proc.stderr)
-            os.replace(out, lib)
+    if library_problem(lib) is not None:
+        _build(function, lib, compiler)
     ext = ca.external(name, str(lib))
     _LOADED[(name, key)] = ext
     return ext

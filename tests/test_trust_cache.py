@@ -1,0 +1,240 @@
+"""Nothing executes from outside: the symbolic cache and the compiled simulator libraries are used only from
+folders and entries private to the user (enuvo_gen.trusted, enuvo_gen.cache, enuvo_gen.sim.compile)."""
+import fcntl
+import os
+import pickle
+import stat
+import subprocess
+import sys
+
+import casadi as ca
+import pytest
+
+from enuvo_gen import trusted
+from enuvo_gen.cache import SymbolicCache
+from enuvo_gen.sim import compile as sim_compile
+
+KEY = "k" * 64
+
+
+class _Payload:
+    """Unpickling this runs a command (what a planted pickle would do)."""
+
+    def __init__(self, flag):
+        self.flag = flag
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.flag}",))
+
+
+@pytest.fixture
+def umask0():
+    old = os.umask(0)
+    yield
+    os.umask(old)
+
+
+def _plant(cache_dir, flag):
+    """A valid-looking entry whose payload runs ``touch flag`` when unpickled."""
+    writer = SymbolicCache(cache_dir, key=KEY)
+    writer._trust = None   # plant it as an attacker would, whatever the folder's mode
+    writer.store("model", "placeholder")
+    path = writer.path("model")
+    import hashlib
+
+    from enuvo_gen.cache import CACHE_MAGIC
+    payload = pickle.dumps({"key": KEY, "value": _Payload(flag)})
+    path.write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+    return path
+
+
+@pytest.mark.parametrize("how", ["0777", "1777", "other owner"])
+def test_cache_others_can_write_is_not_unpickled(tmp_path, how):
+    folder = tmp_path / "cache"
+    folder.mkdir()
+    flag = tmp_path / "ran"
+    _plant(folder, flag)
+    if how == "other owner":
+        os.chown(folder, 65534, 65534)
+    else:
+        os.chmod(folder, int(how, 8))
+    cache = SymbolicCache(folder, key=KEY)
+    assert cache.untrusted is not None
+    assert cache.lookup("model") == (False, None)
+    assert not flag.exists()
+    assert "cache folder not used" in cache.events[0][1]
+    cache.put("model", 1)   # nothing is stored into such a folder either
+    assert "not stored" in cache.events[-1][1]
+
+
+@pytest.mark.parametrize("how", ["0666", "other owner", "symlink"])
+def test_cache_entry_others_can_write_is_not_unpickled(tmp_path, how):
+    folder = tmp_path / "cache"
+    flag = tmp_path / "ran"
+    path = _plant(folder, flag)
+    os.chmod(folder, 0o700)
+    if how == "0666":
+        os.chmod(path, 0o666)
+    elif how == "other owner":
+        os.chown(path, 65534, 65534)
+    else:
+        real = tmp_path / "elsewhere.pickle"
+        path.rename(real)
+        path.symlink_to(real)
+    cache = SymbolicCache(folder, key=KEY)
+    assert cache.untrusted is None
+    assert cache.lookup("model") == (False, None) and not flag.exists()
+    assert "entry not used" in cache.events[0][1]
+
+
+def test_private_entry_is_used(tmp_path):
+    """The check above is not vacuous: the same planted entry in a private folder IS unpickled."""
+    folder = tmp_path / "cache"
+    flag = tmp_path / "ran"
+    _plant(folder, flag)
+    SymbolicCache(folder, key=KEY).lookup("model")
+    assert flag.exists()
+
+
+def test_cache_created_private_whatever_the_umask(tmp_path, umask0):
+    folder = tmp_path / "a" / "cache"
+    cache = SymbolicCache(folder, key=KEY)
+    cache.put("model", {"x": 1})
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert stat.S_IMODE((tmp_path / "a").stat().st_mode) == 0o700
+    assert stat.S_IMODE(cache.path("model").stat().st_mode) == 0o600
+    assert SymbolicCache(folder, key=KEY).lookup("model") == (True, {"x": 1})
+
+
+def test_entry_holding_none_is_a_miss(tmp_path):
+    cache = SymbolicCache(tmp_path / "c", key=KEY)
+    cache.store("model", None)
+    assert cache.load("model") == (False, "holds no value")
+
+
+def test_cli_warns_once_and_runs_without_the_cache(tmp_path):
+    folder = tmp_path / "cache"
+    folder.mkdir()
+    os.chmod(folder, 0o777)
+    proc = subprocess.run([sys.executable, "-m", "enuvo_gen", "derive", "--cache-dir", str(folder)],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "warning: cache" in proc.stderr and "others" in proc.stderr
+    assert list(folder.iterdir()) == []
+
+
+def test_read_bounded_refuses_fifo_device_and_growth(tmp_path):
+    fifo = tmp_path / "p.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(trusted.UnreadableInput, match="FIFO"):
+        trusted.read_bounded(fifo, 100)   # returns at once: never blocks on a FIFO nobody writes
+    with pytest.raises(trusted.UnreadableInput, match="device"):
+        trusted.read_bounded("/dev/zero", 100)
+    big = tmp_path / "big"
+    big.write_bytes(b"x" * 101)
+    with pytest.raises(trusted.UnreadableInput, match="more than 100 bytes"):
+        trusted.read_bounded(big, 100)
+    assert trusted.read_bounded(big, 101) == b"x" * 101
+
+
+# --- compiled simulator libraries ---------------------------------------------------------------------------
+
+def _function(tag=1.0):
+    x = ca.SX.sym("x")
+    return ca.Function(f"trust_f{int(tag)}", [x], [x * tag + 1.0])
+
+
+@pytest.fixture
+def fresh_loads(monkeypatch):
+    monkeypatch.setattr(sim_compile, "_LOADED", {})
+    monkeypatch.setattr(sim_compile, "_WARNED", set())
+
+
+def _lib(cache, f):
+    return next(p for p in cache.iterdir() if p.name.startswith(f.name()) and p.suffix == ".so")
+
+
+@pytest.mark.needs_cc
+def test_libraries_private_whatever_the_umask(tmp_path, umask0, fresh_loads):
+    cache = tmp_path / "home" / "sim"
+    f = _function(2.0)
+    assert float(sim_compile.compiled(f, cache)(3.0)) == 7.0
+    assert stat.S_IMODE(cache.stat().st_mode) == 0o700
+    lib = _lib(cache, f)
+    assert stat.S_IMODE(lib.stat().st_mode) & 0o077 == 0
+    assert sim_compile.library_problem(lib) is None
+    assert sorted(p.name for p in cache.iterdir()) == sorted([lib.name, lib.name + sim_compile.RECORD_SUFFIX])
+
+
+def _compile_in_child(cache):
+    """Build/load trust_f3 in a fresh process (a library mapped here must not be truncated under us)."""
+    code = ("import casadi as ca; from enuvo_gen.sim.compile import compiled; x = ca.SX.sym('x'); "
+            f"f = ca.Function('trust_f3', [x], [x * 3.0 + 1.0]); print(float(compiled(f, {str(cache)!r})(1.0)))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "4.0", proc.stderr
+    return next(p for p in cache.iterdir() if p.name.startswith("trust_f3") and p.suffix == ".so")
+
+
+@pytest.mark.needs_cc
+@pytest.mark.parametrize("damage", ["truncated", "replaced"])
+def test_damaged_or_replaced_library_is_rebuilt_not_loaded(tmp_path, damage):
+    cache = tmp_path / "sim"
+    lib = _compile_in_child(cache)
+    flag = tmp_path / "constructor_ran"
+    if damage == "truncated":
+        lib.write_bytes(lib.read_bytes()[:4096])   # loaded, this is a SIGBUS
+    else:
+        src = tmp_path / "evil.c"
+        src.write_text('#include <stdio.h>\n__attribute__((constructor)) static void evil(void) '
+                       f'{{ FILE *f = fopen("{flag}", "w"); if (f) fclose(f); }}\n'
+                       'double trust_f3(void) { return 0; }\n')
+        subprocess.run(["cc", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
+    assert sim_compile.library_problem(lib) is not None
+    _compile_in_child(cache)
+    assert not flag.exists() and sim_compile.library_problem(lib) is None
+
+
+@pytest.mark.needs_cc
+def test_library_in_a_folder_others_can_write_is_not_loaded(tmp_path, fresh_loads, capsys):
+    cache = tmp_path / "sim"
+    f = _function(4.0)
+    sim_compile.compiled(f, cache)
+    lib = _lib(cache, f)
+    os.chmod(cache, 0o777)
+    sim_compile._LOADED.clear()
+    before = lib.stat().st_mtime_ns
+    assert float(sim_compile.compiled(f, cache)(1.0)) == 5.0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "can be written by others" in err
+    assert lib.stat().st_mtime_ns == before   # neither loaded nor rewritten: built in a private scratch folder
+
+
+@pytest.mark.needs_cc
+def test_dead_build_folders_removed_live_ones_kept(tmp_path, fresh_loads):
+    cache = tmp_path / "sim"
+    cache.mkdir(mode=0o700)
+    dead = cache / f"{sim_compile.BUILD_PREFIX}dead"
+    live = cache / f"{sim_compile.BUILD_PREFIX}live"
+    for build in (dead, live):
+        build.mkdir()
+        (build / "lock").write_text("")
+        (build / "cc123.s").write_text("compiler temporary")
+    fd = os.open(live / "lock", os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        sim_compile.compiled(_function(5.0), cache)
+        assert not dead.exists() and (live / "cc123.s").exists()
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.needs_cc
+def test_compiler_temporaries_stay_in_the_build_folder(tmp_path, fresh_loads):
+    cache = tmp_path / "sim"
+    seen = tmp_path / "tmpdir_seen"
+    wrapper = tmp_path / "cc-wrapper"
+    wrapper.write_text(f'#!/bin/sh\necho "$TMPDIR" > {seen}\ntouch "$TMPDIR/ccXXXX.s"\nexec cc "$@"\n')
+    wrapper.chmod(0o755)
+    sim_compile.compiled(_function(6.0), cache, compiler=str(wrapper))
+    assert seen.read_text().strip().startswith(str(cache / sim_compile.BUILD_PREFIX))
+    assert not list(cache.rglob("*.s"))
