@@ -1,4 +1,10 @@
-"""The one strict Jinja environment: shipped templates, optionally overridden by name from a folder."""
+"""The one strict Jinja environment: shipped templates, optionally overridden by name from a folder.
+
+Templates render in Jinja's ImmutableSandboxedEnvironment: a template (a user's override included) cannot reach
+Python internals (``cycler.__init__.__globals__``), call unsafe methods or change the context it is given.
+Every failure of a template (syntax, undefined name, an unsafe attribute, ``{{ 1/0 }}``, a template that
+extends or includes itself, text that is not UTF-8) is one :class:`TemplateError` line (exit 2).
+"""
 from __future__ import annotations
 
 import hashlib
@@ -8,6 +14,7 @@ from typing import Any, Mapping
 
 import jinja2
 import jinja2.meta
+import jinja2.sandbox
 
 from ..errors import TemplateError
 from ..resources import templates_dir
@@ -22,7 +29,7 @@ TEMPLATES_DIR = templates_dir()
 def _environment(override: str | None) -> jinja2.Environment:
     search = [str(Path(override))] if override is not None else []
     search.append(str(TEMPLATES_DIR))
-    return jinja2.Environment(
+    return jinja2.sandbox.ImmutableSandboxedEnvironment(
         loader=jinja2.FileSystemLoader(search),  # first folder holding the name wins
         undefined=jinja2.StrictUndefined,
         trim_blocks=True,
@@ -46,6 +53,10 @@ def _source(env: jinja2.Environment, name: str) -> str:
         source, _, _ = env.loader.get_source(env, name)
     except jinja2.TemplateNotFound:
         raise TemplateError(f"template {name} not found") from None
+    except UnicodeDecodeError as exc:
+        raise TemplateError(f"template {name}: not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise TemplateError(f"template {name}: cannot read: {exc.strerror}") from None
     return source
 
 
@@ -88,7 +99,16 @@ def render_template(name: str, context: Mapping[str, Any], templates_dir: str | 
         raise TemplateError(f"template {exc.name} not found (needed by {name})") from None
     except jinja2.UndefinedError as exc:
         raise TemplateError(f"template {name}: {exc.message}") from None
+    except jinja2.sandbox.SecurityError as exc:
+        raise TemplateError(f"template {name}: refused by the sandbox: {exc}") from None
     except jinja2.TemplateError as exc:
         raise TemplateError(f"template {name}: {exc}") from None
-    except TypeError as exc:  # e.g. an operator applied to a context value of the wrong kind
-        raise TemplateError(f"template {name}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise TemplateError(f"template {name} (or one it uses): not UTF-8 text (byte {exc.start})") from None
+    except RecursionError:
+        raise TemplateError(f"template {name}: extends or includes itself (endless recursion)") from None
+    except OSError as exc:
+        raise TemplateError(f"template {name}: cannot read: {exc.strerror}") from None
+    except (TypeError, ValueError, ArithmeticError, LookupError, AttributeError) as exc:
+        # e.g. an operator applied to a context value of the wrong kind, {{ 1/0 }}, a missing item
+        raise TemplateError(f"template {name}: {type(exc).__name__}: {exc}") from None

@@ -1,4 +1,11 @@
-"""Load the emitted model (CasADi functions + controller_config.json) from a generated/ folder."""
+"""Load the emitted model (CasADi functions + controller_config.json) from a generated/ folder.
+
+A model folder is what ``enuvo-gen generate`` wrote, or it is refused: every file the runtime reads must be
+listed in the folder's ``manifest.json`` and have the SHA-256 recorded there (a hand-edited
+``controller_config.json`` or a swapped ``.casadi`` file is refused with one line naming it), and must be a
+regular file within a size limit (:mod:`enuvo_gen.trusted`).
+"""
+import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -11,19 +18,25 @@ import numpy as np
 
 from enuvo_gen.conventions import Conventions, packaged_conventions
 from enuvo_gen.resources import packaged_model_dir
+from enuvo_gen.trusted import UnreadableInput, read_bounded
 
 from .errors import SimulationError
 
 if TYPE_CHECKING:
     from enuvo_gen.params import DerivedFunctions
 
-__all__ = ["FUNCTION_NAMES", "MODES", "Model", "load_model", "default_model_dir"]
+__all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "MAX_MODEL_FILE_BYTES", "Model", "load_model",
+           "default_model_dir"]
 
 #: The CasADi functions the runtime uses, by file stem (``<dir>/casadi/<name>.casadi``).
 FUNCTION_NAMES = (
     "plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization", "backstepping_u0",
     "wheel_term", "controller_bs_sf", "controller_bs_est", "controller_lq_est",
 )
+#: The generation's manifest: ``files`` maps every file's relative path to its SHA-256.
+MANIFEST = "manifest.json"
+#: Largest file of a model folder that is read (the real ones are at most tens of kB).
+MAX_MODEL_FILE_BYTES = 16 << 20
 #: The controller modes in the paper's order (``controller_config.json``: ``mode_order``).
 MODES = packaged_conventions().modes
 
@@ -99,6 +112,48 @@ class Model:
             linearization=lambda p: self.linearization(p))
 
 
+def _regenerate(directory: Path) -> str:
+    return f"run `enuvo-gen generate --out {directory}`"
+
+
+def _read(path: Path, directory: Path) -> bytes:
+    try:
+        return read_bounded(path, MAX_MODEL_FILE_BYTES)
+    except FileNotFoundError:
+        raise SimulationError(f"{path}: missing ({_regenerate(directory)})") from None
+    except UnreadableInput as exc:
+        raise SimulationError(f"{path}: {exc}") from None
+    except OSError as exc:
+        raise SimulationError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def _manifest_files(directory: Path) -> dict[str, str]:
+    """{relative path: sha256} from the folder's manifest.json (refused unless enuvo-gen wrote it)."""
+    path = directory / MANIFEST
+    blob = _read(path, directory)
+    try:
+        manifest = json.loads(blob)
+    except (ValueError, RecursionError):
+        raise SimulationError(f"{path}: not valid JSON ({_regenerate(directory)})") from None
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(manifest, dict) or manifest.get("generator") != "enuvo-gen" or not isinstance(files, dict) \
+            or not all(isinstance(k, str) and isinstance(v, str) for k, v in files.items()):
+        raise SimulationError(f"{path}: not a manifest written by enuvo-gen generate ({_regenerate(directory)})")
+    return files
+
+
+def _verified(directory: Path, rel: str, files: dict[str, str]) -> bytes:
+    """The bytes of ``directory/rel``, refused unless they are what the manifest records."""
+    path = directory / rel
+    if rel not in files:
+        raise SimulationError(f"{path}: not listed in {MANIFEST} ({_regenerate(directory)})")
+    blob = _read(path, directory)
+    if hashlib.sha256(blob).hexdigest() != files[rel]:
+        raise SimulationError(f"{path}: changed since enuvo-gen generate wrote it (its SHA-256 differs from "
+                              f"{MANIFEST}); {_regenerate(directory)} instead of editing it")
+    return blob
+
+
 def _load_function(path: Path) -> ca.Function:
     try:
         return ca.Function.load(str(path))
@@ -131,18 +186,24 @@ def load_model(model_dir: str | Path | None = None) -> Model:
     if not directory.is_dir():
         raise SimulationError(f"{directory}: model folder does not exist "
                               f"(run `enuvo-gen generate --out {directory}`)")
+    files = _manifest_files(directory)
     functions: dict[str, ca.Function] = {}
     for name in FUNCTION_NAMES:
-        path = directory / "casadi" / f"{name}.casadi"
-        if not path.is_file():
-            raise SimulationError(f"{path}: missing (run `enuvo-gen generate --out {directory}`)")
-        functions[name] = _load_function(path)
+        rel = f"casadi/{name}.casadi"
+        _verified(directory, rel, files)
+        functions[name] = _load_function(directory / rel)
     cfg_path = directory / "controller_config.json"
+    blob = _verified(directory, "controller_config.json", files)
     try:
-        config = json.loads(cfg_path.read_text())
-    except OSError as exc:
-        raise SimulationError(f"{cfg_path}: cannot read: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
+        config = json.loads(blob)
+    except (ValueError, RecursionError) as exc:
         raise SimulationError(f"{cfg_path}: not valid JSON: {exc}") from None
-    _check_config(cfg_path, config)
+    if not isinstance(config, dict):
+        raise SimulationError(f"{cfg_path}: not a JSON object")
+    try:
+        _check_config(cfg_path, config)
+    except (TypeError, KeyError, ValueError, AttributeError, IndexError) as exc:
+        if isinstance(exc, SimulationError):
+            raise
+        raise SimulationError(f"{cfg_path}: malformed ({type(exc).__name__}: {exc})") from None
     return Model(directory=directory, functions=functions, config=config)
