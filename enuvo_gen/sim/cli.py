@@ -38,11 +38,14 @@ PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
 def _check_plot(args: argparse.Namespace) -> None:
-    """--plot must name a new or existing image file in an existing, writable folder (checked before the run)."""
+    """--plot must name a new image file, or a plot enuvo-gen wrote, in an existing, writable folder (checked
+    before the run: a user's picture is never replaced)."""
     if getattr(args, "plot", None):
         from enuvo_gen.atomic import check_file_destination
 
-        check_file_destination(args.plot, "--plot", PLOT_SUFFIXES)
+        from .plots import is_enuvo_plot
+
+        check_file_destination(args.plot, "--plot", PLOT_SUFFIXES, ours=is_enuvo_plot)
 
 
 def _params(args: argparse.Namespace) -> "Parameters | None":

@@ -1,5 +1,12 @@
-"""Figures: the paper's panels for a scenario, and the sweep's region of attraction / robustness."""
+"""Figures: the paper's panels for a scenario, and the sweep's region of attraction / robustness.
+
+Every figure is written through :func:`enuvo_gen.atomic.replace_file` (staged, renamed, never a partial file)
+and carries :data:`PLOT_SIGNATURE` in its metadata (PNG tEXt ``Software``, SVG/PDF ``Creator``), so that an
+existing file is replaced only when it is a plot enuvo-gen wrote (:func:`is_enuvo_plot`), never a user's picture.
+"""
+import io
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -8,13 +15,33 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
-    from pathlib import Path
 
     from .loader import Model
     from .scenarios import Scenario
     from .simulate import Run
 
-__all__ = ["plot_scenario", "plot_sweep"]
+__all__ = ["plot_scenario", "plot_sweep", "PLOT_SIGNATURE", "is_enuvo_plot", "save_figure"]
+
+#: Put into every figure's metadata; an existing --plot file is replaced only if it carries it.
+PLOT_SIGNATURE = "enuvo-gen plot"
+#: File headers of the formats --plot writes (PNG, SVG, PDF).
+_MAGIC = (b"\x89PNG\r\n\x1a\n", b"<?xml", b"%PDF-")
+
+
+def is_enuvo_plot(head: bytes) -> bool:
+    """True for a PNG/SVG/PDF whose metadata carries :data:`PLOT_SIGNATURE` (a figure enuvo-gen wrote)."""
+    return head.startswith(_MAGIC) and PLOT_SIGNATURE.encode() in head
+
+
+def save_figure(fig: Any, path: "str | Path", option: str = "--plot") -> None:
+    """Render ``fig`` in memory with our signature and write it atomically (never over a user's file)."""
+    from enuvo_gen.atomic import replace_file
+
+    fmt = Path(path).suffix.lower().lstrip(".")
+    key = "Software" if fmt == "png" else "Creator"
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=110, metadata={key: PLOT_SIGNATURE})
+    replace_file(Path(path), buf.getvalue(), ours=is_enuvo_plot, option=option)
 
 _PANELS = {
     "theta": (r"$\theta$ [deg]", lambda r, gG: np.degrees(r.plant("theta"))),
@@ -153,8 +180,10 @@ def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", p
                frameon=False)
     header = 0.17 + 0.16 * n_title + 0.19 * math.ceil(len(handles) / 2)      # inches: title + legend
     fig.tight_layout(rect=(0, 0, 1, 1 - header / fig.get_figheight()))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
 
 
 def plot_sweep(result: dict[str, Any], path: "str | Path") -> None:
@@ -199,5 +228,7 @@ def plot_sweep(result: dict[str, Any], path: "str | Path") -> None:
                 color="white" if frac[k] > 0.3 else "black")
     a2.grid(True, axis="x", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
