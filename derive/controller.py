@@ -15,8 +15,7 @@ step :math:`s_{k+1} = s_k + \Delta t\,\dot s_k` with :math:`u_k` computed from :
 (zero-order hold): the same rule in the Python simulator, CasADi and C.
 """
 from dataclasses import dataclass
-
-from typing import Sequence
+from typing import Literal, Sequence
 
 import sympy as sp
 
@@ -24,11 +23,56 @@ from . import backstepping as bs
 from . import differentiator as df
 from .symbols import phi, phi_d, theta, theta_d
 
-__all__ = ["MODES", "MODE_ENUM", "CONTROLLER_STATE", "MEASUREMENT", "LQ_STATE", "GAINS", "GAIN_GROUPS",
-           "GAINS_SIGNED_BY_G", "INITIAL_STATE", "ControllerLaw"]
+__all__ = ["Mode", "MODE_TABLE", "MODES", "MODE_ENUM", "CONTROLLER_STATE", "MEASUREMENT", "LQ_STATE", "GAINS",
+           "GAIN_GROUPS", "GAINS_SIGNED_BY_G", "InitialRule", "INITIAL_STATE", "ControllerLaw"]
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One controller mode: every fact about it that a consumer needs, decided here once.
+
+    Written into ``controller_config.json`` (``modes.<name>``) by ``codegen/controller_config.py``;
+    the C context, the specs, the simulator and the export read it there (or from the Model).
+
+    Attributes
+    ----------
+    name : str
+        ``bs_sf``, ``bs_est`` or ``lq_est`` (the generated function is ``controller_<name>``).
+    law : {"backstepping", "lq"}
+        Adaptive backstepping + wheel term (Sections 3-4) or the LQ law (Section 6.3).
+    uses_estimates : bool
+        The law reads the differentiator estimates of Section 5 instead of measured rates.
+    gain_set : str
+        The parameter file's gain table (Section 6: state vs output feedback).
+    label : str
+        A human name (plots, tables, the export README).
+    equations : str
+        The paper's equations the law implements (comments of the generated C).
+    """
+
+    name: str
+    law: Literal["backstepping", "lq"]
+    uses_estimates: bool
+    gain_set: str
+    label: str
+    equations: str
+
+    @property
+    def enum_value(self) -> int:
+        """The C enum value: the index in :data:`MODE_ENUM`."""
+        return MODE_ENUM.index(self.name)
+
 
 #: The controller modes in the paper's order (Section 6: fig3 bs_sf, fig4 bs_est, fig5/6 lq_est).
-MODES = ("bs_sf", "bs_est", "lq_est")
+MODE_TABLE = (
+    Mode("bs_sf", "backstepping", False, "state_feedback", "backstepping, state feedback (paper)",
+         "(6)-(9), Section 3.2 update laws, Section 4 wheel term"),
+    Mode("bs_est", "backstepping", True, "output_feedback", "backstepping + velocity estimators (paper)",
+         "(6)-(9), Section 3.2 update laws, Section 4 wheel term, differentiator (14)-(15)"),
+    Mode("lq_est", "lq", True, "output_feedback", "LQ (paper K) + velocity estimators (paper)",
+         "Section 6.3 LQ law, differentiator (14)-(15)"),
+)
+MODES = tuple(m.name for m in MODE_TABLE)
 #: The same modes in the order of their C enum values 0, 1, 2 and of the generated functions.
 MODE_ENUM = tuple(sorted(MODES))
 
@@ -42,16 +86,41 @@ XHAT_PHI = _estimator_state("phi")
 
 CONTROLLER_STATE = (bs.x_1, bs.phi_int, bs.g_hat, bs.Gamma_hat) + XHAT_THETA + XHAT_PHI
 
-#: s(0) per controller state: a number, ``"g(0)"`` (g at the upright of the nominal model) or
-#: ``"<measurement>(0)"`` (the first measurement). ghat(0) = g(0) and Gammahat(0) = Gamma(0, 0) = 0
-#: start the estimates at the nominal model; theta1hat(0) = 0 is what (16) assumes; the observers
-#: start at the first measured angle with a zero bound estimate.
-INITIAL_STATE: dict[sp.Symbol, float | str] = {
-    bs.x_1: 0.0, bs.phi_int: 0.0, bs.g_hat: "g(0)", bs.Gamma_hat: 0.0,
-    XHAT_THETA[0]: "theta(0)", XHAT_THETA[1]: 0.0, XHAT_THETA[2]: 0.0,
-    XHAT_PHI[0]: "phi(0)", XHAT_PHI[1]: 0.0, XHAT_PHI[2]: 0.0,
-}
 MEASUREMENT = (theta, phi, theta_d, phi_d)
+
+
+@dataclass(frozen=True)
+class InitialRule:
+    """How one controller state starts: a constant, g(0) of the nominal model, or a first measurement.
+
+    ``kind`` is ``"constant"`` (``value``), ``"g0"`` (g at the upright of the controller's nominal
+    plant) or ``"measurement"`` (``measurement``: the name of an entry of :data:`MEASUREMENT`, its
+    value at t = 0). Written into ``controller_config.json`` as ``{"kind": ..., ...}``; one
+    interpreter per side reads it (``enuvo_gen.conventions.initial_controller_state`` for the
+    simulator, ``codegen/c_context.py`` for the C init function).
+    """
+
+    kind: Literal["constant", "g0", "measurement"]
+    value: float = 0.0
+    measurement: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind == "measurement" and self.measurement not in {s.name for s in MEASUREMENT}:
+            raise ValueError(f"initial rule: {self.measurement!r} is not a measurement")
+        if self.kind not in ("constant", "g0", "measurement"):
+            raise ValueError(f"initial rule: unknown kind {self.kind!r}")
+
+
+_ZERO = InitialRule("constant", 0.0)
+
+#: s(0) per controller state. ghat(0) = g(0) and Gammahat(0) = Gamma(0, 0) = 0 start the estimates
+#: at the nominal model; theta1hat(0) = 0 is what (16) assumes; the observers start at the first
+#: measured angle with a zero bound estimate.
+INITIAL_STATE: dict[sp.Symbol, InitialRule] = {
+    bs.x_1: _ZERO, bs.phi_int: _ZERO, bs.g_hat: InitialRule("g0"), bs.Gamma_hat: _ZERO,
+    XHAT_THETA[0]: InitialRule("measurement", measurement=theta.name), XHAT_THETA[1]: _ZERO, XHAT_THETA[2]: _ZERO,
+    XHAT_PHI[0]: InitialRule("measurement", measurement=phi.name), XHAT_PHI[1]: _ZERO, XHAT_PHI[2]: _ZERO,
+}
 #: The LQ law's state z = (theta, phi, theta', phi') (Section 6.3; u = +K z is the only convention
 #: under which the printed K stabilises the derived linearisation).
 LQ_STATE = (theta, phi, theta_d, phi_d)
@@ -83,15 +152,19 @@ def _differentiator_rates(state: Sequence[sp.Symbol], measured: sp.Symbol) -> li
 class ControllerLaw:
     """u and s_dot of one mode, in the symbols above (theta_ref = 0 as in the paper)."""
 
-    mode: str
+    mode: Mode
 
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"unknown controller mode {self.mode!r}; known: {', '.join(MODES)}")
+    @classmethod
+    def named(cls, name: str) -> "ControllerLaw":
+        """The law of the mode called ``name`` in :data:`MODE_TABLE`."""
+        for mode in MODE_TABLE:
+            if mode.name == name:
+                return cls(mode)
+        raise ValueError(f"unknown controller mode {name!r}; known: {', '.join(MODES)}")
 
     @property
     def uses_estimates(self) -> bool:
-        return self.mode != "bs_sf"
+        return self.mode.uses_estimates
 
     def _rates_used(self) -> tuple[sp.Symbol, sp.Symbol]:
         """(omega, phi') used by the law: measured, or the differentiator estimates theta1hat."""
@@ -113,7 +186,7 @@ class ControllerLaw:
     @property
     def u(self) -> sp.Expr:
         omega_used, phi_d_used = self._rates_used()
-        if self.mode == "lq_est":
+        if self.mode.law == "lq":
             return bs.LQLaw().u.subs({theta_d: omega_used, phi_d: phi_d_used}, simultaneous=True)
         u_a = self._reference_free(bs.AdaptiveBackstepping().u_a)
         u_w = bs.WheelTerm().u_w
@@ -123,7 +196,7 @@ class ControllerLaw:
     def state_rate(self) -> sp.Matrix:
         omega_used, _ = self._rates_used()
         adaptive = bs.AdaptiveBackstepping()
-        if self.mode == "lq_est":
+        if self.mode.law == "lq":
             x1_rate = phi_int_rate = g_hat_rate = Gamma_hat_rate = sp.Integer(0)
         else:
             x1_rate = self._reference_free(bs.Backstepping().e1)

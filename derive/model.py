@@ -15,7 +15,7 @@ import sympy as sp
 
 from . import backstepping as bs
 from .controller import (CONTROLLER_STATE, GAIN_GROUPS, GAINS, GAINS_SIGNED_BY_G, INITIAL_STATE, LQ_STATE,
-                         MEASUREMENT, MODE_ENUM, MODES, ControllerLaw)
+                         MEASUREMENT, MODE_ENUM, MODE_TABLE, MODES, ControllerLaw, InitialRule, Mode)
 from .lagrangian import Energies, MotionEquations
 from .linearization import Linearization, PlantODE
 from .reduced import ReducedForm, WheelGain
@@ -35,7 +35,8 @@ class Model:
     * ``lq_state`` — the LQ law's :math:`z = (\theta, \phi, \dot\theta, \dot\phi)` (Section 6.3);
     * ``controller_state`` (10), ``measurement`` (4), ``gains`` (14, grouped by ``gain_groups``);
     * ``modes`` — the controller modes in the paper's order; ``mode_enum`` — their order as C enum
-      values 0, 1, 2 and as generated functions.
+      values 0, 1, 2 and as generated functions; ``mode_table`` — the :class:`~derive.controller.Mode`
+      records (paper order), :meth:`mode` one by name.
     """
 
     parameters: tuple[sp.Symbol, ...]
@@ -76,7 +77,8 @@ class Model:
     gains: tuple[sp.Symbol, ...]
     gain_groups: Mapping[str, tuple[sp.Symbol, ...]]
     gains_signed_by_g: tuple[sp.Symbol, ...]   # gains the controller uses with the sign of g(0)
-    initial_state: Mapping[sp.Symbol, float | str]  # s(0): number, "g(0)" or "<measurement>(0)"
+    initial_state: Mapping[sp.Symbol, InitialRule]  # s(0): constant, g(0) or a first measurement
+    mode_table: tuple[Mode, ...]
     modes: tuple[str, ...]
     mode_enum: tuple[str, ...]
     controller_u: Mapping[str, sp.Expr]                # mode -> u
@@ -89,6 +91,13 @@ class Model:
                 if s.name == name:
                     return s
         raise KeyError(f"the model has no symbol {name!r}")
+
+    def mode(self, name: str) -> Mode:
+        """The :class:`~derive.controller.Mode` record called ``name``."""
+        for mode in self.mode_table:
+            if mode.name == name:
+                return mode
+        raise KeyError(f"the model has no controller mode {name!r}")
 
     def g_at_upright(self, values: Mapping[sp.Symbol, float]) -> float:
         r""":math:`g(0)` at the plant parameter ``values`` (its sign decides :attr:`gains_signed_by_g`)."""
@@ -126,7 +135,7 @@ def build_model() -> Model:
     steps = derivation()
     motion, reduced, ode, lin = steps.motion, steps.reduced, steps.ode, steps.lin
     energies = Energies()
-    laws = {mode: ControllerLaw(mode) for mode in MODES}
+    laws = {mode.name: ControllerLaw(mode) for mode in MODE_TABLE}
     adaptive = bs.AdaptiveBackstepping()
     return Model(
         parameters=PLANT_PARAMETERS, state=STATE, input=u,
@@ -145,7 +154,7 @@ def build_model() -> Model:
         u_lq=bs.LQLaw().u, lq_state=LQ_STATE,
         controller_state=CONTROLLER_STATE, measurement=MEASUREMENT, gains=GAINS,
         gain_groups=GAIN_GROUPS, gains_signed_by_g=GAINS_SIGNED_BY_G, initial_state=INITIAL_STATE,
-        modes=MODES, mode_enum=MODE_ENUM,
+        mode_table=MODE_TABLE, modes=MODES, mode_enum=MODE_ENUM,
         controller_u={mode: law.u for mode, law in laws.items()},
         controller_rate={mode: sp.ImmutableMatrix(law.state_rate) for mode, law in laws.items()},
     )

@@ -1,17 +1,77 @@
-"""The C text of the generated and exported code: names (one table), status codes and the literal printer.
+"""The C text of the generated and exported code: names (one table), precisions (one table), status codes
+and the literal printer.
 
-Plain Python (no SymPy, no NumPy): code generation (``codegen/c_context.py``), the export
-(``export.py``, whose templates receive these names in their context), the benchmarks and the tests
-all take the names from here instead of spelling ``enuvo_*``/``ENUVO_*`` themselves.
+Importing this module loads neither SymPy nor NumPy (the float literal printer imports NumPy when it
+runs): code generation (``codegen/c_context.py``, ``codegen/c_printer.py``), the export (``export.py``,
+whose templates receive these names in their context), the benchmarks and the tests all take the
+names and the precisions from here instead of spelling ``enuvo_*``/``ENUVO_*`` or float32's limits
+themselves.
 """
 from __future__ import annotations
 
 import re
-from typing import Sequence
+from dataclasses import dataclass
 
 from .errors import CPrintError
 
-__all__ = ["c_name", "c_literal_text", "STATUS_CODES", "mode_constant", "status_constant", "export_names"]
+__all__ = ["c_name", "c_literal_text", "STATUS_CODES", "mode_constant", "status_constant", "export_names",
+           "Precision", "DOUBLE", "FLOAT", "PRECISIONS", "precision_named"]
+
+
+@dataclass(frozen=True)
+class Precision:
+    """A C floating-point type and everything that depends on it: spelling, limits, bits, NumPy dtype.
+
+    Attributes
+    ----------
+    name : str
+        ``"double"`` or ``"float"`` (also the C type).
+    literal_suffix : str
+        Appended to every floating literal (``""`` or ``"f"``).
+    func_suffix : str
+        Appended to every libm function (``""`` or ``"f"``: ``sinf``).
+    folder : str
+        Folder under ``generated/`` holding the C sources of this precision.
+    repr_digits : int
+        Significant digits that round-trip a value of this type (``%.<repr_digits>g``).
+    numpy_dtype : str
+        The NumPy dtype of the same IEEE format (``"float64"``, ``"float32"``).
+    max_finite, min_normal : float
+        The largest finite and the smallest positive normal value (IEEE 754 binary64 / binary32).
+    bits_type, exponent_mask : str
+        The C unsigned integer of the type's width and the mask of all its exponent bits (set: inf or NaN).
+    """
+
+    name: str
+    literal_suffix: str
+    func_suffix: str
+    folder: str
+    repr_digits: int
+    numpy_dtype: str
+    max_finite: float
+    min_normal: float
+    bits_type: str
+    exponent_mask: str
+
+    @property
+    def c_type(self) -> str:
+        return self.name
+
+
+DOUBLE = Precision("double", "", "", "c", 17, "float64", 1.7976931348623157e308, 2.2250738585072014e-308,
+                   "uint64_t", "UINT64_C(0x7ff0000000000000)")
+FLOAT = Precision("float", "f", "f", "c_float", 9, "float32", 3.4028234663852886e38, 1.1754943508222875e-38,
+                  "uint32_t", "UINT32_C(0x7f800000)")
+#: Every precision enuvo-gen emits, in the order of the generated folders.
+PRECISIONS = (DOUBLE, FLOAT)
+
+
+def precision_named(name: str) -> Precision:
+    """The :data:`PRECISIONS` entry called ``name`` (``"double"`` or ``"float"``)."""
+    for precision in PRECISIONS:
+        if precision.name == name:
+            return precision
+    raise ValueError(f"unknown precision {name!r}")
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -114,21 +174,21 @@ def c_literal_text(value: float, precision: str) -> str:
     value = float(value)
     if value != value or value in (float("inf"), float("-inf")):
         raise CPrintError(f"cannot print the non-finite constant {value!r}")
-    if precision == "double":
+    real = precision_named(precision)
+    if real is DOUBLE:
         text = repr(value)
-    elif precision == "float":
-        import numpy as np
-        single = float(np.float32(value)) if abs(value) <= 3.4028234663852886e38 else float("inf")
-        if single in (float("inf"), float("-inf")) or (value != 0.0 and abs(single) < 1.1754943508222875e-38):
-            raise CPrintError(f"the constant {value!r} does not survive float32 (it becomes {single!r})")
-        text = np.format_float_positional(np.float32(value), unique=True, trim="0") \
-            if 1e-4 <= abs(value) < 1e7 or value == 0.0 else \
-            np.format_float_scientific(np.float32(value), unique=True, trim="0")
     else:
-        raise ValueError(f"unknown precision {precision!r}")
+        import numpy as np
+        narrow = np.dtype(real.numpy_dtype).type
+        single = float(narrow(value)) if abs(value) <= real.max_finite else float("inf")
+        if single in (float("inf"), float("-inf")) or (value != 0.0 and abs(single) < real.min_normal):
+            raise CPrintError(f"the constant {value!r} does not survive {real.numpy_dtype} (it becomes {single!r})")
+        text = np.format_float_positional(narrow(value), unique=True, trim="0") \
+            if 1e-4 <= abs(value) < 1e7 or value == 0.0 else \
+            np.format_float_scientific(narrow(value), unique=True, trim="0")
     if "e" not in text and "." not in text and "inf" not in text:
         text += ".0"
     if text.endswith("."):
         text += "0"
     text = text.replace(".e", ".0e")
-    return text + ("f" if precision == "float" else "")
+    return text + real.literal_suffix

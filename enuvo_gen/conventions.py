@@ -1,21 +1,89 @@
-"""The conventions derive/ decided (orders, sizes, gain layout, modes), read from controller_config.json.
+"""The conventions derive/ decided (orders, sizes, gain layout, modes, rules), read from controller_config.json.
 
 ``derive/controller.py`` decides them, ``codegen/controller_config.py`` writes them into
-``generated/controller_config.json``; every runtime consumer (simulator, export, command line, design,
-bench, tests) reads them here instead of retyping a list or a slice. Plain JSON: importing this
-module loads neither NumPy nor CasADi, so the command line can build its choices from it.
+``generated/controller_config.json``; every consumer (C context, simulator, export, command line,
+design, bench, tests) reads them here instead of retyping a list, a slice or a rule. The two rules
+the config carries are interpreted here once for every consumer that computes numbers
+(:func:`signed_gains`, :meth:`Conventions.initial_controller_state`); the C context turns the same
+rules into C text. Plain JSON: importing this module loads neither NumPy nor CasADi, so the command
+line can build its choices from it.
 """
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from .resources import packaged_model_dir
 
-__all__ = ["Conventions", "packaged_conventions", "read_conventions"]
+__all__ = ["Conventions", "ModeEntry", "InitialRuleEntry", "packaged_conventions", "read_conventions",
+           "signed_gains"]
+
+
+def signed_gains(gain_names: Sequence[str], gains: Sequence[float], g0: float,
+                 signed_by_g0: Sequence[str]) -> list[float]:
+    r"""``gains`` with each gain named in ``signed_by_g0`` set to copysign(|value|, g0).
+
+    The one implementation of derive's sign rule (``derive/controller.py:GAINS_SIGNED_BY_G``): the
+    update law needs :math:`\gamma_3 = \gamma_1/g` (Section 3.2, :math:`\dot V_3`), so a parameter
+    file gives gamma_3's magnitude and g(0) of the nominal model its sign.
+    """
+    out = [float(v) for v in gains]
+    for name in signed_by_g0:
+        j = list(gain_names).index(name)
+        out[j] = math.copysign(abs(out[j]), g0)
+    return out
+
+
+@dataclass(frozen=True)
+class ModeEntry:
+    """``modes.<name>`` of ``controller_config.json``: derive's :class:`derive.controller.Mode` record
+    plus what the config derives from the law (gains and measurements it reads) and the file's gains."""
+
+    name: str
+    enum_value: int
+    law: str
+    uses_estimates: bool
+    gain_set: str
+    label: str
+    equations: str
+    gains_used: tuple[str, ...]
+    measurements_read: tuple[str, ...]
+    gains: tuple[float, ...]
+
+    @property
+    def reads_measured_rates(self) -> bool:
+        """The law reads measured rates (state feedback), not the differentiator estimates."""
+        return not self.uses_estimates
+
+    @classmethod
+    def from_config(cls, name: str, entry: Mapping[str, Any]) -> "ModeEntry":
+        return cls(name=name, enum_value=int(entry["enum_value"]), law=str(entry["law"]),
+                   uses_estimates=bool(entry["uses_estimates"]), gain_set=str(entry["gain_set"]),
+                   label=str(entry["label"]), equations=str(entry["equations"]),
+                   gains_used=tuple(entry["gains_used"]), measurements_read=tuple(entry["measurements_read"]),
+                   gains=tuple(float(v) for v in entry["gains"]))
+
+
+@dataclass(frozen=True)
+class InitialRuleEntry:
+    """``initial_state.<name>`` of ``controller_config.json`` (derive's
+    :class:`derive.controller.InitialRule`): ``kind`` ``"constant"`` (``value``), ``"g0"`` (``value`` is
+    g(0) of the file's nominal plant) or ``"measurement"`` (the first value of ``measurement``)."""
+
+    kind: str
+    value: float
+    measurement: str
+
+    @classmethod
+    def from_config(cls, where: str, entry: Mapping[str, Any]) -> "InitialRuleEntry":
+        kind = entry.get("kind") if isinstance(entry, Mapping) else None
+        if kind not in ("constant", "g0", "measurement"):
+            raise ValueError(f"{where}: unknown initial rule {entry!r}")
+        return cls(str(kind), float(entry.get("value", 0.0)), str(entry.get("measurement", "")))
 
 
 @dataclass(frozen=True)
@@ -37,13 +105,18 @@ class Conventions:
     gain_names: tuple[str, ...]
     gain_groups: Mapping[str, tuple[str, ...]]
     gains_signed_by_g0: tuple[str, ...]
-    gains_used: Mapping[str, tuple[str, ...]]
+    mode_entries: Mapping[str, ModeEntry]
+    initial_rules: Mapping[str, InitialRuleEntry]
     sizes: Mapping[str, int]
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> "Conventions":
         """The conventions of a parsed ``controller_config.json``."""
-        modes = config["modes"]
+        rules = {name: InitialRuleEntry.from_config(f"initial_state.{name}", entry)
+                 for name, entry in config["initial_state"].items()}
+        for name, rule in rules.items():
+            if rule.kind == "measurement" and rule.measurement not in config["measurement_names"]:
+                raise ValueError(f"initial_state.{name}: {rule.measurement!r} is not a measurement")
         return cls(
             modes=tuple(config.get("mode_order", config["mode_enum"])),
             mode_enum=tuple(config["mode_enum"]),
@@ -55,9 +128,34 @@ class Conventions:
             gain_names=tuple(config["gain_names"]),
             gain_groups={g: tuple(names) for g, names in config["gain_groups"].items()},
             gains_signed_by_g0=tuple(config["gains_signed_by_g0"]),
-            gains_used={m: tuple(modes[m].get("gains_used", config["gain_names"])) for m in modes},
+            mode_entries={m: ModeEntry.from_config(m, entry) for m, entry in config["modes"].items()},
+            initial_rules=rules,
             sizes=dict(config["sizes"]),
         )
+
+    @property
+    def gains_used(self) -> Mapping[str, tuple[str, ...]]:
+        """Per mode, the gains its law depends on."""
+        return {m: entry.gains_used for m, entry in self.mode_entries.items()}
+
+    def mode(self, name: str) -> ModeEntry:
+        """The record of mode ``name``."""
+        return self.mode_entries[name]
+
+    def signed_gains(self, gains: Sequence[float], g0: float) -> list[float]:
+        """:func:`signed_gains` with this config's gain names and signed gains."""
+        return signed_gains(self.gain_names, gains, g0, self.gains_signed_by_g0)
+
+    def initial_controller_state(self, g0: float, y0: Mapping[str, float]) -> list[float]:
+        """s(0) in ``controller_state_names`` order by the config's rules, with ``g0`` the nominal
+        plant's g(0) (it may differ from the config's when a simulator is given another file) and
+        ``y0`` the first measurement by name."""
+        out = []
+        for name in self.controller_state_names:
+            rule = self.initial_rules[name]
+            out.append(g0 if rule.kind == "g0" else float(y0[rule.measurement]) if rule.kind == "measurement"
+                       else rule.value)
+        return out
 
     def gain_index(self, name: str) -> int:
         """Index of gain ``name`` in the gain vector."""

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any, NoReturn
 from pathlib import Path
 
+from .c_names import FLOAT
 from .conventions import packaged_conventions
 from .errors import ParameterError
 
@@ -35,8 +36,8 @@ K_UNIT = "A/rad, A/rad, A s/rad, A s/rad"
 _SECTIONS = {"plant", "controller", "lq", "design"}
 #: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
 #: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
-FLOAT32_MAX = 3.4028234663852886e38
-FLOAT32_MIN = 1.1754943508222875e-38
+FLOAT32_MAX = FLOAT.max_finite
+FLOAT32_MIN = FLOAT.min_normal
 #: A parameter file is a few kB; anything larger than this is refused before it is parsed.
 MAX_FILE_BYTES = 1 << 20
 

@@ -242,8 +242,9 @@ def test_step_matches_casadi_law_plus_forward_euler(c_library, precision, specs,
     theta0, phi0, _, _ = _measurements(0, dt)
     assert c_library.enuvo_controller_init(ctypes.byref(state), ctypes.byref(cfg), theta0, phi0) == 0
     init = config_json["initial_state"]
-    s = np.array([{"theta(0)": theta0, "phi(0)": phi0}.get(init[n], init[n]) if isinstance(init[n], str)
-                  else init[n] for n in config_json["controller_state_names"]], dtype=np.float64)
+    y0 = {"theta": theta0, "phi": phi0}
+    s = np.array([y0[init[n]["measurement"]] if init[n]["kind"] == "measurement" else init[n]["value"]
+                  for n in config_json["controller_state_names"]], dtype=np.float64)
     np.testing.assert_allclose(np.array(state.s[:]), s, rtol=RTOL[precision], atol=1e-7)
     gains = np.array(config_json["modes"][mode]["gains"])
     p = np.array(config_json["plant_parameters"])

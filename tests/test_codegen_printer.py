@@ -224,9 +224,12 @@ def test_controller_context_from_model_and_config():
     assert values["ENUVO_STATE_xhat_theta"] == "theta0" and values["ENUVO_STATE_ghat"] == c_literal(cfg["g0"], FLOAT)
     assert [c.value for c in ctx.status_codes] == [v for _, v, _ in STATUS_CODES]
     assert set(as_mapping(ctx)) == set(ctx.__dataclass_fields__)
-    bad = dict(cfg, initial_state=dict(cfg["initial_state"], x_1="omega(0)"))
-    with pytest.raises(CPrintError, match="neither a number nor a measurement"):
-        controller_context(build_specs(model), model, params, bad, FLOAT, {})
+    assert values["ENUVO_STATE_x_1"] == c_literal(0.0, FLOAT)
+    for rule, message in (("omega(0)", "unknown initial rule"),
+                          ({"kind": "measurement", "measurement": "omega"}, "'omega' is not a measurement")):
+        bad = dict(cfg, initial_state=dict(cfg["initial_state"], x_1=rule))
+        with pytest.raises(CPrintError, match=message):
+            controller_context(build_specs(model), model, params, bad, FLOAT, {})
 
 
 # --- Jinja environment ----------------------------------------------------------------------
@@ -279,3 +282,27 @@ def test_every_domain_error_is_one_line_at_the_command_line(error, code, monkeyp
     assert cli.main(["derive"]) == code
     err = capsys.readouterr().err
     assert err == "enuvo-gen derive: error: something named is wrong\n"
+
+
+def test_mode_records_reach_the_config_and_the_runtime_reader():
+    """derive's Mode records are written into controller_config.json and read back typed, and what the
+    config derives from each law agrees with the record (state feedback reads the measured rates)."""
+    from derive.controller import MODE_ENUM, MODE_TABLE
+    from derive.model import build_model
+    from enuvo_gen.codegen.controller_config import controller_config
+    from enuvo_gen.conventions import Conventions
+    from enuvo_gen.params import load_parameters
+
+    conventions = Conventions.from_config(controller_config(build_model(), load_parameters()))
+    assert conventions.modes == tuple(m.name for m in MODE_TABLE)
+    for mode in MODE_TABLE:
+        entry = conventions.mode(mode.name)
+        assert (entry.law, entry.uses_estimates, entry.gain_set, entry.label, entry.equations) == \
+            (mode.law, mode.uses_estimates, mode.gain_set, mode.label, mode.equations)
+        assert entry.enum_value == MODE_ENUM.index(mode.name) == mode.enum_value
+        rates_read = {"theta_d", "phi_d"} & set(entry.measurements_read)
+        assert bool(rates_read) == entry.reads_measured_rates
+    s0 = conventions.initial_controller_state(-0.5, {"theta": 0.1, "phi": 0.2, "theta_d": 7.0, "phi_d": 8.0})
+    names = conventions.controller_state_names
+    assert s0[names.index("ghat")] == -0.5 and s0[names.index("xhat_phi")] == 0.2
+    assert s0[names.index("xhat_theta")] == 0.1 and s0[names.index("Gammahat")] == 0.0

@@ -111,7 +111,8 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
     step = ca.Function("step", [ca.vertcat(x, s)], [ca.vertcat(xn, s + dt * sdot), u])
     x0 = [math.radians(theta0_deg), 0.0, 0.0, 0.0]
     init = cfg["initial_state"]
-    s0 = [x0[0] if init[k] == "theta(0)" else x0[2] if init[k] == "phi(0)" else init[k]
+    y0 = {"theta": x0[0], "phi": x0[2]}
+    s0 = [y0[init[k]["measurement"]] if init[k]["kind"] == "measurement" else init[k]["value"]
           for k in cfg["controller_state_names"]]
     w, us = step.mapaccum(n)(ca.DM(x0 + s0))
     w = np.hstack([np.array(x0 + s0)[:, None], np.array(w)[:, :-1]]).T

@@ -15,6 +15,7 @@ import sympy as sp
 from derive.model import Model
 
 from ..c_names import STATUS_CODES, c_name
+from ..conventions import Conventions
 from ..params import Parameters
 from .c_printer import SIGN_HELPER, CPrintError, Precision, c_literal, print_body
 from .specs import FunctionSpec
@@ -290,65 +291,82 @@ class ControllerContext(SourceContext):
 
 
 _LOCALS = {"state", "config", "dt", "u_out", "y", "u", "sdot", "s_next", "i", "mode", "cfg"}
+#: The spec input the controller laws read the measurement through (``y[j]`` in the C).
+_MEASUREMENT_PORT = "y"
+
+
+def _check_measurement_names(names: Sequence[str]) -> None:
+    """Each measurement becomes a step() argument and, with a ``0`` suffix, an init() argument."""
+    for n in names:
+        if not _IDENT.match(n) or n in _LOCALS or n.endswith("0"):
+            raise CPrintError(f"measurement name {n!r} cannot be a step() argument")
+
+
+def _mode_contexts(specs: Sequence[FunctionSpec], conventions: Conventions, parameter_symbols: Sequence[sp.Symbol],
+                   precision: Precision, constants_name: str, finite: str,
+                   cse: bool) -> tuple[tuple[ModeContext, ...], bool]:
+    """The :class:`ModeContext` of every mode in C enum order, and whether a law uses the sign helper."""
+    by_name = {s.name: s for s in specs}
+    meas_names = list(conventions.measurement_names)
+    modes: list[ModeContext] = []
+    uses_sign = False
+    for name in conventions.mode_enum:
+        entry = conventions.mode(name)
+        spec = by_name[f"controller_{name}"]
+        if _MEASUREMENT_PORT not in {p.name for p in spec.inputs}:
+            raise CPrintError(f"{spec.name} must read the measurement through a port named {_MEASUREMENT_PORT}")
+        fn, sign = c_function(spec, precision, parameter_symbols, constants_name, cse=cse)
+        uses_sign = uses_sign or sign
+        used = [meas_names.index(n) for n in entry.measurements_read]
+        modes.append(ModeContext(
+            mode=name, enum_name=c_name("constant", "mode", name), value=entry.enum_value, function=fn,
+            gain_set=entry.gain_set,
+            default_gains=_parameter_constants(conventions.gain_names, entry.gains, {}, precision),
+            finite_check=" && ".join(f"{finite}({_MEASUREMENT_PORT}[{j}])" for j in used) or "1",
+            uses_measured_rates=entry.reads_measured_rates,
+            reads=", ".join(meas_names[j] for j in used) or "nothing"))
+    return tuple(modes), uses_sign
+
+
+def _initial_values(conventions: Conventions, precision: Precision) -> tuple[list[str], tuple[InitialValue, ...]]:
+    """The C side's interpreter of the initial-state rules: (init() arguments in measurement order,
+    one :class:`InitialValue` per controller state). A ``measurement`` rule reads the init argument
+    ``<measurement>0``; ``constant`` and ``g0`` rules print their number."""
+    meas_names = list(conventions.measurement_names)
+    read = {rule.measurement for rule in conventions.initial_rules.values() if rule.kind == "measurement"}
+    init_args = [f"{n}0" for n in meas_names if n in read]
+    initial = []
+    for n in conventions.controller_state_names:
+        rule = conventions.initial_rules[n]
+        if rule.kind == "measurement":
+            expr, doc = f"{rule.measurement}0", f"{n} = {rule.measurement}(0)"
+        else:
+            expr = c_literal(rule.value, precision)
+            doc = f"{n} = g(0) = {rule.value!r}" if rule.kind == "g0" else f"{n} = {rule.value!r}"
+        initial.append(InitialValue(c_name("index", "state", n), expr, _comment_safe(doc)))
+    return init_args, tuple(initial)
 
 
 def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Parameters,
                        config_dict: Mapping[str, Any], precision: Precision, units: Mapping[str, str],
                        cse: bool = True) -> ControllerContext:
-    """Context of the controller files from the controller_<mode> specs and the shared config."""
+    """Context of the controller files from the controller_<mode> specs and the shared config.
+
+    Every convention (orders, modes, initial rules, gains) is read from ``config_dict`` through
+    :class:`~enuvo_gen.conventions.Conventions`, the reader every consumer uses; the model gives only
+    the parameter Symbols (to recognise the ``p`` port of a spec).
+    """
     real = precision.c_type
-
-    def lit(v: float) -> str:
-        return c_literal(v, precision)
-
-    state_names = list(config_dict["controller_state_names"])
-    gain_names = list(config_dict["gain_names"])
-    meas_names = list(config_dict["measurement_names"])
-    if state_names != [s.name for s in model.controller_state] or gain_names != [s.name for s in model.gains]:
-        raise CPrintError("controller config and model disagree on the state or gain order")
-    for n in meas_names:
-        if not _IDENT.match(n) or n in _LOCALS or n.endswith("0"):
-            raise CPrintError(f"measurement name {n!r} cannot be a step() argument")
+    try:
+        conventions = Conventions.from_config(config_dict)
+    except (KeyError, ValueError) as exc:
+        raise CPrintError(f"controller config: {exc}") from None
+    meas_names = list(conventions.measurement_names)
+    _check_measurement_names(meas_names)
     constants_name = c_name("function", "controller", "parameters")
     finite = c_name("function", "is", "finite")
-    by_name = {s.name: s for s in specs}
-    modes: list[ModeContext] = []
-    uses_sign = False
-    y_port_syms = None
-    for value, mode in enumerate(config_dict["mode_enum"]):
-        spec = by_name[f"controller_{mode}"]
-        fn, sign = c_function(spec, precision, model.parameters, constants_name, cse=cse)
-        uses_sign = uses_sign or sign
-        y_port = next(p for p in spec.inputs if p.value == tuple(model.measurement))
-        y_port_syms = y_port
-        free = set().union(*[sp.sympify(e).free_symbols for port in spec.outputs for e in port.flat()])
-        used = [j for j, sym in enumerate(y_port.flat()) if sym in free]
-        rates = [j for j in used if meas_names[j].endswith("_d")]
-        modes.append(ModeContext(
-            mode=mode, enum_name=c_name("constant", "mode", mode), value=value, function=fn,
-            gain_set=config_dict["modes"][mode]["gain_set"],
-            default_gains=_parameter_constants(gain_names, config_dict["modes"][mode]["gains"], {}, precision),
-            finite_check=" && ".join(f"{finite}({y_port.name}[{j}])" for j in used) or "1",
-            uses_measured_rates=bool(rates), reads=", ".join(meas_names[j] for j in used) or "nothing"))
-    if y_port_syms is None or y_port_syms.name != "y":
-        raise CPrintError("controller specs must read the measurement through a port named y")
-    # Initial state: numbers, or "<measurement>(0)" -> the init argument <measurement>0.
-    init_args: list[str] = []
-    initial: list[InitialValue] = []
-    for j, n in enumerate(state_names):
-        v = config_dict["initial_state"][n]
-        if isinstance(v, str):
-            m = re.match(r"^([A-Za-z_][A-Za-z0-9_]*)\(0\)$", v)
-            if not m or m.group(1) not in meas_names:
-                raise CPrintError(f"initial value {v!r} of {n} is neither a number nor a measurement at t=0")
-            arg = m.group(1) + "0"
-            if arg not in init_args:
-                init_args.append(arg)
-            expr, doc = arg, f"{n} = {v}"
-        else:
-            expr, doc = lit(v), f"{n} = {v!r}"
-        initial.append(InitialValue(c_name("index", "state", n), expr, _comment_safe(doc)))
-    init_args.sort(key=lambda a: meas_names.index(a[:-1]))
+    modes, uses_sign = _mode_contexts(specs, conventions, model.parameters, precision, constants_name, finite, cse)
+    init_args, initial = _initial_values(conventions, precision)
     state_type = c_name("type", "controller", "state")
     config_type = c_name("type", "controller", "config")
     status = {suffix: c_name("constant", "status", suffix) for suffix, _, _ in STATUS_CODES}
@@ -359,10 +377,11 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
         mode_type=c_name("type", "controller", "mode"), status_type=c_name("type", "status"),
         status_codes=tuple(StatusCode(status[s], v, d) for s, v, d in STATUS_CODES),
         status_ok=status["OK"], status=status,
-        n_state_name=c_name("constant", "controller", "n", "state"), n_state=len(state_names),
-        n_gain_name=c_name("constant", "controller", "n", "gains"), n_gain=len(gain_names),
-        n_meas=len(meas_names), n_param=len(model.parameters),
-        state_indices=_indices("state", state_names), gain_indices=_indices("gain", gain_names),
+        n_state_name=c_name("constant", "controller", "n", "state"), n_state=len(conventions.controller_state_names),
+        n_gain_name=c_name("constant", "controller", "n", "gains"), n_gain=len(conventions.gain_names),
+        n_meas=len(meas_names), n_param=len(conventions.plant_parameter_names),
+        state_indices=_indices("state", conventions.controller_state_names),
+        gain_indices=_indices("gain", conventions.gain_names),
         measurement_indices=_indices("meas", meas_names),
         measurement_args=tuple(enumerate(meas_names)),
         step_params=", ".join([f"{state_type} *state", f"const {config_type} *config"]
@@ -370,20 +389,17 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
         init_params=", ".join([f"{state_type} *state", f"const {config_type} *config"]
                               + [f"{real} {a}" for a in init_args]),
         init_checks=" && ".join(f"{finite}({a})" for a in init_args) or "1",
-        initial_values=tuple(initial), modes=tuple(modes),
+        initial_values=initial, modes=modes,
         mode_invalid=c_name("constant", "mode", "invalid"),
         mode_known_name=c_name("function", "controller", "mode", "is", "known"),
         parameters_name=constants_name,
-        parameters=_parameter_constants([s.name for s in model.parameters], params.plant_vector(),
-                                        units, precision),
+        parameters=_parameter_constants(conventions.plant_parameter_names, params.plant_vector(), units, precision),
         default_config_name=c_name("function", "controller", "default", "config"),
         init_name=c_name("function", "controller", "init"),
         step_name=c_name("function", "controller", "step"),
         update_rule=_comment_safe(config_dict["update_rule"]),
         equations_saturation="not in the paper: optional clamp of the output, no anti-windup",
-        finite_name=finite,
-        bits_type="uint32_t" if precision.name == "float" else "uint64_t",
-        exponent_mask="UINT32_C(0x7f800000)" if precision.name == "float" else "UINT64_C(0x7ff0000000000000)",
+        finite_name=finite, bits_type=precision.bits_type, exponent_mask=precision.exponent_mask,
     )
 
 

@@ -7,7 +7,7 @@ printed through a table (input -> ``x[0]`` / ``p[3]`` / a by-value scalar argume
 temporary -> ``t0`` .. ``tn``): user symbol names never reach C, and a symbol missing from the
 table is an error.
 
-Two precisions, one code path (:data:`PRECISIONS`): ``double``, and ``float`` where every literal
+Two precisions, one code path (:data:`enuvo_gen.c_names.PRECISIONS`, re-exported here): ``double``, and ``float`` where every literal
 carries the ``f`` suffix and every libm call is the ``f`` variant (``sinf``, ``fabsf``), so the
 output compiles with ``-Wdouble-promotion -Wconversion -Werror``.
 """
@@ -23,7 +23,7 @@ import sympy as sp
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import precedence
 
-from ..c_names import c_literal_text
+from ..c_names import DOUBLE, FLOAT, PRECISIONS, Precision, c_literal_text
 from ..errors import CPrintError
 
 if TYPE_CHECKING:
@@ -37,38 +37,6 @@ SIGN_HELPER = "enuvo_sign"
 _TEMPORARY = re.compile(r"^t[0-9]+$")
 
 
-@dataclass(frozen=True)
-class Precision:
-    """A C floating-point type and how its literals and libm calls are spelled.
-
-    Attributes
-    ----------
-    name : str
-        ``"double"`` or ``"float"`` (also the C type).
-    literal_suffix : str
-        Appended to every floating literal (``""`` or ``"f"``).
-    func_suffix : str
-        Appended to every libm function (``""`` or ``"f"``: ``sinf``).
-    folder : str
-        Folder under ``generated/`` holding the C sources of this precision.
-    repr_digits : int
-        Significant digits that round-trip a value of this type.
-    """
-
-    name: str
-    literal_suffix: str
-    func_suffix: str
-    folder: str
-    repr_digits: int
-
-    @property
-    def c_type(self) -> str:
-        return self.name
-
-
-DOUBLE = Precision("double", "", "", "c", 17)
-FLOAT = Precision("float", "f", "f", "c_float", 9)
-PRECISIONS = (DOUBLE, FLOAT)
 
 
 def c_literal(value: float, precision: Precision) -> str:

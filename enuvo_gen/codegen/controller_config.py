@@ -8,35 +8,31 @@ Decisions applied here, once (README, "Decisions"):
 
 * gains signed by g(0): the update law needs gamma_3 = gamma_1/g (Section 3.2, V3_dot), so the file
   gives gamma_3's magnitude and the controller uses copysign(|gamma_3|, g(0))
-  (``gains_signed_by_g0``; :func:`signed_gains` is the rule, also for a simulator given a file).
-* initial state (``derive/controller.py:INITIAL_STATE``): ghat(0) = g(0) of the nominal model,
-  Gammahat(0) = Gamma(0, 0) = 0; the differentiators start at the first measurement with zero rate
-  and zero bound estimate. The file gives ghat(0) as the number g(0).
+  (``gains_signed_by_g0``; :func:`enuvo_gen.conventions.signed_gains` is the rule, also for a
+  simulator given a file).
+* modes (``derive/controller.py:MODE_TABLE``): each :class:`derive.controller.Mode` record is written
+  into ``modes.<name>`` with its C enum value, the gains and measurements its law reads, and the
+  parameter file's gains of its gain set.
+* initial state (``derive/controller.py:INITIAL_STATE``): each typed rule as ``{"kind": ...}``;
+  the ``g0`` rule carries the number g(0) of the file's nominal model.
 """
 from __future__ import annotations
 
 import json
-import math
-from typing import Any, Sequence
+from typing import Any
 
 from derive.model import Model
 
+from ..conventions import signed_gains
 from ..params import Parameters
 
-__all__ = ["MODE_GAIN_SET", "controller_config", "controller_config_json", "signed_gains"]
-
-#: Which gain section of the parameter file each mode uses (Section 6: state vs output feedback).
-MODE_GAIN_SET = {"bs_sf": "state_feedback", "bs_est": "output_feedback", "lq_est": "output_feedback"}
+__all__ = ["controller_config", "controller_config_json"]
 
 
-def signed_gains(gain_names: Sequence[str], gains: Sequence[float], g0: float,
-                 signed_by_g0: Sequence[str]) -> list[float]:
-    """``gains`` with each gain named in ``signed_by_g0`` set to copysign(|value|, g0)."""
-    out = [float(v) for v in gains]
-    for name in signed_by_g0:
-        j = list(gain_names).index(name)
-        out[j] = math.copysign(abs(out[j]), g0)
-    return out
+def _initial_rule(rule: Any, g0: float) -> dict[str, Any]:
+    if rule.kind == "measurement":
+        return {"kind": rule.kind, "measurement": rule.measurement}
+    return {"kind": rule.kind, "value": g0 if rule.kind == "g0" else float(rule.value)}
 
 
 def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
@@ -46,12 +42,14 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
     gain_names = [s.name for s in model.gains]
     signed_by_g0 = [s.name for s in model.gains_signed_by_g]
     modes = {}
-    for mode in model.mode_enum:
-        gain_set = MODE_GAIN_SET[mode]
-        gains = signed_gains(gain_names, params.gain_vector(gain_set), g0, signed_by_g0)
-        law = model.controller_u[mode].free_symbols | model.controller_rate[mode].free_symbols
-        modes[mode] = {"gain_set": gain_set, "gains": gains,
-                       "gains_used": [s.name for s in model.gains if s in law]}
+    for mode in model.mode_table:
+        law = model.controller_u[mode.name].free_symbols | model.controller_rate[mode.name].free_symbols
+        modes[mode.name] = {
+            "enum_value": mode.enum_value, "law": mode.law, "uses_estimates": mode.uses_estimates,
+            "gain_set": mode.gain_set, "label": mode.label, "equations": mode.equations,
+            "gains": signed_gains(gain_names, params.gain_vector(mode.gain_set), g0, signed_by_g0),
+            "gains_used": [s.name for s in model.gains if s in law],
+            "measurements_read": [s.name for s in model.measurement if s in law]}
     return {
         "plant_parameter_names": [s.name for s in model.parameters],
         "plant_parameters": list(params.plant_vector()),
@@ -61,7 +59,7 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
         "gain_groups": {group: [s.name for s in syms] for group, syms in model.gain_groups.items()},
         "gains_signed_by_g0": signed_by_g0,
         "controller_state_names": [s.name for s in model.controller_state],
-        "initial_state": {s.name: (g0 if rule == "g(0)" else rule) for s, rule in model.initial_state.items()},
+        "initial_state": {s.name: _initial_rule(rule, g0) for s, rule in model.initial_state.items()},
         "measurement_names": [s.name for s in model.measurement],
         "lq_state_names": [s.name for s in model.lq_state],
         "mode_enum": list(model.mode_enum),

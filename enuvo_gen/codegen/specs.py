@@ -142,13 +142,5 @@ def build_specs(model: Model) -> tuple[FunctionSpec, ...]:
             (Port("u", _matrix([model.controller_u[mode]]), "motor current [A]"),
              Port("sdot", model.controller_rate[mode], "controller state rate, order of s")),
             f"Controller {mode}: current u and controller-state rate s' (forward Euler: s+ = s + dt s')",
-            _CONTROLLER_EQUATIONS[mode]))
+            model.mode(mode).equations))
     return tuple(specs)
-
-
-# The paper's equations each controller mode implements (comments of the generated C).
-_CONTROLLER_EQUATIONS = {
-    "bs_sf": "(6)-(9), Section 3.2 update laws, Section 4 wheel term",
-    "bs_est": "(6)-(9), Section 3.2 update laws, Section 4 wheel term, differentiator (14)-(15)",
-    "lq_est": "Section 6.3 LQ law, differentiator (14)-(15)",
-}

@@ -51,10 +51,8 @@ CONTROLLER_NAMES = PAPER_CONTROLLERS + ("lq_est_riccati", "bs_sf_nowheel", "bs_e
 RICCATI_Q = (1.0 / math.radians(5.0) ** 2, 1.0, 0.0, 0.0)
 RICCATI_R = 1.0
 
+#: Labels of the controllers beyond the paper (the paper's modes are labelled in controller_config.json).
 _LABELS = {
-    "bs_sf": "backstepping, state feedback (paper)",
-    "bs_est": "backstepping + velocity estimators (paper)",
-    "lq_est": "LQ (paper K) + velocity estimators (paper)",
     "lq_est_riccati": "LQ (Riccati K) + velocity estimators [beyond the paper]",
     "bs_sf_nowheel": "backstepping, state feedback, no wheel term [beyond the paper]",
     "bs_est_nowheel": "backstepping + estimators, no wheel term [beyond the paper]",
@@ -78,23 +76,11 @@ class ControllerSpec:
         return model.g0(self.nominal)
 
     def initial_state(self, model: "Model", x0: "Sequence[float] | np.ndarray") -> np.ndarray:
-        """s(0) by the rule of ``controller_config.json``: ghat = g(0) of the nominal model,
-        Gammahat = 0, xhat = the first measured angles, all other states 0."""
-        rule = model.config["initial_state"]
-        x_names = model.conventions.plant_state_names
-        angles = {f"{name}(0)": float(x0[x_names.index(name)]) for name in ("theta", "phi")}
-        s = []
-        for name in model.state_names:
-            value = rule[name]
-            if name == "ghat":
-                s.append(self.g0(model))
-            elif isinstance(value, str):
-                if value not in angles:
-                    raise SimulationError(f"initial_state.{name}: unknown rule {value!r}")
-                s.append(angles[value])
-            else:
-                s.append(float(value))
-        return np.array(s)
+        """s(0) by the rules of ``controller_config.json`` (``initial_state``), with g(0) of this
+        controller's nominal model and the measurement of the plant state ``x0``."""
+        conventions = model.conventions
+        y0 = {name: float(x0[j]) for name, j in zip(conventions.measurement_names, conventions.y_in_x())}
+        return np.array(conventions.initial_controller_state(self.g0(model), y0))
 
     def evaluate(self, model: "Model", s: Sequence[float], y: Sequence[float]) -> tuple[float, np.ndarray]:
         """(u, sdot) of the continuous-time law at controller state ``s`` and measurement ``y``."""
@@ -102,21 +88,12 @@ class ControllerSpec:
         return float(u), np.asarray(sdot, dtype=float).ravel()
 
 
-def _gamma3_signed(model: "Model", gains: Sequence[float], nominal: Sequence[float]) -> tuple[float, ...]:
-    """The gains ``controller_config.json`` lists in ``gains_signed_by_g0`` (derive's decision:
-    gamma_3) take the sign of g(0) of ``nominal``."""
-    gains = list(gains)
-    for name in model.config["gains_signed_by_g0"]:
-        j = model.gain_names.index(name)
-        gains[j] = math.copysign(abs(gains[j]), model.g0(nominal))
-    return tuple(gains)
-
-
 def paper_controller(model: "Model", mode: str, params: "Parameters | None" = None) -> ControllerSpec:
     """The paper's controller ``mode`` with the paper's gains.
 
     Without ``params`` the gains and nominal plant come from ``controller_config.json``; with a
-    :class:`enuvo_gen.params.Parameters` they come from that file (gamma_3 signed by its g(0)).
+    :class:`enuvo_gen.params.Parameters` they come from that file (the gains of
+    ``gains_signed_by_g0`` signed by its g(0), :func:`enuvo_gen.conventions.signed_gains`).
     """
     if mode not in PAPER_CONTROLLERS:
         raise SimulationError(f"unknown controller mode {mode!r}; known: {', '.join(PAPER_CONTROLLERS)}")
@@ -124,9 +101,9 @@ def paper_controller(model: "Model", mode: str, params: "Parameters | None" = No
         gains, nominal = model.gains(mode), model.plant_parameters
     else:
         nominal = tuple(params.plant_vector())
-        gains = _gamma3_signed(model, params.gain_vector(model.gain_set(mode)), nominal)
+        gains = tuple(model.conventions.signed_gains(params.gain_vector(model.gain_set(mode)), model.g0(nominal)))
     return ControllerSpec(mode, mode, tuple(float(v) for v in gains), tuple(float(v) for v in nominal),
-                          _LABELS[mode])
+                          model.conventions.mode(mode).label)
 
 
 def riccati_gain(model: "Model", p: Sequence[float], Q: Sequence[float] = RICCATI_Q,

@@ -231,7 +231,7 @@ enuvo_status_t enuvo_controller_init(enuvo_controller_state_t *state, const enuv
     }
     state->s[ENUVO_STATE_x_1] = 0.0f; /* x_1 = 0.0 */
     state->s[ENUVO_STATE_phi_int] = 0.0f; /* phi_int = 0.0 */
-    state->s[ENUVO_STATE_ghat] = -0.026487183f; /* ghat = -0.026487183623228015 */
+    state->s[ENUVO_STATE_ghat] = -0.026487183f; /* ghat = g(0) = -0.026487183623228015 */
     state->s[ENUVO_STATE_Gammahat] = 0.0f; /* Gammahat = 0.0 */
     state->s[ENUVO_STATE_xhat_theta] = theta0; /* xhat_theta = theta(0) */
     state->s[ENUVO_STATE_theta1hat_theta] = 0.0f; /* theta1hat_theta = 0.0 */
