@@ -17,7 +17,7 @@ __all__ = [
     "x_1", "phi_int", "g_hat", "Gamma_hat", "theta_ref", "theta_ref_d", "theta_ref_dd",
     "theta_ref_ddd", "g_s", "h_s", "g_s_d", "Gamma_s", "Gamma_s_d", "g_hat_d", "Gamma_hat_d",
     "omega", "omega_d", "TimeDerivative", "Backstepping", "AdaptiveBackstepping", "WheelTerm",
-    "K_1", "K_2", "K_3", "K_4", "LQLaw",
+    "K_1", "K_2", "K_3", "K_4", "LQ_STATE", "LQ_GAIN", "LQLaw",
 ]
 
 # Gains (Section 3, 4, 6).
@@ -25,6 +25,9 @@ c_1, c_2, lambda_1 = sp.symbols("c_1 c_2 lambda_1", positive=True)
 gamma_1, gamma_2, gamma_3 = sp.symbols("gamma_1 gamma_2 gamma_3", real=True, nonzero=True)
 q_1, q_2, q_3 = sp.symbols("q_1 q_2 q_3", real=True)
 K_1, K_2, K_3, K_4 = sp.symbols("K_1 K_2 K_3 K_4", real=True)
+#: The LQ law's state z = (theta, phi, theta', phi') (Section 6.3), in the order of (K_1, .., K_4).
+LQ_STATE = (theta, phi, theta_d, phi_d)
+LQ_GAIN = (K_1, K_2, K_3, K_4)
 
 # Controller states and signals.
 x_1 = sp.Symbol("x_1", real=True)             # integral of e_1
@@ -203,4 +206,4 @@ class LQLaw:
 
     @property
     def u(self) -> sp.Expr:
-        return K_1 * theta + K_2 * phi + K_3 * theta_d + K_4 * phi_d
+        return sp.Add(*[k * z for k, z in zip(LQ_GAIN, LQ_STATE)])

@@ -122,8 +122,8 @@ INITIAL_STATE: dict[sp.Symbol, InitialRule] = {
     XHAT_PHI[0]: InitialRule("measurement", measurement=phi.name), XHAT_PHI[1]: _ZERO, XHAT_PHI[2]: _ZERO,
 }
 #: The LQ law's state z = (theta, phi, theta', phi') (Section 6.3; u = +K z is the only convention
-#: under which the printed K stabilises the derived linearisation).
-LQ_STATE = (theta, phi, theta_d, phi_d)
+#: under which the printed K stabilises the derived linearisation); decided with the law in backstepping.py.
+LQ_STATE = bs.LQ_STATE
 
 #: The gain vector by group, in vector order: the backstepping law (Section 3), the wheel term
 #: (Section 4), the differentiator (Section 5) and the LQ gain (Section 6.3).
@@ -131,7 +131,7 @@ GAIN_GROUPS = {
     "backstepping": (bs.c_1, bs.c_2, bs.lambda_1, bs.gamma_2, bs.gamma_3),
     "wheel": (bs.q_1, bs.q_2, bs.q_3),
     "differentiator": (df.k, df.gamma),
-    "lq": (bs.K_1, bs.K_2, bs.K_3, bs.K_4),
+    "lq": bs.LQ_GAIN,
 }
 GAINS = tuple(s for group in GAIN_GROUPS.values() for s in group)
 

@@ -134,8 +134,8 @@ def sign_forms(values: Mapping[sp.Symbol, float], model: Any = None) -> dict[str
     # Only signs are needed: substitute 15-digit Floats (xreplace, ten times faster than subs).
     floats = {s: sp.Float(v) for s, v in values.items()}
     A_lin, B_lin = model.A_lin.xreplace(floats), model.B_lin.xreplace(floats)
-    # u = +K z with z = (theta, phi, theta', phi'), reordered to x = (theta, theta', phi, phi').
-    K_x = sp.Matrix([[PRINTED_K[0], PRINTED_K[2], PRINTED_K[1], PRINTED_K[3]]])
+    # u = +K z with z = model.lq_state, reordered to the plant state x = model.state.
+    K_x = sp.Matrix([[PRINTED_K[list(model.lq_state).index(x)] for x in model.state]])
     poles = (A_lin + B_lin * K_x).charpoly().nroots()
     lq_stable = max(sp.re(p) for p in poles) < 0
     g0 = float(model.g.xreplace({theta: sp.Integer(0), theta_d: sp.Integer(0)}).xreplace(floats))

@@ -22,7 +22,8 @@ class Scenario:
     paper_claim: str
 
 
-_STATE = ("theta", "theta_d", "phi", "phi_d")
+#: Panels: the plant state (``plant_state_names``), and for the adaptive laws the estimates too.
+_STATE = packaged_conventions().plant_state_names
 _ADAPT = _STATE + ("g", "Gamma")
 
 SCENARIOS = {
