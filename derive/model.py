@@ -24,9 +24,12 @@ from .symbols import PLANT_PARAMETERS, STATE, to_plain, u
 __all__ = ["Model", "Derivation", "derivation", "build_model"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Model:
     r"""Derived e-nuvo-wheel model; matrices are immutable SymPy matrices, all in plain Symbols.
+
+    Compared and hashed by identity (``eq=False``): a model is built once per process (or loaded
+    from the symbolic cache), so consumers may memoise per model object with ``functools``.
 
     Orders (the conventions every generated artefact follows):
 

@@ -1,6 +1,8 @@
 """Numbers of the derived model at a parameter file (the `derive --json` payload)."""
 from __future__ import annotations
 
+import functools
+
 import math
 from pathlib import Path
 from typing import Any, Iterable
@@ -47,22 +49,18 @@ def load_checked(params_path: "str | Path | None",
     return model, params
 
 
-_FUNCTIONS: dict[int, tuple[Model, DerivedFunctions]] = {}
-
-
+@functools.lru_cache(maxsize=4)
 def derived_functions(model: Model) -> DerivedFunctions:
-    """The model's mass matrix, g, delta and linearisation as NumPy functions (cached per model)."""
-    key = id(model)
-    if key not in _FUNCTIONS:
-        theta, p = model.state[0], list(model.parameters)
-        mass = sp.lambdify([theta, p], model.mass_matrix, modules="numpy")
-        g = sp.lambdify([theta, p], model.g, modules="numpy")
-        delta = sp.lambdify([p], model.delta, modules="numpy")
-        lin = sp.lambdify([p], [model.A_lin, model.B_lin], modules="numpy")
-        _FUNCTIONS[key] = (model, DerivedFunctions(
-            mass_matrix=lambda th, q: mass(th, list(q)), g=lambda th, q: g(th, list(q)),
-            delta=lambda q: delta(list(q)), linearization=lambda q: lin(list(q))))
-    return _FUNCTIONS[key][1]
+    """The model's mass matrix, g, delta and linearisation as NumPy functions (cached per model object:
+    :class:`~derive.model.Model` hashes by identity)."""
+    theta, p = model.state[0], list(model.parameters)
+    mass = sp.lambdify([theta, p], model.mass_matrix, modules="numpy")
+    g = sp.lambdify([theta, p], model.g, modules="numpy")
+    delta = sp.lambdify([p], model.delta, modules="numpy")
+    lin = sp.lambdify([p], [model.A_lin, model.B_lin], modules="numpy")
+    return DerivedFunctions(
+        mass_matrix=lambda th, q: mass(th, list(q)), g=lambda th, q: g(th, list(q)),
+        delta=lambda q: delta(list(q)), linearization=lambda q: lin(list(q)))
 
 
 def _complex_list(values: Iterable[complex]) -> list[list[float]]:

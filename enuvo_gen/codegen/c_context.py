@@ -17,7 +17,7 @@ from derive.model import Model
 from ..c_names import STATUS_CODES, c_name
 from ..conventions import Conventions
 from ..params import Parameters
-from .c_printer import SIGN_HELPER, CPrintError, Precision, c_literal, print_body
+from .c_printer import SIGN_HELPER, BodyMemo, CPrintError, Precision, c_literal, print_body
 from .specs import FunctionSpec
 
 __all__ = ["c_name", "banner", "CFunction", "IndexName", "SourceContext", "ModelContext", "ModeContext",
@@ -97,11 +97,12 @@ def _comment_safe(text: str) -> str:
 
 
 def c_function(spec: FunctionSpec, precision: Precision, parameter_symbols: Sequence[sp.Symbol],
-               constants_name: str, cse: bool = True, prefix: Sequence[str] = ()) -> tuple[CFunction, bool]:
+               constants_name: str, cse: bool = True, prefix: Sequence[str] = (),
+               bodies: BodyMemo | None = None) -> tuple[CFunction, bool]:
     """Context of one spec and whether it uses the sign helper. Scalars in by value, vectors and
-    every output as arrays."""
+    every output as arrays; ``bodies`` is passed to :func:`print_body`."""
     real = precision.c_type
-    body = print_body(spec, precision, cse=cse)
+    body = print_body(spec, precision, cse=cse, memo=bodies)
     decls: list[str] = []
     names: list[str] = []
     docs: list[str] = []
@@ -196,7 +197,7 @@ def _parameter_constants(names: Sequence[str], values: Sequence[float], units: M
 
 
 def model_context(specs: Sequence[FunctionSpec], model: Model, params: Parameters, precision: Precision,
-                  units: Mapping[str, str], cse: bool = True) -> ModelContext:
+                  units: Mapping[str, str], cse: bool = True, bodies: BodyMemo | None = None) -> ModelContext:
     """Context of the model files: the :data:`MODEL_FUNCTIONS` with ``p`` and baked."""
     by_name = {s.name: s for s in specs}
     missing = [n for n in MODEL_FUNCTIONS if n not in by_name]
@@ -207,7 +208,7 @@ def model_context(specs: Sequence[FunctionSpec], model: Model, params: Parameter
     functions: list[CFunction] = []
     uses_sign = False
     for n in MODEL_FUNCTIONS:
-        fn, sign = c_function(by_name[n], precision, model.parameters, constants_name, cse=cse)
+        fn, sign = c_function(by_name[n], precision, model.parameters, constants_name, cse=cse, bodies=bodies)
         functions.append(fn)
         uses_sign = uses_sign or sign
     return ModelContext(
@@ -304,7 +305,7 @@ def _check_measurement_names(names: Sequence[str]) -> None:
 
 def _mode_contexts(specs: Sequence[FunctionSpec], conventions: Conventions, parameter_symbols: Sequence[sp.Symbol],
                    precision: Precision, constants_name: str, finite: str,
-                   cse: bool) -> tuple[tuple[ModeContext, ...], bool]:
+                   cse: bool, bodies: BodyMemo | None) -> tuple[tuple[ModeContext, ...], bool]:
     """The :class:`ModeContext` of every mode in C enum order, and whether a law uses the sign helper."""
     by_name = {s.name: s for s in specs}
     meas_names = list(conventions.measurement_names)
@@ -315,7 +316,7 @@ def _mode_contexts(specs: Sequence[FunctionSpec], conventions: Conventions, para
         spec = by_name[f"controller_{name}"]
         if _MEASUREMENT_PORT not in {p.name for p in spec.inputs}:
             raise CPrintError(f"{spec.name} must read the measurement through a port named {_MEASUREMENT_PORT}")
-        fn, sign = c_function(spec, precision, parameter_symbols, constants_name, cse=cse)
+        fn, sign = c_function(spec, precision, parameter_symbols, constants_name, cse=cse, bodies=bodies)
         uses_sign = uses_sign or sign
         used = [meas_names.index(n) for n in entry.measurements_read]
         modes.append(ModeContext(
@@ -349,7 +350,7 @@ def _initial_values(conventions: Conventions, precision: Precision) -> tuple[lis
 
 def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Parameters,
                        config_dict: Mapping[str, Any], precision: Precision, units: Mapping[str, str],
-                       cse: bool = True) -> ControllerContext:
+                       cse: bool = True, bodies: BodyMemo | None = None) -> ControllerContext:
     """Context of the controller files from the controller_<mode> specs and the shared config.
 
     Every convention (orders, modes, initial rules, gains) is read from ``config_dict`` through
@@ -365,7 +366,8 @@ def controller_context(specs: Sequence[FunctionSpec], model: Model, params: Para
     _check_measurement_names(meas_names)
     constants_name = c_name("function", "controller", "parameters")
     finite = c_name("function", "is", "finite")
-    modes, uses_sign = _mode_contexts(specs, conventions, model.parameters, precision, constants_name, finite, cse)
+    modes, uses_sign = _mode_contexts(specs, conventions, model.parameters, precision, constants_name, finite, cse,
+                                       bodies)
     init_args, initial = _initial_values(conventions, precision)
     state_type = c_name("type", "controller", "state")
     config_type = c_name("type", "controller", "config")

@@ -14,10 +14,9 @@ output compiles with ``-Wdouble-promotion -Wconversion -Werror``.
 from __future__ import annotations
 
 import re
-from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any, Iterator, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
@@ -30,7 +29,7 @@ if TYPE_CHECKING:
     from .specs import FunctionSpec
 
 __all__ = ["CPrintError", "Precision", "PRECISIONS", "DOUBLE", "FLOAT", "SIGN_HELPER",
-           "EnuvoCPrinter", "PrintedBody", "input_accessors", "print_body", "c_literal", "reusing_bodies"]
+           "EnuvoCPrinter", "PrintedBody", "input_accessors", "print_body", "c_literal", "BodyMemo"]
 
 #: Name of the static inline sign helper every generated .c that needs it defines.
 SIGN_HELPER = "enuvo_sign"
@@ -180,40 +179,28 @@ def _cse(exprs: tuple[Any, ...]) -> Any:
     return sp.cse(list(exprs), symbols=sp.numbered_symbols("t", cls=sp.Dummy), order="canonical")
 
 
-#: Bodies served and recorded by print_body inside :func:`reusing_bodies` (None outside).
-_BODY_MEMO: dict[tuple[str, str, bool, bool], PrintedBody] | None = None
-
-
-@contextmanager
-def reusing_bodies(bodies: Mapping[tuple[str, str, bool, bool], PrintedBody]) -> Iterator[dict]:
-    """Within the block, :func:`print_body` serves and records bodies by (spec name, precision, cse,
-    scalar_by_value); yields the dict of every body served or printed.
-
-    Only for one fixed set of specs whose names identify them: ``render_all`` uses it for the specs of
-    the derived model, with the bodies of a :class:`enuvo_gen.cache.SymbolicCache` entry (whose key
-    covers derive/, specs.py and this module). Not thread-safe.
-    """
-    global _BODY_MEMO
-    previous, _BODY_MEMO = _BODY_MEMO, dict(bodies)
-    try:
-        yield _BODY_MEMO
-    finally:
-        _BODY_MEMO = previous
+#: A memo of printed bodies, passed explicitly: (spec name, precision, cse, scalar_by_value) -> body.
+BodyMemo = dict[tuple[str, str, bool, bool], PrintedBody]
 
 
 def print_body(spec: FunctionSpec, precision: Precision, cse: bool = True,
-               scalar_by_value: bool = True) -> PrintedBody:
+               scalar_by_value: bool = True, memo: BodyMemo | None = None) -> PrintedBody:
     """Print every output of ``spec`` after one CSE over all of them (deterministic order).
 
     ``sympy.cse`` with ``order="canonical"`` sorts by SymPy's default sort key, which does not
     depend on hashing, so the body is identical under any ``PYTHONHASHSEED`` (tested).
+
+    ``memo``: bodies to serve by (spec name, precision, cse, scalar_by_value), and where to record
+    a body printed anew. Only for one fixed set of specs whose names identify them: ``render_all``
+    passes the bodies of a :class:`enuvo_gen.cache.SymbolicCache` entry for the specs of the derived
+    model (the entry's key covers derive/, specs.py and this module).
     """
     key = (spec.name, precision.name, cse, scalar_by_value)
-    if _BODY_MEMO is not None and key in _BODY_MEMO:
-        return _BODY_MEMO[key]
+    if memo is not None and key in memo:
+        return memo[key]
     body = _print_body(spec, precision, cse, scalar_by_value)
-    if _BODY_MEMO is not None:
-        _BODY_MEMO[key] = body
+    if memo is not None:
+        memo[key] = body
     return body
 
 

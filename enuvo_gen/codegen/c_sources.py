@@ -14,7 +14,7 @@ from derive.model import Model
 from .. import __version__
 from ..params import PLANT_KEYS, Parameters
 from .c_context import as_mapping, banner, controller_context, model_context
-from .c_printer import PRECISIONS
+from .c_printer import PRECISIONS, BodyMemo
 from .jinja_env import render_template, template_inputs
 from .specs import FunctionSpec
 
@@ -41,8 +41,9 @@ C_FILES = (
 
 def render_c_sources(specs: Sequence[FunctionSpec], model: Model, params: Parameters,
                      config_dict: Mapping[str, Any], templates_dir: str | None = None,
-                     cse: bool = True) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
-    """Return ``(files, templates_used)``.
+                     cse: bool = True, bodies: BodyMemo | None = None
+                     ) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
+    """Return ``(files, templates_used)``; ``bodies``: a memo of printed C bodies (:func:`enuvo_gen.codegen.c_printer.print_body`).
 
     ``files``: {relative path: bytes}; ``templates_used``: {relative path: {template: sha256}},
     the provenance the manifest and the banners record.
@@ -52,8 +53,9 @@ def render_c_sources(specs: Sequence[FunctionSpec], model: Model, params: Parame
     used: dict[str, dict[str, str]] = {}
     for precision in PRECISIONS:
         contexts = {
-            "model": model_context(specs, model, params, precision, units, cse=cse),
-            "controller": controller_context(specs, model, params, config_dict, precision, units, cse=cse),
+            "model": model_context(specs, model, params, precision, units, cse=cse, bodies=bodies),
+            "controller": controller_context(specs, model, params, config_dict, precision, units, cse=cse,
+                                             bodies=bodies),
         }
         for entry in C_FILES:
             rel = f"{precision.folder}/{entry.file_name}"

@@ -87,15 +87,14 @@ def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
               config: GenerateConfig) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
     """render_c_sources; with a cache, the printed C bodies (they depend on the derivation only, not on
     the numbers or the templates) are served from its ``c-bodies`` entry and stored there when new."""
-    from .c_printer import reusing_bodies
     from .c_sources import render_c_sources
 
     if config.cache is None:
         return render_c_sources(specs, model, params, config_dict, config.templates_dir)
     found, stored = config.cache.lookup("c-bodies")
     stored = stored if found else {}
-    with reusing_bodies(stored) as bodies:
-        result = render_c_sources(specs, model, params, config_dict, config.templates_dir)
+    bodies = dict(stored)
+    result = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies)
     if bodies.keys() != stored.keys():
         config.cache.put("c-bodies", dict(bodies))
     return result
