@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .c_names import c_literal_text, export_names, mode_constant
+from .c_names import c_literal_text, export_names, mode_constant, with_regenerate_command
 from .codegen.jinja_env import render_template
 from .conventions import packaged_conventions
 from .design import DesignLimits, design, design_json, design_toml
@@ -156,10 +156,10 @@ def _sources(config: ExportConfig, design_text: str | None = None,
     elif config.params_path is None:
         from .resources import packaged_model_dir
         folder = packaged_model_dir() / sub
-        return {name: (folder / name).read_bytes() for name in SOURCE_FILES}
+        files = {f"{sub}/{name}": (folder / name).read_bytes() for name in SOURCE_FILES}
     else:
         files = _render_c(config.params_path, cache)
-    return {name: files[f"{sub}/{name}"] for name in SOURCE_FILES}
+    return {name: with_regenerate_command(files[f"{sub}/{name}"], _regenerate_command(config)) for name in SOURCE_FILES}
 
 
 @dataclass(frozen=True)

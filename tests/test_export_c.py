@@ -123,6 +123,16 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
 
 # ---------------------------------------------------------------- the folder
 
+def _assert_generated_but_regenerated_by_export_c(exported, generated):
+    """The exported C is generated/'s byte for byte, except the banner's regenerate line (issue 18:
+    an export is regenerated with export-c, generated/ with generate)."""
+    out, gen = exported.read_text().split("\n"), generated.read_text().split("\n")
+    differ = [(a, b) for a, b in zip(out, gen) if a != b]
+    assert len(out) == len(gen) and len(differ) == 1, differ
+    assert differ[0][0].startswith(" * Regenerate with: enuvo-gen export-c --out DIR")
+    assert differ[0][1] == " * Regenerate with: enuvo-gen generate [--params FILE] [--templates DIR]"
+
+
 def test_export_writes_the_documented_files(exports):
     folder = exports("double")
     names = sorted(p.name for p in folder.iterdir())
@@ -130,9 +140,9 @@ def test_export_writes_the_documented_files(exports):
                             "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h", "qemu"])
     assert sorted(p.name for p in (folder / "qemu").iterdir()) == ["mps2_an386.ld", "startup_mps2.c"]
     for name in ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h"):
-        assert (folder / name).read_bytes() == (GENERATED / "c" / name).read_bytes()
-    assert (exports("float") / "enuvo_controller.c").read_bytes() == \
-        (GENERATED / "c_float" / "enuvo_controller.c").read_bytes()
+        _assert_generated_but_regenerated_by_export_c(folder / name, GENERATED / "c" / name)
+    _assert_generated_but_regenerated_by_export_c(exports("float") / "enuvo_controller.c",
+                                                  GENERATED / "c_float" / "enuvo_controller.c")
     readme = (folder / "README.md").read_text()
     for needle in ("## API", "## Units and sign conventions", "## Sample-time assumptions", "## Bad input",
                    "## Memory and stack", "enuvo-gen export-c --out DIR --precision double"):
@@ -188,7 +198,8 @@ def test_export_with_params_renders_that_file(tmp_path):
     """--params goes through render_all; the shipped parameter file gives exactly generated/'s sources."""
     out = export_c(tmp_path / "p", params_path=str(REPO_ROOT / "enuvo_gen" / "data" / "paper.toml"),
                    precision="double", gains="file", allow_unstable=True)
-    assert (out / "enuvo_controller.c").read_bytes() == (GENERATED / "c" / "enuvo_controller.c").read_bytes()
+    _assert_generated_but_regenerated_by_export_c(out / "enuvo_controller.c", GENERATED / "c" / "enuvo_controller.c")
+    assert "--params paper.toml" in (out / "enuvo_controller.c").read_text().split("\n")[2]
     assert "--params paper.toml" in (out / "README.md").read_text()
 
 
