@@ -34,8 +34,17 @@ COMMANDS = {
 #: process killed by SIGPIPE reports in a shell.
 EXIT_BROKEN_PIPE = 141
 
-_EPILOG = ("exit codes: 0 ok, 1 check or verify failed, 2 bad input (one line naming the file, key or "
-           "option), 3 export refused by its gate, 141 output pipe closed early")
+_DESCRIPTION = ("enuvo-gen turns the paper 'Adaptive Backstepping Control for a Two-Wheeled Autonomous "
+                "Robot' (the e-nuvo-wheel) into a verified model, a simulator of its Section 6 and C "
+                "controller code for a robot's microcontroller. For your robot: `enuvo-gen params --template "
+                "> robot.toml`, fill in your values, then `enuvo-gen export-c --params robot.toml --out "
+                "firmware`. `enuvo-gen COMMAND --help` explains each command.")
+
+_EPILOG = ("exit codes: 0 ok; 1 a check failed (check: stale files, verify: a failed self-check) or a C compiler "
+           "failed; 2 bad input (one line naming the file, key or option); 3 the controller would not balance "
+           "(export-c refused by its gate and wrote nothing, or design found its sampled loop unstable); 141 output "
+           "pipe closed early. The README (the package description: `pip show -v enuvo-gen` or the project "
+           "page) has the details.")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -93,30 +102,37 @@ _MODEL_HELP = ("generated model folder (default: the model shipped with enuvo-ge
                "plant parameters as input, so --params works with it)")
 
 
+def _command(sub: "argparse._SubParsersAction[_Parser]", name: str,
+             summary: str) -> argparse.ArgumentParser:
+    """A subcommand whose one-line ``summary`` is both its entry in ``enuvo-gen --help`` and the first
+    line of ``enuvo-gen NAME --help``."""
+    return sub.add_parser(name, help=summary, description=summary[:1].upper() + summary[1:] + ".",
+                          epilog=_EPILOG)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="enuvo-gen", description=__doc__, epilog=_EPILOG)
+    parser = _Parser(prog="enuvo-gen", description=_DESCRIPTION, epilog=_EPILOG)
     parser.add_argument("--version", action="version", version=f"enuvo-gen {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("params", help="print a commented parameter-file template, or check a parameter file",
-                       epilog=_EPILOG)
+    p = _command(sub, "params", "print a commented parameter-file template, or check a parameter file")
     _add_params(p)
     p.add_argument("--template", action="store_true",
                    help="print a parameter file with the paper's values, each entry commented with unit, "
                         "range and source (default: check --params and list its values)")
 
-    p = sub.add_parser("derive", help="numbers of the derived model at the given parameters", epilog=_EPILOG)
+    p = _command(sub, "derive", "numbers of the derived model at the given parameters")
     _add_params(p)
     p.add_argument("--json", action="store_true",
                    help="print JSON (keys documented in the README) (default: a table)")
     _add_cache(p)
 
-    p = sub.add_parser("verify", help="verdict on every equation the paper prints (Sections 2-5)", epilog=_EPILOG)
+    p = _command(sub, "verify", "verdict on every equation the paper prints (Sections 2-5)")
     _add_params(p)
     p.add_argument("--json", action="store_true", help="print a JSON list of verdicts (default: a table)")
     _add_cache(p)
 
-    p = sub.add_parser("report", help="write the derivation report (Markdown with LaTeX)", epilog=_EPILOG)
+    p = _command(sub, "report", "write the derivation report (Markdown with LaTeX)")
     _add_params(p)
     p.add_argument("--out", metavar="FILE", default=None,
                    help="output file (default: generated/derivation_report.md in the current folder)")
@@ -129,13 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
             ("check", "exit 1 naming each generated file that is stale",
              "folder to check (default: generated/ in the current folder)",
              "template override folder it was generated with (default: none)")):
-        p = sub.add_parser(name, help=help_text, epilog=_EPILOG)
+        p = _command(sub, name, help_text)
         _add_params(p)
         p.add_argument("--out", metavar="DIR", default=None, help=out_help)
         p.add_argument("--templates", metavar="DIR", default=None, help=templates_help)
         _add_cache(p)
 
-    p = sub.add_parser("simulate", help="run one of the paper's Section 6 scenarios", epilog=_EPILOG)
+    p = _command(sub, "simulate", "run one of the paper's Section 6 scenarios")
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
@@ -157,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
     p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
 
-    p = sub.add_parser("sweep", help="region of attraction and robustness to parameter errors", epilog=_EPILOG)
+    p = _command(sub, "sweep", "region of attraction and robustness to parameter errors")
     _add_params(p)
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
@@ -167,15 +183,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=1,
                    help="random seed of the Monte-Carlo samples (default: 1)")
 
-    p = sub.add_parser("rates", help="lowest control rate at which each controller recovers (5, 60 deg)",
-                       epilog=_EPILOG)
+    p = _command(sub, "rates", "lowest control rate at which each controller recovers (5, 60 deg)")
     _add_params(p)
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--max-rate", dest="max_rate", type=float, default=100_000.0, metavar="HZ",
                    help="top of the searched rate bracket [Hz] (default: 100000; the bottom is 50 Hz)")
-    p.add_argument("--json", action="store_true", help="print JSON (keys in docs/simulation.md) (default: a table)")
+    p.add_argument("--json", action="store_true", help="print JSON: bracket_hz, resolution, horizon_s, angles_deg, controllers "
+                        "(default: a table)")
 
-    p = sub.add_parser("export-c", help="write a drop-in C controller package", epilog=_EPILOG)
+    p = _command(sub, "export-c", "write a drop-in C controller package")
     _add_params(p)
     p.add_argument("--out", metavar="DIR", required=True,
                    help="output folder (required; an existing one must be an earlier export)")
@@ -184,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ",
                    help="control rate the controller is stepped at [Hz] (default: 1000)")
     p.add_argument("--mode", choices=packaged_conventions().modes, default=None,
-                   help="controller mode (default: lq_est, the designed mode; docs/design.md)")
+                   help="controller mode (default: lq_est, the mode `enuvo-gen design` designs)")
     p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
                    help="clamp the current to +-AMPS [A] (default: no limit)")
     p.add_argument("--gains", choices=("design", "file"), default="design",
@@ -195,8 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "exported README (default: refuse, exit 3)")
     _add_cache(p)
 
-    p = sub.add_parser("design", help="gains for the firmware rate: discrete LQR + placed velocity estimator",
-                       epilog=_EPILOG)
+    p = _command(sub, "design", "gains for the firmware rate: discrete LQR + placed velocity estimator")
     _add_params(p)
     p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
                    help="controller rate [Hz] (default: 1000)")

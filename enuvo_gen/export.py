@@ -5,6 +5,7 @@ import math
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -457,6 +458,9 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         context["sizes"] = _measure(work, config)
     if not result.passed and not config.allow_unstable:
         raise UnstableError(_refusal(config, result))
+    if not result.passed:   # written anyway: say on stderr what was not proved (the README says it too)
+        print(f"enuvo-gen export-c: warning: --allow-unstable: exported although mode {config.mode} at {config.rate:g} Hz "
+              f"{result.failure} on the nominal plant: not proved to balance", file=sys.stderr)
     context["gate"] = {"how": result.how, "passed": result.passed, "failure": result.failure,
                        "peak": f"{max(r[4] for r in result.runs):.3g}"}
     context["design"] = design_info

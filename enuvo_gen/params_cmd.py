@@ -4,7 +4,7 @@ import tomllib
 from pathlib import Path
 from collections.abc import Mapping, Sequence
 
-from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS, default_parameter_file, load_parameters
+from .params import GAIN_KEYS, GAIN_SETS, K_UNIT, PLANT_KEYS, default_parameter_file, load_parameters
 
 __all__ = ["parameter_template", "run_params"]
 
@@ -98,10 +98,11 @@ def run_params(args: argparse.Namespace) -> int:
     units = {key: unit for key, unit, _ in PLANT_KEYS}
     units.update({key: unit for key, unit, _ in GAIN_KEYS})
     print(f"{params.path}: valid (sha256 {params.sha256[:16]})")
-    for key, value in params.plant.items():
-        print(f"  plant.{key:<10} {value:<12.6g} {units[key]}")
-    for gain_set, gains in params.gains.items():
-        for key, value in gains.items():
-            print(f"  controller.{gain_set}.{key:<10} {value:<12.6g} {units[key]}")
-    print(f"  lq.K{'':<8} [{', '.join(f'{v:g}' for v in params.K)}]")
+    rows = [(f"plant.{key}", f"{value:.6g}", units[key]) for key, value in params.plant.items()]
+    rows += [(f"controller.{gain_set}.{key}", f"{value:.6g}", units[key])
+             for gain_set, gains in params.gains.items() for key, value in gains.items()]
+    widths = [max(len(row[j]) for row in rows) for j in range(2)]   # aligned over the scalar rows
+    rows.append(("lq.K", f"[{', '.join(f'{v:g}' for v in params.K)}]", f"({K_UNIT})"))
+    for name, value, unit in rows:
+        print(f"  {name:<{widths[0]}}  {value:<{widths[1]}}  {unit}")
     return 0

@@ -48,6 +48,21 @@ def test_readme_command_table_lists_every_command_and_every_exit_code():
     assert codes == {0, 1, 2, 3, EXIT_BROKEN_PIPE}
 
 
+def test_help_describes_the_tool_and_every_command_and_matches_the_exit_code_table():
+    """`--help` opens with what the tool does for a user, each command with one line, the epilog's exit codes
+    are README's (3 for design too), and no help points into docs/ (the wheel does not carry it)."""
+    parser = build_parser()
+    assert parser.description.startswith("enuvo-gen turns the paper")
+    meanings = dict(re.findall(r"(?:: |; )(\d+) ([^;]*)", parser.epilog))
+    assert set(map(int, meanings)) == {0, 1, 2, 3, EXIT_BROKEN_PIPE}
+    assert "export-c" in meanings["3"] and "design" in meanings["3"]
+    texts = [parser.format_help()]
+    for name, sub in _subcommands().items():
+        assert sub.description and "\n" not in sub.description, name
+        texts.append(sub.format_help())
+    assert not any("docs/" in text for text in texts)
+
+
 def test_parameter_template_loads_back_to_the_paper_values(tmp_path):
     text = parameter_template()
     path = tmp_path / "robot.toml"
@@ -129,3 +144,13 @@ def test_commands_import_only_what_they_need(argv, heavy, tmp_path):
                          cwd=tmp_path).stdout
     loaded = set(out.strip().split(","))
     assert not loaded & set(heavy), loaded & set(heavy)
+
+
+def test_params_listing_is_aligned_in_columns(capsys):
+    """`params --params`: every scalar row has its value and its unit in the same column."""
+    assert main(["params"]) == 0
+    rows = capsys.readouterr().out.splitlines()[1:-1]          # without the header and the lq.K row
+    assert len(rows) > 20
+    value_columns = {len(row) - len(row[2:].split("  ", 1)[1].lstrip()) for row in rows}
+    unit_columns = {row.rindex(row.split()[-1]) if len(row.split()) == 3 else None for row in rows}
+    assert len(value_columns) == 1 and len({c for c in unit_columns if c is not None}) == 1

@@ -564,6 +564,9 @@ def test_gate_exit_code_and_allow_unstable_from_the_cli(tmp_path, capsys):
     assert err.count("\n") == 1 and "mode bs_est at 1000 Hz" in err and "deg falls at t = 0.0" in err
     assert main(["export-c", "--out", str(tmp_path / "a"), "--mode", "bs_est", "--gains", "file",
                  "--allow-unstable"]) == 0
+    out, err = capsys.readouterr()
+    assert out.startswith("wrote ") and err.count("\n") == 1
+    assert "warning: --allow-unstable" in err and "deg falls at t = 0.0" in err and "not proved to balance" in err
     readme = (tmp_path / "a" / "README.md").read_text()
     assert "WARNING: this controller does not balance the robot" in readme and "--allow-unstable" in readme
     assert main(["export-c", "--out", str(tmp_path / "b"), "--mode", "bs_sf"]) == 2  # design designs lq_est only
