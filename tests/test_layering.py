@@ -116,3 +116,16 @@ def test_convention_and_c_name_tables_load_neither_numpy_nor_casadi(module):
     code = f"import sys, {module}; print(sorted(m for m in ('numpy', 'casadi', 'sympy') if m in sys.modules))"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_every_module_is_on_the_architecture_map():
+    """Every module of derive/ and enuvo_gen/ appears on docs/architecture.md's map (its first code block) by
+    its folder-qualified path (``derive/model.py``, ``sim/simulate.py``, ``codegen/c_sources.py``,
+    ``enuvo_gen/cli.py``): a new module is added to the map with the commit that adds it."""
+    doc = _architecture_doc()
+    the_map = doc.split("```", 2)[1]
+    modules = sorted(p for folder in (ROOT / "derive", PACKAGE) for p in folder.rglob("*.py")
+                     if p.name != "__init__.py" and "generated" not in p.parts and "templates" not in p.parts)
+    assert len(modules) > 50
+    missing = [str(p.relative_to(ROOT)) for p in modules if f"{p.parent.name}/{p.name}" not in the_map]
+    assert not missing, f"docs/architecture.md's map does not show {missing}"
