@@ -51,7 +51,7 @@ _DESCRIPTION = ("enuvo-gen turns the paper 'Adaptive Backstepping Control for a 
 _EPILOG = ("exit codes: 0 ok; 1 a check failed (check: stale files, verify: a failed self-check) or a C compiler "
            "failed; 2 bad input (one line naming the file, key or option); 3 the controller would not balance "
            "(export-c refused by its gate and wrote nothing, or design found its sampled loop unstable); "
-           "130 interrupted (Ctrl-C), 141 output pipe closed early, 143 terminated (SIGTERM): an interrupted "
+           "130 interrupted (Ctrl-C); 141 output pipe closed early; 143 terminated (SIGTERM). An interrupted "
            "run leaves every output as it was. The README (the package description: `pip show -v enuvo-gen` "
            "or the project page) has the details.")
 

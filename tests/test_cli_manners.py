@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.cli import EXIT_BROKEN_PIPE, build_parser, main
+from enuvo_gen.cli import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, build_parser, main
 from enuvo_gen.params import GAIN_KEYS, PLANT_KEYS, load_parameters
 from enuvo_gen.params_cmd import parameter_template
 
@@ -45,7 +45,7 @@ def test_readme_command_table_lists_every_command_and_every_exit_code():
         assert re.search(rf"^\| `enuvo-gen {re.escape(command)}\b", readme, re.M), command
     table = readme.split("### Exit codes", 1)[1].split("\n\n", 2)[1]
     codes = {int(m) for m in re.findall(r"^\| (\d+) \|", table, re.M)}
-    assert codes == {0, 1, 2, 3, EXIT_BROKEN_PIPE}
+    assert codes == {0, 1, 2, 3, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE, EXIT_TERMINATED}
 
 
 def test_help_describes_the_tool_and_every_command_and_matches_the_exit_code_table():
@@ -54,7 +54,7 @@ def test_help_describes_the_tool_and_every_command_and_matches_the_exit_code_tab
     parser = build_parser()
     assert parser.description.startswith("enuvo-gen turns the paper")
     meanings = dict(re.findall(r"(?:: |; )(\d+) ([^;]*)", parser.epilog))
-    assert set(map(int, meanings)) == {0, 1, 2, 3, EXIT_BROKEN_PIPE}
+    assert set(map(int, meanings)) == {0, 1, 2, 3, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE, EXIT_TERMINATED}
     assert "export-c" in meanings["3"] and "design" in meanings["3"]
     texts = [parser.format_help()]
     for name, sub in _subcommands().items():
