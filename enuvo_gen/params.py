@@ -32,7 +32,7 @@ GAIN_KEYS = (
 GAIN_SETS = ("state_feedback", "output_feedback")
 #: Unit of [lq].K, z = (theta, phi, theta', phi').
 K_UNIT = "A/rad, A/rad, A s/rad, A s/rad"
-_SECTIONS = {"plant", "controller", "lq", "design"}
+_SECTIONS = {"plant", "controller", "lq", "design", "hardware"}
 #: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
 #: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
 FLOAT32_MAX = 3.4028234663852886e38
@@ -56,6 +56,7 @@ class Parameters:
     gains: dict          # gain set name -> {key: value}
     K: tuple
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
+    hardware: Any = None         # [hardware] as an enuvo_gen.design.hardware.Hardware (absent: its defaults)
 
     def plant_vector(self) -> tuple[float, ...]:
         return tuple(self.plant[k] for k, _, _ in PLANT_KEYS)
@@ -235,7 +236,39 @@ def load_parameters(path: "str | Path | None" = None) -> Parameters:
     if design is not None and not isinstance(design, dict):
         _fail(path, "design", "must be a table")
     return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(),
-                      plant=plant, gains=gains, K=K, design=design)
+                      plant=plant, gains=gains, K=K, design=design, hardware=_read_hardware(path, data))
+
+
+def _read_hardware(path: Any, data: dict[str, Any]) -> Any:
+    """[hardware] (design/hardware.py: units, ranges, defaults): every key when the table is given; a file
+    without the table gets the stated defaults for the paper's robot."""
+    from .design.hardware import HARDWARE_KEYS, Hardware, hardware_problem
+
+    if "hardware" not in data:
+        return Hardware()
+    table = _table(path, data, "hardware")
+    known = [k.key for k in HARDWARE_KEYS]
+    for key in table:
+        if key not in known:
+            _fail(path, f"hardware.{key}", "unknown key" + _suggest(key, known))
+    values: dict[str, Any] = {}
+    for spec in HARDWARE_KEYS:
+        name = f"hardware.{spec.key}"
+        if spec.key not in table:
+            _fail(path, name, "missing key")
+        raw = table[spec.key]
+        if spec.kind == "boolean":
+            raw = _entry_value(path, name, raw, spec.unit) if isinstance(raw, dict) else raw
+            if not isinstance(raw, bool):
+                _fail(path, name, f"must be true or false, not {_describe(raw)}")
+            value: Any = raw
+        else:
+            value = _number(path, name, raw, spec.unit)
+        problem = hardware_problem(spec.key, value)
+        if problem:
+            _fail(path, name, problem)
+        values[spec.key] = int(value) if spec.kind == "integer" else value
+    return Hardware(**values)
 
 
 def check_mass_matrix(params: Parameters, mass_matrix: Callable[..., Any], samples: int = 181) -> None:

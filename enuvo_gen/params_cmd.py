@@ -3,6 +3,7 @@ import argparse
 import tomllib
 from pathlib import Path
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS, default_parameter_file, load_parameters
 
@@ -31,7 +32,7 @@ def _sources(path: "Path") -> dict[str, str]:
     """{dotted key: source text} of the shipped file (its ``source`` fields)."""
     data = tomllib.loads(path.read_text(encoding="utf-8"))
     out: dict[str, str] = {}
-    for name in ("plant", "lq"):
+    for name in ("plant", "lq", "hardware"):
         for key, raw in data.get(name, {}).items():
             if isinstance(raw, dict) and "source" in raw:
                 out[f"{name}.{key}"] = raw["source"]
@@ -78,7 +79,29 @@ def parameter_template() -> str:
     lines.append("[lq]")
     source = sources.get("lq.K", "")
     lines.append(f"K = [{', '.join(_number(v) for v in params.K)}]" + (f"   # source: {source}" if source else ""))
+    lines += [""] + _hardware_section(params.hardware, sources)
     return "\n".join(lines) + "\n"
+
+
+def _hardware_section(hardware: Any, sources: Mapping[str, str]) -> list[str]:
+    """The [hardware] table of the template (design/hardware.py: units, ranges, the stated assumptions)."""
+    from .design.hardware import HARDWARE_KEYS
+
+    lines = ["# The robot's hardware (beyond the paper): control rate, driver limit, sensors, delay. The defaults",
+             "# are stated assumptions for the paper's robot. phi is the wheel angle relative to the body: a",
+             "# motor-side encoder of N_m counts per motor turn gives encoder_counts = N_m * i (the gear ratio).",
+             "[hardware]"]
+    width = max(len(k.key) for k in HARDWARE_KEYS)
+    for spec in HARDWARE_KEYS:
+        value = getattr(hardware, spec.key)
+        text = ("true" if value else "false") if spec.kind == "boolean" else (
+            str(int(value)) if spec.kind == "integer" else _number(value))
+        rule = "true or false" if spec.kind == "boolean" else (
+            f"{'whole number ' if spec.kind == 'integer' else ''}in [{spec.low:g}, {spec.high:g}]")
+        entry = f"{spec.key:<{width}} = {{ value = {text}, unit = {_string(spec.unit)} }}"
+        source = sources.get(f"hardware.{spec.key}", spec.assumption)
+        lines.append(f"{entry:<58} # [{spec.unit}] {rule}; source: {source}")
+    return lines
 
 
 def run_params(args: argparse.Namespace) -> int:
@@ -104,4 +127,8 @@ def run_params(args: argparse.Namespace) -> int:
         for key, value in gains.items():
             print(f"  controller.{gain_set}.{key:<10} {value:<12.6g} {units[key]}")
     print(f"  lq.K{'':<8} [{', '.join(f'{v:g}' for v in params.K)}]")
+    from .design.hardware import HARDWARE_KEYS
+
+    for spec in HARDWARE_KEYS:
+        print(f"  hardware.{spec.key:<15} {getattr(params.hardware, spec.key)!s:<12} {spec.unit}")
     return 0

@@ -1,12 +1,20 @@
 r"""Closed-loop evidence for a controller at a rate: settles or falls, region of attraction, peak current, robustness.
 
-Every verdict is taken twice, with the plant integrated by ``SUBSTEPS`` and by ``2 * SUBSTEPS`` RK4 steps
-per period (the sampled-data rule of the generated C: u_k from s_k held, s_{k+1} = s_k + dt sdot_k), and
-counts only where the two agree (:func:`converged_runs`); an angle where they disagree ends the region.
+**The one definition of "settled"** (:func:`settled`, used by ``design``, ``rates``, the export gate and the
+exported C example, which prints the same :class:`WindowStats`): a run *balances* when it did not fall
+(|theta| < 90 deg, finite) and, over its last window (``max(SETTLE_WINDOW_S, SETTLE_WINDOW_FRACTION *
+duration)``: 1 s of a 10 s run, 60 s of a 10 minute run), |theta| <= ``SETTLE_THETA_DEG``, |phi'| <=
+``SETTLE_PHI_D`` and the wheel does not drift: |phi(end) - phi(window start)| / window <=
+``SETTLE_PHI_DRIFT``. Under sensor noise theta and phi' jitter; the bands hold a real robot's jitter
+(measured ~0.45 deg and ~1 rad/s under the declared noise, docs/design.md) and the drift bound says the
+robot stands still on average (0.05 rad/s is 1.2 mm/s on the 2.485 cm wheel). Otherwise the run
+*drifts* (did not fall, outside a band) or *fell*.
 
-*Balanced* (:func:`balanced`): no fall (|theta| < 90 deg, finite) and, over the last ``SETTLE_WINDOW_S``
-of the run, |theta| <= ``SETTLE_THETA_DEG`` and |phi'| <= ``SETTLE_PHI_D``. By the model's symmetry
-(theta, phi, u) -> (-theta, -phi, -u), positive initial angles suffice for the region of attraction.
+Every verdict of the paper-structure controllers is taken twice, with the plant integrated by ``SUBSTEPS``
+and by ``2 * SUBSTEPS`` RK4 steps per period (the sampled-data rule of the generated C: u_k from s_k held,
+s_{k+1} = s_k + dt sdot_k), and counts only where the two agree (:func:`converged_runs`); an angle where
+they disagree ends the region. By the model's symmetry (theta, phi, u) -> (-theta, -phi, -u), positive
+initial angles suffice for the region of attraction.
 """
 import math
 from dataclasses import dataclass
@@ -23,15 +31,20 @@ if TYPE_CHECKING:
     from ..sim.loader import Model
     from ..sim.simulate import Run, Simulator
 
-__all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_WINDOW_S", "ROA_GRID_DEG",
+__all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_PHI_DRIFT", "SETTLE_WINDOW_S",
+           "SETTLE_WINDOW_FRACTION", "settle_window", "WindowStats", "window_stats", "settled", "ROA_GRID_DEG",
            "ROBUST_FACTORS", "Verdict", "balanced", "settling_time", "converged_runs", "region_of_attraction",
            "robustness", "summary"]
 
 SUBSTEPS = 10
 DURATION_S = 10.0
-SETTLE_THETA_DEG = 0.1
-SETTLE_PHI_D = 0.1
+#: The bands of "settled" (module doc): |theta| [deg], |phi'| [rad/s] over the last window, drift of phi [rad/s].
+SETTLE_THETA_DEG = 1.0
+SETTLE_PHI_D = 2.0
+SETTLE_PHI_DRIFT = 0.05
+#: The last window: at least SETTLE_WINDOW_S [s], else this fraction of the run.
 SETTLE_WINDOW_S = 1.0
+SETTLE_WINDOW_FRACTION = 0.1
 #: Region of attraction: coarse grid of initial angles [deg], refined in 1 deg steps below the first failure.
 ROA_GRID_DEG = tuple(float(a) for a in range(5, 90, 5))
 #: Plant parameters perturbed for robustness and by how much (every sign combination, 8 plants).
@@ -50,12 +63,59 @@ class Verdict:
     converged: bool
 
 
+def settle_window(duration: float) -> float:
+    """Length [s] of the last window of a run of ``duration`` seconds (module doc)."""
+    return max(SETTLE_WINDOW_S, SETTLE_WINDOW_FRACTION * duration)
+
+
+@dataclass(frozen=True)
+class WindowStats:
+    """What :func:`settled` judges: the run's end (fell, t_end) and, over its last window, max |theta| [rad],
+    max |phi'| [rad/s], phi at the window's start and end [rad]. The exported C example prints the same."""
+
+    fell: bool
+    t_end: float
+    duration: float
+    max_theta: float
+    max_phi_d: float
+    phi_start: float
+    phi_end: float
+
+    @property
+    def drift(self) -> float:
+        """|phi(end) - phi(window start)| / window [rad/s]."""
+        return abs(self.phi_end - self.phi_start) / settle_window(self.duration)
+
+
+def window_stats(t: np.ndarray, theta: np.ndarray, phi: np.ndarray, phi_d: np.ndarray, duration: float,
+                 fell: bool) -> WindowStats:
+    """:class:`WindowStats` of a sampled run (arrays over t; ``fell`` as the simulator found it)."""
+    tail = t >= duration - settle_window(duration) - 1e-9
+    if fell or not tail.any():
+        return WindowStats(True, float(t[-1]), duration, math.inf, math.inf, 0.0, 0.0)
+    return WindowStats(False, float(t[-1]), duration, float(np.max(np.abs(theta[tail]))),
+                       float(np.max(np.abs(phi_d[tail]))), float(phi[tail][0]), float(phi[tail][-1]))
+
+
+def settled(stats: WindowStats) -> str:
+    """The verdict: "balanced", "drifting" (named band exceeded) or "fell" (module doc)."""
+    if stats.fell or not stats.t_end >= stats.duration - 1e-6 * max(1.0, stats.duration):
+        return "fell"
+    if not stats.max_theta <= math.radians(SETTLE_THETA_DEG):
+        return f"drifting (|theta| {math.degrees(stats.max_theta):.3g} deg > {SETTLE_THETA_DEG:g} deg)"
+    if not stats.max_phi_d <= SETTLE_PHI_D:
+        return f"drifting (|phi'| {stats.max_phi_d:.3g} rad/s > {SETTLE_PHI_D:g} rad/s)"
+    if not stats.drift <= SETTLE_PHI_DRIFT:
+        return f"drifting (phi drifts {stats.drift:.3g} rad/s > {SETTLE_PHI_DRIFT:g} rad/s)"
+    return "balanced"
+
+
 def balanced(run: "Run") -> bool:
-    if run.fell or run.t_end < run.duration - 1e-9:
+    """:func:`settled` of a simulator run is "balanced"."""
+    if run.t_end < run.duration - 1e-9:
         return False
-    tail = run.t >= run.duration - SETTLE_WINDOW_S
-    return bool(np.all(np.abs(run.plant("theta")[tail]) <= math.radians(SETTLE_THETA_DEG))
-                and np.all(np.abs(run.plant("phi_d")[tail]) <= SETTLE_PHI_D))
+    stats = window_stats(run.t, run.plant("theta"), run.plant("phi"), run.plant("phi_d"), run.duration, run.fell)
+    return settled(stats) == "balanced"
 
 
 def settling_time(run: "Run", band: float = 0.02) -> float | None:

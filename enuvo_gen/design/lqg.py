@@ -1,0 +1,292 @@
+r"""The hardware-aware design: LQ weights for the largest region of attraction at the current limit, the
+gate's conditions, and their verdicts (beyond the paper; docs/design.md, "Hardware-aware design").
+
+* **Weights** (:func:`search_weights`): the LQ weights :math:`(q_\theta, q_\phi, q_{\dot\phi})`
+  (:math:`q_{\dot\theta} = 0`, :math:`R = 1`) are chosen on a log grid (:data:`WEIGHT_GRID`, then
+  a refinement of half a decade around the best) for the largest region of attraction at the limit,
+  each candidate evaluated by clamped simulations of the full law (observer, delay, encoder) from rest
+  (:func:`region_at_limit`). The result is cached on disk per plant and hardware (the search takes a
+  few seconds; an export with a warm cache does not repeat it).
+* **Region of attraction at the limit** (:func:`region_at_limit`): bisection on theta(0) (from rest)
+  to :data:`ROA_RESOLUTION_DEG`; a start counts when its 10 s run is settled (``verdict.settled``) with
+  the clamp, the delay and the encoder (noise and bias off: the 10 minute conditions test those). The
+  boundary is re-checked with the plant substep halved: the start below must still balance and the start
+  above must still not.
+* **The conditions** (:func:`gate_conditions`): the declared hardware together, both bias signs,
+  m, l, J_p at +-20 % (all 8 sign combinations), a push theta'(0) = +-1 rad/s and an impulse mid-run,
+  each for ``GATE_DURATION_S``; :func:`python_verdicts` runs them on the Python simulator, the export
+  runs the same conditions in C (``export.py``), and both judge with ``verdict.settled``.
+"""
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable, Sequence
+
+import numpy as np
+
+from .hardware import Hardware
+from .observer import DiscreteLaw, LQWeights, lqg_law
+from .verdict import WindowStats, settled, window_stats
+
+if TYPE_CHECKING:
+    from ..sim.hardware_loop import HardwareLoop, HwRun
+    from ..sim.loader import Model
+
+__all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
+           "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
+           "search_weights", "design_lqg", "python_verdicts", "run_condition"]
+
+#: log10 of (q_theta, q_phi, q_phi_d) tried by the search (q_theta_d = 0, R = 1).
+WEIGHT_GRID = ((-2.0, -1.0, 0.0), (-5.0, -4.0, -3.0), (-5.0, -4.0, -3.0))
+ROA_RESOLUTION_DEG = 0.1
+ROA_DURATION_S = 10.0
+#: Length of every gate condition [s] (10 minutes).
+GATE_DURATION_S = 600.0
+#: Start of the conditions without a push [deg] (all other states 0).
+GATE_THETA0_DEG = 5.0
+#: The push theta'(0) [rad/s] (both signs) and the impulse: (time [s], change of theta' [rad/s]).
+PUSH = 1.0
+IMPULSE = (300.0, 1.0)
+ROBUST_FACTORS = {"m": 0.2, "l": 0.2, "J_p": 0.2}
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One gate condition: start x0 (theta, theta', phi, phi'), the hardware's bias sign, noise on/off,
+    plant factors {name: factor}, an impulse (time, dtheta') or None, duration [s]."""
+
+    name: str
+    x0: tuple
+    bias_sign: float = 1.0
+    noise: bool = True
+    factors: tuple = ()
+    impulse: tuple | None = None
+    duration: float = GATE_DURATION_S
+
+    def plant(self, model: "Model", p: Sequence[float]) -> tuple[float, ...]:
+        names = list(model.config["plant_parameter_names"])
+        out = list(p)
+        for key, factor in self.factors:
+            out[names.index(key)] *= factor
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class ConditionResult:
+    condition: Condition
+    stats: WindowStats
+    verdict: str
+    converged: bool
+    peak_current: float
+    rms_current: float
+
+
+def gate_conditions(duration: float = GATE_DURATION_S) -> tuple[Condition, ...]:
+    """The gate's conditions (module doc), each with the declared hardware unless it says otherwise."""
+    th = math.radians(GATE_THETA0_DEG)
+    out = [Condition("declared hardware (noise, encoder, bias +, delay, clamp)", (th, 0.0, 0.0, 0.0), 1.0,
+                     duration=duration),
+           Condition("declared hardware, bias -", (-th, 0.0, 0.0, 0.0), -1.0, duration=duration)]
+    keys = sorted(ROBUST_FACTORS)
+    for mask in range(2 ** len(keys)):
+        factors = tuple((k, 1.0 + (1 if mask >> j & 1 else -1) * ROBUST_FACTORS[k]) for j, k in enumerate(keys))
+        label = ", ".join(f"{k} {'+' if f > 1 else '-'}{ROBUST_FACTORS[k]:.0%}" for k, f in factors)
+        out.append(Condition(label, (th, 0.0, 0.0, 0.0), 1.0, factors=factors, duration=duration))
+    out += [Condition(f"push theta'(0) = {s * PUSH:+g} rad/s", (0.0, s * PUSH, 0.0, 0.0), s, duration=duration)
+            for s in (1.0, -1.0)]
+    out.append(Condition(f"impulse theta' += {IMPULSE[1]:g} rad/s at t = {min(IMPULSE[0], duration / 2):g} s",
+                         (th, 0.0, 0.0, 0.0), 1.0, impulse=(min(IMPULSE[0], duration / 2), IMPULSE[1]),
+                         duration=duration))
+    return tuple(out)
+
+
+def _stats(run: "HwRun") -> WindowStats:
+    return window_stats(run.t, run.x[:, 0], run.x[:, 2], run.x[:, 3], run.duration, run.fell)
+
+
+def run_condition(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
+                  substeps: int = 1, duration: float | None = None) -> "HwRun":
+    from ..sim.hardware_loop import impairments
+
+    imp = impairments(hw, bias_sign=c.bias_sign, noise=c.noise, impulse=c.impulse)
+    return loop.run(law, c.x0, c.duration if duration is None else duration, imp, c.plant(loop.model, p),
+                    substeps=substeps, keep_xi=False)
+
+
+#: The halved-substep check runs the first CONVERGENCE_S seconds of a condition at 1 and 2 RK4 substeps.
+CONVERGENCE_S = 60.0
+
+
+def _agree(a: "HwRun", b: "HwRun") -> bool:
+    """Same verdict at 1 and 2 substeps. (Trajectories cannot be compared: a 1e-9 rad difference moves an
+    encoder count by one sample now and then, and the runs then differ by 1e-5 rad, both correct.)"""
+    return settled(_stats(a)) == settled(_stats(b))
+
+
+def python_verdicts(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float],
+                    conditions: Sequence[Condition], short_s: float = CONVERGENCE_S) -> list[ConditionResult]:
+    """Every condition on the Python simulator (1 RK4 substep per period), its verdict, and whether the
+    verdict is converged (the first ``short_s`` seconds at 1 and 2 substeps give the same verdict)."""
+    out = []
+    for c in conditions:
+        run = run_condition(loop, law, hw, p, c)
+        stats = _stats(run)
+        short = min(short_s, c.duration)
+        a = run_condition(loop, law, hw, p, c, 1, short)
+        b = run_condition(loop, law, hw, p, c, 2, short)
+        converged = _agree(a, b)
+        out.append(ConditionResult(c, stats, settled(stats), converged, float(np.max(np.abs(run.u))),
+                                   float(np.sqrt(np.mean(run.u ** 2)))))
+    return out
+
+
+def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], deg: float,
+            substeps: int) -> bool:
+    from ..sim.hardware_loop import impairments
+
+    imp = impairments(hw, bias_sign=0.0, noise=False)
+    run = loop.run(law, [math.radians(deg), 0.0, 0.0, 0.0], ROA_DURATION_S, imp, substeps=substeps,
+                   keep_xi=False, p_plant=p)
+    return settled(_stats(run)) == "balanced"
+
+
+def region_at_limit(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float],
+                    low: float = 1.0, high: float = 89.0, check: bool = True) -> tuple[float, bool]:
+    """(largest theta(0) [deg] from rest that balances, to ROA_RESOLUTION_DEG; converged in the substep)."""
+    if not _roa_ok(loop, law, hw, p, low, 1):
+        return 0.0, True
+    if _roa_ok(loop, law, hw, p, high, 1):
+        return high, True
+    while high - low > ROA_RESOLUTION_DEG:
+        mid = 0.5 * (low + high)
+        if _roa_ok(loop, law, hw, p, mid, 1):
+            low = mid
+        else:
+            high = mid
+    converged = not check or (_roa_ok(loop, law, hw, p, low, 2) and not _roa_ok(loop, law, hw, p, high, 2))
+    return low, converged
+
+
+def _cache_file(model: "Model", p: Sequence[float], hw: Hardware) -> "os.PathLike[str]":
+    from ..cache import user_cache_dir
+
+    blob = json.dumps({"p": list(p), "hw": hw.as_dict(), "grid": WEIGHT_GRID, "version": 1,
+                       "model": model.config.get("plant_parameter_names")}, sort_keys=True)
+    return user_cache_dir() / "design" / f"weights_{hashlib.sha256(blob.encode()).hexdigest()[:20]}.json"
+
+
+def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
+                   progress: Callable[[str], None] | None = None) -> tuple[LQWeights, float, int]:
+    """(best weights, their region at the limit [deg], candidates tried): the grid of WEIGHT_GRID, then
+    half a decade around the best in each weight (module doc). Cached on disk per plant and hardware."""
+    path = _cache_file(loop.model, p, hw)
+    try:
+        doc = json.loads(open(path, encoding="utf-8").read())
+        return LQWeights(**doc["weights"]), float(doc["roa_deg"]), int(doc["tried"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+
+    tried: dict[tuple, float] = {}
+
+    def score(logs: tuple) -> float:
+        if logs not in tried:
+            w = LQWeights(10 ** logs[0], 0.0, 10 ** logs[1], 10 ** logs[2])
+            try:
+                tried[logs] = region_at_limit(loop, lqg_law(loop.model, p, hw, w), hw, p, check=False)[0]
+            except Exception:          # a Riccati equation without a stabilising solution scores 0
+                tried[logs] = 0.0
+        return tried[logs]
+
+    for a in WEIGHT_GRID[0]:
+        for b in WEIGHT_GRID[1]:
+            for c in WEIGHT_GRID[2]:
+                score((a, b, c))
+    best = max(tried, key=lambda k: (tried[k], k))
+    for j in range(3):
+        for delta in (-0.5, 0.5):
+            cand = list(best)
+            cand[j] += delta
+            score(tuple(cand))
+    best = max(tried, key=lambda k: (tried[k], k))
+    weights = LQWeights(10 ** best[0], 0.0, 10 ** best[1], 10 ** best[2])
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump({"weights": weights.__dict__, "roa_deg": tried[best], "tried": len(tried)}, fh)
+        os.replace(tmp, path)
+    except OSError:
+        pass                                        # a read-only cache only costs the search next time
+    return weights, tried[best], len(tried)
+
+
+@dataclass(frozen=True)
+class LqgDesign:
+    """The hardware-aware design: the law, its weights, the region at the limit, the bound and the ratio."""
+
+    hardware: Hardware
+    law: DiscreteLaw
+    weights: LQWeights
+    candidates: int
+    roa_deg: float
+    roa_converged: bool
+    bound_deg: float | None
+    bound_note: str
+    loop_spectral_radius: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def ratio(self) -> float | None:
+        return None if not self.bound_deg else self.roa_deg / self.bound_deg
+
+
+def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "HardwareLoop | None" = None,
+               bound: bool = True) -> LqgDesign:
+    """Search the weights, build the law, measure its region at the limit and (``bound``) the CasADi bound."""
+    from ..errors import UnstableError
+    from ..sim.hardware_loop import HardwareLoop
+    from ..sim.linear import zoh
+
+    loop = HardwareLoop(model) if loop is None else loop
+    weights, _, tried = search_weights(loop, p, hw)
+    law = lqg_law(model, p, hw, weights)
+    A, B = model.linearization(p)
+    rho = float(np.max(np.abs(np.linalg.eigvals(law.loop_matrix(*zoh(A, B, hw.dt))))))
+    if not rho < 1.0:
+        raise UnstableError(f"design at {hw.rate:g} Hz: the linearised loop of the observer-based law has spectral "
+                            f"radius {rho:.6f} >= 1 (unstable)", "try a higher rate")
+    roa, converged = region_at_limit(loop, law, hw, p)
+    bound_deg, note = None, "not computed"
+    if bound:
+        bound_deg, note = _bound(model, p, hw.current_limit)
+    return LqgDesign(hardware=hw, law=law, weights=weights, candidates=tried, roa_deg=roa, roa_converged=converged,
+                     bound_deg=bound_deg, bound_note=note, loop_spectral_radius=rho)
+
+
+def _bound(model: "Model", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
+    """The lead's CasADi optimal-control bound (design/bound.py), cached on disk; (None, why) if unavailable."""
+    from ..cache import user_cache_dir
+
+    key = hashlib.sha256(json.dumps({"p": list(p), "u": u_max}).encode()).hexdigest()[:20]
+    path = user_cache_dir() / "design" / f"bound_{key}.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        return float(doc["theta_max_deg"]), str(doc["note"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    try:
+        from .bound import recoverable_tilt_bound  # type: ignore[import-not-found,unused-ignore]
+    except ImportError:
+        return None, "design/bound.py not available in this build"
+    result = recoverable_tilt_bound(model, p, u_max)
+    note = f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged {result.converged}; {result.solver_note}"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"theta_max_deg": result.theta_max_deg, "note": note}), encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return float(result.theta_max_deg), note

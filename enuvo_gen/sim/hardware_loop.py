@@ -1,0 +1,210 @@
+r"""The sampled-data loop of a :class:`~enuvo_gen.design.observer.DiscreteLaw` with the declared hardware.
+
+Beyond the paper. Per control period k (the same rule as an export's C example, ``main.c``):
+
+1. measure: :math:`\theta_m = \theta + b_\theta + \sigma_\theta n_{\theta,k}`, :math:`\phi_m =
+   q\lfloor\phi/q + 1/2\rfloor`, with a gyro :math:`\dot\theta_m = \dot\theta + b_g + \sigma_g n_{g,k}`
+   (noise from ``sim/noise.py``, the same numbers as the C);
+2. the law: :math:`u_k = \mathrm{clamp}(C_c\xi_k + D_cy_k)`, :math:`\xi_{k+1} = A_c\xi_k + B_uu_k + B_yy_k`;
+3. the plant is integrated over the period by RK4 (``substeps`` steps) with the current commanded
+   ``delay`` samples earlier held (zero-order hold), optionally plus an impulse of tilt rate.
+
+One CasADi step function per (sizes, substeps), rolled by ``mapaccum`` over chunks and compiled to C
+when a compiler is found (``sim/compile.py``); the law's matrices are arguments, so a weight search
+reuses one compiled function.
+"""
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .compile import compiled, find_compiler
+from .errors import SimulationError
+from .noise import DEFAULT_SEED, GYRO, TILT, normals
+from .plant import FALL_ANGLE, rk4
+
+if TYPE_CHECKING:
+    from enuvo_gen.design.hardware import Hardware
+    from enuvo_gen.design.observer import DiscreteLaw
+
+    from .loader import Model
+
+__all__ = ["Impairments", "HwRun", "HardwareLoop", "CHUNK", "impairments"]
+
+#: Periods per compiled call.
+CHUNK = 1000
+
+
+@dataclass(frozen=True)
+class Impairments:
+    """What the plant's sensors and actuator do (units SI: rad, rad/s, A). ``impulse``: (time [s], change of
+    theta' [rad/s]) applied once at the start of the period that contains the time, or None."""
+
+    tilt_sigma: float = 0.0
+    tilt_bias: float = 0.0
+    gyro_sigma: float = 0.0
+    gyro_bias: float = 0.0
+    quantum: float = 0.0
+    delay: int | None = None        # None: the law's own
+    seed: int = DEFAULT_SEED
+    impulse: tuple[float, float] | None = None
+
+
+def impairments(hw: "Hardware", bias_sign: float = 1.0, seed: int = DEFAULT_SEED, noise: bool = True,
+                impulse: "tuple[float, float] | None" = None) -> Impairments:
+    """The declared hardware as impairments: noise (or none), both biases at ``bias_sign`` times their bound."""
+    return Impairments(tilt_sigma=math.radians(hw.tilt_noise) if noise else 0.0,
+                       tilt_bias=bias_sign * math.radians(hw.tilt_bias),
+                       gyro_sigma=math.radians(hw.gyro_noise) if noise and hw.gyro else 0.0,
+                       gyro_bias=bias_sign * math.radians(hw.gyro_bias) if hw.gyro else 0.0,
+                       quantum=hw.phi_quantum, delay=hw.delay, seed=seed, impulse=impulse)
+
+
+@dataclass(frozen=True)
+class HwRun:
+    """One run: t (n), x (n x 4: theta, theta', phi, phi'), u (n: commanded from t[k] on), xi (n x nxi),
+    ``fell`` (|theta| >= 90 deg or non-finite; the arrays end there), duration [s]."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    xi: np.ndarray
+    fell: bool
+    duration: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def t_end(self) -> float:
+        return float(self.t[-1])
+
+
+class HardwareLoop:
+    """Simulates DiscreteLaws on the model's ``plant_ode`` with :class:`Impairments`."""
+
+    def __init__(self, model: "Model", backend: str = "auto", cache_dir: str | None = None) -> None:
+        self.model = model
+        self.backend = ("compiled" if find_compiler() else "vm") if backend == "auto" else backend
+        self.cache_dir = cache_dir
+        self._chunks: dict[Any, Any] = {}
+
+    def chunk(self, nxi: int, ny: int, delay: int, substeps: int) -> ca.Function:
+        """CHUNK periods in one call: (w0, noise[2 x CHUNK], kick[1 x CHUNK], Ac, Bu, By, Cc, Dc, prm, p) ->
+        (w_last, W, U); w = (x, delay line, xi); prm = (b_theta, b_gyro, q, u_max, dt)."""
+        key = (nxi, ny, delay, substeps)
+        if key not in self._chunks:
+            f = self._step(nxi, ny, delay, substeps)
+            acc = f.mapaccum(f"hwacc_{nxi}_{ny}_{delay}_{substeps}", CHUNK)
+            # noise and kick are per period (2 x CHUNK, 1 x CHUNK); the rest is held
+            args = [ca.MX.sym(n, *(acc.size_in(j) if n in ("noise", "kick") else f.size_in(j)))
+                    for j, n in enumerate(f.name_in())]
+            W, U = acc(*args)
+            g = ca.Function(f"hwchunk_{nxi}_{ny}_{delay}_{substeps}_{CHUNK}", args, [W[:, -1], W, U])
+            if self.backend == "compiled":
+                g = compiled(g, self.cache_dir)
+            self._chunks[key] = g
+        return self._chunks[key]
+
+    def _step(self, nxi: int, ny: int, delay: int, substeps: int) -> ca.Function:
+        n = 4
+        w = ca.SX.sym("w", n + delay + nxi)
+        nz = ca.SX.sym("noise", 2)
+        kick = ca.SX.sym("kick")
+        Ac, Bu, By = ca.SX.sym("Ac", nxi, nxi), ca.SX.sym("Bu", nxi), ca.SX.sym("By", nxi, ny)
+        Cc, Dc = ca.SX.sym("Cc", 1, nxi), ca.SX.sym("Dc", 1, ny)
+        prm = ca.SX.sym("prm", 5)
+        p = ca.SX.sym("p", self.model.conventions.sizes["plant_parameters"])
+        x, dl, xi = w[:n], w[n:n + delay], w[n + delay:]
+        b_t, b_g, q, u_max, dt = (prm[j] for j in range(5))
+        y = [x[0] + b_t + nz[TILT], q * ca.floor(x[2] / q + 0.5)]
+        if ny == 3:
+            y.append(x[1] + b_g + nz[GYRO])
+        yv = ca.vertcat(*y)
+        u_cmd = ca.mtimes(Cc, xi) + ca.mtimes(Dc, yv)
+        u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
+        applied = dl[delay - 1] if delay else u
+        x_kicked = ca.vertcat(x[0], x[1] + kick, x[2], x[3])
+        x_next = rk4(self.model["plant_ode"], x_kicked, applied, p, dt / substeps, substeps)
+        dl_next = ca.vertcat(u, *[dl[j] for j in range(delay - 1)]) if delay else ca.SX(0, 1)
+        xi_next = ca.mtimes(Ac, xi) + Bu * u + ca.mtimes(By, yv)
+        return ca.Function("hwstep", [w, nz, kick, Ac, Bu, By, Cc, Dc, prm, p],
+                           [ca.vertcat(x_next, dl_next, xi_next), u],
+                           ["w", "noise", "kick", "Ac", "Bu", "By", "Cc", "Dc", "prm", "p"], ["w_next", "u"])
+
+    def run(self, law: "DiscreteLaw", x0: Sequence[float], duration: float, imp: Impairments = Impairments(),
+            p_plant: Sequence[float] | None = None, substeps: int = 2, keep_xi: bool = True) -> HwRun:
+        """One run of ``law`` from plant state ``x0`` for ``duration`` seconds (module doc)."""
+        dt = law.dt
+        nsteps = int(round(duration * law.rate))
+        if not (duration > 0 and math.isfinite(duration)) or nsteps < 1 or nsteps > 50_000_000:
+            raise SimulationError(f"duration must be between one period and 5e7 periods, got {duration!r}")
+        if imp.delay is not None and imp.delay != law.delay:
+            raise SimulationError(f"the law assumes a delay of {law.delay} samples, the hardware {imp.delay}")
+        a = law.arrays()
+        nxi, ny = a["Ac"].shape[0], len(law.measurements)
+        p = np.asarray(self.model_nominal() if p_plant is None else p_plant, dtype=float)
+        m = -(-nsteps // CHUNK)
+        total = m * CHUNK
+        noise = np.zeros((total, 2))
+        if imp.tilt_sigma:
+            noise[:, TILT] = imp.tilt_sigma * normals(imp.seed, TILT, total)
+        if imp.gyro_sigma:
+            noise[:, GYRO] = imp.gyro_sigma * normals(imp.seed, GYRO, total)
+        kick = np.zeros(total)
+        if imp.impulse is not None:
+            kick[min(int(imp.impulse[0] * law.rate), total - 1)] = imp.impulse[1]
+        x0 = np.asarray(x0, dtype=float)  # type: ignore[assignment]
+        q = imp.quantum if imp.quantum > 0 else 1e-12
+        y0 = [x0[0] + imp.tilt_bias + noise[0, TILT], q * math.floor(x0[2] / q + 0.5)]
+        if ny == 3:
+            y0.append(x0[1] + imp.gyro_bias + noise[0, GYRO])
+        w0 = np.concatenate([x0, np.zeros(law.delay), law.initial_state(y0)])
+        f = self.chunk(nxi, ny, law.delay, substeps)
+        prm = np.array([imp.tilt_bias, imp.gyro_bias, q, law.u_max, dt])
+        fixed = [np.ascontiguousarray(v, dtype=float) for v in
+                 (a["Ac"].T.ravel(), a["Bu"], a["By"].T.ravel(), a["Cc"], a["Dc"], prm, p)]   # column-major
+        W = np.empty((total, len(w0)))
+        U = np.empty(total)
+        noise_cols = np.ascontiguousarray(noise)            # column-major 2 x CHUNK = row-major CHUNK x 2
+        buffer: Any = f.buffer()
+        buf, call = buffer
+        w = w0.copy()
+        last = np.empty(len(w0))
+        buf.set_arg(0, w.data)
+        for j, v in enumerate(fixed):
+            buf.set_arg(3 + j, v.data)
+        buf.set_res(0, last.data)
+        done, fell = 0, False
+        for c in range(m):
+            sl = slice(c * CHUNK, (c + 1) * CHUNK)
+            nz = noise_cols[sl].copy()
+            kc = kick[sl].copy()
+            buf.set_arg(1, nz.data)
+            buf.set_arg(2, kc.data)
+            wc = W[sl]
+            buf.set_res(1, wc.reshape(-1).data)
+            buf.set_res(2, U[sl].data)
+            with np.errstate(all="ignore"):
+                call()
+            w[:] = last
+            done = (c + 1) * CHUNK
+            th = wc[:, 0]
+            if not np.all(np.abs(th) < FALL_ANGLE) or not np.all(np.isfinite(wc)):
+                fell = True
+                break
+        traj = np.vstack([w0, W[:min(done, nsteps)]])
+        u = np.append(U[:min(done, nsteps)], U[min(done, nsteps) - 1])
+        bad = (np.abs(traj[:, 0]) >= FALL_ANGLE) | ~np.isfinite(traj).all(axis=1)
+        if bad.any():
+            k = int(np.argmax(bad))
+            traj, u, fell = traj[:k + 1], u[:k + 1], True
+        t = np.arange(len(traj)) * dt
+        xi = traj[:, 4 + law.delay:] if keep_xi else np.empty((0, nxi))
+        return HwRun(t=t, x=traj[:, :4].copy(), u=u, xi=xi, fell=fell, duration=float(duration),
+                     extra={"substeps": substeps})
+
+    def model_nominal(self) -> tuple[float, ...]:
+        from enuvo_gen.params import load_parameters
+
+        return load_parameters().plant_vector()
