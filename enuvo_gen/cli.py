@@ -181,12 +181,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (required; an existing one must be an earlier export)")
     p.add_argument("--precision", choices=("float", "double"), default="float",
                    help="C floating-point type (default: float)")
-    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ",
-                   help="control rate the controller is stepped at [Hz] (default: 1000)")
-    p.add_argument("--mode", choices=packaged_conventions().modes, default=None,
-                   help="controller mode (default: lq_est, the designed mode; docs/design.md)")
+    p.add_argument("--rate", type=_finite_positive, default=None, metavar="HZ",
+                   help="control rate the controller is stepped at [Hz] (default: [hardware] rate, 1000)")
+    p.add_argument("--mode", choices=packaged_conventions().modes + ("lqg",), default=None,
+                   help="controller mode (default: lqg, designed for [hardware]; docs/design.md)")
     p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
-                   help="clamp the current to +-AMPS [A] (default: no limit)")
+                   help="clamp the current to +-AMPS [A] (default: lqg: [hardware] current_limit; else none)")
     p.add_argument("--gains", choices=("design", "file"), default="design",
                    help="design: run `enuvo-gen design` at --rate (default); file: the gains in --params as "
                         "written (the paper's Section 6 gains without --params: the paper variants)")

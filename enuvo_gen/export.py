@@ -6,7 +6,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -64,8 +64,10 @@ GATE_ANGLES_DEG = (-10.0, -5.0, 5.0, 10.0)
 #: Where the exported gains come from: ``design`` (enuvo-gen design at the export's rate, the default) or
 #: ``file`` (as written in --params; with the shipped file these are the paper's Section 6 gains).
 GAIN_SOURCES = ("design", "file")
-#: Mode of a designed export: the LQ law on the differentiator's rate estimates (docs/design.md says why).
-DEFAULT_MODE = "lq_est"
+#: Mode of a designed export: the hardware-aware clamped LQ + Kalman law (design/observer.py; beyond the paper).
+DEFAULT_MODE = "lqg"
+#: Every mode export-c writes: the generated ones and the hardware-aware lqg.
+
 #: The C and build names the templates print (one table: ``enuvo_gen/c_names.py``).
 _C_NAMES = export_names()
 #: Generated sources copied into the export (from generated/c or generated/c_float).
@@ -74,6 +76,7 @@ SOURCE_FILES = tuple(_C_NAMES[role] for role in ("controller_c", "controller_h",
 _EXCEPTION_SLOTS = 14
 #: The controller modes (derive's decision, read from the shipped controller_config.json).
 _CONVENTIONS = packaged_conventions()
+EXPORT_MODES = tuple(_CONVENTIONS.modes) + ("lqg",)
 #: template -> file it renders to.
 _TEMPLATES = {
     "export/main.c.jinja": "main.c",
@@ -114,8 +117,8 @@ class ExportConfig:
     def __post_init__(self) -> None:
         if self.precision not in ("float", "double"):
             raise UsageError(f"precision must be float or double, not {self.precision!r}")
-        if self.mode not in _CONVENTIONS.modes:
-            raise UsageError(f"mode must be one of {', '.join(_CONVENTIONS.mode_enum)}, not {self.mode!r}")
+        if self.mode not in EXPORT_MODES:
+            raise UsageError(f"mode must be one of {', '.join(EXPORT_MODES)}, not {self.mode!r}")
         if not (math.isfinite(self.rate) and self.rate > 0.0):
             raise UsageError(f"--rate must be a finite positive number of Hz, not {self.rate!r}")
         steps = DURATION_S * self.rate
@@ -333,13 +336,16 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
         "evidence": None,
         "gain_rows": [],
         "library_sources": [_C_NAMES["controller_c"]],
+        "extra_headers_text": "",
+        "lqg_rows": [],
+        "lqg": None,
         "example_sources": ["main.c", _C_NAMES["model_c"]],
         "library_objects": [_C_NAMES["controller_o"]],
         "example_objects": ["main.o", str(Path(_C_NAMES["model_c"]).with_suffix(".o"))],
         "files": sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER]),
         "sizes": [],
-        "host_ns": f"{step_timing()[(real, config.mode)][0]:.1f}",
-        "m4_insns": f"{step_timing()[(real, config.mode)][1]:.0f}",
+        "host_ns": f"{step_timing().get((real, config.mode), (math.nan, math.nan))[0]:.1f}",
+        "m4_insns": f"{step_timing().get((real, config.mode), (math.nan, math.nan))[1]:.0f}",
         "m4_soft_float": real == "double",
         "timing_source": STEP_TIMING_SOURCE,
         "exception_slots": list(range(_EXCEPTION_SLOTS)),
@@ -401,21 +407,24 @@ def _refusal(config: ExportConfig, result: "GateResult") -> str:
                f"--u-max or a higher --rate (then export with --params FILE --gains file)")
     else:
         fix = (f"run `enuvo-gen design{params} --rate {config.rate:g} --out design.toml` and export it with "
-               f"`--params design.toml --gains file --mode {DEFAULT_MODE}`")
+               f"`--params design.toml --gains file --mode lq_est`")
     return (f"not exported: mode {config.mode} at {config.rate:g} Hz ({config.precision}, gains {config.gains}) "
             f"{result.failure} on the nominal plant; {fix}, or pass --allow-unstable")
 
 
 def export_c(out_dir: str | Path, params_path: str | Path | None = None, precision: str = "float",
-             rate: float = 1000.0, mode: str | None = None, saturation: float | None = None, gains: str = "design",
-             allow_unstable: bool = False, cache: "SymbolicCache | None" = None) -> Path:
+             rate: float | None = None, mode: str | None = None, saturation: float | None = None,
+             gains: str = "design", allow_unstable: bool = False, cache: "SymbolicCache | None" = None) -> Path:
     """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
 
     Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
     the nominal plant from every gate angle, unless ``allow_unstable``. ``cache``: a
     :class:`enuvo_gen.cache.SymbolicCache` used when the C sources need a fresh generation.
     """
-    config = ExportConfig(precision=precision, rate=float(rate), mode=DEFAULT_MODE if mode is None else mode,
+    mode = DEFAULT_MODE if mode is None else mode
+    if mode == "lqg":
+        return _export_lqg(out_dir, params_path, precision, rate, saturation, gains, allow_unstable, cache)
+    config = ExportConfig(precision=precision, rate=1000.0 if rate is None else float(rate), mode=mode,
                           saturation=None if saturation is None else float(saturation), params_path=params_path,
                           gains=gains, allow_unstable=bool(allow_unstable))
     from .atomic import clean_debris, replace_folder
@@ -430,8 +439,8 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         model, params = load_checked(config.params_path, cache)
         check_float_build(params, derived_functions(model))
     if config.gains == "design":
-        if config.mode != DEFAULT_MODE:
-            raise UsageError(f"--mode {config.mode}: enuvo-gen design designs {DEFAULT_MODE} only (backstepping "
+        if config.mode != "lq_est":
+            raise UsageError(f"--mode {config.mode}: enuvo-gen design designs lqg and lq_est only (backstepping "
                                  f"is not designed, see docs/design.md); use --gains file for the paper's gains")
         try:
             d = design(params_path, rate=config.rate)
@@ -481,6 +490,109 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
 
     return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
+
+
+def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: str, rate: float | None,
+                saturation: float | None, gains: str, allow_unstable: bool, cache: "SymbolicCache | None") -> Path:
+    """The hardware-aware export (mode lqg): design for the declared hardware, prove it for 10 minutes per
+    condition in the exported C (export_lqg.py), then write. ``rate``/``saturation`` override [hardware]."""
+    from .atomic import clean_debris, replace_folder
+    from .design.lqg import design_lqg
+    from .export_lqg import LQG_FILES, c_gate, hardware_context, lqg_context, python_gate
+    from .params import load_parameters
+    from .sim.loader import load_model
+
+    if gains != "design":
+        raise UsageError("--mode lqg is designed for the declared hardware: use --gains design (the default)")
+    params = load_parameters(params_path)
+    hw = params.hardware.override(rate=rate, current_limit=saturation)
+    config = ExportConfig(precision=precision, rate=hw.rate, mode="lqg", saturation=hw.current_limit,
+                          params_path=params_path, gains="design", allow_unstable=bool(allow_unstable))
+    out = Path(os.path.abspath(out_dir))
+    clean_debris(out, EXPORT_MARKER)
+    _check_out(out)
+    if config.params_path is not None:
+        from .numbers import derived_functions, load_checked
+        from .params import check_float_build
+        model_sym, params_checked = load_checked(config.params_path, cache)
+        check_float_build(params_checked, derived_functions(model_sym))
+    model = load_model()
+    p = params.plant_vector()
+    d = design_lqg(model, p, hw)
+    sources = _sources(replace(config, gains="file"), None, cache) if config.params_path is None else \
+        _sources(config, None, cache)
+    context = export_context(config)
+    context["l"] = lqg_context(d, config.precision)
+    context["h"] = hardware_context(model, p, hw, config.precision, DURATION_S)
+    for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
+        sources[name] = render_template(template, context).encode("utf-8")
+    main_c = render_template("export/main_lqg.c.jinja", context)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for name in sorted(sources):
+            (work / name).write_bytes(sources[name])
+        (work / "main.c").write_text(main_c, encoding="utf-8")
+        if shutil.which("cc") or shutil.which("gcc"):
+            how = f"the exported {config.precision} C example, host cc"
+            rows = c_gate(work, ["main.c", LQG_FILES[0], _C_NAMES["model_c"]])
+        else:
+            how = "enuvo-gen's Python simulator (double; no C compiler found)"
+            rows = python_gate(model, d, p)
+        context["sizes"] = _measure_lqg(work, config)
+    bad = next((r for r in rows if not r.passed), None)
+    failure = "" if bad is None else (f"{bad.name}: {bad.verdict}" if bad.converged else
+                                      f"{bad.name}: the verdict changes with a halved plant substep")
+    if bad is not None and not config.allow_unstable:
+        raise UnstableError(f"not exported: mode lqg at {hw.rate:g} Hz ({config.precision}) fails the 10-minute "
+                            f"condition '{failure}'; change [hardware] (a faster rate, a larger current_limit, "
+                            f"less noise) or pass --allow-unstable")
+    if bad is not None:
+        import sys
+        print(f"enuvo-gen export-c: warning: exported although the gate failed ({failure}): --allow-unstable",
+              file=sys.stderr)
+    context["gate"] = {"how": how, "passed": bad is None, "failure": failure,
+                       "peak": f"{max(r.peak_u for r in rows):.3g}"}
+    context["lqg_rows"] = rows
+    context["lqg"] = {"roa": f"{d.roa_deg:.1f}", "bound": "not available" if d.bound_deg is None else
+                      f"{d.bound_deg:.1f}", "ratio": "—" if d.ratio is None else f"{100 * d.ratio:.1f} %",
+                      "weights": d.weights, "rho": f"{d.loop_spectral_radius:.6f}", "hw": hw,
+                      "K": ", ".join(f"{v:.6g}" for v in d.law.K), "candidates": d.candidates}
+    context["library_sources"] = [_C_NAMES["controller_c"], LQG_FILES[0]]
+    context["library_objects"] = [_C_NAMES["controller_o"], str(Path(LQG_FILES[0]).with_suffix(".o"))]
+    context["extra_headers_text"] = " " + LQG_FILES[1]
+    context["files"] = sorted(context["files"] + list(LQG_FILES))
+    context["file_descriptions"][LQG_FILES[0]] = "the hardware-aware controller lqg (the file a firmware needs)"
+    context["file_descriptions"][LQG_FILES[1]] = "its API (includes the controller header for the status codes)"
+
+    def fill(writer: "FolderWriter") -> None:
+        for name in sorted(sources):
+            writer.write(name, sources[name])
+        writer.write("main.c", main_c.encode("utf-8"))
+        for template, name in sorted(_TEMPLATES.items()):
+            if name != "main.c":
+                writer.write(name, render_template(template, context).encode("utf-8"))
+        marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
+                  "rate_hz": config.rate, "mode": "lqg", "saturation_a": hw.current_limit, "hardware": hw.as_dict(),
+                  "duration_s": DURATION_S, "gains": "design", "gate_passed": bad is None,
+                  "allow_unstable": config.allow_unstable, "regenerate": context["regenerate"],
+                  "files": sorted(writer.names)}
+        writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
+
+    return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
+
+
+def _measure_lqg(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
+    """_measure of the lqg controller file (its object sizes and step's stack)."""
+    from .export_lqg import LQG_FILES, lqg_names
+
+    names = dict(_C_NAMES)
+    try:
+        _C_NAMES["controller_c"], _C_NAMES["controller_o"] = LQG_FILES[0], "enuvo_lqg.o"
+        _C_NAMES["step"] = lqg_names()["step"]
+        return _measure(folder, config)
+    finally:
+        _C_NAMES.clear()
+        _C_NAMES.update(names)
 
 
 def run_export(args: "argparse.Namespace") -> int:

@@ -1,0 +1,162 @@
+"""export-c of the hardware-aware mode ``lqg``: its C (numbers from Python), its example and its 10-minute gate.
+
+Beyond the paper (docs/export.md, docs/design.md). The law's matrices are printed by
+``c_names.c_literal_text`` into ``templates/export/lqg.{c,h}.jinja`` (const arrays, no math in the
+template); the example ``main_lqg.c.jinja`` simulates the declared hardware with the same noise as
+``sim/hardware_loop.py``. The gate runs every condition of ``design.lqg.gate_conditions`` in that C
+(the exported precision), judges each with ``design.verdict.settled`` and repeats the first
+``CONVERGENCE_S`` seconds of each at 1 and 2 plant substeps (the verdict must not change).
+"""
+import math
+import shutil
+import subprocess
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+from .c_names import c_literal_text, c_name
+from .design.lqg import CONVERGENCE_S, Condition, gate_conditions
+from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
+                             SETTLE_WINDOW_S, WindowStats, settled)
+from .errors import CompileError
+from .sim.noise import CHANNELS, DEFAULT_SEED
+
+if TYPE_CHECKING:
+    from .design.hardware import Hardware
+    from .design.lqg import LqgDesign
+    from .sim.loader import Model
+
+__all__ = ["LQG_FILES", "lqg_names", "lqg_context", "hardware_context", "condition_args", "GateRow",
+           "c_gate", "python_gate", "parse_stats"]
+
+#: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
+LQG_FILES = (c_name("file", "lqg", "c"), c_name("file", "lqg", "h"))
+
+
+def lqg_names() -> dict[str, str]:
+    """The C names of the lqg controller (one place; the templates print them)."""
+    return {"source": LQG_FILES[0], "header": LQG_FILES[1], "guard": c_name("guard", "lqg"),
+            "init": c_name("function", "lqg", "init"), "step": c_name("function", "lqg", "step"),
+            "state_t": c_name("type", "lqg", "state"), "n_state_macro": c_name("constant", "lqg", "n", "state"),
+            "n_meas_macro": c_name("constant", "lqg", "n", "meas"), "magic_macro": c_name("constant", "lqg", "magic")}
+
+
+def lqg_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
+    """The ``l`` table of the lqg templates: names, sizes and the matrices as C literals."""
+    law = d.law
+    a = law.arrays()
+
+    def lit(v: float) -> str:
+        return c_literal_text(float(v), precision)
+
+    return {**lqg_names(), "n_state": len(law.states), "n_meas": len(law.measurements),
+            "meas_text": ", ".join(f"{n} [{'rad/s' if n.endswith('_d') else 'rad'}]" for n in law.measurements),
+            "meas_enum": [(c_name("index", "lqg", "meas", n), j) for j, n in enumerate(law.measurements)],
+            "states_text": ", ".join(law.states), "sensor_set": law.sensor_set, "delay": law.delay,
+            "Ac": [[lit(v) for v in row] for row in a["Ac"]], "Bu": [lit(v) for v in a["Bu"]],
+            "By": [[lit(v) for v in row] for row in a["By"]], "Cc": [lit(v) for v in a["Cc"]],
+            "Dc": [lit(v) for v in a["Dc"]], "E": [[lit(v) for v in row] for row in a["E"]], "u_max": lit(law.u_max)}
+
+
+def hardware_context(model: "Model", p: Sequence[float], hw: "Hardware", precision: str,
+                     duration: float) -> dict[str, Any]:
+    """The ``h`` table of main_lqg.c.jinja: the declared hardware, the plant and the verdict's bands."""
+    names = list(model.config["plant_parameter_names"])
+    return {"counts": str(hw.encoder_counts), "gyro": hw.gyro, "theta0_deg": "5.0", "duration": repr(duration),
+            "seed": str(DEFAULT_SEED), "n_p": len(names), "p": [repr(float(v)) for v in p],
+            "index_m": names.index("m"), "index_l": names.index("l"), "index_jp": names.index("J_p"),
+            "channels": str(CHANNELS), "two_m53": repr(2.0 ** -53), "two_pi": repr(2.0 * math.pi),
+            "quantum": repr(hw.phi_quantum), "tilt_bias": repr(math.radians(hw.tilt_bias)),
+            "gyro_bias": repr(math.radians(hw.gyro_bias) if hw.gyro else 0.0),
+            "tilt_sigma": repr(math.radians(hw.tilt_noise)), "gyro_sigma": repr(math.radians(hw.gyro_noise)),
+            "delay_slots": str(max(1, hw.delay)), "window_s": repr(SETTLE_WINDOW_S),
+            "window_fraction": repr(SETTLE_WINDOW_FRACTION), "settle_theta_deg": repr(SETTLE_THETA_DEG),
+            "settle_phi_d": repr(SETTLE_PHI_D), "settle_drift": repr(SETTLE_PHI_DRIFT),
+            "settle_theta": repr(math.radians(SETTLE_THETA_DEG))}
+
+
+def condition_args(c: Condition, substeps: int, duration: float | None = None, csv: bool = False) -> list[str]:
+    """The example's command line for a condition (main_lqg.c.jinja's usage)."""
+    f = dict(c.factors)
+    imp_t, imp_v = c.impulse if c.impulse is not None else (-1.0, 0.0)
+    return [repr(math.degrees(c.x0[0])), str(substeps), repr(c.duration if duration is None else duration),
+            repr(c.x0[1]), repr(c.bias_sign), "1" if c.noise else "0", str(DEFAULT_SEED), repr(f.get("m", 1.0)),
+            repr(f.get("l", 1.0)), repr(f.get("J_p", 1.0)), repr(imp_t), repr(imp_v), "1" if csv else "0"]
+
+
+def parse_stats(stderr: str, duration: float) -> WindowStats:
+    """The example's ``stats,...`` line as :class:`WindowStats`."""
+    line = next((ln for ln in reversed(stderr.splitlines()) if ln.startswith("stats,")), None)
+    if line is None:
+        raise CompileError("the export's example printed no stats line", stderr)
+    v = line.split(",")[1:]
+    return WindowStats(v[0] == "1", float(v[1]), duration, float(v[2]), float(v[3]), float(v[4]), float(v[5]))
+
+
+@dataclass(frozen=True)
+class GateRow:
+    """One condition of the gate: its verdict (``verdict.settled``), whether the halved substep agrees, stats."""
+
+    name: str
+    verdict: str
+    converged: bool
+    max_theta_deg: float
+    max_phi_d: float
+    drift: float
+    peak_u: float
+    rms_u: float
+
+    @property
+    def passed(self) -> bool:
+        return self.verdict == "balanced" and self.converged
+
+
+def _row(name: str, stats: WindowStats, converged: bool, peak: float, rms: float) -> GateRow:
+    return GateRow(name, settled(stats), converged, math.degrees(stats.max_theta), stats.max_phi_d, stats.drift,
+                   peak, rms)
+
+
+def c_gate(folder: Path, sources: Sequence[str], conditions: Sequence[Condition] | None = None) -> list[GateRow]:
+    """Build the export's example with the host cc and run every condition (two at a time)."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
+    exe = folder / "gate_example"
+    done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *[str(folder / s) for s in sources], "-lm"],
+                          capture_output=True, text=True, cwd=folder)
+    if done.returncode != 0:
+        raise CompileError(f"{cc} failed on the export's example", done.stderr)
+    conditions = gate_conditions() if conditions is None else conditions
+    jobs = []
+    for c in conditions:
+        jobs.append((c, 1, None))
+        short = min(CONVERGENCE_S, c.duration)
+        jobs += [(c, 1, short), (c, 2, short)]
+
+    def run(job: tuple) -> tuple[WindowStats, float, float]:
+        c, substeps, duration = job
+        r = subprocess.run([str(exe), *condition_args(c, substeps, duration)], capture_output=True, text=True,
+                           cwd=folder, timeout=600)
+        line = next(ln for ln in reversed(r.stderr.splitlines()) if ln.startswith("stats,"))
+        values = line.split(",")
+        return parse_stats(r.stderr, c.duration if duration is None else duration), float(values[7]), float(values[8])
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(run, jobs))
+    rows = []
+    for j, c in enumerate(conditions):
+        (full, peak, rms), (a, _, _), (b, _, _) = results[3 * j:3 * j + 3]
+        rows.append(_row(c.name, full, settled(a) == settled(b), peak, rms))
+    return rows
+
+
+def python_gate(model: "Model", d: "LqgDesign", p: Sequence[float],
+                conditions: Sequence[Condition] | None = None) -> list[GateRow]:
+    """No C compiler: the same conditions on enuvo-gen's Python simulator (double)."""
+    from .design.lqg import python_verdicts
+    from .sim.hardware_loop import HardwareLoop
+
+    results = python_verdicts(HardwareLoop(model), d.law, d.hardware, p,
+                              gate_conditions() if conditions is None else conditions)
+    return [_row(r.condition.name, r.stats, r.converged, r.peak_current, r.rms_current) for r in results]
