@@ -128,7 +128,7 @@ def c_gate(folder: Path, sources: Sequence[str], conditions: Sequence[Condition]
     if done.returncode != 0:
         raise CompileError(f"{cc} failed on the export's example", done.stderr)
     conditions = gate_conditions() if conditions is None else conditions
-    jobs = []
+    jobs: list[tuple[Condition, int, float | None]] = []
     for c in conditions:
         jobs.append((c, 1, None))
         short = min(CONVERGENCE_S, c.duration)
