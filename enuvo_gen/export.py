@@ -421,7 +421,8 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     the nominal plant from every gate angle, unless ``allow_unstable``. ``cache``: a
     :class:`enuvo_gen.cache.SymbolicCache` used when the C sources need a fresh generation.
     """
-    mode = DEFAULT_MODE if mode is None else mode
+    if mode is None:             # --gains file exports the file's LQ gains (lq_est); a design is lqg
+        mode = DEFAULT_MODE if gains == "design" else "lq_est"
     if mode == "lqg":
         return _export_lqg(out_dir, params_path, precision, rate, saturation, gains, allow_unstable, cache)
     config = ExportConfig(precision=precision, rate=1000.0 if rate is None else float(rate), mode=mode,
@@ -505,9 +506,10 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     if gains != "design":
         raise UsageError("--mode lqg is designed for the declared hardware: use --gains design (the default)")
     params = load_parameters(params_path)
-    hw = params.hardware.override(rate=rate, current_limit=saturation)
-    config = ExportConfig(precision=precision, rate=hw.rate, mode="lqg", saturation=hw.current_limit,
+    config = ExportConfig(precision=precision, rate=params.hardware.rate if rate is None else float(rate), mode="lqg",
+                          saturation=params.hardware.current_limit if saturation is None else float(saturation),
                           params_path=params_path, gains="design", allow_unstable=bool(allow_unstable))
+    hw = params.hardware.override(rate=config.rate, current_limit=config.saturation)
     out = Path(os.path.abspath(out_dir))
     clean_debris(out, EXPORT_MARKER)
     _check_out(out)

@@ -65,13 +65,13 @@ def exports(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def designed(tmp_path_factory):
-    """precision -> the default export (designed lq_est at 1 kHz), built once."""
+    """precision -> the designed lq_est export at 1 kHz (``--mode lq_est``; the default is lqg), built once."""
     root = tmp_path_factory.mktemp("designed")
     cache = {}
 
     def get(precision="float"):
         if precision not in cache:
-            cache[precision] = export_c(root / precision, precision=precision)
+            cache[precision] = export_c(root / precision, precision=precision, mode="lq_est")
         return cache[precision]
     return get
 
@@ -139,8 +139,8 @@ def test_export_writes_the_documented_files(exports):
 
 
 def test_export_is_deterministic(tmp_path):
-    a = export_c(tmp_path / "a", precision="float", rate=500.0, saturation=2.5)
-    b = export_c(tmp_path / "b", precision="float", rate=500.0, saturation=2.5)
+    a = export_c(tmp_path / "a", precision="float", rate=500.0, saturation=2.5, mode="lq_est")
+    b = export_c(tmp_path / "b", precision="float", rate=500.0, saturation=2.5, mode="lq_est")
     files = sorted(f.relative_to(a) for f in a.rglob("*") if f.is_file())
     assert files == sorted(f.relative_to(b) for f in b.rglob("*") if f.is_file())
     for f in files:
@@ -512,8 +512,8 @@ def test_controller_has_no_heap_and_no_recursion(exports, tmp_path, precision):
 
 # ---------------------------------------------------------------- the default export: designed, proved, balanced
 
-def test_default_export_balances_with_make_run_and_states_the_evidence(designed, tmp_path):
-    """A newcomer's `export-c --out DIR`: designed lq_est, make run exits 0 with the robot balanced."""
+def test_designed_lq_est_export_balances_with_make_run_and_states_the_evidence(designed, tmp_path):
+    """`export-c --mode lq_est --out DIR`: designed lq_est, make run exits 0 with the robot balanced."""
     _need("make", "gcc")
     folder = designed("float")
     marker = json.loads((folder / EXPORT_MARKER).read_text())
@@ -596,7 +596,7 @@ def test_sil_designed_controller_around_python_plant(designed, tmp_path, simulat
 
 
 def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
-    out = export_c(tmp_path / "k2", precision="double", rate=2000.0)
+    out = export_c(tmp_path / "k2", precision="double", rate=2000.0, mode="lq_est")
     from enuvo_gen.params import load_parameters
     d2 = load_parameters(out / "design.toml")
     assert d2.design["rate_hz"] == 2000.0 and d2.design["loop_spectral_radius"] < 1.0
@@ -609,11 +609,11 @@ def test_default_export_at_a_rate_the_design_cannot_stabilise_names_the_route_th
     nothing, and the commands it names (a slower design, exported with --gains file) do balance."""
     from enuvo_gen.cli import main
 
-    assert main(["export-c", "--out", str(tmp_path / "pk"), "--rate", "100"]) == 3
+    assert main(["export-c", "--out", str(tmp_path / "pk"), "--rate", "100", "--mode", "lq_est"]) == 3
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "spectral radius" in err and "--u-max A" in err and "--gains file" in err
     assert not (tmp_path / "pk").exists()
     assert main(["design", "--rate", "100", "--u-max", "0.5", "--out", str(tmp_path / "design.toml")]) == 0
     assert main(["export-c", "--out", str(tmp_path / "pk"), "--rate", "100", "--params",
-                 str(tmp_path / "design.toml"), "--gains", "file"]) == 0
+                 str(tmp_path / "design.toml"), "--gains", "file", "--mode", "lq_est"]) == 0
     assert json.loads((tmp_path / "pk" / EXPORT_MARKER).read_text())["gate_passed"] is True
