@@ -231,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=_finite_positive, default=None, metavar="HZ",
                    help="control rate the controller is stepped at [Hz] (default: [hardware] rate, 1000)")
     p.add_argument("--mode", choices=packaged_conventions().modes + ("lqg",), default=None,
-                   help="controller mode (default: lqg, designed for [hardware]; docs/design.md)")
+                   help="controller mode (default: lqg, designed for the [hardware] table: Kalman filter + LQ within the current limit)")
     p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
                    help="clamp the current to +-AMPS [A] (default: lqg: [hardware] current_limit; else none)")
     p.add_argument("--gains", choices=("design", "file"), default="design",

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from enuvo_gen.design.hardware import HARDWARE_KEYS
 from enuvo_gen.cli import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, build_parser, main
 from enuvo_gen.params import GAIN_KEYS, PLANT_KEYS, load_parameters
 from enuvo_gen.params_cmd import parameter_template
@@ -71,8 +72,10 @@ def test_parameter_template_loads_back_to_the_paper_values(tmp_path):
     assert (got.plant, got.gains, got.K) == (paper.plant, paper.gains, paper.K)
     # every entry line carries its unit twice: checked in the table, readable in the comment
     units = {key: unit for key, unit, _ in PLANT_KEYS + GAIN_KEYS}
+    units.update({spec.key: spec.unit for spec in HARDWARE_KEYS})
     entries = [line for line in text.splitlines() if re.match(r"^\w+\s*= \{", line)]
-    assert len(entries) == len(PLANT_KEYS) + 2 * len(GAIN_KEYS)
+    assert len(entries) == len(PLANT_KEYS) + 2 * len(GAIN_KEYS) + len(HARDWARE_KEYS)
+    assert got.hardware == paper.hardware
     for line in entries:
         key = line.split("=")[0].strip()
         assert f'unit = "{units[key]}"' in line and f"# [{units[key]}]" in line and "source: " in line
