@@ -61,6 +61,13 @@ class BoundResult:
     def converged(self) -> bool:
         return abs(self.theta_max_deg - self.refined_deg) <= self.tol_deg
 
+    @property
+    def solver_note(self) -> str:
+        """How the number was found, for reports: method, grids and both answers."""
+        return (f"IPOPT on direct multiple shooting, {self.intervals} RK4 intervals over {self.horizon_s:g} s: "
+                f"{self.theta_max_deg:.4f} deg; {2 * self.intervals} over {1.5 * self.horizon_s:g} s: "
+                f"{self.refined_deg:.4f} deg; static limit {self.static_deg:.4f} deg")
+
 
 def _tilt_acceleration(model: "Model", p: Sequence[float], theta: float, u: float) -> float:
     return float(model["plant_ode"]([theta, 0.0, 0.0, 0.0], u, list(p))[1])
