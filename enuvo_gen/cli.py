@@ -6,7 +6,7 @@ import os
 import signal
 import sys
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from types import FrameType
 from typing import NoReturn
@@ -16,7 +16,7 @@ from .conventions import packaged_conventions
 from .errors import EnuvoError
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
-           "Terminated"]
+           "Terminated", "ranged"]
 
 #: command -> "module:function"; each function takes the parsed args and returns an exit code.
 # Modules are imported only for the command that runs (`enuvo-gen params` never imports SymPy).
@@ -77,7 +77,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _finite_positive(text: str) -> float:
-    """A finite positive float (argparse type of export-c's --rate and --saturation)."""
+    """A finite positive float."""
     try:
         value = float(text)
     except ValueError:
@@ -85,6 +85,39 @@ def _finite_positive(text: str) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a finite positive number, not {text!r}")
     return value
+
+
+def ranged(low: float, high: float, unit: str, above: bool = False) -> "Callable[[str], float]":
+    """argparse type: a float from ``low`` to ``high`` (``above``: strictly above ``low``), checked before any
+    work, so that no option can make a command run for hours (ranges: README, "Option ranges")."""
+    def parse(text: str) -> float:
+        value = _finite_positive(text)
+        if not (low < value if above else low <= value) or value > high:
+            raise argparse.ArgumentTypeError(f"must be a number in {_interval(low, high, unit, above)}, not {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+#: Ranges of the numeric options [low, high], enforced by the parser (and listed in each option's help).
+RATE_HZ = (1.0, 100_000.0)
+DURATION_S = (0.0, 100.0)
+SATURATION_A = (1e-3, 1e4)
+RTOL = (1e-10, 1e-2)
+ATOL = (1e-12, 1e-3)
+SGN_WIDTH_RAD = (1e-7, 1e-1)
+U_MAX_A = (1e-3, 1e3)
+THETA_MAX_DEG = (0.01, 89.0)
+SAMPLES = (1, 2000)
+
+
+def _interval(low: float, high: float, unit: str, above: bool = False) -> str:
+    return f"{'(' if above else '['}{low:g}, {high:g}]{' ' + unit if unit else ''}"
+
+
+def _range_text(bounds: "tuple[float, float]", unit: str) -> str:
+    return f"in {_interval(*bounds, unit)}"
 
 
 def _nonnegative_int(text: str) -> int:
@@ -97,10 +130,10 @@ def _nonnegative_int(text: str) -> int:
     return value
 
 
-def _positive_int(text: str) -> int:
+def _samples(text: str) -> int:
     value = _nonnegative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, not {text!r}")
+    if not SAMPLES[0] <= value <= SAMPLES[1]:
+        raise argparse.ArgumentTypeError(f"must be a whole number from {SAMPLES[0]} to {SAMPLES[1]}, not {text!r}")
     return value
 
 
@@ -170,21 +203,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated time [s] (default: the scenario's, as in the paper)")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                   help="controller sampling rate [Hz] (default: 1000)")
+    p.add_argument("--duration", type=ranged(*DURATION_S, "s", above=True), default=None, metavar="S",
+                   help=f"simulated time [s], in {_interval(*DURATION_S, 's', above=True)}; --rate x --duration at most "
+                        "10^7 samples (default: the scenario's, as in the paper)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
+                   help=f"controller sampling rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000)")
     p.add_argument("--continuous", action="store_true",
                    help="continuous-time controller (default: sampled data at --rate)")
-    p.add_argument("--saturation", type=float, default=None, metavar="AMPS",
-                   help="clamp the applied current to +-AMPS [A] (sampled-data runs only) (default: no limit)")
-    p.add_argument("--rtol", type=float, default=None, metavar="R",
-                   help="relative tolerance of the continuous-time integrator [1] (default: 1e-6)")
-    p.add_argument("--atol", type=float, default=None, metavar="A",
-                   help="absolute tolerance of the continuous-time integrator [state units] (default: 1e-9)")
-    p.add_argument("--sgn-width", dest="sgn_width", type=float, default=None, metavar="W",
-                   help="width of tanh(e/W) replacing the differentiator's sgn(e) in continuous time [rad] "
+    p.add_argument("--saturation", type=ranged(*SATURATION_A, "A"), default=None, metavar="AMPS",
+                   help=f"clamp the applied current to +-AMPS [A], {_range_text(SATURATION_A, 'A')} (sampled-data "
+                        "runs only) (default: no limit)")
+    p.add_argument("--rtol", type=ranged(*RTOL, ""), default=None, metavar="R",
+                   help=f"relative tolerance of the continuous-time integrator [1], {_range_text(RTOL, '')} "
                         "(default: 1e-6)")
+    p.add_argument("--atol", type=ranged(*ATOL, ""), default=None, metavar="A",
+                   help=f"absolute tolerance of the continuous-time integrator [state units], "
+                        f"{_range_text(ATOL, '')} (default: 1e-9)")
+    p.add_argument("--sgn-width", dest="sgn_width", type=ranged(*SGN_WIDTH_RAD, "rad"), default=None, metavar="W",
+                   help="width of tanh(e/W) replacing the differentiator's sgn(e) in continuous time [rad], "
+                        f"{_range_text(SGN_WIDTH_RAD, 'rad')} (default: 1e-6)")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
     p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
 
@@ -193,8 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
     p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
-    p.add_argument("--samples", type=_positive_int, default=200,
-                   help="Monte-Carlo samples for robustness [plants] (default: 200)")
+    p.add_argument("--samples", type=_samples, default=200,
+                   help=f"Monte-Carlo samples for robustness [plants], {_range_text(SAMPLES, '')} (default: 200)")
     p.add_argument("--seed", type=_nonnegative_int, default=1,
                    help="random seed of the Monte-Carlo samples (default: 1)")
 
@@ -202,8 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=_EPILOG)
     _add_params(p)
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
-    p.add_argument("--max-rate", dest="max_rate", type=float, default=100_000.0, metavar="HZ",
-                   help="top of the searched rate bracket [Hz] (default: 100000; the bottom is 50 Hz)")
+    p.add_argument("--max-rate", dest="max_rate", type=ranged(50.0, RATE_HZ[1], "Hz", above=True), default=100_000.0,
+                   metavar="HZ", help=f"top of the searched rate bracket [Hz], in {_interval(50.0, RATE_HZ[1], 'Hz', above=True)} "
+                                      "(default: 100000; the bottom is 50 Hz)")
     p.add_argument("--json", action="store_true", help="print JSON (keys in docs/simulation.md) (default: a table)")
 
     p = sub.add_parser("export-c", help="write a drop-in C controller package", epilog=_EPILOG)
@@ -212,12 +250,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (required; an existing one must be an earlier export)")
     p.add_argument("--precision", choices=("float", "double"), default="float",
                    help="C floating-point type (default: float)")
-    p.add_argument("--rate", type=_finite_positive, default=1000.0, metavar="HZ",
-                   help="control rate the controller is stepped at [Hz] (default: 1000)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
+                   help=f"control rate the controller is stepped at [Hz], {_range_text(RATE_HZ, 'Hz')} "
+                        "(default: 1000)")
     p.add_argument("--mode", choices=packaged_conventions().modes, default=None,
                    help="controller mode (default: lq_est, the designed mode; docs/design.md)")
-    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
-                   help="clamp the current to +-AMPS [A] (default: no limit)")
+    p.add_argument("--saturation", type=ranged(*SATURATION_A, "A"), default=None, metavar="AMPS",
+                   help=f"clamp the current to +-AMPS [A], {_range_text(SATURATION_A, 'A')} (default: no limit)")
     p.add_argument("--gains", choices=("design", "file"), default="design",
                    help="design: run `enuvo-gen design` at --rate (default); file: the gains in --params as "
                         "written (the paper's Section 6 gains without --params: the paper variants)")
@@ -229,12 +268,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("design", help="gains for the firmware rate: discrete LQR + placed velocity estimator",
                        epilog=_EPILOG)
     _add_params(p)
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                   help="controller rate [Hz] (default: 1000)")
-    p.add_argument("--u-max", type=float, default=1.0, metavar="A",
-                   help="current limit for Bryson's rule [A] (default: 1, assumed: the paper gives none)")
-    p.add_argument("--theta-max", type=float, default=5.0, metavar="DEG",
-                   help="tilt limit for Bryson's rule [deg] (default: 5)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
+                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000)")
+    p.add_argument("--u-max", type=ranged(*U_MAX_A, "A"), default=1.0, metavar="A",
+                   help=f"current limit for Bryson's rule [A], {_range_text(U_MAX_A, 'A')} (default: 1, assumed: "
+                        "the paper gives none)")
+    p.add_argument("--theta-max", type=ranged(*THETA_MAX_DEG, "deg"), default=5.0, metavar="DEG",
+                   help=f"tilt limit for Bryson's rule [deg], {_range_text(THETA_MAX_DEG, 'deg')} (default: 5)")
     p.add_argument("--out", metavar="FILE.toml", default=None,
                    help="write the parameter file with the designed gains (default: print it)")
     p.add_argument("--json", action="store_true",
@@ -304,7 +344,10 @@ def main(argv: "Sequence[str] | None" = None) -> int:
             # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
             # that says what is wrong; the results they concern are checked and reported.
             warnings.simplefilter("ignore", RuntimeWarning)
-            args = build_parser().parse_args(argv)
+            try:
+                args = build_parser().parse_args(argv)
+            except SystemExit as exc:   # --help, --version, or a bad option (one line, exit 2)
+                return exc.code if isinstance(exc.code, int) else 2
             _resolve_cache(args)
             status = _run(args)
             sys.stdout.flush()   # a closed pipe shows up here, inside the handler

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import __version__
 from .errors import UnstableError, UsageError
+from .quoting import shell_word, toml_string
 from .sim.linear import loop_matrix, spectral_radius, zoh
 
 if TYPE_CHECKING:
@@ -202,7 +203,7 @@ def design_command(params_path: "str | Path | None" = None, rate: float = DEFAUL
     """The ``enuvo-gen design`` command line that reproduces a design (for messages and READMEs)."""
     parts = ["enuvo-gen design"]
     if params_path is not None:
-        parts.append(f"--params {params_path}")
+        parts.append(f"--params {shell_word(str(params_path))}")
     parts += [f"--rate {rate:g}", f"--out {out}"]
     return " ".join(parts)
 
@@ -215,7 +216,7 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, (int, float)):
         return repr(float(v))
     if isinstance(v, str):
-        return json.dumps(v)           # a JSON string (ASCII, escaped) is a TOML basic string
+        return toml_string(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {v!r} as TOML")
@@ -261,7 +262,7 @@ def design_toml(d: "Design") -> str:
     from .params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
 
     params = d.params
-    src = Path(d.params_path).name if d.params_path else "enuvo-gen's paper.toml"
+    src = shell_word(Path(d.params_path).name) if d.params_path else "enuvo-gen's paper.toml"
     info = design_json(d)
     lines = [f"# Written by enuvo-gen {__version__} design at {d.rate:g} Hz (beyond the paper; docs/design.md).",
              f"# Reproduce with: {design_command(d.params_path, d.rate)}",

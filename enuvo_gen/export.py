@@ -17,6 +17,7 @@ from .conventions import packaged_conventions
 from .design import DesignLimits, design, design_json, design_toml
 from .design_check import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .errors import CompileError, UnstableError, UsageError
+from .quoting import shell_word
 
 if TYPE_CHECKING:
     import argparse
@@ -351,7 +352,7 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
 def _regenerate_command(config: ExportConfig) -> str:
     parts = ["enuvo-gen export-c --out DIR"]
     if config.params_path is not None:
-        parts.append(f"--params {Path(config.params_path).name}")
+        parts.append(f"--params {shell_word(Path(config.params_path).name)}")
     parts += [f"--precision {config.precision}", f"--rate {config.rate!r}", f"--mode {config.mode}",
               f"--gains {config.gains}"]
     if config.saturation is not None:

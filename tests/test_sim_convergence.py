@@ -179,7 +179,7 @@ def test_cli_simulate_continuous_json_carries_tolerances(capsys):
     assert isinstance(run["converged"], bool)
 
 
-@pytest.mark.parametrize("extra, message", [(["--rtol", "0"], "--rtol must be a positive number"),
+@pytest.mark.parametrize("extra, message", [(["--rtol", "0"], "argument --rtol: must be a"),
                                             (["--atol", "1e-9"], "--atol applies to continuous-time runs")])
 def test_cli_bad_tolerance_exit_2(capsys, extra, message):
     assert main(["simulate", "fig3", *extra] + (["--continuous"] if "0" in extra else [])) == 2

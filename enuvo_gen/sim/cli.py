@@ -33,6 +33,8 @@ CONVERGENCE_KEYS = {
 }
 
 
+#: Most controller samples one sampled-data simulate may take (--rate x --duration): about 25 s of work.
+MAX_SAMPLES = 10_000_000
 #: Figure formats --plot accepts (by file name suffix).
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -122,13 +124,14 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    scenario(args.scenario)  # an unknown name is refused before anything is loaded
-    _check_plot(args)
-    params = _params(args)
-    model = load_model(args.model)
-    _check_derived(model, params)
+    sc = scenario(args.scenario)  # an unknown name is refused before anything is loaded
+    # Every option is checked before any work (the parser holds each to its range; these are the combinations).
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise SimulationError(f"--duration must be a positive number of seconds, got {args.duration}")
+    samples = (sc.duration if args.duration is None else args.duration) * args.rate
+    if not args.continuous and samples > MAX_SAMPLES:
+        raise SimulationError(f"--rate {args.rate:g} x --duration {sc.duration if args.duration is None else args.duration:g}"
+                              f" is {samples:.3g} samples; at most {MAX_SAMPLES:.0e} (shorten --duration)")
     if args.saturation is not None and not (args.saturation > 0 and math.isfinite(args.saturation)):
         raise SimulationError(f"--saturation must be a positive number of amperes, got {args.saturation}")
     if args.saturation is not None and args.continuous:
@@ -139,6 +142,10 @@ def run_simulate(args: argparse.Namespace) -> int:
             raise SimulationError(f"--{name.replace('_', '-')} must be a positive number, got {v}")
         if v is not None and not args.continuous:
             raise SimulationError(f"--{name.replace('_', '-')} applies to continuous-time runs; add --continuous")
+    _check_plot(args)
+    params = _params(args)
+    model = load_model(args.model)
+    _check_derived(model, params)
     tol = {k: getattr(args, k) for k in ("rtol", "atol", "sgn_width") if getattr(args, k, None) is not None}
     options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation, **tol)
     sc, checked = simulate_scenario_checked(model, args.scenario, options, args.duration, params)
