@@ -24,6 +24,7 @@ import os
 import platform
 import stat
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Collection, Iterator
 from typing import Any
@@ -52,8 +53,9 @@ _OURS_MAX_BYTES = 32 << 20
 LOCK_TAG = ".enuvo-lock"
 #: How long a run waits for another run writing the same target before it refuses [s].
 LOCK_WAIT_S = 300.0
-#: Locks this process holds: lock path -> (fd, depth); a nested acquire of the same path is re-entrant.
-_HELD: dict[str, list[int]] = {}
+#: Locks this thread holds: lock path -> [fd, depth]; a nested acquire of the same path is re-entrant (another
+#: thread takes the lock through its own open file, so threads exclude each other as processes do).
+_THREAD = threading.local()
 
 _AT_FDCWD = -100
 _RENAME_EXCHANGE = 2
@@ -160,12 +162,13 @@ def output_lock(out: Path, option: str = "--out", wait: float | None = None) -> 
     """
     path = lock_path(out)
     key = str(path)
-    if key in _HELD:
-        _HELD[key][1] += 1
+    held: dict[str, list[int]] = _THREAD.__dict__.setdefault("held", {})
+    if key in held:
+        held[key][1] += 1
         try:
             yield True
         finally:
-            _HELD[key][1] -= 1
+            held[key][1] -= 1
         return
     limit = LOCK_WAIT_S if wait is None else wait
     deadline = time.monotonic() + limit
@@ -184,11 +187,11 @@ def output_lock(out: Path, option: str = "--out", wait: float | None = None) -> 
     if fd is None:
         yield False
         return
-    _HELD[key] = [fd, 1]
+    held[key] = [fd, 1]
     try:
         yield True
     finally:
-        del _HELD[key]
+        del held[key]
         try:
             os.unlink(path)   # while still holding it: a waiter then retries on a fresh file
         except OSError:

@@ -204,8 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--duration", type=ranged(*DURATION_S, "s", above=True), default=None, metavar="S",
-                   help=f"simulated time [s], in {_interval(*DURATION_S, 's', above=True)}; --rate x --duration at most "
-                        "10^7 samples (default: the scenario's, as in the paper)")
+                   help=f"simulated time [s], in {_interval(*DURATION_S, 's', above=True)} (default: the scenario's, "
+                        "as in the paper)")
     p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
                    help=f"controller sampling rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000)")
     p.add_argument("--continuous", action="store_true",

@@ -4,14 +4,23 @@ Each must exit 2 with exactly one stderr line that names the key or path, no tra
 every output folder and file byte-identical and no debris; a bad parameter file is refused before any
 derivation work (file-level probes) or before any verification or code generation (derived probes).
 Runs in-process through ``enuvo_gen.cli.main``; a few run through the real entry point as subprocesses.
+
+Probe classes (issue 17): bad parameter files and options (including every numeric option's range), FIFO and
+devices, a user's picture (also through a symbolic link), model-folder tampering (cli_probes.toml);
+templates (sandbox escape, 1/0, not UTF-8, self-extending, undefined); ownership and permissions of the
+cache; injection of a file name into the exported build files; N concurrent writers; signals at several
+points (slow). tests/test_trust_*.py hold the unit tests of each protection.
 """
 import importlib
 import os
 import pkgutil
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import threading
+import time
 import tomllib
 from pathlib import Path
 
@@ -100,9 +109,34 @@ def places(tmp_path_factory):
     (root / "large").mkdir()
     for name, (text, _, _) in LARGE.items():
         (root / "large" / f"{name}.toml").write_text(text)
+    devices = root / "devices"
+    devices.mkdir()
+    os.mkfifo(devices / "p.toml")
+    os.mkfifo(devices / "pipe.png")
+    pictures = root / "pictures"
+    pictures.mkdir()
+    (pictures / "holiday.png").write_bytes(_USER_PNG)
+    (pictures / "link.png").symlink_to(pictures / "holiday.png")
+    models = {}
+    for name in ("tampered", "swapped", "bad_manifest"):
+        models[name] = root / name
+        shutil.copytree(REPO_ROOT / "generated", models[name])
+    cfg = models["tampered"] / "controller_config.json"
+    text = cfg.read_text()
+    first = text.index('"gains": [') + len('"gains": [')
+    cfg.write_text(text[:first] + "1" + text[first:])   # a hand edit of one gain: 19.08 -> 119.08
+    shutil.copy(models["swapped"] / "casadi" / "reduced.casadi", models["swapped"] / "casadi" / "wheel_term.casadi")
+    (models["bad_manifest"] / "manifest.json").write_text("{ not json")
     return {"root": root, "gen": gen, "gen_notes": gen_notes, "export": export, "report": report,
             "userdir": userdir, "file": root / "f.txt", "emptydir": root / "emptydir", "pngdir": root / "plots.png",
-            "missing": root / "missing", "scratch": root / "scratch"}
+            "missing": root / "missing", "scratch": root / "scratch", "fifo": devices / "p.toml",
+            "fifo_png": devices / "pipe.png", "holiday": pictures / "holiday.png",
+            "holiday_link": pictures / "link.png", **models}
+
+
+#: A user's 1x1 PNG without enuvo-gen's signature.
+_USER_PNG = bytes.fromhex("89504e470d0a1a0a0000000d49484452000000010000000108000000003a7e9b55"
+                          "0000000a49444154789c63600000000200017e21bc330000000049454e44ae426082")
 
 
 def _snapshot(places):
@@ -255,3 +289,171 @@ def test_read_only_file_system_gives_one_line(tmp_path):
     for command, line in zip(("generate", "export-c", "report"), lines):
         assert line.startswith(f"enuvo-gen {command}: error: --out {ro}/"), line
         assert "read-only" in line, line
+
+
+# --- templates: sandboxed, every failure one line, exit 2, the generation untouched --------------------------
+
+TEMPLATE_PROBES = {
+    "sandbox escape": ('{{ cycler.__init__.__globals__.os.system("touch {pwned}") }}', "refused by the sandbox"),
+    "escape through a string": ("{{ ''.__class__.__mro__[1].__subclasses__() }}", "refused by the sandbox"),
+    "division by zero": ("{{ 1/0 }}", "ZeroDivisionError: division by zero"),
+    "extends itself": ('{% extends "controller.c.jinja" %}', "extends or includes itself"),
+    "includes itself": ('{% include "controller.c.jinja" %}', "extends or includes itself"),
+    "undefined name": ("{{ no_such_name }}", "'no_such_name' is undefined"),
+    "syntax error": ("{% for %}", "line 1: "),
+    "not UTF-8": (b"\xff\xfe{{ x }}", r"not UTF-8 text \(byte 0\)"),
+}
+
+
+@pytest.mark.parametrize("probe", sorted(TEMPLATE_PROBES))
+def test_template_probes(places, capfd, tmp_path, probe):
+    text, expected = TEMPLATE_PROBES[probe]
+    pwned = tmp_path / "pwned"
+    folder = tmp_path / "templates"
+    folder.mkdir()
+    blob = text if isinstance(text, bytes) else text.replace("{pwned}", str(pwned)).encode()
+    (folder / "controller.c.jinja").write_bytes(blob)
+    before = _snapshot(places)
+    rc = main(["generate", "--out", str(places["gen"]), "--templates", str(folder)])
+    out, err = capfd.readouterr()
+    _assert_one_line(rc, out, err, "template controller.c.jinja.*" + expected, "generate")
+    assert not pwned.exists()
+    assert _snapshot(places) == before and _debris(places["root"]) == []
+
+
+# --- ownership and permissions: a cache others can write is not used (one warning line, the run goes on) --------
+
+class _Planted:
+    def __init__(self, flag):
+        self.flag = flag
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.flag}",))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["mode 0777", "other owner"])
+def test_untrusted_cache_is_not_used(tmp_path, capfd, how):
+    import hashlib
+    import pickle
+
+    from enuvo_gen.cache import CACHE_MAGIC, SymbolicCache
+
+    folder = tmp_path / "cache"
+    folder.mkdir()
+    flag = tmp_path / "ran"
+    cache = SymbolicCache(folder)
+    payload = pickle.dumps({"key": cache.key, "value": _Planted(flag)})
+    cache.path("model").write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+    if how == "mode 0777":
+        os.chmod(folder, 0o777)
+    else:
+        os.chown(folder, 65534, 65534)
+    rc = main(["derive", "--json", "--cache-dir", str(folder)])
+    out, err = capfd.readouterr()
+    assert rc == 0 and out.startswith("{")
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("enuvo-gen derive: warning: cache ") and "without the cache" in lines[0]
+    assert not flag.exists() and sorted(p.name for p in folder.iterdir()) == [cache.path("model").name]
+
+
+# --- injection: a file name never becomes a Makefile/CMake directive, a C comment's end or TOML ---------------
+
+INJECTED_NAME = "x*\nall:\n\ttouch pwned\n# \\"
+
+
+@pytest.mark.slow
+def test_file_name_injection(tmp_path):
+    from enuvo_gen.design import design, design_toml
+    from enuvo_gen.export import ExportConfig, export_context
+    from enuvo_gen.codegen.jinja_env import render_template
+
+    folder = tmp_path / "x*"
+    folder.mkdir()
+    params = folder / "evil\nall:\n\ttouch pwned\n#.toml"
+    params.write_text(PAPER)
+    text = design_toml(design(str(params)))
+    data = tomllib.loads(text)                       # the written TOML is TOML, and says where it came from
+    assert data["design"]["source_parameter_file"] == str(params)
+    design_file = tmp_path / "d.toml"
+    design_file.write_text(text)
+    assert main(["params", "--params", str(design_file)]) == 0
+    context = export_context(ExportConfig(params_path=str(params)))
+    for template in ("export/Makefile.jinja", "export/CMakeLists.txt.jinja", "export/main.c.jinja"):
+        rendered = render_template(template, context)
+        assert "touch pwned" not in rendered and "\nall:" not in rendered, template
+    makefile = tmp_path / "Makefile"
+    makefile.write_text(render_template("export/Makefile.jinja", context))
+    done = subprocess.run(["make", "-n", "-f", str(makefile), "all"], cwd=tmp_path, capture_output=True, text=True)
+    assert "touch pwned" not in done.stdout
+    main_c = render_template("export/main.c.jinja", context)
+    comment = main_c[main_c.index("/*"):main_c.index("*/") + 2]
+    assert "Regenerate with" in comment             # the first comment is not closed early
+
+
+# --- concurrency: N writers into one folder give one complete generation, no debris -------------------------
+
+def test_concurrent_writers(tmp_path):
+    from enuvo_gen import atomic
+
+    out = tmp_path / "gen"
+    errors = []
+
+    def writer(tag):
+        def fill(w):
+            for k in range(5):
+                w.write(f"f{k}.txt", tag.encode())
+                time.sleep(0.01)
+            w.write("m.json", b'{"generator": "enuvo-gen", "files": ["f0.txt", "f1.txt", "f2.txt", "f3.txt", '
+                              b'"f4.txt"]}\n')
+        try:
+            atomic.replace_folder(out, "m.json", fill, "a test folder")
+        except Exception as exc:   # noqa: BLE001 - collected and asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer, args=(f"run{j}",)) for j in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    tags = {(out / f"f{k}.txt").read_text() for k in range(5)}
+    assert len(tags) == 1                                          # one complete generation, not a mixture
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gen"]  # no staging, no lock file left
+
+
+# --- signals at several points: one line, 130/143, nothing half-written, the next run cleans up ------------------
+
+SIGNAL_RUNS = [
+    ("generate", signal.SIGINT, 1.5), ("generate", signal.SIGTERM, 4.0),
+    ("simulate", signal.SIGINT, 1.0), ("simulate", signal.SIGTERM, 3.0),
+    ("export-c", signal.SIGTERM, 2.0), ("export-c", signal.SIGINT, 6.0),
+]
+
+
+def _signal_argv(command, root):
+    return {"generate": ["generate", "--out", str(root / "gen"), "--no-cache"],
+            "simulate": ["simulate", "fig5", "--continuous", "--plot", str(root / "fig5.png")],
+            "export-c": ["export-c", "--out", str(root / "export"), "--no-cache"]}[command]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command, signum, delay", SIGNAL_RUNS,
+                         ids=[f"{c}-{signal.Signals(s).name}-{d:g}s" for c, s, d in SIGNAL_RUNS])
+def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, delay):
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "xdg"))   # the simulator compiles while we signal
+    proc = subprocess.Popen([sys.executable, "-m", "enuvo_gen", *_signal_argv(command, tmp_path)], cwd=tmp_path,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0:
+        pytest.skip(f"{command} finished within {delay} s")
+    assert proc.returncode == 128 + signum, err
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert re.match(rf"enuvo-gen {command}: (interrupted \(Ctrl-C\)|terminated \(SIGTERM\))", err)
+    leftovers = [p.name for p in tmp_path.iterdir() if ".enuvo-" in p.name]
+    builds = list((tmp_path / "xdg").rglob(".build-*")) if (tmp_path / "xdg").exists() else []
+    assert leftovers == [] and builds == []
+    assert not (tmp_path / "fig5.png").exists() and not (tmp_path / "gen").exists() \
+        and not (tmp_path / "export").exists()

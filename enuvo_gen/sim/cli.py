@@ -33,8 +33,6 @@ CONVERGENCE_KEYS = {
 }
 
 
-#: Most controller samples one sampled-data simulate may take (--rate x --duration): about 25 s of work.
-MAX_SAMPLES = 10_000_000
 #: Figure formats --plot accepts (by file name suffix).
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -124,14 +122,10 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    sc = scenario(args.scenario)  # an unknown name is refused before anything is loaded
+    scenario(args.scenario)  # an unknown name is refused before anything is loaded
     # Every option is checked before any work (the parser holds each to its range; these are the combinations).
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise SimulationError(f"--duration must be a positive number of seconds, got {args.duration}")
-    samples = (sc.duration if args.duration is None else args.duration) * args.rate
-    if not args.continuous and samples > MAX_SAMPLES:
-        raise SimulationError(f"--rate {args.rate:g} x --duration {sc.duration if args.duration is None else args.duration:g}"
-                              f" is {samples:.3g} samples; at most {MAX_SAMPLES:.0e} (shorten --duration)")
     if args.saturation is not None and not (args.saturation > 0 and math.isfinite(args.saturation)):
         raise SimulationError(f"--saturation must be a positive number of amperes, got {args.saturation}")
     if args.saturation is not None and args.continuous:
