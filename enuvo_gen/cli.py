@@ -315,6 +315,12 @@ def _report_cache(args: argparse.Namespace) -> None:
         print(f"cache: {name}: {event} ({cache.path(name)})", file=sys.stderr)
 
 
+def _no_convergence(exc: Exception) -> bool:
+    """True for mpmath's NoConvergence (SymPy's nroots on a badly scaled model, e.g. a = 1e30)."""
+    mpmath = sys.modules.get("mpmath")
+    return mpmath is not None and isinstance(exc, mpmath.libmp.NoConvergence)
+
+
 def _run(args: argparse.Namespace) -> int:
     module_name, func_name = COMMANDS[args.command].split(":")
     try:
@@ -329,6 +335,14 @@ def _run(args: argparse.Namespace) -> int:
     except OSError as exc:  # a file-system failure no command anticipated: the path and the reason
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"enuvo-gen {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        status = 2
+    except Exception as exc:  # noqa: BLE001 - only mpmath's NoConvergence is handled, the rest re-raised
+        if not _no_convergence(exc):
+            raise
+        source = getattr(args, "params", None) or "the parameter values"
+        print(f"enuvo-gen {args.command}: error: {source}: the closed-loop poles of the derived model do not "
+              "converge numerically for these values (mpmath NoConvergence); check the magnitudes of the "
+              "parameters", file=sys.stderr)
         status = 2
     _report_cache(args)
     return status

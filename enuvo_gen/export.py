@@ -5,6 +5,7 @@ import math
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -272,6 +273,10 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
             cmd = [cc, "-std=c99", "-O2", *flags, "-fstack-usage", "-c", str(folder / _C_NAMES["controller_c"]),
                    "-o", str(obj)]
             done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
+            if done.returncode != 0 and cc != "gcc":   # an optional cross compiler without its C library
+                print(f"enuvo-gen export-c: note: {cc} cannot compile the controller (is its C library "
+                      f"installed?); the {target} size measurement is skipped", file=sys.stderr)
+                continue
             if done.returncode != 0:
                 raise CompileError(f"{cc} failed on the exported controller", done.stderr)
             version = subprocess.run([cc, "-dumpversion"], capture_output=True, text=True).stdout.strip()

@@ -381,7 +381,7 @@ def test_file_name_injection(tmp_path):
     context = export_context(ExportConfig(params_path=str(params)))
     for template in ("export/Makefile.jinja", "export/CMakeLists.txt.jinja", "export/main.c.jinja"):
         rendered = render_template(template, context)
-        assert "touch pwned" not in rendered and "\nall:" not in rendered, template
+        assert "touch pwned" not in rendered and "\n\ttouch" not in rendered, template
     makefile = tmp_path / "Makefile"
     makefile.write_text(render_template("export/Makefile.jinja", context))
     done = subprocess.run(["make", "-n", "-f", str(makefile), "all"], cwd=tmp_path, capture_output=True, text=True)
@@ -457,3 +457,16 @@ def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, del
     assert leftovers == [] and builds == []
     assert not (tmp_path / "fig5.png").exists() and not (tmp_path / "gen").exists() \
         and not (tmp_path / "export").exists()
+
+
+# --- a value that passes every file check but makes SymPy's root finder fail: one line, exit 2 ----------------
+
+@pytest.mark.slow
+def test_no_convergence_gives_one_line(tmp_path, capfd):
+    params = tmp_path / "a_1e30.toml"
+    params.write_text(re.sub(r"(?m)^a   = \{ value = [^,]*", "a   = { value = 1e30", PAPER))
+    assert "value = 1e30" in params.read_text()
+    rc = main(["generate", "--params", str(params), "--out", str(tmp_path / "gen")])
+    out, err = capfd.readouterr()
+    _assert_one_line(rc, out, err, "a_1e30.toml: the closed-loop poles .* do not converge", "generate")
+    assert not (tmp_path / "gen").exists()
