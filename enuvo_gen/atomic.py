@@ -463,6 +463,8 @@ def _fsync_dir(path: Path) -> None:
 
 def _os_error(option: str, out: Path, exc: OSError) -> OutputError:
     where = exc.filename or out
+    if STAGING_TAG in str(where) or OLD_TAG in str(where) or LOCK_TAG in str(where):
+        where = out   # name the user's target, never our temporary beside it
     return OutputError(f"{option} {out}: cannot write {where}: {exc.strerror or exc}")
 
 
