@@ -219,11 +219,17 @@ def test_dead_build_folders_removed_live_ones_kept(tmp_path, fresh_loads):
         build.mkdir()
         (build / "lock").write_text("")
         (build / "cc123.s").write_text("compiler temporary")
+    legacy, young = cache / "tmpab12cd", cache / f"{sim_compile.BUILD_PREFIX}young"
+    for build in (legacy, young):
+        build.mkdir()
+        (build / "cc456.s").write_text("compiler temporary")
+    os.utime(legacy, (1e9, 1e9))   # an earlier version's build folder, long dead
     fd = os.open(live / "lock", os.O_RDWR)
     fcntl.flock(fd, fcntl.LOCK_EX)
     try:
         sim_compile.compiled(_function(5.0), cache)
         assert not dead.exists() and (live / "cc123.s").exists()
+        assert not legacy.exists() and young.exists()   # unlocked but young: maybe just created, left alone
     finally:
         os.close(fd)
 

@@ -34,6 +34,8 @@ BUILD_PREFIX = ".build-"
 RECORD_SUFFIX = ".sha256"
 #: Largest library loaded (the real ones are tens of kB).
 MAX_LIBRARY_BYTES = 64 << 20
+#: Build folders of earlier versions (``tempfile`` names, no lock): removed once old enough.
+_LEGACY_PREFIX = "tmp"
 #: A build folder without its lock file (killed before it took it) older than this is dead [s].
 _UNLOCKED_BUILD_AGE_S = 600.0
 
@@ -88,14 +90,14 @@ def _lock_fd(path: Path, blocking: bool) -> int | None:
 def _remove_dead_builds(cache: Path) -> None:
     """Remove the build folders of killed runs: those whose lock nobody holds (never a live build's)."""
     try:
-        entries = [p for p in cache.iterdir() if p.name.startswith(BUILD_PREFIX) and p.is_dir()
+        entries = [p for p in cache.iterdir() if p.name.startswith((BUILD_PREFIX, _LEGACY_PREFIX)) and p.is_dir()
                    and not p.is_symlink()]
     except OSError:
         return
     for build in entries:
         lock = build / "lock"
         try:
-            if not lock.exists():
+            if not lock.exists():   # killed before it locked, or left by enuvo-gen before builds were locked
                 if time.time() - build.stat().st_mtime > _UNLOCKED_BUILD_AGE_S:
                     shutil.rmtree(build, ignore_errors=True)
                 continue
