@@ -2,9 +2,12 @@
 import argparse
 import importlib
 import math
+import fcntl
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -348,13 +351,66 @@ def _run(args: argparse.Namespace) -> int:
     return status
 
 
+#: Name prefix of the private temporary folder of one run (TMPDIR of every compiler it starts).
+_TMP_PREFIX = "enuvo-gen-tmp-"
+
+
+def _remove_dead_tmpdirs(base: str) -> None:
+    """Remove the private temporary folders of runs that were killed (their lock is free)."""
+    try:
+        entries = [e for e in os.scandir(base) if e.name.startswith(_TMP_PREFIX) and e.is_dir(follow_symlinks=False)]
+    except OSError:
+        return
+    for entry in entries:
+        try:
+            if os.stat(entry.path).st_uid != os.geteuid():
+                continue
+            fd = os.open(os.path.join(entry.path, "lock"), os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        shutil.rmtree(entry.path, ignore_errors=True)
+        os.close(fd)
+
+
+@contextmanager
+def _private_tmpdir() -> Iterator[None]:
+    """One private, locked temporary folder per run: TMPDIR of the compilers it starts (their ``cc*.s``) and
+    Python's tempfile folder; removed at the end, also after Ctrl-C/SIGTERM, and by the next run after a kill."""
+    base = tempfile.gettempdir()
+    _remove_dead_tmpdirs(base)
+    try:
+        folder = tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=base)
+        fd = os.open(os.path.join(folder, "lock"), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        fcntl.flock(fd, fcntl.LOCK_EX)
+    except OSError:   # no usable temporary folder: run with the system's
+        yield
+        return
+    saved = os.environ.get("TMPDIR"), tempfile.tempdir
+    os.environ["TMPDIR"], tempfile.tempdir = folder, folder
+    try:
+        yield
+    finally:
+        if saved[0] is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved[0]
+        tempfile.tempdir = saved[1]
+        shutil.rmtree(folder, ignore_errors=True)
+        os.close(fd)
+
+
 def main(argv: "Sequence[str] | None" = None) -> int:
     """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr.
 
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.
     """
     try:
-        with _signals_end_cleanly(), warnings.catch_warnings():
+        with _signals_end_cleanly(), warnings.catch_warnings(), _private_tmpdir():
             # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
             # that says what is wrong; the results they concern are checked and reported.
             warnings.simplefilter("ignore", RuntimeWarning)

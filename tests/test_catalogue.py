@@ -441,7 +441,10 @@ def _signal_argv(command, root):
 @pytest.mark.parametrize("command, signum, delay", SIGNAL_RUNS,
                          ids=[f"{c}-{signal.Signals(s).name}-{d:g}s" for c, s, d in SIGNAL_RUNS])
 def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, delay):
-    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "xdg"))   # the simulator compiles while we signal
+    systmp = tmp_path / "systmp"   # the system's temporary folder: the compilers' cc*.s must not stay there
+    systmp.mkdir()
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "xdg"),   # the simulator compiles while we signal
+               TMPDIR=str(systmp))
     proc = subprocess.Popen([sys.executable, "-m", "enuvo_gen", *_signal_argv(command, tmp_path)], cwd=tmp_path,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
@@ -457,6 +460,24 @@ def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, del
     assert leftovers == [] and builds == []
     assert not (tmp_path / "fig5.png").exists() and not (tmp_path / "gen").exists() \
         and not (tmp_path / "export").exists()
+    assert os.listdir(systmp) == []
+
+
+@pytest.mark.slow
+def test_after_sigkill_the_next_run_removes_the_temporaries(tmp_path):
+    systmp = tmp_path / "systmp"
+    systmp.mkdir()
+    env = dict(os.environ, TMPDIR=str(systmp), XDG_CACHE_HOME=str(tmp_path / "xdg"))
+    proc = subprocess.Popen([sys.executable, "-m", "enuvo_gen", "export-c", "--out", str(tmp_path / "export")],
+                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(4.0)
+    proc.kill()
+    proc.wait()
+    assert [p.name for p in systmp.iterdir() if p.name.startswith("enuvo-gen-tmp-")], "nothing to clean up"
+    done = subprocess.run([sys.executable, "-m", "enuvo_gen", "params"], cwd=tmp_path, env=env, capture_output=True)
+    assert done.returncode == 0
+    assert os.listdir(systmp) == []
+    assert not (tmp_path / "export").exists() and [p for p in tmp_path.iterdir() if ".enuvo-" in p.name] == []
 
 
 # --- a value that passes every file check but makes SymPy's root finder fail: one line, exit 2 ----------------

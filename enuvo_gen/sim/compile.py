@@ -143,10 +143,10 @@ def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
 
 def _scratch_dir() -> Path:
     """A private folder for this process's libraries, removed at exit (used when the cache is not private)."""
-    if not _SCRATCH:
+    if not _SCRATCH or not _SCRATCH[-1].is_dir():   # (a run's temporary folder may have been removed)
         _SCRATCH.append(Path(tempfile.mkdtemp(prefix="enuvo-gen-sim-")))
-        atexit.register(shutil.rmtree, _SCRATCH[0], True)
-    return _SCRATCH[0]
+        atexit.register(shutil.rmtree, _SCRATCH[-1], True)
+    return _SCRATCH[-1]
 
 
 def compiled(function: ca.Function, cache_dir: str | Path | None = None, compiler: str | None = None) -> ca.Function:
