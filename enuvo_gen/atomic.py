@@ -22,6 +22,7 @@ import fcntl
 import json
 import os
 import platform
+import shutil
 import stat
 import tempfile
 import threading
@@ -34,7 +35,8 @@ from .errors import OutputError
 
 __all__ = ["fault_hook", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
-           "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path"]
+           "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path", "flock_fd",
+           "remove_dead_folders"]
 
 #: Test-only fault injection: when set, called with the name of every point of a replace
 #: ("wrote <file>", "staged", "exchanged", "renamed old", "swapped", "removed <entry>"). None in normal use.
@@ -128,22 +130,61 @@ def lock_path(out: Path) -> Path:
     return out.parent / f".{out.name}{LOCK_TAG}"
 
 
+def flock_fd(path: Path, blocking: bool = False, create: bool = True) -> int | None:
+    """An fd holding ``flock(LOCK_EX)`` on the file ``path`` (created 0600 when ``create``), or None when
+    another process holds it and not ``blocking``. Raises OSError when it cannot be opened."""
+    flags = os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC | (os.O_CREAT if create else 0)
+    fd = os.open(path, flags, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def remove_dead_folders(parent: Path, prefixes: tuple[str, ...], unlocked_age_s: float) -> None:
+    """Remove the folders ``parent/<prefix>*`` of runs that died: those whose file ``lock`` nobody holds.
+
+    A live run holds its folder's lock for the folder's whole life, so such a folder is never removed. A
+    folder without a lock file (killed before it took one, or left by an earlier version) is removed once
+    its modification time is ``unlocked_age_s`` old. Folders of other users are left alone.
+    """
+    try:
+        entries = [Path(e.path) for e in os.scandir(parent)
+                   if e.name.startswith(prefixes) and e.is_dir(follow_symlinks=False)]
+    except OSError:
+        return
+    for folder in entries:
+        try:
+            st = os.stat(folder)
+            if st.st_uid != os.geteuid():
+                continue
+            if not os.path.lexists(folder / "lock"):
+                if time.time() - st.st_mtime > unlocked_age_s:
+                    shutil.rmtree(folder, ignore_errors=True)
+                continue
+            fd = flock_fd(folder / "lock", create=False)
+        except OSError:
+            continue
+        if fd is not None:
+            shutil.rmtree(folder, ignore_errors=True)
+            os.close(fd)
+
+
 def _try_lock(path: Path) -> int | None:
-    """An fd holding ``flock(LOCK_EX)`` on the lock file ``path``, or None when another run holds it.
+    """An fd holding the lock file ``path``, or None when another run holds it.
 
     The lock is on the file that is at ``path`` once it is held (a holder that finished may have removed
     the file it locked, so a lock on an unlinked file is retried on the new one).
     """
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
+        fd = flock_fd(path)
+        if fd is None:
             return None
-        except BaseException:
-            os.close(fd)
-            raise
         try:
             same = os.path.samestat(os.fstat(fd), os.stat(path, follow_symlinks=False))
         except FileNotFoundError:

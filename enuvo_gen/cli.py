@@ -2,7 +2,6 @@
 import argparse
 import importlib
 import math
-import fcntl
 import os
 import shutil
 import signal
@@ -11,6 +10,7 @@ import tempfile
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from types import FrameType
 from typing import NoReturn
 
@@ -353,40 +353,21 @@ def _run(args: argparse.Namespace) -> int:
 
 #: Name prefix of the private temporary folder of one run (TMPDIR of every compiler it starts).
 _TMP_PREFIX = "enuvo-gen-tmp-"
-
-
-def _remove_dead_tmpdirs(base: str) -> None:
-    """Remove the private temporary folders of runs that were killed (their lock is free)."""
-    try:
-        entries = [e for e in os.scandir(base) if e.name.startswith(_TMP_PREFIX) and e.is_dir(follow_symlinks=False)]
-    except OSError:
-        return
-    for entry in entries:
-        try:
-            if os.stat(entry.path).st_uid != os.geteuid():
-                continue
-            fd = os.open(os.path.join(entry.path, "lock"), os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            continue
-        shutil.rmtree(entry.path, ignore_errors=True)
-        os.close(fd)
+#: Such a folder without its lock file (killed between creating it and locking it) is dead after [s].
+_UNLOCKED_TMP_AGE_S = 600.0
 
 
 @contextmanager
 def _private_tmpdir() -> Iterator[None]:
     """One private, locked temporary folder per run: TMPDIR of the compilers it starts (their ``cc*.s``) and
     Python's tempfile folder; removed at the end, also after Ctrl-C/SIGTERM, and by the next run after a kill."""
+    from .atomic import flock_fd, remove_dead_folders
+
     base = tempfile.gettempdir()
-    _remove_dead_tmpdirs(base)
+    remove_dead_folders(Path(base), (_TMP_PREFIX,), _UNLOCKED_TMP_AGE_S)
     try:
         folder = tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=base)
-        fd = os.open(os.path.join(folder, "lock"), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
-        fcntl.flock(fd, fcntl.LOCK_EX)
+        fd = flock_fd(Path(folder) / "lock", blocking=True)
     except OSError:   # no usable temporary folder: run with the system's
         yield
         return
@@ -401,7 +382,8 @@ def _private_tmpdir() -> Iterator[None]:
             os.environ["TMPDIR"] = saved[0]
         tempfile.tempdir = saved[1]
         shutil.rmtree(folder, ignore_errors=True)
-        os.close(fd)
+        if fd is not None:
+            os.close(fd)
 
 
 def main(argv: "Sequence[str] | None" = None) -> int:

@@ -425,7 +425,7 @@ def test_concurrent_writers(tmp_path):
 # --- signals at several points: one line, 130/143, nothing half-written, the next run cleans up ------------------
 
 SIGNAL_RUNS = [
-    ("generate", signal.SIGINT, 1.5), ("generate", signal.SIGTERM, 4.0),
+    ("generate", signal.SIGINT, 1.5), ("generate", signal.SIGTERM, 2.5),
     ("simulate", signal.SIGINT, 1.0), ("simulate", signal.SIGTERM, 3.0),
     ("export-c", signal.SIGTERM, 2.0), ("export-c", signal.SIGINT, 6.0),
 ]

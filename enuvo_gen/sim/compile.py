@@ -10,19 +10,18 @@ locked (flock) while it lives, with the compiler's TMPDIR pointed into it; the n
 folders whose lock nobody holds (left by a killed run).
 """
 import atexit
-import fcntl
 import hashlib
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import casadi as ca
 from typing import Any
 
+from enuvo_gen.atomic import flock_fd, remove_dead_folders
 from enuvo_gen.errors import CompileError
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
@@ -77,36 +76,9 @@ def library_problem(lib: Path) -> str | None:
     return None
 
 
-def _lock_fd(path: Path, blocking: bool) -> int | None:
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
-    except BlockingIOError:
-        os.close(fd)
-        return None
-    return fd
-
-
 def _remove_dead_builds(cache: Path) -> None:
     """Remove the build folders of killed runs: those whose lock nobody holds (never a live build's)."""
-    try:
-        entries = [p for p in cache.iterdir() if p.name.startswith((BUILD_PREFIX, _LEGACY_PREFIX)) and p.is_dir()
-                   and not p.is_symlink()]
-    except OSError:
-        return
-    for build in entries:
-        lock = build / "lock"
-        try:
-            if not lock.exists():   # killed before it locked, or left by enuvo-gen before builds were locked
-                if time.time() - build.stat().st_mtime > _UNLOCKED_BUILD_AGE_S:
-                    shutil.rmtree(build, ignore_errors=True)
-                continue
-            fd = _lock_fd(lock, blocking=False)
-        except OSError:
-            continue
-        if fd is not None:
-            shutil.rmtree(build, ignore_errors=True)
-            os.close(fd)
+    remove_dead_folders(cache, (BUILD_PREFIX, _LEGACY_PREFIX), _UNLOCKED_BUILD_AGE_S)
 
 
 def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
@@ -116,7 +88,7 @@ def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
         raise CompileError("no C compiler found (cc, gcc or clang)")
     name = function.name()
     build = Path(tempfile.mkdtemp(prefix=BUILD_PREFIX, dir=lib.parent))
-    fd = _lock_fd(build / "lock", blocking=True)
+    fd = flock_fd(build / "lock", blocking=True)
     try:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         gen.add(function)
