@@ -3,11 +3,14 @@ import argparse
 import importlib
 import math
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from types import FrameType
 from typing import NoReturn
 
@@ -16,7 +19,7 @@ from .conventions import packaged_conventions
 from .errors import EnuvoError
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
-           "Terminated"]
+           "Terminated", "ranged"]
 
 #: command -> "module:function"; each function takes the parsed args and returns an exit code.
 # Modules are imported only for the command that runs (`enuvo-gen params` never imports SymPy).
@@ -86,7 +89,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _finite_positive(text: str) -> float:
-    """A finite positive float (argparse type of export-c's --rate and --saturation)."""
+    """A finite positive float."""
     try:
         value = float(text)
     except ValueError:
@@ -94,6 +97,39 @@ def _finite_positive(text: str) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a finite positive number, not {text!r}")
     return value
+
+
+def ranged(low: float, high: float, unit: str, above: bool = False) -> "Callable[[str], float]":
+    """argparse type: a float from ``low`` to ``high`` (``above``: strictly above ``low``), checked before any
+    work, so that no option can make a command run for hours (ranges: README, "Option ranges")."""
+    def parse(text: str) -> float:
+        value = _finite_positive(text)
+        if not (low < value if above else low <= value) or value > high:
+            raise argparse.ArgumentTypeError(f"must be a number in {_interval(low, high, unit, above)}, not {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+#: Ranges of the numeric options [low, high], enforced by the parser (and listed in each option's help).
+RATE_HZ = (1.0, 100_000.0)
+DURATION_S = (0.0, 100.0)
+SATURATION_A = (1e-3, 1e4)
+RTOL = (1e-10, 1e-2)
+ATOL = (1e-12, 1e-3)
+SGN_WIDTH_RAD = (1e-7, 1e-1)
+U_MAX_A = (1e-3, 1e3)
+THETA_MAX_DEG = (0.01, 89.0)
+SAMPLES = (1, 2000)
+
+
+def _interval(low: float, high: float, unit: str, above: bool = False) -> str:
+    return f"{'(' if above else '['}{low:g}, {high:g}]{' ' + unit if unit else ''}"
+
+
+def _range_text(bounds: "tuple[float, float]", unit: str) -> str:
+    return f"in {_interval(*bounds, unit)}"
 
 
 def _nonnegative_int(text: str) -> int:
@@ -106,10 +142,10 @@ def _nonnegative_int(text: str) -> int:
     return value
 
 
-def _positive_int(text: str) -> int:
+def _samples(text: str) -> int:
     value = _nonnegative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, not {text!r}")
+    if not SAMPLES[0] <= value <= SAMPLES[1]:
+        raise argparse.ArgumentTypeError(f"must be a whole number from {SAMPLES[0]} to {SAMPLES[1]}, not {text!r}")
     return value
 
 
@@ -186,21 +222,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated time [s] (default: the scenario's, as in the paper)")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                   help="controller sampling rate [Hz] (default: 1000)")
+    p.add_argument("--duration", type=ranged(*DURATION_S, "s", above=True), default=None, metavar="S",
+                   help=f"simulated time [s], in {_interval(*DURATION_S, 's', above=True)} (default: the scenario's, "
+                        "as in the paper)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
+                   help=f"controller sampling rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000)")
     p.add_argument("--continuous", action="store_true",
                    help="continuous-time controller (default: sampled data at --rate)")
-    p.add_argument("--saturation", type=float, default=None, metavar="AMPS",
-                   help="clamp the applied current to +-AMPS [A] (sampled-data runs only) (default: no limit)")
-    p.add_argument("--rtol", type=float, default=None, metavar="R",
-                   help="relative tolerance of the continuous-time integrator [1] (default: 1e-6)")
-    p.add_argument("--atol", type=float, default=None, metavar="A",
-                   help="absolute tolerance of the continuous-time integrator [state units] (default: 1e-9)")
-    p.add_argument("--sgn-width", dest="sgn_width", type=float, default=None, metavar="W",
-                   help="width of tanh(e/W) replacing the differentiator's sgn(e) in continuous time [rad] "
+    p.add_argument("--saturation", type=ranged(*SATURATION_A, "A"), default=None, metavar="AMPS",
+                   help=f"clamp the applied current to +-AMPS [A], {_range_text(SATURATION_A, 'A')} (sampled-data "
+                        "runs only) (default: no limit)")
+    p.add_argument("--rtol", type=ranged(*RTOL, ""), default=None, metavar="R",
+                   help=f"relative tolerance of the continuous-time integrator [1], {_range_text(RTOL, '')} "
                         "(default: 1e-6)")
+    p.add_argument("--atol", type=ranged(*ATOL, ""), default=None, metavar="A",
+                   help=f"absolute tolerance of the continuous-time integrator [state units], "
+                        f"{_range_text(ATOL, '')} (default: 1e-9)")
+    p.add_argument("--sgn-width", dest="sgn_width", type=ranged(*SGN_WIDTH_RAD, "rad"), default=None, metavar="W",
+                   help="width of tanh(e/W) replacing the differentiator's sgn(e) in continuous time [rad], "
+                        f"{_range_text(SGN_WIDTH_RAD, 'rad')} (default: 1e-6)")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
     p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
 
@@ -209,18 +249,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
     p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
-    p.add_argument("--samples", type=_positive_int, default=200,
-                   help="Monte-Carlo samples for robustness [plants] (default: 200)")
+    p.add_argument("--samples", type=_samples, default=200,
+                   help=f"Monte-Carlo samples for robustness [plants], {_range_text(SAMPLES, '')} (default: 200)")
     p.add_argument("--seed", type=_nonnegative_int, default=1,
                    help="random seed of the Monte-Carlo samples (default: 1)")
 
     p = _command(sub, "rates", "lowest control rate at which each controller recovers (5, 60 deg)")
     _add_params(p)
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
-    p.add_argument("--max-rate", dest="max_rate", type=float, default=100_000.0, metavar="HZ",
-                   help="top of the searched rate bracket [Hz] (default: 100000; the bottom is 50 Hz)")
-    p.add_argument("--json", action="store_true", help="print JSON: bracket_hz, resolution, horizon_s, angles_deg, controllers "
-                        "(default: a table)")
+    p.add_argument("--max-rate", dest="max_rate", type=ranged(50.0, RATE_HZ[1], "Hz", above=True), default=100_000.0,
+                   metavar="HZ", help=f"top of the searched rate bracket [Hz], in {_interval(50.0, RATE_HZ[1], 'Hz', above=True)} "
+                                      "(default: 100000; the bottom is 50 Hz)")
+    p.add_argument("--json", action="store_true", help="print JSON: bracket_hz, resolution, horizon_s, angles_deg, controllers (default: a table)")
 
     p = _command(sub, "export-c", "write a drop-in C controller package")
     _add_params(p)
@@ -228,12 +268,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (required; an existing one must be an earlier export)")
     p.add_argument("--precision", choices=("float", "double"), default="float",
                    help="C floating-point type (default: float)")
-    p.add_argument("--rate", type=_finite_positive, default=None, metavar="HZ",
-                   help="control rate the controller is stepped at [Hz] (default: [hardware] rate, 1000)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=None, metavar="HZ",
+                   help=f"control rate the controller is stepped at [Hz], {_range_text(RATE_HZ, 'Hz')} "
+                        "(default: the [hardware] rate, 1000 for the paper's robot)")
     p.add_argument("--mode", choices=packaged_conventions().modes + ("lqg",), default=None,
-                   help="controller mode (default: lqg, designed for the [hardware] table: Kalman filter + LQ within the current limit)")
-    p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
-                   help="clamp the current to +-AMPS [A] (default: lqg: [hardware] current_limit; else none)")
+                   help="controller mode (default: lqg, designed for the [hardware] table: Kalman filter + LQ "
+                        "within the current limit)")
+    p.add_argument("--saturation", type=ranged(*SATURATION_A, "A"), default=None, metavar="AMPS",
+                   help=f"clamp the current to +-AMPS [A], {_range_text(SATURATION_A, 'A')} (default: lqg: the "
+                        "[hardware] current_limit; other modes: no limit)")
     p.add_argument("--gains", choices=("design", "file"), default="design",
                    help="design: run `enuvo-gen design` at --rate (default); file: the gains in --params as "
                         "written (the paper's Section 6 gains without --params: the paper variants)")
@@ -244,12 +287,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "design", "gains for the firmware rate: discrete LQR + placed velocity estimator")
     _add_params(p)
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                   help="controller rate [Hz] (default: 1000)")
-    p.add_argument("--u-max", type=float, default=1.0, metavar="A",
-                   help="current limit for Bryson's rule [A] (default: 1, assumed: the paper gives none)")
-    p.add_argument("--theta-max", type=float, default=5.0, metavar="DEG",
-                   help="tilt limit for Bryson's rule [deg] (default: 5)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
+                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000)")
+    p.add_argument("--u-max", type=ranged(*U_MAX_A, "A"), default=1.0, metavar="A",
+                   help=f"current limit for Bryson's rule [A], {_range_text(U_MAX_A, 'A')} (default: 1, assumed: "
+                        "the paper gives none)")
+    p.add_argument("--theta-max", type=ranged(*THETA_MAX_DEG, "deg"), default=5.0, metavar="DEG",
+                   help=f"tilt limit for Bryson's rule [deg], {_range_text(THETA_MAX_DEG, 'deg')} (default: 5)")
     p.add_argument("--out", metavar="FILE.toml", default=None,
                    help="write the parameter file with the designed gains (default: print it)")
     p.add_argument("--json", action="store_true",
@@ -290,6 +334,12 @@ def _report_cache(args: argparse.Namespace) -> None:
         print(f"cache: {name}: {event} ({cache.path(name)})", file=sys.stderr)
 
 
+def _no_convergence(exc: Exception) -> bool:
+    """True for mpmath's NoConvergence (SymPy's nroots on a badly scaled model, e.g. a = 1e30)."""
+    mpmath = sys.modules.get("mpmath")
+    return mpmath is not None and isinstance(exc, mpmath.libmp.NoConvergence)
+
+
 def _run(args: argparse.Namespace) -> int:
     module_name, func_name = COMMANDS[args.command].split(":")
     try:
@@ -305,8 +355,51 @@ def _run(args: argparse.Namespace) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"enuvo-gen {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         status = 2
+    except Exception as exc:  # noqa: BLE001 - only mpmath's NoConvergence is handled, the rest re-raised
+        if not _no_convergence(exc):
+            raise
+        source = getattr(args, "params", None) or "the parameter values"
+        print(f"enuvo-gen {args.command}: error: {source}: the closed-loop poles of the derived model do not "
+              "converge numerically for these values (mpmath NoConvergence); check the magnitudes of the "
+              "parameters", file=sys.stderr)
+        status = 2
     _report_cache(args)
     return status
+
+
+#: Name prefix of the private temporary folder of one run (TMPDIR of every compiler it starts).
+_TMP_PREFIX = "enuvo-gen-tmp-"
+#: Such a folder without its lock file (killed between creating it and locking it) is dead after [s].
+_UNLOCKED_TMP_AGE_S = 600.0
+
+
+@contextmanager
+def _private_tmpdir() -> Iterator[None]:
+    """One private, locked temporary folder per run: TMPDIR of the compilers it starts (their ``cc*.s``) and
+    Python's tempfile folder; removed at the end, also after Ctrl-C/SIGTERM, and by the next run after a kill."""
+    from .atomic import flock_fd, remove_dead_folders
+
+    base = tempfile.gettempdir()
+    remove_dead_folders(Path(base), (_TMP_PREFIX,), _UNLOCKED_TMP_AGE_S)
+    try:
+        folder = tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=base)
+        fd = flock_fd(Path(folder) / "lock", blocking=True)
+    except OSError:   # no usable temporary folder: run with the system's
+        yield
+        return
+    saved = os.environ.get("TMPDIR"), tempfile.tempdir
+    os.environ["TMPDIR"], tempfile.tempdir = folder, folder
+    try:
+        yield
+    finally:
+        if saved[0] is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved[0]
+        tempfile.tempdir = saved[1]
+        shutil.rmtree(folder, ignore_errors=True)
+        if fd is not None:
+            os.close(fd)
 
 
 def main(argv: "Sequence[str] | None" = None) -> int:
@@ -315,11 +408,14 @@ def main(argv: "Sequence[str] | None" = None) -> int:
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.
     """
     try:
-        with _signals_end_cleanly(), warnings.catch_warnings():
+        with _signals_end_cleanly(), warnings.catch_warnings(), _private_tmpdir():
             # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
             # that says what is wrong; the results they concern are checked and reported.
             warnings.simplefilter("ignore", RuntimeWarning)
-            args = build_parser().parse_args(argv)
+            try:
+                args = build_parser().parse_args(argv)
+            except SystemExit as exc:   # --help, --version, or a bad option (one line, exit 2)
+                return exc.code if isinstance(exc.code, int) else 2
             _resolve_cache(args)
             status = _run(args)
             sys.stdout.flush()   # a closed pipe shows up here, inside the handler

@@ -18,6 +18,7 @@ from .conventions import packaged_conventions
 from .design.lqr import DesignLimits, design, design_json, design_toml
 from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .errors import CompileError, UnstableError, UsageError
+from .quoting import shell_word
 
 if TYPE_CHECKING:
     import argparse
@@ -275,6 +276,10 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
             cmd = [cc, "-std=c99", "-O2", *flags, "-fstack-usage", "-c", str(folder / _C_NAMES["controller_c"]),
                    "-o", str(obj)]
             done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
+            if done.returncode != 0 and cc != "gcc":   # an optional cross compiler without its C library
+                print(f"enuvo-gen export-c: note: {cc} cannot compile the controller (is its C library "
+                      f"installed?); the {target} size measurement is skipped", file=sys.stderr)
+                continue
             if done.returncode != 0:
                 raise CompileError(f"{cc} failed on the exported controller", done.stderr)
             version = subprocess.run([cc, "-dumpversion"], capture_output=True, text=True).stdout.strip()
@@ -358,7 +363,7 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
 def _regenerate_command(config: ExportConfig) -> str:
     parts = ["enuvo-gen export-c --out DIR"]
     if config.params_path is not None:
-        parts.append(f"--params {Path(config.params_path).name}")
+        parts.append(f"--params {shell_word(Path(config.params_path).name)}")
     parts += [f"--precision {config.precision}", f"--rate {config.rate!r}", f"--mode {config.mode}",
               f"--gains {config.gains}"]
     if config.saturation is not None:

@@ -123,10 +123,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def run_simulate(args: argparse.Namespace) -> int:
     scenario(args.scenario)  # an unknown name is refused before anything is loaded
-    _check_plot(args)
-    params = _params(args)
-    model = load_model(args.model)
-    _check_derived(model, params)
+    # Every option is checked before any work (the parser holds each to its range; these are the combinations).
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise SimulationError(f"--duration must be a positive number of seconds, got {args.duration}")
     if args.saturation is not None and not (args.saturation > 0 and math.isfinite(args.saturation)):
@@ -139,6 +136,10 @@ def run_simulate(args: argparse.Namespace) -> int:
             raise SimulationError(f"--{name.replace('_', '-')} must be a positive number, got {v}")
         if v is not None and not args.continuous:
             raise SimulationError(f"--{name.replace('_', '-')} applies to continuous-time runs; add --continuous")
+    _check_plot(args)
+    params = _params(args)
+    model = load_model(args.model)
+    _check_derived(model, params)
     tol = {k: getattr(args, k) for k in ("rtol", "atol", "sgn_width") if getattr(args, k, None) is not None}
     options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation, **tol)
     sc, checked = simulate_scenario_checked(model, args.scenario, options, args.duration, params)

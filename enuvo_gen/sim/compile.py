@@ -10,19 +10,18 @@ locked (flock) while it lives, with the compiler's TMPDIR pointed into it; the n
 folders whose lock nobody holds (left by a killed run).
 """
 import atexit
-import fcntl
 import hashlib
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import casadi as ca
 from typing import Any
 
+from enuvo_gen.atomic import flock_fd, remove_dead_folders
 from enuvo_gen.errors import CompileError
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
@@ -34,6 +33,8 @@ BUILD_PREFIX = ".build-"
 RECORD_SUFFIX = ".sha256"
 #: Largest library loaded (the real ones are tens of kB).
 MAX_LIBRARY_BYTES = 64 << 20
+#: Build folders of earlier versions (``tempfile`` names, no lock): removed once old enough.
+_LEGACY_PREFIX = "tmp"
 #: A build folder without its lock file (killed before it took it) older than this is dead [s].
 _UNLOCKED_BUILD_AGE_S = 600.0
 
@@ -75,36 +76,9 @@ def library_problem(lib: Path) -> str | None:
     return None
 
 
-def _lock_fd(path: Path, blocking: bool) -> int | None:
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
-    except BlockingIOError:
-        os.close(fd)
-        return None
-    return fd
-
-
 def _remove_dead_builds(cache: Path) -> None:
     """Remove the build folders of killed runs: those whose lock nobody holds (never a live build's)."""
-    try:
-        entries = [p for p in cache.iterdir() if p.name.startswith(BUILD_PREFIX) and p.is_dir()
-                   and not p.is_symlink()]
-    except OSError:
-        return
-    for build in entries:
-        lock = build / "lock"
-        try:
-            if not lock.exists():
-                if time.time() - build.stat().st_mtime > _UNLOCKED_BUILD_AGE_S:
-                    shutil.rmtree(build, ignore_errors=True)
-                continue
-            fd = _lock_fd(lock, blocking=False)
-        except OSError:
-            continue
-        if fd is not None:
-            shutil.rmtree(build, ignore_errors=True)
-            os.close(fd)
+    remove_dead_folders(cache, (BUILD_PREFIX, _LEGACY_PREFIX), _UNLOCKED_BUILD_AGE_S)
 
 
 def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
@@ -114,7 +88,7 @@ def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
         raise CompileError("no C compiler found (cc, gcc or clang)")
     name = function.name()
     build = Path(tempfile.mkdtemp(prefix=BUILD_PREFIX, dir=lib.parent))
-    fd = _lock_fd(build / "lock", blocking=True)
+    fd = flock_fd(build / "lock", blocking=True)
     try:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         gen.add(function)
@@ -141,10 +115,10 @@ def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
 
 def _scratch_dir() -> Path:
     """A private folder for this process's libraries, removed at exit (used when the cache is not private)."""
-    if not _SCRATCH:
+    if not _SCRATCH or not _SCRATCH[-1].is_dir():   # (a run's temporary folder may have been removed)
         _SCRATCH.append(Path(tempfile.mkdtemp(prefix="enuvo-gen-sim-")))
-        atexit.register(shutil.rmtree, _SCRATCH[0], True)
-    return _SCRATCH[0]
+        atexit.register(shutil.rmtree, _SCRATCH[-1], True)
+    return _SCRATCH[-1]
 
 
 def compiled(function: ca.Function, cache_dir: str | Path | None = None, compiler: str | None = None) -> ca.Function:
