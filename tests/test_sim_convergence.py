@@ -193,6 +193,26 @@ def test_cli_simulate_plot_and_table(tmp_path, capsys):
     assert "bs_sf" in capsys.readouterr().out
 
 
+def test_plots_draw_a_fall_where_it_happened(runtime_model):
+    """Issue 18: the plot's last point of a sampled fall is |theta| = 90 deg between the last two samples (not
+    the sample before it, which made a fall from 60 deg look like a recovery at 28 deg), and the legend says
+    what the controller did, not whether the numbers converged."""
+    from enuvo_gen.sim.plots import _times, _to_fall, outcome
+
+    sim = Simulator(runtime_model)
+    fell = sim.run(controller(runtime_model, "bs_sf"), initial_state(60.0), 0.05)
+    assert fell.fell and fell.reason == "fell"
+    theta = np.degrees(fell.plant("theta"))
+    drawn, t = _to_fall(fell, theta), _times(fell)
+    assert len(drawn) == len(theta) and abs(drawn[-1]) == pytest.approx(90.0)
+    assert np.sign(drawn[-1]) == np.sign(theta[-1]) and fell.t[-2] <= t[-1] <= fell.t[-1]
+    assert np.array_equal(drawn[:-1], theta[:-1])
+    assert outcome(fell).startswith("fell (|theta| = 90 deg) at t = ")
+    up = sim.run(controller(runtime_model, "lq_est"), initial_state(5.0), 3.0)
+    assert not up.fell and np.array_equal(_to_fall(up, up.plant("theta")), up.plant("theta"))
+    assert outcome(up).startswith("up, not balanced")
+
+
 def test_cli_unknown_scenario_exit_2(capsys):
     assert main(["simulate", "fig9"]) == 2
     assert "unknown scenario" in capsys.readouterr().err

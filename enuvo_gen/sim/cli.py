@@ -145,10 +145,15 @@ def run_simulate(args: argparse.Namespace) -> int:
         from .plots import plot_scenario
 
         mode = "continuous time" if args.continuous else f"sampled data at {args.rate:g} Hz"
-        mode += ("; every run converged" if all(rec["converged"] for _, rec in checked)
+        check = ("rtol/100, Radau, sgn width/10" if args.continuous else "half the plant step")
+        # Numerical convergence (the verdict survives a tighter integration), not the controller's result,
+        # which each run's legend entry states.
+        mode += (f"; numerics converged: every verdict holds at {check}" if all(rec["converged"] for _, rec in checked)
                  else "; UNCONVERGED runs marked")
+        source = (str(args.params) if args.params else f"those of the model in {args.model}" if args.model
+                  else "the paper's (paper.toml, shipped)")
         plot_scenario(model, sc, runs, args.plot, subtitle=f" ({mode})",
-                      converged=[rec["converged"] for _, rec in checked])
+                      converged=[rec["converged"] for _, rec in checked], parameters=source)
         _wrote(args.plot, args.json)
     if args.json:
         clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]

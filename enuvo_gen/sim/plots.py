@@ -1,10 +1,12 @@
 """Figures: the paper's panels for a scenario, and the sweep's region of attraction / robustness."""
 import math
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
-from .metrics import ranges_text
-from typing import TYPE_CHECKING, Any
+from .metrics import SETTLE_BAND, SETTLE_DWELL, max_abs_u, ranges_text, recovered, settling_time
+from .plant import FALL_ANGLE
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -21,7 +23,10 @@ _PANELS = {
     "theta_d": (r"$\dot\theta$ [deg/s]", lambda r, gG: np.degrees(r.plant("theta_d"))),
     "phi": (r"$\phi$ [rad]", lambda r, gG: r.plant("phi")),
     "phi_d": (r"$\dot\phi$ [rad/s]", lambda r, gG: r.plant("phi_d")),
+    "u": (r"$u$ [A]", lambda r, gG: r.u),
 }
+#: Drawn under the paper's panels in every scenario figure: the current the controller asks for.
+_EXTRA_PANELS = ("u",)
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
 
 
@@ -40,30 +45,70 @@ def _true_g_Gamma(model: "Model", run: "Run") -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(g, dtype=float).ravel(), np.asarray(Gamma, dtype=float).ravel()
 
 
+def outcome(run: "Run") -> str:
+    """What the controller did in ``run``, in words: fell / diverged at t, balanced (settled at t), or up
+    but not settled. (Whether the numbers behind it converged is a different question: see the title.)"""
+    if run.fell and _fall_fraction(run) is not None:
+        return f"fell (|theta| = 90 deg) at t = {_times(run)[-1]:.3g} s (next sample {run.t_end:.3g} s)"
+    if run.fell:
+        return f"{run.reason} at t = {run.t_end:.3g} s"
+    if recovered(run):
+        ts = settling_time(run.t, run.plant("theta"))
+        return f"balanced: inside {math.degrees(SETTLE_BAND):g} deg from t = {ts:.3g} s"
+    return (f"up, not balanced: not inside {math.degrees(SETTLE_BAND):g} deg for the last "
+            f"{SETTLE_DWELL:g} s")
+
+
 def _run_label(run: "Run", by_controller: bool, converged: bool = True) -> str:
     head = run.controller if by_controller else f"$\\theta(0)$ = {math.degrees(run.theta0):g} deg"
-    if run.fell:
-        head += f" ({run.reason} at {run.t_end:.3g} s)"
+    head += f": {outcome(run)}"
     if not converged:
         head += " [UNCONVERGED: not a finding]"
     return head
 
 
-def _upright(run: "Run") -> slice:
-    """Samples while the robot was up: a sampled run's last sample lies past the fall."""
-    n = len(run.t) - 1 if (run.fell and not run.continuous and len(run.t) > 1) else len(run.t)
-    return slice(0, n)
+def _fall_fraction(run: "Run") -> float | None:
+    """Where between the last two samples |theta| crossed the fall angle (0..1, linear in time), or None
+    when the run did not fall by angle (balanced, or the last sample is the last finite one)."""
+    if not (run.fell and run.reason == "fell" and len(run.t) > 1):
+        return None
+    a, b = run.plant("theta")[-2:]
+    edge = math.copysign(FALL_ANGLE, b)           # the side it fell to
+    return float(np.clip((edge - a) / (b - a), 0.0, 1.0)) if b != a else 1.0
+
+
+def _times(run: "Run") -> np.ndarray:
+    """The sample times of a run's curves: a fall's last sample is replaced by the moment of the fall."""
+    f = _fall_fraction(run)
+    if f is None:
+        return run.t
+    return np.concatenate([run.t[:-1], [run.t[-2] + f * (run.t[-1] - run.t[-2])]])
+
+
+def _to_fall(run: "Run", v: np.ndarray, held: bool = False) -> np.ndarray:
+    """``v`` on :func:`_times`: every sample while up, and the value at the fall, interpolated between the
+    last two samples (``held``: the input held since the sample before, as the zero-order hold does). The
+    sample after the fall is not drawn: it lies past 90 deg, where the model no longer means a robot."""
+    f = _fall_fraction(run)
+    if f is None:
+        return v
+    last = v[-2] if held else v[-2] + f * (v[-1] - v[-2])
+    return np.concatenate([v[:-1], [last]])
 
 
 def _curves(model: "Model", run: "Run", name: str) -> list[tuple[np.ndarray, dict[str, Any]]]:
-    """[(values, style)] of panel ``name`` for one run, on the samples while it was up."""
-    k = _upright(run)
+    """[(values, style)] of panel ``name`` for one run on :func:`_times`: every sample while up, and the
+    fall where it happened."""
     if name in _PANELS:
-        return [(_PANELS[name][1](run, None)[k], {"lw": 1.2})]
+        style: dict[str, Any] = {"lw": 1.2}
+        if name == "u" and not run.continuous:
+            style["drawstyle"] = "steps-post"      # u[k] is held from t[k] on
+        return [(_to_fall(run, _PANELS[name][1](run, None), held=name == "u"), style)]
     g, Gamma = _true_g_Gamma(model, run)
     if name == "g":
-        return [(g[k], {"lw": 1.0}), (run.controller_state("ghat")[k], {"lw": 1.6, "ls": "--"})]
-    return [(Gamma[k], {"lw": 1.0}), (run.controller_state("Gammahat")[k], {"lw": 1.6, "ls": "--"})]
+        return [(_to_fall(run, g), {"lw": 1.0}), (_to_fall(run, run.controller_state("ghat")), {"lw": 1.6, "ls": "--"})]
+    return [(_to_fall(run, Gamma), {"lw": 1.0}),
+            (_to_fall(run, run.controller_state("Gammahat")), {"lw": 1.6, "ls": "--"})]
 
 
 def _symlog_threshold(peaks: "Sequence[float]") -> float | None:
@@ -75,22 +120,56 @@ def _symlog_threshold(peaks: "Sequence[float]") -> float | None:
     return max(min(peaks), max(peaks) / 1e3)
 
 
+def _symlog_ticks(ax: Any, thresh: float) -> None:
+    """Ticks of a symlog axis at 0 and at the powers of ten beyond the linear range only, so no two
+    labels crowd each other near 0 (matplotlib's default also ticks inside the linear range)."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    lo, hi = ax.get_ylim()
+    top = max(abs(lo), abs(hi))
+    edge = float(f"{thresh:.0e}")               # the linear range's edge, one significant digit
+    first = math.ceil(math.log10(thresh))
+    if 10.0 ** first <= 5 * edge:               # the first decade must be clear of the edge's label
+        first += 1
+    decades = [10.0 ** k for k in range(first, math.floor(math.log10(top)) + 1)] if top > 0 else []
+    step = math.ceil(len(decades) / 3) or 1       # at most 3 labels per sign on a panel 1.75 in high
+    decades = decades[::-1][::step][::-1]         # keep the largest
+    ticks = sorted({0.0} | {d for d in decades + [edge] if d <= hi} | {-d for d in decades + [edge] if -d >= lo})
+    ax.yaxis.set_major_locator(FixedLocator(ticks))
+    ax.yaxis.set_minor_locator(NullLocator())
+    ax.yaxis.set_major_formatter(FuncFormatter(_tick_text))
+
+
+def _tick_text(value: float, _pos: Any = None) -> str:
+    """``0``, the edge of the linear range as a plain number (``20``), a power of ten as ``$-10^{3}$``."""
+    if value == 0:
+        return "0"
+    k = math.log10(abs(value))
+    if abs(k - round(k)) < 1e-9 and abs(value) >= 100:
+        return f"${'-' if value < 0 else ''}10^{{{round(k)}}}$"
+    return f"{value:g}"
+
+
 _UNITS = {"g": r"g, $\hat g$ [A s$^2$/rad]", "Gamma": r"$\Gamma$, $\hat\Gamma$ [rad/s$^2$]"}
 
 
 def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", path: "str | Path", subtitle: str = "",
-                  converged: "Sequence[bool] | None" = None) -> None:
-    """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4).
+                  converged: "Sequence[bool] | None" = None, parameters: str = "") -> None:
+    """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4), then
+    the current u.
 
-    A run that falls early gets a zoomed right-hand column over its first milliseconds, and the
+    Each run's legend entry says what the controller did (:func:`outcome`); ``subtitle`` says how it
+    was simulated and whether the numbers converged; ``parameters`` names the parameter file. A run
+    that falls early gets a zoomed right-hand column over its first milliseconds, and the
     full-horizon column's linear axes are clipped to the runs still up (said in its title); a
     panel in which one trace exceeds another by more than 30x is drawn on a symmetric-log axis
-    (linear up to the tamest trace's peak), said in its y label. Traces end when the robot falls.
+    (linear up to the tamest trace's peak), said in its y label. Traces end at the fall, with its
+    first sample past 90 deg drawn and marked x.
     """
     import textwrap
 
     plt = _pyplot()
-    panels = scenario.panels
+    panels = tuple(scenario.panels) + _EXTRA_PANELS
     converged = [True] * len(runs) if converged is None else list(converged)
     horizon = max(r.duration for r in runs)
     early = [r.t_end for r in runs if r.fell and r.t_end < 0.2 * horizon]
@@ -109,12 +188,16 @@ def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", p
             ax = axes[i, col]
             for j, (v, style) in curves:
                 run = runs[j]
-                line, = ax.plot(run.t[_upright(run)], v, color=_COLORS[j % len(_COLORS)],
+                t = _times(run)
+                line, = ax.plot(t, v, color=_COLORS[j % len(_COLORS)],
                                 label=_run_label(run, by_controller, converged[j]), **style)
+                if run.fell:                         # where the fall happened
+                    ax.plot(t[-1:], v[-1:], marker="x", ms=7, mew=1.6, color=_COLORS[j % len(_COLORS)])
                 if i == 0 and col == 0 and style.get("ls") is None:
                     handles.append(line)
             if thresh is not None:
                 ax.set_yscale("symlog", linthresh=thresh)
+                _symlog_ticks(ax, thresh)
             elif col == 0 and zoom:                # clip the full-horizon panel to the runs still up
                 kept = [v for j, (v, _) in curves if not (runs[j].fell and runs[j].t_end < 0.2 * horizon)]
                 lo = min(float(np.nanmin(v)) for v in kept)
@@ -124,6 +207,12 @@ def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", p
             ax.grid(True, alpha=0.3)
             if col == 1:
                 ax.set_xlim(0, zoom)
+        if name == "u":                # the peak the table reports, which may fall between output samples
+            peaks = ", ".join((run.controller if by_controller else f"{math.degrees(run.theta0):g} deg")
+                              + f" {max_abs_u(run):.3g} A" for run in runs)
+            axes[i, 0].text(0.99, 0.95, f"peak |u|: {peaks}" + (" (over every solver step)" if any(
+                run.continuous for run in runs) else ""), transform=axes[i, 0].transAxes, ha="right", va="top",
+                fontsize=7, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
         label = _PANELS[name][0] if name in _PANELS else _UNITS[name]
         axes[i, 0].set_ylabel(label + ("\n(symlog)" if thresh is not None else ""), fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
@@ -145,6 +234,10 @@ def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", p
         labels_extra = []
     title = textwrap.fill(f"{scenario.title}{subtitle}", 90) + "\n" + textwrap.fill(
         f"paper: {scenario.paper_claim}", 110)
+    if parameters:
+        fall = ("; x marks a fall (|theta| = 90 deg, interpolated between the last two samples)"
+                if any(run.fell for run in runs) else "")
+        title += "\n" + textwrap.fill(f"parameters: {parameters}{fall}", 110)
     n_title = title.count("\n") + 1
     fig.text(0.5, 1 - 0.08 / fig.get_figheight(), title, ha="center", va="top", fontsize=9)
     labels = [h.get_label() for h in handles[:len(handles) - len(labels_extra)]] + labels_extra
