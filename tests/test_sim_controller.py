@@ -44,7 +44,12 @@ def _reference_u(derived_model, spec, theta_v, omega_used, phi_v, phid_used, x1,
 @pytest.mark.parametrize("mode", ["bs_sf", "bs_est"])
 def test_u_equals_eq9_plus_wheel_term(runtime_model, derived_model, mode):
     """At a random state with ghat = g(theta), Gammahat = Gamma(theta, theta') (the true values)
-    the law is (9) + q1 phi + q2' phi' + q3 int phi; with estimates, the rates are theta1hat."""
+    the law is (9) + q1 phi + q2' phi' + q3 int phi; with estimates, the rates are theta1hat.
+
+    A consistency check of the emitted law against derive/'s own expressions (code generation, the
+    theta1hat substitution and the argument order), not of the physics: a sign error in derive/ passes it.
+    The derivation is checked against the paper by tests/test_verify.py and the plant against physics by
+    tests/test_sim_physics.py (power balance with an independently written energy)."""
     rng = np.random.default_rng(4)
     spec = paper_controller(runtime_model, mode)
     for _ in range(5):

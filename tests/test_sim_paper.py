@@ -53,9 +53,14 @@ def test_fig3_sampled_bs_sf_falls_paper_claims_convergence(sampled):
 
 
 def test_fig3_linearisation_has_wheel_mode_of_46000_per_second(runtime_model):
-    """Lead's finding confirmed: at ghat = g(0) the bs_sf loop has an eigenvalue ~ +q_2 delta."""
-    ev = _closed_loop_eigenvalues(runtime_model, controller(runtime_model, "bs_sf"))
-    assert max(ev.real) == pytest.approx(46400, rel=0.01)
+    """At ghat = g(0) the bs_sf loop has an eigenvalue ~ +q_2 delta: phi'' ~ delta u (10) with u containing
+    q_2 phi' makes phi'' ~ (q_2 delta) phi' (46 400 rad/s at the paper's q_2 = 200 A s/rad, delta = 232)."""
+    spec = controller(runtime_model, "bs_sf")
+    delta = float(runtime_model["wheel_gain"](list(spec.nominal)))
+    q_2 = spec.gains[runtime_model.gain_names.index("q_2")]
+    ev = _closed_loop_eigenvalues(runtime_model, spec)
+    assert max(ev.real) == pytest.approx(q_2 * delta, rel=0.01)
+    assert q_2 * delta == pytest.approx(46400, rel=0.01)      # the number docs/simulation.md quotes
 
 
 def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuous, runtime_model):
@@ -119,10 +124,28 @@ def test_fig6_reversed_backstepping_falls_lq_bounded(sampled):
 
 def test_lq_with_estimators_is_weakly_unstable_at_linear_order(runtime_model):
     """The paper's differentiator (k = 100, gamma = 1) has a 100-s pole, so the rate estimates lag:
-    the linearised lq_est loop has a slowly growing oscillation (Re ~ +0.017, ~1.85 rad/s)."""
-    ev = _closed_loop_eigenvalues(runtime_model, controller(runtime_model, "lq_est"))
+    the linearised lq_est loop has a slowly growing oscillation (Re ~ +0.017, ~1.85 rad/s) and a damped fast
+    one (~23.9 rad/s = 3.8 Hz). The simulated fig5 run shows both, each in its own signal: theta swings at the
+    fast pair's frequency, phi at the slow pair's (README, docs/simulation.md)."""
+    spec = controller(runtime_model, "lq_est")
+    ev = _closed_loop_eigenvalues(runtime_model, spec)
     top = ev[np.argmax(ev.real)]
     assert 0 < top.real < 0.05 and abs(top.imag) == pytest.approx(1.85, rel=0.02)
+    fast = max(abs(e.imag) for e in ev)
+    assert fast / (2 * math.pi) == pytest.approx(3.8, rel=0.02)
+    run = Simulator(runtime_model).run(spec, initial_state(5.0), 10.0)
+    assert not run.fell
+
+    def dominant(v):
+        """The frequency [rad/s] of the largest peak of the spectrum of v (0.1 Hz resolution over 10 s)."""
+        t = np.linspace(0.0, 10.0, 20001)
+        w = np.interp(t, run.t, v)
+        power = np.abs(np.fft.rfft((w - w.mean()) * np.hanning(len(w))))
+        return 2 * math.pi * np.fft.rfftfreq(len(w), t[1] - t[0])[1 + np.argmax(power[1:])]
+
+    resolution = 2 * math.pi * 0.1
+    assert abs(dominant(run.plant("theta")) - fast) < resolution
+    assert abs(dominant(run.plant("phi")) - abs(top.imag)) < resolution
 
 
 def test_beyond_paper_backstepping_without_wheel_term_recovers(runtime_model):
