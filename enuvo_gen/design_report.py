@@ -113,8 +113,10 @@ def plot_design(model: "Model", path: "str | Path", rate: float = 1000.0) -> Non
 def backstepping_search(model: "Model", rate: float = 1000.0, starts: int = 12,
                         seed: int = 0) -> tuple[float, dict[str, float]]:
     """Minimise, over (c1, c2, lambda1, gamma2 > 0; q1, q2, q3 any sign), the largest eigenvalue modulus of the
-    linearised sampled loop of bs_sf other than the one at z = 1 (Nelder-Mead from ``starts`` random points).
-    Returns (best value, best gains dict)."""
+    linearised sampled loop of bs_sf other than the pair at z = 1 (Nelder-Mead from ``starts`` random points).
+    The continuous loop has a double zero for every gain set (docs/design.md), so the sampled loop has two
+    eigenvalues near z = 1 that no gain moves: both are removed, else the objective could never drop below the
+    second of the pair. Returns (best value, best gains dict)."""
     from scipy.optimize import minimize
 
     base = paper_controller(model, "bs_sf")
@@ -130,7 +132,7 @@ def backstepping_search(model: "Model", rate: float = 1000.0, starts: int = 12,
 
     def rest(v: np.ndarray) -> float:
         ev = np.linalg.eigvals(loop_matrix(model, spec_of(v), rate)[0])
-        return float(np.max(np.delete(np.abs(ev), np.argmin(np.abs(ev - 1.0)))))
+        return float(np.max(np.delete(np.abs(ev), np.argsort(np.abs(ev - 1.0))[:2])))
 
     rng = np.random.default_rng(seed)
     best: Any = None
@@ -156,7 +158,7 @@ def main(argv: "Sequence[str] | None" = None) -> int:
         plot_design(model, args.plot, args.rate)
     if args.search:
         value, gains = backstepping_search(model, args.rate)
-        print(f"backstepping search: smallest |z| other than z = 1: {value:.7f} at "
+        print(f"backstepping search: smallest largest |z| other than the pair at z = 1: {value:.7f} at "
               + ", ".join(f"{k} = {v:.4g}" for k, v in gains.items()))
     return 0
 

@@ -128,6 +128,47 @@ def test_backstepping_structure_has_a_double_zero_for_any_gains(runtime_model):
         U, S, Vt = np.linalg.svd(J)
         assert S[-1] < 1e-12 * S[0] and S[-2] > 1e-6 * S[0]
         assert abs(U[:, -1] @ Vt[-1]) < 1e-9
+        # Where the pair lives: the equilibria (right null vector) move only (phi_int, Gammahat), which the
+        # plant does not see, and the conserved quantity (left null vector) is psi = M2(0) theta' + M0(0) phi'
+        # + m g l x_1 of eq. (2): a start with psi != 0 drifts along the equilibria, not in the plant.
+        names = [(list(runtime_model.state_names) + list(runtime_model.conventions.plant_state_names))[j]
+                 for j in keep]
+        drift = dict(zip(names, Vt[-1]))
+        assert max(abs(drift[n]) for n in ("theta", "theta_d", "phi", "phi_d", "x_1")) < 1e-9
+        assert np.hypot(drift["phi_int"], drift["Gammahat"]) == pytest.approx(1.0) and abs(drift["Gammahat"]) > 0.1
+        psi = dict(zip(names, U[:, -1] / U[names.index("x_1"), -1]))
+        assert max(abs(psi[n]) for n in ("theta", "phi", "phi_int", "Gammahat")) < 1e-9
+        assert psi["theta_d"] > 0 and psi["phi_d"] > 0
+
+
+def test_backstepping_can_balance_while_its_controller_states_drift(runtime_model):
+    """docs/design.md, precisely: the double zero does not keep the robot from balancing. With the gains
+    the corrected search (design_report --search, both z = 1 eigenvalues removed) found, every other
+    eigenvalue of the sampled loop lies inside the unit circle; from a start with psi != 0 (a tilt rate) the
+    plant settles, x_1 tends to psi/(m g l) and Gammahat, phi_int drift linearly forever."""
+    base = paper_controller(runtime_model, "bs_sf")
+    names = runtime_model.gain_names
+    gains = list(base.gains)
+    found = {"c_1": 2684.3, "c_2": 0.48995, "lambda_1": 0.48131, "gamma_2": 1.0257,
+             "q_1": 0.80216, "q_2": 2.9503, "q_3": 0.050796}
+    for name, value in found.items():
+        gains[names.index(name)] = value
+    spec = replace(base, gains=tuple(gains))
+    F, states = loop_matrix(runtime_model, spec, 1000.0)
+    ev = np.abs(np.linalg.eigvals(F))
+    pair = np.argsort(np.abs(np.linalg.eigvals(F) - 1.0))[:2]
+    assert np.max(np.delete(ev, pair)) < 0.99999
+    w = np.zeros(len(states))
+    w[states.index("theta_d")] = 0.01                                     # a small tilt rate: psi != 0
+    n = 200_000                                                           # 200 s
+    w_end = np.linalg.matrix_power(F, n) @ w
+    w_more = np.linalg.matrix_power(F, n // 2) @ w_end                    # 100 s later
+    for name in ("theta", "theta_d", "phi_d"):
+        assert abs(w_end[states.index(name)]) < 1e-6, name               # the plant has settled
+    x_1, later = w_end[states.index("x_1")], w_more[states.index("x_1")]
+    assert x_1 > 1e-4 and later == pytest.approx(x_1, rel=1e-6)           # x_1 -> psi/(m g l), not 0
+    j = states.index("Gammahat")                                         # Gammahat' = gamma_2 lambda_1 x_1 != 0
+    assert (w_more[j] - w_end[j]) / 100.0 == pytest.approx(found["gamma_2"] * found["lambda_1"] * x_1, rel=1e-3)
 
 
 def test_design_toml_is_a_parameter_file_and_records_its_provenance(tmp_path, d1k):
