@@ -5,6 +5,7 @@ evaluated at seeded random points (parameters near the paper's values, other sym
 [-1, 1]). Lyapunov claims are checked by differentiating along the closed loop
 (:class:`derive.backstepping.TimeDerivative`). Sign claims are evaluated at the given parameters.
 """
+import keyword
 import random
 from dataclasses import dataclass
 
@@ -66,9 +67,19 @@ def compare(derived: Any, printed: Any, points: int = 12, seed: int = 20261213) 
         return None
     if not all(_numerically_zero(de, pe, points, seed) for de, pe in zip(d, p)):
         return None
-    exact = all(sp.expand(sp.cancel(sp.together(sp.sympify(de) - sp.sympify(pe)))) == 0
-                for de, pe in zip(d, p))
+    exact = all(_rationally_zero(sp.sympify(de) - sp.sympify(pe)) for de, pe in zip(d, p))
     return "exact" if exact else "numeric"
+
+
+def _rationally_zero(difference: sp.Expr) -> bool:
+    """``difference`` is 0 as a rational function of its atoms (sin and cos independent symbols).
+
+    Over one common denominator (``together``) a rational function is zero exactly when its expanded
+    numerator is: the same decision as ``expand(cancel(...)) == 0``, without cancel's polynomial gcds
+    (three times faster for the paper; the verdicts and their methods are the same).
+    """
+    numerator, _ = sp.fraction(sp.together(difference))
+    return sp.expand(numerator) == 0
 
 
 def equivalent(derived: Any, printed: Any, points: int = 12, seed: int = 20261213) -> bool:
@@ -89,7 +100,11 @@ def _numerically_zero(de: Any, pe: Any, points: int, seed: int) -> bool:
     de, pe = sp.sympify(de), sp.sympify(pe)
     terms_d, terms_p = sp.Add.make_args(de), sp.Add.make_args(pe)
     free = sorted((de.free_symbols | pe.free_symbols), key=lambda s: s.name)
-    f = sp.lambdify(free, list(terms_d) + list(terms_p), modules="mpmath", dummify=True)
+    # Replacing every symbol by a Dummy rebuilds the expressions (two thirds of the time here); it is
+    # only needed when two symbols share a name or a name is no Python identifier.
+    names = [s.name for s in free]
+    plain = len(set(names)) == len(names) and all(n.isidentifier() and not keyword.iskeyword(n) for n in names)
+    f = sp.lambdify(free, list(terms_d) + list(terms_p), modules="mpmath", dummify=not plain)
     n_d = len(terms_d)
     with mpmath.workdps(30):
         for _ in range(points):
