@@ -8,6 +8,7 @@ evaluated at seeded random points (parameters near the paper's values, other sym
 import keyword
 import random
 from dataclasses import dataclass
+from functools import lru_cache
 
 from typing import Any, Mapping
 
@@ -164,6 +165,14 @@ def sign_forms(values: Mapping[sp.Symbol, float], model: Any = None) -> dict[str
 
 def symbolic_forms() -> dict[str, Any]:
     """The derivation's form of every entry except the sign entries; independent of parameter values."""
+    return dict(_symbolic_forms())
+
+
+# The parameter-independent results below are pure functions of derive/'s code: computed once per process
+# (like build_model), so a process that verifies twice (a second parameter file, the tests) pays once.
+# The public functions hand out copies; the Verdicts in them are frozen.
+@lru_cache(maxsize=1)
+def _symbolic_forms() -> dict[str, Any]:
     steps = derivation()
     me, red, wheel = steps.motion, steps.reduced, steps.wheel
     res = me.euler_lagrange.residuals
@@ -263,9 +272,15 @@ def verify_symbolic() -> dict[str, Any]:
     """Every entry in the paper's order, id -> its :class:`Verdict`, independent of the parameter values;
     a sign entry (``SIGN_IDS``) maps to its printed entry instead, to be evaluated at the parameters.
 
-    This is the expensive part of :func:`verify_all` (seconds); callers may cache it (it pickles).
+    This is the expensive part of :func:`verify_all` (seconds, once per process); callers may cache it
+    (it pickles).
     """
-    forms = symbolic_forms()
+    return dict(_verify_symbolic())
+
+
+@lru_cache(maxsize=1)
+def _verify_symbolic() -> dict[str, Any]:
+    forms = _symbolic_forms()
     substitutions = concrete()
     return {entry.id: entry if entry.id in SIGN_IDS else _verdict(entry, forms, substitutions)
             for entry in printed_equations()}
@@ -332,6 +347,11 @@ def self_checks(values: Mapping[sp.Symbol, float] | None = None, symbolic: list 
 
 def self_checks_symbolic() -> list[tuple[str, bool, str]]:
     """The identities of :func:`self_checks` that hold or fail independently of parameter values."""
+    return list(_self_checks_symbolic())
+
+
+@lru_cache(maxsize=1)
+def _self_checks_symbolic() -> tuple[tuple[str, bool, str], ...]:
     steps = derivation()
     me, red, ode, lin = steps.motion, steps.reduced, steps.ode, steps.lin
     checks = []
@@ -351,4 +371,4 @@ def self_checks_symbolic() -> list[tuple[str, bool, str]]:
     qd = sp.Matrix([theta_d, phi_d])
     T = to_plain(me.euler_lagrange.energies.kinetic)
     checks.append(("T = 1/2 qdot^T M(theta) qdot", equivalent(T, (qd.T * me.mass_matrix * qd)[0] / 2), ""))
-    return checks
+    return tuple(checks)

@@ -2,26 +2,69 @@
 
 Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy),
 ``runtime_model`` the :class:`enuvo_gen.sim.loader.Model` loaded from the shipped generated/ (CasADi).
+
+The suite runs in parallel (pytest-xdist, ``-n auto``; scripts/test.sh). Hooks here keep that cheap for
+every test, including new ones, without lists of names:
+
+* tests that share a module- or class-scoped fixture run in one worker (an ``xdist_group`` per module),
+  so an expensive module fixture (the kill driver, a built wheel) is built once, not once per worker;
+* modules with ``slow`` tests are handed out first, so the long tests do not start last;
+* all workers share one cache folder (``XDG_CACHE_HOME``: the symbolic cache and the compiled simulator);
+* a test over :data:`SLOW_SECONDS` without the ``slow`` mark is named at the end of the run, so
+  ``pytest -m "not slow"`` (the pre-commit run, README) stays quick.
 """
 import os
 import shutil
 
 import pytest
 
+#: A test whose call takes longer than this carries ``@pytest.mark.slow`` (so does one whose own module
+#: fixture is that slow to build).
+SLOW_SECONDS = 2.0
+
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: takes more than ~5 s (still runs in CI)")
+    config.addinivalue_line("markers", f"slow: takes more than {SLOW_SECONDS:g} s (still runs in CI)")
     config.addinivalue_line("markers", "needs_cc: compiles C with the host compiler; skipped when there is none")
 
 
+def _shares_module_fixture(item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(d.scope in ("module", "class", "package") for defs in info.name2fixturedefs.values() for d in defs
+               if d.baseid)   # baseid "": a fixture of pytest or a plugin, not of a test module
+
+
 def pytest_collection_modifyitems(config, items):
-    """Tests marked ``needs_cc`` are skipped, with the reason, on a machine without gcc or cc."""
-    if shutil.which("gcc") or shutil.which("cc"):
-        return
-    skip = pytest.mark.skip(reason="no C compiler (gcc or cc) on PATH; scripts/setup.sh installs one")
+    """Skip ``needs_cc`` without a compiler; group module-fixture sharers per worker; slow modules first."""
+    if not (shutil.which("gcc") or shutil.which("cc")):
+        skip = pytest.mark.skip(reason="no C compiler (gcc or cc) on PATH; scripts/setup.sh installs one")
+        for item in items:
+            if "needs_cc" in item.keywords:
+                item.add_marker(skip)
     for item in items:
-        if "needs_cc" in item.keywords:
-            item.add_marker(skip)
+        if _shares_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__ if item.module else item.nodeid))
+    slow_modules = {item.nodeid.split("::")[0] for item in items if "slow" in item.keywords}
+    items.sort(key=lambda item: item.nodeid.split("::")[0] not in slow_modules)   # stable: order kept within
+
+
+#: (seconds, phase, node id) of each test over SLOW_SECONDS without the slow mark, for the summary.
+_SEEN: list = []
+
+
+def pytest_runtest_logreport(report):
+    # The call only: a shared fixture's setup is charged to whichever test happens to need it first.
+    if report.when == "call" and report.duration > SLOW_SECONDS and "slow" not in report.keywords:
+        _SEEN.append((report.duration, report.when, report.nodeid))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _SEEN:
+        terminalreporter.section(f"over {SLOW_SECONDS:g} s without the slow mark (add @pytest.mark.slow)")
+        for duration, when, nodeid in sorted(_SEEN, reverse=True):
+            terminalreporter.write_line(f"{duration:6.1f} s {when:5s} {nodeid}")
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -32,7 +75,14 @@ def _private_user_cache(tmp_path_factory):
     explicitly); the compiled-simulator cache follows it too.
     """
     old = os.environ.get("XDG_CACHE_HOME")
-    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg-cache"))
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # One folder for all workers of this run (their basetemps share a parent); entries are written
+        # atomically, so workers filling it at once are safe (tests/test_cache.py).
+        shared = tmp_path_factory.getbasetemp().parent / "xdg-cache"
+        shared.mkdir(exist_ok=True)
+        os.environ["XDG_CACHE_HOME"] = str(shared)
+    else:
+        os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg-cache"))
     yield
     if old is None:
         os.environ.pop("XDG_CACHE_HOME", None)

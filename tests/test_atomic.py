@@ -231,6 +231,7 @@ def test_an_interrupted_report_temporary_does_not_block_the_next_generation(tmp_
     assert set(_tree(out)) == {"a.txt", "sub/b.txt", MARKER}
 
 
+@pytest.mark.slow
 @pytest.mark.needs_cc
 def test_export_refuses_a_previous_export_holding_build_products(tmp_path, capsys):
     from enuvo_gen.export import EXPORT_MARKER, export_c

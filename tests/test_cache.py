@@ -53,6 +53,7 @@ def test_entry_written_for_another_key_is_a_miss(tmp_path):
     assert other.load("model") == (True, "rebuilt")
 
 
+@pytest.mark.slow
 def test_edited_derive_tree_misses_end_to_end(tmp_path):
     """A process whose `derive` is an edited copy (first on sys.path) does not get the original's entries."""
     cache = tmp_path / "cache"
@@ -136,6 +137,7 @@ _WRITER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_two_processes_filling_at_once_are_safe(tmp_path):
     """Both write the same entry 25 times while reading it back: every read is whole and consistent."""
     procs = [subprocess.Popen([sys.executable, "-c", _WRITER, str(tmp_path), tag], stdout=subprocess.PIPE,
@@ -151,6 +153,7 @@ def test_two_processes_filling_at_once_are_safe(tmp_path):
 
 # --- what it serves ---------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_warm_render_equals_cold_and_committed(tmp_path):
     """render_all from cached entries (a new process would load the same files) is byte-identical."""
     cold = SymbolicCache(tmp_path)
@@ -164,6 +167,7 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
         assert (ROOT / "generated" / name).read_bytes() == blob, name
 
 
+@pytest.mark.slow
 def test_sign_verdicts_are_evaluated_at_the_parameters(tmp_path):
     """A cached verification evaluates the sign claims at each parameter set: at a much longer body the
     paper's K no longer stabilises, and the cached verdicts equal an uncached evaluation there."""

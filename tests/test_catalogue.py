@@ -240,6 +240,7 @@ def _read_only_run(mount, commands):
     return subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_read_only_file_system_gives_one_line(tmp_path):
     if shutil.which("unshare") is None:
         pytest.skip("unshare is not available")

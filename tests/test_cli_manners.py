@@ -84,6 +84,7 @@ def test_check_missing_folder_is_one_line_naming_the_command(tmp_path, capsys):
     assert f"enuvo-gen generate --out {missing} --params {robot}" in err[0]
 
 
+@pytest.mark.slow
 def test_check_stale_folder_names_the_command_for_that_folder(tmp_path, capsys):
     out = tmp_path / "gen"
     assert main(["generate", "--out", str(out)]) == 0
@@ -95,6 +96,7 @@ def test_check_stale_folder_names_the_command_for_that_folder(tmp_path, capsys):
     assert f"run 'enuvo-gen generate --out {out}'" in err.splitlines()[-1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv", [["params", "--template"], ["verify"]])
 def test_closed_stdout_ends_quietly(argv, tmp_path):
     """The reader closed the pipe before enuvo-gen wrote (as `| head` does): no traceback, exit 141."""

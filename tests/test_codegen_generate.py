@@ -39,6 +39,7 @@ def _tree(folder):
 
 # --- golden: the only exact-text test -------------------------------------------------------
 
+@pytest.mark.slow
 def test_committed_generated_equals_render_all():
     files = _rendered()
     problems = []
@@ -109,6 +110,7 @@ def test_check_passes_on_a_fresh_generation(out):
     assert check(out) == []
 
 
+@pytest.mark.slow
 def test_check_names_a_one_character_hand_edit(out, capsys):
     path = out / "c" / "enuvo_model.c"
     text = path.read_bytes()
@@ -144,6 +146,7 @@ def test_check_names_every_file_of_a_changed_macro_template(out, tmp_path):
     assert report["c/enuvo_model.c"] == "template macros.c.jinja changed"
 
 
+@pytest.mark.slow
 def test_check_names_files_of_a_changed_parameter_file(out, tmp_path):
     params = tmp_path / "heavier.toml"
     params.write_text(default_parameter_file().read_text().replace("value = 0.5392", "value = 0.6"))
@@ -213,6 +216,7 @@ def test_generation_is_identical_under_different_hash_seeds(tmp_path):
 
 # --- a parameter change ---------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.needs_cc
 def test_parameter_change_changes_constants_and_baked_functions_follow_derivation(tmp_path):
     """A heavier body and a longer pendulum: new constants, and the baked C equals the derivation

@@ -163,6 +163,7 @@ print(h.hexdigest())
 """
 
 
+@pytest.mark.slow
 def test_cse_printing_is_deterministic_under_different_hash_seeds():
     digests = set()
     for seed in ("1", "2", "987"):

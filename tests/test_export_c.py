@@ -122,6 +122,7 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
 
 # ---------------------------------------------------------------- the folder
 
+@pytest.mark.slow
 def test_export_writes_the_documented_files(exports):
     folder = exports("double")
     names = sorted(p.name for p in folder.iterdir())
@@ -138,6 +139,7 @@ def test_export_writes_the_documented_files(exports):
         assert needle in readme
 
 
+@pytest.mark.slow
 def test_export_is_deterministic(tmp_path):
     a = export_c(tmp_path / "a", precision="float", rate=500.0, saturation=2.5)
     b = export_c(tmp_path / "b", precision="float", rate=500.0, saturation=2.5)
@@ -161,6 +163,7 @@ def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
         export_c(tmp_path / "file")
 
 
+@pytest.mark.slow
 def test_export_replaces_a_previous_export(tmp_path):
     out = export_c(tmp_path / "pkg", precision="double", mode="bs_est", gains="file", allow_unstable=True)
     (out / "stale.o").write_text("old build output")
@@ -183,6 +186,7 @@ def test_export_rejects_bad_options(tmp_path, kwargs, match):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_export_with_params_renders_that_file(tmp_path):
     """--params goes through render_all; the shipped parameter file gives exactly generated/'s sources."""
     out = export_c(tmp_path / "p", params_path=str(REPO_ROOT / "enuvo_gen" / "data" / "paper.toml"),
@@ -191,6 +195,7 @@ def test_export_with_params_renders_that_file(tmp_path):
     assert "--params paper.toml" in (out / "README.md").read_text()
 
 
+@pytest.mark.slow
 def test_cli_export(tmp_path):
     from enuvo_gen.cli import main
     assert main(["export-c", "--out", str(tmp_path / "cli"), "--precision", "double", "--mode", "bs_sf",
@@ -200,6 +205,7 @@ def test_cli_export(tmp_path):
 
 # ---------------------------------------------------------------- builds
 
+@pytest.mark.slow
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_make_builds_and_runs(designed, tmp_path, precision):
     _need("make", "gcc")
@@ -221,6 +227,7 @@ def test_cmake_builds_and_runs(designed, tmp_path):
     assert rows.shape[0] == int(DURATION_S * 1000) and np.isfinite(rows).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cc", ["gcc", "clang"])
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_warning_clean(exports, tmp_path, cc, precision):
@@ -232,6 +239,7 @@ def test_warning_clean(exports, tmp_path, cc, precision):
             _run([cc, *STRICT, *extra, opt, "-c", str(folder / src), "-o", str(tmp_path / "x.o")], cwd=tmp_path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES)
 def test_sanitizers_clean_in_closed_loop(exports, tmp_path, mode):
     """ASan/UBSan on the example; bs_* fall over (see report) so they also run the bad-input paths."""
@@ -413,6 +421,7 @@ def test_bad_input_gives_zero_current_and_a_status(exports, tmp_path, precision)
     assert status == STATUS["OK"] or u_huge == 0.0
 
 
+@pytest.mark.slow
 def test_saturation_clamps_the_example_current(tmp_path):
     _need("make", "gcc")
     folder = export_c(tmp_path / "sat", precision="double", mode="lq_est", saturation=0.5, gains="file",
@@ -428,6 +437,7 @@ def test_saturation_clamps_the_example_current(tmp_path):
 ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 
 
+@pytest.mark.slow
 def test_cortex_m4f_build_runs_under_qemu_and_matches_host_float(designed, tmp_path):
     """make run-qemu on the default (designed) export: the float example balances on mps2-an386 (semihosting,
     exit 0) and stays within FLOAT_BOUND_RAD of the host float build."""
@@ -532,6 +542,7 @@ def test_default_export_balances_with_make_run_and_states_the_evidence(designed,
     assert load_parameters(folder / "design.toml").design["mode"] == "lq_est"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES)
 def test_gate_refuses_the_paper_gains(tmp_path, mode):
     """The paper's gains do not balance at 1 kHz (bs_* fall, lq_est never settles): exit 3, nothing written."""
@@ -545,6 +556,7 @@ def test_gate_refuses_the_paper_gains(tmp_path, mode):
     assert not (tmp_path / "x").exists() and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_gate_exit_code_and_allow_unstable_from_the_cli(tmp_path, capsys):
     from enuvo_gen.cli import main
     assert main(["export-c", "--out", str(tmp_path / "a"), "--mode", "bs_est", "--gains", "file"]) == 3
@@ -595,6 +607,7 @@ def test_sil_designed_controller_around_python_plant(designed, tmp_path, simulat
         assert err[0] <= FLOAT_BOUND_RAD and err[1] <= FLOAT_BOUND_RAD * phi_scale, err
 
 
+@pytest.mark.slow
 def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
     out = export_c(tmp_path / "k2", precision="double", rate=2000.0)
     from enuvo_gen.params import load_parameters
@@ -604,6 +617,7 @@ def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
     assert json.loads((out / EXPORT_MARKER).read_text())["gate_passed"] is True
 
 
+@pytest.mark.slow
 def test_default_export_at_a_rate_the_design_cannot_stabilise_names_the_route_that_works(tmp_path, capsys):
     """100 Hz: the default design is unstable (spectral radius > 1); export-c refuses with exit 3, writes
     nothing, and the commands it names (a slower design, exported with --gains file) do balance."""

@@ -50,6 +50,7 @@ def test_load_error(tmp_path, name, old, new, pattern):
     assert "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["derive", "verify"])
 def test_cli_exit_code_and_one_line(tmp_path, command):
     path = _edit(tmp_path, M_LINE, M_LINE + "\nmas = 0.5")
@@ -61,6 +62,7 @@ def test_cli_exit_code_and_one_line(tmp_path, command):
     assert len(lines) == 1 and re.search(r"bad\.toml: plant\.mas: unknown key \(did you mean 'm'\?\)", lines[0])
 
 
+@pytest.mark.slow
 def test_degenerate_mass_matrix_is_rejected(tmp_path):
     """A point body on the axle with no inertias: T = (M+m) x'^2/2 only, singular mass matrix."""
     text = PAPER

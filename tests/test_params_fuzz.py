@@ -1,6 +1,7 @@
 """Any value in any entry of the parameter file: accepted, or one ParameterError line naming the key."""
 import math
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -34,6 +35,7 @@ values = st.recursive(
     max_leaves=8)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(entry=st.sampled_from(ENTRIES), value=values)
 def test_any_value_is_accepted_or_refused_in_one_line(tmp_path, entry, value):

@@ -51,6 +51,7 @@ def test_continuous_lsoda_matches_an_independent_reference(runtime_model):
     np.testing.assert_allclose(run.x, ref.y.T[:, 10:], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_former_fixed_step_rk4_verdict_is_an_artefact_and_the_check_says_so(runtime_model):
     """The issue's observation, kept as a test of the checker: bs_sf from 60 deg by fixed-step RK4
     at 10 us "diverges" near 0.58 s, at 5 us it does not; the convergence check flags it."""
@@ -61,6 +62,7 @@ def test_former_fixed_step_rk4_verdict_is_an_artefact_and_the_check_says_so(runt
     assert not record["converged"]
 
 
+@pytest.mark.slow
 def test_every_continuous_fig3_verdict_survives_tolerance_and_second_integrator(runtime_model):
     """LSODA at 1e-6, LSODA at 1e-8 and Radau agree on bs_sf from 5 and 60 deg: both recover."""
     sim = Simulator(runtime_model, SimOptions(continuous=True))
@@ -186,6 +188,7 @@ def test_cli_bad_tolerance_exit_2(capsys, extra, message):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_simulate_plot_and_table(tmp_path, capsys):
     png = tmp_path / "fig3.png"
     assert main(["simulate", "fig3", "--duration", "0.5", "--plot", str(png)]) == 0
@@ -198,6 +201,7 @@ def test_cli_unknown_scenario_exit_2(capsys):
     assert "unknown scenario" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_sweep_json(capsys, tmp_path):
     assert main(["sweep", "--samples", "3", "--json", "--plot", str(tmp_path / "s.png")]) == 0
     out = json.loads(capsys.readouterr().out)

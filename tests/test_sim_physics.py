@@ -8,6 +8,7 @@ from scipy.linalg import expm
 from enuvo_gen.sim.plant import open_loop, rk4
 
 
+@pytest.mark.slow
 def test_fixed_step_rk4_matches_solve_ivp(runtime_model):
     """The plant integration of the sampled-data simulator (RK4, 1 ms, u held) vs DOP853 at 1e-10."""
     p = runtime_model.plant_parameters

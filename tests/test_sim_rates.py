@@ -18,6 +18,7 @@ from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
 
 
+@pytest.mark.slow
 def test_lowest_rate_is_a_boundary_between_recovering_and_falling(runtime_model):
     """[beyond the paper] bs_sf_nowheel from 5 deg: the found rate recovers, 1 % below it does not,
     both verdicts converged at half the substep."""
@@ -66,6 +67,7 @@ def test_spectral_radius_approaches_the_continuous_growth_rate(runtime_model, na
         assert (rho - 1) * rate == pytest.approx(lam, rel=0.02)
 
 
+@pytest.mark.slow
 def test_cli_rates_json_and_table(capsys):
     assert main(["rates", "--max-rate", "200", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -11,6 +11,7 @@ def _simulate(*args):
                           capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_saturation_bounds_the_current():
     free = json.loads(_simulate("--json").stdout)
     clamped = json.loads(_simulate("--json", "--saturation", "0.5").stdout)

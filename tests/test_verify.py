@@ -54,6 +54,7 @@ def test_checker_rejects_a_perturbed_print(entry, forms):
     assert not equivalent(forms[entry.id], perturbed)
 
 
+@pytest.mark.slow
 def test_sign_claims_are_evaluated_at_the_parameters(paper_values):
     """delta < 0 is false at the paper's values; with a hypothetical negative a the sign flips."""
     from derive.verify import verify_all
@@ -83,6 +84,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "enuvo_gen", *args], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_verify_json_cli(verdicts, forms):
     r = _cli("verify", "--json")
     assert r.returncode == 0, r.stderr
