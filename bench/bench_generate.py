@@ -1,19 +1,24 @@
-"""Whole-process times of generate, check, verify and derive, cold and warm cache, paired with the import floor.
+"""Whole-process times of the rows of issue 19's table, each paired with its peer or floor in the same round.
 
 Each round runs, back to back in one loop (so machine load hits all alike):
   * the import floor: ``python -c "import sympy, casadi, jinja2, numpy, scipy"``;
+  * the peer of a cold generate: PyDy deriving the same plant and building its Cython ODE
+    (bench/pydy_peer.py; skipped when pydy or cython is not installed: pip install pydy cython);
   * ``generate`` cold: an empty cache folder (what a first run costs; it fills the cache);
   * ``generate --no-cache`` (no cache read or written: today's path without the cache);
   * ``generate`` warm **after a parameter change**: every round uses a parameter file with a new value
     of m, so only the symbolic (parameter-independent) work can come from the cache;
   * ``check``, ``verify`` and ``derive --json`` warm, with the same changed file;
+  * ``export-c`` warm (the default export into a new folder), ``sweep --json`` and ``rates --json``;
+  * with ``--suite``: the whole test suite as scripts/test.sh runs it (pytest -n auto), once per round;
   * optionally the same ``generate`` of another installation (``--baseline PATH/TO/enuvo-gen``, e.g. the
     main checkout before the cache) with ``PYTHONDONTWRITEBYTECODE=1``, so it writes nothing there.
 All commands run from a temporary folder, as a user outside the checkout would. Medians of ``--rounds``.
 
-Run: .venv/bin/python bench/bench_generate.py [--rounds 5] [--baseline /work/main/.venv/bin/enuvo-gen]
+Run: .venv/bin/python bench/bench_generate.py [--rounds 5] [--suite] [--baseline /work/main/.venv/bin/enuvo-gen]
 """
 import argparse
+import importlib.util
 import os
 import resource
 import statistics
@@ -24,8 +29,25 @@ import time
 from pathlib import Path
 
 TOOL = [sys.executable, "-m", "enuvo_gen"]
+ROOT = Path(__file__).resolve().parent.parent
+FLOOR_NAME = "import floor (sympy, casadi, jinja2, numpy, scipy)"
 FLOOR = [sys.executable, "-c", "import sympy, casadi, jinja2, numpy, scipy"]
-TARGETS = {"generate warm (parameter changed)": 1.5, "check warm": 1.5, "verify warm": 1.5}
+PYDY_NAME = "PyDy derive + cython build (peer)"
+PYDY = [sys.executable, str(ROOT / "bench" / "pydy_peer.py")]
+SUITE = [sys.executable, "-m", "pytest", "-q", "-n", "auto", "--dist", "loadgroup", "-p", "no:cacheprovider"]
+#: row -> (the goal of issue 19, as (reference row or None for seconds, factor)).
+GOALS = {
+    "generate cold (empty cache)": (PYDY_NAME, 1.0),
+    "generate warm (parameter changed)": (FLOOR_NAME, 1.5),
+    "export-c warm": (FLOOR_NAME, None),
+    "rates": (None, 5.0),
+    "sweep": (None, 3.0),
+    "pytest, whole suite (-n auto)": (None, 120.0),
+}
+
+
+def _have_pydy() -> bool:
+    return all(importlib.util.find_spec(name) is not None for name in ("pydy", "Cython"))
 
 
 def _timed(cmd, cwd, env):
@@ -46,7 +68,7 @@ def _robot_file(folder, k):
     return path
 
 
-def measure(rounds, baseline=None):
+def measure(rounds, baseline=None, suite=False):
     times = {}
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
@@ -56,8 +78,10 @@ def measure(rounds, baseline=None):
         for k in range(rounds):
             robot = str(_robot_file(tmp, k))
             cold_cache = Path(tmp) / f"cold-{k}"
-            runs = {
-                "import floor (sympy, casadi, jinja2, numpy, scipy)": FLOOR,
+            runs = {FLOOR_NAME: FLOOR}
+            if _have_pydy():
+                runs[PYDY_NAME] = PYDY
+            runs.update({
                 "generate cold (empty cache)": TOOL + ["generate", "--out", f"c{k}", "--cache-dir", str(cold_cache)],
                 "generate --no-cache": TOOL + ["generate", "--out", f"n{k}", "--no-cache"],
                 "generate warm (parameter changed)": TOOL + ["generate", "--params", robot, "--out", f"w{k}",
@@ -65,12 +89,17 @@ def measure(rounds, baseline=None):
                 "check warm": TOOL + ["check", "--params", robot, "--out", f"w{k}", "--cache-dir", str(warm_cache)],
                 "verify warm": TOOL + ["verify", "--params", robot, "--cache-dir", str(warm_cache)],
                 "derive --json warm": TOOL + ["derive", "--json", "--params", robot, "--cache-dir", str(warm_cache)],
-            }
+                "export-c warm": TOOL + ["export-c", "--out", f"e{k}", "--cache-dir", str(warm_cache)],
+                "sweep": TOOL + ["sweep", "--json"],
+                "rates": TOOL + ["rates", "--json"],
+            })
+            if suite:
+                runs["pytest, whole suite (-n auto)"] = SUITE
             if baseline:
                 runs["baseline generate (--baseline)"] = [baseline, "generate", "--out", f"b{k}", "--params", robot]
             for name, cmd in runs.items():
                 run_env = {**env, "PYTHONDONTWRITEBYTECODE": "1"} if name.startswith("baseline") else env
-                times.setdefault(name, []).append(_timed(cmd, tmp, run_env))
+                times.setdefault(name, []).append(_timed(cmd, ROOT if name.startswith("pytest") else tmp, run_env))
     return times
 
 
@@ -78,20 +107,36 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5, help="paired rounds (default: 5)")
     parser.add_argument("--baseline", default=None, help="another enuvo-gen executable to pair with (default: none)")
+    parser.add_argument("--suite", action="store_true", help="also time the whole test suite (default: off)")
     args = parser.parse_args()
-    times = measure(args.rounds, args.baseline)
-    floor = statistics.median(w for w, _ in times["import floor (sympy, casadi, jinja2, numpy, scipy)"])
+    load = os.getloadavg()[0]
+    times = measure(args.rounds, args.baseline, args.suite)
+    medians = {name: statistics.median(w for w, _ in values) for name, values in times.items()}
+    floor = medians[FLOOR_NAME]
     print(f"whole process, median of {args.rounds} paired rounds, {os.cpu_count()} cores, Python "
-          f"{sys.version.split()[0]}, load average before: {os.getloadavg()[0]:.1f}")
-    print("| run | wall median [s] | wall min-max [s] | CPU median [s] | wall / import floor | target (wall median) |")
+          f"{sys.version.split()[0]}, load average before: {load:.1f}, after: {os.getloadavg()[0]:.1f}")
+    print("| run | wall median [s] | wall min-max [s] | CPU median [s] | wall / import floor | goal (issue 19) |")
     print("|---|---|---|---|---|---|")
     for name, values in times.items():
         walls = [w for w, _ in values]
-        med = statistics.median(walls)
         cpu = statistics.median(c for _, c in values)
-        target = TARGETS.get(name)
-        verdict = "" if target is None else f"<= {target} s: {'met' if med <= target else 'NOT met'}"
-        print(f"| {name} | {med:.2f} | {min(walls):.2f}-{max(walls):.2f} | {cpu:.2f} | {med / floor:.1f} | {verdict} |")
+        print(f"| {name} | {medians[name]:.2f} | {min(walls):.2f}-{max(walls):.2f} | {cpu:.2f} | "
+              f"{medians[name] / floor:.2f} | {_goal(name, medians)} |")
+
+
+def _goal(name, medians):
+    """The goal of a row and whether its median meets it ("" for rows without one)."""
+    if name not in GOALS:
+        return ""
+    reference, factor = GOALS[name]
+    if factor is None:
+        return ""
+    if reference is None:
+        return f"<= {factor:g} s: {'met' if medians[name] <= factor else 'NOT met'}"
+    if reference not in medians:
+        return f"<= {factor:g} x {reference}: not measured"
+    ratio = medians[name] / medians[reference]
+    return f"<= {factor:g} x {reference.split(' (')[0]}: {ratio:.2f} x, {'met' if ratio <= factor else 'NOT met'}"
 
 
 if __name__ == "__main__":

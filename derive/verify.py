@@ -105,7 +105,7 @@ def _numerically_zero(de: Any, pe: Any, points: int, seed: int) -> bool:
     # only needed when two symbols share a name or a name is no Python identifier.
     names = [s.name for s in free]
     plain = len(set(names)) == len(names) and all(n.isidentifier() and not keyword.iskeyword(n) for n in names)
-    f = sp.lambdify(free, list(terms_d) + list(terms_p), modules="mpmath", dummify=not plain)
+    f = sp.lambdify(free, list(terms_d) + list(terms_p), modules="mpmath", dummify=not plain, docstring_limit=0)
     n_d = len(terms_d)
     with mpmath.workdps(30):
         for _ in range(points):

@@ -54,11 +54,17 @@ def derived_functions(model: Model) -> DerivedFunctions:
     """The model's mass matrix, g, delta and linearisation as NumPy functions (cached per model)."""
     key = id(model)
     if key not in _FUNCTIONS:
+        from sympy.printing.numpy import NumPyPrinter
+
         theta, p = model.state[0], list(model.parameters)
-        mass = sp.lambdify([theta, p], model.mass_matrix, modules="numpy")
-        g = sp.lambdify([theta, p], model.g, modules="numpy")
-        delta = sp.lambdify([p], model.delta, modules="numpy")
-        lin = sp.lambdify([p], [model.A_lin, model.B_lin], modules="numpy")
+        # The code modules="numpy" prints, run in a namespace holding only numpy: modules="numpy" itself
+        # executes `from numpy import *`, which imports all of NumPy's lazy submodules (0.15 s a process).
+        # docstring_limit=0: no docstring quoting each expression (printing it took most of the rest).
+        how: dict[str, Any] = {"modules": [{"numpy": np}], "printer": NumPyPrinter, "docstring_limit": 0}
+        mass = sp.lambdify([theta, p], model.mass_matrix, **how)
+        g = sp.lambdify([theta, p], model.g, **how)
+        delta = sp.lambdify([p], model.delta, **how)
+        lin = sp.lambdify([p], [model.A_lin, model.B_lin], **how)
         _FUNCTIONS[key] = (model, DerivedFunctions(
             mass_matrix=lambda th, q: mass(th, list(q)), g=lambda th, q: g(th, list(q)),
             delta=lambda q: delta(list(q)), linearization=lambda q: lin(list(q))))

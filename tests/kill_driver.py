@@ -9,7 +9,7 @@ still a generation of ours). The driver writes the old content into DIR (mode 07
 points of a ``new`` run into DIR/NAME/work/out, and for each selected point forks a child that installs
 ``enuvo_gen.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
 the old or the new content byte for byte, then runs ``new`` normally in-process and records what is left.
-The export's size measurement and its gate (compiler runs on the same sources) are computed once and reused,
+The export's design, size measurement and gate (compiler runs on the same sources) are computed once and reused,
 and the flush to disk before the swap is skipped, for speed.
 """
 import json
@@ -61,6 +61,16 @@ def main_driver(spec_path, result_path):
             verdicts[key] = run_gate(folder, config, design_text)
         return verdicts[key]
     export.gate = gate
+    # The design (DARE, placement, loop eigenvalues) is a pure function of the parameter file and the rate,
+    # with no kill point of its own (it writes nothing): computed once per (file, rate) too.
+    run_design, designs = export.design, {}
+
+    def design(params_path=None, **kwargs):
+        key = (params_path, tuple(sorted(kwargs.items())))
+        if key not in designs:
+            designs[key] = run_design(params_path, **kwargs)
+        return designs[key]
+    export.design = design
     exchange = atomic._exchange
     # The flush to disk before the swap (syncfs) guards against power loss, not process kills, and waits for
     # every other writer on a shared machine: skipped here for speed, it has no kill point of its own.

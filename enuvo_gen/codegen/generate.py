@@ -5,6 +5,8 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -94,11 +96,37 @@ def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
         return render_c_sources(specs, model, params, config_dict, config.templates_dir)
     found, stored = config.cache.lookup("c-bodies")
     stored = stored if found else {}
-    with reusing_bodies(stored) as bodies:
+    with reusing_bodies(stored) as bodies, _compiled_templates(config.cache, config.templates_dir):
         result = render_c_sources(specs, model, params, config_dict, config.templates_dir)
     if bodies.keys() != stored.keys():
         config.cache.put("c-bodies", dict(bodies))
     return result
+
+
+@contextmanager
+def _compiled_templates(cache: "SymbolicCache", templates_dir: str | None) -> Iterator[None]:
+    """Jinja's own bytecode cache in the cache folder while rendering: a template is compiled to Python
+    once, not in every process (Jinja keys each entry by the template's name and the checksum of its
+    source, so an edited or overriding template misses). The environment is restored afterwards."""
+    import jinja2
+
+    from .jinja_env import environment
+
+    class Bytecode(jinja2.FileSystemBytecodeCache):
+        def dump_bytecode(self, bucket: jinja2.bccache.Bucket) -> None:
+            try:
+                os.makedirs(self.directory, exist_ok=True)
+                super().dump_bytecode(bucket)
+            except OSError:   # a folder that cannot be written only costs the next run the compilation
+                pass
+
+    env = environment(templates_dir)
+    before = env.bytecode_cache
+    env.bytecode_cache = Bytecode(str(cache.directory / "jinja"))
+    try:
+        yield
+    finally:
+        env.bytecode_cache = before
 
 
 def _manifest(files: dict[str, bytes], params: Any, templates_used: Any) -> bytes:
