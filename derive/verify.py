@@ -5,8 +5,10 @@ evaluated at seeded random points (parameters near the paper's values, other sym
 [-1, 1]). Lyapunov claims are checked by differentiating along the closed loop
 (:class:`derive.backstepping.TimeDerivative`). Sign claims are evaluated at the given parameters.
 """
+import keyword
 import random
 from dataclasses import dataclass
+from functools import lru_cache
 
 from typing import Any, Mapping
 
@@ -66,9 +68,19 @@ def compare(derived: Any, printed: Any, points: int = 12, seed: int = 20261213) 
         return None
     if not all(_numerically_zero(de, pe, points, seed) for de, pe in zip(d, p)):
         return None
-    exact = all(sp.expand(sp.cancel(sp.together(sp.sympify(de) - sp.sympify(pe)))) == 0
-                for de, pe in zip(d, p))
+    exact = all(_rationally_zero(sp.sympify(de) - sp.sympify(pe)) for de, pe in zip(d, p))
     return "exact" if exact else "numeric"
+
+
+def _rationally_zero(difference: sp.Expr) -> bool:
+    """``difference`` is 0 as a rational function of its atoms (sin and cos independent symbols).
+
+    Over one common denominator (``together``) a rational function is zero exactly when its expanded
+    numerator is: the same decision as ``expand(cancel(...)) == 0``, without cancel's polynomial gcds
+    (three times faster for the paper; the verdicts and their methods are the same).
+    """
+    numerator, _ = sp.fraction(sp.together(difference))
+    return sp.expand(numerator) == 0
 
 
 def equivalent(derived: Any, printed: Any, points: int = 12, seed: int = 20261213) -> bool:
@@ -89,7 +101,11 @@ def _numerically_zero(de: Any, pe: Any, points: int, seed: int) -> bool:
     de, pe = sp.sympify(de), sp.sympify(pe)
     terms_d, terms_p = sp.Add.make_args(de), sp.Add.make_args(pe)
     free = sorted((de.free_symbols | pe.free_symbols), key=lambda s: s.name)
-    f = sp.lambdify(free, list(terms_d) + list(terms_p), modules="mpmath", dummify=True)
+    # Replacing every symbol by a Dummy rebuilds the expressions (two thirds of the time here); it is
+    # only needed when two symbols share a name or a name is no Python identifier.
+    names = [s.name for s in free]
+    plain = len(set(names)) == len(names) and all(n.isidentifier() and not keyword.iskeyword(n) for n in names)
+    f = sp.lambdify(free, list(terms_d) + list(terms_p), modules="mpmath", dummify=not plain, docstring_limit=0)
     n_d = len(terms_d)
     with mpmath.workdps(30):
         for _ in range(points):
@@ -149,6 +165,14 @@ def sign_forms(values: Mapping[sp.Symbol, float], model: Any = None) -> dict[str
 
 def symbolic_forms() -> dict[str, Any]:
     """The derivation's form of every entry except the sign entries; independent of parameter values."""
+    return dict(_symbolic_forms())
+
+
+# The parameter-independent results below are pure functions of derive/'s code: computed once per process
+# (like build_model), so a process that verifies twice (a second parameter file, the tests) pays once.
+# The public functions hand out copies; the Verdicts in them are frozen.
+@lru_cache(maxsize=1)
+def _symbolic_forms() -> dict[str, Any]:
     steps = derivation()
     me, red, wheel = steps.motion, steps.reduced, steps.wheel
     res = me.euler_lagrange.residuals
@@ -248,9 +272,15 @@ def verify_symbolic() -> dict[str, Any]:
     """Every entry in the paper's order, id -> its :class:`Verdict`, independent of the parameter values;
     a sign entry (``SIGN_IDS``) maps to its printed entry instead, to be evaluated at the parameters.
 
-    This is the expensive part of :func:`verify_all` (seconds); callers may cache it (it pickles).
+    This is the expensive part of :func:`verify_all` (seconds, once per process); callers may cache it
+    (it pickles).
     """
-    forms = symbolic_forms()
+    return dict(_verify_symbolic())
+
+
+@lru_cache(maxsize=1)
+def _verify_symbolic() -> dict[str, Any]:
+    forms = _symbolic_forms()
     substitutions = concrete()
     return {entry.id: entry if entry.id in SIGN_IDS else _verdict(entry, forms, substitutions)
             for entry in printed_equations()}
@@ -317,6 +347,11 @@ def self_checks(values: Mapping[sp.Symbol, float] | None = None, symbolic: list 
 
 def self_checks_symbolic() -> list[tuple[str, bool, str]]:
     """The identities of :func:`self_checks` that hold or fail independently of parameter values."""
+    return list(_self_checks_symbolic())
+
+
+@lru_cache(maxsize=1)
+def _self_checks_symbolic() -> tuple[tuple[str, bool, str], ...]:
     steps = derivation()
     me, red, ode, lin = steps.motion, steps.reduced, steps.ode, steps.lin
     checks = []
@@ -336,4 +371,4 @@ def self_checks_symbolic() -> list[tuple[str, bool, str]]:
     qd = sp.Matrix([theta_d, phi_d])
     T = to_plain(me.euler_lagrange.energies.kinetic)
     checks.append(("T = 1/2 qdot^T M(theta) qdot", equivalent(T, (qd.T * me.mass_matrix * qd)[0] / 2), ""))
-    return checks
+    return tuple(checks)
