@@ -1,0 +1,232 @@
+"""export-c of the hardware-aware mode lqg (the default): the files, make run, the 10-minute gate (every path), SIL."""
+import ctypes
+import json
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from enuvo_gen.design.hardware import Hardware
+from enuvo_gen.errors import EnuvoError
+from enuvo_gen.export import EXPORT_MARKER, export_c
+from enuvo_gen.params_cmd import parameter_template
+
+pytestmark = pytest.mark.needs_cc
+
+
+def _need(*tools):
+    missing = [t for t in tools if shutil.which(t) is None]
+    if missing:
+        pytest.skip(f"needs {', '.join(missing)}")
+
+
+@pytest.fixture(scope="module")
+def default_export(tmp_path_factory):
+    """precision -> `export-c --out DIR [--precision P]` (lqg, the declared hardware), built once."""
+    root = tmp_path_factory.mktemp("lqg")
+    cache = {}
+
+    def get(precision="float"):
+        if precision not in cache:
+            cache[precision] = export_c(root / precision, precision=precision)
+        return cache[precision]
+    return get
+
+
+def test_default_export_is_lqg_proved_on_the_declared_hardware(default_export, tmp_path):
+    _need("make", "cc")
+    folder = default_export("float")
+    marker = json.loads((folder / EXPORT_MARKER).read_text())
+    assert (marker["mode"], marker["gate_passed"], marker["saturation_a"]) == ("lqg", True, 1.0)
+    assert marker["hardware"] == Hardware().as_dict()
+    for name in ("enuvo_lqg.c", "enuvo_lqg.h", "enuvo_controller.h", "main.c", "README.md"):
+        assert (folder / name).is_file(), name
+    readme = (folder / "README.md").read_text()
+    table = [ln for ln in readme.splitlines() if ln.startswith("| ") and "| balanced | yes |" in ln]
+    assert len(table) == 13, readme
+    for needle in ("declared hardware (noise, encoder, bias +, delay, clamp)", "bias -", "J_p +20%, l +20%, m +20%",
+                   "push theta'(0) = -1 rad/s", "impulse theta' += 1 rad/s at t = 300 s", "10 minutes",
+                   "Region of attraction at ±1.0 A"):
+        assert needle in readme, needle
+    build = tmp_path / "b"
+    shutil.copytree(folder, build)
+    subprocess.run(["make", "-s", "run"], cwd=build, check=True, capture_output=True)
+    rows = np.loadtxt(build / "closed_loop.csv", delimiter=",", skiprows=1)
+    assert np.max(np.abs(rows[:, 5])) <= 1.0                    # never more than the limit
+    assert np.max(np.abs(rows[-1000:, 1])) <= math.radians(1.0)
+
+
+def test_the_example_reads_the_conditions_and_fails_where_it_should(default_export, tmp_path):
+    """The example's own verdict (exit status) and its stats line: a 10-minute base run balances; a start
+    beyond the bound falls (exit 2); a bad argument is exit 64."""
+    _need("cc")
+    folder = default_export("double")
+    exe = tmp_path / "ex"
+    subprocess.run(["cc", "-std=c99", "-O2", "-o", str(exe), *(str(folder / f) for f in
+                    ("main.c", "enuvo_lqg.c", "enuvo_model.c")), "-lm"], check=True)
+    from enuvo_gen.design.lqg import gate_conditions
+    from enuvo_gen.design.verdict import settled
+    from enuvo_gen.export_lqg import condition_args, parse_stats
+    base = gate_conditions()[0]
+    r = subprocess.run([str(exe), *condition_args(base, 1)], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout == "" and settled(parse_stats(r.stderr, 600.0)) == "balanced"
+    r = subprocess.run([str(exe), "30", "1", "10", "0", "0", "0", "1", "1", "1", "1", "-1", "0", "0"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and settled(parse_stats(r.stderr, 10.0)) == "fell"
+    r = subprocess.run([str(exe), "95"], capture_output=True, text=True)
+    assert r.returncode == 64 and "argument 1" in r.stderr
+
+
+def _bad_hardware(tmp_path, **changes):
+    text = parameter_template()
+    for key, value in changes.items():
+        lines = [(f"{key} = {value}" if ln.startswith(f"{key} ") else ln) for ln in text.splitlines()]
+        text = "\n".join(lines) + "\n"
+    path = tmp_path / "robot.toml"
+    path.write_text(text)
+    return path
+
+
+def test_gate_refuses_hardware_it_cannot_balance_and_allow_unstable_exports_with_a_warning(tmp_path, capsys):
+    """Tilt noise of 10 deg: a 10-minute condition fails (the push of -1 rad/s falls); exit 3, one line naming
+    the condition and its verdict, nothing written; --allow-unstable writes it and says so on stderr and in the
+    README."""
+    _need("cc")
+    from enuvo_gen.cli import main
+    robot = _bad_hardware(tmp_path, tilt_noise="10.0")
+    assert main(["export-c", "--params", str(robot), "--out", str(tmp_path / "x")]) == 3
+    err = capsys.readouterr().err
+    from enuvo_gen.design.lqg import gate_conditions
+    named = [c.name for c in gate_conditions() if f"condition '{c.name}: " in err]
+    assert err.count("\n") == 1 and len(named) == 1 and ("fell'" in err or "drifting" in err), err
+    assert not (tmp_path / "x").exists()
+    assert main(["export-c", "--params", str(robot), "--out", str(tmp_path / "x"), "--allow-unstable"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: exported although the gate failed" in err and "--allow-unstable" in err
+    readme = (tmp_path / "x" / "README.md").read_text()
+    assert "WARNING: this controller does not balance the robot" in readme
+    assert json.loads((tmp_path / "x" / EXPORT_MARKER).read_text())["gate_passed"] is False
+
+
+def test_compiler_less_gate_runs_the_python_simulator_and_refuses_too(tmp_path, monkeypatch):
+    """No cc on PATH: the same conditions on the Python simulator; it passes the default and refuses the
+    noisy robot (exit 3), so the path cannot silently accept."""
+    import enuvo_gen.export as export
+    from enuvo_gen.design import lqg
+    from enuvo_gen.export_lqg import python_gate
+
+    calls = []
+    real_which = shutil.which
+
+    def fake_which(name, *args, **kwargs):
+        return None if name in ("cc", "gcc") else real_which(name, *args, **kwargs)
+
+    def spy(model, d, p, conditions=None):
+        calls.append(d.hardware)
+        short = [lqg.Condition(c.name, c.x0, c.bias_sign, c.noise, c.factors, c.impulse, 120.0)
+                 for c in (lqg.gate_conditions()[0], lqg.gate_conditions()[11])]     # base, push -1 rad/s
+        return python_gate(model, d, p, short)
+
+    monkeypatch.setattr(export.shutil, "which", fake_which)
+    monkeypatch.setattr("enuvo_gen.export_lqg.python_gate", spy)
+    out = export_c(tmp_path / "ok", precision="double")
+    assert calls and "Python simulator" in (out / "README.md").read_text()
+    with pytest.raises(EnuvoError) as info:
+        export_c(tmp_path / "bad", params_path=str(_bad_hardware(tmp_path, tilt_noise="10.0")))
+    assert info.value.exit_code == 3 and not (tmp_path / "bad").exists()
+
+
+# ------------------------------------------------------------------------------------------------- SIL
+
+def _bind(folder, tmp_path, precision, n_state, n_meas):
+    lib = tmp_path / f"liblqg_{precision}.so"
+    subprocess.run(["cc", "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib), str(folder / "enuvo_lqg.c"), "-lm"],
+                   check=True, cwd=folder)
+    real = ctypes.c_double if precision == "double" else ctypes.c_float
+
+    class State(ctypes.Structure):
+        _fields_ = [("magic", ctypes.c_uint32), ("xi", real * n_state), ("u_last", real)]
+
+    dll = ctypes.CDLL(str(lib))
+    for f in (dll.enuvo_lqg_init, dll.enuvo_lqg_step):
+        f.restype = ctypes.c_int
+    return dll, State, real
+
+
+@pytest.mark.parametrize("precision, theta0_deg, encoder, duration", [
+    ("double", 5.0, "declared", 5.0), ("double", 15.0, "declared", 5.0), ("double", 5.0, "off", 10.0),
+    ("double", 15.0, "off", 10.0), ("float", 5.0, "off", 10.0), ("float", 15.0, "off", 10.0)])
+def test_sil_exported_lqg_around_the_python_plant_equals_the_python_simulator(default_export, tmp_path, precision,
+                                                                             theta0_deg, encoder, duration):
+    """The exported step (ctypes) closes the loop around the Python plant with the declared noise, bias, delay
+    and clamp and matches sim/hardware_loop.py sample by sample: 1e-9 rad in double, 1e-4 rad in float (theta
+    and phi). With the encoder's quantiser the loop has no incremental phi feedback (the quantiser's
+    derivative is 0): a 1e-16 difference grows at about 2.3 /s (measured: 4.6e-9 rad after 10 s, both runs
+    correct), so with the declared encoder the runs are compared over 5 s, without it over 10 s. Float: the
+    reference uses the float-rounded matrices the C holds."""
+    import dataclasses
+
+    from enuvo_gen.design.lqg import design_lqg
+    from enuvo_gen.params import load_parameters
+    from enuvo_gen.sim.hardware_loop import HardwareLoop, impairments
+    from enuvo_gen.sim.loader import load_model
+    from enuvo_gen.sim.noise import normals
+    from enuvo_gen.sim.plant import rk4
+
+    model = load_model()
+    p = load_parameters().plant_vector()
+    hw = Hardware()
+    law = design_lqg(model, p, hw, bound=False).law
+    if precision == "float":
+        def f32(t):
+            return tuple(f32(v) for v in t) if isinstance(t, tuple) else float(np.float32(t))
+        law = dataclasses.replace(law, u_max=f32(law.u_max),
+                                  **{k: f32(getattr(law, k)) for k in ("Ac", "Bu", "By", "Cc", "Dc", "E")})
+    imp = impairments(hw)
+    if encoder == "off":
+        imp = dataclasses.replace(imp, quantum=1e-12)
+    x0 = [math.radians(theta0_deg), 0.0, 0.0, 0.0]
+    ref = HardwareLoop(model).run(law, x0, duration, imp, substeps=2)
+    assert not ref.fell
+    dll, State, real = _bind(default_export(precision), tmp_path, precision, len(law.states), 3)
+    n = len(ref.t) - 1
+    nt, ng = imp.tilt_sigma * normals(imp.seed, 0, n), imp.gyro_sigma * normals(imp.seed, 1, n)
+    q = imp.quantum
+    f = model["plant_ode"]
+    x = np.array(x0)
+    state = State()
+    u_out = real()
+    line = [0.0]
+    err = np.zeros(2)
+    for k in range(n):
+        err = np.maximum(err, np.abs(x[[0, 2]] - ref.x[k, [0, 2]]))
+        y = (real * 3)(x[0] + imp.tilt_bias + nt[k], q * math.floor(x[2] / q + 0.5), x[1] + imp.gyro_bias + ng[k])
+        if k == 0:
+            assert dll.enuvo_lqg_init(ctypes.byref(state), y) == 0
+        assert dll.enuvo_lqg_step(ctypes.byref(state), y, ctypes.byref(u_out)) == 0
+        assert abs(u_out.value) <= hw.current_limit * (1 + 1e-7)
+        line.append(u_out.value)
+        applied = line.pop(0)
+        x = np.asarray(rk4(f, x, applied, list(p), law.dt / 2, 2), dtype=float).ravel()
+    bound = 1e-9 if precision == "double" else 1e-4
+    assert np.all(err <= bound), err
+    assert np.all(err > 0.0) or precision == "double"        # float really differs: the test can see it
+
+
+def test_bad_input_to_the_exported_step_gives_a_status_and_zero_current(default_export, tmp_path):
+    from enuvo_gen.c_names import STATUS_CODES
+    status = {name: value for name, value, _ in STATUS_CODES}
+    dll, State, real = _bind(default_export("double"), tmp_path, "double", 6, 3)
+    state, u = State(), ctypes.c_double(7.0)
+    good = (ctypes.c_double * 3)(0.01, 0.0, 0.0)
+    assert dll.enuvo_lqg_step(ctypes.byref(state), good, ctypes.byref(u)) == status["NOT_INITIALISED"]
+    assert u.value == 0.0
+    assert dll.enuvo_lqg_init(ctypes.byref(state), good) == status["OK"]
+    bad = (ctypes.c_double * 3)(float("nan"), 0.0, 0.0)
+    before = list(state.xi)
+    u.value = 7.0
+    assert dll.enuvo_lqg_step(ctypes.byref(state), bad, ctypes.byref(u)) == status["BAD_MEASUREMENT"]
+    assert u.value == 0.0 and list(state.xi) == before
+    assert dll.enuvo_lqg_step(None, good, ctypes.byref(u)) == status["NULL_POINTER"]
