@@ -3,15 +3,20 @@ import argparse
 import importlib
 import math
 import os
+import signal
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from types import FrameType
 from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
 from .errors import EnuvoError
 
-__all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE"]
+__all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
+           "Terminated"]
 
 #: command -> "module:function"; each function takes the parsed args and returns an exit code.
 # Modules are imported only for the command that runs (`enuvo-gen params` never imports SymPy).
@@ -33,9 +38,44 @@ COMMANDS = {
 #: Exit status after stdout was closed early (``enuvo-gen verify | head``): 128 + SIGPIPE, what a
 #: process killed by SIGPIPE reports in a shell.
 EXIT_BROKEN_PIPE = 141
+#: Exit status after Ctrl-C (128 + SIGINT) and after SIGTERM (128 + SIGTERM), as a shell reports them.
+EXIT_INTERRUPTED = 128 + signal.SIGINT
+EXIT_TERMINATED = 128 + signal.SIGTERM
 
-_EPILOG = ("exit codes: 0 ok, 1 check or verify failed, 2 bad input (one line naming the file, key or "
-           "option), 3 export refused by its gate, 141 output pipe closed early")
+_DESCRIPTION = ("enuvo-gen turns the paper 'Adaptive Backstepping Control for a Two-Wheeled Autonomous "
+                "Robot' (the e-nuvo-wheel) into a verified model, a simulator of its Section 6 and C "
+                "controller code for a robot's microcontroller. For your robot: `enuvo-gen params --template "
+                "> robot.toml`, fill in your values, then `enuvo-gen export-c --params robot.toml --out "
+                "firmware`. `enuvo-gen COMMAND --help` explains each command.")
+
+_EPILOG = ("exit codes: 0 ok; 1 a check failed (check: stale files, verify: a failed self-check) or a C compiler "
+           "failed; 2 bad input (one line naming the file, key or option); 3 the controller would not balance "
+           "(export-c refused by its gate and wrote nothing, or design found its sampled loop unstable); "
+           "130 interrupted (Ctrl-C); 141 output pipe closed early; 143 terminated (SIGTERM). An interrupted "
+           "run leaves every output as it was. The README (the package description: `pip show -v enuvo-gen` "
+           "or the project page) has the details.")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt, so every clean-up runs."""
+
+
+def _raise_terminated(signum: int, frame: "FrameType | None") -> None:
+    raise Terminated()
+
+
+@contextmanager
+def _signals_end_cleanly() -> Iterator[None]:
+    """SIGTERM unwinds like Ctrl-C (staging removed, temporary folders deleted) while a command runs."""
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:   # not the main thread (an embedding program): leave its handlers alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -93,30 +133,37 @@ _MODEL_HELP = ("generated model folder (default: the model shipped with enuvo-ge
                "plant parameters as input, so --params works with it)")
 
 
+def _command(sub: "argparse._SubParsersAction[_Parser]", name: str,
+             summary: str) -> argparse.ArgumentParser:
+    """A subcommand whose one-line ``summary`` is both its entry in ``enuvo-gen --help`` and the first
+    line of ``enuvo-gen NAME --help``."""
+    return sub.add_parser(name, help=summary, description=summary[:1].upper() + summary[1:] + ".",
+                          epilog=_EPILOG)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="enuvo-gen", description=__doc__, epilog=_EPILOG)
+    parser = _Parser(prog="enuvo-gen", description=_DESCRIPTION, epilog=_EPILOG)
     parser.add_argument("--version", action="version", version=f"enuvo-gen {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("params", help="print a commented parameter-file template, or check a parameter file",
-                       epilog=_EPILOG)
+    p = _command(sub, "params", "print a commented parameter-file template, or check a parameter file")
     _add_params(p)
     p.add_argument("--template", action="store_true",
                    help="print a parameter file with the paper's values, each entry commented with unit, "
                         "range and source (default: check --params and list its values)")
 
-    p = sub.add_parser("derive", help="numbers of the derived model at the given parameters", epilog=_EPILOG)
+    p = _command(sub, "derive", "numbers of the derived model at the given parameters")
     _add_params(p)
     p.add_argument("--json", action="store_true",
                    help="print JSON (keys documented in the README) (default: a table)")
     _add_cache(p)
 
-    p = sub.add_parser("verify", help="verdict on every equation the paper prints (Sections 2-5)", epilog=_EPILOG)
+    p = _command(sub, "verify", "verdict on every equation the paper prints (Sections 2-5)")
     _add_params(p)
     p.add_argument("--json", action="store_true", help="print a JSON list of verdicts (default: a table)")
     _add_cache(p)
 
-    p = sub.add_parser("report", help="write the derivation report (Markdown with LaTeX)", epilog=_EPILOG)
+    p = _command(sub, "report", "write the derivation report (Markdown with LaTeX)")
     _add_params(p)
     p.add_argument("--out", metavar="FILE", default=None,
                    help="output file (default: generated/derivation_report.md in the current folder)")
@@ -129,13 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
             ("check", "exit 1 naming each generated file that is stale",
              "folder to check (default: generated/ in the current folder)",
              "template override folder it was generated with (default: none)")):
-        p = sub.add_parser(name, help=help_text, epilog=_EPILOG)
+        p = _command(sub, name, help_text)
         _add_params(p)
         p.add_argument("--out", metavar="DIR", default=None, help=out_help)
         p.add_argument("--templates", metavar="DIR", default=None, help=templates_help)
         _add_cache(p)
 
-    p = sub.add_parser("simulate", help="run one of the paper's Section 6 scenarios", epilog=_EPILOG)
+    p = _command(sub, "simulate", "run one of the paper's Section 6 scenarios")
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
@@ -157,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
     p.add_argument("--json", action="store_true", help="print JSON (default: a table)")
 
-    p = sub.add_parser("sweep", help="region of attraction and robustness to parameter errors", epilog=_EPILOG)
+    p = _command(sub, "sweep", "region of attraction and robustness to parameter errors")
     _add_params(p)
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write a plot (default: none)")
@@ -167,15 +214,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=1,
                    help="random seed of the Monte-Carlo samples (default: 1)")
 
-    p = sub.add_parser("rates", help="lowest control rate at which each controller recovers (5, 60 deg)",
-                       epilog=_EPILOG)
+    p = _command(sub, "rates", "lowest control rate at which each controller recovers (5, 60 deg)")
     _add_params(p)
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
     p.add_argument("--max-rate", dest="max_rate", type=float, default=100_000.0, metavar="HZ",
                    help="top of the searched rate bracket [Hz] (default: 100000; the bottom is 50 Hz)")
-    p.add_argument("--json", action="store_true", help="print JSON (keys in docs/simulation.md) (default: a table)")
+    p.add_argument("--json", action="store_true", help="print JSON: bracket_hz, resolution, horizon_s, angles_deg, controllers "
+                        "(default: a table)")
 
-    p = sub.add_parser("export-c", help="write a drop-in C controller package", epilog=_EPILOG)
+    p = _command(sub, "export-c", "write a drop-in C controller package")
     _add_params(p)
     p.add_argument("--out", metavar="DIR", required=True,
                    help="output folder (required; an existing one must be an earlier export)")
@@ -184,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=_finite_positive, default=None, metavar="HZ",
                    help="control rate the controller is stepped at [Hz] (default: [hardware] rate, 1000)")
     p.add_argument("--mode", choices=packaged_conventions().modes + ("lqg",), default=None,
-                   help="controller mode (default: lqg, designed for [hardware]; docs/design.md)")
+                   help="controller mode (default: lqg, designed for the [hardware] table: Kalman filter + LQ within the current limit)")
     p.add_argument("--saturation", type=_finite_positive, default=None, metavar="AMPS",
                    help="clamp the current to +-AMPS [A] (default: lqg: [hardware] current_limit; else none)")
     p.add_argument("--gains", choices=("design", "file"), default="design",
@@ -195,8 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "exported README (default: refuse, exit 3)")
     _add_cache(p)
 
-    p = sub.add_parser("design", help="gains for the firmware rate: discrete LQR + placed velocity estimator",
-                       epilog=_EPILOG)
+    p = _command(sub, "design", "gains for the firmware rate: discrete LQR + placed velocity estimator")
     _add_params(p)
     p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
                    help="controller rate [Hz] (default: 1000)")
@@ -212,11 +258,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _resolve_cache(args: argparse.Namespace) -> None:
-    """Fill in the default cache folder (the environment is read here, never in library code)."""
+    """Fill in the default cache folder (the environment is read here, never in library code); a cache
+    folder that is not private to the user (:mod:`enuvo_gen.trusted`) is not used, with one warning line."""
     if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
         from .cache import user_cache_dir
 
         args.cache_dir = str(user_cache_dir())
+    if getattr(args, "cache_dir", None) is not None and not args.no_cache and os.path.lexists(args.cache_dir):
+        from .trusted import private_dir_problem
+
+        problem = private_dir_problem(args.cache_dir)
+        if problem is not None:   # its pickles could run anyone's code: as ssh does with keys, do not use it
+            print(f"enuvo-gen {args.command}: warning: cache {args.cache_dir} {problem}; running without the "
+                  "cache", file=sys.stderr)
+            args.no_cache = True
 
 
 def _report_cache(args: argparse.Namespace) -> None:
@@ -259,12 +314,28 @@ def main(argv: "Sequence[str] | None" = None) -> int:
 
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.
     """
-    args = build_parser().parse_args(argv)
-    _resolve_cache(args)
     try:
-        status = _run(args)
-        sys.stdout.flush()   # a closed pipe shows up here, inside the handler
+        with _signals_end_cleanly(), warnings.catch_warnings():
+            # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
+            # that says what is wrong; the results they concern are checked and reported.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            args = build_parser().parse_args(argv)
+            _resolve_cache(args)
+            status = _run(args)
+            sys.stdout.flush()   # a closed pipe shows up here, inside the handler
         return status
+    except KeyboardInterrupt as exc:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not interrupt the message
+        terminated = isinstance(exc, Terminated)
+        command = next((a for a in (argv if argv is not None else sys.argv[1:]) if a in COMMANDS), "")
+        what = "terminated (SIGTERM)" if terminated else "interrupted (Ctrl-C)"
+        try:
+            print(f"enuvo-gen{' ' + command if command else ''}: {what}; no output is left half-written",
+                  file=sys.stderr)
+        except OSError:
+            pass
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except BrokenPipeError:
         # The reader (e.g. `head`) closed the pipe: stop quietly. Point stdout at devnull so the
         # interpreter's own flush at exit does not raise again.

@@ -5,13 +5,14 @@ import math
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .c_names import c_literal_text, export_names, mode_constant
+from .c_names import c_literal_text, export_names, mode_constant, with_regenerate_command
 from .codegen.jinja_env import render_template
 from .conventions import packaged_conventions
 from .design.lqr import DesignLimits, design, design_json, design_toml
@@ -159,10 +160,10 @@ def _sources(config: ExportConfig, design_text: str | None = None,
     elif config.params_path is None:
         from .resources import packaged_model_dir
         folder = packaged_model_dir() / sub
-        return {name: (folder / name).read_bytes() for name in SOURCE_FILES}
+        files = {f"{sub}/{name}": (folder / name).read_bytes() for name in SOURCE_FILES}
     else:
         files = _render_c(config.params_path, cache)
-    return {name: files[f"{sub}/{name}"] for name in SOURCE_FILES}
+    return {name: with_regenerate_command(files[f"{sub}/{name}"], _regenerate_command(config)) for name in SOURCE_FILES}
 
 
 @dataclass(frozen=True)
@@ -467,6 +468,9 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         context["sizes"] = _measure(work, config)
     if not result.passed and not config.allow_unstable:
         raise UnstableError(_refusal(config, result))
+    if not result.passed:   # written anyway: say on stderr what was not proved (the README says it too)
+        print(f"enuvo-gen export-c: warning: --allow-unstable: exported although mode {config.mode} at {config.rate:g} Hz "
+              f"{result.failure} on the nominal plant: not proved to balance", file=sys.stderr)
     context["gate"] = {"how": result.how, "passed": result.passed, "failure": result.failure,
                        "peak": f"{max(r[4] for r in result.runs):.3g}"}
     context["design"] = design_info

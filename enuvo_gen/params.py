@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any, NoReturn
 from pathlib import Path
 
+from .c_names import FLOAT
 from .conventions import packaged_conventions
 from .errors import ParameterError
 
@@ -35,8 +36,8 @@ K_UNIT = "A/rad, A/rad, A s/rad, A s/rad"
 _SECTIONS = {"plant", "controller", "lq", "design", "hardware"}
 #: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
 #: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
-FLOAT32_MAX = 3.4028234663852886e38
-FLOAT32_MIN = 1.1754943508222875e-38
+FLOAT32_MAX = FLOAT.max_finite
+FLOAT32_MIN = FLOAT.min_normal
 #: A parameter file is a few kB; anything larger than this is refused before it is parsed.
 MAX_FILE_BYTES = 1 << 20
 
@@ -188,13 +189,18 @@ def load_parameters(path: "str | Path | None" = None) -> Parameters:
     any command starts its work. :func:`check_derived` checks what the derived model makes of the values.
     """
     path = Path(path) if path is not None else default_parameter_file()
+    from .trusted import UnreadableInput, read_bounded
+
     try:
         if path.is_dir():
             raise ParameterError(f"{path}: is a folder, not a parameter file")
         size = path.stat().st_size
         if size > MAX_FILE_BYTES:
             raise ParameterError(f"{path}: {size} bytes; a parameter file is at most {MAX_FILE_BYTES} bytes")
-        blob = path.read_bytes()
+        blob = read_bounded(path, MAX_FILE_BYTES)   # a FIFO or device is refused; the limit holds while reading
+    except UnreadableInput as exc:
+        raise ParameterError(f"{path}: {exc}; a parameter file is a regular file of at most {MAX_FILE_BYTES} "
+                             "bytes") from None
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read: {exc.strerror}") from None
     try:

@@ -7,68 +7,35 @@ printed through a table (input -> ``x[0]`` / ``p[3]`` / a by-value scalar argume
 temporary -> ``t0`` .. ``tn``): user symbol names never reach C, and a symbol missing from the
 table is an error.
 
-Two precisions, one code path (:data:`PRECISIONS`): ``double``, and ``float`` where every literal
+Two precisions, one code path (:data:`enuvo_gen.c_names.PRECISIONS`, re-exported here): ``double``, and ``float`` where every literal
 carries the ``f`` suffix and every libm call is the ``f`` variant (``sinf``, ``fabsf``), so the
 output compiles with ``-Wdouble-promotion -Wconversion -Werror``.
 """
 from __future__ import annotations
 
 import re
-from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any, Iterator, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import precedence
 
-from ..c_names import c_literal_text
+from ..c_names import DOUBLE, FLOAT, PRECISIONS, Precision, c_literal_text
 from ..errors import CPrintError
 
 if TYPE_CHECKING:
     from .specs import FunctionSpec
 
 __all__ = ["CPrintError", "Precision", "PRECISIONS", "DOUBLE", "FLOAT", "SIGN_HELPER",
-           "EnuvoCPrinter", "PrintedBody", "input_accessors", "print_body", "c_literal", "reusing_bodies"]
+           "EnuvoCPrinter", "PrintedBody", "input_accessors", "print_body", "c_literal", "BodyMemo"]
 
 #: Name of the static inline sign helper every generated .c that needs it defines.
 SIGN_HELPER = "enuvo_sign"
 _TEMPORARY = re.compile(r"^t[0-9]+$")
 
 
-@dataclass(frozen=True)
-class Precision:
-    """A C floating-point type and how its literals and libm calls are spelled.
-
-    Attributes
-    ----------
-    name : str
-        ``"double"`` or ``"float"`` (also the C type).
-    literal_suffix : str
-        Appended to every floating literal (``""`` or ``"f"``).
-    func_suffix : str
-        Appended to every libm function (``""`` or ``"f"``: ``sinf``).
-    folder : str
-        Folder under ``generated/`` holding the C sources of this precision.
-    repr_digits : int
-        Significant digits that round-trip a value of this type.
-    """
-
-    name: str
-    literal_suffix: str
-    func_suffix: str
-    folder: str
-    repr_digits: int
-
-    @property
-    def c_type(self) -> str:
-        return self.name
-
-
-DOUBLE = Precision("double", "", "", "c", 17)
-FLOAT = Precision("float", "f", "f", "c_float", 9)
-PRECISIONS = (DOUBLE, FLOAT)
 
 
 def c_literal(value: float, precision: Precision) -> str:
@@ -212,40 +179,28 @@ def _cse(exprs: tuple[Any, ...]) -> Any:
     return sp.cse(list(exprs), symbols=sp.numbered_symbols("t", cls=sp.Dummy), order="canonical")
 
 
-#: Bodies served and recorded by print_body inside :func:`reusing_bodies` (None outside).
-_BODY_MEMO: dict[tuple[str, str, bool, bool], PrintedBody] | None = None
-
-
-@contextmanager
-def reusing_bodies(bodies: Mapping[tuple[str, str, bool, bool], PrintedBody]) -> Iterator[dict]:
-    """Within the block, :func:`print_body` serves and records bodies by (spec name, precision, cse,
-    scalar_by_value); yields the dict of every body served or printed.
-
-    Only for one fixed set of specs whose names identify them: ``render_all`` uses it for the specs of
-    the derived model, with the bodies of a :class:`enuvo_gen.cache.SymbolicCache` entry (whose key
-    covers derive/, specs.py and this module). Not thread-safe.
-    """
-    global _BODY_MEMO
-    previous, _BODY_MEMO = _BODY_MEMO, dict(bodies)
-    try:
-        yield _BODY_MEMO
-    finally:
-        _BODY_MEMO = previous
+#: A memo of printed bodies, passed explicitly: (spec name, precision, cse, scalar_by_value) -> body.
+BodyMemo = dict[tuple[str, str, bool, bool], PrintedBody]
 
 
 def print_body(spec: FunctionSpec, precision: Precision, cse: bool = True,
-               scalar_by_value: bool = True) -> PrintedBody:
+               scalar_by_value: bool = True, memo: BodyMemo | None = None) -> PrintedBody:
     """Print every output of ``spec`` after one CSE over all of them (deterministic order).
 
     ``sympy.cse`` with ``order="canonical"`` sorts by SymPy's default sort key, which does not
     depend on hashing, so the body is identical under any ``PYTHONHASHSEED`` (tested).
+
+    ``memo``: bodies to serve by (spec name, precision, cse, scalar_by_value), and where to record
+    a body printed anew. Only for one fixed set of specs whose names identify them: ``render_all``
+    passes the bodies of a :class:`enuvo_gen.cache.SymbolicCache` entry for the specs of the derived
+    model (the entry's key covers derive/, specs.py and this module).
     """
     key = (spec.name, precision.name, cse, scalar_by_value)
-    if _BODY_MEMO is not None and key in _BODY_MEMO:
-        return _BODY_MEMO[key]
+    if memo is not None and key in memo:
+        return memo[key]
     body = _print_body(spec, precision, cse, scalar_by_value)
-    if _BODY_MEMO is not None:
-        _BODY_MEMO[key] = body
+    if memo is not None:
+        memo[key] = body
     return body
 
 
