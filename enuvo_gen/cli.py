@@ -244,10 +244,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "design", "gains for the firmware rate: discrete LQR + placed velocity estimator")
     _add_params(p)
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                   help="controller rate [Hz] (default: 1000)")
-    p.add_argument("--u-max", type=float, default=1.0, metavar="A",
-                   help="current limit for Bryson's rule [A] (default: 1, assumed: the paper gives none)")
+    p.add_argument("--mode", choices=("lq_est", "lqg"), default="lq_est",
+                   help="lq_est: Bryson LQR + placed differentiator (default); lqg: designed for [hardware] and "
+                        "proved under every 10-minute condition of the export gate (beyond the paper)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="controller rate [Hz] (default: 1000; lqg: [hardware] rate)")
+    p.add_argument("--u-max", type=float, default=None, metavar="A",
+                   help="current limit [A] (Bryson's rule; lqg: the clamp) (default: 1; lqg: [hardware] current_limit)")
     p.add_argument("--theta-max", type=float, default=5.0, metavar="DEG",
                    help="tilt limit for Bryson's rule [deg] (default: 5)")
     p.add_argument("--out", metavar="FILE.toml", default=None,

@@ -219,3 +219,35 @@ def test_python_verdicts_of_every_gate_condition_hold_for_10_minutes(model, p):
     bad = [(r.condition.name, r.verdict, r.converged) for r in results if r.verdict != "balanced" or not r.converged]
     assert not bad, bad
     assert max(r.peak_current for r in results) <= hw.current_limit
+
+
+@pytest.mark.slow
+def test_design_mode_lqg_prints_the_region_the_bound_and_every_condition(capsys):
+    from enuvo_gen.cli import main
+    from enuvo_gen.design.lqg import gate_conditions
+
+    assert main(["design", "--mode", "lqg"]) == 0
+    out = capsys.readouterr().out
+    head = out.splitlines()[0]
+    assert "lqg at 1000 Hz" in head and "region at the limit" in head and "% of the bound" in head
+    ratio = float(head.split("% of the bound")[0].split("(")[-1])
+    assert 95.0 <= ratio <= 100.5, head
+    rows = [ln for ln in out.splitlines() if ln.startswith("| ") and ln.endswith(" |") and "verdict" not in ln]
+    assert [r.split(" | ")[0][2:] for r in rows] == [c.name for c in gate_conditions()]
+    assert all(" | balanced | yes | " in r for r in rows)
+
+
+@pytest.mark.slow
+def test_design_mode_lqg_refuses_what_the_export_refuses(tmp_path, capsys):
+    """One verdict: a robot whose 10-minute conditions fail is refused by design (exit 3) as by export-c."""
+    from enuvo_gen.cli import main
+
+    lines = [("tilt_noise = 10.0" if ln.startswith("tilt_noise ") else ln) for ln in parameter_template().splitlines()]
+    robot = tmp_path / "robot.toml"
+    robot.write_text("\n".join(lines) + "\n")
+    assert main(["design", "--mode", "lqg", "--params", str(robot)]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "condition 'push theta'(0) = -1 rad/s' fell" in err, err
+    assert main(["export-c", "--params", str(robot), "--precision", "double", "--out", str(tmp_path / "x")]) == 3
+    err = capsys.readouterr().err
+    assert "condition 'push theta'(0) = -1 rad/s: fell'" in err, err

@@ -22,6 +22,7 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
@@ -36,7 +37,8 @@ if TYPE_CHECKING:
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
            "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
-           "search_weights", "design_lqg", "python_verdicts", "run_condition"]
+           "search_weights", "design_lqg", "python_verdicts", "run_condition", "design_report",
+           "run_design_lqg"]
 
 #: log10 of (q_theta, q_phi, q_phi_d) tried by the search (q_theta_d = 0, R = 1).
 WEIGHT_GRID = ((-2.0, -1.0, 0.0), (-5.0, -4.0, -3.0), (-5.0, -4.0, -3.0))
@@ -269,18 +271,22 @@ def _bound(model: "Model", p: Sequence[float], u_max: float) -> tuple[float | No
     """The lead's CasADi optimal-control bound (design/bound.py), cached on disk; (None, why) if unavailable."""
     from ..cache import user_cache_dir
 
-    key = hashlib.sha256(json.dumps({"p": list(p), "u": u_max}).encode()).hexdigest()[:20]
+    from . import bound as bound_module
+
+    source = Path(bound_module.__file__).read_bytes()        # a changed bound.py is a new cache entry
+    key = hashlib.sha256(json.dumps({"p": list(p), "u": u_max}).encode() + source).hexdigest()[:20]
     path = user_cache_dir() / "design" / f"bound_{key}.json"
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
         return float(doc["theta_max_deg"]), str(doc["note"])
     except (OSError, ValueError, KeyError, TypeError):
         pass
+    from .bound import BoundError, recoverable_tilt_bound
+
     try:
-        from .bound import recoverable_tilt_bound  # type: ignore[import-not-found,unused-ignore]
-    except ImportError:
-        return None, "design/bound.py not available in this build"
-    result = recoverable_tilt_bound(model, p, u_max)
+        result = recoverable_tilt_bound(model, p, u_max)
+    except BoundError as exc:
+        return None, f"the bound could not be computed: {exc}"
     note = f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged {result.converged}; {result.solver_note}"
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -290,3 +296,60 @@ def _bound(model: "Model", p: Sequence[float], u_max: float) -> tuple[float | No
     except OSError:
         pass
     return float(result.theta_max_deg), note
+
+
+def design_report(d: LqgDesign, results: Sequence[ConditionResult]) -> dict[str, Any]:
+    """The JSON of ``design --mode lqg``: the hardware, the law, the region and the bound, every condition."""
+    law = d.law
+    return {
+        "mode": "lqg", "beyond_the_paper": True, "hardware": d.hardware.as_dict(), "sensor_set": law.sensor_set,
+        "weights": d.weights.__dict__, "candidates_tried": d.candidates, "K": list(law.K),
+        "kalman_gain": [list(r) for r in law.L], "loop_spectral_radius": d.loop_spectral_radius,
+        "roa_at_limit_deg": d.roa_deg, "roa_converged": d.roa_converged, "bound_deg": d.bound_deg,
+        "bound_note": d.bound_note, "roa_over_bound": d.ratio,
+        "conditions": [{"name": r.condition.name, "duration_s": r.condition.duration, "verdict": r.verdict,
+                        "converged": r.converged, "max_abs_theta_deg": math.degrees(r.stats.max_theta),
+                        "max_abs_phi_d": r.stats.max_phi_d, "drift_rad_s": r.stats.drift,
+                        "peak_current_a": r.peak_current, "rms_current_a": r.rms_current} for r in results],
+        "balanced": all(r.verdict == "balanced" and r.converged for r in results),
+    }
+
+
+def run_design_lqg(args: Any) -> int:
+    """``enuvo-gen design --mode lqg``: design for [hardware] (``--rate``/``--u-max`` override it), run every
+    condition for 10 minutes (Python simulator), print a table (or ``--json``); exit 3 when one fails."""
+    from ..errors import UnstableError, UsageError
+    from ..params import load_parameters
+    from ..sim.hardware_loop import HardwareLoop
+    from ..sim.loader import load_model
+
+    if args.out:
+        raise UsageError("--out: design --mode lqg prints its report; export-c writes the lqg controller")
+    params = load_parameters(args.params)
+    hw = params.hardware.override(rate=args.rate, current_limit=args.u_max)
+    model = load_model()
+    p = params.plant_vector()
+    loop = HardwareLoop(model)
+    d = design_lqg(model, p, hw, loop)
+    results = python_verdicts(loop, d.law, hw, p, gate_conditions())
+    report = design_report(d, results)
+    if args.json:
+        print(json.dumps(report, indent=2, sort_keys=True))
+    else:
+        ratio = "no bound (design/bound.py missing)" if d.ratio is None else f"{100 * d.ratio:.1f} % of the bound " \
+            f"{d.bound_deg:.2f} deg"
+        print(f"lqg at {hw.rate:g} Hz ({law_text(d)}), limit +-{hw.current_limit:g} A: region at the limit "
+              f"{d.roa_deg:.1f} deg ({ratio}); loop spectral radius {d.loop_spectral_radius:.6f}")
+        print(f"| condition ({GATE_DURATION_S / 60:g} min) | verdict | halved substep agrees | peak current [A] |")
+        print("|---|---|---|---|")
+        for r in results:
+            print(f"| {r.condition.name} | {r.verdict} | {'yes' if r.converged else 'no'} | {r.peak_current:.3g} |")
+    bad = next((r for r in results if r.verdict != "balanced" or not r.converged), None)
+    if bad is not None:
+        raise UnstableError(f"design --mode lqg at {hw.rate:g} Hz: condition '{bad.condition.name}' "
+                            f"{bad.verdict if bad.converged else 'changes its verdict with a halved substep'}")
+    return 0
+
+
+def law_text(d: LqgDesign) -> str:
+    return f"{d.law.sensor_set}, delay {d.law.delay}, K = " + ", ".join(f"{v:.4g}" for v in d.law.K)

@@ -304,10 +304,14 @@ def run_design(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen design``."""
     from ..atomic import check_file_destination, replace_file
 
-    limits = DesignLimits(theta_max_deg=args.theta_max, u_max=args.u_max)
+    if getattr(args, "mode", "lq_est") == "lqg":
+        from .lqg import run_design_lqg
+        return run_design_lqg(args)
+
+    limits = DesignLimits(theta_max_deg=args.theta_max, u_max=1.0 if args.u_max is None else args.u_max)
     if args.out:
         check_file_destination(Path(args.out), "--out", ours=_written_by_design)   # before the work
-    d = design(args.params, rate=args.rate, limits=limits)
+    d = design(args.params, rate=DEFAULT_RATE if args.rate is None else args.rate, limits=limits)
     text = design_toml(d)
     if args.out:
         replace_file(Path(args.out), text.encode("utf-8"), ours=_written_by_design)
