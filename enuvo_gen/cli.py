@@ -287,11 +287,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "design", "gains for the firmware rate: discrete LQR + placed velocity estimator")
     _add_params(p)
-    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
-                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000)")
-    p.add_argument("--u-max", type=ranged(*U_MAX_A, "A"), default=1.0, metavar="A",
-                   help=f"current limit for Bryson's rule [A], {_range_text(U_MAX_A, 'A')} (default: 1, assumed: "
-                        "the paper gives none)")
+    p.add_argument("--mode", choices=("lq_est", "lqg"), default="lq_est",
+                   help="lq_est: Bryson LQR + placed differentiator (default); lqg: designed for [hardware] and "
+                        "proved under every 10-minute condition of the export gate (beyond the paper)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=None, metavar="HZ",
+                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000; lqg: [hardware] rate)")
+    p.add_argument("--u-max", type=ranged(*U_MAX_A, "A"), default=None, metavar="A",
+                   help=f"current limit [A], {_range_text(U_MAX_A, 'A')} (Bryson's rule; lqg: the clamp) (default: 1, "
+                        "assumed: the paper gives none; lqg: [hardware] current_limit)")
     p.add_argument("--theta-max", type=ranged(*THETA_MAX_DEG, "deg"), default=5.0, metavar="DEG",
                    help=f"tilt limit for Bryson's rule [deg], {_range_text(THETA_MAX_DEG, 'deg')} (default: 5)")
     p.add_argument("--out", metavar="FILE.toml", default=None,
