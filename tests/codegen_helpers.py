@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from enuvo_gen.c_names import c_name
+from enuvo_gen.c_names import c_name, precision_named
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import CompileError
 
@@ -60,7 +60,7 @@ _LIBS = {}
 
 def library(files, precision):
     """ctypes CDLL of the model and controller sources of ``precision`` in a render_all() dict."""
-    folder = "c" if precision == "double" else "c_float"
+    folder = precision_named(precision).folder
     sources = {Path(k).name: v for k, v in files.items() if k.startswith(folder + "/")}
     path = compile_c(sources, precision)
     if path not in _LIBS:
@@ -69,7 +69,7 @@ def library(files, precision):
 
 
 def np_type(precision):
-    return np.float64 if precision == "double" else np.float32
+    return np.dtype(precision_named(precision).numpy_dtype).type
 
 
 def c_type(precision):

@@ -37,3 +37,16 @@ def test_every_literal_in_the_float_c_is_a_normal_float32():
             assert (value == 0) == (float(text) == 0.0), (path.name, text)
             seen += 1
     assert seen > 50
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_precision_table_matches_ieee(precision):
+    """c_names.PRECISIONS, the one table of what a precision means, against NumPy's IEEE limits."""
+    from enuvo_gen.c_names import precision_named
+
+    real = precision_named(precision)
+    info = np.finfo(np.dtype(real.numpy_dtype))
+    assert (real.max_finite, real.min_normal) == (float(info.max), float(info.tiny))
+    assert real.bits_type == f"uint{info.bits}_t" and real.repr_digits == (17 if info.bits == 64 else 9)
+    mask = int(real.exponent_mask.split("(")[1].rstrip(")"), 16)
+    assert mask == ((1 << info.nexp) - 1) << info.nmant
