@@ -68,13 +68,17 @@ def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuo
     5 deg. Observed (converged: LSODA 1e-6 and 1e-8, Radau): theta does recover from both angles
     (settling 1.86 s and 4.23 s), because the adaptation drives ghat from g(0) = -0.026 to about
     -216 (5 deg) and -950 (60 deg) within the first second — ghat ends four orders of magnitude
-    away from g. The peak current of the continuous law is above 1e5 A. (The former fixed-step RK4
-    reported a divergence from 60 deg at 0.58 s: an integrator artefact, see test_sim_convergence.)"""
+    away from g. The peak current of the continuous law is over 10^4 times m g l / a, the current whose motor
+    torque holds the body horizontal (9.1 A at the paper's values; the peaks are 1.6e5 and 2.2e5 A). (The
+    former fixed-step RK4 reported a divergence from 60 deg at 0.58 s: an integrator artefact, see
+    test_sim_convergence.)"""
     small, large = continuous["fig3"]
     assert recovered(small) and recovered(large)
+    p = dict(zip(runtime_model.config["plant_parameter_names"], runtime_model.plant_parameters))
+    holding_current = p["m"] * p["g"] * p["l"] / p["a"]
     for run in (small, large):
         assert run.s[-1, 2] < -100 * abs(runtime_model.config["g0"])
-        assert metrics(run)["max_abs_u_A"] > 1e5
+        assert metrics(run)["max_abs_u_A"] > 1e4 * holding_current
     assert metrics(small)["settling_time_s"] < metrics(large)["settling_time_s"]
 
 
