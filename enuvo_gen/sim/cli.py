@@ -118,6 +118,13 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _parameter_source(args: argparse.Namespace) -> str:
+    """Which parameters a plot shows, in words (its title names them)."""
+    if args.params:
+        return str(args.params)
+    return f"those of the model in {args.model}" if args.model else "the paper's (paper.toml, shipped)"
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     scenario(args.scenario)  # an unknown name is refused before anything is loaded
     _check_plot(args)
@@ -150,10 +157,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         # which each run's legend entry states.
         mode += (f"; numerics converged: every verdict holds at {check}" if all(rec["converged"] for _, rec in checked)
                  else "; UNCONVERGED runs marked")
-        source = (str(args.params) if args.params else f"those of the model in {args.model}" if args.model
-                  else "the paper's (paper.toml, shipped)")
         plot_scenario(model, sc, runs, args.plot, subtitle=f" ({mode})",
-                      converged=[rec["converged"] for _, rec in checked], parameters=source)
+                      converged=[rec["converged"] for _, rec in checked], parameters=_parameter_source(args))
         _wrote(args.plot, args.json)
     if args.json:
         clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
@@ -186,7 +191,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     if args.plot:
         from .plots import plot_sweep
 
-        plot_sweep(result, args.plot)
+        plot_sweep(result, args.plot, parameters=_parameter_source(args))
         _wrote(args.plot, args.json)
     if args.json:
         print(json.dumps(result, indent=2))

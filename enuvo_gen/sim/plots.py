@@ -250,9 +250,9 @@ def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", p
     plt.close(fig)
 
 
-def plot_sweep(result: dict[str, Any], path: "str | Path") -> None:
+def plot_sweep(result: dict[str, Any], path: "str | Path", parameters: str = "") -> None:
     """Left: per controller (rows) and theta(0) (columns): recovered / not / unconverged;
-    right: robustness fractions."""
+    right: robustness fractions; ``parameters`` (named in the figure's title) says which parameter file."""
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
@@ -273,8 +273,9 @@ def plot_sweep(result: dict[str, Any], path: "str | Path") -> None:
     a1.set_xlabel(r"$\theta(0)$ [deg]")
     a1.set_title(f"Recovered from $\\theta(0)$ (sampled data, {result['rate_hz']:g} Hz, 10 s; "
                  "verdicts checked at half the plant substep)", fontsize=8)
-    a1.legend(handles=[Patch(color=colors[1], label="recovered"), Patch(color=colors[0], label="not recovered"),
-                       Patch(color=colors[2], label="unconverged")], fontsize=7, loc="upper right",
+    band = f"recovered: up, inside {math.degrees(SETTLE_BAND):g} deg for the last {SETTLE_DWELL:g} s"
+    a1.legend(handles=[Patch(color=colors[1], label=band), Patch(color=colors[0], label="not recovered"),
+                       Patch(color=colors[2], label="unconverged (numbers differ at half the step)")], fontsize=7, loc="upper right",
               bbox_to_anchor=(1.0, -0.13), ncol=3, frameon=False)
     rnames = list(rob["controllers"])
     frac = [rob["controllers"][n]["fraction_recovered"] for n in rnames]
@@ -291,6 +292,8 @@ def plot_sweep(result: dict[str, Any], path: "str | Path") -> None:
                 + (f", {nb} unconverged" if nb else ""), va="center", fontsize=7,
                 color="white" if frac[k] > 0.3 else "black")
     a2.grid(True, axis="x", alpha=0.3)
+    if parameters:
+        fig.suptitle(f"parameters: {parameters}", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
