@@ -19,7 +19,7 @@ __all__ = ["c_name", "c_literal_text", "STATUS_CODES", "mode_constant", "status_
            "regenerate_line", "with_regenerate_command"]
 
 #: How the files in generated/ are regenerated (the banner line of every file ``generate`` writes).
-GENERATE_COMMAND = "enuvo-gen generate [--params FILE] [--templates DIR]"
+GENERATE_COMMAND = "enuvo-gen generate [--params FILE] [--out DIR] [--templates DIR]"
 _REGENERATE = " * Regenerate with: "
 
 

@@ -130,7 +130,7 @@ def _assert_generated_but_regenerated_by_export_c(exported, generated):
     differ = [(a, b) for a, b in zip(out, gen) if a != b]
     assert len(out) == len(gen) and len(differ) == 1, differ
     assert differ[0][0].startswith(" * Regenerate with: enuvo-gen export-c --out DIR")
-    assert differ[0][1] == " * Regenerate with: enuvo-gen generate [--params FILE] [--templates DIR]"
+    assert differ[0][1] == " * Regenerate with: enuvo-gen generate [--params FILE] [--out DIR] [--templates DIR]"
 
 
 def test_export_writes_the_documented_files(exports):
