@@ -44,12 +44,15 @@ class ModeEntry:
     plus what the config derives from the law (gains and measurements it reads) and the file's gains."""
 
     name: str
-    enum_value: int
+    enum_value: int                  # the C enum value
+    # what the law is (derive's record)
     law: str
     uses_estimates: bool
     gain_set: str
+    # how it is named in documents and comments
     label: str
     equations: str
+    # derived from the law's free symbols, and the parameter file's gains (gamma_3 signed)
     gains_used: tuple[str, ...]
     measurements_read: tuple[str, ...]
     gains: tuple[float, ...]
