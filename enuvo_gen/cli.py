@@ -1,5 +1,6 @@
 """The `enuvo-gen` command line: parses arguments and dispatches to one module per command."""
 import argparse
+import atexit
 import importlib
 import math
 import os
@@ -56,6 +57,20 @@ class Terminated(KeyboardInterrupt):
 
 def _raise_terminated(signum: int, frame: "FrameType | None") -> None:
     raise Terminated()
+
+
+def _end_by_signal(signum: int) -> None:
+    """End the program by ``signum`` itself, after the clean-up and the one line: the Unix convention, so that
+    a calling shell loop or make stops too (a shell reports 128 + signum: 130, 143). Python would do so for
+    SIGINT only some of the time (when it saw the KeyboardInterrupt inside an import), so always do it."""
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
 
 
 @contextmanager
@@ -415,6 +430,8 @@ def main(argv: "Sequence[str] | None" = None) -> int:
         except OSError:
             pass
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        if argv is None:   # the program itself
+            _end_by_signal(signal.SIGTERM if terminated else signal.SIGINT)
         return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except BrokenPipeError:
         # The reader (e.g. `head`) closed the pipe: stop quietly. Point stdout at devnull so the

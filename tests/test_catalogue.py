@@ -452,7 +452,7 @@ def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, del
     _, err = proc.communicate(timeout=120)
     if proc.returncode == 0:
         pytest.skip(f"{command} finished within {delay} s")
-    assert proc.returncode == 128 + signum, err
+    assert proc.returncode == -signum, err   # ended by the signal itself, after its line: a shell shows 128 + signum
     assert "Traceback" not in err and len(err.splitlines()) == 1, err
     assert re.match(rf"enuvo-gen {command}: (interrupted \(Ctrl-C\)|terminated \(SIGTERM\))", err)
     leftovers = [p.name for p in tmp_path.iterdir() if ".enuvo-" in p.name]
