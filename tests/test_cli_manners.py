@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.cli import EXIT_BROKEN_PIPE, build_parser, main
+from enuvo_gen.cli import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, build_parser, main
 from enuvo_gen.params import GAIN_KEYS, PLANT_KEYS, load_parameters
 from enuvo_gen.params_cmd import parameter_template
 
@@ -45,7 +45,24 @@ def test_readme_command_table_lists_every_command_and_every_exit_code():
         assert re.search(rf"^\| `enuvo-gen {re.escape(command)}\b", readme, re.M), command
     table = readme.split("### Exit codes", 1)[1].split("\n\n", 2)[1]
     codes = {int(m) for m in re.findall(r"^\| (\d+) \|", table, re.M)}
-    assert codes == {0, 1, 2, 3, EXIT_BROKEN_PIPE}
+    assert codes == {0, 1, 2, 3, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE, EXIT_TERMINATED}
+
+
+def test_every_numeric_option_has_a_range_in_its_help_and_is_held_to_it():
+    """No option can make a command run for hours: every float option is parsed by cli.ranged, its help says
+    the range, and a value just outside it is refused (exit 2)."""
+    for command, parser in _subcommands().items():
+        for action in parser._actions:
+            if action.type is float:
+                raise AssertionError(f"{command} {action.option_strings[0]}: a float option without a range")
+            if getattr(action.type, "__name__", "") != "number":
+                continue
+            assert re.search(r"in [\[(]", action.help or ""), f"{command} {action.option_strings[0]}: no range"
+            low, high = re.search(r"in [\[(]([^,]+), ([^\]]+)\]", action.help).groups()
+            with pytest.raises(argparse.ArgumentTypeError):
+                action.type(repr(float(high) * 1.01))
+            with pytest.raises(argparse.ArgumentTypeError):
+                action.type("1e-300" if float(low) > 0 else "-1")
 
 
 def test_parameter_template_loads_back_to_the_paper_values(tmp_path):
