@@ -21,8 +21,8 @@ def test_saturation_bounds_the_current():
 
 
 @pytest.mark.parametrize("extra,message", [
-    (["--saturation", "-1"], "--saturation must be a positive number of amperes"),
-    (["--saturation", "nan"], "--saturation must be a positive number of amperes"),
+    (["--saturation", "-1"], "argument --saturation: must be a finite positive number"),
+    (["--saturation", "nan"], "argument --saturation: must be a finite positive number"),
     (["--saturation", "1", "--continuous"], "--saturation applies to sampled-data runs"),
 ])
 def test_bad_saturation(extra, message):

@@ -130,3 +130,14 @@ def test_concurrent_exports_into_one_folder(tmp_path):
     marker = out / "enuvo_export.json"
     assert marker.is_file() and not (out / atomic.SENTINEL).exists()
     assert _no_debris(tmp_path) == []
+
+
+def test_lock_file_of_a_killed_run_is_reused(tmp_path):
+    """A holder killed by SIGKILL leaves its lock file, but not its lock: the next run takes it and removes it."""
+    out = tmp_path / "gen"
+    code = ("import os, sys, fcntl; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o600); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); os.kill(os.getpid(), 9)")
+    subprocess.run([sys.executable, "-c", code, str(atomic.lock_path(out))], timeout=60)
+    assert atomic.lock_path(out).exists()
+    atomic.replace_folder(out, MARKER, _fill("new"), "a test folder")
+    assert (out / "a.txt").read_text() == "new" and not atomic.lock_path(out).exists()
