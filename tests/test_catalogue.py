@@ -347,6 +347,8 @@ def test_untrusted_cache_is_not_used(tmp_path, capfd, how):
     cache.path("model").write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
     if how == "mode 0777":
         os.chmod(folder, 0o777)
+    elif os.geteuid() != 0:
+        pytest.skip("giving a folder to another owner needs root")
     else:
         os.chown(folder, 65534, 65534)
     rc = main(["derive", "--json", "--cache-dir", str(folder)])

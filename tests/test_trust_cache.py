@@ -27,6 +27,12 @@ class _Payload:
         return (os.system, (f"touch {self.flag}",))
 
 
+def _chown_to_nobody(path):
+    if os.geteuid() != 0:
+        pytest.skip("giving a file to another owner needs root")
+    os.chown(path, 65534, 65534)
+
+
 @pytest.fixture
 def umask0():
     old = os.umask(0)
@@ -55,7 +61,7 @@ def test_cache_others_can_write_is_not_unpickled(tmp_path, how):
     flag = tmp_path / "ran"
     _plant(folder, flag)
     if how == "other owner":
-        os.chown(folder, 65534, 65534)
+        _chown_to_nobody(folder)
     else:
         os.chmod(folder, int(how, 8))
     cache = SymbolicCache(folder, key=KEY)
@@ -76,7 +82,7 @@ def test_cache_entry_others_can_write_is_not_unpickled(tmp_path, how):
     if how == "0666":
         os.chmod(path, 0o666)
     elif how == "other owner":
-        os.chown(path, 65534, 65534)
+        _chown_to_nobody(path)
     else:
         real = tmp_path / "elsewhere.pickle"
         path.rename(real)
@@ -112,6 +118,7 @@ def test_entry_holding_none_is_a_miss(tmp_path):
     assert cache.load("model") == (False, "holds no value")
 
 
+@pytest.mark.slow
 def test_cli_warns_once_and_runs_without_the_cache(tmp_path):
     folder = tmp_path / "cache"
     folder.mkdir()
