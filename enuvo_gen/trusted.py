@@ -16,7 +16,7 @@ import stat
 from pathlib import Path
 
 __all__ = ["UnreadableInput", "read_bounded", "private_dir_problem", "make_private_dir", "private_file_problem",
-           "sha256_file"]
+           "foreign_write_problem", "sha256_file"]
 
 
 class UnreadableInput(ValueError):
@@ -123,6 +123,22 @@ def private_file_problem(path: "str | Path") -> str | None:
         return _describe_owner(st)
     if _others_can_write(st):
         return f"can be written by others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def foreign_write_problem(path: "str | Path") -> str | None:
+    """Why others could have changed ``path`` (a model folder or one of its files, which CasADi may turn into
+    library loads): owned by someone other than the user or root, or writable by everyone (without the sticky
+    bit). None when only the user (or root) can have written it. Group write is accepted: a folder generated
+    under umask 002 is group-writable."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    if st.st_uid not in (os.geteuid(), 0):
+        return _describe_owner(st) + " or root"
+    if st.st_mode & stat.S_IWOTH and not st.st_mode & stat.S_ISVTX:
+        return f"can be written by everyone (mode {stat.S_IMODE(st.st_mode):04o})"
     return None
 
 

@@ -118,7 +118,7 @@ def places(tmp_path_factory):
     (pictures / "holiday.png").write_bytes(_USER_PNG)
     (pictures / "link.png").symlink_to(pictures / "holiday.png")
     models = {}
-    for name in ("tampered", "swapped", "bad_manifest"):
+    for name in ("tampered", "swapped", "bad_manifest", "shared_model", "shared_file_model"):
         models[name] = root / name
         shutil.copytree(REPO_ROOT / "generated", models[name])
     cfg = models["tampered"] / "controller_config.json"
@@ -127,6 +127,8 @@ def places(tmp_path_factory):
     cfg.write_text(text[:first] + "1" + text[first:])   # a hand edit of one gain: 19.08 -> 119.08
     shutil.copy(models["swapped"] / "casadi" / "reduced.casadi", models["swapped"] / "casadi" / "wheel_term.casadi")
     (models["bad_manifest"] / "manifest.json").write_text("{ not json")
+    os.chmod(models["shared_model"], 0o777)        # a .casadi file can make CasADi load a library
+    os.chmod(models["shared_file_model"] / "casadi" / "plant_ode.casadi", 0o666)
     return {"root": root, "gen": gen, "gen_notes": gen_notes, "export": export, "report": report,
             "userdir": userdir, "file": root / "f.txt", "emptydir": root / "emptydir", "pngdir": root / "plots.png",
             "missing": root / "missing", "scratch": root / "scratch", "fifo": devices / "p.toml",

@@ -3,10 +3,13 @@
 A model folder is what ``enuvo-gen generate`` wrote, or it is refused: every file the runtime reads must be
 listed in the folder's ``manifest.json`` and have the SHA-256 recorded there (a hand-edited
 ``controller_config.json`` or a swapped ``.casadi`` file is refused with one line naming it), and must be a
-regular file within a size limit (:mod:`enuvo_gen.trusted`).
+regular file within a size limit (:mod:`enuvo_gen.trusted`). Because a ``.casadi`` file can make CasADi load
+a library, the folder, its ``casadi/`` folder and every file read must be the user's (or root's) and not
+writable by everyone: otherwise the model is refused.
 """
 import hashlib
 import json
+import os
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -18,7 +21,7 @@ import numpy as np
 
 from enuvo_gen.conventions import Conventions, packaged_conventions
 from enuvo_gen.resources import packaged_model_dir
-from enuvo_gen.trusted import UnreadableInput, read_bounded
+from enuvo_gen.trusted import UnreadableInput, foreign_write_problem, read_bounded
 
 from .errors import SimulationError
 
@@ -117,6 +120,9 @@ def _regenerate(directory: Path) -> str:
 
 
 def _read(path: Path, directory: Path) -> bytes:
+    problem = foreign_write_problem(path) if os.path.lexists(path) else None
+    if problem is not None:
+        raise SimulationError(f"{path}: {problem}; a model others can change is not loaded")
     try:
         return read_bounded(path, MAX_MODEL_FILE_BYTES)
     except FileNotFoundError:
@@ -186,6 +192,10 @@ def load_model(model_dir: str | Path | None = None) -> Model:
     if not directory.is_dir():
         raise SimulationError(f"{directory}: model folder does not exist "
                               f"(run `enuvo-gen generate --out {directory}`)")
+    for folder in (directory, directory / "casadi"):
+        problem = foreign_write_problem(folder) if folder.is_dir() else None
+        if problem is not None:
+            raise SimulationError(f"{folder}: {problem}; a model others can change is not loaded")
     files = _manifest_files(directory)
     functions: dict[str, ca.Function] = {}
     for name in FUNCTION_NAMES:
