@@ -118,7 +118,7 @@ def places(tmp_path_factory):
     (pictures / "holiday.png").write_bytes(_USER_PNG)
     (pictures / "link.png").symlink_to(pictures / "holiday.png")
     models = {}
-    for name in ("tampered", "swapped", "bad_manifest"):
+    for name in ("tampered", "swapped", "bad_manifest", "shared_model", "shared_file_model"):
         models[name] = root / name
         shutil.copytree(REPO_ROOT / "generated", models[name])
     cfg = models["tampered"] / "controller_config.json"
@@ -127,6 +127,8 @@ def places(tmp_path_factory):
     cfg.write_text(text[:first] + "1" + text[first:])   # a hand edit of one gain: 19.08 -> 119.08
     shutil.copy(models["swapped"] / "casadi" / "reduced.casadi", models["swapped"] / "casadi" / "wheel_term.casadi")
     (models["bad_manifest"] / "manifest.json").write_text("{ not json")
+    os.chmod(models["shared_model"], 0o777)        # a .casadi file can make CasADi load a library
+    os.chmod(models["shared_file_model"] / "casadi" / "plant_ode.casadi", 0o666)
     return {"root": root, "gen": gen, "gen_notes": gen_notes, "export": export, "report": report,
             "userdir": userdir, "file": root / "f.txt", "emptydir": root / "emptydir", "pngdir": root / "plots.png",
             "missing": root / "missing", "scratch": root / "scratch", "fifo": devices / "p.toml",
@@ -348,6 +350,8 @@ def test_untrusted_cache_is_not_used(tmp_path, capfd, how):
     cache.path("model").write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
     if how == "mode 0777":
         os.chmod(folder, 0o777)
+    elif os.geteuid() != 0:
+        pytest.skip("giving a folder to another owner needs root")
     else:
         os.chown(folder, 65534, 65534)
     rc = main(["derive", "--json", "--cache-dir", str(folder)])
@@ -453,7 +457,7 @@ def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, del
     _, err = proc.communicate(timeout=120)
     if proc.returncode == 0:
         pytest.skip(f"{command} finished within {delay} s")
-    assert proc.returncode == 128 + signum, err
+    assert proc.returncode == -signum, err   # ended by the signal itself, after its line: a shell shows 128 + signum
     assert "Traceback" not in err and len(err.splitlines()) == 1, err
     assert re.match(rf"enuvo-gen {command}: (interrupted \(Ctrl-C\)|terminated \(SIGTERM\))", err)
     leftovers = [p.name for p in tmp_path.iterdir() if ".enuvo-" in p.name]

@@ -64,6 +64,23 @@ def test_help_describes_the_tool_and_every_command_and_matches_the_exit_code_tab
     assert not any("docs/" in text for text in texts)
 
 
+def test_every_numeric_option_has_a_range_in_its_help_and_is_held_to_it():
+    """No option can make a command run for hours: every float option is parsed by cli.ranged, its help says
+    the range, and a value just outside it is refused (exit 2)."""
+    for command, parser in _subcommands().items():
+        for action in parser._actions:
+            if action.type is float:
+                raise AssertionError(f"{command} {action.option_strings[0]}: a float option without a range")
+            if getattr(action.type, "__name__", "") != "number":
+                continue
+            assert re.search(r"in [\[(]", action.help or ""), f"{command} {action.option_strings[0]}: no range"
+            low, high = re.search(r"in [\[(]([^,]+), ([^\]]+)\]", action.help).groups()
+            with pytest.raises(argparse.ArgumentTypeError):
+                action.type(repr(float(high) * 1.01))
+            with pytest.raises(argparse.ArgumentTypeError):
+                action.type("1e-300" if float(low) > 0 else "-1")
+
+
 def test_parameter_template_loads_back_to_the_paper_values(tmp_path):
     text = parameter_template()
     path = tmp_path / "robot.toml"
