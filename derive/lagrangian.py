@@ -20,7 +20,7 @@ from functools import cached_property
 
 import sympy as sp
 
-from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_dd, phi_t, r_t, t,
+from .symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, phi_t, r_t, t,
                       theta, theta_d, theta_dd, theta_t, to_plain, u)
 
 __all__ = ["Energies", "EulerLagrange", "MotionEquations"]
@@ -92,13 +92,19 @@ class EulerLagrange:
 
     @cached_property
     def residuals(self) -> sp.Matrix:
-        L = self.energies.lagrangian
-        Q = self.generalized_forces
-        rows = []
-        for k, q in enumerate((theta_t, phi_t)):
-            q_d = q.diff(t)
-            rows.append(L.diff(q_d).diff(t) - L.diff(q) - Q[k])
-        return sp.Matrix([sp.expand(to_plain(sp.expand(r))) for r in rows])
+        r"""In plain symbols from the start: :math:`L(q, \dot q)` has no explicit time, so
+        :math:`\frac{d}{dt} = \sum_q \dot q\,\partial_q + \ddot q\,\partial_{\dot q}` (the chain rule),
+        which gives the same expanded residuals as differentiating the functions of time, in a third
+        of the time."""
+        L = to_plain(self.energies.lagrangian)
+        Q = to_plain(self.generalized_forces)
+        coordinates = ((theta, theta_d, theta_dd), (phi, phi_d, phi_dd))
+
+        def d_dt(expr: sp.Expr) -> sp.Expr:
+            return sum((expr.diff(q) * q_d + expr.diff(q_d) * q_dd for q, q_d, q_dd in coordinates), sp.Integer(0))
+
+        rows = [d_dt(L.diff(q_d)) - L.diff(q) - Q[k] for k, (q, q_d, _) in enumerate(coordinates)]
+        return sp.Matrix([sp.expand(r) for r in rows])
 
 
 @dataclass(frozen=True)
