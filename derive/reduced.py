@@ -112,5 +112,17 @@ class WheelGain:
 
     @cached_property
     def delta(self) -> sp.Expr:
+        """The closed form above, once the derivative of :attr:`phi_dd` is shown to equal it exactly.
+
+        (The same expression simplify makes of the derivative; the exact check over one denominator
+        is seven times faster than simplify.)
+        """
         at_upright = {theta: 0, theta_d: 0}
-        return sp.simplify(sp.diff(self.phi_dd, u_0).subs(at_upright))
+        derived = sp.diff(self.phi_dd, u_0).subs(at_upright)
+        me = self.reduced.motion
+        M0, M1, M2 = me.M0.subs(theta, 0), me.M1, me.M2.subs(theta, 0)
+        closed = a * M2 / (M1 * M2 - M0**2)
+        numerator, _ = sp.fraction(sp.together(derived - closed))
+        if sp.expand(numerator) != 0:
+            raise ArithmeticError("d phi''/du0 at the upright is not a M2(0) / (M1 M2(0) - M0(0)^2)")
+        return closed

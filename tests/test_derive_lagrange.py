@@ -33,6 +33,7 @@ def _lagranges_method():
     return lm
 
 
+@pytest.mark.slow
 def test_mass_matrix_matches_lagranges_method():
     lm = _lagranges_method()
     ours = MotionEquations().mass_matrix
