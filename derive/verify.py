@@ -190,8 +190,9 @@ def _symbolic_forms() -> dict[str, Any]:
     # V3_dot + c1 e1^2 + c2 e2^2 = g~ P + Gamma~ Q with P free of ghat and Q free of Gamma, so
     # P = -dR/dghat and Q = dR/dGamma; the exact law sets both brackets to zero.
     R = V3_rate + bs.c_1 * e1**2 + bs.c_2 * e2**2
-    exact_gtd = _solve_for(sp.simplify(-sp.diff(R, bs.g_hat)), gtd)
-    exact_Gtd = _solve_for(sp.simplify(sp.diff(R, bs.Gamma_s)), Gtd)
+    # (solve simplifies its solutions: simplifying the brackets first gave the same laws, 0.8 s later)
+    exact_gtd = _solve_for(-sp.diff(R, bs.g_hat), gtd)
+    exact_Gtd = _solve_for(sp.diff(R, bs.Gamma_s), Gtd)
     W = df.Differentiator().lyapunov()
     W_rate = bs.TimeDerivative({
         df.x_hat: df.Differentiator().x_hat_rate, df.x_meas: df.theta_10 + df.epsilon,
