@@ -21,6 +21,9 @@ import pytest
 #: A test whose call takes longer than this carries ``@pytest.mark.slow`` (so does one whose own module
 #: fixture is that slow to build).
 SLOW_SECONDS = 2.0
+#: Fixtures that take longer than SLOW_SECONDS to build (exports with their gate and evidence, the kill
+#: driver, a wheel in a fresh venv): every test that uses one is marked slow here.
+SLOW_FIXTURES = frozenset({"exports", "designed", "killed", "installed"})
 
 
 def pytest_configure(config):
@@ -37,13 +40,16 @@ def _shares_module_fixture(item) -> bool:
 
 
 def pytest_collection_modifyitems(config, items):
-    """Skip ``needs_cc`` without a compiler; group module-fixture sharers per worker; slow modules first."""
+    """Skip ``needs_cc`` without a compiler; mark users of SLOW_FIXTURES slow; group module-fixture sharers
+    per worker; slow modules first."""
     if not (shutil.which("gcc") or shutil.which("cc")):
         skip = pytest.mark.skip(reason="no C compiler (gcc or cc) on PATH; scripts/setup.sh installs one")
         for item in items:
             if "needs_cc" in item.keywords:
                 item.add_marker(skip)
     for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
         if _shares_module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__ if item.module else item.nodeid))
     slow_modules = {item.nodeid.split("::")[0] for item in items if "slow" in item.keywords}
@@ -124,3 +130,34 @@ def verdicts():
 def forms(paper_values):
     from derive.verify import derived_forms
     return derived_forms(paper_values)
+
+
+def shared_once(tmp_path_factory, name, build):
+    """``build(folder)`` once per test run, even with several xdist workers; returns the folder.
+
+    The first worker to ask builds it under a file lock in the folder all workers' temporary folders
+    share; the others wait for the lock and reuse it. ``build`` must fill ``folder`` (which it creates).
+    """
+    import fcntl
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    folder, done = root / name, root / f"{name}.done"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            if folder.exists():
+                shutil.rmtree(folder)   # a build that failed earlier in this run
+            build(folder)
+            done.touch()
+    return folder
+
+
+@pytest.fixture(scope="session")
+def default_export(tmp_path_factory):
+    """The default ``export-c`` (designed lq_est, float, 1 kHz), built once per run: copy it before writing."""
+    from enuvo_gen.export import export_c
+
+    return shared_once(tmp_path_factory, "default-export", lambda folder: export_c(folder))
+

@@ -77,17 +77,16 @@ def _debris(root):
 
 
 @pytest.fixture(scope="module")
-def places(tmp_path_factory):
+def places(tmp_path_factory, default_export):
     """Folders and files the probes point at: each must stay byte-identical."""
-    from enuvo_gen.export import export_c
-
     root = tmp_path_factory.mktemp("catalogue")
     gen = root / "gen"
     shutil.copytree(REPO_ROOT / "generated", gen)
     gen_notes = root / "gen_notes"
     shutil.copytree(REPO_ROOT / "generated", gen_notes)
     (gen_notes / "notes.txt").write_text("my notes")
-    export = export_c(root / "export")
+    export = root / "export"
+    shutil.copytree(default_export, export)   # a previous export of enuvo-gen (built once per run)
     report = root / "report.md"
     shutil.copy(REPO_ROOT / "generated" / "derivation_report.md", report)
     userdir = root / "userdir"

@@ -1,4 +1,5 @@
 """The Euler-Lagrange derivation against sympy.physics.mechanics.LagrangesMethod on the same bodies."""
+import pytest
 import sympy as sp
 from sympy.physics.mechanics import (LagrangesMethod, Point, ReferenceFrame, RigidBody, inertia,
                                      Lagrangian)
