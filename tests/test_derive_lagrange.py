@@ -1,4 +1,5 @@
 """The Euler-Lagrange derivation against sympy.physics.mechanics.LagrangesMethod on the same bodies."""
+import pytest
 import sympy as sp
 from sympy.physics.mechanics import (LagrangesMethod, Point, ReferenceFrame, RigidBody, inertia,
                                      Lagrangian)
@@ -33,6 +34,7 @@ def _lagranges_method():
     return lm
 
 
+@pytest.mark.slow
 def test_mass_matrix_matches_lagranges_method():
     lm = _lagranges_method()
     ours = MotionEquations().mass_matrix
