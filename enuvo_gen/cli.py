@@ -221,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="top of the searched rate bracket [Hz] (default: 100000; the bottom is 50 Hz)")
     p.add_argument("--json", action="store_true", help="print JSON: bracket_hz, resolution, horizon_s, angles_deg, controllers "
                         "(default: a table)")
+    p.add_argument("--hardware", action="store_true",
+                   help="the lowest rate at which the lqg design holds every 10-minute condition on [hardware] "
+                        "(exit 3 when none up to its rate)")
 
     p = _command(sub, "export-c", "write a drop-in C controller package")
     _add_params(p)

@@ -540,7 +540,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         (work / "main.c").write_text(main_c, encoding="utf-8")
         if shutil.which("cc") or shutil.which("gcc"):
             how = f"the exported {config.precision} C example, host cc"
-            rows = c_gate(work, ["main.c", LQG_FILES[0], _C_NAMES["model_c"]])
+            rows = c_gate(work, ["main.c", LQG_FILES[0], _C_NAMES["model_c"]], hw.rate)
         else:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(model, d, p)

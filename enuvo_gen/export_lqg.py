@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 from .c_names import c_literal_text, c_name
-from .design.lqg import CONVERGENCE_S, Condition, gate_conditions
+from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                              SETTLE_WINDOW_S, WindowStats, settled)
 from .errors import CompileError
@@ -117,7 +117,8 @@ def _row(name: str, stats: WindowStats, converged: bool, peak: float, rms: float
                    peak, rms)
 
 
-def c_gate(folder: Path, sources: Sequence[str], conditions: Sequence[Condition] | None = None) -> list[GateRow]:
+def c_gate(folder: Path, sources: Sequence[str], rate: float,
+           conditions: Sequence[Condition] | None = None) -> list[GateRow]:
     """Build the export's example with the host cc and run every condition (two at a time)."""
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
@@ -128,11 +129,12 @@ def c_gate(folder: Path, sources: Sequence[str], conditions: Sequence[Condition]
     if done.returncode != 0:
         raise CompileError(f"{cc} failed on the export's example", done.stderr)
     conditions = gate_conditions() if conditions is None else conditions
+    n = plant_substeps(rate)
     jobs: list[tuple[Condition, int, float | None]] = []
     for c in conditions:
-        jobs.append((c, 1, None))
+        jobs.append((c, n, None))
         short = min(CONVERGENCE_S, c.duration)
-        jobs += [(c, 1, short), (c, 2, short)]
+        jobs += [(c, n, short), (c, 2 * n, short)]
 
     def run(job: tuple) -> tuple[WindowStats, float, float]:
         c, substeps, duration = job

@@ -251,3 +251,30 @@ def test_design_mode_lqg_refuses_what_the_export_refuses(tmp_path, capsys):
     assert main(["export-c", "--params", str(robot), "--precision", "double", "--out", str(tmp_path / "x")]) == 3
     err = capsys.readouterr().err
     assert "condition 'push theta'(0) = -1 rad/s: fell'" in err, err
+
+
+@pytest.mark.slow
+def test_rates_hardware_prints_the_lowest_rate_and_every_rate_tried(capsys):
+    """Read what `rates --hardware` prints: the answer line, then one row per rate tried, and the answer is the
+    lowest rate whose row holds while the rate just below it (the one it names) fails."""
+    from enuvo_gen.cli import main
+
+    assert main(["rates", "--hardware"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("Lowest control rate for the declared hardware (0.2 deg tilt noise, a gyro")
+    found = float(out[0].split("): ")[1].split(" Hz")[0])
+    fails = float(out[0].split("fails at ")[1].split(" Hz")[0])
+    rows = {float(ln.split(" | ")[0][2:]): ln.split(" | ")[1] for ln in out[3:]}
+    assert rows[found] == "yes" and rows[fails] == "no" and fails < found <= 1.1 * fails
+    assert rows[1000.0] == "yes" and all(v == "no" for r, v in rows.items() if r < fails)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rate", [100.0, 10.0])
+def test_where_design_says_yes_export_c_exports(tmp_path, rate):
+    """design --mode lqg and export-c (double C) give the same answer at a rate that holds and one that fails."""
+    from enuvo_gen.cli import main
+
+    design = main(["design", "--mode", "lqg", "--rate", repr(rate)])
+    export = main(["export-c", "--rate", repr(rate), "--precision", "double", "--out", str(tmp_path / "x")])
+    assert (design, export) == ((0, 0) if rate == 100.0 else (3, 3))     # 10 Hz: not converged, refused

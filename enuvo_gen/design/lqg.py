@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from ..sim.loader import Model
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
-           "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
+           "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "MAX_PLANT_STEP_S", "plant_substeps", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
            "search_weights", "design_lqg", "python_verdicts", "run_condition", "design_report",
            "run_design_lqg"]
 
@@ -52,6 +52,16 @@ GATE_THETA0_DEG = 5.0
 PUSH = 1.0
 IMPULSE = (300.0, 1.0)
 ROBUST_FACTORS = {"m": 0.2, "l": 0.2, "J_p": 0.2}
+#: Largest RK4 step of the simulated plant [s]: the base runs use ceil(dt / this) substeps per period (1 from
+#: 20 Hz up), the halved-substep repeat twice as many; that repeat, not this step, is what proves a verdict.
+#: (A 1 ms step changed no verdict of `rates --hardware` but took 20 times as long: one compiled loop per
+#: substep count.)
+MAX_PLANT_STEP_S = 0.05
+
+
+def plant_substeps(rate: float) -> int:
+    """RK4 substeps per period of the base runs at ``rate`` [Hz] (plant step <= MAX_PLANT_STEP_S)."""
+    return max(1, math.ceil(1.0 / (rate * MAX_PLANT_STEP_S) - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -109,9 +119,10 @@ def _stats(run: "HwRun") -> WindowStats:
 
 
 def run_condition(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
-                  substeps: int = 1, duration: float | None = None) -> "HwRun":
+                  substeps: int | None = None, duration: float | None = None) -> "HwRun":
     from ..sim.hardware_loop import impairments
 
+    substeps = plant_substeps(law.rate) if substeps is None else substeps
     imp = impairments(hw, bias_sign=c.bias_sign, noise=c.noise, impulse=c.impulse)
     return loop.run(law, c.x0, c.duration if duration is None else duration, imp, c.plant(loop.model, p),
                     substeps=substeps, keep_xi=False)
@@ -129,15 +140,16 @@ def _agree(a: "HwRun", b: "HwRun") -> bool:
 
 def python_verdicts(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float],
                     conditions: Sequence[Condition], short_s: float = CONVERGENCE_S) -> list[ConditionResult]:
-    """Every condition on the Python simulator (1 RK4 substep per period), its verdict, and whether the
+    """Every condition on the Python simulator (:func:`plant_substeps` per period), its verdict, and whether the
     verdict is converged (the first ``short_s`` seconds at 1 and 2 substeps give the same verdict)."""
     out = []
     for c in conditions:
         run = run_condition(loop, law, hw, p, c)
         stats = _stats(run)
         short = min(short_s, c.duration)
-        a = run_condition(loop, law, hw, p, c, 1, short)
-        b = run_condition(loop, law, hw, p, c, 2, short)
+        n = plant_substeps(law.rate)
+        a = run_condition(loop, law, hw, p, c, n, short)
+        b = run_condition(loop, law, hw, p, c, 2 * n, short)
         converged = _agree(a, b)
         out.append(ConditionResult(c, stats, settled(stats), converged, float(np.max(np.abs(run.u))),
                                    float(np.sqrt(np.mean(run.u ** 2)))))
@@ -148,6 +160,7 @@ def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[fl
             substeps: int) -> bool:
     from ..sim.hardware_loop import impairments
 
+    substeps *= plant_substeps(law.rate)
     imp = impairments(hw, bias_sign=0.0, noise=False)
     run = loop.run(law, [math.radians(deg), 0.0, 0.0, 0.0], ROA_DURATION_S, imp, substeps=substeps,
                    keep_xi=False, p_plant=p)

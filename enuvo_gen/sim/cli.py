@@ -230,6 +230,13 @@ def format_rates(result: dict) -> str:
 def run_rates(args: argparse.Namespace) -> int:
     from .rates import rates
 
+    if getattr(args, "hardware", False):            # the hardware-aware design (rates.hardware_rates)
+        from .rates import format_hardware_rates, hardware_rates
+        from enuvo_gen.params import load_parameters
+        result = hardware_rates(load_model(args.model), _params(args) or load_parameters())
+        print(json.dumps(result, indent=2) if args.json else format_hardware_rates(result))
+        return 0 if result["status"] != "none" else 3
+
     from .rates import RATE_BRACKET
 
     if not (args.max_rate > RATE_BRACKET[0] and math.isfinite(args.max_rate)):

@@ -201,7 +201,8 @@ class HardwareLoop:
             traj, u, fell = traj[:k + 1], u[:k + 1], True
         t = np.arange(len(traj)) * dt
         xi = traj[:, 4 + law.delay:] if keep_xi else np.empty((0, nxi))
-        return HwRun(t=t, x=traj[:, :4].copy(), u=u, xi=xi, fell=fell, duration=float(duration),
+        # the run's length is a whole number of periods (10 s at 23.71 Hz is 237 periods, 9.9958 s)
+        return HwRun(t=t, x=traj[:, :4].copy(), u=u, xi=xi, fell=fell, duration=nsteps * dt,
                      extra={"substeps": substeps})
 
     def model_nominal(self) -> tuple[float, ...]:
