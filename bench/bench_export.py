@@ -38,7 +38,8 @@ from enuvo_gen.conventions import packaged_conventions  # noqa: E402
 N_HOST = 1_000_000
 N_TARGET = 10_000
 REPEATS = 3
-CASES = [(precision, mode) for precision in ("double", "float") for mode in packaged_conventions().mode_enum]
+CASES = [(precision, mode) for precision in ("double", "float")
+         for mode in tuple(packaged_conventions().mode_enum) + ("lqg",)]
 ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
 #: SysTick ticks per instruction under -icount shift=0: 1 ns per instruction, 25 MHz SysTick clock.
 INSNS_PER_TICK = 40
@@ -68,6 +69,23 @@ __attribute__((noinline)) static enuvo_status_t stub_step(enuvo_controller_state
 typedef enuvo_status_t (*step_fn)(enuvo_controller_state_t *, const enuvo_controller_config_t *,
     real_t, real_t, real_t, real_t, real_t, real_t *);
 
+#ifdef LQG
+/* the hardware-aware lqg controller behind the same signature: y = (theta, phi, theta') */
+#include "enuvo_lqg.h"
+static enuvo_lqg_state_t lqg_state;
+__attribute__((noinline)) static enuvo_status_t lqg_step(enuvo_controller_state_t *st,
+    const enuvo_controller_config_t *cfg, real_t a, real_t b, real_t c, real_t d, real_t dt, real_t *u)
+{
+    real_t y[3];
+    (void)st; (void)cfg; (void)d; (void)dt;
+    y[0] = a; y[1] = b; y[2] = c;
+    return enuvo_lqg_step(&lqg_state, y, u);
+}
+#define STEP lqg_step
+#else
+#define STEP enuvo_controller_step
+#endif
+
 static long run(step_fn step, long n, real_t *acc)
 {
     enuvo_controller_config_t cfg = enuvo_controller_default_config(MODE);
@@ -75,6 +93,9 @@ static long run(step_fn step, long n, real_t *acc)
     real_t u = 0, s = 0;
     long k, bad = 0;
     (void)enuvo_controller_init(&st, &cfg, Y[0][0], Y[0][1]);
+#ifdef LQG
+    (void)enuvo_lqg_init(&lqg_state, Y[0]);
+#endif
     for (k = 0; k < n; ++k) {
         const real_t *y = Y[k & (N_MEAS - 1)];
         if (step(&st, &cfg, y[0], y[1], y[2], y[3], (real_t)1e-3, &u) != ENUVO_STATUS_OK) {
@@ -127,7 +148,7 @@ static uint32_t ticks(void (*f)(void))
 static void nops(void) { __asm__ volatile(".rept 4000\n\tnop\n\t.endr"); }
 static real_t acc_step, acc_stub;
 static long bad_step;
-static void loop_step(void) { bad_step = run(enuvo_controller_step, NCALLS, &acc_step); }
+static void loop_step(void) { bad_step = run(STEP, NCALLS, &acc_step); }
 static void loop_stub(void) { (void)run(stub_step, NCALLS, &acc_stub); }
 
 int main(void)
@@ -164,7 +185,7 @@ int main(void)
     double t0, t1;
     fill();
     t0 = now();
-    bad = run(enuvo_controller_step, NCALLS, &acc);
+    bad = run(STEP, NCALLS, &acc);
     t1 = now();
     sink = acc;
     printf("calls %ld ns_per_step %.2f non_ok %ld sink %g\n", (long)NCALLS, 1e9 * (t1 - t0) / (double)NCALLS, bad,
@@ -181,11 +202,19 @@ def _fields(line):
     return dict(zip(words[0::2], words[1::2]))
 
 
+def _mode_flags(mode):
+    """-D flags and extra sources: lqg runs behind the generated step's signature (the harness's LQG block)."""
+    if mode == "lqg":
+        return [f"-DMODE={mode_constant('lq_est')}", "-DLQG"], ["enuvo_lqg.c"]
+    return [f"-DMODE={mode_constant(mode)}"], []
+
+
 def _host(folder, precision, mode):
     exe = folder / "bench_host"
+    flags, extra = _mode_flags(mode)
     cmd = ["gcc", "-std=c99", "-O2", "-D_POSIX_C_SOURCE=199309L", f"-DREAL={precision}",
-           f"-DMODE={mode_constant(mode)}", f"-DNCALLS={N_HOST}L", "-I.", "-o", str(exe), "bench.c",
-           "enuvo_controller.c", "-lm"]
+           *flags, f"-DNCALLS={N_HOST}L", "-I.", "-o", str(exe), "bench.c",
+           "enuvo_controller.c", *extra, "-lm"]
     subprocess.run(cmd, cwd=folder, check=True)
     runs = [_fields(subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout)
             for _ in range(REPEATS)]
@@ -197,9 +226,10 @@ def m4_instructions(folder, precision, mode):
     if shutil.which("arm-none-eabi-gcc") is None or shutil.which("qemu-system-arm") is None:
         return None
     elf = folder / "bench.elf"
+    flags, extra = _mode_flags(mode)
     cmd = ["arm-none-eabi-gcc", "-std=c99", "-O2", *ARM_FLAGS, "-DON_TARGET", f"-DREAL={precision}",
-           f"-DMODE={mode_constant(mode)}", f"-DNCALLS={N_TARGET}L", "--specs=rdimon.specs", "-nostartfiles",
-           "-T", "qemu/mps2_an386.ld", "-I.", "-o", str(elf), "bench.c", "enuvo_controller.c",
+           *flags, f"-DNCALLS={N_TARGET}L", "--specs=rdimon.specs", "-nostartfiles",
+           "-T", "qemu/mps2_an386.ld", "-I.", "-o", str(elf), "bench.c", "enuvo_controller.c", *extra,
            "qemu/startup_mps2.c", "-lm"]
     subprocess.run(cmd, cwd=folder, check=True)
     out = subprocess.run(["timeout", "300", "qemu-system-arm", "-M", "mps2-an386", "-icount", "shift=0",
@@ -240,7 +270,9 @@ def main():
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for precision, mode in CASES:
-            folder = export_c(Path(tmp) / f"{precision}_{mode}", precision=precision, mode=mode)
+            gains = "design" if mode in ("lq_est", "lqg") else "file"
+            folder = export_c(Path(tmp) / f"{precision}_{mode}", precision=precision, mode=mode, gains=gains,
+                              allow_unstable=gains == "file")
             (folder / "bench.c").write_text(HARNESS)
             ns, bad = _host(folder, precision, mode)
             rows.append((precision, mode, ns, bad, m4_instructions(folder, precision, mode)))
