@@ -232,68 +232,18 @@ def test_bad_input_to_the_exported_step_gives_a_status_and_zero_current(default_
     assert dll.enuvo_lqg_step(None, good, ctypes.byref(u)) == status["NULL_POINTER"]
 
 
-_LQ_EST_UNDER_NOISE = r"""
-/* test harness: the lq_est export (the former default) with the declared hardware of the lqg gate */
-#include "enuvo_controller.h"
-#include "enuvo_model.h"
-#include <math.h>
-#include <stdint.h>
-#include <stdio.h>
-static uint64_t mix(uint64_t seed, uint64_t c) {
-    uint64_t z = seed + (c + 1u) * 0x9E3779B97F4A7C15ull;
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull; z = (z ^ (z >> 27)) * 0x94D049BB133111EBull; return z ^ (z >> 31);
-}
-static double normal(uint64_t seed, long k) {
-    const uint64_t c = 2u * ((uint64_t)k * 2u);
-    const double u1 = ((double)(mix(seed, c) >> 11) + 1.0) * 0x1p-53, u2 = (double)(mix(seed, c + 1u) >> 11) * 0x1p-53;
-    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
-}
-int main(void) {
-    const double dt = 1e-3, q = 6.283185307179586 / ENCODER, sig = SIGMA, bias = BIAS;
-    double x[4] = {0.0872664625997165, 0, 0, 0}, u = 0, pending = 0, max_theta = 0, max_phi_d = 0, phi_start = 0;
-    enuvo_controller_state_t s; enuvo_controller_config_t cfg = enuvo_controller_default_config(ENUVO_MODE_LQ_EST);
-    long k, n = (long)(DURATION * 1000.0 + 0.5), from = n - (long)(DURATION * 100.0 + 0.5);
-    int fell = 0;
-    enuvo_controller_init(&s, &cfg, x[0] + bias, 0.0);
-    for (k = 0; k < n; ++k) {
-        double th = x[0] + bias + sig * normal(SEED, k), ph = q * floor(x[2] / q + 0.5), a, k1[4], k2[4], k3[4], k4[4], xt[4];
-        int i;
-        if (!(fabs(x[0]) < 1.5707963267948966)) { fell = 1; break; }
-        if (k >= from) { if (k == from) phi_start = x[2]; if (fabs(x[0]) > max_theta) max_theta = fabs(x[0]);
-                         if (fabs(x[3]) > max_phi_d) max_phi_d = fabs(x[3]); }
-        enuvo_controller_step(&s, &cfg, th, ph, 0.0, 0.0, dt, &u);
-        a = pending; pending = u > 1.0 ? 1.0 : (u < -1.0 ? -1.0 : u);   /* the driver's limit, one sample late */
-        enuvo_plant_ode(x, a, k1); for (i = 0; i < 4; ++i) xt[i] = x[i] + 0.5 * dt * k1[i];
-        enuvo_plant_ode(xt, a, k2); for (i = 0; i < 4; ++i) xt[i] = x[i] + 0.5 * dt * k2[i];
-        enuvo_plant_ode(xt, a, k3); for (i = 0; i < 4; ++i) xt[i] = x[i] + dt * k3[i];
-        enuvo_plant_ode(xt, a, k4); for (i = 0; i < 4; ++i) x[i] += dt / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
-    }
-    printf("stats,%d,%.17g,%.17g,%.17g,%.17g,%.17g\n", fell, fell ? k * dt : DURATION, max_theta, max_phi_d, phi_start, x[2]);
-    return 0;
-}
-"""
-
-
 @pytest.mark.slow
 def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_one(default_export, tmp_path):
     """The 10-minute noise case on the derived model (generated plant C): the former default export (designed
     lq_est with the paper's differentiator) under the declared hardware (0.2 deg tilt noise with the gate's seed,
     1000-count encoder, 0.5 deg bias, one sample of delay, the 1 A driver) is not balanced after 10 minutes;
     the new default (lqg) holds the same condition (its gate's first row)."""
+    from enuvo_gen.design.lqg import gate_conditions
+    from enuvo_gen.design.report import lq_est_under_hardware
     from enuvo_gen.design.verdict import settled
-    from enuvo_gen.export_lqg import parse_stats
-    from enuvo_gen.sim.noise import DEFAULT_SEED
 
-    hw = Hardware()
     old = export_c(tmp_path / "old", precision="double", mode="lq_est")
-    exe = tmp_path / "noisy"
-    defines = [f"-DENCODER={hw.encoder_counts}.0", f"-DSIGMA={math.radians(hw.tilt_noise)!r}",
-               f"-DBIAS={math.radians(hw.tilt_bias)!r}", f"-DSEED={DEFAULT_SEED}ull", "-DDURATION=600.0"]
-    (tmp_path / "noisy.c").write_text(_LQ_EST_UNDER_NOISE)
-    subprocess.run(["cc", "-std=c99", "-O2", *defines, f"-I{old}", "-o", str(exe), str(tmp_path / "noisy.c"),
-                    str(old / "enuvo_controller.c"), str(old / "enuvo_model.c"), "-lm"], check=True)
-    done = subprocess.run([str(exe)], capture_output=True, text=True, check=True)
-    stats = parse_stats(done.stdout.replace("\n", "\n") + "\n", 600.0)
+    stats = lq_est_under_hardware(old, Hardware(), gate_conditions()[:1], tmp_path)[0]
     verdict = settled(stats)
     assert verdict != "balanced", (verdict, stats)
     readme = (default_export("double") / "README.md").read_text()
