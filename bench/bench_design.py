@@ -1,5 +1,7 @@
-"""Whole-process time of `enuvo-gen design` (and of the default `export-c`, which designs, proves and writes),
-paired in the same run with the import floor (a process that only imports what design needs).
+"""Whole-process time of `enuvo-gen design` (and of the default `export-c`, lqg: designs, proves for 10 minutes
+per condition in C and writes; with a warm cache: the weight search and the bound are cached), paired in the
+same run with the import floor (a process that only imports what design needs) and the former default
+(`export-c --mode lq_est`).
 
 Run: .venv/bin/python bench/bench_design.py
 """
@@ -56,14 +58,18 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         floor = best_of([sys.executable, "-c", FLOOR], 5)
         total = best_of([EXE, "design", "--out", f"{tmp}/d.toml"], 5)
-        export = best_of([EXE, "export-c", "--out", f"{tmp}/pkg"], 3)
+        subprocess.run([EXE, "export-c", "--out", f"{tmp}/warm"], check=True, capture_output=True, cwd=ROOT)
+        export = best_of([EXE, "export-c", "--out", f"{tmp}/pkg"], 3)      # warm: weight search, bound cached
+        former = best_of([EXE, "export-c", "--mode", "lq_est", "--out", f"{tmp}/old"], 3)
     print(f"load average {' '.join(f'{v:.1f}' for v in __import__('os').getloadavg())} (2 cores)")
     print(f"{'command':<76} {'wall':>7} {'CPU':>7}")
     print(f"{'import floor: python -c ' + repr(FLOOR)[:50] + '...':<76} {floor[0]:6.2f}s {floor[1]:6.2f}s  best of 5")
     print(f"{'enuvo-gen design --out FILE':<76} {total[0]:6.2f}s {total[1]:6.2f}s  best of 5; "
           f"{total[0] - floor[0]:+.2f} s wall over the floor")
-    print(f"{'enuvo-gen export-c --out DIR (design, render C, gate, evidence, write)':<76} {export[0]:6.2f}s "
-          f"{export[1]:6.2f}s  best of 3 (gate compiles C: its cc time is not in CPU)")
+    print(f"{'enuvo-gen export-c --out DIR (lqg: design, 13 ten-minute C runs + 26 one-minute, write)':<76} "
+          f"{export[0]:6.2f}s {export[1]:6.2f}s  best of 3, warm cache")
+    print(f"{'enuvo-gen export-c --mode lq_est --out DIR (the former default)':<76} {former[0]:6.2f}s "
+          f"{former[1]:6.2f}s  best of 3")
     for stage, seconds in breakdown().items():
         print(f"  {stage:<60} {seconds:6.3f} s")
 

@@ -129,6 +129,9 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     if done.returncode != 0:
         raise CompileError(f"{cc} failed on the export's example", done.stderr)
     conditions = gate_conditions() if conditions is None else conditions
+    cached = _cached_rows(folder, sources, cc, rate, conditions)
+    if cached is not None:
+        return cached
     n = plant_substeps(rate)
     jobs: list[tuple[Condition, int, float | None]] = []
     for c in conditions:
@@ -150,7 +153,55 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     for j, c in enumerate(conditions):
         (full, peak, rms), (a, _, _), (b, _, _) = results[3 * j:3 * j + 3]
         rows.append(_row(c.name, full, settled(a) == settled(b), peak, rms))
+    _store_rows(folder, sources, cc, rate, conditions, rows)
     return rows
+
+
+def _gate_key(folder: Path, sources: Sequence[str], cc: str, rate: float, conditions: Sequence[Condition]) -> str:
+    """What the gate's runs depend on: every source byte (and the headers), the compiler, the conditions."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(set(sources) | {p.name for p in folder.glob("*.h")}):
+        h.update(name.encode() + b"\0" + (folder / name).read_bytes() + b"\0")
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    h.update(f"{cc}\0{version}\0{rate!r}\0{[repr(c) for c in conditions]}\0{CONVERGENCE_S!r}".encode())
+    return h.hexdigest()[:24]
+
+
+def _cache_path(key: str) -> Path:
+    from .cache import user_cache_dir
+
+    return user_cache_dir() / "gate" / f"lqg_{key}.json"
+
+
+def _cached_rows(folder: Path, sources: Sequence[str], cc: str, rate: float,
+                 conditions: Sequence[Condition]) -> list[GateRow] | None:
+    """The rows of an earlier gate over byte-identical sources with the same compiler (its runs are
+    deterministic: same bytes, same seed, same numbers), or None."""
+    import json
+
+    try:
+        doc = json.loads(_cache_path(_gate_key(folder, sources, cc, rate, conditions)).read_text())
+        return [GateRow(**row) for row in doc["rows"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _store_rows(folder: Path, sources: Sequence[str], cc: str, rate: float, conditions: Sequence[Condition],
+                rows: Sequence[GateRow]) -> None:
+    import dataclasses
+    import json
+    import os
+
+    path = _cache_path(_gate_key(folder, sources, cc, rate, conditions))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"rows": [dataclasses.asdict(r) for r in rows]}))
+        os.replace(tmp, path)
+    except OSError:
+        pass                                    # a read-only cache only costs the runs next time
 
 
 def python_gate(model: "Model", d: "LqgDesign", p: Sequence[float],

@@ -237,6 +237,29 @@ def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
     return weights, tried[best], len(tried)
 
 
+def _cached_region(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
+    """region_at_limit of the law, cached on disk by the law's numbers (deterministic: same law, same runs)."""
+    from ..cache import user_cache_dir
+
+    blob = json.dumps({"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay],
+                       "p": list(p), "hw": hw.as_dict(), "v": 1})
+    path = user_cache_dir() / "design" / f"roa_{hashlib.sha256(blob.encode()).hexdigest()[:20]}.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        return float(doc["roa"]), bool(doc["converged"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    roa, converged = region_at_limit(loop, law, hw, p)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"roa": roa, "converged": converged}), encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return roa, converged
+
+
 @dataclass(frozen=True)
 class LqgDesign:
     """The hardware-aware design: the law, its weights, the region at the limit, the bound and the ratio."""
@@ -272,7 +295,7 @@ def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "Hardware
     if not rho < 1.0:
         raise UnstableError(f"design at {hw.rate:g} Hz: the linearised loop of the observer-based law has spectral "
                             f"radius {rho:.6f} >= 1 (unstable)", "try a higher rate")
-    roa, converged = region_at_limit(loop, law, hw, p)
+    roa, converged = _cached_region(loop, law, hw, p)
     bound_deg, note = None, "not computed"
     if bound:
         bound_deg, note = _bound(model, p, hw.current_limit)
