@@ -7,6 +7,7 @@ template); the example ``main_lqg.c.jinja`` simulates the declared hardware with
 (the exported precision), judges each with ``design.verdict.settled`` and repeats the first
 ``CONVERGENCE_S`` seconds of each at 1 and 2 plant substeps (the verdict must not change).
 """
+import dataclasses
 import math
 import shutil
 import subprocess
@@ -17,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 from .c_names import c_literal_text, c_name
 from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
+from .design.store import cached_json
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                              SETTLE_WINDOW_S, WindowStats, settled)
 from .errors import CompileError
@@ -129,9 +131,13 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     if done.returncode != 0:
         raise CompileError(f"{cc} failed on the export's example", done.stderr)
     conditions = gate_conditions() if conditions is None else conditions
-    cached = _cached_rows(folder, sources, cc, rate, conditions)
-    if cached is not None:
-        return cached
+    rows = cached_json("gate", _gate_key(folder, sources, cc, rate, conditions),
+                       lambda: [dataclasses.asdict(r) for r in _c_runs(exe, folder, rate, conditions)])
+    return [GateRow(**row) for row in rows]
+
+
+def _c_runs(exe: Path, folder: Path, rate: float, conditions: Sequence[Condition]) -> list[GateRow]:
+    """Every condition in the built example: the full run and the first CONVERGENCE_S s at 1x and 2x substeps."""
     n = plant_substeps(rate)
     jobs: list[tuple[Condition, int, float | None]] = []
     for c in conditions:
@@ -153,11 +159,10 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     for j, c in enumerate(conditions):
         (full, peak, rms), (a, _, _), (b, _, _) = results[3 * j:3 * j + 3]
         rows.append(_row(c.name, full, settled(a) == settled(b), peak, rms))
-    _store_rows(folder, sources, cc, rate, conditions, rows)
     return rows
 
 
-def _gate_key(folder: Path, sources: Sequence[str], cc: str, rate: float, conditions: Sequence[Condition]) -> str:
+def _gate_key(folder: Path, sources: Sequence[str], cc: str, rate: float, conditions: Sequence[Condition]) -> bytes:
     """What the gate's runs depend on: every source byte (and the headers), the compiler, the conditions."""
     import hashlib
 
@@ -166,42 +171,7 @@ def _gate_key(folder: Path, sources: Sequence[str], cc: str, rate: float, condit
         h.update(name.encode() + b"\0" + (folder / name).read_bytes() + b"\0")
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     h.update(f"{cc}\0{version}\0{rate!r}\0{[repr(c) for c in conditions]}\0{CONVERGENCE_S!r}".encode())
-    return h.hexdigest()[:24]
-
-
-def _cache_path(key: str) -> Path:
-    from .cache import user_cache_dir
-
-    return user_cache_dir() / "gate" / f"lqg_{key}.json"
-
-
-def _cached_rows(folder: Path, sources: Sequence[str], cc: str, rate: float,
-                 conditions: Sequence[Condition]) -> list[GateRow] | None:
-    """The rows of an earlier gate over byte-identical sources with the same compiler (its runs are
-    deterministic: same bytes, same seed, same numbers), or None."""
-    import json
-
-    try:
-        doc = json.loads(_cache_path(_gate_key(folder, sources, cc, rate, conditions)).read_text())
-        return [GateRow(**row) for row in doc["rows"]]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def _store_rows(folder: Path, sources: Sequence[str], cc: str, rate: float, conditions: Sequence[Condition],
-                rows: Sequence[GateRow]) -> None:
-    import dataclasses
-    import json
-    import os
-
-    path = _cache_path(_gate_key(folder, sources, cc, rate, conditions))
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"rows": [dataclasses.asdict(r) for r in rows]}))
-        os.replace(tmp, path)
-    except OSError:
-        pass                                    # a read-only cache only costs the runs next time
+    return h.digest()
 
 
 def python_gate(model: "Model", d: "LqgDesign", p: Sequence[float],

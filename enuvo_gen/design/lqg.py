@@ -17,10 +17,8 @@ gate's conditions, and their verdicts (beyond the paper; docs/design.md, "Hardwa
   each for ``GATE_DURATION_S``; :func:`python_verdicts` runs them on the Python simulator, the export
   runs the same conditions in C (``export.py``), and both judge with ``verdict.settled``.
 """
-import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
@@ -29,6 +27,7 @@ import numpy as np
 
 from .hardware import Hardware
 from .observer import DiscreteLaw, LQWeights, lqg_law
+from .store import cached_json
 from .verdict import WindowStats, settled, window_stats
 
 if TYPE_CHECKING:
@@ -184,25 +183,17 @@ def region_at_limit(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Seq
     return low, converged
 
 
-def _cache_file(model: "Model", p: Sequence[float], hw: Hardware) -> "os.PathLike[str]":
-    from ..cache import user_cache_dir
-
-    blob = json.dumps({"p": list(p), "hw": hw.as_dict(), "grid": WEIGHT_GRID, "version": 1,
-                       "model": model.config.get("plant_parameter_names")}, sort_keys=True)
-    return user_cache_dir() / "design" / f"weights_{hashlib.sha256(blob.encode()).hexdigest()[:20]}.json"
-
-
 def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
                    progress: Callable[[str], None] | None = None) -> tuple[LQWeights, float, int]:
     """(best weights, their region at the limit [deg], candidates tried): the grid of WEIGHT_GRID, then
     half a decade around the best in each weight (module doc). Cached on disk per plant and hardware."""
-    path = _cache_file(loop.model, p, hw)
-    try:
-        doc = json.loads(open(path, encoding="utf-8").read())
-        return LQWeights(**doc["weights"]), float(doc["roa_deg"]), int(doc["tried"])
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
+    key = json.dumps({"p": list(p), "hw": hw.as_dict(), "grid": WEIGHT_GRID, "v": 1,
+                      "model": loop.model.config.get("plant_parameter_names")}, sort_keys=True).encode()
+    doc = cached_json("weights", key, lambda: _search(loop, p, hw))
+    return LQWeights(**doc["weights"]), float(doc["roa_deg"]), int(doc["tried"])
 
+
+def _search(loop: "HardwareLoop", p: Sequence[float], hw: Hardware) -> dict[str, Any]:
     tried: dict[tuple, float] = {}
 
     def score(logs: tuple) -> float:
@@ -226,37 +217,14 @@ def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
             score(tuple(cand))
     best = max(tried, key=lambda k: (tried[k], k))
     weights = LQWeights(10 ** best[0], 0.0, 10 ** best[1], 10 ** best[2])
-    try:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"weights": weights.__dict__, "roa_deg": tried[best], "tried": len(tried)}, fh)
-        os.replace(tmp, path)
-    except OSError:
-        pass                                        # a read-only cache only costs the search next time
-    return weights, tried[best], len(tried)
+    return {"weights": weights.__dict__, "roa_deg": tried[best], "tried": len(tried)}
 
 
 def _cached_region(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
     """region_at_limit of the law, cached on disk by the law's numbers (deterministic: same law, same runs)."""
-    from ..cache import user_cache_dir
-
-    blob = json.dumps({"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay],
-                       "p": list(p), "hw": hw.as_dict(), "v": 1})
-    path = user_cache_dir() / "design" / f"roa_{hashlib.sha256(blob.encode()).hexdigest()[:20]}.json"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        return float(doc["roa"]), bool(doc["converged"])
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
-    roa, converged = region_at_limit(loop, law, hw, p)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"roa": roa, "converged": converged}), encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError:
-        pass
+    key = json.dumps({"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay],
+                      "p": list(p), "hw": hw.as_dict(), "v": 1}).encode()
+    roa, converged = cached_json("roa", key, lambda: list(region_at_limit(loop, law, hw, p)))
     return roa, converged
 
 
@@ -305,33 +273,20 @@ def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "Hardware
 
 def _bound(model: "Model", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
     """The lead's CasADi optimal-control bound (design/bound.py), cached on disk; (None, why) if unavailable."""
-    from ..cache import user_cache_dir
-
     from . import bound as bound_module
-
-    source = Path(bound_module.__file__).read_bytes()        # a changed bound.py is a new cache entry
-    key = hashlib.sha256(json.dumps({"p": list(p), "u": u_max}).encode() + source).hexdigest()[:20]
-    path = user_cache_dir() / "design" / f"bound_{key}.json"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        return float(doc["theta_max_deg"]), str(doc["note"])
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
     from .bound import BoundError, recoverable_tilt_bound
 
-    try:
-        result = recoverable_tilt_bound(model, p, u_max)
-    except BoundError as exc:
-        return None, f"the bound could not be computed: {exc}"
-    note = f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged {result.converged}; {result.solver_note}"
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"theta_max_deg": result.theta_max_deg, "note": note}), encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError:
-        pass
-    return float(result.theta_max_deg), note
+    def build() -> list[Any]:
+        try:
+            result = recoverable_tilt_bound(model, p, u_max)
+        except BoundError as exc:
+            return [None, f"the bound could not be computed: {exc}"]
+        return [float(result.theta_max_deg), f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged "
+                                              f"{result.converged}; {result.solver_note}"]
+
+    source = Path(bound_module.__file__).read_bytes()        # a changed bound.py is a new entry
+    value, note = cached_json("bound", json.dumps({"p": list(p), "u": u_max}).encode() + source, build)
+    return value, str(note)
 
 
 def design_report(d: LqgDesign, results: Sequence[ConditionResult]) -> dict[str, Any]:
