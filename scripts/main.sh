@@ -13,7 +13,9 @@ for fig in fig3 fig4 fig5 fig6; do
   $enuvo simulate "$fig" --plot "out/$fig.png"
 done
 $enuvo rates
+$enuvo rates --hardware                 # the lowest rate for the declared [hardware] (lqg design)
 $enuvo design --out out/design.toml
+$enuvo design --mode lqg                # the default export's design: bound ratio, every 10-minute condition
 # export-c refuses to replace a folder holding files it did not write (make's build products): clean first
 [ -f out/firmware/Makefile ] && make -s -C out/firmware clean
 $enuvo export-c --out out/firmware
