@@ -7,6 +7,7 @@ template); the example ``main_lqg.c.jinja`` simulates the declared hardware with
 (the exported precision), judges each with ``design.verdict.settled`` and repeats the first
 ``CONVERGENCE_S`` seconds of each at 1 and 2 plant substeps (the verdict must not change).
 """
+import dataclasses
 import math
 import shutil
 import subprocess
@@ -16,7 +17,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 from .c_names import c_literal_text, c_name
-from .design.lqg import CONVERGENCE_S, Condition, gate_conditions
+from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
+from .design.store import cached_json
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                              SETTLE_WINDOW_S, WindowStats, settled)
 from .errors import CompileError
@@ -117,7 +119,8 @@ def _row(name: str, stats: WindowStats, converged: bool, peak: float, rms: float
                    peak, rms)
 
 
-def c_gate(folder: Path, sources: Sequence[str], conditions: Sequence[Condition] | None = None) -> list[GateRow]:
+def c_gate(folder: Path, sources: Sequence[str], rate: float,
+           conditions: Sequence[Condition] | None = None) -> list[GateRow]:
     """Build the export's example with the host cc and run every condition (two at a time)."""
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
@@ -128,11 +131,19 @@ def c_gate(folder: Path, sources: Sequence[str], conditions: Sequence[Condition]
     if done.returncode != 0:
         raise CompileError(f"{cc} failed on the export's example", done.stderr)
     conditions = gate_conditions() if conditions is None else conditions
+    rows = cached_json("gate", _gate_key(folder, sources, cc, rate, conditions),
+                       lambda: [dataclasses.asdict(r) for r in _c_runs(exe, folder, rate, conditions)])
+    return [GateRow(**row) for row in rows]
+
+
+def _c_runs(exe: Path, folder: Path, rate: float, conditions: Sequence[Condition]) -> list[GateRow]:
+    """Every condition in the built example: the full run and the first CONVERGENCE_S s at 1x and 2x substeps."""
+    n = plant_substeps(rate)
     jobs: list[tuple[Condition, int, float | None]] = []
     for c in conditions:
-        jobs.append((c, 1, None))
+        jobs.append((c, n, None))
         short = min(CONVERGENCE_S, c.duration)
-        jobs += [(c, 1, short), (c, 2, short)]
+        jobs += [(c, n, short), (c, 2 * n, short)]
 
     def run(job: tuple) -> tuple[WindowStats, float, float]:
         c, substeps, duration = job
@@ -149,6 +160,18 @@ def c_gate(folder: Path, sources: Sequence[str], conditions: Sequence[Condition]
         (full, peak, rms), (a, _, _), (b, _, _) = results[3 * j:3 * j + 3]
         rows.append(_row(c.name, full, settled(a) == settled(b), peak, rms))
     return rows
+
+
+def _gate_key(folder: Path, sources: Sequence[str], cc: str, rate: float, conditions: Sequence[Condition]) -> bytes:
+    """What the gate's runs depend on: every source byte (and the headers), the compiler, the conditions."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(set(sources) | {p.name for p in folder.glob("*.h")}):
+        h.update(name.encode() + b"\0" + (folder / name).read_bytes() + b"\0")
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    h.update(f"{cc}\0{version}\0{rate!r}\0{[repr(c) for c in conditions]}\0{CONVERGENCE_S!r}".encode())
+    return h.digest()
 
 
 def python_gate(model: "Model", d: "LqgDesign", p: Sequence[float],

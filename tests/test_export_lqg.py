@@ -230,3 +230,21 @@ def test_bad_input_to_the_exported_step_gives_a_status_and_zero_current(default_
     assert dll.enuvo_lqg_step(ctypes.byref(state), bad, ctypes.byref(u)) == status["BAD_MEASUREMENT"]
     assert u.value == 0.0 and list(state.xi) == before
     assert dll.enuvo_lqg_step(None, good, ctypes.byref(u)) == status["NULL_POINTER"]
+
+
+@pytest.mark.slow
+def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_one(default_export, tmp_path):
+    """The 10-minute noise case on the derived model (generated plant C): the former default export (designed
+    lq_est with the paper's differentiator) under the declared hardware (0.2 deg tilt noise with the gate's seed,
+    1000-count encoder, 0.5 deg bias, one sample of delay, the 1 A driver) is not balanced after 10 minutes;
+    the new default (lqg) holds the same condition (its gate's first row)."""
+    from enuvo_gen.design.lqg import gate_conditions
+    from enuvo_gen.design.report import lq_est_under_hardware
+    from enuvo_gen.design.verdict import settled
+
+    old = export_c(tmp_path / "old", precision="double", mode="lq_est")
+    stats = lq_est_under_hardware(old, Hardware(), gate_conditions()[:1], tmp_path)[0]
+    verdict = settled(stats)
+    assert verdict != "balanced", (verdict, stats)
+    readme = (default_export("double") / "README.md").read_text()
+    assert "| declared hardware (noise, encoder, bias +, delay, clamp) | balanced | yes |" in readme

@@ -17,10 +17,8 @@ gate's conditions, and their verdicts (beyond the paper; docs/design.md, "Hardwa
   each for ``GATE_DURATION_S``; :func:`python_verdicts` runs them on the Python simulator, the export
   runs the same conditions in C (``export.py``), and both judge with ``verdict.settled``.
 """
-import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
@@ -29,6 +27,7 @@ import numpy as np
 
 from .hardware import Hardware
 from .observer import DiscreteLaw, LQWeights, lqg_law
+from .store import cached_json
 from .verdict import WindowStats, settled, window_stats
 
 if TYPE_CHECKING:
@@ -36,7 +35,7 @@ if TYPE_CHECKING:
     from ..sim.loader import Model
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
-           "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
+           "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "MAX_PLANT_STEP_S", "plant_substeps", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
            "search_weights", "design_lqg", "python_verdicts", "run_condition", "design_report",
            "run_design_lqg"]
 
@@ -52,6 +51,16 @@ GATE_THETA0_DEG = 5.0
 PUSH = 1.0
 IMPULSE = (300.0, 1.0)
 ROBUST_FACTORS = {"m": 0.2, "l": 0.2, "J_p": 0.2}
+#: Largest RK4 step of the simulated plant [s]: the base runs use ceil(dt / this) substeps per period (1 from
+#: 20 Hz up), the halved-substep repeat twice as many; that repeat, not this step, is what proves a verdict.
+#: (A 1 ms step changed no verdict of `rates --hardware` but took 20 times as long: one compiled loop per
+#: substep count.)
+MAX_PLANT_STEP_S = 0.05
+
+
+def plant_substeps(rate: float) -> int:
+    """RK4 substeps per period of the base runs at ``rate`` [Hz] (plant step <= MAX_PLANT_STEP_S)."""
+    return max(1, math.ceil(1.0 / (rate * MAX_PLANT_STEP_S) - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -109,9 +118,10 @@ def _stats(run: "HwRun") -> WindowStats:
 
 
 def run_condition(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
-                  substeps: int = 1, duration: float | None = None) -> "HwRun":
+                  substeps: int | None = None, duration: float | None = None) -> "HwRun":
     from ..sim.hardware_loop import impairments
 
+    substeps = plant_substeps(law.rate) if substeps is None else substeps
     imp = impairments(hw, bias_sign=c.bias_sign, noise=c.noise, impulse=c.impulse)
     return loop.run(law, c.x0, c.duration if duration is None else duration, imp, c.plant(loop.model, p),
                     substeps=substeps, keep_xi=False)
@@ -129,15 +139,16 @@ def _agree(a: "HwRun", b: "HwRun") -> bool:
 
 def python_verdicts(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float],
                     conditions: Sequence[Condition], short_s: float = CONVERGENCE_S) -> list[ConditionResult]:
-    """Every condition on the Python simulator (1 RK4 substep per period), its verdict, and whether the
+    """Every condition on the Python simulator (:func:`plant_substeps` per period), its verdict, and whether the
     verdict is converged (the first ``short_s`` seconds at 1 and 2 substeps give the same verdict)."""
     out = []
     for c in conditions:
         run = run_condition(loop, law, hw, p, c)
         stats = _stats(run)
         short = min(short_s, c.duration)
-        a = run_condition(loop, law, hw, p, c, 1, short)
-        b = run_condition(loop, law, hw, p, c, 2, short)
+        n = plant_substeps(law.rate)
+        a = run_condition(loop, law, hw, p, c, n, short)
+        b = run_condition(loop, law, hw, p, c, 2 * n, short)
         converged = _agree(a, b)
         out.append(ConditionResult(c, stats, settled(stats), converged, float(np.max(np.abs(run.u))),
                                    float(np.sqrt(np.mean(run.u ** 2)))))
@@ -148,6 +159,7 @@ def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[fl
             substeps: int) -> bool:
     from ..sim.hardware_loop import impairments
 
+    substeps *= plant_substeps(law.rate)
     imp = impairments(hw, bias_sign=0.0, noise=False)
     run = loop.run(law, [math.radians(deg), 0.0, 0.0, 0.0], ROA_DURATION_S, imp, substeps=substeps,
                    keep_xi=False, p_plant=p)
@@ -171,25 +183,17 @@ def region_at_limit(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Seq
     return low, converged
 
 
-def _cache_file(model: "Model", p: Sequence[float], hw: Hardware) -> "os.PathLike[str]":
-    from ..cache import user_cache_dir
-
-    blob = json.dumps({"p": list(p), "hw": hw.as_dict(), "grid": WEIGHT_GRID, "version": 1,
-                       "model": model.config.get("plant_parameter_names")}, sort_keys=True)
-    return user_cache_dir() / "design" / f"weights_{hashlib.sha256(blob.encode()).hexdigest()[:20]}.json"
-
-
 def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
                    progress: Callable[[str], None] | None = None) -> tuple[LQWeights, float, int]:
     """(best weights, their region at the limit [deg], candidates tried): the grid of WEIGHT_GRID, then
     half a decade around the best in each weight (module doc). Cached on disk per plant and hardware."""
-    path = _cache_file(loop.model, p, hw)
-    try:
-        doc = json.loads(open(path, encoding="utf-8").read())
-        return LQWeights(**doc["weights"]), float(doc["roa_deg"]), int(doc["tried"])
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
+    key = json.dumps({"p": list(p), "hw": hw.as_dict(), "grid": WEIGHT_GRID, "v": 1,
+                      "model": loop.model.config.get("plant_parameter_names")}, sort_keys=True).encode()
+    doc = cached_json("weights", key, lambda: _search(loop, p, hw))
+    return LQWeights(**doc["weights"]), float(doc["roa_deg"]), int(doc["tried"])
 
+
+def _search(loop: "HardwareLoop", p: Sequence[float], hw: Hardware) -> dict[str, Any]:
     tried: dict[tuple, float] = {}
 
     def score(logs: tuple) -> float:
@@ -213,15 +217,15 @@ def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
             score(tuple(cand))
     best = max(tried, key=lambda k: (tried[k], k))
     weights = LQWeights(10 ** best[0], 0.0, 10 ** best[1], 10 ** best[2])
-    try:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump({"weights": weights.__dict__, "roa_deg": tried[best], "tried": len(tried)}, fh)
-        os.replace(tmp, path)
-    except OSError:
-        pass                                        # a read-only cache only costs the search next time
-    return weights, tried[best], len(tried)
+    return {"weights": weights.__dict__, "roa_deg": tried[best], "tried": len(tried)}
+
+
+def _cached_region(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
+    """region_at_limit of the law, cached on disk by the law's numbers (deterministic: same law, same runs)."""
+    key = json.dumps({"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay],
+                      "p": list(p), "hw": hw.as_dict(), "v": 1}).encode()
+    roa, converged = cached_json("roa", key, lambda: list(region_at_limit(loop, law, hw, p)))
+    return roa, converged
 
 
 @dataclass(frozen=True)
@@ -259,7 +263,7 @@ def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "Hardware
     if not rho < 1.0:
         raise UnstableError(f"design at {hw.rate:g} Hz: the linearised loop of the observer-based law has spectral "
                             f"radius {rho:.6f} >= 1 (unstable)", "try a higher rate")
-    roa, converged = region_at_limit(loop, law, hw, p)
+    roa, converged = _cached_region(loop, law, hw, p)
     bound_deg, note = None, "not computed"
     if bound:
         bound_deg, note = _bound(model, p, hw.current_limit)
@@ -269,33 +273,20 @@ def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "Hardware
 
 def _bound(model: "Model", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
     """The lead's CasADi optimal-control bound (design/bound.py), cached on disk; (None, why) if unavailable."""
-    from ..cache import user_cache_dir
-
     from . import bound as bound_module
-
-    source = Path(bound_module.__file__).read_bytes()        # a changed bound.py is a new cache entry
-    key = hashlib.sha256(json.dumps({"p": list(p), "u": u_max}).encode() + source).hexdigest()[:20]
-    path = user_cache_dir() / "design" / f"bound_{key}.json"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        return float(doc["theta_max_deg"]), str(doc["note"])
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
     from .bound import BoundError, recoverable_tilt_bound
 
-    try:
-        result = recoverable_tilt_bound(model, p, u_max)
-    except BoundError as exc:
-        return None, f"the bound could not be computed: {exc}"
-    note = f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged {result.converged}; {result.solver_note}"
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"theta_max_deg": result.theta_max_deg, "note": note}), encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError:
-        pass
-    return float(result.theta_max_deg), note
+    def build() -> list[Any]:
+        try:
+            result = recoverable_tilt_bound(model, p, u_max)
+        except BoundError as exc:
+            return [None, f"the bound could not be computed: {exc}"]
+        return [float(result.theta_max_deg), f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged "
+                                              f"{result.converged}; {result.solver_note}"]
+
+    source = Path(bound_module.__file__).read_bytes()        # a changed bound.py is a new entry
+    value, note = cached_json("bound", json.dumps({"p": list(p), "u": u_max}).encode() + source, build)
+    return value, str(note)
 
 
 def design_report(d: LqgDesign, results: Sequence[ConditionResult]) -> dict[str, Any]:
