@@ -7,11 +7,11 @@ finder, are not processed). Every command runs from a temporary folder with the 
 """
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import sysconfig
-import tomllib
 from pathlib import Path
 
 import pytest
@@ -97,9 +97,12 @@ def test_your_own_robot_workflow(installed, tmp_path):
 
     exp = _run([tool, "export-c", "--params", "robot.toml", "--out", "firmware/"], cwd=work, env=env)
     assert exp.stdout.strip().startswith("wrote ")
-    # the default export designs gains for this robot (docs/design.md); its plant is the file's
-    designed = tomllib.loads((work / "firmware" / "design.toml").read_text())
-    assert "design" in designed and designed["plant"]["m"]["value"] == 0.61
+    # the default export is the hardware-aware lqg law designed for this robot (docs/design.md), proved by its
+    # gate on the file's plant (the example's nominal plant) with the file's [hardware]
+    record = json.loads((work / "firmware" / "enuvo_export.json").read_text())
+    assert record["mode"] == "lqg" and record["gate_passed"] and not record["allow_unstable"]
+    assert record["hardware"]["current_limit"] == 1.0
+    assert re.search(r"example_p_nominal\[11\] = \{ 0\.61,", (work / "firmware" / "main.c").read_text())
     if shutil.which("make") and shutil.which("gcc"):
         _run(["make", "-s", "run"], cwd=work / "firmware", env=env)      # exits 0 only when balanced
 
