@@ -495,3 +495,18 @@ def test_no_convergence_gives_one_line(tmp_path, capfd):
     out, err = capfd.readouterr()
     _assert_one_line(rc, out, err, "a_1e30.toml: the closed-loop poles .* do not converge", "generate")
     assert not (tmp_path / "gen").exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_template_that_is_not_a_regular_file(places, capfd, tmp_path, kind):
+    folder = tmp_path / "templates"
+    folder.mkdir()
+    if kind == "fifo":
+        os.mkfifo(folder / "controller.c.jinja")
+    else:
+        (folder / "controller.c.jinja").symlink_to("/dev/zero")
+    before = _snapshot(places)
+    rc = main(["generate", "--out", str(places["gen"]), "--templates", str(folder)])
+    out, err = capfd.readouterr()
+    _assert_one_line(rc, out, err, "controller.c.jinja: is a (FIFO|device)", "generate")
+    assert _snapshot(places) == before

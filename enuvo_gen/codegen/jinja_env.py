@@ -8,6 +8,7 @@ extends or includes itself, text that is not UTF-8) is one :class:`TemplateError
 from __future__ import annotations
 
 import hashlib
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping
@@ -18,11 +19,41 @@ import jinja2.sandbox
 
 from ..errors import TemplateError
 from ..resources import templates_dir
+from ..trusted import UnreadableInput, read_bounded
 
 __all__ = ["TEMPLATES_DIR", "environment", "render_template", "template_sha256", "template_inputs"]
 
 #: The shipped templates (``<thing>.<ext>.jinja``), package data ``enuvo_gen.templates``.
 TEMPLATES_DIR = templates_dir()
+#: Largest template read (the shipped ones are a few kB).
+MAX_TEMPLATE_BYTES = 1 << 20
+
+
+class _BoundedLoader(jinja2.FileSystemLoader):
+    """FileSystemLoader whose files must be regular and at most :data:`MAX_TEMPLATE_BYTES` (a FIFO or a device
+    named like a template in an override folder is refused, never read or silently skipped)."""
+
+    def get_source(self, environment: jinja2.Environment, template: str) -> tuple[str, str, Any]:
+        pieces = jinja2.loaders.split_template_path(template)
+        for searchpath in self.searchpath:
+            filename = os.path.join(searchpath, *pieces)
+            if not os.path.lexists(filename):
+                continue
+            try:
+                blob = read_bounded(filename, MAX_TEMPLATE_BYTES)
+            except UnreadableInput as exc:
+                raise TemplateError(f"template {filename}: {exc}") from None
+            except OSError as exc:
+                raise TemplateError(f"template {filename}: cannot read: {exc.strerror}") from None
+            mtime = os.path.getmtime(filename)
+
+            def uptodate(filename: str = filename, mtime: float = mtime) -> bool:
+                try:
+                    return os.path.getmtime(filename) == mtime
+                except OSError:
+                    return False
+            return blob.decode("utf-8"), os.path.normpath(filename), uptodate
+        raise jinja2.TemplateNotFound(template)
 
 
 @lru_cache(maxsize=8)
@@ -30,7 +61,7 @@ def _environment(override: str | None) -> jinja2.Environment:
     search = [str(Path(override))] if override is not None else []
     search.append(str(TEMPLATES_DIR))
     return jinja2.sandbox.ImmutableSandboxedEnvironment(
-        loader=jinja2.FileSystemLoader(search),  # first folder holding the name wins
+        loader=_BoundedLoader(search),  # first folder holding the name wins
         undefined=jinja2.StrictUndefined,
         trim_blocks=True,
         lstrip_blocks=True,
