@@ -132,6 +132,19 @@ def _solve_for(eq: sp.Expr, var: sp.Symbol) -> sp.Expr:
     return sols[0]
 
 
+def _solve_linear(eq: sp.Expr, var: sp.Symbol) -> sp.Expr:
+    """The solution of ``eq = 0`` for ``var``, which must enter linearly: over one denominator,
+    :math:`-eq|_{var=0} / \partial_{var} eq`.
+
+    For the brackets of the exact update laws this is the very expression :func:`_solve_for` gives
+    (solve simplifies its solution), in a twentieth of the time; for (8) and (9) it is not.
+    """
+    slope = sp.diff(eq, var)
+    if slope == 0 or slope.has(var):
+        raise ArithmeticError(f"expected an equation linear in {var}, got {eq}")
+    return sp.together(-eq.subs(var, 0) / slope)
+
+
 def derived_forms(values: Mapping[sp.Symbol, float]) -> dict[str, Any]:
     """The derivation's form of each entry, keyed by id (numbers for sign entries)."""
     return {**symbolic_forms(), **sign_forms(values)}
@@ -190,9 +203,8 @@ def _symbolic_forms() -> dict[str, Any]:
     # V3_dot + c1 e1^2 + c2 e2^2 = g~ P + Gamma~ Q with P free of ghat and Q free of Gamma, so
     # P = -dR/dghat and Q = dR/dGamma; the exact law sets both brackets to zero.
     R = V3_rate + bs.c_1 * e1**2 + bs.c_2 * e2**2
-    # (solve simplifies its solutions: simplifying the brackets first gave the same laws, 0.8 s later)
-    exact_gtd = _solve_for(-sp.diff(R, bs.g_hat), gtd)
-    exact_Gtd = _solve_for(sp.diff(R, bs.Gamma_s), Gtd)
+    exact_gtd = _solve_linear(-sp.diff(R, bs.g_hat), gtd)
+    exact_Gtd = _solve_linear(sp.diff(R, bs.Gamma_s), Gtd)
     W = df.Differentiator().lyapunov()
     W_rate = bs.TimeDerivative({
         df.x_hat: df.Differentiator().x_hat_rate, df.x_meas: df.theta_10 + df.epsilon,
