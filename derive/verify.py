@@ -133,7 +133,7 @@ def _solve_for(eq: sp.Expr, var: sp.Symbol) -> sp.Expr:
 
 
 def _solve_linear(eq: sp.Expr, var: sp.Symbol) -> sp.Expr:
-    """The solution of ``eq = 0`` for ``var``, which must enter linearly: over one denominator,
+    r"""The solution of ``eq = 0`` for ``var``, which must enter linearly: over one denominator,
     :math:`-eq|_{var=0} / \partial_{var} eq`.
 
     For the brackets of the exact update laws this is the very expression :func:`_solve_for` gives
