@@ -84,9 +84,10 @@ def _cell(text: str) -> str:
 def symbolic_sections(model: Model) -> dict[str, Any]:
     """The report's LaTeX blocks and quotes that depend on the derivation only (cacheable)."""
     out: dict[str, Any] = {
-        # factor and trigsimp give what simplify gives for these two, in a fraction of its time.
+        # factor gives what simplify gave for T_wheel, in a hundredth of its time; T_body is printed as
+        # derived: simplify (and trigsimp) return it unchanged, after most of a second.
         "T_wheel": _eq(r"T_\mathrm{wheel}", sp.factor(model.kinetic_wheel)),
-        "T_body": _eq(r"T_\mathrm{body}", sp.trigsimp(model.kinetic_body)),
+        "T_body": _eq(r"T_\mathrm{body}", model.kinetic_body),
         "T_rotor": _eq(r"T_\mathrm{rotor}", model.kinetic_rotor),
         "V": _eq("V", model.potential),
         "mass_matrix": _eq(r"\mathcal M(\theta)", model.mass_matrix),
