@@ -158,7 +158,9 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
     """render_all from cached entries (a new process would load the same files) is byte-identical."""
     cold = SymbolicCache(tmp_path)
     cold_files = render_all(GenerateConfig(cache=cold))
-    assert {name for name, _ in cold.events} == {"model", "verification", "report-sections", "c-bodies"}
+    names = {name for name, _ in cold.events}
+    casadi = {name for name in names if name.startswith("casadi-")}   # named for the CasADi version and code
+    assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies"}
     warm = SymbolicCache(tmp_path)
     warm_files = render_all(GenerateConfig(cache=warm))
     assert {event for _, event in warm.events} == {"hit"}

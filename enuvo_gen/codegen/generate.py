@@ -62,9 +62,6 @@ def render_c(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
 
 def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     """Return {relative path: bytes} of every generated file (nothing is written)."""
-    import casadi  # noqa: F401  (fail early with a clear import error)
-
-    from .casadi_functions import casadi_file_name, casadi_function
     from .controller_config import controller_config, controller_config_json
 
     from ..report import report_text
@@ -74,15 +71,40 @@ def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     # C sources first: a broken template fails before any other work.
     c_files, templates_used = _render_c(specs, model, params, controller_config(model, params), config)
     files.update(c_files)
-    with tempfile.TemporaryDirectory() as tmp:
-        for spec in specs:
-            path = Path(tmp) / casadi_file_name(spec)
-            casadi_function(spec).save(str(path))
-            files[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
+    files.update(_casadi_files(specs, config.cache))
     files["controller_config.json"] = controller_config_json(model, params)
     files["derivation_report.md"] = report_text(config.params_path, config.cache).encode("utf-8")
     files["manifest.json"] = _manifest(files, params, templates_used)
     return files
+
+
+def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]:
+    """{"casadi/<name>.casadi": bytes} of every spec. They do not depend on the numbers (p is an input), so
+    with a cache they are served from an entry named for the CasADi version and the translation code
+    (derive/ and the specs are in the cache's key): a warm run neither translates nor imports CasADi."""
+    def build() -> dict[str, bytes]:
+        from .casadi_functions import casadi_file_name, casadi_function
+
+        out = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            for spec in specs:
+                path = Path(tmp) / casadi_file_name(spec)
+                casadi_function(spec).save(str(path))
+                out[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
+        return out
+
+    if cache is None:
+        return build()
+    from importlib.metadata import version
+    from importlib.resources import files as package_files
+
+    from ..cache import cached
+
+    code = package_files("enuvo_gen").joinpath("codegen")
+    digest = hashlib.sha256(f"casadi {version('casadi')}".encode())
+    for name in ("casadi_functions.py", "casadi_translate.py"):
+        digest.update(hashlib.sha256(code.joinpath(name).read_bytes()).digest())
+    return cached(cache, f"casadi-{digest.hexdigest()[:16]}", build)
 
 
 def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
