@@ -95,13 +95,19 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
 
     if cache is None:
         return build()
-    from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
     from importlib.resources import files as package_files
 
     from ..cache import cached
 
+    try:
+        casadi_version = version("casadi")    # without importing CasADi
+    except PackageNotFoundError:
+        import casadi
+
+        casadi_version = str(getattr(casadi, "__version__", "unknown"))
     code = package_files("enuvo_gen").joinpath("codegen")
-    digest = hashlib.sha256(f"casadi {version('casadi')}".encode())
+    digest = hashlib.sha256(f"casadi {casadi_version}".encode())
     for name in ("casadi_functions.py", "casadi_translate.py"):
         digest.update(hashlib.sha256(code.joinpath(name).read_bytes()).digest())
     return cached(cache, f"casadi-{digest.hexdigest()[:16]}", build)
