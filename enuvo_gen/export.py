@@ -574,6 +574,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     context["files"] = sorted(context["files"] + list(LQG_FILES))
     context["file_descriptions"][LQG_FILES[0]] = "the hardware-aware controller lqg (the file a firmware needs)"
     context["file_descriptions"][LQG_FILES[1]] = "its API (includes the controller header for the status codes)"
+    from .supervisor import add_supervisor          # issue 16: the supervisor around the lqg step
+    add_supervisor(context, sources, model, p, d, config.precision)
 
     def fill(writer: "FolderWriter") -> None:
         for name in sorted(sources):

@@ -1,0 +1,151 @@
+r"""The supervised lqg controller in closed loop with the derived plant and the declared hardware impairments.
+
+Beyond the paper (docs/design.md, "Supervisor"). Per period :math:`k` the same rule as
+``sim/hardware_loop.py`` (and an export's example): the sensors read the plant (tilt + bias + noise,
+encoder quantised, gyro + bias + noise; noise from ``sim/noise.py``), the supervisor's ``step`` returns
+the current, and the plant ``plant_ode`` is integrated over the period by RK4 (``substeps``) with the
+current from ``delay`` periods earlier held. The speed command follows a schedule of
+(time [s], speed [rad/s]) pairs. The controller is anything with ``init``/``set_speed``/``step`` of
+:class:`enuvo_gen.supervisor.Supervisor` (the Python twin, or the exported C through ctypes in the tests).
+"""
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .hardware_loop import Impairments
+from .noise import GYRO, TILT, normals
+from .plant import FALL_ANGLE, rk4
+
+if TYPE_CHECKING:
+    from .loader import Model
+
+__all__ = ["SupervisedController", "SupervisedRun", "run_supervised", "period_function", "drive_schedule",
+           "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive"]
+
+#: The drive test of issue 16: 0.3 m/s for 5 s from t = 1 s, then stop and hold until 12 s.
+DRIVE_SPEED_MS = 0.3
+DRIVE_START_S = 1.0
+DRIVE_LENGTH_S = 5.0
+DRIVE_TOTAL_S = 12.0
+
+
+class SupervisedController(Protocol):
+    def init(self, y0: Sequence[float], config: Any = None) -> str: ...
+
+    def set_speed(self, speed: float) -> str: ...
+
+    def step(self, y: Sequence[float], dt: float) -> tuple[str, float]: ...
+
+    def reference(self) -> tuple[float, float]: ...
+
+
+@dataclass(frozen=True)
+class SupervisedRun:
+    """t (n), x (n x 4), u (n, commanded at t[k]), status (n names), command (n) [rad/s], the supervisor's
+    speed reference after each step (n) [rad/s]; ``fell``: the plant reached 90 deg (the arrays end there)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    status: tuple
+    command: np.ndarray
+    speed_ref: np.ndarray
+    fell: bool
+
+
+def drive_schedule(wheel_radius: float) -> tuple[tuple[float, float], ...]:
+    """The issue's drive: (t, speed [rad/s of phi]) = 0 until DRIVE_START_S, 0.3 m/s / r_t for 5 s, then 0."""
+    return ((0.0, 0.0), (DRIVE_START_S, DRIVE_SPEED_MS / wheel_radius), (DRIVE_START_S + DRIVE_LENGTH_S, 0.0))
+
+
+_PERIODS: dict = {}
+
+
+def period_function(model: "Model", dt: float, substeps: int) -> ca.Function:
+    """(x, u, p) -> x after one period of RK4 with u held (cached per dt and substeps)."""
+    key = (id(model), dt, substeps)
+    if key not in _PERIODS:
+        x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
+        p = ca.SX.sym("p", model.conventions.sizes["plant_parameters"])
+        _PERIODS[key] = ca.Function("period", [x, u, p], [rk4(model["plant_ode"], x, u, p, dt / substeps, substeps)])
+    return _PERIODS[key]
+
+
+def run_supervised(model: "Model", controller: SupervisedController, rate: float, delay: int, gyro: bool,
+                   p: Sequence[float], imp: Impairments, schedule: Sequence[tuple[float, float]], duration: float,
+                   x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), substeps: int = 2,
+                   dt_of: Any = None) -> SupervisedRun:
+    """One run (module doc). ``dt_of(k)``: the dt passed to step at sample k (default the period)."""
+    dt = 1.0 / rate
+    n = int(round(duration * rate))
+    f = period_function(model, dt, substeps)
+    noise_t = imp.tilt_sigma * normals(imp.seed, TILT, n) if imp.tilt_sigma else np.zeros(n)
+    noise_g = imp.gyro_sigma * normals(imp.seed, GYRO, n) if imp.gyro_sigma else np.zeros(n)
+    q = imp.quantum if imp.quantum > 0 else 1e-12
+    x = np.asarray(x0, dtype=float).copy()
+    line = [0.0] * max(delay, 1)
+    events = sorted(schedule)
+    ts, xs, us, ss, cs, rs = [], [], [], [], [], []
+    command, fell = 0.0, False
+    for k in range(n):
+        t = k * dt
+        if not (abs(x[0]) < FALL_ANGLE and np.all(np.isfinite(x))):
+            fell = True
+            break
+        y = [x[0] + imp.tilt_bias + noise_t[k], q * math.floor(x[2] / q + 0.5)]
+        if gyro:
+            y.append(x[1] + imp.gyro_bias + noise_g[k])
+        if k == 0:
+            controller.init(y)
+        for when, speed in events:
+            if abs(when - t) < 0.5 * dt:
+                command = speed
+                controller.set_speed(speed)
+        status, u = controller.step(y, dt if dt_of is None else dt_of(k))
+        ts.append(t)
+        xs.append(x.copy())
+        us.append(u)
+        ss.append(status)
+        cs.append(command)
+        rs.append(controller.reference()[1])
+        applied = line[delay - 1] if delay else u
+        if delay:
+            line = [u] + line[:-1]
+        x = np.asarray(f(x, applied, list(p)), dtype=float).ravel()
+    return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs), fell)
+
+
+def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str, title: str) -> None:
+    """The drive run as a PNG: speed (command and wheel), tilt, current with the limit, position."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    t = run.t
+    ground = wheel_radius * (run.x[:, 1] + run.x[:, 3])
+    ax[0].plot(t, wheel_radius * run.command, "k--", lw=1, label="command (set_speed)")
+    ax[0].plot(t, wheel_radius * run.speed_ref, "g", lw=1, label="rate-limited reference")
+    ax[0].plot(t, ground, lw=1, label=r"robot: $r_t(\dot\theta+\dot\phi)$")
+    ax[0].set_ylabel("speed [m/s]")
+    ax[0].legend(loc="upper right", fontsize=8)
+    ax[1].plot(t, np.degrees(run.x[:, 0]), lw=1)
+    ax[1].set_ylabel("body tilt θ [deg]")
+    ax[2].plot(t, run.u, lw=0.6, label="commanded current")
+    ax[2].axhline(u_max, color="r", ls=":", lw=1, label=f"driver limit ±{u_max:g} A")
+    ax[2].axhline(-u_max, color="r", ls=":", lw=1)
+    ax[2].set_ylabel("current u [A]")
+    ax[2].legend(loc="upper right", fontsize=8)
+    ax[3].plot(t, wheel_radius * (run.x[:, 0] + run.x[:, 2]), lw=1)
+    ax[3].set_ylabel(r"position $r_t(\theta+\phi)$ [m]")
+    ax[3].set_xlabel("time t [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata={"Software": None})
+    plt.close(fig)
