@@ -25,11 +25,11 @@ if TYPE_CHECKING:
 __all__ = ["SupervisedController", "SupervisedRun", "run_supervised", "period_function", "drive_schedule",
            "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive"]
 
-#: The drive test of issue 16: 0.3 m/s for 5 s from t = 1 s, then stop and hold until 12 s.
+#: The drive test of issue 16: 0.3 m/s for 5 s from t = 1 s, then stop and hold until 15 s.
 DRIVE_SPEED_MS = 0.3
 DRIVE_START_S = 1.0
 DRIVE_LENGTH_S = 5.0
-DRIVE_TOTAL_S = 12.0
+DRIVE_TOTAL_S = 15.0
 
 
 class SupervisedController(Protocol):
@@ -45,7 +45,7 @@ class SupervisedController(Protocol):
 @dataclass(frozen=True)
 class SupervisedRun:
     """t (n), x (n x 4), u (n, commanded at t[k]), status (n names), command (n) [rad/s], the supervisor's
-    speed reference after each step (n) [rad/s]; ``fell``: the plant reached 90 deg (the arrays end there)."""
+    speed reference after each step (n) [rad/s], the measurements given to step (n x ny); ``fell``: the plant reached 90 deg (the arrays end there)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -53,6 +53,7 @@ class SupervisedRun:
     status: tuple
     command: np.ndarray
     speed_ref: np.ndarray
+    y: np.ndarray
     fell: bool
 
 
@@ -88,7 +89,7 @@ def run_supervised(model: "Model", controller: SupervisedController, rate: float
     x = np.asarray(x0, dtype=float).copy()
     line = [0.0] * max(delay, 1)
     events = sorted(schedule)
-    ts, xs, us, ss, cs, rs = [], [], [], [], [], []
+    ts, xs, us, ss, cs, rs, ys = [], [], [], [], [], [], []
     command, fell = 0.0, False
     for k in range(n):
         t = k * dt
@@ -111,11 +112,12 @@ def run_supervised(model: "Model", controller: SupervisedController, rate: float
         ss.append(status)
         cs.append(command)
         rs.append(controller.reference()[1])
+        ys.append(y)
         applied = line[delay - 1] if delay else u
         if delay:
             line = [u] + line[:-1]
         x = np.asarray(f(x, applied, list(p)), dtype=float).ravel()
-    return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs), fell)
+    return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs), np.array(ys), fell)
 
 
 def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str, title: str) -> None:
