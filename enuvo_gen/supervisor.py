@@ -49,7 +49,7 @@ if TYPE_CHECKING:
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
            "SupervisorConfig", "SupervisorDesign", "Supervisor", "max_acceleration", "design_supervisor",
            "supervisor_names", "supervisor_context", "reference_response", "SUPERVISOR_TEMPLATES",
-           "render_supervisor", "add_supervisor"]
+           "render_supervisor", "add_supervisor", "drive_plot"]
 
 #: Relative tolerance of the rate check: |dt - T| > DT_TOLERANCE * T gives BAD_DT (a 100 Hz timer by mistake
 #: in a 1 kHz design is off by 900 %; a crystal's ppm and a timer's integer divider are far inside 5 %).
@@ -189,7 +189,7 @@ class Supervisor:
         self.steps = 0
         self.soft_steps = self.design.soft_steps(config.soft_start)
         self.fallen = False
-        self.xi = self.law.initial_state(self._error(y0))
+        self.xi = self.law.initial_state(list(self._error(y0)))
         self.initialised = True
         return "OK"
 
@@ -222,7 +222,7 @@ class Supervisor:
         if not all(math.isfinite(v) for v in y):
             return "BAD_MEASUREMENT", 0.0
         e = self._error(y)
-        xi, u_lqg = self.law.step(self.xi, e)
+        xi, u_lqg = self.law.step(self.xi, list(e))
         limit = design.u_max
         if self.steps < self.soft_steps:
             limit = design.u_max * (self.steps + 1) / self.soft_steps
@@ -242,7 +242,7 @@ class Supervisor:
         return self.phi_ref, self.speed_ref
 
 
-def supervisor_names() -> dict[str, str]:
+def supervisor_names() -> dict[str, Any]:
     """The C names of the supervisor (one place; the templates print them)."""
     s = "supervisor"
     return {"source": SUPERVISOR_FILES[0], "header": SUPERVISOR_FILES[1], "guard": c_name("guard", s),
@@ -305,3 +305,36 @@ def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "M
                                                          "rate check (wraps the lqg step)")
     context["file_descriptions"][SUPERVISOR_FILES[1]] = "its API, every measurement's unit, sign and zero"
     return sd
+
+
+def drive_plot(path: str) -> dict[str, float]:
+    """docs/drive.png: the issue's drive (0.3 m/s for 5 s, stop, hold) of the default design with the declared
+    hardware impairments, on the Python twin; returns the run's figures (max tilt [deg], peak current [A],
+    distance after the stop command [m], speed at the end [m/s])."""
+    from .design.lqg import design_lqg
+    from .params import load_parameters
+    from .sim.hardware_loop import impairments
+    from .sim.loader import load_model
+    from .sim.supervised import (DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_START_S, DRIVE_TOTAL_S, drive_schedule,
+                                 plot_drive, run_supervised)
+
+    params = load_parameters()
+    model, p, hw = load_model(), params.plant_vector(), params.hardware
+    d = design_lqg(model, p, hw)
+    sd = design_supervisor(model, p, d)
+    r = sd.wheel_radius
+    run = run_supervised(model, Supervisor(sd, d.law), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
+                         drive_schedule(r), DRIVE_TOTAL_S)
+    position = r * (run.x[:, 0] + run.x[:, 2])
+    stop = int(round((DRIVE_START_S + DRIVE_LENGTH_S) * hw.rate))
+    figures = {"max_tilt_deg": float(np.degrees(np.max(np.abs(run.x[:, 0])))),
+               "peak_current_a": float(np.max(np.abs(run.u))),
+               "distance_after_stop_m": float(position[-1] - position[stop]),
+               "final_speed_ms": float(r * (run.x[-1, 1] + run.x[-1, 3]))}
+    plot_drive(run, r, hw.current_limit, path,
+               f"Supervised lqg (default export, {hw.rate:g} Hz, declared noise, encoder, biases, delay): "
+               f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\n"
+               f"max |θ| {figures['max_tilt_deg']:.1f}°, peak |u| {figures['peak_current_a']:.2f} A of "
+               f"{hw.current_limit:g} A, {100 * figures['distance_after_stop_m']:.1f} cm after the stop command; "
+               f"a_max {sd.default.max_accel:.1f} rad/s² ({sd.default.max_accel * r:.2f} m/s²)")
+    return figures
