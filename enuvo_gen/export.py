@@ -576,6 +576,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     context["file_descriptions"][LQG_FILES[1]] = "its API (includes the controller header for the status codes)"
     from .supervisor import add_supervisor          # issue 16: the supervisor around the lqg step
     add_supervisor(context, sources, model, p, d, config.precision)
+    from .integration import add_integration
+    add_integration(context, sources, config.rate, config.precision)
 
     def fill(writer: "FolderWriter") -> None:
         for name in sorted(sources):

@@ -1,0 +1,73 @@
+"""The export's Cortex-M4 integration example (``integration/``) and the examples' one-line verdict header.
+
+Beyond the paper (docs/export.md, "Integration example"). ``templates/export/integration/*.jinja`` render
+a SysTick skeleton (``app.c``: reads the sensors through the stubs of ``board.h``, runs the supervisor, handles
+every status), and ``board_qemu.c``, stubs that simulate the plant and the declared hardware as the export's
+``main.c`` does, so ``make run-integration`` runs the skeleton under ``qemu-system-arm -M mps2-an386``;
+``templates/export/verdict.h.jinja`` prints the verdict line (balanced / fell at t / not settled).
+"""
+import math
+from typing import Any
+
+from .c_names import c_literal_text, c_name
+from .design.verdict import SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
+
+__all__ = ["INTEGRATION_TEMPLATES", "VERDICT_H", "CORE_HZ", "INTEGRATION_DURATION_S", "INTEGRATION_SUBSTEPS",
+           "integration_context", "add_integration"]
+
+#: The verdict header (host and qemu examples; stdio, not for the firmware).
+VERDICT_H = c_name("file", "verdict", "h")
+#: template -> file of the integration example.
+INTEGRATION_TEMPLATES = {"export/integration/app.c.jinja": "integration/app.c",
+                         "export/integration/board.h.jinja": "integration/board.h",
+                         "export/integration/board_qemu.c.jinja": "integration/board_qemu.c",
+                         "export/verdict.h.jinja": VERDICT_H}
+#: SysTick's core clock on qemu's mps2-an386 [Hz].
+CORE_HZ = 25_000_000
+#: Length of the qemu run [s] and RK4 substeps per period of its simulated plant (those of the example main.c).
+INTEGRATION_DURATION_S = 10.0
+INTEGRATION_SUBSTEPS = 2
+
+
+def integration_context(rate: float, precision: str) -> dict[str, Any]:
+    """The ``ig`` table of the integration templates: names, the SysTick numbers and the run's length."""
+    window = max(SETTLE_WINDOW_S, SETTLE_WINDOW_FRACTION * INTEGRATION_DURATION_S)
+    counts, gear = c_name("constant", "board", "encoder", "counts"), c_name("constant", "board", "encoder", "gear")
+    rate_int = int(round(rate)) if rate == round(rate) and CORE_HZ % int(round(rate)) == 0 else None
+    return {"app_c": "app.c", "board_h": "board.h", "board_qemu_c": "board_qemu.c", "verdict_h": VERDICT_H,
+            "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict"),
+            "board_guard": c_name("guard", "board"), "core_hz_macro": c_name("constant", "board", "core", "hz"),
+            "core_hz": str(CORE_HZ), "counts_macro": counts, "gear_macro": gear,
+            "board_init": c_name("function", "board", "init"), "board_ticks": c_name("function", "board", "ticks"),
+            "board_encoder": c_name("function", "board", "encoder"), "board_imu": c_name("function", "board", "imu"),
+            "board_speed": c_name("function", "board", "speed_command"),
+            "board_current": c_name("function", "board", "write_current"),
+            "board_status": c_name("function", "board", "status"), "board_done": c_name("function", "board", "done"),
+            "board_finish": c_name("function", "board", "finish"), "systick_handler": "SysTick_Handler",
+            "syst_csr": c_name("constant", "syst", "csr"), "syst_rvr": c_name("constant", "syst", "rvr"),
+            "syst_cvr": c_name("constant", "syst", "cvr"), "rate_int": str(rate_int),
+            "phi_per_count": f"({c_literal_text(2.0 * math.pi, precision)} / (({precision}){counts} * ({precision}){gear}))",
+            "theta_d0_macro": c_name("constant", "integration", "theta", "d0"),
+            "n_steps": str(int(round(INTEGRATION_DURATION_S * rate))), "substeps": str(INTEGRATION_SUBSTEPS),
+            "window_steps": str(int(round(window * rate))), "window_s": c_literal_text(window, "double"),
+            "elf": c_name("file", "integration", "elf"), "rate_ok": rate_int is not None}
+
+
+def add_integration(context: dict[str, Any], sources: dict[str, bytes], rate: float, precision: str) -> None:
+    """The export hook: render the integration example and the verdict header into ``sources`` and list them."""
+    from .codegen.jinja_env import render_template
+
+    ig = integration_context(rate, precision)
+    if not ig["rate_ok"]:          # SysTick cannot divide the 25 MHz clock to this rate: no example
+        return
+    ig.update({f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")})
+    context["ig"] = ig
+    for template, name in sorted(INTEGRATION_TEMPLATES.items()):
+        sources[name] = render_template(template, context).encode("utf-8")
+    context["integration"] = True
+    context["files"] = sorted(context["files"] + list(INTEGRATION_TEMPLATES.values()))
+    descriptions = context["file_descriptions"]
+    descriptions["integration/app.c"] = "Cortex-M4 skeleton: SysTick at the designed rate, stubs, supervisor, statuses"
+    descriptions["integration/board.h"] = "the board stubs to implement for a robot (encoder, IMU, driver, timer)"
+    descriptions["integration/board_qemu.c"] = "the stubs for qemu mps2-an386: they simulate the plant (make run-integration)"
+    descriptions[VERDICT_H] = "the examples' one-line verdict (balanced / fell at t / not settled)"
