@@ -49,7 +49,8 @@ if TYPE_CHECKING:
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
            "SupervisorConfig", "SupervisorDesign", "Supervisor", "max_acceleration", "design_supervisor",
            "supervisor_names", "supervisor_context", "reference_response", "SUPERVISOR_TEMPLATES",
-           "render_supervisor", "add_supervisor", "drive_plot"]
+           "render_supervisor", "add_supervisor", "drive_plot", "drive_run",
+           "drive_evidence", "DRIVE_PNG"]
 
 #: Relative tolerance of the rate check: |dt - T| > DT_TOLERANCE * T gives BAD_DT (a 100 Hz timer by mistake
 #: in a 1 kHz design is off by 900 %; a crystal's ppm and a timer's integer divider are far inside 5 %).
@@ -276,6 +277,8 @@ def supervisor_context(design: SupervisorDesign, precision: str) -> dict[str, An
             "fabs": "fabsf" if precision == "float" else "fabs"}
 
 
+#: The drive plot in the export folder (its README shows it).
+DRIVE_PNG = "drive.png"
 #: template -> file of the supervisor's C.
 SUPERVISOR_TEMPLATES = {"export/supervisor.c.jinja": SUPERVISOR_FILES[0], "export/supervisor.h.jinja": SUPERVISOR_FILES[1]}
 
@@ -304,25 +307,27 @@ def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "M
     context["file_descriptions"][SUPERVISOR_FILES[0]] = ("the supervisor: speed command, fall cut-off, soft start, "
                                                          "rate check (wraps the lqg step)")
     context["file_descriptions"][SUPERVISOR_FILES[1]] = "its API, every measurement's unit, sign and zero"
+    figures, png = drive_evidence(model, p, d, sd)
+    sources[DRIVE_PNG] = png
+    context["files"] = sorted(context["files"] + [DRIVE_PNG])
+    context["file_descriptions"][DRIVE_PNG] = "the drive 0.3 m/s - stop - hold of this design (Python twin, declared hardware)"
+    context["s"]["drive"] = {"png": DRIVE_PNG, "max_tilt": f"{figures['max_tilt_deg']:.1f}",
+                             "peak": f"{figures['peak_current_a']:.2f}",
+                             "stop_cm": f"{100 * figures['distance_after_stop_m']:.1f}",
+                             "final_speed": f"{figures['final_speed_ms']:.2g}", "fell": bool(figures["fell"])}
     return sd
 
 
-def drive_plot(path: str) -> dict[str, float]:
-    """docs/drive.png: the issue's drive (0.3 m/s for 5 s, stop, hold) of the default design with the declared
-    hardware impairments, on the Python twin; returns the run's figures (max tilt [deg], peak current [A],
+
+def drive_run(model: "Model", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign, path: str) -> dict[str, float]:
+    """The issue's drive (0.3 m/s for 5 s, stop, hold) of ``d`` with its declared hardware impairments on the
+    Python twin, plotted to ``path`` (PNG); returns the run's figures (max tilt [deg], peak current [A],
     distance after the stop command [m], speed at the end [m/s])."""
-    from .design.lqg import design_lqg
-    from .params import load_parameters
     from .sim.hardware_loop import impairments
-    from .sim.loader import load_model
     from .sim.supervised import (DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_START_S, DRIVE_TOTAL_S, drive_schedule,
                                  plot_drive, run_supervised)
 
-    params = load_parameters()
-    model, p, hw = load_model(), params.plant_vector(), params.hardware
-    d = design_lqg(model, p, hw)
-    sd = design_supervisor(model, p, d)
-    r = sd.wheel_radius
+    hw, r = d.hardware, sd.wheel_radius
     run = run_supervised(model, Supervisor(sd, d.law), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
                          drive_schedule(r), DRIVE_TOTAL_S)
     position = r * (run.x[:, 0] + run.x[:, 2])
@@ -330,11 +335,62 @@ def drive_plot(path: str) -> dict[str, float]:
     figures = {"max_tilt_deg": float(np.degrees(np.max(np.abs(run.x[:, 0])))),
                "peak_current_a": float(np.max(np.abs(run.u))),
                "distance_after_stop_m": float(position[-1] - position[stop]),
-               "final_speed_ms": float(r * (run.x[-1, 1] + run.x[-1, 3]))}
+               "final_speed_ms": float(r * (run.x[-1, 1] + run.x[-1, 3])), "fell": float(run.fell)}
     plot_drive(run, r, hw.current_limit, path,
-               f"Supervised lqg (default export, {hw.rate:g} Hz, declared noise, encoder, biases, delay): "
+               f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp): "
                f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\n"
                f"max |θ| {figures['max_tilt_deg']:.1f}°, peak |u| {figures['peak_current_a']:.2f} A of "
                f"{hw.current_limit:g} A, {100 * figures['distance_after_stop_m']:.1f} cm after the stop command; "
                f"a_max {sd.default.max_accel:.1f} rad/s² ({sd.default.max_accel * r:.2f} m/s²)")
     return figures
+
+
+def drive_evidence(model: "Model", p: Sequence[float], d: "LqgDesign",
+                   sd: SupervisorDesign) -> tuple[dict[str, float], bytes]:
+    """(figures, PNG bytes) of :func:`drive_run`, cached on disk by everything they depend on (the law, the
+    supervisor design, the plant, the hardware, the simulating sources, matplotlib's version)."""
+    import hashlib
+    import json
+    import os
+    import tempfile
+    from pathlib import Path
+
+    import matplotlib
+
+    from .cache import user_cache_dir
+    from .sim import supervised
+
+    h = hashlib.sha256(repr((d.law, sd, tuple(p), d.hardware, matplotlib.__version__)).encode())
+    for module in (__file__, supervised.__file__):
+        h.update(Path(module).read_bytes())
+    folder = user_cache_dir() / "supervisor"
+    png, doc = folder / f"drive_{h.hexdigest()[:20]}.png", folder / f"drive_{h.hexdigest()[:20]}.json"
+    try:
+        return json.loads(doc.read_text(encoding="utf-8")), png.read_bytes()
+    except (OSError, ValueError):
+        pass
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "drive.png"
+        figures = drive_run(model, p, d, sd, str(path))
+        blob = path.read_bytes()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        for target, data in ((png, blob), (doc, json.dumps(figures).encode())):
+            part = target.with_suffix(f".{os.getpid()}.tmp")
+            part.write_bytes(data)
+            os.replace(part, target)
+    except OSError:
+        pass                                   # a read-only cache only costs the run next time
+    return figures, blob
+
+
+def drive_plot(path: str) -> dict[str, float]:
+    """docs/drive.png: :func:`drive_run` of the default design (the shipped parameter file)."""
+    from .design.lqg import design_lqg
+    from .params import load_parameters
+    from .sim.loader import load_model
+
+    params = load_parameters()
+    model, p = load_model(), params.plant_vector()
+    d = design_lqg(model, p, params.hardware)
+    return drive_run(model, p, d, design_supervisor(model, p, d), path)

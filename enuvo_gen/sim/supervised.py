@@ -145,8 +145,14 @@ def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str,
     ax[3].plot(t, wheel_radius * (run.x[:, 0] + run.x[:, 2]), lw=1)
     ax[3].set_ylabel(r"position $r_t(\theta+\phi)$ [m]")
     ax[3].set_xlabel("time t [s]")
+    changes = t[1:][np.diff(run.command) != 0]
     for a in ax:
         a.grid(alpha=0.3)
+        for when in changes:          # where the command changes: start and stop
+            a.axvline(when, color="0.5", ls=":", lw=1)
+    if len(changes):
+        ax[3].annotate("stop commanded", (changes[-1], ax[3].get_ylim()[0]), xytext=(4, 6),
+                       textcoords="offset points", fontsize=8, color="0.3")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata={"Software": None})
