@@ -59,6 +59,9 @@ DT_TOLERANCE = 0.05
 CURRENT_FRACTION = 0.5
 #: Default soft-start time [s]: the current limit ramps from 0 to u_max over it after init.
 SOFT_START_S = 0.05
+#: Smallest default fall tilt [deg] (a design without a region at the limit, exported with --allow-unstable, still
+#: gets a valid configuration).
+MIN_FALL_TILT_DEG = 1.0
 #: The step counter saturates here (uint32 in the C).
 MAX_STEPS = 4_000_000_000
 #: Length of the linear response over which G is taken [s] (the loop settles within about 2 s).
@@ -161,7 +164,8 @@ def design_supervisor(model: "Model", p: Sequence[float], d: "LqgDesign") -> Sup
     a_max, G = max_acceleration(model, p, d.law)
     names = list(model.config["plant_parameter_names"])
     return SupervisorDesign(rate=d.law.rate, u_max=d.law.u_max,
-                            default=SupervisorConfig(math.radians(d.roa_deg), SOFT_START_S, a_max),
+                            default=SupervisorConfig(math.radians(max(d.roa_deg, MIN_FALL_TILT_DEG)), SOFT_START_S,
+                                                     a_max),
                             current_per_accel=G, wheel_radius=float(p[names.index("r_t")]),
                             phi_index=d.law.measurements.index("phi"),
                             theta_index=d.law.measurements.index("theta"), bu=d.law.Bu)
@@ -334,7 +338,7 @@ def drive_run(model: "Model", p: Sequence[float], d: "LqgDesign", sd: Supervisor
     stop = int(round((DRIVE_START_S + DRIVE_LENGTH_S) * hw.rate))
     figures = {"max_tilt_deg": float(np.degrees(np.max(np.abs(run.x[:, 0])))),
                "peak_current_a": float(np.max(np.abs(run.u))),
-               "distance_after_stop_m": float(position[-1] - position[stop]),
+               "distance_after_stop_m": math.nan if run.fell else float(position[-1] - position[stop]),
                "final_speed_ms": float(r * (run.x[-1, 1] + run.x[-1, 3])), "fell": float(run.fell)}
     plot_drive(run, r, hw.current_limit, path,
                f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp): "
