@@ -13,15 +13,14 @@ from .c_names import c_literal_text, c_name
 from .design.verdict import SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
 
 __all__ = ["INTEGRATION_TEMPLATES", "VERDICT_H", "CORE_HZ", "INTEGRATION_DURATION_S", "INTEGRATION_SUBSTEPS",
-           "integration_context", "add_integration"]
+           "integration_context", "add_integration", "verdict_names", "add_verdict"]
 
 #: The verdict header (host and qemu examples; stdio, not for the firmware).
 VERDICT_H = c_name("file", "verdict", "h")
 #: template -> file of the integration example.
 INTEGRATION_TEMPLATES = {"export/integration/app.c.jinja": "integration/app.c",
                          "export/integration/board.h.jinja": "integration/board.h",
-                         "export/integration/board_qemu.c.jinja": "integration/board_qemu.c",
-                         "export/verdict.h.jinja": VERDICT_H}
+                         "export/integration/board_qemu.c.jinja": "integration/board_qemu.c"}
 #: SysTick's core clock on qemu's mps2-an386 [Hz].
 CORE_HZ = 25_000_000
 #: Length of the qemu run [s] and RK4 substeps per period of its simulated plant (those of the example main.c).
@@ -34,9 +33,7 @@ def integration_context(rate: float, precision: str) -> dict[str, Any]:
     window = max(SETTLE_WINDOW_S, SETTLE_WINDOW_FRACTION * INTEGRATION_DURATION_S)
     counts, gear = c_name("constant", "board", "encoder", "counts"), c_name("constant", "board", "encoder", "gear")
     rate_int = int(round(rate)) if rate == round(rate) and CORE_HZ % int(round(rate)) == 0 else None
-    return {"app_c": "app.c", "board_h": "board.h", "board_qemu_c": "board_qemu.c", "verdict_h": VERDICT_H,
-            "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict"),
-            "board_guard": c_name("guard", "board"), "core_hz_macro": c_name("constant", "board", "core", "hz"),
+    return {"app_c": "app.c", "board_h": "board.h", "board_qemu_c": "board_qemu.c", "board_guard": c_name("guard", "board"), "core_hz_macro": c_name("constant", "board", "core", "hz"),
             "core_hz": str(CORE_HZ), "counts_macro": counts, "gear_macro": gear,
             "board_init": c_name("function", "board", "init"), "board_ticks": c_name("function", "board", "ticks"),
             "board_encoder": c_name("function", "board", "encoder"), "board_imu": c_name("function", "board", "imu"),
@@ -53,10 +50,29 @@ def integration_context(rate: float, precision: str) -> dict[str, Any]:
             "elf": c_name("file", "integration", "elf"), "rate_ok": rate_int is not None}
 
 
-def add_integration(context: dict[str, Any], sources: dict[str, bytes], rate: float, precision: str) -> None:
-    """The export hook: render the integration example and the verdict header into ``sources`` and list them."""
+def verdict_names() -> dict[str, str]:
+    """The ``v`` table of ``verdict.h.jinja``: the header, its guard and the function."""
+    return {"verdict_h": VERDICT_H, "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict")}
+
+
+def add_verdict(context: dict[str, Any], sources: dict[str, bytes]) -> None:
+    """Render ``enuvo_verdict.h`` into ``sources`` (needs the lqg export's ``h`` table). Call it before the gate
+    builds ``main.c`` if ``main_lqg.c.jinja`` includes the header (``{{ v.verdict_h }}``)."""
     from .codegen.jinja_env import render_template
 
+    if "v" in context:
+        return
+    context["v"] = verdict_names()
+    sources[VERDICT_H] = render_template("export/verdict.h.jinja", context).encode("utf-8")
+    context["files"] = sorted(context["files"] + [VERDICT_H])
+    context["file_descriptions"][VERDICT_H] = "the examples' one-line verdict (balanced / fell at t / not settled)"
+
+
+def add_integration(context: dict[str, Any], sources: dict[str, bytes], rate: float, precision: str) -> None:
+    """The export hook: render the integration example (and the verdict header) into ``sources`` and list them."""
+    from .codegen.jinja_env import render_template
+
+    add_verdict(context, sources)
     ig = integration_context(rate, precision)
     if not ig["rate_ok"]:          # SysTick cannot divide the 25 MHz clock to this rate: no example
         return
@@ -70,4 +86,3 @@ def add_integration(context: dict[str, Any], sources: dict[str, bytes], rate: fl
     descriptions["integration/app.c"] = "Cortex-M4 skeleton: SysTick at the designed rate, stubs, supervisor, statuses"
     descriptions["integration/board.h"] = "the board stubs to implement for a robot (encoder, IMU, driver, timer)"
     descriptions["integration/board_qemu.c"] = "the stubs for qemu mps2-an386: they simulate the plant (make run-integration)"
-    descriptions[VERDICT_H] = "the examples' one-line verdict (balanced / fell at t / not settled)"

@@ -21,15 +21,11 @@ _QEMU = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-icount", "shift=
          "enable=on,target=native", "-kernel"]
 
 
-def _need(*tools):
-    missing = [t for t in tools if shutil.which(t) is None]
-    if missing:
-        pytest.skip(f"needs {', '.join(missing)}")
-
-
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    _need("arm-none-eabi-gcc", "qemu-system-arm", "make")
+    absent = [tool for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make") if not shutil.which(tool)]
+    if absent:
+        pytest.skip(f"the integration example needs {' and '.join(absent)}")
     return export_c(tmp_path_factory.mktemp("integ") / "out")
 
 
