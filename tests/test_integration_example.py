@@ -71,6 +71,13 @@ def test_make_run_integration_balances_and_equals_the_twin(folder, tmp_path):
     assert np.max(np.abs(rows[:, 5] - twin.u)) <= 0.05
 
 
+def test_the_readme_shows_the_drive_and_the_folder_holds_its_plot(folder):
+    readme = (folder / "README.md").read_text()
+    assert "## Driving and stopping safely" in readme and "![drive 0.3 m/s, stop, hold](drive.png)" in readme
+    assert "ENUVO_SUPERVISOR_FALLEN" in readme and "make run-integration" in readme
+    assert (folder / "drive.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_a_fall_gives_fallen_and_zero_current_afterwards(folder, tmp_path):
     rc, rows, err = _run(folder, tmp_path, ["-DENUVO_INTEGRATION_THETA_D0=6.0"])
     assert rc != 0 and "fell at t =" in err
