@@ -278,7 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON: bracket_hz, resolution, horizon_s, angles_deg, controllers (default: a table)")
     p.add_argument("--hardware", action="store_true",
                    help="the lowest rate at which the lqg design holds every 10-minute condition on [hardware] "
-                        "(exit 3 when none up to its rate)")
+                        "(exit 3 when none up to its rate) (default: off, the paper-structure controllers)")
 
     p = _command(sub, "export-c", "write a drop-in C controller package")
     _add_params(p)

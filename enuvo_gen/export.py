@@ -507,7 +507,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     """The hardware-aware export (mode lqg): design for the declared hardware, prove it for 10 minutes per
     condition in the exported C (export_lqg.py), then write. ``rate``/``saturation`` override [hardware]."""
     from .atomic import clean_debris, replace_folder
-    from .design.lqg import design_lqg
+    from .design.lqg import design_lqg, lqg_toml
     from .export_lqg import LQG_FILES, c_gate, hardware_context, lqg_context, python_gate
     from .params import load_parameters
     from .sim.loader import load_model
@@ -571,7 +571,10 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     context["library_sources"] = [_C_NAMES["controller_c"], LQG_FILES[0]]
     context["library_objects"] = [_C_NAMES["controller_o"], str(Path(LQG_FILES[0]).with_suffix(".o"))]
     context["extra_headers_text"] = " " + LQG_FILES[1]
-    context["files"] = sorted(context["files"] + list(LQG_FILES))
+    design_text = lqg_toml(params, d, context["regenerate"])
+    context["files"] = sorted(context["files"] + list(LQG_FILES) + ["design.toml"])
+    context["file_descriptions"]["design.toml"] = ("the parameter file of this export: the plant, the [hardware] "
+                                                   "it was designed and proved for, the design's provenance")
     context["file_descriptions"][LQG_FILES[0]] = "the hardware-aware controller lqg (the file a firmware needs)"
     context["file_descriptions"][LQG_FILES[1]] = "its API (includes the controller header for the status codes)"
 
@@ -579,6 +582,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         for name in sorted(sources):
             writer.write(name, sources[name])
         writer.write("main.c", main_c.encode("utf-8"))
+        writer.write("design.toml", design_text.encode("utf-8"))
         for template, name in sorted(_TEMPLATES.items()):
             if name != "main.c":
                 writer.write(name, render_template(template, context).encode("utf-8"))

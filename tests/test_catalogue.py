@@ -368,7 +368,7 @@ INJECTED_NAME = "x*\nall:\n\ttouch pwned\n# \\"
 
 @pytest.mark.slow
 def test_file_name_injection(tmp_path):
-    from enuvo_gen.design import design, design_toml
+    from enuvo_gen.design.lqr import design, design_toml
     from enuvo_gen.export import ExportConfig, export_context
     from enuvo_gen.codegen.jinja_env import render_template
 

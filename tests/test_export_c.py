@@ -482,7 +482,7 @@ def test_step_timing_covers_every_export_and_the_readme_names_its_source(exports
     """The bench result the README quotes has one row per exportable (precision, mode), and no other: a mode
     added without re-running bench/bench_export.py fails here."""
     timing = step_timing()
-    assert set(timing) == {(p, m) for p in ("double", "float") for m in CONVENTIONS.mode_enum}
+    assert set(timing) == {(p, m) for p in ("double", "float") for m in (*CONVENTIONS.mode_enum, "lqg")}
     assert all(ns > 0 and insns > 0 for ns, insns in timing.values())
     readme = (exports("double", "bs_sf") / "README.md").read_text()
     section = readme.split("## Timing per step")[1].split("\n## ")[0]

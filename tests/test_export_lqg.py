@@ -41,8 +41,12 @@ def test_default_export_is_lqg_proved_on_the_declared_hardware(default_export, t
     marker = json.loads((folder / EXPORT_MARKER).read_text())
     assert (marker["mode"], marker["gate_passed"], marker["saturation_a"]) == ("lqg", True, 1.0)
     assert marker["hardware"] == Hardware().as_dict()
-    for name in ("enuvo_lqg.c", "enuvo_lqg.h", "enuvo_controller.h", "main.c", "README.md"):
+    for name in ("enuvo_lqg.c", "enuvo_lqg.h", "enuvo_controller.h", "main.c", "README.md", "design.toml"):
         assert (folder / name).is_file(), name
+    from enuvo_gen.params import load_parameters
+    again = load_parameters(folder / "design.toml")          # a parameter file: the same robot and hardware
+    assert again.hardware == Hardware() and again.plant == load_parameters().plant
+    assert again.design["mode"] == "lqg" and again.design["roa_at_limit_deg"] > 18.8
     readme = (folder / "README.md").read_text()
     table = [ln for ln in readme.splitlines() if ln.startswith("| ") and "| balanced | yes |" in ln]
     assert len(table) == 13, readme

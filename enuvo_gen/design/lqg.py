@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
            "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "MAX_PLANT_STEP_S", "plant_substeps", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
            "search_weights", "design_lqg", "python_verdicts", "run_condition", "design_report",
-           "run_design_lqg"]
+           "run_design_lqg", "lqg_toml"]
 
 #: log10 of (q_theta, q_phi, q_phi_d) tried by the search (q_theta_d = 0, R = 1).
 WEIGHT_GRID = ((-2.0, -1.0, 0.0), (-5.0, -4.0, -3.0), (-5.0, -4.0, -3.0))
@@ -344,3 +344,36 @@ def run_design_lqg(args: Any) -> int:
 
 def law_text(d: LqgDesign) -> str:
     return f"{d.law.sensor_set}, delay {d.law.delay}, K = " + ", ".join(f"{v:.4g}" for v in d.law.K)
+
+
+def lqg_toml(params: Any, d: LqgDesign, regenerate: str) -> str:
+    """A parameter file (the schema every ``--params`` command reads) for an lqg export: the plant and gains of
+    ``params``, the [hardware] the design used (options applied) and a [design] table of provenance (recorded,
+    never evaluated: exporting the file again redoes the same deterministic design)."""
+    from .. import __version__
+    from ..params import GAIN_KEYS, GAIN_SETS, K_UNIT, PLANT_KEYS
+    from .hardware import HARDWARE_KEYS
+    from .lqr import _entry, _toml_value
+
+    src = Path(params.path).name
+    lines = [f"# Written by enuvo-gen {__version__} export-c (mode lqg, beyond the paper; docs/design.md).",
+             f"# Reproduce with: {regenerate}", "", "[plant]"]
+    lines += [f"{key} = {_entry(params.plant[key], unit, f'from {src}')}" for key, unit, _ in PLANT_KEYS]
+    for gain_set in GAIN_SETS:
+        lines += ["", f"[controller.{gain_set}]"]
+        lines += [f"{key} = {_entry(params.gains[gain_set][key], unit, f'from {src} (not used by lqg)')}"
+                  for key, unit, _ in GAIN_KEYS]
+    lines += ["", "[lq]", f"K = {_entry(list(params.K), K_UNIT, f'from {src} (not used by lqg)')}", "", "[hardware]"]
+    for spec in HARDWARE_KEYS:
+        value = getattr(d.hardware, spec.key)
+        text = ("true" if value else "false") if spec.kind == "boolean" else (
+            str(int(value)) if spec.kind == "integer" else _toml_value(value))
+        lines.append(f"{spec.key} = {{ value = {text}, unit = {_toml_value(spec.unit)} }}")
+    info = {"mode": "lqg", "rate_hz": d.hardware.rate, "sensor_set": d.law.sensor_set,
+            "K": list(d.law.K), "weights_theta_phi_phi_d": [d.weights.theta, d.weights.phi, d.weights.phi_d],
+            "roa_at_limit_deg": d.roa_deg, "loop_spectral_radius": d.loop_spectral_radius,
+            "source_parameter_sha256": params.sha256}
+    if d.bound_deg is not None:
+        info["bound_deg"] = d.bound_deg
+    lines += ["", "[design]"] + [f"{k} = {_toml_value(v)}" for k, v in info.items()]
+    return "\n".join(lines) + "\n"
