@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import shared_once
+
 ROOT = Path(__file__).resolve().parent.parent
 #: How many files a generation writes (those of the committed generated/).
 GENERATED_FILES = sum(p.is_file() for p in (ROOT / "generated").rglob("*"))
@@ -30,12 +32,20 @@ def _run(cmd, cwd, env, check=True, **kwargs):
     return proc
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def installed(tmp_path_factory):
-    """(bin folder of the fresh venv, environment for its commands)."""
-    base = tmp_path_factory.mktemp("wheel")
+    """(bin folder of the fresh venv, environment for its commands): built once per run and shared by the
+    xdist workers (conftest.shared_once), so the three tests here can run at the same time."""
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
+    base = shared_once(tmp_path_factory, "wheel", lambda folder: _install(folder, env))
     env["XDG_CACHE_HOME"] = str(base / "xdg-cache")
+    return base / "venv" / "bin", env
+
+
+def _install(base, env):
+    """Build the wheel of this checkout and install it into a new venv in ``base``."""
+    base.mkdir()
+    env = {**env, "XDG_CACHE_HOME": str(base / "xdg-cache")}
     wheels = base / "dist"
     _run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(wheels)], cwd=base, env=env)
     (wheel,) = wheels.glob("enuvo_gen-*.whl")
@@ -48,7 +58,6 @@ def installed(tmp_path_factory):
          cwd=base, env=env)
     # after the install, so that pip never sees (or touches) this environment's packages
     (site / "project-dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    return venv / "bin", env
 
 
 def test_installed_package_comes_from_the_venv(installed, tmp_path):
