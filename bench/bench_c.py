@@ -112,7 +112,7 @@ def _casadi_c(spec, folder, name):
 
 
 def main():
-    from derive.model import build_model
+    from enuvo_gen.derive.model import build_model
     from enuvo_gen.codegen.c_printer import DOUBLE, print_body
     from enuvo_gen.codegen.generate import render_all
     from enuvo_gen.codegen.specs import build_specs

@@ -15,10 +15,10 @@ def whole_process(args, repeats=3):
 
 def main():
     t0 = time.perf_counter()
-    from derive.model import build_model
+    from enuvo_gen.derive.model import build_model
     model = build_model()
     t1 = time.perf_counter()
-    from derive.verify import self_checks, verify_all
+    from enuvo_gen.derive.verify import self_checks, verify_all
     verdicts = verify_all()
     t2 = time.perf_counter()
     self_checks()

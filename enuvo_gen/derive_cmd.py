@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from derive.verify import Verdict
+from enuvo_gen.derive.verify import Verdict
 
 from .cache import SymbolicCache
 from .numbers import load_checked, model_numbers

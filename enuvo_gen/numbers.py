@@ -10,7 +10,7 @@ from typing import Any, Iterable
 import numpy as np
 import sympy as sp
 
-from derive.model import Model, build_model
+from enuvo_gen.derive.model import Model, build_model
 
 from .cache import SymbolicCache, cached
 from .errors import ParameterError

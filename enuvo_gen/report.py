@@ -11,9 +11,9 @@ from typing import Any, Sequence
 
 import sympy as sp
 
-from derive.model import Model
-from derive.paper import latex_names, printed_equations
-from derive.verify import Verdict, self_checks, self_checks_symbolic, verify_all, verify_symbolic
+from enuvo_gen.derive.model import Model
+from enuvo_gen.derive.paper import latex_names, printed_equations
+from enuvo_gen.derive.verify import Verdict, self_checks, self_checks_symbolic, verify_all, verify_symbolic
 
 from . import __version__
 from .errors import ParameterError

@@ -37,7 +37,7 @@ def packaged_model_dir() -> Path:
 
 
 def derive_sources() -> dict:
-    """{file name: bytes} of every Python source of the installed ``derive`` package, sorted by name."""
-    root = files("derive")
+    """{file name: bytes} of every Python source of the installed ``enuvo_gen.derive`` package (the checkout's derive/), sorted by name."""
+    root = files("enuvo_gen.derive")
     return {entry.name: entry.read_bytes() for entry in sorted(root.iterdir(), key=lambda e: e.name)
             if entry.name.endswith(".py") and entry.is_file()}

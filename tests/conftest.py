@@ -104,7 +104,7 @@ def runtime_model():
 
 @pytest.fixture(scope="session")
 def derived_model():
-    from derive.model import build_model
+    from enuvo_gen.derive.model import build_model
     return build_model()
 
 
@@ -122,13 +122,13 @@ def paper_values(derived_model, paper_params):
 
 @pytest.fixture(scope="session")
 def verdicts():
-    from derive.verify import verify_all
+    from enuvo_gen.derive.verify import verify_all
     return {v.id: v for v in verify_all()}
 
 
 @pytest.fixture(scope="session")
 def forms(paper_values):
-    from derive.verify import derived_forms
+    from enuvo_gen.derive.verify import derived_forms
     return derived_forms(paper_values)
 
 

@@ -55,16 +55,18 @@ def test_entry_written_for_another_key_is_a_miss(tmp_path):
 
 @pytest.mark.slow
 def test_edited_derive_tree_misses_end_to_end(tmp_path):
-    """A process whose `derive` is an edited copy (first on sys.path) does not get the original's entries."""
+    """A process whose `enuvo_gen.derive` is an edited copy (first on sys.path) does not get the original's
+    entries."""
     cache = tmp_path / "cache"
     copy = tmp_path / "edited"
-    shutil.copytree(ROOT / "derive", copy / "derive")
-    with open(copy / "derive" / "reduced.py", "a", encoding="utf-8") as fh:
+    # the whole package, links followed (derive/, templates/, generated/ as the wheel lays them out)
+    shutil.copytree(ROOT / "enuvo_gen", copy / "enuvo_gen", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(copy / "enuvo_gen" / "derive" / "reduced.py", "a", encoding="utf-8") as fh:
         fh.write("\n# an edit that changes nothing but the source\n")
     probe = textwrap.dedent("""
         import json, sys
         from enuvo_gen.cache import SymbolicCache
-        import derive
+        import enuvo_gen.derive as derive
         c = SymbolicCache(sys.argv[1])
         value = c.get("probe", lambda: derive.__file__)
         print(json.dumps({"events": c.events, "value": value, "derive": derive.__file__}))
@@ -173,7 +175,7 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
 def test_sign_verdicts_are_evaluated_at_the_parameters(tmp_path):
     """A cached verification evaluates the sign claims at each parameter set: at a much longer body the
     paper's K no longer stabilises, and the cached verdicts equal an uncached evaluation there."""
-    from derive.verify import verify_all
+    from enuvo_gen.derive.verify import verify_all
     from enuvo_gen.derive_cmd import verification
     from enuvo_gen.numbers import load_checked
 

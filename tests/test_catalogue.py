@@ -170,16 +170,16 @@ def no_work(monkeypatch):
         for info in pkgutil.walk_packages(enuvo_gen.__path__, "enuvo_gen."):
             if not info.name.endswith("__main__"):
                 importlib.import_module(info.name)
-        import derive.model
-        import derive.verify
+        import enuvo_gen.derive.model
+        import enuvo_gen.derive.verify
         import enuvo_gen.codegen.specs
         import enuvo_gen.sim.cli
         import enuvo_gen.sim.rates
-        targets = [(derive.verify, "verify_all"), (enuvo_gen.codegen.specs, "build_specs"),
+        targets = [(enuvo_gen.derive.verify, "verify_all"), (enuvo_gen.codegen.specs, "build_specs"),
                    (enuvo_gen.sim.cli, "Simulator"), (enuvo_gen.sim.cli, "simulate_scenario"),
                    (enuvo_gen.sim.cli, "simulate_scenario_checked"), (enuvo_gen.sim.rates, "rates")]
         if stage in ("file", "cli"):
-            targets.append((derive.model, "build_model"))
+            targets.append((enuvo_gen.derive.model, "build_model"))
         if stage == "file":
             targets.append((enuvo_gen.sim.cli, "load_model"))
         for module, name in targets:

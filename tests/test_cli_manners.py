@@ -154,14 +154,14 @@ def test_head_reads_the_first_lines_quietly(tmp_path):
 
 
 @pytest.mark.parametrize("argv, heavy", [
-    (["params", "--template"], ("sympy", "casadi", "numpy", "jinja2", "derive")),
-    (["--version"], ("sympy", "casadi", "numpy", "jinja2", "derive")),
+    (["params", "--template"], ("sympy", "casadi", "numpy", "jinja2", "enuvo_gen.derive")),
+    (["--version"], ("sympy", "casadi", "numpy", "jinja2", "enuvo_gen.derive")),
 ])
 def test_commands_import_only_what_they_need(argv, heavy, tmp_path):
     code = ("import sys, contextlib, io\nfrom enuvo_gen.cli import main\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             "    try:\n        main(sys.argv[1:])\n    except SystemExit:\n        pass\n"
-            "print(','.join(sorted({m.split('.')[0] for m in sys.modules})))")
+            "print(','.join(sorted({m.split('.')[0] for m in sys.modules} | {m for m in sys.modules if m.startswith('enuvo_gen.derive')})))")
     out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, check=True,
                          cwd=tmp_path).stdout
     loaded = set(out.strip().split(","))

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from codegen_helpers import CTypesFunction, compile_c, lambdified
-from derive.model import build_model
+from enuvo_gen.derive.model import build_model
 from enuvo_gen.cli import main
 from enuvo_gen.atomic import debris
 from enuvo_gen.codegen.generate import GenerateConfig, check, generate_all, render_all, stale_report

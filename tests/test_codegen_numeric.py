@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from codegen_helpers import (CTypesFunction, bind_controller, casadi_eval,
                              lambdified, library, rel_err)
-from derive.model import build_model
+from enuvo_gen.derive.model import build_model
 from enuvo_gen.c_names import STATUS_CODES, c_name, mode_constant
 from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS
 from enuvo_gen.codegen.generate import DEFAULT_OUT, render_all

@@ -153,7 +153,7 @@ def test_temporary_named_input_port_is_rejected():
 
 _DETERMINISM = """
 import hashlib
-from derive.model import build_model
+from enuvo_gen.derive.model import build_model
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.codegen.c_printer import print_body, DOUBLE
 h = hashlib.sha256()
@@ -208,7 +208,7 @@ def test_c_function_context_marks_unused_inputs_and_baked_variant():
 
 
 def test_controller_context_from_model_and_config():
-    from derive.model import build_model
+    from enuvo_gen.derive.model import build_model
     from enuvo_gen.codegen.controller_config import controller_config
     from enuvo_gen.codegen.specs import build_specs
     from enuvo_gen.params import load_parameters
@@ -288,8 +288,8 @@ def test_every_domain_error_is_one_line_at_the_command_line(error, code, monkeyp
 def test_mode_records_reach_the_config_and_the_runtime_reader():
     """derive's Mode records are written into controller_config.json and read back typed, and what the
     config derives from each law agrees with the record (state feedback reads the measured rates)."""
-    from derive.controller import MODE_ENUM, MODE_TABLE
-    from derive.model import build_model
+    from enuvo_gen.derive.controller import MODE_ENUM, MODE_TABLE
+    from enuvo_gen.derive.model import build_model
     from enuvo_gen.codegen.controller_config import controller_config
     from enuvo_gen.conventions import Conventions
     from enuvo_gen.params import load_parameters

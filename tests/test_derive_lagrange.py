@@ -4,8 +4,8 @@ import sympy as sp
 from sympy.physics.mechanics import (LagrangesMethod, Point, ReferenceFrame, RigidBody, inertia,
                                      Lagrangian)
 
-from derive.lagrangian import MotionEquations
-from derive.symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi_t, r_t, t, theta_t,
+from enuvo_gen.derive.lagrangian import MotionEquations
+from enuvo_gen.derive.symbols import (J_m, J_p, J_t, M, a, c, g, i, l, m, phi_t, r_t, t, theta_t,
                             to_plain, u)
 
 

@@ -1,6 +1,10 @@
 """Data flows one way (docs/architecture.md), checked on the imports.
 
-* derive/ never imports enuvo_gen;
+derive/ (the checkout's top folder) is installed as ``enuvo_gen.derive`` (issue 18: no top-level package
+``derive`` that could collide with another one).
+
+* derive/ never imports enuvo_gen: its imports are relative and stay inside it, and importing it loads no
+  enuvo_gen module but the namespace package itself (``enuvo_gen/__init__.py``, which imports nothing);
 * the runtime half (enuvo_gen.sim, enuvo_gen.export, the command line itself) imports neither SymPy
   nor derive, so `simulate` and `export-c` start without SymPy;
 * the derive-side consumers import derive at module top, and only through the doors they are
@@ -16,6 +20,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "enuvo_gen"
+#: The import name of derive/.
+DERIVE = "enuvo_gen.derive"
+#: The modules of enuvo_gen/ itself (derive/ reached through the enuvo_gen/derive link excluded).
+OWN_FILES = sorted(p for p in PACKAGE.rglob("*.py") if p.relative_to(PACKAGE).parts[0] not in
+                   ("derive", "generated", "templates"))
 SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (PACKAGE / "sim").glob("*.py") if p.stem != "__init__")
 RUNTIME_MODULES = SIM_MODULES + ["enuvo_gen.export", "enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
                                   "enuvo_gen.conventions", "enuvo_gen.c_names",
@@ -24,15 +33,19 @@ RUNTIME_MODULES = SIM_MODULES + ["enuvo_gen.export", "enuvo_gen.cli", "enuvo_gen
 #: module file (relative to enuvo_gen/) -> the derive modules it may import. Every other module of
 #: enuvo_gen imports no derive module at all.
 DERIVE_DOORS = {
-    "numbers.py": {"derive.model"},
-    "report.py": {"derive.model", "derive.paper", "derive.verify"},
-    "derive_cmd.py": {"derive.verify"},
-} | {f"codegen/{p.name}": {"derive.model"} for p in (PACKAGE / "codegen").glob("*.py")}
+    "numbers.py": {f"{DERIVE}.model"},
+    "report.py": {f"{DERIVE}.model", f"{DERIVE}.paper", f"{DERIVE}.verify"},
+    "derive_cmd.py": {f"{DERIVE}.verify"},
+} | {f"codegen/{p.name}": {f"{DERIVE}.model"} for p in (PACKAGE / "codegen").glob("*.py")}
+
+
+def _is_derive(name):
+    return name == DERIVE or name.startswith(DERIVE + ".")
 
 
 def _loaded_after(imports):
     code = ("import sys\n" + "".join(f"import {m}\n" for m in imports)
-            + "print(','.join(sorted(k for k in sys.modules if k.split('.')[0] in ('sympy', 'derive', 'enuvo_gen'))))")
+            + "print(','.join(sorted(k for k in sys.modules if k.split('.')[0] in ('sympy', 'enuvo_gen', 'derive'))))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     return set(r.stdout.strip().split(","))
@@ -50,7 +63,7 @@ def _derive_imports(path):
             names = [node.module]
         else:
             continue
-        found += [(n, id(node) in top) for n in names if n.split(".")[0] == "derive"]
+        found += [(n, id(node) in top) for n in names if _is_derive(n)]
     return found
 
 
@@ -58,17 +71,42 @@ def _derive_imports(path):
 def test_runtime_module_imports_no_sympy_or_derive(module):
     loaded = _loaded_after([module])
     assert module in loaded
-    assert not {m for m in loaded if m.split(".")[0] in ("sympy", "derive")}
+    assert not {m for m in loaded if m.split(".")[0] in ("sympy", "derive") or _is_derive(m)}
 
 
 def test_derive_never_imports_enuvo_gen():
-    modules = [f"derive.{p.stem}" for p in (ROOT / "derive").glob("*.py") if p.stem != "__init__"]
+    modules = [f"{DERIVE}.{p.stem}" for p in (ROOT / "derive").glob("*.py") if p.stem != "__init__"]
     loaded = _loaded_after(modules)
-    assert "derive.model" in loaded
-    assert not {m for m in loaded if m.startswith("enuvo_gen")}
+    assert f"{DERIVE}.model" in loaded
+    assert not {m for m in loaded if m.startswith("enuvo_gen") and m != "enuvo_gen" and not _is_derive(m)}
+    # the namespace package it is loaded through imports nothing, and derive/ reaches nothing outside itself
+    assert not [n for n in ast.walk(ast.parse((PACKAGE / "__init__.py").read_text())) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    for path in (ROOT / "derive").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom):
+                assert node.level <= 1 and not (node.level == 0 and (node.module or "").startswith(("enuvo_gen", "derive"))), \
+                    f"derive/{path.name}: import from {'.' * node.level}{node.module or ''}"
+            elif isinstance(node, ast.Import):
+                assert not any(a.name.startswith(("enuvo_gen", "derive")) for a in node.names), f"derive/{path.name}"
 
 
-@pytest.mark.parametrize("rel", sorted(str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")))
+def test_no_top_level_derive_package_is_installed(tmp_path):
+    """The wheel ships derive/ inside enuvo_gen only (pyproject.toml): outside the checkout, `import derive`
+    finds nothing of ours, while enuvo_gen.derive is the checkout's derive/."""
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert "derive" not in config["packages"] and DERIVE in config["packages"]
+    assert config["package-dir"][DERIVE] == "derive"
+    code = ("import importlib.util, enuvo_gen.derive as d; s = importlib.util.find_spec('derive'); "
+            "print(s.origin if s else None); print(d.__file__)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    top, ours = r.stdout.split()
+    assert top == "None" or not top.startswith(str(ROOT)), top
+    assert Path(ours).resolve() == (ROOT / "derive" / "__init__.py").resolve()
+
+
+@pytest.mark.parametrize("rel", [str(p.relative_to(PACKAGE)) for p in OWN_FILES])
 def test_enuvo_gen_reaches_derive_only_through_its_doors_at_module_top(rel):
     imports = _derive_imports(PACKAGE / rel)
     allowed = DERIVE_DOORS.get(rel, set())
@@ -79,8 +117,8 @@ def test_enuvo_gen_reaches_derive_only_through_its_doors_at_module_top(rel):
 def test_the_door_check_can_fail(tmp_path):
     """The static check sees a hidden import inside a function."""
     path = tmp_path / "m.py"
-    path.write_text("def f():\n    from derive.backstepping import x_1\n    return x_1\n")
-    assert _derive_imports(path) == [("derive.backstepping", False)]
+    path.write_text("def f():\n    from enuvo_gen.derive.backstepping import x_1\n    return x_1\n")
+    assert _derive_imports(path) == [("enuvo_gen.derive.backstepping", False)]
 
 
 def _architecture_doc():
@@ -95,7 +133,7 @@ def test_equation_index_points_at_code_that_exists():
     refs = re.findall(r"`(derive/\w+\.py):([A-Za-z_][\w.]*)", _architecture_doc())
     assert len(refs) >= 20
     for path, dotted in refs:
-        obj = importlib.import_module(path[:-3].replace("/", "."))
+        obj = importlib.import_module("enuvo_gen." + path[:-3].replace("/", "."))
         for part in dotted.split("."):
             fields = getattr(obj, "__dataclass_fields__", {})
             assert hasattr(obj, part) or part in fields, f"{path}:{dotted} does not exist"
@@ -103,7 +141,7 @@ def test_equation_index_points_at_code_that_exists():
 
 
 def test_equation_index_names_every_verify_id():
-    from derive.paper import printed_equations
+    from enuvo_gen.derive.paper import printed_equations
 
     doc = _architecture_doc()
     missing = [e.id for e in printed_equations() if f"`{e.id}`" not in doc]
@@ -124,8 +162,7 @@ def test_every_module_is_on_the_architecture_map():
     ``enuvo_gen/cli.py``): a new module is added to the map with the commit that adds it."""
     doc = _architecture_doc()
     the_map = doc.split("```", 2)[1]
-    modules = sorted(p for folder in (ROOT / "derive", PACKAGE) for p in folder.rglob("*.py")
-                     if p.name != "__init__.py" and "generated" not in p.parts and "templates" not in p.parts)
+    modules = sorted(p for p in [*(ROOT / "derive").glob("*.py"), *OWN_FILES] if p.name != "__init__.py")
     assert len(modules) > 50
     missing = [str(p.relative_to(ROOT)) for p in modules if f"{p.parent.name}/{p.name}" not in the_map]
     assert not missing, f"docs/architecture.md's map does not show {missing}"

@@ -95,7 +95,7 @@ def test_paper_lq_gain_stabilises_with_documented_convention(numbers, paper_para
 
 def test_paper_toml_is_the_print_and_orders_agree(derived_model):
     """paper.toml holds the numbers derive/paper.py quotes, and its key order is the model's p."""
-    from derive.paper import PRINTED_K, PRINTED_PLANT
+    from enuvo_gen.derive.paper import PRINTED_K, PRINTED_PLANT
 
     params = load_parameters()
     assert [k for k, _, _ in PLANT_KEYS] == [s.name for s in derived_model.parameters]

@@ -10,8 +10,8 @@ import sys
 import pytest
 import sympy as sp
 
-from derive.paper import printed_equations
-from derive.verify import corrected_form, equivalent, prepared_print
+from enuvo_gen.derive.paper import printed_equations
+from enuvo_gen.derive.verify import corrected_form, equivalent, prepared_print
 
 EXPECTED_ERRATA = {
     "eq2": "typesetting", "phi_eliminated": "wrong reference", "input_substitution": "typo",
@@ -57,8 +57,8 @@ def test_checker_rejects_a_perturbed_print(entry, forms):
 @pytest.mark.slow
 def test_sign_claims_are_evaluated_at_the_parameters(paper_values):
     """delta < 0 is false at the paper's values; with a hypothetical negative a the sign flips."""
-    from derive.verify import verify_all
-    from derive.symbols import a
+    from enuvo_gen.derive.verify import verify_all
+    from enuvo_gen.derive.symbols import a
     values = dict(paper_values)
     values[a] = -values[a]
     flipped = {v.id: v for v in verify_all(values)}
@@ -66,7 +66,7 @@ def test_sign_claims_are_evaluated_at_the_parameters(paper_values):
 
 
 def test_equivalent_uses_numeric_fallback_for_trig_identities():
-    from derive.verify import compare
+    from enuvo_gen.derive.verify import compare
     th = sp.Symbol("theta", real=True)
     assert compare(sp.sin(th) ** 2, 1 - sp.cos(th) ** 2) == "numeric"
     assert compare((th + 1) ** 2, th**2 + 2 * th + 1) == "exact"
@@ -112,9 +112,9 @@ def test_a_wrong_corrected_form_is_caught(forms):
     """Drop the 1/g in the corrected wheel equation: the check must say it does not match."""
     import dataclasses
 
-    from derive.paper import M_0, M_2, M_3, M_4, concrete
-    from derive.symbols import phi_dd, theta_d, u_0
-    from derive.backstepping import h_s
+    from enuvo_gen.derive.paper import M_0, M_2, M_3, M_4, concrete
+    from enuvo_gen.derive.symbols import phi_dd, theta_d, u_0
+    from enuvo_gen.derive.backstepping import h_s
     entry = next(e for e in printed_equations() if e.id == "wheel_substituted")
     wrong = dataclasses.replace(entry, corrected=(sp.Eq(M_0 * phi_dd, -M_2 * (u_0 - h_s) + M_3 * theta_d**2 + M_4),))
     assert corrected_form(entry, forms[entry.id], concrete())[2] is True

@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 
 import sympy as sp
 
-from derive.model import Model
+from enuvo_gen.derive.model import Model
 
 from ..c_names import GENERATE_COMMAND, STATUS_CODES, c_name, regenerate_line
 from ..conventions import Conventions

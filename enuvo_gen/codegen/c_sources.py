@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
-from derive.model import Model
+from enuvo_gen.derive.model import Model
 
 from .. import __version__
 from ..params import PLANT_KEYS, Parameters

@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from derive.model import Model
+from enuvo_gen.derive.model import Model
 
 from ..conventions import signed_gains
 from ..params import Parameters

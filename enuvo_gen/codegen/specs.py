@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import sympy as sp
 
-from derive.model import Model
+from enuvo_gen.derive.model import Model
 
 from ..errors import SpecError
 
