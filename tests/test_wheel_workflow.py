@@ -54,12 +54,15 @@ def installed(tmp_path_factory):
 def test_installed_package_comes_from_the_venv(installed, tmp_path):
     bindir, env = installed
     out = _run([str(bindir / "python"), "-c",
-                "import sys, enuvo_gen, derive; print(enuvo_gen.__file__); print(derive.__file__); "
+                "import sys, importlib.util, enuvo_gen, enuvo_gen.derive as derive; print(enuvo_gen.__file__); "
+                "print(derive.__file__); "
                 "print(any(p and __import__('os').path.samefile(p, sys.argv[1]) for p in sys.path "
-                "if __import__('os').path.isdir(p)))", str(ROOT)], cwd=tmp_path, env=env).stdout.split()
+                "if __import__('os').path.isdir(p))); print(importlib.util.find_spec('derive'))",
+                str(ROOT)], cwd=tmp_path, env=env).stdout.split()
     venv_site = str(bindir.parent)
     assert out[0].startswith(venv_site) and out[1].startswith(venv_site), out
     assert out[2] == "False"   # the checkout is not on sys.path
+    assert out[3] == "None"    # the wheel installs no top-level `derive` (it is enuvo_gen.derive)
 
 
 def test_your_own_robot_workflow(installed, tmp_path):
