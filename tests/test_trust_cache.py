@@ -251,3 +251,35 @@ def test_compiler_temporaries_stay_in_the_build_folder(tmp_path, fresh_loads):
     sim_compile.compiled(_function(6.0), cache, compiler=str(wrapper))
     assert seen.read_text().strip().startswith(str(cache / sim_compile.BUILD_PREFIX))
     assert not list(cache.rglob("*.s"))
+
+
+def test_template_bytecode_is_loaded_only_from_private_entries(tmp_path):
+    """Jinja's bytecode cache (issue 19) holds marshalled code: it is read only from a private folder and a
+    private file of the user, and not used at all with a cache folder others can write."""
+    from enuvo_gen.codegen.generate import _compiled_templates
+    from enuvo_gen.codegen.jinja_env import environment
+
+    env = environment(None)
+    name = "model.h.jinja"
+    source = env.loader.get_source(env, name)[0]
+    before = env.bytecode_cache
+    with _compiled_templates(SymbolicCache(tmp_path / "cache"), None):
+        bc = env.bytecode_cache
+        bucket = bc.get_bucket(env, name, None, source)
+        bucket.code = compile("x = 1", "<probe>", "exec")
+        bc.set_bucket(bucket)
+        path = bc._get_cache_filename(bucket)
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+        assert stat.S_IMODE(os.stat(bc.directory).st_mode) == 0o700
+        assert bc.get_bucket(env, name, None, source).code is not None       # ours: served
+        os.chmod(path, 0o666)
+        assert bc.get_bucket(env, name, None, source).code is None           # others could have written it
+        os.chmod(path, 0o600)
+        os.chmod(bc.directory, 0o777)
+        assert bc.get_bucket(env, name, None, source).code is None           # its folder is open to others
+    assert env.bytecode_cache is before
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)
+    with _compiled_templates(SymbolicCache(shared), None):
+        assert env.bytecode_cache is before                                  # an open cache: no bytecode at all

@@ -140,11 +140,25 @@ def _compiled_templates(cache: "SymbolicCache", templates_dir: str | None) -> It
 
     from .jinja_env import environment
 
+    from ..trusted import make_private_dir, private_dir_problem, private_file_problem
+
+    if cache.untrusted is not None:      # marshalled code is code: never from a folder others can write
+        yield
+        return
+
     class Bytecode(jinja2.FileSystemBytecodeCache):
+        """Loads an entry only from a private folder and a private regular file (as the pickles of the cache);
+        creates the folder 0700."""
+
+        def load_bytecode(self, bucket: jinja2.bccache.Bucket) -> None:
+            if private_dir_problem(self.directory) or private_file_problem(self._get_cache_filename(bucket)):
+                return                   # missing, or not private: compile afresh
+            super().load_bytecode(bucket)
+
         def dump_bytecode(self, bucket: jinja2.bccache.Bucket) -> None:
             try:
-                os.makedirs(self.directory, exist_ok=True)
-                super().dump_bytecode(bucket)
+                if make_private_dir(self.directory) is None:
+                    super().dump_bytecode(bucket)   # a 0600 temporary file renamed into place
             except OSError:   # a folder that cannot be written only costs the next run the compilation
                 pass
 
