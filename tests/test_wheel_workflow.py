@@ -47,7 +47,13 @@ def _install(base, env):
     base.mkdir()
     env = {**env, "XDG_CACHE_HOME": str(base / "xdg-cache")}
     wheels = base / "dist"
-    _run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(wheels)], cwd=base, env=env)
+    # from a copy of the checkout without build products: setuptools' build/ keeps what earlier builds put
+    # there (a stale top-level derive/ once), and a fresh clone has none
+    source = base / "source"
+    shutil.copytree(ROOT, source, symlinks=True, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "dist", "out", "*.egg-info", "__pycache__", ".pytest_cache", ".mypy_cache",
+        ".hypothesis"))
+    _run([sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "-q", "-w", str(wheels)], cwd=base, env=env)
     (wheel,) = wheels.glob("enuvo_gen-*.whl")
     venv = base / "venv"
     _run([sys.executable, "-m", "venv", str(venv)], cwd=base, env=env)
