@@ -344,6 +344,7 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
         "library_sources": [_C_NAMES["controller_c"]],
         "extra_headers_text": "",
         "lqg_rows": [],
+        "hardware_gate": None,
         "lqg": None,
         "example_sources": ["main.c", _C_NAMES["model_c"]],
         "library_objects": [_C_NAMES["controller_o"]],
@@ -470,9 +471,16 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
             (work / name).write_bytes(sources[name])
         (work / "main.c").write_text(render_template("export/main.c.jinja", context), encoding="utf-8")
         result = gate(work, config, design_text)
+        from .export_gate import hardware_gate      # issue 15: the 10-minute conditions of the declared hardware
+        context["hardware_gate"] = hardware_gate(work, context, config) if result.passed else None
         context["sizes"] = _measure(work, config)
     if not result.passed and not config.allow_unstable:
         raise UnstableError(_refusal(config, result))
+    if context["hardware_gate"] is not None and not context["hardware_gate"].passed:
+        if not config.allow_unstable:
+            raise UnstableError(context["hardware_gate"].refusal)
+        print(f"enuvo-gen export-c: warning: --allow-unstable: exported although {context['hardware_gate'].failure}: "
+              f"not proved under the declared hardware", file=sys.stderr)
     if not result.passed:   # written anyway: say on stderr what was not proved (the README says it too)
         print(f"enuvo-gen export-c: warning: --allow-unstable: exported although mode {config.mode} at {config.rate:g} Hz "
               f"{result.failure} on the nominal plant: not proved to balance", file=sys.stderr)
@@ -495,7 +503,8 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": config.mode, "saturation_a": config.saturation,
                   "substeps": SUBSTEPS, "duration_s": DURATION_S, "theta0_deg": THETA0_DEG,
-                  "gains": config.gains, "gate_passed": result.passed, "allow_unstable": config.allow_unstable,
+                  "gains": config.gains, "gate_passed": result.passed and (context["hardware_gate"] is None
+                                                                 or context["hardware_gate"].passed), "allow_unstable": config.allow_unstable,
                   "regenerate": context["regenerate"], "files": sorted(writer.names)}
         writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
 

@@ -1,0 +1,137 @@
+"""export-c's hardware gate of the paper-structure modes (lq_est, bs_est, bs_sf): the 10-minute conditions of
+the declared hardware, run in the exported C and precision at the export's rate, judged by ``verdict.settled``.
+
+Beyond the paper (docs/export.md, "The gate"). The nominal 10 s gate of ``export.py`` proves an ideal robot;
+this one renders ``templates/export/hardware_gate.c.jinja`` (the generated controller and plant C, the same
+sensor model and noise as the lqg example: tilt + bias + noise, encoder quantisation, the rates a
+state-feedback mode reads from the gyro or a backward difference, the driver's clamp at
+``[hardware].current_limit``, ``[hardware].delay`` samples of delay) and runs ``design.lqg.gate_conditions``
+in it through ``export_lqg.c_gate`` (cached; the first minute of each repeated at twice the plant substeps).
+The base condition "declared hardware" runs first and alone, so that a controller that drifts is refused in
+one 10-minute run. Under noise the paper's differentiator (lq_est, bs_est) winds up: its bound estimate
+eps_hat' = |xhat - x| integrates the noise (docs/design.md, "Hardware-aware design").
+"""
+import dataclasses
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+from .c_names import c_literal_text
+from .codegen.jinja_env import render_template
+from .design.lqg import gate_conditions
+
+if TYPE_CHECKING:
+    from .design.hardware import Hardware
+    from .design.lqg import Condition
+    from .export import ExportConfig
+    from .export_lqg import GateRow
+
+__all__ = ["HARNESS_FILE", "HARNESS_TEMPLATE", "HardwareGate", "hardware_of", "harness_context",
+           "render_harness", "run_harness", "hardware_gate", "is_ideal", "DIFFERENTIATOR_MODES"]
+
+#: The harness file (written into the gate's temporary folder, never into the export) and its template.
+HARNESS_FILE = "hardware_gate.c"
+HARNESS_TEMPLATE = "export/hardware_gate.c.jinja"
+#: The modes whose velocities come from the paper's differentiator (its eps_hat integrates |xhat - x|).
+DIFFERENTIATOR_MODES = ("lq_est", "bs_est")
+
+
+@dataclass(frozen=True)
+class HardwareGate:
+    """The hardware gate's rows (``export_lqg.GateRow``, in condition order; the run stops at the first
+    failing batch), how it ran, and what failed ("" when every condition held)."""
+
+    how: str
+    rows: tuple
+    failure: str
+
+    @property
+    def passed(self) -> bool:
+        return not self.failure
+
+    @property
+    def refusal(self) -> str:
+        """The one line export-c prints when it refuses (exit 3)."""
+        return f"not exported: {self.failure}; export the default lqg, or pass --allow-unstable"
+
+
+def hardware_of(config: "ExportConfig") -> "Hardware":
+    """The declared ``[hardware]`` of the export's parameter file, at the export's rate."""
+    from .params import load_parameters
+
+    return load_parameters(config.params_path).hardware.override(rate=config.rate)
+
+
+def is_ideal(hw: "Hardware") -> bool:
+    """True when the hardware declares ideal sensors (no noise, no bias, no delay): then nothing feeds the
+    differentiator's bound estimate but the encoder's (fine or coarse) quantisation."""
+    return hw.tilt_noise == 0 and hw.tilt_bias == 0 and hw.delay == 0 and (
+        not hw.gyro or (hw.gyro_noise == 0 and hw.gyro_bias == 0))
+
+
+def harness_context(context: dict[str, Any], hw: "Hardware", p: Sequence[float]) -> dict[str, Any]:
+    """The export's template context plus ``h`` (the declared hardware, as for the lqg example) and ``g``
+    (the driver's clamp as a C literal of the export's precision, the delay)."""
+    from .export_lqg import hardware_context
+    from .sim.loader import load_model
+
+    precision = context["precision"]
+    return {**context, "h": hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration),
+            "g": {"u_limit": c_literal_text(hw.current_limit, precision), "current_limit": repr(hw.current_limit),
+                  "delay": hw.delay}}
+
+
+def render_harness(context: dict[str, Any], hw: "Hardware", p: Sequence[float]) -> str:
+    """The C text of the harness for the export's context."""
+    return render_template(HARNESS_TEMPLATE, harness_context(context, hw, p))
+
+
+def run_harness(folder: Path, context: dict[str, Any], hw: "Hardware", p: Sequence[float], rate: float,
+                conditions: "Sequence[Condition]") -> "list[GateRow]":
+    """Write the harness into ``folder`` (which holds the export's C) and run ``conditions`` in it."""
+    from .export_lqg import c_gate
+
+    (folder / HARNESS_FILE).write_text(render_harness(context, hw, p), encoding="utf-8")
+    c = context["c"]
+    return c_gate(folder, [HARNESS_FILE, c["controller_c"], c["model_c"]], rate, conditions)
+
+
+def _describe(hw: "Hardware") -> str:
+    gyro = f", gyro noise {hw.gyro_noise:g} deg/s, bias {hw.gyro_bias:g} deg/s" if hw.gyro else ", no gyro"
+    return (f"tilt noise {hw.tilt_noise:g} deg, bias {hw.tilt_bias:g} deg{gyro}, {hw.encoder_counts} encoder counts, "
+            f"delay {hw.delay}, limit {hw.current_limit:g} A")
+
+
+def hardware_gate(folder: Path, context: dict[str, Any], config: "ExportConfig",
+                  conditions: "Sequence[Condition] | None" = None) -> HardwareGate:
+    """Run the export in ``folder`` under the declared hardware (module doc); the failure line names the
+    condition and the reason. No C compiler: not proved (a failure), since the Python simulator does not run
+    the paper's controllers under the hardware."""
+    from .params import load_parameters
+
+    hw = hardware_of(config)
+    head = f"mode {config.mode} at {config.rate:g} Hz ({config.precision}, gains {config.gains})"
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        return HardwareGate("not run (no C compiler)", (), f"{head} is not proved under the declared hardware "
+                            f"({_describe(hw)}): no C compiler (cc or gcc) on PATH to run its 10-minute "
+                            f"conditions (install one)")
+    p = load_parameters(config.params_path).plant_vector()
+    conditions = list(gate_conditions() if conditions is None else conditions)
+    how = f"the exported {config.precision} C under the declared hardware, host cc"
+    rows = list(run_harness(folder, context, hw, p, config.rate, conditions[:1]))
+    if rows[0].passed and len(conditions) > 1:
+        rows += run_harness(folder, context, hw, p, config.rate, conditions[1:])
+    bad = next((r for r in rows if not r.passed), None)
+    if bad is None:
+        return HardwareGate(how, tuple(rows), "")
+    what = bad.verdict if bad.converged else "gives a verdict that changes with a halved plant substep"
+    if bad.verdict.startswith("drifting"):
+        what = "drifts " + what[len("drifting "):]
+    elif bad.verdict == "fell":
+        what = "falls"
+    reason = (": the differentiator's bound estimate eps_hat integrates the noise"
+              if config.mode in DIFFERENTIATOR_MODES and not is_ideal(hw) else "")
+    return HardwareGate(how, tuple(rows), f"{head} {what} under the 10-minute condition '{bad.name}' of the "
+                        f"declared hardware ({_describe(hw)}){reason}")
+
