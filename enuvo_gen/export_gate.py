@@ -39,8 +39,8 @@ DIFFERENTIATOR_MODES = ("lq_est", "bs_est")
 
 @dataclass(frozen=True)
 class HardwareGate:
-    """The hardware gate's rows (``export_lqg.GateRow``, in condition order; the run stops at the first
-    failing batch), how it ran, and what failed ("" when every condition held)."""
+    """The hardware gate's rows (``export_lqg.GateRow``, in condition order; the run stops after the base
+    condition when it fails, unless --allow-unstable), how it ran, and what failed ("" when every condition held)."""
 
     how: str
     rows: tuple
@@ -120,7 +120,7 @@ def hardware_gate(folder: Path, context: dict[str, Any], config: "ExportConfig",
     conditions = list(gate_conditions() if conditions is None else conditions)
     how = f"the exported {config.precision} C under the declared hardware, host cc"
     rows = list(run_harness(folder, context, hw, p, config.rate, conditions[:1]))
-    if rows[0].passed and len(conditions) > 1:
+    if (rows[0].passed or config.allow_unstable) and len(conditions) > 1:   # --allow-unstable: the whole table
         rows += run_harness(folder, context, hw, p, config.rate, conditions[1:])
     bad = next((r for r in rows if not r.passed), None)
     if bad is None:

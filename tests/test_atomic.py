@@ -236,7 +236,8 @@ def test_an_interrupted_report_temporary_does_not_block_the_next_generation(tmp_
 def test_export_refuses_a_previous_export_holding_build_products(tmp_path, capsys):
     from enuvo_gen.export import EXPORT_MARKER, export_c
 
-    out = export_c(tmp_path / "pkg", precision="double", mode="lq_est")
+    out = export_c(tmp_path / "pkg", precision="double", mode="lq_est", allow_unstable=True)
+    capsys.readouterr()      # the --allow-unstable warning (lq_est drifts under the declared hardware)
     listed = json.loads((out / EXPORT_MARKER).read_text())["files"]
     assert sorted(listed) == sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
                                     if p.is_file() and p.name != EXPORT_MARKER)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from codegen_helpers import bind_controller
+from hardware_files import ideal_robot
 from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import EnuvoError, ParameterError, UsageError
@@ -65,13 +66,15 @@ def exports(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def designed(tmp_path_factory):
-    """precision -> the designed lq_est export at 1 kHz (``--mode lq_est``; the default is lqg), built once."""
+    """precision -> the designed lq_est export at 1 kHz (``--mode lq_est``; the default is lqg), built once, for
+    the robot with ideal sensors (under the declared noise the hardware gate refuses it: test_export_gate.py)."""
     root = tmp_path_factory.mktemp("designed")
     cache = {}
 
     def get(precision="float"):
         if precision not in cache:
-            cache[precision] = export_c(root / precision, precision=precision, mode="lq_est")
+            cache[precision] = export_c(root / precision, params_path=str(ideal_robot(root)), precision=precision,
+                                        mode="lq_est")
         return cache[precision]
     return get
 
@@ -152,8 +155,9 @@ def test_export_writes_the_documented_files(exports):
 
 @pytest.mark.slow
 def test_export_is_deterministic(tmp_path):
-    a = export_c(tmp_path / "a", precision="float", rate=500.0, saturation=2.5, mode="lq_est")
-    b = export_c(tmp_path / "b", precision="float", rate=500.0, saturation=2.5, mode="lq_est")
+    robot = str(ideal_robot(tmp_path))
+    a = export_c(tmp_path / "a", params_path=robot, precision="float", rate=500.0, saturation=2.5, mode="lq_est")
+    b = export_c(tmp_path / "b", params_path=robot, precision="float", rate=500.0, saturation=2.5, mode="lq_est")
     files = sorted(f.relative_to(a) for f in a.rglob("*") if f.is_file())
     assert files == sorted(f.relative_to(b) for f in b.rglob("*") if f.is_file())
     for f in files:
@@ -179,9 +183,9 @@ def test_export_replaces_a_previous_export(tmp_path):
     out = export_c(tmp_path / "pkg", precision="double", mode="bs_est", gains="file", allow_unstable=True)
     (out / "stale.o").write_text("old build output")
     with pytest.raises(EnuvoError, match=r"holds stale\.o, which enuvo-gen did not write.*make clean"):
-        export_c(out, precision="float", mode="lq_est")   # never deletes a file it did not write
+        export_c(out, precision="float", mode="lq_est", allow_unstable=True)   # never deletes a file it did not write
     (out / "stale.o").unlink()
-    export_c(out, precision="float", mode="lq_est")
+    export_c(out, precision="float", mode="lq_est", allow_unstable=True)
     assert json.loads((out / EXPORT_MARKER).read_text())["precision"] == "float"
     assert [p.name for p in tmp_path.iterdir()] == ["pkg"]  # no temporary folder left behind
 
@@ -626,7 +630,8 @@ def test_sil_designed_controller_around_python_plant(designed, tmp_path, simulat
 
 @pytest.mark.slow
 def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
-    out = export_c(tmp_path / "k2", precision="double", rate=2000.0, mode="lq_est")
+    out = export_c(tmp_path / "k2", params_path=str(ideal_robot(tmp_path)), precision="double", rate=2000.0,
+                   mode="lq_est")
     from enuvo_gen.params import load_parameters
     d2 = load_parameters(out / "design.toml")
     assert d2.design["rate_hz"] == 2000.0 and d2.design["loop_spectral_radius"] < 1.0
@@ -637,7 +642,9 @@ def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
 @pytest.mark.slow
 def test_default_export_at_a_rate_the_design_cannot_stabilise_names_the_route_that_works(tmp_path, capsys):
     """100 Hz: the default design is unstable (spectral radius > 1); export-c refuses with exit 3, writes
-    nothing, and the commands it names (a slower design, exported with --gains file) do balance."""
+    nothing, and the commands it names (a slower design, exported with --gains file) balance the nominal plant
+    for 10 s; the hardware gate then refuses that design too (under the declared noise its differentiator
+    drifts; even with ideal sensors declared, m, l, J_p at -20 % drift 4.9 deg after 10 minutes at 100 Hz)."""
     from enuvo_gen.cli import main
 
     assert main(["export-c", "--out", str(tmp_path / "pk"), "--rate", "100", "--mode", "lq_est"]) == 3
@@ -645,6 +652,12 @@ def test_default_export_at_a_rate_the_design_cannot_stabilise_names_the_route_th
     assert err.count("\n") == 1 and "spectral radius" in err and "--u-max A" in err and "--gains file" in err
     assert not (tmp_path / "pk").exists()
     assert main(["design", "--rate", "100", "--u-max", "0.5", "--out", str(tmp_path / "design.toml")]) == 0
-    assert main(["export-c", "--out", str(tmp_path / "pk"), "--rate", "100", "--params",
-                 str(tmp_path / "design.toml"), "--gains", "file", "--mode", "lq_est"]) == 0
-    assert json.loads((tmp_path / "pk" / EXPORT_MARKER).read_text())["gate_passed"] is True
+    route = ["export-c", "--out", str(tmp_path / "pk"), "--rate", "100", "--params", str(tmp_path / "design.toml"),
+             "--gains", "file", "--mode", "lq_est"]
+    capsys.readouterr()
+    assert main(route) == 3
+    err = capsys.readouterr().err
+    assert "on the nominal plant" not in err and "of the declared hardware" in err and not (tmp_path / "pk").exists()
+    assert main(route + ["--allow-unstable"]) == 0
+    marker = json.loads((tmp_path / "pk" / EXPORT_MARKER).read_text())
+    assert marker["gate_passed"] is False and "| declared hardware (noise" in (tmp_path / "pk" / "README.md").read_text()

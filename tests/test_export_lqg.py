@@ -246,9 +246,8 @@ def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_
     from enuvo_gen.design.report import lq_est_under_hardware
     from enuvo_gen.design.verdict import settled
 
-    old = export_c(tmp_path / "old", precision="double", mode="lq_est")
-    stats = lq_est_under_hardware(old, Hardware(), gate_conditions()[:1], tmp_path)[0]
-    verdict = settled(stats)
-    assert verdict != "balanced", (verdict, stats)
+    old = export_c(tmp_path / "old", precision="double", mode="lq_est", allow_unstable=True)
+    row = lq_est_under_hardware(old, Hardware(), gate_conditions()[:1], tmp_path)[0]
+    assert row.verdict != "balanced", row
     readme = (default_export("double") / "README.md").read_text()
     assert "| declared hardware (noise, encoder, bias +, delay, clamp) | balanced | yes |" in readme

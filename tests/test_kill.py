@@ -26,7 +26,7 @@ GENERATE_POINTS = ["wrote c/enuvo_controller.c", "wrote casadi/plant_ode.casadi"
 JOBS = {
     "generate": {"new": ["generate"], "old": None,
                  "modes": {"exchange": GENERATE_POINTS, "two renames": GENERATE_POINTS}},
-    "export-c": {"new": ["export-c"], "old": ["export-c", "--precision", "double", "--mode", "lq_est"],
+    "export-c": {"new": ["export-c"], "old": ["export-c", "--precision", "double", "--mode", "lq_est", "--allow-unstable"],
                  "modes": {"exchange": "all", "two renames": "all"}},
 }
 

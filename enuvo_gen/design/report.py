@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from ..sim.loader import Model
 
 __all__ = ["controllers", "comparison_rows", "markdown_table", "plot_design", "backstepping_search",
-           "LQ_EST_HARNESS", "lq_est_under_hardware", "hardware_table", "main"]
+           "lq_est_under_hardware", "hardware_table", "main"]
 
 
 def controllers(model: "Model", rate: float = 1000.0) -> tuple[list[tuple[str, "ControllerSpec"]], "Design"]:
@@ -147,98 +147,19 @@ def backstepping_search(model: "Model", rate: float = 1000.0, starts: int = 12,
     return float(best.fun), gains
 
 
-#: C harness: an lq_est export (the generated controller and plant C) under the declared hardware of a gate
-#: condition (the same noise generator as sim/noise.py, encoder, tilt bias, one sample of delay, the driver's
-#: clamp) - the evidence that the former default drifts. Arguments as export_lqg.condition_args (13 numbers).
-LQ_EST_HARNESS = r"""
-#include "enuvo_controller.h"
-#include "enuvo_model.h"
-#include <math.h>
-#include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
-static uint64_t mix(uint64_t seed, uint64_t c)
-{
-    uint64_t z = seed + (c + 1u) * 0x9E3779B97F4A7C15ull;
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-}
-static double normal(uint64_t seed, long k)
-{
-    const uint64_t c = 2u * ((uint64_t)k * 2u);
-    const double u1 = ((double)(mix(seed, c) >> 11) + 1.0) * 0x1p-53;
-    const double u2 = (double)(mix(seed, c + 1u) >> 11) * 0x1p-53;
-    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
-}
-int main(int argc, char **argv)
-{
-    double a[13], p[NP] = PLANT, x[4], u = 0, pending = 0, max_theta = 0, max_phi_d = 0, phi_start = 0, window;
-    enuvo_controller_state_t s;
-    enuvo_controller_config_t cfg = enuvo_controller_default_config(ENUVO_MODE_LQ_EST);
-    long k, n, from, imp;
-    int i, fell = 0;
-    if (argc != 14) return 64;
-    for (i = 0; i < 13; ++i) a[i] = strtod(argv[i + 1], NULL);
-    p[IM] *= a[7]; p[IL] *= a[8]; p[IJ] *= a[9];
-    x[0] = a[0] * 0.017453292519943295; x[1] = a[3]; x[2] = 0; x[3] = 0;
-    n = (long)(a[2] * 1000.0 + 0.5);
-    window = a[2] * 0.1 > 1.0 ? a[2] * 0.1 : 1.0;
-    from = n - (long)(window * 1000.0 + 0.5);
-    imp = a[10] >= 0 ? (long)(a[10] * 1000.0) : -1;
-    enuvo_controller_init(&s, &cfg, x[0] + a[4] * BIAS, 0.0);
-    for (k = 0; k < n; ++k) {
-        const double q = 6.283185307179586 / ENCODER;
-        double th = x[0] + a[4] * BIAS + a[5] * SIGMA * normal((uint64_t)a[6], k), ph = q * floor(x[2] / q + 0.5);
-        double k1[4], k2[4], k3[4], k4[4], xt[4], h = 1e-3 / a[1], v;
-        int j;
-        if (!(fabs(x[0]) < 1.5707963267948966) || !isfinite(x[2])) { fell = 1; break; }
-        if (k >= from) {
-            if (k == from) phi_start = x[2];
-            if (fabs(x[0]) > max_theta) max_theta = fabs(x[0]);
-            if (fabs(x[3]) > max_phi_d) max_phi_d = fabs(x[3]);
-        }
-        enuvo_controller_step(&s, &cfg, th, ph, 0.0, 0.0, 1e-3, &u);
-        v = pending;
-        pending = u > U_MAX ? U_MAX : (u < -U_MAX ? -U_MAX : u);
-        if (k == imp) x[1] += a[11];
-        for (j = 0; j < (int)a[1]; ++j) {
-            enuvo_plant_ode_p(x, v, p, k1); for (i = 0; i < 4; ++i) xt[i] = x[i] + 0.5 * h * k1[i];
-            enuvo_plant_ode_p(xt, v, p, k2); for (i = 0; i < 4; ++i) xt[i] = x[i] + 0.5 * h * k2[i];
-            enuvo_plant_ode_p(xt, v, p, k3); for (i = 0; i < 4; ++i) xt[i] = x[i] + h * k3[i];
-            enuvo_plant_ode_p(xt, v, p, k4);
-            for (i = 0; i < 4; ++i) x[i] += h / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
-        }
-    }
-    fprintf(stderr, "stats,%d,%.17g,%.17g,%.17g,%.17g,%.17g,0,0\n", fell, fell ? (double)k * 1e-3 : a[2], max_theta,
-            max_phi_d, phi_start, x[2]);
-    return 0;
-}
-"""
-
-
 def lq_est_under_hardware(folder: "Path", hw: Any, conditions: "Sequence[Any]", work: "Path") -> list[Any]:
-    """WindowStats of an lq_est export (``folder``, double, 1 kHz) under each gate condition with ``hw``."""
-    import subprocess
+    """export_lqg.GateRow of a double, 1 kHz lq_est export (``folder``) under each gate condition with ``hw``:
+    the export gate's own harness (export_gate.py, templates/export/hardware_gate.c.jinja), run in ``work``."""
+    import shutil
 
-    from ..export_lqg import condition_args, parse_stats
-
-    names = list(load_model().config["plant_parameter_names"])
+    from ..export import ExportConfig, SOURCE_FILES, export_context
+    from ..export_gate import run_harness
     from ..params import load_parameters
-    p = load_parameters().plant_vector()
-    defines = [f"-DENCODER={hw.encoder_counts}.0", f"-DSIGMA={math.radians(hw.tilt_noise)!r}",
-               f"-DBIAS={math.radians(hw.tilt_bias)!r}", f"-DU_MAX={hw.current_limit!r}", f"-DNP={len(p)}",
-               "-DPLANT={" + ",".join(repr(v) for v in p) + "}", f"-DIM={names.index('m')}",
-               f"-DIL={names.index('l')}", f"-DIJ={names.index('J_p')}"]
-    src, exe = work / "lq_est_hw.c", work / "lq_est_hw"
-    src.write_text(LQ_EST_HARNESS)
-    subprocess.run(["cc", "-std=c99", "-O2", *defines, f"-I{folder}", "-o", str(exe), str(src),
-                    str(folder / "enuvo_controller.c"), str(folder / "enuvo_model.c"), "-lm"], check=True)
-    out = []
-    for c in conditions:
-        done = subprocess.run([str(exe), *condition_args(c, 1)], capture_output=True, text=True, check=True)
-        out.append(parse_stats(done.stderr, c.duration))
-    return out
+
+    for name in SOURCE_FILES:
+        shutil.copyfile(folder / name, work / name)
+    context = export_context(ExportConfig(precision="double", rate=hw.rate, mode="lq_est"))
+    return run_harness(work, context, hw, load_parameters().plant_vector(), hw.rate, conditions)
 
 
 def hardware_table(work: "Path") -> str:
@@ -246,19 +167,17 @@ def hardware_table(work: "Path") -> str:
     from ..design.hardware import Hardware
     from ..design.lqg import gate_conditions
     from ..export import export_c
-    from .verdict import settled
-
     hw = Hardware()
-    old = export_c(work / "lq_est", precision="double", mode="lq_est")
+    old = export_c(work / "lq_est", precision="double", mode="lq_est", allow_unstable=True)
     new = export_c(work / "lqg", precision="double")
     rows = [ln for ln in (new / "README.md").read_text().splitlines()
             if ln.startswith("| ") and (" | balanced | " in ln or " | drifting" in ln or " | fell | " in ln)]
     lines = ["| condition (10 min, declared hardware) | former default: lq_est (designed, differentiator) | "
              "new default: lqg |", "|---|---|---|"]
-    for c, stats, row in zip(gate_conditions(), lq_est_under_hardware(old, hw, gate_conditions(), work), rows):
-        v = settled(stats)
-        shown = "fell" if v == "fell" else f"{v.split(' (')[0]}; max abs theta {math.degrees(stats.max_theta):.2g} deg, " \
-            f"max abs phi' {stats.max_phi_d:.2g} rad/s"
+    for c, got, row in zip(gate_conditions(), lq_est_under_hardware(old, hw, gate_conditions(), work), rows):
+        v = got.verdict
+        shown = "fell" if v == "fell" else f"{v.split(' (')[0]}; max abs theta {got.max_theta_deg:.2g} deg, " \
+            f"max abs phi' {got.max_phi_d:.2g} rad/s"
         cells = row.split(" | ")
         lines.append(f"| {c.name} | {shown} | {cells[1]}; max abs theta {cells[3]} deg, max abs phi' {cells[4]} rad/s |")
     return "\n".join(lines)
