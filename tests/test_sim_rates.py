@@ -83,3 +83,33 @@ def test_cli_rates_json_and_table(capsys):
 def test_cli_rates_bad_max_rate_exit_2(capsys):
     assert main(["rates", "--max-rate", "10"]) == 2
     assert "--max-rate" in capsys.readouterr().err
+
+
+def test_cli_rates_prints_recovery_not_the_one_verdict_and_reads_every_cell(capsys, monkeypatch):
+    """What plain `rates` prints (not the JSON): its heading names what it judges (recovery on the ideal
+    plant, not design/export-c's "balanced"), and each cell, spectral radius and note comes from the result."""
+    import enuvo_gen.sim.rates as rates_module
+
+    result = {"bracket_hz": [50.0, 200.0], "resolution": 1.01, "horizon_s": 10.0, "angles_deg": [5.0, 60.0],
+              "controllers": {
+                  "ctl_a": {"label": "a", "spectral_radius": {"1000": 0.99, "123.4": 1.25},
+                            "angles": {"5": {"status": "found", "rate_hz": 123.4, "bracket_hz": [50.0, 200.0],
+                                             "recovers_above": [[246.8, False]]},
+                                       "60": {"status": "none", "rate_hz": None, "bracket_hz": [50.0, 200.0]}}},
+                  "ctl_b": {"label": "b",
+                            "angles": {"5": {"status": "below", "rate_hz": 50.0, "bracket_hz": [50.0, 200.0]},
+                                       "60": {"status": "unconverged", "rate_hz": None, "bracket_hz": [50.0, 200.0],
+                                              "at_top": {"fell": False, "t_end_s": 10.0}}}}}}
+    monkeypatch.setattr(rates_module, "rates", lambda *a, **k: result)
+    assert main(["rates", "--max-rate", "200"]) == 0
+    out = capsys.readouterr().out
+    heading = out.splitlines()[0]
+    assert "RECOVERS on the ideal plant" in heading and "|theta| <= 0.5 deg from at least 2 s" in heading
+    assert "not the verdict 'balanced'" in heading and "50-200 Hz to 1 %" in heading
+    lines = out.splitlines()
+    assert "ctl_a | 123.4 Hz | none up to 200 Hz | 0.9900000 at 1000 Hz, 1.2500000 at 123.4 Hz" in lines
+    assert "ctl_b | <= 50 Hz | unconverged at 200 Hz | -" in lines
+    assert "  ctl_a from 5 deg: does NOT recover at 246.8 Hz above the found rate (recovery is not monotone in " \
+           "the rate)" in lines
+    assert any(ln.startswith("  ctl_b from 60 deg: at 200 Hz does not recover, but") for ln in lines)
+    assert "settle" not in out.lower().replace("settling", "")

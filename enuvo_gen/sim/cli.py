@@ -9,14 +9,14 @@ from .controllers import ControllerSpec, controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
 from .loader import Model, load_model
-from .metrics import metrics, ranges_text
+from .metrics import SETTLE_BAND, SETTLE_DWELL, metrics, ranges_text
 from .scenarios import Scenario, initial_state, scenario
 from .simulate import Run, SimOptions, Simulator
 
 if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
 
-__all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "simulate_scenario",
+__all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "RATES_HEADING", "simulate_scenario",
            "simulate_scenario_checked", "format_table",
            "CONVERGENCE_KEYS"]
 
@@ -225,6 +225,17 @@ def _rate_cell(a: dict[str, Any]) -> str:
                             f" at {a['bracket_hz'][1]:.4g} Hz")
 
 
+#: What plain ``rates`` judges, printed above its table: *recovery* of the paper-structure controllers on the
+#: ideal plant (``sim.metrics.recovered``), named so because it is not the one verdict "balanced"
+#: (``design.verdict.settled``) of ``design``, ``export-c`` and ``rates --hardware``.
+RATES_HEADING = ("Lowest control rate at which the sampled-data loop RECOVERS on the ideal plant (no sensor noise, "
+                 "no delay, no current limit): does not fall and |theta| <= {band:g} deg from at least {dwell:g} s "
+                 "before the end of {horizon:g} s (recovery, the paper's Section 6 question; not the verdict "
+                 "'balanced' of design, export-c and `rates --hardware`, which also bounds phi' and the wheel's "
+                 "drift, under the declared hardware, for 10 minutes); bisection on the rate in {lo:g}-{hi:g} Hz "
+                 "to {resolution:.0f} %, verdict checked with the plant substep halved:")
+
+
 def format_rates(result: dict) -> str:
     """The table `enuvo-gen rates` prints."""
     angles = [f"{d:g}" for d in result["angles_deg"]]
@@ -260,10 +271,9 @@ def run_rates(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
         return 0
     lo, hi = result["bracket_hz"]
-    print(f"Lowest control rate at which the sampled-data loop recovers (does not fall, |theta| <= 0.5 deg "
-          f"from at least 2 s before the end of {result['horizon_s']:g} s; bisection on the rate in "
-          f"{lo:g}-{hi:g} Hz to {100 * (result['resolution'] - 1):.0f} %, verdict checked with the plant "
-          "substep halved):")
+    print(RATES_HEADING.format(horizon=result["horizon_s"], lo=lo, hi=hi,
+                               resolution=100 * (result["resolution"] - 1), band=math.degrees(SETTLE_BAND),
+                               dwell=SETTLE_DWELL))
     print(format_rates(result))
     notes = []
     for name, entry in result["controllers"].items():
@@ -271,7 +281,7 @@ def run_rates(args: argparse.Namespace) -> int:
             if r["status"] == "unconverged" and "at_top" in r:
                 top = r["at_top"]
                 notes.append(f"  {name} from {a} deg: at {r['bracket_hz'][1]:g} Hz "
-                             + (f"falls at {top['t_end_s']:.3g} s" if top["fell"] else "does not settle")
+                             + (f"falls at {top['t_end_s']:.3g} s" if top["fell"] else "does not recover")
                              + ", but the run's numbers change with the substep halved (not a verdict)")
             bad = [f"{rate:.4g} Hz" for rate, ok in r.get("recovers_above", []) if not ok]
             if bad:

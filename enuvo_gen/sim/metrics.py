@@ -57,7 +57,9 @@ def settling_time(t: np.ndarray, theta: np.ndarray, band: float = SETTLE_BAND) -
 
 
 def recovered(run: "Run", dwell: float = SETTLE_DWELL) -> bool:
-    """Did not fall (ran to the end of its horizon) and settled at least ``dwell`` before the end."""
+    """Did not fall (ran to the end of its horizon) and entered the SETTLE_BAND for good at least ``dwell``
+    before the end: *recovery* on the ideal plant (``sweep``, plain ``rates``), not the one verdict "balanced"
+    of ``design.verdict.settled``."""
     if run.fell or run.reason == "failed":
         return False
     ts = settling_time(run.t, run.plant("theta"))

@@ -2,9 +2,12 @@ r"""`enuvo-gen rates`: the lowest control rate at which each controller's sample
 
 For every controller (the paper's three and the labelled variants) and each initial angle in
 :data:`RATE_ANGLES`: the lowest sampling rate at which the nonlinear sampled-data loop (the
-generated C's rule: forward Euler at dt, ZOH, plant by RK4 inside the hold) *recovers* — does
-not fall and settles, :func:`~enuvo_gen.sim.metrics.recovered` (|theta| <= 0.5 deg from at least
-2 s before the end of a 10 s horizon). Method: the bracket :data:`RATE_BRACKET` is checked first
+generated C's rule: forward Euler at dt, ZOH, plant by RK4 inside the hold) *recovers* on the
+ideal plant — does not fall and |theta| stays within 0.5 deg from at least 2 s before the end of a
+10 s horizon (:func:`~enuvo_gen.sim.metrics.recovered`: the paper's Section 6 question). Recovery is
+named so because it is not the one verdict *balanced* (``design.verdict.settled``: also |phi'| and the
+wheel's drift, under the declared hardware, for 10 minutes) of ``design``, ``export-c`` and
+:func:`hardware_rates` (``rates --hardware``), which is what a robot's rate is chosen by. Method: the bracket :data:`RATE_BRACKET` is checked first
 (no recovery at its top: "none up to" it; recovery at its bottom: "at or below" it), then bisection
 on log(rate) down to :data:`RATE_RESOLUTION`. Recovery need not be monotone in the rate; the
 bisection finds a boundary (the verdict just below and just above it is reported), and the rates
