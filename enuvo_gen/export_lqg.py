@@ -27,7 +27,7 @@ from .sim.noise import CHANNELS, DEFAULT_SEED
 if TYPE_CHECKING:
     from .design.hardware import Hardware
     from .design.lqg import LqgDesign
-    from .sim.loader import Model
+    from .sim.loader import EmittedModel
 
 __all__ = ["LQG_FILES", "lqg_names", "lqg_context", "hardware_context", "condition_args", "GateRow",
            "c_gate", "python_gate", "parse_stats"]
@@ -61,7 +61,7 @@ def lqg_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
             "Dc": [lit(v) for v in a["Dc"]], "E": [[lit(v) for v in row] for row in a["E"]], "u_max": lit(law.u_max)}
 
 
-def hardware_context(model: "Model", p: Sequence[float], hw: "Hardware", precision: str,
+def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", precision: str,
                      duration: float) -> dict[str, Any]:
     """The ``h`` table of main_lqg.c.jinja: the declared hardware, the plant and the verdict's bands."""
     names = list(model.config["plant_parameter_names"])
@@ -174,7 +174,7 @@ def _gate_key(folder: Path, sources: Sequence[str], cc: str, rate: float, condit
     return h.digest()
 
 
-def python_gate(model: "Model", d: "LqgDesign", p: Sequence[float],
+def python_gate(model: "EmittedModel", d: "LqgDesign", p: Sequence[float],
                 conditions: Sequence[Condition] | None = None) -> list[GateRow]:
     """No C compiler: the same conditions on enuvo-gen's Python simulator (double)."""
     from .design.lqg import python_verdicts

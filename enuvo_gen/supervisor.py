@@ -44,7 +44,7 @@ from .c_names import STATUS_CODES, c_literal_text, c_name
 if TYPE_CHECKING:
     from .design.lqg import LqgDesign
     from .design.observer import DiscreteLaw
-    from .sim.loader import Model
+    from .sim.loader import EmittedModel
 
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
            "SupervisorConfig", "SupervisorDesign", "Supervisor", "max_acceleration", "design_supervisor",
@@ -148,7 +148,7 @@ def reference_response(law: "DiscreteLaw", Ad: np.ndarray, Bd: np.ndarray, accel
     return out
 
 
-def max_acceleration(model: "Model", p: Sequence[float], law: "DiscreteLaw") -> tuple[float, float]:
+def max_acceleration(model: "EmittedModel", p: Sequence[float], law: "DiscreteLaw") -> tuple[float, float]:
     """(a_max [rad/s^2], G [A s^2/rad]) of the module doc, on the derived linearisation at the law's rate."""
     from .sim.linear import zoh
 
@@ -159,7 +159,7 @@ def max_acceleration(model: "Model", p: Sequence[float], law: "DiscreteLaw") -> 
     return CURRENT_FRACTION * law.u_max / G, G
 
 
-def design_supervisor(model: "Model", p: Sequence[float], d: "LqgDesign") -> SupervisorDesign:
+def design_supervisor(model: "EmittedModel", p: Sequence[float], d: "LqgDesign") -> SupervisorDesign:
     """The supervisor of the lqg design ``d``: a_max from the linear loop, the fall tilt from its region."""
     a_max, G = max_acceleration(model, p, d.law)
     names = list(model.config["plant_parameter_names"])
@@ -294,7 +294,7 @@ def render_supervisor(context: dict[str, Any]) -> dict[str, str]:
     return {name: render_template(template, context) for template, name in sorted(SUPERVISOR_TEMPLATES.items())}
 
 
-def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "Model", p: Sequence[float],
+def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "EmittedModel", p: Sequence[float],
                    d: "LqgDesign", precision: str) -> SupervisorDesign:
     """The export hook: design the supervisor of ``d``, add its files to ``sources`` and to the library, the
     file list and the descriptions of ``context`` (after the lqg entries are in)."""
@@ -323,7 +323,7 @@ def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "M
 
 
 
-def drive_run(model: "Model", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign, path: str) -> dict[str, float]:
+def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign, path: str) -> dict[str, float]:
     """The issue's drive (0.3 m/s for 5 s, stop, hold) of ``d`` with its declared hardware impairments on the
     Python twin, plotted to ``path`` (PNG); returns the run's figures (max tilt [deg], peak current [A],
     distance after the stop command [m], speed at the end [m/s])."""
@@ -349,7 +349,7 @@ def drive_run(model: "Model", p: Sequence[float], d: "LqgDesign", sd: Supervisor
     return figures
 
 
-def drive_evidence(model: "Model", p: Sequence[float], d: "LqgDesign",
+def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
                    sd: SupervisorDesign) -> tuple[dict[str, float], bytes]:
     """(figures, PNG bytes) of :func:`drive_run`, cached on disk by everything they depend on (the law, the
     supervisor design, the plant, the hardware, the simulating sources, matplotlib's version)."""

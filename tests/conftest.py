@@ -1,7 +1,7 @@
 """Shared fixtures: the derived (SymPy) model, the paper's parameters and the verdicts, built once.
 
 Names say which model a fixture is: ``derived_model`` is :class:`derive.model.Model` (SymPy),
-``runtime_model`` the :class:`enuvo_gen.sim.loader.Model` loaded from the shipped generated/ (CasADi).
+``runtime_model`` the :class:`enuvo_gen.sim.loader.EmittedModel` loaded from the shipped generated/ (CasADi).
 
 The suite runs in parallel (pytest-xdist, ``-n auto``; scripts/test.sh). Hooks here keep that cheap for
 every test, including new ones, without lists of names:

@@ -79,7 +79,7 @@ def test_loop_matrix_equals_the_simulators_step_linearised(runtime_model, d1k):
     spec = _spec(runtime_model, d1k)
     F, names = loop_matrix(runtime_model, spec, 1000.0)
     step = step_function(runtime_model, spec.mode, 50)
-    order = list(runtime_model.state_names)
+    order = list(runtime_model.controller_state_names)
     w0 = np.concatenate([spec.initial_state(runtime_model, np.zeros(4)), np.zeros(4)])
     conv = runtime_model.conventions
     index = {n: conv.sizes["controller_state"] + j for j, n in enumerate(conv.plant_state_names)}
@@ -131,7 +131,7 @@ def test_backstepping_structure_has_a_double_zero_for_any_gains(runtime_model):
         # Where the pair lives: the equilibria (right null vector) move only (phi_int, Gammahat), which the
         # plant does not see, and the conserved quantity (left null vector) is psi = M2(0) theta' + M0(0) phi'
         # + m g l x_1 of eq. (2): a start with psi != 0 drifts along the equilibria, not in the plant.
-        names = [(list(runtime_model.state_names) + list(runtime_model.conventions.plant_state_names))[j]
+        names = [(list(runtime_model.controller_state_names) + list(runtime_model.conventions.plant_state_names))[j]
                  for j in keep]
         drift = dict(zip(names, Vt[-1]))
         assert max(abs(drift[n]) for n in ("theta", "theta_d", "phi", "phi_d", "x_1")) < 1e-9

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 from ..errors import EnuvoError
 
 if TYPE_CHECKING:
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
 
 __all__ = ["BoundResult", "BoundError", "recoverable_tilt_bound", "static_tilt_limit"]
 
@@ -69,11 +69,11 @@ class BoundResult:
                 f"{self.refined_deg:.4f} deg; static limit {self.static_deg:.4f} deg")
 
 
-def _tilt_acceleration(model: "Model", p: Sequence[float], theta: float, u: float) -> float:
+def _tilt_acceleration(model: "EmittedModel", p: Sequence[float], theta: float, u: float) -> float:
     return float(model["plant_ode"]([theta, 0.0, 0.0, 0.0], u, list(p))[1])
 
 
-def static_tilt_limit(model: "Model", p: Sequence[float], u_max: float) -> float:
+def static_tilt_limit(model: "EmittedModel", p: Sequence[float], u_max: float) -> float:
     """Angle [rad] in (0, 90 deg) where the full current ``u_max`` just cancels the tilt acceleration at rest.
 
     Raises :class:`BoundError` when the full current overcomes gravity at every angle below 90 deg or at none.
@@ -88,7 +88,7 @@ def static_tilt_limit(model: "Model", p: Sequence[float], u_max: float) -> float
     return float(brentq(lambda th: _tilt_acceleration(model, p, th, u_max), lo, hi, xtol=1e-12))
 
 
-def _solve(model: "Model", p: Sequence[float], u_max: float, horizon: float, intervals: int, guess: float) -> float:
+def _solve(model: "EmittedModel", p: Sequence[float], u_max: float, horizon: float, intervals: int, guess: float) -> float:
     import casadi as ca
 
     from ..sim.plant import rk4_step
@@ -128,7 +128,7 @@ def _solve(model: "Model", p: Sequence[float], u_max: float, horizon: float, int
     return math.degrees(value)
 
 
-def recoverable_tilt_bound(model: "Model", p: Sequence[float], u_max: float, horizon_s: float = HORIZON_S,
+def recoverable_tilt_bound(model: "EmittedModel", p: Sequence[float], u_max: float, horizon_s: float = HORIZON_S,
                            intervals: int = INTERVALS, tol_deg: float = 0.01) -> BoundResult:
     """The largest tilt from rest [deg] that some current within ``u_max`` [A] brings upright (module docstring).
 

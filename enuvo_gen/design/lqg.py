@@ -32,7 +32,7 @@ from .verdict import WindowStats, settled, window_stats
 
 if TYPE_CHECKING:
     from ..sim.hardware_loop import HardwareLoop, HwRun
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
            "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "MAX_PLANT_STEP_S", "plant_substeps", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
@@ -76,7 +76,7 @@ class Condition:
     impulse: tuple | None = None
     duration: float = GATE_DURATION_S
 
-    def plant(self, model: "Model", p: Sequence[float]) -> tuple[float, ...]:
+    def plant(self, model: "EmittedModel", p: Sequence[float]) -> tuple[float, ...]:
         names = list(model.config["plant_parameter_names"])
         out = list(p)
         for key, factor in self.factors:
@@ -248,7 +248,7 @@ class LqgDesign:
         return None if not self.bound_deg else self.roa_deg / self.bound_deg
 
 
-def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "HardwareLoop | None" = None,
+def design_lqg(model: "EmittedModel", p: Sequence[float], hw: Hardware, loop: "HardwareLoop | None" = None,
                bound: bool = True) -> LqgDesign:
     """Search the weights, build the law, measure its region at the limit and (``bound``) the CasADi bound."""
     from ..errors import UnstableError
@@ -271,7 +271,7 @@ def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "Hardware
                      bound_deg=bound_deg, bound_note=note, loop_spectral_radius=rho)
 
 
-def _bound(model: "Model", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
+def _bound(model: "EmittedModel", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
     """The lead's CasADi optimal-control bound (design/bound.py), cached on disk; (None, why) if unavailable."""
     from . import bound as bound_module
     from .bound import BoundError, recoverable_tilt_bound

@@ -5,7 +5,7 @@ Beyond the paper (the paper tunes its gains by hand for continuous time). The ru
 
 * **LQ** (mode ``lq_est``, law :math:`u = +K z`, :math:`z = (\theta, \phi, \dot\theta, \dot\phi)`):
   exact zero-order-hold discretisation :math:`A_d = e^{A\Delta t}`, :math:`B_d = \int_0^{\Delta t}
-  e^{A\tau}d\tau\,B` of the derived linearisation (``Model.linearization``) at the rate, then the
+  e^{A\tau}d\tau\,B` of the derived linearisation (``EmittedModel.linearization``) at the rate, then the
   discrete-time Riccati equation (``scipy.linalg.solve_discrete_are``) with Bryson's rule
   :math:`Q = \mathrm{diag}(1/\theta_\max^2, 1/\dot\theta_\max^2, 1/\phi_\max^2, 1/\dot\phi_\max^2)`,
   :math:`R = 1/u_\max^2` (a state limit left unstated, ``None``, gives that state weight 0; the tilt and current limits are required) and
@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 
     from ..params import Parameters
     from ..sim.controllers import ControllerSpec
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
@@ -135,7 +135,7 @@ class Design:
         return -math.log(self.loop_spectral_radius) * self.rate
 
 
-def design_controller(model: "Model", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
+def design_controller(model: "EmittedModel", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
                       nominal: "tuple[float, ...] | None" = None, name: str = "lq_est_design") -> "ControllerSpec":
     """A :class:`~enuvo_gen.sim.controllers.ControllerSpec` of lq_est with the given gain vector."""
     from ..sim.controllers import paper_controller
@@ -147,7 +147,7 @@ def design_controller(model: "Model", params: "Parameters", gains: "list[float] 
 
 
 def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, limits: DesignLimits = DesignLimits(),
-           model: "Model | None" = None) -> "Design":
+           model: "EmittedModel | None" = None) -> "Design":
     """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
     from ..params import check_derived, check_float_build, load_parameters
     from ..sim.loader import load_model

@@ -41,7 +41,7 @@ from ..sim.linear import zoh
 from .hardware import Hardware
 
 if TYPE_CHECKING:
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
 
 __all__ = ["DiscreteLaw", "LQWeights", "PROCESS_CURRENT_SIGMA", "BIAS_WALK_SIGMA", "MIN_SENSOR_SIGMA",
            "kalman_gain", "delayed_lqr", "lqg_law", "measurement_names", "LAW_MODE"]
@@ -181,7 +181,7 @@ def _tuple(a: np.ndarray) -> tuple:
     return tuple(float(v) for v in a) if a.ndim == 1 else tuple(tuple(float(v) for v in row) for row in a)
 
 
-def lqg_law(model: "Model", p: Sequence[float], hardware: Hardware, weights: LQWeights) -> DiscreteLaw:
+def lqg_law(model: "EmittedModel", p: Sequence[float], hardware: Hardware, weights: LQWeights) -> DiscreteLaw:
     """The clamped LQ + steady-state Kalman law for ``hardware`` (module doc). Raises UnstableError when a
     Riccati equation has no stabilising solution."""
     dt = hardware.dt

@@ -21,13 +21,13 @@ if TYPE_CHECKING:
 
     from .lqr import Design
     from ..sim.controllers import ControllerSpec
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
 
 __all__ = ["controllers", "comparison_rows", "markdown_table", "plot_design", "backstepping_search",
            "LQ_EST_HARNESS", "lq_est_under_hardware", "hardware_table", "main"]
 
 
-def controllers(model: "Model", rate: float = 1000.0) -> tuple[list[tuple[str, "ControllerSpec"]], "Design"]:
+def controllers(model: "EmittedModel", rate: float = 1000.0) -> tuple[list[tuple[str, "ControllerSpec"]], "Design"]:
     """[(row label, ControllerSpec)]: the paper's three modes and the designed lq_est at ``rate``."""
     d = design(rate=rate, model=model)
     gains = list(design_controller(model, d.params).gains)
@@ -38,7 +38,7 @@ def controllers(model: "Model", rate: float = 1000.0) -> tuple[list[tuple[str, "
         [("lq_est (designed)", design_controller(model, d.params, gains))], d
 
 
-def comparison_rows(model: "Model", rate: float = 1000.0, u_limit: float = 1.0) -> list[Any]:
+def comparison_rows(model: "EmittedModel", rate: float = 1000.0, u_limit: float = 1.0) -> list[Any]:
     """One dict per controller: summary() plus the loop's spectral radius."""
     rows = []
     specs, _ = controllers(model, rate)
@@ -67,7 +67,7 @@ def markdown_table(rows: list[Any], rate: float = 1000.0) -> str:
     return "\n".join(lines)
 
 
-def plot_design(model: "Model", path: "str | Path", rate: float = 1000.0) -> None:
+def plot_design(model: "EmittedModel", path: "str | Path", rate: float = 1000.0) -> None:
     """theta, phi' and u from 5 deg: the paper's lq_est and bs_est vs the designed lq_est (with and without
     the 1 A clamp) at ``rate``; one run per controller, 10 plant substeps per period."""
     import matplotlib
@@ -111,7 +111,7 @@ def plot_design(model: "Model", path: "str | Path", rate: float = 1000.0) -> Non
     plt.close(fig)
 
 
-def backstepping_search(model: "Model", rate: float = 1000.0, starts: int = 12,
+def backstepping_search(model: "EmittedModel", rate: float = 1000.0, starts: int = 12,
                         seed: int = 0) -> tuple[float, dict[str, float]]:
     """Minimise, over (c1, c2, lambda1, gamma2 > 0; q1, q2, q3 any sign), the largest eigenvalue modulus of the
     linearised sampled loop of bs_sf other than the pair at z = 1 (Nelder-Mead from ``starts`` random points).

@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
 
     from ..sim.controllers import ControllerSpec
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
     from ..sim.simulate import Run, Simulator
 
 __all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_PHI_DRIFT", "SETTLE_WINDOW_S",
@@ -130,7 +130,7 @@ def settling_time(run: "Run", band: float = 0.02) -> float | None:
 _SIMULATORS: dict[Any, Any] = {}
 
 
-def _simulator(model: "Model", rate: float, substeps: int, u_max: float | None) -> "Simulator":
+def _simulator(model: "EmittedModel", rate: float, substeps: int, u_max: float | None) -> "Simulator":
     """One Simulator per (model, rate, substeps, u_max) per process: its compiled step functions are reused."""
     from ..sim.simulate import SimOptions, Simulator
 
@@ -141,7 +141,7 @@ def _simulator(model: "Model", rate: float, substeps: int, u_max: float | None) 
     return _SIMULATORS[key][1]
 
 
-def converged_runs(model: "Model", spec: "ControllerSpec", rate: float, angles_deg: "Sequence[float]",
+def converged_runs(model: "EmittedModel", spec: "ControllerSpec", rate: float, angles_deg: "Sequence[float]",
                    u_max: float | None = None, p_plants: "Sequence[Sequence[float]] | None" = None,
                    duration: float = DURATION_S) -> list[Any]:
     """[Verdict] per initial angle, from runs at SUBSTEPS and 2*SUBSTEPS (converged = same verdict)."""
@@ -157,7 +157,7 @@ def converged_runs(model: "Model", spec: "ControllerSpec", rate: float, angles_d
     return out
 
 
-def region_of_attraction(model: "Model", spec: "ControllerSpec", rate: float, u_max: float | None = None,
+def region_of_attraction(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_max: float | None = None,
                          grid: "Sequence[float]" = ROA_GRID_DEG) -> float:
     """Largest whole-degree angle A such that the starts tried up to A balance (converged); 0 if none.
 
@@ -181,7 +181,7 @@ def region_of_attraction(model: "Model", spec: "ControllerSpec", rate: float, u_
     return last_ok
 
 
-def robustness(model: "Model", spec: "ControllerSpec", rate: float, theta0_deg: float = 5.0,
+def robustness(model: "EmittedModel", spec: "ControllerSpec", rate: float, theta0_deg: float = 5.0,
                factors: "Mapping[str, float]" = ROBUST_FACTORS) -> tuple[int, int, list[Any]]:
     """(balanced count, total, worst description) over every +-factor combination of the named parameters."""
     names = list(model.config["plant_parameter_names"])
@@ -201,7 +201,7 @@ def robustness(model: "Model", spec: "ControllerSpec", rate: float, theta0_deg: 
     return sum(ok), len(ok), failed
 
 
-def summary(model: "Model", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:
+def summary(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:
     """The numbers an exported README and docs/design.md state for ``spec`` at ``rate``."""
     five = converged_runs(model, spec, rate, [5.0])[0]
     five_sat = converged_runs(model, spec, rate, [5.0], u_max=u_limit)[0]

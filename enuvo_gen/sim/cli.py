@@ -1,14 +1,13 @@
 """`enuvo-gen simulate` and `enuvo-gen sweep`: run, print a metrics table or JSON, write a PNG."""
 import argparse
 import json
-import math
 import sys
 from typing import TYPE_CHECKING, Any, Sequence
 
 from .controllers import ControllerSpec, controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
-from .loader import Model, load_model
+from .loader import EmittedModel, load_model
 from .metrics import metrics, ranges_text
 from .scenarios import Scenario, initial_state, scenario
 from .simulate import Run, SimOptions, Simulator
@@ -57,7 +56,7 @@ def _params(args: argparse.Namespace) -> "Parameters | None":
     return load_parameters(args.params)
 
 
-def _check_derived(model: Model, params: "Parameters | None") -> None:
+def _check_derived(model: EmittedModel, params: "Parameters | None") -> None:
     """The derived-number checks of generate, evaluated with the CasADi functions of generated/."""
     if params is None:
         return
@@ -66,7 +65,7 @@ def _check_derived(model: Model, params: "Parameters | None") -> None:
     check_derived(params, model.derived_functions())
 
 
-def _scenario_batches(model: Model, name: str, options: SimOptions, duration: float | None,
+def _scenario_batches(model: EmittedModel, name: str, options: SimOptions, duration: float | None,
                       params: "Parameters | None"
                       ) -> tuple[Scenario, Simulator, list[tuple[ControllerSpec, list]], float]:
     """The scenario, a simulator, (controller, initial states) per controller of it, and the duration."""
@@ -76,14 +75,14 @@ def _scenario_batches(model: Model, name: str, options: SimOptions, duration: fl
     return sc, Simulator(model, options), batches, sc.duration if duration is None else duration
 
 
-def simulate_scenario(model: Model, name: str, options: SimOptions = SimOptions(), duration: float | None = None,
+def simulate_scenario(model: EmittedModel, name: str, options: SimOptions = SimOptions(), duration: float | None = None,
                       params: "Parameters | None" = None) -> tuple[Scenario, list[Run]]:
     """(Scenario, [Run]) for a scenario name; every (controller, theta(0)) pair of it."""
     sc, sim, batches, duration = _scenario_batches(model, name, options, duration, params)
     return sc, [sim.run(spec, x0, duration) for spec, x0s in batches for x0 in x0s]
 
 
-def simulate_scenario_checked(model: Model, name: str, options: SimOptions = SimOptions(),
+def simulate_scenario_checked(model: EmittedModel, name: str, options: SimOptions = SimOptions(),
                               duration: float | None = None, params: "Parameters | None" = None) -> tuple:
     """(Scenario, [(Run, convergence record)]): every run of the scenario with its repetitions."""
     sc, sim, batches, duration = _scenario_batches(model, name, options, duration, params)
@@ -130,18 +129,12 @@ def _parameter_source(args: argparse.Namespace) -> str:
 
 def run_simulate(args: argparse.Namespace) -> int:
     scenario(args.scenario)  # an unknown name is refused before anything is loaded
-    # Every option is checked before any work (the parser holds each to its range; these are the combinations).
-    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        raise SimulationError(f"--duration must be a positive number of seconds, got {args.duration}")
-    if args.saturation is not None and not (args.saturation > 0 and math.isfinite(args.saturation)):
-        raise SimulationError(f"--saturation must be a positive number of amperes, got {args.saturation}")
+    # Each number is held to its range by the parser (cli.ranged), in one place; these are the combinations,
+    # checked before any work.
     if args.saturation is not None and args.continuous:
         raise SimulationError("--saturation applies to sampled-data runs; drop --continuous")
     for name in ("rtol", "atol", "sgn_width"):
-        v = getattr(args, name, None)
-        if v is not None and not (v > 0 and math.isfinite(v)):
-            raise SimulationError(f"--{name.replace('_', '-')} must be a positive number, got {v}")
-        if v is not None and not args.continuous:
+        if getattr(args, name, None) is not None and not args.continuous:
             raise SimulationError(f"--{name.replace('_', '-')} applies to continuous-time runs; add --continuous")
     _check_plot(args)
     params = _params(args)
@@ -184,8 +177,6 @@ def run_simulate(args: argparse.Namespace) -> int:
 def run_sweep(args: argparse.Namespace) -> int:
     from .sweep import sweep
 
-    if args.samples < 1:
-        raise SimulationError(f"--samples must be at least 1, got {args.samples}")
     _check_plot(args)
     params = _params(args)
     model = load_model(args.model)
@@ -250,8 +241,6 @@ def run_rates(args: argparse.Namespace) -> int:
 
     from .rates import RATE_BRACKET
 
-    if not (args.max_rate > RATE_BRACKET[0] and math.isfinite(args.max_rate)):
-        raise SimulationError(f"--max-rate must be a number of Hz above {RATE_BRACKET[0]:g}, got {args.max_rate}")
     params = _params(args)
     model = load_model(args.model)
     _check_derived(model, params)

@@ -43,7 +43,7 @@ from .errors import SimulationError
 from .plant import FALL_ANGLE, measurement
 
 if TYPE_CHECKING:
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["INTEGRATORS", "DEFAULT_RTOL", "DEFAULT_ATOL", "DEFAULT_SGN_WIDTH", "MAX_RHS_CALLS",
            "regularised_rhs", "uses_switching", "ContinuousResult", "integrate"]
@@ -64,7 +64,7 @@ def _index(names: Sequence[str], name: str) -> int:
     return list(names).index(name)
 
 
-def uses_switching(model: "Model", mode: str) -> bool:
+def uses_switching(model: "EmittedModel", mode: str) -> bool:
     """True if the emitted law's xhat rates contain the differentiator's eps_hat sgn(e) term."""
     n = model.conventions.sizes
     s = ca.SX.sym("s", n["controller_state"])
@@ -72,11 +72,11 @@ def uses_switching(model: "Model", mode: str) -> bool:
     g = ca.SX.sym("g", n["gains"])
     p = ca.SX.sym("p", n["plant_parameters"])
     _, sdot = model[f"controller_{mode}"](s, y, g, p)
-    names = model.state_names
+    names = model.controller_state_names
     return bool(ca.depends_on(sdot[_index(names, "xhat_theta")], s[_index(names, "epsilonhat_theta")]))
 
 
-def regularised_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function]:
+def regularised_rhs(model: "EmittedModel", mode: str) -> tuple[ca.Function, ca.Function]:
     r"""``f(w[14], gains, p_nom, p_plant, width) -> (wdot[14], u)`` and its Jacobian in w.
 
     :math:`w = (s, x)`; the law is the emitted ``controller_<mode>`` evaluated continuously, with
@@ -88,7 +88,7 @@ def regularised_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function
     y = ca.vertcat(*measurement(x))
     u, sdot = model[f"controller_{mode}"](s, y, gains, p_nom)
     if uses_switching(model, mode):
-        names, meas = model.state_names, list(model.config["measurement_names"])
+        names, meas = model.controller_state_names, list(model.config["measurement_names"])
         rows = []
         for j in range(s.shape[0]):
             rows.append(sdot[j])

@@ -34,7 +34,7 @@ from .plant import measurement, rk4, rk4_step
 if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
 
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["ControllerSpec", "paper_controller", "riccati_gain", "lqr_controller",
            "without_wheel_term", "controller", "CONTROLLER_NAMES", "PAPER_CONTROLLERS",
@@ -69,26 +69,26 @@ class ControllerSpec:
     nominal: tuple[float, ...]
     label: str = ""
 
-    def law(self, model: "Model") -> ca.Function:
+    def law(self, model: "EmittedModel") -> ca.Function:
         return model[f"controller_{self.mode}"]
 
-    def g0(self, model: "Model") -> float:
+    def g0(self, model: "EmittedModel") -> float:
         return model.g0(self.nominal)
 
-    def initial_state(self, model: "Model", x0: "Sequence[float] | np.ndarray") -> np.ndarray:
+    def initial_state(self, model: "EmittedModel", x0: "Sequence[float] | np.ndarray") -> np.ndarray:
         """s(0) by the rules of ``controller_config.json`` (``initial_state``), with g(0) of this
         controller's nominal model and the measurement of the plant state ``x0``."""
         conventions = model.conventions
         y0 = {name: float(x0[j]) for name, j in zip(conventions.measurement_names, conventions.y_in_x())}
         return np.array(conventions.initial_controller_state(self.g0(model), y0))
 
-    def evaluate(self, model: "Model", s: Sequence[float], y: Sequence[float]) -> tuple[float, np.ndarray]:
+    def evaluate(self, model: "EmittedModel", s: Sequence[float], y: Sequence[float]) -> tuple[float, np.ndarray]:
         """(u, sdot) of the continuous-time law at controller state ``s`` and measurement ``y``."""
         u, sdot = self.law(model)(s, y, list(self.gains), list(self.nominal))
         return float(u), np.asarray(sdot, dtype=float).ravel()
 
 
-def paper_controller(model: "Model", mode: str, params: "Parameters | None" = None) -> ControllerSpec:
+def paper_controller(model: "EmittedModel", mode: str, params: "Parameters | None" = None) -> ControllerSpec:
     """The paper's controller ``mode`` with the paper's gains.
 
     Without ``params`` the gains and nominal plant come from ``controller_config.json``; with a
@@ -106,7 +106,7 @@ def paper_controller(model: "Model", mode: str, params: "Parameters | None" = No
                           model.conventions.mode(mode).label)
 
 
-def riccati_gain(model: "Model", p: Sequence[float], Q: Sequence[float] = RICCATI_Q,
+def riccati_gain(model: "EmittedModel", p: Sequence[float], Q: Sequence[float] = RICCATI_Q,
                  R: float = RICCATI_R) -> tuple[float, ...]:
     r"""K (order z = (theta, phi, theta', phi'), law u = +K z) from the continuous Riccati equation.
 
@@ -125,7 +125,7 @@ def riccati_gain(model: "Model", p: Sequence[float], Q: Sequence[float] = RICCAT
     return tuple(float(v) for v in Kx.ravel()[order])
 
 
-def lqr_controller(model: "Model", params: "Parameters | None" = None) -> ControllerSpec:
+def lqr_controller(model: "EmittedModel", params: "Parameters | None" = None) -> ControllerSpec:
     """[beyond the paper] lq_est with K from :func:`riccati_gain` at the nominal model."""
     base = paper_controller(model, "lq_est", params)
     gains = list(base.gains)
@@ -143,7 +143,7 @@ def without_wheel_term(spec: ControllerSpec) -> ControllerSpec:
     return replace(spec, name=name, gains=tuple(gains), label=_LABELS.get(name, name))
 
 
-def controller(model: "Model", name: str, params: "Parameters | None" = None) -> ControllerSpec:
+def controller(model: "EmittedModel", name: str, params: "Parameters | None" = None) -> ControllerSpec:
     """Any controller of :data:`CONTROLLER_NAMES` by name."""
     if name in PAPER_CONTROLLERS:
         return paper_controller(model, name, params)
@@ -154,20 +154,20 @@ def controller(model: "Model", name: str, params: "Parameters | None" = None) ->
     raise SimulationError(f"unknown controller {name!r}; known: {', '.join(CONTROLLER_NAMES)}")
 
 
-def loop_symbols(model: "Model", kind: Any = ca.SX) -> tuple[Any, Any, Any, Any]:
+def loop_symbols(model: "EmittedModel", kind: Any = ca.SX) -> tuple[Any, Any, Any, Any]:
     """Symbols ``w`` (closed-loop state (s, x)), ``gains``, ``p_nom``, ``p_plant`` sized by the model's conventions."""
     n = model.conventions.sizes
     return (kind.sym("w", model.conventions.loop_state_size), kind.sym("gains", n["gains"]),
             kind.sym("p_nom", n["plant_parameters"]), kind.sym("p_plant", n["plant_parameters"]))
 
 
-def split_loop_state(model: "Model", w: Any) -> tuple[Any, Any]:
+def split_loop_state(model: "EmittedModel", w: Any) -> tuple[Any, Any]:
     """(s, x) of the closed-loop state w = (s, x)."""
     n_s = model.conventions.sizes["controller_state"]
     return w[:n_s], w[n_s:]
 
 
-def step_function(model: "Model", mode: str, substeps: int) -> ca.Function:
+def step_function(model: "EmittedModel", mode: str, substeps: int) -> ca.Function:
     r"""One sampling interval as a CasADi SX function (the sampled-data rule of the generated C).
 
     ``step(w[14], gains[14], p_nom[11], p_plant[11], dt, u_max) -> (w_next[14], u)`` with
@@ -187,7 +187,7 @@ def step_function(model: "Model", mode: str, substeps: int) -> ca.Function:
                        ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"])
 
 
-def joint_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function]:
+def joint_rhs(model: "EmittedModel", mode: str) -> tuple[ca.Function, ca.Function]:
     r"""Continuous-time closed loop :math:`\dot w = (\dot s, f(x, u))` as an SX function with Jacobian.
 
     ``rhs(w[14], gains, p_nom, p_plant) -> (wdot[14], u)``, ``jac(w, gains, p_nom, p_plant) -> J``.
@@ -201,7 +201,7 @@ def joint_rhs(model: "Model", mode: str) -> tuple[ca.Function, ca.Function]:
     return rhs, jac
 
 
-def continuous_step_function(model: "Model", mode: str, h: float, n_inner: int) -> ca.Function:
+def continuous_step_function(model: "EmittedModel", mode: str, h: float, n_inner: int) -> ca.Function:
     r"""``n_inner`` RK4 steps of size ``h`` of the joint continuous-time closed loop.
 
     ``macro(w[14], gains, p_nom, p_plant) -> (w_next[14], u)``, ``u`` the law at ``w``. The law is

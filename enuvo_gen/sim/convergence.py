@@ -25,7 +25,7 @@ from .metrics import max_abs_u, recovered, settling_time
 
 if TYPE_CHECKING:
     from .controllers import ControllerSpec
-    from .loader import Model
+    from .loader import EmittedModel
     from .simulate import Run, SimOptions, Simulator
 
 __all__ = ["REL_TOL", "TIGHTEN", "FULL", "VERDICT", "refinements", "compare", "check", "checked_batch",
@@ -40,7 +40,7 @@ FULL = ("settling_time", "max_abs_u", "fall_time")
 VERDICT = ("settling_time",)
 
 
-def refinements(model: "Model", spec: "ControllerSpec", options: "SimOptions") -> list[tuple[str, "SimOptions"]]:
+def refinements(model: "EmittedModel", spec: "ControllerSpec", options: "SimOptions") -> list[tuple[str, "SimOptions"]]:
     """(label, SimOptions) of each repetition a run of ``spec`` under ``options`` must survive."""
     if options.continuous:
         if options.integrator == "rk4":

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from enuvo_gen.design.hardware import Hardware
     from enuvo_gen.design.observer import DiscreteLaw
 
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["Impairments", "HwRun", "HardwareLoop", "CHUNK", "impairments"]
 
@@ -83,7 +83,7 @@ class HwRun:
 class HardwareLoop:
     """Simulates DiscreteLaws on the model's ``plant_ode`` with :class:`Impairments`."""
 
-    def __init__(self, model: "Model", backend: str = "auto", cache_dir: str | None = None) -> None:
+    def __init__(self, model: "EmittedModel", backend: str = "auto", cache_dir: str | None = None) -> None:
         self.model = model
         self.backend = ("compiled" if find_compiler() else "vm") if backend == "auto" else backend
         self.cache_dir = cache_dir

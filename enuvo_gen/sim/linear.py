@@ -11,7 +11,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from .controllers import ControllerSpec
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["zoh", "loop_matrix", "spectral_radius"]
 
@@ -30,7 +30,7 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
 _JACOBIANS: dict[Any, Any] = {}
 
 
-def _law_jacobians(model: "Model", mode: str) -> Any:
+def _law_jacobians(model: "EmittedModel", mode: str) -> Any:
     """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once."""
     import casadi as ca
 
@@ -46,7 +46,7 @@ def _law_jacobians(model: "Model", mode: str) -> Any:
     return _JACOBIANS[key][1]
 
 
-def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
+def loop_matrix(model: "EmittedModel", spec: "ControllerSpec", rate: float,
                 p_plant: "tuple[float, ...] | None" = None) -> tuple[np.ndarray, list[str]]:
     r"""The full linearised sampled-data loop of ``spec`` at the upright, one period per step.
 
@@ -75,7 +75,7 @@ def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
     F = np.block([[Ad + Bd @ Duy @ C, Bd @ Dus],
                   [dt * Dsy @ C, np.eye(ns) + dt * Dss]])
     keep = [j for j in range(nx + ns) if j < nx or np.any(Dss[j - nx] != 0.0) or np.any(Dsy[j - nx] != 0.0)]
-    names = list(conv.plant_state_names) + list(model.state_names)
+    names = list(conv.plant_state_names) + list(model.controller_state_names)
     return F[np.ix_(keep, keep)], [names[j] for j in keep]
 
 

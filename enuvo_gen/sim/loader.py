@@ -28,7 +28,7 @@ from .errors import SimulationError
 if TYPE_CHECKING:
     from enuvo_gen.params import DerivedFunctions
 
-__all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "MAX_MODEL_FILE_BYTES", "Model", "load_model",
+__all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "MAX_MODEL_FILE_BYTES", "EmittedModel", "load_model",
            "default_model_dir"]
 
 #: The CasADi functions the runtime uses, by file stem (``<dir>/casadi/<name>.casadi``).
@@ -50,8 +50,11 @@ def default_model_dir() -> Path:
 
 
 @dataclass(frozen=True)
-class Model:
+class EmittedModel:
     """The emitted model: CasADi functions by name and the parsed controller configuration.
+
+    The runtime's view of what ``generate`` wrote (NumPy/CasADi, no SymPy); the symbolic model it was
+    emitted from is :class:`derive.model.Model`.
 
     ``config`` is ``controller_config.json`` as written by ``enuvo-gen generate``: plant parameter
     names/values, ``g0``, ``gain_names``, ``controller_state_names``, ``initial_state``,
@@ -83,7 +86,7 @@ class Model:
         return tuple(self.config["gain_names"])
 
     @property
-    def state_names(self) -> tuple[str, ...]:
+    def controller_state_names(self) -> tuple[str, ...]:
         return tuple(self.config["controller_state_names"])
 
     def gains(self, mode: str) -> tuple[float, ...]:
@@ -183,7 +186,7 @@ def _check_config(path: Path, config: dict[str, Any]) -> None:
         raise SimulationError(f"{path}: plant_parameters: non-finite value")
 
 
-def load_model(model_dir: str | Path | None = None) -> Model:
+def load_model(model_dir: str | Path | None = None) -> EmittedModel:
     """Load the functions and configuration from ``model_dir`` (default: the shipped model, :func:`default_model_dir`).
 
     Raises :class:`SimulationError` naming the missing or unreadable file.
@@ -216,4 +219,4 @@ def load_model(model_dir: str | Path | None = None) -> Model:
         if isinstance(exc, SimulationError):
             raise
         raise SimulationError(f"{cfg_path}: malformed ({type(exc).__name__}: {exc})") from None
-    return Model(directory=directory, functions=functions, config=config)
+    return EmittedModel(directory=directory, functions=functions, config=config)

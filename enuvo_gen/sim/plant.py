@@ -12,7 +12,7 @@ import numpy as np
 from enuvo_gen.conventions import packaged_conventions
 
 if TYPE_CHECKING:
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["rk4_step", "rk4", "measurement", "open_loop", "FALL_ANGLE"]
 
@@ -52,7 +52,7 @@ def measurement(x: Sequence[Any]) -> list[Any]:
     return [x[j] for j in _Y_IN_X]
 
 
-def open_loop(model: "Model", x0: Sequence[float], duration: float, p: Sequence[float], u: float = 0.0,
+def open_loop(model: "EmittedModel", x0: Sequence[float], duration: float, p: Sequence[float], u: float = 0.0,
               rtol: float = 1e-10, atol: float = 1e-12, t_eval: Sequence[float] | None = None) -> Any:
     """Integrate the plant alone with constant input ``u`` by scipy ``solve_ivp`` (DOP853).
 

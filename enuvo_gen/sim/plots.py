@@ -18,7 +18,7 @@ from .plant import FALL_ANGLE
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from .loader import Model
+    from .loader import EmittedModel
     from .scenarios import Scenario
     from .simulate import Run
 
@@ -66,7 +66,7 @@ def _pyplot() -> Any:
     return plt
 
 
-def _true_g_Gamma(model: "Model", run: "Run") -> tuple[np.ndarray, np.ndarray]:
+def _true_g_Gamma(model: "EmittedModel", run: "Run") -> tuple[np.ndarray, np.ndarray]:
     f = model["reduced"]
     g, _, Gamma = f.map(len(run.t))(run.plant("theta"), run.plant("theta_d"), list(run.p_plant))
     return np.asarray(g, dtype=float).ravel(), np.asarray(Gamma, dtype=float).ravel()
@@ -123,7 +123,7 @@ def _to_fall(run: "Run", v: np.ndarray, held: bool = False) -> np.ndarray:
     return np.concatenate([v[:-1], [last]])
 
 
-def _curves(model: "Model", run: "Run", name: str) -> list[tuple[np.ndarray, dict[str, Any]]]:
+def _curves(model: "EmittedModel", run: "Run", name: str) -> list[tuple[np.ndarray, dict[str, Any]]]:
     """[(values, style)] of panel ``name`` for one run on :func:`_times`: every sample while up, and the
     fall where it happened."""
     if name in _PANELS:
@@ -180,7 +180,7 @@ def _tick_text(value: float, _pos: Any = None) -> str:
 _UNITS = {"g": r"g, $\hat g$ [A s$^2$/rad]", "Gamma": r"$\Gamma$, $\hat\Gamma$ [rad/s$^2$]"}
 
 
-def plot_scenario(model: "Model", scenario: "Scenario", runs: "Sequence[Run]", path: "str | Path", subtitle: str = "",
+def plot_scenario(model: "EmittedModel", scenario: "Scenario", runs: "Sequence[Run]", path: "str | Path", subtitle: str = "",
                   converged: "Sequence[bool] | None" = None, parameters: str = "") -> None:
     """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4), then
     the current u.

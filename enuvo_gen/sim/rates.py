@@ -41,7 +41,7 @@ from .simulate import SimOptions, Simulator
 if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
 
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["RATE_ANGLES", "RATE_BRACKET", "RATE_RESOLUTION", "RATE_HORIZON", "LINEAR_CONTROLLERS",
            "spectral_radius", "lowest_rate", "rates", "HARDWARE_RATE_RESOLUTION", "hardware_rates",
@@ -59,7 +59,7 @@ RATE_HORIZON = 10.0
 LINEAR_CONTROLLERS = ("lq_est", "lq_est_riccati")
 
 
-def spectral_radius(model: "Model", spec: ControllerSpec, rate: float) -> float:
+def spectral_radius(model: "EmittedModel", spec: ControllerSpec, rate: float) -> float:
     """max |eigenvalue| of the linearised sampled-data loop (:func:`~enuvo_gen.sim.linear.loop_matrix`)."""
     return linear.spectral_radius(loop_matrix(model, spec, rate)[0])
 
@@ -126,7 +126,7 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
             "at_rate": _describe(run_hi), "below_rate": _describe(run_lo), "recovers_above": above}
 
 
-def rates(model: "Model", params: "Parameters | None" = None, names: tuple[str, ...] = CONTROLLER_NAMES,
+def rates(model: "EmittedModel", params: "Parameters | None" = None, names: tuple[str, ...] = CONTROLLER_NAMES,
           angles: tuple[float, ...] = RATE_ANGLES, bracket: tuple[float, float] = RATE_BRACKET,
           progress: bool = True, options: SimOptions = SimOptions()) -> dict:
     """Per controller: the lowest rate for each angle, and the spectral radius for linear ones."""
@@ -157,7 +157,7 @@ def rates(model: "Model", params: "Parameters | None" = None, names: tuple[str, 
 HARDWARE_RATE_RESOLUTION = 1.1
 
 
-def hardware_rates(model: "Model", params: "Parameters", low: float = 10.0, high: float | None = None,
+def hardware_rates(model: "EmittedModel", params: "Parameters", low: float = 10.0, high: float | None = None,
                    resolution: float = HARDWARE_RATE_RESOLUTION) -> dict:
     """The lowest control rate at which the hardware-aware design (``design --mode lqg`` at that rate: weights
     searched, Kalman filter and LQ redone) holds every 10-minute gate condition on the declared hardware.

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 if TYPE_CHECKING:
     from .controllers import ControllerSpec
-    from .loader import Model
+    from .loader import EmittedModel
 
 _CONVENTIONS = packaged_conventions()
 _THETA = _CONVENTIONS.plant_state_names.index("theta")
@@ -151,7 +151,7 @@ def _truncate(t: np.ndarray, x: np.ndarray, s: np.ndarray, u: np.ndarray
 class Simulator:
     """Simulates controllers (:class:`~enuvo_gen.sim.controllers.ControllerSpec`) on the model."""
 
-    def __init__(self, model: "Model", options: SimOptions = SimOptions()) -> None:
+    def __init__(self, model: "EmittedModel", options: SimOptions = SimOptions()) -> None:
         self.model = model
         self.options = options
         self._steps: dict[Any, Any] = {}

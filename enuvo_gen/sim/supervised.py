@@ -20,7 +20,7 @@ from .noise import GYRO, TILT, normals
 from .plant import FALL_ANGLE, rk4
 
 if TYPE_CHECKING:
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["SupervisedController", "SupervisedRun", "run_supervised", "period_function", "drive_schedule",
            "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive"]
@@ -65,7 +65,7 @@ def drive_schedule(wheel_radius: float) -> tuple[tuple[float, float], ...]:
 _PERIODS: dict = {}
 
 
-def period_function(model: "Model", dt: float, substeps: int) -> ca.Function:
+def period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Function:
     """(x, u, p) -> x after one period of RK4 with u held (cached per dt and substeps)."""
     key = (id(model), dt, substeps)
     if key not in _PERIODS:
@@ -75,7 +75,7 @@ def period_function(model: "Model", dt: float, substeps: int) -> ca.Function:
     return _PERIODS[key]
 
 
-def run_supervised(model: "Model", controller: SupervisedController, rate: float, delay: int, gyro: bool,
+def run_supervised(model: "EmittedModel", controller: SupervisedController, rate: float, delay: int, gyro: bool,
                    p: Sequence[float], imp: Impairments, schedule: Sequence[tuple[float, float]], duration: float,
                    x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), substeps: int = 2,
                    dt_of: Any = None) -> SupervisedRun:

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
 
     from .controllers import ControllerSpec
-    from .loader import Model
+    from .loader import EmittedModel
     from .simulate import Simulator
 
 __all__ = ["ROA_ANGLES", "ROBUST_KEYS", "recovered", "region_of_attraction", "robustness", "sweep"]
@@ -61,7 +61,7 @@ def region_of_attraction(sim: "Simulator", specs: "Sequence[ControllerSpec]", du
     return out
 
 
-def robustness(sim: "Simulator", model: "Model", specs: "Sequence[ControllerSpec]", samples: int = 200,
+def robustness(sim: "Simulator", model: "EmittedModel", specs: "Sequence[ControllerSpec]", samples: int = 200,
                seed: int = 1, spread: float = 0.2, theta0_deg: float = 5.0, duration: float = 10.0,
                progress: bool = True) -> dict[str, Any]:
     """Monte-Carlo: m, l, J_p of the plant each scaled by U(1 - spread, 1 + spread) (seeded),
@@ -95,7 +95,7 @@ def robustness(sim: "Simulator", model: "Model", specs: "Sequence[ControllerSpec
     return result
 
 
-def sweep(sim: "Simulator", model: "Model", params: "Parameters | None" = None,
+def sweep(sim: "Simulator", model: "EmittedModel", params: "Parameters | None" = None,
           names: "Sequence[str]" = CONTROLLER_NAMES, samples: int = 200, seed: int = 1,
           progress: bool = True) -> dict[str, Any]:
     """Both studies for the controllers ``names`` (paper's and labelled variants)."""
