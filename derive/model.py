@@ -18,6 +18,7 @@ from .controller import (CONTROLLER_STATE, GAIN_GROUPS, GAINS, GAINS_SIGNED_BY_G
                          MEASUREMENT, MODE_ENUM, MODE_TABLE, MODES, ControllerLaw, InitialRule, Mode)
 from .lagrangian import Energies, MotionEquations
 from .linearization import Linearization, PlantODE
+from .parameters import parameter_table
 from .reduced import ReducedForm, WheelGain
 from .symbols import PLANT_PARAMETERS, STATE, to_plain, u
 
@@ -86,6 +87,14 @@ class Model:
     mode_enum: tuple[str, ...]
     controller_u: Mapping[str, sp.Expr]                # mode -> u
     controller_rate: Mapping[str, sp.ImmutableMatrix]  # mode -> s' (10x1)
+
+    @staticmethod
+    def parameter_table() -> dict:
+        """derive's parameter table (:mod:`derive.parameters`) as plain data in this model's gain order: what
+        ``controller_config.json``'s ``parameter_table`` holds. Needs no derivation (``Model.parameter_table()``
+        reads a file before the model is built)."""
+        file_gains = [s.name for s in GAINS if s not in GAIN_GROUPS["lq"]]
+        return parameter_table(file_gains, [mode.gain_set for mode in MODE_TABLE])
 
     def symbol(self, name: str) -> sp.Symbol:
         """The model's Symbol called ``name`` (a parameter, state, controller state or gain)."""

@@ -3,6 +3,8 @@ from typing import Any
 
 import sympy as sp
 
+from .parameters import PLANT_TABLE
+
 __all__ = [
     "t", "m", "M", "J_p", "J_t", "J_m", "l", "r_t", "c", "i", "a", "g",
     "PLANT_PARAMETERS", "theta_t", "phi_t",
@@ -15,21 +17,14 @@ __all__ = [
 # the model does not import sympy.physics (a quarter of a second per command).
 t = sp.Symbol("t")
 
-# Plant parameters of Section 2 (plus gravity g, which the paper uses in M4 but does not list).
-m = sp.Symbol("m", positive=True)        # mass of the body [kg]
-M = sp.Symbol("M", positive=True)        # mass of the cart/wheel [kg]
-J_p = sp.Symbol("J_p", positive=True)    # body inertia about its centre of gravity [kg m^2]
-J_t = sp.Symbol("J_t", positive=True)    # wheel inertia about the axle [kg m^2]
-J_m = sp.Symbol("J_m", positive=True)    # motor rotor inertia [kg m^2]
-l = sp.Symbol("l", positive=True)        # axle to body centre of gravity [m]
-r_t = sp.Symbol("r_t", positive=True)    # wheel radius [m]
-c = sp.Symbol("c", nonnegative=True)     # axle friction [N m s/rad]
-i = sp.Symbol("i", positive=True)        # gear reduction ratio [-]
-a = sp.Symbol("a", positive=True)        # torque gain referred to the wheel [N m/A]
-g = sp.Symbol("g", positive=True)        # gravity [m/s^2]
+# Plant parameters of Section 2, made from the parameter table (derive/parameters.py: units, ranges and
+# meanings): a "positive" entry is a positive Symbol, a "nonnegative" one (the friction c) nonnegative.
+_PLANT = {e.key: sp.Symbol(e.key, **{e.range: True}) for e in PLANT_TABLE}
+m, M, J_p, J_t, J_m, l, r_t = (_PLANT[k] for k in ("m", "M", "J_p", "J_t", "J_m", "l", "r_t"))
+c, i, a, g = (_PLANT[k] for k in ("c", "i", "a", "g"))
 
-#: The order of the plant parameter vector ``p`` everywhere (CasADi inputs, C arrays).
-PLANT_PARAMETERS = (m, M, J_p, J_t, J_m, l, r_t, c, i, a, g)
+#: The order of the plant parameter vector ``p`` everywhere (CasADi inputs, C arrays): the table's.
+PLANT_PARAMETERS = tuple(_PLANT.values())
 
 # Generalised coordinates as functions of time (for the derivation only).
 theta_t = sp.Function("theta")(t)   # body angle from the vertical [rad]

@@ -19,8 +19,8 @@ from typing import Any, Mapping, Sequence
 
 from .resources import packaged_model_dir
 
-__all__ = ["Conventions", "ModeEntry", "InitialRuleEntry", "packaged_conventions", "read_conventions",
-           "signed_gains"]
+__all__ = ["Conventions", "ModeEntry", "InitialRuleEntry", "ParameterRow", "ParameterTable", "packaged_conventions",
+           "read_conventions", "signed_gains"]
 
 
 def signed_gains(gain_names: Sequence[str], gains: Sequence[float], g0: float,
@@ -89,6 +89,66 @@ class InitialRuleEntry:
         return cls(str(kind), float(entry.get("value", 0.0)), str(entry.get("measurement", "")))
 
 
+#: How each range of the parameter table reads in a comment or a listing.
+_RANGE_TEXT = {"positive": "> 0", "nonnegative": ">= 0", "any": "any sign"}
+
+
+@dataclass(frozen=True)
+class ParameterRow:
+    """One entry of derive's parameter table (:class:`derive.parameters.ParameterEntry`) as
+    ``controller_config.json``'s ``parameter_table`` carries it."""
+
+    key: str
+    unit: str
+    range: str
+    meaning: str
+
+    @classmethod
+    def from_config(cls, entry: Mapping[str, Any]) -> "ParameterRow":
+        row = cls(str(entry["key"]), str(entry["unit"]), str(entry["range"]), str(entry["meaning"]))
+        if row.range not in _RANGE_TEXT:
+            raise ValueError(f"parameter_table: {row.key}: unknown range {row.range!r}")
+        return row
+
+    @property
+    def range_text(self) -> str:
+        """The range as a comment states it (``> 0``)."""
+        return _RANGE_TEXT[self.range]
+
+    def problem(self, value: float) -> str | None:
+        """Why ``value`` is outside the range, or None."""
+        if self.range == "positive" and not value > 0:
+            return f"must be positive, got {value!r}"
+        if self.range == "nonnegative" and not value >= 0:
+            return f"must be zero or positive, got {value!r}"
+        return None
+
+
+@dataclass(frozen=True)
+class ParameterTable:
+    """The numbers a parameter file holds (derive/parameters.py): ``plant`` in the order of the plant vector,
+    ``controller`` in the order of the gain vector (one table per gain set of ``gain_sets``, the modes' sets in
+    the paper's order), ``lq`` the list K. Read by :mod:`enuvo_gen.params` (the file's keys, units, ranges),
+    ``params --template``, the TOML writer and the C comments."""
+
+    plant: tuple[ParameterRow, ...]
+    controller: tuple[ParameterRow, ...]
+    lq: ParameterRow
+    gain_sets: tuple[str, ...]
+
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any]) -> "ParameterTable":
+        """The table of ``controller_config.json``'s ``parameter_table`` (or of
+        :meth:`derive.model.Model.parameter_table`, the same plain data)."""
+        return cls(plant=tuple(ParameterRow.from_config(e) for e in table["plant"]),
+                   controller=tuple(ParameterRow.from_config(e) for e in table["controller"]),
+                   lq=ParameterRow.from_config(table["lq"]), gain_sets=tuple(table["gain_sets"]))
+
+    def units(self) -> dict[str, str]:
+        """{key: unit} of the plant parameters and the gains."""
+        return {row.key: row.unit for row in self.plant + self.controller}
+
+
 @dataclass(frozen=True)
 class Conventions:
     """The parameter-independent part of ``controller_config.json``.
@@ -111,6 +171,7 @@ class Conventions:
     mode_entries: Mapping[str, ModeEntry]
     initial_rules: Mapping[str, InitialRuleEntry]
     sizes: Mapping[str, int]
+    parameter_table: ParameterTable
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> "Conventions":
@@ -134,6 +195,7 @@ class Conventions:
             mode_entries={m: ModeEntry.from_config(m, entry) for m, entry in config["modes"].items()},
             initial_rules=rules,
             sizes=dict(config["sizes"]),
+            parameter_table=ParameterTable.from_config(config["parameter_table"]),
         )
 
     @property

@@ -14,7 +14,8 @@ from derive.model import Model, build_model
 
 from .cache import SymbolicCache, cached
 from .errors import ParameterError
-from .params import GAIN_KEYS, PLANT_KEYS, DerivedFunctions, Parameters, check_derived, load_parameters
+from .conventions import ParameterTable
+from .params import DerivedFunctions, Parameters, check_derived, load_parameters
 
 __all__ = ["load_checked", "derived_functions", "model_numbers", "NUMBER_KEYS"]
 
@@ -25,26 +26,16 @@ NUMBER_KEYS = ("M0_0", "M1", "M2_0", "A_0", "B_0", "C_theta_0", "g_0", "delta", 
                "eigenvalues", "controllable", "lq_closed_loop_eigenvalues", "parameters")
 
 
-def _check_orders_agree(model: Model) -> None:
-    """The parameter file's key order is the model's vector order (params.py vs derive/symbols.py)."""
-    file_plant = [k for k, _, _ in PLANT_KEYS]
-    if file_plant != [s.name for s in model.parameters]:
-        raise AssertionError(f"params.PLANT_KEYS {file_plant} and the model's parameters disagree")
-    file_gains = [k for k, _, _ in GAIN_KEYS] + [s.name for s in model.gain_groups["lq"]]
-    if file_gains != [s.name for s in model.gains]:
-        raise AssertionError(f"params.GAIN_KEYS + K {file_gains} and the model's gains disagree")
-
-
 def load_checked(params_path: "str | Path | None",
                  cache: SymbolicCache | None = None) -> tuple[Model, Parameters]:
     """Validated parameters plus the derived model; also checks the derived numbers (ParameterError).
 
-    The file's own checks (:func:`~enuvo_gen.params.load_parameters`) run before the derivation is built.
+    The file's own checks (:func:`~enuvo_gen.params.load_parameters`) run before the derivation is built, with
+    derive's parameter table (the model's own keys and order, even before generated/ is regenerated).
     ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model from (default: derive).
     """
-    params = load_parameters(params_path)
+    params = load_parameters(params_path, ParameterTable.from_config(Model.parameter_table()))
     model = cached(cache, "model", build_model)
-    _check_orders_agree(model)
     check_derived(params, derived_functions(model))
     return model, params
 

@@ -9,30 +9,14 @@ from typing import Any, NoReturn
 from pathlib import Path
 
 from .c_names import FLOAT
-from .conventions import packaged_conventions
+from .conventions import ParameterRow, ParameterTable, packaged_conventions
 from .errors import ParameterError
 
-__all__ = ["PLANT_KEYS", "GAIN_KEYS", "GAIN_SETS", "K_UNIT", "FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES",
-           "Parameters", "DerivedFunctions", "load_parameters", "default_parameter_file", "check_mass_matrix",
-           "check_derived", "check_float_build"]
+__all__ = ["FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES", "Parameters", "DerivedFunctions", "load_parameters",
+           "default_parameter_file", "check_mass_matrix", "check_derived", "check_float_build"]
 
-# (key, unit, rule): rule "positive" or "nonnegative". Order = the plant vector p everywhere.
-PLANT_KEYS = (
-    ("m", "kg", "positive"), ("M", "kg", "positive"), ("J_p", "kg m^2", "positive"),
-    ("J_t", "kg m^2", "positive"), ("J_m", "kg m^2", "positive"), ("l", "m", "positive"),
-    ("r_t", "m", "positive"), ("c", "N m s/rad", "nonnegative"), ("i", "1", "positive"),
-    ("a", "N m/A", "positive"), ("g", "m/s^2", "positive"),
-)
-# Order = the controller gain vector (the LQ K follows as K_1..K_4).
-GAIN_KEYS = (
-    ("c_1", "1/s", "positive"), ("c_2", "1/s", "positive"), ("lambda_1", "1/s^2", "positive"),
-    ("gamma_2", "1", "positive"), ("gamma_3", "1", "positive"), ("q_1", "A/rad", "positive"),
-    ("q_2", "A s/rad", "positive"), ("q_3", "A/(rad s)", "positive"), ("k", "1/s", "positive"),
-    ("gamma", "1/s^2", "positive"),
-)
-GAIN_SETS = ("state_feedback", "output_feedback")
-#: Unit of [lq].K, z = (theta, phi, theta', phi').
-K_UNIT = "A/rad, A/rad, A s/rad, A s/rad"
+# The keys, their order, units and ranges are derive's parameter table (derive/parameters.py), read from
+# controller_config.json (Conventions.parameter_table): nothing here retypes them.
 _SECTIONS = {"plant", "controller", "lq", "design", "hardware"}
 #: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
 #: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
@@ -49,22 +33,24 @@ def default_parameter_file() -> Path:
 
 @dataclass(frozen=True)
 class Parameters:
-    """A validated parameter file. Dicts keep the documented key order."""
+    """A validated parameter file. Dicts keep the table's key order; ``table`` is the parameter table it was
+    read with (units, ranges: what a writer of the same schema needs)."""
 
     path: str
     sha256: str
     plant: dict
     gains: dict          # gain set name -> {key: value}
     K: tuple
+    table: ParameterTable
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
     hardware: Any = None         # [hardware] as an enuvo_gen.design.hardware.Hardware (absent: its defaults)
 
     def plant_vector(self) -> tuple[float, ...]:
-        return tuple(self.plant[k] for k, _, _ in PLANT_KEYS)
+        return tuple(self.plant[row.key] for row in self.table.plant)
 
     def gain_vector(self, gain_set: str) -> tuple[float, ...]:
         """Gains in controller order, followed by K_1..K_4."""
-        return tuple(self.gains[gain_set][k] for k, _, _ in GAIN_KEYS) + tuple(self.K)
+        return tuple(self.gains[gain_set][row.key] for row in self.table.controller) + tuple(self.K)
 
 
 def _fail(path: Any, key: str, problem: str) -> NoReturn:
@@ -151,13 +137,6 @@ def _entry_value(path: Any, key: str, raw: Any, unit: str | None) -> Any:
     return raw["value"]
 
 
-def _check_rule(path: Any, key: str, value: float, rule: str) -> None:
-    if rule == "positive" and value <= 0:
-        _fail(path, key, f"must be positive, got {value!r}")
-    if rule == "nonnegative" and value < 0:
-        _fail(path, key, f"must be zero or positive, got {value!r}")
-
-
 def _table(path: Any, data: dict[str, Any], name: str, shown: str | None = None) -> Any:
     shown = shown or name
     if name not in data:
@@ -167,28 +146,35 @@ def _table(path: Any, data: dict[str, Any], name: str, shown: str | None = None)
     return data[name]
 
 
-def _read_keys(path: Any, table: Any, prefix: str, spec: Sequence[tuple[str, str, str]]) -> dict[str, float]:
-    known = [k for k, _, _ in spec]
+def _read_keys(path: Any, table: Any, prefix: str, rows: Sequence[ParameterRow]) -> dict[str, float]:
+    known = [row.key for row in rows]
     for key in table:
         if key not in known:
             _fail(path, f"{prefix}.{key}", "unknown key" + _suggest(key, known))
     out = {}
-    for key, unit, rule in spec:
-        if key not in table:
-            _fail(path, f"{prefix}.{key}", "missing key")
-        value = _number(path, f"{prefix}.{key}", table[key], unit)
-        _check_rule(path, f"{prefix}.{key}", value, rule)
-        out[key] = value
+    for row in rows:
+        name = f"{prefix}.{row.key}"
+        if row.key not in table:
+            _fail(path, name, "missing key")
+        value = _number(path, name, table[row.key], row.unit)
+        problem = row.problem(value)
+        if problem:
+            _fail(path, name, problem)
+        out[row.key] = value
     return out
 
 
-def load_parameters(path: "str | Path | None" = None) -> Parameters:
+def load_parameters(path: "str | Path | None" = None, table: ParameterTable | None = None) -> Parameters:
     """Parse and validate ``path`` (default: the paper's file). Raises :class:`ParameterError`.
+
+    ``table``: the parameter table to read it with (default: the shipped model's, which every runtime command
+    uses; generate passes derive's own, so a changed table is read by the model it describes).
 
     Cheap (no derivation): every check on the file itself happens here, so a bad file is refused before
     any command starts its work. :func:`check_derived` checks what the derived model makes of the values.
     """
     path = Path(path) if path is not None else default_parameter_file()
+    table = packaged_conventions().parameter_table if table is None else table
     from .trusted import UnreadableInput, read_bounded
 
     try:
@@ -217,32 +203,34 @@ def load_parameters(path: "str | Path | None" = None) -> Parameters:
     for key in data:
         if key not in _SECTIONS:
             _fail(path, key, "unknown section" + _suggest(key, sorted(_SECTIONS)))
-    plant = _read_keys(path, _table(path, data, "plant"), "plant", PLANT_KEYS)
+    plant = _read_keys(path, _table(path, data, "plant"), "plant", table.plant)
     controller = _table(path, data, "controller")
     for key in controller:
-        if key not in GAIN_SETS:
-            _fail(path, f"controller.{key}", "unknown gain set" + _suggest(key, GAIN_SETS))
+        if key not in table.gain_sets:
+            _fail(path, f"controller.{key}", "unknown gain set" + _suggest(key, table.gain_sets))
     gains = {}
-    for name in GAIN_SETS:
+    for name in table.gain_sets:
         if name not in controller:
             _fail(path, f"controller.{name}", "missing section")
         gains[name] = _read_keys(path, _table(path, controller, name, f"controller.{name}"), f"controller.{name}",
-                                 GAIN_KEYS)
+                                 table.controller)
     lq = _table(path, data, "lq")
+    K_key = table.lq.key
     for key in lq:
-        if key != "K":
-            _fail(path, f"lq.{key}", "unknown key" + _suggest(key, ["K"]))
-    if "K" not in lq:
-        _fail(path, "lq.K", "missing key")
-    raw_K = _entry_value(path, "lq.K", lq["K"], K_UNIT) if isinstance(lq["K"], dict) else lq["K"]
-    if not isinstance(raw_K, list) or len(raw_K) != 4:
-        _fail(path, "lq.K", f"must be a list of 4 numbers (theta, phi, theta', phi'), got {_describe(raw_K)}")
-    K = tuple(_number(path, f"lq.K[{j}]", v, None) for j, v in enumerate(raw_K))
+        if key != K_key:
+            _fail(path, f"lq.{key}", "unknown key" + _suggest(key, [K_key]))
+    if K_key not in lq:
+        _fail(path, f"lq.{K_key}", "missing key")
+    raw_K = _entry_value(path, f"lq.{K_key}", lq[K_key], table.lq.unit) if isinstance(lq[K_key], dict) else lq[K_key]
+    z = packaged_conventions().lq_state_names
+    if not isinstance(raw_K, list) or len(raw_K) != len(z):
+        _fail(path, f"lq.{K_key}", f"must be a list of {len(z)} numbers ({', '.join(z)}), got {_describe(raw_K)}")
+    K = tuple(_number(path, f"lq.{K_key}[{j}]", v, None) for j, v in enumerate(raw_K))
     design = data.get("design")
     if design is not None and not isinstance(design, dict):
         _fail(path, "design", "must be a table")
-    return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(),
-                      plant=plant, gains=gains, K=K, design=design, hardware=_read_hardware(path, data))
+    return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(), plant=plant, gains=gains, K=K,
+                      table=table, design=design, hardware=_read_hardware(path, data))
 
 
 def _read_hardware(path: Any, data: dict[str, Any]) -> Any:

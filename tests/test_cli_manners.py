@@ -11,7 +11,7 @@ import pytest
 
 from enuvo_gen.design.hardware import HARDWARE_KEYS
 from enuvo_gen.cli import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, build_parser, main
-from enuvo_gen.params import GAIN_KEYS, PLANT_KEYS, load_parameters
+from enuvo_gen.params import load_parameters
 from enuvo_gen.params_cmd import parameter_template
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -87,15 +87,17 @@ def test_parameter_template_loads_back_to_the_paper_values(tmp_path):
     path.write_text(text, encoding="utf-8")
     got, paper = load_parameters(path), load_parameters()
     assert (got.plant, got.gains, got.K) == (paper.plant, paper.gains, paper.K)
-    # every entry line carries its unit twice: checked in the table, readable in the comment
-    units = {key: unit for key, unit, _ in PLANT_KEYS + GAIN_KEYS}
-    units.update({spec.key: spec.unit for spec in HARDWARE_KEYS})
-    entries = [line for line in text.splitlines() if re.match(r"^\w+\s*= \{", line)]
-    assert len(entries) == len(PLANT_KEYS) + 2 * len(GAIN_KEYS) + len(HARDWARE_KEYS)
+    # every entry carries its unit twice: checked in the table, readable in the comment above it
+    table = paper.table
+    units = table.units() | {table.lq.key: table.lq.unit} | {spec.key: spec.unit for spec in HARDWARE_KEYS}
+    lines = text.splitlines()
+    entries = [j for j, line in enumerate(lines) if re.match(r"^\w+\s*= \{", line)]
+    assert len(entries) == len(table.plant) + len(table.gain_sets) * len(table.controller) + 1 + len(HARDWARE_KEYS)
     assert got.hardware == paper.hardware
-    for line in entries:
-        key = line.split("=")[0].strip()
-        assert f'unit = "{units[key]}"' in line and f"# [{units[key]}]" in line and "source: " in line
+    for j in entries:
+        key = lines[j].split("=")[0].strip()
+        assert f'unit = "{units[key]}"' in lines[j] and 'source = "' in lines[j]
+        assert lines[j - 1].startswith(f"# {key}: [{units[key]}] ")
     assert tomllib.loads(text)["plant"]["m"]["unit"] == "kg"
 
 

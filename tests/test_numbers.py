@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from enuvo_gen.params import PLANT_KEYS, load_parameters
+from enuvo_gen.params import load_parameters
 
 #: The shipped paper.toml's plant parameters by name (the numerics below use nothing else of it).
 P = load_parameters().plant
@@ -98,7 +98,7 @@ def test_paper_toml_is_the_print_and_orders_agree(derived_model):
     from derive.paper import PRINTED_K, PRINTED_PLANT
 
     params = load_parameters()
-    assert [k for k, _, _ in PLANT_KEYS] == [s.name for s in derived_model.parameters]
+    assert [r.key for r in load_parameters().table.plant] == [s.name for s in derived_model.parameters]
     assert {s.name: v for s, v in PRINTED_PLANT.items()} == params.plant
     assert tuple(PRINTED_K) == params.K
 

@@ -86,3 +86,37 @@ def test_plain_numbers_are_accepted_and_used(tmp_path):
 def test_missing_file():
     with pytest.raises(ParameterError, match="cannot read"):
         load_parameters(Path("/nonexistent/params.toml"))
+
+
+def test_the_loader_reads_the_parameter_table_it_is_given(tmp_path):
+    """Keys, units and ranges come from derive's table (derive/parameters.py, carried by controller_config.json):
+    a table with another unit or range for one key changes what the same file is judged by."""
+    import dataclasses
+
+    from derive.model import Model
+    from enuvo_gen.conventions import ParameterTable
+
+    derived = ParameterTable.from_config(Model.parameter_table())
+    assert derived == load_parameters().table           # the shipped model carries derive's table
+    rows = list(derived.plant)
+    j = [r.key for r in rows].index("m")
+    rows[j] = dataclasses.replace(rows[j], unit="g")
+    with pytest.raises(ParameterError, match=r"plant\.m: unit is 'kg' but enuvo-gen expects 'g'"):
+        load_parameters(None, dataclasses.replace(derived, plant=tuple(rows)))
+    gains = list(derived.controller)
+    j = [r.key for r in gains].index("c_1")
+    gains[j] = dataclasses.replace(gains[j], range="any")
+    path = _edit(tmp_path, "c_1      = { value = 6.0", "c_1      = { value = -6.0")
+    with pytest.raises(ParameterError, match=r"controller\.state_feedback\.c_1: must be positive"):
+        load_parameters(path)
+    assert load_parameters(path, dataclasses.replace(derived, controller=tuple(gains))).gains[
+        "state_feedback"]["c_1"] == -6.0
+
+
+def test_plant_symbols_take_their_assumptions_from_the_table():
+    from derive.parameters import PLANT_TABLE
+    from derive.symbols import PLANT_PARAMETERS
+
+    assert [s.name for s in PLANT_PARAMETERS] == [e.key for e in PLANT_TABLE]
+    for s, e in zip(PLANT_PARAMETERS, PLANT_TABLE):
+        assert s.is_positive is (True if e.range == "positive" else None) and s.is_nonnegative

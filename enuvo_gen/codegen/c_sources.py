@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 from derive.model import Model
 
 from .. import __version__
-from ..params import PLANT_KEYS, Parameters
+from ..params import Parameters
 from .c_context import as_mapping, banner, controller_context, model_context
 from .c_printer import PRECISIONS, BodyMemo
 from .jinja_env import render_template, template_inputs
@@ -48,7 +48,7 @@ def render_c_sources(specs: Sequence[FunctionSpec], model: Model, params: Parame
     ``files``: {relative path: bytes}; ``templates_used``: {relative path: {template: sha256}},
     the provenance the manifest and the banners record.
     """
-    units = {key: unit for key, unit, _ in PLANT_KEYS}
+    units = {row.key: row.unit for row in params.table.plant}   # the parameter table (derive/parameters.py)
     files: dict[str, bytes] = {}
     used: dict[str, dict[str, str]] = {}
     for precision in PRECISIONS:

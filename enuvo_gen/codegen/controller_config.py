@@ -13,6 +13,8 @@ Decisions applied here, once (README, "Decisions"):
 * modes (``derive/controller.py:MODE_TABLE``): each :class:`derive.controller.Mode` record is written
   into ``modes.<name>`` with its C enum value, the gains and measurements its law reads, and the
   parameter file's gains of its gain set.
+* the parameter table (``derive/parameters.py``): every key of a parameter file with its unit, range and
+  meaning (``parameter_table``), read by the runtime's parameter loader, template and TOML writer.
 * initial state (``derive/controller.py:INITIAL_STATE``): each typed rule as ``{"kind": ...}``;
   the ``g0`` rule carries the number g(0) of the file's nominal model.
 """
@@ -51,6 +53,7 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
             "gains_used": [s.name for s in model.gains if s in law],
             "measurements_read": [s.name for s in model.measurement if s in law]}
     return {
+        "parameter_table": model.parameter_table(),
         "plant_parameter_names": [s.name for s in model.parameters],
         "plant_parameters": list(params.plant_vector()),
         "plant_state_names": [s.name for s in model.state],

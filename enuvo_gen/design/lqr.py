@@ -32,7 +32,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import UnstableError, UsageError
-from ..quoting import shell_word, toml_string
+from ..conventions import packaged_conventions
+from ..quoting import shell_word
 from ..sim.linear import loop_matrix, spectral_radius, zoh
 
 if TYPE_CHECKING:
@@ -210,22 +211,6 @@ def design_command(params_path: "str | Path | None" = None, rate: float = DEFAUL
 
 # ------------------------------------------------------------------------------- output
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(float(v))
-    if isinstance(v, str):
-        return toml_string(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
-
-
-def _entry(value: Any, unit: str, source: str) -> str:
-    return "{ " + f"value = {_toml_value(value)}, unit = {_toml_value(unit)}, source = {_toml_value(source)}" + " }"
-
-
 def design_json(d: "Design") -> dict[str, Any]:
     """The design as a JSON-ready dict (``enuvo-gen design --json``; also the TOML's [design] table)."""
     lim = d.limits
@@ -258,41 +243,27 @@ def design_json(d: "Design") -> dict[str, Any]:
 
 
 def design_toml(d: "Design") -> str:
-    """A parameter file (the schema every ``--params`` command reads) with the designed gains and provenance."""
-    from ..params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
+    """A parameter file (the schema every ``--params`` command reads, :mod:`enuvo_gen.params_toml`) with the
+    designed gains and the design's provenance in ``[design]``."""
+    from ..params_toml import parameter_file_text
 
-    params = d.params
     src = shell_word(Path(d.params_path).name) if d.params_path else "enuvo-gen's paper.toml"
-    info = design_json(d)
-    lines = [f"# Written by enuvo-gen {__version__} design at {d.rate:g} Hz (beyond the paper; docs/design.md).",
-             f"# Reproduce with: {design_command(d.params_path, d.rate)}",
-             "# Mode lq_est uses [lq] K and k, gamma of [controller.output_feedback]; the backstepping gains",
-             f"# are those of {src}, not designed (docs/design.md says why).", "", "[plant]"]
-    for key, unit, _ in PLANT_KEYS:
-        lines.append(f"{key} = {_entry(params.plant[key], unit, f'from {src}')}")
-    for gain_set in GAIN_SETS:
-        lines += ["", f"[controller.{gain_set}]"]
-        for key, unit, _ in GAIN_KEYS:
-            if key in ("k", "gamma"):
-                value = d.k if key == "k" else d.gamma
-                how = (f"enuvo-gen design: error poles s^2 + k s + gamma at omega_e = {d.omega_e:.6g} rad/s, "
-                       f"zeta = {ESTIMATOR_ZETA:g}")
-            else:
-                value, how = params.gains[gain_set][key], f"from {src} (not designed)"
-            lines.append(f"{key} = {_entry(value, unit, how)}")
-    lines += ["", "[lq]",
-              f"K = {_entry(list(d.K), 'A/rad, A/rad, A s/rad, A s/rad', 'enuvo-gen design: discrete LQR, u = +K z, z = (theta, phi, theta_d, phi_d)')}",
-              "", "[design]"]
-    nested = {}
-    for key, value in info.items():
-        if isinstance(value, dict):
-            nested[key] = value
-        elif value is not None:
-            lines.append(f"{key} = {_toml_value(value)}")
-    for key, table in nested.items():
-        lines += ["", f"[design.{key}]"]
-        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None]
-    return "\n".join(lines) + "\n"
+    header = [f"Written by enuvo-gen {__version__} design at {d.rate:g} Hz (beyond the paper; docs/design.md).",
+              f"Reproduce with: {design_command(d.params_path, d.rate)}",
+              "Mode lq_est uses [lq] K and k, gamma of [controller.output_feedback]; the backstepping gains",
+              f"are those of {src}, not designed (docs/design.md says why)."]
+    how = (f"enuvo-gen design: error poles s^2 + k s + gamma at omega_e = {d.omega_e:.6g} rad/s, "
+           f"zeta = {ESTIMATOR_ZETA:g}")
+    designed: dict[str, tuple[Any, str]] = {
+        f"controller.{gain_set}.{key}": (value, how)
+        for gain_set in d.params.table.gain_sets for key, value in (("k", d.k), ("gamma", d.gamma))}
+    z = ", ".join(packaged_conventions().lq_state_names)
+    designed["lq.K"] = (list(d.K), f"enuvo-gen design: discrete LQR, u = +K z, z = ({z})")
+
+    def source(key: str) -> str:
+        return f"from {src}" + (" (not designed)" if key.startswith("controller.") else "")
+
+    return parameter_file_text(d.params, header, source, values=designed, tables={"design": design_json(d)})
 
 
 def _written_by_design(head: bytes) -> bool:

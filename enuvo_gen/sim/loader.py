@@ -173,7 +173,8 @@ def _load_function(path: Path) -> ca.Function:
 def _check_config(path: Path, config: dict[str, Any]) -> None:
     required = ("plant_parameters", "g0", "gain_names", "controller_state_names", "initial_state",
                 "modes", "update_rule", "mode_enum", "plant_parameter_names", "plant_state_names",
-                "lq_state_names", "measurement_names", "gain_groups", "gains_signed_by_g0", "sizes")
+                "lq_state_names", "measurement_names", "gain_groups", "gains_signed_by_g0", "sizes",
+                "parameter_table")
     missing = [k for k in required if k not in config]
     if missing:
         raise SimulationError(f"{path}: missing key(s) {', '.join(missing)}")

@@ -1,0 +1,99 @@
+"""Write a parameter file (TOML) in the parameter table's schema: the one writer of `params --template` and `design`.
+
+Every entry is ``key = { value = ..., unit = "...", source = "..." }`` below a comment with its unit, range
+and meaning, all from the table :mod:`enuvo_gen.params` read the file with (derive/parameters.py,
+carried by ``controller_config.json``) and, for ``[hardware]``, from ``design/hardware.py``. Numbers are
+written so that they read back as the same float; strings are TOML basic strings with every control
+character escaped (:func:`enuvo_gen.quoting.toml_string`).
+"""
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from .params import Parameters
+from .quoting import toml_string
+
+__all__ = ["toml_value", "parameter_file_text"]
+
+def toml_value(v: Any) -> str:
+    """TOML text of a bool, number (read back as the same float; integers stay integers), string or list."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        text = repr(v)
+        return text if any(ch in text for ch in ".einf") else text + ".0"
+    if isinstance(v, str):
+        return toml_string(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _entries(rows: Sequence[tuple[str, Any, str, str, str]]) -> list[str]:
+    """Entry lines of (key, value, unit, source, comment) rows, each below its comment, keys aligned."""
+    width = max(len(key) for key, *_ in rows)
+    out = []
+    for key, value, unit, source, comment in rows:
+        out.append(f"# {key}: [{unit}] {comment}")
+        out.append(f"{key:<{width}} = {{ value = {toml_value(value)}, unit = {toml_string(unit)}, "
+                   f"source = {toml_string(source)} }}")
+    return out
+
+
+def parameter_file_text(params: Parameters, header: Sequence[str], source: Callable[[str], str],
+                        values: Mapping[str, tuple[Any, str]] | None = None,
+                        notes: Mapping[str, Sequence[str]] | None = None,
+                        tables: Mapping[str, Mapping[str, Any]] | None = None) -> str:
+    """A parameter file holding ``params`` (every table: plant, controller.<set>, lq, hardware).
+
+    ``header``: the comment lines on top (without ``#``); ``source(dotted key)``: each entry's ``source``
+    text; ``values``: {dotted key: (value, source)} written instead of the file's (``design``'s gains);
+    ``notes``: comment lines above a table, by table name; ``tables``: further tables written after the
+    entries as plain ``key = value`` (one level of sub-tables), e.g. ``design``'s ``[design]``.
+    """
+    values, notes, table = values or {}, notes or {}, params.table
+    lines = [f"# {line}" if line else "#" for line in header] + [""]
+
+    def section(name: str, rows: list[tuple[str, Any, str, str, str]]) -> None:
+        lines.extend(f"# {line}" for line in notes.get(name, ()))
+        lines.append(f"[{name}]")
+        lines.extend(_entries(rows))
+        lines.append("")
+
+    def row(name: str, key: str, value: Any, unit: str, comment: str) -> tuple[str, Any, str, str, str]:
+        dotted = f"{name}.{key}"
+        value, how = values.get(dotted, (value, source(dotted)))
+        return key, value, unit, how, comment
+
+    section("plant", [row("plant", r.key, params.plant[r.key], r.unit, f"{r.range_text}; {r.meaning}")
+                      for r in table.plant])
+    for gain_set in table.gain_sets:
+        name = f"controller.{gain_set}"
+        section(name, [row(name, r.key, params.gains[gain_set][r.key], r.unit, f"{r.range_text}; {r.meaning}")
+                       for r in table.controller])
+    section("lq", [row("lq", table.lq.key, list(params.K), table.lq.unit, f"{table.lq.range_text}; {table.lq.meaning}")])
+    section("hardware", _hardware_rows(params, row))
+    for name, entries in (tables or {}).items():
+        lines.append(f"[{name}]")
+        nested = {k: v for k, v in entries.items() if isinstance(v, Mapping)}
+        lines += [f"{k} = {toml_value(v)}" for k, v in entries.items() if v is not None and k not in nested]
+        for sub, inner in nested.items():
+            lines += ["", f"[{name}.{sub}]"] + [f"{k} = {toml_value(v)}" for k, v in inner.items() if v is not None]
+        lines.append("")
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def _hardware_rows(params: Parameters, row: Callable[..., tuple[str, Any, str, str, str]]
+                   ) -> list[tuple[str, Any, str, str, str]]:
+    """[hardware] (design/hardware.py: units, ranges, the stated assumptions) as entry rows."""
+    from .design.hardware import HARDWARE_KEYS
+
+    out = []
+    for spec in HARDWARE_KEYS:
+        value = getattr(params.hardware, spec.key)
+        value = bool(value) if spec.kind == "boolean" else int(value) if spec.kind == "integer" else float(value)
+        rule = "true or false" if spec.kind == "boolean" else (
+            f"{'whole number ' if spec.kind == 'integer' else ''}in [{spec.low:g}, {spec.high:g}]")
+        out.append(row("hardware", spec.key, value, spec.unit, rule))
+    return out
