@@ -17,6 +17,7 @@ from .codegen.jinja_env import render_template
 from .conventions import packaged_conventions
 from .design.lqr import DesignLimits, design, design_json, design_toml
 from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
+from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
 from .quoting import shell_word
 
@@ -333,6 +334,7 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
         "gate_angles": ", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
         "settle_theta_deg": repr(SETTLE_THETA_DEG),
         "settle_phi_d": repr(SETTLE_PHI_D),
+        "settle_band_deg": repr(SETTLE_BAND_DEG),
         "settle_theta": c_literal_text(math.radians(SETTLE_THETA_DEG), real),
         "settle_phi_d_lit": c_literal_text(SETTLE_PHI_D, real),
         "settle_from_step": str(n_steps - int(round(SETTLE_WINDOW_S * config.rate))),

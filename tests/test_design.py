@@ -1,7 +1,9 @@
 """enuvo-gen design: discrete LQR + placed differentiator, the full sampled-loop analysis, TOML, regeneration."""
 import json
+import math
 import tomllib
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -238,3 +240,24 @@ def test_design_is_runtime_side_no_sympy():
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sympy', 'derive')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_settling_time_has_one_meaning(runtime_model, d1k):
+    """design's Verdict, the exported README and simulate state the same settling time: the last entry of |theta|
+    into sim.metrics' band, on the same run (issue 18: 2 % of 5 deg gave 2.24 s where simulate said 0.81 s)."""
+    from enuvo_gen.design.verdict import DURATION_S, SUBSTEPS
+    from enuvo_gen.sim.metrics import SETTLE_BAND, SETTLE_BAND_DEG, settling_time
+    from enuvo_gen.sim.simulate import SimOptions, Simulator
+
+    spec = _spec(runtime_model, d1k)
+    verdict = converged_runs(runtime_model, spec, 1000.0, [5.0])[0]
+    sim = Simulator(runtime_model, SimOptions(rate=1000.0, max_substep=1e-3 / SUBSTEPS * (1 + 1e-9)))
+    run = sim.sampled_batch(spec, [[math.radians(5.0), 0.0, 0.0, 0.0]], DURATION_S)[0]
+    theta = np.abs(run.plant("theta"))
+    assert verdict.settling_time == settling_time(run.t, run.plant("theta"))
+    after = run.t >= verdict.settling_time + 1e-3
+    assert np.all(theta[after] <= SETTLE_BAND) and np.max(theta[run.t < verdict.settling_time - 1e-3][-5:]) > SETTLE_BAND
+    readme = (Path(__file__).resolve().parent.parent / "templates" / "export" / "README.md.jinja").read_text()
+    assert "settling time from 5 deg (theta stays within +-{{ settle_band_deg }} deg" in readme
+    assert "2 %" not in readme and repr(SETTLE_BAND_DEG) == "0.5"

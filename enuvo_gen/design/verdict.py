@@ -1,6 +1,6 @@
-r"""Closed-loop evidence for a controller at a rate: settles or falls, region of attraction, peak current, robustness.
+r"""Closed-loop evidence for a controller at a rate: balances or falls, region of attraction, peak current, robustness.
 
-**The one definition of "settled"** (:func:`settled`, used by ``design``, ``rates``, the export gate and the
+**The one verdict "balanced"** (:func:`settled`, used by ``design``, ``rates``, the export gate and the
 exported C example, which prints the same :class:`WindowStats`): a run *balances* when it did not fall
 (|theta| < 90 deg, finite) and, over its last window (``max(SETTLE_WINDOW_S, SETTLE_WINDOW_FRACTION *
 duration)``: 1 s of a 10 s run, 60 s of a 10 minute run), |theta| <= ``SETTLE_THETA_DEG``, |phi'| <=
@@ -8,7 +8,10 @@ duration)``: 1 s of a 10 s run, 60 s of a 10 minute run), |theta| <= ``SETTLE_TH
 ``SETTLE_PHI_DRIFT``. Under sensor noise theta and phi' jitter; the bands hold a real robot's jitter
 (measured ~0.45 deg and ~1 rad/s under the declared noise, docs/design.md) and the drift bound says the
 robot stands still on average (0.05 rad/s is 1.2 mm/s on the 2.485 cm wheel). Otherwise the run
-*drifts* (did not fall, outside a band) or *fell*.
+*drifts* (did not fall, outside a band) or *fell*. A different thing by a different word: the **settling
+time** of a :class:`Verdict` is the one of ``simulate`` (:func:`enuvo_gen.sim.metrics.settling_time`: the last
+entry of |theta| into the ``SETTLE_BAND_DEG`` = 0.5 deg band), and ``simulate``'s own verdict is called
+*recovered* (no fall, in that band for the last 2 s of a noiseless run).
 
 Every verdict of the paper-structure controllers is taken twice, with the plant integrated by ``SUBSTEPS``
 and by ``2 * SUBSTEPS`` RK4 steps per period (the sampled-data rule of the generated C: u_k from s_k held,
@@ -22,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..sim.metrics import max_abs_u
+from ..sim.metrics import max_abs_u, settling_time
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
@@ -33,7 +36,7 @@ if TYPE_CHECKING:
 
 __all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE_PHI_DRIFT", "SETTLE_WINDOW_S",
            "SETTLE_WINDOW_FRACTION", "settle_window", "WindowStats", "window_stats", "settled", "ROA_GRID_DEG",
-           "ROBUST_FACTORS", "Verdict", "balanced", "settling_time", "converged_runs", "region_of_attraction",
+           "ROBUST_FACTORS", "Verdict", "balanced", "converged_runs", "region_of_attraction",
            "robustness", "summary"]
 
 SUBSTEPS = 10
@@ -53,7 +56,8 @@ ROBUST_FACTORS = {"m": 0.2, "l": 0.2, "J_p": 0.2}
 
 @dataclass(frozen=True)
 class Verdict:
-    """One converged run: ``balanced`` or not, the time of a fall (None), settling time, peak |u|."""
+    """One converged run: ``balanced`` or not, the time of a fall (None), settling time (the 0.5 deg band of
+    :func:`enuvo_gen.sim.metrics.settling_time`), peak |u|."""
 
     theta0_deg: float
     balanced: bool
@@ -118,15 +122,6 @@ def balanced(run: "Run") -> bool:
     return settled(stats) == "balanced"
 
 
-def settling_time(run: "Run", band: float = 0.02) -> float | None:
-    """First time after which |theta| stays within ``band`` of |theta(0)| (None if never)."""
-    th = np.abs(run.plant("theta"))
-    outside = np.nonzero(th > band * abs(run.theta0))[0]
-    if run.fell or (len(outside) and outside[-1] == len(th) - 1):
-        return None
-    return float(run.t[outside[-1] + 1]) if len(outside) else 0.0
-
-
 _SIMULATORS: dict[Any, Any] = {}
 
 
@@ -152,8 +147,8 @@ def converged_runs(model: "EmittedModel", spec: "ControllerSpec", rate: float, a
     for a, r1, r2 in zip(angles_deg, coarse, fine):
         b1, b2 = balanced(r1), balanced(r2)
         out.append(Verdict(theta0_deg=float(a), balanced=b1 and b2, fell_at=r1.t_end if r1.fell else None,
-                           settling_time=settling_time(r1), peak_current=max_abs_u(r1),
-                           converged=b1 == b2))
+                           settling_time=None if r1.fell else settling_time(r1.t, r1.plant("theta")),
+                           peak_current=max_abs_u(r1), converged=b1 == b2))
     return out
 
 

@@ -7,11 +7,14 @@ import numpy as np
 if TYPE_CHECKING:
     from .simulate import Run
 
-__all__ = ["ranges_text", "SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
+__all__ = ["ranges_text", "SETTLE_BAND_DEG", "SETTLE_BAND", "SETTLE_DWELL", "settling_time", "recovered", "max_abs_u", "metrics",
            "METRIC_KEYS"]
 
-#: Band of the settling time of theta [rad] (0.5 deg).
-SETTLE_BAND = math.radians(0.5)
+#: Band of the settling time of theta [deg]: the one "settling time" of enuvo-gen (simulate, sweep, rates,
+#: design's verdicts, the exported README) is the last entry of |theta| into it (:func:`settling_time`).
+SETTLE_BAND_DEG = 0.5
+#: The same band [rad].
+SETTLE_BAND = math.radians(SETTLE_BAND_DEG)
 #: A recovered run stays in the band at least this long before the end of its horizon [s], so a
 #: slow oscillation that merely passes through the band at the end does not count.
 SETTLE_DWELL = 2.0
@@ -40,7 +43,8 @@ METRIC_KEYS = {
 
 
 def settling_time(t: np.ndarray, theta: np.ndarray, band: float = SETTLE_BAND) -> float | None:
-    """Time after which |theta| stays within ``band`` to the end, None if it is outside at the end.
+    """Time after which |theta| stays within ``band`` to the end, None if it is outside at the end: the settling
+    time, one definition for every command and document (an absolute band, not a fraction of theta(0)).
 
     The last entry into the band is linearly interpolated between the samples around it, so the
     number does not move with the output grid (needed to compare integrations within 1 %).
