@@ -33,7 +33,7 @@ from .trusted import UnreadableInput, make_private_dir, private_dir_problem, pri
 
 T = TypeVar("T")
 
-__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "builder_sources", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
+__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "builder_sources", "builder_modules", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
 
 #: Bumped when the layout of the cached values changes.
 CACHE_FORMAT = 1
@@ -41,9 +41,10 @@ CACHE_FORMAT = 1
 CACHE_MAGIC = b"enuvo-gen symbolic cache %d\n" % CACHE_FORMAT
 #: Largest entry read (the largest real one is tens of kB).
 MAX_ENTRY_BYTES = 64 << 20
-#: enuvo-gen modules whose code shapes cached values (besides all of derive/).
-_BUILDER_MODULES = ("cache.py", "report.py", "derive_cmd.py", "numbers.py", "codegen/specs.py",
-                    "codegen/c_printer.py", "c_names.py")
+#: The modules that build or store cached values (besides all of derive/): the cache itself and every module
+#: that calls it (:func:`cached`, ``lookup``/``put``). What they import from enuvo_gen, transitively, shapes the
+#: values too and is found by :func:`builder_modules` (nothing else is listed by hand).
+_CACHE_USERS = ("cache.py", "numbers.py", "report.py", "codegen/generate.py")
 
 
 def user_cache_dir() -> Path:
@@ -59,10 +60,46 @@ def builder_sources() -> dict[str, bytes]:
     from .resources import derive_sources
 
     out = {f"derive/{name}": blob for name, blob in derive_sources().items()}
-    pkg = files("enuvo_gen")
-    for name in _BUILDER_MODULES:
-        out[f"enuvo_gen/{name}"] = pkg.joinpath(*name.split("/")).read_bytes()
+    out.update({f"enuvo_gen/{name}": blob for name, blob in builder_modules().items()})
     return out
+
+
+def _imported_modules(source: bytes, name: str) -> set[str]:
+    """enuvo_gen modules (``codegen/specs.py`` form) that the module ``name`` imports anywhere in its code."""
+    import ast
+
+    package = ["enuvo_gen"] + name.split("/")[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom):
+            base = package[:len(package) - node.level + 1] if node.level else []
+            dotted = base + (node.module.split(".") if node.module else [])
+            candidates = [dotted + [alias.name] for alias in node.names] + [dotted]
+        elif isinstance(node, ast.Import):
+            candidates = [alias.name.split(".") for alias in node.names]
+        else:
+            continue
+        found |= {"/".join(c[1:]) for c in candidates if c[:1] == ["enuvo_gen"] and len(c) > 1}
+    return found
+
+
+def builder_modules() -> dict[str, bytes]:
+    """{``codegen/specs.py``-style name: bytes} of :data:`_CACHE_USERS` and of every enuvo_gen module they
+    import, transitively (read through importlib.resources, so it works from a wheel)."""
+    pkg = files("enuvo_gen")
+    out: dict[str, bytes] = {}
+    todo = list(_CACHE_USERS)
+    while todo:
+        name = todo.pop()
+        if name in out:
+            continue
+        for candidate in (f"{name}.py" if not name.endswith(".py") else name, f"{name}/__init__.py"):
+            path = pkg.joinpath(*candidate.split("/"))
+            if path.is_file():
+                out[candidate] = path.read_bytes()
+                todo += [m for m in _imported_modules(out[candidate], candidate) if m not in out]
+                break
+    return dict(sorted(out.items()))
 
 
 def cache_key(sources: dict[str, bytes] | None = None, sympy_version: str | None = None,

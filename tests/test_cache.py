@@ -27,6 +27,20 @@ def test_key_reads_the_installed_derive_sources():
     assert cache_key() == cache_key(sources=sources)
 
 
+def test_builder_modules_are_what_the_cache_users_import():
+    """The enuvo_gen part of the key is derived from the imports of the modules that use the cache, transitively
+    (no hand-kept list): a module they reach is in, the runtime simulator is not."""
+    from enuvo_gen.cache import _imported_modules, builder_modules
+
+    names = set(builder_modules())
+    assert {"cache.py", "numbers.py", "report.py", "codegen/generate.py", "codegen/specs.py",
+            "codegen/c_printer.py", "codegen/c_context.py", "c_names.py", "params.py", "conventions.py"} <= names
+    assert "sim/simulate.py" not in names and "export.py" not in names
+    code = b"from . import x\nfrom ..c_names import c_name\nfrom .specs import y\nimport enuvo_gen.errors\n"
+    assert _imported_modules(code, "codegen/c_sources.py") == {"codegen/x", "codegen", "c_names/c_name", "c_names",
+                                                               "codegen/specs/y", "codegen/specs", "errors"}
+
+
 def test_editing_a_derive_source_changes_the_key():
     sources = builder_sources()
     edited = dict(sources)

@@ -19,6 +19,7 @@ s_{k+1} = s_k + dt sdot_k), and counts only where the two agree (:func:`converge
 they disagree ends the region. By the model's symmetry (theta, phi, u) -> (-theta, -phi, -u), positive
 initial angles suffice for the region of attraction.
 """
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -122,18 +123,13 @@ def balanced(run: "Run") -> bool:
     return settled(stats) == "balanced"
 
 
-_SIMULATORS: dict[Any, Any] = {}
-
-
+@functools.cache
 def _simulator(model: "EmittedModel", rate: float, substeps: int, u_max: float | None) -> "Simulator":
-    """One Simulator per (model, rate, substeps, u_max) per process: its compiled step functions are reused."""
+    """One Simulator per (model, rate, substeps, u_max) per process: its compiled step functions are reused
+    (the loaded model hashes by identity)."""
     from ..sim.simulate import SimOptions, Simulator
 
-    key = (id(model), float(rate), substeps, u_max)
-    if key not in _SIMULATORS or _SIMULATORS[key][0] is not model:
-        options = SimOptions(rate=rate, max_substep=1.0 / (rate * substeps) * (1 + 1e-9), u_max=u_max)
-        _SIMULATORS[key] = (model, Simulator(model, options))
-    return _SIMULATORS[key][1]
+    return Simulator(model, SimOptions(rate=rate, max_substep=1.0 / (rate * substeps) * (1 + 1e-9), u_max=u_max))
 
 
 def converged_runs(model: "EmittedModel", spec: "ControllerSpec", rate: float, angles_deg: "Sequence[float]",

@@ -5,6 +5,7 @@ One place for the linear analysis that ``enuvo-gen rates`` and ``enuvo-gen desig
 with the controller's own forward-Euler update, linearised from the emitted law (the generated C's
 sampled-data rule), and :func:`spectral_radius` says whether that loop is stable (< 1).
 """
+import functools
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -27,23 +28,18 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     return E[:n, :n], E[:n, n:]
 
 
-_JACOBIANS: dict[Any, Any] = {}
-
-
+@functools.cache
 def _law_jacobians(model: "EmittedModel", mode: str) -> Any:
-    """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once."""
+    """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once per
+    loaded model (which hashes by identity)."""
     import casadi as ca
 
-    key = (id(model), mode)
-    if key not in _JACOBIANS or _JACOBIANS[key][0] is not model:
-        n = model.conventions.sizes
-        s, y = ca.SX.sym("s", n["controller_state"]), ca.SX.sym("y", n["measurement"])
-        gains, p = ca.SX.sym("gains", n["gains"]), ca.SX.sym("p", n["plant_parameters"])
-        u, sdot = model[f"controller_{mode}"](s, y, gains, p)
-        f = ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
-                                                               ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
-        _JACOBIANS[key] = (model, f)
-    return _JACOBIANS[key][1]
+    n = model.conventions.sizes
+    s, y = ca.SX.sym("s", n["controller_state"]), ca.SX.sym("y", n["measurement"])
+    gains, p = ca.SX.sym("gains", n["gains"]), ca.SX.sym("p", n["plant_parameters"])
+    u, sdot = model[f"controller_{mode}"](s, y, gains, p)
+    return ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
+                                                             ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
 
 
 def loop_matrix(model: "EmittedModel", spec: "ControllerSpec", rate: float,

@@ -49,12 +49,13 @@ def default_model_dir() -> Path:
     return packaged_model_dir()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class EmittedModel:
     """The emitted model: CasADi functions by name and the parsed controller configuration.
 
     The runtime's view of what ``generate`` wrote (NumPy/CasADi, no SymPy); the symbolic model it was
-    emitted from is :class:`derive.model.Model`.
+    emitted from is :class:`derive.model.Model`. Compared and hashed by identity (``eq=False``), so that what is
+    built from one loaded model is memoised with ``functools.cache`` on the model itself.
 
     ``config`` is ``controller_config.json`` as written by ``enuvo-gen generate``: plant parameter
     names/values, ``g0``, ``gain_names``, ``controller_state_names``, ``initial_state``,
