@@ -85,9 +85,11 @@ class DesignLimits:
                 raise UsageError(f"{flag} must be a finite positive number, not {value!r}")
 
     def weights(self) -> tuple[tuple[float, ...], float]:
-        """(Q diagonal in x order (theta, theta', phi, phi'), R)."""
-        limits = (math.radians(self.theta_max_deg), self.theta_d_max, self.phi_max, self.phi_d_max)
-        return tuple(0.0 if v is None else 1.0 / v**2 for v in limits), 1.0 / self.u_max**2
+        """(Q diagonal in the plant state order x of the model, R)."""
+        limits: dict[str, float | None] = {"theta": math.radians(self.theta_max_deg), "theta_d": self.theta_d_max,
+                                           "phi": self.phi_max, "phi_d": self.phi_d_max}
+        by_x = [limits[name] for name in packaged_conventions().plant_state_names]
+        return tuple(0.0 if v is None else 1.0 / v**2 for v in by_x), 1.0 / self.u_max**2
 
 
 def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
