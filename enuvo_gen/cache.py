@@ -85,13 +85,14 @@ def _imported_modules(source: bytes, name: str) -> set[str]:
 
 def builder_modules() -> dict[str, bytes]:
     """{``codegen/specs.py``-style name: bytes} of :data:`_CACHE_USERS` and of every enuvo_gen module they
-    import, transitively (read through importlib.resources, so it works from a wheel)."""
+    import, transitively, but derive/ (:func:`builder_sources` takes all of it); read through
+    importlib.resources, so it works from a wheel."""
     pkg = files("enuvo_gen")
     out: dict[str, bytes] = {}
     todo = list(_CACHE_USERS)
     while todo:
         name = todo.pop()
-        if name in out:
+        if name in out or name.split("/")[0] in ("derive", "derive.py"):   # derive/ is in the key whole
             continue
         for candidate in (f"{name}.py" if not name.endswith(".py") else name, f"{name}/__init__.py"):
             path = pkg.joinpath(*candidate.split("/"))

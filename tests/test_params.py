@@ -93,7 +93,7 @@ def test_the_loader_reads_the_parameter_table_it_is_given(tmp_path):
     a table with another unit or range for one key changes what the same file is judged by."""
     import dataclasses
 
-    from derive.model import Model
+    from enuvo_gen.derive.model import Model
     from enuvo_gen.conventions import ParameterTable
 
     derived = ParameterTable.from_config(Model.parameter_table())
@@ -114,8 +114,8 @@ def test_the_loader_reads_the_parameter_table_it_is_given(tmp_path):
 
 
 def test_plant_symbols_take_their_assumptions_from_the_table():
-    from derive.parameters import PLANT_TABLE
-    from derive.symbols import PLANT_PARAMETERS
+    from enuvo_gen.derive.parameters import PLANT_TABLE
+    from enuvo_gen.derive.symbols import PLANT_PARAMETERS
 
     assert [s.name for s in PLANT_PARAMETERS] == [e.key for e in PLANT_TABLE]
     for s, e in zip(PLANT_PARAMETERS, PLANT_TABLE):

@@ -350,30 +350,25 @@ def lqg_toml(params: Any, d: LqgDesign, regenerate: str) -> str:
     """A parameter file (the schema every ``--params`` command reads) for an lqg export: the plant and gains of
     ``params``, the [hardware] the design used (options applied) and a [design] table of provenance (recorded,
     never evaluated: exporting the file again redoes the same deterministic design)."""
+    import dataclasses
+
     from .. import __version__
-    from ..params import GAIN_KEYS, GAIN_SETS, K_UNIT, PLANT_KEYS
-    from .hardware import HARDWARE_KEYS
-    from .lqr import _entry, _toml_value
+    from ..params_toml import parameter_file_text
 
     src = Path(params.path).name
-    lines = [f"# Written by enuvo-gen {__version__} export-c (mode lqg, beyond the paper; docs/design.md).",
-             f"# Reproduce with: {regenerate}", "", "[plant]"]
-    lines += [f"{key} = {_entry(params.plant[key], unit, f'from {src}')}" for key, unit, _ in PLANT_KEYS]
-    for gain_set in GAIN_SETS:
-        lines += ["", f"[controller.{gain_set}]"]
-        lines += [f"{key} = {_entry(params.gains[gain_set][key], unit, f'from {src} (not used by lqg)')}"
-                  for key, unit, _ in GAIN_KEYS]
-    lines += ["", "[lq]", f"K = {_entry(list(params.K), K_UNIT, f'from {src} (not used by lqg)')}", "", "[hardware]"]
-    for spec in HARDWARE_KEYS:
-        value = getattr(d.hardware, spec.key)
-        text = ("true" if value else "false") if spec.kind == "boolean" else (
-            str(int(value)) if spec.kind == "integer" else _toml_value(value))
-        lines.append(f"{spec.key} = {{ value = {text}, unit = {_toml_value(spec.unit)} }}")
+    header = [f"Written by enuvo-gen {__version__} export-c (mode lqg, beyond the paper; docs/design.md).",
+              f"Reproduce with: {regenerate}"]
     info = {"mode": "lqg", "rate_hz": d.hardware.rate, "sensor_set": d.law.sensor_set,
             "K": list(d.law.K), "weights_theta_phi_phi_d": [d.weights.theta, d.weights.phi, d.weights.phi_d],
             "roa_at_limit_deg": d.roa_deg, "loop_spectral_radius": d.loop_spectral_radius,
             "source_parameter_sha256": params.sha256}
     if d.bound_deg is not None:
         info["bound_deg"] = d.bound_deg
-    lines += ["", "[design]"] + [f"{k} = {_toml_value(v)}" for k, v in info.items()]
-    return "\n".join(lines) + "\n"
+
+    def source(key: str) -> str:
+        if key.startswith("hardware."):
+            return f"from {src}, export-c's options applied (what the design used)"
+        return f"from {src}" + ("" if key.startswith("plant.") else " (not used by lqg)")
+
+    return parameter_file_text(dataclasses.replace(params, hardware=d.hardware), header, source,
+                               tables={"design": info})
