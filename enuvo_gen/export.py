@@ -1,5 +1,5 @@
 """export-c: write the generated C controller as a self-contained, drop-in firmware folder."""
-import hashlib
+import functools
 import json
 import math
 import os
@@ -12,10 +12,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .c_names import c_literal_text, export_names, mode_constant, with_regenerate_command
+from .c_names import c_literal_text, export_names, mode_constant, precision_named, with_regenerate_command
 from .codegen.jinja_env import render_template
 from .conventions import packaged_conventions
-from .design.lqr import DesignLimits, design, design_json, design_toml
+from .design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
 from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 
     from .atomic import FolderWriter
     from .cache import SymbolicCache
+    from .params import Parameters
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "step_timing",
@@ -135,37 +136,27 @@ class ExportConfig:
             raise UsageError(f"--gains must be one of {', '.join(GAIN_SOURCES)}, not {self.gains!r}")
 
 
-_RENDERED: dict = {}
-
-
-def _render_c(path: Any, cache: "SymbolicCache | None" = None) -> dict[str, bytes]:
-    """{relative path: bytes} of the C sources generated for the parameter file ``path`` (only those: not the
-    CasADi functions and the report; cached per file content for the process: a test session renders each
-    file once)."""
+@functools.lru_cache(maxsize=8)
+def _render_c(params: "Parameters", cache: "SymbolicCache | None" = None) -> dict[str, bytes]:
+    """{relative path: bytes} of the C sources generated for the loaded ``params`` (only those: not the CasADi
+    functions and the report; memoised by content for the process: a test session renders each file once)."""
     from .codegen.generate import GenerateConfig, render_c
 
-    key = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    if key not in _RENDERED:
-        _RENDERED[key] = render_c(GenerateConfig(params_path=str(path), cache=cache))
-    return _RENDERED[key]
+    return render_c(GenerateConfig(params_path=params.path, cache=cache, parameters=params))
 
 
-def _sources(config: ExportConfig, design_text: str | None = None,
-             cache: "SymbolicCache | None" = None) -> dict[str, bytes]:
-    """{file name: bytes} of the generated C of the chosen precision for the parameter file (or the design)."""
-    sub = "c" if config.precision == "double" else "c_float"
-    if design_text is not None:
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "design.toml"
-            path.write_text(design_text, encoding="utf-8")
-            files = _render_c(path, cache)
-    elif config.params_path is None:
+def _sources(config: ExportConfig, params: "Parameters | None", cache: "SymbolicCache | None" = None
+             ) -> dict[str, bytes]:
+    """{file name: bytes} of the generated C of the chosen precision for the loaded ``params`` (a file or a
+    design held in memory); None: the shipped model's C (the paper's values)."""
+    folder = precision_named(config.precision).folder
+    if params is None:
         from .resources import packaged_model_dir
-        folder = packaged_model_dir() / sub
-        files = {f"{sub}/{name}": (folder / name).read_bytes() for name in SOURCE_FILES}
+        files = {f"{folder}/{name}": (packaged_model_dir() / folder / name).read_bytes() for name in SOURCE_FILES}
     else:
-        files = _render_c(config.params_path, cache)
-    return {name: with_regenerate_command(files[f"{sub}/{name}"], _regenerate_command(config)) for name in SOURCE_FILES}
+        files = _render_c(params, cache)
+    return {name: with_regenerate_command(files[f"{folder}/{name}"], _regenerate_command(config))
+            for name in SOURCE_FILES}
 
 
 @dataclass(frozen=True)
@@ -201,54 +192,49 @@ def _gate_runs_c(folder: Path, config: ExportConfig) -> list[Any]:
     return runs
 
 
-def _gate_runs_python(config: ExportConfig, design_text: str | None) -> list[Any]:
+def _gate_runs_python(config: ExportConfig, params: "Parameters") -> list[Any]:
     """No C compiler: the same runs on enuvo-gen's Python sampled-data simulator (double)."""
     from .design.verdict import balanced
+    from .sim.scenarios import initial_state
     from .sim.simulate import SimOptions, Simulator
 
-    model, spec = _python_controller(config, design_text)
+    model, spec = _python_controller(config.mode, params)
     runs = []
     for substeps in (SUBSTEPS, 2 * SUBSTEPS):
         sim = Simulator(model, SimOptions(rate=config.rate, max_substep=1.0 / (config.rate * substeps) * (1 + 1e-9),
                                           u_max=config.saturation))
-        x0s = [[math.radians(a), 0.0, 0.0, 0.0] for a in GATE_ANGLES_DEG]
+        x0s = [list(initial_state(a)) for a in GATE_ANGLES_DEG]
         for angle, run in zip(GATE_ANGLES_DEG, sim.sampled_batch(spec, x0s, DURATION_S)):
             status = 2 if run.fell else (0 if balanced(run) else 3)
             runs.append((angle, substeps, status, run.t_end if run.fell else None, float(max(abs(run.u)))))
     return sorted(runs)
 
 
-def _python_controller(config: ExportConfig, design_text: str | None) -> tuple[Any, Any]:
-    """(model, ControllerSpec) of what is exported, for enuvo-gen's Python simulator."""
-    from .params import load_parameters
+def _python_controller(mode: str, params: "Parameters") -> tuple[Any, Any]:
+    """(model, ControllerSpec) of what is exported (mode ``mode`` with the loaded ``params``), for enuvo-gen's
+    Python simulator."""
     from .sim.controllers import paper_controller
     from .sim.loader import load_model
 
     model = load_model()
-    if design_text is None:
-        params = load_parameters(config.params_path)     # None: the paper's values shipped with enuvo-gen
-    else:
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "params.toml"
-            path.write_text(design_text, encoding="utf-8")
-            params = load_parameters(path)
-    return model, paper_controller(model, config.mode, params)
+    return model, paper_controller(model, mode, params)
 
 
-def gate(folder: Path, config: ExportConfig, design_text: str | None = None) -> "GateResult":
+def gate(folder: Path, config: ExportConfig, params: "Parameters | None" = None) -> "GateResult":
     """Run the controller about to be exported in closed loop with the nominal plant (docs/export.md).
 
     With a C compiler: the package's own example (the exported controller and plant C, in the export's
     precision) from every angle of GATE_ANGLES_DEG at SUBSTEPS and 2*SUBSTEPS plant substeps; without one,
-    enuvo-gen's Python sampled-data simulator (double). Passes when every run balances (example exit 0:
-    no fall, |theta| <= 0.1 deg and |phi'| <= 0.1 rad/s over the last second).
+    enuvo-gen's Python sampled-data simulator (double) with ``params`` (default: the paper's). Passes when
+    every run balances (example exit 0: design.verdict's bands over the last second).
     """
     if shutil.which("cc") or shutil.which("gcc"):
         how = f"the exported {config.precision} C example, host cc"
         runs = _gate_runs_c(folder, config)
     else:
         how = "enuvo-gen's Python sampled-data simulator (double; no C compiler found)"
-        runs = _gate_runs_python(config, design_text)
+        from .params import load_parameters
+        runs = _gate_runs_python(config, params if params is not None else load_parameters())
     bad = next((r for r in runs if r[2] != 0), None)
     if bad is None:
         return GateResult(how, tuple(runs), True, "")
@@ -304,9 +290,11 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
         "precision": real,
         "real": real,
         "is_float": real == "float",
-        "csv_format": "%.9g" if real == "float" else "%.17g",
+        "csv_format": f"%.{precision_named(real).repr_digits}g",   # digits that round-trip this precision
         "mode": config.mode,
         "mode_enum": mode_constant(config.mode),
+        # what the mode's law reads (derive's Mode record): measured rates (state feedback) or its estimates
+        "reads_measured_rates": config.mode in _CONVENTIONS.modes and _CONVENTIONS.mode(config.mode).reads_measured_rates,
         "c": _C_NAMES,
         "rate": repr(float(config.rate)),
         "dt": c_literal_text(1.0 / config.rate, real),
@@ -328,6 +316,7 @@ def export_context(config: ExportConfig) -> dict[str, Any]:
         "six": c_literal_text(6.0, real),
         "params_text": "the paper's values shipped with enuvo-gen" if config.params_path is None
         else f"`{Path(config.params_path).name}`",
+        "paper_params": config.params_path is None,
         "regenerate": _regenerate_command(config),
         "gains_source": config.gains,
         "allow_unstable": config.allow_unstable,
@@ -385,26 +374,17 @@ def _check_out(out: Path) -> None:
     check_folder(out, EXPORT_MARKER, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-_EVIDENCE: dict[Any, Any] = {}
-
-
-def _evidence(config: ExportConfig, design_text: str | None, u_limit: float | None) -> Any:
-    """design.verdict.summary of what is exported (Python sampled-data simulator, converged in the substep);
-    cached per process for the same controller, rate and limit (it does not depend on the precision)."""
-    blob = Path(config.params_path).read_bytes() if config.params_path else b""
-    key = (config.mode, config.rate, config.gains, blob, design_text, u_limit)
-    if key not in _EVIDENCE:
-        _EVIDENCE[key] = _evidence_uncached(config, design_text, u_limit)
-    return _EVIDENCE[key]
-
-
-def _evidence_uncached(config: ExportConfig, design_text: str | None, u_limit: float | None) -> Any:
+@functools.lru_cache(maxsize=16)
+def _evidence(mode: str, rate: float, params: "Parameters", u_limit: float | None) -> Any:
+    """design.verdict.summary of what is exported (Python sampled-data simulator, converged in the substep) and
+    the README's gain rows; memoised per process for the same controller, rate and limit (it does not depend
+    on the precision; the loaded parameters hash by content)."""
     from .design.verdict import summary
 
-    model, spec = _python_controller(config, design_text)
-    used = model.conventions.gains_used[config.mode]          # README table: the gains the law reads
+    model, spec = _python_controller(mode, params)
+    used = model.conventions.gains_used[mode]          # README table: the gains the law reads
     rows = [(name, repr(value)) for name, value in zip(model.gain_names, spec.gains) if name in used]
-    return summary(model, spec, config.rate, u_limit), rows
+    return summary(model, spec, rate, u_limit), rows
 
 
 def _refusal(config: ExportConfig, result: "GateResult") -> str:
@@ -442,17 +422,23 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     clean_debris(out, EXPORT_MARKER)
     _check_out(out)
     design_text, design_info, u_limit = None, None, DesignLimits().u_max
-    if config.params_path is not None:       # every check generate makes on the file, before any design
+    # The file is read once (with every check generate makes on it, before any design); what is exported travels
+    # as loaded Parameters from here on: the file's, or the design's built in memory (never written and re-read).
+    if config.params_path is not None:
         from .numbers import derived_functions, load_checked
         from .params import check_float_build
         model, params = load_checked(config.params_path, cache)
         check_float_build(params, derived_functions(model))
+    else:
+        from .params import load_parameters
+        params = load_parameters()
+    exported: "Parameters | None" = params if config.params_path is not None else None
     if config.gains == "design":
         if config.mode != "lq_est":
             raise UsageError(f"--mode {config.mode}: enuvo-gen design designs lqg and lq_est only (backstepping "
                                  f"is not designed, see docs/design.md); use --gains file for the paper's gains")
         try:
-            d = design(params_path, rate=config.rate)
+            d = design(params_path, rate=config.rate, params=params)
         except UnstableError as exc:
             # export-c has no --u-max: name the two commands that give a slower design to export.
             flag = f" --params {config.params_path}" if config.params_path else ""
@@ -461,9 +447,10 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
                 f"with `enuvo-gen design{flag} --rate {config.rate:g} --u-max A --out design.toml` (A below the "
                 f"default 1) and export it with `--params design.toml --gains file`") from None
         design_text, design_info, u_limit = design_toml(d), design_json(d), d.limits.u_max
+        exported = params = designed_parameters(d, design_text)
     if config.saturation is not None:
         u_limit = config.saturation
-    sources = _sources(config, design_text, cache)
+    sources = _sources(config, exported, cache)
     context = export_context(config)
     # The gate: run what is about to be written, before anything is written.
     with tempfile.TemporaryDirectory() as tmp:
@@ -471,7 +458,7 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         for name in sorted(sources):
             (work / name).write_bytes(sources[name])
         (work / "main.c").write_text(render_template("export/main.c.jinja", context), encoding="utf-8")
-        result = gate(work, config, design_text)
+        result = gate(work, config, params)
         context["sizes"] = _measure(work, config)
     if not result.passed and not config.allow_unstable:
         raise UnstableError(_refusal(config, result))
@@ -481,7 +468,7 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     context["gate"] = {"how": result.how, "passed": result.passed, "failure": result.failure,
                        "peak": f"{max(r[4] for r in result.runs):.3g}"}
     context["design"] = design_info
-    context["evidence"], context["gain_rows"] = _evidence(config, design_text, u_limit)
+    context["evidence"], context["gain_rows"] = _evidence(config.mode, config.rate, params, u_limit)
     if design_text is not None:
         context["files"] = sorted(context["files"] + ["design.toml"])
         context["file_descriptions"]["design.toml"] = ("the designed gains (enuvo-gen design; a parameter file: "
@@ -516,7 +503,13 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
 
     if gains != "design":
         raise UsageError("--mode lqg is designed for the declared hardware: use --gains design (the default)")
-    params = load_parameters(params_path)
+    if params_path is not None:     # read once, with every check generate makes on the file
+        from .numbers import derived_functions, load_checked
+        from .params import check_float_build
+        model_sym, params = load_checked(params_path, cache)
+        check_float_build(params, derived_functions(model_sym))
+    else:
+        params = load_parameters()
     config = ExportConfig(precision=precision, rate=params.hardware.rate if rate is None else float(rate), mode="lqg",
                           saturation=params.hardware.current_limit if saturation is None else float(saturation),
                           params_path=params_path, gains="design", allow_unstable=bool(allow_unstable))
@@ -524,16 +517,11 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     out = Path(os.path.abspath(out_dir))
     clean_debris(out, EXPORT_MARKER)
     _check_out(out)
-    if config.params_path is not None:
-        from .numbers import derived_functions, load_checked
-        from .params import check_float_build
-        model_sym, params_checked = load_checked(config.params_path, cache)
-        check_float_build(params_checked, derived_functions(model_sym))
     model = load_model()
     p = params.plant_vector()
     d = design_lqg(model, p, hw)
     sources = _sources(replace(config, gains="file"), None, cache) if config.params_path is None else \
-        _sources(config, None, cache)
+        _sources(config, params, cache)
     context = export_context(config)
     context["l"] = lqg_context(d, config.precision)
     context["h"] = hardware_context(model, p, hw, config.precision, DURATION_S)

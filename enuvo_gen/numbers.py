@@ -17,7 +17,7 @@ from .errors import ParameterError
 from .conventions import ParameterTable
 from .params import DerivedFunctions, Parameters, check_derived, load_parameters
 
-__all__ = ["load_checked", "derived_functions", "model_numbers", "NUMBER_KEYS"]
+__all__ = ["load_checked", "load_derive_side", "checked_model", "derived_functions", "model_numbers", "NUMBER_KEYS"]
 
 _DIGITS = 30   # working precision of model_numbers
 
@@ -26,18 +26,30 @@ NUMBER_KEYS = ("M0_0", "M1", "M2_0", "A_0", "B_0", "C_theta_0", "g_0", "delta", 
                "eigenvalues", "controllable", "lq_closed_loop_eigenvalues", "parameters")
 
 
+def load_derive_side(params_path: "str | Path | None") -> Parameters:
+    """The parameter file read with derive's own parameter table (the model's keys and order, even before
+    generated/ is regenerated): how generate, check and the derive commands read it."""
+    return load_parameters(params_path, ParameterTable.from_config(Model.parameter_table()))
+
+
+def checked_model(params: Parameters, cache: SymbolicCache | None = None) -> Model:
+    """The derived model, with the derived numbers checked at ``params`` (ParameterError).
+
+    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model from (default: derive).
+    """
+    model = cached(cache, "model", build_model)
+    check_derived(params, derived_functions(model))
+    return model
+
+
 def load_checked(params_path: "str | Path | None",
                  cache: SymbolicCache | None = None) -> tuple[Model, Parameters]:
     """Validated parameters plus the derived model; also checks the derived numbers (ParameterError).
 
-    The file's own checks (:func:`~enuvo_gen.params.load_parameters`) run before the derivation is built, with
-    derive's parameter table (the model's own keys and order, even before generated/ is regenerated).
-    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model from (default: derive).
+    The file's own checks (:func:`load_derive_side`) run before the derivation is built.
     """
-    params = load_parameters(params_path, ParameterTable.from_config(Model.parameter_table()))
-    model = cached(cache, "model", build_model)
-    check_derived(params, derived_functions(model))
-    return model, params
+    params = load_derive_side(params_path)
+    return checked_model(params, cache), params
 
 
 @functools.lru_cache(maxsize=4)

@@ -31,10 +31,15 @@ def default_parameter_file() -> Path:
     return Path(__file__).with_name("data") / "paper.toml"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Parameters:
     """A validated parameter file. Dicts keep the table's key order; ``table`` is the parameter table it was
-    read with (units, ranges: what a writer of the same schema needs)."""
+    read with (units, ranges: what a writer of the same schema needs).
+
+    Loaded once per command and passed on (never re-read from its path). Two are equal, and hash alike, when
+    they hold the same content: the same bytes (``sha256``) at the same ``path`` read with the same table and
+    hardware, so what is built from one (the C, the report) is memoised by content with ``functools``.
+    """
 
     path: str
     sha256: str
@@ -44,6 +49,15 @@ class Parameters:
     table: ParameterTable
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
     hardware: Any = None         # [hardware] as an enuvo_gen.design.hardware.Hardware (absent: its defaults)
+
+    def _content(self) -> tuple[Any, ...]:
+        return (self.path, self.sha256, self.table, self.hardware)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Parameters) and self._content() == other._content()
+
+    def __hash__(self) -> int:
+        return hash(self._content())
 
     def plant_vector(self) -> tuple[float, ...]:
         return tuple(self.plant[row.key] for row in self.table.plant)

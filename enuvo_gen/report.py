@@ -7,6 +7,7 @@ call :func:`report_text`.
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 from typing import Any, Sequence
 
 import sympy as sp
@@ -18,8 +19,8 @@ from enuvo_gen.derive.verify import Verdict, self_checks, self_checks_symbolic, 
 from . import __version__
 from .errors import ParameterError
 from .cache import SymbolicCache, cached
-from .numbers import load_checked, model_numbers
-from .params import Parameters, load_parameters
+from .numbers import checked_model, load_derive_side, model_numbers
+from .params import Parameters
 
 __all__ = ["verification", "render_report", "report_text", "symbolic_sections", "Check"]
 
@@ -49,19 +50,21 @@ def verification(model: Model, params: Parameters,
 
 
 @functools.lru_cache(maxsize=4)
-def _report_text(params_path: str | None, params_sha256: str, cache: SymbolicCache | None) -> str:
-    model, params = load_checked(params_path, cache)
+def _report_text(params: Parameters, cache: SymbolicCache | None) -> str:
+    model = checked_model(params, cache)
     verdicts, checks = verification(model, params, cache)
     sections = cached(cache, "report-sections", lambda: symbolic_sections(model))
     return render_report(model, params, verdicts, checks, model_numbers(model, params), sections)
 
 
-def report_text(params_path: str | None = None, cache: SymbolicCache | None = None) -> str:
-    """The derivation report for a parameter file (cached per file content within a process).
+def report_text(params: "Parameters | str | Path | None" = None, cache: SymbolicCache | None = None) -> str:
+    """The derivation report for loaded parameters, or for a parameter file read here (cached per content
+    within a process: :class:`Parameters` hash by their bytes).
 
     ``cache``: a :class:`SymbolicCache` for the parameter-independent parts (default: none).
     """
-    return _report_text(params_path, load_parameters(params_path).sha256, cache)
+    loaded = params if isinstance(params, Parameters) else load_derive_side(params)
+    return _report_text(loaded, cache)
 
 
 def _eq(lhs: str, rhs: Any) -> str:

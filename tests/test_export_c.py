@@ -557,6 +557,37 @@ def test_designed_lq_est_export_balances_with_make_run_and_states_the_evidence(d
 
 
 @pytest.mark.slow
+def test_export_passes_the_loaded_parameters_on(tmp_path, monkeypatch):
+    """The file is read once per export-c (and per generate); the design travels as Parameters built in memory,
+    which are what loading the exported design.toml gives (it was written from them, never read back)."""
+    import enuvo_gen.design.lqr as lqr
+    import enuvo_gen.export as export
+    import enuvo_gen.numbers as numbers
+    import enuvo_gen.params as params_module
+    from enuvo_gen.codegen.generate import generate_all
+    from enuvo_gen.params import load_parameters
+
+    built = []
+    original = lqr.designed_parameters
+    monkeypatch.setattr(export, "designed_parameters", lambda d, text: built.append(original(d, text)) or built[-1])
+    reads = []
+    real = params_module.load_parameters
+    counting = lambda *a, **k: reads.append(a[:1]) or real(*a, **k)   # noqa: E731
+    for module in (params_module, numbers, export, lqr):
+        monkeypatch.setattr(module, "load_parameters", counting, raising=False)
+    export._render_c.cache_clear()
+    folder = export_c(tmp_path / "e", params_path=params_module.default_parameter_file(), mode="lq_est")
+    assert len(reads) == 1
+    again = load_parameters(folder / "design.toml")
+    (mine,) = built
+    assert (again.plant, again.gains, again.K, again.hardware, again.sha256) == \
+        (mine.plant, mine.gains, mine.K, mine.hardware, mine.sha256)
+    reads.clear()
+    generate_all(tmp_path / "g")
+    assert len(reads) == 1
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES)
 def test_gate_refuses_the_paper_gains(tmp_path, mode):
     """The paper's gains do not balance at 1 kHz (bs_* fall, lq_est never settles): exit 3, nothing written."""

@@ -17,6 +17,7 @@ from ..errors import StaleError
 if TYPE_CHECKING:
     from ..atomic import FolderWriter
     from ..cache import SymbolicCache
+    from ..params import Parameters
 
 __all__ = ["GenerateConfig", "render_c", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
            "DEFAULT_OUT", "MANIFEST", "regenerate_command"]
@@ -33,6 +34,9 @@ class GenerateConfig:
     params_path: str | None = None
     templates_dir: str | None = None
     cache: "SymbolicCache | None" = None
+    #: The file already loaded (by the caller: export-c, or a design held in memory); None: read ``params_path``
+    #: once, in :func:`_prepared`. Everything generated from one config reads this one object.
+    parameters: "Parameters | None" = None
 
 
 def _sha256(blob: bytes) -> str:
@@ -40,13 +44,15 @@ def _sha256(blob: bytes) -> str:
 
 
 def _prepared(config: GenerateConfig) -> tuple[Any, Any, Any]:
-    """(model, params, specs): the checked derivation at the parameter file, ready to print."""
+    """(model, params, specs): the checked derivation at the parameter file, ready to print (the file is read
+    here, once per generation, unless ``config.parameters`` holds it already)."""
     from .specs import build_specs
 
-    from ..numbers import derived_functions, load_checked
+    from ..numbers import checked_model, derived_functions, load_derive_side
     from ..params import check_float_build
 
-    model, params = load_checked(config.params_path, config.cache)
+    params = config.parameters if config.parameters is not None else load_derive_side(config.params_path)
+    model = checked_model(params, config.cache)
     check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
     return model, params, build_specs(model)
 
@@ -73,7 +79,7 @@ def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     files.update(c_files)
     files.update(_casadi_files(specs, config.cache))
     files["controller_config.json"] = controller_config_json(model, params)
-    files["derivation_report.md"] = report_text(config.params_path, config.cache).encode("utf-8")
+    files["derivation_report.md"] = report_text(params, config.cache).encode("utf-8")
     files["manifest.json"] = _manifest(files, params, templates_used)
     return files
 

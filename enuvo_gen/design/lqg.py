@@ -28,6 +28,7 @@ import numpy as np
 from .hardware import Hardware
 from .observer import DiscreteLaw, LQWeights, lqg_law
 from .store import cached_json
+from ..sim.scenarios import initial_state
 from .verdict import WindowStats, settled, window_stats
 
 if TYPE_CHECKING:
@@ -161,7 +162,7 @@ def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[fl
 
     substeps *= plant_substeps(law.rate)
     imp = impairments(hw, bias_sign=0.0, noise=False)
-    run = loop.run(law, [math.radians(deg), 0.0, 0.0, 0.0], ROA_DURATION_S, imp, substeps=substeps,
+    run = loop.run(law, list(initial_state(deg)), ROA_DURATION_S, imp, substeps=substeps,
                    keep_xi=False, p_plant=p)
     return settled(_stats(run)) == "balanced"
 

@@ -45,7 +45,7 @@ if TYPE_CHECKING:
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
-           "design_controller", "design_toml", "design_json", "design_command", "run_design"]
+           "design_controller", "design_toml", "designed_parameters", "design_json", "design_command", "run_design"]
 
 DEFAULT_RATE = 1000.0
 #: Estimator bandwidth as a multiple of the closed-loop bandwidth (a rate estimate 5x faster than the loop).
@@ -150,14 +150,17 @@ def design_controller(model: "EmittedModel", params: "Parameters", gains: "list[
 
 
 def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, limits: DesignLimits = DesignLimits(),
-           model: "EmittedModel | None" = None) -> "Design":
-    """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
+           model: "EmittedModel | None" = None, params: "Parameters | None" = None) -> "Design":
+    """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's).
+
+    ``params``: the file already loaded (export-c passes what it read; ``params_path`` then only names it).
+    """
     from ..params import check_derived, check_float_build, load_parameters
     from ..sim.loader import load_model
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
-    params = load_parameters(params_path)
+    params = load_parameters(params_path) if params is None else params
     model = load_model() if model is None else model
     # The derived-number checks every --params command makes (ParameterError, exit 2), on generated/'s functions.
     functions = model.derived_functions()
@@ -266,6 +269,19 @@ def design_toml(d: "Design") -> str:
         return f"from {src}" + (" (not designed)" if key.startswith("controller.") else "")
 
     return parameter_file_text(d.params, header, source, values=designed, tables={"design": design_json(d)})
+
+
+def designed_parameters(d: "Design", text: str) -> "Parameters":
+    """What loading ``text`` (``design_toml(d)``) gives, built from the design instead of parsed back: the file's
+    plant and hardware, the designed k, gamma in every gain set, the designed K; ``sha256`` is the text's (the
+    banners of C generated from it record it). Tested against loading the written file."""
+    import hashlib
+
+    gains = {name: {**values, "k": d.k, "gamma": d.gamma} for name, values in d.params.gains.items()}
+    provenance = json.loads(json.dumps(design_json(d)), object_hook=lambda t: {k: v for k, v in t.items()
+                                                                                 if v is not None})
+    return replace(d.params, path="design.toml", sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
+                   gains=gains, K=tuple(float(v) for v in d.K), design=provenance)
 
 
 def _written_by_design(head: bytes) -> bool:

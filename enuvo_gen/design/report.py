@@ -14,6 +14,7 @@ from .lqr import design, design_controller, loop_matrix, spectral_radius
 from .verdict import summary
 from ..sim.controllers import paper_controller
 from ..sim.loader import load_model
+from ..sim.scenarios import initial_state
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -79,7 +80,7 @@ def plot_design(model: "EmittedModel", path: "str | Path", rate: float = 1000.0)
 
     specs, _ = controllers(model, rate)
     by_label = dict(specs)
-    x0 = [math.radians(5.0), 0.0, 0.0, 0.0]
+    x0 = list(initial_state(5.0))
     cases = [("lq_est, paper gains", by_label["lq_est (paper gains)"], None, "tab:red"),
              ("bs_est, paper gains", by_label["bs_est (paper gains)"], None, "tab:orange"),
              ("lq_est, designed", by_label["lq_est (designed)"], None, "tab:blue"),

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..sim.metrics import max_abs_u, settling_time
+from ..sim.scenarios import initial_state
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
@@ -136,7 +137,7 @@ def converged_runs(model: "EmittedModel", spec: "ControllerSpec", rate: float, a
                    u_max: float | None = None, p_plants: "Sequence[Sequence[float]] | None" = None,
                    duration: float = DURATION_S) -> list[Any]:
     """[Verdict] per initial angle, from runs at SUBSTEPS and 2*SUBSTEPS (converged = same verdict)."""
-    x0s = [[math.radians(a), 0.0, 0.0, 0.0] for a in angles_deg]
+    x0s = [list(initial_state(a)) for a in angles_deg]
     coarse = _simulator(model, rate, SUBSTEPS, u_max).sampled_batch(spec, x0s, duration, p_plants)
     fine = _simulator(model, rate, 2 * SUBSTEPS, u_max).sampled_batch(spec, x0s, duration, p_plants)
     out = []
