@@ -307,3 +307,21 @@ def test_mode_records_reach_the_config_and_the_runtime_reader():
     names = conventions.controller_state_names
     assert s0[names.index("ghat")] == -0.5 and s0[names.index("xhat_phi")] == 0.2
     assert s0[names.index("xhat_theta")] == 0.1 and s0[names.index("Gammahat")] == 0.0
+
+
+def test_step_calls_each_law_in_its_own_port_order():
+    """controller.c's call of a law is laid out from the spec's ports (c_context._law_call_args), not retyped in
+    the template: reversed ports give reversed arguments, an unknown port is refused."""
+    from enuvo_gen.codegen.c_context import _law_call_args
+
+    s, y = sp.Symbol("s0"), sp.Symbol("y0")
+    spec = FunctionSpec("law", (Port("y", (y,)), Port("s", (s,))),
+                        (Port("sdot", sp.ImmutableMatrix([s])), Port("u", sp.ImmutableMatrix([y]))), "test")
+    assert _law_call_args(spec, "P") == "y, state->s, sdot, u"
+    odd = FunctionSpec("law", (Port("w", (s,)),), (Port("u", sp.ImmutableMatrix([s])),), "test")
+    with pytest.raises(CPrintError, match="no argument for port"):
+        _law_call_args(odd, "P")
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "templates" / "controller.c.jinja").read_text()
+    assert "{{ m.function.body_name }}({{ m.call_args }})" in text and "state->s, y, config->gains" not in text

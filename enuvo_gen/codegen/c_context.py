@@ -242,6 +242,7 @@ class ModeContext:
     finite_check: str         # C condition: every measurement the law reads is finite
     uses_measured_rates: bool
     reads: str                # human list of the measurements read
+    call_args: str            # the law's arguments in its port order, as step() holds them
 
 
 @dataclass(frozen=True)
@@ -296,6 +297,20 @@ class ControllerContext(SourceContext):
 _LOCALS = {"state", "config", "dt", "u_out", "y", "u", "sdot", "s_next", "i", "mode", "cfg"}
 #: The spec input the controller laws read the measurement through (``y[j]`` in the C).
 _MEASUREMENT_PORT = "y"
+#: What step() passes for each port of a law (spec port name -> C expression; ``p`` is the parameter
+#: constants): the call is laid out in the spec's own port order, never retyped in the template.
+_STEP_ARGUMENT = {"s": "state->s", _MEASUREMENT_PORT: _MEASUREMENT_PORT, "gains": "config->gains", "u": "u",
+                  "sdot": "sdot"}
+
+
+def _law_call_args(spec: FunctionSpec, constants_name: str) -> str:
+    """The arguments step() calls ``spec``'s body with, in the spec's input then output order."""
+    known = {**_STEP_ARGUMENT, "p": constants_name}
+    ports = [p.name for p in spec.inputs + spec.outputs]
+    unknown = [name for name in ports if name not in known]
+    if unknown:
+        raise CPrintError(f"{spec.name}: step() has no argument for port(s) {', '.join(unknown)}")
+    return ", ".join(known[name] for name in ports)
 
 
 def _check_measurement_names(names: Sequence[str]) -> None:
@@ -327,7 +342,8 @@ def _mode_contexts(specs: Sequence[FunctionSpec], conventions: Conventions, para
             default_gains=_parameter_constants(conventions.gain_names, entry.gains, {}, precision),
             finite_check=" && ".join(f"{finite}({_MEASUREMENT_PORT}[{j}])" for j in used) or "1",
             uses_measured_rates=entry.reads_measured_rates,
-            reads=", ".join(meas_names[j] for j in used) or "nothing"))
+            reads=", ".join(meas_names[j] for j in used) or "nothing",
+            call_args=_law_call_args(spec, constants_name)))
     return tuple(modes), uses_sign
 
 

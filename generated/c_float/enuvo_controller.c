@@ -3,7 +3,7 @@
  * Regenerate with: enuvo-gen generate [--params FILE] [--out DIR] [--templates DIR]
  * Inputs (sha256):
  *   parameter file  50adee787c96f6f1d50b1f573c5f7d0bed71967f7a2290ae10d5122cbc968340
- *   template controller.c.jinja  6ea7ef4ab53f04782c91b4b482c1d7a808eeea9dc9ccfdb18ba772b89420187b
+ *   template controller.c.jinja  9f545670952df707f4602f9fc1f475ab5a9fa5bdca074e11aee8ca769a88cf0b
  *   template macros.c.jinja  bea3a5a0e7fea77ee79c6f31eaa52f33ff02f7e1a178dfec630545dea93b73b8
  */
 
