@@ -14,9 +14,10 @@ from enuvo_gen.derive.model import Model, build_model
 
 from .cache import SymbolicCache, cached
 from .errors import ParameterError
-from .params import GAIN_KEYS, PLANT_KEYS, DerivedFunctions, Parameters, check_derived, load_parameters
+from .conventions import ParameterTable
+from .params import DerivedFunctions, Parameters, check_derived, load_parameters
 
-__all__ = ["load_checked", "derived_functions", "model_numbers", "NUMBER_KEYS"]
+__all__ = ["load_checked", "load_derive_side", "checked_model", "derived_functions", "model_numbers", "NUMBER_KEYS"]
 
 _DIGITS = 30   # working precision of model_numbers
 
@@ -25,28 +26,30 @@ NUMBER_KEYS = ("M0_0", "M1", "M2_0", "A_0", "B_0", "C_theta_0", "g_0", "delta", 
                "eigenvalues", "controllable", "lq_closed_loop_eigenvalues", "parameters")
 
 
-def _check_orders_agree(model: Model) -> None:
-    """The parameter file's key order is the model's vector order (params.py vs derive/symbols.py)."""
-    file_plant = [k for k, _, _ in PLANT_KEYS]
-    if file_plant != [s.name for s in model.parameters]:
-        raise AssertionError(f"params.PLANT_KEYS {file_plant} and the model's parameters disagree")
-    file_gains = [k for k, _, _ in GAIN_KEYS] + [s.name for s in model.gain_groups["lq"]]
-    if file_gains != [s.name for s in model.gains]:
-        raise AssertionError(f"params.GAIN_KEYS + K {file_gains} and the model's gains disagree")
+def load_derive_side(params_path: "str | Path | None") -> Parameters:
+    """The parameter file read with derive's own parameter table (the model's keys and order, even before
+    generated/ is regenerated): how generate, check and the derive commands read it."""
+    return load_parameters(params_path, ParameterTable.from_config(Model.parameter_table()))
+
+
+def checked_model(params: Parameters, cache: SymbolicCache | None = None) -> Model:
+    """The derived model, with the derived numbers checked at ``params`` (ParameterError).
+
+    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model from (default: derive).
+    """
+    model = cached(cache, "model", build_model)
+    check_derived(params, derived_functions(model))
+    return model
 
 
 def load_checked(params_path: "str | Path | None",
                  cache: SymbolicCache | None = None) -> tuple[Model, Parameters]:
     """Validated parameters plus the derived model; also checks the derived numbers (ParameterError).
 
-    The file's own checks (:func:`~enuvo_gen.params.load_parameters`) run before the derivation is built.
-    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model from (default: derive).
+    The file's own checks (:func:`load_derive_side`) run before the derivation is built.
     """
-    params = load_parameters(params_path)
-    model = cached(cache, "model", build_model)
-    _check_orders_agree(model)
-    check_derived(params, derived_functions(model))
-    return model, params
+    params = load_derive_side(params_path)
+    return checked_model(params, cache), params
 
 
 @functools.lru_cache(maxsize=4)

@@ -1,7 +1,9 @@
 """enuvo-gen design: discrete LQR + placed differentiator, the full sampled-loop analysis, TOML, regeneration."""
 import json
+import math
 import tomllib
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -79,7 +81,7 @@ def test_loop_matrix_equals_the_simulators_step_linearised(runtime_model, d1k):
     spec = _spec(runtime_model, d1k)
     F, names = loop_matrix(runtime_model, spec, 1000.0)
     step = step_function(runtime_model, spec.mode, 50)
-    order = list(runtime_model.state_names)
+    order = list(runtime_model.controller_state_names)
     w0 = np.concatenate([spec.initial_state(runtime_model, np.zeros(4)), np.zeros(4)])
     conv = runtime_model.conventions
     index = {n: conv.sizes["controller_state"] + j for j, n in enumerate(conv.plant_state_names)}
@@ -131,7 +133,7 @@ def test_backstepping_structure_has_a_double_zero_for_any_gains(runtime_model):
         # Where the pair lives: the equilibria (right null vector) move only (phi_int, Gammahat), which the
         # plant does not see, and the conserved quantity (left null vector) is psi = M2(0) theta' + M0(0) phi'
         # + m g l x_1 of eq. (2): a start with psi != 0 drifts along the equilibria, not in the plant.
-        names = [(list(runtime_model.state_names) + list(runtime_model.conventions.plant_state_names))[j]
+        names = [(list(runtime_model.controller_state_names) + list(runtime_model.conventions.plant_state_names))[j]
                  for j in keep]
         drift = dict(zip(names, Vt[-1]))
         assert max(abs(drift[n]) for n in ("theta", "theta_d", "phi", "phi_d", "x_1")) < 1e-9
@@ -238,3 +240,24 @@ def test_design_is_runtime_side_no_sympy():
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sympy', 'derive')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_settling_time_has_one_meaning(runtime_model, d1k):
+    """design's Verdict, the exported README and simulate state the same settling time: the last entry of |theta|
+    into sim.metrics' band, on the same run (issue 18: 2 % of 5 deg gave 2.24 s where simulate said 0.81 s)."""
+    from enuvo_gen.design.verdict import DURATION_S, SUBSTEPS
+    from enuvo_gen.sim.metrics import SETTLE_BAND, SETTLE_BAND_DEG, settling_time
+    from enuvo_gen.sim.simulate import SimOptions, Simulator
+
+    spec = _spec(runtime_model, d1k)
+    verdict = converged_runs(runtime_model, spec, 1000.0, [5.0])[0]
+    sim = Simulator(runtime_model, SimOptions(rate=1000.0, max_substep=1e-3 / SUBSTEPS * (1 + 1e-9)))
+    run = sim.sampled_batch(spec, [[math.radians(5.0), 0.0, 0.0, 0.0]], DURATION_S)[0]
+    theta = np.abs(run.plant("theta"))
+    assert verdict.settling_time == settling_time(run.t, run.plant("theta"))
+    after = run.t >= verdict.settling_time + 1e-3
+    assert np.all(theta[after] <= SETTLE_BAND) and np.max(theta[run.t < verdict.settling_time - 1e-3][-5:]) > SETTLE_BAND
+    readme = (Path(__file__).resolve().parent.parent / "templates" / "export" / "README.md.jinja").read_text()
+    assert "settling time from 5 deg (theta stays within +-{{ settle_band_deg }} deg" in readme
+    assert "2 %" not in readme and repr(SETTLE_BAND_DEG) == "0.5"

@@ -28,11 +28,12 @@ import numpy as np
 from .hardware import Hardware
 from .observer import DiscreteLaw, LQWeights, lqg_law
 from .store import cached_json
+from ..sim.scenarios import initial_state
 from .verdict import WindowStats, settled, window_stats
 
 if TYPE_CHECKING:
     from ..sim.hardware_loop import HardwareLoop, HwRun
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
            "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "MAX_PLANT_STEP_S", "plant_substeps", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
@@ -76,7 +77,7 @@ class Condition:
     impulse: tuple | None = None
     duration: float = GATE_DURATION_S
 
-    def plant(self, model: "Model", p: Sequence[float]) -> tuple[float, ...]:
+    def plant(self, model: "EmittedModel", p: Sequence[float]) -> tuple[float, ...]:
         names = list(model.config["plant_parameter_names"])
         out = list(p)
         for key, factor in self.factors:
@@ -161,7 +162,7 @@ def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[fl
 
     substeps *= plant_substeps(law.rate)
     imp = impairments(hw, bias_sign=0.0, noise=False)
-    run = loop.run(law, [math.radians(deg), 0.0, 0.0, 0.0], ROA_DURATION_S, imp, substeps=substeps,
+    run = loop.run(law, list(initial_state(deg)), ROA_DURATION_S, imp, substeps=substeps,
                    keep_xi=False, p_plant=p)
     return settled(_stats(run)) == "balanced"
 
@@ -248,7 +249,7 @@ class LqgDesign:
         return None if not self.bound_deg else self.roa_deg / self.bound_deg
 
 
-def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "HardwareLoop | None" = None,
+def design_lqg(model: "EmittedModel", p: Sequence[float], hw: Hardware, loop: "HardwareLoop | None" = None,
                bound: bool = True) -> LqgDesign:
     """Search the weights, build the law, measure its region at the limit and (``bound``) the CasADi bound."""
     from ..errors import UnstableError
@@ -271,7 +272,7 @@ def design_lqg(model: "Model", p: Sequence[float], hw: Hardware, loop: "Hardware
                      bound_deg=bound_deg, bound_note=note, loop_spectral_radius=rho)
 
 
-def _bound(model: "Model", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
+def _bound(model: "EmittedModel", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
     """The lead's CasADi optimal-control bound (design/bound.py), cached on disk; (None, why) if unavailable."""
     from . import bound as bound_module
     from .bound import BoundError, recoverable_tilt_bound
@@ -350,30 +351,25 @@ def lqg_toml(params: Any, d: LqgDesign, regenerate: str) -> str:
     """A parameter file (the schema every ``--params`` command reads) for an lqg export: the plant and gains of
     ``params``, the [hardware] the design used (options applied) and a [design] table of provenance (recorded,
     never evaluated: exporting the file again redoes the same deterministic design)."""
+    import dataclasses
+
     from .. import __version__
-    from ..params import GAIN_KEYS, GAIN_SETS, K_UNIT, PLANT_KEYS
-    from .hardware import HARDWARE_KEYS
-    from .lqr import _entry, _toml_value
+    from ..params_toml import parameter_file_text
 
     src = Path(params.path).name
-    lines = [f"# Written by enuvo-gen {__version__} export-c (mode lqg, beyond the paper; docs/design.md).",
-             f"# Reproduce with: {regenerate}", "", "[plant]"]
-    lines += [f"{key} = {_entry(params.plant[key], unit, f'from {src}')}" for key, unit, _ in PLANT_KEYS]
-    for gain_set in GAIN_SETS:
-        lines += ["", f"[controller.{gain_set}]"]
-        lines += [f"{key} = {_entry(params.gains[gain_set][key], unit, f'from {src} (not used by lqg)')}"
-                  for key, unit, _ in GAIN_KEYS]
-    lines += ["", "[lq]", f"K = {_entry(list(params.K), K_UNIT, f'from {src} (not used by lqg)')}", "", "[hardware]"]
-    for spec in HARDWARE_KEYS:
-        value = getattr(d.hardware, spec.key)
-        text = ("true" if value else "false") if spec.kind == "boolean" else (
-            str(int(value)) if spec.kind == "integer" else _toml_value(value))
-        lines.append(f"{spec.key} = {{ value = {text}, unit = {_toml_value(spec.unit)} }}")
+    header = [f"Written by enuvo-gen {__version__} export-c (mode lqg, beyond the paper; docs/design.md).",
+              f"Reproduce with: {regenerate}"]
     info = {"mode": "lqg", "rate_hz": d.hardware.rate, "sensor_set": d.law.sensor_set,
             "K": list(d.law.K), "weights_theta_phi_phi_d": [d.weights.theta, d.weights.phi, d.weights.phi_d],
             "roa_at_limit_deg": d.roa_deg, "loop_spectral_radius": d.loop_spectral_radius,
             "source_parameter_sha256": params.sha256}
     if d.bound_deg is not None:
         info["bound_deg"] = d.bound_deg
-    lines += ["", "[design]"] + [f"{k} = {_toml_value(v)}" for k, v in info.items()]
-    return "\n".join(lines) + "\n"
+
+    def source(key: str) -> str:
+        if key.startswith("hardware."):
+            return f"from {src}, export-c's options applied (what the design used)"
+        return f"from {src}" + ("" if key.startswith("plant.") else " (not used by lqg)")
+
+    return parameter_file_text(dataclasses.replace(params, hardware=d.hardware), header, source,
+                               tables={"design": info})

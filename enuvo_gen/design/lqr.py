@@ -5,7 +5,7 @@ Beyond the paper (the paper tunes its gains by hand for continuous time). The ru
 
 * **LQ** (mode ``lq_est``, law :math:`u = +K z`, :math:`z = (\theta, \phi, \dot\theta, \dot\phi)`):
   exact zero-order-hold discretisation :math:`A_d = e^{A\Delta t}`, :math:`B_d = \int_0^{\Delta t}
-  e^{A\tau}d\tau\,B` of the derived linearisation (``Model.linearization``) at the rate, then the
+  e^{A\tau}d\tau\,B` of the derived linearisation (``EmittedModel.linearization``) at the rate, then the
   discrete-time Riccati equation (``scipy.linalg.solve_discrete_are``) with Bryson's rule
   :math:`Q = \mathrm{diag}(1/\theta_\max^2, 1/\dot\theta_\max^2, 1/\phi_\max^2, 1/\dot\phi_\max^2)`,
   :math:`R = 1/u_\max^2` (a state limit left unstated, ``None``, gives that state weight 0; the tilt and current limits are required) and
@@ -32,7 +32,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import UnstableError, UsageError
-from ..quoting import shell_word, toml_string
+from ..conventions import packaged_conventions
+from ..quoting import shell_word
 from ..sim.linear import loop_matrix, spectral_radius, zoh
 
 if TYPE_CHECKING:
@@ -40,11 +41,11 @@ if TYPE_CHECKING:
 
     from ..params import Parameters
     from ..sim.controllers import ControllerSpec
-    from ..sim.loader import Model
+    from ..sim.loader import EmittedModel
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
-           "design_controller", "design_toml", "design_json", "design_command", "run_design"]
+           "design_controller", "design_toml", "designed_parameters", "design_json", "design_command", "run_design"]
 
 DEFAULT_RATE = 1000.0
 #: Estimator bandwidth as a multiple of the closed-loop bandwidth (a rate estimate 5x faster than the loop).
@@ -84,9 +85,11 @@ class DesignLimits:
                 raise UsageError(f"{flag} must be a finite positive number, not {value!r}")
 
     def weights(self) -> tuple[tuple[float, ...], float]:
-        """(Q diagonal in x order (theta, theta', phi, phi'), R)."""
-        limits = (math.radians(self.theta_max_deg), self.theta_d_max, self.phi_max, self.phi_d_max)
-        return tuple(0.0 if v is None else 1.0 / v**2 for v in limits), 1.0 / self.u_max**2
+        """(Q diagonal in the plant state order x of the model, R)."""
+        limits: dict[str, float | None] = {"theta": math.radians(self.theta_max_deg), "theta_d": self.theta_d_max,
+                                           "phi": self.phi_max, "phi_d": self.phi_d_max}
+        by_x = [limits[name] for name in packaged_conventions().plant_state_names]
+        return tuple(0.0 if v is None else 1.0 / v**2 for v in by_x), 1.0 / self.u_max**2
 
 
 def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -135,7 +138,7 @@ class Design:
         return -math.log(self.loop_spectral_radius) * self.rate
 
 
-def design_controller(model: "Model", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
+def design_controller(model: "EmittedModel", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
                       nominal: "tuple[float, ...] | None" = None, name: str = "lq_est_design") -> "ControllerSpec":
     """A :class:`~enuvo_gen.sim.controllers.ControllerSpec` of lq_est with the given gain vector."""
     from ..sim.controllers import paper_controller
@@ -147,14 +150,17 @@ def design_controller(model: "Model", params: "Parameters", gains: "list[float] 
 
 
 def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, limits: DesignLimits = DesignLimits(),
-           model: "Model | None" = None) -> "Design":
-    """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's)."""
+           model: "EmittedModel | None" = None, params: "Parameters | None" = None) -> "Design":
+    """Design lq_est gains at ``rate`` [Hz] for the plant of ``params_path`` (default: the paper's).
+
+    ``params``: the file already loaded (export-c passes what it read; ``params_path`` then only names it).
+    """
     from ..params import check_derived, check_float_build, load_parameters
     from ..sim.loader import load_model
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
-    params = load_parameters(params_path)
+    params = load_parameters(params_path) if params is None else params
     model = load_model() if model is None else model
     # The derived-number checks every --params command makes (ParameterError, exit 2), on generated/'s functions.
     functions = model.derived_functions()
@@ -210,22 +216,6 @@ def design_command(params_path: "str | Path | None" = None, rate: float = DEFAUL
 
 # ------------------------------------------------------------------------------- output
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(float(v))
-    if isinstance(v, str):
-        return toml_string(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
-
-
-def _entry(value: Any, unit: str, source: str) -> str:
-    return "{ " + f"value = {_toml_value(value)}, unit = {_toml_value(unit)}, source = {_toml_value(source)}" + " }"
-
-
 def design_json(d: "Design") -> dict[str, Any]:
     """The design as a JSON-ready dict (``enuvo-gen design --json``; also the TOML's [design] table)."""
     lim = d.limits
@@ -258,41 +248,40 @@ def design_json(d: "Design") -> dict[str, Any]:
 
 
 def design_toml(d: "Design") -> str:
-    """A parameter file (the schema every ``--params`` command reads) with the designed gains and provenance."""
-    from ..params import GAIN_KEYS, GAIN_SETS, PLANT_KEYS
+    """A parameter file (the schema every ``--params`` command reads, :mod:`enuvo_gen.params_toml`) with the
+    designed gains and the design's provenance in ``[design]``."""
+    from ..params_toml import parameter_file_text
 
-    params = d.params
     src = shell_word(Path(d.params_path).name) if d.params_path else "enuvo-gen's paper.toml"
-    info = design_json(d)
-    lines = [f"# Written by enuvo-gen {__version__} design at {d.rate:g} Hz (beyond the paper; docs/design.md).",
-             f"# Reproduce with: {design_command(d.params_path, d.rate)}",
-             "# Mode lq_est uses [lq] K and k, gamma of [controller.output_feedback]; the backstepping gains",
-             f"# are those of {src}, not designed (docs/design.md says why).", "", "[plant]"]
-    for key, unit, _ in PLANT_KEYS:
-        lines.append(f"{key} = {_entry(params.plant[key], unit, f'from {src}')}")
-    for gain_set in GAIN_SETS:
-        lines += ["", f"[controller.{gain_set}]"]
-        for key, unit, _ in GAIN_KEYS:
-            if key in ("k", "gamma"):
-                value = d.k if key == "k" else d.gamma
-                how = (f"enuvo-gen design: error poles s^2 + k s + gamma at omega_e = {d.omega_e:.6g} rad/s, "
-                       f"zeta = {ESTIMATOR_ZETA:g}")
-            else:
-                value, how = params.gains[gain_set][key], f"from {src} (not designed)"
-            lines.append(f"{key} = {_entry(value, unit, how)}")
-    lines += ["", "[lq]",
-              f"K = {_entry(list(d.K), 'A/rad, A/rad, A s/rad, A s/rad', 'enuvo-gen design: discrete LQR, u = +K z, z = (theta, phi, theta_d, phi_d)')}",
-              "", "[design]"]
-    nested = {}
-    for key, value in info.items():
-        if isinstance(value, dict):
-            nested[key] = value
-        elif value is not None:
-            lines.append(f"{key} = {_toml_value(value)}")
-    for key, table in nested.items():
-        lines += ["", f"[design.{key}]"]
-        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None]
-    return "\n".join(lines) + "\n"
+    header = [f"Written by enuvo-gen {__version__} design at {d.rate:g} Hz (beyond the paper; docs/design.md).",
+              f"Reproduce with: {design_command(d.params_path, d.rate)}",
+              "Mode lq_est uses [lq] K and k, gamma of [controller.output_feedback]; the backstepping gains",
+              f"are those of {src}, not designed (docs/design.md says why)."]
+    how = (f"enuvo-gen design: error poles s^2 + k s + gamma at omega_e = {d.omega_e:.6g} rad/s, "
+           f"zeta = {ESTIMATOR_ZETA:g}")
+    designed: dict[str, tuple[Any, str]] = {
+        f"controller.{gain_set}.{key}": (value, how)
+        for gain_set in d.params.table.gain_sets for key, value in (("k", d.k), ("gamma", d.gamma))}
+    z = ", ".join(packaged_conventions().lq_state_names)
+    designed["lq.K"] = (list(d.K), f"enuvo-gen design: discrete LQR, u = +K z, z = ({z})")
+
+    def source(key: str) -> str:
+        return f"from {src}" + (" (not designed)" if key.startswith("controller.") else "")
+
+    return parameter_file_text(d.params, header, source, values=designed, tables={"design": design_json(d)})
+
+
+def designed_parameters(d: "Design", text: str) -> "Parameters":
+    """What loading ``text`` (``design_toml(d)``) gives, built from the design instead of parsed back: the file's
+    plant and hardware, the designed k, gamma in every gain set, the designed K; ``sha256`` is the text's (the
+    banners of C generated from it record it). Tested against loading the written file."""
+    import hashlib
+
+    gains = {name: {**values, "k": d.k, "gamma": d.gamma} for name, values in d.params.gains.items()}
+    provenance = json.loads(json.dumps(design_json(d)), object_hook=lambda t: {k: v for k, v in t.items()
+                                                                                 if v is not None})
+    return replace(d.params, path="design.toml", sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
+                   gains=gains, K=tuple(float(v) for v in d.K), design=provenance)
 
 
 def _written_by_design(head: bytes) -> bool:

@@ -5,13 +5,14 @@ One place for the linear analysis that ``enuvo-gen rates`` and ``enuvo-gen desig
 with the controller's own forward-Euler update, linearised from the emitted law (the generated C's
 sampled-data rule), and :func:`spectral_radius` says whether that loop is stable (< 1).
 """
+import functools
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if TYPE_CHECKING:
     from .controllers import ControllerSpec
-    from .loader import Model
+    from .loader import EmittedModel
 
 __all__ = ["zoh", "loop_matrix", "spectral_radius"]
 
@@ -27,26 +28,21 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     return E[:n, :n], E[:n, n:]
 
 
-_JACOBIANS: dict[Any, Any] = {}
-
-
-def _law_jacobians(model: "Model", mode: str) -> Any:
-    """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once."""
+@functools.cache
+def _law_jacobians(model: "EmittedModel", mode: str) -> Any:
+    """CasADi function (s, y, gains, p) -> (du/ds, du/dy, dsdot/ds, dsdot/dy) of a mode's law, built once per
+    loaded model (which hashes by identity)."""
     import casadi as ca
 
-    key = (id(model), mode)
-    if key not in _JACOBIANS or _JACOBIANS[key][0] is not model:
-        n = model.conventions.sizes
-        s, y = ca.SX.sym("s", n["controller_state"]), ca.SX.sym("y", n["measurement"])
-        gains, p = ca.SX.sym("gains", n["gains"]), ca.SX.sym("p", n["plant_parameters"])
-        u, sdot = model[f"controller_{mode}"](s, y, gains, p)
-        f = ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
-                                                               ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
-        _JACOBIANS[key] = (model, f)
-    return _JACOBIANS[key][1]
+    n = model.conventions.sizes
+    s, y = ca.SX.sym("s", n["controller_state"]), ca.SX.sym("y", n["measurement"])
+    gains, p = ca.SX.sym("gains", n["gains"]), ca.SX.sym("p", n["plant_parameters"])
+    u, sdot = model[f"controller_{mode}"](s, y, gains, p)
+    return ca.Function("loop_jacobians", [s, y, gains, p], [ca.jacobian(u, s), ca.jacobian(u, y),
+                                                             ca.jacobian(sdot, s), ca.jacobian(sdot, y)])
 
 
-def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
+def loop_matrix(model: "EmittedModel", spec: "ControllerSpec", rate: float,
                 p_plant: "tuple[float, ...] | None" = None) -> tuple[np.ndarray, list[str]]:
     r"""The full linearised sampled-data loop of ``spec`` at the upright, one period per step.
 
@@ -75,7 +71,7 @@ def loop_matrix(model: "Model", spec: "ControllerSpec", rate: float,
     F = np.block([[Ad + Bd @ Duy @ C, Bd @ Dus],
                   [dt * Dsy @ C, np.eye(ns) + dt * Dss]])
     keep = [j for j in range(nx + ns) if j < nx or np.any(Dss[j - nx] != 0.0) or np.any(Dsy[j - nx] != 0.0)]
-    names = list(conv.plant_state_names) + list(model.state_names)
+    names = list(conv.plant_state_names) + list(model.controller_state_names)
     return F[np.ix_(keep, keep)], [names[j] for j in keep]
 
 

@@ -28,7 +28,7 @@ from .errors import SimulationError
 if TYPE_CHECKING:
     from enuvo_gen.params import DerivedFunctions
 
-__all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "MAX_MODEL_FILE_BYTES", "Model", "load_model",
+__all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "MAX_MODEL_FILE_BYTES", "EmittedModel", "load_model",
            "default_model_dir"]
 
 #: The CasADi functions the runtime uses, by file stem (``<dir>/casadi/<name>.casadi``).
@@ -49,9 +49,13 @@ def default_model_dir() -> Path:
     return packaged_model_dir()
 
 
-@dataclass(frozen=True)
-class Model:
+@dataclass(frozen=True, eq=False)
+class EmittedModel:
     """The emitted model: CasADi functions by name and the parsed controller configuration.
+
+    The runtime's view of what ``generate`` wrote (NumPy/CasADi, no SymPy); the symbolic model it was
+    emitted from is :class:`derive.model.Model`. Compared and hashed by identity (``eq=False``), so that what is
+    built from one loaded model is memoised with ``functools.cache`` on the model itself.
 
     ``config`` is ``controller_config.json`` as written by ``enuvo-gen generate``: plant parameter
     names/values, ``g0``, ``gain_names``, ``controller_state_names``, ``initial_state``,
@@ -83,7 +87,7 @@ class Model:
         return tuple(self.config["gain_names"])
 
     @property
-    def state_names(self) -> tuple[str, ...]:
+    def controller_state_names(self) -> tuple[str, ...]:
         return tuple(self.config["controller_state_names"])
 
     def gains(self, mode: str) -> tuple[float, ...]:
@@ -170,7 +174,8 @@ def _load_function(path: Path) -> ca.Function:
 def _check_config(path: Path, config: dict[str, Any]) -> None:
     required = ("plant_parameters", "g0", "gain_names", "controller_state_names", "initial_state",
                 "modes", "update_rule", "mode_enum", "plant_parameter_names", "plant_state_names",
-                "lq_state_names", "measurement_names", "gain_groups", "gains_signed_by_g0", "sizes")
+                "lq_state_names", "measurement_names", "gain_groups", "gains_signed_by_g0", "sizes",
+                "parameter_table")
     missing = [k for k in required if k not in config]
     if missing:
         raise SimulationError(f"{path}: missing key(s) {', '.join(missing)}")
@@ -183,7 +188,7 @@ def _check_config(path: Path, config: dict[str, Any]) -> None:
         raise SimulationError(f"{path}: plant_parameters: non-finite value")
 
 
-def load_model(model_dir: str | Path | None = None) -> Model:
+def load_model(model_dir: str | Path | None = None) -> EmittedModel:
     """Load the functions and configuration from ``model_dir`` (default: the shipped model, :func:`default_model_dir`).
 
     Raises :class:`SimulationError` naming the missing or unreadable file.
@@ -216,4 +221,4 @@ def load_model(model_dir: str | Path | None = None) -> Model:
         if isinstance(exc, SimulationError):
             raise
         raise SimulationError(f"{cfg_path}: malformed ({type(exc).__name__}: {exc})") from None
-    return Model(directory=directory, functions=functions, config=config)
+    return EmittedModel(directory=directory, functions=functions, config=config)
