@@ -461,7 +461,7 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         (work / "main.c").write_text(render_template("export/main.c.jinja", context), encoding="utf-8")
         result = gate(work, config, params)
         from .export_gate import hardware_gate      # issue 15: the 10-minute conditions of the declared hardware
-        context["hardware_gate"] = hardware_gate(work, context, config) if result.passed else None
+        context["hardware_gate"] = hardware_gate(work, context, config, params=params) if result.passed else None
         context["sizes"] = _measure(work, config)
     if not result.passed and not config.allow_unstable:
         raise UnstableError(_refusal(config, result))

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from .design.lqg import Condition
     from .export import ExportConfig
     from .export_lqg import GateRow
+    from .params import Parameters
 
 __all__ = ["HARNESS_FILE", "HARNESS_TEMPLATE", "HardwareGate", "hardware_of", "harness_context",
            "render_harness", "run_harness", "hardware_gate", "is_ideal", "DIFFERENTIATOR_MODES"]
@@ -56,11 +57,16 @@ class HardwareGate:
         return f"not exported: {self.failure}; export the default lqg, or pass --allow-unstable"
 
 
-def hardware_of(config: "ExportConfig") -> "Hardware":
-    """The declared ``[hardware]`` of the export's parameter file, at the export's rate."""
+def _loaded(config: "ExportConfig", params: "Parameters | None") -> "Parameters":
+    """The export's parameters as loaded by export-c (read here only when called on its own)."""
     from .params import load_parameters
 
-    return load_parameters(config.params_path).hardware.override(rate=config.rate)
+    return params if params is not None else load_parameters(config.params_path)
+
+
+def hardware_of(config: "ExportConfig", params: "Parameters | None" = None) -> "Hardware":
+    """The declared ``[hardware]`` of the export's parameters, at the export's rate."""
+    return _loaded(config, params).hardware.override(rate=config.rate)
 
 
 def is_ideal(hw: "Hardware") -> bool:
@@ -104,19 +110,18 @@ def _describe(hw: "Hardware") -> str:
 
 
 def hardware_gate(folder: Path, context: dict[str, Any], config: "ExportConfig",
-                  conditions: "Sequence[Condition] | None" = None) -> HardwareGate:
+                  conditions: "Sequence[Condition] | None" = None, params: "Parameters | None" = None) -> HardwareGate:
     """Run the export in ``folder`` under the declared hardware (module doc); the failure line names the
     condition and the reason. No C compiler: not proved (a failure), since the Python simulator does not run
     the paper's controllers under the hardware."""
-    from .params import load_parameters
-
-    hw = hardware_of(config)
+    params = _loaded(config, params)
+    hw = hardware_of(config, params)
     head = f"mode {config.mode} at {config.rate:g} Hz ({config.precision}, gains {config.gains})"
     if not (shutil.which("cc") or shutil.which("gcc")):
         return HardwareGate("not run (no C compiler)", (), f"{head} is not proved under the declared hardware "
                             f"({_describe(hw)}): no C compiler (cc or gcc) on PATH to run its 10-minute "
                             f"conditions (install one)")
-    p = load_parameters(config.params_path).plant_vector()
+    p = params.plant_vector()
     conditions = list(gate_conditions() if conditions is None else conditions)
     how = f"the exported {config.precision} C under the declared hardware, host cc"
     rows = list(run_harness(folder, context, hw, p, config.rate, conditions[:1]))
