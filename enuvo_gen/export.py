@@ -536,6 +536,9 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     context["h"] = hardware_context(model, p, hw, config.precision, DURATION_S)
     for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
         sources[name] = render_template(template, context).encode("utf-8")
+    from .integration import add_verdict
+
+    add_verdict(context, sources)          # enuvo_verdict.h: the example's one-line verdict (issue 16)
     main_c = render_template("export/main_lqg.c.jinja", context)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

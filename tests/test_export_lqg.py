@@ -2,6 +2,7 @@
 import ctypes
 import json
 import math
+import re
 import shutil
 import subprocess
 
@@ -56,7 +57,8 @@ def test_default_export_is_lqg_proved_on_the_declared_hardware(default_export, t
         assert needle in readme, needle
     build = tmp_path / "b"
     shutil.copytree(folder, build)
-    subprocess.run(["make", "-s", "run"], cwd=build, check=True, capture_output=True)
+    run = subprocess.run(["make", "-s", "run"], cwd=build, check=True, capture_output=True, text=True)
+    assert run.stderr.splitlines()[-1].startswith("enuvo_example: balanced (over the last window")   # issue 16
     rows = np.loadtxt(build / "closed_loop.csv", delimiter=",", skiprows=1)
     assert np.max(np.abs(rows[:, 5])) <= 1.0                    # never more than the limit
     assert np.max(np.abs(rows[-1000:, 1])) <= math.radians(1.0)
@@ -76,9 +78,11 @@ def test_the_example_reads_the_conditions_and_fails_where_it_should(default_expo
     base = gate_conditions()[0]
     r = subprocess.run([str(exe), *condition_args(base, 1)], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout == "" and settled(parse_stats(r.stderr, 600.0)) == "balanced"
+    assert r.stderr.splitlines()[-1].startswith("enuvo_example: balanced")
     r = subprocess.run([str(exe), "30", "1", "10", "0", "0", "0", "1", "1", "1", "1", "-1", "0", "0"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and settled(parse_stats(r.stderr, 10.0)) == "fell"
+    assert re.fullmatch(r"enuvo_example: fell at t = \d+\.\d{3} s", r.stderr.splitlines()[-1])
     r = subprocess.run([str(exe), "95"], capture_output=True, text=True)
     assert r.returncode == 64 and "argument 1" in r.stderr
 
