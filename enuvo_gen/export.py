@@ -9,7 +9,7 @@ import sys
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Sequence
 
 from . import __version__
 from .c_names import c_literal_text, export_names, mode_constant, precision_named, with_regenerate_command
@@ -281,6 +281,22 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     return rows
 
 
+#: The LQ gain of lqg per entry of (x, u_{k-1}, ..., u_{k-d}): symbol, unit, meaning (issue 16: every gain's
+#: meaning and unit in the exported README). x is in the plant's (theta, theta', phi, phi') order (design.observer).
+_LQG_STATE_GAINS = (("K_theta", "A/rad", "tilt estimate (theta > 0 leans towards +x)"),
+                    ("K_theta_d", "A s/rad", "tilt-rate estimate"),
+                    ("K_phi", "A/rad", "wheel angle relative to the body (minus the supervisor's reference)"),
+                    ("K_phi_d", "A s/rad", "wheel-rate estimate"))
+
+
+def _lqg_gain_rows(K: "Sequence[float]") -> list[tuple[str, str, str, str]]:
+    """(symbol, value, unit, meaning) of each lqg gain: u = +K (x_hat, u_{k-1}, ..., u_{k-d}) [A]."""
+    rows = [(name, f"{k:.6g}", unit, meaning) for (name, unit, meaning), k in zip(_LQG_STATE_GAINS, K)]
+    rows += [(f"K_u{j}", f"{k:.6g}", "A/A", f"the current commanded {j} sample(s) ago (the delay line)")
+             for j, k in enumerate(K[len(_LQG_STATE_GAINS):], start=1)]
+    return rows
+
+
 def export_context(config: ExportConfig) -> dict[str, Any]:
     """The template context of an export (every value the templates print)."""
     n_steps = int(round(DURATION_S * config.rate))
@@ -384,7 +400,13 @@ def _evidence(mode: str, rate: float, params: "Parameters", u_limit: float | Non
 
     model, spec = _python_controller(mode, params)
     used = model.conventions.gains_used[mode]          # README table: the gains the law reads
-    rows = [(name, repr(value)) for name, value in zip(model.gain_names, spec.gains) if name in used]
+    parameters = model.conventions.parameter_table
+    described = {row.key: (row.unit, row.meaning) for row in parameters.controller}
+    # K_1..K_4: the entries of the lq row, whose unit lists one unit per entry of z
+    lq_units = [u.strip() for u in parameters.lq.unit.split(",")]
+    described.update({f"{parameters.lq.key}_{j}": (unit, f"entry {j} of {parameters.lq.meaning}")
+                      for j, unit in enumerate(lq_units, start=1)})
+    rows = [(name, repr(value), *described[name]) for name, value in zip(model.gain_names, spec.gains) if name in used]
     return summary(model, spec, rate, u_limit), rows
 
 
@@ -569,7 +591,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     context["lqg"] = {"roa": f"{d.roa_deg:.1f}", "bound": "not available" if d.bound_deg is None else
                       f"{d.bound_deg:.1f}", "ratio": "—" if d.ratio is None else f"{100 * d.ratio:.1f} %",
                       "weights": d.weights, "rho": f"{d.loop_spectral_radius:.6f}", "hw": hw,
-                      "K": ", ".join(f"{v:.6g}" for v in d.law.K), "candidates": d.candidates}
+                      "K": ", ".join(f"{v:.6g}" for v in d.law.K), "candidates": d.candidates,
+                      "gain_rows": _lqg_gain_rows(d.law.K)}
     context["library_sources"] = [_C_NAMES["controller_c"], LQG_FILES[0]]
     context["library_objects"] = [_C_NAMES["controller_o"], str(Path(LQG_FILES[0]).with_suffix(".o"))]
     context["extra_headers_text"] = " " + LQG_FILES[1]

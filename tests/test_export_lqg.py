@@ -64,6 +64,20 @@ def test_default_export_is_lqg_proved_on_the_declared_hardware(default_export, t
     assert np.max(np.abs(rows[-1000:, 1])) <= math.radians(1.0)
 
 
+def test_readme_gives_every_gain_its_unit_and_meaning(default_export):
+    """Issue 16: the gains table names what each gain multiplies and its unit; one row per entry of the law's K,
+    with the value the C holds."""
+    folder = default_export("double")
+    readme = (folder / "README.md").read_text()
+    rows = [ln.split(" | ") for ln in readme.splitlines() if ln.startswith("| `K_")]
+    record = json.loads((folder / "enuvo_export.json").read_text())
+    assert record["mode"] == "lqg"
+    k_text = re.search(r"K = \(([^)]*)\)", readme).group(1).split(", ")
+    assert [r[1] for r in rows] == k_text and len(rows) == 4 + record["hardware"]["delay"]
+    assert [r[2] for r in rows[:4]] == ["A/rad", "A s/rad", "A/rad", "A s/rad"]
+    assert all(r[3].strip(" |") for r in rows)
+
+
 def test_the_example_reads_the_conditions_and_fails_where_it_should(default_export, tmp_path):
     """The example's own verdict (exit status) and its stats line: a 10-minute base run balances; a start
     beyond the bound falls (exit 2); a bad argument is exit 64."""
