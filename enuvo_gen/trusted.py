@@ -53,6 +53,15 @@ def _describe_owner(st: os.stat_result) -> str:
     return f"owned by uid {st.st_uid}, not by you (uid {os.geteuid()})"
 
 
+def _owner_problem(st: os.stat_result, hint: str = "") -> str | None:
+    """Why an entry with status ``st`` is not the user's alone: another owner, or writable by others."""
+    if st.st_uid != os.geteuid():
+        return _describe_owner(st)
+    if _others_can_write(st):
+        return f"can be written by others (mode {stat.S_IMODE(st.st_mode):04o}{hint})"
+    return None
+
+
 def private_dir_problem(folder: "str | Path") -> str | None:
     """Why ``folder`` (an existing folder) is not private to the user, or None when it is (see module doc)."""
     folder = Path(os.path.abspath(folder))
@@ -68,10 +77,9 @@ def private_dir_problem(folder: "str | Path") -> str | None:
         folder = folder.resolve()
     if not stat.S_ISDIR(st.st_mode):
         return "is not a folder"
-    if st.st_uid != os.geteuid():
-        return _describe_owner(st)
-    if _others_can_write(st):
-        return f"can be written by others (mode {stat.S_IMODE(st.st_mode):04o}; chmod go-w it)"
+    problem = _owner_problem(st, "; chmod go-w it")
+    if problem:
+        return problem
     for parent in folder.resolve().parents:
         try:
             pst = os.stat(parent)
@@ -119,11 +127,7 @@ def private_file_problem(path: "str | Path") -> str | None:
         return "is a symbolic link"
     if not stat.S_ISREG(st.st_mode):
         return "is not a regular file"
-    if st.st_uid != os.geteuid():
-        return _describe_owner(st)
-    if _others_can_write(st):
-        return f"can be written by others (mode {stat.S_IMODE(st.st_mode):04o})"
-    return None
+    return _owner_problem(st)
 
 
 def foreign_write_problem(path: "str | Path") -> str | None:
