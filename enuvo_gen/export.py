@@ -527,7 +527,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     """The hardware-aware export (mode lqg): design for the declared hardware, prove it for 10 minutes per
     condition in the exported C (export_lqg.py), then write. ``rate``/``saturation`` override [hardware]."""
     from .atomic import clean_debris, replace_folder
-    from .design.lqg import design_lqg, lqg_toml
+    from .design.lqg import GATE_DURATION_S, design_lqg, lqg_toml
     from .export_lqg import LQG_FILES, c_gate, hardware_context, lqg_context, python_gate
     from .params import load_parameters
     from .sim.loader import load_model
@@ -617,7 +617,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
                 writer.write(name, render_template(template, context).encode("utf-8"))
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": "lqg", "saturation_a": hw.current_limit, "hardware": hw.as_dict(),
-                  "duration_s": DURATION_S, "gains": "design", "gate_passed": bad is None,
+                  "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S, "gains": "design",
+                  "gate_passed": bad is None,
                   "allow_unstable": config.allow_unstable, "regenerate": context["regenerate"],
                   "files": sorted(writer.names)}
         writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))

@@ -71,7 +71,7 @@ def test_readme_gives_every_gain_its_unit_and_meaning(default_export):
     readme = (folder / "README.md").read_text()
     rows = [ln.split(" | ") for ln in readme.splitlines() if ln.startswith("| `K_")]
     record = json.loads((folder / "enuvo_export.json").read_text())
-    assert record["mode"] == "lqg"
+    assert record["mode"] == "lqg" and record["gate_duration_s"] == 600.0   # what the gate proved, not make run's 10 s
     k_text = re.search(r"K = \(([^)]*)\)", readme).group(1).split(", ")
     assert [r[1] for r in rows] == k_text and len(rows) == 4 + record["hardware"]["delay"]
     assert [r[2] for r in rows[:4]] == ["A/rad", "A s/rad", "A/rad", "A s/rad"]
