@@ -423,6 +423,18 @@ def _private_tmpdir() -> Iterator[None]:
             os.close(fd)
 
 
+def _interrupt_behind(exc: BaseException) -> "KeyboardInterrupt | None":
+    """The KeyboardInterrupt (Ctrl-C or SIGTERM) in ``exc``'s chain of causes, if there is one."""
+    seen: set[int] = set()
+    cause: "BaseException | None" = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return cause
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return None
+
+
 def main(argv: "Sequence[str] | None" = None) -> int:
     """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr.
 
@@ -438,7 +450,12 @@ def main(argv: "Sequence[str] | None" = None) -> int:
             except SystemExit as exc:   # --help, --version, or a bad option (one line, exit 2)
                 return exc.code if isinstance(exc.code, int) else 2
             _resolve_cache(args)
-            status = _run(args)
+            try:
+                status = _run(args)
+            except ImportError as exc:
+                # Ctrl-C while a C extension initialises (SciPy's pybind11 modules) arrives as
+                # "ImportError: initialization failed" caused by the KeyboardInterrupt: it is the interrupt
+                raise _interrupt_behind(exc) or exc
             sys.stdout.flush()   # a closed pipe shows up here, inside the handler
         return status
     except KeyboardInterrupt as exc:

@@ -178,3 +178,27 @@ def test_params_listing_is_aligned_in_columns(capsys):
     value_columns = {len(row) - len(row[2:].split("  ", 1)[1].lstrip()) for row in rows}
     unit_columns = {row.rindex(row.split()[-1]) if len(row.split()) == 3 else None for row in rows}
     assert len(value_columns) == 1 and len({c for c in unit_columns if c is not None}) == 1
+
+
+def test_ctrl_c_during_an_extension_import_is_the_interrupt(monkeypatch, capsys):
+    """Ctrl-C while SciPy's compiled modules initialise surfaces as ImportError caused by KeyboardInterrupt (seen
+    in CI): it ends as an interrupt (one line, 130), not as an error with a traceback."""
+    import enuvo_gen.cli as cli
+
+    def importing(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise ImportError("initialization failed") from exc
+
+    monkeypatch.setattr(cli, "_run", importing)
+    assert main(["derive"]) == EXIT_INTERRUPTED
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["enuvo-gen derive: interrupted (Ctrl-C); no output is left half-written"]
+
+    def broken(args):
+        raise ImportError("no module named x")
+
+    monkeypatch.setattr(cli, "_run", broken)
+    with pytest.raises(ImportError):
+        main(["derive"])
