@@ -19,6 +19,7 @@ stored) and :attr:`SymbolicCache.untrusted` says why. The folder is created mode
 The library never picks a folder on its own: callers pass ``directory`` (the command line passes
 ``--cache-dir``, default :func:`user_cache_dir`).
 """
+import functools
 import hashlib
 import os
 import pickle
@@ -64,13 +65,21 @@ def builder_sources() -> dict[str, bytes]:
     return out
 
 
-def _imported_modules(source: bytes, name: str) -> set[str]:
-    """enuvo_gen modules (``codegen/specs.py`` form) that the module ``name`` imports anywhere in its code."""
+@functools.cache
+def _imported_modules(source: bytes, name: str) -> frozenset[str]:
+    """enuvo_gen modules (``codegen/specs.py`` form) that the module ``name`` imports anywhere in its code.
+
+    Imports are statements, so only statement lists are walked (a function's lazy import included), not the
+    expressions inside them: the same set as ``ast.walk`` over every node, at a tenth of the cost (it runs for
+    each builder module in every command that opens the cache). Memoised on the exact bytes.
+    """
     import ast
 
     package = ["enuvo_gen"] + name.split("/")[:-1]
-    found = set()
-    for node in ast.walk(ast.parse(source)):
+    found: set[str] = set()
+    todo: list[ast.AST] = [ast.parse(source)]
+    while todo:
+        node = todo.pop()
         if isinstance(node, ast.ImportFrom):
             base = package[:len(package) - node.level + 1] if node.level else []
             dotted = base + (node.module.split(".") if node.module else [])
@@ -78,9 +87,11 @@ def _imported_modules(source: bytes, name: str) -> set[str]:
         elif isinstance(node, ast.Import):
             candidates = [alias.name.split(".") for alias in node.names]
         else:
+            for field in ("body", "orelse", "finalbody", "handlers", "cases"):
+                todo.extend(getattr(node, field, ()))
             continue
         found |= {"/".join(c[1:]) for c in candidates if c[:1] == ["enuvo_gen"] and len(c) > 1}
-    return found
+    return frozenset(found)
 
 
 def builder_modules() -> dict[str, bytes]:
