@@ -42,6 +42,59 @@ def test_builder_modules_are_what_the_cache_users_import():
                                                                "codegen/specs/y", "codegen/specs", "errors"}
 
 
+def test_import_scan_finds_every_import_a_full_ast_walk_finds():
+    """The scan walks statements only (imports are statements); on every enuvo_gen module, and on a module
+    with imports nested in a function, a class, try/except/finally, with, if/else and match, it finds exactly
+    what ``ast.walk`` over every node finds."""
+    import ast
+    from enuvo_gen.cache import _imported_modules
+
+    def full(source, name):
+        package = ["enuvo_gen"] + name.split("/")[:-1]
+        found = set()
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.ImportFrom):
+                base = package[:len(package) - node.level + 1] if node.level else []
+                dotted = base + (node.module.split(".") if node.module else [])
+                found |= {"/".join(c[1:]) for c in [dotted + [a.name] for a in node.names] + [dotted]
+                          if c[:1] == ["enuvo_gen"] and len(c) > 1}
+            elif isinstance(node, ast.Import):
+                found |= {"/".join(a.name.split(".")[1:]) for a in node.names
+                          if a.name.split(".")[0] == "enuvo_gen" and "." in a.name}
+        return found
+
+    nested = textwrap.dedent("""
+        def f():
+            from . import a
+            class C:
+                from .b import x
+            try:
+                import enuvo_gen.c
+            except ImportError:
+                from .d import y
+            else:
+                from .e import z
+            finally:
+                from .f import w
+            with open("x"):
+                if True:
+                    from .g import v
+                else:
+                    from .h import u
+            match 1:
+                case 1:
+                    from .i import t
+        """).encode()
+    package = Path(__file__).resolve().parent.parent / "enuvo_gen"
+    modules = {p.relative_to(package).as_posix(): p.read_bytes() for p in package.rglob("*.py")
+               if "derive" not in p.parts}
+    modules["sim/nested.py"] = nested
+    assert {"sim/a", "sim/b/x", "c", "sim/d/y", "sim/e/z", "sim/f/w", "sim/g/v", "sim/h/u", "sim/i/t"} \
+        <= _imported_modules(nested, "sim/nested.py")
+    for name, source in modules.items():
+        assert _imported_modules(source, name) == full(source, name), name
+
+
 def test_editing_a_derive_source_changes_the_key():
     sources = builder_sources()
     edited = dict(sources)
