@@ -22,8 +22,9 @@ import pytest
 #: fixture is that slow to build).
 SLOW_SECONDS = 2.0
 #: Fixtures that take longer than SLOW_SECONDS to build (exports with their gate and evidence, the kill
-#: driver, a wheel in a fresh venv): every test that uses one is marked slow here.
-SLOW_FIXTURES = frozenset({"exports", "designed", "killed", "installed"})
+#: driver, a wheel in a fresh venv): every test that uses one, directly or through another fixture, is marked
+#: slow here. A test that asks for one with ``request.getfixturevalue`` carries the mark itself.
+SLOW_FIXTURES = frozenset({"exports", "designed", "killed", "installed", "default_export"})
 
 
 def pytest_configure(config):

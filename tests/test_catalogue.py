@@ -86,16 +86,15 @@ def _debris(root):
 
 
 @pytest.fixture(scope="module")
-def places(tmp_path_factory, default_export):
-    """Folders and files the probes point at: each must stay byte-identical."""
+def places(tmp_path_factory):
+    """Folders and files the probes point at: each must stay byte-identical (a previous export is added by
+    :func:`places_with_export`, for the export-c probes only: building it is slow)."""
     root = tmp_path_factory.mktemp("catalogue")
     gen = root / "gen"
     shutil.copytree(REPO_ROOT / "generated", gen)
     gen_notes = root / "gen_notes"
     shutil.copytree(REPO_ROOT / "generated", gen_notes)
     (gen_notes / "notes.txt").write_text("my notes")
-    export = root / "export"
-    shutil.copytree(default_export, export)   # a previous export of enuvo-gen (built once per run)
     report = root / "report.md"
     shutil.copy(REPO_ROOT / "generated" / "derivation_report.md", report)
     userdir = root / "userdir"
@@ -128,7 +127,7 @@ def places(tmp_path_factory, default_export):
     (models["bad_manifest"] / "manifest.json").write_text("{ not json")
     os.chmod(models["shared_model"], 0o777)        # a .casadi file can make CasADi load a library
     os.chmod(models["shared_file_model"] / "casadi" / "plant_ode.casadi", 0o666)
-    return {"root": root, "gen": gen, "gen_notes": gen_notes, "export": export, "report": report,
+    return {"root": root, "gen": gen, "gen_notes": gen_notes, "report": report,
             "userdir": userdir, "file": root / "f.txt", "emptydir": root / "emptydir", "pngdir": root / "plots.png",
             "missing": root / "missing", "scratch": root / "scratch", "fifo": devices / "p.toml",
             "fifo_png": devices / "pipe.png", "holiday": pictures / "holiday.png",
@@ -138,6 +137,26 @@ def places(tmp_path_factory, default_export):
 #: A user's 1x1 PNG without enuvo-gen's signature.
 _USER_PNG = bytes.fromhex("89504e470d0a1a0a0000000d49484452000000010000000108000000003a7e9b55"
                           "0000000a49444154789c63600000000200017e21bc330000000049454e44ae426082")
+
+
+@pytest.fixture(scope="module")
+def places_with_export(places, default_export):
+    """:func:`places` plus ``export``: a previous export of enuvo-gen (the default one, built once per run)."""
+    export = places["root"] / "export"
+    if not export.exists():
+        shutil.copytree(default_export, export)
+    return {**places, "export": export}
+
+
+def _places_for(command, places, request):
+    """The places a probe of ``command`` runs against: export-c's need the previous export (their params carry
+    the slow mark, :func:`_by_command`)."""
+    return request.getfixturevalue("places_with_export") if command == "export-c" else places
+
+
+def _by_command(params, command_at):
+    """pytest params of ``params``, the export-c ones marked slow (they need the default export built)."""
+    return [pytest.param(*p, marks=pytest.mark.slow) if p[command_at] == "export-c" else p for p in params]
 
 
 def _snapshot(places):
@@ -157,7 +176,7 @@ def _argv(command, params, places):
         "rates": ["rates", *p, "--json"],
         "design": ["design", *p, "--out", str(places["scratch"] / "design.toml")],
         "params": ["params", *p],
-        "export-c": ["export-c", *p, "--out", str(places["export"])],
+        "export-c": ["export-c", *p, "--out", str(places.get("export"))],   # _places_for gives it one
     }[command]
 
 
@@ -204,9 +223,10 @@ def _assert_one_line(rc, out, err, expected, command):
     assert re.search(expected, lines[0]), (expected, lines[0])
 
 
-@pytest.mark.parametrize("name, command, expected, stage", _file_probes(),
+@pytest.mark.parametrize("name, command, expected, stage", _by_command(_file_probes(), 1),
                          ids=[f"{p[0]}-{p[1]}" for p in _file_probes()])
-def test_bad_parameter_file(places, capfd, no_work, name, command, expected, stage):
+def test_bad_parameter_file(places, capfd, no_work, name, command, expected, stage, request):
+    places = _places_for(command, places, request)
     before = _snapshot(places)
     no_work(stage)
     path = DATA / f"{name}.toml"
@@ -218,8 +238,9 @@ def test_bad_parameter_file(places, capfd, no_work, name, command, expected, sta
     assert _debris(places["root"]) == [] and not (places["scratch"] / "fig5.png").exists()
 
 
-@pytest.mark.parametrize("name, command", [(n, c) for n in LARGE for c in COMMANDS])
-def test_large_parameter_file(places, capfd, no_work, name, command):
+@pytest.mark.parametrize("name, command", _by_command([(n, c) for n in LARGE for c in COMMANDS], 1))
+def test_large_parameter_file(places, capfd, no_work, name, command, request):
+    places = _places_for(command, places, request)
     text, expected, stage = LARGE[name]
     before = _snapshot(places)
     no_work(stage)

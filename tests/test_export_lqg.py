@@ -111,6 +111,7 @@ def _bad_hardware(tmp_path, **changes):
     return path
 
 
+@pytest.mark.slow
 def test_gate_refuses_hardware_it_cannot_balance_and_allow_unstable_exports_with_a_warning(tmp_path, capsys):
     """Tilt noise of 10 deg: a 10-minute condition fails (the push of -1 rad/s falls); exit 3, one line naming
     the condition and its verdict, nothing written; --allow-unstable writes it and says so on stderr and in the
@@ -132,6 +133,7 @@ def test_gate_refuses_hardware_it_cannot_balance_and_allow_unstable_exports_with
     assert json.loads((tmp_path / "x" / EXPORT_MARKER).read_text())["gate_passed"] is False
 
 
+@pytest.mark.slow
 def test_compiler_less_gate_runs_the_python_simulator_and_refuses_too(tmp_path, monkeypatch):
     """No cc on PATH: the same conditions on the Python simulator; it passes the default and refuses the
     noisy robot (exit 3), so the path cannot silently accept."""
