@@ -9,8 +9,8 @@ still a generation of ours). The driver writes the old content into DIR (mode 07
 points of a ``new`` run into DIR/NAME/work/out, and for each selected point forks a child that installs
 ``enuvo_gen.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
 the old or the new content byte for byte, then runs ``new`` normally in-process and records what is left.
-The export's design, size measurement and gate (compiler runs on the same sources) are computed once and reused,
-and the flush to disk before the swap is skipped, for speed.
+An export's content (design, gate, evidence: everything before its folder is written) is computed once per argv
+and reused, and the flush to disk before the swap is skipped, for speed.
 """
 import json
 import os
@@ -44,33 +44,28 @@ def _run(argv, out):
 def main_driver(spec_path, result_path):
     spec = json.loads(Path(spec_path).read_text())
     from enuvo_gen import export
-    measure, sizes = export._measure, {}
+    # An export's content (design, gate, evidence, rendering) is a pure function of its arguments and has no
+    # kill point: it is computed in the first run of each argv only. Every run, that first one included, writes
+    # through the real atomic.replace_folder with the same fill, and every kill point is there (the staging,
+    # each file written, the swap, the removal of the old folder), as is the clean-up of an earlier kill.
+    real_export_c, real_replace, contents = export.export_c, atomic.replace_folder, {}
 
-    def measured(folder, config):
-        if config not in sizes:
-            sizes[config] = measure(folder, config)
-        return sizes[config]
-    export._measure = measured
-    # The gate (building and running the example from every gate angle) is a pure function of what is exported;
-    # its verdict is tested in test_export_c. Computed once per export here, it has no kill point of its own.
-    run_gate, verdicts = export.gate, {}
+    def export_c(out_dir, *args, **kwargs):
+        key = repr((args, sorted((k, v) for k, v in kwargs.items() if k != "cache")))   # a new cache object each run
+        if key in contents:
+            c = contents[key]
+            return atomic.replace_folder(Path(os.path.abspath(out_dir)), c["marker"], c["fill"], c["what"],
+                                         c["option"], c["hint"])
 
-    def gate(folder, config, design_text=None):
-        key = (config, design_text)
-        if key not in verdicts:
-            verdicts[key] = run_gate(folder, config, design_text)
-        return verdicts[key]
-    export.gate = gate
-    # The design (DARE, placement, loop eigenvalues) is a pure function of the parameter file and the rate,
-    # with no kill point of its own (it writes nothing): computed once per (file, rate) too.
-    run_design, designs = export.design, {}
-
-    def design(params_path=None, **kwargs):
-        key = (params_path, tuple(sorted(kwargs.items())))
-        if key not in designs:
-            designs[key] = run_design(params_path, **kwargs)
-        return designs[key]
-    export.design = design
+        def capture(out, marker, fill, what, option="--out", hint=""):
+            contents[key] = {"marker": marker, "fill": fill, "what": what, "option": option, "hint": hint}
+            return real_replace(out, marker, fill, what, option, hint)
+        atomic.replace_folder = capture
+        try:
+            return real_export_c(out_dir, *args, **kwargs)
+        finally:
+            atomic.replace_folder = real_replace
+    export.export_c = export_c
     exchange = atomic._exchange
     # The flush to disk before the swap (syncfs) guards against power loss, not process kills, and waits for
     # every other writer on a shared machine: skipped here for speed, it has no kill point of its own.
