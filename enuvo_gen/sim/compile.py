@@ -25,7 +25,8 @@ from enuvo_gen.atomic import flock_fd, remove_dead_folders
 from enuvo_gen.errors import CompileError
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
-__all__ = ["default_cache_dir", "find_compiler", "compiled", "library_problem", "BUILD_PREFIX", "RECORD_SUFFIX"]
+__all__ = ["default_cache_dir", "find_compiler", "compiled", "compiled_library", "library_problem", "BUILD_PREFIX",
+           "RECORD_SUFFIX"]
 
 #: Name prefix of the per-build folders under the cache.
 BUILD_PREFIX = ".build-"
@@ -81,8 +82,9 @@ def _remove_dead_builds(cache: Path) -> None:
     remove_dead_folders(cache, (BUILD_PREFIX, _LEGACY_PREFIX), _UNLOCKED_BUILD_AGE_S)
 
 
-def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
-    """Compile ``function`` into ``lib`` (and its record) through a locked build folder beside it."""
+def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source: str = "") -> None:
+    """Compile ``function`` (and ``extra_source``, C appended to CasADi's) into ``lib`` (and its record) through a
+    locked build folder beside it."""
     compiler = compiler or find_compiler()
     if compiler is None:
         raise CompileError("no C compiler found (cc, gcc or clang)")
@@ -93,6 +95,9 @@ def _build(function: ca.Function, lib: Path, compiler: str | None) -> None:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         gen.add(function)
         gen.generate(str(build) + os.sep)
+        if extra_source:
+            with open(build / f"{name}.c", "a", encoding="utf-8") as source:
+                source.write(extra_source)
         out = build / lib.name
         # The compiler's own temporaries (cc*.s, ...) go into the build folder too, removed with it.
         env = dict(os.environ, TMPDIR=str(build))
@@ -131,6 +136,19 @@ def compiled(function: ca.Function, cache_dir: str | Path | None = None, compile
     name = function.name()
     if (name, key) in _LOADED:
         return _LOADED[(name, key)]
+    lib = compiled_library(function, cache_dir, compiler)
+    ext = ca.external(name, str(lib))
+    _LOADED[(name, key)] = ext
+    return ext
+
+
+def compiled_library(function: ca.Function, cache_dir: str | Path | None = None, compiler: str | None = None,
+                     extra_source: str = "") -> Path:
+    """The checked shared library of ``function`` (CasADi's C plus ``extra_source``), built when missing: the
+    path :func:`compiled` loads as a CasADi external, and ``sim/batch.py`` loads with ctypes."""
+    blob = function.serialize() + extra_source
+    key = hashlib.sha256(blob.encode()).hexdigest()[:16]
+    name = function.name()
     cache = Path(os.path.abspath(cache_dir if cache_dir is not None else default_cache_dir()))
     problem = make_private_dir(cache)
     if problem is not None:
@@ -143,7 +161,5 @@ def compiled(function: ca.Function, cache_dir: str | Path | None = None, compile
         _remove_dead_builds(cache)
     lib = cache / f"{name}_{key}.so"
     if library_problem(lib) is not None:
-        _build(function, lib, compiler)
-    ext = ca.external(name, str(lib))
-    _LOADED[(name, key)] = ext
-    return ext
+        _build(function, lib, compiler, extra_source)
+    return lib

@@ -24,6 +24,9 @@ from .continuous import uses_switching
 from .metrics import max_abs_u, recovered, settling_time
 
 if TYPE_CHECKING:
+    from .batch import RunSummary
+    from collections.abc import Sequence
+
     from .controllers import ControllerSpec
     from .loader import EmittedModel
     from .simulate import Run, SimOptions, Simulator
@@ -62,13 +65,17 @@ def _rel(a: float | None, b: float | None) -> float | None:
     return 0.0 if scale == 0 else abs(a - b) / scale
 
 
-def _numbers(run: "Run") -> dict[str, Any]:
+def _numbers(run: "Run | RunSummary") -> dict[str, Any]:
+    from .batch import RunSummary               # (not at the top: batch imports this module)
+
+    if isinstance(run, RunSummary):             # a batched run carries its numbers, without the trajectory
+        return run.numbers()
     ts = None if run.fell else settling_time(run.t, run.plant("theta"))
     return {"fell": bool(run.fell), "reason": run.reason, "recovered": recovered(run),
             "t_end_s": run.t_end, "settling_time_s": ts, "max_abs_u_A": max_abs_u(run)}
 
 
-def compare(ref: "Run", other: "Run", criterion: tuple[str, ...] = FULL) -> dict:
+def compare(ref: "Run | RunSummary", other: "Run | RunSummary", criterion: tuple[str, ...] = FULL) -> dict:
     """Agreement of two runs of the same case: the numbers of ``other`` and the relative
     differences to ``ref``; ``agree`` applies ``criterion`` (:data:`FULL` or :data:`VERDICT`)."""
     a, b = _numbers(ref), _numbers(other)
@@ -91,13 +98,13 @@ def compare(ref: "Run", other: "Run", criterion: tuple[str, ...] = FULL) -> dict
             "agree": bool(agree)}
 
 
-def _how(run: "Run") -> dict[str, Any]:
+def _how(run: "Run | RunSummary") -> dict[str, Any]:
     e = dict(run.extra or {})
     keys = ("integrator", "rtol", "atol", "sgn_width", "substep_s", "step_s")
     return {k: e[k] for k in keys if k in e}
 
 
-def check(ref: "Run", repeats: list[tuple[str, "Run"]], criterion: tuple[str, ...] = FULL) -> dict:
+def check(ref: "Run | RunSummary", repeats: "Sequence[tuple[str, Run | RunSummary]]", criterion: tuple[str, ...] = FULL) -> dict:
     """The convergence record of ``ref`` against ``repeats`` = [(label, Run)]."""
     comparisons = []
     for label, run in repeats:

@@ -34,10 +34,10 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from . import linear
+from .batch import BatchRunner, RunSummary
 from .controllers import CONTROLLER_NAMES, ControllerSpec, controller
-from .convergence import VERDICT, checked_batch
+from .convergence import FULL, VERDICT
 from .linear import loop_matrix
-from .metrics import max_abs_u, recovered, settling_time
 from .scenarios import initial_state
 from .simulate import SimOptions, Simulator
 
@@ -67,27 +67,28 @@ def spectral_radius(model: "EmittedModel", spec: ControllerSpec, rate: float) ->
     return linear.spectral_radius(loop_matrix(model, spec, rate)[0])
 
 
-def _verdict(sim: Simulator, spec: ControllerSpec, deg: float, rate: float, duration: float, check: bool = False,
-             criterion: tuple[str, ...] | None = None) -> tuple[bool, Any, Any]:
-    s = sim.with_options(replace(sim.options, rate=rate))
+def _verdict(runner: BatchRunner, spec: ControllerSpec, deg: float, rate: float, duration: float,
+             check: bool = False, criterion: tuple[str, ...] = FULL) -> tuple[bool, Any, RunSummary]:
     x0 = initial_state(deg)
     if not check:
-        run = s.sampled_batch(spec, [x0], duration)[0]
-        return recovered(run), None, run
-    options: dict[str, Any] = {} if criterion is None else {"criterion": criterion}
-    run, record = checked_batch(s, spec, [x0], duration, **options)[0]
-    return recovered(run), record, run
+        run = runner.summaries(spec, [x0], duration, rate=rate)[0]
+        return run.recovered, None, run
+    run, record = runner.checked(spec, [x0], duration, rate=rate, criterion=criterion)[0]
+    return run.recovered, record, run
 
 
-def _describe(run: Any) -> dict[str, Any]:
-    ts = None if run.fell else settling_time(run.t, run.plant("theta"))
-    return {"fell": bool(run.fell), "t_end_s": run.t_end, "settling_time_s": ts,
-            "max_abs_u_A": max_abs_u(run), "recovered": recovered(run)}
+def _describe(run: RunSummary) -> dict[str, Any]:
+    return {"fell": run.fell, "t_end_s": run.t_end, "settling_time_s": run.settling_time_s,
+            "max_abs_u_A": run.max_abs_u_A, "recovered": run.recovered}
 
 
 def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple[float, float] = RATE_BRACKET,
-                resolution: float = RATE_RESOLUTION, duration: float = RATE_HORIZON) -> dict:
+                resolution: float = RATE_RESOLUTION, duration: float = RATE_HORIZON,
+                runner: BatchRunner | None = None) -> dict:
     """The lowest rate [Hz] in ``bracket`` at which ``spec`` recovers from ``deg`` (see module doc).
+
+    Runs go through ``runner`` (default: a new :class:`~enuvo_gen.sim.batch.BatchRunner` of ``sim``), which
+    runs each exact case once: the checks at the found rate and below it reuse the bisection's runs there.
 
     Returns a dict: ``status`` ("found", "none" — no recovery at the top, "below" — recovers at
     the bottom, "unconverged"), ``rate_hz`` (found: the lowest rate that recovered), ``below_hz``
@@ -95,26 +96,27 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
     ``recovers_above`` (the re-checked rates above it and whether each recovered).
     """
     lo, hi = float(bracket[0]), float(bracket[1])
+    runner = BatchRunner(sim) if runner is None else runner
     # a verdict "does not recover" is judged on fell / recovered / settling (VERDICT); the run at
     # the rate that is reported as found must pass the FULL check (below).
-    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True, criterion=VERDICT)
+    ok_hi, rec_hi, run_hi = _verdict(runner, spec, deg, hi, duration, check=True, criterion=VERDICT)
     out = {"theta0_deg": deg, "bracket_hz": [lo, hi]}
     if not ok_hi:
         return {**out, "status": "none" if rec_hi["converged"] else "unconverged", "rate_hz": None,
                 "below_hz": hi, "converged": rec_hi["converged"], "at_top": _describe(run_hi)}
-    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True)
+    ok_lo, rec_lo, run_lo = _verdict(runner, spec, deg, lo, duration, check=True)
     if ok_lo:
         return {**out, "status": "below" if rec_lo["converged"] else "unconverged", "rate_hz": lo,
                 "below_hz": None, "converged": rec_lo["converged"], "at_rate": _describe(run_lo)}
     while hi / lo > resolution:
         mid = math.sqrt(lo * hi)
-        ok, _, _ = _verdict(sim, spec, deg, mid, duration)
+        ok, _, _ = _verdict(runner, spec, deg, mid, duration)
         if ok:
             hi = mid
         else:
             lo = mid
-    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True)
-    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True, criterion=VERDICT)
+    ok_hi, rec_hi, run_hi = _verdict(runner, spec, deg, hi, duration, check=True)
+    ok_lo, rec_lo, run_lo = _verdict(runner, spec, deg, lo, duration, check=True, criterion=VERDICT)
     converged = bool(rec_hi["converged"] and ok_hi and not ok_lo)
     # below the rate only the verdict (fell / not recovered) must survive: the numbers of a run
     # that blows up (u ~ 1e5 A and more) need not converge and are not published.
@@ -122,7 +124,7 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
     above = []
     r = 2 * hi
     while r < bracket[1]:
-        above.append([r, bool(_verdict(sim, spec, deg, r, duration)[0])])
+        above.append([r, bool(_verdict(runner, spec, deg, r, duration)[0])])
         r *= 2
     return {**out, "status": "found" if converged and below_agrees else "unconverged", "rate_hz": hi,
             "below_hz": lo, "converged": converged, "below_verdict_converged": bool(below_agrees),
@@ -136,6 +138,7 @@ def rates(model: "EmittedModel", params: "Parameters | None" = None, names: tupl
     from tqdm import tqdm
 
     sim = Simulator(model, options)
+    runner = BatchRunner(sim)
     out: dict[str, Any] = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
            "angles_deg": list(angles), "controllers": {}}
     with tqdm(total=len(names) * len(angles), desc="rates", file=sys.stderr, disable=not progress,
@@ -144,7 +147,7 @@ def rates(model: "EmittedModel", params: "Parameters | None" = None, names: tupl
             spec = controller(model, name, params)
             entry: dict[str, Any] = {"label": spec.label, "angles": {}}
             for deg in angles:
-                entry["angles"][f"{deg:g}"] = lowest_rate(sim, spec, deg, bracket)
+                entry["angles"][f"{deg:g}"] = lowest_rate(sim, spec, deg, bracket, runner=runner)
                 bar.update(1)
             if name in LINEAR_CONTROLLERS:
                 found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})

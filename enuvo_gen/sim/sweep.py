@@ -4,9 +4,10 @@ import sys
 
 import numpy as np
 
+from .batch import BatchRunner
 from .controllers import CONTROLLER_NAMES, controller
-from .convergence import VERDICT, checked_batch
-from .metrics import recovered, settling_time
+from .convergence import VERDICT
+from .metrics import recovered
 from .scenarios import initial_state
 from typing import TYPE_CHECKING, Any
 
@@ -41,12 +42,13 @@ def region_of_attraction(sim: "Simulator", specs: "Sequence[ControllerSpec]", du
     converged (0 if 1 deg is not);
     ``any_recovered_deg`` lists every angle recovered with a converged verdict."""
     out = {}
+    runner = BatchRunner(sim)
     with _progress(len(specs) * len(ROA_ANGLES), "region of attraction", progress) as bar:
         for spec in specs:
             flags, conv = [], []
-            for run, record in checked_batch(sim, spec, [initial_state(d) for d in ROA_ANGLES], duration,
-                                             criterion=VERDICT):
-                flags.append(recovered(run))
+            for run, record in runner.checked(spec, [initial_state(d) for d in ROA_ANGLES], duration,
+                                              criterion=VERDICT):
+                flags.append(run.recovered)
                 conv.append(record["converged"])
                 bar.update(1)
             largest = 0
@@ -70,6 +72,7 @@ def robustness(sim: "Simulator", model: "EmittedModel", specs: "Sequence[Control
     names = model.config["plant_parameter_names"]
     idx = [names.index(k) for k in ROBUST_KEYS]
     rng = np.random.default_rng(seed)
+    runner = BatchRunner(sim)
     factors = rng.uniform(1 - spread, 1 + spread, size=(samples, len(idx)))
     result: dict[str, Any] = {"samples": samples, "seed": seed, "spread": spread, "theta0_deg": theta0_deg,
               "perturbed": list(ROBUST_KEYS), "duration_s": duration, "controllers": {}}
@@ -82,12 +85,12 @@ def robustness(sim: "Simulator", model: "EmittedModel", specs: "Sequence[Control
                 p[idx] *= f
                 plants.append(tuple(p))
             x0s = [initial_state(theta0_deg)] * samples
-            for run, record in checked_batch(sim, spec, x0s, duration, plants, criterion=VERDICT):
+            for run, record in runner.checked(spec, x0s, duration, plants, criterion=VERDICT):
                 if not record["converged"]:
                     n_bad += 1
-                elif recovered(run):
+                elif run.recovered:
                     n_ok += 1
-                    ts = settling_time(run.t, run.plant("theta"))
+                    ts = run.settling_time_s
                     worst = ts if worst is None or ts is None else max(worst, ts)
                 bar.update(1)
             result["controllers"][spec.name] = {"label": spec.label, "fraction_recovered": n_ok / samples,

@@ -1,0 +1,275 @@
+r"""Many sampled-data runs in one compiled C loop, each reduced to the numbers its verdict reads.
+
+``rates`` and ``sweep`` ask of every run only: did it fall (and why), when did it end, its settling
+time and its max |u| (:func:`~enuvo_gen.sim.metrics.recovered` follows from these). A :class:`BatchRunner`
+answers that without building trajectories: the sampled-data step function of
+:meth:`~enuvo_gen.sim.simulate.Simulator.step` (the same CasADi function the chunked rollout of
+``Simulator.sampled_batch`` maps, compiled by the same ``cc -O2``, so the same floating-point operations
+in the same order) is compiled with a small C driver (:data:`DRIVER_C`) that loops over the runs and the
+samples, stops each run at its first fall or non-finite state (``simulate._truncate``'s rule, sample by
+sample rather than at a chunk's end) and keeps, per run, the sample it ended at, the last sample outside
+the settling band with the one after it, and the running max |u| (with the fall sample's current left
+out, as :func:`~enuvo_gen.sim.metrics.max_abs_u` does). The settling time is then computed by
+:func:`~enuvo_gen.sim.metrics.settling_time` itself on those two samples, so its interpolation is not
+written twice.
+
+A runner memoises every run by its exact inputs (mode, gains, nominal and plant vectors, initial
+loop state, rate, substeps, saturation, horizon): within one command a simulation is never run twice
+(``rates``' bisection, its checks and its re-checks above the found rate share runs). Without a C
+compiler (``backend`` "vm") the runner reduces the full runs of ``Simulator.sampled_batch`` with the
+metrics functions: the reference the batched path is tested against (tests/test_sim_batch.py).
+"""
+import ctypes
+import math
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+
+from enuvo_gen.conventions import packaged_conventions
+
+from .compile import compiled_library
+from .convergence import FULL, check, refinements
+from .errors import SimulationError
+from .metrics import SETTLE_BAND, SETTLE_DWELL, max_abs_u, settling_time
+from .plant import FALL_ANGLE
+
+if TYPE_CHECKING:
+    from .controllers import ControllerSpec
+    from .simulate import Run, Simulator
+
+__all__ = ["RunSummary", "BatchRunner", "summary_of", "DRIVER_C"]
+
+_CONVENTIONS = packaged_conventions()
+#: Index of theta in the loop state w = (s, x).
+_W_THETA = _CONVENTIONS.sizes["controller_state"] + _CONVENTIONS.plant_state_names.index("theta")
+#: Numbers the driver writes per run (see DRIVER_C).
+_OUT = 6
+_STATUS = {0: (False, "none"), 1: (True, "fell"), 2: (True, "diverged")}
+
+#: The C loop over runs and samples, appended to the CasADi source of the step function STEP (a #define
+#: before it names the function). Per run r it writes out[r*6 ...] = (status: 0 up, 1 fell, 2 diverged;
+#: k_end, the last sample kept; max |u| over the kept currents (NaN propagates, as in np.max); the last
+#: sample with !(|theta| <= band), -1 for none; |theta| there; |theta| at the sample after it).
+DRIVER_C = r"""
+/* enuvo-gen sim/batch.py: runs of the step function STEP, one loop in C. */
+#include <stdlib.h>
+static casadi_real enuvo_nanmax(casadi_real m, casadi_real v) {
+  if (m != m) return m;
+  return (v != v || v > m) ? v : m;
+}
+CASADI_SYMBOL_EXPORT int enuvo_batch(casadi_int n_runs, casadi_int n_steps, casadi_int nw, casadi_int i_theta,
+    casadi_int n_p, const casadi_real* w0s, const casadi_real* gains, const casadi_real* p_nom,
+    const casadi_real* p_plants, casadi_real dt, casadi_real u_max, casadi_real fall, casadi_real band,
+    casadi_real* out) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, r, k, j, kk, last;
+  const casadi_real** arg;
+  casadi_real **res, *work, *buf, *cur, *nxt, *tmp, u, uk, u0, m, m_prev, th, a_last, a_next, mx;
+  casadi_int* iw;
+  int status, need_next, finite;
+  if (STEP_work(&sz_arg, &sz_res, &sz_iw, &sz_w)) return 1;
+  arg = (const casadi_real**)malloc(sizeof(casadi_real*) * (sz_arg > 6 ? sz_arg : 6));
+  res = (casadi_real**)malloc(sizeof(casadi_real*) * (sz_res > 2 ? sz_res : 2));
+  iw = (casadi_int*)malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
+  work = (casadi_real*)malloc(sizeof(casadi_real) * (sz_w > 0 ? sz_w : 1));
+  buf = (casadi_real*)malloc(sizeof(casadi_real) * 2 * nw);
+  if (!arg || !res || !iw || !work || !buf) {
+    free(arg); free(res); free(iw); free(work); free(buf);
+    return 2;
+  }
+  for (r = 0; r < n_runs; ++r) {
+    cur = buf; nxt = buf + nw;
+    for (j = 0; j < nw; ++j) cur[j] = w0s[r * nw + j];
+    arg[1] = gains; arg[2] = p_nom; arg[3] = p_plants + r * n_p; arg[4] = &dt; arg[5] = &u_max;
+    res[1] = &u;
+    status = 0; kk = n_steps; m = -1.0; m_prev = -1.0; u0 = 0.0; mx = 0.0;
+    last = -1; a_last = 0.0; a_next = 0.0; need_next = 0; uk = 0.0;
+    for (k = 0; ; ++k) {
+      if (k < n_steps) {                    /* u_k and the state after the hold (discarded on a fall) */
+        arg[0] = cur; res[0] = nxt;
+        if (STEP(arg, res, iw, work, 0)) { status = 3; break; }
+        uk = fabs(u);
+        if (k == 0) u0 = uk;
+      }
+      finite = 1;
+      for (j = 0; j < nw; ++j) if (!isfinite(cur[j])) finite = 0;
+      th = fabs(cur[i_theta]);
+      if (!finite || th >= fall) {          /* simulate._truncate: cut at the first bad sample */
+        status = finite ? 1 : 2;
+        kk = finite ? k : (k > 0 ? k - 1 : 0);
+        /* metrics.max_abs_u: the currents u[0..kk-1] (u[0] alone when kk = 0) */
+        mx = kk >= 1 ? (kk == k ? m : m_prev) : u0;
+        break;
+      }
+      if (!(th <= band)) { last = k; a_last = th; need_next = 1; }
+      else if (need_next) { a_next = th; need_next = 0; }
+      if (k == n_steps) { mx = m; break; }
+      m_prev = m;
+      m = enuvo_nanmax(m, uk);
+      tmp = cur; cur = nxt; nxt = tmp;
+    }
+    out[r * 6 + 0] = status; out[r * 6 + 1] = (casadi_real)kk; out[r * 6 + 2] = mx;
+    out[r * 6 + 3] = (casadi_real)last; out[r * 6 + 4] = a_last; out[r * 6 + 5] = a_next;
+  }
+  free(arg); free(res); free(iw); free(work); free(buf);
+  return 0;
+}
+"""
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a verdict reads of one sampled-data run (no trajectory): ``fell``, ``reason`` ("none", "fell",
+    "diverged"), ``t_end`` [s], ``settling_time_s`` (None when it fell or ends outside the band),
+    ``max_abs_u_A``; ``rate`` [Hz] and ``extra`` (how it was integrated) as on a
+    :class:`~enuvo_gen.sim.simulate.Run`, so ``convergence.check`` compares summaries as it compares runs."""
+
+    controller: str
+    theta0: float
+    fell: bool
+    reason: str
+    t_end: float
+    settling_time_s: float | None
+    max_abs_u_A: float
+    rate: float
+    extra: dict = field(default_factory=dict)
+    continuous: bool = False
+
+    @property
+    def recovered(self) -> bool:
+        """:func:`~enuvo_gen.sim.metrics.recovered` from the stored numbers."""
+        return (not self.fell and self.settling_time_s is not None
+                and self.settling_time_s <= self.t_end - SETTLE_DWELL)
+
+    def numbers(self) -> dict[str, Any]:
+        """The numbers ``convergence.compare`` reads (its ``_numbers`` of a Run)."""
+        return {"fell": self.fell, "reason": self.reason, "recovered": self.recovered, "t_end_s": self.t_end,
+                "settling_time_s": self.settling_time_s, "max_abs_u_A": self.max_abs_u_A}
+
+
+def summary_of(run: "Run") -> RunSummary:
+    """The summary of a full run, by the metrics functions (the unbatched reference)."""
+    ts = None if run.fell else settling_time(run.t, run.plant("theta"))
+    return RunSummary(run.controller, run.theta0, bool(run.fell), run.reason, run.t_end, ts, max_abs_u(run),
+                      float(run.rate or 0.0), dict(run.extra))
+
+
+def _settling(last: int, a_last: float, a_next: float, n: int, dt: float) -> float | None:
+    """settling_time of the full run from the driver's last sample outside the band and the one after it."""
+    if last < 0:
+        return 0.0                                       # never outside: t[0]
+    if last == n:
+        return None                                      # outside at the end
+    return settling_time(np.array([last, last + 1]) * dt, np.array([a_last, a_next]))
+
+
+class _Driver:
+    """The compiled driver of one step function, loaded with ctypes from the checked cache."""
+
+    def __init__(self, step: Any, cache_dir: str | None) -> None:
+        source = f"\n#define STEP {step.name()}\n#define STEP_work {step.name()}_work\n{DRIVER_C}"
+        lib = ctypes.CDLL(str(compiled_library(step, cache_dir, extra_source=source)))
+        self.function = lib.enuvo_batch
+        ll, dbl, ptr = ctypes.c_longlong, ctypes.c_double, ctypes.POINTER(ctypes.c_double)
+        self.function.argtypes = [ll, ll, ll, ll, ll, ptr, ptr, ptr, ptr, dbl, dbl, dbl, dbl, ptr]
+        self.function.restype = ctypes.c_int
+
+    def __call__(self, n: int, w0s: np.ndarray, gains: np.ndarray, p_nom: np.ndarray, p_plants: np.ndarray,
+                 dt: float, u_max: float) -> np.ndarray:
+        ptr = ctypes.POINTER(ctypes.c_double)
+        out = np.empty((len(w0s), _OUT))
+        code = self.function(len(w0s), n, w0s.shape[1], _W_THETA, p_plants.shape[1], w0s.ctypes.data_as(ptr),
+                             gains.ctypes.data_as(ptr), p_nom.ctypes.data_as(ptr), p_plants.ctypes.data_as(ptr),
+                             dt, u_max, FALL_ANGLE, SETTLE_BAND, out.ctypes.data_as(ptr))
+        if code != 0:
+            raise SimulationError(f"the batched simulation failed (driver code {code})")
+        return out
+
+
+_DRIVERS: dict[Any, _Driver] = {}
+
+
+class BatchRunner:
+    """Sampled-data runs of a :class:`~enuvo_gen.sim.simulate.Simulator`'s model as :class:`RunSummary`,
+    batched through the compiled driver and memoised by their exact inputs (see the module doc)."""
+
+    def __init__(self, sim: "Simulator") -> None:
+        if sim.options.continuous:
+            raise SimulationError("the batch runner runs sampled data only")
+        self.sim = sim
+        self._memo: dict[Any, RunSummary] = {}
+        self.runs_done = 0
+
+    def _driver(self, sim: "Simulator", mode: str) -> _Driver:
+        step = sim.step(mode)
+        key = (step.name(), sim.options.cache_dir, id(sim.model))
+        if key not in _DRIVERS:
+            _DRIVERS[key] = _Driver(step, sim.options.cache_dir)
+        return _DRIVERS[key]
+
+    def summaries(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                  p_plants: Sequence[Sequence[float]] | None = None, rate: float | None = None,
+                  max_substep: float | None = None) -> list[RunSummary]:
+        """One summary per initial plant state (and plant vector: default the controller's nominal model), at
+        ``rate`` and ``max_substep`` (default: the simulator's); runs not done before go through one C call."""
+        opts = self.sim.options
+        opts = replace(opts, rate=opts.rate if rate is None else rate,
+                       max_substep=opts.max_substep if max_substep is None else max_substep)
+        sim = self.sim if opts == self.sim.options else self.sim.with_options(opts)
+        if p_plants is None:
+            p_plants = [spec.nominal] * len(x0s)
+        if len(p_plants) != len(x0s):
+            raise SimulationError("need one plant parameter vector per initial state")
+        n = sim._horizon(duration)
+        gains = np.ascontiguousarray(spec.gains, dtype=float)
+        p_nom = np.ascontiguousarray(spec.nominal, dtype=float)
+        base = (spec.name, spec.mode, gains.tobytes(), p_nom.tobytes(), opts.rate, opts.substeps, opts.u_max,
+                n, sim.backend)
+        keys, todo = [], {}
+        for start, plant in zip(x0s, p_plants):
+            x0 = np.asarray(start, dtype=float)
+            w0 = np.concatenate([spec.initial_state(sim.model, x0), x0])
+            pp = np.asarray(plant, dtype=float)
+            key = (*base, w0.tobytes(), pp.tobytes())
+            keys.append(key)
+            if key not in self._memo and key not in todo:
+                todo[key] = (x0, w0, pp)
+        if todo:
+            self.runs_done += len(todo)
+            for key, summary in zip(todo, self._run(sim, spec, list(todo.values()), duration, n, gains, p_nom)):
+                self._memo[key] = summary
+        return [self._memo[k] for k in keys]
+
+    def _run(self, sim: "Simulator", spec: "ControllerSpec", cases: list, duration: float, n: int,
+             gains: np.ndarray, p_nom: np.ndarray) -> list[RunSummary]:
+        if sim.backend != "compiled":
+            runs = sim.sampled_batch(spec, [c[0] for c in cases], duration, [c[2] for c in cases])
+            return [summary_of(r) for r in runs]
+        opts = sim.options
+        w0s = np.ascontiguousarray([c[1] for c in cases], dtype=float)
+        pps = np.ascontiguousarray([c[2] for c in cases], dtype=float)
+        u_max = opts.u_max if opts.u_max is not None else math.inf
+        with np.errstate(all="ignore"):
+            out = self._driver(sim, spec.mode)(n, w0s, gains, p_nom, pps, opts.dt, u_max)
+        extra = {"integrator": "rk4-zoh", "substep_s": opts.substep}
+        result = []
+        for (x0, _, _), row in zip(cases, out):
+            fell, reason = _STATUS[int(row[0])]
+            k_end = int(row[1])
+            ts = None if fell else _settling(int(row[3]), float(row[4]), float(row[5]), n, opts.dt)
+            result.append(RunSummary(spec.name, float(x0[0]), fell, reason, k_end * opts.dt,
+                                     ts, float(row[2]), opts.rate, dict(extra)))
+        return result
+
+    def checked(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
+                p_plants: Sequence[Sequence[float]] | None = None, rate: float | None = None,
+                criterion: tuple[str, ...] = FULL) -> list[tuple[RunSummary, dict]]:
+        """[(summary, convergence record)] per initial state: ``convergence.checked_batch`` on summaries (each
+        run repeated under ``convergence.refinements``: the plant substep halved)."""
+        runs = self.summaries(spec, x0s, duration, p_plants, rate)
+        opts = self.sim.options if rate is None else replace(self.sim.options, rate=rate)
+        others = [(label, self.summaries(spec, x0s, duration, p_plants, o.rate, o.max_substep))
+                  for label, o in refinements(self.sim.model, spec, opts)]
+        return [(run, check(run, [(label, rs[j]) for label, rs in others], criterion))
+                for j, run in enumerate(runs)]
+

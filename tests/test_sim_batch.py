@@ -1,0 +1,118 @@
+"""sim/batch.py: the batched C loop gives the numbers of the full runs (Simulator.sampled_batch + metrics)."""
+import math
+
+import numpy as np
+import pytest
+
+from enuvo_gen.sim.batch import BatchRunner, RunSummary, summary_of
+from enuvo_gen.sim.compile import find_compiler
+from enuvo_gen.sim.controllers import CONTROLLER_NAMES, controller
+from enuvo_gen.sim.convergence import VERDICT, checked_batch
+from enuvo_gen.sim.rates import lowest_rate
+from enuvo_gen.sim.scenarios import initial_state
+from enuvo_gen.sim.simulate import SimOptions, Simulator
+
+pytestmark = pytest.mark.skipif(find_compiler() is None, reason="the batch driver needs a C compiler")
+
+#: Agreement asked of the batched numbers: the same step function, compiled alike, so in practice equal.
+REL = 1e-12
+
+
+def _same(a: RunSummary, b: RunSummary) -> None:
+    assert (a.fell, a.reason, a.recovered, a.controller) == (b.fell, b.reason, b.recovered, b.controller)
+    for x, y in ((a.t_end, b.t_end), (a.settling_time_s, b.settling_time_s), (a.max_abs_u_A, b.max_abs_u_A),
+                 (a.theta0, b.theta0), (a.rate, b.rate)):
+        if x is None or y is None:
+            assert x is None and y is None
+        elif math.isnan(x) or math.isnan(y):
+            assert math.isnan(x) and math.isnan(y)
+        else:
+            assert x == pytest.approx(y, rel=REL, abs=1e-15)
+    assert a.extra == b.extra
+
+
+def _starts() -> list:
+    # recovers, falls late, falls at once; 95 deg is past the fall angle at sample 0
+    return [initial_state(d) for d in (1.0, 5.0, 30.0, 60.0, 89.0, 95.0)]
+
+
+@pytest.mark.parametrize("options", [SimOptions(), SimOptions(max_substep=5e-4),
+                                     pytest.param(SimOptions(rate=137.3), marks=pytest.mark.slow),   # compiles 12
+                                     SimOptions(rate=20_000.0), SimOptions(u_max=2.0)],
+                         ids=["1kHz", "1kHz-substep/2", "137Hz", "20kHz", "saturated"])
+def test_batched_summaries_equal_the_full_runs(runtime_model, options):
+    sim = Simulator(runtime_model, options)
+    runner = BatchRunner(sim)
+    seen = set()
+    for name in CONTROLLER_NAMES:
+        spec = controller(runtime_model, name)
+        batched = runner.summaries(spec, _starts(), 3.0)
+        full = [summary_of(r) for r in sim.sampled_batch(spec, _starts(), 3.0)]
+        for a, b in zip(batched, full):
+            _same(a, b)
+            seen.add((a.reason, a.recovered))
+    assert ("none", True) in seen and ("fell", False) in seen
+
+
+def test_a_diverging_run_is_cut_as_the_full_run_cuts_it(runtime_model):
+    """A NaN plant parameter makes the state non-finite after the first hold: 'diverged', kept up to sample 0,
+    max |u| of u[0] alone; a start beyond the fall angle ends at sample 0 with u[0]."""
+    sim = Simulator(runtime_model)
+    spec = controller(runtime_model, "bs_sf_nowheel")
+    bad = np.array(spec.nominal, dtype=float)
+    bad[0] = np.nan
+    x0s = [initial_state(5.0), initial_state(5.0), initial_state(100.0)]
+    plants = [bad, spec.nominal, spec.nominal]
+    batched = BatchRunner(sim).summaries(spec, x0s, 1.0, plants)
+    full = [summary_of(r) for r in sim.sampled_batch(spec, x0s, 1.0, plants)]
+    for a, b in zip(batched, full):
+        _same(a, b)
+    assert batched[0].reason == "diverged" and batched[0].t_end == 0.0 and math.isfinite(batched[0].max_abs_u_A)
+    assert batched[1].reason == "none"
+    assert batched[2].reason == "fell" and batched[2].t_end == 0.0
+
+
+def test_checked_records_equal_the_unbatched_check(runtime_model):
+    """runner.checked gives convergence.checked_batch's verdicts, flags and relative differences."""
+    sim = Simulator(runtime_model)
+    spec = controller(runtime_model, "bs_sf_nowheel")
+    x0s = [initial_state(d) for d in (5.0, 45.0, 55.0)]
+    for (s, rec), (run, ref) in zip(BatchRunner(sim).checked(spec, x0s, 10.0, criterion=VERDICT),
+                                    checked_batch(sim, spec, x0s, 10.0, criterion=VERDICT)):
+        _same(s, summary_of(run))
+        assert rec["converged"] == ref["converged"] and rec["criterion"] == ref["criterion"]
+        for c, d in zip(rec["comparisons"], ref["comparisons"]):
+            assert c["against"] == d["against"] and c["agree"] == d["agree"]
+            for key in ("settling_rel_diff", "max_abs_u_rel_diff", "substep_s"):
+                assert (c[key] is None) == (d[key] is None)
+                if c[key] is not None:
+                    assert c[key] == pytest.approx(d[key], rel=1e-9, abs=1e-15)
+
+
+@pytest.mark.slow                       # compiles the step at every substep count of the bisection (cold cache)
+def test_a_run_already_done_is_not_run_again(runtime_model):
+    """The bisection's runs answer the checks: after lowest_rate, the found rate and the one below it are
+    memoised (asking again runs nothing), and the bisection's own runs there were not repeated by the checks."""
+    sim = Simulator(runtime_model)
+    spec = controller(runtime_model, "bs_sf_nowheel")
+    runner = BatchRunner(sim)
+    r = lowest_rate(sim, spec, 5.0, bracket=(60.0, 400.0), runner=runner)
+    done = runner.runs_done
+    runner.summaries(spec, [initial_state(5.0)], 10.0, rate=r["rate_hz"])
+    runner.summaries(spec, [initial_state(5.0)], 10.0, rate=r["below_hz"])
+    assert runner.runs_done == done
+    # distinct runs: bracket top and bottom with their checks (4), the bisection's mids, the check of the found
+    # and the one below at half the substep (2), the re-checks above; the found and below are mids themselves
+    mids = math.ceil(math.log(math.log(400.0 / 60.0) / math.log(1.01), 2))
+    assert done == 4 + mids + 2 + len(r["recovers_above"])
+
+
+def test_batched_runs_through_the_vm_agree_with_the_compiled_ones(runtime_model):
+    """Without a compiler the runner reduces CasADi-VM runs: the same verdicts, numbers within 1e-6."""
+    spec = controller(runtime_model, "bs_sf_nowheel")
+    x0s = [initial_state(d) for d in (5.0, 60.0)]
+    vm = BatchRunner(Simulator(runtime_model, SimOptions(backend="vm"))).summaries(spec, x0s, 2.0)
+    cc = BatchRunner(Simulator(runtime_model)).summaries(spec, x0s, 2.0)
+    for a, b in zip(vm, cc):
+        assert (a.fell, a.reason, a.recovered) == (b.fell, b.reason, b.recovered)
+        assert a.t_end == b.t_end and a.max_abs_u_A == pytest.approx(b.max_abs_u_A, rel=1e-6)
