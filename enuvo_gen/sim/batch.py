@@ -21,8 +21,11 @@ metrics functions: the reference the batched path is tested against (tests/test_
 """
 import ctypes
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence, TypeVar
 
 import numpy as np
 
@@ -38,7 +41,10 @@ if TYPE_CHECKING:
     from .controllers import ControllerSpec
     from .simulate import Run, Simulator
 
-__all__ = ["RunSummary", "BatchRunner", "summary_of", "DRIVER_C"]
+__all__ = ["RunSummary", "BatchRunner", "summary_of", "available_cpus", "DRIVER_C"]
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 _CONVENTIONS = packaged_conventions()
 #: Index of theta in the loop state w = (s, x).
@@ -175,15 +181,37 @@ class _Driver:
         self.function.restype = ctypes.c_int
 
     def __call__(self, n: int, w0s: np.ndarray, gains: np.ndarray, p_nom: np.ndarray, p_plants: np.ndarray,
-                 dt: float, u_max: float) -> np.ndarray:
+                 dt: float, u_max: float, jobs: int = 1) -> np.ndarray:
+        """The driver's rows for the runs (w0s[r], p_plants[r]); with ``jobs`` > 1 the runs are dealt out
+        round-robin (falls cluster at large angles) to that many threads (ctypes releases the GIL)."""
         ptr = ctypes.POINTER(ctypes.c_double)
+
+        def part(rows: slice) -> np.ndarray:
+            w, pp = np.ascontiguousarray(w0s[rows]), np.ascontiguousarray(p_plants[rows])
+            out = np.empty((len(w), _OUT))
+            code = self.function(len(w), n, w.shape[1], _W_THETA, pp.shape[1], w.ctypes.data_as(ptr),
+                                 gains.ctypes.data_as(ptr), p_nom.ctypes.data_as(ptr), pp.ctypes.data_as(ptr),
+                                 dt, u_max, FALL_ANGLE, SETTLE_BAND, out.ctypes.data_as(ptr))
+            if code != 0:
+                raise SimulationError(f"the batched simulation failed (driver code {code})")
+            return out
+
+        jobs = max(1, min(jobs, len(w0s)))
+        if jobs == 1:
+            return part(slice(None))
         out = np.empty((len(w0s), _OUT))
-        code = self.function(len(w0s), n, w0s.shape[1], _W_THETA, p_plants.shape[1], w0s.ctypes.data_as(ptr),
-                             gains.ctypes.data_as(ptr), p_nom.ctypes.data_as(ptr), p_plants.ctypes.data_as(ptr),
-                             dt, u_max, FALL_ANGLE, SETTLE_BAND, out.ctypes.data_as(ptr))
-        if code != 0:
-            raise SimulationError(f"the batched simulation failed (driver code {code})")
+        with ThreadPoolExecutor(jobs) as pool:
+            for j, rows in enumerate(pool.map(part, [slice(j, None, jobs) for j in range(jobs)])):
+                out[j::jobs] = rows
         return out
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (the default number of threads of a :class:`BatchRunner`)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:                   # (not on every platform)
+        return max(1, os.cpu_count() or 1)
 
 
 _DRIVERS: dict[Any, _Driver] = {}
@@ -193,19 +221,42 @@ class BatchRunner:
     """Sampled-data runs of a :class:`~enuvo_gen.sim.simulate.Simulator`'s model as :class:`RunSummary`,
     batched through the compiled driver and memoised by their exact inputs (see the module doc)."""
 
-    def __init__(self, sim: "Simulator") -> None:
+    def __init__(self, sim: "Simulator", jobs: int | None = None) -> None:
         if sim.options.continuous:
             raise SimulationError("the batch runner runs sampled data only")
+        if jobs is not None and not (isinstance(jobs, int) and 1 <= jobs <= 256):
+            raise SimulationError(f"jobs must be a whole number from 1 to 256, got {jobs!r}")
         self.sim = sim
+        #: Threads the runs of one call (and the tasks of :meth:`map`) are spread over.
+        self.jobs = available_cpus() if jobs is None else jobs
         self._memo: dict[Any, RunSummary] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
         self.runs_done = 0
 
     def _driver(self, sim: "Simulator", mode: str) -> _Driver:
-        step = sim.step(mode)
-        key = (step.name(), sim.options.cache_dir, id(sim.model))
-        if key not in _DRIVERS:
-            _DRIVERS[key] = _Driver(step, sim.options.cache_dir)
-        return _DRIVERS[key]
+        with self._lock:                     # one build of each library, however many threads ask
+            step = sim.step(mode)
+            key = (step.name(), sim.options.cache_dir, id(sim.model))
+            if key not in _DRIVERS:
+                _DRIVERS[key] = _Driver(step, sim.options.cache_dir)
+            return _DRIVERS[key]
+
+    def map(self, task: Callable[[T], R], items: Sequence[T]) -> list[R]:
+        """``[task(item) for item in items]`` on :attr:`jobs` threads (tasks that call this runner, e.g. one
+        bisection each); the results in the order of ``items``. An error (or Ctrl-C) in one stops the rest at
+        their next run."""
+        if self.jobs == 1 or len(items) < 2:
+            return [task(item) for item in items]
+        pool = ThreadPoolExecutor(min(self.jobs, len(items)))
+        try:
+            futures = [pool.submit(task, item) for item in items]
+            return [f.result() for f in futures]
+        except BaseException:
+            self._stop.set()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def summaries(self, spec: "ControllerSpec", x0s: Sequence[Sequence[float]], duration: float,
                   p_plants: Sequence[Sequence[float]] | None = None, rate: float | None = None,
@@ -235,9 +286,12 @@ class BatchRunner:
             if key not in self._memo and key not in todo:
                 todo[key] = (x0, w0, pp)
         if todo:
-            self.runs_done += len(todo)
-            for key, summary in zip(todo, self._run(sim, spec, list(todo.values()), duration, n, gains, p_nom)):
-                self._memo[key] = summary
+            if self._stop.is_set():
+                raise SimulationError("stopped: another task of the batch failed")
+            done = self._run(sim, spec, list(todo.values()), duration, n, gains, p_nom)
+            with self._lock:
+                self.runs_done += len(todo)
+                self._memo.update(zip(todo, done))
         return [self._memo[k] for k in keys]
 
     def _run(self, sim: "Simulator", spec: "ControllerSpec", cases: list, duration: float, n: int,
@@ -250,7 +304,7 @@ class BatchRunner:
         pps = np.ascontiguousarray([c[2] for c in cases], dtype=float)
         u_max = opts.u_max if opts.u_max is not None else math.inf
         with np.errstate(all="ignore"):
-            out = self._driver(sim, spec.mode)(n, w0s, gains, p_nom, pps, opts.dt, u_max)
+            out = self._driver(sim, spec.mode)(n, w0s, gains, p_nom, pps, opts.dt, u_max, self.jobs)
         extra = {"integrator": "rk4-zoh", "substep_s": opts.substep}
         result = []
         for (x0, _, _), row in zip(cases, out):

@@ -133,29 +133,36 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
 
 def rates(model: "EmittedModel", params: "Parameters | None" = None, names: tuple[str, ...] = CONTROLLER_NAMES,
           angles: tuple[float, ...] = RATE_ANGLES, bracket: tuple[float, float] = RATE_BRACKET,
-          progress: bool = True, options: SimOptions = SimOptions()) -> dict:
-    """Per controller: the lowest rate for each angle, and the spectral radius for linear ones."""
+          progress: bool = True, options: SimOptions = SimOptions(), jobs: int | None = None) -> dict:
+    """Per controller: the lowest rate for each angle, and the spectral radius for linear ones. The searches run
+    on ``jobs`` threads (default: every CPU this process may use; the result does not depend on it)."""
     from tqdm import tqdm
 
     sim = Simulator(model, options)
-    runner = BatchRunner(sim)
+    runner = BatchRunner(sim, jobs)
     out: dict[str, Any] = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
            "angles_deg": list(angles), "controllers": {}}
-    with tqdm(total=len(names) * len(angles), desc="rates", file=sys.stderr, disable=not progress,
-              leave=False) as bar:
-        for name in names:
-            spec = controller(model, name, params)
-            entry: dict[str, Any] = {"label": spec.label, "angles": {}}
-            for deg in angles:
-                entry["angles"][f"{deg:g}"] = lowest_rate(sim, spec, deg, bracket, runner=runner)
-                bar.update(1)
-            if name in LINEAR_CONTROLLERS:
-                found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})
-                at = [1000.0] + (found or [float(bracket[1])])      # none found: at the bracket's top
-                entry["spectral_radius"] = {f"{r:.6g}": spectral_radius(model, spec, r) for r in at}
-                kept = loop_matrix(model, spec, 1000.0)[1]
-                entry["linear_states"] = [n for n in kept if n not in model.conventions.plant_state_names]
-            out["controllers"][name] = entry
+    specs = {name: controller(model, name, params) for name in names}
+    pairs = [(name, deg) for name in names for deg in angles]
+    with tqdm(total=len(pairs), desc="rates", file=sys.stderr, disable=not progress, leave=False) as bar:
+        def search(pair: tuple[str, float]) -> dict:
+            found = lowest_rate(sim, specs[pair[0]], pair[1], bracket, runner=runner)
+            bar.update(1)
+            return found
+
+        # the bisections are independent: one thread each (runner.jobs), their runs shared through the runner
+        searched = dict(zip(pairs, runner.map(search, pairs)))
+    for name in names:
+        spec = specs[name]
+        entry: dict[str, Any] = {"label": spec.label,
+                                 "angles": {f"{deg:g}": searched[(name, deg)] for deg in angles}}
+        if name in LINEAR_CONTROLLERS:
+            found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})
+            at = [1000.0] + (found or [float(bracket[1])])      # none found: at the bracket's top
+            entry["spectral_radius"] = {f"{r:.6g}": spectral_radius(model, spec, r) for r in at}
+            kept = loop_matrix(model, spec, 1000.0)[1]
+            entry["linear_states"] = [n for n in kept if n not in model.conventions.plant_state_names]
+        out["controllers"][name] = entry
     return out
 
 

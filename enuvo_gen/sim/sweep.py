@@ -35,14 +35,14 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
 
 
 def region_of_attraction(sim: "Simulator", specs: "Sequence[ControllerSpec]", duration: float = 10.0,
-                         progress: bool = True) -> dict[str, Any]:
+                         progress: bool = True, jobs: int | None = None) -> dict[str, Any]:
     """Per controller: recovered and converged flags per theta(0) in :data:`ROA_ANGLES` (each run
     repeated with the plant substep halved: verdict and settling time, ``convergence.VERDICT``);
     ``largest_deg`` is the largest angle up to which every angle from 1 deg is recovered and
     converged (0 if 1 deg is not);
     ``any_recovered_deg`` lists every angle recovered with a converged verdict."""
     out = {}
-    runner = BatchRunner(sim)
+    runner = BatchRunner(sim, jobs)
     with _progress(len(specs) * len(ROA_ANGLES), "region of attraction", progress) as bar:
         for spec in specs:
             flags, conv = [], []
@@ -65,14 +65,14 @@ def region_of_attraction(sim: "Simulator", specs: "Sequence[ControllerSpec]", du
 
 def robustness(sim: "Simulator", model: "EmittedModel", specs: "Sequence[ControllerSpec]", samples: int = 200,
                seed: int = 1, spread: float = 0.2, theta0_deg: float = 5.0, duration: float = 10.0,
-               progress: bool = True) -> dict[str, Any]:
+               progress: bool = True, jobs: int | None = None) -> dict[str, Any]:
     """Monte-Carlo: m, l, J_p of the plant each scaled by U(1 - spread, 1 + spread) (seeded),
     against every controller's unchanged nominal model. Fraction recovered (with a converged verdict:
     the run repeated with the plant substep halved agrees), number unconverged, worst settling time."""
     names = model.config["plant_parameter_names"]
     idx = [names.index(k) for k in ROBUST_KEYS]
     rng = np.random.default_rng(seed)
-    runner = BatchRunner(sim)
+    runner = BatchRunner(sim, jobs)
     factors = rng.uniform(1 - spread, 1 + spread, size=(samples, len(idx)))
     result: dict[str, Any] = {"samples": samples, "seed": seed, "spread": spread, "theta0_deg": theta0_deg,
               "perturbed": list(ROBUST_KEYS), "duration_s": duration, "controllers": {}}
@@ -100,9 +100,10 @@ def robustness(sim: "Simulator", model: "EmittedModel", specs: "Sequence[Control
 
 def sweep(sim: "Simulator", model: "EmittedModel", params: "Parameters | None" = None,
           names: "Sequence[str]" = CONTROLLER_NAMES, samples: int = 200, seed: int = 1,
-          progress: bool = True) -> dict[str, Any]:
-    """Both studies for the controllers ``names`` (paper's and labelled variants)."""
+          progress: bool = True, jobs: int | None = None) -> dict[str, Any]:
+    """Both studies for the controllers ``names`` (paper's and labelled variants); the runs of each controller
+    go through one compiled loop (``batch.py``) on ``jobs`` threads (default: every CPU this process may use)."""
     specs = [controller(model, n, params) for n in names]
     return {"rate_hz": sim.options.rate,
-            "roa": region_of_attraction(sim, specs, progress=progress),
-            "robustness": robustness(sim, model, specs, samples=samples, seed=seed, progress=progress)}
+            "roa": region_of_attraction(sim, specs, progress=progress, jobs=jobs),
+            "robustness": robustness(sim, model, specs, samples=samples, seed=seed, progress=progress, jobs=jobs)}
