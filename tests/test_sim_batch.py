@@ -8,6 +8,7 @@ from enuvo_gen.sim.batch import BatchRunner, RunSummary, summary_of
 from enuvo_gen.sim.compile import find_compiler
 from enuvo_gen.sim.controllers import CONTROLLER_NAMES, controller
 from enuvo_gen.sim.convergence import VERDICT, checked_batch
+from enuvo_gen.sim.errors import SimulationError
 from enuvo_gen.sim.rates import lowest_rate
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
@@ -116,3 +117,35 @@ def test_batched_runs_through_the_vm_agree_with_the_compiled_ones(runtime_model)
     for a, b in zip(vm, cc):
         assert (a.fell, a.reason, a.recovered) == (b.fell, b.reason, b.recovered)
         assert a.t_end == b.t_end and a.max_abs_u_A == pytest.approx(b.max_abs_u_A, rel=1e-6)
+
+
+def test_threads_do_not_change_a_result(runtime_model):
+    """The runs dealt to 3 threads, and tasks mapped over threads, give what one thread gives, in order."""
+    sim = Simulator(runtime_model)
+    spec = controller(runtime_model, "bs_sf_nowheel")
+    x0s = [initial_state(d) for d in range(1, 90, 4)]
+    one = BatchRunner(sim, jobs=1).summaries(spec, x0s, 2.0)
+    three = BatchRunner(sim, jobs=3)
+    assert three.summaries(spec, x0s, 2.0) == one
+    assert three.map(lambda d: three.summaries(spec, [initial_state(d)], 2.0)[0],
+                     list(range(1, 90, 4))) == one
+
+
+def test_jobs_out_of_range_is_refused(runtime_model):
+    with pytest.raises(SimulationError, match="jobs must be a whole number from 1 to 256"):
+        BatchRunner(Simulator(runtime_model), jobs=0)
+
+
+def test_an_error_in_one_task_stops_the_others(runtime_model):
+    runner = BatchRunner(Simulator(runtime_model), jobs=2)
+    spec = controller(runtime_model, "bs_sf_nowheel")
+
+    def task(k):
+        if k == 0:
+            raise ValueError("boom")
+        return runner.summaries(spec, [initial_state(float(k))], 1.0)[0]
+
+    with pytest.raises(ValueError, match="boom"):
+        runner.map(task, list(range(8)))
+    with pytest.raises(SimulationError, match="stopped"):
+        runner.summaries(spec, [initial_state(33.0)], 1.0)

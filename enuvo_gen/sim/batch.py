@@ -230,6 +230,7 @@ class BatchRunner:
         #: Threads the runs of one call (and the tasks of :meth:`map`) are spread over.
         self.jobs = available_cpus() if jobs is None else jobs
         self._memo: dict[Any, RunSummary] = {}
+        self._w0: dict[Any, np.ndarray] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.runs_done = 0
@@ -279,7 +280,7 @@ class BatchRunner:
         keys, todo = [], {}
         for start, plant in zip(x0s, p_plants):
             x0 = np.asarray(start, dtype=float)
-            w0 = np.concatenate([spec.initial_state(sim.model, x0), x0])
+            w0 = self._initial(spec, x0)
             pp = np.asarray(plant, dtype=float)
             key = (*base, w0.tobytes(), pp.tobytes())
             keys.append(key)
@@ -293,6 +294,13 @@ class BatchRunner:
                 self.runs_done += len(todo)
                 self._memo.update(zip(todo, done))
         return [self._memo[k] for k in keys]
+
+    def _initial(self, spec: "ControllerSpec", x0: np.ndarray) -> np.ndarray:
+        """The loop state w0 = (s0, x0) of ``spec`` from ``x0`` (s0 evaluates g(0): once per controller and x0)."""
+        key = (spec, x0.tobytes())
+        if key not in self._w0:
+            self._w0[key] = np.concatenate([spec.initial_state(self.sim.model, x0), x0])
+        return self._w0[key]
 
     def _run(self, sim: "Simulator", spec: "ControllerSpec", cases: list, duration: float, n: int,
              gains: np.ndarray, p_nom: np.ndarray) -> list[RunSummary]:

@@ -16,7 +16,10 @@ The run at the found rate must pass the halved-substep check (``convergence.py``
 settling time, max |u| within 1 %), and the verdict (not recovered) just below it must survive the
 same halving (verdict and settling time: ``convergence.VERDICT``; the numbers of a run that blows
 up while falling need not converge); otherwise the rate is reported as unconverged. "None up to"
-the bracket's top likewise needs a converged verdict there.
+the bracket's top likewise needs a converged verdict there. Every run goes through one
+:class:`~enuvo_gen.sim.batch.BatchRunner` (the compiled loop that keeps only a run's verdict numbers), which
+runs each exact case once per command: the checks at the found rate and below it reuse the bisection's runs
+there, and the searches of the (controller, angle) pairs run on the runner's threads.
 
 For the linear controllers (lq_est, lq_est_riccati) also the spectral radius of the linearised
 sampled-data closed loop: exact ZOH discretisation of the derived linearisation

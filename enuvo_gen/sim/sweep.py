@@ -1,4 +1,8 @@
-"""Beyond the paper: region of attraction along theta(0), and robustness to plant-parameter errors."""
+"""Beyond the paper: region of attraction along theta(0), and robustness to plant-parameter errors.
+
+The runs of each controller (all angles, or all plants, and their checks at half the substep) go through
+:class:`~enuvo_gen.sim.batch.BatchRunner`: one compiled loop over the starts, on every usable CPU.
+"""
 import math
 import sys
 
