@@ -86,19 +86,23 @@ def main():
         return
     load = os.getloadavg()[0]
     times, same = measure(args.rounds, args.baseline)
-    print(f"whole process, median of {args.rounds} paired rounds, {os.cpu_count()} cores, Python "
-          f"{sys.version.split()[0]}, load average before: {load:.1f}, after: {os.getloadavg()[0]:.1f}")
-    print("| run | wall median [s] | wall min-max [s] | CPU median [s] | JSON equals `rates`/`sweep`'s | goal |")
-    print("|---|---|---|---|---|---|")
-    for name, values in times.items():
-        walls = [w for w, _ in values]
-        wall, cpu = statistics.median(walls), statistics.median(c for _, c in values)
-        command = name.split(",")[0].replace("baseline ", "")
-        key = name if name.startswith("baseline") else command
-        equal = "" if name == FLOOR_NAME or name == command else ("yes" if same.get(key) else "NO")
-        goal = (f"<= {GOALS[name]:g} s: {'met' if wall <= GOALS[name] else 'NOT met'}" if name in GOALS else "")
-        print(f"| {name} | {wall:.2f} | {min(walls):.2f}-{max(walls):.2f} | {cpu:.2f} | {equal} | {goal} |")
+    rows = [_row(name, values, same) for name, values in times.items()]
+    machine = (f"{os.cpu_count()} cores, Python {sys.version.split()[0]}, load average before: {load:.1f}, "
+               f"after: {os.getloadavg()[0]:.1f}")
+    print("\n".join([f"whole process, median of {args.rounds} paired rounds, {machine}",
+                     "| run | wall median [s] | wall min-max [s] | CPU median [s] | JSON equals `rates`/`sweep`'s "
+                     "| goal |", "|---|---|---|---|---|---|", *rows]))
 
+
+def _row(name, values, same):
+    """One table row: medians of (wall, CPU), the range of wall, whether the JSON matched, the goal."""
+    walls = sorted(w for w, _ in values)
+    wall, cpu = statistics.median(walls), statistics.median(c for _, c in values)
+    command = name.split(",")[0].replace("baseline ", "")
+    key = name if name.startswith("baseline") else command
+    equal = "" if name in (FLOOR_NAME, command) else ("yes" if same.get(key) else "NO")
+    goal = f"<= {GOALS[name]:g} s: {'met' if wall <= GOALS[name] else 'NOT met'}" if name in GOALS else ""
+    return f"| {name} | {wall:.2f} | {walls[0]:.2f}-{walls[-1]:.2f} | {cpu:.2f} | {equal} | {goal} |"
 
 if __name__ == "__main__":
     main()

@@ -1,4 +1,6 @@
-"""Wall time of each Section 6 scenario, the sweep and `rates`: in-process and whole-process.
+"""Wall time of each Section 6 scenario and the sweep's two studies: in-process and whole-process.
+
+The whole-process `sweep` and `rates` (issue 19's rows) are timed by bench/bench_rates_sweep.py.
 
 Every `simulate` / `sweep` row includes the convergence check (each run repeated: sampled data at
 half the plant substep; continuous time at tolerances / 100, with Radau and at sgn width / 10).
@@ -91,14 +93,9 @@ def main():
     region_of_attraction(sim, specs, progress=False)
     wall_roa = best(lambda: region_of_attraction(sim, specs, progress=False), 3)
     wall_rob = best(lambda: robustness(sim, model, specs, samples=200, progress=False), 1)
-    proc = whole_process(["sweep", "--json"])
     lines.append(f"| ROA sweep (6 controllers x 89 angles, 10 s each) | - | {1e3 * wall_roa:.0f} | - | - |")
     lines.append(f"| robustness (6 controllers x 200 plants) | - | {1e3 * wall_rob:.0f} | - | - |")
-    lines.append(f"| `enuvo-gen sweep` (ROA + robustness) | - | - | - | {proc:.2f} |")
-    t = time.perf_counter()
-    subprocess.run(ENUVO + ["rates", "--json"], check=True, capture_output=True)
-    lines.append(f"| `enuvo-gen rates` (6 controllers x 2 angles, bisection, 50 Hz-100 kHz) | - | - | - | "
-                 f"{time.perf_counter() - t:.2f} |")
+    # whole-process `sweep` and `rates`, paired with their floor and a baseline: bench/bench_rates_sweep.py
     table = "\n".join(lines)
     print(table)
     if "--write" in sys.argv:
