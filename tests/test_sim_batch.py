@@ -37,8 +37,9 @@ def _starts() -> list:
     return [initial_state(d) for d in (1.0, 5.0, 30.0, 60.0, 89.0, 95.0)]
 
 
-@pytest.mark.parametrize("options", [SimOptions(), SimOptions(max_substep=5e-4),
-                                     pytest.param(SimOptions(rate=137.3), marks=pytest.mark.slow),   # compiles 12
+# the first case pays the session's compiles of the 1-substep steps (3 modes: step + driver, chunk)
+@pytest.mark.parametrize("options", [SimOptions(), pytest.param(SimOptions(max_substep=5e-4), marks=pytest.mark.slow),
+                                     pytest.param(SimOptions(rate=137.3), marks=pytest.mark.slow),   # compiles 6
                                      SimOptions(rate=20_000.0), SimOptions(u_max=2.0)],
                          ids=["1kHz", "1kHz-substep/2", "137Hz", "20kHz", "saturated"])
 def test_batched_summaries_equal_the_full_runs(runtime_model, options):
@@ -90,21 +91,26 @@ def test_checked_records_equal_the_unbatched_check(runtime_model):
                     assert c[key] == pytest.approx(d[key], rel=1e-9, abs=1e-15)
 
 
-@pytest.mark.slow                       # compiles the step at every substep count of the bisection (cold cache)
+#: bs_sf_nowheel from 60 deg recovers from about 1.27 kHz on: a bracket above 1 kHz needs the steps of 1 and 2
+#: RK4 substeps only (compiled once per test session, the cache being the session's).
+BRACKET_60 = (1000.0, 3000.0)
+
+
 def test_a_run_already_done_is_not_run_again(runtime_model):
     """The bisection's runs answer the checks: after lowest_rate, the found rate and the one below it are
     memoised (asking again runs nothing), and the bisection's own runs there were not repeated by the checks."""
     sim = Simulator(runtime_model)
     spec = controller(runtime_model, "bs_sf_nowheel")
     runner = BatchRunner(sim)
-    r = lowest_rate(sim, spec, 5.0, bracket=(60.0, 400.0), runner=runner)
+    r = lowest_rate(sim, spec, 60.0, bracket=BRACKET_60, runner=runner)
+    assert r["status"] == "found" and len(r["recovers_above"]) == 1
     done = runner.runs_done
-    runner.summaries(spec, [initial_state(5.0)], 10.0, rate=r["rate_hz"])
-    runner.summaries(spec, [initial_state(5.0)], 10.0, rate=r["below_hz"])
+    runner.summaries(spec, [initial_state(60.0)], 10.0, rate=r["rate_hz"])
+    runner.summaries(spec, [initial_state(60.0)], 10.0, rate=r["below_hz"])
     assert runner.runs_done == done
     # distinct runs: bracket top and bottom with their checks (4), the bisection's mids, the check of the found
     # and the one below at half the substep (2), the re-checks above; the found and below are mids themselves
-    mids = math.ceil(math.log(math.log(400.0 / 60.0) / math.log(1.01), 2))
+    mids = math.ceil(math.log(math.log(BRACKET_60[1] / BRACKET_60[0]) / math.log(1.01), 2))
     assert done == 4 + mids + 2 + len(r["recovers_above"])
 
 
@@ -149,3 +155,13 @@ def test_an_error_in_one_task_stops_the_others(runtime_model):
         runner.map(task, list(range(8)))
     with pytest.raises(SimulationError, match="stopped"):
         runner.summaries(spec, [initial_state(33.0)], 1.0)
+
+
+def test_lowest_rate_batched_equals_unbatched(runtime_model):
+    """The whole search (bisection, checks, re-checks above) gives the same dict through the C loop as through
+    full runs of Simulator.sampled_batch: the same rates, verdicts and numbers (exactly: the same step)."""
+    sim = Simulator(runtime_model)
+    spec = controller(runtime_model, "bs_sf_nowheel")
+    ours = lowest_rate(sim, spec, 60.0, bracket=BRACKET_60, runner=BatchRunner(sim))
+    reference = lowest_rate(sim, spec, 60.0, bracket=BRACKET_60, runner=BatchRunner(sim, batched=False))
+    assert ours["status"] == "found" and ours == reference

@@ -16,8 +16,9 @@ written twice.
 A runner memoises every run by its exact inputs (mode, gains, nominal and plant vectors, initial
 loop state, rate, substeps, saturation, horizon): within one command a simulation is never run twice
 (``rates``' bisection, its checks and its re-checks above the found rate share runs). Without a C
-compiler (``backend`` "vm") the runner reduces the full runs of ``Simulator.sampled_batch`` with the
-metrics functions: the reference the batched path is tested against (tests/test_sim_batch.py).
+compiler (``backend`` "vm"), or with ``batched=False``, the runner reduces the full runs of
+``Simulator.sampled_batch`` with the metrics functions: the reference the batched path is tested against
+(tests/test_sim_batch.py).
 """
 import ctypes
 import math
@@ -221,7 +222,7 @@ class BatchRunner:
     """Sampled-data runs of a :class:`~enuvo_gen.sim.simulate.Simulator`'s model as :class:`RunSummary`,
     batched through the compiled driver and memoised by their exact inputs (see the module doc)."""
 
-    def __init__(self, sim: "Simulator", jobs: int | None = None) -> None:
+    def __init__(self, sim: "Simulator", jobs: int | None = None, batched: bool = True) -> None:
         if sim.options.continuous:
             raise SimulationError("the batch runner runs sampled data only")
         if jobs is not None and not (isinstance(jobs, int) and 1 <= jobs <= 256):
@@ -229,6 +230,8 @@ class BatchRunner:
         self.sim = sim
         #: Threads the runs of one call (and the tasks of :meth:`map`) are spread over.
         self.jobs = available_cpus() if jobs is None else jobs
+        #: False: every run through ``Simulator.sampled_batch`` and the metrics (the unbatched reference).
+        self.batched = batched
         self._memo: dict[Any, RunSummary] = {}
         self._w0: dict[Any, np.ndarray] = {}
         self._lock = threading.Lock()
@@ -304,7 +307,7 @@ class BatchRunner:
 
     def _run(self, sim: "Simulator", spec: "ControllerSpec", cases: list, duration: float, n: int,
              gains: np.ndarray, p_nom: np.ndarray) -> list[RunSummary]:
-        if sim.backend != "compiled":
+        if sim.backend != "compiled" or not self.batched:
             runs = sim.sampled_batch(spec, [c[0] for c in cases], duration, [c[2] for c in cases])
             return [summary_of(r) for r in runs]
         opts = sim.options
