@@ -216,6 +216,7 @@ def available_cpus() -> int:
 
 
 _DRIVERS: dict[Any, _Driver] = {}
+_DRIVER_LOCKS: dict[Any, threading.Lock] = {}
 
 
 class BatchRunner:
@@ -239,9 +240,11 @@ class BatchRunner:
         self.runs_done = 0
 
     def _driver(self, sim: "Simulator", mode: str) -> _Driver:
-        with self._lock:                     # one build of each library, however many threads ask
+        with self._lock:
             step = sim.step(mode)
             key = (step.name(), sim.options.cache_dir, id(sim.model))
+            lock = _DRIVER_LOCKS.setdefault(key, threading.Lock())
+        with lock:                           # one build of each library however many threads ask; others in parallel
             if key not in _DRIVERS:
                 _DRIVERS[key] = _Driver(step, sim.options.cache_dir)
             return _DRIVERS[key]
