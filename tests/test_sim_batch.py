@@ -108,10 +108,11 @@ def test_a_run_already_done_is_not_run_again(runtime_model):
     runner.summaries(spec, [initial_state(60.0)], 10.0, rate=r["rate_hz"])
     runner.summaries(spec, [initial_state(60.0)], 10.0, rate=r["below_hz"])
     assert runner.runs_done == done
-    # distinct runs: bracket top and bottom with their checks (4), the bisection's mids, the check of the found
-    # and the one below at half the substep (2), the re-checks above; the found and below are mids themselves
+    # distinct runs: bracket top (recovers) and bottom (does not): unchecked, their verdicts are not published
+    # (2); the bisection's mids, the check of the found and the one below at half the substep (2), the
+    # re-checks above; the found and below are mids themselves
     mids = math.ceil(math.log(math.log(BRACKET_60[1] / BRACKET_60[0]) / math.log(1.01), 2))
-    assert done == 4 + mids + 2 + len(r["recovers_above"])
+    assert done == 2 + mids + 2 + len(r["recovers_above"])
 
 
 def test_batched_runs_through_the_vm_agree_with_the_compiled_ones(runtime_model):

@@ -16,7 +16,8 @@ The run at the found rate must pass the halved-substep check (``convergence.py``
 settling time, max |u| within 1 %), and the verdict (not recovered) just below it must survive the
 same halving (verdict and settling time: ``convergence.VERDICT``; the numbers of a run that blows
 up while falling need not converge); otherwise the rate is reported as unconverged. "None up to"
-the bracket's top likewise needs a converged verdict there. Every run goes through one
+the bracket's top likewise needs a converged verdict there (a bracket end whose verdict is not published is
+not checked: the search goes on from it). Every run goes through one
 :class:`~enuvo_gen.sim.batch.BatchRunner` (the compiled loop that keeps only a run's verdict numbers), which
 runs each exact case once per command: the checks at the found rate and below it reuse the bisection's runs
 there, and the searches of the (controller, angle) pairs run on the runner's threads.
@@ -101,14 +102,18 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
     lo, hi = float(bracket[0]), float(bracket[1])
     runner = BatchRunner(sim) if runner is None else runner
     # a verdict "does not recover" is judged on fell / recovered / settling (VERDICT); the run at
-    # the rate that is reported as found must pass the FULL check (below).
-    ok_hi, rec_hi, run_hi = _verdict(runner, spec, deg, hi, duration, check=True, criterion=VERDICT)
+    # the rate that is reported as found must pass the FULL check (below). A bracket end is checked where
+    # its verdict is published (the top when it does not recover, the bottom when it does); otherwise the
+    # search goes on, and its halved-substep run is done only if the final check lands on that end.
+    ok_hi, _, run_hi = _verdict(runner, spec, deg, hi, duration)
     out = {"theta0_deg": deg, "bracket_hz": [lo, hi]}
     if not ok_hi:
+        _, rec_hi, run_hi = _verdict(runner, spec, deg, hi, duration, check=True, criterion=VERDICT)
         return {**out, "status": "none" if rec_hi["converged"] else "unconverged", "rate_hz": None,
                 "below_hz": hi, "converged": rec_hi["converged"], "at_top": _describe(run_hi)}
-    ok_lo, rec_lo, run_lo = _verdict(runner, spec, deg, lo, duration, check=True)
+    ok_lo, _, run_lo = _verdict(runner, spec, deg, lo, duration)
     if ok_lo:
+        _, rec_lo, run_lo = _verdict(runner, spec, deg, lo, duration, check=True)
         return {**out, "status": "below" if rec_lo["converged"] else "unconverged", "rate_hz": lo,
                 "below_hz": None, "converged": rec_lo["converged"], "at_rate": _describe(run_lo)}
     while hi / lo > resolution:
