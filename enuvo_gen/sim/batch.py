@@ -40,7 +40,7 @@ from .plant import FALL_ANGLE
 
 if TYPE_CHECKING:
     from .controllers import ControllerSpec
-    from .simulate import Run, Simulator
+    from .simulate import Run, SimOptions, Simulator
 
 __all__ = ["RunSummary", "BatchRunner", "summary_of", "available_cpus", "DRIVER_C"]
 
@@ -235,6 +235,7 @@ class BatchRunner:
         self.batched = batched
         self._memo: dict[Any, RunSummary] = {}
         self._w0: dict[Any, np.ndarray] = {}
+        self._sims: dict[Any, "Simulator"] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.runs_done = 0
@@ -273,7 +274,7 @@ class BatchRunner:
         opts = self.sim.options
         opts = replace(opts, rate=opts.rate if rate is None else rate,
                        max_substep=opts.max_substep if max_substep is None else max_substep)
-        sim = self.sim if opts == self.sim.options else self.sim.with_options(opts)
+        sim = self._simulator(opts)
         if p_plants is None:
             p_plants = [spec.nominal] * len(x0s)
         if len(p_plants) != len(x0s):
@@ -300,6 +301,15 @@ class BatchRunner:
                 self.runs_done += len(todo)
                 self._memo.update(zip(todo, done))
         return [self._memo[k] for k in keys]
+
+    def _simulator(self, options: "SimOptions") -> "Simulator":
+        """The runner's simulator under ``options`` (one per options: Simulator() looks for a compiler on PATH)."""
+        if options == self.sim.options:
+            return self.sim
+        with self._lock:
+            if options not in self._sims:
+                self._sims[options] = self.sim.with_options(options)
+            return self._sims[options]
 
     def _initial(self, spec: "ControllerSpec", x0: np.ndarray) -> np.ndarray:
         """The loop state w0 = (s0, x0) of ``spec`` from ``x0`` (s0 evaluates g(0): once per controller and x0)."""
