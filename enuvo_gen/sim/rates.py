@@ -206,8 +206,12 @@ def hardware_rates(model: "EmittedModel", params: "Parameters", low: float = 10.
             except UnstableError as exc:
                 entry.update(balanced=False, failure=exc.finding, roa_at_limit_deg=None)
             else:
-                results = python_verdicts(loop, d.law, d.hardware, p, gate_conditions())
-                bad = next((r for r in results if r.verdict != "balanced" or not r.converged), None)
+                bad = None
+                for condition in gate_conditions():     # up to the first failure: the one listed
+                    result = python_verdicts(loop, d.law, d.hardware, p, [condition])[0]
+                    if result.verdict != "balanced" or not result.converged:
+                        bad = result
+                        break
                 entry.update(balanced=bad is None, roa_at_limit_deg=d.roa_deg,
                              failure=None if bad is None else f"{bad.condition.name}: "
                              f"{bad.verdict if bad.converged else 'verdict changes with a halved substep'}")
