@@ -57,7 +57,8 @@ _STATUS = {0: (False, "none"), 1: (True, "fell"), 2: (True, "diverged")}
 #: The C loop over runs and samples, appended to the CasADi source of the step function STEP (a #define
 #: before it names the function). Per run r it writes out[r*6 ...] = (status: 0 up, 1 fell, 2 diverged;
 #: k_end, the last sample kept; max |u| over the kept currents (NaN propagates, as in np.max); the last
-#: sample with !(|theta| <= band), -1 for none; |theta| there; |theta| at the sample after it).
+#: sample with !(|theta| <= band), -1 for none; |theta| there; |theta| at the sample after it). It returns 0, or
+#: 1 (no work sizes), 2 (out of memory), 3 (the step function failed): then no result counts.
 DRIVER_C = r"""
 /* enuvo-gen sim/batch.py: runs of the step function STEP, one loop in C. */
 #include <stdlib.h>
@@ -94,7 +95,7 @@ CASADI_SYMBOL_EXPORT int enuvo_batch(casadi_int n_runs, casadi_int n_steps, casa
     for (k = 0; ; ++k) {
       if (k < n_steps) {                    /* u_k and the state after the hold (discarded on a fall) */
         arg[0] = cur; res[0] = nxt;
-        if (STEP(arg, res, iw, work, 0)) { status = 3; break; }
+        if (STEP(arg, res, iw, work, 0)) { free(arg); free(res); free(iw); free(work); free(buf); return 3; }
         uk = fabs(u);
         if (k == 0) u0 = uk;
       }
