@@ -216,7 +216,7 @@ def available_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-_DRIVERS: dict[Any, _Driver] = {}
+_DRIVERS: dict[Any, tuple[Any, _Driver]] = {}
 _DRIVER_LOCKS: dict[Any, threading.Lock] = {}
 
 
@@ -248,8 +248,9 @@ class BatchRunner:
             lock = _DRIVER_LOCKS.setdefault(key, threading.Lock())
         with lock:                           # one build of each library however many threads ask; others in parallel
             if key not in _DRIVERS:
-                _DRIVERS[key] = _Driver(step, sim.options.cache_dir)
-            return _DRIVERS[key]
+                # the entry holds the model, so its id cannot be reused by another model while the entry lives
+                _DRIVERS[key] = (sim.model, _Driver(step, sim.options.cache_dir))
+            return _DRIVERS[key][1]
 
     def map(self, task: Callable[[T], R], items: Sequence[T]) -> list[R]:
         """``[task(item) for item in items]`` on :attr:`jobs` threads (tasks that call this runner, e.g. one
