@@ -24,9 +24,9 @@ from .continuous import uses_switching
 from .metrics import max_abs_u, recovered, settling_time
 
 if TYPE_CHECKING:
-    from .batch import RunSummary
     from collections.abc import Sequence
 
+    from .batch import RunSummary
     from .controllers import ControllerSpec
     from .loader import EmittedModel
     from .simulate import Run, SimOptions, Simulator
@@ -104,8 +104,9 @@ def _how(run: "Run | RunSummary") -> dict[str, Any]:
     return {k: e[k] for k in keys if k in e}
 
 
-def check(ref: "Run | RunSummary", repeats: "Sequence[tuple[str, Run | RunSummary]]", criterion: tuple[str, ...] = FULL) -> dict:
-    """The convergence record of ``ref`` against ``repeats`` = [(label, Run)]."""
+def check(ref: "Run | RunSummary", repeats: "Sequence[tuple[str, Run | RunSummary]]",
+          criterion: tuple[str, ...] = FULL) -> dict:
+    """The convergence record of ``ref`` against ``repeats`` = [(label, Run)] (runs or batch summaries)."""
     comparisons = []
     for label, run in repeats:
         comparisons.append({"against": label, **_how(run), **compare(ref, run, criterion)})
