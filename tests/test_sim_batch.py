@@ -9,6 +9,7 @@ from enuvo_gen.sim.compile import find_compiler
 from enuvo_gen.sim.controllers import CONTROLLER_NAMES, controller
 from enuvo_gen.sim.convergence import VERDICT, checked_batch
 from enuvo_gen.sim.errors import SimulationError
+from enuvo_gen.sim.metrics import recovered
 from enuvo_gen.sim.rates import lowest_rate
 from enuvo_gen.sim.scenarios import initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
@@ -49,9 +50,11 @@ def test_batched_summaries_equal_the_full_runs(runtime_model, options):
     for name in CONTROLLER_NAMES:
         spec = controller(runtime_model, name)
         batched = runner.summaries(spec, _starts(), 3.0)
-        full = [summary_of(r) for r in sim.sampled_batch(spec, _starts(), 3.0)]
-        for a, b in zip(batched, full):
+        runs = sim.sampled_batch(spec, _starts(), 3.0)
+        full = [summary_of(r) for r in runs]
+        for a, b, run in zip(batched, full, runs):
             _same(a, b)
+            assert a.recovered == recovered(run)          # the summary's verdict is metrics.recovered's
             seen.add((a.reason, a.recovered))
     assert ("none", True) in seen and ("fell", False) in seen
 
