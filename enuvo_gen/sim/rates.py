@@ -16,7 +16,11 @@ The run at the found rate must pass the halved-substep check (``convergence.py``
 settling time, max |u| within 1 %), and the verdict (not recovered) just below it must survive the
 same halving (verdict and settling time: ``convergence.VERDICT``; the numbers of a run that blows
 up while falling need not converge); otherwise the rate is reported as unconverged. "None up to"
-the bracket's top likewise needs a converged verdict there.
+the bracket's top likewise needs a converged verdict there (a bracket end whose verdict is not published is
+not checked: the search goes on from it). Every run goes through one
+:class:`~enuvo_gen.sim.batch.BatchRunner` (the compiled loop that keeps only a run's verdict numbers), which
+runs each exact case once per command: the checks at the found rate and below it reuse the bisection's runs
+there, and the searches of the (controller, angle) pairs run on the runner's threads.
 
 For the linear controllers (lq_est, lq_est_riccati) also the spectral radius of the linearised
 sampled-data closed loop: exact ZOH discretisation of the derived linearisation
@@ -34,10 +38,10 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from . import linear
+from .batch import BatchRunner, RunSummary
 from .controllers import CONTROLLER_NAMES, ControllerSpec, controller
-from .convergence import VERDICT, checked_batch
+from .convergence import FULL, VERDICT
 from .linear import loop_matrix
-from .metrics import max_abs_u, recovered, settling_time
 from .scenarios import initial_state
 from .simulate import SimOptions, Simulator
 
@@ -67,27 +71,28 @@ def spectral_radius(model: "EmittedModel", spec: ControllerSpec, rate: float) ->
     return linear.spectral_radius(loop_matrix(model, spec, rate)[0])
 
 
-def _verdict(sim: Simulator, spec: ControllerSpec, deg: float, rate: float, duration: float, check: bool = False,
-             criterion: tuple[str, ...] | None = None) -> tuple[bool, Any, Any]:
-    s = sim.with_options(replace(sim.options, rate=rate))
+def _verdict(runner: BatchRunner, spec: ControllerSpec, deg: float, rate: float, duration: float,
+             check: bool = False, criterion: tuple[str, ...] = FULL) -> tuple[bool, Any, RunSummary]:
     x0 = initial_state(deg)
     if not check:
-        run = s.sampled_batch(spec, [x0], duration)[0]
-        return recovered(run), None, run
-    options: dict[str, Any] = {} if criterion is None else {"criterion": criterion}
-    run, record = checked_batch(s, spec, [x0], duration, **options)[0]
-    return recovered(run), record, run
+        run = runner.summaries(spec, [x0], duration, rate=rate)[0]
+        return run.recovered, None, run
+    run, record = runner.checked(spec, [x0], duration, rate=rate, criterion=criterion)[0]
+    return run.recovered, record, run
 
 
-def _describe(run: Any) -> dict[str, Any]:
-    ts = None if run.fell else settling_time(run.t, run.plant("theta"))
-    return {"fell": bool(run.fell), "t_end_s": run.t_end, "settling_time_s": ts,
-            "max_abs_u_A": max_abs_u(run), "recovered": recovered(run)}
+def _describe(run: RunSummary) -> dict[str, Any]:
+    return {"fell": run.fell, "t_end_s": run.t_end, "settling_time_s": run.settling_time_s,
+            "max_abs_u_A": run.max_abs_u_A, "recovered": run.recovered}
 
 
 def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple[float, float] = RATE_BRACKET,
-                resolution: float = RATE_RESOLUTION, duration: float = RATE_HORIZON) -> dict:
+                resolution: float = RATE_RESOLUTION, duration: float = RATE_HORIZON,
+                runner: BatchRunner | None = None) -> dict:
     """The lowest rate [Hz] in ``bracket`` at which ``spec`` recovers from ``deg`` (see module doc).
+
+    Runs go through ``runner`` (default: a new :class:`~enuvo_gen.sim.batch.BatchRunner` of ``sim``), which
+    runs each exact case once: the checks at the found rate and below it reuse the bisection's runs there.
 
     Returns a dict: ``status`` ("found", "none" — no recovery at the top, "below" — recovers at
     the bottom, "unconverged"), ``rate_hz`` (found: the lowest rate that recovered), ``below_hz``
@@ -95,26 +100,31 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
     ``recovers_above`` (the re-checked rates above it and whether each recovered).
     """
     lo, hi = float(bracket[0]), float(bracket[1])
+    runner = BatchRunner(sim) if runner is None else runner
     # a verdict "does not recover" is judged on fell / recovered / settling (VERDICT); the run at
-    # the rate that is reported as found must pass the FULL check (below).
-    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True, criterion=VERDICT)
+    # the rate that is reported as found must pass the FULL check (below). A bracket end is checked where
+    # its verdict is published (the top when it does not recover, the bottom when it does); otherwise the
+    # search goes on, and its halved-substep run is done only if the final check lands on that end.
+    ok_hi, _, run_hi = _verdict(runner, spec, deg, hi, duration)
     out = {"theta0_deg": deg, "bracket_hz": [lo, hi]}
     if not ok_hi:
+        _, rec_hi, run_hi = _verdict(runner, spec, deg, hi, duration, check=True, criterion=VERDICT)
         return {**out, "status": "none" if rec_hi["converged"] else "unconverged", "rate_hz": None,
                 "below_hz": hi, "converged": rec_hi["converged"], "at_top": _describe(run_hi)}
-    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True)
+    ok_lo, _, run_lo = _verdict(runner, spec, deg, lo, duration)
     if ok_lo:
+        _, rec_lo, run_lo = _verdict(runner, spec, deg, lo, duration, check=True)
         return {**out, "status": "below" if rec_lo["converged"] else "unconverged", "rate_hz": lo,
                 "below_hz": None, "converged": rec_lo["converged"], "at_rate": _describe(run_lo)}
     while hi / lo > resolution:
         mid = math.sqrt(lo * hi)
-        ok, _, _ = _verdict(sim, spec, deg, mid, duration)
+        ok, _, _ = _verdict(runner, spec, deg, mid, duration)
         if ok:
             hi = mid
         else:
             lo = mid
-    ok_hi, rec_hi, run_hi = _verdict(sim, spec, deg, hi, duration, check=True)
-    ok_lo, rec_lo, run_lo = _verdict(sim, spec, deg, lo, duration, check=True, criterion=VERDICT)
+    ok_hi, rec_hi, run_hi = _verdict(runner, spec, deg, hi, duration, check=True)
+    ok_lo, rec_lo, run_lo = _verdict(runner, spec, deg, lo, duration, check=True, criterion=VERDICT)
     converged = bool(rec_hi["converged"] and ok_hi and not ok_lo)
     # below the rate only the verdict (fell / not recovered) must survive: the numbers of a run
     # that blows up (u ~ 1e5 A and more) need not converge and are not published.
@@ -122,7 +132,7 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
     above = []
     r = 2 * hi
     while r < bracket[1]:
-        above.append([r, bool(_verdict(sim, spec, deg, r, duration)[0])])
+        above.append([r, bool(_verdict(runner, spec, deg, r, duration)[0])])
         r *= 2
     return {**out, "status": "found" if converged and below_agrees else "unconverged", "rate_hz": hi,
             "below_hz": lo, "converged": converged, "below_verdict_converged": bool(below_agrees),
@@ -131,28 +141,36 @@ def lowest_rate(sim: Simulator, spec: ControllerSpec, deg: float, bracket: tuple
 
 def rates(model: "EmittedModel", params: "Parameters | None" = None, names: tuple[str, ...] = CONTROLLER_NAMES,
           angles: tuple[float, ...] = RATE_ANGLES, bracket: tuple[float, float] = RATE_BRACKET,
-          progress: bool = True, options: SimOptions = SimOptions()) -> dict:
-    """Per controller: the lowest rate for each angle, and the spectral radius for linear ones."""
+          progress: bool = True, options: SimOptions = SimOptions(), jobs: int | None = None) -> dict:
+    """Per controller: the lowest rate for each angle, and the spectral radius for linear ones. The searches run
+    on ``jobs`` threads (default: every CPU this process may use; the result does not depend on it)."""
     from tqdm import tqdm
 
     sim = Simulator(model, options)
+    runner = BatchRunner(sim, jobs)
     out: dict[str, Any] = {"bracket_hz": list(bracket), "resolution": RATE_RESOLUTION, "horizon_s": RATE_HORIZON,
            "angles_deg": list(angles), "controllers": {}}
-    with tqdm(total=len(names) * len(angles), desc="rates", file=sys.stderr, disable=not progress,
-              leave=False) as bar:
-        for name in names:
-            spec = controller(model, name, params)
-            entry: dict[str, Any] = {"label": spec.label, "angles": {}}
-            for deg in angles:
-                entry["angles"][f"{deg:g}"] = lowest_rate(sim, spec, deg, bracket)
-                bar.update(1)
-            if name in LINEAR_CONTROLLERS:
-                found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})
-                at = [1000.0] + (found or [float(bracket[1])])      # none found: at the bracket's top
-                entry["spectral_radius"] = {f"{r:.6g}": spectral_radius(model, spec, r) for r in at}
-                kept = loop_matrix(model, spec, 1000.0)[1]
-                entry["linear_states"] = [n for n in kept if n not in model.conventions.plant_state_names]
-            out["controllers"][name] = entry
+    specs = {name: controller(model, name, params) for name in names}
+    pairs = [(name, deg) for name in names for deg in angles]
+    with tqdm(total=len(pairs), desc="rates", file=sys.stderr, disable=not progress, leave=False) as bar:
+        def search(pair: tuple[str, float]) -> dict:
+            found = lowest_rate(sim, specs[pair[0]], pair[1], bracket, runner=runner)
+            bar.update(1)
+            return found
+
+        # the bisections are independent: one thread each (runner.jobs), their runs shared through the runner
+        searched = dict(zip(pairs, runner.map(search, pairs)))
+    for name in names:
+        spec = specs[name]
+        entry: dict[str, Any] = {"label": spec.label,
+                                 "angles": {f"{deg:g}": searched[(name, deg)] for deg in angles}}
+        if name in LINEAR_CONTROLLERS:
+            found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})
+            at = [1000.0] + (found or [float(bracket[1])])      # none found: at the bracket's top
+            entry["spectral_radius"] = {f"{r:.6g}": spectral_radius(model, spec, r) for r in at}
+            kept = loop_matrix(model, spec, 1000.0)[1]
+            entry["linear_states"] = [n for n in kept if n not in model.conventions.plant_state_names]
+        out["controllers"][name] = entry
     return out
 
 
@@ -188,8 +206,12 @@ def hardware_rates(model: "EmittedModel", params: "Parameters", low: float = 10.
             except UnstableError as exc:
                 entry.update(balanced=False, failure=exc.finding, roa_at_limit_deg=None)
             else:
-                results = python_verdicts(loop, d.law, d.hardware, p, gate_conditions())
-                bad = next((r for r in results if r.verdict != "balanced" or not r.converged), None)
+                bad = None
+                for condition in gate_conditions():     # up to the first failure: the one listed
+                    result = python_verdicts(loop, d.law, d.hardware, p, [condition])[0]
+                    if result.verdict != "balanced" or not result.converged:
+                        bad = result
+                        break
                 entry.update(balanced=bad is None, roa_at_limit_deg=d.roa_deg,
                              failure=None if bad is None else f"{bad.condition.name}: "
                              f"{bad.verdict if bad.converged else 'verdict changes with a halved substep'}")
