@@ -475,6 +475,8 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         u_limit = config.saturation
     sources = _sources(config, exported, cache)
     context = export_context(config)
+    from .integration import add_verdict
+    add_verdict(context, sources)          # enuvo_verdict.h: main.c's one-line verdict (issue 16)
     # The gate: run what is about to be written, before anything is written.
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

@@ -10,7 +10,7 @@ import math
 from typing import Any
 
 from .c_names import c_literal_text, c_name
-from .design.verdict import SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
+from .design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
 
 __all__ = ["INTEGRATION_TEMPLATES", "VERDICT_H", "CORE_HZ", "INTEGRATION_DURATION_S", "INTEGRATION_SUBSTEPS",
            "integration_context", "add_integration", "verdict_names", "add_verdict"]
@@ -51,13 +51,15 @@ def integration_context(rate: float, precision: str) -> dict[str, Any]:
 
 
 def verdict_names() -> dict[str, str]:
-    """The ``v`` table of ``verdict.h.jinja``: the header, its guard and the function."""
-    return {"verdict_h": VERDICT_H, "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict")}
+    """The ``v`` table of ``verdict.h.jinja``: the header, its guard, the function and the bands it states."""
+    return {"verdict_h": VERDICT_H, "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict"),
+            "settle_theta_deg": repr(SETTLE_THETA_DEG), "settle_phi_d": repr(SETTLE_PHI_D),
+            "settle_drift": repr(SETTLE_PHI_DRIFT)}
 
 
 def add_verdict(context: dict[str, Any], sources: dict[str, bytes]) -> None:
-    """Render ``enuvo_verdict.h`` into ``sources`` (needs the lqg export's ``h`` table). Call it before the gate
-    builds ``main.c`` if ``main_lqg.c.jinja`` includes the header (``{{ v.verdict_h }}``)."""
+    """Render ``enuvo_verdict.h`` into ``sources``. Call it before the gate builds ``main.c`` (every mode's example
+    includes the header, ``{{ v.verdict_h }}``)."""
     from .codegen.jinja_env import render_template
 
     if "v" in context:

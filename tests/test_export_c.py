@@ -141,7 +141,7 @@ def test_export_writes_the_documented_files(exports):
     folder = exports("double")
     names = sorted(p.name for p in folder.iterdir())
     assert names == sorted(["CMakeLists.txt", "Makefile", "README.md", "main.c", EXPORT_MARKER, "enuvo_controller.c",
-                            "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h", "qemu"])
+                            "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h", "enuvo_verdict.h", "qemu"])
     assert sorted(p.name for p in (folder / "qemu").iterdir()) == ["mps2_an386.ld", "startup_mps2.c"]
     for name in ("enuvo_controller.c", "enuvo_controller.h", "enuvo_model.c", "enuvo_model.h"):
         _assert_generated_but_regenerated_by_export_c(folder / name, GENERATED / "c" / name)
