@@ -11,30 +11,51 @@ is derived from the lqg design; the Python twin :class:`Supervisor` and the C mo
 2. **Fall cut-off.** Once the measured tilt :math:`|\theta_m| > \theta_\mathrm{fall}` (default: the
    design's region of attraction at the current limit, from rest), the status is ``FALLEN`` and the
    current 0 at this and every later step until ``init``.
-3. **Speed reference.** The controller is fed :math:`y` with :math:`\phi_m - \phi^\mathrm{ref}_k`
-   (the lqg has no measured :math:`\dot\phi`: its filter estimates the rate error itself), so the LQ
-   regulates the error to the moving reference with the body balanced. After the step
-   :math:`v^\mathrm{ref}_{k+1} = v^\mathrm{ref}_k + \mathrm{clamp}(v^\mathrm{cmd} - v^\mathrm{ref}_k,
-   \pm a_\max T)` and :math:`\phi^\mathrm{ref}_{k+1} = \phi^\mathrm{ref}_k + T v^\mathrm{ref}_{k+1}`.
-   :math:`\phi^\mathrm{ref}_0 = \phi_m(0)`: the robot holds where it was switched on, and when the
-   command returns to 0 it holds where it stopped (the origin is not restored).
+3. **Speed reference** (two degrees of freedom). The command passes a rate limiter,
+   :math:`v_{k+1} = v_k + \mathrm{clamp}(v^\mathrm{cmd} - v_k, \pm a_\max T)`, into a *reference model*
+   (:class:`ReferenceModel`): the derived linear plant (ZOH at :math:`T`, with the declared delay
+   :math:`d`), noise-free, run inside the supervisor under its own LQ speed loop
+   :math:`u^\mathrm{ref}_k = K_r r_k + K_\ell \ell_k + k_v v_k` (:math:`r` = :math:`(\theta, \dot\theta, \phi,
+   \dot\phi)^\mathrm{ref}`, :math:`\ell` its :math:`d` last :math:`u^\mathrm{ref}`),
+   :math:`r_{k+1} = A_d r_k + B_d u^\mathrm{ref}_{k-d}`. It gives a trajectory the plant can follow and the
+   current that follows it. The lqg regulates the error to it: it is fed :math:`y - C r_k`
+   (:math:`\theta_m - \theta^\mathrm{ref}`, :math:`\phi_m - \phi^\mathrm{ref}`, gyro :math:`-\,\dot\theta^\mathrm{ref}`)
+   and the current is :math:`u = u^\mathrm{lqg} + u^\mathrm{ref}`; its filter is corrected by
+   :math:`B_u(u - u^\mathrm{ref} - u^\mathrm{lqg})` so that it sees its own share of the current
+   (the error obeys the plant's linear dynamics with input :math:`u - u^\mathrm{ref}`). At zero command
+   :math:`r` stays at :math:`(0, 0, \phi_m(0), 0)` and :math:`u^\mathrm{ref} = 0`: the regulator's closed
+   loop is exactly the lqg's. When the command returns to 0 the reference model stops and the robot holds
+   where it stopped (the origin is not restored).
 4. **Soft start.** The current is clamped to :math:`u_\max\min(1, (k+1)/N_s)`,
    :math:`N_s = \lfloor t_s f + 1/2\rfloor`; when this clamp acts, the filter's state is corrected by
    :math:`B_u(u - u^\mathrm{lqg})` (its update is linear in :math:`u`), so the filter sees the current
    actually commanded, as the lqg's own clamp guarantees.
 
-**The largest reference acceleration** :math:`a_\max` (:func:`max_acceleration`): on the linear
-sampled-data loop (ZOH plant, the law with its delay line, clamp off) the current is linear in the
-reference acceleration. For a unit acceleration starting at :math:`t = 0` it is :math:`g(t)`; any step
-command makes a pulse of acceleration :math:`\pm a` of some length :math:`\tau`, whose current is
-:math:`a(g(t) - g(t - \tau))`, so its peak over every :math:`\tau` and :math:`t` is
-:math:`a\,G`, :math:`G = \max(\max g, 0) - \min(\min g, 0)`. Then
+**The reference model's loop** (:func:`design_reference`): the wheel's ground speed is
+:math:`r_t\dot\psi`, :math:`\psi = \theta + \phi`; :math:`\phi` does not enter the dynamics, so the LQ is
+designed on :math:`(\theta, \dot\theta, \dot\psi)` with the delay line, weights
+:math:`(q_\theta, q_{\dot\theta})` of the lqg and :math:`q_v` on :math:`\dot\psi - v`, :math:`R = 1`, and a
+feed-forward of the steady state of speed :math:`v` (:math:`\theta_{ss}v`, :math:`u_{ss}v` from
+:math:`Ax + Bu = 0`). Without a position term the reference speed never passes the command while it
+rises: a speed command is tracked without overshoot on the linear model. What remains is physics: the
+body must tilt before the wheel accelerates, so the wheel first turns the other way (a start dips, a stop
+speeds up by about :math:`a_\max \times 40` ms) and the reference lags the profile by
+:math:`\tau_\mathrm{lag}(q_v)` seconds. :math:`q_v` is the point of :data:`SPEED_WEIGHT_GRID` that
+minimises the linear stopping distance from the drive speed :math:`V` (0.3 m/s),
+:math:`D = V^2/(2a_\max) + V\tau_\mathrm{lag}` (a larger :math:`q_v` shortens the lag but needs more current per
+acceleration, so a smaller :math:`a_\max`).
+
+**The largest reference acceleration** :math:`a_\max`: on the linear loop the error stays 0 and the
+current is :math:`u^\mathrm{ref}`, linear in the reference acceleration. For a unit acceleration
+starting at :math:`t = 0` it is :math:`g(t)`; any step command makes a pulse of acceleration :math:`\pm a`
+of some length :math:`\tau`, whose current is :math:`a(g(t) - g(t - \tau))`, so its peak over every
+:math:`\tau` and :math:`t` is :math:`a\,G`, :math:`G = \max(\max g, 0) - \min(\min g, 0)`. Then
 :math:`a_\max = \beta u_\max / G`, :math:`\beta` = :data:`CURRENT_FRACTION` of the limit (the rest is
-left for noise, the nonlinearity and pushes). A speed command therefore never needs the clamp on the
-linear loop, whatever its size.
+left for the regulator: noise, the nonlinearity and pushes). A speed command therefore never needs the
+clamp on the linear loop, whatever its size.
 """
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
@@ -47,8 +68,8 @@ if TYPE_CHECKING:
     from .sim.loader import EmittedModel
 
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
-           "SupervisorConfig", "SupervisorDesign", "Supervisor", "max_acceleration", "design_supervisor",
-           "supervisor_names", "supervisor_context", "reference_response", "SUPERVISOR_TEMPLATES",
+           "SupervisorConfig", "SupervisorDesign", "Supervisor", "ReferenceModel", "SPEED_WEIGHT_GRID",
+           "design_reference", "design_supervisor", "supervisor_names", "supervisor_context", "SUPERVISOR_TEMPLATES",
            "render_supervisor", "add_supervisor", "drive_plot", "drive_run",
            "drive_evidence", "DRIVE_PNG"]
 
@@ -64,8 +85,12 @@ SOFT_START_S = 0.05
 MIN_FALL_TILT_DEG = 1.0
 #: The step counter saturates here (uint32 in the C).
 MAX_STEPS = 4_000_000_000
-#: Length of the linear response over which G is taken [s] (the loop settles within about 2 s).
-RESPONSE_S = 10.0
+#: Length of the linear responses over which G and the lag are taken [s] (the slowest candidate's lag is ~3 s).
+RESPONSE_S = 15.0
+#: The entry of the reference state (theta, theta', phi, phi') each measurement is compared with.
+REFERENCE_INDEX = {"theta": 0, "theta_d": 1, "phi": 2}
+#: log10 of the reference model's ground-speed weights q_v tried by design_reference (R = 1 [1/A^2]).
+SPEED_WEIGHT_GRID = tuple(-5.0 + 0.5 * j for j in range(15))
 
 #: The two files of the supervisor.
 SUPERVISOR_FILES = (c_name("file", "supervisor", "c"), c_name("file", "supervisor", "h"))
@@ -100,9 +125,63 @@ class SupervisorConfig:
 
 
 @dataclass(frozen=True)
+class ReferenceModel:
+    r"""The reference model of the module doc: the ZOH plant ``A`` (4 x 4), ``B`` (4) at the period ``dt`` [s],
+    the delay ``delay`` [periods], and its speed loop :math:`u^\mathrm{ref} = K r + K_\ell\ell + k_v v`
+    (``K`` on :math:`(\theta, \dot\theta, \phi, \dot\phi)`, 0 on :math:`\phi`; ``K_line`` on the delay line,
+    newest first); ``speed_weight`` :math:`q_v` and the lag :math:`\tau_\mathrm{lag}` [s] it gives;
+    ``current_per_speed`` :math:`u_{ss}` [A s/rad], the friction current of a steady speed."""
+
+    A: tuple
+    B: tuple
+    K: tuple
+    K_line: tuple
+    k_speed: float
+    delay: int
+    dt: float
+    speed_weight: float
+    lag: float
+    current_per_speed: float
+
+    def output(self, r: np.ndarray, line: Sequence[float], v: float) -> float:
+        """u_ref [A] at reference state ``r``, delay line ``line``, speed ``v`` [rad/s] (the C's order of sums)."""
+        u = 0.0
+        for i in range(4):
+            u += self.K[i] * float(r[i])
+        for j in range(self.delay):
+            u += self.K_line[j] * float(line[j])
+        return u + self.k_speed * v
+
+    def advance(self, r: np.ndarray, line: list, u_ref: float) -> tuple[np.ndarray, list]:
+        """(r_{k+1}, line_{k+1}) after the output ``u_ref`` (the plant is driven by u_ref d periods earlier)."""
+        applied = line[self.delay - 1] if self.delay else u_ref
+        nxt = np.array([sum(self.A[i][j] * float(r[j]) for j in range(4)) + self.B[i] * applied for i in range(4)])
+        return nxt, ([u_ref] + line[:-1]) if self.delay else line
+
+    def ramp_response(self, accel: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(wheel speed psi' [rad/s], current [A], tilt [rad]) over ``n`` periods of the rate limiter ramping at
+        ``accel`` [rad/s^2] from rest (v_k = accel k T), in NumPy."""
+        A, B, K = np.array(self.A), np.array(self.B), np.array(self.K)
+        Kl, d = np.array(self.K_line), self.delay
+        dt = self.dt
+        r, line = np.zeros(4), np.zeros(max(d, 1))
+        speed, current, tilt = np.empty(n), np.empty(n), np.empty(n)
+        for k in range(n):
+            u = float(K @ r + (Kl @ line[:d] if d else 0.0) + self.k_speed * accel * k * dt)
+            speed[k], current[k], tilt[k] = r[1] + r[3], u, r[0]
+            applied = line[d - 1] if d else u
+            if d:
+                line[1:] = line[:-1]
+                line[0] = u
+            r = A @ r + B * applied
+        return speed, current, tilt
+
+
+@dataclass(frozen=True)
 class SupervisorDesign:
     """The supervisor's numbers for one lqg design: rate [Hz], u_max [A], the default config, G [A s^2/rad]
-    (peak current per unit reference acceleration, module doc), the wheel radius r_t [m], the law's Bu."""
+    (peak current per unit reference acceleration, module doc), the wheel radius r_t [m], the law's Bu, the
+    reference model, the linear stopping distance [m] from the drive speed [m/s], the law's measurement names."""
 
     rate: float
     u_max: float
@@ -112,6 +191,10 @@ class SupervisorDesign:
     phi_index: int
     theta_index: int
     bu: tuple
+    reference: ReferenceModel
+    stop_distance: float
+    design_speed_ms: float
+    measurements: tuple
 
     @property
     def dt(self) -> float:
@@ -121,54 +204,71 @@ class SupervisorDesign:
         return int(math.floor(soft_start * self.rate + 0.5))
 
 
-def reference_response(law: "DiscreteLaw", Ad: np.ndarray, Bd: np.ndarray, accel: float,
-                       n: int) -> np.ndarray:
-    """Current [A] of the linear sampled-data loop (clamp off) for ``n`` samples of a reference acceleration
-    ``accel`` [rad/s^2] from rest, with the supervisor's reference update (module doc)."""
-    a = law.arrays()
-    dt, d = law.dt, law.delay
-    names = law.measurements
-    x = np.zeros(4)
-    xi = np.zeros(a["Ac"].shape[0])
-    line = np.zeros(max(d, 1))
-    v_ref = phi_ref = 0.0
-    out = np.empty(n)
-    for k in range(n):
-        y = np.array([{"theta": x[0], "phi": x[2] - phi_ref, "theta_d": x[1]}[m] for m in names])
-        u = float(a["Cc"] @ xi + a["Dc"] @ y)
-        xi = a["Ac"] @ xi + a["Bu"] * u + a["By"] @ y
-        applied = line[d - 1] if d else u
-        if d:
-            line[1:] = line[:-1]
-            line[0] = u
-        x = Ad @ x + Bd[:, 0] * applied
-        out[k] = u
-        v_ref += accel * dt
-        phi_ref += dt * v_ref
-    return out
+def _speed_loop(Ad: np.ndarray, Bd: np.ndarray, delay: int, q_theta: float, q_theta_d: float,
+                q_v: float) -> tuple[np.ndarray, np.ndarray]:
+    """(K on (theta, theta', phi, phi') with 0 on phi, K_line) of the LQ on (theta, theta', psi') (module doc)."""
+    from .design.observer import delayed_lqr
+
+    keep = [0, 1, 3]                                   # phi does not enter the dynamics
+    T = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 1.0]])    # (theta, theta', phi') -> (.., psi')
+    K = delayed_lqr(T @ Ad[np.ix_(keep, keep)] @ np.linalg.inv(T), T @ Bd[keep], delay, [q_theta, q_theta_d, q_v])[0]
+    Kz = K[:3] @ T
+    return np.array([Kz[0], Kz[1], 0.0, Kz[2]]), K[3:]
 
 
-def max_acceleration(model: "EmittedModel", p: Sequence[float], law: "DiscreteLaw") -> tuple[float, float]:
-    """(a_max [rad/s^2], G [A s^2/rad]) of the module doc, on the derived linearisation at the law's rate."""
+def design_reference(model: "EmittedModel", p: Sequence[float], law: "DiscreteLaw",
+                     design_speed: float) -> tuple[ReferenceModel, float, float, float]:
+    """(reference model, a_max [rad/s^2], G [A s^2/rad], stopping distance [rad of psi]) of the module doc:
+    the q_v of SPEED_WEIGHT_GRID with the shortest linear stop from ``design_speed`` [rad/s]."""
     from .sim.linear import zoh
 
     A, B = model.linearization(p)
+    if np.any(A[:, 2] != 0.0):
+        raise ValueError("the reference model assumes phi does not enter the linearised dynamics")
     Ad, Bd = zoh(A, B, law.dt)
-    g = reference_response(law, Ad, Bd, 1.0, int(round(RESPONSE_S * law.rate)))
-    G = max(float(g.max()), 0.0) - min(float(g.min()), 0.0)
-    return CURRENT_FRACTION * law.u_max / G, G
+    # steady state of unit speed: theta' = 0, phi' = 1: rows theta'' and phi'' of A x + B u = 0
+    theta_ss, u_ss = np.linalg.solve(np.array([[A[1, 0], B[1, 0]], [A[3, 0], B[3, 0]]]), -A[[1, 3], 3])
+    x_ss = np.array([theta_ss, 0.0, 0.0, 1.0])
+    n = int(round(RESPONSE_S * law.rate))
+    best = None
+    for log_q in SPEED_WEIGHT_GRID:
+        K, Kl = _speed_loop(Ad, Bd, law.delay, law.weights.theta, law.weights.theta_d, 10.0 ** log_q)
+        # u_ref = u_ss v + K (r - x_ss v) + K_line (line - u_ss v)
+        k_speed = float(u_ss - K @ x_ss - u_ss * Kl.sum())
+        ref = ReferenceModel(A=_rows(Ad), B=tuple(float(b) for b in Bd[:, 0]), K=tuple(float(k) for k in K),
+                             K_line=tuple(float(k) for k in Kl), k_speed=k_speed, delay=law.delay, dt=law.dt,
+                             speed_weight=10.0 ** log_q, lag=0.0, current_per_speed=float(u_ss))
+        speed, current, _ = ref.ramp_response(1.0, n)
+        lag = n * law.dt - float(speed[-1])           # psi' lags the unit ramp by lag seconds
+        accel_current = current - u_ss * law.dt * np.arange(n)    # less the friction current of the speed
+        G = max(float(accel_current.max()), 0.0) - min(float(accel_current.min()), 0.0)
+        a_max = CURRENT_FRACTION * law.u_max / G
+        stop = design_speed ** 2 / (2.0 * a_max) + design_speed * lag
+        if best is None or stop < best[3]:
+            best = (replace(ref, lag=lag), a_max, G, stop)
+    assert best is not None
+    return best
+
+
+def _rows(a: np.ndarray) -> tuple:
+    return tuple(tuple(float(v) for v in row) for row in a)
 
 
 def design_supervisor(model: "EmittedModel", p: Sequence[float], d: "LqgDesign") -> SupervisorDesign:
-    """The supervisor of the lqg design ``d``: a_max from the linear loop, the fall tilt from its region."""
-    a_max, G = max_acceleration(model, p, d.law)
+    """The supervisor of the lqg design ``d``: the reference model and a_max (module doc), the fall tilt from
+    its region."""
+    from .sim.supervised import DRIVE_SPEED_MS
+
     names = list(model.config["plant_parameter_names"])
+    r_t = float(p[names.index("r_t")])
+    ref, a_max, G, stop = design_reference(model, p, d.law, DRIVE_SPEED_MS / r_t)
     return SupervisorDesign(rate=d.law.rate, u_max=d.law.u_max,
                             default=SupervisorConfig(math.radians(max(d.roa_deg, MIN_FALL_TILT_DEG)), SOFT_START_S,
                                                      a_max),
-                            current_per_accel=G, wheel_radius=float(p[names.index("r_t")]),
-                            phi_index=d.law.measurements.index("phi"),
-                            theta_index=d.law.measurements.index("theta"), bu=d.law.Bu)
+                            current_per_accel=G, wheel_radius=r_t, phi_index=d.law.measurements.index("phi"),
+                            theta_index=d.law.measurements.index("theta"), bu=d.law.Bu, reference=ref,
+                            stop_distance=stop * r_t, design_speed_ms=DRIVE_SPEED_MS,
+                            measurements=tuple(d.law.measurements))
 
 
 class Supervisor:
@@ -181,6 +281,8 @@ class Supervisor:
         self.design = design
         self.law = law
         self.initialised = False
+        #: which reference-state entry each measurement is compared with (theta, phi, theta_d -> 0, 2, 1)
+        self._ref_index = [REFERENCE_INDEX[m] for m in design.measurements]
 
     def init(self, y0: Sequence[float], config: SupervisorConfig | None = None) -> str:
         config = self.design.default if config is None else config
@@ -189,7 +291,8 @@ class Supervisor:
         if not all(math.isfinite(v) for v in y0):
             return "BAD_MEASUREMENT"
         self.config = config
-        self.phi_ref = float(y0[self.design.phi_index])
+        self.r = np.array([0.0, 0.0, float(y0[self.design.phi_index]), 0.0])
+        self.line = [0.0] * self.design.reference.delay
         self.speed_cmd = self.speed_ref = 0.0
         self.steps = 0
         self.soft_steps = self.design.soft_steps(config.soft_start)
@@ -199,9 +302,7 @@ class Supervisor:
         return "OK"
 
     def _error(self, y: Sequence[float]) -> np.ndarray:
-        e = np.array(y, dtype=float)
-        e[self.design.phi_index] -= self.phi_ref
-        return e
+        return np.array([float(v) - float(self.r[i]) for v, i in zip(y, self._ref_index)])
 
     def set_speed(self, speed: float) -> str:
         """Wheel-speed command [rad/s of phi] (ground speed r_t x this in steady state)."""
@@ -226,25 +327,28 @@ class Supervisor:
             return "FALLEN", 0.0
         if not all(math.isfinite(v) for v in y):
             return "BAD_MEASUREMENT", 0.0
-        e = self._error(y)
-        xi, u_lqg = self.law.step(self.xi, list(e))
+        xi, u_lqg = self.law.step(self.xi, list(self._error(y)))
+        ref = design.reference
+        u_ref = ref.output(self.r, self.line, self.speed_ref)
         limit = design.u_max
         if self.steps < self.soft_steps:
             limit = design.u_max * (self.steps + 1) / self.soft_steps
-        u = min(max(u_lqg, -limit), limit)
-        if u != u_lqg:
-            xi = xi + np.asarray(design.bu) * (u - u_lqg)
+        total = u_lqg + u_ref
+        u = min(max(total, -limit), limit)
+        if u != total:
+            xi = xi + np.asarray(design.bu) * (u - total)
         self.xi = xi
         if self.steps < MAX_STEPS:
             self.steps += 1
+        self.r, self.line = ref.advance(self.r, self.line, u_ref)
         step = self.config.max_accel * design.dt
         self.speed_ref += min(max(self.speed_cmd - self.speed_ref, -step), step)
-        self.phi_ref += design.dt * self.speed_ref
         return "OK", u
 
-    def reference(self) -> tuple[float, float]:
-        """(phi_ref [rad], rate-limited speed reference [rad/s]) for the next step."""
-        return self.phi_ref, self.speed_ref
+    def reference(self) -> tuple[float, float, float]:
+        """(phi_ref [rad], rate-limited speed reference v [rad/s], the reference model's wheel speed
+        theta'_ref + phi'_ref [rad/s]) for the next step."""
+        return float(self.r[2]), self.speed_ref, float(self.r[1] + self.r[3])
 
 
 def supervisor_names() -> dict[str, Any]:
@@ -278,7 +382,21 @@ def supervisor_context(design: SupervisorDesign, precision: str) -> dict[str, An
             "bu": [lit(v) for v in design.bu], "phi_index": str(design.phi_index),
             "theta_index": str(design.theta_index), "max_steps": f"{MAX_STEPS}u",
             "zero": lit(0.0), "pi": lit(math.pi), "soft_max": lit(60.0),
-            "fabs": "fabsf" if precision == "float" else "fabs"}
+            "fabs": "fabsf" if precision == "float" else "fabs", **_reference_context(design, lit)}
+
+
+def _reference_context(design: SupervisorDesign, lit: Any) -> dict[str, Any]:
+    """The reference model's entries of the ``s`` table (C literals; measurement j is compared with entry
+    ``meas_ref[j][1]`` of the reference state)."""
+    ref = design.reference
+    index = REFERENCE_INDEX
+    return {"ref_A": [[lit(v) for v in row] for row in ref.A], "ref_B": [lit(v) for v in ref.B],
+            "ref_K": [lit(v) for v in ref.K], "ref_K_line": [lit(v) for v in ref.K_line],
+            "ref_k_speed": lit(ref.k_speed), "ref_delay": str(ref.delay), "has_delay": ref.delay > 0,
+            "line_slots": str(max(ref.delay, 1)),
+            "meas_ref": [(str(j), str(index[m])) for j, m in enumerate(design.measurements)],
+            "speed_weight_text": f"{ref.speed_weight:.3g}", "lag_text": f"{ref.lag:.3f}",
+            "stop_cm": f"{100 * design.stop_distance:.1f}", "design_speed_ms": f"{design.design_speed_ms:g}"}
 
 
 #: The drive plot in the export folder (its README shows it).
@@ -318,6 +436,7 @@ def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "E
     context["s"]["drive"] = {"png": DRIVE_PNG, "max_tilt": f"{figures['max_tilt_deg']:.1f}",
                              "peak": f"{figures['peak_current_a']:.2f}",
                              "stop_cm": f"{100 * figures['distance_after_stop_m']:.1f}",
+                             "overshoot": f"{figures['overshoot_percent']:.1f}", "held": f"{figures['held_overshoot_percent']:.1f}",
                              "final_speed": f"{figures['final_speed_ms']:.2g}", "fell": bool(figures["fell"])}
     return sd
 
@@ -326,7 +445,8 @@ def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "E
 def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign, path: str) -> dict[str, float]:
     """The issue's drive (0.3 m/s for 5 s, stop, hold) of ``d`` with its declared hardware impairments on the
     Python twin, plotted to ``path`` (PNG); returns the run's figures (max tilt [deg], peak current [A],
-    distance after the stop command [m], speed at the end [m/s])."""
+    overshoot of the wheel speed over the command anywhere and while it is held [%], distance after the stop
+    command [m], speed at the end [m/s])."""
     from .sim.hardware_loop import impairments
     from .sim.supervised import (DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_START_S, DRIVE_TOTAL_S, drive_schedule,
                                  plot_drive, run_supervised)
@@ -335,16 +455,23 @@ def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: Sup
     run = run_supervised(model, Supervisor(sd, d.law), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
                          drive_schedule(r), DRIVE_TOTAL_S)
     position = r * (run.x[:, 0] + run.x[:, 2])
+    speed = r * (run.x[:, 1] + run.x[:, 3])
     stop = int(round((DRIVE_START_S + DRIVE_LENGTH_S) * hw.rate))
+    held = slice(int(round(DRIVE_START_S * hw.rate)), stop)
     figures = {"max_tilt_deg": float(np.degrees(np.max(np.abs(run.x[:, 0])))),
                "peak_current_a": float(np.max(np.abs(run.u))),
+               "overshoot_percent": float(100 * (np.max(speed) / DRIVE_SPEED_MS - 1)),
+               "held_overshoot_percent": math.nan if run.fell else float(100 * (np.max(speed[held]) / DRIVE_SPEED_MS - 1)),
                "distance_after_stop_m": math.nan if run.fell else float(position[-1] - position[stop]),
-               "final_speed_ms": float(r * (run.x[-1, 1] + run.x[-1, 3])), "fell": float(run.fell)}
+               "final_speed_ms": float(speed[-1]), "fell": float(run.fell)}
     plot_drive(run, r, hw.current_limit, path,
                f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp): "
                f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\n"
                f"max |θ| {figures['max_tilt_deg']:.1f}°, peak |u| {figures['peak_current_a']:.2f} A of "
-               f"{hw.current_limit:g} A, {100 * figures['distance_after_stop_m']:.1f} cm after the stop command; "
+               f"{hw.current_limit:g} A, speed {figures['held_overshoot_percent']:+.1f} % over the command while held, "
+               f"{figures['overshoot_percent']:+.1f} % at the stop\n(the wheel speeds up to tilt the body back), "
+               f"{100 * figures['distance_after_stop_m']:.1f} cm after the stop command "
+               f"(reference model {100 * sd.stop_distance:.1f} cm); "
                f"a_max {sd.default.max_accel:.1f} rad/s² ({sd.default.max_accel * r:.2f} m/s²)")
     return figures
 

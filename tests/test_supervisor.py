@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from enuvo_gen.supervisor import (CURRENT_FRACTION, DT_TOLERANCE, SUPERVISOR_FILES, Supervisor, SupervisorConfig,
-                                  design_supervisor, reference_response)
+                                  design_supervisor)
 
 pytestmark = pytest.mark.needs_cc
 
@@ -39,7 +39,10 @@ int shim_step(const double *y0, int n, double dt, double *u)
     *u = (double)out;
     return s;
 }
-void shim_reference(double *out) { out[0] = (double)g.phi_ref; out[1] = (double)g.speed_ref; }
+void shim_reference(double *out)
+{
+    out[0] = (double)g.ref[2]; out[1] = (double)g.speed_ref; out[2] = (double)(g.ref[1] + g.ref[3]);
+}
 """
 
 
@@ -130,9 +133,9 @@ class CSupervisor:
         return _NAMES[s], u.value
 
     def reference(self):
-        out = (ctypes.c_double * 2)()
+        out = (ctypes.c_double * 3)()
         self.lib.shim_reference(out)
-        return out[0], out[1]
+        return out[0], out[1], out[2]
 
 
 def _run(designed, controller, schedule, duration, x0=(0.0, 0.0, 0.0, 0.0), noise=True, bias_sign=1.0,
@@ -178,49 +181,111 @@ def test_sil_drive_stop_hold_c_equals_python(designed, c_supervisor):
     assert np.max(np.abs(np.array(u) - run.u)) <= 1e-9
 
 
+#: The drive's stated bounds (docs/design.md, "How the design picks the tracking gains"; measured there).
+MAX_TILT_DEG = 7.0
+MAX_OVERSHOOT = 0.15            # the wheel's speed over the command, anywhere in the run (the peak is at the stop)
+MAX_OVERSHOOT_HELD = 0.05       # ... while the command is held at 0.3 m/s
+MAX_STOP_M = 0.15               # distance after the stop command
+STOP_VS_LINEAR_M = 0.02         # ... against the linear reference model's own stop
+
+
+def _drive_figures(run, r, rate):
+    """(max tilt [deg], peak current [A], overshoot, overshoot while held, stop distance [m], cruise speed [m/s],
+    last 2 s: max speed [m/s] and position range [m]) of a drive run (the plant's true state)."""
+    from enuvo_gen.sim.supervised import DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_START_S, DRIVE_TOTAL_S
+
+    t = run.t
+    speed = r * (run.x[:, 1] + run.x[:, 3])
+    position = r * (run.x[:, 0] + run.x[:, 2])
+    stop_t = DRIVE_START_S + DRIVE_LENGTH_S
+    stop = int(round(stop_t * rate))
+    held = (t >= DRIVE_START_S) & (t < stop_t)
+    cruise = (t >= stop_t - 1.0) & (t < stop_t)
+    last = t >= DRIVE_TOTAL_S - 2.0
+    return (float(np.max(np.abs(np.degrees(run.x[:, 0])))), float(np.max(np.abs(run.u))),
+            float(np.max(speed)) / DRIVE_SPEED_MS - 1.0, float(np.max(speed[held])) / DRIVE_SPEED_MS - 1.0,
+            float(position[-1] - position[stop]), float(np.mean(speed[cruise])), float(np.max(np.abs(speed[last]))),
+            float(np.ptp(position[last])))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("bias_sign", [1.0, -1.0])
 def test_drive_03_ms_stops_and_holds_within_stated_bounds(designed, bias_sign):
-    """0.3 m/s for 5 s, stop, hold (docs/design.md, "Supervisor"): tilt <= 10 deg, current <= the limit (and
-    within 20 % of the design's fraction of it), speed tracked to 10 %, stop within 0.1 m, held still, the
-    same at a halved plant substep."""
-    from enuvo_gen.sim.supervised import DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_START_S, DRIVE_TOTAL_S, drive_schedule
+    """0.3 m/s for 5 s, stop, hold, with the declared impairments: tilt, current, overshoot, stop distance within
+    the stated bounds, speed tracked, held still; every figure the same at a halved plant substep."""
+    from enuvo_gen.sim.supervised import DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_TOTAL_S, drive_schedule
 
     model, p, hw, d, sd = designed
     r = sd.wheel_radius
     runs = [_run(designed, Supervisor(sd, d.law), drive_schedule(r), DRIVE_TOTAL_S, bias_sign=bias_sign,
                  substeps=n) for n in (2, 4)]
+    figures = []
     for run in runs:
         assert not run.fell and set(run.status) == {"OK"}
-        assert np.max(np.abs(np.degrees(run.x[:, 0]))) <= 10.0
-        assert np.max(np.abs(run.u)) <= 1.2 * CURRENT_FRACTION * hw.current_limit
-        speed = r * (run.x[:, 1] + run.x[:, 3])
-        t = run.t
-        cruise = (t >= DRIVE_START_S + DRIVE_LENGTH_S - 1.0) & (t < DRIVE_START_S + DRIVE_LENGTH_S)
-        assert abs(np.mean(speed[cruise]) - DRIVE_SPEED_MS) <= 0.1 * DRIVE_SPEED_MS
-        stop = int(round((DRIVE_START_S + DRIVE_LENGTH_S) * hw.rate))
-        position = r * (run.x[:, 0] + run.x[:, 2])
-        assert abs(position[-1] - position[stop]) <= 0.1                # stops within 0.1 m of the stop command
-        assert position[-1] >= 0.9 * DRIVE_SPEED_MS * DRIVE_LENGTH_S     # the origin is not restored
-        last = t >= DRIVE_TOTAL_S - 2.0
-        assert np.max(np.abs(speed[last])) <= 0.01 and np.ptp(position[last]) <= 0.01
-    assert abs(runs[0].x[-1, 2] - runs[1].x[-1, 2]) * r <= 0.005
+        tilt, peak, overshoot, held, stop, cruise, still, spread = _drive_figures(run, r, hw.rate)
+        assert tilt <= MAX_TILT_DEG
+        assert peak <= 1.2 * CURRENT_FRACTION * hw.current_limit        # within the limit, near the design's share
+        assert overshoot <= MAX_OVERSHOOT and held <= MAX_OVERSHOOT_HELD
+        assert 0.0 < stop <= MAX_STOP_M and abs(stop - sd.stop_distance) <= STOP_VS_LINEAR_M
+        assert abs(cruise - DRIVE_SPEED_MS) <= 0.05 * DRIVE_SPEED_MS
+        assert run.x[-1, 2] * r >= 0.9 * DRIVE_SPEED_MS * DRIVE_LENGTH_S     # the origin is not restored
+        assert still <= 0.01 and spread <= 0.01                              # held still
+        figures.append(np.array([tilt, peak, overshoot, held, stop]))
+    # converged: the halved substep moves no figure by more than 1 % of its bound
+    bounds = np.array([MAX_TILT_DEG, hw.current_limit, MAX_OVERSHOOT, MAX_OVERSHOOT_HELD, MAX_STOP_M])
+    assert np.all(np.abs(figures[0] - figures[1]) <= 0.01 * bounds)
 
 
 def test_max_acceleration_keeps_any_step_command_within_the_fraction(designed):
-    """On the linear loop, acceleration pulses of a_max of any length peak at <= the fraction of the limit, and
-    some length reaches it (a_max is the largest such acceleration)."""
-    from enuvo_gen.sim.linear import zoh
-
+    """On the linear reference model, acceleration pulses of a_max of any length need at most the fraction of the
+    limit beyond the friction current of the speed reached, and some length needs it (a_max is the largest such
+    acceleration)."""
     model, p, hw, d, sd = designed
-    A, B = model.linearization(p)
-    Ad, Bd = zoh(A, B, d.law.dt)
-    g = reference_response(d.law, Ad, Bd, sd.default.max_accel, 6000)
-    peaks = [np.max(np.abs(g - np.concatenate([np.zeros(n), g[:-n]]))) for n in (50, 200, 400, 700, 1000, 2000)]
+    ref, a = sd.reference, sd.default.max_accel
+    n = 6000
+    _, g, _ = ref.ramp_response(a, n)
+    g = g - ref.current_per_speed * a * d.law.dt * np.arange(n)
+    peaks = [np.max(np.abs(g - np.concatenate([np.zeros(m), g[:-m]]))) for m in (50, 200, 400, 700, 1000, 2000)]
     limit = CURRENT_FRACTION * hw.current_limit
     assert max(peaks) <= limit * (1 + 1e-9)
     assert max(peaks) >= 0.9 * limit
     assert np.max(np.abs(g)) < limit          # a plain ramp needs less than the pulse that ends it
+
+
+def test_reference_model_tracks_a_speed_step_without_overshoot(designed):
+    """The linear reference model (module doc): rate-limited steps of any size are followed by the wheel speed
+    psi' without passing the command while it rises, and psi' lags the ramp by the design's lag."""
+    model, p, hw, d, sd = designed
+    ref, dt = sd.reference, d.law.dt
+    n = 8000
+    h, _, _ = ref.ramp_response(1.0, n)
+    for m in (1, 30, 300, 1000, 3000):        # a step of size m dt (rad/s) at a unit rate: h(t) - h(t - m dt)
+        step = (h - np.concatenate([np.zeros(m), h[:-m]])) / (m * dt)
+        assert np.max(step) <= 1.0 + 1e-9, m
+        assert abs(step[-1] - 1.0) <= 1e-3, m
+    assert abs((n * dt - h[-1]) - ref.lag) <= 1e-3      # the lag the design reports (its response is longer)
+    assert ref.K[2] == 0.0                              # no position term: the stop is not pulled back
+
+
+@pytest.mark.parametrize("phi0", [0.0, 0.3])
+def test_zero_command_leaves_the_regulator_loop_unchanged(designed, phi0):
+    """At zero command the reference stays at rest: the supervisor's currents are the lqg's own (bit for bit with
+    the encoder's zero at 0; to rounding of phi - phi0 with another zero) on the measurements of a noisy 5 deg
+    start (no soft start)."""
+    model, p, hw, d, sd = designed
+    run = _run(designed, Supervisor(sd, d.law), [], 2.0, x0=(math.radians(5.0), 0.0, 0.0, 0.0))
+
+    def shifted(y):
+        return [v + (phi0 if j == sd.phi_index else 0.0) for j, v in enumerate(y)]
+
+    sup = Supervisor(sd, d.law)
+    assert sup.init(shifted(run.y[0]), SupervisorConfig(sd.default.fall_tilt, 0.0, sd.default.max_accel)) == "OK"
+    xi = d.law.initial_state(list(run.y[0]))
+    for y in run.y:
+        status, u = sup.step(shifted(y), d.law.dt)
+        xi, u_lqg = d.law.step(xi, list(y))
+        assert status == "OK"
+        assert u == u_lqg if phi0 == 0.0 else abs(u - u_lqg) <= 1e-9
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])

@@ -39,13 +39,15 @@ class SupervisedController(Protocol):
 
     def step(self, y: Sequence[float], dt: float) -> tuple[str, float]: ...
 
-    def reference(self) -> tuple[float, float]: ...
+    def reference(self) -> tuple[float, float, float]: ...
 
 
 @dataclass(frozen=True)
 class SupervisedRun:
     """t (n), x (n x 4), u (n, commanded at t[k]), status (n names), command (n) [rad/s], the supervisor's
-    speed reference after each step (n) [rad/s], the measurements given to step (n x ny); ``fell``: the plant reached 90 deg (the arrays end there)."""
+    rate-limited speed reference and its reference model's wheel speed theta'_ref + phi'_ref after each step
+    (n each) [rad/s], the measurements given to step (n x ny); ``fell``: the plant reached 90 deg (the arrays
+    end there)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -53,6 +55,7 @@ class SupervisedRun:
     status: tuple
     command: np.ndarray
     speed_ref: np.ndarray
+    trajectory_speed: np.ndarray
     y: np.ndarray
     fell: bool
 
@@ -89,7 +92,7 @@ def run_supervised(model: "EmittedModel", controller: SupervisedController, rate
     x = np.asarray(x0, dtype=float).copy()
     line = [0.0] * max(delay, 1)
     events = sorted(schedule)
-    ts, xs, us, ss, cs, rs, ys = [], [], [], [], [], [], []
+    ts, xs, us, ss, cs, rs, ws, ys = [], [], [], [], [], [], [], []
     command, fell = 0.0, False
     for k in range(n):
         t = k * dt
@@ -111,32 +114,39 @@ def run_supervised(model: "EmittedModel", controller: SupervisedController, rate
         us.append(u)
         ss.append(status)
         cs.append(command)
-        rs.append(controller.reference()[1])
+        _, v_ref, w_ref = controller.reference()
+        rs.append(v_ref)
+        ws.append(w_ref)
         ys.append(y)
         applied = line[delay - 1] if delay else u
         if delay:
             line = [u] + line[:-1]
         x = np.asarray(f(x, applied, list(p)), dtype=float).ravel()
-    return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs), np.array(ys), fell)
+    return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs),
+                         np.array(ws), np.array(ys), fell)
 
 
 def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str, title: str) -> None:
-    """The drive run as a PNG: speed (command and wheel), tilt, current with the limit, position."""
+    """The drive run as a PNG: speed (command, rate-limited reference, the reference model's trajectory and the
+    robot), tilt, current with the limit, position; the start and stop of the command marked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     t = run.t
     ground = wheel_radius * (run.x[:, 1] + run.x[:, 3])
-    ax[0].plot(t, wheel_radius * run.command, "k--", lw=1, label="command (set_speed)")
-    ax[0].plot(t, wheel_radius * run.speed_ref, "g", lw=1, label="rate-limited reference")
-    ax[0].plot(t, ground, lw=1, label=r"robot: $r_t(\dot\theta+\dot\phi)$")
-    ax[0].set_ylabel("speed [m/s]")
+    ax[0].plot(t, wheel_radius * run.command, "k--", lw=1.2, label="command (set_speed)")
+    ax[0].plot(t, wheel_radius * run.speed_ref, color="tab:green", lw=1, label="rate-limited command (a_max)")
+    ax[0].plot(t, wheel_radius * run.trajectory_speed, color="tab:orange", lw=3, alpha=0.6,
+               label="reference trajectory (reference model)")
+    ax[0].plot(t, ground, color="tab:blue", lw=1, label=r"robot: $r_t(\dot\theta+\dot\phi)$")
+    ax[0].set_ylabel("wheel speed [m/s]")
     ax[0].legend(loc="upper right", fontsize=8)
     ax[1].plot(t, np.degrees(run.x[:, 0]), lw=1)
-    ax[1].set_ylabel("body tilt θ [deg]")
+    ax[1].axhline(0.0, color="0.6", lw=0.6)
+    ax[1].set_ylabel("body tilt θ [deg]\n(> 0 leans forward)")
     ax[2].plot(t, run.u, lw=0.6, label="commanded current")
     ax[2].axhline(u_max, color="r", ls=":", lw=1, label=f"driver limit ±{u_max:g} A")
     ax[2].axhline(-u_max, color="r", ls=":", lw=1)
@@ -150,10 +160,10 @@ def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str,
         a.grid(alpha=0.3)
         for when in changes:          # where the command changes: start and stop
             a.axvline(when, color="0.5", ls=":", lw=1)
-    if len(changes):
-        ax[3].annotate("stop commanded", (changes[-1], ax[3].get_ylim()[0]), xytext=(4, 6),
-                       textcoords="offset points", fontsize=8, color="0.3")
-    fig.suptitle(title, fontsize=10)
+    for when, label in zip(changes, ("drive commanded", "stop commanded")):
+        ax[3].annotate(label, (when, ax[3].get_ylim()[1]), xytext=(4, -14), textcoords="offset points",
+                       fontsize=8, color="0.3")
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata={"Software": None})
     plt.close(fig)
