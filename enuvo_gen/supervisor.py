@@ -28,8 +28,16 @@ is derived from the lqg design; the Python twin :class:`Supervisor` and the C mo
    where it stopped (the origin is not restored).
 4. **Soft start.** The current is clamped to :math:`u_\max\min(1, (k+1)/N_s)`,
    :math:`N_s = \lfloor t_s f + 1/2\rfloor`; when this clamp acts, the filter's state is corrected by
-   :math:`B_u(u - u^\mathrm{lqg})` (its update is linear in :math:`u`), so the filter sees the current
-   actually commanded, as the lqg's own clamp guarantees.
+   :math:`B_u(u - u^\mathrm{ref} - u^\mathrm{lqg})` (its update is linear in :math:`u`), so the filter sees
+   its share of the current actually commanded, as the lqg's own clamp guarantees.
+5. **Position re-zero** (``shift_phi``). Only :math:`\phi - \phi^\mathrm{ref}` enters the law, so a caller
+   that subtracts :math:`s` from its :math:`\phi` (a whole number of wheel turns of its integer encoder count)
+   and calls ``shift_phi(s)`` changes nothing but the rounding: :math:`\phi^\mathrm{ref} \mathrel{-}= s`. In
+   float this keeps both small: at :math:`|\phi|` the float step is :math:`\mathrm{ulp}(\phi) \approx
+   |\phi|\,2^{-23}`, and the reference advances by :math:`vT` per period, rounded to it: a speed error of up
+   to :math:`\mathrm{ulp}/(2vT)`; at 0.3 m/s and 1 kHz it is 0.02 % at 100 rad, 0.1 % at 1000 rad, -3 % from
+   16384 rad and +29 % from 65536 rad (1.6 km, where one float step also exceeds an encoder count of 1000 per
+   turn). Shifting whenever :math:`|\phi|` passes a few hundred rad keeps it below 0.1 %.
 
 **The reference model's loop** (:func:`design_reference`): the wheel's ground speed is
 :math:`r_t\dot\psi`, :math:`\psi = \theta + \phi`; :math:`\phi` does not enter the dynamics, so the LQ is
@@ -47,12 +55,13 @@ acceleration, so a smaller :math:`a_\max`).
 
 **The largest reference acceleration** :math:`a_\max`: on the linear loop the error stays 0 and the
 current is :math:`u^\mathrm{ref}`, linear in the reference acceleration. For a unit acceleration
-starting at :math:`t = 0` it is :math:`g(t)`; any step command makes a pulse of acceleration :math:`\pm a`
+starting at :math:`t = 0` its part beyond the friction current :math:`u_{ss}v` of the speed reached is
+:math:`g(t)`; any step command makes a pulse of acceleration :math:`\pm a`
 of some length :math:`\tau`, whose current is :math:`a(g(t) - g(t - \tau))`, so its peak over every
 :math:`\tau` and :math:`t` is :math:`a\,G`, :math:`G = \max(\max g, 0) - \min(\min g, 0)`. Then
 :math:`a_\max = \beta u_\max / G`, :math:`\beta` = :data:`CURRENT_FRACTION` of the limit (the rest is
-left for the regulator: noise, the nonlinearity and pushes). A speed command therefore never needs the
-clamp on the linear loop, whatever its size.
+left for the regulator: noise, the nonlinearity and pushes). A speed command therefore never needs more
+than that, plus the friction current of the speed commanded, on the linear loop, whatever its size.
 """
 import math
 from dataclasses import dataclass, replace
@@ -68,7 +77,7 @@ if TYPE_CHECKING:
     from .sim.loader import EmittedModel
 
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
-           "SupervisorConfig", "SupervisorDesign", "Supervisor", "ReferenceModel", "SPEED_WEIGHT_GRID",
+           "SupervisorConfig", "SupervisorDesign", "Supervisor", "ReferenceModel", "SPEED_WEIGHT_GRID", "REFERENCE_INDEX",
            "design_reference", "design_supervisor", "supervisor_names", "supervisor_context", "SUPERVISOR_TEMPLATES",
            "render_supervisor", "add_supervisor", "drive_plot", "drive_run",
            "drive_evidence", "DRIVE_PNG"]
@@ -313,6 +322,17 @@ class Supervisor:
         self.speed_cmd = float(speed)
         return "OK"
 
+    def shift_phi(self, shift: float) -> str:
+        """The caller subtracted ``shift`` [rad] from its phi (e.g. whole wheel turns of encoder counts): the
+        reference follows (module doc, "Position re-zero"); the law sees only phi - phi_ref."""
+        if not self.initialised:
+            return "NOT_INITIALISED"
+        if not math.isfinite(shift):
+            return "BAD_CONFIG"
+        self.r = self.r.copy()
+        self.r[2] = self.r[2] - shift
+        return "OK"
+
     def step(self, y: Sequence[float], dt: float) -> tuple[str, float]:
         """(status, current [A]) of one sample (module doc); the state advances only with OK."""
         design = self.design
@@ -358,6 +378,7 @@ def supervisor_names() -> dict[str, Any]:
             "t": c_name("type", s), "config_t": c_name("type", s, "config"), "status_t": c_name("type", s, "status"),
             "init": c_name("function", s, "init"), "step": c_name("function", s, "step"),
             "set_speed": c_name("function", s, "set_speed"), "default_config": c_name("function", s, "default_config"),
+            "shift_phi": c_name("function", s, "shift_phi"),
             "verdict": c_name("function", s, "verdict"),
             "rate_macro": c_name("constant", s, "rate", "hz"), "dt_macro": c_name("constant", s, "dt"),
             "tolerance_macro": c_name("constant", s, "dt", "tolerance"),

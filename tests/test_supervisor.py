@@ -39,6 +39,7 @@ int shim_step(const double *y0, int n, double dt, double *u)
     *u = (double)out;
     return s;
 }
+int shim_shift(double s) { return (int)enuvo_supervisor_shift_phi(&g, (real_t)s); }
 void shim_reference(double *out)
 {
     out[0] = (double)g.ref[2]; out[1] = (double)g.speed_ref; out[2] = (double)(g.ref[1] + g.ref[3]);
@@ -131,6 +132,10 @@ class CSupervisor:
         u = ctypes.c_double()
         s = self.lib.shim_step(self._arr(y), len(y), dt, ctypes.byref(u))
         return _NAMES[s], u.value
+
+    def shift_phi(self, shift):
+        self.lib.shim_shift.argtypes = [ctypes.c_double]
+        return _NAMES[self.lib.shim_shift(shift)]
 
     def reference(self):
         out = (ctypes.c_double * 3)()
@@ -234,6 +239,25 @@ def test_drive_03_ms_stops_and_holds_within_stated_bounds(designed, bias_sign):
     # converged: the halved substep moves no figure by more than 1 % of its bound
     bounds = np.array([MAX_TILT_DEG, hw.current_limit, MAX_OVERSHOOT, MAX_OVERSHOOT_HELD, MAX_STOP_M])
     assert np.all(np.abs(figures[0] - figures[1]) <= 0.01 * bounds)
+
+
+@pytest.mark.slow
+def test_float_c_drive_meets_the_stated_bounds(designed, c_supervisor):
+    """The exported float C (what a Cortex-M4F runs) in closed loop on the drive, with the declared impairments:
+    the same stated bounds, and within a few encoder counts of the twin's path."""
+    from enuvo_gen.sim.supervised import DRIVE_TOTAL_S, drive_schedule
+
+    model, p, hw, d, sd = designed
+    r = sd.wheel_radius
+    c = _run(designed, c_supervisor("float"), drive_schedule(r), DRIVE_TOTAL_S)
+    py = _run(designed, Supervisor(sd, d.law), drive_schedule(r), DRIVE_TOTAL_S)
+    assert not c.fell and set(c.status) == {"OK"}
+    tilt, peak, overshoot, held, stop, cruise, still, spread = _drive_figures(c, r, hw.rate)
+    assert tilt <= MAX_TILT_DEG and peak <= 1.2 * CURRENT_FRACTION * hw.current_limit
+    assert overshoot <= MAX_OVERSHOOT and held <= MAX_OVERSHOOT_HELD
+    assert 0.0 < stop <= MAX_STOP_M and abs(stop - sd.stop_distance) <= STOP_VS_LINEAR_M
+    assert still <= 0.01 and spread <= 0.01
+    assert np.max(np.abs(c.x[:, 2] - py.x[:, 2])) <= 5 * hw.phi_quantum
 
 
 def test_max_acceleration_keeps_any_step_command_within_the_fraction(designed):
@@ -368,3 +392,58 @@ def test_bad_config_and_speed(designed, c_supervisor, precision):
         assert sup.init(y) == "OK"
         assert sup.set_speed(math.inf) == "BAD_CONFIG"
         assert sup.set_speed(1.0) == "OK"
+
+
+@pytest.mark.slow
+def test_shift_phi_rezeroes_without_changing_the_currents(designed, c_supervisor):
+    """Replaying a drive's measurements, with 100 wheel turns subtracted from phi from mid-drive on and shift_phi
+    told so: the twin and the C (double) return the currents of the unshifted replay, to rounding."""
+    from enuvo_gen.sim.supervised import DRIVE_TOTAL_S, drive_schedule
+
+    model, p, hw, d, sd = designed
+    run = _run(designed, Supervisor(sd, d.law), drive_schedule(sd.wheel_radius), 8.0)
+    shift, at = 200.0 * math.pi, 3000
+    for sup in (Supervisor(sd, d.law), c_supervisor("double")):
+        assert sup.shift_phi(math.nan) in ("BAD_CONFIG", "NOT_INITIALISED")
+        assert sup.init(run.y[0]) == "OK" and sup.shift_phi(math.inf) == "BAD_CONFIG"
+        u = []
+        for k, y in enumerate(run.y):
+            if k == 0 or run.command[k] != run.command[k - 1]:
+                sup.set_speed(run.command[k])
+            if k == at:
+                assert sup.shift_phi(shift) == "OK"
+            y = list(y)
+            if k >= at:
+                y[sd.phi_index] -= shift
+            status, uk = sup.step(y, d.law.dt)
+            assert status == "OK"
+            u.append(uk)
+        assert np.max(np.abs(np.array(u) - run.u)) <= 1e-9
+
+
+@pytest.mark.parametrize("phi0, shifted, bound", [(100.0, False, 0.001), (70000.0, False, None), (70000.0, True, 0.001)])
+def test_float_reference_speed_needs_a_small_phi(designed, c_supervisor, phi0, shifted, bound):
+    """In float the reference position advances by v dt rounded to the float step of phi: from phi = 70000 rad
+    the reference runs ~29 % fast at 0.3 m/s (the header's numbers); shift_phi right after init, or a small phi,
+    keeps it within 0.1 % of the twin's (double) over 3 s at 0.3 m/s."""
+    model, p, hw, d, sd = designed
+    v, n = 0.3 / sd.wheel_radius, 3000
+
+    def advance(sup, start):
+        assert sup.init([0.0, start, 0.0]) == "OK"
+        if shifted:
+            assert sup.shift_phi(start) == "OK"
+        sup.set_speed(v)
+        first = sup.reference()[0]
+        for _ in range(n):
+            status, _ = sup.step([0.0, sup.reference()[0] + (start if shifted else 0.0), 0.0], d.law.dt)
+            assert status == "OK"
+        return sup.reference()[0] - first
+
+    want = advance(Supervisor(sd, d.law), 0.0)
+    got = advance(c_supervisor("float"), phi0)
+    error = got / want - 1.0
+    if bound is None:
+        assert error >= 0.2          # the documented loss: 1.55 float steps per period round to 2
+    else:
+        assert abs(error) <= bound
