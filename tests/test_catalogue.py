@@ -383,6 +383,8 @@ def test_file_name_injection(tmp_path):
     design_file.write_text(text)
     assert main(["params", "--params", str(design_file)]) == 0
     context = export_context(ExportConfig(params_path=str(params)))
+    from enuvo_gen.integration import add_verdict
+    add_verdict(context, {})                         # as export_c does: main.c includes the verdict header
     for template in ("export/Makefile.jinja", "export/CMakeLists.txt.jinja", "export/main.c.jinja"):
         rendered = render_template(template, context)
         assert "touch pwned" not in rendered and "\n\ttouch" not in rendered, template
