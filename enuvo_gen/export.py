@@ -9,16 +9,18 @@ import sys
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 from . import __version__
 from .c_names import c_literal_text, export_names, mode_constant, precision_named, with_regenerate_command
-from .codegen.jinja_env import render_template
 from .conventions import packaged_conventions
 from .design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
 from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
+from .export_context import (BuildAddition, BuildPart, ControllerPart, DesignText, EvidenceTable, ExportContext,
+                             ExportFile, GateOutcome, GatePart, HardwareTable, LqgPart, NominalProof, PaperGainsPart,
+                             ReadmePart, frozen_table, gate_table_rows, render_export, size_rows)
 from .quoting import shell_word
 
 if TYPE_CHECKING:
@@ -26,7 +28,10 @@ if TYPE_CHECKING:
 
     from .atomic import FolderWriter
     from .cache import SymbolicCache
+    from .design.hardware import Hardware
+    from .design.lqg import LqgDesign
     from .params import Parameters
+    from .sim.loader import EmittedModel
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "step_timing",
@@ -244,7 +249,7 @@ def gate(folder: Path, config: ExportConfig, params: "Parameters | None" = None)
     return GateResult(how, tuple(runs), False, f"from {angle:g} deg {what}")
 
 
-def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
+def _measure(folder: Path, config: ExportConfig, names: "Mapping[str, str]" = _C_NAMES) -> list[dict[str, Any]]:
     """Object sizes and the step function's stack use, host gcc -O2 and (float) Cortex-M4F -O2.
 
     Returns a list of dicts (target, compiler, text, data, bss, stack) for every compiler present;
@@ -259,8 +264,8 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
             continue
         size_tool = "size" if cc == "gcc" else "arm-none-eabi-size"
         with tempfile.TemporaryDirectory() as tmp:
-            obj = Path(tmp) / _C_NAMES["controller_o"]
-            cmd = [cc, "-std=c99", "-O2", *flags, "-fstack-usage", "-c", str(folder / _C_NAMES["controller_c"]),
+            obj = Path(tmp) / names["controller_o"]
+            cmd = [cc, "-std=c99", "-O2", *flags, "-fstack-usage", "-c", str(folder / names["controller_c"]),
                    "-o", str(obj)]
             done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
             if done.returncode != 0 and cc != "gcc":   # an optional cross compiler without its C library
@@ -274,7 +279,7 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
             text, data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
             stack = "not reported"
             for line in obj.with_suffix(".su").read_text().splitlines():
-                if f":{_C_NAMES['step']}\t" in line:
+                if f":{names['step']}\t" in line:
                     stack = " ".join(line.split("\t")[1:])
         rows.append({"target": target, "compiler": f"{cc} {version}", "text": text, "data": data, "bss": bss,
                      "stack": stack})
@@ -297,75 +302,52 @@ def _lqg_gain_rows(K: "Sequence[float]") -> list[tuple[str, str, str, str]]:
     return rows
 
 
-def export_context(config: ExportConfig) -> dict[str, Any]:
-    """The template context of an export (every value the templates print)."""
+def export_context(config: ExportConfig) -> ExportContext:
+    """The template context of an export before its gate ran: the controller part, the files every export has,
+    the README's sentences of the settings (the hooks' parts and the gate's evidence are added by export-c)."""
     n_steps = int(round(DURATION_S * config.rate))
     real = config.precision
-    return {
-        "version": __version__,
-        "precision": real,
-        "real": real,
-        "is_float": real == "float",
-        "csv_format": f"%.{precision_named(real).repr_digits}g",   # digits that round-trip this precision
-        "mode": config.mode,
-        "mode_enum": mode_constant(config.mode),
-        # what the mode's law reads (derive's Mode record): measured rates (state feedback) or its estimates
-        "reads_measured_rates": config.mode in _CONVENTIONS.modes and _CONVENTIONS.mode(config.mode).reads_measured_rates,
-        "c": _C_NAMES,
-        "rate": repr(float(config.rate)),
-        "dt": c_literal_text(1.0 / config.rate, real),
-        "dt_text": repr(1.0 / config.rate),
-        "n_steps": str(n_steps),
-        "substeps": str(SUBSTEPS),
-        "duration": repr(DURATION_S),
-        "theta0_deg": repr(THETA0_DEG),
-        "theta0": c_literal_text(math.radians(THETA0_DEG), real),
-        "saturate": config.saturation is not None,
-        "u_max": c_literal_text(config.saturation if config.saturation is not None else 0.0, real),
-        "u_max_text": repr(config.saturation) if config.saturation is not None else "",
-        "fall_deg": repr(FALL_DEG),
-        "float_bound": f"{FLOAT_BOUND_RAD:g}",
-        "fall_angle": c_literal_text(math.radians(FALL_DEG), real),
-        "zero": c_literal_text(0.0, real),
-        "half": c_literal_text(0.5, real),
-        "two": c_literal_text(2.0, real),
-        "six": c_literal_text(6.0, real),
-        "params_text": "the paper's values shipped with enuvo-gen" if config.params_path is None
+    timing = step_timing().get((real, config.mode), (math.nan, math.nan))
+    controller = ControllerPart(
+        version=__version__, precision=real, real=real,
+        csv_format=f"%.{precision_named(real).repr_digits}g",   # digits that round-trip this precision
+        mode=config.mode, mode_enum=mode_constant(config.mode), c=frozen_table(_C_NAMES),
+        rate=repr(float(config.rate)), dt=c_literal_text(1.0 / config.rate, real), dt_text=repr(1.0 / config.rate),
+        n_steps=str(n_steps), substeps=str(SUBSTEPS), duration=repr(DURATION_S), theta0_deg=repr(THETA0_DEG),
+        theta0=c_literal_text(math.radians(THETA0_DEG), real), saturate=config.saturation is not None,
+        u_max=c_literal_text(config.saturation if config.saturation is not None else 0.0, real),
+        u_max_text=repr(config.saturation) if config.saturation is not None else "",
+        fall_deg=repr(FALL_DEG), float_bound=f"{FLOAT_BOUND_RAD:g}",
+        fall_angle=c_literal_text(math.radians(FALL_DEG), real), zero=c_literal_text(0.0, real),
+        half=c_literal_text(0.5, real), two=c_literal_text(2.0, real), six=c_literal_text(6.0, real),
+        params_text="the paper's values shipped with enuvo-gen" if config.params_path is None
         else f"`{Path(config.params_path).name}`",
-        "paper_params": config.params_path is None,
-        "regenerate": _regenerate_command(config),
-        "gains_source": config.gains,
-        "allow_unstable": config.allow_unstable,
-        "gate_angles": ", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
-        "settle_theta_deg": repr(SETTLE_THETA_DEG),
-        "settle_phi_d": repr(SETTLE_PHI_D),
-        "settle_band_deg": repr(SETTLE_BAND_DEG),
-        "settle_theta": c_literal_text(math.radians(SETTLE_THETA_DEG), real),
-        "settle_phi_d_lit": c_literal_text(SETTLE_PHI_D, real),
-        "settle_from_step": str(n_steps - int(round(SETTLE_WINDOW_S * config.rate))),
-        "deg_to_rad": repr(math.pi / 180.0),
-        "gate": None,
-        "design": None,
-        "evidence": None,
-        "gain_rows": [],
-        "library_sources": [_C_NAMES["controller_c"]],
-        "extra_headers_text": "",
-        "lqg_rows": [],
-        "hardware_gate": None,
-        "lqg": None,
-        "example_sources": ["main.c", _C_NAMES["model_c"]],
-        "library_objects": [_C_NAMES["controller_o"]],
-        "example_objects": ["main.o", str(Path(_C_NAMES["model_c"]).with_suffix(".o"))],
-        "files": sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER]),
-        "sizes": [],
-        "host_ns": f"{step_timing().get((real, config.mode), (math.nan, math.nan))[0]:.1f}",
-        "m4_insns": f"{step_timing().get((real, config.mode), (math.nan, math.nan))[1]:.0f}",
-        "m4_soft_float": real == "double",
-        "timing_source": STEP_TIMING_SOURCE,
-        "exception_slots": list(range(_EXCEPTION_SLOTS)),
-        "arm_flags": " ".join(_ARM_FLAGS),
-        "file_descriptions": dict(_FILE_DESCRIPTIONS),
-    }
+        regenerate=_regenerate_command(config), gate_angles=", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
+        settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_band_deg=repr(SETTLE_BAND_DEG),
+        settle_theta=c_literal_text(math.radians(SETTLE_THETA_DEG), real),
+        settle_phi_d_lit=c_literal_text(SETTLE_PHI_D, real),
+        settle_from_step=str(n_steps - int(round(SETTLE_WINDOW_S * config.rate))),
+        deg_to_rad=repr(math.pi / 180.0), host_ns=f"{timing[0]:.1f}", m4_insns=f"{timing[1]:.0f}",
+        timing_source=STEP_TIMING_SOURCE, exception_slots=tuple(range(_EXCEPTION_SLOTS)),
+        arm_flags=" ".join(_ARM_FLAGS))
+    build = BuildPart(library_sources=(_C_NAMES["controller_c"],), library_objects=(_C_NAMES["controller_o"],),
+                      example_sources=("main.c", _C_NAMES["model_c"]),
+                      example_objects=("main.o", str(Path(_C_NAMES["model_c"]).with_suffix(".o"))), extra_headers=(),
+                      files=tuple(ExportFile(name, _FILE_DESCRIPTIONS[name]) for name in
+                                  sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER])))
+    is_float = real == "float"
+    # the lqg law is designed at the rate too, but the README's sample-time section speaks of the paper
+    # controller (enuvo_controller.c), whose gains are the file's unless enuvo-gen design made them
+    designed = config.gains == "design" and config.mode != "lqg"
+    readme = ReadmePart(
+        saturation=f"output clamped to ±{controller.u_max_text} A" if controller.saturate else "no output saturation",
+        period="the gains were designed for this period" if designed else
+        "the gains were designed for continuous time",
+        qemu_flags=controller.arm_flags if is_float else None,
+        warning_flags=" `-Wdouble-promotion`" if is_float else "",
+        m4_note="" if is_float else " (double is soft-float on the M4F's single-precision FPU: use `--precision "
+        "float` there)")
+    return ExportContext(controller=controller, build=build, readme=readme)
 
 
 def _regenerate_command(config: ExportConfig) -> str:
@@ -474,35 +456,41 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     if config.saturation is not None:
         u_limit = config.saturation
     sources = _sources(config, exported, cache)
-    context = export_context(config)
+    ctx = export_context(config)
     # The gate: run what is about to be written, before anything is written.
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for name in sorted(sources):
             (work / name).write_bytes(sources[name])
-        (work / "main.c").write_text(render_template("export/main.c.jinja", context), encoding="utf-8")
+        (work / "main.c").write_text(render_export("export/main.c.jinja", ctx), encoding="utf-8")
         result = gate(work, config, params)
         from .export_gate import hardware_gate      # issue 15: the 10-minute conditions of the declared hardware
-        context["hardware_gate"] = hardware_gate(work, context, config, params=params) if result.passed else None
-        context["sizes"] = _measure(work, config)
+        hardware = hardware_gate(work, ctx, config, params=params) if result.passed else None
+        sizes = _measure(work, config)
     if not result.passed and not config.allow_unstable:
         raise UnstableError(_refusal(config, result))
-    if context["hardware_gate"] is not None and not context["hardware_gate"].passed:
+    if hardware is not None and not hardware.passed:
         if not config.allow_unstable:
-            raise UnstableError(context["hardware_gate"].refusal)
-        print(f"enuvo-gen export-c: warning: --allow-unstable: exported although {context['hardware_gate'].failure}: "
+            raise UnstableError(hardware.refusal)
+        print(f"enuvo-gen export-c: warning: --allow-unstable: exported although {hardware.failure}: "
               f"not proved under the declared hardware", file=sys.stderr)
     if not result.passed:   # written anyway: say on stderr what was not proved (the README says it too)
         print(f"enuvo-gen export-c: warning: --allow-unstable: exported although mode {config.mode} at {config.rate:g} Hz "
               f"{result.failure} on the nominal plant: not proved to balance", file=sys.stderr)
-    context["gate"] = {"how": result.how, "passed": result.passed, "failure": result.failure,
-                       "peak": f"{max(r[4] for r in result.runs):.3g}"}
-    context["design"] = design_info
-    context["evidence"], context["gain_rows"] = _evidence(config.mode, config.rate, params, u_limit)
+    hardware_table = None if hardware is None else HardwareTable(
+        hardware.how if hardware.passed else None, None if hardware.passed else hardware.failure,
+        gate_table_rows(hardware.rows))
+    gate_part = GatePart(lqg_proof=None, nominal=NominalProof(result.how, hardware_table) if result.passed else None,
+                         failed=None if result.passed else GateOutcome(result.how, result.failure),
+                         memory=size_rows(sizes))
+    evidence, gain_rows = _evidence(config.mode, config.rate, params, u_limit)
+    additions = []
     if design_text is not None:
-        context["files"] = sorted(context["files"] + ["design.toml"])
-        context["file_descriptions"]["design.toml"] = ("the designed gains (enuvo-gen design; a parameter file: "
-                                                       "`--params design.toml --gains file` exports them again)")
+        additions.append(BuildAddition(files=(ExportFile("design.toml", (
+            "the designed gains (enuvo-gen design; a parameter file: `--params design.toml --gains file` exports them "
+            "again)")),)))
+    ctx = replace(ctx, gate=gate_part, gains=_paper_gains(ctx, design_info, gain_rows, evidence, config),
+                  build=ctx.build.plus(*additions))
 
     def fill(writer: "FolderWriter") -> None:
         for name in sorted(sources):
@@ -510,16 +498,59 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
         if design_text is not None:
             writer.write("design.toml", design_text.encode("utf-8"))
         for template, name in sorted(_TEMPLATES.items()):
-            writer.write(name, render_template(template, context).encode("utf-8"))
+            writer.write(name, render_export(template, ctx).encode("utf-8"))
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": config.mode, "saturation_a": config.saturation,
                   "substeps": SUBSTEPS, "duration_s": DURATION_S, "theta0_deg": THETA0_DEG,
-                  "gains": config.gains, "gate_passed": result.passed and (context["hardware_gate"] is None
-                                                                 or context["hardware_gate"].passed), "allow_unstable": config.allow_unstable,
-                  "regenerate": context["regenerate"], "files": sorted(writer.names)}
+                  "gains": config.gains, "gate_passed": result.passed and (hardware is None or hardware.passed),
+                  "allow_unstable": config.allow_unstable,
+                  "regenerate": ctx.controller.regenerate, "files": sorted(writer.names)}
         writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
 
     return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
+
+
+def _paper_gains(ctx: ExportContext, design_info: dict[str, Any] | None, rows: "Sequence[tuple[str, str, str, str]]",
+                 evidence: dict[str, Any], config: ExportConfig) -> PaperGainsPart:
+    """The README's gains part of a paper-structure mode: where the gains come from, their rows, what the law
+    measures (derive's Mode record) and the Python simulator's evidence rows."""
+    c = ctx.controller
+    design_text = None if design_info is None else DesignText(
+        f"{design_info['limits']['theta_max_deg']:g}", f"{design_info['limits']['phi_max_rad']:.4g}",
+        f"{design_info['limits']['phi_d_max_rad_s']:g}", f"{design_info['limits']['u_max_a']:g}",
+        f"{design_info['estimator_bandwidth_rad_s']:.4g}", f"{design_info['loop_spectral_radius']:.6f}")
+    from_file = None if design_info is not None else (
+        f"The gains written in the parameter file ({c.params_text})"
+        + (": the paper's Section 6 gains\n(a paper variant, not designed for this rate)" if config.params_path is None
+           else "") + ".")
+    if _CONVENTIONS.mode(config.mode).reads_measured_rates:
+        measurements = (f"`{c.mode}` reads theta, phi and both rates (a gyro gives theta', an encoder gives phi;\n"
+                        f"phi' must be differentiated or measured).")
+    else:
+        measurements = (f"`{c.mode}` reads theta and phi only (an encoder gives phi; theta from\nthe tilt sensor's "
+                        f"fusion); it estimates both rates with the differentiator (14)-(15). A gyro's theta' is not "
+                        f"used.")
+    return PaperGainsPart(design=design_text, from_file=from_file, rows=tuple(rows),
+                          measurements=measurements, evidence=_evidence_table(c, evidence))
+
+
+def _evidence_table(c: ControllerPart, e: dict[str, Any]) -> EvidenceTable:
+    """The README's rows of design.verdict.summary (each result as the sentence it reads)."""
+    balanced = "yes" if e["balanced_from_5deg"] else "no"
+    if e["fell_at_s"] is not None:
+        balanced += f" (falls at t = {e['fell_at_s']:.3f} s)"
+    settling = "never" if e["settling_time_5deg_s"] is None else f"{e['settling_time_5deg_s']:.3f} s"
+    roa = f"every start up to {e['roa_deg']:g} deg" if e["roa_deg"] > 0 else "none (not even 1 deg)"
+    saturated = f"{e['roa_saturated_deg']:g} deg" if e["roa_saturated_deg"] > 0 else "none"
+    rows = (("balanced from 5 deg", balanced),
+            (f"settling time from 5 deg (theta stays within +-{c.settle_band_deg} deg, as `enuvo-gen simulate` "
+             f"reports it)", settling),
+            ("peak current from 5 deg, no saturation", f"{e['peak_current_5deg_a']:.3g} A"),
+            (f"region of attraction at {c.rate} Hz, no saturation", roa),
+            (f"largest start recovered with the current clamped at ±{e['u_limit_a']:g} A", saturated),
+            ("±20 % in m, l and J_p (all 8 combinations), from 5 deg",
+             f"{e['robust_balanced']} of {e['robust_total']} balance"))
+    return EvidenceTable(f"{SUBSTEPS} and {2 * SUBSTEPS}", rows)
 
 
 def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: str, rate: float | None,
@@ -528,7 +559,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     condition in the exported C (export_lqg.py), then write. ``rate``/``saturation`` override [hardware]."""
     from .atomic import clean_debris, replace_folder
     from .design.lqg import GATE_DURATION_S, design_lqg, lqg_toml
-    from .export_lqg import LQG_FILES, c_gate, hardware_context, lqg_context, python_gate
+    from .export_lqg import LQG_FILES, c_gate, python_gate
     from .params import load_parameters
     from .sim.loader import load_model
 
@@ -553,15 +584,17 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     d = design_lqg(model, p, hw)
     sources = _sources(replace(config, gains="file"), None, cache) if config.params_path is None else \
         _sources(config, params, cache)
-    context = export_context(config)
-    context["l"] = lqg_context(d, config.precision)
-    context["h"] = hardware_context(model, p, hw, config.precision, DURATION_S)
+    ctx = export_context(config)
+    design_text = lqg_toml(params, d, ctx.controller.regenerate)
+    ctx = replace(ctx, lqg=_lqg_part(d, hw, model, p, config, ctx.controller.regenerate))
     for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
-        sources[name] = render_template(template, context).encode("utf-8")
+        sources[name] = render_export(template, ctx).encode("utf-8")
     from .integration import add_verdict
 
-    add_verdict(context, sources)          # enuvo_verdict.h: the example's one-line verdict (issue 16)
-    main_c = render_template("export/main_lqg.c.jinja", context)
+    verdict, verdict_files = add_verdict(ctx)     # enuvo_verdict.h: the example's one-line verdict (issue 16)
+    ctx = replace(ctx, verdict=verdict)
+    sources.update(verdict_files)
+    main_c = render_export("export/main_lqg.c.jinja", ctx)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for name in sorted(sources):
@@ -573,7 +606,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         else:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(model, d, p)
-        context["sizes"] = _measure_lqg(work, config)
+        sizes = _measure_lqg(work, config)
     bad = next((r for r in rows if not r.passed), None)
     failure = "" if bad is None else (f"{bad.name}: {bad.verdict}" if bad.converged else
                                       f"{bad.name}: the verdict changes with a halved plant substep")
@@ -585,27 +618,18 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         import sys
         print(f"enuvo-gen export-c: warning: exported although the gate failed ({failure}): --allow-unstable",
               file=sys.stderr)
-    context["gate"] = {"how": how, "passed": bad is None, "failure": failure,
-                       "peak": f"{max(r.peak_u for r in rows):.3g}"}
-    context["lqg_rows"] = rows
-    context["lqg"] = {"roa": f"{d.roa_deg:.1f}", "bound": "not available" if d.bound_deg is None else
-                      f"{d.bound_deg:.1f}", "ratio": "—" if d.ratio is None else f"{100 * d.ratio:.1f} %",
-                      "weights": d.weights, "rho": f"{d.loop_spectral_radius:.6f}", "hw": hw,
-                      "K": ", ".join(f"{v:.6g}" for v in d.law.K), "candidates": d.candidates,
-                      "gain_rows": _lqg_gain_rows(d.law.K)}
-    context["library_sources"] = [_C_NAMES["controller_c"], LQG_FILES[0]]
-    context["library_objects"] = [_C_NAMES["controller_o"], str(Path(LQG_FILES[0]).with_suffix(".o"))]
-    context["extra_headers_text"] = " " + LQG_FILES[1]
-    design_text = lqg_toml(params, d, context["regenerate"])
-    context["files"] = sorted(context["files"] + list(LQG_FILES) + ["design.toml"])
-    context["file_descriptions"]["design.toml"] = ("the parameter file of this export: the plant, the [hardware] "
-                                                   "it was designed and proved for, the design's provenance")
-    context["file_descriptions"][LQG_FILES[0]] = "the hardware-aware controller lqg (the file a firmware needs)"
-    context["file_descriptions"][LQG_FILES[1]] = "its API (includes the controller header for the status codes)"
+    ctx = replace(ctx, gate=GatePart(
+        lqg_proof=HardwareTable(how, None, gate_table_rows(rows)) if bad is None else None, nominal=None,
+        failed=None if bad is None else GateOutcome(how, failure), memory=size_rows(sizes)))
     from .supervisor import add_supervisor          # issue 16: the supervisor around the lqg step
-    add_supervisor(context, sources, model, p, d, config.precision)
+    supervisor, supervisor_files = add_supervisor(ctx, model, p, d, config.precision)
+    ctx = replace(ctx, supervisor=supervisor)
+    sources.update(supervisor_files)
     from .integration import add_integration
-    add_integration(context, sources, config.rate, config.precision)
+    integration, integration_files = add_integration(ctx, config.rate, config.precision)
+    sources.update(integration_files)
+    ctx = replace(ctx, integration=integration)
+    ctx = replace(ctx, build=ctx.build.plus(*ctx.additions()))
 
     def fill(writer: "FolderWriter") -> None:
         for name in sorted(sources):
@@ -614,30 +638,47 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         writer.write("design.toml", design_text.encode("utf-8"))
         for template, name in sorted(_TEMPLATES.items()):
             if name != "main.c":
-                writer.write(name, render_template(template, context).encode("utf-8"))
+                writer.write(name, render_export(template, ctx).encode("utf-8"))
         marker = {"generator": "enuvo-gen", "version": __version__, "precision": config.precision,
                   "rate_hz": config.rate, "mode": "lqg", "saturation_a": hw.current_limit, "hardware": hw.as_dict(),
                   "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S, "gains": "design",
                   "gate_passed": bad is None,
-                  "allow_unstable": config.allow_unstable, "regenerate": context["regenerate"],
+                  "allow_unstable": config.allow_unstable, "regenerate": ctx.controller.regenerate,
                   "files": sorted(writer.names)}
         writer.write(EXPORT_MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
 
     return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
+def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequence[float]", config: ExportConfig,
+              regenerate: str) -> LqgPart:
+    """The lqg part: the law's and the hardware's C tables (export_lqg.py), the README's design figures, and
+    its files (the law's C, its header, design.toml)."""
+    from .export_lqg import LQG_FILES, hardware_context, lqg_context
+
+    gyro = (f", gyro noise {hw.gyro_noise} deg/s (bias up to {hw.gyro_bias} deg/s, estimated)" if hw.gyro else "")
+    adds = BuildAddition(
+        files=(ExportFile(LQG_FILES[0], "the hardware-aware controller lqg (the file a firmware needs)"),
+               ExportFile(LQG_FILES[1], "its API (includes the controller header for the status codes)"),
+               ExportFile("design.toml", "the parameter file of this export: the plant, the [hardware] it was "
+                                         "designed and proved for, the design's provenance")),
+        library_sources=(LQG_FILES[0],), headers=(LQG_FILES[1],))
+    return LqgPart(l=frozen_table(lqg_context(d, config.precision)),
+                   h=frozen_table(hardware_context(model, p, hw, config.precision, DURATION_S)),
+                   hw=hw, sensor_set=hw.sensor_set, gyro_text=gyro, candidates=str(d.candidates),
+                   K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K)),
+                   rho=f"{d.loop_spectral_radius:.6f}", roa=f"{d.roa_deg:.1f}",
+                   bound="not available" if d.bound_deg is None else f"{d.bound_deg:.1f}",
+                   ratio="—" if d.ratio is None else f"{100 * d.ratio:.1f} %", adds=adds)
+
+
 def _measure_lqg(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     """_measure of the lqg controller file (its object sizes and step's stack)."""
     from .export_lqg import LQG_FILES, lqg_names
 
-    names = dict(_C_NAMES)
-    try:
-        _C_NAMES["controller_c"], _C_NAMES["controller_o"] = LQG_FILES[0], "enuvo_lqg.o"
-        _C_NAMES["step"] = lqg_names()["step"]
-        return _measure(folder, config)
-    finally:
-        _C_NAMES.clear()
-        _C_NAMES.update(names)
+    return _measure(folder, config, {**_C_NAMES, "controller_c": LQG_FILES[0],
+                                     "controller_o": str(Path(LQG_FILES[0]).with_suffix(".o")),
+                                     "step": lqg_names()["step"]})
 
 
 def run_export(args: "argparse.Namespace") -> int:

@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from .design.hardware import Hardware
     from .design.lqg import Condition
     from .export import ExportConfig
+    from .export_context import ExportContext
     from .export_lqg import GateRow
     from .params import Parameters
 
@@ -76,30 +77,33 @@ def is_ideal(hw: "Hardware") -> bool:
         not hw.gyro or (hw.gyro_noise == 0 and hw.gyro_bias == 0))
 
 
-def harness_context(context: dict[str, Any], hw: "Hardware", p: Sequence[float]) -> dict[str, Any]:
-    """The export's template context plus ``h`` (the declared hardware, as for the lqg example) and ``g``
-    (the driver's clamp as a C literal of the export's precision, the delay)."""
+def harness_context(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) -> dict[str, Any]:
+    """The names the harness template sees: the export's (``export_context.template_namespace``) plus ``h`` (the
+    declared hardware, as for the lqg example) and ``g`` (the driver's clamp as a C literal of the export's
+    precision, the delay)."""
+    from .export_context import frozen_table, template_namespace
     from .export_lqg import hardware_context
     from .sim.loader import load_model
 
-    precision = context["precision"]
-    return {**context, "h": hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration),
-            "g": {"u_limit": c_literal_text(hw.current_limit, precision), "current_limit": repr(hw.current_limit),
-                  "delay": hw.delay}}
+    precision = ctx.controller.precision
+    h = hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration)
+    g = {"u_limit": c_literal_text(hw.current_limit, precision), "current_limit": repr(hw.current_limit),
+         "delay": hw.delay}
+    return template_namespace(dataclasses.replace(ctx, extra=frozen_table({"h": frozen_table(h), "g": frozen_table(g)})))
 
 
-def render_harness(context: dict[str, Any], hw: "Hardware", p: Sequence[float]) -> str:
+def render_harness(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) -> str:
     """The C text of the harness for the export's context."""
-    return render_template(HARNESS_TEMPLATE, harness_context(context, hw, p))
+    return render_template(HARNESS_TEMPLATE, harness_context(ctx, hw, p))
 
 
-def run_harness(folder: Path, context: dict[str, Any], hw: "Hardware", p: Sequence[float], rate: float,
+def run_harness(folder: Path, ctx: "ExportContext", hw: "Hardware", p: Sequence[float], rate: float,
                 conditions: "Sequence[Condition]") -> "list[GateRow]":
     """Write the harness into ``folder`` (which holds the export's C) and run ``conditions`` in it."""
     from .export_lqg import c_gate
 
-    (folder / HARNESS_FILE).write_text(render_harness(context, hw, p), encoding="utf-8")
-    c = context["c"]
+    (folder / HARNESS_FILE).write_text(render_harness(ctx, hw, p), encoding="utf-8")
+    c = ctx.controller.c
     return c_gate(folder, [HARNESS_FILE, c["controller_c"], c["model_c"]], rate, conditions)
 
 
@@ -109,7 +113,7 @@ def _describe(hw: "Hardware") -> str:
             f"delay {hw.delay}, limit {hw.current_limit:g} A")
 
 
-def hardware_gate(folder: Path, context: dict[str, Any], config: "ExportConfig",
+def hardware_gate(folder: Path, ctx: "ExportContext", config: "ExportConfig",
                   conditions: "Sequence[Condition] | None" = None, params: "Parameters | None" = None) -> HardwareGate:
     """Run the export in ``folder`` under the declared hardware (module doc); the failure line names the
     condition and the reason. No C compiler: not proved (a failure), since the Python simulator does not run
@@ -124,9 +128,9 @@ def hardware_gate(folder: Path, context: dict[str, Any], config: "ExportConfig",
     p = params.plant_vector()
     conditions = list(gate_conditions() if conditions is None else conditions)
     how = f"the exported {config.precision} C under the declared hardware, host cc"
-    rows = list(run_harness(folder, context, hw, p, config.rate, conditions[:1]))
+    rows = list(run_harness(folder, ctx, hw, p, config.rate, conditions[:1]))
     if (rows[0].passed or config.allow_unstable) and len(conditions) > 1:   # --allow-unstable: the whole table
-        rows += run_harness(folder, context, hw, p, config.rate, conditions[1:])
+        rows += run_harness(folder, ctx, hw, p, config.rate, conditions[1:])
     bad = next((r for r in rows if not r.passed), None)
     if bad is None:
         return HardwareGate(how, tuple(rows), "")

@@ -7,10 +7,13 @@ every status), and ``board_qemu.c``, stubs that simulate the plant and the decla
 ``templates/export/verdict.h.jinja`` prints the verdict line (balanced / fell at t / not settled).
 """
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .c_names import c_literal_text, c_name
 from .design.verdict import SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
+
+if TYPE_CHECKING:
+    from .export_context import ExportContext, IntegrationPart, VerdictPart
 
 __all__ = ["INTEGRATION_TEMPLATES", "VERDICT_H", "CORE_HZ", "INTEGRATION_DURATION_S", "INTEGRATION_SUBSTEPS",
            "integration_context", "add_integration", "verdict_names", "add_verdict"]
@@ -55,34 +58,41 @@ def verdict_names() -> dict[str, str]:
     return {"verdict_h": VERDICT_H, "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict")}
 
 
-def add_verdict(context: dict[str, Any], sources: dict[str, bytes]) -> None:
-    """Render ``enuvo_verdict.h`` into ``sources`` (needs the lqg export's ``h`` table). Call it before the gate
-    builds ``main.c`` if ``main_lqg.c.jinja`` includes the header (``{{ v.verdict_h }}``)."""
-    from .codegen.jinja_env import render_template
+def add_verdict(ctx: "ExportContext") -> "tuple[VerdictPart, dict[str, bytes]]":
+    """The verdict hook: the ``v`` part and ``enuvo_verdict.h`` rendered (needs the lqg export's ``h`` table).
+    The lqg export takes it before the gate builds ``main.c`` (``main_lqg.c.jinja`` includes the header)."""
+    from dataclasses import replace
 
-    if "v" in context:
-        return
-    context["v"] = verdict_names()
-    sources[VERDICT_H] = render_template("export/verdict.h.jinja", context).encode("utf-8")
-    context["files"] = sorted(context["files"] + [VERDICT_H])
-    context["file_descriptions"][VERDICT_H] = "the examples' one-line verdict (balanced / fell at t / not settled)"
+    from .export_context import BuildAddition, ExportFile, VerdictPart, frozen_table, render_export
+
+    part = VerdictPart(frozen_table(verdict_names()), BuildAddition(files=(ExportFile(
+        VERDICT_H, "the examples' one-line verdict (balanced / fell at t / not settled)"),)))
+    return part, {VERDICT_H: render_export("export/verdict.h.jinja", replace(ctx, verdict=part)).encode("utf-8")}
 
 
-def add_integration(context: dict[str, Any], sources: dict[str, bytes], rate: float, precision: str) -> None:
-    """The export hook: render the integration example (and the verdict header) into ``sources`` and list them."""
-    from .codegen.jinja_env import render_template
+def add_integration(ctx: "ExportContext", rate: float, precision: str
+                    ) -> "tuple[IntegrationPart | None, dict[str, bytes]]":
+    """The integration hook: the ``ig`` part and the example's files rendered (``ctx`` holds the lqg, supervisor and
+    verdict parts); None and no file when SysTick cannot divide the 25 MHz clock to ``rate``."""
+    from dataclasses import replace
 
-    add_verdict(context, sources)
+    from .export_context import BuildAddition, ExportFile, IntegrationPart, frozen_table, render_export
+
+    if ctx.verdict is None:
+        raise ValueError("add_integration needs the verdict part (add_verdict) in the context")
     ig = integration_context(rate, precision)
     if not ig["rate_ok"]:          # SysTick cannot divide the 25 MHz clock to this rate: no example
-        return
+        return None, {}
     ig.update({f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")})
-    context["ig"] = ig
-    for template, name in sorted(INTEGRATION_TEMPLATES.items()):
-        sources[name] = render_template(template, context).encode("utf-8")
-    context["integration"] = True
-    context["files"] = sorted(context["files"] + list(INTEGRATION_TEMPLATES.values()))
-    descriptions = context["file_descriptions"]
-    descriptions["integration/app.c"] = "Cortex-M4 skeleton: SysTick at the designed rate, stubs, supervisor, statuses"
-    descriptions["integration/board.h"] = "the board stubs to implement for a robot (encoder, IMU, driver, timer)"
-    descriptions["integration/board_qemu.c"] = "the stubs for qemu mps2-an386: they simulate the plant (make run-integration)"
+    part = IntegrationPart(frozen_table(ig), BuildAddition(files=tuple(ExportFile(name, _DESCRIPTIONS[name])
+                                                                       for name in INTEGRATION_TEMPLATES.values())))
+    with_part = replace(ctx, integration=part)
+    return part, {name: render_export(template, with_part).encode("utf-8")
+                  for template, name in sorted(INTEGRATION_TEMPLATES.items())}
+
+
+#: The README's line for each file of the integration example.
+_DESCRIPTIONS = {
+    "integration/app.c": "Cortex-M4 skeleton: SysTick at the designed rate, stubs, supervisor, statuses",
+    "integration/board.h": "the board stubs to implement for a robot (encoder, IMU, driver, timer)",
+    "integration/board_qemu.c": "the stubs for qemu mps2-an386: they simulate the plant (make run-integration)"}

@@ -44,6 +44,7 @@ from .c_names import STATUS_CODES, c_literal_text, c_name
 if TYPE_CHECKING:
     from .design.lqg import LqgDesign
     from .design.observer import DiscreteLaw
+    from .export_context import ExportContext, SupervisorPart
     from .sim.loader import EmittedModel
 
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
@@ -294,33 +295,30 @@ def render_supervisor(context: dict[str, Any]) -> dict[str, str]:
     return {name: render_template(template, context) for template, name in sorted(SUPERVISOR_TEMPLATES.items())}
 
 
-def add_supervisor(context: dict[str, Any], sources: dict[str, bytes], model: "EmittedModel", p: Sequence[float],
-                   d: "LqgDesign", precision: str) -> SupervisorDesign:
-    """The export hook: design the supervisor of ``d``, add its files to ``sources`` and to the library, the
-    file list and the descriptions of ``context`` (after the lqg entries are in)."""
-    from pathlib import Path
+def add_supervisor(ctx: "ExportContext", model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
+                   precision: str) -> "tuple[SupervisorPart, dict[str, bytes]]":
+    """The export hook: design the supervisor of ``d`` (``ctx`` holds the lqg part); its part (the ``s`` table
+    with the drive's figures, its additions to the library and the files) and its files (C, the drive plot)."""
+    from dataclasses import replace
+
+    from .export_context import BuildAddition, DriveFigures, ExportFile, SupervisorPart, frozen_table, template_namespace
 
     sd = design_supervisor(model, p, d)
-    context["s"] = supervisor_context(sd, precision)
-    for name, text in render_supervisor(context).items():
-        sources[name] = text.encode("utf-8")
-    context["library_sources"] = context["library_sources"] + [SUPERVISOR_FILES[0]]
-    context["library_objects"] = context["library_objects"] + [str(Path(SUPERVISOR_FILES[0]).with_suffix(".o"))]
-    context["extra_headers_text"] = context["extra_headers_text"] + " " + SUPERVISOR_FILES[1]
-    context["files"] = sorted(context["files"] + list(SUPERVISOR_FILES))
-    context["file_descriptions"][SUPERVISOR_FILES[0]] = ("the supervisor: speed command, fall cut-off, soft start, "
-                                                         "rate check (wraps the lqg step)")
-    context["file_descriptions"][SUPERVISOR_FILES[1]] = "its API, every measurement's unit, sign and zero"
     figures, png = drive_evidence(model, p, d, sd)
-    sources[DRIVE_PNG] = png
-    context["files"] = sorted(context["files"] + [DRIVE_PNG])
-    context["file_descriptions"][DRIVE_PNG] = "the drive 0.3 m/s - stop - hold of this design (Python twin, declared hardware)"
-    context["s"]["drive"] = {"png": DRIVE_PNG, "max_tilt": f"{figures['max_tilt_deg']:.1f}",
-                             "peak": f"{figures['peak_current_a']:.2f}",
-                             "stop_cm": f"{100 * figures['distance_after_stop_m']:.1f}",
-                             "final_speed": f"{figures['final_speed_ms']:.2g}", "fell": bool(figures["fell"])}
-    return sd
-
+    drive = DriveFigures(png=DRIVE_PNG, max_tilt=f"{figures['max_tilt_deg']:.1f}",
+                         peak=f"{figures['peak_current_a']:.2f}",
+                         stop_cm=f"{100 * figures['distance_after_stop_m']:.1f}",
+                         final_speed=f"{figures['final_speed_ms']:.2g}", fell=bool(figures["fell"]))
+    adds = BuildAddition(files=(
+        ExportFile(SUPERVISOR_FILES[0], "the supervisor: speed command, fall cut-off, soft start, rate check (wraps "
+                                        "the lqg step)"),
+        ExportFile(SUPERVISOR_FILES[1], "its API, every measurement's unit, sign and zero"),
+        ExportFile(DRIVE_PNG, "the drive 0.3 m/s - stop - hold of this design (Python twin, declared hardware)")),
+        library_sources=(SUPERVISOR_FILES[0],), headers=(SUPERVISOR_FILES[1],))
+    part = SupervisorPart(frozen_table({**supervisor_context(sd, precision), "drive": drive}), adds)
+    files = {name: text.encode("utf-8")
+             for name, text in render_supervisor(template_namespace(replace(ctx, supervisor=part))).items()}
+    return part, {**files, DRIVE_PNG: png}
 
 
 def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign, path: str) -> dict[str, float]:

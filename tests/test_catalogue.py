@@ -370,6 +370,7 @@ INJECTED_NAME = "x*\nall:\n\ttouch pwned\n# \\"
 def test_file_name_injection(tmp_path):
     from enuvo_gen.design.lqr import design, design_toml
     from enuvo_gen.export import ExportConfig, export_context
+    from enuvo_gen.export_context import template_namespace
     from enuvo_gen.codegen.jinja_env import render_template
 
     folder = tmp_path / "x*"
@@ -382,7 +383,7 @@ def test_file_name_injection(tmp_path):
     design_file = tmp_path / "d.toml"
     design_file.write_text(text)
     assert main(["params", "--params", str(design_file)]) == 0
-    context = export_context(ExportConfig(params_path=str(params)))
+    context = template_namespace(export_context(ExportConfig(params_path=str(params))))
     for template in ("export/Makefile.jinja", "export/CMakeLists.txt.jinja", "export/main.c.jinja"):
         rendered = render_template(template, context)
         assert "touch pwned" not in rendered and "\n\ttouch" not in rendered, template

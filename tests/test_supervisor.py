@@ -60,6 +60,7 @@ def designed():
 def c_supervisor(designed, tmp_path_factory):
     """precision -> a factory of ctypes-loaded supervisors (the exported C) behind the twin's interface."""
     from enuvo_gen.export import ExportConfig, export_context
+    from enuvo_gen.export_context import template_namespace
     from enuvo_gen.export_lqg import LQG_FILES, lqg_context
     from enuvo_gen.codegen.jinja_env import render_template
     from enuvo_gen.resources import packaged_model_dir
@@ -70,10 +71,9 @@ def c_supervisor(designed, tmp_path_factory):
 
     def build(precision):
         folder = tmp_path_factory.mktemp(f"sup_{precision}")
-        context = export_context(ExportConfig(precision=precision, rate=hw.rate, mode="lqg",
-                                              saturation=hw.current_limit))
-        context["l"] = lqg_context(d, precision)
-        context["s"] = supervisor_context(sd, precision)
+        context = {**template_namespace(export_context(ExportConfig(precision=precision, rate=hw.rate, mode="lqg",
+                                                                     saturation=hw.current_limit))),
+                   "l": lqg_context(d, precision), "s": supervisor_context(sd, precision)}
         sub = "c" if precision == "double" else "c_float"
         shutil.copy(packaged_model_dir() / sub / "enuvo_controller.h", folder)
         for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):

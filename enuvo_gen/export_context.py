@@ -1,0 +1,347 @@
+"""The typed, frozen template context of an export (export-c): one record per part, assembled by export.py.
+
+Every decision the exported files show is made here or in the hook that returns its part (export.py, export_lqg.py,
+supervisor.add_supervisor, integration.add_verdict / add_integration, export_gate); the templates only print
+``ctx.part.field``, loop over finished rows and test whether an optional part is present. A hook never changes a
+context: it returns its part, and its additions to the folder and the build (:class:`BuildAddition`), and
+export.py puts them together with :func:`dataclasses.replace` (the records are frozen).
+
+The C templates of the lqg, supervisor and paper examples (``main*.c``, ``lqg*``, ``supervisor*``, the
+integration and harness templates) print the same values under their short table names (``c``, ``l``, ``h``,
+``s``, ``v``, ``ig`` and the controller part's fields); :func:`template_namespace` gives both.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
+
+if TYPE_CHECKING:
+    from .design.hardware import Hardware
+    from .export_lqg import GateRow
+
+__all__ = ["ExportFile", "BuildAddition", "BuildPart", "ControllerPart", "ReadmePart", "GateTableRow",
+           "HardwareTable", "NominalProof", "GateOutcome", "SizeRow", "GatePart", "DesignText", "EvidenceTable",
+           "PaperGainsPart", "LqgPart", "SupervisorPart", "DriveFigures", "VerdictPart", "IntegrationPart",
+           "ExportContext", "frozen_table", "gate_table_rows", "size_rows", "template_namespace", "render_export"]
+
+
+def frozen_table(table: Mapping[str, Any]) -> Mapping[str, Any]:
+    """A read-only copy of a name table (``c``, ``l``, ``h``, ``s``...): a template or a later hook cannot change
+    what an earlier part decided."""
+    return MappingProxyType(dict(table))
+
+
+@dataclass(frozen=True)
+class ExportFile:
+    """One file of the export folder and the README's one-line description of it."""
+
+    name: str
+    description: str
+
+
+@dataclass(frozen=True)
+class BuildAddition:
+    """What one part adds to the folder (its files) and to the library (its C sources and headers; each source's
+    object is the source with ``.o``)."""
+
+    files: tuple[ExportFile, ...] = ()
+    library_sources: tuple[str, ...] = ()
+    headers: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class BuildPart:
+    """The library and the example (Makefile, CMakeLists.txt) and every file of the folder, sorted by name."""
+
+    library_sources: tuple[str, ...]
+    library_objects: tuple[str, ...]
+    example_sources: tuple[str, ...]
+    example_objects: tuple[str, ...]
+    extra_headers: tuple[str, ...]
+    files: tuple[ExportFile, ...]
+
+    def plus(self, *additions: BuildAddition) -> "BuildPart":
+        """This build with ``additions`` (in order: library sources keep the order of the parts)."""
+        sources = [s for a in additions for s in a.library_sources]
+        files = {f.name: f for f in self.files}
+        for a in additions:
+            for f in a.files:
+                if f.name in files:
+                    raise ValueError(f"export file {f.name} is added twice")
+                files[f.name] = f
+        return BuildPart(self.library_sources + tuple(sources),
+                         self.library_objects + tuple(str(Path(s).with_suffix(".o")) for s in sources),
+                         self.example_sources, self.example_objects,
+                         self.extra_headers + tuple(h for a in additions for h in a.headers),
+                         tuple(files[name] for name in sorted(files)))
+
+
+@dataclass(frozen=True)
+class ControllerPart:
+    """The exported controller and its example: names, rate, precision and every number as printed (C literals
+    of the export's precision, or the text the documents show)."""
+
+    version: str
+    precision: str
+    real: str
+    csv_format: str
+    mode: str
+    mode_enum: str
+    c: Mapping[str, str]
+    rate: str
+    dt: str
+    dt_text: str
+    n_steps: str
+    substeps: str
+    duration: str
+    theta0_deg: str
+    theta0: str
+    saturate: bool
+    u_max: str
+    u_max_text: str
+    fall_deg: str
+    float_bound: str
+    fall_angle: str
+    zero: str
+    half: str
+    two: str
+    six: str
+    params_text: str
+    regenerate: str
+    gate_angles: str
+    settle_theta_deg: str
+    settle_phi_d: str
+    settle_band_deg: str
+    settle_theta: str
+    settle_phi_d_lit: str
+    settle_from_step: str
+    deg_to_rad: str
+    host_ns: str
+    m4_insns: str
+    timing_source: str
+    exception_slots: tuple[int, ...]
+    arm_flags: str
+
+
+@dataclass(frozen=True)
+class ReadmePart:
+    """The README's sentences that depend on the export's settings (decided in export.py)."""
+
+    saturation: str
+    period: str
+    qemu_flags: str | None
+    warning_flags: str
+    m4_note: str
+
+
+@dataclass(frozen=True)
+class GateTableRow:
+    """One 10-minute condition as the README's table prints it (every cell a finished text)."""
+
+    name: str
+    verdict: str
+    agrees: str
+    max_theta_deg: str
+    max_phi_d: str
+    drift: str
+    peak_u: str
+    rms_u: str
+
+
+def gate_table_rows(rows: "Sequence[GateRow]") -> tuple[GateTableRow, ...]:
+    """The README rows of ``export_lqg.GateRow`` results."""
+    return tuple(GateTableRow(r.name, r.verdict, "yes" if r.converged else "no", f"{r.max_theta_deg:.3g}",
+                              f"{r.max_phi_d:.3g}", f"{r.drift:.2g}", f"{r.peak_u:.3g}", f"{r.rms_u:.3g}")
+                 for r in rows)
+
+
+@dataclass(frozen=True)
+class HardwareTable:
+    """The 10-minute conditions of the declared hardware: how they ran when every one held (``proved_how``), or
+    the failure an ``--allow-unstable`` export was written despite (``unproved_failure``); one of the two is set."""
+
+    proved_how: str | None
+    unproved_failure: str | None
+    rows: tuple[GateTableRow, ...]
+
+
+@dataclass(frozen=True)
+class NominalProof:
+    """A paper-structure mode balanced the nominal plant from every gate angle (``how`` it ran); ``hardware``:
+    its 10-minute conditions of the declared hardware."""
+
+    how: str
+    hardware: HardwareTable | None
+
+
+@dataclass(frozen=True)
+class GateOutcome:
+    """How the gate ran and what failed (an ``--allow-unstable`` export)."""
+
+    how: str
+    failure: str
+
+
+@dataclass(frozen=True)
+class SizeRow:
+    """One target of export-c's size and stack measurement (all texts)."""
+
+    target: str
+    compiler: str
+    text: str
+    data: str
+    bss: str
+    stack: str
+
+
+def size_rows(rows: Sequence[Mapping[str, Any]]) -> tuple[SizeRow, ...] | None:
+    """The README's size rows of export._measure's dicts; None when no compiler was found."""
+    return tuple(SizeRow(*(str(r[f.name]) for f in dataclasses.fields(SizeRow))) for r in rows) or None
+
+
+@dataclass(frozen=True)
+class GatePart:
+    """What export-c proved before it wrote the folder; exactly one of ``lqg_proof`` (the lqg export's
+    10-minute table), ``nominal`` and ``failed`` is set. ``memory``: the size rows (None: no compiler)."""
+
+    lqg_proof: HardwareTable | None
+    nominal: NominalProof | None
+    failed: GateOutcome | None
+    memory: tuple[SizeRow, ...] | None
+
+
+@dataclass(frozen=True)
+class DesignText:
+    """The README's figures of an ``enuvo-gen design`` (lq_est) export, as printed."""
+
+    theta_max_deg: str
+    phi_max_rad: str
+    phi_d_max_rad_s: str
+    u_max_a: str
+    estimator_bandwidth_rad_s: str
+    loop_spectral_radius: str
+
+
+@dataclass(frozen=True)
+class EvidenceTable:
+    """The closed loop of a paper-structure export in enuvo-gen's Python simulator: (what, result) rows."""
+
+    substeps: str
+    rows: tuple[tuple[str, str], ...]
+
+
+@dataclass(frozen=True)
+class PaperGainsPart:
+    """The gains of a paper-structure mode (lq_est, bs_est, bs_sf): designed (``design``) or as written in the
+    parameter file (``from_file``, the sentence); the table's rows, what the law measures, the evidence."""
+
+    design: DesignText | None
+    from_file: str | None
+    rows: tuple[tuple[str, str, str, str], ...]
+    measurements: str
+    evidence: EvidenceTable
+
+
+@dataclass(frozen=True)
+class LqgPart:
+    """The hardware-aware lqg export: the ``l`` (law) and ``h`` (hardware) tables of the C templates and the
+    README's design figures as printed."""
+
+    l: Mapping[str, Any]
+    h: Mapping[str, Any]
+    hw: "Hardware"
+    sensor_set: str
+    gyro_text: str
+    candidates: str
+    K: str
+    gain_rows: tuple[tuple[str, str, str, str], ...]
+    rho: str
+    roa: str
+    bound: str
+    ratio: str
+    adds: BuildAddition
+
+
+@dataclass(frozen=True)
+class DriveFigures:
+    """The drive plot of the supervised lqg export and its figures, as printed."""
+
+    png: str
+    max_tilt: str
+    peak: str
+    stop_cm: str
+    final_speed: str
+    fell: bool
+
+
+@dataclass(frozen=True)
+class SupervisorPart:
+    """The supervisor around the lqg step: its ``s`` table (with ``drive``) and what it adds to the build."""
+
+    s: Mapping[str, Any]
+    adds: BuildAddition
+
+
+@dataclass(frozen=True)
+class VerdictPart:
+    """The examples' one-line verdict header: its ``v`` table and the file."""
+
+    v: Mapping[str, str]
+    adds: BuildAddition
+
+
+@dataclass(frozen=True)
+class IntegrationPart:
+    """The Cortex-M4 integration example: its ``ig`` table and its files."""
+
+    ig: Mapping[str, Any]
+    adds: BuildAddition
+
+
+@dataclass(frozen=True)
+class ExportContext:
+    """Everything an export's templates print, one frozen part per concern (optional parts: None when absent)."""
+
+    controller: ControllerPart
+    build: BuildPart
+    readme: ReadmePart
+    gate: GatePart | None = None
+    gains: PaperGainsPart | None = None
+    lqg: LqgPart | None = None
+    supervisor: SupervisorPart | None = None
+    verdict: VerdictPart | None = None
+    integration: IntegrationPart | None = None
+    #: the extra tables a single template needs (the hardware harness's ``h`` and ``g``); not part of an export
+    extra: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+    def additions(self) -> tuple[BuildAddition, ...]:
+        """The build additions of the optional parts present, in the order of the fields."""
+        return tuple(part.adds for part in (self.lqg, self.supervisor, self.verdict, self.integration)
+                     if part is not None)
+
+
+def template_namespace(ctx: ExportContext) -> dict[str, Any]:
+    """The names a template sees: ``ctx``, and (for the C templates) the controller part's fields and the short
+    table names of the parts present (``l``, ``h``, ``s``, ``v``, ``ig``; ``integration`` when it is)."""
+    names: dict[str, Any] = {f.name: getattr(ctx.controller, f.name) for f in dataclasses.fields(ctx.controller)}
+    names["ctx"] = ctx
+    if ctx.lqg is not None:
+        names.update(l=ctx.lqg.l, h=ctx.lqg.h)
+    if ctx.supervisor is not None:
+        names["s"] = ctx.supervisor.s
+    if ctx.verdict is not None:
+        names["v"] = ctx.verdict.v
+    if ctx.integration is not None:
+        names.update(ig=ctx.integration.ig, integration=True)
+    names.update(ctx.extra)
+    return names
+
+
+def render_export(template: str, ctx: ExportContext) -> str:
+    """Render one export template with ``ctx`` (:func:`template_namespace`)."""
+    from .codegen.jinja_env import render_template
+
+    return render_template(template, template_namespace(ctx))
