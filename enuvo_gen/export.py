@@ -18,8 +18,8 @@ from .design.lqr import DesignLimits, design, design_json, design_toml, designed
 from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
-from .export_context import (BuildAddition, BuildPart, ControllerPart, DesignText, EvidenceTable, ExportContext,
-                             ExportFile, GateOutcome, GatePart, HardwareTable, LqgPart, NominalProof, PaperGainsPart,
+from .export_context import (BuildAddition, BuildPart, ControllerPart, CSources, DesignText, EvidenceTable, ExportContext,
+                             ExportFile, GatePart, HardwareTable, LqgPart, PaperGainsPart,
                              ReadmePart, frozen_table, gate_table_rows, render_export, size_rows)
 from .quoting import shell_word
 
@@ -330,9 +330,9 @@ def export_context(config: ExportConfig) -> ExportContext:
         deg_to_rad=repr(math.pi / 180.0), host_ns=f"{timing[0]:.1f}", m4_insns=f"{timing[1]:.0f}",
         timing_source=STEP_TIMING_SOURCE, exception_slots=tuple(range(_EXCEPTION_SLOTS)),
         arm_flags=" ".join(_ARM_FLAGS))
-    build = BuildPart(library_sources=(_C_NAMES["controller_c"],), library_objects=(_C_NAMES["controller_o"],),
-                      example_sources=("main.c", _C_NAMES["model_c"]),
-                      example_objects=("main.o", str(Path(_C_NAMES["model_c"]).with_suffix(".o"))), extra_headers=(),
+    build = BuildPart(library=CSources((_C_NAMES["controller_c"],), (_C_NAMES["controller_o"],)),
+                      example=CSources(("main.c", _C_NAMES["model_c"]),
+                                       ("main.o", str(Path(_C_NAMES["model_c"]).with_suffix(".o")))), extra_headers=(),
                       files=tuple(ExportFile(name, _FILE_DESCRIPTIONS[name]) for name in
                                   sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER])))
     is_float = real == "float"
@@ -480,9 +480,8 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     hardware_table = None if hardware is None else HardwareTable(
         hardware.how if hardware.passed else None, None if hardware.passed else hardware.failure,
         gate_table_rows(hardware.rows))
-    gate_part = GatePart(lqg_proof=None, nominal=NominalProof(result.how, hardware_table) if result.passed else None,
-                         failed=None if result.passed else GateOutcome(result.how, result.failure),
-                         memory=size_rows(sizes))
+    gate_part = GatePart(how=result.how, lqg_proof=None, nominal_hardware=hardware_table,
+                         failure=None if result.passed else result.failure, memory=size_rows(sizes))
     evidence, gain_rows = _evidence(config.mode, config.rate, params, u_limit)
     additions = []
     if design_text is not None:
@@ -618,9 +617,9 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         import sys
         print(f"enuvo-gen export-c: warning: exported although the gate failed ({failure}): --allow-unstable",
               file=sys.stderr)
-    ctx = replace(ctx, gate=GatePart(
-        lqg_proof=HardwareTable(how, None, gate_table_rows(rows)) if bad is None else None, nominal=None,
-        failed=None if bad is None else GateOutcome(how, failure), memory=size_rows(sizes)))
+    ctx = replace(ctx, gate=GatePart(how=how, lqg_proof=gate_table_rows(rows) if bad is None else None,
+                                     nominal_hardware=None, failure=None if bad is None else failure,
+                                     memory=size_rows(sizes)))
     from .supervisor import add_supervisor          # issue 16: the supervisor around the lqg step
     supervisor, supervisor_files = add_supervisor(ctx, model, p, d, config.precision)
     ctx = replace(ctx, supervisor=supervisor)

@@ -22,9 +22,9 @@ if TYPE_CHECKING:
     from .design.hardware import Hardware
     from .export_lqg import GateRow
 
-__all__ = ["ExportFile", "BuildAddition", "BuildPart", "ControllerPart", "ReadmePart", "GateTableRow",
-           "HardwareTable", "NominalProof", "GateOutcome", "SizeRow", "GatePart", "DesignText", "EvidenceTable",
-           "PaperGainsPart", "LqgPart", "SupervisorPart", "DriveFigures", "VerdictPart", "IntegrationPart",
+__all__ = ["ExportFile", "BuildAddition", "CSources", "BuildPart", "ControllerPart", "ReadmePart", "GateTableRow",
+           "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable",
+           "PaperGainsPart", "LqgPart", "DriveFigures", "TablePart",
            "ExportContext", "frozen_table", "gate_table_rows", "size_rows", "template_namespace", "render_export"]
 
 
@@ -53,29 +53,35 @@ class BuildAddition:
 
 
 @dataclass(frozen=True)
-class BuildPart:
-    """The library and the example (Makefile, CMakeLists.txt) and every file of the folder, sorted by name."""
+class CSources:
+    """C sources compiled together and their objects (Makefile: objects; CMakeLists.txt: sources)."""
 
-    library_sources: tuple[str, ...]
-    library_objects: tuple[str, ...]
-    example_sources: tuple[str, ...]
-    example_objects: tuple[str, ...]
+    sources: tuple[str, ...]
+    objects: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class BuildPart:
+    """The library and the example (Makefile, CMakeLists.txt), the headers beyond the controller's and the model's,
+    and every file of the folder, sorted by name."""
+
+    library: CSources
+    example: CSources
     extra_headers: tuple[str, ...]
     files: tuple[ExportFile, ...]
 
     def plus(self, *additions: BuildAddition) -> "BuildPart":
         """This build with ``additions`` (in order: library sources keep the order of the parts)."""
-        sources = [s for a in additions for s in a.library_sources]
+        sources = tuple(s for a in additions for s in a.library_sources)
         files = {f.name: f for f in self.files}
         for a in additions:
             for f in a.files:
                 if f.name in files:
                     raise ValueError(f"export file {f.name} is added twice")
                 files[f.name] = f
-        return BuildPart(self.library_sources + tuple(sources),
-                         self.library_objects + tuple(str(Path(s).with_suffix(".o")) for s in sources),
-                         self.example_sources, self.example_objects,
-                         self.extra_headers + tuple(h for a in additions for h in a.headers),
+        library = CSources(self.library.sources + sources,
+                           self.library.objects + tuple(str(Path(s).with_suffix(".o")) for s in sources))
+        return BuildPart(library, self.example, self.extra_headers + tuple(h for a in additions for h in a.headers),
                          tuple(files[name] for name in sorted(files)))
 
 
@@ -169,23 +175,6 @@ class HardwareTable:
 
 
 @dataclass(frozen=True)
-class NominalProof:
-    """A paper-structure mode balanced the nominal plant from every gate angle (``how`` it ran); ``hardware``:
-    its 10-minute conditions of the declared hardware."""
-
-    how: str
-    hardware: HardwareTable | None
-
-
-@dataclass(frozen=True)
-class GateOutcome:
-    """How the gate ran and what failed (an ``--allow-unstable`` export)."""
-
-    how: str
-    failure: str
-
-
-@dataclass(frozen=True)
 class SizeRow:
     """One target of export-c's size and stack measurement (all texts)."""
 
@@ -204,12 +193,15 @@ def size_rows(rows: Sequence[Mapping[str, Any]]) -> tuple[SizeRow, ...] | None:
 
 @dataclass(frozen=True)
 class GatePart:
-    """What export-c proved before it wrote the folder; exactly one of ``lqg_proof`` (the lqg export's
-    10-minute table), ``nominal`` and ``failed`` is set. ``memory``: the size rows (None: no compiler)."""
+    """What export-c proved before it wrote the folder, and ``how`` its gate ran. Exactly one of: ``lqg_proof``
+    (an lqg export that held every 10-minute condition: their rows), ``nominal_hardware`` (a paper-structure mode
+    that balanced the nominal plant from every gate angle: its table of the declared hardware), ``failure`` (the
+    gate failed; written with ``--allow-unstable``). ``memory``: the size rows (None: no compiler)."""
 
-    lqg_proof: HardwareTable | None
-    nominal: NominalProof | None
-    failed: GateOutcome | None
+    how: str
+    lqg_proof: tuple[GateTableRow, ...] | None
+    nominal_hardware: HardwareTable | None
+    failure: str | None
     memory: tuple[SizeRow, ...] | None
 
 
@@ -278,26 +270,11 @@ class DriveFigures:
 
 
 @dataclass(frozen=True)
-class SupervisorPart:
-    """The supervisor around the lqg step: its ``s`` table (with ``drive``) and what it adds to the build."""
+class TablePart:
+    """A hook's part: the name table its C templates print (``s`` of the supervisor, with ``drive``; ``v`` of the
+    verdict header; ``ig`` of the integration example) and what it adds to the folder and the build."""
 
-    s: Mapping[str, Any]
-    adds: BuildAddition
-
-
-@dataclass(frozen=True)
-class VerdictPart:
-    """The examples' one-line verdict header: its ``v`` table and the file."""
-
-    v: Mapping[str, str]
-    adds: BuildAddition
-
-
-@dataclass(frozen=True)
-class IntegrationPart:
-    """The Cortex-M4 integration example: its ``ig`` table and its files."""
-
-    ig: Mapping[str, Any]
+    table: Mapping[str, Any]
     adds: BuildAddition
 
 
@@ -311,9 +288,9 @@ class ExportContext:
     gate: GatePart | None = None
     gains: PaperGainsPart | None = None
     lqg: LqgPart | None = None
-    supervisor: SupervisorPart | None = None
-    verdict: VerdictPart | None = None
-    integration: IntegrationPart | None = None
+    supervisor: TablePart | None = None
+    verdict: TablePart | None = None
+    integration: TablePart | None = None
     #: the extra tables a single template needs (the hardware harness's ``h`` and ``g``); not part of an export
     extra: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
@@ -331,11 +308,11 @@ def template_namespace(ctx: ExportContext) -> dict[str, Any]:
     if ctx.lqg is not None:
         names.update(l=ctx.lqg.l, h=ctx.lqg.h)
     if ctx.supervisor is not None:
-        names["s"] = ctx.supervisor.s
+        names["s"] = ctx.supervisor.table
     if ctx.verdict is not None:
-        names["v"] = ctx.verdict.v
+        names["v"] = ctx.verdict.table
     if ctx.integration is not None:
-        names.update(ig=ctx.integration.ig, integration=True)
+        names.update(ig=ctx.integration.table, integration=True)
     names.update(ctx.extra)
     return names
 

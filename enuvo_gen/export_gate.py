@@ -88,7 +88,7 @@ def harness_context(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) ->
     precision = ctx.controller.precision
     h = hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration)
     g = {"u_limit": c_literal_text(hw.current_limit, precision), "current_limit": repr(hw.current_limit),
-         "delay": hw.delay}
+         "delay": hw.delay, "delayed": hw.delay > 0}
     return template_namespace(dataclasses.replace(ctx, extra=frozen_table({"h": frozen_table(h), "g": frozen_table(g)})))
 
 

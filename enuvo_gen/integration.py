@@ -13,7 +13,7 @@ from .c_names import c_literal_text, c_name
 from .design.verdict import SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
 
 if TYPE_CHECKING:
-    from .export_context import ExportContext, IntegrationPart, VerdictPart
+    from .export_context import ExportContext, TablePart
 
 __all__ = ["INTEGRATION_TEMPLATES", "VERDICT_H", "CORE_HZ", "INTEGRATION_DURATION_S", "INTEGRATION_SUBSTEPS",
            "integration_context", "add_integration", "verdict_names", "add_verdict"]
@@ -58,33 +58,34 @@ def verdict_names() -> dict[str, str]:
     return {"verdict_h": VERDICT_H, "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict")}
 
 
-def add_verdict(ctx: "ExportContext") -> "tuple[VerdictPart, dict[str, bytes]]":
+def add_verdict(ctx: "ExportContext") -> "tuple[TablePart, dict[str, bytes]]":
     """The verdict hook: the ``v`` part and ``enuvo_verdict.h`` rendered (needs the lqg export's ``h`` table).
     The lqg export takes it before the gate builds ``main.c`` (``main_lqg.c.jinja`` includes the header)."""
     from dataclasses import replace
 
-    from .export_context import BuildAddition, ExportFile, VerdictPart, frozen_table, render_export
+    from .export_context import BuildAddition, ExportFile, TablePart, frozen_table, render_export
 
-    part = VerdictPart(frozen_table(verdict_names()), BuildAddition(files=(ExportFile(
+    part = TablePart(frozen_table(verdict_names()), BuildAddition(files=(ExportFile(
         VERDICT_H, "the examples' one-line verdict (balanced / fell at t / not settled)"),)))
     return part, {VERDICT_H: render_export("export/verdict.h.jinja", replace(ctx, verdict=part)).encode("utf-8")}
 
 
 def add_integration(ctx: "ExportContext", rate: float, precision: str
-                    ) -> "tuple[IntegrationPart | None, dict[str, bytes]]":
+                    ) -> "tuple[TablePart | None, dict[str, bytes]]":
     """The integration hook: the ``ig`` part and the example's files rendered (``ctx`` holds the lqg, supervisor and
     verdict parts); None and no file when SysTick cannot divide the 25 MHz clock to ``rate``."""
     from dataclasses import replace
 
-    from .export_context import BuildAddition, ExportFile, IntegrationPart, frozen_table, render_export
+    from .export_context import BuildAddition, ExportFile, TablePart, frozen_table, render_export
 
-    if ctx.verdict is None:
-        raise ValueError("add_integration needs the verdict part (add_verdict) in the context")
+    if ctx.lqg is None or ctx.verdict is None:
+        raise ValueError("add_integration needs the lqg and the verdict parts (add_verdict) in the context")
     ig = integration_context(rate, precision)
     if not ig["rate_ok"]:          # SysTick cannot divide the 25 MHz clock to this rate: no example
         return None, {}
     ig.update({f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")})
-    part = IntegrationPart(frozen_table(ig), BuildAddition(files=tuple(ExportFile(name, _DESCRIPTIONS[name])
+    ig["delayed"] = int(ctx.lqg.l["delay"]) > 0      # the qemu stubs' delay line (the law's declared delay)
+    part = TablePart(frozen_table(ig), BuildAddition(files=tuple(ExportFile(name, _DESCRIPTIONS[name])
                                                                        for name in INTEGRATION_TEMPLATES.values())))
     with_part = replace(ctx, integration=part)
     return part, {name: render_export(template, with_part).encode("utf-8")

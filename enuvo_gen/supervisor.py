@@ -44,7 +44,7 @@ from .c_names import STATUS_CODES, c_literal_text, c_name
 if TYPE_CHECKING:
     from .design.lqg import LqgDesign
     from .design.observer import DiscreteLaw
-    from .export_context import ExportContext, SupervisorPart
+    from .export_context import ExportContext, TablePart
     from .sim.loader import EmittedModel
 
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
@@ -296,12 +296,12 @@ def render_supervisor(context: dict[str, Any]) -> dict[str, str]:
 
 
 def add_supervisor(ctx: "ExportContext", model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
-                   precision: str) -> "tuple[SupervisorPart, dict[str, bytes]]":
+                   precision: str) -> "tuple[TablePart, dict[str, bytes]]":
     """The export hook: design the supervisor of ``d`` (``ctx`` holds the lqg part); its part (the ``s`` table
     with the drive's figures, its additions to the library and the files) and its files (C, the drive plot)."""
     from dataclasses import replace
 
-    from .export_context import BuildAddition, DriveFigures, ExportFile, SupervisorPart, frozen_table, template_namespace
+    from .export_context import BuildAddition, DriveFigures, ExportFile, TablePart, frozen_table, template_namespace
 
     sd = design_supervisor(model, p, d)
     figures, png = drive_evidence(model, p, d, sd)
@@ -315,7 +315,7 @@ def add_supervisor(ctx: "ExportContext", model: "EmittedModel", p: Sequence[floa
         ExportFile(SUPERVISOR_FILES[1], "its API, every measurement's unit, sign and zero"),
         ExportFile(DRIVE_PNG, "the drive 0.3 m/s - stop - hold of this design (Python twin, declared hardware)")),
         library_sources=(SUPERVISOR_FILES[0],), headers=(SUPERVISOR_FILES[1],))
-    part = SupervisorPart(frozen_table({**supervisor_context(sd, precision), "drive": drive}), adds)
+    part = TablePart(frozen_table({**supervisor_context(sd, precision), "drive": drive}), adds)
     files = {name: text.encode("utf-8")
              for name, text in render_supervisor(template_namespace(replace(ctx, supervisor=part))).items()}
     return part, {**files, DRIVE_PNG: png}
