@@ -29,9 +29,17 @@ __all__ = ["ExportFile", "BuildAddition", "CSources", "BuildPart", "ControllerPa
 
 
 def frozen_table(table: Mapping[str, Any]) -> Mapping[str, Any]:
-    """A read-only copy of a name table (``c``, ``l``, ``h``, ``s``...): a template or a later hook cannot change
-    what an earlier part decided."""
-    return MappingProxyType(dict(table))
+    """A read-only copy of a name table (``c``, ``l``, ``h``, ``s``...), nested tables and lists included (lists
+    become tuples): a template or a later hook cannot change what an earlier part decided."""
+    return MappingProxyType({key: _frozen(value) for key, value in table.items()})
+
+
+def _frozen(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return frozen_table(value)
+    if isinstance(value, (list, tuple)):
+        return tuple(_frozen(v) for v in value)
+    return value
 
 
 @dataclass(frozen=True)

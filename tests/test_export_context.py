@@ -1,0 +1,200 @@
+"""The export's typed context (export_context.py): for every mode it is frozen plain data that round-trips
+(typed -> JSON -> typed renders the same files export-c wrote), and the README, Makefile and CMakeLists.txt
+templates take no decision of their own (every ``if`` tests whether an optional part is present)."""
+import dataclasses
+import json
+import typing
+from types import MappingProxyType
+
+import jinja2
+import jinja2.nodes as nodes
+import pytest
+
+from enuvo_gen import export, export_context
+from enuvo_gen.codegen.jinja_env import environment
+from enuvo_gen.design.hardware import Hardware
+from enuvo_gen.export_context import (BuildAddition, BuildPart, CSources, ExportContext, ExportFile, frozen_table,
+                                      render_export)
+from enuvo_gen.export_lqg import GateRow
+
+pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
+
+#: One export per mode (the paper modes' file gains fall or drift: written with --allow-unstable, so their README
+#: carries the warnings), as export_c keyword arguments.
+EXPORTS = {"lqg": {},
+           "lq_est": {"mode": "lq_est", "allow_unstable": True},
+           "bs_sf": {"mode": "bs_sf", "gains": "file", "allow_unstable": True},
+           "bs_est": {"mode": "bs_est", "gains": "file", "allow_unstable": True, "precision": "double"}}
+#: The templates of export.py that print through ``ctx`` only (the folder's file each renders to).
+CTX_TEMPLATES = {"export/README.md.jinja": "README.md", "export/Makefile.jinja": "Makefile",
+                 "export/CMakeLists.txt.jinja": "CMakeLists.txt"}
+#: Every record a context can hold, by name (the JSON's type tags).
+RECORDS = {cls.__name__: cls for cls in vars(export_context).values()
+           if isinstance(cls, type) and dataclasses.is_dataclass(cls)} | {"Hardware": Hardware}
+LEAVES = (str, int, float, bool, type(None))
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """mode -> (export folder, the ExportContext export-c rendered its README with)."""
+    seen = {}
+
+    def recording(template, ctx):
+        seen[template] = ctx
+        return render_export(template, ctx)
+
+    out = {}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(export, "render_export", recording)
+        for mode, options in EXPORTS.items():
+            seen.clear()
+            folder = export.export_c(tmp_path_factory.mktemp(mode) / "pkg", **options)
+            out[mode] = (folder, seen["export/README.md.jinja"])
+    return out
+
+
+def plain(value):
+    """The context as JSON data: records tagged with their class, tuples tagged, mappings as objects."""
+    if dataclasses.is_dataclass(value):
+        return {"record": type(value).__name__,
+                "fields": {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}}
+    if isinstance(value, typing.Mapping):
+        return {"table": {key: plain(v) for key, v in value.items()}}
+    if isinstance(value, tuple):
+        return {"tuple": [plain(v) for v in value]}
+    assert isinstance(value, LEAVES), f"{type(value).__name__} is not plain data: {value!r}"
+    return value
+
+
+def typed(data):
+    """The inverse of :func:`plain`."""
+    if isinstance(data, dict) and "record" in data:
+        return RECORDS[data["record"]](**{name: typed(v) for name, v in data["fields"].items()})
+    if isinstance(data, dict) and "table" in data:
+        return frozen_table({key: typed(v) for key, v in data["table"].items()})
+    if isinstance(data, dict):
+        return tuple(typed(v) for v in data["tuple"])
+    return data
+
+
+def walk(value, path="ctx"):
+    """(path, value) of every record, table and leaf below ``value``."""
+    yield path, value
+    if dataclasses.is_dataclass(value):
+        for f in dataclasses.fields(value):
+            yield from walk(getattr(value, f.name), f"{path}.{f.name}")
+    elif isinstance(value, typing.Mapping):
+        for key, v in value.items():
+            yield from walk(v, f"{path}[{key!r}]")
+    elif isinstance(value, tuple):
+        for j, v in enumerate(value):
+            yield from walk(v, f"{path}[{j}]")
+
+
+@pytest.mark.parametrize("mode", EXPORTS)
+def test_the_context_is_frozen_plain_data(exported, mode):
+    _, ctx = exported[mode]
+    assert isinstance(ctx, ExportContext) and ctx.controller.mode == mode
+    kinds = set()
+    for path, value in walk(ctx):
+        if dataclasses.is_dataclass(value):
+            assert type(value).__dataclass_params__.frozen, path
+            with pytest.raises(dataclasses.FrozenInstanceError):
+                setattr(value, dataclasses.fields(value)[0].name, None)
+        elif isinstance(value, typing.Mapping):
+            assert isinstance(value, MappingProxyType), path
+            with pytest.raises(TypeError):
+                value["new"] = 1                                   # type: ignore[index]
+        elif not isinstance(value, tuple):
+            assert isinstance(value, LEAVES), f"{path}: {type(value).__name__}"
+        kinds.add(type(value).__name__)
+    assert "list" not in kinds and "dict" not in kinds
+
+
+@pytest.mark.parametrize("mode", EXPORTS)
+def test_the_context_round_trips_and_renders_the_files_export_c_wrote(exported, mode):
+    folder, ctx = exported[mode]
+    text = json.dumps(plain(ctx), sort_keys=True)
+    again = typed(json.loads(text))
+    assert again == ctx and json.dumps(plain(again), sort_keys=True) == text
+    for template, name in CTX_TEMPLATES.items():
+        assert render_export(template, again) == (folder / name).read_text(encoding="utf-8"), name
+
+
+@pytest.mark.parametrize("mode", EXPORTS)
+def test_each_mode_has_its_parts_and_lists_every_file_it_wrote(exported, mode):
+    folder, ctx = exported[mode]
+    lqg = mode == "lqg"
+    assert (ctx.lqg is not None, ctx.supervisor is not None, ctx.verdict is not None) == (lqg, lqg, lqg)
+    assert (ctx.gains is None) == lqg
+    outcomes = [ctx.gate.lqg_proof, ctx.gate.nominal_hardware, ctx.gate.failure]
+    assert sum(o is not None for o in outcomes) == 1, outcomes
+    written = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
+    assert [f.name for f in ctx.build.files] == written
+    assert all(f.description for f in ctx.build.files)
+    assert len(ctx.build.library.sources) == len(ctx.build.library.objects) == (3 if lqg else 1)
+
+
+def _chain(node):
+    """``ctx.a.b`` as ("a", "b"), or None when ``node`` is not an attribute chain rooted at ``ctx``."""
+    names = []
+    while isinstance(node, nodes.Getattr):
+        names.append(node.attr)
+        node = node.node
+    return tuple(reversed(names)) if isinstance(node, nodes.Name) and node.name == "ctx" and names else None
+
+
+def _optional(chain):
+    """True when the last field of ``chain`` (from ExportContext) is typed ``X | None``."""
+    hints_of = {}
+    cls, hint = ExportContext, None
+    for name in chain:
+        if cls not in hints_of:
+            hints_of[cls] = typing.get_type_hints(cls, vars(export_context), {"Hardware": Hardware,
+                                                                               "GateRow": GateRow})
+        hint = hints_of[cls][name]
+        records = [a for a in (typing.get_args(hint) or (hint,)) if dataclasses.is_dataclass(a)]
+        cls = records[0] if records else None
+    return type(None) in typing.get_args(hint)
+
+
+def _presence_tests(test):
+    """The attribute chains a condition tests, or raise AssertionError when it tests anything but presence."""
+    if isinstance(test, nodes.And):
+        return _presence_tests(test.left) + _presence_tests(test.right)
+    if isinstance(test, nodes.Not) and isinstance(test.node, nodes.Test) and test.node.name == "none":
+        test = test.node.node
+    chain = _chain(test)
+    assert chain is not None, f"line {test.lineno}: a condition on something else than a part of ctx"
+    return [chain]
+
+
+@pytest.mark.parametrize("template", CTX_TEMPLATES)
+def test_the_templates_test_only_the_presence_of_optional_parts(template):
+    env = environment()
+    tree = env.parse(env.loader.get_source(env, template)[0])
+    computed = [n for n in tree.find_all((nodes.CondExpr, nodes.Filter, nodes.BinExpr, nodes.Compare, nodes.Call,
+                                          nodes.Concat, nodes.UnaryExpr)) if not isinstance(n, (nodes.And, nodes.Not))]
+    assert not computed, f"{template}: computes in the template (line {computed[0].lineno})"
+    chains = [c for node in tree.find_all(nodes.If) for c in _presence_tests(node.test)]
+    for chain in chains:
+        assert _optional(chain), f"{template}: ctx.{'.'.join(chain)} is not an optional part"
+    names = {n.name for n in tree.find_all(nodes.Name) if n.ctx == "load"}
+    loops = {n.name for f in tree.find_all(nodes.For) for n in f.target.find_all(nodes.Name)} | {
+        f.target.name for f in tree.find_all(nodes.For) if isinstance(f.target, nodes.Name)}
+    assert names - loops == {"ctx"}, names - loops
+
+
+def test_a_build_refuses_a_file_added_twice():
+    base = BuildPart(CSources(("a.c",), ("a.o",)), CSources(("main.c",), ("main.o",)), (), (ExportFile("a.c", "a"),))
+    more = base.plus(BuildAddition(files=(ExportFile("b.c", "b"),), library_sources=("b.c",), headers=("b.h",)))
+    assert more.library == CSources(("a.c", "b.c"), ("a.o", "b.o")) and more.extra_headers == ("b.h",)
+    assert [f.name for f in more.files] == ["a.c", "b.c"] and base.library.sources == ("a.c",)
+    with pytest.raises(ValueError, match="b.c is added twice"):
+        more.plus(BuildAddition(files=(ExportFile("b.c", "again"),)))
+
+
+def test_jinja_reads_the_records_fields_in_the_sandbox():
+    part = ExportFile("x.c", "a file")
+    env = jinja2.sandbox.ImmutableSandboxedEnvironment(undefined=jinja2.StrictUndefined)
+    assert env.from_string("{{ f.name }}: {{ f.description }}").render(f=part) == "x.c: a file"
