@@ -153,8 +153,10 @@ def _function(tag=1.0):
 
 @pytest.fixture
 def fresh_loads(monkeypatch):
-    monkeypatch.setattr(sim_compile, "_LOADED", {})
-    monkeypatch.setattr(sim_compile, "_WARNED", set())
+    sim_compile._loaded.cache_clear()
+    sim_compile._warn_not_private.cache_clear()
+    yield
+    sim_compile._loaded.cache_clear()
 
 
 def _lib(cache, f):
@@ -208,7 +210,7 @@ def test_library_in_a_folder_others_can_write_is_not_loaded(tmp_path, fresh_load
     sim_compile.compiled(f, cache)
     lib = _lib(cache, f)
     os.chmod(cache, 0o777)
-    sim_compile._LOADED.clear()
+    sim_compile._loaded.cache_clear()
     before = lib.stat().st_mtime_ns
     assert float(sim_compile.compiled(f, cache)(1.0)) == 5.0
     err = capsys.readouterr().err

@@ -10,16 +10,17 @@ locked (flock) while it lives, with the compiler's TMPDIR pointed into it; the n
 folders whose lock nobody holds (left by a killed run).
 """
 import atexit
+import functools
 import hashlib
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
-from typing import Any
 
 from enuvo_gen.atomic import flock_fd, remove_dead_folders
 from enuvo_gen.errors import CompileError
@@ -55,8 +56,7 @@ def find_compiler() -> str | None:
     return None
 
 
-_LOADED: dict[Any, Any] = {}
-_WARNED: set[str] = set()
+#: The private temporary folders of this process (used when the cache is not private), removed at exit.
 _SCRATCH: list[Path] = []
 
 
@@ -127,23 +127,45 @@ def compiled(function: ca.Function, cache_dir: str | Path | None = None, compile
     The cache key is the SHA-256 of the function's serialisation, so a changed model recompiles.
     Raises :class:`CompileError` with the compiler's stderr if compilation fails.
     """
-    key = hashlib.sha256(function.serialize().encode()).hexdigest()[:16]
+    digest = hashlib.sha256(function.serialize().encode()).hexdigest()
+    return _loaded(_Content(digest, function), None if cache_dir is None else os.path.abspath(cache_dir), compiler)
+
+
+@dataclass(frozen=True)
+class _Content:
+    """A CasADi function, equal to and hashed as the SHA-256 of its serialisation (its library's cache key)."""
+
+    digest: str
+    function: ca.Function = field(compare=False)
+
+
+@functools.cache
+def _loaded(content: _Content, cache_dir: str | None, compiler: str | None) -> ca.Function:
+    """The external of ``content``'s function, built (or found) in ``cache_dir``.
+
+    Cached for the process by the function's content, not by an object's id. It must be process-wide: a library
+    that ``ca.external`` has loaded stays mapped until the process exits (CasADi keeps the handle, and unloading
+    code a live Function may call is unsafe), so it is checked and loaded once and shared by every caller; loading
+    it again would map the same file twice, and a file changed on disk must never be loaded into a process that
+    already maps it (module doc: a truncated library, once loaded, is a SIGBUS).
+    """
+    function, key = content.function, content.digest[:16]
     name = function.name()
-    if (name, key) in _LOADED:
-        return _LOADED[(name, key)]
-    cache = Path(os.path.abspath(cache_dir if cache_dir is not None else default_cache_dir()))
+    cache = Path(cache_dir if cache_dir is not None else default_cache_dir())
     problem = make_private_dir(cache)
     if problem is not None:
-        if str(cache) not in _WARNED:
-            _WARNED.add(str(cache))
-            print(f"enuvo-gen: warning: simulator cache {cache} {problem}; compiling into a private temporary "
-                  "folder for this run", file=sys.stderr)
+        _warn_not_private(str(cache), problem)
         cache = _scratch_dir()
     else:
         _remove_dead_builds(cache)
     lib = cache / f"{name}_{key}.so"
     if library_problem(lib) is not None:
         _build(function, lib, compiler)
-    ext = ca.external(name, str(lib))
-    _LOADED[(name, key)] = ext
-    return ext
+    return ca.external(name, str(lib))
+
+
+@functools.cache
+def _warn_not_private(cache: str, problem: str) -> None:
+    """One warning line per folder and process (cached: said once)."""
+    print(f"enuvo-gen: warning: simulator cache {cache} {problem}; compiling into a private temporary "
+          "folder for this run", file=sys.stderr)
