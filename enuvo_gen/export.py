@@ -581,8 +581,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     model = load_model()
     p = params.plant_vector()
     d = design_lqg(model, p, hw)
-    sources = _sources(replace(config, gains="file"), None, cache) if config.params_path is None else \
-        _sources(config, params, cache)
+    # the shipped model's C without --params; banners name this export's own command (issue 18, item 12)
+    sources = _sources(config, None if config.params_path is None else params, cache)
     ctx = export_context(config)
     design_text = lqg_toml(params, d, ctx.controller.regenerate)
     ctx = replace(ctx, lqg=_lqg_part(d, hw, model, p, config, ctx.controller.regenerate))

@@ -3,6 +3,7 @@
 templates take no decision of their own (every ``if`` tests whether an optional part is present)."""
 import dataclasses
 import json
+import re
 import typing
 from types import MappingProxyType
 
@@ -133,6 +134,21 @@ def test_each_mode_has_its_parts_and_lists_every_file_it_wrote(exported, mode):
     assert [f.name for f in ctx.build.files] == written
     assert all(f.description for f in ctx.build.files)
     assert len(ctx.build.library.sources) == len(ctx.build.library.objects) == (3 if lqg else 1)
+
+
+@pytest.mark.parametrize("mode", EXPORTS)
+def test_every_file_names_the_command_that_made_this_export(exported, mode):
+    """Issue 18, item 12: each banner's "Regenerate with" is this export's own export-c command (the lqg export's
+    generated C named --gains file, which export-c refuses for lqg)."""
+    folder, ctx = exported[mode]
+    marker = json.loads((folder / export.EXPORT_MARKER).read_text())
+    named = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.suffix != ".png":
+            for command in re.findall(r"regenerate with:\s*(enuvo-gen [^\n]*)", path.read_text(), re.IGNORECASE):
+                named.setdefault(command.strip(), []).append(path.name)
+    assert list(named) == [marker["regenerate"]] == [ctx.controller.regenerate], named
+    assert len(named[marker["regenerate"]]) >= 8
 
 
 def _chain(node):
