@@ -339,7 +339,17 @@ def export_context(config: ExportConfig) -> ExportContext:
     # the lqg law is designed at the rate too, but the README's sample-time section speaks of the paper
     # controller (enuvo_controller.c), whose gains are the file's unless enuvo-gen design made them
     designed = config.gains == "design" and config.mode != "lqg"
+    if config.mode == "lqg":    # the law of enuvo_lqg.c: no enum of the paper controller; its RAM: see _lqg_part
+        from .export_lqg import LQG_FILES, lqg_names
+        step, measured, mode_entry, ram = (lqg_names()["step"], str(Path(LQG_FILES[0]).with_suffix(".o")),
+                                           f"`{lqg_names()['step']}`, beyond the paper", "")
+    else:
+        sizes = _CONVENTIONS.sizes
+        step, measured, mode_entry = _C_NAMES["step"], _C_NAMES["controller_o"], f"`{controller.mode_enum}`"
+        ram = (f"`sizeof({_C_NAMES['state_t']})` and `sizeof({_C_NAMES['config_t']})` hold the whole RAM need\n"
+               f"({sizes['controller_state']} + 1 and {sizes['gains']} + 1 reals).")
     readme = ReadmePart(
+        mode_entry=mode_entry, measured_object=measured, measured_step=step, ram=ram,
         saturation=f"output clamped to ±{controller.u_max_text} A" if controller.saturate else "no output saturation",
         period="the gains were designed for this period" if designed else
         "the gains were designed for continuous time",
@@ -585,7 +595,9 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     sources = _sources(config, None if config.params_path is None else params, cache)
     ctx = export_context(config)
     design_text = lqg_toml(params, d, ctx.controller.regenerate)
-    ctx = replace(ctx, lqg=_lqg_part(d, hw, model, p, config, ctx.controller.regenerate))
+    lqg = _lqg_part(d, hw, model, p, config, ctx.controller.regenerate)
+    ram = f"`sizeof({lqg.l['state_t']})` holds the whole RAM need of the law ({lqg.l['n_state']} + 1 reals and a magic word)."
+    ctx = replace(ctx, lqg=lqg, readme=replace(ctx.readme, ram=ram))
     for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
         sources[name] = render_export(template, ctx).encode("utf-8")
     from .integration import add_verdict
@@ -664,7 +676,8 @@ def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequenc
         library_sources=(LQG_FILES[0],), headers=(LQG_FILES[1],))
     return LqgPart(l=frozen_table(lqg_context(d, config.precision)),
                    h=frozen_table(hardware_context(model, p, hw, config.precision, DURATION_S)),
-                   hw=hw, sensor_set=hw.sensor_set, gyro_text=gyro, candidates=str(d.candidates),
+                   hw=hw, sensor_set=hw.sensor_set, gyro_text=gyro,
+                   bias_text=" and the gyro's bias" if hw.gyro else "", candidates=str(d.candidates),
                    K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K)),
                    rho=f"{d.loop_spectral_radius:.6f}", roa=f"{d.roa_deg:.1f}",
                    bound="not available" if d.bound_deg is None else f"{d.bound_deg:.1f}",

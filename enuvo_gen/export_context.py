@@ -144,11 +144,15 @@ class ControllerPart:
 class ReadmePart:
     """The README's sentences that depend on the export's settings (decided in export.py)."""
 
+    mode_entry: str
     saturation: str
     period: str
     qemu_flags: str | None
     warning_flags: str
     m4_note: str
+    measured_object: str
+    measured_step: str
+    ram: str
 
 
 @dataclass(frozen=True)
@@ -255,6 +259,7 @@ class LqgPart:
     hw: "Hardware"
     sensor_set: str
     gyro_text: str
+    bias_text: str
     candidates: str
     K: str
     gain_rows: tuple[tuple[str, str, str, str], ...]

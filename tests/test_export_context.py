@@ -151,6 +151,21 @@ def test_every_file_names_the_command_that_made_this_export(exported, mode):
     assert len(named[marker["regenerate"]]) >= 8
 
 
+@pytest.mark.parametrize("mode", EXPORTS)
+def test_every_c_name_the_readme_gives_exists_in_the_folder(exported, mode):
+    """The README names only what the folder holds (the lqg README named ENUVO_MODE_LQG and the paper controller's
+    API, neither of which is the lqg law's)."""
+    folder, ctx = exported[mode]
+    readme = (folder / "README.md").read_text()
+    text = "".join(p.read_text() for p in folder.rglob("*") if p.is_file() and p.name != "README.md"
+                   and p.suffix != ".png")
+    names = [p.name for p in folder.rglob("*")]
+    named = set(re.findall(r"\b(?:enuvo|ENUVO)_\w+", readme))
+    assert named and not sorted(n for n in named if n not in text and not any(f.startswith(n) for f in names))
+    if mode == "lqg":
+        assert f"## API (see `{ctx.lqg.l['header']}`)" in readme and f"stack of `{ctx.lqg.l['step']}`" in readme
+
+
 def _chain(node):
     """``ctx.a.b`` as ("a", "b"), or None when ``node`` is not an attribute chain rooted at ``ctx``."""
     names = []
