@@ -229,7 +229,8 @@ def test_parameter_change_changes_constants_and_baked_functions_follow_derivatio
     old_c, new_c = _rendered()["c/enuvo_model.c"].decode(), files["c/enuvo_model.c"].decode()
     assert "    0.5392, /* m [kg] */" in old_c and "    0.8, /* m [kg] */" in new_c
     assert "    0.15, /* l [m] */" in new_c and "0.1073" not in new_c
-    assert json.loads(files["controller_config.json"])["g0"] != json.loads(_rendered()["controller_config.json"])["g0"]
+    g0 = [json.loads(f["controller_config.json"])["initial_state"]["ghat"]["value"] for f in (files, _rendered())]
+    assert g0[0] != g0[1]
     lib = ctypes.CDLL(str(compile_c({k[2:]: v for k, v in files.items() if k.startswith("c/")}, "double",
                                     name="heavy")))
     specs = {s.name: s for s in build_specs(build_model())}

@@ -222,7 +222,7 @@ def test_controller_context_from_model_and_config():
     assert "enuvo_is_finite(y[2])" in modes["bs_sf"].finite_check
     assert ctx.init_params.endswith("float theta0, float phi0")
     values = {v.index_name: v.expr for v in ctx.initial_values}
-    assert values["ENUVO_STATE_xhat_theta"] == "theta0" and values["ENUVO_STATE_ghat"] == c_literal(cfg["g0"], FLOAT)
+    assert values["ENUVO_STATE_xhat_theta"] == "theta0" and values["ENUVO_STATE_ghat"] == c_literal(cfg["initial_state"]["ghat"]["value"], FLOAT)
     assert [c.value for c in ctx.status_codes] == [v for _, v, _ in STATUS_CODES]
     assert set(as_mapping(ctx)) == set(ctx.__dataclass_fields__)
     assert values["ENUVO_STATE_x_1"] == c_literal(0.0, FLOAT)

@@ -96,7 +96,7 @@ def test_initial_state_rule(runtime_model):
     spec = paper_controller(runtime_model, "bs_est")
     s0 = spec.initial_state(runtime_model, [0.2, 0.0, 0.5, 0.0])
     names = runtime_model.controller_state_names
-    assert s0[names.index("ghat")] == pytest.approx(runtime_model.config["g0"])
+    assert s0[names.index("ghat")] == pytest.approx(runtime_model.config["initial_state"]["ghat"]["value"])
     assert s0[names.index("xhat_theta")] == 0.2 and s0[names.index("xhat_phi")] == 0.5
     assert s0[names.index("Gammahat")] == 0.0
 

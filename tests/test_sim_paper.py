@@ -77,7 +77,7 @@ def test_fig3_continuous_recovers_from_both_angles_with_ghat_far_from_g(continuo
     p = dict(zip(runtime_model.config["plant_parameter_names"], runtime_model.plant_parameters))
     holding_current = p["m"] * p["g"] * p["l"] / p["a"]
     for run in (small, large):
-        assert run.s[-1, 2] < -100 * abs(runtime_model.config["g0"])
+        assert run.s[-1, 2] < -100 * abs(runtime_model.g0(runtime_model.plant_parameters))
         assert metrics(run)["max_abs_u_A"] > 1e4 * holding_current
     assert metrics(small)["settling_time_s"] < metrics(large)["settling_time_s"]
 

@@ -16,7 +16,8 @@ Decisions applied here, once (README, "Decisions"):
 * the parameter table (``derive/parameters.py``): every key of a parameter file with its unit, range and
   meaning (``parameter_table``), read by the runtime's parameter loader, template and TOML writer.
 * initial state (``derive/controller.py:INITIAL_STATE``): each typed rule as ``{"kind": ...}``;
-  the ``g0`` rule carries the number g(0) of the file's nominal model.
+  the ``g0`` rule carries the number g(0) of the file's nominal model (the only place the file holds it;
+  the runtime computes g(0) of any plant vector with ``EmittedModel.g0``).
 """
 from __future__ import annotations
 
@@ -57,7 +58,6 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
         "plant_parameter_names": [s.name for s in model.parameters],
         "plant_parameters": list(params.plant_vector()),
         "plant_state_names": [s.name for s in model.state],
-        "g0": g0,
         "gain_names": gain_names,
         "gain_groups": {group: [s.name for s in syms] for group, syms in model.gain_groups.items()},
         "gains_signed_by_g0": signed_by_g0,

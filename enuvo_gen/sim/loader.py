@@ -58,7 +58,7 @@ class EmittedModel:
     built from one loaded model is memoised with ``functools.cache`` on the model itself.
 
     ``config`` is ``controller_config.json`` as written by ``enuvo-gen generate``: plant parameter
-    names/values, ``g0``, ``gain_names``, ``controller_state_names``, ``initial_state``,
+    names/values, ``gain_names``, ``controller_state_names``, ``initial_state``,
     ``modes[mode] = {gain_set, gains}`` (gamma_3 already signed by g(0)) and ``update_rule``.
     """
 
@@ -172,7 +172,7 @@ def _load_function(path: Path) -> ca.Function:
 
 
 def _check_config(path: Path, config: dict[str, Any]) -> None:
-    required = ("plant_parameters", "g0", "gain_names", "controller_state_names", "initial_state",
+    required = ("plant_parameters", "gain_names", "controller_state_names", "initial_state",
                 "modes", "update_rule", "mode_enum", "plant_parameter_names", "plant_state_names",
                 "lq_state_names", "measurement_names", "gain_groups", "gains_signed_by_g0", "sizes",
                 "parameter_table")
