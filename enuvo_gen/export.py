@@ -343,13 +343,17 @@ def export_context(config: ExportConfig) -> ExportContext:
         from .export_lqg import LQG_FILES, lqg_names
         step, measured, mode_entry, ram = (lqg_names()["step"], str(Path(LQG_FILES[0]).with_suffix(".o")),
                                            f"`{lqg_names()['step']}`, beyond the paper", "")
+        timing_note = ("The figures were taken with the default `[hardware]` at 1 kHz (gyro, one sample of delay); "
+                       "another delay\nor sensor set changes the law's size, other values only its constants.")
     else:
         sizes = _CONVENTIONS.sizes
         step, measured, mode_entry = _C_NAMES["step"], _C_NAMES["controller_o"], f"`{controller.mode_enum}`"
         ram = (f"`sizeof({_C_NAMES['state_t']})` and `sizeof({_C_NAMES['config_t']})` hold the whole RAM need\n"
                f"({sizes['controller_state']} + 1 and {sizes['gains']} + 1 reals).")
+        timing_note = ("The figures were taken with the paper's parameters at 1 kHz; other parameter values change\n"
+                       "constants, not the code's structure.")
     readme = ReadmePart(
-        mode_entry=mode_entry, measured_object=measured, measured_step=step, ram=ram,
+        mode_entry=mode_entry, measured_object=measured, measured_step=step, ram=ram, timing_note=timing_note,
         saturation=f"output clamped to ±{controller.u_max_text} A" if controller.saturate else "no output saturation",
         period="the gains were designed for this period" if designed else
         "the gains were designed for continuous time",

@@ -153,6 +153,7 @@ class ReadmePart:
     measured_object: str
     measured_step: str
     ram: str
+    timing_note: str
 
 
 @dataclass(frozen=True)
