@@ -19,8 +19,9 @@ from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
 from .export_context import (BuildAddition, BuildPart, ControllerPart, CSources, DesignText, EvidenceTable, ExportContext,
-                             ExportFile, GatePart, HardwareTable, LqgPart, PaperGainsPart,
-                             ReadmePart, frozen_table, gate_table_rows, render_export, size_rows)
+                             ExportFile, GatePart, HardwareTable, HardwareText, LqgPart, PaperGainsPart,
+                             ReadmePart, build_with, frozen_table, gate_table_rows, part_additions, render_export,
+                             size_rows)
 from .quoting import shell_word
 
 if TYPE_CHECKING:
@@ -503,7 +504,7 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
             "the designed gains (enuvo-gen design; a parameter file: `--params design.toml --gains file` exports them "
             "again)")),)))
     ctx = replace(ctx, gate=gate_part, gains=_paper_gains(ctx, design_info, gain_rows, evidence, config),
-                  build=ctx.build.plus(*additions))
+                  build=build_with(ctx.build, *additions))
 
     def fill(writer: "FolderWriter") -> None:
         for name in sorted(sources):
@@ -644,7 +645,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     integration, integration_files = add_integration(ctx, config.rate, config.precision)
     sources.update(integration_files)
     ctx = replace(ctx, integration=integration)
-    ctx = replace(ctx, build=ctx.build.plus(*ctx.additions()))
+    ctx = replace(ctx, build=build_with(ctx.build, *part_additions(ctx)))
 
     def fill(writer: "FolderWriter") -> None:
         for name in sorted(sources):
@@ -672,6 +673,10 @@ def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequenc
     from .export_lqg import LQG_FILES, hardware_context, lqg_context
 
     gyro = (f", gyro noise {hw.gyro_noise} deg/s (bias up to {hw.gyro_bias} deg/s, estimated)" if hw.gyro else "")
+    hardware = HardwareText(sensor_set=hw.sensor_set, encoder_counts=str(hw.encoder_counts),
+                            tilt_noise=str(hw.tilt_noise), tilt_bias=str(hw.tilt_bias), gyro=gyro,
+                            bias_estimate=" and the gyro's bias" if hw.gyro else "", delay=str(hw.delay),
+                            current_limit=str(hw.current_limit))
     adds = BuildAddition(
         files=(ExportFile(LQG_FILES[0], "the hardware-aware controller lqg (the file a firmware needs)"),
                ExportFile(LQG_FILES[1], "its API (includes the controller header for the status codes)"),
@@ -680,8 +685,7 @@ def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequenc
         library_sources=(LQG_FILES[0],), headers=(LQG_FILES[1],))
     return LqgPart(l=frozen_table(lqg_context(d, config.precision)),
                    h=frozen_table(hardware_context(model, p, hw, config.precision, DURATION_S)),
-                   hw=hw, sensor_set=hw.sensor_set, gyro_text=gyro,
-                   bias_text=" and the gyro's bias" if hw.gyro else "", candidates=str(d.candidates),
+                   hardware=hardware, candidates=str(d.candidates),
                    K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K)),
                    rho=f"{d.loop_spectral_radius:.6f}", roa=f"{d.roa_deg:.1f}",
                    bound="not available" if d.bound_deg is None else f"{d.bound_deg:.1f}",

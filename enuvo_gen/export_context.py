@@ -19,13 +19,12 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 if TYPE_CHECKING:
-    from .design.hardware import Hardware
     from .export_lqg import GateRow
 
 __all__ = ["ExportFile", "BuildAddition", "CSources", "BuildPart", "ControllerPart", "ReadmePart", "GateTableRow",
            "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable",
-           "PaperGainsPart", "LqgPart", "DriveFigures", "TablePart",
-           "ExportContext", "frozen_table", "gate_table_rows", "size_rows", "template_namespace", "render_export"]
+           "PaperGainsPart", "HardwareText", "LqgPart", "DriveFigures", "TablePart",
+           "ExportContext", "build_with", "part_additions", "frozen_table", "gate_table_rows", "size_rows", "template_namespace", "render_export"]
 
 
 def frozen_table(table: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -78,19 +77,22 @@ class BuildPart:
     extra_headers: tuple[str, ...]
     files: tuple[ExportFile, ...]
 
-    def plus(self, *additions: BuildAddition) -> "BuildPart":
-        """This build with ``additions`` (in order: library sources keep the order of the parts)."""
-        sources = tuple(s for a in additions for s in a.library_sources)
-        files = {f.name: f for f in self.files}
-        for a in additions:
-            for f in a.files:
-                if f.name in files:
-                    raise ValueError(f"export file {f.name} is added twice")
-                files[f.name] = f
-        library = CSources(self.library.sources + sources,
-                           self.library.objects + tuple(str(Path(s).with_suffix(".o")) for s in sources))
-        return BuildPart(library, self.example, self.extra_headers + tuple(h for a in additions for h in a.headers),
-                         tuple(files[name] for name in sorted(files)))
+
+
+def build_with(build: BuildPart, *additions: BuildAddition) -> BuildPart:
+    """``build`` with ``additions`` (in order: library sources keep the order of the parts); a file added twice
+    is a ValueError. (A function, not a method: the records the templates see carry data only.)"""
+    sources = tuple(s for a in additions for s in a.library_sources)
+    files = {f.name: f for f in build.files}
+    for a in additions:
+        for f in a.files:
+            if f.name in files:
+                raise ValueError(f"export file {f.name} is added twice")
+            files[f.name] = f
+    library = CSources(build.library.sources + sources,
+                       build.library.objects + tuple(str(Path(s).with_suffix(".o")) for s in sources))
+    return BuildPart(library, build.example, build.extra_headers + tuple(h for a in additions for h in a.headers),
+                     tuple(files[name] for name in sorted(files)))
 
 
 @dataclass(frozen=True)
@@ -251,16 +253,28 @@ class PaperGainsPart:
 
 
 @dataclass(frozen=True)
+class HardwareText:
+    """The declared ``[hardware]`` the lqg law was designed for, as its README prints it; ``gyro``: the gyro's
+    clause of the sensor sentence, ``bias_estimate``: what the filter estimates beyond the rates ("" without one)."""
+
+    sensor_set: str
+    encoder_counts: str
+    tilt_noise: str
+    tilt_bias: str
+    gyro: str
+    bias_estimate: str
+    delay: str
+    current_limit: str
+
+
+@dataclass(frozen=True)
 class LqgPart:
     """The hardware-aware lqg export: the ``l`` (law) and ``h`` (hardware) tables of the C templates and the
     README's design figures as printed."""
 
     l: Mapping[str, Any]
     h: Mapping[str, Any]
-    hw: "Hardware"
-    sensor_set: str
-    gyro_text: str
-    bias_text: str
+    hardware: HardwareText
     candidates: str
     K: str
     gain_rows: tuple[tuple[str, str, str, str], ...]
@@ -308,10 +322,10 @@ class ExportContext:
     #: the extra tables a single template needs (the hardware harness's ``h`` and ``g``); not part of an export
     extra: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
-    def additions(self) -> tuple[BuildAddition, ...]:
-        """The build additions of the optional parts present, in the order of the fields."""
-        return tuple(part.adds for part in (self.lqg, self.supervisor, self.verdict, self.integration)
-                     if part is not None)
+
+def part_additions(ctx: ExportContext) -> tuple[BuildAddition, ...]:
+    """The build additions of the optional parts of ``ctx`` present (lqg, supervisor, verdict, integration)."""
+    return tuple(part.adds for part in (ctx.lqg, ctx.supervisor, ctx.verdict, ctx.integration) if part is not None)
 
 
 def template_namespace(ctx: ExportContext) -> dict[str, Any]:

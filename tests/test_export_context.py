@@ -13,9 +13,8 @@ import pytest
 
 from enuvo_gen import export, export_context
 from enuvo_gen.codegen.jinja_env import environment
-from enuvo_gen.design.hardware import Hardware
-from enuvo_gen.export_context import (BuildAddition, BuildPart, CSources, ExportContext, ExportFile, frozen_table,
-                                      render_export)
+from enuvo_gen.export_context import (BuildAddition, BuildPart, CSources, ExportContext, ExportFile, build_with,
+                                      frozen_table, render_export)
 from enuvo_gen.export_lqg import GateRow
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
@@ -31,7 +30,7 @@ CTX_TEMPLATES = {"export/README.md.jinja": "README.md", "export/Makefile.jinja":
                  "export/CMakeLists.txt.jinja": "CMakeLists.txt"}
 #: Every record a context can hold, by name (the JSON's type tags).
 RECORDS = {cls.__name__: cls for cls in vars(export_context).values()
-           if isinstance(cls, type) and dataclasses.is_dataclass(cls)} | {"Hardware": Hardware}
+           if isinstance(cls, type) and dataclasses.is_dataclass(cls)}
 LEAVES = (str, int, float, bool, type(None))
 
 
@@ -100,6 +99,9 @@ def test_the_context_is_frozen_plain_data(exported, mode):
     for path, value in walk(ctx):
         if dataclasses.is_dataclass(value):
             assert type(value).__dataclass_params__.frozen, path
+            computed = [n for n, v in vars(type(value)).items() if not n.startswith("__")
+                        and (callable(v) or isinstance(v, property))]
+            assert not computed, f"{path}: a template could call {computed}"     # data only, no methods
             with pytest.raises(dataclasses.FrozenInstanceError):
                 setattr(value, dataclasses.fields(value)[0].name, None)
         elif isinstance(value, typing.Mapping):
@@ -181,8 +183,7 @@ def _optional(chain):
     cls, hint = ExportContext, None
     for name in chain:
         if cls not in hints_of:
-            hints_of[cls] = typing.get_type_hints(cls, vars(export_context), {"Hardware": Hardware,
-                                                                               "GateRow": GateRow})
+            hints_of[cls] = typing.get_type_hints(cls, vars(export_context), {"GateRow": GateRow})
         hint = hints_of[cls][name]
         records = [a for a in (typing.get_args(hint) or (hint,)) if dataclasses.is_dataclass(a)]
         cls = records[0] if records else None
@@ -218,11 +219,11 @@ def test_the_templates_test_only_the_presence_of_optional_parts(template):
 
 def test_a_build_refuses_a_file_added_twice():
     base = BuildPart(CSources(("a.c",), ("a.o",)), CSources(("main.c",), ("main.o",)), (), (ExportFile("a.c", "a"),))
-    more = base.plus(BuildAddition(files=(ExportFile("b.c", "b"),), library_sources=("b.c",), headers=("b.h",)))
+    more = build_with(base, BuildAddition(files=(ExportFile("b.c", "b"),), library_sources=("b.c",), headers=("b.h",)))
     assert more.library == CSources(("a.c", "b.c"), ("a.o", "b.o")) and more.extra_headers == ("b.h",)
     assert [f.name for f in more.files] == ["a.c", "b.c"] and base.library.sources == ("a.c",)
     with pytest.raises(ValueError, match="b.c is added twice"):
-        more.plus(BuildAddition(files=(ExportFile("b.c", "again"),)))
+        build_with(more, BuildAddition(files=(ExportFile("b.c", "again"),)))
 
 
 def test_jinja_reads_the_records_fields_in_the_sandbox():
