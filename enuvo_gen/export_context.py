@@ -6,14 +6,15 @@ supervisor.add_supervisor, integration.add_verdict / add_integration, export_gat
 context: it returns its part, and its additions to the folder and the build (:class:`BuildAddition`), and
 export.py puts them together with :func:`dataclasses.replace` (the records are frozen).
 
-The C templates of the lqg, supervisor and paper examples (``main*.c``, ``lqg*``, ``supervisor*``, the
-integration and harness templates) print the same values under their short table names (``c``, ``l``, ``h``,
-``s``, ``v``, ``ig`` and the controller part's fields); :func:`template_namespace` gives both.
+The README, Makefile, CMakeLists.txt, verdict header, integration and harness templates read everything through
+``ctx``. The C templates of the paper and lqg examples and the supervisor (``main*.c``, ``lqg*``,
+``supervisor*``, kept by other modules) still print the same values under their short table names (``c``,
+``l``, ``h``, ``s``, ``v``, ``ig`` and the controller part's fields); :func:`template_namespace` gives both.
 """
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
 
 __all__ = ["ExportFile", "BuildAddition", "CSources", "BuildPart", "ControllerPart", "ReadmePart", "GateTableRow",
            "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable",
-           "PaperGainsPart", "HardwareText", "LqgPart", "DriveFigures", "TablePart",
+           "PaperGainsPart", "HardwareText", "LqgPart", "DriveFigures", "TablePart", "HarnessPart",
            "ExportContext", "build_with", "part_additions", "frozen_table", "gate_table_rows", "size_rows", "template_namespace", "render_export"]
 
 
@@ -307,6 +308,15 @@ class TablePart:
 
 
 @dataclass(frozen=True)
+class HarnessPart:
+    """export_gate's harness of a paper-structure export (never written into the folder): the declared hardware
+    ``h`` (as for the lqg example) and ``g`` (the driver's clamp as a C literal, the delay)."""
+
+    h: Mapping[str, Any]
+    g: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
 class ExportContext:
     """Everything an export's templates print, one frozen part per concern (optional parts: None when absent)."""
 
@@ -319,8 +329,7 @@ class ExportContext:
     supervisor: TablePart | None = None
     verdict: TablePart | None = None
     integration: TablePart | None = None
-    #: the extra tables a single template needs (the hardware harness's ``h`` and ``g``); not part of an export
-    extra: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    harness: HarnessPart | None = None
 
 
 def part_additions(ctx: ExportContext) -> tuple[BuildAddition, ...]:
@@ -341,7 +350,6 @@ def template_namespace(ctx: ExportContext) -> dict[str, Any]:
         names["v"] = ctx.verdict.table
     if ctx.integration is not None:
         names.update(ig=ctx.integration.table, integration=True)
-    names.update(ctx.extra)
     return names
 
 

@@ -78,10 +78,10 @@ def is_ideal(hw: "Hardware") -> bool:
 
 
 def harness_context(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) -> dict[str, Any]:
-    """The names the harness template sees: the export's (``export_context.template_namespace``) plus ``h`` (the
-    declared hardware, as for the lqg example) and ``g`` (the driver's clamp as a C literal of the export's
-    precision, the delay)."""
-    from .export_context import frozen_table, template_namespace
+    """The names the harness template sees: ``ctx`` with its harness part (``export_context.HarnessPart``: the
+    declared hardware as for the lqg example, the driver's clamp as a C literal of the export's precision, the
+    delay), as ``export_context.template_namespace`` gives them."""
+    from .export_context import HarnessPart, frozen_table, template_namespace
     from .export_lqg import hardware_context
     from .sim.loader import load_model
 
@@ -89,7 +89,7 @@ def harness_context(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) ->
     h = hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration)
     g = {"u_limit": c_literal_text(hw.current_limit, precision), "current_limit": repr(hw.current_limit),
          "delay": hw.delay, "delayed": hw.delay > 0}
-    return template_namespace(dataclasses.replace(ctx, extra=frozen_table({"h": frozen_table(h), "g": frozen_table(g)})))
+    return template_namespace(dataclasses.replace(ctx, harness=HarnessPart(frozen_table(h), frozen_table(g))))
 
 
 def render_harness(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) -> str:
