@@ -391,6 +391,7 @@ INJECTED_NAME = "x*\nall:\n\ttouch pwned\n# \\"
 def test_file_name_injection(tmp_path):
     from enuvo_gen.design.lqr import design, design_toml
     from enuvo_gen.export import ExportConfig, export_context
+    from enuvo_gen.export_context import template_namespace
     from enuvo_gen.codegen.jinja_env import render_template
 
     folder = tmp_path / "x*"
@@ -403,9 +404,11 @@ def test_file_name_injection(tmp_path):
     design_file = tmp_path / "d.toml"
     design_file.write_text(text)
     assert main(["params", "--params", str(design_file)]) == 0
-    context = export_context(ExportConfig(params_path=str(params)))
+    from dataclasses import replace
     from enuvo_gen.integration import add_verdict
-    add_verdict(context, {})                         # as export_c does: main.c includes the verdict header
+    ctx = export_context(ExportConfig(params_path=str(params)))
+    verdict, _ = add_verdict(ctx)                    # as export_c does: main.c includes the verdict header
+    context = template_namespace(replace(ctx, verdict=verdict))
     for template in ("export/Makefile.jinja", "export/CMakeLists.txt.jinja", "export/main.c.jinja"):
         rendered = render_template(template, context)
         assert "touch pwned" not in rendered and "\n\ttouch" not in rendered, template
