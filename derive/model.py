@@ -18,6 +18,7 @@ from .controller import (CONTROLLER_STATE, GAIN_GROUPS, GAINS, GAINS_SIGNED_BY_G
                          MEASUREMENT, MODE_ENUM, MODE_TABLE, MODES, ControllerLaw, InitialRule, Mode)
 from .lagrangian import Energies, MotionEquations
 from .linearization import Linearization, PlantODE
+from .motor import VoltageDrive
 from .parameters import parameter_table
 from .reduced import ReducedForm, WheelGain
 from .symbols import PLANT_PARAMETERS, STATE, to_plain, u
@@ -87,6 +88,8 @@ class Model:
     mode_enum: tuple[str, ...]
     controller_u: Mapping[str, sp.Expr]                # mode -> u
     controller_rate: Mapping[str, sp.ImmutableMatrix]  # mode -> s' (10x1)
+    # Beyond the paper: the motor's electrical equation of a voltage-mode driver (derive/motor.py).
+    voltage_drive: VoltageDrive
 
     @staticmethod
     def parameter_table() -> dict:
@@ -169,4 +172,5 @@ def build_model() -> Model:
         mode_table=MODE_TABLE, modes=MODES, mode_enum=MODE_ENUM,
         controller_u={mode: law.u for mode, law in laws.items()},
         controller_rate={mode: sp.ImmutableMatrix(law.state_rate) for mode, law in laws.items()},
+        voltage_drive=VoltageDrive(),
     )

@@ -248,8 +248,9 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
 
 
 def _read_hardware(path: Any, data: dict[str, Any]) -> Any:
-    """[hardware] (design/hardware.py: units, ranges, defaults): every key when the table is given; a file
-    without the table gets the stated defaults for the paper's robot."""
+    """[hardware] (design/hardware.py: units, ranges, defaults): every key when the table is given (the optional
+    ones, the driver's, may be left out: they keep their defaults); a file without the table gets the stated
+    defaults for the paper's robot."""
     from .design.hardware import HARDWARE_KEYS, Hardware, hardware_problem
 
     if "hardware" not in data:
@@ -263,11 +264,13 @@ def _read_hardware(path: Any, data: dict[str, Any]) -> Any:
     for spec in HARDWARE_KEYS:
         name = f"hardware.{spec.key}"
         if spec.key not in table:
+            if spec.optional:
+                continue
             _fail(path, name, "missing key")
         raw = table[spec.key]
-        if spec.kind == "boolean":
+        if spec.kind in ("boolean", "choice"):
             raw = _entry_value(path, name, raw, spec.unit) if isinstance(raw, dict) else raw
-            if not isinstance(raw, bool):
+            if spec.kind == "boolean" and not isinstance(raw, bool):
                 _fail(path, name, f"must be true or false, not {_describe(raw)}")
             value: Any = raw
         else:

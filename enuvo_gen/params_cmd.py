@@ -15,9 +15,11 @@ _SECTION_NOTES = {
                                    "(Section 6, fig4-fig6)."],
     "lq": ["LQ baseline (Section 6.3): u = K z with z = (theta, phi, theta', phi').",
            "The paper prints neither order nor sign; this is the one under which its K stabilises."],
-    "hardware": ["The robot's hardware (beyond the paper): control rate, driver limit, sensors, delay. The defaults",
+    "hardware": ["The robot's hardware (beyond the paper): control rate, driver, its limit, sensors, delay. The defaults",
                  "are stated assumptions for the paper's robot. phi is the wheel angle relative to the body: a",
-                 "motor-side encoder of N_m counts per motor turn gives encoder_counts = N_m * i (the gear ratio)."],
+                 "motor-side encoder of N_m counts per motor turn gives encoder_counts = N_m * i (the gear ratio).",
+                 "driver = \"voltage\": a PWM H-bridge on the supply (the package outputs the duty); resistance, k_e",
+                 "and supply_voltage describe its motor and supply and are read in voltage mode only."],
 }
 
 
@@ -51,6 +53,12 @@ def parameter_template() -> str:
         "The comment above an entry gives its unit, its allowed range and what it is.",
         "Check the file with: enuvo-gen params --params FILE",
     ]
+    from .design.hardware import HARDWARE_KEYS
+
+    # The driver's keys are optional and the shipped file leaves them out (its bytes, and so every generated
+    # banner and the default export, stay as they were): their source is the table's stated assumption.
+    for spec in HARDWARE_KEYS:
+        sources.setdefault(f"hardware.{spec.key}", spec.assumption)
     return parameter_file_text(load_parameters(path), header, lambda key: sources.get(key, ""),
                                notes=_SECTION_NOTES)
 

@@ -44,13 +44,16 @@ def _entries(rows: Sequence[tuple[str, Any, str, str, str]]) -> list[str]:
 def parameter_file_text(params: Parameters, header: Sequence[str], source: Callable[[str], str],
                         values: Mapping[str, tuple[Any, str]] | None = None,
                         notes: Mapping[str, Sequence[str]] | None = None,
-                        tables: Mapping[str, Mapping[str, Any]] | None = None) -> str:
+                        tables: Mapping[str, Mapping[str, Any]] | None = None,
+                        every_hardware_key: bool = True) -> str:
     """A parameter file holding ``params`` (every table: plant, controller.<set>, lq, hardware).
 
     ``header``: the comment lines on top (without ``#``); ``source(dotted key)``: each entry's ``source``
     text; ``values``: {dotted key: (value, source)} written instead of the file's (``design``'s gains);
     ``notes``: comment lines above a table, by table name; ``tables``: further tables written after the
     entries as plain ``key = value`` (one level of sub-tables), e.g. ``design``'s ``[design]``.
+    ``every_hardware_key``: write every key of ``[hardware]`` (a template), or only those the hardware's design
+    reads (``Hardware.keys_in_effect``: a current-mode design records no driver keys).
     """
     values, notes, table = values or {}, notes or {}, params.table
     lines = [f"# {line}" if line else "#" for line in header] + [""]
@@ -73,7 +76,7 @@ def parameter_file_text(params: Parameters, header: Sequence[str], source: Calla
         section(name, [row(name, r.key, params.gains[gain_set][r.key], r.unit, f"{r.range_text}; {r.meaning}")
                        for r in table.controller])
     section("lq", [row("lq", table.lq.key, list(params.K), table.lq.unit, f"{table.lq.range_text}; {table.lq.meaning}")])
-    section("hardware", _hardware_rows(params, row))
+    section("hardware", _hardware_rows(params, row, every_hardware_key))
     for name, entries in (tables or {}).items():
         lines.append(f"[{name}]")
         nested = {k: v for k, v in entries.items() if isinstance(v, Mapping)}
@@ -84,16 +87,25 @@ def parameter_file_text(params: Parameters, header: Sequence[str], source: Calla
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def _hardware_rows(params: Parameters, row: Callable[..., tuple[str, Any, str, str, str]]
+def _hardware_rows(params: Parameters, row: Callable[..., tuple[str, Any, str, str, str]], every: bool = True
                    ) -> list[tuple[str, Any, str, str, str]]:
-    """[hardware] (design/hardware.py: units, ranges, the stated assumptions) as entry rows."""
+    """[hardware] (design/hardware.py: units, ranges, the stated assumptions) as entry rows (``every``: all
+    keys; else the keys in effect)."""
     from .design.hardware import HARDWARE_KEYS
 
+    keys = None if every else set(params.hardware.keys_in_effect())
     out = []
     for spec in HARDWARE_KEYS:
+        if keys is not None and spec.key not in keys:
+            continue
         value = getattr(params.hardware, spec.key)
-        value = bool(value) if spec.kind == "boolean" else int(value) if spec.kind == "integer" else float(value)
-        rule = "true or false" if spec.kind == "boolean" else (
-            f"{'whole number ' if spec.kind == 'integer' else ''}in [{spec.low:g}, {spec.high:g}]")
+        if spec.kind == "choice":
+            rule = "one of " + ", ".join(f'"{c}"' for c in spec.choices)
+        else:
+            value = bool(value) if spec.kind == "boolean" else int(value) if spec.kind == "integer" else float(value)
+            rule = "true or false" if spec.kind == "boolean" else (
+                f"{'whole number ' if spec.kind == 'integer' else ''}in [{spec.low:g}, {spec.high:g}]")
+        if spec.voltage_only:
+            rule += ' (read with driver = "voltage" only)'
         out.append(row("hardware", spec.key, value, spec.unit, rule))
     return out

@@ -21,12 +21,15 @@ from .c_printer import SIGN_HELPER, BodyMemo, CPrintError, Precision, c_literal,
 from .specs import FunctionSpec
 
 __all__ = ["c_name", "banner", "CFunction", "IndexName", "SourceContext", "ModelContext", "ModeContext",
-           "StatusCode", "ControllerContext", "MODEL_FUNCTIONS", "model_context",
+           "StatusCode", "ControllerContext", "MODEL_FUNCTIONS", "model_context", "MOTOR_FUNCTIONS",
+           "MotorContext", "motor_context",
            "controller_context", "c_function", "STATUS_CODES", "as_mapping", "ParameterConstant",
            "InitialValue"]
 
 #: The specs that go into enuvo_model.c, in this order.
 MODEL_FUNCTIONS = ("plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization")
+#: The specs that go into enuvo_motor.c (the voltage-mode driver, beyond the paper), in this order.
+MOTOR_FUNCTIONS = ("motor_window", "motor_voltage", "motor_current")
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -220,6 +223,25 @@ def model_context(specs: Sequence[FunctionSpec], model: Model, params: Parameter
         parameters=_parameter_constants(names, params.plant_vector(), units, precision),
         functions=tuple(functions),
     )
+
+
+@dataclass(frozen=True)
+class MotorContext(SourceContext):
+    """Context of motor.h.jinja and motor.c.jinja: the :data:`MOTOR_FUNCTIONS` (no parameter vector p)."""
+
+    functions: tuple[CFunction, ...]
+
+
+def motor_context(specs: Sequence[FunctionSpec], model: Model, precision: Precision, cse: bool = True,
+                  bodies: BodyMemo | None = None) -> MotorContext:
+    """Context of the voltage-mode driver's files (derive/motor.py's conversions)."""
+    by_name = {s.name: s for s in specs}
+    missing = [n for n in MOTOR_FUNCTIONS if n not in by_name]
+    if missing:
+        raise CPrintError(f"specs missing for the C motor: {missing}")
+    printed = [c_function(by_name[n], precision, model.parameters, "", cse=cse, bodies=bodies) for n in MOTOR_FUNCTIONS]
+    return MotorContext(**_source_fields("motor", precision, any(sign for _, sign in printed)),
+                        functions=tuple(fn for fn, _ in printed))
 
 
 @dataclass(frozen=True)

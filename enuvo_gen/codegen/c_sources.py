@@ -13,7 +13,7 @@ from enuvo_gen.derive.model import Model
 
 from .. import __version__
 from ..params import Parameters
-from .c_context import as_mapping, banner, controller_context, model_context
+from .c_context import as_mapping, banner, controller_context, model_context, motor_context
 from .c_printer import PRECISIONS, BodyMemo
 from .jinja_env import render_template, template_inputs
 from .specs import FunctionSpec
@@ -27,7 +27,7 @@ class CFile:
 
     file_name: str
     template: str
-    context: str   # "model" or "controller"
+    context: str   # "model", "controller" or "motor"
 
 
 #: Which template renders which file (in every precision folder).
@@ -36,6 +36,8 @@ C_FILES = (
     CFile("enuvo_model.c", "model.c.jinja", "model"),
     CFile("enuvo_controller.h", "controller.h.jinja", "controller"),
     CFile("enuvo_controller.c", "controller.c.jinja", "controller"),
+    CFile("enuvo_motor.h", "motor.h.jinja", "motor"),
+    CFile("enuvo_motor.c", "motor.c.jinja", "motor"),
 )
 
 
@@ -56,6 +58,7 @@ def render_c_sources(specs: Sequence[FunctionSpec], model: Model, params: Parame
             "model": model_context(specs, model, params, precision, units, cse=cse, bodies=bodies),
             "controller": controller_context(specs, model, params, config_dict, precision, units, cse=cse,
                                              bodies=bodies),
+            "motor": motor_context(specs, model, precision, cse=cse, bodies=bodies),
         }
         for entry in C_FILES:
             rel = f"{precision.folder}/{entry.file_name}"

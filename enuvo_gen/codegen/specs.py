@@ -136,6 +136,22 @@ def build_specs(model: Model) -> tuple[FunctionSpec, ...]:
                      (Port("u_w", _matrix([model.u_wheel])),),
                      "Wheel term (c/a) phi' + q1 phi + q2 phi' + q3 int(phi)", "Section 4"),
     ]
+    drive = model.voltage_drive
+    d = Port("drive", drive.parameters, "voltage-mode driver i [1], R_m [ohm], k_e [V s/rad], V_s [V]")
+    phi_d = _scalar(model, "phi_d")
+    specs += [
+        FunctionSpec("motor_window", (phi_d, d),
+                     (Port("u_low", _matrix([drive.current_low]), "current at -V_s [A]"),
+                      Port("u_high", _matrix([drive.current_high]), "current at +V_s [A]")),
+                     "Voltage-mode driver (beyond the paper): the current window (-+V_s - k_e i phi')/R_m", "beyond the paper: derive/motor.py"),
+        FunctionSpec("motor_voltage", (Port("u", (model.input,), "motor current [A]"), phi_d, d),
+                     (Port("V", _matrix([drive.voltage]), "terminal voltage [V]"),
+                      Port("duty", _matrix([drive.duty]), "PWM duty V/V_s [1]")),
+                     "Voltage-mode driver (beyond the paper): V = R_m u + k_e i phi', duty = V/V_s", "beyond the paper: derive/motor.py"),
+        FunctionSpec("motor_current", (Port("V", (drive.voltage_symbol,), "terminal voltage [V]"), phi_d, d),
+                     (Port("u_motor", _matrix([drive.current]), "motor current [A]"),),
+                     "Voltage-mode driver (beyond the paper): the current u = (V - k_e i phi')/R_m", "beyond the paper: derive/motor.py"),
+    ]
     for mode in model.mode_enum:
         specs.append(FunctionSpec(
             f"controller_{mode}", (s, y, gains, p),

@@ -18,6 +18,11 @@ declared bounds and :math:`N` the encoder counts per revolution of :math:`\phi` 
 relative to the body: a motor-side encoder of :math:`N_m` counts per motor turn gives
 :math:`N = N_m\,i`, :math:`i` the gear ratio). The current the law computes from sample :math:`k`
 reaches the motor ``delay`` samples later, clamped to :math:`\pm` ``current_limit``.
+
+With ``driver = "voltage"`` (beyond the paper; docs/design.md, "Voltage-mode driver") the law outputs the
+duty :math:`d` of a PWM H-bridge on the supply :math:`V_s`, and the motor's current is
+:math:`u = (d V_s - k_e i\dot\phi)/R` (derive/motor.py): the keys ``resistance``, ``k_e`` and
+``supply_voltage`` describe that motor and supply.
 """
 import math
 from dataclasses import dataclass, fields, replace
@@ -25,16 +30,22 @@ from typing import Any
 
 from ..errors import UsageError
 
-__all__ = ["HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS"]
+__all__ = ["HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "DRIVERS"]
 
 #: The two sensor sets an observer is built for (docs/design.md): with and without a rate gyro.
 SENSOR_SETS = ("tilt+encoder", "tilt+gyro+encoder")
 
 
+#: The driver kinds of ``[hardware] driver`` (docs/design.md, "Voltage-mode driver").
+DRIVERS = ("current", "voltage")
+
+
 @dataclass(frozen=True)
 class HardwareKey:
-    """One key of ``[hardware]``: unit, kind (``number``, ``integer``, ``boolean``), allowed range, default
-    (the stated assumption for the paper's robot) and why that default."""
+    """One key of ``[hardware]``: unit, kind (``number``, ``integer``, ``boolean``, ``choice``), allowed range
+    (``choices`` for a choice), default (the stated assumption for the paper's robot) and why that default.
+    ``optional``: a file's table may leave the key out (it then has its default); ``voltage_only``: the key
+    applies to a voltage-mode driver only (a current-mode design neither reads nor records it)."""
 
     key: str
     unit: str
@@ -43,30 +54,54 @@ class HardwareKey:
     high: float
     default: Any
     assumption: str
+    choices: tuple = ()
+    optional: bool = False
+    voltage_only: bool = False
+
+
+def _key(key: str, unit: str, kind: str, low: float, high: float, default: Any, assumption: str,
+         **flags: Any) -> HardwareKey:
+    """One row of :data:`HARDWARE_KEYS` (positional: key, unit, kind, range, default, assumption)."""
+    return HardwareKey(key, unit, kind, low, high, default, assumption, **flags)
+
+
+def _voltage_key(key: str, unit: str, low: float, high: float, default: float, assumption: str) -> HardwareKey:
+    """A number of the voltage-mode driver (optional, read in voltage mode only)."""
+    return _key(key, unit, "number", low, high, default, assumption, optional=True, voltage_only=True)
 
 
 #: The keys of ``[hardware]`` in file order (one table: the template, the loader and the dataclass read it).
 HARDWARE_KEYS = (
-    HardwareKey("rate", "Hz", "number", 10.0, 100_000.0, 1000.0,
-                "assumed: a 1 kHz control loop, usual for a small balancing robot"),
-    HardwareKey("current_limit", "A", "number", 0.001, 100.0, 1.0,
-                "assumed: a 1 A class motor driver (the paper states no limit)"),
-    HardwareKey("encoder_counts", "1", "integer", 4, 10_000_000, 1000,
-                "assumed: counts per revolution of phi (wheel relative to body) = motor-side counts per motor "
-                "turn x i; e.g. 33 counts per motor turn x i = 30 = 990, rounded to 1000"),
-    HardwareKey("tilt_noise", "deg", "number", 0.0, 10.0, 0.2,
-                "assumed: standard deviation per sample of a MEMS IMU's tilt estimate"),
-    HardwareKey("tilt_bias", "deg", "number", 0.0, 10.0, 0.5,
-                "assumed: bound on the tilt offset (mounting, accelerometer offset); the gate tries both signs"),
-    HardwareKey("gyro", "1", "boolean", 0, 1, True,
-                "assumed: the MEMS IMU has a rate gyro (nearly every balancing robot's does)"),
-    HardwareKey("gyro_noise", "deg/s", "number", 0.0, 100.0, 0.2,
-                "assumed: standard deviation per sample of the gyro's theta' (MEMS, about 0.005 deg/s/sqrt(Hz) "
-                "over a few hundred Hz of bandwidth, doubled)"),
-    HardwareKey("gyro_bias", "deg/s", "number", 0.0, 100.0, 1.0,
-                "assumed: bound on the gyro's offset after start-up (the observer estimates it)"),
-    HardwareKey("delay", "samples", "integer", 0, 10, 1,
-                "assumed: the current computed from sample k is written to the driver at sample k + 1"),
+    _key("rate", "Hz", "number", 10.0, 100_000.0, 1000.0,
+         "assumed: a 1 kHz control loop, usual for a small balancing robot"),
+    _key("current_limit", "A", "number", 0.001, 100.0, 1.0,
+         "assumed: a 1 A class motor driver (the paper states no limit)"),
+    _key("encoder_counts", "1", "integer", 4, 10_000_000, 1000,
+         "assumed: counts per revolution of phi (wheel relative to body) = motor-side counts per motor "
+         "turn x i; e.g. 33 counts per motor turn x i = 30 = 990, rounded to 1000"),
+    _key("tilt_noise", "deg", "number", 0.0, 10.0, 0.2,
+         "assumed: standard deviation per sample of a MEMS IMU's tilt estimate"),
+    _key("tilt_bias", "deg", "number", 0.0, 10.0, 0.5,
+         "assumed: bound on the tilt offset (mounting, accelerometer offset); the gate tries both signs"),
+    _key("gyro", "1", "boolean", 0, 1, True,
+         "assumed: the MEMS IMU has a rate gyro (nearly every balancing robot's does)"),
+    _key("gyro_noise", "deg/s", "number", 0.0, 100.0, 0.2,
+         "assumed: standard deviation per sample of the gyro's theta' (MEMS, about 0.005 deg/s/sqrt(Hz) "
+         "over a few hundred Hz of bandwidth, doubled)"),
+    _key("gyro_bias", "deg/s", "number", 0.0, 100.0, 1.0,
+         "assumed: bound on the gyro's offset after start-up (the observer estimates it)"),
+    _key("delay", "samples", "integer", 0, 10, 1,
+         "assumed: the current computed from sample k is written to the driver at sample k + 1"),
+    _key("driver", "1", "choice", 0, 0, "current",
+         "assumed: a current-mode driver (the paper's input is the current); \"voltage\": a PWM H-bridge on "
+         "the supply, the package then outputs the duty (beyond the paper)", choices=DRIVERS, optional=True),
+    _voltage_key("resistance", "ohm", 0.01, 1000.0, 4.0,
+                 "assumed: terminal resistance of a small geared DC motor of this torque class (a few ohm)"),
+    _voltage_key("k_e", "V s/rad", 1e-6, 10.0, 0.00209,
+                 "from the paper's torque gain: in SI a motor's back-EMF constant equals its torque constant, "
+                 "a / i = 0.0627 / 30 = 0.00209 (motor side)"),
+    _voltage_key("supply_voltage", "V", 0.1, 100.0, 6.0,
+                 "assumed: a 6 V supply (four NiMH cells or a regulated 2S LiPo), the largest terminal voltage"),
 )
 _BY_KEY = {k.key: k for k in HARDWARE_KEYS}
 
@@ -76,6 +111,10 @@ def hardware_problem(key: str, value: Any) -> str | None:
     spec = _BY_KEY[key]
     if spec.kind == "boolean":
         return None if isinstance(value, bool) else "must be true or false"
+    if spec.kind == "choice":
+        if value in spec.choices:
+            return None
+        return f"must be one of {', '.join(repr(c) for c in spec.choices)}, got {value!r}"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return "must be a number"
     if not math.isfinite(value):
@@ -100,6 +139,10 @@ class Hardware:
     gyro_noise: float = 0.2
     gyro_bias: float = 1.0
     delay: int = 1
+    driver: str = "current"
+    resistance: float = 4.0
+    k_e: float = 0.00209
+    supply_voltage: float = 6.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -109,6 +152,8 @@ class Hardware:
         object.__setattr__(self, "encoder_counts", int(self.encoder_counts))
         object.__setattr__(self, "delay", int(self.delay))
         object.__setattr__(self, "rate", float(self.rate))
+        for name in ("resistance", "k_e", "supply_voltage"):
+            object.__setattr__(self, name, float(getattr(self, name)))
 
     def override(self, **options: Any) -> "Hardware":
         """A copy with the given fields replaced (None: keep); a bad value raises UsageError naming the option."""
@@ -133,5 +178,20 @@ class Hardware:
         """The sensor set the observer uses (:data:`SENSOR_SETS`)."""
         return SENSOR_SETS[1] if self.gyro else SENSOR_SETS[0]
 
+    @property
+    def voltage(self) -> bool:
+        """A voltage-mode driver (the package outputs a duty; docs/design.md, "Voltage-mode driver")."""
+        return self.driver == "voltage"
+
+    def keys_in_effect(self) -> tuple[str, ...]:
+        """The keys this hardware's design reads: a current-mode design neither reads nor records ``driver``
+        and the voltage-only keys (so its records, caches and exports are those of a table without them)."""
+        return tuple(k.key for k in HARDWARE_KEYS if self.voltage or not (k.voltage_only or k.key == "driver"))
+
     def as_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """{key: value} of :meth:`keys_in_effect` (the record of a design and the key of its caches)."""
+        return {key: getattr(self, key) for key in self.keys_in_effect()}
+
+    def drive_vector(self, gear_ratio: float) -> tuple[float, float, float, float]:
+        """The ``drive`` input (i, R_m, k_e, V_s) of the generated motor functions (derive/motor.py)."""
+        return (float(gear_ratio), self.resistance, self.k_e, self.supply_voltage)

@@ -372,4 +372,4 @@ def lqg_toml(params: Any, d: LqgDesign, regenerate: str) -> str:
         return f"from {src}" + ("" if key.startswith("plant.") else " (not used by lqg)")
 
     return parameter_file_text(dataclasses.replace(params, hardware=d.hardware), header, source,
-                               tables={"design": info})
+                               tables={"design": info}, every_hardware_key=False)

@@ -35,6 +35,7 @@ __all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "MAX_MODEL_FILE_BYTES", "Emitt
 FUNCTION_NAMES = (
     "plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization", "backstepping_u0",
     "wheel_term", "controller_bs_sf", "controller_bs_est", "controller_lq_est",
+    "motor_window", "motor_voltage", "motor_current",
 )
 #: The generation's manifest: ``files`` maps every file's relative path to its SHA-256.
 MANIFEST = "manifest.json"
