@@ -298,6 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", choices=("design", "file"), default="design",
                    help="design: run `enuvo-gen design` at --rate (default); file: the gains in --params as "
                         "written (the paper's Section 6 gains without --params: the paper variants)")
+    p.add_argument("--driver", choices=("current", "voltage"), default=None,
+                   help="lqg: the motor driver (default: the [hardware] driver, current for the paper's robot); "
+                        "voltage: a PWM H-bridge on [hardware] supply_voltage, the package outputs the duty "
+                        "(beyond the paper)")
     p.add_argument("--allow-unstable", action="store_true",
                    help="export even when the controller does not balance the nominal plant, said in the "
                         "exported README (default: refuse, exit 3)")

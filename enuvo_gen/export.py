@@ -117,6 +117,7 @@ class ExportConfig:
     params_path: str | Path | None = None
     gains: str = "design"
     allow_unstable: bool = False
+    driver: str | None = None        # lqg: --driver (None: the [hardware] table's)
 
     def __post_init__(self) -> None:
         if self.precision not in ("float", "double"):
@@ -376,6 +377,8 @@ def _regenerate_command(config: ExportConfig) -> str:
               f"--gains {config.gains}"]
     if config.saturation is not None:
         parts.append(f"--saturation {config.saturation!r}")
+    if config.driver is not None:
+        parts.append(f"--driver {config.driver}")
     if config.allow_unstable:
         parts.append("--allow-unstable")
     return " ".join(parts)
@@ -425,7 +428,8 @@ def _refusal(config: ExportConfig, result: "GateResult") -> str:
 
 def export_c(out_dir: str | Path, params_path: str | Path | None = None, precision: str = "float",
              rate: float | None = None, mode: str | None = None, saturation: float | None = None,
-             gains: str = "design", allow_unstable: bool = False, cache: "SymbolicCache | None" = None) -> Path:
+             gains: str = "design", allow_unstable: bool = False, cache: "SymbolicCache | None" = None,
+             driver: str | None = None) -> Path:
     """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
 
     Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
@@ -435,7 +439,9 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     if mode is None:             # --gains file exports the file's LQ gains (lq_est); a design is lqg
         mode = DEFAULT_MODE if gains == "design" else "lq_est"
     if mode == "lqg":
-        return _export_lqg(out_dir, params_path, precision, rate, saturation, gains, allow_unstable, cache)
+        return _export_lqg(out_dir, params_path, precision, rate, saturation, gains, allow_unstable, cache, driver)
+    if driver is not None:
+        raise UsageError(f"--driver {driver}: the driver is chosen for --mode lqg only (the paper's modes output the current)")
     config = ExportConfig(precision=precision, rate=1000.0 if rate is None else float(rate), mode=mode,
                           saturation=None if saturation is None else float(saturation), params_path=params_path,
                           gains=gains, allow_unstable=bool(allow_unstable))
@@ -523,12 +529,14 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
 
 
 def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: str, rate: float | None,
-                saturation: float | None, gains: str, allow_unstable: bool, cache: "SymbolicCache | None") -> Path:
+                saturation: float | None, gains: str, allow_unstable: bool, cache: "SymbolicCache | None",
+                driver: str | None = None) -> Path:
     """The hardware-aware export (mode lqg): design for the declared hardware, prove it for 10 minutes per
     condition in the exported C (export_lqg.py), then write. ``rate``/``saturation`` override [hardware]."""
     from .atomic import clean_debris, replace_folder
     from .design.lqg import GATE_DURATION_S, design_lqg, lqg_toml
-    from .export_lqg import LQG_FILES, c_gate, hardware_context, lqg_context, python_gate
+    from .export_lqg import (LQG_FILES, c_gate, driver_context, gate_sources, hardware_context, lqg_context,
+                             motor_sources, python_gate, refusal_hint)
     from .params import load_parameters
     from .sim.loader import load_model
 
@@ -543,8 +551,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         params = load_parameters()
     config = ExportConfig(precision=precision, rate=params.hardware.rate if rate is None else float(rate), mode="lqg",
                           saturation=params.hardware.current_limit if saturation is None else float(saturation),
-                          params_path=params_path, gains="design", allow_unstable=bool(allow_unstable))
-    hw = params.hardware.override(rate=config.rate, current_limit=config.saturation)
+                          params_path=params_path, gains="design", allow_unstable=bool(allow_unstable), driver=driver)
+    hw = params.hardware.override(rate=config.rate, current_limit=config.saturation, driver=driver)
     out = Path(os.path.abspath(out_dir))
     clean_debris(out, EXPORT_MARKER)
     _check_out(out)
@@ -553,6 +561,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     d = design_lqg(model, p, hw)
     sources = _sources(replace(config, gains="file"), None, cache) if config.params_path is None else \
         _sources(config, params, cache)
+    sources.update(motor_sources(hw, config.precision, _regenerate_command(config)))   # voltage mode only
     context = export_context(config)
     context["l"] = lqg_context(d, config.precision)
     context["h"] = hardware_context(model, p, hw, config.precision, DURATION_S)
@@ -569,7 +578,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         (work / "main.c").write_text(main_c, encoding="utf-8")
         if shutil.which("cc") or shutil.which("gcc"):
             how = f"the exported {config.precision} C example, host cc"
-            rows = c_gate(work, ["main.c", LQG_FILES[0], _C_NAMES["model_c"]], hw.rate)
+            rows = c_gate(work, gate_sources(hw, _C_NAMES["model_c"]), hw.rate)
         else:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(model, d, p)
@@ -579,8 +588,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
                                       f"{bad.name}: the verdict changes with a halved plant substep")
     if bad is not None and not config.allow_unstable:
         raise UnstableError(f"not exported: mode lqg at {hw.rate:g} Hz ({config.precision}) fails the 10-minute "
-                            f"condition '{failure}'; change [hardware] (a faster rate, a larger current_limit, "
-                            f"less noise) or pass --allow-unstable")
+                            f"condition '{failure}'; {refusal_hint(hw)}")
     if bad is not None:
         import sys
         print(f"enuvo-gen export-c: warning: exported although the gate failed ({failure}): --allow-unstable",
@@ -602,6 +610,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
                                                    "it was designed and proved for, the design's provenance")
     context["file_descriptions"][LQG_FILES[0]] = "the hardware-aware controller lqg (the file a firmware needs)"
     context["file_descriptions"][LQG_FILES[1]] = "its API (includes the controller header for the status codes)"
+    context.update(driver_context(hw, context))     # voltage mode: the generated motor conversions
     from .supervisor import add_supervisor          # issue 16: the supervisor around the lqg step
     add_supervisor(context, sources, model, p, d, config.precision)
     from .integration import add_integration
@@ -646,6 +655,6 @@ def run_export(args: "argparse.Namespace") -> int:
 
     out = export_c(args.out, params_path=args.params, precision=args.precision, rate=args.rate, mode=args.mode,
                    saturation=args.saturation, gains=args.gains, allow_unstable=args.allow_unstable,
-                   cache=command_cache(args))
+                   cache=command_cache(args), driver=args.driver)
     print(f"wrote {out}")
     return 0

@@ -6,6 +6,11 @@ template); the example ``main_lqg.c.jinja`` simulates the declared hardware with
 ``sim/hardware_loop.py``. The gate runs every condition of ``design.lqg.gate_conditions`` in that C
 (the exported precision), judges each with ``design.verdict.settled`` and repeats the first
 ``CONVERGENCE_S`` seconds of each at 1 and 2 plant substeps (the verdict must not change).
+
+A voltage-mode driver (``[hardware] driver = "voltage"``, docs/export.md "Voltage-mode driver") adds the
+generated ``enuvo_motor.c/h`` (derive/motor.py printed by the C printer, from ``generated/``) to the
+package: the law clamps into the supply's window and leaves the duty in its state, and the example drives
+its plant by the terminal voltage (:func:`motor_sources`, :func:`driver_context`).
 """
 import dataclasses
 import math
@@ -16,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
-from .c_names import c_literal_text, c_name
+from .c_names import c_literal_text, c_name, precision_named, with_regenerate_command
 from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
 from .design.store import cached_json
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
@@ -29,11 +34,55 @@ if TYPE_CHECKING:
     from .design.lqg import LqgDesign
     from .sim.loader import EmittedModel
 
-__all__ = ["LQG_FILES", "lqg_names", "lqg_context", "hardware_context", "condition_args", "GateRow",
-           "c_gate", "python_gate", "parse_stats"]
+__all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "hardware_context", "condition_args", "GateRow",
+           "c_gate", "python_gate", "parse_stats", "motor_sources", "driver_context", "gate_sources", "refusal_hint"]
 
 #: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
 LQG_FILES = (c_name("file", "lqg", "c"), c_name("file", "lqg", "h"))
+#: The generated motor conversions a voltage-mode export adds (generated/c*/enuvo_motor.c/h).
+MOTOR_FILES = (c_name("file", "motor", "c"), c_name("file", "motor", "h"))
+
+
+def motor_sources(hw: "Hardware", precision: str, regenerate: str) -> dict[str, bytes]:
+    """{file: bytes} of the generated motor conversions for a voltage-mode ``hw`` ({} for a current-mode one),
+    their banner saying how the export is regenerated. (They take every number as an argument, so the shipped
+    generation serves any parameter file.)"""
+    from .resources import packaged_model_dir
+
+    if not hw.voltage:
+        return {}
+    folder = packaged_model_dir() / precision_named(precision).folder
+    return {name: with_regenerate_command((folder / name).read_bytes(), regenerate) for name in MOTOR_FILES}
+
+
+def gate_sources(hw: "Hardware", model_c: str) -> list[str]:
+    """The C files the gate builds its example from."""
+    return ["main.c", LQG_FILES[0], model_c] + ([MOTOR_FILES[0]] if hw.voltage else [])
+
+
+def driver_context(hw: "Hardware", context: dict[str, Any]) -> dict[str, Any]:
+    """The export-context entries a voltage-mode driver changes (library, headers, file list and descriptions),
+    computed from ``context``; {} for a current-mode driver (its export is unchanged)."""
+    if not hw.voltage:
+        return {}
+    return {"library_sources": context["library_sources"] + [MOTOR_FILES[0]],
+            "library_objects": context["library_objects"] + [str(Path(MOTOR_FILES[0]).with_suffix(".o"))],
+            "extra_headers_text": context["extra_headers_text"] + " " + MOTOR_FILES[1],
+            "files": sorted(context["files"] + list(MOTOR_FILES)),
+            "file_descriptions": {**context["file_descriptions"],
+                                  MOTOR_FILES[0]: "the voltage-mode driver's conversions V = R_m u + k_e i phi', duty = "
+                                                  "V/V_s (generated from derive/motor.py)",
+                                  MOTOR_FILES[1]: "their API (drive = i, R_m, k_e, V_s)"}}
+
+
+def refusal_hint(hw: "Hardware") -> str:
+    """What to change in [hardware] when the gate fails: the driver's numbers name the supply in voltage mode."""
+    if hw.voltage:
+        return (f"the supply drives at most {hw.supply_voltage / hw.resistance:.3g} A at standstill "
+                f"(supply_voltage {hw.supply_voltage:g} V / resistance {hw.resistance:g} ohm) and less when the wheel "
+                f"turns; change [hardware] (a higher supply_voltage, a motor of lower resistance, a faster rate, "
+                f"less noise) or pass --allow-unstable")
+    return "change [hardware] (a faster rate, a larger current_limit, less noise) or pass --allow-unstable"
 
 
 def lqg_names() -> dict[str, str]:
@@ -58,7 +107,23 @@ def lqg_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
             "states_text": ", ".join(law.states), "sensor_set": law.sensor_set, "delay": law.delay,
             "Ac": [[lit(v) for v in row] for row in a["Ac"]], "Bu": [lit(v) for v in a["Bu"]],
             "By": [[lit(v) for v in row] for row in a["By"]], "Cc": [lit(v) for v in a["Cc"]],
-            "Dc": [lit(v) for v in a["Dc"]], "E": [[lit(v) for v in row] for row in a["E"]], "u_max": lit(law.u_max)}
+            "Dc": [lit(v) for v in a["Dc"]], "E": [[lit(v) for v in row] for row in a["E"]], "u_max": lit(law.u_max),
+            **_voltage_context(d, precision)}
+
+
+def _voltage_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
+    """The voltage-mode entries of the ``l`` table (``voltage`` False in current mode)."""
+    law = d.law
+    if not law.voltage:
+        return {"voltage": False}
+    gear, resistance, k_e, supply = law.drive
+    return {"voltage": True, "motor_header": MOTOR_FILES[1], "motor_window": c_name("function", "motor", "window"),
+            "motor_voltage": c_name("function", "motor", "voltage"),
+            "motor_current": c_name("function", "motor", "current"),
+            "Cv": [c_literal_text(v, precision) for v in law.Cv], "Dv": [c_literal_text(v, precision) for v in law.Dv],
+            "drive": [c_literal_text(v, precision) for v in law.drive], "one": c_literal_text(1.0, precision),
+            "gear_text": f"{gear:g}", "resistance_text": f"{resistance:g}", "k_e_text": f"{k_e:g}",
+            "supply_text": f"{supply:g}"}
 
 
 def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", precision: str,
@@ -75,7 +140,9 @@ def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", 
             "delay_slots": str(max(1, hw.delay)), "window_s": repr(SETTLE_WINDOW_S),
             "window_fraction": repr(SETTLE_WINDOW_FRACTION), "settle_theta_deg": repr(SETTLE_THETA_DEG),
             "settle_phi_d": repr(SETTLE_PHI_D), "settle_drift": repr(SETTLE_PHI_DRIFT),
-            "settle_theta": repr(math.radians(SETTLE_THETA_DEG))}
+            "settle_theta": repr(math.radians(SETTLE_THETA_DEG)),
+            "plant_call": "example_plant" if hw.voltage else c_name("function", "plant_ode") + "_p",
+            "command": "command" if hw.voltage else "u"}
 
 
 def condition_args(c: Condition, substeps: int, duration: float | None = None, csv: bool = False) -> list[str]:

@@ -29,6 +29,20 @@ The result is one record, :class:`DiscreteLaw`, that the Python simulator and th
 
 :math:`\xi = (\hat\eta_{k|k-1}, u_{k-1}, \dots, u_{k-d})`. The filter is fed the clamped :math:`u_k`,
 the current actually commanded, so nothing winds up while the output is clamped.
+
+**Voltage-mode driver** (``driver = "voltage"``; docs/design.md, "Voltage-mode driver"): the window is no
+longer :math:`\pm u_\max` but the current the supply can drive at the estimated speed,
+
+.. math::
+
+   \hat{\dot\phi}_k = C_v\xi_k + D_vy_k,\quad
+   u_k \in \Big[\frac{-V_s - k_e i\hat{\dot\phi}_k}{R}, \frac{V_s - k_e i\hat{\dot\phi}_k}{R}\Big]
+   \cap [-u_\max, u_\max],\quad V_k = R u_k + k_e i\hat{\dot\phi}_k,\quad
+   d_k = \mathrm{clamp}(V_k / V_s, \pm 1),
+
+:math:`\hat{\dot\phi}_k` the filtered estimate (row :math:`\dot\phi` of
+:math:`(I - L C_e)\hat\eta_{k|k-1} + L y_k`); the window and :math:`V` are the generated motor functions
+(derive/motor.py; ``motor_window``, ``motor_voltage``). The delay line then holds duties.
 """
 import math
 from dataclasses import dataclass
@@ -92,6 +106,14 @@ class DiscreteLaw:
     L: tuple                 # Kalman gain (filtered form), rows eta, columns y
     weights: LQWeights
     noise: tuple             # (sigma_theta [rad], q [rad], sigma_gyro [rad/s]) the filter assumed
+    drive: tuple = ()        # voltage mode: (i, R_m [ohm], k_e [V s/rad], V_s [V]) of derive/motor.py; () current
+    Cv: tuple = ()           # voltage mode: phi'_hat = Cv xi + Dv y [rad/s] (the filtered speed estimate)
+    Dv: tuple = ()
+
+    @property
+    def voltage(self) -> bool:
+        """The law drives a voltage-mode driver (module doc)."""
+        return bool(self.drive)
 
     @property
     def dt(self) -> float:
@@ -110,6 +132,20 @@ class DiscreteLaw:
         y = np.asarray(y, dtype=float)  # type: ignore[assignment]
         u = float(np.clip(a["Cc"] @ xi + a["Dc"] @ y, -self.u_max, self.u_max))
         return a["Ac"] @ xi + a["Bu"] * u + a["By"] @ y, u
+
+    def voltage_step(self, model: "EmittedModel", xi: np.ndarray, y: Sequence[float], speed_offset: float = 0.0
+                     ) -> tuple[np.ndarray, float, float, float]:
+        """One sample of a voltage-mode law in NumPy: (xi_{k+1}, u_k [A], V_k [V], duty d_k) (module doc), the
+        window and the voltage from the generated motor functions. ``speed_offset`` [rad/s] is added to the
+        speed estimate (a supervisor's reference speed: its y holds phi - phi_ref)."""
+        a = self.arrays()
+        y = np.asarray(y, dtype=float)  # type: ignore[assignment]
+        speed = float(np.dot(self.Cv, xi) + np.dot(self.Dv, y)) + speed_offset
+        low, high = (float(v) for v in model["motor_window"](speed, self.drive))
+        u_cmd = float(a["Cc"] @ xi + a["Dc"] @ y)
+        u = min(max(u_cmd, max(low, -self.u_max)), min(high, self.u_max))
+        volts, duty = (float(v) for v in model["motor_voltage"](u, speed, self.drive))
+        return a["Ac"] @ xi + a["Bu"] * u + a["By"] @ y, u, volts, min(max(duty, -1.0), 1.0)
 
     def loop_matrix(self, Ad: np.ndarray, Bd: np.ndarray) -> np.ndarray:
         """The linear closed loop (no clamp) of the law with the ZOH plant (Ad, Bd) and the delay line."""
@@ -234,7 +270,15 @@ def lqg_law(model: "EmittedModel", p: Sequence[float], hardware: Hardware, weigh
     E[2, 1] = 1.0                      # phi_hat(0) = first encoder reading; rates, bias, delay line 0
     states = ("theta_hat", "theta_d_hat", "phi_hat", "phi_d_hat") + (("gyro_bias_hat",) if gyro else ()) + \
         tuple(f"u_minus_{j}" for j in range(1, d + 1))
+    drive: tuple = ()
+    Cv, Dv = np.zeros(0), np.zeros(0)
+    if hardware.voltage:             # the filtered speed estimate phi'_hat = row phi' of (I - L C) eta + L y
+        names = list(model.config["plant_parameter_names"])
+        drive = hardware.drive_vector(p[names.index("i")])
+        Cv = np.concatenate([IminusLC[3], np.zeros(d)])
+        Dv = L[3]
     return DiscreteLaw(rate=hardware.rate, u_max=hardware.current_limit, delay=d, sensor_set=hardware.sensor_set,
                        measurements=measurement_names(hardware.sensor_set), states=states, Ac=_tuple(Ac),
                        Bu=_tuple(Bu), By=_tuple(By), Cc=_tuple(Cc), Dc=_tuple(Dc), E=_tuple(E), K=_tuple(K[0]),
-                       L=_tuple(L), weights=weights, noise=(sig_t, q, sig_g if gyro else 0.0))
+                       L=_tuple(L), weights=weights, noise=(sig_t, q, sig_g if gyro else 0.0), drive=drive,
+                       Cv=_tuple(Cv), Dv=_tuple(Dv))

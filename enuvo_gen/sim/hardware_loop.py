@@ -9,6 +9,12 @@ Beyond the paper. Per control period k (the same rule as an export's C example, 
 3. the plant is integrated over the period by RK4 (``substeps`` steps) with the current commanded
    ``delay`` samples earlier held (zero-order hold), optionally plus an impulse of tilt rate.
 
+With a voltage-mode law (``law.voltage``; docs/design.md, "Voltage-mode driver") step 2 clamps into the
+window the supply allows at the estimated speed and outputs the duty :math:`d_k` (``DiscreteLaw``), and
+in step 3 the driver holds the voltage :math:`V = \mathrm{clamp}(d, \pm 1) V_s` of ``delay`` samples earlier:
+the motor's current is :math:`u = (V - k_e i\dot\phi)/R` at the true speed in every RK4 stage (the
+generated ``motor_current``, derive/motor.py).
+
 One CasADi step function per (sizes, substeps), rolled by ``mapaccum`` over chunks and compiled to C
 when a compiler is found (``sim/compile.py``); the law's matrices are arguments, so a weight search
 reuses one compiled function.
@@ -23,7 +29,7 @@ import numpy as np
 from .compile import compiled, find_compiler
 from .errors import SimulationError
 from .noise import DEFAULT_SEED, GYRO, TILT, normals
-from .plant import FALL_ANGLE, rk4
+from .plant import FALL_ANGLE, rk4, rk4_step
 
 if TYPE_CHECKING:
     from enuvo_gen.design.hardware import Hardware
@@ -64,7 +70,7 @@ def impairments(hw: "Hardware", bias_sign: float = 1.0, seed: int = DEFAULT_SEED
 
 @dataclass(frozen=True)
 class HwRun:
-    """One run: t (n), x (n x 4: theta, theta', phi, phi'), u (n: commanded from t[k] on), xi (n x nxi),
+    """One run: t (n), x (n x 4: theta, theta', phi, phi'), u (n: the law's current from t[k] on), xi (n x nxi),
     ``fell`` (|theta| >= 90 deg or non-finite; the arrays end there), duration [s]."""
 
     t: np.ndarray
@@ -89,24 +95,26 @@ class HardwareLoop:
         self.cache_dir = cache_dir
         self._chunks: dict[Any, Any] = {}
 
-    def chunk(self, nxi: int, ny: int, delay: int, substeps: int) -> ca.Function:
-        """CHUNK periods in one call: (w0, noise[2 x CHUNK], kick[1 x CHUNK], Ac, Bu, By, Cc, Dc, prm, p) ->
-        (w_last, W, U); w = (x, delay line, xi); prm = (b_theta, b_gyro, q, u_max, dt)."""
-        key = (nxi, ny, delay, substeps)
+    def chunk(self, nxi: int, ny: int, delay: int, substeps: int, voltage: bool = False) -> ca.Function:
+        """CHUNK periods in one call: (w0, noise[2 x CHUNK], kick[1 x CHUNK], Ac, Bu, By, Cc, Dc, prm, p
+        [, drive, Cv, Dv]) -> (w_last, W, U); w = (x, delay line, xi); prm = (b_theta, b_gyro, q, u_max, dt);
+        the voltage-mode arguments drive = (i, R_m, k_e, V_s) and the speed estimate's rows Cv, Dv."""
+        key = (nxi, ny, delay, substeps, voltage)
         if key not in self._chunks:
-            f = self._step(nxi, ny, delay, substeps)
-            acc = f.mapaccum(f"hwacc_{nxi}_{ny}_{delay}_{substeps}", CHUNK)
+            f = self._step(nxi, ny, delay, substeps, voltage)
+            tag = f"{nxi}_{ny}_{delay}_{substeps}" + ("_v" if voltage else "")
+            acc = f.mapaccum(f"hwacc_{tag}", CHUNK)
             # noise and kick are per period (2 x CHUNK, 1 x CHUNK); the rest is held
             args = [ca.MX.sym(n, *(acc.size_in(j) if n in ("noise", "kick") else f.size_in(j)))
                     for j, n in enumerate(f.name_in())]
             W, U = acc(*args)
-            g = ca.Function(f"hwchunk_{nxi}_{ny}_{delay}_{substeps}_{CHUNK}", args, [W[:, -1], W, U])
+            g = ca.Function(f"hwchunk_{tag}_{CHUNK}", args, [W[:, -1], W, U])
             if self.backend == "compiled":
                 g = compiled(g, self.cache_dir)
             self._chunks[key] = g
         return self._chunks[key]
 
-    def _step(self, nxi: int, ny: int, delay: int, substeps: int) -> ca.Function:
+    def _step(self, nxi: int, ny: int, delay: int, substeps: int, voltage: bool = False) -> ca.Function:
         n = 4
         w = ca.SX.sym("w", n + delay + nxi)
         nz = ca.SX.sym("noise", 2)
@@ -122,15 +130,32 @@ class HardwareLoop:
             y.append(x[1] + b_g + nz[GYRO])
         yv = ca.vertcat(*y)
         u_cmd = ca.mtimes(Cc, xi) + ca.mtimes(Dc, yv)
-        u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
-        applied = dl[delay - 1] if delay else u
         x_kicked = ca.vertcat(x[0], x[1] + kick, x[2], x[3])
-        x_next = rk4(self.model["plant_ode"], x_kicked, applied, p, dt / substeps, substeps)
-        dl_next = ca.vertcat(u, *[dl[j] for j in range(delay - 1)]) if delay else ca.SX(0, 1)
+        names = ["w", "noise", "kick", "Ac", "Bu", "By", "Cc", "Dc", "prm", "p"]
+        inputs = [w, nz, kick, Ac, Bu, By, Cc, Dc, prm, p]
+        if voltage:
+            drive, Cv, Dv = ca.SX.sym("drive", 4), ca.SX.sym("Cv", 1, nxi), ca.SX.sym("Dv", 1, ny)
+            speed = ca.mtimes(Cv, xi) + ca.mtimes(Dv, yv)
+            low, high = self.model["motor_window"](speed, drive)
+            u = ca.fmin(ca.fmax(u_cmd, ca.fmax(low, -u_max)), ca.fmin(high, u_max))
+            duty = ca.fmin(ca.fmax(self.model["motor_voltage"](u, speed, drive)[1], -1.0), 1.0)
+            held = dl[delay - 1] if delay else duty           # the driver holds the duty of `delay` samples ago
+            volts = ca.fmin(ca.fmax(held, -1.0), 1.0) * drive[3]
+            motor, ode = self.model["motor_current"], self.model["plant_ode"]
+            x_next = x_kicked
+            for _ in range(substeps):
+                x_next = rk4_step(lambda v: ode(v, motor(volts, v[3], drive), p), x_next, dt / substeps)
+            command = duty
+            names += ["drive", "Cv", "Dv"]
+            inputs += [drive, Cv, Dv]
+        else:
+            u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
+            applied = dl[delay - 1] if delay else u
+            x_next = rk4(self.model["plant_ode"], x_kicked, applied, p, dt / substeps, substeps)
+            command = u
+        dl_next = ca.vertcat(command, *[dl[j] for j in range(delay - 1)]) if delay else ca.SX(0, 1)
         xi_next = ca.mtimes(Ac, xi) + Bu * u + ca.mtimes(By, yv)
-        return ca.Function("hwstep", [w, nz, kick, Ac, Bu, By, Cc, Dc, prm, p],
-                           [ca.vertcat(x_next, dl_next, xi_next), u],
-                           ["w", "noise", "kick", "Ac", "Bu", "By", "Cc", "Dc", "prm", "p"], ["w_next", "u"])
+        return ca.Function("hwstep", inputs, [ca.vertcat(x_next, dl_next, xi_next), u], names, ["w_next", "u"])
 
     def run(self, law: "DiscreteLaw", x0: Sequence[float], duration: float, imp: Impairments = Impairments(),
             p_plant: Sequence[float] | None = None, substeps: int = 2, keep_xi: bool = True) -> HwRun:
@@ -160,10 +185,11 @@ class HardwareLoop:
         if ny == 3:
             y0.append(x0[1] + imp.gyro_bias + noise[0, GYRO])
         w0 = np.concatenate([x0, np.zeros(law.delay), law.initial_state(y0)])
-        f = self.chunk(nxi, ny, law.delay, substeps)
+        f = self.chunk(nxi, ny, law.delay, substeps, law.voltage)
         prm = np.array([imp.tilt_bias, imp.gyro_bias, q, law.u_max, dt])
-        fixed = [np.ascontiguousarray(v, dtype=float) for v in
-                 (a["Ac"].T.ravel(), a["Bu"], a["By"].T.ravel(), a["Cc"], a["Dc"], prm, p)]   # column-major
+        held = (a["Ac"].T.ravel(), a["Bu"], a["By"].T.ravel(), a["Cc"], a["Dc"], prm, p) + \
+            ((np.array(law.drive), np.array(law.Cv), np.array(law.Dv)) if law.voltage else ())
+        fixed = [np.ascontiguousarray(v, dtype=float) for v in held]   # column-major
         W = np.empty((total, len(w0)))
         U = np.empty(total)
         noise_cols = np.ascontiguousarray(noise)            # column-major 2 x CHUNK = row-major CHUNK x 2
