@@ -120,6 +120,7 @@ def _voltage_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
     return {"voltage": True, "motor_header": MOTOR_FILES[1], "motor_window": c_name("function", "motor", "window"),
             "motor_voltage": c_name("function", "motor", "voltage"),
             "motor_current": c_name("function", "motor", "current"),
+            "set_current": c_name("function", "lqg", "set_current"),
             "Cv": [c_literal_text(v, precision) for v in law.Cv], "Dv": [c_literal_text(v, precision) for v in law.Dv],
             "drive": [c_literal_text(v, precision) for v in law.drive], "one": c_literal_text(1.0, precision),
             "gear_text": f"{gear:g}", "resistance_text": f"{resistance:g}", "k_e_text": f"{k_e:g}",

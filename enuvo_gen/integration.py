@@ -77,6 +77,7 @@ def add_integration(context: dict[str, Any], sources: dict[str, bytes], rate: fl
     if not ig["rate_ok"]:          # SysTick cannot divide the 25 MHz clock to this rate: no example
         return
     ig.update({f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")})
+    ig["board_duty"] = c_name("function", "board", "write_duty")     # the stub of a voltage-mode driver
     context["ig"] = ig
     for template, name in sorted(INTEGRATION_TEMPLATES.items()):
         sources[name] = render_template(template, context).encode("utf-8")
