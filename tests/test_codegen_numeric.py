@@ -13,7 +13,7 @@ from codegen_helpers import (CTypesFunction, bind_controller, casadi_eval,
                              lambdified, library, rel_err)
 from enuvo_gen.derive.model import build_model
 from enuvo_gen.c_names import STATUS_CODES, c_name, mode_constant
-from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS
+from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS, MOTOR_FUNCTIONS
 from enuvo_gen.codegen.generate import DEFAULT_OUT, render_all
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.params import load_parameters
@@ -84,6 +84,8 @@ def _sample(port, rng, config_json):
         return rng.uniform(-1, 1, n) * np.array([1, 5, 0.1, 1, 1.4, 8, 1, 50, 40, 1])
     if port.name == "theta":
         return rng.uniform(-1.4, 1.4, n)
+    if port.name == "drive":      # i, R_m [ohm], k_e [V s/rad], V_s [V] of a voltage-mode driver
+        return np.array([rng.uniform(1, 100), rng.uniform(0.1, 20), rng.uniform(1e-4, 0.1), rng.uniform(1, 24)])
     return rng.uniform(-3, 3, n)
 
 
@@ -92,7 +94,7 @@ def _c_name(spec):
     return c_name("function", spec.name) + ("_p" if has_p else "")
 
 
-@pytest.mark.parametrize("name", MODEL_FUNCTIONS + CONTROLLERS)
+@pytest.mark.parametrize("name", MODEL_FUNCTIONS + MOTOR_FUNCTIONS + CONTROLLERS)
 def test_three_way_agreement_c_casadi_sympy(name, specs, c_library, precision, config_json):
     """C (ctypes) vs CasADi vs lambdify at 300 seeded random inputs and parameter sets."""
     spec = specs[name]
@@ -113,7 +115,8 @@ def test_three_way_agreement_c_casadi_sympy(name, specs, c_library, precision, c
 
 
 #: The CasADi functions without a C counterpart (the runtime loads them; no C file has them).
-CASADI_ONLY = tuple(s.name for s in build_specs(build_model()) if s.name not in MODEL_FUNCTIONS + CONTROLLERS)
+CASADI_ONLY = tuple(s.name for s in build_specs(build_model())
+                    if s.name not in MODEL_FUNCTIONS + MOTOR_FUNCTIONS + CONTROLLERS)
 
 
 def test_every_emitted_casadi_function_is_loaded_by_the_runtime(rendered_sources):

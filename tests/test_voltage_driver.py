@@ -1,0 +1,266 @@
+"""The voltage-mode driver (issue 16, item 4; beyond the paper): the motor's electrical equation, its generated C
+and CasADi, the law's window and duty, the [hardware] keys, and a voltage-mode export that builds and balances.
+
+The generated C of the motor functions is also compared three ways (C, CasADi, SymPy) in
+tests/test_codegen_numeric.py; here they are checked against a hand computation of the motor equation.
+"""
+import ctypes
+import hashlib
+import json
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from enuvo_gen.derive import motor
+from enuvo_gen.derive.lagrangian import EulerLagrange
+from enuvo_gen.derive.symbols import a, i, phi_d, phi_t, t, to_plain, u
+from enuvo_gen.design.hardware import HARDWARE_KEYS, Hardware
+from enuvo_gen.errors import EnuvoError, UsageError
+from enuvo_gen.export import EXPORT_MARKER, export_c
+
+from hardware_files import robot_with_hardware
+
+#: Values of a motor, independent of the defaults: (i, R [ohm], k_e [V s/rad], V_s [V]).
+DRIVE = (30.0, 3.7, 0.0025, 7.4)
+
+
+def _hand(u_a, w, drive=DRIVE):
+    """The motor equation written out by hand: (V, duty, current back from V, window low, window high)."""
+    gear, resistance, k_e, supply = drive
+    emf = k_e * gear * w                       # the rotor turns at i phi' relative to the body
+    volts = resistance * u_a + emf
+    return volts, volts / supply, (volts - emf) / resistance, (-supply - emf) / resistance, (supply - emf) / resistance
+
+
+def test_the_symbolic_conversion_is_the_motor_equation():
+    drive = motor.VoltageDrive()
+    subs_of = dict(zip(drive.parameters, DRIVE))
+    rng = np.random.default_rng(16)
+    for _ in range(20):
+        u_a, w = rng.uniform(-2, 2), rng.uniform(-60, 60)
+        values = {**subs_of, u: u_a, phi_d: w, motor.V: _hand(u_a, w)[0]}
+        got = [float(e.subs(values)) for e in (drive.voltage, drive.duty, drive.current, drive.current_low,
+                                               drive.current_high)]
+        assert np.allclose(got, _hand(u_a, w), rtol=1e-13, atol=0.0)
+
+
+def test_the_back_emf_absorbs_the_mechanical_power_when_k_e_is_a_over_i():
+    """NOTE the sign: the derived model's generalised force on phi is a u (lagrangian.py), so the motor's mechanical
+    power is a u phi'; with k_e = a / i the back-EMF's electrical power k_e i phi' u is the same (energy balance)."""
+    drive = motor.VoltageDrive()
+    q_phi = to_plain(EulerLagrange().generalized_forces[1].subs(phi_t.diff(t), phi_d))
+    mechanical = sp.diff(q_phi, u) * u * phi_d
+    electrical = drive.back_emf.subs(motor.k_e, a / i) * u
+    assert sp.simplify(mechanical - electrical) == 0
+    assert sp.simplify(mechanical + electrical) != 0          # the opposite sign would not balance
+
+
+def _generated_motor(precision):
+    from enuvo_gen.c_names import precision_named
+    from enuvo_gen.resources import packaged_model_dir
+
+    return packaged_model_dir() / precision_named(precision).folder
+
+
+@pytest.mark.needs_cc
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_the_generated_c_is_the_hand_computation(precision, tmp_path):
+    """enuvo_motor.c of generated/ (built -Werror, float also -Wconversion -Wdouble-promotion) against _hand."""
+    if shutil.which("cc") is None:
+        pytest.skip("needs cc")
+    folder = _generated_motor(precision)
+    lib = tmp_path / "libmotor.so"
+    extra = ["-Wconversion", "-Wdouble-promotion"] if precision == "float" else []
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", *extra, "-O2", "-shared", "-fPIC",
+                    "-I", str(folder), "-o", str(lib), str(folder / "enuvo_motor.c"), "-lm"], check=True)
+    real = ctypes.c_double if precision == "double" else ctypes.c_float
+    dll = ctypes.CDLL(str(lib))
+    drive = (real * 4)(*DRIVE)
+    rtol = 1e-13 if precision == "double" else 3e-6
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        u_a, w = rng.uniform(-2, 2), rng.uniform(-60, 60)
+        hand = _hand(u_a, w)
+        low, high, volts, duty, current = real(), real(), real(), real(), real()
+        dll.enuvo_motor_window(real(w), drive, ctypes.byref(low), ctypes.byref(high))
+        dll.enuvo_motor_voltage(real(u_a), real(w), drive, ctypes.byref(volts), ctypes.byref(duty))
+        dll.enuvo_motor_current(real(hand[0]), real(w), drive, ctypes.byref(current))
+        got = (volts.value, duty.value, current.value, low.value, high.value)
+        scale = max(abs(v) for v in hand)
+        assert all(abs(g - h) <= rtol * scale for g, h in zip(got, hand)), (got, hand)
+
+
+def test_the_laws_window_and_duty_are_the_motor_equation_at_the_estimate():
+    """DiscreteLaw.voltage_step (the NumPy reference of the C): u clamped into the supply's window at the filtered
+    speed estimate, within +-u_max; V and the duty of that current; the filter fed the clamped current."""
+    from enuvo_gen.design.observer import LQWeights, lqg_law
+    from enuvo_gen.params import load_parameters
+    from enuvo_gen.sim.loader import load_model
+
+    model, p = load_model(), load_parameters().plant_vector()
+    hw = Hardware(driver="voltage", resistance=DRIVE[1], k_e=DRIVE[2], supply_voltage=DRIVE[3])
+    law = lqg_law(model, p, hw, LQWeights(0.3, 0.0, 1e-4, 1e-4))
+    assert law.drive == DRIVE and law.voltage
+    current = lqg_law(model, p, Hardware(), LQWeights(0.3, 0.0, 1e-4, 1e-4))
+    assert not current.voltage and current.Ac == law.Ac          # the filter and the gains do not change
+    a = law.arrays()
+    rng = np.random.default_rng(3)
+    clamped = 0
+    for _ in range(200):
+        xi = rng.normal(0, 1, len(law.states)) * 3
+        y = rng.normal(0, 1, 3)
+        offset = rng.uniform(-20, 20)
+        nxt, u_a, volts, duty = law.voltage_step(model, xi, y, offset)
+        speed = float(np.dot(law.Cv, xi) + np.dot(law.Dv, y)) + offset
+        _, _, _, low, high = _hand(0.0, speed)
+        u_cmd = float(a["Cc"] @ xi + a["Dc"] @ y)
+        expect = min(max(u_cmd, max(low, -law.u_max)), min(high, law.u_max))
+        clamped += expect != u_cmd
+        assert u_a == pytest.approx(expect, abs=1e-12)
+        assert volts == pytest.approx(_hand(u_a, speed)[0], abs=1e-12)
+        assert duty == pytest.approx(max(-1.0, min(1.0, volts / DRIVE[3])), abs=1e-12)
+        assert np.allclose(nxt, a["Ac"] @ xi + a["Bu"] * u_a + a["By"] @ y, atol=1e-12)
+    assert 0 < clamped < 200
+
+
+def test_hardware_keys_name_the_driver_and_refuse_bad_values(tmp_path):
+    keys = {k.key: k for k in HARDWARE_KEYS}
+    assert keys["driver"].choices == ("current", "voltage") and keys["driver"].default == Hardware().driver
+    for name in ("resistance", "k_e", "supply_voltage"):
+        assert keys[name].voltage_only and keys[name].default == getattr(Hardware(), name)
+    assert Hardware().keys_in_effect() == tuple(k.key for k in HARDWARE_KEYS if not k.optional)
+    assert set(Hardware(driver="voltage").as_dict()) == set(keys)
+    from enuvo_gen.params import load_parameters
+
+    good = load_parameters(robot_with_hardware(tmp_path, driver='"voltage"', supply_voltage="12.0"))
+    assert good.hardware.voltage and good.hardware.supply_voltage == 12.0
+    for key, value, needle in (("driver", '"pwm"', "hardware.driver: must be one of 'current', 'voltage'"),
+                               ("driver", "1", "hardware.driver: must be one of"),
+                               ("resistance", "-4.0", "hardware.resistance: must be in [0.01, 1000] ohm"),
+                               ("supply_voltage", '"6"', "hardware.supply_voltage: not a number")):
+        with pytest.raises(EnuvoError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+            load_parameters(robot_with_hardware(tmp_path, f"bad_{key}.toml", **{key: value}))
+    with pytest.raises(UsageError, match="--driver: must be one of"):
+        Hardware().override(driver="pwm")
+
+
+def test_the_hardware_loop_drives_the_plant_by_the_voltage():
+    """A voltage-mode run differs from the current-mode run of the same gains (the back-EMF and the supply act),
+    and a supply too low for the robot lets it fall where the current driver holds it."""
+    from enuvo_gen.design.observer import LQWeights, lqg_law
+    from enuvo_gen.params import load_parameters
+    from enuvo_gen.sim.hardware_loop import HardwareLoop, impairments
+    from enuvo_gen.sim.loader import load_model
+
+    model, p = load_model(), load_parameters().plant_vector()
+    loop = HardwareLoop(model)
+    w = LQWeights(0.31622776601683794, 0.0, 1e-4, 1e-4)
+    x0 = [math.radians(15.0), 0.0, 0.0, 0.0]
+    runs = {}
+    for name, hw in (("current", Hardware()), ("voltage", Hardware(driver="voltage")),
+                     ("low", Hardware(driver="voltage", supply_voltage=1.0))):
+        runs[name] = loop.run(lqg_law(model, p, hw, w), x0, 3.0, impairments(hw, noise=False), p, substeps=2)
+    assert not runs["current"].fell and not runs["voltage"].fell and runs["low"].fell
+    gap = np.max(np.abs(runs["current"].x[:, 3] - runs["voltage"].x[:, 3]))
+    assert 1e-3 < gap < 5.0, gap                 # close (the estimate cancels the back-EMF), not the same
+    assert np.max(np.abs(runs["voltage"].u)) <= 1.0
+
+
+# ------------------------------------------------------------------------------ the exported package
+
+@pytest.fixture(scope="module")
+def voltage_export(tmp_path_factory):
+    if shutil.which("cc") is None or shutil.which("make") is None:
+        pytest.skip("needs cc and make")
+    return export_c(tmp_path_factory.mktemp("volt") / "out", driver="voltage")
+
+
+@pytest.mark.slow
+def test_a_voltage_export_builds_balances_and_outputs_the_duty(voltage_export, tmp_path):
+    folder = voltage_export
+    marker = json.loads((folder / EXPORT_MARKER).read_text())
+    assert marker["gate_passed"] and marker["hardware"] == Hardware(driver="voltage").as_dict()
+    assert "--driver voltage" in marker["regenerate"]
+    readme = (folder / "README.md").read_text()
+    assert len([ln for ln in readme.splitlines() if ln.startswith("| ") and "| balanced | yes |" in ln]) == 13
+    makefile = (folder / "Makefile").read_text()
+    assert {"enuvo_motor.c", "enuvo_motor.h"} <= set(marker["files"])
+    assert "enuvo_motor.o" in makefile and "enuvo_motor.h" in makefile and "enuvo_motor.c" in (
+        folder / "CMakeLists.txt").read_text()
+    header = (folder / "enuvo_lqg.h").read_text()
+    for needle in ("state->duty = voltage / V_s clamped to [-1, 1]", "[V] terminal voltage", "[1] PWM duty",
+                   "V_s = 6 V", "R_m = 4 ohm"):
+        assert needle in header, needle
+    assert "enuvo_board_write_duty(app_supervisor.lqg.duty)" in (folder / "integration" / "app.c").read_text()
+    build = tmp_path / "b"
+    shutil.copytree(folder, build)
+    run = subprocess.run(["make", "-s", "run"], cwd=build, check=True, capture_output=True, text=True)
+    assert run.stderr.splitlines()[-1].startswith("enuvo_example: balanced (over the last window")
+    rows = np.loadtxt(build / "closed_loop.csv", delimiter=",", skiprows=1)
+    assert np.max(np.abs(rows[:, 5])) <= 1.0
+    from enuvo_gen.params import load_parameters
+
+    again = load_parameters(folder / "design.toml")
+    assert again.hardware == Hardware(driver="voltage")          # design.toml records the driver
+
+
+@pytest.mark.slow
+def test_a_voltage_export_runs_on_the_m4f(voltage_export, tmp_path):
+    """make run-qemu and make run-integration (the SysTick skeleton writing the duty) balance on mps2-an386."""
+    absent = [tool for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "timeout") if not shutil.which(tool)]
+    if absent:
+        pytest.skip(f"needs {', '.join(absent)}")
+    build = tmp_path / "m4"
+    shutil.copytree(voltage_export, build)
+    strict = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion", "-Wdouble-promotion",
+              "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+    for src in ("enuvo_lqg.c", "enuvo_motor.c", "enuvo_supervisor.c", "integration/app.c"):
+        subprocess.run(["arm-none-eabi-gcc", *strict, "-I.", "-Iintegration", "-c", src, "-o", "x.o"], cwd=build,
+                       check=True, capture_output=True)
+    for target, name in (("run-qemu", "enuvo_example"), ("run-integration", "enuvo_integration.elf")):
+        r = subprocess.run(["make", "-s", target], cwd=build, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        assert r.stderr.splitlines()[-1].startswith(f"{name}: balanced"), r.stderr
+    rows = np.loadtxt(build / "integration.csv", delimiter=",", skiprows=1)
+    assert (build / "integration.csv").read_text().startswith("t,theta,theta_d,phi,phi_d,duty,status")
+    assert np.max(np.abs(rows[:, 5])) <= 1.0 and np.max(np.abs(rows[:, 5])) > 0.01
+
+
+@pytest.mark.slow
+def test_a_supply_too_low_for_the_robot_refuses_with_exit_3_and_one_line(tmp_path, capsys):
+    from enuvo_gen.cli import main
+
+    robot = robot_with_hardware(tmp_path, driver='"voltage"', supply_voltage="0.5")
+    assert main(["export-c", "--params", str(robot), "--out", str(tmp_path / "out")]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not exported" in err[0], err
+    assert "the supply drives at most 0.125 A at standstill (supply_voltage 0.5 V / resistance 4 ohm)" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_the_driver_keys_change_nothing_in_a_current_mode_export(tmp_path):
+    """A table that says driver = "current" and gives odd voltage-mode numbers exports exactly what a table
+    without those keys does (the parameter file's own hash in the banners aside): current mode reads none of them."""
+    plain_dir, odd_dir = tmp_path / "plain", tmp_path / "odd"
+    plain_dir.mkdir()
+    odd_dir.mkdir()
+    plain = robot_with_hardware(plain_dir)
+    text = [ln for ln in plain.read_text().splitlines()
+            if not ln.startswith(("driver ", "resistance ", "k_e ", "supply_voltage ", "# driver:", "# resistance:",
+                                  "# k_e:", "# supply_voltage:"))]
+    plain.write_text("\n".join(text) + "\n")
+    odd = robot_with_hardware(odd_dir, driver='"current"', resistance="40.0", supply_voltage="0.5")
+    outs = [export_c(d / "out", params_path=f) for d, f in ((plain_dir, plain), (odd_dir, odd))]
+    names = sorted(p.relative_to(outs[0]).as_posix() for p in outs[0].rglob("*") if p.is_file())
+    assert names == sorted(p.relative_to(outs[1]).as_posix() for p in outs[1].rglob("*") if p.is_file())
+    shas = [hashlib.sha256(f.read_bytes()).hexdigest().encode() for f in (plain, odd)]
+    for name in names:
+        a, b = ((out / name).read_bytes().replace(sha, b"SHA") for out, sha in zip(outs, shas))
+        assert a == b, name
+    assert b"supply_voltage" not in (outs[1] / "design.toml").read_bytes()
+
