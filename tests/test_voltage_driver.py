@@ -264,3 +264,61 @@ def test_the_driver_keys_change_nothing_in_a_current_mode_export(tmp_path):
         assert a == b, name
     assert b"supply_voltage" not in (outs[1] / "design.toml").read_bytes()
 
+
+
+@pytest.mark.slow
+def test_sil_exported_voltage_lqg_around_the_python_plant_equals_the_python_simulator(tmp_path):
+    """The exported double voltage-mode step (ctypes: window, duty in the state) closes the loop around the Python
+    plant driven by the voltage (the duty one sample late, the motor's current at the true speed in every RK4
+    stage) and matches sim/hardware_loop.py sample by sample to 1e-9 rad (noise, biases and delay declared; encoder
+    quantiser off, see test_export_lqg's SIL test for why)."""
+    import dataclasses
+
+    from enuvo_gen.design.lqg import design_lqg
+    from enuvo_gen.params import load_parameters
+    from enuvo_gen.sim.hardware_loop import HardwareLoop, impairments
+    from enuvo_gen.sim.loader import load_model
+    from enuvo_gen.sim.noise import normals
+    from enuvo_gen.sim.plant import rk4_step
+
+    if shutil.which("cc") is None:
+        pytest.skip("needs cc")
+    model, p = load_model(), load_parameters().plant_vector()
+    hw = Hardware(driver="voltage")
+    law = design_lqg(model, p, hw, bound=False).law
+    folder = export_c(tmp_path / "double", precision="double", driver="voltage")
+    lib = tmp_path / "liblqg_v.so"
+    subprocess.run(["cc", "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib), str(folder / "enuvo_lqg.c"),
+                    str(folder / "enuvo_motor.c"), "-lm"], check=True, cwd=folder)
+
+    class State(ctypes.Structure):
+        _fields_ = [("magic", ctypes.c_uint32), ("xi", ctypes.c_double * len(law.states)), ("u_last", ctypes.c_double),
+                    ("speed_offset", ctypes.c_double), ("speed_hat", ctypes.c_double), ("voltage", ctypes.c_double),
+                    ("duty", ctypes.c_double)]
+
+    dll = ctypes.CDLL(str(lib))
+    imp = dataclasses.replace(impairments(hw), quantum=1e-12)
+    x0 = [math.radians(15.0), 0.0, 0.0, 0.0]
+    ref = HardwareLoop(model).run(law, x0, 5.0, imp, substeps=2)
+    assert not ref.fell
+    n = len(ref.t) - 1
+    nt, ng = imp.tilt_sigma * normals(imp.seed, 0, n), imp.gyro_sigma * normals(imp.seed, 1, n)
+    ode, current = model["plant_ode"], model["motor_current"]
+    x, state, u_out, line = np.array(x0), State(), ctypes.c_double(), [0.0]
+    err, duties = np.zeros(2), []
+    for k in range(n):
+        err = np.maximum(err, np.abs(x[[0, 2]] - ref.x[k, [0, 2]]))
+        y = (ctypes.c_double * 3)(x[0] + imp.tilt_bias + nt[k], 1e-12 * math.floor(x[2] / 1e-12 + 0.5),
+                                  x[1] + imp.gyro_bias + ng[k])
+        if k == 0:
+            assert dll.enuvo_lqg_init(ctypes.byref(state), y) == 0
+        assert dll.enuvo_lqg_step(ctypes.byref(state), y, ctypes.byref(u_out)) == 0
+        assert abs(u_out.value - ref.u[k]) <= 1e-6 and -1.0 <= state.duty <= 1.0
+        duties.append(state.duty)
+        line.append(state.duty)
+        volts = max(-1.0, min(1.0, line.pop(0))) * hw.supply_voltage
+        for _ in range(2):
+            x = np.asarray(rk4_step(lambda v: ode(v, current(volts, v[3], law.drive), list(p)), x, law.dt / 2),
+                           dtype=float).ravel()
+    assert np.all(err <= 1e-9), err
+    assert max(abs(d) for d in duties) > 0.5                  # 15 deg needs most of the supply

@@ -330,7 +330,9 @@ def run_design_lqg(args: Any) -> int:
     else:
         ratio = "no bound (design/bound.py missing)" if d.ratio is None else f"{100 * d.ratio:.1f} % of the bound " \
             f"{d.bound_deg:.2f} deg"
-        print(f"lqg at {hw.rate:g} Hz ({law_text(d)}), limit +-{hw.current_limit:g} A: region at the limit "
+        driver = (f", voltage driver ({hw.supply_voltage:g} V supply, {hw.resistance:g} ohm, k_e {hw.k_e:g} V s/rad)"
+                  if hw.voltage else "")
+        print(f"lqg at {hw.rate:g} Hz ({law_text(d)}), limit +-{hw.current_limit:g} A{driver}: region at the limit "
               f"{d.roa_deg:.1f} deg ({ratio}); loop spectral radius {d.loop_spectral_radius:.6f}")
         print(f"| condition ({GATE_DURATION_S / 60:g} min) | verdict | halved substep agrees | peak current [A] |")
         print("|---|---|---|---|")
