@@ -266,8 +266,40 @@ def test_the_driver_keys_change_nothing_in_a_current_mode_export(tmp_path):
 
 
 
+@pytest.fixture(scope="module")
+def double_voltage_export(tmp_path_factory):
+    if shutil.which("cc") is None:
+        pytest.skip("needs cc")
+    return export_c(tmp_path_factory.mktemp("volt_double") / "out", precision="double", driver="voltage")
+
+
+def _lqg_state(n_state):
+    """The voltage-mode enuvo_lqg_state_t of a double export (enuvo_lqg.h)."""
+    real = ctypes.c_double
+
+    class State(ctypes.Structure):
+        _fields_ = [("magic", ctypes.c_uint32), ("xi", real * n_state), ("u_last", real), ("speed_offset", real),
+                    ("speed_hat", real), ("voltage", real), ("duty", real)]
+    return State
+
+
+def _voltage_plant_period(model, p, drive, supply, dt, substeps=2):
+    """x -> x after one period of the plant driven by the duty (clamped to +-1) x supply."""
+    from enuvo_gen.sim.plant import rk4_step
+
+    ode, current = model["plant_ode"], model["motor_current"]
+
+    def period(x, duty):
+        volts = max(-1.0, min(1.0, duty)) * supply
+        for _ in range(substeps):
+            x = np.asarray(rk4_step(lambda v: ode(v, current(volts, v[3], drive), list(p)), x, dt / substeps),
+                           dtype=float).ravel()
+        return x
+    return period
+
+
 @pytest.mark.slow
-def test_sil_exported_voltage_lqg_around_the_python_plant_equals_the_python_simulator(tmp_path):
+def test_sil_exported_voltage_lqg_around_the_python_plant_equals_the_python_simulator(double_voltage_export, tmp_path):
     """The exported double voltage-mode step (ctypes: window, duty in the state) closes the loop around the Python
     plant driven by the voltage (the duty one sample late, the motor's current at the true speed in every RK4
     stage) and matches sim/hardware_loop.py sample by sample to 1e-9 rad (noise, biases and delay declared; encoder
@@ -279,23 +311,14 @@ def test_sil_exported_voltage_lqg_around_the_python_plant_equals_the_python_simu
     from enuvo_gen.sim.hardware_loop import HardwareLoop, impairments
     from enuvo_gen.sim.loader import load_model
     from enuvo_gen.sim.noise import normals
-    from enuvo_gen.sim.plant import rk4_step
 
-    if shutil.which("cc") is None:
-        pytest.skip("needs cc")
     model, p = load_model(), load_parameters().plant_vector()
     hw = Hardware(driver="voltage")
     law = design_lqg(model, p, hw, bound=False).law
-    folder = export_c(tmp_path / "double", precision="double", driver="voltage")
+    folder = double_voltage_export
     lib = tmp_path / "liblqg_v.so"
     subprocess.run(["cc", "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib), str(folder / "enuvo_lqg.c"),
                     str(folder / "enuvo_motor.c"), "-lm"], check=True, cwd=folder)
-
-    class State(ctypes.Structure):
-        _fields_ = [("magic", ctypes.c_uint32), ("xi", ctypes.c_double * len(law.states)), ("u_last", ctypes.c_double),
-                    ("speed_offset", ctypes.c_double), ("speed_hat", ctypes.c_double), ("voltage", ctypes.c_double),
-                    ("duty", ctypes.c_double)]
-
     dll = ctypes.CDLL(str(lib))
     imp = dataclasses.replace(impairments(hw), quantum=1e-12)
     x0 = [math.radians(15.0), 0.0, 0.0, 0.0]
@@ -303,8 +326,8 @@ def test_sil_exported_voltage_lqg_around_the_python_plant_equals_the_python_simu
     assert not ref.fell
     n = len(ref.t) - 1
     nt, ng = imp.tilt_sigma * normals(imp.seed, 0, n), imp.gyro_sigma * normals(imp.seed, 1, n)
-    ode, current = model["plant_ode"], model["motor_current"]
-    x, state, u_out, line = np.array(x0), State(), ctypes.c_double(), [0.0]
+    period = _voltage_plant_period(model, p, law.drive, hw.supply_voltage, law.dt)
+    x, state, u_out, line = np.array(x0), _lqg_state(len(law.states))(), ctypes.c_double(), [0.0]
     err, duties = np.zeros(2), []
     for k in range(n):
         err = np.maximum(err, np.abs(x[[0, 2]] - ref.x[k, [0, 2]]))
@@ -316,9 +339,76 @@ def test_sil_exported_voltage_lqg_around_the_python_plant_equals_the_python_simu
         assert abs(u_out.value - ref.u[k]) <= 1e-6 and -1.0 <= state.duty <= 1.0
         duties.append(state.duty)
         line.append(state.duty)
-        volts = max(-1.0, min(1.0, line.pop(0))) * hw.supply_voltage
-        for _ in range(2):
-            x = np.asarray(rk4_step(lambda v: ode(v, current(volts, v[3], law.drive), list(p)), x, law.dt / 2),
-                           dtype=float).ravel()
+        x = period(x, line.pop(0))
     assert np.all(err <= 1e-9), err
     assert max(abs(d) for d in duties) > 0.5                  # 15 deg needs most of the supply
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("offset", [True, False])
+def test_the_voltage_supervisor_drives_stops_and_holds(double_voltage_export, tmp_path, offset):
+    """The exported C supervisor in voltage mode on the derived model driven by the voltage, with the declared
+    noise, biases, encoder and delay: still 1 s, 0.3 m/s for 5 s, stop; the bounds of the current-mode drive test
+    (tilt <= 10 deg, motor current <= 0.6 A, <= 0.1 m after the stop command, still at the end). Measured: 8.7 deg,
+    0.49 A, 5.6 cm (current mode: 8.6 deg, 0.48 A, 5.5 cm). Without the reference speed in the back-EMF estimate
+    (offset False: the supervisor's lqg sees phi - phi_ref) the robot fails them (10.6 deg, 43 cm short)."""
+    from enuvo_gen.design.lqg import design_lqg
+    from enuvo_gen.params import load_parameters
+    from enuvo_gen.sim.hardware_loop import impairments
+    from enuvo_gen.sim.loader import load_model
+    from enuvo_gen.sim.noise import normals
+
+    model, p = load_model(), load_parameters().plant_vector()
+    hw = Hardware(driver="voltage")
+    law = design_lqg(model, p, hw, bound=False).law
+    work = tmp_path / "w"
+    shutil.copytree(double_voltage_export, work)
+    source = work / "enuvo_supervisor.c"
+    line_of_offset = "sup->lqg.speed_offset = sup->speed_ref;"
+    assert line_of_offset in source.read_text()
+    if not offset:
+        source.write_text(source.read_text().replace(line_of_offset, ""))
+    lib = tmp_path / "libsup_v.so"
+    subprocess.run(["cc", "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib), "enuvo_supervisor.c", "enuvo_lqg.c",
+                    "enuvo_motor.c", "-lm"], check=True, cwd=work)
+    real = ctypes.c_double
+
+    class Config(ctypes.Structure):
+        _fields_ = [("fall_tilt", real), ("soft_start", real), ("max_accel", real)]
+
+    class Supervisor(ctypes.Structure):
+        _fields_ = [("magic", ctypes.c_uint32), ("lqg", _lqg_state(len(law.states))), ("config", Config),
+                    ("speed_cmd", real), ("speed_ref", real), ("phi_ref", real), ("steps", ctypes.c_uint32),
+                    ("soft_steps", ctypes.c_uint32), ("fallen", ctypes.c_int)]
+
+    dll = ctypes.CDLL(str(lib))
+    dll.enuvo_supervisor_set_speed.argtypes = [ctypes.POINTER(Supervisor), real]
+    dll.enuvo_supervisor_step.argtypes = [ctypes.POINTER(Supervisor), ctypes.POINTER(real), real, ctypes.POINTER(real)]
+    imp = impairments(hw)
+    dt, n = law.dt, int(round(15.0 * hw.rate))
+    nt, ng = imp.tilt_sigma * normals(imp.seed, 0, n), imp.gyro_sigma * normals(imp.seed, 1, n)
+    r_t = p[list(model.config["plant_parameter_names"]).index("r_t")]
+    period = _voltage_plant_period(model, p, law.drive, hw.supply_voltage, dt)
+    current = model["motor_current"]
+    x, sup, u, line = np.zeros(4), Supervisor(), real(), [0.0]
+    tilt, amps, position = [], [], []
+    for k in range(n):
+        y = (real * 3)(x[0] + imp.tilt_bias + nt[k], imp.quantum * math.floor(x[2] / imp.quantum + 0.5),
+                       x[1] + imp.gyro_bias + ng[k])
+        if k == 0:
+            assert dll.enuvo_supervisor_init(ctypes.byref(sup), None, y) == 0
+        for when, speed in ((1.0, 0.3 / r_t), (6.0, 0.0)):
+            if k == int(round(when * hw.rate)):
+                assert dll.enuvo_supervisor_set_speed(ctypes.byref(sup), speed) == 0
+        assert dll.enuvo_supervisor_step(ctypes.byref(sup), y, dt, ctypes.byref(u)) == 0
+        line.append(sup.lqg.duty)
+        duty = line.pop(0)
+        tilt.append(abs(x[0]))
+        amps.append(abs(float(current(max(-1.0, min(1.0, duty)) * hw.supply_voltage, x[3], law.drive))))
+        position.append(r_t * (x[0] + x[2]))
+        x = period(x, duty)
+    stop = int(round(6.0 * hw.rate))
+    figures = (math.degrees(max(tilt)), max(amps), position[-1] - position[stop])
+    within = figures[0] <= 10.0 and figures[1] <= 0.6 and abs(figures[2]) <= 0.1
+    still = max(position[-2000:]) - min(position[-2000:]) < 0.01
+    assert (within and still) == offset, figures
