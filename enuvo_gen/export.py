@@ -561,7 +561,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     d = design_lqg(model, p, hw)
     sources = _sources(replace(config, gains="file"), None, cache) if config.params_path is None else \
         _sources(config, params, cache)
-    sources.update(motor_sources(hw, config.precision, _regenerate_command(config)))   # voltage mode only
+    sources.update(motor_sources(hw, config.precision, _regenerate_command(config),   # voltage mode only
+                                 None if config.params_path is None else _render_c(params, cache)))
     context = export_context(config)
     context["l"] = lqg_context(d, config.precision)
     context["h"] = hardware_context(model, p, hw, config.precision, DURATION_S)

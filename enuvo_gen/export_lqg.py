@@ -43,16 +43,19 @@ LQG_FILES = (c_name("file", "lqg", "c"), c_name("file", "lqg", "h"))
 MOTOR_FILES = (c_name("file", "motor", "c"), c_name("file", "motor", "h"))
 
 
-def motor_sources(hw: "Hardware", precision: str, regenerate: str) -> dict[str, bytes]:
+def motor_sources(hw: "Hardware", precision: str, regenerate: str,
+                  rendered: "dict[str, bytes] | None" = None) -> dict[str, bytes]:
     """{file: bytes} of the generated motor conversions for a voltage-mode ``hw`` ({} for a current-mode one),
-    their banner saying how the export is regenerated. (They take every number as an argument, so the shipped
-    generation serves any parameter file.)"""
+    their banner saying how the export is regenerated: from ``rendered`` (the generation of the export's parameter
+    file, ``{"c/enuvo_motor.c": ...}``) or, None, from the shipped generated/ (the paper's file)."""
     from .resources import packaged_model_dir
 
     if not hw.voltage:
         return {}
-    folder = packaged_model_dir() / precision_named(precision).folder
-    return {name: with_regenerate_command((folder / name).read_bytes(), regenerate) for name in MOTOR_FILES}
+    folder = precision_named(precision).folder
+    if rendered is None:
+        rendered = {f"{folder}/{name}": (packaged_model_dir() / folder / name).read_bytes() for name in MOTOR_FILES}
+    return {name: with_regenerate_command(rendered[f"{folder}/{name}"], regenerate) for name in MOTOR_FILES}
 
 
 def gate_sources(hw: "Hardware", model_c: str) -> list[str]:
