@@ -148,6 +148,7 @@ def test_hardware_keys_name_the_driver_and_refuse_bad_values(tmp_path):
         Hardware().override(driver="pwm")
 
 
+@pytest.mark.slow
 def test_the_hardware_loop_drives_the_plant_by_the_voltage():
     """A voltage-mode run differs from the current-mode run of the same gains (the back-EMF and the supply act),
     and a supply too low for the robot lets it fall where the current driver holds it."""
