@@ -38,6 +38,18 @@ is derived from the lqg design; the Python twin :class:`Supervisor` and the C mo
    to :math:`\mathrm{ulp}/(2vT)`; at 0.3 m/s and 1 kHz it is 0.02 % at 100 rad, 0.1 % at 1000 rad, -3 % from
    16384 rad and +29 % from 65536 rad (1.6 km, where one float step also exceeds an encoder count of 1000 per
    turn). Shifting whenever :math:`|\phi|` passes a few hundred rad keeps it below 0.1 %.
+6. **Voltage-mode driver** (docs/design.md, "Voltage-mode driver"; the twin's ``law.voltage_step``, the C's
+   ``enuvo_lqg_step`` then ``enuvo_lqg_set_current``), in this order, identically in both: (a) the law's speed
+   offset is the reference model's :math:`\dot\phi^\mathrm{ref}_k` (its filter estimates the error
+   :math:`\dot\phi - \dot\phi^\mathrm{ref}`), so its estimate :math:`\hat v = C_v\xi + D_v e +
+   \dot\phi^\mathrm{ref}_k` is the robot's own wheel speed, at which the back-EMF is compensated; the law
+   clamps its share into the supply's window :math:`W(\hat v) \cap [\pm u_\max]` (as it clamps it to
+   :math:`\pm u_\max` in current mode); (b) :math:`u = \mathrm{clamp}(u^\mathrm{lqg} + u^\mathrm{ref},
+   W(\hat v) \cap [\pm \ell_k])`, :math:`\ell_k` the soft start's limit: the window bounds the *total*
+   current; (c) the duty is that of :math:`u` at :math:`\hat v`, :math:`d = \mathrm{clamp}((R u + k_e
+   i\hat v)/V_s, \pm 1)`; (d) the filter correction :math:`B_u(u - u^\mathrm{ref} - u^\mathrm{lqg})` of
+   item 4 when (b) clamped. ``run_supervised`` then drives the plant by the duty of ``delay`` samples earlier
+   times :math:`V_s`, the back-EMF at the true speed (as ``sim/hardware_loop.py``).
 
 **The reference model's loop** (:func:`design_reference`): the wheel's ground speed is
 :math:`r_t\dot\psi`, :math:`\psi = \theta + \phi`; :math:`\phi` does not enter the dynamics, so the LQ is
@@ -286,10 +298,14 @@ class Supervisor:
     Statuses are the names of :data:`SUPERVISOR_STATUS` (``"OK"``, ``"BAD_DT"``, ``"FALLEN"``, ...).
     """
 
-    def __init__(self, design: SupervisorDesign, law: "DiscreteLaw") -> None:
+    def __init__(self, design: SupervisorDesign, law: "DiscreteLaw", model: "EmittedModel | None" = None) -> None:
+        if law.voltage and model is None:
+            raise ValueError("a voltage-mode supervisor needs the model (its generated motor functions)")
         self.design = design
         self.law = law
+        self.model = model
         self.initialised = False
+        self.volts = self.last_duty = 0.0
         #: which reference-state entry each measurement is compared with (theta, phi, theta_d -> 0, 2, 1)
         self._ref_index = [REFERENCE_INDEX[m] for m in design.measurements]
 
@@ -306,6 +322,7 @@ class Supervisor:
         self.steps = 0
         self.soft_steps = self.design.soft_steps(config.soft_start)
         self.fallen = False
+        self.volts = self.last_duty = 0.0
         self.xi = self.law.initial_state(list(self._error(y0)))
         self.initialised = True
         return "OK"
@@ -347,14 +364,27 @@ class Supervisor:
             return "FALLEN", 0.0
         if not all(math.isfinite(v) for v in y):
             return "BAD_MEASUREMENT", 0.0
-        xi, u_lqg = self.law.step(self.xi, list(self._error(y)))
+        law, model, e = self.law, self.model, list(self._error(y))
+        if law.voltage:
+            assert model is not None
+            # its filter estimates the speed error phi' - phi'_ref: the back-EMF needs the robot's phi' itself
+            speed = law.speed_estimate(self.xi, e, float(self.r[3]))
+            xi, u_lqg, _, _ = law.voltage_step(model, self.xi, e, speed_offset=float(self.r[3]))
+        else:
+            xi, u_lqg = law.step(self.xi, e)
         ref = design.reference
         u_ref = ref.output(self.r, self.line, self.speed_ref)
         limit = design.u_max
         if self.steps < self.soft_steps:
             limit = design.u_max * (self.steps + 1) / self.soft_steps
         total = u_lqg + u_ref
-        u = min(max(total, -limit), limit)
+        if law.voltage:
+            assert model is not None
+            low, high = law.window(model, speed, limit)     # the supply's window on the total current
+            u = min(max(total, low), high)
+            self.volts, self.last_duty = law.drive_of(model, u, speed)
+        else:
+            u = min(max(total, -limit), limit)
         if u != total:
             xi = xi + np.asarray(design.bu) * (u - total)
         self.xi = xi
@@ -364,6 +394,10 @@ class Supervisor:
         step = self.config.max_accel * design.dt
         self.speed_ref += min(max(self.speed_cmd - self.speed_ref, -step), step)
         return "OK", u
+
+    def duty(self) -> float:
+        """Voltage mode: the PWM duty of the last OK step (the C's ``sup.lqg.duty``), in [-1, 1]."""
+        return self.last_duty
 
     def reference(self) -> tuple[float, float, float]:
         """(phi_ref [rad], rate-limited speed reference v [rad/s], the reference model's wheel speed
@@ -472,28 +506,30 @@ def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: Sup
     from .sim.supervised import (DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_START_S, DRIVE_TOTAL_S, drive_schedule,
                                  plot_drive, run_supervised)
 
-    hw, r = d.hardware, sd.wheel_radius
-    run = run_supervised(model, Supervisor(sd, d.law), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
-                         drive_schedule(r), DRIVE_TOTAL_S)
+    hw, r, voltage = d.hardware, sd.wheel_radius, d.law.voltage
+    run = run_supervised(model, Supervisor(sd, d.law, model), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
+                         drive_schedule(r), DRIVE_TOTAL_S, drive=d.law.drive if voltage else None)
     position = r * (run.x[:, 0] + run.x[:, 2])
     speed = r * (run.x[:, 1] + run.x[:, 3])
     stop = int(round((DRIVE_START_S + DRIVE_LENGTH_S) * hw.rate))
     held = slice(int(round(DRIVE_START_S * hw.rate)), stop)
     figures = {"max_tilt_deg": float(np.degrees(np.max(np.abs(run.x[:, 0])))),
-               "peak_current_a": float(np.max(np.abs(run.u))),
+               "peak_current_a": float(np.max(np.abs(run.motor if voltage else run.u))),
                "overshoot_percent": float(100 * (np.max(speed) / DRIVE_SPEED_MS - 1)),
                "held_overshoot_percent": math.nan if run.fell else float(100 * (np.max(speed[held]) / DRIVE_SPEED_MS - 1)),
                "distance_after_stop_m": math.nan if run.fell else float(position[-1] - position[stop]),
                "final_speed_ms": float(speed[-1]), "fell": float(run.fell)}
+    driver = (f", {hw.supply_voltage:g} V / {hw.resistance:g} Ω voltage driver" if voltage else "")
     plot_drive(run, r, hw.current_limit, path,
-               f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp): "
+               f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp{driver}): "
                f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\n"
-               f"max |θ| {figures['max_tilt_deg']:.1f}°, peak |u| {figures['peak_current_a']:.2f} A of "
+               f"max |θ| {figures['max_tilt_deg']:.1f}°, peak {'motor current' if voltage else '|u|'} "
+               f"{figures['peak_current_a']:.2f} A of "
                f"{hw.current_limit:g} A, speed {figures['held_overshoot_percent']:+.1f} % over the command while held, "
                f"{figures['overshoot_percent']:+.1f} % at the stop\n(the wheel speeds up to tilt the body back), "
                f"{100 * figures['distance_after_stop_m']:.1f} cm after the stop command "
                f"(reference model {100 * sd.stop_distance:.1f} cm); "
-               f"a_max {sd.default.max_accel:.1f} rad/s² ({sd.default.max_accel * r:.2f} m/s²)")
+               f"a_max {sd.default.max_accel:.1f} rad/s² ({sd.default.max_accel * r:.2f} m/s²)", voltage)
     return figures
 
 
@@ -510,10 +546,10 @@ def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
     import matplotlib
 
     from .cache import user_cache_dir
-    from .sim import supervised
+    from .sim import hardware_loop, supervised
 
     h = hashlib.sha256(repr((d.law, sd, tuple(p), d.hardware, matplotlib.__version__)).encode())
-    for module in (__file__, supervised.__file__):
+    for module in (__file__, supervised.__file__, hardware_loop.__file__):
         h.update(Path(module).read_bytes())
     folder = user_cache_dir() / "supervisor"
     png, doc = folder / f"drive_{h.hexdigest()[:20]}.png", folder / f"drive_{h.hexdigest()[:20]}.json"

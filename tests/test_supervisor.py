@@ -45,6 +45,10 @@ void shim_reference(double *out)
     out[0] = (double)g.ref[2]; out[1] = (double)g.speed_ref; out[2] = (double)(g.ref[1] + g.ref[3]);
 }
 """
+#: The voltage-mode shim's extra: the duty the supervisor leaves for the H-bridge.
+_SHIM_DUTY = r"""
+double shim_duty(void) { return (double)g.lqg.duty; }
+"""
 
 
 @pytest.fixture(scope="module")
@@ -60,38 +64,67 @@ def designed():
     return model, p, hw, d, design_supervisor(model, p, d)
 
 
+def _voltage_design(designed, **keys):
+    import dataclasses
+
+    from enuvo_gen.design.lqg import design_lqg
+
+    model, p, hw, _, _ = designed
+    hw = dataclasses.replace(hw, driver="voltage", **keys)
+    d = design_lqg(model, p, hw, bound=False)
+    return model, p, hw, d, design_supervisor(model, p, d)
+
+
 @pytest.fixture(scope="module")
-def c_supervisor(designed, tmp_path_factory):
-    """precision -> a factory of ctypes-loaded supervisors (the exported C) behind the twin's interface."""
+def designed_voltage(designed):
+    """The same with the voltage-mode driver at its default motor and supply (docs/design.md)."""
+    return _voltage_design(designed)
+
+
+#: A supply low enough that its window binds the total current during the drive (232 samples near the top
+#: speed, measured) while the robot still drives and stops: 1.75 V at 4 ohm.
+LOW_SUPPLY_V = 1.75
+
+
+@pytest.fixture(scope="module")
+def designed_low_supply(designed):
+    return _voltage_design(designed, supply_voltage=LOW_SUPPLY_V)
+
+
+def _c_factory(designed, tmp_path_factory):
+    """precision -> a ctypes-loaded supervisor (the exported C of ``designed``) behind the twin's interface."""
     from enuvo_gen.export import ExportConfig, export_context
-    from enuvo_gen.export_lqg import LQG_FILES, lqg_context
+    from enuvo_gen.export_lqg import LQG_FILES, MOTOR_FILES, lqg_context
     from enuvo_gen.codegen.jinja_env import render_template
     from enuvo_gen.resources import packaged_model_dir
     from enuvo_gen.supervisor import render_supervisor, supervisor_context
 
     model, p, hw, d, sd = designed
+    voltage = d.law.voltage
     libs = {}
 
     def build(precision):
-        folder = tmp_path_factory.mktemp(f"sup_{precision}")
+        folder = tmp_path_factory.mktemp(f"sup_{precision}_{'voltage' if voltage else 'current'}")
         context = export_context(ExportConfig(precision=precision, rate=hw.rate, mode="lqg",
                                               saturation=hw.current_limit))
         context["l"] = lqg_context(d, precision)
         context["s"] = supervisor_context(sd, precision)
         sub = "c" if precision == "double" else "c_float"
-        shutil.copy(packaged_model_dir() / sub / "enuvo_controller.h", folder)
+        motor = list(MOTOR_FILES) if voltage else []
+        for name in ["enuvo_controller.h"] + motor:
+            shutil.copy(packaged_model_dir() / sub / name, folder)
         for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
             (folder / name).write_text(render_template(template, context))
         for name, text in render_supervisor(context).items():
             (folder / name).write_text(text)
-        (folder / "shim.c").write_text(_SHIM % {"real": precision})
+        (folder / "shim.c").write_text(_SHIM % {"real": precision} + (_SHIM_DUTY if voltage else ""))
         flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion"]
         if precision == "float":
             flags.append("-Wdouble-promotion")
         subprocess.run(["gcc", *flags, "-c", SUPERVISOR_FILES[0], "-o", "sup.o"], cwd=folder, check=True)
         lib = folder / "libsup.so"
         subprocess.run(["gcc", "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib), "shim.c", LQG_FILES[0],
-                        SUPERVISOR_FILES[0], "-lm"], cwd=folder, check=True)
+                        SUPERVISOR_FILES[0], *[m for m in motor if m.endswith(".c")], "-lm"], cwd=folder, check=True)
         return ctypes.CDLL(str(lib))
 
     def get(precision="double"):
@@ -99,6 +132,23 @@ def c_supervisor(designed, tmp_path_factory):
             libs[precision] = build(precision)
         return CSupervisor(libs[precision])
     return get
+
+
+@pytest.fixture(scope="module")
+def c_supervisor(designed, tmp_path_factory):
+    """precision -> a factory of ctypes-loaded supervisors (the exported C) behind the twin's interface."""
+    return _c_factory(designed, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def c_voltage_supervisor(designed_voltage, tmp_path_factory):
+    """The same for the voltage-mode export."""
+    return _c_factory(designed_voltage, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def c_low_supply_supervisor(designed_low_supply, tmp_path_factory):
+    return _c_factory(designed_low_supply, tmp_path_factory)
 
 
 _NAMES = {0: "OK", 1: "NULL_POINTER", 2: "NOT_INITIALISED", 3: "BAD_DT", 4: "BAD_MEASUREMENT", 5: "BAD_CONFIG",
@@ -142,6 +192,10 @@ class CSupervisor:
         self.lib.shim_reference(out)
         return out[0], out[1], out[2]
 
+    def duty(self):
+        self.lib.shim_duty.restype = ctypes.c_double
+        return self.lib.shim_duty()
+
 
 def _run(designed, controller, schedule, duration, x0=(0.0, 0.0, 0.0, 0.0), noise=True, bias_sign=1.0,
          substeps=2, dt_of=None, quantised=True):
@@ -155,7 +209,7 @@ def _run(designed, controller, schedule, duration, x0=(0.0, 0.0, 0.0, 0.0), nois
     if not quantised:
         imp = dataclasses.replace(imp, quantum=0.0)
     return run_supervised(model, controller, hw.rate, hw.delay, hw.gyro, p, imp, schedule, duration, x0, substeps,
-                          dt_of)
+                          dt_of, drive=d.law.drive if d.law.voltage else None)
 
 
 @pytest.mark.slow
@@ -194,8 +248,8 @@ MAX_STOP_M = 0.15               # distance after the stop command
 STOP_VS_LINEAR_M = 0.02         # ... against the linear reference model's own stop
 
 
-def _drive_figures(run, r, rate):
-    """(max tilt [deg], peak current [A], overshoot, overshoot while held, stop distance [m], cruise speed [m/s],
+def _drive_figures(run, r, rate, voltage=False):
+    """(max tilt [deg], peak current [A] (voltage: the motor's), overshoot, overshoot while held, stop distance [m], cruise speed [m/s],
     last 2 s: max speed [m/s] and position range [m]) of a drive run (the plant's true state)."""
     from enuvo_gen.sim.supervised import DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_START_S, DRIVE_TOTAL_S
 
@@ -207,27 +261,25 @@ def _drive_figures(run, r, rate):
     held = (t >= DRIVE_START_S) & (t < stop_t)
     cruise = (t >= stop_t - 1.0) & (t < stop_t)
     last = t >= DRIVE_TOTAL_S - 2.0
-    return (float(np.max(np.abs(np.degrees(run.x[:, 0])))), float(np.max(np.abs(run.u))),
+    return (float(np.max(np.abs(np.degrees(run.x[:, 0])))), float(np.max(np.abs(run.motor if voltage else run.u))),
             float(np.max(speed)) / DRIVE_SPEED_MS - 1.0, float(np.max(speed[held])) / DRIVE_SPEED_MS - 1.0,
             float(position[-1] - position[stop]), float(np.mean(speed[cruise])), float(np.max(np.abs(speed[last]))),
             float(np.ptp(position[last])))
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("bias_sign", [1.0, -1.0])
-def test_drive_03_ms_stops_and_holds_within_stated_bounds(designed, bias_sign):
-    """0.3 m/s for 5 s, stop, hold, with the declared impairments: tilt, current, overshoot, stop distance within
-    the stated bounds, speed tracked, held still; every figure the same at a halved plant substep."""
+def _check_drive(designed, bias_sign):
+    """0.3 m/s for 5 s, stop, hold on the twin with the declared impairments (voltage mode: driven by the duty):
+    every stated bound at plant substeps 2 and 4, and no figure moved by more than 1 % of its bound."""
     from enuvo_gen.sim.supervised import DRIVE_LENGTH_S, DRIVE_SPEED_MS, DRIVE_TOTAL_S, drive_schedule
 
     model, p, hw, d, sd = designed
     r = sd.wheel_radius
-    runs = [_run(designed, Supervisor(sd, d.law), drive_schedule(r), DRIVE_TOTAL_S, bias_sign=bias_sign,
+    runs = [_run(designed, Supervisor(sd, d.law, model), drive_schedule(r), DRIVE_TOTAL_S, bias_sign=bias_sign,
                  substeps=n) for n in (2, 4)]
     figures = []
     for run in runs:
         assert not run.fell and set(run.status) == {"OK"}
-        tilt, peak, overshoot, held, stop, cruise, still, spread = _drive_figures(run, r, hw.rate)
+        tilt, peak, overshoot, held, stop, cruise, still, spread = _drive_figures(run, r, hw.rate, d.law.voltage)
         assert tilt <= MAX_TILT_DEG
         assert peak <= 1.2 * CURRENT_FRACTION * hw.current_limit        # within the limit, near the design's share
         assert overshoot <= MAX_OVERSHOOT and held <= MAX_OVERSHOOT_HELD
@@ -239,6 +291,55 @@ def test_drive_03_ms_stops_and_holds_within_stated_bounds(designed, bias_sign):
     # converged: the halved substep moves no figure by more than 1 % of its bound
     bounds = np.array([MAX_TILT_DEG, hw.current_limit, MAX_OVERSHOOT, MAX_OVERSHOOT_HELD, MAX_STOP_M])
     assert np.all(np.abs(figures[0] - figures[1]) <= 0.01 * bounds)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bias_sign", [1.0, -1.0])
+def test_drive_03_ms_stops_and_holds_within_stated_bounds(designed, bias_sign):
+    """0.3 m/s for 5 s, stop, hold, with the declared impairments: tilt, current, overshoot, stop distance within
+    the stated bounds, speed tracked, held still; every figure the same at a halved plant substep."""
+    _check_drive(designed, bias_sign)
+
+
+@pytest.mark.slow
+def test_voltage_drive_stops_and_holds_within_stated_bounds(designed_voltage):
+    """The same drive and bounds with the voltage-mode driver: the twin's law clamps the total current into the
+    supply's window at its speed estimate (the reference model's phi'_ref added), the plant is driven by the held
+    duty x V_s with the back-EMF at the true speed; the peak is the motor's own current."""
+    _check_drive(designed_voltage, 1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("supply", ["default", "low"])
+def test_sil_voltage_drive_c_equals_python(request, supply):
+    """Voltage mode, closed loop with the declared noise and biases (encoder quantisation off, as in the
+    current-mode SIL): the C (double) and the twin agree sample by sample in the plant's path, the current
+    commanded, the motor's current (the duty x V_s driving the plant) and the reference; at the default supply
+    and at LOW_SUPPLY_V, where the supply's window clamps the total current."""
+    from enuvo_gen.sim.supervised import DRIVE_TOTAL_S, drive_schedule
+
+    designed = request.getfixturevalue("designed_voltage" if supply == "default" else "designed_low_supply")
+    factory = request.getfixturevalue("c_voltage_supervisor" if supply == "default" else "c_low_supply_supervisor")
+    model, p, hw, d, sd = designed
+    schedule = drive_schedule(sd.wheel_radius)
+    py = _run(designed, Supervisor(sd, d.law, model), schedule, DRIVE_TOTAL_S, quantised=False)
+    c = _run(designed, factory("double"), schedule, DRIVE_TOTAL_S, quantised=False)
+    if supply == "low":                                   # the window binds the total (not only the soft start)
+        drive = d.law.drive
+        high = (drive[3] - drive[2] * drive[0] * py.x[:, 3]) / drive[1]
+        assert np.sum(py.u >= high - 0.02) > 50
+    assert py.status == c.status and set(py.status) == {"OK"}
+    assert np.max(np.abs(py.x[:, [0, 2]] - c.x[:, [0, 2]])) <= 1e-9
+    assert np.max(np.abs(py.u - c.u)) <= 1e-9
+    assert np.max(np.abs(py.motor - c.motor)) <= 1e-9
+    assert np.max(np.abs(py.speed_ref - c.speed_ref)) <= 1e-9
+    assert np.max(np.abs(py.motor)) > 0.2                 # the drive needs a real current
+
+
+def test_the_voltage_twin_needs_the_model(designed_voltage):
+    model, p, hw, d, sd = designed_voltage
+    with pytest.raises(ValueError, match="motor functions"):
+        Supervisor(sd, d.law)
 
 
 @pytest.mark.slow

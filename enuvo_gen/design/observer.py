@@ -140,12 +140,26 @@ class DiscreteLaw:
         speed estimate (a supervisor's reference speed: its y holds phi - phi_ref)."""
         a = self.arrays()
         y = np.asarray(y, dtype=float)  # type: ignore[assignment]
-        speed = float(np.dot(self.Cv, xi) + np.dot(self.Dv, y)) + speed_offset
-        low, high = (float(v) for v in model["motor_window"](speed, self.drive))
+        speed = self.speed_estimate(xi, y, speed_offset)
+        low, high = self.window(model, speed, self.u_max)
         u_cmd = float(a["Cc"] @ xi + a["Dc"] @ y)
-        u = min(max(u_cmd, max(low, -self.u_max)), min(high, self.u_max))
+        u = min(max(u_cmd, low), high)
+        volts, duty = self.drive_of(model, u, speed)
+        return a["Ac"] @ xi + a["Bu"] * u + a["By"] @ y, u, volts, duty
+
+    def speed_estimate(self, xi: np.ndarray, y: Sequence[float], speed_offset: float = 0.0) -> float:
+        """Voltage mode: the filtered speed estimate Cv xi + Dv y + ``speed_offset`` [rad/s] (module doc)."""
+        return float(np.dot(self.Cv, xi) + np.dot(self.Dv, np.asarray(y, dtype=float))) + speed_offset
+
+    def window(self, model: "EmittedModel", speed: float, limit: float) -> tuple[float, float]:
+        """Voltage mode: the currents [A] the supply drives at ``speed`` [rad/s], within +-``limit``."""
+        low, high = (float(v) for v in model["motor_window"](speed, self.drive))
+        return max(low, -limit), min(high, limit)
+
+    def drive_of(self, model: "EmittedModel", u: float, speed: float) -> tuple[float, float]:
+        """Voltage mode: (terminal voltage [V], duty clamped to +-1) that drives ``u`` [A] at ``speed`` [rad/s]."""
         volts, duty = (float(v) for v in model["motor_voltage"](u, speed, self.drive))
-        return a["Ac"] @ xi + a["Bu"] * u + a["By"] @ y, u, volts, min(max(duty, -1.0), 1.0)
+        return volts, min(max(duty, -1.0), 1.0)
 
     def loop_matrix(self, Ad: np.ndarray, Bd: np.ndarray) -> np.ndarray:
         """The linear closed loop (no clamp) of the law with the ZOH plant (Ad, Bd) and the delay line."""

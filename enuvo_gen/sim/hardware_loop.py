@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
     from .loader import EmittedModel
 
-__all__ = ["Impairments", "HwRun", "HardwareLoop", "CHUNK", "impairments"]
+__all__ = ["Impairments", "HwRun", "HardwareLoop", "CHUNK", "impairments", "voltage_rk4"]
 
 #: Periods per compiled call.
 CHUNK = 1000
@@ -84,6 +84,17 @@ class HwRun:
     @property
     def t_end(self) -> float:
         return float(self.t[-1])
+
+
+def voltage_rk4(model: "EmittedModel", x: Any, duty: Any, p: Any, drive: Any, dt: Any, substeps: int) -> Any:
+    """x after one period ``dt`` of RK4 (``substeps`` steps) of the plant driven by the terminal voltage
+    clamp(duty, +-1) V_s held, the motor's current ``motor_current(V, phi')`` at the true speed in every stage
+    (module doc; ``drive`` = (i, R_m, k_e, V_s)); CasADi or NumPy values."""
+    volts = ca.fmin(ca.fmax(duty, -1.0), 1.0) * drive[3]
+    motor, ode = model["motor_current"], model["plant_ode"]
+    for _ in range(substeps):
+        x = rk4_step(lambda v: ode(v, motor(volts, v[3], drive), p), x, dt / substeps)
+    return x
 
 
 class HardwareLoop:
@@ -140,11 +151,7 @@ class HardwareLoop:
             u = ca.fmin(ca.fmax(u_cmd, ca.fmax(low, -u_max)), ca.fmin(high, u_max))
             duty = ca.fmin(ca.fmax(self.model["motor_voltage"](u, speed, drive)[1], -1.0), 1.0)
             held = dl[delay - 1] if delay else duty           # the driver holds the duty of `delay` samples ago
-            volts = ca.fmin(ca.fmax(held, -1.0), 1.0) * drive[3]
-            motor, ode = self.model["motor_current"], self.model["plant_ode"]
-            x_next = x_kicked
-            for _ in range(substeps):
-                x_next = rk4_step(lambda v: ode(v, motor(volts, v[3], drive), p), x_next, dt / substeps)
+            x_next = voltage_rk4(self.model, x_kicked, held, p, drive, dt, substeps)
             command = duty
             names += ["drive", "Cv", "Dv"]
             inputs += [drive, Cv, Dv]

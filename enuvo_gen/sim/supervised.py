@@ -4,7 +4,10 @@ Beyond the paper (docs/design.md, "Supervisor"). Per period :math:`k` the same r
 ``sim/hardware_loop.py`` (and an export's example): the sensors read the plant (tilt + bias + noise,
 encoder quantised, gyro + bias + noise; noise from ``sim/noise.py``), the supervisor's ``step`` returns
 the current, and the plant ``plant_ode`` is integrated over the period by RK4 (``substeps``) with the
-current from ``delay`` periods earlier held. The speed command follows a schedule of
+current from ``delay`` periods earlier held. With a voltage-mode law (``drive`` given) the driver holds the
+controller's duty of ``delay`` periods earlier and the motor's current is that of the terminal voltage
+clamp(d, +-1) V_s at the true speed in every RK4 stage (``hardware_loop.voltage_rk4``, as
+``sim/hardware_loop.py`` does). The speed command follows a schedule of
 (time [s], speed [rad/s]) pairs. The controller is anything with ``init``/``set_speed``/``step`` of
 :class:`enuvo_gen.supervisor.Supervisor` (the Python twin, or the exported C through ctypes in the tests).
 """
@@ -15,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Protocol, Sequence
 import casadi as ca
 import numpy as np
 
-from .hardware_loop import Impairments
+from .hardware_loop import Impairments, voltage_rk4
 from .noise import GYRO, TILT, normals
 from .plant import FALL_ANGLE, rk4
 
@@ -23,7 +26,8 @@ if TYPE_CHECKING:
     from .loader import EmittedModel
 
 __all__ = ["SupervisedController", "SupervisedRun", "run_supervised", "period_function", "drive_schedule",
-           "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive"]
+           "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive",
+           "voltage_period_function"]
 
 #: The drive test of issue 16: 0.3 m/s for 5 s from t = 1 s, then stop and hold until 15 s.
 DRIVE_SPEED_MS = 0.3
@@ -41,13 +45,16 @@ class SupervisedController(Protocol):
 
     def reference(self) -> tuple[float, float, float]: ...
 
+    def duty(self) -> float: ...
+
 
 @dataclass(frozen=True)
 class SupervisedRun:
     """t (n), x (n x 4), u (n, commanded at t[k]), status (n names), command (n) [rad/s], the supervisor's
     rate-limited speed reference and its reference model's wheel speed theta'_ref + phi'_ref after each step
     (n each) [rad/s], the measurements given to step (n x ny); ``fell``: the plant reached 90 deg (the arrays
-    end there)."""
+    end there); ``motor`` (n): the current [A] in the motor over the period from t[k] (the delayed command in
+    current mode; in voltage mode that of the held voltage at phi'(t[k]))."""
 
     t: np.ndarray
     x: np.ndarray
@@ -58,6 +65,7 @@ class SupervisedRun:
     trajectory_speed: np.ndarray
     y: np.ndarray
     fell: bool
+    motor: np.ndarray
 
 
 def drive_schedule(wheel_radius: float) -> tuple[tuple[float, float], ...]:
@@ -78,21 +86,36 @@ def period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Funct
     return _PERIODS[key]
 
 
+def voltage_period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Function:
+    """(x, duty, p, drive) -> x after one period of the plant driven by the held duty (cached per dt and
+    substeps)."""
+    key = (id(model), dt, substeps, "voltage")
+    if key not in _PERIODS:
+        x, duty, drive = ca.SX.sym("x", 4), ca.SX.sym("duty"), ca.SX.sym("drive", 4)
+        p = ca.SX.sym("p", model.conventions.sizes["plant_parameters"])
+        _PERIODS[key] = ca.Function("voltage_period", [x, duty, p, drive],
+                                    [voltage_rk4(model, x, duty, p, drive, dt, substeps)])
+    return _PERIODS[key]
+
+
 def run_supervised(model: "EmittedModel", controller: SupervisedController, rate: float, delay: int, gyro: bool,
                    p: Sequence[float], imp: Impairments, schedule: Sequence[tuple[float, float]], duration: float,
                    x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), substeps: int = 2,
-                   dt_of: Any = None) -> SupervisedRun:
-    """One run (module doc). ``dt_of(k)``: the dt passed to step at sample k (default the period)."""
+                   dt_of: Any = None, drive: Sequence[float] | None = None) -> SupervisedRun:
+    """One run (module doc). ``dt_of(k)``: the dt passed to step at sample k (default the period); ``drive``
+    (i, R_m, k_e, V_s): a voltage-mode driver (the controller's ``duty()`` drives the plant)."""
     dt = 1.0 / rate
     n = int(round(duration * rate))
-    f = period_function(model, dt, substeps)
+    voltage = drive is not None
+    f = voltage_period_function(model, dt, substeps) if voltage else period_function(model, dt, substeps)
+    motor_current = model["motor_current"] if voltage else None
     noise_t = imp.tilt_sigma * normals(imp.seed, TILT, n) if imp.tilt_sigma else np.zeros(n)
     noise_g = imp.gyro_sigma * normals(imp.seed, GYRO, n) if imp.gyro_sigma else np.zeros(n)
     q = imp.quantum if imp.quantum > 0 else 1e-12
     x = np.asarray(x0, dtype=float).copy()
     line = [0.0] * max(delay, 1)
     events = sorted(schedule)
-    ts, xs, us, ss, cs, rs, ws, ys = [], [], [], [], [], [], [], []
+    ts, xs, us, ss, cs, rs, ws, ys, ms = [], [], [], [], [], [], [], [], []
     command, fell = 0.0, False
     for k in range(n):
         t = k * dt
@@ -118,17 +141,27 @@ def run_supervised(model: "EmittedModel", controller: SupervisedController, rate
         rs.append(v_ref)
         ws.append(w_ref)
         ys.append(y)
-        applied = line[delay - 1] if delay else u
+        out = (controller.duty() if status == "OK" else 0.0) if voltage else u    # what the driver is given
+        applied = line[delay - 1] if delay else out
         if delay:
-            line = [u] + line[:-1]
-        x = np.asarray(f(x, applied, list(p)), dtype=float).ravel()
+            line = [out] + line[:-1]
+        if voltage:
+            assert drive is not None and motor_current is not None
+            volts = min(max(applied, -1.0), 1.0) * drive[3]
+            ms.append(float(motor_current(volts, x[3], list(drive))))
+            x = np.asarray(f(x, applied, list(p), list(drive)), dtype=float).ravel()
+        else:
+            ms.append(applied)
+            x = np.asarray(f(x, applied, list(p)), dtype=float).ravel()
     return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs),
-                         np.array(ws), np.array(ys), fell)
+                         np.array(ws), np.array(ys), fell, np.array(ms))
 
 
-def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str, title: str) -> None:
+def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str, title: str,
+               voltage: bool = False) -> None:
     """The drive run as a PNG: speed (command, rate-limited reference, the reference model's trajectory and the
-    robot), tilt, current with the limit, position; the start and stop of the command marked."""
+    robot), tilt, current with the limit (``voltage``: also the motor's current), position; the start and stop
+    of the command marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -148,6 +181,9 @@ def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str,
     ax[1].axhline(0.0, color="0.6", lw=0.6)
     ax[1].set_ylabel("body tilt θ [deg]\n(> 0 leans forward)")
     ax[2].plot(t, run.u, lw=0.6, label="commanded current")
+    if voltage:
+        ax[2].plot(t, run.motor, lw=0.6, color="tab:purple", alpha=0.7,
+                   label="motor current (held duty × supply, back-EMF at the true speed)")
     ax[2].axhline(u_max, color="r", ls=":", lw=1, label=f"driver limit ±{u_max:g} A")
     ax[2].axhline(-u_max, color="r", ls=":", lw=1)
     ax[2].set_ylabel("current u [A]")
