@@ -343,17 +343,21 @@ def test_the_voltage_twin_needs_the_model(designed_voltage):
 
 
 @pytest.mark.slow
-def test_float_c_drive_meets_the_stated_bounds(designed, c_supervisor):
-    """The exported float C (what a Cortex-M4F runs) in closed loop on the drive, with the declared impairments:
-    the same stated bounds, and within a few encoder counts of the twin's path."""
+@pytest.mark.parametrize("driver", ["current", "voltage"])
+def test_float_c_drive_meets_the_stated_bounds(request, driver):
+    """The exported float C (what a Cortex-M4F runs; built -Werror -Wconversion -Wdouble-promotion) in closed
+    loop on the drive, with the declared impairments: the same stated bounds, and within a few encoder counts of
+    the twin's path; in both driver modes."""
     from enuvo_gen.sim.supervised import DRIVE_TOTAL_S, drive_schedule
 
+    designed = request.getfixturevalue("designed" if driver == "current" else "designed_voltage")
+    factory = request.getfixturevalue("c_supervisor" if driver == "current" else "c_voltage_supervisor")
     model, p, hw, d, sd = designed
     r = sd.wheel_radius
-    c = _run(designed, c_supervisor("float"), drive_schedule(r), DRIVE_TOTAL_S)
-    py = _run(designed, Supervisor(sd, d.law), drive_schedule(r), DRIVE_TOTAL_S)
+    c = _run(designed, factory("float"), drive_schedule(r), DRIVE_TOTAL_S)
+    py = _run(designed, Supervisor(sd, d.law, model), drive_schedule(r), DRIVE_TOTAL_S)
     assert not c.fell and set(c.status) == {"OK"}
-    tilt, peak, overshoot, held, stop, cruise, still, spread = _drive_figures(c, r, hw.rate)
+    tilt, peak, overshoot, held, stop, cruise, still, spread = _drive_figures(c, r, hw.rate, d.law.voltage)
     assert tilt <= MAX_TILT_DEG and peak <= 1.2 * CURRENT_FRACTION * hw.current_limit
     assert overshoot <= MAX_OVERSHOOT and held <= MAX_OVERSHOOT_HELD
     assert 0.0 < stop <= MAX_STOP_M and abs(stop - sd.stop_distance) <= STOP_VS_LINEAR_M
@@ -413,11 +417,20 @@ def test_zero_command_leaves_the_regulator_loop_unchanged(designed, phi0):
         assert u == u_lqg if phi0 == 0.0 else abs(u - u_lqg) <= 1e-9
 
 
+@pytest.fixture(scope="module")
+def drivers(designed, c_supervisor, designed_voltage, c_voltage_supervisor):
+    """driver -> (designed, C factory) of the current- or voltage-mode export (set up before the tests' calls)."""
+    return {"current": (designed, c_supervisor), "voltage": (designed_voltage, c_voltage_supervisor)}
+
+
+@pytest.mark.parametrize("driver", ["current", "voltage"])
 @pytest.mark.parametrize("precision", ["double", "float"])
-def test_fall_cutoff_latches_zero_current_until_init(designed, c_supervisor, precision):
-    """Pushed past the fall tilt: FALLEN and 0 A from then on, C and Python alike; init restarts."""
+def test_fall_cutoff_latches_zero_current_until_init(drivers, driver, precision):
+    """Pushed past the fall tilt: FALLEN and 0 A from then on, C and Python alike; init restarts (both drivers;
+    in voltage mode the duty given to the driver is 0 after FALLEN)."""
+    designed, c_supervisor = drivers[driver]
     model, p, hw, d, sd = designed
-    py = _run(designed, Supervisor(sd, d.law), [], 1.0, x0=(0.0, 6.0, 0.0, 0.0), noise=False)
+    py = _run(designed, Supervisor(sd, d.law, model), [], 1.0, x0=(0.0, 6.0, 0.0, 0.0), noise=False)
     c_sup = c_supervisor(precision)
     c = _run(designed, c_sup, [], 1.0, x0=(0.0, 6.0, 0.0, 0.0), noise=False)
     for run in (py, c):
@@ -434,10 +447,13 @@ def test_fall_cutoff_latches_zero_current_until_init(designed, c_supervisor, pre
         assert sup.init(y) == "OK" and sup.step(y, d.law.dt)[0] == "OK"
 
 
+@pytest.mark.parametrize("driver", ["current", "voltage"])
 @pytest.mark.parametrize("precision", ["double", "float"])
-def test_soft_start_ramps_the_limit(designed, c_supervisor, precision):
+def test_soft_start_ramps_the_limit(drivers, driver, precision):
     """From 5 deg the lqg asks for more than the ramp allows: |u_k| <= u_max (k+1)/N_s, clamped in the first
-    samples, C = Python, and the robot still balances."""
+    samples, C = Python, and the robot still balances (both drivers: in voltage mode the duty is the clamped
+    current's)."""
+    designed, c_supervisor = drivers[driver]
     model, p, hw, d, sd = designed
     cfg = SupervisorConfig(sd.default.fall_tilt, 0.2, sd.default.max_accel)
     n_soft = sd.soft_steps(0.2)
@@ -453,7 +469,7 @@ def test_soft_start_ramps_the_limit(designed, c_supervisor, precision):
             return getattr(self.sup, name)
 
     x0 = (math.radians(5.0), 0.0, 0.0, 0.0)
-    py = _run(designed, WithConfig(Supervisor(sd, d.law)), [], 3.0, x0=x0, noise=False)
+    py = _run(designed, WithConfig(Supervisor(sd, d.law, model)), [], 3.0, x0=x0, noise=False)
     c = _run(designed, WithConfig(c_supervisor(precision)), [], 3.0, x0=x0, noise=False)
     ramp = hw.current_limit * (np.arange(n_soft) + 1) / n_soft
     for run in (py, c):
