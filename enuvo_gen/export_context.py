@@ -266,6 +266,7 @@ class HardwareText:
     bias_estimate: str
     delay: str
     current_limit: str
+    driver: str             # the driver's sentence: "" for a current-mode driver, the supply and duty in voltage mode
 
 
 @dataclass(frozen=True)

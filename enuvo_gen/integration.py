@@ -86,6 +86,7 @@ def add_integration(ctx: "ExportContext", rate: float, precision: str
     if not ig["rate_ok"]:          # SysTick cannot divide the 25 MHz clock to this rate: no example
         return None, {}
     ig.update({f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")})
+    ig["board_duty"] = c_name("function", "board", "write_duty")     # the stub of a voltage-mode driver
     ig["delayed"] = int(ctx.lqg.l["delay"]) > 0      # the qemu stubs' delay line (the law's declared delay)
     part = TablePart(frozen_table(ig), BuildAddition(files=tuple(ExportFile(name, _DESCRIPTIONS[name])
                                                                        for name in INTEGRATION_TEMPLATES.values())))
