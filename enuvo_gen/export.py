@@ -250,7 +250,18 @@ def gate(folder: Path, config: ExportConfig, params: "Parameters | None" = None)
     return GateResult(how, tuple(runs), False, f"from {angle:g} deg {what}")
 
 
-def _measure(folder: Path, config: ExportConfig, names: "Mapping[str, str]" = _C_NAMES) -> list[dict[str, Any]]:
+def _measured_names(mode: str) -> "Mapping[str, str]":
+    """The C names of what export-c measures for ``mode``: the controller file, its object and its step function
+    (the lqg law's for lqg, the generated controller's otherwise)."""
+    if mode != "lqg":
+        return _C_NAMES
+    from .export_lqg import LQG_FILES, lqg_names
+
+    return {**_C_NAMES, "controller_c": LQG_FILES[0], "controller_o": str(Path(LQG_FILES[0]).with_suffix(".o")),
+            "step": lqg_names()["step"]}
+
+
+def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     """Object sizes and the step function's stack use, host gcc -O2 and (float) Cortex-M4F -O2.
 
     Returns a list of dicts (target, compiler, text, data, bss, stack) for every compiler present;
@@ -260,6 +271,7 @@ def _measure(folder: Path, config: ExportConfig, names: "Mapping[str, str]" = _C
     if config.precision == "float":
         targets.append(("Cortex-M4F", "arm-none-eabi-gcc", _ARM_FLAGS))
     rows: list[dict[str, Any]] = []
+    names = _measured_names(config.mode)
     for target, cc, flags in targets:
         if shutil.which(cc) is None or shutil.which("size" if cc == "gcc" else "arm-none-eabi-size") is None:
             continue
@@ -340,15 +352,15 @@ def export_context(config: ExportConfig) -> ExportContext:
     # the lqg law is designed at the rate too, but the README's sample-time section speaks of the paper
     # controller (enuvo_controller.c), whose gains are the file's unless enuvo-gen design made them
     designed = config.gains == "design" and config.mode != "lqg"
-    if config.mode == "lqg":    # the law of enuvo_lqg.c: no enum of the paper controller; its RAM: see _lqg_part
-        from .export_lqg import LQG_FILES, lqg_names
-        step, measured, mode_entry, ram = (lqg_names()["step"], str(Path(LQG_FILES[0]).with_suffix(".o")),
-                                           f"`{lqg_names()['step']}`, beyond the paper", "")
+    measured_names = _measured_names(config.mode)
+    step, measured = measured_names["step"], measured_names["controller_o"]
+    if config.mode == "lqg":    # the law of enuvo_lqg.c: no enum of the paper controller; its RAM: see _export_lqg
+        mode_entry, ram = f"`{step}`, beyond the paper", ""
         timing_note = ("The figures were taken with the default `[hardware]` at 1 kHz (gyro, one sample of delay); "
                        "another delay\nor sensor set changes the law's size, other values only its constants.")
     else:
         sizes = _CONVENTIONS.sizes
-        step, measured, mode_entry = _C_NAMES["step"], _C_NAMES["controller_o"], f"`{controller.mode_enum}`"
+        mode_entry = f"`{controller.mode_enum}`"
         ram = (f"`sizeof({_C_NAMES['state_t']})` and `sizeof({_C_NAMES['config_t']})` hold the whole RAM need\n"
                f"({sizes['controller_state']} + 1 and {sizes['gains']} + 1 reals).")
         timing_note = ("The figures were taken with the paper's parameters at 1 kHz; other parameter values change\n"
@@ -622,7 +634,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
         else:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(model, d, p)
-        sizes = _measure_lqg(work, config)
+        sizes = _measure(work, config)
     bad = next((r for r in rows if not r.passed), None)
     failure = "" if bad is None else (f"{bad.name}: {bad.verdict}" if bad.converged else
                                       f"{bad.name}: the verdict changes with a halved plant substep")
@@ -690,15 +702,6 @@ def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequenc
                    rho=f"{d.loop_spectral_radius:.6f}", roa=f"{d.roa_deg:.1f}",
                    bound="not available" if d.bound_deg is None else f"{d.bound_deg:.1f}",
                    ratio="—" if d.ratio is None else f"{100 * d.ratio:.1f} %", adds=adds)
-
-
-def _measure_lqg(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
-    """_measure of the lqg controller file (its object sizes and step's stack)."""
-    from .export_lqg import LQG_FILES, lqg_names
-
-    return _measure(folder, config, {**_C_NAMES, "controller_c": LQG_FILES[0],
-                                     "controller_o": str(Path(LQG_FILES[0]).with_suffix(".o")),
-                                     "step": lqg_names()["step"]})
 
 
 def run_export(args: "argparse.Namespace") -> int:
