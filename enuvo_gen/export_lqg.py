@@ -122,6 +122,9 @@ def lqg_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
             "Ac": [[lit(v) for v in row] for row in a["Ac"]], "Bu": [lit(v) for v in a["Bu"]],
             "By": [[lit(v) for v in row] for row in a["By"]], "Cc": [lit(v) for v in a["Cc"]],
             "Dc": [lit(v) for v in a["Dc"]], "E": [[lit(v) for v in row] for row in a["E"]], "u_max": lit(law.u_max),
+            # the finite tests on the bit pattern (exact under -ffast-math, as the generated controller's)
+            "bits_type": precision_named(precision).bits_type,
+            "exponent_mask": precision_named(precision).exponent_mask,
             **_voltage_context(d, precision)}
 
 

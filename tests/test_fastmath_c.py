@@ -139,3 +139,98 @@ def test_bad_input_checks_hold_under_fast_math(tmp_path, cc, precision, mode):
     for name in ("good", "good_again"):
         u_fast, u_plain = fast[name][1], plain[name][1]
         assert u_fast != 0.0 and abs(u_fast - u_plain) <= 1e-4 * abs(u_plain), (name, u_fast, u_plain)
+
+
+LQG_DRIVER = r"""
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+#include "enuvo_lqg.h"
+#include "enuvo_supervisor.h"
+
+static float from_bits(uint32_t b)
+{
+    float v;                      /* NaN and inf from bit patterns: nothing the compiler could fold */
+    memcpy(&v, &b, sizeof v);
+    return v;
+}
+
+int main(void)
+{
+    float nan = from_bits(0x7fc00000u), inf = from_bits(0x7f800000u);
+    float y[3] = { 0.01f, 0.0f, 0.0f }, bad[3];
+    float u = 123.0f;
+    int status;
+    enuvo_lqg_state_t st;
+    enuvo_supervisor_t sup;
+    enuvo_supervisor_config_t cfg = enuvo_supervisor_default_config();
+    int j;
+
+    bad[0] = nan; bad[1] = 0.0f; bad[2] = 0.0f;
+    printf("lqg_init_nan %d\n", (int)enuvo_lqg_init(&st, bad));
+    printf("lqg_init %d\n", (int)enuvo_lqg_init(&st, y));
+    for (j = 0; j < 3; ++j) {
+        memcpy(bad, y, sizeof bad);
+        bad[j] = j == 1 ? inf : nan;
+        u = 123.0f;
+        status = (int)enuvo_lqg_step(&st, bad, &u);   /* called before u is printed */
+        printf("lqg_step_bad%d %d %.9g\n", j, status, (double)u);
+    }
+    status = (int)enuvo_lqg_step(&st, y, &u);
+    printf("lqg_step %d %.6g\n", status, (double)u);
+    cfg.fall_tilt = nan;
+    printf("sup_init_nan_cfg %d\n", (int)enuvo_supervisor_init(&sup, &cfg, y));
+    cfg = enuvo_supervisor_default_config();
+    printf("sup_init %d\n", (int)enuvo_supervisor_init(&sup, &cfg, y));
+    printf("sup_speed_nan %d\n", (int)enuvo_supervisor_set_speed(&sup, nan));
+    u = 123.0f;
+    status = (int)enuvo_supervisor_step(&sup, y, nan, &u);
+    printf("sup_dt_nan %d %.9g\n", status, (double)u);
+    bad[0] = nan; bad[1] = 0.0f; bad[2] = 0.0f;
+    u = 123.0f;
+    status = (int)enuvo_supervisor_step(&sup, bad, ENUVO_SUPERVISOR_DT, &u);
+    printf("sup_tilt_nan %d %.9g\n", status, (double)u);
+    status = (int)enuvo_supervisor_step(&sup, y, ENUVO_SUPERVISOR_DT, &u);
+    printf("sup_step %d %.6g\n", status, (double)u);
+    return 0;
+}
+"""
+
+
+def _lqg_run(folder, cc, flags):
+    """Build the exported law and supervisor with ``flags`` (the driver at -O0) and run the bad-input cases."""
+    objects = []
+    for source in ("enuvo_lqg.c", "enuvo_supervisor.c"):
+        obj = f"{source[:-2]}_{'_'.join(f.strip('-') for f in flags)}.o"
+        subprocess.run([cc, "-std=c99", *flags, "-c", source, "-o", obj], cwd=folder, check=True)
+        objects.append(obj)
+    (folder / "fast_driver.c").write_text(LQG_DRIVER)
+    exe = folder / "fast_driver"
+    subprocess.run([cc, "-std=c99", "-O0", "-o", str(exe), "fast_driver.c", *objects, "-lm"], cwd=folder, check=True)
+    out = subprocess.run([str(exe)], cwd=folder, capture_output=True, text=True, check=True).stdout
+    return dict(line.split(" ", 1) for line in out.splitlines())
+
+
+@pytest.mark.parametrize("cc", [c for c in ("gcc", "clang") if shutil.which(c)] or ["gcc"])
+def test_exported_lqg_law_and_supervisor_refuse_nan_under_fast_math(default_export, tmp_path, cc):
+    """The default export's law and supervisor (float) under -Ofast: a NaN or inf measurement, dt, speed or
+    configuration gives its status and 0 A, as at -O2 (an isfinite() check would be folded away: -Ofast then
+    returned OK and a full-scale current for a NaN tilt)."""
+    if not shutil.which(cc):
+        pytest.skip(f"{cc} not on PATH")
+    folder = tmp_path / "export"
+    shutil.copytree(default_export, folder)
+    status = {name.lower(): value for name, value, _ in STATUS_CODES}
+    reference = _lqg_run(folder, cc, ["-O2"])
+    fast = _lqg_run(folder, cc, ["-Ofast"])
+    bad_meas, bad_config = str(status["bad_measurement"]), str(status["bad_config"])
+    assert reference["lqg_init_nan"] == fast["lqg_init_nan"] == bad_meas
+    for j in range(3):
+        assert reference[f"lqg_step_bad{j}"] == fast[f"lqg_step_bad{j}"] == f"{bad_meas} 0", j
+    assert reference["sup_init_nan_cfg"] == fast["sup_init_nan_cfg"] == bad_config
+    assert reference["sup_speed_nan"] == fast["sup_speed_nan"] == bad_config
+    assert reference["sup_dt_nan"] == fast["sup_dt_nan"] == f"{status['bad_dt']} 0"
+    assert reference["sup_tilt_nan"] == fast["sup_tilt_nan"] == f"{bad_meas} 0"
+    for case in ("lqg_step", "sup_step"):        # a good step still works, to float rounding
+        assert fast[case].split()[0] == reference[case].split()[0] == "0"
+        assert abs(float(fast[case].split()[1]) - float(reference[case].split()[1])) < 1e-4
