@@ -7,6 +7,7 @@ extends or includes itself, text that is not UTF-8) is one :class:`TemplateError
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from functools import lru_cache
@@ -111,12 +112,19 @@ def template_inputs(name: str, templates_dir: str | None = None) -> dict[str, st
             continue
         source = _source(env, current)
         found[current] = hashlib.sha256(source.encode("utf-8")).hexdigest()
-        try:
-            referenced = jinja2.meta.find_referenced_templates(env.parse(source))
-        except jinja2.TemplateSyntaxError as exc:
-            raise TemplateError(f"template {current}: line {exc.lineno}: {exc.message}") from None
-        todo.extend(sorted(r for r in referenced if r is not None))
+        todo.extend(_referenced(templates_dir, current, source))
     return found
+
+
+@functools.cache
+def _referenced(templates_dir: str | None, name: str, source: str) -> tuple[str, ...]:
+    """The templates ``source`` (template ``name``) imports or includes, sorted. Memoised on the exact text:
+    generate asks for the shared macro templates once per file it renders."""
+    try:
+        referenced = jinja2.meta.find_referenced_templates(environment(templates_dir).parse(source))
+    except jinja2.TemplateSyntaxError as exc:
+        raise TemplateError(f"template {name}: line {exc.lineno}: {exc.message}") from None
+    return tuple(sorted(r for r in referenced if r is not None))
 
 
 def render_template(name: str, context: Mapping[str, Any], templates_dir: str | None = None) -> str:
