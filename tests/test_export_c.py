@@ -14,7 +14,7 @@ from codegen_helpers import bind_controller
 from hardware_files import ideal_robot
 from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
-from enuvo_gen.errors import EnuvoError, ParameterError, UsageError
+from enuvo_gen.errors import EnuvoError, UsageError
 from enuvo_gen.export import (DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, export_c,
                               step_timing)
 from enuvo_gen.sim.controllers import paper_controller

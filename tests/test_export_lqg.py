@@ -264,7 +264,6 @@ def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_
     the new default (lqg) holds the same condition (its gate's first row)."""
     from enuvo_gen.design.lqg import gate_conditions
     from enuvo_gen.design.report import lq_est_under_hardware
-    from enuvo_gen.design.verdict import settled
 
     old = export_c(tmp_path / "old", precision="double", mode="lq_est", allow_unstable=True)
     row = lq_est_under_hardware(old, Hardware(), gate_conditions()[:1], tmp_path)[0]

@@ -3,7 +3,6 @@ import math
 
 import numpy as np
 import pytest
-import sympy as sp
 
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.sim.controllers import (controller, lqr_controller, paper_controller, riccati_gain,
@@ -29,7 +28,7 @@ def _in_x(K):
 def _reference_u(derived_model, spec, theta_v, omega_used, phi_v, phid_used, x1, phi_int, ghat, Gammahat):
     """(9) with g, Gamma replaced by the estimates + the wheel term of Section 4, from derive/."""
     from enuvo_gen.derive import backstepping as bs
-    from enuvo_gen.derive.symbols import a, c, phi, phi_d, theta, theta_d
+    from enuvo_gen.derive.symbols import phi, phi_d, theta, theta_d
 
     base = bs.Backstepping()
     u_a = base.u0(g=bs.g_hat, Gamma=bs.Gamma_hat)

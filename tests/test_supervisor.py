@@ -515,7 +515,7 @@ def test_bad_config_and_speed(designed, c_supervisor, precision):
 def test_shift_phi_rezeroes_without_changing_the_currents(designed, c_supervisor):
     """Replaying a drive's measurements, with 100 wheel turns subtracted from phi from mid-drive on and shift_phi
     told so: the twin and the C (double) return the currents of the unshifted replay, to rounding."""
-    from enuvo_gen.sim.supervised import DRIVE_TOTAL_S, drive_schedule
+    from enuvo_gen.sim.supervised import drive_schedule
 
     model, p, hw, d, sd = designed
     run = _run(designed, Supervisor(sd, d.law), drive_schedule(sd.wheel_radius), 8.0)

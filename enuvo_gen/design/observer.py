@@ -46,7 +46,7 @@ longer :math:`\pm u_\max` but the current the supply can drive at the estimated 
 """
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 

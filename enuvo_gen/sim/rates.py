@@ -34,7 +34,6 @@ forward-Euler update :math:`s_{k+1} = s_k + \Delta t\,(A_s s_k + A_y y_k)`,
 """
 import math
 import sys
-from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from . import linear

@@ -3,7 +3,6 @@
 The runs of each controller (all angles, or all plants, and their checks at half the substep) go through
 :class:`~enuvo_gen.sim.batch.BatchRunner`: one compiled loop over the starts, on every usable CPU.
 """
-import math
 import sys
 
 import numpy as np
