@@ -17,6 +17,7 @@ import pkgutil
 import re
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import threading
@@ -74,11 +75,26 @@ LARGE = {
 
 
 def _tree(path):
-    path = Path(path)
-    if path.is_file():
-        return path.read_bytes()
-    return {p.relative_to(path).as_posix(): (p.read_bytes() if p.is_file() else None, p.stat().st_mode)
-            for p in sorted(path.rglob("*"))}
+    """A file's bytes, or {relative path: (bytes or None for a folder, st_mode)} of everything below a folder
+    (as ``rglob("*")`` lists it: a linked folder is listed, not entered; links are followed for the content
+    and mode). os.walk, not pathlib: it runs twice per probe over several copies of generated/."""
+    path = os.fspath(path)
+    if os.path.isfile(path):
+        with open(path, "rb") as f:
+            return f.read()
+    out = {}
+    for top, dirs, names in os.walk(path):
+        rel = os.path.relpath(top, path)
+        for name in dirs + names:
+            full = os.path.join(top, name)
+            key = name if rel == "." else f"{rel}/{name}"
+            st = os.stat(full)
+            if stat.S_ISREG(st.st_mode):
+                with open(full, "rb") as f:
+                    out[key] = (f.read(), st.st_mode)
+            else:
+                out[key] = (None, st.st_mode)
+    return out
 
 
 def _debris(root):

@@ -14,7 +14,7 @@ from codegen_helpers import (CTypesFunction, bind_controller, casadi_eval,
 from enuvo_gen.derive.model import build_model
 from enuvo_gen.c_names import STATUS_CODES, c_name, mode_constant
 from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS, MOTOR_FUNCTIONS
-from enuvo_gen.codegen.generate import DEFAULT_OUT, render_all
+from enuvo_gen.codegen.generate import DEFAULT_OUT, render_c
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.params import load_parameters
 
@@ -39,7 +39,14 @@ def specs(derived_model):
 
 @lru_cache(maxsize=1)
 def _rendered():
-    return render_all()
+    """The C sources and controller_config.json of a generation at the paper's parameters: what these tests
+    compile and read (render_c, not render_all: the derivation report's verification is test_verify's and the
+    golden test's, and costs seconds per worker)."""
+    from enuvo_gen.codegen.controller_config import controller_config_json
+
+    files = render_c()
+    files["controller_config.json"] = controller_config_json(build_model(), load_parameters())
+    return files
 
 
 @pytest.fixture(scope="session")
@@ -64,7 +71,9 @@ def c_library(rendered_sources, precision):
     return library(rendered_sources, precision)
 
 
+@lru_cache(maxsize=1)
 def _nominal_p():
+    """The shipped paper.toml's plant vector, read once (every sample of a parameter port scales it)."""
     return np.array(load_parameters().plant_vector())
 
 
@@ -114,17 +123,24 @@ def test_three_way_agreement_c_casadi_sympy(name, specs, c_library, precision, c
     assert worst <= RTOL[precision], f"{name} ({precision}): worst relative error {worst:.3g}"
 
 
-#: The CasADi functions without a C counterpart (the runtime loads them; no C file has them).
-CASADI_ONLY = tuple(s.name for s in build_specs(build_model())
-                    if s.name not in MODEL_FUNCTIONS + MOTOR_FUNCTIONS + CONTROLLERS)
+#: The CasADi functions without a C counterpart (the runtime loads them; no C file has them), as the committed
+#: generated/ lists them (the golden test keeps it fresh; the test below checks the runtime loads each). Read
+#: from there, not derived at import: collecting this module must not run the derivation in every worker.
+CASADI_ONLY = tuple(sorted(f.stem for f in (DEFAULT_OUT / "casadi").glob("*.casadi")
+                           if f.stem not in MODEL_FUNCTIONS + MOTOR_FUNCTIONS + CONTROLLERS))
 
 
-def test_every_emitted_casadi_function_is_loaded_by_the_runtime(rendered_sources):
-    """No dead .casadi file: what generate emits is what the simulator loads (docs/architecture.md)."""
+def test_every_emitted_casadi_function_is_loaded_by_the_runtime():
+    """No dead .casadi file: what generate emits (the committed generated/, which the golden test keeps equal
+    to render_all) is what the simulator loads (docs/architecture.md)."""
     from enuvo_gen.sim.loader import FUNCTION_NAMES
 
-    emitted = {name[len("casadi/"):-len(".casadi")] for name in rendered_sources if name.startswith("casadi/")}
+    emitted = {f.stem for f in (DEFAULT_OUT / "casadi").glob("*.casadi")}
     assert emitted == set(FUNCTION_NAMES)
+
+
+def test_the_casadi_only_list_is_every_spec_without_c(specs):
+    assert set(CASADI_ONLY) == {n for n in specs if n not in MODEL_FUNCTIONS + MOTOR_FUNCTIONS + CONTROLLERS}
 
 
 @pytest.mark.parametrize("name", CASADI_ONLY)

@@ -212,7 +212,8 @@ def test_design_refuses_a_rate_it_cannot_stabilise(runtime_model):
         DesignLimits(u_max=0.0)
 
 
-@pytest.mark.parametrize("case", [pytest.param("heavier_body", marks=pytest.mark.slow), "2khz"])
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["heavier_body", "2khz"])
 def test_regenerated_design_balances(runtime_model, tmp_path, d1k, case):
     """Another plant (m +20 %) or another rate (2 kHz): design again, and the new gains balance from 5 and 10 deg
     (converged in the plant substep) where they differ from the 1 kHz paper-plant design."""

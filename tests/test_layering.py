@@ -67,9 +67,67 @@ def _derive_imports(path):
     return found
 
 
+#: Third-party packages the runtime modules use, imported once before the fork (they load none of the watched
+#: packages, which the forking process checks), so each child pays only for enuvo_gen's own modules.
+_PRELOADED = ("numpy", "scipy.linalg", "casadi", "jinja2", "jinja2.sandbox")
+
+#: Runs in one fresh interpreter: preload, check nothing watched is loaded, then fork once per module; each
+#: child imports its module into the pristine parent's state and reports the watched modules then loaded.
+_FORKED = """
+import json, os, sys
+WATCHED = ("sympy", "enuvo_gen", "derive")
+def watched():
+    return sorted(k for k in sys.modules if k.split(".")[0] in WATCHED)
+for name in sys.argv[1].split(","):
+    __import__(name)
+assert not watched(), watched()
+out = {}
+for module in sys.argv[2].split(","):
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        __import__(module)
+        os.write(w, json.dumps(watched()).encode())
+        os._exit(0)
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        data = f.read()
+    _, status = os.waitpid(pid, 0)
+    out[module] = json.loads(data) if status == 0 and data else None
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def loaded_by_runtime_module():
+    """{module: the sympy/enuvo_gen/derive modules loaded after importing it alone into a fresh interpreter
+    (NumPy, SciPy, CasADi and Jinja2 already loaded; None if the import failed)}: one process that forks per
+    module instead of a new interpreter each (the same set: the fork is taken before any watched import)."""
+    import json
+
+    r = subprocess.run([sys.executable, "-c", _FORKED, ",".join(_PRELOADED), ",".join(RUNTIME_MODULES)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_the_forked_import_check_sees_a_sympy_import(loaded_by_runtime_module):
+    """The forked check is not blind: the derive-side module it does not list loads SymPy in a child, and a
+    runtime module's own loaded set names the module itself."""
+    import json
+
+    r = subprocess.run([sys.executable, "-c", _FORKED, ",".join(_PRELOADED), "enuvo_gen.numbers"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert "sympy" in json.loads(r.stdout)["enuvo_gen.numbers"]
+    assert "enuvo_gen.sim.simulate" in loaded_by_runtime_module["enuvo_gen.sim.simulate"]
+
+
 @pytest.mark.parametrize("module", RUNTIME_MODULES)
-def test_runtime_module_imports_no_sympy_or_derive(module):
-    loaded = _loaded_after([module])
+def test_runtime_module_imports_no_sympy_or_derive(module, loaded_by_runtime_module):
+    loaded = loaded_by_runtime_module[module]
+    assert loaded is not None, f"importing {module} failed"
+    loaded = set(loaded)
     assert module in loaded
     assert not {m for m in loaded if m.split(".")[0] in ("sympy", "derive") or _is_derive(m)}
 
