@@ -11,6 +11,7 @@ templates (sandbox escape, 1/0, not UTF-8, self-extending, undefined); ownership
 cache; injection of a file name into the exported build files; N concurrent writers; signals at several
 points (slow). tests/test_trust_*.py hold the unit tests of each protection.
 """
+import functools
 import importlib
 import os
 import pkgutil
@@ -74,26 +75,41 @@ LARGE = {
 }
 
 
+#: (path, device, inode, size, mtime, ctime, mode) -> bytes of a file read before. Any write to a file, and any
+#: chmod or rename over it, sets its ctime to the current time, so an unchanged stat means unchanged bytes;
+#: only files whose ctime was at least _SETTLED_NS old when read are kept (a write in the same clock tick as
+#: the read could otherwise keep the ctime).
+_CONTENT: dict = {}
+_SETTLED_NS = 200_000_000
+
+
+def _read(path):
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        return None, st.st_mode
+    key = (path, st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_mode)
+    blob = _CONTENT.get(key)
+    if blob is None:
+        with open(path, "rb") as f:
+            blob = f.read()
+        if time.time_ns() - st.st_ctime_ns > _SETTLED_NS:
+            _CONTENT[key] = blob
+    return blob, st.st_mode
+
+
 def _tree(path):
     """A file's bytes, or {relative path: (bytes or None for a folder, st_mode)} of everything below a folder
     (as ``rglob("*")`` lists it: a linked folder is listed, not entered; links are followed for the content
-    and mode). os.walk, not pathlib: it runs twice per probe over several copies of generated/."""
+    and mode). It runs twice per probe over several copies of generated/: os.walk, and bytes read again only
+    where the stat changed (:data:`_CONTENT`)."""
     path = os.fspath(path)
     if os.path.isfile(path):
-        with open(path, "rb") as f:
-            return f.read()
+        return _read(path)[0]
     out = {}
     for top, dirs, names in os.walk(path):
         rel = os.path.relpath(top, path)
         for name in dirs + names:
-            full = os.path.join(top, name)
-            key = name if rel == "." else f"{rel}/{name}"
-            st = os.stat(full)
-            if stat.S_ISREG(st.st_mode):
-                with open(full, "rb") as f:
-                    out[key] = (f.read(), st.st_mode)
-            else:
-                out[key] = (None, st.st_mode)
+            out[name if rel == "." else f"{rel}/{name}"] = _read(os.path.join(top, name))
     return out
 
 
@@ -196,15 +212,21 @@ def _argv(command, params, places):
     }[command]
 
 
+@functools.cache
+def _import_every_module():
+    """Import every enuvo_gen module, once per process: one imported while a stage is patched would keep the
+    patch for good."""
+    import enuvo_gen
+    for info in pkgutil.walk_packages(enuvo_gen.__path__, "enuvo_gen."):
+        if not info.name.endswith("__main__"):
+            importlib.import_module(info.name)
+
+
 @pytest.fixture
 def no_work(monkeypatch):
     """Make the expensive stages fail loudly if a probe reaches them."""
     def install(stage):
-        # import every module first: one imported while a stage is patched would keep the patch for good
-        import enuvo_gen
-        for info in pkgutil.walk_packages(enuvo_gen.__path__, "enuvo_gen."):
-            if not info.name.endswith("__main__"):
-                importlib.import_module(info.name)
+        _import_every_module()
         import enuvo_gen.derive.model
         import enuvo_gen.derive.verify
         import enuvo_gen.codegen.specs
