@@ -41,7 +41,8 @@ def _starts() -> list:
 # the first case pays the session's compiles of the 1-substep steps (3 modes: step + driver, chunk)
 @pytest.mark.parametrize("options", [SimOptions(), pytest.param(SimOptions(max_substep=5e-4), marks=pytest.mark.slow),
                                      pytest.param(SimOptions(rate=137.3), marks=pytest.mark.slow),   # compiles 6
-                                     SimOptions(rate=20_000.0), SimOptions(u_max=2.0)],
+                                     pytest.param(SimOptions(rate=20_000.0), marks=pytest.mark.slow),   # 60 000 steps
+                                     SimOptions(u_max=2.0)],
                          ids=["1kHz", "1kHz-substep/2", "137Hz", "20kHz", "saturated"])
 def test_batched_summaries_equal_the_full_runs(runtime_model, options):
     sim = Simulator(runtime_model, options)
