@@ -9,8 +9,8 @@ still a generation of ours). The driver writes the old content into DIR (mode 07
 points of a ``new`` run into DIR/NAME/work/out, and for each selected point forks a child that installs
 ``enuvo_gen.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
 the old or the new content byte for byte, then runs ``new`` normally in-process and records what is left.
-An export's content (design, gate, evidence: everything before its folder is written) is computed once per argv
-and reused, and the flush to disk before the swap is skipped, for speed.
+An export's content (design, gate, evidence: everything before its folder is written) and a generation's files are
+computed once per argv and reused, and the flush to disk before the swap is skipped, for speed.
 """
 import json
 import os
@@ -66,6 +66,19 @@ def main_driver(spec_path, result_path):
         finally:
             atomic.replace_folder = real_replace
     export.export_c = export_c
+    # Likewise a generation's files (render_all has no kill point: generate_all's are its debris clean-up and the
+    # replace_folder that writes them): rendered once per configuration (the cache object aside, new each run).
+    from dataclasses import replace
+
+    from enuvo_gen.codegen import generate
+    real_render, rendered = generate.render_all, {}
+
+    def render_all(config=generate.GenerateConfig()):
+        key = repr(replace(config, cache=None))
+        if key not in rendered:
+            rendered[key] = real_render(config)
+        return rendered[key]
+    generate.render_all = render_all
     exchange = atomic._exchange
     # The flush to disk before the swap (syncfs) guards against power loss, not process kills, and waits for
     # every other writer on a shared machine: skipped here for speed, it has no kill point of its own.
