@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from enuvo_gen import atomic
+from enuvo_gen.cache import user_cache_dir
 from enuvo_gen.errors import OutputError
 
 MARKER = "marker.json"
@@ -103,7 +104,9 @@ def _no_debris(root: Path) -> list[str]:
 
 @pytest.mark.slow
 def test_concurrent_generates_give_one_complete_generation(tmp_path):
-    cache = tmp_path / "cache"
+    # the session's cache (tests/conftest.py), warm when another test filled it: what is tested is the output
+    # folder under four writers (tests/test_cache.py has the cache's own concurrency)
+    cache = user_cache_dir()
     warm = _enuvo("generate", "--out", str(tmp_path / "warm"), "--cache-dir", str(cache), cwd=tmp_path)
     assert warm.wait(timeout=300) == 0, warm.stderr.read()
     out = tmp_path / "gen"
@@ -122,7 +125,7 @@ def test_concurrent_generates_give_one_complete_generation(tmp_path):
 @pytest.mark.needs_cc
 def test_concurrent_exports_into_one_folder(tmp_path):
     out = tmp_path / "export"
-    cache = tmp_path / "cache"
+    cache = user_cache_dir()   # the session's, as above (the design store is the session's already)
     procs = [_enuvo("export-c", "--out", str(out), "--cache-dir", str(cache), cwd=tmp_path) for _ in range(3)]
     for proc in procs:
         _, err = proc.communicate(timeout=600)
