@@ -1,0 +1,57 @@
+"""The design store (enuvo_gen/design/store.py) is trusted as the symbolic cache is: a stored gate row or region
+decides what an export claims, so an entry someone else could have written is never read."""
+import os
+
+import pytest
+
+from enuvo_gen.design.store import cached_json
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    """A fresh user cache for this test; returns the store's folder."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    return tmp_path / "xdg" / "enuvo-gen" / "design"
+
+
+def _counting(value):
+    calls = []
+
+    def build():
+        calls.append(1)
+        return value
+    return build, calls
+
+
+def test_a_stored_result_is_served_without_building_again(store):
+    build, calls = _counting({"rows": [1, 2]})
+    assert cached_json("gate", b"k", build) == {"rows": [1, 2]}
+    assert cached_json("gate", b"k", build) == {"rows": [1, 2]} and len(calls) == 1
+    assert oct(store.stat().st_mode & 0o777) == "0o700"
+    assert cached_json("gate", b"other key", build) and len(calls) == 2
+
+
+@pytest.mark.parametrize("tamper", ["writable by others", "symbolic link"])
+def test_an_entry_others_could_have_written_is_not_read(store, tmp_path, tamper):
+    build, calls = _counting("computed")
+    cached_json("gate", b"k", build)
+    (entry,) = store.glob("gate_*.json")
+    entry.write_text('{"value": "forged"}')
+    if tamper == "writable by others":
+        entry.chmod(0o666)
+    else:
+        forged = tmp_path / "forged.json"
+        entry.rename(forged)
+        entry.symlink_to(forged)
+    assert cached_json("gate", b"k", build) == "computed" and len(calls) == 2
+
+
+def test_a_store_folder_others_can_write_is_not_used(store, capsys):
+    build, calls = _counting("computed")
+    store.mkdir(parents=True)
+    store.chmod(0o777)
+    (store / "gate_forged.json").write_text('{"value": "forged"}')
+    assert cached_json("gate", b"k", build) == cached_json("gate", b"k", build) == "computed"
+    assert len(calls) == 2 and sorted(os.listdir(store)) == ["gate_forged.json"]   # nothing stored
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "design store" in err and "running without it" in err
