@@ -18,9 +18,9 @@ from .design.lqr import DesignLimits, design, design_json, design_toml, designed
 from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
-from .export_context import (BuildAddition, BuildPart, ControllerPart, CSources, DesignText, EvidenceTable, ExportContext,
-                             ExportFile, GatePart, HardwareTable, HardwareText, LqgPart, PaperGainsPart,
-                             ReadmePart, build_with, frozen_table, gate_table_rows, part_additions, render_export,
+from .export_context import (BuildAddition, BuildPart, Clamp, CNames, ControllerPart, CSources, DesignText,
+                             EvidenceTable, ExportContext, ExportFile, GatePart, HardwareTable, HardwareText, LqgPart,
+                             PaperGainsPart, ReadmePart, build_with, gate_table_rows, part_additions, render_export,
                              size_rows)
 from .quoting import shell_word
 
@@ -325,11 +325,11 @@ def export_context(config: ExportConfig) -> ExportContext:
     controller = ControllerPart(
         version=__version__, precision=real, real=real,
         csv_format=f"%.{precision_named(real).repr_digits}g",   # digits that round-trip this precision
-        mode=config.mode, mode_enum=mode_constant(config.mode), c=frozen_table(_C_NAMES),
+        mode=config.mode, mode_enum=mode_constant(config.mode), c=CNames(**_C_NAMES),
         rate=repr(float(config.rate)), dt=c_literal_text(1.0 / config.rate, real), dt_text=repr(1.0 / config.rate),
         n_steps=str(n_steps), substeps=str(SUBSTEPS), duration=repr(DURATION_S), theta0_deg=repr(THETA0_DEG),
-        theta0=c_literal_text(math.radians(THETA0_DEG), real), saturate=config.saturation is not None,
-        u_max=c_literal_text(config.saturation if config.saturation is not None else 0.0, real),
+        theta0=c_literal_text(math.radians(THETA0_DEG), real),
+        clamp=None if config.saturation is None else Clamp(c_literal_text(config.saturation, real)),
         u_max_text=repr(config.saturation) if config.saturation is not None else "",
         fall_deg=repr(FALL_DEG), float_bound=f"{FLOAT_BOUND_RAD:g}",
         fall_angle=c_literal_text(math.radians(FALL_DEG), real), zero=c_literal_text(0.0, real),
@@ -368,7 +368,7 @@ def export_context(config: ExportConfig) -> ExportContext:
                        "constants, not the code's structure.")
     readme = ReadmePart(
         mode_entry=mode_entry, measured_object=measured, measured_step=step, ram=ram, timing_note=timing_note,
-        saturation=f"output clamped to ±{controller.u_max_text} A" if controller.saturate else "no output saturation",
+        saturation=f"output clamped to ±{controller.u_max_text} A" if controller.clamp is not None else "no output saturation",
         period="the gains were designed for this period" if designed else
         "the gains were designed for continuous time",
         qemu_flags=controller.arm_flags if is_float else None,
@@ -626,7 +626,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     ctx = export_context(config)
     design_text = lqg_toml(params, d, ctx.controller.regenerate)
     lqg = _lqg_part(d, hw, model, p, config, ctx.controller.regenerate)
-    ram = f"`sizeof({lqg.l['state_t']})` holds the whole RAM need of the law ({lqg.l['n_state']} + 1 reals and a magic word)."
+    ram = f"`sizeof({lqg.law.state_t})` holds the whole RAM need of the law ({lqg.law.n_state} + 1 reals and a magic word)."
     ctx = replace(ctx, lqg=lqg, readme=replace(ctx.readme, ram=ram))
     for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
         sources[name] = render_export(template, ctx).encode("utf-8")
@@ -694,7 +694,8 @@ def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequenc
               regenerate: str) -> LqgPart:
     """The lqg part: the law's and the hardware's C tables (export_lqg.py), the README's design figures, and
     its files (the law's C, its header, design.toml)."""
-    from .export_lqg import LQG_FILES, driver_addition, driver_text, hardware_context, lqg_context
+    from .export_lqg import (LQG_FILES, delay_line, driver_addition, driver_text, hardware_context, lqg_context,
+                             voltage_context)
 
     gyro = (f", gyro noise {hw.gyro_noise} deg/s (bias up to {hw.gyro_bias} deg/s, estimated)" if hw.gyro else "")
     hardware = HardwareText(sensor_set=hw.sensor_set, encoder_counts=str(hw.encoder_counts),
@@ -711,9 +712,9 @@ def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequenc
     if motor is not None:
         adds = BuildAddition(files=adds.files + motor.files, library_sources=adds.library_sources + motor.library_sources,
                              headers=adds.headers + motor.headers)
-    return LqgPart(l=frozen_table(lqg_context(d, config.precision)),
-                   h=frozen_table(hardware_context(model, p, hw, config.precision, DURATION_S)),
-                   hardware=hardware, candidates=str(d.candidates),
+    return LqgPart(law=lqg_context(d, config.precision), voltage=voltage_context(d, config.precision),
+                   delay_line=delay_line(d.law.delay),
+                   simulated=hardware_context(model, p, hw, config.precision, DURATION_S), hardware=hardware, candidates=str(d.candidates),
                    K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K)),
                    rho=f"{d.loop_spectral_radius:.6f}", roa=f"{d.roa_deg:.1f}",
                    bound="not available" if d.bound_deg is None else f"{d.bound_deg:.1f}",

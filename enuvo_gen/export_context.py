@@ -6,40 +6,48 @@ supervisor.add_supervisor, integration.add_verdict / add_integration, export_gat
 context: it returns its part, and its additions to the folder and the build (:class:`BuildAddition`), and
 export.py puts them together with :func:`dataclasses.replace` (the records are frozen).
 
-The README, Makefile, CMakeLists.txt, verdict header, integration and harness templates read everything through
-``ctx``. The C templates of the paper and lqg examples and the supervisor (``main*.c``, ``lqg*``,
-``supervisor*``, kept by other modules) still print the same values under their short table names (``c``,
-``l``, ``h``, ``s``, ``v``, ``ig`` and the controller part's fields); :func:`template_namespace` gives both.
+Every export template (README, Makefile, CMakeLists.txt, the examples, the lqg law, the supervisor, the verdict
+header, the integration example and the gate's harness) sees one name, ``ctx`` (:func:`template_namespace`). The
+name tables of the C are records too (:class:`CNames`, :class:`LqgLaw`, :class:`SupervisorNames`...): a field a
+template names that the record lacks is an error of the strict environment, never an empty string. A choice of
+code is an optional part (``None`` when absent): a voltage-mode driver (:class:`VoltageLaw`), a delay line
+(:class:`DelayLine`), a gyro (:class:`GyroChannel`), a current clamp (:class:`Clamp`). Rows a C initialiser lists
+carry their separator (``end``), vectors are finished lists of C literals.
 """
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 if TYPE_CHECKING:
     from .export_lqg import GateRow
 
-__all__ = ["ExportFile", "BuildAddition", "CSources", "BuildPart", "ControllerPart", "ReadmePart", "GateTableRow",
-           "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable",
-           "PaperGainsPart", "HardwareText", "LqgPart", "DriveFigures", "TablePart", "HarnessPart",
-           "ExportContext", "build_with", "part_additions", "frozen_table", "gate_table_rows", "size_rows", "template_namespace", "render_export"]
+__all__ = ["ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
+           "GateTableRow", "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
+           "HardwareText", "Row", "DelayLine", "LqgLaw", "VoltageLaw", "GyroChannel", "SimulatedHardware", "LqgPart",
+           "DriveFigures", "SupervisorNames", "SupervisorDesignText", "ReferenceText", "SupervisorPart", "VerdictPart",
+           "IntegrationPart", "HarnessPart", "ExportContext", "build_with", "part_additions", "c_rows", "c_list",
+           "gate_table_rows", "size_rows", "template_namespace", "render_export"]
 
 
-def frozen_table(table: Mapping[str, Any]) -> Mapping[str, Any]:
-    """A read-only copy of a name table (``c``, ``l``, ``h``, ``s``...), nested tables and lists included (lists
-    become tuples): a template or a later hook cannot change what an earlier part decided."""
-    return MappingProxyType({key: _frozen(value) for key, value in table.items()})
+@dataclass(frozen=True)
+class Row:
+    """One row of a C array initialiser: its cells (C literals joined by ", ") and what follows it ("," or "")."""
+
+    cells: str
+    end: str
 
 
-def _frozen(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return frozen_table(value)
-    if isinstance(value, (list, tuple)):
-        return tuple(_frozen(v) for v in value)
-    return value
+def c_list(values: Sequence[str]) -> str:
+    """A C initialiser's cells: the literals ``values`` joined by ", "."""
+    return ", ".join(values)
+
+
+def c_rows(matrix: Sequence[Sequence[str]]) -> tuple[Row, ...]:
+    """The rows of a matrix initialiser (each but the last ends with a comma)."""
+    return tuple(Row(c_list(row), "," if j < len(matrix) - 1 else "") for j, row in enumerate(matrix))
 
 
 @dataclass(frozen=True)
@@ -97,6 +105,59 @@ def build_with(build: BuildPart, *additions: BuildAddition) -> BuildPart:
 
 
 @dataclass(frozen=True)
+class CNames:
+    """The C and build names of the export by role (``c_names.export_names``, one field per role: a role the table
+    lacks, or one it adds, is a TypeError where the record is built)."""
+
+    controller_c: str
+    controller_h: str
+    controller_o: str
+    model_c: str
+    model_h: str
+    library: str
+    target: str
+    example: str
+    example_elf: str
+    math_library: str
+    state_t: str
+    config_t: str
+    status_t: str
+    init: str
+    step: str
+    default_config: str
+    plant_ode: str
+    reset_handler: str
+    default_handler: str
+    vectors: str
+    semihost_exit: str
+    cpacr: str
+    sys_exit: str
+    adp_application_exit: str
+    adp_runtime_error: str
+    status_ok: str
+    status_null_pointer: str
+    status_not_initialised: str
+    status_bad_dt: str
+    status_bad_measurement: str
+    status_bad_config: str
+    status_nonfinite_result: str
+    status_ok_value: str
+    status_null_pointer_value: str
+    status_not_initialised_value: str
+    status_bad_dt_value: str
+    status_bad_measurement_value: str
+    status_bad_config_value: str
+    status_nonfinite_result_value: str
+
+
+@dataclass(frozen=True)
+class Clamp:
+    """The example's current clamp (``--saturation``): ``u_max`` as a C literal of the export's precision."""
+
+    u_max: str
+
+
+@dataclass(frozen=True)
 class ControllerPart:
     """The exported controller and its example: names, rate, precision and every number as printed (C literals
     of the export's precision, or the text the documents show)."""
@@ -107,7 +168,7 @@ class ControllerPart:
     csv_format: str
     mode: str
     mode_enum: str
-    c: Mapping[str, str]
+    c: CNames
     rate: str
     dt: str
     dt_text: str
@@ -116,8 +177,7 @@ class ControllerPart:
     duration: str
     theta0_deg: str
     theta0: str
-    saturate: bool
-    u_max: str
+    clamp: Clamp | None     # None: no output saturation
     u_max_text: str
     fall_deg: str
     float_bound: str
@@ -270,12 +330,118 @@ class HardwareText:
 
 
 @dataclass(frozen=True)
-class LqgPart:
-    """The hardware-aware lqg export: the ``l`` (law) and ``h`` (hardware) tables of the C templates and the
-    README's design figures as printed."""
+class DelayLine:
+    """A computation delay of ``periods`` (>= 1) samples: the examples hold the command that many periods."""
 
-    l: Mapping[str, Any]
-    h: Mapping[str, Any]
+    periods: int
+
+
+@dataclass(frozen=True)
+class LqgLaw:
+    """The lqg law's C (export_lqg.lqg_context): its names, sizes, the measurements, and its matrices as C
+    literals (``Ac``, ``By``, ``E`` rows; ``Bu``, ``Cc``, ``Dc`` finished lists); ``meas_enum``: (index name,
+    value, separator) of each measurement."""
+
+    source: str
+    header: str
+    guard: str
+    init: str
+    step: str
+    state_t: str
+    n_state_macro: str
+    n_meas_macro: str
+    magic_macro: str
+    n_state: int
+    n_meas: int
+    meas_text: str
+    meas_enum: tuple[tuple[str, int, str], ...]
+    states_text: str
+    sensor_set: str
+    delay: int
+    Ac: tuple[Row, ...]
+    Bu: str
+    By: tuple[Row, ...]
+    Cc: str
+    Dc: str
+    E: tuple[Row, ...]
+    u_max: str
+    bits_type: str
+    exponent_mask: str
+
+
+@dataclass(frozen=True)
+class VoltageLaw:
+    """A voltage-mode driver's part of the lqg law (docs/design.md, "Voltage-mode driver"): the generated motor
+    functions' names, the speed estimate's rows ``Cv``, ``Dv`` and the drive vector (i, R_m, k_e, V_s) as C
+    literals, and the driver's numbers as the comments print them."""
+
+    motor_header: str
+    motor_window: str
+    motor_voltage: str
+    motor_current: str
+    set_current: str
+    Cv: str
+    Dv: str
+    drive: str
+    one: str
+    gear_text: str
+    resistance_text: str
+    k_e_text: str
+    supply_text: str
+
+
+@dataclass(frozen=True)
+class GyroChannel:
+    """A declared gyro (the measurement theta'): its bias and noise [rad/s], as the simulated hardware draws them."""
+
+    bias: str
+    sigma: str
+
+
+@dataclass(frozen=True)
+class SimulatedHardware:
+    """The declared hardware as the lqg example and the gate's harness simulate it (export_lqg.hardware_context):
+    the plant vector ``p`` (a finished list), the noise, the encoder, the delay line's slots, the verdict's bands;
+    ``plant_call``/``command``: what integrates the plant and what the delay line holds (the driver's choice)."""
+
+    counts: str
+    gyro: GyroChannel | None
+    theta0_deg: str
+    duration: str
+    seed: str
+    n_p: int
+    p: str
+    index_m: int
+    index_l: int
+    index_jp: int
+    channels: str
+    two_m53: str
+    two_pi: str
+    quantum: str
+    tilt_bias: str
+    gyro_bias: str
+    tilt_sigma: str
+    gyro_sigma: str
+    delay_slots: str
+    window_s: str
+    window_fraction: str
+    settle_theta_deg: str
+    settle_phi_d: str
+    settle_drift: str
+    settle_theta: str
+    plant_call: str
+    command: str
+
+
+@dataclass(frozen=True)
+class LqgPart:
+    """The hardware-aware lqg export: the law's C (``law``; ``voltage`` with a voltage-mode driver, ``delay_line``
+    with a computation delay), the simulated hardware of its example, and the README's design figures as printed."""
+
+    law: LqgLaw
+    voltage: VoltageLaw | None
+    delay_line: DelayLine | None
+    simulated: SimulatedHardware
     hardware: HardwareText
     candidates: str
     K: str
@@ -289,34 +455,175 @@ class LqgPart:
 
 @dataclass(frozen=True)
 class DriveFigures:
-    """The drive plot of the supervised lqg export and its figures, as printed."""
+    """The figures of the supervised drive (0.3 m/s, stop, hold) that did not fall, as printed."""
 
-    png: str
     max_tilt: str
     peak: str
     stop_cm: str
     overshoot: str          # the speed's largest excess over the command [%]
     held: str               # its excess while the command is held [%]
     final_speed: str
-    fell: bool
 
 
 @dataclass(frozen=True)
-class TablePart:
-    """A hook's part: the name table its C templates print (``s`` of the supervisor, with ``drive``; ``v`` of the
-    verdict header; ``ig`` of the integration example) and what it adds to the folder and the build."""
+class SupervisorNames:
+    """The supervisor's C names (supervisor.supervisor_names); ``status``: (constant, value, meaning, separator)."""
 
-    table: Mapping[str, Any]
+    source: str
+    header: str
+    guard: str
+    t: str
+    config_t: str
+    status_t: str
+    init: str
+    step: str
+    set_speed: str
+    default_config: str
+    shift_phi: str
+    verdict: str
+    rate_macro: str
+    dt_macro: str
+    tolerance_macro: str
+    magic_macro: str
+    status: tuple[tuple[str, int, str, str], ...]
+    status_ok: str
+    status_null_pointer: str
+    status_not_initialised: str
+    status_bad_dt: str
+    status_bad_measurement: str
+    status_bad_config: str
+    status_nonfinite_result: str
+    status_fallen: str
+
+
+@dataclass(frozen=True)
+class SupervisorDesignText:
+    """The supervisor's design and defaults (supervisor.supervisor_context): C literals and the README's texts;
+    ``bu`` a finished list, ``fabs`` the libm function of the export's precision."""
+
+    rate: str
+    dt: str
+    tolerance: str
+    tolerance_percent: str
+    u_max: str
+    fall_tilt: str
+    fall_tilt_deg: str
+    soft_start: str
+    soft_start_text: str
+    max_accel: str
+    max_accel_text: str
+    max_accel_ms2: str
+    fraction_percent: str
+    wheel_radius: str
+    bu: str
+    phi_index: str
+    theta_index: str
+    max_steps: str
+    zero: str
+    pi: str
+    soft_max: str
+    fabs: str
+
+
+@dataclass(frozen=True)
+class ReferenceText:
+    """The supervisor's reference model (supervisor._reference_context) as C literals: ``ref_A`` rows, finished
+    lists, ``line`` when it has a delay line; ``meas_ref``: (measurement, reference state) index pairs."""
+
+    ref_A: tuple[Row, ...]
+    ref_B: str
+    ref_K: str
+    ref_K_line: str
+    ref_k_speed: str
+    ref_delay: str
+    line: DelayLine | None
+    line_slots: str
+    meas_ref: tuple[tuple[str, str], ...]
+    speed_weight_text: str
+    lag_text: str
+    stop_cm: str
+    design_speed_ms: str
+
+
+@dataclass(frozen=True)
+class SupervisorPart:
+    """The supervisor around the lqg step: its names, design and reference model, the drive plot ``png`` and its
+    figures (``drive``), or the sentence that it fell (``fall``; one of the two is set), its additions."""
+
+    names: SupervisorNames
+    design: SupervisorDesignText
+    reference: ReferenceText
+    png: str
+    drive: DriveFigures | None
+    fall: str | None
+    adds: BuildAddition
+
+
+@dataclass(frozen=True)
+class VerdictPart:
+    """The examples' one-line verdict header (integration.verdict_names): its names and the bands it states."""
+
+    verdict_h: str
+    verdict_guard: str
+    verdict: str
+    settle_theta_deg: str
+    settle_phi_d: str
+    settle_drift: str
+    adds: BuildAddition
+
+
+@dataclass(frozen=True)
+class IntegrationPart:
+    """The Cortex-M4 integration example (integration.integration_context): the board stubs' and SysTick's names,
+    the measurement indices, the run's numbers, its additions."""
+
+    app_c: str
+    board_h: str
+    board_qemu_c: str
+    board_guard: str
+    core_hz_macro: str
+    core_hz: str
+    counts_macro: str
+    gear_macro: str
+    board_init: str
+    board_ticks: str
+    board_encoder: str
+    board_imu: str
+    board_speed: str
+    board_current: str
+    board_duty: str
+    board_status: str
+    board_done: str
+    board_finish: str
+    systick_handler: str
+    syst_csr: str
+    syst_rvr: str
+    syst_cvr: str
+    rate_int: str
+    phi_per_count: str
+    theta_d0_macro: str
+    n_steps: str
+    substeps: str
+    window_steps: str
+    window_s: str
+    elf: str
+    index_theta: str
+    index_phi: str
+    index_theta_d: str
     adds: BuildAddition
 
 
 @dataclass(frozen=True)
 class HarnessPart:
     """export_gate's harness of a paper-structure export (never written into the folder): the declared hardware
-    ``h`` (as for the lqg example) and ``g`` (the driver's clamp as a C literal, the delay)."""
+    simulated as for the lqg example, the driver's clamp (``u_limit`` a C literal, ``current_limit`` its text) and
+    the declared delay (``delay_line`` when it is at least one sample)."""
 
-    h: Mapping[str, Any]
-    g: Mapping[str, Any]
+    simulated: SimulatedHardware
+    u_limit: str
+    current_limit: str
+    delay: int
+    delay_line: DelayLine | None
 
 
 @dataclass(frozen=True)
@@ -329,9 +636,9 @@ class ExportContext:
     gate: GatePart | None = None
     gains: PaperGainsPart | None = None
     lqg: LqgPart | None = None
-    supervisor: TablePart | None = None
-    verdict: TablePart | None = None
-    integration: TablePart | None = None
+    supervisor: SupervisorPart | None = None
+    verdict: VerdictPart | None = None
+    integration: IntegrationPart | None = None
     harness: HarnessPart | None = None
 
 
@@ -341,19 +648,8 @@ def part_additions(ctx: ExportContext) -> tuple[BuildAddition, ...]:
 
 
 def template_namespace(ctx: ExportContext) -> dict[str, Any]:
-    """The names a template sees: ``ctx``, and (for the C templates) the controller part's fields and the short
-    table names of the parts present (``l``, ``h``, ``s``, ``v``, ``ig``; ``integration`` when it is)."""
-    names: dict[str, Any] = {f.name: getattr(ctx.controller, f.name) for f in dataclasses.fields(ctx.controller)}
-    names["ctx"] = ctx
-    if ctx.lqg is not None:
-        names.update(l=ctx.lqg.l, h=ctx.lqg.h)
-    if ctx.supervisor is not None:
-        names["s"] = ctx.supervisor.table
-    if ctx.verdict is not None:
-        names["v"] = ctx.verdict.table
-    if ctx.integration is not None:
-        names.update(ig=ctx.integration.table, integration=True)
-    return names
+    """The names an export template sees: ``ctx`` only."""
+    return {"ctx": ctx}
 
 
 def render_export(template: str, ctx: ExportContext) -> str:

@@ -81,15 +81,15 @@ def harness_context(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) ->
     """The names the harness template sees: ``ctx`` with its harness part (``export_context.HarnessPart``: the
     declared hardware as for the lqg example, the driver's clamp as a C literal of the export's precision, the
     delay), as ``export_context.template_namespace`` gives them."""
-    from .export_context import HarnessPart, frozen_table, template_namespace
-    from .export_lqg import hardware_context
+    from .export_context import HarnessPart, template_namespace
+    from .export_lqg import delay_line, hardware_context
     from .sim.loader import load_model
 
     precision = ctx.controller.precision
-    h = hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration)
-    g = {"u_limit": c_literal_text(hw.current_limit, precision), "current_limit": repr(hw.current_limit),
-         "delay": hw.delay, "delayed": hw.delay > 0}
-    return template_namespace(dataclasses.replace(ctx, harness=HarnessPart(frozen_table(h), frozen_table(g))))
+    harness = HarnessPart(hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration),
+                          u_limit=c_literal_text(hw.current_limit, precision), current_limit=repr(hw.current_limit),
+                          delay=hw.delay, delay_line=delay_line(hw.delay))
+    return template_namespace(dataclasses.replace(ctx, harness=harness))
 
 
 def render_harness(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) -> str:
@@ -104,7 +104,7 @@ def run_harness(folder: Path, ctx: "ExportContext", hw: "Hardware", p: Sequence[
 
     (folder / HARNESS_FILE).write_text(render_harness(ctx, hw, p), encoding="utf-8")
     c = ctx.controller.c
-    return c_gate(folder, [HARNESS_FILE, c["controller_c"], c["model_c"]], rate, conditions)
+    return c_gate(folder, [HARNESS_FILE, c.controller_c, c.model_c], rate, conditions)
 
 
 def _describe(hw: "Hardware") -> str:

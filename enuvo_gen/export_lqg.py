@@ -31,11 +31,11 @@ from .sim.noise import CHANNELS, DEFAULT_SEED
 
 if TYPE_CHECKING:
     from .design.hardware import Hardware
-    from .export_context import BuildAddition
+    from .export_context import BuildAddition, DelayLine, LqgLaw, SimulatedHardware, VoltageLaw
     from .design.lqg import LqgDesign
     from .sim.loader import EmittedModel
 
-__all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "hardware_context", "condition_args", "GateRow",
+__all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context", "delay_line", "condition_args", "GateRow",
            "c_gate", "python_gate", "parse_stats", "motor_sources", "driver_addition", "driver_text", "gate_sources", "refusal_hint"]
 
 #: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
@@ -107,60 +107,79 @@ def lqg_names() -> dict[str, str]:
             "n_meas_macro": c_name("constant", "lqg", "n", "meas"), "magic_macro": c_name("constant", "lqg", "magic")}
 
 
-def lqg_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
-    """The ``l`` table of the lqg templates: names, sizes and the matrices as C literals."""
+def lqg_context(d: "LqgDesign", precision: str) -> "LqgLaw":
+    """The lqg law's C record: names, sizes and the matrices as C literals."""
+    from .export_context import LqgLaw, c_list, c_rows
+
     law = d.law
     a = law.arrays()
 
     def lit(v: float) -> str:
         return c_literal_text(float(v), precision)
 
-    return {**lqg_names(), "n_state": len(law.states), "n_meas": len(law.measurements),
-            "meas_text": ", ".join(f"{n} [{'rad/s' if n.endswith('_d') else 'rad'}]" for n in law.measurements),
-            "meas_enum": [(c_name("index", "lqg", "meas", n), j) for j, n in enumerate(law.measurements)],
-            "states_text": ", ".join(law.states), "sensor_set": law.sensor_set, "delay": law.delay,
-            "Ac": [[lit(v) for v in row] for row in a["Ac"]], "Bu": [lit(v) for v in a["Bu"]],
-            "By": [[lit(v) for v in row] for row in a["By"]], "Cc": [lit(v) for v in a["Cc"]],
-            "Dc": [lit(v) for v in a["Dc"]], "E": [[lit(v) for v in row] for row in a["E"]], "u_max": lit(law.u_max),
-            # the finite tests on the bit pattern (exact under -ffast-math, as the generated controller's)
-            "bits_type": precision_named(precision).bits_type,
-            "exponent_mask": precision_named(precision).exponent_mask,
-            **_voltage_context(d, precision)}
+    def lits(values: Any) -> list[str]:
+        return [lit(v) for v in values]
+
+    n_meas = len(law.measurements)
+    return LqgLaw(**lqg_names(), n_state=len(law.states), n_meas=n_meas,
+                  meas_text=", ".join(f"{n} [{'rad/s' if n.endswith('_d') else 'rad'}]" for n in law.measurements),
+                  meas_enum=tuple((c_name("index", "lqg", "meas", n), j, "," if j < n_meas - 1 else "")
+                                  for j, n in enumerate(law.measurements)),
+                  states_text=", ".join(law.states), sensor_set=law.sensor_set, delay=law.delay,
+                  Ac=c_rows([lits(row) for row in a["Ac"]]), Bu=c_list(lits(a["Bu"])),
+                  By=c_rows([lits(row) for row in a["By"]]), Cc=c_list(lits(a["Cc"])), Dc=c_list(lits(a["Dc"])),
+                  E=c_rows([lits(row) for row in a["E"]]), u_max=lit(law.u_max),
+                  # the finite tests on the bit pattern (exact under -ffast-math, as the generated controller's)
+                  bits_type=precision_named(precision).bits_type,
+                  exponent_mask=precision_named(precision).exponent_mask)
 
 
-def _voltage_context(d: "LqgDesign", precision: str) -> dict[str, Any]:
-    """The voltage-mode entries of the ``l`` table (``voltage`` False in current mode)."""
+def voltage_context(d: "LqgDesign", precision: str) -> "VoltageLaw | None":
+    """The voltage-mode part of the lqg law's C; None for a current-mode driver."""
+    from .export_context import VoltageLaw, c_list
+
     law = d.law
     if not law.voltage:
-        return {"voltage": False}
+        return None
     gear, resistance, k_e, supply = law.drive
-    return {"voltage": True, "motor_header": MOTOR_FILES[1], "motor_window": c_name("function", "motor", "window"),
-            "motor_voltage": c_name("function", "motor", "voltage"),
-            "motor_current": c_name("function", "motor", "current"),
-            "set_current": c_name("function", "lqg", "set_current"),
-            "Cv": [c_literal_text(v, precision) for v in law.Cv], "Dv": [c_literal_text(v, precision) for v in law.Dv],
-            "drive": [c_literal_text(v, precision) for v in law.drive], "one": c_literal_text(1.0, precision),
-            "gear_text": f"{gear:g}", "resistance_text": f"{resistance:g}", "k_e_text": f"{k_e:g}",
-            "supply_text": f"{supply:g}"}
+    return VoltageLaw(motor_header=MOTOR_FILES[1], motor_window=c_name("function", "motor", "window"),
+                      motor_voltage=c_name("function", "motor", "voltage"),
+                      motor_current=c_name("function", "motor", "current"),
+                      set_current=c_name("function", "lqg", "set_current"),
+                      Cv=c_list([c_literal_text(v, precision) for v in law.Cv]),
+                      Dv=c_list([c_literal_text(v, precision) for v in law.Dv]),
+                      drive=c_list([c_literal_text(v, precision) for v in law.drive]),
+                      one=c_literal_text(1.0, precision), gear_text=f"{gear:g}", resistance_text=f"{resistance:g}",
+                      k_e_text=f"{k_e:g}", supply_text=f"{supply:g}")
 
 
 def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", precision: str,
-                     duration: float) -> dict[str, Any]:
-    """The ``h`` table of main_lqg.c.jinja: the declared hardware, the plant and the verdict's bands."""
+                     duration: float) -> "SimulatedHardware":
+    """The declared hardware as the lqg example (main_lqg.c.jinja) and the gate's harness simulate it: the plant,
+    the noise, the encoder, the delay line and the verdict's bands."""
+    from .export_context import GyroChannel, SimulatedHardware, c_list
+
     names = list(model.config["plant_parameter_names"])
-    return {"counts": str(hw.encoder_counts), "gyro": hw.gyro, "theta0_deg": "5.0", "duration": repr(duration),
-            "seed": str(DEFAULT_SEED), "n_p": len(names), "p": [repr(float(v)) for v in p],
-            "index_m": names.index("m"), "index_l": names.index("l"), "index_jp": names.index("J_p"),
-            "channels": str(CHANNELS), "two_m53": repr(2.0 ** -53), "two_pi": repr(2.0 * math.pi),
-            "quantum": repr(hw.phi_quantum), "tilt_bias": repr(math.radians(hw.tilt_bias)),
-            "gyro_bias": repr(math.radians(hw.gyro_bias) if hw.gyro else 0.0),
-            "tilt_sigma": repr(math.radians(hw.tilt_noise)), "gyro_sigma": repr(math.radians(hw.gyro_noise)),
-            "delay_slots": str(max(1, hw.delay)), "window_s": repr(SETTLE_WINDOW_S),
-            "window_fraction": repr(SETTLE_WINDOW_FRACTION), "settle_theta_deg": repr(SETTLE_THETA_DEG),
-            "settle_phi_d": repr(SETTLE_PHI_D), "settle_drift": repr(SETTLE_PHI_DRIFT),
-            "settle_theta": repr(math.radians(SETTLE_THETA_DEG)),
-            "plant_call": "example_plant" if hw.voltage else c_name("function", "plant_ode") + "_p",
-            "command": "command" if hw.voltage else "u"}
+    gyro_bias, gyro_sigma = repr(math.radians(hw.gyro_bias) if hw.gyro else 0.0), repr(math.radians(hw.gyro_noise))
+    return SimulatedHardware(
+        counts=str(hw.encoder_counts), gyro=GyroChannel(gyro_bias, gyro_sigma) if hw.gyro else None,
+        theta0_deg="5.0", duration=repr(duration), seed=str(DEFAULT_SEED), n_p=len(names),
+        p=c_list([repr(float(v)) for v in p]), index_m=names.index("m"), index_l=names.index("l"),
+        index_jp=names.index("J_p"), channels=str(CHANNELS), two_m53=repr(2.0 ** -53), two_pi=repr(2.0 * math.pi),
+        quantum=repr(hw.phi_quantum), tilt_bias=repr(math.radians(hw.tilt_bias)), gyro_bias=gyro_bias,
+        tilt_sigma=repr(math.radians(hw.tilt_noise)), gyro_sigma=gyro_sigma, delay_slots=str(max(1, hw.delay)),
+        window_s=repr(SETTLE_WINDOW_S), window_fraction=repr(SETTLE_WINDOW_FRACTION),
+        settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_drift=repr(SETTLE_PHI_DRIFT),
+        settle_theta=repr(math.radians(SETTLE_THETA_DEG)),
+        plant_call="example_plant" if hw.voltage else c_name("function", "plant_ode") + "_p",
+        command="command" if hw.voltage else "u")
+
+
+def delay_line(delay: int) -> "DelayLine | None":
+    """The examples' delay line of a computation delay of ``delay`` samples; None without one."""
+    from .export_context import DelayLine
+
+    return DelayLine(delay) if delay > 0 else None
 
 
 def condition_args(c: Condition, substeps: int, duration: float | None = None, csv: bool = False) -> list[str]:

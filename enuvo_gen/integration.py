@@ -13,7 +13,7 @@ from .c_names import c_literal_text, c_name
 from .design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
 
 if TYPE_CHECKING:
-    from .export_context import ExportContext, TablePart
+    from .export_context import ExportContext, IntegrationPart, VerdictPart
 
 __all__ = ["INTEGRATION_TEMPLATES", "VERDICT_H", "CORE_HZ", "INTEGRATION_DURATION_S", "INTEGRATION_SUBSTEPS",
            "integration_context", "add_integration", "verdict_names", "add_verdict"]
@@ -31,11 +31,14 @@ INTEGRATION_DURATION_S = 10.0
 INTEGRATION_SUBSTEPS = 2
 
 
-def integration_context(rate: float, precision: str) -> dict[str, Any]:
-    """The ``ig`` table of the integration templates: names, the SysTick numbers and the run's length."""
+def integration_context(rate: float, precision: str) -> dict[str, Any] | None:
+    """The integration templates' names, the SysTick numbers and the run's length (the fields of
+    ``export_context.IntegrationPart`` but its additions); None when SysTick cannot divide the 25 MHz clock to
+    ``rate``."""
     window = max(SETTLE_WINDOW_S, SETTLE_WINDOW_FRACTION * INTEGRATION_DURATION_S)
     counts, gear = c_name("constant", "board", "encoder", "counts"), c_name("constant", "board", "encoder", "gear")
-    rate_int = int(round(rate)) if rate == round(rate) and CORE_HZ % int(round(rate)) == 0 else None
+    if not (rate == round(rate) and CORE_HZ % int(round(rate)) == 0):
+        return None
     return {"app_c": "app.c", "board_h": "board.h", "board_qemu_c": "board_qemu.c", "board_guard": c_name("guard", "board"), "core_hz_macro": c_name("constant", "board", "core", "hz"),
             "core_hz": str(CORE_HZ), "counts_macro": counts, "gear_macro": gear,
             "board_init": c_name("function", "board", "init"), "board_ticks": c_name("function", "board", "ticks"),
@@ -45,51 +48,50 @@ def integration_context(rate: float, precision: str) -> dict[str, Any]:
             "board_status": c_name("function", "board", "status"), "board_done": c_name("function", "board", "done"),
             "board_finish": c_name("function", "board", "finish"), "systick_handler": "SysTick_Handler",
             "syst_csr": c_name("constant", "syst", "csr"), "syst_rvr": c_name("constant", "syst", "rvr"),
-            "syst_cvr": c_name("constant", "syst", "cvr"), "rate_int": str(rate_int),
+            "syst_cvr": c_name("constant", "syst", "cvr"), "rate_int": str(int(round(rate))),
             "phi_per_count": f"({c_literal_text(2.0 * math.pi, precision)} / (({precision}){counts} * ({precision}){gear}))",
             "theta_d0_macro": c_name("constant", "integration", "theta", "d0"),
             "n_steps": str(int(round(INTEGRATION_DURATION_S * rate))), "substeps": str(INTEGRATION_SUBSTEPS),
             "window_steps": str(int(round(window * rate))), "window_s": c_literal_text(window, "double"),
-            "elf": c_name("file", "integration", "elf"), "rate_ok": rate_int is not None}
+            "elf": c_name("file", "integration", "elf"),
+            **{f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")},
+            "board_duty": c_name("function", "board", "write_duty")}     # the stub of a voltage-mode driver
 
 
 def verdict_names() -> dict[str, str]:
-    """The ``v`` table of ``verdict.h.jinja``: the header, its guard, the function and the bands it states."""
+    """The fields of ``verdict.h.jinja``'s part (``export_context.VerdictPart`` but its additions): the header, its guard, the function and the bands it states."""
     return {"verdict_h": VERDICT_H, "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict"),
             "settle_theta_deg": repr(SETTLE_THETA_DEG), "settle_phi_d": repr(SETTLE_PHI_D),
             "settle_drift": repr(SETTLE_PHI_DRIFT)}
 
 
-def add_verdict(ctx: "ExportContext") -> "tuple[TablePart, dict[str, bytes]]":
-    """The verdict hook: the ``v`` part (the header's names and the bands it states) and ``enuvo_verdict.h``
+def add_verdict(ctx: "ExportContext") -> "tuple[VerdictPart, dict[str, bytes]]":
+    """The verdict hook: the verdict part (the header's names and the bands it states) and ``enuvo_verdict.h``
     rendered. Every mode's export takes it before the gate builds ``main.c`` (every example includes the header)."""
     from dataclasses import replace
 
-    from .export_context import BuildAddition, ExportFile, TablePart, frozen_table, render_export
+    from .export_context import BuildAddition, ExportFile, VerdictPart, render_export
 
-    part = TablePart(frozen_table(verdict_names()), BuildAddition(files=(ExportFile(
+    part = VerdictPart(**verdict_names(), adds=BuildAddition(files=(ExportFile(
         VERDICT_H, "the examples' one-line verdict (balanced / fell at t / not settled)"),)))
     return part, {VERDICT_H: render_export("export/verdict.h.jinja", replace(ctx, verdict=part)).encode("utf-8")}
 
 
 def add_integration(ctx: "ExportContext", rate: float, precision: str
-                    ) -> "tuple[TablePart | None, dict[str, bytes]]":
-    """The integration hook: the ``ig`` part and the example's files rendered (``ctx`` holds the lqg, supervisor and
-    verdict parts); None and no file when SysTick cannot divide the 25 MHz clock to ``rate``."""
+                    ) -> "tuple[IntegrationPart | None, dict[str, bytes]]":
+    """The integration hook: the integration part and the example's files rendered (``ctx`` holds the lqg,
+    supervisor and verdict parts); None and no file when SysTick cannot divide the 25 MHz clock to ``rate``."""
     from dataclasses import replace
 
-    from .export_context import BuildAddition, ExportFile, TablePart, frozen_table, render_export
+    from .export_context import BuildAddition, ExportFile, IntegrationPart, render_export
 
     if ctx.lqg is None or ctx.verdict is None:
         raise ValueError("add_integration needs the lqg and the verdict parts (add_verdict) in the context")
-    ig = integration_context(rate, precision)
-    if not ig["rate_ok"]:          # SysTick cannot divide the 25 MHz clock to this rate: no example
+    fields = integration_context(rate, precision)
+    if fields is None:          # SysTick cannot divide the 25 MHz clock to this rate: no example
         return None, {}
-    ig.update({f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")})
-    ig["board_duty"] = c_name("function", "board", "write_duty")     # the stub of a voltage-mode driver
-    ig["delayed"] = int(ctx.lqg.l["delay"]) > 0      # the qemu stubs' delay line (the law's declared delay)
-    part = TablePart(frozen_table(ig), BuildAddition(files=tuple(ExportFile(name, _DESCRIPTIONS[name])
-                                                                       for name in INTEGRATION_TEMPLATES.values())))
+    part = IntegrationPart(**fields, adds=BuildAddition(files=tuple(ExportFile(name, _DESCRIPTIONS[name])
+                                                                    for name in INTEGRATION_TEMPLATES.values())))
     with_part = replace(ctx, integration=part)
     return part, {name: render_export(template, with_part).encode("utf-8")
                   for template, name in sorted(INTEGRATION_TEMPLATES.items())}

@@ -86,13 +86,13 @@ from .c_names import STATUS_CODES, c_literal_text, c_name
 if TYPE_CHECKING:
     from .design.lqg import LqgDesign
     from .design.observer import DiscreteLaw
-    from .export_context import ExportContext, TablePart
+    from .export_context import ExportContext, ReferenceText, SupervisorDesignText, SupervisorNames, SupervisorPart
     from .sim.loader import EmittedModel
 
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "SUPERVISOR_FILES", "SUPERVISOR_STATUS",
            "SupervisorConfig", "SupervisorDesign", "Supervisor", "ReferenceModel", "SPEED_WEIGHT_GRID", "REFERENCE_INDEX",
-           "design_reference", "design_supervisor", "supervisor_names", "supervisor_context", "SUPERVISOR_TEMPLATES",
-           "render_supervisor", "add_supervisor", "drive_plot", "drive_run",
+           "design_reference", "design_supervisor", "supervisor_names", "supervisor_context", "reference_context",
+           "SUPERVISOR_TEMPLATES", "render_supervisor", "supervisor_part", "add_supervisor", "drive_plot", "drive_run",
            "drive_evidence", "DRIVE_PNG"]
 
 #: Relative tolerance of the rate check: |dt - T| > DT_TOLERANCE * T gives BAD_DT (a 100 Hz timer by mistake
@@ -406,10 +406,13 @@ class Supervisor:
         return float(self.r[2]), self.speed_ref, float(self.r[1] + self.r[3])
 
 
-def supervisor_names() -> dict[str, Any]:
+def supervisor_names() -> "SupervisorNames":
     """The C names of the supervisor (one place; the templates print them)."""
+    from .export_context import SupervisorNames
+
     s = "supervisor"
-    return {"source": SUPERVISOR_FILES[0], "header": SUPERVISOR_FILES[1], "guard": c_name("guard", s),
+    last = len(SUPERVISOR_STATUS) - 1
+    names: dict[str, Any] = {"source": SUPERVISOR_FILES[0], "header": SUPERVISOR_FILES[1], "guard": c_name("guard", s),
             "t": c_name("type", s), "config_t": c_name("type", s, "config"), "status_t": c_name("type", s, "status"),
             "init": c_name("function", s, "init"), "step": c_name("function", s, "step"),
             "set_speed": c_name("function", s, "set_speed"), "default_config": c_name("function", s, "default_config"),
@@ -418,41 +421,51 @@ def supervisor_names() -> dict[str, Any]:
             "rate_macro": c_name("constant", s, "rate", "hz"), "dt_macro": c_name("constant", s, "dt"),
             "tolerance_macro": c_name("constant", s, "dt", "tolerance"),
             "magic_macro": c_name("constant", s, "magic"),
-            "status": [(c_name("constant", s, suffix), value, meaning) for suffix, value, meaning in SUPERVISOR_STATUS],
+            "status": tuple((c_name("constant", s, suffix), value, meaning, "," if j < last else "")
+                            for j, (suffix, value, meaning) in enumerate(SUPERVISOR_STATUS)),
             **{f"status_{suffix.lower()}": c_name("constant", s, suffix) for suffix, _, _ in SUPERVISOR_STATUS}}
+    return SupervisorNames(**names)
 
 
-def supervisor_context(design: SupervisorDesign, precision: str) -> dict[str, Any]:
-    """The ``s`` table of the supervisor templates: names and every number as a C literal."""
+def supervisor_context(design: SupervisorDesign, precision: str) -> "SupervisorDesignText":
+    """The supervisor's design and defaults as the templates print them: every number as a C literal."""
+    from .export_context import SupervisorDesignText, c_list
+
     def lit(v: float) -> str:
         return c_literal_text(float(v), precision)
 
     cfg = design.default
-    return {**supervisor_names(), "rate": lit(design.rate), "dt": lit(design.dt), "tolerance": lit(DT_TOLERANCE),
+    return SupervisorDesignText(**{"rate": lit(design.rate), "dt": lit(design.dt), "tolerance": lit(DT_TOLERANCE),
             "tolerance_percent": f"{100 * DT_TOLERANCE:g}", "u_max": lit(design.u_max),
             "fall_tilt": lit(cfg.fall_tilt), "fall_tilt_deg": f"{math.degrees(cfg.fall_tilt):.2f}",
             "soft_start": lit(cfg.soft_start), "soft_start_text": f"{cfg.soft_start:g}",
             "max_accel": lit(cfg.max_accel), "max_accel_text": f"{cfg.max_accel:.4g}",
             "max_accel_ms2": f"{cfg.max_accel * design.wheel_radius:.3g}",
             "fraction_percent": f"{100 * CURRENT_FRACTION:g}", "wheel_radius": f"{design.wheel_radius:g}",
-            "bu": [lit(v) for v in design.bu], "phi_index": str(design.phi_index),
+            "bu": c_list([lit(v) for v in design.bu]), "phi_index": str(design.phi_index),
             "theta_index": str(design.theta_index), "max_steps": f"{MAX_STEPS}u",
             "zero": lit(0.0), "pi": lit(math.pi), "soft_max": lit(60.0),
-            "fabs": "fabsf" if precision == "float" else "fabs", **_reference_context(design, lit)}
+            "fabs": "fabsf" if precision == "float" else "fabs"})
 
 
-def _reference_context(design: SupervisorDesign, lit: Any) -> dict[str, Any]:
-    """The reference model's entries of the ``s`` table (C literals; measurement j is compared with entry
+def reference_context(design: SupervisorDesign, precision: str) -> "ReferenceText":
+    """The reference model as the supervisor's C prints it (C literals; measurement j is compared with entry
     ``meas_ref[j][1]`` of the reference state)."""
+    from .export_context import DelayLine, ReferenceText, c_list, c_rows
+
+    def lits(values: Any) -> list[str]:
+        return [c_literal_text(float(v), precision) for v in values]
+
     ref = design.reference
     index = REFERENCE_INDEX
-    return {"ref_A": [[lit(v) for v in row] for row in ref.A], "ref_B": [lit(v) for v in ref.B],
-            "ref_K": [lit(v) for v in ref.K], "ref_K_line": [lit(v) for v in ref.K_line],
-            "ref_k_speed": lit(ref.k_speed), "ref_delay": str(ref.delay), "has_delay": ref.delay > 0,
-            "line_slots": str(max(ref.delay, 1)),
-            "meas_ref": [(str(j), str(index[m])) for j, m in enumerate(design.measurements)],
-            "speed_weight_text": f"{ref.speed_weight:.3g}", "lag_text": f"{ref.lag:.3f}",
-            "stop_cm": f"{100 * design.stop_distance:.1f}", "design_speed_ms": f"{design.design_speed_ms:g}"}
+    return ReferenceText(
+        ref_A=c_rows([lits(row) for row in ref.A]), ref_B=c_list(lits(ref.B)), ref_K=c_list(lits(ref.K)),
+        ref_K_line=c_list(lits(ref.K_line)), ref_k_speed=c_literal_text(float(ref.k_speed), precision),
+        ref_delay=str(ref.delay), line=DelayLine(ref.delay) if ref.delay > 0 else None,
+        line_slots=str(max(ref.delay, 1)),
+        meas_ref=tuple((str(j), str(index[m])) for j, m in enumerate(design.measurements)),
+        speed_weight_text=f"{ref.speed_weight:.3g}", lag_text=f"{ref.lag:.3f}",
+        stop_cm=f"{100 * design.stop_distance:.1f}", design_speed_ms=f"{design.design_speed_ms:g}")
 
 
 #: The drive plot in the export folder (its README shows it).
@@ -461,38 +474,44 @@ DRIVE_PNG = "drive.png"
 SUPERVISOR_TEMPLATES = {"export/supervisor.c.jinja": SUPERVISOR_FILES[0], "export/supervisor.h.jinja": SUPERVISOR_FILES[1]}
 
 
-def render_supervisor(context: dict[str, Any]) -> dict[str, str]:
-    """{file: text} of the supervisor's C for an export context holding ``l`` (lqg) and ``s`` (this module)."""
-    from .codegen.jinja_env import render_template
+def render_supervisor(ctx: "ExportContext") -> dict[str, str]:
+    """{file: text} of the supervisor's C for an export context holding the lqg and the supervisor parts."""
+    from .export_context import render_export
 
-    return {name: render_template(template, context) for template, name in sorted(SUPERVISOR_TEMPLATES.items())}
+    return {name: render_export(template, ctx) for template, name in sorted(SUPERVISOR_TEMPLATES.items())}
 
 
-def add_supervisor(ctx: "ExportContext", model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
-                   precision: str) -> "tuple[TablePart, dict[str, bytes]]":
-    """The export hook: design the supervisor of ``d`` (``ctx`` holds the lqg part); its part (the ``s`` table
-    with the drive's figures, its additions to the library and the files) and its files (C, the drive plot)."""
-    from dataclasses import replace
+def supervisor_part(sd: SupervisorDesign, precision: str, figures: "dict[str, float] | None" = None) -> "SupervisorPart":
+    """The export's supervisor part of ``sd``: names, design, reference model, the drive's ``figures``
+    (:func:`drive_evidence`; None: not run, reported as a fall) and its additions to the folder and the library."""
+    from .export_context import BuildAddition, DriveFigures, ExportFile, SupervisorPart
 
-    from .export_context import BuildAddition, DriveFigures, ExportFile, TablePart, frozen_table, template_namespace
-
-    sd = design_supervisor(model, p, d)
-    figures, png = drive_evidence(model, p, d, sd)
-    drive = DriveFigures(png=DRIVE_PNG, max_tilt=f"{figures['max_tilt_deg']:.1f}",
-                         peak=f"{figures['peak_current_a']:.2f}",
-                         stop_cm=f"{100 * figures['distance_after_stop_m']:.1f}",
-                         overshoot=f"{figures['overshoot_percent']:.1f}",
-                         held=f"{figures['held_overshoot_percent']:.1f}",
-                         final_speed=f"{figures['final_speed_ms']:.2g}", fell=bool(figures["fell"]))
+    fell = figures is None or bool(figures["fell"])
+    drive = None if fell or figures is None else DriveFigures(
+        max_tilt=f"{figures['max_tilt_deg']:.1f}", peak=f"{figures['peak_current_a']:.2f}",
+        stop_cm=f"{100 * figures['distance_after_stop_m']:.1f}", overshoot=f"{figures['overshoot_percent']:.1f}",
+        held=f"{figures['held_overshoot_percent']:.1f}", final_speed=f"{figures['final_speed_ms']:.2g}")
     adds = BuildAddition(files=(
         ExportFile(SUPERVISOR_FILES[0], "the supervisor: speed command, fall cut-off, soft start, rate check (wraps "
                                         "the lqg step)"),
         ExportFile(SUPERVISOR_FILES[1], "its API, every measurement's unit, sign and zero"),
         ExportFile(DRIVE_PNG, "the drive 0.3 m/s - stop - hold of this design (Python twin, declared hardware)")),
         library_sources=(SUPERVISOR_FILES[0],), headers=(SUPERVISOR_FILES[1],))
-    part = TablePart(frozen_table({**supervisor_context(sd, precision), "drive": drive}), adds)
-    files = {name: text.encode("utf-8")
-             for name, text in render_supervisor(template_namespace(replace(ctx, supervisor=part))).items()}
+    return SupervisorPart(names=supervisor_names(), design=supervisor_context(sd, precision),
+                          reference=reference_context(sd, precision), png=DRIVE_PNG, drive=drive,
+                          fall="**It fell**: do not drive this design." if fell else None, adds=adds)
+
+
+def add_supervisor(ctx: "ExportContext", model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
+                   precision: str) -> "tuple[SupervisorPart, dict[str, bytes]]":
+    """The export hook: design the supervisor of ``d`` (``ctx`` holds the lqg part); its part
+    (:func:`supervisor_part` with the drive's figures) and its files (C, the drive plot)."""
+    from dataclasses import replace
+
+    sd = design_supervisor(model, p, d)
+    figures, png = drive_evidence(model, p, d, sd)
+    part = supervisor_part(sd, precision, figures)
+    files = {name: text.encode("utf-8") for name, text in render_supervisor(replace(ctx, supervisor=part)).items()}
     return part, {**files, DRIVE_PNG: png}
 
 

@@ -1,20 +1,22 @@
-"""The export's typed context (export_context.py): for every mode it is frozen plain data that round-trips
-(typed -> JSON -> typed renders the same files export-c wrote), and the README, Makefile and CMakeLists.txt
-templates take no decision of their own (every ``if`` tests whether an optional part is present)."""
+"""The export's typed context (export_context.py): for every mode it is frozen plain data (records, tuples and
+leaves, no mapping) that round-trips (typed -> JSON -> typed renders the same files export-c wrote); every export
+template sees ``ctx`` only, names only fields the records have, and takes no decision of its own (every ``if``
+tests whether an optional part is present)."""
 import dataclasses
 import json
 import re
 import typing
-from types import MappingProxyType
+from pathlib import Path
 
 import jinja2
 import jinja2.nodes as nodes
 import pytest
 
 from enuvo_gen import export, export_context
-from enuvo_gen.codegen.jinja_env import environment
+from enuvo_gen.codegen.jinja_env import TEMPLATES_DIR, environment, render_template
+from enuvo_gen.errors import TemplateError
 from enuvo_gen.export_context import (BuildAddition, BuildPart, CSources, ExportContext, ExportFile, build_with,
-                                      frozen_table, render_export)
+                                      render_export, template_namespace)
 from enuvo_gen.export_lqg import GateRow
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
@@ -28,6 +30,9 @@ EXPORTS = {"lqg": {},
 #: The templates of export.py that print through ``ctx`` only (the folder's file each renders to).
 CTX_TEMPLATES = {"export/README.md.jinja": "README.md", "export/Makefile.jinja": "Makefile",
                  "export/CMakeLists.txt.jinja": "CMakeLists.txt"}
+#: Every export template (export-c's, the lqg law's, the supervisor's, the verdict's, the integration example's and
+#: the gate's harness), by name.
+ALL_TEMPLATES = sorted(str(path.relative_to(TEMPLATES_DIR)) for path in (TEMPLATES_DIR / "export").rglob("*.jinja"))
 #: Every record a context can hold, by name (the JSON's type tags).
 RECORDS = {cls.__name__: cls for cls in vars(export_context).values()
            if isinstance(cls, type) and dataclasses.is_dataclass(cls)}
@@ -54,12 +59,10 @@ def exported(tmp_path_factory):
 
 
 def plain(value):
-    """The context as JSON data: records tagged with their class, tuples tagged, mappings as objects."""
+    """The context as JSON data: records tagged with their class, tuples tagged."""
     if dataclasses.is_dataclass(value):
         return {"record": type(value).__name__,
                 "fields": {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}}
-    if isinstance(value, typing.Mapping):
-        return {"table": {key: plain(v) for key, v in value.items()}}
     if isinstance(value, tuple):
         return {"tuple": [plain(v) for v in value]}
     assert isinstance(value, LEAVES), f"{type(value).__name__} is not plain data: {value!r}"
@@ -70,22 +73,17 @@ def typed(data):
     """The inverse of :func:`plain`."""
     if isinstance(data, dict) and "record" in data:
         return RECORDS[data["record"]](**{name: typed(v) for name, v in data["fields"].items()})
-    if isinstance(data, dict) and "table" in data:
-        return frozen_table({key: typed(v) for key, v in data["table"].items()})
     if isinstance(data, dict):
         return tuple(typed(v) for v in data["tuple"])
     return data
 
 
 def walk(value, path="ctx"):
-    """(path, value) of every record, table and leaf below ``value``."""
+    """(path, value) of every record, tuple and leaf below ``value``."""
     yield path, value
     if dataclasses.is_dataclass(value):
         for f in dataclasses.fields(value):
             yield from walk(getattr(value, f.name), f"{path}.{f.name}")
-    elif isinstance(value, typing.Mapping):
-        for key, v in value.items():
-            yield from walk(v, f"{path}[{key!r}]")
     elif isinstance(value, tuple):
         for j, v in enumerate(value):
             yield from walk(v, f"{path}[{j}]")
@@ -104,14 +102,19 @@ def test_the_context_is_frozen_plain_data(exported, mode):
             assert not computed, f"{path}: a template could call {computed}"     # data only, no methods
             with pytest.raises(dataclasses.FrozenInstanceError):
                 setattr(value, dataclasses.fields(value)[0].name, None)
-        elif isinstance(value, typing.Mapping):
-            assert isinstance(value, MappingProxyType), path
-            with pytest.raises(TypeError):
-                value["new"] = 1                                   # type: ignore[index]
-        elif not isinstance(value, tuple):
-            assert isinstance(value, LEAVES), f"{path}: {type(value).__name__}"
+        elif not isinstance(value, tuple):      # no mapping: every name table is a record with named fields
+            assert isinstance(value, LEAVES), f"{path}: {type(value).__name__} is not a record, a tuple or a leaf"
         kinds.add(type(value).__name__)
-    assert "list" not in kinds and "dict" not in kinds
+    assert {"CNames", "VerdictPart"} <= kinds
+    if mode == "lqg":
+        assert {"LqgLaw", "SimulatedHardware", "SupervisorNames", "ReferenceText", "IntegrationPart"} <= kinds
+
+
+@pytest.mark.parametrize("mode", EXPORTS)
+def test_a_template_sees_ctx_and_nothing_else(exported, mode):
+    _, ctx = exported[mode]
+    namespace = template_namespace(ctx)
+    assert list(namespace) == ["ctx"] and namespace["ctx"] is ctx
 
 
 @pytest.mark.parametrize("mode", EXPORTS)
@@ -166,7 +169,7 @@ def test_every_c_name_the_readme_gives_exists_in_the_folder(exported, mode):
     named = set(re.findall(r"\b(?:enuvo|ENUVO)_\w+", readme))
     assert named and not sorted(n for n in named if n not in text and not any(f.startswith(n) for f in names))
     if mode == "lqg":
-        assert f"## API (see `{ctx.lqg.l['header']}`)" in readme and f"stack of `{ctx.lqg.l['step']}`" in readme
+        assert f"## API (see `{ctx.lqg.law.header}`)" in readme and f"stack of `{ctx.lqg.law.step}`" in readme
 
 
 def _chain(node):
@@ -178,17 +181,23 @@ def _chain(node):
     return tuple(reversed(names)) if isinstance(node, nodes.Name) and node.name == "ctx" and names else None
 
 
-def _optional(chain):
-    """True when the last field of ``chain`` (from ExportContext) is typed ``X | None``."""
-    hints_of = {}
+def _hint(chain):
+    """The type hint of the field ``ctx.<chain>`` (from ExportContext); AssertionError naming the first attribute
+    of ``chain`` that its record does not have."""
     cls, hint = ExportContext, None
-    for name in chain:
-        if cls not in hints_of:
-            hints_of[cls] = typing.get_type_hints(cls, vars(export_context), {"GateRow": GateRow})
-        hint = hints_of[cls][name]
+    for j, name in enumerate(chain):
+        assert cls is not None, f"ctx.{'.'.join(chain[:j])} is not a record: it has no field {name!r}"
+        hints = typing.get_type_hints(cls, vars(export_context), {"GateRow": GateRow})
+        assert name in hints, f"ctx.{'.'.join(chain[:j + 1])}: {cls.__name__} has no field {name!r}"
+        hint = hints[name]
         records = [a for a in (typing.get_args(hint) or (hint,)) if dataclasses.is_dataclass(a)]
         cls = records[0] if records else None
-    return type(None) in typing.get_args(hint)
+    return hint
+
+
+def _optional(chain):
+    """True when the last field of ``chain`` (from ExportContext) is typed ``X | None``."""
+    return type(None) in typing.get_args(_hint(chain))
 
 
 def _presence_tests(test):
@@ -202,10 +211,14 @@ def _presence_tests(test):
     return [chain]
 
 
-@pytest.mark.parametrize("template", CTX_TEMPLATES)
-def test_the_templates_test_only_the_presence_of_optional_parts(template):
+def _source(template):
     env = environment()
-    tree = env.parse(env.loader.get_source(env, template)[0])
+    return env.parse(env.loader.get_source(env, template)[0])
+
+
+@pytest.mark.parametrize("template", ALL_TEMPLATES)
+def test_the_templates_test_only_the_presence_of_optional_parts(template):
+    tree = _source(template)
     computed = [n for n in tree.find_all((nodes.CondExpr, nodes.Filter, nodes.BinExpr, nodes.Compare, nodes.Call,
                                           nodes.Concat, nodes.UnaryExpr)) if not isinstance(n, (nodes.And, nodes.Not))]
     assert not computed, f"{template}: computes in the template (line {computed[0].lineno})"
@@ -216,6 +229,31 @@ def test_the_templates_test_only_the_presence_of_optional_parts(template):
     loops = {n.name for f in tree.find_all(nodes.For) for n in f.target.find_all(nodes.Name)} | {
         f.target.name for f in tree.find_all(nodes.For) if isinstance(f.target, nodes.Name)}
     assert names - loops == {"ctx"}, names - loops
+
+
+@pytest.mark.parametrize("template", ALL_TEMPLATES)
+def test_every_field_a_template_names_is_a_field_of_its_record(template):
+    """Static: each ``ctx.a.b...`` chain of the template resolves through the records' type hints (a template that
+    names a field no record has is caught here for every mode, also those no test exports)."""
+    chains = {c for node in _source(template).find_all(nodes.Getattr) if (c := _chain(node)) is not None}
+    assert chains
+    for chain in chains:
+        _hint(chain)
+
+
+def test_a_template_naming_an_unknown_field_fails_with_one_line(exported, tmp_path):
+    """At render time: the strict sandboxed environment refuses an attribute the record lacks (no empty text)."""
+    folder, ctx = exported["lqg"]
+    override = tmp_path / "export"
+    override.mkdir()
+    text = (Path(TEMPLATES_DIR) / "export" / "lqg.h.jinja").read_text()
+    assert render_template("export/lqg.h.jinja", template_namespace(ctx)) == (folder / "enuvo_lqg.h").read_text()
+    (override / "lqg.h.jinja").write_text(text.replace("ctx.lqg.law.n_meas_macro", "ctx.lqg.law.n_meas_macr", 1))
+    with pytest.raises(TemplateError, match="n_meas_macr"):
+        render_template("export/lqg.h.jinja", template_namespace(ctx), templates_dir=str(tmp_path))
+    (override / "lqg.h.jinja").write_text(text.replace("ctx.lqg.law.guard", "l.guard", 1))   # the old short name
+    with pytest.raises(TemplateError, match="'l' is undefined"):
+        render_template("export/lqg.h.jinja", template_namespace(ctx), templates_dir=str(tmp_path))
 
 
 def test_a_build_refuses_a_file_added_twice():

@@ -113,7 +113,7 @@ def test_harness_is_rendered_in_the_exports_precision_rate_and_declared_hardware
     ctx = harness_context(export_context(config), hw, p)["ctx"]
     assert f"const example_real_t dt = {ctx.controller.dt};" in text and ctx.controller.dt_text == repr(1.0 / rate)
     assert f"* {rate!r}" in text                                   # steps = duration x rate
-    assert repr(math.radians(hw.tilt_noise)) in text and ctx.harness.g["delay"] == hw.delay == 1
+    assert repr(math.radians(hw.tilt_noise)) in text and ctx.harness.delay == hw.delay == 1
     assert "applied = delay_line[1 - 1];" in text                 # one sample of delay, declared
-    assert f"u > {ctx.harness.g['u_limit']} ?" in text                   # the driver's clamp
+    assert f"u > {ctx.harness.u_limit} ?" in text                   # the driver's clamp
     assert "y_theta_d = (example_real_t)((double)x[1] + b_gyro" in text    # the declared gyro feeds bs_sf's rate
