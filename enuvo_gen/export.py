@@ -36,7 +36,8 @@ if TYPE_CHECKING:
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "step_timing",
-           "STEP_TIMING_FILE", "STEP_TIMING_SOURCE", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE", "gate", "GateResult"]
+           "STEP_TIMING_FILE", "STEP_TIMING_SOURCE", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE", "gate", "GateResult",
+           "lqg_part"]
 
 #: File that marks a folder as an export (only such a folder may be replaced by a new export).
 EXPORT_MARKER = "enuvo_export.json"
@@ -625,7 +626,7 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
                                  None if config.params_path is None else _render_c(params, cache)))
     ctx = export_context(config)
     design_text = lqg_toml(params, d, ctx.controller.regenerate)
-    lqg = _lqg_part(d, hw, model, p, config, ctx.controller.regenerate)
+    lqg = lqg_part(d, hw, model, p, config)
     ram = f"`sizeof({lqg.law.state_t})` holds the whole RAM need of the law ({lqg.law.n_state} + 1 reals and a magic word)."
     ctx = replace(ctx, lqg=lqg, readme=replace(ctx.readme, ram=ram))
     for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
@@ -690,10 +691,11 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequence[float]", config: ExportConfig,
-              regenerate: str) -> LqgPart:
-    """The lqg part: the law's and the hardware's C tables (export_lqg.py), the README's design figures, and
-    its files (the law's C, its header, design.toml)."""
+def lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequence[float]",
+             config: ExportConfig) -> LqgPart:
+    """The lqg part of design ``d`` for the declared ``hw``: the law's C records (export_lqg.py: the law, its
+    voltage-mode driver and delay line when present, the simulated hardware of its example), the README's design
+    figures, and its files (the law's C, its header, design.toml)."""
     from .export_lqg import (LQG_FILES, delay_line, driver_addition, driver_text, hardware_context, lqg_context,
                              voltage_context)
 
