@@ -301,19 +301,21 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     return rows
 
 
-#: The LQ gain of lqg per entry of (x, u_{k-1}, ..., u_{k-d}): symbol, unit, meaning (issue 16: every gain's
-#: meaning and unit in the exported README). x is in the plant's (theta, theta', phi, phi') order (design.observer).
-_LQG_STATE_GAINS = (("K_theta", "A/rad", "tilt estimate (theta > 0 leans towards +x)"),
-                    ("K_theta_d", "A s/rad", "tilt-rate estimate"),
-                    ("K_phi", "A/rad", "wheel angle relative to the body (minus the supervisor's reference)"),
-                    ("K_phi_d", "A s/rad", "wheel-rate estimate"))
+#: Unit and meaning of the lqg's LQ gain on each plant state, by state name (issue 16: every gain's meaning and
+#: unit in the exported README); the order is derive's (the plant state x of design.observer).
+_LQG_STATE_GAINS = {"theta": ("A/rad", "tilt estimate (theta > 0 leans towards +x)"),
+                    "theta_d": ("A s/rad", "tilt-rate estimate"),
+                    "phi": ("A/rad", "wheel angle relative to the body (minus the supervisor's reference)"),
+                    "phi_d": ("A s/rad", "wheel-rate estimate")}
 
 
 def _lqg_gain_rows(K: "Sequence[float]") -> list[tuple[str, str, str, str]]:
-    """(symbol, value, unit, meaning) of each lqg gain: u = +K (x_hat, u_{k-1}, ..., u_{k-d}) [A]."""
-    rows = [(name, f"{k:.6g}", unit, meaning) for (name, unit, meaning), k in zip(_LQG_STATE_GAINS, K)]
+    """(symbol, value, unit, meaning) of each lqg gain: u = +K (x_hat, u_{k-1}, ..., u_{k-d}) [A], x_hat in
+    derive's plant state order."""
+    states = _CONVENTIONS.plant_state_names
+    rows = [(f"K_{name}", f"{k:.6g}", *_LQG_STATE_GAINS[name]) for name, k in zip(states, K)]
     rows += [(f"K_u{j}", f"{k:.6g}", "A/A", f"the current commanded {j} sample(s) ago (the delay line)")
-             for j, k in enumerate(K[len(_LQG_STATE_GAINS):], start=1)]
+             for j, k in enumerate(K[len(states):], start=1)]
     return rows
 
 

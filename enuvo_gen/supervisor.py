@@ -81,7 +81,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from .c_names import STATUS_CODES, c_literal_text, c_name
+from .c_names import STATUS_CODES, c_literal_text, c_name, precision_named
 
 if TYPE_CHECKING:
     from .design.lqg import LqgDesign
@@ -445,7 +445,7 @@ def supervisor_context(design: SupervisorDesign, precision: str) -> "SupervisorD
             "bu": c_list([lit(v) for v in design.bu]), "phi_index": str(design.phi_index),
             "theta_index": str(design.theta_index), "max_steps": f"{MAX_STEPS}u",
             "zero": lit(0.0), "pi": lit(math.pi), "soft_max": lit(60.0),
-            "fabs": "fabsf" if precision == "float" else "fabs"})
+            "fabs": "fabs" + precision_named(precision).func_suffix})     # libm's spelling (c_names.PRECISIONS)
 
 
 def reference_context(design: SupervisorDesign, precision: str) -> "ReferenceText":
