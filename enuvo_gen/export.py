@@ -15,7 +15,7 @@ from . import __version__
 from .c_names import c_literal_text, export_names, mode_constant, precision_named, with_regenerate_command
 from .conventions import packaged_conventions
 from .design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
-from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
+from .design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
 from .export_context import (BuildAddition, BuildPart, Clamp, CNames, ControllerPart, CSources, DesignText,
@@ -340,7 +340,8 @@ def export_context(config: ExportConfig) -> ExportContext:
         params_text="the paper's values shipped with enuvo-gen" if config.params_path is None
         else f"`{Path(config.params_path).name}`",
         regenerate=_regenerate_command(config), gate_angles=", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
-        settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_band_deg=repr(SETTLE_BAND_DEG),
+        settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_drift=repr(SETTLE_PHI_DRIFT),
+        settle_band_deg=repr(SETTLE_BAND_DEG),
         settle_theta=c_literal_text(math.radians(SETTLE_THETA_DEG), real),
         settle_phi_d_lit=c_literal_text(SETTLE_PHI_D, real),
         settle_from_step=str(n_steps - int(round(SETTLE_WINDOW_S * config.rate))),

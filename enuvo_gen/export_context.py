@@ -191,6 +191,7 @@ class ControllerPart:
     gate_angles: str
     settle_theta_deg: str
     settle_phi_d: str
+    settle_drift: str       # the largest drift of phi over the window [rad/s] a balanced run may have
     settle_band_deg: str
     settle_theta: str
     settle_phi_d_lit: str

@@ -172,6 +172,22 @@ def test_every_c_name_the_readme_gives_exists_in_the_folder(exported, mode):
         assert f"## API (see `{ctx.lqg.law.header}`)" in readme and f"stack of `{ctx.lqg.law.step}`" in readme
 
 
+@pytest.mark.parametrize("mode", EXPORTS)
+def test_every_statement_of_balanced_names_all_three_bands(exported, mode):
+    """Issue 18, item 14: the exported files say what "balanced" means as design.verdict.settled judges it: the
+    tilt, the wheel speed and the drift of phi (the paper modes' README named the first two only, while the
+    example's exit 0 and the gate require all three)."""
+    from enuvo_gen.design.verdict import SETTLE_PHI_DRIFT
+
+    folder, _ = exported[mode]
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.suffix != ".png":
+            text = path.read_text()
+            for m in re.finditer(r"\|phi'\| <= ", text):
+                sentence = text[m.end():m.end() + 160]
+                assert "drift" in sentence and f"{SETTLE_PHI_DRIFT!r} rad/s" in sentence, (path.name, sentence)
+
+
 def _chain(node):
     """``ctx.a.b`` as ("a", "b"), or None when ``node`` is not an attribute chain rooted at ``ctx``."""
     names = []
