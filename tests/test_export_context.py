@@ -16,7 +16,7 @@ from enuvo_gen import export, export_context
 from enuvo_gen.codegen.jinja_env import TEMPLATES_DIR, environment, render_template
 from enuvo_gen.errors import TemplateError
 from enuvo_gen.export_context import (BuildAddition, BuildPart, CSources, ExportContext, ExportFile, build_with,
-                                      render_export, template_namespace)
+                                      c_list, c_rows, render_export, template_namespace)
 from enuvo_gen.export_lqg import GateRow
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
@@ -140,6 +140,9 @@ def test_each_mode_has_its_parts_and_lists_every_file_it_wrote(exported, mode):
     assert [f.name for f in ctx.build.files] == written
     assert all(f.description for f in ctx.build.files)
     assert len(ctx.build.library.sources) == len(ctx.build.library.objects) == (3 if lqg else 1)
+    if lqg:             # the drive's figures or the sentence that it fell: exactly one
+        assert (ctx.supervisor.drive is None) != (ctx.supervisor.fall is None)
+        assert (ctx.lqg.delay_line is None) == (ctx.lqg.law.delay == 0)
 
 
 @pytest.mark.parametrize("mode", EXPORTS)
@@ -279,6 +282,12 @@ def test_a_build_refuses_a_file_added_twice():
     assert [f.name for f in more.files] == ["a.c", "b.c"] and base.library.sources == ("a.c",)
     with pytest.raises(ValueError, match="b.c is added twice"):
         build_with(more, BuildAddition(files=(ExportFile("b.c", "again"),)))
+
+
+def test_c_rows_end_with_a_comma_but_the_last():
+    rows = c_rows([["1.0", "2.0"], ["3.0", "4.0"], ["5.0", "6.0"]])
+    assert [(r.cells, r.end) for r in rows] == [("1.0, 2.0", ","), ("3.0, 4.0", ","), ("5.0, 6.0", "")]
+    assert c_rows([]) == () and c_list(["a"]) == "a"
 
 
 def test_jinja_reads_the_records_fields_in_the_sandbox():
