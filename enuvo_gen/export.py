@@ -15,12 +15,12 @@ from . import __version__
 from .c_names import c_literal_text, export_names, mode_constant, precision_named, with_regenerate_command
 from .conventions import packaged_conventions
 from .design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
-from .design.verdict import SETTLE_PHI_D, SETTLE_THETA_DEG, SETTLE_WINDOW_S
+from .design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
-from .export_context import (BuildAddition, BuildPart, ControllerPart, CSources, DesignText, EvidenceTable, ExportContext,
-                             ExportFile, GatePart, HardwareTable, HardwareText, LqgPart, PaperGainsPart,
-                             ReadmePart, build_with, frozen_table, gate_table_rows, part_additions, render_export,
+from .export_context import (BuildAddition, BuildPart, Clamp, CNames, ControllerPart, CSources, DesignText,
+                             EvidenceTable, ExportContext, ExportFile, GatePart, HardwareTable, HardwareText, LqgPart,
+                             PaperGainsPart, ReadmePart, build_with, gate_table_rows, part_additions, render_export,
                              size_rows)
 from .quoting import shell_word
 
@@ -36,7 +36,8 @@ if TYPE_CHECKING:
 
 __all__ = ["ExportConfig", "export_context", "export_c", "run_export", "EXPORT_MARKER", "SUBSTEPS",
            "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD", "SOURCE_FILES", "step_timing",
-           "STEP_TIMING_FILE", "STEP_TIMING_SOURCE", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE", "gate", "GateResult"]
+           "STEP_TIMING_FILE", "STEP_TIMING_SOURCE", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE", "gate", "GateResult",
+           "lqg_part"]
 
 #: File that marks a folder as an export (only such a folder may be replaced by a new export).
 EXPORT_MARKER = "enuvo_export.json"
@@ -300,19 +301,21 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     return rows
 
 
-#: The LQ gain of lqg per entry of (x, u_{k-1}, ..., u_{k-d}): symbol, unit, meaning (issue 16: every gain's
-#: meaning and unit in the exported README). x is in the plant's (theta, theta', phi, phi') order (design.observer).
-_LQG_STATE_GAINS = (("K_theta", "A/rad", "tilt estimate (theta > 0 leans towards +x)"),
-                    ("K_theta_d", "A s/rad", "tilt-rate estimate"),
-                    ("K_phi", "A/rad", "wheel angle relative to the body (minus the supervisor's reference)"),
-                    ("K_phi_d", "A s/rad", "wheel-rate estimate"))
+#: Unit and meaning of the lqg's LQ gain on each plant state, by state name (issue 16: every gain's meaning and
+#: unit in the exported README); the order is derive's (the plant state x of design.observer).
+_LQG_STATE_GAINS = {"theta": ("A/rad", "tilt estimate (theta > 0 leans towards +x)"),
+                    "theta_d": ("A s/rad", "tilt-rate estimate"),
+                    "phi": ("A/rad", "wheel angle relative to the body (minus the supervisor's reference)"),
+                    "phi_d": ("A s/rad", "wheel-rate estimate")}
 
 
 def _lqg_gain_rows(K: "Sequence[float]") -> list[tuple[str, str, str, str]]:
-    """(symbol, value, unit, meaning) of each lqg gain: u = +K (x_hat, u_{k-1}, ..., u_{k-d}) [A]."""
-    rows = [(name, f"{k:.6g}", unit, meaning) for (name, unit, meaning), k in zip(_LQG_STATE_GAINS, K)]
+    """(symbol, value, unit, meaning) of each lqg gain: u = +K (x_hat, u_{k-1}, ..., u_{k-d}) [A], x_hat in
+    derive's plant state order."""
+    states = _CONVENTIONS.plant_state_names
+    rows = [(f"K_{name}", f"{k:.6g}", *_LQG_STATE_GAINS[name]) for name, k in zip(states, K)]
     rows += [(f"K_u{j}", f"{k:.6g}", "A/A", f"the current commanded {j} sample(s) ago (the delay line)")
-             for j, k in enumerate(K[len(_LQG_STATE_GAINS):], start=1)]
+             for j, k in enumerate(K[len(states):], start=1)]
     return rows
 
 
@@ -325,11 +328,11 @@ def export_context(config: ExportConfig) -> ExportContext:
     controller = ControllerPart(
         version=__version__, precision=real, real=real,
         csv_format=f"%.{precision_named(real).repr_digits}g",   # digits that round-trip this precision
-        mode=config.mode, mode_enum=mode_constant(config.mode), c=frozen_table(_C_NAMES),
+        mode=config.mode, mode_enum=mode_constant(config.mode), c=CNames(**_C_NAMES),
         rate=repr(float(config.rate)), dt=c_literal_text(1.0 / config.rate, real), dt_text=repr(1.0 / config.rate),
         n_steps=str(n_steps), substeps=str(SUBSTEPS), duration=repr(DURATION_S), theta0_deg=repr(THETA0_DEG),
-        theta0=c_literal_text(math.radians(THETA0_DEG), real), saturate=config.saturation is not None,
-        u_max=c_literal_text(config.saturation if config.saturation is not None else 0.0, real),
+        theta0=c_literal_text(math.radians(THETA0_DEG), real),
+        clamp=None if config.saturation is None else Clamp(c_literal_text(config.saturation, real)),
         u_max_text=repr(config.saturation) if config.saturation is not None else "",
         fall_deg=repr(FALL_DEG), float_bound=f"{FLOAT_BOUND_RAD:g}",
         fall_angle=c_literal_text(math.radians(FALL_DEG), real), zero=c_literal_text(0.0, real),
@@ -337,7 +340,8 @@ def export_context(config: ExportConfig) -> ExportContext:
         params_text="the paper's values shipped with enuvo-gen" if config.params_path is None
         else f"`{Path(config.params_path).name}`",
         regenerate=_regenerate_command(config), gate_angles=", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
-        settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_band_deg=repr(SETTLE_BAND_DEG),
+        settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_drift=repr(SETTLE_PHI_DRIFT),
+        settle_band_deg=repr(SETTLE_BAND_DEG),
         settle_theta=c_literal_text(math.radians(SETTLE_THETA_DEG), real),
         settle_phi_d_lit=c_literal_text(SETTLE_PHI_D, real),
         settle_from_step=str(n_steps - int(round(SETTLE_WINDOW_S * config.rate))),
@@ -368,7 +372,7 @@ def export_context(config: ExportConfig) -> ExportContext:
                        "constants, not the code's structure.")
     readme = ReadmePart(
         mode_entry=mode_entry, measured_object=measured, measured_step=step, ram=ram, timing_note=timing_note,
-        saturation=f"output clamped to ±{controller.u_max_text} A" if controller.saturate else "no output saturation",
+        saturation=f"output clamped to ±{controller.u_max_text} A" if controller.clamp is not None else "no output saturation",
         period="the gains were designed for this period" if designed else
         "the gains were designed for continuous time",
         qemu_flags=controller.arm_flags if is_float else None,
@@ -625,8 +629,8 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
                                  None if config.params_path is None else _render_c(params, cache)))
     ctx = export_context(config)
     design_text = lqg_toml(params, d, ctx.controller.regenerate)
-    lqg = _lqg_part(d, hw, model, p, config, ctx.controller.regenerate)
-    ram = f"`sizeof({lqg.l['state_t']})` holds the whole RAM need of the law ({lqg.l['n_state']} + 1 reals and a magic word)."
+    lqg = lqg_part(d, hw, model, p, config)
+    ram = f"`sizeof({lqg.law.state_t})` holds the whole RAM need of the law ({lqg.law.n_state} + 1 reals and a magic word)."
     ctx = replace(ctx, lqg=lqg, readme=replace(ctx.readme, ram=ram))
     for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
         sources[name] = render_export(template, ctx).encode("utf-8")
@@ -690,11 +694,13 @@ def _export_lqg(out_dir: str | Path, params_path: str | Path | None, precision: 
     return replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=_CLEAN_HINT)
 
 
-def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequence[float]", config: ExportConfig,
-              regenerate: str) -> LqgPart:
-    """The lqg part: the law's and the hardware's C tables (export_lqg.py), the README's design figures, and
-    its files (the law's C, its header, design.toml)."""
-    from .export_lqg import LQG_FILES, driver_addition, driver_text, hardware_context, lqg_context
+def lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequence[float]",
+             config: ExportConfig) -> LqgPart:
+    """The lqg part of design ``d`` for the declared ``hw``: the law's C records (export_lqg.py: the law, its
+    voltage-mode driver and delay line when present, the simulated hardware of its example), the README's design
+    figures, and its files (the law's C, its header, design.toml)."""
+    from .export_lqg import (LQG_FILES, delay_line, driver_addition, driver_text, hardware_context, lqg_context,
+                             voltage_context)
 
     gyro = (f", gyro noise {hw.gyro_noise} deg/s (bias up to {hw.gyro_bias} deg/s, estimated)" if hw.gyro else "")
     hardware = HardwareText(sensor_set=hw.sensor_set, encoder_counts=str(hw.encoder_counts),
@@ -711,9 +717,9 @@ def _lqg_part(d: "LqgDesign", hw: "Hardware", model: "EmittedModel", p: "Sequenc
     if motor is not None:
         adds = BuildAddition(files=adds.files + motor.files, library_sources=adds.library_sources + motor.library_sources,
                              headers=adds.headers + motor.headers)
-    return LqgPart(l=frozen_table(lqg_context(d, config.precision)),
-                   h=frozen_table(hardware_context(model, p, hw, config.precision, DURATION_S)),
-                   hardware=hardware, candidates=str(d.candidates),
+    return LqgPart(law=lqg_context(d, config.precision), voltage=voltage_context(d, config.precision),
+                   delay_line=delay_line(d.law.delay),
+                   simulated=hardware_context(model, p, hw, config.precision, DURATION_S), hardware=hardware, candidates=str(d.candidates),
                    K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K)),
                    rho=f"{d.loop_spectral_radius:.6f}", roa=f"{d.roa_deg:.1f}",
                    bound="not available" if d.bound_deg is None else f"{d.bound_deg:.1f}",
