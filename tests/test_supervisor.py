@@ -93,12 +93,13 @@ def designed_low_supply(designed):
 
 def _c_factory(designed, tmp_path_factory):
     """precision -> a ctypes-loaded supervisor (the exported C of ``designed``) behind the twin's interface."""
-    from enuvo_gen.export import ExportConfig, export_context
-    from enuvo_gen.export_context import template_namespace
-    from enuvo_gen.export_lqg import LQG_FILES, MOTOR_FILES, lqg_context
-    from enuvo_gen.codegen.jinja_env import render_template
+    from dataclasses import replace
+
+    from enuvo_gen.export import ExportConfig, export_context, lqg_part
+    from enuvo_gen.export_context import render_export
+    from enuvo_gen.export_lqg import LQG_FILES, MOTOR_FILES
     from enuvo_gen.resources import packaged_model_dir
-    from enuvo_gen.supervisor import render_supervisor, supervisor_context
+    from enuvo_gen.supervisor import render_supervisor, supervisor_part
 
     model, p, hw, d, sd = designed
     voltage = d.law.voltage
@@ -106,16 +107,16 @@ def _c_factory(designed, tmp_path_factory):
 
     def build(precision):
         folder = tmp_path_factory.mktemp(f"sup_{precision}_{'voltage' if voltage else 'current'}")
-        context = {**template_namespace(export_context(ExportConfig(precision=precision, rate=hw.rate, mode="lqg",
-                                                                     saturation=hw.current_limit))),
-                   "l": lqg_context(d, precision), "s": supervisor_context(sd, precision)}
+        config = ExportConfig(precision=precision, rate=hw.rate, mode="lqg", saturation=hw.current_limit)
+        ctx = replace(export_context(config), lqg=lqg_part(d, hw, model, p, config),
+                      supervisor=supervisor_part(sd, precision))
         sub = "c" if precision == "double" else "c_float"
         motor = list(MOTOR_FILES) if voltage else []
         for name in ["enuvo_controller.h"] + motor:
             shutil.copy(packaged_model_dir() / sub / name, folder)
         for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja")):
-            (folder / name).write_text(render_template(template, context))
-        for name, text in render_supervisor(context).items():
+            (folder / name).write_text(render_export(template, ctx))
+        for name, text in render_supervisor(ctx).items():
             (folder / name).write_text(text)
         (folder / "shim.c").write_text(_SHIM % {"real": precision} + (_SHIM_DUTY if voltage else ""))
         flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion"]
