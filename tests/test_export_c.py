@@ -19,9 +19,10 @@ from enuvo_gen.export import (DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTE
                               step_timing)
 from enuvo_gen.sim.controllers import paper_controller
 from enuvo_gen.sim.loader import load_model
-from enuvo_gen.sim.plant import FALL_ANGLE, measurement, rk4
+from enuvo_gen.sim.plant import FALL_ANGLE, measurement
 from enuvo_gen.sim.scenarios import SCENARIOS, initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
+from enuvo_gen.sim.supervised import PeriodStep, period_function
 
 #: Every test here compiles C (the generated or exported controller) with the host compiler.
 pytestmark = pytest.mark.needs_cc
@@ -103,14 +104,12 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
     import casadi as ca
     cfg = json.loads((GENERATED / "controller_config.json").read_text())
     ctrl = ca.Function.load(str(GENERATED / "casadi" / f"controller_{mode}.casadi"))
-    ode = ca.Function.load(str(GENERATED / "casadi" / "plant_ode.casadi"))
     gains, p = ca.DM(cfg["modes"][mode]["gains"]), ca.DM(cfg["plant_parameters"])
     dt = 1.0 / rate
-    h = dt / substeps
     n_x, n_s = CONVENTIONS.sizes["plant_state"], CONVENTIONS.sizes["controller_state"]
     x, s = ca.SX.sym("x", n_x), ca.SX.sym("s", n_s)
     u, sdot = ctrl(s, ca.vertcat(*measurement(x)), gains, p)
-    xn = rk4(ode, x, u, p, h, substeps)
+    xn = period_function(load_model(), dt, substeps)(x, u, p)      # generated/casadi's plant_ode, RK4
     step = ca.Function("step", [ca.vertcat(x, s)], [ca.vertcat(xn, s + dt * sdot), u])
     x0 = [math.radians(theta0_deg), 0.0, 0.0, 0.0]
     init = cfg["initial_state"]
@@ -324,14 +323,11 @@ SIL_RUNS = sorted({(c, th) for sc in SCENARIOS.values() for c in sc.controllers 
 @pytest.fixture(scope="module")
 def simulator():
     """The Python sampled-data simulator at the export's default rate (1 kHz), and its plant over one period."""
-    import casadi as ca
     model = load_model()
     sim = Simulator(model, SimOptions(rate=1000.0))
     opts = sim.options
-    x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
-    # The simulator has no public per-period plant function; build it from the same pieces its step uses.
-    period = ca.Function("period", [x, u], [rk4(model["plant_ode"], x, u, list(model.plant_parameters),
-                                                 opts.dt / opts.substeps, opts.substeps)])
+    # The simulator has no public per-period plant function: the same pieces its step uses (RK4, its substeps).
+    period = PeriodStep(period_function(model, opts.dt, opts.substeps), model.plant_parameters)
     return model, sim, period
 
 

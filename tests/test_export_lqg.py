@@ -24,10 +24,11 @@ def _need(*tools):
 
 
 @pytest.fixture(scope="module")
-def default_export(tmp_path_factory):
-    """precision -> `export-c --out DIR [--precision P]` (lqg, the declared hardware), built once."""
+def lqg_export(tmp_path_factory, default_export):
+    """precision -> `export-c --out DIR [--precision P]` (lqg, the declared hardware), built once; float is the
+    run's shared default export (tests/conftest.py; the same command), so copy before writing."""
     root = tmp_path_factory.mktemp("lqg")
-    cache = {}
+    cache = {"float": default_export}
 
     def get(precision="float"):
         if precision not in cache:
@@ -36,9 +37,9 @@ def default_export(tmp_path_factory):
     return get
 
 
-def test_default_export_is_lqg_proved_on_the_declared_hardware(default_export, tmp_path):
+def test_default_export_is_lqg_proved_on_the_declared_hardware(lqg_export, tmp_path):
     _need("make", "cc")
-    folder = default_export("float")
+    folder = lqg_export("float")
     marker = json.loads((folder / EXPORT_MARKER).read_text())
     assert (marker["mode"], marker["gate_passed"], marker["saturation_a"]) == ("lqg", True, 1.0)
     assert marker["hardware"] == Hardware().as_dict()
@@ -64,10 +65,10 @@ def test_default_export_is_lqg_proved_on_the_declared_hardware(default_export, t
     assert np.max(np.abs(rows[-1000:, 1])) <= math.radians(1.0)
 
 
-def test_readme_gives_every_gain_its_unit_and_meaning(default_export):
+def test_readme_gives_every_gain_its_unit_and_meaning(lqg_export):
     """Issue 16: the gains table names what each gain multiplies and its unit; one row per entry of the law's K,
     with the value the C holds."""
-    folder = default_export("double")
+    folder = lqg_export("double")
     readme = (folder / "README.md").read_text()
     rows = [ln.split(" | ") for ln in readme.splitlines() if ln.startswith("| `K_")]
     record = json.loads((folder / "enuvo_export.json").read_text())
@@ -78,11 +79,11 @@ def test_readme_gives_every_gain_its_unit_and_meaning(default_export):
     assert all(r[3].strip(" |") for r in rows)
 
 
-def test_the_example_reads_the_conditions_and_fails_where_it_should(default_export, tmp_path):
+def test_the_example_reads_the_conditions_and_fails_where_it_should(lqg_export, tmp_path):
     """The example's own verdict (exit status) and its stats line: a 10-minute base run balances; a start
     beyond the bound falls (exit 2); a bad argument is exit 64."""
     _need("cc")
-    folder = default_export("double")
+    folder = lqg_export("double")
     exe = tmp_path / "ex"
     subprocess.run(["cc", "-std=c99", "-O2", "-o", str(exe), *(str(folder / f) for f in
                     ("main.c", "enuvo_lqg.c", "enuvo_model.c")), "-lm"], check=True)
@@ -182,7 +183,7 @@ def _bind(folder, tmp_path, precision, n_state, n_meas):
 @pytest.mark.parametrize("precision, theta0_deg, encoder, duration", [
     ("double", 5.0, "declared", 5.0), ("double", 15.0, "declared", 5.0), ("double", 5.0, "off", 10.0),
     ("double", 15.0, "off", 10.0), ("float", 5.0, "off", 10.0), ("float", 15.0, "off", 10.0)])
-def test_sil_exported_lqg_around_the_python_plant_equals_the_python_simulator(default_export, tmp_path, precision,
+def test_sil_exported_lqg_around_the_python_plant_equals_the_python_simulator(lqg_export, tmp_path, precision,
                                                                              theta0_deg, encoder, duration):
     """The exported step (ctypes) closes the loop around the Python plant with the declared noise, bias, delay
     and clamp and matches sim/hardware_loop.py sample by sample: 1e-9 rad in double, 1e-4 rad in float (theta
@@ -197,7 +198,7 @@ def test_sil_exported_lqg_around_the_python_plant_equals_the_python_simulator(de
     from enuvo_gen.sim.hardware_loop import HardwareLoop, impairments
     from enuvo_gen.sim.loader import load_model
     from enuvo_gen.sim.noise import normals
-    from enuvo_gen.sim.plant import rk4
+    from enuvo_gen.sim.supervised import PeriodStep, period_function
 
     model = load_model()
     p = load_parameters().plant_vector()
@@ -214,11 +215,11 @@ def test_sil_exported_lqg_around_the_python_plant_equals_the_python_simulator(de
     x0 = [math.radians(theta0_deg), 0.0, 0.0, 0.0]
     ref = HardwareLoop(model).run(law, x0, duration, imp, substeps=2)
     assert not ref.fell
-    dll, State, real = _bind(default_export(precision), tmp_path, precision, len(law.states), 3)
+    dll, State, real = _bind(lqg_export(precision), tmp_path, precision, len(law.states), 3)
     n = len(ref.t) - 1
     nt, ng = imp.tilt_sigma * normals(imp.seed, 0, n), imp.gyro_sigma * normals(imp.seed, 1, n)
     q = imp.quantum
-    f = model["plant_ode"]
+    period = PeriodStep(period_function(model, law.dt, 2), p)       # the plant: 2 RK4 steps per period
     x = np.array(x0)
     state = State()
     u_out = real()
@@ -233,16 +234,16 @@ def test_sil_exported_lqg_around_the_python_plant_equals_the_python_simulator(de
         assert abs(u_out.value) <= hw.current_limit * (1 + 1e-7)
         line.append(u_out.value)
         applied = line.pop(0)
-        x = np.asarray(rk4(f, x, applied, list(p), law.dt / 2, 2), dtype=float).ravel()
+        x = period(x, applied)
     bound = 1e-9 if precision == "double" else 1e-4
     assert np.all(err <= bound), err
     assert np.all(err > 0.0) or precision == "double"        # float really differs: the test can see it
 
 
-def test_bad_input_to_the_exported_step_gives_a_status_and_zero_current(default_export, tmp_path):
+def test_bad_input_to_the_exported_step_gives_a_status_and_zero_current(lqg_export, tmp_path):
     from enuvo_gen.c_names import STATUS_CODES
     status = {name: value for name, value, _ in STATUS_CODES}
-    dll, State, real = _bind(default_export("double"), tmp_path, "double", 6, 3)
+    dll, State, real = _bind(lqg_export("double"), tmp_path, "double", 6, 3)
     state, u = State(), ctypes.c_double(7.0)
     good = (ctypes.c_double * 3)(0.01, 0.0, 0.0)
     assert dll.enuvo_lqg_step(ctypes.byref(state), good, ctypes.byref(u)) == status["NOT_INITIALISED"]
@@ -257,7 +258,7 @@ def test_bad_input_to_the_exported_step_gives_a_status_and_zero_current(default_
 
 
 @pytest.mark.slow
-def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_one(default_export, tmp_path):
+def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_one(lqg_export, tmp_path):
     """The 10-minute noise case on the derived model (generated plant C): the former default export (designed
     lq_est with the paper's differentiator) under the declared hardware (0.2 deg tilt noise with the gate's seed,
     1000-count encoder, 0.5 deg bias, one sample of delay, the 1 A driver) is not balanced after 10 minutes;
@@ -268,5 +269,5 @@ def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_
     old = export_c(tmp_path / "old", precision="double", mode="lq_est", allow_unstable=True)
     row = lq_est_under_hardware(old, Hardware(), gate_conditions()[:1], tmp_path)[0]
     assert row.verdict != "balanced", row
-    readme = (default_export("double") / "README.md").read_text()
+    readme = (lqg_export("double") / "README.md").read_text()
     assert "| declared hardware (noise, encoder, bias +, delay, clamp) | balanced | yes |" in readme

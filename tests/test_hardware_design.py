@@ -188,8 +188,8 @@ def test_the_delay_is_in_the_plant_loop(model, p):
     law = lqg_law(model, p, Hardware(), LQWeights(0.3, 0.0, 1e-4, 1e-4))
     run = HardwareLoop(model).run(law, [math.radians(5.0), 0.0, 0.0, 0.0], 0.01, Impairments(quantum=1e-9))
     # the first period runs with zero current: theta moves as the free plant does
-    from enuvo_gen.sim.plant import rk4
-    free = np.asarray(rk4(model["plant_ode"], np.array(run.x[0]), 0.0, list(p), law.dt / 2, 2)).ravel()
+    from enuvo_gen.sim.supervised import period_function
+    free = np.asarray(period_function(model, law.dt, 2)(run.x[0], 0.0, list(p))).ravel()
     np.testing.assert_allclose(run.x[1], free, rtol=1e-12, atol=1e-15)
     assert run.u[0] != 0.0
 

@@ -285,18 +285,12 @@ def _lqg_state(n_state):
 
 
 def _voltage_plant_period(model, p, drive, supply, dt, substeps=2):
-    """x -> x after one period of the plant driven by the duty (clamped to +-1) x supply."""
-    from enuvo_gen.sim.plant import rk4_step
+    """x, duty -> x after one period of the plant driven by the duty (clamped to +-1) x supply (sim/supervised.py's
+    period function, one CasADi call per period; the supply is the drive's last entry)."""
+    from enuvo_gen.sim.supervised import PeriodStep, voltage_period_function
 
-    ode, current = model["plant_ode"], model["motor_current"]
-
-    def period(x, duty):
-        volts = max(-1.0, min(1.0, duty)) * supply
-        for _ in range(substeps):
-            x = np.asarray(rk4_step(lambda v: ode(v, current(volts, v[3], drive), list(p)), x, dt / substeps),
-                           dtype=float).ravel()
-        return x
-    return period
+    assert drive[3] == supply
+    return PeriodStep(voltage_period_function(model, dt, substeps), p, drive)
 
 
 @pytest.mark.slow
@@ -393,7 +387,7 @@ def test_the_voltage_supervisor_drives_stops_and_holds(double_voltage_export, tm
     period = _voltage_plant_period(model, p, law.drive, hw.supply_voltage, dt)
     current = model["motor_current"]
     x, sup, u, line = np.zeros(4), Supervisor(), real(), [0.0]
-    tilt, amps, position = [], [], []
+    tilt, duties, speeds, position = [], [], [], []
     for k in range(n):
         y = (real * 3)(x[0] + imp.tilt_bias + nt[k], imp.quantum * math.floor(x[2] / imp.quantum + 0.5),
                        x[1] + imp.gyro_bias + ng[k])
@@ -406,9 +400,12 @@ def test_the_voltage_supervisor_drives_stops_and_holds(double_voltage_export, tm
         line.append(sup.lqg.duty)
         duty = line.pop(0)
         tilt.append(abs(x[0]))
-        amps.append(abs(float(current(max(-1.0, min(1.0, duty)) * hw.supply_voltage, x[3], law.drive))))
+        duties.append(duty)
+        speeds.append(x[3])
         position.append(r_t * (x[0] + x[2]))
         x = period(x, duty)
+    volts = np.clip(duties, -1.0, 1.0) * hw.supply_voltage        # the motor's current of every period, one call
+    amps = np.abs(np.asarray(current.map(n)(volts[None, :], np.array(speeds)[None, :], law.drive)).ravel())
     stop = int(round(6.0 * hw.rate))
     figures = (math.degrees(max(tilt)), max(amps), position[-1] - position[stop])
     within = figures[0] <= 7.0 and figures[1] <= 0.6 and abs(figures[2]) <= 0.15

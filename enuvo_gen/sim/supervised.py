@@ -11,6 +11,7 @@ clamp(d, +-1) V_s at the true speed in every RK4 stage (``hardware_loop.voltage_
 (time [s], speed [rad/s]) pairs. The controller is anything with ``init``/``set_speed``/``step`` of
 :class:`enuvo_gen.supervisor.Supervisor` (the Python twin, or the exported C through ctypes in the tests).
 """
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, Sequence
@@ -27,7 +28,7 @@ if TYPE_CHECKING:
 
 __all__ = ["SupervisedController", "SupervisedRun", "run_supervised", "period_function", "drive_schedule",
            "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive",
-           "voltage_period_function"]
+           "voltage_period_function", "PeriodStep"]
 
 #: The drive test of issue 16: 0.3 m/s for 5 s from t = 1 s, then stop and hold until 15 s.
 DRIVE_SPEED_MS = 0.3
@@ -73,29 +74,45 @@ def drive_schedule(wheel_radius: float) -> tuple[tuple[float, float], ...]:
     return ((0.0, 0.0), (DRIVE_START_S, DRIVE_SPEED_MS / wheel_radius), (DRIVE_START_S + DRIVE_LENGTH_S, 0.0))
 
 
-_PERIODS: dict = {}
-
-
+@functools.cache
 def period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Function:
-    """(x, u, p) -> x after one period of RK4 with u held (cached per dt and substeps)."""
-    key = (id(model), dt, substeps)
-    if key not in _PERIODS:
-        x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
-        p = ca.SX.sym("p", model.conventions.sizes["plant_parameters"])
-        _PERIODS[key] = ca.Function("period", [x, u, p], [rk4(model["plant_ode"], x, u, p, dt / substeps, substeps)])
-    return _PERIODS[key]
+    """(x, u, p) -> x after one period of RK4 with u held (memoised per model, dt and substeps): the one
+    per-period plant of the Python loops (this module, the tests' SIL loops)."""
+    x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
+    p = ca.SX.sym("p", model.conventions.sizes["plant_parameters"])
+    return ca.Function("period", [x, u, p], [rk4(model["plant_ode"], x, u, p, dt / substeps, substeps)])
 
 
+@functools.cache
 def voltage_period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Function:
-    """(x, duty, p, drive) -> x after one period of the plant driven by the held duty (cached per dt and
-    substeps)."""
-    key = (id(model), dt, substeps, "voltage")
-    if key not in _PERIODS:
-        x, duty, drive = ca.SX.sym("x", 4), ca.SX.sym("duty"), ca.SX.sym("drive", 4)
-        p = ca.SX.sym("p", model.conventions.sizes["plant_parameters"])
-        _PERIODS[key] = ca.Function("voltage_period", [x, duty, p, drive],
-                                    [voltage_rk4(model, x, duty, p, drive, dt, substeps)])
-    return _PERIODS[key]
+    """(x, duty, p, drive) -> x after one period of the plant driven by the held duty (memoised per model, dt
+    and substeps)."""
+    x, duty, drive = ca.SX.sym("x", 4), ca.SX.sym("duty"), ca.SX.sym("drive", 4)
+    p = ca.SX.sym("p", model.conventions.sizes["plant_parameters"])
+    return ca.Function("voltage_period", [x, duty, p, drive], [voltage_rk4(model, x, duty, p, drive, dt, substeps)])
+
+
+class PeriodStep:
+    """``step(x, u)`` -> x after one period: a period function (above) with its trailing inputs (p, and drive
+    in voltage mode) held, called through its CasADi buffer. The same evaluation as ``f(x, u, p[, drive])``,
+    without building DMs per call (a loop of 15 000 periods spends its time there otherwise)."""
+
+    def __init__(self, f: ca.Function, *held: Sequence[float]) -> None:
+        buffer: Any = f.buffer()
+        self._buf, self._run = buffer
+        self._x, self._u, self._out = np.zeros(f.nnz_in(0)), np.zeros(1), np.zeros(f.nnz_out(0))
+        self._held = [np.ascontiguousarray(v, dtype=float).ravel() for v in held]
+        self._buf.set_arg(0, self._x.data)
+        self._buf.set_arg(1, self._u.data)
+        for j, v in enumerate(self._held):
+            self._buf.set_arg(2 + j, v.data)
+        self._buf.set_res(0, self._out.data)
+
+    def __call__(self, x: Sequence[float], u: float) -> np.ndarray:
+        self._x[:] = x
+        self._u[0] = u
+        self._run()
+        return self._out.copy()
 
 
 def run_supervised(model: "EmittedModel", controller: SupervisedController, rate: float, delay: int, gyro: bool,
@@ -107,8 +124,8 @@ def run_supervised(model: "EmittedModel", controller: SupervisedController, rate
     dt = 1.0 / rate
     n = int(round(duration * rate))
     voltage = drive is not None
-    f = voltage_period_function(model, dt, substeps) if voltage else period_function(model, dt, substeps)
-    motor_current = model["motor_current"] if voltage else None
+    step = (PeriodStep(voltage_period_function(model, dt, substeps), p, drive) if voltage else
+            PeriodStep(period_function(model, dt, substeps), p))
     noise_t = imp.tilt_sigma * normals(imp.seed, TILT, n) if imp.tilt_sigma else np.zeros(n)
     noise_g = imp.gyro_sigma * normals(imp.seed, GYRO, n) if imp.gyro_sigma else np.zeros(n)
     q = imp.quantum if imp.quantum > 0 else 1e-12
@@ -145,16 +162,17 @@ def run_supervised(model: "EmittedModel", controller: SupervisedController, rate
         applied = line[delay - 1] if delay else out
         if delay:
             line = [out] + line[:-1]
-        if voltage:
-            assert drive is not None and motor_current is not None
-            volts = min(max(applied, -1.0), 1.0) * drive[3]
-            ms.append(float(motor_current(volts, x[3], list(drive))))
-            x = np.asarray(f(x, applied, list(p), list(drive)), dtype=float).ravel()
-        else:
-            ms.append(applied)
-            x = np.asarray(f(x, applied, list(p)), dtype=float).ravel()
+        ms.append(applied)      # voltage mode: the held duty, turned into the motor's current below
+        x = step(x, applied)
+    motor = np.array(ms)
+    if voltage and len(ms):
+        assert drive is not None        # the current of the held voltage at phi'(t[k]), all periods in one call
+        volts = np.clip(motor, -1.0, 1.0) * drive[3]
+        speeds = np.array(xs)[:, 3]
+        motor = np.asarray(model["motor_current"].map(len(ms))(volts[None, :], speeds[None, :], list(drive)),
+                           dtype=float).ravel()
     return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs),
-                         np.array(ws), np.array(ys), fell, np.array(ms))
+                         np.array(ws), np.array(ys), fell, motor)
 
 
 def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str, title: str,
