@@ -108,7 +108,7 @@ class PeriodStep:
             self._buf.set_arg(2 + j, v.data)
         self._buf.set_res(0, self._out.data)
 
-    def __call__(self, x: Sequence[float], u: float) -> np.ndarray:
+    def __call__(self, x: "Sequence[float] | np.ndarray", u: float) -> np.ndarray:
         self._x[:] = x
         self._u[0] = u
         self._run()
@@ -124,7 +124,7 @@ def run_supervised(model: "EmittedModel", controller: SupervisedController, rate
     dt = 1.0 / rate
     n = int(round(duration * rate))
     voltage = drive is not None
-    step = (PeriodStep(voltage_period_function(model, dt, substeps), p, drive) if voltage else
+    step = (PeriodStep(voltage_period_function(model, dt, substeps), p, drive) if drive is not None else
             PeriodStep(period_function(model, dt, substeps), p))
     noise_t = imp.tilt_sigma * normals(imp.seed, TILT, n) if imp.tilt_sigma else np.zeros(n)
     noise_g = imp.gyro_sigma * normals(imp.seed, GYRO, n) if imp.gyro_sigma else np.zeros(n)
