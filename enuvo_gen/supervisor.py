@@ -535,7 +535,8 @@ def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: Sup
 def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
                    sd: SupervisorDesign) -> tuple[dict[str, float], bytes]:
     """(figures, PNG bytes) of :func:`drive_run`, cached on disk by everything they depend on (the law, the
-    supervisor design, the plant, the hardware, the simulating sources, matplotlib's version)."""
+    supervisor design, the plant, the hardware keys in effect, the simulating sources, matplotlib's version: a
+    current-mode design does not read the voltage-mode keys, so their values do not make a new entry)."""
     import hashlib
     import json
     import os
@@ -547,7 +548,8 @@ def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
     from .cache import user_cache_dir
     from .sim import hardware_loop, supervised
 
-    h = hashlib.sha256(repr((d.law, sd, tuple(p), d.hardware, matplotlib.__version__)).encode())
+    hardware = sorted(d.hardware.as_dict().items())
+    h = hashlib.sha256(repr((d.law, sd, tuple(p), hardware, matplotlib.__version__)).encode())
     for module in (__file__, supervised.__file__, hardware_loop.__file__):
         h.update(Path(module).read_bytes())
     folder = user_cache_dir() / "supervisor"

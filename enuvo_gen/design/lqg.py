@@ -141,19 +141,52 @@ def _agree(a: "HwRun", b: "HwRun") -> bool:
 def python_verdicts(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float],
                     conditions: Sequence[Condition], short_s: float = CONVERGENCE_S) -> list[ConditionResult]:
     """Every condition on the Python simulator (:func:`plant_substeps` per period), its verdict, and whether the
-    verdict is converged (the first ``short_s`` seconds at 1 and 2 substeps give the same verdict)."""
+    verdict is converged (the first ``short_s`` seconds at 1 and 2 substeps give the same verdict).
+
+    Each condition's result is cached on disk (``design/store.py``) by everything its three runs read
+    (:func:`_verdict_key`): ``design``, ``rates --hardware``, a compiler-less gate and the tests that judge
+    the same law under the same condition run its 10 minutes once."""
+    base = _verdict_key(loop, law, hw, p, short_s)
     out = []
     for c in conditions:
-        run = run_condition(loop, law, hw, p, c)
-        stats = _stats(run)
-        short = min(short_s, c.duration)
-        n = plant_substeps(law.rate)
-        a = run_condition(loop, law, hw, p, c, n, short)
-        b = run_condition(loop, law, hw, p, c, 2 * n, short)
-        converged = _agree(a, b)
-        out.append(ConditionResult(c, stats, settled(stats), converged, float(np.max(np.abs(run.u))),
-                                   float(np.sqrt(np.mean(run.u ** 2)))))
+        doc = cached_json("verdict", base + repr(c).encode(), lambda: _condition_result(loop, law, hw, p, c, short_s))
+        out.append(ConditionResult(c, WindowStats(**doc["stats"]), doc["verdict"], doc["converged"], doc["peak"],
+                                   doc["rms"]))
     return out
+
+
+def _condition_result(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
+                      short_s: float) -> dict[str, Any]:
+    """One condition of :func:`python_verdicts` as JSON data: the full run's stats and verdict, the convergence
+    check, peak and rms current."""
+    import dataclasses
+
+    run = run_condition(loop, law, hw, p, c)
+    stats = _stats(run)
+    short = min(short_s, c.duration)
+    n = plant_substeps(law.rate)
+    a = run_condition(loop, law, hw, p, c, n, short)
+    b = run_condition(loop, law, hw, p, c, 2 * n, short)
+    return {"stats": dataclasses.asdict(stats), "verdict": settled(stats), "converged": _agree(a, b),
+            "peak": float(np.max(np.abs(run.u))), "rms": float(np.sqrt(np.mean(run.u ** 2)))}
+
+
+def _verdict_key(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], short_s: float) -> bytes:
+    """What a condition's runs read besides the condition: the law's numbers, the hardware keys in effect, the
+    plant, the simulator's backend and CasADi, the generated model (its manifest's hashes) and the sources that
+    simulate and judge."""
+    import casadi
+
+    from ..sim import compile as compile_module
+    from ..sim import hardware_loop, noise, plant
+    from . import verdict
+
+    head = json.dumps({"law": repr(law), "hw": hw.as_dict(), "p": list(p), "short_s": short_s,
+                       "backend": loop.backend, "casadi": casadi.CasadiMeta.version(), "v": 1}, sort_keys=True).encode()
+    parts = [head, (Path(loop.model.directory) / "manifest.json").read_bytes()]
+    parts += [Path(str(m.__file__)).read_bytes() for m in (hardware_loop, noise, plant, compile_module, verdict)]
+    parts.append(Path(__file__).read_bytes())
+    return b"\0".join(parts)
 
 
 def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], deg: float,
