@@ -44,6 +44,7 @@ longer :math:`\pm u_\max` but the current the supply can drive at the estimated 
 :math:`(I - L C_e)\hat\eta_{k|k-1} + L y_k`); the window and :math:`V` are the generated motor functions
 (derive/motor.py; ``motor_window``, ``motor_voltage``). The delay line then holds duties.
 """
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
@@ -52,6 +53,7 @@ import numpy as np
 
 from ..errors import UnstableError
 from ..sim.linear import zoh
+from ..sim.plant import buffered
 from .hardware import Hardware
 
 if TYPE_CHECKING:
@@ -120,15 +122,23 @@ class DiscreteLaw:
         return 1.0 / self.rate
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The matrices as float arrays (Ac n x n, Bu n, By n x ny, Cc n, Dc ny, E n x ny)."""
-        return {name: np.array(getattr(self, name), dtype=float) for name in ("Ac", "Bu", "By", "Cc", "Dc", "E")}
+        """The matrices as float arrays (Ac n x n, Bu n, By n x ny, Cc n, Dc ny, E n x ny); the caller's own copies."""
+        return {name: a.copy() for name, a in self._arrays.items()}
+
+    @functools.cached_property
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """The matrices as read-only float arrays, built once per law (the per-sample steps read them)."""
+        out = {name: np.array(getattr(self, name), dtype=float) for name in ("Ac", "Bu", "By", "Cc", "Dc", "E")}
+        for a in out.values():
+            a.setflags(write=False)
+        return out
 
     def initial_state(self, y0: Sequence[float]) -> np.ndarray:
-        return np.array(self.E, dtype=float) @ np.asarray(y0, dtype=float)
+        return self._arrays["E"] @ np.asarray(y0, dtype=float)
 
     def step(self, xi: np.ndarray, y: Sequence[float]) -> tuple[np.ndarray, float]:
         """One sample in NumPy: (xi_{k+1}, u_k) (the reference the C and the CasADi loop are tested against)."""
-        a = self.arrays()
+        a = self._arrays
         y = np.asarray(y, dtype=float)  # type: ignore[assignment]
         u = float(np.clip(a["Cc"] @ xi + a["Dc"] @ y, -self.u_max, self.u_max))
         return a["Ac"] @ xi + a["Bu"] * u + a["By"] @ y, u
@@ -138,7 +148,7 @@ class DiscreteLaw:
         """One sample of a voltage-mode law in NumPy: (xi_{k+1}, u_k [A], V_k [V], duty d_k) (module doc), the
         window and the voltage from the generated motor functions. ``speed_offset`` [rad/s] is added to the
         speed estimate (a supervisor's reference speed: its y holds phi - phi_ref)."""
-        a = self.arrays()
+        a = self._arrays
         y = np.asarray(y, dtype=float)  # type: ignore[assignment]
         speed = self.speed_estimate(xi, y, speed_offset)
         low, high = self.window(model, speed, self.u_max)
@@ -153,12 +163,12 @@ class DiscreteLaw:
 
     def window(self, model: "EmittedModel", speed: float, limit: float) -> tuple[float, float]:
         """Voltage mode: the currents [A] the supply drives at ``speed`` [rad/s], within +-``limit``."""
-        low, high = (float(v) for v in model["motor_window"](speed, self.drive))
+        low, high = (float(v[0]) for v in buffered(model, "motor_window", self.drive)(speed))
         return max(low, -limit), min(high, limit)
 
     def drive_of(self, model: "EmittedModel", u: float, speed: float) -> tuple[float, float]:
         """Voltage mode: (terminal voltage [V], duty clamped to +-1) that drives ``u`` [A] at ``speed`` [rad/s]."""
-        volts, duty = (float(v) for v in model["motor_voltage"](u, speed, self.drive))
+        volts, duty = (float(v[0]) for v in buffered(model, "motor_voltage", self.drive)(u, speed))
         return volts, min(max(duty, -1.0), 1.0)
 
     def loop_matrix(self, Ad: np.ndarray, Bd: np.ndarray) -> np.ndarray:

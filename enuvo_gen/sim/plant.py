@@ -5,6 +5,8 @@ parameters :math:`p` in the order of ``controller_config.json`` (``plant_paramet
 The plant parameters are an argument everywhere, so the simulated plant can differ from the
 controller's nominal model.
 """
+import functools
+import threading
 from typing import TYPE_CHECKING, Any, Callable, Sequence, TypeVar
 
 import numpy as np
@@ -14,7 +16,7 @@ from enuvo_gen.conventions import packaged_conventions
 if TYPE_CHECKING:
     from .loader import EmittedModel
 
-__all__ = ["rk4_step", "rk4", "measurement", "open_loop", "FALL_ANGLE"]
+__all__ = ["rk4_step", "rk4", "measurement", "open_loop", "FALL_ANGLE", "BufferedFunction", "buffered"]
 
 #: |theta| at or beyond which the robot has fallen (the run ends there).
 FALL_ANGLE = np.pi / 2
@@ -68,3 +70,42 @@ def open_loop(model: "EmittedModel", x0: Sequence[float], duration: float, p: Se
 
     return solve_ivp(rhs, (0.0, duration), np.asarray(x0, dtype=float), method="DOP853",
                      rtol=rtol, atol=atol, t_eval=t_eval)
+
+
+class BufferedFunction:
+    """A CasADi Function evaluated through its buffer: ``call(*free)`` sets the leading inputs (floats or float
+    vectors), the trailing ``held`` inputs are set once, and returns every output as a new float array.
+
+    The same evaluation as ``f(*free, *held)``, without building a DM per argument and per result (tens of
+    microseconds a call, which a Python loop of 15 000 periods otherwise spends there). Not re-entrant: one
+    per thread (:func:`buffered`).
+    """
+
+    def __init__(self, f: Any, *held: Sequence[float] | float) -> None:
+        buffer: Any = f.buffer()
+        self._buf, self._run = buffer
+        n_free = f.n_in() - len(held)
+        self._free = [np.zeros(f.nnz_in(j)) for j in range(n_free)]
+        self._held = [np.ascontiguousarray(v, dtype=float).ravel() for v in held]
+        for j, v in enumerate(self._free + self._held):
+            self._buf.set_arg(j, v.data)
+        self._out = [np.zeros(f.nnz_out(j)) for j in range(f.n_out())]
+        for j, o in enumerate(self._out):
+            self._buf.set_res(j, o.data)
+
+    def __call__(self, *free: Any) -> list[np.ndarray]:
+        for target, value in zip(self._free, free):
+            target[:] = value
+        self._run()
+        return [o.copy() for o in self._out]
+
+
+@functools.cache
+def _buffered(model: "EmittedModel", name: str, held: tuple, thread: int) -> BufferedFunction:
+    return BufferedFunction(model[name], *held)
+
+
+def buffered(model: "EmittedModel", name: str, *held: float | tuple[float, ...]) -> BufferedFunction:
+    """The generated function ``name`` of ``model`` with the trailing inputs ``held`` as a
+    :class:`BufferedFunction`, memoised per model, function, held values and thread."""
+    return _buffered(model, name, held, threading.get_ident())

@@ -21,7 +21,7 @@ import numpy as np
 
 from .hardware_loop import Impairments, voltage_rk4
 from .noise import GYRO, TILT, normals
-from .plant import FALL_ANGLE, rk4
+from .plant import FALL_ANGLE, BufferedFunction, rk4
 
 if TYPE_CHECKING:
     from .loader import EmittedModel
@@ -92,27 +92,13 @@ def voltage_period_function(model: "EmittedModel", dt: float, substeps: int) -> 
     return ca.Function("voltage_period", [x, duty, p, drive], [voltage_rk4(model, x, duty, p, drive, dt, substeps)])
 
 
-class PeriodStep:
+class PeriodStep(BufferedFunction):
     """``step(x, u)`` -> x after one period: a period function (above) with its trailing inputs (p, and drive
-    in voltage mode) held, called through its CasADi buffer. The same evaluation as ``f(x, u, p[, drive])``,
-    without building DMs per call (a loop of 15 000 periods spends its time there otherwise)."""
+    in voltage mode) held, one buffered CasADi call per period (``sim/plant.py``; the same numbers as
+    ``f(x, u, p[, drive])``)."""
 
-    def __init__(self, f: ca.Function, *held: Sequence[float]) -> None:
-        buffer: Any = f.buffer()
-        self._buf, self._run = buffer
-        self._x, self._u, self._out = np.zeros(f.nnz_in(0)), np.zeros(1), np.zeros(f.nnz_out(0))
-        self._held = [np.ascontiguousarray(v, dtype=float).ravel() for v in held]
-        self._buf.set_arg(0, self._x.data)
-        self._buf.set_arg(1, self._u.data)
-        for j, v in enumerate(self._held):
-            self._buf.set_arg(2 + j, v.data)
-        self._buf.set_res(0, self._out.data)
-
-    def __call__(self, x: "Sequence[float] | np.ndarray", u: float) -> np.ndarray:
-        self._x[:] = x
-        self._u[0] = u
-        self._run()
-        return self._out.copy()
+    def __call__(self, x: "Sequence[float] | np.ndarray", u: float) -> np.ndarray:      # type: ignore[override]
+        return super().__call__(x, u)[0]
 
 
 def run_supervised(model: "EmittedModel", controller: SupervisedController, rate: float, delay: int, gyro: bool,
