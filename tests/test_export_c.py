@@ -12,6 +12,7 @@ import pytest
 
 from codegen_helpers import bind_controller
 from hardware_files import ideal_robot
+from shared_exports import designed_ideal_export, paper_gains_export
 from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import EnuvoError, UsageError
@@ -51,32 +52,21 @@ def _run(cmd, cwd, **kw):
 
 @pytest.fixture(scope="module")
 def exports(tmp_path_factory):
-    """(precision, mode) -> exported folder (built lazily, once)."""
-    root = tmp_path_factory.mktemp("export")
-    cache = {}
-
+    """(precision, mode) -> exported folder with the paper's gains (built lazily, once per run: shared with
+    test_main_verdict.py, so copy before writing)."""
     def get(precision, mode="lq_est"):
         """The paper's gains (``--gains file``): the backstepping modes fall, so the gate is overridden."""
-        key = (precision, mode)
-        if key not in cache:
-            cache[key] = export_c(root / f"{precision}_{mode}", precision=precision, mode=mode, gains="file",
-                                  allow_unstable=True)
-        return cache[key]
+        return paper_gains_export(tmp_path_factory, precision, mode)
     return get
 
 
 @pytest.fixture(scope="module")
 def designed(tmp_path_factory):
-    """precision -> the designed lq_est export at 1 kHz (``--mode lq_est``; the default is lqg), built once, for
-    the robot with ideal sensors (under the declared noise the hardware gate refuses it: test_export_gate.py)."""
-    root = tmp_path_factory.mktemp("designed")
-    cache = {}
-
+    """precision -> the designed lq_est export at 1 kHz (``--mode lq_est``; the default is lqg), built once per run
+    (shared with test_main_verdict.py), for the robot with ideal sensors (under the declared noise the hardware
+    gate refuses it: test_export_gate.py)."""
     def get(precision="float"):
-        if precision not in cache:
-            cache[precision] = export_c(root / precision, params_path=str(ideal_robot(root)), precision=precision,
-                                        mode="lq_est")
-        return cache[precision]
+        return designed_ideal_export(tmp_path_factory, precision)
     return get
 
 

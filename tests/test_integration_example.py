@@ -8,7 +8,6 @@ import subprocess
 import numpy as np
 import pytest
 
-from enuvo_gen.export import export_c
 from enuvo_gen.integration import INTEGRATION_DURATION_S, INTEGRATION_SUBSTEPS
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
@@ -22,11 +21,12 @@ _QEMU = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-icount", "shift=
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory):
+def folder(request):
+    """The default export (``export-c --out DIR``): the run's shared one (tests/conftest.py), so copy before writing."""
     absent = [tool for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make") if not shutil.which(tool)]
     if absent:
         pytest.skip(f"the integration example needs {' and '.join(absent)}")
-    return export_c(tmp_path_factory.mktemp("integ") / "out")
+    return request.getfixturevalue("default_export")
 
 
 def _run(folder, tmp_path, defines=(), edit=None):

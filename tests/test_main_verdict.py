@@ -8,10 +8,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from hardware_files import ideal_robot
+from shared_exports import designed_ideal_export, paper_gains_export
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.design.verdict import settled, window_stats
-from enuvo_gen.export import DURATION_S, export_c
+from enuvo_gen.export import DURATION_S
 
 pytestmark = pytest.mark.needs_cc
 
@@ -55,18 +55,17 @@ def _check(run):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", packaged_conventions().mode_enum)
-def test_paper_mode_example_prints_its_verdict_line(tmp_path, mode):
+def test_paper_mode_example_prints_its_verdict_line(tmp_path_factory, tmp_path, mode):
     """The paper's gains (--gains file --allow-unstable): the backstepping modes fall (the line gives the time),
     lq_est does not settle in 10 s at 1 kHz; each line is the CSV's own verdict."""
-    folder = export_c(tmp_path / mode, precision="double", mode=mode, gains="file", allow_unstable=True)
+    folder = paper_gains_export(tmp_path_factory, "double", mode)        # shared with test_export_c.py
     assert (folder / "enuvo_verdict.h").is_file()
     assert "enuvo_verdict.h" in (folder / "README.md").read_text()    # listed among the files
     _check(_example(folder, tmp_path))
 
 
 @pytest.mark.slow
-def test_designed_lq_est_example_prints_balanced(tmp_path):
+def test_designed_lq_est_example_prints_balanced(tmp_path_factory, tmp_path):
     """The designed lq_est for ideal sensors (the export's gate proved it): "balanced", exit 0."""
-    folder = export_c(tmp_path / "designed", params_path=str(ideal_robot(tmp_path)), precision="double",
-                      mode="lq_est")
+    folder = designed_ideal_export(tmp_path_factory, "double")          # shared with test_export_c.py
     assert _check(_example(folder, tmp_path)) == "balanced"
