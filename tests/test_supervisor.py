@@ -60,7 +60,7 @@ def designed():
 
     params = load_parameters()
     model, p, hw = load_model(), params.plant_vector(), params.hardware
-    d = design_lqg(model, p, hw)
+    d = design_lqg(model, p, hw, bound=False)        # the supervisor reads the law and the region, not the bound
     return model, p, hw, d, design_supervisor(model, p, d)
 
 
