@@ -168,8 +168,9 @@ def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
 
 
 @pytest.mark.slow
-def test_export_replaces_a_previous_export(tmp_path):
-    out = export_c(tmp_path / "pkg", precision="double", mode="bs_est", gains="file", allow_unstable=True)
+def test_export_replaces_a_previous_export(exports, tmp_path):
+    out = tmp_path / "pkg"          # a previous export: the run's own of these options, byte for byte
+    shutil.copytree(exports("double", "bs_est"), out)
     (out / "stale.o").write_text("old build output")
     with pytest.raises(EnuvoError, match=r"holds stale\.o, which enuvo-gen did not write.*make clean"):
         export_c(out, precision="float", mode="lq_est", allow_unstable=True)   # never deletes a file it did not write
