@@ -12,6 +12,7 @@ import pytest
 
 from codegen_helpers import bind_controller
 from hardware_files import ideal_robot
+from shared_exports import designed_ideal_export, paper_gains_export
 from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import EnuvoError, UsageError
@@ -19,9 +20,10 @@ from enuvo_gen.export import (DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTE
                               step_timing)
 from enuvo_gen.sim.controllers import paper_controller
 from enuvo_gen.sim.loader import load_model
-from enuvo_gen.sim.plant import FALL_ANGLE, measurement, rk4
+from enuvo_gen.sim.plant import FALL_ANGLE, measurement
 from enuvo_gen.sim.scenarios import SCENARIOS, initial_state
 from enuvo_gen.sim.simulate import SimOptions, Simulator
+from enuvo_gen.sim.supervised import PeriodStep, period_function
 
 #: Every test here compiles C (the generated or exported controller) with the host compiler.
 pytestmark = pytest.mark.needs_cc
@@ -50,32 +52,21 @@ def _run(cmd, cwd, **kw):
 
 @pytest.fixture(scope="module")
 def exports(tmp_path_factory):
-    """(precision, mode) -> exported folder (built lazily, once)."""
-    root = tmp_path_factory.mktemp("export")
-    cache = {}
-
+    """(precision, mode) -> exported folder with the paper's gains (built lazily, once per run: shared with
+    test_main_verdict.py, so copy before writing)."""
     def get(precision, mode="lq_est"):
         """The paper's gains (``--gains file``): the backstepping modes fall, so the gate is overridden."""
-        key = (precision, mode)
-        if key not in cache:
-            cache[key] = export_c(root / f"{precision}_{mode}", precision=precision, mode=mode, gains="file",
-                                  allow_unstable=True)
-        return cache[key]
+        return paper_gains_export(tmp_path_factory, precision, mode)
     return get
 
 
 @pytest.fixture(scope="module")
 def designed(tmp_path_factory):
-    """precision -> the designed lq_est export at 1 kHz (``--mode lq_est``; the default is lqg), built once, for
-    the robot with ideal sensors (under the declared noise the hardware gate refuses it: test_export_gate.py)."""
-    root = tmp_path_factory.mktemp("designed")
-    cache = {}
-
+    """precision -> the designed lq_est export at 1 kHz (``--mode lq_est``; the default is lqg), built once per run
+    (shared with test_main_verdict.py), for the robot with ideal sensors (under the declared noise the hardware
+    gate refuses it: test_export_gate.py)."""
     def get(precision="float"):
-        if precision not in cache:
-            cache[precision] = export_c(root / precision, params_path=str(ideal_robot(root)), precision=precision,
-                                        mode="lq_est")
-        return cache[precision]
+        return designed_ideal_export(tmp_path_factory, precision)
     return get
 
 
@@ -103,14 +94,12 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
     import casadi as ca
     cfg = json.loads((GENERATED / "controller_config.json").read_text())
     ctrl = ca.Function.load(str(GENERATED / "casadi" / f"controller_{mode}.casadi"))
-    ode = ca.Function.load(str(GENERATED / "casadi" / "plant_ode.casadi"))
     gains, p = ca.DM(cfg["modes"][mode]["gains"]), ca.DM(cfg["plant_parameters"])
     dt = 1.0 / rate
-    h = dt / substeps
     n_x, n_s = CONVENTIONS.sizes["plant_state"], CONVENTIONS.sizes["controller_state"]
     x, s = ca.SX.sym("x", n_x), ca.SX.sym("s", n_s)
     u, sdot = ctrl(s, ca.vertcat(*measurement(x)), gains, p)
-    xn = rk4(ode, x, u, p, h, substeps)
+    xn = period_function(load_model(), dt, substeps)(x, u, p)      # generated/casadi's plant_ode, RK4
     step = ca.Function("step", [ca.vertcat(x, s)], [ca.vertcat(xn, s + dt * sdot), u])
     x0 = [math.radians(theta0_deg), 0.0, 0.0, 0.0]
     init = cfg["initial_state"]
@@ -179,8 +168,9 @@ def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
 
 
 @pytest.mark.slow
-def test_export_replaces_a_previous_export(tmp_path):
-    out = export_c(tmp_path / "pkg", precision="double", mode="bs_est", gains="file", allow_unstable=True)
+def test_export_replaces_a_previous_export(exports, tmp_path):
+    out = tmp_path / "pkg"          # a previous export: the run's own of these options, byte for byte
+    shutil.copytree(exports("double", "bs_est"), out)
     (out / "stale.o").write_text("old build output")
     with pytest.raises(EnuvoError, match=r"holds stale\.o, which enuvo-gen did not write.*make clean"):
         export_c(out, precision="float", mode="lq_est", allow_unstable=True)   # never deletes a file it did not write
@@ -324,14 +314,11 @@ SIL_RUNS = sorted({(c, th) for sc in SCENARIOS.values() for c in sc.controllers 
 @pytest.fixture(scope="module")
 def simulator():
     """The Python sampled-data simulator at the export's default rate (1 kHz), and its plant over one period."""
-    import casadi as ca
     model = load_model()
     sim = Simulator(model, SimOptions(rate=1000.0))
     opts = sim.options
-    x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
-    # The simulator has no public per-period plant function; build it from the same pieces its step uses.
-    period = ca.Function("period", [x, u], [rk4(model["plant_ode"], x, u, list(model.plant_parameters),
-                                                 opts.dt / opts.substeps, opts.substeps)])
+    # The simulator has no public per-period plant function: the same pieces its step uses (RK4, its substeps).
+    period = PeriodStep(period_function(model, opts.dt, opts.substeps), model.plant_parameters)
     return model, sim, period
 
 
