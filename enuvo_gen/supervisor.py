@@ -77,6 +77,7 @@ than that, plus the friction current of the speed commanded, on the linear loop,
 """
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
@@ -241,12 +242,39 @@ def _speed_loop(Ad: np.ndarray, Bd: np.ndarray, delay: int, q_theta: float, q_th
 def design_reference(model: "EmittedModel", p: Sequence[float], law: "DiscreteLaw",
                      design_speed: float) -> tuple[ReferenceModel, float, float, float]:
     """(reference model, a_max [rad/s^2], G [A s^2/rad], stopping distance [rad of psi]) of the module doc:
-    the q_v of SPEED_WEIGHT_GRID with the shortest linear stop from ``design_speed`` [rad/s]."""
-    from .sim.linear import zoh
+    the q_v of SPEED_WEIGHT_GRID with the shortest linear stop from ``design_speed`` [rad/s].
+
+    The search runs 15 linear ramp responses of RESPONSE_S seconds, period by period (a few seconds): its
+    result is kept in the design store (``design/store.py``) by everything it reads (the linearisation's
+    numbers, the law's period, delay, weights and limit, the speed, and the sources that compute it), so a
+    second design of the same robot does not repeat it."""
+    import json
+
+    from .design import observer
+    from .design.store import cached_json
+    from .sim import linear
 
     A, B = model.linearization(p)
     if np.any(A[:, 2] != 0.0):
         raise ValueError("the reference model assumes phi does not enter the linearised dynamics")
+    inputs = {"A": A.tolist(), "B": B.tolist(), "dt": law.dt, "delay": law.delay, "u_max": law.u_max,
+              "q": [law.weights.theta, law.weights.theta_d], "speed": design_speed}
+    key = b"\0".join([json.dumps(inputs, sort_keys=True).encode()] +
+                      [Path(str(m.__file__)).read_bytes() for m in (observer, linear)] + [Path(__file__).read_bytes()])
+    doc = cached_json("reference", key, lambda: _search_reference(A, B, law, design_speed))
+    r = doc["reference"]
+    ref = ReferenceModel(A=tuple(tuple(row) for row in r["A"]), B=tuple(r["B"]), K=tuple(r["K"]),
+                         K_line=tuple(r["K_line"]), k_speed=r["k_speed"], delay=r["delay"], dt=r["dt"],
+                         speed_weight=r["speed_weight"], lag=r["lag"], current_per_speed=r["current_per_speed"])
+    return ref, doc["a_max"], doc["G"], doc["stop"]
+
+
+def _search_reference(A: np.ndarray, B: np.ndarray, law: "DiscreteLaw", design_speed: float) -> dict[str, Any]:
+    """:func:`design_reference`'s search, as JSON data (the reference model's fields, a_max, G, stop)."""
+    import dataclasses
+
+    from .sim.linear import zoh
+
     Ad, Bd = zoh(A, B, law.dt)
     # steady state of unit speed: theta' = 0, phi' = 1: rows theta'' and phi'' of A x + B u = 0
     theta_ss, u_ss = np.linalg.solve(np.array([[A[1, 0], B[1, 0]], [A[3, 0], B[3, 0]]]), -A[[1, 3], 3])
@@ -269,7 +297,7 @@ def design_reference(model: "EmittedModel", p: Sequence[float], law: "DiscreteLa
         if best is None or stop < best[3]:
             best = (replace(ref, lag=lag), a_max, G, stop)
     assert best is not None
-    return best
+    return {"reference": dataclasses.asdict(best[0]), "a_max": best[1], "G": best[2], "stop": best[3]}
 
 
 def _rows(a: np.ndarray) -> tuple:

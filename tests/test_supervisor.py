@@ -565,3 +565,21 @@ def test_float_reference_speed_needs_a_small_phi(designed, c_supervisor, phi0, s
         assert error >= 0.2          # the documented loss: 1.55 float steps per period round to 2
     else:
         assert abs(error) <= bound
+
+
+def test_the_reference_search_is_served_from_the_design_store_unchanged(designed):
+    """design_reference keeps its search in the design store: what it serves (a miss or a hit) is the search's
+    own result, every field of the reference model, a_max, G and the stop."""
+    import dataclasses
+    import json
+
+    from enuvo_gen.supervisor import _search_reference, design_reference
+
+    model, p, _, d, sd = designed
+    speed = 0.3 / sd.wheel_radius
+    fresh = _search_reference(*model.linearization(p), d.law, speed)
+    for _ in range(2):   # the first may be the miss that stores it, the second is a hit
+        ref, a_max, G, stop = design_reference(model, p, d.law, speed)
+        assert json.loads(json.dumps(dataclasses.asdict(ref))) == json.loads(json.dumps(fresh["reference"]))
+        assert all(isinstance(getattr(ref, f.name), (tuple, int, float)) for f in dataclasses.fields(ref))
+        assert (a_max, G, stop) == (fresh["a_max"], fresh["G"], fresh["stop"])
