@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 from .c_names import c_literal_text, c_name, precision_named, with_regenerate_command
 from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
-from .design.store import cached_json
+from .design.store import keep, lookup
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                              SETTLE_WINDOW_S, WindowStats, settled)
 from .errors import CompileError
@@ -225,19 +225,33 @@ def _row(name: str, stats: WindowStats, converged: bool, peak: float, rms: float
 
 def c_gate(folder: Path, sources: Sequence[str], rate: float,
            conditions: Sequence[Condition] | None = None) -> list[GateRow]:
-    """Build the export's example with the host cc and run every condition (two at a time)."""
+    """Build the export's example with the host cc and run every condition (two at a time).
+
+    Each condition's row is kept in the design store by the built program's bytes, the rate, the condition and
+    the convergence window (:func:`_gate_key`): comments and banners compile to the same program, so the same
+    law exported again (another folder, ``--allow-unstable``, a parameter file that differs only in keys the
+    law does not read) runs no condition twice, and a new condition list runs only its new conditions."""
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
     exe = folder / "gate_example"
-    done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *[str(folder / s) for s in sources], "-lm"],
+    # relative names from the folder: the program then names its sources as "main.c", not by the folder's path
+    done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *sources, "-lm"],
                           capture_output=True, text=True, cwd=folder)
     if done.returncode != 0:
         raise CompileError(f"{cc} failed on the export's example", done.stderr)
     conditions = gate_conditions() if conditions is None else conditions
-    rows = cached_json("gate", _gate_key(folder, sources, cc, rate, conditions),
-                       lambda: [dataclasses.asdict(r) for r in _c_runs(exe, folder, rate, conditions)])
-    return [GateRow(**row) for row in rows]
+    keys = [_gate_key(exe, rate, c) for c in conditions]
+    found = [lookup("gate", k) for k in keys]
+    missing = [c for c, (hit, _) in zip(conditions, found) if not hit]
+    fresh = iter(_c_runs(exe, folder, rate, missing))
+    rows = []
+    for c, k, (hit, row) in zip(conditions, keys, found):
+        if not hit:
+            row = dataclasses.asdict(next(fresh))
+            keep("gate", k, row)
+        rows.append(GateRow(**row))
+    return rows
 
 
 def _c_runs(exe: Path, folder: Path, rate: float, conditions: Sequence[Condition]) -> list[GateRow]:
@@ -266,16 +280,11 @@ def _c_runs(exe: Path, folder: Path, rate: float, conditions: Sequence[Condition
     return rows
 
 
-def _gate_key(folder: Path, sources: Sequence[str], cc: str, rate: float, conditions: Sequence[Condition]) -> bytes:
-    """What the gate's runs depend on: every source byte (and the headers), the compiler, the conditions."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for name in sorted(set(sources) | {p.name for p in folder.glob("*.h")}):
-        h.update(name.encode() + b"\0" + (folder / name).read_bytes() + b"\0")
-    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
-    h.update(f"{cc}\0{version}\0{rate!r}\0{[repr(c) for c in conditions]}\0{CONVERGENCE_S!r}".encode())
-    return h.digest()
+def _gate_key(exe: Path, rate: float, condition: Condition) -> bytes:
+    """What one condition's runs depend on: the program (its bytes), the rate, the condition, the convergence
+    window, and this module (which reads the program's output)."""
+    return b"\0".join([exe.read_bytes(), f"{rate!r}\0{condition!r}\0{CONVERGENCE_S!r}".encode(),
+                        Path(__file__).read_bytes()])
 
 
 def python_gate(model: "EmittedModel", d: "LqgDesign", p: Sequence[float],

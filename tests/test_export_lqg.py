@@ -271,3 +271,45 @@ def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_
     assert row.verdict != "balanced", row
     readme = (lqg_export("double") / "README.md").read_text()
     assert "| declared hardware (noise, encoder, bias +, delay, clamp) | balanced | yes |" in readme
+
+
+@pytest.mark.needs_cc
+def test_gate_rows_are_kept_by_the_program_not_by_its_comments(default_export, tmp_path, monkeypatch):
+    """The gate keeps each condition's row by the built program: the same sources with another banner (another
+    folder, --allow-unstable) run no condition again, a changed program runs every one, and a new condition
+    list runs only its new conditions; what is served is what was run."""
+    import dataclasses
+    import shutil
+
+    from enuvo_gen import export_lqg
+    from enuvo_gen.design.lqg import gate_conditions
+    from enuvo_gen.params import load_parameters
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))   # an empty store of this test's own
+    hw = load_parameters().hardware
+    sources = export_lqg.gate_sources(hw, "enuvo_model.c")
+    short = [dataclasses.replace(c, duration=0.5) for c in gate_conditions()[:3]]
+    ran = []
+    real = export_lqg._c_runs
+
+    def spy(exe, folder, rate, conditions):
+        ran.append([c.name for c in conditions])
+        return real(exe, folder, rate, conditions)
+    monkeypatch.setattr(export_lqg, "_c_runs", spy)
+
+    def folder(name, edit=None):
+        f = tmp_path / name
+        shutil.copytree(default_export, f)
+        if edit:
+            main = f / "main.c"
+            main.write_text(edit(main.read_text()))
+        return f
+
+    first = export_lqg.c_gate(folder("a"), sources, hw.rate, short[:2])
+    banner = export_lqg.c_gate(folder("b", lambda t: "/* another banner */\n" + t), sources, hw.rate, short[:2])
+    assert banner == first and ran == [[c.name for c in short[:2]], []]
+    grown = export_lqg.c_gate(folder("c"), sources, hw.rate, short)
+    assert grown[:2] == first and ran[-1] == [short[2].name]
+    marked = folder("d", lambda t: t.replace("int main(", "volatile int enuvo_test_marker = 1;\nint main(", 1))
+    changed = export_lqg.c_gate(marked, sources, hw.rate, short[:2])
+    assert ran[-1] == [c.name for c in short[:2]] and [r.name for r in changed] == [r.name for r in first]

@@ -15,35 +15,60 @@ import hashlib
 import json
 import os
 import sys
+from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["cached_json"]
+__all__ = ["cached_json", "lookup", "keep"]
 
 
 def cached_json(kind: str, key: bytes, build: Callable[[], Any]) -> Any:
     """The stored value of (kind, key), else ``build()`` (stored for next time); values are JSON data."""
-    from ..cache import user_cache_dir
-    from ..trusted import make_private_dir, private_file_problem
+    hit, value = lookup(kind, key)
+    if hit:
+        return value
+    value = build()
+    keep(kind, key, value)
+    return value
 
-    folder = user_cache_dir() / "design"
-    problem = make_private_dir(folder)
-    if problem is not None:
-        _warn_not_private(str(folder), problem)
-        return build()
-    path = folder / f"{kind}_{hashlib.sha256(key).hexdigest()[:24]}.json"
-    if private_file_problem(path) is None:
+
+def lookup(kind: str, key: bytes) -> tuple[bool, Any]:
+    """(True, the stored value) of (kind, key), or (False, None) when there is none or it may not be read."""
+    from ..trusted import private_file_problem
+
+    path = _entry(kind, key)
+    if path is not None and private_file_problem(path) is None:
         try:
-            return json.loads(path.read_text(encoding="utf-8"))["value"]
+            return True, json.loads(path.read_text(encoding="utf-8"))["value"]
         except (OSError, ValueError, KeyError, TypeError):
             pass
-    value = build()
+    return False, None
+
+
+def keep(kind: str, key: bytes, value: Any) -> None:
+    """Store ``value`` (JSON data) as (kind, key), written whole or not at all; a store that cannot be used
+    keeps nothing."""
+    path = _entry(kind, key)
+    if path is None:
+        return
     try:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps({"value": value}), encoding="utf-8")
         os.replace(tmp, path)
     except OSError:
         pass
-    return value
+
+
+def _entry(kind: str, key: bytes) -> "Path | None":
+    """The entry's path in the user's store, or None (with one warning) when the store is not private."""
+    from ..cache import user_cache_dir
+    from ..trusted import make_private_dir
+
+    folder = user_cache_dir() / "design"
+    problem = make_private_dir(folder)
+    if problem is not None:
+        _warn_not_private(str(folder), problem)
+        return None
+    return folder / f"{kind}_{hashlib.sha256(key).hexdigest()[:24]}.json"
 
 
 @functools.cache
