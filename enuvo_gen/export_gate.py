@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 from .c_names import c_literal_text
+from .conventions import packaged_conventions
 from .codegen.jinja_env import render_template
 from .design.lqg import gate_conditions
 
@@ -30,13 +31,11 @@ if TYPE_CHECKING:
     from .params import Parameters
 
 __all__ = ["HARNESS_FILE", "HARNESS_TEMPLATE", "HardwareGate", "hardware_of", "harness_context",
-           "render_harness", "run_harness", "hardware_gate", "is_ideal", "DIFFERENTIATOR_MODES"]
+           "render_harness", "run_harness", "hardware_gate", "is_ideal"]
 
 #: The harness file (written into the gate's temporary folder, never into the export) and its template.
 HARNESS_FILE = "hardware_gate.c"
 HARNESS_TEMPLATE = "export/hardware_gate.c.jinja"
-#: The modes whose velocities come from the paper's differentiator (its eps_hat integrates |xhat - x|).
-DIFFERENTIATOR_MODES = ("lq_est", "bs_est")
 
 
 @dataclass(frozen=True)
@@ -139,8 +138,11 @@ def hardware_gate(folder: Path, ctx: "ExportContext", config: "ExportConfig",
         what = "drifts " + what[len("drifting "):]
     elif bad.verdict == "fell":
         what = "falls"
+    # a mode whose velocities come from the paper's differentiator (derive's Mode record): eps_hat integrates
+    # |xhat - x|, so noise alone makes it grow
+    estimates = packaged_conventions().mode(config.mode).uses_estimates
     reason = (": the differentiator's bound estimate eps_hat integrates the noise"
-              if config.mode in DIFFERENTIATOR_MODES and not is_ideal(hw) else "")
+              if estimates and not is_ideal(hw) else "")
     return HardwareGate(how, tuple(rows), f"{head} {what} under the 10-minute condition '{bad.name}' of the "
                         f"declared hardware ({_describe(hw)}){reason}")
 

@@ -42,6 +42,17 @@ def test_paper_file_declares_the_stated_hardware_and_the_template_round_trips(tm
         assert f"\n{spec.key} " in text.split("[hardware]")[1], spec.key
 
 
+def test_the_hardware_record_is_the_key_table():
+    """Hardware's fields are HARDWARE_KEYS in order, each default the table's and of the kind's type."""
+    import dataclasses
+
+    assert [f.name for f in dataclasses.fields(Hardware)] == [k.key for k in HARDWARE_KEYS]
+    kinds = {"number": float, "integer": int, "boolean": bool, "choice": str}
+    hw = Hardware(rate=2000, encoder_counts=4096.0, k_e=1)    # a file may write 2000 for 2000.0
+    for k in HARDWARE_KEYS:
+        assert getattr(Hardware(), k.key) == k.default and type(getattr(hw, k.key)) is kinds[k.kind], k.key
+
+
 def _with(tmp_path, key, text):
     lines = parameter_template().splitlines()
     out = [(f"{key} = {text}" if ln.startswith(f"{key} ") else ln) for ln in lines]

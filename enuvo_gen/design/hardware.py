@@ -126,34 +126,37 @@ def hardware_problem(key: str, value: Any) -> str | None:
     return None
 
 
+#: The Python type a key of each kind is held as (a file may write 1000 for 1000.0).
+_KIND_TYPES: dict[str, type] = {"number": float, "integer": int, "boolean": bool, "choice": str}
+#: Each key's default, from :data:`HARDWARE_KEYS` (the dataclass below names the fields for the type checker;
+#: a test holds the two in step, and every default and conversion is read from the table).
+_DEFAULT = {k.key: k.default for k in HARDWARE_KEYS}
+
+
 @dataclass(frozen=True)
 class Hardware:
     """The declared hardware (units of :data:`HARDWARE_KEYS`; defaults: the stated assumptions)."""
 
-    rate: float = 1000.0
-    current_limit: float = 1.0
-    encoder_counts: int = 1000
-    tilt_noise: float = 0.2
-    tilt_bias: float = 0.5
-    gyro: bool = True
-    gyro_noise: float = 0.2
-    gyro_bias: float = 1.0
-    delay: int = 1
-    driver: str = "current"
-    resistance: float = 4.0
-    k_e: float = 0.00209
-    supply_voltage: float = 6.0
+    rate: float = _DEFAULT["rate"]
+    current_limit: float = _DEFAULT["current_limit"]
+    encoder_counts: int = _DEFAULT["encoder_counts"]
+    tilt_noise: float = _DEFAULT["tilt_noise"]
+    tilt_bias: float = _DEFAULT["tilt_bias"]
+    gyro: bool = _DEFAULT["gyro"]
+    gyro_noise: float = _DEFAULT["gyro_noise"]
+    gyro_bias: float = _DEFAULT["gyro_bias"]
+    delay: int = _DEFAULT["delay"]
+    driver: str = _DEFAULT["driver"]
+    resistance: float = _DEFAULT["resistance"]
+    k_e: float = _DEFAULT["k_e"]
+    supply_voltage: float = _DEFAULT["supply_voltage"]
 
     def __post_init__(self) -> None:
         for f in fields(self):
             problem = hardware_problem(f.name, getattr(self, f.name))
             if problem:
                 raise UsageError(f"hardware {f.name}: {problem}")
-        object.__setattr__(self, "encoder_counts", int(self.encoder_counts))
-        object.__setattr__(self, "delay", int(self.delay))
-        object.__setattr__(self, "rate", float(self.rate))
-        for name in ("resistance", "k_e", "supply_voltage"):
-            object.__setattr__(self, name, float(getattr(self, name)))
+            object.__setattr__(self, f.name, _KIND_TYPES[_BY_KEY[f.name].kind](getattr(self, f.name)))
 
     def override(self, **options: Any) -> "Hardware":
         """A copy with the given fields replaced (None: keep); a bad value raises UsageError naming the option."""
