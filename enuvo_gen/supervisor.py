@@ -537,15 +537,16 @@ def add_supervisor(ctx: "ExportContext", model: "EmittedModel", p: Sequence[floa
     from dataclasses import replace
 
     sd = design_supervisor(model, p, d)
-    figures, png = drive_evidence(model, p, d, sd)
+    figures, png = drive_evidence(model, p, d, sd, ctx.controller.params_text.strip("`"))
     part = supervisor_part(sd, precision, figures)
     files = {name: text.encode("utf-8") for name, text in render_supervisor(replace(ctx, supervisor=part)).items()}
     return part, {**files, DRIVE_PNG: png}
 
 
-def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign, path: str) -> dict[str, float]:
+def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign, path: str,
+              source: str) -> dict[str, float]:
     """The issue's drive (0.3 m/s for 5 s, stop, hold) of ``d`` with its declared hardware impairments on the
-    Python twin, plotted to ``path`` (PNG); returns the run's figures (max tilt [deg], peak current [A],
+    Python twin, plotted to ``path`` (PNG; its title names the parameters, ``source``); returns the run's figures (max tilt [deg], peak current [A],
     overshoot of the wheel speed over the command anywhere and while it is held [%], distance after the stop
     command [m], speed at the end [m/s])."""
     from .sim.hardware_loop import impairments
@@ -568,7 +569,7 @@ def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: Sup
     driver = (f", {hw.supply_voltage:g} V / {hw.resistance:g} Ω voltage driver" if voltage else "")
     plot_drive(run, r, hw.current_limit, path,
                f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp{driver}): "
-               f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\n"
+               f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\nparameters: {source}\n"
                f"max |θ| {figures['max_tilt_deg']:.1f}°, peak {'motor current' if voltage else '|u|'} "
                f"{figures['peak_current_a']:.2f} A of "
                f"{hw.current_limit:g} A, speed {figures['held_overshoot_percent']:+.1f} % over the command while held, "
@@ -579,45 +580,31 @@ def drive_run(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: Sup
     return figures
 
 
-def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign",
-                   sd: SupervisorDesign) -> tuple[dict[str, float], bytes]:
-    """(figures, PNG bytes) of :func:`drive_run`, cached on disk by everything they depend on (the law, the
-    supervisor design, the plant, the hardware keys in effect, the simulating sources, matplotlib's version: a
+def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd: SupervisorDesign,
+                   source: str) -> tuple[dict[str, float], bytes]:
+    """(figures, PNG bytes) of :func:`drive_run`, kept in the design store (``design/store.py``: trusted as the
+    symbolic cache is) by everything they depend on (the law, the supervisor design, the plant, the hardware keys
+    in effect, the parameter file's name in the title, the simulating sources, matplotlib's version: a
     current-mode design does not read the voltage-mode keys, so their values do not make a new entry)."""
-    import hashlib
-    import json
-    import os
+    import base64
     import tempfile
-    from pathlib import Path
 
     import matplotlib
 
-    from .cache import user_cache_dir
+    from .design.store import cached_json
     from .sim import hardware_loop, supervised
 
     hardware = sorted(d.hardware.as_dict().items())
-    h = hashlib.sha256(repr((d.law, sd, tuple(p), hardware, matplotlib.__version__)).encode())
-    for module in (__file__, supervised.__file__, hardware_loop.__file__):
-        h.update(Path(module).read_bytes())
-    folder = user_cache_dir() / "supervisor"
-    png, doc = folder / f"drive_{h.hexdigest()[:20]}.png", folder / f"drive_{h.hexdigest()[:20]}.json"
-    try:
-        return json.loads(doc.read_text(encoding="utf-8")), png.read_bytes()
-    except (OSError, ValueError):
-        pass
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "drive.png"
-        figures = drive_run(model, p, d, sd, str(path))
-        blob = path.read_bytes()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        for target, data in ((png, blob), (doc, json.dumps(figures).encode())):
-            part = target.with_suffix(f".{os.getpid()}.tmp")
-            part.write_bytes(data)
-            os.replace(part, target)
-    except OSError:
-        pass                                   # a read-only cache only costs the run next time
-    return figures, blob
+    key = b"\0".join([repr((d.law, sd, tuple(p), hardware, source, matplotlib.__version__)).encode()] +
+                      [Path(module).read_bytes() for module in (__file__, supervised.__file__, hardware_loop.__file__)])
+
+    def build() -> dict[str, Any]:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "drive.png"
+            figures = drive_run(model, p, d, sd, str(path), source)
+            return {"figures": figures, "png": base64.b64encode(path.read_bytes()).decode("ascii")}
+    doc = cached_json("drive", key, build)
+    return doc["figures"], base64.b64decode(doc["png"])
 
 
 def drive_plot(path: str) -> dict[str, float]:
@@ -629,4 +616,4 @@ def drive_plot(path: str) -> dict[str, float]:
     params = load_parameters()
     model, p = load_model(), params.plant_vector()
     d = design_lqg(model, p, params.hardware)
-    return drive_run(model, p, d, design_supervisor(model, p, d), path)
+    return drive_run(model, p, d, design_supervisor(model, p, d), path, "the paper's values shipped with enuvo-gen")
