@@ -30,10 +30,15 @@ from typing import Any
 
 from ..errors import UsageError
 
-__all__ = ["HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "DRIVERS"]
+__all__ = ["HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "MEASURED", "GYRO_MEASUREMENT", "DRIVERS"]
 
 #: The two sensor sets an observer is built for (docs/design.md): with and without a rate gyro.
 SENSOR_SETS = ("tilt+encoder", "tilt+gyro+encoder")
+#: What each sensor set measures, in the order of the lqg law's measurement vector y (derive's plant state
+#: names; the gyro's theta' carries its bias, which the observer estimates).
+MEASURED = {SENSOR_SETS[0]: ("theta", "phi"), SENSOR_SETS[1]: ("theta", "phi", "theta_d")}
+#: The measurement that carries the gyro's bias.
+GYRO_MEASUREMENT = "theta_d"
 
 
 #: The driver kinds of ``[hardware] driver`` (docs/design.md, "Voltage-mode driver").

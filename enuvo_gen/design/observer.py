@@ -196,14 +196,27 @@ class DiscreteLaw:
 
 
 def measurement_names(sensor_set: str) -> tuple[str, ...]:
-    return ("theta", "phi", "theta_d") if "gyro" in sensor_set else ("theta", "phi")
+    """The law's measurement vector y of ``sensor_set`` (:data:`~enuvo_gen.design.hardware.MEASURED`)."""
+    from .hardware import MEASURED
+
+    return MEASURED[sensor_set]
 
 
 def _measurement_matrix(sensor_set: str) -> np.ndarray:
-    """C_e on eta = (theta, theta', phi, phi'[, b_g])."""
-    if "gyro" in sensor_set:
-        return np.array([[1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0], [0, 1.0, 0, 0, 1.0]])
-    return np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
+    """C_e on eta = (plant state in derive's order[, b_g]): a row per measurement, 1 at its state, and the
+    gyro's bias on its own measurement (the bias state exists with a gyro only)."""
+    from ..conventions import packaged_conventions
+    from .hardware import GYRO_MEASUREMENT
+
+    names = measurement_names(sensor_set)
+    order = packaged_conventions().plant_state_names
+    biased = GYRO_MEASUREMENT in names
+    C = np.zeros((len(names), len(order) + biased))
+    for row, name in enumerate(names):
+        C[row, order.index(name)] = 1.0
+        if name == GYRO_MEASUREMENT:
+            C[row, len(order)] = 1.0
+    return C
 
 
 def kalman_gain(Ae: np.ndarray, Be: np.ndarray, Ce: np.ndarray, Rn: np.ndarray, Qn: np.ndarray) -> np.ndarray:
