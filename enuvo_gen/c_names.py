@@ -61,6 +61,9 @@ class Precision:
         The largest finite and the smallest positive normal value (IEEE 754 binary64 / binary32).
     bits_type, exponent_mask : str
         The C unsigned integer of the type's width and the mask of all its exponent bits (set: inf or NaN).
+    m4f_hardware : bool
+        The Cortex-M4F's single-precision FPU computes this type (float; double is soft-float there): an export
+        of it is cross-built, measured and run under qemu for the M4F, and built with ``-Wdouble-promotion``.
     """
 
     name: str
@@ -73,6 +76,7 @@ class Precision:
     min_normal: float
     bits_type: str
     exponent_mask: str
+    m4f_hardware: bool
 
     @property
     def c_type(self) -> str:
@@ -80,9 +84,9 @@ class Precision:
 
 
 DOUBLE = Precision("double", "", "", "c", 17, "float64", 1.7976931348623157e308, 2.2250738585072014e-308,
-                   "uint64_t", "UINT64_C(0x7ff0000000000000)")
+                   "uint64_t", "UINT64_C(0x7ff0000000000000)", False)
 FLOAT = Precision("float", "f", "f", "c_float", 9, "float32", 3.4028234663852886e38, 1.1754943508222875e-38,
-                  "uint32_t", "UINT32_C(0x7f800000)")
+                  "uint32_t", "UINT32_C(0x7f800000)", True)
 #: Every precision enuvo-gen emits, in the order of the generated folders.
 PRECISIONS = (DOUBLE, FLOAT)
 

@@ -270,7 +270,7 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     the figures depend only on the sources and the compiler version (deterministic).
     """
     targets: list[tuple[str, str, tuple[str, ...]]] = [("host (x86-64)", "gcc", ())]
-    if config.precision == "float":
+    if precision_named(config.precision).m4f_hardware:
         targets.append(("Cortex-M4F", "arm-none-eabi-gcc", _ARM_FLAGS))
     rows: list[dict[str, Any]] = []
     names = _measured_names(config.mode)
@@ -353,7 +353,7 @@ def export_context(config: ExportConfig) -> ExportContext:
                                        ("main.o", str(Path(_C_NAMES["model_c"]).with_suffix(".o")))), extra_headers=(),
                       files=tuple(ExportFile(name, _FILE_DESCRIPTIONS[name]) for name in
                                   sorted(list(SOURCE_FILES) + list(_TEMPLATES.values()) + [EXPORT_MARKER])))
-    is_float = real == "float"
+    m4f_fpu = precision_named(config.precision).m4f_hardware
     # the lqg law is designed at the rate too, but the README's sample-time section speaks of the paper
     # controller (enuvo_controller.c), whose gains are the file's unless enuvo-gen design made them
     designed = config.gains == "design" and config.mode != "lqg"
@@ -375,9 +375,9 @@ def export_context(config: ExportConfig) -> ExportContext:
         saturation=f"output clamped to ±{controller.u_max_text} A" if controller.clamp is not None else "no output saturation",
         period="the gains were designed for this period" if designed else
         "the gains were designed for continuous time",
-        qemu_flags=controller.arm_flags if is_float else None,
-        warning_flags=" `-Wdouble-promotion`" if is_float else "",
-        m4_note="" if is_float else " (double is soft-float on the M4F's single-precision FPU: use `--precision "
+        qemu_flags=controller.arm_flags if m4f_fpu else None,
+        warning_flags=" `-Wdouble-promotion`" if m4f_fpu else "",
+        m4_note="" if m4f_fpu else " (double is soft-float on the M4F's single-precision FPU: use `--precision "
         "float` there)")
     return ExportContext(controller=controller, build=build, readme=readme)
 
