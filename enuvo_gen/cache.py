@@ -139,6 +139,23 @@ def cache_key(sources: dict[str, bytes] | None = None, sympy_version: str | None
     return h.hexdigest()
 
 
+def _unpickle(payload: bytes) -> Any:
+    """``pickle.loads`` with SymPy's evaluation off.
+
+    SymPy pickles a node as its class and its ``args`` and unpickles it by calling the constructor, which
+    by default evaluates: every Add and Mul is flattened, sorted and combined again, every function's
+    ``eval`` runs (most of the time of loading an entry). The args of a stored node are already its
+    canonical args, so building it unevaluated gives the equal object without redoing that work, and a node
+    its writer built unevaluated on purpose comes back as written (evaluating would change it). SymPy
+    memoises constructors on their args alone, not on the flag; it clears that cache whenever the flag
+    changes (``global_parameters.__setattr__``), so no node built here is served to a later evaluating call.
+    """
+    from sympy.core.parameters import evaluate
+
+    with evaluate(False):
+        return pickle.loads(payload)
+
+
 class SymbolicCache:
     """Entries by name in ``directory``, valid for one :func:`cache_key`.
 
@@ -189,7 +206,7 @@ class SymbolicCache:
         if hashlib.sha256(payload).hexdigest().encode() != blob[head:head + 64]:
             return False, "checksum mismatch (truncated or corrupted)"
         try:
-            record = pickle.loads(payload)
+            record = _unpickle(payload)
         except Exception as exc:  # noqa: BLE001 - any unpickling failure is a miss, never a crash
             return False, f"unpickling failed ({type(exc).__name__})"
         if not isinstance(record, dict) or record.get("key") != self.key:

@@ -183,6 +183,21 @@ def test_damaged_entry_is_ignored_and_rebuilt(tmp_path, damage):
     assert SymbolicCache(tmp_path).load("entry") == (True, "rebuilt")
 
 
+def test_entry_is_loaded_as_stored_without_evaluating_and_leaves_sympy_cache_clean(tmp_path):
+    """Entries are unpickled with SymPy's evaluation off (the stored args are already canonical): an evaluated
+    expression comes back equal, one stored unevaluated comes back as stored, and the nodes built that way do
+    not stay in SymPy's constructor cache (keyed on args alone), where a later evaluating call would get them."""
+    import sympy as sp
+
+    x, y = sp.symbols("x y")
+    evaluated = sp.sin(x) ** 2 + 3 * x * y - sp.Rational(1, 2) * sp.cos(y)
+    SymbolicCache(tmp_path).store("entry", {"evaluated": evaluated, "as_written": sp.Add(x, x, evaluate=False)})
+    ok, value = SymbolicCache(tmp_path).load("entry")
+    assert ok and value["evaluated"] == evaluated and sp.srepr(value["evaluated"]) == sp.srepr(evaluated)
+    assert value["as_written"].args == (x, x)
+    assert sp.Add(x, x) == 2 * x and sp.Mul(x, x) == x ** 2 and sp.Add(*value["as_written"].args) == 2 * x
+
+
 def test_unwritable_cache_folder_still_builds(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
