@@ -75,6 +75,11 @@ def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
     }
 
 
-def controller_config_json(model: Model, params: Parameters) -> bytes:
-    """:func:`controller_config` as the bytes of ``controller_config.json`` (sorted keys, newline)."""
-    return (json.dumps(controller_config(model, params), indent=2, sort_keys=True) + "\n").encode()
+def controller_config_json(model: Model, params: Parameters, config: dict[str, Any] | None = None) -> bytes:
+    """:func:`controller_config` as the bytes of ``controller_config.json`` (sorted keys, newline).
+
+    ``config``: the dict :func:`controller_config` already returned for ``model`` and ``params`` (default:
+    built here; generate passes the one its C sources were rendered from, built once).
+    """
+    config = controller_config(model, params) if config is None else config
+    return (json.dumps(config, indent=2, sort_keys=True) + "\n").encode()

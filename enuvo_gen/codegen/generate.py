@@ -75,10 +75,11 @@ def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     model, params, specs = _prepared(config)
     files: dict[str, bytes] = {}
     # C sources first: a broken template fails before any other work.
-    c_files, templates_used = _render_c(specs, model, params, controller_config(model, params), config)
+    config_dict = controller_config(model, params)   # once: its g(0) is a SymPy substitution
+    c_files, templates_used = _render_c(specs, model, params, config_dict, config)
     files.update(c_files)
     files.update(_casadi_files(specs, config.cache))
-    files["controller_config.json"] = controller_config_json(model, params)
+    files["controller_config.json"] = controller_config_json(model, params, config_dict)
     files["derivation_report.md"] = report_text(params, config.cache).encode("utf-8")
     files["manifest.json"] = _manifest(files, params, templates_used)
     return files
