@@ -16,11 +16,15 @@ writable by no one else, as ssh treats its keys; :mod:`enuvo_gen.trusted`) and t
 by the user that no one else can write: otherwise the cache is not used (every lookup is a miss, nothing is
 stored) and :attr:`SymbolicCache.untrusted` says why. The folder is created mode 0700 whatever the umask.
 
+Besides the entries, the folder holds :data:`IMPORT_SCANS`, the import scans the key is computed from
+(:class:`_ImportScans`: JSON in the same frame, same trust rules, not keyed).
+
 The library never picks a folder on its own: callers pass ``directory`` (the command line passes
 ``--cache-dir``, default :func:`user_cache_dir`).
 """
 import functools
 import hashlib
+import json
 import os
 import pickle
 import sys
@@ -34,7 +38,7 @@ from .trusted import UnreadableInput, make_private_dir, private_dir_problem, pri
 
 T = TypeVar("T")
 
-__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "builder_sources", "builder_modules", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
+__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "IMPORT_SCANS", "ImportScan", "builder_sources", "builder_modules", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
 
 #: Bumped when the layout of the cached values changes.
 CACHE_FORMAT = 1
@@ -56,12 +60,13 @@ def user_cache_dir() -> Path:
     return Path(base) / "enuvo-gen"
 
 
-def builder_sources() -> dict[str, bytes]:
-    """{name: bytes} of derive/'s sources and of the enuvo-gen modules that build cached values."""
+def builder_sources(scan: "ImportScan | None" = None) -> dict[str, bytes]:
+    """{name: bytes} of derive/'s sources and of the enuvo-gen modules that build cached values
+    (``scan``: see :func:`builder_modules`)."""
     from .resources import derive_sources
 
     out = {f"derive/{name}": blob for name, blob in derive_sources().items()}
-    out.update({f"enuvo_gen/{name}": blob for name, blob in builder_modules().items()})
+    out.update({f"enuvo_gen/{name}": blob for name, blob in builder_modules(scan).items()})
     return out
 
 
@@ -94,10 +99,15 @@ def _imported_modules(source: bytes, name: str) -> frozenset[str]:
     return frozenset(found)
 
 
-def builder_modules() -> dict[str, bytes]:
+def builder_modules(scan: "ImportScan | None" = None) -> dict[str, bytes]:
     """{``codegen/specs.py``-style name: bytes} of :data:`_CACHE_USERS` and of every enuvo_gen module they
     import, transitively, but derive/ (:func:`builder_sources` takes all of it); read through
-    importlib.resources, so it works from a wheel."""
+    importlib.resources, so it works from a wheel.
+
+    ``scan(source, name)``: the enuvo_gen modules ``source`` imports (default: :func:`_imported_modules`;
+    :class:`SymbolicCache` passes its folder's memo of earlier scans, :class:`_ImportScans`).
+    """
+    scan = _imported_modules if scan is None else scan
     pkg = files("enuvo_gen")
     out: dict[str, bytes] = {}
     todo = list(_CACHE_USERS)
@@ -109,20 +119,20 @@ def builder_modules() -> dict[str, bytes]:
             path = pkg.joinpath(*candidate.split("/"))
             if path.is_file():
                 out[candidate] = path.read_bytes()
-                todo += [m for m in _imported_modules(out[candidate], candidate) if m not in out]
+                todo += [m for m in sorted(scan(out[candidate], candidate)) if m not in out]
                 break
     return dict(sorted(out.items()))
 
 
 def cache_key(sources: dict[str, bytes] | None = None, sympy_version: str | None = None,
-              python_version: str | None = None) -> str:
+              python_version: str | None = None, scan: "ImportScan | None" = None) -> str:
     """SHA-256 (hex) over the builder sources, the SymPy and Python versions and enuvo-gen's version.
 
-    Defaults: the installed sources (read through importlib.resources, so it works from a wheel), the
-    imported SymPy's version and the running interpreter's version.
+    Defaults: the installed sources (read through importlib.resources, so it works from a wheel; ``scan``
+    as in :func:`builder_modules`), the imported SymPy's version and the running interpreter's version.
     """
     if sources is None:
-        sources = builder_sources()
+        sources = builder_sources(scan)
     if sympy_version is None:
         import sympy
 
@@ -156,6 +166,114 @@ def _unpickle(payload: bytes) -> Any:
         return pickle.loads(payload)
 
 
+def _framed(payload: bytes) -> bytes:
+    """An entry's bytes: :data:`CACHE_MAGIC`, the payload's sha256 (hex) and a newline, the payload."""
+    return CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+
+
+def _read_framed(path: Path) -> tuple[bool, bytes | str]:
+    """``(True, payload)`` of the entry ``path`` when it is a private regular file (:mod:`enuvo_gen.trusted`)
+    with a whole header and a matching checksum, else ``(False, reason)`` (``"miss"``: there is none)."""
+    problem = private_file_problem(path)
+    if problem == "missing":
+        return False, "miss"
+    if problem is not None:
+        return False, f"entry not used: {problem}"
+    try:
+        blob = read_bounded(path, MAX_ENTRY_BYTES)
+    except FileNotFoundError:
+        return False, "miss"
+    except UnreadableInput as exc:
+        return False, f"entry not used: {exc}"
+    except OSError as exc:
+        return False, f"unreadable ({exc.strerror})"
+    head = len(CACHE_MAGIC)
+    if not blob.startswith(CACHE_MAGIC) or len(blob) < head + 65 or blob[head + 64:head + 65] != b"\n":
+        return False, "bad header"
+    payload = blob[head + 65:]
+    if hashlib.sha256(payload).hexdigest().encode() != blob[head:head + 64]:
+        return False, "checksum mismatch (truncated or corrupted)"
+    return True, payload
+
+
+def _write_framed(directory: Path, name: str, file_name: str, payload: bytes) -> Path:
+    """Write ``payload`` framed (:func:`_framed`) as ``directory/file_name`` (a private folder), atomically:
+    a temporary file ``.<name>-*.tmp`` moved into place with ``os.replace``. Returns the path."""
+    target = directory / file_name
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(_framed(payload))
+        # No fsync: after a crash a torn entry fails its checksum and is rebuilt, which costs
+        # one slow run; an fsync per entry would cost every cold run.
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return target
+
+
+#: ``scan(source, name)``: the enuvo_gen modules the module ``name`` with bytes ``source`` imports.
+ImportScan = Callable[[bytes, str], frozenset[str]]
+#: The file of :class:`_ImportScans` in a cache folder (not keyed: it is what the key is computed with).
+IMPORT_SCANS = "import-scans.json"
+
+
+class _ImportScans:
+    """The import scans of the builder modules, remembered in the cache folder by each module's name and bytes.
+
+    Finding the enuvo_gen modules in the key parses every builder module (:func:`_imported_modules`), about
+    half the time of computing the key, in every command that opens the cache. The result depends only on
+    the module's name and bytes and on the scanner (this module's bytes, recorded in the file), so it is kept
+    in :data:`IMPORT_SCANS`: JSON (read as data, never as code) framed and checksummed as an entry, read only
+    from a private folder and a private file like the pickles. A missing, damaged, foreign or other-scanner
+    file is ignored: every module is scanned again and the file rewritten, holding the current modules only.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        self.path = directory / IMPORT_SCANS
+        self.scanner = hashlib.sha256(files("enuvo_gen").joinpath("cache.py").read_bytes()).hexdigest()
+        self.stored = self._read()
+        self.used: dict[str, list[str]] = {}
+
+    def _read(self) -> dict[str, list[str]]:
+        ok, payload = _read_framed(self.path)
+        if not ok or not isinstance(payload, bytes):
+            return {}
+        try:
+            data = json.loads(payload)
+        except ValueError:
+            return {}
+        scans = data.get("scans") if isinstance(data, dict) and data.get("scanner") == self.scanner else None
+        if not isinstance(scans, dict):
+            return {}
+        return {digest: found for digest, found in scans.items()
+                if isinstance(found, list) and all(isinstance(m, str) for m in found)}
+
+    def __call__(self, source: bytes, name: str) -> frozenset[str]:
+        digest = hashlib.sha256(name.encode() + b"\0" + source).hexdigest()
+        found = self.stored.get(digest)
+        if found is None:
+            found = sorted(_imported_modules(source, name))
+        self.used[digest] = found
+        return frozenset(found)
+
+    def save(self) -> None:
+        """Rewrite the file when this computation scanned anything anew (or used fewer modules); only into a
+        folder that exists (opening a cache does not create it), and a folder that cannot be written is fine."""
+        if self.used == self.stored or not self.path.parent.is_dir():
+            return
+        payload = json.dumps({"scanner": self.scanner, "scans": dict(sorted(self.used.items()))}, indent=0)
+        try:
+            if make_private_dir(self.path.parent) is None:
+                _write_framed(self.path.parent, "import-scans", self.path.name, payload.encode())
+        except OSError:
+            pass
+
+
 class SymbolicCache:
     """Entries by name in ``directory``, valid for one :func:`cache_key`.
 
@@ -165,10 +283,15 @@ class SymbolicCache:
 
     def __init__(self, directory: "str | Path", key: str | None = None) -> None:
         self.directory = Path(directory)
-        self.key = cache_key() if key is None else key
         self.events: list[tuple[str, str]] = []
         self._values: dict[str, Any] = {}   # name -> value already served in this process
         self._trust: str | None | bool = False   # False: not checked yet; None: private; str: why not
+        if key is None:
+            scans = _ImportScans(self.directory) if self.untrusted is None else None
+            key = cache_key(scan=scans)
+            if scans is not None:
+                scans.save()
+        self.key = key
 
     @property
     def untrusted(self) -> str | None:
@@ -183,28 +306,11 @@ class SymbolicCache:
 
     def load(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry, else ``(False, reason)``."""
-        path = self.path(name)
         if self.untrusted is not None:
             return False, f"cache folder not used: {self.untrusted}"
-        problem = private_file_problem(path)
-        if problem == "missing":
-            return False, "miss"
-        if problem is not None:
-            return False, f"entry not used: {problem}"
-        try:
-            blob = read_bounded(path, MAX_ENTRY_BYTES)
-        except FileNotFoundError:
-            return False, "miss"
-        except UnreadableInput as exc:
-            return False, f"entry not used: {exc}"
-        except OSError as exc:
-            return False, f"unreadable ({exc.strerror})"
-        head = len(CACHE_MAGIC)
-        if not blob.startswith(CACHE_MAGIC) or len(blob) < head + 65 or blob[head + 64:head + 65] != b"\n":
-            return False, "bad header"
-        payload = blob[head + 65:]
-        if hashlib.sha256(payload).hexdigest().encode() != blob[head:head + 64]:
-            return False, "checksum mismatch (truncated or corrupted)"
+        ok, payload = _read_framed(self.path(name))
+        if not ok or not isinstance(payload, bytes):
+            return False, payload
         try:
             record = _unpickle(payload)
         except Exception as exc:  # noqa: BLE001 - any unpickling failure is a miss, never a crash
@@ -218,26 +324,11 @@ class SymbolicCache:
     def store(self, name: str, value: Any) -> Path:
         """Write the entry atomically (temporary file + ``os.replace``); returns its path."""
         payload = pickle.dumps({"key": self.key, "value": value}, protocol=pickle.HIGHEST_PROTOCOL)
-        blob = CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
         problem = make_private_dir(self.directory)
         if problem is not None:
             self._trust = problem
             raise PermissionError(1, f"cache folder not used: {problem}", str(self.directory))
-        target = self.path(name)
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".tmp", dir=self.directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(blob)
-            # No fsync: after a crash a torn entry fails its checksum and is rebuilt, which costs
-            # one slow run; an fsync per entry would cost every cold run.
-            os.replace(tmp, target)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
-        return target
+        return _write_framed(self.directory, name, self.path(name).name, payload)
 
     def lookup(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry (memoised per process), else ``(False, None)``; recorded in events."""

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.cache import SymbolicCache, builder_sources, cache_key, user_cache_dir
+from enuvo_gen.cache import IMPORT_SCANS, SymbolicCache, builder_sources, cache_key, user_cache_dir
 from enuvo_gen.cli import main
 from enuvo_gen.codegen.generate import GenerateConfig, render_all
 
@@ -93,6 +93,67 @@ def test_import_scan_finds_every_import_a_full_ast_walk_finds():
         <= _imported_modules(nested, "sim/nested.py")
     for name, source in modules.items():
         assert _imported_modules(source, name) == full(source, name), name
+
+
+def _no_parsing(monkeypatch):
+    """Make every fresh import scan fail (the functools memo of this process is bypassed too)."""
+    import enuvo_gen.cache as cache_module
+
+    def refuse(source, name):
+        raise AssertionError(f"{name} was parsed again")
+    monkeypatch.setattr(cache_module, "_imported_modules", refuse)
+
+
+def test_import_scans_are_remembered_in_the_cache_folder(tmp_path, monkeypatch):
+    """Opening a cache writes the import scans of the key's modules into the folder (a checksummed JSON file);
+    the next opening computes the same key from them without parsing any module."""
+    (tmp_path / "c").mkdir()
+    first = SymbolicCache(tmp_path / "c")
+    assert first.key == cache_key()
+    memo = tmp_path / "c" / IMPORT_SCANS
+    head, payload = memo.read_bytes().split(b"\n", 2)[1:]
+    scans = json.loads(payload)["scans"]
+    assert len(scans) == len([n for n in builder_sources() if n.startswith("enuvo_gen/")])
+    assert SymbolicCache(tmp_path / "new").key == first.key and not (tmp_path / "new").exists()   # no folder made
+    _no_parsing(monkeypatch)
+    assert SymbolicCache(tmp_path / "c").key == first.key
+    assert memo.read_bytes().split(b"\n", 2)[2] == payload      # nothing new: not rewritten
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "not json", "other scanner", "wrong types", "empty"])
+def test_damaged_import_scans_are_scanned_again_and_rewritten(tmp_path, monkeypatch, damage):
+    """A damaged memo of the import scans is never trusted: the key is still the true one and the file is
+    rewritten whole."""
+    import hashlib
+
+    from enuvo_gen.cache import CACHE_MAGIC
+
+    true_key = SymbolicCache(tmp_path).key
+    memo = tmp_path / IMPORT_SCANS
+    blob = memo.read_bytes()
+    data = json.loads(blob.split(b"\n", 2)[2])
+
+    def framed(payload):
+        return CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+    if damage == "truncate":
+        memo.write_bytes(blob[: len(blob) // 2])
+    elif damage == "flip":   # one imported module renamed, the checksum left as it was
+        memo.write_bytes(blob.replace(b'[\n"', b'[\n"x', 1))
+        assert memo.read_bytes() != blob
+    elif damage == "not json":
+        memo.write_bytes(framed(b"{not json"))
+    elif damage == "other scanner":   # written by another version of the scanner: its scans are not used
+        memo.write_bytes(framed(json.dumps({"scanner": "0" * 64,
+                                            "scans": {k: [] for k in data["scans"]}}).encode()))
+    elif damage == "wrong types":
+        memo.write_bytes(framed(json.dumps({"scanner": data["scanner"],
+                                            "scans": {k: "codegen/specs.py" for k in data["scans"]}}).encode()))
+    else:
+        memo.write_bytes(b"")
+    assert SymbolicCache(tmp_path).key == true_key
+    assert memo.read_bytes() == blob                                 # rewritten, whole
+    _no_parsing(monkeypatch)
+    assert SymbolicCache(tmp_path).key == true_key
 
 
 def test_editing_a_derive_source_changes_the_key():
@@ -233,7 +294,8 @@ def test_two_processes_filling_at_once_are_safe(tmp_path):
         assert out.strip() == "ok"
     ok, (digest, data) = SymbolicCache(tmp_path).load("shared")
     assert ok and data[:1] in (b"a", b"b")
-    assert [p.name for p in tmp_path.iterdir()] == [SymbolicCache(tmp_path).path("shared").name]
+    entries = sorted(p.name for p in tmp_path.iterdir())
+    assert entries == sorted([SymbolicCache(tmp_path).path("shared").name, IMPORT_SCANS])
 
 
 # --- what it serves ---------------------------------------------------------------------------------

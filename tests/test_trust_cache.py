@@ -93,6 +93,48 @@ def test_cache_entry_others_can_write_is_not_unpickled(tmp_path, how):
     assert "entry not used" in cache.events[0][1]
 
 
+def _plant_import_scans(folder):
+    """A valid import-scan memo claiming no module imports anything: trusted, it would leave most of the
+    builder modules out of the key (a stale entry would then be served after an edit)."""
+    import hashlib
+    import json
+
+    from enuvo_gen.cache import CACHE_MAGIC, IMPORT_SCANS
+
+    real = SymbolicCache(folder)
+    memo = folder / IMPORT_SCANS
+    data = json.loads(memo.read_bytes().split(b"\n", 2)[2])
+    payload = json.dumps({"scanner": data["scanner"], "scans": {k: [] for k in data["scans"]}}).encode()
+    memo.write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+    return real.key, memo
+
+
+@pytest.mark.parametrize("how", ["folder 0777", "file 0666", "file of another owner", "symlink"])
+def test_import_scans_others_can_write_are_not_read(tmp_path, how):
+    folder = tmp_path / "cache"
+    folder.mkdir(mode=0o700)
+    true_key, memo = _plant_import_scans(folder)
+    if how == "folder 0777":
+        os.chmod(folder, 0o777)
+    elif how == "file 0666":
+        os.chmod(memo, 0o666)
+    elif how == "file of another owner":
+        _chown_to_nobody(memo)
+    else:
+        real = tmp_path / "elsewhere.json"
+        memo.rename(real)
+        memo.symlink_to(real)
+    assert SymbolicCache(folder).key == true_key
+
+
+def test_private_import_scans_are_read(tmp_path):
+    """The check above is not vacuous: the same planted memo, private, IS read (and gives another key)."""
+    folder = tmp_path / "cache"
+    folder.mkdir(mode=0o700)
+    true_key, _ = _plant_import_scans(folder)
+    assert SymbolicCache(folder).key != true_key
+
+
 def test_private_entry_is_used(tmp_path):
     """The check above is not vacuous: the same planted entry in a private folder IS unpickled."""
     folder = tmp_path / "cache"
