@@ -253,3 +253,13 @@ def test_parameter_change_changes_constants_and_baked_functions_follow_derivatio
                 np.testing.assert_allclose(c, r_new, rtol=1e-12, atol=1e-12 * np.max(np.abs(r_new)))
                 moved = max(moved, float(np.max(np.abs(r_new - r_old)) / np.max(np.abs(r_new))))
     assert moved > 1e-2   # the new parameters really change the functions
+
+def test_casadi_version_of_the_casadi_entry_is_read_without_importing_casadi_or_metadata():
+    """The CasADi files' cache entry is named for CasADi's version, read from its dist-info folder's name: the
+    installed version, without importing CasADi or importlib.metadata (0.04 s of email parsing a warm run)."""
+    from importlib.metadata import version
+
+    code = ("import sys; from enuvo_gen.codegen.generate import _casadi_version; v = _casadi_version(); "
+            "print(v, 'importlib.metadata' in sys.modules, 'casadi' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == [version("casadi"), "False", "False"]

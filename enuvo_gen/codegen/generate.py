@@ -102,22 +102,37 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
 
     if cache is None:
         return build()
-    from importlib.metadata import PackageNotFoundError, version
     from importlib.resources import files as package_files
 
     from ..cache import cached
 
-    try:
-        casadi_version = version("casadi")    # without importing CasADi
-    except PackageNotFoundError:
-        import casadi
-
-        casadi_version = str(getattr(casadi, "__version__", "unknown"))
     code = package_files("enuvo_gen").joinpath("codegen")
-    digest = hashlib.sha256(f"casadi {casadi_version}".encode())
+    digest = hashlib.sha256(f"casadi {_casadi_version()}".encode())
     for name in ("casadi_functions.py", "casadi_translate.py"):
         digest.update(hashlib.sha256(code.joinpath(name).read_bytes()).digest())
     return cached(cache, f"casadi-{digest.hexdigest()[:16]}", build)
+
+
+def _casadi_version() -> str:
+    """The installed CasADi's version, without importing CasADi: from the name of the one
+    ``casadi-<version>.dist-info`` folder beside the package (the wheel layout), else through
+    importlib.metadata (which costs its own imports, email's parser among them), else CasADi's own."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("casadi")
+    if spec is not None and spec.origin is not None:
+        site = Path(spec.origin).parent.parent
+        found = [p.name.removesuffix(".dist-info") for p in site.glob("casadi-*.dist-info")]
+        if len(found) == 1 and found[0].count("-") == 1:
+            return found[0].removeprefix("casadi-")
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("casadi")
+    except PackageNotFoundError:
+        import casadi
+
+        return str(getattr(casadi, "__version__", "unknown"))
 
 
 def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
