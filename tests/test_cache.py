@@ -307,13 +307,44 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
     cold_files = render_all(GenerateConfig(cache=cold))
     names = {name for name, _ in cold.events}
     casadi = {name for name in names if name.startswith("casadi-")}   # named for the CasADi version and code
-    assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies"}
+    import jinja2
+
+    assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies",
+                                                   f"template-references-{jinja2.__version__}"}
     warm = SymbolicCache(tmp_path)
     warm_files = render_all(GenerateConfig(cache=warm))
     assert {event for _, event in warm.events} == {"hit"}
     assert warm_files == cold_files == render_all()
     for name, blob in warm_files.items():
         assert (ROOT / "generated" / name).read_bytes() == blob, name
+
+
+@pytest.mark.slow
+def test_template_references_are_served_from_the_cache_and_rebuilt_when_damaged(tmp_path, monkeypatch):
+    """A warm render parses no template for its provenance (the references come from the cache entry, by the
+    templates' text) and writes the same manifest and banners; a damaged entry is parsed afresh and rewritten."""
+    import jinja2
+
+    from enuvo_gen.codegen import jinja_env
+    from enuvo_gen.codegen.c_sources import C_FILES
+
+    cold = render_all(GenerateConfig(cache=SymbolicCache(tmp_path)))
+    entry = SymbolicCache(tmp_path).path(f"template-references-{jinja2.__version__}")
+    name = entry.name.rsplit("-", 1)[0]
+    ok, references = SymbolicCache(tmp_path).load(name)
+    assert ok and len(references) >= len({row.template for row in C_FILES})
+    parse = jinja_env._referenced
+
+    def refuse(templates_dir, name, source):
+        raise AssertionError(f"{name} parsed again")
+    monkeypatch.setattr(jinja_env, "_referenced", refuse)
+    assert render_all(GenerateConfig(cache=SymbolicCache(tmp_path))) == cold
+    monkeypatch.setattr(jinja_env, "_referenced", parse)
+    entry.write_bytes(entry.read_bytes()[:-20])
+    warm = SymbolicCache(tmp_path)
+    assert render_all(GenerateConfig(cache=warm)) == cold
+    assert (name, "rebuilt: checksum mismatch (truncated or corrupted)") in warm.events
+    assert SymbolicCache(tmp_path).load(name) == (True, references)
 
 
 @pytest.mark.slow

@@ -15,7 +15,7 @@ from .. import __version__
 from ..params import Parameters
 from .c_context import as_mapping, banner, controller_context, model_context, motor_context
 from .c_printer import PRECISIONS, BodyMemo
-from .jinja_env import render_template, template_inputs
+from .jinja_env import References, render_template, template_inputs
 from .specs import FunctionSpec
 
 __all__ = ["CFile", "C_FILES", "render_c_sources"]
@@ -43,9 +43,10 @@ C_FILES = (
 
 def render_c_sources(specs: Sequence[FunctionSpec], model: Model, params: Parameters,
                      config_dict: Mapping[str, Any], templates_dir: str | None = None,
-                     cse: bool = True, bodies: BodyMemo | None = None
+                     cse: bool = True, bodies: BodyMemo | None = None, references: References | None = None
                      ) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
-    """Return ``(files, templates_used)``; ``bodies``: a memo of printed C bodies (:func:`enuvo_gen.codegen.c_printer.print_body`).
+    """Return ``(files, templates_used)``; ``bodies``: a memo of printed C bodies (:func:`enuvo_gen.codegen.c_printer.print_body`);
+    ``references``: a memo of the templates' references (:func:`enuvo_gen.codegen.jinja_env.template_inputs`).
 
     ``files``: {relative path: bytes}; ``templates_used``: {relative path: {template: sha256}},
     the provenance the manifest and the banners record.
@@ -62,7 +63,7 @@ def render_c_sources(specs: Sequence[FunctionSpec], model: Model, params: Parame
         }
         for entry in C_FILES:
             rel = f"{precision.folder}/{entry.file_name}"
-            templates = template_inputs(entry.template, templates_dir)
+            templates = template_inputs(entry.template, templates_dir, references)
             text = render_template(entry.template, as_mapping(contexts[entry.context]), templates_dir)
             head = banner(entry.file_name, __version__, params.sha256, templates, precision.name)
             files[rel] = (head + "\n" + text).encode("utf-8")

@@ -138,19 +138,31 @@ def _casadi_version() -> str:
 def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
               config: GenerateConfig) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
     """render_c_sources; with a cache, the printed C bodies (they depend on the derivation only, not on
-    the numbers or the templates) are served from its ``c-bodies`` entry and stored there when new."""
+    the numbers or the templates) are served from its ``c-bodies`` entry, and the templates each template
+    uses (they depend on its text only) from its ``template-references-<Jinja version>`` entry; both are
+    stored there when they grew."""
+    import jinja2
+
     from .c_sources import render_c_sources
 
     if config.cache is None:
         return render_c_sources(specs, model, params, config_dict, config.templates_dir)
-    found, stored = config.cache.lookup("c-bodies")
-    stored = stored if found else {}
-    bodies = dict(stored)
+    names = ("c-bodies", f"template-references-{jinja2.__version__}")
+    bodies, references = (_stored_memo(config.cache, name) for name in names)
+    before = (set(bodies), set(references))
     with _compiled_templates(config.cache, config.templates_dir):
-        result = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies)
-    if bodies.keys() != stored.keys():
-        config.cache.put("c-bodies", dict(bodies))
+        result = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies,
+                                  references=references)
+    for name, memo, keys in zip(names, (bodies, references), before):
+        if memo.keys() != keys:
+            config.cache.put(name, dict(memo))
     return result
+
+
+def _stored_memo(cache: "SymbolicCache", name: str) -> dict[Any, Any]:
+    """A copy of the dict the cache holds as ``name`` (a memo to read and fill), or an empty one."""
+    found, stored = cache.lookup(name)
+    return dict(stored) if found and isinstance(stored, dict) else {}
 
 
 @contextmanager

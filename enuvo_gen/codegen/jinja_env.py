@@ -22,7 +22,8 @@ from ..errors import TemplateError
 from ..resources import templates_dir
 from ..trusted import UnreadableInput, read_bounded
 
-__all__ = ["TEMPLATES_DIR", "environment", "render_template", "template_sha256", "template_inputs"]
+__all__ = ["TEMPLATES_DIR", "environment", "render_template", "template_sha256", "template_inputs",
+           "References"]
 
 #: The shipped templates (``<thing>.<ext>.jinja``), package data ``enuvo_gen.templates``.
 TEMPLATES_DIR = templates_dir()
@@ -97,11 +98,19 @@ def template_sha256(name: str, templates_dir: str | None = None) -> str:
     return hashlib.sha256(_source(environment(templates_dir), name).encode("utf-8")).hexdigest()
 
 
-def template_inputs(name: str, templates_dir: str | None = None) -> dict[str, str]:
+#: {sha256 of a template's text: the templates it imports or includes}: what :func:`template_inputs` found by
+#: parsing, to serve again (a parse depends on the text alone; the environment's options are this module's).
+References = dict[str, tuple[str, ...]]
+
+
+def template_inputs(name: str, templates_dir: str | None = None,
+                    references: References | None = None) -> dict[str, str]:
     """{template: sha256} of ``name`` and of every template it imports or includes, recursively.
 
     This is the provenance of a rendered file (banner, manifest): a change to a shared macro
-    template shows as a change of every file that uses it.
+    template shows as a change of every file that uses it. ``references``: a memo of earlier parses by
+    text (read, and filled with each text parsed here; generate keeps it in its cache, so a warm run parses
+    no template for its provenance).
     """
     env = environment(templates_dir)
     found: dict[str, str] = {}
@@ -111,8 +120,14 @@ def template_inputs(name: str, templates_dir: str | None = None) -> dict[str, st
         if current in found:
             continue
         source = _source(env, current)
-        found[current] = hashlib.sha256(source.encode("utf-8")).hexdigest()
-        todo.extend(_referenced(templates_dir, current, source))
+        digest = found[current] = hashlib.sha256(source.encode("utf-8")).hexdigest()
+        if references is not None and digest in references:
+            todo.extend(references[digest])
+            continue
+        referenced = _referenced(templates_dir, current, source)
+        if references is not None:
+            references[digest] = referenced
+        todo.extend(referenced)
     return found
 
 
