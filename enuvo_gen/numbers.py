@@ -35,10 +35,11 @@ def load_derive_side(params_path: "str | Path | None") -> Parameters:
 def checked_model(params: Parameters, cache: SymbolicCache | None = None) -> Model:
     """The derived model, with the derived numbers checked at ``params`` (ParameterError).
 
-    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model from (default: derive).
+    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model (and the printed code of
+    its NumPy functions, :func:`derived_functions`) from (default: derive and print).
     """
     model = cached(cache, "model", build_model)
-    check_derived(params, derived_functions(model))
+    check_derived(params, derived_functions(model, cache))
     return model
 
 
@@ -53,9 +54,32 @@ def load_checked(params_path: "str | Path | None",
 
 
 @functools.lru_cache(maxsize=4)
-def derived_functions(model: Model) -> DerivedFunctions:
-    """The model's mass matrix, g, delta and linearisation as NumPy functions (cached per model object:
+def _built(model: Model) -> dict[str, DerivedFunctions]:
+    """Where :func:`derived_functions` keeps the functions of ``model`` (per model object:
     :class:`~derive.model.Model` hashes by identity)."""
+    return {}
+
+
+def derived_functions(model: Model, cache: SymbolicCache | None = None) -> DerivedFunctions:
+    """The model's mass matrix, g, delta and linearisation as NumPy functions (built once per model object).
+
+    The code SymPy prints for them (most of the cost) depends on the derivation only: with a ``cache`` it is
+    taken from, or stored into, its ``numpy-functions`` entry; the functions are then compiled from that text.
+    """
+    built = _built(model)
+    if "functions" not in built:
+        sources = cached(cache, "numpy-functions", lambda: _printed_functions(model))
+        mass, g, delta, lin = (_compiled(name, sources[name]) for name in ("mass_matrix", "g", "delta", "lin"))
+        built["functions"] = DerivedFunctions(
+            mass_matrix=lambda th, q: mass(th, list(q)), g=lambda th, q: g(th, list(q)),
+            delta=lambda q: delta(list(q)), linearization=lambda q: lin(list(q)))
+    return built["functions"]
+
+
+def _printed_functions(model: Model) -> dict[str, str]:
+    """{name: the Python source lambdify prints} of the four functions of :func:`derived_functions`."""
+    import inspect
+
     from sympy.printing.numpy import NumPyPrinter
 
     theta, p = model.state[0], list(model.parameters)
@@ -63,13 +87,23 @@ def derived_functions(model: Model) -> DerivedFunctions:
     # executes `from numpy import *`, which imports all of NumPy's lazy submodules (0.15 s a process).
     # docstring_limit=0: no docstring quoting each expression (printing it took most of the rest).
     how: dict[str, Any] = {"modules": [{"numpy": np}], "printer": NumPyPrinter, "docstring_limit": 0}
-    mass = sp.lambdify([theta, p], model.mass_matrix, **how)
-    g = sp.lambdify([theta, p], model.g, **how)
-    delta = sp.lambdify([p], model.delta, **how)
-    lin = sp.lambdify([p], [model.A_lin, model.B_lin], **how)
-    return DerivedFunctions(
-        mass_matrix=lambda th, q: mass(th, list(q)), g=lambda th, q: g(th, list(q)),
-        delta=lambda q: delta(list(q)), linearization=lambda q: lin(list(q)))
+    functions = {"mass_matrix": sp.lambdify([theta, p], model.mass_matrix, **how),
+                 "g": sp.lambdify([theta, p], model.g, **how),
+                 "delta": sp.lambdify([p], model.delta, **how),
+                 "lin": sp.lambdify([p], [model.A_lin, model.B_lin], **how)}
+    return {name: inspect.getsource(f) for name, f in functions.items()}
+
+
+def _compiled(name: str, source: str) -> Any:
+    """The function ``source`` (printed by :func:`_printed_functions`) defines, in the namespace lambdify
+    gives it (numpy, and the builtins and range it provides)."""
+    import builtins
+
+    namespace: dict[str, Any] = {"numpy": np, "builtins": builtins, "range": range}
+    defined: dict[str, Any] = {}
+    exec(compile(source, f"<enuvo-gen derived {name}>", "exec"), namespace, defined)  # noqa: S102 - our printed code
+    (function,) = defined.values()
+    return function
 
 
 def _complex_list(values: Iterable[complex]) -> list[list[float]]:

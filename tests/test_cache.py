@@ -310,7 +310,7 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
     import jinja2
 
     assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies",
-                                                   f"template-references-{jinja2.__version__}"}
+                                                   f"template-references-{jinja2.__version__}", "numpy-functions"}
     warm = SymbolicCache(tmp_path)
     warm_files = render_all(GenerateConfig(cache=warm))
     assert {event for _, event in warm.events} == {"hit"}
@@ -345,6 +345,46 @@ def test_template_references_are_served_from_the_cache_and_rebuilt_when_damaged(
     assert render_all(GenerateConfig(cache=warm)) == cold
     assert (name, "rebuilt: checksum mismatch (truncated or corrupted)") in warm.events
     assert SymbolicCache(tmp_path).load(name) == (True, references)
+
+
+def test_numpy_functions_are_compiled_from_the_cached_code_and_rebuilt_when_damaged(tmp_path, monkeypatch):
+    """The derived NumPy functions of a warm run come from the printed code in the cache (no lambdify) and
+    give exactly the numbers of the freshly printed ones at seeded random points; a damaged entry is printed
+    afresh and rewritten."""
+    import numpy as np
+    import sympy as sp
+
+    from enuvo_gen import numbers
+
+    cold_cache = SymbolicCache(tmp_path)
+    model = cold_cache.get("model", numbers.build_model)
+    fresh = numbers.derived_functions(model, cold_cache)
+    assert cold_cache.load("numpy-functions")[0]
+    p0 = np.array(numbers.load_derive_side(None).plant_vector())
+    points = [(th, p0 * f) for th, f in zip(np.random.default_rng(3).uniform(-1.5, 1.5, 8),
+                                               np.random.default_rng(4).uniform(0.5, 2.0, (8, len(p0))))]
+
+    def values(functions):
+        return [np.concatenate([np.ravel(functions.mass_matrix(th, p)), [functions.g(th, p), functions.delta(p)],
+                                *[np.ravel(m) for m in functions.linearization(p)]]) for th, p in points]
+    expected = values(fresh)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("lambdify ran in a warm run")
+    with monkeypatch.context() as patched:
+        patched.setattr(sp, "lambdify", refuse)
+        warm = SymbolicCache(tmp_path)
+        warm_model = warm.get("model", None)
+        assert warm_model is not model
+        assert [v.tolist() for v in values(numbers.derived_functions(warm_model, warm))] == \
+            [v.tolist() for v in expected]
+    entry = SymbolicCache(tmp_path).path("numpy-functions")
+    entry.write_bytes(entry.read_bytes()[:-5])
+    damaged = SymbolicCache(tmp_path)
+    again = numbers.derived_functions(damaged.get("model", None), damaged)
+    assert ("numpy-functions", "rebuilt: checksum mismatch (truncated or corrupted)") in damaged.events
+    assert [v.tolist() for v in values(again)] == [v.tolist() for v in expected]
+    assert SymbolicCache(tmp_path).load("numpy-functions")[0]
 
 
 @pytest.mark.slow

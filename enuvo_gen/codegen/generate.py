@@ -53,7 +53,7 @@ def _prepared(config: GenerateConfig) -> tuple[Any, Any, Any]:
 
     params = config.parameters if config.parameters is not None else load_derive_side(config.params_path)
     model = checked_model(params, config.cache)
-    check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
+    check_float_build(params, derived_functions(model, config.cache))  # generated/ always holds the float C too
     return model, params, build_specs(model)
 
 
