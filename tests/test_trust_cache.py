@@ -73,20 +73,25 @@ def test_cache_others_can_write_is_not_unpickled(tmp_path, how):
     assert "not stored" in cache.events[-1][1]
 
 
+def _open_to_others(path, how):
+    """Make the entry ``path`` one others could have written: mode 0666, another owner, or a symbolic link."""
+    if how == "0666":
+        os.chmod(path, 0o666)
+    elif how == "other owner":
+        _chown_to_nobody(path)
+    else:
+        real = path.with_name(f"elsewhere-{path.name}")
+        path.rename(real)
+        path.symlink_to(real)
+
+
 @pytest.mark.parametrize("how", ["0666", "other owner", "symlink"])
 def test_cache_entry_others_can_write_is_not_unpickled(tmp_path, how):
     folder = tmp_path / "cache"
     flag = tmp_path / "ran"
     path = _plant(folder, flag)
     os.chmod(folder, 0o700)
-    if how == "0666":
-        os.chmod(path, 0o666)
-    elif how == "other owner":
-        _chown_to_nobody(path)
-    else:
-        real = tmp_path / "elsewhere.pickle"
-        path.rename(real)
-        path.symlink_to(real)
+    _open_to_others(path, how)
     cache = SymbolicCache(folder, key=KEY)
     assert cache.untrusted is None
     assert cache.lookup("model") == (False, None) and not flag.exists()
@@ -109,21 +114,15 @@ def _plant_import_scans(folder):
     return real.key, memo
 
 
-@pytest.mark.parametrize("how", ["folder 0777", "file 0666", "file of another owner", "symlink"])
+@pytest.mark.parametrize("how", ["folder 0777", "0666", "other owner", "symlink"])
 def test_import_scans_others_can_write_are_not_read(tmp_path, how):
     folder = tmp_path / "cache"
     folder.mkdir(mode=0o700)
     true_key, memo = _plant_import_scans(folder)
     if how == "folder 0777":
         os.chmod(folder, 0o777)
-    elif how == "file 0666":
-        os.chmod(memo, 0o666)
-    elif how == "file of another owner":
-        _chown_to_nobody(memo)
     else:
-        real = tmp_path / "elsewhere.json"
-        memo.rename(real)
-        memo.symlink_to(real)
+        _open_to_others(memo, how)
     assert SymbolicCache(folder).key == true_key
 
 
