@@ -34,8 +34,9 @@ def command_cache(args: argparse.Namespace) -> SymbolicCache | None:
 
 
 def run_derive(args: argparse.Namespace) -> int:
-    model, params = load_checked(args.params, command_cache(args))
-    numbers = model_numbers(model, params)
+    cache = command_cache(args)
+    model, params = load_checked(args.params, cache)
+    numbers = model_numbers(model, params, cache)
     if args.json:
         print(json.dumps(numbers, indent=2))
         return 0

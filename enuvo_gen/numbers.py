@@ -110,10 +110,12 @@ def _complex_list(values: Iterable[complex]) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in sorted(values, key=lambda z: (z.real, z.imag))]
 
 
-def model_numbers(model: Model, params: Parameters) -> dict[str, Any]:
+def model_numbers(model: Model, params: Parameters, cache: SymbolicCache | None = None) -> dict[str, Any]:
     """The ``derive --json`` payload (keys :data:`NUMBER_KEYS`) at the file's plant parameters.
 
-    Raises :class:`ParameterError` when M0(0), g(0) or delta is not finite at these parameters.
+    ``cache``: where to take dC/dtheta from (entry ``C-slope``: it depends on the derivation only and was
+    most of this function's SymPy work; default: differentiate). Raises :class:`ParameterError` when M0(0),
+    g(0) or delta is not finite at these parameters.
     """
     theta, theta_d = model.state[0], model.state[1]
     # Each number is evaluated with the parameters as 30-digit Floats and rounded to a double once:
@@ -129,7 +131,7 @@ def model_numbers(model: Model, params: Parameters) -> dict[str, Any]:
     ctrb = np.hstack([np.linalg.matrix_power(A_lin, k) @ B_lin for k in range(A_lin.shape[0])])
     K = np.array(params.K)
     K_x = K[[model.lq_state.index(s) for s in model.state]]   # the paper's K is in z order
-    C_slope = num(sp.diff(model.C, theta))
+    C_slope = num(cached(cache, "C-slope", lambda: sp.diff(model.C, theta)))
     out = {
         "M0_0": num(model.M0), "M1": num(model.M1), "M2_0": num(model.M2),
         "A_0": num(model.A), "B_0": num(model.B), "C_theta_0": C_slope,

@@ -54,7 +54,7 @@ def _report_text(params: Parameters, cache: SymbolicCache | None) -> str:
     model = checked_model(params, cache)
     verdicts, checks = verification(model, params, cache)
     sections = cached(cache, "report-sections", lambda: symbolic_sections(model))
-    return render_report(model, params, verdicts, checks, model_numbers(model, params), sections)
+    return render_report(model, params, verdicts, checks, model_numbers(model, params, cache), sections)
 
 
 def report_text(params: "Parameters | str | Path | None" = None, cache: SymbolicCache | None = None) -> str:

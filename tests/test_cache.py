@@ -310,7 +310,8 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
     import jinja2
 
     assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies",
-                                                   f"template-references-{jinja2.__version__}", "numpy-functions"}
+                                                   f"template-references-{jinja2.__version__}", "numpy-functions",
+                                                   "C-slope"}
     warm = SymbolicCache(tmp_path)
     warm_files = render_all(GenerateConfig(cache=warm))
     assert {event for _, event in warm.events} == {"hit"}
@@ -385,6 +386,38 @@ def test_numpy_functions_are_compiled_from_the_cached_code_and_rebuilt_when_dama
     assert ("numpy-functions", "rebuilt: checksum mismatch (truncated or corrupted)") in damaged.events
     assert [v.tolist() for v in values(again)] == [v.tolist() for v in expected]
     assert SymbolicCache(tmp_path).load("numpy-functions")[0]
+
+
+def test_numbers_from_a_cached_derivative_equal_fresh_ones_and_a_damaged_entry_is_rebuilt(tmp_path, monkeypatch):
+    """model_numbers takes dC/dtheta from the cache (entry C-slope): a warm call differentiates nothing and
+    gives exactly the numbers of an uncached call, at the paper's and at changed parameters; a damaged entry
+    is differentiated afresh."""
+    import sympy as sp
+
+    from enuvo_gen import numbers
+    from enuvo_gen.params import default_parameter_file
+
+    params = [numbers.load_derive_side(None)]
+    changed = tmp_path / "robot.toml"
+    changed.write_text(default_parameter_file().read_text().replace("m   = { value = 0.5392,", "m   = { value = 0.61,"))
+    params.append(numbers.load_derive_side(changed))
+    model = numbers.build_model()
+    fresh = [numbers.model_numbers(model, p) for p in params]
+    numbers.model_numbers(model, params[0], SymbolicCache(tmp_path / "c"))   # fills the entry
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("differentiated in a warm call")
+    with monkeypatch.context() as patched:
+        patched.setattr(sp, "diff", refuse)
+        warm = SymbolicCache(tmp_path / "c")
+        assert [numbers.model_numbers(model, p, warm) for p in params] == fresh
+        assert ("C-slope", "hit") in warm.events
+    entry = SymbolicCache(tmp_path / "c").path("C-slope")
+    entry.write_bytes(b"X" + entry.read_bytes()[1:])
+    damaged = SymbolicCache(tmp_path / "c")
+    assert numbers.model_numbers(model, params[1], damaged) == fresh[1]
+    assert ("C-slope", "rebuilt: bad header") in damaged.events
+    assert SymbolicCache(tmp_path / "c").load("C-slope")[0]
 
 
 @pytest.mark.slow
