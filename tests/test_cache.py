@@ -357,8 +357,9 @@ def test_numpy_functions_are_compiled_from_the_cached_code_and_rebuilt_when_dama
 
     from enuvo_gen import numbers
 
+    SymbolicCache(tmp_path).store("model", numbers.build_model())
     cold_cache = SymbolicCache(tmp_path)
-    model = cold_cache.get("model", numbers.build_model)
+    model = cold_cache.get("model", None)   # an object of its own (build_model's is shared by the process)
     fresh = numbers.derived_functions(model, cold_cache)
     assert cold_cache.load("numpy-functions")[0]
     p0 = np.array(numbers.load_derive_side(None).plant_vector())
