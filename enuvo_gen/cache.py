@@ -263,7 +263,7 @@ class _ImportScans:
 
     def save(self) -> None:
         """Rewrite the file when this computation scanned anything anew (or used fewer modules); only into a
-        folder that exists (opening a cache does not create it), and a folder that cannot be written is fine."""
+        folder that exists, and a folder that cannot be written is fine."""
         if self.used == self.stored or not self.path.parent.is_dir():
             return
         payload = json.dumps({"scanner": self.scanner, "scans": dict(sorted(self.used.items()))}, indent=0)
@@ -286,11 +286,10 @@ class SymbolicCache:
         self.events: list[tuple[str, str]] = []
         self._values: dict[str, Any] = {}   # name -> value already served in this process
         self._trust: str | None | bool = False   # False: not checked yet; None: private; str: why not
+        self._scans: _ImportScans | None = None   # to save once this cache is used (a hit or a store)
         if key is None:
-            scans = _ImportScans(self.directory) if self.untrusted is None else None
-            key = cache_key(scan=scans)
-            if scans is not None:
-                scans.save()
+            self._scans = _ImportScans(self.directory) if self.untrusted is None else None
+            key = cache_key(scan=self._scans)
         self.key = key
 
     @property
@@ -328,7 +327,16 @@ class SymbolicCache:
         if problem is not None:
             self._trust = problem
             raise PermissionError(1, f"cache folder not used: {problem}", str(self.directory))
-        return _write_framed(self.directory, name, self.path(name).name, payload)
+        target = _write_framed(self.directory, name, self.path(name).name, payload)
+        self._save_scans()
+        return target
+
+    def _save_scans(self) -> None:
+        """Save the import scans the key was computed with (:meth:`_ImportScans.save`), once, when the folder is
+        in use: opening a cache that is never read or written leaves the folder as it was."""
+        if self._scans is not None:
+            scans, self._scans = self._scans, None
+            scans.save()
 
     def lookup(self, name: str) -> tuple[bool, Any]:
         """``(True, value)`` for a valid entry (memoised per process), else ``(False, None)``; recorded in events."""
@@ -336,6 +344,7 @@ class SymbolicCache:
             return True, self._values[name]
         ok, value = self.load(name)
         if ok:
+            self._save_scans()
             self.events.append((name, "hit"))
             self._values[name] = value
             return True, value

@@ -105,12 +105,15 @@ def _no_parsing(monkeypatch):
 
 
 def test_import_scans_are_remembered_in_the_cache_folder(tmp_path, monkeypatch):
-    """Opening a cache writes the import scans of the key's modules into the folder (a checksummed JSON file);
-    the next opening computes the same key from them without parsing any module."""
+    """Using a cache (a store or a hit) writes the import scans of the key's modules into the folder (a
+    checksummed JSON file); the next opening computes the same key from them without parsing any module.
+    Opening a cache alone writes nothing."""
     (tmp_path / "c").mkdir()
     first = SymbolicCache(tmp_path / "c")
     assert first.key == cache_key()
     memo = tmp_path / "c" / IMPORT_SCANS
+    assert not memo.exists()
+    first.store("entry", 1)
     head, payload = memo.read_bytes().split(b"\n", 2)[1:]
     scans = json.loads(payload)["scans"]
     assert len(scans) == len([n for n in builder_sources() if n.startswith("enuvo_gen/")])
@@ -128,6 +131,7 @@ def test_damaged_import_scans_are_scanned_again_and_rewritten(tmp_path, monkeypa
 
     from enuvo_gen.cache import CACHE_MAGIC
 
+    SymbolicCache(tmp_path).store("entry", 1)
     true_key = SymbolicCache(tmp_path).key
     memo = tmp_path / IMPORT_SCANS
     blob = memo.read_bytes()
@@ -150,8 +154,9 @@ def test_damaged_import_scans_are_scanned_again_and_rewritten(tmp_path, monkeypa
                                             "scans": {k: "codegen/specs.py" for k in data["scans"]}}).encode()))
     else:
         memo.write_bytes(b"")
-    assert SymbolicCache(tmp_path).key == true_key
-    assert memo.read_bytes() == blob                                 # rewritten, whole
+    reopened = SymbolicCache(tmp_path)
+    assert reopened.key == true_key and reopened.lookup("entry") == (True, 1)
+    assert memo.read_bytes() == blob                                 # rewritten (at the hit), whole
     _no_parsing(monkeypatch)
     assert SymbolicCache(tmp_path).key == true_key
 

@@ -107,6 +107,7 @@ def _plant_import_scans(folder):
     from enuvo_gen.cache import CACHE_MAGIC, IMPORT_SCANS
 
     real = SymbolicCache(folder)
+    real.store("entry", 1)   # using the cache saves its import scans
     memo = folder / IMPORT_SCANS
     data = json.loads(memo.read_bytes().split(b"\n", 2)[2])
     payload = json.dumps({"scanner": data["scanner"], "scans": {k: [] for k in data["scans"]}}).encode()
