@@ -54,9 +54,9 @@ def load_checked(params_path: "str | Path | None",
 
 
 @functools.lru_cache(maxsize=4)
-def _built(model: Model) -> dict[str, DerivedFunctions]:
-    """Where :func:`derived_functions` keeps the functions of ``model`` (per model object:
-    :class:`~derive.model.Model` hashes by identity)."""
+def _built(model: Model) -> dict[str, Any]:
+    """Where :func:`derived_functions` keeps the printed code and the functions of ``model`` (per model
+    object: :class:`~derive.model.Model` hashes by identity)."""
     return {}
 
 
@@ -64,11 +64,16 @@ def derived_functions(model: Model, cache: SymbolicCache | None = None) -> Deriv
     """The model's mass matrix, g, delta and linearisation as NumPy functions (built once per model object).
 
     The code SymPy prints for them (most of the cost) depends on the derivation only: with a ``cache`` it is
-    taken from, or stored into, its ``numpy-functions`` entry; the functions are then compiled from that text.
+    taken from, or stored into, its ``numpy-functions`` entry (also when this process printed it already, so
+    every cache it is given holds it); the functions are compiled from that text.
     """
     built = _built(model)
+    if cache is not None or "sources" not in built:
+        known = built.get("sources")
+        sources = cached(cache, "numpy-functions", lambda: _printed_functions(model) if known is None else known)
+        built.setdefault("sources", sources)
     if "functions" not in built:
-        sources = cached(cache, "numpy-functions", lambda: _printed_functions(model))
+        sources = built["sources"]
         mass, g, delta, lin = (_compiled(name, sources[name]) for name in ("mass_matrix", "g", "delta", "lin"))
         built["functions"] = DerivedFunctions(
             mass_matrix=lambda th, q: mass(th, list(q)), g=lambda th, q: g(th, list(q)),

@@ -367,6 +367,9 @@ def test_numpy_functions_are_compiled_from_the_cached_code_and_rebuilt_when_dama
     model = cold_cache.get("model", None)   # an object of its own (build_model's is shared by the process)
     fresh = numbers.derived_functions(model, cold_cache)
     assert cold_cache.load("numpy-functions")[0]
+    other = SymbolicCache(tmp_path / "other")   # functions already built for this model: still stored there
+    assert numbers.derived_functions(model, other) is fresh and other.load("numpy-functions") == \
+        cold_cache.load("numpy-functions")
     p0 = np.array(numbers.load_derive_side(None).plant_vector())
     points = [(th, p0 * f) for th, f in zip(np.random.default_rng(3).uniform(-1.5, 1.5, 8),
                                                np.random.default_rng(4).uniform(0.5, 2.0, (8, len(p0))))]
