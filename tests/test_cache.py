@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.cache import SymbolicCache, builder_sources, cache_key, user_cache_dir
+from enuvo_gen.cache import IMPORT_SCANS, SymbolicCache, builder_sources, cache_key, user_cache_dir
 from enuvo_gen.cli import main
 from enuvo_gen.codegen.generate import GenerateConfig, render_all
 
@@ -93,6 +93,72 @@ def test_import_scan_finds_every_import_a_full_ast_walk_finds():
         <= _imported_modules(nested, "sim/nested.py")
     for name, source in modules.items():
         assert _imported_modules(source, name) == full(source, name), name
+
+
+def _no_parsing(monkeypatch):
+    """Make every fresh import scan fail (the functools memo of this process is bypassed too)."""
+    import enuvo_gen.cache as cache_module
+
+    def refuse(source, name):
+        raise AssertionError(f"{name} was parsed again")
+    monkeypatch.setattr(cache_module, "_imported_modules", refuse)
+
+
+def test_import_scans_are_remembered_in_the_cache_folder(tmp_path, monkeypatch):
+    """Using a cache (a store or a hit) writes the import scans of the key's modules into the folder (a
+    checksummed JSON file); the next opening computes the same key from them without parsing any module.
+    Opening a cache alone writes nothing."""
+    (tmp_path / "c").mkdir()
+    first = SymbolicCache(tmp_path / "c")
+    assert first.key == cache_key()
+    memo = tmp_path / "c" / IMPORT_SCANS
+    assert not memo.exists()
+    first.store("entry", 1)
+    head, payload = memo.read_bytes().split(b"\n", 2)[1:]
+    scans = json.loads(payload)["scans"]
+    assert len(scans) == len([n for n in builder_sources() if n.startswith("enuvo_gen/")])
+    assert SymbolicCache(tmp_path / "new").key == first.key and not (tmp_path / "new").exists()   # no folder made
+    _no_parsing(monkeypatch)
+    assert SymbolicCache(tmp_path / "c").key == first.key
+    assert memo.read_bytes().split(b"\n", 2)[2] == payload      # nothing new: not rewritten
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "not json", "other scanner", "wrong types", "empty"])
+def test_damaged_import_scans_are_scanned_again_and_rewritten(tmp_path, monkeypatch, damage):
+    """A damaged memo of the import scans is never trusted: the key is still the true one and the file is
+    rewritten whole."""
+    import hashlib
+
+    from enuvo_gen.cache import CACHE_MAGIC
+
+    SymbolicCache(tmp_path).store("entry", 1)
+    true_key = SymbolicCache(tmp_path).key
+    memo = tmp_path / IMPORT_SCANS
+    blob = memo.read_bytes()
+    data = json.loads(blob.split(b"\n", 2)[2])
+
+    def framed(payload):
+        return CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+    if damage == "truncate":
+        memo.write_bytes(blob[: len(blob) // 2])
+    elif damage == "flip":   # one imported module renamed, the checksum left as it was
+        memo.write_bytes(blob.replace(b'[\n"', b'[\n"x', 1))
+        assert memo.read_bytes() != blob
+    elif damage == "not json":
+        memo.write_bytes(framed(b"{not json"))
+    elif damage == "other scanner":   # written by another version of the scanner: its scans are not used
+        memo.write_bytes(framed(json.dumps({"scanner": "0" * 64,
+                                            "scans": {k: [] for k in data["scans"]}}).encode()))
+    elif damage == "wrong types":
+        memo.write_bytes(framed(json.dumps({"scanner": data["scanner"],
+                                            "scans": {k: "codegen/specs.py" for k in data["scans"]}}).encode()))
+    else:
+        memo.write_bytes(b"")
+    reopened = SymbolicCache(tmp_path)
+    assert reopened.key == true_key and reopened.lookup("entry") == (True, 1)
+    assert memo.read_bytes() == blob                                 # rewritten (at the hit), whole
+    _no_parsing(monkeypatch)
+    assert SymbolicCache(tmp_path).key == true_key
 
 
 def test_editing_a_derive_source_changes_the_key():
@@ -183,6 +249,21 @@ def test_damaged_entry_is_ignored_and_rebuilt(tmp_path, damage):
     assert SymbolicCache(tmp_path).load("entry") == (True, "rebuilt")
 
 
+def test_entry_is_loaded_as_stored_without_evaluating_and_leaves_sympy_cache_clean(tmp_path):
+    """Entries are unpickled with SymPy's evaluation off (the stored args are already canonical): an evaluated
+    expression comes back equal, one stored unevaluated comes back as stored, and the nodes built that way do
+    not stay in SymPy's constructor cache (keyed on args alone), where a later evaluating call would get them."""
+    import sympy as sp
+
+    x, y = sp.symbols("x y")
+    evaluated = sp.sin(x) ** 2 + 3 * x * y - sp.Rational(1, 2) * sp.cos(y)
+    SymbolicCache(tmp_path).store("entry", {"evaluated": evaluated, "as_written": sp.Add(x, x, evaluate=False)})
+    ok, value = SymbolicCache(tmp_path).load("entry")
+    assert ok and value["evaluated"] == evaluated and sp.srepr(value["evaluated"]) == sp.srepr(evaluated)
+    assert value["as_written"].args == (x, x)
+    assert sp.Add(x, x) == 2 * x and sp.Mul(x, x) == x ** 2 and sp.Add(*value["as_written"].args) == 2 * x
+
+
 def test_unwritable_cache_folder_still_builds(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
@@ -218,7 +299,8 @@ def test_two_processes_filling_at_once_are_safe(tmp_path):
         assert out.strip() == "ok"
     ok, (digest, data) = SymbolicCache(tmp_path).load("shared")
     assert ok and data[:1] in (b"a", b"b")
-    assert [p.name for p in tmp_path.iterdir()] == [SymbolicCache(tmp_path).path("shared").name]
+    entries = sorted(p.name for p in tmp_path.iterdir())
+    assert entries == sorted([SymbolicCache(tmp_path).path("shared").name, IMPORT_SCANS])
 
 
 # --- what it serves ---------------------------------------------------------------------------------
@@ -230,13 +312,121 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
     cold_files = render_all(GenerateConfig(cache=cold))
     names = {name for name, _ in cold.events}
     casadi = {name for name in names if name.startswith("casadi-")}   # named for the CasADi version and code
-    assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies"}
+    import jinja2
+
+    assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies",
+                                                   f"template-references-{jinja2.__version__}", "numpy-functions",
+                                                   "C-slope"}
     warm = SymbolicCache(tmp_path)
     warm_files = render_all(GenerateConfig(cache=warm))
     assert {event for _, event in warm.events} == {"hit"}
     assert warm_files == cold_files == render_all()
     for name, blob in warm_files.items():
         assert (ROOT / "generated" / name).read_bytes() == blob, name
+
+
+@pytest.mark.slow
+def test_template_references_are_served_from_the_cache_and_rebuilt_when_damaged(tmp_path, monkeypatch):
+    """A warm render parses no template for its provenance (the references come from the cache entry, by the
+    templates' text) and writes the same manifest and banners; a damaged entry is parsed afresh and rewritten."""
+    import jinja2
+
+    from enuvo_gen.codegen import jinja_env
+    from enuvo_gen.codegen.c_sources import C_FILES
+
+    cold = render_all(GenerateConfig(cache=SymbolicCache(tmp_path)))
+    entry = SymbolicCache(tmp_path).path(f"template-references-{jinja2.__version__}")
+    name = entry.name.rsplit("-", 1)[0]
+    ok, references = SymbolicCache(tmp_path).load(name)
+    assert ok and len(references) >= len({row.template for row in C_FILES})
+    parse = jinja_env._referenced
+
+    def refuse(templates_dir, name, source):
+        raise AssertionError(f"{name} parsed again")
+    monkeypatch.setattr(jinja_env, "_referenced", refuse)
+    assert render_all(GenerateConfig(cache=SymbolicCache(tmp_path))) == cold
+    monkeypatch.setattr(jinja_env, "_referenced", parse)
+    entry.write_bytes(entry.read_bytes()[:-20])
+    warm = SymbolicCache(tmp_path)
+    assert render_all(GenerateConfig(cache=warm)) == cold
+    assert (name, "rebuilt: checksum mismatch (truncated or corrupted)") in warm.events
+    assert SymbolicCache(tmp_path).load(name) == (True, references)
+
+
+def test_numpy_functions_are_compiled_from_the_cached_code_and_rebuilt_when_damaged(tmp_path, monkeypatch):
+    """The derived NumPy functions of a warm run come from the printed code in the cache (no lambdify) and
+    give exactly the numbers of the freshly printed ones at seeded random points; a damaged entry is printed
+    afresh and rewritten."""
+    import numpy as np
+    import sympy as sp
+
+    from enuvo_gen import numbers
+
+    SymbolicCache(tmp_path).store("model", numbers.build_model())
+    cold_cache = SymbolicCache(tmp_path)
+    model = cold_cache.get("model", None)   # an object of its own (build_model's is shared by the process)
+    fresh = numbers.derived_functions(model, cold_cache)
+    assert cold_cache.load("numpy-functions")[0]
+    other = SymbolicCache(tmp_path / "other")   # functions already built for this model: still stored there
+    assert numbers.derived_functions(model, other) is fresh and other.load("numpy-functions") == \
+        cold_cache.load("numpy-functions")
+    p0 = np.array(numbers.load_derive_side(None).plant_vector())
+    points = [(th, p0 * f) for th, f in zip(np.random.default_rng(3).uniform(-1.5, 1.5, 8),
+                                               np.random.default_rng(4).uniform(0.5, 2.0, (8, len(p0))))]
+
+    def values(functions):
+        return [np.concatenate([np.ravel(functions.mass_matrix(th, p)), [functions.g(th, p), functions.delta(p)],
+                                *[np.ravel(m) for m in functions.linearization(p)]]) for th, p in points]
+    expected = values(fresh)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("lambdify ran in a warm run")
+    with monkeypatch.context() as patched:
+        patched.setattr(sp, "lambdify", refuse)
+        warm = SymbolicCache(tmp_path)
+        warm_model = warm.get("model", None)
+        assert warm_model is not model
+        assert [v.tolist() for v in values(numbers.derived_functions(warm_model, warm))] == \
+            [v.tolist() for v in expected]
+    entry = SymbolicCache(tmp_path).path("numpy-functions")
+    entry.write_bytes(entry.read_bytes()[:-5])
+    damaged = SymbolicCache(tmp_path)
+    again = numbers.derived_functions(damaged.get("model", None), damaged)
+    assert ("numpy-functions", "rebuilt: checksum mismatch (truncated or corrupted)") in damaged.events
+    assert [v.tolist() for v in values(again)] == [v.tolist() for v in expected]
+    assert SymbolicCache(tmp_path).load("numpy-functions")[0]
+
+
+def test_numbers_from_a_cached_derivative_equal_fresh_ones_and_a_damaged_entry_is_rebuilt(tmp_path, monkeypatch):
+    """model_numbers takes dC/dtheta from the cache (entry C-slope): a warm call differentiates nothing and
+    gives exactly the numbers of an uncached call, at the paper's and at changed parameters; a damaged entry
+    is differentiated afresh."""
+    import sympy as sp
+
+    from enuvo_gen import numbers
+    from enuvo_gen.params import default_parameter_file
+
+    params = [numbers.load_derive_side(None)]
+    changed = tmp_path / "robot.toml"
+    changed.write_text(default_parameter_file().read_text().replace("m   = { value = 0.5392,", "m   = { value = 0.61,"))
+    params.append(numbers.load_derive_side(changed))
+    model = numbers.build_model()
+    fresh = [numbers.model_numbers(model, p) for p in params]
+    numbers.model_numbers(model, params[0], SymbolicCache(tmp_path / "c"))   # fills the entry
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("differentiated in a warm call")
+    with monkeypatch.context() as patched:
+        patched.setattr(sp, "diff", refuse)
+        warm = SymbolicCache(tmp_path / "c")
+        assert [numbers.model_numbers(model, p, warm) for p in params] == fresh
+        assert ("C-slope", "hit") in warm.events
+    entry = SymbolicCache(tmp_path / "c").path("C-slope")
+    entry.write_bytes(b"X" + entry.read_bytes()[1:])
+    damaged = SymbolicCache(tmp_path / "c")
+    assert numbers.model_numbers(model, params[1], damaged) == fresh[1]
+    assert ("C-slope", "rebuilt: bad header") in damaged.events
+    assert SymbolicCache(tmp_path / "c").load("C-slope")[0]
 
 
 @pytest.mark.slow

@@ -73,24 +73,66 @@ def test_cache_others_can_write_is_not_unpickled(tmp_path, how):
     assert "not stored" in cache.events[-1][1]
 
 
+def _open_to_others(path, how):
+    """Make the entry ``path`` one others could have written: mode 0666, another owner, or a symbolic link."""
+    if how == "0666":
+        os.chmod(path, 0o666)
+    elif how == "other owner":
+        _chown_to_nobody(path)
+    else:
+        real = path.with_name(f"elsewhere-{path.name}")
+        path.rename(real)
+        path.symlink_to(real)
+
+
 @pytest.mark.parametrize("how", ["0666", "other owner", "symlink"])
 def test_cache_entry_others_can_write_is_not_unpickled(tmp_path, how):
     folder = tmp_path / "cache"
     flag = tmp_path / "ran"
     path = _plant(folder, flag)
     os.chmod(folder, 0o700)
-    if how == "0666":
-        os.chmod(path, 0o666)
-    elif how == "other owner":
-        _chown_to_nobody(path)
-    else:
-        real = tmp_path / "elsewhere.pickle"
-        path.rename(real)
-        path.symlink_to(real)
+    _open_to_others(path, how)
     cache = SymbolicCache(folder, key=KEY)
     assert cache.untrusted is None
     assert cache.lookup("model") == (False, None) and not flag.exists()
     assert "entry not used" in cache.events[0][1]
+
+
+def _plant_import_scans(folder):
+    """A valid import-scan memo claiming no module imports anything: trusted, it would leave most of the
+    builder modules out of the key (a stale entry would then be served after an edit)."""
+    import hashlib
+    import json
+
+    from enuvo_gen.cache import CACHE_MAGIC, IMPORT_SCANS
+
+    real = SymbolicCache(folder)
+    real.store("entry", 1)   # using the cache saves its import scans
+    memo = folder / IMPORT_SCANS
+    data = json.loads(memo.read_bytes().split(b"\n", 2)[2])
+    payload = json.dumps({"scanner": data["scanner"], "scans": {k: [] for k in data["scans"]}}).encode()
+    memo.write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+    return real.key, memo
+
+
+@pytest.mark.parametrize("how", ["folder 0777", "0666", "other owner", "symlink"])
+def test_import_scans_others_can_write_are_not_read(tmp_path, how):
+    folder = tmp_path / "cache"
+    folder.mkdir(mode=0o700)
+    true_key, memo = _plant_import_scans(folder)
+    if how == "folder 0777":
+        os.chmod(folder, 0o777)
+    else:
+        _open_to_others(memo, how)
+    assert SymbolicCache(folder).key == true_key
+
+
+def test_private_import_scans_are_read(tmp_path):
+    """The check above is not vacuous: the same planted memo, private, IS read (and gives another key)."""
+    folder = tmp_path / "cache"
+    folder.mkdir(mode=0o700)
+    true_key, _ = _plant_import_scans(folder)
+    assert SymbolicCache(folder).key != true_key
 
 
 def test_private_entry_is_used(tmp_path):

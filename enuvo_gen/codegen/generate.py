@@ -53,7 +53,7 @@ def _prepared(config: GenerateConfig) -> tuple[Any, Any, Any]:
 
     params = config.parameters if config.parameters is not None else load_derive_side(config.params_path)
     model = checked_model(params, config.cache)
-    check_float_build(params, derived_functions(model))  # generated/ always holds the float C too
+    check_float_build(params, derived_functions(model, config.cache))  # generated/ always holds the float C too
     return model, params, build_specs(model)
 
 
@@ -75,10 +75,11 @@ def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     model, params, specs = _prepared(config)
     files: dict[str, bytes] = {}
     # C sources first: a broken template fails before any other work.
-    c_files, templates_used = _render_c(specs, model, params, controller_config(model, params), config)
+    config_dict = controller_config(model, params)   # once: its g(0) is a SymPy substitution
+    c_files, templates_used = _render_c(specs, model, params, config_dict, config)
     files.update(c_files)
     files.update(_casadi_files(specs, config.cache))
-    files["controller_config.json"] = controller_config_json(model, params)
+    files["controller_config.json"] = controller_config_json(model, params, config_dict)
     files["derivation_report.md"] = report_text(params, config.cache).encode("utf-8")
     files["manifest.json"] = _manifest(files, params, templates_used)
     return files
@@ -101,40 +102,67 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
 
     if cache is None:
         return build()
-    from importlib.metadata import PackageNotFoundError, version
     from importlib.resources import files as package_files
 
     from ..cache import cached
 
-    try:
-        casadi_version = version("casadi")    # without importing CasADi
-    except PackageNotFoundError:
-        import casadi
-
-        casadi_version = str(getattr(casadi, "__version__", "unknown"))
     code = package_files("enuvo_gen").joinpath("codegen")
-    digest = hashlib.sha256(f"casadi {casadi_version}".encode())
+    digest = hashlib.sha256(f"casadi {_casadi_version()}".encode())
     for name in ("casadi_functions.py", "casadi_translate.py"):
         digest.update(hashlib.sha256(code.joinpath(name).read_bytes()).digest())
     return cached(cache, f"casadi-{digest.hexdigest()[:16]}", build)
 
 
+def _casadi_version() -> str:
+    """The installed CasADi's version, without importing CasADi: from the name of the one
+    ``casadi-<version>.dist-info`` folder beside the package (the wheel layout), else through
+    importlib.metadata (which costs its own imports, email's parser among them), else CasADi's own."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("casadi")
+    if spec is not None and spec.origin is not None:
+        site = Path(spec.origin).parent.parent
+        found = [p.name.removesuffix(".dist-info") for p in site.glob("casadi-*.dist-info")]
+        if len(found) == 1 and found[0].count("-") == 1:
+            return found[0].removeprefix("casadi-")
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("casadi")
+    except PackageNotFoundError:
+        import casadi
+
+        return str(getattr(casadi, "__version__", "unknown"))
+
+
 def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
               config: GenerateConfig) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
     """render_c_sources; with a cache, the printed C bodies (they depend on the derivation only, not on
-    the numbers or the templates) are served from its ``c-bodies`` entry and stored there when new."""
+    the numbers or the templates) are served from its ``c-bodies`` entry, and the templates each template
+    uses (they depend on its text only) from its ``template-references-<Jinja version>`` entry; both are
+    stored there when they grew."""
+    import jinja2
+
     from .c_sources import render_c_sources
 
     if config.cache is None:
         return render_c_sources(specs, model, params, config_dict, config.templates_dir)
-    found, stored = config.cache.lookup("c-bodies")
-    stored = stored if found else {}
-    bodies = dict(stored)
+    names = ("c-bodies", f"template-references-{jinja2.__version__}")
+    bodies, references = (_stored_memo(config.cache, name) for name in names)
+    before = (set(bodies), set(references))
     with _compiled_templates(config.cache, config.templates_dir):
-        result = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies)
-    if bodies.keys() != stored.keys():
-        config.cache.put("c-bodies", dict(bodies))
+        result = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies,
+                                  references=references)
+    for name, memo, keys in zip(names, (bodies, references), before):
+        if memo.keys() != keys:
+            config.cache.put(name, dict(memo))
     return result
+
+
+def _stored_memo(cache: "SymbolicCache", name: str) -> dict[Any, Any]:
+    """A copy of the dict the cache holds as ``name`` (a memo to read and fill), or an empty one."""
+    found, stored = cache.lookup(name)
+    return dict(stored) if found and isinstance(stored, dict) else {}
 
 
 @contextmanager
