@@ -1,5 +1,7 @@
 """export-c: write the generated C controller as a self-contained, drop-in firmware folder."""
+import csv
 import functools
+import io
 import json
 import math
 import os
@@ -20,8 +22,8 @@ from .sim.metrics import SETTLE_BAND_DEG
 from .errors import CompileError, UnstableError, UsageError
 from .export_context import (BuildAddition, BuildPart, Clamp, CNames, ControllerPart, CSources, DesignText,
                              EvidenceTable, ExportContext, ExportFile, GatePart, HardwareTable, HardwareText, LqgPart,
-                             PaperGainsPart, ReadmePart, build_with, gate_table_rows, part_additions, render_export,
-                             size_rows)
+                             PaperGainsPart, ReadmePart, build_with, gate_table_rows, part_additions, plant_order,
+                             render_export, size_rows)
 from .quoting import shell_word
 
 if TYPE_CHECKING:
@@ -193,9 +195,9 @@ def _gate_runs_c(folder: Path, config: ExportConfig) -> list[Any]:
     for angle in GATE_ANGLES_DEG:
         for substeps in (SUBSTEPS, 2 * SUBSTEPS):
             r = subprocess.run([str(exe), repr(angle), str(substeps)], capture_output=True, text=True, cwd=folder)
-            rows = [line.split(",") for line in r.stdout.splitlines()[1:]]
-            u = [abs(float(row[5])) for row in rows] or [0.0]
-            fell = float(rows[-1][0]) + 1.0 / config.rate if r.returncode == 2 and rows else None
+            rows = list(csv.DictReader(io.StringIO(r.stdout)))     # columns by name (header: derive's order)
+            u = [abs(float(row["u"])) for row in rows] or [0.0]
+            fell = float(rows[-1]["t"]) + 1.0 / config.rate if r.returncode == 2 and rows else None
             runs.append((angle, substeps, r.returncode, fell, max(u)))
     return runs
 
@@ -328,6 +330,7 @@ def export_context(config: ExportConfig) -> ExportContext:
     controller = ControllerPart(
         version=__version__, precision=real, real=real,
         csv_format=f"%.{precision_named(real).repr_digits}g",   # digits that round-trip this precision
+        plant=plant_order(_CONVENTIONS.plant_state_names),
         mode=config.mode, mode_enum=mode_constant(config.mode), c=CNames(**_C_NAMES),
         rate=repr(float(config.rate)), dt=c_literal_text(1.0 / config.rate, real), dt_text=repr(1.0 / config.rate),
         n_steps=str(n_steps), substeps=str(SUBSTEPS), duration=repr(DURATION_S), theta0_deg=repr(THETA0_DEG),

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 if TYPE_CHECKING:
     from .export_lqg import GateRow
 
-__all__ = ["ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
+__all__ = ["PlantIndex", "PlantOrder", "plant_order", "ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
            "GateTableRow", "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
            "HardwareText", "Row", "DelayLine", "LqgLaw", "VoltageLaw", "GyroChannel", "SimulatedHardware", "LqgPart",
            "DriveFigures", "SupervisorNames", "SupervisorDesignText", "ReferenceText", "SupervisorPart", "VerdictPart",
@@ -48,6 +48,37 @@ def c_list(values: Sequence[str]) -> str:
 def c_rows(matrix: Sequence[Sequence[str]]) -> tuple[Row, ...]:
     """The rows of a matrix initialiser (each but the last ends with a comma)."""
     return tuple(Row(c_list(row), "," if j < len(matrix) - 1 else "") for j, row in enumerate(matrix))
+
+
+@dataclass(frozen=True)
+class PlantIndex:
+    """A position of each plant state, by derive's state name."""
+
+    theta: int
+    theta_d: int
+    phi: int
+    phi_d: int
+
+
+@dataclass(frozen=True)
+class PlantOrder(PlantIndex):
+    """derive's plant state order (``conventions.plant_state_names``) as the examples index it: the C index of each
+    state in the plant state vector x (the inherited fields), the vector's ``size``, its ``indices`` in order (a CSV
+    row prints x in this order), the CSV header's state columns (``csv_names``: the names in the same order) and
+    the column of each state in a CSV row or the integration example's log (``column``: after t)."""
+
+    size: int
+    indices: tuple[int, ...]
+    csv_names: str
+    column: PlantIndex
+
+
+def plant_order(names: Sequence[str]) -> PlantOrder:
+    """The :class:`PlantOrder` of derive's plant state ``names`` (a name :class:`PlantIndex` lacks, or one it has
+    that ``names`` misses, is a TypeError)."""
+    at = {name: j for j, name in enumerate(names)}
+    return PlantOrder(**at, size=len(names), indices=tuple(range(len(names))), csv_names=",".join(names),
+                      column=PlantIndex(**{name: 1 + j for name, j in at.items()}))
 
 
 @dataclass(frozen=True)
@@ -166,6 +197,7 @@ class ControllerPart:
     precision: str
     real: str
     csv_format: str
+    plant: PlantOrder       # derive's plant state order: the examples' indices of x and CSV columns
     mode: str
     mode_enum: str
     c: CNames
@@ -625,6 +657,7 @@ class HarnessPart:
     current_limit: str
     delay: int
     delay_line: DelayLine | None
+    plant_call: str         # the plant function the harness integrates (driven by the clamped current)
 
 
 @dataclass(frozen=True)

@@ -81,13 +81,14 @@ def harness_context(ctx: "ExportContext", hw: "Hardware", p: Sequence[float]) ->
     declared hardware as for the lqg example, the driver's clamp as a C literal of the export's precision, the
     delay), as ``export_context.template_namespace`` gives them."""
     from .export_context import HarnessPart, template_namespace
-    from .export_lqg import delay_line, hardware_context
+    from .export_lqg import delay_line, hardware_context, plant_with_parameters
     from .sim.loader import load_model
 
     precision = ctx.controller.precision
     harness = HarnessPart(hardware_context(load_model(), p, hw, precision, gate_conditions()[0].duration),
                           u_limit=c_literal_text(hw.current_limit, precision), current_limit=repr(hw.current_limit),
-                          delay=hw.delay, delay_line=delay_line(hw.delay))
+                          delay=hw.delay, delay_line=delay_line(hw.delay),
+                          plant_call=plant_with_parameters())
     return template_namespace(dataclasses.replace(ctx, harness=harness))
 
 

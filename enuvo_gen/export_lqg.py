@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from .design.lqg import LqgDesign
     from .sim.loader import EmittedModel
 
-__all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context", "delay_line", "condition_args", "GateRow",
+__all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context", "plant_with_parameters", "delay_line", "condition_args", "GateRow",
            "c_gate", "python_gate", "parse_stats", "motor_sources", "driver_addition", "driver_text", "gate_sources", "refusal_hint"]
 
 #: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
@@ -153,6 +153,12 @@ def voltage_context(d: "LqgDesign", precision: str) -> "VoltageLaw | None":
                       k_e_text=f"{k_e:g}", supply_text=f"{supply:g}")
 
 
+def plant_with_parameters() -> str:
+    """The C name of the generated plant that takes the parameter vector p (codegen's ``<name>_p`` of a function
+    with baked-in parameters): what the examples' RK4 integrates under the declared hardware."""
+    return c_name("function", "plant_ode") + "_p"
+
+
 def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", precision: str,
                      duration: float) -> "SimulatedHardware":
     """The declared hardware as the lqg example (main_lqg.c.jinja) and the gate's harness simulate it: the plant,
@@ -171,7 +177,7 @@ def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", 
         window_s=repr(SETTLE_WINDOW_S), window_fraction=repr(SETTLE_WINDOW_FRACTION),
         settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_drift=repr(SETTLE_PHI_DRIFT),
         settle_theta=repr(math.radians(SETTLE_THETA_DEG)),
-        plant_call="example_plant" if hw.voltage else c_name("function", "plant_ode") + "_p",
+        plant_call="example_plant" if hw.voltage else plant_with_parameters(),
         command="command" if hw.voltage else "u")
 
 

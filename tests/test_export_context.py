@@ -235,11 +235,36 @@ def _source(template):
     return env.parse(env.loader.get_source(env, template)[0])
 
 
+def _imported_macros(tree):
+    """{alias: the macro names of the template ``{% import "..." as alias %}`` imports} of a parsed template."""
+    return {node.target: {m.name for m in _source(node.template.value).find_all(nodes.Macro)}
+            for node in tree.find_all(nodes.Import)}
+
+
+def _is_macro_call(node, macros):
+    """True when ``node`` calls a macro of an imported template (``alias.macro(...)``) with constants or ``ctx``
+    fields only: laying out code the caller names, no decision (a call of anything else, or an argument computed
+    in the template, is False)."""
+    callee = node.node
+    if not (isinstance(callee, nodes.Getattr) and isinstance(callee.node, nodes.Name)
+            and callee.attr in macros.get(callee.node.name, ())):
+        return False
+    values = list(node.args) + [k.value for k in node.kwargs]
+    return not (node.dyn_args or node.dyn_kwargs) and all(
+        isinstance(v, nodes.Const) or _chain(v) is not None for v in values)
+
+
 @pytest.mark.parametrize("template", ALL_TEMPLATES)
 def test_the_templates_test_only_the_presence_of_optional_parts(template):
+    """No computing in a template: every ``if`` tests whether an optional part is present, the only names are
+    ``ctx``, loop variables, imported macro templates and a macro's parameters, and the only calls are of an
+    imported macro with constants or ``ctx`` fields."""
     tree = _source(template)
+    macros = _imported_macros(tree)
     computed = [n for n in tree.find_all((nodes.CondExpr, nodes.Filter, nodes.BinExpr, nodes.Compare, nodes.Call,
-                                          nodes.Concat, nodes.UnaryExpr)) if not isinstance(n, (nodes.And, nodes.Not))]
+                                          nodes.Concat, nodes.UnaryExpr))
+                if not isinstance(n, (nodes.And, nodes.Not)) and not (isinstance(n, nodes.Call)
+                                                                      and _is_macro_call(n, macros))]
     assert not computed, f"{template}: computes in the template (line {computed[0].lineno})"
     chains = [c for node in tree.find_all(nodes.If) for c in _presence_tests(node.test)]
     for chain in chains:
@@ -247,7 +272,72 @@ def test_the_templates_test_only_the_presence_of_optional_parts(template):
     names = {n.name for n in tree.find_all(nodes.Name) if n.ctx == "load"}
     loops = {n.name for f in tree.find_all(nodes.For) for n in f.target.find_all(nodes.Name)} | {
         f.target.name for f in tree.find_all(nodes.For) if isinstance(f.target, nodes.Name)}
-    assert names - loops == {"ctx"}, names - loops
+    parameters = {a.name for m in tree.find_all(nodes.Macro) for a in m.args}
+    assert names - loops - set(macros) - parameters == {"ctx"}, names - loops - set(macros) - parameters
+
+
+def test_a_macro_call_passes_only_constants_and_ctx_fields():
+    """The macro exception of the presence-only rule is narrow: a computed argument, or a call of something that
+    is not an imported macro, is still computing in the template."""
+    env = environment()
+    macros = {"rk4": {"period_body"}}
+
+    def call(text):
+        return next(env.parse(text).find_all(nodes.Call))
+
+    assert _is_macro_call(call('{{ rk4.period_body(x="x", dt=ctx.controller.dt) }}'), macros)
+    assert not _is_macro_call(call('{{ rk4.period_body(x="x" ~ "y") }}'), macros)
+    assert not _is_macro_call(call('{{ rk4.period_body(dt=ctx.controller.dt | upper) }}'), macros)
+    assert not _is_macro_call(call('{{ rk4.other(x="x") }}'), macros)
+    assert not _is_macro_call(call('{{ ctx.controller.dt.upper() }}'), macros)
+
+
+#: The examples' templates that index derive's plant state x (and the RK4 macro they share).
+PLANT_TEMPLATES = ["export/main.c.jinja", "export/main_lqg.c.jinja", "export/hardware_gate.c.jinja",
+                   "export/integration/board_qemu.c.jinja", "export/rk4.c.jinja"]
+#: A literal index or size of a plant state array of the examples (the state, the RK4 stages, the derivative).
+_PLANT_LITERAL = re.compile(r"\b(?:x|xt|xn|xdot|board_x|k[1-4])\[\s*\d+\s*\]")
+
+
+@pytest.mark.parametrize("template", PLANT_TEMPLATES)
+def test_every_plant_index_an_example_prints_comes_from_the_plant_record(template):
+    """Issue 18, item 3: derive decides the plant state order once (``plant_state_names``); the examples index x,
+    size its arrays and name the CSV columns through ``ctx.controller.plant`` (no ``x[0]`` or CSV header typed in a
+    template)."""
+    text = (Path(TEMPLATES_DIR) / template).read_text()
+    assert not _PLANT_LITERAL.findall(text), (template, sorted(set(_PLANT_LITERAL.findall(text))))
+    assert "theta,theta_d" not in text and "theta_d,phi" not in text
+    assert template == "export/rk4.c.jinja" or "ctx.controller.plant." in text
+
+
+def test_the_plant_record_is_derives_order():
+    from enuvo_gen.conventions import packaged_conventions
+
+    names = packaged_conventions().plant_state_names
+    plant = export_context.plant_order(names)
+    assert [getattr(plant, n) for n in names] == list(range(len(names))) == list(plant.indices)
+    assert [getattr(plant.column, n) for n in names] == list(range(1, len(names) + 1)) and plant.size == len(names)
+    assert plant.csv_names.split(",") == list(names)
+    with pytest.raises(TypeError):
+        export_context.plant_order(names + ("psi",))
+    with pytest.raises(TypeError):
+        export_context.plant_order(names[:-1])
+
+
+def test_the_examples_follow_the_plant_record(exported):
+    """Render the examples with another plant order: the indices, the CSV header and the log columns follow it
+    (a template that typed derive's order would not)."""
+    folder, ctx = exported["lqg"]
+    assert render_export("export/main_lqg.c.jinja", ctx) == (folder / "main.c").read_text()
+    names = ("phi", "phi_d", "theta", "theta_d")
+    other = dataclasses.replace(ctx, controller=dataclasses.replace(ctx.controller,
+                                                                    plant=export_context.plant_order(names)))
+    main = render_export("export/main_lqg.c.jinja", other)
+    assert "x[2] = (example_real_t)(a[0] *" in main and "x[3] = (example_real_t)a[3];" in main
+    assert 'printf("t,phi,phi_d,theta,theta_d,u,status\\n")' in main
+    assert "(double)t, (double)x[0], (double)x[1], (double)x[2], (double)x[3], (double)u" in main
+    board = render_export("export/integration/board_qemu.c.jinja", other)
+    assert "fabs((double)board_log[k][3]) > max_theta" in board and "board_x[0] / " in board
 
 
 @pytest.mark.parametrize("template", ALL_TEMPLATES)
