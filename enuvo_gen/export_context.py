@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 if TYPE_CHECKING:
     from .export_lqg import GateRow
 
-__all__ = ["PlantIndex", "PlantOrder", "plant_order", "ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
+__all__ = ["PlantIndex", "PlantOrder", "plant_order", "MeasurementIndex", "ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
            "GateTableRow", "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
            "HardwareText", "Row", "DelayLine", "LqgLaw", "VoltageLaw", "GyroChannel", "SimulatedHardware", "LqgPart",
            "DriveFigures", "SupervisorNames", "SupervisorDesignText", "ReferenceText", "SupervisorPart", "VerdictPart",
@@ -370,10 +370,20 @@ class DelayLine:
 
 
 @dataclass(frozen=True)
+class MeasurementIndex:
+    """The index of each measurement in the lqg law's vector y (the law's order, ``design.hardware.MEASURED``), by
+    derive's state name; ``theta_d`` (the gyro): None for a sensor set without one."""
+
+    theta: int
+    phi: int
+    theta_d: int | None
+
+
+@dataclass(frozen=True)
 class LqgLaw:
     """The lqg law's C (export_lqg.lqg_context): its names, sizes, the measurements, and its matrices as C
     literals (``Ac``, ``By``, ``E`` rows; ``Bu``, ``Cc``, ``Dc`` finished lists); ``meas_enum``: (index name,
-    value, separator) of each measurement."""
+    value, separator) of each measurement; ``y``: the index of each measurement by name (the examples' sensors)."""
 
     source: str
     header: str
@@ -388,6 +398,7 @@ class LqgLaw:
     n_meas: int
     meas_text: str
     meas_enum: tuple[tuple[str, int, str], ...]
+    y: MeasurementIndex
     states_text: str
     sensor_set: str
     delay: int

@@ -109,9 +109,10 @@ def lqg_names() -> dict[str, str]:
 
 def lqg_context(d: "LqgDesign", precision: str) -> "LqgLaw":
     """The lqg law's C record: names, sizes and the matrices as C literals."""
-    from .export_context import LqgLaw, c_list, c_rows
+    from .export_context import LqgLaw, MeasurementIndex, c_list, c_rows
 
     law = d.law
+    at = {name: j for j, name in enumerate(law.measurements)}
     a = law.arrays()
 
     def lit(v: float) -> str:
@@ -125,6 +126,7 @@ def lqg_context(d: "LqgDesign", precision: str) -> "LqgLaw":
                   meas_text=", ".join(f"{n} [{'rad/s' if n.endswith('_d') else 'rad'}]" for n in law.measurements),
                   meas_enum=tuple((c_name("index", "lqg", "meas", n), j, "," if j < n_meas - 1 else "")
                                   for j, n in enumerate(law.measurements)),
+                  y=MeasurementIndex(at["theta"], at["phi"], at.get("theta_d")),
                   states_text=", ".join(law.states), sensor_set=law.sensor_set, delay=law.delay,
                   Ac=c_rows([lits(row) for row in a["Ac"]]), Bu=c_list(lits(a["Bu"])),
                   By=c_rows([lits(row) for row in a["By"]]), Cc=c_list(lits(a["Cc"])), Dc=c_list(lits(a["Dc"])),

@@ -295,8 +295,9 @@ def test_a_macro_call_passes_only_constants_and_ctx_fields():
 #: The examples' templates that index derive's plant state x (and the RK4 macro they share).
 PLANT_TEMPLATES = ["export/main.c.jinja", "export/main_lqg.c.jinja", "export/hardware_gate.c.jinja",
                    "export/integration/board_qemu.c.jinja", "export/rk4.c.jinja"]
-#: A literal index or size of a plant state array of the examples (the state, the RK4 stages, the derivative).
-_PLANT_LITERAL = re.compile(r"\b(?:x|xt|xn|xdot|board_x|k[1-4])\[\s*\d+\s*\]")
+#: A literal index or size of a plant state array of the examples (the state, the RK4 stages, the derivative) or
+#: of the lqg law's measurement vector y (its order: ``ctx.lqg.law.y``).
+_PLANT_LITERAL = re.compile(r"\b(?:x|xt|xn|xdot|board_x|k[1-4]|y)\[\s*\d+\s*\]")
 
 
 @pytest.mark.parametrize("template", PLANT_TEMPLATES)
@@ -308,6 +309,19 @@ def test_every_plant_index_an_example_prints_comes_from_the_plant_record(templat
     assert not _PLANT_LITERAL.findall(text), (template, sorted(set(_PLANT_LITERAL.findall(text))))
     assert "theta,theta_d" not in text and "theta_d,phi" not in text
     assert template == "export/rk4.c.jinja" or "ctx.controller.plant." in text
+
+
+def test_the_lqg_examples_measurements_follow_the_laws_order(exported):
+    """``ctx.lqg.law.y`` is the index of each measurement as the lqg header's enum gives it (the default hardware
+    has a gyro: all three present)."""
+    from enuvo_gen.c_names import c_name
+
+    _, ctx = exported["lqg"]
+    law = ctx.lqg.law
+    enum = {name: value for name, value, _ in law.meas_enum}
+    assert law.y.theta_d is not None and len(enum) == law.n_meas == 3
+    for name in ("theta", "phi", "theta_d"):
+        assert getattr(law.y, name) == enum[c_name("index", "lqg", "meas", name)], name
 
 
 def test_the_plant_record_is_derives_order():
