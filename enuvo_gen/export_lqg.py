@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 from .c_names import c_literal_text, c_name, precision_named, with_regenerate_command
+from .conventions import packaged_conventions
 from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
 from .design.store import keep, lookup
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
@@ -191,11 +192,12 @@ def delay_line(delay: int) -> "DelayLine | None":
 
 
 def condition_args(c: Condition, substeps: int, duration: float | None = None, csv: bool = False) -> list[str]:
-    """The example's command line for a condition (main_lqg.c.jinja's usage)."""
+    """The example's command line for a condition (main_lqg.c.jinja's usage; ``c.x0`` in derive's plant order)."""
     f = dict(c.factors)
+    x0 = dict(zip(packaged_conventions().plant_state_names, c.x0))
     imp_t, imp_v = c.impulse if c.impulse is not None else (-1.0, 0.0)
-    return [repr(math.degrees(c.x0[0])), str(substeps), repr(c.duration if duration is None else duration),
-            repr(c.x0[1]), repr(c.bias_sign), "1" if c.noise else "0", str(DEFAULT_SEED), repr(f.get("m", 1.0)),
+    return [repr(math.degrees(x0["theta"])), str(substeps), repr(c.duration if duration is None else duration),
+            repr(x0["theta_d"]), repr(c.bias_sign), "1" if c.noise else "0", str(DEFAULT_SEED), repr(f.get("m", 1.0)),
             repr(f.get("l", 1.0)), repr(f.get("J_p", 1.0)), repr(imp_t), repr(imp_v), "1" if csv else "0"]
 
 
