@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 from .c_names import c_literal_text, c_name, precision_named, with_regenerate_command
+from .conventions import packaged_conventions
 from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
 from .design.store import keep, lookup
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
@@ -35,7 +36,7 @@ if TYPE_CHECKING:
     from .design.lqg import LqgDesign
     from .sim.loader import EmittedModel
 
-__all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context", "delay_line", "condition_args", "GateRow",
+__all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context", "plant_with_parameters", "delay_line", "condition_args", "GateRow",
            "c_gate", "python_gate", "parse_stats", "motor_sources", "driver_addition", "driver_text", "gate_sources", "refusal_hint"]
 
 #: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
@@ -109,9 +110,10 @@ def lqg_names() -> dict[str, str]:
 
 def lqg_context(d: "LqgDesign", precision: str) -> "LqgLaw":
     """The lqg law's C record: names, sizes and the matrices as C literals."""
-    from .export_context import LqgLaw, c_list, c_rows
+    from .export_context import LqgLaw, MeasurementIndex, c_list, c_rows
 
     law = d.law
+    at = {name: j for j, name in enumerate(law.measurements)}
     a = law.arrays()
 
     def lit(v: float) -> str:
@@ -125,6 +127,7 @@ def lqg_context(d: "LqgDesign", precision: str) -> "LqgLaw":
                   meas_text=", ".join(f"{n} [{'rad/s' if n.endswith('_d') else 'rad'}]" for n in law.measurements),
                   meas_enum=tuple((c_name("index", "lqg", "meas", n), j, "," if j < n_meas - 1 else "")
                                   for j, n in enumerate(law.measurements)),
+                  y=MeasurementIndex(at["theta"], at["phi"], at.get("theta_d")),
                   states_text=", ".join(law.states), sensor_set=law.sensor_set, delay=law.delay,
                   Ac=c_rows([lits(row) for row in a["Ac"]]), Bu=c_list(lits(a["Bu"])),
                   By=c_rows([lits(row) for row in a["By"]]), Cc=c_list(lits(a["Cc"])), Dc=c_list(lits(a["Dc"])),
@@ -153,6 +156,12 @@ def voltage_context(d: "LqgDesign", precision: str) -> "VoltageLaw | None":
                       k_e_text=f"{k_e:g}", supply_text=f"{supply:g}")
 
 
+def plant_with_parameters() -> str:
+    """The C name of the generated plant that takes the parameter vector p (codegen's ``<name>_p`` of a function
+    with baked-in parameters): what the examples' RK4 integrates under the declared hardware."""
+    return c_name("function", "plant_ode") + "_p"
+
+
 def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", precision: str,
                      duration: float) -> "SimulatedHardware":
     """The declared hardware as the lqg example (main_lqg.c.jinja) and the gate's harness simulate it: the plant,
@@ -171,7 +180,7 @@ def hardware_context(model: "EmittedModel", p: Sequence[float], hw: "Hardware", 
         window_s=repr(SETTLE_WINDOW_S), window_fraction=repr(SETTLE_WINDOW_FRACTION),
         settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_drift=repr(SETTLE_PHI_DRIFT),
         settle_theta=repr(math.radians(SETTLE_THETA_DEG)),
-        plant_call="example_plant" if hw.voltage else c_name("function", "plant_ode") + "_p",
+        plant_call="example_plant" if hw.voltage else plant_with_parameters(),
         command="command" if hw.voltage else "u")
 
 
@@ -183,11 +192,12 @@ def delay_line(delay: int) -> "DelayLine | None":
 
 
 def condition_args(c: Condition, substeps: int, duration: float | None = None, csv: bool = False) -> list[str]:
-    """The example's command line for a condition (main_lqg.c.jinja's usage)."""
+    """The example's command line for a condition (main_lqg.c.jinja's usage; ``c.x0`` in derive's plant order)."""
     f = dict(c.factors)
+    x0 = dict(zip(packaged_conventions().plant_state_names, c.x0))
     imp_t, imp_v = c.impulse if c.impulse is not None else (-1.0, 0.0)
-    return [repr(math.degrees(c.x0[0])), str(substeps), repr(c.duration if duration is None else duration),
-            repr(c.x0[1]), repr(c.bias_sign), "1" if c.noise else "0", str(DEFAULT_SEED), repr(f.get("m", 1.0)),
+    return [repr(math.degrees(x0["theta"])), str(substeps), repr(c.duration if duration is None else duration),
+            repr(x0["theta_d"]), repr(c.bias_sign), "1" if c.noise else "0", str(DEFAULT_SEED), repr(f.get("m", 1.0)),
             repr(f.get("l", 1.0)), repr(f.get("J_p", 1.0)), repr(imp_t), repr(imp_v), "1" if csv else "0"]
 
 
