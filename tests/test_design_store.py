@@ -55,3 +55,32 @@ def test_a_store_folder_others_can_write_is_not_used(store, capsys):
     assert len(calls) == 2 and sorted(os.listdir(store)) == ["gate_forged.json"]   # nothing stored
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "design store" in err and "running without it" in err
+
+
+def test_the_verdict_summary_key_names_everything_the_runs_read(runtime_model):
+    """Another gain, nominal plant, rate or current limit is another entry; the same inputs are the same key."""
+    import dataclasses
+
+    from enuvo_gen.design.verdict import _summary_key
+    from enuvo_gen.sim.controllers import controller
+
+    spec = controller(runtime_model, "lq_est")
+    base = _summary_key(runtime_model, spec, 1000.0, 1.0)
+    assert _summary_key(runtime_model, controller(runtime_model, "lq_est"), 1000.0, 1.0) == base
+    others = [_summary_key(runtime_model, dataclasses.replace(spec, gains=(spec.gains[0] * 1.001,) + spec.gains[1:]),
+                           1000.0, 1.0),
+              _summary_key(runtime_model, dataclasses.replace(spec, nominal=(spec.nominal[0] * 1.001,) + spec.nominal[1:]),
+                           1000.0, 1.0),
+              _summary_key(runtime_model, spec, 500.0, 1.0), _summary_key(runtime_model, spec, 1000.0, None)]
+    assert len({base, *others}) == 5
+
+
+@pytest.mark.slow
+def test_a_stored_verdict_summary_is_the_computed_one(runtime_model, store):
+    from enuvo_gen.design.verdict import _summary, summary
+    from enuvo_gen.sim.controllers import controller
+
+    spec = controller(runtime_model, "lq_est")
+    computed = _summary(runtime_model, spec, 1000.0, 1.0)
+    assert summary(runtime_model, spec, 1000.0, 1.0) == computed        # the miss, stored
+    assert list(store.glob("summary_*.json")) and summary(runtime_model, spec, 1000.0, 1.0) == computed   # the hit

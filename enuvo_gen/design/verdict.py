@@ -194,7 +194,35 @@ def robustness(model: "EmittedModel", spec: "ControllerSpec", rate: float, theta
 
 
 def summary(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:
-    """The numbers an exported README and docs/design.md state for ``spec`` at ``rate``."""
+    """The numbers an exported README and docs/design.md state for ``spec`` at ``rate``.
+
+    About 90 simulated runs (two substeps each): the result is kept in the design store (``design/store.py``)
+    by everything the runs read (:func:`_summary_key`), so an export or ``design`` of the same controller at the
+    same rate and limit does not run them again."""
+    from .store import cached_json
+
+    return cached_json("summary", _summary_key(model, spec, rate, u_limit), lambda: _summary(model, spec, rate, u_limit))
+
+
+def _summary_key(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit: float | None) -> bytes:
+    """The controller (mode, gains, nominal plant), the rate and limit, the generated model (its manifest's
+    hashes), CasADi and the simulator's backend, and the sources that simulate and judge (sim/, this module)."""
+    import json
+    from pathlib import Path
+
+    import casadi
+
+    from ..sim.compile import find_compiler
+
+    head = json.dumps({"spec": repr(spec), "rate": rate, "u_limit": u_limit, "casadi": casadi.CasadiMeta.version(),
+                       "compiled": find_compiler() is not None}, sort_keys=True).encode()
+    sim = Path(__file__).resolve().parent.parent / "sim"
+    parts = [head, (Path(model.directory) / "manifest.json").read_bytes(), Path(__file__).read_bytes()]
+    parts += [f.read_bytes() for f in sorted(sim.glob("*.py"))]
+    return b"\0".join(parts)
+
+
+def _summary(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:
     five = converged_runs(model, spec, rate, [5.0])[0]
     five_sat = converged_runs(model, spec, rate, [5.0], u_max=u_limit)[0]
     n_ok, n_all, failed = robustness(model, spec, rate)
