@@ -287,10 +287,16 @@ class SymbolicCache:
         self._values: dict[str, Any] = {}   # name -> value already served in this process
         self._trust: str | None | bool = False   # False: not checked yet; None: private; str: why not
         self._scans: _ImportScans | None = None   # to save once this cache is used (a hit or a store)
-        if key is None:
+        self._key = key
+
+    @property
+    def key(self) -> str:
+        """The :func:`cache_key` of the installed sources, computed when first needed (a command refused for
+        its input never reads the builder sources)."""
+        if self._key is None:
             self._scans = _ImportScans(self.directory) if self.untrusted is None else None
-            key = cache_key(scan=self._scans)
-        self.key = key
+            self._key = cache_key(scan=self._scans)
+        return self._key
 
     @property
     def untrusted(self) -> str | None:
