@@ -495,8 +495,21 @@ def test_concurrent_writers(tmp_path):
 SIGNAL_RUNS = [
     ("generate", signal.SIGINT, 1.5), ("generate", signal.SIGTERM, 2.5),
     ("simulate", signal.SIGINT, 1.0), ("simulate", signal.SIGTERM, 3.0),
-    ("export-c", signal.SIGTERM, 2.0), ("export-c", signal.SIGINT, 6.0),
+    ("export-c", signal.SIGTERM, 2.0), ("export-c", signal.SIGINT, "compiling"),
 ]
+#: A stage to signal in, instead of a delay: the signal is sent when the stage's first trace appears (so a faster
+#: machine or a warmer cache cannot let the command finish first). "compiling": a build folder of the simulator.
+_STAGES = {"compiling": "xdg/enuvo-gen/sim/.build-*"}
+
+
+def _wait_for(proc, root, when):
+    """Sleep ``when`` seconds, or until the stage ``when`` shows (:data:`_STAGES`; at most 120 s)."""
+    if not isinstance(when, str):
+        time.sleep(when)
+        return
+    deadline = time.monotonic() + 120
+    while not list(root.glob(_STAGES[when])) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def _signal_argv(command, root):
@@ -507,7 +520,8 @@ def _signal_argv(command, root):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command, signum, delay", SIGNAL_RUNS,
-                         ids=[f"{c}-{signal.Signals(s).name}-{d:g}s" for c, s, d in SIGNAL_RUNS])
+                         ids=[f"{c}-{signal.Signals(s).name}-{d if isinstance(d, str) else f'{d:g}s'}"
+                              for c, s, d in SIGNAL_RUNS])
 def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, delay):
     systmp = tmp_path / "systmp"   # the system's temporary folder: the compilers' cc*.s must not stay there
     systmp.mkdir()
@@ -515,11 +529,11 @@ def test_signal_gives_one_line_and_leaves_nothing(tmp_path, command, signum, del
                TMPDIR=str(systmp))
     proc = subprocess.Popen([sys.executable, "-m", "enuvo_gen", *_signal_argv(command, tmp_path)], cwd=tmp_path,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(delay)
+    _wait_for(proc, tmp_path, delay)
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=120)
     if proc.returncode == 0:
-        pytest.skip(f"{command} finished within {delay} s")
+        pytest.skip(f"{command} finished before the signal ({delay})")
     assert proc.returncode == -signum, err   # ended by the signal itself, after its line: a shell shows 128 + signum
     assert "Traceback" not in err and len(err.splitlines()) == 1, err
     assert re.match(rf"enuvo-gen {command}: (interrupted \(Ctrl-C\)|terminated \(SIGTERM\))", err)
