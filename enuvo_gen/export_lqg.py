@@ -238,7 +238,7 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     """Build the export's example with the host cc and run every condition (two at a time).
 
     Each condition's row is kept in the design store by the built program's bytes, the rate, the condition and
-    the convergence window (:func:`_gate_key`): comments and banners compile to the same program, so the same
+    the convergence window (:func:`_gate_keys`): comments and banners compile to the same program, so the same
     law exported again (another folder, ``--allow-unstable``, a parameter file that differs only in keys the
     law does not read) runs no condition twice, and a new condition list runs only its new conditions."""
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -251,7 +251,7 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     if done.returncode != 0:
         raise CompileError(f"{cc} failed on the export's example", done.stderr)
     conditions = gate_conditions() if conditions is None else conditions
-    keys = [_gate_key(exe, rate, c) for c in conditions]
+    keys = _gate_keys(exe.read_bytes(), rate, conditions)
     found = [lookup("gate", k) for k in keys]
     missing = [c for c, (hit, _) in zip(conditions, found) if not hit]
     fresh = iter(_c_runs(exe, folder, rate, missing))
@@ -290,11 +290,11 @@ def _c_runs(exe: Path, folder: Path, rate: float, conditions: Sequence[Condition
     return rows
 
 
-def _gate_key(exe: Path, rate: float, condition: Condition) -> bytes:
-    """What one condition's runs depend on: the program (its bytes), the rate, the condition, the convergence
-    window, and this module (which reads the program's output)."""
-    return b"\0".join([exe.read_bytes(), f"{rate!r}\0{condition!r}\0{CONVERGENCE_S!r}".encode(),
-                        Path(__file__).read_bytes()])
+def _gate_keys(program: bytes, rate: float, conditions: Sequence[Condition]) -> list[bytes]:
+    """What each condition's runs depend on: the program (the built example's bytes), the rate, the condition, the
+    convergence window, and this module (which reads the program's output)."""
+    fixed = b"\0".join([program, f"{rate!r}\0{CONVERGENCE_S!r}".encode(), Path(__file__).read_bytes()])
+    return [fixed + b"\0" + repr(c).encode() for c in conditions]
 
 
 def python_gate(model: "EmittedModel", d: "LqgDesign", p: Sequence[float],
