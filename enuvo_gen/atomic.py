@@ -33,7 +33,7 @@ from pathlib import Path
 
 from .errors import OutputError
 
-__all__ = ["fault_hook", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
+__all__ = ["fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
            "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path", "flock_fd",
            "remove_dead_folders"]
@@ -41,6 +41,10 @@ __all__ = ["fault_hook", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "
 #: Test-only fault injection: when set, called with the name of every point of a replace
 #: ("wrote <file>", "staged", "exchanged", "renamed old", "swapped", "removed <entry>"). None in normal use.
 fault_hook: Callable[[str], None] | None = None
+#: Called just before an output is swapped into place (None: nothing to check). The command line sets it to raise
+#: a Ctrl-C or SIGTERM that arrived but whose exception something swallowed, so no output is written after a
+#: signal (enuvo_gen/cli.py, ``_signals_end_cleanly``).
+stop_check: Callable[[], None] | None = None
 
 #: Name parts of the siblings a replace creates next to the target ``.<name><tag>XXXXXXXX``.
 STAGING_TAG = ".enuvo-staging-"
@@ -547,6 +551,8 @@ def _replace_folder_locked(out: Path, marker: str, fill: Callable[[FolderWriter]
         (staging / SENTINEL).unlink()
         _sync_tree(staging)
         check_folder(out, marker, what, option, hint)  # again: the folder may have changed while we rendered
+        if stop_check is not None:
+            stop_check()
         _point("staged")
         if out.is_dir() and _exchange(staging, out):
             _point("exchanged")
@@ -625,6 +631,8 @@ def _replace_file_locked(out: Path, data: bytes, ours: Callable[[bytes], bool], 
             os.fchmod(fh.fileno(), mode)
             os.fsync(fh.fileno())
         _point(f"wrote {out.name}")
+        if stop_check is not None:
+            stop_check()
         os.replace(tmp, out)
         _fsync_dir(out.parent)
     except OSError as exc:

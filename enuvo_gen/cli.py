@@ -64,8 +64,27 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt, so every clean-up runs."""
 
 
+#: Ctrl-C and SIGTERM received while a command runs. The handler's exception can be swallowed where it lands (a
+#: library's ``except ImportError`` around a C extension's initialisation, which Ctrl-C turns into an ImportError;
+#: an exception in a destructor is only printed), so the signal is also recorded here and acted on before any
+#: output is swapped in (``atomic.stop_check``) and when the command returns.
+_RECEIVED: list[int] = []
+
+
 def _raise_terminated(signum: int, frame: "FrameType | None") -> None:
+    _RECEIVED.append(signum)
     raise Terminated()
+
+
+def _raise_interrupted(signum: int, frame: "FrameType | None") -> None:
+    _RECEIVED.append(signum)
+    raise KeyboardInterrupt()
+
+
+def _act_on_received() -> None:
+    """Raise the signal that arrived (its exception was lost on the way), or do nothing."""
+    if _RECEIVED:
+        raise Terminated() if _RECEIVED[-1] == signal.SIGTERM else KeyboardInterrupt()
 
 
 def _end_by_signal(signum: int) -> None:
@@ -84,16 +103,29 @@ def _end_by_signal(signum: int) -> None:
 
 @contextmanager
 def _signals_end_cleanly() -> Iterator[None]:
-    """SIGTERM unwinds like Ctrl-C (staging removed, temporary folders deleted) while a command runs."""
+    """SIGTERM unwinds like Ctrl-C (staging removed, temporary folders deleted) while a command runs; both are
+    recorded (:data:`_RECEIVED`), so one whose exception was swallowed still stops the command before it writes
+    (``atomic.stop_check``). Ctrl-C keeps an embedding program's own handler, and stays ignored where it is (a
+    background job)."""
+    from . import atomic
+
     try:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
     except ValueError:   # not the main thread (an embedding program): leave its handlers alone
         yield
         return
+    interrupt = signal.getsignal(signal.SIGINT)
+    if interrupt is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _raise_interrupted)
+    _RECEIVED.clear()
+    atomic.stop_check = _act_on_received
     try:
         yield
     finally:
+        atomic.stop_check = None
         signal.signal(signal.SIGTERM, previous)
+        if interrupt is signal.default_int_handler:
+            signal.signal(signal.SIGINT, interrupt)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -456,6 +488,7 @@ def main(argv: "Sequence[str] | None" = None) -> int:
             _resolve_cache(args)
             try:
                 status = _run(args)
+                _act_on_received()   # a signal whose exception was swallowed ends the command as the signal does
             except ImportError as exc:
                 # Ctrl-C while a C extension initialises (SciPy's pybind11 modules) arrives as
                 # "ImportError: initialization failed" caused by the KeyboardInterrupt: it is the interrupt

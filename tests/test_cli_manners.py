@@ -202,3 +202,33 @@ def test_ctrl_c_during_an_extension_import_is_the_interrupt(monkeypatch, capsys)
     monkeypatch.setattr(cli, "_run", broken)
     with pytest.raises(ImportError):
         main(["derive"])
+
+
+@pytest.mark.parametrize("signum, code", [("SIGINT", EXIT_INTERRUPTED), ("SIGTERM", EXIT_TERMINATED)])
+def test_a_signal_whose_exception_is_swallowed_still_stops_before_the_output(monkeypatch, capsys, tmp_path, signum,
+                                                                             code):
+    """A library may swallow the handler's exception (an ``except ImportError`` around a C extension's
+    initialisation that Ctrl-C interrupted, an exception raised in a destructor): the signal is recorded and acted on
+    before the output is swapped in, so generate writes nothing and ends as the signal does."""
+    import signal
+
+    from enuvo_gen.codegen import generate
+
+    real = generate.render_all
+
+    def swallowing(config):
+        files = real(config)
+        try:
+            os.kill(os.getpid(), getattr(signal, signum))
+            for _ in range(1000):   # the handler runs between bytecodes of this loop, and its exception is lost
+                pass
+        except KeyboardInterrupt:
+            pass
+        return files
+
+    monkeypatch.setattr(generate, "render_all", swallowing)
+    out = tmp_path / "gen"
+    assert main(["generate", "--out", str(out)]) == code
+    assert not out.exists() and os.listdir(tmp_path) == []
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("enuvo-gen generate: ")
