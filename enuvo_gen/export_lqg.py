@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 from .c_names import c_literal_text, c_name, precision_named, with_regenerate_command
 from .conventions import packaged_conventions
 from .design.lqg import CONVERGENCE_S, Condition, gate_conditions, plant_substeps
-from .design.store import keep, lookup
+from .design.store import keep, lookup, sources
 from .design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                              SETTLE_WINDOW_S, WindowStats, settled)
 from .errors import CompileError
@@ -293,7 +293,7 @@ def _c_runs(exe: Path, folder: Path, rate: float, conditions: Sequence[Condition
 def _gate_keys(program: bytes, rate: float, conditions: Sequence[Condition]) -> list[bytes]:
     """What each condition's runs depend on: the program (the built example's bytes), the rate, the condition, the
     convergence window, and this module (which reads the program's output)."""
-    fixed = b"\0".join([program, f"{rate!r}\0{CONVERGENCE_S!r}".encode(), Path(__file__).read_bytes()])
+    fixed = b"\0".join([program, f"{rate!r}\0{CONVERGENCE_S!r}".encode(), sources(__file__)])
     return [fixed + b"\0" + repr(c).encode() for c in conditions]
 
 

@@ -251,7 +251,7 @@ def design_reference(model: "EmittedModel", p: Sequence[float], law: "DiscreteLa
     import json
 
     from .design import observer
-    from .design.store import cached_json
+    from .design.store import cached_json, sources
     from .sim import linear
 
     A, B = model.linearization(p)
@@ -259,8 +259,7 @@ def design_reference(model: "EmittedModel", p: Sequence[float], law: "DiscreteLa
         raise ValueError("the reference model assumes phi does not enter the linearised dynamics")
     inputs = {"A": A.tolist(), "B": B.tolist(), "dt": law.dt, "delay": law.delay, "u_max": law.u_max,
               "q": [law.weights.theta, law.weights.theta_d], "speed": design_speed}
-    key = b"\0".join([json.dumps(inputs, sort_keys=True).encode()] +
-                      [Path(str(m.__file__)).read_bytes() for m in (observer, linear)] + [Path(__file__).read_bytes()])
+    key = b"\0".join([json.dumps(inputs, sort_keys=True).encode(), sources(observer, linear, __file__)])
     doc = cached_json("reference", key, lambda: _search_reference(A, B, law, design_speed))
     r = doc["reference"]
     ref = ReferenceModel(A=tuple(tuple(row) for row in r["A"]), B=tuple(r["B"]), K=tuple(r["K"]),
@@ -591,12 +590,12 @@ def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd
 
     import matplotlib
 
-    from .design.store import cached_json
+    from .design.store import cached_json, sources
     from .sim import hardware_loop, supervised
 
     hardware = sorted(d.hardware.as_dict().items())
-    key = b"\0".join([repr((d.law, sd, tuple(p), hardware, source, matplotlib.__version__)).encode()] +
-                      [Path(module).read_bytes() for module in (__file__, supervised.__file__, hardware_loop.__file__)])
+    key = b"\0".join([repr((d.law, sd, tuple(p), hardware, source, matplotlib.__version__)).encode(),
+                      sources(__file__, supervised, hardware_loop)])
 
     def build() -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as tmp:

@@ -27,7 +27,7 @@ import numpy as np
 
 from .hardware import Hardware
 from .observer import DiscreteLaw, LQWeights, lqg_law
-from .store import cached_json
+from .store import cached_json, sources
 from ..sim.scenarios import initial_state
 from .verdict import WindowStats, settled, window_stats
 
@@ -183,10 +183,8 @@ def _verdict_key(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequen
 
     head = json.dumps({"law": repr(law), "hw": hw.as_dict(), "p": list(p), "short_s": short_s,
                        "backend": loop.backend, "casadi": casadi.CasadiMeta.version(), "v": 1}, sort_keys=True).encode()
-    parts = [head, (Path(loop.model.directory) / "manifest.json").read_bytes()]
-    parts += [Path(str(m.__file__)).read_bytes() for m in (hardware_loop, noise, plant, compile_module, verdict)]
-    parts.append(Path(__file__).read_bytes())
-    return b"\0".join(parts)
+    return b"\0".join([head, (Path(loop.model.directory) / "manifest.json").read_bytes(),
+                       sources(hardware_loop, noise, plant, compile_module, verdict, __file__)])
 
 
 def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], deg: float,
@@ -318,8 +316,7 @@ def _bound(model: "EmittedModel", p: Sequence[float], u_max: float) -> tuple[flo
         return [float(result.theta_max_deg), f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged "
                                               f"{result.converged}; {result.solver_note}"]
 
-    source = Path(bound_module.__file__).read_bytes()        # a changed bound.py is a new entry
-    value, note = cached_json("bound", json.dumps({"p": list(p), "u": u_max}).encode() + source, build)
+    value, note = cached_json("bound", json.dumps({"p": list(p), "u": u_max}).encode() + sources(bound_module), build)
     return value, str(note)
 
 

@@ -18,7 +18,13 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["cached_json", "lookup", "keep"]
+__all__ = ["cached_json", "lookup", "keep", "sources"]
+
+
+def sources(*modules: Any) -> bytes:
+    """The source bytes of ``modules`` (modules or file paths) for a key: a stored result names the code that
+    computed it, so a changed source is a new entry, never a stale hit."""
+    return b"\0".join(Path(m if isinstance(m, (str, Path)) else str(m.__file__)).read_bytes() for m in modules)
 
 
 def cached_json(kind: str, key: bytes, build: Callable[[], Any]) -> Any:

@@ -216,10 +216,10 @@ def _summary_key(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_l
 
     head = json.dumps({"spec": repr(spec), "rate": rate, "u_limit": u_limit, "casadi": casadi.CasadiMeta.version(),
                        "compiled": find_compiler() is not None}, sort_keys=True).encode()
-    sim = Path(__file__).resolve().parent.parent / "sim"
-    parts = [head, (Path(model.directory) / "manifest.json").read_bytes(), Path(__file__).read_bytes()]
-    parts += [f.read_bytes() for f in sorted(sim.glob("*.py"))]
-    return b"\0".join(parts)
+    from .store import sources
+
+    sim = sorted((Path(__file__).resolve().parent.parent / "sim").glob("*.py"))
+    return b"\0".join([head, (Path(model.directory) / "manifest.json").read_bytes(), sources(__file__, *sim)])
 
 
 def _summary(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:
