@@ -4,7 +4,6 @@ Run ``python -m enuvo_gen.design.report [--plot docs/design.png] [--search]`` fr
 Markdown table (and, with ``--search``, the backstepping gain search) that docs/design.md quotes.
 """
 import argparse
-import math
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
