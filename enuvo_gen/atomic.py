@@ -33,7 +33,7 @@ from pathlib import Path
 
 from .errors import OutputError
 
-__all__ = ["fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
+__all__ = ["fill_lock", "FILL_WAIT_S", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
            "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path", "flock_fd",
            "remove_dead_folders"]
@@ -148,6 +148,34 @@ def flock_fd(path: Path, blocking: bool = False, create: bool = True) -> int | N
         os.close(fd)
         raise
     return fd
+
+
+#: How long a run waits for another run's computation of the same cache entry before it computes it too [s]
+#: (far above the longest entry, a weight search: a stopped or hung holder must not hang this run).
+FILL_WAIT_S = 600.0
+
+
+@contextlib.contextmanager
+def fill_lock(entry: "Path | None") -> Iterator[None]:
+    """Hold the exclusive lock ``<entry>.lock`` while the body computes the cache entry ``entry``, so that two runs
+    (or threads: flock locks open files, not processes) that miss it at once compute it once; the second waits,
+    then finds the entry. No lock when there is no usable cache (``entry`` None), when the lock file cannot be
+    opened, or after :data:`FILL_WAIT_S` of waiting: then both compute, as without the lock (each entry is written
+    whole). A killed holder releases the lock; a signal interrupts the wait."""
+    fd = None
+    if entry is not None:
+        lock, deadline, pause = entry.with_name(entry.name + ".lock"), time.monotonic() + FILL_WAIT_S, 0.01
+        try:
+            while (fd := flock_fd(lock)) is None and time.monotonic() < deadline:
+                time.sleep(pause)
+                pause = min(2 * pause, 0.2)
+        except OSError:
+            fd = None
+    try:
+        yield
+    finally:
+        if fd is not None:
+            os.close(fd)
 
 
 def remove_dead_folders(parent: Path, prefixes: tuple[str, ...], unlocked_age_s: float) -> None:

@@ -366,12 +366,25 @@ class SymbolicCache:
             self.events.append((name, f"not stored ({exc.strerror})"))
 
     def get(self, name: str, build: Callable[[], T]) -> T:
-        """The cached value of ``name``, or ``build()`` stored for next time (memoised per process)."""
+        """The cached value of ``name``, or ``build()`` stored for next time (memoised per process).
+
+        A miss builds under the entry's lock (``<entry>.lock``, as the design store's entries:
+        :func:`enuvo_gen.atomic.fill_lock`), so two runs that miss at once build it once: the second waits,
+        then reads what the first stored."""
+        from .atomic import fill_lock
+
         ok, value = self.lookup(name)
         if ok:
             return value
-        value = build()
-        self.put(name, value)
+        entry = self.path(name) if self.untrusted is None and make_private_dir(self.directory) is None else None
+        with fill_lock(entry):
+            ok, value = self.load(name)
+            if ok:            # stored by another run while this one waited
+                self._values[name] = value
+                self.events[-1] = (name, "hit")
+                return value
+            value = build()
+            self.put(name, value)
         return value
 
 

@@ -9,7 +9,10 @@ every test, including new ones, without lists of names:
 * tests that share a module- or class-scoped fixture run in one worker (an ``xdist_group`` per module),
   so an expensive module fixture (the kill driver, a built wheel) is built once, not once per worker;
 * modules with ``slow`` tests are handed out first, so the long tests do not start last;
-* all workers share one cache folder (``XDG_CACHE_HOME``: the symbolic cache and the compiled simulator);
+* all workers share one cache folder (``XDG_CACHE_HOME``: the symbolic cache, the design store and the
+  compiled simulator), kept between runs in pytest's cache folder (``.pytest_cache/d/enuvo-xdg``): every entry
+  is keyed by the content it was computed from, so a second run serves what did not change and computes what
+  did (a clean checkout, as CI's, starts empty; ``--fresh-cache`` gives a run an empty one of its own);
 * a test over :data:`SLOW_SECONDS` without the ``slow`` mark is named at the end of the run, so
   ``pytest -m "not slow"`` (the pre-commit run, README) stays quick.
 """
@@ -25,6 +28,12 @@ SLOW_SECONDS = 2.0
 #: driver, a wheel in a fresh venv): every test that uses one, directly or through another fixture, is marked
 #: slow here. A test that asks for one with ``request.getfixturevalue`` carries the mark itself.
 SLOW_FIXTURES = frozenset({"exports", "designed", "killed", "installed", "default_export"})
+
+
+def pytest_addoption(parser):
+    parser.addoption("--fresh-cache", action="store_true",
+                     help="give this run an empty enuvo-gen cache of its own instead of the one kept in "
+                          ".pytest_cache between runs")
 
 
 def pytest_configure(config):
@@ -74,17 +83,34 @@ def pytest_terminal_summary(terminalreporter):
             terminalreporter.write_line(f"{duration:6.1f} s {when:5s} {nodeid}")
 
 
+def _kept_cache(config):
+    """The cache folder kept between runs (module doc), or None: ``--fresh-cache``, pytest's cache plugin off
+    (``-p no:cacheprovider``), or a folder enuvo-gen would refuse to trust (then each run has its own, as the
+    commands would otherwise print a warning)."""
+    from enuvo_gen.trusted import private_dir_problem
+
+    if config.getoption("fresh_cache") or getattr(config, "cache", None) is None:
+        return None
+    folder = config.cache.mkdir("enuvo-xdg")
+    os.chmod(folder, 0o700)
+    return folder if private_dir_problem(folder) is None else None
+
+
 @pytest.fixture(scope="session", autouse=True)
-def _private_user_cache(tmp_path_factory):
-    """CLI runs in tests use a session-private cache folder, never the user's ~/.cache/enuvo-gen.
+def _private_user_cache(request, tmp_path_factory):
+    """CLI runs in tests use the suite's cache folder (module doc), never the user's ~/.cache/enuvo-gen.
 
     The command line reads XDG_CACHE_HOME for its default --cache-dir (library code takes folders
-    explicitly); the compiled-simulator cache follows it too.
+    explicitly); the design store and the compiled-simulator cache follow it too.
     """
     old = os.environ.get("XDG_CACHE_HOME")
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        # One folder for all workers of this run (their basetemps share a parent); entries are written
-        # atomically, so workers filling it at once are safe (tests/test_cache.py).
+    kept = _kept_cache(request.config)
+    if kept is not None:
+        # entries are written atomically and a miss is computed once under the entry's lock, so all workers
+        # and all runs filling it at once are safe (tests/test_cache.py, tests/test_design_store.py)
+        os.environ["XDG_CACHE_HOME"] = str(kept)
+    elif os.environ.get("PYTEST_XDIST_WORKER"):
+        # one folder for all workers of this run (their basetemps share a parent)
         shared = tmp_path_factory.getbasetemp().parent / "xdg-cache"
         shared.mkdir(exist_ok=True)
         os.environ["XDG_CACHE_HOME"] = str(shared)

@@ -5,6 +5,8 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -301,6 +303,23 @@ def test_two_processes_filling_at_once_are_safe(tmp_path):
     assert ok and data[:1] in (b"a", b"b")
     entries = sorted(p.name for p in tmp_path.iterdir())
     assert entries == sorted([SymbolicCache(tmp_path).path("shared").name, IMPORT_SCANS])
+
+
+def test_two_runs_that_miss_at_once_build_once(tmp_path):
+    """The second run waits for the first's entry lock and serves its entry (recorded as a hit); without the lock
+    both would build (the sleep makes them overlap). Two cache objects, as two processes have."""
+    calls = []
+
+    def build():
+        calls.append(1)
+        time.sleep(0.3)
+        return ("built", len(calls))
+
+    caches = [SymbolicCache(tmp_path), SymbolicCache(tmp_path)]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        values = list(pool.map(lambda c: c.get("shared", build), caches))
+    assert values == [("built", 1)] * 2 and len(calls) == 1
+    assert sorted(event for c in caches for _, event in c.events) == ["hit", "miss"]
 
 
 # --- what it serves ---------------------------------------------------------------------------------

@@ -1,6 +1,8 @@
 """The design store (enuvo_gen/design/store.py) is trusted as the symbolic cache is: a stored gate row or region
 decides what an export claims, so an entry someone else could have written is never read."""
 import os
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -29,6 +31,37 @@ def test_a_stored_result_is_served_without_building_again(store):
     assert cached_json("gate", b"k", build) == {"rows": [1, 2]} and len(calls) == 1
     assert oct(store.stat().st_mode & 0o777) == "0o700"
     assert cached_json("gate", b"other key", build) and len(calls) == 2
+
+
+def test_two_runs_that_miss_at_once_compute_once(store):
+    """The second waits for the first's lock (flock: two threads' opens are as separate as two processes') and
+    reads its entry; without the lock both would compute (the sleep makes them overlap)."""
+    calls = []
+
+    def build():
+        calls.append(1)
+        time.sleep(0.3)
+        return {"rows": [len(calls)]}
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        values = list(pool.map(lambda _: cached_json("gate", b"k", build), range(2)))
+    assert values == [{"rows": [1]}] * 2 and len(calls) == 1
+
+
+def test_a_stopped_holder_does_not_hang_the_run(store, monkeypatch):
+    """After FILL_WAIT_S a waiting run computes the entry itself (an entry is written whole either way)."""
+    import enuvo_gen.atomic as atomic
+    from enuvo_gen.atomic import flock_fd
+    from enuvo_gen.design.store import _entry
+
+    monkeypatch.setattr(atomic, "FILL_WAIT_S", 0.2)
+    entry = _entry("gate", b"k")
+    held = flock_fd(entry.with_name(entry.name + ".lock"))   # a holder that never finishes
+    try:
+        build, calls = _counting("computed")
+        assert cached_json("gate", b"k", build) == "computed" and len(calls) == 1
+    finally:
+        os.close(held)
 
 
 @pytest.mark.parametrize("tamper", ["writable by others", "symbolic link"])

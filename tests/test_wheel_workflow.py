@@ -1,9 +1,16 @@
 """The README's "Your own robot" workflow, run by a wheel installed into a fresh venv, outside the checkout.
 
-The wheel is built from this checkout (``pip wheel . --no-deps``), installed with ``--no-deps --no-index``
-into a new venv that sees the already-installed dependencies through a ``.pth`` line naming this
-environment's site-packages (no network; ``.pth`` files of that folder, such as the editable install's
-finder, are not processed). Every command runs from a temporary folder with the checkout off sys.path.
+The wheel is built from a copy of this checkout (``pip wheel --no-deps --no-build-isolation``: this
+environment's setuptools, which the build-system table admits), installed with ``--no-deps --no-index`` into a
+new venv that sees the already-installed dependencies through a ``.pth`` line naming this environment's
+site-packages (no network; ``.pth`` files of that folder, such as the editable install's finder, are not
+processed). The venv is made without pip and this environment's pip installs into it (``pip --python``), which
+compiles the package's bytecode as any wheel install does. Every command runs from a temporary folder with the
+checkout off sys.path.
+
+The robot workflow runs with an empty cache of its own (the cold path: derivation, design, compiled simulator,
+all from the installed wheel); the defaults run shares the test run's cache, so the paper's default export the
+other tests design is designed once per run.
 """
 import json
 import os
@@ -34,12 +41,12 @@ def _run(cmd, cwd, env, check=True, **kwargs):
 
 @pytest.fixture(scope="session")
 def installed(tmp_path_factory):
-    """(bin folder of the fresh venv, environment for its commands): built once per run and shared by the
-    xdist workers (conftest.shared_once), so the three tests here can run at the same time."""
+    """(bin folder of the fresh venv, environment for its commands, an empty cache folder of its own): built once
+    per run and shared by the xdist workers (conftest.shared_once), so the three tests here can run at the same
+    time. The environment's XDG_CACHE_HOME is the test run's (conftest._private_user_cache)."""
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
     base = shared_once(tmp_path_factory, "wheel", lambda folder: _install(folder, env))
-    env["XDG_CACHE_HOME"] = str(base / "xdg-cache")
-    return base / "venv" / "bin", env
+    return base / "venv" / "bin", env, base / "xdg-cache"
 
 
 def _install(base, env):
@@ -53,21 +60,23 @@ def _install(base, env):
     shutil.copytree(ROOT, source, symlinks=True, ignore=shutil.ignore_patterns(
         ".git", ".venv", "build", "dist", "out", "*.egg-info", "__pycache__", ".pytest_cache", ".mypy_cache",
         ".hypothesis"))
-    _run([sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "-q", "-w", str(wheels)], cwd=base, env=env)
+    _run([sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "--no-build-isolation", "-q",
+          "-w", str(wheels)], cwd=base, env=env)
     (wheel,) = wheels.glob("enuvo_gen-*.whl")
     venv = base / "venv"
-    _run([sys.executable, "-m", "venv", str(venv)], cwd=base, env=env)
+    _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=base, env=env)
     py = venv / "bin" / "python"
     site = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                      cwd=base, env=env).stdout.strip())
-    _run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--no-compile", str(wheel)],
+    _run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", "--no-index", str(wheel)],
          cwd=base, env=env)
+    (base / "xdg-cache").mkdir(exist_ok=True)   # pip keeps its own cache there too
     # after the install, so that pip never sees (or touches) this environment's packages
     (site / "project-dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
 
 
 def test_installed_package_comes_from_the_venv(installed, tmp_path):
-    bindir, env = installed
+    bindir, env, _ = installed
     out = _run([str(bindir / "python"), "-c",
                 "import sys, importlib.util, enuvo_gen, enuvo_gen.derive as derive; print(enuvo_gen.__file__); "
                 "print(derive.__file__); "
@@ -81,8 +90,9 @@ def test_installed_package_comes_from_the_venv(installed, tmp_path):
 
 
 def test_your_own_robot_workflow(installed, tmp_path):
-    """README "Your own robot", step by step, in a folder outside the checkout."""
-    bindir, env = installed
+    """README "Your own robot", step by step, in a folder outside the checkout, with an empty cache."""
+    bindir, own_cache, env = installed[0], installed[2], dict(installed[1])
+    env["XDG_CACHE_HOME"] = str(own_cache)
     tool = str(bindir / "enuvo-gen")
     work = tmp_path / "robot"
     work.mkdir()
@@ -127,7 +137,7 @@ def test_your_own_robot_workflow(installed, tmp_path):
 
 def test_defaults_work_outside_the_checkout(installed, tmp_path):
     """The three failures of issue 10: generate, simulate and export-c with no checkout around."""
-    bindir, env = installed
+    bindir, env, _ = installed
     tool = str(bindir / "enuvo-gen")
     gen = _run([tool, "generate", "--out", "gen"], cwd=tmp_path, env=env)
     assert gen.stdout.strip() == f"wrote gen{os.sep} ({GENERATED_FILES} files)"

@@ -5,6 +5,10 @@ name and swapped in (two runs at once never see half a file). Only results that 
 key are stored (same numbers in, same runs, same answer), so a hit is what a fresh computation would give;
 an unreadable or read-only store only costs the computation.
 
+Two runs (or threads) that miss the same entry at once compute it once: the first takes an exclusive lock
+on ``<entry>.lock`` while it computes, and the others wait for that lock and then read its entry
+(:func:`cached_json`). The lock is ``flock``, so a killed run releases it; a signal interrupts the wait.
+
 A stored gate row or region decides what an export claims, so the store is trusted as the symbolic cache is
 (:mod:`enuvo_gen.trusted`): the folder is created mode 0700 and used only when it is private to the user, and an
 entry is read only when it is a regular file of the user's that no one else can write. Otherwise the result is
@@ -18,6 +22,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
+from ..atomic import fill_lock
+
 __all__ = ["cached_json", "lookup", "keep", "sources"]
 
 
@@ -28,12 +34,19 @@ def sources(*modules: Any) -> bytes:
 
 
 def cached_json(kind: str, key: bytes, build: Callable[[], Any]) -> Any:
-    """The stored value of (kind, key), else ``build()`` (stored for next time); values are JSON data."""
+    """The stored value of (kind, key), else ``build()`` (stored for next time); values are JSON data.
+
+    A miss computes under the entry's lock (module doc), so a run that missed while another was computing the
+    same entry waits and reads it instead of computing it again."""
     hit, value = lookup(kind, key)
     if hit:
         return value
-    value = build()
-    keep(kind, key, value)
+    with fill_lock(_entry(kind, key)):
+        hit, value = lookup(kind, key)
+        if hit:
+            return value
+        value = build()
+        keep(kind, key, value)
     return value
 
 
