@@ -117,3 +117,35 @@ def test_a_stored_verdict_summary_is_the_computed_one(runtime_model, store):
     computed = _summary(runtime_model, spec, 1000.0, 1.0)
     assert summary(runtime_model, spec, 1000.0, 1.0) == computed        # the miss, stored
     assert list(store.glob("summary_*.json")) and summary(runtime_model, spec, 1000.0, 1.0) == computed   # the hit
+
+
+def test_the_weight_search_and_the_region_are_keyed_by_the_code_that_computes_them(runtime_model, monkeypatch):
+    """A changed search, simulator, observer or verdict is a new entry (an upgrade never serves a stale design):
+    the keys of the weights and of the region hold those modules' sources and the generated model's manifest."""
+    from pathlib import Path
+
+    import enuvo_gen.design.lqg as lqg
+    from enuvo_gen.design import observer, verdict
+    from enuvo_gen.design.hardware import Hardware
+    from enuvo_gen.sim import hardware_loop
+    from enuvo_gen.sim.hardware_loop import HardwareLoop
+
+    keys = {}
+
+    def capture(kind, key, build):
+        keys[kind] = key
+        raise LookupError("captured")
+
+    monkeypatch.setattr(lqg, "cached_json", capture)
+    loop, hw = HardwareLoop(runtime_model), Hardware()
+    p = list(loop.model_nominal())
+    with pytest.raises(LookupError):
+        lqg.search_weights(loop, p, hw)
+    law = lqg.lqg_law(runtime_model, p, hw, lqg.LQWeights(1.0, 0.0, 1.0, 1.0))
+    with pytest.raises(LookupError):
+        lqg._cached_region(loop, law, hw, p)
+    manifest = (Path(runtime_model.directory) / "manifest.json").read_bytes()
+    for kind in ("weights", "roa"):
+        for module in (lqg, observer, verdict, hardware_loop):
+            assert Path(module.__file__).read_bytes() in keys[kind], (kind, module.__name__)
+        assert manifest in keys[kind]

@@ -173,18 +173,25 @@ def _condition_result(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: S
 
 def _verdict_key(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], short_s: float) -> bytes:
     """What a condition's runs read besides the condition: the law's numbers, the hardware keys in effect, the
-    plant, the simulator's backend and CasADi, the generated model (its manifest's hashes) and the sources that
-    simulate and judge."""
+    plant and :func:`_simulation_key`."""
+    head = json.dumps({"law": repr(law), "hw": hw.as_dict(), "p": list(p), "short_s": short_s, "v": 1},
+                      sort_keys=True).encode()
+    return head + b"\0" + _simulation_key(loop)
+
+
+def _simulation_key(loop: "HardwareLoop") -> bytes:
+    """What every stored result of this module reads besides its numbers: the simulator's backend and CasADi, the
+    generated model (its manifest's hashes) and the sources that design, simulate and judge (a changed search,
+    simulator or verdict is a new entry, never a stale hit)."""
     import casadi
 
     from ..sim import compile as compile_module
     from ..sim import hardware_loop, noise, plant
-    from . import verdict
+    from . import observer, verdict
 
-    head = json.dumps({"law": repr(law), "hw": hw.as_dict(), "p": list(p), "short_s": short_s,
-                       "backend": loop.backend, "casadi": casadi.CasadiMeta.version(), "v": 1}, sort_keys=True).encode()
+    head = json.dumps({"backend": loop.backend, "casadi": casadi.CasadiMeta.version()}, sort_keys=True).encode()
     return b"\0".join([head, (Path(loop.model.directory) / "manifest.json").read_bytes(),
-                       sources(hardware_loop, noise, plant, compile_module, verdict, __file__)])
+                       sources(hardware_loop, noise, plant, compile_module, verdict, observer, __file__)])
 
 
 def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], deg: float,
@@ -221,7 +228,7 @@ def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
     half a decade around the best in each weight (module doc). Cached on disk per plant and hardware."""
     key = json.dumps({"p": list(p), "hw": hw.as_dict(), "grid": WEIGHT_GRID, "v": 1,
                       "model": loop.model.config.get("plant_parameter_names")}, sort_keys=True).encode()
-    doc = cached_json("weights", key, lambda: _search(loop, p, hw))
+    doc = cached_json("weights", key + b"\0" + _simulation_key(loop), lambda: _search(loop, p, hw))
     return LQWeights(**doc["weights"]), float(doc["roa_deg"]), int(doc["tried"])
 
 
@@ -253,10 +260,12 @@ def _search(loop: "HardwareLoop", p: Sequence[float], hw: Hardware) -> dict[str,
 
 
 def _cached_region(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
-    """region_at_limit of the law, cached on disk by the law's numbers (deterministic: same law, same runs)."""
+    """region_at_limit of the law, cached on disk by the law's numbers and the code that runs it (deterministic: same
+    law, same code, same runs)."""
     key = json.dumps({"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay],
                       "p": list(p), "hw": hw.as_dict(), "v": 1}).encode()
-    roa, converged = cached_json("roa", key, lambda: list(region_at_limit(loop, law, hw, p)))
+    roa, converged = cached_json("roa", key + b"\0" + _simulation_key(loop),
+                                 lambda: list(region_at_limit(loop, law, hw, p)))
     return roa, converged
 
 
