@@ -591,11 +591,13 @@ def drive_evidence(model: "EmittedModel", p: Sequence[float], d: "LqgDesign", sd
     import matplotlib
 
     from .design.store import cached_json, sources
-    from .sim import hardware_loop, supervised
+    from .sim import hardware_loop, noise, plant, supervised
 
     hardware = sorted(d.hardware.as_dict().items())
+    # the generated model's manifest: the runs integrate its plant_ode
     key = b"\0".join([repr((d.law, sd, tuple(p), hardware, source, matplotlib.__version__)).encode(),
-                      sources(__file__, supervised, hardware_loop)])
+                      (Path(model.directory) / "manifest.json").read_bytes(),
+                      sources(__file__, supervised, hardware_loop, noise, plant)])
 
     def build() -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as tmp:

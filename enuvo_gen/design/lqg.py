@@ -325,7 +325,10 @@ def _bound(model: "EmittedModel", p: Sequence[float], u_max: float) -> tuple[flo
         return [float(result.theta_max_deg), f"CasADi/IPOPT, horizon {result.horizon_s:g} s, converged "
                                               f"{result.converged}; {result.solver_note}"]
 
-    value, note = cached_json("bound", json.dumps({"p": list(p), "u": u_max}).encode() + sources(bound_module), build)
+    # the generated model's manifest: the bound's optimal control problem integrates its plant_ode
+    key = b"\0".join([json.dumps({"p": list(p), "u": u_max}).encode(),
+                      (Path(model.directory) / "manifest.json").read_bytes(), sources(bound_module)])
+    value, note = cached_json("bound", key, build)
     return value, str(note)
 
 
