@@ -182,15 +182,9 @@ class GateResult:
 def _gate_runs_c(folder: Path, config: ExportConfig) -> list[Any]:
     """Build the package's own example with the host cc and run it from each gate angle, twice
     (SUBSTEPS and 2*SUBSTEPS RK4 plant substeps per period); rows as in :class:`GateResult`."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
-    exe = folder / "gate_example"
-    sources = [str(folder / n) for n in ("main.c", _C_NAMES["controller_c"], _C_NAMES["model_c"])]
-    done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *sources, "-lm"], capture_output=True,
-                          text=True, cwd=folder)
-    if done.returncode != 0:
-        raise CompileError(f"{cc} failed on the export's example", done.stderr)
+    from .export_lqg import GATE_PROGRAM, gate_program    # the same build (compile memo) as the lqg gate's
+
+    exe = gate_program(folder, ["main.c", _C_NAMES["controller_c"], _C_NAMES["model_c"]]).write(folder, GATE_PROGRAM)
     runs = []
     for angle in GATE_ANGLES_DEG:
         for substeps in (SUBSTEPS, 2 * SUBSTEPS):
@@ -274,30 +268,35 @@ def _measure(folder: Path, config: ExportConfig) -> list[dict[str, Any]]:
     targets: list[tuple[str, str, tuple[str, ...]]] = [("host (x86-64)", "gcc", ())]
     if precision_named(config.precision).m4f_hardware:
         targets.append(("Cortex-M4F", "arm-none-eabi-gcc", _ARM_FLAGS))
+    from .design.compile_memo import compile_memoised, toolchain
+
     rows: list[dict[str, Any]] = []
     names = _measured_names(config.mode)
+    su = str(Path(names["controller_o"]).with_suffix(".su"))
     for target, cc, flags in targets:
-        if shutil.which(cc) is None or shutil.which("size" if cc == "gcc" else "arm-none-eabi-size") is None:
-            continue
         size_tool = "size" if cc == "gcc" else "arm-none-eabi-size"
+        chain = toolchain(cc) if shutil.which(size_tool) is not None else None
+        if chain is None:
+            continue
+        # the objects and their .su by everything the compile reads (design/compile_memo.py): a warm export
+        # runs no compiler; names relative to the folder, as the key must not hold its path
+        done = compile_memoised(chain, ["-std=c99", "-O2", *flags, "-fstack-usage", "-c", names["controller_c"]],
+                                folder, [names["controller_o"], su], link=False)
+        if done.returncode != 0 and cc != "gcc":   # an optional cross compiler without its C library
+            print(f"enuvo-gen export-c: note: {cc} cannot compile the controller (is its C library "
+                  f"installed?); the {target} size measurement is skipped", file=sys.stderr)
+            continue
+        if done.returncode != 0:
+            raise CompileError(f"{cc} failed on the exported controller", done.stderr)
         with tempfile.TemporaryDirectory() as tmp:
-            obj = Path(tmp) / names["controller_o"]
-            cmd = [cc, "-std=c99", "-O2", *flags, "-fstack-usage", "-c", str(folder / names["controller_c"]),
-                   "-o", str(obj)]
-            done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
-            if done.returncode != 0 and cc != "gcc":   # an optional cross compiler without its C library
-                print(f"enuvo-gen export-c: note: {cc} cannot compile the controller (is its C library "
-                      f"installed?); the {target} size measurement is skipped", file=sys.stderr)
-                continue
-            if done.returncode != 0:
-                raise CompileError(f"{cc} failed on the exported controller", done.stderr)
-            version = subprocess.run([cc, "-dumpversion"], capture_output=True, text=True).stdout.strip()
+            obj = done.write(Path(tmp), names["controller_o"], 0o600)
             size = subprocess.run([size_tool, str(obj)], capture_output=True, text=True, check=True).stdout
-            text, data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
-            stack = "not reported"
-            for line in obj.with_suffix(".su").read_text().splitlines():
-                if f":{names['step']}\t" in line:
-                    stack = " ".join(line.split("\t")[1:])
+        text, data, bss = (int(v) for v in size.splitlines()[1].split()[:3])
+        stack = "not reported"
+        for line in done.files[su].decode().splitlines():
+            if f":{names['step']}\t" in line:
+                stack = " ".join(line.split("\t")[1:])
+        version = chain.dumpversion
         rows.append({"target": target, "compiler": f"{cc} {version}", "text": text, "data": data, "bss": bss,
                      "stack": stack})
     return rows

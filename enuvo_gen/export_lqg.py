@@ -31,18 +31,21 @@ from .errors import CompileError
 from .sim.noise import CHANNELS, DEFAULT_SEED
 
 if TYPE_CHECKING:
+    from .design.compile_memo import Compiled
     from .design.hardware import Hardware
     from .export_context import BuildAddition, DelayLine, LqgLaw, SimulatedHardware, VoltageLaw
     from .design.lqg import LqgDesign
     from .sim.loader import EmittedModel
 
 __all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context", "plant_with_parameters", "delay_line", "condition_args", "GateRow",
-           "c_gate", "python_gate", "parse_stats", "motor_sources", "driver_addition", "driver_text", "gate_sources", "refusal_hint"]
+           "GATE_PROGRAM", "gate_program", "c_gate", "python_gate", "parse_stats", "motor_sources", "driver_addition", "driver_text", "gate_sources", "refusal_hint"]
 
 #: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
 LQG_FILES = (c_name("file", "lqg", "c"), c_name("file", "lqg", "h"))
 #: The generated motor conversions a voltage-mode export adds (generated/c*/enuvo_motor.c/h).
 MOTOR_FILES = (c_name("file", "motor", "c"), c_name("file", "motor", "h"))
+#: The gate's program, built in (and run from) the gate's private build folder, never part of the export.
+GATE_PROGRAM = "gate_example"
 
 
 def motor_sources(hw: "Hardware", precision: str, regenerate: str,
@@ -233,6 +236,23 @@ def _row(name: str, stats: WindowStats, converged: bool, peak: float, rms: float
                    peak, rms)
 
 
+def gate_program(folder: Path, sources: Sequence[str]) -> "Compiled":
+    """The export's example built with the host cc from ``sources`` (names in ``folder``, so the program names its
+    sources as "main.c", not by the folder's path), or taken from the compile memo when the same compiler built
+    the same bytes before (design/compile_memo.py); its bytes are in ``.files[GATE_PROGRAM]``, written nowhere
+    yet (``.write(folder, GATE_PROGRAM)``)."""
+    from .design.compile_memo import compile_memoised, toolchain
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    chain = None if cc is None else toolchain(cc)
+    if chain is None:
+        raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
+    built = compile_memoised(chain, ["-std=c99", "-O2", *sources, "-lm"], folder, [GATE_PROGRAM], link=True)
+    if built.returncode != 0:
+        raise CompileError(f"{cc} failed on the export's example", built.stderr)
+    return built
+
+
 def c_gate(folder: Path, sources: Sequence[str], rate: float,
            conditions: Sequence[Condition] | None = None) -> list[GateRow]:
     """Build the export's example with the host cc and run every condition (two at a time).
@@ -240,20 +260,15 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     Each condition's row is kept in the design store by the built program's bytes, the rate, the condition and
     the convergence window (:func:`_gate_keys`): comments and banners compile to the same program, so the same
     law exported again (another folder, ``--allow-unstable``, a parameter file that differs only in keys the
-    law does not read) runs no condition twice, and a new condition list runs only its new conditions."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
-    exe = folder / "gate_example"
-    # relative names from the folder: the program then names its sources as "main.c", not by the folder's path
-    done = subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), *sources, "-lm"],
-                          capture_output=True, text=True, cwd=folder)
-    if done.returncode != 0:
-        raise CompileError(f"{cc} failed on the export's example", done.stderr)
+    law does not read) runs no condition twice, and a new condition list runs only its new conditions. The
+    program comes from the compile memo when its sources were built before (:func:`gate_program`), and is
+    written into ``folder`` only when a condition must run."""
+    program = gate_program(folder, sources)
     conditions = gate_conditions() if conditions is None else conditions
-    keys = _gate_keys(exe.read_bytes(), rate, conditions)
+    keys = _gate_keys(program.files[GATE_PROGRAM], rate, conditions)
     found = [lookup("gate", k) for k in keys]
     missing = [c for c, (hit, _) in zip(conditions, found) if not hit]
+    exe = program.write(folder, GATE_PROGRAM) if missing else folder / GATE_PROGRAM
     fresh = iter(_c_runs(exe, folder, rate, missing))
     rows = []
     for c, k, (hit, row) in zip(conditions, keys, found):
