@@ -136,6 +136,26 @@ def test_a_failed_compile_is_not_stored(store, sources):
         assert failed.returncode != 0 and not failed.hit and "error" in failed.stderr and not failed.files
 
 
+def test_a_compiler_that_does_not_say_what_it_read_is_never_stored(store, sources, tmp_path):
+    wrapper = tmp_path / "quiet-cc"
+    wrapper.write_text(f"#!/bin/sh\nunset SUNPRO_DEPENDENCIES\nexec {shutil.which('cc') or shutil.which('gcc')} \"$@\"\n")
+    wrapper.chmod(0o700)
+    quiet = toolchain(str(wrapper))
+    assert quiet is not None
+    runs = [compile_memoised(quiet, ARGS, sources, ["prog"], link=True) for _ in range(2)]
+    assert [r.hit for r in runs] == [False, False] and runs[0].files == runs[1].files
+
+
+def test_linker_inputs_are_parsed(tmp_path):
+    trace = ("/lib/x86_64-linux-gnu/libc.so.6\n(/usr/lib/x86_64-linux-gnu/libc_nonshared.a)elf-init.oS\n"
+             f"/usr/lib/x86_64-linux-gnu/libc_nonshared.a(at_quick_exit.oS)\n{tmp_path}/cc0.o\n/no/such/file.o\n")
+    (tmp_path / "cc0.o").write_bytes(b"")
+    found = compile_memo._linker_inputs(trace, tmp_path)
+    expected = [p for p in ("/lib/x86_64-linux-gnu/libc.so.6", "/usr/lib/x86_64-linux-gnu/libc_nonshared.a",
+                            "/usr/lib/x86_64-linux-gnu/libc_nonshared.a") if os.path.isfile(p)]
+    assert found == expected and expected      # the scratch folder's temporaries and missing files are not inputs
+
+
 def test_make_dependencies_are_parsed():
     text = "target: /usr/include/stdio.h a\\ b.h \\\n  scale.h\ntarget: /usr/include/math.h\n"
     assert compile_memo._parse_dependencies(text) == ["/usr/include/stdio.h", "a b.h", "scale.h",

@@ -59,8 +59,11 @@ PATH_VARIABLES = ("CPATH", "C_INCLUDE_PATH", "GCC_EXEC_PREFIX", "COMPILER_PATH",
 _PROGRAMS = ("cc1", "as", "collect2", "ld")
 #: Largest file hashed as a dependency (libc is 2 MB).
 _MAX_DEPENDENCY_BYTES = 256 << 20
-#: A linker trace line naming an archive member: "archive(member)".
-_MEMBER = re.compile(r"^(.*)\([^()]*\)$")
+#: A linker trace line naming an archive member: "archive(member)" (GNU ld 2.40) or "(archive)member" (older).
+_MEMBER = re.compile(r"^(.*)\([^()]*\)$|^\(([^()]*)\).*$")
+#: A file changed less than this long ago is hashed again in every lookup [ns]: a file written twice within the
+#: file system's timestamp granularity, with the same size, keeps its stat, so only settled files are remembered.
+_SETTLED_NS = 2_000_000_000
 
 
 @dataclass(frozen=True)
@@ -152,7 +155,7 @@ def _described(path: str, signature: str) -> dict:
     return value
 
 
-#: Digests of dependency files this process has hashed, by their stat (a file is hashed once per change).
+#: Digests of settled dependency files (system headers, libraries) this process has hashed, by their stat.
 _DIGESTS: dict[tuple, str] = {}
 
 
@@ -161,11 +164,14 @@ def _digest(path: Path) -> str | None:
     try:
         st = os.stat(path)
         stamp = (str(path), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
-        if stamp not in _DIGESTS:
-            if st.st_size > _MAX_DEPENDENCY_BYTES:
-                return None
-            _DIGESTS[stamp] = hashlib.sha256(path.read_bytes()).hexdigest()
-        return _DIGESTS[stamp]
+        if stamp in _DIGESTS:
+            return _DIGESTS[stamp]
+        if st.st_size > _MAX_DEPENDENCY_BYTES:
+            return None
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        if time.time_ns() - max(st.st_mtime_ns, st.st_ctime_ns) > _SETTLED_NS:
+            _DIGESTS[stamp] = digest
+        return digest
     except OSError:
         return None
 
@@ -235,7 +241,7 @@ def _linker_inputs(stdout: str, scratch: Path) -> list[str]:
     for line in stdout.splitlines():
         line = line.strip()
         member = _MEMBER.match(line)
-        name = member.group(1) if member else line
+        name = (member.group(1) or member.group(2)) if member else line
         if os.path.isabs(name) and os.path.isfile(name) and not name.startswith(str(scratch) + os.sep):
             names.append(name)
     return names
@@ -261,10 +267,12 @@ def compile_memoised(chain: Toolchain, args: Sequence[str], cwd: Path, outputs: 
         cmd = [chain.path, *args, "-o", str(scratch / outputs[0]), *(["-Wl,-t"] if link else [])]
         env = dict(os.environ, TMPDIR=str(scratch), SUNPRO_DEPENDENCIES=f"{deps_file} target")
         start = time.time_ns()
-        done = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+        done = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, errors="replace")
         if done.returncode != 0:
             return Compiled(done.returncode, done.stderr, {}, False)
         files = {name: (scratch / name).read_bytes() for name in outputs}
+        if not deps_file.is_file():     # a compiler that does not report what it read: used, never stored
+            return Compiled(0, done.stderr, files, False)
         names = _parse_dependencies(deps_file.read_text(encoding="utf-8", errors="surrogateescape"))
         if link:
             names += _linker_inputs(done.stdout, scratch)
