@@ -181,10 +181,23 @@ class GateResult:
 
 def _gate_runs_c(folder: Path, config: ExportConfig) -> list[Any]:
     """Build the package's own example with the host cc and run it from each gate angle, twice
-    (SUBSTEPS and 2*SUBSTEPS RK4 plant substeps per period); rows as in :class:`GateResult`."""
+    (SUBSTEPS and 2*SUBSTEPS RK4 plant substeps per period); rows as in :class:`GateResult`.
+
+    The runs are kept in the design store by the built program's bytes (the program comes from the compile memo
+    when its sources were built before), the rate and this module, as the lqg gate's rows are
+    (``export_lqg.c_gate``): the program is written and run only when they are not there."""
+    from .design.store import cached_json, sources
     from .export_lqg import GATE_PROGRAM, gate_program    # the same build (compile memo) as the lqg gate's
 
-    exe = gate_program(folder, ["main.c", _C_NAMES["controller_c"], _C_NAMES["model_c"]]).write(folder, GATE_PROGRAM)
+    program = gate_program(folder, ["main.c", _C_NAMES["controller_c"], _C_NAMES["model_c"]])
+    key = b"\0".join([program.files[GATE_PROGRAM], repr((config.rate, GATE_ANGLES_DEG, SUBSTEPS)).encode(),
+                      sources(__file__)])
+    runs = cached_json("nominal-gate", key, lambda: _run_gate(program.write(folder, GATE_PROGRAM), folder, config))
+    return [tuple(run) for run in runs]
+
+
+def _run_gate(exe: Path, folder: Path, config: ExportConfig) -> list[Any]:
+    """The runs of the gate's program ``exe`` (see :func:`_gate_runs_c`)."""
     runs = []
     for angle in GATE_ANGLES_DEG:
         for substeps in (SUBSTEPS, 2 * SUBSTEPS):

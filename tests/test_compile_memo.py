@@ -189,3 +189,23 @@ def test_a_warm_export_runs_no_compiler(default_export, tmp_path, monkeypatch):
     diff = filecmp.dircmp(default_export, out)
     assert not diff.left_only and not diff.right_only
     assert all((Path(default_export) / n).read_bytes() == (out / n).read_bytes() for n in diff.common_files)
+
+
+@pytest.mark.slow
+def test_a_warm_nominal_gate_compiles_and_runs_nothing(tmp_path_factory, tmp_path, monkeypatch):
+    """The paper modes' nominal 10 s gate (export.gate): a second gate of the same sources takes the program from
+    the memo and its runs from the store (by the program's bytes), writes no program and gives the same result."""
+    from shared_exports import paper_gains_export
+
+    from enuvo_gen.export import ExportConfig, gate
+
+    folder = tmp_path / "work"
+    shutil.copytree(paper_gains_export(tmp_path_factory, "float", "bs_sf"), folder)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))       # a store of its own: the first gate computes
+    config = ExportConfig(precision="float", mode="bs_sf", gains="file", allow_unstable=True)
+    first = gate(folder, config)
+    assert (folder / "gate_example").exists() and not first.passed       # the paper's bs_sf gains fall
+    (folder / "gate_example").unlink()
+    ran = _no_compiler(monkeypatch)
+    again = gate(folder, config)
+    assert again == first and not (folder / "gate_example").exists() and ran == []
