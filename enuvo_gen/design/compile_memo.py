@@ -14,22 +14,25 @@ This memo answers such a compile without running the compiler, in the spirit of 
   and, for a link, every file the linker opened (``-Wl,-t``: crt objects, libc, libm, libgcc); each with its
   SHA-256. A variant is a hit only when every one of them still has its recorded bytes;
 - **value** (the product's entry): the bytes of each output file (the program; the object and its ``.su``)
-  with their SHA-256, and the compiler's ``-dumpversion``.
+  with their SHA-256. What the driver says of itself (``--version``, ``-dumpversion``, its programs' paths) is
+  an entry of its own, by the driver's stat signature, so a warm process runs no compiler at all.
 
-Neither ``-MD`` nor ``-Wl,-t`` changes what is built (the program's bytes are the same with and without them).
-A compile whose dependency changed while it ran (mtime not older than its start) is used but not stored, as
-ccache does. A changed header therefore misses, and so do a changed flag or compiler; a failed compile is never
-stored.
+Neither ``SUNPRO_DEPENDENCIES`` nor ``-Wl,-t`` changes what is built (the program's bytes are the same with and
+without them, and with another ``-o`` folder). A compile whose dependency changed while it ran (mtime not older
+than its start) is used but not stored, as ccache does; a compiler that reports no dependencies is used and
+never stored; a failed compile is never stored. A changed header therefore misses, and so do a changed flag
+or compiler. As in ccache, a header that appears later in a folder searched before the one a compile read it
+from is not seen; export-c's compiles search only the export's folder and the system's.
 
 Trust. Running a stored program is running a file from the store, as loading a compiled simulator library
-(``sim/compile.py``) runs its constructors. The same rules hold, and one more check: the entry is read only from
-the user's private store folder (``design/store.py``: mode 0700, owned by the user, no one else can write it or
-a folder above it unless sticky) and only when the entry is a regular file of the user's that no one else can
-write; each product's bytes must match the SHA-256 recorded at build time (a truncated or damaged entry is
-rebuilt, never run: as ``sim/compile.py``'s ``.sha256`` record beside a library); and a program is written,
-mode 0700, only into the export's own private build folder (a ``tempfile`` folder) when a condition must
-actually run. Whoever could replace an entry could equally replace a cached simulator library or the user's
-own files; no one else can.
+(``sim/compile.py``) runs its constructors, and it is checked at least as much: the entry is read only from the
+user's private store folder (``design/store.py``: mode 0700, owned by the user, no one else can write it or a
+folder above it unless sticky) and only when it is a regular file of the user's that no one else can write
+(``sim/compile.py``: the same two checks on a library); each product's bytes must match the SHA-256 recorded
+at build time (``sim/compile.py``'s ``.sha256`` record beside a library): a truncated or damaged entry is
+rebuilt, never run. And a program is never run from the store: it is written, mode 0700, into the gate's build folder
+(export-c's: a fresh private ``tempfile`` folder), and only when a condition must actually run. Whoever could
+replace an entry could equally replace a cached simulator library or the user's own files; no one else can.
 """
 import base64
 import functools
