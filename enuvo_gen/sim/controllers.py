@@ -19,6 +19,7 @@ Decisions (taken from the derivation, documented in ``docs/simulation.md``):
 Beyond the paper (clearly labelled, never used in the paper's scenarios): the LQ law with a K from
 the Riccati equation of the derived linearisation, and backstepping without the wheel term.
 """
+import functools
 import math
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Sequence
@@ -29,7 +30,7 @@ import numpy as np
 from enuvo_gen.conventions import packaged_conventions
 
 from .errors import SimulationError
-from .plant import measurement, rk4, rk4_step
+from .plant import measurement, rk4_function, rk4_step, substepped_function
 
 if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
@@ -38,8 +39,8 @@ if TYPE_CHECKING:
 
 __all__ = ["ControllerSpec", "paper_controller", "riccati_gain", "lqr_controller",
            "without_wheel_term", "controller", "CONTROLLER_NAMES", "PAPER_CONTROLLERS",
-           "RICCATI_Q", "RICCATI_R", "loop_symbols", "split_loop_state", "step_function", "joint_rhs",
-           "continuous_step_function"]
+           "RICCATI_Q", "RICCATI_R", "loop_symbols", "split_loop_state", "step_function", "plant_substep",
+           "joint_rhs", "continuous_step_function"]
 
 #: The paper's controllers: one per generated mode, in the paper's order (controller_config.json).
 PAPER_CONTROLLERS = packaged_conventions().modes
@@ -168,12 +169,14 @@ def split_loop_state(model: "EmittedModel", w: Any) -> tuple[Any, Any]:
 
 
 def step_function(model: "EmittedModel", mode: str, substeps: int) -> ca.Function:
-    r"""One sampling interval as a CasADi SX function (the sampled-data rule of the generated C).
+    r"""One sampling interval as a CasADi function (the sampled-data rule of the generated C).
 
     ``step(w[14], gains[14], p_nom[11], p_plant[11], dt, u_max) -> (w_next[14], u)`` with
     :math:`w = (s, x)`: :math:`u_k = \mathrm{sat}_{u_\max}(\mathrm{law}(s_k, y_k).u)`,
     :math:`s_{k+1} = s_k + \Delta t\,\dot s_k`, and :math:`x_{k+1}` from ``substeps`` RK4 steps of
-    the plant over :math:`\Delta t` with :math:`u_k` held. ``u_max = inf`` means no saturation.
+    the plant over :math:`\Delta t` with :math:`u_k` held. ``u_max = inf`` means no saturation. The
+    substeps are calls of one RK4 step (:func:`~enuvo_gen.sim.plant.substepped_function`: the C does not
+    grow with their count).
     """
     w, gains, p_nom, p_plant = loop_symbols(model)
     dt = ca.SX.sym("dt")
@@ -181,10 +184,19 @@ def step_function(model: "EmittedModel", mode: str, substeps: int) -> ca.Functio
     s, x = split_loop_state(model, w)
     u_law, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
     u = ca.fmin(ca.fmax(u_law, -u_max), u_max)
-    x_next = rk4(model["plant_ode"], x, u, p_plant, dt / substeps, substeps)
-    return ca.Function(f"step_{mode}_{substeps}", [w, gains, p_nom, p_plant, dt, u_max],
-                       [ca.vertcat(s + dt * sdot, x_next), u],
-                       ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"])
+    return substepped_function(
+        f"step_{mode}_{substeps}", [w, gains, p_nom, p_plant, dt, u_max],
+        ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"],
+        x, dt / substeps, [u, p_plant], [s + dt * sdot, u], plant_substep(model), substeps,
+        lambda x_next, s_next, u_k: [ca.vertcat(s_next, x_next), u_k])
+
+
+@functools.cache
+def plant_substep(model: "EmittedModel") -> ca.Function:
+    """One RK4 step of the plant with the current held: ``rk4_plant(x[4], h, u, p[11]) -> x_next`` (memoised
+    per model)."""
+    return rk4_function("rk4_plant", model["plant_ode"], len(model.conventions.plant_state_names),
+                        [("u", 1), ("p", model.conventions.sizes["plant_parameters"])])
 
 
 def joint_rhs(model: "EmittedModel", mode: str) -> tuple[ca.Function, ca.Function]:

@@ -19,9 +19,10 @@ One CasADi step function per (sizes, substeps), rolled by ``mapaccum`` over chun
 when a compiler is found (``sim/compile.py``); the law's matrices are arguments, so a weight search
 reuses one compiled function.
 """
+import functools
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import casadi as ca
 import numpy as np
@@ -29,7 +30,8 @@ import numpy as np
 from .compile import compiled, find_compiler
 from .errors import SimulationError
 from .noise import DEFAULT_SEED, GYRO, TILT, normals
-from .plant import FALL_ANGLE, rk4, rk4_step
+from .controllers import plant_substep
+from .plant import FALL_ANGLE, rk4_function, rk4_step, substepped_function
 
 if TYPE_CHECKING:
     from enuvo_gen.design.hardware import Hardware
@@ -90,11 +92,30 @@ def voltage_rk4(model: "EmittedModel", x: Any, duty: Any, p: Any, drive: Any, dt
     """x after one period ``dt`` of RK4 (``substeps`` steps) of the plant driven by the terminal voltage
     clamp(duty, +-1) V_s held, the motor's current ``motor_current(V, phi')`` at the true speed in every stage
     (module doc; ``drive`` = (i, R_m, k_e, V_s)); CasADi or NumPy values."""
-    volts = ca.fmin(ca.fmax(duty, -1.0), 1.0) * drive[3]
-    motor, ode = model["motor_current"], model["plant_ode"]
+    volts = _terminal_voltage(duty, drive)
+    rhs = _voltage_rhs(model)
     for _ in range(substeps):
-        x = rk4_step(lambda v: ode(v, motor(volts, v[3], drive), p), x, dt / substeps)
+        x = rk4_step(lambda v: rhs(v, volts, p, drive), x, dt / substeps)
     return x
+
+
+def _terminal_voltage(duty: Any, drive: Any) -> Any:
+    """The driver's voltage clamp(duty, +-1) V_s (``drive`` = (i, R_m, k_e, V_s))."""
+    return ca.fmin(ca.fmax(duty, -1.0), 1.0) * drive[3]
+
+
+def _voltage_rhs(model: "EmittedModel") -> Callable[[Any, Any, Any, Any], Any]:
+    """xdot(x, V, p, drive) of the plant driven by the terminal voltage V: the current ``motor_current(V, phi')``
+    at the state's own speed."""
+    motor, ode = model["motor_current"], model["plant_ode"]
+    return lambda v, volts, p, drive: ode(v, motor(volts, v[3], drive), p)
+
+
+@functools.cache
+def _voltage_substep(model: "EmittedModel") -> ca.Function:
+    """One RK4 step of the voltage-driven plant: ``rk4_voltage(x[4], h, V, p[11], drive[4]) -> x_next``."""
+    return rk4_function("rk4_voltage", _voltage_rhs(model), 4,
+                        [("V", 1), ("p", model.conventions.sizes["plant_parameters"]), ("drive", 4)])
 
 
 class HardwareLoop:
@@ -151,18 +172,20 @@ class HardwareLoop:
             u = ca.fmin(ca.fmax(u_cmd, ca.fmax(low, -u_max)), ca.fmin(high, u_max))
             duty = ca.fmin(ca.fmax(self.model["motor_voltage"](u, speed, drive)[1], -1.0), 1.0)
             held = dl[delay - 1] if delay else duty           # the driver holds the duty of `delay` samples ago
-            x_next = voltage_rk4(self.model, x_kicked, held, p, drive, dt, substeps)
+            substep, held_args = _voltage_substep(self.model), [_terminal_voltage(held, drive), p, drive]
             command = duty
             names += ["drive", "Cv", "Dv"]
             inputs += [drive, Cv, Dv]
         else:
             u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
             applied = dl[delay - 1] if delay else u
-            x_next = rk4(self.model["plant_ode"], x_kicked, applied, p, dt / substeps, substeps)
+            substep, held_args = plant_substep(self.model), [applied, p]
             command = u
         dl_next = ca.vertcat(command, *[dl[j] for j in range(delay - 1)]) if delay else ca.SX(0, 1)
         xi_next = ca.mtimes(Ac, xi) + Bu * u + ca.mtimes(By, yv)
-        return ca.Function("hwstep", inputs, [ca.vertcat(x_next, dl_next, xi_next), u], names, ["w_next", "u"])
+        return substepped_function("hwstep", inputs, names, ["w_next", "u"], x_kicked, dt / substeps, held_args,
+                                   [dl_next, xi_next, u], substep, substeps,
+                                   lambda x_next, dl_k, xi_k, u_k: [ca.vertcat(x_next, dl_k, xi_k), u_k])
 
     def run(self, law: "DiscreteLaw", x0: Sequence[float], duration: float, imp: Impairments = Impairments(),
             p_plant: Sequence[float] | None = None, substeps: int = 2, keep_xi: bool = True) -> HwRun:

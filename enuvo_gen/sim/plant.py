@@ -14,9 +14,12 @@ import numpy as np
 from enuvo_gen.conventions import packaged_conventions
 
 if TYPE_CHECKING:
+    import casadi as ca
+
     from .loader import EmittedModel
 
-__all__ = ["rk4_step", "rk4", "measurement", "open_loop", "FALL_ANGLE", "BufferedFunction", "buffered"]
+__all__ = ["rk4_step", "rk4", "rk4_function", "substepped_function", "measurement", "open_loop", "FALL_ANGLE",
+           "BufferedFunction", "buffered"]
 
 #: |theta| at or beyond which the robot has fallen (the run ends there).
 FALL_ANGLE = np.pi / 2
@@ -47,6 +50,48 @@ def rk4(f: Callable[[Any, Any, Any], Any], x: V, u: Any, p: Any, h: Any, n: int)
     for _ in range(n):
         x = rk4_step(lambda v: f(v, u, p), x, h)
     return x
+
+
+def rk4_function(name: str, f: Callable[..., Any], n_x: int, held: Sequence[tuple[str, int]]) -> "ca.Function":
+    r"""One RK4 step (:func:`rk4_step`) of :math:`\dot x = f(x, a_1, \dots)` with the arguments :math:`a_j`
+    held, as the SX function ``name(x[n_x], h, a_1, ...) -> x_next``; ``held``: (name, size) of each
+    :math:`a_j`. The substep of :func:`substepped_function`."""
+    import casadi as ca
+
+    x, h = ca.SX.sym("x", n_x), ca.SX.sym("h")
+    args = [ca.SX.sym(arg, size) for arg, size in held]
+    return ca.Function(name, [x, h, *args], [rk4_step(lambda v: f(v, *args), x, h)],
+                       ["x", "h", *(arg for arg, _ in held)], ["x_next"])
+
+
+def substepped_function(name: str, inputs: Sequence[Any], input_names: Sequence[str], output_names: Sequence[str],
+                        x: Any, h: Any, held: Sequence[Any], rest: Sequence[Any], substep: "ca.Function",
+                        substeps: int, outputs: Callable[..., list]) -> "ca.Function":
+    r"""A sampled-data step whose plant moves by ``substeps`` calls of the RK4 step ``substep``
+    (:func:`rk4_function`): ``name(*inputs) -> outputs(x_next, *rest)``.
+
+    ``inputs`` are SX symbols; ``x`` (the state the substeps start from), ``h`` (their size), ``held`` (the
+    substep's held arguments) and ``rest`` (the other parts of the outputs) are SX expressions of them, and
+    ``outputs`` only concatenates. With one substep this is one SX function (``substep`` inlined, as
+    :func:`rk4` would). With more it is an MX function: one SX function of everything but the substeps,
+    then ``substeps`` calls of ``substep``, so the generated C holds the code of one RK4 step however many
+    substeps there are (inlined, the C grows with the count: 10 substeps are 10 copies of the plant and
+    1.3-2.4 s of ``cc -O2``). Each call does the same floating-point operations in the same order as the
+    inlined steps, so the results are bit-identical (tests/test_sim_batch.py compares them).
+    """
+    import casadi as ca
+
+    if substeps == 1:
+        return ca.Function(name, list(inputs), outputs(substep(x, h, *held), *rest), list(input_names),
+                           list(output_names))
+    parts = ca.Function(f"{name}_parts", list(inputs), [x, h, *held, *rest])
+    symbols = [ca.MX.sym(n, v.sparsity()) for n, v in zip(input_names, inputs)]
+    values = parts(*symbols)
+    x_next, h_mx = values[0], values[1]
+    held_mx, rest_mx = values[2:2 + len(held)], values[2 + len(held):]
+    for _ in range(substeps):
+        x_next = substep(x_next, h_mx, *held_mx)
+    return ca.Function(name, symbols, outputs(x_next, *rest_mx), list(input_names), list(output_names))
 
 
 def measurement(x: Sequence[Any]) -> list[Any]:
