@@ -6,6 +6,7 @@ import pickle
 import stat
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import casadi as ca
 import pytest
@@ -214,7 +215,25 @@ def test_libraries_private_whatever_the_umask(tmp_path, umask0, fresh_loads):
     lib = _lib(cache, f)
     assert stat.S_IMODE(lib.stat().st_mode) & 0o077 == 0
     assert sim_compile.library_problem(lib) is None
-    assert sorted(p.name for p in cache.iterdir()) == sorted([lib.name, lib.name + sim_compile.RECORD_SUFFIX])
+    assert sorted(p.name for p in cache.iterdir()) == sorted(
+        [lib.name, lib.name + sim_compile.RECORD_SUFFIX, lib.name + sim_compile.LOCK_SUFFIX])
+    assert stat.S_IMODE((cache / (lib.name + sim_compile.LOCK_SUFFIX)).stat().st_mode) == 0o600
+
+
+@pytest.mark.needs_cc
+def test_a_library_asked_for_at_once_is_built_once(tmp_path, fresh_loads):
+    """Threads (and the suite's worker processes: the lock is a file's flock) that ask for the same library at
+    once compile it once; the others wait and load the one built."""
+    cache = tmp_path / "sim"
+    log = tmp_path / "compiles"
+    wrapper = tmp_path / "cc-wrapper"
+    wrapper.write_text(f'#!/bin/sh\necho x >> {log}\nsleep 0.3\nexec cc "$@"\n')
+    wrapper.chmod(0o755)
+    f = _function(7.0)
+    with ThreadPoolExecutor(4) as pool:
+        libs = list(pool.map(lambda _: sim_compile.compiled_library(f, cache, compiler=str(wrapper)), range(4)))
+    assert len(set(libs)) == 1 and sim_compile.library_problem(libs[0]) is None
+    assert log.read_text().count("x") == 1
 
 
 def _compile_in_child(cache):

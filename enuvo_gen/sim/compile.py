@@ -7,7 +7,8 @@ beside it at build time (``<lib>.so.sha256``): a truncated, replaced or foreign 
 loaded. When the folder is not private, the library is built in a private temporary folder for this run
 only, with one warning line. Each build happens in its own folder ``.build-XXXXXXXX`` under the cache,
 locked (flock) while it lives, with the compiler's TMPDIR pointed into it; the next run removes the build
-folders whose lock nobody holds (left by a killed run).
+folders whose lock nobody holds (left by a killed run). A library is checked and built under a lock of its own
+(``<lib>.so.lock``, flock), so threads or processes that ask for the same library at once build it once.
 """
 import atexit
 import functools
@@ -27,12 +28,14 @@ from enuvo_gen.errors import CompileError
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
 __all__ = ["default_cache_dir", "find_compiler", "compiled", "compiled_library", "library_problem", "BUILD_PREFIX",
-           "RECORD_SUFFIX"]
+           "RECORD_SUFFIX", "LOCK_SUFFIX"]
 
 #: Name prefix of the per-build folders under the cache.
 BUILD_PREFIX = ".build-"
 #: Suffix of the record "<size> <sha256>" written beside each library at build time.
 RECORD_SUFFIX = ".sha256"
+#: Suffix of the lock file beside each library, held (flock) while it is checked and built.
+LOCK_SUFFIX = ".lock"
 #: Largest library loaded (the real ones are tens of kB).
 MAX_LIBRARY_BYTES = 64 << 20
 #: Build folders of earlier versions (``tempfile`` names, no lock): removed once old enough.
@@ -174,7 +177,15 @@ def compiled_library(function: ca.Function, cache_dir: str | Path | None = None,
         _remove_dead_builds(cache)
     lib = cache / f"{name}_{key}.so"
     if library_problem(lib) is not None:
-        _build(function, lib, compiler, extra_source)
+        # One build of a library however many threads or processes (the suite's workers share the cache)
+        # ask at once: the others wait on its lock and then find it built.
+        fd = flock_fd(lib.with_name(lib.name + LOCK_SUFFIX), blocking=True)
+        try:
+            if library_problem(lib) is not None:
+                _build(function, lib, compiler, extra_source)
+        finally:
+            if fd is not None:
+                os.close(fd)
     return lib
 
 
