@@ -134,6 +134,8 @@ class HardwareLoop:
         key = (nxi, ny, delay, substeps, voltage)
         if key not in self._chunks:
             f = self._step(nxi, ny, delay, substeps, voltage)
+            if self.backend == "vm":     # CasADi's VM runs the substeps inlined faster than as calls
+                f = f.expand()
             tag = f"{nxi}_{ny}_{delay}_{substeps}" + ("_v" if voltage else "")
             acc = f.mapaccum(f"hwacc_{tag}", CHUNK)
             # noise and kick are per period (2 x CHUNK, 1 x CHUNK); the rest is held
