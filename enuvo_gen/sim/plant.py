@@ -72,12 +72,13 @@ def substepped_function(name: str, inputs: Sequence[Any], input_names: Sequence[
 
     ``inputs`` are SX symbols; ``x`` (the state the substeps start from), ``h`` (their size), ``held`` (the
     substep's held arguments) and ``rest`` (the other parts of the outputs) are SX expressions of them, and
-    ``outputs`` only concatenates. With one substep this is one SX function (``substep`` inlined, as
-    :func:`rk4` would). With more it is an MX function: one SX function of everything but the substeps,
-    then ``substeps`` calls of ``substep``, so the generated C holds the code of one RK4 step however many
-    substeps there are (inlined, the C grows with the count: 10 substeps are 10 copies of the plant and
-    1.3-2.4 s of ``cc -O2``). Each call does the same floating-point operations in the same order as the
-    inlined steps, so the results are bit-identical (tests/test_sim_batch.py compares them).
+    ``outputs`` only concatenates. With one substep this is one SX function (``substep`` inlined: the same
+    function as :func:`rk4` gives). With more it is an MX function: one SX function of everything but the
+    substeps, then ``substeps`` calls of ``substep``, so the generated C holds the code of one RK4 step
+    however many substeps there are (inlined, the C grows with the count: 10 substeps were 10 copies of the
+    plant and 1.3-2.4 s of ``cc -O2``). Each call does the same floating-point operations in the same order
+    as the inlined steps, so the results are bit-identical (tests/test_sim_substeps.py compares them; CasADi's
+    VM runs the inlined form faster: ``Function.expand()``).
     """
     import casadi as ca
 
