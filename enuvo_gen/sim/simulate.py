@@ -1,8 +1,9 @@
 r"""Run one closed loop: sampled-data (the generated C's rule) or continuous-time, ending at a fall.
 
 Sampled data: one CasADi step function per (mode, RK4 substeps) — controller law, forward-Euler
-controller update, ZOH plant integration by fixed-step RK4 — compiled once to C (cached under
-``build/sim-cache``, CasADi's VM if no compiler) and rolled over the horizon with
+controller update, ZOH plant integration by fixed-step RK4 (its substeps calls of one RK4 step,
+``plant.substepped_function``) — compiled once to C (``sim/compile.py``: cached in the user cache folder;
+CasADi's VM, on the step expanded, if no compiler) and rolled over the horizon in chunks of
 ``Function.mapaccum``; falls are found on the returned trajectory. Continuous time: the joint
 plant + controller ODE with local error control (LSODA, or Radau as the independent second
 integrator; ``continuous.py`` says why), ending at the fall event. Whether a verdict depends on
