@@ -38,7 +38,7 @@ def _starts() -> list:
     return [initial_state(d) for d in (1.0, 5.0, 30.0, 60.0, 89.0, 95.0)]
 
 
-# the first case pays the session's compiles of the 1-substep steps (3 modes: step + driver, chunk)
+# the first case pays the session's compiles for 1 substep (3 modes: the batch driver, the chunk)
 @pytest.mark.parametrize("options", [SimOptions(), pytest.param(SimOptions(max_substep=5e-4), marks=pytest.mark.slow),
                                      pytest.param(SimOptions(rate=137.3), marks=pytest.mark.slow),   # compiles 6
                                      pytest.param(SimOptions(rate=20_000.0), marks=pytest.mark.slow),   # 60 000 steps

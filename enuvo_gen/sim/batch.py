@@ -2,11 +2,12 @@ r"""Many sampled-data runs in one compiled C loop, each reduced to the numbers i
 
 ``rates`` and ``sweep`` ask of every run only: did it fall (and why), when did it end, its settling
 time and its max |u| (:func:`~enuvo_gen.sim.metrics.recovered` follows from these). A :class:`BatchRunner`
-answers that without building trajectories: the sampled-data step function of
-:meth:`~enuvo_gen.sim.simulate.Simulator.step` (the same CasADi function the chunked rollout of
-``Simulator.sampled_batch`` maps, compiled by the same ``cc -O2``, so the same floating-point operations
-in the same order) is compiled with a small C driver (:data:`DRIVER_C`) that loops over the runs and the
-samples, stops each run at its first fall or non-finite state (``simulate._truncate``'s rule, sample by
+answers that without building trajectories: the parts of the sampled-data step function of
+:meth:`~enuvo_gen.sim.simulate.Simulator.step` (the function the chunked rollout of
+``Simulator.sampled_batch`` maps: the controller law, the plant's RK4 step, and the one-substep step; the
+same CasADi functions compiled by the same ``cc -O2``, so the same floating-point operations in the same
+order) are compiled, once per controller mode for every substep count, with a small C driver
+(:data:`DRIVER_C`) that loops over the runs, the samples and the substeps, stops each run at its first fall or non-finite state (``simulate._truncate``'s rule, sample by
 sample rather than at a chunk's end) and keeps, per run, the sample it ended at, the last sample outside
 the settling band with the one after it, and the running max |u| (with the fall sample's current left
 out, as :func:`~enuvo_gen.sim.metrics.max_abs_u` does). The settling time is then computed by
@@ -33,6 +34,7 @@ import numpy as np
 from enuvo_gen.conventions import packaged_conventions
 
 from .compile import compiled_library
+from .controllers import law_function, plant_substep, step_function
 from .convergence import FULL, check, refinements
 from .errors import SimulationError
 from .metrics import SETTLE_BAND, SETTLE_DWELL, max_abs_u, settling_time
@@ -52,50 +54,82 @@ _CONVENTIONS = packaged_conventions()
 _W_THETA = _CONVENTIONS.sizes["controller_state"] + _CONVENTIONS.plant_state_names.index("theta")
 #: Numbers the driver writes per run (see DRIVER_C).
 _OUT = 6
+#: Plant states: the last entries of the loop state w = (s, x).
+_NX = len(_CONVENTIONS.plant_state_names)
 _STATUS = {0: (False, "none"), 1: (True, "fell"), 2: (True, "diverged")}
 
-#: The C loop over runs and samples, appended to the CasADi source of the step function STEP (a #define
-#: before it names the function). Per run r it writes out[r*6 ...] = (status: 0 up, 1 fell, 2 diverged;
+#: The C loop over runs and samples, appended to the CasADi source of the law LAW (``controllers.law_function``),
+#: the plant's RK4 step RK4 (``controllers.plant_substep``) and the one-substep step STEP1 (``step_function(...,
+#: 1)``; #defines before it name the three). One sample is Simulator.step's interval: with one substep STEP1
+#: (the law and the RK4 step inlined: 5 % faster than as two calls); with more (s_next, u) = LAW(w, gains,
+#: p_nom, dt, u_max), then n_sub calls of RK4 with h = dt / n_sub and u held, in a C loop (as fast as inlined),
+#: so one library serves every substep count. Per run r it writes
+#: out[r*6 ...] = (status: 0 up, 1 fell, 2 diverged;
 #: k_end, the last sample kept; max |u| over the kept currents (NaN propagates, as in np.max); the last
 #: sample with !(|theta| <= band), -1 for none; |theta| there; |theta| at the sample after it). It returns 0, or
-#: 1 (no work sizes), 2 (out of memory), 3 (the step function failed): then no result counts.
+#: 1 (no work sizes), 2 (out of memory), 3 (a CasADi function failed): then no result counts.
 DRIVER_C = r"""
-/* enuvo-gen sim/batch.py: runs of the step function STEP, one loop in C. */
+/* enuvo-gen sim/batch.py: runs of the step STEP1 or the law LAW and the plant's RK4 step RK4, one loop in C. */
 #include <stdlib.h>
 static casadi_real enuvo_nanmax(casadi_real m, casadi_real v) {
   if (m != m) return m;
   return (v != v || v > m) ? v : m;
 }
-CASADI_SYMBOL_EXPORT int enuvo_batch(casadi_int n_runs, casadi_int n_steps, casadi_int nw, casadi_int i_theta,
-    casadi_int n_p, const casadi_real* w0s, const casadi_real* gains, const casadi_real* p_nom,
-    const casadi_real* p_plants, casadi_real dt, casadi_real u_max, casadi_real fall, casadi_real band,
-    casadi_real* out) {
-  casadi_int sz_arg, sz_res, sz_iw, sz_w, r, k, j, kk, last;
+CASADI_SYMBOL_EXPORT int enuvo_batch(casadi_int n_runs, casadi_int n_steps, casadi_int n_sub, casadi_int nw,
+    casadi_int nx, casadi_int i_theta, casadi_int n_p, const casadi_real* w0s, const casadi_real* gains,
+    const casadi_real* p_nom, const casadi_real* p_plants, casadi_real dt, casadi_real u_max, casadi_real fall,
+    casadi_real band, casadi_real* out) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, a_arg, a_res, a_iw, a_w, r, k, j, kk, last, i;
   const casadi_real** arg;
-  casadi_real **res, *work, *buf, *cur, *nxt, *tmp, u, uk, u0, m, m_prev, th, a_last, a_next, mx;
+  casadi_real **res, *work, *buf, *cur, *nxt, *tmp, *xa, *xb, u, uk, u0, m, m_prev, th, a_last, a_next, mx, h;
   casadi_int* iw;
   int status, need_next, finite;
-  if (STEP_work(&sz_arg, &sz_res, &sz_iw, &sz_w)) return 1;
+  if (LAW_work(&sz_arg, &sz_res, &sz_iw, &sz_w)) return 1;
+  if (RK4_work(&a_arg, &a_res, &a_iw, &a_w)) return 1;
+  if (a_arg > sz_arg) sz_arg = a_arg;
+  if (a_res > sz_res) sz_res = a_res;
+  if (a_iw > sz_iw) sz_iw = a_iw;
+  if (a_w > sz_w) sz_w = a_w;
+  if (STEP1_work(&a_arg, &a_res, &a_iw, &a_w)) return 1;
+  if (a_arg > sz_arg) sz_arg = a_arg;
+  if (a_res > sz_res) sz_res = a_res;
+  if (a_iw > sz_iw) sz_iw = a_iw;
+  if (a_w > sz_w) sz_w = a_w;
   arg = (const casadi_real**)malloc(sizeof(casadi_real*) * (sz_arg > 6 ? sz_arg : 6));
   res = (casadi_real**)malloc(sizeof(casadi_real*) * (sz_res > 2 ? sz_res : 2));
   iw = (casadi_int*)malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
   work = (casadi_real*)malloc(sizeof(casadi_real) * (sz_w > 0 ? sz_w : 1));
-  buf = (casadi_real*)malloc(sizeof(casadi_real) * 2 * nw);
+  buf = (casadi_real*)malloc(sizeof(casadi_real) * (2 * nw + 2 * nx));
   if (!arg || !res || !iw || !work || !buf) {
     free(arg); free(res); free(iw); free(work); free(buf);
     return 2;
   }
+  xa = buf + 2 * nw; xb = xa + nx;
+  h = dt / n_sub;                         /* the substep, as Simulator.step's dt / substeps */
   for (r = 0; r < n_runs; ++r) {
     cur = buf; nxt = buf + nw;
     for (j = 0; j < nw; ++j) cur[j] = w0s[r * nw + j];
-    arg[1] = gains; arg[2] = p_nom; arg[3] = p_plants + r * n_p; arg[4] = &dt; arg[5] = &u_max;
-    res[1] = &u;
     status = 0; kk = n_steps; m = -1.0; m_prev = -1.0; u0 = 0.0; mx = 0.0;
     last = -1; a_last = 0.0; a_next = 0.0; need_next = 0; uk = 0.0;
     for (k = 0; ; ++k) {
-      if (k < n_steps) {                    /* u_k and the state after the hold (discarded on a fall) */
-        arg[0] = cur; res[0] = nxt;
-        if (STEP(arg, res, iw, work, 0)) { free(arg); free(res); free(iw); free(work); free(buf); return 3; }
+      if (k < n_steps && n_sub == 1) {      /* u_k and the state after the hold (discarded on a fall) */
+        arg[0] = cur; arg[1] = gains; arg[2] = p_nom; arg[3] = p_plants + r * n_p; arg[4] = &dt; arg[5] = &u_max;
+        res[0] = nxt; res[1] = &u;
+        if (STEP1(arg, res, iw, work, 0)) { free(arg); free(res); free(iw); free(work); free(buf); return 3; }
+        uk = fabs(u);
+        if (k == 0) u0 = uk;
+      } else if (k < n_steps) {
+        arg[0] = cur; arg[1] = gains; arg[2] = p_nom; arg[3] = &dt; arg[4] = &u_max;
+        res[0] = nxt; res[1] = &u;          /* s_next into the controller states of nxt */
+        if (LAW(arg, res, iw, work, 0)) { free(arg); free(res); free(iw); free(work); free(buf); return 3; }
+        for (j = 0; j < nx; ++j) xa[j] = cur[nw - nx + j];
+        for (i = 0; i < n_sub; ++i) {
+          arg[0] = xa; arg[1] = &h; arg[2] = &u; arg[3] = p_plants + r * n_p;
+          res[0] = xb;
+          if (RK4(arg, res, iw, work, 0)) { free(arg); free(res); free(iw); free(work); free(buf); return 3; }
+          tmp = xa; xa = xb; xb = tmp;
+        }
+        for (j = 0; j < nx; ++j) nxt[nw - nx + j] = xa[j];
         uk = fabs(u);
         if (k == 0) u0 = uk;
       }
@@ -172,28 +206,33 @@ def _settling(last: int, a_last: float, a_next: float, n: int, dt: float) -> flo
 
 
 class _Driver:
-    """The compiled driver of one step function, loaded with ctypes from the checked cache."""
+    """The compiled driver of one controller mode (its law and the plant's RK4 step), loaded with ctypes from the
+    checked cache: every substep count runs on the one library."""
 
-    def __init__(self, step: Any, cache_dir: str | None) -> None:
-        source = f"\n#define STEP {step.name()}\n#define STEP_work {step.name()}_work\n{DRIVER_C}"
-        lib = ctypes.CDLL(str(compiled_library(step, cache_dir, extra_source=source)))
+    def __init__(self, law: Any, substep: Any, step1: Any, cache_dir: str | None) -> None:
+        names = {"LAW": law.name(), "RK4": substep.name(), "STEP1": step1.name()}
+        source = "\n" + "".join(f"#define {macro} {name}\n#define {macro}_work {name}_work\n"
+                                 for macro, name in names.items()) + DRIVER_C
+        lib = ctypes.CDLL(str(compiled_library(law, cache_dir, extra_source=source, also=[substep, step1])))
         self.function = lib.enuvo_batch
         ll, dbl, ptr = ctypes.c_longlong, ctypes.c_double, ctypes.POINTER(ctypes.c_double)
-        self.function.argtypes = [ll, ll, ll, ll, ll, ptr, ptr, ptr, ptr, dbl, dbl, dbl, dbl, ptr]
+        self.function.argtypes = [ll, ll, ll, ll, ll, ll, ll, ptr, ptr, ptr, ptr, dbl, dbl, dbl, dbl, ptr]
         self.function.restype = ctypes.c_int
 
-    def __call__(self, n: int, w0s: np.ndarray, gains: np.ndarray, p_nom: np.ndarray, p_plants: np.ndarray,
-                 dt: float, u_max: float, jobs: int = 1) -> np.ndarray:
-        """The driver's rows for the runs (w0s[r], p_plants[r]); with ``jobs`` > 1 the runs are dealt out
-        round-robin (falls cluster at large angles) to that many threads (ctypes releases the GIL)."""
+    def __call__(self, n: int, substeps: int, w0s: np.ndarray, gains: np.ndarray, p_nom: np.ndarray,
+                 p_plants: np.ndarray, dt: float, u_max: float, jobs: int = 1) -> np.ndarray:
+        """The driver's rows for the runs (w0s[r], p_plants[r]) of n samples of ``substeps`` RK4 steps each; with
+        ``jobs`` > 1 the runs are dealt out round-robin (falls cluster at large angles) to that many threads
+        (ctypes releases the GIL)."""
         ptr = ctypes.POINTER(ctypes.c_double)
 
         def part(rows: slice) -> np.ndarray:
             w, pp = np.ascontiguousarray(w0s[rows]), np.ascontiguousarray(p_plants[rows])
             out = np.empty((len(w), _OUT))
-            code = self.function(len(w), n, w.shape[1], _W_THETA, pp.shape[1], w.ctypes.data_as(ptr),
-                                 gains.ctypes.data_as(ptr), p_nom.ctypes.data_as(ptr), pp.ctypes.data_as(ptr),
-                                 dt, u_max, FALL_ANGLE, SETTLE_BAND, out.ctypes.data_as(ptr))
+            code = self.function(len(w), n, substeps, w.shape[1], _NX, _W_THETA, pp.shape[1],
+                                 w.ctypes.data_as(ptr), gains.ctypes.data_as(ptr), p_nom.ctypes.data_as(ptr),
+                                 pp.ctypes.data_as(ptr), dt, u_max, FALL_ANGLE, SETTLE_BAND,
+                                 out.ctypes.data_as(ptr))
             if code != 0:
                 raise SimulationError(f"the batched simulation failed (driver code {code})")
             return out
@@ -242,14 +281,14 @@ class BatchRunner:
         self.runs_done = 0
 
     def _driver(self, sim: "Simulator", mode: str) -> _Driver:
+        key = (mode, sim.options.cache_dir, id(sim.model))
         with self._lock:
-            step = sim.step(mode)
-            key = (step.name(), sim.options.cache_dir, id(sim.model))
             lock = _DRIVER_LOCKS.setdefault(key, threading.Lock())
         with lock:                           # one build of each library however many threads ask; others in parallel
             if key not in _DRIVERS:
                 # the entry holds the model, so its id cannot be reused by another model while the entry lives
-                _DRIVERS[key] = (sim.model, _Driver(step, sim.options.cache_dir))
+                _DRIVERS[key] = (sim.model, _Driver(law_function(sim.model, mode), plant_substep(sim.model),
+                                                    step_function(sim.model, mode, 1), sim.options.cache_dir))
             return _DRIVERS[key][1]
 
     def map(self, task: Callable[[T], R], items: Sequence[T]) -> list[R]:
@@ -330,7 +369,7 @@ class BatchRunner:
         pps = np.ascontiguousarray([c[2] for c in cases], dtype=float)
         u_max = opts.u_max if opts.u_max is not None else math.inf
         with np.errstate(all="ignore"):
-            out = self._driver(sim, spec.mode)(n, w0s, gains, p_nom, pps, opts.dt, u_max, self.jobs)
+            out = self._driver(sim, spec.mode)(n, opts.substeps, w0s, gains, p_nom, pps, opts.dt, u_max, self.jobs)
         extra = {"integrator": "rk4-zoh", "substep_s": opts.substep}
         result = []
         for (x0, _, _), row in zip(cases, out):

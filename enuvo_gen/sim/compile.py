@@ -20,6 +20,7 @@ import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import casadi as ca
 
@@ -85,9 +86,10 @@ def _remove_dead_builds(cache: Path) -> None:
     remove_dead_folders(cache, (BUILD_PREFIX, _LEGACY_PREFIX), _UNLOCKED_BUILD_AGE_S)
 
 
-def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source: str = "") -> None:
-    """Compile ``function`` (and ``extra_source``, C appended to CasADi's) into ``lib`` (and its record) through a
-    locked build folder beside it."""
+def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source: str = "",
+           also: Sequence[ca.Function] = ()) -> None:
+    """Compile ``function`` and ``also`` (and ``extra_source``, C appended to CasADi's) into ``lib`` (and its
+    record) through a locked build folder beside it."""
     compiler = compiler or find_compiler()
     if compiler is None:
         raise CompileError("no C compiler found (cc, gcc or clang)")
@@ -96,7 +98,8 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
     fd = flock_fd(build / "lock", blocking=True)
     try:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        gen.add(function)
+        for f in (function, *also):
+            gen.add(f)
         gen.generate(str(build) + os.sep)
         if extra_source:
             with open(build / f"{name}.c", "a", encoding="utf-8") as source:
@@ -162,10 +165,11 @@ def _loaded(content: _Content, cache_dir: str | None, compiler: str | None) -> c
 
 
 def compiled_library(function: ca.Function, cache_dir: str | Path | None = None, compiler: str | None = None,
-                     extra_source: str = "") -> Path:
-    """The checked shared library of ``function`` (CasADi's C plus ``extra_source``), built when missing: the
-    path :func:`compiled` loads as a CasADi external, and ``sim/batch.py`` loads with ctypes."""
-    blob = function.serialize() + extra_source
+                     extra_source: str = "", also: Sequence[ca.Function] = ()) -> Path:
+    """The checked shared library of ``function`` and the functions ``also`` (CasADi's C, each exported by its
+    name, plus ``extra_source``), built when missing: the path :func:`compiled` loads as a CasADi external, and
+    ``sim/batch.py`` loads with ctypes."""
+    blob = "".join(f.serialize() for f in (function, *also)) + extra_source
     key = hashlib.sha256(blob.encode()).hexdigest()[:16]
     name = function.name()
     cache = Path(os.path.abspath(cache_dir if cache_dir is not None else default_cache_dir()))
@@ -182,7 +186,7 @@ def compiled_library(function: ca.Function, cache_dir: str | Path | None = None,
         fd = flock_fd(lib.with_name(lib.name + LOCK_SUFFIX), blocking=True)
         try:
             if library_problem(lib) is not None:
-                _build(function, lib, compiler, extra_source)
+                _build(function, lib, compiler, extra_source, also)
         finally:
             if fd is not None:
                 os.close(fd)

@@ -39,8 +39,8 @@ if TYPE_CHECKING:
 
 __all__ = ["ControllerSpec", "paper_controller", "riccati_gain", "lqr_controller",
            "without_wheel_term", "controller", "CONTROLLER_NAMES", "PAPER_CONTROLLERS",
-           "RICCATI_Q", "RICCATI_R", "loop_symbols", "split_loop_state", "step_function", "plant_substep",
-           "joint_rhs", "continuous_step_function"]
+           "RICCATI_Q", "RICCATI_R", "loop_symbols", "split_loop_state", "step_function", "law_function",
+           "plant_substep", "joint_rhs", "continuous_step_function"]
 
 #: The paper's controllers: one per generated mode, in the paper's order (controller_config.json).
 PAPER_CONTROLLERS = packaged_conventions().modes
@@ -168,6 +168,18 @@ def split_loop_state(model: "EmittedModel", w: Any) -> tuple[Any, Any]:
     return w[:n_s], w[n_s:]
 
 
+def _sampled_law(model: "EmittedModel", mode: str) -> tuple[list, Any, Any, Any]:
+    r"""The controller half of a sampling interval in SX: the symbols (w, gains, p_nom, p_plant, dt, u_max) and
+    x, :math:`u_k = \mathrm{sat}_{u_\max}(\mathrm{law}(s_k, y_k).u)`, :math:`s_{k+1} = s_k + \Delta t\,\dot s_k`."""
+    w, gains, p_nom, p_plant = loop_symbols(model)
+    dt = ca.SX.sym("dt")
+    u_max = ca.SX.sym("u_max")
+    s, x = split_loop_state(model, w)
+    u_law, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
+    u = ca.fmin(ca.fmax(u_law, -u_max), u_max)
+    return [w, gains, p_nom, p_plant, dt, u_max], x, u, s + dt * sdot
+
+
 def step_function(model: "EmittedModel", mode: str, substeps: int) -> ca.Function:
     r"""One sampling interval as a CasADi function (the sampled-data rule of the generated C).
 
@@ -178,17 +190,21 @@ def step_function(model: "EmittedModel", mode: str, substeps: int) -> ca.Functio
     substeps are calls of one RK4 step (:func:`~enuvo_gen.sim.plant.substepped_function`: the C does not
     grow with their count).
     """
-    w, gains, p_nom, p_plant = loop_symbols(model)
-    dt = ca.SX.sym("dt")
-    u_max = ca.SX.sym("u_max")
-    s, x = split_loop_state(model, w)
-    u_law, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
-    u = ca.fmin(ca.fmax(u_law, -u_max), u_max)
+    inputs, x, u, s_next = _sampled_law(model, mode)
+    dt, p_plant = inputs[4], inputs[3]
     return substepped_function(
-        f"step_{mode}_{substeps}", [w, gains, p_nom, p_plant, dt, u_max],
-        ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"],
-        x, dt / substeps, [u, p_plant], [s + dt * sdot, u], plant_substep(model), substeps,
-        lambda x_next, s_next, u_k: [ca.vertcat(s_next, x_next), u_k])
+        f"step_{mode}_{substeps}", inputs, ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"],
+        x, dt / substeps, [u, p_plant], [s_next, u], plant_substep(model), substeps,
+        lambda x_next, s_k, u_k: [ca.vertcat(s_k, x_next), u_k])
+
+
+def law_function(model: "EmittedModel", mode: str) -> ca.Function:
+    """The controller half of :func:`step_function` alone: ``law_<mode>(w, gains, p_nom, dt, u_max) -> (s_next,
+    u)`` (the batch driver, ``sim/batch.py``, runs the plant's substeps after it with :func:`plant_substep`)."""
+    inputs, _, u, s_next = _sampled_law(model, mode)
+    w, gains, p_nom, _, dt, u_max = inputs
+    return ca.Function(f"law_{mode}", [w, gains, p_nom, dt, u_max], [s_next, u],
+                       ["w", "gains", "p_nom", "dt", "u_max"], ["s_next", "u"])
 
 
 @functools.cache
