@@ -95,3 +95,23 @@ def test_generated_c_does_not_grow_with_the_substeps(runtime_model, tmp_path, mo
         f.generate(f"{f.name()}.c", {"with_header": False})
         sizes.append((tmp_path / f"{f.name()}.c").stat().st_size)
     assert sizes[1] < 1.25 * sizes[0]         # (a few lines a call; inlined, 20 substeps are 8x the C of 2)
+
+
+@pytest.mark.needs_cc
+def test_one_batch_driver_library_serves_every_substep_count(runtime_model, tmp_path):
+    """The batch driver loops over the substeps in C: runs at 1, 3 and 7 substeps build one library for the mode,
+    and give the summaries of the VM's full runs exactly."""
+    from enuvo_gen.sim.batch import BatchRunner
+    from enuvo_gen.sim.controllers import controller
+    from enuvo_gen.sim.rates import initial_state
+    from enuvo_gen.sim.simulate import SimOptions, Simulator
+
+    spec = controller(runtime_model, "bs_sf_nowheel")
+    starts = [initial_state(d) for d in (1.0, 20.0, 95.0)]
+    batched = BatchRunner(Simulator(runtime_model, SimOptions(cache_dir=str(tmp_path))), jobs=1)
+    full = BatchRunner(Simulator(runtime_model, SimOptions(backend="vm")), jobs=1)
+    for substeps in (1, 3, 7):
+        ours, reference = (r.summaries(spec, starts, 0.3, max_substep=1e-3 / substeps) for r in (batched, full))
+        assert [s.extra["substep_s"] for s in ours] == [1e-3 / substeps] * 3
+        assert [s.numbers() for s in ours] == [s.numbers() for s in reference]
+    assert [p.name.split("_")[:3] for p in tmp_path.glob("*.so")] == [["law", "bs", "sf"]]
