@@ -7,7 +7,8 @@ beside it at build time (``<lib>.so.sha256``): a truncated, replaced or foreign 
 loaded. When the folder is not private, the library is built in a private temporary folder for this run
 only, with one warning line. Each build happens in its own folder ``.build-XXXXXXXX`` under the cache,
 locked (flock) while it lives, with the compiler's TMPDIR pointed into it; the next run removes the build
-folders whose lock nobody holds (left by a killed run).
+folders whose lock nobody holds (left by a killed run). A library is checked and built under a lock of its own
+(``<lib>.so.lock``, flock), so threads or processes that ask for the same library at once build it once.
 """
 import atexit
 import functools
@@ -19,6 +20,7 @@ import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import casadi as ca
 
@@ -27,12 +29,14 @@ from enuvo_gen.errors import CompileError
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
 __all__ = ["default_cache_dir", "find_compiler", "compiled", "compiled_library", "library_problem", "BUILD_PREFIX",
-           "RECORD_SUFFIX"]
+           "RECORD_SUFFIX", "LOCK_SUFFIX"]
 
 #: Name prefix of the per-build folders under the cache.
 BUILD_PREFIX = ".build-"
 #: Suffix of the record "<size> <sha256>" written beside each library at build time.
 RECORD_SUFFIX = ".sha256"
+#: Suffix of the lock file beside each library, held (flock) while it is checked and built.
+LOCK_SUFFIX = ".lock"
 #: Largest library loaded (the real ones are tens of kB).
 MAX_LIBRARY_BYTES = 64 << 20
 #: Build folders of earlier versions (``tempfile`` names, no lock): removed once old enough.
@@ -82,9 +86,10 @@ def _remove_dead_builds(cache: Path) -> None:
     remove_dead_folders(cache, (BUILD_PREFIX, _LEGACY_PREFIX), _UNLOCKED_BUILD_AGE_S)
 
 
-def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source: str = "") -> None:
-    """Compile ``function`` (and ``extra_source``, C appended to CasADi's) into ``lib`` (and its record) through a
-    locked build folder beside it."""
+def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source: str = "",
+           also: Sequence[ca.Function] = ()) -> None:
+    """Compile ``function`` and ``also`` (and ``extra_source``, C appended to CasADi's) into ``lib`` (and its
+    record) through a locked build folder beside it."""
     compiler = compiler or find_compiler()
     if compiler is None:
         raise CompileError("no C compiler found (cc, gcc or clang)")
@@ -93,7 +98,8 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
     fd = flock_fd(build / "lock", blocking=True)
     try:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        gen.add(function)
+        for f in (function, *also):
+            gen.add(f)
         gen.generate(str(build) + os.sep)
         if extra_source:
             with open(build / f"{name}.c", "a", encoding="utf-8") as source:
@@ -159,10 +165,11 @@ def _loaded(content: _Content, cache_dir: str | None, compiler: str | None) -> c
 
 
 def compiled_library(function: ca.Function, cache_dir: str | Path | None = None, compiler: str | None = None,
-                     extra_source: str = "") -> Path:
-    """The checked shared library of ``function`` (CasADi's C plus ``extra_source``), built when missing: the
-    path :func:`compiled` loads as a CasADi external, and ``sim/batch.py`` loads with ctypes."""
-    blob = function.serialize() + extra_source
+                     extra_source: str = "", also: Sequence[ca.Function] = ()) -> Path:
+    """The checked shared library of ``function`` and the functions ``also`` (CasADi's C, each exported by its
+    name, plus ``extra_source``), built when missing: the path :func:`compiled` loads as a CasADi external, and
+    ``sim/batch.py`` loads with ctypes."""
+    blob = "".join(f.serialize() for f in (function, *also)) + extra_source
     key = hashlib.sha256(blob.encode()).hexdigest()[:16]
     name = function.name()
     cache = Path(os.path.abspath(cache_dir if cache_dir is not None else default_cache_dir()))
@@ -174,7 +181,15 @@ def compiled_library(function: ca.Function, cache_dir: str | Path | None = None,
         _remove_dead_builds(cache)
     lib = cache / f"{name}_{key}.so"
     if library_problem(lib) is not None:
-        _build(function, lib, compiler, extra_source)
+        # One build of a library however many threads or processes (the suite's workers share the cache)
+        # ask at once: the others wait on its lock and then find it built.
+        fd = flock_fd(lib.with_name(lib.name + LOCK_SUFFIX), blocking=True)
+        try:
+            if library_problem(lib) is not None:
+                _build(function, lib, compiler, extra_source, also)
+        finally:
+            if fd is not None:
+                os.close(fd)
     return lib
 
 

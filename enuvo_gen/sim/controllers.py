@@ -19,6 +19,7 @@ Decisions (taken from the derivation, documented in ``docs/simulation.md``):
 Beyond the paper (clearly labelled, never used in the paper's scenarios): the LQ law with a K from
 the Riccati equation of the derived linearisation, and backstepping without the wheel term.
 """
+import functools
 import math
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Sequence
@@ -29,7 +30,7 @@ import numpy as np
 from enuvo_gen.conventions import packaged_conventions
 
 from .errors import SimulationError
-from .plant import measurement, rk4, rk4_step
+from .plant import measurement, rk4_function, rk4_step, substepped_function
 
 if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
@@ -38,8 +39,8 @@ if TYPE_CHECKING:
 
 __all__ = ["ControllerSpec", "paper_controller", "riccati_gain", "lqr_controller",
            "without_wheel_term", "controller", "CONTROLLER_NAMES", "PAPER_CONTROLLERS",
-           "RICCATI_Q", "RICCATI_R", "loop_symbols", "split_loop_state", "step_function", "joint_rhs",
-           "continuous_step_function"]
+           "RICCATI_Q", "RICCATI_R", "loop_symbols", "split_loop_state", "step_function", "law_function",
+           "plant_substep", "joint_rhs", "continuous_step_function"]
 
 #: The paper's controllers: one per generated mode, in the paper's order (controller_config.json).
 PAPER_CONTROLLERS = packaged_conventions().modes
@@ -167,24 +168,51 @@ def split_loop_state(model: "EmittedModel", w: Any) -> tuple[Any, Any]:
     return w[:n_s], w[n_s:]
 
 
-def step_function(model: "EmittedModel", mode: str, substeps: int) -> ca.Function:
-    r"""One sampling interval as a CasADi SX function (the sampled-data rule of the generated C).
-
-    ``step(w[14], gains[14], p_nom[11], p_plant[11], dt, u_max) -> (w_next[14], u)`` with
-    :math:`w = (s, x)`: :math:`u_k = \mathrm{sat}_{u_\max}(\mathrm{law}(s_k, y_k).u)`,
-    :math:`s_{k+1} = s_k + \Delta t\,\dot s_k`, and :math:`x_{k+1}` from ``substeps`` RK4 steps of
-    the plant over :math:`\Delta t` with :math:`u_k` held. ``u_max = inf`` means no saturation.
-    """
+def _sampled_law(model: "EmittedModel", mode: str) -> tuple[list, Any, Any, Any]:
+    r"""The controller half of a sampling interval in SX: the symbols (w, gains, p_nom, p_plant, dt, u_max) and
+    x, :math:`u_k = \mathrm{sat}_{u_\max}(\mathrm{law}(s_k, y_k).u)`, :math:`s_{k+1} = s_k + \Delta t\,\dot s_k`."""
     w, gains, p_nom, p_plant = loop_symbols(model)
     dt = ca.SX.sym("dt")
     u_max = ca.SX.sym("u_max")
     s, x = split_loop_state(model, w)
     u_law, sdot = model[f"controller_{mode}"](s, ca.vertcat(*measurement(x)), gains, p_nom)
     u = ca.fmin(ca.fmax(u_law, -u_max), u_max)
-    x_next = rk4(model["plant_ode"], x, u, p_plant, dt / substeps, substeps)
-    return ca.Function(f"step_{mode}_{substeps}", [w, gains, p_nom, p_plant, dt, u_max],
-                       [ca.vertcat(s + dt * sdot, x_next), u],
-                       ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"])
+    return [w, gains, p_nom, p_plant, dt, u_max], x, u, s + dt * sdot
+
+
+def step_function(model: "EmittedModel", mode: str, substeps: int) -> ca.Function:
+    r"""One sampling interval as a CasADi function (the sampled-data rule of the generated C).
+
+    ``step(w[14], gains[14], p_nom[11], p_plant[11], dt, u_max) -> (w_next[14], u)`` with
+    :math:`w = (s, x)`: :math:`u_k = \mathrm{sat}_{u_\max}(\mathrm{law}(s_k, y_k).u)`,
+    :math:`s_{k+1} = s_k + \Delta t\,\dot s_k`, and :math:`x_{k+1}` from ``substeps`` RK4 steps of
+    the plant over :math:`\Delta t` with :math:`u_k` held. ``u_max = inf`` means no saturation. The
+    substeps are calls of one RK4 step (:func:`~enuvo_gen.sim.plant.substepped_function`: the C does not
+    grow with their count).
+    """
+    inputs, x, u, s_next = _sampled_law(model, mode)
+    dt, p_plant = inputs[4], inputs[3]
+    return substepped_function(
+        f"step_{mode}_{substeps}", inputs, ["w", "gains", "p_nom", "p_plant", "dt", "u_max"], ["w_next", "u"],
+        x, dt / substeps, [u, p_plant], [s_next, u], plant_substep(model), substeps,
+        lambda x_next, s_k, u_k: [ca.vertcat(s_k, x_next), u_k])
+
+
+def law_function(model: "EmittedModel", mode: str) -> ca.Function:
+    """The controller half of :func:`step_function` alone: ``law_<mode>(w, gains, p_nom, dt, u_max) -> (s_next,
+    u)`` (the batch driver, ``sim/batch.py``, runs the plant's substeps after it with :func:`plant_substep`)."""
+    inputs, _, u, s_next = _sampled_law(model, mode)
+    w, gains, p_nom, _, dt, u_max = inputs
+    return ca.Function(f"law_{mode}", [w, gains, p_nom, dt, u_max], [s_next, u],
+                       ["w", "gains", "p_nom", "dt", "u_max"], ["s_next", "u"])
+
+
+@functools.cache
+def plant_substep(model: "EmittedModel") -> ca.Function:
+    """One RK4 step of the plant with the current held: ``rk4_plant(x[4], h, u, p[11]) -> x_next`` (memoised
+    per model)."""
+    return rk4_function("rk4_plant", model["plant_ode"], len(model.conventions.plant_state_names),
+                        [("u", 1), ("p", model.conventions.sizes["plant_parameters"])])
 
 
 def joint_rhs(model: "EmittedModel", mode: str) -> tuple[ca.Function, ca.Function]:
