@@ -14,6 +14,7 @@ import pytest
 
 from codegen_helpers import CTypesFunction, compile_c, lambdified
 from enuvo_gen.derive.model import build_model
+from enuvo_gen.cache import SymbolicCache, user_cache_dir
 from enuvo_gen.cli import main
 from enuvo_gen.atomic import debris
 from enuvo_gen.codegen.generate import GenerateConfig, check, generate_all, render_all, stale_report
@@ -27,9 +28,16 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO_ROOT / "generated"
 
 
+def _config(**kwargs):
+    """A GenerateConfig that takes the symbolic work from the suite's cache (tests/conftest.py), as the command
+    line does by default: its entries are keyed by the derive sources, so what it serves is what this code derives
+    (tests/test_cache.py renders cold and warm and compares both with generated/)."""
+    return GenerateConfig(cache=SymbolicCache(user_cache_dir()), **kwargs)
+
+
 @lru_cache(maxsize=1)
 def _rendered():
-    return render_all()
+    return render_all(_config())
 
 
 def _tree(folder):
@@ -92,7 +100,7 @@ def test_banner_names_inputs_and_has_no_time_or_absolute_path():
 @pytest.fixture(scope="module")
 def generated_once(tmp_path_factory):
     out = tmp_path_factory.mktemp("gen") / "generated"
-    generate_all(out)
+    generate_all(out, _config())
     return out
 
 
@@ -107,7 +115,7 @@ def out(generated_once, tmp_path):
 
 
 def test_check_passes_on_a_fresh_generation(out):
-    assert check(out) == []
+    assert check(out, _config()) == []
 
 
 @pytest.mark.slow
@@ -116,7 +124,7 @@ def test_check_names_a_one_character_hand_edit(out, capsys):
     text = path.read_bytes()
     i = text.index(b"xdot[1] = ") + len(b"xdot[1] = ")
     path.write_bytes(text[:i] + b"-" + text[i + 1:] if text[i:i + 1] != b"-" else text[:i] + b"+" + text[i + 1:])
-    assert stale_report(out) == [("c/enuvo_model.c", "hand edit (differs from the hash its manifest records)")]
+    assert stale_report(out, _config()) == [("c/enuvo_model.c", "hand edit (differs from the hash its manifest records)")]
     assert main(["check", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert "stale: c/enuvo_model.c (hand edit" in err and "enuvo-gen generate" in err
@@ -129,7 +137,7 @@ def _stale_with_edited_template(out, tmp_path, template, old, new):
     text = (TEMPLATES_DIR / template).read_text()
     assert old in text
     (override / template).write_text(text.replace(old, new))
-    return dict(stale_report(out, GenerateConfig(templates_dir=str(override))))
+    return dict(stale_report(out, _config(templates_dir=str(override))))
 
 
 def test_check_names_files_of_a_changed_template(out, tmp_path):
@@ -150,7 +158,7 @@ def test_check_names_every_file_of_a_changed_macro_template(out, tmp_path):
 def test_check_names_files_of_a_changed_parameter_file(out, tmp_path):
     params = tmp_path / "heavier.toml"
     params.write_text(default_parameter_file().read_text().replace("value = 0.5392", "value = 0.6"))
-    report = dict(stale_report(out, GenerateConfig(params_path=str(params))))
+    report = dict(stale_report(out, _config(params_path=str(params))))
     for name in ("c/enuvo_model.c", "c_float/enuvo_controller.c", "controller_config.json"):
         assert report[name] == "parameter file changed"
     assert "casadi/plant_ode.casadi" not in report   # parameters are an input there
@@ -160,7 +168,7 @@ def test_check_names_files_of_a_changed_parameter_file(out, tmp_path):
 def test_check_names_missing_and_extra_files(out):
     (out / "c" / "enuvo_model.h").unlink()
     (out / "c" / "notes.txt").write_text("x")
-    assert stale_report(out) == [("c/enuvo_model.h", "missing"), ("c/notes.txt", "not generated (extra file)")]
+    assert stale_report(out, _config()) == [("c/enuvo_model.h", "missing"), ("c/notes.txt", "not generated (extra file)")]
 
 
 # --- atomicity ------------------------------------------------------------------------------
@@ -170,7 +178,7 @@ def test_bad_parameter_file_leaves_out_dir_unchanged(out, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(default_parameter_file().read_text().replace("value = 0.5392", "value = -1.0"))
     with pytest.raises(ParameterError, match=r"plant\.m: must be positive"):
-        generate_all(out, GenerateConfig(params_path=str(bad)))
+        generate_all(out, _config(params_path=str(bad)))
     assert _tree(out) == before
 
 
@@ -185,7 +193,7 @@ def test_broken_template_leaves_out_dir_unchanged(out, tmp_path, broken, match):
     override.mkdir()
     (override / "model.c.jinja").write_text(broken)
     with pytest.raises(TemplateError, match=match):
-        generate_all(out, GenerateConfig(templates_dir=str(override)))
+        generate_all(out, _config(templates_dir=str(override)))
     assert _tree(out) == before
     assert debris(out) == []  # no staging left
 
@@ -194,7 +202,7 @@ def test_template_override_replaces_only_that_template(tmp_path):
     override = tmp_path / "templates"
     override.mkdir()
     (override / "model.h.jinja").write_text("/* custom header */\n")
-    files = render_all(GenerateConfig(templates_dir=str(override)))
+    files = render_all(_config(templates_dir=str(override)))
     assert files["c/enuvo_model.h"].decode().endswith("\n/* custom header */\n")
     assert files["c/enuvo_model.c"] == _rendered()["c/enuvo_model.c"]
 
@@ -225,7 +233,7 @@ def test_parameter_change_changes_constants_and_baked_functions_follow_derivatio
     new.write_text(default_parameter_file().read_text()
                    .replace("value = 0.5392", "value = 0.8").replace("value = 0.1073", "value = 0.15"))
     params = load_parameters(new)
-    files = render_all(GenerateConfig(params_path=str(new)))
+    files = render_all(_config(params_path=str(new)))
     old_c, new_c = _rendered()["c/enuvo_model.c"].decode(), files["c/enuvo_model.c"].decode()
     assert "    0.5392, /* m [kg] */" in old_c and "    0.8, /* m [kg] */" in new_c
     assert "    0.15, /* l [m] */" in new_c and "0.1073" not in new_c
