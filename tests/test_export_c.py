@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from codegen_helpers import bind_controller
-from hardware_files import ideal_robot
-from shared_exports import designed_ideal_export, paper_gains_export
+from shared_exports import (IDEAL_2KHZ, designed_ideal_2khz_export, designed_ideal_export, paper_gains_export,
+                            robot_folder)
 from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import EnuvoError, UsageError
@@ -143,16 +143,19 @@ def test_export_writes_the_documented_files(exports):
 
 
 @pytest.mark.slow
-def test_export_is_deterministic(tmp_path):
-    robot = str(ideal_robot(tmp_path))
-    a = export_c(tmp_path / "a", params_path=robot, precision="float", rate=500.0, saturation=2.5, mode="lq_est")
-    b = export_c(tmp_path / "b", params_path=robot, precision="float", rate=500.0, saturation=2.5, mode="lq_est")
+def test_export_is_deterministic(tmp_path_factory, tmp_path):
+    """The same options twice give byte-identical folders: the run's shared export of these options (built by
+    whichever test or worker asked first) and one written here, in this process, from the same parameter file
+    (design.toml names its path) and the design store that export filled: this compares the rendering and the
+    writing of the same design results, not two cold designs."""
+    a = designed_ideal_2khz_export(tmp_path_factory)
+    b = export_c(tmp_path / "b", params_path=str(robot_folder(a) / "ideal_robot.toml"), **IDEAL_2KHZ)
     files = sorted(f.relative_to(a) for f in a.rglob("*") if f.is_file())
     assert files == sorted(f.relative_to(b) for f in b.rglob("*") if f.is_file())
     for f in files:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     assert "config.u_max = 2.5f;" in (a / "main.c").read_text()
-    assert "#define EXAMPLE_N_STEPS 5000L" in (a / "main.c").read_text()
+    assert "#define EXAMPLE_N_STEPS 20000L" in (a / "main.c").read_text()
 
 
 def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
@@ -648,9 +651,8 @@ def test_sil_designed_controller_around_python_plant(designed, tmp_path, simulat
 
 
 @pytest.mark.slow
-def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path):
-    out = export_c(tmp_path / "k2", params_path=str(ideal_robot(tmp_path)), precision="double", rate=2000.0,
-                   mode="lq_est")
+def test_export_at_2khz_is_designed_for_that_rate_and_passes_its_gate(tmp_path_factory):
+    out = designed_ideal_2khz_export(tmp_path_factory)       # --rate 2000 (shared with the determinism test)
     from enuvo_gen.params import load_parameters
     d2 = load_parameters(out / "design.toml")
     assert d2.design["rate_hz"] == 2000.0 and d2.design["loop_spectral_radius"] < 1.0
