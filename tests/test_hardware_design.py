@@ -250,7 +250,8 @@ def test_design_mode_lqg_prints_the_region_the_bound_and_every_condition(capsys)
 
 @pytest.mark.slow
 def test_design_mode_lqg_refuses_what_the_export_refuses(tmp_path, capsys):
-    """One verdict: a robot whose 10-minute conditions fail is refused by design (exit 3) as by export-c."""
+    """One verdict: a robot whose 10-minute conditions fail is refused by design (exit 3) as by export-c (the
+    default float export of test_export_lqg.py's noisy robot, the same file: the design store serves its rows)."""
     from enuvo_gen.cli import main
 
     lines = [("tilt_noise = 10.0" if ln.startswith("tilt_noise ") else ln) for ln in parameter_template().splitlines()]
@@ -259,7 +260,7 @@ def test_design_mode_lqg_refuses_what_the_export_refuses(tmp_path, capsys):
     assert main(["design", "--mode", "lqg", "--params", str(robot)]) == 3
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "condition 'push theta'(0) = -1 rad/s' fell" in err, err
-    assert main(["export-c", "--params", str(robot), "--precision", "double", "--out", str(tmp_path / "x")]) == 3
+    assert main(["export-c", "--params", str(robot), "--out", str(tmp_path / "x")]) == 3
     err = capsys.readouterr().err
     assert "condition 'push theta'(0) = -1 rad/s: fell'" in err, err
 
