@@ -172,13 +172,15 @@ def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
 
 @pytest.mark.slow
 def test_export_replaces_a_previous_export(exports, tmp_path):
+    """A previous export of other options is replaced by the default export (lqg, float: the run's default export
+    makes it a design-store hit; both export paths check and replace the folder with the same atomic.py calls)."""
     out = tmp_path / "pkg"          # a previous export: the run's own of these options, byte for byte
     shutil.copytree(exports("double", "bs_est"), out)
     (out / "stale.o").write_text("old build output")
     with pytest.raises(EnuvoError, match=r"holds stale\.o, which enuvo-gen did not write.*make clean"):
-        export_c(out, precision="float", mode="lq_est", allow_unstable=True)   # never deletes a file it did not write
+        export_c(out)               # never deletes a file it did not write
     (out / "stale.o").unlink()
-    export_c(out, precision="float", mode="lq_est", allow_unstable=True)
+    export_c(out)
     assert json.loads((out / EXPORT_MARKER).read_text())["precision"] == "float"
     assert [p.name for p in tmp_path.iterdir()] == ["pkg"]  # no temporary folder left behind
 
