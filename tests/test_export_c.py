@@ -572,8 +572,9 @@ def test_export_passes_the_loaded_parameters_on(tmp_path, monkeypatch):
     for module in (params_module, numbers, export, lqr):
         monkeypatch.setattr(module, "load_parameters", counting, raising=False)
     export._render_c.cache_clear()
+    # the paper's differentiator drifts under the declared noise (gate); double as test_export_gate.py's export
     folder = export_c(tmp_path / "e", params_path=params_module.default_parameter_file(), mode="lq_est",
-                      allow_unstable=True)      # the paper's differentiator drifts under the declared noise (gate)
+                      precision="double", allow_unstable=True)
     assert len(reads) == 1
     again = load_parameters(folder / "design.toml")
     (mine,) = built

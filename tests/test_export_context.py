@@ -22,9 +22,10 @@ from enuvo_gen.export_lqg import GateRow
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
 
 #: One export per mode (the paper modes' file gains fall or drift: written with --allow-unstable, so their README
-#: carries the warnings), as export_c keyword arguments.
+#: carries the warnings), as export_c keyword arguments; each is an export other tests of the run make too (so the
+#: design store serves its design, gate rows and evidence), the designed lq_est in double as test_export_gate.py's.
 EXPORTS = {"lqg": {},
-           "lq_est": {"mode": "lq_est", "allow_unstable": True},
+           "lq_est": {"mode": "lq_est", "allow_unstable": True, "precision": "double"},
            "bs_sf": {"mode": "bs_sf", "gains": "file", "allow_unstable": True},
            "bs_est": {"mode": "bs_est", "gains": "file", "allow_unstable": True, "precision": "double"}}
 #: The templates of export.py that print through ``ctx`` only (the folder's file each renders to).

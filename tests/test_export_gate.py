@@ -36,7 +36,8 @@ def test_designed_lq_est_under_the_declared_noise_is_refused_in_one_line_and_not
 @pytest.mark.slow
 @pytest.mark.needs_cc
 def test_allow_unstable_exports_it_and_says_so_with_the_whole_table(tmp_path, capsys):
-    out = export_c(tmp_path / "pkg", precision="float", mode="lq_est", allow_unstable=True)
+    """The export the test above refuses, written with --allow-unstable (the same program: its rows are served)."""
+    out = export_c(tmp_path / "pkg", precision="double", mode="lq_est", allow_unstable=True)
     err = capsys.readouterr().err
     assert "warning: --allow-unstable" in err and "not proved under the declared hardware" in err and BASE in err
     marker = json.loads((out / EXPORT_MARKER).read_text())
