@@ -6,6 +6,7 @@ design issue's observation) recovers from just below the bound, and falls from j
 """
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.linalg import expm, solve_discrete_are
@@ -42,7 +43,8 @@ def test_bound_is_converged_and_below_the_static_limit(bound_1a):
 
 def _saturated_lq_recovers(model, theta0_deg: float, u_max: float, rate: float = 1000.0) -> bool:
     """A gentle full-state discrete LQR (Q = diag(1, 0, 1e-4, 1e-3) on x, R = 100) clamped to |u| <= u_max,
-    6 s from rest at theta0, plant integrated by an RK4 written out here: no fall, and |theta| < 2 deg at the end?"""
+    6 s from rest at theta0, plant integrated by an RK4 written out here (two steps per period, in CasADi
+    symbols so that the 6000 periods are one ``mapaccum`` call): no fall, and |theta| < 2 deg at the end?"""
     A, B = model.linearization(model.plant_parameters)
     dt = 1.0 / rate
     M = np.zeros((5, 5))
@@ -53,19 +55,22 @@ def _saturated_lq_recovers(model, theta0_deg: float, u_max: float, rate: float =
     P = solve_discrete_are(Ad, Bd, Q, R)
     K = -np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
     f, p = model["plant_ode"], list(model.plant_parameters)
-    x = np.array([math.radians(theta0_deg), 0.0, 0.0, 0.0])
+    x0 = ca.SX.sym("x", 4)
+    u = ca.fmin(ca.fmax(ca.mtimes(ca.DM(K), x0), -u_max), u_max)
     h = dt / 2
-    for _ in range(int(6.0 * rate)):
-        u = float(np.clip(K @ x, -u_max, u_max)[0])
-        for _sub in range(2):
-            k1 = np.asarray(f(x, u, p)).ravel()
-            k2 = np.asarray(f(x + h / 2 * k1, u, p)).ravel()
-            k3 = np.asarray(f(x + h / 2 * k2, u, p)).ravel()
-            k4 = np.asarray(f(x + h * k3, u, p)).ravel()
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if abs(x[0]) >= math.pi / 2:
-            return False
-    return abs(x[0]) < math.radians(2.0)
+    x = x0
+    for _sub in range(2):
+        k1 = f(x, u, p)
+        k2 = f(x + h / 2 * k1, u, p)
+        k3 = f(x + h / 2 * k2, u, p)
+        k4 = f(x + h * k3, u, p)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    period = ca.Function("period", [x0], [x])
+    theta = np.array(period.mapaccum(int(6.0 * rate))([math.radians(theta0_deg), 0.0, 0.0, 0.0]))[0]
+    # a fall at any period is a fall (the states after it are not read); non-finite counts as fallen
+    if not np.all(np.abs(theta) < math.pi / 2):
+        return False
+    return abs(theta[-1]) < math.radians(2.0)
 
 
 @pytest.mark.slow
