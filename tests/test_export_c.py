@@ -171,9 +171,10 @@ def test_export_refuses_a_foreign_nonempty_folder(tmp_path):
 
 
 @pytest.mark.slow
-def test_export_replaces_a_previous_export(exports, tmp_path):
-    """A previous export of other options is replaced by the default export (lqg, float: the run's default export
-    makes it a design-store hit; both export paths check and replace the folder with the same atomic.py calls)."""
+def test_export_replaces_a_previous_export(exports, default_export, tmp_path):
+    """A previous export of other options is replaced by the default export (lqg, float; both export paths check and
+    replace the folder with the same atomic.py calls). The run's default export is asked for first, so that this one
+    is a design-store hit instead of a second cold design racing it on another worker."""
     out = tmp_path / "pkg"          # a previous export: the run's own of these options, byte for byte
     shutil.copytree(exports("double", "bs_est"), out)
     (out / "stale.o").write_text("old build output")
