@@ -33,7 +33,7 @@ from pathlib import Path
 
 from .errors import OutputError
 
-__all__ = ["fill_lock", "FILL_WAIT_S", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
+__all__ = ["fill_lock", "FILL_WAIT_S", "locked_folder", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
            "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path", "flock_fd",
            "remove_dead_folders"]
@@ -176,6 +176,26 @@ def fill_lock(entry: "Path | None") -> Iterator[None]:
     finally:
         if fd is not None:
             os.close(fd)
+
+
+def locked_folder(parent: "str | Path", prefix: str) -> tuple[Path, int]:
+    """A new folder ``parent/<prefix>XXXXXXXX`` and an fd holding the flock of its file ``lock``, for
+    :func:`remove_dead_folders` to tell a live run's folder from a dead one's.
+
+    The lock file appears already locked: it is created and locked under another name, then renamed to ``lock``
+    (a lock belongs to the file, not to its name). Created as ``lock`` and locked after, it would be, for an
+    instant, a lock file nobody holds: another run's clean-up starting in that instant would remove the live
+    folder (seen with three exports started at once)."""
+    folder = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    staging = folder / f".lock-{os.getpid()}"
+    fd = flock_fd(staging, blocking=True)
+    assert fd is not None   # a blocking flock returns an fd or raises
+    try:
+        os.rename(staging, folder / "lock")
+    except BaseException:
+        os.close(fd)
+        raise
+    return folder, fd
 
 
 def remove_dead_folders(parent: Path, prefixes: tuple[str, ...], unlocked_age_s: float) -> None:

@@ -434,16 +434,16 @@ _UNLOCKED_TMP_AGE_S = 600.0
 def _private_tmpdir() -> Iterator[None]:
     """One private, locked temporary folder per run: TMPDIR of the compilers it starts (their ``cc*.s``) and
     Python's tempfile folder; removed at the end, also after Ctrl-C/SIGTERM, and by the next run after a kill."""
-    from .atomic import flock_fd, remove_dead_folders
+    from .atomic import locked_folder, remove_dead_folders
 
     base = tempfile.gettempdir()
     remove_dead_folders(Path(base), (_TMP_PREFIX,), _UNLOCKED_TMP_AGE_S)
     try:
-        folder = tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=base)
-        fd = flock_fd(Path(folder) / "lock", blocking=True)
+        path, fd = locked_folder(base, _TMP_PREFIX)
     except OSError:   # no usable temporary folder: run with the system's
         yield
         return
+    folder = str(path)
     saved = os.environ.get("TMPDIR"), tempfile.tempdir
     os.environ["TMPDIR"], tempfile.tempdir = folder, folder
     try:

@@ -249,3 +249,44 @@ def test_export_refuses_a_previous_export_holding_build_products(tmp_path, capsy
     assert "make clean" in err[0] and _tree(out) == before
     (out / "enuvo_controller.o").unlink()
     assert main(["export-c", "--out", str(out)]) == 0
+
+
+def test_a_new_locked_folder_is_never_taken_for_a_dead_one(tmp_path, monkeypatch):
+    """Another run's clean-up just before locked_folder takes its lock, and again just before and after the lock
+    file gets its name, leaves the live folder alone; once its run ends (the fd closed), the folder is removed.
+    Three exports started at once once lost their temporary folder: the lock file existed, unlocked, for an
+    instant (created as ``lock``, locked after)."""
+    import fcntl
+
+    import enuvo_gen.atomic as atomic_module
+    from enuvo_gen.atomic import locked_folder, remove_dead_folders
+
+    real_flock, real_rename, busy = fcntl.flock, os.rename, []
+
+    def clean_up():
+        if not busy:                # the clean-up's own flock calls go straight through
+            busy.append(1)
+            try:
+                remove_dead_folders(tmp_path, ("run-",), 600.0)
+            finally:
+                busy.pop()
+
+    def flock_after_a_clean_up(fd, operation):
+        clean_up()
+        return real_flock(fd, operation)
+
+    def rename_between_clean_ups(src, dst):
+        clean_up()
+        real_rename(src, dst)
+        clean_up()
+
+    monkeypatch.setattr(atomic_module.fcntl, "flock", flock_after_a_clean_up)
+    monkeypatch.setattr(atomic_module.os, "rename", rename_between_clean_ups)
+    folder, fd = locked_folder(tmp_path, "run-")
+    monkeypatch.undo()
+    assert folder.is_dir() and sorted(p.name for p in folder.iterdir()) == ["lock"]
+    remove_dead_folders(tmp_path, ("run-",), 600.0)
+    assert folder.is_dir()
+    os.close(fd)
+    remove_dead_folders(tmp_path, ("run-",), 600.0)
+    assert not folder.exists()

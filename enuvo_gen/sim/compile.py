@@ -24,7 +24,7 @@ from typing import Sequence
 
 import casadi as ca
 
-from enuvo_gen.atomic import flock_fd, remove_dead_folders
+from enuvo_gen.atomic import flock_fd, locked_folder, remove_dead_folders
 from enuvo_gen.errors import CompileError
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
@@ -94,8 +94,7 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
     if compiler is None:
         raise CompileError("no C compiler found (cc, gcc or clang)")
     name = function.name()
-    build = Path(tempfile.mkdtemp(prefix=BUILD_PREFIX, dir=lib.parent))
-    fd = flock_fd(build / "lock", blocking=True)
+    build, fd = locked_folder(lib.parent, BUILD_PREFIX)
     try:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         for f in (function, *also):
