@@ -1,8 +1,7 @@
 """The README's "Your own robot" workflow, run by a wheel installed into a fresh venv, outside the checkout.
 
-The wheel is built from a copy of this checkout (``pip wheel --no-deps --no-build-isolation``: this
-environment's setuptools, which the build-system table admits), installed with ``--no-deps --no-index`` into a
-new venv that sees the already-installed dependencies through a ``.pth`` line naming this environment's
+The wheel is built from a copy of this checkout (``pip wheel --no-deps``), installed with ``--no-deps --no-index``
+into a new venv that sees the already-installed dependencies through a ``.pth`` line naming this environment's
 site-packages (no network; ``.pth`` files of that folder, such as the editable install's finder, are not
 processed). The venv is made without pip and this environment's pip installs into it (``pip --python``), which
 compiles the package's bytecode as any wheel install does. Every command runs from a temporary folder with the
@@ -60,8 +59,9 @@ def _install(base, env):
     shutil.copytree(ROOT, source, symlinks=True, ignore=shutil.ignore_patterns(
         ".git", ".venv", "build", "dist", "out", "*.egg-info", "__pycache__", ".pytest_cache", ".mypy_cache",
         ".hypothesis"))
-    _run([sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "--no-build-isolation", "-q",
-          "-w", str(wheels)], cwd=base, env=env)
+    # build isolation kept: the build gets the build-system table's setuptools, whatever this venv holds (a fresh
+    # one, as CI's, has no `wheel` for setuptools' bdist_wheel)
+    _run([sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "-q", "-w", str(wheels)], cwd=base, env=env)
     (wheel,) = wheels.glob("enuvo_gen-*.whl")
     venv = base / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=base, env=env)
