@@ -493,23 +493,29 @@ def test_concurrent_writers(tmp_path):
 # --- signals at several points: one line, 130/143, nothing half-written, the next run cleans up ------------------
 
 SIGNAL_RUNS = [
-    ("generate", signal.SIGINT, 1.5), ("generate", signal.SIGTERM, 2.5),
+    ("generate", signal.SIGINT, "started+0.5s"), ("generate", signal.SIGTERM, "started+1.5s"),
     ("simulate", signal.SIGINT, 1.0), ("simulate", signal.SIGTERM, 3.0),
     ("export-c", signal.SIGTERM, 2.0), ("export-c", signal.SIGINT, "compiling"),
 ]
 #: A stage to signal in, instead of a delay: the signal is sent when the stage's first trace appears (so a faster
 #: machine or a warmer cache cannot let the command finish first). "compiling": a build folder of the simulator.
-_STAGES = {"compiling": "xdg/enuvo-gen/sim/.build-*"}
+#: "started": the run's private temporary folder, made once its signal handlers are in place (a signal before
+#: that, during the interpreter's start, is the system's default; a fixed delay from the process start hit it on a
+#: loaded machine, and the end of a 2.9 s generate on a quiet one). "STAGE+Ns": N seconds after STAGE shows.
+_STAGES = {"compiling": "xdg/enuvo-gen/sim/.build-*", "started": "systmp/enuvo-gen-tmp-*"}
 
 
 def _wait_for(proc, root, when):
-    """Sleep ``when`` seconds, or until the stage ``when`` shows (:data:`_STAGES`; at most 120 s)."""
+    """Sleep ``when`` seconds, or until the stage ``when`` shows (:data:`_STAGES`; at most 120 s), then the seconds
+    after its ``+``."""
     if not isinstance(when, str):
         time.sleep(when)
         return
+    stage, _, extra = when.partition("+")
     deadline = time.monotonic() + 120
-    while not list(root.glob(_STAGES[when])) and proc.poll() is None and time.monotonic() < deadline:
+    while not list(root.glob(_STAGES[stage])) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
+    time.sleep(float(extra.rstrip("s") or 0))
 
 
 def _signal_argv(command, root):
