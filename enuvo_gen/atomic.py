@@ -33,7 +33,7 @@ from pathlib import Path
 
 from .errors import OutputError
 
-__all__ = ["fill_lock", "FILL_WAIT_S", "locked_folder", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
+__all__ = ["fill_lock", "FILL_LOCK_SUFFIX", "FILL_WAIT_S", "locked_folder", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
            "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path", "flock_fd",
            "remove_dead_folders"]
@@ -150,6 +150,8 @@ def flock_fd(path: Path, blocking: bool = False, create: bool = True) -> int | N
     return fd
 
 
+#: Suffix of the lock file beside a cache entry (``<entry>.lock``) held while the entry is computed (:func:`fill_lock`).
+FILL_LOCK_SUFFIX = ".lock"
 #: How long a run waits for another run's computation of the same cache entry before it computes it too [s]
 #: (far above the longest entry, a weight search: a stopped or hung holder must not hang this run).
 FILL_WAIT_S = 600.0
@@ -164,7 +166,7 @@ def fill_lock(entry: "Path | None") -> Iterator[None]:
     whole). A killed holder releases the lock; a signal interrupts the wait."""
     fd = None
     if entry is not None:
-        lock, deadline, pause = entry.with_name(entry.name + ".lock"), time.monotonic() + FILL_WAIT_S, 0.01
+        lock, deadline, pause = entry.with_name(entry.name + FILL_LOCK_SUFFIX), time.monotonic() + FILL_WAIT_S, 0.01
         try:
             while (fd := flock_fd(lock)) is None and time.monotonic() < deadline:
                 time.sleep(pause)

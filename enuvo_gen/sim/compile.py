@@ -24,7 +24,7 @@ from typing import Sequence
 
 import casadi as ca
 
-from enuvo_gen.atomic import flock_fd, locked_folder, remove_dead_folders
+from enuvo_gen.atomic import FILL_LOCK_SUFFIX, fill_lock, locked_folder, remove_dead_folders
 from enuvo_gen.errors import CompileError
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
@@ -36,7 +36,7 @@ BUILD_PREFIX = ".build-"
 #: Suffix of the record "<size> <sha256>" written beside each library at build time.
 RECORD_SUFFIX = ".sha256"
 #: Suffix of the lock file beside each library, held (flock) while it is checked and built.
-LOCK_SUFFIX = ".lock"
+LOCK_SUFFIX = FILL_LOCK_SUFFIX
 #: Largest library loaded (the real ones are tens of kB).
 MAX_LIBRARY_BYTES = 64 << 20
 #: Build folders of earlier versions (``tempfile`` names, no lock): removed once old enough.
@@ -181,14 +181,10 @@ def compiled_library(function: ca.Function, cache_dir: str | Path | None = None,
     lib = cache / f"{name}_{key}.so"
     if library_problem(lib) is not None:
         # One build of a library however many threads or processes (the suite's workers share the cache)
-        # ask at once: the others wait on its lock and then find it built.
-        fd = flock_fd(lib.with_name(lib.name + LOCK_SUFFIX), blocking=True)
-        try:
+        # ask at once: the others wait on its lock (atomic.fill_lock, as the caches' entries) and find it built.
+        with fill_lock(lib):
             if library_problem(lib) is not None:
                 _build(function, lib, compiler, extra_source, also)
-        finally:
-            if fd is not None:
-                os.close(fd)
     return lib
 
 
