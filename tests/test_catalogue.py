@@ -494,14 +494,15 @@ def test_concurrent_writers(tmp_path):
 
 SIGNAL_RUNS = [
     ("generate", signal.SIGINT, "started+0.5s"), ("generate", signal.SIGTERM, "started+1.5s"),
-    ("simulate", signal.SIGINT, 1.0), ("simulate", signal.SIGTERM, 3.0),
-    ("export-c", signal.SIGTERM, 2.0), ("export-c", signal.SIGINT, "compiling"),
+    ("simulate", signal.SIGINT, "started+0.3s"), ("simulate", signal.SIGTERM, "started+1.2s"),
+    ("export-c", signal.SIGTERM, "started+1.5s"), ("export-c", signal.SIGINT, "compiling"),
 ]
 #: A stage to signal in, instead of a delay: the signal is sent when the stage's first trace appears (so a faster
 #: machine or a warmer cache cannot let the command finish first). "compiling": a build folder of the simulator.
 #: "started": the run's private temporary folder, made once its signal handlers are in place (a signal before
 #: that, during the interpreter's start, is the system's default; a fixed delay from the process start hit it on a
-#: loaded machine, and the end of a 2.9 s generate on a quiet one). "STAGE+Ns": N seconds after STAGE shows.
+#: loaded machine, and the end of a 2.9 s generate, and of a 2.8 s simulate at 3 s, on a quiet one). "STAGE+Ns": N
+#: seconds after STAGE shows, well inside the run (simulate fig5 --continuous runs about 2 s after it shows).
 _STAGES = {"compiling": "xdg/enuvo-gen/sim/.build-*", "started": "systmp/enuvo-gen-tmp-*"}
 
 
