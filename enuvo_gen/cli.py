@@ -1,6 +1,7 @@
 """The `enuvo-gen` command line: parses arguments and dispatches to one module per command."""
 import argparse
 import atexit
+import functools
 import importlib
 import math
 import os
@@ -471,6 +472,14 @@ def _interrupt_behind(exc: BaseException) -> "KeyboardInterrupt | None":
     return None
 
 
+@functools.cache
+def _parser() -> argparse.ArgumentParser:
+    """:func:`build_parser`, once per process: its defaults are constants (the environment is read after parsing,
+    :func:`_resolve_cache`) and parsing does not change it, so a process that calls :func:`main` many times (the
+    tests, a notebook) builds its 500 arguments once."""
+    return build_parser()
+
+
 def main(argv: "Sequence[str] | None" = None) -> int:
     """Run one command; every :class:`EnuvoError` and every OSError becomes one line on stderr.
 
@@ -482,7 +491,7 @@ def main(argv: "Sequence[str] | None" = None) -> int:
             # that says what is wrong; the results they concern are checked and reported.
             warnings.simplefilter("ignore", RuntimeWarning)
             try:
-                args = build_parser().parse_args(argv)
+                args = _parser().parse_args(argv)
             except SystemExit as exc:   # --help, --version, or a bad option (one line, exit 2)
                 return exc.code if isinstance(exc.code, int) else 2
             _resolve_cache(args)

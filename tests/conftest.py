@@ -39,6 +39,21 @@ def pytest_addoption(parser):
 def pytest_configure(config):
     config.addinivalue_line("markers", f"slow: takes more than {SLOW_SECONDS:g} s (still runs in CI)")
     config.addinivalue_line("markers", "needs_cc: compiles C with the host compiler; skipped when there is none")
+    _write_bytecode()
+
+
+def _write_bytecode():
+    """Python's compiled bytecode is written, in this process and in every command a test starts, also where
+    PYTHONDONTWRITEBYTECODE is set (as on this project's machine): in the usual ``__pycache__`` folders (ignored
+    by git), for the test modules as pytest rewrites them and for enuvo_gen's and derive/'s modules (the
+    installed libraries have theirs from pip). Without it each worker re-compiles every test module (1.2 s of
+    its start) and each command every enuvo_gen module. Python checks each file against its source's size and
+    time, as always.
+    """
+    import sys
+
+    sys.dont_write_bytecode = False
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 
 def _shares_module_fixture(item) -> bool:

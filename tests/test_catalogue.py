@@ -239,13 +239,14 @@ def no_work(monkeypatch):
             targets.append((enuvo_gen.derive.model, "build_model"))
         if stage == "file":
             targets.append((enuvo_gen.sim.cli, "load_model"))
+        ours = [m for n, m in list(sys.modules.items()) if n.startswith("enuvo_gen")]
         for module, name in targets:
             original = getattr(module, name)
 
             def forbidden(*args, what=f"{module.__name__}.{name}", **kwargs):
                 raise AssertionError(f"a bad input reached {what}")
             # also where it was imported by name (from derive.model import build_model)
-            for mod in [module] + [m for n, m in list(sys.modules.items()) if n.startswith("enuvo_gen")]:
+            for mod in [module] + ours:
                 if getattr(mod, name, None) is original:
                     monkeypatch.setattr(mod, name, forbidden)
     return install
