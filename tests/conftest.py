@@ -8,7 +8,8 @@ every test, including new ones, without lists of names:
 
 * tests that share a module- or class-scoped fixture run in one worker (an ``xdist_group`` per module),
   so an expensive module fixture (the kill driver, a built wheel) is built once, not once per worker;
-* modules with ``slow`` tests are handed out first, so the long tests do not start last;
+* modules are handed out longest first (their seconds in ``tests/durations.json``), so a long one does not
+  start last;
 * all workers share one cache folder (``XDG_CACHE_HOME``: the symbolic cache, the design store and the
   compiled simulator), kept between runs in pytest's cache folder (``.pytest_cache/d/enuvo-xdg``): every entry
   is keyed by the content it was computed from, so a second run serves what did not change and computes what
@@ -16,8 +17,10 @@ every test, including new ones, without lists of names:
 * a test over :data:`SLOW_SECONDS` without the ``slow`` mark is named at the end of the run, so
   ``pytest -m "not slow"`` (the pre-commit run, README) stays quick.
 """
+import json
 import os
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -31,6 +34,9 @@ SLOW_FIXTURES = frozenset({"exports", "designed", "killed", "installed", "defaul
 
 
 def pytest_addoption(parser):
+    parser.addoption("--store-durations", action="store_true",
+                     help="after a whole run that passes, write its seconds per test module into "
+                          "tests/durations.json (the order modules are handed out in)")
     parser.addoption("--fresh-cache", action="store_true",
                      help="give this run an empty enuvo-gen cache of its own instead of the one kept in "
                           ".pytest_cache between runs")
@@ -66,7 +72,7 @@ def _shares_module_fixture(item) -> bool:
 
 def pytest_collection_modifyitems(config, items):
     """Skip ``needs_cc`` without a compiler; mark users of SLOW_FIXTURES slow; group module-fixture sharers
-    per worker; slow modules first."""
+    per worker; the longest modules first."""
     if not (shutil.which("gcc") or shutil.which("cc")):
         skip = pytest.mark.skip(reason="no C compiler (gcc or cc) on PATH; scripts/setup.sh installs one")
         for item in items:
@@ -77,8 +83,34 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.slow)
         if _shares_module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__ if item.module else item.nodeid))
-    slow_modules = {item.nodeid.split("::")[0] for item in items if "slow" in item.keywords}
-    items.sort(key=lambda item: item.nodeid.split("::")[0] not in slow_modules)   # stable: order kept within
+    expected = _expected_module_seconds(items)
+    items.sort(key=lambda item: -expected[_module(item)])   # stable: the order within a module is kept
+
+
+#: Seconds each test module took in a whole run of the suite (``pytest --store-durations`` rewrites it). Modules
+#: are handed out longest first, so that no long module starts last and keeps one worker busy while the other
+#: idles: in name order the wheel workflow (20 s) started last, and one worker ran 118 s, the other 104 s.
+#: Only the order depends on it; a module it does not know counts SLOW_SECONDS for each of its slow tests.
+DURATIONS = Path(__file__).with_name("durations.json")
+
+
+def _module(item) -> str:
+    return item.nodeid.split("::")[0]
+
+
+def _expected_module_seconds(items) -> dict:
+    try:
+        recorded = json.loads(DURATIONS.read_text())
+    except (OSError, ValueError):
+        recorded = {}
+    guess: dict = {}
+    for item in items:
+        guess[_module(item)] = guess.get(_module(item), 0.0) + (SLOW_SECONDS if "slow" in item.keywords else 0.0)
+    return {module: float(recorded.get(module, seconds)) for module, seconds in guess.items()}
+
+
+#: Seconds per module of this run (setup, call and teardown of every test), for ``--store-durations``.
+_MODULE_SECONDS: dict = {}
 
 
 #: (seconds, phase, node id) of each test over SLOW_SECONDS without the slow mark, for the summary.
@@ -89,6 +121,21 @@ def pytest_runtest_logreport(report):
     # The call only: a shared fixture's setup is charged to whichever test happens to need it first.
     if report.when == "call" and report.duration > SLOW_SECONDS and "slow" not in report.keywords:
         _SEEN.append((report.duration, report.when, report.nodeid))
+    module = report.nodeid.split("::")[0]
+    _MODULE_SECONDS[module] = _MODULE_SECONDS.get(module, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """``--store-durations``: write this run's seconds per module into :data:`DURATIONS` (the controller does,
+    which receives every worker's reports), after a whole run that passed."""
+    if not session.config.getoption("store_durations") or os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    if exitstatus != 0:
+        return
+    text = json.dumps({m: round(t, 1) for m, t in sorted(_MODULE_SECONDS.items())}, indent=1) + "\n"
+    staging = DURATIONS.with_name(DURATIONS.name + ".tmp")
+    staging.write_text(text)
+    os.replace(staging, DURATIONS)
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -144,10 +191,18 @@ def runtime_model():
     return load_model()
 
 
+def _suite_cache():
+    """The suite's symbolic cache (the folder :func:`_private_user_cache` set up), as the commands open it."""
+    from enuvo_gen.cache import SymbolicCache, user_cache_dir
+    return SymbolicCache(user_cache_dir())
+
+
 @pytest.fixture(scope="session")
-def derived_model():
-    from enuvo_gen.derive.model import build_model
-    return build_model()
+def derived_model(paper_params):
+    """The derivation, from the suite's cache as every command takes it (``numbers.checked_model``): the first
+    worker to need it derives it, the other reads it (a cached model equals a fresh one: test_cache)."""
+    from enuvo_gen.numbers import checked_model
+    return checked_model(paper_params, _suite_cache())
 
 
 @pytest.fixture(scope="session")
@@ -163,9 +218,11 @@ def paper_values(derived_model, paper_params):
 
 
 @pytest.fixture(scope="session")
-def verdicts():
-    from enuvo_gen.derive.verify import verify_all
-    return {v.id: v for v in verify_all()}
+def verdicts(derived_model, paper_params):
+    """id -> Verdict at the paper's values, through the suite's cache as ``enuvo-gen verify`` computes them
+    (``report.verification``; the same list as ``verify_all()`` without a cache, test_cache)."""
+    from enuvo_gen.report import verification
+    return {v.id: v for v in verification(derived_model, paper_params, _suite_cache())[0]}
 
 
 @pytest.fixture(scope="session")

@@ -466,6 +466,8 @@ def test_sign_verdicts_are_evaluated_at_the_parameters(tmp_path):
     fresh = {v.id: v for v in verify_all(values)}
     for v in cached_verdicts:
         assert v == fresh[v.id], v.id
+    # at the paper's own numbers too (the suite's verdicts fixture takes them from the cache: tests/conftest.py)
+    assert list(paper.values()) == verify_all(dict(zip(model.parameters, params.plant_vector())))
     assert set(paper) == set(fresh)
     assert paper["lq_gain"].verdict == "holds" and fresh["lq_gain"].verdict == "erratum"
 
