@@ -42,11 +42,13 @@ def compile_c(sources, precision, name="lib"):
         raise CompileError("gcc not found")
     digest = hashlib.sha256(b"".join(k.encode() + v for k, v in sorted(sources.items()))).hexdigest()[:16]
     folder = _TMP / f"{name}-{precision}-{digest}"
+    out = folder / f"{name}.so"
+    if out.exists():   # built by this process from these very sources and flags (_TMP is this process's own)
+        return out
     folder.mkdir(parents=True, exist_ok=True)
     for fname, blob in sources.items():
         (folder / fname).write_bytes(blob)
     c_files = sorted(f for f in sources if f.endswith(".c"))
-    out = folder / f"{name}.so"
     flags = GCC_FLAGS + (FLOAT_FLAGS if precision == "float" else [])
     proc = subprocess.run(["gcc", *flags, "-o", str(out), *c_files, "-lm"], cwd=folder,
                           capture_output=True, text=True)

@@ -195,6 +195,19 @@ def _snapshot(places):
     return {k: _tree(v) for k, v in places.items() if k not in ("missing", "root") and Path(v).exists()}
 
 
+#: The snapshot of each set of places as its fixture made them, taken by the first probe that reads it.
+_PRISTINE: dict = {}
+
+
+def _pristine(places):
+    """:func:`_snapshot` of ``places`` as they were made: every probe must leave them so, so it is taken once per
+    set of places (a probe that changes one fails, and so does every later probe of that set)."""
+    key = tuple(sorted((k, str(v)) for k, v in places.items()))
+    if key not in _PRISTINE:
+        _PRISTINE[key] = _snapshot(places)
+    return _PRISTINE[key]
+
+
 def _argv(command, params, places):
     p = ["--params", str(params)]
     return {
@@ -266,7 +279,7 @@ def _assert_one_line(rc, out, err, expected, command):
                          ids=[f"{p[0]}-{p[1]}" for p in _file_probes()])
 def test_bad_parameter_file(places, capfd, no_work, name, command, expected, stage, request):
     places = _places_for(command, places, request)
-    before = _snapshot(places)
+    before = _pristine(places)
     no_work(stage)
     path = DATA / f"{name}.toml"
     rc = main(_argv(command, path, places))
@@ -281,7 +294,7 @@ def test_bad_parameter_file(places, capfd, no_work, name, command, expected, sta
 def test_large_parameter_file(places, capfd, no_work, name, command, request):
     places = _places_for(command, places, request)
     text, expected, stage = LARGE[name]
-    before = _snapshot(places)
+    before = _pristine(places)
     no_work(stage)
     rc = main(_argv(command, places["root"] / "large" / f"{name}.toml", places))
     out, err = capfd.readouterr()
@@ -294,7 +307,7 @@ CLI_PROBES = tomllib.loads((DATA / "cli_probes.toml").read_text())["probe"]
 
 @pytest.mark.parametrize("probe", CLI_PROBES, ids=[p["name"] for p in CLI_PROBES])
 def test_bad_command_line(places, capfd, no_work, probe):
-    before = _snapshot(places)
+    before = _pristine(places)
     listing = sorted(os.listdir(places["root"]))
     no_work("cli")   # --model is read (that is the check), nothing is derived, simulated or generated
     argv = [a.format(**{k: str(v) for k, v in places.items()}) for a in probe["argv"]]
@@ -319,7 +332,7 @@ def test_bad_command_line(places, capfd, no_work, probe):
     (["generate", "--out", "{file}"], "exists and is not a folder"),
 ])
 def test_entry_point_gives_one_line(places, argv, expected):
-    before = _snapshot(places)
+    before = _pristine(places)
     argv = [a.format(large=places["root"] / "large", **{k: str(v) for k, v in places.items()}) for a in argv]
     done = subprocess.run([sys.executable, "-m", "enuvo_gen", *argv], capture_output=True, text=True)
     assert done.returncode == 2 and done.stdout == "" and "Traceback" not in done.stderr
@@ -375,7 +388,7 @@ def test_template_probes(places, capfd, tmp_path, probe):
     folder.mkdir()
     blob = text if isinstance(text, bytes) else text.replace("{pwned}", str(pwned)).encode()
     (folder / "controller.c.jinja").write_bytes(blob)
-    before = _snapshot(places)
+    before = _pristine(places)
     rc = main(["generate", "--out", str(places["gen"]), "--templates", str(folder)])
     out, err = capfd.readouterr()
     _assert_one_line(rc, out, err, "template controller.c.jinja.*" + expected, "generate")
@@ -591,7 +604,7 @@ def test_template_that_is_not_a_regular_file(places, capfd, tmp_path, kind):
         os.mkfifo(folder / "controller.c.jinja")
     else:
         (folder / "controller.c.jinja").symlink_to("/dev/zero")
-    before = _snapshot(places)
+    before = _pristine(places)
     rc = main(["generate", "--out", str(places["gen"]), "--templates", str(folder)])
     out, err = capfd.readouterr()
     _assert_one_line(rc, out, err, "controller.c.jinja: is a (FIFO|device)", "generate")
