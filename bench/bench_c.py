@@ -128,7 +128,7 @@ def main():
         ca_ctl = _casadi_c(specs["controller_bs_est"], folder, "ca_controller_bs_est")
         sizes = []
         for tag, g in (("CA", ca_ode), ("CB", ca_ctl)):
-            sz_arg, sz_res, sz_iw, sz_w = g.sz_arg(), g.sz_res(), g.sz_iw(), g.sz_w()
+            sz_iw, sz_w = g.sz_iw(), g.sz_w()
             sizes += [f"-D{tag}_W={max(sz_w, 1)}", f"-D{tag}_IW={sz_iw}"]
         (folder / "harness.c").write_text(HARNESS)
         exe = folder / "bench"

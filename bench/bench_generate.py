@@ -35,6 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from host_speed import loop_seconds
+
 TOOL = [sys.executable, "-m", "enuvo_gen"]
 ROOT = Path(__file__).resolve().parent.parent
 FLOOR_NAME = "import floor (sympy, casadi, jinja2, numpy, scipy)"
@@ -125,12 +127,13 @@ def main():
     parser.add_argument("--baseline", default=None, help="another enuvo-gen executable to pair with (default: none)")
     parser.add_argument("--suite", action="store_true", help="also time the whole test suite (default: off)")
     args = parser.parse_args()
-    load = os.getloadavg()[0]
+    load, speed = os.getloadavg()[0], loop_seconds()
     times = measure(args.rounds, args.baseline, args.suite)
     medians = {name: statistics.median(w for w, _ in values) for name, values in times.items()}
     floor = medians[FLOOR_NAME]
     print(f"whole process, median of {args.rounds} paired rounds, {os.cpu_count()} cores, Python "
-          f"{sys.version.split()[0]}, load average before: {load:.1f}, after: {os.getloadavg()[0]:.1f}")
+          f"{sys.version.split()[0]}, load average before: {load:.1f}, after: {os.getloadavg()[0]:.1f}; host speed "
+          f"(bench/host_speed.py) before: {speed:.2f} s, after: {loop_seconds():.2f} s")
     print("| run | wall median [s] | wall min-max [s] | CPU median [s] | wall / import floor | goal (issue 19) |")
     print("|---|---|---|---|---|---|")
     for name, values in times.items():

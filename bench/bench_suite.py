@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from host_speed import loop_seconds
+
 ROOT = Path(__file__).resolve().parent.parent
 PYTEST = [sys.executable, "-m", "pytest", "-q", "-n", "auto", "--dist", "loadgroup"]
 PRE_COMMIT = ["-m", "not slow"]
@@ -98,11 +100,12 @@ def main():
     parser.add_argument("--clean-clone", action="store_true",
                         help="also the whole suite in a clean clone of HEAD, as CI runs it (default: off)")
     args = parser.parse_args()
-    load = os.getloadavg()[0]
+    load, speed = os.getloadavg()[0], loop_seconds()
     times = measure(args.rounds, args.quick, args.clean_clone)
     floor = statistics.median(w for w, _ in times[FLOOR_NAME])
     print(f"whole process, median of {args.rounds} paired round(s), {os.cpu_count()} cores, load average before: "
-          f"{load:.1f}, after: {os.getloadavg()[0]:.1f}")
+          f"{load:.1f}, after: {os.getloadavg()[0]:.1f}; host speed (bench/host_speed.py) before: {speed:.2f} s, "
+          f"after: {loop_seconds():.2f} s")
     print("| run | wall median [s] | wall min-max [s] | CPU median [s] | wall / floor | goal (issue 19) |")
     print("|---|---|---|---|---|---|")
     for name, values in times.items():
