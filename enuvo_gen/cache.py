@@ -110,11 +110,13 @@ def builder_modules(scan: "ImportScan | None" = None) -> dict[str, bytes]:
     scan = _imported_modules if scan is None else scan
     pkg = files("enuvo_gen")
     out: dict[str, bytes] = {}
-    todo = list(_CACHE_USERS)
+    todo, seen = list(_CACHE_USERS), set()
     while todo:
         name = todo.pop()
-        if name in out or name.split("/")[0] in ("derive", "derive.py"):   # derive/ is in the key whole
+        # each name is looked up once (a module imported by many would cost a file-system probe for each)
+        if name in seen or name in out or name.split("/")[0] in ("derive", "derive.py"):   # derive/: whole
             continue
+        seen.add(name)
         for candidate in (f"{name}.py" if not name.endswith(".py") else name, f"{name}/__init__.py"):
             path = pkg.joinpath(*candidate.split("/"))
             if path.is_file():
