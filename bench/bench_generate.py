@@ -11,9 +11,6 @@ Each round runs, back to back in one loop (so machine load hits all alike):
   * ``check``, ``verify`` and ``derive --json`` warm, with the same changed file;
   * ``export-c`` warm (the default export into a new folder), ``sweep --json`` and ``rates --json``;
   * with ``--suite``: the whole test suite as scripts/test.sh runs it (pytest -n auto), once per round;
-  * ``generate`` warm as above but with ``PYTHONDONTWRITEBYTECODE=1`` and no bytecode folder (enuvo-gen's
-    modules compiled from source in every process: what this row cost when the environment set that
-    variable, shown for comparison);
   * optionally the same ``generate`` of another installation (``--baseline PATH/TO/enuvo-gen``, e.g. the
     main checkout before the cache).
 All commands run from a temporary folder, as a user outside the checkout would, with Python's bytecode
@@ -44,7 +41,6 @@ FLOOR = [sys.executable, "-c", "import sympy, casadi, jinja2, numpy, scipy"]
 PYDY_NAME = "PyDy derive + cython build (peer)"
 PYDY = [sys.executable, str(ROOT / "bench" / "pydy_peer.py")]
 SUITE = [sys.executable, "-m", "pytest", "-q", "-n", "auto", "--dist", "loadgroup", "-p", "no:cacheprovider"]
-NO_BYTECODE_NAME = "generate warm, PYTHONDONTWRITEBYTECODE=1"
 #: row -> (the goal of issue 19, as (reference row or None for seconds, factor)).
 GOALS = {
     "generate cold (empty cache)": (PYDY_NAME, 1.0),
@@ -83,9 +79,6 @@ def measure(rounds, baseline=None, suite=False):
     with tempfile.TemporaryDirectory() as tmp:
         env = {name: value for name, value in os.environ.items() if name != "PYTHONDONTWRITEBYTECODE"}
         env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "bytecode")
-        # Neither written nor read from that folder: enuvo-gen compiled from source, the libraries' bytecode as
-        # pip wrote it into site-packages (the condition of this row's earlier measurements).
-        no_bytecode = {**{n: v for n, v in env.items() if n != "PYTHONPYCACHEPREFIX"}, "PYTHONDONTWRITEBYTECODE": "1"}
         warm_cache = Path(tmp) / "warm-cache"
         subprocess.run(TOOL + ["generate", "--out", "prime", "--cache-dir", str(warm_cache)], cwd=tmp, env=env,
                        check=True, capture_output=True)
@@ -100,8 +93,6 @@ def measure(rounds, baseline=None, suite=False):
                 "generate --no-cache": TOOL + ["generate", "--out", f"n{k}", "--no-cache"],
                 "generate warm (parameter changed)": TOOL + ["generate", "--params", robot, "--out", f"w{k}",
                                                              "--cache-dir", str(warm_cache)],
-                NO_BYTECODE_NAME: TOOL + ["generate", "--params", robot, "--out", f"x{k}",
-                                          "--cache-dir", str(warm_cache)],
                 "check warm": TOOL + ["check", "--params", robot, "--out", f"w{k}", "--cache-dir", str(warm_cache)],
                 "verify warm": TOOL + ["verify", "--params", robot, "--cache-dir", str(warm_cache)],
                 "derive --json warm": TOOL + ["derive", "--json", "--params", robot, "--cache-dir", str(warm_cache)],
@@ -114,8 +105,7 @@ def measure(rounds, baseline=None, suite=False):
             if baseline:
                 runs["baseline generate (--baseline)"] = [baseline, "generate", "--out", f"b{k}", "--params", robot]
             for name, cmd in runs.items():
-                timed = _timed(cmd, ROOT if name.startswith("pytest") else tmp,
-                               no_bytecode if name == NO_BYTECODE_NAME else env)
+                timed = _timed(cmd, ROOT if name.startswith("pytest") else tmp, env)
                 if k >= 0:
                     times.setdefault(name, []).append(timed)
     return times

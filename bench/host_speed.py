@@ -1,8 +1,9 @@
-"""The host's speed at the moment of a bench: this machine is a VM whose speed drifts by up to 40 % within an hour
+"""The host's speed at the moment of a bench: this machine is a VM whose speed drifts by 40 % or more within an hour
 (another tenant's load), so every bench prints it before and after its rows.
 
 The measure is the wall time of a fixed pure-Python loop (20 million additions) in a fresh interpreter, the
-median of three; on this machine it took 0.89-0.96 s at its fastest (2026-12-24) and 1.3-1.4 s at its slowest.
+median of three; on this machine it took 0.89-0.96 s at its fastest and up to 2.2 s at its slowest
+(2026-12-24).
 """
 import statistics
 import subprocess

@@ -105,7 +105,8 @@ def _expected_module_seconds(items) -> dict:
         recorded = {}
     guess: dict = {}
     for item in items:
-        guess[_module(item)] = guess.get(_module(item), 0.0) + (SLOW_SECONDS if "slow" in item.keywords else 0.0)
+        module = _module(item)
+        guess[module] = guess.get(module, 0.0) + (SLOW_SECONDS if "slow" in item.keywords else 0.0)
     return {module: float(recorded.get(module, seconds)) for module, seconds in guess.items()}
 
 
