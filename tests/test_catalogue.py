@@ -11,6 +11,7 @@ templates (sandbox escape, 1/0, not UTF-8, self-extending, undefined); ownership
 cache; injection of a file name into the exported build files; N concurrent writers; signals at several
 points (slow). tests/test_trust_*.py hold the unit tests of each protection.
 """
+import fnmatch
 import functools
 import importlib
 import os
@@ -100,21 +101,34 @@ def _read(path):
 def _tree(path):
     """A file's bytes, or {relative path: (bytes or None for a folder, st_mode)} of everything below a folder
     (as ``rglob("*")`` lists it: a linked folder is listed, not entered; links are followed for the content
-    and mode). It runs twice per probe over several copies of generated/: os.walk, and bytes read again only
+    and mode). It runs twice per probe over several copies of generated/: os.scandir, and bytes read again only
     where the stat changed (:data:`_CONTENT`)."""
     path = os.fspath(path)
     if os.path.isfile(path):
         return _read(path)[0]
     out = {}
-    for top, dirs, names in os.walk(path):
-        rel = os.path.relpath(top, path)
-        for name in dirs + names:
-            out[name if rel == "." else f"{rel}/{name}"] = _read(os.path.join(top, name))
+
+    def walk(top, prefix):
+        try:
+            entries = os.scandir(top)
+        except OSError:   # not a folder (a FIFO): nothing below it, as os.walk says
+            return
+        with entries:
+            for entry in entries:
+                out[prefix + entry.name] = _read(entry.path)
+                if entry.is_dir(follow_symlinks=False):
+                    walk(entry.path, f"{prefix}{entry.name}/")
+    walk(path, "")
     return out
 
 
 def _debris(root):
-    return sorted(str(p.relative_to(root)) for p in Path(root).rglob(".*enuvo-*"))
+    """Every name below ``root`` that looks like enuvo-gen's temporary debris (``.*enuvo-*``), as relative paths
+    (os.walk: ``Path.rglob`` took a third of the time of a probe's own command)."""
+    root = os.fspath(root)
+    return sorted(os.path.relpath(os.path.join(top, name), root)
+                  for top, dirs, names in os.walk(root) for name in dirs + names
+                  if fnmatch.fnmatchcase(name, ".*enuvo-*"))
 
 
 @pytest.fixture(scope="module")
@@ -235,33 +249,34 @@ def _import_every_module():
             importlib.import_module(info.name)
 
 
+#: The expensive stages a bad input must never reach: (module, name), and those a stage adds.
+_FORBIDDEN = [("enuvo_gen.derive.verify", "verify_all"), ("enuvo_gen.codegen.specs", "build_specs"),
+              ("enuvo_gen.sim.cli", "Simulator"), ("enuvo_gen.sim.cli", "simulate_scenario"),
+              ("enuvo_gen.sim.cli", "simulate_scenario_checked"), ("enuvo_gen.sim.rates", "rates")]
+_FORBIDDEN_BEFORE_DERIVATION = {"file": [("enuvo_gen.derive.model", "build_model"), ("enuvo_gen.sim.cli", "load_model")],
+                                "cli": [("enuvo_gen.derive.model", "build_model")]}
+
+
+@functools.cache
+def _holders(module_name, name):
+    """Every enuvo_gen module that holds ``module_name.name``: the module itself and each that imported it by name
+    (from derive.model import build_model). Found once per process, with every module imported (a probe's
+    monkeypatch is undone after it, so the holders stay the same)."""
+    _import_every_module()
+    original = getattr(sys.modules[module_name], name)
+    return tuple(mod for n, mod in sorted(sys.modules.items())
+                 if n.startswith("enuvo_gen") and getattr(mod, name, None) is original)
+
+
 @pytest.fixture
 def no_work(monkeypatch):
     """Make the expensive stages fail loudly if a probe reaches them."""
     def install(stage):
-        _import_every_module()
-        import enuvo_gen.derive.model
-        import enuvo_gen.derive.verify
-        import enuvo_gen.codegen.specs
-        import enuvo_gen.sim.cli
-        import enuvo_gen.sim.rates
-        targets = [(enuvo_gen.derive.verify, "verify_all"), (enuvo_gen.codegen.specs, "build_specs"),
-                   (enuvo_gen.sim.cli, "Simulator"), (enuvo_gen.sim.cli, "simulate_scenario"),
-                   (enuvo_gen.sim.cli, "simulate_scenario_checked"), (enuvo_gen.sim.rates, "rates")]
-        if stage in ("file", "cli"):
-            targets.append((enuvo_gen.derive.model, "build_model"))
-        if stage == "file":
-            targets.append((enuvo_gen.sim.cli, "load_model"))
-        ours = [m for n, m in list(sys.modules.items()) if n.startswith("enuvo_gen")]
-        for module, name in targets:
-            original = getattr(module, name)
-
-            def forbidden(*args, what=f"{module.__name__}.{name}", **kwargs):
+        for module_name, name in _FORBIDDEN + _FORBIDDEN_BEFORE_DERIVATION.get(stage, []):
+            def forbidden(*args, what=f"{module_name}.{name}", **kwargs):
                 raise AssertionError(f"a bad input reached {what}")
-            # also where it was imported by name (from derive.model import build_model)
-            for mod in [module] + ours:
-                if getattr(mod, name, None) is original:
-                    monkeypatch.setattr(mod, name, forbidden)
+            for mod in _holders(module_name, name):
+                monkeypatch.setattr(mod, name, forbidden)
     return install
 
 
