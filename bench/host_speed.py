@@ -2,8 +2,8 @@
 (another tenant's load), so every bench prints it before and after its rows.
 
 The measure is the wall time of a fixed pure-Python loop (20 million additions) in a fresh interpreter, the
-median of three; on this machine it took 0.89-0.96 s at its fastest and up to 2.2 s at its slowest
-(2026-12-24).
+median of three; on this machine it took 0.89-0.96 s at its fastest and up to 2.4 s at its slowest
+(2026-12-24, sessions 7 and 8).
 """
 import statistics
 import subprocess
