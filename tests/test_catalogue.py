@@ -124,7 +124,7 @@ def _tree(path):
 
 def _debris(root):
     """Every name below ``root`` that looks like enuvo-gen's temporary debris (``.*enuvo-*``), as relative paths
-    (os.walk: ``Path.rglob`` took a third of the time of a probe's own command)."""
+    (os.walk and fnmatch: a little cheaper than ``Path.rglob``'s selectors, and this runs after every probe)."""
     root = os.fspath(root)
     return sorted(os.path.relpath(os.path.join(top, name), root)
                   for top, dirs, names in os.walk(root) for name in dirs + names
@@ -253,8 +253,9 @@ def _import_every_module():
 _FORBIDDEN = [("enuvo_gen.derive.verify", "verify_all"), ("enuvo_gen.codegen.specs", "build_specs"),
               ("enuvo_gen.sim.cli", "Simulator"), ("enuvo_gen.sim.cli", "simulate_scenario"),
               ("enuvo_gen.sim.cli", "simulate_scenario_checked"), ("enuvo_gen.sim.rates", "rates")]
-_FORBIDDEN_BEFORE_DERIVATION = {"file": [("enuvo_gen.derive.model", "build_model"), ("enuvo_gen.sim.cli", "load_model")],
-                                "cli": [("enuvo_gen.derive.model", "build_model")]}
+_FORBIDDEN_BEFORE_DERIVATION = {
+    "file": [("enuvo_gen.derive.model", "build_model"), ("enuvo_gen.sim.cli", "load_model")],
+    "cli": [("enuvo_gen.derive.model", "build_model")]}
 
 
 @functools.cache
