@@ -33,15 +33,15 @@ ROOT = Path(__file__).resolve().parent.parent
 PYTEST = [sys.executable, "-m", "pytest", "-q", "-n", "auto", "--dist", "loadgroup"]
 PRE_COMMIT = ["-m", "not slow"]
 FLOOR_NAME = "collect only (floor)"
+CLEAN_CLONE_NAME = "whole suite, clean clone (CI)"
 #: row -> its goal in seconds of wall time (issue 19), or None.
 GOALS = {
     "pre-commit run, fresh cache": 20.0,
     "pre-commit run, kept cache": 20.0,
     "whole suite, fresh cache (CI)": 120.0,
     "whole suite, kept cache": 120.0,
-    "whole suite, clean clone (CI)": 120.0,
+    CLEAN_CLONE_NAME: 120.0,
 }
-CLEAN_CLONE_NAME = "whole suite, clean clone (CI)"
 
 
 def _timed(cmd, cwd=ROOT):

@@ -84,7 +84,7 @@ def pytest_collection_modifyitems(config, items):
         if _shares_module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__ if item.module else item.nodeid))
     expected = _expected_module_seconds(items)
-    items.sort(key=lambda item: -expected[_module(item)])   # stable: the order within a module is kept
+    items.sort(key=lambda item: -expected[_module(item.nodeid)])   # stable: the order within a module is kept
 
 
 #: Seconds each test module took in a whole run of the suite (``pytest --store-durations`` rewrites it). Modules
@@ -94,8 +94,8 @@ def pytest_collection_modifyitems(config, items):
 DURATIONS = Path(__file__).with_name("durations.json")
 
 
-def _module(item) -> str:
-    return item.nodeid.split("::")[0]
+def _module(nodeid: str) -> str:
+    return nodeid.split("::")[0]
 
 
 def _expected_module_seconds(items) -> dict:
@@ -105,7 +105,7 @@ def _expected_module_seconds(items) -> dict:
         recorded = {}
     guess: dict = {}
     for item in items:
-        module = _module(item)
+        module = _module(item.nodeid)
         guess[module] = guess.get(module, 0.0) + (SLOW_SECONDS if "slow" in item.keywords else 0.0)
     return {module: float(recorded.get(module, seconds)) for module, seconds in guess.items()}
 
@@ -122,7 +122,7 @@ def pytest_runtest_logreport(report):
     # The call only: a shared fixture's setup is charged to whichever test happens to need it first.
     if report.when == "call" and report.duration > SLOW_SECONDS and "slow" not in report.keywords:
         _SEEN.append((report.duration, report.when, report.nodeid))
-    module = report.nodeid.split("::")[0]
+    module = _module(report.nodeid)
     _MODULE_SECONDS[module] = _MODULE_SECONDS.get(module, 0.0) + report.duration
 
 
