@@ -19,6 +19,7 @@ import contextlib
 import ctypes
 import errno
 import fcntl
+import hashlib
 import json
 import os
 import platform
@@ -31,7 +32,7 @@ from collections.abc import Callable, Collection, Iterator
 from typing import Any
 from pathlib import Path
 
-from .errors import OutputError
+from .errors import OutputError, os_error_reason
 
 __all__ = ["fill_lock", "FILL_LOCK_SUFFIX", "FILL_WAIT_S", "locked_folder", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
@@ -386,6 +387,28 @@ def check_folder(out: Path, marker: str, what: str, option: str = "--out", hint:
     if extra is not None:
         raise OutputError(f"{option} {out}: holds {extra}, which enuvo-gen did not write (or did not list); move "
                           f"it away{hint} or choose another folder")
+    locked = _read_only_folder(out)
+    if locked is not None:
+        # Replacing it would swap the new content in and then fail to delete the old one (a read-only folder's
+        # entries cannot be removed): refused before any work, and nothing of the user's permissions is changed.
+        raise OutputError(f"{option} {out}: cannot replace {what}: {locked} is read-only; make it writable "
+                          f"(chmod -R u+w {_shell_quote(out)}) or choose another folder")
+
+
+def _read_only_folder(out: Path) -> Path | None:
+    """The first folder of the tree ``out`` (itself included, symbolic links not followed) this process cannot
+    write into, or None."""
+    for folder, subfolders, _ in os.walk(out):
+        if not os.access(folder, os.W_OK | os.X_OK):
+            return Path(folder)
+        subfolders.sort()
+    return None
+
+
+def _shell_quote(path: Path) -> str:
+    import shlex
+
+    return shlex.quote(str(path))
 
 
 def check_file_destination(path: Path, option: str, suffixes: tuple[str, ...] = (),
@@ -444,8 +467,20 @@ def _removable(path: Path, marker: str) -> bool:
     return (path / SENTINEL).exists() or is_ours(path, marker) or not any(path.iterdir())
 
 
+def _writable(folder: Path) -> None:
+    """Give the owner write and search permission on ``folder`` (one of ours being removed: a staging folder that
+    got a read-only mode copied from its target) so that its entries can be removed; a folder of someone else's is
+    left as it is (chmod fails, and so will the removal, which then names it)."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        try:
+            os.chmod(folder, stat.S_IMODE(os.lstat(folder).st_mode) | stat.S_IRWXU)
+        except OSError:
+            pass
+
+
 def _remove_ours(folder: Path, announce: bool = False) -> None:
     """Delete a folder of ours so that, if interrupted, what is left still carries the sentinel."""
+    _writable(folder)
     sentinel = folder / SENTINEL
     if not sentinel.exists() and any(folder.iterdir()):
         sentinel.write_bytes(_SENTINEL_TEXT)
@@ -464,6 +499,7 @@ def _remove_ours(folder: Path, announce: bool = False) -> None:
 
 
 def _remove_tree(folder: Path) -> None:
+    _writable(folder)
     for entry in folder.iterdir():
         if entry.is_dir() and not entry.is_symlink():
             _remove_tree(entry)
@@ -489,36 +525,58 @@ def clean_debris(out: Path, marker: str) -> None:
 
 def _clean_debris_locked(out: Path, marker: str) -> None:
     found = debris(out)
+    path = out
     try:
         if not os.path.lexists(out):
             staged = [p for p in found if STAGING_TAG in p.name and _complete(p, marker)]
             old = [p for p in found if OLD_TAG in p.name and _complete(p, marker)]
             for candidate in staged[:1] or old[:1]:
+                path = candidate
                 os.rename(candidate, out)
                 found.remove(candidate)
         for path in found:
             if _removable(path, marker):
                 _remove_ours(path)
     except OSError as exc:
-        raise OutputError(f"{out}: cannot clean up an interrupted earlier run: "
-                          f"{exc.strerror} ({exc.filename})") from None
+        raise OutputError(f"{out}: cannot clean up an interrupted earlier run ({exc.strerror}: {exc.filename}); "
+                          f"remove {path} yourself (rm -rf {_shell_quote(path)})") from None
 
 
 class FolderWriter:
-    """Writes files into a staging folder; each write is a fault-injection point ``wrote <name>``."""
+    """Writes files into a staging folder; each write is a fault-injection point ``wrote <name>``.
+
+    It remembers the size and SHA-256 of every file it wrote, and :meth:`verify` reads them back before the swap:
+    a file that a full disk or a file-size limit cut (or that anything else changed) stops the replace with the
+    file's name, whatever the writer of the bytes did or did not check.
+    """
 
     def __init__(self, root: Path) -> None:
         self.root = root
         self.names: list[str] = []   # what was written, relative to root (for a marker's file list)
+        self._written: dict[str, tuple[int, str]] = {}
 
     def write(self, name: str, data: bytes) -> Path:
         path = self.root / name
         self.names.append(name)
+        self._written[name] = (len(data), hashlib.sha256(data).hexdigest())
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "wb") as fh:
-            fh.write(data)
+        try:
+            with open(path, "wb") as fh:
+                fh.write(data)
+        except OSError as exc:   # a failed write() names no file: name it
+            raise _named(exc, path) from None
         _point(f"wrote {name}")
         return path
+
+    def verify(self) -> None:
+        """Raise OSError (EIO, naming the file) unless every written file holds exactly the bytes written."""
+        for name, (size, digest) in sorted(self._written.items()):
+            path = self.root / name
+            with open(path, "rb") as fh:
+                blob = fh.read(size + 1)
+            if len(blob) != size or hashlib.sha256(blob).hexdigest() != digest:
+                raise OSError(errno.EIO, f"holds {len(blob)} of the {size} bytes written, or other bytes (cut by a "
+                              "full disk or a file-size limit?)", str(path))
 
 
 def _sync_tree(folder: Path) -> None:
@@ -556,11 +614,22 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _target_path(out: Path, where: "str | Path") -> Path:
+    """The user's path for ``where``: a path inside our staging (or old) sibling of ``out`` is named as the same
+    path inside ``out``; the lock file, as ``out`` itself."""
+    path = Path(where)
+    prefixes = (f".{out.name}{STAGING_TAG}", f".{out.name}{OLD_TAG}")
+    for k, part in enumerate(path.parts):
+        if part.startswith(prefixes):
+            return out.joinpath(*path.parts[k + 1:])
+        if LOCK_TAG in part:
+            return out
+    return path
+
+
 def _os_error(option: str, out: Path, exc: OSError) -> OutputError:
-    where = exc.filename or out
-    if STAGING_TAG in str(where) or OLD_TAG in str(where) or LOCK_TAG in str(where):
-        where = out   # name the user's target, never our temporary beside it
-    return OutputError(f"{option} {out}: cannot write {where}: {exc.strerror or exc}")
+    where = _target_path(out, exc.filename or out)   # the user's target, never our temporary beside it
+    return OutputError(f"{option} {out}: cannot write {where}: {os_error_reason(exc)}")
 
 
 def replace_folder(out: Path, marker: str, fill: Callable[[FolderWriter], None], what: str,
@@ -594,12 +663,14 @@ def _replace_folder_locked(out: Path, marker: str, fill: Callable[[FolderWriter]
     old: Path | None = None
     try:
         (staging / SENTINEL).write_bytes(_SENTINEL_TEXT)
-        fill(FolderWriter(staging))
+        writer = FolderWriter(staging)
+        fill(writer)
         if not is_ours(staging, marker):
             raise RuntimeError(f"internal error: the writer of {out} did not write {marker}")
-        os.chmod(staging, mode)
+        writer.verify()
         (staging / SENTINEL).unlink()
         _sync_tree(staging)
+        os.chmod(staging, mode)   # last: a mode without write would have kept the sentinel in (debris for good)
         check_folder(out, marker, what, option, hint)  # again: the folder may have changed while we rendered
         if stop_check is not None:
             stop_check()
@@ -608,7 +679,7 @@ def _replace_folder_locked(out: Path, marker: str, fill: Callable[[FolderWriter]
             _point("exchanged")
             _fsync_dir(out.parent)
             _point("swapped")
-            _remove_ours(staging, announce=True)
+            _remove_old(out, staging)
         elif out.is_dir():
             old = out.with_name(f".{out.name}{OLD_TAG}{staging.name.rsplit('-', 1)[-1]}")
             os.rename(out, old)
@@ -616,7 +687,7 @@ def _replace_folder_locked(out: Path, marker: str, fill: Callable[[FolderWriter]
             os.rename(staging, out)
             _fsync_dir(out.parent)
             _point("swapped")
-            _remove_ours(old, announce=True)
+            _remove_old(out, old)
         else:
             os.rename(staging, out)
             _fsync_dir(out.parent)
@@ -630,6 +701,19 @@ def _replace_folder_locked(out: Path, marker: str, fill: Callable[[FolderWriter]
         _discard(staging)
         raise
     return out
+
+
+def _remove_old(out: Path, old: Path) -> None:
+    """Remove the previous content ``old`` once the new one is in ``out``. It cannot fail the run: the new output
+    is in place. What cannot be removed (its permissions changed under the run) is named in one warning line; the
+    next run removes it as debris once it can."""
+    try:
+        _remove_ours(old, announce=True)
+    except OSError as exc:
+        import sys
+
+        print(f"enuvo-gen: warning: {out} is written, but its previous content could not be removed "
+              f"({exc.strerror}: {exc.filename}); remove {old} (rm -rf {_shell_quote(old)})", file=sys.stderr)
 
 
 def _restore(out: Path, old: "Path | None") -> None:
@@ -646,6 +730,22 @@ def _discard(staging: Path) -> None:
             _remove_ours(staging)
     except OSError:
         pass
+
+
+def _named(exc: OSError, path: Path) -> OSError:
+    """``exc`` with ``path`` as its file name when it names none (``write`` and ``flush`` errors do not)."""
+    if exc.filename:
+        return exc
+    return OSError(exc.errno, exc.strerror or str(exc), str(path))
+
+
+def _verify_file(path: Path, data: bytes) -> None:
+    """Raise OSError (EIO, naming ``path``) unless the file holds exactly ``data`` (see FolderWriter.verify)."""
+    with open(path, "rb") as fh:
+        blob = fh.read(len(data) + 1)
+    if blob != data:
+        raise OSError(errno.EIO, f"holds {len(blob)} of the {len(data)} bytes written, or other bytes (cut by a "
+                      "full disk or a file-size limit?)", str(path))
 
 
 def replace_file(out: Path, data: bytes, ours: Callable[[bytes], bool], option: str = "--out") -> Path:
@@ -675,11 +775,15 @@ def _replace_file_locked(out: Path, data: bytes, ours: Callable[[bytes], bool], 
         raise _os_error(option, out, exc) from None
     tmp = Path(tmp_name)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fchmod(fh.fileno(), mode)
-            os.fsync(fh.fileno())
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fchmod(fh.fileno(), mode)
+                os.fsync(fh.fileno())
+        except OSError as exc:   # a failed write() names no file: name it
+            raise _named(exc, out) from None
+        _verify_file(tmp, data)
         _point(f"wrote {out.name}")
         if stop_check is not None:
             stop_check()

@@ -367,29 +367,41 @@ class SymbolicCache:
         except OSError as exc:
             self.events.append((name, f"not stored ({exc.strerror})"))
 
-    def get(self, name: str, build: Callable[[], T]) -> T:
+    def get(self, name: str, build: Callable[[], T], valid: "Callable[[Any], bool] | None" = None) -> T:
         """The cached value of ``name``, or ``build()`` stored for next time (memoised per process).
 
         A miss builds under the entry's lock (``<entry>.lock``, as the design store's entries:
         :func:`enuvo_gen.atomic.fill_lock`), so two runs that miss at once build it once: the second waits,
-        then reads what the first stored."""
+        then reads what the first stored. With ``valid``, a stored value is served only if ``valid(value)``
+        (else it is rebuilt, as a corrupt entry), and a built value is stored only if it is valid: a value that
+        a full disk or a broken library cut never enters the cache, so no later run serves it."""
         from .atomic import fill_lock
 
+        def check(found: bool, value: Any) -> bool:
+            if found and valid is not None and not valid(value):
+                self._values.pop(name, None)
+                self.events.append((name, "rebuilt: content failed its check"))
+                return False
+            return found
+
         ok, value = self.lookup(name)
-        if ok:
+        if check(ok, value):
             return value
         entry = self.path(name) if self.untrusted is None and make_private_dir(self.directory) is None else None
         with fill_lock(entry):
             ok, value = self.load(name)
-            if ok:            # stored by another run while this one waited
+            if check(ok, value):            # stored by another run while this one waited
                 self._values[name] = value
                 self.events[-1] = (name, "hit")
                 return value
             value = build()
+            if valid is not None and not valid(value):
+                raise RuntimeError(f"internal error: the {name} entry built in this run failed its check")
             self.put(name, value)
         return value
 
 
-def cached(cache: "SymbolicCache | None", name: str, build: Callable[[], T]) -> T:
-    """``cache.get(name, build)``, or just ``build()`` when ``cache`` is None (no disk cache)."""
-    return build() if cache is None else cache.get(name, build)
+def cached(cache: "SymbolicCache | None", name: str, build: Callable[[], T],
+           valid: "Callable[[Any], bool] | None" = None) -> T:
+    """``cache.get(name, build, valid)``, or just ``build()`` when ``cache`` is None (no disk cache)."""
+    return build() if cache is None else cache.get(name, build, valid)

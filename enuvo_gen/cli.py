@@ -18,7 +18,7 @@ from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
-from .errors import EnuvoError
+from .errors import EnuvoError, os_error_reason
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
            "Terminated", "ranged"]
@@ -411,7 +411,7 @@ def _run(args: argparse.Namespace) -> int:
         raise
     except OSError as exc:  # a file-system failure no command anticipated: the path and the reason
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"enuvo-gen {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"enuvo-gen {args.command}: error: {where}{os_error_reason(exc)}", file=sys.stderr)
         status = 2
     except Exception as exc:  # noqa: BLE001 - only mpmath's NoConvergence is handled, the rest re-raised
         if not _no_convergence(exc):

@@ -6,7 +6,21 @@ exits with its ``exit_code`` (2: bad input from the user, 3: a controller that d
 """
 
 __all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
-           "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError"]
+           "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError", "os_error_reason"]
+
+
+import errno as _errno
+
+#: What a write error means for the user, beside the errno's own text.
+_ERRNO_HINTS = {_errno.EFBIG: " (the process's file-size limit, ulimit -f, or the file system's)",
+                _errno.ENOSPC: " (the disk or its quota is full)", _errno.EDQUOT: " (the disk quota is full)",
+                _errno.EROFS: " (the file system is mounted read-only)"}
+
+
+def os_error_reason(exc: OSError) -> str:
+    """The errno's meaning for a one-line message: its text, and for a full disk, a file-size limit or a read-only
+    file system what that is."""
+    return f"{exc.strerror or exc}{_ERRNO_HINTS.get(exc.errno or 0, '')}"
 
 
 class EnuvoError(Exception):

@@ -6,7 +6,7 @@ import casadi as ca
 from .casadi_translate import to_casadi
 from .specs import FunctionSpec
 
-__all__ = ["casadi_function", "casadi_file_name"]
+__all__ = ["casadi_function", "casadi_file_name", "casadi_file_bytes"]
 
 
 def casadi_file_name(spec: FunctionSpec) -> str:
@@ -28,3 +28,11 @@ def casadi_function(spec: FunctionSpec) -> ca.Function:
         outputs.append(ca.reshape(ca.vertcat(*flat), rows, cols))
     return ca.Function(spec.name, sx_inputs, outputs,
                        [p.name for p in spec.inputs], [p.name for p in spec.outputs])
+
+
+def casadi_file_bytes(function: ca.Function) -> bytes:
+    """The bytes ``function.save(path)`` writes, made in memory (CasADi's ``StringSerializer`` packs the same
+    stream its ``FileSerializer`` writes), so that enuvo-gen's own writer writes and checks them."""
+    serializer = ca.StringSerializer()
+    serializer.pack(function)
+    return serializer.encode().encode("ascii")

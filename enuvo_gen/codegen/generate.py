@@ -4,7 +4,6 @@ import hashlib
 import json
 import os
 import sys
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -89,15 +88,18 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
     """{"casadi/<name>.casadi": bytes} of every spec. They do not depend on the numbers (p is an input), so
     with a cache they are served from an entry named for the CasADi version and the translation code
     (derive/ and the specs are in the cache's key): a warm run neither translates nor imports CasADi."""
-    def build() -> dict[str, bytes]:
-        from .casadi_functions import casadi_file_name, casadi_function
+    from .casadi_functions import casadi_file_name
 
-        out = {}
-        with tempfile.TemporaryDirectory() as tmp:
-            for spec in specs:
-                path = Path(tmp) / casadi_file_name(spec)
-                casadi_function(spec).save(str(path))
-                out[f"casadi/{casadi_file_name(spec)}"] = path.read_bytes()
+    names = sorted(f"casadi/{casadi_file_name(spec)}" for spec in specs)
+
+    def build() -> dict[str, bytes]:
+        from .casadi_functions import casadi_file_bytes, casadi_function
+
+        # In memory (CasADi's own Function.save writes a file it never checks: a full disk cut it silently).
+        out = {f"casadi/{casadi_file_name(spec)}": casadi_file_bytes(casadi_function(spec)) for spec in specs}
+        problem = _casadi_files_problem(out, names)
+        if problem is not None:
+            raise RuntimeError(f"internal error: CasADi serialised {problem}")
         return out
 
     if cache is None:
@@ -110,7 +112,27 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
     digest = hashlib.sha256(f"casadi {_casadi_version()}".encode())
     for name in ("casadi_functions.py", "casadi_translate.py"):
         digest.update(hashlib.sha256(code.joinpath(name).read_bytes()).digest())
-    return cached(cache, f"casadi-{digest.hexdigest()[:16]}", build)
+    return cached(cache, f"casadi-{digest.hexdigest()[:16]}", build,
+                  valid=lambda value: _casadi_files_problem(value, names) is None)
+
+
+def _casadi_files_problem(value: object, names: "list[str]") -> str | None:
+    """Why ``value`` is not the CasADi files ``names`` ({name: bytes}, each a whole serialisation), or None.
+
+    A whole serialisation ends where CasADi's serialiser ends it; a cut one does not decode. The check is
+    structural and cheap (no CasADi import on a warm run): each entry present, non-empty, and the text of the
+    serialiser's alphabet (CasADi encodes its stream as the letters a-p)."""
+    if not isinstance(value, dict) or sorted(value) != names:
+        return "another set of files"
+    for name in names:
+        blob = value[name]
+        if not isinstance(blob, bytes) or not blob or blob.strip(_CASADI_ALPHABET):
+            return f"{name}: empty or not a CasADi serialisation"
+    return None
+
+
+#: The bytes of CasADi's serialised stream (each byte as two letters of a-p).
+_CASADI_ALPHABET = bytes(range(ord("a"), ord("p") + 1))
 
 
 def _casadi_version() -> str:
@@ -316,6 +338,14 @@ def stale_report(out_dir: "str | Path" = DEFAULT_OUT,
             rel = path.relative_to(out_dir).as_posix()
             if path.is_file() and rel not in files:
                 stale.append((rel, "not generated (extra file)"))
+    # Each file also against the hash its own manifest records: a folder is checked by what it vouches for, not
+    # only by what this run renders (a render served from a cache would share that cache's faults).
+    named = {name for name, _ in stale}
+    recorded = old.get("files", {}) if isinstance(old.get("files"), dict) else {}
+    for name, digest in sorted(recorded.items()):
+        path = out_dir / str(name)
+        if name not in named and name != MANIFEST and path.is_file() and _sha256(path.read_bytes()) != digest:
+            stale.append((name, "differs from the hash its manifest records"))
     return sorted(stale)
 
 

@@ -11,6 +11,7 @@ folders whose lock nobody holds (left by a killed run). A library is checked and
 (``<lib>.so.lock``, flock), so threads or processes that ask for the same library at once build it once.
 """
 import atexit
+import errno
 import functools
 import hashlib
 import os
@@ -99,16 +100,18 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         for f in (function, *also):
             gen.add(f)
-        gen.generate(str(build) + os.sep)
-        if extra_source:
-            with open(build / f"{name}.c", "a", encoding="utf-8") as source:
-                source.write(extra_source)
+        # The source is made in memory and written here, checked (CasADi's own generate() writes it unchecked:
+        # a full disk or a file-size limit cut it, and the compiler then reported the cut as syntax errors).
+        _write_checked(build / f"{name}.c", (gen.dump() + extra_source).encode("utf-8"))
         out = build / lib.name
         # The compiler's own temporaries (cc*.s, ...) go into the build folder too, removed with it.
         env = dict(os.environ, TMPDIR=str(build))
         proc = subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(out), f"{name}.c", "-lm"],
                               cwd=build, env=env, capture_output=True, text=True)
         if proc.returncode != 0:
+            full = _write_failure(proc.stderr)
+            if full is not None:   # the compiler could not write its output: that, not its log, is the error
+                raise OSError(full, os.strerror(full), str(out))
             raise CompileError(f"compiling {name} failed", proc.stderr)
         os.chmod(out, 0o700)
         blob = out.read_bytes()
@@ -121,6 +124,27 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
         shutil.rmtree(build, ignore_errors=True)
         if fd is not None:
             os.close(fd)
+
+
+def _write_checked(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` and read it back: OSError naming ``path`` when the file does not hold it."""
+    try:
+        with open(path, "wb") as fh:
+            fh.write(data)
+    except OSError as exc:   # write() names no file
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+    if path.read_bytes() != data:
+        raise OSError(errno.EIO, "holds other bytes than were written (cut by a full disk?)", str(path))
+
+
+#: What a compiler or linker prints when it cannot write its output, by errno.
+_WRITE_FAILURES = ((errno.EFBIG, "File too large"), (errno.ENOSPC, "No space left on device"),
+                   (errno.EDQUOT, "Disk quota exceeded"), (errno.EROFS, "Read-only file system"))
+
+
+def _write_failure(stderr: str) -> int | None:
+    """The errno of a compiler run that failed because it could not write a file (its stderr says so), or None."""
+    return next((code for code, text in _WRITE_FAILURES if text in stderr), None)
 
 
 def _scratch_dir() -> Path:
