@@ -137,8 +137,12 @@ def test_derive_never_imports_enuvo_gen():
     loaded = _loaded_after(modules)
     assert f"{DERIVE}.model" in loaded
     assert not {m for m in loaded if m.startswith("enuvo_gen") and m != "enuvo_gen" and not _is_derive(m)}
-    # the namespace package it is loaded through imports nothing, and derive/ reaches nothing outside itself
-    assert not [n for n in ast.walk(ast.parse((PACKAGE / "__init__.py").read_text())) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    # the namespace package it is loaded through imports nothing of its own (only the standard library's sys and
+    # resource, for its guard against cut bytecode under a file-size limit), and derive/ reaches nothing outside
+    imported = [a.name for n in ast.walk(ast.parse((PACKAGE / "__init__.py").read_text()))
+                if isinstance(n, ast.Import) for a in n.names]
+    assert set(imported) <= {"sys", "resource"}
+    assert not [n for n in ast.walk(ast.parse((PACKAGE / "__init__.py").read_text())) if isinstance(n, ast.ImportFrom)]
     for path in (ROOT / "derive").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.ImportFrom):
