@@ -22,11 +22,11 @@ from typing import TYPE_CHECKING, Any
 
 from .continuous import uses_switching
 from .metrics import max_abs_u, recovered, settling_time
+from .summary import RunSummary
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from .batch import RunSummary
     from .controllers import ControllerSpec
     from .loader import EmittedModel
     from .simulate import Run, SimOptions, Simulator
@@ -66,8 +66,6 @@ def _rel(a: float | None, b: float | None) -> float | None:
 
 
 def _numbers(run: "Run | RunSummary") -> dict[str, Any]:
-    from .batch import RunSummary               # (not at the top: batch imports this module)
-
     if isinstance(run, RunSummary):             # a batched run carries its numbers, without the trajectory
         return run.numbers()
     ts = None if run.fell else settling_time(run.t, run.plant("theta"))
