@@ -265,7 +265,7 @@ def _write_results(rows, gcc, arm):
 
 
 def main():
-    from enuvo_gen.export import export_c
+    from enuvo_gen.export.pipeline import export_c
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

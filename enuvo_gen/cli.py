@@ -35,7 +35,7 @@ COMMANDS = {
     "simulate": "enuvo_gen.sim.cli:run_simulate",
     "sweep": "enuvo_gen.sim.cli:run_sweep",
     "rates": "enuvo_gen.sim.cli:run_rates",
-    "export-c": "enuvo_gen.export:run_export",
+    "export-c": "enuvo_gen.export.command:run_export",
     "design": "enuvo_gen.design.lqr:run_design",
 }
 

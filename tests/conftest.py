@@ -257,7 +257,7 @@ def shared_once(tmp_path_factory, name, build):
 @pytest.fixture(scope="session")
 def default_export(tmp_path_factory):
     """The default ``export-c`` (designed lq_est, float, 1 kHz), built once per run: copy it before writing."""
-    from enuvo_gen.export import export_c
+    from enuvo_gen.export.pipeline import export_c
 
     return shared_once(tmp_path_factory, "default-export", lambda folder: export_c(folder))
 

@@ -43,7 +43,7 @@ def _run(argv, out):
 
 def main_driver(spec_path, result_path):
     spec = json.loads(Path(spec_path).read_text())
-    from enuvo_gen import export
+    from enuvo_gen.export import command as export     # run_export calls its export_c
     # An export's content (design, gate, evidence, rendering) is a pure function of its arguments and has no
     # kill point: it is computed in the first run of each argv only. Every run, that first one included, writes
     # through the real atomic.replace_folder with the same fill, and every kill point is there (the staging,

@@ -3,7 +3,7 @@ xdist workers and modules). They are shared: copy one before writing into it."""
 from conftest import shared_once
 from hardware_files import ideal_robot
 
-from enuvo_gen.export import export_c
+from enuvo_gen.export.pipeline import export_c
 
 
 def paper_gains_export(tmp_path_factory, precision, mode):

@@ -234,7 +234,8 @@ def test_an_interrupted_report_temporary_does_not_block_the_next_generation(tmp_
 @pytest.mark.slow
 @pytest.mark.needs_cc
 def test_export_refuses_a_previous_export_holding_build_products(tmp_path, capsys):
-    from enuvo_gen.export import EXPORT_MARKER, export_c
+    from enuvo_gen.export.config import EXPORT_MARKER
+    from enuvo_gen.export.pipeline import export_c
 
     out = export_c(tmp_path / "pkg", precision="double", mode="lq_est", allow_unstable=True)
     capsys.readouterr()      # the --allow-unstable warning (lq_est drifts under the declared hardware)

@@ -37,7 +37,7 @@ def test_builder_modules_are_what_the_cache_users_import():
     names = set(builder_modules())
     assert {"cache.py", "numbers.py", "report.py", "codegen/generate.py", "codegen/specs.py",
             "codegen/c_printer.py", "codegen/c_context.py", "c_names.py", "params.py", "conventions.py"} <= names
-    assert "sim/simulate.py" not in names and "export.py" not in names
+    assert "sim/simulate.py" not in names and "export/pipeline.py" not in names
     assert not [n for n in names if n.startswith("derive/")]             # derive/ is in the key whole, once
     code = b"from . import x\nfrom ..c_names import c_name\nfrom .specs import y\nimport enuvo_gen.errors\n"
     assert _imported_modules(code, "codegen/c_sources.py") == {"codegen/x", "codegen", "c_names/c_name", "c_names",

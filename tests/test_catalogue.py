@@ -458,8 +458,9 @@ INJECTED_NAME = "x*\nall:\n\ttouch pwned\n# \\"
 @pytest.mark.slow
 def test_file_name_injection(tmp_path):
     from enuvo_gen.design.lqr import design, design_toml
-    from enuvo_gen.export import ExportConfig, export_context
-    from enuvo_gen.export_context import template_namespace
+    from enuvo_gen.export.config import ExportConfig
+    from enuvo_gen.export.context import template_namespace
+    from enuvo_gen.export.pipeline import export_context
     from enuvo_gen.codegen.jinja_env import render_template
 
     folder = tmp_path / "x*"
@@ -473,7 +474,7 @@ def test_file_name_injection(tmp_path):
     design_file.write_text(text)
     assert main(["params", "--params", str(design_file)]) == 0
     from dataclasses import replace
-    from enuvo_gen.integration import add_verdict
+    from enuvo_gen.export.integration import add_verdict
     ctx = export_context(ExportConfig(params_path=str(params)))
     verdict, _ = add_verdict(ctx)                    # as export_c does: main.c includes the verdict header
     context = template_namespace(replace(ctx, verdict=verdict))

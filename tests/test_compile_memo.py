@@ -181,7 +181,7 @@ def _no_compiler(monkeypatch):
 def test_a_warm_export_runs_no_compiler(default_export, tmp_path, monkeypatch):
     """The default export again (the run's store is warm): the gate program and the size measurement come from
     the memo, the gate's rows from the store; the export is byte-identical to the first."""
-    from enuvo_gen.export import export_c
+    from enuvo_gen.export.pipeline import export_c
 
     ran = _no_compiler(monkeypatch)
     out = export_c(tmp_path / "again")
@@ -197,7 +197,8 @@ def test_a_warm_nominal_gate_compiles_and_runs_nothing(tmp_path_factory, tmp_pat
     the memo and its runs from the store (by the program's bytes), writes no program and gives the same result."""
     from shared_exports import paper_gains_export
 
-    from enuvo_gen.export import ExportConfig, gate
+    from enuvo_gen.export.config import ExportConfig
+    from enuvo_gen.export.gate import gate
 
     folder = tmp_path / "work"
     shutil.copytree(paper_gains_export(tmp_path_factory, "float", "bs_sf"), folder)

@@ -259,7 +259,7 @@ def test_settling_time_has_one_meaning(runtime_model, d1k):
     assert verdict.settling_time == settling_time(run.t, run.plant("theta"))
     after = run.t >= verdict.settling_time + 1e-3
     assert np.all(theta[after] <= SETTLE_BAND) and np.max(theta[run.t < verdict.settling_time - 1e-3][-5:]) > SETTLE_BAND
-    root = Path(__file__).resolve().parent.parent       # the README's evidence rows are written by export.py
-    readme = (root / "enuvo_gen" / "export.py").read_text() + (root / "templates" / "export" / "README.md.jinja").read_text()
+    root = Path(__file__).resolve().parent.parent       # the README's evidence rows are written by export/paper.py
+    readme = (root / "enuvo_gen" / "export" / "paper.py").read_text() + (root / "templates" / "export" / "README.md.jinja").read_text()
     assert "settling time from 5 deg (theta stays within +-{c.settle_band_deg} deg" in readme
     assert "2 %" not in readme and repr(SETTLE_BAND_DEG) == "0.5"

@@ -16,8 +16,8 @@ from shared_exports import (IDEAL_2KHZ, designed_ideal_2khz_export, designed_ide
 from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import EnuvoError, UsageError
-from enuvo_gen.export import (DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, export_c,
-                              step_timing)
+from enuvo_gen.export.config import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, step_timing
+from enuvo_gen.export.pipeline import export_c
 from enuvo_gen.sim.controllers import paper_controller
 from enuvo_gen.sim.loader import load_model
 from enuvo_gen.sim.plant import FALL_ANGLE, measurement
@@ -558,7 +558,9 @@ def test_export_passes_the_loaded_parameters_on(tmp_path, monkeypatch):
     """The file is read once per export-c (and per generate); the design travels as Parameters built in memory,
     which are what loading the exported design.toml gives (it was written from them, never read back)."""
     import enuvo_gen.design.lqr as lqr
-    import enuvo_gen.export as export
+    import enuvo_gen.export.gate as gate
+    import enuvo_gen.export.modes as modes
+    import enuvo_gen.export.pipeline as pipeline
     import enuvo_gen.numbers as numbers
     import enuvo_gen.params as params_module
     from enuvo_gen.codegen.generate import generate_all
@@ -566,13 +568,13 @@ def test_export_passes_the_loaded_parameters_on(tmp_path, monkeypatch):
 
     built = []
     original = lqr.designed_parameters
-    monkeypatch.setattr(export, "designed_parameters", lambda d, text: built.append(original(d, text)) or built[-1])
+    monkeypatch.setattr(modes, "designed_parameters", lambda d, text: built.append(original(d, text)) or built[-1])
     reads = []
     real = params_module.load_parameters
     counting = lambda *a, **k: reads.append(a[:1]) or real(*a, **k)   # noqa: E731
-    for module in (params_module, numbers, export, lqr):
+    for module in (params_module, numbers, pipeline, gate, lqr):
         monkeypatch.setattr(module, "load_parameters", counting, raising=False)
-    export._render_c.cache_clear()
+    pipeline.render_generated.cache_clear()
     # the paper's differentiator drifts under the declared noise (gate); double as test_export_gate.py's export
     folder = export_c(tmp_path / "e", params_path=params_module.default_parameter_file(), mode="lq_est",
                       precision="double", allow_unstable=True)

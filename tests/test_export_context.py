@@ -1,4 +1,4 @@
-"""The export's typed context (export_context.py): for every mode it is frozen plain data (records, tuples and
+"""The export's typed context (export/context.py): for every mode it is frozen plain data (records, tuples and
 leaves, no mapping) that round-trips (typed -> JSON -> typed renders the same files export-c wrote); every export
 template sees ``ctx`` only, names only fields the records have, and takes no decision of its own (every ``if``
 tests whether an optional part is present)."""
@@ -12,12 +12,14 @@ import jinja2
 import jinja2.nodes as nodes
 import pytest
 
-from enuvo_gen import export, export_context
+from enuvo_gen.export import context as export_context
+from enuvo_gen.export import pipeline as export
 from enuvo_gen.codegen.jinja_env import TEMPLATES_DIR, environment, render_template
 from enuvo_gen.errors import TemplateError
-from enuvo_gen.export_context import (BuildAddition, BuildPart, CSources, ExportContext, ExportFile, build_with,
+from enuvo_gen.export.context import (BuildAddition, BuildPart, CSources, ExportContext, ExportFile, build_with,
                                       c_list, c_rows, render_export, template_namespace)
-from enuvo_gen.export_lqg import GateRow
+from enuvo_gen.export.config import EXPORT_MARKER
+from enuvo_gen.export.gate import GateRow
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
 
@@ -28,7 +30,7 @@ EXPORTS = {"lqg": {},
            "lq_est": {"mode": "lq_est", "allow_unstable": True, "precision": "double"},
            "bs_sf": {"mode": "bs_sf", "gains": "file", "allow_unstable": True},
            "bs_est": {"mode": "bs_est", "gains": "file", "allow_unstable": True, "precision": "double"}}
-#: The templates of export.py that print through ``ctx`` only (the folder's file each renders to).
+#: The templates of the pipeline that print through ``ctx`` only (the folder's file each renders to).
 CTX_TEMPLATES = {"export/README.md.jinja": "README.md", "export/Makefile.jinja": "Makefile",
                  "export/CMakeLists.txt.jinja": "CMakeLists.txt"}
 #: Every export template (export-c's, the lqg law's, the supervisor's, the verdict's, the integration example's and
@@ -151,7 +153,7 @@ def test_every_file_names_the_command_that_made_this_export(exported, mode):
     """Issue 18, item 12: each banner's "Regenerate with" is this export's own export-c command (the lqg export's
     generated C named --gains file, which export-c refuses for lqg)."""
     folder, ctx = exported[mode]
-    marker = json.loads((folder / export.EXPORT_MARKER).read_text())
+    marker = json.loads((folder / EXPORT_MARKER).read_text())
     named = {}
     for path in sorted(folder.rglob("*")):
         if path.is_file() and path.suffix != ".png":

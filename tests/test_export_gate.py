@@ -1,4 +1,4 @@
-"""export-c's hardware gate of the paper-structure modes (export_gate.py): lq_est/bs_est/bs_sf under the 10-minute
+"""export-c's hardware gate of the paper-structure modes (export/gate.py): lq_est/bs_est/bs_sf under the 10-minute
 conditions of the declared hardware, in the exported C and precision at the export's rate (issue 15)."""
 import json
 import math
@@ -7,9 +7,10 @@ import pytest
 
 from enuvo_gen.cli import main
 from enuvo_gen.design.lqg import gate_conditions
-from enuvo_gen.export import EXPORT_MARKER, ExportConfig, export_c, export_context
-from enuvo_gen import export_gate
-from enuvo_gen.export_gate import hardware_gate, harness_context, render_harness
+from enuvo_gen.export import gate as export_gate
+from enuvo_gen.export.config import EXPORT_MARKER, ExportConfig
+from enuvo_gen.export.gate import hardware_gate, harness_context, render_harness
+from enuvo_gen.export.pipeline import export_c, export_context
 from enuvo_gen.params import load_parameters
 
 from hardware_files import ideal_robot
@@ -67,7 +68,7 @@ def test_ideal_hardware_lets_the_designed_lq_est_through_with_every_condition_ba
 def test_the_gate_runs_every_condition_of_the_declared_hardware_at_the_exports_rate(tmp_path, monkeypatch):
     """hardware_gate runs design.lqg.gate_conditions() (the base case first and alone), with the parameter
     file's [hardware] at the export's rate; a failing base case stops it (one 10-minute run to refuse)."""
-    from enuvo_gen.export_lqg import GateRow
+    from enuvo_gen.export.gate import GateRow
 
     calls = []
 

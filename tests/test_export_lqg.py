@@ -11,7 +11,8 @@ import pytest
 
 from enuvo_gen.design.hardware import Hardware
 from enuvo_gen.errors import EnuvoError
-from enuvo_gen.export import EXPORT_MARKER, export_c
+from enuvo_gen.export.config import EXPORT_MARKER
+from enuvo_gen.export.pipeline import export_c
 from enuvo_gen.params_cmd import parameter_template
 
 pytestmark = pytest.mark.needs_cc
@@ -89,7 +90,7 @@ def test_the_example_reads_the_conditions_and_fails_where_it_should(lqg_export, 
                     ("main.c", "enuvo_lqg.c", "enuvo_model.c")), "-lm"], check=True)
     from enuvo_gen.design.lqg import gate_conditions
     from enuvo_gen.design.verdict import settled
-    from enuvo_gen.export_lqg import condition_args, parse_stats
+    from enuvo_gen.export.gate import condition_args, parse_stats
     base = gate_conditions()[0]
     r = subprocess.run([str(exe), *condition_args(base, 1)], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout == "" and settled(parse_stats(r.stderr, 600.0)) == "balanced"
@@ -138,9 +139,8 @@ def test_gate_refuses_hardware_it_cannot_balance_and_allow_unstable_exports_with
 def test_compiler_less_gate_runs_the_python_simulator_and_refuses_too(tmp_path, monkeypatch):
     """No cc on PATH: the same conditions on the Python simulator; it passes the default and refuses the
     noisy robot (exit 3), so the path cannot silently accept."""
-    import enuvo_gen.export as export
     from enuvo_gen.design import lqg
-    from enuvo_gen.export_lqg import python_gate
+    from enuvo_gen.export.gate import python_gate
 
     calls = []
     real_which = shutil.which
@@ -154,8 +154,8 @@ def test_compiler_less_gate_runs_the_python_simulator_and_refuses_too(tmp_path, 
                  for c in (lqg.gate_conditions()[0], lqg.gate_conditions()[11])]     # base, push -1 rad/s
         return python_gate(model, d, p, short)
 
-    monkeypatch.setattr(export.shutil, "which", fake_which)
-    monkeypatch.setattr("enuvo_gen.export_lqg.python_gate", spy)
+    monkeypatch.setattr(shutil, "which", fake_which)
+    monkeypatch.setattr("enuvo_gen.export.modes.python_gate", spy)       # where lqg's gate calls it
     out = export_c(tmp_path / "ok", precision="double")
     assert calls and "Python simulator" in (out / "README.md").read_text()
     with pytest.raises(EnuvoError) as info:
@@ -281,21 +281,21 @@ def test_gate_rows_are_kept_by_the_program_not_by_its_comments(default_export, t
     import dataclasses
     import shutil
 
-    from enuvo_gen import export_lqg
+    from enuvo_gen.export import gate as gates
     from enuvo_gen.design.lqg import gate_conditions
     from enuvo_gen.params import load_parameters
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))   # an empty store of this test's own
     hw = load_parameters().hardware
-    sources = export_lqg.gate_sources(hw, "enuvo_model.c")
+    sources = gates.gate_sources(hw, "enuvo_model.c")
     short = [dataclasses.replace(c, duration=0.5) for c in gate_conditions()[:3]]
     ran = []
-    real = export_lqg._c_runs
+    real = gates._c_runs
 
     def spy(exe, folder, rate, conditions):
         ran.append([c.name for c in conditions])
         return real(exe, folder, rate, conditions)
-    monkeypatch.setattr(export_lqg, "_c_runs", spy)
+    monkeypatch.setattr(gates, "_c_runs", spy)
 
     def folder(name, edit=None):
         f = tmp_path / name
@@ -305,11 +305,11 @@ def test_gate_rows_are_kept_by_the_program_not_by_its_comments(default_export, t
             main.write_text(edit(main.read_text()))
         return f
 
-    first = export_lqg.c_gate(folder("a"), sources, hw.rate, short[:2])
-    banner = export_lqg.c_gate(folder("b", lambda t: "/* another banner */\n" + t), sources, hw.rate, short[:2])
+    first = gates.c_gate(folder("a"), sources, hw.rate, short[:2])
+    banner = gates.c_gate(folder("b", lambda t: "/* another banner */\n" + t), sources, hw.rate, short[:2])
     assert banner == first and ran == [[c.name for c in short[:2]], []]
-    grown = export_lqg.c_gate(folder("c"), sources, hw.rate, short)
+    grown = gates.c_gate(folder("c"), sources, hw.rate, short)
     assert grown[:2] == first and ran[-1] == [short[2].name]
     marked = folder("d", lambda t: t.replace("int main(", "volatile int enuvo_test_marker = 1;\nint main(", 1))
-    changed = export_lqg.c_gate(marked, sources, hw.rate, short[:2])
+    changed = gates.c_gate(marked, sources, hw.rate, short[:2])
     assert ran[-1] == [c.name for c in short[:2]] and [r.name for r in changed] == [r.name for r in first]

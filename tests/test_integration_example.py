@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from enuvo_gen.integration import INTEGRATION_DURATION_S, INTEGRATION_SUBSTEPS
+from enuvo_gen.export.integration import INTEGRATION_DURATION_S, INTEGRATION_SUBSTEPS
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
 
@@ -52,7 +52,8 @@ def test_make_run_integration_balances_and_equals_the_twin(folder, tmp_path):
     from enuvo_gen.sim.hardware_loop import impairments
     from enuvo_gen.sim.loader import load_model
     from enuvo_gen.sim.supervised import run_supervised
-    from enuvo_gen.supervisor import Supervisor, design_supervisor
+    from enuvo_gen.design.supervisor import design_supervisor
+    from enuvo_gen.sim.supervisor import Supervisor
 
     work = tmp_path / "m"
     shutil.copytree(folder, work)

@@ -5,7 +5,7 @@ derive/ (the checkout's top folder) is installed as ``enuvo_gen.derive`` (issue 
 
 * derive/ never imports enuvo_gen: its imports are relative and stay inside it, and importing it loads no
   enuvo_gen module but the namespace package itself (``enuvo_gen/__init__.py``, which imports nothing);
-* the runtime half (enuvo_gen.sim, enuvo_gen.export, the command line itself) imports neither SymPy
+* the runtime half (enuvo_gen.sim, the enuvo_gen.export package, the command line itself) imports neither SymPy
   nor derive, so `simulate` and `export-c` start without SymPy;
 * the derive-side consumers import derive at module top, and only through the doors they are
   allowed: code generation and the numbers only through the frozen Model (derive.model), the report
@@ -26,9 +26,14 @@ DERIVE = "enuvo_gen.derive"
 OWN_FILES = sorted(p for p in PACKAGE.rglob("*.py") if p.relative_to(PACKAGE).parts[0] not in
                    ("derive", "generated", "templates"))
 SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (PACKAGE / "sim").glob("*.py") if p.stem != "__init__")
-RUNTIME_MODULES = SIM_MODULES + ["enuvo_gen.export", "enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
-                                  "enuvo_gen.conventions", "enuvo_gen.c_names",
-                                  "enuvo_gen.design.lqr", "enuvo_gen.design.verdict", "enuvo_gen.design.report"]
+#: The export package's modules but the command's (export/command.py imports derive_cmd, whose `verify` reads the
+#: derivation: the CLI layer, imported only when export-c runs).
+EXPORT_MODULES = ["enuvo_gen.export"] + sorted(f"enuvo_gen.export.{p.stem}" for p in (PACKAGE / "export").glob("*.py")
+                                               if p.stem not in ("__init__", "command"))
+RUNTIME_MODULES = SIM_MODULES + EXPORT_MODULES + ["enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
+                                                  "enuvo_gen.conventions", "enuvo_gen.c_names",
+                                                  "enuvo_gen.design.lqr", "enuvo_gen.design.verdict",
+                                                  "enuvo_gen.design.report", "enuvo_gen.design.supervisor"]
 
 #: module file (relative to enuvo_gen/) -> the derive modules it may import. Every other module of
 #: enuvo_gen imports no derive module at all.
@@ -228,3 +233,59 @@ def test_every_module_is_on_the_architecture_map():
     assert len(modules) > 50
     missing = [str(p.relative_to(ROOT)) for p in modules if f"{p.parent.name}/{p.name}" not in the_map]
     assert not missing, f"docs/architecture.md's map does not show {missing}"
+
+
+#: The export package's function-level imports of enuvo_gen, each for a reason: the derive side (SymPy) is
+#: loaded only for a user's parameter file, so export-c of the shipped parameters starts without it.
+_EXPORT_LATE_IMPORTS = {("pipeline.py", "load", "enuvo_gen.numbers"),
+                        ("pipeline.py", "render_generated", "enuvo_gen.codegen.generate")}
+
+
+def _export_imports():
+    """[(file, enclosing function or None, imported enuvo_gen module, the names it imports)] of every import in
+    enuvo_gen/export/ (type-only ones included), relative imports resolved."""
+    found = []
+    for path in sorted((PACKAGE / "export").glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+
+        def visit(node, function):
+            for child in ast.iter_child_nodes(node):
+                inner = child.name if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)) else function
+                if isinstance(child, ast.ImportFrom) and (child.level or (child.module or "").startswith("enuvo_gen")):
+                    base = ["enuvo_gen", "export"][:3 - child.level] if child.level else []
+                    module = ".".join(base + ([child.module] if child.module else []))
+                    found.append((path.name, function, module, tuple(a.name for a in child.names)))
+                visit(child, inner)
+        visit(tree, None)
+    return found
+
+
+def test_the_export_package_imports_at_module_top_and_has_no_circle():
+    """enuvo_gen/export/ imports the project at module top (but the derive-side imports named above), and its
+    modules form no circle, type-only imports included (each points down: config, context, the parts, gate,
+    modes, pipeline, command)."""
+    imports = _export_imports()
+    late = {(f, fn, m) for f, fn, m, _ in imports if fn is not None}
+    assert late == _EXPORT_LATE_IMPORTS, late
+    own = {p.stem for p in (PACKAGE / "export").glob("*.py")} - {"__init__"}
+    graph = {m: set() for m in own}
+    for f, _, module, names in imports:
+        # from .x import y names module x; from . import x names module x too
+        targets = [module] + [f"{module}.{n}" for n in names]
+        for t in targets:
+            stem = t.removeprefix("enuvo_gen.export.").split(".")[0] if t.startswith("enuvo_gen.export.") else None
+            if stem in own and stem != f[:-3]:
+                graph[f[:-3]].add(stem)
+    # the graph is read (not empty): the pipeline sits on modes, only the command sits on the pipeline
+    assert graph["pipeline"] >= {"modes", "context", "config"}
+    assert {m for m, deps in graph.items() if "pipeline" in deps} == {"command"}
+    def reachable(m):
+        seen, todo = set(), list(graph[m])
+        while todo:
+            n = todo.pop()
+            if n not in seen:
+                seen.add(n)
+                todo += graph[n]
+        return seen
+    cycles = sorted(m for m in own if m in reachable(m))      # each module on a circle
+    assert not cycles, cycles

@@ -8,8 +8,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from enuvo_gen.supervisor import (CURRENT_FRACTION, DT_TOLERANCE, SUPERVISOR_FILES, Supervisor, SupervisorConfig,
-                                  design_supervisor)
+from enuvo_gen.design.supervisor import CURRENT_FRACTION, DT_TOLERANCE, SupervisorConfig, design_supervisor
+from enuvo_gen.export.supervisor import SUPERVISOR_FILES
+from enuvo_gen.sim.supervisor import Supervisor
 
 pytestmark = pytest.mark.needs_cc
 
@@ -95,11 +96,12 @@ def _c_factory(designed, tmp_path_factory):
     """precision -> a ctypes-loaded supervisor (the exported C of ``designed``) behind the twin's interface."""
     from dataclasses import replace
 
-    from enuvo_gen.export import ExportConfig, export_context, lqg_part
-    from enuvo_gen.export_context import render_export
-    from enuvo_gen.export_lqg import LQG_FILES, MOTOR_FILES
+    from enuvo_gen.export.config import ExportConfig
+    from enuvo_gen.export.context import render_export
+    from enuvo_gen.export.lqg import LQG_FILES, MOTOR_FILES, lqg_part
+    from enuvo_gen.export.pipeline import export_context
+    from enuvo_gen.export.supervisor import render_supervisor, supervisor_part
     from enuvo_gen.resources import packaged_model_dir
-    from enuvo_gen.supervisor import render_supervisor, supervisor_part
 
     model, p, hw, d, sd = designed
     voltage = d.law.voltage
@@ -573,7 +575,7 @@ def test_the_reference_search_is_served_from_the_design_store_unchanged(designed
     import dataclasses
     import json
 
-    from enuvo_gen.supervisor import _search_reference, design_reference
+    from enuvo_gen.design.supervisor import _search_reference, design_reference
 
     model, p, _, d, sd = designed
     speed = 0.3 / sd.wheel_radius

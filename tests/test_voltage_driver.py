@@ -20,7 +20,8 @@ from enuvo_gen.derive.lagrangian import EulerLagrange
 from enuvo_gen.derive.symbols import a, i, phi_d, phi_t, t, to_plain, u
 from enuvo_gen.design.hardware import HARDWARE_KEYS, Hardware
 from enuvo_gen.errors import EnuvoError, UsageError
-from enuvo_gen.export import EXPORT_MARKER, export_c
+from enuvo_gen.export.config import EXPORT_MARKER
+from enuvo_gen.export.pipeline import export_c
 
 from hardware_files import robot_with_hardware
 

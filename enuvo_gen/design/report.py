@@ -148,12 +148,13 @@ def backstepping_search(model: "EmittedModel", rate: float = 1000.0, starts: int
 
 
 def lq_est_under_hardware(folder: "Path", hw: Any, conditions: "Sequence[Any]", work: "Path") -> list[Any]:
-    """export_lqg.GateRow of a double, 1 kHz lq_est export (``folder``) under each gate condition with ``hw``:
-    the export gate's own harness (export_gate.py, templates/export/hardware_gate.c.jinja), run in ``work``."""
+    """export/gate.GateRow of a double, 1 kHz lq_est export (``folder``) under each gate condition with ``hw``:
+    the export gate's own harness (export/gate.py, templates/export/hardware_gate.c.jinja), run in ``work``."""
     import shutil
 
-    from ..export import ExportConfig, SOURCE_FILES, export_context
-    from ..export_gate import run_harness
+    from ..export.config import SOURCE_FILES, ExportConfig
+    from ..export.gate import run_harness
+    from ..export.pipeline import export_context
     from ..params import load_parameters
 
     for name in SOURCE_FILES:
@@ -166,7 +167,7 @@ def hardware_table(work: "Path") -> str:
     """docs/design.md's table: the former default (designed lq_est) vs lqg under every 10-minute condition."""
     from ..design.hardware import Hardware
     from ..design.lqg import gate_conditions
-    from ..export import export_c
+    from ..export.pipeline import export_c
     hw = Hardware()
     old = export_c(work / "lq_est", precision="double", mode="lq_est", allow_unstable=True)
     new = export_c(work / "lqg", precision="double")

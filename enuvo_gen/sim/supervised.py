@@ -9,29 +9,32 @@ controller's duty of ``delay`` periods earlier and the motor's current is that o
 clamp(d, +-1) V_s at the true speed in every RK4 stage (``hardware_loop.voltage_rk4``, as
 ``sim/hardware_loop.py`` does). The speed command follows a schedule of
 (time [s], speed [rad/s]) pairs. The controller is anything with ``init``/``set_speed``/``step`` of
-:class:`enuvo_gen.supervisor.Supervisor` (the Python twin, or the exported C through ctypes in the tests).
+:class:`enuvo_gen.sim.supervisor.Supervisor` (the Python twin, or the exported C through ctypes in the tests).
+:func:`drive_run` is the evidence drive of issue 16 on the twin, :func:`drive_plot` docs/drive.png.
 """
 import functools
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 import casadi as ca
 import numpy as np
 
-from .hardware_loop import Impairments, voltage_rk4
+from ..design.lqg import LqgDesign, design_lqg
+from ..design.supervisor import DRIVE_SPEED_MS, SupervisorDesign, design_supervisor
+from ..params import load_parameters
+from .hardware_loop import Impairments, impairments, voltage_rk4
+from .loader import EmittedModel, load_model
 from .noise import GYRO, TILT, normals
 from .plant import FALL_ANGLE, BufferedFunction, rk4
-
-if TYPE_CHECKING:
-    from .loader import EmittedModel
+from .supervisor import Supervisor
 
 __all__ = ["SupervisedController", "SupervisedRun", "run_supervised", "period_function", "drive_schedule",
            "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive",
-           "voltage_period_function", "PeriodStep"]
+           "voltage_period_function", "PeriodStep", "drive_run", "drive_plot"]
 
-#: The drive test of issue 16: 0.3 m/s for 5 s from t = 1 s, then stop and hold until 15 s.
-DRIVE_SPEED_MS = 0.3
+#: The drive test of issue 16: DRIVE_SPEED_MS (0.3 m/s, the speed the reference model is designed for) for 5 s
+#: from t = 1 s, then stop and hold until 15 s.
 DRIVE_START_S = 1.0
 DRIVE_LENGTH_S = 5.0
 DRIVE_TOTAL_S = 15.0
@@ -75,7 +78,7 @@ def drive_schedule(wheel_radius: float) -> tuple[tuple[float, float], ...]:
 
 
 @functools.cache
-def period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Function:
+def period_function(model: EmittedModel, dt: float, substeps: int) -> ca.Function:
     """(x, u, p) -> x after one period of RK4 with u held (memoised per model, dt and substeps): the one
     per-period plant of the Python loops (this module, the tests' SIL loops)."""
     x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
@@ -84,7 +87,7 @@ def period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Funct
 
 
 @functools.cache
-def voltage_period_function(model: "EmittedModel", dt: float, substeps: int) -> ca.Function:
+def voltage_period_function(model: EmittedModel, dt: float, substeps: int) -> ca.Function:
     """(x, duty, p, drive) -> x after one period of the plant driven by the held duty (memoised per model, dt
     and substeps)."""
     x, duty, drive = ca.SX.sym("x", 4), ca.SX.sym("duty"), ca.SX.sym("drive", 4)
@@ -101,7 +104,7 @@ class PeriodStep(BufferedFunction):
         return super().__call__(x, u)[0]
 
 
-def run_supervised(model: "EmittedModel", controller: SupervisedController, rate: float, delay: int, gyro: bool,
+def run_supervised(model: EmittedModel, controller: SupervisedController, rate: float, delay: int, gyro: bool,
                    p: Sequence[float], imp: Impairments, schedule: Sequence[tuple[float, float]], duration: float,
                    x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), substeps: int = 2,
                    dt_of: Any = None, drive: Sequence[float] | None = None) -> SupervisedRun:
@@ -207,3 +210,44 @@ def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str,
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata={"Software": None})
     plt.close(fig)
+
+
+def drive_run(model: EmittedModel, p: Sequence[float], d: LqgDesign, sd: SupervisorDesign, path: str,
+              source: str) -> dict[str, float]:
+    """The issue's drive (0.3 m/s for 5 s, stop, hold) of ``d`` with its declared hardware impairments on the
+    Python twin, plotted to ``path`` (PNG; its title names the parameters, ``source``); returns the run's figures (max tilt [deg], peak current [A],
+    overshoot of the wheel speed over the command anywhere and while it is held [%], distance after the stop
+    command [m], speed at the end [m/s])."""
+    hw, r, voltage = d.hardware, sd.wheel_radius, d.law.voltage
+    run = run_supervised(model, Supervisor(sd, d.law, model), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
+                         drive_schedule(r), DRIVE_TOTAL_S, drive=d.law.drive if voltage else None)
+    position = r * (run.x[:, 0] + run.x[:, 2])
+    speed = r * (run.x[:, 1] + run.x[:, 3])
+    stop = int(round((DRIVE_START_S + DRIVE_LENGTH_S) * hw.rate))
+    held = slice(int(round(DRIVE_START_S * hw.rate)), stop)
+    figures = {"max_tilt_deg": float(np.degrees(np.max(np.abs(run.x[:, 0])))),
+               "peak_current_a": float(np.max(np.abs(run.motor if voltage else run.u))),
+               "overshoot_percent": float(100 * (np.max(speed) / DRIVE_SPEED_MS - 1)),
+               "held_overshoot_percent": math.nan if run.fell else float(100 * (np.max(speed[held]) / DRIVE_SPEED_MS - 1)),
+               "distance_after_stop_m": math.nan if run.fell else float(position[-1] - position[stop]),
+               "final_speed_ms": float(speed[-1]), "fell": float(run.fell)}
+    driver = (f", {hw.supply_voltage:g} V / {hw.resistance:g} Ω voltage driver" if voltage else "")
+    plot_drive(run, r, hw.current_limit, path,
+               f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp{driver}): "
+               f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\nparameters: {source}\n"
+               f"max |θ| {figures['max_tilt_deg']:.1f}°, peak {'motor current' if voltage else '|u|'} "
+               f"{figures['peak_current_a']:.2f} A of "
+               f"{hw.current_limit:g} A, speed {figures['held_overshoot_percent']:+.1f} % over the command while held, "
+               f"{figures['overshoot_percent']:+.1f} % at the stop\n(the wheel speeds up to tilt the body back), "
+               f"{100 * figures['distance_after_stop_m']:.1f} cm after the stop command "
+               f"(reference model {100 * sd.stop_distance:.1f} cm); "
+               f"a_max {sd.default.max_accel:.1f} rad/s² ({sd.default.max_accel * r:.2f} m/s²)", voltage)
+    return figures
+
+
+def drive_plot(path: str) -> dict[str, float]:
+    """docs/drive.png: :func:`drive_run` of the default design (the shipped parameter file)."""
+    params = load_parameters()
+    model, p = load_model(), params.plant_vector()
+    d = design_lqg(model, p, params.hardware)
+    return drive_run(model, p, d, design_supervisor(model, p, d), path, "the paper's values shipped with enuvo-gen")

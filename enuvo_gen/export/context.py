@@ -1,10 +1,11 @@
-"""The typed, frozen template context of an export (export-c): one record per part, assembled by export.py.
+"""The typed, frozen template context of an export (export-c): one record per part, assembled by the pipeline.
 
-Every decision the exported files show is made here or in the hook that returns its part (export.py, export_lqg.py,
-supervisor.add_supervisor, integration.add_verdict / add_integration, export_gate); the templates only print
-``ctx.part.field``, loop over finished rows and test whether an optional part is present. A hook never changes a
-context: it returns its part, and its additions to the folder and the build (:class:`BuildAddition`), and
-export.py puts them together with :func:`dataclasses.replace` (the records are frozen).
+Every decision the exported files show is made here or in the hook that returns its part (the mode's strategy in
+``export/modes.py`` and the modules it calls: ``export/lqg.py``, ``export/paper.py``, ``export/gate.py``,
+``export/supervisor.add_supervisor``, ``export/integration.add_verdict`` / ``add_integration``); the templates only
+print ``ctx.part.field``, loop over finished rows and test whether an optional part is present. A hook never changes
+a context: it returns its part, and its additions to the folder and the build (:class:`BuildAddition`), and
+``export/pipeline.py`` puts them together with :func:`dataclasses.replace` (the records are frozen).
 
 Every export template (README, Makefile, CMakeLists.txt, the examples, the lqg law, the supervisor, the verdict
 header, the integration example and the gate's harness) sees one name, ``ctx`` (:func:`template_namespace`). The
@@ -19,17 +20,16 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
-if TYPE_CHECKING:
-    from .export_lqg import GateRow
+from ..codegen.jinja_env import render_template
 
 __all__ = ["PlantIndex", "PlantOrder", "plant_order", "MeasurementIndex", "ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
            "GateTableRow", "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
            "HardwareText", "Row", "DelayLine", "LqgLaw", "VoltageLaw", "GyroChannel", "SimulatedHardware", "LqgPart",
            "DriveFigures", "SupervisorNames", "SupervisorDesignText", "ReferenceText", "SupervisorPart", "VerdictPart",
            "IntegrationPart", "HarnessPart", "ExportContext", "build_with", "part_additions", "c_rows", "c_list",
-           "gate_table_rows", "size_rows", "template_namespace", "render_export"]
+           "size_rows", "template_namespace", "render_export"]
 
 
 @dataclass(frozen=True)
@@ -238,7 +238,7 @@ class ControllerPart:
 
 @dataclass(frozen=True)
 class ReadmePart:
-    """The README's sentences that depend on the export's settings (decided in export.py)."""
+    """The README's sentences that depend on the export's settings (decided by the mode, export/modes.py)."""
 
     mode_entry: str
     saturation: str
@@ -266,13 +266,6 @@ class GateTableRow:
     rms_u: str
 
 
-def gate_table_rows(rows: "Sequence[GateRow]") -> tuple[GateTableRow, ...]:
-    """The README rows of ``export_lqg.GateRow`` results."""
-    return tuple(GateTableRow(r.name, r.verdict, "yes" if r.converged else "no", f"{r.max_theta_deg:.3g}",
-                              f"{r.max_phi_d:.3g}", f"{r.drift:.2g}", f"{r.peak_u:.3g}", f"{r.rms_u:.3g}")
-                 for r in rows)
-
-
 @dataclass(frozen=True)
 class HardwareTable:
     """The 10-minute conditions of the declared hardware: how they ran when every one held (``proved_how``), or
@@ -296,7 +289,7 @@ class SizeRow:
 
 
 def size_rows(rows: Sequence[Mapping[str, Any]]) -> tuple[SizeRow, ...] | None:
-    """The README's size rows of export._measure's dicts; None when no compiler was found."""
+    """The README's size rows of export/measure.py's dicts; None when no compiler was found."""
     return tuple(SizeRow(*(str(r[f.name]) for f in dataclasses.fields(SizeRow))) for r in rows) or None
 
 
@@ -381,7 +374,7 @@ class MeasurementIndex:
 
 @dataclass(frozen=True)
 class LqgLaw:
-    """The lqg law's C (export_lqg.lqg_context): its names, sizes, the measurements, and its matrices as C
+    """The lqg law's C (export/lqg.lqg_context): its names, sizes, the measurements, and its matrices as C
     literals (``Ac``, ``By``, ``E`` rows; ``Bu``, ``Cc``, ``Dc`` finished lists); ``meas_enum``: (index name,
     value, separator) of each measurement; ``y``: the index of each measurement by name (the examples' sensors)."""
 
@@ -444,7 +437,7 @@ class GyroChannel:
 
 @dataclass(frozen=True)
 class SimulatedHardware:
-    """The declared hardware as the lqg example and the gate's harness simulate it (export_lqg.hardware_context):
+    """The declared hardware as the lqg example and the gate's harness simulate it (export/lqg.hardware_context):
     the plant vector ``p`` (a finished list), the noise, the encoder, the delay line's slots, the verdict's bands;
     ``plant_call``/``command``: what integrates the plant and what the delay line holds (the driver's choice)."""
 
@@ -511,7 +504,7 @@ class DriveFigures:
 
 @dataclass(frozen=True)
 class SupervisorNames:
-    """The supervisor's C names (supervisor.supervisor_names); ``status``: (constant, value, meaning, separator)."""
+    """The supervisor's C names (export/supervisor.supervisor_names); ``status``: (constant, value, meaning, separator)."""
 
     source: str
     header: str
@@ -542,7 +535,7 @@ class SupervisorNames:
 
 @dataclass(frozen=True)
 class SupervisorDesignText:
-    """The supervisor's design and defaults (supervisor.supervisor_context): C literals and the README's texts;
+    """The supervisor's design and defaults (export/supervisor.supervisor_context): C literals and the README's texts;
     ``bu`` a finished list, ``fabs`` the libm function of the export's precision."""
 
     rate: str
@@ -571,7 +564,7 @@ class SupervisorDesignText:
 
 @dataclass(frozen=True)
 class ReferenceText:
-    """The supervisor's reference model (supervisor._reference_context) as C literals: ``ref_A`` rows, finished
+    """The supervisor's reference model (export/supervisor.reference_context) as C literals: ``ref_A`` rows, finished
     lists, ``line`` when it has a delay line; ``meas_ref``: (measurement, reference state) index pairs."""
 
     ref_A: tuple[Row, ...]
@@ -605,7 +598,7 @@ class SupervisorPart:
 
 @dataclass(frozen=True)
 class VerdictPart:
-    """The examples' one-line verdict header (integration.verdict_names): its names and the bands it states."""
+    """The examples' one-line verdict header (export/integration.verdict_names): its names and the bands it states."""
 
     verdict_h: str
     verdict_guard: str
@@ -618,7 +611,7 @@ class VerdictPart:
 
 @dataclass(frozen=True)
 class IntegrationPart:
-    """The Cortex-M4 integration example (integration.integration_context): the board stubs' and SysTick's names,
+    """The Cortex-M4 integration example (export/integration.integration_context): the board stubs' and SysTick's names,
     the measurement indices, the run's numbers, its additions."""
 
     app_c: str
@@ -659,7 +652,7 @@ class IntegrationPart:
 
 @dataclass(frozen=True)
 class HarnessPart:
-    """export_gate's harness of a paper-structure export (never written into the folder): the declared hardware
+    """export/gate.py's harness of a paper-structure export (never written into the folder): the declared hardware
     simulated as for the lqg example, the driver's clamp (``u_limit`` a C literal, ``current_limit`` its text) and
     the declared delay (``delay_line`` when it is at least one sample)."""
 
@@ -699,6 +692,4 @@ def template_namespace(ctx: ExportContext) -> dict[str, Any]:
 
 def render_export(template: str, ctx: ExportContext) -> str:
     """Render one export template with ``ctx`` (:func:`template_namespace`)."""
-    from .codegen.jinja_env import render_template
-
     return render_template(template, template_namespace(ctx))

@@ -7,13 +7,12 @@ every status), and ``board_qemu.c``, stubs that simulate the plant and the decla
 ``templates/export/verdict.h.jinja`` prints the verdict line (balanced / fell at t / not settled).
 """
 import math
-from typing import TYPE_CHECKING, Any
+from dataclasses import replace
+from typing import Any
 
-from .c_names import c_literal_text, c_name
-from .design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
-
-if TYPE_CHECKING:
-    from .export_context import ExportContext, IntegrationPart, VerdictPart
+from ..c_names import c_literal_text, c_name
+from ..design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION, SETTLE_WINDOW_S
+from .context import BuildAddition, ExportContext, ExportFile, IntegrationPart, VerdictPart, render_export
 
 __all__ = ["INTEGRATION_TEMPLATES", "VERDICT_H", "CORE_HZ", "INTEGRATION_DURATION_S", "INTEGRATION_SUBSTEPS",
            "integration_context", "add_integration", "verdict_names", "add_verdict"]
@@ -33,7 +32,7 @@ INTEGRATION_SUBSTEPS = 2
 
 def integration_context(rate: float, precision: str) -> dict[str, Any] | None:
     """The integration templates' names, the SysTick numbers and the run's length (the fields of
-    ``export_context.IntegrationPart`` but its additions); None when SysTick cannot divide the 25 MHz clock to
+    ``context.IntegrationPart`` but its additions); None when SysTick cannot divide the 25 MHz clock to
     ``rate``."""
     window = max(SETTLE_WINDOW_S, SETTLE_WINDOW_FRACTION * INTEGRATION_DURATION_S)
     counts, gear = c_name("constant", "board", "encoder", "counts"), c_name("constant", "board", "encoder", "gear")
@@ -59,32 +58,24 @@ def integration_context(rate: float, precision: str) -> dict[str, Any] | None:
 
 
 def verdict_names() -> dict[str, str]:
-    """The fields of ``verdict.h.jinja``'s part (``export_context.VerdictPart`` but its additions): the header, its guard, the function and the bands it states."""
+    """The fields of ``verdict.h.jinja``'s part (``context.VerdictPart`` but its additions): the header, its guard, the function and the bands it states."""
     return {"verdict_h": VERDICT_H, "verdict_guard": c_name("guard", "verdict"), "verdict": c_name("function", "verdict"),
             "settle_theta_deg": repr(SETTLE_THETA_DEG), "settle_phi_d": repr(SETTLE_PHI_D),
             "settle_drift": repr(SETTLE_PHI_DRIFT)}
 
 
-def add_verdict(ctx: "ExportContext") -> "tuple[VerdictPart, dict[str, bytes]]":
+def add_verdict(ctx: ExportContext) -> tuple[VerdictPart, dict[str, bytes]]:
     """The verdict hook: the verdict part (the header's names and the bands it states) and ``enuvo_verdict.h``
     rendered. Every mode's export takes it before the gate builds ``main.c`` (every example includes the header)."""
-    from dataclasses import replace
-
-    from .export_context import BuildAddition, ExportFile, VerdictPart, render_export
-
     part = VerdictPart(**verdict_names(), adds=BuildAddition(files=(ExportFile(
         VERDICT_H, "the examples' one-line verdict (balanced / fell at t / not settled)"),)))
     return part, {VERDICT_H: render_export("export/verdict.h.jinja", replace(ctx, verdict=part)).encode("utf-8")}
 
 
-def add_integration(ctx: "ExportContext", rate: float, precision: str
-                    ) -> "tuple[IntegrationPart | None, dict[str, bytes]]":
+def add_integration(ctx: ExportContext, rate: float, precision: str
+                    ) -> tuple[IntegrationPart | None, dict[str, bytes]]:
     """The integration hook: the integration part and the example's files rendered (``ctx`` holds the lqg,
     supervisor and verdict parts); None and no file when SysTick cannot divide the 25 MHz clock to ``rate``."""
-    from dataclasses import replace
-
-    from .export_context import BuildAddition, ExportFile, IntegrationPart, render_export
-
     if ctx.lqg is None or ctx.verdict is None:
         raise ValueError("add_integration needs the lqg and the verdict parts (add_verdict) in the context")
     fields = integration_context(rate, precision)

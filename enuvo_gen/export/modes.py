@@ -1,0 +1,335 @@
+"""One strategy per export mode: the only place a mode decides anything (options, design, templates, gate, parts).
+
+The pipeline (``export/pipeline.py``) runs the same steps for every mode and asks the mode's strategy at each
+one: :class:`PaperMode` for the paper-structure modes (lq_est, bs_est, bs_sf: the generated controller, designed
+by ``design.lqr`` or the file's gains, the nominal 10 s gate then the hardware gate), :class:`LqgMode` for the
+hardware-aware lqg (``design.lqg``, its own C, example and 10-minute gate, the supervisor and the integration
+example). A new mode is a new strategy in :data:`MODES`.
+"""
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Mapping, Protocol
+
+from ..conventions import packaged_conventions
+from ..design.hardware import Hardware
+from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml
+from ..design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
+from ..errors import UnstableError, UsageError
+from ..params import Parameters
+from ..sim.loader import EmittedModel, load_model
+from .config import C_NAMES, DEFAULT_MODE, DURATION_S, SUBSTEPS, THETA0_DEG, ExportConfig, regenerate_command
+from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, GatePart, HardwareTable,
+                      render_export)
+from .gate import c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
+from .integration import add_integration
+from .lqg import LQG_FILES, lqg_measured_names, lqg_part, motor_sources, refusal_hint
+from .paper import evidence, paper_gains, refusal
+from .supervisor import add_supervisor
+
+__all__ = ["ExportRequest", "Designed", "GateOutcome", "ExportMode", "PaperMode", "LqgMode", "MODES",
+           "resolve_mode"]
+
+#: What export-c prints before a warning of an export written with --allow-unstable.
+_WARNING = "enuvo-gen export-c: warning:"
+
+
+@dataclass(frozen=True)
+class ExportRequest:
+    """What export-c was asked: the options as given (None: the mode's default)."""
+
+    params_path: str | Path | None
+    precision: str
+    rate: float | None
+    mode: str
+    saturation: float | None
+    gains: str
+    allow_unstable: bool
+    driver: str | None
+
+
+@dataclass(frozen=True)
+class Designed:
+    """A mode's design: the parameters the gate and the evidence use (``params``), those the C is generated from
+    (``rendered``; None: the shipped generated/ C), design.toml's text (None: no design.toml) and the mode's own
+    design record (``plan``: :class:`PaperPlan` or :class:`LqgPlan`)."""
+
+    params: Parameters
+    rendered: Parameters | None
+    text: str | None
+    plan: Any
+
+
+@dataclass(frozen=True)
+class GateOutcome:
+    """What a mode's gate found: its README part (the sizes are added by the pipeline), whether everything held,
+    the one line of the refusal (the first failure; "" when it passed) and the warnings an --allow-unstable export
+    prints (one line each)."""
+
+    part: GatePart
+    passed: bool
+    refusal: str
+    warnings: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class PaperPlan:
+    """A paper mode's design: ``design json`` of enuvo-gen design (None: the file's gains) and the current limit
+    [A] of its evidence (the design's limit, or --saturation when given)."""
+
+    info: dict[str, Any] | None
+    u_limit: float
+
+
+@dataclass(frozen=True)
+class LqgPlan:
+    """The lqg design, the declared hardware it is designed for (with --rate/--saturation/--driver), the model and
+    the plant vector it was designed on."""
+
+    law: LqgDesign
+    hardware: Hardware
+    model: EmittedModel
+    p: tuple[float, ...]
+
+
+class ExportMode(Protocol):
+    """What the pipeline asks a mode, step by step (export/pipeline.py)."""
+
+    #: the mode's example template (rendered to main.c before the gate)
+    main_template: str
+
+    def check(self, request: ExportRequest) -> None:
+        """UsageError when an option does not apply to the mode."""
+
+    def config(self, request: ExportRequest, params: Parameters) -> ExportConfig:
+        """The export's settings: the request with the mode's defaults."""
+
+    def design(self, config: ExportConfig, params: Parameters) -> Designed:
+        """Design what is exported from the loaded ``params``."""
+
+    def measured_names(self) -> Mapping[str, str]:
+        """The C names of what the size measurement compiles: controller_c, controller_o, step."""
+
+    def readme(self, controller: ControllerPart, config: ExportConfig) -> tuple[str, str, str, bool]:
+        """The README's mode entry, RAM sentence, timing note, and whether the gains are designed for the period."""
+
+    def sources(self, config: ExportConfig, designed: Designed,
+                generated: dict[str, bytes] | None) -> dict[str, bytes]:
+        """The mode's generated files beyond the controller and model C (``generated``: the generation of the
+        export's parameter file, None: the shipped generated/)."""
+
+    def parts(self, ctx: ExportContext, config: ExportConfig,
+              designed: Designed) -> tuple[ExportContext, dict[str, bytes]]:
+        """The context with the mode's parts the gated example needs, and the files they render."""
+
+    def gate(self, work: Path, ctx: ExportContext, config: ExportConfig, designed: Designed) -> GateOutcome:
+        """Run the gate in ``work`` (which holds every file rendered so far)."""
+
+    def evidence(self, ctx: ExportContext, config: ExportConfig, designed: Designed
+                 ) -> tuple[ExportContext, tuple[BuildAddition, ...], dict[str, bytes]]:
+        """After the gate: the context with the mode's README evidence, its build additions beyond the parts'
+        own, and the files they render."""
+
+    def marker(self, config: ExportConfig, designed: Designed) -> dict[str, Any]:
+        """The mode's own keys of enuvo_export.json."""
+
+
+def resolve_mode(mode: str | None, gains: str) -> str:
+    """The mode of an export: ``mode``, or by default lqg for designed gains and lq_est for the file's (the
+    file's LQ gains)."""
+    if mode is not None:
+        return mode
+    return DEFAULT_MODE if gains == "design" else "lq_est"
+
+
+class PaperMode:
+    """The paper-structure modes (lq_est, bs_est, bs_sf): the generated controller of derive's mode ``name``, its
+    gains designed by enuvo-gen design (lq_est only) or as written in the parameter file; the nominal 10 s gate,
+    then the 10-minute conditions of the declared hardware."""
+
+    main_template = "export/main.c.jinja"
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def check(self, request: ExportRequest) -> None:
+        if request.driver is not None:
+            raise UsageError(f"--driver {request.driver}: the driver is chosen for --mode lqg only (the paper's "
+                             f"modes output the current)")
+        if request.gains == "design" and self.name != "lq_est":
+            raise UsageError(f"--mode {self.name}: enuvo-gen design designs lqg and lq_est only (backstepping "
+                             f"is not designed, see docs/design.md); use --gains file for the paper's gains")
+
+    def config(self, request: ExportRequest, params: Parameters) -> ExportConfig:
+        return ExportConfig(precision=request.precision, rate=1000.0 if request.rate is None else float(request.rate),
+                            mode=self.name, saturation=None if request.saturation is None else float(request.saturation),
+                            params_path=request.params_path, gains=request.gains,
+                            allow_unstable=bool(request.allow_unstable))
+
+    def design(self, config: ExportConfig, params: Parameters) -> Designed:
+        """The file's gains (the shipped C without --params), or enuvo-gen design's at the rate: its parameters
+        are built in memory from the loaded ones (never written and re-read)."""
+        limit = DesignLimits().u_max if config.saturation is None else config.saturation
+        if config.gains != "design":
+            return Designed(params, params if config.params_path is not None else None, None, PaperPlan(None, limit))
+        try:
+            d = design(config.params_path, rate=config.rate, params=params)
+        except UnstableError as exc:
+            # export-c has no --u-max: name the two commands that give a slower design to export.
+            flag = f" --params {config.params_path}" if config.params_path else ""
+            raise UnstableError(
+                f"not exported: {exc.finding}; export at a higher --rate, or design a slower loop "
+                f"with `enuvo-gen design{flag} --rate {config.rate:g} --u-max A --out design.toml` (A below the "
+                f"default 1) and export it with `--params design.toml --gains file`") from None
+        text = design_toml(d)
+        designed = designed_parameters(d, text)
+        limit = d.limits.u_max if config.saturation is None else config.saturation
+        return Designed(designed, designed, text, PaperPlan(design_json(d), limit))
+
+    def measured_names(self) -> Mapping[str, str]:
+        return C_NAMES
+
+    def readme(self, controller: ControllerPart, config: ExportConfig) -> tuple[str, str, str, bool]:
+        sizes = packaged_conventions().sizes
+        ram = (f"`sizeof({C_NAMES['state_t']})` and `sizeof({C_NAMES['config_t']})` hold the whole RAM need\n"
+               f"({sizes['controller_state']} + 1 and {sizes['gains']} + 1 reals).")
+        timing_note = ("The figures were taken with the paper's parameters at 1 kHz; other parameter values change\n"
+                       "constants, not the code's structure.")
+        return f"`{controller.mode_enum}`", ram, timing_note, config.gains == "design"
+
+    def sources(self, config: ExportConfig, designed: Designed,
+                generated: dict[str, bytes] | None) -> dict[str, bytes]:
+        return {}
+
+    def parts(self, ctx: ExportContext, config: ExportConfig,
+              designed: Designed) -> tuple[ExportContext, dict[str, bytes]]:
+        return ctx, {}
+
+    def gate(self, work: Path, ctx: ExportContext, config: ExportConfig, designed: Designed) -> GateOutcome:
+        """The nominal gate (export/gate.gate); when it passes, the 10-minute conditions of the declared hardware
+        (export/gate.hardware_gate, issue 15)."""
+        result = gate(work, config, designed.params)
+        hardware = hardware_gate(work, ctx, config, params=designed.params) if result.passed else None
+        hardware_table = None if hardware is None else HardwareTable(
+            hardware.how if hardware.passed else None, None if hardware.passed else hardware.failure,
+            gate_table_rows(hardware.rows))
+        part = GatePart(how=result.how, lqg_proof=None, nominal_hardware=hardware_table,
+                        failure=None if result.passed else result.failure, memory=None)
+        if not result.passed:       # written anyway with --allow-unstable: stderr says what was not proved
+            return GateOutcome(part, False, refusal(config, result), (
+                f"{_WARNING} --allow-unstable: exported although mode {config.mode} at {config.rate:g} Hz "
+                f"{result.failure} on the nominal plant: not proved to balance",))
+        if hardware is not None and not hardware.passed:
+            return GateOutcome(part, False, hardware.refusal, (
+                f"{_WARNING} --allow-unstable: exported although {hardware.failure}: not proved under the "
+                f"declared hardware",))
+        return GateOutcome(part, True, "", ())
+
+    def evidence(self, ctx: ExportContext, config: ExportConfig, designed: Designed
+                 ) -> tuple[ExportContext, tuple[BuildAddition, ...], dict[str, bytes]]:
+        """The README's gains part: where they come from, their rows, the Python simulator's evidence."""
+        plan: PaperPlan = designed.plan
+        figures, gain_rows = evidence(config.mode, config.rate, designed.params, plan.u_limit)
+        additions = () if designed.text is None else (BuildAddition(files=(ExportFile("design.toml", (
+            "the designed gains (enuvo-gen design; a parameter file: `--params design.toml --gains file` exports them "
+            "again)")),)),)
+        return replace(ctx, gains=paper_gains(ctx, plan.info, gain_rows, figures, config)), additions, {}
+
+    def marker(self, config: ExportConfig, designed: Designed) -> dict[str, Any]:
+        return {"saturation_a": config.saturation, "substeps": SUBSTEPS, "duration_s": DURATION_S,
+                "theta0_deg": THETA0_DEG}
+
+
+class LqgMode:
+    """The hardware-aware lqg (beyond the paper): designed for the declared [hardware] (--rate, --saturation and
+    --driver override it), its own C law and example, every 10-minute condition proved in the exported C, the
+    supervisor and the integration example."""
+
+    main_template = "export/main_lqg.c.jinja"
+    name = "lqg"
+
+    def check(self, request: ExportRequest) -> None:
+        if request.gains != "design":
+            raise UsageError("--mode lqg is designed for the declared hardware: use --gains design (the default)")
+
+    def config(self, request: ExportRequest, params: Parameters) -> ExportConfig:
+        hw = params.hardware
+        return ExportConfig(precision=request.precision, rate=hw.rate if request.rate is None else float(request.rate),
+                            mode="lqg",
+                            saturation=hw.current_limit if request.saturation is None else float(request.saturation),
+                            params_path=request.params_path, gains="design",
+                            allow_unstable=bool(request.allow_unstable), driver=request.driver)
+
+    def design(self, config: ExportConfig, params: Parameters) -> Designed:
+        hw = params.hardware.override(rate=config.rate, current_limit=config.saturation, driver=config.driver)
+        model = load_model()
+        p = params.plant_vector()
+        d = design_lqg(model, p, hw)
+        return Designed(params, params if config.params_path is not None else None,
+                        lqg_toml(params, d, regenerate_command(config)), LqgPlan(d, hw, model, p))
+
+    def measured_names(self) -> Mapping[str, str]:
+        return lqg_measured_names()
+
+    def readme(self, controller: ControllerPart, config: ExportConfig) -> tuple[str, str, str, bool]:
+        # the law of enuvo_lqg.c: no enum of the paper controller; its RAM: see parts(). It is designed at the
+        # rate too, but the README's sample-time section speaks of the paper controller (enuvo_controller.c)
+        timing_note = ("The figures were taken with the default `[hardware]` at 1 kHz (gyro, one sample of delay); "
+                       "another delay\nor sensor set changes the law's size, other values only its constants.")
+        return f"`{self.measured_names()['step']}`, beyond the paper", "", timing_note, False
+
+    def sources(self, config: ExportConfig, designed: Designed,
+                generated: dict[str, bytes] | None) -> dict[str, bytes]:
+        """A voltage-mode driver's generated motor conversions ({} for a current-mode one)."""
+        plan: LqgPlan = designed.plan
+        return motor_sources(plan.hardware, config.precision, regenerate_command(config), generated)
+
+    def parts(self, ctx: ExportContext, config: ExportConfig,
+              designed: Designed) -> tuple[ExportContext, dict[str, bytes]]:
+        """The lqg part (the law's C records, the README's design figures) and the law's C."""
+        plan: LqgPlan = designed.plan
+        lqg = lqg_part(plan.law, plan.hardware, plan.model, plan.p, config)
+        ram = (f"`sizeof({lqg.law.state_t})` holds the whole RAM need of the law ({lqg.law.n_state} + 1 reals and a "
+               f"magic word).")
+        ctx = replace(ctx, lqg=lqg, readme=replace(ctx.readme, ram=ram))
+        return ctx, {name: render_export(template, ctx).encode("utf-8")
+                     for name, template in ((LQG_FILES[0], "export/lqg.c.jinja"), (LQG_FILES[1], "export/lqg.h.jinja"))}
+
+    def gate(self, work: Path, ctx: ExportContext, config: ExportConfig, designed: Designed) -> GateOutcome:
+        """Every 10-minute condition in the exported C example (the Python simulator without a C compiler)."""
+        plan: LqgPlan = designed.plan
+        hw = plan.hardware
+        if has_c_compiler():
+            how = f"the exported {config.precision} C example, host cc"
+            rows = c_gate(work, gate_sources(hw, C_NAMES["model_c"]), hw.rate)
+        else:
+            how = "enuvo-gen's Python simulator (double; no C compiler found)"
+            rows = python_gate(plan.model, plan.law, plan.p)
+        bad = next((r for r in rows if not r.passed), None)
+        if bad is None:
+            return GateOutcome(GatePart(how=how, lqg_proof=gate_table_rows(rows), nominal_hardware=None, failure=None,
+                                        memory=None), True, "", ())
+        failure = (f"{bad.name}: {bad.verdict}" if bad.converged else
+                   f"{bad.name}: the verdict changes with a halved plant substep")
+        return GateOutcome(
+            GatePart(how=how, lqg_proof=None, nominal_hardware=None, failure=failure, memory=None), False,
+            f"not exported: mode lqg at {hw.rate:g} Hz ({config.precision}) fails the 10-minute condition "
+            f"'{failure}'; {refusal_hint(hw)}",
+            (f"{_WARNING} exported although the gate failed ({failure}): --allow-unstable",))
+
+    def evidence(self, ctx: ExportContext, config: ExportConfig, designed: Designed
+                 ) -> tuple[ExportContext, tuple[BuildAddition, ...], dict[str, bytes]]:
+        """The supervisor around the lqg step (issue 16) and the integration example, with their files."""
+        plan: LqgPlan = designed.plan
+        supervisor, supervisor_files = add_supervisor(ctx, plan.model, plan.p, plan.law, config.precision)
+        ctx = replace(ctx, supervisor=supervisor)
+        integration, integration_files = add_integration(ctx, config.rate, config.precision)
+        return replace(ctx, integration=integration), (), {**supervisor_files, **integration_files}
+
+    def marker(self, config: ExportConfig, designed: Designed) -> dict[str, Any]:
+        plan: LqgPlan = designed.plan
+        return {"saturation_a": plan.hardware.current_limit, "hardware": plan.hardware.as_dict(),
+                "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S}
+
+
+#: mode -> its strategy: derive's paper modes, then lqg.
+MODES: dict[str, ExportMode] = {**{name: PaperMode(name) for name in packaged_conventions().modes}, "lqg": LqgMode()}
