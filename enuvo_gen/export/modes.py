@@ -48,30 +48,6 @@ class ExportRequest:
 
 
 @dataclass(frozen=True)
-class Designed:
-    """A mode's design: the parameters the gate and the evidence use (``params``), those the C is generated from
-    (``rendered``; None: the shipped generated/ C), design.toml's text (None: no design.toml) and the mode's own
-    design record (``plan``: :class:`PaperPlan` or :class:`LqgPlan`)."""
-
-    params: Parameters
-    rendered: Parameters | None
-    text: str | None
-    plan: Any
-
-
-@dataclass(frozen=True)
-class GateOutcome:
-    """What a mode's gate found: its README part (the sizes are added by the pipeline), whether everything held,
-    the one line of the refusal (the first failure; "" when it passed) and the warnings an --allow-unstable export
-    prints (one line each)."""
-
-    part: GatePart
-    passed: bool
-    refusal: str
-    warnings: tuple[str, ...]
-
-
-@dataclass(frozen=True)
 class PaperPlan:
     """A paper mode's design: ``design json`` of enuvo-gen design (None: the file's gains) and the current limit
     [A] of its evidence (the design's limit, or --saturation when given)."""
@@ -89,6 +65,30 @@ class LqgPlan:
     hardware: Hardware
     model: EmittedModel
     p: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Designed:
+    """A mode's design: the parameters the gate and the evidence use (``params``), those the C is generated from
+    (``rendered``; None: the shipped generated/ C), design.toml's text (None: no design.toml) and the mode's own
+    design record (``plan``: :class:`PaperPlan` or :class:`LqgPlan`)."""
+
+    params: Parameters
+    rendered: Parameters | None
+    text: str | None
+    plan: PaperPlan | LqgPlan
+
+
+@dataclass(frozen=True)
+class GateOutcome:
+    """What a mode's gate found: its README part (the sizes are added by the pipeline), whether everything held,
+    the one line of the refusal (the first failure; "" when it passed) and the warnings an --allow-unstable export
+    prints (one line each)."""
+
+    part: GatePart
+    passed: bool
+    refusal: str
+    warnings: tuple[str, ...]
 
 
 class ExportMode(Protocol):
@@ -131,6 +131,16 @@ class ExportMode(Protocol):
 
     def marker(self, config: ExportConfig, designed: Designed) -> dict[str, Any]:
         """The mode's own keys of enuvo_export.json."""
+
+
+def _paper(designed: Designed) -> PaperPlan:
+    assert isinstance(designed.plan, PaperPlan), designed.plan
+    return designed.plan
+
+
+def _lqg(designed: Designed) -> LqgPlan:
+    assert isinstance(designed.plan, LqgPlan), designed.plan
+    return designed.plan
 
 
 def resolve_mode(mode: str | None, gains: str) -> str:
@@ -227,7 +237,7 @@ class PaperMode:
     def evidence(self, ctx: ExportContext, config: ExportConfig, designed: Designed
                  ) -> tuple[ExportContext, tuple[BuildAddition, ...], dict[str, bytes]]:
         """The README's gains part: where they come from, their rows, the Python simulator's evidence."""
-        plan: PaperPlan = designed.plan
+        plan = _paper(designed)
         figures, gain_rows = evidence(config.mode, config.rate, designed.params, plan.u_limit)
         additions = () if designed.text is None else (BuildAddition(files=(ExportFile("design.toml", (
             "the designed gains (enuvo-gen design; a parameter file: `--params design.toml --gains file` exports them "
@@ -280,13 +290,13 @@ class LqgMode:
     def sources(self, config: ExportConfig, designed: Designed,
                 generated: dict[str, bytes] | None) -> dict[str, bytes]:
         """A voltage-mode driver's generated motor conversions ({} for a current-mode one)."""
-        plan: LqgPlan = designed.plan
+        plan = _lqg(designed)
         return motor_sources(plan.hardware, config.precision, regenerate_command(config), generated)
 
     def parts(self, ctx: ExportContext, config: ExportConfig,
               designed: Designed) -> tuple[ExportContext, dict[str, bytes]]:
         """The lqg part (the law's C records, the README's design figures) and the law's C."""
-        plan: LqgPlan = designed.plan
+        plan = _lqg(designed)
         lqg = lqg_part(plan.law, plan.hardware, plan.model, plan.p, config)
         ram = (f"`sizeof({lqg.law.state_t})` holds the whole RAM need of the law ({lqg.law.n_state} + 1 reals and a "
                f"magic word).")
@@ -296,7 +306,7 @@ class LqgMode:
 
     def gate(self, work: Path, ctx: ExportContext, config: ExportConfig, designed: Designed) -> GateOutcome:
         """Every 10-minute condition in the exported C example (the Python simulator without a C compiler)."""
-        plan: LqgPlan = designed.plan
+        plan = _lqg(designed)
         hw = plan.hardware
         if has_c_compiler():
             how = f"the exported {config.precision} C example, host cc"
@@ -319,14 +329,14 @@ class LqgMode:
     def evidence(self, ctx: ExportContext, config: ExportConfig, designed: Designed
                  ) -> tuple[ExportContext, tuple[BuildAddition, ...], dict[str, bytes]]:
         """The supervisor around the lqg step (issue 16) and the integration example, with their files."""
-        plan: LqgPlan = designed.plan
+        plan = _lqg(designed)
         supervisor, supervisor_files = add_supervisor(ctx, plan.model, plan.p, plan.law, config.precision)
         ctx = replace(ctx, supervisor=supervisor)
         integration, integration_files = add_integration(ctx, config.rate, config.precision)
         return replace(ctx, integration=integration), (), {**supervisor_files, **integration_files}
 
     def marker(self, config: ExportConfig, designed: Designed) -> dict[str, Any]:
-        plan: LqgPlan = designed.plan
+        plan = _lqg(designed)
         return {"saturation_a": plan.hardware.current_limit, "hardware": plan.hardware.as_dict(),
                 "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S}
 

@@ -6,8 +6,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
-import matplotlib
-
 from ..c_names import c_literal_text, c_name, precision_named
 from ..design import supervisor as supervisor_design
 from ..design.lqg import LqgDesign
@@ -129,6 +127,8 @@ def drive_evidence(model: EmittedModel, p: Sequence[float], d: LqgDesign, sd: Su
     symbolic cache is) by everything they depend on (the law, the supervisor design, the plant, the hardware keys
     in effect, the parameter file's name in the title, the simulating sources, matplotlib's version: a
     current-mode design does not read the voltage-mode keys, so their values do not make a new entry)."""
+    import matplotlib      # heavy third-party: only the lqg export's drive evidence needs it (its version)
+
     hardware = sorted(d.hardware.as_dict().items())
     # the generated model's manifest: the runs integrate its plant_ode
     key = b"\0".join([repr((d.law, sd, tuple(p), hardware, source, matplotlib.__version__)).encode(),
