@@ -228,7 +228,7 @@ def export(out_dir: "str | Path", robot: Robot | None = None, **options: Any) ->
     """Design, prove in the loop and write the C controller package into ``out_dir`` (``enuvo-gen export-c``); the
     keyword options are export-c's (``precision``, ``rate``, ``mode``, ``driver``, ...). Returns the folder.
     Raises :class:`~enuvo_gen.errors.UnstableError` (nothing written) when the gate refuses the controller."""
-    from .export import export_c
+    from .export.pipeline import export_c
 
     robot = robot or load()
     return export_c(out_dir, params_path=robot.source, **options)
