@@ -128,50 +128,65 @@ def _parameter_source(args: argparse.Namespace) -> str:
     return f"those of the model in {args.model}" if args.model else "the paper's (paper.toml, shipped)"
 
 
-def run_simulate(args: argparse.Namespace) -> int:
+def _check_simulate_options(args: argparse.Namespace) -> None:
+    """The combinations of simulate's options, checked before any work (each number is held to its range by
+    the parser, cli.ranged, in one place)."""
     scenario(args.scenario)  # an unknown name is refused before anything is loaded
-    # Each number is held to its range by the parser (cli.ranged), in one place; these are the combinations,
-    # checked before any work.
     if args.saturation is not None and args.continuous:
         raise SimulationError("--saturation applies to sampled-data runs; drop --continuous")
     for name in ("rtol", "atol", "sgn_width"):
         if getattr(args, name, None) is not None and not args.continuous:
             raise SimulationError(f"--{name.replace('_', '-')} applies to continuous-time runs; add --continuous")
     _check_plot(args)
+
+
+def _plot_simulation(args: argparse.Namespace, model: EmittedModel, sc: Scenario,
+                     checked: "list[tuple[Run, dict[str, Any]]]") -> None:
+    """The scenario's figure, its subtitle saying how it was simulated and whether the numerics converged."""
+    from .plots import plot_scenario
+
+    mode = "continuous time" if args.continuous else f"sampled data at {args.rate:g} Hz"
+    check = ("rtol/100, Radau, sgn width/10" if args.continuous else "half the plant step")
+    # Numerical convergence (the verdict survives a tighter integration), not the controller's result,
+    # which each run's legend entry states.
+    mode += (f"; numerics converged: every verdict holds at {check}" if all(rec["converged"] for _, rec in checked)
+             else "; UNCONVERGED runs marked")
+    plot_scenario(model, sc, [r for r, _ in checked], args.plot, subtitle=f" ({mode})",
+                  converged=[rec["converged"] for _, rec in checked], parameters=_parameter_source(args))
+    _wrote(args.plot, args.json)
+
+
+def _print_simulation(args: argparse.Namespace, sc: Scenario, options: SimOptions,
+                      checked: "list[tuple[Run, dict[str, Any]]]") -> None:
+    """The runs' table (or JSON), with how they were simulated and what converged means."""
+    rows = [_row(r, rec) for r, rec in checked]
+    if args.json:
+        clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
+        print(json.dumps({"scenario": sc.name, "paper_claim": sc.paper_claim, "runs": clean}, indent=2))
+        return
+    print(f"{sc.title} — paper: {sc.paper_claim}")
+    how = (f"continuous time, {options.integrator} rtol {options.rtol:g} atol {options.atol:g}, "
+           f"sgn(e) ~ tanh(e/{options.sgn_width:g})" if args.continuous else
+           f"sampled data at {args.rate:g} Hz, plant RK4 substep {options.substep:g} s")
+    repeats = list(dict.fromkeys(c["against"] for _, rec in checked for c in rec["comparisons"]))
+    print(f"({how}; converged = same verdict, settling time, max|u| and fall time within 1 % when "
+          f"repeated: {', '.join(repeats)})")
+    print(format_table(rows))
+    if not all(rec["converged"] for _, rec in checked):
+        print("A run that did not converge is not a finding: its numbers depend on the integration.")
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    _check_simulate_options(args)
     params = _params(args)
     model = load_model(args.model)
     _check_derived(model, params)
     tol = {k: getattr(args, k) for k in ("rtol", "atol", "sgn_width") if getattr(args, k, None) is not None}
     options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation, **tol)
     sc, checked = simulate_scenario_checked(model, args.scenario, options, args.duration, params)
-    runs = [r for r, _ in checked]
-    rows = [_row(r, rec) for r, rec in checked]
     if args.plot:
-        from .plots import plot_scenario
-
-        mode = "continuous time" if args.continuous else f"sampled data at {args.rate:g} Hz"
-        check = ("rtol/100, Radau, sgn width/10" if args.continuous else "half the plant step")
-        # Numerical convergence (the verdict survives a tighter integration), not the controller's result,
-        # which each run's legend entry states.
-        mode += (f"; numerics converged: every verdict holds at {check}" if all(rec["converged"] for _, rec in checked)
-                 else "; UNCONVERGED runs marked")
-        plot_scenario(model, sc, runs, args.plot, subtitle=f" ({mode})",
-                      converged=[rec["converged"] for _, rec in checked], parameters=_parameter_source(args))
-        _wrote(args.plot, args.json)
-    if args.json:
-        clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
-        print(json.dumps({"scenario": sc.name, "paper_claim": sc.paper_claim, "runs": clean}, indent=2))
-    else:
-        print(f"{sc.title} — paper: {sc.paper_claim}")
-        how = (f"continuous time, {options.integrator} rtol {options.rtol:g} atol {options.atol:g}, "
-               f"sgn(e) ~ tanh(e/{options.sgn_width:g})" if args.continuous else
-               f"sampled data at {args.rate:g} Hz, plant RK4 substep {options.substep:g} s")
-        repeats = list(dict.fromkeys(c["against"] for _, rec in checked for c in rec["comparisons"]))
-        print(f"({how}; converged = same verdict, settling time, max|u| and fall time within 1 % when "
-              f"repeated: {', '.join(repeats)})")
-        print(format_table(rows))
-        if not all(rec["converged"] for _, rec in checked):
-            print("A run that did not converge is not a finding: its numbers depend on the integration.")
+        _plot_simulation(args, model, sc, checked)
+    _print_simulation(args, sc, options, checked)
     return 0
 
 

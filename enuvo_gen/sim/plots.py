@@ -6,6 +6,7 @@ existing file is replaced only when it is a plot enuvo-gen wrote (:func:`is_enuv
 """
 import io
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 from typing import TYPE_CHECKING, Any
@@ -180,6 +181,122 @@ def _tick_text(value: float, _pos: Any = None) -> str:
 _UNITS = {"g": r"g, $\hat g$ [A s$^2$/rad]", "Gamma": r"$\Gamma$, $\hat\Gamma$ [rad/s$^2$]"}
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """The scenario figure's time axes: the full ``horizon`` [s] and, when some (not all) runs fall early, the
+    right-hand ``zoom`` column's span [s] (None: one column)."""
+    horizon: float
+    zoom: float | None
+
+    @property
+    def columns(self) -> int:
+        return 2 if self.zoom else 1
+
+
+def _layout(runs: "Sequence[Run]") -> _Layout:
+    """A run that falls within the first 20 % of the horizon gets a zoomed column over its first milliseconds;
+    when every run fell early the zoom is the whole story (one column over it)."""
+    horizon = max(r.duration for r in runs)
+    early = [r.t_end for r in runs if r.fell and r.t_end < 0.2 * horizon]
+    zoom = 1.15 * max(early) if early else None
+    if zoom and len(early) == len(runs):
+        return _Layout(zoom, None)
+    return _Layout(horizon, zoom)
+
+
+def _fell_early(run: "Run", layout: _Layout) -> bool:
+    return run.fell and run.t_end < 0.2 * layout.horizon
+
+
+def _draw_panel(ax: Any, curves: "list[tuple[int, tuple[Any, dict[str, Any]]]]", runs: "Sequence[Run]",
+                labels: list[str], thresh: float | None, clip: bool, layout: _Layout) -> list[Any]:
+    """One panel's traces (a fall marked x), its axis scale, and its clipping to the runs still up (``clip``:
+    the full-horizon column beside a zoom); returns the solid lines (the legend's handles)."""
+    solid = []
+    for j, (v, style) in curves:
+        run = runs[j]
+        t = _times(run)
+        line, = ax.plot(t, v, color=_COLORS[j % len(_COLORS)], label=labels[j], **style)
+        if run.fell:                         # where the fall happened
+            ax.plot(t[-1:], v[-1:], marker="x", ms=7, mew=1.6, color=_COLORS[j % len(_COLORS)])
+        if style.get("ls") is None:
+            solid.append(line)
+    if thresh is not None:
+        ax.set_yscale("symlog", linthresh=thresh)
+        _symlog_ticks(ax, thresh)
+    elif clip:
+        kept = [v for j, (v, _) in curves if not _fell_early(runs[j], layout)]
+        lo = min(float(np.nanmin(v)) for v in kept)
+        hi = max(float(np.nanmax(v)) for v in kept)
+        pad = 0.08 * (hi - lo) if hi > lo else 1.0
+        ax.set_ylim(lo - pad, hi + pad)
+    ax.grid(True, alpha=0.3)
+    return solid
+
+
+def _peak_note(ax: Any, runs: "Sequence[Run]", by_controller: bool) -> None:
+    """The peak current the table reports, which may fall between output samples, in the u panel's corner."""
+    peaks = ", ".join((run.controller if by_controller else f"{math.degrees(run.theta0):g} deg")
+                      + f" {max_abs_u(run):.3g} A" for run in runs)
+    ax.text(0.99, 0.95, f"peak |u|: {peaks}" + (" (over every solver step)" if any(
+        run.continuous for run in runs) else ""), transform=ax.transAxes, ha="right", va="top",
+        fontsize=7, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+
+
+def _column_titles(axes: Any, runs: "Sequence[Run]", layout: _Layout) -> None:
+    """The x axes' spans, and what each column shows."""
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 0].set_xlim(0, layout.horizon)
+    full = max(r.duration for r in runs)
+    if layout.zoom:
+        axes[0, 1].set_title(f"first {1e3 * layout.zoom:.3g} ms (zoom)", fontsize=8)
+        axes[0, 0].set_title(f"0-{layout.horizon:g} s (linear axes clipped to the runs that did not fall early)",
+                             fontsize=8)
+        axes[-1, 1].set_xlabel("t [s]")
+    elif layout.horizon < full:
+        axes[0, 0].set_title(f"every run fell: the first {1e3 * layout.horizon:.3g} ms of the "
+                             f"{full:g} s horizon", fontsize=8)
+
+
+#: Legend characters at 8 pt that fit one inch of figure width, with the entry's line and padding.
+_LEGEND_CHARS_PER_INCH = 11.0
+
+
+def _heading(fig: Any, handles: list[Any], extra: "list[tuple[Any, str]]", title: str) -> float:
+    """The title and the legend above the panels; returns the height they take [inches]."""
+    n_title = title.count("\n") + 1
+    fig.text(0.5, 1 - 0.08 / fig.get_figheight(), title, ha="center", va="top", fontsize=9)
+    every = handles + [h for h, _ in extra]
+    labels = [h.get_label() for h in handles] + [text for _, text in extra]
+    # Two entries a row where they fit the figure's width (about 11 characters an inch at 8 pt), else one:
+    # a fall's entry ("fell (|theta| = 90 deg) at t = ... (next sample ...)") was cut at the right edge.
+    ncol = 2 if 2 * max(map(len, labels), default=0) <= _LEGEND_CHARS_PER_INCH * fig.get_figwidth() else 1
+    fig.legend(handles=every, labels=labels, loc="upper center",
+               bbox_to_anchor=(0.5, 1 - (0.12 + 0.16 * n_title) / fig.get_figheight()), ncol=ncol, fontsize=8,
+               frameon=False)
+    return 0.17 + 0.16 * n_title + 0.19 * math.ceil(len(every) / ncol)
+
+
+def _scenario_title(scenario: "Scenario", subtitle: str, parameters: str, runs: "Sequence[Run]") -> str:
+    import textwrap
+
+    title = textwrap.fill(f"{scenario.title}{subtitle}", 90) + "\n" + textwrap.fill(
+        f"paper: {scenario.paper_claim}", 110)
+    if parameters:
+        fall = ("; x marks a fall (|theta| = 90 deg, interpolated between the last two samples)"
+                if any(run.fell for run in runs) else "")
+        title += "\n" + textwrap.fill(f"parameters: {parameters}{fall}", 110)
+    return title
+
+
+def _estimate_keys() -> "list[tuple[Any, str]]":
+    """The legend's key to the g and Gamma panels: solid the plant's, dashed the estimates."""
+    from matplotlib.lines import Line2D
+
+    return [(Line2D([], [], color="gray", lw=1.0), "solid: true g, $\\Gamma$ of the plant"),
+            (Line2D([], [], color="gray", lw=1.6, ls="--"), "dashed: estimates $\\hat g$, $\\hat\\Gamma$")]
+
+
 def plot_scenario(model: "EmittedModel", scenario: "Scenario", runs: "Sequence[Run]", path: "str | Path", subtitle: str = "",
                   converged: "Sequence[bool] | None" = None, parameters: str = "") -> None:
     """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4), then
@@ -193,85 +310,32 @@ def plot_scenario(model: "EmittedModel", scenario: "Scenario", runs: "Sequence[R
     (linear up to the tamest trace's peak), said in its y label. Traces end at the fall, with its
     first sample past 90 deg drawn and marked x.
     """
-    import textwrap
-
     plt = _pyplot()
     panels = tuple(scenario.panels) + _EXTRA_PANELS
     converged = [True] * len(runs) if converged is None else list(converged)
-    horizon = max(r.duration for r in runs)
-    early = [r.t_end for r in runs if r.fell and r.t_end < 0.2 * horizon]
-    zoom = 1.15 * max(early) if early else None
-    if zoom and len(early) == len(runs):      # every run fell early: the zoom is the whole story
-        horizon, zoom = zoom, None
-    ncol = 2 if zoom else 1
-    fig, axes = plt.subplots(len(panels), ncol, figsize=(11 if zoom else 8, 1.75 * len(panels) + 1.4),
-                             sharex="col", squeeze=False, gridspec_kw={"width_ratios": [3, 2][:ncol]})
+    layout = _layout(runs)
+    fig, axes = plt.subplots(len(panels), layout.columns,
+                             figsize=(11 if layout.zoom else 8, 1.75 * len(panels) + 1.4), sharex="col",
+                             squeeze=False, gridspec_kw={"width_ratios": [3, 2][:layout.columns]})
     by_controller = len(scenario.controllers) > 1
+    labels = [_run_label(run, by_controller, converged[j]) for j, run in enumerate(runs)]
     handles = []
     for i, name in enumerate(panels):
         curves = [(j, c) for j, run in enumerate(runs) for c in _curves(model, run, name)]
         thresh = _symlog_threshold([float(np.nanmax(np.abs(v))) if len(v) else 0.0 for _, (v, _) in curves])
-        for col in range(ncol):
-            ax = axes[i, col]
-            for j, (v, style) in curves:
-                run = runs[j]
-                t = _times(run)
-                line, = ax.plot(t, v, color=_COLORS[j % len(_COLORS)],
-                                label=_run_label(run, by_controller, converged[j]), **style)
-                if run.fell:                         # where the fall happened
-                    ax.plot(t[-1:], v[-1:], marker="x", ms=7, mew=1.6, color=_COLORS[j % len(_COLORS)])
-                if i == 0 and col == 0 and style.get("ls") is None:
-                    handles.append(line)
-            if thresh is not None:
-                ax.set_yscale("symlog", linthresh=thresh)
-                _symlog_ticks(ax, thresh)
-            elif col == 0 and zoom:                # clip the full-horizon panel to the runs still up
-                kept = [v for j, (v, _) in curves if not (runs[j].fell and runs[j].t_end < 0.2 * horizon)]
-                lo = min(float(np.nanmin(v)) for v in kept)
-                hi = max(float(np.nanmax(v)) for v in kept)
-                pad = 0.08 * (hi - lo) if hi > lo else 1.0
-                ax.set_ylim(lo - pad, hi + pad)
-            ax.grid(True, alpha=0.3)
+        for col in range(layout.columns):
+            solid = _draw_panel(axes[i, col], curves, runs, labels, thresh, col == 0 and bool(layout.zoom), layout)
             if col == 1:
-                ax.set_xlim(0, zoom)
-        if name == "u":                # the peak the table reports, which may fall between output samples
-            peaks = ", ".join((run.controller if by_controller else f"{math.degrees(run.theta0):g} deg")
-                              + f" {max_abs_u(run):.3g} A" for run in runs)
-            axes[i, 0].text(0.99, 0.95, f"peak |u|: {peaks}" + (" (over every solver step)" if any(
-                run.continuous for run in runs) else ""), transform=axes[i, 0].transAxes, ha="right", va="top",
-                fontsize=7, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+                axes[i, col].set_xlim(0, layout.zoom)
+            if i == 0 and col == 0:
+                handles = solid
+        if name == "u":
+            _peak_note(axes[i, 0], runs, by_controller)
         label = _PANELS[name][0] if name in _PANELS else _UNITS[name]
         axes[i, 0].set_ylabel(label + ("\n(symlog)" if thresh is not None else ""), fontsize=8)
-    axes[-1, 0].set_xlabel("t [s]")
-    axes[-1, 0].set_xlim(0, horizon)
-    if zoom:
-        axes[0, 1].set_title(f"first {1e3 * zoom:.3g} ms (zoom)", fontsize=8)
-        axes[0, 0].set_title(f"0-{horizon:g} s (linear axes clipped to the runs that did not fall early)",
-                             fontsize=8)
-        axes[-1, 1].set_xlabel("t [s]")
-    elif horizon < max(r.duration for r in runs):
-        axes[0, 0].set_title(f"every run fell: the first {1e3 * horizon:.3g} ms of the "
-                             f"{max(r.duration for r in runs):g} s horizon", fontsize=8)
-    if "g" in panels:
-        from matplotlib.lines import Line2D
-
-        handles += [Line2D([], [], color="gray", lw=1.0), Line2D([], [], color="gray", lw=1.6, ls="--")]
-        labels_extra = ["solid: true g, $\\Gamma$ of the plant", "dashed: estimates $\\hat g$, $\\hat\\Gamma$"]
-    else:
-        labels_extra = []
-    title = textwrap.fill(f"{scenario.title}{subtitle}", 90) + "\n" + textwrap.fill(
-        f"paper: {scenario.paper_claim}", 110)
-    if parameters:
-        fall = ("; x marks a fall (|theta| = 90 deg, interpolated between the last two samples)"
-                if any(run.fell for run in runs) else "")
-        title += "\n" + textwrap.fill(f"parameters: {parameters}{fall}", 110)
-    n_title = title.count("\n") + 1
-    fig.text(0.5, 1 - 0.08 / fig.get_figheight(), title, ha="center", va="top", fontsize=9)
-    labels = [h.get_label() for h in handles[:len(handles) - len(labels_extra)]] + labels_extra
-    fig.legend(handles=handles, labels=labels, loc="upper center",
-               bbox_to_anchor=(0.5, 1 - (0.12 + 0.16 * n_title) / fig.get_figheight()), ncol=2, fontsize=8,
-               frameon=False)
-    header = 0.17 + 0.16 * n_title + 0.19 * math.ceil(len(handles) / 2)      # inches: title + legend
+    _column_titles(axes, runs, layout)
+    extra = _estimate_keys() if "g" in panels else []
+    header = _heading(fig, handles, extra, _scenario_title(scenario, subtitle, parameters, runs))
     fig.tight_layout(rect=(0, 0, 1, 1 - header / fig.get_figheight()))
     try:
         save_figure(fig, path)
