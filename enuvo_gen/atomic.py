@@ -37,7 +37,7 @@ from .errors import OutputError, os_error_reason
 __all__ = ["fill_lock", "FILL_LOCK_SUFFIX", "FILL_WAIT_S", "locked_folder", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",
            "exchange_supported", "LOCK_TAG", "LOCK_WAIT_S", "output_lock", "lock_path", "flock_fd",
-           "remove_dead_folders"]
+           "remove_dead_folders", "write_checked"]
 
 #: Test-only fault injection: when set, called with the name of every point of a replace
 #: ("wrote <file>", "staged", "exchanged", "renamed old", "swapped", "removed <entry>"). None in normal use.
@@ -737,6 +737,19 @@ def _named(exc: OSError, path: Path) -> OSError:
     if exc.filename:
         return exc
     return OSError(exc.errno, exc.strerror or str(exc), str(path))
+
+
+def write_checked(path: Path, data: bytes) -> Path:
+    """Write ``data`` to the private scratch file ``path`` (a temporary folder's, not a user's output: those go
+    through :func:`replace_file` or :class:`FolderWriter`) and read it back. OSError naming ``path`` when it
+    cannot be written or does not hold ``data`` (a full disk, a file-size limit)."""
+    try:
+        with open(path, "wb") as fh:
+            fh.write(data)
+    except OSError as exc:   # a failed write() names no file: name it
+        raise _named(exc, path) from None
+    _verify_file(path, data)
+    return path
 
 
 def _verify_file(path: Path, data: bytes) -> None:

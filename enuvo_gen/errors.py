@@ -6,10 +6,13 @@ exits with its ``exit_code`` (2: bad input from the user, 3: a controller that d
 """
 
 __all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
-           "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError", "os_error_reason"]
+           "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError", "os_error_reason",
+           "compile_failure"]
 
 
 import errno as _errno
+import os as _os
+import re as _re
 
 #: What a write error means for the user, beside the errno's own text.
 _ERRNO_HINTS = {_errno.EFBIG: " (the process's file-size limit, ulimit -f, or the file system's)",
@@ -91,3 +94,23 @@ class UnstableError(EnuvoError, RuntimeError):
         super().__init__(f"{finding}; {remedy}" if remedy else finding)
         self.finding = finding
         self.remedy = remedy
+
+
+#: What a compiler, assembler or linker prints when it cannot write a file, by errno.
+_WRITE_FAILURES = ((_errno.EFBIG, "File too large"), (_errno.ENOSPC, "No space left on device"),
+                   (_errno.EDQUOT, "Disk quota exceeded"), (_errno.EROFS, "Read-only file system"))
+
+#: The file such a message names (gcc: "error writing to F:", "error closing F:"; ld: "cannot open output file F:").
+_WRITTEN_FILE = _re.compile(r"(?:writing to|closing|output file|open) '?([^':\s]+)'?:")
+
+
+def compile_failure(message: str, stderr: str) -> "CompileError | OSError":
+    """The error of a compiler run that failed: an OSError naming the file it could not write, with the errno's
+    meaning (exit 2, one line, as every write error), when its stderr says that is why (a full disk, a file-size
+    limit: the compiler's log would only repeat it for every source); else a :class:`CompileError` with the
+    log."""
+    code = next((c for c, text in _WRITE_FAILURES if text in stderr), None)
+    if code is None:
+        return CompileError(message, stderr)
+    named = _WRITTEN_FILE.search(stderr)
+    return OSError(code, _os.strerror(code), named.group(1) if named else None)

@@ -107,7 +107,7 @@ def _in_small_tmpfs(tmp_path, argv, size="40k"):
     if shutil.which("unshare") is None:
         return None
     small = tmp_path / "small"
-    small.mkdir()
+    small.mkdir(exist_ok=True)
     script = (f"mount -t tmpfs -o size={size} tmpfs {small} || exit 77\n"
               f"TMPDIR={small} XDG_CACHE_HOME={tmp_path}/cache exec {sys.executable} -m enuvo_gen {' '.join(argv)}\n")
     done = subprocess.run(["unshare", "-m", "sh", "-c", script], cwd=tmp_path, capture_output=True, text=True,
@@ -128,6 +128,22 @@ def test_generate_with_a_full_tmpdir_writes_whole_files_or_refuses(tmp_path):
         assert done.returncode == 2 and not (tmp_path / "gen").exists(), done.stderr
     healthy = _run(["generate", "--out", "gen2"], tmp_path, {"XDG_CACHE_HOME": str(tmp_path / "cache")})
     assert healthy.returncode == 0 and _files(tmp_path / "gen2") == _files(GENERATED)
+
+
+@pytest.mark.slow
+def test_export_with_a_full_tmpdir_names_the_file_in_one_line_and_writes_nothing(tmp_path):
+    """export-c builds and runs its gate in TMPDIR: full, the compiler's "error writing to ....s" came out as a
+    page of compiler errors per source (exit 1), and a failed write of the gate's sources named no file. 12 kB
+    fills while the sources are written, 64 kB while the compiler writes its assembly."""
+    for size in ("12k", "64k"):
+        done = _in_small_tmpfs(tmp_path, ["export-c", "--out", "out"], size)
+        if done is None:
+            pytest.skip("cannot mount a tmpfs in a private mount namespace here")
+        line = _one_line(done)
+        assert done.returncode == 2 and "No space left on device (the disk or its quota is full)" in line, line
+        named = line.split(": error: ", 1)[1].split(": No space", 1)[0]
+        assert named.startswith(str(tmp_path / "small")) and named != str(tmp_path / "small"), line
+        assert _siblings(tmp_path) == ["cache", "small"]          # no out, no staging debris beside it
 
 
 # --- a poisoned cache, a file that differs from its manifest -------------------------------------------------------

@@ -149,3 +149,21 @@ def test_the_weight_search_and_the_region_are_keyed_by_the_code_that_computes_th
         for module in (lqg, observer, verdict, hardware_loop):
             assert Path(module.__file__).read_bytes() in keys[kind], (kind, module.__name__)
         assert manifest in keys[kind]
+
+
+def test_a_write_that_fails_keeps_nothing_and_leaves_no_temporary(store, monkeypatch):
+    """A full disk while an entry is written: the result is still returned, nothing is stored and the cut
+    temporary is removed (it stayed in the store, one per process id)."""
+    import pathlib
+
+    from enuvo_gen.design import store as design_store
+
+    real = pathlib.Path.write_text
+
+    def full_disk(self, data, *args, **kwargs):
+        real(self, data[:5], *args, **kwargs)           # a cut file, then the error
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(pathlib.Path, "write_text", full_disk)
+    design_store.keep("gate", b"k", {"rows": [1]})
+    assert sorted(p.name for p in store.iterdir()) == []

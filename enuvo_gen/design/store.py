@@ -69,12 +69,12 @@ def keep(kind: str, key: bytes, value: Any) -> None:
     path = _entry(kind, key)
     if path is None:
         return
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
     try:
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps({"value": value}), encoding="utf-8")
         os.replace(tmp, path)
-    except OSError:
-        pass
+    except OSError:   # a full disk: nothing kept, and no cut temporary left in the store
+        tmp.unlink(missing_ok=True)
 
 
 def _entry(kind: str, key: bytes) -> "Path | None":

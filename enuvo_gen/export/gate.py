@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+from ..atomic import write_checked
 from ..c_names import c_literal_text
 from ..codegen.jinja_env import render_template
 from ..conventions import packaged_conventions
@@ -35,7 +36,7 @@ from ..design.hardware import Hardware
 from ..design.lqg import CONVERGENCE_S, Condition, LqgDesign, gate_conditions, plant_substeps, python_verdicts
 from ..design.store import cached_json, keep, lookup, sources
 from ..design.verdict import WindowStats, balanced, settled
-from ..errors import CompileError
+from ..errors import CompileError, compile_failure
 from ..params import Parameters, load_parameters
 from ..sim.controllers import paper_controller
 from ..sim.hardware_loop import HardwareLoop
@@ -200,7 +201,7 @@ def gate_program(folder: Path, sources: Sequence[str]) -> Compiled:
         raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
     built = compile_memoised(chain, ["-std=c99", "-O2", *sources, "-lm"], folder, [GATE_PROGRAM], link=True)
     if built.returncode != 0:
-        raise CompileError(f"{cc} failed on the export's example", built.stderr)
+        raise compile_failure(f"{cc} failed on the export's example", built.stderr)
     return built
 
 
@@ -339,7 +340,7 @@ def render_harness(ctx: ExportContext, hw: Hardware, p: Sequence[float]) -> str:
 def run_harness(folder: Path, ctx: ExportContext, hw: Hardware, p: Sequence[float], rate: float,
                 conditions: Sequence[Condition]) -> list[GateRow]:
     """Write the harness into ``folder`` (which holds the export's C) and run ``conditions`` in it."""
-    (folder / HARNESS_FILE).write_text(render_harness(ctx, hw, p), encoding="utf-8")
+    write_checked(folder / HARNESS_FILE, render_harness(ctx, hw, p).encode("utf-8"))
     c = ctx.controller.c
     return c_gate(folder, [HARNESS_FILE, c.controller_c, c.model_c], rate, conditions)
 

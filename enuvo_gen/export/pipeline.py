@@ -150,7 +150,7 @@ def run_gate(mode: ExportMode, files: dict[str, bytes], ctx: ExportContext, conf
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for name in sorted(files):
-            (work / name).write_bytes(files[name])
+            atomic.write_checked(work / name, files[name])
         outcome = mode.gate(work, ctx, config, designed)
         sizes = measure(work, config.precision, mode.measured_names())
     return outcome, sizes

@@ -11,7 +11,6 @@ folders whose lock nobody holds (left by a killed run). A library is checked and
 (``<lib>.so.lock``, flock), so threads or processes that ask for the same library at once build it once.
 """
 import atexit
-import errno
 import functools
 import hashlib
 import os
@@ -25,8 +24,8 @@ from typing import Sequence
 
 import casadi as ca
 
-from enuvo_gen.atomic import FILL_LOCK_SUFFIX, fill_lock, locked_folder, remove_dead_folders
-from enuvo_gen.errors import CompileError
+from enuvo_gen.atomic import FILL_LOCK_SUFFIX, fill_lock, locked_folder, remove_dead_folders, write_checked
+from enuvo_gen.errors import CompileError, compile_failure
 from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
 __all__ = ["default_cache_dir", "find_compiler", "compiled", "compiled_library", "library_problem", "BUILD_PREFIX",
@@ -102,17 +101,14 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
             gen.add(f)
         # The source is made in memory and written here, checked (CasADi's own generate() writes it unchecked:
         # a full disk or a file-size limit cut it, and the compiler then reported the cut as syntax errors).
-        _write_checked(build / f"{name}.c", (gen.dump() + extra_source).encode("utf-8"))
+        write_checked(build / f"{name}.c", (gen.dump() + extra_source).encode("utf-8"))
         out = build / lib.name
         # The compiler's own temporaries (cc*.s, ...) go into the build folder too, removed with it.
         env = dict(os.environ, TMPDIR=str(build))
         proc = subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(out), f"{name}.c", "-lm"],
                               cwd=build, env=env, capture_output=True, text=True)
-        if proc.returncode != 0:
-            full = _write_failure(proc.stderr)
-            if full is not None:   # the compiler could not write its output: that, not its log, is the error
-                raise OSError(full, os.strerror(full), str(out))
-            raise CompileError(f"compiling {name} failed", proc.stderr)
+        if proc.returncode != 0:   # could it not write its output, that, not its log, is the error
+            raise compile_failure(f"compiling {name} failed", proc.stderr)
         os.chmod(out, 0o700)
         blob = out.read_bytes()
         record = build / "record"
@@ -124,27 +120,6 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
         shutil.rmtree(build, ignore_errors=True)
         if fd is not None:
             os.close(fd)
-
-
-def _write_checked(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` and read it back: OSError naming ``path`` when the file does not hold it."""
-    try:
-        with open(path, "wb") as fh:
-            fh.write(data)
-    except OSError as exc:   # write() names no file
-        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
-    if path.read_bytes() != data:
-        raise OSError(errno.EIO, "holds other bytes than were written (cut by a full disk?)", str(path))
-
-
-#: What a compiler or linker prints when it cannot write its output, by errno.
-_WRITE_FAILURES = ((errno.EFBIG, "File too large"), (errno.ENOSPC, "No space left on device"),
-                   (errno.EDQUOT, "Disk quota exceeded"), (errno.EROFS, "Read-only file system"))
-
-
-def _write_failure(stderr: str) -> int | None:
-    """The errno of a compiler run that failed because it could not write a file (its stderr says so), or None."""
-    return next((code for code, text in _WRITE_FAILURES if text in stderr), None)
 
 
 def _scratch_dir() -> Path:
