@@ -27,7 +27,9 @@ from .design.hardware import Hardware
 from .design.lqg import LqgDesign, design_lqg
 from .design.observer import DiscreteLaw
 from .errors import UsageError
-from .params import Parameters, load_parameters
+from .export.pipeline import export_c
+from .params import Parameters, check_derived, load_parameters
+from .sim.cli import simulate_scenario
 from .sim.linear import zoh
 from .sim.loader import EmittedModel, load_model
 from .sim.simulate import Run, SimOptions
@@ -70,8 +72,6 @@ def load(params: "str | Path | None" = None, model_dir: "str | Path | None" = No
     """The robot of the parameter file ``params`` (default: the paper's, shipped) with the model of ``model_dir``
     (default: the shipped one). The file is checked as every command checks it, the derived numbers included
     (:class:`~enuvo_gen.errors.ParameterError` names the file and the key)."""
-    from .params import check_derived
-
     parameters = load_parameters(params)
     model = load_model(model_dir)
     check_derived(parameters, model.derived_functions())
@@ -215,8 +215,6 @@ def simulate(robot: Robot | None = None, scenario: str = "fig3", options: SimOpt
              duration: float | None = None) -> list[Run]:
     """The runs of one of the paper's Section 6 scenarios (``enuvo-gen simulate``; :data:`SCENARIOS`), each a
     :class:`enuvo_gen.sim.simulate.Run` with ``t``, ``x`` (theta, theta', phi, phi'), ``u`` and ``fell``."""
-    from .sim.cli import simulate_scenario
-
     if scenario not in SCENARIOS:
         raise UsageError(f"scenario {scenario!r}: must be one of {', '.join(SCENARIOS)}")
     robot = robot or load()
@@ -228,8 +226,6 @@ def export(out_dir: "str | Path", robot: Robot | None = None, **options: Any) ->
     """Design, prove in the loop and write the C controller package into ``out_dir`` (``enuvo-gen export-c``); the
     keyword options are export-c's (``precision``, ``rate``, ``mode``, ``driver``, ...). Returns the folder.
     Raises :class:`~enuvo_gen.errors.UnstableError` (nothing written) when the gate refuses the controller."""
-    from .export.pipeline import export_c
-
     robot = robot or load()
     return export_c(out_dir, params_path=robot.source, **options)
 

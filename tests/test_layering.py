@@ -289,3 +289,56 @@ def test_the_export_package_imports_at_module_top_and_has_no_circle():
         return seen
     cycles = sorted(m for m in own if m in reachable(m))      # each module on a circle
     assert not cycles, cycles
+
+
+def _function_level_project_imports(root):
+    """{(file relative to root, imported enuvo_gen module)} of every import of the project inside a function (the
+    structure tool's count: a late import hides an arrow of the house, and can close a circle)."""
+    found = set()
+    files = [p for p in (root / "enuvo_gen").rglob("*.py") if not any(q.is_symlink() for q in [p, *p.parents])]
+    for path in sorted(files + sorted((root / "derive").glob("*.py"))):
+        rel = path.relative_to(root).as_posix()
+        parts = ["enuvo_gen", *rel[:-3].split("/")]     # derive/ is installed as enuvo_gen.derive
+        parts = parts[1:] if rel.startswith("enuvo_gen/") else parts
+        package = parts if path.name == "__init__.py" else parts[:-1]
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for fn in ast.walk(tree):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.Import):
+                    found |= {(rel, a.name) for a in node.names if a.name.split(".")[0] == "enuvo_gen"}
+                elif isinstance(node, ast.ImportFrom):
+                    base = package[:len(package) - node.level + 1] if node.level else []
+                    module = ".".join(base + ([node.module] if node.module else []))
+                    if module.split(".")[0] == "enuvo_gen":
+                        found.add((rel, module))
+    return found
+
+
+#: The function-level project imports that remain (issue 30 item 7 removes them; this list only shrinks).
+FUNCTION_IMPORTS_FILE = ROOT / "tests" / "data" / "function_level_imports.txt"
+
+
+def _listed_function_imports():
+    lines = FUNCTION_IMPORTS_FILE.read_text(encoding="utf-8").splitlines()
+    return {tuple(line.split(": ", 1)) for line in lines if line and not line.startswith("#")}
+
+
+def test_no_new_function_level_import_of_the_project():
+    """A new import of enuvo_gen inside a function fails (put it at module top, or move the code where it
+    belongs); one that is gone must leave the list too, so that the list only shrinks."""
+    found = _function_level_project_imports(ROOT)
+    listed = _listed_function_imports()
+    assert not found - listed, f"new function-level imports (at module top instead): {sorted(found - listed)}"
+    assert not listed - found, f"gone, remove from {FUNCTION_IMPORTS_FILE.name}: {sorted(listed - found)}"
+
+
+def test_the_function_import_check_sees_one(tmp_path):
+    """The check is not blind: a function-level relative import in a package two deep is found, resolved."""
+    (tmp_path / "enuvo_gen" / "sim").mkdir(parents=True)
+    (tmp_path / "derive").mkdir()
+    (tmp_path / "enuvo_gen" / "sim" / "x.py").write_text("import os\n\ndef f():\n    from ..design import lqr\n")
+    (tmp_path / "derive" / "y.py").write_text("def g():\n    from .model import Model\n")
+    assert _function_level_project_imports(tmp_path) == {("enuvo_gen/sim/x.py", "enuvo_gen.design"),
+                                                          ("derive/y.py", "enuvo_gen.derive.model")}

@@ -9,6 +9,7 @@ from scipy.linalg import expm
 
 from enuvo_gen.cli import main
 from enuvo_gen.conventions import packaged_conventions
+from enuvo_gen.sim import cli as sim_cli
 from enuvo_gen.sim.cli import format_rates
 from enuvo_gen.sim.controllers import controller, joint_rhs
 from enuvo_gen.sim.metrics import recovered
@@ -88,7 +89,6 @@ def test_cli_rates_bad_max_rate_exit_2(capsys):
 def test_cli_rates_prints_recovery_not_the_one_verdict_and_reads_every_cell(capsys, monkeypatch):
     """What plain `rates` prints (not the JSON): its heading names what it judges (recovery on the ideal
     plant, not design/export-c's "balanced"), and each cell, spectral radius and note comes from the result."""
-    import enuvo_gen.sim.rates as rates_module
 
     result = {"bracket_hz": [50.0, 200.0], "resolution": 1.01, "horizon_s": 10.0, "angles_deg": [5.0, 60.0],
               "controllers": {
@@ -100,7 +100,7 @@ def test_cli_rates_prints_recovery_not_the_one_verdict_and_reads_every_cell(caps
                             "angles": {"5": {"status": "below", "rate_hz": 50.0, "bracket_hz": [50.0, 200.0]},
                                        "60": {"status": "unconverged", "rate_hz": None, "bracket_hz": [50.0, 200.0],
                                               "at_top": {"fell": False, "t_end_s": 10.0}}}}}}
-    monkeypatch.setattr(rates_module, "rates", lambda *a, **k: result)
+    monkeypatch.setattr(sim_cli, "rates", lambda *a, **k: result)     # where run_rates reads it
     assert main(["rates", "--max-rate", "200"]) == 0
     out = capsys.readouterr().out
     heading = out.splitlines()[0]

@@ -3,18 +3,21 @@ import argparse
 import json
 import math
 import sys
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import Any, Sequence
+
+from enuvo_gen.atomic import check_file_destination
+from enuvo_gen.params import Parameters, check_derived, load_parameters
 
 from .controllers import ControllerSpec, controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
 from .loader import EmittedModel, load_model
 from .metrics import SETTLE_BAND, SETTLE_DWELL, metrics, ranges_text
+from .plots import is_enuvo_plot, plot_scenario, plot_sweep
+from .rates import RATE_BRACKET, format_hardware_rates, hardware_rates, rates
 from .scenarios import Scenario, initial_state, scenario
 from .simulate import Run, SimOptions, Simulator
-
-if TYPE_CHECKING:
-    from enuvo_gen.params import Parameters
+from .sweep import sweep
 
 __all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "RATES_HEADING", "simulate_scenario",
            "simulate_scenario_checked", "format_table",
@@ -41,10 +44,6 @@ def _check_plot(args: argparse.Namespace) -> None:
     """--plot must name a new image file, or a plot enuvo-gen wrote, in an existing, writable folder (checked
     before the run: a user's picture is never replaced)."""
     if getattr(args, "plot", None):
-        from enuvo_gen.atomic import check_file_destination
-
-        from .plots import is_enuvo_plot
-
         check_file_destination(args.plot, "--plot", PLOT_SUFFIXES, ours=is_enuvo_plot)
 
 
@@ -52,8 +51,6 @@ def _params(args: argparse.Namespace) -> "Parameters | None":
     """The --params file, validated the way every command validates it (file checks first, cheap)."""
     if getattr(args, "params", None) is None:
         return None
-    from enuvo_gen.params import load_parameters
-
     return load_parameters(args.params)
 
 
@@ -61,8 +58,6 @@ def _check_derived(model: EmittedModel, params: "Parameters | None") -> None:
     """The derived-number checks of generate, evaluated with the CasADi functions of generated/."""
     if params is None:
         return
-    from enuvo_gen.params import check_derived
-
     check_derived(params, model.derived_functions())
 
 
@@ -143,8 +138,6 @@ def _check_simulate_options(args: argparse.Namespace) -> None:
 def _plot_simulation(args: argparse.Namespace, model: EmittedModel, sc: Scenario,
                      checked: "list[tuple[Run, dict[str, Any]]]") -> None:
     """The scenario's figure, its subtitle saying how it was simulated and whether the numerics converged."""
-    from .plots import plot_scenario
-
     mode = "continuous time" if args.continuous else f"sampled data at {args.rate:g} Hz"
     check = ("rtol/100, Radau, sgn width/10" if args.continuous else "half the plant step")
     # Numerical convergence (the verdict survives a tighter integration), not the controller's result,
@@ -191,8 +184,6 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    from .sweep import sweep
-
     _check_plot(args)
     params = _params(args)
     model = load_model(args.model)
@@ -200,8 +191,6 @@ def run_sweep(args: argparse.Namespace) -> int:
     sim = Simulator(model, SimOptions())
     result = sweep(sim, model, params, samples=args.samples, seed=args.seed)
     if args.plot:
-        from .plots import plot_sweep
-
         plot_sweep(result, args.plot, parameters=_parameter_source(args))
         _wrote(args.plot, args.json)
     if args.json:
@@ -257,16 +246,10 @@ def format_rates(result: dict) -> str:
 
 
 def run_rates(args: argparse.Namespace) -> int:
-    from .rates import rates
-
     if getattr(args, "hardware", False):            # the hardware-aware design (rates.hardware_rates)
-        from .rates import format_hardware_rates, hardware_rates
-        from enuvo_gen.params import load_parameters
         result = hardware_rates(load_model(args.model), _params(args) or load_parameters())
         print(json.dumps(result, indent=2) if args.json else format_hardware_rates(result))
         return 0 if result["status"] != "none" else 3
-
-    from .rates import RATE_BRACKET
 
     params = _params(args)
     model = load_model(args.model)
