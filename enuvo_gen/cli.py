@@ -18,7 +18,9 @@ from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
+from .environment import replacing_streams
 from .errors import EnuvoError, os_error_reason
+from .quoting import shown_name
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
            "Terminated", "ranged"]
@@ -405,13 +407,13 @@ def _run(args: argparse.Namespace) -> int:
         status = int(func(args) or 0)
     except EnuvoError as exc:
         text = str(exc) if exc.exit_code != 2 else "\\n".join(str(exc).splitlines())  # bad input: one line
-        print(f"enuvo-gen {args.command}: error: {text}", file=sys.stderr)
+        print(f"enuvo-gen {args.command}: error: {shown_name(text)}", file=sys.stderr)   # undecodable bytes of a name escaped
         status = exc.exit_code
     except BrokenPipeError:
         raise
     except OSError as exc:  # a file-system failure no command anticipated: the path and the reason
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"enuvo-gen {args.command}: error: {where}{os_error_reason(exc)}", file=sys.stderr)
+        print(f"enuvo-gen {args.command}: error: {shown_name(where)}{os_error_reason(exc)}", file=sys.stderr)
         status = 2
     except Exception as exc:  # noqa: BLE001 - only mpmath's NoConvergence is handled, the rest re-raised
         if not _no_convergence(exc):
@@ -434,10 +436,16 @@ _UNLOCKED_TMP_AGE_S = 600.0
 @contextmanager
 def _private_tmpdir() -> Iterator[None]:
     """One private, locked temporary folder per run: TMPDIR of the compilers it starts (their ``cc*.s``) and
-    Python's tempfile folder; removed at the end, also after Ctrl-C/SIGTERM, and by the next run after a kill."""
+    Python's tempfile folder, and matplotlib's folder when its own is not usable; removed at the end, also after
+    Ctrl-C/SIGTERM, and by the next run after a kill."""
     from .atomic import locked_folder, remove_dead_folders
+    from .environment import matplotlib_fallback
 
-    base = tempfile.gettempdir()
+    try:
+        base = tempfile.gettempdir()
+    except OSError:   # none of TMPDIR, /tmp, /var/tmp, /usr/tmp, the current folder is writable: a command that
+        yield         # needs one says so in one line (_run); the others (params, derive) run without
+        return
     remove_dead_folders(Path(base), (_TMP_PREFIX,), _UNLOCKED_TMP_AGE_S)
     try:
         path, fd = locked_folder(base, _TMP_PREFIX)
@@ -445,15 +453,19 @@ def _private_tmpdir() -> Iterator[None]:
         yield
         return
     folder = str(path)
-    saved = os.environ.get("TMPDIR"), tempfile.tempdir
+    saved = os.environ.get("TMPDIR"), tempfile.tempdir, os.environ.get("MPLCONFIGDIR")
+    matplotlib_dir = matplotlib_fallback(os.environ, folder)   # HOME read-only, XDG_CACHE_HOME a file
     os.environ["TMPDIR"], tempfile.tempdir = folder, folder
+    if matplotlib_dir is not None:
+        os.environ["MPLCONFIGDIR"] = matplotlib_dir
     try:
         yield
     finally:
-        if saved[0] is None:
-            os.environ.pop("TMPDIR", None)
-        else:
-            os.environ["TMPDIR"] = saved[0]
+        for name, value in (("TMPDIR", saved[0]), ("MPLCONFIGDIR", saved[2])):
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
         tempfile.tempdir = saved[1]
         shutil.rmtree(folder, ignore_errors=True)
         if fd is not None:
@@ -486,7 +498,7 @@ def main(argv: "Sequence[str] | None" = None) -> int:
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.
     """
     try:
-        with _signals_end_cleanly(), warnings.catch_warnings(), _private_tmpdir():
+        with _signals_end_cleanly(), warnings.catch_warnings(), replacing_streams(), _private_tmpdir():
             # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
             # that says what is wrong; the results they concern are checked and reported.
             warnings.simplefilter("ignore", RuntimeWarning)

@@ -1,4 +1,4 @@
-"""Quote user strings (file names) for the files enuvo-gen generates: shell words and TOML strings.
+"""Quote user strings (file names) for the files enuvo-gen generates: shell words, TOML strings, shown names.
 
 A user's file name reaches generated build files only inside a command line shown in a comment (Makefile,
 CMake, a C block comment, a TOML comment) or a TOML string. :func:`shell_word` makes it one line of safe
@@ -7,7 +7,9 @@ a Makefile comment), nor start a directive, nor expand in a shell (``$'...'`` qu
 :func:`toml_string` is a TOML basic string that ``tomllib`` reads back to the same text.
 """
 
-__all__ = ["shell_word", "toml_string"]
+import os
+
+__all__ = ["shell_word", "shown_name", "toml_string"]
 
 #: Characters a shell word may hold unquoted (and that are harmless in every comment syntax we write).
 _PLAIN = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-+./=:,@%")
@@ -33,6 +35,19 @@ def shell_word(text: str) -> str:
         else:
             out.append(f"\\U{code:08x}")
     return "$'" + "".join(out) + "'"
+
+
+def shown_name(text: str) -> str:
+    """``text`` (a file name) with each byte that was not UTF-8 shown as ``\\xHH``: Python decodes such a byte
+    of a name to a lone surrogate (surrogateescape), which no UTF-8 file, plot text or stream can hold. As
+    ``os.fsencode(text).decode("utf-8", "backslashreplace")``; a name of valid UTF-8 is returned as it is."""
+    if text.isascii():
+        return text
+    try:
+        blob = os.fsencode(text)
+    except UnicodeEncodeError:   # a lone surrogate that no byte made (U+D800): say what cannot be shown
+        return text.encode("utf-8", "backslashreplace").decode("ascii")
+    return blob.decode("utf-8", "backslashreplace")
 
 
 def toml_string(text: str) -> str:

@@ -9,7 +9,9 @@ Probe classes (issue 17): bad parameter files and options (including every numer
 devices, a user's picture (also through a symbolic link), model-folder tampering (cli_probes.toml);
 templates (sandbox escape, 1/0, not UTF-8, self-extending, undefined); ownership and permissions of the
 cache; injection of a file name into the exported build files; N concurrent writers; signals at several
-points (slow). tests/test_trust_*.py hold the unit tests of each protection.
+points (slow). Issue 31 adds odd environments: no usable temporary folder, matplotlib's folders unusable
+(read-only HOME, XDG_CACHE_HOME or MPLCONFIGDIR a file), ASCII-only streams, file names that are not UTF-8 under
+LC_ALL=C, and design-store entries of the wrong shape. tests/test_trust_*.py hold the unit tests of each protection.
 """
 import fnmatch
 import functools
@@ -626,3 +628,148 @@ def test_template_that_is_not_a_regular_file(places, capfd, tmp_path, kind):
     out, err = capfd.readouterr()
     _assert_one_line(rc, out, err, "controller.c.jinja: is a (FIFO|device)", "generate")
     assert _snapshot(places) == before
+
+
+# --- odd environments (issue 31): no temporary folder, no matplotlib folder, ASCII-only streams, file names that
+# are not UTF-8, wrong-shape store entries: the command works (or says one line), never a traceback --------------
+
+def _enuvo(argv, env_changes, cwd, prefix=()):
+    """Run the real entry point with the environment changed by ``env_changes`` (None removes a variable)."""
+    env = dict(os.environ)
+    for name, value in env_changes.items():
+        if value is None:
+            env.pop(name, None)
+        else:
+            env[name] = str(value)
+    return subprocess.run([*prefix, sys.executable, "-m", "enuvo_gen", *argv], cwd=cwd, env=env,
+                          capture_output=True, timeout=300)
+
+
+def _no_traceback(done):
+    """stderr holds only enuvo-gen's own lines (warnings, one error) or a progress bar: no traceback, no
+    matplotlib or Python message at exit."""
+    err = os.fsdecode(done.stderr)
+    assert "Traceback" not in err and "Exception ignored" not in err and "Matplotlib" not in err, err
+    lines = [line for line in err.replace("\r", "\n").splitlines() if line.strip() and "it/s]" not in line
+             and "s/it]" not in line and not line.startswith(("rates:", "region of attraction:", "robustness:"))]
+    assert all(line.startswith("enuvo-gen") for line in lines), err
+    return lines
+
+
+#: (argv with {w} for the writable folder, the exit codes allowed). generate --no-cache translates the CasADi
+#: functions, which CasADi writes through a temporary folder: it may say so in one line (exit 2) instead.
+_NO_TMP_RUNS = [(["params"], (0,)), (["params", "--template"], (0,)), (["derive", "--json"], (0,)),
+                (["generate", "--no-cache", "--out", "{w}/gen"], (0, 2))]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tmpdir", ["nonexistent", "read-only"])
+def test_no_usable_temporary_folder(tmp_path, tmpdir):
+    """TMPDIR missing or read-only, /tmp and /var/tmp read-only and the current folder too (a private mount
+    namespace): tempfile has no folder at all. The commands that need none run; one that needs one says so."""
+    if shutil.which("unshare") is None:
+        pytest.skip("unshare is not available")
+    work = tmp_path / "w"
+    (work / "ro").mkdir(parents=True)
+    tmp = "/nonexistent" if tmpdir == "nonexistent" else work / "ro"
+    script = (f"mount --bind /tmp /tmp && mount -o remount,bind,ro /tmp && mount --bind {work} {work} && "
+              f"mount -o remount,bind,rw {work} && mount -t tmpfs -o ro tmpfs {work / 'ro'} && "
+              "mount -t tmpfs -o ro tmpfs /var/tmp || exit 77\ncd /tmp && touch /tmp/.probe 2>/dev/null && exit 78\n")
+    for argv, _ in _NO_TMP_RUNS:
+        script += " ".join([f"TMPDIR={tmp}", sys.executable, "-m", "enuvo_gen", *argv]).format(w=work) + \
+            " >/dev/null; echo rc=$?; echo =end= >&2\n"
+    done = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=600)
+    if done.returncode in (77, 78) or "rc=" not in done.stdout:
+        pytest.skip(f"cannot make every temporary folder read-only here: {done.stderr.strip()[:200]}")
+    codes = [int(line[3:]) for line in done.stdout.splitlines() if line.startswith("rc=")]
+    errs = done.stderr.split("=end=\n")
+    for (argv, allowed), code, err in zip(_NO_TMP_RUNS, codes, errs):
+        assert "Traceback" not in err and code in allowed, (argv, code, err)
+        if code == 2:
+            assert re.fullmatch(rf"enuvo-gen {argv[0]}: error: No usable temporary directory found in \[.*\]\n", err)
+    assert len(codes) == len(_NO_TMP_RUNS) and _debris(work) == []
+    assert (work / "gen" / "manifest.json").is_file() == (codes[-1] == 0)
+
+
+def _drop_dac_override():
+    """The command prefix that makes a read-only folder read-only for this user too (root: without
+    CAP_DAC_OVERRIDE, through setpriv), or None when that is not possible."""
+    if os.geteuid() != 0:
+        return ()
+    if shutil.which("setpriv") is None:
+        return None
+    prefix = ("setpriv", "--bounding-set=-dac_override,-dac_read_search")
+    return prefix if subprocess.run([*prefix, "true"]).returncode == 0 else None
+
+
+#: How matplotlib's own folders can be unusable: name -> environment changes ({w}: a writable folder).
+MATPLOTLIB_FOLDERS = {
+    "read-only HOME": {"HOME": "{w}/home", "XDG_CONFIG_HOME": None, "XDG_CACHE_HOME": None, "MPLCONFIGDIR": None},
+    "XDG_CACHE_HOME a file": {"XDG_CACHE_HOME": "{w}/file", "MPLCONFIGDIR": None},
+    "MPLCONFIGDIR a file": {"MPLCONFIGDIR": "{w}/file"},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", sorted(MATPLOTLIB_FOLDERS))
+def test_unusable_matplotlib_folders_still_plot(tmp_path, how):
+    """The plot is written; at most enuvo-gen's own warning lines (its caches), no matplotlib warning and no
+    traceback at exit (matplotlib's fallback folder lay in the run's private temporary folder, removed first)."""
+    prefix = _drop_dac_override()
+    if prefix is None:
+        pytest.skip("cannot drop CAP_DAC_OVERRIDE (setpriv) to make a folder read-only for root")
+    (tmp_path / "home").mkdir(mode=0o555)
+    (tmp_path / "file").write_text("a file\n")
+    env = {k: (v.format(w=tmp_path) if v else v) for k, v in MATPLOTLIB_FOLDERS[how].items()}
+    done = _enuvo(["simulate", "fig5", "--duration", "0.1", "--plot", str(tmp_path / "fig5.png")], env, tmp_path,
+                  prefix)
+    _no_traceback(done)
+    assert done.returncode == 0 and (tmp_path / "fig5.png").read_bytes().startswith(b"\x89PNG")
+
+
+@pytest.mark.parametrize("how", ["PYTHONIOENCODING=ascii", "LC_ALL=C pipe"])
+def test_ascii_only_streams_replace(tmp_path, how):
+    """A line with an em dash (simulate's title) and an error naming a non-ASCII file: printed with the
+    character replaced, never a UnicodeEncodeError."""
+    env = {"PYTHONIOENCODING": "ascii"} if how.startswith("PYTHON") else \
+        {"LC_ALL": "C", "LANG": None, "PYTHONIOENCODING": None, "PYTHONUTF8": "0"}
+    done = _enuvo(["simulate", "fig5", "--duration", "0.1"], env, tmp_path)
+    _no_traceback(done)
+    assert done.returncode == 0 and b"Fig. 5: backstepping vs LQ" in done.stdout
+    missing = tmp_path / "réglage—robot.toml"
+    done = _enuvo(["params", "--params", str(missing)], env, tmp_path)
+    (line,) = _no_traceback(done)
+    assert done.returncode == 2 and line.startswith("enuvo-gen params: error: ") and "robot.toml" in line
+
+
+#: A parameter file whose name is not UTF-8 (bytes 0xff, 0xfe), through each command that shows the name in a
+#: file, a plot or a line: (argv after --params NAME, files it writes into the folder, where the name is shown).
+UNDECODABLE_RUNS = {
+    "params": ([], [], None),
+    "report": (["--out", "r.md"], ["r.md"], "r.md"),
+    "simulate --plot": (["--plot", "f.png"], ["f.png"], None),
+    "sweep --plot": (["--samples", "1", "--plot", "s.png"], ["s.png"], None),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", sorted(UNDECODABLE_RUNS))
+def test_undecodable_file_name_is_shown_escaped(tmp_path, command):
+    """Under LC_ALL=C: the command runs and shows the name's odd bytes as \\xHH."""
+    name = b"robot\xff\xfe.toml"
+    (tmp_path / os.fsdecode(name)).write_text(PAPER)
+    extra, written, shown_in = UNDECODABLE_RUNS[command]
+    argv = command.split()[:1] + (["fig5", "--duration", "0.1"] if command.startswith("simulate") else []) + \
+        ["--params", os.fsdecode(name)] + extra
+    done = _enuvo(argv, {"LC_ALL": "C", "LANG": None}, tmp_path)
+    _no_traceback(done)
+    assert done.returncode == 0, done.stderr
+    for file in written:
+        assert (tmp_path / file).stat().st_size > 0
+    if shown_in is not None:
+        assert "robot\\xff\\xfe.toml" in (tmp_path / shown_in).read_text(encoding="utf-8")
+    if command == "params":   # and an error line naming it
+        (tmp_path / os.fsdecode(name)).write_text("plant = 1\n")
+        done = _enuvo(["params", "--params", os.fsdecode(name)], {"LC_ALL": "C", "LANG": None}, tmp_path)
+        (line,) = _no_traceback(done)
+        assert done.returncode == 2 and "robot\\xff\\xfe.toml: plant" in line, line

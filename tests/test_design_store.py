@@ -66,10 +66,13 @@ def test_a_stopped_holder_does_not_hang_the_run(store, monkeypatch):
 
 @pytest.mark.parametrize("tamper", ["writable by others", "symbolic link"])
 def test_an_entry_others_could_have_written_is_not_read(store, tmp_path, tamper):
+    from enuvo_gen.design.store import keep
+
     build, calls = _counting("computed")
     cached_json("gate", b"k", build)
     (entry,) = store.glob("gate_*.json")
-    entry.write_text('{"value": "forged"}')
+    keep("gate", b"k", "forged")   # a well-formed entry: only where it lives says not to trust it
+    assert cached_json("gate", b"k", build) == "forged"
     if tamper == "writable by others":
         entry.chmod(0o666)
     else:
@@ -149,3 +152,33 @@ def test_the_weight_search_and_the_region_are_keyed_by_the_code_that_computes_th
         for module in (lqg, observer, verdict, hardware_loop):
             assert Path(module.__file__).read_bytes() in keys[kind], (kind, module.__name__)
         assert manifest in keys[kind]
+
+
+def _wrong_shapes(entry_text: str) -> dict:
+    """Entries that are not what keep() wrote for (gate, b"k"): valid JSON of another shape (the store's format
+    before its checksum; a list; a number where an object is), cut short, edited by hand, or copied from another
+    key. Built from ``entry_text``, the real entry's text."""
+    import json
+
+    doc = json.loads(entry_text)
+    edited = dict(doc, value_json=str(doc.get("value_json")).replace("1", "7"))
+    return {"older format": '{"value": {"rows": 1}}', "a list": "[1, 2]", "a number": "3", "null": "null",
+            "cut short": entry_text[:len(entry_text) // 2], "empty": "",
+            "edited value": json.dumps(edited), "value not text": json.dumps(dict(doc, value_json=[1])),
+            "another kind": json.dumps(dict(doc, kind="roa")), "another key": json.dumps(dict(doc, key_sha256="0" * 64)),
+            "another format": json.dumps(dict(doc, format="x"))}
+
+
+def test_an_entry_of_another_shape_is_a_miss(store):
+    """Each wrong entry is a miss: computed again (never a TypeError in the caller) and stored over, so the next
+    run hits the computed value."""
+    build, calls = _counting({"rows": [1, 2]})
+    cached_json("gate", b"k", build)
+    (entry,) = store.glob("gate_*.json")
+    good = entry.read_text()
+    for name, text in _wrong_shapes(good).items():
+        entry.write_text(text)
+        before = len(calls)
+        assert cached_json("gate", b"k", build) == {"rows": [1, 2]} and len(calls) == before + 1, name
+        assert entry.read_text() == good, name                                   # stored over
+        assert cached_json("gate", b"k", build) == {"rows": [1, 2]} and len(calls) == before + 1, name

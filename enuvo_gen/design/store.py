@@ -5,6 +5,11 @@ name and swapped in (two runs at once never see half a file). Only results that 
 key are stored (same numbers in, same runs, same answer), so a hit is what a fresh computation would give;
 an unreadable or read-only store only costs the computation.
 
+An entry holds the value's JSON text with its sha256 and the kind and sha256 of the key it was stored for
+(:data:`ENTRY_FORMAT`); it is a hit only when all three agree, so an entry cut short, edited by hand, copied
+from another key or written by another version (valid JSON of another shape, which the caller would fail on)
+is a miss, computed again and stored over.
+
 Two runs (or threads) that miss the same entry at once compute it once: the first takes an exclusive lock
 on ``<entry>.lock`` while it computes, and the others wait for that lock and then read its entry
 (:func:`cached_json`). The lock is ``flock``, so a killed run releases it; a signal interrupts the wait.
@@ -24,7 +29,11 @@ from typing import Any, Callable
 
 from ..atomic import fill_lock
 
-__all__ = ["cached_json", "lookup", "keep", "sources"]
+__all__ = ["cached_json", "lookup", "keep", "sources", "ENTRY_FORMAT"]
+
+#: The format of an entry: {"format": ENTRY_FORMAT, "kind": kind, "key_sha256": sha256 of the key,
+#: "value_sha256": sha256 of value_json, "value_json": the value as JSON text}.
+ENTRY_FORMAT = "enuvo-gen design store 2"
 
 
 def sources(*modules: Any) -> bytes:
@@ -57,10 +66,18 @@ def lookup(kind: str, key: bytes) -> tuple[bool, Any]:
     path = _entry(kind, key)
     if path is not None and private_file_problem(path) is None:
         try:
-            return True, json.loads(path.read_text(encoding="utf-8"))["value"]
-        except (OSError, ValueError, KeyError, TypeError):
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            text = doc["value_json"]
+            if (doc["format"] == ENTRY_FORMAT and doc["kind"] == kind and doc["key_sha256"] == _sha256(key)
+                    and doc["value_sha256"] == _sha256(text.encode("utf-8"))):
+                return True, json.loads(text)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):   # AttributeError: text not a string
             pass
     return False, None
+
+
+def _sha256(blob: bytes) -> str:
+    return hashlib.sha256(blob).hexdigest()
 
 
 def keep(kind: str, key: bytes, value: Any) -> None:
@@ -71,7 +88,10 @@ def keep(kind: str, key: bytes, value: Any) -> None:
         return
     try:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"value": value}), encoding="utf-8")
+        text = json.dumps(value)
+        tmp.write_text(json.dumps({"format": ENTRY_FORMAT, "kind": kind, "key_sha256": _sha256(key),
+                                   "value_sha256": _sha256(text.encode("utf-8")), "value_json": text}),
+                       encoding="utf-8")
         os.replace(tmp, path)
     except OSError:
         pass

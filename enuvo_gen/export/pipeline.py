@@ -21,6 +21,7 @@ from ..conventions import packaged_conventions
 from ..design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from ..errors import UnstableError
 from ..params import Parameters, check_float_build, load_parameters
+from ..quoting import shown_name
 from ..resources import packaged_model_dir
 from ..sim.metrics import SETTLE_BAND_DEG
 from .config import (ARM_FLAGS, C_NAMES, CLEAN_HINT, DURATION_S, EXCEPTION_SLOTS, EXPORT_MARKER, FALL_DEG,
@@ -104,7 +105,7 @@ def export_context(config: ExportConfig) -> ExportContext:
         fall_angle=c_literal_text(math.radians(FALL_DEG), real), zero=c_literal_text(0.0, real),
         half=c_literal_text(0.5, real), two=c_literal_text(2.0, real), six=c_literal_text(6.0, real),
         params_text="the paper's values shipped with enuvo-gen" if config.params_path is None
-        else f"`{Path(config.params_path).name}`",
+        else f"`{shown_name(Path(config.params_path).name)}`",
         regenerate=regenerate_command(config), gate_angles=", ".join(f"{a:g}" for a in GATE_ANGLES_DEG),
         settle_theta_deg=repr(SETTLE_THETA_DEG), settle_phi_d=repr(SETTLE_PHI_D), settle_drift=repr(SETTLE_PHI_DRIFT),
         settle_band_deg=repr(SETTLE_BAND_DEG),

@@ -12,6 +12,7 @@ from .loader import EmittedModel, load_model
 from .metrics import SETTLE_BAND, SETTLE_DWELL, metrics, ranges_text
 from .scenarios import Scenario, initial_state, scenario
 from .simulate import Run, SimOptions, Simulator
+from ..quoting import shown_name
 
 if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
@@ -124,7 +125,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 def _parameter_source(args: argparse.Namespace) -> str:
     """Which parameters a plot shows, in words (its title names them)."""
     if args.params:
-        return str(args.params)
+        return shown_name(str(args.params))
     return f"those of the model in {args.model}" if args.model else "the paper's (paper.toml, shipped)"
 
 

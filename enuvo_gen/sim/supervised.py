@@ -23,6 +23,7 @@ import numpy as np
 from ..design.lqg import LqgDesign, design_lqg
 from ..design.supervisor import DRIVE_SPEED_MS, SupervisorDesign, design_supervisor
 from ..params import load_parameters
+from ..quoting import shown_name
 from .hardware_loop import Impairments, impairments, voltage_rk4
 from .loader import EmittedModel, load_model
 from .noise import GYRO, TILT, normals
@@ -234,7 +235,7 @@ def drive_run(model: EmittedModel, p: Sequence[float], d: LqgDesign, sd: Supervi
     driver = (f", {hw.supply_voltage:g} V / {hw.resistance:g} Ω voltage driver" if voltage else "")
     plot_drive(run, r, hw.current_limit, path,
                f"Supervised lqg ({hw.rate:g} Hz, declared noise, encoder, biases, delay, clamp{driver}): "
-               f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\nparameters: {source}\n"
+               f"{DRIVE_SPEED_MS:g} m/s for {DRIVE_LENGTH_S:g} s, stop, hold\nparameters: {shown_name(source)}\n"
                f"max |θ| {figures['max_tilt_deg']:.1f}°, peak {'motor current' if voltage else '|u|'} "
                f"{figures['peak_current_a']:.2f} A of "
                f"{hw.current_limit:g} A, speed {figures['held_overshoot_percent']:+.1f} % over the command while held, "
