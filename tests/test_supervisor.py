@@ -514,6 +514,50 @@ def test_bad_config_and_speed(designed, c_supervisor, precision):
         assert sup.set_speed(1.0) == "OK"
 
 
+@pytest.mark.parametrize("driver", ["current", "voltage"])
+@pytest.mark.parametrize("precision", ["double", "float"])
+@pytest.mark.parametrize("tilt", [math.inf, -math.inf, math.nan])
+def test_a_tilt_that_is_not_finite_is_a_bad_measurement_not_a_fall(drivers, driver, precision, tilt):
+    """The status table: BAD_MEASUREMENT for a measurement that is NaN or infinite, 0 A, nothing latched (an
+    infinite tilt gave FALLEN, latched until init); C and twin alike, and the next good sample is OK."""
+    designed, c_supervisor = drivers[driver]
+    model, p, hw, d, sd = designed
+    y = [0.0] * len(d.law.measurements)
+    bad = list(y)
+    bad[sd.theta_index] = tilt
+    for sup in (Supervisor(sd, d.law, model), c_supervisor(precision)):
+        assert sup.init(y) == "OK"
+        assert sup.step(bad, d.law.dt) == ("BAD_MEASUREMENT", 0.0)
+        assert sup.step(y, d.law.dt)[0] == "OK"       # not latched
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_shift_phi_refuses_a_shift_that_would_overflow(designed, c_supervisor, precision):
+    """shift_phi(FLT_MAX) was OK and left the reference overflowing (every later step failed): now BAD_CONFIG with
+    the reference unchanged, C and twin, for shifts that take |phi_ref| past 2^24 rad away from 0; a re-zero
+    towards 0, and any shift within the limit, is still OK, and the steps after a refusal are OK."""
+    from enuvo_gen.design.supervisor import PHI_REF_LIMIT_RAD
+
+    model, p, hw, d, sd = designed
+    flt_max = float(np.finfo(np.float32).max)
+    def phi_ref(sup):
+        return sup.reference()[0] if isinstance(sup, CSupervisor) else float(sup.r[2])
+
+    for sup in (Supervisor(sd, d.law), c_supervisor(precision)):
+        assert sup.init([0.0, 0.0, 0.0]) == "OK"
+        for shift in (flt_max, -flt_max, 1e300 if precision == "double" else flt_max, 2 * PHI_REF_LIMIT_RAD):
+            assert sup.shift_phi(shift) == "BAD_CONFIG", shift
+            assert phi_ref(sup) == 0.0                                  # nothing changed
+        assert sup.shift_phi(PHI_REF_LIMIT_RAD) == "OK"                  # the edge itself
+        assert sup.shift_phi(-PHI_REF_LIMIT_RAD) == "OK"                 # back to 0
+        for _ in range(3):
+            assert sup.step([0.0, 0.0, 0.0], d.law.dt)[0] == "OK"
+    c = c_supervisor(precision)
+    assert c.init([0.0, 3 * PHI_REF_LIMIT_RAD, 0.0]) == "OK"             # init holds a large phi as it is
+    assert c.shift_phi(PHI_REF_LIMIT_RAD) == "OK"                        # and a re-zero towards 0 is allowed
+    assert c.shift_phi(-2 * PHI_REF_LIMIT_RAD) == "BAD_CONFIG"            # one away from 0, past the limit, is not
+
+
 @pytest.mark.slow
 def test_shift_phi_rezeroes_without_changing_the_currents(designed, c_supervisor):
     """Replaying a drive's measurements, with 100 wheel turns subtracted from phi from mid-drive on and shift_phi

@@ -10,7 +10,8 @@ printed by ``c_names.c_literal_text``) both follow it, sample by sample, as foll
    ``BAD_DT``, zero current, nothing changes (the gains hold for :math:`T` only).
 2. **Fall cut-off.** Once the measured tilt :math:`|\theta_m| > \theta_\mathrm{fall}` (default: the
    design's region of attraction at the current limit, from rest), the status is ``FALLEN`` and the
-   current 0 at this and every later step until ``init``.
+   current 0 at this and every later step until ``init``. A tilt that is not finite (NaN, infinite) is a bad
+   measurement, not a fall: ``BAD_MEASUREMENT``, zero current, nothing latched (as the status table says).
 3. **Speed reference** (two degrees of freedom). The command passes a rate limiter,
    :math:`v_{k+1} = v_k + \mathrm{clamp}(v^\mathrm{cmd} - v_k, \pm a_\max T)`, into a *reference model*
    (:class:`ReferenceModel`): the derived linear plant (ZOH at :math:`T`, with the declared delay
@@ -37,7 +38,10 @@ printed by ``c_names.c_literal_text``) both follow it, sample by sample, as foll
    |\phi|\,2^{-23}`, and the reference advances by :math:`vT` per period, rounded to it: a speed error of up
    to :math:`\mathrm{ulp}/(2vT)`; at 0.3 m/s and 1 kHz it is 0.02 % at 100 rad, 0.1 % at 1000 rad, -3 % from
    16384 rad and +29 % from 65536 rad (1.6 km, where one float step also exceeds an encoder count of 1000 per
-   turn). Shifting whenever :math:`|\phi|` passes a few hundred rad keeps it below 0.1 %.
+   turn). Shifting whenever :math:`|\phi|` passes a few hundred rad keeps it below 0.1 %. A shift that would
+   leave :math:`|\phi^\mathrm{ref}|` above :data:`PHI_REF_LIMIT_RAD` (:math:`2^{24}` rad) and farther from 0
+   than it was, or not finite, is refused with ``BAD_CONFIG`` and changes nothing (``shift_phi(FLT_MAX)``
+   would overflow the reference and the law's error, and every later step would fail).
 6. **Voltage-mode driver** (docs/design.md, "Voltage-mode driver"; the twin's ``law.voltage_step``, the C's
    ``enuvo_lqg_step`` then ``enuvo_lqg_set_current``), in this order, identically in both: (a) the law's speed
    offset is the reference model's :math:`\dot\phi^\mathrm{ref}_k` (its filter estimates the error
@@ -94,7 +98,7 @@ from .store import cached_json, sources
 
 __all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "MIN_FALL_TILT_DEG", "MAX_STEPS", "DRIVE_SPEED_MS",
            "SUPERVISOR_STATUS", "SupervisorConfig", "SupervisorDesign", "ReferenceModel", "SPEED_WEIGHT_GRID",
-           "REFERENCE_INDEX", "design_reference", "design_supervisor"]
+           "REFERENCE_INDEX", "PHI_REF_LIMIT_RAD", "phi_ref_allowed", "design_reference", "design_supervisor"]
 
 #: Relative tolerance of the rate check: |dt - T| > DT_TOLERANCE * T gives BAD_DT (a 100 Hz timer by mistake
 #: in a 1 kHz design is off by 900 %; a crystal's ppm and a timer's integer divider are far inside 5 %).
@@ -126,6 +130,18 @@ SUPERVISOR_STATUS = tuple(
      else "u_max, fall tilt, soft start or acceleration not finite and positive, or a speed not finite"
      if s == "BAD_CONFIG" else m) for s, v, m in STATUS_CODES) + (
     ("FALLEN", len(STATUS_CODES), "the measured tilt passed the fall tilt: zero current until init"),)
+
+#: The largest reference position [rad] a re-zero may leave (module doc, item 5): 2^24 rad, where one float step
+#: of phi is 2 rad (the float reference can follow no drive) and far below where the law's error could overflow.
+#: The same contract in double.
+PHI_REF_LIMIT_RAD = float(2 ** 24)
+
+
+def phi_ref_allowed(before: float, after: float) -> bool:
+    """Whether ``shift_phi`` may move the reference position from ``before`` to ``after`` [rad]: ``after`` is
+    finite and within :data:`PHI_REF_LIMIT_RAD`, or no farther from 0 than ``before`` (a re-zero towards 0 is
+    always allowed). Otherwise the reference, then the law's error, would overflow: every later step would fail."""
+    return math.isfinite(after) and (abs(after) <= PHI_REF_LIMIT_RAD or abs(after) <= abs(before))
 
 
 @dataclass(frozen=True)

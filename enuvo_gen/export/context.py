@@ -560,6 +560,7 @@ class SupervisorDesignText:
     pi: str
     soft_max: str
     fabs: str
+    phi_ref_limit: str
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from ..design import supervisor as supervisor_design
 from ..design.lqg import LqgDesign
 from ..design.store import cached_json, sources
 from ..design.supervisor import (CURRENT_FRACTION, DT_TOLERANCE, MAX_STEPS, REFERENCE_INDEX, SUPERVISOR_STATUS,
-                                 SupervisorDesign, design_supervisor)
+                                 PHI_REF_LIMIT_RAD, SupervisorDesign, design_supervisor)
 from ..sim import hardware_loop, noise, plant, supervised
 from ..sim import supervisor as supervisor_twin
 from ..sim.loader import EmittedModel
@@ -65,7 +65,8 @@ def supervisor_context(design: SupervisorDesign, precision: str) -> SupervisorDe
             "bu": c_list([lit(v) for v in design.bu]), "phi_index": str(design.phi_index),
             "theta_index": str(design.theta_index), "max_steps": f"{MAX_STEPS}u",
             "zero": lit(0.0), "pi": lit(math.pi), "soft_max": lit(60.0),
-            "fabs": "fabs" + precision_named(precision).func_suffix})     # libm's spelling (c_names.PRECISIONS)
+            "fabs": "fabs" + precision_named(precision).func_suffix,     # libm's spelling (c_names.PRECISIONS)
+            "phi_ref_limit": lit(PHI_REF_LIMIT_RAD)})
 
 
 def reference_context(design: SupervisorDesign, precision: str) -> ReferenceText:

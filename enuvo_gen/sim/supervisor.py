@@ -5,7 +5,8 @@ from typing import Sequence
 import numpy as np
 
 from ..design.observer import DiscreteLaw
-from ..design.supervisor import DT_TOLERANCE, MAX_STEPS, REFERENCE_INDEX, SupervisorConfig, SupervisorDesign
+from ..design.supervisor import (DT_TOLERANCE, MAX_STEPS, REFERENCE_INDEX, SupervisorConfig, SupervisorDesign,
+                                 phi_ref_allowed)
 from .loader import EmittedModel
 
 __all__ = ["Supervisor"]
@@ -61,13 +62,17 @@ class Supervisor:
 
     def shift_phi(self, shift: float) -> str:
         """The caller subtracted ``shift`` [rad] from its phi (e.g. whole wheel turns of encoder counts): the
-        reference follows (module doc, "Position re-zero"); the law sees only phi - phi_ref."""
+        reference follows (module doc, "Position re-zero"); the law sees only phi - phi_ref. A shift that
+        would take the reference out of :func:`phi_ref_allowed` is refused (BAD_CONFIG, nothing changes)."""
         if not self.initialised:
             return "NOT_INITIALISED"
         if not math.isfinite(shift):
             return "BAD_CONFIG"
+        shifted = float(self.r[2]) - shift
+        if not phi_ref_allowed(float(self.r[2]), shifted):
+            return "BAD_CONFIG"
         self.r = self.r.copy()
-        self.r[2] = self.r[2] - shift
+        self.r[2] = shifted
         return "OK"
 
     def step(self, y: Sequence[float], dt: float) -> tuple[str, float]:
@@ -79,6 +84,8 @@ class Supervisor:
             return "BAD_DT", 0.0
         if self.fallen:
             return "FALLEN", 0.0
+        if not math.isfinite(y[design.theta_index]):   # before the fall test: an infinite tilt is no fall
+            return "BAD_MEASUREMENT", 0.0
         if abs(y[design.theta_index]) > self.config.fall_tilt:
             self.fallen = True
             return "FALLEN", 0.0
