@@ -18,6 +18,7 @@ from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
+from .design.hardware import RATE_MAX_HZ
 from .environment import replacing_streams
 from .errors import EnuvoError, os_error_reason
 from .quoting import shown_name
@@ -323,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="C floating-point type (default: float)")
     p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=None, metavar="HZ",
                    help=f"control rate the controller is stepped at [Hz], {_range_text(RATE_HZ, 'Hz')} "
-                        "(default: the [hardware] rate, 1000 for the paper's robot)")
+                        f"(default: the [hardware] rate, 1000 for the paper's robot; lqg: in [10, {RATE_MAX_HZ:g}] Hz)")
     p.add_argument("--mode", choices=packaged_conventions().modes + ("lqg",), default=None,
                    help="controller mode (default: lqg, designed for the [hardware] table: Kalman filter + LQ "
                         "within the current limit)")
@@ -348,7 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lq_est: Bryson LQR + placed differentiator (default); lqg: designed for [hardware] and "
                         "proved under every 10-minute condition of the export gate (beyond the paper)")
     p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=None, metavar="HZ",
-                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000; lqg: [hardware] rate)")
+                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000; lqg: [hardware] rate, "
+                        f"in [10, {RATE_MAX_HZ:g}] Hz)")
     p.add_argument("--u-max", type=ranged(*U_MAX_A, "A"), default=None, metavar="A",
                    help=f"current limit [A], {_range_text(U_MAX_A, 'A')} (Bryson's rule; lqg: the clamp) (default: 1, "
                         "assumed: the paper gives none; lqg: [hardware] current_limit)")

@@ -11,6 +11,7 @@ from pathlib import Path
 from .c_names import FLOAT
 from .conventions import ParameterRow, ParameterTable, packaged_conventions
 from .errors import ParameterError
+from .toml_bounds import toml_bounds_problem
 
 __all__ = ["FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES", "Parameters", "DerivedFunctions", "load_parameters",
            "default_parameter_file", "check_mass_matrix", "check_derived", "check_float_build"]
@@ -204,9 +205,14 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read: {exc.strerror}") from None
     try:
-        data = tomllib.loads(blob.decode("utf-8"))
+        text = blob.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ParameterError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    problem = toml_bounds_problem(text)     # tomllib is quadratic in a dotted key's parts: bounded first
+    if problem is not None:
+        raise ParameterError(f"{path}: {problem}")
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML: {_show(exc, 120)}") from None
     except RecursionError:

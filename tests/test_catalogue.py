@@ -32,6 +32,7 @@ from pathlib import Path
 import pytest
 
 from enuvo_gen.cli import main
+from enuvo_gen.export.config import EXPORT_MARKER
 from enuvo_gen.params import default_parameter_file
 
 #: The probed folders include an export (export_c compiles and runs its example).
@@ -72,7 +73,10 @@ LARGE = {
     "deep_inline_tables": (PAPER.replace("m   = { value = 0.5392,", "m   = { value = " + "{ a = " * 5000 + "1"
                                          + " }" * 5000 + ",", 1), "nested too deeply", "file"),
     "deep_table_headers": (PAPER + "\n[" + ".".join(["a"] * 5000) + "]\n",
-                           r"a: unknown section \(did you mean 'plant'\?\)", "file"),
+                           r"line \d+: a key of more than 16 dotted parts \(\[a\.a\.", "file"),
+    # tomllib takes time quadratic in a dotted key's parts (10 000: 4.5 s, 40 000: 55 s): bounded before parsing
+    "dotted_key": (PAPER + "\n" + "x." * 10000 + "y = 1\n", r"line \d+: a key of more than 16 dotted parts", "file"),
+    "many_keys": (PAPER + "".join(f"k{j} = 1\n" for j in range(5000)), r"line \d+: more than 4096 keys", "file"),
     "oversized_file": (PAPER + ("#" * 1023 + "\n") * 1025, r"\d+ bytes; a parameter file is at most 1048576 bytes",
                        "file"),
 }
@@ -150,6 +154,10 @@ def places(tmp_path_factory):
     (userdir / "thesis.tex").write_text("\\chapter{Introduction}\n")
     (root / "f.txt").write_text("keep me\n")
     (root / "emptydir").mkdir()
+    exported = root / "exported"                  # what export-c writes: C sources and its marker, no CasADi files
+    exported.mkdir()
+    (exported / EXPORT_MARKER).write_text("{}\n")
+    (exported / "enuvo_controller.c").write_text("/* an export */\n")
     (root / "plots.png").mkdir()
     (root / "scratch").mkdir()
     (root / "large").mkdir()
@@ -177,6 +185,7 @@ def places(tmp_path_factory):
     os.chmod(models["shared_file_model"] / "casadi" / "plant_ode.casadi", 0o666)
     return {"root": root, "gen": gen, "gen_notes": gen_notes, "report": report,
             "userdir": userdir, "file": root / "f.txt", "emptydir": root / "emptydir", "pngdir": root / "plots.png",
+            "exported": exported,
             "missing": root / "missing", "scratch": root / "scratch", "fifo": devices / "p.toml",
             "fifo_png": devices / "pipe.png", "holiday": pictures / "holiday.png",
             "holiday_link": pictures / "link.png", **models}
@@ -773,3 +782,44 @@ def test_undecodable_file_name_is_shown_escaped(tmp_path, command):
         done = _enuvo(["params", "--params", os.fsdecode(name)], {"LC_ALL": "C", "LANG": None}, tmp_path)
         (line,) = _no_traceback(done)
         assert done.returncode == 2 and "robot\\xff\\xfe.toml: plant" in line, line
+
+
+def test_the_loader_names_the_export_marker_export_c_writes():
+    """sim/loader.py, which may not import export/, tells an export folder by export-c's own marker."""
+    from enuvo_gen.sim.loader import EXPORT_MARKER as LOADER_MARKER
+
+    assert LOADER_MARKER == EXPORT_MARKER
+
+
+# --- range edges (issue 31): the documented edges of a range whose cost grows with the value answer in bounded
+# time: finished, or one line naming the file and the key -----------------------------------------------------
+
+def _rate_edges():
+    from enuvo_gen.design.hardware import HARDWARE_KEYS
+
+    (rate,) = [k for k in HARDWARE_KEYS if k.key == "rate"]
+    return [rate.low, rate.high]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rate", _rate_edges())
+def test_the_edges_of_the_hardware_rate_answer_within_a_minute(tmp_path, rate):
+    """design --mode lqg at each edge of ``[hardware] rate``, from an empty cache (the design store would answer
+    at once): at most 60 s of CPU (the wall time of a shared machine is not the program's; 10 Hz took 13 s, 2 kHz
+    26 s of CPU; the former top, 100 kHz, ran 547 s and then failed naming neither file nor key). It either
+    finishes or says one line naming the file and the key (10 Hz: the verdict changes with a halved substep)."""
+    import resource
+
+    from hardware_files import robot_with_hardware
+
+    params = robot_with_hardware(tmp_path, rate=repr(rate))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    done = _enuvo(["design", "--mode", "lqg", "--params", str(params)], {"XDG_CACHE_HOME": tmp_path / "cache"},
+                  tmp_path)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    assert cpu < 60.0, cpu
+    lines = _no_traceback(done)
+    if done.returncode != 0:
+        assert done.returncode == 3 and len(lines) == 1, lines
+        assert lines[0].startswith(f"enuvo-gen design: error: {params}: hardware.rate: design --mode lqg at "), lines

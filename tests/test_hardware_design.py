@@ -64,7 +64,7 @@ def _with(tmp_path, key, text):
 
 
 @pytest.mark.parametrize("key, text, problem", [
-    ("rate", "0.0", "must be in [10, 100000]"), ("current_limit", "-1.0", "must be in"),
+    ("rate", "0.0", "must be in [10, 2000]"), ("current_limit", "-1.0", "must be in"),
     ("encoder_counts", "1000.5", "whole number"), ("delay", "11", "must be in [0, 10]"),
     ("gyro", "1", "true or false"), ("tilt_noise", '"0.2"', "not a number"),
     ("gyro_bias", "{ value = 1.0, unit = \"rad/s\" }", "unit"), ("delay", None, "missing key"),

@@ -76,7 +76,8 @@ def _environment(override: str | None) -> jinja2.Environment:
 def environment(templates_dir: str | None = None) -> jinja2.Environment:
     """The cached environment; ``templates_dir`` overrides shipped templates of the same name."""
     if templates_dir is not None and not Path(templates_dir).is_dir():
-        raise TemplateError(f"template folder {templates_dir} does not exist")
+        problem = "is not a folder" if os.path.exists(templates_dir) else "does not exist"
+        raise TemplateError(f"template folder {templates_dir} {problem}")
     return _environment(None if templates_dir is None else str(Path(templates_dir).resolve()))
 
 

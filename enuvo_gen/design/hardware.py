@@ -30,7 +30,7 @@ from typing import Any
 
 from ..errors import UsageError
 
-__all__ = ["HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "MEASURED", "GYRO_MEASUREMENT", "DRIVERS"]
+__all__ = ["RATE_MAX_HZ", "HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "MEASURED", "GYRO_MEASUREMENT", "DRIVERS"]
 
 #: The two sensor sets an observer is built for (docs/design.md): with and without a rate gyro.
 SENSOR_SETS = ("tilt+encoder", "tilt+gyro+encoder")
@@ -75,9 +75,16 @@ def _voltage_key(key: str, unit: str, low: float, high: float, default: float, a
     return _key(key, unit, "number", low, high, default, assumption, optional=True, voltage_only=True)
 
 
+#: The top of ``[hardware] rate`` [Hz]: what the design does in well under a minute (issue 31, item 4). The
+#: design runs its 13 conditions for 10 minutes each at the rate (with the halved-substep repeat, 10^4 s of
+#: simulated time: 2*10^7 periods at 2 kHz), so its cost grows with the rate: design --mode lqg took 16 s at
+#: 1 kHz, 26 s of CPU at 2 kHz (49 s on the shared 2-core VM under load 8), 92 s at 5 kHz; at the former top,
+#: 100 kHz, it ran 547 s and failed. ``export-c`` at 2 kHz: 25 s of CPU.
+RATE_MAX_HZ = 2000.0
+
 #: The keys of ``[hardware]`` in file order (one table: the template, the loader and the dataclass read it).
 HARDWARE_KEYS = (
-    _key("rate", "Hz", "number", 10.0, 100_000.0, 1000.0,
+    _key("rate", "Hz", "number", 10.0, RATE_MAX_HZ, 1000.0,
          "assumed: a 1 kHz control loop, usual for a small balancing robot"),
     _key("current_limit", "A", "number", 0.001, 100.0, 1.0,
          "assumed: a 1 A class motor driver (the paper states no limit)"),

@@ -295,8 +295,15 @@ def run_design(args: "argparse.Namespace") -> int:
     from ..atomic import check_file_destination, replace_file
 
     if getattr(args, "mode", "lq_est") == "lqg":
+        from ..params import default_parameter_file
         from .lqg import run_design_lqg
-        return run_design_lqg(args)
+
+        try:
+            return run_design_lqg(args)
+        except UnstableError as exc:     # one line naming where the rate came from: the option, or file and key
+            where = (f"--rate {args.rate:g}" if args.rate is not None
+                     else f"{args.params or default_parameter_file()}: hardware.rate")
+            raise UnstableError(f"{where}: {exc.finding}", exc.remedy) from None
 
     limits = DesignLimits(theta_max_deg=args.theta_max, u_max=1.0 if args.u_max is None else args.u_max)
     if args.out:

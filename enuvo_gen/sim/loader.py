@@ -28,7 +28,7 @@ from .errors import SimulationError
 if TYPE_CHECKING:
     from enuvo_gen.params import DerivedFunctions
 
-__all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "MAX_MODEL_FILE_BYTES", "EmittedModel", "load_model",
+__all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "EXPORT_MARKER", "MAX_MODEL_FILE_BYTES", "EmittedModel", "load_model",
            "default_model_dir"]
 
 #: The CasADi functions the runtime uses, by file stem (``<dir>/casadi/<name>.casadi``).
@@ -120,6 +120,24 @@ class EmittedModel:
             linearization=lambda p: self.linearization(p))
 
 
+#: The file that marks an export of ``export-c`` (export/config.EXPORT_MARKER; sim/ does not import export/, and a
+#: test holds the two equal).
+EXPORT_MARKER = "enuvo_export.json"
+
+
+def _not_a_model_folder(directory: Path) -> None:
+    """Refuse a folder without manifest.json and without casadi/ saying so: the CasADi files are what a model
+    folder holds, and an export (``export-c --out``) holds C sources only."""
+    if os.path.lexists(directory / MANIFEST) or os.path.lexists(directory / "casadi"):
+        return
+    if os.path.lexists(directory / EXPORT_MARKER):
+        raise SimulationError(f"{directory}: is an export of enuvo-gen export-c (C sources), not a model folder: "
+                              f"its CasADi files (casadi/*.casadi) and {MANIFEST} are missing; give a folder "
+                              f"written by `enuvo-gen generate --out DIR`, or no --model")
+    raise SimulationError(f"{directory / MANIFEST}: missing, and so are the CasADi files (casadi/*.casadi): not a "
+                          f"model folder ({_regenerate(directory)})")
+
+
 def _regenerate(directory: Path) -> str:
     return f"run `enuvo-gen generate --out {directory}`"
 
@@ -202,6 +220,7 @@ def load_model(model_dir: str | Path | None = None) -> EmittedModel:
         problem = foreign_write_problem(folder) if folder.is_dir() else None
         if problem is not None:
             raise SimulationError(f"{folder}: {problem}; a model others can change is not loaded")
+    _not_a_model_folder(directory)
     files = _manifest_files(directory)
     functions: dict[str, ca.Function] = {}
     for name in FUNCTION_NAMES:
