@@ -165,6 +165,8 @@ def ranged(low: float, high: float, unit: str, above: bool = False) -> "Callable
 
 #: Ranges of the numeric options [low, high], enforced by the parser (and listed in each option's help).
 RATE_HZ = (1.0, 100_000.0)
+#: export-c's --rate: [hardware] rate's range (design/hardware.py), since every mode's gate runs its conditions
+EXPORT_RATE_HZ = (10.0, RATE_MAX_HZ)
 DURATION_S = (0.0, 100.0)
 SATURATION_A = (1e-3, 1e4)
 RTOL = (1e-10, 1e-2)
@@ -322,9 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (required; an existing one must be an earlier export)")
     p.add_argument("--precision", choices=("float", "double"), default="float",
                    help="C floating-point type (default: float)")
-    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=None, metavar="HZ",
-                   help=f"control rate the controller is stepped at [Hz], {_range_text(RATE_HZ, 'Hz')} "
-                        f"(default: the [hardware] rate, 1000 for the paper's robot; lqg: in [10, {RATE_MAX_HZ:g}] Hz)")
+    p.add_argument("--rate", type=ranged(*EXPORT_RATE_HZ, "Hz"), default=None, metavar="HZ",
+                   help=f"control rate the controller is stepped at [Hz], {_range_text(EXPORT_RATE_HZ, 'Hz')}, the "
+                        "range of [hardware] rate: the gate runs its 10-minute conditions at the rate (default: the "
+                        "[hardware] rate, 1000 for the paper's robot)")
     p.add_argument("--mode", choices=packaged_conventions().modes + ("lqg",), default=None,
                    help="controller mode (default: lqg, designed for the [hardware] table: Kalman filter + LQ "
                         "within the current limit)")

@@ -189,6 +189,9 @@ def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | N
     mode.check(request)
     params = load(request.params_path, cache)
     config = mode.config(request, params)
+    # every mode's gate runs the 10-minute conditions of [hardware] at the export's rate: its range (what they
+    # do in seconds) holds for --rate, refused here before any work rather than at the gate
+    params.hardware.override(rate=config.rate)
     out = prepare_out(out_dir)
     designed = mode.design(config, params)
     generated = None if designed.rendered is None else render_generated(designed.rendered, cache)
