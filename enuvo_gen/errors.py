@@ -6,7 +6,8 @@ exits with its ``exit_code`` (2: bad input from the user, 3: a controller that d
 """
 
 __all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
-           "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError", "os_error_reason"]
+           "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError", "os_error_reason",
+           "write_failure"]
 
 
 import errno as _errno
@@ -15,6 +16,23 @@ import errno as _errno
 _ERRNO_HINTS = {_errno.EFBIG: " (the process's file-size limit, ulimit -f, or the file system's)",
                 _errno.ENOSPC: " (the disk or its quota is full)", _errno.EDQUOT: " (the disk quota is full)",
                 _errno.EROFS: " (the file system is mounted read-only)"}
+
+
+#: What a compiler or linker prints when it cannot write its output, by errno (collect2 reports a linker killed
+#: by SIGXFSZ, the file-size limit's signal, as "File size limit exceeded").
+_WRITE_FAILURES = ((_errno.EFBIG, "File too large"), (_errno.EFBIG, "File size limit exceeded"),
+                   (_errno.ENOSPC, "No space left on device"), (_errno.EDQUOT, "Disk quota exceeded"),
+                   (_errno.EROFS, "Read-only file system"))
+#: SIGXFSZ: a compiler killed by it wrote past the file-size limit.
+_SIGXFSZ = 25
+
+
+def write_failure(stderr: str, returncode: int = 0) -> int | None:
+    """The errno of a compiler run that failed because it could not write a file (its stderr says so, or it was
+    killed by SIGXFSZ), or None: then the file, not the compiler's log, is what a message names."""
+    if returncode == -_SIGXFSZ:
+        return _errno.EFBIG
+    return next((code for code, text in _WRITE_FAILURES if text in stderr), None)
 
 
 def os_error_reason(exc: OSError) -> str:

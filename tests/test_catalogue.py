@@ -11,7 +11,8 @@ templates (sandbox escape, 1/0, not UTF-8, self-extending, undefined); ownership
 cache; injection of a file name into the exported build files; N concurrent writers; signals at several
 points (slow). Issue 31 adds odd environments: no usable temporary folder, matplotlib's folders unusable
 (read-only HOME, XDG_CACHE_HOME or MPLCONFIGDIR a file), ASCII-only streams, file names that are not UTF-8 under
-LC_ALL=C, and design-store entries of the wrong shape. tests/test_trust_*.py hold the unit tests of each protection.
+LC_ALL=C, and design-store entries of the wrong shape; and range edges: both edges of [hardware] rate answer within
+60 s of CPU, and a parameter file is bounded in keys and key parts before it is parsed. tests/test_trust_*.py hold the unit tests of each protection.
 """
 import fnmatch
 import functools

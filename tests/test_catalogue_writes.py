@@ -9,11 +9,15 @@ needs the user to clean up. Classes:
 - a full TMPDIR: a tiny tmpfs mounted in a private mount namespace (``unshare -m``; skipped where it cannot be);
 - read-only trees, with the capability that lets root ignore permissions dropped (``setpriv``; skipped unless
   root with setpriv) — a read-only previous generation, a read-only ``c/``, debris an older version left read-only;
-- a poisoned cache entry (valid frame, cut content) and a file that differs from its own manifest.
-A new writer or cache is covered by adding its command to the tables below.
+- a poisoned cache entry (valid frame, cut content) and a file that differs from its own manifest;
+- every command of the CLI under a file-size limit (the commands are read from the parser), and a compiler that
+  cannot write its output.
+tests/test_catalogue_coverage.py finds every writer and cache in the source and fails until each is in its tables
+with the tests here that fault it.
 """
 import json
 import os
+import re
 import resource
 import shutil
 import subprocess
@@ -291,3 +295,78 @@ def test_read_only_debris_of_an_earlier_version_is_removed(generation):
     done = _run(["generate", "--out", "gen"], gen.parent, cache, prefix=_DROP)
     assert done.returncode == 0, done.stderr
     assert _siblings(gen.parent) == ["gen"]
+
+
+# --- every command under a file-size limit: found from the command line, so a new command is covered -------------
+
+FSIZE = 20 << 10
+#: The run of each command under the limit (outputs in the current folder; ``{generated}`` the committed folder).
+#: A command added to the CLI must be added here: test_every_command_has_a_run_under_the_limit says so.
+LIMITED_RUNS = {
+    "params": ["params"], "derive": ["derive", "--json"], "verify": ["verify"], "report": ["report", "--out", "r.md"],
+    "generate": ["generate", "--out", "gen"], "check": ["check", "--out", "{generated}"],
+    "simulate": ["simulate", "fig5", "--duration", "0.1", "--plot", "s.png"],
+    "sweep": ["sweep", "--samples", "1", "--plot", "w.png"], "rates": ["rates", "--json"],
+    "export-c": ["export-c", "--out", "exp"], "design": ["design", "--out", "d.toml"],
+}
+
+
+def _cli_commands():
+    import argparse
+
+    from enuvo_gen.cli import build_parser
+
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return sorted(sub.choices)
+
+
+def test_every_command_has_a_run_under_the_limit():
+    assert sorted(LIMITED_RUNS) == _cli_commands()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", sorted(LIMITED_RUNS))
+def test_every_command_under_a_file_size_limit_finishes_whole_or_names_the_file(tmp_path, command):
+    """Every command, the suite's (warm) cache, a 20 KiB file-size limit: it finishes with nothing cut (a write the
+    limit cut leaves exactly FSIZE bytes), or says one line naming the file it could not write and why (exit 2);
+    no traceback, no debris. (export-c said '/usr/bin/cc failed on the export's example' and printed the linker's
+    'ld terminated with signal 25 [File size limit exceeded]', exit 1.)"""
+    argv = [a.format(generated=GENERATED) for a in LIMITED_RUNS[command]]
+    done = _run(argv, tmp_path, {}, fsize=FSIZE)
+    assert "Traceback" not in done.stderr, done.stderr
+    lines = [ln for ln in done.stderr.replace("\r", "\n").splitlines()
+             if ln.strip() and "it/s]" not in ln and "s/it]" not in ln]
+    if done.returncode != 0:
+        assert done.returncode == 2 and len(lines) == 1, done.stderr
+        assert re.search(r": error: .*/[^ /]+: File too large \(the process's file-size limit", lines[0]), lines[0]
+    cut = [p for p in tmp_path.rglob("*") if p.is_file() and p.stat().st_size == FSIZE]
+    assert cut == [] and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_a_compiler_that_cannot_write_its_output_names_the_file(tmp_path):
+    """compile_memoised (export-c's gate program and size measurement) under a file-size limit: an OSError
+    naming the compiler's output and EFBIG, not a compile failure carrying the linker's log."""
+    import errno
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    (tmp_path / "main.c").write_text("int main(void) { return 0; }\n")
+    script = ("import errno, sys\n"
+              "from pathlib import Path\n"
+              "from enuvo_gen.design.compile_memo import compile_memoised, toolchain\n"
+              "try:\n"
+              f"    compile_memoised(toolchain({cc!r}), ['-O2', 'main.c'], Path({str(tmp_path)!r}), ['prog'], link=True)\n"
+              "except OSError as exc:\n"
+              "    print(exc.errno, exc.filename)\n"
+              "else:\n"
+              "    print('built')\n")
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"))
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4 << 10, 4 << 10))
+
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          preexec_fn=limit, timeout=300)
+    code, name = done.stdout.split()
+    assert int(code) == errno.EFBIG and name.endswith("/prog"), done.stdout + done.stderr

@@ -2,6 +2,7 @@
 that changed misses, a damaged entry is rebuilt, and a warm export runs no compiler."""
 import base64
 import filecmp
+import hashlib
 import json
 import os
 import shutil
@@ -114,8 +115,12 @@ def test_a_damaged_entry_is_rebuilt_never_run(store, sources, monkeypatch):
     products = sorted(store.glob("compile-product_*.json"))
     assert len(products) == 1
     entry = json.loads(products[0].read_text())
-    digest, _ = entry["value"]["prog"]
-    entry["value"]["prog"] = [digest, base64.b64encode(b"#!/bin/sh\necho ran\n").decode()]   # bytes != their hash
+    value = json.loads(entry["value_json"])
+    digest, _ = value["prog"]
+    value["prog"] = [digest, base64.b64encode(b"#!/bin/sh\necho ran\n").decode()]   # bytes != their hash
+    # a valid store entry (format 2: its value's own sha256 matches), so the memo's check is what refuses it
+    entry["value_json"] = json.dumps(value)
+    entry["value_sha256"] = hashlib.sha256(entry["value_json"].encode("utf-8")).hexdigest()
     products[0].write_text(json.dumps(entry))
     rebuilt = compile_memoised(_cc(), ARGS, sources, ["prog"], link=True)
     assert not rebuilt.hit and rebuilt.files == first.files

@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from ..errors import write_failure
 from .store import keep, lookup
 
 __all__ = ["Compiled", "Toolchain", "toolchain", "compile_memoised", "MAX_VARIANTS"]
@@ -94,8 +95,12 @@ class Compiled:
         path = folder / name
         tmp = folder / f".{name}.{os.getpid()}.tmp"
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, mode)
-        with os.fdopen(fd, "wb") as out:
-            out.write(self.files[name])
+        try:
+            with os.fdopen(fd, "wb") as out:
+                out.write(self.files[name])
+        except OSError as exc:   # a failed write() names no file (a full disk, a file-size limit): name it
+            tmp.unlink(missing_ok=True)
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
         os.chmod(tmp, mode)
         os.replace(tmp, path)
         return path
@@ -272,6 +277,9 @@ def compile_memoised(chain: Toolchain, args: Sequence[str], cwd: Path, outputs: 
         start = time.time_ns()
         done = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, errors="replace")
         if done.returncode != 0:
+            failed = write_failure(done.stderr, done.returncode)
+            if failed is not None:   # a full disk or a file-size limit: that, not the compiler's log, is the error
+                raise OSError(failed, os.strerror(failed), str(scratch / outputs[0]))
             return Compiled(done.returncode, done.stderr, {}, False)
         files = {name: (scratch / name).read_bytes() for name in outputs}
         if not deps_file.is_file():     # a compiler that does not report what it read: used, never stored

@@ -151,7 +151,10 @@ def run_gate(mode: ExportMode, files: dict[str, bytes], ctx: ExportContext, conf
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for name in sorted(files):
-            (work / name).write_bytes(files[name])
+            try:
+                (work / name).write_bytes(files[name])
+            except OSError as exc:   # a failed write() names no file (a full disk, a file-size limit): name it
+                raise OSError(exc.errno, exc.strerror or str(exc), str(work / name)) from None
         outcome = mode.gate(work, ctx, config, designed)
         sizes = measure(work, config.precision, mode.measured_names())
     return outcome, sizes
