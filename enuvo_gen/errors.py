@@ -7,7 +7,7 @@ exits with its ``exit_code`` (2: bad input from the user, 3: a controller that d
 
 __all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
            "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError", "os_error_reason",
-           "compile_failure"]
+           "compile_failure", "write_failure"]
 
 
 import errno as _errno
@@ -18,6 +18,23 @@ import re as _re
 _ERRNO_HINTS = {_errno.EFBIG: " (the process's file-size limit, ulimit -f, or the file system's)",
                 _errno.ENOSPC: " (the disk or its quota is full)", _errno.EDQUOT: " (the disk quota is full)",
                 _errno.EROFS: " (the file system is mounted read-only)"}
+
+
+#: What a compiler or linker prints when it cannot write its output, by errno (collect2 reports a linker killed
+#: by SIGXFSZ, the file-size limit's signal, as "File size limit exceeded").
+_WRITE_FAILURES = ((_errno.EFBIG, "File too large"), (_errno.EFBIG, "File size limit exceeded"),
+                   (_errno.ENOSPC, "No space left on device"), (_errno.EDQUOT, "Disk quota exceeded"),
+                   (_errno.EROFS, "Read-only file system"))
+#: SIGXFSZ: a compiler killed by it wrote past the file-size limit.
+_SIGXFSZ = 25
+
+
+def write_failure(stderr: str, returncode: int = 0) -> int | None:
+    """The errno of a compiler run that failed because it could not write a file (its stderr says so, or it was
+    killed by SIGXFSZ), or None: then the file, not the compiler's log, is what a message names."""
+    if returncode == -_SIGXFSZ:
+        return _errno.EFBIG
+    return next((code for code, text in _WRITE_FAILURES if text in stderr), None)
 
 
 def os_error_reason(exc: OSError) -> str:
@@ -96,21 +113,18 @@ class UnstableError(EnuvoError, RuntimeError):
         self.remedy = remedy
 
 
-#: What a compiler, assembler or linker prints when it cannot write a file, by errno.
-_WRITE_FAILURES = ((_errno.EFBIG, "File too large"), (_errno.ENOSPC, "No space left on device"),
-                   (_errno.EDQUOT, "Disk quota exceeded"), (_errno.EROFS, "Read-only file system"))
 
-#: The file such a message names (gcc: "error writing to F:", "error closing F:"; ld: "cannot open output file F:").
+#: The file a compiler's write failure names (gcc: "error writing to F:", "error closing F:"; ld: "cannot open
+#: output file F:").
 _WRITTEN_FILE = _re.compile(r"(?:writing to|closing|output file|open) '?([^':\s]+)'?:")
 
 
-def compile_failure(message: str, stderr: str) -> "CompileError | OSError":
-    """The error of a compiler run that failed: an OSError naming the file it could not write, with the errno's
-    meaning (exit 2, one line, as every write error), when its stderr says that is why (a full disk, a file-size
-    limit: the compiler's log would only repeat it for every source); else a :class:`CompileError` with the
-    log."""
-    code = next((c for c, text in _WRITE_FAILURES if text in stderr), None)
+def compile_failure(message: str, stderr: str, returncode: int = 0, output: str | None = None) -> "CompileError | OSError":
+    """The error of a compiler run that failed: when it could not write (:func:`write_failure`), an OSError naming
+    the file it names (else ``output``) with the errno's meaning (exit 2, one line, as every write error: the
+    compiler's log would only repeat it for every source); else a :class:`CompileError` with the log."""
+    code = write_failure(stderr, returncode)
     if code is None:
         return CompileError(message, stderr)
     named = _WRITTEN_FILE.search(stderr)
-    return OSError(code, _os.strerror(code), named.group(1) if named else None)
+    return OSError(code, _os.strerror(code), named.group(1) if named else output)

@@ -18,6 +18,7 @@ from .rates import RATE_BRACKET, format_hardware_rates, hardware_rates, rates
 from .scenarios import Scenario, initial_state, scenario
 from .simulate import Run, SimOptions, Simulator
 from .sweep import sweep
+from ..quoting import shown_name
 
 __all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "RATES_HEADING", "simulate_scenario",
            "simulate_scenario_checked", "format_table",
@@ -119,7 +120,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 def _parameter_source(args: argparse.Namespace) -> str:
     """Which parameters a plot shows, in words (its title names them)."""
     if args.params:
-        return str(args.params)
+        return shown_name(str(args.params))
     return f"those of the model in {args.model}" if args.model else "the paper's (paper.toml, shipped)"
 
 

@@ -108,7 +108,7 @@ def _build(function: ca.Function, lib: Path, compiler: str | None, extra_source:
         proc = subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(out), f"{name}.c", "-lm"],
                               cwd=build, env=env, capture_output=True, text=True)
         if proc.returncode != 0:   # could it not write its output, that, not its log, is the error
-            raise compile_failure(f"compiling {name} failed", proc.stderr)
+            raise compile_failure(f"compiling {name} failed", proc.stderr, proc.returncode, str(out))
         os.chmod(out, 0o700)
         blob = out.read_bytes()
         record = build / "record"
