@@ -349,6 +349,14 @@ def check_folder(out: Path, marker: str, what: str, option: str = "--out", hint:
     ``files``, every file in the folder must be listed (so a user's file put into it is never deleted).
     """
     out = Path(out)
+    _check_destination_path(out, option)
+    if out.is_dir() and not _is_empty(out, option):
+        _check_ours(out, marker, what, option, hint)
+
+
+def _check_destination_path(out: Path, option: str) -> None:
+    """``out`` can be made or replaced where it is: no dangling link, no file, not the root or the current
+    folder, and its nearest existing ancestor a folder we may write into."""
     if out.is_symlink() and not out.exists():
         raise OutputError(f"{option} {out}: is a dangling symbolic link")
     if out.exists() and not out.is_dir():
@@ -368,14 +376,18 @@ def check_folder(out: Path, marker: str, what: str, option: str = "--out", hint:
         raise OutputError(f"{option} {out}: {existing} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutputError(f"{option} {out}: cannot write into {existing} (read-only or no permission)")
-    if not out.is_dir():
-        return
+
+
+def _is_empty(out: Path, option: str) -> bool:
     try:
-        empty = not any(out.iterdir())
+        return not any(out.iterdir())
     except OSError as exc:
         raise OutputError(f"{option} {out}: cannot read: {exc.strerror}") from None
-    if empty:
-        return
+
+
+def _check_ours(out: Path, marker: str, what: str, option: str, hint: str) -> None:
+    """A non-empty ``out`` is replaced only when its marker says enuvo-gen wrote it, every file in it is listed
+    there, and nothing in it is read-only."""
     manifest = _read_marker(out / marker)
     if manifest is None:
         raise OutputError(f"{option} {out}: is a non-empty folder that is not {what} (no {marker} written by "
