@@ -105,6 +105,43 @@ class PeriodStep(BufferedFunction):
         return super().__call__(x, u)[0]
 
 
+def _period_step(model: EmittedModel, dt: float, substeps: int, p: Sequence[float],
+                 drive: Sequence[float] | None) -> "PeriodStep":
+    """One period of the plant under the held current, or (``drive``) under the held duty of a voltage driver."""
+    if drive is not None:
+        return PeriodStep(voltage_period_function(model, dt, substeps), p, drive)
+    return PeriodStep(period_function(model, dt, substeps), p)
+
+
+def _sensor_noise(imp: Impairments, n: int) -> tuple[Any, Any]:
+    """The tilt's and the gyro's noise at the n samples (zeros where the sensor has none)."""
+    tilt = imp.tilt_sigma * normals(imp.seed, TILT, n) if imp.tilt_sigma else np.zeros(n)
+    gyro = imp.gyro_sigma * normals(imp.seed, GYRO, n) if imp.gyro_sigma else np.zeros(n)
+    return tilt, gyro
+
+
+def _due(events: Sequence[tuple[float, float]], t: float, dt: float) -> list[float]:
+    """The speed commands of the schedule due at the sample at ``t`` (within half a period), in order."""
+    return [speed for when, speed in events if abs(when - t) < 0.5 * dt]
+
+
+def _measured(x: Any, imp: Impairments, quantum: float, tilt_noise: float, gyro_noise: float | None) -> list[float]:
+    """What the supervisor reads at a sample: the biased, noisy tilt, the encoder's phi rounded to its count, and
+    the gyro's rate when there is one (``gyro_noise`` None: no gyro)."""
+    y = [x[0] + imp.tilt_bias + tilt_noise, quantum * math.floor(x[2] / quantum + 0.5)]
+    if gyro_noise is not None:
+        y.append(x[1] + imp.gyro_bias + gyro_noise)
+    return y
+
+
+def _motor_currents(model: EmittedModel, duties: Any, states: Any, drive: Sequence[float]) -> Any:
+    """Voltage mode: the motor's current of each held duty at phi'(t[k]), all periods in one call."""
+    volts = np.clip(duties, -1.0, 1.0) * drive[3]
+    speeds = states[:, 3]
+    return np.asarray(model["motor_current"].map(len(duties))(volts[None, :], speeds[None, :], list(drive)),
+                      dtype=float).ravel()
+
+
 def run_supervised(model: EmittedModel, controller: SupervisedController, rate: float, delay: int, gyro: bool,
                    p: Sequence[float], imp: Impairments, schedule: Sequence[tuple[float, float]], duration: float,
                    x0: Sequence[float] = (0.0, 0.0, 0.0, 0.0), substeps: int = 2,
@@ -114,10 +151,8 @@ def run_supervised(model: EmittedModel, controller: SupervisedController, rate: 
     dt = 1.0 / rate
     n = int(round(duration * rate))
     voltage = drive is not None
-    step = (PeriodStep(voltage_period_function(model, dt, substeps), p, drive) if drive is not None else
-            PeriodStep(period_function(model, dt, substeps), p))
-    noise_t = imp.tilt_sigma * normals(imp.seed, TILT, n) if imp.tilt_sigma else np.zeros(n)
-    noise_g = imp.gyro_sigma * normals(imp.seed, GYRO, n) if imp.gyro_sigma else np.zeros(n)
+    step = _period_step(model, dt, substeps, p, drive)
+    noise_t, noise_g = _sensor_noise(imp, n)
     q = imp.quantum if imp.quantum > 0 else 1e-12
     x = np.asarray(x0, dtype=float).copy()
     line = [0.0] * max(delay, 1)
@@ -129,15 +164,12 @@ def run_supervised(model: EmittedModel, controller: SupervisedController, rate: 
         if not (abs(x[0]) < FALL_ANGLE and np.all(np.isfinite(x))):
             fell = True
             break
-        y = [x[0] + imp.tilt_bias + noise_t[k], q * math.floor(x[2] / q + 0.5)]
-        if gyro:
-            y.append(x[1] + imp.gyro_bias + noise_g[k])
+        y = _measured(x, imp, q, noise_t[k], noise_g[k] if gyro else None)
         if k == 0:
             controller.init(y)
-        for when, speed in events:
-            if abs(when - t) < 0.5 * dt:
-                command = speed
-                controller.set_speed(speed)
+        for speed in _due(events, t, dt):
+            command = speed
+            controller.set_speed(speed)
         status, u = controller.step(y, dt if dt_of is None else dt_of(k))
         ts.append(t)
         xs.append(x.copy())
@@ -154,13 +186,7 @@ def run_supervised(model: EmittedModel, controller: SupervisedController, rate: 
             line = [out] + line[:-1]
         ms.append(applied)      # voltage mode: the held duty, turned into the motor's current below
         x = step(x, applied)
-    motor = np.array(ms)
-    if voltage and len(ms):
-        assert drive is not None        # the current of the held voltage at phi'(t[k]), all periods in one call
-        volts = np.clip(motor, -1.0, 1.0) * drive[3]
-        speeds = np.array(xs)[:, 3]
-        motor = np.asarray(model["motor_current"].map(len(ms))(volts[None, :], speeds[None, :], list(drive)),
-                           dtype=float).ravel()
+    motor = np.array(ms) if drive is None or not ms else _motor_currents(model, np.array(ms), np.array(xs), drive)
     return SupervisedRun(np.array(ts), np.array(xs), np.array(us), tuple(ss), np.array(cs), np.array(rs),
                          np.array(ws), np.array(ys), fell, motor)
 
