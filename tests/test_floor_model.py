@@ -36,7 +36,7 @@ NEW_TERMS_ZERO = {alpha: 0, beta: 0, tau_c: 0}
 def floor():
     """The real-floor derivation (a few seconds, once per module)."""
     steps = floor_derivation()
-    steps.motion.rhs, steps.equilibrium.theta, steps.equilibrium.current   # derive now, not in the first test
+    steps.motion.rhs   # derive now, not in the first test
     return steps
 
 
@@ -291,15 +291,17 @@ def test_current_mode_delivers_what_a_current_loop_on_the_supply_delivers(window
     delivered = sp.lambdify((u_cmd, phi_d, u_max) + drive, window.delivered("current"))
     ends = sp.lambdify((phi_d, u_max) + drive, list(window.window("current")))
     rng = np.random.default_rng(9)
-    saturated = 0
-    for command, speed, limit in zip(rng.uniform(-3, 3, 60), rng.uniform(-150, 150, 60), rng.uniform(0.5, 2, 60)):
+    saturated = beyond = 0
+    # up to 200 rad/s and down to 0.1 A: at k_e i phi' > V_s + R u_max the supply's window lies beyond the limit
+    for command, speed, limit in zip(rng.uniform(-3, 3, 80), rng.uniform(-200, 200, 80), rng.uniform(0.1, 2, 80)):
         loop = _current_loop(command, speed, limit, values)
         assert delivered(command, speed, limit, *values.values()) == pytest.approx(loop, abs=1e-9)
         low, high = ends(speed, limit, *values.values())
         assert _current_loop(-1e3, speed, limit, values) == pytest.approx(low, abs=1e-9)
         assert _current_loop(1e3, speed, limit, values) == pytest.approx(high, abs=1e-9)
         saturated += abs(loop - min(max(command, -limit), limit)) > 1e-6
-    assert saturated > 5   # the supply, not only the limit, decided some of them
+        beyond += abs(values[k_e] * values[i] * speed) > values[V_s] + values[R_m] * limit
+    assert saturated > 5 and beyond > 3   # the supply, not only the limit, decided some; some beyond the limit
 
 
 def test_unknown_driver_mode_is_refused():
