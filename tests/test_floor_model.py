@@ -41,6 +41,12 @@ def floor():
 
 
 @pytest.fixture(scope="module")
+def equilibrium(floor):
+    """(theta*, u*) of the derived rest solution (solved once per module)."""
+    return floor.equilibrium.theta, floor.equilibrium.current
+
+
+@pytest.fixture(scope="module")
 def rhs(floor):
     """Numeric x' = f(x, u) at the paper's plant and :data:`FLOOR` (lambdify of the derived ODE)."""
     expr = floor.motion.rhs.subs(PRINTED_PLANT).subs(FLOOR)
@@ -62,12 +68,14 @@ def test_ideal_plant_recovered_when_slope_offset_and_coulomb_are_zero(floor, der
 def test_each_new_term_changes_the_plant(floor, derived_model):
     """Not vacuous: with any one new term non-zero, the accelerations differ from the paper's."""
     ideal = sp.Matrix([derived_model.xdot[1], derived_model.xdot[3]])
-    point = {**PRINTED_PLANT, theta: 0.1, theta_d: 0.3, phi_d: 2.0, u: 0.05, omega_c: 0.05}
-    acc = sp.lambdify((alpha, beta, tau_c), list(floor.motion.accelerations.subs(point)))
-    paper = np.array(ideal.subs(point), dtype=float).ravel()
+    point = (0.1, 0.3, 2.0, 0.05) + tuple(PRINTED_PLANT.values())
+    args = (theta, theta_d, phi_d, u) + tuple(PRINTED_PLANT)   # lambdify, not subs: a tenth of the time
+    floor_acc = sp.lambdify(args + (alpha, beta, tau_c, omega_c), list(floor.motion.accelerations))
+    acc = lambda *terms: np.array(floor_acc(*point, *terms, 0.05))
+    paper = np.array(sp.lambdify(args, list(ideal))(*point))
     assert np.allclose(acc(0, 0, 0), paper, rtol=1e-12)
     for values in ((0.05, 0, 0), (0, 0.05, 0), (0, 0, 1e-3)):
-        assert np.linalg.norm(np.array(acc(*values)) - paper) > 1e-3, values
+        assert np.linalg.norm(acc(*values) - paper) > 1e-3, values
 
 
 # -- power balance along a motion ------------------------------------------------------------------------------
@@ -145,11 +153,11 @@ def _contact_statics(slope: float, offset: float) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("slope_deg, offset_deg", [(5.0, 0.0), (0.0, 3.0), (-4.0, 2.5), (8.0, -3.0)])
-def test_static_equilibrium_matches_the_torque_balance_about_the_contact_point(floor, slope_deg, offset_deg):
+def test_static_equilibrium_matches_the_torque_balance_about_the_contact_point(floor, equilibrium, slope_deg,
+                                                                             offset_deg):
     slope, offset = math.radians(slope_deg), math.radians(offset_deg)
     values = {**PRINTED_PLANT, alpha: slope, beta: offset}
-    theta_star = float(floor.equilibrium.theta.subs(values))
-    u_star = float(floor.equilibrium.current.subs(values))
+    theta_star, u_star = (float(e.subs(values)) for e in equilibrium)
     expected_theta, expected_u = _contact_statics(slope, offset)
     assert theta_star == pytest.approx(expected_theta, abs=1e-12)
     assert u_star == pytest.approx(expected_u, abs=1e-12)
@@ -160,11 +168,11 @@ def test_static_equilibrium_matches_the_torque_balance_about_the_contact_point(f
     assert float(acc.subs(u, u_star + 0.01).norm()) > 1e-2
 
 
-def test_the_slope_needs_current_and_tilts_the_body_into_it(floor):
+def test_the_slope_needs_current_and_tilts_the_body_into_it(equilibrium):
     """Signs: uphill towards +x (alpha > 0) needs u* > 0 and the body leans towards +x (theta* > 0)."""
     values = {**PRINTED_PLANT, alpha: math.radians(5.0), beta: 0}
-    assert float(floor.equilibrium.current.subs(values)) > 0
-    assert float(floor.equilibrium.theta.subs(values)) > 0
+    theta_star, u_star = (float(e.subs(values)) for e in equilibrium)
+    assert u_star > 0 and theta_star > 0
 
 
 # -- the IMU ---------------------------------------------------------------------------------------------------
