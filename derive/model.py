@@ -14,6 +14,7 @@ from typing import Mapping
 import sympy as sp
 
 from . import backstepping as bs
+from . import floor as fl
 from .controller import (CONTROLLER_STATE, GAIN_GROUPS, GAINS, GAINS_SIGNED_BY_G, INITIAL_STATE, LQ_STATE,
                          MEASUREMENT, MODE_ENUM, MODE_TABLE, MODES, ControllerLaw, InitialRule, Mode)
 from .lagrangian import Energies, MotionEquations
@@ -23,7 +24,7 @@ from .parameters import parameter_table
 from .reduced import ReducedForm, WheelGain
 from .symbols import PLANT_PARAMETERS, STATE, to_plain, u
 
-__all__ = ["Model", "Derivation", "derivation", "build_model"]
+__all__ = ["Model", "Derivation", "derivation", "build_model", "FloorModel", "build_floor_model"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,3 +175,27 @@ def build_model() -> Model:
         controller_rate={mode: sp.ImmutableMatrix(law.state_rate) for mode, law in laws.items()},
         voltage_drive=VoltageDrive(),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class FloorModel:
+    r"""Beyond the paper: the real-floor plant of :mod:`derive.floor` (docs/floor.md), in plain Symbols.
+
+    A model of its own beside :class:`Model` (which it leaves as it is): ``parameters`` is the paper's ``p``,
+    ``floor_parameters`` the slope, offset and Coulomb terms :math:`(\alpha, \beta, \tau_c, \omega_c)`,
+    ``xdot`` the ODE :math:`\dot x = f(x, u, p, p_\mathrm{floor})` with the paper's state order.
+    """
+
+    parameters: tuple[sp.Symbol, ...]
+    floor_parameters: tuple[sp.Symbol, ...]
+    state: tuple[sp.Symbol, ...]
+    input: sp.Symbol
+    xdot: sp.ImmutableMatrix
+
+
+@lru_cache(maxsize=1)
+def build_floor_model() -> FloorModel:
+    """Derive the real-floor plant once (about 3 s; only ``generate`` asks for it, not ``export-c``)."""
+    motion = fl.floor_derivation().motion
+    return FloorModel(parameters=PLANT_PARAMETERS, floor_parameters=fl.FLOOR_PLANT_PARAMETERS, state=STATE, input=u,
+                      xdot=sp.ImmutableMatrix(motion.rhs))

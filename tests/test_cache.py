@@ -335,7 +335,7 @@ def test_warm_render_equals_cold_and_committed(tmp_path):
 
     assert len(casadi) == 1 and names - casadi == {"model", "verification", "report-sections", "c-bodies",
                                                    f"template-references-{jinja2.__version__}", "numpy-functions",
-                                                   "C-slope"}
+                                                   "C-slope", "floor-specs"}
     warm = SymbolicCache(tmp_path)
     warm_files = render_all(GenerateConfig(cache=warm))
     assert {event for _, event in warm.events} == {"hit"}

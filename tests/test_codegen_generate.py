@@ -147,9 +147,11 @@ def test_check_names_files_of_a_changed_template(out, tmp_path):
 
 
 def test_check_names_every_file_of_a_changed_macro_template(out, tmp_path):
-    """macros.c.jinja is imported by model.c.jinja and controller.c.jinja: every set of files goes stale."""
+    """macros.c.jinja is imported by every .c template (model, controller, motor and the real-floor plant's):
+    every set of files goes stale."""
     report = _stale_with_edited_template(out, tmp_path, "macros.c.jinja", "SymPy's sign", "SymPy sign")
-    c_files = {f"{folder}/enuvo_{stem}.c" for folder in ("c", "c_float") for stem in ("model", "controller", "motor")}
+    c_files = {f"{folder}/enuvo_{stem}.c" for folder in ("c", "c_float")
+               for stem in ("model", "controller", "motor", "floor")}
     assert set(report) == c_files | {"manifest.json"}
     assert report["c/enuvo_model.c"] == "template macros.c.jinja changed"
 

@@ -13,7 +13,7 @@ from codegen_helpers import (CTypesFunction, bind_controller, casadi_eval,
                              lambdified, library, rel_err)
 from enuvo_gen.derive.model import build_model
 from enuvo_gen.c_names import STATUS_CODES, c_name, mode_constant
-from enuvo_gen.codegen.c_context import MODEL_FUNCTIONS, MOTOR_FUNCTIONS
+from enuvo_gen.codegen.c_context import FLOOR_FUNCTIONS, MODEL_FUNCTIONS, MOTOR_FUNCTIONS
 from enuvo_gen.codegen.generate import DEFAULT_OUT, render_c
 from enuvo_gen.codegen.specs import build_specs
 from enuvo_gen.params import load_parameters
@@ -127,7 +127,7 @@ def test_three_way_agreement_c_casadi_sympy(name, specs, c_library, precision, c
 #: generated/ lists them (the golden test keeps it fresh; the test below checks the runtime loads each). Read
 #: from there, not derived at import: collecting this module must not run the derivation in every worker.
 CASADI_ONLY = tuple(sorted(f.stem for f in (DEFAULT_OUT / "casadi").glob("*.casadi")
-                           if f.stem not in MODEL_FUNCTIONS + MOTOR_FUNCTIONS + CONTROLLERS))
+                           if f.stem not in MODEL_FUNCTIONS + MOTOR_FUNCTIONS + CONTROLLERS + FLOOR_FUNCTIONS))
 
 
 def test_every_emitted_casadi_function_is_loaded_by_the_runtime():
@@ -136,7 +136,9 @@ def test_every_emitted_casadi_function_is_loaded_by_the_runtime():
     from enuvo_gen.sim.loader import FUNCTION_NAMES
 
     emitted = {f.stem for f in (DEFAULT_OUT / "casadi").glob("*.casadi")}
-    assert emitted == set(FUNCTION_NAMES)
+    # the real-floor plant (beyond the paper, docs/floor.md) is emitted for the simulator issue 27 builds on it;
+    # until then no runtime loads it, and tests/test_floor_codegen.py checks its C and CasADi
+    assert emitted - set(FLOOR_FUNCTIONS) == set(FUNCTION_NAMES)
 
 
 def test_the_casadi_only_list_is_every_spec_without_c(specs):

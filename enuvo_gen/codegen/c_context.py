@@ -22,7 +22,7 @@ from .specs import FunctionSpec
 
 __all__ = ["c_name", "banner", "CFunction", "IndexName", "SourceContext", "ModelContext", "ModeContext",
            "StatusCode", "ControllerContext", "MODEL_FUNCTIONS", "model_context", "MOTOR_FUNCTIONS",
-           "MotorContext", "motor_context",
+           "MotorContext", "motor_context", "FLOOR_FUNCTIONS", "floor_context",
            "controller_context", "c_function", "STATUS_CODES", "as_mapping", "ParameterConstant",
            "InitialValue"]
 
@@ -30,6 +30,8 @@ __all__ = ["c_name", "banner", "CFunction", "IndexName", "SourceContext", "Model
 MODEL_FUNCTIONS = ("plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization")
 #: The specs that go into enuvo_motor.c (the voltage-mode driver, beyond the paper), in this order.
 MOTOR_FUNCTIONS = ("motor_window", "motor_voltage", "motor_current")
+#: The specs that go into enuvo_floor.c (the real-floor plant, beyond the paper), in this order.
+FLOOR_FUNCTIONS = ("floor_plant_ode",)
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -241,6 +243,19 @@ def motor_context(specs: Sequence[FunctionSpec], model: Model, precision: Precis
         raise CPrintError(f"specs missing for the C motor: {missing}")
     printed = [c_function(by_name[n], precision, model.parameters, "", cse=cse, bodies=bodies) for n in MOTOR_FUNCTIONS]
     return MotorContext(**_source_fields("motor", precision, any(sign for _, sign in printed)),
+                        functions=tuple(fn for fn, _ in printed))
+
+
+def floor_context(specs: Sequence[FunctionSpec], precision: Precision, cse: bool = True,
+                  bodies: BodyMemo | None = None) -> MotorContext:
+    """Context of the real-floor plant's files (derive/floor.py; beyond the paper): the :data:`FLOOR_FUNCTIONS`,
+    laid out as the motor's (p and p_floor are array inputs, nothing is baked)."""
+    by_name = {s.name: s for s in specs}
+    missing = [n for n in FLOOR_FUNCTIONS if n not in by_name]
+    if missing:
+        raise CPrintError(f"specs missing for the C floor plant: {missing}")
+    printed = [c_function(by_name[n], precision, (), "", cse=cse, bodies=bodies) for n in FLOOR_FUNCTIONS]
+    return MotorContext(**_source_fields("floor", precision, any(sign for _, sign in printed)),
                         functions=tuple(fn for fn, _ in printed))
 
 

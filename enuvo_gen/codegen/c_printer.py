@@ -45,7 +45,7 @@ def c_literal(value: float, precision: Precision) -> str:
 
 # Nodes the printer accepts; everything else raises. (Integer/Rational/Float cover the singletons.)
 _FUNCTIONS = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.exp: "exp", sp.log: "log",
-              sp.atan: "atan"}
+              sp.atan: "atan", sp.tanh: "tanh"}
 _ALLOWED = (sp.Symbol, sp.Integer, sp.Rational, sp.Float, sp.Add, sp.Mul, sp.Pow, sp.Abs,
             sp.sign) + tuple(_FUNCTIONS)
 
@@ -131,7 +131,7 @@ class EnuvoCPrinter(C99CodePrinter):
             raise CPrintError(f"the C printer has no rule for the function {expr.func.__name__}")
         return f"{self._func(name)}({', '.join(self._print(a) for a in expr.args)})"
 
-    _print_sin = _print_cos = _print_tan = _print_exp = _print_log = _print_atan = _print_Function
+    _print_sin = _print_cos = _print_tan = _print_exp = _print_log = _print_atan = _print_tanh = _print_Function
 
 
 @dataclass(frozen=True)

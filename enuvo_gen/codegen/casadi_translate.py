@@ -13,7 +13,7 @@ __all__ = ["UntranslatableError", "to_casadi"]
 
 _FUNCTIONS = {
     sp.sin: ca.sin, sp.cos: ca.cos, sp.tan: ca.tan, sp.exp: ca.exp, sp.log: ca.log,
-    sp.sqrt: ca.sqrt, sp.Abs: ca.fabs, sp.sign: ca.sign, sp.atan: ca.atan,
+    sp.sqrt: ca.sqrt, sp.Abs: ca.fabs, sp.sign: ca.sign, sp.atan: ca.atan, sp.tanh: ca.tanh,
 }
 
 

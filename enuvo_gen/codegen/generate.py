@@ -75,9 +75,10 @@ def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     files: dict[str, bytes] = {}
     # C sources first: a broken template fails before any other work.
     config_dict = controller_config(model, params)   # once: its g(0) is a SymPy substitution
-    c_files, templates_used = _render_c(specs, model, params, config_dict, config)
+    floor_specs = _floor_specs(config.cache)   # beyond the paper: the real-floor plant (docs/floor.md)
+    c_files, templates_used = _render_c(specs, model, params, config_dict, config, floor_specs)
     files.update(c_files)
-    files.update(_casadi_files(specs, config.cache))
+    files.update(_casadi_files(tuple(specs) + tuple(floor_specs), config.cache))
     files["controller_config.json"] = controller_config_json(model, params, config_dict)
     files["derivation_report.md"] = report_text(params, config.cache).encode("utf-8")
     files["manifest.json"] = _manifest(files, params, templates_used)
@@ -135,6 +136,16 @@ def _casadi_files_problem(value: object, names: "list[str]") -> str | None:
 _CASADI_ALPHABET = bytes(range(ord("a"), ord("p") + 1))
 
 
+def _floor_specs(cache: "SymbolicCache | None") -> Any:
+    """Beyond the paper: the real-floor plant's specs (codegen/specs.py:build_floor_specs), from the cache's
+    ``floor-specs`` entry when there is one (derive/ is in its key)."""
+    from .specs import build_floor_specs
+
+    from ..cache import cached
+
+    return cached(cache, "floor-specs", build_floor_specs)
+
+
 def _casadi_version() -> str:
     """The installed CasADi's version, without importing CasADi: from the name of the one
     ``casadi-<version>.dist-info`` folder beside the package (the wheel layout), else through
@@ -158,23 +169,32 @@ def _casadi_version() -> str:
 
 
 def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
-              config: GenerateConfig) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
-    """render_c_sources; with a cache, the printed C bodies (they depend on the derivation only, not on
-    the numbers or the templates) are served from its ``c-bodies`` entry, and the templates each template
-    uses (they depend on its text only) from its ``template-references-<Jinja version>`` entry; both are
-    stored there when they grew."""
+              config: GenerateConfig, floor_specs: Any = ()) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
+    """render_c_sources (and, given ``floor_specs``, render_floor_sources: generate's real-floor plant, not
+    export-c's); with a cache, the printed C bodies (they depend on the derivation only, not on the numbers or
+    the templates) are served from its ``c-bodies`` entry, and the templates each template uses (they depend
+    on its text only) from its ``template-references-<Jinja version>`` entry; both are stored there when they
+    grew."""
     import jinja2
 
-    from .c_sources import render_c_sources
+    from .c_sources import render_c_sources, render_floor_sources
+
+    def render(bodies: Any = None, references: Any = None) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
+        files, used = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies,
+                                       references=references)
+        if floor_specs:
+            floor_files, floor_used = render_floor_sources(floor_specs, params, config.templates_dir,
+                                                           bodies=bodies, references=references)
+            files, used = files | floor_files, used | floor_used
+        return files, used
 
     if config.cache is None:
-        return render_c_sources(specs, model, params, config_dict, config.templates_dir)
+        return render()
     names = ("c-bodies", f"template-references-{jinja2.__version__}")
     bodies, references = (_stored_memo(config.cache, name) for name in names)
     before = (set(bodies), set(references))
     with _compiled_templates(config.cache, config.templates_dir):
-        result = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies,
-                                  references=references)
+        result = render(bodies, references)
     for name, memo, keys in zip(names, (bodies, references), before):
         if memo.keys() != keys:
             config.cache.put(name, dict(memo))

@@ -13,11 +13,11 @@ from typing import Any, Sequence
 
 import sympy as sp
 
-from enuvo_gen.derive.model import Model
+from enuvo_gen.derive.model import FloorModel, Model, build_floor_model
 
 from ..errors import SpecError
 
-__all__ = ["Port", "FunctionSpec", "SpecError", "build_specs"]
+__all__ = ["Port", "FunctionSpec", "SpecError", "build_specs", "build_floor_specs"]
 
 _IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _C_KEYWORDS = frozenset(
@@ -160,3 +160,19 @@ def build_specs(model: Model) -> tuple[FunctionSpec, ...]:
             f"Controller {mode}: current u and controller-state rate s' (forward Euler: s+ = s + dt s')",
             model.mode(mode).equations))
     return tuple(specs)
+
+
+def build_floor_specs(floor: FloorModel | None = None) -> tuple[FunctionSpec, ...]:
+    """Beyond the paper: the real-floor plant's functions (derive/floor.py, docs/floor.md), apart from
+    :func:`build_specs` so that the paper's generated files and their order stay as they are (``floor``:
+    the derived :class:`~derive.model.FloorModel`, by default derived here, about 3 s)."""
+    floor = build_floor_model() if floor is None else floor
+    p = Port("p", floor.parameters, "plant parameters " + ", ".join(s.name for s in floor.parameters))
+    p_floor = Port("p_floor", floor.floor_parameters,
+                   "floor alpha [rad] (slope), beta [rad] (centre-of-gravity offset), tau_c [N m] (Coulomb "
+                   "friction), omega_c [rad/s] (its smoothing)")
+    x = Port("x", floor.state, "state theta [rad], theta' [rad/s], phi [rad], phi' [rad/s]")
+    u = Port("u", (floor.input,), "motor current [A]")
+    return (FunctionSpec("floor_plant_ode", (x, u, p, p_floor), (Port("xdot", _matrix(floor.xdot)),),
+                         "Real-floor plant (beyond the paper): x' = f(x, u, p, p_floor) on a slope, with an offset "
+                         "centre of gravity and smoothed Coulomb friction", "beyond the paper: derive/floor.py"),)
