@@ -15,6 +15,7 @@ import sympy as sp
 
 from . import backstepping as bs
 from . import floor as fl
+from . import floor_imu as fl_imu
 from .controller import (CONTROLLER_STATE, GAIN_GROUPS, GAINS, GAINS_SIGNED_BY_G, INITIAL_STATE, LQ_STATE,
                          MEASUREMENT, MODE_ENUM, MODE_TABLE, MODES, ControllerLaw, InitialRule, Mode)
 from .lagrangian import Energies, MotionEquations
@@ -22,7 +23,7 @@ from .linearization import Linearization, PlantODE
 from .motor import VoltageDrive
 from .parameters import parameter_table
 from .reduced import ReducedForm, WheelGain
-from .symbols import PLANT_PARAMETERS, STATE, to_plain, u
+from .symbols import PLANT_PARAMETERS, STATE, phi_dd, theta_dd, to_plain, u
 
 __all__ = ["Model", "Derivation", "derivation", "build_model", "FloorModel", "build_floor_model"]
 
@@ -183,7 +184,10 @@ class FloorModel:
 
     A model of its own beside :class:`Model` (which it leaves as it is): ``parameters`` is the paper's ``p``,
     ``floor_parameters`` the slope, offset and Coulomb terms :math:`(\alpha, \beta, \tau_c, \omega_c)`,
-    ``xdot`` the ODE :math:`\dot x = f(x, u, p, p_\mathrm{floor})` with the paper's state order.
+    ``xdot`` the ODE :math:`\dot x = f(x, u, p, p_\mathrm{floor})` with the paper's state order;
+    ``accelerometer`` the IMU's reading :math:`y_a` (derive/floor_imu.py) in the accelerations
+    ``accelerations`` :math:`(\ddot\theta, \ddot\phi)` and the mount point and biases ``imu_parameters``
+    :math:`(h_a, e_a, b_{ax}, b_{ay})`.
     """
 
     parameters: tuple[sp.Symbol, ...]
@@ -191,6 +195,9 @@ class FloorModel:
     state: tuple[sp.Symbol, ...]
     input: sp.Symbol
     xdot: sp.ImmutableMatrix
+    accelerations: tuple[sp.Symbol, ...]
+    imu_parameters: tuple[sp.Symbol, ...]
+    accelerometer: sp.ImmutableMatrix
 
 
 @lru_cache(maxsize=1)
@@ -198,4 +205,6 @@ def build_floor_model() -> FloorModel:
     """Derive the real-floor plant once (about 3 s; only ``generate`` asks for it, not ``export-c``)."""
     motion = fl.floor_derivation().motion
     return FloorModel(parameters=PLANT_PARAMETERS, floor_parameters=fl.FLOOR_PLANT_PARAMETERS, state=STATE, input=u,
-                      xdot=sp.ImmutableMatrix(motion.rhs))
+                      xdot=sp.ImmutableMatrix(motion.rhs), accelerations=(theta_dd, phi_dd),
+                      imu_parameters=(fl_imu.h_a, fl_imu.e_a, fl_imu.b_ax, fl_imu.b_ay),
+                      accelerometer=sp.ImmutableMatrix(fl_imu.Imu().accelerometer))

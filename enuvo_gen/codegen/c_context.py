@@ -31,7 +31,7 @@ MODEL_FUNCTIONS = ("plant_ode", "mass_matrix", "reduced", "wheel_gain", "lineari
 #: The specs that go into enuvo_motor.c (the voltage-mode driver, beyond the paper), in this order.
 MOTOR_FUNCTIONS = ("motor_window", "motor_voltage", "motor_current")
 #: The specs that go into enuvo_floor.c (the real-floor plant, beyond the paper), in this order.
-FLOOR_FUNCTIONS = ("floor_plant_ode",)
+FLOOR_FUNCTIONS = ("floor_plant_ode", "floor_accelerometer")
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 

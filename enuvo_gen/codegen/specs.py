@@ -173,6 +173,15 @@ def build_floor_specs(floor: FloorModel | None = None) -> tuple[FunctionSpec, ..
                    "friction), omega_c [rad/s] (its smoothing)")
     x = Port("x", floor.state, "state theta [rad], theta' [rad/s], phi [rad], phi' [rad/s]")
     u = Port("u", (floor.input,), "motor current [A]")
+    qdd = Port("qdd", floor.accelerations, "accelerations theta'' [rad/s^2], phi'' [rad/s^2] (the plant's, from "
+               "floor_plant_ode)")
+    imu = Port("imu", floor.imu_parameters, "accelerometer mount h_a [m] (along the body axis), e_a [m] (across "
+               "it), biases b_ax, b_ay [m/s^2]")
     return (FunctionSpec("floor_plant_ode", (x, u, p, p_floor), (Port("xdot", _matrix(floor.xdot)),),
                          "Real-floor plant (beyond the paper): x' = f(x, u, p, p_floor) on a slope, with an offset "
-                         "centre of gravity and smoothed Coulomb friction", "beyond the paper: derive/floor.py"),)
+                         "centre of gravity and smoothed Coulomb friction", "beyond the paper: derive/floor.py"),
+            FunctionSpec("floor_accelerometer", (x, qdd, p, p_floor, imu),
+                         (Port("y_a", _matrix(floor.accelerometer)),),
+                         "Accelerometer on the body (beyond the paper): the specific force at the mount point in "
+                         "body axes (x across, y along the body axis) plus the biases [m/s^2]",
+                         "beyond the paper: derive/floor_imu.py"))

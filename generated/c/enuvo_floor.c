@@ -48,3 +48,20 @@ void enuvo_floor_plant_ode(const double x[4], double u, const double p[11], cons
 {
     enuvo_floor_plant_ode_body(x, u, p, p_floor, xdot);
 }
+
+/* floor_accelerometer: Accelerometer on the body (beyond the paper): the specific force at the mount point in body axes (x across, y along the body axis) plus the biases [m/s^2]
+ * Paper: beyond the paper: derive/floor_imu.py. */
+static inline void enuvo_floor_accelerometer_body(const double x[4], const double qdd[2], const double p[11], const double p_floor[4], const double imu[4], double y_a[2])
+{
+    const double t0 = (x[1]*x[1]);
+    const double t1 = p_floor[0] + x[0];
+    const double t2 = p[6]*cos(t1);
+    const double t3 = p[6]*sin(t1);
+    y_a[0] = -t0*imu[1] + t2*qdd[1] + t2*qdd[0] + imu[2] - p[10]*sin(x[0]) + imu[0]*qdd[0];
+    y_a[1] = -t0*imu[0] + t3*qdd[1] + t3*qdd[0] + imu[3] - imu[1]*qdd[0] + p[10]*cos(x[0]);
+}
+
+void enuvo_floor_accelerometer(const double x[4], const double qdd[2], const double p[11], const double p_floor[4], const double imu[4], double y_a[2])
+{
+    enuvo_floor_accelerometer_body(x, qdd, p, p_floor, imu, y_a);
+}

@@ -48,3 +48,20 @@ void enuvo_floor_plant_ode(const float x[4], float u, const float p[11], const f
 {
     enuvo_floor_plant_ode_body(x, u, p, p_floor, xdot);
 }
+
+/* floor_accelerometer: Accelerometer on the body (beyond the paper): the specific force at the mount point in body axes (x across, y along the body axis) plus the biases [m/s^2]
+ * Paper: beyond the paper: derive/floor_imu.py. */
+static inline void enuvo_floor_accelerometer_body(const float x[4], const float qdd[2], const float p[11], const float p_floor[4], const float imu[4], float y_a[2])
+{
+    const float t0 = (x[1]*x[1]);
+    const float t1 = p_floor[0] + x[0];
+    const float t2 = p[6]*cosf(t1);
+    const float t3 = p[6]*sinf(t1);
+    y_a[0] = -t0*imu[1] + t2*qdd[1] + t2*qdd[0] + imu[2] - p[10]*sinf(x[0]) + imu[0]*qdd[0];
+    y_a[1] = -t0*imu[0] + t3*qdd[1] + t3*qdd[0] + imu[3] - imu[1]*qdd[0] + p[10]*cosf(x[0]);
+}
+
+void enuvo_floor_accelerometer(const float x[4], const float qdd[2], const float p[11], const float p_floor[4], const float imu[4], float y_a[2])
+{
+    enuvo_floor_accelerometer_body(x, qdd, p, p_floor, imu, y_a);
+}

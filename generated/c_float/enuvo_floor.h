@@ -3,7 +3,7 @@
  * Regenerate with: enuvo-gen generate [--params FILE] [--out DIR] [--templates DIR]
  * Inputs (sha256):
  *   parameter file  50adee787c96f6f1d50b1f573c5f7d0bed71967f7a2290ae10d5122cbc968340
- *   template floor.h.jinja  6a86a6c5846e0a943636ad06c696efba99e9a2093aba044c34f0417979f87587
+ *   template floor.h.jinja  4d41d3291346214cf596f26be46114f4da244a9976eaf16a04858eae0ab76e21
  */
 
 #ifndef ENUVO_FLOOR_H
@@ -12,8 +12,8 @@
 /* e-nuvo-wheel real-floor plant (float, beyond the paper): x' = f(x, u, p, p_floor) on a slope alpha,
  * with the body's centre of gravity at the angle beta from the body axis and Coulomb friction
  * tau_c tanh(phi'/omega_c) beside the viscous c, derived once in derive/floor.py (docs/floor.md) and printed
- * here. p is the paper's plant vector (as enuvo_model.h orders it). Only libm is needed; no heap, no global
- * mutable state. */
+ * here, and the accelerometer's reading on the body (derive/floor_imu.py). p is the paper's plant vector (as
+ * enuvo_model.h orders it). Only libm is needed; no heap, no global mutable state. */
 
 #ifdef __cplusplus
 extern "C" {
@@ -27,6 +27,16 @@ extern "C" {
  *   out xdot[4]
  */
 void enuvo_floor_plant_ode(const float x[4], float u, const float p[11], const float p_floor[4], float xdot[4]);
+
+/* floor_accelerometer: Accelerometer on the body (beyond the paper): the specific force at the mount point in body axes (x across, y along the body axis) plus the biases [m/s^2]
+ *   in  x[4]: state theta [rad], theta' [rad/s], phi [rad], phi' [rad/s]
+ *   in  qdd[2]: accelerations theta'' [rad/s^2], phi'' [rad/s^2] (the plant's, from floor_plant_ode)
+ *   in  p[11]: plant parameters m, M, J_p, J_t, J_m, l, r_t, c, i, a, g
+ *   in  p_floor[4]: floor alpha [rad] (slope), beta [rad] (centre-of-gravity offset), tau_c [N m] (Coulomb friction), omega_c [rad/s] (its smoothing)
+ *   in  imu[4]: accelerometer mount h_a [m] (along the body axis), e_a [m] (across it), biases b_ax, b_ay [m/s^2]
+ *   out y_a[2]
+ */
+void enuvo_floor_accelerometer(const float x[4], const float qdd[2], const float p[11], const float p_floor[4], const float imu[4], float y_a[2]);
 
 #ifdef __cplusplus
 }
