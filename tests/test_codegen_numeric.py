@@ -136,9 +136,7 @@ def test_every_emitted_casadi_function_is_loaded_by_the_runtime():
     from enuvo_gen.sim.loader import FUNCTION_NAMES
 
     emitted = {f.stem for f in (DEFAULT_OUT / "casadi").glob("*.casadi")}
-    # the real-floor plant (beyond the paper, docs/floor.md) is emitted for the simulator issue 27 builds on it;
-    # until then no runtime loads it, and tests/test_floor_codegen.py checks its C and CasADi
-    assert emitted - set(FLOOR_FUNCTIONS) == set(FUNCTION_NAMES)
+    assert emitted == set(FUNCTION_NAMES)
 
 
 def test_the_casadi_only_list_is_every_spec_without_c(specs):

@@ -36,6 +36,7 @@ FUNCTION_NAMES = (
     "plant_ode", "mass_matrix", "reduced", "wheel_gain", "linearization", "backstepping_u0",
     "wheel_term", "controller_bs_sf", "controller_bs_est", "controller_lq_est",
     "motor_window", "motor_voltage", "motor_current",
+    "floor_plant_ode", "floor_accelerometer",
 )
 #: The generation's manifest: ``files`` maps every file's relative path to its SHA-256.
 MANIFEST = "manifest.json"
