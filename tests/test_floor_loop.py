@@ -153,3 +153,49 @@ def test_coulomb_friction_turns_the_rest_into_a_cycle_that_grows_with_it(setup, 
     small, large = (limit_cycle(run(amps), r_t, 30.0) for amps in (0.01, 0.05))
     assert 0.01 < small.travel_pp < large.travel_pp
     assert 5.0 < small.period < 20.0 and 5.0 < large.period < 20.0
+
+
+# --- integral action (design/integral.py, beyond the paper) -------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def integral(setup, runtime_model):
+    from enuvo_gen.design.integral import integral_law
+    from enuvo_gen.design.lqg import design_lqg
+
+    loop, law, p, hw = setup
+    weights = design_lqg(runtime_model, p, hw, bound=False).weights
+    return integral_law(runtime_model, p, hw, weights)
+
+
+def test_the_integral_law_is_stable_and_its_anti_windup_acts_only_when_clamped(setup, integral):
+    """The sampled loop with the ZOH plant is stable; one NumPy step of the law moves the integral state by
+    dt phi_m unclamped and by dt phi_m + k_aw (u - u_cmd) clamped (back-calculation, module doc)."""
+    from enuvo_gen.design.integral import ANTI_WINDUP_S
+    from enuvo_gen.sim.linear import zoh
+
+    loop, law, p, hw = setup
+    Ad, Bd = zoh(*loop.model.linearization(p), hw.dt)
+    assert np.max(np.abs(np.linalg.eigvals(integral.loop_matrix(Ad, Bd)))) < 1.0
+    a = integral.arrays()
+    k_aw = hw.dt / (ANTI_WINDUP_S * integral.K[-1])
+    rng = np.random.default_rng(3)
+    for scale in (1e-3, 10.0):          # unclamped, then far beyond the limit
+        xi = rng.normal(size=len(integral.states)) * scale
+        y = rng.normal(size=3) * scale
+        u_cmd = float(a["Cc"] @ xi + a["Dc"] @ y)
+        xi_next, u = integral.step(xi, y)
+        assert (abs(u_cmd) > integral.u_max) == (scale > 1)
+        assert xi_next[-1] == pytest.approx(xi[-1] + hw.dt * y[1] + k_aw * (u - u_cmd), rel=1e-9, abs=1e-12)
+
+
+def test_the_integral_law_holds_its_place_on_a_slope_and_with_an_offset(setup, runtime_model, integral):
+    """Where the default law settles 0.48 m (5 deg) and 0.15 m (3 deg offset) away, the integral law comes back
+    to its start: the wheel at phi = 0, the axle r_t theta* from it (0.6 mm on 5 deg)."""
+    loop, law, p, hw = setup
+    r_t = _named(runtime_model, p, "r_t")
+    for floor in (FloorConditions(slope=math.radians(5.0), coulomb_torque=0.0),
+                  FloorConditions(cog_offset=math.radians(3.0), coulomb_torque=0.0)):
+        rest = settled(loop.run(integral, [0, 0, 0, 0], 30.0, floor, ImuModel(noise=False), _supply(hw),
+                                quantum=hw.phi_quantum), r_t)
+        assert not rest.fell
+        assert abs(rest.travel - r_t * rest.tilt) < 1e-3

@@ -60,7 +60,7 @@ if TYPE_CHECKING:
     from ..sim.loader import EmittedModel
 
 __all__ = ["DiscreteLaw", "LQWeights", "PROCESS_CURRENT_SIGMA", "BIAS_WALK_SIGMA", "MIN_SENSOR_SIGMA",
-           "kalman_gain", "delayed_lqr", "lqg_law", "measurement_names", "LAW_MODE"]
+           "kalman_gain", "delayed_lqr", "lqg_law", "measurement_names", "measurement_matrix", "LAW_MODE"]
 
 #: Mode name of the hardware-aware law in the export (beyond the paper).
 LAW_MODE = "lqg"
@@ -200,6 +200,11 @@ def measurement_names(sensor_set: str) -> tuple[str, ...]:
     from .hardware import MEASURED
 
     return MEASURED[sensor_set]
+
+
+def measurement_matrix(sensor_set: str) -> np.ndarray:
+    """C_e of ``sensor_set`` (:func:`_measurement_matrix`): the filter's measurement matrix on eta."""
+    return _measurement_matrix(sensor_set)
 
 
 def _measurement_matrix(sensor_set: str) -> np.ndarray:

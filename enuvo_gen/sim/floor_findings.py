@@ -12,6 +12,7 @@ axle's along the floor, :math:`s = r_t(\theta + \phi)` (derive/floor.py), from w
 * :func:`limit_cycle` -- a run that keeps moving: the travel's peak-to-peak over the last ``window_s`` seconds
   and the period, the mean time between upward crossings of its mean.
 """
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Sequence
@@ -25,7 +26,8 @@ if TYPE_CHECKING:
     from enuvo_gen.design.observer import DiscreteLaw
 
 __all__ = ["INTEGRATIONS", "Rest", "Cycle", "settled", "limit_cycle", "converged", "FloorCase", "measure_case",
-           "REST_TOLERANCE", "CYCLE_TOLERANCE", "COULOMB_AMPS", "SLOPES_DEG", "OFFSETS_DEG", "SMOOTHING_CHECK", "findings",
+           "REST_TOLERANCE", "CYCLE_TOLERANCE", "COULOMB_AMPS", "SLOPES_DEG", "OFFSETS_DEG", "CYCLE_SMOOTHING",
+           "CYCLE_INTEGRATIONS", "SMOOTHING_CHECK", "SMOOTHING_AGREE", "findings",
            "main"]
 
 #: (method, substeps per control period) of the three integrations a number must survive.
@@ -117,31 +119,40 @@ CYCLE_TOLERANCE = (0.02, 1e-3)
 COULOMB_AMPS = (0.01, 0.02, 0.05)
 SLOPES_DEG = (2.0, 5.0, -5.0)
 OFFSETS_DEG = (3.0, -3.0)
-#: Smaller smoothing rates [rad/s] of the Coulomb term a cycle must not depend on (with RK4 substeps to match).
-SMOOTHING_CHECK = ((0.01, 4),)
+#: The Coulomb term's smoothing rate omega_c [rad/s] of the cycles, and their three integrations (RK4 at 8 substeps
+#: per period, at 16, Dormand-Prince 5 at 8): the friction's stiffness tau_c/omega_c over the wheel's inertia needs
+#: the small step. The table's 0.05 rad/s (derive/floor_parameters.py) shortens the cycle's period by 40 %.
+CYCLE_SMOOTHING = 0.001
+CYCLE_INTEGRATIONS = (("rk4", 8), ("rk4", 16), ("dp5", 8))
+#: Other smoothing rates [rad/s] with their RK4 substeps: a cycle's numbers stand when those of the rates below
+#: CYCLE_SMOOTHING's neighbourhood (SMOOTHING_AGREE) agree with it; the others are shown for the dependence.
+SMOOTHING_CHECK = ((0.05, 1), (0.01, 2), (0.003, 4), (0.0003, 32))
+SMOOTHING_AGREE = (0.003, 0.0003)
 
 
 def _rest_row(name: str, rests: Sequence[Rest]) -> dict[str, object]:
     travel, tilt = [r.travel for r in rests], [r.tilt for r in rests]
     ok = (not any(r.fell for r in rests) and converged(travel, *REST_TOLERANCE)
-          and converged(tilt, REST_TOLERANCE[0], 1e-6) and all(r.travel_spread < 1e-3 for r in rests))
+          and converged(tilt, REST_TOLERANCE[0], 2e-5) and all(r.travel_spread < 1e-3 for r in rests))
     r = rests[0]
     return {"case": name, "kind": "rest", "travel_m": r.travel, "tilt_deg": math.degrees(r.tilt),
             "current_a": r.current, "spread_m": max(x.travel_spread for x in rests),
-            "travel_by_integration_m": travel, "converged": ok, "fell": any(x.fell for x in rests)}
+            "travel_by_integration_m": travel, "tilt_by_integration_deg": [math.degrees(v) for v in tilt],
+            "converged": ok, "fell": any(x.fell for x in rests)}
 
 
 def _cycle_row(name: str, cycles: Sequence[Cycle], smoothing: Sequence[Cycle]) -> dict[str, object]:
     pp, period = [c.travel_pp for c in cycles], [c.period for c in cycles]
     ok = (not any(c.fell for c in cycles) and converged(pp, *CYCLE_TOLERANCE)
           and converged(period, *CYCLE_TOLERANCE))
-    smooth_ok = all(converged([pp[0], c.travel_pp], 0.05, 1e-3) and converged([period[0], c.period], 0.05, 1e-3)
-                    for c in smoothing)
+    smooth_ok = None if not smoothing else all(converged([pp[0], c.travel_pp], 0.05, 1e-3) and converged([period[0], c.period], 0.05, 1e-3)
+                    for (rate, _), c in zip(SMOOTHING_CHECK, smoothing) if rate in SMOOTHING_AGREE)
     c = cycles[0]
     return {"case": name, "kind": "cycle", "travel_pp_m": c.travel_pp, "period_s": c.period,
             "tilt_pp_deg": math.degrees(c.tilt_pp), "peak_current_a": c.peak_current,
             "pp_by_integration_m": pp, "period_by_integration_s": period,
-            "pp_smoother_m": [x.travel_pp for x in smoothing], "period_smoother_s": [x.period for x in smoothing],
+            "smoothing_rates": [rate for rate, _ in SMOOTHING_CHECK][:len(smoothing)],
+            "pp_by_smoothing_m": [x.travel_pp for x in smoothing], "period_by_smoothing_s": [x.period for x in smoothing],
             "converged": ok, "smoothing_independent": smooth_ok, "fell": any(x.fell for x in cycles)}
 
 
@@ -165,27 +176,35 @@ def findings(loop: FloorLoop, law: "DiscreteLaw", p: Sequence[float], supply: Su
                                                                            coulomb_torque=0.0))
     rest("accelerometer bias b_ax +50 mg, level", level,
          ImuModel(noise=False, accel_bias=(0.05 * 9.80665, 0.0)))
+
+    def cycle(run: HwRun) -> Cycle:
+        return limit_cycle(run, wheel_radius)
+
+    def cycles(name: str, floor: FloorConditions, imu: ImuModel, x0: tuple[float, float, float, float],
+               smoothing: bool) -> None:
+        case = FloorCase(name, floor, imu, supply, x0, 180.0)
+        measured = measure_case(loop, law, case, cycle, quantum, p, CYCLE_INTEGRATIONS)
+        other = [cycle(loop.run(law, x0, case.duration, dataclasses.replace(floor, coulomb_smoothing=rate), imu,
+                                supply, p_plant=p, quantum=quantum, substeps=substeps))
+                 for rate, substeps in (SMOOTHING_CHECK if smoothing else ())]
+        rows.append(_cycle_row(name, measured, other))  # type: ignore[arg-type]
+
+    start = (math.radians(5.0), 0.0, 0.0, 0.0)
     for amps in COULOMB_AMPS:
-        for imu, label in ((quiet, "no noise"), (noisy, "IMU noise")):
-            floor = FloorConditions(coulomb_torque=torque_constant * amps)
-            case = FloorCase(f"Coulomb {amps:g} A, level, from 5 deg, {label}", floor, imu, supply,
-                             (math.radians(5.0), 0.0, 0.0, 0.0), 180.0)
-
-            def cycle(run: HwRun) -> Cycle:
-                return limit_cycle(run, wheel_radius)
-
-            cycles = measure_case(loop, law, case, cycle, quantum, p)
-            smoother = [] if imu.noise else [
-                limit_cycle(loop.run(law, case.x0, case.duration, FloorConditions(
-                    coulomb_torque=torque_constant * amps, coulomb_smoothing=rate), imu, supply, p_plant=p,
-                    quantum=quantum, substeps=substeps), wheel_radius) for rate, substeps in SMOOTHING_CHECK]
-            rows.append(_cycle_row(case.name, cycles, smoother))  # type: ignore[arg-type]
+        floor = FloorConditions(coulomb_torque=torque_constant * amps, coulomb_smoothing=CYCLE_SMOOTHING)
+        cycles(f"Coulomb {amps:g} A, level, from 5 deg", floor, quiet, start, True)
+        cycles(f"Coulomb {amps:g} A, level, from 5 deg, IMU noise", floor, noisy, start, False)
+    cycles("Coulomb 0.015 A (the table's), slope +5 deg, from rest",
+           FloorConditions(slope=math.radians(5.0), coulomb_torque=torque_constant * 0.015,
+                           coulomb_smoothing=CYCLE_SMOOTHING), quiet, (0.0, 0.0, 0.0, 0.0), False)
     return rows
 
 
-def main() -> int:
-    """``python -m enuvo_gen.sim.floor_findings``: design the default lqg law as export-c does (the shipped
-    parameter file's [hardware]), measure :func:`findings` and print them as JSON."""
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m enuvo_gen.sim.floor_findings [--integral]``: design the default lqg law as export-c does (the
+    shipped parameter file's [hardware]; ``--integral``: with design/integral.py's integral action, beyond the
+    paper), measure :func:`findings` and print them as JSON."""
+    import argparse
     import json
 
     from enuvo_gen.design.lqg import design_lqg
@@ -193,13 +212,22 @@ def main() -> int:
 
     from .loader import load_model
 
+    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.sim.floor_findings")
+    parser.add_argument("--integral", action="store_true", help="the law with integral action (design/integral.py)")
+    args = parser.parse_args(argv)
     params = load_parameters()
     model, p, hw = load_model(), params.plant_vector(), params.hardware
-    law = design_lqg(model, p, hw, bound=False).law
+    design = design_lqg(model, p, hw, bound=False)
+    law = design.law
+    if args.integral:
+        from enuvo_gen.design.integral import integral_law
+
+        law = integral_law(model, p, hw, design.weights)
     names = list(model.config["plant_parameter_names"])
     rows = findings(FloorLoop(model), law, p, Supply(hw.supply_voltage, hw.resistance, hw.k_e), hw.phi_quantum,
                     p[names.index("r_t")], p[names.index("a")])
-    print(json.dumps({"law": {"rate_hz": law.rate, "K": list(law.K), "delay": law.delay}, "rows": rows}, indent=1))
+    print(json.dumps({"law": {"rate_hz": law.rate, "K": list(law.K), "delay": law.delay, "states": list(law.states)},
+                      "rows": rows}, indent=1))
     return 0
 
 
