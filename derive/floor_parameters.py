@@ -57,9 +57,11 @@ FLOOR_TABLE = (
                "gearmotor's no-load current that issue 27 names) times the paper's a = 0.0627 N m/A"),
     FloorEntry("omega_c", "rad/s", "positive",
                "smoothing rate of the Coulomb friction: tanh(phi'/omega_c) reaches 76 % of tau_c at phi' = omega_c",
-               0.05,
-               "assumed: 0.05 rad/s (0.5 mm/s at the wheel rim) is far below the drive's ~12 rad/s, and the "
-               "friction's stiffness tau_c/omega_c over the wheel inertia (~30 ms) stays far above a 1 ms step"),
+               0.003,
+               "measured (docs/floor.md, 'Closed loop on the real floor'): the default lqg law's Coulomb limit "
+               "cycle changes by < 0.5 % in amplitude and < 3 % in period from 0.003 to 0.0003 rad/s (at the "
+               "earlier 0.05 rad/s its period was 35 % short); the friction's stiffness tau_c/omega_c over the "
+               "wheel's inertia then acts in ~2 ms, within RK4's reach at a 1 ms step"),
     FloorEntry("h_a", "m", "any",
                "accelerometer mount point: distance from the axle along the body axis",
                0.05, "assumed: an IMU board between the axle and the centre of gravity (l = 0.1073 m); "

@@ -63,7 +63,7 @@ class FloorConditions:
     slope: float = 0.0                    # alpha [rad], + when the floor rises towards +x
     cog_offset: float = 0.0               # beta [rad], + towards +x; a level floor balances at theta = -beta
     coulomb_torque: float = 0.0627 * 0.015   # tau_c [N m] (the table's 0.015 A equivalent at a = 0.0627 N m/A)
-    coulomb_smoothing: float = 0.05       # omega_c [rad/s]
+    coulomb_smoothing: float = 0.003      # omega_c [rad/s]
 
     def vector(self) -> tuple[float, float, float, float]:
         return (self.slope, self.cog_offset, self.coulomb_torque, self.coulomb_smoothing)
