@@ -188,14 +188,15 @@ def test_the_integral_law_is_stable_and_its_anti_windup_acts_only_when_clamped(s
         assert xi_next[-1] == pytest.approx(xi[-1] + hw.dt * y[1] + k_aw * (u - u_cmd), rel=1e-9, abs=1e-12)
 
 
-def test_the_integral_law_holds_its_place_on_a_slope_and_with_an_offset(setup, runtime_model, integral):
+@pytest.mark.parametrize("floor", [FloorConditions(slope=math.radians(5.0), coulomb_torque=0.0),
+                                   FloorConditions(cog_offset=math.radians(3.0), coulomb_torque=0.0)],
+                         ids=["slope 5 deg", "offset 3 deg"])
+def test_the_integral_law_holds_its_place_on_a_slope_and_with_an_offset(setup, runtime_model, integral, floor):
     """Where the default law settles 0.48 m (5 deg) and 0.15 m (3 deg offset) away, the integral law comes back
     to its start: the wheel at phi = 0, the axle r_t theta* from it (0.6 mm on 5 deg)."""
     loop, law, p, hw = setup
     r_t = _named(runtime_model, p, "r_t")
-    for floor in (FloorConditions(slope=math.radians(5.0), coulomb_torque=0.0),
-                  FloorConditions(cog_offset=math.radians(3.0), coulomb_torque=0.0)):
-        rest = settled(loop.run(integral, [0, 0, 0, 0], 30.0, floor, ImuModel(noise=False), _supply(hw),
-                                quantum=hw.phi_quantum), r_t)
-        assert not rest.fell
-        assert abs(rest.travel - r_t * rest.tilt) < 1e-3
+    rest = settled(loop.run(integral, [0, 0, 0, 0], 30.0, floor, ImuModel(noise=False), _supply(hw),
+                            quantum=hw.phi_quantum), r_t)
+    assert not rest.fell
+    assert abs(rest.travel - r_t * rest.tilt) < 1e-3
