@@ -77,6 +77,22 @@ def _statics(p_named, slope):
     return math.asin((m + M) * r_t * math.sin(slope) / (m * l)), (m + M) * g * r_t * math.sin(slope) / a
 
 
+def test_the_cycle_and_rest_measures_read_a_known_signal():
+    """limit_cycle on a travel of 3 cm amplitude and 7 s period gives 6 cm peak to peak and 7 s; settled on a
+    constant travel gives it with no spread (and a mean from the run's start)."""
+    from enuvo_gen.sim.hardware_loop import HwRun
+
+    r_t, t = 0.025, np.arange(0, 120.0, 1e-3)
+    x = np.zeros((len(t), 4))
+    x[:, 2] = 0.03 * np.sin(2 * np.pi * t / 7.0 + 0.3) / r_t
+    run = HwRun(t=t, x=x, u=np.zeros(len(t)), xi=np.empty((0, 1)), fell=False, duration=t[-1])
+    cycle = limit_cycle(run, r_t, 60.0)
+    assert cycle.travel_pp == pytest.approx(0.06, rel=1e-6) and cycle.period == pytest.approx(7.0, rel=1e-6)
+    x[:, 2] = np.where(t < 10, 0.0, 0.2 / r_t)
+    rest = settled(HwRun(t=t, x=x, u=np.full(len(t), 0.1), xi=np.empty((0, 1)), fell=False, duration=t[-1]), r_t)
+    assert (rest.travel, rest.travel_spread, rest.current) == (pytest.approx(0.2), 0.0, pytest.approx(0.1))
+
+
 @pytest.mark.parametrize("slope_deg", [5.0, -2.0])
 def test_rest_on_a_slope_is_the_static_equilibrium(setup, runtime_model, slope_deg):
     """The robot comes to rest where the statics hold it (theta*, u*), whatever the law; and it has travelled

@@ -27,7 +27,8 @@ if TYPE_CHECKING:
 
 __all__ = ["INTEGRATIONS", "Rest", "Cycle", "settled", "limit_cycle", "converged", "FloorCase", "measure_case",
            "REST_TOLERANCE", "CYCLE_TOLERANCE", "COULOMB_AMPS", "SLOPES_DEG", "OFFSETS_DEG", "CYCLE_SMOOTHING",
-           "CYCLE_INTEGRATIONS", "SMOOTHING_CHECK", "SMOOTHING_AGREE", "findings",
+           "CYCLE_INTEGRATIONS", "SMOOTHING_CHECK", "SMOOTHING_AGREE", "CYCLE_DURATION_S", "CYCLE_WINDOW_S",
+           "findings",
            "main"]
 
 #: (method, substeps per control period) of the three integrations a number must survive.
@@ -128,6 +129,10 @@ CYCLE_INTEGRATIONS = (("rk4", 8), ("rk4", 16), ("dp5", 8))
 #: CYCLE_SMOOTHING's neighbourhood (SMOOTHING_AGREE) agree with it; the others are shown for the dependence.
 SMOOTHING_CHECK = ((0.05, 1), (0.01, 2), (0.003, 4), (0.0003, 32))
 SMOOTHING_AGREE = (0.003, 0.0003)
+#: A cycle's run [s] and the window at its end it is measured over [s]: 300 s hold 15-90 periods (over 60 s the
+#: 0.01 A cycle's period came out 2 % apart between the integrations, over 300 s 0.7 %).
+CYCLE_DURATION_S = 420.0
+CYCLE_WINDOW_S = 300.0
 
 
 def _rest_row(name: str, rests: Sequence[Rest]) -> dict[str, object]:
@@ -178,11 +183,11 @@ def findings(loop: FloorLoop, law: "DiscreteLaw", p: Sequence[float], supply: Su
          ImuModel(noise=False, accel_bias=(0.05 * 9.80665, 0.0)))
 
     def cycle(run: HwRun) -> Cycle:
-        return limit_cycle(run, wheel_radius)
+        return limit_cycle(run, wheel_radius, CYCLE_WINDOW_S)
 
     def cycles(name: str, floor: FloorConditions, imu: ImuModel, x0: tuple[float, float, float, float],
                smoothing: bool) -> None:
-        case = FloorCase(name, floor, imu, supply, x0, 180.0)
+        case = FloorCase(name, floor, imu, supply, x0, CYCLE_DURATION_S)
         measured = measure_case(loop, law, case, cycle, quantum, p, CYCLE_INTEGRATIONS)
         other = [cycle(loop.run(law, x0, case.duration, dataclasses.replace(floor, coulomb_smoothing=rate), imu,
                                 supply, p_plant=p, quantum=quantum, substeps=substeps))
