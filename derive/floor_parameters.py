@@ -59,8 +59,8 @@ FLOOR_TABLE = (
                "smoothing rate of the Coulomb friction: tanh(phi'/omega_c) reaches 76 % of tau_c at phi' = omega_c",
                0.003,
                "measured (docs/floor.md, 'Closed loop on the real floor'): the default lqg law's Coulomb limit "
-               "cycle changes by < 0.5 % in amplitude and < 3 % in period from 0.003 to 0.0003 rad/s (at the "
-               "earlier 0.05 rad/s its period was 35 % short); the friction's stiffness tau_c/omega_c over the "
+               "cycle changes by < 1 % in amplitude and < 3.5 % in period from 0.003 to 0.0003 rad/s (at the "
+               "earlier 0.05 rad/s its period was 33-42 % short); the friction's stiffness tau_c/omega_c over the "
                "wheel's inertia then acts in ~2 ms, within RK4's reach at a 1 ms step"),
     FloorEntry("h_a", "m", "any",
                "accelerometer mount point: distance from the axle along the body axis",

@@ -46,7 +46,7 @@ __all__ = ["ANTI_WINDUP_S", "INTEGRAL_WEIGHT", "integral_lqr", "integral_law"]
 #: Time constant [s] with which the anti-windup bleeds the integrator while the clamp cuts the command.
 ANTI_WINDUP_S = 0.1
 #: The integral state's LQ weight q_z [1/(rad s)^2 per A^2] (docs/floor.md, "Integral action": the weights tried).
-INTEGRAL_WEIGHT = 1e-3
+INTEGRAL_WEIGHT = 3e-3
 
 
 def integral_lqr(Ad: np.ndarray, Bd: np.ndarray, delay: int, q: Sequence[float], q_integral: float,
