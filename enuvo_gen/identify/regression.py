@@ -131,7 +131,7 @@ def derived_estimate(name: str, unit: str, value: float, gradient: npt.NDArray[n
 
 @dataclass(frozen=True)
 class Windows:
-    """Disjoint windows of the samples ``starts[j]`` .. ``stops[j]`` (both included) of the times ``t``: the test
+    r"""Disjoint windows of the samples ``starts[j]`` .. ``stops[j]`` (both included) of the times ``t``: the test
     function :math:`w = \sin^4(\pi\tau/T)` (:math:`T` the window's span) and its integrals against signals.
     A sample at a window's edge has weight zero in every integral, so two windows may share it."""
 
