@@ -37,6 +37,7 @@ COMMANDS = {
     "rates": "enuvo_gen.sim.cli:run_rates",
     "export-c": "enuvo_gen.export.command:run_export",
     "design": "enuvo_gen.design.lqr:run_design",
+    "identify": "enuvo_gen.identify.command:run_identify",
 }
 
 
@@ -356,6 +357,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the parameter file with the designed gains (default: print it)")
     p.add_argument("--json", action="store_true",
                    help="print the design and its provenance as JSON (default: the parameter file)")
+
+    p = _command(sub, "identify", "identify the robot from bench logs: a parameter file of the identified values and their intervals")
+    p.add_argument("logs", nargs="*", metavar="LOG",
+                   help="bench logs (CSV, enuvo-gen log format); the experiment column says each one's bench: "
+                        "wheel_steps/wheel_chirp, pendulum_wheel_held, imu_rest; one log per bench")
+    _add_params(p)
+    p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
+                   help="a [plant] value measured by other means (SI unit of the parameter file), repeatable; each "
+                        "bench needs one absolute number: a, or J_t and J_m, for the wheel; m and l for the "
+                        "pendulum (default: none fixed, only ratios are identified)")
+    p.add_argument("--out", metavar="FILE.toml", default=None,
+                   help="the parameter file to write, required with LOGs (default: none; an existing one is replaced only if "
+                        "identify wrote it)")
+    p.add_argument("--simulate-bench", metavar="DIR", default=None,
+                   help="instead: write the bench logs (wheel.csv, pendulum.csv, imu.csv) of the robot of --params, "
+                        "simulated, into DIR (default: off)")
+    p.add_argument("--coulomb", type=ranged(0.0, 10.0, "A", above=True), default=0.02, metavar="AMPS",
+                   help="--simulate-bench: the Coulomb friction as a current times a [A], in (0, 10] A (default: 0.02)")
+    p.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="--simulate-bench: the noise seed (default: 0)")
     return parser
 
 

@@ -17,7 +17,7 @@ __all__ = ["FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES", "Parameters", "Derive
 
 # The keys, their order, units and ranges are derive's parameter table (derive/parameters.py), read from
 # controller_config.json (Conventions.parameter_table): nothing here retypes them.
-_SECTIONS = {"plant", "controller", "lq", "design", "hardware"}
+_SECTIONS = {"plant", "controller", "lq", "design", "hardware", "identified"}
 #: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
 #: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
 FLOAT32_MAX = FLOAT.max_finite
@@ -49,6 +49,7 @@ class Parameters:
     table: ParameterTable
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
     hardware: Any = None         # [hardware] as an enuvo_gen.design.hardware.Hardware (absent: its defaults)
+    identified: dict | None = None   # [identified]: provenance written by `enuvo-gen identify` (recorded, never evaluated)
 
     def _content(self) -> tuple[Any, ...]:
         return (self.path, self.sha256, self.table, self.hardware)
@@ -241,10 +242,12 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
         _fail(path, f"lq.{K_key}", f"must be a list of {len(z)} numbers ({', '.join(z)}), got {_describe(raw_K)}")
     K = tuple(_number(path, f"lq.{K_key}[{j}]", v, None) for j, v in enumerate(raw_K))
     design = data.get("design")
-    if design is not None and not isinstance(design, dict):
-        _fail(path, "design", "must be a table")
+    for name in ("design", "identified"):
+        if name in data and not isinstance(data[name], dict):
+            _fail(path, name, "must be a table")
     return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(), plant=plant, gains=gains, K=K,
-                      table=table, design=design, hardware=_read_hardware(path, data))
+                      table=table, design=design, hardware=_read_hardware(path, data),
+                      identified=data.get("identified"))
 
 
 def _read_hardware(path: Any, data: dict[str, Any]) -> Any:

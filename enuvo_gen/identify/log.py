@@ -38,7 +38,7 @@ from .errors import LogError
 
 __all__ = ["FORMAT_LINE", "Column", "COLUMNS", "COLUMN_BY_NAME", "REQUIRED", "PREAMBLE", "EXPERIMENTS",
            "EXPERIMENT_ORDER", "JITTER", "RATE_TOLERANCE", "CHUNK_ROWS", "WRITER_MARK", "Log", "LogChunk", "iter_chunks", "read_log",
-           "check_duration", "check_excitation", "write_log", "format_log", "LogReader"]
+           "check_duration", "check_excitation", "write_log", "format_log", "LogReader", "log_written_by_enuvo_gen"]
 
 #: The first line of every log: the format and its version.
 FORMAT_LINE = "# enuvo-gen log 1"
@@ -65,8 +65,9 @@ class Column:
 COLUMNS = (
     Column("t", "s", "float", "time of the sample (any origin, strictly increasing)"),
     Column("tilt", "rad", "float", "the IMU's tilt estimate of theta, the body's angle from the vertical"),
-    Column("acc_x", "mps2", "float", "raw accelerometer along the body's forward axis [m/s^2]"),
-    Column("acc_z", "mps2", "float", "raw accelerometer along the body's up axis [m/s^2]"),
+    Column("acc_x", "mps2", "float", "raw accelerometer along the body's forward axis [m/s^2] (at rest tilted "
+                                     "by theta: -g sin theta)"),
+    Column("acc_z", "mps2", "float", "raw accelerometer along the body's up axis [m/s^2] (at rest: g cos theta)"),
     Column("gyro", "radps", "float", "raw rate gyro about the axle: theta' plus its bias [rad/s]"),
     Column("phi", "rad", "float", "wheel angle relative to the body (the encoder converted)"),
     Column("encoder", "counts", "int", "raw encoder count of phi (counts_per_rev counts per turn of phi)"),
@@ -75,6 +76,7 @@ COLUMNS = (
     Column("duty", "1", "float", "PWM duty of a voltage-mode driver, in [-1, 1]"),
     Column("v_supply", "V", "float", "measured supply voltage (optional)"),
     Column("speed_cmd", "mps", "float", "the speed command of the supervisor"),
+    Column("pose", "rad", "float", "the known tilt theta the body is held at (imu_rest rows: the fixture's angle)"),
     Column("status", "1", "int", "the controller's status code (0 = OK, enuvo_gen/c_names.py:STATUS_CODES)"),
     Column("experiment", "1", "name", "the routine that produced the row (EXPERIMENTS)"),
 )
@@ -99,7 +101,7 @@ EXPERIMENTS = {
     "wheel_chirp": "body held still, wheel in the air: a current chirp (identify/bench.py:estimate_wheel)",
     "pendulum_wheel_held": "robot upside down, wheel clamped, body released from a few degrees",
     "pendulum_wheel_locked": "robot upside down on a pivot through the axle, wheel locked to the body",
-    "imu_rest": "robot at rest in a known orientation (IMU biases)",
+    "imu_rest": "robot at rest in known orientations, pose_rad each (identify/imu.py:estimate_imu)",
     "balance": "balancing, no excitation",
     "balance_experiment": "balancing with the designed excitation on the speed command",
 }
@@ -487,7 +489,7 @@ def format_log(columns: Mapping[str, npt.ArrayLike], *, rate_hz: float, experime
     return ("\n".join(head) + "\n" + body + ("\n" if n else "")).encode("utf-8")
 
 
-def _written_by_us(head: bytes) -> bool:
+def log_written_by_enuvo_gen(head: bytes) -> bool:
     """An existing file is ours when it starts with the format line and its preamble has :data:`WRITER_MARK`."""
     lines = head.split(b"\n", _MAX_PREAMBLE_LINES + 2)
     if not lines or lines[0].rstrip(b"\r") != FORMAT_LINE.encode():
@@ -508,4 +510,4 @@ def write_log(path: Path | str, columns: Mapping[str, npt.ArrayLike], *, rate_hz
     An existing ``path`` is replaced only when enuvo-gen wrote it (its preamble has :data:`WRITER_MARK`): a
     log a robot recorded is never overwritten (OutputError, exit 2)."""
     data = format_log(columns, rate_hz=rate_hz, experiment=experiment, counts_per_rev=counts_per_rev, source=source)
-    return replace_file(Path(os.fspath(path)), data, _written_by_us, option)
+    return replace_file(Path(os.fspath(path)), data, log_written_by_enuvo_gen, option)

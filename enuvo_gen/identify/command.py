@@ -1,0 +1,87 @@
+"""The `identify` command: bench logs to a parameter file with intervals, or bench logs of a simulated robot (--simulate-bench)."""
+import argparse
+import math
+from pathlib import Path
+
+from ..atomic import check_file_destination, replace_file
+from ..errors import OutputError, UsageError
+from ..params import load_parameters
+from .pipeline import BenchIdentification, identified_toml, identify_bench, parse_fixes, written_by_identify
+from .log import log_written_by_enuvo_gen
+from .simulate import BENCH_FILES, BenchTruth, write_bench_logs
+
+__all__ = ["run_identify", "identification_table", "simulated_truth"]
+
+
+def identification_table(ident: BenchIdentification) -> str:
+    """The printed table: every identified value (the [plant] ones first), its 95 % interval and relative half
+    width, its bench; then the fixed values and what was not identified, with why."""
+    rows = [("parameter", "value", "unit", "95 % interval", "+-", "from")]
+    ordered = sorted(ident.result.values, key=lambda v: not v.plant)
+    for v in ordered:
+        e = v.estimate
+        width = f"{100 * e.relative_half_width:.2g} %" if math.isfinite(e.relative_half_width) else "-"
+        rows.append((v.key + ("" if v.plant else " *"), f"{e.value:.6g}", e.unit, f"[{e.low:.6g}, {e.high:.6g}]",
+                     width, f"{v.bench} ({v.log})"))
+    widths = [max(len(r[j]) for r in rows) for j in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows]
+    lines.append("* a bench quantity, recorded in [identified] only (the parameter file has no key for it)")
+    for key, (value, how) in ident.result.hardware.items():
+        lines.append(f"hardware.{key} = {value:g}: {how}")
+    if ident.fixed:
+        lines.append("fixed: " + ", ".join(f"{k} = {v:.6g}" for k, v in ident.fixed.items()))
+    if ident.result.missing:
+        lines.append("not identified (kept from the parameter file):")
+        lines += [f"  {m.key}: {m.why}" for m in ident.result.missing]
+    return "\n".join(lines)
+
+
+def simulated_truth(params_path: "str | None", coulomb_A: float) -> BenchTruth:
+    """The robot --simulate-bench logs: --params' [plant], Coulomb friction ``coulomb_A`` times ``a``, the IMU
+    mounted at [hardware] tilt_bias with its gyro_bias, noise from [hardware] (tilt_noise as the accelerometers'
+    g sin of it, gyro_noise), its encoder_counts and rate."""
+    params = load_parameters(params_path)
+    hw = params.hardware
+    return BenchTruth(dict(params.plant), tau_c=coulomb_A * params.plant["a"], mount=math.radians(hw.tilt_bias),
+                      acc_bias=(0.02, -0.03), gyro_bias=math.radians(hw.gyro_bias),
+                      acc_noise=params.plant["g"] * math.sin(math.radians(max(hw.tilt_noise, 1e-3))),
+                      gyro_noise=math.radians(max(hw.gyro_noise, 1e-3)), counts_per_rev=int(hw.encoder_counts),
+                      rate=float(hw.rate))
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    if args.logs or args.out or args.fix:
+        raise UsageError("--simulate-bench writes logs; give no LOG, --fix or --out with it")
+    folder = Path(args.simulate_bench)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"--simulate-bench {folder}: is not a folder")
+    if not folder.parent.is_dir():
+        raise OutputError(f"--simulate-bench {folder}: folder {folder.parent} does not exist")
+    truth = simulated_truth(args.params, args.coulomb)
+    if folder.is_dir():   # before the work: a log a robot recorded is never replaced
+        for name in BENCH_FILES.values():
+            check_file_destination(folder / name, "--simulate-bench", ours=log_written_by_enuvo_gen)
+    folder.mkdir(exist_ok=True)
+    paths = write_bench_logs(folder, truth, seed=args.seed)
+    print(f"wrote {', '.join(str(p) for p in paths)}: the bench logs of the robot of "
+          f"{args.params or 'the paper'} (Coulomb friction {args.coulomb:g} A x a, seed {args.seed})")
+    return 0
+
+
+def run_identify(args: argparse.Namespace) -> int:
+    """CLI entry point of ``enuvo-gen identify``."""
+    if args.simulate_bench is not None:
+        return _simulate(args)
+    if not args.logs:
+        raise UsageError("give one bench LOG or more (or --simulate-bench DIR to write some)")
+    if args.out is None:
+        raise UsageError("--out FILE.toml is required with LOGs")
+    check_file_destination(Path(args.out), "--out", (".toml",), ours=written_by_identify)   # before the work
+    params = load_parameters(args.params)
+    fixed = parse_fixes(args.fix, params)
+    ident = identify_bench(args.logs, params, fixed)
+    text = identified_toml(ident, args.out)
+    replace_file(Path(args.out), text.encode("utf-8"), ours=written_by_identify)
+    print(identification_table(ident))
+    print(f"wrote {args.out}")
+    return 0
