@@ -6,6 +6,7 @@ mounted 2 deg off with biased accelerometers and gyro), its bench logs written b
 tests/test_identify_imu.py's). The wheel's inertia (J_t, J_m) and the body's m and l are fixed, as a user who
 weighed and measured them would: then a, c and J_p are identified.
 """
+import dataclasses
 import math
 import re
 import subprocess
@@ -18,7 +19,7 @@ import pytest
 
 from enuvo_gen.cli import main
 from enuvo_gen.identify import simulate
-from enuvo_gen.identify.pipeline import identify_bench
+from enuvo_gen.identify.pipeline import identified_toml, identify_bench
 from enuvo_gen.params import load_parameters
 
 PAPER = load_parameters()
@@ -163,12 +164,26 @@ def test_the_chain_covers_the_truth_in_18_of_20_seeds(tmp_path):
 
 
 @pytest.mark.slow
-def test_export_c_takes_the_identified_file(bench_logs, tmp_path):
-    """The README's walk: bench logs -> identify -> export-c --params (which designs and gates for it)."""
+def test_export_c_takes_the_identified_file(tmp_path):
+    """The README's walk: bench logs -> identify -> export-c --params (which designs and gates for it). The IMU
+    here is mounted 0.3 deg off, inside the declared 0.5 deg bound (with the 2 deg of TRUTH the bound is raised to
+    1.7 deg and the gate refuses the design: 'push theta' falls, docs/identify.md)."""
+    truth = dataclasses.replace(TRUTH, mount=math.radians(0.3), acc_bias=(0.01, -0.01))
+    logs = simulate.write_bench_logs(tmp_path, truth, seed=1)
     out = tmp_path / "robot.toml"
-    argv = ["identify", *map(str, bench_logs), *[x for f in FIXES for x in ("--fix", f)], "--out", str(out)]
+    argv = ["identify", *map(str, logs), *[x for f in FIXES for x in ("--fix", f)], "--out", str(out)]
     assert main(argv) == 0
+    assert load_parameters(out).hardware.tilt_bias == PAPER.hardware.tilt_bias
     r = subprocess.run([sys.executable, "-m", "enuvo_gen", "export-c", "--params", str(out), "--out",
                         str(tmp_path / "firmware")], capture_output=True, text=True, cwd=ROOT, timeout=1200)
     assert r.returncode == 0, r.stderr
     assert tomllib.loads(out.read_text())["identified"]["J_p"]["in_parameter_file"] is True
+
+
+def test_a_fixed_key_is_never_replaced_by_what_a_bench_says_of_it(bench_logs):
+    ident = identify_bench(bench_logs[:1], None, {"a": PLANT["a"], "c": 5e-4})
+    c = ident.result.get("c")
+    assert not c.plant and "not written: c is fixed" in c.how and c.estimate.contains(PLANT["c"])
+    assert "c" not in ident.result.plant_values and "J_t" in ident.result.plant_values
+    text = identified_toml(ident)
+    assert tomllib.loads(text)["plant"]["c"]["value"] == 5e-4

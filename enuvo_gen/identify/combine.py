@@ -21,7 +21,7 @@ named with the measurement that would fix it, never given a value.
 """
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -222,6 +222,9 @@ def combine(plant: Mapping[str, float], fixed: Mapping[str, float], *, wheel: Wh
         missing.append(NotIdentified("J_p", f"no pendulum bench log (routine {PENDULUM_ROUTINE})"))
     if imu is not None:
         _imu(tilt_bias_deg, imu, logs.get("imu", ""), out, hardware)
+    # a fixed key is never replaced: what a bench says of it is recorded only
+    out = [replace(v, plant=False, how=f"{v.how} (not written: {v.key} is fixed)") if v.plant and v.key in fixed
+           else v for v in out]
     named = {v.key for v in out if v.plant} | {m.key for m in missing} | set(fixed)
     never = {"m": "no bench determines it: weigh the body (--fix m=...)",
              "l": "no bench determines it alone: balance the body on an edge (--fix l=...)",

@@ -114,10 +114,8 @@ def identify_bench(logs: Sequence[Path | str], params: Parameters | Path | str |
         params = load_parameters(params)
     if not logs:
         raise UsageError("no LOG given: identify reads one bench log or more")
-    fix = parse_fixes(list(fixed), params) if not isinstance(fixed, Mapping) else dict(fixed)
-    unknown = [k for k in fix if k not in params.plant]
-    if unknown:
-        raise UsageError(f"fixed {', '.join(unknown)}: not [plant] keys")
+    texts = [f"{k}={float(v)!r}" for k, v in fixed.items()] if isinstance(fixed, Mapping) else list(fixed)
+    fix = parse_fixes(texts, params)
     plant = {**params.plant, **fix}
     routed = _route(logs)
     wheel = estimate_wheel(routed["wheel"][0]) if "wheel" in routed else None
