@@ -40,7 +40,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent   # the checkout (tests run f
 DATA = Path(__file__).with_name("data") / "bad_inputs"
 PAPER = default_parameter_file().read_text()
 COMMANDS = ("params", "derive", "verify", "report", "generate", "check", "simulate", "sweep", "rates", "design",
-            "export-c")
+            "export-c", "identify")
 
 
 def _header(path):
@@ -235,6 +235,9 @@ def _argv(command, params, places):
         "rates": ["rates", *p, "--json"],
         "design": ["design", *p, "--out", str(places["scratch"] / "design.toml")],
         "params": ["params", *p],
+        # a bad parameter file is refused before the log is opened (the log need not exist)
+        "identify": ["identify", str(places["scratch"] / "wheel.csv"), *p, "--out",
+                     str(places["scratch"] / "identified.toml")],
         "export-c": ["export-c", *p, "--out", str(places.get("export"))],   # _places_for gives it one
     }[command]
 

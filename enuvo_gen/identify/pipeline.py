@@ -12,7 +12,7 @@ was not identified and why), in the schema :func:`enuvo_gen.params.load_paramete
 import hashlib
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -117,6 +117,8 @@ def identify_bench(logs: Sequence[Path | str], params: Parameters | Path | str |
     texts = [f"{k}={float(v)!r}" for k, v in fixed.items()] if isinstance(fixed, Mapping) else list(fixed)
     fix = parse_fixes(texts, params)
     plant = {**params.plant, **fix}
+    functions = _derived_functions()
+    _check_plant(params, params.plant, functions)   # before the work: what every --params command refuses
     routed = _route(logs)
     wheel = estimate_wheel(routed["wheel"][0]) if "wheel" in routed else None
     pendulum = estimate_pendulum(routed["pendulum"][0]) if "pendulum" in routed else None
@@ -124,11 +126,30 @@ def identify_bench(logs: Sequence[Path | str], params: Parameters | Path | str |
     names = {bench: given for bench, (_, given) in routed.items()}
     result = combine(plant, fix, wheel=wheel, pendulum=pendulum, imu=imu, logs=names,
                      tilt_bias_deg=float(params.hardware.tilt_bias))
+    written = {**plant, **{k: v.estimate.value for k, v in result.plant_values.items()}}
+    _check_plant(replace(params, path=f"{params.path} with the identified values"), written, functions)
     sources = {}
     for bench, (log, given) in routed.items():
         routines = tuple(r for r in EXPERIMENTS if r in BENCH_ROUTINES[bench] and log.rows_of(r).any())
         sources[bench] = (given, _sha256(Path(given)), routines)
     return BenchIdentification(params, fix, sources, wheel, pendulum, imu, result)
+
+
+def _derived_functions() -> Any:
+    """The derived numbers' functions of the shipped model (generated/'s CasADi functions, no SymPy)."""
+    from ..sim.loader import load_model
+
+    return load_model().derived_functions()
+
+
+def _check_plant(params: Parameters, plant: Mapping[str, float], functions: Any) -> None:
+    """The derived-number checks of every ``--params`` command (params.check_derived, check_float_build) on
+    ``plant`` (ParameterError naming ``params.path``): the identified file must be one the later commands take."""
+    from ..params import check_derived, check_float_build
+
+    candidate = replace(params, plant=dict(plant))
+    check_derived(candidate, functions)
+    check_float_build(candidate, functions)
 
 
 def identify_command(ident: BenchIdentification, out: str) -> str:
