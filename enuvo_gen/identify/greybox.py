@@ -43,6 +43,10 @@ BALANCE_ROUTINES = ("balance", "balance_experiment")
 #: Largest condition number of the parameter-scaled reduced Hessian's square root the estimate accepts.
 MAX_CONDITION = 1e6
 _LEVEL = 0.95
+#: The wheel angle's noise floor [rad] and the multiples of it the continuation starts from (the last, 1: the
+#: declared noise, or this floor when the encoder is finer).
+PHI_FLOOR_RAD = 1e-4
+PHI_WEIGHT_STAGES = (100.0, 10.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -136,13 +140,14 @@ def _initial_states(theta: npt.NDArray[np.float64], phi: npt.NDArray[np.float64]
 
 def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys: Sequence[str],
                      free: Sequence[str], *, tilt_noise: float, segment_s: float = 0.5, bias: bool = True,
-                     substeps: int = 2, max_iterations: int = 30) -> GreyboxEstimate:
+                     substeps: int = 2, max_iterations: int = 30, compile_c: bool = True) -> GreyboxEstimate:
     r"""Estimate the plant keys ``free`` (the others at ``plant``'s values) and, with ``bias``, the tilt's constant
     bias :math:`b_\theta` from the balancing rows of ``log`` (:data:`BALANCE_ROUTINES`): ``tilt_rad``, the wheel
     angle (``phi_rad`` or ``encoder_counts``) and the applied current (``u_cmd_A``, else ``u_meas_A``).
     ``plant_ode``: generated/'s CasADi function, ``keys`` the plant vector's order; ``tilt_noise`` [rad] the tilt's
-    declared noise (the encoder's is its quantum / sqrt(12)). Raises LogError for a log without the rows or
-    columns, IdentificationError when the free set is not identifiable from the log (the weakest combination named)."""
+    declared noise (the encoder's is its quantum / sqrt(12)); ``compile_c``: the steps as C (segment_model).
+    Raises LogError for a log without the rows or columns, IdentificationError when the free set is not
+    identifiable from the log (the weakest combination named)."""
     what = "the closed-loop grey-box estimate"
     mask = np.zeros(len(log), dtype=bool)
     for name in BALANCE_ROUTINES:
@@ -170,7 +175,7 @@ def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys:
     free_index = [list(keys).index(k) for k in free]
     p0 = np.array([plant[k] for k in keys], dtype=np.float64)
     simulate, sensitivity = (f.map(int(starts.size)) for f in segment_model(plant_ode, n, period, free_index,
-                                                                            p0.size, substeps))
+                                                                            p0.size, substeps, compile_c))
     idx = starts[:, None] + np.arange(n)[None, :]
     U = u[idx].T                                  # (n, segments)
     Y = np.vstack([theta[idx].T, phi[idx].T])     # (2n, segments)
@@ -187,8 +192,10 @@ def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys:
         sim = np.array(out)
         if bias:
             sim[:n] += z[k]
-        r = (Y - sim) / sigma[:, None]
-        return r, (np.array(jac) if jacobian else None), float(np.sum(r * r))
+        with np.errstate(over="ignore", invalid="ignore"):   # a trial step that diverges costs inf and is refused
+            r = (Y - sim) / sigma[:, None]
+            cost = float(np.sum(r * r))
+        return r, (np.array(jac) if jacobian else None), cost if math.isfinite(cost) else math.inf
 
     def blocks(jac: Any, j: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         J = jac[:, j * (4 + k):(j + 1) * (4 + k)] / sigma[:, None]
@@ -212,34 +219,43 @@ def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys:
             parts.append((A, B))
         return H, g, parts, scores
 
-    r, jac, cost = evaluate(X0, z)
+    declared = sigma.copy()
     iterations = 0
-    for iterations in range(1, max_iterations + 1):
-        H, g, parts, _ = reduced(r, jac)
-        scale = np.sqrt(np.maximum(np.diag(H), 1e-300))
-        singular = np.linalg.svd(H / np.outer(scale, scale), compute_uv=False)
-        if singular[-1] <= 0 or math.sqrt(singular[0] / singular[-1]) > MAX_CONDITION:
-            _, _, vt = np.linalg.svd(H / np.outer(scale, scale))
-            weak = [names[int(i)] for i in np.argsort(-np.abs(vt[-1]))[:2]]
-            raise IdentificationError(f"{log.path}: {what}: {' and '.join(weak)} are not separable in this log "
-                                      f"(condition {math.sqrt(singular[0] / max(singular[-1], 1e-300)):.3g}); fix one "
-                                      "of them or excite the robot differently")
-        dz = np.linalg.solve(H, g)
-        dX = np.empty_like(X0)
-        for j, (A, B) in enumerate(parts):
-            dX[:, j] = np.linalg.lstsq(A, r[:, j] - B @ dz, rcond=None)[0]
-        step = 1.0
-        while True:
-            candidate = (X0 + step * dX, z + step * dz)
-            _, _, cost_new = evaluate(*candidate, jacobian=False)
-            if cost_new <= cost or step < 1e-4:
-                break
-            step /= 2
-        X0, z = candidate
-        improvement = (cost - cost_new) / max(cost, 1e-300)
+    # continuation: the wheel angle's weight raised in stages (its declared noise, an encoder's quantum, makes the
+    # cost so steep far from the minimum that Gauss-Newton from the file's values wanders off)
+    for inflate in PHI_WEIGHT_STAGES:
+        sigma = declared.copy()
+        sigma[n:] = np.maximum(declared[n:], PHI_FLOOR_RAD * inflate)
         r, jac, cost = evaluate(X0, z)
-        if np.max(np.abs(step * dz)) < 1e-10 or 0 <= improvement < 1e-12:
-            break
+        for _ in range(max_iterations):
+            iterations += 1
+            H, g, parts, _ = reduced(r, jac)
+            scale = np.sqrt(np.maximum(np.diag(H), 1e-300))
+            singular = np.linalg.svd(H / np.outer(scale, scale), compute_uv=False)
+            if singular[-1] <= 0 or math.sqrt(singular[0] / singular[-1]) > MAX_CONDITION:
+                _, _, vt = np.linalg.svd(H / np.outer(scale, scale))
+                weak = [names[int(i)] for i in np.argsort(-np.abs(vt[-1]))[:2]]
+                raise IdentificationError(f"{log.path}: {what}: {' and '.join(weak)} are not separable in this log "
+                                          f"(condition {math.sqrt(singular[0] / max(singular[-1], 1e-300)):.3g}); fix "
+                                          "one of them or excite the robot differently")
+            dz = np.linalg.solve(H, g)
+            dX = np.empty_like(X0)
+            for j, (A, B) in enumerate(parts):
+                dX[:, j] = np.linalg.lstsq(A, r[:, j] - B @ dz, rcond=None)[0]
+            step = 1.0
+            while True:
+                candidate = (X0 + step * dX, z + step * dz)
+                _, _, cost_new = evaluate(*candidate, jacobian=False)
+                if cost_new <= cost or step < 1e-4:
+                    break
+                step /= 2
+            if not cost_new <= cost:   # no step along Gauss-Newton's direction lowers the cost: a minimum, or stuck
+                break
+            X0, z = candidate
+            improvement = (cost - cost_new) / max(cost, 1e-300)
+            r, jac, cost = evaluate(X0, z)
+            if np.max(np.abs(step * dz)) < 1e-10 or improvement < 1e-12:
+                break
     H, g, _, scores = reduced(r, jac)
     bread = np.linalg.inv(H)
     meat = sum(np.outer(s, s) for s in scores)
