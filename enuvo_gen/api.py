@@ -36,7 +36,7 @@ if TYPE_CHECKING:   # python-control is optional (the "control" extra); only its
     import control
 
 __all__ = ["Robot", "load", "Verification", "verify", "derive", "generate", "Linearization", "linearize",
-           "Design", "design", "simulate", "export", "SCENARIOS"]
+           "Design", "design", "simulate", "export", "simulate_bench", "identify", "SCENARIOS"]
 
 #: The paper's Section 6 scenarios :func:`simulate` runs (docs/simulation.md).
 SCENARIOS = ("fig3", "fig4", "fig5", "fig6")
@@ -232,6 +232,34 @@ def export(out_dir: "str | Path", robot: Robot | None = None, **options: Any) ->
 
     robot = robot or load()
     return export_c(out_dir, params_path=robot.source, **options)
+
+
+def simulate_bench(out_dir: "str | Path", robot: Robot | None = None, seed: int = 0,
+                   coulomb_A: float = 0.02) -> list[Path]:
+    """Write the bench logs (wheel.csv, pendulum.csv, imu.csv) of the robot, simulated, into ``out_dir`` (``enuvo-gen
+    identify --simulate-bench``; :func:`enuvo_gen.identify.simulate.truth_of` says what is simulated)."""
+    from .identify.simulate import truth_of, write_bench_logs
+
+    robot = robot or load()
+    folder = Path(out_dir)
+    folder.mkdir(exist_ok=True)
+    return write_bench_logs(folder, truth_of(robot.parameters, coulomb_A), seed=seed)
+
+
+def identify(logs: "list[str | Path]", robot: Robot | None = None, fixed: "dict[str, float] | None" = None,
+             out: "str | Path | None" = None) -> Any:
+    """Identify what the bench ``logs`` determine, starting from the robot's parameter file, with the ``fixed``
+    [plant] values (``enuvo-gen identify``): a :class:`enuvo_gen.identify.pipeline.BenchIdentification` whose
+    ``result.get(name).estimate`` has the value and its 95 % interval; with ``out``, the parameter file written
+    there (an existing one only if identify wrote it)."""
+    from .atomic import replace_file
+    from .identify.pipeline import identified_toml, identify_bench, written_by_identify
+
+    robot = robot or load()
+    ident = identify_bench(list(logs), robot.parameters, fixed or {})
+    if out is not None:
+        replace_file(Path(out), identified_toml(ident, str(out)).encode("utf-8"), ours=written_by_identify)
+    return ident
 
 
 def _python_control() -> Any:

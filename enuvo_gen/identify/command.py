@@ -8,9 +8,9 @@ from ..errors import OutputError, UsageError
 from ..params import load_parameters
 from .pipeline import BenchIdentification, identified_toml, identify_bench, parse_fixes, written_by_identify
 from .log import log_written_by_enuvo_gen
-from .simulate import BENCH_FILES, BenchTruth, write_bench_logs
+from .simulate import BENCH_FILES, truth_of, write_bench_logs
 
-__all__ = ["run_identify", "identification_table", "simulated_truth"]
+__all__ = ["run_identify", "identification_table"]
 
 
 def identification_table(ident: BenchIdentification) -> str:
@@ -36,19 +36,6 @@ def identification_table(ident: BenchIdentification) -> str:
     return "\n".join(lines)
 
 
-def simulated_truth(params_path: "str | None", coulomb_A: float) -> BenchTruth:
-    """The robot --simulate-bench logs: --params' [plant], Coulomb friction ``coulomb_A`` times ``a``, the IMU
-    mounted at [hardware] tilt_bias with its gyro_bias, noise from [hardware] (tilt_noise as the accelerometers'
-    g sin of it, gyro_noise), its encoder_counts and rate."""
-    params = load_parameters(params_path)
-    hw = params.hardware
-    return BenchTruth(dict(params.plant), tau_c=coulomb_A * params.plant["a"], mount=math.radians(hw.tilt_bias),
-                      acc_bias=(0.02, -0.03), gyro_bias=math.radians(hw.gyro_bias),
-                      acc_noise=params.plant["g"] * math.sin(math.radians(max(hw.tilt_noise, 1e-3))),
-                      gyro_noise=math.radians(max(hw.gyro_noise, 1e-3)), counts_per_rev=int(hw.encoder_counts),
-                      rate=float(hw.rate))
-
-
 def _simulate(args: argparse.Namespace) -> int:
     if args.logs or args.out or args.fix:
         raise UsageError("--simulate-bench writes logs; give no LOG, --fix or --out with it")
@@ -57,7 +44,7 @@ def _simulate(args: argparse.Namespace) -> int:
         raise OutputError(f"--simulate-bench {folder}: is not a folder")
     if not folder.parent.is_dir():
         raise OutputError(f"--simulate-bench {folder}: folder {folder.parent} does not exist")
-    truth = simulated_truth(args.params, args.coulomb)
+    truth = truth_of(load_parameters(args.params), args.coulomb)
     if folder.is_dir():   # before the work: a log a robot recorded is never replaced
         for name in BENCH_FILES.values():
             check_file_destination(folder / name, "--simulate-bench", ours=log_written_by_enuvo_gen)

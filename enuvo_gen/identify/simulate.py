@@ -31,7 +31,7 @@ import numpy.typing as npt
 from .imu import accelerometer_reading
 from .log import write_log
 
-__all__ = ["BenchTruth", "simulate_wheel", "simulate_pendulum", "simulate_imu", "simulate_bench",
+__all__ = ["BenchTruth", "truth_of", "simulate_wheel", "simulate_pendulum", "simulate_imu", "simulate_bench",
            "write_bench_logs", "wheel_current_program", "BENCH_FILES", "OMEGA_C"]
 
 #: The smooth Coulomb friction's rate scale [rad/s], far below the estimators' smallest rate (0.15 rad/s).
@@ -73,6 +73,19 @@ class BenchTruth:
     def J_piv(self) -> float:
         p = self.plant
         return p["J_p"] + p["m"] * p["l"] ** 2 + (p["i"] - 1) ** 2 * p["J_m"]
+
+
+def truth_of(params: Any, coulomb_A: float = 0.02) -> BenchTruth:
+    """The robot ``--simulate-bench`` logs: the parameter file's [plant] (a :class:`enuvo_gen.params.Parameters`),
+    Coulomb friction ``coulomb_A`` times ``a``, the IMU mounted at [hardware] ``tilt_bias`` with its ``gyro_bias``
+    and accelerometer biases 0.02, -0.03 m/s^2, noise from [hardware] (``g sin(tilt_noise)`` on each accelerometer,
+    ``gyro_noise``), its ``encoder_counts`` and ``rate``."""
+    hw, plant = params.hardware, dict(params.plant)
+    return BenchTruth(plant, tau_c=coulomb_A * plant["a"], mount=math.radians(hw.tilt_bias), acc_bias=(0.02, -0.03),
+                      gyro_bias=math.radians(hw.gyro_bias),
+                      acc_noise=plant["g"] * math.sin(math.radians(max(hw.tilt_noise, 1e-3))),
+                      gyro_noise=math.radians(max(hw.gyro_noise, 1e-3)), counts_per_rev=int(hw.encoder_counts),
+                      rate=float(hw.rate))
 
 
 def _rk4_run(acceleration: Any, x0: tuple[float, float], inputs: npt.NDArray[np.float64], rate: float,
