@@ -3,9 +3,10 @@
 The plant is issue 32's robot (J_p x1.5, c x10, a x0.7) balanced by a discrete LQR designed for it (a stand-in for
 the cautious controller of issue 32), measured by a tilt with a 0.5 deg bias, a gyro, a 1000-count encoder, a
 multisine dither of 0.05 A on the current; simulated here by RK4 with ten substeps per period (CasADi mapaccum,
-the controller inside the step). NOTE: the truth is generated/'s plant_ode, the estimator's own model (no other
-implementation of the physics yet): these tests check the estimator's algebra, convergence and identifiability
-report, not its robustness to a plant that is not the derived model (issue 28's "done when" asks for that).
+the controller inside the step) of an implementation of the physics written here from the geometry (Lagrange's
+equations of the kinetic energy by hand, as tests/test_sim_physics.py's), not generated/'s plant_ode, which the
+estimator fits (a test checks that the two are the same equations). Not yet in the truth: Coulomb friction, a
+delay, the driver's current error.
 """
 import math
 from pathlib import Path
@@ -32,6 +33,37 @@ TRUTH = {**PAPER.plant, "J_p": 1.5 * PAPER.plant["J_p"], "c": 10 * PAPER.plant["
 BIAS = math.radians(0.5)
 
 
+def independent_ode(x, u, p):
+    r""":math:`\dot x` of the robot from its geometry: with the axle at :math:`r_t(\theta + \phi)`, the body's centre
+    :math:`l` above it at the tilt :math:`\theta`, the rotor turning :math:`\theta + i\phi`, the kinetic energy is
+    :math:`\tfrac12\dot q^T M(\theta)\dot q`, :math:`V = m g l\cos\theta`, and Lagrange's equations are
+    :math:`M\ddot q = Q - \dot M\dot q + \tfrac12\dot q^T M_\theta\dot q\,e_\theta + m g l\sin\theta\,e_\theta`
+    with :math:`Q = (0, a u - c\dot\phi)` (the motor and the friction act between body and wheel)."""
+    m, M, J_p, J_t, J_m, l, r, c, i, a, g = (p[k] for k in range(11))
+    th, thd, phd = x[0], x[1], x[3]
+    cs, sn = ca.cos(th), ca.sin(th)
+    M11 = M * r**2 + J_t + m * (r**2 + 2 * r * l * cs + l**2) + J_p + J_m
+    M12 = M * r**2 + J_t + m * (r**2 + r * l * cs) + i * J_m
+    M22 = M * r**2 + J_t + m * r**2 + i**2 * J_m
+    dM11, dM12 = -2 * m * r * l * sn, -m * r * l * sn
+    qd = ca.vertcat(thd, phd)
+    Md = ca.vertcat(ca.horzcat(dM11, dM12), ca.horzcat(dM12, 0)) * thd
+    rhs = (ca.vertcat(0, a * u - c * phd) - Md @ qd
+           + ca.vertcat(0.5 * (dM11 * thd**2 + 2 * dM12 * thd * phd) + m * g * l * sn, 0))
+    qdd = ca.solve(ca.vertcat(ca.horzcat(M11, M12), ca.horzcat(M12, M22)), rhs)
+    return ca.vertcat(thd, qdd[0], phd, qdd[1])
+
+
+def test_the_independent_plant_is_the_derived_model():
+    rng = np.random.default_rng(0)
+    p = [TRUTH[k] for k in KEYS]
+    for _ in range(10):
+        x, u = rng.normal(size=4), float(rng.normal())
+        derived = np.array(ODE(x, u, p)).ravel()
+        ours = np.array(ca.evalf(independent_ode(ca.DM(x), u, ca.DM(p)))).ravel()
+        assert np.allclose(ours, derived, rtol=1e-12, atol=1e-12 * np.max(np.abs(derived)))
+
+
 def closed_loop(seconds, seed=0, tilt_noise=math.radians(0.2), gyro_noise=math.radians(0.2), cpr=1000, substeps=10):
     """A balancing log (routine balance_experiment) of TRUTH under a discrete LQR with the measured state."""
     rng = np.random.default_rng(seed)
@@ -52,10 +84,10 @@ def closed_loop(seconds, seed=0, tilt_noise=math.radians(0.2), gyro_noise=math.r
     u = K[0] * (tilt - BIAS) + K[1] * gyro + K[2] * counts * q + K[3] * rate + w[2]
     h, y = dt / substeps, x
     for _ in range(substeps):
-        k1 = ODE(y, u, p)
-        k2 = ODE(y + h / 2 * k1, u, p)
-        k3 = ODE(y + h / 2 * k2, u, p)
-        k4 = ODE(y + h * k3, u, p)
+        k1 = independent_ode(y, u, p)
+        k2 = independent_ode(y + h / 2 * k1, u, p)
+        k3 = independent_ode(y + h / 2 * k2, u, p)
+        k4 = independent_ode(y + h * k3, u, p)
         y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     step = ca.Function("loop", [z, w], [ca.vertcat(y, counts * q, rate), ca.vertcat(tilt, gyro, counts, u)])
     n = round(seconds * RATE)
