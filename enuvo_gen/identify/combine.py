@@ -136,11 +136,11 @@ def _wheel(plant: Mapping[str, float], fixed: Mapping[str, float], wheel: WheelE
     elif jt_fixed and jm_fixed:
         J_w_value = fixed["J_t"] + i**2 * fixed["J_m"]
         scale = f"J_w = J_t + i^2 J_m = {J_w_value:.6g} kg m^2 fixed"
-        a = est("a", "N m/A", alpha * J_w_value, [J_w_value, 0.0, 0.0])
+        gain = est("a", "N m/A", alpha * J_w_value, [J_w_value, 0.0, 0.0])
         c = est("c", "N m s/rad", beta * J_w_value, [0.0, J_w_value, 0.0])
-        out.append(Identified("a", a, "wheel", log, f"(a/J_w) J_w, {scale}", True))
+        out.append(Identified("a", gain, "wheel", log, f"(a/J_w) J_w, {scale}", True))
         out.append(Identified("c", c, "wheel", log, f"(c/J_w) J_w, {scale}", True))
-        set_.update(a=a.value, c=c.value)
+        set_.update(a=gain.value, c=c.value)
         if gamma is not None:
             tau = est("tau_c", "N m", gamma * J_w_value, [0.0, 0.0, J_w_value])
             out.append(Identified("tau_c", tau, "wheel", log, f"(tau_c/J_w) J_w, {scale}", False))

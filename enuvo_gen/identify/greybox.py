@@ -274,8 +274,8 @@ def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys:
         estimates.append(Estimate(name, float(value), float(sd), float(value - q * sd), float(value + q * sd), unit))
     sd = np.sqrt(np.diag(covariance))
     residual = r * sigma[:, None]
-    nrmse = {"tilt_rad": float(np.linalg.norm(residual[:n]) / max(np.linalg.norm(Y[:n] - Y[:n].mean()), 1e-300)),
-             "phi": float(np.linalg.norm(residual[n:]) / max(np.linalg.norm(Y[n:] - Y[n:].mean()), 1e-300))}
+    nrmse = {name: float(np.linalg.norm(residual[rows]) / max(float(np.linalg.norm(Y[rows] - Y[rows].mean())), 1e-300))
+             for name, rows in (("tilt_rad", slice(0, n)), ("phi", slice(n, 2 * n)))}
     return GreyboxEstimate(tuple(estimates), covariance / np.outer(sd, sd), singular, int(clusters), iterations,
                            {"tilt_rad": float(np.sqrt(np.mean(r[:n] ** 2))), "phi": float(np.sqrt(np.mean(r[n:] ** 2)))},
                            nrmse)
