@@ -12,6 +12,7 @@ runs, found from the source, so the next new writer or cache is covered without 
   wrong-shape entries of tests/test_design_store.py: each is a miss, computed again, stored over.
 """
 import ast
+import functools
 import json
 import re
 from pathlib import Path
@@ -50,6 +51,8 @@ WRITERS = {
     ("design/store.py", "keep"): _STORE + (_EVERY_COMMAND,),
     ("design/report.py", "plot_design"): "a maintainer's script (python -m enuvo_gen.design.report: docs figures)",
     ("design/report.py", "lq_est_under_hardware"): "a maintainer's script, into its private temporary folder",
+    # NOTE: left: a failed write() of the harness names no file (gate.py's source keys the stored gate rows, so a
+    # change there runs every stored gate again once); the pipeline's own work files name theirs
     ("export/gate.py", "run_harness"): _GATE, ("export/pipeline.py", "run_gate"): _GATE,
     ("sim/compile.py", "_build"): _SIM, ("sim/compile.py", "_write_checked"): _SIM,
     ("sim/plots.py", "save_figure"): _EVERY_COMMAND,
@@ -66,11 +69,16 @@ CACHES = {
 _WRITING_CALLS = {"write_text", "write_bytes", "savefig", "mkstemp", "copyfile", "copytree", "copy2", "save"}
 
 
+@functools.cache
 def _modules():
+    """(module relative to enuvo_gen/, its calls: see :func:`_calls`) of every module, parsed once per process
+    (the kinds are found at collection, the tests reuse them)."""
+    out = []
     for path in sorted(PACKAGE.rglob("*.py")):
         rel = path.relative_to(PACKAGE)
         if rel.parts[0] not in ("derive", "generated", "templates"):
-            yield rel.as_posix(), ast.parse(path.read_text(encoding="utf-8"))
+            out.append((rel.as_posix(), _calls(ast.parse(path.read_text(encoding="utf-8")))))
+    return tuple(out)
 
 
 def _writes_mode(call):
@@ -97,8 +105,8 @@ def _calls(tree):
 
 def _writers():
     found = set()
-    for rel, tree in _modules():
-        for function, name, base, call in _calls(tree):
+    for rel, calls in _modules():
+        for function, name, base, call in calls:
             if (name in ("open", "fdopen") and _writes_mode(call)) or name in _WRITING_CALLS \
                     or (name in ("replace", "rename") and base == "os"):
                 found.add((rel, function))
@@ -122,7 +130,7 @@ def test_every_file_writer_is_one_a_fault_class_runs():
 
 
 def test_every_cache_folder_is_one_a_fault_class_reshapes():
-    found = {rel for rel, tree in _modules() for _, name, _, _ in _calls(tree) if name == "user_cache_dir"} - {"cache.py"}
+    found = {rel for rel, calls in _modules() for _, name, _, _ in calls if name == "user_cache_dir"} - {"cache.py"}
     assert sorted(found) == sorted(CACHES), "a new cache: add it to CACHES with the tests that give it wrong entries"
 
 
@@ -135,8 +143,8 @@ def test_the_named_fault_tests_exist(table):
 
 def _store_kinds():
     kinds = set()
-    for _, tree in _modules():
-        for _, name, _, call in _calls(tree):
+    for _, calls in _modules():
+        for _, name, _, call in calls:
             if name in ("cached_json", "lookup", "keep") and call.args and isinstance(call.args[0], ast.Constant) \
                     and isinstance(call.args[0].value, str):
                 kinds.add(call.args[0].value)
