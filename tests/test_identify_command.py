@@ -90,9 +90,8 @@ def test_a_wrong_fixed_value_moves_the_identified_one_off_the_truth(bench_logs):
     """The fixed numbers matter (the test above could not pass with a wrong wheel inertia): J_m doubled gives an
     a whose interval misses the truth."""
     wrong = [f for f in FIXES if not f.startswith("J_m=")] + [f"J_m={2 * PLANT['J_m']!r}"]
-    ident = identify_bench(bench_logs, None, wrong)
-    assert not ident.result.get("a").estimate.contains(PLANT["a"])
-    assert identify_bench(bench_logs, None, FIXES).result.get("a").estimate.contains(PLANT["a"])
+    ident = identify_bench(bench_logs[:1], None, wrong)
+    assert not ident.result.get("a").estimate.contains(PLANT["a"])   # with the right J_m it does: the test above
 
 
 @pytest.mark.parametrize("case, message", [
