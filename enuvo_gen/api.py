@@ -27,6 +27,9 @@ from .design.hardware import Hardware
 from .design.lqg import LqgDesign, design_lqg
 from .design.observer import DiscreteLaw
 from .errors import UsageError
+from .atomic import replace_file
+from .identify.pipeline import identified_toml, identify_bench, written_by_identify
+from .identify.simulate import truth_of, write_bench_logs
 from .export.pipeline import export_c
 from .params import Parameters, check_derived, load_parameters
 from .sim.cli import simulate_scenario
@@ -234,8 +237,6 @@ def simulate_bench(out_dir: "str | Path", robot: Robot | None = None, seed: int 
                    coulomb_A: float = 0.02) -> list[Path]:
     """Write the bench logs (wheel.csv, pendulum.csv, imu.csv) of the robot, simulated, into ``out_dir`` (``enuvo-gen
     identify --simulate-bench``; :func:`enuvo_gen.identify.simulate.truth_of` says what is simulated)."""
-    from .identify.simulate import truth_of, write_bench_logs
-
     robot = robot or load()
     folder = Path(out_dir)
     folder.mkdir(exist_ok=True)
@@ -248,9 +249,6 @@ def identify(logs: "list[str | Path]", robot: Robot | None = None, fixed: "dict[
     [plant] values (``enuvo-gen identify``): a :class:`enuvo_gen.identify.pipeline.BenchIdentification` whose
     ``result.get(name).estimate`` has the value and its 95 % interval; with ``out``, the parameter file written
     there (an existing one only if identify wrote it)."""
-    from .atomic import replace_file
-    from .identify.pipeline import identified_toml, identify_bench, written_by_identify
-
     robot = robot or load()
     ident = identify_bench(list(logs), robot.parameters, fixed or {})
     if out is not None:

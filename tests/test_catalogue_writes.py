@@ -324,6 +324,7 @@ LIMITED_RUNS = {
     "simulate": ["simulate", "fig5", "--duration", "0.1", "--plot", "s.png"],
     "sweep": ["sweep", "--samples", "1", "--plot", "w.png"], "rates": ["rates", "--json"],
     "export-c": ["export-c", "--out", "exp"], "design": ["design", "--out", "d.toml"],
+    "identify": ["identify", "--simulate-bench", "bench"],
 }
 
 

@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
+from ..sim.compile import compiled, find_compiler
 from .errors import IdentificationError
 from .log import Log, check_duration
 from .regression import Estimate
@@ -103,8 +104,6 @@ def segment_model(plant_ode: Any, samples: int, period: float, free: Sequence[in
     plain = ca.Function("greybox_step", [x, u, p0, s], [y])
     augmented = ca.Function("greybox_step_s", [ca.vertcat(x, ca.vec(S)), u, p0, s], [ca.vertcat(y, ca.vec(S_next))])
     if compile_c:   # the steps as C (sim/compile.py, cached by content): ten times the CasADi VM's speed
-        from ..sim.compile import compiled, find_compiler
-
         if find_compiler() is not None:
             plain, augmented = compiled(plain), compiled(augmented)
 

@@ -18,7 +18,9 @@ from typing import Any
 
 from .. import __version__
 from ..errors import UsageError
-from ..params import Parameters, default_parameter_file, load_parameters
+from ..params import Parameters, check_derived, check_float_build, default_parameter_file, load_parameters
+from ..params_toml import parameter_file_text
+from ..sim.loader import load_model
 from ..quoting import shell_word
 from .bench import PendulumEstimate, WheelEstimate, estimate_pendulum, estimate_wheel
 from .combine import BENCH_ROUTINES, BenchResult, combine
@@ -137,16 +139,12 @@ def identify_bench(logs: Sequence[Path | str], params: Parameters | Path | str |
 
 def _derived_functions() -> Any:
     """The derived numbers' functions of the shipped model (generated/'s CasADi functions, no SymPy)."""
-    from ..sim.loader import load_model
-
     return load_model().derived_functions()
 
 
 def _check_plant(params: Parameters, plant: Mapping[str, float], functions: Any) -> None:
     """The derived-number checks of every ``--params`` command (params.check_derived, check_float_build) on
     ``plant`` (ParameterError naming ``params.path``): the identified file must be one the later commands take."""
-    from ..params import check_derived, check_float_build
-
     candidate = replace(params, plant=dict(plant))
     check_derived(candidate, functions)
     check_float_build(candidate, functions)
@@ -173,8 +171,6 @@ def _key(name: str) -> str:
 def identified_toml(ident: BenchIdentification, out: str = "robot.toml") -> str:
     """The parameter file: ``ident.params`` with the fixed and identified [plant] values (and any [hardware] bound
     the IMU raised) replaced, each entry's ``source`` saying where its value comes from, and ``[identified]``."""
-    from ..params_toml import parameter_file_text
-
     params, result = ident.params, ident.result
     origin = shell_word(Path(params.path).name)
     header = [f"Written by enuvo-gen {__version__} identify from bench logs (beyond the paper; docs/identify.md).",
