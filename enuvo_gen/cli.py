@@ -37,6 +37,7 @@ COMMANDS = {
     "rates": "enuvo_gen.sim.cli:run_rates",
     "export-c": "enuvo_gen.export.command:run_export",
     "design": "enuvo_gen.design.lqr:run_design",
+    "certify": "enuvo_gen.certify.command:run_certify",
 }
 
 
@@ -170,6 +171,10 @@ SGN_WIDTH_RAD = (1e-7, 1e-1)
 U_MAX_A = (1e-3, 1e3)
 THETA_MAX_DEG = (0.01, 89.0)
 SAMPLES = (1, 2000)
+#: certify: sampled robots, local workers, condition length [s] (certify/command.py holds the same ranges).
+CERTIFY_SAMPLES = (1, 100_000)
+CERTIFY_WORKERS = (1, 1024)
+CERTIFY_DURATION_S = (1.0, 600.0)
 
 
 def _interval(low: float, high: float, unit: str, above: bool = False) -> str:
@@ -195,6 +200,21 @@ def _samples(text: str) -> int:
     if not SAMPLES[0] <= value <= SAMPLES[1]:
         raise argparse.ArgumentTypeError(f"must be a whole number from {SAMPLES[0]} to {SAMPLES[1]}, not {text!r}")
     return value
+
+
+def _ranged_int(low: int, high: int) -> "Callable[[str], int]":
+    """argparse type: a whole number from ``low`` to ``high``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be a whole number from {low} to {high}, not {text!r}")
+        return value
+
+    parse.__name__ = "whole number"
+    return parse
 
 
 def _add_params(p: argparse.ArgumentParser) -> None:
@@ -356,6 +376,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the parameter file with the designed gains (default: print it)")
     p.add_argument("--json", action="store_true",
                    help="print the design and its provenance as JSON (default: the parameter file)")
+
+    p = _command(sub, "certify", "Monte-Carlo certification of the exported controller over sampled robots")
+    _add_params(p)
+    p.add_argument("--samples", type=_ranged_int(*CERTIFY_SAMPLES), default=200, metavar="N",
+                   help=f"sampled robots [1], from {CERTIFY_SAMPLES[0]} to {CERTIFY_SAMPLES[1]} (default: 200)")
+    p.add_argument("--spread", action="append", metavar="NAME=REL", default=None,
+                   help="relative spread of a plant parameter (uniform half-width, or the standard deviation under "
+                        "[spread] distribution = \"normal\"), REL in [0, 0.5]; NAME default: every parameter not "
+                        "named; repeatable (default: the file's [identified] or [spread], else uniform 10 %% on "
+                        "every parameter but g and i)")
+    p.add_argument("--seed", type=_nonnegative_int, default=1, help="seed of the samples (default: 1)")
+    p.add_argument("--workers", type=_ranged_int(*CERTIFY_WORKERS), default=None, metavar="N",
+                   help=f"local worker processes, from {CERTIFY_WORKERS[0]} to {CERTIFY_WORKERS[1]}; 1 runs in this "
+                        "process, more on a dask LocalCluster (default: the machine's cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on a user's dask cluster at ADDRESS, tcp://HOST:PORT (default: none, a local cluster)")
+    p.add_argument("--duration", type=ranged(*CERTIFY_DURATION_S, "s"), default=CERTIFY_DURATION_S[1], metavar="S",
+                   help=f"length of every condition [s], {_range_text(CERTIFY_DURATION_S, 's')} (default: "
+                        f"{CERTIFY_DURATION_S[1]:g}, the export gate's 10 minutes)")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="report folder (certify.json, certify.md, certify.png), replaced whole (default: "
+                        "certify_report in the current folder)")
+    p.add_argument("--only", type=_ranged_int(0, 10 ** 9), default=None, metavar="K",
+                   help="rerun sample K alone and print its verdicts, writing nothing (default: every sample)")
+    _add_cache(p)
     return parser
 
 

@@ -17,7 +17,9 @@ __all__ = ["FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES", "Parameters", "Derive
 
 # The keys, their order, units and ranges are derive's parameter table (derive/parameters.py), read from
 # controller_config.json (Conventions.parameter_table): nothing here retypes them.
-_SECTIONS = {"plant", "controller", "lq", "design", "hardware"}
+#: [spread] and [identified] say how well the plant is known (read and checked by ``enuvo-gen certify``,
+#: certify/sampling.py; recorded here, never evaluated).
+_SECTIONS = {"plant", "controller", "lq", "design", "hardware", "spread", "identified"}
 #: Every number enuvo-gen emits must survive the float build: finite in float32 and, unless zero, a
 #: normal float32 (a subnormal is flushed to 0 by -ffast-math and by FPUs in flush-to-zero mode).
 FLOAT32_MAX = FLOAT.max_finite
@@ -49,6 +51,8 @@ class Parameters:
     table: ParameterTable
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
     hardware: Any = None         # [hardware] as an enuvo_gen.design.hardware.Hardware (absent: its defaults)
+    spread: dict | None = None   # [spread]: the declared spread per plant parameter (certify/sampling.py checks it)
+    identified: dict | None = None   # [identified]: intervals per plant parameter (certify/sampling.py checks it)
 
     def _content(self) -> tuple[Any, ...]:
         return (self.path, self.sha256, self.table, self.hardware)
@@ -243,8 +247,12 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
     design = data.get("design")
     if design is not None and not isinstance(design, dict):
         _fail(path, "design", "must be a table")
+    for name in ("spread", "identified"):
+        if name in data and not isinstance(data[name], dict):
+            _fail(path, name, "must be a table")
     return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(), plant=plant, gains=gains, K=K,
-                      table=table, design=design, hardware=_read_hardware(path, data))
+                      table=table, design=design, hardware=_read_hardware(path, data), spread=data.get("spread"),
+                      identified=data.get("identified"))
 
 
 def _read_hardware(path: Any, data: dict[str, Any]) -> Any:

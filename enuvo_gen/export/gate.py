@@ -48,7 +48,7 @@ from .context import ExportContext, GateTableRow, HarnessPart, template_namespac
 from .lqg import LQG_FILES, MOTOR_FILES, delay_line, hardware_context, plant_with_parameters
 
 __all__ = ["has_c_compiler", "GateResult", "gate", "python_controller", "GATE_PROGRAM", "GateRow", "gate_sources",
-           "condition_args", "parse_stats", "gate_program", "c_gate", "python_gate", "gate_table_rows",
+           "condition_args", "condition_jobs", "run_example", "judged_row", "parse_stats", "gate_program", "c_gate", "python_gate", "gate_table_rows",
            "HARNESS_FILE", "HARNESS_TEMPLATE", "HardwareGate", "hardware_of", "is_ideal", "harness_context",
            "render_harness", "run_harness", "hardware_gate"]
 
@@ -147,14 +147,18 @@ def gate_sources(hw: Hardware, model_c: str) -> list[str]:
     return ["main.c", LQG_FILES[0], model_c] + ([MOTOR_FILES[0]] if hw.voltage else [])
 
 
-def condition_args(c: Condition, substeps: int, duration: float | None = None, csv: bool = False) -> list[str]:
-    """The example's command line for a condition (main_lqg.c.jinja's usage; ``c.x0`` in derive's plant order)."""
+def condition_args(c: Condition, substeps: int, duration: float | None = None, csv: bool = False,
+                   seed: int = DEFAULT_SEED, plant_factors: Sequence[float] = ()) -> list[str]:
+    """The example's command line for a condition (main_lqg.c.jinja's usage; ``c.x0`` in derive's plant order):
+    the noise ``seed`` (the gate's: DEFAULT_SEED) and ``plant_factors``, a factor on each plant parameter in the
+    model's order (none: the export's robot; enuvo-gen certify's sampled robots)."""
     f = dict(c.factors)
     x0 = dict(zip(packaged_conventions().plant_state_names, c.x0))
     imp_t, imp_v = c.impulse if c.impulse is not None else (-1.0, 0.0)
     return [repr(math.degrees(x0["theta"])), str(substeps), repr(c.duration if duration is None else duration),
-            repr(x0["theta_d"]), repr(c.bias_sign), "1" if c.noise else "0", str(DEFAULT_SEED), repr(f.get("m", 1.0)),
-            repr(f.get("l", 1.0)), repr(f.get("J_p", 1.0)), repr(imp_t), repr(imp_v), "1" if csv else "0"]
+            repr(x0["theta_d"]), repr(c.bias_sign), "1" if c.noise else "0", str(seed), repr(f.get("m", 1.0)),
+            repr(f.get("l", 1.0)), repr(f.get("J_p", 1.0)), repr(imp_t), repr(imp_v), "1" if csv else "0",
+            *(repr(float(v)) for v in plant_factors)]
 
 
 def parse_stats(stderr: str, duration: float) -> WindowStats:
@@ -230,30 +234,37 @@ def c_gate(folder: Path, sources: Sequence[str], rate: float,
     return rows
 
 
+def condition_jobs(c: Condition, substeps: int) -> list[tuple[Condition, int, float | None]]:
+    """The three runs that judge condition ``c`` at ``substeps`` plant substeps per period: the full run, and the
+    first CONVERGENCE_S s at 1x and 2x substeps (duration None: the condition's)."""
+    short = min(CONVERGENCE_S, c.duration)
+    return [(c, substeps, None), (c, substeps, short), (c, 2 * substeps, short)]
+
+
+def run_example(exe: Path, folder: Path, c: Condition, substeps: int, duration: float | None, seed: int = DEFAULT_SEED,
+                plant_factors: Sequence[float] = ()) -> tuple[WindowStats, float, float]:
+    """One run of the built example ``exe`` (in ``folder``): its stats line, peak and rms current."""
+    r = subprocess.run([str(exe), *condition_args(c, substeps, duration, seed=seed, plant_factors=plant_factors)],
+                       capture_output=True, text=True, cwd=folder, timeout=600)
+    stats = parse_stats(r.stderr, c.duration if duration is None else duration)
+    values = next(ln for ln in reversed(r.stderr.splitlines()) if ln.startswith("stats,")).split(",")
+    return stats, float(values[7]), float(values[8])
+
+
+def judged_row(name: str, runs: Sequence[tuple[WindowStats, float, float]]) -> GateRow:
+    """The gate's row of a condition from its three runs (:func:`condition_jobs`): the full run's verdict, counted
+    only when the first CONVERGENCE_S s give the same verdict at 1x and 2x substeps."""
+    (full, peak, rms), (a, _, _), (b, _, _) = runs
+    return _row(name, full, settled(a) == settled(b), peak, rms)
+
+
 def _c_runs(exe: Path, folder: Path, rate: float, conditions: Sequence[Condition]) -> list[GateRow]:
     """Every condition in the built example: the full run and the first CONVERGENCE_S s at 1x and 2x substeps."""
     n = plant_substeps(rate)
-    jobs: list[tuple[Condition, int, float | None]] = []
-    for c in conditions:
-        jobs.append((c, n, None))
-        short = min(CONVERGENCE_S, c.duration)
-        jobs += [(c, n, short), (c, 2 * n, short)]
-
-    def run(job: tuple) -> tuple[WindowStats, float, float]:
-        c, substeps, duration = job
-        r = subprocess.run([str(exe), *condition_args(c, substeps, duration)], capture_output=True, text=True,
-                           cwd=folder, timeout=600)
-        line = next(ln for ln in reversed(r.stderr.splitlines()) if ln.startswith("stats,"))
-        values = line.split(",")
-        return parse_stats(r.stderr, c.duration if duration is None else duration), float(values[7]), float(values[8])
-
+    jobs = [job for c in conditions for job in condition_jobs(c, n)]
     with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(run, jobs))
-    rows = []
-    for j, c in enumerate(conditions):
-        (full, peak, rms), (a, _, _), (b, _, _) = results[3 * j:3 * j + 3]
-        rows.append(_row(c.name, full, settled(a) == settled(b), peak, rms))
-    return rows
+        results = list(pool.map(lambda job: run_example(exe, folder, *job), jobs))
+    return [judged_row(c.name, results[3 * j:3 * j + 3]) for j, c in enumerate(conditions)]
 
 
 def _gate_keys(program: bytes, rate: float, conditions: Sequence[Condition]) -> list[bytes]:

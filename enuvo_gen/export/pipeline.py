@@ -10,7 +10,7 @@ import math
 import os
 import sys
 import tempfile
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ from .integration import add_verdict
 from .measure import measure
 from .modes import MODES, Designed, ExportMode, ExportRequest, GateOutcome, resolve_mode
 
-__all__ = ["export_c", "export", "load", "prepare_out", "render_generated", "generated_sources", "export_context",
+__all__ = ["export_c", "export", "Gated", "check_request", "render_gated", "load", "prepare_out", "render_generated", "generated_sources", "export_context",
            "render_main", "run_gate", "write"]
 
 #: The templates rendered when the folder is written (main.c is the mode's example, rendered before the gate).
@@ -181,20 +181,48 @@ def write(out: Path, files: dict[str, bytes], ctx: ExportContext, marker: dict[s
     return atomic.replace_folder(out, EXPORT_MARKER, fill, "an enuvo-gen export", hint=CLEAN_HINT)
 
 
-def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | None = None) -> Path:
-    """The pipeline: check the options, load, design, build the context, render, gate, write (module doc)."""
+@dataclass(frozen=True)
+class Gated:
+    """What the gate runs, before it runs: the mode's strategy, the export's settings, its loaded parameters, the
+    design, the context and every file rendered so far ({name: bytes}, the example main.c among them)."""
+
+    mode: ExportMode
+    config: ExportConfig
+    params: Parameters
+    designed: Designed
+    ctx: ExportContext
+    files: dict
+
+
+def check_request(request: ExportRequest) -> ExportMode:
+    """The mode's strategy of ``request``, after its options are checked (UsageError naming the option)."""
     check_options(request.precision, request.mode, request.rate, request.saturation, request.gains)
     mode = MODES[request.mode]
     mode.check(request)
-    params = load(request.params_path, cache)
+    return mode
+
+
+def render_gated(request: ExportRequest, params: Parameters, cache: SymbolicCache | None = None) -> Gated:
+    """The pipeline up to the gate: the mode's settings, design, generated sources, parts and example, rendered in
+    memory (``params``: the export's loaded parameters). ``enuvo-gen certify`` runs the same files."""
+    mode = check_request(request)
     config = mode.config(request, params)
-    out = prepare_out(out_dir)
     designed = mode.design(config, params)
     generated = None if designed.rendered is None else render_generated(designed.rendered, cache)
     files = {**generated_sources(config, generated), **mode.sources(config, designed, generated)}
     ctx, parts = mode.parts(export_context(config), config, designed)
     ctx, examples = render_main(mode, ctx)
     files.update({**parts, **examples})
+    return Gated(mode, config, params, designed, ctx, files)
+
+
+def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | None = None) -> Path:
+    """The pipeline: check the options, load, design, build the context, render, gate, write (module doc)."""
+    check_request(request)
+    params = load(request.params_path, cache)
+    out = prepare_out(out_dir)
+    gated = render_gated(request, params, cache)
+    mode, config, designed, ctx, files = gated.mode, gated.config, gated.designed, gated.ctx, dict(gated.files)
     outcome, sizes = run_gate(mode, files, ctx, config, designed)
     _judge(outcome, config)
     ctx = replace(ctx, gate=replace(outcome.part, memory=size_rows(sizes)))

@@ -1,0 +1,199 @@
+"""The ``enuvo-gen certify`` command: the export's gate program, the sampled robots, the runs, the report.
+
+The controller certified is the one ``enuvo-gen export-c`` writes for the same parameter file (its default mode,
+lqg, designed for the declared [hardware]); its gate program is rendered by the export's own pipeline
+(``export/pipeline.render_gated``) and run per sample by ``certify/runner.py``.
+"""
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+from ..design.lqg import CONVERGENCE_S, GATE_DURATION_S, gate_conditions
+from ..errors import UsageError
+from ..quoting import shell_word
+from .cluster import check_scheduler, run_batches
+from .report import document, markdown, plot_png, write_report
+from .runner import BatchResult, Program, RunConfig, SampleResult, outcome_of, run_sample
+from .sampling import SamplingPlan, parse_spread_option, spreads_of
+from .stats import clopper_pearson, summarise
+
+__all__ = ["SAMPLES", "WORKERS", "DURATION_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
+           "rerun_command", "certify", "run_certify"]
+
+#: Ranges of the options (README, "Option ranges"): samples, workers, condition length [s], --only's index.
+SAMPLES = (1, 100_000)
+WORKERS = (1, 1024)
+DURATION_S = (1.0, GATE_DURATION_S)
+ONLY_MAX = 10 ** 9
+
+
+@dataclass(frozen=True)
+class CertifyRequest:
+    """What to certify and how (the command's options)."""
+
+    params_path: str | None = None
+    samples: int = 200
+    spread: tuple = ()              # ("NAME=REL", ...)
+    seed: int = 1
+    workers: int = 1
+    scheduler: str | None = None
+    out: str | None = "certify_report"
+    only: int | None = None
+    duration: float = GATE_DURATION_S
+
+
+def _check(request: CertifyRequest) -> None:
+    """UsageError naming the first option out of its range."""
+    if not SAMPLES[0] <= request.samples <= SAMPLES[1]:
+        raise UsageError(f"--samples must be a whole number from {SAMPLES[0]} to {SAMPLES[1]}, not {request.samples}")
+    if not WORKERS[0] <= request.workers <= WORKERS[1]:
+        raise UsageError(f"--workers must be a whole number from {WORKERS[0]} to {WORKERS[1]}, not {request.workers}")
+    if not DURATION_S[0] <= request.duration <= DURATION_S[1]:
+        raise UsageError(f"--duration must be in [{DURATION_S[0]:g}, {DURATION_S[1]:g}] s, not {request.duration!r}")
+    if request.only is not None and not 0 <= request.only <= ONLY_MAX:
+        raise UsageError(f"--only must be a sample index from 0 to {ONLY_MAX}, not {request.only}")
+    if not 0 <= request.seed < 2 ** 63:
+        raise UsageError(f"--seed must be a whole number from 0 to 2^63 - 1, not {request.seed}")
+    if request.scheduler is not None:
+        check_scheduler(request.scheduler)
+
+
+def config_from_gated(gated, request: CertifyRequest, conditions: Sequence | None = None) -> RunConfig:
+    """The run's configuration from the export's rendered gate files ``gated`` (``pipeline.Gated``)."""
+    from ..export.config import C_NAMES
+    from ..export.gate import gate_sources
+    from ..sim.loader import load_model
+
+    names = tuple(load_model().config["plant_parameter_names"])
+    params = gated.params
+    options = dict(parse_spread_option(text, names) for text in request.spread)
+    spreads = spreads_of(names, params.plant, params.path, params.spread, params.identified, options)
+    conditions = tuple(gate_conditions(request.duration) if conditions is None else conditions)
+    plan = SamplingPlan(request.seed, spreads, len(conditions))
+    hw = gated.designed.plan.hardware
+    program = Program(tuple(sorted(gated.files.items())), tuple(gate_sources(hw, C_NAMES["model_c"])))
+    return RunConfig(program, hw.rate, conditions, plan)
+
+
+def prepare(request: CertifyRequest, cache=None, conditions: Sequence | None = None):
+    """(RunConfig, Gated) of ``request``: the export's default (lqg) controller for the parameter file, rendered by
+    the export pipeline up to its gate."""
+    from ..export.modes import ExportRequest
+    from ..export.pipeline import load, render_gated
+
+    _check(request)
+    params = load(request.params_path, cache)
+    gated = render_gated(ExportRequest(params_path=request.params_path, precision="float", rate=None, mode="lqg",
+                                       saturation=None, gains="design", allow_unstable=False, driver=None),
+                         params, cache)
+    return config_from_gated(gated, request, conditions), gated
+
+
+def rerun_command(request: CertifyRequest, index: int) -> str:
+    """The command that reruns sample ``index`` alone (the same robot and disturbances: seeded per sample)."""
+    parts = ["enuvo-gen certify"]
+    if request.params_path is not None:
+        parts.append(f"--params {shell_word(str(request.params_path))}")
+    parts += [f"--spread {shell_word(s)}" for s in request.spread]
+    parts.append(f"--seed {request.seed}")
+    if request.duration != GATE_DURATION_S:
+        parts.append(f"--duration {request.duration!r}")
+    parts.append(f"--only {index}")
+    return " ".join(parts)
+
+
+class _Progress:
+    """One line on stderr per finished batch: samples done, held so far, the bound, time left."""
+
+    def __init__(self, total: int, stream) -> None:
+        self.total, self.done, self.held, self.start, self.stream = total, 0, 0, time.monotonic(), stream
+
+    def __call__(self, batch: BatchResult) -> None:
+        self.done += len(batch.samples)
+        self.held += sum(s.held for s in batch.samples)
+        elapsed = time.monotonic() - self.start
+        left = elapsed / self.done * (self.total - self.done)
+        low = clopper_pearson(self.held, self.done)[0]
+        print(f"certify: {self.done}/{self.total} samples, {self.held} held, 95 % lower bound {100 * low:.1f} %, "
+              f"{_duration(left)} left", file=self.stream, flush=True)
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def certify(request: CertifyRequest, cache=None, conditions: Sequence | None = None,
+            progress: Callable[[BatchResult], None] | None = None, config: RunConfig | None = None):
+    """Run ``request``: (summary, results, config, wall seconds, busy seconds); writes the report when
+    ``request.out`` is set (and ``request.only`` is None)."""
+    if config is None:
+        config, gated = prepare(request, cache, conditions)
+        controller = f"mode {gated.config.mode} at {gated.config.rate:g} Hz ({gated.config.precision})"
+    else:
+        _check(request)
+        controller = "a given program"
+    indices = [request.only] if request.only is not None else list(range(request.samples))
+    start = time.monotonic()
+    batches = run_batches(config, indices, 1 if request.only is not None else request.workers,
+                          None if request.only is not None else request.scheduler,
+                          progress if progress is not None else (lambda b: None))
+    wall = time.monotonic() - start
+    results = [s for b in batches for s in b.samples]
+    spreads = config.plan.spreads
+    names = [s.name for s in spreads]
+    summary = summarise(results, names, [s.varied for s in spreads], [c.name for c in config.conditions])
+    if request.out is not None and request.only is None:
+        settings = {"controller": controller, "params": request.params_path, "samples": request.samples,
+                    "seed": request.seed, "spread_options": list(request.spread), "duration_s": request.duration,
+                    "convergence_s": min(CONVERGENCE_S, request.duration)}
+        rerun = {k: rerun_command(request, k) for k in summary.worst}
+        write_report(Path(request.out), document(summary, results, spreads, settings, rerun),
+                     markdown(summary, results, spreads, settings, rerun), plot_png(summary, results, spreads))
+    return summary, results, config, wall, sum(b.seconds for b in batches)
+
+
+def _print_sample(r: SampleResult, config: RunConfig) -> None:
+    print(f"sample {r.index}: {'held every condition' if r.held else 'did not hold'}")
+    print("factors: " + ", ".join(f"{s.name} x{f:.4f}" for s, f in zip(config.plan.spreads, r.factors) if s.varied))
+    for row in r.rows:
+        print(f"  {outcome_of(row):11s} {row.verdict:9s} max |theta| {row.max_theta_deg:.3g} deg  {row.name}")
+
+
+def _cores() -> int:
+    """The cores this process may run on (the default number of local workers)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:        # not Linux
+        n = os.cpu_count() or 1
+    return max(WORKERS[0], min(WORKERS[1], n))
+
+
+def run_certify(args: argparse.Namespace) -> int:
+    """CLI entry point of ``enuvo-gen certify``."""
+    from ..derive_cmd import command_cache
+
+    request = CertifyRequest(params_path=args.params, samples=args.samples, spread=tuple(args.spread or ()),
+                             seed=args.seed, workers=args.workers if args.workers is not None else _cores(),
+                             scheduler=args.scheduler,
+                             out=None if args.only is not None and args.out is None else
+                             (args.out or "certify_report"), only=args.only, duration=args.duration)
+    total = 1 if request.only is not None else request.samples
+    summary, results, config, wall, busy = certify(request, command_cache(args), progress=_Progress(total, sys.stderr))
+    if request.only is not None:
+        _print_sample(results[0], config)
+        return 0
+    print(f"{summary.held} of {summary.n} robots held every condition ({100 * summary.fraction:.1f} %); "
+          f"95 % lower bound {100 * summary.lower:.1f} %")
+    for c in summary.conditions:
+        print(f"  {c.held:6d}/{c.n} held, {c.failed} failed, {c.unconverged} unconverged: {c.name}")
+    if summary.influences:
+        print("failures depend most on: " + ", ".join(f"{i.name} ({i.score:.2f}, {i.side})"
+                                                       for i in summary.influences[:3]))
+    workers = request.workers if request.scheduler is None else "the cluster's"
+    print(f"wall time {wall:.1f} s on {workers} worker(s), {busy:.1f} s of runs", file=sys.stderr)
+    print(f"wrote {Path(request.out).resolve()}")
+    return 0
