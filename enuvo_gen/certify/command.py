@@ -62,16 +62,21 @@ def _check(request: CertifyRequest) -> None:
         check_scheduler(request.scheduler)
 
 
+def _spreads(params, request: CertifyRequest) -> tuple:
+    """The spread of every plant parameter (``certify/sampling.py``), checked before any work."""
+    from ..sim.loader import load_model
+
+    names = tuple(load_model().config["plant_parameter_names"])
+    options = dict(parse_spread_option(text, names) for text in request.spread)
+    return spreads_of(names, params.plant, params.path, params.spread, params.identified, options)
+
+
 def config_from_gated(gated, request: CertifyRequest, conditions: Sequence | None = None) -> RunConfig:
     """The run's configuration from the export's rendered gate files ``gated`` (``pipeline.Gated``)."""
     from ..export.config import C_NAMES
     from ..export.gate import gate_sources
-    from ..sim.loader import load_model
 
-    names = tuple(load_model().config["plant_parameter_names"])
-    params = gated.params
-    options = dict(parse_spread_option(text, names) for text in request.spread)
-    spreads = spreads_of(names, params.plant, params.path, params.spread, params.identified, options)
+    spreads = _spreads(gated.params, request)
     conditions = tuple(gate_conditions(request.duration) if conditions is None else conditions)
     plan = SamplingPlan(request.seed, spreads, len(conditions))
     hw = gated.designed.plan.hardware
@@ -81,12 +86,13 @@ def config_from_gated(gated, request: CertifyRequest, conditions: Sequence | Non
 
 def prepare(request: CertifyRequest, cache=None, conditions: Sequence | None = None):
     """(RunConfig, Gated) of ``request``: the export's default (lqg) controller for the parameter file, rendered by
-    the export pipeline up to its gate."""
+    the export pipeline up to its gate (every option and the spread checked first)."""
     from ..export.modes import ExportRequest
     from ..export.pipeline import load, render_gated
 
     _check(request)
     params = load(request.params_path, cache)
+    _spreads(params, request)
     gated = render_gated(ExportRequest(params_path=request.params_path, precision="float", rate=None, mode="lqg",
                                        saturation=None, gains="design", allow_unstable=False, driver=None),
                          params, cache)

@@ -80,7 +80,8 @@ def markdown(summary: Summary, results: Sequence[SampleResult], spreads: Sequenc
             missed = [row.name + f" ({row.verdict if row.converged else 'unconverged'})" for row in r.rows
                       if not row.passed]
             varied = ", ".join(f"{n} x{f:.3f}" for n, f, s in zip(names, r.factors, spreads) if s.varied)
-            lines += [f"- sample {k}: {len(missed)} condition(s) not held: {'; '.join(missed)}. Factors: {varied}.",
+            shown = "; ".join(missed[:3]) + ("; ..." if len(missed) > 3 else "")
+            lines += [f"- sample {k}: {len(missed)} of {len(r.rows)} conditions not held ({shown}). Factors: {varied}.",
                       f"  Rerun alone: `{rerun[k]}`"]
     else:
         lines.append("None: every sample held.")
