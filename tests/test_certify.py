@@ -255,3 +255,42 @@ def test_only_on_the_command_line_prints_the_samples_verdicts(capsys):
     assert main(["certify", "--duration", "20", "--only", "2", "--seed", "1"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("sample 2: held every condition") and out.count("held ") >= 13
+
+
+@pytest.mark.slow
+@pytest.mark.needs_cc
+def test_ctrl_c_cancels_the_run_stops_the_local_cluster_and_writes_nothing(tmp_path):
+    """Ctrl-C in a terminal (SIGINT to the whole process group) after the first batch: exit by SIGINT (a shell's
+    130), the one interrupt line last, no report folder, and no process of the run left (workers, examples)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "report"
+    proc = subprocess.Popen([sys.executable, "-m", "enuvo_gen", "certify", "--workers", "2", "--samples", "64",
+                             "--duration", "20", "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        line = proc.stderr.readline()
+        while line and not line.startswith("certify: "):
+            line = proc.stderr.readline()
+        assert line.startswith("certify: "), "no progress line"
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == -signal.SIGINT, err[-2000:]
+    assert err.strip().splitlines()[-1] == "enuvo-gen certify: interrupted (Ctrl-C); no output is left half-written"
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == []
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        raise AssertionError("processes of the interrupted run are still alive")

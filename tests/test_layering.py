@@ -30,7 +30,10 @@ SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (PACKAGE / "sim").glob("
 #: derivation: the CLI layer, imported only when export-c runs).
 EXPORT_MODULES = ["enuvo_gen.export"] + sorted(f"enuvo_gen.export.{p.stem}" for p in (PACKAGE / "export").glob("*.py")
                                                if p.stem not in ("__init__", "command"))
-RUNTIME_MODULES = SIM_MODULES + EXPORT_MODULES + ["enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
+#: The certify package's modules: it runs the export's C and reads no derivation either.
+CERTIFY_MODULES = sorted(f"enuvo_gen.certify.{p.stem}" for p in (PACKAGE / "certify").glob("*.py")
+                         if p.stem != "__init__")
+RUNTIME_MODULES = SIM_MODULES + EXPORT_MODULES + CERTIFY_MODULES + ["enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
                                                   "enuvo_gen.conventions", "enuvo_gen.c_names",
                                                   "enuvo_gen.design.lqr", "enuvo_gen.design.verdict",
                                                   "enuvo_gen.design.report", "enuvo_gen.design.supervisor"]

@@ -10,8 +10,9 @@ futures are cancelled and a local cluster shut down before the interrupt goes on
 import logging
 import math
 import re
+import signal
 import uuid
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from ..errors import UsageError
 from .runner import BatchResult, RunConfig, run_batch
@@ -42,6 +43,23 @@ def check_scheduler(address: str) -> str:
     return address
 
 
+def _local_cluster(local_cluster: Any, workers: int) -> Any:
+    """A LocalCluster of ``workers`` single-threaded processes that ignore SIGINT: Ctrl-C in a terminal reaches
+    the whole process group, and only this process acts on it (cancels, shuts the cluster down); the workers would
+    otherwise print their own KeyboardInterrupt tracebacks. (A started process keeps an ignored SIGINT, and Python
+    leaves it ignored.) The dashboard takes a free port, never a warning about 8787 being taken."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:      # not the main thread: leave the handlers alone
+        previous = None
+    try:
+        return local_cluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                             silence_logs=logging.CRITICAL)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
 def run_batches(config: RunConfig, indices: Sequence[int], workers: int, scheduler: str | None,
                 done: Callable[[BatchResult], None]) -> list[BatchResult]:
     """Every sample of ``indices``, ``done`` called after each batch (in the order they finish); the batches in
@@ -58,10 +76,7 @@ def run_batches(config: RunConfig, indices: Sequence[int], workers: int, schedul
     except ImportError:
         raise UsageError("more than one worker needs dask.distributed: pip install 'enuvo-gen[certify]' "
                          "(or run with --workers 1)") from None
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+    cluster = _local_cluster(LocalCluster, workers) if scheduler is None else None
     try:
         try:
             client = Client(cluster if cluster is not None else scheduler, timeout=CONNECT_TIMEOUT_S)

@@ -10,7 +10,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence, TextIO
 
 from ..design.lqg import CONVERGENCE_S, GATE_DURATION_S, gate_conditions
 from ..errors import UsageError
@@ -19,7 +19,12 @@ from .cluster import check_scheduler, run_batches
 from .report import document, markdown, plot_png, write_report
 from .runner import BatchResult, Program, RunConfig, SampleResult, outcome_of, run_sample
 from .sampling import SamplingPlan, parse_spread_option, spreads_of
-from .stats import clopper_pearson, summarise
+from .stats import Summary, clopper_pearson, summarise
+
+if TYPE_CHECKING:
+    from ..cache import SymbolicCache
+    from ..export.pipeline import Gated
+    from ..params import Parameters
 
 __all__ = ["SAMPLES", "WORKERS", "DURATION_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
            "rerun_command", "certify", "run_certify"]
@@ -62,7 +67,7 @@ def _check(request: CertifyRequest) -> None:
         check_scheduler(request.scheduler)
 
 
-def _spreads(params, request: CertifyRequest) -> tuple:
+def _spreads(params: "Parameters", request: CertifyRequest) -> tuple:
     """The spread of every plant parameter (``certify/sampling.py``), checked before any work."""
     from ..sim.loader import load_model
 
@@ -71,7 +76,7 @@ def _spreads(params, request: CertifyRequest) -> tuple:
     return spreads_of(names, params.plant, params.path, params.spread, params.identified, options)
 
 
-def config_from_gated(gated, request: CertifyRequest, conditions: Sequence | None = None) -> RunConfig:
+def config_from_gated(gated: "Gated", request: CertifyRequest, conditions: Sequence | None = None) -> RunConfig:
     """The run's configuration from the export's rendered gate files ``gated`` (``pipeline.Gated``)."""
     from ..export.config import C_NAMES
     from ..export.gate import gate_sources
@@ -79,12 +84,18 @@ def config_from_gated(gated, request: CertifyRequest, conditions: Sequence | Non
     spreads = _spreads(gated.params, request)
     conditions = tuple(gate_conditions(request.duration) if conditions is None else conditions)
     plan = SamplingPlan(request.seed, spreads, len(conditions))
-    hw = gated.designed.plan.hardware
+    from ..export.modes import LqgPlan
+
+    plan_of_export = gated.designed.plan
+    if not isinstance(plan_of_export, LqgPlan):
+        raise UsageError(f"certify runs the lqg export's gate program, not mode {gated.config.mode}'s")
+    hw = plan_of_export.hardware
     program = Program(tuple(sorted(gated.files.items())), tuple(gate_sources(hw, C_NAMES["model_c"])))
     return RunConfig(program, hw.rate, conditions, plan)
 
 
-def prepare(request: CertifyRequest, cache=None, conditions: Sequence | None = None):
+def prepare(request: CertifyRequest, cache: "SymbolicCache | None" = None,
+            conditions: Sequence | None = None) -> "tuple[RunConfig, Gated]":
     """(RunConfig, Gated) of ``request``: the export's default (lqg) controller for the parameter file, rendered by
     the export pipeline up to its gate (every option and the spread checked first)."""
     from ..export.modes import ExportRequest
@@ -115,7 +126,7 @@ def rerun_command(request: CertifyRequest, index: int) -> str:
 class _Progress:
     """One line on stderr per finished batch: samples done, held so far, the bound, time left."""
 
-    def __init__(self, total: int, stream) -> None:
+    def __init__(self, total: int, stream: TextIO) -> None:
         self.total, self.done, self.held, self.start, self.stream = total, 0, 0, time.monotonic(), stream
 
     def __call__(self, batch: BatchResult) -> None:
@@ -132,8 +143,9 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
 
 
-def certify(request: CertifyRequest, cache=None, conditions: Sequence | None = None,
-            progress: Callable[[BatchResult], None] | None = None, config: RunConfig | None = None):
+def certify(request: CertifyRequest, cache: "SymbolicCache | None" = None, conditions: Sequence | None = None,
+            progress: Callable[[BatchResult], None] | None = None, config: RunConfig | None = None
+            ) -> tuple[Summary, list[SampleResult], RunConfig, float, float]:
     """Run ``request``: (summary, results, config, wall seconds, busy seconds); writes the report when
     ``request.out`` is set (and ``request.only`` is None)."""
     if config is None:
@@ -201,5 +213,5 @@ def run_certify(args: argparse.Namespace) -> int:
                                                        for i in summary.influences[:3]))
     workers = request.workers if request.scheduler is None else "the cluster's"
     print(f"wall time {wall:.1f} s on {workers} worker(s), {busy:.1f} s of runs", file=sys.stderr)
-    print(f"wrote {Path(request.out).resolve()}")
+    print(f"wrote {Path(request.out or '.').resolve()}")
     return 0

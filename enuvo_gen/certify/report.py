@@ -105,15 +105,15 @@ def plot_png(summary: Summary, results: Sequence[SampleResult], spreads: Sequenc
     while len(axes) < 2:
         axes.append(names[len(axes)])
     jx, jy = names.index(axes[0]), names.index(axes[1])
-    fig, ax = plt.subplots(figsize=(8, 6.5))
+    fig, ax = plt.subplots(figsize=(8, 7))
     styles = {"held": ("o", "tab:green", "held every condition"),
-              "failed": ("x", "tab:red", "fell or drifted in a condition"),
+              "failed": ("x", "tab:red", "fell or drifted in some condition"),
               "unconverged": ("^", "tab:orange", "a verdict changed with the halved substep")}
-    for outcome, (marker, color, label) in styles.items():
+    for outcome, (marker, color, legend) in styles.items():
         pick = [r for r in results if _sample_outcome(r) == outcome]
         if pick:
             ax.scatter([r.factors[jx] for r in pick], [r.factors[jy] for r in pick], marker=marker, color=color,
-                       s=36 if marker != "x" else 50, label=f"{label} ({len(pick)})", alpha=0.8)
+                       s=36 if marker != "x" else 50, label=f"{legend} ({len(pick)})", alpha=0.8)
     infl = {i.name: i.score for i in summary.influences}
 
     def label(name: str) -> str:
@@ -125,7 +125,7 @@ def plot_png(summary: Summary, results: Sequence[SampleResult], spreads: Sequenc
     ax.grid(True, alpha=0.3)
     ax.set_title(f"{summary.held}/{summary.n} robots held every condition ({_pct(summary.fraction)}),\n"
                  f"95 % lower bound {_pct(summary.lower)}", fontsize=14)
-    ax.legend(fontsize=11, loc="best")
+    ax.legend(fontsize=11, loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=2, frameon=False)  # off the points
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
