@@ -294,3 +294,27 @@ def test_ctrl_c_cancels_the_run_stops_the_local_cluster_and_writes_nothing(tmp_p
         time.sleep(0.2)
     else:
         raise AssertionError("processes of the interrupted run are still alive")
+
+
+@pytest.mark.slow
+@pytest.mark.needs_cc
+def test_a_users_scheduler_gives_the_same_results(prepared):
+    """--scheduler ADDRESS: the same samples on a cluster the user started (here a LocalCluster of 2 workers,
+    reached by its address only); an address nobody answers is one UsageError line."""
+    from dask.distributed import LocalCluster
+
+    from enuvo_gen.certify import cluster as cluster_module
+
+    config, _ = prepared
+    request = CertifyRequest(duration=SHORT_S, samples=3, out=None, workers=1)
+    alone = certify(request, config=config)[1]
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as users:
+        remote = certify(replace(request, scheduler=users.scheduler_address), config=config)[1]
+    assert [(r.index, r.rows) for r in remote] == [(r.index, r.rows) for r in alone]
+    old = cluster_module.CONNECT_TIMEOUT_S
+    cluster_module.CONNECT_TIMEOUT_S = 1
+    try:
+        with pytest.raises(UsageError, match=r"--scheduler tcp://127.0.0.1:9: cannot reach the scheduler"):
+            certify(replace(request, scheduler="tcp://127.0.0.1:9"), config=config)
+    finally:
+        cluster_module.CONNECT_TIMEOUT_S = old

@@ -178,7 +178,8 @@ def _print_sample(r: SampleResult, config: RunConfig) -> None:
     print(f"sample {r.index}: {'held every condition' if r.held else 'did not hold'}")
     print("factors: " + ", ".join(f"{s.name} x{f:.4f}" for s, f in zip(config.plan.spreads, r.factors) if s.varied))
     for row in r.rows:
-        print(f"  {outcome_of(row):11s} {row.verdict:9s} max |theta| {row.max_theta_deg:.3g} deg  {row.name}")
+        tilt = "" if row.verdict == "fell" else f"max |theta| {row.max_theta_deg:.3g} deg over the last window  "
+        print(f"  {outcome_of(row):11s} {row.verdict.split(' (')[0]:9s} {tilt}{row.name}")
 
 
 def _cores() -> int:

@@ -67,8 +67,11 @@ def markdown(summary: Summary, results: Sequence[SampleResult], spreads: Sequenc
               for c in summary.conditions]
     lines += ["", "## What the failures depend on", ""]
     if summary.influences:
-        lines += ["Rank statistic |2A - 1| (0: no dependence, 1: the parameter alone separates failures from holds; "
-                  "docs/certify.md):", "", "| parameter | influence | fails at |", "|---|---|---|"]
+        failed = summary.n - summary.held
+        rough = " With so few failures the ranking is rough: the extremes of a few samples." if failed < 10 else ""
+        lines += [f"Rank statistic |2A - 1| over {failed} failing and {summary.held} held samples (0: no dependence, "
+                  f"1: the parameter alone separates failures from holds; docs/certify.md).{rough}", "",
+                  "| parameter | influence | fails at |", "|---|---|---|"]
         lines += [f"| {i.name} | {i.score:.2f} | {i.side} values |" for i in summary.influences]
     else:
         lines.append("Not defined: " + ("every sample held." if summary.held == summary.n else "no sample held."))

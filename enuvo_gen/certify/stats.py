@@ -8,7 +8,7 @@ r"""What the samples say: the fraction held, its Clopper-Pearson bound, and the 
   the probability that a failing sample's factor is above a held one's) A, reported as |2 A - 1| in [0, 1] (0:
   the failures do not depend on it, 1: its value alone separates them) with the side it fails on. Undefined
   (None) unless some samples failed and some held.
-* **Worst samples**: most conditions not held first, then the largest |theta| over the last window.
+* **Worst samples**: most conditions not held first, then a fall, then the largest |theta| over the last window.
 """
 import math
 from dataclasses import dataclass
@@ -96,7 +96,8 @@ def worst(results: Sequence[SampleResult], count: int = 5) -> tuple[int, ...]:
     """The indices of the ``count`` worst samples that did not hold (module doc)."""
     def badness(r: SampleResult) -> tuple:
         misses = sum(not row.passed for row in r.rows)
-        theta = max((row.max_theta_deg if math.isfinite(row.max_theta_deg) else math.inf) for row in r.rows)
+        theta = max((math.inf if row.verdict == "fell" or not math.isfinite(row.max_theta_deg)
+                     else row.max_theta_deg) for row in r.rows)     # a fall is worse than any tilt
         return (-misses, -theta, r.index)
 
     return tuple(r.index for r in sorted((r for r in results if not r.held), key=badness)[:count])
