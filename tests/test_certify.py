@@ -189,6 +189,18 @@ def test_bad_options_give_one_line_and_exit_2(argv, match, capsys, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_an_out_that_is_not_a_report_is_refused_before_any_run(capsys, tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    (tmp_path / "file").write_text("x")
+    for out, match in ((tmp_path / "mine", "is a non-empty folder that is not an enuvo-gen certify report"),
+                       (tmp_path / "file", "exists and is not a folder")):
+        assert main(["certify", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and match in err
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "mine"
+
+
 def test_rerun_command_names_everything_that_draws_the_sample():
     r = CertifyRequest(params_path="my robot.toml", spread=("m=0.2",), seed=5, duration=20.0, samples=300)
     assert rerun_command(r, 17) == (f"enuvo-gen certify --params {shell_word('my robot.toml')} --spread m=0.2 --seed 5 "

@@ -16,7 +16,7 @@ from ..design.lqg import CONVERGENCE_S, GATE_DURATION_S, gate_conditions
 from ..errors import UsageError
 from ..quoting import shell_word
 from .cluster import check_scheduler, run_batches
-from .report import document, markdown, plot_png, write_report
+from .report import check_out, document, markdown, plot_png, write_report
 from .runner import BatchResult, Program, RunConfig, SampleResult, outcome_of, run_sample
 from .sampling import SamplingPlan, parse_spread_option, spreads_of
 from .stats import Summary, clopper_pearson, summarise
@@ -102,6 +102,8 @@ def prepare(request: CertifyRequest, cache: "SymbolicCache | None" = None,
     from ..export.pipeline import load, render_gated
 
     _check(request)
+    if request.out is not None and request.only is None:
+        check_out(Path(request.out))
     params = load(request.params_path, cache)
     _spreads(params, request)
     gated = render_gated(ExportRequest(params_path=request.params_path, precision="float", rate=None, mode="lqg",
@@ -153,6 +155,8 @@ def certify(request: CertifyRequest, cache: "SymbolicCache | None" = None, condi
         controller = f"mode {gated.config.mode} at {gated.config.rate:g} Hz ({gated.config.precision})"
     else:
         _check(request)
+        if request.out is not None and request.only is None:
+            check_out(Path(request.out))
         controller = "a given program"
     indices = [request.only] if request.only is not None else list(range(request.samples))
     start = time.monotonic()

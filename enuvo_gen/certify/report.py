@@ -7,6 +7,7 @@ workers or the machine: the timing is printed, not written.
 import io
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -17,9 +18,11 @@ from .runner import SampleResult, outcome_of
 from .sampling import ParameterSpread
 from .stats import Summary
 
-__all__ = ["MARKER", "JSON_FILE", "MARKDOWN_FILE", "PNG_FILE", "document", "markdown", "plot_png", "write_report"]
+__all__ = ["MARKER", "WHAT", "check_out", "JSON_FILE", "MARKDOWN_FILE", "PNG_FILE", "document", "markdown", "plot_png", "write_report"]
 
 MARKER = "enuvo_certify.json"
+#: What the folder is, in the one line that refuses another folder.
+WHAT = "an enuvo-gen certify report"
 JSON_FILE = "certify.json"
 MARKDOWN_FILE = "certify.md"
 PNG_FILE = "certify.png"
@@ -160,6 +163,14 @@ def _finite(value: Any) -> Any:
     return value
 
 
+def check_out(out: Path) -> None:
+    """Refuse, before any run, an ``out`` that cannot take the report (a file, a folder that is not an earlier
+    report: OutputError, exit 2), after the debris of an interrupted write is cleaned up."""
+    out = Path(os.path.abspath(out))
+    atomic.clean_debris(out, MARKER)
+    atomic.check_folder(out, MARKER, WHAT)
+
+
 def write_report(out: Path, doc: dict[str, Any], text: str, png: bytes) -> Path:
     """Replace the folder ``out`` with the report, whole or not at all (module doc)."""
     data = (json.dumps(_finite(doc), indent=1, sort_keys=True, default=_json_default) + "\n").encode("utf-8")
@@ -172,4 +183,4 @@ def write_report(out: Path, doc: dict[str, Any], text: str, png: bytes) -> Path:
                   "files": sorted(writer.names)}
         writer.write(MARKER, (json.dumps(marker, indent=2, sort_keys=True) + "\n").encode("utf-8"))
 
-    return atomic.replace_folder(out, MARKER, fill, "an enuvo-gen certify report")
+    return atomic.replace_folder(out, MARKER, fill, WHAT)
