@@ -32,7 +32,10 @@ EXPORT_MODULES = ["enuvo_gen.export"] + sorted(f"enuvo_gen.export.{p.stem}" for 
                                                if p.stem not in ("__init__", "command"))
 IDENTIFY_MODULES = sorted(f"enuvo_gen.identify.{p.stem}" for p in (PACKAGE / "identify").glob("*.py")
                           if p.stem != "__init__")
-RUNTIME_MODULES = SIM_MODULES + EXPORT_MODULES + IDENTIFY_MODULES + ["enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
+#: The certify package's modules: it runs the export's C and reads no derivation either.
+CERTIFY_MODULES = sorted(f"enuvo_gen.certify.{p.stem}" for p in (PACKAGE / "certify").glob("*.py")
+                         if p.stem != "__init__")
+RUNTIME_MODULES = SIM_MODULES + EXPORT_MODULES + IDENTIFY_MODULES + CERTIFY_MODULES + ["enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
                                                   "enuvo_gen.conventions", "enuvo_gen.c_names",
                                                   "enuvo_gen.design.lqr", "enuvo_gen.design.verdict",
                                                   "enuvo_gen.design.report", "enuvo_gen.design.supervisor"]
