@@ -22,6 +22,7 @@ Besides the entries, the folder holds :data:`IMPORT_SCANS`, the import scans the
 The library never picks a folder on its own: callers pass ``directory`` (the command line passes
 ``--cache-dir``, default :func:`user_cache_dir`).
 """
+import argparse
 import functools
 import hashlib
 import json
@@ -38,7 +39,7 @@ from .trusted import UnreadableInput, make_private_dir, private_dir_problem, pri
 
 T = TypeVar("T")
 
-__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "IMPORT_SCANS", "ImportScan", "builder_sources", "builder_modules", "SymbolicCache", "cache_key", "user_cache_dir", "cached"]
+__all__ = ["CACHE_FORMAT", "CACHE_MAGIC", "IMPORT_SCANS", "ImportScan", "builder_sources", "builder_modules", "SymbolicCache", "cache_key", "user_cache_dir", "cached", "command_cache"]
 
 #: Bumped when the layout of the cached values changes.
 CACHE_FORMAT = 1
@@ -405,3 +406,15 @@ def cached(cache: "SymbolicCache | None", name: str, build: Callable[[], T],
            valid: "Callable[[Any], bool] | None" = None) -> T:
     """``cache.get(name, build, valid)``, or just ``build()`` when ``cache`` is None (no disk cache)."""
     return build() if cache is None else cache.get(name, build, valid)
+
+
+def command_cache(args: argparse.Namespace) -> "SymbolicCache | None":
+    """The :class:`SymbolicCache` a command's ``--cache-dir``/``--no-cache`` ask for, or None.
+
+    One object per parsed command line (kept on ``args``), so ``--verbose`` can report its events.
+    """
+    if getattr(args, "no_cache", False) or getattr(args, "cache_dir", None) is None:
+        return None
+    if getattr(args, "symbolic_cache", None) is None:
+        args.symbolic_cache = SymbolicCache(args.cache_dir)
+    return args.symbolic_cache

@@ -9,7 +9,7 @@ from typing import Sequence
 
 from enuvo_gen.derive.verify import Verdict
 
-from .cache import SymbolicCache
+from .cache import SymbolicCache, command_cache
 from .numbers import load_checked, model_numbers
 from .report import report_text, verification
 
@@ -19,18 +19,6 @@ __all__ = ["run_derive", "run_verify", "run_report", "verification", "report_tex
 
 #: Default of ``report --out``, relative to the current folder (where ``generate`` writes by default).
 REPORT_PATH = Path("generated") / "derivation_report.md"
-
-
-def command_cache(args: argparse.Namespace) -> SymbolicCache | None:
-    """The :class:`SymbolicCache` a command's ``--cache-dir``/``--no-cache`` ask for, or None.
-
-    One object per parsed command line (kept on ``args``), so ``--verbose`` can report its events.
-    """
-    if getattr(args, "no_cache", False) or getattr(args, "cache_dir", None) is None:
-        return None
-    if getattr(args, "symbolic_cache", None) is None:
-        args.symbolic_cache = SymbolicCache(args.cache_dir)
-    return args.symbolic_cache
 
 
 def run_derive(args: argparse.Namespace) -> int:

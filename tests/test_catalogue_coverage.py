@@ -55,6 +55,8 @@ WRITERS = {
     # the gate's scratch sources and harness (export/pipeline.run_gate, export/gate.run_harness), the simulator's C
     ("atomic.py", "write_checked"): _SIM + _GATE + ("test_catalogue_writes.py::test_export_with_a_full_tmpdir_names_the_file_in_one_line_and_writes_nothing",),
     ("sim/plots.py", "save_figure"): _EVERY_COMMAND,
+    ("certify/report.py", "plot_png"): "renders the PNG into memory (BytesIO); certify's report folder is written "
+                                      "whole by atomic.replace_folder (FolderWriter)",
     ("sim/supervised.py", "plot_drive"): ("export-c's drive.png, into a private temporary folder: " + _EVERY_COMMAND,),
 }
 

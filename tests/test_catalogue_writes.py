@@ -325,6 +325,7 @@ LIMITED_RUNS = {
     "sweep": ["sweep", "--samples", "1", "--plot", "w.png"], "rates": ["rates", "--json"],
     "export-c": ["export-c", "--out", "exp"], "design": ["design", "--out", "d.toml"],
     "identify": ["identify", "--simulate-bench", "bench"],
+    "certify": ["certify", "--samples", "1", "--workers", "1", "--duration", "2", "--out", "cert"],
 }
 
 

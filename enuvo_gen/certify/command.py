@@ -10,21 +10,23 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence, TextIO
+from typing import Callable, Sequence, TextIO
 
+from ..cache import SymbolicCache, command_cache
 from ..design.lqg import CONVERGENCE_S, GATE_DURATION_S, gate_conditions
 from ..errors import UsageError
+from ..export.config import C_NAMES
+from ..export.gate import gate_sources
+from ..export.modes import ExportRequest, LqgPlan
+from ..export.pipeline import Gated, load, render_gated
+from ..params import Parameters
 from ..quoting import shell_word
+from ..sim.loader import load_model
 from .cluster import check_scheduler, run_batches
 from .report import check_out, document, markdown, plot_png, write_report
 from .runner import BatchResult, Program, RunConfig, SampleResult, outcome_of, run_sample
 from .sampling import SamplingPlan, parse_spread_option, spreads_of
 from .stats import Summary, clopper_pearson, summarise
-
-if TYPE_CHECKING:
-    from ..cache import SymbolicCache
-    from ..export.pipeline import Gated
-    from ..params import Parameters
 
 __all__ = ["SAMPLES", "WORKERS", "DURATION_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
            "rerun_command", "certify", "run_certify"]
@@ -39,7 +41,6 @@ ONLY_MAX = 10 ** 9
 @dataclass(frozen=True)
 class CertifyRequest:
     """What to certify and how (the command's options)."""
-
     params_path: str | None = None
     samples: int = 200
     spread: tuple = ()              # ("NAME=REL", ...)
@@ -69,8 +70,6 @@ def _check(request: CertifyRequest) -> None:
 
 def _spreads(params: "Parameters", request: CertifyRequest) -> tuple:
     """The spread of every plant parameter (``certify/sampling.py``), checked before any work."""
-    from ..sim.loader import load_model
-
     names = tuple(load_model().config["plant_parameter_names"])
     options = dict(parse_spread_option(text, names) for text in request.spread)
     return spreads_of(names, params.plant, params.path, params.spread, params.identified, options)
@@ -78,13 +77,9 @@ def _spreads(params: "Parameters", request: CertifyRequest) -> tuple:
 
 def config_from_gated(gated: "Gated", request: CertifyRequest, conditions: Sequence | None = None) -> RunConfig:
     """The run's configuration from the export's rendered gate files ``gated`` (``pipeline.Gated``)."""
-    from ..export.config import C_NAMES
-    from ..export.gate import gate_sources
-
     spreads = _spreads(gated.params, request)
     conditions = tuple(gate_conditions(request.duration) if conditions is None else conditions)
     plan = SamplingPlan(request.seed, spreads, len(conditions))
-    from ..export.modes import LqgPlan
 
     plan_of_export = gated.designed.plan
     if not isinstance(plan_of_export, LqgPlan):
@@ -98,9 +93,6 @@ def prepare(request: CertifyRequest, cache: "SymbolicCache | None" = None,
             conditions: Sequence | None = None) -> "tuple[RunConfig, Gated]":
     """(RunConfig, Gated) of ``request``: the export's default (lqg) controller for the parameter file, rendered by
     the export pipeline up to its gate (every option and the spread checked first)."""
-    from ..export.modes import ExportRequest
-    from ..export.pipeline import load, render_gated
-
     _check(request)
     if request.out is not None and request.only is None:
         check_out(Path(request.out))
@@ -127,7 +119,6 @@ def rerun_command(request: CertifyRequest, index: int) -> str:
 
 class _Progress:
     """One line on stderr per finished batch: samples done, held so far, the bound, time left."""
-
     def __init__(self, total: int, stream: TextIO) -> None:
         self.total, self.done, self.held, self.start, self.stream = total, 0, 0, time.monotonic(), stream
 
@@ -197,8 +188,6 @@ def _cores() -> int:
 
 def run_certify(args: argparse.Namespace) -> int:
     """CLI entry point of ``enuvo-gen certify``."""
-    from ..derive_cmd import command_cache
-
     request = CertifyRequest(params_path=args.params, samples=args.samples, spread=tuple(args.spread or ()),
                              seed=args.seed, workers=args.workers if args.workers is not None else _cores(),
                              scheduler=args.scheduler,

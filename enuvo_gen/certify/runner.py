@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
+from ..atomic import write_checked
 from ..design.lqg import Condition, plant_substeps
 from ..export.gate import GATE_PROGRAM, GateRow, condition_jobs, gate_program, judged_row, run_example
 from .sampling import Sample, SamplingPlan, draw
@@ -98,7 +99,7 @@ def program_path(program: Program) -> Path:
         folder = Path(tempfile.mkdtemp(prefix="enuvo-certify-"))
         atexit.register(shutil.rmtree, folder, True)
         for name, data in program.files:
-            (folder / name).write_bytes(data)
+            write_checked(folder / name, data)
         exe = gate_program(folder, list(program.sources)).write(folder, GATE_PROGRAM)
         _BUILT[program.key] = exe
         return exe

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .. import __version__
+from ..cache import command_cache
 from ..errors import StaleError
 
 if TYPE_CHECKING:
@@ -370,8 +371,6 @@ def stale_report(out_dir: "str | Path" = DEFAULT_OUT,
 
 
 def _config(args: argparse.Namespace) -> GenerateConfig:
-    from ..derive_cmd import command_cache
-
     return GenerateConfig(params_path=args.params, templates_dir=getattr(args, "templates", None),
                           cache=command_cache(args))
 
