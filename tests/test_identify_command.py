@@ -186,3 +186,22 @@ def test_a_fixed_key_is_never_replaced_by_what_a_bench_says_of_it(bench_logs):
     assert "c" not in ident.result.plant_values and "J_t" in ident.result.plant_values
     text = identified_toml(ident)
     assert tomllib.loads(text)["plant"]["c"]["value"] == 5e-4
+
+
+def test_certify_samples_the_intervals_identify_wrote(bench_logs, tmp_path):
+    """The file identify writes is one certify reads: [identified]'s provenance and its bench quantities (no
+    [plant] key) are not sampled, the identified [plant] values are drawn from their 95 % intervals, the rest
+    from the default spread (it refused 'identified.tool: unknown key')."""
+    from enuvo_gen.certify.sampling import spreads_of
+
+    out = tmp_path / "robot.toml"
+    assert main(["identify", *map(str, bench_logs), *[x for f in FIXES for x in ("--fix", f)], "--out", str(out)]) == 0
+    loaded = load_parameters(out)
+    names = list(loaded.plant)
+    spreads = {s.name: s for s in spreads_of(names, loaded.plant, loaded.path, loaded.spread, loaded.identified, {})}
+    for key in ("a", "c", "J_p"):
+        entry = loaded.identified[key]
+        assert spreads[key].source == "[identified]"
+        assert spreads[key].low * loaded.plant[key] == pytest.approx(entry["low"])
+        assert spreads[key].high * loaded.plant[key] == pytest.approx(entry["high"])
+    assert spreads["m"].source != "[identified]" and "tau_c" not in spreads

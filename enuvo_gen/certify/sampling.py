@@ -5,7 +5,9 @@ r"""The robots ``enuvo-gen certify`` runs: a factor on each plant parameter, and
 1. ``--spread NAME=REL`` on the command line (``--spread default=REL``: every parameter not named otherwise);
 2. the parameter file's ``[identified]`` table: ``NAME = { low = L, high = H }`` in the unit of ``[plant]`` (a
    95 % interval from identification); the robot's value is drawn uniformly from [L, H], so the factor is
-   uniform on [L / nominal, H / nominal] (correlations between identified parameters are not modelled);
+   uniform on [L / nominal, H / nominal] (correlations between identified parameters are not modelled); the
+   file ``enuvo-gen identify`` writes is read as it is: its provenance entries and its bench quantities without a
+   ``[plant]`` key (``in_parameter_file = false``) are not sampled;
 3. the parameter file's ``[spread]`` table: ``NAME = REL`` and ``default = REL`` for every parameter it does not
    name, with ``distribution = "uniform"`` (the factor uniform on [1 - REL, 1 + REL], the default) or
    ``"normal"`` (the factor 1 + REL z, z standard normal cut at +-NORMAL_CUT: drawn again beyond);
@@ -28,6 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..errors import ParameterError, UsageError
+from ..identify.pipeline import ENTRY_FIELDS, PROVENANCE_KEYS
 
 __all__ = ["DEFAULT_SPREAD", "FIXED", "SPREAD_RANGE", "NORMAL_SPREAD_MAX", "NORMAL_CUT", "DISTRIBUTIONS",
            "FACTOR_RANGE", "ParameterSpread", "SamplingPlan", "Sample", "parse_spread_option", "spreads_of", "draw"]
@@ -149,9 +152,13 @@ def _identified(path: str, table: Mapping[str, Any] | None, nominal: Mapping[str
     """[identified]: {name: (low factor, high factor)}, checked."""
     out = {}
     for key, raw in (table or {}).items():
+        if key in PROVENANCE_KEYS and key not in nominal:      # what enuvo-gen identify records of its run
+            continue
+        if key not in nominal and isinstance(raw, dict) and raw.get("in_parameter_file") is False:
+            continue                                            # a bench quantity (tau_c, a/J_w, ...): not sampled
         if key not in nominal:
             raise ParameterError(f"{path}: identified.{key}: unknown key (a plant parameter)"[:200])
-        if not isinstance(raw, dict) or set(raw) - {"low", "high", "unit", "source"} or not {"low", "high"} <= set(raw):
+        if not isinstance(raw, dict) or set(raw) - ENTRY_FIELDS - {"source"} or not {"low", "high"} <= set(raw):
             raise ParameterError(f"{path}: identified.{key}: must be a table {{ low = L, high = H }} (unit, "
                                  f"source optional)")
         lo = _number(path, f"identified.{key}.low", raw["low"], -math.inf, math.inf) / nominal[key]

@@ -168,6 +168,14 @@ def _key(name: str) -> str:
     return name.replace("/", "_over_")
 
 
+#: [identified]'s provenance entries, written by identified_toml (scalars and lists); every other entry is one
+#: identified quantity, a table of :data:`ENTRY_FIELDS` (certify/sampling.py reads both).
+PROVENANCE_KEYS = frozenset({"tool", "level", "source_parameter_file", "source_parameter_sha256", "logs", "log_sha256",
+                             "log_benches", "fixed", "not_identified"})
+#: The fields of an identified quantity's table; ``in_parameter_file`` false: a bench quantity with no [plant] key.
+ENTRY_FIELDS = frozenset({"value", "low", "high", "sd", "unit", "bench", "log", "how", "in_parameter_file"})
+
+
 def identified_toml(ident: BenchIdentification, out: str = "robot.toml") -> str:
     """The parameter file: ``ident.params`` with the fixed and identified [plant] values (and any [hardware] bound
     the IMU raised) replaced, each entry's ``source`` saying where its value comes from, and ``[identified]``."""
