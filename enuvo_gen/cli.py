@@ -19,7 +19,7 @@ from typing import NoReturn
 from . import __version__
 from .conventions import packaged_conventions
 from .design.hardware import RATE_MAX_HZ
-from .environment import matplotlib_fallback, replacing_streams
+from .environment import matplotlib_fallback, quiet_font_cache, replacing_streams
 from .errors import EnuvoError, os_error_reason
 from .quoting import shown_name
 
@@ -510,6 +510,7 @@ def _private_tmpdir() -> Iterator[None]:
     Ctrl-C/SIGTERM, and by the next run after a kill."""
     from .atomic import locked_folder, remove_dead_folders
 
+    quiet_font_cache()
     try:
         base = tempfile.gettempdir()
     except OSError:   # none of TMPDIR, /tmp, /var/tmp, /usr/tmp, the current folder is writable: a command that

@@ -5,13 +5,14 @@ The command line (:mod:`enuvo_gen.cli`) reads the environment and calls these; l
 """
 import codecs
 import io
+import logging
 import os
 import sys
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["replacing_streams", "usable_folder", "matplotlib_folders", "matplotlib_fallback"]
+__all__ = ["replacing_streams", "usable_folder", "matplotlib_folders", "matplotlib_fallback", "quiet_font_cache"]
 
 
 #: Error handlers that cannot fail on any text.
@@ -99,3 +100,10 @@ def matplotlib_fallback(environ: Mapping[str, str], private: "str | Path") -> "s
     if folders and all(usable_folder(folder) for folder in folders):
         return None
     return str(Path(private) / "matplotlib")
+
+
+def quiet_font_cache() -> None:
+    """matplotlib warns on stderr when it cannot save its font cache (a full disk, a file-size limit): harmless
+    (it scans the fonts again next time), and it made a second line beside the one that names the file enuvo-gen
+    could not write. Its font manager's warnings are dropped; its errors, and every other logger's, stay."""
+    logging.getLogger("matplotlib.font_manager").setLevel(logging.ERROR)

@@ -158,9 +158,9 @@ def test_a_cut_casadi_entry_in_the_cache_is_rebuilt_not_served(tmp_path, derived
     CasADi's files) is not served: the files are made again, whole."""
     from enuvo_gen.cache import SymbolicCache
     from enuvo_gen.codegen.generate import _casadi_files
-    from enuvo_gen.codegen.specs import build_specs
+    from enuvo_gen.codegen.specs import build_floor_specs, build_specs
 
-    specs = build_specs(derived_model)
+    specs = tuple(build_specs(derived_model)) + tuple(build_floor_specs())   # as generate makes them
     whole = _casadi_files(specs, SymbolicCache(tmp_path))
     assert whole == {name: blob for name, blob in _files(GENERATED).items() if name.startswith("casadi/")}
     [entry] = [p for p in tmp_path.glob("casadi-*.pickle")]
