@@ -137,6 +137,203 @@ def _initial_states(theta: npt.NDArray[np.float64], phi: npt.NDArray[np.float64]
     return x0
 
 
+def _balancing_rows(log: Log, what: str) -> Log:
+    """The rows of ``log`` of the balancing routines (:data:`BALANCE_ROUTINES`); IdentificationError without any."""
+    mask = np.zeros(len(log), dtype=bool)
+    for name in BALANCE_ROUTINES:
+        mask |= log.rows_of(name)
+    if not mask.any():
+        raise IdentificationError(f"{log.path}: column experiment: no rows of {' or '.join(BALANCE_ROUTINES)}; "
+                                  f"{what} needs a balancing log")
+    return log.select(mask)
+
+
+def _segment_starts(lines: npt.NDArray[Any], samples: int, n: int) -> npt.NDArray[np.int64]:
+    """The first row of each disjoint segment of ``n`` rows; a segment never spans a break in the log's line
+    numbers ``lines`` (a gap between runs)."""
+    breaks = np.flatnonzero(np.diff(lines) != 1) + 1
+    edges = np.concatenate(([0], breaks, [samples]))
+    return np.asarray([s for b, e in zip(edges[:-1].tolist(), edges[1:].tolist()) for s in range(b, e - n + 1, n)],
+                      dtype=np.int64)
+
+
+def _free_indices(keys: Sequence[str], free: Sequence[str], what: str) -> list[int]:
+    """The positions of the ``free`` keys in the plant vector's order ``keys``; IdentificationError naming those that
+    are not plant keys."""
+    unknown = [k for k in free if k not in keys]
+    if unknown:
+        raise IdentificationError(f"{what}: {', '.join(unknown)} are not plant keys")
+    return [list(keys).index(k) for k in free]
+
+
+@dataclass
+class _SegmentFit:
+    """The output-error problem over all segments: the mapped segment functions, the measured ``Y`` (2n, segments)
+    against the held input ``U`` (n, segments), the plant vector ``p0`` with ``k`` free entries, whether the tilt
+    bias is estimated, and ``sigma`` (2n), the current weights of the residual (changed by the continuation)."""
+
+    simulate: Any
+    sensitivity: Any
+    starts: npt.NDArray[np.int64]
+    n: int
+    k: int
+    p0: npt.NDArray[np.float64]
+    U: npt.NDArray[np.float64]
+    Y: npt.NDArray[np.float64]
+    bias: bool
+    sigma: npt.NDArray[np.float64]
+
+    def evaluate(self, X0: npt.NDArray[np.float64], z: npt.NDArray[np.float64],
+                 jacobian: bool = True) -> tuple[Any, Any, float]:
+        """The weighted residual at the segment states ``X0`` and parameters ``z``, its Jacobian (with
+        ``jacobian``) and the cost (inf when the simulation diverges)."""
+        segments = self.starts.size
+        args = (X0, np.tile(z[:self.k, None], (1, segments)), np.tile(self.p0[:, None], (1, segments)), self.U)
+        out, jac = self.sensitivity(*args) if jacobian else (self.simulate(*args), None)
+        sim = np.array(out)
+        if self.bias:
+            sim[:self.n] += z[self.k]
+        with np.errstate(over="ignore", invalid="ignore"):   # a trial step that diverges costs inf and is refused
+            r = (self.Y - sim) / self.sigma[:, None]
+            cost = float(np.sum(r * r))
+        return r, (np.array(jac) if jacobian else None), cost if math.isfinite(cost) else math.inf
+
+    def blocks(self, jac: Any, j: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Segment ``j``'s weighted Jacobian split into its state block A (2n, 4) and its parameter block B (the
+        bias's column appended when estimated)."""
+        k, n, sigma = self.k, self.n, self.sigma
+        J = jac[:, j * (4 + k):(j + 1) * (4 + k)] / sigma[:, None]
+        B = J[:, 4:]
+        if self.bias:
+            B = np.hstack([B, np.concatenate([np.ones(n), np.zeros(n)])[:, None] / sigma[:, None]])
+        return J[:, :4], B
+
+    def reduced(self, r: Any, jac: Any, m: int) -> tuple[Any, Any, list[Any], list[npt.NDArray[np.float64]]]:
+        """The reduced Gauss-Newton system ``H dz = g`` of the ``m`` parameters (each segment's states eliminated by
+        its Schur complement), each segment's blocks and each segment's score."""
+        H = np.zeros((m, m))
+        g = np.zeros(m)
+        parts, scores = [], []
+        for j in range(self.starts.size):
+            A, B = self.blocks(jac, j)
+            Q, _ = np.linalg.qr(A)
+            Bt = B - Q @ (Q.T @ B)        # B with the segment's states projected out
+            rt = r[:, j] - Q @ (Q.T @ r[:, j])
+            H += Bt.T @ Bt
+            g += Bt.T @ rt
+            scores.append(Bt.T @ rt)
+            parts.append((A, B))
+        return H, g, parts, scores
+
+
+def _scaled_singular_values(H: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The singular values of ``H`` scaled by its diagonal (each parameter to unit curvature)."""
+    scale = np.sqrt(np.maximum(np.diag(H), 1e-300))
+    return np.linalg.svd(H / np.outer(scale, scale), compute_uv=False)
+
+
+def _check_identifiable(H: npt.NDArray[np.float64], names: Sequence[str], path: Any, what: str) -> None:
+    """IdentificationError naming the two parameters of the weakest combination when the scaled ``H`` is singular or
+    its square root's condition number exceeds :data:`MAX_CONDITION`."""
+    singular = _scaled_singular_values(H)
+    if singular[-1] <= 0 or math.sqrt(singular[0] / singular[-1]) > MAX_CONDITION:
+        scale = np.sqrt(np.maximum(np.diag(H), 1e-300))
+        _, _, vt = np.linalg.svd(H / np.outer(scale, scale))
+        weak = [names[int(i)] for i in np.argsort(-np.abs(vt[-1]))[:2]]
+        raise IdentificationError(f"{path}: {what}: {' and '.join(weak)} are not separable in this log "
+                                  f"(condition {math.sqrt(singular[0] / max(singular[-1], 1e-300)):.3g}); fix "
+                                  "one of them or excite the robot differently")
+
+
+def _state_steps(parts: list[Any], r: Any, dz: npt.NDArray[np.float64], X0: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Each segment's state step given the parameter step ``dz`` (back-substitution of the eliminated states)."""
+    dX = np.empty_like(X0)
+    for j, (A, B) in enumerate(parts):
+        dX[:, j] = np.linalg.lstsq(A, r[:, j] - B @ dz, rcond=None)[0]
+    return dX
+
+
+def _halved_step(fit: _SegmentFit, X0: npt.NDArray[np.float64], z: npt.NDArray[np.float64], dX: npt.NDArray[np.float64],
+                 dz: npt.NDArray[np.float64], cost: float) -> tuple[tuple[Any, Any], float, float]:
+    """Step halving along ``(dX, dz)`` from 1 until the cost does not rise (or the step is below 1e-4): the
+    candidate point, its cost and the step."""
+    step = 1.0
+    while True:
+        candidate = (X0 + step * dX, z + step * dz)
+        _, _, cost_new = fit.evaluate(*candidate, jacobian=False)
+        if cost_new <= cost or step < 1e-4:
+            return candidate, cost_new, step
+        step /= 2
+
+
+def _gauss_newton(fit: _SegmentFit, X0: npt.NDArray[np.float64], z: npt.NDArray[np.float64], names: Sequence[str],
+                  max_iterations: int, path: Any, what: str) -> tuple[Any, Any, Any, Any, int]:
+    """At most ``max_iterations`` Gauss-Newton steps from ``(X0, z)`` at the fit's current weights, stopping when no
+    halved step lowers the cost or the step or the improvement is negligible: the final ``X0, z``, their residual,
+    Jacobian and the number of iterations."""
+    m = len(names)
+    r, jac, cost = fit.evaluate(X0, z)
+    iterations = 0
+    for _ in range(max_iterations):
+        iterations += 1
+        H, g, parts, _ = fit.reduced(r, jac, m)
+        _check_identifiable(H, names, path, what)
+        dz = np.linalg.solve(H, g)
+        dX = _state_steps(parts, r, dz, X0)
+        candidate, cost_new, step = _halved_step(fit, X0, z, dX, dz, cost)
+        if not cost_new <= cost:   # no step along Gauss-Newton's direction lowers the cost: a minimum, or stuck
+            break
+        X0, z = candidate
+        improvement = (cost - cost_new) / max(cost, 1e-300)
+        r, jac, cost = fit.evaluate(X0, z)
+        if np.max(np.abs(step * dz)) < 1e-10 or improvement < 1e-12:
+            break
+    return X0, z, r, jac, iterations
+
+
+def _estimate_records(names: Sequence[str], z: npt.NDArray[np.float64], covariance: npt.NDArray[np.float64],
+                      fit: _SegmentFit, free_index: Sequence[int], q: float) -> list[Estimate]:
+    """One Estimate per parameter: a free plant key's value and standard deviation scaled back from its relative
+    change, the tilt bias's in rad; the interval ``value +- q sd``."""
+    estimates = []
+    for j, name in enumerate(names):
+        if j < fit.k:
+            base = fit.p0[free_index[j]]
+            value, sd, unit = base * (1 + z[j]), abs(base) * math.sqrt(covariance[j, j]), ""
+        else:
+            value, sd, unit = z[j], math.sqrt(covariance[j, j]), "rad"
+        estimates.append(Estimate(name, float(value), float(sd), float(value - q * sd), float(value + q * sd), unit))
+    return estimates
+
+
+def _fit_quality(fit: _SegmentFit, r: Any) -> tuple[dict[str, float], dict[str, float]]:
+    """The weighted residual's rms per channel (1 = the declared noise) and each channel's nrmse."""
+    n, Y = fit.n, fit.Y
+    residual = r * fit.sigma[:, None]
+    nrmse = {name: float(np.linalg.norm(residual[rows]) / max(float(np.linalg.norm(Y[rows] - Y[rows].mean())), 1e-300))
+             for name, rows in (("tilt_rad", slice(0, n)), ("phi", slice(n, 2 * n)))}
+    rms = {"tilt_rad": float(np.sqrt(np.mean(r[:n] ** 2))), "phi": float(np.sqrt(np.mean(r[n:] ** 2)))}
+    return rms, nrmse
+
+
+def _greybox_result(fit: _SegmentFit, r: Any, jac: Any, z: npt.NDArray[np.float64], names: Sequence[str],
+                    free_index: Sequence[int], iterations: int) -> GreyboxEstimate:
+    """The estimate at the converged point: the cluster-robust sandwich covariance over segments, the intervals
+    from Student's t with segments - 1 degrees of freedom, the identifiability and the fit's quality."""
+    H, g, _, scores = fit.reduced(r, jac, len(names))
+    bread = np.linalg.inv(H)
+    meat = sum(np.outer(s, s) for s in scores)
+    clusters = fit.starts.size
+    covariance = bread @ meat @ bread * clusters / (clusters - 1)
+    singular = np.sqrt(_scaled_singular_values(H))
+    q = float(stats.t.ppf(0.5 + _LEVEL / 2, clusters - 1))
+    estimates = _estimate_records(names, z, covariance, fit, free_index, q)
+    sd = np.sqrt(np.diag(covariance))
+    rms, nrmse = _fit_quality(fit, r)
+    return GreyboxEstimate(tuple(estimates), covariance / np.outer(sd, sd), singular, int(clusters), iterations,
+                           rms, nrmse)
+
+
 def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys: Sequence[str],
                      free: Sequence[str], *, tilt_noise: float, segment_s: float = 0.5, bias: bool = True,
                      substeps: int = 2, max_iterations: int = 30, compile_c: bool = True) -> GreyboxEstimate:
@@ -148,13 +345,7 @@ def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys:
     Raises LogError for a log without the rows or columns, IdentificationError when the free set is not
     identifiable from the log (the weakest combination named)."""
     what = "the closed-loop grey-box estimate"
-    mask = np.zeros(len(log), dtype=bool)
-    for name in BALANCE_ROUTINES:
-        mask |= log.rows_of(name)
-    if not mask.any():
-        raise IdentificationError(f"{log.path}: column experiment: no rows of {' or '.join(BALANCE_ROUTINES)}; "
-                                  f"{what} needs a balancing log")
-    rows = log.select(mask)
+    rows = _balancing_rows(log, what)
     check_duration(rows, 4 * segment_s, what)
     _, theta = rows.channel("tilt_rad")
     phi = rows.phi
@@ -162,119 +353,26 @@ def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys:
     gyro = rows.columns.get("gyro_radps")
     period = 1.0 / rows.rate_hz
     n = max(20, round(segment_s * rows.rate_hz))
-    breaks = np.flatnonzero(np.diff(rows.lines) != 1) + 1
-    edges = np.concatenate(([0], breaks, [len(rows)]))
-    starts = np.asarray([s for b, e in zip(edges[:-1].tolist(), edges[1:].tolist()) for s in range(b, e - n + 1, n)],
-                        dtype=np.int64)
+    starts = _segment_starts(rows.lines, len(rows), n)
     if starts.size < 4:
         raise IdentificationError(f"{log.path}: {what}: {starts.size} segments of {segment_s:g} s; a longer log is needed")
-    unknown = [k for k in free if k not in keys]
-    if unknown:
-        raise IdentificationError(f"{what}: {', '.join(unknown)} are not plant keys")
-    free_index = [list(keys).index(k) for k in free]
+    free_index = _free_indices(keys, free, what)
     p0 = np.array([plant[k] for k in keys], dtype=np.float64)
     simulate, sensitivity = (f.map(int(starts.size)) for f in segment_model(plant_ode, n, period, free_index,
                                                                             p0.size, substeps, compile_c))
     idx = starts[:, None] + np.arange(n)[None, :]
-    U = u[idx].T                                  # (n, segments)
-    Y = np.vstack([theta[idx].T, phi[idx].T])     # (2n, segments)
-    sigma = np.concatenate([np.full(n, tilt_noise), np.full(n, max(rows.phi_quantum / math.sqrt(12), 1e-6))])
+    declared = np.concatenate([np.full(n, tilt_noise), np.full(n, max(rows.phi_quantum / math.sqrt(12), 1e-6))])
+    fit = _SegmentFit(simulate, sensitivity, starts, n, len(free_index), p0, u[idx].T,
+                      np.vstack([theta[idx].T, phi[idx].T]), bias, declared.copy())
     X0 = _initial_states(theta, phi, gyro, period, starts)
-    k = len(free_index)
     names = list(free) + (["b_theta"] if bias else [])
-    m = len(names)
-    z = np.zeros(m)   # relative changes of the free keys, then b_theta [rad]
-
-    def evaluate(X0: npt.NDArray[np.float64], z: npt.NDArray[np.float64], jacobian: bool = True) -> tuple[Any, Any, float]:
-        args = (X0, np.tile(z[:k, None], (1, starts.size)), np.tile(p0[:, None], (1, starts.size)), U)
-        out, jac = sensitivity(*args) if jacobian else (simulate(*args), None)
-        sim = np.array(out)
-        if bias:
-            sim[:n] += z[k]
-        with np.errstate(over="ignore", invalid="ignore"):   # a trial step that diverges costs inf and is refused
-            r = (Y - sim) / sigma[:, None]
-            cost = float(np.sum(r * r))
-        return r, (np.array(jac) if jacobian else None), cost if math.isfinite(cost) else math.inf
-
-    def blocks(jac: Any, j: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        J = jac[:, j * (4 + k):(j + 1) * (4 + k)] / sigma[:, None]
-        B = J[:, 4:]
-        if bias:
-            B = np.hstack([B, np.concatenate([np.ones(n), np.zeros(n)])[:, None] / sigma[:, None]])
-        return J[:, :4], B
-
-    def reduced(r: Any, jac: Any) -> tuple[Any, Any, list[Any], list[npt.NDArray[np.float64]]]:
-        H = np.zeros((m, m))
-        g = np.zeros(m)
-        parts, scores = [], []
-        for j in range(starts.size):
-            A, B = blocks(jac, j)
-            Q, _ = np.linalg.qr(A)
-            Bt = B - Q @ (Q.T @ B)        # B with the segment's states projected out
-            rt = r[:, j] - Q @ (Q.T @ r[:, j])
-            H += Bt.T @ Bt
-            g += Bt.T @ rt
-            scores.append(Bt.T @ rt)
-            parts.append((A, B))
-        return H, g, parts, scores
-
-    declared = sigma.copy()
+    z = np.zeros(len(names))   # relative changes of the free keys, then b_theta [rad]
     iterations = 0
     # continuation: the wheel angle's weight raised in stages (its declared noise, an encoder's quantum, makes the
     # cost so steep far from the minimum that Gauss-Newton from the file's values wanders off)
     for inflate in PHI_WEIGHT_STAGES:
-        sigma = declared.copy()
-        sigma[n:] = np.maximum(declared[n:], PHI_FLOOR_RAD * inflate)
-        r, jac, cost = evaluate(X0, z)
-        for _ in range(max_iterations):
-            iterations += 1
-            H, g, parts, _ = reduced(r, jac)
-            scale = np.sqrt(np.maximum(np.diag(H), 1e-300))
-            singular = np.linalg.svd(H / np.outer(scale, scale), compute_uv=False)
-            if singular[-1] <= 0 or math.sqrt(singular[0] / singular[-1]) > MAX_CONDITION:
-                _, _, vt = np.linalg.svd(H / np.outer(scale, scale))
-                weak = [names[int(i)] for i in np.argsort(-np.abs(vt[-1]))[:2]]
-                raise IdentificationError(f"{log.path}: {what}: {' and '.join(weak)} are not separable in this log "
-                                          f"(condition {math.sqrt(singular[0] / max(singular[-1], 1e-300)):.3g}); fix "
-                                          "one of them or excite the robot differently")
-            dz = np.linalg.solve(H, g)
-            dX = np.empty_like(X0)
-            for j, (A, B) in enumerate(parts):
-                dX[:, j] = np.linalg.lstsq(A, r[:, j] - B @ dz, rcond=None)[0]
-            step = 1.0
-            while True:
-                candidate = (X0 + step * dX, z + step * dz)
-                _, _, cost_new = evaluate(*candidate, jacobian=False)
-                if cost_new <= cost or step < 1e-4:
-                    break
-                step /= 2
-            if not cost_new <= cost:   # no step along Gauss-Newton's direction lowers the cost: a minimum, or stuck
-                break
-            X0, z = candidate
-            improvement = (cost - cost_new) / max(cost, 1e-300)
-            r, jac, cost = evaluate(X0, z)
-            if np.max(np.abs(step * dz)) < 1e-10 or improvement < 1e-12:
-                break
-    H, g, _, scores = reduced(r, jac)
-    bread = np.linalg.inv(H)
-    meat = sum(np.outer(s, s) for s in scores)
-    clusters = starts.size
-    covariance = bread @ meat @ bread * clusters / (clusters - 1)
-    scale = np.sqrt(np.maximum(np.diag(H), 1e-300))
-    singular = np.sqrt(np.linalg.svd(H / np.outer(scale, scale), compute_uv=False))
-    q = float(stats.t.ppf(0.5 + _LEVEL / 2, clusters - 1))
-    estimates = []
-    for j, name in enumerate(names):
-        if j < k:
-            base = p0[free_index[j]]
-            value, sd, unit = base * (1 + z[j]), abs(base) * math.sqrt(covariance[j, j]), ""
-        else:
-            value, sd, unit = z[j], math.sqrt(covariance[j, j]), "rad"
-        estimates.append(Estimate(name, float(value), float(sd), float(value - q * sd), float(value + q * sd), unit))
-    sd = np.sqrt(np.diag(covariance))
-    residual = r * sigma[:, None]
-    nrmse = {name: float(np.linalg.norm(residual[rows]) / max(float(np.linalg.norm(Y[rows] - Y[rows].mean())), 1e-300))
-             for name, rows in (("tilt_rad", slice(0, n)), ("phi", slice(n, 2 * n)))}
-    return GreyboxEstimate(tuple(estimates), covariance / np.outer(sd, sd), singular, int(clusters), iterations,
-                           {"tilt_rad": float(np.sqrt(np.mean(r[:n] ** 2))), "phi": float(np.sqrt(np.mean(r[n:] ** 2)))},
-                           nrmse)
+        fit.sigma = declared.copy()
+        fit.sigma[n:] = np.maximum(declared[n:], PHI_FLOOR_RAD * inflate)
+        X0, z, r, jac, stage_iterations = _gauss_newton(fit, X0, z, names, max_iterations, log.path, what)
+        iterations += stage_iterations
+    return _greybox_result(fit, r, jac, z, names, free_index, iterations)
