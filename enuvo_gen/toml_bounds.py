@@ -65,61 +65,107 @@ def _line(text: str, i: int) -> int:
     return text.count("\n", 0, i) + 1
 
 
+class _Scan:
+    """One linear pass over the text: the position ``i``, the ``keys`` counted so far, the arrays ('[') and inline
+    tables ('{') open in the current value (``stack``) and whether a key is expected (at a line's start outside any
+    value, after '{' or after ',' in an inline table). Each method reads one kind of token from ``i`` and returns
+    the bound it passes first, or None."""
+
+    def __init__(self, text: str) -> None:
+        self.text, self.n, self.i = text, len(text), 0
+        self.keys = 0
+        self.stack: list[str] = []
+        self.expect_key = True
+
+    def token(self) -> str | None:
+        """Read the token at ``i`` (whitespace, a comment, a line end, a key, a string, a bracket, a comma or a run
+        of a value)."""
+        c = self.text[self.i]
+        if c in " \t\r":
+            self.i += 1
+        elif c == "#":
+            self.i = _line_end(self.text, self.i)
+        elif c == "\n":
+            self.expect_key = self.expect_key or not self.stack
+            self.i += 1
+        elif self.expect_key and c not in "]},":     # an empty inline table, a trailing comma: no key
+            return self.key()
+        elif c in "\"'":
+            self.i = _string_end(self.text, self.i)
+        elif c in "[{":
+            return self.open(c)
+        elif c in "]}":
+            self.close()
+        elif c == ",":
+            self.expect_key = bool(self.stack) and self.stack[-1] == "{"
+            self.i += 1
+        else:
+            self.value_run()
+        return None
+
+    def key(self) -> str | None:
+        """A key of a key/value pair or a table header (``[t]``, ``[[t]]``): its parts and the key count bounded;
+        ``i`` ends past its '=' (or the header's ']')."""
+        text, start = self.text, self.i
+        if not self.stack and text[start] == "[":
+            self.i += 2 if text.startswith("[[", start) else 1
+        problem = self.key_parts(start)
+        if problem:
+            return problem
+        self.keys += 1
+        if self.keys > MAX_KEYS:
+            return f"line {_line(text, start)}: more than {MAX_KEYS} keys; a parameter file holds a few hundred"
+        self.expect_key = False
+        if self.i < self.n and text[self.i] != "\n":
+            self.i += 1                                   # past '=' (or a header's ']')
+        return None
+
+    def key_parts(self, start: int) -> str | None:
+        """Move ``i`` to the end of the key that starts at ``start`` (quoted parts skipped whole), counting its
+        dotted parts; the bound's message when they exceed :data:`MAX_KEY_PARTS`."""
+        text, n = self.text, self.n
+        parts = 1
+        while self.i < n:
+            m = _KEY_STOP.search(text, self.i)
+            end = m.start() if m else n
+            parts += text.count(".", self.i, end)
+            if parts > MAX_KEY_PARTS:
+                return (f"line {_line(text, start)}: a key of more than {MAX_KEY_PARTS} dotted parts "
+                        f"({text[start:start + 40].strip()}...); keys have at most {MAX_KEY_PARTS}")
+            self.i = end
+            if self.i < n and text[self.i] in "\"'":
+                self.i = _string_end(text, self.i)
+                continue
+            break
+        return None
+
+    def open(self, c: str) -> str | None:
+        """An array or inline table opens: the nesting bounded by :data:`MAX_DEPTH`."""
+        self.stack.append(c)
+        if len(self.stack) > MAX_DEPTH:
+            return f"line {_line(self.text, self.i)}: arrays or tables nested too deeply (more than {MAX_DEPTH})"
+        self.expect_key = c == "{"
+        self.i += 1
+        return None
+
+    def close(self) -> None:
+        """An array or inline table closes (a stray closing bracket changes nothing)."""
+        if self.stack:
+            self.stack.pop()
+        self.expect_key = False
+        self.i += 1
+
+    def value_run(self) -> None:
+        """Skip a run of a value up to the next character that matters (in an array, commas and line ends do not)."""
+        m = (_ARRAY_STOP if self.stack and self.stack[-1] == "[" else _VALUE_STOP).search(self.text, self.i)
+        self.i = m.start() if m else self.n
+
+
 def toml_bounds_problem(text: str) -> str | None:
     """The first bound (module doc) ``text`` passes, as 'line N: ...', or None. Linear in the text's length."""
-    keys = 0
-    stack: list[str] = []        # the arrays ('[') and inline tables ('{') open in the current value
-    expect_key = True            # at a line's start outside any value, after '{' or after ',' in an inline table
-    i, n = 0, len(text)
-    while i < n:
-        c = text[i]
-        if c in " \t\r":
-            i += 1
-        elif c == "#":
-            i = _line_end(text, i)
-        elif c == "\n":
-            expect_key = expect_key or not stack
-            i += 1
-        elif expect_key and c not in "]},":     # an empty inline table, a trailing comma: no key
-            start, header = i, not stack and c == "["
-            if header:
-                i += 2 if text.startswith("[[", i) else 1
-            parts = 1
-            while i < n:
-                m = _KEY_STOP.search(text, i)
-                end = m.start() if m else n
-                parts += text.count(".", i, end)
-                if parts > MAX_KEY_PARTS:
-                    return (f"line {_line(text, start)}: a key of more than {MAX_KEY_PARTS} dotted parts "
-                            f"({text[start:start + 40].strip()}...); keys have at most {MAX_KEY_PARTS}")
-                i = end
-                if i < n and text[i] in "\"'":
-                    i = _string_end(text, i)
-                    continue
-                break
-            keys += 1
-            if keys > MAX_KEYS:
-                return f"line {_line(text, start)}: more than {MAX_KEYS} keys; a parameter file holds a few hundred"
-            expect_key = False
-            if i < n and text[i] != "\n":
-                i += 1                                   # past '=' (or a header's ']')
-        elif c in "\"'":
-            i = _string_end(text, i)
-        elif c in "[{":
-            stack.append(c)
-            if len(stack) > MAX_DEPTH:
-                return f"line {_line(text, i)}: arrays or tables nested too deeply (more than {MAX_DEPTH})"
-            expect_key = c == "{"
-            i += 1
-        elif c in "]}":
-            if stack:
-                stack.pop()
-            expect_key = False
-            i += 1
-        elif c == ",":
-            expect_key = bool(stack) and stack[-1] == "{"
-            i += 1
-        else:
-            m = (_ARRAY_STOP if stack and stack[-1] == "[" else _VALUE_STOP).search(text, i)
-            i = m.start() if m else n
+    scan = _Scan(text)
+    while scan.i < scan.n:
+        problem = scan.token()
+        if problem:
+            return problem
     return None
