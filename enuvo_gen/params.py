@@ -191,6 +191,26 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
     """
     path = Path(path) if path is not None else default_parameter_file()
     table = packaged_conventions().parameter_table if table is None else table
+    blob = _read_blob(path)
+    data = _parse_toml(path, _decode(path, blob))
+    for key in data:
+        if key not in _SECTIONS:
+            _fail(path, key, "unknown section" + _suggest(key, sorted(_SECTIONS)))
+    plant = _read_keys(path, _table(path, data, "plant"), "plant", table.plant)
+    gains = _read_gains(path, data, table)
+    K = _read_lq_gain(path, data, table)
+    design = data.get("design")
+    for name in ("design", "identified"):
+        if name in data and not isinstance(data[name], dict):
+            _fail(path, name, "must be a table")
+    return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(), plant=plant, gains=gains, K=K,
+                      table=table, design=design, hardware=_read_hardware(path, data),
+                      identified=data.get("identified"))
+
+
+def _read_blob(path: Path) -> bytes:
+    """The bytes of the parameter file ``path``: a folder, a file over :data:`MAX_FILE_BYTES`, a FIFO or device and
+    an unreadable file are refused (ParameterError)."""
     from .trusted import UnreadableInput, read_bounded
 
     try:
@@ -199,21 +219,30 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
         size = path.stat().st_size
         if size > MAX_FILE_BYTES:
             raise ParameterError(f"{path}: {size} bytes; a parameter file is at most {MAX_FILE_BYTES} bytes")
-        blob = read_bounded(path, MAX_FILE_BYTES)   # a FIFO or device is refused; the limit holds while reading
+        return read_bounded(path, MAX_FILE_BYTES)   # a FIFO or device is refused; the limit holds while reading
     except UnreadableInput as exc:
         raise ParameterError(f"{path}: {exc}; a parameter file is a regular file of at most {MAX_FILE_BYTES} "
                              "bytes") from None
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def _decode(path: Path, blob: bytes) -> str:
+    """``blob`` as UTF-8 text (ParameterError naming the first bad byte)."""
     try:
-        text = blob.decode("utf-8")
+        return blob.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ParameterError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+
+
+def _parse_toml(path: Path, text: str) -> dict[str, Any]:
+    """``text`` parsed as TOML, after its bounds are checked (tomllib is quadratic in a dotted key's parts);
+    ParameterError for text over a bound or invalid TOML."""
     problem = toml_bounds_problem(text)     # tomllib is quadratic in a dotted key's parts: bounded first
     if problem is not None:
         raise ParameterError(f"{path}: {problem}")
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML: {_show(exc, 120)}") from None
     except RecursionError:
@@ -221,10 +250,10 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
     except (ValueError, OverflowError, MemoryError) as exc:  # e.g. an integer beyond Python's digit limit
         problem = "an integer of more than 4300 digits" if "digits" in str(exc) else _show(exc, 120)
         raise ParameterError(f"{path}: not valid TOML: {problem}") from None
-    for key in data:
-        if key not in _SECTIONS:
-            _fail(path, key, "unknown section" + _suggest(key, sorted(_SECTIONS)))
-    plant = _read_keys(path, _table(path, data, "plant"), "plant", table.plant)
+
+
+def _read_gains(path: Path, data: dict[str, Any], table: ParameterTable) -> dict[str, dict[str, float]]:
+    """[controller]: exactly the table's gain sets, each a sub-table of the controller keys."""
     controller = _table(path, data, "controller")
     for key in controller:
         if key not in table.gain_sets:
@@ -235,6 +264,11 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
             _fail(path, f"controller.{name}", "missing section")
         gains[name] = _read_keys(path, _table(path, controller, name, f"controller.{name}"), f"controller.{name}",
                                  table.controller)
+    return gains
+
+
+def _read_lq_gain(path: Path, data: dict[str, Any], table: ParameterTable) -> tuple[float, ...]:
+    """[lq]: its one key, the LQ gain, a list of one number per LQ state (bare or as an entry with a unit)."""
     lq = _table(path, data, "lq")
     K_key = table.lq.key
     for key in lq:
@@ -246,14 +280,7 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
     z = packaged_conventions().lq_state_names
     if not isinstance(raw_K, list) or len(raw_K) != len(z):
         _fail(path, f"lq.{K_key}", f"must be a list of {len(z)} numbers ({', '.join(z)}), got {_describe(raw_K)}")
-    K = tuple(_number(path, f"lq.{K_key}[{j}]", v, None) for j, v in enumerate(raw_K))
-    design = data.get("design")
-    for name in ("design", "identified"):
-        if name in data and not isinstance(data[name], dict):
-            _fail(path, name, "must be a table")
-    return Parameters(path=str(path), sha256=hashlib.sha256(blob).hexdigest(), plant=plant, gains=gains, K=K,
-                      table=table, design=design, hardware=_read_hardware(path, data),
-                      identified=data.get("identified"))
+    return tuple(_number(path, f"lq.{K_key}[{j}]", v, None) for j, v in enumerate(raw_K))
 
 
 def _read_hardware(path: Any, data: dict[str, Any]) -> Any:
