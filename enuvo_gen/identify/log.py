@@ -459,34 +459,60 @@ def format_log(columns: Mapping[str, npt.ArrayLike], *, rate_hz: float, experime
     """The bytes of a log (the module's format) of ``columns`` (name -> values, :data:`COLUMNS`' names; ``status``
     is 0 where not given), every row's ``experiment`` (one name for all rows, or one per row). Floats are
     written with 12 significant digits. Raises ValueError for an unknown column or mismatched lengths."""
+    arrays = _column_arrays(columns)
+    n = int(arrays["t_s"].size)
+    arrays.setdefault("status", np.zeros(n, dtype=np.int64))
+    names = [experiment] * n if isinstance(experiment, str) else list(experiment)
+    _check_rows(arrays, names, n)
+    _check_preamble_values(arrays, counts_per_rev, source)
+    order = [c for c in COLUMNS if c.name in arrays]
+    head = _preamble(order, rate_hz, counts_per_rev, source)
+    text_columns = [[_cell(c, v) for v in arrays[c.name].tolist()] for c in order] + [names]
+    body = "\n".join(",".join(row) for row in zip(*text_columns))
+    return ("\n".join(head) + "\n" + body + ("\n" if n else "")).encode("utf-8")
+
+
+def _column_arrays(columns: Mapping[str, npt.ArrayLike]) -> dict[str, npt.NDArray[Any]]:
+    """``columns`` as arrays; ValueError for a name that is not a column of the format (``experiment`` is given
+    apart) and for columns without ``t_s``."""
     unknown = [name for name in columns if name not in COLUMN_BY_NAME or name == "experiment"]
     if unknown:
         raise ValueError(f"unknown log columns {unknown}; the format has {list(COLUMN_BY_NAME)}")
     arrays = {name: np.asarray(values) for name, values in columns.items()}
     if "t_s" not in arrays:
         raise ValueError("a log needs t_s")
-    n = int(arrays["t_s"].size)
-    arrays.setdefault("status", np.zeros(n, dtype=np.int64))
-    names = [experiment] * n if isinstance(experiment, str) else list(experiment)
+    return arrays
+
+
+def _check_rows(arrays: Mapping[str, npt.NDArray[Any]], names: Sequence[str], n: int) -> None:
+    """ValueError unless every row's experiment is one of :data:`EXPERIMENTS` and every column (and the
+    experiments) has ``n`` values."""
     if any(name not in EXPERIMENTS for name in set(names)):
         raise ValueError(f"experiment must be one of {list(EXPERIMENTS)}")
     if any(a.shape != (n,) for a in arrays.values()) or len(names) != n:
         raise ValueError(f"every column must have {n} values (t_s's)")
+
+
+def _check_preamble_values(arrays: Mapping[str, npt.NDArray[Any]], counts_per_rev: int | None,
+                           source: str | None) -> None:
+    """ValueError when ``encoder_counts`` is given without ``counts_per_rev`` or ``source`` is not one line."""
     if "encoder_counts" in arrays and counts_per_rev is None:
         raise ValueError("encoder_counts needs counts_per_rev")
     for text in (source or "",):
         if "\n" in text or "\r" in text:
             raise ValueError("source must be one line")
-    order = [c for c in COLUMNS if c.name in arrays]
+
+
+def _preamble(order: Sequence[Column], rate_hz: float, counts_per_rev: int | None, source: str | None) -> list[str]:
+    """The lines before the rows: the format line, the rate, the writer's mark, the encoder's counts and the
+    source when given, and the header of the ``order``'s columns then ``experiment``."""
     head = [FORMAT_LINE, f"# rate_Hz = {rate_hz:.12g}", WRITER_MARK]
     if counts_per_rev is not None:
         head.append(f"# counts_per_rev = {int(counts_per_rev)}")
     if source:
         head.append(f"# source = {source}")
     head.append(",".join([c.name for c in order] + ["experiment"]))
-    text_columns = [[_cell(c, v) for v in arrays[c.name].tolist()] for c in order] + [names]
-    body = "\n".join(",".join(row) for row in zip(*text_columns))
-    return ("\n".join(head) + "\n" + body + ("\n" if n else "")).encode("utf-8")
+    return head
 
 
 def log_written_by_enuvo_gen(head: bytes) -> bool:
