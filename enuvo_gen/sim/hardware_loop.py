@@ -193,70 +193,20 @@ class HardwareLoop:
             p_plant: Sequence[float] | None = None, substeps: int = 2, keep_xi: bool = True) -> HwRun:
         """One run of ``law`` from plant state ``x0`` for ``duration`` seconds (module doc)."""
         dt = law.dt
-        nsteps = int(round(duration * law.rate))
-        if not (duration > 0 and math.isfinite(duration)) or nsteps < 1 or nsteps > 50_000_000:
-            raise SimulationError(f"duration must be between one period and 5e7 periods, got {duration!r}")
-        if imp.delay is not None and imp.delay != law.delay:
-            raise SimulationError(f"the law assumes a delay of {law.delay} samples, the hardware {imp.delay}")
+        nsteps = _periods(law, duration, imp)
         a = law.arrays()
         nxi, ny = a["Ac"].shape[0], len(law.measurements)
         p = np.asarray(self.model_nominal() if p_plant is None else p_plant, dtype=float)
         m = -(-nsteps // CHUNK)
         total = m * CHUNK
-        noise = np.zeros((total, 2))
-        if imp.tilt_sigma:
-            noise[:, TILT] = imp.tilt_sigma * normals(imp.seed, TILT, total)
-        if imp.gyro_sigma:
-            noise[:, GYRO] = imp.gyro_sigma * normals(imp.seed, GYRO, total)
-        kick = np.zeros(total)
-        if imp.impulse is not None:
-            kick[min(int(imp.impulse[0] * law.rate), total - 1)] = imp.impulse[1]
+        noise, kick = _disturbances(imp, law.rate, total)
         x0 = np.asarray(x0, dtype=float)  # type: ignore[assignment]
         q = imp.quantum if imp.quantum > 0 else 1e-12
-        y0 = [x0[0] + imp.tilt_bias + noise[0, TILT], q * math.floor(x0[2] / q + 0.5)]
-        if ny == 3:
-            y0.append(x0[1] + imp.gyro_bias + noise[0, GYRO])
-        w0 = np.concatenate([x0, np.zeros(law.delay), law.initial_state(y0)])
+        w0 = _initial_loop_state(law, imp, x0, noise, q, ny)
         f = self.chunk(nxi, ny, law.delay, substeps, law.voltage)
-        prm = np.array([imp.tilt_bias, imp.gyro_bias, q, law.u_max, dt])
-        held = (a["Ac"].T.ravel(), a["Bu"], a["By"].T.ravel(), a["Cc"], a["Dc"], prm, p) + \
-            ((np.array(law.drive), np.array(law.Cv), np.array(law.Dv)) if law.voltage else ())
-        fixed = [np.ascontiguousarray(v, dtype=float) for v in held]   # column-major
-        W = np.empty((total, len(w0)))
-        U = np.empty(total)
-        noise_cols = np.ascontiguousarray(noise)            # column-major 2 x CHUNK = row-major CHUNK x 2
-        buffer: Any = f.buffer()
-        buf, call = buffer
-        w = w0.copy()
-        last = np.empty(len(w0))
-        buf.set_arg(0, w.data)
-        for j, v in enumerate(fixed):
-            buf.set_arg(3 + j, v.data)
-        buf.set_res(0, last.data)
-        done, fell = 0, False
-        for c in range(m):
-            sl = slice(c * CHUNK, (c + 1) * CHUNK)
-            nz = noise_cols[sl].copy()
-            kc = kick[sl].copy()
-            buf.set_arg(1, nz.data)
-            buf.set_arg(2, kc.data)
-            wc = W[sl]
-            buf.set_res(1, wc.reshape(-1).data)
-            buf.set_res(2, U[sl].data)
-            with np.errstate(all="ignore"):
-                call()
-            w[:] = last
-            done = (c + 1) * CHUNK
-            th = wc[:, 0]
-            if not np.all(np.abs(th) < FALL_ANGLE) or not np.all(np.isfinite(wc)):
-                fell = True
-                break
-        traj = np.vstack([w0, W[:min(done, nsteps)]])
-        u = np.append(U[:min(done, nsteps)], U[min(done, nsteps) - 1])
-        bad = (np.abs(traj[:, 0]) >= FALL_ANGLE) | ~np.isfinite(traj).all(axis=1)
-        if bad.any():
-            k = int(np.argmax(bad))
-            traj, u, fell = traj[:k + 1], u[:k + 1], True
+        fixed = _fixed_arguments(law, a, imp, q, p)
+        W, U, done, fell = _roll_chunks(f, w0, fixed, noise, kick, m)
+        traj, u, fell = _until_fall(w0, W, U, min(done, nsteps), fell)
         t = np.arange(len(traj)) * dt
         xi = traj[:, 4 + law.delay:] if keep_xi else np.empty((0, nxi))
         # the run's length is a whole number of periods (10 s at 23.71 Hz is 237 periods, 9.9958 s)
@@ -267,3 +217,98 @@ class HardwareLoop:
         from enuvo_gen.params import load_parameters
 
         return load_parameters().plant_vector()
+
+
+def _periods(law: "DiscreteLaw", duration: float, imp: Impairments) -> int:
+    """The number of control periods of a run of ``duration`` seconds; SimulationError for a duration outside one
+    period .. 5e7 periods or a hardware delay other than the law's."""
+    nsteps = int(round(duration * law.rate))
+    if not (duration > 0 and math.isfinite(duration)) or nsteps < 1 or nsteps > 50_000_000:
+        raise SimulationError(f"duration must be between one period and 5e7 periods, got {duration!r}")
+    if imp.delay is not None and imp.delay != law.delay:
+        raise SimulationError(f"the law assumes a delay of {law.delay} samples, the hardware {imp.delay}")
+    return nsteps
+
+
+def _disturbances(imp: Impairments, rate: float, total: int) -> tuple[np.ndarray, np.ndarray]:
+    """The measurement noise (total, 2: tilt, gyro; sim/noise.py's numbers) and the tilt-rate kick of each of
+    ``total`` periods (the impulse in the period it falls in, the last one at most)."""
+    noise = np.zeros((total, 2))
+    if imp.tilt_sigma:
+        noise[:, TILT] = imp.tilt_sigma * normals(imp.seed, TILT, total)
+    if imp.gyro_sigma:
+        noise[:, GYRO] = imp.gyro_sigma * normals(imp.seed, GYRO, total)
+    kick = np.zeros(total)
+    if imp.impulse is not None:
+        kick[min(int(imp.impulse[0] * rate), total - 1)] = imp.impulse[1]
+    return noise, kick
+
+
+def _initial_loop_state(law: "DiscreteLaw", imp: Impairments, x0: np.ndarray, noise: np.ndarray, q: float,
+                        ny: int) -> np.ndarray:
+    """The loop's first state: the plant's ``x0``, an empty delay line and the law's state started from the first
+    measurement (tilt with bias and noise, the wheel angle quantised by ``q``, the gyro when measured)."""
+    y0 = [x0[0] + imp.tilt_bias + noise[0, TILT], q * math.floor(x0[2] / q + 0.5)]
+    if ny == 3:
+        y0.append(x0[1] + imp.gyro_bias + noise[0, GYRO])
+    return np.concatenate([x0, np.zeros(law.delay), law.initial_state(y0)])
+
+
+def _fixed_arguments(law: "DiscreteLaw", a: Any, imp: Impairments, q: float, p: np.ndarray) -> list[np.ndarray]:
+    """The step's arguments that hold over a run, column-major: the law's matrices, the measurement's biases, the
+    quantum, the current limit and the period, the plant vector (and the driver's with a voltage-mode law)."""
+    prm = np.array([imp.tilt_bias, imp.gyro_bias, q, law.u_max, law.dt])
+    held = (a["Ac"].T.ravel(), a["Bu"], a["By"].T.ravel(), a["Cc"], a["Dc"], prm, p) + \
+        ((np.array(law.drive), np.array(law.Cv), np.array(law.Dv)) if law.voltage else ())
+    return [np.ascontiguousarray(v, dtype=float) for v in held]   # column-major
+
+
+def _roll_chunks(f: ca.Function, w0: np.ndarray, fixed: Sequence[np.ndarray], noise: np.ndarray, kick: np.ndarray,
+                 m: int) -> tuple[np.ndarray, np.ndarray, int, bool]:
+    """Call the chunk function ``f`` ``m`` times through its buffer, each chunk from the last one's final state,
+    stopping after the first chunk in which the robot falls or the state is not finite: the states (total, len w0),
+    the currents, the periods done and whether it fell."""
+    total = m * CHUNK
+    W = np.empty((total, len(w0)))
+    U = np.empty(total)
+    noise_cols = np.ascontiguousarray(noise)            # column-major 2 x CHUNK = row-major CHUNK x 2
+    buffer: Any = f.buffer()
+    buf, call = buffer
+    w = w0.copy()
+    last = np.empty(len(w0))
+    buf.set_arg(0, w.data)
+    for j, v in enumerate(fixed):
+        buf.set_arg(3 + j, v.data)
+    buf.set_res(0, last.data)
+    done, fell = 0, False
+    for c in range(m):
+        sl = slice(c * CHUNK, (c + 1) * CHUNK)
+        nz = noise_cols[sl].copy()
+        kc = kick[sl].copy()
+        buf.set_arg(1, nz.data)
+        buf.set_arg(2, kc.data)
+        wc = W[sl]
+        buf.set_res(1, wc.reshape(-1).data)
+        buf.set_res(2, U[sl].data)
+        with np.errstate(all="ignore"):
+            call()
+        w[:] = last
+        done = (c + 1) * CHUNK
+        th = wc[:, 0]
+        if not np.all(np.abs(th) < FALL_ANGLE) or not np.all(np.isfinite(wc)):
+            fell = True
+            break
+    return W, U, done, fell
+
+
+def _until_fall(w0: np.ndarray, W: np.ndarray, U: np.ndarray, kept: int,
+                fell: bool) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The trajectory (the first state, then the ``kept`` periods' states) and the current (the last one repeated),
+    cut after the first state that has fallen or is not finite."""
+    traj = np.vstack([w0, W[:kept]])
+    u = np.append(U[:kept], U[kept - 1])
+    bad = (np.abs(traj[:, 0]) >= FALL_ANGLE) | ~np.isfinite(traj).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        traj, u, fell = traj[:k + 1], u[:k + 1], True
+    return traj, u, fell
