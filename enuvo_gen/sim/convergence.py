@@ -82,18 +82,31 @@ def compare(ref: "Run | RunSummary", other: "Run | RunSummary", criterion: tuple
     d_fall = _rel(a["t_end_s"], b["t_end_s"]) if (a["fell"] or b["fell"]) else None
     failed = "failed" in (ref.reason, other.reason)
     agree = not failed and a["fell"] == b["fell"] and a["recovered"] == b["recovered"]
-    if "settling_time" in criterion:
-        agree = agree and (d_settle is None or d_settle <= REL_TOL)
-    if "max_abs_u" in criterion:
-        agree = agree and d_u is not None and d_u <= REL_TOL
-    if "fall_time" in criterion:
-        # A sampled run's fall is detected on the sample grid: one sample apart is the same fall, however
-        # early it comes (1 % of a 5 ms fall is a fifth of a 1 kHz sample).
-        one_sample = 1.0 / ref.rate if (not ref.continuous and ref.rate) else 0.0
-        same_fall = a["fell"] and b["fell"] and abs(a["t_end_s"] - b["t_end_s"]) <= one_sample * (1 + 1e-9)
-        agree = agree and (d_fall is None or d_fall <= REL_TOL or same_fall)
+    agree = agree and _within_criterion(criterion, ref, a, b, d_settle, d_u, d_fall)
     return {**b, "settling_rel_diff": d_settle, "max_abs_u_rel_diff": d_u, "fall_time_rel_diff": d_fall,
             "agree": bool(agree)}
+
+
+def _within_criterion(criterion: tuple[str, ...], ref: "Run | RunSummary", a: dict[str, Any], b: dict[str, Any],
+                      d_settle: float | None, d_u: float | None, d_fall: float | None) -> bool:
+    """Whether the relative differences the ``criterion`` names are within :data:`REL_TOL`: the settling time
+    (when either settles), the peak current, and the fall time (or the same fall on the sample grid)."""
+    ok = True
+    if "settling_time" in criterion:
+        ok = ok and (d_settle is None or d_settle <= REL_TOL)
+    if "max_abs_u" in criterion:
+        ok = ok and d_u is not None and d_u <= REL_TOL
+    if "fall_time" in criterion:
+        ok = ok and (d_fall is None or d_fall <= REL_TOL or _same_fall(ref, a, b))
+    return ok
+
+
+def _same_fall(ref: "Run | RunSummary", a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Both runs fell at most one of ``ref``'s samples apart."""
+    # A sampled run's fall is detected on the sample grid: one sample apart is the same fall, however
+    # early it comes (1 % of a 5 ms fall is a fifth of a 1 kHz sample).
+    one_sample = 1.0 / ref.rate if (not ref.continuous and ref.rate) else 0.0
+    return bool(a["fell"] and b["fell"] and abs(a["t_end_s"] - b["t_end_s"]) <= one_sample * (1 + 1e-9))
 
 
 def _how(run: "Run | RunSummary") -> dict[str, Any]:
