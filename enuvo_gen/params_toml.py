@@ -6,6 +6,7 @@ carried by ``controller_config.json``) and, for ``[hardware]``, from ``design/ha
 written so that they read back as the same float; strings are TOML basic strings with every control
 character escaped (:func:`enuvo_gen.quoting.toml_string`).
 """
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -57,34 +58,54 @@ def parameter_file_text(params: Parameters, header: Sequence[str], source: Calla
     """
     values, notes, table = values or {}, notes or {}, params.table
     lines = [f"# {line}" if line else "#" for line in header] + [""]
-
-    def section(name: str, rows: list[tuple[str, Any, str, str, str]]) -> None:
-        lines.extend(f"# {line}" for line in notes.get(name, ()))
-        lines.append(f"[{name}]")
-        lines.extend(_entries(rows))
-        lines.append("")
-
-    def row(name: str, key: str, value: Any, unit: str, comment: str) -> tuple[str, Any, str, str, str]:
-        dotted = f"{name}.{key}"
-        value, how = values.get(dotted, (value, source(dotted)))
-        return key, value, unit, how, comment
-
-    section("plant", [row("plant", r.key, params.plant[r.key], r.unit, f"{r.range_text}; {r.meaning}")
-                      for r in table.plant])
+    row = functools.partial(_row, values, source)
+    lines += _section("plant", [row("plant", r.key, params.plant[r.key], r.unit, f"{r.range_text}; {r.meaning}")
+                                for r in table.plant], notes)
     for gain_set in table.gain_sets:
-        name = f"controller.{gain_set}"
-        section(name, [row(name, r.key, params.gains[gain_set][r.key], r.unit, f"{r.range_text}; {r.meaning}")
-                       for r in table.controller])
-    section("lq", [row("lq", table.lq.key, list(params.K), table.lq.unit, f"{table.lq.range_text}; {table.lq.meaning}")])
-    section("hardware", _hardware_rows(params, row, every_hardware_key))
+        lines += _gain_set_section(params, gain_set, row, notes)
+    lines += _section("lq", [row("lq", table.lq.key, list(params.K), table.lq.unit,
+                                 f"{table.lq.range_text}; {table.lq.meaning}")], notes)
+    lines += _section("hardware", _hardware_rows(params, row, every_hardware_key), notes)
     for name, entries in (tables or {}).items():
-        lines.append(f"[{name}]")
-        nested = {k: v for k, v in entries.items() if isinstance(v, Mapping)}
-        lines += [f"{k} = {toml_value(v)}" for k, v in entries.items() if v is not None and k not in nested]
-        for sub, inner in nested.items():
-            lines += ["", f"[{name}.{sub}]"] + [f"{k} = {toml_value(v)}" for k, v in inner.items() if v is not None]
-        lines.append("")
+        lines += _plain_table(name, entries)
     return "\n".join(lines).rstrip("\n") + "\n"
+
+
+_Row = tuple[str, Any, str, str, str]
+
+
+def _row(values: Mapping[str, tuple[Any, str]], source: Callable[[str], str], name: str, key: str, value: Any,
+         unit: str, comment: str) -> _Row:
+    """The entry row (key, value, unit, source, comment) of ``key`` in table ``name``: its value and source from
+    ``values`` when given there, else ``value`` and ``source(dotted key)``."""
+    dotted = f"{name}.{key}"
+    value, how = values.get(dotted, (value, source(dotted)))
+    return key, value, unit, how, comment
+
+
+def _section(name: str, rows: list[_Row], notes: Mapping[str, Sequence[str]]) -> list[str]:
+    """The lines of table ``name``: its notes as comments, the header, the entries, a blank line."""
+    return [f"# {line}" for line in notes.get(name, ())] + [f"[{name}]"] + _entries(rows) + [""]
+
+
+def _gain_set_section(params: Parameters, gain_set: str, row: Callable[..., _Row],
+                      notes: Mapping[str, Sequence[str]]) -> list[str]:
+    """The lines of ``[controller.<gain_set>]``: every controller key of the table with the set's value."""
+    name = f"controller.{gain_set}"
+    return _section(name, [row(name, r.key, params.gains[gain_set][r.key], r.unit, f"{r.range_text}; {r.meaning}")
+                           for r in params.table.controller], notes)
+
+
+def _plain_table(name: str, entries: Mapping[str, Any]) -> list[str]:
+    """The lines of a further table as plain ``key = value`` (None left out), its sub-tables one level deep after
+    its own keys, and a blank line."""
+    lines = [f"[{name}]"]
+    nested = {k: v for k, v in entries.items() if isinstance(v, Mapping)}
+    lines += [f"{k} = {toml_value(v)}" for k, v in entries.items() if v is not None and k not in nested]
+    for sub, inner in nested.items():
+        lines += ["", f"[{name}.{sub}]"] + [f"{k} = {toml_value(v)}" for k, v in inner.items() if v is not None]
+    lines.append("")
+    return lines
 
 
 def _hardware_rows(params: Parameters, row: Callable[..., tuple[str, Any, str, str, str]], every: bool = True
