@@ -7,7 +7,7 @@ symbol come from :func:`c_name`.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import sympy as sp
@@ -18,7 +18,7 @@ from ..c_names import GENERATE_COMMAND, STATUS_CODES, c_name, regenerate_line
 from ..conventions import Conventions
 from ..params import Parameters
 from .c_printer import SIGN_HELPER, BodyMemo, CPrintError, Precision, c_literal, print_body
-from .specs import FunctionSpec
+from .specs import FunctionSpec, Port
 
 __all__ = ["c_name", "banner", "CFunction", "IndexName", "SourceContext", "ModelContext", "ModeContext",
            "StatusCode", "ControllerContext", "MODEL_FUNCTIONS", "model_context", "MOTOR_FUNCTIONS",
@@ -103,49 +103,76 @@ def _comment_safe(text: str) -> str:
     return text
 
 
+@dataclass
+class _Signature:
+    """The parts of a function's C signature, port by port: the declarations and the call's argument names of
+    the function itself and of its baked twin (the parameter vector replaced by the constants), and the ports'
+    comment lines."""
+
+    decls: list[str] = field(default_factory=list)
+    names: list[str] = field(default_factory=list)
+    docs: list[str] = field(default_factory=list)
+    baked_decls: list[str] = field(default_factory=list)
+    baked_names: list[str] = field(default_factory=list)
+
+    def add_input(self, port: Port, real: str, is_parameters: bool, constants_name: str) -> None:
+        """An input: a scalar by value, a vector as a const array; the parameter vector is the constants in the
+        baked twin's call and is not among its parameters."""
+        decl = f"{real} {port.name}" if port.size == 1 else f"const {real} {port.name}[{port.size}]"
+        self.decls.append(decl)
+        self.names.append(port.name)
+        self.baked_names.append(constants_name if is_parameters else port.name)
+        if not is_parameters:
+            self.baked_decls.append(decl)
+        shape = "" if port.size == 1 else f"[{port.size}]"
+        self.docs.append(_comment_safe(f"in  {port.name}{shape}: {port.doc}".rstrip(": ")))
+
+    def add_output(self, port: Port, real: str) -> None:
+        """An output: an array (a matrix column-major), in both signatures."""
+        decl = f"{real} {port.name}[{port.size}]"
+        self.decls.append(decl)
+        self.baked_decls.append(decl)
+        self.names.append(port.name)
+        self.baked_names.append(port.name)
+        r, c = port.shape
+        layout = f" ({r}x{c}, column-major)" if c > 1 else ""
+        self.docs.append(_comment_safe(f"out {port.name}[{port.size}]{layout}" + (f": {port.doc}" if port.doc else "")))
+
+
+def _signature(spec: FunctionSpec, real: str, parameter_symbols: Sequence[sp.Symbol], constants_name: str) -> _Signature:
+    """The signature parts of ``spec``: its inputs, then its outputs."""
+    signature = _Signature()
+    for port in spec.inputs:
+        signature.add_input(port, real, port.value == tuple(parameter_symbols), constants_name)
+    for port in spec.outputs:
+        signature.add_output(port, real)
+    return signature
+
+
+def _unused_inputs(spec: FunctionSpec) -> tuple[str, ...]:
+    """The names of the inputs no output of ``spec`` reads."""
+    free = set().union(*[sp.sympify(e).free_symbols for port in spec.outputs for e in port.flat()])
+    return tuple(port.name for port in spec.inputs if not free.intersection(port.flat()))
+
+
 def c_function(spec: FunctionSpec, precision: Precision, parameter_symbols: Sequence[sp.Symbol],
                constants_name: str, cse: bool = True, prefix: Sequence[str] = (),
                bodies: BodyMemo | None = None) -> tuple[CFunction, bool]:
     """Context of one spec and whether it uses the sign helper. Scalars in by value, vectors and
     every output as arrays; ``bodies`` is passed to :func:`print_body`."""
-    real = precision.c_type
     body = print_body(spec, precision, cse=cse, memo=bodies)
-    decls: list[str] = []
-    names: list[str] = []
-    docs: list[str] = []
-    baked_decls: list[str] = []
-    baked_names: list[str] = []
-    for port in spec.inputs:
-        decl = f"{real} {port.name}" if port.size == 1 else f"const {real} {port.name}[{port.size}]"
-        decls.append(decl)
-        names.append(port.name)
-        is_p = port.value == tuple(parameter_symbols)
-        baked_names.append(constants_name if is_p else port.name)
-        if not is_p:
-            baked_decls.append(decl)
-        shape = "" if port.size == 1 else f"[{port.size}]"
-        docs.append(_comment_safe(f"in  {port.name}{shape}: {port.doc}".rstrip(": ")))
-    for port in spec.outputs:
-        decl = f"{real} {port.name}[{port.size}]"
-        decls.append(decl)
-        baked_decls.append(decl)
-        names.append(port.name)
-        baked_names.append(port.name)
-        r, c = port.shape
-        layout = f" ({r}x{c}, column-major)" if c > 1 else ""
-        docs.append(_comment_safe(f"out {port.name}[{port.size}]{layout}" + (f": {port.doc}" if port.doc else "")))
+    sig = _signature(spec, precision.c_type, parameter_symbols, constants_name)
     has_baked = any(port.value == tuple(parameter_symbols) for port in spec.inputs)
-    free = set().union(*[sp.sympify(e).free_symbols for port in spec.outputs for e in port.flat()])
-    unused = tuple(port.name for port in spec.inputs if not free.intersection(port.flat()))
+    unused = _unused_inputs(spec)
     name = c_name("function", *prefix, spec.name)
     return CFunction(
         spec_name=spec.name, name=name + "_p" if has_baked else name, body_name=name + "_body",
         doc=_comment_safe(spec.doc), equations=_comment_safe(spec.equations or "none given"),
-        port_docs=tuple(docs), params=", ".join(decls), call_args=", ".join(names),
+        port_docs=tuple(sig.docs), params=", ".join(sig.decls), call_args=", ".join(sig.names),
         temporaries=body.temporaries, assignments=body.assignments, unused_inputs=unused,
         has_baked=has_baked, baked_name=name if has_baked else "",
-        baked_params=", ".join(baked_decls) if has_baked else "",
-        baked_call_args=", ".join(baked_names) if has_baked else "",
+        baked_params=", ".join(sig.baked_decls) if has_baked else "",
+        baked_call_args=", ".join(sig.baked_names) if has_baked else "",
         operation_count=body.operation_count,
     ), body.uses_sign
 
