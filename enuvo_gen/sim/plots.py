@@ -297,6 +297,33 @@ def _estimate_keys() -> "list[tuple[Any, str]]":
             (Line2D([], [], color="gray", lw=1.6, ls="--"), "dashed: estimates $\\hat g$, $\\hat\\Gamma$")]
 
 
+def _panel_curves(model: "EmittedModel", runs: "Sequence[Run]", name: str) -> "tuple[list[Any], float | None]":
+    """Every run's curves of panel ``name`` as (run index, curve) and the panel's symmetric-log threshold (None:
+    linear)."""
+    curves = [(j, c) for j, run in enumerate(runs) for c in _curves(model, run, name)]
+    thresh = _symlog_threshold([float(np.nanmax(np.abs(v))) if len(v) else 0.0 for _, (v, _) in curves])
+    return curves, thresh
+
+
+def _draw_row(row_axes: Any, name: str, model: "EmittedModel", runs: "Sequence[Run]", labels: "Sequence[str]",
+              layout: _Layout, by_controller: bool) -> Any:
+    """Draw panel ``name`` in each column of its row (the zoom column limited to the zoom span), the peak-current
+    note in the current's panel and the row's y label; the first column's solid handles (the legend's)."""
+    curves, thresh = _panel_curves(model, runs, name)
+    handles = None
+    for col in range(layout.columns):
+        solid = _draw_panel(row_axes[col], curves, runs, labels, thresh, col == 0 and bool(layout.zoom), layout)
+        if col == 1:
+            row_axes[col].set_xlim(0, layout.zoom)
+        if col == 0:
+            handles = solid
+    if name == "u":
+        _peak_note(row_axes[0], runs, by_controller)
+    label = _PANELS[name][0] if name in _PANELS else _UNITS[name]
+    row_axes[0].set_ylabel(label + ("\n(symlog)" if thresh is not None else ""), fontsize=8)
+    return handles
+
+
 def plot_scenario(model: "EmittedModel", scenario: "Scenario", runs: "Sequence[Run]", path: "str | Path", subtitle: str = "",
                   converged: "Sequence[bool] | None" = None, parameters: str = "") -> None:
     """Write the scenario's figure: one row per state (plus g/ghat and Gamma/Gammahat for fig3/4), then
@@ -321,18 +348,9 @@ def plot_scenario(model: "EmittedModel", scenario: "Scenario", runs: "Sequence[R
     labels = [_run_label(run, by_controller, converged[j]) for j, run in enumerate(runs)]
     handles = []
     for i, name in enumerate(panels):
-        curves = [(j, c) for j, run in enumerate(runs) for c in _curves(model, run, name)]
-        thresh = _symlog_threshold([float(np.nanmax(np.abs(v))) if len(v) else 0.0 for _, (v, _) in curves])
-        for col in range(layout.columns):
-            solid = _draw_panel(axes[i, col], curves, runs, labels, thresh, col == 0 and bool(layout.zoom), layout)
-            if col == 1:
-                axes[i, col].set_xlim(0, layout.zoom)
-            if i == 0 and col == 0:
-                handles = solid
-        if name == "u":
-            _peak_note(axes[i, 0], runs, by_controller)
-        label = _PANELS[name][0] if name in _PANELS else _UNITS[name]
-        axes[i, 0].set_ylabel(label + ("\n(symlog)" if thresh is not None else ""), fontsize=8)
+        solid = _draw_row(axes[i], name, model, runs, labels, layout, by_controller)
+        if i == 0:
+            handles = solid
     _column_titles(axes, runs, layout)
     extra = _estimate_keys() if "g" in panels else []
     header = _heading(fig, handles, extra, _scenario_title(scenario, subtitle, parameters, runs))
