@@ -20,7 +20,7 @@ covariance; the fixed numbers are taken as exact, the two benches' logs as indep
 named with the measurement that would fix it, never given a value.
 """
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -84,73 +84,113 @@ def _ratio_covariance(wheel: WheelEstimate) -> tuple[np.ndarray, int]:
     return np.asarray(wheel.correlation) * np.outer(sd, sd), wheel.windows - len(wheel.ratios)
 
 
+@dataclass(frozen=True)
+class _WheelRatios:
+    r"""The wheel bench's ratios :math:`\alpha = a/J_w`, :math:`\beta = c/J_w` and (when estimated)
+    :math:`\gamma = \tau_c/J_w`, their covariance and degrees of freedom, the gear ratio ``i`` and the log."""
+
+    alpha: float
+    beta: float
+    gamma: float | None
+    covariance: np.ndarray
+    dof: int
+    n: int
+    i: float
+    log: str
+
+    def estimate(self, name: str, unit: str, value: float, gradient: list[float]) -> Estimate:
+        """A quantity derived from the ratios with its ``gradient`` with respect to them (delta method)."""
+        return derived_estimate(name, unit, value, np.array(gradient[:self.n]), self.covariance, self.dof)
+
+    def identified(self, key: str, e: Estimate, how: str, plant: bool) -> Identified:
+        """``e`` recorded as the wheel bench's, with ``how`` it follows (``plant``: a value the file takes)."""
+        return Identified(key, e, "wheel", self.log, how, plant)
+
+
 def _wheel(plant: Mapping[str, float], fixed: Mapping[str, float], wheel: WheelEstimate, log: str,
            out: list[Identified], missing: list[NotIdentified]) -> dict[str, float]:
     """The wheel bench's values given the fixed scale; returns the plant values it set (for the pendulum's J_m)."""
     values = [e.value for e in wheel.ratios]
-    alpha, beta = values[0], values[1]
-    gamma = values[2] if len(values) > 2 else None
     covariance, dof = _ratio_covariance(wheel)
-    n = len(values)
-    i = plant["i"]
+    ratios = _WheelRatios(values[0], values[1], values[2] if len(values) > 2 else None, covariance, dof,
+                          len(values), plant["i"], log)
     for e in wheel.ratios:
         out.append(Identified(e.name, e, "wheel", log, "the wheel bench's ratio (J_w = J_t + i^2 J_m)", False))
-
-    def est(name: str, unit: str, value: float, gradient: list[float]) -> Estimate:
-        return derived_estimate(name, unit, value, np.array(gradient[:n]), covariance, dof)
-
     a_fixed, jt_fixed, jm_fixed = "a" in fixed, "J_t" in fixed, "J_m" in fixed
     if a_fixed and jt_fixed and jm_fixed:
         raise UsageError("--fix a, J_t and J_m over-determine the wheel bench's one free scale (a / J_w with "
                          "J_w = J_t + i^2 J_m); leave one of them out")
-    set_: dict[str, float] = {}
     if a_fixed:
-        a = fixed["a"]
-        scale = f"a = {a:.6g} N m/A fixed"
-        J_w = est("J_w", "kg m^2", a / alpha, [-a / alpha**2, 0.0, 0.0])
-        out.append(Identified("J_w", J_w, "wheel", log, f"a / (a/J_w), {scale}", False))
-        c = est("c", "N m s/rad", a * beta / alpha, [-a * beta / alpha**2, a / alpha, 0.0])
-        if jt_fixed:
-            J_m_value = (J_w.value - fixed["J_t"]) / i**2
-            J_m = _scaled("J_m", "kg m^2", J_m_value, J_w, 1 / i**2)
-            how = f"(J_w - J_t) / i^2 with J_t = {fixed['J_t']:.6g} fixed, {scale}"
-            _require_positive(J_m, how)
-            out.append(Identified("J_m", J_m, "wheel", log, how, True))
-            set_["J_m"] = J_m.value
-        else:
-            J_m_value = fixed.get("J_m", plant["J_m"])
-            source = "fixed" if jm_fixed else "the parameter file's (not separable: only J_t + i^2 J_m is)"
-            J_t = _scaled("J_t", "kg m^2", J_w.value - i**2 * J_m_value, J_w, 1.0)
-            how = f"J_w - i^2 J_m with J_m = {J_m_value:.6g} {source}, {scale}"
-            _require_positive(J_t, how)
-            out.append(Identified("J_t", J_t, "wheel", log, how, True))
-            set_["J_t"] = J_t.value
-            if not jm_fixed:
-                missing.append(NotIdentified("J_m", "the wheel bench sees J_t + i^2 J_m only; kept from the "
-                                                    "parameter file (the rotor's datasheet value: --fix J_m=...)"))
-        out.append(Identified("c", c, "wheel", log, f"a (c/J_w) / (a/J_w), {scale}", True))
-        set_["c"] = c.value
-        if gamma is not None:
-            tau = est("tau_c", "N m", a * gamma / alpha, [-a * gamma / alpha**2, 0.0, a / alpha])
-            out.append(Identified("tau_c", tau, "wheel", log, f"a (tau_c/J_w) / (a/J_w), {scale}", False))
-    elif jt_fixed and jm_fixed:
-        J_w_value = fixed["J_t"] + i**2 * fixed["J_m"]
-        scale = f"J_w = J_t + i^2 J_m = {J_w_value:.6g} kg m^2 fixed"
-        gain = est("a", "N m/A", alpha * J_w_value, [J_w_value, 0.0, 0.0])
-        c = est("c", "N m s/rad", beta * J_w_value, [0.0, J_w_value, 0.0])
-        out.append(Identified("a", gain, "wheel", log, f"(a/J_w) J_w, {scale}", True))
-        out.append(Identified("c", c, "wheel", log, f"(c/J_w) J_w, {scale}", True))
-        set_.update(a=gain.value, c=c.value)
-        if gamma is not None:
-            tau = est("tau_c", "N m", gamma * J_w_value, [0.0, 0.0, J_w_value])
-            out.append(Identified("tau_c", tau, "wheel", log, f"(tau_c/J_w) J_w, {scale}", False))
-    else:
-        why = ("the wheel bench gives a/J_w and c/J_w only (one common scale is free): fix a (--fix a=..., the "
-               "motor's torque constant times the gear) or the wheel's inertia (--fix J_t=... --fix J_m=...)")
-        for key in ("a", "J_t", "c"):
-            if key not in fixed:
-                missing.append(NotIdentified(key, why))
+        return _wheel_scaled_by_gain(ratios, plant, fixed, out, missing)
+    if jt_fixed and jm_fixed:
+        return _wheel_scaled_by_inertia(ratios, fixed, out)
+    why = ("the wheel bench gives a/J_w and c/J_w only (one common scale is free): fix a (--fix a=..., the "
+           "motor's torque constant times the gear) or the wheel's inertia (--fix J_t=... --fix J_m=...)")
+    for key in ("a", "J_t", "c"):
+        if key not in fixed:
+            missing.append(NotIdentified(key, why))
+    return {}
+
+
+def _wheel_scaled_by_gain(ratios: _WheelRatios, plant: Mapping[str, float], fixed: Mapping[str, float],
+                          out: list[Identified], missing: list[NotIdentified]) -> dict[str, float]:
+    r"""With the torque gain ``a`` fixed: :math:`J_w = a/\alpha`, :math:`c = a\beta/\alpha` (and
+    :math:`\tau_c = a\gamma/\alpha`); :math:`J_w` is split into J_t and J_m (:func:`_wheel_inertia_split`)."""
+    alpha, beta, gamma = ratios.alpha, ratios.beta, ratios.gamma
+    a = fixed["a"]
+    scale = f"a = {a:.6g} N m/A fixed"
+    J_w = ratios.estimate("J_w", "kg m^2", a / alpha, [-a / alpha**2, 0.0, 0.0])
+    out.append(ratios.identified("J_w", J_w, f"a / (a/J_w), {scale}", False))
+    c = ratios.estimate("c", "N m s/rad", a * beta / alpha, [-a * beta / alpha**2, a / alpha, 0.0])
+    set_ = _wheel_inertia_split(ratios, J_w, scale, plant, fixed, out, missing)
+    out.append(ratios.identified("c", c, f"a (c/J_w) / (a/J_w), {scale}", True))
+    set_["c"] = c.value
+    if gamma is not None:
+        tau = ratios.estimate("tau_c", "N m", a * gamma / alpha, [-a * gamma / alpha**2, 0.0, a / alpha])
+        out.append(ratios.identified("tau_c", tau, f"a (tau_c/J_w) / (a/J_w), {scale}", False))
     return set_
+
+
+def _wheel_inertia_split(ratios: _WheelRatios, J_w: Estimate, scale: str, plant: Mapping[str, float],
+                         fixed: Mapping[str, float], out: list[Identified],
+                         missing: list[NotIdentified]) -> dict[str, float]:
+    r""":math:`J_w = J_t + i^2 J_m` split: J_m from a fixed J_t, else J_t from J_m (fixed, or the parameter file's,
+    which the bench cannot separate: then J_m is reported missing)."""
+    i = ratios.i
+    if "J_t" in fixed:
+        J_m_value = (J_w.value - fixed["J_t"]) / i**2
+        J_m = _scaled("J_m", "kg m^2", J_m_value, J_w, 1 / i**2)
+        how = f"(J_w - J_t) / i^2 with J_t = {fixed['J_t']:.6g} fixed, {scale}"
+        _require_positive(J_m, how)
+        out.append(ratios.identified("J_m", J_m, how, True))
+        return {"J_m": J_m.value}
+    jm_fixed = "J_m" in fixed
+    J_m_value = fixed.get("J_m", plant["J_m"])
+    source = "fixed" if jm_fixed else "the parameter file's (not separable: only J_t + i^2 J_m is)"
+    J_t = _scaled("J_t", "kg m^2", J_w.value - i**2 * J_m_value, J_w, 1.0)
+    how = f"J_w - i^2 J_m with J_m = {J_m_value:.6g} {source}, {scale}"
+    _require_positive(J_t, how)
+    out.append(ratios.identified("J_t", J_t, how, True))
+    if not jm_fixed:
+        missing.append(NotIdentified("J_m", "the wheel bench sees J_t + i^2 J_m only; kept from the "
+                                            "parameter file (the rotor's datasheet value: --fix J_m=...)"))
+    return {"J_t": J_t.value}
+
+
+def _wheel_scaled_by_inertia(ratios: _WheelRatios, fixed: Mapping[str, float],
+                             out: list[Identified]) -> dict[str, float]:
+    r"""With J_t and J_m fixed, :math:`J_w = J_t + i^2 J_m` scales the ratios: :math:`a = \alpha J_w`,
+    :math:`c = \beta J_w` (and :math:`\tau_c = \gamma J_w`)."""
+    J_w_value = fixed["J_t"] + ratios.i**2 * fixed["J_m"]
+    scale = f"J_w = J_t + i^2 J_m = {J_w_value:.6g} kg m^2 fixed"
+    gain = ratios.estimate("a", "N m/A", ratios.alpha * J_w_value, [J_w_value, 0.0, 0.0])
+    c = ratios.estimate("c", "N m s/rad", ratios.beta * J_w_value, [0.0, J_w_value, 0.0])
+    out.append(ratios.identified("a", gain, f"(a/J_w) J_w, {scale}", True))
+    out.append(ratios.identified("c", c, f"(c/J_w) J_w, {scale}", True))
+    if ratios.gamma is not None:
+        tau = ratios.estimate("tau_c", "N m", ratios.gamma * J_w_value, [0.0, 0.0, J_w_value])
+        out.append(ratios.identified("tau_c", tau, f"(tau_c/J_w) J_w, {scale}", False))
+    return {"a": gain.value, "c": c.value}
 
 
 def _scaled(name: str, unit: str, value: float, of: Estimate, factor: float) -> Estimate:
@@ -222,17 +262,30 @@ def combine(plant: Mapping[str, float], fixed: Mapping[str, float], *, wheel: Wh
         missing.append(NotIdentified("J_p", f"no pendulum bench log (routine {PENDULUM_ROUTINE})"))
     if imu is not None:
         _imu(tilt_bias_deg, imu, logs.get("imu", ""), out, hardware)
-    # a fixed key is never replaced: what a bench says of it is recorded only
-    out = [replace(v, plant=False, how=f"{v.how} (not written: {v.key} is fixed)") if v.plant and v.key in fixed
-           else v for v in out]
-    named = {v.key for v in out if v.plant} | {m.key for m in missing} | set(fixed)
-    never = {"m": "no bench determines it: weigh the body (--fix m=...)",
-             "l": "no bench determines it alone: balance the body on an edge (--fix l=...)",
-             "M": "no bench determines it: weigh the wheel (--fix M=...)",
-             "r_t": "no bench determines it: measure the wheel's radius (--fix r_t=...)",
-             "i": "no bench determines it: count the gear's teeth (--fix i=...)",
-             "g": "standard gravity, kept (--fix g=... for a local value)"}
-    missing += [NotIdentified(k, why) for k, why in never.items() if k in plant and k not in named]
+    out = _fixed_kept(out, fixed)
+    missing += _never_identified(plant, fixed, out, missing)
     order = {k: j for j, k in enumerate(plant)}
     missing.sort(key=lambda m: order.get(m.key, len(order)))
     return BenchResult(tuple(out), tuple(missing), hardware)
+
+
+def _fixed_kept(out: list[Identified], fixed: Mapping[str, float]) -> list[Identified]:
+    """A fixed key is never replaced: what a bench says of it is recorded only (not written, said in its how)."""
+    return [replace(v, plant=False, how=f"{v.how} (not written: {v.key} is fixed)") if v.plant and v.key in fixed
+            else v for v in out]
+
+
+#: The plant keys no bench determines, and what to do instead.
+_NEVER_IDENTIFIED = {"m": "no bench determines it: weigh the body (--fix m=...)",
+                     "l": "no bench determines it alone: balance the body on an edge (--fix l=...)",
+                     "M": "no bench determines it: weigh the wheel (--fix M=...)",
+                     "r_t": "no bench determines it: measure the wheel's radius (--fix r_t=...)",
+                     "i": "no bench determines it: count the gear's teeth (--fix i=...)",
+                     "g": "standard gravity, kept (--fix g=... for a local value)"}
+
+
+def _never_identified(plant: Mapping[str, float], fixed: Mapping[str, float], out: Sequence[Identified],
+                      missing: Sequence[NotIdentified]) -> list[NotIdentified]:
+    """The plant keys of :data:`_NEVER_IDENTIFIED` not identified, fixed or already reported missing."""
+    named = {v.key for v in out if v.plant} | {m.key for m in missing} | set(fixed)
+    return [NotIdentified(k, why) for k, why in _NEVER_IDENTIFIED.items() if k in plant and k not in named]
