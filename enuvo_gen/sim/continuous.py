@@ -163,6 +163,34 @@ def _fall_event(_t: float, w: np.ndarray) -> float:
 setattr(_fall_event, "terminal", True)        # solve_ivp: stop at the fall
 
 
+def _check_integrator(integrator: str, rtol: float, atol: float) -> None:
+    """SimulationError for an integrator other than radau or lsoda, or tolerances that are not positive numbers."""
+    if integrator not in ("radau", "lsoda"):
+        raise SimulationError(f"integrator must be radau or lsoda here, got {integrator!r}")
+    if not (rtol > 0 and atol > 0 and math.isfinite(rtol) and math.isfinite(atol)):
+        raise SimulationError(f"rtol and atol must be positive numbers, got {rtol!r}, {atol!r}")
+
+
+class _CountedLoop:
+    """The closed loop's right-hand side and Jacobian as ``solve_ivp`` calls them, the right-hand side's calls
+    counted (more than :data:`MAX_RHS_CALLS` raise _TooManyCalls)."""
+
+    def __init__(self, rhs: "_Fast", jac: "_Fast") -> None:
+        self.rhs, self.jac = rhs, jac
+        self.calls = 0
+
+    def f(self, _t: float, w: np.ndarray) -> np.ndarray:
+        """dw/dt at ``w``."""
+        self.calls += 1
+        if self.calls > MAX_RHS_CALLS:
+            raise _TooManyCalls
+        return self.rhs(w)[0].copy()
+
+    def jf(self, _t: float, w: np.ndarray) -> np.ndarray:
+        """The Jacobian of dw/dt at ``w`` (square, from CasADi's column-major output)."""
+        return self.jac(w)[0].reshape(len(w), len(w), order="F").copy()
+
+
 def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params: tuple, duration: float,
               output_rate: float, integrator: str = "lsoda", rtol: float = DEFAULT_RTOL,
               atol: float = DEFAULT_ATOL) -> "ContinuousResult":
@@ -173,34 +201,28 @@ def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params
     """
     from scipy.integrate import solve_ivp
 
-    if integrator not in ("radau", "lsoda"):
-        raise SimulationError(f"integrator must be radau or lsoda here, got {integrator!r}")
-    if not (rtol > 0 and atol > 0 and math.isfinite(rtol) and math.isfinite(atol)):
-        raise SimulationError(f"rtol and atol must be positive numbers, got {rtol!r}, {atol!r}")
+    _check_integrator(integrator, rtol, atol)
     rhs_f, jac_f = functions
-    rhs, jac = _Fast(rhs_f, params), _Fast(jac_f, params)
-    calls = [0]
-
-    def f(_t: float, w: np.ndarray) -> np.ndarray:
-        calls[0] += 1
-        if calls[0] > MAX_RHS_CALLS:
-            raise _TooManyCalls
-        return rhs(w)[0].copy()
-
-    def jf(_t: float, w: np.ndarray) -> np.ndarray:
-        return jac(w)[0].reshape(len(w), len(w), order="F").copy()
-
+    loop = _CountedLoop(_Fast(rhs_f, params), _Fast(jac_f, params))
     n = max(1, int(round(duration * output_rate)))
     t_out = np.arange(n + 1) / output_rate
     try:
         with np.errstate(all="ignore"):
-            sol = solve_ivp(f, (0.0, t_out[-1]), np.asarray(w0, dtype=float), method=integrator.upper()
-                            if integrator == "lsoda" else "Radau", jac=jf, rtol=rtol, atol=atol,
+            sol = solve_ivp(loop.f, (0.0, t_out[-1]), np.asarray(w0, dtype=float), method=integrator.upper()
+                            if integrator == "lsoda" else "Radau", jac=loop.jf, rtol=rtol, atol=atol,
                             events=_fall_event, dense_output=True)
     except _TooManyCalls:
-        return ContinuousResult(np.array([0.0]), np.asarray(w0, dtype=float)[None, :], np.array([rhs(w0)[1][0]]),
+        return ContinuousResult(np.array([0.0]), np.asarray(w0, dtype=float)[None, :], np.array([loop.rhs(w0)[1][0]]),
                                 math.nan, "failed", f"more than {MAX_RHS_CALLS} right-hand-side calls",
-                                calls[0])
+                                loop.calls)
+    return _sampled_result(sol, t_out, w0, rhs_f, params, loop.calls)
+
+
+def _sampled_result(sol: Any, t_out: np.ndarray, w0: np.ndarray, rhs_f: ca.Function, params: tuple,
+                    calls: int) -> "ContinuousResult":
+    """The solution at the output times up to where it stopped (its last state appended when it fell or failed
+    between two output times), the current along it, the peak current over the output and the solver's steps,
+    and the status (fell, done or failed)."""
     t_stop = float(sol.t[-1])
     fell = sol.status == 1 and len(sol.t_events[0]) > 0
     keep = t_out[t_out <= t_stop]
@@ -212,4 +234,4 @@ def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params
     u_steps = _u_along(rhs_f, sol.y.T, params)
     max_u = float(max(np.max(np.abs(u)), np.max(np.abs(u_steps))))
     status = "fell" if fell else ("done" if sol.status == 0 else "failed")
-    return ContinuousResult(keep, W, u, max_u, status, sol.message, calls[0])
+    return ContinuousResult(keep, W, u, max_u, status, sol.message, calls)
