@@ -1,6 +1,6 @@
 """The supervisor's Python twin: ``enuvo_supervisor.c`` sample by sample (design/supervisor.py's module doc)."""
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -77,41 +77,15 @@ class Supervisor:
 
     def step(self, y: Sequence[float], dt: float) -> tuple[str, float]:
         """(status, current [A]) of one sample (module doc); the state advances only with OK."""
+        refused = self._refusal(y, dt)
+        if refused is not None:
+            return refused, 0.0
         design = self.design
-        if not self.initialised:
-            return "NOT_INITIALISED", 0.0
-        if not (math.isfinite(dt) and abs(dt - design.dt) <= DT_TOLERANCE * design.dt):
-            return "BAD_DT", 0.0
-        if self.fallen:
-            return "FALLEN", 0.0
-        if not math.isfinite(y[design.theta_index]):   # before the fall test: an infinite tilt is no fall
-            return "BAD_MEASUREMENT", 0.0
-        if abs(y[design.theta_index]) > self.config.fall_tilt:
-            self.fallen = True
-            return "FALLEN", 0.0
-        if not all(math.isfinite(v) for v in y):
-            return "BAD_MEASUREMENT", 0.0
-        law, model, e = self.law, self.model, list(self._error(y))
-        if law.voltage:
-            assert model is not None
-            # its filter estimates the speed error phi' - phi'_ref: the back-EMF needs the robot's phi' itself
-            speed = law.speed_estimate(self.xi, e, float(self.r[3]))
-            xi, u_lqg, _, _ = law.voltage_step(model, self.xi, e, speed_offset=float(self.r[3]))
-        else:
-            xi, u_lqg = law.step(self.xi, e)
+        xi, u_lqg, speed = self._law_step(list(self._error(y)))
         ref = design.reference
         u_ref = ref.output(self.r, self.line, self.speed_ref)
-        limit = design.u_max
-        if self.steps < self.soft_steps:
-            limit = design.u_max * (self.steps + 1) / self.soft_steps
         total = u_lqg + u_ref
-        if law.voltage:
-            assert model is not None
-            low, high = law.window(model, speed, limit)     # the supply's window on the total current
-            u = min(max(total, low), high)
-            self.volts, self.last_duty = law.drive_of(model, u, speed)
-        else:
-            u = min(max(total, -limit), limit)
+        u = self._clamped(total, self._current_limit(), speed)
         if u != total:
             xi = xi + np.asarray(design.bu) * (u - total)
         self.xi = xi
@@ -121,6 +95,56 @@ class Supervisor:
         step = self.config.max_accel * design.dt
         self.speed_ref += min(max(self.speed_cmd - self.speed_ref, -step), step)
         return "OK", u
+
+    def _refusal(self, y: Sequence[float], dt: float) -> str | None:
+        """The status of a sample that is not stepped (not initialised, a period off the design's, fallen, a
+        measurement that is not finite; a tilt past the fall angle sets fallen), or None."""
+        design = self.design
+        if not self.initialised:
+            return "NOT_INITIALISED"
+        if not (math.isfinite(dt) and abs(dt - design.dt) <= DT_TOLERANCE * design.dt):
+            return "BAD_DT"
+        if self.fallen:
+            return "FALLEN"
+        if not math.isfinite(y[design.theta_index]):   # before the fall test: an infinite tilt is no fall
+            return "BAD_MEASUREMENT"
+        if abs(y[design.theta_index]) > self.config.fall_tilt:
+            self.fallen = True
+            return "FALLEN"
+        if not all(math.isfinite(v) for v in y):
+            return "BAD_MEASUREMENT"
+        return None
+
+    def _law_step(self, e: list[float]) -> tuple[Any, float, float | None]:
+        """The law's next state and current for the error ``e``, and (voltage mode) the estimated wheel speed."""
+        law, model = self.law, self.model
+        if law.voltage:
+            assert model is not None
+            # its filter estimates the speed error phi' - phi'_ref: the back-EMF needs the robot's phi' itself
+            speed = law.speed_estimate(self.xi, e, float(self.r[3]))
+            xi, u_lqg, _, _ = law.voltage_step(model, self.xi, e, speed_offset=float(self.r[3]))
+            return xi, u_lqg, speed
+        xi, u_lqg = law.step(self.xi, e)
+        return xi, u_lqg, None
+
+    def _current_limit(self) -> float:
+        """The current limit, ramped up over the soft start's first steps."""
+        design = self.design
+        if self.steps < self.soft_steps:
+            return design.u_max * (self.steps + 1) / self.soft_steps
+        return design.u_max
+
+    def _clamped(self, total: float, limit: float, speed: float | None) -> float:
+        """``total`` clamped to +-``limit`` (voltage mode: to the supply's window at ``speed``, the drive's volts
+        and duty recorded)."""
+        law, model = self.law, self.model
+        if law.voltage:
+            assert model is not None and speed is not None
+            low, high = law.window(model, speed, limit)     # the supply's window on the total current
+            u = min(max(total, low), high)
+            self.volts, self.last_duty = law.drive_of(model, u, speed)
+            return u
+        return min(max(total, -limit), limit)
 
     def duty(self) -> float:
         """Voltage mode: the PWM duty of the last OK step (the C's ``sup.lqg.duty``), in [-1, 1]."""
