@@ -343,6 +343,14 @@ def stale_report(out_dir: "str | Path" = DEFAULT_OUT,
     out_dir = Path(out_dir)
     old = _read_manifest(out_dir)
     fresh = json.loads(files["manifest.json"])
+    stale = _differing_files(files, out_dir, old, fresh) + _extra_files(files, out_dir)
+    stale += _manifest_mismatches(out_dir, old, {name for name, _ in stale})
+    return sorted(stale)
+
+
+def _differing_files(files: dict[str, bytes], out_dir: Path, old: dict[str, Any],
+                     fresh: dict[str, Any]) -> list[tuple[str, str]]:
+    """[(name, reason)] of each freshly rendered file that is missing from ``out_dir`` or differs there."""
     stale = []
     for name in sorted(files):
         path = out_dir / name
@@ -353,20 +361,32 @@ def stale_report(out_dir: "str | Path" = DEFAULT_OUT,
         if blob != files[name]:
             reason = "differs" if name == "manifest.json" else _stale_reason(name, blob, old, fresh)
             stale.append((name, reason))
+    return stale
+
+
+def _extra_files(files: dict[str, bytes], out_dir: Path) -> list[tuple[str, str]]:
+    """[(name, reason)] of each file in ``out_dir`` that the generation does not write."""
+    stale = []
     if out_dir.is_dir():
         for path in sorted(out_dir.rglob("*")):
             rel = path.relative_to(out_dir).as_posix()
             if path.is_file() and rel not in files:
                 stale.append((rel, "not generated (extra file)"))
+    return stale
+
+
+def _manifest_mismatches(out_dir: Path, old: dict[str, Any], named: set[str]) -> list[tuple[str, str]]:
+    """[(name, reason)] of each file, not already ``named``, whose bytes differ from the hash its own manifest
+    ``old`` records."""
     # Each file also against the hash its own manifest records: a folder is checked by what it vouches for, not
     # only by what this run renders (a render served from a cache would share that cache's faults).
-    named = {name for name, _ in stale}
+    stale = []
     recorded = old.get("files", {}) if isinstance(old.get("files"), dict) else {}
     for name, digest in sorted(recorded.items()):
         path = out_dir / str(name)
         if name not in named and name != MANIFEST and path.is_file() and _sha256(path.read_bytes()) != digest:
             stale.append((name, "differs from the hash its manifest records"))
-    return sorted(stale)
+    return stale
 
 
 def _config(args: argparse.Namespace) -> GenerateConfig:
