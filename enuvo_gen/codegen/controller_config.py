@@ -38,33 +38,43 @@ def _initial_rule(rule: Any, g0: float) -> dict[str, Any]:
     return {"kind": rule.kind, "value": g0 if rule.kind == "g0" else float(rule.value)}
 
 
+def _names(symbols: Any) -> list[str]:
+    """The names of ``symbols``, in order."""
+    return [s.name for s in symbols]
+
+
+def _mode_record(model: Model, mode: Any, params: Parameters, g0: float, gain_names: list[str],
+                 signed_by_g0: list[str]) -> dict[str, Any]:
+    """``modes.<name>`` of one mode: its table record, the file's gains of its gain set (signed by g(0)), and the
+    gains and measurements its law reads."""
+    law = model.controller_u[mode.name].free_symbols | model.controller_rate[mode.name].free_symbols
+    return {
+        "enum_value": mode.enum_value, "law": mode.law, "uses_estimates": mode.uses_estimates,
+        "gain_set": mode.gain_set, "label": mode.label, "equations": mode.equations,
+        "gains": signed_gains(gain_names, params.gain_vector(mode.gain_set), g0, signed_by_g0),
+        "gains_used": [s.name for s in model.gains if s in law],
+        "measurements_read": [s.name for s in model.measurement if s in law]}
+
+
 def controller_config(model: Model, params: Parameters) -> dict[str, Any]:
     """Plain dict (JSON-ready) of the controller configuration at ``params``."""
     values = dict(zip(model.parameters, params.plant_vector()))
     g0 = model.g_at_upright(values)
-    gain_names = [s.name for s in model.gains]
-    signed_by_g0 = [s.name for s in model.gains_signed_by_g]
-    modes = {}
-    for mode in model.mode_table:
-        law = model.controller_u[mode.name].free_symbols | model.controller_rate[mode.name].free_symbols
-        modes[mode.name] = {
-            "enum_value": mode.enum_value, "law": mode.law, "uses_estimates": mode.uses_estimates,
-            "gain_set": mode.gain_set, "label": mode.label, "equations": mode.equations,
-            "gains": signed_gains(gain_names, params.gain_vector(mode.gain_set), g0, signed_by_g0),
-            "gains_used": [s.name for s in model.gains if s in law],
-            "measurements_read": [s.name for s in model.measurement if s in law]}
+    gain_names = _names(model.gains)
+    signed_by_g0 = _names(model.gains_signed_by_g)
+    modes = {mode.name: _mode_record(model, mode, params, g0, gain_names, signed_by_g0) for mode in model.mode_table}
     return {
         "parameter_table": model.parameter_table(),
-        "plant_parameter_names": [s.name for s in model.parameters],
+        "plant_parameter_names": _names(model.parameters),
         "plant_parameters": list(params.plant_vector()),
-        "plant_state_names": [s.name for s in model.state],
+        "plant_state_names": _names(model.state),
         "gain_names": gain_names,
-        "gain_groups": {group: [s.name for s in syms] for group, syms in model.gain_groups.items()},
+        "gain_groups": {group: _names(syms) for group, syms in model.gain_groups.items()},
         "gains_signed_by_g0": signed_by_g0,
-        "controller_state_names": [s.name for s in model.controller_state],
+        "controller_state_names": _names(model.controller_state),
         "initial_state": {s.name: _initial_rule(rule, g0) for s, rule in model.initial_state.items()},
-        "measurement_names": [s.name for s in model.measurement],
-        "lq_state_names": [s.name for s in model.lq_state],
+        "measurement_names": _names(model.measurement),
+        "lq_state_names": _names(model.lq_state),
         "mode_enum": list(model.mode_enum),
         "mode_order": list(model.modes),
         "modes": modes,
