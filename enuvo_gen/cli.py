@@ -523,41 +523,60 @@ def main(argv: "Sequence[str] | None" = None) -> int:
     Output piped into a reader that stops early (``| head``) ends quietly with :data:`EXIT_BROKEN_PIPE`.
     """
     try:
-        with _signals_end_cleanly(), warnings.catch_warnings(), replacing_streams(), _private_tmpdir():
-            # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
-            # that says what is wrong; the results they concern are checked and reported.
-            warnings.simplefilter("ignore", RuntimeWarning)
-            try:
-                args = _parser().parse_args(argv)
-            except SystemExit as exc:   # --help, --version, or a bad option (one line, exit 2)
-                return exc.code if isinstance(exc.code, int) else 2
-            _resolve_cache(args)
-            try:
-                status = _run(args)
-                _act_on_received()   # a signal whose exception was swallowed ends the command as the signal does
-            except ImportError as exc:
-                # Ctrl-C while a C extension initialises (SciPy's pybind11 modules) arrives as
-                # "ImportError: initialization failed" caused by the KeyboardInterrupt: it is the interrupt
-                raise _interrupt_behind(exc) or exc
-            sys.stdout.flush()   # a closed pipe shows up here, inside the handler
-        return status
+        return _parse_and_run(argv)
     except KeyboardInterrupt as exc:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not interrupt the message
-        terminated = isinstance(exc, Terminated)
-        command = next((a for a in (argv if argv is not None else sys.argv[1:]) if a in COMMANDS), "")
-        what = "terminated (SIGTERM)" if terminated else "interrupted (Ctrl-C)"
-        try:
-            print(f"enuvo-gen{' ' + command if command else ''}: {what}; no output is left half-written",
-                  file=sys.stderr)
-        except OSError:
-            pass
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        if argv is None:   # the program itself
-            _end_by_signal(signal.SIGTERM if terminated else signal.SIGINT)
-        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
+        return _interrupted(exc, argv)
     except BrokenPipeError:
         # The reader (e.g. `head`) closed the pipe: stop quietly. Point stdout at devnull so the
         # interpreter's own flush at exit does not raise again.
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
+
+
+def _parse_and_run(argv: "Sequence[str] | None") -> int:
+    """Parse ``argv`` and run its command with signals ending it cleanly, RuntimeWarnings silenced, the streams
+    replaced and a private TMPDIR; the exit status (argparse's for --help, --version or a bad option)."""
+    with _signals_end_cleanly(), warnings.catch_warnings(), replacing_streams(), _private_tmpdir():
+        # NumPy/SciPy RuntimeWarnings (overflow, stiffness) would print before the one error line
+        # that says what is wrong; the results they concern are checked and reported.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        try:
+            args = _parser().parse_args(argv)
+        except SystemExit as exc:   # --help, --version, or a bad option (one line, exit 2)
+            return exc.code if isinstance(exc.code, int) else 2
+        _resolve_cache(args)
+        status = _run_to_the_end(args)
+        sys.stdout.flush()   # a closed pipe shows up here, inside the handler
+    return status
+
+
+def _run_to_the_end(args: argparse.Namespace) -> int:
+    """:func:`_run` ``args``; a signal whose exception the command swallowed then ends it as the signal does, and
+    an ImportError caused by Ctrl-C is the interrupt."""
+    try:
+        status = _run(args)
+        _act_on_received()   # a signal whose exception was swallowed ends the command as the signal does
+    except ImportError as exc:
+        # Ctrl-C while a C extension initialises (SciPy's pybind11 modules) arrives as
+        # "ImportError: initialization failed" caused by the KeyboardInterrupt: it is the interrupt
+        raise _interrupt_behind(exc) or exc
+    return status
+
+
+def _interrupted(exc: KeyboardInterrupt, argv: "Sequence[str] | None") -> int:
+    """One line naming the command and the signal (Ctrl-C or SIGTERM) on stderr, then the program itself ends by
+    the signal (``argv`` None) or the caller gets :data:`EXIT_TERMINATED` / :data:`EXIT_INTERRUPTED`."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not interrupt the message
+    terminated = isinstance(exc, Terminated)
+    command = next((a for a in (argv if argv is not None else sys.argv[1:]) if a in COMMANDS), "")
+    what = "terminated (SIGTERM)" if terminated else "interrupted (Ctrl-C)"
+    try:
+        print(f"enuvo-gen{' ' + command if command else ''}: {what}; no output is left half-written",
+              file=sys.stderr)
+    except OSError:
+        pass
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if argv is None:   # the program itself
+        _end_by_signal(signal.SIGTERM if terminated else signal.SIGINT)
+    return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
