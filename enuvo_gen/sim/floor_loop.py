@@ -220,30 +220,14 @@ class FloorLoop:
             quantum: float = 0.0, method: str = "rk4", substeps: int = 1) -> HwRun:
         """One run of ``law`` from the plant state ``x0`` for ``duration`` seconds (module doc); ``quantum``: one
         encoder count [rad] (0: exact); ``p_plant``: the simulated plant (default: the model's nominal)."""
-        if law.voltage:
-            raise SimulationError("the real-floor loop drives a current-mode law (a voltage-mode law: not yet)")
-        if tuple(law.measurements) != ("theta", "phi", "theta_d"):
-            raise SimulationError(f"the real-floor loop fuses the gyro into the tilt: the law must measure (theta, "
-                                  f"phi, theta_d), not {law.measurements}")
-        if law.delay < 1:
-            raise SimulationError("the real-floor loop needs a law with a delay of at least one sample (the IMU "
-                                  "reads the accelerations of the current held over the period)")
-        if method not in INTEGRATORS:
-            raise SimulationError(f"method must be one of {', '.join(INTEGRATORS)}, not {method!r}")
-        if substeps < 1:
-            raise SimulationError(f"substeps must be at least 1, got {substeps}")
+        _check_floor_law(law, method, substeps)
         dt = law.dt
-        nsteps = int(round(duration * law.rate))
-        if not (duration > 0 and math.isfinite(duration)) or nsteps < 1 or nsteps > 50_000_000:
-            raise SimulationError(f"duration must be between one period and 5e7 periods, got {duration!r}")
+        nsteps = _floor_periods(law, duration)
         p = np.asarray(self.model.plant_parameters if p_plant is None else p_plant, dtype=float)
         a = law.arrays()
         nxi = a["Ac"].shape[0]
         m = -(-nsteps // CHUNK)
-        total = m * CHUNK
-        sigmas = np.array(imu.sigmas())
-        noise = np.random.default_rng(imu.seed).standard_normal((total, 3)) * sigmas if sigmas.any() else \
-            np.zeros((total, 3))
+        noise = _imu_noise(imu, m * CHUNK)
         x0 = np.asarray(x0, dtype=float)
         q = quantum if quantum > 0 else 1e-12
         tilt0 = self.imu_tilt(x0, p, floor, imu)
@@ -251,34 +235,87 @@ class FloorLoop:
         w0 = np.concatenate([x0, np.zeros(law.delay), law.initial_state(y0), [tilt0]])
         tau = imu.fusion_time_constant
         prm = np.array([q, law.u_max, dt, tau / (tau + dt), imu.gyro_bias])
-        if supply is None:   # the paper's ideal current source: a window beyond any current
-            drive = np.array([1.0, 1.0, 0.0, 1e12])
-        else:
-            gear = p[list(self.model.config["plant_parameter_names"]).index("i")]
-            drive = np.array([gear, supply.resistance, supply.k_e, supply.supply_voltage])
+        drive = self._drive(p, supply)
         f = self.chunk(nxi, 3, law.delay, method, substeps)
         held = [a["Ac"], a["Bu"], a["By"], a["Cc"].reshape(1, -1), a["Dc"].reshape(1, -1), prm, p, np.array(floor.vector()),
                 np.array(imu.vector()), drive]
-        W = np.empty((total, len(w0)))
-        U = np.empty(total)
-        w, done, fell = w0, 0, False
-        for c in range(m):
-            sl = slice(c * CHUNK, (c + 1) * CHUNK)
-            with np.errstate(all="ignore"):
-                wc, uc = f(w, noise[sl].T, *held)
-            W[sl], U[sl] = np.asarray(wc).T, np.asarray(uc).ravel()
-            w = W[sl.stop - 1]
-            done = sl.stop
-            if not (np.all(np.abs(W[sl, 0]) < FALL_ANGLE) and np.all(np.isfinite(W[sl]))):
-                fell = True
-                break
-        n = min(done, nsteps)
-        traj = np.vstack([w0, W[:n]])
-        u = np.append(U[:n], U[n - 1])
-        bad = (np.abs(traj[:, 0]) >= FALL_ANGLE) | ~np.isfinite(traj).all(axis=1)
-        if bad.any():
-            k = int(np.argmax(bad))
-            traj, u, fell = traj[:k + 1], u[:k + 1], True
+        W, U, done, fell = _roll_floor_chunks(f, w0, noise, held, m)
+        traj, u, fell = _cut_at_fall(w0, W, U, min(done, nsteps), fell)
         return HwRun(t=np.arange(len(traj)) * dt, x=traj[:, :_NX].copy(), u=u, xi=np.empty((0, nxi)), fell=fell,
                      duration=nsteps * dt, extra={"method": method, "substeps": substeps,
                                                   "fused_tilt": traj[:, -1].copy()})
+
+    def _drive(self, p: np.ndarray, supply: "Supply | None") -> np.ndarray:
+        """The motor window's drive vector (gear, resistance, k_e, supply voltage); without a ``supply`` the paper's
+        ideal current source, a window beyond any current."""
+        if supply is None:   # the paper's ideal current source: a window beyond any current
+            return np.array([1.0, 1.0, 0.0, 1e12])
+        gear = p[list(self.model.config["plant_parameter_names"]).index("i")]
+        return np.array([gear, supply.resistance, supply.k_e, supply.supply_voltage])
+
+
+def _check_floor_law(law: "DiscreteLaw", method: str, substeps: int) -> None:
+    """SimulationError unless ``law`` is a current-mode law measuring (theta, phi, theta_d) with a delay of at least
+    one sample, ``method`` one of :data:`INTEGRATORS` and ``substeps`` at least 1."""
+    if law.voltage:
+        raise SimulationError("the real-floor loop drives a current-mode law (a voltage-mode law: not yet)")
+    if tuple(law.measurements) != ("theta", "phi", "theta_d"):
+        raise SimulationError(f"the real-floor loop fuses the gyro into the tilt: the law must measure (theta, "
+                              f"phi, theta_d), not {law.measurements}")
+    if law.delay < 1:
+        raise SimulationError("the real-floor loop needs a law with a delay of at least one sample (the IMU "
+                              "reads the accelerations of the current held over the period)")
+    if method not in INTEGRATORS:
+        raise SimulationError(f"method must be one of {', '.join(INTEGRATORS)}, not {method!r}")
+    if substeps < 1:
+        raise SimulationError(f"substeps must be at least 1, got {substeps}")
+
+
+def _floor_periods(law: "DiscreteLaw", duration: float) -> int:
+    """The number of control periods of ``duration`` seconds; SimulationError outside one period .. 5e7 periods."""
+    nsteps = int(round(duration * law.rate))
+    if not (duration > 0 and math.isfinite(duration)) or nsteps < 1 or nsteps > 50_000_000:
+        raise SimulationError(f"duration must be between one period and 5e7 periods, got {duration!r}")
+    return nsteps
+
+
+def _imu_noise(imu: ImuModel, total: int) -> np.ndarray:
+    """The IMU's noise (total, 3: the accelerometer's two axes and the gyro), seeded; zeros when it has none."""
+    sigmas = np.array(imu.sigmas())
+    return np.random.default_rng(imu.seed).standard_normal((total, 3)) * sigmas if sigmas.any() else \
+        np.zeros((total, 3))
+
+
+def _roll_floor_chunks(f: ca.Function, w0: np.ndarray, noise: np.ndarray, held: Sequence[np.ndarray],
+                       m: int) -> tuple[np.ndarray, np.ndarray, int, bool]:
+    """Call the chunk function ``f`` ``m`` times, each chunk from the last one's final state, stopping after the
+    first chunk in which the robot falls or the state is not finite: the states, the currents, the periods done
+    and whether it fell."""
+    total = m * CHUNK
+    W = np.empty((total, len(w0)))
+    U = np.empty(total)
+    w, done, fell = w0, 0, False
+    for c in range(m):
+        sl = slice(c * CHUNK, (c + 1) * CHUNK)
+        with np.errstate(all="ignore"):
+            wc, uc = f(w, noise[sl].T, *held)
+        W[sl], U[sl] = np.asarray(wc).T, np.asarray(uc).ravel()
+        w = W[sl.stop - 1]
+        done = sl.stop
+        if not (np.all(np.abs(W[sl, 0]) < FALL_ANGLE) and np.all(np.isfinite(W[sl]))):
+            fell = True
+            break
+    return W, U, done, fell
+
+
+def _cut_at_fall(w0: np.ndarray, W: np.ndarray, U: np.ndarray, n: int,
+                 fell: bool) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The trajectory (the first state, then ``n`` periods') and the current (the last one repeated), cut after the
+    first state that has fallen or is not finite."""
+    traj = np.vstack([w0, W[:n]])
+    u = np.append(U[:n], U[n - 1])
+    bad = (np.abs(traj[:, 0]) >= FALL_ANGLE) | ~np.isfinite(traj).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        traj, u, fell = traj[:k + 1], u[:k + 1], True
+    return traj, u, fell
