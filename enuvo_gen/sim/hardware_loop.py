@@ -244,7 +244,7 @@ def _disturbances(imp: Impairments, rate: float, total: int) -> tuple[np.ndarray
     return noise, kick
 
 
-def _initial_loop_state(law: "DiscreteLaw", imp: Impairments, x0: np.ndarray, noise: np.ndarray, q: float,
+def _initial_loop_state(law: "DiscreteLaw", imp: Impairments, x0: Sequence[float], noise: np.ndarray, q: float,
                         ny: int) -> np.ndarray:
     """The loop's first state: the plant's ``x0``, an empty delay line and the law's state started from the first
     measurement (tilt with bias and noise, the wheel angle quantised by ``q``, the gyro when measured)."""

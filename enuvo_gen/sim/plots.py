@@ -305,7 +305,7 @@ def _panel_curves(model: "EmittedModel", runs: "Sequence[Run]", name: str) -> "t
     return curves, thresh
 
 
-def _draw_row(row_axes: Any, name: str, model: "EmittedModel", runs: "Sequence[Run]", labels: "Sequence[str]",
+def _draw_row(row_axes: Any, name: str, model: "EmittedModel", runs: "Sequence[Run]", labels: list[str],
               layout: _Layout, by_controller: bool) -> Any:
     """Draw panel ``name`` in each column of its row (the zoom column limited to the zoom span), the peak-current
     note in the current's panel and the row's y label; the first column's solid handles (the legend's)."""
