@@ -1,4 +1,4 @@
-"""The default lqg law on the real floor (beyond the paper; sim/floor_loop.py, sim/floor_findings.py, docs/floor.md).
+"""The default lqg law on the real floor (beyond the paper; sim/floor_loop.py, design/floor_findings.py, docs/floor.md).
 
 Each check has an independent fact or could come out the other way: the rest on a slope or with an offset centre
 of gravity is derive's static equilibrium (the law has no say in it), the second integrator has its order, the
@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from enuvo_gen.sim.floor_findings import INTEGRATIONS, converged, limit_cycle, settled
+from enuvo_gen.design.floor_findings import INTEGRATIONS, converged, limit_cycle, settled
 from enuvo_gen.sim.floor_loop import (FloorConditions, FloorLoop, ImuModel, Supply, dormand_prince5_step,
                                       wheel_travel)
 from enuvo_gen.sim.plant import rk4_step

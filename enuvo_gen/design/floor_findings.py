@@ -12,18 +12,22 @@ axle's along the floor, :math:`s = r_t(\theta + \phi)` (derive/floor.py), from w
 * :func:`limit_cycle` -- a run that keeps moving: the travel's peak-to-peak over the last ``window_s`` seconds
   and the period, the mean time between upward crossings of its mean.
 """
+import argparse
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-from .floor_loop import FloorConditions, FloorLoop, ImuModel, Supply, wheel_travel
-from .hardware_loop import HwRun
-
-if TYPE_CHECKING:
-    from enuvo_gen.design.observer import DiscreteLaw
+from ..params import load_parameters
+from ..sim.floor_loop import FloorConditions, FloorLoop, ImuModel, Supply, wheel_travel
+from ..sim.hardware_loop import HwRun
+from ..sim.loader import load_model
+from .integral import integral_law
+from .lqg import design_lqg
+from .observer import DiscreteLaw
 
 __all__ = ["INTEGRATIONS", "Rest", "Cycle", "settled", "limit_cycle", "converged", "FloorCase", "measure_case",
            "REST_TOLERANCE", "CYCLE_TOLERANCE", "COULOMB_AMPS", "SLOPES_DEG", "OFFSETS_DEG", "CYCLE_SMOOTHING",
@@ -102,7 +106,7 @@ class FloorCase:
     duration: float
 
 
-def measure_case(loop: FloorLoop, law: "DiscreteLaw", case: FloorCase, measure: Callable[[HwRun], object],
+def measure_case(loop: FloorLoop, law: DiscreteLaw, case: FloorCase, measure: Callable[[HwRun], object],
                  quantum: float, p_plant: Sequence[float] | None = None,
                  integrations: Sequence[tuple[str, int]] = INTEGRATIONS) -> list[object]:
     """``measure`` of the case's run under each integration of ``integrations`` (the caller compares them with
@@ -161,7 +165,7 @@ def _cycle_row(name: str, cycles: Sequence[Cycle], smoothing: Sequence[Cycle]) -
             "converged": ok, "smoothing_independent": smooth_ok, "fell": any(x.fell for x in cycles)}
 
 
-def findings(loop: FloorLoop, law: "DiscreteLaw", p: Sequence[float], supply: Supply, quantum: float,
+def findings(loop: FloorLoop, law: DiscreteLaw, p: Sequence[float], supply: Supply, quantum: float,
              wheel_radius: float, torque_constant: float) -> list[dict[str, object]]:
     """Every finding of the module doc for ``law`` on the plant ``p`` (noise off, IMU biases 0, the supply's window
     on; the cycles also with the declared IMU noise): one dict per case with its numbers per integration and
@@ -206,18 +210,10 @@ def findings(loop: FloorLoop, law: "DiscreteLaw", p: Sequence[float], supply: Su
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m enuvo_gen.sim.floor_findings [--integral]``: design the default lqg law as export-c does (the
+    """``python -m enuvo_gen.design.floor_findings [--integral]``: design the default lqg law as export-c does (the
     shipped parameter file's [hardware]; ``--integral``: with design/integral.py's integral action, beyond the
     paper), measure :func:`findings` and print them as JSON."""
-    import argparse
-    import json
-
-    from enuvo_gen.design.lqg import design_lqg
-    from enuvo_gen.params import load_parameters
-
-    from .loader import load_model
-
-    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.sim.floor_findings")
+    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design.floor_findings")
     parser.add_argument("--integral", action="store_true", help="the law with integral action (design/integral.py)")
     args = parser.parse_args(argv)
     params = load_parameters()
@@ -225,8 +221,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     design = design_lqg(model, p, hw, bound=False)
     law = design.law
     if args.integral:
-        from enuvo_gen.design.integral import integral_law
-
         law = integral_law(model, p, hw, design.weights)
     names = list(model.config["plant_parameter_names"])
     rows = findings(FloorLoop(model), law, p, Supply(hw.supply_voltage, hw.resistance, hw.k_e), hw.phi_quantum,
