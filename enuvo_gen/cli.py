@@ -342,6 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lqg: the motor driver (default: the [hardware] driver, current for the paper's robot); "
                         "voltage: a PWM H-bridge on [hardware] supply_voltage, the package outputs the duty "
                         "(beyond the paper)")
+    p.add_argument("--integral", action="store_true",
+                   help="lqg, current driver: add integral action on the encoder's angle with back-calculation "
+                        "anti-windup, so the robot holds its place on a slope and with an offset centre of mass; "
+                        "the gate adds the real floor's conditions (beyond the paper; docs/floor.md) (default: off)")
     p.add_argument("--allow-unstable", action="store_true",
                    help="export even when the controller does not balance the nominal plant, said in the "
                         "exported README (default: refuse, exit 3)")

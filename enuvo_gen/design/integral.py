@@ -34,14 +34,16 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from ..errors import UnstableError
+from ..sim.hardware_loop import HardwareLoop
 from ..sim.linear import zoh
 from .hardware import Hardware
+from .lqg import LqgDesign, cached_region
 from .observer import DiscreteLaw, LQWeights, lqg_law, measurement_matrix
 
 if TYPE_CHECKING:
     from ..sim.loader import EmittedModel
 
-__all__ = ["ANTI_WINDUP_S", "INTEGRAL_WEIGHT", "integral_lqr", "integral_law"]
+__all__ = ["ANTI_WINDUP_S", "INTEGRAL_WEIGHT", "integral_lqr", "integral_law", "integral_design"]
 
 #: Time constant [s] with which the anti-windup bleeds the integrator while the clamp cuts the command.
 ANTI_WINDUP_S = 0.1
@@ -118,6 +120,25 @@ def integral_law(model: "EmittedModel", p: Sequence[float], hardware: Hardware, 
     E = np.vstack([a["E"], np.zeros(len(base.measurements))])
     return dataclasses.replace(base, states=tuple(base.states) + ("phi_integral",), Ac=_tuple(Ac), Bu=_tuple(Bu),
                                By=_tuple(By), Cc=_tuple(Cc), Dc=_tuple(Dc), E=_tuple(E), K=_tuple(K))
+
+
+def integral_design(model: "EmittedModel", p: Sequence[float], d: LqgDesign,
+                    loop: HardwareLoop | None = None) -> LqgDesign:
+    """The lqg design ``d`` (its weights, its hardware, its bound) with :func:`integral_law` in place of its law:
+    the loop's spectral radius and the region at the limit measured again for the augmented law (the region is
+    ``design/lqg.py``'s, cached on disk by the law's numbers); ``extra["integral"]`` holds q_z and the anti-windup
+    time constant (design.toml's provenance). Raises UnstableError as :func:`integral_law` does."""
+    hw = d.hardware
+    law = integral_law(model, p, hw, d.weights)
+    A, B = model.linearization(p)
+    rho = float(np.max(np.abs(np.linalg.eigvals(law.loop_matrix(*zoh(A, B, hw.dt))))))
+    if not rho < 1.0:
+        raise UnstableError(f"integral action at {hw.rate:g} Hz: the linearised loop has spectral radius "
+                            f"{rho:.6f} >= 1 (unstable)", "try a higher rate")
+    roa, converged = cached_region(HardwareLoop(model) if loop is None else loop, law, hw, p)
+    return dataclasses.replace(d, law=law, roa_deg=roa, roa_converged=converged, loop_spectral_radius=rho,
+                               extra={**d.extra, "integral": {"integral_weight": INTEGRAL_WEIGHT,
+                                                              "anti_windup_s": ANTI_WINDUP_S}})
 
 
 def _tuple(a: np.ndarray) -> tuple:

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
            "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "MAX_PLANT_STEP_S", "plant_substeps", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
-           "search_weights", "design_lqg", "python_verdicts", "run_condition", "design_report",
+           "search_weights", "design_lqg", "cached_region", "python_verdicts", "run_condition", "design_report",
            "run_design_lqg", "lqg_toml"]
 
 #: log10 of (q_theta, q_phi, q_phi_d) tried by the search (q_theta_d = 0, R = 1).
@@ -259,7 +259,7 @@ def _search(loop: "HardwareLoop", p: Sequence[float], hw: Hardware) -> dict[str,
     return {"weights": weights.__dict__, "roa_deg": tried[best], "tried": len(tried)}
 
 
-def _cached_region(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
+def cached_region(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
     """region_at_limit of the law, cached on disk by the law's numbers and the code that runs it (deterministic: same
     law, same code, same runs)."""
     key = json.dumps({"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay],
@@ -304,7 +304,7 @@ def design_lqg(model: "EmittedModel", p: Sequence[float], hw: Hardware, loop: "H
     if not rho < 1.0:
         raise UnstableError(f"design at {hw.rate:g} Hz: the linearised loop of the observer-based law has spectral "
                             f"radius {rho:.6f} >= 1 (unstable)", "try a higher rate")
-    roa, converged = _cached_region(loop, law, hw, p)
+    roa, converged = cached_region(loop, law, hw, p)
     bound_deg, note = None, "not computed"
     if bound:
         bound_deg, note = _bound(model, p, hw.current_limit)
@@ -409,6 +409,8 @@ def lqg_toml(params: Any, d: LqgDesign, regenerate: str) -> str:
             "source_parameter_sha256": params.sha256}
     if d.bound_deg is not None:
         info["bound_deg"] = d.bound_deg
+    if "integral" in d.extra:          # --integral (design/integral.py): q_z and the anti-windup's time constant
+        info.update(d.extra["integral"])
 
     def source(key: str) -> str:
         if key.startswith("hardware."):

@@ -121,6 +121,7 @@ class ExportConfig:
     gains: str = "design"
     allow_unstable: bool = False
     driver: str | None = None        # lqg: --driver (None: the [hardware] table's)
+    integral: bool = False           # lqg: --integral (the law with integral action, beyond the paper)
 
     def __post_init__(self) -> None:
         check_options(self.precision, self.mode, self.rate, self.saturation, self.gains)
@@ -138,6 +139,8 @@ def regenerate_command(config: ExportConfig) -> str:
         parts.append(f"--saturation {config.saturation!r}")
     if config.driver is not None:
         parts.append(f"--driver {config.driver}")
+    if config.integral:
+        parts.append("--integral")
     if config.allow_unstable:
         parts.append("--allow-unstable")
     return " ".join(parts)

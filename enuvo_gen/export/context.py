@@ -25,7 +25,7 @@ from typing import Any, Mapping, Sequence
 from ..codegen.jinja_env import render_template
 
 __all__ = ["PlantIndex", "PlantOrder", "plant_order", "MeasurementIndex", "ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
-           "GateTableRow", "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
+           "GateTableRow", "FloorTableRow", "HuntTableRow", "FloorTable", "IntegralText", "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
            "HardwareText", "Row", "DelayLine", "LqgLaw", "VoltageLaw", "GyroChannel", "SimulatedHardware", "LqgPart",
            "DriveFigures", "SupervisorNames", "SupervisorDesignText", "ReferenceText", "SupervisorPart", "VerdictPart",
            "IntegrationPart", "HarnessPart", "ExportContext", "build_with", "part_additions", "c_rows", "c_list",
@@ -267,6 +267,46 @@ class GateTableRow:
 
 
 @dataclass(frozen=True)
+class FloorTableRow:
+    """One real-floor condition of an ``--integral`` export as the README prints it (design/floor_gate.py)."""
+
+    name: str
+    verdict: str
+    agrees: str
+    travel_cm: str
+    max_travel_cm: str
+    halved_travel_cm: str
+    theta_spread_deg: str
+    max_phi_d: str
+    current_a: str
+
+
+@dataclass(frozen=True)
+class HuntTableRow:
+    """The Coulomb friction's hunting cycle of one friction, as printed (reported, not gated)."""
+
+    coulomb_a: str
+    travel_pp_cm: str
+    period_s: str
+
+
+@dataclass(frozen=True)
+class FloorTable:
+    """The real floor's gate of an ``--integral`` export (design/floor_gate.py): how it ran, its bounds as printed,
+    its rows, and the hunting cycles it reports."""
+
+    how: str
+    travel_bound_cm: str
+    window_s: str
+    duration_min: str
+    theta0_deg: str
+    hunt_window_s: str
+    hunt_substeps: str
+    rows: tuple[FloorTableRow, ...]
+    hunting: tuple[HuntTableRow, ...]
+
+
+@dataclass(frozen=True)
 class HardwareTable:
     """The 10-minute conditions of the declared hardware: how they ran when every one held (``proved_how``), or
     the failure an ``--allow-unstable`` export was written despite (``unproved_failure``); one of the two is set."""
@@ -305,6 +345,7 @@ class GatePart:
     nominal_hardware: HardwareTable | None
     failure: str | None
     memory: tuple[SizeRow, ...] | None
+    floor: FloorTable | None          # --integral: the real floor's gate (None: not run)
 
 
 @dataclass(frozen=True)
@@ -407,6 +448,18 @@ class LqgLaw:
 
 
 @dataclass(frozen=True)
+class IntegralText:
+    """An ``--integral`` law's part as the comments and the README print it (design/integral.py): the index of the
+    integral state in xi, its gain K_z, the back-calculation gain k_aw, q_z and the anti-windup's time constant."""
+
+    index: int
+    k_z: str
+    k_aw: str
+    weight: str
+    anti_windup_s: str
+
+
+@dataclass(frozen=True)
 class VoltageLaw:
     """A voltage-mode driver's part of the lqg law (docs/design.md, "Voltage-mode driver"): the generated motor
     functions' names, the speed estimate's rows ``Cv``, ``Dv`` and the drive vector (i, R_m, k_e, V_s) as C
@@ -477,6 +530,7 @@ class LqgPart:
 
     law: LqgLaw
     voltage: VoltageLaw | None
+    integral: IntegralText | None        # --integral (design/integral.py); None: the default law
     delay_line: DelayLine | None
     simulated: SimulatedHardware
     hardware: HardwareText

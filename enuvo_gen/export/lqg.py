@@ -16,20 +16,22 @@ from typing import Any, Sequence
 
 from ..c_names import c_literal_text, c_name, precision_named, with_regenerate_command
 from ..conventions import packaged_conventions
+from ..design.floor_gate import HUNT_SUBSTEPS, HUNT_WINDOW_S, TRAVEL_BOUND_M, WINDOW_S, FloorRow, HuntRow
 from ..design.hardware import Hardware
-from ..design.lqg import LqgDesign
+from ..design.lqg import GATE_DURATION_S, GATE_THETA0_DEG, LqgDesign
 from ..design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                               SETTLE_WINDOW_S)
 from ..resources import packaged_model_dir
 from ..sim.loader import EmittedModel
 from ..sim.noise import CHANNELS, DEFAULT_SEED
 from .config import C_NAMES, DURATION_S, ExportConfig
-from .context import (BuildAddition, DelayLine, ExportFile, GyroChannel, HardwareText, LqgLaw, LqgPart,
-                      MeasurementIndex, SimulatedHardware, VoltageLaw, c_list, c_rows)
+from .context import (BuildAddition, DelayLine, ExportFile, FloorTable, FloorTableRow, GyroChannel, HardwareText,
+                      HuntTableRow, IntegralText, LqgLaw, LqgPart, MeasurementIndex, SimulatedHardware, VoltageLaw,
+                      c_list, c_rows)
 
 __all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context",
            "plant_with_parameters", "delay_line", "motor_sources", "driver_addition", "driver_text", "refusal_hint",
-           "lqg_part", "lqg_measured_names"]
+           "lqg_part", "lqg_measured_names", "integral_context", "floor_table"]
 
 
 #: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
@@ -138,6 +140,34 @@ def voltage_context(d: LqgDesign, precision: str) -> VoltageLaw | None:
                       k_e_text=f"{k_e:g}", supply_text=f"{supply:g}")
 
 
+def integral_context(d: LqgDesign) -> IntegralText | None:
+    """The integral action's part of an ``--integral`` law (design/integral.py); None for the default law. The
+    back-calculation gain is read back from the law: xi_z's row of Bu is k_aw (its Ac/By rows carry -k_aw u_cmd)."""
+    if "integral" not in d.extra:
+        return None
+    law = d.law
+    index = len(law.states) - 1
+    assert law.states[index] == "phi_integral", law.states
+    info = d.extra["integral"]
+    return IntegralText(index=index, k_z=f"{law.K[-1]:.6g}", k_aw=f"{law.Bu[index]:.6g}",
+                        weight=f"{info['integral_weight']:g}", anti_windup_s=f"{info['anti_windup_s']:g}")
+
+
+def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow]) -> FloorTable:
+    """The README's real-floor table of an ``--integral`` export (design/floor_gate.py's rows, as printed)."""
+    return FloorTable(
+        how="enuvo-gen's Python real-floor loop (sim/floor_loop.py; the law's matrices are those of the C, "
+            "double)", travel_bound_cm=f"{100 * TRAVEL_BOUND_M:g}", window_s=f"{WINDOW_S:g}",
+        duration_min=f"{GATE_DURATION_S / 60:g}", theta0_deg=f"{GATE_THETA0_DEG:g}", hunt_window_s=f"{HUNT_WINDOW_S:g}",
+        hunt_substeps=" / ".join(str(n) for n in HUNT_SUBSTEPS),
+        rows=tuple(FloorTableRow(r.name, r.verdict, "yes" if r.converged else "no", f"{100 * r.travel_m:+.3f}",
+                                 f"{100 * r.max_travel_m:.3f}", f"{100 * r.halved_travel_m:+.3f}",
+                                 f"{r.theta_spread_deg:.3g}", f"{r.max_phi_d:.3g}", f"{r.current_a:+.3f}")
+                   for r in rows),
+        hunting=tuple(HuntTableRow(f"{h.coulomb_a:g}", " / ".join(f"{100 * v:.2f}" for v in h.travel_pp_m),
+                                   " / ".join(f"{v:.2f}" for v in h.period_s)) for h in hunts))
+
+
 def plant_with_parameters() -> str:
     """The C name of the generated plant that takes the parameter vector p (codegen's ``<name>_p`` of a function
     with baked-in parameters): what the examples' RK4 integrates under the declared hardware."""
@@ -177,13 +207,18 @@ _LQG_STATE_GAINS = {"theta": ("A/rad", "tilt estimate (theta > 0 leans towards +
                     "phi_d": ("A s/rad", "wheel-rate estimate")}
 
 
-def _lqg_gain_rows(K: Sequence[float]) -> list[tuple[str, str, str, str]]:
-    """(symbol, value, unit, meaning) of each lqg gain: u = +K (x_hat, u_{k-1}, ..., u_{k-d}) [A], x_hat in
-    derive's plant state order."""
+def _lqg_gain_rows(K: Sequence[float], delay: int, integral: bool) -> list[tuple[str, str, str, str]]:
+    """(symbol, value, unit, meaning) of each lqg gain: u = +K (x_hat, u_{k-1}, ..., u_{k-d}[, z]) [A], x_hat in
+    derive's plant state order, z the integral of the encoder's angle with ``integral`` (design/integral.py)."""
     states = packaged_conventions().plant_state_names
+    n = len(states)
     rows = [(f"K_{name}", f"{k:.6g}", *_LQG_STATE_GAINS[name]) for name, k in zip(states, K)]
     rows += [(f"K_u{j}", f"{k:.6g}", "A/A", f"the current commanded {j} sample(s) ago (the delay line)")
-             for j, k in enumerate(K[len(states):], start=1)]
+             for j, k in enumerate(K[n:n + delay], start=1)]
+    if integral:
+        rows.append(("K_z", f"{K[n + delay]:.6g}", "A/(rad s)", "integral of the encoder's angle (integral action, "
+                                                                "beyond the paper)"))
+    assert len(rows) == len(K), (len(rows), len(K))
     return rows
 
 
@@ -208,9 +243,10 @@ def lqg_part(d: LqgDesign, hw: Hardware, model: EmittedModel, p: Sequence[float]
         adds = BuildAddition(files=adds.files + motor.files, library_sources=adds.library_sources + motor.library_sources,
                              headers=adds.headers + motor.headers)
     return LqgPart(law=lqg_context(d, config.precision), voltage=voltage_context(d, config.precision),
+                   integral=integral_context(d),
                    delay_line=delay_line(d.law.delay),
                    simulated=hardware_context(model, p, hw, config.precision, DURATION_S), hardware=hardware, candidates=str(d.candidates),
-                   K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K)),
+                   K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K, d.law.delay, "integral" in d.extra)),
                    rho=f"{d.loop_spectral_radius:.6f}", roa=f"{d.roa_deg:.1f}",
                    bound="not available" if d.bound_deg is None else f"{d.bound_deg:.1f}",
                    ratio="—" if d.ratio is None else f"{100 * d.ratio:.1f} %", adds=adds)

@@ -12,6 +12,8 @@ from typing import Any, Mapping, Protocol
 
 from ..conventions import packaged_conventions
 from ..design.hardware import Hardware
+from ..design.floor_gate import floor_gate, hunting
+from ..design.integral import integral_design
 from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml
 from ..design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
 from ..errors import UnstableError, UsageError
@@ -22,7 +24,7 @@ from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, 
                       render_export)
 from .gate import c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
 from .integration import add_integration
-from .lqg import LQG_FILES, lqg_measured_names, lqg_part, motor_sources, refusal_hint
+from .lqg import LQG_FILES, floor_table, lqg_measured_names, lqg_part, motor_sources, refusal_hint
 from .paper import evidence, paper_gains, refusal
 from .supervisor import add_supervisor
 
@@ -45,6 +47,7 @@ class ExportRequest:
     gains: str
     allow_unstable: bool
     driver: str | None
+    integral: bool = False          # lqg: --integral, the law with integral action (design/integral.py)
 
 
 @dataclass(frozen=True)
@@ -162,6 +165,9 @@ class PaperMode:
         self.name = name
 
     def check(self, request: ExportRequest) -> None:
+        if request.integral:
+            raise UsageError(f"--integral: integral action is designed for --mode lqg only (mode {self.name} is "
+                             f"the paper's structure)")
         if request.driver is not None:
             raise UsageError(f"--driver {request.driver}: the driver is chosen for --mode lqg only (the paper's "
                              f"modes output the current)")
@@ -223,7 +229,7 @@ class PaperMode:
             hardware.how if hardware.passed else None, None if hardware.passed else hardware.failure,
             gate_table_rows(hardware.rows))
         part = GatePart(how=result.how, lqg_proof=None, nominal_hardware=hardware_table,
-                        failure=None if result.passed else result.failure, memory=None)
+                        failure=None if result.passed else result.failure, memory=None, floor=None)
         if not result.passed:       # written anyway with --allow-unstable: stderr says what was not proved
             return GateOutcome(part, False, refusal(config, result), (
                 f"{_WARNING} --allow-unstable: exported although mode {config.mode} at {config.rate:g} Hz "
@@ -267,13 +273,19 @@ class LqgMode:
                             mode="lqg",
                             saturation=hw.current_limit if request.saturation is None else float(request.saturation),
                             params_path=request.params_path, gains="design",
-                            allow_unstable=bool(request.allow_unstable), driver=request.driver)
+                            allow_unstable=bool(request.allow_unstable), driver=request.driver,
+                            integral=bool(request.integral))
 
     def design(self, config: ExportConfig, params: Parameters) -> Designed:
         hw = params.hardware.override(rate=config.rate, current_limit=config.saturation, driver=config.driver)
         model = load_model()
         p = params.plant_vector()
         d = design_lqg(model, p, hw)
+        if config.integral:
+            if hw.voltage:
+                raise UsageError("--integral: integral action is designed for the current driver only (the "
+                                 "voltage-mode law is not augmented yet); drop --integral or use --driver current")
+            d = integral_design(model, p, d)
         return Designed(params, params if config.params_path is not None else None,
                         lqg_toml(params, d, regenerate_command(config)), LqgPlan(d, hw, model, p))
 
@@ -315,13 +327,18 @@ class LqgMode:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(plan.model, plan.law, plan.p)
         bad = next((r for r in rows if not r.passed), None)
+        floor = None
+        if bad is None and config.integral:     # --integral: the real floor's conditions too (design/floor_gate.py)
+            floor_rows = floor_gate(plan.model, plan.p, plan.law.law, hw)
+            floor = floor_table(floor_rows, hunting(plan.model, plan.p, plan.law.law, hw))
+            bad = next((r for r in floor_rows if not r.passed), None)
         if bad is None:
             return GateOutcome(GatePart(how=how, lqg_proof=gate_table_rows(rows), nominal_hardware=None, failure=None,
-                                        memory=None), True, "", ())
+                                        memory=None, floor=floor), True, "", ())
         failure = (f"{bad.name}: {bad.verdict}" if bad.converged else
                    f"{bad.name}: the verdict changes with a halved plant substep")
         return GateOutcome(
-            GatePart(how=how, lqg_proof=None, nominal_hardware=None, failure=failure, memory=None), False,
+            GatePart(how=how, lqg_proof=None, nominal_hardware=None, failure=failure, memory=None, floor=None), False,
             f"not exported: mode lqg at {hw.rate:g} Hz ({config.precision}) fails the 10-minute condition "
             f"'{failure}'; {refusal_hint(hw)}",
             (f"{_WARNING} exported although the gate failed ({failure}): --allow-unstable",))
@@ -337,8 +354,10 @@ class LqgMode:
 
     def marker(self, config: ExportConfig, designed: Designed) -> dict[str, Any]:
         plan = _lqg(designed)
+        # --integral adds its key (a default export's marker is unchanged)
         return {"saturation_a": plan.hardware.current_limit, "hardware": plan.hardware.as_dict(),
-                "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S}
+                "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S,
+                **({"integral": True} if config.integral else {})}
 
 
 #: mode -> its strategy: derive's paper modes, then lqg.

@@ -1,0 +1,205 @@
+r"""The real floor's gate of the lqg law with integral action: slopes, an offset centre of mass and the IMU's fusion.
+
+Beyond the paper (issue 27 item 4; docs/floor.md, "Integral action"; docs/export.md, ``--integral``). Each
+condition runs the law on the real-floor plant (``sim/floor_loop.py``: the generated ``floor_plant_ode`` with slope
+:math:`\alpha` and centre-of-gravity offset :math:`\beta`, the accelerometer fused with the gyro as the law's tilt,
+the supply's window) for :data:`~enuvo_gen.design.lqg.GATE_DURATION_S` from
+:math:`\theta(0) =` :data:`~enuvo_gen.design.lqg.GATE_THETA0_DEG`, with the IMU's datasheet noise. The travel is the
+axle's along the floor, :math:`s = r_t(\theta + \phi)` (derive/floor.py), from where the run started. A condition
+**holds** when the robot did not fall and over the last :data:`WINDOW_S` seconds
+
+* :math:`\max|s - s(0)| \le` :data:`TRAVEL_BOUND_M` (back where it started: a creep or a hunting cycle fails),
+* :math:`\max|\theta - \bar\theta| \le` ``SETTLE_THETA_DEG`` about its mean :math:`\bar\theta` (the balance point is
+  the statics' :math:`\theta^*`, not 0, on a slope or with an offset),
+* :math:`\max|\dot\phi| \le` ``SETTLE_PHI_D``;
+
+and the verdict is the same with the plant's substep halved (the gate's convergence check). Coulomb friction is
+not gated (the integral law does not cure its hunting, docs/floor.md): :func:`hunting` measures the cycle's
+amplitude for the README. Results are kept in the design store, keyed by the law, the plant and this code.
+"""
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..sim.floor_loop import FloorConditions, FloorLoop, ImuModel, Supply, wheel_travel
+from ..sim.hardware_loop import HwRun
+from ..sim.loader import EmittedModel
+from . import floor_findings
+from .floor_findings import CYCLE_SMOOTHING, limit_cycle
+from .hardware import Hardware
+from .lqg import GATE_DURATION_S, GATE_THETA0_DEG, plant_substeps
+from .observer import DiscreteLaw
+from .store import cached_json, sources
+from .verdict import SETTLE_PHI_D, SETTLE_THETA_DEG
+
+__all__ = ["TRAVEL_BOUND_M", "WINDOW_S", "FloorCondition", "FloorRow", "HuntRow", "floor_conditions",
+           "floor_stats", "floor_verdict", "floor_gate", "hunting", "HUNT_COULOMB_FACTORS", "HUNT_SUBSTEPS",
+           "HUNT_WINDOW_S"]
+
+#: The travel bound over the last window [m] (issue 27 item 4: back within 1 cm of where it started).
+TRAVEL_BOUND_M = 0.01
+#: The last window the verdict reads [s] (issue 27: "the wheel's travel over the last minute").
+WINDOW_S = 60.0
+#: The table's Coulomb friction (derive/floor_parameters.py: 0.015 A equivalent) times these: the hunting measured.
+HUNT_COULOMB_FACTORS = (1.0, 2.0)
+#: RK4 substeps per period of the hunting runs and of their check (the friction's stiffness needs the small step,
+#: floor_findings.CYCLE_INTEGRATIONS), and the window [s] its peak-to-peak and period are measured over.
+HUNT_SUBSTEPS = (8, 16)
+HUNT_WINDOW_S = 300.0
+#: The accelerometer's x bias tried [m/s^2] (50 mg, the MPU-6050's zero-g tolerance; docs/floor.md).
+ACCEL_BIAS = 0.05 * 9.80665
+
+
+@dataclass(frozen=True)
+class FloorCondition:
+    """One condition: its name, slope alpha and offset beta [deg], the IMU's biases (accelerometer x [m/s^2],
+    gyro [rad/s]); Coulomb friction off (it is reported by :func:`hunting`, not gated)."""
+
+    name: str
+    slope_deg: float = 0.0
+    cog_deg: float = 0.0
+    accel_bias: float = 0.0
+    gyro_bias: float = 0.0
+
+    def floor(self) -> FloorConditions:
+        return FloorConditions(slope=math.radians(self.slope_deg), cog_offset=math.radians(self.cog_deg),
+                               coulomb_torque=0.0)
+
+    def imu(self) -> ImuModel:
+        return ImuModel(noise=True, accel_bias=(self.accel_bias, 0.0), gyro_bias=self.gyro_bias)
+
+
+def floor_conditions(hw: Hardware) -> tuple[FloorCondition, ...]:
+    """Slopes +-5 deg, offsets +-3 deg, both combined with the same sign, and the IMU's fusion with its biases of
+    both signs (accelerometer 50 mg, the gyro's declared [hardware] gyro_bias) on a level floor."""
+    g = math.radians(hw.gyro_bias)
+    return (FloorCondition("slope +5 deg", slope_deg=5.0), FloorCondition("slope -5 deg", slope_deg=-5.0),
+            FloorCondition("centre of mass +3 deg, level", cog_deg=3.0),
+            FloorCondition("centre of mass -3 deg, level", cog_deg=-3.0),
+            FloorCondition("slope +5 deg, centre of mass +3 deg", slope_deg=5.0, cog_deg=3.0),
+            FloorCondition("slope -5 deg, centre of mass -3 deg", slope_deg=-5.0, cog_deg=-3.0),
+            FloorCondition(f"IMU biases +50 mg, +{hw.gyro_bias:g} deg/s, level", accel_bias=ACCEL_BIAS, gyro_bias=g),
+            FloorCondition(f"IMU biases -50 mg, -{hw.gyro_bias:g} deg/s, level", accel_bias=-ACCEL_BIAS,
+                           gyro_bias=-g))
+
+
+@dataclass(frozen=True)
+class FloorRow:
+    """A condition's verdict and numbers: the travel s - s(0) at the end and its largest |.| over the last window
+    [m] (base run; ``halved_travel_m``: the halved substep's end travel), the largest |theta - mean| [deg] and
+    |phi'| [rad/s] there, the current held at the end [A]."""
+
+    name: str
+    verdict: str
+    converged: bool
+    travel_m: float
+    max_travel_m: float
+    halved_travel_m: float
+    theta_spread_deg: float
+    max_phi_d: float
+    current_a: float
+
+    @property
+    def passed(self) -> bool:
+        return self.converged and self.verdict == "holds"
+
+
+@dataclass(frozen=True)
+class HuntRow:
+    """The Coulomb hunting cycle of one friction: its equivalent current [A], the travel's peak to peak [m] and
+    period [s] at each of :data:`HUNT_SUBSTEPS`."""
+
+    coulomb_a: float
+    travel_pp_m: tuple[float, ...]
+    period_s: tuple[float, ...]
+    fell: bool
+
+
+def floor_stats(run: HwRun, wheel_radius: float, window_s: float = WINDOW_S) -> dict[str, float]:
+    """The verdict's numbers of ``run`` over its last ``window_s`` seconds (module doc)."""
+    s = wheel_travel(run, wheel_radius)
+    s = s - s[0]
+    w = slice(max(0, len(run.t) - int(round(window_s / (run.t[1] - run.t[0])))), None)
+    theta = run.x[w, 0]
+    return {"travel_m": float(s[-1]), "max_travel_m": float(np.max(np.abs(s[w]))),
+            "theta_spread_deg": float(math.degrees(np.max(np.abs(theta - np.mean(theta))))),
+            "max_phi_d": float(np.max(np.abs(run.x[w, 3]))), "current_a": float(np.mean(run.u[w])),
+            "fell": bool(run.fell or run.t[-1] < run.duration - 1e-9 * max(1.0, run.duration))}
+
+
+def floor_verdict(stats: dict[str, float]) -> str:
+    """"holds", or what failed (module doc)."""
+    if stats["fell"]:
+        return "fell"
+    if not stats["max_travel_m"] <= TRAVEL_BOUND_M:
+        return f"not held (|travel| {100 * stats['max_travel_m']:.3g} cm > {100 * TRAVEL_BOUND_M:g} cm)"
+    if not stats["theta_spread_deg"] <= SETTLE_THETA_DEG:
+        return f"not settled (|theta - mean| {stats['theta_spread_deg']:.3g} deg > {SETTLE_THETA_DEG:g} deg)"
+    if not stats["max_phi_d"] <= SETTLE_PHI_D:
+        return f"not settled (|phi'| {stats['max_phi_d']:.3g} rad/s > {SETTLE_PHI_D:g} rad/s)"
+    return "holds"
+
+
+def _named(model: EmittedModel, p: Sequence[float], name: str) -> float:
+    return float(p[list(model.config["plant_parameter_names"]).index(name)])
+
+
+def _key(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware, what: str) -> bytes:
+    doc = {"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay], "p": list(p),
+           "hw": hw.as_dict(), "what": what, "v": 1}
+    return b"\0".join([json.dumps(doc).encode(), (Path(model.directory) / "manifest.json").read_bytes(),
+                       sources(__file__, floor_findings, FloorLoop.run.__code__.co_filename)])
+
+
+def floor_gate(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware,
+               loop: FloorLoop | None = None) -> list[FloorRow]:
+    """Every condition of :func:`floor_conditions` for ``law`` on the plant ``p`` with the declared ``hw`` (encoder,
+    clamp, supply), at the base substep and the halved one (module doc); from the design store when it has them."""
+    def build() -> list[dict[str, object]]:
+        floor_loop = FloorLoop(model) if loop is None else loop
+        supply = Supply(hw.supply_voltage, hw.resistance, hw.k_e)
+        r_t, base = _named(model, p, "r_t"), plant_substeps(hw.rate)
+        x0 = (math.radians(GATE_THETA0_DEG), 0.0, 0.0, 0.0)
+        rows = []
+        for c in floor_conditions(hw):
+            stats = [floor_stats(floor_loop.run(law, x0, GATE_DURATION_S, c.floor(), c.imu(), supply, p_plant=p,
+                                                quantum=hw.phi_quantum, substeps=n), r_t)
+                     for n in (base, 2 * base)]
+            verdicts = [floor_verdict(s) for s in stats]
+            rows.append({"name": c.name, "verdict": verdicts[0], "converged": verdicts[0] == verdicts[1],
+                         "halved_travel_m": stats[1]["travel_m"],
+                         **{k: v for k, v in stats[0].items() if k != "fell"}})
+        return rows
+
+    return [FloorRow(**row) for row in cached_json("floor_gate", _key(model, p, law, hw, "gate"), build)]
+
+
+def hunting(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware,
+            loop: FloorLoop | None = None) -> list[HuntRow]:
+    """The Coulomb friction's hunting cycle (reported, not gated): the table's friction times each of
+    :data:`HUNT_COULOMB_FACTORS` at the smoothing ``floor_findings.CYCLE_SMOOTHING``, level floor, from the gate's
+    start with the IMU's noise, for the gate's duration, measured over the last :data:`HUNT_WINDOW_S` at each of
+    :data:`HUNT_SUBSTEPS`; from the design store when it has them."""
+    def build() -> list[dict[str, object]]:
+        floor_loop = FloorLoop(model) if loop is None else loop
+        supply = Supply(hw.supply_voltage, hw.resistance, hw.k_e)
+        r_t = _named(model, p, "r_t")
+        x0 = (math.radians(GATE_THETA0_DEG), 0.0, 0.0, 0.0)
+        rows = []
+        for factor in HUNT_COULOMB_FACTORS:
+            floor = FloorConditions(coulomb_torque=factor * FloorConditions().coulomb_torque,
+                                    coulomb_smoothing=CYCLE_SMOOTHING)
+            cycles = [limit_cycle(floor_loop.run(law, x0, GATE_DURATION_S, floor, ImuModel(noise=True), supply,
+                                                 p_plant=p, quantum=hw.phi_quantum, substeps=n), r_t, HUNT_WINDOW_S)
+                      for n in HUNT_SUBSTEPS]
+            amps = factor * FloorConditions().coulomb_torque / _named(model, p, "a")
+            rows.append({"coulomb_a": amps, "travel_pp_m": [c.travel_pp for c in cycles],
+                         "period_s": [c.period for c in cycles], "fell": any(c.fell for c in cycles)})
+        return rows
+
+    return [HuntRow(r["coulomb_a"], tuple(r["travel_pp_m"]), tuple(r["period_s"]), r["fell"])
+            for r in cached_json("floor_hunting", _key(model, p, law, hw, "hunting"), build)]
