@@ -280,11 +280,11 @@ class LqgMode:
         hw = params.hardware.override(rate=config.rate, current_limit=config.saturation, driver=config.driver)
         model = load_model()
         p = params.plant_vector()
+        if config.integral and hw.voltage:        # refused before any design
+            raise UsageError("--integral: integral action is designed for the current driver only (the "
+                             "voltage-mode law is not augmented yet); drop --integral or use --driver current")
         d = design_lqg(model, p, hw)
         if config.integral:
-            if hw.voltage:
-                raise UsageError("--integral: integral action is designed for the current driver only (the "
-                                 "voltage-mode law is not augmented yet); drop --integral or use --driver current")
             d = integral_design(model, p, d)
         return Designed(params, params if config.params_path is not None else None,
                         lqg_toml(params, d, regenerate_command(config)), LqgPlan(d, hw, model, p))
