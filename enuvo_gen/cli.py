@@ -345,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--integral", action="store_true",
                    help="lqg, current driver: add integral action on the encoder's angle with back-calculation "
                         "anti-windup, so the robot holds its place on a slope and with an offset centre of mass; "
-                        "the gate adds the real floor's conditions (beyond the paper; docs/floor.md) (default: off)")
+                        "the gate adds the real floor's conditions (beyond the paper) (default: off)")
     p.add_argument("--allow-unstable", action="store_true",
                    help="export even when the controller does not balance the nominal plant, said in the "
                         "exported README (default: refuse, exit 3)")
