@@ -146,7 +146,7 @@ def test_the_weight_search_and_the_region_are_keyed_by_the_code_that_computes_th
         lqg.search_weights(loop, p, hw)
     law = lqg.lqg_law(runtime_model, p, hw, lqg.LQWeights(1.0, 0.0, 1.0, 1.0))
     with pytest.raises(LookupError):
-        lqg._cached_region(loop, law, hw, p)
+        lqg.cached_region(loop, law, hw, p)
     manifest = (Path(runtime_model.directory) / "manifest.json").read_bytes()
     for kind in ("weights", "roa"):
         for module in (lqg, observer, verdict, hardware_loop):

@@ -168,3 +168,33 @@ def test_the_integral_export_is_gated_on_the_real_floor(tmp_path):
         assert abs(float(row.split("|")[4])) < 100 * TRAVEL_BOUND_M
     assert "Coulomb friction still hunts" in readme and "| 0.015 |" in readme and "`K_z`" in readme
     assert load_parameters(out / "design.toml").design["integral_weight"] == INTEGRAL_WEIGHT
+
+
+def test_the_floor_gate_is_kept_by_the_law_the_plant_and_the_code(runtime_model, designs, monkeypatch):
+    """The store's key of the floor gate and of the hunting holds the law's matrices, the generated model's manifest
+    and the sources of the gate, the findings' measures and the floor loop: a changed one is a new entry."""
+    from pathlib import Path
+
+    from enuvo_gen.design import floor_findings, floor_gate
+    from enuvo_gen.sim import floor_loop
+
+    keys = {}
+
+    def capture(kind, key, build):
+        keys[kind] = key
+        raise LookupError("captured")
+
+    monkeypatch.setattr(floor_gate, "cached_json", capture)
+    params, hw, d, integral = designs
+    for run in (floor_gate.floor_gate, floor_gate.hunting):
+        with pytest.raises(LookupError):
+            run(runtime_model, params.plant_vector(), integral.law, hw)
+    manifest = (Path(runtime_model.directory) / "manifest.json").read_bytes()
+    for kind in ("floor_gate", "floor_hunting"):
+        for module in (floor_gate, floor_findings, floor_loop):
+            assert Path(module.__file__).read_bytes() in keys[kind], (kind, module.__name__)
+        assert manifest in keys[kind] and json.dumps(integral.law.Ac).encode() in keys[kind]
+    integral_key = keys["floor_gate"]
+    with pytest.raises(LookupError):
+        floor_gate.floor_gate(runtime_model, params.plant_vector(), d.law, hw)
+    assert keys["floor_gate"] != integral_key and keys["floor_gate"] != keys["floor_hunting"]
