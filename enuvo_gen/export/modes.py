@@ -297,6 +297,9 @@ class LqgMode:
         # rate too, but the README's sample-time section speaks of the paper controller (enuvo_controller.c)
         timing_note = ("The figures were taken with the default `[hardware]` at 1 kHz (gyro, one sample of delay); "
                        "another delay\nor sensor set changes the law's size, other values only its constants.")
+        if config.integral:     # the timing table (data/step_timing.json) holds the default law's step only
+            timing_note += ("\n`--integral` adds one state to the law (the integral of the encoder's angle): "
+                            "the figures above are\nthe default law's, not measured with it.")
         return f"`{self.measured_names()['step']}`, beyond the paper", "", timing_note, False
 
     def sources(self, config: ExportConfig, designed: Designed,
