@@ -147,7 +147,10 @@ def test_integral_is_an_lqg_current_driver_option(tmp_path):
         export_c(tmp_path / "a", mode="lq_est", integral=True)
     with pytest.raises(UsageError, match="current driver only"):
         export_c(tmp_path / "b", driver="voltage", integral=True)
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    from enuvo_gen import api
+    with pytest.raises(UsageError, match="--mode lqg only"):         # the API passes the option through
+        api.export(tmp_path / "c", mode="bs_sf", gains="file", integral=True)
+    assert not any((tmp_path / n).exists() for n in "abc")
     plain = ExportConfig(mode="lqg", saturation=1.0)
     assert "--integral" not in regenerate_command(plain)
     assert regenerate_command(dataclasses.replace(plain, integral=True)) == regenerate_command(plain) + " --integral"
