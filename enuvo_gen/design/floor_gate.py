@@ -13,7 +13,8 @@ axle's along the floor, :math:`s = r_t(\theta + \phi)` (derive/floor.py), from w
   the statics' :math:`\theta^*`, not 0, on a slope or with an offset),
 * :math:`\max|\dot\phi| \le` ``SETTLE_PHI_D``;
 
-and the verdict is the same with the plant's substep halved (the gate's convergence check). Coulomb friction is
+and the verdict is the same with the plant's substep halved (the gate's convergence check) and under the
+fifth-order Dormand-Prince formula (``sim/floor_loop.py``'s second integrator). Coulomb friction is
 not gated (the integral law does not cure its hunting, docs/floor.md): :func:`hunting` measures the cycle's
 amplitude for the README. Results are kept in the design store, keyed by the law, the plant and this code.
 """
@@ -29,7 +30,7 @@ from ..sim.floor_loop import FloorConditions, FloorLoop, ImuModel, Supply, wheel
 from ..sim.hardware_loop import HwRun
 from ..sim.loader import EmittedModel
 from . import floor_findings
-from .floor_findings import CYCLE_SMOOTHING, limit_cycle
+from .floor_findings import CYCLE_INTEGRATIONS, CYCLE_SMOOTHING, limit_cycle
 from .hardware import Hardware
 from .lqg import GATE_DURATION_S, GATE_THETA0_DEG, plant_substeps
 from .observer import DiscreteLaw
@@ -37,8 +38,8 @@ from .store import cached_json, sources
 from .verdict import SETTLE_PHI_D, SETTLE_THETA_DEG
 
 __all__ = ["TRAVEL_BOUND_M", "WINDOW_S", "FloorCondition", "FloorRow", "HuntRow", "floor_conditions",
-           "floor_stats", "floor_verdict", "floor_gate", "hunting", "HUNT_COULOMB_FACTORS", "HUNT_SUBSTEPS",
-           "HUNT_WINDOW_S"]
+           "floor_stats", "floor_verdict", "floor_gate", "hunting", "HUNT_COULOMB_FACTORS", "HUNT_INTEGRATIONS",
+           "HUNT_WINDOW_S", "integrations"]
 
 #: The travel bound over the last window [m] (issue 27 item 4: back within 1 cm of where it started).
 TRAVEL_BOUND_M = 0.01
@@ -46,10 +47,17 @@ TRAVEL_BOUND_M = 0.01
 WINDOW_S = 60.0
 #: The table's Coulomb friction (derive/floor_parameters.py: 0.015 A equivalent) times these: the hunting measured.
 HUNT_COULOMB_FACTORS = (1.0, 2.0)
-#: RK4 substeps per period of the hunting runs and of their check (the friction's stiffness needs the small step,
-#: floor_findings.CYCLE_INTEGRATIONS), and the window [s] its peak-to-peak and period are measured over.
-HUNT_SUBSTEPS = (8, 16)
+#: (method, substeps per period) of the hunting runs: floor_findings.CYCLE_INTEGRATIONS (RK4 at 8 and 16, DP5 at 8:
+#: the friction's stiffness needs the small step), and the window [s] its peak-to-peak and period are measured over.
+HUNT_INTEGRATIONS = CYCLE_INTEGRATIONS
 HUNT_WINDOW_S = 300.0
+
+
+def integrations(rate: float) -> tuple[tuple[str, int], ...]:
+    """(method, substeps per period) of a condition's three runs at ``rate`` [Hz]: RK4 at the gate's plant substeps
+    (design/lqg.plant_substeps), RK4 at the halved step, Dormand-Prince 5 at the base step."""
+    base = plant_substeps(rate)
+    return (("rk4", base), ("rk4", 2 * base), ("dp5", base))
 #: The accelerometer's x bias tried [m/s^2] (50 mg, the MPU-6050's zero-g tolerance; docs/floor.md).
 ACCEL_BIAS = 0.05 * 9.80665
 
@@ -90,8 +98,9 @@ def floor_conditions(hw: Hardware) -> tuple[FloorCondition, ...]:
 @dataclass(frozen=True)
 class FloorRow:
     """A condition's verdict and numbers: the travel s - s(0) at the end and its largest |.| over the last window
-    [m] (base run; ``halved_travel_m``: the halved substep's end travel), the largest |theta - mean| [deg] and
-    |phi'| [rad/s] there, the current held at the end [A]."""
+    [m] (base run; ``halved_travel_m``, ``dp5_travel_m``: the end travel at the halved substep and by
+    Dormand-Prince 5), the largest |theta - mean| [deg] and |phi'| [rad/s] there, the current held at the end [A];
+    ``converged``: the three runs' verdicts agree."""
 
     name: str
     verdict: str
@@ -99,6 +108,7 @@ class FloorRow:
     travel_m: float
     max_travel_m: float
     halved_travel_m: float
+    dp5_travel_m: float
     theta_spread_deg: float
     max_phi_d: float
     current_a: float
@@ -111,7 +121,7 @@ class FloorRow:
 @dataclass(frozen=True)
 class HuntRow:
     """The Coulomb hunting cycle of one friction: its equivalent current [A], the travel's peak to peak [m] and
-    period [s] at each of :data:`HUNT_SUBSTEPS`."""
+    period [s] under each of :data:`HUNT_INTEGRATIONS`."""
 
     coulomb_a: float
     travel_pp_m: tuple[float, ...]
@@ -158,20 +168,20 @@ def _key(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware
 def floor_gate(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware,
                loop: FloorLoop | None = None) -> list[FloorRow]:
     """Every condition of :func:`floor_conditions` for ``law`` on the plant ``p`` with the declared ``hw`` (encoder,
-    clamp, supply), at the base substep and the halved one (module doc); from the design store when it has them."""
+    clamp, supply) under the three :func:`integrations` (module doc); from the design store when it has them."""
     def build() -> list[dict[str, object]]:
         floor_loop = FloorLoop(model) if loop is None else loop
         supply = Supply(hw.supply_voltage, hw.resistance, hw.k_e)
-        r_t, base = _named(model, p, "r_t"), plant_substeps(hw.rate)
+        r_t = _named(model, p, "r_t")
         x0 = (math.radians(GATE_THETA0_DEG), 0.0, 0.0, 0.0)
         rows = []
         for c in floor_conditions(hw):
             stats = [floor_stats(floor_loop.run(law, x0, GATE_DURATION_S, c.floor(), c.imu(), supply, p_plant=p,
-                                                quantum=hw.phi_quantum, substeps=n), r_t)
-                     for n in (base, 2 * base)]
+                                                quantum=hw.phi_quantum, method=method, substeps=n), r_t)
+                     for method, n in integrations(hw.rate)]
             verdicts = [floor_verdict(s) for s in stats]
-            rows.append({"name": c.name, "verdict": verdicts[0], "converged": verdicts[0] == verdicts[1],
-                         "halved_travel_m": stats[1]["travel_m"],
+            rows.append({"name": c.name, "verdict": verdicts[0], "converged": len(set(verdicts)) == 1,
+                         "halved_travel_m": stats[1]["travel_m"], "dp5_travel_m": stats[2]["travel_m"],
                          **{k: v for k, v in stats[0].items() if k != "fell"}})
         return rows
 
@@ -182,8 +192,8 @@ def hunting(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardw
             loop: FloorLoop | None = None) -> list[HuntRow]:
     """The Coulomb friction's hunting cycle (reported, not gated): the table's friction times each of
     :data:`HUNT_COULOMB_FACTORS` at the smoothing ``floor_findings.CYCLE_SMOOTHING``, level floor, from the gate's
-    start with the IMU's noise, for the gate's duration, measured over the last :data:`HUNT_WINDOW_S` at each of
-    :data:`HUNT_SUBSTEPS`; from the design store when it has them."""
+    start with the IMU's noise, for the gate's duration, measured over the last :data:`HUNT_WINDOW_S` under each of
+    :data:`HUNT_INTEGRATIONS`; from the design store when it has them."""
     def build() -> list[dict[str, object]]:
         floor_loop = FloorLoop(model) if loop is None else loop
         supply = Supply(hw.supply_voltage, hw.resistance, hw.k_e)
@@ -194,8 +204,9 @@ def hunting(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardw
             floor = FloorConditions(coulomb_torque=factor * FloorConditions().coulomb_torque,
                                     coulomb_smoothing=CYCLE_SMOOTHING)
             cycles = [limit_cycle(floor_loop.run(law, x0, GATE_DURATION_S, floor, ImuModel(noise=True), supply,
-                                                 p_plant=p, quantum=hw.phi_quantum, substeps=n), r_t, HUNT_WINDOW_S)
-                      for n in HUNT_SUBSTEPS]
+                                                 p_plant=p, quantum=hw.phi_quantum, method=method, substeps=n),
+                                  r_t, HUNT_WINDOW_S)
+                      for method, n in HUNT_INTEGRATIONS]
             amps = factor * FloorConditions().coulomb_torque / _named(model, p, "a")
             rows.append({"coulomb_a": amps, "travel_pp_m": [c.travel_pp for c in cycles],
                          "period_s": [c.period for c in cycles], "fell": any(c.fell for c in cycles)})

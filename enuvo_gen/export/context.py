@@ -276,6 +276,7 @@ class FloorTableRow:
     travel_cm: str
     max_travel_cm: str
     halved_travel_cm: str
+    dp5_travel_cm: str
     theta_spread_deg: str
     max_phi_d: str
     current_a: str
@@ -301,7 +302,7 @@ class FloorTable:
     duration_min: str
     theta0_deg: str
     hunt_window_s: str
-    hunt_substeps: str
+    hunt_integrations: str
     rows: tuple[FloorTableRow, ...]
     hunting: tuple[HuntTableRow, ...]
 

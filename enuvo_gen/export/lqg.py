@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 from ..c_names import c_literal_text, c_name, precision_named, with_regenerate_command
 from ..conventions import packaged_conventions
-from ..design.floor_gate import HUNT_SUBSTEPS, HUNT_WINDOW_S, TRAVEL_BOUND_M, WINDOW_S, FloorRow, HuntRow
+from ..design.floor_gate import HUNT_INTEGRATIONS, HUNT_WINDOW_S, TRAVEL_BOUND_M, WINDOW_S, FloorRow, HuntRow
 from ..design.hardware import Hardware
 from ..design.lqg import GATE_DURATION_S, GATE_THETA0_DEG, LqgDesign
 from ..design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
@@ -159,9 +159,11 @@ def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow]) -> FloorTabl
         how="enuvo-gen's Python real-floor loop (sim/floor_loop.py; the law's matrices are those of the C, "
             "double)", travel_bound_cm=f"{100 * TRAVEL_BOUND_M:g}", window_s=f"{WINDOW_S:g}",
         duration_min=f"{GATE_DURATION_S / 60:g}", theta0_deg=f"{GATE_THETA0_DEG:g}", hunt_window_s=f"{HUNT_WINDOW_S:g}",
-        hunt_substeps=" / ".join(str(n) for n in HUNT_SUBSTEPS),
+        hunt_integrations=" / ".join(f"{'RK4' if m == 'rk4' else 'Dormand-Prince 5'} at {n}"
+                                     for m, n in HUNT_INTEGRATIONS),
         rows=tuple(FloorTableRow(r.name, r.verdict, "yes" if r.converged else "no", f"{100 * r.travel_m:+.3f}",
                                  f"{100 * r.max_travel_m:.3f}", f"{100 * r.halved_travel_m:+.3f}",
+                                 f"{100 * r.dp5_travel_m:+.3f}",
                                  f"{r.theta_spread_deg:.3g}", f"{r.max_phi_d:.3g}", f"{r.current_a:+.3f}")
                    for r in rows),
         hunting=tuple(HuntTableRow(f"{h.coulomb_a:g}", " / ".join(f"{100 * v:.2f}" for v in h.travel_pp_m),
