@@ -17,7 +17,7 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Sequence, cast
 
 import numpy as np
 
@@ -176,7 +176,8 @@ def findings(loop: FloorLoop, law: DiscreteLaw, p: Sequence[float], supply: Supp
 
     def rest(name: str, floor: FloorConditions, imu: ImuModel = quiet, duration: float = 30.0) -> None:
         case = FloorCase(name, floor, imu, supply, (0.0, 0.0, 0.0, 0.0), duration)
-        rows.append(_rest_row(name, measure_case(loop, law, case, lambda r: settled(r, wheel_radius), quantum, p)))
+        runs = measure_case(loop, law, case, lambda r: settled(r, wheel_radius), quantum, p)
+        rows.append(_rest_row(name, cast("list[Rest]", runs)))     # settled() gives a Rest per integration
 
     for deg in SLOPES_DEG:
         rest(f"slope {deg:+g} deg", FloorConditions(slope=math.radians(deg), coulomb_torque=0.0))

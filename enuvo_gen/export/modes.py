@@ -12,7 +12,7 @@ from typing import Any, Mapping, Protocol
 
 from ..conventions import packaged_conventions
 from ..design.hardware import Hardware
-from ..design.floor_gate import floor_gate, hunting
+from ..design.floor_gate import FloorRow, floor_gate, hunting
 from ..design.integral import integral_design
 from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml
 from ..design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
@@ -22,7 +22,7 @@ from ..sim.loader import EmittedModel, load_model
 from .config import C_NAMES, DEFAULT_MODE, DURATION_S, SUBSTEPS, THETA0_DEG, ExportConfig, regenerate_command
 from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, GatePart, HardwareTable,
                       render_export)
-from .gate import c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
+from .gate import GateRow, c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
 from .integration import add_integration
 from .lqg import LQG_FILES, floor_table, lqg_measured_names, lqg_part, motor_sources, refusal_hint
 from .paper import evidence, paper_gains, refusal
@@ -329,7 +329,7 @@ class LqgMode:
         else:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(plan.model, plan.law, plan.p)
-        bad = next((r for r in rows if not r.passed), None)
+        bad: "GateRow | FloorRow | None" = next((r for r in rows if not r.passed), None)
         floor = None
         if bad is None and config.integral:     # --integral: the real floor's conditions too (design/floor_gate.py)
             floor_rows = floor_gate(plan.model, plan.p, plan.law.law, hw)

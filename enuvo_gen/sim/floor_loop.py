@@ -209,7 +209,8 @@ class FloorLoop:
             self._chunks[key] = compiled(acc, self.cache_dir) if self.backend == "compiled" else acc
         return self._chunks[key]
 
-    def imu_tilt(self, x: Sequence[float], p: Sequence[float], floor: FloorConditions, imu: ImuModel) -> float:
+    def imu_tilt(self, x: "Sequence[float] | np.ndarray", p: "Sequence[float] | np.ndarray", floor: FloorConditions,
+                 imu: ImuModel) -> float:
         """The accelerometer's noiseless tilt atan2(-y_ax, y_ay) [rad] at ``x`` with no current (the filter's start)."""
         xdot = np.asarray(self.ode(x, 0.0, p, floor.vector())).ravel()
         y = np.asarray(self.accelerometer(x, [xdot[1], xdot[3]], p, floor.vector(), imu.vector())).ravel()
@@ -228,11 +229,11 @@ class FloorLoop:
         nxi = a["Ac"].shape[0]
         m = -(-nsteps // CHUNK)
         noise = _imu_noise(imu, m * CHUNK)
-        x0 = np.asarray(x0, dtype=float)
+        start = np.asarray(x0, dtype=float)
         q = quantum if quantum > 0 else 1e-12
-        tilt0 = self.imu_tilt(x0, p, floor, imu)
-        y0 = [tilt0, q * math.floor(x0[2] / q + 0.5), x0[1] + imu.gyro_bias]
-        w0 = np.concatenate([x0, np.zeros(law.delay), law.initial_state(y0), [tilt0]])
+        tilt0 = self.imu_tilt(start, p, floor, imu)
+        y0 = [tilt0, q * math.floor(start[2] / q + 0.5), start[1] + imu.gyro_bias]
+        w0 = np.concatenate([start, np.zeros(law.delay), law.initial_state(y0), [tilt0]])
         tau = imu.fusion_time_constant
         prm = np.array([q, law.u_max, dt, tau / (tau + dt), imu.gyro_bias])
         drive = self._drive(p, supply)
