@@ -25,7 +25,7 @@ from ..sim.loader import load_model
 from .cluster import check_scheduler, run_batches
 from .report import check_out, document, markdown, plot_png, write_report
 from .runner import BatchResult, Program, RunConfig, SampleResult, outcome_of, run_sample
-from .sampling import SamplingPlan, parse_spread_option, spreads_of
+from .sampling import ParameterSpread, SamplingPlan, parse_spread_option, spreads_of
 from .stats import Summary, clopper_pearson, summarise
 
 __all__ = ["SAMPLES", "WORKERS", "DURATION_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
@@ -141,32 +141,45 @@ def certify(request: CertifyRequest, cache: "SymbolicCache | None" = None, condi
             ) -> tuple[Summary, list[SampleResult], RunConfig, float, float]:
     """Run ``request``: (summary, results, config, wall seconds, busy seconds); writes the report when
     ``request.out`` is set (and ``request.only`` is None)."""
-    if config is None:
-        config, gated = prepare(request, cache, conditions)
-        controller = f"mode {gated.config.mode} at {gated.config.rate:g} Hz ({gated.config.precision})"
-    else:
-        _check(request)
-        if request.out is not None and request.only is None:
-            check_out(Path(request.out))
-        controller = "a given program"
-    indices = [request.only] if request.only is not None else list(range(request.samples))
+    config, controller = _run_config(request, cache, conditions, config)
+    alone = request.only is not None
+    indices = list(range(request.samples)) if request.only is None else [request.only]
     start = time.monotonic()
-    batches = run_batches(config, indices, 1 if request.only is not None else request.workers,
-                          None if request.only is not None else request.scheduler,
+    batches = run_batches(config, indices, 1 if alone else request.workers, None if alone else request.scheduler,
                           progress if progress is not None else (lambda b: None))
     wall = time.monotonic() - start
     results = [s for b in batches for s in b.samples]
     spreads = config.plan.spreads
-    names = [s.name for s in spreads]
-    summary = summarise(results, names, [s.varied for s in spreads], [c.name for c in config.conditions])
-    if request.out is not None and request.only is None:
-        settings = {"controller": controller, "params": request.params_path, "samples": request.samples,
-                    "seed": request.seed, "spread_options": list(request.spread), "duration_s": request.duration,
-                    "convergence_s": min(CONVERGENCE_S, request.duration)}
-        rerun = {k: rerun_command(request, k) for k in summary.worst}
-        write_report(Path(request.out), document(summary, results, spreads, settings, rerun),
-                     markdown(summary, results, spreads, settings, rerun), plot_png(summary, results, spreads))
+    summary = summarise(results, [s.name for s in spreads], [s.varied for s in spreads],
+                        [c.name for c in config.conditions])
+    if request.out is not None and not alone:
+        _write(request, controller, summary, results, spreads)
     return summary, results, config, wall, sum(b.seconds for b in batches)
+
+
+def _run_config(request: CertifyRequest, cache: "SymbolicCache | None", conditions: Sequence | None,
+                config: RunConfig | None) -> tuple[RunConfig, str]:
+    """The runs' settings (prepared from the request, or ``config`` as given, the request checked) and the
+    controller's name in the report."""
+    if config is None:
+        config, gated = prepare(request, cache, conditions)
+        return config, f"mode {gated.config.mode} at {gated.config.rate:g} Hz ({gated.config.precision})"
+    _check(request)
+    if request.out is not None and request.only is None:
+        check_out(Path(request.out))
+    return config, "a given program"
+
+
+def _write(request: CertifyRequest, controller: str, summary: Summary, results: list[SampleResult],
+           spreads: Sequence[ParameterSpread]) -> None:
+    """The report folder: certify.json, certify.md, certify.png (report.write_report: whole or not at all)."""
+    settings = {"controller": controller, "params": request.params_path, "samples": request.samples,
+                "seed": request.seed, "spread_options": list(request.spread), "duration_s": request.duration,
+                "convergence_s": min(CONVERGENCE_S, request.duration)}
+    rerun = {k: rerun_command(request, k) for k in summary.worst}
+    assert request.out is not None      # (the caller writes only with --out)
+    write_report(Path(request.out), document(summary, results, spreads, settings, rerun),
+                 markdown(summary, results, spreads, settings, rerun), plot_png(summary, results, spreads))
 
 
 def _print_sample(r: SampleResult, config: RunConfig) -> None:

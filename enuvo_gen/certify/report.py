@@ -53,6 +53,36 @@ def document(summary: Summary, results: Sequence[SampleResult], spreads: Sequenc
     }
 
 
+def _influence_lines(summary: Summary) -> list[str]:
+    """certify.md's influence table: how strongly each parameter separates the failures from the holds."""
+    if not summary.influences:
+        return ["Not defined: " + ("every sample held." if summary.held == summary.n else "no sample held.")]
+    failed = summary.n - summary.held
+    rough = " With so few failures the ranking is rough: the extremes of a few samples." if failed < 10 else ""
+    return ([f"Rank statistic |2A - 1| over {failed} failing and {summary.held} held samples (0: no dependence, "
+             f"1: the parameter alone separates failures from holds; docs/certify.md).{rough}", "",
+             "| parameter | influence | fails at |", "|---|---|---|"]
+            + [f"| {i.name} | {i.score:.2f} | {i.side} values |" for i in summary.influences])
+
+
+def _worst_lines(summary: Summary, by_index: dict[int, SampleResult], spreads: Sequence[ParameterSpread],
+                 rerun: dict[int, str]) -> list[str]:
+    """certify.md's worst samples: the conditions each did not hold, its factors and the command that reruns it."""
+    if not summary.worst:
+        return ["None: every sample held."]
+    names = [s.name for s in spreads]
+    lines = []
+    for k in summary.worst:
+        r = by_index[k]
+        missed = [row.name + f" ({row.verdict if row.converged else 'unconverged'})" for row in r.rows
+                  if not row.passed]
+        varied = ", ".join(f"{n} x{f:.3f}" for n, f, s in zip(names, r.factors, spreads) if s.varied)
+        shown = "; ".join(missed[:3]) + ("; ..." if len(missed) > 3 else "")
+        lines += [f"- sample {k}: {len(missed)} of {len(r.rows)} conditions not held ({shown}). Factors: {varied}.",
+                  f"  Rerun alone: `{rerun[k]}`"]
+    return lines
+
+
 def markdown(summary: Summary, results: Sequence[SampleResult], spreads: Sequence[ParameterSpread],
              settings: dict[str, Any], rerun: dict[int, str]) -> str:
     """certify.md: the answer first, then per condition, the influences, the worst samples and the spread."""
@@ -68,33 +98,21 @@ def markdown(summary: Summary, results: Sequence[SampleResult], spreads: Sequenc
              "|---|---|---|---|---|---|"]
     lines += [f"| {c.name} | {c.held} | {c.failed} | {c.unconverged} | {_pct(c.fraction)} | {_pct(c.lower)} |"
               for c in summary.conditions]
-    lines += ["", "## What the failures depend on", ""]
-    if summary.influences:
-        failed = summary.n - summary.held
-        rough = " With so few failures the ranking is rough: the extremes of a few samples." if failed < 10 else ""
-        lines += [f"Rank statistic |2A - 1| over {failed} failing and {summary.held} held samples (0: no dependence, "
-                  f"1: the parameter alone separates failures from holds; docs/certify.md).{rough}", "",
-                  "| parameter | influence | fails at |", "|---|---|---|"]
-        lines += [f"| {i.name} | {i.score:.2f} | {i.side} values |" for i in summary.influences]
-    else:
-        lines.append("Not defined: " + ("every sample held." if summary.held == summary.n else "no sample held."))
-    lines += ["", "## Worst samples", ""]
-    if summary.worst:
-        names = [s.name for s in spreads]
-        for k in summary.worst:
-            r = by_index[k]
-            missed = [row.name + f" ({row.verdict if row.converged else 'unconverged'})" for row in r.rows
-                      if not row.passed]
-            varied = ", ".join(f"{n} x{f:.3f}" for n, f, s in zip(names, r.factors, spreads) if s.varied)
-            shown = "; ".join(missed[:3]) + ("; ..." if len(missed) > 3 else "")
-            lines += [f"- sample {k}: {len(missed)} of {len(r.rows)} conditions not held ({shown}). Factors: {varied}.",
-                      f"  Rerun alone: `{rerun[k]}`"]
-    else:
-        lines.append("None: every sample held.")
+    lines += ["", "## What the failures depend on", ""] + _influence_lines(summary)
+    lines += ["", "## Worst samples", ""] + _worst_lines(summary, by_index, spreads, rerun)
     lines += ["", "## How the robots were drawn", ""] + [f"- {s.describe()}" for s in spreads]
     lines += ["- sensor biases: the condition's sign x U(0, 1) x the declared bounds; noise seed: U[0, 2^32) per "
               "run; pushes and impulse: the gate's", "", f"Plot: `{PNG_FILE}`; every sample: `{JSON_FILE}`.", ""]
     return "\n".join(lines)
+
+
+def _plot_axes(summary: Summary, spreads: Sequence[ParameterSpread]) -> list[str]:
+    """The two parameters the plot shows: the most influential, else the first varied ones, else the first two."""
+    names = [s.name for s in spreads]
+    axes = [i.name for i in summary.influences[:2]] or [s.name for s in spreads if s.varied][:2]
+    while len(axes) < 2:
+        axes.append(names[len(axes)])
+    return axes
 
 
 def plot_png(summary: Summary, results: Sequence[SampleResult], spreads: Sequence[ParameterSpread]) -> bytes:
@@ -106,10 +124,7 @@ def plot_png(summary: Summary, results: Sequence[SampleResult], spreads: Sequenc
     import matplotlib.pyplot as plt
 
     names = [s.name for s in spreads]
-    varied = [s.name for s in spreads if s.varied]
-    axes = [i.name for i in summary.influences[:2]] or varied[:2]
-    while len(axes) < 2:
-        axes.append(names[len(axes)])
+    axes = _plot_axes(summary, spreads)
     jx, jy = names.index(axes[0]), names.index(axes[1])
     fig, ax = plt.subplots(figsize=(8, 7))
     styles = {"held": ("o", "tab:green", "held every condition"),
