@@ -38,7 +38,7 @@ from ..sim.hardware_loop import HardwareLoop
 from ..sim.linear import zoh
 from .hardware import Hardware
 from .lqg import LqgDesign, cached_region
-from .observer import DiscreteLaw, LQWeights, lqg_law, measurement_matrix
+from .observer import DiscreteLaw, LQWeights, delay_augmented, lq_gain, lqg_law, measurement_matrix
 
 if TYPE_CHECKING:
     from ..sim.loader import EmittedModel
@@ -55,26 +55,14 @@ def integral_lqr(Ad: np.ndarray, Bd: np.ndarray, delay: int, q: Sequence[float],
                  dt: float) -> np.ndarray:
     """LQ gain (u = +K (x, u_{k-1}, ..., u_{k-d}, z)) of the ZOH plant with ``delay`` samples of input delay and the
     integral z_{k+1} = z_k + dt phi_k appended (module doc)."""
-    from scipy.linalg import solve_discrete_are
-
-    n = Ad.shape[0]
-    size = n + delay + 1
+    Ax, Bx = delay_augmented(Ad, Bd, delay)
+    size = Ax.shape[0] + 1
     A = np.zeros((size, size))
-    B = np.zeros((size, 1))
-    A[:n, :n] = Ad
-    if delay == 0:
-        B[:n] = Bd
-    else:
-        A[:n, n + delay - 1] = Bd[:, 0]
-        B[n, 0] = 1.0
-        for j in range(1, delay):
-            A[n + j, n + j - 1] = 1.0
+    A[:-1, :-1] = Ax
     A[-1, -1] = 1.0
     A[-1, 2] = dt                      # z integrates phi, the plant state's third entry (theta, theta', phi, phi')
-    Q = np.diag(list(q) + [0.0] * delay + [q_integral])
-    R = np.array([[1.0]])
-    P = solve_discrete_are(A, B, Q, R)
-    return np.asarray(-np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A))
+    B = np.vstack([Bx, [[0.0]]])
+    return lq_gain(A, B, np.diag(list(q) + [0.0] * delay + [q_integral]))
 
 
 def integral_law(model: "EmittedModel", p: Sequence[float], hardware: Hardware, weights: LQWeights,

@@ -59,7 +59,7 @@ from .hardware import Hardware
 if TYPE_CHECKING:
     from ..sim.loader import EmittedModel
 
-__all__ = ["DiscreteLaw", "LQWeights", "PROCESS_CURRENT_SIGMA", "BIAS_WALK_SIGMA", "MIN_SENSOR_SIGMA",
+__all__ = ["DiscreteLaw", "LQWeights", "delay_augmented", "lq_gain", "PROCESS_CURRENT_SIGMA", "BIAS_WALK_SIGMA", "MIN_SENSOR_SIGMA",
            "kalman_gain", "delayed_lqr", "lqg_law", "measurement_names", "measurement_matrix", "LAW_MODE"]
 
 #: Mode name of the hardware-aware law in the export (beyond the paper).
@@ -232,10 +232,8 @@ def kalman_gain(Ae: np.ndarray, Be: np.ndarray, Ce: np.ndarray, Rn: np.ndarray, 
     return np.asarray(P @ Ce.T @ np.linalg.inv(Ce @ P @ Ce.T + Rn))
 
 
-def delayed_lqr(Ad: np.ndarray, Bd: np.ndarray, delay: int, q: Sequence[float]) -> np.ndarray:
-    """LQ gain K (u = +K (x, u_{k-1}, ..., u_{k-d})) of the ZOH plant with ``delay`` samples of input delay."""
-    from scipy.linalg import solve_discrete_are
-
+def delay_augmented(Ad: np.ndarray, Bd: np.ndarray, delay: int) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the ZOH plant with ``delay`` samples of input delay, the state (x, u_{k-1}, ..., u_{k-d})."""
     n = Ad.shape[0]
     size = n + delay
     A = np.zeros((size, size))
@@ -248,10 +246,22 @@ def delayed_lqr(Ad: np.ndarray, Bd: np.ndarray, delay: int, q: Sequence[float]) 
         B[n, 0] = 1.0
         for j in range(1, delay):
             A[n + j, n + j - 1] = 1.0
-    Q = np.diag(list(q) + [0.0] * delay)
+    return A, B
+
+
+def lq_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The discrete LQ gain K (u = +K x) of (A, B) for the state weight Q and a unit input weight."""
+    from scipy.linalg import solve_discrete_are
+
     R = np.array([[1.0]])
     P = solve_discrete_are(A, B, Q, R)
     return np.asarray(-np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A))
+
+
+def delayed_lqr(Ad: np.ndarray, Bd: np.ndarray, delay: int, q: Sequence[float]) -> np.ndarray:
+    """LQ gain K (u = +K (x, u_{k-1}, ..., u_{k-d})) of the ZOH plant with ``delay`` samples of input delay."""
+    A, B = delay_augmented(Ad, Bd, delay)
+    return lq_gain(A, B, np.diag(list(q) + [0.0] * delay))
 
 
 def _tuple(a: np.ndarray) -> tuple:
