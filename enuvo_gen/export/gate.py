@@ -36,7 +36,7 @@ from ..design.hardware import Hardware
 from ..design.lqg import CONVERGENCE_S, Condition, LqgDesign, gate_conditions, plant_substeps, python_verdicts
 from ..design.store import cached_json, keep, lookup, sources
 from ..design.verdict import WindowStats, balanced, settled
-from ..errors import CompileError, compile_failure
+from ..errors import CompileError
 from ..params import Parameters, load_parameters
 from ..sim.controllers import paper_controller
 from ..sim.hardware_loop import HardwareLoop
@@ -205,7 +205,7 @@ def gate_program(folder: Path, sources: Sequence[str]) -> Compiled:
         raise CompileError("no C compiler (cc or gcc) on PATH: export-c runs the example it writes")
     built = compile_memoised(chain, ["-std=c99", "-O2", *sources, "-lm"], folder, [GATE_PROGRAM], link=True)
     if built.returncode != 0:
-        raise compile_failure(f"{cc} failed on the export's example", built.stderr)
+        raise CompileError(f"{cc} failed on the export's example", built.stderr)   # (a write failure raised above)
     return built
 
 

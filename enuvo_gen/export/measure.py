@@ -8,7 +8,7 @@ from typing import Any, Mapping
 
 from ..c_names import precision_named
 from ..design.compile_memo import compile_memoised, toolchain
-from ..errors import CompileError, compile_failure
+from ..errors import CompileError
 from .config import ARM_FLAGS
 
 __all__ = ["measure"]
@@ -35,13 +35,13 @@ def measure(folder: Path, precision: str, names: Mapping[str, str]) -> list[dict
         # runs no compiler; names relative to the folder, as the key must not hold its path
         done = compile_memoised(chain, ["-std=c99", "-O2", *flags, "-fstack-usage", "-c", names["controller_c"]],
                                 folder, [names["controller_o"], su], link=False)
+        # (a compiler that could not write its output raised in compile_memoised, naming the file)
+        if done.returncode != 0 and cc != "gcc":   # an optional cross compiler without its C library
+            print(f"enuvo-gen export-c: note: {cc} cannot compile the controller (is its C library "
+                  f"installed?); the {target} size measurement is skipped", file=sys.stderr)
+            continue
         if done.returncode != 0:
-            failure = compile_failure(f"{cc} failed on the exported controller", done.stderr)
-            if cc != "gcc" and isinstance(failure, CompileError):   # an optional cross compiler without its libc
-                print(f"enuvo-gen export-c: note: {cc} cannot compile the controller (is its C library "
-                      f"installed?); the {target} size measurement is skipped", file=sys.stderr)
-                continue
-            raise failure
+            raise CompileError(f"{cc} failed on the exported controller", done.stderr)
         with tempfile.TemporaryDirectory() as tmp:
             obj = done.write(Path(tmp), names["controller_o"], 0o600)
             size = subprocess.run([size_tool, str(obj)], capture_output=True, text=True, check=True).stdout
