@@ -126,6 +126,7 @@ def test_gate_refuses_hardware_it_cannot_balance_and_allow_unstable_exports_with
     from enuvo_gen.design.lqg import gate_conditions
     named = [c.name for c in gate_conditions() if f"condition '{c.name}: " in err]
     assert err.count("\n") == 1 and len(named) == 1 and ("fell'" in err or "drifting" in err), err
+    assert f"change [hardware] in {robot}" in err          # the file to edit, named (issue 31 item 4)
     assert not (tmp_path / "x").exists()
     assert main(["export-c", "--params", str(robot), "--out", str(tmp_path / "x"), "--allow-unstable"]) == 0
     err = capsys.readouterr().err

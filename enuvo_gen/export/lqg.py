@@ -21,6 +21,7 @@ from ..design.hardware import Hardware
 from ..design.lqg import GATE_DURATION_S, GATE_THETA0_DEG, LqgDesign
 from ..design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                               SETTLE_WINDOW_S)
+from ..quoting import shown_name
 from ..resources import packaged_model_dir
 from ..sim.loader import EmittedModel
 from ..sim.noise import CHANNELS, DEFAULT_SEED
@@ -78,14 +79,17 @@ def driver_text(hw: Hardware) -> str:
             f"generated from derive/motor.py). Write the duty after an OK status and 0 otherwise.")
 
 
-def refusal_hint(hw: Hardware) -> str:
-    """What to change in [hardware] when the gate fails: the driver's numbers name the supply in voltage mode."""
+def refusal_hint(hw: Hardware, params_path: "str | Path | None") -> str:
+    """What to change in [hardware], and in which file, when the gate fails: the driver's numbers name the supply
+    in voltage mode."""
+    where = (f"[hardware] in {shown_name(str(params_path))}" if params_path is not None else
+             "[hardware] in a parameter file of your own (`enuvo-gen params --template`, then --params FILE)")
     if hw.voltage:
         return (f"the supply drives at most {hw.supply_voltage / hw.resistance:.3g} A at standstill "
                 f"(supply_voltage {hw.supply_voltage:g} V / resistance {hw.resistance:g} ohm) and less when the wheel "
-                f"turns; change [hardware] (a higher supply_voltage, a motor of lower resistance, a faster rate, "
+                f"turns; change {where} (a higher supply_voltage, a motor of lower resistance, a faster rate, "
                 f"less noise) or pass --allow-unstable")
-    return "change [hardware] (a faster rate, a larger current_limit, less noise) or pass --allow-unstable"
+    return f"change {where} (a faster rate, a larger current_limit, less noise) or pass --allow-unstable"
 
 
 def lqg_names() -> dict[str, str]:

@@ -343,7 +343,7 @@ class LqgMode:
         return GateOutcome(
             GatePart(how=how, lqg_proof=None, nominal_hardware=None, failure=failure, memory=None, floor=None), False,
             f"not exported: mode lqg at {hw.rate:g} Hz ({config.precision}) fails the 10-minute condition "
-            f"'{failure}'; {refusal_hint(hw)}",
+            f"'{failure}'; {refusal_hint(hw, config.params_path)}",
             (f"{_WARNING} exported although the gate failed ({failure}): --allow-unstable",))
 
     def evidence(self, ctx: ExportContext, config: ExportConfig, designed: Designed

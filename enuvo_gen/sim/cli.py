@@ -8,6 +8,7 @@ from typing import Any, Sequence
 from enuvo_gen.atomic import check_file_destination
 from enuvo_gen.params import Parameters, check_derived, load_parameters
 
+from .continuous import COMMAND_CALL_BUDGET, CallBudget
 from .controllers import ControllerSpec, controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
@@ -65,11 +66,12 @@ def _check_derived(model: EmittedModel, params: "Parameters | None") -> None:
 def _scenario_batches(model: EmittedModel, name: str, options: SimOptions, duration: float | None,
                       params: "Parameters | None"
                       ) -> tuple[Scenario, Simulator, list[tuple[ControllerSpec, list]], float]:
-    """The scenario, a simulator, (controller, initial states) per controller of it, and the duration."""
+    """The scenario, a simulator, (controller, initial states) per controller of it, and the duration. The
+    simulator's continuous-time runs share one :data:`COMMAND_CALL_BUDGET`: a command's cost is bounded."""
     sc = scenario(name)
     batches = [(controller(model, cname, params), [initial_state(deg) for deg in sc.theta0_deg])
                for cname in sc.controllers]
-    return sc, Simulator(model, options), batches, sc.duration if duration is None else duration
+    return sc, Simulator(model, options, CallBudget(COMMAND_CALL_BUDGET)), batches, sc.duration if duration is None else duration
 
 
 def simulate_scenario(model: EmittedModel, name: str, options: SimOptions = SimOptions(), duration: float | None = None,
@@ -150,6 +152,12 @@ def _plot_simulation(args: argparse.Namespace, model: EmittedModel, sc: Scenario
     _wrote(args.plot, args.json)
 
 
+def _stopped(checked: "list[tuple[Run, dict[str, Any]]]") -> list[str]:
+    """Why integrations stopped before their end (a call cap, the command's budget), each reason once."""
+    return list(dict.fromkeys(c["stopped"] for _, rec in checked for c in [rec, *rec["comparisons"]]
+                              if "stopped" in c))
+
+
 def _print_simulation(args: argparse.Namespace, sc: Scenario, options: SimOptions,
                       checked: "list[tuple[Run, dict[str, Any]]]") -> None:
     """The runs' table (or JSON), with how they were simulated and what converged means."""
@@ -168,6 +176,9 @@ def _print_simulation(args: argparse.Namespace, sc: Scenario, options: SimOption
     print(format_table(rows))
     if not all(rec["converged"] for _, rec in checked):
         print("A run that did not converge is not a finding: its numbers depend on the integration.")
+        for stopped in _stopped(checked):
+            print(f"An integration stopped: {stopped} (loosen --rtol, --atol or --sgn-width, or shorten "
+                  "--duration).")
 
 
 def run_simulate(args: argparse.Namespace) -> int:

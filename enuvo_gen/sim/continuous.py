@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from .loader import EmittedModel
 
 __all__ = ["INTEGRATORS", "DEFAULT_RTOL", "DEFAULT_ATOL", "DEFAULT_SGN_WIDTH", "MAX_RHS_CALLS",
-           "regularised_rhs", "uses_switching", "ContinuousResult", "integrate"]
+           "CALL_COST", "COMMAND_CALL_BUDGET", "CallBudget", "regularised_rhs", "uses_switching", "ContinuousResult", "integrate"]
 
 #: Continuous-time integrators (``SimOptions.integrator``); "rk4" is the former fixed-step scheme,
 #: kept only to show its artefact (never used by the CLI).
@@ -58,6 +58,32 @@ DEFAULT_ATOL = 1e-9
 DEFAULT_SGN_WIDTH = 1e-6
 #: A run that needs more right-hand-side calls than this is stopped and reported as failed.
 MAX_RHS_CALLS = 2_000_000
+#: What one right-hand-side call of each integrator spends of a :class:`CallBudget`. A Radau call carries its
+#: Newton iteration's LU solves: measured here (fig6 at rtol 1e-10), 128 us a call against LSODA's 54 us.
+CALL_COST = {"lsoda": 1, "radau": 3}
+#: The budget of one ``simulate`` command (its runs and their refinements together). The paper's scenarios at
+#: the default tolerances spend at most 0.2 M; the documented edge (rtol 1e-10, atol 1e-12, sgn width 1e-7,
+#: 100 s) would spend 5 M (3.5 minutes here) and stops at this budget within a minute, reported as a failed,
+#: unconverged run, never as a verdict.
+COMMAND_CALL_BUDGET = 1_200_000
+
+
+class CallBudget:
+    """Right-hand-side calls left to a group of runs that share it (a command's runs and their refinements): the
+    run that exhausts it stops and is reported failed, so the group's cost is bounded whatever its tolerances."""
+
+    def __init__(self, total: int) -> None:
+        if total < 1:
+            raise SimulationError(f"a call budget must be at least 1 call, got {total!r}")
+        self.total = total
+        self.left = total
+
+    def spend(self, cost: int) -> bool:
+        """Take ``cost`` calls from what is left; False (nothing taken) when that is not enough."""
+        if cost > self.left:
+            return False
+        self.left -= cost
+        return True
 
 
 def _index(names: Sequence[str], name: str) -> int:
@@ -173,17 +199,21 @@ def _check_integrator(integrator: str, rtol: float, atol: float) -> None:
 
 class _CountedLoop:
     """The closed loop's right-hand side and Jacobian as ``solve_ivp`` calls them, the right-hand side's calls
-    counted (more than :data:`MAX_RHS_CALLS` raise _TooManyCalls)."""
+    counted (more than :data:`MAX_RHS_CALLS`, or more than ``budget`` has left, raise _TooManyCalls)."""
 
-    def __init__(self, rhs: "_Fast", jac: "_Fast") -> None:
+    def __init__(self, rhs: "_Fast", jac: "_Fast", budget: "CallBudget | None", cost: int) -> None:
         self.rhs, self.jac = rhs, jac
+        self.budget, self.cost = budget, cost
         self.calls = 0
 
     def f(self, _t: float, w: np.ndarray) -> np.ndarray:
         """dw/dt at ``w``."""
         self.calls += 1
         if self.calls > MAX_RHS_CALLS:
-            raise _TooManyCalls
+            raise _TooManyCalls(f"more than {MAX_RHS_CALLS} right-hand-side calls")
+        if self.budget is not None and not self.budget.spend(self.cost):
+            raise _TooManyCalls(f"the budget of {self.budget.total} right-hand-side calls shared by this run and "
+                                "its refinements is spent")
         return self.rhs(w)[0].copy()
 
     def jf(self, _t: float, w: np.ndarray) -> np.ndarray:
@@ -193,17 +223,18 @@ class _CountedLoop:
 
 def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params: tuple, duration: float,
               output_rate: float, integrator: str = "lsoda", rtol: float = DEFAULT_RTOL,
-              atol: float = DEFAULT_ATOL) -> "ContinuousResult":
+              atol: float = DEFAULT_ATOL, budget: "CallBudget | None" = None) -> "ContinuousResult":
     """Integrate the joint closed loop from ``w0`` for ``duration`` with ``solve_ivp``.
 
     ``functions`` = (rhs, jac) from :func:`regularised_rhs` (compiled or not); ``params`` = (gains, p_nom, p_plant,
-    width). Stops at |theta| = 90 deg (terminal event).
+    width). Stops at |theta| = 90 deg (terminal event); a run that spends ``budget`` (each call costing
+    :data:`CALL_COST` of the integrator) stops there, failed.
     """
     from scipy.integrate import solve_ivp
 
     _check_integrator(integrator, rtol, atol)
     rhs_f, jac_f = functions
-    loop = _CountedLoop(_Fast(rhs_f, params), _Fast(jac_f, params))
+    loop = _CountedLoop(_Fast(rhs_f, params), _Fast(jac_f, params), budget, CALL_COST[integrator])
     n = max(1, int(round(duration * output_rate)))
     t_out = np.arange(n + 1) / output_rate
     try:
@@ -211,10 +242,9 @@ def integrate(functions: tuple[ca.Function, ca.Function], w0: np.ndarray, params
             sol = solve_ivp(loop.f, (0.0, t_out[-1]), np.asarray(w0, dtype=float), method=integrator.upper()
                             if integrator == "lsoda" else "Radau", jac=loop.jf, rtol=rtol, atol=atol,
                             events=_fall_event, dense_output=True)
-    except _TooManyCalls:
+    except _TooManyCalls as stop:
         return ContinuousResult(np.array([0.0]), np.asarray(w0, dtype=float)[None, :], np.array([loop.rhs(w0)[1][0]]),
-                                math.nan, "failed", f"more than {MAX_RHS_CALLS} right-hand-side calls",
-                                loop.calls)
+                                math.nan, "failed", str(stop), loop.calls)
     return _sampled_result(sol, t_out, w0, rhs_f, params, loop.calls)
 
 

@@ -112,7 +112,10 @@ def _same_fall(ref: "Run | RunSummary", a: dict[str, Any], b: dict[str, Any]) ->
 def _how(run: "Run | RunSummary") -> dict[str, Any]:
     e = dict(run.extra or {})
     keys = ("integrator", "rtol", "atol", "sgn_width", "substep_s", "step_s")
-    return {k: e[k] for k in keys if k in e}
+    how = {k: e[k] for k in keys if k in e}
+    if run.reason == "failed" and e.get("message"):
+        how["stopped"] = str(e["message"])     # why the integration stopped (a call cap, a budget)
+    return how
 
 
 def check(ref: "Run | RunSummary", repeats: "Sequence[tuple[str, Run | RunSummary]]",

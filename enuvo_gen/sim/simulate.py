@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from .compile import compiled, find_compiler
-from .continuous import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SGN_WIDTH, INTEGRATORS, integrate,
+from .continuous import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SGN_WIDTH, INTEGRATORS, CallBudget, integrate,
                          regularised_rhs)
 from .controllers import continuous_step_function, step_function
 from enuvo_gen.conventions import packaged_conventions
@@ -152,9 +152,12 @@ def _truncate(t: np.ndarray, x: np.ndarray, s: np.ndarray, u: np.ndarray
 class Simulator:
     """Simulates controllers (:class:`~enuvo_gen.sim.controllers.ControllerSpec`) on the model."""
 
-    def __init__(self, model: "EmittedModel", options: SimOptions = SimOptions()) -> None:
+    def __init__(self, model: "EmittedModel", options: SimOptions = SimOptions(),
+                 budget: CallBudget | None = None) -> None:
         self.model = model
         self.options = options
+        #: continuous-time runs' right-hand-side calls, shared with every with_options() copy (None: per run only)
+        self.budget = budget
         self._steps: dict[Any, Any] = {}
         self._rolls: dict[Any, Any] = {}
         self._joint: dict[Any, Any] = {}
@@ -164,8 +167,8 @@ class Simulator:
         self.backend = backend
 
     def with_options(self, options: SimOptions) -> "Simulator":
-        """A simulator with other options that shares this one's compiled functions."""
-        other = Simulator(self.model, options)
+        """A simulator with other options that shares this one's compiled functions and its call budget."""
+        other = Simulator(self.model, options, self.budget)
         other._steps, other._rolls, other._joint = self._steps, self._rolls, self._joint
         return other
 
@@ -296,7 +299,7 @@ class Simulator:
         for x0, pp in zip(x0s, p_plants):
             w0 = np.concatenate([spec.initial_state(self.model, x0), x0])
             res = integrate(self._joint[key], w0, (spec.gains, spec.nominal, pp, [opts.sgn_width]),
-                            duration, opts.output_rate, opts.integrator, opts.rtol, opts.atol)
+                            duration, opts.output_rate, opts.integrator, opts.rtol, opts.atol, self.budget)
             tt, x, s, uu, fell, reason = _truncate(res.t, res.w[:, _NS:], res.w[:, :_NS], res.u)
             if res.status == "fell":            # the event stops at |theta| = 90 deg to root tolerance
                 fell, reason = True, "fell"
