@@ -38,7 +38,7 @@ COMMANDS = {
     "simulate": "enuvo_gen.sim.cli:run_simulate",
     "sweep": "enuvo_gen.sim.cli:run_sweep",
     "rates": "enuvo_gen.sim.cli:run_rates",
-    "export-c": "enuvo_gen.export.command:run_export",
+    "export-c": "enuvo_gen.export_cmd:run_export",
     "design": "enuvo_gen.design.lqr:run_design",
     "identify": "enuvo_gen.identify.command:run_identify",
     "certify": "enuvo_gen.certify.command:run_certify",
@@ -181,6 +181,8 @@ SAMPLES = (1, 2000)
 CERTIFY_SAMPLES = (1, 100_000)
 CERTIFY_WORKERS = (1, 1024)
 CERTIFY_DURATION_S = (1.0, 600.0)
+#: export-c --certify N: sampled robots (certify/export_line.py holds the same range).
+EXPORT_CERTIFY_SAMPLES = (1, 1000)
 
 
 def _interval(low: float, high: float, unit: str, above: bool = False) -> str:
@@ -369,6 +371,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-unstable", action="store_true",
                    help="export even when the controller does not balance the nominal plant, said in the "
                         "exported README (default: refuse, exit 3)")
+    p.add_argument("--certify", type=_ranged_int(*EXPORT_CERTIFY_SAMPLES), default=None, metavar="N",
+                   help=f"lqg: once the gate has passed, run `enuvo-gen certify` on this export's own C over N "
+                        f"sampled robots (from {EXPORT_CERTIFY_SAMPLES[0]} to {EXPORT_CERTIFY_SAMPLES[1]}; about "
+                        "2-4 s of a core per robot) and add how many held to the README (beyond the paper) "
+                        "(default: off)")
     _add_cache(p)
 
     p = _command(sub, "design", "gains for the firmware rate: discrete LQR + placed velocity estimator")

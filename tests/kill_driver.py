@@ -43,15 +43,15 @@ def _run(argv, out):
 
 def main_driver(spec_path, result_path):
     spec = json.loads(Path(spec_path).read_text())
-    from enuvo_gen.export import command as export     # run_export calls its export_c
+    from enuvo_gen import export_cmd as export     # run_export calls its export (export/pipeline.py)
     # An export's content (design, gate, evidence, rendering) is a pure function of its arguments and has no
     # kill point: it is computed in the first run of each argv only. Every run, that first one included, writes
     # through the real atomic.replace_folder with the same fill, and every kill point is there (the staging,
     # each file written, the swap, the removal of the old folder), as is the clean-up of an earlier kill.
-    real_export_c, real_replace, contents = export.export_c, atomic.replace_folder, {}
+    real_export, real_replace, contents = export.export, atomic.replace_folder, {}
 
-    def export_c(out_dir, *args, **kwargs):
-        key = repr((args, sorted((k, v) for k, v in kwargs.items() if k != "cache")))   # a new cache object each run
+    def export_fn(out_dir, request, cache=None, certifier=None):
+        key = repr((request, certifier))            # (the cache: a new object each run)
         if key in contents:
             c = contents[key]
             return atomic.replace_folder(Path(os.path.abspath(out_dir)), c["marker"], c["fill"], c["what"],
@@ -62,10 +62,10 @@ def main_driver(spec_path, result_path):
             return real_replace(out, marker, fill, what, option, hint)
         atomic.replace_folder = capture
         try:
-            return real_export_c(out_dir, *args, **kwargs)
+            return real_export(out_dir, request, cache, certifier)
         finally:
             atomic.replace_folder = real_replace
-    export.export_c = export_c
+    export.export = export_fn
     # Likewise a generation's files (render_all has no kill point: generate_all's are its debris clean-up and the
     # replace_folder that writes them): rendered once per configuration (the cache object aside, new each run).
     from dataclasses import replace

@@ -26,10 +26,9 @@ DERIVE = "enuvo_gen.derive"
 OWN_FILES = sorted(p for p in PACKAGE.rglob("*.py") if p.relative_to(PACKAGE).parts[0] not in
                    ("derive", "generated", "templates"))
 SIM_MODULES = sorted(f"enuvo_gen.sim.{p.stem}" for p in (PACKAGE / "sim").glob("*.py") if p.stem != "__init__")
-#: The export package's modules but the command's (export/command.py imports derive_cmd, whose `verify` reads the
-#: derivation: the CLI layer, imported only when export-c runs).
+#: The export package's modules (its command, export_cmd.py, sits above it and certify/).
 EXPORT_MODULES = ["enuvo_gen.export"] + sorted(f"enuvo_gen.export.{p.stem}" for p in (PACKAGE / "export").glob("*.py")
-                                               if p.stem not in ("__init__", "command"))
+                                               if p.stem != "__init__")
 IDENTIFY_MODULES = sorted(f"enuvo_gen.identify.{p.stem}" for p in (PACKAGE / "identify").glob("*.py")
                           if p.stem != "__init__")
 #: The certify package's modules: it runs the export's C and reads no derivation either.
@@ -268,7 +267,7 @@ def _export_imports():
 def test_the_export_package_imports_at_module_top_and_has_no_circle():
     """enuvo_gen/export/ imports the project at module top (but the derive-side imports named above), and its
     modules form no circle, type-only imports included (each points down: config, context, the parts, gate,
-    modes, pipeline, command)."""
+    modes, pipeline)."""
     imports = _export_imports()
     late = {(f, fn, m) for f, fn, m, _ in imports if fn is not None}
     assert late == _EXPORT_LATE_IMPORTS, late
@@ -281,9 +280,10 @@ def test_the_export_package_imports_at_module_top_and_has_no_circle():
             stem = t.removeprefix("enuvo_gen.export.").split(".")[0] if t.startswith("enuvo_gen.export.") else None
             if stem in own and stem != f[:-3]:
                 graph[f[:-3]].add(stem)
-    # the graph is read (not empty): the pipeline sits on modes, only the command sits on the pipeline
+    # the graph is read (not empty): the pipeline sits on modes, and is the top of the package (its command,
+    # export_cmd.py, sits above export/ and certify/)
     assert graph["pipeline"] >= {"modes", "context", "config"}
-    assert {m for m, deps in graph.items() if "pipeline" in deps} == {"command"}
+    assert {m for m, deps in graph.items() if "pipeline" in deps} == set()
     def reachable(m):
         seen, todo = set(), list(graph[m])
         while todo:

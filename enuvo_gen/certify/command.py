@@ -29,7 +29,7 @@ from .sampling import ParameterSpread, SamplingPlan, parse_spread_option, spread
 from .stats import Summary, clopper_pearson, summarise
 
 __all__ = ["SAMPLES", "WORKERS", "DURATION_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
-           "rerun_command", "certify", "run_certify"]
+           "rerun_command", "certify", "run_certify", "Progress", "local_cores"]
 
 #: Ranges of the options (README, "Option ranges"): samples, workers, condition length [s], --only's index.
 SAMPLES = (1, 100_000)
@@ -117,7 +117,7 @@ def rerun_command(request: CertifyRequest, index: int) -> str:
     return " ".join(parts)
 
 
-class _Progress:
+class Progress:
     """One line on stderr per finished batch: samples done, held so far, the bound, time left."""
     def __init__(self, total: int, stream: TextIO) -> None:
         self.total, self.done, self.held, self.start, self.stream = total, 0, 0, time.monotonic(), stream
@@ -190,7 +190,7 @@ def _print_sample(r: SampleResult, config: RunConfig) -> None:
         print(f"  {outcome_of(row):11s} {row.verdict.split(' (')[0]:9s} {tilt}{row.name}")
 
 
-def _cores() -> int:
+def local_cores() -> int:
     """The cores this process may run on (the default number of local workers)."""
     try:
         n = len(os.sched_getaffinity(0))
@@ -202,12 +202,12 @@ def _cores() -> int:
 def run_certify(args: argparse.Namespace) -> int:
     """CLI entry point of ``enuvo-gen certify``."""
     request = CertifyRequest(params_path=args.params, samples=args.samples, spread=tuple(args.spread or ()),
-                             seed=args.seed, workers=args.workers if args.workers is not None else _cores(),
+                             seed=args.seed, workers=args.workers if args.workers is not None else local_cores(),
                              scheduler=args.scheduler,
                              out=None if args.only is not None and args.out is None else
                              (args.out or "certify_report"), only=args.only, duration=args.duration)
     total = 1 if request.only is not None else request.samples
-    summary, results, config, wall, busy = certify(request, command_cache(args), progress=_Progress(total, sys.stderr))
+    summary, results, config, wall, busy = certify(request, command_cache(args), progress=Progress(total, sys.stderr))
     if request.only is not None:
         _print_sample(results[0], config)
         return 0

@@ -335,6 +335,21 @@ def size_rows(rows: Sequence[Mapping[str, Any]]) -> tuple[SizeRow, ...] | None:
 
 
 @dataclass(frozen=True)
+class CertifiedPart:
+    """``export-c --certify N``: the Monte-Carlo line of the README (``enuvo-gen certify`` on this export's own
+    gate program; every field a finished text)."""
+
+    held: str
+    samples: str
+    percent: str
+    lower_percent: str
+    spreads: tuple[str, ...]
+    worst: str
+    command: str
+    command_note: str               # "" when `command` runs this very program, else what differs
+
+
+@dataclass(frozen=True)
 class GatePart:
     """What export-c proved before it wrote the folder, and ``how`` its gate ran. Exactly one of: ``lqg_proof``
     (an lqg export that held every 10-minute condition: their rows), ``nominal_hardware`` (a paper-structure mode
@@ -347,6 +362,7 @@ class GatePart:
     failure: str | None
     memory: tuple[SizeRow, ...] | None
     floor: FloorTable | None          # --integral: the real floor's gate (None: not run)
+    certified: CertifiedPart | None = None    # --certify N: the Monte-Carlo line (None: not run)
 
 
 @dataclass(frozen=True)

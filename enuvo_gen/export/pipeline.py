@@ -12,7 +12,7 @@ import sys
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from .. import __version__, atomic
 from ..cache import SymbolicCache
@@ -27,8 +27,8 @@ from ..sim.metrics import SETTLE_BAND_DEG
 from .config import (ARM_FLAGS, C_NAMES, CLEAN_HINT, DURATION_S, EXCEPTION_SLOTS, EXPORT_MARKER, FALL_DEG,
                      FILE_DESCRIPTIONS, FLOAT_BOUND_RAD, GATE_ANGLES_DEG, SOURCE_FILES, STEP_TIMING_SOURCE, SUBSTEPS,
                      TEMPLATES, THETA0_DEG, ExportConfig, check_options, regenerate_command, step_timing)
-from .context import (BuildPart, Clamp, CNames, ControllerPart, CSources, ExportContext, ExportFile, ReadmePart,
-                      build_with, part_additions, plant_order, render_export, size_rows)
+from .context import (BuildPart, CertifiedPart, Clamp, CNames, ControllerPart, CSources, ExportContext, ExportFile,
+                      ReadmePart, build_with, part_additions, plant_order, render_export, size_rows)
 from .integration import add_verdict
 from .measure import measure
 from .modes import MODES, Designed, ExportMode, ExportRequest, GateOutcome, resolve_mode
@@ -220,8 +220,12 @@ def render_gated(request: ExportRequest, params: Parameters, cache: SymbolicCach
     return Gated(mode, config, params, designed, ctx, files)
 
 
-def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | None = None) -> Path:
-    """The pipeline: check the options, load, design, build the context, render, gate, write (module doc)."""
+def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | None = None,
+           certifier: "Callable[[Gated], CertifiedPart] | None" = None) -> Path:
+    """The pipeline: check the options, load, design, build the context, render, gate, write (module doc).
+
+    ``certifier``: run on what the gate ran once it has passed, its line added to the README (``export-c
+    --certify N``: certify/export_line.py; given from above, since certify itself runs this pipeline's steps)."""
     check_request(request)
     params = load(request.params_path, cache)
     out = prepare_out(out_dir)
@@ -229,7 +233,8 @@ def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | N
     mode, config, designed, ctx, files = gated.mode, gated.config, gated.designed, gated.ctx, dict(gated.files)
     outcome, sizes = run_gate(mode, files, ctx, config, designed)
     _judge(outcome, config)
-    ctx = replace(ctx, gate=replace(outcome.part, memory=size_rows(sizes)))
+    certified = certifier(gated) if certifier is not None and outcome.passed else None
+    ctx = replace(ctx, gate=replace(outcome.part, memory=size_rows(sizes), certified=certified))
     ctx, additions, evidence_files = mode.evidence(ctx, config, designed)
     ctx = replace(ctx, build=build_with(ctx.build, *additions, *part_additions(ctx)))
     files.update(evidence_files)
@@ -239,6 +244,8 @@ def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | N
               "rate_hz": config.rate, "mode": config.mode, "gains": config.gains, "gate_passed": outcome.passed,
               "allow_unstable": config.allow_unstable, "regenerate": ctx.controller.regenerate,
               **mode.marker(config, designed)}
+    if certified is not None:
+        marker["certified"] = {"held": int(certified.held), "samples": int(certified.samples)}
     return write(out, files, ctx, marker)
 
 
