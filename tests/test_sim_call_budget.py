@@ -21,6 +21,7 @@ def test_a_budget_gives_what_it_has_and_refuses_more():
         CallBudget(0)
 
 
+@pytest.mark.slow
 def test_a_spent_budget_stops_the_run_and_its_refinements_and_nothing_is_a_verdict(runtime_model):
     """lq_est from 5 deg for 2 s needs thousands of calls: with 3000 for the run and its three refinements, the
     run (or a refinement) stops, failed, and the record says why and is not converged; with no budget the same
