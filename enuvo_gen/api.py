@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .design.hardware import Hardware
+from .hardware import Hardware
 from .design.lqg import LqgDesign, design_lqg
-from .design.observer import DiscreteLaw
+from .sim.law import DiscreteLaw
 from .errors import UsageError
 from .atomic import replace_file
 from .identify.pipeline import identified_toml, identify_bench, written_by_identify

@@ -18,7 +18,7 @@ from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
-from .design.hardware import RATE_MAX_HZ
+from .hardware import RATE_MAX_HZ
 from .environment import matplotlib_fallback, quiet_font_cache, replacing_streams
 from .errors import EnuvoError, os_error_reason
 from .quoting import shown_name
@@ -37,7 +37,7 @@ COMMANDS = {
     "check": "enuvo_gen.codegen.generate:run_check",
     "simulate": "enuvo_gen.sim.cli:run_simulate",
     "sweep": "enuvo_gen.sim.cli:run_sweep",
-    "rates": "enuvo_gen.sim.cli:run_rates",
+    "rates": "enuvo_gen.design.rates:run_rates",
     "export-c": "enuvo_gen.export.command:run_export",
     "design": "enuvo_gen.design.lqr:run_design",
     "identify": "enuvo_gen.identify.command:run_identify",

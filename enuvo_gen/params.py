@@ -51,7 +51,7 @@ class Parameters:
     K: tuple
     table: ParameterTable
     design: dict | None = None   # [design]: provenance written by `enuvo-gen design` (recorded, never evaluated)
-    hardware: Any = None         # [hardware] as an enuvo_gen.design.hardware.Hardware (absent: its defaults)
+    hardware: Any = None         # [hardware] as an enuvo_gen.hardware.Hardware (absent: its defaults)
     spread: dict | None = None   # [spread]: the declared spread per plant parameter (certify/sampling.py checks it)
     identified: dict | None = None   # [identified]: written by `enuvo-gen identify` (values, 95 % intervals, sources); certify/sampling.py reads its intervals
 
@@ -287,10 +287,10 @@ def _read_lq_gain(path: Path, data: dict[str, Any], table: ParameterTable) -> tu
 
 
 def _read_hardware(path: Any, data: dict[str, Any]) -> Any:
-    """[hardware] (design/hardware.py: units, ranges, defaults): every key when the table is given (the optional
+    """[hardware] (enuvo_gen/hardware.py: units, ranges, defaults): every key when the table is given (the optional
     ones, the driver's, may be left out: they keep their defaults); a file without the table gets the stated
     defaults for the paper's robot."""
-    from .design.hardware import HARDWARE_KEYS, Hardware, hardware_problem
+    from .hardware import HARDWARE_KEYS, Hardware, hardware_problem
 
     if "hardware" not in data:
         return Hardware()

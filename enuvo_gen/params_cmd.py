@@ -53,7 +53,7 @@ def parameter_template() -> str:
         "The comment above an entry gives its unit, its allowed range and what it is.",
         "Check the file with: enuvo-gen params --params FILE",
     ]
-    from .design.hardware import HARDWARE_KEYS
+    from .hardware import HARDWARE_KEYS
 
     # The driver's keys are optional and the shipped file leaves them out (its bytes, and so every generated
     # banner and the default export, stay as they were): their source is the table's stated assumption.
@@ -79,7 +79,7 @@ def run_params(args: argparse.Namespace) -> int:
     check_float_build(params, functions)
     units = params.table.units()
     print(f"{params.path}: valid (sha256 {params.sha256[:16]})")
-    from .design.hardware import HARDWARE_KEYS
+    from .hardware import HARDWARE_KEYS
 
     rows = [(f"plant.{key}", f"{value:.6g}", units[key]) for key, value in params.plant.items()]
     rows += [(f"controller.{gain_set}.{key}", f"{value:.6g}", units[key])

@@ -2,7 +2,7 @@
 
 Every entry is ``key = { value = ..., unit = "...", source = "..." }`` below a comment with its unit, range
 and meaning, all from the table :mod:`enuvo_gen.params` read the file with (derive/parameters.py,
-carried by ``controller_config.json``) and, for ``[hardware]``, from ``design/hardware.py``. Numbers are
+carried by ``controller_config.json``) and, for ``[hardware]``, from ``enuvo_gen/hardware.py``. Numbers are
 written so that they read back as the same float; strings are TOML basic strings with every control
 character escaped (:func:`enuvo_gen.quoting.toml_string`).
 """
@@ -110,9 +110,9 @@ def _plain_table(name: str, entries: Mapping[str, Any]) -> list[str]:
 
 def _hardware_rows(params: Parameters, row: Callable[..., tuple[str, Any, str, str, str]], every: bool = True
                    ) -> list[tuple[str, Any, str, str, str]]:
-    """[hardware] (design/hardware.py: units, ranges, the stated assumptions) as entry rows (``every``: all
+    """[hardware] (enuvo_gen/hardware.py: units, ranges, the stated assumptions) as entry rows (``every``: all
     keys; else the keys in effect)."""
-    from .design.hardware import HARDWARE_KEYS
+    from .hardware import HARDWARE_KEYS
 
     keys = None if every else set(params.hardware.keys_in_effect())
     out = []

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import enuvo_gen.api as eg
-from enuvo_gen.design.hardware import Hardware
+from enuvo_gen.hardware import Hardware
 from enuvo_gen.errors import ParameterError, UsageError
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "api.md"

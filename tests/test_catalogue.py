@@ -799,7 +799,7 @@ def test_the_loader_names_the_export_marker_export_c_writes():
 # time: finished, or one line naming the file and the key -----------------------------------------------------
 
 def _rate_edges():
-    from enuvo_gen.design.hardware import HARDWARE_KEYS
+    from enuvo_gen.hardware import HARDWARE_KEYS
 
     (rate,) = [k for k in HARDWARE_KEYS if k.key == "rate"]
     return [rate.low, rate.high]

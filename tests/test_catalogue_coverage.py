@@ -49,8 +49,8 @@ WRITERS = {
     ("cache.py", "_write_framed"): _SYMBOLIC, ("cache.py", "_save_scans"): _SYMBOLIC,
     ("design/compile_memo.py", "write"): _GATE,
     ("design/store.py", "keep"): _STORE + (_EVERY_COMMAND,),
-    ("design/report.py", "plot_design"): "a maintainer's script (python -m enuvo_gen.design.report: docs figures)",
-    ("design/report.py", "lq_est_under_hardware"): "a maintainer's script, into its private temporary folder",
+    ("design_report.py", "plot_design"): "a maintainer's script (python -m enuvo_gen.design_report: docs figures)",
+    ("design_report.py", "lq_est_under_hardware"): "a maintainer's script, into its private temporary folder",
     ("sim/compile.py", "_build"): _SIM,
     # the gate's scratch sources and harness (export/pipeline.run_gate, export/gate.run_harness), the simulator's C
     ("atomic.py", "write_checked"): _SIM + _GATE + ("test_catalogue_writes.py::test_export_with_a_full_tmpdir_names_the_file_in_one_line_and_writes_nothing",),

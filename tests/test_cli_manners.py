@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.design.hardware import HARDWARE_KEYS
+from enuvo_gen.hardware import HARDWARE_KEYS
 from enuvo_gen.cli import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, build_parser, main
 from enuvo_gen.params import load_parameters
 from enuvo_gen.params_cmd import parameter_template

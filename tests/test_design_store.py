@@ -129,7 +129,7 @@ def test_the_weight_search_and_the_region_are_keyed_by_the_code_that_computes_th
 
     import enuvo_gen.design.lqg as lqg
     from enuvo_gen.design import observer, verdict
-    from enuvo_gen.design.hardware import Hardware
+    from enuvo_gen.hardware import Hardware
     from enuvo_gen.sim import hardware_loop
     from enuvo_gen.sim.hardware_loop import HardwareLoop
 

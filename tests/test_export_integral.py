@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from enuvo_gen.design.floor_gate import (TRAVEL_BOUND_M, floor_conditions, floor_stats, floor_verdict)
-from enuvo_gen.design.hardware import Hardware
+from enuvo_gen.hardware import Hardware
 from enuvo_gen.design.integral import ANTI_WINDUP_S, INTEGRAL_WEIGHT, integral_law
 from enuvo_gen.design.lqg import design_lqg
 from enuvo_gen.errors import UsageError

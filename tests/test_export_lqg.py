@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from enuvo_gen.design.hardware import Hardware
+from enuvo_gen.hardware import Hardware
 from enuvo_gen.errors import EnuvoError
 from enuvo_gen.export.config import EXPORT_MARKER
 from enuvo_gen.export.pipeline import export_c
@@ -264,7 +264,7 @@ def test_ten_minutes_of_declared_noise_fail_the_former_default_and_hold_the_new_
     1000-count encoder, 0.5 deg bias, one sample of delay, the 1 A driver) is not balanced after 10 minutes;
     the new default (lqg) holds the same condition (its gate's first row)."""
     from enuvo_gen.design.lqg import gate_conditions
-    from enuvo_gen.design.report import lq_est_under_hardware
+    from enuvo_gen.design_report import lq_est_under_hardware
 
     old = export_c(tmp_path / "old", precision="double", mode="lq_est", allow_unstable=True)
     row = lq_est_under_hardware(old, Hardware(), gate_conditions()[:1], tmp_path)[0]

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from enuvo_gen.design.hardware import HARDWARE_KEYS, Hardware
+from enuvo_gen.hardware import HARDWARE_KEYS, Hardware
 from enuvo_gen.design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, WindowStats, settle_window,
                                       settled)
 from enuvo_gen.errors import ParameterError, UsageError
@@ -155,7 +155,8 @@ def test_a_fall_or_a_short_run_is_a_fall():
 
 @pytest.mark.parametrize("gyro, delay", [(True, 1), (False, 1), (True, 0), (False, 2)])
 def test_linear_loop_is_stable_for_both_sensor_sets_and_delays(model, p, gyro, delay):
-    from enuvo_gen.design.observer import LQWeights, lqg_law
+    from enuvo_gen.design.observer import lqg_law
+    from enuvo_gen.sim.law import LQWeights
     from enuvo_gen.sim.linear import zoh
 
     hw = Hardware(gyro=gyro, delay=delay)
@@ -168,7 +169,8 @@ def test_linear_loop_is_stable_for_both_sensor_sets_and_delays(model, p, gyro, d
 def test_hardware_loop_equals_the_numpy_law_and_never_exceeds_the_limit(model, p):
     """The CasADi loop (compiled) applies DiscreteLaw.step exactly: recompute y from the plant trajectory and
     the same noise, step the law in NumPy, compare u; the clamp holds and the filter sees the clamped u."""
-    from enuvo_gen.design.observer import LQWeights, lqg_law
+    from enuvo_gen.design.observer import lqg_law
+    from enuvo_gen.sim.law import LQWeights
     from enuvo_gen.sim.hardware_loop import HardwareLoop, impairments
 
     hw = Hardware()
@@ -193,7 +195,8 @@ def test_hardware_loop_equals_the_numpy_law_and_never_exceeds_the_limit(model, p
 
 def test_the_delay_is_in_the_plant_loop(model, p):
     """The simulated plant receives the current the law computed one sample earlier (declared delay 1)."""
-    from enuvo_gen.design.observer import LQWeights, lqg_law
+    from enuvo_gen.design.observer import lqg_law
+    from enuvo_gen.sim.law import LQWeights
     from enuvo_gen.sim.hardware_loop import HardwareLoop, Impairments
 
     law = lqg_law(model, p, Hardware(), LQWeights(0.3, 0.0, 1e-4, 1e-4))

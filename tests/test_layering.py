@@ -38,7 +38,7 @@ CERTIFY_MODULES = sorted(f"enuvo_gen.certify.{p.stem}" for p in (PACKAGE / "cert
 RUNTIME_MODULES = SIM_MODULES + EXPORT_MODULES + IDENTIFY_MODULES + CERTIFY_MODULES + ["enuvo_gen.cli", "enuvo_gen.params", "enuvo_gen.errors",
                                                   "enuvo_gen.conventions", "enuvo_gen.c_names",
                                                   "enuvo_gen.design.lqr", "enuvo_gen.design.verdict",
-                                                  "enuvo_gen.design.report", "enuvo_gen.design.supervisor"]
+                                                  "enuvo_gen.design_report", "enuvo_gen.design.supervisor"]
 
 #: module file (relative to enuvo_gen/) -> the derive modules it may import. Every other module of
 #: enuvo_gen imports no derive module at all.

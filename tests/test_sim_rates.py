@@ -9,7 +9,7 @@ from scipy.linalg import expm
 
 from enuvo_gen.cli import main
 from enuvo_gen.conventions import packaged_conventions
-from enuvo_gen.sim import cli as sim_cli
+from enuvo_gen.design import rates as rates_command
 from enuvo_gen.sim.cli import format_rates
 from enuvo_gen.sim.controllers import controller, joint_rhs
 from enuvo_gen.sim.metrics import recovered
@@ -100,7 +100,7 @@ def test_cli_rates_prints_recovery_not_the_one_verdict_and_reads_every_cell(caps
                             "angles": {"5": {"status": "below", "rate_hz": 50.0, "bracket_hz": [50.0, 200.0]},
                                        "60": {"status": "unconverged", "rate_hz": None, "bracket_hz": [50.0, 200.0],
                                               "at_top": {"fell": False, "t_end_s": 10.0}}}}}}
-    monkeypatch.setattr(sim_cli, "rates", lambda *a, **k: result)     # where run_rates reads it
+    monkeypatch.setattr(rates_command, "rates", lambda *a, **k: result)     # where run_rates reads it
     assert main(["rates", "--max-rate", "200"]) == 0
     out = capsys.readouterr().out
     heading = out.splitlines()[0]

@@ -18,7 +18,7 @@ import sympy as sp
 from enuvo_gen.derive import motor
 from enuvo_gen.derive.lagrangian import EulerLagrange
 from enuvo_gen.derive.symbols import a, i, phi_d, phi_t, t, to_plain, u
-from enuvo_gen.design.hardware import HARDWARE_KEYS, Hardware
+from enuvo_gen.hardware import HARDWARE_KEYS, Hardware
 from enuvo_gen.errors import EnuvoError, UsageError
 from enuvo_gen.export.config import EXPORT_MARKER
 from enuvo_gen.export.pipeline import export_c
@@ -98,7 +98,8 @@ def test_the_generated_c_is_the_hand_computation(precision, tmp_path):
 def test_the_laws_window_and_duty_are_the_motor_equation_at_the_estimate():
     """DiscreteLaw.voltage_step (the NumPy reference of the C): u clamped into the supply's window at the filtered
     speed estimate, within +-u_max; V and the duty of that current; the filter fed the clamped current."""
-    from enuvo_gen.design.observer import LQWeights, lqg_law
+    from enuvo_gen.design.observer import lqg_law
+    from enuvo_gen.sim.law import LQWeights
     from enuvo_gen.params import load_parameters
     from enuvo_gen.sim.loader import load_model
 
@@ -153,7 +154,8 @@ def test_hardware_keys_name_the_driver_and_refuse_bad_values(tmp_path):
 def test_the_hardware_loop_drives_the_plant_by_the_voltage():
     """A voltage-mode run differs from the current-mode run of the same gains (the back-EMF and the supply act),
     and a supply too low for the robot lets it fall where the current driver holds it."""
-    from enuvo_gen.design.observer import LQWeights, lqg_law
+    from enuvo_gen.design.observer import lqg_law
+    from enuvo_gen.sim.law import LQWeights
     from enuvo_gen.params import load_parameters
     from enuvo_gen.sim.hardware_loop import HardwareLoop, impairments
     from enuvo_gen.sim.loader import load_model

@@ -27,7 +27,7 @@ from ..sim.hardware_loop import HwRun
 from ..sim.loader import load_model
 from .integral import integral_law
 from .lqg import design_lqg
-from .observer import DiscreteLaw
+from ..sim.law import DiscreteLaw
 
 __all__ = ["INTEGRATIONS", "Rest", "Cycle", "settled", "limit_cycle", "converged", "FloorCase", "measure_case",
            "REST_TOLERANCE", "CYCLE_TOLERANCE", "COULOMB_AMPS", "SLOPES_DEG", "OFFSETS_DEG", "CYCLE_SMOOTHING",

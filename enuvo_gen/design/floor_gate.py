@@ -31,9 +31,9 @@ from ..sim.hardware_loop import HwRun
 from ..sim.loader import EmittedModel
 from . import floor_findings
 from .floor_findings import CYCLE_INTEGRATIONS, CYCLE_SMOOTHING, limit_cycle
-from .hardware import Hardware
+from ..hardware import Hardware
 from .lqg import GATE_DURATION_S, GATE_THETA0_DEG, plant_substeps
-from .observer import DiscreteLaw
+from ..sim.law import DiscreteLaw
 from .store import cached_json, sources
 from .verdict import SETTLE_PHI_D, SETTLE_THETA_DEG
 

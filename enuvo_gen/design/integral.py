@@ -36,9 +36,10 @@ import numpy as np
 from ..errors import UnstableError
 from ..sim.hardware_loop import HardwareLoop
 from ..sim.linear import zoh
-from .hardware import Hardware
+from ..hardware import Hardware
 from .lqg import LqgDesign, cached_region
-from .observer import DiscreteLaw, LQWeights, delay_augmented, lq_gain, lqg_law, measurement_matrix
+from ..sim.law import DiscreteLaw, LQWeights, measurement_matrix
+from .observer import delay_augmented, lq_gain, lqg_law
 
 if TYPE_CHECKING:
     from ..sim.loader import EmittedModel

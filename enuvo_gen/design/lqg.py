@@ -17,23 +17,35 @@ gate's conditions, and their verdicts (beyond the paper; docs/design.md, "Hardwa
   each for ``GATE_DURATION_S``; :func:`python_verdicts` runs them on the Python simulator, the export
   runs the same conditions in C (``export.py``), and both judge with ``verdict.settled``.
 """
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import Any, Callable, Sequence
 
+import casadi
 import numpy as np
 
-from .hardware import Hardware
-from .observer import DiscreteLaw, LQWeights, lqg_law
-from .store import cached_json, sources
+from .. import __version__
+from ..errors import UnstableError, UsageError
+from ..hardware import Hardware
+from ..params import load_parameters
+from ..params_toml import parameter_file_text
+from ..sim import compile as compile_module
+from ..sim import hardware_loop, noise, plant
+from ..sim import law as law_module
+from ..sim.hardware_loop import HardwareLoop, HwRun, impairments
+from ..sim.law import DiscreteLaw, LQWeights
+from ..sim.linear import zoh
+from ..sim.loader import EmittedModel, load_model
 from ..sim.scenarios import initial_state
+from . import bound as bound_module
+from . import observer, verdict
+from .bound import BoundError, recoverable_tilt_bound
+from .observer import lqg_law
+from .store import cached_json, sources
 from .verdict import WindowStats, settled, window_stats
-
-if TYPE_CHECKING:
-    from ..sim.hardware_loop import HardwareLoop, HwRun
-    from ..sim.loader import EmittedModel
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
            "GATE_DURATION_S", "GATE_THETA0_DEG", "CONVERGENCE_S", "IMPULSE", "MAX_PLANT_STEP_S", "plant_substeps", "PUSH", "ROBUST_FACTORS", "gate_conditions", "region_at_limit",
@@ -77,7 +89,7 @@ class Condition:
     impulse: tuple | None = None
     duration: float = GATE_DURATION_S
 
-    def plant(self, model: "EmittedModel", p: Sequence[float]) -> tuple[float, ...]:
+    def plant(self, model: EmittedModel, p: Sequence[float]) -> tuple[float, ...]:
         names = list(model.config["plant_parameter_names"])
         out = list(p)
         for key, factor in self.factors:
@@ -114,14 +126,12 @@ def gate_conditions(duration: float = GATE_DURATION_S) -> tuple[Condition, ...]:
     return tuple(out)
 
 
-def _stats(run: "HwRun") -> WindowStats:
+def _stats(run: HwRun) -> WindowStats:
     return window_stats(run.t, run.x[:, 0], run.x[:, 2], run.x[:, 3], run.duration, run.fell)
 
 
-def run_condition(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
-                  substeps: int | None = None, duration: float | None = None) -> "HwRun":
-    from ..sim.hardware_loop import impairments
-
+def run_condition(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
+                  substeps: int | None = None, duration: float | None = None) -> HwRun:
     substeps = plant_substeps(law.rate) if substeps is None else substeps
     imp = impairments(hw, bias_sign=c.bias_sign, noise=c.noise, impulse=c.impulse)
     return loop.run(law, c.x0, c.duration if duration is None else duration, imp, c.plant(loop.model, p),
@@ -132,13 +142,13 @@ def run_condition(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Seque
 CONVERGENCE_S = 60.0
 
 
-def _agree(a: "HwRun", b: "HwRun") -> bool:
+def _agree(a: HwRun, b: HwRun) -> bool:
     """Same verdict at 1 and 2 substeps. (Trajectories cannot be compared: a 1e-9 rad difference moves an
     encoder count by one sample now and then, and the runs then differ by 1e-5 rad, both correct.)"""
     return settled(_stats(a)) == settled(_stats(b))
 
 
-def python_verdicts(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float],
+def python_verdicts(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Sequence[float],
                     conditions: Sequence[Condition], short_s: float = CONVERGENCE_S) -> list[ConditionResult]:
     """Every condition on the Python simulator (:func:`plant_substeps` per period), its verdict, and whether the
     verdict is converged (the first ``short_s`` seconds at 1 and 2 substeps give the same verdict).
@@ -155,12 +165,10 @@ def python_verdicts(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Seq
     return out
 
 
-def _condition_result(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
+def _condition_result(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Sequence[float], c: Condition,
                       short_s: float) -> dict[str, Any]:
     """One condition of :func:`python_verdicts` as JSON data: the full run's stats and verdict, the convergence
     check, peak and rms current."""
-    import dataclasses
-
     run = run_condition(loop, law, hw, p, c)
     stats = _stats(run)
     short = min(short_s, c.duration)
@@ -171,7 +179,7 @@ def _condition_result(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: S
             "peak": float(np.max(np.abs(run.u))), "rms": float(np.sqrt(np.mean(run.u ** 2)))}
 
 
-def _verdict_key(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], short_s: float) -> bytes:
+def _verdict_key(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Sequence[float], short_s: float) -> bytes:
     """What a condition's runs read besides the condition: the law's numbers, the hardware keys in effect, the
     plant and :func:`_simulation_key`."""
     head = json.dumps({"law": repr(law), "hw": hw.as_dict(), "p": list(p), "short_s": short_s, "v": 1},
@@ -179,25 +187,17 @@ def _verdict_key(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequen
     return head + b"\0" + _simulation_key(loop)
 
 
-def _simulation_key(loop: "HardwareLoop") -> bytes:
+def _simulation_key(loop: HardwareLoop) -> bytes:
     """What every stored result of this module reads besides its numbers: the simulator's backend and CasADi, the
     generated model (its manifest's hashes) and the sources that design, simulate and judge (a changed search,
     simulator or verdict is a new entry, never a stale hit)."""
-    import casadi
-
-    from ..sim import compile as compile_module
-    from ..sim import hardware_loop, noise, plant
-    from . import observer, verdict
-
     head = json.dumps({"backend": loop.backend, "casadi": casadi.CasadiMeta.version()}, sort_keys=True).encode()
     return b"\0".join([head, (Path(loop.model.directory) / "manifest.json").read_bytes(),
-                       sources(hardware_loop, noise, plant, compile_module, verdict, observer, __file__)])
+                       sources(hardware_loop, noise, plant, compile_module, verdict, observer, law_module, __file__)])
 
 
-def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float], deg: float,
+def _roa_ok(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Sequence[float], deg: float,
             substeps: int) -> bool:
-    from ..sim.hardware_loop import impairments
-
     substeps *= plant_substeps(law.rate)
     imp = impairments(hw, bias_sign=0.0, noise=False)
     run = loop.run(law, list(initial_state(deg)), ROA_DURATION_S, imp, substeps=substeps,
@@ -205,7 +205,7 @@ def _roa_ok(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[fl
     return settled(_stats(run)) == "balanced"
 
 
-def region_at_limit(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float],
+def region_at_limit(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Sequence[float],
                     low: float = 1.0, high: float = 89.0, check: bool = True) -> tuple[float, bool]:
     """(largest theta(0) [deg] from rest that balances, to ROA_RESOLUTION_DEG; converged in the substep)."""
     if not _roa_ok(loop, law, hw, p, low, 1):
@@ -222,7 +222,7 @@ def region_at_limit(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Seq
     return low, converged
 
 
-def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
+def search_weights(loop: HardwareLoop, p: Sequence[float], hw: Hardware,
                    progress: Callable[[str], None] | None = None) -> tuple[LQWeights, float, int]:
     """(best weights, their region at the limit [deg], candidates tried): the grid of WEIGHT_GRID, then
     half a decade around the best in each weight (module doc). Cached on disk per plant and hardware."""
@@ -232,7 +232,7 @@ def search_weights(loop: "HardwareLoop", p: Sequence[float], hw: Hardware,
     return LQWeights(**doc["weights"]), float(doc["roa_deg"]), int(doc["tried"])
 
 
-def _search(loop: "HardwareLoop", p: Sequence[float], hw: Hardware) -> dict[str, Any]:
+def _search(loop: HardwareLoop, p: Sequence[float], hw: Hardware) -> dict[str, Any]:
     tried: dict[tuple, float] = {}
 
     def score(logs: tuple) -> float:
@@ -259,7 +259,7 @@ def _search(loop: "HardwareLoop", p: Sequence[float], hw: Hardware) -> dict[str,
     return {"weights": weights.__dict__, "roa_deg": tried[best], "tried": len(tried)}
 
 
-def cached_region(loop: "HardwareLoop", law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
+def cached_region(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Sequence[float]) -> tuple[float, bool]:
     """region_at_limit of the law, cached on disk by the law's numbers and the code that runs it (deterministic: same
     law, same code, same runs)."""
     key = json.dumps({"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay],
@@ -289,13 +289,9 @@ class LqgDesign:
         return None if not self.bound_deg else self.roa_deg / self.bound_deg
 
 
-def design_lqg(model: "EmittedModel", p: Sequence[float], hw: Hardware, loop: "HardwareLoop | None" = None,
+def design_lqg(model: EmittedModel, p: Sequence[float], hw: Hardware, loop: HardwareLoop | None = None,
                bound: bool = True) -> LqgDesign:
     """Search the weights, build the law, measure its region at the limit and (``bound``) the CasADi bound."""
-    from ..errors import UnstableError
-    from ..sim.hardware_loop import HardwareLoop
-    from ..sim.linear import zoh
-
     loop = HardwareLoop(model) if loop is None else loop
     weights, _, tried = search_weights(loop, p, hw)
     law = lqg_law(model, p, hw, weights)
@@ -312,11 +308,8 @@ def design_lqg(model: "EmittedModel", p: Sequence[float], hw: Hardware, loop: "H
                      bound_deg=bound_deg, bound_note=note, loop_spectral_radius=rho)
 
 
-def _bound(model: "EmittedModel", p: Sequence[float], u_max: float) -> tuple[float | None, str]:
+def _bound(model: EmittedModel, p: Sequence[float], u_max: float) -> tuple[float | None, str]:
     """The lead's CasADi optimal-control bound (design/bound.py), cached on disk; (None, why) if unavailable."""
-    from . import bound as bound_module
-    from .bound import BoundError, recoverable_tilt_bound
-
     def build() -> list[Any]:
         try:
             result = recoverable_tilt_bound(model, p, u_max)
@@ -352,11 +345,6 @@ def design_report(d: LqgDesign, results: Sequence[ConditionResult]) -> dict[str,
 def run_design_lqg(args: Any) -> int:
     """``enuvo-gen design --mode lqg``: design for [hardware] (``--rate``/``--u-max`` override it), run every
     condition for 10 minutes (Python simulator), print a table (or ``--json``); exit 3 when one fails."""
-    from ..errors import UnstableError, UsageError
-    from ..params import load_parameters
-    from ..sim.hardware_loop import HardwareLoop
-    from ..sim.loader import load_model
-
     if args.out:
         raise UsageError("--out: design --mode lqg prints its report; export-c writes the lqg controller")
     params = load_parameters(args.params)
@@ -395,11 +383,6 @@ def lqg_toml(params: Any, d: LqgDesign, regenerate: str) -> str:
     """A parameter file (the schema every ``--params`` command reads) for an lqg export: the plant and gains of
     ``params``, the [hardware] the design used (options applied) and a [design] table of provenance (recorded,
     never evaluated: exporting the file again redoes the same deterministic design)."""
-    import dataclasses
-
-    from .. import __version__
-    from ..params_toml import parameter_file_text
-
     src = Path(params.path).name
     header = [f"Written by enuvo-gen {__version__} export-c (mode lqg, beyond the paper; docs/design.md).",
               f"Reproduce with: {regenerate}"]

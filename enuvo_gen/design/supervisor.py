@@ -6,7 +6,7 @@ is derived from the lqg design here; the Python twin (``sim/supervisor.Superviso
 printed by ``c_names.c_literal_text``) both follow it, sample by sample, as follows. At every step :math:`k`
 (period :math:`T = 1/f` of the design):
 
-1. **Rate check.** :math:`|dt - T| > \epsilon T` (:data:`DT_TOLERANCE`), or :math:`dt` not finite:
+1. **Rate check.** :math:`|dt - T| > \epsilon T` (:data:`~enuvo_gen.sim.supervisor.DT_TOLERANCE`), or :math:`dt` not finite:
    ``BAD_DT``, zero current, nothing changes (the gains hold for :math:`T` only).
 2. **Fall cut-off.** Once the measured tilt :math:`|\theta_m| > \theta_\mathrm{fall}` (default: the
    design's region of attraction at the current limit, from rest), the status is ``FALLEN`` and the
@@ -39,7 +39,7 @@ printed by ``c_names.c_literal_text``) both follow it, sample by sample, as foll
    to :math:`\mathrm{ulp}/(2vT)`; at 0.3 m/s and 1 kHz it is 0.02 % at 100 rad, 0.1 % at 1000 rad, -3 % from
    16384 rad and +29 % from 65536 rad (1.6 km, where one float step also exceeds an encoder count of 1000 per
    turn). Shifting whenever :math:`|\phi|` passes a few hundred rad keeps it below 0.1 %. A shift that would
-   leave :math:`|\phi^\mathrm{ref}|` above :data:`PHI_REF_LIMIT_RAD` (:math:`2^{24}` rad) and farther from 0
+   leave :math:`|\phi^\mathrm{ref}|` above :data:`~enuvo_gen.sim.supervisor.PHI_REF_LIMIT_RAD` (:math:`2^{24}` rad) and farther from 0
    than it was, or not finite, is refused with ``BAD_CONFIG`` and changes nothing (``shift_phi(FLT_MAX)``
    would overflow the reference and the law's error, and every later step would fail).
 6. **Voltage-mode driver** (docs/design.md, "Voltage-mode driver"; the twin's ``law.voltage_step``, the C's
@@ -82,27 +82,27 @@ than that, plus the friction current of the speed commanded, on the linear loop,
 import dataclasses
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any, Sequence
 
 import numpy as np
 
-from ..c_names import STATUS_CODES
+from ..params import load_parameters
+from ..sim import law as law_module
 from ..sim import linear
+from ..sim.law import DiscreteLaw
 from ..sim.linear import zoh
-from ..sim.loader import EmittedModel
+from ..sim.loader import EmittedModel, load_model
+from ..sim.supervised import drive_run
+from ..sim.supervisor import DRIVE_SPEED_MS, ReferenceModel, SupervisorConfig, SupervisorDesign
 from . import observer
-from .lqg import LqgDesign
-from .observer import DiscreteLaw, delayed_lqr
+from .lqg import LqgDesign, design_lqg
+from .observer import delayed_lqr
 from .store import cached_json, sources
 
-__all__ = ["DT_TOLERANCE", "CURRENT_FRACTION", "SOFT_START_S", "MIN_FALL_TILT_DEG", "MAX_STEPS", "DRIVE_SPEED_MS",
-           "SUPERVISOR_STATUS", "SupervisorConfig", "SupervisorDesign", "ReferenceModel", "SPEED_WEIGHT_GRID",
-           "REFERENCE_INDEX", "PHI_REF_LIMIT_RAD", "phi_ref_allowed", "design_reference", "design_supervisor"]
+__all__ = ["CURRENT_FRACTION", "SOFT_START_S", "MIN_FALL_TILT_DEG", "SPEED_WEIGHT_GRID", "design_reference",
+           "design_supervisor", "drive_plot"]
 
-#: Relative tolerance of the rate check: |dt - T| > DT_TOLERANCE * T gives BAD_DT (a 100 Hz timer by mistake
-#: in a 1 kHz design is off by 900 %; a crystal's ppm and a timer's integer divider are far inside 5 %).
-DT_TOLERANCE = 0.05
 #: Fraction of the current limit a speed command may use on the linear loop (module doc, a_max).
 CURRENT_FRACTION = 0.5
 #: Default soft-start time [s]: the current limit ramps from 0 to u_max over it after init.
@@ -110,137 +110,10 @@ SOFT_START_S = 0.05
 #: Smallest default fall tilt [deg] (a design without a region at the limit, exported with --allow-unstable, still
 #: gets a valid configuration).
 MIN_FALL_TILT_DEG = 1.0
-#: The step counter saturates here (uint32 in the C).
-MAX_STEPS = 4_000_000_000
 #: Length of the linear responses over which G and the lag are taken [s] (the slowest candidate's lag is ~3 s).
 RESPONSE_S = 15.0
-#: The entry of the reference state (theta, theta', phi, phi') each measurement is compared with.
-REFERENCE_INDEX = {"theta": 0, "theta_d": 1, "phi": 2}
 #: log10 of the reference model's ground-speed weights q_v tried by design_reference (R = 1 [1/A^2]).
 SPEED_WEIGHT_GRID = tuple(-5.0 + 0.5 * j for j in range(15))
-
-#: The drive speed [m/s] the reference model is designed for (the linear stop from it is minimised) and the
-#: evidence drive of issue 16 runs at (``sim/supervised.py``).
-DRIVE_SPEED_MS = 0.3
-
-#: (suffix, value, meaning) of the supervisor's status codes: the controller's (same values; step passes the
-#: lqg's status through) with BAD_DT redefined, and FALLEN.
-SUPERVISOR_STATUS = tuple(
-    (s, v, f"dt is not finite or off the designed period by more than {100 * DT_TOLERANCE:g} %" if s == "BAD_DT"
-     else "u_max, fall tilt, soft start or acceleration not finite and positive, or a speed not finite"
-     if s == "BAD_CONFIG" else m) for s, v, m in STATUS_CODES) + (
-    ("FALLEN", len(STATUS_CODES), "the measured tilt passed the fall tilt: zero current until init"),)
-
-#: The largest reference position [rad] a re-zero may leave (module doc, item 5): 2^24 rad, where one float step
-#: of phi is 2 rad (the float reference can follow no drive) and far below where the law's error could overflow.
-#: The same contract in double.
-PHI_REF_LIMIT_RAD = float(2 ** 24)
-
-
-def phi_ref_allowed(before: float, after: float) -> bool:
-    """Whether ``shift_phi`` may move the reference position from ``before`` to ``after`` [rad]: ``after`` is
-    finite and within :data:`PHI_REF_LIMIT_RAD`, or no farther from 0 than ``before`` (a re-zero towards 0 is
-    always allowed). Otherwise the reference, then the law's error, would overflow: every later step would fail."""
-    return math.isfinite(after) and (abs(after) <= PHI_REF_LIMIT_RAD or abs(after) <= abs(before))
-
-
-@dataclass(frozen=True)
-class SupervisorConfig:
-    """What ``init`` is given: fall tilt [rad] (of the measured tilt), soft-start time [s] (0: none), largest
-    reference acceleration [rad/s^2 of phi]."""
-
-    fall_tilt: float
-    soft_start: float
-    max_accel: float
-
-    def problem(self) -> str | None:
-        if not (math.isfinite(self.fall_tilt) and 0.0 < self.fall_tilt < math.pi):
-            return f"fall tilt must be in (0, pi) rad, got {self.fall_tilt!r}"
-        if not (math.isfinite(self.soft_start) and 0.0 <= self.soft_start <= 60.0):
-            return f"soft start must be in [0, 60] s, got {self.soft_start!r}"
-        if not (math.isfinite(self.max_accel) and self.max_accel > 0.0):
-            return f"max acceleration must be finite and > 0 rad/s^2, got {self.max_accel!r}"
-        return None
-
-
-@dataclass(frozen=True)
-class ReferenceModel:
-    r"""The reference model of the module doc: the ZOH plant ``A`` (4 x 4), ``B`` (4) at the period ``dt`` [s],
-    the delay ``delay`` [periods], and its speed loop :math:`u^\mathrm{ref} = K r + K_\ell\ell + k_v v`
-    (``K`` on :math:`(\theta, \dot\theta, \phi, \dot\phi)`, 0 on :math:`\phi`; ``K_line`` on the delay line,
-    newest first); ``speed_weight`` :math:`q_v` and the lag :math:`\tau_\mathrm{lag}` [s] it gives;
-    ``current_per_speed`` :math:`u_{ss}` [A s/rad], the friction current of a steady speed."""
-
-    A: tuple
-    B: tuple
-    K: tuple
-    K_line: tuple
-    k_speed: float
-    delay: int
-    dt: float
-    speed_weight: float
-    lag: float
-    current_per_speed: float
-
-    def output(self, r: np.ndarray, line: Sequence[float], v: float) -> float:
-        """u_ref [A] at reference state ``r``, delay line ``line``, speed ``v`` [rad/s] (the C's order of sums)."""
-        u = 0.0
-        for i in range(4):
-            u += self.K[i] * float(r[i])
-        for j in range(self.delay):
-            u += self.K_line[j] * float(line[j])
-        return u + self.k_speed * v
-
-    def advance(self, r: np.ndarray, line: list, u_ref: float) -> tuple[np.ndarray, list]:
-        """(r_{k+1}, line_{k+1}) after the output ``u_ref`` (the plant is driven by u_ref d periods earlier)."""
-        applied = line[self.delay - 1] if self.delay else u_ref
-        nxt = np.array([sum(self.A[i][j] * float(r[j]) for j in range(4)) + self.B[i] * applied for i in range(4)])
-        return nxt, ([u_ref] + line[:-1]) if self.delay else line
-
-    def ramp_response(self, accel: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(wheel speed psi' [rad/s], current [A], tilt [rad]) over ``n`` periods of the rate limiter ramping at
-        ``accel`` [rad/s^2] from rest (v_k = accel k T), in NumPy."""
-        A, B, K = np.array(self.A), np.array(self.B), np.array(self.K)
-        Kl, d = np.array(self.K_line), self.delay
-        dt = self.dt
-        r, line = np.zeros(4), np.zeros(max(d, 1))
-        speed, current, tilt = np.empty(n), np.empty(n), np.empty(n)
-        for k in range(n):
-            u = float(K @ r + (Kl @ line[:d] if d else 0.0) + self.k_speed * accel * k * dt)
-            speed[k], current[k], tilt[k] = r[1] + r[3], u, r[0]
-            applied = line[d - 1] if d else u
-            if d:
-                line[1:] = line[:-1]
-                line[0] = u
-            r = A @ r + B * applied
-        return speed, current, tilt
-
-
-@dataclass(frozen=True)
-class SupervisorDesign:
-    """The supervisor's numbers for one lqg design: rate [Hz], u_max [A], the default config, G [A s^2/rad]
-    (peak current per unit reference acceleration, module doc), the wheel radius r_t [m], the law's Bu, the
-    reference model, the linear stopping distance [m] from the drive speed [m/s], the law's measurement names."""
-
-    rate: float
-    u_max: float
-    default: SupervisorConfig
-    current_per_accel: float
-    wheel_radius: float
-    phi_index: int
-    theta_index: int
-    bu: tuple
-    reference: ReferenceModel
-    stop_distance: float
-    design_speed_ms: float
-    measurements: tuple
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.rate
-
-    def soft_steps(self, soft_start: float) -> int:
-        return int(math.floor(soft_start * self.rate + 0.5))
 
 
 def _speed_loop(Ad: np.ndarray, Bd: np.ndarray, delay: int, q_theta: float, q_theta_d: float,
@@ -267,7 +140,7 @@ def design_reference(model: EmittedModel, p: Sequence[float], law: DiscreteLaw,
         raise ValueError("the reference model assumes phi does not enter the linearised dynamics")
     inputs = {"A": A.tolist(), "B": B.tolist(), "dt": law.dt, "delay": law.delay, "u_max": law.u_max,
               "q": [law.weights.theta, law.weights.theta_d], "speed": design_speed}
-    key = b"\0".join([json.dumps(inputs, sort_keys=True).encode(), sources(observer, linear, __file__)])
+    key = b"\0".join([json.dumps(inputs, sort_keys=True).encode(), sources(observer, law_module, linear, __file__)])
     doc = cached_json("reference", key, lambda: _search_reference(A, B, law, design_speed))
     r = doc["reference"]
     ref = ReferenceModel(A=tuple(tuple(row) for row in r["A"]), B=tuple(r["B"]), K=tuple(r["K"]),
@@ -320,3 +193,12 @@ def design_supervisor(model: EmittedModel, p: Sequence[float], d: LqgDesign) -> 
                             theta_index=d.law.measurements.index("theta"), bu=d.law.Bu, reference=ref,
                             stop_distance=stop * r_t, design_speed_ms=DRIVE_SPEED_MS,
                             measurements=tuple(d.law.measurements))
+
+
+def drive_plot(path: str) -> dict[str, float]:
+    """docs/drive.png: ``sim/supervised.py:drive_run`` of the default design (the shipped parameter file)."""
+    params = load_parameters()
+    model, p = load_model(), params.plant_vector()
+    d = design_lqg(model, p, params.hardware)
+    return drive_run(model, p, d.law, d.hardware, design_supervisor(model, p, d), path,
+                     "the paper's values shipped with enuvo-gen")

@@ -406,7 +406,7 @@ class DelayLine:
 
 @dataclass(frozen=True)
 class MeasurementIndex:
-    """The index of each measurement in the lqg law's vector y (the law's order, ``design.hardware.MEASURED``), by
+    """The index of each measurement in the lqg law's vector y (the law's order, ``hardware.MEASURED``), by
     derive's state name; ``theta_d`` (the gyro): None for a sensor set without one."""
 
     theta: int

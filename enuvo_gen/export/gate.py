@@ -32,7 +32,7 @@ from ..c_names import c_literal_text
 from ..codegen.jinja_env import render_template
 from ..conventions import packaged_conventions
 from ..design.compile_memo import Compiled, compile_memoised, toolchain
-from ..design.hardware import Hardware
+from ..hardware import Hardware
 from ..design.lqg import CONVERGENCE_S, Condition, LqgDesign, gate_conditions, plant_substeps, python_verdicts
 from ..design.store import cached_json, keep, lookup, sources
 from ..design.verdict import WindowStats, balanced, settled

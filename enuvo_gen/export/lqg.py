@@ -17,7 +17,7 @@ from typing import Any, Sequence
 from ..c_names import c_literal_text, c_name, precision_named, with_regenerate_command
 from ..conventions import packaged_conventions
 from ..design.floor_gate import HUNT_INTEGRATIONS, HUNT_WINDOW_S, TRAVEL_BOUND_M, WINDOW_S, FloorRow, HuntRow
-from ..design.hardware import Hardware
+from ..hardware import Hardware
 from ..design.lqg import GATE_DURATION_S, GATE_THETA0_DEG, LqgDesign
 from ..design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                               SETTLE_WINDOW_S)

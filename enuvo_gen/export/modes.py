@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Mapping, Protocol
 
 from ..conventions import packaged_conventions
-from ..design.hardware import Hardware
+from ..hardware import Hardware
 from ..design.floor_gate import FloorRow, floor_gate, hunting
 from ..design.integral import integral_design
 from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml

@@ -10,12 +10,14 @@ from ..c_names import c_literal_text, c_name, precision_named
 from ..design import supervisor as supervisor_design
 from ..design.lqg import LqgDesign
 from ..design.store import cached_json, sources
-from ..design.supervisor import (CURRENT_FRACTION, DT_TOLERANCE, MAX_STEPS, REFERENCE_INDEX, SUPERVISOR_STATUS,
-                                 PHI_REF_LIMIT_RAD, SupervisorDesign, design_supervisor)
+from ..design.supervisor import CURRENT_FRACTION, design_supervisor
 from ..sim import hardware_loop, noise, plant, supervised
+from ..sim import law as law_module
 from ..sim import supervisor as supervisor_twin
 from ..sim.loader import EmittedModel
 from ..sim.supervised import drive_run
+from ..sim.supervisor import (DT_TOLERANCE, MAX_STEPS, PHI_REF_LIMIT_RAD, REFERENCE_INDEX, SUPERVISOR_STATUS,
+                             SupervisorDesign)
 from .context import (BuildAddition, DelayLine, DriveFigures, ExportContext, ExportFile, ReferenceText,
                       SupervisorDesignText, SupervisorNames, SupervisorPart, c_list, c_rows, render_export)
 
@@ -134,12 +136,12 @@ def drive_evidence(model: EmittedModel, p: Sequence[float], d: LqgDesign, sd: Su
     # the generated model's manifest: the runs integrate its plant_ode
     key = b"\0".join([repr((d.law, sd, tuple(p), hardware, source, matplotlib.__version__)).encode(),
                       (Path(model.directory) / "manifest.json").read_bytes(),
-                      sources(__file__, supervisor_design, supervisor_twin, supervised, hardware_loop, noise, plant)])
+                      sources(__file__, supervisor_design, supervisor_twin, supervised, law_module, hardware_loop, noise, plant)])
 
     def build() -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "drive.png"
-            figures = drive_run(model, p, d, sd, str(path), source)
+            figures = drive_run(model, p, d.law, d.hardware, sd, str(path), source)
             return {"figures": figures, "png": base64.b64encode(path.read_bytes()).decode("ascii")}
     doc = cached_json("drive", key, build)
     return doc["figures"], base64.b64decode(doc["png"])

@@ -1,7 +1,6 @@
 """`enuvo-gen simulate` and `enuvo-gen sweep`: run, print a metrics table or JSON, write a PNG."""
 import argparse
 import json
-import math
 import sys
 from typing import Any, Sequence
 
@@ -12,15 +11,14 @@ from .controllers import ControllerSpec, controller
 from .convergence import checked_batch, summary
 from .errors import SimulationError
 from .loader import EmittedModel, load_model
-from .metrics import SETTLE_BAND, SETTLE_DWELL, metrics, ranges_text
+from .metrics import metrics, ranges_text
 from .plots import is_enuvo_plot, plot_scenario, plot_sweep
-from .rates import RATE_BRACKET, format_hardware_rates, hardware_rates, rates
 from .scenarios import Scenario, initial_state, scenario
 from .simulate import Run, SimOptions, Simulator
 from .sweep import sweep
 from ..quoting import shown_name
 
-__all__ = ["run_simulate", "run_sweep", "run_rates", "format_rates", "RATES_HEADING", "simulate_scenario",
+__all__ = ["run_simulate", "run_sweep", "params_of", "check_derived_numbers", "format_rates", "RATES_HEADING", "simulate_scenario",
            "simulate_scenario_checked", "format_table",
            "CONVERGENCE_KEYS"]
 
@@ -48,14 +46,14 @@ def _check_plot(args: argparse.Namespace) -> None:
         check_file_destination(args.plot, "--plot", PLOT_SUFFIXES, ours=is_enuvo_plot)
 
 
-def _params(args: argparse.Namespace) -> "Parameters | None":
+def params_of(args: argparse.Namespace) -> "Parameters | None":
     """The --params file, validated the way every command validates it (file checks first, cheap)."""
     if getattr(args, "params", None) is None:
         return None
     return load_parameters(args.params)
 
 
-def _check_derived(model: EmittedModel, params: "Parameters | None") -> None:
+def check_derived_numbers(model: EmittedModel, params: "Parameters | None") -> None:
     """The derived-number checks of generate, evaluated with the CasADi functions of generated/."""
     if params is None:
         return
@@ -172,9 +170,9 @@ def _print_simulation(args: argparse.Namespace, sc: Scenario, options: SimOption
 
 def run_simulate(args: argparse.Namespace) -> int:
     _check_simulate_options(args)
-    params = _params(args)
+    params = params_of(args)
     model = load_model(args.model)
-    _check_derived(model, params)
+    check_derived_numbers(model, params)
     tol = {k: getattr(args, k) for k in ("rtol", "atol", "sgn_width") if getattr(args, k, None) is not None}
     options = SimOptions(rate=args.rate, continuous=args.continuous, u_max=args.saturation, **tol)
     sc, checked = simulate_scenario_checked(model, args.scenario, options, args.duration, params)
@@ -186,9 +184,9 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 def run_sweep(args: argparse.Namespace) -> int:
     _check_plot(args)
-    params = _params(args)
+    params = params_of(args)
     model = load_model(args.model)
-    _check_derived(model, params)
+    check_derived_numbers(model, params)
     sim = Simulator(model, SimOptions())
     result = sweep(sim, model, params, samples=args.samples, seed=args.seed)
     if args.plot:
@@ -244,44 +242,6 @@ def format_rates(result: dict) -> str:
         cells.append("-" if rho is None else ", ".join(f"{v:.7f} at {float(r):.4g} Hz" for r, v in rho.items()))
         lines.append(" | ".join(cells))
     return "\n".join(lines)
-
-
-def run_rates(args: argparse.Namespace) -> int:
-    if getattr(args, "hardware", False):            # the hardware-aware design (rates.hardware_rates)
-        result = hardware_rates(load_model(args.model), _params(args) or load_parameters())
-        print(json.dumps(result, indent=2) if args.json else format_hardware_rates(result))
-        return 0 if result["status"] != "none" else 3
-
-    params = _params(args)
-    model = load_model(args.model)
-    _check_derived(model, params)
-    result = rates(model, params, progress=not args.json, bracket=(RATE_BRACKET[0], args.max_rate))
-    if args.json:
-        print(json.dumps(result, indent=2))
-        return 0
-    lo, hi = result["bracket_hz"]
-    print(RATES_HEADING.format(horizon=result["horizon_s"], lo=lo, hi=hi,
-                               resolution=100 * (result["resolution"] - 1), band=math.degrees(SETTLE_BAND),
-                               dwell=SETTLE_DWELL))
-    print(format_rates(result))
-    notes = []
-    for name, entry in result["controllers"].items():
-        for a, r in entry["angles"].items():
-            if r["status"] == "unconverged" and "at_top" in r:
-                top = r["at_top"]
-                notes.append(f"  {name} from {a} deg: at {r['bracket_hz'][1]:g} Hz "
-                             + (f"falls at {top['t_end_s']:.3g} s" if top["fell"] else "does not recover")
-                             + ", but the run's numbers change with the substep halved (not a verdict)")
-            bad = [f"{rate:.4g} Hz" for rate, ok in r.get("recovers_above", []) if not ok]
-            if bad:
-                notes.append(f"  {name} from {a} deg: does NOT recover at {', '.join(bad)} above the found rate "
-                             "(recovery is not monotone in the rate)")
-    if notes:
-        print("Notes:")
-        print("\n".join(notes))
-    print("Spectral radius: exact ZOH of the derived linearisation + the controller's forward-Euler states "
-          "(differentiators linearised at e = 0: the epsilonhat sgn(e) term drops); < 1 is stable.")
-    return 0
 
 
 def _wrote(path: Any, json_on_stdout: bool) -> None:

@@ -42,7 +42,7 @@ from .hardware_loop import HwRun
 from .plant import FALL_ANGLE, rk4_step
 
 if TYPE_CHECKING:
-    from enuvo_gen.design.observer import DiscreteLaw
+    from enuvo_gen.sim.law import DiscreteLaw
 
     from .loader import EmittedModel
 

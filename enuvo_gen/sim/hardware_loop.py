@@ -1,4 +1,4 @@
-r"""The sampled-data loop of a :class:`~enuvo_gen.design.observer.DiscreteLaw` with the declared hardware.
+r"""The sampled-data loop of a :class:`~enuvo_gen.sim.law.DiscreteLaw` with the declared hardware.
 
 Beyond the paper. Per control period k (the same rule as an export's C example, ``main.c``):
 
@@ -34,8 +34,8 @@ from .controllers import plant_substep
 from .plant import FALL_ANGLE, rk4_function, rk4_step, substepped_function
 
 if TYPE_CHECKING:
-    from enuvo_gen.design.hardware import Hardware
-    from enuvo_gen.design.observer import DiscreteLaw
+    from enuvo_gen.hardware import Hardware
+    from enuvo_gen.sim.law import DiscreteLaw
 
     from .loader import EmittedModel
 

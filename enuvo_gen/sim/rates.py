@@ -7,7 +7,7 @@ ideal plant — does not fall and |theta| stays within 0.5 deg from at least 2 s
 10 s horizon (:func:`~enuvo_gen.sim.metrics.recovered`: the paper's Section 6 question). Recovery is
 named so because it is not the one verdict *balanced* (``design.verdict.settled``: also |phi'| and the
 wheel's drift, under the declared hardware, for 10 minutes) of ``design``, ``export-c`` and
-:func:`hardware_rates` (``rates --hardware``), which is what a robot's rate is chosen by. Method: the bracket :data:`RATE_BRACKET` is checked first
+``design/rates.py:hardware_rates`` (``rates --hardware``), which is what a robot's rate is chosen by. Method: the bracket :data:`RATE_BRACKET` is checked first
 (no recovery at its top: "none up to" it; recovery at its bottom: "at or below" it), then bisection
 on log(rate) down to :data:`RATE_RESOLUTION`. Recovery need not be monotone in the rate; the
 bisection finds a boundary (the verdict just below and just above it is reported), and the rates
@@ -50,8 +50,7 @@ if TYPE_CHECKING:
     from .loader import EmittedModel
 
 __all__ = ["RATE_ANGLES", "RATE_BRACKET", "RATE_RESOLUTION", "RATE_HORIZON", "LINEAR_CONTROLLERS",
-           "spectral_radius", "lowest_rate", "rates", "HARDWARE_RATE_RESOLUTION", "hardware_rates",
-           "format_hardware_rates"]
+           "spectral_radius", "lowest_rate", "rates", ]
 
 #: Initial body angles [deg] at which each controller must recover.
 RATE_ANGLES = (5.0, 60.0)
@@ -171,85 +170,3 @@ def rates(model: "EmittedModel", params: "Parameters | None" = None, names: tupl
             entry["linear_states"] = [n for n in kept if n not in model.conventions.plant_state_names]
         out["controllers"][name] = entry
     return out
-
-
-#: Bisection of ``rates --hardware`` stops when the upper and lower rate differ by less than this factor.
-HARDWARE_RATE_RESOLUTION = 1.1
-
-
-def hardware_rates(model: "EmittedModel", params: "Parameters", low: float = 10.0, high: float | None = None,
-                   resolution: float = HARDWARE_RATE_RESOLUTION) -> dict:
-    """The lowest control rate at which the hardware-aware design (``design --mode lqg`` at that rate: weights
-    searched, Kalman filter and LQ redone) holds every 10-minute gate condition on the declared hardware.
-
-    One verdict: the same ``design.lqg.gate_conditions`` judged by ``design.verdict.settled`` as ``design``
-    and ``export-c``. Bisection on log(rate) between ``low`` and ``high`` (default: the declared rate); every
-    rate tried is listed with its verdict (the first failing condition) and its region at the limit.
-    """
-    from enuvo_gen.design.lqg import design_lqg, gate_conditions, python_verdicts
-    from enuvo_gen.errors import UnstableError
-
-    from .hardware_loop import HardwareLoop
-
-    hw = params.hardware
-    high = hw.rate if high is None else float(high)
-    p = params.plant_vector()
-    loop = HardwareLoop(model)
-    tried: dict[float, dict[str, Any]] = {}
-
-    def holds(rate: float) -> bool:
-        if rate not in tried:
-            entry: dict[str, Any] = {"rate_hz": rate}
-            try:
-                d = design_lqg(model, p, hw.override(rate=rate), loop, bound=False)
-            except UnstableError as exc:
-                entry.update(balanced=False, failure=exc.finding, roa_at_limit_deg=None)
-            else:
-                bad = None
-                for condition in gate_conditions():     # up to the first failure: the one listed
-                    result = python_verdicts(loop, d.law, d.hardware, p, [condition])[0]
-                    if result.verdict != "balanced" or not result.converged:
-                        bad = result
-                        break
-                entry.update(balanced=bad is None, roa_at_limit_deg=d.roa_deg,
-                             failure=None if bad is None else f"{bad.condition.name}: "
-                             f"{bad.verdict if bad.converged else 'verdict changes with a halved substep'}")
-            tried[rate] = entry
-        return bool(tried[rate]["balanced"])
-
-    out: dict[str, Any] = {"hardware": hw.as_dict(), "bracket_hz": [low, high], "resolution": resolution}
-    if not holds(high):
-        status, lowest, below = "none", None, high
-    elif holds(low):
-        status, lowest, below = "below", low, None
-    else:
-        lo, hi = low, high
-        while hi / lo > resolution:
-            mid = math.sqrt(lo * hi)
-            if holds(mid):
-                hi = mid
-            else:
-                lo = mid
-        status, lowest, below = "found", hi, lo
-    return {**out, "status": status, "lowest_rate_hz": lowest, "fails_at_hz": below,
-            "tried": [tried[r] for r in sorted(tried)]}
-
-
-def format_hardware_rates(result: dict) -> str:
-    """The text ``rates --hardware`` prints: the answer, then every rate tried."""
-    hw = result["hardware"]
-    lo, hi = result["bracket_hz"]
-    what = (f"{hw['tilt_noise']:g} deg tilt noise, {'a gyro, ' if hw['gyro'] else 'no gyro, '}"
-            f"{hw['encoder_counts']} encoder counts, {hw['delay']} sample(s) of delay, +-{hw['current_limit']:g} A")
-    if result["status"] == "found":
-        head = (f"Lowest control rate for the declared hardware ({what}): {result['lowest_rate_hz']:.4g} Hz "
-                f"(the lqg design holds every 10-minute condition there; it fails at {result['fails_at_hz']:.4g} Hz)")
-    elif result["status"] == "below":
-        head = f"Lowest control rate for the declared hardware ({what}): at or below {lo:g} Hz (holds there)"
-    else:
-        head = f"No control rate up to {hi:g} Hz holds every 10-minute condition on the declared hardware ({what})"
-    lines = [head, "| rate [Hz] | every condition holds | region at the limit [deg] | first failure |", "|---|---|---|---|"]
-    for e in result["tried"]:
-        roa = "—" if e["roa_at_limit_deg"] is None else f"{e['roa_at_limit_deg']:.1f}"
-        lines.append(f"| {e['rate_hz']:.4g} | {'yes' if e['balanced'] else 'no'} | {roa} | {e['failure'] or '—'} |")
-    return "\n".join(lines)

@@ -10,7 +10,7 @@ clamp(d, +-1) V_s at the true speed in every RK4 stage (``hardware_loop.voltage_
 ``sim/hardware_loop.py`` does). The speed command follows a schedule of
 (time [s], speed [rad/s]) pairs. The controller is anything with ``init``/``set_speed``/``step`` of
 :class:`enuvo_gen.sim.supervisor.Supervisor` (the Python twin, or the exported C through ctypes in the tests).
-:func:`drive_run` is the evidence drive of issue 16 on the twin, :func:`drive_plot` docs/drive.png.
+:func:`drive_run` is the evidence drive of issue 16 on the twin (``design/supervisor.py:drive_plot``: docs/drive.png).
 """
 import functools
 import math
@@ -20,19 +20,18 @@ from typing import Any, Protocol, Sequence
 import casadi as ca
 import numpy as np
 
-from ..design.lqg import LqgDesign, design_lqg
-from ..design.supervisor import DRIVE_SPEED_MS, SupervisorDesign, design_supervisor
-from ..params import load_parameters
+from ..hardware import Hardware
 from ..quoting import shown_name
 from .hardware_loop import Impairments, impairments, voltage_rk4
-from .loader import EmittedModel, load_model
+from .law import DiscreteLaw
+from .loader import EmittedModel
 from .noise import GYRO, TILT, normals
 from .plant import FALL_ANGLE, BufferedFunction, rk4
-from .supervisor import Supervisor
+from .supervisor import DRIVE_SPEED_MS, Supervisor, SupervisorDesign
 
 __all__ = ["SupervisedController", "SupervisedRun", "run_supervised", "period_function", "drive_schedule",
            "DRIVE_SPEED_MS", "DRIVE_START_S", "DRIVE_LENGTH_S", "DRIVE_TOTAL_S", "plot_drive",
-           "voltage_period_function", "PeriodStep", "drive_run", "drive_plot"]
+           "voltage_period_function", "PeriodStep", "drive_run"]
 
 #: The drive test of issue 16: DRIVE_SPEED_MS (0.3 m/s, the speed the reference model is designed for) for 5 s
 #: from t = 1 s, then stop and hold until 15 s.
@@ -239,15 +238,15 @@ def plot_drive(run: SupervisedRun, wheel_radius: float, u_max: float, path: str,
     plt.close(fig)
 
 
-def drive_run(model: EmittedModel, p: Sequence[float], d: LqgDesign, sd: SupervisorDesign, path: str,
-              source: str) -> dict[str, float]:
-    """The issue's drive (0.3 m/s for 5 s, stop, hold) of ``d`` with its declared hardware impairments on the
+def drive_run(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware, sd: SupervisorDesign,
+              path: str, source: str) -> dict[str, float]:
+    """The issue's drive (0.3 m/s for 5 s, stop, hold) of ``law`` with the impairments ``hw`` declares on the
     Python twin, plotted to ``path`` (PNG; its title names the parameters, ``source``); returns the run's figures (max tilt [deg], peak current [A],
     overshoot of the wheel speed over the command anywhere and while it is held [%], distance after the stop
     command [m], speed at the end [m/s])."""
-    hw, r, voltage = d.hardware, sd.wheel_radius, d.law.voltage
-    run = run_supervised(model, Supervisor(sd, d.law, model), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
-                         drive_schedule(r), DRIVE_TOTAL_S, drive=d.law.drive if voltage else None)
+    r, voltage = sd.wheel_radius, law.voltage
+    run = run_supervised(model, Supervisor(sd, law, model), hw.rate, hw.delay, hw.gyro, p, impairments(hw),
+                         drive_schedule(r), DRIVE_TOTAL_S, drive=law.drive if voltage else None)
     position = r * (run.x[:, 0] + run.x[:, 2])
     speed = r * (run.x[:, 1] + run.x[:, 3])
     stop = int(round((DRIVE_START_S + DRIVE_LENGTH_S) * hw.rate))
@@ -270,11 +269,3 @@ def drive_run(model: EmittedModel, p: Sequence[float], d: LqgDesign, sd: Supervi
                f"(reference model {100 * sd.stop_distance:.1f} cm); "
                f"a_max {sd.default.max_accel:.1f} rad/s² ({sd.default.max_accel * r:.2f} m/s²)", voltage)
     return figures
-
-
-def drive_plot(path: str) -> dict[str, float]:
-    """docs/drive.png: :func:`drive_run` of the default design (the shipped parameter file)."""
-    params = load_parameters()
-    model, p = load_model(), params.plant_vector()
-    d = design_lqg(model, p, params.hardware)
-    return drive_run(model, p, d, design_supervisor(model, p, d), path, "the paper's values shipped with enuvo-gen")

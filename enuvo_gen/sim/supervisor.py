@@ -1,15 +1,151 @@
-"""The supervisor's Python twin: ``enuvo_supervisor.c`` sample by sample (design/supervisor.py's module doc)."""
+"""The supervisor's records and its Python twin: ``enuvo_supervisor.c`` sample by sample (design/supervisor.py's
+module doc).
+
+The records (:class:`SupervisorConfig`, :class:`ReferenceModel`, :class:`SupervisorDesign`) and the contract's
+constants (the rate check's tolerance, the status codes, the step counter's limit, the re-zero's bound) are what
+the twin and the C both run on; ``design/supervisor.py:design_supervisor`` computes them from an lqg design and
+``export/supervisor.py`` prints them as C. They live here, below design/ (which imports sim/, never the reverse).
+"""
 import math
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
-from ..design.observer import DiscreteLaw
-from ..design.supervisor import (DT_TOLERANCE, MAX_STEPS, REFERENCE_INDEX, SupervisorConfig, SupervisorDesign,
-                                 phi_ref_allowed)
+from ..c_names import STATUS_CODES
+from .law import DiscreteLaw
 from .loader import EmittedModel
 
-__all__ = ["Supervisor"]
+__all__ = ["DT_TOLERANCE", "MAX_STEPS", "REFERENCE_INDEX", "DRIVE_SPEED_MS", "SUPERVISOR_STATUS", "PHI_REF_LIMIT_RAD",
+           "phi_ref_allowed", "SupervisorConfig", "ReferenceModel", "SupervisorDesign", "Supervisor"]
+
+#: Relative tolerance of the rate check: |dt - T| > DT_TOLERANCE * T gives BAD_DT (a 100 Hz timer by mistake
+#: in a 1 kHz design is off by 900 %; a crystal's ppm and a timer's integer divider are far inside 5 %).
+DT_TOLERANCE = 0.05
+#: The step counter saturates here (uint32 in the C).
+MAX_STEPS = 4_000_000_000
+#: The entry of the reference state (theta, theta', phi, phi') each measurement is compared with.
+REFERENCE_INDEX = {"theta": 0, "theta_d": 1, "phi": 2}
+#: The drive speed [m/s] the reference model is designed for (the linear stop from it is minimised) and the
+#: evidence drive of issue 16 runs at (``sim/supervised.py``).
+DRIVE_SPEED_MS = 0.3
+#: (suffix, value, meaning) of the supervisor's status codes: the controller's (same values; step passes the
+#: lqg's status through) with BAD_DT redefined, and FALLEN.
+SUPERVISOR_STATUS = tuple(
+    (s, v, f"dt is not finite or off the designed period by more than {100 * DT_TOLERANCE:g} %" if s == "BAD_DT"
+     else "u_max, fall tilt, soft start or acceleration not finite and positive, or a speed not finite"
+     if s == "BAD_CONFIG" else m) for s, v, m in STATUS_CODES) + (
+    ("FALLEN", len(STATUS_CODES), "the measured tilt passed the fall tilt: zero current until init"),)
+#: The largest reference position [rad] a re-zero may leave (module doc, item 5): 2^24 rad, where one float step
+#: of phi is 2 rad (the float reference can follow no drive) and far below where the law's error could overflow.
+#: The same contract in double.
+PHI_REF_LIMIT_RAD = float(2 ** 24)
+
+
+def phi_ref_allowed(before: float, after: float) -> bool:
+    """Whether ``shift_phi`` may move the reference position from ``before`` to ``after`` [rad]: ``after`` is
+    finite and within :data:`PHI_REF_LIMIT_RAD`, or no farther from 0 than ``before`` (a re-zero towards 0 is
+    always allowed). Otherwise the reference, then the law's error, would overflow: every later step would fail."""
+    return math.isfinite(after) and (abs(after) <= PHI_REF_LIMIT_RAD or abs(after) <= abs(before))
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """What ``init`` is given: fall tilt [rad] (of the measured tilt), soft-start time [s] (0: none), largest
+    reference acceleration [rad/s^2 of phi]."""
+
+    fall_tilt: float
+    soft_start: float
+    max_accel: float
+
+    def problem(self) -> str | None:
+        if not (math.isfinite(self.fall_tilt) and 0.0 < self.fall_tilt < math.pi):
+            return f"fall tilt must be in (0, pi) rad, got {self.fall_tilt!r}"
+        if not (math.isfinite(self.soft_start) and 0.0 <= self.soft_start <= 60.0):
+            return f"soft start must be in [0, 60] s, got {self.soft_start!r}"
+        if not (math.isfinite(self.max_accel) and self.max_accel > 0.0):
+            return f"max acceleration must be finite and > 0 rad/s^2, got {self.max_accel!r}"
+        return None
+
+
+@dataclass(frozen=True)
+class ReferenceModel:
+    r"""The reference model of the module doc: the ZOH plant ``A`` (4 x 4), ``B`` (4) at the period ``dt`` [s],
+    the delay ``delay`` [periods], and its speed loop :math:`u^\mathrm{ref} = K r + K_\ell\ell + k_v v`
+    (``K`` on :math:`(\theta, \dot\theta, \phi, \dot\phi)`, 0 on :math:`\phi`; ``K_line`` on the delay line,
+    newest first); ``speed_weight`` :math:`q_v` and the lag :math:`\tau_\mathrm{lag}` [s] it gives;
+    ``current_per_speed`` :math:`u_{ss}` [A s/rad], the friction current of a steady speed."""
+
+    A: tuple
+    B: tuple
+    K: tuple
+    K_line: tuple
+    k_speed: float
+    delay: int
+    dt: float
+    speed_weight: float
+    lag: float
+    current_per_speed: float
+
+    def output(self, r: np.ndarray, line: Sequence[float], v: float) -> float:
+        """u_ref [A] at reference state ``r``, delay line ``line``, speed ``v`` [rad/s] (the C's order of sums)."""
+        u = 0.0
+        for i in range(4):
+            u += self.K[i] * float(r[i])
+        for j in range(self.delay):
+            u += self.K_line[j] * float(line[j])
+        return u + self.k_speed * v
+
+    def advance(self, r: np.ndarray, line: list, u_ref: float) -> tuple[np.ndarray, list]:
+        """(r_{k+1}, line_{k+1}) after the output ``u_ref`` (the plant is driven by u_ref d periods earlier)."""
+        applied = line[self.delay - 1] if self.delay else u_ref
+        nxt = np.array([sum(self.A[i][j] * float(r[j]) for j in range(4)) + self.B[i] * applied for i in range(4)])
+        return nxt, ([u_ref] + line[:-1]) if self.delay else line
+
+    def ramp_response(self, accel: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(wheel speed psi' [rad/s], current [A], tilt [rad]) over ``n`` periods of the rate limiter ramping at
+        ``accel`` [rad/s^2] from rest (v_k = accel k T), in NumPy."""
+        A, B, K = np.array(self.A), np.array(self.B), np.array(self.K)
+        Kl, d = np.array(self.K_line), self.delay
+        dt = self.dt
+        r, line = np.zeros(4), np.zeros(max(d, 1))
+        speed, current, tilt = np.empty(n), np.empty(n), np.empty(n)
+        for k in range(n):
+            u = float(K @ r + (Kl @ line[:d] if d else 0.0) + self.k_speed * accel * k * dt)
+            speed[k], current[k], tilt[k] = r[1] + r[3], u, r[0]
+            applied = line[d - 1] if d else u
+            if d:
+                line[1:] = line[:-1]
+                line[0] = u
+            r = A @ r + B * applied
+        return speed, current, tilt
+
+
+@dataclass(frozen=True)
+class SupervisorDesign:
+    """The supervisor's numbers for one lqg design: rate [Hz], u_max [A], the default config, G [A s^2/rad]
+    (peak current per unit reference acceleration, module doc), the wheel radius r_t [m], the law's Bu, the
+    reference model, the linear stopping distance [m] from the drive speed [m/s], the law's measurement names."""
+
+    rate: float
+    u_max: float
+    default: SupervisorConfig
+    current_per_accel: float
+    wheel_radius: float
+    phi_index: int
+    theta_index: int
+    bu: tuple
+    reference: ReferenceModel
+    stop_distance: float
+    design_speed_ms: float
+    measurements: tuple
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate
+
+    def soft_steps(self, soft_start: float) -> int:
+        return int(math.floor(soft_start * self.rate + 0.5))
 
 
 class Supervisor:

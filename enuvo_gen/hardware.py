@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from ..errors import UsageError
+from .errors import UsageError
 
 __all__ = ["RATE_MAX_HZ", "HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "MEASURED", "GYRO_MEASUREMENT", "DRIVERS"]
 

@@ -1,33 +1,36 @@
 """The evidence of docs/design.md: paper vs designed gains per mode at a rate (table), the figure, the bs search.
 
-Run ``python -m enuvo_gen.design.report [--plot docs/design.png] [--search]`` from the checkout; it prints the
-Markdown table (and, with ``--search``, the backstepping gain search) that docs/design.md quotes.
+Run ``python -m enuvo_gen.design_report [--plot docs/design.png] [--search]`` from the checkout; it prints the
+Markdown table (and, with ``--search``, the backstepping gain search) that docs/design.md quotes. It sits above
+the export (its ``--hardware`` table runs the export's gate on two exports), so it is no module of design/.
 """
 import argparse
+import shutil
+import tempfile
+from collections.abc import Sequence
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .lqr import design, design_controller, loop_matrix, spectral_radius
-from .verdict import summary
-from ..sim.controllers import paper_controller
-from ..sim.loader import load_model
-from ..sim.scenarios import initial_state
-
-if TYPE_CHECKING:
-    from collections.abc import Sequence
-    from pathlib import Path
-
-    from .lqr import Design
-    from ..sim.controllers import ControllerSpec
-    from ..sim.loader import EmittedModel
+from .design.lqg import gate_conditions
+from .design.lqr import Design, design, design_controller, loop_matrix, spectral_radius
+from .design.verdict import _simulator, summary
+from .export.config import SOURCE_FILES, ExportConfig
+from .export.gate import run_harness
+from .export.pipeline import export_c, export_context
+from .hardware import Hardware
+from .params import load_parameters
+from .sim.controllers import ControllerSpec, paper_controller
+from .sim.loader import EmittedModel, load_model
+from .sim.scenarios import initial_state
 
 __all__ = ["controllers", "comparison_rows", "markdown_table", "plot_design", "backstepping_search",
            "lq_est_under_hardware", "hardware_table", "main"]
 
 
-def controllers(model: "EmittedModel", rate: float = 1000.0) -> tuple[list[tuple[str, "ControllerSpec"]], "Design"]:
+def controllers(model: EmittedModel, rate: float = 1000.0) -> tuple[list[tuple[str, ControllerSpec]], Design]:
     """[(row label, ControllerSpec)]: the paper's three modes and the designed lq_est at ``rate``."""
     d = design(rate=rate, model=model)
     gains = list(design_controller(model, d.params).gains)
@@ -38,7 +41,7 @@ def controllers(model: "EmittedModel", rate: float = 1000.0) -> tuple[list[tuple
         [("lq_est (designed)", design_controller(model, d.params, gains))], d
 
 
-def comparison_rows(model: "EmittedModel", rate: float = 1000.0, u_limit: float = 1.0) -> list[Any]:
+def comparison_rows(model: EmittedModel, rate: float = 1000.0, u_limit: float = 1.0) -> list[Any]:
     """One dict per controller: summary() plus the loop's spectral radius."""
     rows = []
     specs, _ = controllers(model, rate)
@@ -67,15 +70,13 @@ def markdown_table(rows: list[Any], rate: float = 1000.0) -> str:
     return "\n".join(lines)
 
 
-def plot_design(model: "EmittedModel", path: "str | Path", rate: float = 1000.0) -> None:
+def plot_design(model: EmittedModel, path: str | Path, rate: float = 1000.0) -> None:
     """theta, phi' and u from 5 deg: the paper's lq_est and bs_est vs the designed lq_est (with and without
     the 1 A clamp) at ``rate``; one run per controller, 10 plant substeps per period."""
-    import matplotlib
+    import matplotlib      # heavy third-party: only the figure needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from .verdict import _simulator
 
     specs, _ = controllers(model, rate)
     by_label = dict(specs)
@@ -111,19 +112,19 @@ def plot_design(model: "EmittedModel", path: "str | Path", rate: float = 1000.0)
     plt.close(fig)
 
 
-def backstepping_search(model: "EmittedModel", rate: float = 1000.0, starts: int = 12,
+def backstepping_search(model: EmittedModel, rate: float = 1000.0, starts: int = 12,
                         seed: int = 0) -> tuple[float, dict[str, float]]:
     """Minimise, over (c1, c2, lambda1, gamma2 > 0; q1, q2, q3 any sign), the largest eigenvalue modulus of the
     linearised sampled loop of bs_sf other than the pair at z = 1 (Nelder-Mead from ``starts`` random points).
     The continuous loop has a double zero for every gain set (docs/design.md), so the sampled loop has two
     eigenvalues near z = 1 that no gain moves: both are removed, else the objective could never drop below the
     second of the pair. Returns (best value, best gains dict)."""
-    from scipy.optimize import minimize
+    from scipy.optimize import minimize      # heavy third-party: only the search needs it
 
     base = paper_controller(model, "bs_sf")
     names = model.gain_names
 
-    def spec_of(v: np.ndarray) -> "ControllerSpec":
+    def spec_of(v: np.ndarray) -> ControllerSpec:
         gains = list(base.gains)
         for name, value in zip(("c_1", "c_2", "lambda_1", "gamma_2"), np.exp(v[:4])):
             gains[names.index(name)] = value
@@ -147,27 +148,17 @@ def backstepping_search(model: "EmittedModel", rate: float = 1000.0, starts: int
     return float(best.fun), gains
 
 
-def lq_est_under_hardware(folder: "Path", hw: Any, conditions: "Sequence[Any]", work: "Path") -> list[Any]:
+def lq_est_under_hardware(folder: Path, hw: Any, conditions: Sequence[Any], work: Path) -> list[Any]:
     """export/gate.GateRow of a double, 1 kHz lq_est export (``folder``) under each gate condition with ``hw``:
     the export gate's own harness (export/gate.py, templates/export/hardware_gate.c.jinja), run in ``work``."""
-    import shutil
-
-    from ..export.config import SOURCE_FILES, ExportConfig
-    from ..export.gate import run_harness
-    from ..export.pipeline import export_context
-    from ..params import load_parameters
-
     for name in SOURCE_FILES:
         shutil.copyfile(folder / name, work / name)
     context = export_context(ExportConfig(precision="double", rate=hw.rate, mode="lq_est"))
     return run_harness(work, context, hw, load_parameters().plant_vector(), hw.rate, conditions)
 
 
-def hardware_table(work: "Path") -> str:
+def hardware_table(work: Path) -> str:
     """docs/design.md's table: the former default (designed lq_est) vs lqg under every 10-minute condition."""
-    from ..design.hardware import Hardware
-    from ..design.lqg import gate_conditions
-    from ..export.pipeline import export_c
     hw = Hardware()
     old = export_c(work / "lq_est", precision="double", mode="lq_est", allow_unstable=True)
     new = export_c(work / "lqg", precision="double")
@@ -184,8 +175,8 @@ def hardware_table(work: "Path") -> str:
     return "\n".join(lines)
 
 
-def main(argv: "Sequence[str] | None" = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design.report", description=__doc__)
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design_report", description=__doc__)
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--plot", default=None)
     parser.add_argument("--search", action="store_true")
@@ -193,8 +184,6 @@ def main(argv: "Sequence[str] | None" = None) -> int:
                         help="print the table of the former default (lq_est) vs lqg under every 10-minute condition")
     args = parser.parse_args(argv)
     if args.hardware:
-        import tempfile
-        from pathlib import Path
         with tempfile.TemporaryDirectory() as tmp:
             print(hardware_table(Path(tmp)))
         return 0
