@@ -4,7 +4,7 @@ __version__ = "0.1.0"
 __all__ = ["__version__"]
 
 # Shipped data (templates, the paper's parameter file, the default generated model) is found through
-# importlib (enuvo_gen.resources), never relative to a source checkout.
+# importlib (enuvo_gen.io.resources), never relative to a source checkout.
 
 
 def _no_bytecode_under_a_file_size_limit() -> None:

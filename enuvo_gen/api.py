@@ -27,7 +27,7 @@ from .hardware import Hardware
 from .design.lqg import LqgDesign, design_lqg
 from .sim.law import DiscreteLaw
 from .errors import UsageError
-from .atomic import replace_file
+from .io.atomic import replace_file
 from .identify.pipeline import identified_toml, identify_bench, written_by_identify
 from .identify.simulate import truth_of, write_bench_logs
 from .export.pipeline import export_c

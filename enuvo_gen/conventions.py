@@ -17,7 +17,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from .resources import packaged_model_dir
+from .io.resources import packaged_model_dir
 
 __all__ = ["Conventions", "ModeEntry", "InitialRuleEntry", "ParameterRow", "ParameterTable", "packaged_conventions",
            "read_conventions", "signed_gains"]

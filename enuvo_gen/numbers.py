@@ -12,7 +12,7 @@ import sympy as sp
 
 from enuvo_gen.derive.model import Model, build_model
 
-from .cache import SymbolicCache, cached
+from .io.cache import SymbolicCache, cached
 from .errors import ParameterError
 from .conventions import ParameterTable
 from .params import DerivedFunctions, Parameters, check_derived, load_parameters
@@ -35,7 +35,7 @@ def load_derive_side(params_path: "str | Path | None") -> Parameters:
 def checked_model(params: Parameters, cache: SymbolicCache | None = None) -> Model:
     """The derived model, with the derived numbers checked at ``params`` (ParameterError).
 
-    ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` to take the derived model (and the printed code of
+    ``cache``: a :class:`enuvo_gen.io.cache.SymbolicCache` to take the derived model (and the printed code of
     its NumPy functions, :func:`derived_functions`) from (default: derive and print).
     """
     model = cached(cache, "model", build_model)

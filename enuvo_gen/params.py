@@ -214,7 +214,7 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
 def _read_blob(path: Path) -> bytes:
     """The bytes of the parameter file ``path``: a folder, a file over :data:`MAX_FILE_BYTES`, a FIFO or device and
     an unreadable file are refused (ParameterError)."""
-    from .trusted import UnreadableInput, read_bounded
+    from .io.trusted import UnreadableInput, read_bounded
 
     try:
         if path.is_dir():

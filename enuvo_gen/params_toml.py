@@ -4,14 +4,14 @@ Every entry is ``key = { value = ..., unit = "...", source = "..." }`` below a c
 and meaning, all from the table :mod:`enuvo_gen.params` read the file with (derive/parameters.py,
 carried by ``controller_config.json``) and, for ``[hardware]``, from ``enuvo_gen/hardware.py``. Numbers are
 written so that they read back as the same float; strings are TOML basic strings with every control
-character escaped (:func:`enuvo_gen.quoting.toml_string`).
+character escaped (:func:`enuvo_gen.io.quoting.toml_string`).
 """
 import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from .params import Parameters
-from .quoting import toml_string
+from .io.quoting import toml_string
 
 __all__ = ["toml_value", "parameter_file_text"]
 

@@ -18,10 +18,10 @@ from enuvo_gen.derive.verify import Verdict, self_checks, self_checks_symbolic, 
 
 from . import __version__
 from .errors import ParameterError
-from .cache import SymbolicCache, cached
+from .io.cache import SymbolicCache, cached
 from .numbers import checked_model, load_derive_side, model_numbers
 from .params import Parameters
-from .quoting import shown_name
+from .io.quoting import shown_name
 
 __all__ = ["verification", "render_report", "report_text", "symbolic_sections", "Check"]
 

@@ -150,7 +150,7 @@ def _kept_cache(config):
     """The cache folder kept between runs (module doc), or None: ``--fresh-cache``, pytest's cache plugin off
     (``-p no:cacheprovider``), or a folder enuvo-gen would refuse to trust (then each run has its own, as the
     commands would otherwise print a warning)."""
-    from enuvo_gen.trusted import private_dir_problem
+    from enuvo_gen.io.trusted import private_dir_problem
 
     if config.getoption("fresh_cache") or getattr(config, "cache", None) is None:
         return None
@@ -194,7 +194,7 @@ def runtime_model():
 
 def _suite_cache():
     """The suite's symbolic cache (the folder :func:`_private_user_cache` set up), as the commands open it."""
-    from enuvo_gen.cache import SymbolicCache, user_cache_dir
+    from enuvo_gen.io.cache import SymbolicCache, user_cache_dir
     return SymbolicCache(user_cache_dir())
 
 

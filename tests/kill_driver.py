@@ -7,7 +7,7 @@ SPEC: {"root": DIR, "jobs": {NAME: {"new": [argv...], "old": [argv...] | null,
 For each job, in DIR/NAME: ``new``/``old`` are enuvo-gen argv without ``--out`` (old null: the new generation with one file hand-edited,
 still a generation of ours). The driver writes the old content into DIR (mode 0750), lists the fault-injection
 points of a ``new`` run into DIR/NAME/work/out, and for each selected point forks a child that installs
-``enuvo_gen.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
+``enuvo_gen.io.atomic.fault_hook`` to SIGKILL itself at that point. After each kill it records whether DIR holds
 the old or the new content byte for byte, then runs ``new`` normally in-process and records what is left.
 An export's content (design, gate, evidence: everything before its folder is written) and a generation's files are
 computed once per argv and reused, and the flush to disk before the swap is skipped, for speed.
@@ -20,7 +20,7 @@ import stat
 import sys
 from pathlib import Path
 
-from enuvo_gen import atomic
+from enuvo_gen.io import atomic
 from enuvo_gen.cli import main
 
 

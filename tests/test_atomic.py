@@ -5,8 +5,8 @@ import stat
 
 import pytest
 
-from enuvo_gen import atomic
-from enuvo_gen.atomic import OLD_TAG, SENTINEL, STAGING_TAG, clean_debris, debris, replace_file, replace_folder
+from enuvo_gen.io import atomic
+from enuvo_gen.io.atomic import OLD_TAG, SENTINEL, STAGING_TAG, clean_debris, debris, replace_file, replace_folder
 from enuvo_gen.cli import main
 from enuvo_gen.errors import OutputError
 
@@ -259,8 +259,8 @@ def test_a_new_locked_folder_is_never_taken_for_a_dead_one(tmp_path, monkeypatch
     instant (created as ``lock``, locked after)."""
     import fcntl
 
-    import enuvo_gen.atomic as atomic_module
-    from enuvo_gen.atomic import locked_folder, remove_dead_folders
+    import enuvo_gen.io.atomic as atomic_module
+    from enuvo_gen.io.atomic import locked_folder, remove_dead_folders
 
     real_flock, real_rename, busy = fcntl.flock, os.rename, []
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.cache import IMPORT_SCANS, SymbolicCache, builder_sources, cache_key, user_cache_dir
+from enuvo_gen.io.cache import IMPORT_SCANS, SymbolicCache, builder_sources, cache_key, user_cache_dir
 from enuvo_gen.cli import main
 from enuvo_gen.codegen.generate import GenerateConfig, render_all
 
@@ -25,17 +25,17 @@ def test_key_reads_the_installed_derive_sources():
     sources = builder_sources()
     on_disk = {f"derive/{p.name}": p.read_bytes() for p in (ROOT / "derive").glob("*.py")}
     assert {k: v for k, v in sources.items() if k.startswith("derive/")} == on_disk
-    assert {"enuvo_gen/cache.py", "enuvo_gen/report.py", "enuvo_gen/codegen/c_printer.py"} <= set(sources)
+    assert {"enuvo_gen/io/cache.py", "enuvo_gen/report.py", "enuvo_gen/codegen/c_printer.py"} <= set(sources)
     assert cache_key() == cache_key(sources=sources)
 
 
 def test_builder_modules_are_what_the_cache_users_import():
     """The enuvo_gen part of the key is derived from the imports of the modules that use the cache, transitively
     (no hand-kept list): a module they reach is in, the runtime simulator is not."""
-    from enuvo_gen.cache import _imported_modules, builder_modules
+    from enuvo_gen.io.cache import _imported_modules, builder_modules
 
     names = set(builder_modules())
-    assert {"cache.py", "numbers.py", "report.py", "codegen/generate.py", "codegen/specs.py",
+    assert {"io/cache.py", "numbers.py", "report.py", "codegen/generate.py", "codegen/specs.py",
             "codegen/c_printer.py", "codegen/c_context.py", "c_names.py", "params.py", "conventions.py"} <= names
     assert "sim/simulate.py" not in names and "export/pipeline.py" not in names
     assert not [n for n in names if n.startswith("derive/")]             # derive/ is in the key whole, once
@@ -49,7 +49,7 @@ def test_import_scan_finds_every_import_a_full_ast_walk_finds():
     with imports nested in a function, a class, try/except/finally, with, if/else and match, it finds exactly
     what ``ast.walk`` over every node finds."""
     import ast
-    from enuvo_gen.cache import _imported_modules
+    from enuvo_gen.io.cache import _imported_modules
 
     def full(source, name):
         package = ["enuvo_gen"] + name.split("/")[:-1]
@@ -99,7 +99,7 @@ def test_import_scan_finds_every_import_a_full_ast_walk_finds():
 
 def _no_parsing(monkeypatch):
     """Make every fresh import scan fail (the functools memo of this process is bypassed too)."""
-    import enuvo_gen.cache as cache_module
+    import enuvo_gen.io.cache as cache_module
 
     def refuse(source, name):
         raise AssertionError(f"{name} was parsed again")
@@ -131,7 +131,7 @@ def test_damaged_import_scans_are_scanned_again_and_rewritten(tmp_path, monkeypa
     rewritten whole."""
     import hashlib
 
-    from enuvo_gen.cache import CACHE_MAGIC
+    from enuvo_gen.io.cache import CACHE_MAGIC
 
     SymbolicCache(tmp_path).store("entry", 1)
     true_key = SymbolicCache(tmp_path).key
@@ -201,7 +201,7 @@ def test_edited_derive_tree_misses_end_to_end(tmp_path):
         fh.write("\n# an edit that changes nothing but the source\n")
     probe = textwrap.dedent("""
         import json, sys
-        from enuvo_gen.cache import SymbolicCache
+        from enuvo_gen.io.cache import SymbolicCache
         import enuvo_gen.derive as derive
         c = SymbolicCache(sys.argv[1])
         value = c.get("probe", lambda: derive.__file__)
@@ -238,7 +238,7 @@ def test_damaged_entry_is_ignored_and_rebuilt(tmp_path, damage):
     elif damage == "garbage-pickle":   # a valid checksum over a payload that does not unpickle
         import hashlib
 
-        from enuvo_gen.cache import CACHE_MAGIC
+        from enuvo_gen.io.cache import CACHE_MAGIC
         payload = b"\x80\x05not a pickle"
         path.write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
     else:
@@ -276,7 +276,7 @@ def test_unwritable_cache_folder_still_builds(tmp_path):
 
 _WRITER = textwrap.dedent("""
     import hashlib, sys
-    from enuvo_gen.cache import SymbolicCache
+    from enuvo_gen.io.cache import SymbolicCache
     folder, tag = sys.argv[1], sys.argv[2]
     for n in range(25):
         body = (tag * 200_000 + str(n)).encode()

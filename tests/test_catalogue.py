@@ -443,7 +443,7 @@ def test_untrusted_cache_is_not_used(tmp_path, capfd, how):
     import hashlib
     import pickle
 
-    from enuvo_gen.cache import CACHE_MAGIC, SymbolicCache
+    from enuvo_gen.io.cache import CACHE_MAGIC, SymbolicCache
 
     folder = tmp_path / "cache"
     folder.mkdir()
@@ -508,7 +508,7 @@ def test_file_name_injection(tmp_path):
 # --- concurrency: N writers into one folder give one complete generation, no debris -------------------------
 
 def test_concurrent_writers(tmp_path):
-    from enuvo_gen import atomic
+    from enuvo_gen.io import atomic
 
     out = tmp_path / "gen"
     errors = []

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.design.store import cached_json
+from enuvo_gen.io.store import cached_json
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "enuvo_gen"
@@ -42,18 +42,18 @@ _GATE = ("test_catalogue_writes.py::test_a_compiler_that_cannot_write_its_output
 #: (module relative to enuvo_gen/, enclosing function) of every file write -> the tests that fault it, or the
 #: reason none is needed (a string that is not a test).
 WRITERS = {
-    ("atomic.py", "_clean_debris_locked"): _RECOVER, ("atomic.py", "_remove_ours"): _RECOVER,
-    ("atomic.py", "_restore"): _RECOVER, ("atomic.py", "locked_folder"): _RECOVER,
-    ("atomic.py", "_replace_folder_locked"): _FOLDER + _RECOVER, ("atomic.py", "write"): _FOLDER,
-    ("atomic.py", "_replace_file_locked"): _FILE,
-    ("cache.py", "_write_framed"): _SYMBOLIC, ("cache.py", "_save_scans"): _SYMBOLIC,
-    ("design/compile_memo.py", "write"): _GATE,
-    ("design/store.py", "keep"): _STORE + (_EVERY_COMMAND,),
+    ("io/atomic.py", "_clean_debris_locked"): _RECOVER, ("io/atomic.py", "_remove_ours"): _RECOVER,
+    ("io/atomic.py", "_restore"): _RECOVER, ("io/atomic.py", "locked_folder"): _RECOVER,
+    ("io/atomic.py", "_replace_folder_locked"): _FOLDER + _RECOVER, ("io/atomic.py", "write"): _FOLDER,
+    ("io/atomic.py", "_replace_file_locked"): _FILE,
+    ("io/cache.py", "_write_framed"): _SYMBOLIC, ("io/cache.py", "_save_scans"): _SYMBOLIC,
+    ("io/compile_memo.py", "write"): _GATE,
+    ("io/store.py", "keep"): _STORE + (_EVERY_COMMAND,),
     ("design_report.py", "plot_design"): "a maintainer's script (python -m enuvo_gen.design_report: docs figures)",
     ("design_report.py", "lq_est_under_hardware"): "a maintainer's script, into its private temporary folder",
-    ("sim/compile.py", "_build"): _SIM,
+    ("io/compile.py", "_build"): _SIM,
     # the gate's scratch sources and harness (export/pipeline.run_gate, export/gate.run_harness), the simulator's C
-    ("atomic.py", "write_checked"): _SIM + _GATE + ("test_catalogue_writes.py::test_export_with_a_full_tmpdir_names_the_file_in_one_line_and_writes_nothing",),
+    ("io/atomic.py", "write_checked"): _SIM + _GATE + ("test_catalogue_writes.py::test_export_with_a_full_tmpdir_names_the_file_in_one_line_and_writes_nothing",),
     ("sim/plots.py", "save_figure"): _EVERY_COMMAND,
     ("certify/report.py", "plot_png"): "renders the PNG into memory (BytesIO); certify's report folder is written "
                                       "whole by atomic.replace_folder (FolderWriter)",
@@ -63,8 +63,8 @@ WRITERS = {
 #: Modules that keep a cache under the user's cache folder -> the tests that plant, cut or reshape its entries.
 CACHES = {
     "cli.py": _SYMBOLIC,          # --cache-dir's default: the symbolic cache (cache.SymbolicCache)
-    "design/store.py": _STORE,
-    "sim/compile.py": _SIM + ("test_catalogue.py::test_untrusted_cache_is_not_used",),
+    "io/store.py": _STORE,
+    "io/compile.py": _SIM + ("test_catalogue.py::test_untrusted_cache_is_not_used",),
 }
 
 _WRITING_CALLS = {"write_text", "write_bytes", "savefig", "mkstemp", "copyfile", "copytree", "copy2", "save"}
@@ -131,7 +131,7 @@ def test_every_file_writer_is_one_a_fault_class_runs():
 
 
 def test_every_cache_folder_is_one_a_fault_class_reshapes():
-    found = {rel for rel, calls in _modules() for _, name, _, _ in calls if name == "user_cache_dir"} - {"cache.py"}
+    found = {rel for rel, calls in _modules() for _, name, _, _ in calls if name == "user_cache_dir"} - {"io/cache.py"}
     assert sorted(found) == sorted(CACHES), "a new cache: add it to CACHES with the tests that give it wrong entries"
 
 

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen import atomic
-from enuvo_gen.atomic import FolderWriter, replace_file, replace_folder
+from enuvo_gen.io import atomic
+from enuvo_gen.io.atomic import FolderWriter, replace_file, replace_folder
 from enuvo_gen.errors import OutputError
 
 REPO = Path(__file__).resolve().parent.parent
@@ -156,7 +156,7 @@ def test_export_with_a_full_tmpdir_names_the_file_in_one_line_and_writes_nothing
 def test_a_cut_casadi_entry_in_the_cache_is_rebuilt_not_served(tmp_path, derived_model):
     """A cache entry whose frame is valid but whose content was cut before it was stored (what a full disk did to
     CasADi's files) is not served: the files are made again, whole."""
-    from enuvo_gen.cache import SymbolicCache
+    from enuvo_gen.io.cache import SymbolicCache
     from enuvo_gen.codegen.generate import _casadi_files
     from enuvo_gen.codegen.specs import build_floor_specs, build_specs
 
@@ -174,7 +174,7 @@ def test_a_cut_casadi_entry_in_the_cache_is_rebuilt_not_served(tmp_path, derived
 
 
 def test_the_cache_refuses_to_store_a_value_that_fails_its_check(tmp_path):
-    from enuvo_gen.cache import SymbolicCache
+    from enuvo_gen.io.cache import SymbolicCache
 
     cache = SymbolicCache(tmp_path)
     with pytest.raises(RuntimeError, match="failed its check"):
@@ -372,7 +372,7 @@ def test_a_compiler_that_cannot_write_its_output_names_the_file(tmp_path):
     (tmp_path / "main.c").write_text("int main(void) { return 0; }\n")
     script = ("import errno, sys\n"
               "from pathlib import Path\n"
-              "from enuvo_gen.design.compile_memo import compile_memoised, toolchain\n"
+              "from enuvo_gen.io.compile_memo import compile_memoised, toolchain\n"
               "try:\n"
               f"    compile_memoised(toolchain({cc!r}), ['-O2', 'main.c'], Path({str(tmp_path)!r}), ['prog'], link=True)\n"
               "except OSError as exc:\n"

@@ -18,7 +18,7 @@ from enuvo_gen.certify.stats import clopper_pearson, influence, summarise
 from enuvo_gen.cli import CERTIFY_DURATION_S, CERTIFY_SAMPLES, CERTIFY_WORKERS, main
 from enuvo_gen.errors import ParameterError, UsageError
 from enuvo_gen.params import default_parameter_file, load_parameters
-from enuvo_gen.quoting import shell_word
+from enuvo_gen.io.quoting import shell_word
 
 NAMES = ("m", "M", "J_p", "J_t", "J_m", "l", "r_t", "c", "i", "a", "g")
 SHORT_S = 20.0

@@ -14,9 +14,9 @@ import pytest
 
 from codegen_helpers import CTypesFunction, compile_c, lambdified
 from enuvo_gen.derive.model import build_model
-from enuvo_gen.cache import SymbolicCache, user_cache_dir
+from enuvo_gen.io.cache import SymbolicCache, user_cache_dir
 from enuvo_gen.cli import main
-from enuvo_gen.atomic import debris
+from enuvo_gen.io.atomic import debris
 from enuvo_gen.codegen.generate import GenerateConfig, check, generate_all, render_all, stale_report
 from enuvo_gen.codegen.jinja_env import TEMPLATES_DIR
 from enuvo_gen.codegen.specs import build_specs

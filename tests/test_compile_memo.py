@@ -1,4 +1,4 @@
-"""The compile memo (enuvo_gen/design/compile_memo.py): a hit is what a compile gives, anything the compile read
+"""The compile memo (enuvo_gen/io/compile_memo.py): a hit is what a compile gives, anything the compile read
 that changed misses, a damaged entry is rebuilt, and a warm export runs no compiler."""
 import base64
 import filecmp
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen.design import compile_memo
-from enuvo_gen.design.compile_memo import compile_memoised, toolchain
+from enuvo_gen.io import compile_memo
+from enuvo_gen.io.compile_memo import compile_memoised, toolchain
 
 pytestmark = pytest.mark.needs_cc
 

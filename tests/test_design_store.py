@@ -1,4 +1,4 @@
-"""The design store (enuvo_gen/design/store.py) is trusted as the symbolic cache is: a stored gate row or region
+"""The design store (enuvo_gen/io/store.py) is trusted as the symbolic cache is: a stored gate row or region
 decides what an export claims, so an entry someone else could have written is never read."""
 import os
 import time
@@ -6,7 +6,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from enuvo_gen.design.store import cached_json
+from enuvo_gen.io.store import cached_json
 
 
 @pytest.fixture
@@ -50,9 +50,9 @@ def test_two_runs_that_miss_at_once_compute_once(store):
 
 def test_a_stopped_holder_does_not_hang_the_run(store, monkeypatch):
     """After FILL_WAIT_S a waiting run computes the entry itself (an entry is written whole either way)."""
-    import enuvo_gen.atomic as atomic
-    from enuvo_gen.atomic import flock_fd
-    from enuvo_gen.design.store import _entry
+    import enuvo_gen.io.atomic as atomic
+    from enuvo_gen.io.atomic import flock_fd
+    from enuvo_gen.io.store import _entry
 
     monkeypatch.setattr(atomic, "FILL_WAIT_S", 0.2)
     entry = _entry("gate", b"k")
@@ -66,7 +66,7 @@ def test_a_stopped_holder_does_not_hang_the_run(store, monkeypatch):
 
 @pytest.mark.parametrize("tamper", ["writable by others", "symbolic link"])
 def test_an_entry_others_could_have_written_is_not_read(store, tmp_path, tamper):
-    from enuvo_gen.design.store import keep
+    from enuvo_gen.io.store import keep
 
     build, calls = _counting("computed")
     cached_json("gate", b"k", build)
@@ -159,7 +159,7 @@ def test_a_write_that_fails_keeps_nothing_and_leaves_no_temporary(store, monkeyp
     temporary is removed (it stayed in the store, one per process id)."""
     import pathlib
 
-    from enuvo_gen.design import store as design_store
+    from enuvo_gen.io import store as design_store
 
     real = pathlib.Path.write_text
 

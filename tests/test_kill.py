@@ -1,5 +1,5 @@
 """SIGKILL generate and export-c at their write and swap points: the folder holds the old or the new content,
-never missing, and the next normal run leaves no debris (fault injection through enuvo_gen.atomic.fault_hook).
+never missing, and the next normal run leaves no debris (fault injection through enuvo_gen.io.atomic.fault_hook).
 
 export-c is killed at every point, with renameat2 and with the two-rename fallback. generate shares the
 writer, so it is killed at every swap and removal point and at a few of its 20-odd file writes (first, a
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen import atomic
+from enuvo_gen.io import atomic
 
 #: Every test here compiles C (the generated or exported controller) with the host compiler.
 pytestmark = pytest.mark.needs_cc

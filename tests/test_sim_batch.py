@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from enuvo_gen.sim.batch import BatchRunner, RunSummary, summary_of
-from enuvo_gen.sim.compile import find_compiler
+from enuvo_gen.io.compile import find_compiler
 from enuvo_gen.sim.controllers import CONTROLLER_NAMES, controller
 from enuvo_gen.sim.convergence import VERDICT, checked_batch
 from enuvo_gen.sim.errors import SimulationError

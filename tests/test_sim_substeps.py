@@ -4,7 +4,7 @@ not grow with their count."""
 import numpy as np
 import pytest
 
-from enuvo_gen.sim.compile import compiled
+from enuvo_gen.io.compile import compiled
 from enuvo_gen.sim.controllers import PAPER_CONTROLLERS, step_function
 from enuvo_gen.sim.hardware_loop import HardwareLoop
 

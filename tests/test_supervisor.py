@@ -8,7 +8,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from enuvo_gen.design.supervisor import CURRENT_FRACTION, DT_TOLERANCE, SupervisorConfig, design_supervisor
+from enuvo_gen.design.supervisor import CURRENT_FRACTION, design_supervisor
+from enuvo_gen.sim.supervisor import DT_TOLERANCE, SupervisorConfig
 from enuvo_gen.export.supervisor import SUPERVISOR_FILES
 from enuvo_gen.sim.supervisor import Supervisor
 
@@ -101,7 +102,7 @@ def _c_factory(designed, tmp_path_factory):
     from enuvo_gen.export.lqg import LQG_FILES, MOTOR_FILES, lqg_part
     from enuvo_gen.export.pipeline import export_context
     from enuvo_gen.export.supervisor import render_supervisor, supervisor_part
-    from enuvo_gen.resources import packaged_model_dir
+    from enuvo_gen.io.resources import packaged_model_dir
 
     model, p, hw, d, sd = designed
     voltage = d.law.voltage
@@ -536,7 +537,7 @@ def test_shift_phi_refuses_a_shift_that_would_overflow(designed, c_supervisor, p
     """shift_phi(FLT_MAX) was OK and left the reference overflowing (every later step failed): now BAD_CONFIG with
     the reference unchanged, C and twin, for shifts that take |phi_ref| past 2^24 rad away from 0; a re-zero
     towards 0, and any shift within the limit, is still OK, and the steps after a refusal are OK."""
-    from enuvo_gen.design.supervisor import PHI_REF_LIMIT_RAD
+    from enuvo_gen.sim.supervisor import PHI_REF_LIMIT_RAD
 
     model, p, hw, d, sd = designed
     flt_max = float(np.finfo(np.float32).max)

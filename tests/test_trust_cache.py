@@ -1,5 +1,5 @@
 """Nothing executes from outside: the symbolic cache and the compiled simulator libraries are used only from
-folders and entries private to the user (enuvo_gen.trusted, enuvo_gen.cache, enuvo_gen.sim.compile)."""
+folders and entries private to the user (enuvo_gen.io.trusted, enuvo_gen.io.cache, enuvo_gen.io.compile)."""
 import fcntl
 import os
 import pickle
@@ -11,9 +11,9 @@ from concurrent.futures import ThreadPoolExecutor
 import casadi as ca
 import pytest
 
-from enuvo_gen import trusted
-from enuvo_gen.cache import SymbolicCache
-from enuvo_gen.sim import compile as sim_compile
+from enuvo_gen.io import trusted
+from enuvo_gen.io.cache import SymbolicCache
+from enuvo_gen.io import compile as sim_compile
 
 KEY = "k" * 64
 
@@ -49,7 +49,7 @@ def _plant(cache_dir, flag):
     path = writer.path("model")
     import hashlib
 
-    from enuvo_gen.cache import CACHE_MAGIC
+    from enuvo_gen.io.cache import CACHE_MAGIC
     payload = pickle.dumps({"key": KEY, "value": _Payload(flag)})
     path.write_bytes(CACHE_MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
     return path
@@ -105,7 +105,7 @@ def _plant_import_scans(folder):
     import hashlib
     import json
 
-    from enuvo_gen.cache import CACHE_MAGIC, IMPORT_SCANS
+    from enuvo_gen.io.cache import CACHE_MAGIC, IMPORT_SCANS
 
     real = SymbolicCache(folder)
     real.store("entry", 1)   # using the cache saves its import scans
@@ -238,7 +238,7 @@ def test_a_library_asked_for_at_once_is_built_once(tmp_path, fresh_loads):
 
 def _compile_in_child(cache):
     """Build/load trust_f3 in a fresh process (a library mapped here must not be truncated under us)."""
-    code = ("import casadi as ca; from enuvo_gen.sim.compile import compiled; x = ca.SX.sym('x'); "
+    code = ("import casadi as ca; from enuvo_gen.io.compile import compiled; x = ca.SX.sym('x'); "
             f"f = ca.Function('trust_f3', [x], [x * 3.0 + 1.0]); print(float(compiled(f, {str(cache)!r})(1.0)))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "4.0", proc.stderr

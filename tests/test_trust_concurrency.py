@@ -1,5 +1,5 @@
 """Concurrent runs into one output: they serialise on the sibling lock, the result is one complete generation,
-and a run's debris clean-up never removes a live run's staging (enuvo_gen.atomic)."""
+and a run's debris clean-up never removes a live run's staging (enuvo_gen.io.atomic)."""
 import fcntl
 import os
 import subprocess
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from enuvo_gen import atomic
-from enuvo_gen.cache import user_cache_dir
+from enuvo_gen.io import atomic
+from enuvo_gen.io.cache import user_cache_dir
 from enuvo_gen.errors import OutputError
 
 MARKER = "marker.json"

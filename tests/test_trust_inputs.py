@@ -8,10 +8,10 @@ import tomllib
 
 import pytest
 
-from enuvo_gen import atomic
+from enuvo_gen.io import atomic
 from enuvo_gen.cli import main
 from enuvo_gen.errors import OutputError
-from enuvo_gen.quoting import shell_word, toml_string
+from enuvo_gen.io.quoting import shell_word, toml_string
 
 NAMES = ["plain.toml", "with space.toml", "a*/b.toml", "new\nline.toml", "tab\tand\\back\\", "dollar$(id)`id`.toml",
          "quote'\"#.toml", "\x7fdel\x01", "caf\u00e9 \U0001f600.toml", "bad\udcffbyte.toml", "", "-rf"]

@@ -62,7 +62,7 @@ def test_the_back_emf_absorbs_the_mechanical_power_when_k_e_is_a_over_i():
 
 def _generated_motor(precision):
     from enuvo_gen.c_names import precision_named
-    from enuvo_gen.resources import packaged_model_dir
+    from enuvo_gen.io.resources import packaged_model_dir
 
     return packaged_model_dir() / precision_named(precision).folder
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence, TextIO
 
-from ..cache import SymbolicCache, command_cache
+from ..io.cache import SymbolicCache, command_cache
 from ..design.lqg import CONVERGENCE_S, GATE_DURATION_S, gate_conditions
 from ..errors import UsageError
 from ..export.config import C_NAMES
@@ -20,7 +20,7 @@ from ..export.gate import gate_sources
 from ..export.modes import ExportRequest, LqgPlan
 from ..export.pipeline import Gated, load, render_gated
 from ..params import Parameters
-from ..quoting import shell_word
+from ..io.quoting import shell_word
 from ..sim.loader import load_model
 from .cluster import check_scheduler, run_batches
 from .report import check_out, document, markdown, plot_png, write_report

@@ -13,7 +13,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .. import __version__, atomic
+from .. import __version__
+from ..io import atomic
 from .runner import SampleResult, outcome_of
 from .sampling import ParameterSpread
 from .stats import Summary

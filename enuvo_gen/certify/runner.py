@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
-from ..atomic import write_checked
+from ..io.atomic import write_checked
 from ..design.lqg import Condition, plant_substeps
 from ..export.gate import GATE_PROGRAM, GateRow, condition_jobs, gate_program, judged_row, run_example
 from .sampling import Sample, SamplingPlan, draw

@@ -192,7 +192,7 @@ def print_body(spec: FunctionSpec, precision: Precision, cse: bool = True,
 
     ``memo``: bodies to serve by (spec name, precision, cse, scalar_by_value), and where to record
     a body printed anew. Only for one fixed set of specs whose names identify them: ``render_all``
-    passes the bodies of a :class:`enuvo_gen.cache.SymbolicCache` entry for the specs of the derived
+    passes the bodies of a :class:`enuvo_gen.io.cache.SymbolicCache` entry for the specs of the derived
     model (the entry's key covers derive/, specs.py and this module).
     """
     key = (spec.name, precision.name, cse, scalar_by_value)

@@ -11,12 +11,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .. import __version__
-from ..cache import command_cache
+from ..io.cache import command_cache
 from ..errors import StaleError
 
 if TYPE_CHECKING:
-    from ..atomic import FolderWriter
-    from ..cache import SymbolicCache
+    from ..io.atomic import FolderWriter
+    from ..io.cache import SymbolicCache
     from ..params import Parameters
 
 __all__ = ["GenerateConfig", "render_c", "render_all", "generate_all", "check", "stale_report", "run_generate", "run_check",
@@ -29,7 +29,7 @@ DEFAULT_OUT = Path("generated")
 @dataclass(frozen=True)
 class GenerateConfig:
     """What to generate from: the parameter file, an optional template override folder, and an optional
-    :class:`enuvo_gen.cache.SymbolicCache` for the parameter-independent symbolic work (None: none)."""
+    :class:`enuvo_gen.io.cache.SymbolicCache` for the parameter-independent symbolic work (None: none)."""
 
     params_path: str | None = None
     templates_dir: str | None = None
@@ -108,7 +108,7 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
         return build()
     from importlib.resources import files as package_files
 
-    from ..cache import cached
+    from ..io.cache import cached
 
     code = package_files("enuvo_gen").joinpath("codegen")
     digest = hashlib.sha256(f"casadi {_casadi_version()}".encode())
@@ -142,7 +142,7 @@ def _floor_specs(cache: "SymbolicCache | None") -> Any:
     ``floor-specs`` entry when there is one (derive/ is in its key)."""
     from .specs import build_floor_specs
 
-    from ..cache import cached
+    from ..io.cache import cached
 
     return cached(cache, "floor-specs", build_floor_specs)
 
@@ -217,7 +217,7 @@ def _compiled_templates(cache: "SymbolicCache", templates_dir: str | None) -> It
 
     from .jinja_env import environment
 
-    from ..trusted import make_private_dir, private_dir_problem, private_file_problem
+    from ..io.trusted import make_private_dir, private_dir_problem, private_file_problem
 
     if cache.untrusted is not None:      # marshalled code is code: never from a folder others can write
         yield
@@ -282,13 +282,13 @@ def _check_templates(config: GenerateConfig) -> None:
 
 
 def generate_all(out_dir: "str | Path" = DEFAULT_OUT, config: GenerateConfig = GenerateConfig()) -> list[str]:
-    """Render everything, then swap it into ``out_dir`` in one step (:mod:`enuvo_gen.atomic`).
+    """Render everything, then swap it into ``out_dir`` in one step (:mod:`enuvo_gen.io.atomic`).
 
     ``out_dir`` must be new, empty or a previous generation (its manifest.json, every file listed there);
     anything else is refused with :class:`~enuvo_gen.errors.OutputError` before any work. A failure leaves
     ``out_dir`` untouched.
     """
-    from ..atomic import check_folder, clean_debris, replace_folder
+    from ..io.atomic import check_folder, clean_debris, replace_folder
 
     out_dir = Path(os.path.abspath(out_dir))
     clean_debris(out_dir, MANIFEST)

@@ -19,8 +19,8 @@ import jinja2.meta
 import jinja2.sandbox
 
 from ..errors import TemplateError
-from ..resources import templates_dir
-from ..trusted import UnreadableInput, read_bounded
+from ..io.resources import templates_dir
+from ..io.trusted import UnreadableInput, read_bounded
 
 __all__ = ["TEMPLATES_DIR", "environment", "render_template", "template_sha256", "template_inputs",
            "References"]

@@ -34,7 +34,7 @@ from .floor_findings import CYCLE_INTEGRATIONS, CYCLE_SMOOTHING, limit_cycle
 from ..hardware import Hardware
 from .lqg import GATE_DURATION_S, GATE_THETA0_DEG, plant_substeps
 from ..sim.law import DiscreteLaw
-from .store import cached_json, sources
+from ..io.store import cached_json, sources
 from .verdict import SETTLE_PHI_D, SETTLE_THETA_DEG
 
 __all__ = ["TRAVEL_BOUND_M", "WINDOW_S", "FloorCondition", "FloorRow", "HuntRow", "floor_conditions",

@@ -32,7 +32,7 @@ from ..errors import UnstableError, UsageError
 from ..hardware import Hardware
 from ..params import load_parameters
 from ..params_toml import parameter_file_text
-from ..sim import compile as compile_module
+from ..io import compile as compile_module
 from ..sim import hardware_loop, noise, plant
 from ..sim import law as law_module
 from ..sim.hardware_loop import HardwareLoop, HwRun, impairments
@@ -44,7 +44,7 @@ from . import bound as bound_module
 from . import observer, verdict
 from .bound import BoundError, recoverable_tilt_bound
 from .observer import lqg_law
-from .store import cached_json, sources
+from ..io.store import cached_json, sources
 from .verdict import WindowStats, settled, window_stats
 
 __all__ = ["Condition", "ConditionResult", "LqgDesign", "WEIGHT_GRID", "ROA_RESOLUTION_DEG", "ROA_DURATION_S",
@@ -153,7 +153,7 @@ def python_verdicts(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, p: Seque
     """Every condition on the Python simulator (:func:`plant_substeps` per period), its verdict, and whether the
     verdict is converged (the first ``short_s`` seconds at 1 and 2 substeps give the same verdict).
 
-    Each condition's result is cached on disk (``design/store.py``) by everything its three runs read
+    Each condition's result is cached on disk (``io/store.py``) by everything its three runs read
     (:func:`_verdict_key`): ``design``, ``rates --hardware``, a compiler-less gate and the tests that judge
     the same law under the same condition run its 10 minutes once."""
     base = _verdict_key(loop, law, hw, p, short_s)

@@ -33,7 +33,7 @@ import numpy as np
 from .. import __version__
 from ..errors import UnstableError, UsageError
 from ..conventions import packaged_conventions
-from ..quoting import shell_word
+from ..io.quoting import shell_word
 from ..sim.linear import loop_matrix, spectral_radius, zoh
 
 if TYPE_CHECKING:
@@ -292,7 +292,7 @@ def _written_by_design(head: bytes) -> bool:
 
 def run_design(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen design``."""
-    from ..atomic import check_file_destination, replace_file
+    from ..io.atomic import check_file_destination, replace_file
 
     if getattr(args, "mode", "lq_est") == "lqg":
         from ..params import default_parameter_file

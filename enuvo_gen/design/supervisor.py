@@ -98,7 +98,7 @@ from ..sim.supervisor import DRIVE_SPEED_MS, ReferenceModel, SupervisorConfig, S
 from . import observer
 from .lqg import LqgDesign, design_lqg
 from .observer import delayed_lqr
-from .store import cached_json, sources
+from ..io.store import cached_json, sources
 
 __all__ = ["CURRENT_FRACTION", "SOFT_START_S", "MIN_FALL_TILT_DEG", "SPEED_WEIGHT_GRID", "design_reference",
            "design_supervisor", "drive_plot"]
@@ -132,7 +132,7 @@ def design_reference(model: EmittedModel, p: Sequence[float], law: DiscreteLaw,
     the q_v of SPEED_WEIGHT_GRID with the shortest linear stop from ``design_speed`` [rad/s].
 
     The search runs 15 linear ramp responses of RESPONSE_S seconds, period by period (a few seconds): its
-    result is kept in the design store (``design/store.py``) by everything it reads (the linearisation's
+    result is kept in the design store (``io/store.py``) by everything it reads (the linearisation's
     numbers, the law's period, delay, weights and limit, the speed, and the sources that compute it), so a
     second design of the same robot does not repeat it."""
     A, B = model.linearization(p)

@@ -196,10 +196,10 @@ def robustness(model: "EmittedModel", spec: "ControllerSpec", rate: float, theta
 def summary(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:
     """The numbers an exported README and docs/design.md state for ``spec`` at ``rate``.
 
-    About 90 simulated runs (two substeps each): the result is kept in the design store (``design/store.py``)
+    About 90 simulated runs (two substeps each): the result is kept in the design store (``io/store.py``)
     by everything the runs read (:func:`_summary_key`), so an export or ``design`` of the same controller at the
     same rate and limit does not run them again."""
-    from .store import cached_json
+    from ..io.store import cached_json
 
     return cached_json("summary", _summary_key(model, spec, rate, u_limit), lambda: _summary(model, spec, rate, u_limit))
 
@@ -212,11 +212,11 @@ def _summary_key(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_l
 
     import casadi
 
-    from ..sim.compile import find_compiler
+    from ..io.compile import find_compiler
 
     head = json.dumps({"spec": repr(spec), "rate": rate, "u_limit": u_limit, "casadi": casadi.CasadiMeta.version(),
                        "compiled": find_compiler() is not None}, sort_keys=True).encode()
-    from .store import sources
+    from ..io.store import sources
 
     sim = sorted((Path(__file__).resolve().parent.parent / "sim").glob("*.py"))
     return b"\0".join([head, (Path(model.directory) / "manifest.json").read_bytes(), sources(__file__, *sim)])

@@ -1,7 +1,7 @@
 """The ``enuvo-gen export-c`` command: the parsed options to :func:`export/pipeline.export_c`, the folder printed."""
 import argparse
 
-from ..cache import command_cache
+from ..io.cache import command_cache
 from .pipeline import export_c
 
 __all__ = ["run_export"]

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..c_names import export_names
 from ..conventions import packaged_conventions
 from ..errors import UsageError
-from ..quoting import shell_word
+from ..io.quoting import shell_word
 
 __all__ = ["ExportConfig", "EXPORT_MARKER", "SUBSTEPS", "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD",
            "STEP_TIMING_FILE", "STEP_TIMING_SOURCE", "step_timing", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE",

@@ -27,14 +27,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from ..atomic import write_checked
+from ..io.atomic import write_checked
 from ..c_names import c_literal_text
 from ..codegen.jinja_env import render_template
 from ..conventions import packaged_conventions
-from ..design.compile_memo import Compiled, compile_memoised, toolchain
+from ..io.compile_memo import Compiled, compile_memoised, toolchain
 from ..hardware import Hardware
 from ..design.lqg import CONVERGENCE_S, Condition, LqgDesign, gate_conditions, plant_substeps, python_verdicts
-from ..design.store import cached_json, keep, lookup, sources
+from ..io.store import cached_json, keep, lookup, sources
 from ..design.verdict import WindowStats, balanced, settled
 from ..errors import CompileError
 from ..params import Parameters, load_parameters

@@ -21,7 +21,7 @@ from ..hardware import Hardware
 from ..design.lqg import GATE_DURATION_S, GATE_THETA0_DEG, LqgDesign
 from ..design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                               SETTLE_WINDOW_S)
-from ..resources import packaged_model_dir
+from ..io.resources import packaged_model_dir
 from ..sim.loader import EmittedModel
 from ..sim.noise import CHANNELS, DEFAULT_SEED
 from .config import C_NAMES, DURATION_S, ExportConfig

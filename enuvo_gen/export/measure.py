@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..c_names import precision_named
-from ..design.compile_memo import compile_memoised, toolchain
+from ..io.compile_memo import compile_memoised, toolchain
 from ..errors import CompileError
 from .config import ARM_FLAGS
 
@@ -31,7 +31,7 @@ def measure(folder: Path, precision: str, names: Mapping[str, str]) -> list[dict
         chain = toolchain(cc) if shutil.which(size_tool) is not None else None
         if chain is None:
             continue
-        # the objects and their .su by everything the compile reads (design/compile_memo.py): a warm export
+        # the objects and their .su by everything the compile reads (io/compile_memo.py): a warm export
         # runs no compiler; names relative to the folder, as the key must not hold its path
         done = compile_memoised(chain, ["-std=c99", "-O2", *flags, "-fstack-usage", "-c", names["controller_c"]],
                                 folder, [names["controller_o"], su], link=False)

@@ -14,15 +14,16 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from .. import __version__, atomic
-from ..cache import SymbolicCache
+from .. import __version__
+from ..io import atomic
+from ..io.cache import SymbolicCache
 from ..c_names import c_literal_text, mode_constant, precision_named, with_regenerate_command
 from ..conventions import packaged_conventions
 from ..design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_S
 from ..errors import UnstableError
 from ..params import Parameters, check_float_build, load_parameters
-from ..quoting import shown_name
-from ..resources import packaged_model_dir
+from ..io.quoting import shown_name
+from ..io.resources import packaged_model_dir
 from ..sim.metrics import SETTLE_BAND_DEG
 from .config import (ARM_FLAGS, C_NAMES, CLEAN_HINT, DURATION_S, EXCEPTION_SLOTS, EXPORT_MARKER, FALL_DEG,
                      FILE_DESCRIPTIONS, FLOAT_BOUND_RAD, GATE_ANGLES_DEG, SOURCE_FILES, STEP_TIMING_SOURCE, SUBSTEPS,
@@ -249,7 +250,7 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
 
     Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
-    (the mode's gate), unless ``allow_unstable``. ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` used when
+    (the mode's gate), unless ``allow_unstable``. ``cache``: a :class:`enuvo_gen.io.cache.SymbolicCache` used when
     the C sources need a fresh generation. ``mode`` None: lqg, or lq_est with ``gains="file"``. ``integral``: the
     lqg law with integral action on the encoder's angle and its anti-windup (design/integral.py, beyond the
     paper), gated also on the real floor (design/floor_gate.py).

@@ -9,7 +9,7 @@ from typing import Any, Sequence
 from ..c_names import c_literal_text, c_name, precision_named
 from ..design import supervisor as supervisor_design
 from ..design.lqg import LqgDesign
-from ..design.store import cached_json, sources
+from ..io.store import cached_json, sources
 from ..design.supervisor import CURRENT_FRACTION, design_supervisor
 from ..sim import hardware_loop, noise, plant, supervised
 from ..sim import law as law_module
@@ -126,7 +126,7 @@ def add_supervisor(ctx: ExportContext, model: EmittedModel, p: Sequence[float], 
 
 def drive_evidence(model: EmittedModel, p: Sequence[float], d: LqgDesign, sd: SupervisorDesign,
                    source: str) -> tuple[dict[str, float], bytes]:
-    """(figures, PNG bytes) of :func:`drive_run`, kept in the design store (``design/store.py``: trusted as the
+    """(figures, PNG bytes) of :func:`drive_run`, kept in the design store (``io/store.py``: trusted as the
     symbolic cache is) by everything they depend on (the law, the supervisor design, the plant, the hardware keys
     in effect, the parameter file's name in the title, the simulating sources, matplotlib's version: a
     current-mode design does not read the voltage-mode keys, so their values do not make a new entry)."""

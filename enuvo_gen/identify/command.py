@@ -3,7 +3,7 @@ import argparse
 import math
 from pathlib import Path
 
-from ..atomic import check_file_destination, replace_file
+from ..io.atomic import check_file_destination, replace_file
 from ..errors import OutputError, UsageError
 from ..params import load_parameters
 from .pipeline import BenchIdentification, identified_toml, identify_bench, parse_fixes, written_by_identify

@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
-from ..sim.compile import compiled, find_compiler
+from ..io.compile import compiled, find_compiler
 from .errors import IdentificationError
 from .log import Log, check_duration
 from .regression import Estimate

@@ -33,7 +33,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import numpy.typing as npt
 
-from ..atomic import replace_file
+from ..io.atomic import replace_file
 from .errors import LogError
 
 __all__ = ["FORMAT_LINE", "Column", "COLUMNS", "COLUMN_BY_NAME", "REQUIRED", "PREAMBLE", "EXPERIMENTS",

@@ -21,7 +21,7 @@ from ..errors import UsageError
 from ..params import Parameters, check_derived, check_float_build, default_parameter_file, load_parameters
 from ..params_toml import parameter_file_text
 from ..sim.loader import load_model
-from ..quoting import shell_word
+from ..io.quoting import shell_word
 from .bench import PendulumEstimate, WheelEstimate, estimate_pendulum, estimate_wheel
 from .combine import BENCH_ROUTINES, BenchResult, combine
 from .errors import LogError

@@ -33,7 +33,7 @@ import numpy as np
 
 from enuvo_gen.conventions import packaged_conventions
 
-from .compile import compiled_library
+from ..io.compile import compiled_library
 from .controllers import law_function, plant_substep, step_function
 from .convergence import FULL, check, refinements
 from .errors import SimulationError

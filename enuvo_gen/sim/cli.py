@@ -4,7 +4,7 @@ import json
 import sys
 from typing import Any, Sequence
 
-from enuvo_gen.atomic import check_file_destination
+from enuvo_gen.io.atomic import check_file_destination
 from enuvo_gen.params import Parameters, check_derived, load_parameters
 
 from .controllers import ControllerSpec, controller
@@ -16,7 +16,7 @@ from .plots import is_enuvo_plot, plot_scenario, plot_sweep
 from .scenarios import Scenario, initial_state, scenario
 from .simulate import Run, SimOptions, Simulator
 from .sweep import sweep
-from ..quoting import shown_name
+from ..io.quoting import shown_name
 
 __all__ = ["run_simulate", "run_sweep", "params_of", "check_derived_numbers", "format_rates", "RATES_HEADING", "simulate_scenario",
            "simulate_scenario_checked", "format_table",

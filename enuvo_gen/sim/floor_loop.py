@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from .compile import compiled, find_compiler
+from ..io.compile import compiled, find_compiler
 from .errors import SimulationError
 from .hardware_loop import HwRun
 from .plant import FALL_ANGLE, rk4_step

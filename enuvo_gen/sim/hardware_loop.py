@@ -16,7 +16,7 @@ the motor's current is :math:`u = (V - k_e i\dot\phi)/R` at the true speed in ev
 generated ``motor_current``, derive/motor.py).
 
 One CasADi step function per (sizes, substeps), rolled by ``mapaccum`` over chunks and compiled to C
-when a compiler is found (``sim/compile.py``); the law's matrices are arguments, so a weight search
+when a compiler is found (``io/compile.py``); the law's matrices are arguments, so a weight search
 reuses one compiled function.
 """
 import functools
@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from .compile import compiled, find_compiler
+from ..io.compile import compiled, find_compiler
 from .errors import SimulationError
 from .noise import DEFAULT_SEED, GYRO, TILT, normals
 from .controllers import plant_substep

@@ -3,7 +3,7 @@
 A model folder is what ``enuvo-gen generate`` wrote, or it is refused: every file the runtime reads must be
 listed in the folder's ``manifest.json`` and have the SHA-256 recorded there (a hand-edited
 ``controller_config.json`` or a swapped ``.casadi`` file is refused with one line naming it), and must be a
-regular file within a size limit (:mod:`enuvo_gen.trusted`). Because a ``.casadi`` file can make CasADi load
+regular file within a size limit (:mod:`enuvo_gen.io.trusted`). Because a ``.casadi`` file can make CasADi load
 a library, the folder, its ``casadi/`` folder and every file read must be the user's (or root's) and not
 writable by everyone: otherwise the model is refused.
 """
@@ -20,8 +20,8 @@ import casadi as ca
 import numpy as np
 
 from enuvo_gen.conventions import Conventions, packaged_conventions
-from enuvo_gen.resources import packaged_model_dir
-from enuvo_gen.trusted import UnreadableInput, foreign_write_problem, read_bounded
+from enuvo_gen.io.resources import packaged_model_dir
+from enuvo_gen.io.trusted import UnreadableInput, foreign_write_problem, read_bounded
 
 from .errors import SimulationError
 

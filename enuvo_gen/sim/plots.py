@@ -1,6 +1,6 @@
 """Figures: the paper's panels for a scenario, and the sweep's region of attraction / robustness.
 
-Every figure is written through :func:`enuvo_gen.atomic.replace_file` (staged, renamed, never a partial file)
+Every figure is written through :func:`enuvo_gen.io.atomic.replace_file` (staged, renamed, never a partial file)
 and carries :data:`PLOT_SIGNATURE` in its metadata (PNG tEXt ``Software``, SVG/PDF ``Creator``), so that an
 existing file is replaced only when it is a plot enuvo-gen wrote (:func:`is_enuvo_plot`), never a user's picture.
 """
@@ -38,7 +38,7 @@ def is_enuvo_plot(head: bytes) -> bool:
 
 def save_figure(fig: Any, path: "str | Path", option: str = "--plot") -> None:
     """Render ``fig`` in memory with our signature and write it atomically (never over a user's file)."""
-    from enuvo_gen.atomic import replace_file
+    from enuvo_gen.io.atomic import replace_file
 
     fmt = Path(path).suffix.lower().lstrip(".")
     key = "Software" if fmt == "png" else "Creator"

@@ -2,7 +2,7 @@ r"""Run one closed loop: sampled-data (the generated C's rule) or continuous-tim
 
 Sampled data: one CasADi step function per (mode, RK4 substeps) — controller law, forward-Euler
 controller update, ZOH plant integration by fixed-step RK4 (its substeps calls of one RK4 step,
-``plant.substepped_function``) — compiled once to C (``sim/compile.py``: cached in the user cache folder;
+``plant.substepped_function``) — compiled once to C (``io/compile.py``: cached in the user cache folder;
 CasADi's VM, on the step expanded, if no compiler) and rolled over the horizon in chunks of
 ``Function.mapaccum``; falls are found on the returned trajectory. Continuous time: the joint
 plant + controller ODE with local error control (LSODA, or Radau as the independent second
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .compile import compiled, find_compiler
+from ..io.compile import compiled, find_compiler
 from .continuous import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SGN_WIDTH, INTEGRATORS, integrate,
                          regularised_rhs)
 from .controllers import continuous_step_function, step_function

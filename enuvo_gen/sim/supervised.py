@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from ..hardware import Hardware
-from ..quoting import shown_name
+from ..io.quoting import shown_name
 from .hardware_loop import Impairments, impairments, voltage_rk4
 from .law import DiscreteLaw
 from .loader import EmittedModel

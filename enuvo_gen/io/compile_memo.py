@@ -25,11 +25,11 @@ or compiler. As in ccache, a header that appears later in a folder searched befo
 from is not seen; export-c's compiles search only the export's folder and the system's.
 
 Trust. Running a stored program is running a file from the store, as loading a compiled simulator library
-(``sim/compile.py``) runs its constructors, and it is checked at least as much: the entry is read only from the
-user's private store folder (``design/store.py``: mode 0700, owned by the user, no one else can write it or a
+(``io/compile.py``) runs its constructors, and it is checked at least as much: the entry is read only from the
+user's private store folder (``io/store.py``: mode 0700, owned by the user, no one else can write it or a
 folder above it unless sticky) and only when it is a regular file of the user's that no one else can write
-(``sim/compile.py``: the same two checks on a library); each product's bytes must match the SHA-256 recorded
-at build time (``sim/compile.py``'s ``.sha256`` record beside a library): a truncated or damaged entry is
+(``io/compile.py``: the same two checks on a library); each product's bytes must match the SHA-256 recorded
+at build time (``io/compile.py``'s ``.sha256`` record beside a library): a truncated or damaged entry is
 rebuilt, never run. And a program is never run from the store: it is written, mode 0700, into the gate's build folder
 (export-c's: a fresh private ``tempfile`` folder), and only when a condition must actually run. Whoever could
 replace an entry could equally replace a cached simulator library or the user's own files; no one else can.

@@ -32,7 +32,7 @@ from collections.abc import Callable, Collection, Iterator
 from typing import Any
 from pathlib import Path
 
-from .errors import OutputError, os_error_reason
+from ..errors import OutputError, os_error_reason
 
 __all__ = ["fill_lock", "FILL_LOCK_SUFFIX", "FILL_WAIT_S", "locked_folder", "fault_hook", "stop_check", "STAGING_TAG", "OLD_TAG", "SENTINEL", "FolderWriter", "is_ours", "check_folder",
            "check_file_destination", "clean_debris", "debris", "replace_folder", "replace_file",

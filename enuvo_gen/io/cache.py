@@ -12,7 +12,7 @@ the same entry at once each write their own temporary file (the last rename wins
 problem reading an entry (missing, truncated, wrong header or checksum, unpickling error, other key) is a
 miss: the value is rebuilt and the entry rewritten. Only files this cache wrote are ever unpickled, and
 only from the folder the caller names, and only when that folder is private to the user (owned by the user,
-writable by no one else, as ssh treats its keys; :mod:`enuvo_gen.trusted`) and the entry is a regular file owned
+writable by no one else, as ssh treats its keys; :mod:`enuvo_gen.io.trusted`) and the entry is a regular file owned
 by the user that no one else can write: otherwise the cache is not used (every lookup is a miss, nothing is
 stored) and :attr:`SymbolicCache.untrusted` says why. The folder is created mode 0700 whatever the umask.
 
@@ -34,7 +34,9 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any, Callable, TypeVar
 
-from . import __version__
+from .. import __version__
+from .atomic import fill_lock
+from .resources import derive_sources
 from .trusted import UnreadableInput, make_private_dir, private_dir_problem, private_file_problem, read_bounded
 
 T = TypeVar("T")
@@ -50,7 +52,7 @@ MAX_ENTRY_BYTES = 64 << 20
 #: The modules that build or store cached values (besides all of derive/): the cache itself and every module
 #: that calls it (:func:`cached`, ``lookup``/``put``). What they import from enuvo_gen, transitively, shapes the
 #: values too and is found by :func:`builder_modules` (nothing else is listed by hand).
-_CACHE_USERS = ("cache.py", "numbers.py", "report.py", "codegen/generate.py")
+_CACHE_USERS = ("io/cache.py", "numbers.py", "report.py", "codegen/generate.py")
 
 
 def user_cache_dir() -> Path:
@@ -64,8 +66,6 @@ def user_cache_dir() -> Path:
 def builder_sources(scan: "ImportScan | None" = None) -> dict[str, bytes]:
     """{name: bytes} of derive/'s sources and of the enuvo-gen modules that build cached values
     (``scan``: see :func:`builder_modules`)."""
-    from .resources import derive_sources
-
     out = {f"derive/{name}": blob for name, blob in derive_sources().items()}
     out.update({f"enuvo_gen/{name}": blob for name, blob in builder_modules(scan).items()})
     return out
@@ -175,7 +175,7 @@ def _framed(payload: bytes) -> bytes:
 
 
 def _read_framed(path: Path) -> tuple[bool, bytes | str]:
-    """``(True, payload)`` of the entry ``path`` when it is a private regular file (:mod:`enuvo_gen.trusted`)
+    """``(True, payload)`` of the entry ``path`` when it is a private regular file (:mod:`enuvo_gen.io.trusted`)
     with a whole header and a matching checksum, else ``(False, reason)`` (``"miss"``: there is none)."""
     problem = private_file_problem(path)
     if problem == "missing":
@@ -238,7 +238,7 @@ class _ImportScans:
 
     def __init__(self, directory: Path) -> None:
         self.path = directory / IMPORT_SCANS
-        self.scanner = hashlib.sha256(files("enuvo_gen").joinpath("cache.py").read_bytes()).hexdigest()
+        self.scanner = hashlib.sha256(files("enuvo_gen").joinpath("io", "cache.py").read_bytes()).hexdigest()
         self.stored = self._read()
         self.used: dict[str, list[str]] = {}
 
@@ -372,12 +372,10 @@ class SymbolicCache:
         """The cached value of ``name``, or ``build()`` stored for next time (memoised per process).
 
         A miss builds under the entry's lock (``<entry>.lock``, as the design store's entries:
-        :func:`enuvo_gen.atomic.fill_lock`), so two runs that miss at once build it once: the second waits,
+        :func:`enuvo_gen.io.atomic.fill_lock`), so two runs that miss at once build it once: the second waits,
         then reads what the first stored. With ``valid``, a stored value is served only if ``valid(value)``
         (else it is rebuilt, as a corrupt entry), and a built value is stored only if it is valid: a value that
         a full disk or a broken library cut never enters the cache, so no later run serves it."""
-        from .atomic import fill_lock
-
         def check(found: bool, value: Any) -> bool:
             if found and valid is not None and not valid(value):
                 self._values.pop(name, None)

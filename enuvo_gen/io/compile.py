@@ -1,6 +1,6 @@
 """Compile a CasADi function to C once and reuse the shared library, cached by content hash.
 
-A library is loaded (its constructors run) only from a folder private to the user (:mod:`enuvo_gen.trusted`:
+A library is loaded (its constructors run) only from a folder private to the user (:mod:`enuvo_gen.io.trusted`:
 owned by the user, writable by no one else; created mode 0700 whatever the umask), only when it is a regular
 file of the user's that no one else can write, and only when its size and SHA-256 match the record written
 beside it at build time (``<lib>.so.sha256``): a truncated, replaced or foreign library is rebuilt, never
@@ -24,9 +24,10 @@ from typing import Sequence
 
 import casadi as ca
 
-from enuvo_gen.atomic import FILL_LOCK_SUFFIX, fill_lock, locked_folder, remove_dead_folders, write_checked
-from enuvo_gen.errors import CompileError, compile_failure
-from enuvo_gen.trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
+from ..errors import CompileError, compile_failure
+from .atomic import FILL_LOCK_SUFFIX, fill_lock, locked_folder, remove_dead_folders, write_checked
+from .cache import user_cache_dir
+from .trusted import UnreadableInput, make_private_dir, private_file_problem, read_bounded, sha256_file
 
 __all__ = ["default_cache_dir", "find_compiler", "compiled", "compiled_library", "library_problem", "BUILD_PREFIX",
            "RECORD_SUFFIX", "LOCK_SUFFIX"]
@@ -47,8 +48,6 @@ _UNLOCKED_BUILD_AGE_S = 600.0
 
 def default_cache_dir() -> Path:
     """Compiled simulator libraries live in the user cache folder (``~/.cache/enuvo-gen/sim``)."""
-    from enuvo_gen.cache import user_cache_dir
-
     return user_cache_dir() / "sim"
 
 

@@ -15,7 +15,7 @@ on ``<entry>.lock`` while it computes, and the others wait for that lock and the
 (:func:`cached_json`). The lock is ``flock``, so a killed run releases it; a signal interrupts the wait.
 
 A stored gate row or region decides what an export claims, so the store is trusted as the symbolic cache is
-(:mod:`enuvo_gen.trusted`): the folder is created mode 0700 and used only when it is private to the user, and an
+(:mod:`enuvo_gen.io.trusted`): the folder is created mode 0700 and used only when it is private to the user, and an
 entry is read only when it is a regular file of the user's that no one else can write. Otherwise the result is
 computed and not stored, with one warning line per folder and process.
 """
@@ -27,7 +27,9 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
-from ..atomic import fill_lock
+from .atomic import fill_lock
+from .cache import user_cache_dir
+from .trusted import make_private_dir, private_file_problem
 
 __all__ = ["cached_json", "lookup", "keep", "sources", "ENTRY_FORMAT"]
 
@@ -61,8 +63,6 @@ def cached_json(kind: str, key: bytes, build: Callable[[], Any]) -> Any:
 
 def lookup(kind: str, key: bytes) -> tuple[bool, Any]:
     """(True, the stored value) of (kind, key), or (False, None) when there is none or it may not be read."""
-    from ..trusted import private_file_problem
-
     path = _entry(kind, key)
     if path is not None and private_file_problem(path) is None:
         try:
@@ -99,9 +99,6 @@ def keep(kind: str, key: bytes, value: Any) -> None:
 
 def _entry(kind: str, key: bytes) -> "Path | None":
     """The entry's path in the user's store, or None (with one warning) when the store is not private."""
-    from ..cache import user_cache_dir
-    from ..trusted import make_private_dir
-
     folder = user_cache_dir() / "design"
     problem = make_private_dir(folder)
     if problem is not None:
