@@ -15,6 +15,7 @@ import sympy as sp
 
 from . import backstepping as bs
 from . import differentiator as df
+from .model import derivation
 from .symbols import (PLANT_PARAMETERS, J_m, J_p, J_t, M, a, c, g, i, l, m, phi, phi_d, phi_dd, r_t, theta, theta_d,
                       theta_dd, u, u_0)
 
@@ -39,8 +40,6 @@ def latex_names() -> dict[sp.Symbol, str]:
 
 def concrete() -> dict[sp.Symbol, sp.Expr]:
     """Display symbol -> derived expression (used to check corrected forms)."""
-    from .model import derivation
-
     me = derivation().motion
     base = bs.Backstepping()
     return {M_0: me.M0, M_1: me.M1, M_2: me.M2, M_3: me.M3, M_4: me.M4,
@@ -76,8 +75,6 @@ class PrintedEquation:
 
 def printed_equations() -> list[PrintedEquation]:
     """All entries in the paper's order."""
-    from .model import derivation
-
     me = derivation().motion
     M0, M1, M2, M3, M4 = me.M0, me.M1, me.M2, me.M3, me.M4
     cos, sin = sp.cos, sp.sin

@@ -16,7 +16,7 @@ import sympy as sp
 
 from . import backstepping as bs
 from . import differentiator as df
-from .model import derivation
+from .model import build_model, derivation
 from .paper import PRINTED_K, PRINTED_PLANT, PrintedEquation, concrete, latex_names, printed_equations
 from .symbols import a, phi_d, phi_dd, theta, theta_d, theta_dd, to_plain, u, u_0
 
@@ -157,8 +157,6 @@ def sign_forms(values: Mapping[sp.Symbol, float], model: Any = None) -> dict[str
     is cheap with a model from a cache.
     """
     if model is None:
-        from .model import build_model
-
         model = build_model()
     # Only signs are needed: substitute 15-digit Floats (xreplace, ten times faster than subs).
     floats = {s: sp.Float(v) for s, v in values.items()}
@@ -346,8 +344,6 @@ def self_checks(values: Mapping[sp.Symbol, float] | None = None, symbolic: list 
     values = dict(PRINTED_PLANT if values is None else values)
     symbolic = self_checks_symbolic() if symbolic is None else symbolic
     if model is None:
-        from .model import build_model
-
         model = build_model()
     # 4. The mass matrix is symmetric, with determinant M1 M2 - M0^2 > 0 at the parameters.
     Mq = model.mass_matrix

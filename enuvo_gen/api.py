@@ -103,8 +103,8 @@ class Verification:
 def verify(robot: Robot | None = None) -> Verification:
     """Check the paper's printed equations against the derivation at ``robot``'s numbers (``enuvo-gen verify``)."""
     # The derive side imports SymPy (about a second): only the calls that need it pay for it.
-    from .numbers import checked_model
-    from .report import verification
+    from .numbers import checked_model      # SymPy
+    from .report import verification      # SymPy
 
     parameters = (robot or load()).parameters
     verdicts, checks = verification(checked_model(parameters), parameters)

@@ -21,6 +21,10 @@ from .conventions import packaged_conventions
 from .hardware import RATE_MAX_HZ
 from .environment import matplotlib_fallback, quiet_font_cache, replacing_streams
 from .errors import EnuvoError, os_error_reason
+from .io import atomic
+from .io.atomic import locked_folder, remove_dead_folders
+from .io.cache import user_cache_dir
+from .io.trusted import private_dir_problem
 from .io.quoting import shown_name
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
@@ -113,8 +117,6 @@ def _signals_end_cleanly() -> Iterator[None]:
     recorded (:data:`_RECEIVED`), so one whose exception was swallowed still stops the command before it writes
     (``atomic.stop_check``). Ctrl-C keeps an embedding program's own handler, and stays ignored where it is (a
     background job)."""
-    from .io import atomic
-
     try:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
     except ValueError:   # not the main thread (an embedding program): leave its handlers alone
@@ -439,12 +441,8 @@ def _resolve_cache(args: argparse.Namespace) -> None:
     """Fill in the default cache folder (the environment is read here, never in library code); a cache
     folder that is not private to the user (:mod:`enuvo_gen.trusted`) is not used, with one warning line."""
     if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
-        from .io.cache import user_cache_dir
-
         args.cache_dir = str(user_cache_dir())
     if getattr(args, "cache_dir", None) is not None and not args.no_cache and os.path.lexists(args.cache_dir):
-        from .io.trusted import private_dir_problem
-
         problem = private_dir_problem(args.cache_dir)
         if problem is not None:   # its pickles could run anyone's code: as ssh does with keys, do not use it
             print(f"enuvo-gen {args.command}: warning: cache {args.cache_dir} {problem}; running without the "
@@ -512,8 +510,6 @@ def _private_tmpdir() -> Iterator[None]:
     """One private, locked temporary folder per run: TMPDIR of the compilers it starts (their ``cc*.s``) and
     Python's tempfile folder, and matplotlib's folder when its own is not usable; removed at the end, also after
     Ctrl-C/SIGTERM, and by the next run after a kill."""
-    from .io.atomic import locked_folder, remove_dead_folders
-
     quiet_font_cache()
     try:
         base = tempfile.gettempdir()

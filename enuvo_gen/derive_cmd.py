@@ -9,6 +9,7 @@ from typing import Sequence
 
 from enuvo_gen.derive.verify import Verdict
 
+from .io.atomic import check_file_destination, replace_file
 from .io.cache import SymbolicCache, command_cache
 from .numbers import load_checked, model_numbers
 from .report import report_text, verification
@@ -73,8 +74,6 @@ def _is_report(head: bytes) -> bool:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from .io.atomic import check_file_destination, replace_file
-
     out = Path(args.out) if args.out else REPORT_PATH
     check_file_destination(out, "--out", ours=_is_report)  # before the (slow) verification
     text = report_text(args.params, command_cache(args))

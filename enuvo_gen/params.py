@@ -11,6 +11,8 @@ from pathlib import Path
 from .c_names import FLOAT
 from .conventions import ParameterRow, ParameterTable, packaged_conventions
 from .errors import ParameterError
+from .hardware import HARDWARE_KEYS, Hardware, hardware_problem
+from .io.trusted import UnreadableInput, read_bounded
 from .toml_bounds import toml_bounds_problem
 
 __all__ = ["FLOAT32_MAX", "FLOAT32_MIN", "MAX_FILE_BYTES", "Parameters", "DerivedFunctions", "load_parameters",
@@ -214,8 +216,6 @@ def load_parameters(path: "str | Path | None" = None, table: ParameterTable | No
 def _read_blob(path: Path) -> bytes:
     """The bytes of the parameter file ``path``: a folder, a file over :data:`MAX_FILE_BYTES`, a FIFO or device and
     an unreadable file are refused (ParameterError)."""
-    from .io.trusted import UnreadableInput, read_bounded
-
     try:
         if path.is_dir():
             raise ParameterError(f"{path}: is a folder, not a parameter file")
@@ -290,8 +290,6 @@ def _read_hardware(path: Any, data: dict[str, Any]) -> Any:
     """[hardware] (enuvo_gen/hardware.py: units, ranges, defaults): every key when the table is given (the optional
     ones, the driver's, may be left out: they keep their defaults); a file without the table gets the stated
     defaults for the paper's robot."""
-    from .hardware import HARDWARE_KEYS, Hardware, hardware_problem
-
     if "hardware" not in data:
         return Hardware()
     table = _table(path, data, "hardware")

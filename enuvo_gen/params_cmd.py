@@ -3,7 +3,8 @@ import argparse
 import tomllib
 from pathlib import Path
 
-from .params import default_parameter_file, load_parameters
+from .hardware import HARDWARE_KEYS
+from .params import check_derived, check_float_build, default_parameter_file, load_parameters
 from .params_toml import parameter_file_text
 
 __all__ = ["parameter_template", "run_params"]
@@ -53,8 +54,6 @@ def parameter_template() -> str:
         "The comment above an entry gives its unit, its allowed range and what it is.",
         "Check the file with: enuvo-gen params --params FILE",
     ]
-    from .hardware import HARDWARE_KEYS
-
     # The driver's keys are optional and the shipped file leaves them out (its bytes, and so every generated
     # banner and the default export, stay as they were): their source is the table's stated assumption.
     for spec in HARDWARE_KEYS:
@@ -71,16 +70,13 @@ def run_params(args: argparse.Namespace) -> int:
     params = load_parameters(args.params)
     # The same derived-number checks every other command makes (on the shipped model's CasADi functions):
     # "valid" here means generate, simulate, design and export-c accept the file too.
-    from .params import check_derived, check_float_build
-    from .sim.loader import load_model
+    from .sim.loader import load_model      # CasADi, NumPy: only a check loads the model (params --template not)
 
     functions = load_model().derived_functions()
     check_derived(params, functions)
     check_float_build(params, functions)
     units = params.table.units()
     print(f"{params.path}: valid (sha256 {params.sha256[:16]})")
-    from .hardware import HARDWARE_KEYS
-
     rows = [(f"plant.{key}", f"{value:.6g}", units[key]) for key, value in params.plant.items()]
     rows += [(f"controller.{gain_set}.{key}", f"{value:.6g}", units[key])
              for gain_set, gains in params.gains.items() for key, value in gains.items()]

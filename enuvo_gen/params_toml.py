@@ -10,6 +10,7 @@ import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from .hardware import HARDWARE_KEYS
 from .params import Parameters
 from .io.quoting import toml_string
 
@@ -112,8 +113,6 @@ def _hardware_rows(params: Parameters, row: Callable[..., tuple[str, Any, str, s
                    ) -> list[tuple[str, Any, str, str, str]]:
     """[hardware] (enuvo_gen/hardware.py: units, ranges, the stated assumptions) as entry rows (``every``: all
     keys; else the keys in effect)."""
-    from .hardware import HARDWARE_KEYS
-
     keys = None if every else set(params.hardware.keys_in_effect())
     out = []
     for spec in HARDWARE_KEYS:

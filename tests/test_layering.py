@@ -12,6 +12,7 @@ derive/ (the checkout's top folder) is installed as ``enuvo_gen.derive`` (issue 
   also the print and the verdicts (derive.paper, derive.verify).
 """
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -321,7 +322,8 @@ def _function_level_project_imports(root):
     return found
 
 
-#: The function-level project imports that remain (issue 30 item 7 removes them; this list only shrinks).
+#: The function-level project imports that remain (issue 30 item 7: each defers SymPy, CasADi or Jinja2, said beside it;
+#: this list only shrinks).
 FUNCTION_IMPORTS_FILE = ROOT / "tests" / "data" / "function_level_imports.txt"
 
 
@@ -347,3 +349,163 @@ def test_the_function_import_check_sees_one(tmp_path):
     (tmp_path / "derive" / "y.py").write_text("def g():\n    from .model import Model\n")
     assert _function_level_project_imports(tmp_path) == {("enuvo_gen/sim/x.py", "enuvo_gen.design"),
                                                           ("derive/y.py", "enuvo_gen.derive.model")}
+
+
+@functools.cache
+def _tree(path):
+    """The parsed module at ``path`` (once per process: three checks below read every module)."""
+    return ast.parse(path.read_text(encoding="utf-8"))
+
+
+def _project_modules(root):
+    """{dotted module name: path} of enuvo_gen/ (links excluded) and derive/ (as enuvo_gen.derive)."""
+    mods = {}
+    files = [p for p in (root / "enuvo_gen").rglob("*.py") if not any(q.is_symlink() for q in [p, *p.parents])]
+    for path in sorted(files + sorted((root / "derive").glob("*.py"))):
+        rel = path.relative_to(root).with_suffix("").parts
+        parts = ["enuvo_gen", "derive", *rel[1:]] if rel[0] == "derive" else list(rel)
+        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return mods
+
+
+def _project_import_graph(root):
+    """{module: the project modules it imports}, every import counted: at module top, inside functions and under
+    TYPE_CHECKING (``from x import y`` names module x.y when that is a module, else x; a name that is no module
+    is walked up to the package that holds it)."""
+    mods = _project_modules(root)
+    graph = {name: set() for name in mods}
+    for name, path in mods.items():
+        package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        for node in ast.walk(_tree(path)):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = package[:len(package) - node.level + 1] if node.level else []
+                module = ".".join(base + ([node.module] if node.module else []))
+                targets = [f"{module}.{a.name}" if f"{module}.{a.name}" in mods else module for a in node.names]
+            else:
+                continue
+            for t in targets:
+                while t and t not in mods:
+                    t = t.rpartition(".")[0]
+                if t and t != name:
+                    graph[name].add(t)
+    return graph
+
+
+def _package_of(module):
+    """The house's rooms: enuvo_gen.<first part> (a subpackage, or a top-level module)."""
+    return ".".join(module.split(".")[:2])
+
+
+def _package_graph(graph):
+    out = {}
+    for a, targets in graph.items():
+        out.setdefault(_package_of(a), set())
+        out[_package_of(a)] |= {_package_of(b) for b in targets if _package_of(b) != _package_of(a)}
+    return out
+
+
+def _circles(graph):
+    """The strongly connected components of more than one node (Tarjan, iterative)."""
+    index, low, on, stack, out, counter = {}, {}, set(), [], [], [0]
+    for start in sorted(graph):
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph.get(start, ()))))]
+        index[start] = low[start] = counter[0]
+        counter[0] += 1
+        stack.append(start)
+        on.add(start)
+        while work:
+            v, children = work[-1]
+            for w in children:
+                if w not in index:
+                    index[w] = low[w] = counter[0]
+                    counter[0] += 1
+                    stack.append(w)
+                    on.add(w)
+                    work.append((w, iter(sorted(graph.get(w, ())))))
+                    break
+                if w in on:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    comp = set()
+                    while True:
+                        w = stack.pop()
+                        on.discard(w)
+                        comp.add(w)
+                        if w == v:
+                            break
+                    if len(comp) > 1:
+                        out.append(sorted(comp))
+    return out
+
+
+def test_the_house_has_no_circle_between_packages_from_the_codes_own_imports():
+    """Issue 30, item 7: collapsed to its packages (enuvo_gen.<first part>), the import graph has no circle, every
+    import counted (module top, inside functions, type-only); no module circle either. sim/ sits below design/
+    (it imports no design module: a design is judged by simulating it; the records both read, DiscreteLaw and the
+    supervisor's, are sim/'s), and io/ below everything (it imports only errors and the package's version)."""
+    graph = _project_import_graph(ROOT)
+    packages = _package_graph(graph)
+    assert len(packages) > 20 and packages["enuvo_gen.design"] >= {"enuvo_gen.sim", "enuvo_gen.io"}   # read
+    assert not _circles(packages), _circles(packages)
+    assert not _circles(graph), _circles(graph)
+    assert "enuvo_gen.design" not in packages["enuvo_gen.sim"], sorted(
+        (a, b) for a, bs in graph.items() if a.startswith("enuvo_gen.sim") for b in bs if b.startswith("enuvo_gen.design"))
+    assert packages["enuvo_gen.io"] <= {"enuvo_gen.errors", "enuvo_gen"}, packages["enuvo_gen.io"]
+
+
+def test_the_circle_check_sees_one(tmp_path):
+    """The check is not blind: a type-only import that closes a circle through a function-level one is found."""
+    (tmp_path / "enuvo_gen" / "sim").mkdir(parents=True)
+    (tmp_path / "enuvo_gen" / "design").mkdir()
+    (tmp_path / "derive").mkdir()
+    for pkg in ("enuvo_gen", "enuvo_gen/sim", "enuvo_gen/design"):
+        (tmp_path / pkg / "__init__.py").write_text("")
+    (tmp_path / "enuvo_gen" / "sim" / "run.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from ..design.law import Law\n")
+    (tmp_path / "enuvo_gen" / "design" / "law.py").write_text("def f():\n    from ..sim import run\n")
+    packages = _package_graph(_project_import_graph(tmp_path))
+    assert _circles(packages) == [["enuvo_gen.design", "enuvo_gen.sim"]]
+
+
+#: What a late import of the project may stand for: a heavy third-party module behind it.
+_HEAVY = ("SymPy", "CasADi", "Jinja2")
+
+
+def test_every_function_level_project_import_says_which_heavy_module_it_defers():
+    """The function-level imports of the project that remain (tests/data/function_level_imports.txt) each defer a
+    heavy third-party module the project module loads at its top (SymPy, CasADi, Jinja2), and say so beside the
+    import (on its line or the comment line just above)."""
+    missing = []
+    for path in sorted((ROOT / "enuvo_gen").rglob("*.py")):
+        if any(q.is_symlink() for q in [path, *path.parents]):
+            continue
+        found = _function_level_project_imports_of(path)
+        lines = path.read_text(encoding="utf-8").splitlines() if found else []
+        for lineno in found:
+            said = lines[lineno - 1] + (lines[lineno - 2] if lines[lineno - 2].strip().startswith("#") else "")
+            if not any(name in said for name in _HEAVY):
+                missing.append(f"{path.relative_to(ROOT)}:{lineno}")
+    assert not missing, missing
+
+
+def _function_level_project_imports_of(path):
+    """Line numbers of the project imports inside functions of ``path`` (relative ones and enuvo_gen ones)."""
+    out = set()
+
+    def visit(node, inside):
+        for child in ast.iter_child_nodes(node):
+            if inside and isinstance(child, ast.ImportFrom) and (child.level or (child.module or "").startswith("enuvo_gen")):
+                out.add(child.lineno)
+            elif inside and isinstance(child, ast.Import) and any(a.name.startswith("enuvo_gen") for a in child.names):
+                out.add(child.lineno)
+            visit(child, inside or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)))
+    visit(_tree(path), False)
+    return sorted(out)

@@ -11,8 +11,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .. import __version__
-from ..io.cache import command_cache
-from ..errors import StaleError
+from ..errors import OutputError, StaleError
+from ..io.atomic import check_folder, clean_debris, replace_folder
+from ..io.cache import cached, command_cache
+from ..io.trusted import make_private_dir, private_dir_problem, private_file_problem
+from ..params import check_float_build
 
 if TYPE_CHECKING:
     from ..io.atomic import FolderWriter
@@ -46,10 +49,9 @@ def _sha256(blob: bytes) -> str:
 def _prepared(config: GenerateConfig) -> tuple[Any, Any, Any]:
     """(model, params, specs): the checked derivation at the parameter file, ready to print (the file is read
     here, once per generation, unless ``config.parameters`` holds it already)."""
-    from .specs import build_specs
+    from .specs import build_specs      # SymPy (derive/): loaded only when a generation runs
 
-    from ..numbers import checked_model, derived_functions, load_derive_side
-    from ..params import check_float_build
+    from ..numbers import checked_model, derived_functions, load_derive_side      # SymPy, as above
 
     params = config.parameters if config.parameters is not None else load_derive_side(config.params_path)
     model = checked_model(params, config.cache)
@@ -60,7 +62,7 @@ def _prepared(config: GenerateConfig) -> tuple[Any, Any, Any]:
 def render_c(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     """Only the C sources of a generation ({"c/...", "c_float/...": bytes}): what export-c ships, without
     the CasADi functions and the derivation report (the whole verification) that render_all adds."""
-    from .controller_config import controller_config
+    from .controller_config import controller_config      # SymPy (derive/): loaded only when a generation runs
 
     model, params, specs = _prepared(config)
     return _render_c(specs, model, params, controller_config(model, params), config)[0]
@@ -68,9 +70,9 @@ def render_c(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
 
 def render_all(config: GenerateConfig = GenerateConfig()) -> dict[str, bytes]:
     """Return {relative path: bytes} of every generated file (nothing is written)."""
-    from .controller_config import controller_config, controller_config_json
+    from .controller_config import controller_config, controller_config_json      # SymPy (derive/), as above
 
-    from ..report import report_text
+    from ..report import report_text      # SymPy (derive/), as above
 
     model, params, specs = _prepared(config)
     files: dict[str, bytes] = {}
@@ -90,12 +92,12 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
     """{"casadi/<name>.casadi": bytes} of every spec. They do not depend on the numbers (p is an input), so
     with a cache they are served from an entry named for the CasADi version and the translation code
     (derive/ and the specs are in the cache's key): a warm run neither translates nor imports CasADi."""
-    from .casadi_functions import casadi_file_name
+    from .casadi_functions import casadi_file_name      # CasADi, SymPy (derive/): a generation only
 
     names = sorted(f"casadi/{casadi_file_name(spec)}" for spec in specs)
 
     def build() -> dict[str, bytes]:
-        from .casadi_functions import casadi_file_bytes, casadi_function
+        from .casadi_functions import casadi_file_bytes, casadi_function      # CasADi, SymPy: a cold cache only
 
         # In memory (CasADi's own Function.save writes a file it never checks: a full disk cut it silently).
         out = {f"casadi/{casadi_file_name(spec)}": casadi_file_bytes(casadi_function(spec)) for spec in specs}
@@ -107,8 +109,6 @@ def _casadi_files(specs: Any, cache: "SymbolicCache | None") -> dict[str, bytes]
     if cache is None:
         return build()
     from importlib.resources import files as package_files
-
-    from ..io.cache import cached
 
     code = package_files("enuvo_gen").joinpath("codegen")
     digest = hashlib.sha256(f"casadi {_casadi_version()}".encode())
@@ -140,9 +140,7 @@ _CASADI_ALPHABET = bytes(range(ord("a"), ord("p") + 1))
 def _floor_specs(cache: "SymbolicCache | None") -> Any:
     """Beyond the paper: the real-floor plant's specs (codegen/specs.py:build_floor_specs), from the cache's
     ``floor-specs`` entry when there is one (derive/ is in its key)."""
-    from .specs import build_floor_specs
-
-    from ..io.cache import cached
+    from .specs import build_floor_specs      # SymPy (derive/): only a cold cache builds the floor's specs
 
     return cached(cache, "floor-specs", build_floor_specs)
 
@@ -178,7 +176,7 @@ def _render_c(specs: Any, model: Any, params: Any, config_dict: dict[str, Any],
     grew."""
     import jinja2
 
-    from .c_sources import render_c_sources, render_floor_sources
+    from .c_sources import render_c_sources, render_floor_sources      # SymPy (derive/), Jinja2: a render only
 
     def render(bodies: Any = None, references: Any = None) -> tuple[dict[str, bytes], dict[str, dict[str, str]]]:
         files, used = render_c_sources(specs, model, params, config_dict, config.templates_dir, bodies=bodies,
@@ -215,9 +213,7 @@ def _compiled_templates(cache: "SymbolicCache", templates_dir: str | None) -> It
     source, so an edited or overriding template misses). The environment is restored afterwards."""
     import jinja2
 
-    from .jinja_env import environment
-
-    from ..io.trusted import make_private_dir, private_dir_problem, private_file_problem
+    from .jinja_env import environment      # Jinja2: only a render or a --templates check loads it
 
     if cache.untrusted is not None:      # marshalled code is code: never from a folder others can write
         yield
@@ -276,7 +272,7 @@ MANIFEST = "manifest.json"
 def _check_templates(config: GenerateConfig) -> None:
     """A --templates folder that does not exist is an error before any derivation work."""
     if config.templates_dir is not None:
-        from .jinja_env import environment
+        from .jinja_env import environment      # Jinja2: only a render or a --templates check loads it
 
         environment(config.templates_dir)
 
@@ -288,8 +284,6 @@ def generate_all(out_dir: "str | Path" = DEFAULT_OUT, config: GenerateConfig = G
     anything else is refused with :class:`~enuvo_gen.errors.OutputError` before any work. A failure leaves
     ``out_dir`` untouched.
     """
-    from ..io.atomic import check_folder, clean_debris, replace_folder
-
     out_dir = Path(os.path.abspath(out_dir))
     clean_debris(out_dir, MANIFEST)
     check_folder(out_dir, MANIFEST, "a previous generation of enuvo-gen")
@@ -417,8 +411,6 @@ def run_generate(args: argparse.Namespace) -> int:
 def run_check(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else DEFAULT_OUT
     if out.exists() and not out.is_dir():
-        from ..errors import OutputError
-
         raise OutputError(f"--out {out}: exists and is not a folder")
     if not out.is_dir():
         raise StaleError(f"{out}: folder does not exist; run '{regenerate_command(args, out)}'")

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Sequence
 
 from ..errors import EnuvoError
+from ..sim.plant import rk4_step
 
 if TYPE_CHECKING:
     from ..sim.loader import EmittedModel
@@ -90,8 +91,6 @@ def static_tilt_limit(model: "EmittedModel", p: Sequence[float], u_max: float) -
 
 def _solve(model: "EmittedModel", p: Sequence[float], u_max: float, horizon: float, intervals: int, guess: float) -> float:
     import casadi as ca
-
-    from ..sim.plant import rk4_step
 
     f = model["plant_ode"]
     pv = ca.DM(list(p))

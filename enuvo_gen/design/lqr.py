@@ -33,15 +33,19 @@ import numpy as np
 from .. import __version__
 from ..errors import UnstableError, UsageError
 from ..conventions import packaged_conventions
+from ..io.atomic import check_file_destination, replace_file
 from ..io.quoting import shell_word
+from ..params import (Parameters, check_derived, check_float_build, default_parameter_file,
+                      load_parameters)
+from ..params_toml import parameter_file_text
+from ..sim.controllers import ControllerSpec, paper_controller
 from ..sim.linear import loop_matrix, spectral_radius, zoh
+from ..sim.loader import EmittedModel, load_model
+from .lqg import run_design_lqg
 
 if TYPE_CHECKING:
     import argparse
 
-    from ..params import Parameters
-    from ..sim.controllers import ControllerSpec
-    from ..sim.loader import EmittedModel
 
 __all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
@@ -141,8 +145,6 @@ class Design:
 def design_controller(model: "EmittedModel", params: "Parameters", gains: "list[float] | tuple[float, ...] | None" = None,
                       nominal: "tuple[float, ...] | None" = None, name: str = "lq_est_design") -> "ControllerSpec":
     """A :class:`~enuvo_gen.sim.controllers.ControllerSpec` of lq_est with the given gain vector."""
-    from ..sim.controllers import paper_controller
-
     base = paper_controller(model, "lq_est", params)
     return replace(base, name=name, gains=tuple(gains if gains is not None else base.gains),
                    nominal=tuple(nominal if nominal is not None else base.nominal),
@@ -155,9 +157,6 @@ def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, 
 
     ``params``: the file already loaded (export-c passes what it read; ``params_path`` then only names it).
     """
-    from ..params import check_derived, check_float_build, load_parameters
-    from ..sim.loader import load_model
-
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
     params = load_parameters(params_path) if params is None else params
@@ -250,8 +249,6 @@ def design_json(d: "Design") -> dict[str, Any]:
 def design_toml(d: "Design") -> str:
     """A parameter file (the schema every ``--params`` command reads, :mod:`enuvo_gen.params_toml`) with the
     designed gains and the design's provenance in ``[design]``."""
-    from ..params_toml import parameter_file_text
-
     src = shell_word(Path(d.params_path).name) if d.params_path else "enuvo-gen's paper.toml"
     header = [f"Written by enuvo-gen {__version__} design at {d.rate:g} Hz (beyond the paper; docs/design.md).",
               f"Reproduce with: {design_command(d.params_path, d.rate)}",
@@ -292,12 +289,7 @@ def _written_by_design(head: bytes) -> bool:
 
 def run_design(args: "argparse.Namespace") -> int:
     """CLI entry point of ``enuvo-gen design``."""
-    from ..io.atomic import check_file_destination, replace_file
-
     if getattr(args, "mode", "lq_est") == "lqg":
-        from ..params import default_parameter_file
-        from .lqg import run_design_lqg
-
         try:
             return run_design_lqg(args)
         except UnstableError as exc:     # one line naming where the rate came from: the option, or file and key

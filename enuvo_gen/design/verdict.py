@@ -26,8 +26,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..io import compile as compile_module
+from ..io.compile import find_compiler
+from ..io.store import cached_json, sources
 from ..sim.metrics import max_abs_u, settling_time
 from ..sim.scenarios import initial_state
+from ..sim.simulate import SimOptions, Simulator
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
@@ -128,8 +132,6 @@ def balanced(run: "Run") -> bool:
 def _simulator(model: "EmittedModel", rate: float, substeps: int, u_max: float | None) -> "Simulator":
     """One Simulator per (model, rate, substeps, u_max) per process: its compiled step functions are reused
     (the loaded model hashes by identity)."""
-    from ..sim.simulate import SimOptions, Simulator
-
     return Simulator(model, SimOptions(rate=rate, max_substep=1.0 / (rate * substeps) * (1 + 1e-9), u_max=u_max))
 
 
@@ -199,8 +201,6 @@ def summary(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit:
     About 90 simulated runs (two substeps each): the result is kept in the design store (``io/store.py``)
     by everything the runs read (:func:`_summary_key`), so an export or ``design`` of the same controller at the
     same rate and limit does not run them again."""
-    from ..io.store import cached_json
-
     return cached_json("summary", _summary_key(model, spec, rate, u_limit), lambda: _summary(model, spec, rate, u_limit))
 
 
@@ -212,14 +212,10 @@ def _summary_key(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_l
 
     import casadi
 
-    from ..io.compile import find_compiler
-
     head = json.dumps({"spec": repr(spec), "rate": rate, "u_limit": u_limit, "casadi": casadi.CasadiMeta.version(),
                        "compiled": find_compiler() is not None}, sort_keys=True).encode()
-    from ..io.store import sources
-
     sim = sorted((Path(__file__).resolve().parent.parent / "sim").glob("*.py"))
-    return b"\0".join([head, (Path(model.directory) / "manifest.json").read_bytes(), sources(__file__, *sim)])
+    return b"\0".join([head, (Path(model.directory) / "manifest.json").read_bytes(), sources(__file__, compile_module, *sim)])
 
 
 def _summary(model: "EmittedModel", spec: "ControllerSpec", rate: float, u_limit: float | None) -> dict[str, Any]:

@@ -48,7 +48,7 @@ def load(params_path: str | Path | None, cache: SymbolicCache | None) -> Paramet
         return load_parameters()
     # the derive side (SymPy) is loaded only to check a user's file against the derivation: export-c of the
     # shipped parameters starts without it (tests/test_layering.py)
-    from ..numbers import derived_functions, load_checked
+    from ..numbers import derived_functions, load_checked      # SymPy
 
     model, params = load_checked(params_path, cache)
     check_float_build(params, derived_functions(model))
@@ -69,7 +69,7 @@ def render_generated(params: Parameters, cache: SymbolicCache | None = None) -> 
     """{relative path: bytes} of the C sources generated for the loaded ``params`` (only those: not the CasADi
     functions and the report; memoised by content for the process: a test session renders each file once)."""
     # codegen reads the derivation (SymPy): loaded only for a parameter file of the user's
-    from ..codegen.generate import GenerateConfig, render_c
+    from ..codegen.generate import GenerateConfig, render_c      # SymPy
 
     return render_c(GenerateConfig(params_path=params.path, cache=cache, parameters=params))
 

@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ..io.compile import compiled, find_compiler
+from ..params import load_parameters
 from .errors import SimulationError
 from .noise import DEFAULT_SEED, GYRO, TILT, normals
 from .controllers import plant_substep
@@ -214,8 +215,6 @@ class HardwareLoop:
                      extra={"substeps": substeps})
 
     def model_nominal(self) -> tuple[float, ...]:
-        from enuvo_gen.params import load_parameters
-
         return load_parameters().plant_vector()
 
 

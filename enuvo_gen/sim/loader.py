@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
@@ -23,10 +23,9 @@ from enuvo_gen.conventions import Conventions, packaged_conventions
 from enuvo_gen.io.resources import packaged_model_dir
 from enuvo_gen.io.trusted import UnreadableInput, foreign_write_problem, read_bounded
 
-from .errors import SimulationError
+from enuvo_gen.params import DerivedFunctions
 
-if TYPE_CHECKING:
-    from enuvo_gen.params import DerivedFunctions
+from .errors import SimulationError
 
 __all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "EXPORT_MARKER", "MAX_MODEL_FILE_BYTES", "EmittedModel", "load_model",
            "default_model_dir"]
@@ -108,11 +107,9 @@ class EmittedModel:
         n = self.conventions.sizes["plant_state"]
         return np.array(A, dtype=float), np.array(B, dtype=float).reshape(n, 1)
 
-    def derived_functions(self) -> "DerivedFunctions":
+    def derived_functions(self) -> DerivedFunctions:
         """The numbers :func:`enuvo_gen.params.check_derived` checks, from these CasADi functions: the runtime
         commands (simulate, sweep, rates, design, params) run the checks generate runs on the SymPy model."""
-        from enuvo_gen.params import DerivedFunctions
-
         f = self.functions
         return DerivedFunctions(
             mass_matrix=lambda th, p: np.array(f["mass_matrix"]([th, 0.0, 0.0, 0.0], list(p)), dtype=float),

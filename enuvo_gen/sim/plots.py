@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..io.atomic import replace_file
 from .metrics import SETTLE_BAND, SETTLE_DWELL, max_abs_u, ranges_text, recovered, settling_time
 from .plant import FALL_ANGLE
 
@@ -38,8 +39,6 @@ def is_enuvo_plot(head: bytes) -> bool:
 
 def save_figure(fig: Any, path: "str | Path", option: str = "--plot") -> None:
     """Render ``fig`` in memory with our signature and write it atomically (never over a user's file)."""
-    from enuvo_gen.io.atomic import replace_file
-
     fmt = Path(path).suffix.lower().lstrip(".")
     key = "Software" if fmt == "png" else "Creator"
     buf = io.BytesIO()
