@@ -23,11 +23,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .design.hardware import Hardware
+from .hardware import Hardware
 from .design.lqg import LqgDesign, design_lqg
-from .design.observer import DiscreteLaw
+from .sim.law import DiscreteLaw
 from .errors import UsageError
-from .atomic import replace_file
+from .io.atomic import replace_file
 from .identify.pipeline import identified_toml, identify_bench, written_by_identify
 from .identify.simulate import truth_of, write_bench_logs
 from .export.pipeline import export_c
@@ -103,8 +103,8 @@ class Verification:
 def verify(robot: Robot | None = None) -> Verification:
     """Check the paper's printed equations against the derivation at ``robot``'s numbers (``enuvo-gen verify``)."""
     # The derive side imports SymPy (about a second): only the calls that need it pay for it.
-    from .numbers import checked_model
-    from .report import verification
+    from .numbers import checked_model      # SymPy
+    from .report import verification      # SymPy
 
     parameters = (robot or load()).parameters
     verdicts, checks = verification(checked_model(parameters), parameters)

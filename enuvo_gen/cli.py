@@ -18,10 +18,14 @@ from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
-from .design.hardware import RATE_MAX_HZ
+from .hardware import RATE_MAX_HZ
 from .environment import matplotlib_fallback, quiet_font_cache, replacing_streams
 from .errors import EnuvoError, os_error_reason
-from .quoting import shown_name
+from .io import atomic
+from .io.atomic import locked_folder, remove_dead_folders
+from .io.cache import user_cache_dir
+from .io.trusted import private_dir_problem
+from .io.quoting import shown_name
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_BROKEN_PIPE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
            "Terminated", "ranged"]
@@ -37,7 +41,7 @@ COMMANDS = {
     "check": "enuvo_gen.codegen.generate:run_check",
     "simulate": "enuvo_gen.sim.cli:run_simulate",
     "sweep": "enuvo_gen.sim.cli:run_sweep",
-    "rates": "enuvo_gen.sim.cli:run_rates",
+    "rates": "enuvo_gen.design.rates:run_rates",
     "export-c": "enuvo_gen.export_cmd:run_export",
     "design": "enuvo_gen.design.lqr:run_design",
     "identify": "enuvo_gen.identify.command:run_identify",
@@ -113,8 +117,6 @@ def _signals_end_cleanly() -> Iterator[None]:
     recorded (:data:`_RECEIVED`), so one whose exception was swallowed still stops the command before it writes
     (``atomic.stop_check``). Ctrl-C keeps an embedding program's own handler, and stays ignored where it is (a
     background job)."""
-    from . import atomic
-
     try:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
     except ValueError:   # not the main thread (an embedding program): leave its handlers alone
@@ -446,12 +448,8 @@ def _resolve_cache(args: argparse.Namespace) -> None:
     """Fill in the default cache folder (the environment is read here, never in library code); a cache
     folder that is not private to the user (:mod:`enuvo_gen.trusted`) is not used, with one warning line."""
     if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
-        from .cache import user_cache_dir
-
         args.cache_dir = str(user_cache_dir())
     if getattr(args, "cache_dir", None) is not None and not args.no_cache and os.path.lexists(args.cache_dir):
-        from .trusted import private_dir_problem
-
         problem = private_dir_problem(args.cache_dir)
         if problem is not None:   # its pickles could run anyone's code: as ssh does with keys, do not use it
             print(f"enuvo-gen {args.command}: warning: cache {args.cache_dir} {problem}; running without the "
@@ -519,8 +517,6 @@ def _private_tmpdir() -> Iterator[None]:
     """One private, locked temporary folder per run: TMPDIR of the compilers it starts (their ``cc*.s``) and
     Python's tempfile folder, and matplotlib's folder when its own is not usable; removed at the end, also after
     Ctrl-C/SIGTERM, and by the next run after a kill."""
-    from .atomic import locked_folder, remove_dead_folders
-
     quiet_font_cache()
     try:
         base = tempfile.gettempdir()

@@ -3,7 +3,7 @@ printed. It sits above export/ and certify/ (``--certify N`` runs certify on wha
 certify runs the export pipeline's steps), like the other ``*_cmd`` modules above what they call."""
 import argparse
 
-from .cache import command_cache
+from .io.cache import command_cache
 from .certify.command import local_cores
 from .certify.export_line import certifier
 from .errors import UsageError

@@ -11,7 +11,7 @@ from typing import Callable
 from ..design.lqg import GATE_DURATION_S
 from ..export.context import CertifiedPart
 from ..export.pipeline import Gated
-from ..quoting import shell_word
+from ..io.quoting import shell_word
 from .command import CertifyRequest, Progress, certify, config_from_gated
 
 __all__ = ["SAMPLES", "certifier"]

@@ -1,4 +1,4 @@
-r"""The sampled-data loop of a :class:`~enuvo_gen.design.observer.DiscreteLaw` with the declared hardware.
+r"""The sampled-data loop of a :class:`~enuvo_gen.sim.law.DiscreteLaw` with the declared hardware.
 
 Beyond the paper. Per control period k (the same rule as an export's C example, ``main.c``):
 
@@ -16,7 +16,7 @@ the motor's current is :math:`u = (V - k_e i\dot\phi)/R` at the true speed in ev
 generated ``motor_current``, derive/motor.py).
 
 One CasADi step function per (sizes, substeps), rolled by ``mapaccum`` over chunks and compiled to C
-when a compiler is found (``sim/compile.py``); the law's matrices are arguments, so a weight search
+when a compiler is found (``io/compile.py``); the law's matrices are arguments, so a weight search
 reuses one compiled function.
 """
 import functools
@@ -27,15 +27,16 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from .compile import compiled, find_compiler
+from ..io.compile import compiled, find_compiler
+from ..params import load_parameters
 from .errors import SimulationError
 from .noise import DEFAULT_SEED, GYRO, TILT, normals
 from .controllers import plant_substep
 from .plant import FALL_ANGLE, rk4_function, rk4_step, substepped_function
 
 if TYPE_CHECKING:
-    from enuvo_gen.design.hardware import Hardware
-    from enuvo_gen.design.observer import DiscreteLaw
+    from enuvo_gen.hardware import Hardware
+    from enuvo_gen.sim.law import DiscreteLaw
 
     from .loader import EmittedModel
 
@@ -214,8 +215,6 @@ class HardwareLoop:
                      extra={"substeps": substeps})
 
     def model_nominal(self) -> tuple[float, ...]:
-        from enuvo_gen.params import load_parameters
-
         return load_parameters().plant_vector()
 
 

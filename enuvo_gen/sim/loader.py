@@ -3,7 +3,7 @@
 A model folder is what ``enuvo-gen generate`` wrote, or it is refused: every file the runtime reads must be
 listed in the folder's ``manifest.json`` and have the SHA-256 recorded there (a hand-edited
 ``controller_config.json`` or a swapped ``.casadi`` file is refused with one line naming it), and must be a
-regular file within a size limit (:mod:`enuvo_gen.trusted`). Because a ``.casadi`` file can make CasADi load
+regular file within a size limit (:mod:`enuvo_gen.io.trusted`). Because a ``.casadi`` file can make CasADi load
 a library, the folder, its ``casadi/`` folder and every file read must be the user's (or root's) and not
 writable by everyone: otherwise the model is refused.
 """
@@ -14,19 +14,18 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
 
 from enuvo_gen.conventions import Conventions, packaged_conventions
-from enuvo_gen.resources import packaged_model_dir
-from enuvo_gen.trusted import UnreadableInput, foreign_write_problem, read_bounded
+from enuvo_gen.io.resources import packaged_model_dir
+from enuvo_gen.io.trusted import UnreadableInput, foreign_write_problem, read_bounded
+
+from enuvo_gen.params import DerivedFunctions
 
 from .errors import SimulationError
-
-if TYPE_CHECKING:
-    from enuvo_gen.params import DerivedFunctions
 
 __all__ = ["FUNCTION_NAMES", "MODES", "MANIFEST", "EXPORT_MARKER", "MAX_MODEL_FILE_BYTES", "EmittedModel", "load_model",
            "default_model_dir"]
@@ -108,11 +107,9 @@ class EmittedModel:
         n = self.conventions.sizes["plant_state"]
         return np.array(A, dtype=float), np.array(B, dtype=float).reshape(n, 1)
 
-    def derived_functions(self) -> "DerivedFunctions":
+    def derived_functions(self) -> DerivedFunctions:
         """The numbers :func:`enuvo_gen.params.check_derived` checks, from these CasADi functions: the runtime
         commands (simulate, sweep, rates, design, params) run the checks generate runs on the SymPy model."""
-        from enuvo_gen.params import DerivedFunctions
-
         f = self.functions
         return DerivedFunctions(
             mass_matrix=lambda th, p: np.array(f["mass_matrix"]([th, 0.0, 0.0, 0.0], list(p)), dtype=float),
