@@ -414,3 +414,63 @@ def test_the_voltage_supervisor_drives_stops_and_holds(double_voltage_export, tm
     within = figures[0] <= 7.0 and figures[1] <= 0.6 and abs(figures[2]) <= 0.15
     still = max(position[-2000:]) - min(position[-2000:]) < 0.01
     assert (within and still) == offset, figures
+
+
+def _fall_run(folder, tmp_path, name, edit=None):
+    """The voltage export's integration example pushed past the fall tilt (theta'(0) = 6 rad/s) on qemu: its rows
+    (t, theta, theta', phi, phi', duty, status)."""
+    work = tmp_path / name
+    shutil.copytree(folder, work)
+    if edit is not None:
+        board = work / "integration" / "board_qemu.c"
+        board.write_text(edit(board.read_text()))
+    arm = ["-std=c99", "-O2", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+    sources = ["integration/app.c", "integration/board_qemu.c", "enuvo_controller.c", "enuvo_lqg.c", "enuvo_motor.c",
+               "enuvo_supervisor.c", "enuvo_model.c", "qemu/startup_mps2.c"]
+    subprocess.run(["arm-none-eabi-gcc", *arm, "-DENUVO_INTEGRATION_THETA_D0=6.0", "--specs=rdimon.specs",
+                    "-nostartfiles", "-T", "qemu/mps2_an386.ld", "-I.", "-Iintegration", "-o", "i.elf", *sources,
+                    "-lm"], cwd=work, check=True, capture_output=True)
+    r = subprocess.run(["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-icount", "shift=0,sleep=off",
+                        "-semihosting-config", "enable=on,target=native", "-kernel", "i.elf"], cwd=work,
+                       capture_output=True, text=True, timeout=300)
+    return np.array([[float(v) for v in line.split(",")] for line in r.stdout.splitlines()[1:]])
+
+
+def _coast_error(rows, p, rate):
+    """Largest |phi' logged - phi' of the plant with no current| over the rows after FALLEN (status 7), the plant
+    integrated by RK4 at 10 substeps per period in double from the first FALLEN row's state."""
+    from enuvo_gen.sim.loader import load_model
+
+    ode = load_model()["plant_ode"]
+    k = int(np.argmax(rows[:, 6] == 7))
+    assert k > 0 and np.all(rows[k:, 6] == 7) and np.all(rows[k:, 5] == 0.0) and len(rows) - k > 20
+    x, h, worst = rows[k, 1:5].astype(float), 1.0 / rate / 10, 0.0
+    for row in rows[k + 1:]:
+        for _ in range(10):
+            f = lambda z: np.asarray(ode(z, 0.0, p), dtype=float).ravel()   # noqa: E731
+            k1 = f(x); k2 = f(x + h / 2 * k1); k3 = f(x + h / 2 * k2); k4 = f(x + h * k3)   # noqa: E702
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        worst = max(worst, abs(x[3] - row[4]))
+    return worst, float(np.max(np.abs(rows[k:, 4])))
+
+
+@pytest.mark.slow
+def test_after_fallen_the_voltage_driver_coasts_not_brakes(voltage_export, tmp_path):
+    """Issue 27: after FALLEN the integration example disables the bridge (board.h's coast stub), so no current
+    flows: the wheel speed logged after FALLEN is the unactuated plant's (the derived plant_ode with u = 0,
+    integrated here in double) to float precision. Broken on purpose (the simulated bridge left enabled at duty 0,
+    as before: the back-EMF drives a braking current) it is not."""
+    absent = [tool for tool in ("arm-none-eabi-gcc", "qemu-system-arm") if not shutil.which(tool)]
+    if absent:
+        pytest.skip(f"needs {', '.join(absent)}")
+    from enuvo_gen.params import load_parameters
+    from enuvo_gen.sim.loader import load_model
+
+    params = load_parameters(voltage_export / "design.toml")
+    p = [params.plant[k] for k in load_model().config["plant_parameter_names"]]
+    coast, speed = _coast_error(_fall_run(voltage_export, tmp_path, "coast"), p, params.hardware.rate)
+    brake, _ = _coast_error(_fall_run(voltage_export, tmp_path, "brake",
+                                      lambda text: text.replace("board_coasting = 1;", "board_coasting = 0;")),
+                            p, params.hardware.rate)
+    assert coast < 1e-3 * max(1.0, speed), (coast, speed)
+    assert brake > 20 * coast and brake > 1e-2, (brake, coast)

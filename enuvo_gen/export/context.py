@@ -701,6 +701,7 @@ class IntegrationPart:
     board_speed: str
     board_current: str
     board_duty: str
+    board_coast: str
     board_status: str
     board_done: str
     board_finish: str

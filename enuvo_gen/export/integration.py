@@ -54,7 +54,8 @@ def integration_context(rate: float, precision: str) -> dict[str, Any] | None:
             "window_steps": str(int(round(window * rate))), "window_s": c_literal_text(window, "double"),
             "elf": c_name("file", "integration", "elf"),
             **{f"index_{n}": c_name("index", "lqg", "meas", n) for n in ("theta", "phi", "theta_d")},
-            "board_duty": c_name("function", "board", "write_duty")}     # the stub of a voltage-mode driver
+            "board_duty": c_name("function", "board", "write_duty"),     # the stub of a voltage-mode driver
+            "board_coast": c_name("function", "board", "coast")}         # the driver disabled: no current, no brake
 
 
 def verdict_names() -> dict[str, str]:

@@ -76,7 +76,9 @@ def driver_text(hw: Hardware) -> str:
             f"PWM H-bridge on a {hw.supply_voltage:g} V supply, motor resistance {hw.resistance:g} ohm and back-EMF "
             f"constant {hw.k_e:g} V s/rad; the law clamps its current into what the supply drives at its speed "
             f"estimate and leaves the duty in `state.duty` ([-1, 1]; `{MOTOR_FILES[0]}` holds the conversions, "
-            f"generated from derive/motor.py). Write the duty after an OK status and 0 otherwise.")
+            f"generated from derive/motor.py). Write the duty after an OK status; after any other, disable the bridge "
+            f"(coast: its enable or sleep pin low, `integration/board.h`'s coast stub), not duty 0, which on most "
+            f"H-bridges shorts the motor and brakes while the wheel turns.")
 
 
 def refusal_hint(hw: Hardware, params_path: "str | Path | None") -> str:
