@@ -20,9 +20,10 @@ amplitude for the README. Results are kept in the design store, keyed by the law
 """
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -37,7 +38,7 @@ from .observer import DiscreteLaw
 from .store import cached_json, sources
 from .verdict import SETTLE_PHI_D, SETTLE_THETA_DEG
 
-__all__ = ["TRAVEL_BOUND_M", "WINDOW_S", "FloorCondition", "FloorRow", "HuntRow", "floor_conditions",
+__all__ = ["FloorRunner", "TRAVEL_BOUND_M", "WINDOW_S", "FloorCondition", "FloorRow", "HuntRow", "floor_conditions",
            "floor_stats", "floor_verdict", "floor_gate", "hunting", "HUNT_COULOMB_FACTORS", "HUNT_INTEGRATIONS",
            "HUNT_WINDOW_S", "integrations"]
 
@@ -51,6 +52,15 @@ HUNT_COULOMB_FACTORS = (1.0, 2.0)
 #: the friction's stiffness needs the small step), and the window [s] its peak-to-peak and period are measured over.
 HUNT_INTEGRATIONS = CYCLE_INTEGRATIONS
 HUNT_WINDOW_S = 300.0
+
+
+class FloorRunner(Protocol):
+    """What runs a condition: ``sim/floor_loop.FloorLoop`` (Python, the law's matrices) or
+    ``export/floor_harness.CFloorLoop`` (the exported C); ``run`` takes FloorLoop.run's arguments."""
+
+    def run(self, law: DiscreteLaw, x0: Sequence[float], duration: float, floor: FloorConditions,
+            imu: ImuModel, supply: Supply | None, p_plant: Sequence[float] | None, quantum: float, method: str,
+            substeps: int) -> HwRun: ...
 
 
 def integrations(rate: float) -> tuple[tuple[str, int], ...]:
@@ -158,59 +168,86 @@ def _named(model: EmittedModel, p: Sequence[float], name: str) -> float:
     return float(p[list(model.config["plant_parameter_names"]).index(name)])
 
 
-def _key(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware, what: str) -> bytes:
+def _key(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware, what: str,
+         loop: "FloorRunner | None" = None) -> bytes:
+    """What a stored gate or hunting depends on: the law, the plant, the hardware, this code and the runner (the
+    Python loop's source, or a C runner's ``identity``: its built program's bytes)."""
     doc = {"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay], "p": list(p),
            "hw": hw.as_dict(), "what": what, "v": 1}
-    return b"\0".join([json.dumps(doc).encode(), (Path(model.directory) / "manifest.json").read_bytes(),
-                       sources(__file__, floor_findings, FloorLoop.run.__code__.co_filename)])
+    runner = getattr(loop, "identity", None)
+    parts = [json.dumps(doc).encode(), (Path(model.directory) / "manifest.json").read_bytes(),
+             sources(__file__, floor_findings, FloorLoop.run.__code__.co_filename)]
+    return b"\0".join(parts + ([b"runner", runner] if runner is not None else []))
+
+
+def _parallel(loop: "FloorRunner", jobs: Sequence[Callable[[], Any]]) -> list[Any]:
+    """Every job's result in order: two at a time for a runner that says it may (``workers``: the C runner's runs
+    are processes), else one after the other."""
+    workers = int(getattr(loop, "workers", 1))
+    if workers <= 1:
+        return [job() for job in jobs]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(lambda job: job(), jobs))
 
 
 def floor_gate(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware,
-               loop: FloorLoop | None = None) -> list[FloorRow]:
+               loop: "FloorRunner | None" = None) -> list[FloorRow]:
     """Every condition of :func:`floor_conditions` for ``law`` on the plant ``p`` with the declared ``hw`` (encoder,
-    clamp, supply) under the three :func:`integrations` (module doc); from the design store when it has them."""
+    clamp, supply) under the three :func:`integrations` (module doc), run by ``loop`` (default: the Python
+    FloorLoop); from the design store when it has them."""
     def build() -> list[dict[str, object]]:
-        floor_loop = FloorLoop(model) if loop is None else loop
+        floor_loop: FloorRunner = FloorLoop(model) if loop is None else loop
         supply = Supply(hw.supply_voltage, hw.resistance, hw.k_e)
         r_t = _named(model, p, "r_t")
         x0 = (math.radians(GATE_THETA0_DEG), 0.0, 0.0, 0.0)
-        rows = []
-        for c in floor_conditions(hw):
-            stats = [floor_stats(floor_loop.run(law, x0, GATE_DURATION_S, c.floor(), c.imu(), supply, p_plant=p,
-                                                quantum=hw.phi_quantum, method=method, substeps=n), r_t)
-                     for method, n in integrations(hw.rate)]
-            verdicts = [floor_verdict(s) for s in stats]
-            rows.append({"name": c.name, "verdict": verdicts[0], "converged": len(set(verdicts)) == 1,
-                         "halved_travel_m": stats[1]["travel_m"], "dp5_travel_m": stats[2]["travel_m"],
-                         **{k: v for k, v in stats[0].items() if k != "fell"}})
-        return rows
+        conditions = floor_conditions(hw)
+        ways = integrations(hw.rate)
 
-    return [FloorRow(**row) for row in cached_json("floor_gate", _key(model, p, law, hw, "gate"), build)]
+        def job(c: FloorCondition, method: str, n: int) -> Callable[[], dict[str, float]]:
+            return lambda: floor_stats(floor_loop.run(law, x0, GATE_DURATION_S, c.floor(), c.imu(), supply, p,
+                                                      hw.phi_quantum, method, n), r_t)
+
+        done = iter(_parallel(floor_loop, [job(c, method, n) for c in conditions for method, n in ways]))
+        return [_floor_row(c.name, [next(done) for _ in ways]) for c in conditions]
+
+    return [FloorRow(**row) for row in cached_json("floor_gate", _key(model, p, law, hw, "gate", loop), build)]
+
+
+def _floor_row(name: str, stats: Sequence[dict[str, float]]) -> dict[str, object]:
+    """A condition's stored row from its three runs' stats (base, halved substep, Dormand-Prince 5)."""
+    verdicts = [floor_verdict(s) for s in stats]
+    return {"name": name, "verdict": verdicts[0], "converged": len(set(verdicts)) == 1,
+            "halved_travel_m": stats[1]["travel_m"], "dp5_travel_m": stats[2]["travel_m"],
+            **{k: v for k, v in stats[0].items() if k != "fell"}}
 
 
 def hunting(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware,
-            loop: FloorLoop | None = None) -> list[HuntRow]:
+            loop: "FloorRunner | None" = None) -> list[HuntRow]:
     """The Coulomb friction's hunting cycle (reported, not gated): the table's friction times each of
     :data:`HUNT_COULOMB_FACTORS` at the smoothing ``floor_findings.CYCLE_SMOOTHING``, level floor, from the gate's
     start with the IMU's noise, for the gate's duration, measured over the last :data:`HUNT_WINDOW_S` under each of
     :data:`HUNT_INTEGRATIONS`; from the design store when it has them."""
     def build() -> list[dict[str, object]]:
-        floor_loop = FloorLoop(model) if loop is None else loop
+        floor_loop: FloorRunner = FloorLoop(model) if loop is None else loop
         supply = Supply(hw.supply_voltage, hw.resistance, hw.k_e)
         r_t = _named(model, p, "r_t")
         x0 = (math.radians(GATE_THETA0_DEG), 0.0, 0.0, 0.0)
-        rows = []
-        for factor in HUNT_COULOMB_FACTORS:
+
+        def job(factor: float, method: str, n: int) -> Callable[[], Any]:
             floor = FloorConditions(coulomb_torque=factor * FloorConditions().coulomb_torque,
                                     coulomb_smoothing=CYCLE_SMOOTHING)
-            cycles = [limit_cycle(floor_loop.run(law, x0, GATE_DURATION_S, floor, ImuModel(noise=True), supply,
-                                                 p_plant=p, quantum=hw.phi_quantum, method=method, substeps=n),
-                                  r_t, HUNT_WINDOW_S)
-                      for method, n in HUNT_INTEGRATIONS]
+            return lambda: limit_cycle(floor_loop.run(law, x0, GATE_DURATION_S, floor, ImuModel(noise=True), supply,
+                                                      p, hw.phi_quantum, method, n), r_t, HUNT_WINDOW_S)
+
+        done = iter(_parallel(floor_loop, [job(f, method, n) for f in HUNT_COULOMB_FACTORS
+                                           for method, n in HUNT_INTEGRATIONS]))
+        rows = []
+        for factor in HUNT_COULOMB_FACTORS:
+            cycles = [next(done) for _ in HUNT_INTEGRATIONS]
             amps = factor * FloorConditions().coulomb_torque / _named(model, p, "a")
             rows.append({"coulomb_a": amps, "travel_pp_m": [c.travel_pp for c in cycles],
                          "period_s": [c.period for c in cycles], "fell": any(c.fell for c in cycles)})
         return rows
 
     return [HuntRow(r["coulomb_a"], tuple(r["travel_pp_m"]), tuple(r["period_s"]), r["fell"])
-            for r in cached_json("floor_hunting", _key(model, p, law, hw, "hunting"), build)]
+            for r in cached_json("floor_hunting", _key(model, p, law, hw, "hunting", loop), build)]

@@ -31,7 +31,8 @@ from .context import (BuildAddition, DelayLine, ExportFile, FloorTable, FloorTab
 
 __all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context",
            "plant_with_parameters", "delay_line", "motor_sources", "driver_addition", "driver_text", "refusal_hint",
-           "lqg_part", "lqg_measured_names", "integral_context", "floor_table"]
+           "lqg_part", "lqg_measured_names", "integral_context", "floor_table", "PYTHON_FLOOR_HOW",
+           "c_floor_how"]
 
 
 #: The two files of the lqg controller (beside the generated enuvo_controller.h for the status codes).
@@ -153,11 +154,21 @@ def integral_context(d: LqgDesign) -> IntegralText | None:
                         weight=f"{info['integral_weight']:g}", anti_windup_s=f"{info['anti_windup_s']:g}")
 
 
-def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow]) -> FloorTable:
+#: How the real floor's gate ran without a C compiler (the Python loop), and with one (:func:`c_floor_how`).
+PYTHON_FLOOR_HOW = ("enuvo-gen's Python real-floor loop (sim/floor_loop.py; the law's matrices are those of the C, "
+                    "double)")
+
+
+def c_floor_how(precision: str) -> str:
+    """How the real floor's gate ran in C (export/floor_harness.py), as the README says it."""
+    return (f"the exported {precision} C law against the generated real-floor plant's C (double) with the "
+            f"complementary filter and the supply window, host cc")
+
+
+def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow], how: str = PYTHON_FLOOR_HOW) -> FloorTable:
     """The README's real-floor table of an ``--integral`` export (design/floor_gate.py's rows, as printed)."""
     return FloorTable(
-        how="enuvo-gen's Python real-floor loop (sim/floor_loop.py; the law's matrices are those of the C, "
-            "double)", travel_bound_cm=f"{100 * TRAVEL_BOUND_M:g}", window_s=f"{WINDOW_S:g}",
+        how=how, travel_bound_cm=f"{100 * TRAVEL_BOUND_M:g}", window_s=f"{WINDOW_S:g}",
         duration_min=f"{GATE_DURATION_S / 60:g}", theta0_deg=f"{GATE_THETA0_DEG:g}", hunt_window_s=f"{HUNT_WINDOW_S:g}",
         hunt_integrations=" / ".join(f"{'RK4' if m == 'rk4' else 'Dormand-Prince 5'} at {n}"
                                      for m, n in HUNT_INTEGRATIONS),

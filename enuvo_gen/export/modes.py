@@ -20,11 +20,13 @@ from ..errors import UnstableError, UsageError
 from ..params import Parameters
 from ..sim.loader import EmittedModel, load_model
 from .config import C_NAMES, DEFAULT_MODE, DURATION_S, SUBSTEPS, THETA0_DEG, ExportConfig, regenerate_command
-from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, GatePart, HardwareTable,
+from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, FloorTable, GatePart, HardwareTable,
                       render_export)
 from .gate import GateRow, c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
 from .integration import add_integration
-from .lqg import LQG_FILES, floor_table, lqg_measured_names, lqg_part, motor_sources, refusal_hint
+from .floor_harness import CFloorLoop
+from .lqg import (LQG_FILES, PYTHON_FLOOR_HOW, c_floor_how, floor_table, lqg_measured_names, lqg_part, motor_sources,
+                  refusal_hint)
 from .paper import evidence, paper_gains, refusal
 from .supervisor import add_supervisor
 
@@ -332,8 +334,7 @@ class LqgMode:
         bad: "GateRow | FloorRow | None" = next((r for r in rows if not r.passed), None)
         floor = None
         if bad is None and config.integral:     # --integral: the real floor's conditions too (design/floor_gate.py)
-            floor_rows = floor_gate(plan.model, plan.p, plan.law.law, hw)
-            floor = floor_table(floor_rows, hunting(plan.model, plan.p, plan.law.law, hw))
+            floor_rows, floor = _floor_gate(work, ctx, config, plan)
             bad = next((r for r in floor_rows if not r.passed), None)
         if bad is None:
             return GateOutcome(GatePart(how=how, lqg_proof=gate_table_rows(rows), nominal_hardware=None, failure=None,
@@ -361,6 +362,20 @@ class LqgMode:
         return {"saturation_a": plan.hardware.current_limit, "hardware": plan.hardware.as_dict(),
                 "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S,
                 **({"integral": True} if config.integral else {})}
+
+
+def _floor_gate(work: Path, ctx: ExportContext, config: ExportConfig,
+                plan: LqgPlan) -> tuple[list[FloorRow], FloorTable]:
+    """The real floor's conditions and the hunting of an ``--integral`` law: in the exported C against the generated
+    real-floor plant's C (export/floor_harness.py) with a C compiler, else in the Python floor loop."""
+    hw = plan.hardware
+    loop = None
+    how = PYTHON_FLOOR_HOW
+    if has_c_compiler():
+        loop = CFloorLoop(work, ctx, LQG_FILES[0], plan.model.config["plant_parameter_names"], hw.rate)
+        how = c_floor_how(config.precision)
+    rows = floor_gate(plan.model, plan.p, plan.law.law, hw, loop)
+    return rows, floor_table(rows, hunting(plan.model, plan.p, plan.law.law, hw, loop), how)
 
 
 #: mode -> its strategy: derive's paper modes, then lqg.

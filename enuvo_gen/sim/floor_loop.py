@@ -47,7 +47,7 @@ if TYPE_CHECKING:
     from .loader import EmittedModel
 
 __all__ = ["FloorConditions", "ImuModel", "Supply", "INTEGRATORS", "CHUNK", "FloorLoop", "wheel_travel",
-           "dormand_prince5_step"]
+           "dormand_prince5_step", "DP_TABLEAU"]
 
 #: Periods per call of the rolled step function.
 CHUNK = 1000
@@ -119,6 +119,8 @@ _DP_A = ((),
          (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
          (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656))
 _DP_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
+#: (A rows, b) of that formula, as the C floor harness prints it (export/floor_harness.py).
+DP_TABLEAU = (_DP_A, _DP_B)
 
 
 def dormand_prince5_step(f: Callable[[Any], Any], x: Any, h: Any) -> Any:
@@ -218,9 +220,11 @@ class FloorLoop:
 
     def run(self, law: "DiscreteLaw", x0: Sequence[float], duration: float, floor: FloorConditions = FloorConditions(),
             imu: ImuModel = ImuModel(), supply: Supply | None = None, p_plant: Sequence[float] | None = None,
-            quantum: float = 0.0, method: str = "rk4", substeps: int = 1) -> HwRun:
+            quantum: float = 0.0, method: str = "rk4", substeps: int = 1, noise: np.ndarray | None = None) -> HwRun:
         """One run of ``law`` from the plant state ``x0`` for ``duration`` seconds (module doc); ``quantum``: one
-        encoder count [rad] (0: exact); ``p_plant``: the simulated plant (default: the model's nominal)."""
+        encoder count [rad] (0: exact); ``p_plant``: the simulated plant (default: the model's nominal); ``noise``:
+        the IMU's noise per period (periods x 3, accelerometer x, y [m/s^2], gyro [rad/s]) in place of ``imu``'s
+        seeded draw (the C floor harness's, export/floor_harness.py, to reproduce its run)."""
         _check_floor_law(law, method, substeps)
         dt = law.dt
         nsteps = _floor_periods(law, duration)
@@ -228,7 +232,7 @@ class FloorLoop:
         a = law.arrays()
         nxi = a["Ac"].shape[0]
         m = -(-nsteps // CHUNK)
-        noise = _imu_noise(imu, m * CHUNK)
+        noise = _imu_noise(imu, m * CHUNK) if noise is None else _padded(noise, nsteps, m * CHUNK)
         start = np.asarray(x0, dtype=float)
         q = quantum if quantum > 0 else 1e-12
         tilt0 = self.imu_tilt(start, p, floor, imu)
@@ -285,6 +289,16 @@ def _imu_noise(imu: ImuModel, total: int) -> np.ndarray:
     sigmas = np.array(imu.sigmas())
     return np.random.default_rng(imu.seed).standard_normal((total, 3)) * sigmas if sigmas.any() else \
         np.zeros((total, 3))
+
+
+def _padded(noise: np.ndarray, nsteps: int, total: int) -> np.ndarray:
+    """A caller's noise (at least ``nsteps`` x 3) padded with zeros to the chunks' ``total`` periods."""
+    noise = np.asarray(noise, dtype=float)
+    if noise.ndim != 2 or noise.shape[1] != 3 or noise.shape[0] < nsteps:
+        raise SimulationError(f"noise must be an array of at least {nsteps} x 3, got shape {noise.shape}")
+    out = np.zeros((total, 3))
+    out[:nsteps] = noise[:nsteps]
+    return out
 
 
 def _roll_floor_chunks(f: ca.Function, w0: np.ndarray, noise: np.ndarray, held: Sequence[np.ndarray],

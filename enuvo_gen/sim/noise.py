@@ -11,7 +11,8 @@ NumPy vectorises it and the C (``templates/export/main.c.jinja``) computes the s
 """
 import numpy as np
 
-__all__ = ["GAMMA", "MIX1", "MIX2", "CHANNELS", "TILT", "GYRO", "DEFAULT_SEED", "splitmix64", "normals"]
+__all__ = ["GAMMA", "MIX1", "MIX2", "CHANNELS", "TILT", "GYRO", "DEFAULT_SEED", "splitmix64", "normals",
+           "splitmix_channels"]
 
 GAMMA = 0x9E3779B97F4A7C15
 MIX1 = 0xBF58476D1CE4E5B9
@@ -32,10 +33,17 @@ def splitmix64(seed: int, counter: np.ndarray) -> np.ndarray:
         return z ^ (z >> np.uint64(31))
 
 
-def normals(seed: int, channel: int, n: int, start: int = 0) -> np.ndarray:
-    """Unit normals of ``channel`` for the samples start .. start + n - 1."""
+def normals(seed: int, channel: int, n: int, start: int = 0, channels: int = CHANNELS) -> np.ndarray:
+    """Unit normals of ``channel`` for the samples start .. start + n - 1 (``channels`` per sample: the counters
+    2 (k channels + channel) and the next)."""
     k = np.arange(start, start + n, dtype=np.uint64)
-    c = np.uint64(2) * (k * np.uint64(CHANNELS) + np.uint64(channel))
+    c = np.uint64(2) * (k * np.uint64(channels) + np.uint64(channel))
     u1 = ((splitmix64(seed, c) >> np.uint64(11)).astype(np.float64) + 1.0) * 2.0**-53
     u2 = (splitmix64(seed, c + np.uint64(1)) >> np.uint64(11)).astype(np.float64) * 2.0**-53
     return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+
+
+def splitmix_channels(seed: int, channels: int, n: int) -> np.ndarray:
+    """(n, channels) unit normals of samples 0 .. n - 1, ``channels`` per sample (the real-floor harness's IMU:
+    export/floor_harness.py)."""
+    return np.column_stack([normals(seed, j, n, channels=channels) for j in range(channels)])
