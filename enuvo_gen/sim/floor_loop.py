@@ -46,7 +46,7 @@ if TYPE_CHECKING:
 
     from .loader import EmittedModel
 
-__all__ = ["FloorConditions", "ImuModel", "Supply", "INTEGRATORS", "CHUNK", "FloorLoop", "wheel_travel",
+__all__ = ["FloorConditions", "ImuModel", "Supply", "FrictionCompensation", "INTEGRATORS", "CHUNK", "FloorLoop", "wheel_travel",
            "dormand_prince5_step", "DP_TABLEAU"]
 
 #: Periods per call of the rolled step function.
@@ -110,6 +110,19 @@ class Supply:
     k_e: float
 
 
+@dataclass(frozen=True)
+class FrictionCompensation:
+    r"""Coulomb friction compensation added to a law's command (beyond the paper; design/friction.py designs it,
+    docs/floor.md, "Coulomb friction compensation"): :math:`u = \mathrm{clamp}(u^\mathrm{cmd} + \hat c
+    \tanh(\hat{\dot\phi}/w), \pm u_\max)` with the filter's wheel-rate estimate :math:`\hat{\dot\phi} = C_v\xi + D_vy`;
+    the law's state update sees :math:`u - \hat c\tanh(\cdot)`, the current the friction-free model gets."""
+
+    current: float          # c_hat [A]: the compensated friction as an equivalent current
+    width: float            # w [rad/s]: the smooth sign's width
+    Cv: tuple               # the wheel-rate estimate's row on xi
+    Dv: tuple               # ... and on y
+
+
 # The fifth-order solution of Dormand & Prince (1980), "A family of embedded Runge-Kutta formulae", J. Comput.
 # Appl. Math. 6(1), Table 2 (the method behind MATLAB's ode45 and SciPy's RK45), used with a fixed step.
 _DP_A = ((),
@@ -161,7 +174,8 @@ class FloorLoop:
         self.accelerometer = _load_floor_function(model, "floor_accelerometer")
         self._chunks: dict[Any, ca.Function] = {}
 
-    def _step(self, nxi: int, ny: int, delay: int, method: str, substeps: int) -> ca.Function:
+    def _step(self, nxi: int, ny: int, delay: int, method: str, substeps: int,
+              compensated: bool = False) -> ca.Function:
         n_p = self.model.conventions.sizes["plant_parameters"]
         w = ca.SX.sym("w", _NX + delay + nxi + 1)
         nz = ca.SX.sym("noise", 3)
@@ -189,8 +203,10 @@ class FloorLoop:
         fused_next = gamma * (fused + dt * y_g) + (1 - gamma) * tilt_acc
         # 2. encoder and the law
         y = ca.vertcat(fused_next, q * ca.floor(x[2] / q + 0.5), y_g)
-        u = ca.fmin(ca.fmax(ca.mtimes(Cc, xi) + ca.mtimes(Dc, y), -u_max), u_max)
-        xi_next = ca.mtimes(Ac, xi) + Bu * u + ca.mtimes(By, y)
+        comp = [ca.SX.sym("comp", 2), ca.SX.sym("Cv", 1, nxi), ca.SX.sym("Dv", 1, ny)] if compensated else []
+        u_cmd = ca.mtimes(Cc, xi) + ca.mtimes(Dc, y)
+        u, u_seen = _compensated(u_cmd, u_max, xi, y, comp)
+        xi_next = ca.mtimes(Ac, xi) + Bu * u_seen + ca.mtimes(By, y)
         # 3. the plant over the period, the command of `delay` samples earlier held
         step, h = INTEGRATORS[method], dt / substeps
         x_next = x
@@ -198,16 +214,20 @@ class FloorLoop:
             x_next = step(lambda v: rhs(v, applied), x_next, h)
         dl_next = ca.vertcat(u, *[dl[j] for j in range(delay - 1)])
         names = ["w", "noise", "Ac", "Bu", "By", "Cc", "Dc", "prm", "p", "p_floor", "imu", "drive"]
-        return ca.Function("floorstep", [w, nz, Ac, Bu, By, Cc, Dc, prm, p, pf, imu, drive],
+        names += ["comp", "Cv", "Dv"] if compensated else []
+        return ca.Function("floorstep", [w, nz, Ac, Bu, By, Cc, Dc, prm, p, pf, imu, drive, *comp],
                            [ca.vertcat(x_next, dl_next, xi_next, fused_next), u], names, ["w_next", "u"])
 
-    def chunk(self, nxi: int, ny: int, delay: int, method: str, substeps: int) -> ca.Function:
-        """CHUNK periods in one call: (w0, noise[3 x CHUNK], Ac, Bu, By, Cc, Dc, prm, p, p_floor, imu, drive) ->
-        (W, U); w = (x, delay line, xi, fused tilt); prm = (q, u_max, dt, gamma, b_g)."""
-        key = (nxi, ny, delay, method, substeps)
+    def chunk(self, nxi: int, ny: int, delay: int, method: str, substeps: int,
+              compensated: bool = False) -> ca.Function:
+        """CHUNK periods in one call: (w0, noise[3 x CHUNK], Ac, Bu, By, Cc, Dc, prm, p, p_floor, imu, drive[, comp,
+        Cv, Dv]) -> (W, U); w = (x, delay line, xi, fused tilt); prm = (q, u_max, dt, gamma, b_g); ``compensated``:
+        with :class:`FrictionCompensation`'s inputs (comp = (c_hat, w))."""
+        key = (nxi, ny, delay, method, substeps, compensated)
         if key not in self._chunks:
-            f = self._step(nxi, ny, delay, method, substeps)
-            acc = f.mapaccum(f"flooracc_{nxi}_{ny}_{delay}_{method}_{substeps}", CHUNK)
+            f = self._step(nxi, ny, delay, method, substeps, compensated)
+            tag = "_comp" if compensated else ""
+            acc = f.mapaccum(f"flooracc_{nxi}_{ny}_{delay}_{method}_{substeps}{tag}", CHUNK)
             self._chunks[key] = compiled(acc, self.cache_dir) if self.backend == "compiled" else acc
         return self._chunks[key]
 
@@ -220,11 +240,13 @@ class FloorLoop:
 
     def run(self, law: "DiscreteLaw", x0: Sequence[float], duration: float, floor: FloorConditions = FloorConditions(),
             imu: ImuModel = ImuModel(), supply: Supply | None = None, p_plant: Sequence[float] | None = None,
-            quantum: float = 0.0, method: str = "rk4", substeps: int = 1, noise: np.ndarray | None = None) -> HwRun:
+            quantum: float = 0.0, method: str = "rk4", substeps: int = 1, noise: np.ndarray | None = None,
+            compensation: FrictionCompensation | None = None) -> HwRun:
         """One run of ``law`` from the plant state ``x0`` for ``duration`` seconds (module doc); ``quantum``: one
         encoder count [rad] (0: exact); ``p_plant``: the simulated plant (default: the model's nominal); ``noise``:
         the IMU's noise per period (periods x 3, accelerometer x, y [m/s^2], gyro [rad/s]) in place of ``imu``'s
-        seeded draw (the C floor harness's, export/floor_harness.py, to reproduce its run)."""
+        seeded draw (the C floor harness's, export/floor_harness.py, to reproduce its run); ``compensation``: Coulomb
+        friction compensation on the law's command (:class:`FrictionCompensation`; None: the law alone)."""
         _check_floor_law(law, method, substeps)
         dt = law.dt
         nsteps = _floor_periods(law, duration)
@@ -241,9 +263,12 @@ class FloorLoop:
         tau = imu.fusion_time_constant
         prm = np.array([q, law.u_max, dt, tau / (tau + dt), imu.gyro_bias])
         drive = self._drive(p, supply)
-        f = self.chunk(nxi, 3, law.delay, method, substeps)
+        f = self.chunk(nxi, 3, law.delay, method, substeps, compensation is not None)
         held = [a["Ac"], a["Bu"], a["By"], a["Cc"].reshape(1, -1), a["Dc"].reshape(1, -1), prm, p, np.array(floor.vector()),
                 np.array(imu.vector()), drive]
+        if compensation is not None:
+            held += [np.array([compensation.current, compensation.width]), np.array(compensation.Cv).reshape(1, -1),
+                     np.array(compensation.Dv).reshape(1, -1)]
         W, U, done, fell = _roll_floor_chunks(f, w0, noise, held, m)
         traj, u, fell = _cut_at_fall(w0, W, U, min(done, nsteps), fell)
         return HwRun(t=np.arange(len(traj)) * dt, x=traj[:, :_NX].copy(), u=u, xi=np.empty((0, nxi)), fell=fell,
@@ -257,6 +282,18 @@ class FloorLoop:
             return np.array([1.0, 1.0, 0.0, 1e12])
         gear = p[list(self.model.config["plant_parameter_names"]).index("i")]
         return np.array([gear, supply.resistance, supply.k_e, supply.supply_voltage])
+
+
+def _compensated(u_cmd: Any, u_max: Any, xi: Any, y: Any, comp: Sequence[Any]) -> tuple[Any, Any]:
+    """(the clamped current, the current the law's update sees): the command alone without ``comp``, else with
+    :class:`FrictionCompensation`'s smooth-sign term (comp = [(c_hat, w), Cv, Dv])."""
+    if not comp:
+        u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
+        return u, u
+    (c_w, Cv, Dv) = comp
+    term = c_w[0] * ca.tanh((ca.mtimes(Cv, xi) + ca.mtimes(Dv, y)) / c_w[1])
+    u = ca.fmin(ca.fmax(u_cmd + term, -u_max), u_max)
+    return u, u - term
 
 
 def _check_floor_law(law: "DiscreteLaw", method: str, substeps: int) -> None:
