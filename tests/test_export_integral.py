@@ -160,7 +160,8 @@ def test_integral_is_an_lqg_current_driver_option(tmp_path):
 @pytest.mark.needs_cc
 def test_the_integral_export_is_gated_on_the_real_floor(tmp_path):
     """export-c --integral (float): the marker says it, the README's floor table has every condition held within
-    1 cm under the three integrations, and it reports the Coulomb hunting it does not cure; design.toml records q_z."""
+    1 cm under the three integrations (run in the exported C: export/floor_harness.py), and it reports the Coulomb
+    hunting it does not cure; design.toml records q_z."""
     out = export_c(tmp_path / "int", integral=True)
     marker = json.loads((out / EXPORT_MARKER).read_text())
     assert marker["integral"] is True and marker["gate_passed"] and marker["regenerate"].endswith("--integral")
@@ -170,6 +171,7 @@ def test_the_integral_export_is_gated_on_the_real_floor(tmp_path):
     for row in rows:
         assert abs(float(row.split("|")[4])) < 100 * TRAVEL_BOUND_M
     assert "Coulomb friction still hunts" in readme and "| 0.015 |" in readme and "`K_z`" in readme
+    assert "the exported float C law against the generated real-floor plant's C" in readme   # floor_harness ran
     assert load_parameters(out / "design.toml").design["integral_weight"] == INTEGRAL_WEIGHT
 
 
