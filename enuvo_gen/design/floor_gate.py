@@ -17,6 +17,11 @@ and the verdict is the same with the plant's substep halved (the gate's converge
 fifth-order Dormand-Prince formula (``sim/floor_loop.py``'s second integrator). Coulomb friction is
 not gated (the integral law does not cure its hunting, docs/floor.md): :func:`hunting` measures the cycle's
 amplitude for the README. Results are kept in the design store, keyed by the law, the plant and this code.
+
+The runs are made by a :class:`FloorRunner`: the Python :class:`~enuvo_gen.sim.floor_loop.FloorLoop` (the default,
+the law's matrices in double), or export-c's ``export/floor_harness.CFloorLoop``, the same loop in C around the
+exported law's own C (its ``identity``, the built program's bytes, joins the store key; its ``workers`` runs go
+two at a time).
 """
 import json
 import math
