@@ -446,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _resolve_cache(args: argparse.Namespace) -> None:
     """Fill in the default cache folder (the environment is read here, never in library code); a cache
-    folder that is not private to the user (:mod:`enuvo_gen.trusted`) is not used, with one warning line."""
+    folder that is not private to the user (:mod:`enuvo_gen.io.trusted`) is not used, with one warning line."""
     if hasattr(args, "cache_dir") and args.cache_dir is None and not args.no_cache:
         args.cache_dir = str(user_cache_dir())
     if getattr(args, "cache_dir", None) is not None and not args.no_cache and os.path.lexists(args.cache_dir):
