@@ -169,7 +169,7 @@ def ranged(low: float, high: float, unit: str, above: bool = False) -> "Callable
 
 #: Ranges of the numeric options [low, high], enforced by the parser (and listed in each option's help).
 RATE_HZ = (1.0, 100_000.0)
-#: export-c's --rate: [hardware] rate's range (design/hardware.py), since every mode's gate runs its conditions
+#: export-c's --rate: [hardware] rate's range (hardware.py), since every mode's gate runs its conditions
 EXPORT_RATE_HZ = (10.0, RATE_MAX_HZ)
 DURATION_S = (0.0, 100.0)
 SATURATION_A = (1e-3, 1e4)

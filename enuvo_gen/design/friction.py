@@ -20,7 +20,7 @@ friction (derive/floor_parameters.py's ``tau_c``, 0.015 A equivalent): the top o
 (0, 1x, 2x), so that the friction is never under-compensated there. The filter's update is fed
 :math:`u_k - \hat c\tanh(\cdot)`: the current its friction-free model sees once the friction is cancelled; the
 anti-windup sees the same (zero unless the clamp cuts). The term is not linear in :math:`(\xi, y)`, so the law is
-not a :class:`~enuvo_gen.design.observer.DiscreteLaw`; it is simulated by ``sim/floor_loop.py``
+not a :class:`~enuvo_gen.sim.law.DiscreteLaw`; it is simulated by ``sim/floor_loop.py``
 (:class:`~enuvo_gen.sim.floor_loop.FrictionCompensation`) and **not exported** (export-c has no such term yet).
 
 ``python -m enuvo_gen.design.friction`` measures the travel's peak to peak over the last :data:`WINDOW_S` of

@@ -25,7 +25,7 @@ not the IMU's tilt, so an IMU bias does not move that rest.
 **Anti-windup** by back-calculation: while the clamp cuts the command, :math:`k_\mathrm{aw}(u_k - u^\mathrm{cmd}_k)`
 bleeds :math:`z` with the time constant :data:`ANTI_WINDUP_S` (:math:`k_\mathrm{aw}K_z = T/\tau_\mathrm{aw}`);
 unclamped the term is zero. It is linear in :math:`(\xi, y, u_k)`, so the law stays a
-:class:`~enuvo_gen.design.observer.DiscreteLaw` (:math:`\xi = (\hat\eta, u_{k-1..k-d}, z)`) that the simulators
+:class:`~enuvo_gen.sim.law.DiscreteLaw` (:math:`\xi = (\hat\eta, u_{k-1..k-d}, z)`) that the simulators
 and the C emitter read as they read the default one.
 """
 import dataclasses

@@ -197,7 +197,7 @@ def _row(name: str, stats: WindowStats, converged: bool, peak: float, rms: float
 def gate_program(folder: Path, sources: Sequence[str]) -> Compiled:
     """The export's example built with the host cc from ``sources`` (names in ``folder``, so the program names its
     sources as "main.c", not by the folder's path), or taken from the compile memo when the same compiler built
-    the same bytes before (design/compile_memo.py); its bytes are in ``.files[GATE_PROGRAM]``, written nowhere
+    the same bytes before (io/compile_memo.py); its bytes are in ``.files[GATE_PROGRAM]``, written nowhere
     yet (``.write(folder, GATE_PROGRAM)``)."""
     cc = shutil.which("cc") or shutil.which("gcc")
     chain = None if cc is None else toolchain(cc)

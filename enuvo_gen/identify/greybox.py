@@ -103,7 +103,7 @@ def segment_model(plant_ode: Any, samples: int, period: float, free: Sequence[in
     S_next = ca.jacobian(y, x) @ S + ca.horzcat(ca.SX.zeros(4, 4), ca.jacobian(y, s))
     plain = ca.Function("greybox_step", [x, u, p0, s], [y])
     augmented = ca.Function("greybox_step_s", [ca.vertcat(x, ca.vec(S)), u, p0, s], [ca.vertcat(y, ca.vec(S_next))])
-    if compile_c:   # the steps as C (sim/compile.py, cached by content): ten times the CasADi VM's speed
+    if compile_c:   # the steps as C (io/compile.py, cached by content): ten times the CasADi VM's speed
         if find_compiler() is not None:
             plain, augmented = compiled(plain), compiled(augmented)
 

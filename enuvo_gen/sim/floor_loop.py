@@ -1,4 +1,4 @@
-r"""The sampled-data loop of a :class:`~enuvo_gen.design.observer.DiscreteLaw` on the real floor (beyond the paper).
+r"""The sampled-data loop of a :class:`~enuvo_gen.sim.law.DiscreteLaw` on the real floor (beyond the paper).
 
 Beyond the paper (issue 27; docs/floor.md, "Closed loop on the real floor"). The plant is the generated real-floor
 ODE ``floor_plant_ode`` (derive/floor.py: slope :math:`\alpha`, centre-of-gravity offset :math:`\beta`, Coulomb
@@ -25,7 +25,7 @@ the motor gets is cut to the supply's window (derive/floor_supply.py). Per contr
 The parameters of the floor, the IMU and the supply are arguments (:class:`FloorConditions`, :class:`ImuModel`,
 :class:`Supply`); their defaults are derive/floor_parameters.py's table (tests/test_floor_loop.py compares them).
 One CasADi step function per (sizes, method, substeps), rolled by ``mapaccum`` over :data:`CHUNK` periods and
-compiled to C when a compiler is found (``sim/compile.py``, cached by the function's serialisation), else run by
+compiled to C when a compiler is found (``io/compile.py``, cached by the function's serialisation), else run by
 CasADi's VM.
 """
 import math
