@@ -30,7 +30,7 @@ import numpy as np
 from enuvo_gen.conventions import packaged_conventions
 
 from .errors import SimulationError
-from .plant import measurement, rk4_function, rk4_step, substepped_function
+from .plant import STEPS, measurement, rk4_function, rk4_step, substepped_function
 
 if TYPE_CHECKING:
     from enuvo_gen.params import Parameters
@@ -208,11 +208,11 @@ def law_function(model: "EmittedModel", mode: str) -> ca.Function:
 
 
 @functools.cache
-def plant_substep(model: "EmittedModel") -> ca.Function:
+def plant_substep(model: "EmittedModel", method: str = "rk4") -> ca.Function:
     """One RK4 step of the plant with the current held: ``rk4_plant(x[4], h, u, p[11]) -> x_next`` (memoised
-    per model)."""
-    return rk4_function("rk4_plant", model["plant_ode"], len(model.conventions.plant_state_names),
-                        [("u", 1), ("p", model.conventions.sizes["plant_parameters"])])
+    per model); ``method`` "dp5": one Dormand-Prince 5 step instead (``dp5_plant``, sim/plant.py's ``STEPS``)."""
+    return rk4_function(f"{method}_plant", model["plant_ode"], len(model.conventions.plant_state_names),
+                        [("u", 1), ("p", model.conventions.sizes["plant_parameters"])], step=STEPS[method])
 
 
 def joint_rhs(model: "EmittedModel", mode: str) -> tuple[ca.Function, ca.Function]:

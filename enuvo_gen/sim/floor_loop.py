@@ -39,7 +39,7 @@ import numpy as np
 from .compile import compiled, find_compiler
 from .errors import SimulationError
 from .hardware_loop import HwRun
-from .plant import FALL_ANGLE, rk4_step
+from .plant import FALL_ANGLE, STEPS, dormand_prince5_step
 
 if TYPE_CHECKING:
     from enuvo_gen.design.observer import DiscreteLaw
@@ -110,29 +110,8 @@ class Supply:
     k_e: float
 
 
-# The fifth-order solution of Dormand & Prince (1980), "A family of embedded Runge-Kutta formulae", J. Comput.
-# Appl. Math. 6(1), Table 2 (the method behind MATLAB's ode45 and SciPy's RK45), used with a fixed step.
-_DP_A = ((),
-         (1 / 5,),
-         (3 / 40, 9 / 40),
-         (44 / 45, -56 / 15, 32 / 9),
-         (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
-         (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656))
-_DP_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
-
-
-def dormand_prince5_step(f: Callable[[Any], Any], x: Any, h: Any) -> Any:
-    r"""One fixed step of size ``h`` of :math:`\dot x = f(x)` by the Dormand-Prince fifth-order formula (six
-    stages; the seventh only estimates the error); CasADi or NumPy values."""
-    stages: list[Any] = []
-    for row in _DP_A:
-        stages.append(f(x + h * sum((a * k for a, k in zip(row, stages)), 0 * x)))
-    return x + h * sum((b * k for b, k in zip(_DP_B, stages)), 0 * x)
-
-
 #: name -> one fixed step (f, x, h) -> x_next.
-INTEGRATORS: dict[str, Callable[[Callable[[Any], Any], Any, Any], Any]] = {
-    "rk4": rk4_step, "dp5": dormand_prince5_step}
+INTEGRATORS: dict[str, Callable[[Callable[[Any], Any], Any, Any], Any]] = STEPS   # (sim/plant.py's)
 
 
 def wheel_travel(run: HwRun, wheel_radius: float) -> np.ndarray:

@@ -6,7 +6,8 @@ Beyond the paper. Per control period k (the same rule as an export's C example, 
    q\lfloor\phi/q + 1/2\rfloor`, with a gyro :math:`\dot\theta_m = \dot\theta + b_g + \sigma_g n_{g,k}`
    (noise from ``sim/noise.py``, the same numbers as the C);
 2. the law: :math:`u_k = \mathrm{clamp}(C_c\xi_k + D_cy_k)`, :math:`\xi_{k+1} = A_c\xi_k + B_uu_k + B_yy_k`;
-3. the plant is integrated over the period by RK4 (``substeps`` steps) with the current commanded
+3. the plant is integrated over the period by RK4 (``substeps`` steps; ``method="dp5"``: the fixed-step
+   Dormand-Prince 5 formula, a second integrator for the gates' verdicts, current mode) with the current commanded
    ``delay`` samples earlier held (zero-order hold), optionally plus an impulse of tilt rate.
 
 With a voltage-mode law (``law.voltage``; docs/design.md, "Voltage-mode driver") step 2 clamps into the
@@ -31,7 +32,7 @@ from .compile import compiled, find_compiler
 from .errors import SimulationError
 from .noise import DEFAULT_SEED, GYRO, TILT, normals
 from .controllers import plant_substep
-from .plant import FALL_ANGLE, rk4_function, rk4_step, substepped_function
+from .plant import FALL_ANGLE, STEPS, rk4_function, rk4_step, substepped_function
 
 if TYPE_CHECKING:
     from enuvo_gen.design.hardware import Hardware
@@ -127,16 +128,17 @@ class HardwareLoop:
         self.cache_dir = cache_dir
         self._chunks: dict[Any, Any] = {}
 
-    def chunk(self, nxi: int, ny: int, delay: int, substeps: int, voltage: bool = False) -> ca.Function:
+    def chunk(self, nxi: int, ny: int, delay: int, substeps: int, voltage: bool = False,
+              method: str = "rk4") -> ca.Function:
         """CHUNK periods in one call: (w0, noise[2 x CHUNK], kick[1 x CHUNK], Ac, Bu, By, Cc, Dc, prm, p
         [, drive, Cv, Dv]) -> (w_last, W, U); w = (x, delay line, xi); prm = (b_theta, b_gyro, q, u_max, dt);
         the voltage-mode arguments drive = (i, R_m, k_e, V_s) and the speed estimate's rows Cv, Dv."""
-        key = (nxi, ny, delay, substeps, voltage)
+        key = (nxi, ny, delay, substeps, voltage, method)
         if key not in self._chunks:
-            f = self._step(nxi, ny, delay, substeps, voltage)
+            f = self._step(nxi, ny, delay, substeps, voltage, method)
             if self.backend == "vm":     # CasADi's VM runs the substeps inlined faster than as calls
                 f = f.expand()
-            tag = f"{nxi}_{ny}_{delay}_{substeps}" + ("_v" if voltage else "")
+            tag = f"{nxi}_{ny}_{delay}_{substeps}" + ("_v" if voltage else "") + ("" if method == "rk4" else f"_{method}")
             acc = f.mapaccum(f"hwacc_{tag}", CHUNK)
             # noise and kick are per period (2 x CHUNK, 1 x CHUNK); the rest is held
             args = [ca.MX.sym(n, *(acc.size_in(j) if n in ("noise", "kick") else f.size_in(j)))
@@ -148,7 +150,10 @@ class HardwareLoop:
             self._chunks[key] = g
         return self._chunks[key]
 
-    def _step(self, nxi: int, ny: int, delay: int, substeps: int, voltage: bool = False) -> ca.Function:
+    def _step(self, nxi: int, ny: int, delay: int, substeps: int, voltage: bool = False,
+              method: str = "rk4") -> ca.Function:
+        if method not in STEPS or (voltage and method != "rk4"):
+            raise SimulationError(f"method must be one of {', '.join(STEPS)} (a voltage-mode law: rk4), not {method!r}")
         n = 4
         w = ca.SX.sym("w", n + delay + nxi)
         nz = ca.SX.sym("noise", 2)
@@ -181,7 +186,7 @@ class HardwareLoop:
         else:
             u = ca.fmin(ca.fmax(u_cmd, -u_max), u_max)
             applied = dl[delay - 1] if delay else u
-            substep, held_args = plant_substep(self.model), [applied, p]
+            substep, held_args = plant_substep(self.model, method), [applied, p]
             command = u
         dl_next = ca.vertcat(command, *[dl[j] for j in range(delay - 1)]) if delay else ca.SX(0, 1)
         xi_next = ca.mtimes(Ac, xi) + Bu * u + ca.mtimes(By, yv)
@@ -190,8 +195,10 @@ class HardwareLoop:
                                    lambda x_next, dl_k, xi_k, u_k: [ca.vertcat(x_next, dl_k, xi_k), u_k])
 
     def run(self, law: "DiscreteLaw", x0: Sequence[float], duration: float, imp: Impairments = Impairments(),
-            p_plant: Sequence[float] | None = None, substeps: int = 2, keep_xi: bool = True) -> HwRun:
-        """One run of ``law`` from plant state ``x0`` for ``duration`` seconds (module doc)."""
+            p_plant: Sequence[float] | None = None, substeps: int = 2, keep_xi: bool = True,
+            method: str = "rk4") -> HwRun:
+        """One run of ``law`` from plant state ``x0`` for ``duration`` seconds (module doc; ``method``: the plant's
+        integrator, rk4 or dp5)."""
         dt = law.dt
         nsteps = _periods(law, duration, imp)
         a = law.arrays()
@@ -203,7 +210,7 @@ class HardwareLoop:
         x0 = np.asarray(x0, dtype=float)  # type: ignore[assignment]
         q = imp.quantum if imp.quantum > 0 else 1e-12
         w0 = _initial_loop_state(law, imp, x0, noise, q, ny)
-        f = self.chunk(nxi, ny, law.delay, substeps, law.voltage)
+        f = self.chunk(nxi, ny, law.delay, substeps, law.voltage, method)
         fixed = _fixed_arguments(law, a, imp, q, p)
         W, U, done, fell = _roll_chunks(f, w0, fixed, noise, kick, m)
         traj, u, fell = _until_fall(w0, W, U, min(done, nsteps), fell)
@@ -211,7 +218,7 @@ class HardwareLoop:
         xi = traj[:, 4 + law.delay:] if keep_xi else np.empty((0, nxi))
         # the run's length is a whole number of periods (10 s at 23.71 Hz is 237 periods, 9.9958 s)
         return HwRun(t=t, x=traj[:, :4].copy(), u=u, xi=xi, fell=fell, duration=nsteps * dt,
-                     extra={"substeps": substeps})
+                     extra={"substeps": substeps, "method": method})
 
     def model_nominal(self) -> tuple[float, ...]:
         from enuvo_gen.params import load_parameters

@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
     from .loader import EmittedModel
 
-__all__ = ["rk4_step", "rk4", "rk4_function", "substepped_function", "measurement", "open_loop", "FALL_ANGLE",
+__all__ = ["rk4_step", "dormand_prince5_step", "STEPS", "rk4", "rk4_function", "substepped_function", "measurement", "open_loop", "FALL_ANGLE",
            "BufferedFunction", "buffered"]
 
 #: |theta| at or beyond which the robot has fallen (the run ends there).
@@ -42,6 +42,31 @@ def rk4_step(f: Callable[[Any], Any], x: V, h: Any) -> V:
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+# The fifth-order solution of Dormand & Prince (1980), "A family of embedded Runge-Kutta formulae", J. Comput.
+# Appl. Math. 6(1), Table 2 (the method behind MATLAB's ode45 and SciPy's RK45), used with a fixed step.
+_DP_A = ((),
+         (1 / 5,),
+         (3 / 40, 9 / 40),
+         (44 / 45, -56 / 15, 32 / 9),
+         (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+         (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656))
+_DP_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
+
+
+def dormand_prince5_step(f: Callable[[Any], Any], x: Any, h: Any) -> Any:
+    r"""One fixed step of size ``h`` of :math:`\dot x = f(x)` by the Dormand-Prince fifth-order formula (six
+    stages; the seventh only estimates the error); CasADi or NumPy values. The second integrator of the gates'
+    verdicts (another tableau and order than :func:`rk4_step`)."""
+    stages: list[Any] = []
+    for row in _DP_A:
+        stages.append(f(x + h * sum((a * k for a, k in zip(row, stages)), 0 * x)))
+    return x + h * sum((b * k for b, k in zip(_DP_B, stages)), 0 * x)
+
+
+#: name -> one fixed step (f, x, h) -> x_next: the explicit Runge-Kutta methods a simulated plant may use.
+STEPS: dict[str, Callable[[Callable[[Any], Any], Any, Any], Any]] = {"rk4": rk4_step, "dp5": dormand_prince5_step}
+
+
 def rk4(f: Callable[[Any, Any, Any], Any], x: V, u: Any, p: Any, h: Any, n: int) -> V:
     r"""``n`` RK4 steps (:func:`rk4_step`) of size ``h`` of :math:`\dot x = f(x, u, p)` with ``u`` held.
 
@@ -52,15 +77,16 @@ def rk4(f: Callable[[Any, Any, Any], Any], x: V, u: Any, p: Any, h: Any, n: int)
     return x
 
 
-def rk4_function(name: str, f: Callable[..., Any], n_x: int, held: Sequence[tuple[str, int]]) -> "ca.Function":
-    r"""One RK4 step (:func:`rk4_step`) of :math:`\dot x = f(x, a_1, \dots)` with the arguments :math:`a_j`
-    held, as the SX function ``name(x[n_x], h, a_1, ...) -> x_next``; ``held``: (name, size) of each
-    :math:`a_j`. The substep of :func:`substepped_function`."""
+def rk4_function(name: str, f: Callable[..., Any], n_x: int, held: Sequence[tuple[str, int]],
+                 step: Callable[[Callable[[Any], Any], Any, Any], Any] = rk4_step) -> "ca.Function":
+    r"""One RK4 step (:func:`rk4_step`; ``step``: another of :data:`STEPS`) of :math:`\dot x = f(x, a_1, \dots)`
+    with the arguments :math:`a_j` held, as the SX function ``name(x[n_x], h, a_1, ...) -> x_next``; ``held``:
+    (name, size) of each :math:`a_j`. The substep of :func:`substepped_function`."""
     import casadi as ca
 
     x, h = ca.SX.sym("x", n_x), ca.SX.sym("h")
     args = [ca.SX.sym(arg, size) for arg, size in held]
-    return ca.Function(name, [x, h, *args], [rk4_step(lambda v: f(v, *args), x, h)],
+    return ca.Function(name, [x, h, *args], [step(lambda v: f(v, *args), x, h)],
                        ["x", "h", *(arg for arg, _ in held)], ["x_next"])
 
 
