@@ -366,6 +366,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lqg, current driver: add integral action on the encoder's angle with back-calculation "
                         "anti-windup, so the robot holds its place on a slope and with an offset centre of mass; "
                         "the gate adds the real floor's conditions (beyond the paper) (default: off)")
+    p.add_argument("--cautious", action="store_true",
+                   help="lqg, current driver: a cautious first controller, one law designed for every corner of the "
+                        "--box around the parameter file's values; the gate runs every corner for 10 minutes (beyond "
+                        "the paper; a slower loop with a smaller region) (default: off)")
+    p.add_argument("--box", action="append", default=[], metavar="NAME=LOW:HIGH",
+                   help="--cautious: the factor range of a [plant] value (m, M, J_p, J_t, J_m, l, r_t, c, a) around "
+                        "the file's, LOW in [0.01, 1], HIGH in [1, 100], 1:1 takes it out; repeatable (default: "
+                        "J_p, J_t, J_m 0.5:1.5, c 0.2:20, a 0.5:1.5)")
     p.add_argument("--allow-unstable", action="store_true",
                    help="export even when the controller does not balance the nominal plant, said in the "
                         "exported README (default: refuse, exit 3)")

@@ -411,6 +411,8 @@ def lqg_toml(params: Any, d: LqgDesign, regenerate: str) -> str:
         info["bound_deg"] = d.bound_deg
     if "integral" in d.extra:          # --integral (design/integral.py): q_z and the anti-windup's time constant
         info.update(d.extra["integral"])
+    if "cautious" in d.extra:          # --cautious (design/cautious.py): the box, the design point, the worst corner
+        info.update({f"cautious_{k}": v for k, v in d.extra["cautious"].items()})
 
     def source(key: str) -> str:
         if key.startswith("hardware."):

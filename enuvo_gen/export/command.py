@@ -11,6 +11,7 @@ def run_export(args: argparse.Namespace) -> int:
     """CLI entry point of ``enuvo-gen export-c``."""
     out = export_c(args.out, params_path=args.params, precision=args.precision, rate=args.rate, mode=args.mode,
                    saturation=args.saturation, gains=args.gains, allow_unstable=args.allow_unstable,
-                   cache=command_cache(args), driver=args.driver, integral=args.integral)
+                   cache=command_cache(args), driver=args.driver, integral=args.integral,
+                   cautious=args.cautious, box=tuple(args.box))
     print(f"wrote {out}")
     return 0

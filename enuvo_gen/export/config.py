@@ -122,6 +122,8 @@ class ExportConfig:
     allow_unstable: bool = False
     driver: str | None = None        # lqg: --driver (None: the [hardware] table's)
     integral: bool = False           # lqg: --integral (the law with integral action, beyond the paper)
+    cautious: bool = False           # lqg: --cautious (one law for every corner of the box, beyond the paper)
+    box: tuple[str, ...] = ()        # lqg --cautious: the --box items as given (NAME=LOW:HIGH)
 
     def __post_init__(self) -> None:
         check_options(self.precision, self.mode, self.rate, self.saturation, self.gains)
@@ -141,6 +143,9 @@ def regenerate_command(config: ExportConfig) -> str:
         parts.append(f"--driver {config.driver}")
     if config.integral:
         parts.append("--integral")
+    if config.cautious:
+        parts.append("--cautious")
+    parts += [f"--box {shell_word(item)}" for item in config.box]
     if config.allow_unstable:
         parts.append("--allow-unstable")
     return " ".join(parts)

@@ -25,7 +25,7 @@ from typing import Any, Mapping, Sequence
 from ..codegen.jinja_env import render_template
 
 __all__ = ["PlantIndex", "PlantOrder", "plant_order", "MeasurementIndex", "ExportFile", "BuildAddition", "CSources", "BuildPart", "CNames", "Clamp", "ControllerPart", "ReadmePart",
-           "GateTableRow", "FloorTableRow", "HuntTableRow", "FloorTable", "IntegralText", "HardwareTable", "SizeRow", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
+           "GateTableRow", "FloorTableRow", "HuntTableRow", "FloorTable", "IntegralText", "HardwareTable", "SizeRow", "BoxRow", "GiveUpRow", "BoxTable", "GatePart", "DesignText", "EvidenceTable", "PaperGainsPart",
            "HardwareText", "Row", "DelayLine", "LqgLaw", "VoltageLaw", "GyroChannel", "SimulatedHardware", "LqgPart",
            "DriveFigures", "SupervisorNames", "SupervisorDesignText", "ReferenceText", "SupervisorPart", "VerdictPart",
            "IntegrationPart", "HarnessPart", "ExportContext", "build_with", "part_additions", "c_rows", "c_list",
@@ -335,6 +335,48 @@ def size_rows(rows: Sequence[Mapping[str, Any]]) -> tuple[SizeRow, ...] | None:
 
 
 @dataclass(frozen=True)
+class BoxRow:
+    """One corner of a ``--cautious`` export's box as the README prints it: its verdicts over the corner conditions
+    and the largest figures over them (every cell a finished text)."""
+
+    corner: str
+    verdicts: str
+    agrees: str
+    max_theta_deg: str
+    max_phi_d: str
+    drift: str
+    peak_u: str
+
+
+@dataclass(frozen=True)
+class GiveUpRow:
+    """One figure of what a ``--cautious`` export gives up: the cautious law's value and the default lqg's."""
+
+    figure: str
+    cautious: str
+    default: str
+
+
+@dataclass(frozen=True)
+class BoxTable:
+    """The box part of a ``--cautious`` export's README (design/cautious.py): the box, how the law was chosen, the
+    corners' rows, what it gives up against the default lqg, and the failures (an --allow-unstable export)."""
+
+    how: str
+    box: str
+    corners: str
+    conditions: str
+    design_point: str
+    weights: str
+    worst_corner: str
+    worst_decay: str
+    screen_held: str
+    rows: tuple[BoxRow, ...]
+    gives_up: tuple[GiveUpRow, ...]
+    failures: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class GatePart:
     """What export-c proved before it wrote the folder, and ``how`` its gate ran. Exactly one of: ``lqg_proof``
     (an lqg export that held every 10-minute condition: their rows), ``nominal_hardware`` (a paper-structure mode
@@ -347,6 +389,7 @@ class GatePart:
     failure: str | None
     memory: tuple[SizeRow, ...] | None
     floor: FloorTable | None          # --integral: the real floor's gate (None: not run)
+    box: BoxTable | None = None       # --cautious: every corner of the box (None: not a cautious export)
 
 
 @dataclass(frozen=True)

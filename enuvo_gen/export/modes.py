@@ -13,6 +13,7 @@ from typing import Any, Mapping, Protocol
 from ..conventions import packaged_conventions
 from ..design.hardware import Hardware
 from ..design.floor_gate import FloorRow, floor_gate, hunting
+from ..design.cautious import cautious_design
 from ..design.integral import integral_design
 from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml
 from ..design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
@@ -23,6 +24,7 @@ from .config import C_NAMES, DEFAULT_MODE, DURATION_S, SUBSTEPS, THETA0_DEG, Exp
 from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, GatePart, HardwareTable,
                       render_export)
 from .gate import GateRow, c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
+from .cautious import box_gate, box_table, request_box
 from .integration import add_integration
 from .lqg import LQG_FILES, floor_table, lqg_measured_names, lqg_part, motor_sources, refusal_hint
 from .paper import evidence, paper_gains, refusal
@@ -48,6 +50,8 @@ class ExportRequest:
     allow_unstable: bool
     driver: str | None
     integral: bool = False          # lqg: --integral, the law with integral action (design/integral.py)
+    cautious: bool = False          # lqg: --cautious, one law for every corner of the box (design/cautious.py)
+    box: tuple[str, ...] = ()       # lqg --cautious: the --box items (NAME=LOW:HIGH) over the stated default
 
 
 @dataclass(frozen=True)
@@ -168,6 +172,9 @@ class PaperMode:
         if request.integral:
             raise UsageError(f"--integral: integral action is designed for --mode lqg only (mode {self.name} is "
                              f"the paper's structure)")
+        if request.cautious or request.box:
+            raise UsageError(f"--{'cautious' if request.cautious else 'box'}: the cautious controller is designed "
+                             f"for --mode lqg only (mode {self.name} is the paper's structure)")
         if request.driver is not None:
             raise UsageError(f"--driver {request.driver}: the driver is chosen for --mode lqg only (the paper's "
                              f"modes output the current)")
@@ -266,6 +273,13 @@ class LqgMode:
     def check(self, request: ExportRequest) -> None:
         if request.gains != "design":
             raise UsageError("--mode lqg is designed for the declared hardware: use --gains design (the default)")
+        if request.box and not request.cautious:
+            raise UsageError(f"--box {request.box[0]}: declares the uncertainty box of --cautious; add --cautious")
+        if request.cautious and request.integral:
+            raise UsageError("--cautious: the cautious law has no integral action yet; drop --integral (export the "
+                             "cautious law first, identify, then export --integral from the identified file)")
+        if request.cautious:
+            request_box(request.box)        # each --box item checked before any design
 
     def config(self, request: ExportRequest, params: Parameters) -> ExportConfig:
         hw = params.hardware
@@ -274,7 +288,7 @@ class LqgMode:
                             saturation=hw.current_limit if request.saturation is None else float(request.saturation),
                             params_path=request.params_path, gains="design",
                             allow_unstable=bool(request.allow_unstable), driver=request.driver,
-                            integral=bool(request.integral))
+                            integral=bool(request.integral), cautious=bool(request.cautious), box=tuple(request.box))
 
     def design(self, config: ExportConfig, params: Parameters) -> Designed:
         hw = params.hardware.override(rate=config.rate, current_limit=config.saturation, driver=config.driver)
@@ -283,7 +297,10 @@ class LqgMode:
         if config.integral and hw.voltage:        # refused before any design
             raise UsageError("--integral: integral action is designed for the current driver only (the "
                              "voltage-mode law is not augmented yet); drop --integral or use --driver current")
-        d = design_lqg(model, p, hw)
+        if config.cautious and hw.voltage:        # refused before any design
+            raise UsageError("--cautious: the cautious law is designed for the current driver only (its corners' "
+                             "gate simulates a current driver); drop --cautious or use --driver current")
+        d = cautious_design(model, p, hw, request_box(config.box)) if config.cautious else design_lqg(model, p, hw)
         if config.integral:
             d = integral_design(model, p, d)
         return Designed(params, params if config.params_path is not None else None,
@@ -330,6 +347,8 @@ class LqgMode:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(plan.model, plan.law, plan.p)
         bad: "GateRow | FloorRow | None" = next((r for r in rows if not r.passed), None)
+        if bad is None and config.cautious:     # --cautious: every corner of the box (export/cautious.py)
+            return self._box_gate(how, rows, config, plan)
         floor = None
         if bad is None and config.integral:     # --integral: the real floor's conditions too (design/floor_gate.py)
             floor_rows = floor_gate(plan.model, plan.p, plan.law.law, hw)
@@ -346,6 +365,23 @@ class LqgMode:
             f"'{failure}'; {refusal_hint(hw)}",
             (f"{_WARNING} exported although the gate failed ({failure}): --allow-unstable",))
 
+    def _box_gate(self, how: str, rows: "list[GateRow]", config: ExportConfig, plan: LqgPlan) -> GateOutcome:
+        """A cautious export whose nominal conditions held: every corner of its box (export/cautious.py); the
+        README gets the corners' table and what the cautious law gives up."""
+        box = request_box(config.box)
+        result = box_gate(plan.model, plan.law, plan.p, box, config.allow_unstable)
+        table = box_table(plan.model, plan.law, plan.p, result)
+        if result.passed:
+            return GateOutcome(GatePart(how=how, lqg_proof=gate_table_rows(rows), nominal_hardware=None, failure=None,
+                                        memory=None, floor=None, box=table), True, "", ())
+        hw = plan.hardware
+        return GateOutcome(
+            GatePart(how=how, lqg_proof=gate_table_rows(rows), nominal_hardware=None, failure=None, memory=None,
+                     floor=None, box=table), False,
+            f"not exported: mode lqg --cautious at {hw.rate:g} Hz ({config.precision}) fails at {result.failure}; "
+            f"declare a narrower --box, a larger current limit (--saturation) or pass --allow-unstable",
+            (f"{_WARNING} exported although the box's gate failed ({result.failure}): --allow-unstable",))
+
     def evidence(self, ctx: ExportContext, config: ExportConfig, designed: Designed
                  ) -> tuple[ExportContext, tuple[BuildAddition, ...], dict[str, bytes]]:
         """The supervisor around the lqg step (issue 16) and the integration example, with their files."""
@@ -360,7 +396,8 @@ class LqgMode:
         # --integral adds its key (a default export's marker is unchanged)
         return {"saturation_a": plan.hardware.current_limit, "hardware": plan.hardware.as_dict(),
                 "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S,
-                **({"integral": True} if config.integral else {})}
+                **({"integral": True} if config.integral else {}),
+                **({"cautious": True, "box": request_box(config.box).as_list()} if config.cautious else {})}
 
 
 #: mode -> its strategy: derive's paper modes, then lqg.

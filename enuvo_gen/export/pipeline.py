@@ -12,7 +12,7 @@ import sys
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from .. import __version__, atomic
 from ..cache import SymbolicCache
@@ -245,16 +245,20 @@ def export(out_dir: str | Path, request: ExportRequest, cache: SymbolicCache | N
 def export_c(out_dir: str | Path, params_path: str | Path | None = None, precision: str = "float",
              rate: float | None = None, mode: str | None = None, saturation: float | None = None,
              gains: str = "design", allow_unstable: bool = False, cache: SymbolicCache | None = None,
-             driver: str | None = None, integral: bool = False) -> Path:
+             driver: str | None = None, integral: bool = False, cautious: bool = False,
+             box: Sequence[str] = ()) -> Path:
     """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
 
     Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
     (the mode's gate), unless ``allow_unstable``. ``cache``: a :class:`enuvo_gen.cache.SymbolicCache` used when
     the C sources need a fresh generation. ``mode`` None: lqg, or lq_est with ``gains="file"``. ``integral``: the
     lqg law with integral action on the encoder's angle and its anti-windup (design/integral.py, beyond the
-    paper), gated also on the real floor (design/floor_gate.py).
+    paper), gated also on the real floor (design/floor_gate.py). ``cautious``: one lqg law for every corner of the
+    uncertainty box (``box``: ``NAME=LOW:HIGH`` factor ranges over the stated default; design/cautious.py, beyond
+    the paper), gated at every corner.
     """
     request = ExportRequest(params_path=params_path, precision=precision, rate=rate,
                             mode=resolve_mode(mode, gains), saturation=saturation, gains=gains,
-                            allow_unstable=allow_unstable, driver=driver, integral=integral)
+                            allow_unstable=allow_unstable, driver=driver, integral=integral, cautious=cautious,
+                            box=tuple(box))
     return export(out_dir, request, cache)
