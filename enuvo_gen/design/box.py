@@ -66,8 +66,9 @@ class UncertaintyBox:
         return ", ".join(f"{k} x{lo:g}-x{hi:g}" for k, lo, hi in self.widened) or "no parameter widened"
 
     def as_list(self) -> list[str]:
-        """The ranges as ``NAME=LOW:HIGH`` words (design.toml's record; ``--box`` reads them back)."""
-        return [f"{k}={lo!r}:{hi!r}" for k, lo, hi in self.widened]
+        """Every range as ``NAME=LOW:HIGH`` words, 1:1 included (design.toml's record; ``--box`` reads them back
+        to this box over any base)."""
+        return [f"{k}={lo!r}:{hi!r}" for k, lo, hi in self.ranges]
 
 
 #: The stated default box (module doc).

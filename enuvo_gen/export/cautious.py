@@ -50,22 +50,25 @@ def box_gate(model: EmittedModel, d: LqgDesign, p: Sequence[float], box: Uncerta
                                    f"condition '{bad.condition}': {what}")
 
 
+def _corner_row(corner: str, rs: Sequence[CornerResult]) -> BoxRow:
+    """One corner's README row: how many conditions balanced (naming those that did not) and the largest figures
+    over the runs that did not fall."""
+    held = sum(r.verdict == "balanced" for r in rs)
+    failed = "; ".join(f"{r.condition}: {r.verdict}" for r in rs if r.verdict != "balanced")
+    verdicts = f"{held}/{len(rs)} balanced" + (f" ({failed})" if failed else "")
+    finite = [r for r in rs if r.verdict != "fell"] or list(rs)
+    return BoxRow(corner, verdicts, "yes" if all(r.converged for r in rs) else "no",
+                  f"{max(math.degrees(r.stats.max_theta) for r in finite):.3g}",
+                  f"{max(r.stats.max_phi_d for r in finite):.3g}", f"{max(r.stats.drift for r in finite):.2g}",
+                  f"{max(r.peak_current for r in rs):.3g}")
+
+
 def box_rows(results: Sequence[CornerResult]) -> tuple[BoxRow, ...]:
-    """One README row per corner: how many conditions balanced (and which did not), and the largest figures."""
+    """One README row per corner, in corner order (:func:`_corner_row`)."""
     corners: dict[str, list[CornerResult]] = {}
     for r in results:
         corners.setdefault(r.corner, []).append(r)
-    rows = []
-    for corner, rs in corners.items():
-        held = sum(r.verdict == "balanced" for r in rs)
-        failed = [f"{r.condition}: {r.verdict}" for r in rs if r.verdict != "balanced"]
-        verdicts = f"{held}/{len(rs)} balanced" + (f" ({'; '.join(failed)})" if failed else "")
-        finite = [r for r in rs if r.verdict != "fell"] or rs
-        rows.append(BoxRow(corner, verdicts, "yes" if all(r.converged for r in rs) else "no",
-                           f"{max(math.degrees(r.stats.max_theta) for r in finite):.3g}",
-                           f"{max(r.stats.max_phi_d for r in finite):.3g}", f"{max(r.stats.drift for r in finite):.2g}",
-                           f"{max(r.peak_current for r in rs):.3g}"))
-    return tuple(rows)
+    return tuple(_corner_row(corner, rs) for corner, rs in corners.items())
 
 
 def _figure(value: float | None) -> str:
