@@ -43,3 +43,15 @@ def test_the_corners_gate_fails_a_law_designed_for_the_file_alone():
     results = corner_verdicts(model, law, params.hardware, p, DEFAULT_BOX)
     assert not all(r.passed for r in results)
     assert all(r.passed for r in results[:-5])          # it stopped after the first failing corner
+
+
+def test_the_stated_default_box_is_refused_at_the_declared_1_a(tmp_path, capsys):
+    """Measured, not tuned (docs/design.md): at +-1 A a push of 1 rad/s falls at the box's weak-motor, heavy
+    corners; the export says so in one line naming the corner and the condition, and writes nothing."""
+    out = tmp_path / "fw"
+    assert main(["export-c", "--cautious", "--out", str(out)]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "not exported: mode lqg --cautious at 1000 Hz (float) fails at the corner 'J_p x" in err[0]
+    assert "a x0.5' of the box" in err[0] and "push theta'(0)" in err[0] and ": fell" in err[0]
+    assert not out.exists()
