@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import UnstableError
 from ..sim.hardware_loop import HardwareLoop, impairments
 from ..sim.linear import zoh
-from .box import Corner, UncertaintyBox
+from .box import UncertaintyBox
 from .hardware import Hardware
 from .lqg import (CONVERGENCE_S, GATE_DURATION_S, Condition, LqgDesign, _simulation_key, _stats, cached_region,
                   gate_conditions, plant_substeps)
@@ -194,7 +194,7 @@ def _own_source() -> bytes:
     return sources(__file__)
 
 
-def _corner_result(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, q: Sequence[float], corner: Corner,
+def _corner_result(loop: HardwareLoop, law: DiscreteLaw, hw: Hardware, q: Sequence[float],
                    c: Condition) -> dict[str, Any]:
     """One corner under one condition as JSON data (:class:`CornerResult`'s fields but the names)."""
     n = plant_substeps(law.rate)
@@ -225,7 +225,7 @@ def corner_verdicts(model: "EmittedModel", law: DiscreteLaw, hw: Hardware, p: Se
         q = corner.plant(names, p)
         for c in conditions:
             doc = cached_json("cautious-verdict", base + repr((q, c)).encode(),
-                              lambda: _corner_result(loop, law, hw, q, corner, c))
+                              lambda: _corner_result(loop, law, hw, q, c))
             out.append(CornerResult(corner.label, c.name, WindowStats(**doc["stats"]), doc["verdict"],
                                     doc["converged"], doc["peak"], doc["rms"]))
         if stop_at_failure and not all(r.passed for r in out[-len(conditions):]):
@@ -264,6 +264,6 @@ def gives_up(model: "EmittedModel", p: Sequence[float], cautious: LqgDesign,
         figures.append((d.roa_deg, 1.0 / decay if decay > 0 else None, *_settling(loop, d.law, hw, p), d.law.K[0]))
     names = ("region at the limit from rest [deg]", "slowest mode of the linear loop, time constant [s]",
              "tilt settling time from 5 deg (0.5 deg band) [s]",
-             f"wheel at rest from 5 deg (|phi'| <= {WHEEL_REST_BAND:g} rad/s) [s]", "peak current from 5 deg [A]",
+             f"wheel at rest from 5 deg (abs phi' <= {WHEEL_REST_BAND:g} rad/s) [s]", "peak current from 5 deg [A]",
              "LQ gain on the tilt [A/rad]")
     return [(name, a, b) for name, a, b in zip(names, figures[0], figures[1])]
