@@ -15,6 +15,7 @@ from enuvo_gen.design.lqg import design_lqg
 from enuvo_gen.errors import UsageError
 from enuvo_gen.export.config import ExportConfig, regenerate_command
 from enuvo_gen.params import load_parameters
+from enuvo_gen.sim.hardware_loop import HardwareLoop, Impairments
 from enuvo_gen.sim.loader import load_model
 
 PAPER = load_parameters()
@@ -105,3 +106,19 @@ def test_the_cautious_law_decays_at_every_corner_and_the_default_law_does_not():
     bad, worst = worst_decay(model, default.law, plants)
     assert bad < 0, bad                     # unstable there
     assert math.isfinite(bad) and 0 <= worst < len(plants)
+
+
+@pytest.mark.slow
+def test_the_hardware_loops_second_integrator_is_another_integration_of_the_same_plant():
+    """The corners' gate counts a verdict only when Dormand-Prince 5 agrees (design/cautious.INTEGRATIONS): its run
+    follows RK4's to integration error, and is not RK4's run (a dp5 that silently ran RK4 would be equal)."""
+    model = load_model()
+    law = design_lqg(model, PAPER.plant_vector(), PAPER.hardware, bound=False).law
+    loop = HardwareLoop(model)
+    x0 = (math.radians(5.0), 0.0, 0.0, 0.0)
+    rk4 = loop.run(law, x0, 1.0, Impairments(), substeps=1, keep_xi=False)
+    dp5 = loop.run(law, x0, 1.0, Impairments(), substeps=1, keep_xi=False, method="dp5")
+    diff = float(abs(rk4.x - dp5.x).max())
+    assert 0.0 < diff < 1e-6, diff
+    with pytest.raises(Exception, match="method must be one of rk4, dp5"):
+        loop.run(law, x0, 1.0, Impairments(), method="euler")
