@@ -96,13 +96,23 @@ def weakest_point(box: UncertaintyBox, names: Sequence[str], p: Sequence[float])
     return tuple(out)
 
 
-def worst_decay(model: "EmittedModel", law: DiscreteLaw, plants: Sequence[Sequence[float]]) -> tuple[float, int]:
+def worst_decay(model: "EmittedModel", law: DiscreteLaw, plants: Sequence[Sequence[float]],
+                discretised: dict | None = None) -> tuple[float, int]:
     """(the slowest decay rate [1/s] of the law's linear loop over ``plants``, the index of that plant): -ln(rho)/T
-    of each plant's ZOH loop (negative: unstable there)."""
+    of each plant's ZOH loop (negative: unstable there). ``discretised``: a dict the caller keeps across calls,
+    {(plant, T): (Ad, Bd)}: the search screens every candidate on the same corners, and their ZOH (a matrix
+    exponential each) was a fifth of a cautious export's time."""
     rates = []
     for q in plants:
-        A, B = model.linearization(q)
-        rho = float(np.max(np.abs(np.linalg.eigvals(law.loop_matrix(*zoh(A, B, law.dt))))))
+        key = (tuple(float(v) for v in q), law.dt)
+        if discretised is None or key not in discretised:
+            A, B = model.linearization(q)
+            pair = zoh(A, B, law.dt)
+            if discretised is not None:
+                discretised[key] = pair
+        else:
+            pair = discretised[key]
+        rho = float(np.max(np.abs(np.linalg.eigvals(law.loop_matrix(*pair)))))
         rates.append(-math.log(rho) * law.rate if rho > 0 else math.inf)
     j = int(np.argmin(rates))
     return rates[j], j
@@ -135,6 +145,7 @@ def _search(model: "EmittedModel", loop: HardwareLoop, p: Sequence[float], hw: H
     points = {"file": tuple(p), "weakest": weakest_point(box, names, p)}
     best: tuple | None = None
     tried = 0
+    discretised: dict = {}          # the corners' ZOH plants, shared by every candidate's screen
     for point in DESIGN_POINTS:
         for a in CAUTIOUS_GRID[0]:
             for b in CAUTIOUS_GRID[1]:
@@ -144,7 +155,7 @@ def _search(model: "EmittedModel", loop: HardwareLoop, p: Sequence[float], hw: H
                         law = lqg_law(model, points[point], hw, LQWeights(10 ** a, 0.0, 10 ** b, 10 ** c))
                     except UnstableError:        # a Riccati equation without a stabilising solution: not a candidate
                         continue
-                    decay, _ = worst_decay(model, law, plants)
+                    decay, _ = worst_decay(model, law, plants, discretised)
                     if not decay >= MIN_DECAY_PER_S:
                         continue
                     score = (_screen_runs(loop, law, hw, plants), -abs(law.K[0]), decay)
