@@ -9,6 +9,8 @@ Uniforms :math:`u_1 = (\lfloor z_1/2^{11}\rfloor + 1)\,2^{-53} \in (0, 1]` and
 :math:`n = \sqrt{-2\ln u_1}\cos(2\pi u_2)`. Being counter-based, any sample is computed on its own, so
 NumPy vectorises it and the C (``templates/export/main.c.jinja``) computes the same numbers.
 """
+import functools
+
 import numpy as np
 
 __all__ = ["GAMMA", "MIX1", "MIX2", "CHANNELS", "TILT", "GYRO", "DEFAULT_SEED", "splitmix64", "normals",
@@ -33,9 +35,17 @@ def splitmix64(seed: int, counter: np.ndarray) -> np.ndarray:
         return z ^ (z >> np.uint64(31))
 
 
+@functools.lru_cache(maxsize=8)
 def normals(seed: int, channel: int, n: int, start: int = 0, channels: int = CHANNELS) -> np.ndarray:
     """Unit normals of ``channel`` for the samples start .. start + n - 1 (``channels`` per sample: the counters
-    2 (k channels + channel) and the next)."""
+    2 (k channels + channel) and the next), read-only. Kept for the last few arguments: a design or a gate runs
+    hundreds of loops with the same seed and length (a cautious export: 7048 calls, 13 s of 140 s)."""
+    out = _normals(seed, channel, n, start, channels)
+    out.setflags(write=False)
+    return out
+
+
+def _normals(seed: int, channel: int, n: int, start: int, channels: int) -> np.ndarray:
     k = np.arange(start, start + n, dtype=np.uint64)
     c = np.uint64(2) * (k * np.uint64(channels) + np.uint64(channel))
     u1 = ((splitmix64(seed, c) >> np.uint64(11)).astype(np.float64) + 1.0) * 2.0**-53
