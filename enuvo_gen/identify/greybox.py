@@ -38,7 +38,8 @@ from .errors import IdentificationError
 from .log import Log, check_duration
 from .regression import Estimate
 
-__all__ = ["BALANCE_ROUTINES", "GreyboxEstimate", "estimate_greybox", "segment_model", "MAX_CONDITION"]
+__all__ = ["BALANCE_ROUTINES", "GreyboxEstimate", "estimate_greybox", "segment_model", "segment_fit", "rk4",
+           "MAX_CONDITION", "PHI_FLOOR_RAD"]
 
 BALANCE_ROUTINES = ("balance", "balance_experiment")
 #: Largest condition number of the parameter-scaled reduced Hessian's square root the estimate accepts.
@@ -72,6 +73,20 @@ class GreyboxEstimate:
         raise KeyError(name)
 
 
+def rk4(plant_ode: Any, x: Any, u: Any, p: Any, period: float, substeps: int) -> Any:
+    """The state one ``period`` after ``x`` under the held current ``u`` (fixed-step RK4, ``substeps`` per period);
+    CasADi symbols or numbers alike."""
+    h = period / substeps
+    y = x
+    for _ in range(substeps):
+        k1 = plant_ode(y, u, p)
+        k2 = plant_ode(y + h / 2 * k1, u, p)
+        k3 = plant_ode(y + h / 2 * k2, u, p)
+        k4 = plant_ode(y + h * k3, u, p)
+        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y
+
+
 def segment_model(plant_ode: Any, samples: int, period: float, free: Sequence[int], n_p: int,
                   substeps: int = 2, compile_c: bool = True) -> tuple[Any, Any]:
     """Two CasADi functions of one segment of ``samples`` periods, ``(x0[4], s[k], p[n_p], u[samples])``:
@@ -91,14 +106,7 @@ def segment_model(plant_ode: Any, samples: int, period: float, free: Sequence[in
     for j, index in enumerate(free):
         scale[index] = 1 + s[j]
     p = p0 * scale
-    h = period / substeps
-    y = x
-    for _ in range(substeps):
-        k1 = plant_ode(y, u, p)
-        k2 = plant_ode(y + h / 2 * k1, u, p)
-        k3 = plant_ode(y + h / 2 * k2, u, p)
-        k4 = plant_ode(y + h * k3, u, p)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    y = rk4(plant_ode, x, u, p, period, substeps)
     S = ca.SX.sym("S", 4, 4 + k)
     S_next = ca.jacobian(y, x) @ S + ca.horzcat(ca.SX.zeros(4, 4), ca.jacobian(y, s))
     plain = ca.Function("greybox_step", [x, u, p0, s], [y])
@@ -334,6 +342,26 @@ def _greybox_result(fit: _SegmentFit, r: Any, jac: Any, z: npt.NDArray[np.float6
                            rms, nrmse)
 
 
+def segment_fit(plant_ode: Any, p0: npt.NDArray[np.float64], free_index: Sequence[int], theta: npt.NDArray[np.float64],
+                phi: npt.NDArray[np.float64], u: npt.NDArray[np.float64], starts: npt.NDArray[np.int64], n: int,
+                period: float, *, bias: bool, tilt_noise: float, phi_quantum: float, substeps: int = 2,
+                compile_c: bool = True) -> tuple[_SegmentFit, npt.NDArray[np.float64]]:
+    """The output-error problem of :func:`estimate_greybox` on the segments of ``n`` samples from ``starts`` of
+    the tilt ``theta``, wheel angle ``phi`` and held current ``u``, and the channels' declared noise (2n: the tilt's
+    ``tilt_noise``, the wheel angle's ``phi_quantum`` / sqrt(12)); the fit's weights are the declared noise, the
+    wheel angle's floored at :data:`PHI_FLOOR_RAD` (the continuation's last stage). Shared with the experiment's
+    prediction (identify/experiment.py), so both use one criterion."""
+    simulate, sensitivity = (f.map(int(starts.size)) for f in segment_model(plant_ode, n, period, free_index,
+                                                                            p0.size, substeps, compile_c))
+    idx = starts[:, None] + np.arange(n)[None, :]
+    declared = np.concatenate([np.full(n, tilt_noise), np.full(n, max(phi_quantum / math.sqrt(12), 1e-6))])
+    sigma = declared.copy()
+    sigma[n:] = np.maximum(declared[n:], PHI_FLOOR_RAD)
+    fit = _SegmentFit(simulate, sensitivity, starts, n, len(free_index), p0, u[idx].T,
+                      np.vstack([theta[idx].T, phi[idx].T]), bias, sigma)
+    return fit, declared
+
+
 def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys: Sequence[str],
                      free: Sequence[str], *, tilt_noise: float, segment_s: float = 0.5, bias: bool = True,
                      substeps: int = 2, max_iterations: int = 30, compile_c: bool = True) -> GreyboxEstimate:
@@ -358,12 +386,9 @@ def estimate_greybox(log: Log, plant_ode: Any, plant: Mapping[str, float], keys:
         raise IdentificationError(f"{log.path}: {what}: {starts.size} segments of {segment_s:g} s; a longer log is needed")
     free_index = _free_indices(keys, free, what)
     p0 = np.array([plant[k] for k in keys], dtype=np.float64)
-    simulate, sensitivity = (f.map(int(starts.size)) for f in segment_model(plant_ode, n, period, free_index,
-                                                                            p0.size, substeps, compile_c))
-    idx = starts[:, None] + np.arange(n)[None, :]
-    declared = np.concatenate([np.full(n, tilt_noise), np.full(n, max(rows.phi_quantum / math.sqrt(12), 1e-6))])
-    fit = _SegmentFit(simulate, sensitivity, starts, n, len(free_index), p0, u[idx].T,
-                      np.vstack([theta[idx].T, phi[idx].T]), bias, declared.copy())
+    fit, declared = segment_fit(plant_ode, p0, free_index, theta, phi, u, starts, n, period, bias=bias,
+                                tilt_noise=tilt_noise, phi_quantum=rows.phi_quantum, substeps=substeps,
+                                compile_c=compile_c)
     X0 = _initial_states(theta, phi, gyro, period, starts)
     names = list(free) + (["b_theta"] if bias else [])
     z = np.zeros(len(names))   # relative changes of the free keys, then b_theta [rad]
