@@ -1,9 +1,9 @@
 r"""Predict, before a closed-loop run, how well its grey-box estimate will determine each parameter (issue 28 item 2).
 
 Beyond the paper (docs/identify.md, "Planning the closed-loop experiment"). The experiment is the robot balancing
-under a linear law (a :class:`~enuvo_gen.sim.law.DiscreteLaw`, or any object with its ``initial_state``, ``step``,
-``measurements`` and ``delay``) with a multisine **current dither** added to the law's output (the speed command
-is not driven in this version). The prediction is the Fisher information of the estimator's own criterion
+under a linear law (a :class:`~enuvo_gen.sim.law.DiscreteLaw`: design/lqg.py's ``design_lqg(...).law`` for a
+parameter file, or any other) with a multisine **current dither** added to the law's command (the speed command is
+not driven in this version). The prediction is the Fisher information of the estimator's own criterion
 (identify/greybox.py's :func:`~enuvo_gen.identify.greybox.segment_fit`: segments of ``segment_s``, each segment's
 four initial states eliminated by its Schur complement, the channels weighted by their declared noise) at the
 truth, on the noise-free simulated run of the experiment:
@@ -17,9 +17,12 @@ truth, on the noise-free simulated run of the experiment:
 :math:`Q_j` an orthonormal basis of its state block). :math:`\mathcal I` is a sum over segments, so for a
 stationary (periodic) excitation it grows linearly with their number: the standard deviations fall as
 :math:`1/\sqrt{T}` and the duration for a target half width :math:`w` is :math:`T (w_T / w)^2`.
-What the prediction leaves out: the excitation that measurement noise adds through the law (the real run has it,
-the noise-free one does not: it errs on the safe side), the encoder's quantisation as a non-white error, and a
-bias of the estimator.
+The encoder's error is not white: it is the quantisation of a slowly moving angle, correlated within a segment,
+so by default the covariance is the sandwich :math:`\mathcal I^{-1}M\mathcal I^{-1}` with that error's
+expected score outer product :math:`M` (:func:`_quantised_meat`); with a white declared noise it is
+:math:`\mathcal I^{-1}`, which on issue 32's robot is too narrow by two (docs/identify.md). What the prediction
+leaves out: the excitation that measurement noise adds through the law (the real run has it, the noise-free one
+does not), the quantisation error fed back through the law, and the estimator's own bias.
 """
 import math
 from collections.abc import Mapping, Sequence
@@ -105,44 +108,71 @@ class ExperimentPlan:
         return "\n".join(lines)
 
 
-def _measure(x: npt.NDArray[np.float64], names: Sequence[str]) -> npt.NDArray[np.float64]:
-    """The noise-free measurement vector of a law (its ``measurements``' names) at the state ``x``."""
-    return np.array([x[_MEASURED_STATE[name]] for name in names])
-
-
 def simulate_experiment(plant_ode: Any, p: Sequence[float], law: Any, dither: Multisine, duration: float,
-                        rate: float, substeps: int = 10) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The noise-free closed-loop run from rest upright: the states (4, n) at each sample and the current applied
-    over each period (the law's output, delayed by its ``delay`` samples, plus ``dither``; no clamp: the caller
-    checks the peak). RK4 with ``substeps`` per period."""
+                        rate: float, substeps: int = 2) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    r"""The noise-free closed-loop run from rest upright: the states (4, n) at each sample and the current applied
+    over each period. The law (a :class:`~enuvo_gen.sim.law.DiscreteLaw`'s matrices and ``measurements``) reads the
+    exact state; the dither is added to its command, :math:`u_k = C_c\xi_k + D_cy_k + d_k`,
+    :math:`\xi_{k+1} = A_c\xi_k + B_uu_k + B_yy_k`, and reaches the motor ``delay`` samples later; no clamp (the
+    caller checks the peak). RK4 with ``substeps`` per period, the whole run one CasADi ``mapaccum``."""
     import casadi as ca
 
-    x_s, u_s = ca.SX.sym("x", 4), ca.SX.sym("u")
-    step = ca.Function("experiment_step", [x_s, u_s], [rk4(plant_ode, x_s, u_s, ca.DM(list(p)), 1.0 / rate, substeps)])
+    m = law.arrays()
+    rows = [_MEASURED_STATE[name] for name in law.measurements]
+    C = np.zeros((len(rows), 4))
+    C[np.arange(len(rows)), rows] = 1.0
+    nxi, delay = m["Ac"].shape[0], int(law.delay)
+    z = ca.SX.sym("z", 4 + nxi + delay)     # the plant's state, the law's, the currents on their way
+    d = ca.SX.sym("d")
+    x, xi, line = z[:4], z[4:4 + nxi], z[4 + nxi:]
+    y = ca.DM(C) @ x
+    u = ca.DM(m["Cc"]).T @ xi + ca.DM(m["Dc"]).T @ y + d
+    applied = line[0] if delay else u
+    nxt = ca.vertcat(rk4(plant_ode, x, applied, ca.DM(list(p)), 1.0 / rate, substeps),
+                     ca.DM(m["Ac"]) @ xi + ca.DM(m["Bu"]) * u + ca.DM(m["By"]) @ y,
+                     *([line[1:], u] if delay else []))
+    step = ca.Function("experiment_step", [z, d], [nxt, ca.vertcat(x, applied)])
     n = round(duration * rate)
-    d = dither(np.arange(n) / rate)
-    names = tuple(law.measurements)
-    x = np.zeros(4)
-    xi = law.initial_state(_measure(x, names))
-    queue = [0.0] * int(law.delay)
-    X, U = np.empty((4, n)), np.empty(n)
-    for k in range(n):
-        X[:, k] = x
-        xi, u_law = law.step(xi, _measure(x, names))
-        queue.append(u_law)
-        U[k] = queue.pop(0) + d[k]
-        x = np.asarray(step(x, U[k])).ravel()
-    return X, U
+    _, out = step.mapaccum(n)(ca.DM.zeros(z.shape[0]), dither(np.arange(n) / rate)[None, :])
+    out = np.array(out)
+    return out[:4], out[4]
+
+
+#: Encoder offsets (fractions of a count) the quantisation error is averaged over.
+_OFFSETS = 32
+
+
+def _quantised_meat(fit: Any, jac: Any, phi: npt.NDArray[np.float64], quantum: float) -> npt.NDArray[np.float64]:
+    r"""The expected outer product of the segments' scores :math:`\sum_j \tilde B_j^T e_j e_j^T \tilde B_j` with the
+    tilt's error white of its declared variance and the wheel angle's the encoder's quantisation of the noise-free
+    run's ``phi``, :math:`q\lfloor\phi/q + o\rfloor - \phi`, averaged over :data:`_OFFSETS` offsets ``o`` of
+    the encoder (the sandwich's meat: the estimator's covariance is :math:`\mathcal I^{-1} M\mathcal I^{-1}`)."""
+    n = fit.n
+    idx = fit.starts[:, None] + np.arange(n)[None, :]
+    meat = np.zeros((fit.k + fit.bias,) * 2)
+    projected = []
+    for j in range(fit.starts.size):
+        _, Bt = fit.projected(*fit.blocks(jac, j))
+        meat += Bt[:n].T @ Bt[:n]
+        projected.append(Bt[n:])
+    for offset in (np.arange(_OFFSETS) + 0.5) / _OFFSETS:
+        error = (quantum * np.floor(phi[idx] / quantum + offset) - phi[idx]) / fit.sigma[None, n:]
+        scores = np.stack([Bt.T @ e for Bt, e in zip(projected, error)])
+        meat += scores.T @ scores / _OFFSETS
+    return meat
 
 
 def plan_experiment(plant_ode: Any, plant: Mapping[str, float], keys: Sequence[str], free: Sequence[str], law: Any,
                     dither: Multisine, duration: float, *, rate: float, tilt_noise: float, phi_quantum: float,
-                    current_limit: float, segment_s: float = 0.5, bias: bool = True,
+                    current_limit: float, segment_s: float = 0.5, bias: bool = True, quantisation: bool = True,
                     compile_c: bool = True) -> ExperimentPlan:
     """The predicted accuracy of the grey-box estimate of ``free`` (and the tilt bias with ``bias``) from ``duration``
     [s] of the experiment (module doc). ``plant``: the robot's values (the truth the prediction is made at);
     ``tilt_noise`` [rad] and ``phi_quantum`` [rad] the declared noise; IdentificationError (one line) when the
-    noise-free run's peak current exceeds ``current_limit`` [A] or the duration is under four segments."""
+    noise-free run's peak current exceeds ``current_limit`` [A] or the duration is under four segments.
+    ``quantisation``: the encoder's error taken as what it is, the quantisation of the run's wheel angle (a pattern
+    correlated within a segment, :func:`_quantised_meat`), not white noise of the declared variance (False: the
+    covariance is the inverse information)."""
     unknown = [k for k in free if k not in keys]
     if unknown:
         raise IdentificationError(f"experiment plan: {', '.join(unknown)} are not plant keys")
@@ -163,7 +193,9 @@ def plan_experiment(plant_ode: Any, plant: Mapping[str, float], keys: Sequence[s
     names = tuple(free) + (("b_theta",) if bias else ())
     r, jac, _ = fit.evaluate(X[:, starts], np.zeros(len(names)))
     information = fit.reduced(r, jac, len(names))[0]
-    sd = np.sqrt(np.diag(np.linalg.inv(information)))
+    bread = np.linalg.inv(information)
+    covariance = bread if not quantisation else bread @ _quantised_meat(fit, jac, X[2], phi_quantum) @ bread
+    sd = np.sqrt(np.diag(covariance))
     q = float(stats.t.ppf(0.5 + _LEVEL / 2, starts.size - 1))
     return ExperimentPlan(names, sd, q * sd, starts.size * n / rate, int(starts.size), n / rate, information,
                           peak_tilt, peak_current)

@@ -216,6 +216,13 @@ class _SegmentFit:
             B = np.hstack([B, np.concatenate([np.ones(n), np.zeros(n)])[:, None] / sigma[:, None]])
         return J[:, :4], B
 
+    @staticmethod
+    def projected(A: npt.NDArray[np.float64], B: npt.NDArray[np.float64]) -> tuple[Any, npt.NDArray[np.float64]]:
+        """An orthonormal basis Q of a segment's state block ``A`` and its parameter block ``B`` with the states
+        projected out, ``B - Q Q^T B`` (the Schur complement's factor: the reduced Hessian is its Gram matrix)."""
+        Q, _ = np.linalg.qr(A)
+        return Q, B - Q @ (Q.T @ B)
+
     def reduced(self, r: Any, jac: Any, m: int) -> tuple[Any, Any, list[Any], list[npt.NDArray[np.float64]]]:
         """The reduced Gauss-Newton system ``H dz = g`` of the ``m`` parameters (each segment's states eliminated by
         its Schur complement), each segment's blocks and each segment's score."""
@@ -224,8 +231,7 @@ class _SegmentFit:
         parts, scores = [], []
         for j in range(self.starts.size):
             A, B = self.blocks(jac, j)
-            Q, _ = np.linalg.qr(A)
-            Bt = B - Q @ (Q.T @ B)        # B with the segment's states projected out
+            Q, Bt = self.projected(A, B)
             rt = r[:, j] - Q @ (Q.T @ r[:, j])
             H += Bt.T @ Bt
             g += Bt.T @ rt
