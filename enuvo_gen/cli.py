@@ -183,6 +183,10 @@ SAMPLES = (1, 2000)
 CERTIFY_SAMPLES = (1, 100_000)
 CERTIFY_WORKERS = (1, 1024)
 CERTIFY_DURATION_S = (1.0, 600.0)
+#: identify --plan: the dither's rms [A], the duration [s], the target relative 95 % half width.
+PLAN_DITHER_A = (0.0, 5.0)
+PLAN_DURATION_S = (2.0, 3600.0)
+PLAN_TARGET = (0.0, 1.0)
 #: export-c --certify N: sampled robots (certify/export_line.py holds the same range).
 EXPORT_CERTIFY_SAMPLES = (1, 1000)
 
@@ -425,6 +429,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--simulate-bench: the Coulomb friction as a current times a [A], in (0, 10] A (default: 0.02)")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="--simulate-bench: the noise seed (default: 0)")
+    p.add_argument("--plan", action="store_true",
+                   help="instead: predict how well a closed-loop experiment (the file's lqg law balancing, a multisine "
+                        "current dither of 6 tones in 0.3-11 Hz) determines J_p, c, a and the tilt bias, and how long "
+                        "to run for --target (beyond the paper; default: off)")
+    p.add_argument("--dither", type=ranged(*PLAN_DITHER_A, "A", above=True), default=0.05, metavar="AMPS",
+                   help=f"--plan: the dither's rms [A], in {_interval(*PLAN_DITHER_A, 'A', above=True)} "
+                        "(default: 0.05)")
+    p.add_argument("--duration", type=ranged(*PLAN_DURATION_S, "s"), default=20.0, metavar="S",
+                   help=f"--plan: the experiment's duration [s], {_range_text(PLAN_DURATION_S, 's')} (default: 20)")
+    p.add_argument("--target", type=ranged(*PLAN_TARGET, "", above=True), default=0.03, metavar="REL",
+                   help="--plan: the target relative 95 %% half width, in (0, 1] (default: 0.03)")
     p = _command(sub, "certify", "Monte-Carlo certification of the exported controller over sampled robots")
     _add_params(p)
     p.add_argument("--samples", type=_ranged_int(*CERTIFY_SAMPLES), default=200, metavar="N",

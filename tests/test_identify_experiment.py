@@ -17,6 +17,7 @@ import pytest
 from scipy import stats
 from scipy.linalg import expm, solve_discrete_are
 
+from enuvo_gen.cli import main
 from enuvo_gen.identify import experiment, greybox
 from enuvo_gen.identify.errors import IdentificationError
 from enuvo_gen.sim.law import DiscreteLaw, LQWeights
@@ -134,3 +135,26 @@ def test_the_prediction_agrees_with_the_spread_over_seeds():
     assert all(low < v < high for v in ratios.values()), (ratios, spread)
     for name in NAMES:   # the recorded spread the fast test compares with is this one
         assert spread[name] == pytest.approx(MEASURED_SPREAD[name], rel=1e-3), name
+
+
+@pytest.mark.slow
+def test_identify_plan_prints_the_table_of_the_files_robot(capsys):
+    """identify --plan on the paper's file: its lqg law, the table with a row per parameter and the duration."""
+    assert main(["identify", "--plan", "--duration", "10", "--target", "0.05"]) == 0
+    out = capsys.readouterr().out
+    assert "predicted for 10 s (20 segments of 0.5 s); noise-free run: peak tilt" in out
+    for name in NAMES:
+        assert f"\n{name} " in out, name
+    assert "duration for 5 %" in out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--plan", "log.csv"], "--plan predicts before a run; give no LOG, --fix, --out or --simulate-bench with it"),
+    (["--plan", "--dither", "6"], "argument --dither: must be a number in (0, 5] A, not '6'"),
+    (["--plan", "--duration", "1"], "argument --duration: must be a number in [2, 3600] s, not '1'"),
+    (["--plan", "--target", "2"], "argument --target: must be a number in (0, 1], not '2'"),
+])
+def test_identify_plan_bad_options_are_one_line_with_exit_2(capsys, argv, message):
+    assert main(["identify", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1

@@ -5,12 +5,18 @@ from pathlib import Path
 
 from ..io.atomic import check_file_destination, replace_file
 from ..errors import OutputError, UsageError
+from ..design.lqg import design_lqg
 from ..params import load_parameters
+from ..sim.loader import load_model
+from .experiment import Multisine, plan_experiment
 from .pipeline import BenchIdentification, identified_toml, identify_bench, parse_fixes, written_by_identify
 from .log import log_written_by_enuvo_gen
 from .simulate import BENCH_FILES, truth_of, write_bench_logs
 
-__all__ = ["run_identify", "identification_table"]
+__all__ = ["run_identify", "identification_table", "PLAN_FREE"]
+
+#: The plant keys identify --plan predicts (the tilt bias with them); the others are the file's.
+PLAN_FREE = ("J_p", "c", "a")
 
 
 def identification_table(ident: BenchIdentification) -> str:
@@ -55,8 +61,29 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plan(args: argparse.Namespace) -> int:
+    """identify --plan: the predicted accuracy of the closed-loop experiment on the robot of --params under the lqg
+    law its export would use (identify/experiment.py), and the duration for --target."""
+    if args.logs or args.out or args.fix or args.simulate_bench is not None:
+        raise UsageError("--plan predicts before a run; give no LOG, --fix, --out or --simulate-bench with it")
+    params = load_parameters(args.params)
+    hw, model = params.hardware, load_model()
+    keys = [row.key for row in params.table.plant]
+    law = design_lqg(model, [params.plant[k] for k in keys], hw, bound=False).law
+    plan = plan_experiment(model["plant_ode"], params.plant, keys, PLAN_FREE, law,
+                           Multisine.in_band(args.dither, 0.3, 11.0), args.duration, rate=hw.rate,
+                           tilt_noise=math.radians(hw.tilt_noise), phi_quantum=hw.phi_quantum,
+                           current_limit=hw.current_limit)
+    print(f"the experiment on {args.params or 'the paper'}'s robot: its lqg law balancing, a {args.dither:g} A rms "
+          "multisine current dither (6 tones, 0.3-11 Hz)")
+    print(plan.table(args.target))
+    return 0
+
+
 def run_identify(args: argparse.Namespace) -> int:
     """CLI entry point of ``enuvo-gen identify``."""
+    if args.plan:
+        return _plan(args)
     if args.simulate_bench is not None:
         return _simulate(args)
     if not args.logs:

@@ -130,7 +130,7 @@ def simulate_experiment(plant_ode: Any, p: Sequence[float], law: Any, dither: Mu
     applied = line[0] if delay else u
     nxt = ca.vertcat(rk4(plant_ode, x, applied, ca.DM(list(p)), 1.0 / rate, substeps),
                      ca.DM(m["Ac"]) @ xi + ca.DM(m["Bu"]) * u + ca.DM(m["By"]) @ y,
-                     *([line[1:], u] if delay else []))
+                     *([line[j] for j in range(1, delay)] + [u] if delay else []))
     step = ca.Function("experiment_step", [z, d], [nxt, ca.vertcat(x, applied)])
     n = round(duration * rate)
     _, out = step.mapaccum(n)(ca.DM.zeros(z.shape[0]), dither(np.arange(n) / rate)[None, :])
