@@ -78,12 +78,14 @@ def _ratios(plan, spread, duration=20.0):
 
 
 def test_the_law_here_is_the_greybox_tests_loop():
-    """The DiscreteLaw run noise free is closed_loop's run without noise (a fine encoder, no dither)."""
-    log = closed_loop(1.0, tilt_noise=0.0, gyro_noise=0.0, cpr=10_000_000)
-    zero = experiment.Multisine(0.0, (1.0,), (0.0,))
-    X, U = experiment.simulate_experiment(ODE, [TRUTH[k] for k in KEYS], _law(), zero, 1.0, RATE)
-    assert np.max(np.abs(U)) == 0.0 and np.max(np.abs(X)) == 0.0   # at rest upright it stays there
-    assert len(log) == X.shape[1]
+    """The DiscreteLaw run noise free is closed_loop's run without noise (a fine encoder, the same dither, from the
+    same 1 deg tilt): the same currents and tilt (closed_loop: ten RK4 substeps, here two)."""
+    log = closed_loop(2.0, tilt_noise=0.0, gyro_noise=0.0, cpr=10_000_000)
+    X, U = experiment.simulate_experiment(ODE, [TRUTH[k] for k in KEYS], _law(), _dither(), 2.0, RATE,
+                                          initial=(math.radians(1.0), 0.0, 0.0, 0.0))
+    u_log = log.columns["u_cmd_A"]
+    assert np.max(np.abs(U - u_log)) < 1e-4 * np.max(np.abs(u_log))
+    assert np.max(np.abs(X[0] + BIAS - log.columns["tilt_rad"])) < 1e-6
 
 
 @pytest.mark.slow

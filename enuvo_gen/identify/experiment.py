@@ -109,8 +109,10 @@ class ExperimentPlan:
 
 
 def simulate_experiment(plant_ode: Any, p: Sequence[float], law: Any, dither: Multisine, duration: float,
-                        rate: float, substeps: int = 2) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    r"""The noise-free closed-loop run from rest upright: the states (4, n) at each sample and the current applied
+                        rate: float, substeps: int = 2, initial: Sequence[float] = (0.0, 0.0, 0.0, 0.0)
+                        ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    r"""The noise-free closed-loop run from the state ``initial`` (default: rest upright; the law's state
+    :math:`\xi_0 = Ey_0`): the states (4, n) at each sample and the current applied
     over each period. The law (a :class:`~enuvo_gen.sim.law.DiscreteLaw`'s matrices and ``measurements``) reads the
     exact state; the dither is added to its command, :math:`u_k = C_c\xi_k + D_cy_k + d_k`,
     :math:`\xi_{k+1} = A_c\xi_k + B_uu_k + B_yy_k`, and reaches the motor ``delay`` samples later; no clamp (the
@@ -133,7 +135,9 @@ def simulate_experiment(plant_ode: Any, p: Sequence[float], law: Any, dither: Mu
                      *([line[j] for j in range(1, delay)] + [u] if delay else []))
     step = ca.Function("experiment_step", [z, d], [nxt, ca.vertcat(x, applied)])
     n = round(duration * rate)
-    _, out = step.mapaccum(n)(ca.DM.zeros(z.shape[0]), dither(np.arange(n) / rate)[None, :])
+    x0 = np.asarray(initial, dtype=float)
+    z0 = np.concatenate([x0, law.initial_state(C @ x0), np.zeros(delay)])
+    _, out = step.mapaccum(n)(z0, dither(np.arange(n) / rate)[None, :])
     out = np.array(out)
     return out[:4], out[4]
 
