@@ -29,7 +29,7 @@ FREE = ["J_p", "c", "a"]
 NAMES = FREE + ["b_theta"]
 SEEDS = 20
 #: The spread (sd about the mean over seeds 0-19; relative, b_theta in rad) of the greybox estimates of the
-#: experiment, measured by test_the_prediction_agrees_with_the_spread_over_seeds (about 2 min).
+#: experiment, measured by test_the_prediction_agrees_with_the_spread_over_seeds (1 min alone, 2.5 min on a shared machine).
 MEASURED_SPREAD = {"J_p": 5.396e-2, "c": 1.786e-2, "a": 7.215e-3, "b_theta": 2.794e-5}
 
 
@@ -107,20 +107,30 @@ def test_a_dither_above_the_current_limit_is_refused():
         _plan(2.0, rms=2.0)
 
 
-def test_the_prediction_is_inside_the_measured_spread_and_broken_ones_are_not(monkeypatch):
-    """Against the recorded spread (MEASURED_SPREAD, the slow test below measures it again; the 10 s plan scaled to
-    20 s): the prediction is
-    inside the chi-square band; a white encoder noise (quantisation=False), a tilt noise declared 3x, and the
-    segments' states not eliminated (no Schur complement: the states taken as known) are not."""
+def test_the_prediction_is_inside_the_measured_spread_and_a_white_noise_one_is_not():
+    """Against the recorded spread (MEASURED_SPREAD, measured again by the slow test below; the 10 s plan scaled to
+    20 s): the prediction is inside the chi-square band, the one with the encoder's error taken as white noise of
+    the declared variance (quantisation=False) is not."""
     low, high = _band(SEEDS)
     right = _ratios(_plan(10.0), MEASURED_SPREAD)
     assert all(low < v < high for v in right.values()), right
-    broken = {"white encoder noise": _ratios(_plan(10.0, quantisation=False), MEASURED_SPREAD),
-              "tilt noise 3x": _ratios(_plan(10.0, tilt_noise=3 * math.radians(0.2)), MEASURED_SPREAD)}
-    monkeypatch.setattr(greybox._SegmentFit, "projected", staticmethod(lambda A, B: (np.zeros((A.shape[0], 0)), B)))
-    broken["no Schur elimination"] = _ratios(_plan(10.0), MEASURED_SPREAD)
-    for what, ratios in broken.items():
-        assert not all(low < v < high for v in ratios.values()), (what, ratios)
+    white = _ratios(_plan(10.0, quantisation=False), MEASURED_SPREAD)
+    assert not all(low < v < high for v in white.values()), white
+
+
+@pytest.mark.parametrize("broken", ["tilt noise 3x", "no Schur elimination"])
+def test_a_prediction_broken_on_purpose_leaves_the_measured_spread(monkeypatch, broken):
+    """A tilt noise declared 3x, or the segments' states not eliminated (taken as known: no Schur complement),
+    moves the prediction out of the band of the recorded spread."""
+    if broken == "tilt noise 3x":
+        plan = _plan(10.0, tilt_noise=3 * math.radians(0.2))
+    else:
+        monkeypatch.setattr(greybox._SegmentFit, "projected",
+                            staticmethod(lambda A, B: (np.zeros((A.shape[0], 0)), B)))
+        plan = _plan(10.0)
+    low, high = _band(SEEDS)
+    ratios = _ratios(plan, MEASURED_SPREAD)
+    assert not all(low < v < high for v in ratios.values()), ratios
 
 
 @pytest.mark.slow
