@@ -370,6 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lqg, current driver: add integral action on the encoder's angle with back-calculation "
                         "anti-windup, so the robot holds its place on a slope and with an offset centre of mass; "
                         "the gate adds the real floor's conditions (beyond the paper) (default: off)")
+    p.add_argument("--coulomb", type=float, default=0.0, metavar="AMPS",
+                   help="lqg --integral: the declared Coulomb friction of motor and gearbox as an equivalent current "
+                        "[A] in [0, 0.1]; the law adds 2x AMPS tanh(phi'_hat / 0.02 rad/s) to its command and the "
+                        "gate holds it at 0, 1x and 2x AMPS on the real floor (beyond the paper) (default: 0, none)")
     p.add_argument("--cautious", action="store_true",
                    help="lqg, current driver: a cautious first controller, one law designed for every corner of the "
                         "--box around the parameter file's values; the gate runs every corner for 10 minutes (beyond "

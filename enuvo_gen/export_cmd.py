@@ -18,7 +18,8 @@ def run_export(args: argparse.Namespace) -> int:
     request = ExportRequest(params_path=args.params, precision=args.precision, rate=args.rate,
                             mode=resolve_mode(args.mode, args.gains), saturation=args.saturation, gains=args.gains,
                             allow_unstable=args.allow_unstable, driver=args.driver, integral=args.integral,
-                            cautious=args.cautious, box=tuple(args.box))
+                            cautious=args.cautious, box=tuple(args.box),
+                            coulomb=args.coulomb)
     if args.certify is not None and request.mode != "lqg":
         raise UsageError(f"--certify {args.certify}: certify runs the lqg export's gate program; mode "
                          f"{request.mode} is the paper's structure")

@@ -45,7 +45,7 @@ from .verdict import SETTLE_PHI_D, SETTLE_THETA_DEG
 
 __all__ = ["FloorRunner", "TRAVEL_BOUND_M", "WINDOW_S", "FloorCondition", "FloorRow", "HuntRow", "floor_conditions",
            "floor_stats", "floor_verdict", "floor_gate", "hunting", "HUNT_COULOMB_FACTORS", "HUNT_INTEGRATIONS",
-           "HUNT_WINDOW_S", "integrations"]
+           "HUNT_WINDOW_S", "GATED_COULOMB_FACTORS", "integrations"]
 
 #: The travel bound over the last window [m] (issue 27 item 4: back within 1 cm of where it started).
 TRAVEL_BOUND_M = 0.01
@@ -53,6 +53,9 @@ TRAVEL_BOUND_M = 0.01
 WINDOW_S = 60.0
 #: The table's Coulomb friction (derive/floor_parameters.py: 0.015 A equivalent) times these: the hunting measured.
 HUNT_COULOMB_FACTORS = (1.0, 2.0)
+#: A compensated law's (``--coulomb AMPS``, design/friction.py) gated Coulomb rows: the declared friction times these
+#: (issue 27 item 4: 0, 1x and 2x the declared value).
+GATED_COULOMB_FACTORS = (0.0, 1.0, 2.0)
 #: (method, substeps per period) of the hunting runs: floor_findings.CYCLE_INTEGRATIONS (RK4 at 8 and 16, DP5 at 8:
 #: the friction's stiffness needs the small step), and the window [s] its peak-to-peak and period are measured over.
 HUNT_INTEGRATIONS = CYCLE_INTEGRATIONS
@@ -142,6 +145,25 @@ class HuntRow:
     travel_pp_m: tuple[float, ...]
     period_s: tuple[float, ...]
     fell: bool
+    verdicts: tuple[str, ...] = ()       # floor_verdict of each run over its last WINDOW_S (gated with --coulomb)
+    max_travel_m: tuple[float, ...] = ()  # its largest |travel| there [m]
+
+    @property
+    def passed(self) -> bool:
+        """Every run holds (the same verdict under the three integrations)."""
+        return bool(self.verdicts) and set(self.verdicts) == {"holds"}
+
+    @property
+    def converged(self) -> bool:
+        return len(set(self.verdicts)) == 1
+
+    @property
+    def name(self) -> str:
+        return f"Coulomb friction {self.coulomb_a:g} A, level"
+
+    @property
+    def verdict(self) -> str:
+        return next((v for v in self.verdicts if v != "holds"), "holds")
 
 
 def floor_stats(run: HwRun, wheel_radius: float, window_s: float = WINDOW_S) -> dict[str, float]:
@@ -179,6 +201,8 @@ def _key(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware
     Python loop's source, or a C runner's ``identity``: its built program's bytes)."""
     doc = {"law": [law.Ac, law.Bu, law.By, law.Cc, law.Dc, law.E, law.u_max, law.rate, law.delay], "p": list(p),
            "hw": hw.as_dict(), "what": what, "v": 1}
+    if law.coulomb:         # the compensated law (design/friction.py); the key of a law without it is as it was
+        doc["coulomb"] = [law.coulomb, law.Cv, law.Dv]
     runner = getattr(loop, "identity", None)
     parts = [json.dumps(doc).encode(), (Path(model.directory) / "manifest.json").read_bytes(),
              sources(__file__, floor_findings, FloorLoop.run.__code__.co_filename)]
@@ -227,32 +251,42 @@ def _floor_row(name: str, stats: Sequence[dict[str, float]]) -> dict[str, object
 
 
 def hunting(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardware,
-            loop: "FloorRunner | None" = None) -> list[HuntRow]:
-    """The Coulomb friction's hunting cycle (reported, not gated): the table's friction times each of
-    :data:`HUNT_COULOMB_FACTORS` at the smoothing ``floor_findings.CYCLE_SMOOTHING``, level floor, from the gate's
+            loop: "FloorRunner | None" = None, declared_a: float | None = None) -> list[HuntRow]:
+    """The Coulomb friction's hunting cycle: the table's friction times each of :data:`HUNT_COULOMB_FACTORS` (or,
+    ``declared_a`` [A equivalent] given, that friction times each of :data:`GATED_COULOMB_FACTORS`, the gated
+    rows of a compensated law) at the smoothing ``floor_findings.CYCLE_SMOOTHING``, level floor, from the gate's
     start with the IMU's noise, for the gate's duration, measured over the last :data:`HUNT_WINDOW_S` under each of
-    :data:`HUNT_INTEGRATIONS`; from the design store when it has them."""
+    :data:`HUNT_INTEGRATIONS`, with each run's :func:`floor_verdict`; from the design store when it has them."""
+    a = _named(model, p, "a")
+    torques = ([factor * FloorConditions().coulomb_torque for factor in HUNT_COULOMB_FACTORS] if declared_a is None
+               else [factor * declared_a * a for factor in GATED_COULOMB_FACTORS])
+
     def build() -> list[dict[str, object]]:
         floor_loop: FloorRunner = FloorLoop(model) if loop is None else loop
         supply = Supply(hw.supply_voltage, hw.resistance, hw.k_e)
         r_t = _named(model, p, "r_t")
         x0 = (math.radians(GATE_THETA0_DEG), 0.0, 0.0, 0.0)
 
-        def job(factor: float, method: str, n: int) -> Callable[[], Any]:
-            floor = FloorConditions(coulomb_torque=factor * FloorConditions().coulomb_torque,
-                                    coulomb_smoothing=CYCLE_SMOOTHING)
-            return lambda: limit_cycle(floor_loop.run(law, x0, GATE_DURATION_S, floor, ImuModel(noise=True), supply,
-                                                      p, hw.phi_quantum, method, n), r_t, HUNT_WINDOW_S)
+        def job(torque: float, method: str, n: int) -> Callable[[], Any]:
+            floor = FloorConditions(coulomb_torque=torque, coulomb_smoothing=CYCLE_SMOOTHING)
 
-        done = iter(_parallel(floor_loop, [job(f, method, n) for f in HUNT_COULOMB_FACTORS
-                                           for method, n in HUNT_INTEGRATIONS]))
+            def one() -> tuple[Any, dict[str, float]]:
+                run = floor_loop.run(law, x0, GATE_DURATION_S, floor, ImuModel(noise=True), supply, p,
+                                     hw.phi_quantum, method, n)
+                return limit_cycle(run, r_t, HUNT_WINDOW_S), floor_stats(run, r_t)
+            return one
+
+        done = iter(_parallel(floor_loop, [job(t, method, n) for t in torques for method, n in HUNT_INTEGRATIONS]))
         rows = []
-        for factor in HUNT_COULOMB_FACTORS:
-            cycles = [next(done) for _ in HUNT_INTEGRATIONS]
-            amps = factor * FloorConditions().coulomb_torque / _named(model, p, "a")
-            rows.append({"coulomb_a": amps, "travel_pp_m": [c.travel_pp for c in cycles],
-                         "period_s": [c.period for c in cycles], "fell": any(c.fell for c in cycles)})
+        for torque in torques:
+            runs = [next(done) for _ in HUNT_INTEGRATIONS]
+            rows.append({"coulomb_a": torque / a, "travel_pp_m": [c.travel_pp for c, _ in runs],
+                         "period_s": [c.period for c, _ in runs], "fell": any(c.fell for c, _ in runs),
+                         "verdicts": [floor_verdict(st) for _, st in runs],
+                         "max_travel_m": [st["max_travel_m"] for _, st in runs]})
         return rows
 
-    return [HuntRow(r["coulomb_a"], tuple(r["travel_pp_m"]), tuple(r["period_s"]), r["fell"])
-            for r in cached_json("floor_hunting", _key(model, p, law, hw, "hunting", loop), build)]
+    what = "hunting" if declared_a is None else "hunting gated"
+    return [HuntRow(r["coulomb_a"], tuple(r["travel_pp_m"]), tuple(r["period_s"]), r["fell"],
+                    tuple(r.get("verdicts", ())), tuple(r.get("max_travel_m", ())))
+            for r in cached_json("floor_hunting", _key(model, p, law, hw, what, loop), build)]

@@ -21,13 +21,16 @@ friction (derive/floor_parameters.py's ``tau_c``, 0.015 A equivalent): the top o
 :math:`u_k - \hat c\tanh(\cdot)`: the current its friction-free model sees once the friction is cancelled; the
 anti-windup sees the same (zero unless the clamp cuts). The term is not linear in :math:`(\xi, y)`, so the law is
 not a :class:`~enuvo_gen.sim.law.DiscreteLaw`; it is simulated by ``sim/floor_loop.py``
-(:class:`~enuvo_gen.sim.floor_loop.FrictionCompensation`) and **not exported** (export-c has no such term yet).
+(:class:`~enuvo_gen.sim.floor_loop.FrictionCompensation`), and :func:`coulomb_design` puts it into the law record
+(``DiscreteLaw.coulomb``, with ``Cv``/``Dv`` the wheel-rate estimate's rows) that ``export-c --integral --coulomb
+AMPS`` prints into ``enuvo_lqg.c`` (docs/export.md, "Coulomb friction compensation").
 
 ``python -m enuvo_gen.design.friction`` measures the travel's peak to peak over the last :data:`WINDOW_S` of
 :data:`DURATION_S` from the gate's 5 deg start with the IMU noise at Coulomb 0, 1x, 2x the declared value and
 0.01 / 0.02 / 0.05 A, under RK4 at 8 and 16 and Dormand-Prince 5 at 8 substeps (floor_findings.CYCLE_INTEGRATIONS).
 """
 import argparse
+import dataclasses
 import json
 import math
 from typing import Sequence
@@ -40,11 +43,12 @@ from ..sim.loader import load_model
 from .floor_findings import CYCLE_INTEGRATIONS, CYCLE_SMOOTHING
 from .floor_gate import TRAVEL_BOUND_M
 from .integral import integral_law
-from .lqg import GATE_THETA0_DEG, design_lqg
+from .lqg import GATE_THETA0_DEG, LqgDesign, design_lqg
+from ..errors import UsageError
 from ..sim.law import DiscreteLaw, measurement_matrix
 
-__all__ = ["DECLARED_COULOMB_A", "COMPENSATED_FACTOR", "SIGN_WIDTH", "DURATION_S", "WINDOW_S", "compensation",
-           "travel_pp", "measure", "main"]
+__all__ = ["DECLARED_COULOMB_A", "COMPENSATED_FACTOR", "SIGN_WIDTH", "DURATION_S", "WINDOW_S", "COULOMB_RANGE_A",
+           "compensation", "check_coulomb", "coulomb_design", "travel_pp", "measure", "main"]
 
 #: The declared Coulomb friction [A equivalent] (derive/floor_parameters.py's tau_c default: 0.015 A x a).
 DECLARED_COULOMB_A = 0.015
@@ -57,6 +61,30 @@ DURATION_S = 300.0
 WINDOW_S = 60.0
 #: The Coulomb frictions measured [A equivalent]: 0, 1x, 2x the declared value, then issue 27's 0.01 / 0.02 / 0.05.
 FRICTIONS_A = (0.0, DECLARED_COULOMB_A, 2 * DECLARED_COULOMB_A, 0.01, 0.02, 0.05)
+#: ``--coulomb AMPS``'s range [A equivalent] (0: off): up to 0.1 A, where c_hat = 0.2 A is a fifth of the shipped
+#: robot's 1 A limit; issue 27 names 0.01-0.05 A. Inside it the export's gate still decides (0, 1x, 2x gated).
+COULOMB_RANGE_A = (0.0, 0.1)
+
+
+def check_coulomb(amps: float) -> float:
+    """``amps`` [A] when it is a finite number in :data:`COULOMB_RANGE_A`, else UsageError naming ``--coulomb``."""
+    low, high = COULOMB_RANGE_A
+    if not (isinstance(amps, (int, float)) and math.isfinite(amps) and low <= amps <= high):
+        raise UsageError(f"--coulomb {amps}: the declared Coulomb friction must be a number of A (equivalent "
+                         f"current) in [{low:g}, {high:g}] (0: no compensation)")
+    return float(amps)
+
+
+def coulomb_design(d: LqgDesign, declared_a: float) -> LqgDesign:
+    """The integral design ``d`` with Coulomb friction compensation of :data:`COMPENSATED_FACTOR` x ``declared_a``
+    [A] in its law (``DiscreteLaw.coulomb`` = (c_hat, :data:`SIGN_WIDTH`), ``Cv``/``Dv`` of :func:`compensation`);
+    ``extra["coulomb"]`` says what was declared and compensated. ``declared_a`` 0: ``d`` unchanged."""
+    if declared_a == 0.0:
+        return d
+    comp = compensation(d.law, d.law.sensor_set, COMPENSATED_FACTOR * declared_a)
+    law = dataclasses.replace(d.law, coulomb=(comp.current, comp.width), Cv=comp.Cv, Dv=comp.Dv)
+    return dataclasses.replace(d, law=law, extra={**d.extra, "coulomb": {
+        "declared_a": declared_a, "factor": COMPENSATED_FACTOR, "c_hat_a": comp.current, "width": comp.width}})
 
 
 def compensation(law: DiscreteLaw, sensor_set: str, current: float = COMPENSATED_FACTOR * DECLARED_COULOMB_A,

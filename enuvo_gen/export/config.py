@@ -124,6 +124,7 @@ class ExportConfig:
     integral: bool = False           # lqg: --integral (the law with integral action, beyond the paper)
     cautious: bool = False           # lqg: --cautious (one law for every corner of the box, beyond the paper)
     box: tuple[str, ...] = ()        # lqg --cautious: the --box items as given (NAME=LOW:HIGH)
+    coulomb: float = 0.0             # lqg --integral: --coulomb AMPS (the declared Coulomb friction; 0: none)
 
     def __post_init__(self) -> None:
         check_options(self.precision, self.mode, self.rate, self.saturation, self.gains)
@@ -143,6 +144,8 @@ def regenerate_command(config: ExportConfig) -> str:
         parts.append(f"--driver {config.driver}")
     if config.integral:
         parts.append("--integral")
+    if config.coulomb:
+        parts.append(f"--coulomb {config.coulomb!r}")
     if config.cautious:
         parts.append("--cautious")
     parts += [f"--box {shell_word(item)}" for item in config.box]

@@ -289,6 +289,8 @@ class HuntTableRow:
     coulomb_a: str
     travel_pp_cm: str
     period_s: str
+    verdict: str = ""               # --coulomb: the gated verdict ("holds", or what failed)
+    max_travel_cm: str = ""         # ... and the largest |travel| over the last minute under each integration
 
 
 @dataclass(frozen=True)
@@ -305,6 +307,7 @@ class FloorTable:
     hunt_integrations: str
     rows: tuple[FloorTableRow, ...]
     hunting: tuple[HuntTableRow, ...]
+    coulomb_text: str = ""      # --coulomb: the declared friction as printed ("": the hunting is reported, not gated)
 
 
 @dataclass(frozen=True)
@@ -602,6 +605,24 @@ class LqgPart:
     bound: str
     ratio: str
     adds: BuildAddition
+    coulomb: "CoulombLaw | None" = None  # --coulomb (design/friction.py); None: no friction compensation
+
+
+@dataclass(frozen=True)
+class CoulombLaw:
+    """An ``--integral --coulomb`` law's friction compensation as its C and comments print it (design/friction.py):
+    the wheel-rate estimate's rows Cv, Dv and c_hat, w as C literals, libm's tanh of the precision, and the
+    declared friction, c_hat and w as text."""
+
+    Cv: str
+    Dv: str
+    c_hat: str
+    width: str
+    tanh: str
+    declared_text: str
+    c_hat_text: str
+    width_text: str
+    factor_text: str
 
 
 @dataclass(frozen=True)

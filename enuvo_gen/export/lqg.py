@@ -11,6 +11,7 @@ package: the law clamps into the supply's window and leaves the duty in its stat
 its plant by the terminal voltage (:func:`motor_sources`, :func:`driver_addition`).
 """
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -26,13 +27,14 @@ from ..io.resources import packaged_model_dir
 from ..sim.loader import EmittedModel
 from ..sim.noise import CHANNELS, DEFAULT_SEED
 from .config import C_NAMES, DURATION_S, ExportConfig
-from .context import (BuildAddition, DelayLine, ExportFile, FloorTable, FloorTableRow, GyroChannel, HardwareText,
+from .context import (BuildAddition, CoulombLaw, DelayLine, ExportFile, FloorTable, FloorTableRow, GyroChannel,
+                      HardwareText,
                       HuntTableRow, IntegralText, LqgLaw, LqgPart, MeasurementIndex, SimulatedHardware, VoltageLaw,
                       c_list, c_rows)
 
 __all__ = ["LQG_FILES", "MOTOR_FILES", "lqg_names", "lqg_context", "voltage_context", "hardware_context",
            "plant_with_parameters", "delay_line", "motor_sources", "driver_addition", "driver_text", "refusal_hint",
-           "lqg_part", "lqg_measured_names", "integral_context", "floor_table", "PYTHON_FLOOR_HOW",
+           "lqg_part", "lqg_measured_names", "integral_context", "coulomb_context", "floor_table", "PYTHON_FLOOR_HOW",
            "c_floor_how"]
 
 
@@ -160,6 +162,21 @@ def integral_context(d: LqgDesign) -> IntegralText | None:
                         weight=f"{info['integral_weight']:g}", anti_windup_s=f"{info['anti_windup_s']:g}")
 
 
+def coulomb_context(d: LqgDesign, precision: str) -> CoulombLaw | None:
+    """The Coulomb friction compensation of an ``--integral --coulomb`` law (design/friction.py, ``law.coulomb``);
+    None without one (the law's C is then byte for byte what it was)."""
+    law = d.law
+    if not law.coulomb:
+        return None
+    c_hat, width = law.coulomb
+    info = d.extra["coulomb"]
+    return CoulombLaw(Cv=c_list([c_literal_text(v, precision) for v in law.Cv]),
+                      Dv=c_list([c_literal_text(v, precision) for v in law.Dv]),
+                      c_hat=c_literal_text(c_hat, precision), width=c_literal_text(width, precision),
+                      tanh="tanh" + precision_named(precision).func_suffix, declared_text=f"{info['declared_a']:g}",
+                      c_hat_text=f"{c_hat:g}", width_text=f"{width:g}", factor_text=f"{info['factor']:g}")
+
+
 #: How the real floor's gate ran without a C compiler (the Python loop), and with one (:func:`c_floor_how`).
 PYTHON_FLOOR_HOW = ("enuvo-gen's Python real-floor loop (sim/floor_loop.py; the law's matrices are those of the C, "
                     "double)")
@@ -171,8 +188,10 @@ def c_floor_how(precision: str) -> str:
             f"complementary filter and the supply window, host cc")
 
 
-def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow], how: str = PYTHON_FLOOR_HOW) -> FloorTable:
-    """The README's real-floor table of an ``--integral`` export (design/floor_gate.py's rows, as printed)."""
+def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow], how: str = PYTHON_FLOOR_HOW,
+                coulomb_a: float = 0.0) -> FloorTable:
+    """The README's real-floor table of an ``--integral`` export (design/floor_gate.py's rows, as printed); with
+    ``coulomb_a`` (``--coulomb``) the hunting rows are the gated Coulomb rows, with their verdicts."""
     return FloorTable(
         how=how, travel_bound_cm=f"{100 * TRAVEL_BOUND_M:g}", window_s=f"{WINDOW_S:g}",
         duration_min=f"{GATE_DURATION_S / 60:g}", theta0_deg=f"{GATE_THETA0_DEG:g}", hunt_window_s=f"{HUNT_WINDOW_S:g}",
@@ -183,8 +202,17 @@ def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow], how: str = P
                                  f"{100 * r.dp5_travel_m:+.3f}",
                                  f"{r.theta_spread_deg:.3g}", f"{r.max_phi_d:.3g}", f"{r.current_a:+.3f}")
                    for r in rows),
-        hunting=tuple(HuntTableRow(f"{h.coulomb_a:g}", " / ".join(f"{100 * v:.2f}" for v in h.travel_pp_m),
-                                   " / ".join(f"{v:.2f}" for v in h.period_s)) for h in hunts))
+        hunting=tuple(_hunt_row(h, bool(coulomb_a)) for h in hunts), coulomb_text=f"{coulomb_a:g}" if coulomb_a else "")
+
+
+def _hunt_row(h: HuntRow, gated: bool) -> HuntTableRow:
+    """One Coulomb row as printed; ``gated`` (``--coulomb``): with its verdict and largest |travel| per run."""
+    row = HuntTableRow(f"{h.coulomb_a:g}", " / ".join(f"{100 * v:.2f}" for v in h.travel_pp_m),
+                       " / ".join(f"{v:.2f}" for v in h.period_s))
+    if not gated:
+        return row
+    return replace(row, verdict=h.verdict if h.converged else f"{h.verdict} (the integrations disagree)",
+                   max_travel_cm=" / ".join(f"{100 * v:.3f}" for v in h.max_travel_m))
 
 
 def plant_with_parameters() -> str:
@@ -262,7 +290,7 @@ def lqg_part(d: LqgDesign, hw: Hardware, model: EmittedModel, p: Sequence[float]
         adds = BuildAddition(files=adds.files + motor.files, library_sources=adds.library_sources + motor.library_sources,
                              headers=adds.headers + motor.headers)
     return LqgPart(law=lqg_context(d, config.precision), voltage=voltage_context(d, config.precision),
-                   integral=integral_context(d),
+                   integral=integral_context(d), coulomb=coulomb_context(d, config.precision),
                    delay_line=delay_line(d.law.delay),
                    simulated=hardware_context(model, p, hw, config.precision, DURATION_S), hardware=hardware, candidates=str(d.candidates),
                    K=", ".join(f"{v:.6g}" for v in d.law.K), gain_rows=tuple(_lqg_gain_rows(d.law.K, d.law.delay, "integral" in d.extra)),

@@ -12,8 +12,9 @@ from typing import Any, Mapping, Protocol
 
 from ..conventions import packaged_conventions
 from ..hardware import Hardware
-from ..design.floor_gate import FloorRow, floor_gate, hunting
+from ..design.floor_gate import FloorRow, HuntRow, floor_gate, hunting
 from ..design.cautious import cautious_design
+from ..design.friction import check_coulomb, coulomb_design
 from ..design.integral import integral_design
 from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml
 from ..design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
@@ -54,6 +55,7 @@ class ExportRequest:
     integral: bool = False          # lqg: --integral, the law with integral action (design/integral.py)
     cautious: bool = False          # lqg: --cautious, one law for every corner of the box (design/cautious.py)
     box: tuple[str, ...] = ()       # lqg --cautious: the --box items (NAME=LOW:HIGH) over the stated default
+    coulomb: float = 0.0            # lqg --integral: --coulomb AMPS, the declared Coulomb friction (0: none)
 
 
 @dataclass(frozen=True)
@@ -171,6 +173,7 @@ class PaperMode:
         self.name = name
 
     def check(self, request: ExportRequest) -> None:
+        _check_coulomb(request)
         if request.integral:
             raise UsageError(f"--integral: integral action is designed for --mode lqg only (mode {self.name} is "
                              f"the paper's structure)")
@@ -277,6 +280,7 @@ class LqgMode:
             raise UsageError("--mode lqg is designed for the declared hardware: use --gains design (the default)")
         if request.box and not request.cautious:
             raise UsageError(f"--box {request.box[0]}: declares the uncertainty box of --cautious; add --cautious")
+        _check_coulomb(request)
         if request.cautious and request.integral:
             raise UsageError("--cautious: the cautious law has no integral action yet; drop --integral (export the "
                              "cautious law first, identify, then export --integral from the identified file)")
@@ -290,7 +294,8 @@ class LqgMode:
                             saturation=hw.current_limit if request.saturation is None else float(request.saturation),
                             params_path=request.params_path, gains="design",
                             allow_unstable=bool(request.allow_unstable), driver=request.driver,
-                            integral=bool(request.integral), cautious=bool(request.cautious), box=tuple(request.box))
+                            integral=bool(request.integral), cautious=bool(request.cautious), box=tuple(request.box),
+                            coulomb=float(request.coulomb))
 
     def design(self, config: ExportConfig, params: Parameters) -> Designed:
         hw = params.hardware.override(rate=config.rate, current_limit=config.saturation, driver=config.driver)
@@ -304,7 +309,7 @@ class LqgMode:
                              "gate simulates a current driver); drop --cautious or use --driver current")
         d = cautious_design(model, p, hw, request_box(config.box)) if config.cautious else design_lqg(model, p, hw)
         if config.integral:
-            d = integral_design(model, p, d)
+            d = coulomb_design(integral_design(model, p, d), config.coulomb)
         return Designed(params, params if config.params_path is not None else None,
                         lqg_toml(params, d, regenerate_command(config)), LqgPlan(d, hw, model, p))
 
@@ -319,6 +324,9 @@ class LqgMode:
         if config.integral:     # the timing table (data/step_timing.json) holds the default law's step only
             timing_note += ("\n`--integral` adds one state to the law (the integral of the encoder's angle): "
                             "the figures above are\nthe default law's, not measured with it.")
+        if config.coulomb:
+            timing_note += (" `--coulomb` adds the friction compensation's speed estimate and one\n"
+                            "tanh per step (enuvo-gen's docs/export.md gives its measured Cortex-M4F cost).")
         return f"`{self.measured_names()['step']}`, beyond the paper", "", timing_note, False
 
     def sources(self, config: ExportConfig, designed: Designed,
@@ -353,8 +361,8 @@ class LqgMode:
             return self._box_gate(how, rows, config, plan)
         floor = None
         if bad is None and config.integral:     # --integral: the real floor's conditions too (design/floor_gate.py)
-            floor_rows, floor = _floor_gate(work, ctx, config, plan)
-            bad = next((r for r in floor_rows if not r.passed), None)
+            floor_rows, floor, hunts = _floor_gate(work, ctx, config, plan)
+            bad = next((r for r in [*floor_rows, *(hunts if config.coulomb else [])] if not r.passed), None)
         if bad is None:
             return GateOutcome(GatePart(how=how, lqg_proof=gate_table_rows(rows), nominal_hardware=None, failure=None,
                                         memory=None, floor=floor), True, "", ())
@@ -398,13 +406,15 @@ class LqgMode:
         return {"saturation_a": plan.hardware.current_limit, "hardware": plan.hardware.as_dict(),
                 "duration_s": DURATION_S, "gate_duration_s": GATE_DURATION_S,
                 **({"integral": True} if config.integral else {}),
+                **({"coulomb_a": config.coulomb} if config.coulomb else {}),
                 **({"cautious": True, "box": request_box(config.box).as_list()} if config.cautious else {})}
 
 
 def _floor_gate(work: Path, ctx: ExportContext, config: ExportConfig,
-                plan: LqgPlan) -> tuple[list[FloorRow], FloorTable]:
-    """The real floor's conditions and the hunting of an ``--integral`` law: in the exported C against the generated
-    real-floor plant's C (export/floor_harness.py) with a C compiler, else in the Python floor loop."""
+                plan: LqgPlan) -> tuple[list[FloorRow], FloorTable, list[HuntRow]]:
+    """The real floor's conditions and the hunting of an ``--integral`` law (with ``--coulomb``: its gated Coulomb
+    rows at 0, 1x, 2x the declared friction): in the exported C against the generated real-floor plant's C
+    (export/floor_harness.py) with a C compiler, else in the Python floor loop."""
     hw = plan.hardware
     loop = None
     how = PYTHON_FLOOR_HOW
@@ -412,7 +422,18 @@ def _floor_gate(work: Path, ctx: ExportContext, config: ExportConfig,
         loop = CFloorLoop(work, ctx, LQG_FILES[0], plan.model.config["plant_parameter_names"], hw.rate)
         how = c_floor_how(config.precision)
     rows = floor_gate(plan.model, plan.p, plan.law.law, hw, loop)
-    return rows, floor_table(rows, hunting(plan.model, plan.p, plan.law.law, hw, loop), how)
+    hunts = hunting(plan.model, plan.p, plan.law.law, hw, loop, config.coulomb or None)
+    return rows, floor_table(rows, hunts, how, config.coulomb), hunts
+
+
+def _check_coulomb(request: ExportRequest) -> None:
+    """``--coulomb AMPS`` in range (design/friction.py), and only with lqg's ``--integral`` (UsageError, exit 2)."""
+    if request.coulomb == 0.0:
+        return
+    check_coulomb(request.coulomb)
+    if not request.integral or request.mode != "lqg":
+        raise UsageError(f"--coulomb {request.coulomb:g}: Coulomb friction compensation is designed for the lqg law "
+                         f"with integral action; add --integral (mode lqg, current driver)")
 
 
 #: mode -> its strategy: derive's paper modes, then lqg.

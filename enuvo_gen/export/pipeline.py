@@ -254,7 +254,7 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
              rate: float | None = None, mode: str | None = None, saturation: float | None = None,
              gains: str = "design", allow_unstable: bool = False, cache: SymbolicCache | None = None,
              driver: str | None = None, integral: bool = False, cautious: bool = False,
-             box: Sequence[str] = ()) -> Path:
+             box: Sequence[str] = (), coulomb: float = 0.0) -> Path:
     """Design (by default), prove in the loop, then write the export folder ``out_dir`` atomically; return its Path.
 
     Raises :class:`UnstableError` (exit 3) without writing anything when the controller does not balance
@@ -263,10 +263,11 @@ def export_c(out_dir: str | Path, params_path: str | Path | None = None, precisi
     lqg law with integral action on the encoder's angle and its anti-windup (design/integral.py, beyond the
     paper), gated also on the real floor (design/floor_gate.py). ``cautious``: one lqg law for every corner of the
     uncertainty box (``box``: ``NAME=LOW:HIGH`` factor ranges over the stated default; design/cautious.py, beyond
-    the paper), gated at every corner.
+    the paper), gated at every corner. ``coulomb``: with ``integral``, the declared Coulomb friction [A equivalent]
+    the law compensates (2x of it, design/friction.py), gated at 0, 1x and 2x of it on the real floor (0: none).
     """
     request = ExportRequest(params_path=params_path, precision=precision, rate=rate,
                             mode=resolve_mode(mode, gains), saturation=saturation, gains=gains,
                             allow_unstable=allow_unstable, driver=driver, integral=integral, cautious=cautious,
-                            box=tuple(box))
+                            box=tuple(box), coulomb=coulomb)
     return export(out_dir, request, cache)

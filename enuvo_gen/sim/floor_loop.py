@@ -223,8 +223,11 @@ class FloorLoop:
         encoder count [rad] (0: exact); ``p_plant``: the simulated plant (default: the model's nominal); ``noise``:
         the IMU's noise per period (periods x 3, accelerometer x, y [m/s^2], gyro [rad/s]) in place of ``imu``'s
         seeded draw (the C floor harness's, export/floor_harness.py, to reproduce its run); ``compensation``: Coulomb
-        friction compensation on the law's command (:class:`FrictionCompensation`; None: the law alone)."""
+        friction compensation on the law's command (:class:`FrictionCompensation`; None: the law's own, ``law.coulomb``
+        with its Cv, Dv, when it has one, else the law alone)."""
         _check_floor_law(law, method, substeps)
+        if compensation is None and law.coulomb:
+            compensation = FrictionCompensation(law.coulomb[0], law.coulomb[1], tuple(law.Cv), tuple(law.Dv))
         dt = law.dt
         nsteps = _floor_periods(law, duration)
         p = np.asarray(self.model.plant_parameters if p_plant is None else p_plant, dtype=float)

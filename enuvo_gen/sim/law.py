@@ -9,10 +9,20 @@ the export prints its matrices as C. The equations are in ``design/observer.py``
    u^\mathrm{cmd}_k = C_c\xi_k + D_cy_k,\quad u_k = \mathrm{clamp}(u^\mathrm{cmd}_k, \pm u_\max),\quad
    \xi_{k+1} = A_c\xi_k + B_uu_k + B_yy_k,\quad \xi_0 = Ey_0.
 
+With Coulomb friction compensation (``coulomb`` = :math:`(\hat c, w)`, design/friction.py; beyond the paper) the
+command gets the friction's smooth sign at the filter's wheel-rate estimate :math:`\hat{\dot\phi} = C_v\xi + D_vy`
+and the update sees the current without it:
+
+.. math::
+
+   f_k = \hat c\tanh(\hat{\dot\phi}_k/w),\quad u_k = \mathrm{clamp}(u^\mathrm{cmd}_k + f_k, \pm u_\max),\quad
+   \xi_{k+1} = A_c\xi_k + B_u(u_k - f_k) + B_yy_k.
+
 It lives in sim/ (below design/, which imports sim/ to judge its designs): the record and its sample step are
 what runs; how its numbers are chosen is design/'s.
 """
 import functools
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
@@ -65,8 +75,9 @@ class DiscreteLaw:
     weights: LQWeights
     noise: tuple             # (sigma_theta [rad], q [rad], sigma_gyro [rad/s]) the filter assumed
     drive: tuple = ()        # voltage mode: (i, R_m [ohm], k_e [V s/rad], V_s [V]) of derive/motor.py; () current
-    Cv: tuple = ()           # voltage mode: phi'_hat = Cv xi + Dv y [rad/s] (the filtered speed estimate)
+    Cv: tuple = ()           # voltage mode or coulomb: phi'_hat = Cv xi + Dv y [rad/s] (the filtered speed estimate)
     Dv: tuple = ()
+    coulomb: tuple = ()      # Coulomb friction compensation (c_hat [A], w [rad/s]) (module doc); () none
 
     @property
     def voltage(self) -> bool:
@@ -96,8 +107,19 @@ class DiscreteLaw:
         """One sample in NumPy: (xi_{k+1}, u_k) (the reference the C and the CasADi loop are tested against)."""
         a = self._arrays
         y = np.asarray(y, dtype=float)  # type: ignore[assignment]
+        if self.coulomb:         # the compensated law (module doc)
+            term = self.friction_term(xi, y)
+            u = float(np.clip(a["Cc"] @ xi + a["Dc"] @ y + term, -self.u_max, self.u_max))
+            return a["Ac"] @ xi + a["Bu"] * (u - term) + a["By"] @ y, u
         u = float(np.clip(a["Cc"] @ xi + a["Dc"] @ y, -self.u_max, self.u_max))
         return a["Ac"] @ xi + a["Bu"] * u + a["By"] @ y, u
+
+    def friction_term(self, xi: np.ndarray, y: Sequence[float]) -> float:
+        """The Coulomb friction compensation's current c_hat tanh((Cv xi + Dv y)/w) [A] (module doc); 0.0 without."""
+        if not self.coulomb:
+            return 0.0
+        c_hat, width = self.coulomb
+        return c_hat * math.tanh(self.speed_estimate(xi, y) / width)
 
     def voltage_step(self, model: "EmittedModel", xi: np.ndarray, y: Sequence[float], speed_offset: float = 0.0
                      ) -> tuple[np.ndarray, float, float, float]:
