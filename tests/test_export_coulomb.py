@@ -16,7 +16,7 @@ from enuvo_gen.design.friction import (COMPENSATED_FACTOR, SIGN_WIDTH, check_cou
                                        coulomb_design)
 from enuvo_gen.design.integral import ANTI_WINDUP_S, INTEGRAL_WEIGHT, integral_law
 from enuvo_gen.design.lqg import design_lqg
-from enuvo_gen.errors import UsageError
+from enuvo_gen.errors import UnstableError, UsageError
 from enuvo_gen.export.config import EXPORT_MARKER, ExportConfig, regenerate_command
 from enuvo_gen.export.lqg import LQG_FILES
 from enuvo_gen.export.modes import Designed, LqgMode, LqgPlan
@@ -166,13 +166,18 @@ def test_the_cli_refuses_a_bad_coulomb_with_one_line_and_exit_2(tmp_path):
 @pytest.mark.slow
 @pytest.mark.needs_cc
 def test_the_compensated_export_holds_the_coulomb_rows_on_the_real_floor(tmp_path):
-    """export-c --integral --coulomb 0.015 (float): the marker and the regenerate command say it, the exported C has
-    the term, every floor condition and the three Coulomb rows (0, 1x, 2x) hold within 1 cm under the three
-    integrations, in the exported C."""
-    out = export_c(tmp_path / "c", integral=True, coulomb=DECLARED_A)
+    """export-c --integral --coulomb 0.0075 (float; c_hat = 0.015 A): the marker and the regenerate command say it,
+    the exported C has the term, every floor condition and the three Coulomb rows (0, 1x, 2x) hold within 1 cm under
+    the three integrations, in the exported C. The declared 0.015 A (c_hat = 0.03 A) is refused by the 13
+    conditions of the declared hardware (measured: its first minute at J_p +20 %, l +20 %, m -20 % changes verdict
+    with the halved substep; docs/export.md)."""
+    with pytest.raises(UnstableError, match="J_p"):
+        export_c(tmp_path / "refused", integral=True, coulomb=DECLARED_A)
+    declared = DECLARED_A / 2
+    out = export_c(tmp_path / "c", integral=True, coulomb=declared)
     marker = json.loads((out / EXPORT_MARKER).read_text())
-    assert marker["coulomb_a"] == DECLARED_A and marker["gate_passed"]
-    assert marker["regenerate"].endswith("--integral --coulomb 0.015")
+    assert marker["coulomb_a"] == declared and marker["gate_passed"]
+    assert marker["regenerate"].endswith("--integral --coulomb 0.0075")
     assert "tanhf(speed / lqg_width)" in (out / LQG_FILES[0]).read_text()
     readme = (out / "README.md").read_text()
     assert "the exported float C law against the generated real-floor plant's C" in readme
@@ -180,6 +185,6 @@ def test_the_compensated_export_holds_the_coulomb_rows_on_the_real_floor(tmp_pat
     assert len(held) == len(floor_conditions(Hardware())), readme
     coulomb = [ln.split("|") for ln in readme.splitlines() if ln.startswith("| 0") and "| holds |" in ln
                and "yes" not in ln]
-    assert [float(r[1]) for r in coulomb] == pytest.approx([f * DECLARED_A for f in GATED_COULOMB_FACTORS]), readme
+    assert [float(r[1]) for r in coulomb] == pytest.approx([f * declared for f in GATED_COULOMB_FACTORS]), readme
     for r in coulomb:
         assert all(float(v) <= 100 * TRAVEL_BOUND_M for v in r[3].split("/"))
