@@ -242,6 +242,21 @@ def floor_gate(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Ha
     return [FloorRow(**row) for row in cached_json("floor_gate", _key(model, p, law, hw, "gate", loop), build)]
 
 
+def _hunt_torques(a: float, declared_a: float | None) -> list[float]:
+    """The Coulomb torques [N m] :func:`hunting` runs: the table's times :data:`HUNT_COULOMB_FACTORS`, or the
+    declared ``declared_a`` [A] times :data:`GATED_COULOMB_FACTORS` (``a``: the torque constant [N m/A])."""
+    if declared_a is None:
+        return [factor * FloorConditions().coulomb_torque for factor in HUNT_COULOMB_FACTORS]
+    return [factor * declared_a * a for factor in GATED_COULOMB_FACTORS]
+
+
+def _hunt_row(amps: float, runs: Sequence[tuple[Any, dict[str, float]]]) -> dict[str, object]:
+    """One friction's stored row from its runs' (cycle, stats) under :data:`HUNT_INTEGRATIONS`."""
+    return {"coulomb_a": amps, "travel_pp_m": [c.travel_pp for c, _ in runs], "period_s": [c.period for c, _ in runs],
+            "fell": any(c.fell for c, _ in runs), "verdicts": [floor_verdict(st) for _, st in runs],
+            "max_travel_m": [st["max_travel_m"] for _, st in runs]}
+
+
 def _floor_row(name: str, stats: Sequence[dict[str, float]]) -> dict[str, object]:
     """A condition's stored row from its three runs' stats (base, halved substep, Dormand-Prince 5)."""
     verdicts = [floor_verdict(s) for s in stats]
@@ -258,8 +273,7 @@ def hunting(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardw
     start with the IMU's noise, for the gate's duration, measured over the last :data:`HUNT_WINDOW_S` under each of
     :data:`HUNT_INTEGRATIONS`, with each run's :func:`floor_verdict`; from the design store when it has them."""
     a = _named(model, p, "a")
-    torques = ([factor * FloorConditions().coulomb_torque for factor in HUNT_COULOMB_FACTORS] if declared_a is None
-               else [factor * declared_a * a for factor in GATED_COULOMB_FACTORS])
+    torques = _hunt_torques(a, declared_a)
 
     def build() -> list[dict[str, object]]:
         floor_loop: FloorRunner = FloorLoop(model) if loop is None else loop
@@ -277,14 +291,7 @@ def hunting(model: EmittedModel, p: Sequence[float], law: DiscreteLaw, hw: Hardw
             return one
 
         done = iter(_parallel(floor_loop, [job(t, method, n) for t in torques for method, n in HUNT_INTEGRATIONS]))
-        rows = []
-        for torque in torques:
-            runs = [next(done) for _ in HUNT_INTEGRATIONS]
-            rows.append({"coulomb_a": torque / a, "travel_pp_m": [c.travel_pp for c, _ in runs],
-                         "period_s": [c.period for c, _ in runs], "fell": any(c.fell for c, _ in runs),
-                         "verdicts": [floor_verdict(st) for _, st in runs],
-                         "max_travel_m": [st["max_travel_m"] for _, st in runs]})
-        return rows
+        return [_hunt_row(torque / a, [next(done) for _ in HUNT_INTEGRATIONS]) for torque in torques]
 
     what = "hunting" if declared_a is None else "hunting gated"
     return [HuntRow(r["coulomb_a"], tuple(r["travel_pp_m"]), tuple(r["period_s"]), r["fell"],
