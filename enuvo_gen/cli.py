@@ -183,6 +183,8 @@ SAMPLES = (1, 2000)
 CERTIFY_SAMPLES = (1, 100_000)
 CERTIFY_WORKERS = (1, 1024)
 CERTIFY_DURATION_S = (1.0, 600.0)
+#: export-c --coulomb AMPS: the declared Coulomb friction [A] (design/friction.py's COULOMB_RANGE_A; omit for none).
+COULOMB_A = (0.0, 0.1)
 #: export-c --certify N: sampled robots (certify/export_line.py holds the same range).
 EXPORT_CERTIFY_SAMPLES = (1, 1000)
 
@@ -370,10 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lqg, current driver: add integral action on the encoder's angle with back-calculation "
                         "anti-windup, so the robot holds its place on a slope and with an offset centre of mass; "
                         "the gate adds the real floor's conditions (beyond the paper) (default: off)")
-    p.add_argument("--coulomb", type=float, default=0.0, metavar="AMPS",
-                   help="lqg --integral: the declared Coulomb friction of motor and gearbox as an equivalent current "
-                        "[A] in [0, 0.1]; the law adds 2x AMPS tanh(phi'_hat / 0.02 rad/s) to its command and the "
-                        "gate holds it at 0, 1x and 2x AMPS on the real floor (beyond the paper) (default: 0, none)")
+    p.add_argument("--coulomb", type=ranged(*COULOMB_A, "A", above=True), default=0.0, metavar="AMPS",
+                   help=f"lqg --integral: the declared Coulomb friction of motor and gearbox as an equivalent current "
+                        f"[A], in {_interval(*COULOMB_A, 'A', above=True)}; the law adds 2x AMPS tanh(phi'_hat / 0.02 "
+                        f"rad/s) to its command and the gate holds it at 0, 1x and 2x AMPS on the real floor (beyond "
+                        f"the paper) (default: none)")
     p.add_argument("--cautious", action="store_true",
                    help="lqg, current driver: a cautious first controller, one law designed for every corner of the "
                         "--box around the parameter file's values; the gate runs every corner for 10 minutes (beyond "

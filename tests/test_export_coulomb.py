@@ -11,9 +11,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from enuvo_gen.cli import COULOMB_A
 from enuvo_gen.design.floor_gate import TRAVEL_BOUND_M, GATED_COULOMB_FACTORS, floor_conditions
-from enuvo_gen.design.friction import (COMPENSATED_FACTOR, SIGN_WIDTH, check_coulomb, compensation,
-                                       coulomb_design)
+from enuvo_gen.design.friction import (COMPENSATED_FACTOR, COULOMB_RANGE_A, SIGN_WIDTH, check_coulomb,
+                                       compensation, coulomb_design)
 from enuvo_gen.design.integral import ANTI_WINDUP_S, INTEGRAL_WEIGHT, integral_law
 from enuvo_gen.design.lqg import design_lqg
 from enuvo_gen.errors import UnstableError, UsageError
@@ -139,6 +140,7 @@ def test_coulomb_is_an_integral_option_with_a_range(tmp_path):
         with pytest.raises(UsageError, match=r"^--coulomb .*\[0, 0.1\]"):
             check_coulomb(bad)
     assert check_coulomb(0.0) == 0.0 and check_coulomb(0.03) == 0.03
+    assert COULOMB_A == COULOMB_RANGE_A        # the CLI's parser holds the same range
     with pytest.raises(UsageError, match="^--coulomb 0.015: .*add --integral"):
         export_c(tmp_path / "a", coulomb=DECLARED_A)
     with pytest.raises(UsageError, match="^--coulomb 0.015: .*add --integral"):
