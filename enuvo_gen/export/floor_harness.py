@@ -14,6 +14,7 @@ serves every condition; its bytes are the store's key of every run (design/floor
 import math
 import shutil
 import subprocess
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -150,6 +151,7 @@ class CFloorLoop:
             raise CompileError(f"{cc} failed on the real-floor harness", built.stderr)
         self._built = built
         self._exe: Path | None = None
+        self._lock = threading.Lock()
 
     @property
     def identity(self) -> bytes:
@@ -157,9 +159,12 @@ class CFloorLoop:
         return self._built.files[FLOOR_PROGRAM]
 
     def _program(self) -> Path:
-        if self._exe is None:
-            self._exe = self._built.write(self.folder, FLOOR_PROGRAM)
-        return self._exe
+        # the gate's two worker threads start together: one writes the program (its temporary file is named by
+        # the process id, so two writers in one process would race: FileNotFoundError on the second's swap)
+        with self._lock:
+            if self._exe is None:
+                self._exe = self._built.write(self.folder, FLOOR_PROGRAM)
+            return self._exe
 
     def run(self, law: DiscreteLaw, x0: Sequence[float], duration: float, floor: FloorConditions = FloorConditions(),
             imu: ImuModel = ImuModel(), supply: Supply | None = None, p_plant: Sequence[float] | None = None,
