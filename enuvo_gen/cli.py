@@ -18,9 +18,9 @@ from typing import NoReturn
 
 from . import __version__
 from .conventions import packaged_conventions
-from .hardware import RATE_MAX_HZ
+from .hardware import CURRENT_LIMIT_RANGE, DEFAULT_CURRENT_LIMIT, DEFAULT_RATE, RATE_RANGE
 from .environment import matplotlib_fallback, quiet_font_cache, replacing_streams
-from .errors import EnuvoError, os_error_reason
+from .errors import EnuvoError, FieldError, os_error_reason
 from .io import atomic
 from .io.atomic import locked_folder, remove_dead_folders
 from .io.cache import user_cache_dir
@@ -170,16 +170,20 @@ def ranged(low: float, high: float, unit: str, above: bool = False) -> "Callable
 #: Ranges of the numeric options [low, high], enforced by the parser (and listed in each option's help).
 RATE_HZ = (1.0, 100_000.0)
 #: export-c's --rate: [hardware] rate's range (hardware.py), since every mode's gate runs its conditions
-EXPORT_RATE_HZ = (10.0, RATE_MAX_HZ)
-DURATION_S = (0.0, 100.0)
-SATURATION_A = (1e-3, 1e4)
+EXPORT_RATE_HZ = RATE_RANGE
+#: simulate --duration (a CLI range of its own: not the gate's or the verdicts' run length).
+SIMULATE_DURATION_S = (0.0, 100.0)
+#: Every option that sets the driver's current limit (simulate/export-c --saturation, design --u-max): the
+#: [hardware] current_limit's range (hardware.py, its one owner).
+SATURATION_A = CURRENT_LIMIT_RANGE
 RTOL = (1e-10, 1e-2)
 ATOL = (1e-12, 1e-3)
 SGN_WIDTH_RAD = (1e-7, 1e-1)
-U_MAX_A = (1e-3, 1e3)
 THETA_MAX_DEG = (0.01, 89.0)
 SAMPLES = (1, 2000)
-#: certify: sampled robots, local workers, condition length [s] (certify/command.py holds the same ranges).
+#: certify: sampled robots, local workers, condition length [s] (certify/command.py holds the same ranges, the
+#: top of the length is design/lqg.GATE_DURATION_S; tests/test_certify.py holds them equal: the command line does
+#: not import the design at start-up).
 CERTIFY_SAMPLES = (1, 100_000)
 CERTIFY_WORKERS = (1, 1024)
 CERTIFY_DURATION_S = (1.0, 600.0)
@@ -300,11 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(p)
     p.add_argument("scenario", help="fig3, fig4, fig5 or fig6")
     p.add_argument("--model", metavar="DIR", default=None, help=_MODEL_HELP)
-    p.add_argument("--duration", type=ranged(*DURATION_S, "s", above=True), default=None, metavar="S",
-                   help=f"simulated time [s], in {_interval(*DURATION_S, 's', above=True)} (default: the scenario's, "
+    p.add_argument("--duration", type=ranged(*SIMULATE_DURATION_S, "s", above=True), default=None, metavar="S",
+                   help=f"simulated time [s], in {_interval(*SIMULATE_DURATION_S, 's', above=True)} (default: the scenario's, "
                         "as in the paper)")
-    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=1000.0, metavar="HZ",
-                   help=f"controller sampling rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000)")
+    p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=DEFAULT_RATE, metavar="HZ",
+                   help=f"controller sampling rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: {DEFAULT_RATE:g})")
     p.add_argument("--continuous", action="store_true",
                    help="continuous-time controller (default: sampled data at --rate)")
     p.add_argument("--saturation", type=ranged(*SATURATION_A, "A"), default=None, metavar="AMPS",
@@ -351,8 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="C floating-point type (default: float)")
     p.add_argument("--rate", type=ranged(*EXPORT_RATE_HZ, "Hz"), default=None, metavar="HZ",
                    help=f"control rate the controller is stepped at [Hz], {_range_text(EXPORT_RATE_HZ, 'Hz')}, the "
-                        "range of [hardware] rate: the gate runs its 10-minute conditions at the rate (default: the "
-                        "[hardware] rate, 1000 for the paper's robot)")
+                        "range of [hardware] rate: the gate runs its 10-minute conditions at the rate (default: lqg: the "
+                        f"[hardware] rate, {DEFAULT_RATE:g} for the paper's robot; other modes: {DEFAULT_RATE:g})")
     p.add_argument("--mode", choices=packaged_conventions().modes + ("lqg",), default=None,
                    help="controller mode (default: lqg, designed for the [hardware] table: Kalman filter + LQ "
                         "within the current limit)")
@@ -394,11 +398,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lq_est: Bryson LQR + placed differentiator (default); lqg: designed for [hardware] and "
                         "proved under every 10-minute condition of the export gate (beyond the paper)")
     p.add_argument("--rate", type=ranged(*RATE_HZ, "Hz"), default=None, metavar="HZ",
-                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: 1000; lqg: [hardware] rate, "
-                        f"in [10, {RATE_MAX_HZ:g}] Hz)")
-    p.add_argument("--u-max", type=ranged(*U_MAX_A, "A"), default=None, metavar="A",
-                   help=f"current limit [A], {_range_text(U_MAX_A, 'A')} (Bryson's rule; lqg: the clamp) (default: 1, "
-                        "assumed: the paper gives none; lqg: [hardware] current_limit)")
+                   help=f"controller rate [Hz], {_range_text(RATE_HZ, 'Hz')} (default: {DEFAULT_RATE:g}; lqg: [hardware] "
+                        f"rate, {_range_text(RATE_RANGE, 'Hz')})")
+    p.add_argument("--u-max", type=ranged(*SATURATION_A, "A"), default=None, metavar="A",
+                   help=f"current limit [A], {_range_text(SATURATION_A, 'A')} (Bryson's rule; lqg: the clamp) (default: "
+                        f"{DEFAULT_CURRENT_LIMIT:g}, assumed: the paper gives none; lqg: [hardware] current_limit)")
     p.add_argument("--theta-max", type=ranged(*THETA_MAX_DEG, "deg"), default=5.0, metavar="DEG",
                    help=f"tilt limit for Bryson's rule [deg], {_range_text(THETA_MAX_DEG, 'deg')} (default: 5)")
     p.add_argument("--out", metavar="FILE.toml", default=None,
@@ -487,13 +491,33 @@ def _no_convergence(exc: Exception) -> bool:
     return mpmath is not None and isinstance(exc, mpmath.libmp.NoConvergence)
 
 
+#: The option of each command that sets a library field (a FieldError names the field: library code does not
+#: speak the command line). The current limit is one field with one option name per command.
+FIELD_OPTIONS: dict[str, dict[str, str]] = {
+    "export-c": {"hardware.rate": "--rate", "hardware.current_limit": "--saturation", "hardware.driver": "--driver",
+                 "export.rate": "--rate", "export.saturation": "--saturation", "export.precision": "--precision",
+                 "export.mode": "--mode", "export.gains": "--gains"},
+    "design": {"hardware.rate": "--rate", "hardware.current_limit": "--u-max", "design.rate": "--rate",
+               "design.limits.u_max": "--u-max", "design.limits.theta_max_deg": "--theta-max"},
+    "rates": {"hardware.rate": "--rate"},
+}
+
+
+def _error_text(command: str, exc: EnuvoError) -> str:
+    """The one line for an error: a field named by the command's option for it (FIELD_OPTIONS), bad input on one
+    line."""
+    if isinstance(exc, FieldError) and exc.field in FIELD_OPTIONS.get(command, {}):
+        return f"{FIELD_OPTIONS[command][exc.field]}: {exc.problem}"
+    return str(exc) if exc.exit_code != 2 else "\\n".join(str(exc).splitlines())  # bad input: one line
+
+
 def _run(args: argparse.Namespace) -> int:
     module_name, func_name = COMMANDS[args.command].split(":")
     try:
         func = getattr(importlib.import_module(module_name), func_name)
         status = int(func(args) or 0)
     except EnuvoError as exc:
-        text = str(exc) if exc.exit_code != 2 else "\\n".join(str(exc).splitlines())  # bad input: one line
+        text = _error_text(args.command, exc)
         print(f"enuvo-gen {args.command}: error: {shown_name(text)}", file=sys.stderr)   # undecodable bytes of a name escaped
         status = exc.exit_code
     except BrokenPipeError:

@@ -16,11 +16,11 @@ import numpy as np
 
 from .design.lqg import gate_conditions
 from .design.lqr import Design, design, design_controller, loop_matrix, spectral_radius
-from .design.verdict import _simulator, summary
+from .design.verdict import SUBSTEPS, _simulator, summary
 from .export.config import SOURCE_FILES, ExportConfig
 from .export.gate import run_harness
 from .export.pipeline import export_c, export_context
-from .hardware import Hardware
+from .hardware import DEFAULT_CURRENT_LIMIT, DEFAULT_RATE, Hardware
 from .params import load_parameters
 from .sim.controllers import ControllerSpec, paper_controller
 from .sim.loader import EmittedModel, load_model
@@ -30,7 +30,7 @@ __all__ = ["controllers", "comparison_rows", "markdown_table", "plot_design", "b
            "lq_est_under_hardware", "hardware_table", "main"]
 
 
-def controllers(model: EmittedModel, rate: float = 1000.0) -> tuple[list[tuple[str, ControllerSpec]], Design]:
+def controllers(model: EmittedModel, rate: float = DEFAULT_RATE) -> tuple[list[tuple[str, ControllerSpec]], Design]:
     """[(row label, ControllerSpec)]: the paper's three modes and the designed lq_est at ``rate``."""
     d = design(rate=rate, model=model)
     gains = list(design_controller(model, d.params).gains)
@@ -41,7 +41,7 @@ def controllers(model: EmittedModel, rate: float = 1000.0) -> tuple[list[tuple[s
         [("lq_est (designed)", design_controller(model, d.params, gains))], d
 
 
-def comparison_rows(model: EmittedModel, rate: float = 1000.0, u_limit: float = 1.0) -> list[Any]:
+def comparison_rows(model: EmittedModel, rate: float = DEFAULT_RATE, u_limit: float = DEFAULT_CURRENT_LIMIT) -> list[Any]:
     """One dict per controller: summary() plus the loop's spectral radius."""
     rows = []
     specs, _ = controllers(model, rate)
@@ -55,7 +55,7 @@ def _fmt(v: float | None, unit: str = "", fmt: str = "{:.3g}") -> str:
     return "—" if v is None else fmt.format(v) + unit
 
 
-def markdown_table(rows: list[Any], rate: float = 1000.0) -> str:
+def markdown_table(rows: list[Any], rate: float = DEFAULT_RATE) -> str:
     head = (f"| controller at {rate:g} Hz | ρ (linear loop) | from 5°: | settling time | peak current | "
             f"ROA, no saturation | ROA at ±{rows[0]['u_limit_a']:g} A | ±20 % m, l, J_p (5°) |\n"
             "|---|---|---|---|---|---|---|---|")
@@ -70,7 +70,7 @@ def markdown_table(rows: list[Any], rate: float = 1000.0) -> str:
     return "\n".join(lines)
 
 
-def plot_design(model: EmittedModel, path: str | Path, rate: float = 1000.0) -> None:
+def plot_design(model: EmittedModel, path: str | Path, rate: float = DEFAULT_RATE) -> None:
     """theta, phi' and u from 5 deg: the paper's lq_est and bs_est vs the designed lq_est (with and without
     the 1 A clamp) at ``rate``; one run per controller, 10 plant substeps per period."""
     import matplotlib      # heavy third-party: only the figure needs it
@@ -84,10 +84,11 @@ def plot_design(model: EmittedModel, path: str | Path, rate: float = 1000.0) -> 
     cases = [("lq_est, paper gains", by_label["lq_est (paper gains)"], None, "tab:red"),
              ("bs_est, paper gains", by_label["bs_est (paper gains)"], None, "tab:orange"),
              ("lq_est, designed", by_label["lq_est (designed)"], None, "tab:blue"),
-             ("lq_est, designed, |u| <= 1 A", by_label["lq_est (designed)"], 1.0, "tab:cyan")]
+             (f"lq_est, designed, |u| <= {DEFAULT_CURRENT_LIMIT:g} A", by_label["lq_est (designed)"], DEFAULT_CURRENT_LIMIT,
+              "tab:cyan")]
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
     for label, spec, u_max, color in cases:
-        run = _simulator(model, rate, 10, u_max).sampled_batch(spec, [x0], 4.0)[0]
+        run = _simulator(model, rate, SUBSTEPS, u_max).sampled_batch(spec, [x0], 4.0)[0]
         if run.fell:
             label += f" (falls at {run.t_end:.3f} s)"
         style = "--" if u_max else "-"
@@ -112,7 +113,7 @@ def plot_design(model: EmittedModel, path: str | Path, rate: float = 1000.0) -> 
     plt.close(fig)
 
 
-def backstepping_search(model: EmittedModel, rate: float = 1000.0, starts: int = 12,
+def backstepping_search(model: EmittedModel, rate: float = DEFAULT_RATE, starts: int = 12,
                         seed: int = 0) -> tuple[float, dict[str, float]]:
     """Minimise, over (c1, c2, lambda1, gamma2 > 0; q1, q2, q3 any sign), the largest eigenvalue modulus of the
     linearised sampled loop of bs_sf other than the pair at z = 1 (Nelder-Mead from ``starts`` random points).
@@ -177,7 +178,7 @@ def hardware_table(work: Path) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m enuvo_gen.design_report", description=__doc__)
-    parser.add_argument("--rate", type=float, default=1000.0)
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE)
     parser.add_argument("--plot", default=None)
     parser.add_argument("--search", action="store_true")
     parser.add_argument("--hardware", action="store_true",

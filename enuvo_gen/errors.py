@@ -5,7 +5,7 @@ exits with its ``exit_code`` (2: bad input from the user, 3: a controller that d
 1: everything else), never a traceback.
 """
 
-__all__ = ["EnuvoError", "UsageError", "ParameterError", "TemplateError", "CompileError", "StaleError",
+__all__ = ["EnuvoError", "UsageError", "FieldError", "ParameterError", "TemplateError", "CompileError", "StaleError",
            "SpecError", "CPrintError", "UntranslatableError", "OutputError", "UnstableError", "os_error_reason",
            "compile_failure", "write_failure"]
 
@@ -53,6 +53,16 @@ class UsageError(EnuvoError, ValueError):
     """A command-line option that cannot be used: names the option and the problem (exit 2)."""
 
     exit_code = 2
+
+
+class FieldError(UsageError):
+    """A value library code cannot use, named by its field (``hardware.current_limit``, ``export.rate``), not by
+    an option: the command line names its own option for the field (``cli.FIELD_OPTIONS``) (exit 2)."""
+
+    def __init__(self, field: str, problem: str) -> None:
+        super().__init__(f"{field}: {problem}")
+        self.field = field
+        self.problem = problem
 
 
 class ParameterError(EnuvoError, ValueError):

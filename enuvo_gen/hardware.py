@@ -28,9 +28,9 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from .errors import UsageError
+from .errors import FieldError
 
-__all__ = ["RATE_MAX_HZ", "HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "MEASURED", "GYRO_MEASUREMENT", "DRIVERS"]
+__all__ = ["RATE_MAX_HZ", "DEFAULT_RATE", "RATE_RANGE", "DEFAULT_CURRENT_LIMIT", "CURRENT_LIMIT_RANGE", "HARDWARE_KEYS", "HardwareKey", "Hardware", "hardware_problem", "SENSOR_SETS", "MEASURED", "GYRO_MEASUREMENT", "DRIVERS"]
 
 #: The two sensor sets an observer is built for (docs/design.md): with and without a rate gyro.
 SENSOR_SETS = ("tilt+encoder", "tilt+gyro+encoder")
@@ -117,6 +117,15 @@ HARDWARE_KEYS = (
 )
 _BY_KEY = {k.key: k for k in HARDWARE_KEYS}
 
+#: The owners of the control rate [Hz] and of the driver's current limit [A] (docs/architecture.md, "One place
+#: per decision"): their defaults and ranges are these rows of the table; every other module reads them here
+#: (``design``'s 1 kHz and Bryson's 1 A, export-c's --rate and --saturation, simulate's --saturation), and
+#: tests/test_owners.py fails on a second definition.
+DEFAULT_RATE: float = _BY_KEY["rate"].default
+RATE_RANGE: tuple[float, float] = (_BY_KEY["rate"].low, _BY_KEY["rate"].high)
+DEFAULT_CURRENT_LIMIT: float = _BY_KEY["current_limit"].default
+CURRENT_LIMIT_RANGE: tuple[float, float] = (_BY_KEY["current_limit"].low, _BY_KEY["current_limit"].high)
+
 
 def hardware_problem(key: str, value: Any) -> str | None:
     """Why ``value`` cannot be ``[hardware].key`` (unit, kind and range of :data:`HARDWARE_KEYS`), or None."""
@@ -167,16 +176,17 @@ class Hardware:
         for f in fields(self):
             problem = hardware_problem(f.name, getattr(self, f.name))
             if problem:
-                raise UsageError(f"hardware {f.name}: {problem}")
+                raise FieldError(f"hardware.{f.name}", problem)
             object.__setattr__(self, f.name, _KIND_TYPES[_BY_KEY[f.name].kind](getattr(self, f.name)))
 
     def override(self, **options: Any) -> "Hardware":
-        """A copy with the given fields replaced (None: keep); a bad value raises UsageError naming the option."""
+        """A copy with the given fields replaced (None: keep); a bad value raises FieldError naming the field
+        (``hardware.current_limit``: the command line names its option for it)."""
         given = {k: v for k, v in options.items() if v is not None}
         for key, value in given.items():
             problem = hardware_problem(key, value)
             if problem:
-                raise UsageError(f"--{key.replace('_', '-')}: {problem}")
+                raise FieldError(f"hardware.{key}", problem)
         return replace(self, **given)
 
     @property

@@ -169,7 +169,7 @@ def test_cli_ranges_are_the_commands():
     from enuvo_gen.certify import command
 
     assert (CERTIFY_SAMPLES, CERTIFY_WORKERS, CERTIFY_DURATION_S) == (command.SAMPLES, command.WORKERS,
-                                                                      command.DURATION_S)
+                                                                      command.DURATION_RANGE_S)
 
 
 @pytest.mark.parametrize("argv, match", [

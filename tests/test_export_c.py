@@ -16,7 +16,8 @@ from shared_exports import (IDEAL_2KHZ, designed_ideal_2khz_export, designed_ide
 from enuvo_gen.c_names import STATUS_CODES, mode_constant
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.errors import EnuvoError, UsageError
-from enuvo_gen.export.config import DURATION_S, EXPORT_MARKER, FLOAT_BOUND_RAD, SUBSTEPS, THETA0_DEG, step_timing
+from enuvo_gen.design.verdict import DURATION_S, SUBSTEPS
+from enuvo_gen.export.config import EXPORT_MARKER, FLOAT_BOUND_RAD, THETA0_DEG, step_timing
 from enuvo_gen.export.pipeline import export_c
 from enuvo_gen.sim.controllers import paper_controller
 from enuvo_gen.sim.loader import load_model
@@ -109,7 +110,7 @@ def _reference(mode, n=int(DURATION_S * 1000), rate=1000.0, substeps=SUBSTEPS, t
     w, us = step.mapaccum(n)(ca.DM(x0 + s0))
     w = np.hstack([np.array(x0 + s0)[:, None], np.array(w)[:, :-1]]).T
     rows = np.column_stack([np.arange(n) * dt, w[:, :n_x], np.array(us).ravel()])
-    ok = np.isfinite(rows).all(axis=1) & (np.abs(rows[:, 1]) < math.pi / 2)
+    ok = np.isfinite(rows).all(axis=1) & (np.abs(rows[:, 1]) < FALL_ANGLE)
     return rows if ok.all() else rows[: int(np.argmin(ok))]
 
 
@@ -186,9 +187,11 @@ def test_export_replaces_a_previous_export(exports, default_export, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["pkg"]  # no temporary folder left behind
 
 
+# The library names the field (issue 30, item 4: library code does not speak the command line); export-c names its
+# option for it (cli.FIELD_OPTIONS).
 @pytest.mark.parametrize("kwargs, match", [
-    ({"rate": 0.0}, "--rate"), ({"rate": float("nan")}, "--rate"), ({"rate": 3.33}, "whole number"),
-    ({"saturation": -1.0}, "--saturation"), ({"saturation": float("inf")}, "--saturation"),
+    ({"rate": 0.0}, "export.rate"), ({"rate": float("nan")}, "export.rate"), ({"rate": 3.33}, "whole number"),
+    ({"saturation": -1.0}, "export.saturation"), ({"saturation": float("inf")}, "export.saturation"),
     ({"mode": "pid"}, "mode"), ({"precision": "half"}, "precision"),
 ])
 def test_export_rejects_bad_options(tmp_path, kwargs, match):

@@ -10,7 +10,8 @@ import pytest
 from enuvo_gen.hardware import HARDWARE_KEYS, Hardware
 from enuvo_gen.design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, WindowStats, settle_window,
                                       settled)
-from enuvo_gen.errors import ParameterError, UsageError
+from enuvo_gen.cli import _error_text
+from enuvo_gen.errors import FieldError, ParameterError, UsageError
 from enuvo_gen.params import load_parameters
 from enuvo_gen.params_cmd import parameter_template
 from enuvo_gen.sim.noise import normals
@@ -84,10 +85,17 @@ def test_unknown_hardware_key_and_the_cli_exit_code(tmp_path):
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "hardware.gyro_nois" in done.stderr
 
 
-def test_overrides_name_the_option():
+def test_overrides_name_the_field():
+    """Issue 30, item 4: library code names the field (it named ``--current-limit``, an option no command has);
+    the command line names its own option for it (cli.FIELD_OPTIONS: export-c --saturation, design --u-max)."""
     assert Hardware().override(rate=500.0, current_limit=None).rate == 500.0
-    with pytest.raises(UsageError, match="--current-limit: must be in"):
+    with pytest.raises(UsageError, match=r"^hardware\.current_limit: must be in"):
         Hardware().override(current_limit=1e6)
+    with pytest.raises(FieldError) as caught:
+        Hardware().override(current_limit=1e6)
+    assert caught.value.field == "hardware.current_limit"
+    assert _error_text("design", caught.value).startswith("--u-max: must be in [0.001, 100] A")
+    assert _error_text("export-c", caught.value).startswith("--saturation: must be in [0.001, 100] A")
 
 
 # ---------------------------------------------------------------------------------------------- noise

@@ -11,7 +11,7 @@ import pytest
 from shared_exports import designed_ideal_export, paper_gains_export
 from enuvo_gen.conventions import packaged_conventions
 from enuvo_gen.design.verdict import settled, window_stats
-from enuvo_gen.export.config import DURATION_S
+from enuvo_gen.design.verdict import DURATION_S
 
 pytestmark = pytest.mark.needs_cc
 

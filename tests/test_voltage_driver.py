@@ -146,7 +146,7 @@ def test_hardware_keys_name_the_driver_and_refuse_bad_values(tmp_path):
                                ("supply_voltage", '"6"', "hardware.supply_voltage: not a number")):
         with pytest.raises(EnuvoError, match=needle.replace("[", r"\[").replace("]", r"\]")):
             load_parameters(robot_with_hardware(tmp_path, f"bad_{key}.toml", **{key: value}))
-    with pytest.raises(UsageError, match="--driver: must be one of"):
+    with pytest.raises(UsageError, match="hardware.driver: must be one of"):   # the field: export-c says --driver
         Hardware().override(driver="pwm")
 
 

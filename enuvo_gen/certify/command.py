@@ -28,13 +28,13 @@ from .runner import BatchResult, Program, RunConfig, SampleResult, outcome_of, r
 from .sampling import ParameterSpread, SamplingPlan, parse_spread_option, spreads_of
 from .stats import Summary, clopper_pearson, summarise
 
-__all__ = ["SAMPLES", "WORKERS", "DURATION_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
+__all__ = ["SAMPLES", "WORKERS", "DURATION_RANGE_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
            "rerun_command", "certify", "run_certify", "Progress", "local_cores"]
 
 #: Ranges of the options (README, "Option ranges"): samples, workers, condition length [s], --only's index.
 SAMPLES = (1, 100_000)
 WORKERS = (1, 1024)
-DURATION_S = (1.0, GATE_DURATION_S)
+DURATION_RANGE_S = (1.0, GATE_DURATION_S)
 ONLY_MAX = 10 ** 9
 
 
@@ -58,8 +58,8 @@ def _check(request: CertifyRequest) -> None:
         raise UsageError(f"--samples must be a whole number from {SAMPLES[0]} to {SAMPLES[1]}, not {request.samples}")
     if not WORKERS[0] <= request.workers <= WORKERS[1]:
         raise UsageError(f"--workers must be a whole number from {WORKERS[0]} to {WORKERS[1]}, not {request.workers}")
-    if not DURATION_S[0] <= request.duration <= DURATION_S[1]:
-        raise UsageError(f"--duration must be in [{DURATION_S[0]:g}, {DURATION_S[1]:g}] s, not {request.duration!r}")
+    if not DURATION_RANGE_S[0] <= request.duration <= DURATION_RANGE_S[1]:
+        raise UsageError(f"--duration must be in [{DURATION_RANGE_S[0]:g}, {DURATION_RANGE_S[1]:g}] s, not {request.duration!r}")
     if request.only is not None and not 0 <= request.only <= ONLY_MAX:
         raise UsageError(f"--only must be a sample index from 0 to {ONLY_MAX}, not {request.only}")
     if not 0 <= request.seed < 2 ** 63:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Sequence
 
 from ..errors import EnuvoError
-from ..sim.plant import rk4_step
+from ..sim.plant import FALL_ANGLE, rk4_step
 
 if TYPE_CHECKING:
     from ..sim.loader import EmittedModel
@@ -81,7 +81,7 @@ def static_tilt_limit(model: "EmittedModel", p: Sequence[float], u_max: float) -
     """
     from scipy.optimize import brentq
 
-    lo, hi = 1e-9, math.pi / 2 - 1e-9
+    lo, hi = 1e-9, FALL_ANGLE - 1e-9
     f_lo, f_hi = _tilt_acceleration(model, p, lo, u_max), _tilt_acceleration(model, p, hi, u_max)
     if not (f_lo < 0.0 < f_hi):
         raise BoundError(f"no static tilt limit below 90 deg at u_max = {u_max:g} A "
@@ -106,7 +106,7 @@ def _solve(model: "EmittedModel", p: Sequence[float], u_max: float, horizon: flo
         opti.subject_to(X[:, k + 1] == rk4_step(rhs, X[:, k], h))
     opti.subject_to(X[:, 0] == ca.vertcat(theta0, 0, 0, 0))
     opti.subject_to(opti.bounded(-u_max, U, u_max))
-    opti.subject_to(opti.bounded(-math.pi / 2, X[0, :], math.pi / 2))
+    opti.subject_to(opti.bounded(-FALL_ANGLE, X[0, :], FALL_ANGLE))
     opti.subject_to(X[0, intervals] == 0)
     opti.subject_to(X[1, intervals] == 0)
     opti.minimize(-theta0)
@@ -122,7 +122,7 @@ def _solve(model: "EmittedModel", p: Sequence[float], u_max: float, horizon: flo
         raise BoundError(f"optimal-control bound at u_max = {u_max:g} A: IPOPT did not converge "
                          f"({str(exc).splitlines()[-1][:120]})") from None
     value = float(solution.value(theta0))
-    if not (math.isfinite(value) and 0.0 < value < math.pi / 2):
+    if not (math.isfinite(value) and 0.0 < value < FALL_ANGLE):
         raise BoundError(f"optimal-control bound at u_max = {u_max:g} A: no tilt in (0, 90) deg ({value!r} rad)")
     return math.degrees(value)
 

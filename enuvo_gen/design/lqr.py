@@ -31,7 +31,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import __version__
-from ..errors import UnstableError, UsageError
+from ..errors import FieldError, UnstableError
+from ..hardware import DEFAULT_CURRENT_LIMIT, DEFAULT_RATE
 from ..conventions import packaged_conventions
 from ..io.atomic import check_file_destination, replace_file
 from ..io.quoting import shell_word
@@ -47,11 +48,10 @@ if TYPE_CHECKING:
     import argparse
 
 
-__all__ = ["DesignLimits", "Design", "DEFAULT_RATE", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
+__all__ = ["DesignLimits", "Design", "ESTIMATOR_MULTIPLE", "ESTIMATOR_ZETA", "ESTIMATOR_CAP",
            "zoh", "dlqr", "place_differentiator", "loop_matrix", "spectral_radius", "design",
            "design_controller", "design_toml", "designed_parameters", "design_json", "design_command", "run_design"]
 
-DEFAULT_RATE = 1000.0
 #: Estimator bandwidth as a multiple of the closed-loop bandwidth (a rate estimate 5x faster than the loop).
 ESTIMATOR_MULTIPLE = 5.0
 #: Damping of the differentiator's error poles (1: critically damped, no overshoot of the rate estimate).
@@ -70,14 +70,15 @@ class DesignLimits:
 
     Defaults: 5 deg of tilt; the tilt rate unweighted (it is the estimator's, and Bryson's rule on it
     only moves the fast pole); one wheel turn (2 pi rad); 10 rad/s of wheel rate (0.25 m/s with the
-    paper's 2.485 cm wheel); 1 A of current (an assumed limit: the paper states none; set your driver's).
+    paper's 2.485 cm wheel); the ``[hardware]`` current limit's default of current (``hardware.DEFAULT_CURRENT_LIMIT``,
+    1 A: an assumed limit, the paper states none; set your driver's).
     """
 
     theta_max_deg: float = 5.0
     theta_d_max: float | None = None
     phi_max: float | None = 2.0 * math.pi
     phi_d_max: float | None = 10.0
-    u_max: float = 1.0
+    u_max: float = DEFAULT_CURRENT_LIMIT
 
     def __post_init__(self) -> None:
         for name in ("theta_max_deg", "theta_d_max", "phi_max", "phi_d_max", "u_max"):
@@ -85,8 +86,7 @@ class DesignLimits:
             if value is None and name not in ("theta_max_deg", "u_max"):
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                flag = {"theta_max_deg": "--theta-max", "u_max": "--u-max"}.get(name, name)
-                raise UsageError(f"{flag} must be a finite positive number, not {value!r}")
+                raise FieldError(f"design.limits.{name}", f"must be a finite positive number, not {value!r}")
 
     def weights(self) -> tuple[tuple[float, ...], float]:
         """(Q diagonal in the plant state order x of the model, R)."""
@@ -158,7 +158,7 @@ def design(params_path: "str | Path | None" = None, rate: float = DEFAULT_RATE, 
     ``params``: the file already loaded (export-c passes what it read; ``params_path`` then only names it).
     """
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
-        raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
+        raise FieldError("design.rate", f"must be a finite positive number of Hz, not {rate!r}")
     params = load_parameters(params_path) if params is None else params
     model = load_model() if model is None else model
     # The derived-number checks every --params command makes (ParameterError, exit 2), on generated/'s functions.
@@ -297,7 +297,7 @@ def run_design(args: "argparse.Namespace") -> int:
                      else f"{args.params or default_parameter_file()}: hardware.rate")
             raise UnstableError(f"{where}: {exc.finding}", exc.remedy) from None
 
-    limits = DesignLimits(theta_max_deg=args.theta_max, u_max=1.0 if args.u_max is None else args.u_max)
+    limits = DesignLimits(theta_max_deg=args.theta_max, u_max=DEFAULT_CURRENT_LIMIT if args.u_max is None else args.u_max)
     if args.out:
         check_file_destination(Path(args.out), "--out", ours=_written_by_design)   # before the work
     d = design(args.params, rate=DEFAULT_RATE if args.rate is None else args.rate, limits=limits)

@@ -45,7 +45,10 @@ __all__ = ["SUBSTEPS", "DURATION_S", "SETTLE_THETA_DEG", "SETTLE_PHI_D", "SETTLE
            "ROBUST_FACTORS", "Verdict", "balanced", "converged_runs", "region_of_attraction",
            "robustness", "summary"]
 
+#: RK4 substeps of the plant per control period (u held over the period), for the verdicts, the export's gate
+#: and its C example (each also at ``2 * SUBSTEPS``); the one definition (tests/test_owners.py).
 SUBSTEPS = 10
+#: Length of a verdict's run, the gate's and the C example's closed-loop run [s]; the one definition.
 DURATION_S = 10.0
 #: The bands of "settled" (module doc): |theta| [deg], |phi'| [rad/s] over the last window, drift of phi [rad/s].
 SETTLE_THETA_DEG = 1.0

@@ -7,24 +7,20 @@ from pathlib import Path
 
 from ..c_names import export_names
 from ..conventions import packaged_conventions
-from ..errors import UsageError
+from ..design.verdict import DURATION_S
+from ..errors import FieldError, UsageError
+from ..hardware import DEFAULT_RATE
 from ..io.quoting import shell_word
 
-__all__ = ["ExportConfig", "EXPORT_MARKER", "SUBSTEPS", "DURATION_S", "THETA0_DEG", "FALL_DEG", "FLOAT_BOUND_RAD",
+__all__ = ["ExportConfig", "EXPORT_MARKER", "THETA0_DEG", "FLOAT_BOUND_RAD",
            "STEP_TIMING_FILE", "STEP_TIMING_SOURCE", "step_timing", "GATE_ANGLES_DEG", "GAIN_SOURCES", "DEFAULT_MODE",
            "EXPORT_MODES", "C_NAMES", "SOURCE_FILES", "TEMPLATES", "FILE_DESCRIPTIONS", "ARM_FLAGS",
            "EXCEPTION_SLOTS", "CLEAN_HINT", "check_options", "regenerate_command"]
 
 #: File that marks a folder as an export (only such a folder may be replaced by a new export).
 EXPORT_MARKER = "enuvo_export.json"
-#: RK4 substeps of the example's plant per control period (u held constant over the period).
-SUBSTEPS = 10
-#: Length of the example's closed-loop run [s].
-DURATION_S = 10.0
 #: Initial pendulum angle of the example [deg] (all other plant states zero).
 THETA0_DEG = 5.0
-#: The example stops when |theta| reaches this angle [deg] (the pendulum fell).
-FALL_DEG = 90.0
 #: Documented bound on |theta_float - theta_double| [rad] at 1 kHz: the example's 10 s lq_est run (measured
 #: 2.0e-6 rad with gcc 12 on x86-64, also on the emulated Cortex-M4F) and the ctypes SIL runs of fig3-fig6 up to
 #: the fall, theta and phi (largest measured 3.8e-5 rad: phi of bs_sf from 60 deg just before it falls); tested.
@@ -88,25 +84,25 @@ def step_timing() -> dict[tuple[str, str], tuple[float, float]]:
 
 
 def check_options(precision: str, mode: str, rate: float | None, saturation: float | None, gains: str) -> None:
-    """UsageError naming the option when one is out of range: precision, mode, the rate [Hz] (finite, positive,
+    """FieldError naming the field (``export.rate``) when one is out of range: precision, mode, the rate [Hz] (finite, positive,
     a whole number of periods in DURATION_S), the current limit [A] (finite, positive), the gains' source; None
     (not given: the mode's default) is not checked."""
     if precision not in ("float", "double"):
-        raise UsageError(f"precision must be float or double, not {precision!r}")
+        raise FieldError("export.precision", f"must be float or double, not {precision!r}")
     if mode not in EXPORT_MODES:
-        raise UsageError(f"mode must be one of {', '.join(EXPORT_MODES)}, not {mode!r}")
+        raise FieldError("export.mode", f"must be one of {', '.join(EXPORT_MODES)}, not {mode!r}")
     if rate is not None:
         if not (math.isfinite(rate) and rate > 0.0):
-            raise UsageError(f"--rate must be a finite positive number of Hz, not {rate!r}")
+            raise FieldError("export.rate", f"must be a finite positive number of Hz, not {rate!r}")
         steps = DURATION_S * rate
         if steps > 1e8:
-            raise UsageError(f"--rate {rate!r}: the {DURATION_S} s example would take more than 1e8 periods")
+            raise FieldError("export.rate", f"{rate!r} Hz: the {DURATION_S:g} s example would take more than 1e8 periods")
         if abs(steps - round(steps)) > 1e-9 * steps or round(steps) < 1:
-            raise UsageError(f"--rate {rate!r}: {DURATION_S} s is not a whole number of periods")
+            raise FieldError("export.rate", f"{rate!r} Hz: the {DURATION_S:g} s example is not a whole number of periods")
     if saturation is not None and not (math.isfinite(saturation) and saturation > 0.0):
-        raise UsageError(f"--saturation must be a finite positive current in A, not {saturation!r}")
+        raise FieldError("export.saturation", f"must be a finite positive current in A, not {saturation!r}")
     if gains not in GAIN_SOURCES:
-        raise UsageError(f"--gains must be one of {', '.join(GAIN_SOURCES)}, not {gains!r}")
+        raise FieldError("export.gains", f"must be one of {', '.join(GAIN_SOURCES)}, not {gains!r}")
 
 
 @dataclass(frozen=True)
@@ -114,7 +110,7 @@ class ExportConfig:
     """What to export: precision ``float``/``double``, control rate [Hz], mode, optional current limit [A]."""
 
     precision: str = "float"
-    rate: float = 1000.0
+    rate: float = DEFAULT_RATE
     mode: str = DEFAULT_MODE
     saturation: float | None = None
     params_path: str | Path | None = None

@@ -35,7 +35,7 @@ from ..io.compile_memo import Compiled, compile_memoised, toolchain
 from ..hardware import Hardware
 from ..design.lqg import CONVERGENCE_S, Condition, LqgDesign, gate_conditions, plant_substeps, python_verdicts
 from ..io.store import cached_json, keep, lookup, sources
-from ..design.verdict import WindowStats, balanced, settled
+from ..design.verdict import DURATION_S, SUBSTEPS, WindowStats, balanced, settled
 from ..errors import CompileError
 from ..params import Parameters, load_parameters
 from ..sim.controllers import paper_controller
@@ -44,7 +44,7 @@ from ..sim.loader import EmittedModel, load_model
 from ..sim.noise import DEFAULT_SEED
 from ..sim.scenarios import initial_state
 from ..sim.simulate import SimOptions, Simulator
-from .config import C_NAMES, DURATION_S, GATE_ANGLES_DEG, SUBSTEPS, ExportConfig
+from .config import C_NAMES, GATE_ANGLES_DEG, ExportConfig
 from .context import ExportContext, GateTableRow, HarnessPart, template_namespace
 from .lqg import LQG_FILES, MOTOR_FILES, delay_line, hardware_context, plant_with_parameters
 

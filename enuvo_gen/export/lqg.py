@@ -19,13 +19,13 @@ from ..conventions import packaged_conventions
 from ..design.floor_gate import HUNT_INTEGRATIONS, HUNT_WINDOW_S, TRAVEL_BOUND_M, WINDOW_S, FloorRow, HuntRow
 from ..hardware import Hardware
 from ..design.lqg import GATE_DURATION_S, GATE_THETA0_DEG, LqgDesign
-from ..design.verdict import (SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
+from ..design.verdict import (DURATION_S, SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_FRACTION,
                               SETTLE_WINDOW_S)
 from ..io.quoting import shown_name
 from ..io.resources import packaged_model_dir
 from ..sim.loader import EmittedModel
 from ..sim.noise import CHANNELS, DEFAULT_SEED
-from .config import C_NAMES, DURATION_S, ExportConfig
+from .config import C_NAMES, ExportConfig
 from .context import (BuildAddition, DelayLine, ExportFile, FloorTable, FloorTableRow, GyroChannel, HardwareText,
                       HuntTableRow, IntegralText, LqgLaw, LqgPart, MeasurementIndex, SimulatedHardware, VoltageLaw,
                       c_list, c_rows)

@@ -11,16 +11,17 @@ from pathlib import Path
 from typing import Any, Mapping, Protocol
 
 from ..conventions import packaged_conventions
-from ..hardware import Hardware
+from ..hardware import DEFAULT_CURRENT_LIMIT, DEFAULT_RATE, Hardware
 from ..design.floor_gate import FloorRow, floor_gate, hunting
 from ..design.cautious import cautious_design
 from ..design.integral import integral_design
 from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml
+from ..design.verdict import DURATION_S, SUBSTEPS
 from ..design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
 from ..errors import UnstableError, UsageError
 from ..params import Parameters
 from ..sim.loader import EmittedModel, load_model
-from .config import C_NAMES, DEFAULT_MODE, DURATION_S, SUBSTEPS, THETA0_DEG, ExportConfig, regenerate_command
+from .config import C_NAMES, DEFAULT_MODE, THETA0_DEG, ExportConfig, regenerate_command
 from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, FloorTable, GatePart, HardwareTable,
                       render_export)
 from .gate import GateRow, c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
@@ -185,7 +186,7 @@ class PaperMode:
                              f"is not designed, see docs/design.md); use --gains file for the paper's gains")
 
     def config(self, request: ExportRequest, params: Parameters) -> ExportConfig:
-        return ExportConfig(precision=request.precision, rate=1000.0 if request.rate is None else float(request.rate),
+        return ExportConfig(precision=request.precision, rate=DEFAULT_RATE if request.rate is None else float(request.rate),
                             mode=self.name, saturation=None if request.saturation is None else float(request.saturation),
                             params_path=request.params_path, gains=request.gains,
                             allow_unstable=bool(request.allow_unstable))
@@ -204,7 +205,7 @@ class PaperMode:
             raise UnstableError(
                 f"not exported: {exc.finding}; export at a higher --rate, or design a slower loop "
                 f"with `enuvo-gen design{flag} --rate {config.rate:g} --u-max A --out design.toml` (A below the "
-                f"default 1) and export it with `--params design.toml --gains file`") from None
+                f"default {DEFAULT_CURRENT_LIMIT:g}) and export it with `--params design.toml --gains file`") from None
         text = design_toml(d)
         designed = designed_parameters(d, text)
         limit = d.limits.u_max if config.saturation is None else config.saturation

@@ -3,9 +3,9 @@ import functools
 from typing import Any, Sequence
 
 from ..conventions import packaged_conventions
-from ..design.verdict import summary
 from ..params import Parameters
-from .config import SUBSTEPS, ExportConfig
+from ..design.verdict import SUBSTEPS, summary
+from .config import ExportConfig
 from .context import ControllerPart, DesignText, EvidenceTable, ExportContext, PaperGainsPart
 from .gate import GateResult, python_controller
 

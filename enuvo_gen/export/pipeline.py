@@ -19,14 +19,15 @@ from ..io import atomic
 from ..io.cache import SymbolicCache
 from ..c_names import c_literal_text, mode_constant, precision_named, with_regenerate_command
 from ..conventions import packaged_conventions
-from ..design.verdict import SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_S
+from ..design.verdict import DURATION_S, SETTLE_PHI_D, SETTLE_PHI_DRIFT, SETTLE_THETA_DEG, SETTLE_WINDOW_S, SUBSTEPS
 from ..errors import UnstableError
 from ..params import Parameters, check_float_build, load_parameters
 from ..io.quoting import shown_name
 from ..io.resources import packaged_model_dir
 from ..sim.metrics import SETTLE_BAND_DEG
-from .config import (ARM_FLAGS, C_NAMES, CLEAN_HINT, DURATION_S, EXCEPTION_SLOTS, EXPORT_MARKER, FALL_DEG,
-                     FILE_DESCRIPTIONS, FLOAT_BOUND_RAD, GATE_ANGLES_DEG, SOURCE_FILES, STEP_TIMING_SOURCE, SUBSTEPS,
+from ..sim.plant import FALL_ANGLE
+from .config import (ARM_FLAGS, C_NAMES, CLEAN_HINT, EXCEPTION_SLOTS, EXPORT_MARKER,
+                     FILE_DESCRIPTIONS, FLOAT_BOUND_RAD, GATE_ANGLES_DEG, SOURCE_FILES, STEP_TIMING_SOURCE,
                      TEMPLATES, THETA0_DEG, ExportConfig, check_options, regenerate_command, step_timing)
 from .context import (BuildPart, CertifiedPart, Clamp, CNames, ControllerPart, CSources, ExportContext, ExportFile,
                       ReadmePart, build_with, part_additions, plant_order, render_export, size_rows)
@@ -102,8 +103,8 @@ def export_context(config: ExportConfig) -> ExportContext:
         theta0=c_literal_text(math.radians(THETA0_DEG), real),
         clamp=None if config.saturation is None else Clamp(c_literal_text(config.saturation, real)),
         u_max_text=repr(config.saturation) if config.saturation is not None else "",
-        fall_deg=repr(FALL_DEG), float_bound=f"{FLOAT_BOUND_RAD:g}",
-        fall_angle=c_literal_text(math.radians(FALL_DEG), real), zero=c_literal_text(0.0, real),
+        fall_deg=repr(math.degrees(FALL_ANGLE)), float_bound=f"{FLOAT_BOUND_RAD:g}",
+        fall_angle=c_literal_text(FALL_ANGLE, real), zero=c_literal_text(0.0, real),
         half=c_literal_text(0.5, real), two=c_literal_text(2.0, real), six=c_literal_text(6.0, real),
         params_text="the paper's values shipped with enuvo-gen" if config.params_path is None
         else f"`{shown_name(Path(config.params_path).name)}`",

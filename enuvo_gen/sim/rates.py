@@ -36,6 +36,7 @@ import math
 import sys
 from typing import TYPE_CHECKING, Any
 
+from ..hardware import DEFAULT_RATE
 from . import linear
 from .batch import BatchRunner, RunSummary
 from .controllers import CONTROLLER_NAMES, ControllerSpec, controller
@@ -164,9 +165,9 @@ def rates(model: "EmittedModel", params: "Parameters | None" = None, names: tupl
                                  "angles": {f"{deg:g}": searched[(name, deg)] for deg in angles}}
         if name in LINEAR_CONTROLLERS:
             found = sorted({a["rate_hz"] for a in entry["angles"].values() if a["rate_hz"]})
-            at = [1000.0] + (found or [float(bracket[1])])      # none found: at the bracket's top
+            at = [DEFAULT_RATE] + (found or [float(bracket[1])])      # none found: at the bracket's top
             entry["spectral_radius"] = {f"{r:.6g}": spectral_radius(model, spec, r) for r in at}
-            kept = loop_matrix(model, spec, 1000.0)[1]
+            kept = loop_matrix(model, spec, DEFAULT_RATE)[1]
             entry["linear_states"] = [n for n in kept if n not in model.conventions.plant_state_names]
         out["controllers"][name] = entry
     return out

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..hardware import DEFAULT_RATE
 from ..io.compile import compiled, find_compiler
 from .continuous import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SGN_WIDTH, INTEGRATORS, CallBudget, integrate,
                          regularised_rhs)
@@ -54,7 +55,7 @@ class SimOptions:
     sgn(e) ~ tanh(e/w) of the differentiator in continuous time [rad].
     """
 
-    rate: float = 1000.0
+    rate: float = DEFAULT_RATE
     continuous: bool = False
     max_substep: float = 1e-3
     u_max: float | None = None
