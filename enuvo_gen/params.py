@@ -11,7 +11,7 @@ from pathlib import Path
 from .c_names import FLOAT
 from .conventions import ParameterRow, ParameterTable, packaged_conventions
 from .errors import ParameterError
-from .hardware import HARDWARE_KEYS, Hardware, hardware_problem
+from .hardware import HARDWARE_KEYS, Hardware, HardwareKey, hardware_problem
 from .io.trusted import UnreadableInput, read_bounded
 from .toml_bounds import toml_bounds_problem
 
@@ -167,22 +167,38 @@ def _table(path: Any, data: dict[str, Any], name: str, shown: str | None = None)
     return data[name]
 
 
-def _read_keys(path: Any, table: Any, prefix: str, rows: Sequence[ParameterRow]) -> dict[str, float]:
-    known = [row.key for row in rows]
+def _check_known(path: Any, table: Any, prefix: str, known: Sequence[str]) -> None:
+    """Refuse a key of ``table`` that is not ``known`` (naming ``prefix.key`` and the nearest known key)."""
     for key in table:
         if key not in known:
             _fail(path, f"{prefix}.{key}", "unknown key" + _suggest(key, known))
+
+
+def _read_entries(path: Any, table: Any, prefix: str, rows: Sequence[Any], read: Callable[[str, Any, Any], Any],
+                  problem: Callable[[Any, Any], str | None]) -> dict[str, Any]:
+    """The one reader of a table of entries (the plant's, each gain set's, ``[hardware]``): no unknown key, every
+    row's key present unless the row is ``optional``, each value read by ``read(name, row, raw)`` and refused with
+    ``problem(row, value)``; ``{key: value}`` in row order."""
+    _check_known(path, table, prefix, [row.key for row in rows])
     out = {}
     for row in rows:
         name = f"{prefix}.{row.key}"
         if row.key not in table:
+            if getattr(row, "optional", False):
+                continue
             _fail(path, name, "missing key")
-        value = _number(path, name, table[row.key], row.unit)
-        problem = row.problem(value)
-        if problem:
-            _fail(path, name, problem)
+        value = read(name, row, table[row.key])
+        why = problem(row, value)
+        if why:
+            _fail(path, name, why)
         out[row.key] = value
     return out
+
+
+def _read_keys(path: Any, table: Any, prefix: str, rows: Sequence[ParameterRow]) -> dict[str, float]:
+    """A table of numbers with units (``[plant]``, ``[controller.*]``): the rows of the parameter table."""
+    return _read_entries(path, table, prefix, rows, lambda name, row, raw: _number(path, name, raw, row.unit),
+                         lambda row, value: row.problem(value))
 
 
 def load_parameters(path: "str | Path | None" = None, table: ParameterTable | None = None) -> Parameters:
@@ -274,9 +290,7 @@ def _read_lq_gain(path: Path, data: dict[str, Any], table: ParameterTable) -> tu
     """[lq]: its one key, the LQ gain, a list of one number per LQ state (bare or as an entry with a unit)."""
     lq = _table(path, data, "lq")
     K_key = table.lq.key
-    for key in lq:
-        if key != K_key:
-            _fail(path, f"lq.{key}", "unknown key" + _suggest(key, [K_key]))
+    _check_known(path, lq, "lq", [K_key])
     if K_key not in lq:
         _fail(path, f"lq.{K_key}", "missing key")
     raw_K = _entry_value(path, f"lq.{K_key}", lq[K_key], table.lq.unit) if isinstance(lq[K_key], dict) else lq[K_key]
@@ -292,31 +306,22 @@ def _read_hardware(path: Any, data: dict[str, Any]) -> Any:
     defaults for the paper's robot."""
     if "hardware" not in data:
         return Hardware()
-    table = _table(path, data, "hardware")
-    known = [k.key for k in HARDWARE_KEYS]
-    for key in table:
-        if key not in known:
-            _fail(path, f"hardware.{key}", "unknown key" + _suggest(key, known))
-    values: dict[str, Any] = {}
-    for spec in HARDWARE_KEYS:
-        name = f"hardware.{spec.key}"
-        if spec.key not in table:
-            if spec.optional:
-                continue
-            _fail(path, name, "missing key")
-        raw = table[spec.key]
-        if spec.kind in ("boolean", "choice"):
-            raw = _entry_value(path, name, raw, spec.unit) if isinstance(raw, dict) else raw
-            if spec.kind == "boolean" and not isinstance(raw, bool):
-                _fail(path, name, f"must be true or false, not {_describe(raw)}")
-            value: Any = raw
-        else:
-            value = _number(path, name, raw, spec.unit)
-        problem = hardware_problem(spec.key, value)
-        if problem:
-            _fail(path, name, problem)
-        values[spec.key] = int(value) if spec.kind == "integer" else value
-    return Hardware(**values)
+    values = _read_entries(path, _table(path, data, "hardware"), "hardware", HARDWARE_KEYS,
+                           lambda name, spec, raw: _hardware_value(path, name, spec, raw),
+                           lambda spec, value: hardware_problem(spec.key, value))
+    kinds = {spec.key: spec.kind for spec in HARDWARE_KEYS}
+    held: dict[str, Any] = {key: int(value) if kinds[key] == "integer" else value for key, value in values.items()}
+    return Hardware(**held)
+
+
+def _hardware_value(path: Any, name: str, spec: HardwareKey, raw: Any) -> Any:
+    """One ``[hardware]`` entry's value: a number with its unit, or a boolean or a choice (bare or as an entry)."""
+    if spec.kind not in ("boolean", "choice"):
+        return _number(path, name, raw, spec.unit)
+    raw = _entry_value(path, name, raw, spec.unit) if isinstance(raw, dict) else raw
+    if spec.kind == "boolean" and not isinstance(raw, bool):
+        _fail(path, name, f"must be true or false, not {_describe(raw)}")
+    return raw
 
 
 def check_mass_matrix(params: Parameters, mass_matrix: Callable[..., Any], samples: int = 181) -> None:
