@@ -11,17 +11,18 @@ from pathlib import Path
 from typing import Any, Mapping, Protocol
 
 from ..conventions import packaged_conventions
-from ..hardware import Hardware
+from ..hardware import DEFAULT_CURRENT_LIMIT, DEFAULT_RATE, Hardware
 from ..design.floor_gate import FloorRow, HuntRow, floor_gate, hunting
 from ..design.cautious import cautious_design
 from ..design.friction import check_coulomb, coulomb_design
 from ..design.integral import integral_design
 from ..design.lqg import GATE_DURATION_S, LqgDesign, design_lqg, lqg_toml
+from ..design.verdict import DURATION_S, SUBSTEPS
 from ..design.lqr import DesignLimits, design, design_json, design_toml, designed_parameters
 from ..errors import UnstableError, UsageError
 from ..params import Parameters
 from ..sim.loader import EmittedModel, load_model
-from .config import C_NAMES, DEFAULT_MODE, DURATION_S, SUBSTEPS, THETA0_DEG, ExportConfig, regenerate_command
+from .config import C_NAMES, DEFAULT_MODE, THETA0_DEG, ExportConfig, regenerate_command
 from .context import (BuildAddition, ControllerPart, ExportContext, ExportFile, FloorTable, GatePart, HardwareTable,
                       render_export)
 from .gate import GateRow, c_gate, gate, gate_sources, gate_table_rows, hardware_gate, has_c_compiler, python_gate
@@ -188,7 +189,7 @@ class PaperMode:
                              f"is not designed, see docs/design.md); use --gains file for the paper's gains")
 
     def config(self, request: ExportRequest, params: Parameters) -> ExportConfig:
-        return ExportConfig(precision=request.precision, rate=1000.0 if request.rate is None else float(request.rate),
+        return ExportConfig(precision=request.precision, rate=DEFAULT_RATE if request.rate is None else float(request.rate),
                             mode=self.name, saturation=None if request.saturation is None else float(request.saturation),
                             params_path=request.params_path, gains=request.gains,
                             allow_unstable=bool(request.allow_unstable))
@@ -207,7 +208,7 @@ class PaperMode:
             raise UnstableError(
                 f"not exported: {exc.finding}; export at a higher --rate, or design a slower loop "
                 f"with `enuvo-gen design{flag} --rate {config.rate:g} --u-max A --out design.toml` (A below the "
-                f"default 1) and export it with `--params design.toml --gains file`") from None
+                f"default {DEFAULT_CURRENT_LIMIT:g}) and export it with `--params design.toml --gains file`") from None
         text = design_toml(d)
         designed = designed_parameters(d, text)
         limit = d.limits.u_max if config.saturation is None else config.saturation
@@ -356,13 +357,14 @@ class LqgMode:
         else:
             how = "enuvo-gen's Python simulator (double; no C compiler found)"
             rows = python_gate(plan.model, plan.law, plan.p)
-        bad: "GateRow | FloorRow | None" = next((r for r in rows if not r.passed), None)
+        bad: "GateRow | FloorRow | HuntRow | None" = next((r for r in rows if not r.passed), None)
         if bad is None and config.cautious:     # --cautious: every corner of the box (export/cautious.py)
             return self._box_gate(how, rows, config, plan)
         floor = None
         if bad is None and config.integral:     # --integral: the real floor's conditions too (design/floor_gate.py)
             floor_rows, floor, hunts = _floor_gate(work, ctx, config, plan)
-            bad = next((r for r in [*floor_rows, *(hunts if config.coulomb else [])] if not r.passed), None)
+            judged: "list[FloorRow | HuntRow]" = [*floor_rows, *(hunts if config.coulomb else [])]
+            bad = next((r for r in judged if not r.passed), None)
         if bad is None:
             return GateOutcome(GatePart(how=how, lqg_proof=gate_table_rows(rows), nominal_hardware=None, failure=None,
                                         memory=None, floor=floor), True, "", ())

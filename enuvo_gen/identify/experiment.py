@@ -181,7 +181,7 @@ def plan_experiment(plant_ode: Any, plant: Mapping[str, float], keys: Sequence[s
     if unknown:
         raise IdentificationError(f"experiment plan: {', '.join(unknown)} are not plant keys")
     p0 = np.array([plant[k] for k in keys], dtype=np.float64)
-    X, U = simulate_experiment(plant_ode, p0, law, dither, duration, rate)
+    X, U = simulate_experiment(plant_ode, [float(v) for v in p0], law, dither, duration, rate)
     peak_current, peak_tilt = float(np.max(np.abs(U))), float(np.max(np.abs(X[0])))
     if peak_current > current_limit:
         raise IdentificationError(f"experiment plan: the dither of {dither.rms:g} A rms drives a peak current of "
