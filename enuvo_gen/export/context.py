@@ -307,7 +307,7 @@ class FloorTable:
     hunt_integrations: str
     rows: tuple[FloorTableRow, ...]
     hunting: tuple[HuntTableRow, ...]
-    coulomb_text: str = ""      # --coulomb: the declared friction as printed ("": the hunting is reported, not gated)
+    coulomb_text: str | None = None   # --coulomb: the declared friction as printed (None: hunting reported, not gated)
 
 
 @dataclass(frozen=True)
@@ -802,6 +802,35 @@ class HarnessPart:
 
 
 @dataclass(frozen=True)
+class FloorHarness:
+    """export-c's real-floor harness (export/floor_harness.py; not shipped): what its template prints (finished strings): the generated functions' names and
+    headers, the argument vector's offsets (the template's Usage), the Dormand-Prince tableau, the noise's
+    constants and the fall angle as C literals."""
+
+    plant: str
+    accelerometer: str
+    window: str
+    plant_h: str
+    window_h: str
+    n_p: int
+    a_floor: int
+    a_imu: int
+    a_bg: int
+    a_sigma: int
+    a_gamma: int
+    a_drive: int
+    a_seed: int
+    n_args: int
+    dp_a: str
+    dp_b: str
+    channels: str
+    two_m53: str
+    two_pi: str
+    fall_angle: str
+    dt: str
+
+
+@dataclass(frozen=True)
 class ExportContext:
     """Everything an export's templates print, one frozen part per concern (optional parts: None when absent)."""
 
@@ -815,6 +844,7 @@ class ExportContext:
     verdict: VerdictPart | None = None
     integration: IntegrationPart | None = None
     harness: HarnessPart | None = None
+    floor_harness: FloorHarness | None = None     # the real-floor gate's harness (floor_gate.c only)
 
 
 def part_additions(ctx: ExportContext) -> tuple[BuildAddition, ...]:

@@ -15,7 +15,7 @@ import math
 import shutil
 import subprocess
 import threading
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -33,7 +33,7 @@ from ..sim.floor_loop import DP_TABLEAU, INTEGRATORS, FloorConditions, ImuModel,
 from ..sim.hardware_loop import HwRun
 from ..sim.noise import splitmix_channels
 from ..sim.plant import FALL_ANGLE
-from .context import ExportContext
+from .context import ExportContext, FloorHarness, template_namespace
 
 __all__ = ["FLOOR_TEMPLATE", "FLOOR_FOLDER", "FLOOR_PROGRAM", "NOISE_CHANNELS", "FloorHarness", "floor_harness",
            "render_floor_harness", "CFloorLoop", "floor_arguments", "INTEGRATOR_CODES", "c_noise"]
@@ -50,35 +50,6 @@ _ROW = 6
 #: The plant folder's C files (the double generation: the world is simulated in double whatever the export's).
 _PLANT_FILES = (c_name("file", "floor", "c"), c_name("file", "floor", "h"), c_name("file", "motor", "c"),
                 c_name("file", "motor", "h"))
-
-
-@dataclass(frozen=True)
-class FloorHarness:
-    """What the harness template prints beside ``ctx`` (finished strings): the generated functions' names and
-    headers, the argument vector's offsets (the template's Usage), the Dormand-Prince tableau, the noise's
-    constants and the fall angle as C literals."""
-
-    plant: str
-    accelerometer: str
-    window: str
-    plant_h: str
-    window_h: str
-    n_p: int
-    a_floor: int
-    a_imu: int
-    a_bg: int
-    a_sigma: int
-    a_gamma: int
-    a_drive: int
-    a_seed: int
-    n_args: int
-    dp_a: str
-    dp_b: str
-    channels: str
-    two_m53: str
-    two_pi: str
-    fall_angle: str
-    dt: str
 
 
 def floor_harness(n_p: int, rate: float) -> FloorHarness:
@@ -100,7 +71,7 @@ def render_floor_harness(ctx: ExportContext, n_p: int, rate: float) -> str:
     """The C text of the harness for the export's context (its lqg part names the law)."""
     if ctx.lqg is None or ctx.lqg.law.y.theta_d is None or ctx.lqg.law.delay < 1:
         raise SimulationError("the real-floor harness runs an lqg law with a gyro and a delay of at least one sample")
-    return render_template(FLOOR_TEMPLATE, {"ctx": ctx, "floor": floor_harness(n_p, rate)})
+    return render_template(FLOOR_TEMPLATE, template_namespace(replace(ctx, floor_harness=floor_harness(n_p, rate))))
 
 
 def floor_arguments(x0: Sequence[float], duration: float, method: str, substeps: int, quantum: float,

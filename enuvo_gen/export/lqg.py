@@ -202,7 +202,7 @@ def floor_table(rows: Sequence[FloorRow], hunts: Sequence[HuntRow], how: str = P
                                  f"{100 * r.dp5_travel_m:+.3f}",
                                  f"{r.theta_spread_deg:.3g}", f"{r.max_phi_d:.3g}", f"{r.current_a:+.3f}")
                    for r in rows),
-        hunting=tuple(_hunt_row(h, bool(coulomb_a)) for h in hunts), coulomb_text=f"{coulomb_a:g}" if coulomb_a else "")
+        hunting=tuple(_hunt_row(h, bool(coulomb_a)) for h in hunts), coulomb_text=f"{coulomb_a:g}" if coulomb_a else None)
 
 
 def _hunt_row(h: HuntRow, gated: bool) -> HuntTableRow:
