@@ -189,7 +189,7 @@ CERTIFY_WORKERS = (1, 1024)
 CERTIFY_DURATION_S = (1.0, 600.0)
 #: identify --plan: the dither's rms [A], the duration [s], the target relative 95 % half width.
 PLAN_DITHER_A = (0.0, 5.0)
-PLAN_DURATION_S = (2.0, 3600.0)
+PLAN_DURATION_S = (2.0, 600.0)    # the upper edge plans in seconds; longer runs: the table's duration column
 PLAN_TARGET = (0.0, 1.0)
 #: export-c --coulomb AMPS: the declared Coulomb friction [A] (design/friction.py's COULOMB_RANGE_A; omit for none).
 COULOMB_A = (0.0, 0.1)

@@ -164,7 +164,7 @@ def test_identify_plan_prints_the_table_of_the_files_robot(capsys):
 @pytest.mark.parametrize("argv, message", [
     (["--plan", "log.csv"], "--plan predicts before a run; give no LOG, --fix, --out or --simulate-bench with it"),
     (["--plan", "--dither", "6"], "argument --dither: must be a number in (0, 5] A, not '6'"),
-    (["--plan", "--duration", "1"], "argument --duration: must be a number in [2, 3600] s, not '1'"),
+    (["--plan", "--duration", "1"], "argument --duration: must be a number in [2, 600] s, not '1'"),
     (["--plan", "--target", "2"], "argument --target: must be a number in (0, 1], not '2'"),
 ])
 def test_identify_plan_bad_options_are_one_line_with_exit_2(capsys, argv, message):
