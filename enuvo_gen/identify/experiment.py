@@ -34,7 +34,8 @@ import numpy.typing as npt
 from scipy import stats
 
 from .errors import IdentificationError
-from .greybox import rk4, segment_fit
+from ..sim.plant import rk4
+from .greybox import segment_fit
 
 __all__ = ["Multisine", "ExperimentPlan", "simulate_experiment", "plan_experiment"]
 
@@ -130,7 +131,7 @@ def simulate_experiment(plant_ode: Any, p: Sequence[float], law: Any, dither: Mu
     y = ca.DM(C) @ x
     u = ca.DM(m["Cc"]).T @ xi + ca.DM(m["Dc"]).T @ y + d
     applied = line[0] if delay else u
-    nxt = ca.vertcat(rk4(plant_ode, x, applied, ca.DM(list(p)), 1.0 / rate, substeps),
+    nxt = ca.vertcat(rk4(plant_ode, x, applied, ca.DM(list(p)), 1.0 / rate / substeps, substeps),
                      ca.DM(m["Ac"]) @ xi + ca.DM(m["Bu"]) * u + ca.DM(m["By"]) @ y,
                      *([line[j] for j in range(1, delay)] + [u] if delay else []))
     step = ca.Function("experiment_step", [z, d], [nxt, ca.vertcat(x, applied)])

@@ -34,11 +34,12 @@ import numpy.typing as npt
 from scipy import stats
 
 from ..io.compile import compiled, find_compiler
+from ..sim.plant import rk4
 from .errors import IdentificationError
 from .log import Log, check_duration
 from .regression import Estimate
 
-__all__ = ["BALANCE_ROUTINES", "GreyboxEstimate", "estimate_greybox", "segment_model", "segment_fit", "rk4",
+__all__ = ["BALANCE_ROUTINES", "GreyboxEstimate", "estimate_greybox", "segment_model", "segment_fit",
            "MAX_CONDITION", "PHI_FLOOR_RAD"]
 
 BALANCE_ROUTINES = ("balance", "balance_experiment")
@@ -73,20 +74,6 @@ class GreyboxEstimate:
         raise KeyError(name)
 
 
-def rk4(plant_ode: Any, x: Any, u: Any, p: Any, period: float, substeps: int) -> Any:
-    """The state one ``period`` after ``x`` under the held current ``u`` (fixed-step RK4, ``substeps`` per period);
-    CasADi symbols or numbers alike."""
-    h = period / substeps
-    y = x
-    for _ in range(substeps):
-        k1 = plant_ode(y, u, p)
-        k2 = plant_ode(y + h / 2 * k1, u, p)
-        k3 = plant_ode(y + h / 2 * k2, u, p)
-        k4 = plant_ode(y + h * k3, u, p)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return y
-
-
 def segment_model(plant_ode: Any, samples: int, period: float, free: Sequence[int], n_p: int,
                   substeps: int = 2, compile_c: bool = True) -> tuple[Any, Any]:
     """Two CasADi functions of one segment of ``samples`` periods, ``(x0[4], s[k], p[n_p], u[samples])``:
@@ -106,7 +93,7 @@ def segment_model(plant_ode: Any, samples: int, period: float, free: Sequence[in
     for j, index in enumerate(free):
         scale[index] = 1 + s[j]
     p = p0 * scale
-    y = rk4(plant_ode, x, u, p, period, substeps)
+    y = rk4(plant_ode, x, u, p, period / substeps, substeps)
     S = ca.SX.sym("S", 4, 4 + k)
     S_next = ca.jacobian(y, x) @ S + ca.horzcat(ca.SX.zeros(4, 4), ca.jacobian(y, s))
     plain = ca.Function("greybox_step", [x, u, p0, s], [y])

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..sim.plant import rk4_step
 from .imu import accelerometer_reading
 from .log import write_log
 
@@ -101,11 +102,7 @@ def _rk4_run(acceleration: Any, x0: tuple[float, float], inputs: npt.NDArray[np.
     h = 1.0 / rate / substeps
     y = x
     for _ in range(substeps):
-        k1 = f(y)
-        k2 = f(y + h / 2 * k1)
-        k3 = f(y + h / 2 * k2)
-        k4 = f(y + h * k3)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        y = rk4_step(f, y, h)
     steps = np.array(ca.Function("step", [x, u], [y]).mapaccum(inputs.size)(ca.DM(list(x0)), inputs[None, :]))
     return np.hstack([np.reshape(np.asarray(x0, dtype=np.float64), (2, 1)), steps[:, :-1]])
 
