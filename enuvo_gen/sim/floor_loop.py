@@ -38,7 +38,7 @@ import numpy as np
 
 from ..io.compile import compiled, find_compiler
 from .errors import SimulationError
-from .hardware_loop import HwRun
+from .hardware_loop import HwRun, until_fall
 from .plant import DP_TABLEAU, FALL_ANGLE, STEPS, dormand_prince5_step
 
 if TYPE_CHECKING:
@@ -250,7 +250,7 @@ class FloorLoop:
             held += [np.array([compensation.current, compensation.width]), np.array(compensation.Cv).reshape(1, -1),
                      np.array(compensation.Dv).reshape(1, -1)]
         W, U, done, fell = _roll_floor_chunks(f, w0, noise, held, m)
-        traj, u, fell = _cut_at_fall(w0, W, U, min(done, nsteps), fell)
+        traj, u, fell = until_fall(w0, W, U, min(done, nsteps), fell)  # (sim/hardware_loop.py's)
         return HwRun(t=np.arange(len(traj)) * dt, x=traj[:, :_NX].copy(), u=u, xi=np.empty((0, nxi)), fell=fell,
                      duration=nsteps * dt, extra={"method": method, "substeps": substeps,
                                                   "fused_tilt": traj[:, -1].copy()})
@@ -340,14 +340,3 @@ def _roll_floor_chunks(f: ca.Function, w0: np.ndarray, noise: np.ndarray, held: 
     return W, U, done, fell
 
 
-def _cut_at_fall(w0: np.ndarray, W: np.ndarray, U: np.ndarray, n: int,
-                 fell: bool) -> tuple[np.ndarray, np.ndarray, bool]:
-    """The trajectory (the first state, then ``n`` periods') and the current (the last one repeated), cut after the
-    first state that has fallen or is not finite."""
-    traj = np.vstack([w0, W[:n]])
-    u = np.append(U[:n], U[n - 1])
-    bad = (np.abs(traj[:, 0]) >= FALL_ANGLE) | ~np.isfinite(traj).all(axis=1)
-    if bad.any():
-        k = int(np.argmax(bad))
-        traj, u, fell = traj[:k + 1], u[:k + 1], True
-    return traj, u, fell

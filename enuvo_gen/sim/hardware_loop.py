@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 
     from .loader import EmittedModel
 
-__all__ = ["Impairments", "HwRun", "HardwareLoop", "CHUNK", "impairments", "voltage_rk4"]
+__all__ = ["Impairments", "HwRun", "HardwareLoop", "CHUNK", "impairments", "voltage_rk4", "until_fall"]
 
 #: Periods per compiled call.
 CHUNK = 1000
@@ -214,7 +214,7 @@ class HardwareLoop:
         f = self.chunk(nxi, ny, law.delay, substeps, law.voltage, method)
         fixed = _fixed_arguments(law, a, imp, q, p)
         W, U, done, fell = _roll_chunks(f, w0, fixed, noise, kick, m)
-        traj, u, fell = _until_fall(w0, W, U, min(done, nsteps), fell)
+        traj, u, fell = until_fall(w0, W, U, min(done, nsteps), fell)
         t = np.arange(len(traj)) * dt
         xi = traj[:, 4 + law.delay:] if keep_xi else np.empty((0, nxi))
         # the run's length is a whole number of periods (10 s at 23.71 Hz is 237 periods, 9.9958 s)
@@ -307,7 +307,7 @@ def _roll_chunks(f: ca.Function, w0: np.ndarray, fixed: Sequence[np.ndarray], no
     return W, U, done, fell
 
 
-def _until_fall(w0: np.ndarray, W: np.ndarray, U: np.ndarray, kept: int,
+def until_fall(w0: np.ndarray, W: np.ndarray, U: np.ndarray, kept: int,
                 fell: bool) -> tuple[np.ndarray, np.ndarray, bool]:
     """The trajectory (the first state, then the ``kept`` periods' states) and the current (the last one repeated),
     cut after the first state that has fallen or is not finite."""
