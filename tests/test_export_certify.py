@@ -22,6 +22,27 @@ def _request(**kw):
     return ExportRequest(**{**base, **kw})
 
 
+def test_the_note_says_when_certify_runs_another_export_than_this_one():
+    """The README's certify command reproduces this export only when its settings are certify's default export's
+    (float lqg of the file's [hardware]); double, --integral, --cautious, --coulomb, another rate or current limit
+    are another program, and the paragraph says so."""
+    from dataclasses import replace
+
+    from enuvo_gen.certify.export_line import _certify_default
+    from enuvo_gen.export.modes import MODES
+    from enuvo_gen.export.pipeline import Gated
+    from enuvo_gen.params import load_parameters
+
+    params = load_parameters()
+    config = MODES["lqg"].config(_request(), params)
+    gated = Gated(MODES["lqg"], config, params, None, None, {})
+    assert _certify_default(gated, None)
+    assert _certify_default(replace(gated, config=replace(config, allow_unstable=True)), None)
+    for change in ({"precision": "double"}, {"integral": True}, {"cautious": True}, {"coulomb": 0.01},
+                   {"rate": 500.0}, {"saturation": 2.0}):
+        assert not _certify_default(replace(gated, config=replace(config, **change)), None), change
+
+
 def test_the_cli_range_is_the_certifiers():
     assert EXPORT_CERTIFY_SAMPLES == SAMPLES
 

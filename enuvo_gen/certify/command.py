@@ -29,7 +29,7 @@ from .sampling import ParameterSpread, SamplingPlan, parse_spread_option, spread
 from .stats import Summary, clopper_pearson, summarise
 
 __all__ = ["SAMPLES", "WORKERS", "DURATION_RANGE_S", "ONLY_MAX", "CertifyRequest", "prepare", "config_from_gated",
-           "rerun_command", "certify", "run_certify", "Progress", "local_cores"]
+           "rerun_command", "certify", "run_certify", "Progress", "local_cores", "default_export"]
 
 #: Ranges of the options (README, "Option ranges"): samples, workers, condition length [s], --only's index.
 SAMPLES = (1, 100_000)
@@ -89,6 +89,12 @@ def config_from_gated(gated: "Gated", request: CertifyRequest, conditions: Seque
     return RunConfig(program, hw.rate, conditions, plan)
 
 
+def default_export(params_path: "str | Path | None") -> ExportRequest:
+    """The export certify runs for a parameter file: export-c's default (lqg, float, the [hardware] table's)."""
+    return ExportRequest(params_path=params_path, precision="float", rate=None, mode="lqg", saturation=None,
+                         gains="design", allow_unstable=False, driver=None)
+
+
 def prepare(request: CertifyRequest, cache: "SymbolicCache | None" = None,
             conditions: Sequence | None = None) -> "tuple[RunConfig, Gated]":
     """(RunConfig, Gated) of ``request``: the export's default (lqg) controller for the parameter file, rendered by
@@ -98,9 +104,7 @@ def prepare(request: CertifyRequest, cache: "SymbolicCache | None" = None,
         check_out(Path(request.out))
     params = load(request.params_path, cache)
     _spreads(params, request)
-    gated = render_gated(ExportRequest(params_path=request.params_path, precision="float", rate=None, mode="lqg",
-                                       saturation=None, gains="design", allow_unstable=False, driver=None),
-                         params, cache)
+    gated = render_gated(default_export(request.params_path), params, cache)
     return config_from_gated(gated, request, conditions), gated
 
 

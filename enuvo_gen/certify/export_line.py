@@ -6,13 +6,14 @@ gate ran (``pipeline.Gated``); certify runs that program over N sampled robots (
 ``enuvo-gen certify --samples N`` of the same file, and the README says how many held and how they were drawn.
 """
 import sys
+from dataclasses import replace
 from typing import Callable
 
 from ..design.lqg import GATE_DURATION_S
 from ..export.context import CertifiedPart
 from ..export.pipeline import Gated
 from ..io.quoting import shell_word
-from .command import CertifyRequest, Progress, certify, config_from_gated
+from .command import CertifyRequest, Progress, certify, config_from_gated, default_export
 
 __all__ = ["SAMPLES", "certifier"]
 
@@ -33,7 +34,7 @@ def certifier(samples: int, workers: int, params_path: "str | None", duration: f
         command = "enuvo-gen certify" + (f" --params {shell_word(str(params_path))}" if params_path else "") + \
             f" --samples {samples} --seed {request.seed}" + \
             (f" --duration {duration!r}" if duration != GATE_DURATION_S else "")
-        note = ("" if _certify_default(gated) else      # certify's own command runs the file's default export
+        note = ("" if _certify_default(gated, params_path) else      # certify runs the file's default export
                 " (it certifies the file's default export, float lqg; this export's options differ, and the numbers "
                 "above are this export's)")
         worst = ("Every sample held." if not summary.worst else
@@ -46,6 +47,8 @@ def certifier(samples: int, workers: int, params_path: "str | None", duration: f
     return run
 
 
-def _certify_default(gated: Gated) -> bool:
-    """Whether ``enuvo-gen certify`` of the same file runs this export's program (the default float lqg)."""
-    return gated.config.precision == "float" and not gated.config.integral and gated.config.driver is None
+def _certify_default(gated: Gated, params_path: "str | None") -> bool:
+    """Whether ``enuvo-gen certify`` of the same file runs this export's program: its settings are those of the
+    export certify makes (``command.default_export``; --allow-unstable aside, which changes no program)."""
+    default = gated.mode.config(default_export(params_path), gated.params)
+    return replace(gated.config, allow_unstable=False) == default
