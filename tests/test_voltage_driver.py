@@ -440,16 +440,16 @@ def _coast_error(rows, p, rate):
     """Largest |phi' logged - phi' of the plant with no current| over the rows after FALLEN (status 7), the plant
     integrated by RK4 at 10 substeps per period in double from the first FALLEN row's state."""
     from enuvo_gen.sim.loader import load_model
+    from enuvo_gen.sim.plant import rk4
 
     ode = load_model()["plant_ode"]
     k = int(np.argmax(rows[:, 6] == 7))
     assert k > 0 and np.all(rows[k:, 6] == 7) and np.all(rows[k:, 5] == 0.0) and len(rows) - k > 20
     x, h, worst = rows[k, 1:5].astype(float), 1.0 / rate / 10, 0.0
+    def f(z, u, q):
+        return np.asarray(ode(z, u, q), dtype=float).ravel()
     for row in rows[k + 1:]:
-        for _ in range(10):
-            f = lambda z: np.asarray(ode(z, 0.0, p), dtype=float).ravel()   # noqa: E731
-            k1 = f(x); k2 = f(x + h / 2 * k1); k3 = f(x + h / 2 * k2); k4 = f(x + h * k3)   # noqa: E702
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4(f, x, 0.0, p, h, 10)
         worst = max(worst, abs(x[3] - row[4]))
     return worst, float(np.max(np.abs(rows[k:, 4])))
 
